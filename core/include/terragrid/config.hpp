@@ -1,0 +1,122 @@
+#pragma once
+// The whole configuration of terragrid as one plain struct with defaults, mirrored by
+// config/default.json. Every key is named by its dotted path (e.g. "segmentation.thread_count").
+// Loading validates: an unknown key, a wrong type or a value out of range is a ConfigError naming
+// the key and the allowed range.
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace terragrid {
+
+struct GridConfig {
+  double size_m = 120.0;       // side of the square sliding grid (ALGORITHM 2)
+  double resolution_m = 0.33;  // cell side
+};
+
+struct SensorConfig {
+  double height_m = 1.73;  // sensor above the vehicle base (ALGORITHM 1)
+  // Elevation step between lasers; sets the expected points per cell (ALGORITHM 3.2).
+  double vertical_angular_step = 0.0034906585;
+  double min_distance_m = 3.4641016151377544;  // sqrt(12): closer points are self-hits, ignored
+};
+
+// Every parameter of ALGORITHM 4, with the reference's defaults, plus its hard constants.
+struct SegmentationConfig {
+  int point_count_cell_variance_threshold = 10;
+  int max_ring = 1024;
+  double distance_factor = 0.0001;
+  double minimum_distance_factor = 0.0005;
+  double minimum_point_height_threshold = 0.3;
+  double minimum_point_height_obstacle_threshold = 0.1;
+  double outlier_tolerance = 0.1;
+  double ground_patch_detection_minimum_point_count_threshold = 0.25;
+  double patch_size_change_distance = 20.0;
+  double occupied_cells_decrease_factor = 5.0;
+  double occupied_cells_point_count_factor = 20.0;
+  double min_outlier_detection_ground_confidence = 1.25;
+  int thread_count = 2;
+  // Hard constants of the reference, exposed.
+  double outlier_precheck_m = 0.2;           // only points this far below ground are ray-tested
+  double outlier_ray_start_m = 3.0;          // the ray walk starts here ...
+  double outlier_ray_step_m = 1.0;           // ... in steps of this
+  double outlier_ray_min_descent = 0.01;     // ... and only for rays with u_z < −this
+  double upward_block_confidence = 0.5;      // step 6: confident ground does not jump up
+  double fallback_confidence_step = 0.1;     // step 8: c += this ...
+  double fallback_confidence_cap = 0.5;      // ... capped here
+  double confidence_floor = 0.001;           // decay never goes below
+  int minimum_patch_points = 3;              // step 1: at least this many points per patch
+  double initial_confidence = 1e-7;          // confidence of every cell of a new grid
+  // Where a new grid's heights start: "sensor" (the reference: the first pose's z) or "base"
+  // (the vehicle base, 1 sensor height lower).
+  std::string initial_height = "sensor";
+};
+
+struct OctreeConfig {
+  bool enabled = true;
+  double resolution_m = 0.2;
+  double prob_hit = 0.7;
+  double prob_miss = 0.4;
+  double clamping_min = 0.1192;
+  double clamping_max = 0.971;
+  double max_range_m = 80.0;     // rays longer than this only clear (0: no limit)
+  bool ground_clears = true;     // ground points clear the cells along their rays
+  bool ray_casting = true;       // false: obstacle end points only, no free space
+  double keep_radius_m = 150.0;  // nodes farther from the vehicle are deleted (0: keep all)
+  int queue_capacity = 8;        // scans waiting for insertion before they are merged
+};
+
+struct TilesConfig {
+  int native_zoom = 20;  // at it one tile pixel is one grid cell (TileJSON maxzoom)
+  int min_zoom = 14;
+  std::string frame = "map";
+};
+
+struct ServerConfig {
+  std::string bind = "127.0.0.1";
+  int port = 8080;
+  std::string api_token;  // empty: no token (TERRAGRID_TOKEN in the environment also sets it)
+  std::int64_t max_body_bytes = 64ll * 1024 * 1024;
+  int ingest_queue_capacity = 16;
+  double read_timeout_s = 10.0;
+  int http_threads = 8;
+  std::string data_dir = "data";
+  std::string web_dir = "";  // empty: <source>/web, found next to the binary's build tree
+};
+
+struct Config {
+  GridConfig grid;
+  SensorConfig sensor;
+  SegmentationConfig segmentation;
+  OctreeConfig octree;
+  TilesConfig tiles;
+  ServerConfig server;
+
+  // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
+  int gridCells() const;
+};
+
+class ConfigError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// Reads a JSON file (comments allowed) over the defaults; keys not in the file keep their
+// default. Then applies `overrides`, each "dotted.key=value" (value parsed as JSON, else taken
+// as a string). Throws ConfigError.
+Config loadConfig(const std::string& path, const std::vector<std::string>& overrides = {});
+
+// The defaults with overrides only (no file).
+Config configWithOverrides(const std::vector<std::string>& overrides);
+
+// Applies one JSON text (an object, comments allowed) over `config`. Throws ConfigError.
+void applyConfigJson(Config& config, const std::string& json_text, const std::string& origin);
+
+// Applies one "dotted.key=value". Throws ConfigError.
+void applyConfigOverride(Config& config, const std::string& assignment);
+
+// The configuration as a JSON object text (nested by section), e.g. for /status.
+std::string configToJson(const Config& config, int indent = 2);
+
+}  // namespace terragrid

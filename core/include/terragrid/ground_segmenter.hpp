@@ -1,0 +1,98 @@
+#pragma once
+// GroundSegmenter: the GroundGrid algorithm (ALGORITHM 3) over a SlidingGrid it owns.
+//
+// process() takes one scan in the sensor frame with its sensor→map pose and, in this order:
+// moves the grid to the vehicle (ALGORITHM 2), rasterizes the points with the below-ground
+// outlier test (3.1), detects ground patches (3.2), interpolates the terrain in a spiral (3.3)
+// and classifies every point (3.4). The labels come out one per input point, in input order.
+// Results are the same for every thread count. After the first scan no memory is allocated
+// unless a scan is larger than any before.
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "terragrid/config.hpp"
+#include "terragrid/point_cloud.hpp"
+#include "terragrid/pose.hpp"
+#include "terragrid/sliding_grid.hpp"
+
+namespace terragrid {
+
+// Wall time of the stages of the last scan, milliseconds.
+struct SegmentationTiming {
+  double move_ms = 0.0;
+  double rasterize_ms = 0.0;
+  double patches_ms = 0.0;
+  double interpolate_ms = 0.0;
+  double classify_ms = 0.0;
+  double total_ms = 0.0;
+};
+
+// Counts of the last scan.
+struct SegmentationCounts {
+  std::size_t points = 0;
+  std::size_t ground = 0;
+  std::size_t obstacle = 0;
+  std::size_t outlier = 0;
+  std::size_t unclassified = 0;
+};
+
+class GroundSegmenter {
+ public:
+  explicit GroundSegmenter(const Config& config);
+  ~GroundSegmenter();
+  GroundSegmenter(const GroundSegmenter&) = delete;
+  GroundSegmenter& operator=(const GroundSegmenter&) = delete;
+
+  // Labels `cloud` (sensor frame) seen from `sensor_pose` (sensor→map); `labels` is resized to
+  // cloud.size() and filled with Label codes.
+  void process(const PointCloud& cloud, const Pose& sensor_pose, std::vector<std::uint8_t>& labels);
+
+  // Forgets the terrain: the next scan starts a new grid.
+  void reset();
+
+  const SlidingGrid& grid() const { return grid_; }
+  // The grid's persistent layers, as ids into grid().
+  int heightLayer() const { return height_layer_; }
+  int confidenceLayer() const { return confidence_layer_; }
+  int obstacleLayer() const { return obstacle_layer_; }
+  GridSnapshot snapshot() const;
+
+  // The points of the last scan in the map frame (float, as classified), in input order; NaN
+  // for points that were not finite.
+  const std::vector<Eigen::Vector3f>& mapPoints() const { return map_points_; }
+  // The sensor origin of the last scan in the map frame.
+  const Eigen::Vector3d& lastOrigin() const { return origin_; }
+
+  const SegmentationTiming& lastTiming() const { return timing_; }
+  const SegmentationCounts& lastCounts() const { return counts_; }
+  std::uint64_t scansProcessed() const { return scans_; }
+  const Config& config() const { return config_; }
+
+  // Bytes held by the segmenter's state (grid, per-scan layers, tables, point buffers).
+  std::size_t memoryBytes() const;
+
+ private:
+  struct Impl;
+  void moveGrid(const Pose& sensor_pose);
+  void transformPoints(const PointCloud& cloud, const Pose& sensor_pose);
+  void rasterize(const PointCloud& cloud);
+  void detectGroundPatches();
+  void interpolateSpiral();
+  void classify(std::vector<std::uint8_t>& labels);
+
+  Config config_;
+  SlidingGrid grid_;
+  int height_layer_ = -1;
+  int confidence_layer_ = -1;
+  int obstacle_layer_ = -1;
+  std::unique_ptr<Impl> impl_;
+  std::vector<Eigen::Vector3f> map_points_;
+  Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
+  Pose base_pose_ = Pose::Identity();
+  SegmentationTiming timing_;
+  SegmentationCounts counts_;
+  std::uint64_t scans_ = 0;
+};
+
+}  // namespace terragrid

@@ -1,0 +1,135 @@
+// The viewer: follows the server by polling GET /status about once a second and refreshes the
+// map tiles and the 3-D data when scans arrive (throttled), without reloading the page.
+import { getStatus, getTileJson, getPath, getLastScan, getVoxels, getImagePixels, ApiError } from './api.js';
+import { MapView } from './map_view.js';
+import { SceneView } from './scene_view.js';
+import { StatusPanel } from './status_panel.js';
+import { decodeTerrarium, placeHeightmap } from './heightmap.js';
+
+const POLL_MS = 1000;
+const TILE_REFRESH_MS = 1500; // at most this often, while scans arrive
+const SCENE_REFRESH_MS = 2500;
+const MAX_POINTS = 150000;
+const MAX_VOXELS = 250000;
+
+const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
+
+const badge = document.getElementById('connection');
+const statusError = document.getElementById('status-error');
+
+function setConnection(state, text) {
+  badge.dataset.state = state;
+  badge.textContent = text;
+}
+
+// What the page shows, for people who script it (and the browser test).
+const viewer = {
+  status: null,
+  map: null,
+  scene: null,
+  polls: 0,
+  tileRefreshes: 0,
+  sceneRefreshes: 0,
+  sceneVersion: null,
+  errors: [],
+};
+window.terragrid = viewer;
+
+async function loadTileJson() {
+  for (let attempt = 0; ; ++attempt) {
+    try {
+      return await getTileJson();
+    } catch (err) {
+      setConnection('error', `no server (${err.message})`);
+      await sleep(Math.min(5000, 500 * (attempt + 1)));
+    }
+  }
+}
+
+// The 3-D data of one version: terrain, voxels, last scan, driven path. Each part fails alone.
+async function refreshScene(status) {
+  const scene = viewer.scene;
+  const jobs = [
+    getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' }).then((img) => {
+      if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), status.grid));
+    }),
+    getVoxels(MAX_VOXELS).then((v) => scene.setVoxels(v)),
+    getLastScan(MAX_POINTS).then((p) => scene.setPoints(p)),
+    getPath().then((p) => {
+      const points = Array.isArray(p.points) ? p.points : [];
+      scene.setPath(points);
+      viewer.map.setPath(points);
+    }),
+  ];
+  const results = await Promise.allSettled(jobs);
+  for (const r of results) {
+    // A 404 before the first scan is expected; anything else is worth seeing.
+    if (r.status === 'rejected' && !(r.reason instanceof ApiError && r.reason.status === 404)) {
+      viewer.errors.push(String(r.reason && r.reason.message));
+      console.warn('terragrid: 3-D refresh:', r.reason);
+    }
+  }
+  viewer.sceneRefreshes += 1;
+}
+
+async function main() {
+  setConnection('connecting', 'connecting…');
+  const tileJson = await loadTileJson();
+  viewer.tileJson = tileJson;
+  viewer.map = new MapView(document.getElementById('map'), tileJson, document.getElementById('map-readout'));
+  viewer.scene = new SceneView(document.getElementById('scene'));
+  const panel = new StatusPanel(document.getElementById('status-panel'));
+
+  for (const what of ['terrain', 'voxels', 'points']) {
+    const box = document.getElementById(`show-${what}`);
+    box.addEventListener('change', () => viewer.scene.setVisible(what, box.checked));
+  }
+  document.getElementById('scene-reset').addEventListener('click', () => viewer.scene.lookAtVehicle());
+
+  let tileVersion = null;
+  let lastTileRefresh = 0;
+  let lastSceneRefresh = 0;
+  let sceneBusy = false;
+
+  for (;;) {
+    const started = performance.now();
+    try {
+      const status = await getStatus();
+      viewer.status = status;
+      viewer.polls += 1;
+      panel.update(status);
+      statusError.hidden = true;
+      setConnection('live', `live · ${status.scans_processed} scans`);
+
+      viewer.map.updateGeometry(status);
+      viewer.scene.setVehicle(status.vehicle);
+
+      // A data version changes with every processed scan and every octree insertion.
+      const octree = status.octree || {};
+      const version = `${status.scans_processed}.${octree.scans_inserted ?? 0}`;
+      const now = performance.now();
+      if (version !== tileVersion && now - lastTileRefresh >= TILE_REFRESH_MS) {
+        tileVersion = version;
+        lastTileRefresh = now;
+        viewer.map.refreshTiles(version);
+        viewer.tileRefreshes += 1;
+      }
+      if (!sceneBusy && version !== viewer.sceneVersion && now - lastSceneRefresh >= SCENE_REFRESH_MS && status.scans_processed > 0) {
+        sceneBusy = true;
+        lastSceneRefresh = now;
+        const target = version;
+        refreshScene(status).finally(() => {
+          viewer.sceneVersion = target;
+          sceneBusy = false;
+        });
+      }
+    } catch (err) {
+      setConnection('error', 'server unreachable');
+      statusError.hidden = false;
+      statusError.textContent = `status: ${err.message}`;
+    }
+    await sleep(Math.max(100, POLL_MS - (performance.now() - started)));
+  }
+}
+
+main();

@@ -1,0 +1,254 @@
+#include "terragrid/config.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <functional>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <variant>
+
+namespace terragrid {
+
+namespace {
+
+using json = nlohmann::json;
+
+// One configuration key: where it lives in Config and what it may hold.
+struct Param {
+  std::string key;
+  std::variant<double*, int*, std::int64_t*, bool*, std::string*> target;
+  double min = -std::numeric_limits<double>::infinity();
+  double max = std::numeric_limits<double>::infinity();
+  std::vector<std::string> choices;  // for strings; empty = any
+};
+
+std::vector<Param> paramsOf(Config& c) {
+  auto& s = c.segmentation;
+  return {
+      {"grid.size_m", &c.grid.size_m, 5.0, 1000.0, {}},
+      {"grid.resolution_m", &c.grid.resolution_m, 0.01, 10.0, {}},
+      {"sensor.height_m", &c.sensor.height_m, -10.0, 10.0, {}},
+      {"sensor.vertical_angular_step", &c.sensor.vertical_angular_step, 1e-5, 0.5, {}},
+      {"sensor.min_distance_m", &c.sensor.min_distance_m, 0.0, 50.0, {}},
+      {"segmentation.point_count_cell_variance_threshold", &s.point_count_cell_variance_threshold, 0, 30, {}},
+      {"segmentation.max_ring", &s.max_ring, 0, 1024, {}},
+      {"segmentation.distance_factor", &s.distance_factor, 0.0, 0.01, {}},
+      {"segmentation.minimum_distance_factor", &s.minimum_distance_factor, 0.0, 0.01, {}},
+      {"segmentation.minimum_point_height_threshold", &s.minimum_point_height_threshold, 0.0, 1.0, {}},
+      {"segmentation.minimum_point_height_obstacle_threshold", &s.minimum_point_height_obstacle_threshold, 0.0, 0.2, {}},
+      {"segmentation.outlier_tolerance", &s.outlier_tolerance, -0.5, 0.5, {}},
+      {"segmentation.ground_patch_detection_minimum_point_count_threshold", &s.ground_patch_detection_minimum_point_count_threshold, 0.01, 1.0, {}},
+      {"segmentation.patch_size_change_distance", &s.patch_size_change_distance, 0.0, 50.0, {}},
+      {"segmentation.occupied_cells_decrease_factor", &s.occupied_cells_decrease_factor, 1.0, 100.0, {}},
+      {"segmentation.occupied_cells_point_count_factor", &s.occupied_cells_point_count_factor, 1.0, 50.0, {}},
+      {"segmentation.min_outlier_detection_ground_confidence", &s.min_outlier_detection_ground_confidence, 0.0, 5.0, {}},
+      {"segmentation.thread_count", &s.thread_count, 1, 64, {}},
+      {"segmentation.outlier_precheck_m", &s.outlier_precheck_m, 0.0, 5.0, {}},
+      {"segmentation.outlier_ray_start_m", &s.outlier_ray_start_m, 0.0, 50.0, {}},
+      {"segmentation.outlier_ray_step_m", &s.outlier_ray_step_m, 0.05, 10.0, {}},
+      {"segmentation.outlier_ray_min_descent", &s.outlier_ray_min_descent, 0.0, 1.0, {}},
+      {"segmentation.upward_block_confidence", &s.upward_block_confidence, 0.0, 1.0, {}},
+      {"segmentation.fallback_confidence_step", &s.fallback_confidence_step, 0.0, 1.0, {}},
+      {"segmentation.fallback_confidence_cap", &s.fallback_confidence_cap, 0.0, 1.0, {}},
+      {"segmentation.confidence_floor", &s.confidence_floor, 0.0, 1.0, {}},
+      {"segmentation.minimum_patch_points", &s.minimum_patch_points, 0, 1000, {}},
+      {"segmentation.initial_confidence", &s.initial_confidence, 0.0, 1.0, {}},
+      {"segmentation.initial_height", &s.initial_height, 0, 0, {"sensor", "base"}},
+      {"octree.enabled", &c.octree.enabled, 0, 0, {}},
+      {"octree.resolution_m", &c.octree.resolution_m, 0.01, 10.0, {}},
+      {"octree.prob_hit", &c.octree.prob_hit, 0.5, 1.0, {}},
+      {"octree.prob_miss", &c.octree.prob_miss, 0.0, 0.5, {}},
+      {"octree.clamping_min", &c.octree.clamping_min, 0.0, 0.5, {}},
+      {"octree.clamping_max", &c.octree.clamping_max, 0.5, 1.0, {}},
+      {"octree.max_range_m", &c.octree.max_range_m, 0.0, 1000.0, {}},
+      {"octree.ground_clears", &c.octree.ground_clears, 0, 0, {}},
+      {"octree.ray_casting", &c.octree.ray_casting, 0, 0, {}},
+      {"octree.keep_radius_m", &c.octree.keep_radius_m, 0.0, 100000.0, {}},
+      {"octree.queue_capacity", &c.octree.queue_capacity, 1, 1024, {}},
+      {"tiles.native_zoom", &c.tiles.native_zoom, 0, 30, {}},
+      {"tiles.min_zoom", &c.tiles.min_zoom, 0, 30, {}},
+      {"tiles.frame", &c.tiles.frame, 0, 0, {}},
+      {"server.bind", &c.server.bind, 0, 0, {}},
+      {"server.port", &c.server.port, 0, 65535, {}},
+      {"server.api_token", &c.server.api_token, 0, 0, {}},
+      {"server.max_body_bytes", &c.server.max_body_bytes, 1024.0, 4294967296.0, {}},
+      {"server.ingest_queue_capacity", &c.server.ingest_queue_capacity, 1, 4096, {}},
+      {"server.read_timeout_s", &c.server.read_timeout_s, 0.1, 3600.0, {}},
+      {"server.http_threads", &c.server.http_threads, 1, 256, {}},
+      {"server.data_dir", &c.server.data_dir, 0, 0, {}},
+      {"server.web_dir", &c.server.web_dir, 0, 0, {}},
+  };
+}
+
+std::string rangeText(const Param& p) {
+  std::ostringstream out;
+  std::visit(
+      [&](auto* ptr) {
+        using T = std::remove_pointer_t<decltype(ptr)>;
+        if constexpr (std::is_same_v<T, bool>) {
+          out << "true or false";
+        } else if constexpr (std::is_same_v<T, std::string>) {
+          if (p.choices.empty()) {
+            out << "a string";
+          } else {
+            out << "one of";
+            for (const auto& ch : p.choices) out << " \"" << ch << "\"";
+          }
+        } else {
+          out << (std::is_same_v<T, double> ? "a number" : "an integer") << " in [" << p.min
+              << ", " << p.max << "]";
+        }
+      },
+      p.target);
+  return out.str();
+}
+
+void assign(const Param& p, const json& value, const std::string& origin) {
+  auto fail = [&]() {
+    throw ConfigError(origin + ": " + p.key + " = " + value.dump() + " is invalid: expected " +
+                      rangeText(p));
+  };
+  std::visit(
+      [&](auto* ptr) {
+        using T = std::remove_pointer_t<decltype(ptr)>;
+        if constexpr (std::is_same_v<T, bool>) {
+          if (!value.is_boolean()) fail();
+          *ptr = value.get<bool>();
+        } else if constexpr (std::is_same_v<T, std::string>) {
+          if (!value.is_string()) fail();
+          const auto text = value.get<std::string>();
+          if (!p.choices.empty() &&
+              std::find(p.choices.begin(), p.choices.end(), text) == p.choices.end()) {
+            fail();
+          }
+          *ptr = text;
+        } else {
+          if (!value.is_number() || value.is_boolean()) fail();
+          const double d = value.get<double>();
+          if (!std::isfinite(d) || d < p.min || d > p.max) fail();
+          if constexpr (!std::is_same_v<T, double>) {
+            if (!value.is_number_integer() && !value.is_number_unsigned() && d != std::floor(d)) {
+              fail();
+            }
+            *ptr = static_cast<T>(d);
+          } else {
+            *ptr = d;
+          }
+        }
+      },
+      p.target);
+}
+
+const Param* findParam(const std::vector<Param>& params, const std::string& key) {
+  for (const auto& p : params) {
+    if (p.key == key) return &p;
+  }
+  return nullptr;
+}
+
+void applyObject(Config& config, const json& object, const std::string& prefix,
+                 const std::string& origin, const std::vector<Param>& params) {
+  for (auto it = object.begin(); it != object.end(); ++it) {
+    const std::string key = prefix.empty() ? it.key() : prefix + "." + it.key();
+    if (const Param* p = findParam(params, key)) {
+      assign(*p, it.value(), origin);
+    } else if (it.value().is_object() && prefix.empty()) {
+      bool known_section = false;
+      for (const auto& q : params) known_section |= q.key.rfind(key + ".", 0) == 0;
+      if (!known_section) throw ConfigError(origin + ": unknown key \"" + key + "\"");
+      applyObject(config, it.value(), key, origin, params);
+    } else {
+      throw ConfigError(origin + ": unknown key \"" + key + "\"");
+    }
+  }
+}
+
+void checkConsistency(const Config& c) {
+  if (c.tiles.min_zoom > c.tiles.native_zoom) {
+    throw ConfigError("tiles.min_zoom must not exceed tiles.native_zoom");
+  }
+  if (c.octree.clamping_min >= c.octree.clamping_max) {
+    throw ConfigError("octree.clamping_min must be below octree.clamping_max");
+  }
+  const int cells = c.gridCells();
+  if (cells < 16 || cells > 8192) {
+    throw ConfigError("grid.size_m / grid.resolution_m gives " + std::to_string(cells) +
+                      " cells per side; allowed [16, 8192]");
+  }
+}
+
+}  // namespace
+
+int Config::gridCells() const { return static_cast<int>(std::lround(grid.size_m / grid.resolution_m)); }
+
+void applyConfigJson(Config& config, const std::string& json_text, const std::string& origin) {
+  json doc;
+  try {
+    doc = json::parse(json_text, nullptr, true, /*ignore_comments=*/true);
+  } catch (const json::parse_error& e) {
+    throw ConfigError(origin + ": not valid JSON: " + e.what());
+  }
+  if (!doc.is_object()) throw ConfigError(origin + ": the configuration must be a JSON object");
+  Config updated = config;
+  const auto params = paramsOf(updated);
+  applyObject(updated, doc, "", origin, params);
+  checkConsistency(updated);
+  config = updated;
+}
+
+void applyConfigOverride(Config& config, const std::string& assignment) {
+  const auto eq = assignment.find('=');
+  if (eq == std::string::npos || eq == 0) {
+    throw ConfigError("--set " + assignment + ": expected key=value");
+  }
+  const std::string key = assignment.substr(0, eq);
+  const std::string text = assignment.substr(eq + 1);
+  Config updated = config;
+  const auto params = paramsOf(updated);
+  const Param* p = findParam(params, key);
+  if (!p) throw ConfigError("--set: unknown key \"" + key + "\"");
+  json value;
+  try {
+    value = json::parse(text);
+  } catch (const json::parse_error&) {
+    value = text;  // a bare word is a string
+  }
+  assign(*p, value, "--set");
+  checkConsistency(updated);
+  config = updated;
+}
+
+Config configWithOverrides(const std::vector<std::string>& overrides) {
+  Config config;
+  for (const auto& o : overrides) applyConfigOverride(config, o);
+  return config;
+}
+
+Config loadConfig(const std::string& path, const std::vector<std::string>& overrides) {
+  std::ifstream in(path);
+  if (!in) throw ConfigError(path + ": cannot open the configuration file");
+  std::stringstream text;
+  text << in.rdbuf();
+  Config config;
+  applyConfigJson(config, text.str(), path);
+  for (const auto& o : overrides) applyConfigOverride(config, o);
+  return config;
+}
+
+std::string configToJson(const Config& config, int indent) {
+  Config copy = config;
+  json out = json::object();
+  for (const auto& p : paramsOf(copy)) {
+    const auto dot = p.key.find('.');
+    const std::string section = p.key.substr(0, dot);
+    const std::string name = p.key.substr(dot + 1);
+    std::visit([&](auto* ptr) { out[section][name] = *ptr; }, p.target);
+  }
+  // Never echo a secret.
+  if (!config.server.api_token.empty()) out["server"]["api_token"] = "(set)";
+  return out.dump(indent);
+}
+
+}  // namespace terragrid

@@ -1,0 +1,640 @@
+#include "terragrid/ground_segmenter.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+#include "terragrid/label.hpp"
+#include "thread_pool.hpp"
+
+namespace terragrid {
+
+namespace {
+
+constexpr float kFloatMax = std::numeric_limits<float>::max();
+constexpr float kFloatMin = std::numeric_limits<float>::min();
+
+// What rasterization decided for a point (ALGORITHM 3.1).
+enum PointKind : std::uint8_t {
+  kOutside = 0,    // outside the grid or not finite: unclassified
+  kStatistics = 1, // updates its cell's statistics
+  kIgnored = 2,    // too close or ring too high: classified, no statistics
+  kOutlier = 3,    // seen through confident ground: ground-side noise
+  kCandidate = 4,  // below the old ground: needs the ray test
+};
+
+using Clock = std::chrono::steady_clock;
+double msSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// Splits [0, n) into `parts` contiguous ranges; returns range `k`.
+std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
+  const std::size_t lo = n * static_cast<std::size_t>(k) / static_cast<std::size_t>(parts);
+  const std::size_t hi = n * static_cast<std::size_t>(k + 1) / static_cast<std::size_t>(parts);
+  return {lo, hi};
+}
+
+}  // namespace
+
+// Per-scan layers (logical row-major order, reset every scan) and the tables that depend only
+// on the geometry and the configuration.
+struct GroundSegmenter::Impl {
+  explicit Impl(const Config& c, int cells) : pool(c.segmentation.thread_count), n(cells) {
+    const std::size_t total = static_cast<std::size_t>(n) * n;
+    count.assign(total, 0.f);
+    mean.assign(total, 0.f);
+    m2.assign(total, 0.f);
+    min_z.assign(total, kFloatMax);
+    variance.assign(total, 0.f);
+    row_sum3.assign(total, 0.f);
+    row_sum5.assign(total, 0.f);
+    blocker.assign(total, 0);
+    confidence.assign(total, 0.f);
+    touched.reserve(total);
+    touched_parts.resize(static_cast<std::size_t>(pool.size()));
+  }
+
+  ThreadPool pool;
+  int n;
+  float resolution = 0.f;
+  std::vector<float> count, mean, m2, min_z, variance;
+  std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
+  std::vector<std::uint8_t> blocker;      // ALGORITHM 3.1 step 3 (a) and (b), per cell
+  std::vector<float> confidence;          // previous confidences in logical order
+  std::vector<int> touched;               // cells with points this scan
+  std::vector<std::vector<int>> touched_parts;
+  // Geometry tables (ALGORITHM 3.2, Appendix A.3).
+  std::vector<float> expected;          // E(r, c)
+  std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
+  std::vector<float> var_threshold_sq;  // τ²
+  std::vector<std::uint8_t> patch5;     // S = 5 (else 3)
+  std::vector<std::uint8_t> decays;     // spiral: confidence decays in this cell
+  // Per point.
+  std::vector<std::int32_t> cell;
+  std::vector<std::uint8_t> kind;
+  std::vector<float> distance;  // horizontal sensor–point distance
+  bool any_candidate = false;
+};
+
+GroundSegmenter::GroundSegmenter(const Config& config)
+    : config_(config),
+      // The reference keeps the cell size as a float; its grid geometry follows from that.
+      grid_(config.gridCells(), static_cast<double>(static_cast<float>(config.grid.resolution_m))) {
+  height_layer_ = grid_.addLayer("height", 0.f);
+  confidence_layer_ = grid_.addLayer("confidence", 0.f);
+  obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
+  const int n = grid_.cells();
+  impl_ = std::make_unique<Impl>(config, n);
+  Impl& m = *impl_;
+  m.resolution = static_cast<float>(config.grid.resolution_m);
+
+  const auto& s = config.segmentation;
+  const std::size_t total = static_cast<std::size_t>(n) * n;
+  m.expected.resize(total);
+  m.min_patch_points.resize(total);
+  m.var_threshold_sq.resize(total);
+  m.patch5.resize(total);
+  m.decays.resize(total);
+  const double half = n / 2.0;  // Appendix A.3: patch distances from (182, 182)
+  const int spiral_centre = n / 2 - 1;
+  const double res = m.resolution;
+  const double min_dist_sq = config.sensor.min_distance_m * config.sensor.min_distance_m;
+  for (int r = 0; r < n; ++r) {
+    for (int c = 0; c < n; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r) * n + c;
+      const float d = std::hypot(static_cast<float>(r - half), static_cast<float>(c - half));
+      m.expected[i] = static_cast<float>(std::atan(1.f / d) / config.sensor.vertical_angular_step);
+      const double sqdist = (std::pow(r - half, 2.0) + std::pow(c - half, 2.0)) * res * res;
+      const bool five = sqdist > s.patch_size_change_distance * s.patch_size_change_distance;
+      const int size = five ? 5 : 3;
+      m.patch5[i] = five;
+      m.min_patch_points[i] = static_cast<float>(
+          std::max(std::floor(s.ground_patch_detection_minimum_point_count_threshold * size *
+                              m.expected[i]),
+                   static_cast<double>(s.minimum_patch_points)));
+      m.var_threshold_sq[i] = static_cast<float>(
+          std::min(std::max(sqdist * s.distance_factor * s.distance_factor,
+                            s.minimum_distance_factor * s.minimum_distance_factor),
+                   std::pow(s.minimum_distance_factor * 10.0, 2.0)));
+      const double dr = static_cast<float>(r) - spiral_centre;
+      const double dc = static_cast<float>(c) - spiral_centre;
+      m.decays[i] = (dr * dr + dc * dc) * res * res > min_dist_sq;
+    }
+  }
+}
+
+GroundSegmenter::~GroundSegmenter() = default;
+
+void GroundSegmenter::reset() {
+  grid_ = SlidingGrid(grid_.cells(), grid_.resolution());
+  height_layer_ = grid_.addLayer("height", 0.f);
+  confidence_layer_ = grid_.addLayer("confidence", 0.f);
+  obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
+  scans_ = 0;
+  map_points_.clear();
+}
+
+GridSnapshot GroundSegmenter::snapshot() const {
+  GridSnapshot s = grid_.snapshot("height", "confidence", "obstacles");
+  s.scan_count = scans_;
+  return s;
+}
+
+std::size_t GroundSegmenter::memoryBytes() const {
+  const Impl& m = *impl_;
+  auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
+  std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
+  total += bytes(m.count) + bytes(m.mean) + bytes(m.m2) + bytes(m.min_z) + bytes(m.variance);
+  total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker) + bytes(m.confidence);
+  total += bytes(m.touched) + bytes(m.expected) + bytes(m.min_patch_points);
+  total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(map_points_);
+  for (const auto& part : m.touched_parts) total += bytes(part);
+  return total;
+}
+
+void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
+                              std::vector<std::uint8_t>& labels) {
+  const auto start = Clock::now();
+  auto t = start;
+  origin_ = sensor_pose.translation();
+  base_pose_ = sensor_pose * Eigen::Translation3d(0.0, 0.0, -config_.sensor.height_m);
+
+  moveGrid(sensor_pose);
+  timing_.move_ms = msSince(t);
+
+  t = Clock::now();
+  transformPoints(cloud, sensor_pose);
+  rasterize(cloud);
+  timing_.rasterize_ms = msSince(t);
+
+  t = Clock::now();
+  detectGroundPatches();
+  timing_.patches_ms = msSince(t);
+
+  t = Clock::now();
+  interpolateSpiral();
+  timing_.interpolate_ms = msSince(t);
+
+  t = Clock::now();
+  classify(labels);
+  timing_.classify_ms = msSince(t);
+  timing_.total_ms = msSince(start);
+  ++scans_;
+}
+
+// ALGORITHM 2: the grid follows the sensor's (x, y) by whole cells; entering cells get the
+// height of the vehicle base plane at their centre and no confidence.
+void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
+  const Eigen::Vector3d p = sensor_pose.translation();
+  if (!grid_.initialized()) {
+    grid_.place(p.x(), p.y());
+    const double z0 = config_.segmentation.initial_height == "base"
+                          ? base_pose_.translation().z()
+                          : p.z();
+    grid_.fill(height_layer_, static_cast<float>(z0));
+    grid_.fill(confidence_layer_, static_cast<float>(config_.segmentation.initial_confidence));
+    return;
+  }
+  const Pose map_to_base = base_pose_.inverse();
+  float* height = grid_.layer(height_layer_);
+  float* confidence = grid_.layer(confidence_layer_);
+  grid_.moveTo(p.x(), p.y(), [&](int r, int c) {
+    const Eigen::Vector2d centre = grid_.cellCentre(r, c);
+    const Eigen::Vector3d in_base = map_to_base * Eigen::Vector3d(centre.x(), centre.y(), 0.0);
+    const std::size_t o = grid_.offset(r, c);
+    height[o] = static_cast<float>(-in_base.z());
+    confidence[o] = 0.f;
+  });
+}
+
+// Appendix A.8: points go to the map frame in double precision and are stored as float.
+void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& sensor_pose) {
+  const std::size_t count = cloud.size();
+  map_points_.resize(count);
+  Impl& m = *impl_;
+  m.cell.resize(count);
+  m.kind.resize(count);
+  m.distance.resize(count);
+  const Eigen::Matrix3d rot = sensor_pose.linear();
+  const Eigen::Vector3d tr = sensor_pose.translation();
+  const float ox = static_cast<float>(origin_.x());
+  const float oy = static_cast<float>(origin_.y());
+  const int n = grid_.cells();
+  const double half = 0.5 * grid_.length();
+  const double gx = grid_.position().x();
+  const double gy = grid_.position().y();
+  const double res = grid_.resolution();
+  const double length = grid_.length();
+  const double min_dist_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
+  const bool rings = cloud.hasRings();
+  const int max_ring = config_.segmentation.max_ring;
+  const float* height = grid_.layer(height_layer_);
+  const int* row_offset = grid_.rowOffsets();
+  const int* col_index = grid_.colIndices();
+  const double precheck = config_.segmentation.outlier_precheck_m;
+  const int parts = m.pool.size();
+  std::vector<char> candidates(static_cast<std::size_t>(parts), 0);
+
+  m.pool.run(parts, [&](int part) {
+    const auto [lo, hi] = chunk(count, parts, part);
+    bool any = false;
+    for (std::size_t i = lo; i < hi; ++i) {
+      const LidarPoint& pt = cloud.points[i];
+      if (!std::isfinite(pt.x) || !std::isfinite(pt.y) || !std::isfinite(pt.z)) {
+        const float nan = std::numeric_limits<float>::quiet_NaN();
+        map_points_[i] = Eigen::Vector3f(nan, nan, nan);
+        m.cell[i] = -1;
+        m.kind[i] = kOutside;
+        continue;
+      }
+      const Eigen::Vector3d q = rot * Eigen::Vector3d(pt.x, pt.y, pt.z) + tr;
+      const float x = static_cast<float>(q.x());
+      const float y = static_cast<float>(q.y());
+      const float z = static_cast<float>(q.z());
+      map_points_[i] = Eigen::Vector3f(x, y, z);
+      // ALGORITHM 3.1 step 1 (Appendix A.1): outside the square → not used, unclassified.
+      const double u = -((x - gx) - half);
+      const double v = -((y - gy) - half);
+      if (!(u >= 0.0 && v >= 0.0 && u < length && v < length)) {
+        m.cell[i] = -1;
+        m.kind[i] = kOutside;
+        continue;
+      }
+      const int r = static_cast<int>(-(((x - half) - gx) / res));
+      const int c = static_cast<int>(-(((y - half) - gy) / res));
+      if (r >= n || c >= n) {
+        m.cell[i] = -1;
+        m.kind[i] = kOutside;
+        continue;
+      }
+      m.cell[i] = r * n + c;
+      const float dx = x - ox;
+      const float dy = y - oy;
+      m.distance[i] = std::hypot(dx, dy);
+      const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
+      // Step 2: self-hits and high rings are ignored for the statistics.
+      if ((rings && cloud.rings[i] > max_ring) || sqdist < min_dist_sq) {
+        m.kind[i] = kIgnored;
+        continue;
+      }
+      // Step 3 pre-check against the previous state.
+      const float old_height = height[row_offset[r] + col_index[c]];
+      if (z < old_height - precheck) {
+        m.kind[i] = kCandidate;
+        any = true;
+      } else {
+        m.kind[i] = kStatistics;
+      }
+    }
+    candidates[static_cast<std::size_t>(part)] = any;
+  });
+  m.any_candidate = std::any_of(candidates.begin(), candidates.end(), [](char c) { return c; });
+}
+
+// ALGORITHM 3.1: the below-ground outlier test (rays that pass under confident ground), then
+// the per-cell statistics, accumulated in input order so that any thread count gives the same
+// floats.
+void GroundSegmenter::rasterize(const PointCloud& cloud) {
+  Impl& m = *impl_;
+  const int n = grid_.cells();
+  const std::size_t count = cloud.size();
+  const int parts = m.pool.size();
+  const auto& s = config_.segmentation;
+
+  // Reset the per-scan layers of the cells the last scan touched.
+  for (int i : m.touched) {
+    const auto k = static_cast<std::size_t>(i);
+    m.count[k] = 0.f;
+    m.mean[k] = 0.f;
+    m.m2[k] = 0.f;
+    m.min_z[k] = kFloatMax;
+    m.variance[k] = 0.f;
+  }
+  m.touched.clear();
+
+  if (m.any_candidate) {
+    // Blockers: cells whose 3×3 confidence sum (top-left corner clamped to 2, Appendix A.6)
+    // exceeds the threshold and whose own confidence exceeds 0.01.
+    const float* conf = grid_.layer(confidence_layer_);
+    const int* row_offset = grid_.rowOffsets();
+    const int* col_index = grid_.colIndices();
+    bool any_blocker = false;
+    std::vector<char> part_blocker(static_cast<std::size_t>(parts), 0);
+    m.pool.run(parts, [&](int part) {
+      const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
+      for (std::size_t r = lo; r < hi; ++r) {
+        const float* row = conf + row_offset[r];
+        float* dst = m.confidence.data() + r * static_cast<std::size_t>(n);
+        for (int c = 0; c < n; ++c) dst[c] = row[col_index[c]];
+      }
+    });
+    const float threshold = static_cast<float>(s.min_outlier_detection_ground_confidence);
+    m.pool.run(parts, [&](int part) {
+      const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
+      bool any = false;
+      for (std::size_t r = lo; r < hi; ++r) {
+        std::uint8_t* dst = m.blocker.data() + r * static_cast<std::size_t>(n);
+        if (r == 0 || r + 1 >= static_cast<std::size_t>(n)) {
+          std::fill(dst, dst + n, 0);
+          continue;
+        }
+        const int r0 = std::max(static_cast<int>(r) - 1, 2);
+        for (int c = 0; c < n; ++c) {
+          if (c == 0 || c + 1 >= n) {
+            dst[c] = 0;
+            continue;
+          }
+          const float own = m.confidence[r * static_cast<std::size_t>(n) + c];
+          if (!(own > 0.01f)) {
+            dst[c] = 0;
+            continue;
+          }
+          const int c0 = std::max(c - 1, 2);
+          float sum = 0.f;
+          for (int dc = 0; dc < 3; ++dc) {
+            for (int dr = 0; dr < 3; ++dr) {
+              sum += m.confidence[static_cast<std::size_t>(r0 + dr) * n + c0 + dc];
+            }
+          }
+          dst[c] = sum > threshold;
+          any |= dst[c] != 0;
+        }
+      }
+      part_blocker[static_cast<std::size_t>(part)] = any;
+    });
+    any_blocker = std::any_of(part_blocker.begin(), part_blocker.end(), [](char c) { return c; });
+
+    const float* height = grid_.layer(height_layer_);
+    const float ox = static_cast<float>(origin_.x());
+    const float oy = static_cast<float>(origin_.y());
+    const float oz = static_cast<float>(origin_.z());
+    const double half = 0.5 * grid_.length();
+    const double gx = grid_.position().x();
+    const double gy = grid_.position().y();
+    const double res = grid_.resolution();
+    const float min_descent = static_cast<float>(-s.outlier_ray_min_descent);
+    m.pool.run(parts, [&](int part) {
+      const auto [lo, hi] = chunk(count, parts, part);
+      for (std::size_t i = lo; i < hi; ++i) {
+        if (m.kind[i] != kCandidate) continue;
+        m.kind[i] = kStatistics;
+        if (!any_blocker) continue;
+        const Eigen::Vector3f& p = map_points_[i];
+        float vx = p.x() - ox, vy = p.y() - oy, vz = p.z() - oz;
+        const float len = std::sqrt(vx * vx + vy * vy + vz * vz);
+        vx /= len, vy /= len, vz /= len;
+        if (!(vz < min_descent)) continue;
+        const double len_sq = static_cast<double>(len) * len;
+        for (double step = s.outlier_ray_start_m;; step += s.outlier_ray_step_m) {
+          const float fs = static_cast<float>(step);
+          const double ax = fs * vx, ay = fs * vy, az = fs * vz;
+          if (!(ax * ax + ay * ay + az * az < len_sq)) break;
+          const double px = fs * vx + ox;
+          const double py = fs * vy + oy;
+          const int r = static_cast<int>(-(((px - half) - gx) / res));
+          const int c = static_cast<int>(-(((py - half) - gy) / res));
+          if (r <= 0 || c <= 0 || r >= n - 1 || c >= n - 1) continue;
+          if (!m.blocker[static_cast<std::size_t>(r) * n + c]) continue;
+          const float h = height[row_offset[r] + col_index[c]];
+          if (h >= fs * vz + oz + s.outlier_tolerance) {
+            m.kind[i] = kOutlier;
+            break;
+          }
+        }
+      }
+    });
+  }
+
+  // Statistics (step 4), each task owning a band of rows, points in input order.
+  m.pool.run(parts, [&](int part) {
+    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), parts, part);
+    const int lo = static_cast<int>(row_lo) * n;
+    const int hi = static_cast<int>(row_hi) * n;
+    const float oz = static_cast<float>(origin_.z());
+    auto& touched = m.touched_parts[static_cast<std::size_t>(part)];
+    touched.clear();
+    for (std::size_t i = 0; i < count; ++i) {
+      const int cell = m.cell[i];
+      if (cell < lo || cell >= hi || m.kind[i] != kStatistics) continue;
+      const auto k = static_cast<std::size_t>(cell);
+      const float z = map_points_[i].z();
+      float& points = m.count[k];
+      float& mean = m.mean[k];
+      if (points == 0.f) touched.push_back(cell);
+      const float plane_dist = z - oz;
+      if (mean == 0.f) mean = plane_dist;  // Appendix A.5: Welford seeded by the first point
+      const float delta = plane_dist - mean;
+      mean += delta / (points + 1.f);
+      m.m2[k] += delta * (plane_dist - mean);
+      m.min_z[k] = std::min(m.min_z[k], z - 0.0001f);
+      points += 1.f;
+    }
+    for (int cell : touched) {
+      const auto k = static_cast<std::size_t>(cell);
+      m.variance[k] = m.m2[k] / (m.count[k] + kFloatMin);
+    }
+  });
+  for (const auto& part : m.touched_parts) m.touched.insert(m.touched.end(), part.begin(), part.end());
+}
+
+// ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this
+// scan's statistics; cells are independent.
+void GroundSegmenter::detectGroundPatches() {
+  Impl& m = *impl_;
+  const int n = grid_.cells();
+  const int parts = m.pool.size();
+  const auto& s = config_.segmentation;
+
+  // Point counts summed along c over 3 and 5 cells (exact: counts are small integers).
+  m.pool.run(parts, [&](int part) {
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
+    for (std::size_t r = lo; r < hi; ++r) {
+      const float* cnt = m.count.data() + r * n;
+      float* s3 = m.row_sum3.data() + r * n;
+      float* s5 = m.row_sum5.data() + r * n;
+      for (int c = 2; c < n - 2; ++c) {
+        s3[c] = cnt[c - 1] + cnt[c] + cnt[c + 1];
+        s5[c] = s3[c] + cnt[c - 2] + cnt[c + 2];
+      }
+    }
+  });
+
+  float* height = grid_.layer(height_layer_);
+  float* confidence = grid_.layer(confidence_layer_);
+  const int* row_offset = grid_.rowOffsets();
+  const int* col_index = grid_.colIndices();
+  const int first = 2, last = n - 3;
+  const float point_threshold = static_cast<float>(s.point_count_cell_variance_threshold);
+  m.pool.run(parts, [&](int part) {
+    const auto [lo, hi] =
+        chunk(static_cast<std::size_t>(last - first + 1), parts, part);
+    for (int r = first + static_cast<int>(lo); r < first + static_cast<int>(hi); ++r) {
+      for (int c = first; c <= last; ++c) {
+        const std::size_t i = static_cast<std::size_t>(r) * n + c;
+        const bool five = m.patch5[i];
+        const int half = five ? 2 : 1;
+        const std::vector<float>& rows = five ? m.row_sum5 : m.row_sum3;
+        float block_points = 0.f;
+        for (int dr = -half; dr <= half; ++dr) block_points += rows[i + dr * n];
+        // Step 1: skip (almost) empty patches.
+        if (block_points < m.min_patch_points[i]) continue;
+
+        const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
+        float& old_height = height[o];
+        float& old_confidence = confidence[o];
+        const float expected = m.expected[i];
+        const int size = 2 * half + 1;
+        // Steps 3 and 4: patch variance and ground candidates over the block.
+        float weighted_var = 0.f, weighted_min = 0.f, local_min = kFloatMax;
+        for (int dc = -half; dc <= half; ++dc) {
+          for (int dr = -half; dr <= half; ++dr) {
+            const std::size_t k = i + dr * n + dc;
+            const float cnt = m.count[k];
+            weighted_var += cnt * m.variance[k];
+            weighted_min += cnt * m.min_z[k];
+            local_min = std::min(local_min, m.min_z[k]);
+          }
+        }
+        const float patch_var = m.count[i] >= point_threshold ? m.variance[i]
+                                                               : weighted_var / block_points;
+        const float ground_level = weighted_min / block_points;
+        // Step 5: upward steps need more support.
+        const float ground_diff =
+            std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
+        // Step 6: confident ground does not jump up.
+        if (old_confidence > s.upward_block_confidence &&
+            ground_level >= old_height + s.outlier_tolerance) {
+          continue;
+        }
+        // Step 7: flat and well supported.
+        if (m.var_threshold_sq[i] > std::pow(patch_var, 2.0) && patch_var > 0 &&
+            block_points > (ground_diff * expected * size) *
+                               s.ground_patch_detection_minimum_point_count_threshold) {
+          const float new_confidence = static_cast<float>(
+              std::min(block_points / s.occupied_cells_point_count_factor, 1.0));
+          old_height = (ground_level * new_confidence + old_confidence * old_height * 2) /
+                       (new_confidence + old_confidence * 2);
+          old_confidence = static_cast<float>(std::min(
+              (block_points / (s.occupied_cells_point_count_factor * 2.0f) + old_confidence) /
+                  2.0,
+              1.0));
+        } else if (local_min < old_height) {
+          // Step 8: ground may always move down.
+          old_height = local_min;
+          old_confidence = std::min(old_confidence + static_cast<float>(s.fallback_confidence_step),
+                                    static_cast<float>(s.fallback_confidence_cap));
+        }
+      }
+    }
+  });
+}
+
+// ALGORITHM 3.3 (Appendix A.4): rings around (N/2 − 1, N/2 − 1), inside out, in place.
+void GroundSegmenter::interpolateSpiral() {
+  Impl& m = *impl_;
+  const int n = grid_.cells();
+  float* height = grid_.layer(height_layer_);
+  float* confidence = grid_.layer(confidence_layer_);
+  const int* row_offset = grid_.rowOffsets();
+  const int* col_index = grid_.colIndices();
+  const int centre = n / 2 - 1;
+  const std::size_t co = static_cast<std::size_t>(row_offset[centre] + col_index[centre]);
+  confidence[co] = 1.0f;
+  height[co] = static_cast<float>(base_pose_.translation().z());
+
+  const double decrease = config_.segmentation.occupied_cells_decrease_factor;
+  const double floor = config_.segmentation.confidence_floor;
+  auto interpolate = [&](int x, int y) {
+    const int* rows = row_offset + x - 1;
+    const int cols[3] = {col_index[y - 1], col_index[y], col_index[y + 1]};
+    float conf_sum = 0.f, weighted = 0.f;
+    for (int dc = 0; dc < 3; ++dc) {
+      for (int dr = 0; dr < 3; ++dr) {
+        const std::size_t k = static_cast<std::size_t>(rows[dr] + cols[dc]);
+        conf_sum += confidence[k];
+        weighted += confidence[k] * height[k];
+      }
+    }
+    const std::size_t o = static_cast<std::size_t>(rows[1] + cols[1]);
+    float& h = height[o];
+    float& occupied = confidence[o];
+    const float avg = weighted / (conf_sum + kFloatMin);
+    h = (1.0f - occupied) * avg + occupied * h;
+    if (m.decays[static_cast<std::size_t>(x) * n + y]) {
+      occupied = static_cast<float>(std::max(occupied - occupied / decrease, floor));
+    }
+  };
+  for (int k = 1; k <= centre - 1; ++k) {
+    const int a = centre - k, b = centre + k;
+    for (int y = a; y < b; ++y) interpolate(a, y);
+    for (int x = a; x < b; ++x) interpolate(x, a);
+    for (int y = b; y >= a; --y) interpolate(b, y);
+    for (int x = b; x >= a; --x) interpolate(x, b);
+  }
+}
+
+// ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's
+// variance; every point inside the grid is classified (Appendix A.7 fix).
+void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
+  Impl& m = *impl_;
+  const std::size_t count = map_points_.size();
+  labels.resize(count);
+  const int parts = m.pool.size();
+  const auto& s = config_.segmentation;
+  const double slope = s.minimum_distance_factor * 5.0;
+  const double max_t = s.minimum_point_height_threshold;
+  const double min_t = s.minimum_point_height_obstacle_threshold;
+  const int n = grid_.cells();
+  const float* height = grid_.layer(height_layer_);
+  const int* row_offset = grid_.rowOffsets();
+  const int* col_index = grid_.colIndices();
+  m.pool.run(parts, [&](int part) {
+    const auto [lo, hi] = chunk(count, parts, part);
+    for (std::size_t i = lo; i < hi; ++i) {
+      switch (m.kind[i]) {
+        case kOutside:
+          labels[i] = static_cast<std::uint8_t>(Label::kUnclassified);
+          continue;
+        case kOutlier:
+          labels[i] = static_cast<std::uint8_t>(Label::kOutlier);
+          continue;
+        default:
+          break;
+      }
+      const int cell = m.cell[i];
+      const int r = cell / n, c = cell % n;
+      const double ground = height[row_offset[r] + col_index[c]];
+      const float variance = m.variance[static_cast<std::size_t>(cell)];
+      // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
+      const double tolerance =
+          std::max(std::min((slope * m.distance[i]) / variance * max_t, max_t), min_t);
+      labels[i] = static_cast<std::uint8_t>(tolerance + ground < map_points_[i].z()
+                                                ? Label::kObstacle
+                                                : Label::kGround);
+    }
+  });
+
+  // The obstacle layer: obstacle points per cell in this scan.
+  float* obstacles = grid_.layer(obstacle_layer_);
+  grid_.fill(obstacle_layer_, 0.f);
+  counts_ = SegmentationCounts{};
+  counts_.points = count;
+  for (std::size_t i = 0; i < count; ++i) {
+    switch (static_cast<Label>(labels[i])) {
+      case Label::kObstacle: {
+        ++counts_.obstacle;
+        const int cell = m.cell[i];
+        obstacles[grid_.offset(cell / n, cell % n)] += 1.f;
+        break;
+      }
+      case Label::kGround: ++counts_.ground; break;
+      case Label::kOutlier: ++counts_.outlier; break;
+      case Label::kUnclassified: ++counts_.unclassified; break;
+    }
+  }
+}
+
+}  // namespace terragrid

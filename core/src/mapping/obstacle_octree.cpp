@@ -1,0 +1,540 @@
+#include "terragrid/obstacle_octree.hpp"
+
+#include <octomap/OcTree.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <deque>
+#include <limits>
+#include <mutex>
+#include <shared_mutex>
+#include <sstream>
+#include <thread>
+
+#include "terragrid/label.hpp"
+
+namespace terragrid {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double msSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// OctoMap keys packed into 48 bits, for a flat hash set much faster than OctoMap's KeySet.
+std::uint64_t packKey(const octomap::OcTreeKey& k) {
+  return std::uint64_t{k.k[0]} | (std::uint64_t{k.k[1]} << 16) | (std::uint64_t{k.k[2]} << 32);
+}
+octomap::OcTreeKey unpackKey(std::uint64_t v) {
+  return octomap::OcTreeKey(static_cast<octomap::key_type>(v & 0xffff),
+                            static_cast<octomap::key_type>((v >> 16) & 0xffff),
+                            static_cast<octomap::key_type>((v >> 32) & 0xffff));
+}
+
+// Open addressing, linear probing; the all-ones word is the empty slot (no 48-bit key has it).
+class KeySet {
+ public:
+  static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
+  KeySet() { rehash(1 << 16); }
+  void clear() {
+    std::fill(slots_.begin(), slots_.end(), kEmpty);
+    size_ = 0;
+  }
+  bool insert(std::uint64_t key) {
+    if ((size_ + 1) * 2 > slots_.size()) rehash(slots_.size() * 2);
+    std::size_t i = slot(key);
+    while (slots_[i] != kEmpty) {
+      if (slots_[i] == key) return false;
+      i = (i + 1) & mask_;
+    }
+    slots_[i] = key;
+    ++size_;
+    return true;
+  }
+  bool contains(std::uint64_t key) const {
+    std::size_t i = slot(key);
+    while (slots_[i] != kEmpty) {
+      if (slots_[i] == key) return true;
+      i = (i + 1) & mask_;
+    }
+    return false;
+  }
+  std::size_t size() const { return size_; }
+  template <typename F>
+  void forEach(F&& f) const {
+    for (std::uint64_t v : slots_)
+      if (v != kEmpty) f(v);
+  }
+
+ private:
+  std::size_t slot(std::uint64_t key) const {
+    return static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> shift_) & mask_;
+  }
+  void rehash(std::size_t capacity) {
+    std::vector<std::uint64_t> old;
+    old.swap(slots_);
+    slots_.assign(capacity, kEmpty);
+    mask_ = capacity - 1;
+    shift_ = 64 - static_cast<int>(std::log2(static_cast<double>(capacity)));
+    size_ = 0;
+    for (std::uint64_t v : old)
+      if (v != kEmpty) insert(v);
+  }
+  std::vector<std::uint64_t> slots_;
+  std::size_t mask_ = 0;
+  int shift_ = 48;
+  std::size_t size_ = 0;
+};
+
+// Where a node's box lies against a region.
+enum class Overlap { kOutside, kPartial, kInside };
+
+constexpr unsigned kTreeDepth = 16;
+constexpr octomap::key_type kTreeMaxVal = 32768;
+
+// The OcTree with subtree deletion that frees every node and child array (OctoMap's own
+// deleteNode leaks the child arrays of the inner nodes it removes).
+class MapTree : public octomap::OcTree {
+ public:
+  using octomap::OcTree::OcTree;
+
+  // Deletes every node whose box is inside the region (per `classify(centre, half_size)`);
+  // returns the leaves deleted.
+  template <typename Classify>
+  std::size_t deleteRegion(Classify&& classify) {
+    octomap::OcTreeNode* root = getRoot();
+    if (root == nullptr) return 0;
+    const octomap::OcTreeKey root_key(kTreeMaxVal, kTreeMaxVal, kTreeMaxVal);
+    std::size_t deleted = 0;
+    const Overlap o = classify(keyToCoord(root_key, 0), getNodeSize(0) / 2.0);
+    if (o == Overlap::kOutside) return 0;
+    if (o == Overlap::kInside || visit(root, 0, root_key, classify, deleted)) {
+      deleted = o == Overlap::kInside ? getNumLeafNodes() : deleted;
+      clear();
+    }
+    return deleted;
+  }
+
+ private:
+  // Returns true when `node` ended up without children and must itself go.
+  template <typename Classify>
+  bool visit(octomap::OcTreeNode* node, unsigned depth, const octomap::OcTreeKey& key,
+             Classify& classify, std::size_t& deleted) {
+    if (!nodeHasChildren(node)) {
+      if (depth >= kTreeDepth) return false;  // partial at the finest level: keep
+      expandNode(node);                       // a pruned leaf across the border
+    }
+    const octomap::key_type offset = kTreeMaxVal >> (depth + 1);
+    for (unsigned i = 0; i < 8; ++i) {
+      if (!nodeChildExists(node, i)) continue;
+      octomap::OcTreeKey child_key;
+      octomap::computeChildKey(i, offset, key, child_key);
+      const octomap::point3d centre = keyToCoord(child_key, depth + 1);
+      const Overlap o = classify(centre, getNodeSize(depth + 1) / 2.0);
+      if (o == Overlap::kOutside) continue;
+      octomap::OcTreeNode* child = getNodeChild(node, i);
+      if (o == Overlap::kInside) {
+        deleted += countLeaves(child);
+        deleteChild(node, i);
+      } else if (depth + 1 >= kTreeDepth) {
+        // A finest voxel across the border: its centre decides.
+        if (classify(centre, 0.0) == Overlap::kInside) {
+          ++deleted;
+          deleteChild(node, i);
+        }
+      } else if (visit(child, depth + 1, child_key, classify, deleted)) {
+        deleteChild(node, i);
+      }
+    }
+    if (!nodeHasChildren(node)) return true;
+    node->updateOccupancyChildren();
+    return false;
+  }
+
+  std::size_t countLeaves(const octomap::OcTreeNode* node) const {
+    if (!nodeHasChildren(node)) return 1;
+    std::size_t n = 0;
+    for (unsigned i = 0; i < 8; ++i)
+      if (nodeChildExists(node, i)) n += countLeaves(getNodeChild(node, i));
+    return n;
+  }
+
+  // Frees the child's subtree bottom-up. A node whose children were all deleted still holds
+  // its (empty) child array; expanding and pruning it releases the array through the public API.
+  void deleteChild(octomap::OcTreeNode* parent, unsigned i) {
+    octomap::OcTreeNode* child = getNodeChild(parent, i);
+    if (nodeHasChildren(child)) {
+      for (unsigned j = 0; j < 8; ++j)
+        if (nodeChildExists(child, j)) deleteChild(child, j);
+      expandNode(child);
+      pruneNode(child);
+    }
+    deleteNodeChild(parent, i);
+  }
+};
+
+// One free-space or hit ray, collected from a scan.
+struct Batch {
+  std::vector<std::shared_ptr<const LabelledScan>> scans;
+};
+
+constexpr std::size_t kMaxScansPerSlot = 32;  // the last slot absorbs at most this many
+
+}  // namespace
+
+struct ObstacleOctree::Impl {
+  explicit Impl(const OctreeConfig& c)
+      : config(c), tree(c.resolution_m) {
+    tree.setProbHit(c.prob_hit);
+    tree.setProbMiss(c.prob_miss);
+    tree.setClampingThresMin(c.clamping_min);
+    tree.setClampingThresMax(c.clamping_max);
+    free_update = tree.getProbMissLog();
+    hit_update = tree.getProbHitLog();
+  }
+
+  OctreeConfig config;
+  MapTree tree;
+  float free_update = 0.f;
+  float hit_update = 0.f;
+  mutable std::shared_mutex tree_mutex;  // exclusive while applying, shared for readers
+
+  std::mutex queue_mutex;
+  std::condition_variable queue_cv;
+  std::condition_variable idle_cv;
+  std::deque<Batch> queue;
+  std::size_t queued_scans = 0;
+  std::size_t in_progress = 0;
+  bool stop = false;
+  // Bumped by reset() under the exclusive tree lock: an update cast before it is discarded.
+  // Lock order everywhere: tree_mutex before queue_mutex.
+  std::atomic<std::uint64_t> generation{0};
+  std::thread worker;
+
+  // Stats, under queue_mutex.
+  OctreeStats stats;
+  Clock::time_point last_count = Clock::time_point::min();
+  Eigen::Vector2d last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+
+  // Scratch of the update (worker only).
+  KeySet free_keys;
+  KeySet hit_keys;
+  KeySet ray_ends;
+  octomap::KeyRay key_ray;
+
+  void run() {
+    for (;;) {
+      std::vector<std::shared_ptr<const LabelledScan>> scans;
+      std::uint64_t gen = 0;
+      {
+        std::unique_lock lock(queue_mutex);
+        queue_cv.wait(lock, [&] { return stop || !queue.empty(); });
+        if (stop) return;
+        scans = takeAll();
+        gen = generation;
+      }
+      update(scans, gen);
+    }
+  }
+
+  std::vector<std::shared_ptr<const LabelledScan>> takeAll() {
+    std::vector<std::shared_ptr<const LabelledScan>> scans;
+    for (Batch& b : queue)
+      for (auto& s : b.scans) scans.push_back(std::move(s));
+    queue.clear();
+    queued_scans = 0;
+    in_progress = scans.size();
+    stats.queue_depth = 0;
+    return scans;
+  }
+
+  // Casts a ray from origin to end (end voxel excluded) into free_keys.
+  void castFree(const octomap::point3d& origin, const octomap::point3d& end) {
+    if (!tree.computeRayKeys(origin, end, key_ray)) return;
+    for (const octomap::OcTreeKey& k : key_ray) free_keys.insert(packKey(k));
+  }
+
+  void collect(const LabelledScan& scan, std::uint64_t& rays) {
+    const octomap::point3d origin(static_cast<float>(scan.origin.x()),
+                                  static_cast<float>(scan.origin.y()),
+                                  static_cast<float>(scan.origin.z()));
+    const double max_range = config.max_range_m;
+    const bool rays_on = config.ray_casting;
+    const std::size_t n = std::min(scan.points.size(), scan.labels.size());
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::uint8_t label = scan.labels[i];
+      const bool obstacle = label == static_cast<std::uint8_t>(Label::kObstacle);
+      const bool ground = label == static_cast<std::uint8_t>(Label::kGround);
+      if (!obstacle && !(ground && config.ground_clears && rays_on)) continue;
+      const Eigen::Vector3f& p = scan.points[i];
+      if (!p.allFinite()) continue;
+      octomap::point3d end(p.x(), p.y(), p.z());
+      const double range = (end - origin).norm();
+      if (max_range > 0.0 && range > max_range) {
+        // Too far to trust the hit: the ray only clears, up to max_range.
+        if (!rays_on) continue;
+        end = origin + (end - origin) * static_cast<float>(max_range / range);
+        octomap::OcTreeKey key;
+        if (!tree.coordToKeyChecked(end, key) || !ray_ends.insert(packKey(key))) continue;
+        castFree(origin, end);
+        ++rays;
+        continue;
+      }
+      octomap::OcTreeKey key;
+      if (!tree.coordToKeyChecked(end, key)) continue;
+      const std::uint64_t packed = packKey(key);
+      if (obstacle) hit_keys.insert(packed);
+      // One free-space ray per end voxel and update (the hint's end-point voxel downsampling).
+      if (!rays_on || !ray_ends.insert(packed)) continue;
+      castFree(origin, end);
+      ++rays;
+    }
+  }
+
+  void update(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
+    const auto start = Clock::now();
+    free_keys.clear();
+    hit_keys.clear();
+    ray_ends.clear();
+    std::uint64_t rays = 0;
+    // Newest first: with end-voxel thinning the newest origin casts the ray.
+    for (auto it = scans.rbegin(); it != scans.rend(); ++it) collect(**it, rays);
+    const double raycast_ms = msSince(start);
+    const auto apply_start = Clock::now();
+    std::size_t free_count = 0;
+    bool trimmed = false;
+    {
+      std::unique_lock lock(tree_mutex);
+      if (gen != generation.load()) {  // reset() while we were casting: drop this update
+        std::lock_guard q(queue_mutex);
+        stats.scans_dropped += scans.size();
+        in_progress = 0;
+        idle_cv.notify_all();
+        return;
+      }
+      free_keys.forEach([&](std::uint64_t k) {
+        if (hit_keys.contains(k)) return;  // hit wins (computeUpdate's rule)
+        tree.updateNode(unpackKey(k), free_update, true);
+        ++free_count;
+      });
+      hit_keys.forEach([&](std::uint64_t k) { tree.updateNode(unpackKey(k), hit_update, true); });
+      tree.updateInnerOccupancy();
+      trimmed = trimToRadius(scans.back()->origin);
+    }
+    const double apply_ms = msSince(apply_start);
+    const double total_ms = msSince(start);
+    bool recount = trimmed;
+    {
+      std::lock_guard q(queue_mutex);
+      recount = recount || Clock::now() - last_count > std::chrono::seconds(1);
+    }
+    if (recount) refreshCounts();
+    std::lock_guard q(queue_mutex);
+    stats.scans_inserted += scans.size();
+    stats.updates += 1;
+    stats.insert_ms_last = total_ms / static_cast<double>(scans.size());
+    stats.raycast_ms_last = raycast_ms;
+    stats.apply_ms_last = apply_ms;
+    stats.rays_last = rays;
+    stats.free_voxels_last = free_count;
+    stats.occupied_voxels_last = hit_keys.size();
+    in_progress = 0;
+    idle_cv.notify_all();
+  }
+
+  // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
+  // each time the vehicle has moved a tenth of the radius. Caller holds the tree lock.
+  bool trimToRadius(const Eigen::Vector3d& vehicle) {
+    const double radius = config.keep_radius_m;
+    if (radius <= 0.0) return false;
+    const Eigen::Vector2d here = vehicle.head<2>();
+    if ((here - last_trim_position).norm() < radius / 10.0) return false;
+    last_trim_position = here;
+    tree.deleteRegion([&](const octomap::point3d& c, double half) {
+      // Horizontal distances from the vehicle to the nearest and farthest point of the box.
+      const double dx = std::abs(c.x() - here.x()), dy = std::abs(c.y() - here.y());
+      const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
+      const double far = std::hypot(dx + half, dy + half);
+      if (near > radius) return Overlap::kInside;  // inside the region to delete
+      if (far <= radius) return Overlap::kOutside;
+      return Overlap::kPartial;
+    });
+    return true;
+  }
+
+  // Node and leaf counts walk the whole tree: done at most once a second (and after a trim,
+  // clear or reset). Caller holds no lock.
+  void refreshCounts() {
+    std::size_t nodes = 0, leaves = 0;
+    {
+      std::shared_lock lock(tree_mutex);
+      nodes = tree.size();
+      leaves = tree.getNumLeafNodes();
+    }
+    std::lock_guard q(queue_mutex);
+    stats.nodes = nodes;
+    stats.leaves = leaves;
+    stats.memory_bytes = sizeof(MapTree) + tree.memoryUsageNode() * nodes +
+                         (nodes - leaves) * sizeof(octomap::OcTreeNode * [8]);
+    last_count = Clock::now();
+  }
+};
+
+ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
+    : config_(config), impl_(std::make_unique<Impl>(config)) {
+  impl_->stats.resolution_m = config.resolution_m;
+  if (start_worker) impl_->worker = std::thread([this] { impl_->run(); });
+}
+
+ObstacleOctree::~ObstacleOctree() {
+  {
+    std::lock_guard lock(impl_->queue_mutex);
+    impl_->stop = true;
+  }
+  impl_->queue_cv.notify_all();
+  if (impl_->worker.joinable()) impl_->worker.join();
+}
+
+void ObstacleOctree::submit(std::shared_ptr<const LabelledScan> scan) {
+  if (!scan) return;
+  {
+    std::lock_guard lock(impl_->queue_mutex);
+    Impl& m = *impl_;
+    m.stats.scans_submitted += 1;
+    const std::size_t capacity = static_cast<std::size_t>(std::max(config_.queue_capacity, 1));
+    if (m.queue.size() < capacity) {
+      m.queue.push_back(Batch{{std::move(scan)}});
+      m.queued_scans += 1;
+    } else {
+      // Behind: merge into the last slot; past its limit thin out its oldest scan.
+      Batch& last = m.queue.back();
+      last.scans.push_back(std::move(scan));
+      m.queued_scans += 1;
+      if (last.scans.size() > kMaxScansPerSlot) {
+        last.scans.erase(last.scans.begin());
+        m.queued_scans -= 1;
+        m.stats.scans_dropped += 1;
+      }
+    }
+    m.stats.queue_depth = m.queued_scans;
+  }
+  impl_->queue_cv.notify_one();
+}
+
+std::size_t ObstacleOctree::processPending() {
+  std::vector<std::shared_ptr<const LabelledScan>> scans;
+  std::uint64_t gen = 0;
+  {
+    std::lock_guard lock(impl_->queue_mutex);
+    if (impl_->queue.empty()) return 0;
+    scans = impl_->takeAll();
+    gen = impl_->generation;
+  }
+  impl_->update(scans, gen);
+  return scans.size();
+}
+
+void ObstacleOctree::waitIdle() {
+  std::unique_lock lock(impl_->queue_mutex);
+  impl_->idle_cv.wait(lock, [&] {
+    return (impl_->queue.empty() && impl_->in_progress == 0) || impl_->stop ||
+           !impl_->worker.joinable();
+  });
+}
+
+std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+  std::size_t deleted = 0;
+  {
+    std::unique_lock lock(impl_->tree_mutex);
+    deleted = impl_->tree.deleteRegion([&](const octomap::point3d& c, double half) {
+      bool inside = true, outside = false;
+      for (int a = 0; a < 3; ++a) {
+        const double v = c(static_cast<unsigned>(a));
+        if (v + half < lo[a] || v - half > hi[a]) outside = true;
+        if (v - half < lo[a] || v + half > hi[a]) inside = false;
+      }
+      if (outside) return Overlap::kOutside;
+      return inside ? Overlap::kInside : Overlap::kPartial;
+    });
+  }
+  impl_->refreshCounts();
+  return deleted;
+}
+
+void ObstacleOctree::reset() {
+  {
+    std::unique_lock lock(impl_->tree_mutex);
+    {
+      std::lock_guard q(impl_->queue_mutex);
+      impl_->stats.scans_dropped += impl_->queued_scans;
+      impl_->queue.clear();
+      impl_->queued_scans = 0;
+      impl_->stats.queue_depth = 0;
+      impl_->generation += 1;
+    }
+    impl_->tree.clear();
+    impl_->last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+  }
+  impl_->refreshCounts();
+}
+
+std::string ObstacleOctree::binarySnapshot() const {
+  std::ostringstream out;
+  std::shared_lock lock(impl_->tree_mutex);
+  impl_->tree.writeBinaryConst(out);
+  return std::move(out).str();
+}
+
+std::string ObstacleOctree::fullSnapshot() const {
+  std::ostringstream out;
+  std::shared_lock lock(impl_->tree_mutex);
+  impl_->tree.write(out);
+  return std::move(out).str();
+}
+
+std::vector<float> ObstacleOctree::occupiedVoxels(std::size_t max_voxels) const {
+  std::vector<float> out;
+  std::shared_lock lock(impl_->tree_mutex);
+  const MapTree& tree = impl_->tree;
+  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+    if (!tree.isNodeOccupied(*it)) continue;
+    const octomap::point3d c = it.getCoordinate();
+    out.insert(out.end(), {c.x(), c.y(), c.z(), static_cast<float>(it.getSize())});
+  }
+  const std::size_t count = out.size() / 4;
+  if (max_voxels > 0 && count > max_voxels) {
+    // Every k-th voxel, k = ceil(count / max).
+    const std::size_t k = (count + max_voxels - 1) / max_voxels;
+    std::size_t kept = 0;
+    for (std::size_t i = 0; i < count; i += k, ++kept)
+      std::copy_n(out.begin() + static_cast<std::ptrdiff_t>(4 * i), 4,
+                  out.begin() + static_cast<std::ptrdiff_t>(4 * kept));
+    out.resize(4 * kept);
+  }
+  return out;
+}
+
+double ObstacleOctree::occupancy(const Eigen::Vector3d& p) const {
+  std::shared_lock lock(impl_->tree_mutex);
+  const octomap::OcTreeNode* node = impl_->tree.search(p.x(), p.y(), p.z());
+  return node == nullptr ? -1.0 : node->getOccupancy();
+}
+
+bool ObstacleOctree::isOccupied(const Eigen::Vector3d& p) const {
+  std::shared_lock lock(impl_->tree_mutex);
+  const octomap::OcTreeNode* node = impl_->tree.search(p.x(), p.y(), p.z());
+  return node != nullptr && impl_->tree.isNodeOccupied(node);
+}
+
+OctreeStats ObstacleOctree::stats() const {
+  std::lock_guard lock(impl_->queue_mutex);
+  OctreeStats s = impl_->stats;
+  s.lag_scans = s.scans_submitted - s.scans_inserted - s.scans_dropped;
+  return s;
+}
+
+}  // namespace terragrid

@@ -1,0 +1,195 @@
+// terragrid-eval: runs the segmenter over a SemanticKITTI sequence and scores it (ALGORITHM 5).
+//   terragrid-eval --sequence DIR [--frames LIST] [--eval LIST] [--config FILE]
+//                  [--set key=value]... [--json] [--predictions-out DIR]
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "terragrid/config.hpp"
+#include "terragrid/frame_list.hpp"
+#include "terragrid/ground_segmenter.hpp"
+#include "terragrid/kitti_sequence.hpp"
+#include "terragrid/segmentation_metrics.hpp"
+
+namespace {
+
+struct Options {
+  std::string sequence;
+  std::string frames;
+  std::string eval;
+  std::string config;
+  std::vector<std::string> overrides;
+  bool json = false;
+  std::string predictions_out;
+};
+
+const char* kUsage =
+    "usage: terragrid-eval --sequence DIR [--frames LIST] [--eval LIST] [--config FILE]\n"
+    "                      [--set key=value]... [--json] [--predictions-out DIR]\n"
+    "  LIST: comma list of scan numbers and ranges, ranges may run down (9-3,2-0)\n";
+
+Options parseArgs(int argc, char** argv) {
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
+      return argv[++i];
+    };
+    if (a == "--sequence") o.sequence = value();
+    else if (a == "--frames") o.frames = value();
+    else if (a == "--eval") o.eval = value();
+    else if (a == "--config") o.config = value();
+    else if (a == "--set") o.overrides.push_back(value());
+    else if (a == "--json") o.json = true;
+    else if (a == "--predictions-out") o.predictions_out = value();
+    else if (a == "--help" || a == "-h") {
+      std::cout << kUsage;
+      std::exit(0);
+    } else {
+      throw std::invalid_argument("unknown argument " + a);
+    }
+  }
+  if (o.sequence.empty()) throw std::invalid_argument("--sequence DIR is required");
+  return o;
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const double pos = q * (static_cast<double>(v.size()) - 1.0);
+  const auto lo = static_cast<std::size_t>(pos);
+  const std::size_t hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (pos - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
+std::string scanFileName(int scan) {
+  char name[32];
+  std::snprintf(name, sizeof name, "%06d.label", scan);
+  return name;
+}
+
+int run(const Options& o) {
+  using namespace terragrid;
+  const Config config = o.config.empty() ? configWithOverrides(o.overrides)
+                                         : loadConfig(o.config, o.overrides);
+  const KittiSequence seq(o.sequence);
+  const std::vector<int> frames = o.frames.empty() ? seq.scans() : parseFrameList(o.frames);
+  for (int f : frames) {
+    if (!seq.hasScan(f)) throw KittiError(seq.scanPath(f) + ": no such scan in the sequence");
+  }
+  std::vector<int> evaluated;
+  if (o.eval.empty()) {
+    std::set<int> seen;
+    for (int f : frames) {
+      if (seq.hasLabels(f) && seen.insert(f).second) evaluated.push_back(f);
+    }
+  } else {
+    evaluated = parseFrameList(o.eval);
+    for (int f : evaluated) {
+      if (std::find(frames.begin(), frames.end(), f) == frames.end()) {
+        throw std::invalid_argument("--eval scan " + std::to_string(f) + " is not in --frames");
+      }
+      if (!seq.hasLabels(f)) throw KittiError(seq.labelPath(f) + ": missing (needed by --eval)");
+    }
+  }
+  const std::set<int> to_score(evaluated.begin(), evaluated.end());
+  if (!o.predictions_out.empty()) std::filesystem::create_directories(o.predictions_out);
+
+  GroundSegmenter segmenter(config);
+  SegmentationMetrics metrics;
+  std::vector<double> times;
+  std::vector<std::uint8_t> labels;
+  // A scan processed more than once is scored at its last processing.
+  std::map<int, std::size_t> last_index;
+  for (std::size_t k = 0; k < frames.size(); ++k) last_index[frames[k]] = k;
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const int f = frames[k];
+    const PointCloud cloud = seq.readScan(f);
+    segmenter.process(cloud, seq.pose(f), labels);
+    times.push_back(segmenter.lastTiming().total_ms);
+    if (!o.predictions_out.empty()) {
+      const auto path = std::filesystem::path(o.predictions_out) / scanFileName(f);
+      std::ofstream out(path, std::ios::binary);
+      out.write(reinterpret_cast<const char*>(labels.data()),
+                static_cast<std::streamsize>(labels.size()));
+      if (!out) throw std::runtime_error(path.string() + ": write failed");
+    }
+    if (to_score.count(f) && last_index[f] == k) {
+      metrics.addScan(labels, seq.readLabels(f, cloud.size()));
+    }
+  }
+
+  const auto& p = metrics.pooled();
+  nlohmann::json j;
+  j["sequence"] = o.sequence;
+  j["frames"] = frames;
+  j["evaluated"] = evaluated;
+  j["tp"] = p.tp;
+  j["fp"] = p.fp;
+  j["fn"] = p.fn;
+  j["tn"] = p.tn;
+  j["precision"] = p.precision();
+  j["recall"] = p.recall();
+  j["f1"] = p.f1();
+  j["accuracy"] = p.accuracy();
+  j["iou_ground"] = p.iouGround();
+  j["per_scan_precision"] = metrics.perScanPrecision();
+  j["per_scan_recall"] = metrics.perScanRecall();
+  nlohmann::json classes = nlohmann::json::object();
+  for (const auto& [id, counts] : metrics.perClass()) {
+    classes[std::to_string(id)] = {{"name", semanticClassName(id)},
+                                   {"ground", counts.ground},
+                                   {"obstacle", counts.obstacle},
+                                   {"total", counts.total()}};
+  }
+  j["per_class"] = classes;
+  j["timing_ms"] = {{"median", percentile(times, 0.5)},
+                    {"p90", percentile(times, 0.9)},
+                    {"max", times.empty() ? 0.0 : *std::max_element(times.begin(), times.end())}};
+  j["thread_count"] = config.segmentation.thread_count;
+
+  if (o.json) {
+    std::cout << j.dump() << "\n";
+    return 0;
+  }
+  std::printf("terragrid-eval: %s, %zu scans processed, %zu scored\n", o.sequence.c_str(),
+              frames.size(), evaluated.size());
+  std::printf("  precision %.4f  recall %.4f  F1 %.4f  accuracy %.4f  IoU_ground %.4f\n",
+              p.precision(), p.recall(), p.f1(), p.accuracy(), p.iouGround());
+  std::printf("  TP %llu  FP %llu  FN %llu  TN %llu  (pooled over the scored scans)\n",
+              static_cast<unsigned long long>(p.tp), static_cast<unsigned long long>(p.fp),
+              static_cast<unsigned long long>(p.fn), static_cast<unsigned long long>(p.tn));
+  std::printf("  per scan (Patchwork++ protocol): precision %.4f  recall %.4f\n",
+              metrics.perScanPrecision(), metrics.perScanRecall());
+  std::printf("  segmentation ms per scan: median %.2f  p90 %.2f  max %.2f  (%d threads)\n",
+              j["timing_ms"]["median"].get<double>(), j["timing_ms"]["p90"].get<double>(),
+              j["timing_ms"]["max"].get<double>(), config.segmentation.thread_count);
+  std::printf("  %-20s %9s %10s %10s\n", "class", "ground%", "obstacle%", "points");
+  for (const auto& [id, counts] : metrics.perClass()) {
+    const double total = static_cast<double>(counts.total());
+    std::printf("  %-20s %9.2f %10.2f %10llu\n", semanticClassName(id),
+                total > 0 ? 100.0 * counts.ground / total : 0.0,
+                total > 0 ? 100.0 * counts.obstacle / total : 0.0,
+                static_cast<unsigned long long>(counts.total()));
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(parseArgs(argc, argv));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "terragrid-eval: %s\n", e.what());
+    return 1;
+  }
+}

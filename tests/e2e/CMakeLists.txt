@@ -1,0 +1,22 @@
+# End-to-end tests: scripts/kitti_replay.py against a real terragrid-server, compared with
+# terragrid-eval on the shared KITTI scans. Python (standard library + Debian's numpy).
+set(TERRAGRID_E2E_PYTHON /usr/bin/python3)
+set(TERRAGRID_E2E_SEQUENCE ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00)
+
+# The replay client alone: scan lists, poses, file checks, scoring, HTTP behaviour against a
+# scripted loopback server.
+add_test(NAME e2e.replay_unit
+         COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_unit.py)
+set_tests_properties(e2e.replay_unit PROPERTIES
+                     ENVIRONMENT "TERRAGRID_SEQUENCE=${TERRAGRID_E2E_SEQUENCE}"
+                     TIMEOUT 300)
+
+if(TARGET terragrid-server AND TARGET terragrid-eval AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py)
+  add_test(NAME e2e.replay_server
+           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py
+                   --server $<TARGET_FILE:terragrid-server>
+                   --eval $<TARGET_FILE:terragrid-eval>
+                   --sequence ${TERRAGRID_E2E_SEQUENCE})
+  # Exit code 77: the shared KITTI data is absent (the test prints why).
+  set_tests_properties(e2e.replay_server PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900)
+endif()

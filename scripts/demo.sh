@@ -1,0 +1,187 @@
+#!/usr/bin/env bash
+# The main demo: set up and build (scripts/setup.sh), start terragrid-server with the default
+# configuration, replay the shared SemanticKITTI sample into it as a vehicle would, print the
+# ground-segmentation metrics and the URLs of the viewer, a tile, the heightmap and the octree,
+# and keep the server running until Ctrl-C.
+#
+#   scripts/demo.sh [--port N] [--sequence DIR] [--frames LIST] [--rate R] [--stop]
+#                   [--no-setup] [--build DIR]
+#
+#   --port N        port of the server (default 8080; 0: any free port)
+#   --sequence DIR  a SemanticKITTI sequence folder (default ../shared/data/semantickitti/sequences/00)
+#   --frames LIST   scans to replay, e.g. 0-2 or 9-3,2-0 (default: all)
+#   --rate R        replay speed, a multiple of times.txt (default 1 = real time; 0 = flat out)
+#   --stop          stop the server after printing the URLs instead of waiting for Ctrl-C
+#   --no-setup      skip scripts/setup.sh (packages installed, already built)
+#   --build DIR     build folder holding bin/terragrid-server (default build; with --no-setup)
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$here"
+
+port=8080
+sequence="$here/../shared/data/semantickitti/sequences/00"
+frames=""
+rate=1
+stop=0
+setup=1
+build="$here/build"
+
+usage() { sed -n '2,17s/^# \{0,1\}//p' "$0"; }
+die() { echo "demo: $*" >&2; exit 1; }
+need_value() { [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value (see --help)"; }
+
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --port) need_value "$@"; port="$2"; shift 2 ;;
+    --sequence) need_value "$@"; sequence="$2"; shift 2 ;;
+    --frames) need_value "$@"; frames="$2"; shift 2 ;;
+    --rate) need_value "$@"; rate="$2"; shift 2 ;;
+    --build) need_value "$@"; build="$2"; shift 2 ;;
+    --stop) stop=1; shift ;;
+    --no-setup) setup=0; shift ;;
+    -h|--help) usage; exit 0 ;;
+    *) die "unknown argument '$1' (see --help)" ;;
+  esac
+done
+[[ "$port" =~ ^[0-9]+$ ]] && [ "$port" -le 65535 ] || die "--port must be a number 0-65535, got '$port'"
+
+# The data first: no point installing and building for minutes to find it missing.
+if [ ! -d "$sequence/velodyne" ]; then
+  cat >&2 <<EOF
+demo: the KITTI sample sequence is not there:
+demo:   $sequence
+demo: terragrid's demo replays a SemanticKITTI sequence folder (velodyne/*.bin, labels/,
+demo: poses.txt, calib.txt, times.txt). The shared sample lives in ../shared/data/ beside this
+demo: repository (CC BY-NC-SA, never copied into it). Put it there or pass --sequence DIR.
+EOF
+  exit 1
+fi
+sequence="$(cd "$sequence" && pwd)"
+
+if [ "$setup" -eq 1 ]; then
+  echo "demo: scripts/setup.sh (packages, npm, build into build/)"
+  scripts/setup.sh
+fi
+server_bin="$build/bin/terragrid-server"
+[ -x "$server_bin" ] || die "$server_bin is missing: run scripts/setup.sh (or drop --no-setup)"
+python=/usr/bin/python3
+[ -x "$python" ] || python="$(command -v python3)" || die "python3 is missing: run scripts/setup.sh"
+
+# The server runs in its own folder (its data_dir "data" is relative to it), logging to a file.
+run_dir="$build/demo"
+mkdir -p "$run_dir"
+log="$run_dir/server.log"
+server_pid=""
+stop_server() {
+  if [ -n "$server_pid" ] && kill -0 "$server_pid" 2>/dev/null; then
+    kill "$server_pid" 2>/dev/null || true
+    wait "$server_pid" 2>/dev/null || true
+    echo "demo: server stopped"
+  fi
+  server_pid=""
+}
+trap 'stop_server' EXIT
+trap 'echo; stop_server; exit 130' INT TERM
+
+echo "demo: starting $server_bin --port $port (log: $log)"
+(cd "$run_dir" && exec "$server_bin" --port "$port") >"$log" 2>&1 &
+server_pid=$!
+
+# Wait for /api/v1/healthz; with --port 0 the URL comes from the server's first output line.
+url=""
+for _ in $(seq 1 300); do
+  if ! kill -0 "$server_pid" 2>/dev/null; then
+    wait "$server_pid" 2>/dev/null || true
+    server_pid=""
+    echo "demo: the server exited during start-up; its log:" >&2
+    sed 's/^/  /' "$log" >&2
+    exit 1
+  fi
+  if [ "$port" -eq 0 ]; then
+    candidate="$(grep -o 'http://[0-9.]*:[0-9]*' "$log" | head -n1 || true)"
+  else
+    candidate="http://127.0.0.1:$port"
+  fi
+  if [ -n "$candidate" ] && "$python" - "$candidate/api/v1/healthz" <<'EOF' 2>/dev/null
+import sys, urllib.request
+with urllib.request.urlopen(sys.argv[1], timeout=1) as r:
+    sys.exit(0 if r.status == 200 else 1)
+EOF
+  then
+    url="$candidate"
+    break
+  fi
+  sleep 0.1
+done
+[ -n "$url" ] || die "the server did not answer $candidate/api/v1/healthz within 30 s (log: $log)"
+echo "demo: server up at $url"
+
+replay_args=(--url "$url" --sequence "$sequence" --evaluate --rate "$rate")
+[ -n "$frames" ] && replay_args+=(--frames "$frames")
+echo "demo: replaying $sequence${frames:+ (frames $frames)}"
+set +e
+"$python" scripts/kitti_replay.py "${replay_args[@]}"
+replay_status=$?
+set -e
+[ "$replay_status" -eq 0 ] || die "the replay failed (exit $replay_status); server log: $log"
+
+# A tile that has data: the one under the vehicle at the native zoom (TileJSON maxzoom).
+tile="$("$python" - "$url" <<'EOF'
+import json, math, sys, urllib.request
+url = sys.argv[1]
+def get(path):
+    with urllib.request.urlopen(url + path, timeout=10) as r:
+        return r.status, r.read()
+tj = json.loads(get("/api/v1/terrain/tiles.json")[1])
+status = json.loads(get("/api/v1/status")[1])
+
+def position(obj):
+    # The grid (vehicle) position in the map frame, wherever /status keeps it.
+    if isinstance(obj, dict):
+        for key in ("grid_position", "position", "vehicle", "grid", "center", "centre"):
+            v = obj.get(key)
+            if isinstance(v, list) and len(v) >= 2 and all(isinstance(a, (int, float)) for a in v[:2]):
+                return float(v[0]), float(v[1])
+            if isinstance(v, dict) and isinstance(v.get("x"), (int, float)) and isinstance(v.get("y"), (int, float)):
+                return float(v["x"]), float(v["y"])
+        for v in obj.values():
+            p = position(v)
+            if p:
+                return p
+    return None
+
+z = int(tj.get("maxzoom", 20))
+metres = float(tj.get("metres_per_pixel", 0.33)) * 256.0
+p = position(status) or (0.0, 0.0)
+candidates = [(math.floor(p[0] / metres), math.floor(-p[1] / metres))]
+candidates += [(candidates[0][0] + dx, candidates[0][1] + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+for x, y in candidates:
+    path = "/api/v1/terrain/tiles/%d/%d/%d.png" % (z, x, y)
+    try:
+        code, body = get(path)
+    except Exception:
+        continue
+    if code == 200 and len(body) > 0:
+        print(url + path)
+        break
+EOF
+)" || tile=""
+
+cat <<EOF
+
+terragrid is running at $url
+  viewer      $url/
+  tile        ${tile:-(no tile with data found; see $url/api/v1/terrain/tiles.json)}
+  heightmap   $url/api/v1/terrain/heightmap.png
+  octree      $url/api/v1/octree.bt
+  status      $url/api/v1/status
+EOF
+
+if [ "$stop" -eq 1 ]; then
+  stop_server
+  exit 0
+fi
+echo "demo: press Ctrl-C to stop the server (pid $server_pid, log $log)"
+wait "$server_pid" || true
+server_pid=""
+echo "demo: the server exited; its log: $log"

@@ -539,13 +539,16 @@ class Progress:
         self.start = time.monotonic()
         self.last_print = 0.0
         self.done = 0
-        self.server_ms = []
+        self.seg_ms = []
+        self.total_ms = []
         self.shown = False
 
-    def update(self, scan, server_ms):
+    def update(self, scan, seg_ms, total_ms):
         self.done += 1
-        if server_ms is not None:
-            self.server_ms.append(server_ms)
+        if seg_ms is not None:
+            self.seg_ms.append(seg_ms)
+        if total_ms is not None:
+            self.total_ms.append(total_ms)
         if not self.enabled:
             return
         now = time.monotonic()
@@ -556,10 +559,10 @@ class Progress:
         elapsed = max(now - self.start, 1e-9)
         rate = self.done / elapsed
         eta = (self.total - self.done) / rate if rate > 0 else 0.0
-        ms = ("%.1f ms/scan" % (sum(self.server_ms) / len(self.server_ms))
-              if self.server_ms else "? ms/scan")
-        line = "%d/%d scans (last %06d)  %.1f scans/s  server %s  ETA %s" % (
-            self.done, self.total, scan, rate, ms, _duration(eta))
+        mean = lambda v: "%.1f" % (sum(v) / len(v)) if v else "?"
+        line = ("%d/%d scans (last %06d)  %.1f scans/s  server ms/scan: segmentation %s, "
+                "total %s  ETA %s" % (self.done, self.total, scan, rate, mean(self.seg_ms),
+                                      mean(self.total_ms), _duration(eta)))
         if self.tty:
             self.stream.write("\r\x1b[K" + line)
             if final:
@@ -698,7 +701,7 @@ def replay(args, out=sys.stdout, err=sys.stderr):
                     except ValueError as e:
                         raise ReplayError("scan %d: the server's labels: %s" % (scan, e))
                     scored.add(scan)
-            progress.update(scan, total_ms if total_ms is not None else ms)
+            progress.update(scan, ms, total_ms)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -425,6 +425,29 @@ class HttpBehaviourTest(unittest.TestCase):
         self.assertIn(url, err)
         self.assertEqual(out, "")
 
+    def test_ctrl_c_prints_what_was_scored_so_far(self):
+        import signal
+        with ScriptedServer([answer_labels]) as srv:
+            # times.txt gaps of 0.1 s at --rate 0.1: a scan a second; interrupt after the first.
+            proc = subprocess.Popen(
+                [sys.executable, REPLAY, "--url", srv.url, "--sequence", self.root, "--rate",
+                 "0.1", "--evaluate", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+            deadline = time.monotonic() + 30
+            while not srv.requests and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(0.2)
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=30)
+        self.assertEqual(proc.returncode, 130, err)
+        self.assertIn("interrupted after 1 of 3 scans", err)
+        result = json.loads(out)
+        self.assertEqual((result["frames"], result["evaluated"]), ([0], [0]))
+        expected = kr.SegmentationMetrics()
+        expected.add_scan(rule_labels(self.clouds[0].tobytes()),
+                          (self.raws[0] & 0xFFFF).astype(np.uint16))
+        self.assertEqual(result["tp"], expected.tp)
+
     def test_rate_paces_by_times_txt(self):
         # times.txt: 0, 0.1, 0.2 s. At --rate 0.5 three scans take at least 0.4 s (a lower bound:
         # sleeping never ends early).

@@ -24,6 +24,11 @@ enum PointKind : std::uint8_t {
   kCandidate = 4,  // below the old ground: needs the ray test
 };
 
+// What patch detection needs of a cell, packed so a block is summed four lanes at a time:
+// {point count, count · variance, count · minimum z, minimum z}.
+typedef float CellVec __attribute__((vector_size(16)));
+constexpr CellVec kEmptyCell = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
+
 using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point start) {
   return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
@@ -51,6 +56,8 @@ struct GroundSegmenter::Impl {
     row_sum3.assign(total, 0.f);
     row_sum5.assign(total, 0.f);
     blocker.assign(total, 0);
+    patch_input.assign(total, kEmptyCell);
+    block_points.assign(static_cast<std::size_t>(pool.size()), std::vector<float>(cells, 0.f));
     confidence.assign(total, 0.f);
     touched.reserve(total);
     touched_parts.resize(static_cast<std::size_t>(pool.size()));
@@ -61,6 +68,9 @@ struct GroundSegmenter::Impl {
   float resolution = 0.f;
   std::vector<float> count, mean, m2, min_z, variance;
   std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
+  std::vector<CellVec> patch_input;       // per cell, see CellVec
+  std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
+  std::vector<int> small_lo, small_hi;    // per row: the 3 × 3 patches are c in [lo, hi)
   std::vector<std::uint8_t> blocker;      // ALGORITHM 3.1 step 3 (a) and (b), per cell
   std::vector<float> confidence;          // previous confidences in logical order
   std::vector<int> touched;               // cells with points this scan
@@ -75,6 +85,7 @@ struct GroundSegmenter::Impl {
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
   std::vector<float> distance;  // horizontal sensor–point distance
+  std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
   bool any_candidate = false;
 };
 
@@ -97,6 +108,8 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   m.var_threshold_sq.resize(total);
   m.patch5.resize(total);
   m.decays.resize(total);
+  m.small_lo.assign(static_cast<std::size_t>(n), 0);
+  m.small_hi.assign(static_cast<std::size_t>(n), 0);
   const double half = n / 2.0;  // Appendix A.3: patch distances from (182, 182)
   const int spiral_centre = n / 2 - 1;
   const double res = m.resolution;
@@ -122,6 +135,12 @@ GroundSegmenter::GroundSegmenter(const Config& config)
       const double dc = static_cast<float>(c) - spiral_centre;
       m.decays[i] = (dr * dr + dc * dc) * res * res > min_dist_sq;
     }
+    // The 3 × 3 patches form a disc, so one interval per row.
+    const std::uint8_t* row = m.patch5.data() + static_cast<std::size_t>(r) * n;
+    const auto lo = std::find(row, row + n, 0);
+    const auto hi = std::find(lo, row + n, 1);
+    m.small_lo[static_cast<std::size_t>(r)] = static_cast<int>(lo - row);
+    m.small_hi[static_cast<std::size_t>(r)] = static_cast<int>(hi - row);
   }
 }
 
@@ -150,7 +169,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker) + bytes(m.confidence);
   total += bytes(m.touched) + bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
-  total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(map_points_);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   return total;
 }
@@ -218,6 +237,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   m.cell.resize(count);
   m.kind.resize(count);
   m.distance.resize(count);
+  m.offset.resize(count);
   const Eigen::Matrix3d rot = sensor_pose.linear();
   const Eigen::Vector3d tr = sensor_pose.translation();
   const float ox = static_cast<float>(origin_.x());
@@ -226,7 +246,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const double half = 0.5 * grid_.length();
   const double gx = grid_.position().x();
   const double gy = grid_.position().y();
-  const double res = grid_.resolution();
+  const double inv_res = 1.0 / grid_.resolution();
   const double length = grid_.length();
   const double min_dist_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
   const bool rings = cloud.hasRings();
@@ -263,17 +283,18 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
         m.kind[i] = kOutside;
         continue;
       }
-      const int r = static_cast<int>(-(((x - half) - gx) / res));
-      const int c = static_cast<int>(-(((y - half) - gy) / res));
+      const int r = static_cast<int>(-(((x - half) - gx) * inv_res));
+      const int c = static_cast<int>(-(((y - half) - gy) * inv_res));
       if (r >= n || c >= n) {
         m.cell[i] = -1;
         m.kind[i] = kOutside;
         continue;
       }
       m.cell[i] = r * n + c;
+      m.offset[i] = row_offset[r] + col_index[c];
       const float dx = x - ox;
       const float dy = y - oy;
-      m.distance[i] = std::hypot(dx, dy);
+      m.distance[i] = std::sqrt(dx * dx + dy * dy);
       const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
       // Step 2: self-hits and high rings are ignored for the statistics.
       if ((rings && cloud.rings[i] > max_ring) || sqdist < min_dist_sq) {
@@ -281,7 +302,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
         continue;
       }
       // Step 3 pre-check against the previous state.
-      const float old_height = height[row_offset[r] + col_index[c]];
+      const float old_height = height[m.offset[i]];
       if (z < old_height - precheck) {
         m.kind[i] = kCandidate;
         any = true;
@@ -312,6 +333,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     m.m2[k] = 0.f;
     m.min_z[k] = kFloatMax;
     m.variance[k] = 0.f;
+    m.patch_input[k] = kEmptyCell;
   }
   m.touched.clear();
 
@@ -435,6 +457,8 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     for (int cell : touched) {
       const auto k = static_cast<std::size_t>(cell);
       m.variance[k] = m.m2[k] / (m.count[k] + kFloatMin);
+      m.patch_input[k] = CellVec{m.count[k], m.count[k] * m.variance[k],
+                                 m.count[k] * m.min_z[k], m.min_z[k]};
     }
   });
   for (const auto& part : m.touched_parts) m.touched.insert(m.touched.end(), part.begin(), part.end());
@@ -471,33 +495,45 @@ void GroundSegmenter::detectGroundPatches() {
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] =
         chunk(static_cast<std::size_t>(last - first + 1), parts, part);
+    float* points = m.block_points[static_cast<std::size_t>(part)].data();
     for (int r = first + static_cast<int>(lo); r < first + static_cast<int>(hi); ++r) {
+      // Step 1's point count N of every patch in the row: 3 × 3 inside the disc, else 5 × 5.
+      const std::size_t row = static_cast<std::size_t>(r) * n;
+      const int small_lo = std::max(m.small_lo[static_cast<std::size_t>(r)], first);
+      const int small_hi = std::min(m.small_hi[static_cast<std::size_t>(r)], last + 1);
+      const float* s3 = m.row_sum3.data() + row;
+      const float* s5 = m.row_sum5.data() + row;
       for (int c = first; c <= last; ++c) {
-        const std::size_t i = static_cast<std::size_t>(r) * n + c;
-        const bool five = m.patch5[i];
-        const int half = five ? 2 : 1;
-        const std::vector<float>& rows = five ? m.row_sum5 : m.row_sum3;
-        float block_points = 0.f;
-        for (int dr = -half; dr <= half; ++dr) block_points += rows[i + dr * n];
+        points[c] = s5[c - 2 * n] + s5[c - n] + s5[c] + s5[c + n] + s5[c + 2 * n];
+      }
+      for (int c = small_lo; c < small_hi; ++c) points[c] = s3[c - n] + s3[c] + s3[c + n];
+
+      for (int c = first; c <= last; ++c) {
+        const std::size_t i = row + c;
+        const float block_points = points[c];
         // Step 1: skip (almost) empty patches.
         if (block_points < m.min_patch_points[i]) continue;
 
+        const bool five = m.patch5[i];
+        const int half = five ? 2 : 1;
         const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
         float& old_height = height[o];
         float& old_confidence = confidence[o];
         const float expected = m.expected[i];
         const int size = 2 * half + 1;
         // Steps 3 and 4: patch variance and ground candidates over the block.
-        float weighted_var = 0.f, weighted_min = 0.f, local_min = kFloatMax;
-        for (int dc = -half; dc <= half; ++dc) {
-          for (int dr = -half; dr <= half; ++dr) {
-            const std::size_t k = i + dr * n + dc;
-            const float cnt = m.count[k];
-            weighted_var += cnt * m.variance[k];
-            weighted_min += cnt * m.min_z[k];
-            local_min = std::min(local_min, m.min_z[k]);
+        CellVec sum = kEmptyCell, minimum = kEmptyCell;
+        for (int dr = -half; dr <= half; ++dr) {
+          const CellVec* cells = m.patch_input.data() + i + dr * n;
+          for (int dc = -half; dc <= half; ++dc) {
+            const CellVec v = cells[dc];
+            sum += v;
+            minimum = minimum < v ? minimum : v;
           }
         }
+        const float weighted_var = sum[1];
+        const float weighted_min = sum[2];
+        const float local_min = minimum[3];
         const float patch_var = m.count[i] >= point_threshold ? m.variance[i]
                                                                : weighted_var / block_points;
         const float ground_level = weighted_min / block_points;
@@ -547,32 +583,49 @@ void GroundSegmenter::interpolateSpiral() {
 
   const double decrease = config_.segmentation.occupied_cells_decrease_factor;
   const double floor = config_.segmentation.confidence_floor;
-  auto interpolate = [&](int x, int y) {
-    const int* rows = row_offset + x - 1;
-    const int cols[3] = {col_index[y - 1], col_index[y], col_index[y + 1]};
-    float conf_sum = 0.f, weighted = 0.f;
-    for (int dc = 0; dc < 3; ++dc) {
-      for (int dr = 0; dr < 3; ++dr) {
-        const std::size_t k = static_cast<std::size_t>(rows[dr] + cols[dc]);
-        conf_sum += confidence[k];
-        weighted += confidence[k] * height[k];
+  // One side of a ring: `length` cells from (x0, y0) in direction (dx, dy). Within a side a
+  // cell's only neighbour updated earlier in the same side is the previous one, so the new
+  // height is A + B · h_prev, where A and B depend only on cells not touched in this side and
+  // on the previous cell's (already known) decayed confidence. This keeps the serial chain of
+  // the in-place pass (ALGORITHM 3.3) down to one multiply-add per cell.
+  auto side = [&](int x0, int y0, int dx, int dy, int length) {
+    float h_prev = 0.f, c_prev = 0.f;
+    for (int j = 0; j < length; ++j) {
+      const int x = x0 + j * dx, y = y0 + j * dy;
+      const int* rows = row_offset + x - 1;
+      const int cols[3] = {col_index[y - 1], col_index[y], col_index[y + 1]};
+      const std::size_t prev =
+          j > 0 ? static_cast<std::size_t>(row_offset[x - dx] + col_index[y - dy]) : SIZE_MAX;
+      float rest_c = 0.f, rest_w = 0.f;
+      for (int dc = 0; dc < 3; ++dc) {
+        for (int dr = 0; dr < 3; ++dr) {
+          const std::size_t k = static_cast<std::size_t>(rows[dr] + cols[dc]);
+          if (k == prev) continue;
+          rest_c += confidence[k];
+          rest_w += confidence[k] * height[k];
+        }
       }
-    }
-    const std::size_t o = static_cast<std::size_t>(rows[1] + cols[1]);
-    float& h = height[o];
-    float& occupied = confidence[o];
-    const float avg = weighted / (conf_sum + kFloatMin);
-    h = (1.0f - occupied) * avg + occupied * h;
-    if (m.decays[static_cast<std::size_t>(x) * n + y]) {
-      occupied = static_cast<float>(std::max(occupied - occupied / decrease, floor));
+      const std::size_t o = static_cast<std::size_t>(rows[1] + cols[1]);
+      const float own_c = confidence[o];
+      const float conf_sum = (j > 0 ? rest_c + c_prev : rest_c) + kFloatMin;
+      const float scale = (1.0f - own_c) / conf_sum;
+      const float a = scale * rest_w + own_c * height[o];
+      const float h_new = j > 0 ? a + scale * c_prev * h_prev : a;
+      height[o] = h_new;
+      const float c_new = m.decays[static_cast<std::size_t>(x) * n + y]
+                              ? static_cast<float>(std::max(own_c - own_c / decrease, floor))
+                              : own_c;
+      confidence[o] = c_new;
+      h_prev = h_new;
+      c_prev = c_new;
     }
   };
   for (int k = 1; k <= centre - 1; ++k) {
-    const int a = centre - k, b = centre + k;
-    for (int y = a; y < b; ++y) interpolate(a, y);
-    for (int x = a; x < b; ++x) interpolate(x, a);
-    for (int y = b; y >= a; --y) interpolate(b, y);
-    for (int x = b; x >= a; --x) interpolate(x, b);
+    const int a = centre - k, b = centre + k, len = b - a;
+    side(a, a, 0, 1, len);       // (a, a … b−1)
+    side(a, a, 1, 0, len);       // (a … b−1, a)
+    side(b, b, 0, -1, len + 1);  // (b, b … a)
+    side(b, b, -1, 0, len + 1);  // (b … a, b)
   }
 }
 
@@ -587,10 +640,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   const double slope = s.minimum_distance_factor * 5.0;
   const double max_t = s.minimum_point_height_threshold;
   const double min_t = s.minimum_point_height_obstacle_threshold;
-  const int n = grid_.cells();
   const float* height = grid_.layer(height_layer_);
-  const int* row_offset = grid_.rowOffsets();
-  const int* col_index = grid_.colIndices();
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(count, parts, part);
     for (std::size_t i = lo; i < hi; ++i) {
@@ -604,10 +654,8 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
         default:
           break;
       }
-      const int cell = m.cell[i];
-      const int r = cell / n, c = cell % n;
-      const double ground = height[row_offset[r] + col_index[c]];
-      const float variance = m.variance[static_cast<std::size_t>(cell)];
+      const double ground = height[m.offset[i]];
+      const float variance = m.variance[static_cast<std::size_t>(m.cell[i])];
       // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
       const double tolerance =
           std::max(std::min((slope * m.distance[i]) / variance * max_t, max_t), min_t);
@@ -626,8 +674,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
     switch (static_cast<Label>(labels[i])) {
       case Label::kObstacle: {
         ++counts_.obstacle;
-        const int cell = m.cell[i];
-        obstacles[grid_.offset(cell / n, cell % n)] += 1.f;
+        obstacles[m.offset[i]] += 1.f;
         break;
       }
       case Label::kGround: ++counts_.ground; break;

@@ -1,0 +1,154 @@
+// Segmentation speed on the shared KITTI scans (issue: ≤ 3.5 ms/scan on one thread in steady
+// state, map move included; ≤ 2.5 ms on two; first scan ≤ 10 ms; state < 20 MB; no allocation
+// per scan in steady state).
+//   build/bin/bench_segmentation [--benchmark_repetitions=5 ...]
+#include <benchmark/benchmark.h>
+
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+
+#include <atomic>
+#include <cstdlib>
+#include <filesystem>
+#include <new>
+#include <vector>
+
+#include "terragrid/config.hpp"
+#include "terragrid/ground_segmenter.hpp"
+#include "terragrid/kitti_sequence.hpp"
+
+// Counts heap allocations so the benchmark can report allocations per scan.
+static std::atomic<long> g_allocations{0};
+void* operator new(std::size_t size) {
+  g_allocations.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::malloc(size ? size : 1)) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+
+namespace {
+
+using namespace terragrid;
+
+struct Scans {
+  std::vector<PointCloud> clouds;
+  std::vector<Pose> poses;
+  std::string error;
+};
+
+const Scans& sharedScans() {
+  static const Scans scans = [] {
+    Scans s;
+    const std::string dir =
+        std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
+    if (!std::filesystem::exists(dir)) {
+      s.error = "shared KITTI scans not found at " + dir;
+      return s;
+    }
+    KittiSequence seq(dir);
+    for (int f : seq.scans()) {
+      s.clouds.push_back(seq.readScan(f));
+      s.poses.push_back(seq.pose(f));
+    }
+    return s;
+  }();
+  return scans;
+}
+
+// Scan order for the steady state: back and forth through the sequence (9, 8, …, 0, 1, …),
+// so the grid keeps moving.
+std::size_t pingPong(std::size_t step, std::size_t n) {
+  const std::size_t period = 2 * (n - 1);
+  const std::size_t k = step % period;
+  return k < n ? n - 1 - k : k - (n - 1);
+}
+
+Config benchConfig(int threads) {
+  Config c;
+  c.segmentation.thread_count = threads;
+  return c;
+}
+
+void BM_SegmentScan(benchmark::State& state) {
+  const Scans& scans = sharedScans();
+  if (!scans.error.empty()) {
+    state.SkipWithError(scans.error.c_str());
+    return;
+  }
+  GroundSegmenter seg(benchConfig(static_cast<int>(state.range(0))));
+  std::vector<std::uint8_t> labels;
+  const std::size_t n = scans.clouds.size();
+  std::size_t step = 0;
+  for (; step < 2 * n; ++step) {  // warm-up: two passes
+    const std::size_t i = pingPong(step, n);
+    seg.process(scans.clouds[i], scans.poses[i], labels);
+  }
+  SegmentationTiming sum;
+  long scans_done = 0;
+  const long allocations_before = g_allocations.load();
+  for (auto _ : state) {
+    const std::size_t i = pingPong(step++, n);
+    seg.process(scans.clouds[i], scans.poses[i], labels);
+    benchmark::DoNotOptimize(labels.data());
+    const auto& t = seg.lastTiming();
+    sum.move_ms += t.move_ms;
+    sum.rasterize_ms += t.rasterize_ms;
+    sum.patches_ms += t.patches_ms;
+    sum.interpolate_ms += t.interpolate_ms;
+    sum.classify_ms += t.classify_ms;
+    ++scans_done;
+  }
+  const double k = scans_done ? 1.0 / scans_done : 0.0;
+  state.counters["move_ms"] = sum.move_ms * k;
+  state.counters["rasterize_ms"] = sum.rasterize_ms * k;
+  state.counters["patches_ms"] = sum.patches_ms * k;
+  state.counters["interpolate_ms"] = sum.interpolate_ms * k;
+  state.counters["classify_ms"] = sum.classify_ms * k;
+  state.counters["allocs_per_scan"] =
+      static_cast<double>(g_allocations.load() - allocations_before) * k;
+  state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;
+  state.counters["points"] = static_cast<double>(scans.clouds[0].size());
+}
+BENCHMARK(BM_SegmentScan)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime()
+    ->MinTime(3.0);
+
+// The first scan of a fresh segmenter (construction not timed).
+void BM_FirstScan(benchmark::State& state) {
+  const Scans& scans = sharedScans();
+  if (!scans.error.empty()) {
+    state.SkipWithError(scans.error.c_str());
+    return;
+  }
+  std::vector<std::uint8_t> labels;
+  for (auto _ : state) {
+    state.PauseTiming();
+    auto seg = std::make_unique<GroundSegmenter>(benchConfig(static_cast<int>(state.range(0))));
+    state.ResumeTiming();
+    seg->process(scans.clouds[0], scans.poses[0], labels);
+    benchmark::DoNotOptimize(labels.data());
+    state.PauseTiming();
+    seg.reset();
+    state.ResumeTiming();
+  }
+}
+BENCHMARK(BM_FirstScan)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// Construction (tables, grid, threads) plus the first scan: what a new process pays.
+void BM_CreateAndFirstScan(benchmark::State& state) {
+  const Scans& scans = sharedScans();
+  if (!scans.error.empty()) {
+    state.SkipWithError(scans.error.c_str());
+    return;
+  }
+  std::vector<std::uint8_t> labels;
+  for (auto _ : state) {
+    GroundSegmenter seg(benchConfig(1));
+    seg.process(scans.clouds[0], scans.poses[0], labels);
+    benchmark::DoNotOptimize(labels.data());
+  }
+}
+BENCHMARK(BM_CreateAndFirstScan)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,234 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "synthetic_scene.hpp"
+#include "terragrid/ground_segmenter.hpp"
+#include "terragrid/label.hpp"
+
+using terragrid::Config;
+using terragrid::GroundSegmenter;
+using terragrid::Label;
+using terragrid::PointCloud;
+using terragrid::Pose;
+using terragrid::test::Box;
+using terragrid::test::SyntheticScene;
+
+namespace {
+
+Pose at(float x, float y, float z) {
+  Pose p = Pose::Identity();
+  p.translation() = Eigen::Vector3d(x, y, z);
+  return p;
+}
+
+struct Share {
+  std::size_t ground = 0, obstacle = 0, outlier = 0, unclassified = 0;
+  std::size_t total() const { return ground + obstacle + outlier + unclassified; }
+  double groundShare() const { return double(ground + outlier) / double(total()); }
+};
+
+Share count(const std::vector<std::uint8_t>& labels, const std::vector<bool>* mask = nullptr,
+            bool want = true) {
+  Share s;
+  for (std::size_t i = 0; i < labels.size(); ++i) {
+    if (mask && (*mask)[i] != want) continue;
+    switch (static_cast<Label>(labels[i])) {
+      case Label::kGround: ++s.ground; break;
+      case Label::kObstacle: ++s.obstacle; break;
+      case Label::kOutlier: ++s.outlier; break;
+      case Label::kUnclassified: ++s.unclassified; break;
+    }
+  }
+  return s;
+}
+
+// Drives the scene along +x for `scans` scans, 1 m apart; returns the last labels.
+std::vector<std::uint8_t> drive(GroundSegmenter& seg, const SyntheticScene& scene, int scans,
+                                std::vector<bool>* on_box = nullptr) {
+  std::vector<std::uint8_t> labels;
+  for (int k = 0; k < scans; ++k) {
+    const float x = static_cast<float>(k);
+    if (on_box) on_box->clear();
+    const PointCloud cloud = scene.scan(x, 0.f, on_box);
+    seg.process(cloud, at(x, 0.f, scene.sensorZ(x)), labels);
+  }
+  return labels;
+}
+
+}  // namespace
+
+TEST(GroundSegmenter, AFlatPlaneIsAllGround) {
+  SyntheticScene scene;
+  GroundSegmenter seg{Config{}};
+  const auto labels = drive(seg, scene, 4);
+  const Share s = count(labels);
+  ASSERT_GT(s.total(), 50000u);
+  EXPECT_EQ(s.unclassified, 0u) << "every point inside the grid is classified";
+  EXPECT_EQ(s.obstacle, 0u);
+  // The terrain under the vehicle is at the plane's height.
+  const auto snap = seg.snapshot();
+  int r, c;
+  ASSERT_TRUE(snap.cellOf(10.0, 2.0, r, c));
+  EXPECT_NEAR(snap.height[static_cast<std::size_t>(r) * snap.cells + c], 0.0, 0.03);
+  EXPECT_GT(snap.confidence[static_cast<std::size_t>(r) * snap.cells + c], 0.1);
+}
+
+TEST(GroundSegmenter, ABoxOnThePlaneIsAnObstacle) {
+  SyntheticScene scene;
+  // A van-sized box, taller than the sensor: only its sides are seen.
+  scene.boxes.push_back(Box{{12.f, -1.f, 0.f}, {16.f, 1.f, 2.2f}});
+  GroundSegmenter seg{Config{}};
+  std::vector<bool> on_box;
+  const auto labels = drive(seg, scene, 3, &on_box);
+  const Share box = count(labels, &on_box, true);
+  const Share rest = count(labels, &on_box, false);
+  ASSERT_GT(box.total(), 500u);
+  // Points on the box more than 0.35 m above the ground must be obstacles.
+  std::size_t high = 0, high_obstacle = 0;
+  const auto& pts = seg.mapPoints();
+  for (std::size_t i = 0; i < labels.size(); ++i) {
+    if (!on_box[i] || pts[i].z() < 0.35f) continue;
+    ++high;
+    high_obstacle += labels[i] == static_cast<std::uint8_t>(Label::kObstacle);
+  }
+  ASSERT_GT(high, 400u);
+  EXPECT_EQ(high_obstacle, high);
+  EXPECT_GT(rest.groundShare(), 0.999);
+  // The obstacle layer counts them.
+  const auto snap = seg.snapshot();
+  int r, c;
+  ASSERT_TRUE(snap.cellOf(12.1, 0.0, r, c));
+  float obstacles_near_box = 0.f;
+  for (int dr = -2; dr <= 2; ++dr) {
+    for (int dc = -4; dc <= 4; ++dc) {
+      obstacles_near_box += snap.obstacles[static_cast<std::size_t>(r + dr) * snap.cells + c + dc];
+    }
+  }
+  EXPECT_GT(obstacles_near_box, 20.f);
+}
+
+TEST(GroundSegmenter, ATenDegreeSlopeStaysGround) {
+  SyntheticScene scene;
+  scene.slope_deg = 10.f;
+  scene.max_range = 40.f;
+  GroundSegmenter seg{Config{}};
+  const auto labels = drive(seg, scene, 5);
+  const Share s = count(labels);
+  ASSERT_GT(s.total(), 30000u);
+  EXPECT_GT(s.groundShare(), 0.995) << s.obstacle << " obstacle points on a bare 10 deg slope";
+}
+
+TEST(GroundSegmenter, APointSeenThroughConfidentGroundIsAnOutlier) {
+  SyntheticScene scene;
+  GroundSegmenter seg{Config{}};
+  drive(seg, scene, 6);  // confident ground all around x = 5
+  PointCloud cloud = scene.scan(5.f, 0.f);
+  const std::size_t first_extra = cloud.size();
+  // Reflections far below the road, ahead of and beside the vehicle (sensor frame).
+  cloud.points.push_back({15.f, 0.f, -1.73f - 1.5f, 0.f});
+  cloud.points.push_back({0.f, 12.f, -1.73f - 0.8f, 0.f});
+  // A point just above the road is not.
+  cloud.points.push_back({15.f, 1.f, -1.73f + 0.05f, 0.f});
+  std::vector<std::uint8_t> labels;
+  seg.process(cloud, at(5.f, 0.f, scene.sensorZ(5.f)), labels);
+  EXPECT_EQ(labels[first_extra], static_cast<std::uint8_t>(Label::kOutlier));
+  EXPECT_EQ(labels[first_extra + 1], static_cast<std::uint8_t>(Label::kOutlier));
+  EXPECT_EQ(labels[first_extra + 2], static_cast<std::uint8_t>(Label::kGround));
+  EXPECT_TRUE(terragrid::isGroundLabel(labels[first_extra]));
+}
+
+TEST(GroundSegmenter, EmptyAndNonFiniteScansAreFine) {
+  SyntheticScene scene;
+  GroundSegmenter seg{Config{}};
+  std::vector<std::uint8_t> labels{9, 9};
+  seg.process(PointCloud{}, at(0, 0, 1.73f), labels);
+  EXPECT_TRUE(labels.empty());
+  PointCloud bad;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const float inf = std::numeric_limits<float>::infinity();
+  bad.points = {{nan, 0, 0, 0}, {1, inf, 0, 0}, {1, 2, -inf, 0}, {nan, nan, nan, nan}};
+  seg.process(bad, at(0, 0, 1.73f), labels);
+  ASSERT_EQ(labels.size(), 4u);
+  for (auto l : labels) EXPECT_EQ(l, static_cast<std::uint8_t>(Label::kUnclassified));
+  // And the segmenter still works afterwards.
+  const auto after = drive(seg, scene, 2);
+  EXPECT_GT(count(after).groundShare(), 0.99);
+}
+
+TEST(GroundSegmenter, PointsOutsideTheGridAreUnclassified) {
+  GroundSegmenter seg{Config{}};
+  PointCloud cloud;
+  cloud.points = {{70.f, 0.f, -1.7f, 0.f}, {0.f, -61.f, -1.7f, 0.f}, {10.f, 0.f, -1.73f, 0.f}};
+  std::vector<std::uint8_t> labels;
+  seg.process(cloud, at(0, 0, 1.73f), labels);
+  EXPECT_EQ(labels[0], static_cast<std::uint8_t>(Label::kUnclassified));
+  EXPECT_EQ(labels[1], static_cast<std::uint8_t>(Label::kUnclassified));
+  EXPECT_NE(labels[2], static_cast<std::uint8_t>(Label::kUnclassified));
+}
+
+TEST(GroundSegmenter, RingsAboveMaxRingAreIgnoredButClassified) {
+  SyntheticScene scene;
+  Config config;
+  config.segmentation.max_ring = 10;
+  GroundSegmenter with_rings{config};
+  GroundSegmenter without{config};
+  PointCloud cloud = scene.scan(0.f, 0.f);
+  std::vector<std::uint8_t> a, b;
+  without.process(cloud, at(0, 0, 1.73f), b);
+  cloud.rings.assign(cloud.size(), 20);  // every point ignored for the statistics
+  with_rings.process(cloud, at(0, 0, 1.73f), a);
+  ASSERT_EQ(a.size(), cloud.size());
+  EXPECT_EQ(count(a).unclassified, 0u);
+  // With no statistics the terrain stays where it started: the grid learnt nothing.
+  const auto snap = with_rings.snapshot();
+  int r, c;
+  ASSERT_TRUE(snap.cellOf(15.0, 0.0, r, c));
+  EXPECT_LT(snap.confidence[static_cast<std::size_t>(r) * snap.cells + c], 0.01f);
+  const auto learnt = without.snapshot();
+  EXPECT_GT(learnt.confidence[static_cast<std::size_t>(r) * learnt.cells + c], 0.01f);
+}
+
+TEST(GroundSegmenter, LabelsAreTheSameForEveryThreadCount) {
+  SyntheticScene scene;
+  scene.boxes.push_back(Box{{8.f, 3.f, 0.f}, {10.f, 5.f, 2.f}});
+  scene.slope_deg = 3.f;
+  std::vector<std::vector<std::uint8_t>> results;
+  std::vector<std::vector<float>> heights;
+  for (int threads : {1, 2, 8}) {
+    Config config;
+    config.segmentation.thread_count = threads;
+    GroundSegmenter seg{config};
+    std::vector<std::uint8_t> all;
+    for (int k = 0; k < 4; ++k) {
+      std::vector<std::uint8_t> labels;
+      const PointCloud cloud = scene.scan(k * 0.9f, 0.2f * k);
+      seg.process(cloud, at(k * 0.9f, 0.2f * k, scene.sensorZ(k * 0.9f)), labels);
+      all.insert(all.end(), labels.begin(), labels.end());
+    }
+    results.push_back(all);
+    heights.push_back(seg.snapshot().height);
+  }
+  EXPECT_EQ(results[0], results[1]);
+  EXPECT_EQ(results[0], results[2]);
+  EXPECT_EQ(heights[0], heights[1]);
+  EXPECT_EQ(heights[0], heights[2]);
+}
+
+TEST(GroundSegmenter, ResetStartsANewGrid) {
+  SyntheticScene scene;
+  GroundSegmenter a{Config{}}, b{Config{}};
+  drive(a, scene, 3);
+  a.reset();
+  const auto la = drive(a, scene, 2);
+  const auto lb = drive(b, scene, 2);
+  EXPECT_EQ(la, lb);
+}
+
+TEST(GroundSegmenter, StateStaysSmall) {
+  GroundSegmenter seg{Config{}};
+  SyntheticScene scene;
+  drive(seg, scene, 1);
+  EXPECT_LT(seg.memoryBytes(), 20u * 1000 * 1000);
+}

@@ -75,5 +75,5 @@ export async function getImagePixels(path, params) {
   ctx.drawImage(bitmap, 0, 0);
   bitmap.close();
   const pixels = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
-  return { width: canvas.width, height: canvas.height, pixels };
+  return { width: canvas.width, height: canvas.height, pixels, headers: response.headers };
 }

@@ -1,10 +1,11 @@
 // The terrain heightmap (GET /terrain/heightmap.png?encoding=terrarium): one pixel per grid cell
 // over the whole sliding window.
 //
-// Orientation (server/tile_renderer): image row 0 is the window's +y (north) edge and column 0
+// Orientation (core TileRenderer::renderHeightmap): image row 0 is the window's +y (north) edge and column 0
 // its −x (west) edge, as in a map tile; so pixel (row i, column j) has its centre at
 //   x = X − L/2 + (j + ½)·s,  y = Y + L/2 − (i + ½)·s,
-// with (X, Y) the grid position (the corner between the centre cells), L its side and s = L / width.
+// with (X, Y) the grid position (the corner between the centre cells), L its side and s = L / width
+// (the server sends west = X − L/2, north = Y + L/2 and s as response headers).
 
 // Terrarium (ARCHITECTURE, Tiles): h = R·256 + G + B/256 − 32768; alpha 0 is an unknown cell.
 export function decodeTerrarium({ width, height, pixels }) {
@@ -21,21 +22,30 @@ export function decodeTerrarium({ width, height, pixels }) {
   return { width, height, heights, known };
 }
 
-// Adds the map geometry to a decoded heightmap, from the status' grid {position, cells, resolution_m}.
-export function placeHeightmap(decoded, grid) {
-  const side = grid.cells * grid.resolution_m;
-  const [gx, gy] = grid.position;
-  const cellX = side / decoded.width;
-  const cellY = side / decoded.height;
+// Adds the map geometry to a decoded heightmap: from the image's own X-Map-West, X-Map-North
+// and X-Metres-Per-Pixel headers (the window it was rendered from), else from the status' grid
+// {position, cells, resolution_m} (which may be a scan older or newer than the image).
+export function placeHeightmap(decoded, headers, grid) {
+  let west = Number(headers && headers.get('X-Map-West'));
+  let north = Number(headers && headers.get('X-Map-North'));
+  let cell = Number(headers && headers.get('X-Metres-Per-Pixel'));
+  const fromHeaders = headers && headers.get('X-Map-West') !== null && Number.isFinite(west) && Number.isFinite(north) && cell > 0;
+  if (!fromHeaders) {
+    const side = grid.cells * grid.resolution_m;
+    west = grid.position[0] - side / 2;
+    north = grid.position[1] + side / 2;
+    cell = side / decoded.width;
+  }
   return {
     ...decoded,
-    west: gx - side / 2,
-    north: gy + side / 2,
-    cellX,
-    cellY,
-    // Centre of pixel (i, j) in map metres.
+    west,
+    north,
+    cellX: cell,
+    cellY: cell,
+    fromHeaders,
+    // Centre of pixel (row i, column j) in map metres.
     centre(i, j) {
-      return [gx - side / 2 + (j + 0.5) * cellX, gy + side / 2 - (i + 0.5) * cellY];
+      return [west + (j + 0.5) * cell, north - (i + 0.5) * cell];
     },
   };
 }

@@ -51,9 +51,13 @@ async function refreshScene(status) {
   const scene = viewer.scene;
   const jobs = [
     getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' }).then((img) => {
-      if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), status.grid));
+      if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid));
     }),
-    getVoxels(MAX_VOXELS).then((v) => scene.setVoxels(v)),
+    getVoxels(MAX_VOXELS).then((v) => {
+      scene.setVoxels(v);
+      const [lo, hi] = scene.voxelRange;
+      document.getElementById('voxel-range').textContent = v.count > 0 ? `${lo.toFixed(1)} … ${hi.toFixed(1)} m` : '';
+    }),
     getLastScan(MAX_POINTS).then((p) => scene.setPoints(p)),
     getPath().then((p) => {
       const points = Array.isArray(p.points) ? p.points : [];

@@ -120,11 +120,34 @@ export class MapView {
       )
       .addTo(this.map);
     L.control.scale({ metric: true, imperial: false, maxWidth: 160 }).addTo(this.map);
+    const FitControl = L.Control.extend({
+      onAdd: () => {
+        const bar = L.DomUtil.create('div', 'leaflet-bar');
+        const a = L.DomUtil.create('a', 'fit-grid', bar);
+        a.href = '#';
+        a.title = 'show the whole grid window';
+        a.setAttribute('role', 'button');
+        // Four corners of a frame (no icon font needed).
+        a.innerHTML =
+          '<svg width="14" height="14" viewBox="0 0 14 14" fill="none" stroke="currentColor" stroke-width="1.6">' +
+          '<path d="M1 5V1h4M9 1h4v4M13 9v4H9M5 13H1V9"/></svg>';
+        L.DomEvent.on(a, 'click', (e) => {
+          L.DomEvent.stop(e);
+          this.fitGrid();
+        });
+        return bar;
+      },
+    });
+    new FitControl({ position: 'topleft' }).addTo(this.map);
 
     this.map.setView(this.initialCentre(), Math.max(minzoom, maxzoom - 2));
     this.centred = false;
     this.map.on('click', (e) => this.showHeight(e.latlng));
     this.clickMarker = null;
+  }
+
+  fitGrid() {
+    if (this.hasGrid) this.map.fitBounds(this.gridOutline.getBounds(), { animate: false });
   }
 
   initialCentre() {
@@ -150,7 +173,7 @@ export class MapView {
     let text;
     try {
       const h = await getHeight(x, y);
-      if (h.height === null || h.height === undefined || !Number.isFinite(Number(h.height))) {
+      if (h.known === false || h.height === null || h.height === undefined || !Number.isFinite(Number(h.height))) {
         text = `${where}: no height measured yet`;
       } else {
         text = `${where}: height ${Number(h.height).toFixed(2)} m, confidence ${Number(h.confidence).toFixed(3)}`;
@@ -173,9 +196,10 @@ export class MapView {
       const half = (g.cells * g.resolution_m) / 2;
       const [gx, gy] = g.position;
       this.gridOutline.setBounds([[gy - half, gx - half], [gy + half, gx + half]]);
+      this.hasGrid = true;
       if (!this.centred) {
         // First contact: show the whole window, then leave the view to the user.
-        this.map.fitBounds(this.gridOutline.getBounds(), { animate: false });
+        this.fitGrid();
         this.centred = true;
       }
     }

@@ -12,17 +12,18 @@ const BACKGROUND_RGB = [0x0d, 0x0f, 0x12];
 export const LABEL_COLOURS = {
   0: 0x8a8a8a, // unclassified
   1: 0x3fbf5f, // ground
-  2: 0xff4040, // obstacle
-  3: 0xc040ff, // below-ground outlier
+  2: 0xff3b30, // obstacle
+  3: 0x00e5ff, // below-ground outlier
 };
 
-// A perceptual-ish ramp (blue → cyan → green → yellow → red) for heights.
+// Voxel heights: the upper part of matplotlib's "plasma" (blue-violet → pink → orange →
+// yellow); it keeps away from the label colours of the points (green, red, cyan).
 const RAMP = [
-  [0.0, [0.18, 0.2, 0.75]],
-  [0.25, [0.1, 0.65, 0.9]],
-  [0.5, [0.2, 0.8, 0.3]],
-  [0.75, [0.95, 0.85, 0.15]],
-  [1.0, [0.9, 0.2, 0.12]],
+  [0.0, [0.28, 0.12, 0.66]],
+  [0.25, [0.55, 0.04, 0.65]],
+  [0.5, [0.8, 0.28, 0.47]],
+  [0.75, [0.97, 0.58, 0.25]],
+  [1.0, [0.94, 0.98, 0.13]],
 ];
 
 function ramp(t, out) {
@@ -134,7 +135,6 @@ export class SceneView {
     const positions = new Float32Array(width * height * 3);
     const colours = new Float32Array(width * height * 3);
     const [lo, hi] = robustRange(Array.from(heights.filter((_, i) => i % 7 === 0)));
-    const rgb = [0, 0, 0];
     for (let i = 0; i < height; ++i) {
       for (let j = 0; j < width; ++j) {
         const k = i * width + j;
@@ -143,11 +143,11 @@ export class SceneView {
         positions[3 * k] = x;
         positions[3 * k + 1] = y;
         positions[3 * k + 2] = Number.isFinite(z) ? z : 0;
-        // Earthy, muted colours: the voxels carry the vivid ramp.
-        ramp((z - lo) / (hi - lo), rgb);
-        colours[3 * k] = 0.35 + 0.35 * rgb[0];
-        colours[3 * k + 1] = 0.35 + 0.3 * rgb[1];
-        colours[3 * k + 2] = 0.3 + 0.2 * rgb[2];
+        // Earthy, muted colours (olive low → sand high): the voxels carry the vivid ramp.
+        const t = Number.isFinite(z) ? Math.min(1, Math.max(0, (z - lo) / (hi - lo))) : 0;
+        colours[3 * k] = 0.3 + 0.42 * t;
+        colours[3 * k + 1] = 0.4 + 0.24 * t;
+        colours[3 * k + 2] = 0.3 + 0.18 * t;
       }
     }
     const index = [];

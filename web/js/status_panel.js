@@ -24,10 +24,10 @@ const FORMATS = {
   scans_per_second: fixed(2),
   uptime_s: duration,
   'octree.memory_bytes': mebibytes,
-  'octree.resolution_m': (v) => (Number.isFinite(v) ? `${v} m` : '–'),
+  'octree.resolution_m': (v) => (Number.isFinite(v) ? `${Number(v.toPrecision(6))} m` : '–'),
   vehicle: (v) => (v ? `${fixed(2)(v.x)}, ${fixed(2)(v.y)}, ${fixed(2)(v.z)}` : 'no scan yet'),
   'grid.position': (v) => (Array.isArray(v) ? `${fixed(2)(v[0])}, ${fixed(2)(v[1])}` : '–'),
-  grid: (v) => (v ? `${v.cells}² × ${v.resolution_m} m` : '–'),
+  grid: (v) => (v ? `${v.cells}² × ${Number(Number(v.resolution_m).toPrecision(6))} m` : '–'),
 };
 
 function format(key, value) {

@@ -1,0 +1,21 @@
+# Browser test of the web viewer: the real server, real KITTI scans, Debian's Chromium driven by
+# playwright-core from web/node_modules. Skips (with a message) when Chromium, the shared data or
+# web/node_modules is absent.
+if(TARGET terragrid-server)
+  find_program(TERRAGRID_NODE node)
+  if(TERRAGRID_NODE)
+    add_test(NAME browser.viewer
+             COMMAND ${TERRAGRID_NODE} ${CMAKE_CURRENT_SOURCE_DIR}/viewer_test.mjs
+                     --server $<TARGET_FILE:terragrid-server>
+                     --web ${TERRAGRID_SOURCE_DIR}/web
+                     --shared ${TERRAGRID_SHARED_DIR}
+                     --artifacts ${CMAKE_BINARY_DIR}/artifacts
+             WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+    set_tests_properties(browser.viewer PROPERTIES
+                         TIMEOUT 420
+                         LABELS browser
+                         SKIP_REGULAR_EXPRESSION "skipped: ")
+  else()
+    message(STATUS "browser tests: node not found, browser.viewer not registered")
+  endif()
+endif()

@@ -1,0 +1,456 @@
+#!/usr/bin/env node
+// Browser test of the web viewer against the real terragrid-server and real KITTI scans.
+//
+//   node viewer_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR [--keep-server]
+//
+// Starts the server on a free loopback port, posts SemanticKITTI scans of sequence 00 with
+// their poses (T_world_velo = inv(Tr)·P_i·Tr), opens the page in headless Chromium (Debian's,
+// driven by playwright-core from web/node_modules) and checks what a person would see: map
+// tiles with pixels, the tile geometry of the page's CRS against the server's, a click giving
+// a height, the 3-D canvas drawing voxels, the status numbers, the downloads, the page
+// following a new scan without reloading, and a clean console. Screenshots of both views go to
+// the artefacts folder. Exits non-zero on failure; prints "N passed, N failed" last; prints
+// "skipped: ..." and exits 0 when Chromium, the shared data or playwright-core is absent.
+import { spawn } from 'node:child_process';
+import { createRequire } from 'node:module';
+import fs from 'node:fs';
+import path from 'node:path';
+import os from 'node:os';
+
+const args = parseArgs(process.argv.slice(2));
+const CHROMIUM = '/usr/bin/chromium';
+const SCANS_BEFORE = [0, 1, 2, 3, 4]; // posted before the page opens
+const SCAN_LIVE = 5; // posted while the page is open
+const VIEWPORT = { width: 1500, height: 850 };
+
+function parseArgs(argv) {
+  const out = {};
+  for (let i = 0; i < argv.length; ++i) {
+    const a = argv[i];
+    if (!a.startsWith('--')) throw new Error(`unexpected argument ${a}`);
+    const key = a.slice(2);
+    if (key === 'keep-server') out[key] = true;
+    else out[key] = argv[++i];
+  }
+  return out;
+}
+
+function skip(reason) {
+  console.log(`skipped: ${reason}`);
+  process.exit(0);
+}
+
+// ---------------------------------------------------------------------------------- results
+let passed = 0;
+let failed = 0;
+function check(name, ok, detail = '') {
+  if (ok) {
+    passed += 1;
+    console.log(`ok   ${name}${detail ? ` (${detail})` : ''}`);
+  } else {
+    failed += 1;
+    console.log(`FAIL ${name}${detail ? `: ${detail}` : ''}`);
+  }
+  return ok;
+}
+
+// ------------------------------------------------------------------------------ preconditions
+for (const k of ['server', 'web', 'shared', 'artifacts']) {
+  if (!args[k]) {
+    console.error(`usage: viewer_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR (missing --${k})`);
+    process.exit(2);
+  }
+}
+const sequence = path.join(args.shared, 'data', 'semantickitti', 'sequences', '00');
+if (!fs.existsSync(CHROMIUM)) skip(`${CHROMIUM} not installed`);
+if (!fs.existsSync(path.join(sequence, 'velodyne', '000000.bin'))) skip(`no KITTI scans under ${sequence}`);
+if (!fs.existsSync(args.server)) {
+  console.error(`terragrid-server not found at ${args.server}`);
+  process.exit(1);
+}
+let chromium;
+try {
+  ({ chromium } = createRequire(path.join(path.resolve(args.web), 'package.json'))('playwright-core'));
+} catch (err) {
+  skip(`playwright-core not installed in ${args.web}/node_modules (run npm ci in web/): ${err.message}`);
+}
+fs.mkdirSync(args.artifacts, { recursive: true });
+
+// ------------------------------------------------------------------------------- KITTI poses
+function readMatrices(file, prefix) {
+  return fs
+    .readFileSync(file, 'utf8')
+    .split('\n')
+    .filter((l) => l.trim() && (!prefix || l.startsWith(prefix)))
+    .map((l) => l.replace(prefix || '', '').trim().split(/\s+/).map(Number))
+    .map((v) => {
+      if (v.length !== 12 || !v.every(Number.isFinite)) throw new Error(`bad 3x4 matrix in ${file}`);
+      return [...v, 0, 0, 0, 1];
+    });
+}
+const mul = (a, b) => {
+  const c = new Array(16).fill(0);
+  for (let r = 0; r < 4; ++r) for (let k = 0; k < 4; ++k) for (let col = 0; col < 4; ++col) c[4 * r + col] += a[4 * r + k] * b[4 * k + col];
+  return c;
+};
+// Inverse of a rigid 4x4 transform [R t; 0 1]: [Rᵀ −Rᵀt; 0 1].
+const invRigid = (m) => {
+  const r = [m[0], m[4], m[8], m[1], m[5], m[9], m[2], m[6], m[10]];
+  const t = [m[3], m[7], m[11]];
+  const ti = [0, 1, 2].map((i) => -(r[3 * i] * t[0] + r[3 * i + 1] * t[1] + r[3 * i + 2] * t[2]));
+  return [r[0], r[1], r[2], ti[0], r[3], r[4], r[5], ti[1], r[6], r[7], r[8], ti[2], 0, 0, 0, 1];
+};
+const Tr = readMatrices(path.join(sequence, 'calib.txt'), 'Tr:')[0];
+const poses = readMatrices(path.join(sequence, 'poses.txt'));
+const veloPose = (i) => mul(mul(invRigid(Tr), poses[i]), Tr);
+
+// ------------------------------------------------------------------------------------ server
+const dataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'terragrid-browser-'));
+let server = null;
+let base = null;
+
+function startServer() {
+  return new Promise((resolve, reject) => {
+    const argv = ['--port', '0', '--set', `server.web_dir=${path.resolve(args.web)}`, '--set', `server.data_dir=${dataDir}`];
+    server = spawn(args.server, argv, { stdio: ['ignore', 'pipe', 'pipe'] });
+    let out = '';
+    const timer = setTimeout(() => reject(new Error(`server printed no URL in 60 s; stdout: ${out}`)), 60000);
+    server.stdout.on('data', (d) => {
+      out += d;
+      const m = out.match(/https?:\/\/(127\.0\.0\.1|localhost|\[::1\]):(\d+)/);
+      if (m && !base) {
+        clearTimeout(timer);
+        base = `http://127.0.0.1:${m[2]}`;
+        resolve(base);
+      }
+    });
+    server.stderr.on('data', (d) => process.stderr.write(`[server] ${d}`));
+    server.on('exit', (code, signal) => {
+      clearTimeout(timer);
+      if (!base) reject(new Error(`server exited (${code ?? signal}) before listening; stdout: ${out}`));
+    });
+  });
+}
+
+function stopServer() {
+  if (server && server.exitCode === null) server.kill('SIGTERM');
+  fs.rmSync(dataDir, { recursive: true, force: true });
+}
+
+async function api(route, init) {
+  const r = await fetch(`${base}/api/v1/${route}`, init);
+  return r;
+}
+async function apiJson(route) {
+  const r = await api(route);
+  if (!r.ok) throw new Error(`GET ${route}: ${r.status} ${await r.text()}`);
+  return r.json();
+}
+
+async function postScan(i) {
+  const name = String(i).padStart(6, '0');
+  const body = fs.readFileSync(path.join(sequence, 'velodyne', `${name}.bin`));
+  const pose = veloPose(i).map((v) => v.toPrecision(12)).join(',');
+  const r = await api(`scans?fields=xyzi&pose=${pose}`, {
+    method: 'POST',
+    body,
+    headers: { 'Content-Type': 'application/octet-stream' },
+  });
+  const text = await r.text();
+  if (!r.ok) throw new Error(`POST scan ${name}: ${r.status} ${text}`);
+  return JSON.parse(text);
+}
+
+// Waits until every posted scan is segmented and in the octree.
+async function waitSettled(scans, timeoutMs = 240000) {
+  const until = Date.now() + timeoutMs;
+  for (;;) {
+    const s = await apiJson('status');
+    if (s.scans_processed >= scans && s.ingest_queue_depth === 0 && s.octree_queue_depth === 0 && s.octree_lag_scans === 0) return s;
+    if (Date.now() > until) throw new Error(`server not settled after ${timeoutMs / 1000} s: ${JSON.stringify(s)}`);
+    await new Promise((r) => setTimeout(r, 250));
+  }
+}
+
+// ------------------------------------------------------------------------------------- tests
+async function run() {
+  await startServer();
+  console.log(`server at ${base}`);
+  for (const i of SCANS_BEFORE) {
+    const answer = await postScan(i);
+    console.log(`posted scan ${i}: ${JSON.stringify(answer).slice(0, 160)}`);
+  }
+  let status = await waitSettled(SCANS_BEFORE.length);
+  check('server processed the scans', status.scans_processed === SCANS_BEFORE.length, `scans_processed ${status.scans_processed}`);
+
+  const browser = await chromium.launch({
+    executablePath: CHROMIUM,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update', '--no-first-run', '--disable-sync', '--disable-quic'],
+  });
+  try {
+    const page = await browser.newPage({ viewport: VIEWPORT });
+    const consoleErrors = [];
+    const allowed404 = []; // the deliberate click outside the grid
+    page.on('console', (m) => {
+      if (m.type() !== 'error') return;
+      const where = m.location().url || '';
+      if (/status of 404/.test(m.text()) && /\/terrain\/height\?/.test(where)) allowed404.push(where);
+      else consoleErrors.push(`${m.text()} @ ${where}`);
+    });
+    page.on('pageerror', (e) => consoleErrors.push(`page error: ${e.message}`));
+    const offline = [];
+    page.on('request', (r) => {
+      if (!r.url().startsWith(base) && !r.url().startsWith('data:')) offline.push(r.url());
+    });
+
+    await page.goto(`${base}/`, { waitUntil: 'load' });
+    await page.evaluate(() => (window.__sameDocument = true));
+    const wanted = `${status.scans_processed}.${status.octree.scans_inserted}`;
+    await page.waitForFunction((v) => window.terragrid && window.terragrid.sceneVersion === v, wanted, { timeout: 60000 });
+    await page.waitForFunction(() => window.terragrid.map.loadedTiles().length > 0, null, { timeout: 30000 });
+    await page.waitForTimeout(500);
+
+    // --- page assets from this server only (works offline)
+    check('every request goes to the server itself', offline.length === 0, offline.slice(0, 3).join(', '));
+
+    // --- map: tiles loaded and not empty, pixelated
+    const tiles = await page.evaluate(() => {
+      const out = [];
+      for (const { el, coords } of window.terragrid.map.loadedTiles()) {
+        const c = document.createElement('canvas');
+        c.width = el.naturalWidth;
+        c.height = el.naturalHeight;
+        const ctx = c.getContext('2d');
+        ctx.drawImage(el, 0, 0);
+        const d = ctx.getImageData(0, 0, c.width, c.height).data;
+        let opaque = 0;
+        for (let p = 3; p < d.length; p += 4) if (d[p] > 0) ++opaque;
+        out.push({ coords, opaque, w: c.width, h: c.height, src: el.src, rendering: getComputedStyle(el).imageRendering });
+      }
+      return out;
+    });
+    const opaque = tiles.reduce((n, t) => n + t.opaque, 0);
+    check('map tiles loaded', tiles.length > 0, `${tiles.length} tiles`);
+    check('tiles are 256 x 256', tiles.every((t) => t.w === 256 && t.h === 256));
+    check('tiles show terrain (non-transparent pixels)', opaque > 1000, `${opaque} opaque pixels`);
+    check('tile URLs ask for the color encoding', tiles.every((t) => /encoding=color/.test(t.src) && /layer=height/.test(t.src)), tiles[0] && tiles[0].src);
+    check('tile images are not smoothed', tiles.every((t) => t.rendering === 'pixelated'), tiles[0] && tiles[0].rendering);
+
+    // --- map: the CRS puts tile (x, y) at z where ARCHITECTURE says
+    const tj = await apiJson('terrain/tiles.json');
+    const geometry = await page.evaluate((cases) => cases.map(([x, y, z]) => window.terragrid.map.tileBounds(x, y, z)), [
+      [0, 0, tj.maxzoom],
+      [-1, 2, tj.maxzoom],
+      [3, -2, tj.maxzoom - 2],
+      [-5, -7, tj.minzoom],
+    ]);
+    const geomOk = [
+      [0, 0, tj.maxzoom],
+      [-1, 2, tj.maxzoom],
+      [3, -2, tj.maxzoom - 2],
+      [-5, -7, tj.minzoom],
+    ].every(([x, y, z], k) => {
+      const T = 256 * tj.metres_per_pixel * 2 ** (tj.maxzoom - z);
+      const g = geometry[k];
+      const near = (a, b) => Math.abs(a - b) < 1e-6 * Math.max(1, Math.abs(b));
+      return near(g.west, x * T) && near(g.east, (x + 1) * T) && near(g.north, -y * T) && near(g.south, -(y + 1) * T);
+    });
+    check('page CRS: tile (x, y, z) covers x·T..(x+1)·T, −(y+1)·T..−y·T', geomOk, JSON.stringify(geometry[1]));
+
+    // --- map: a click on a known pixel of a native-zoom tile gives that cell's height. Two
+    // zoom levels past maxzoom a tile pixel is 4 x 4 screen pixels, so a click rounded to whole
+    // screen pixels still lands in it.
+    await page.evaluate((z) => window.terragrid.map.map.setZoom(z, { animate: false }), tj.maxzoom + 2);
+    await page.waitForFunction((z) => {
+      const t = window.terragrid.map.loadedTiles();
+      return t.length > 0 && t.every((x) => x.coords.z === z);
+    }, tj.maxzoom, { timeout: 30000 });
+    await page.waitForTimeout(300);
+    const target = await page.evaluate(async () => {
+      // The opaque pixel nearest the map's centre, among visible loaded tiles.
+      const box = document.getElementById('map').getBoundingClientRect();
+      const cx = box.left + box.width / 2;
+      const cy = box.top + box.height / 2;
+      let best = null;
+      for (const { el, coords } of window.terragrid.map.loadedTiles()) {
+        const r = el.getBoundingClientRect();
+        if (r.right < box.left || r.left > box.right || r.bottom < box.top || r.top > box.bottom) continue;
+        const c = document.createElement('canvas');
+        c.width = 256;
+        c.height = 256;
+        const ctx = c.getContext('2d');
+        ctx.drawImage(el, 0, 0);
+        const d = ctx.getImageData(0, 0, 256, 256).data;
+        for (let i = 0; i < 256; i += 3) {
+          for (let j = 0; j < 256; j += 3) {
+            // Skip pixels whose neighbours are unknown: the click must land on this cell.
+            if (d[4 * (i * 256 + j) + 3] === 0) continue;
+            const px = r.left + ((j + 0.5) * r.width) / 256;
+            const py = r.top + ((i + 0.5) * r.height) / 256;
+            if (px < box.left + 20 || px > box.right - 20 || py < box.top + 20 || py > box.bottom - 20) continue;
+            const dist = (px - cx) ** 2 + (py - cy) ** 2;
+            if (!best || dist < best.dist) best = { dist, px, py, i, j, coords, src: el.src };
+          }
+        }
+      }
+      return best;
+    });
+    if (check('found a known pixel on screen', !!target)) {
+      const { i, j, coords } = target;
+      const mpp = tj.metres_per_pixel * 2 ** (tj.maxzoom - coords.z);
+      const T = 256 * mpp;
+      const expectX = coords.x * T + (j + 0.5) * mpp;
+      const expectY = -coords.y * T - (i + 0.5) * mpp;
+      // The terrarium tile of the same cell, decoded in the page.
+      const tileUrl = target.src.replace('encoding=color', 'encoding=terrarium');
+      const terrarium = await page.evaluate(async ({ url, i, j }) => {
+        const blob = await (await fetch(url)).blob();
+        const bmp = await createImageBitmap(blob, { premultiplyAlpha: 'none', colorSpaceConversion: 'none' });
+        const c = document.createElement('canvas');
+        c.width = bmp.width;
+        c.height = bmp.height;
+        const ctx = c.getContext('2d');
+        ctx.drawImage(bmp, 0, 0);
+        const d = ctx.getImageData(j, i, 1, 1).data;
+        return d[3] === 0 ? null : d[0] * 256 + d[1] + d[2] / 256 - 32768;
+      }, { url: tileUrl, i, j });
+
+      await page.mouse.click(target.px, target.py);
+      await page.waitForFunction(() => /height|outside|no height/.test(document.getElementById('map-readout').textContent), null, { timeout: 10000 });
+      const readout = await page.textContent('#map-readout');
+      const m = readout.match(/x (-?[\d.]+) m, y (-?[\d.]+) m: height (-?[\d.]+) m, confidence ([\d.]+)/);
+      if (check('clicking the map shows a height and confidence', !!m, readout)) {
+        const [cx, cy, h] = [Number(m[1]), Number(m[2]), Number(m[3])];
+        check('the click lands on the tile pixel clicked (CRS ↔ tile geometry)', Math.abs(cx - expectX) <= 0.5 * mpp + 0.01 && Math.abs(cy - expectY) <= 0.5 * mpp + 0.01,
+          `clicked (${cx}, ${cy}), pixel centre (${expectX.toFixed(3)}, ${expectY.toFixed(3)})`);
+        const truth = await apiJson(`terrain/height?x=${cx}&y=${cy}`);
+        check('shown height matches /terrain/height', Math.abs(truth.height - h) < 0.006, `shown ${h}, server ${truth.height}`);
+        check('the clicked cell\'s terrarium tile pixel has that height', terrarium !== null && Math.abs(terrarium - truth.height) < 0.01,
+          `tile ${terrarium}, height route ${truth.height}`);
+      }
+      const outside = await page.evaluate(() => {
+        const g = window.terragrid.status.grid;
+        const far = g.cells * g.resolution_m * 10;
+        return window.terragrid.map.showHeight({ lat: g.position[1] + far, lng: g.position[0] + far });
+      });
+      check('a point outside the grid says so', /outside the grid/.test(outside), outside);
+      await page.evaluate(() => window.terragrid.map.map.closePopup());
+    }
+
+    // --- 3-D: voxels, points, terrain, drawn pixels
+    const voxelsResp = await api('octree/voxels.bin?max_voxels=250000');
+    const voxelCount = Number(voxelsResp.headers.get('X-Voxel-Count'));
+    const voxelBytes = (await voxelsResp.arrayBuffer()).byteLength;
+    const scanResp = await api('scans/last.bin?max_points=150000');
+    const pointCount = Number(scanResp.headers.get('X-Point-Count'));
+    await scanResp.arrayBuffer();
+    const stats = await page.evaluate(() => ({ ...window.terragrid.scene.stats }));
+    check('voxels.bin answers float32x4 per voxel', voxelsResp.ok && voxelBytes === 16 * voxelCount, `${voxelCount} voxels, ${voxelBytes} bytes`);
+    check('the octree has occupied voxels', voxelCount > 100, `${voxelCount}`);
+    check('3-D view holds every voxel served', stats.voxels === voxelCount, `${stats.voxels} of ${voxelCount}`);
+    check('3-D view holds the last scan', pointCount > 1000 && stats.points === pointCount, `${stats.points} of ${pointCount}`);
+    check('last scan has ground and obstacle points', stats.pointLabels && stats.pointLabels[1] > 0 && stats.pointLabels[2] > 0, JSON.stringify(stats.pointLabels));
+    check('3-D terrain surface built from the heightmap', stats.terrainTriangles > 1000, `${stats.terrainCells} cells, ${stats.terrainTriangles} triangles`);
+    const drawn = await page.evaluate(() => {
+      const s = window.terragrid.scene;
+      const all = s.drawnFraction();
+      s.setVisible('terrain', false);
+      s.setVisible('points', false);
+      const voxelsOnly = s.drawnFraction();
+      s.setVisible('terrain', true);
+      s.setVisible('points', true);
+      return { all, voxelsOnly };
+    });
+    check('3-D canvas drew the scene', drawn.all > 0.05, `${(100 * drawn.all).toFixed(1)} % of pixels`);
+    check('3-D canvas drew voxels', drawn.voxelsOnly > 0.002, `${(100 * drawn.voxelsOnly).toFixed(2)} % of pixels with voxels alone`);
+
+    // --- status numbers shown = /status
+    const before = await apiJson('status');
+    const polls = await page.evaluate(() => window.terragrid.polls);
+    await page.waitForFunction((p) => window.terragrid.polls > p + 1, polls, { timeout: 10000 });
+    const shown = await page.evaluate(() => Array.from(document.querySelectorAll('dd[data-key]')).map((d) => ({ key: d.dataset.key, value: JSON.parse(d.dataset.value), text: d.textContent })));
+    const after = await apiJson('status');
+    const get = (o, k) => k.split('.').reduce((x, p) => (x == null ? undefined : x[p]), o);
+    const timeVarying = new Set(['uptime_s', 'scans_per_second']);
+    const mismatched = shown.filter(({ key, value }) => !timeVarying.has(key) && JSON.stringify(value) !== JSON.stringify(get(before, key)) && JSON.stringify(value) !== JSON.stringify(get(after, key)));
+    check('every status number shown matches /status', shown.length >= 20 && mismatched.length === 0,
+      mismatched.length ? mismatched.map((m) => `${m.key}: shown ${JSON.stringify(m.value)}, /status ${JSON.stringify(get(after, m.key))}`).join('; ') : `${shown.length} fields`);
+    const text = Object.fromEntries(shown.map((s) => [s.key, s.text]));
+    check('scans processed is shown as text', text.scans_processed === String(after.scans_processed), `${text.scans_processed}`);
+    check('ms per stage shown', Math.abs(Number(text['timing_ms.segmentation']) - after.timing_ms.segmentation) < 0.006, `${text['timing_ms.segmentation']} ms`);
+    check('octree nodes shown', text['octree.nodes'] === String(after.octree.nodes), `${text['octree.nodes']}`);
+
+    // --- downloads are one click: plain <a download> links that the server answers
+    const links = await page.evaluate(() => Array.from(document.querySelectorAll('a[download]')).map((a) => ({ href: a.href, name: a.getAttribute('download') })));
+    for (const [suffix, magic] of [['/api/v1/octree.bt', '# Octomap OcTree binary file'], ['/api/v1/octree.ot', '# Octomap OcTree file'], ['/api/v1/terrain/heightmap.png', '\x89PNG']]) {
+      const link = links.find((l) => new URL(l.href).pathname === suffix);
+      let ok = false;
+      let detail = 'no link';
+      if (link) {
+        const r = await fetch(link.href);
+        const head = Buffer.from(await r.arrayBuffer()).subarray(0, magic.length).toString('latin1');
+        ok = r.ok && head === magic;
+        detail = `${link.href.replace(base, '')} → ${r.status}, starts ${JSON.stringify(head)}`;
+      }
+      check(`download link ${suffix}`, ok, detail);
+    }
+
+    // Screenshots: the state a person sees after the initial scans.
+    await page.evaluate(() => {
+      window.terragrid.map.map.closePopup();
+      window.terragrid.map.fitGrid();
+    });
+    await page.waitForFunction(() => {
+      const m = window.terragrid.map;
+      return Object.values(m.layers.terrain._tiles).every((t) => t.loaded);
+    }, null, { timeout: 30000 });
+    await page.waitForTimeout(300);
+    await page.locator('#map-panel').screenshot({ path: path.join(args.artifacts, 'viewer_map.png') });
+    await page.locator('#scene-panel').screenshot({ path: path.join(args.artifacts, 'viewer_3d.png') });
+    await page.screenshot({ path: path.join(args.artifacts, 'viewer.png') });
+
+    // --- live: a new scan shows up without reloading
+    const refreshes = await page.evaluate(() => ({ tiles: window.terragrid.tileRefreshes, scene: window.terragrid.sceneRefreshes }));
+    await postScan(SCAN_LIVE);
+    status = await waitSettled(SCANS_BEFORE.length + 1);
+    const liveVersion = `${status.scans_processed}.${status.octree.scans_inserted}`;
+    let live = true;
+    try {
+      await page.waitForFunction((v) => window.terragrid.sceneVersion === v, liveVersion, { timeout: 30000 });
+      await page.waitForFunction((n) => document.querySelector('dd[data-key="scans_processed"]').textContent === String(n), status.scans_processed, { timeout: 10000 });
+    } catch (_) {
+      live = false;
+    }
+    const later = await page.evaluate(() => ({
+      same: window.__sameDocument === true,
+      tiles: window.terragrid.tileRefreshes,
+      scene: window.terragrid.sceneRefreshes,
+      vehicle: window.terragrid.scene.vehicle.position.toArray(),
+      shown: document.querySelector('dd[data-key="scans_processed"]').textContent,
+    }));
+    check('page follows a new scan without reloading', live && later.same && later.tiles > refreshes.tiles && later.scene > refreshes.scene,
+      `scans shown ${later.shown}, tile refreshes ${refreshes.tiles}→${later.tiles}, 3-D refreshes ${refreshes.scene}→${later.scene}`);
+    const v = status.vehicle;
+    check('3-D vehicle marker follows the vehicle', v && Math.hypot(later.vehicle[0] - v.x, later.vehicle[1] - v.y) < 0.01, `${later.vehicle.map((x) => x.toFixed(2))} vs ${v && [v.x, v.y].map((x) => x.toFixed(2))}`);
+    const path_ = await apiJson('path');
+    const mapPath = await page.evaluate(() => window.terragrid.map.path.getLatLngs().length);
+    check('driven path drawn on the map', mapPath === path_.points.length && mapPath >= SCANS_BEFORE.length + 1, `${mapPath} of ${path_.points.length} points`);
+
+    // --- console
+    check('console has no errors', consoleErrors.length === 0, consoleErrors.slice(0, 5).join(' | '));
+    await page.close();
+  } finally {
+    await browser.close();
+  }
+}
+
+try {
+  await run();
+} catch (err) {
+  check('test ran to the end', false, err.stack || String(err));
+} finally {
+  if (!args['keep-server']) stopServer();
+}
+console.log(`artefacts: ${path.resolve(args.artifacts)}/viewer_map.png, viewer_3d.png`);
+console.log(`${passed} passed, ${failed} failed`);
+process.exit(failed === 0 ? 0 : 1);

@@ -5,3 +5,17 @@ target_include_directories(terragrid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
                                           PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(terragrid_core PUBLIC Eigen3::Eigen Threads::Threads
                                      PRIVATE nlohmann_json::nlohmann_json)
+
+# terragrid_mapping: the map behind the server (TerrainMapper, ObstacleOctree, TileRenderer, scan
+# decoding). Still no HTTP; OctoMap and OpenCV stay out of terragrid_core.
+if(TERRAGRID_BUILD_SERVER)
+  find_package(octomap REQUIRED)
+  find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+  file(GLOB TERRAGRID_MAPPING_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/mapping/*.cpp)
+  add_library(terragrid_mapping STATIC ${TERRAGRID_MAPPING_SOURCES})
+  target_include_directories(terragrid_mapping PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+                                               SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(terragrid_mapping PUBLIC terragrid_core Threads::Threads
+                                          PRIVATE ${OCTOMAP_LIBRARIES} opencv_core opencv_imgproc
+                                                  opencv_imgcodecs nlohmann_json::nlohmann_json)
+endif()

@@ -187,8 +187,7 @@ constexpr std::size_t kMaxScansPerSlot = 32;  // the last slot absorbs at most t
 }  // namespace
 
 struct ObstacleOctree::Impl {
-  explicit Impl(const OctreeConfig& c)
-      : config(c), tree(c.resolution_m) {
+  explicit Impl(const OctreeConfig& c) : config(c), tree(c.resolution_m) {
     tree.setProbHit(c.prob_hit);
     tree.setProbMiss(c.prob_miss);
     tree.setClampingThresMin(c.clamping_min);
@@ -224,6 +223,7 @@ struct ObstacleOctree::Impl {
   KeySet free_keys;
   KeySet hit_keys;
   KeySet ray_ends;
+  KeySet parents_a, parents_b;
   octomap::KeyRay key_ray;
 
   void run() {
@@ -322,7 +322,7 @@ struct ObstacleOctree::Impl {
         ++free_count;
       });
       hit_keys.forEach([&](std::uint64_t k) { tree.updateNode(unpackKey(k), hit_update, true); });
-      tree.updateInnerOccupancy();
+      updateInnerAlongKeys();
       trimmed = trimToRadius(scans.back()->origin);
     }
     const double apply_ms = msSince(apply_start);
@@ -344,6 +344,33 @@ struct ObstacleOctree::Impl {
     stats.occupied_voxels_last = hit_keys.size();
     in_progress = 0;
     idle_cv.notify_all();
+  }
+
+  // Lazy updates leave the inner nodes stale. OctoMap's updateInnerOccupancy() walks the whole
+  // tree; this recomputes only the ancestors of the voxels just updated, level by level bottom
+  // up (each level has ~8× fewer distinct ancestors). Caller holds the tree lock.
+  void updateInnerAlongKeys() {
+    KeySet* level = &free_keys;  // all updated keys: free ∪ hit
+    hit_keys.forEach([&](std::uint64_t k) { free_keys.insert(k); });
+    for (unsigned depth = kTreeDepth - 1; depth >= 1; --depth) {
+      const unsigned shift = kTreeDepth - depth;
+      KeySet& parents = (depth % 2) ? parents_a : parents_b;
+      parents.clear();
+      level->forEach([&](std::uint64_t k) {
+        const octomap::OcTreeKey key = unpackKey(k);
+        parents.insert(packKey(
+            octomap::OcTreeKey(static_cast<octomap::key_type>((key.k[0] >> shift) << shift),
+                               static_cast<octomap::key_type>((key.k[1] >> shift) << shift),
+                               static_cast<octomap::key_type>((key.k[2] >> shift) << shift))));
+      });
+      parents.forEach([&](std::uint64_t k) {
+        octomap::OcTreeNode* node = tree.search(unpackKey(k), depth);
+        if (node != nullptr && tree.nodeHasChildren(node)) node->updateOccupancyChildren();
+      });
+      level = &parents;
+    }
+    octomap::OcTreeNode* root = tree.getRoot();
+    if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
   }
 
   // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
@@ -379,7 +406,7 @@ struct ObstacleOctree::Impl {
     stats.nodes = nodes;
     stats.leaves = leaves;
     stats.memory_bytes = sizeof(MapTree) + tree.memoryUsageNode() * nodes +
-                         (nodes - leaves) * sizeof(octomap::OcTreeNode * [8]);
+                         (nodes - leaves) * sizeof(octomap::OcTreeNode* [8]);
     last_count = Clock::now();
   }
 };

@@ -1,0 +1,98 @@
+#pragma once
+// ObstacleOctree: the obstacle map, an OctoMap OcTree filled from labelled scans by a worker of
+// its own (ARCHITECTURE "Data flow", step 4).
+//
+// Per scan, seen from the sensor origin (map frame):
+// - an obstacle point within max_range marks its end voxel occupied and, with ray casting, the
+//   voxels along its ray free;
+// - a ground point (with `ground_clears`) only frees the voxels along its ray, never its end
+//   voxel (that is the ground surface);
+// - a point beyond max_range only frees its ray up to max_range;
+// - below-ground outliers and unclassified points are not used.
+// A voxel both hit and crossed in one update counts as hit (OctoMap's computeUpdate rule).
+// Free-space rays are thinned by end voxel: one ray per end voxel per update.
+//
+// Threads: submit() never blocks for long; the worker takes every queued scan at once and applies
+// them as one update (this is how it merges scans when it falls behind; at most
+// `queue_capacity` slots wait, the last slot absorbs further scans). Readers serialize or list
+// voxels under a shared lock, so they always see the tree between two updates, never inside one.
+#include <Eigen/Core>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "terragrid/config.hpp"
+
+namespace terragrid {
+
+// One labelled scan in the map frame, shared between the mapper's readers and the octree worker.
+struct LabelledScan {
+  std::uint64_t sequence = 0;                        // 0-based scan number
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // sensor origin, map frame
+  std::vector<Eigen::Vector3f> points;  // map frame, NaN where the input was not finite
+  std::vector<std::uint8_t> labels;     // Label codes, one per point
+};
+
+struct OctreeStats {
+  std::size_t nodes = 0;
+  std::size_t leaves = 0;
+  std::size_t memory_bytes = 0;
+  double resolution_m = 0.0;
+  std::uint64_t scans_submitted = 0;
+  std::uint64_t scans_inserted = 0;  // applied to the tree (merged scans count one each)
+  std::uint64_t scans_dropped = 0;   // thinned out of an overfull merge slot
+  std::uint64_t updates = 0;         // tree updates (one per batch of merged scans)
+  std::size_t queue_depth = 0;       // scans waiting
+  std::uint64_t lag_scans = 0;       // submitted − inserted − dropped
+  double insert_ms_last = 0.0;       // wall time of the last update, per scan in it
+  double raycast_ms_last = 0.0;      // of which ray casting (no lock held)
+  double apply_ms_last = 0.0;        // of which applying to the tree (exclusive lock)
+  std::uint64_t rays_last = 0;       // rays cast in the last update
+  std::uint64_t free_voxels_last = 0;
+  std::uint64_t occupied_voxels_last = 0;
+};
+
+class ObstacleOctree {
+ public:
+  // Starts the worker when `start_worker`; without it, call processPending() yourself (tests).
+  explicit ObstacleOctree(const OctreeConfig& config, bool start_worker = true);
+  ~ObstacleOctree();  // stops the worker; scans still queued are dropped
+  ObstacleOctree(const ObstacleOctree&) = delete;
+  ObstacleOctree& operator=(const ObstacleOctree&) = delete;
+
+  // Queues a scan for insertion; returns at once.
+  void submit(std::shared_ptr<const LabelledScan> scan);
+  // Applies every queued scan now, on the calling thread (only without a worker). Returns the
+  // number of scans applied.
+  std::size_t processPending();
+  // Blocks until the queue is empty and no update is running.
+  void waitIdle();
+
+  // Deletes every voxel inside the box (map frame, inclusive), returns the leaves deleted.
+  std::size_t clearBox(const Eigen::Vector3d& min, const Eigen::Vector3d& max);
+  // Drops the queue and the whole tree.
+  void reset();
+
+  // Serialized snapshots: .bt (maximum likelihood, writeBinaryConst) and .ot (full, write).
+  std::string binarySnapshot() const;
+  std::string fullSnapshot() const;
+  // Occupied leaves: x, y, z (centre) and edge length per voxel; at most max_voxels (0: all),
+  // evenly thinned.
+  std::vector<float> occupiedVoxels(std::size_t max_voxels = 0) const;
+  // Whether the voxel containing p is known and occupied (tests, tools).
+  bool isOccupied(const Eigen::Vector3d& p) const;
+  // Occupancy probability at p, or a negative value for unknown.
+  double occupancy(const Eigen::Vector3d& p) const;
+
+  OctreeStats stats() const;
+  const OctreeConfig& config() const { return config_; }
+
+ private:
+  struct Impl;
+  OctreeConfig config_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace terragrid

@@ -1,0 +1,85 @@
+#pragma once
+// TerrainMapper: the whole map behind the server (ARCHITECTURE "Data flow"). It owns the
+// GroundSegmenter (which owns the SlidingGrid) and the ObstacleOctree and processes scans one at
+// a time, in the order process() is called (the grid is a temporal filter; call it from one
+// thread). Per scan:
+//   1–2. segment (the segmenter moves the grid, rasterizes, detects patches, interpolates,
+//        classifies);
+//   3.   hand the labels to the caller (on_labels) — nothing below delays them;
+//   4.   queue the labelled map-frame points for the octree worker, then publish the readers'
+//        copies: the terrain view, the last scan, the path.
+// Readers (any thread) get immutable shared copies: they never see a half-updated state and never
+// block ingest.
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <vector>
+
+#include "terragrid/config.hpp"
+#include "terragrid/ground_segmenter.hpp"
+#include "terragrid/obstacle_octree.hpp"
+#include "terragrid/point_cloud.hpp"
+#include "terragrid/pose.hpp"
+#include "terragrid/sliding_grid.hpp"
+#include "terragrid/tile_renderer.hpp"
+
+namespace terragrid {
+
+struct ScanResult {
+  std::uint64_t scan = 0;  // 0-based sequence number since start (not reset by reset())
+  SegmentationCounts counts;
+  SegmentationTiming timing;  // the segmenter's stages
+  double total_ms = 0.0;      // process() up to the labels
+};
+
+class TerrainMapper {
+ public:
+  static constexpr std::size_t kPathCapacity = 10000;
+
+  explicit TerrainMapper(const Config& config);
+  ~TerrainMapper();
+  TerrainMapper(const TerrainMapper&) = delete;
+  TerrainMapper& operator=(const TerrainMapper&) = delete;
+
+  using LabelsReady = std::function<void(const ScanResult&, const std::vector<std::uint8_t>&)>;
+  // Labels `cloud` (sensor frame) seen from `sensor_pose` (sensor→map). `on_labels` is called as
+  // soon as the labels exist, before the octree and reader copies are updated.
+  ScanResult process(const PointCloud& cloud, const Pose& sensor_pose,
+                     std::vector<std::uint8_t>& labels, const LabelsReady& on_labels = {});
+
+  // Starts over: empty grid, octree, path and last scan (the scan numbers keep counting).
+  void reset();
+
+  // Reader copies (thread-safe, never null).
+  std::shared_ptr<const TerrainView> terrain() const;
+  std::shared_ptr<const LabelledScan> lastScan() const;  // null before any scan
+  std::vector<Eigen::Vector3d> path() const;
+  std::optional<Eigen::Vector3d> vehicle() const;
+
+  ObstacleOctree& octree() { return *octree_; }
+  const ObstacleOctree& octree() const { return *octree_; }
+  const Config& config() const { return config_; }
+  std::size_t segmenterMemoryBytes() const;
+
+ private:
+  void markObserved(const std::vector<std::uint8_t>& labels);
+  void publish(std::shared_ptr<const LabelledScan> scan);
+
+  Config config_;
+  GroundSegmenter segmenter_;
+  std::unique_ptr<ObstacleOctree> octree_;
+  SlidingGrid observed_;  // one layer: 1 where a classified point fell since the cell entered
+  int observed_layer_ = -1;
+  std::uint64_t next_scan_ = 0;
+
+  mutable std::mutex readers_mutex_;
+  std::shared_ptr<const TerrainView> terrain_;
+  std::shared_ptr<const LabelledScan> last_scan_;
+  std::deque<Eigen::Vector3d> path_;
+  std::size_t segmenter_memory_ = 0;
+};
+
+}  // namespace terragrid

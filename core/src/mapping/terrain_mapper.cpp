@@ -1,0 +1,129 @@
+#include "terragrid/terrain_mapper.hpp"
+
+#include <chrono>
+
+#include "terragrid/label.hpp"
+
+namespace terragrid {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+std::shared_ptr<const TerrainView> emptyView(const Config& config) {
+  auto view = std::make_shared<TerrainView>();
+  view->grid.cells = config.gridCells();
+  view->grid.resolution = config.grid.resolution_m;
+  return view;
+}
+
+}  // namespace
+
+TerrainMapper::TerrainMapper(const Config& config)
+    : config_(config),
+      segmenter_(config),
+      octree_(std::make_unique<ObstacleOctree>(config.octree, config.octree.enabled)),
+      observed_(config.gridCells(), config.grid.resolution_m),
+      terrain_(emptyView(config)) {
+  observed_layer_ = observed_.addLayer("observed", 0.f);
+}
+
+TerrainMapper::~TerrainMapper() = default;
+
+ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_pose,
+                                  std::vector<std::uint8_t>& labels, const LabelsReady& on_labels) {
+  const auto start = Clock::now();
+  segmenter_.process(cloud, sensor_pose, labels);
+  ScanResult result;
+  result.scan = next_scan_++;
+  result.counts = segmenter_.lastCounts();
+  result.timing = segmenter_.lastTiming();
+  result.total_ms = std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+  if (on_labels) on_labels(result, labels);
+
+  // Step 4: everything readers and the octree need, after the caller has its labels.
+  auto scan = std::make_shared<LabelledScan>();
+  scan->sequence = result.scan;
+  scan->origin = segmenter_.lastOrigin();
+  scan->points = segmenter_.mapPoints();
+  scan->labels = labels;
+  if (config_.octree.enabled) octree_->submit(scan);
+  markObserved(labels);
+  publish(std::move(scan));
+  return result;
+}
+
+void TerrainMapper::markObserved(const std::vector<std::uint8_t>& labels) {
+  // The observed mask slides with the segmenter's grid: same lattice, same position.
+  const SlidingGrid& grid = segmenter_.grid();
+  const Eigen::Vector2d position = grid.position();
+  if (!observed_.initialized()) {
+    observed_.place(position.x(), position.y());
+  } else {
+    float* layer = observed_.layer(observed_layer_);
+    observed_.moveTo(position.x(), position.y(),
+                     [&](int r, int c) { layer[observed_.offset(r, c)] = 0.f; });
+  }
+  float* layer = observed_.layer(observed_layer_);
+  const auto& points = segmenter_.mapPoints();
+  const std::size_t n = std::min(points.size(), labels.size());
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels[i] == static_cast<std::uint8_t>(Label::kUnclassified)) continue;
+    int r = 0, c = 0;
+    if (observed_.cellOf(points[i].x(), points[i].y(), r, c)) layer[observed_.offset(r, c)] = 1.f;
+  }
+}
+
+void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
+  auto view = std::make_shared<TerrainView>();
+  view->grid = segmenter_.snapshot();
+  const GridSnapshot mask = observed_.snapshot("observed", "", "");
+  view->observed.resize(mask.height.size());
+  for (std::size_t i = 0; i < mask.height.size(); ++i) view->observed[i] = mask.height[i] > 0.f;
+  const Eigen::Vector3d origin = scan->origin;
+  const std::size_t memory = segmenter_.memoryBytes();
+  std::lock_guard lock(readers_mutex_);
+  segmenter_memory_ = memory;
+  terrain_ = std::move(view);
+  last_scan_ = std::move(scan);
+  path_.push_back(origin);
+  while (path_.size() > kPathCapacity) path_.pop_front();
+}
+
+void TerrainMapper::reset() {
+  segmenter_.reset();
+  octree_->reset();
+  observed_ = SlidingGrid(config_.gridCells(), config_.grid.resolution_m);
+  observed_layer_ = observed_.addLayer("observed", 0.f);
+  std::lock_guard lock(readers_mutex_);
+  terrain_ = emptyView(config_);
+  last_scan_.reset();
+  path_.clear();
+}
+
+std::shared_ptr<const TerrainView> TerrainMapper::terrain() const {
+  std::lock_guard lock(readers_mutex_);
+  return terrain_;
+}
+
+std::shared_ptr<const LabelledScan> TerrainMapper::lastScan() const {
+  std::lock_guard lock(readers_mutex_);
+  return last_scan_;
+}
+
+std::vector<Eigen::Vector3d> TerrainMapper::path() const {
+  std::lock_guard lock(readers_mutex_);
+  return {path_.begin(), path_.end()};
+}
+
+std::optional<Eigen::Vector3d> TerrainMapper::vehicle() const {
+  std::lock_guard lock(readers_mutex_);
+  if (path_.empty()) return std::nullopt;
+  return path_.back();
+}
+
+std::size_t TerrainMapper::segmenterMemoryBytes() const {
+  std::lock_guard lock(readers_mutex_);
+  return segmenter_memory_;
+}
+
+}  // namespace terragrid

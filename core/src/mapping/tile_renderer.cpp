@@ -1,0 +1,328 @@
+#include "terragrid/tile_renderer.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace terragrid {
+namespace {
+
+std::vector<std::uint8_t> toPng(const cv::Mat& image) {
+  std::vector<std::uint8_t> png;
+  // Level 1: a tile is encoded in well under a millisecond; higher levels cost several.
+  cv::imencode(".png", image, png, {cv::IMWRITE_PNG_COMPRESSION, 1});
+  return png;
+}
+
+float layerValue(const GridSnapshot& g, std::size_t i, TileLayer layer) {
+  switch (layer) {
+    case TileLayer::kHeight:
+      return i < g.height.size() ? g.height[i] : 0.f;
+    case TileLayer::kConfidence:
+      return i < g.confidence.size() ? g.confidence[i] : 0.f;
+    case TileLayer::kObstacles:
+      return i < g.obstacles.size() ? g.obstacles[i] : 0.f;
+  }
+  return 0.f;
+}
+
+bool cellKnown(const TerrainView& view, std::size_t i) {
+  const GridSnapshot& g = view.grid;
+  if (!g.initialized || i >= g.confidence.size()) return false;
+  if (!view.observed.empty() && (i >= view.observed.size() || view.observed[i] == 0)) return false;
+  return g.confidence[i] >= TileRenderer::kMinConfidence;
+}
+
+}  // namespace
+
+bool parseTileLayer(const std::string& text, TileLayer& layer) {
+  if (text == "height") return layer = TileLayer::kHeight, true;
+  if (text == "confidence") return layer = TileLayer::kConfidence, true;
+  if (text == "obstacles") return layer = TileLayer::kObstacles, true;
+  return false;
+}
+
+bool parseTileEncoding(const std::string& text, TileEncoding& encoding) {
+  if (text == "terrarium") return encoding = TileEncoding::kTerrarium, true;
+  if (text == "mapbox") return encoding = TileEncoding::kMapbox, true;
+  if (text == "gray16") return encoding = TileEncoding::kGray16, true;
+  if (text == "color") return encoding = TileEncoding::kColor, true;
+  return false;
+}
+
+const char* tileLayerName(TileLayer layer) {
+  switch (layer) {
+    case TileLayer::kHeight:
+      return "height";
+    case TileLayer::kConfidence:
+      return "confidence";
+    case TileLayer::kObstacles:
+      return "obstacles";
+  }
+  return "height";
+}
+
+const char* tileEncodingName(TileEncoding encoding) {
+  switch (encoding) {
+    case TileEncoding::kTerrarium:
+      return "terrarium";
+    case TileEncoding::kMapbox:
+      return "mapbox";
+    case TileEncoding::kGray16:
+      return "gray16";
+    case TileEncoding::kColor:
+      return "color";
+  }
+  return "terrarium";
+}
+
+TileRenderer::TileRenderer(const TilesConfig& tiles, double resolution_m)
+    : native_zoom_(tiles.native_zoom),
+      min_zoom_(tiles.min_zoom),
+      resolution_(resolution_m),
+      frame_(tiles.frame) {}
+
+double TileRenderer::pixelSize(int z) const {
+  return resolution_ * std::ldexp(1.0, native_zoom_ - z);
+}
+
+double TileRenderer::tileSpan(int z) const { return kTileSize * pixelSize(z); }
+
+bool TileRenderer::validZoom(int z) const { return z >= 0 && z <= native_zoom_ + 8; }
+
+double TileRenderer::valueScale(TileLayer layer) {
+  switch (layer) {
+    case TileLayer::kHeight:
+      return kHeightScale;
+    case TileLayer::kConfidence:
+      return 1.0 / 65535.0;
+    case TileLayer::kObstacles:
+      return 1.0;
+  }
+  return kHeightScale;
+}
+
+double TileRenderer::valueOffset(TileLayer layer) {
+  return layer == TileLayer::kHeight ? kHeightOffset : 0.0;
+}
+
+TerrainSample TileRenderer::sample(const TerrainView& view, double x, double y) {
+  TerrainSample s;
+  const GridSnapshot& g = view.grid;
+  int r = 0, c = 0;
+  if (!g.initialized || !g.cellOf(x, y, r, c)) return s;
+  const std::size_t i =
+      static_cast<std::size_t>(r) * static_cast<std::size_t>(g.cells) + static_cast<std::size_t>(c);
+  s.inside = true;
+  s.known = cellKnown(view, i);
+  s.height = layerValue(g, i, TileLayer::kHeight);
+  s.confidence = layerValue(g, i, TileLayer::kConfidence);
+  s.obstacles = layerValue(g, i, TileLayer::kObstacles);
+  return s;
+}
+
+double TileRenderer::windowWest(const GridSnapshot& grid) {
+  return grid.position.x() - grid.length() / 2.0;
+}
+
+double TileRenderer::windowNorth(const GridSnapshot& grid) {
+  return grid.position.y() + grid.length() / 2.0;
+}
+
+std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int z, long x, long y,
+                                                   TileLayer layer, TileEncoding encoding) const {
+  const double pixel = pixelSize(z);
+  const double span = kTileSize * pixel;
+  const double x0 = static_cast<double>(x) * span;
+  const double y0 = -static_cast<double>(y) * span;  // the tile's north edge
+  const GridSnapshot& g = view.grid;
+  std::vector<float> values(kTileSize * kTileSize, 0.f);
+  std::vector<std::uint8_t> known(kTileSize * kTileSize, 0);
+  // Whether the tile touches the window at all: if not, skip sampling.
+  const bool overlaps = g.initialized && x0 < windowWest(g) + g.length() &&
+                        x0 + span > windowWest(g) && y0 > windowNorth(g) - g.length() &&
+                        y0 - span < windowNorth(g);
+  if (overlaps) {
+    // Cell rows depend on x only and columns on y only: one cellOf per pixel column and row.
+    std::vector<int> rows(kTileSize, -1), cols(kTileSize, -1);
+    const double probe_y = g.position.y();
+    const double probe_x = g.position.x();
+    for (int i = 0; i < kTileSize; ++i) {
+      int r = 0, c = 0;
+      if (g.cellOf(x0 + (i + 0.5) * pixel, probe_y, r, c)) rows[i] = r;
+      if (g.cellOf(probe_x, y0 - (i + 0.5) * pixel, r, c)) cols[i] = c;
+    }
+    for (int j = 0; j < kTileSize; ++j) {
+      if (cols[j] < 0) continue;
+      for (int i = 0; i < kTileSize; ++i) {
+        if (rows[i] < 0) continue;
+        const std::size_t cell = static_cast<std::size_t>(rows[i]) * g.cells + cols[j];
+        if (!cellKnown(view, cell)) continue;
+        values[j * kTileSize + i] = layerValue(g, cell, layer);
+        known[j * kTileSize + i] = 1;
+      }
+    }
+  }
+  return encode(values, known, kTileSize, kTileSize, pixel, layer, encoding, view);
+}
+
+std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view, TileLayer layer,
+                                                        TileEncoding encoding) const {
+  const GridSnapshot& g = view.grid;
+  const int n = std::max(g.cells, 1);
+  std::vector<float> values(static_cast<std::size_t>(n) * n, 0.f);
+  std::vector<std::uint8_t> known(values.size(), 0);
+  if (g.initialized) {
+    // Image column i runs west → east (logical r = N − 1 − i), row j north → south (c = j).
+    for (int j = 0; j < n; ++j) {
+      for (int i = 0; i < n; ++i) {
+        const std::size_t cell = static_cast<std::size_t>(n - 1 - i) * n + j;
+        if (!cellKnown(view, cell)) continue;
+        values[static_cast<std::size_t>(j) * n + i] = layerValue(g, cell, layer);
+        known[static_cast<std::size_t>(j) * n + i] = 1;
+      }
+    }
+  }
+  return encode(values, known, n, n, g.resolution, layer, encoding, view);
+}
+
+std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
+                                               const std::vector<std::uint8_t>& known, int width,
+                                               int height, double pixel_m, TileLayer layer,
+                                               TileEncoding encoding,
+                                               const TerrainView& view) const {
+  if (encoding == TileEncoding::kGray16) {
+    cv::Mat image(height, width, CV_16UC4, cv::Scalar::all(0));
+    const double scale = valueScale(layer), offset = valueOffset(layer);
+    for (int j = 0; j < height; ++j) {
+      auto* row = image.ptr<cv::Vec<std::uint16_t, 4>>(j);
+      for (int i = 0; i < width; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * width + i;
+        if (!known[k]) continue;
+        const double q = std::clamp(std::round((values[k] - offset) / scale), 0.0, 65535.0);
+        const auto v = static_cast<std::uint16_t>(q);
+        row[i] = {v, v, v, 65535};
+      }
+    }
+    return toPng(image);
+  }
+  cv::Mat image(height, width, CV_8UC4, cv::Scalar::all(0));  // OpenCV order: B, G, R, A
+  if (encoding == TileEncoding::kTerrarium || encoding == TileEncoding::kMapbox) {
+    for (int j = 0; j < height; ++j) {
+      auto* row = image.ptr<cv::Vec4b>(j);
+      for (int i = 0; i < width; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * width + i;
+        if (!known[k]) continue;
+        std::uint32_t rgb = 0;
+        if (encoding == TileEncoding::kTerrarium) {
+          const double v = std::clamp(static_cast<double>(values[k]) + 32768.0, 0.0, 65535.996);
+          rgb = static_cast<std::uint32_t>(std::floor(v * 256.0));  // 24-bit fixed point
+        } else {
+          const double v = std::round((static_cast<double>(values[k]) + 10000.0) * 10.0);
+          rgb = static_cast<std::uint32_t>(std::clamp(v, 0.0, 16777215.0));
+        }
+        row[i] = {static_cast<std::uint8_t>(rgb & 0xff),
+                  static_cast<std::uint8_t>((rgb >> 8) & 0xff),
+                  static_cast<std::uint8_t>(rgb >> 16), 255};
+      }
+    }
+    return toPng(image);
+  }
+  // color: a ramp (turbo) over the window's known range, hill-shaded for heights; obstacles red.
+  if (layer == TileLayer::kObstacles) {
+    for (int j = 0; j < height; ++j) {
+      auto* row = image.ptr<cv::Vec4b>(j);
+      for (int i = 0; i < width; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * width + i;
+        if (!known[k] || values[k] <= 0.f) continue;
+        const double a = std::min(1.0, 0.4 + 0.1 * values[k]);
+        row[i] = {30, 30, 230, static_cast<std::uint8_t>(255 * a)};
+      }
+    }
+    return toPng(image);
+  }
+  double lo = 0.0, hi = 1.0;
+  if (layer == TileLayer::kHeight) {
+    lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    const GridSnapshot& g = view.grid;
+    for (std::size_t c = 0; c < g.height.size(); ++c) {
+      if (!cellKnown(view, c)) continue;
+      lo = std::min(lo, static_cast<double>(g.height[c]));
+      hi = std::max(hi, static_cast<double>(g.height[c]));
+    }
+    if (!(hi > lo)) lo = hi = std::isfinite(lo) ? lo : 0.0, hi = lo + 1.0;
+  }
+  cv::Mat level(height, width, CV_8UC1, cv::Scalar(0));
+  for (int j = 0; j < height; ++j)
+    for (int i = 0; i < width; ++i) {
+      const std::size_t k = static_cast<std::size_t>(j) * width + i;
+      if (known[k])
+        level.at<std::uint8_t>(j, i) =
+            cv::saturate_cast<std::uint8_t>(255.0 * (values[k] - lo) / (hi - lo));
+    }
+  cv::Mat ramp;
+  cv::applyColorMap(level, ramp, cv::COLORMAP_TURBO);
+  for (int j = 0; j < height; ++j) {
+    auto* row = image.ptr<cv::Vec4b>(j);
+    const auto* src = ramp.ptr<cv::Vec3b>(j);
+    for (int i = 0; i < width; ++i) {
+      const std::size_t k = static_cast<std::size_t>(j) * width + i;
+      if (!known[k]) continue;
+      double shade = 1.0;
+      if (layer == TileLayer::kHeight) {
+        // Lambert shading from the north-west, slopes from known neighbours only.
+        auto at = [&](int ii, int jj) {
+          ii = std::clamp(ii, 0, width - 1), jj = std::clamp(jj, 0, height - 1);
+          const std::size_t kk = static_cast<std::size_t>(jj) * width + ii;
+          return known[kk] ? static_cast<double>(values[kk]) : static_cast<double>(values[k]);
+        };
+        const double dzdx = (at(i + 1, j) - at(i - 1, j)) / (2.0 * pixel_m);
+        const double dzdy = (at(i, j - 1) - at(i, j + 1)) / (2.0 * pixel_m);  // north positive
+        const double nx = -dzdx, ny = -dzdy, nz = 1.0;
+        const double norm = std::sqrt(nx * nx + ny * ny + nz * nz);
+        const double lx = -0.5, ly = 0.5, lz = 0.7071;  // light from the north-west, 45°
+        shade = std::clamp(0.35 + 0.65 * (nx * lx + ny * ly + nz * lz) / norm, 0.2, 1.0);
+      }
+      row[i] = {cv::saturate_cast<std::uint8_t>(src[i][0] * shade),
+                cv::saturate_cast<std::uint8_t>(src[i][1] * shade),
+                cv::saturate_cast<std::uint8_t>(src[i][2] * shade), 255};
+    }
+  }
+  return toPng(image);
+}
+
+std::string TileRenderer::tileJson(const TerrainView& view, const std::string& url_template,
+                                   TileLayer layer, TileEncoding encoding) const {
+  const GridSnapshot& g = view.grid;
+  nlohmann::json j;
+  j["tilejson"] = "3.0.0";
+  j["name"] = "terragrid terrain";
+  j["scheme"] = "xyz";
+  j["tiles"] = {url_template};
+  j["minzoom"] = min_zoom_;
+  j["maxzoom"] = native_zoom_;
+  j["tileSize"] = kTileSize;
+  j["layer"] = tileLayerName(layer);
+  j["encoding"] = tileEncodingName(encoding);
+  j["metres_per_pixel"] = pixelSize(native_zoom_);
+  j["frame"] = frame_;
+  j["gray16"] = {{"scale", valueScale(layer)}, {"offset", valueOffset(layer)}};
+  // Bounds of the current window in map metres (west, south, east, north): the map frame is
+  // local and metric, not WGS84.
+  if (g.initialized) {
+    const double w = windowWest(g), n = windowNorth(g);
+    j["bounds"] = {w, n - g.length(), w + g.length(), n};
+    j["center"] = {g.position.x(), g.position.y(), native_zoom_ - 2};
+  } else {
+    j["bounds"] = nullptr;
+  }
+  j["bounds_units"] = "m";
+  j["unknown"] = "transparent";
+  return j.dump();
+}
+
+}  // namespace terragrid

@@ -1,0 +1,28 @@
+# terragrid-server: the HTTP shell around terragrid_mapping (routes, ingest queue, main()).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+find_package(PCL REQUIRED COMPONENTS common io)
+
+# PCL only in pcd_input.cpp (heavy headers, VTK behind them).
+add_library(terragrid_pcd STATIC pcd_input.cpp)
+target_include_directories(terragrid_pcd PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
+                                         SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(terragrid_pcd PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(terragrid_pcd PUBLIC terragrid_core PRIVATE ${PCL_LIBRARIES})
+
+add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp)
+target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd PkgConfig::HTTPLIB
+                                           nlohmann_json::nlohmann_json)
+
+add_executable(terragrid-server main.cpp)
+target_link_libraries(terragrid-server PRIVATE terragrid_server_lib)
+target_compile_definitions(terragrid-server PRIVATE TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}")
+
+# The server benchmark client (bench/bench_server.cpp) needs the HTTP client: built here.
+if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_server.cpp)
+  add_executable(bench_server ${CMAKE_SOURCE_DIR}/bench/bench_server.cpp)
+  target_link_libraries(bench_server PRIVATE terragrid_core PkgConfig::HTTPLIB
+                                     nlohmann_json::nlohmann_json)
+  target_compile_definitions(bench_server PRIVATE TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}")
+endif()

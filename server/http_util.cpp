@@ -1,0 +1,88 @@
+#include "http_util.hpp"
+
+#include <array>
+#include <charconv>
+#include <cmath>
+
+namespace terragrid::server {
+
+void sendError(httplib::Response& res, int status, const std::string& code,
+               const std::string& message) {
+  res.status = status;
+  nlohmann::json body = {{"error", {{"code", code}, {"message", message}}}};
+  res.set_content(body.dump(), "application/json");
+  noStore(res);
+}
+
+void sendJson(httplib::Response& res, const nlohmann::json& body) {
+  res.set_content(body.dump(), "application/json");
+  noStore(res);
+}
+
+void noStore(httplib::Response& res) { res.set_header("Cache-Control", "no-store"); }
+
+std::optional<std::string> Query::text(const char* name) const {
+  if (!req_.has_param(name)) return std::nullopt;
+  return req_.get_param_value(name);
+}
+
+long Query::integer(const char* name, long fallback, long lo, long hi) const {
+  const auto t = text(name);
+  if (!t) return fallback;
+  long v = 0;
+  const char* first = t->data();
+  const char* last = t->data() + t->size();
+  auto [ptr, ec] = std::from_chars(first, last, v);
+  if (t->empty() || ec != std::errc() || ptr != last || v < lo || v > hi) {
+    throw HttpError(400, "bad_query",
+                    std::string("query parameter '") + name + "' must be an integer in [" +
+                        std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + *t + "'");
+  }
+  return v;
+}
+
+std::optional<double> Query::number(const char* name) const {
+  const auto t = text(name);
+  if (!t) return std::nullopt;
+  double v = 0;
+  const char* first = t->data();
+  const char* last = t->data() + t->size();
+  auto [ptr, ec] = std::from_chars(first, last, v);
+  if (t->empty() || ec != std::errc() || ptr != last || !std::isfinite(v)) {
+    throw HttpError(
+        400, "bad_query",
+        std::string("query parameter '") + name + "' must be a finite number, got '" + *t + "'");
+  }
+  return v;
+}
+
+std::optional<std::array<double, 3>> Query::triple(const char* name) const {
+  const auto t = text(name);
+  if (!t) return std::nullopt;
+  const HttpError bad(400, "bad_query",
+                      std::string("query parameter '") + name +
+                          "' must be three finite numbers x,y,z, got '" + *t + "'");
+  std::array<double, 3> out{};
+  std::size_t start = 0;
+  for (std::size_t i = 0; i < 3; ++i) {
+    const std::size_t comma = t->find(',', start);
+    if ((i < 2) == (comma == std::string::npos)) throw bad;  // too few or too many parts
+    const std::size_t end = i < 2 ? comma : t->size();
+    const char* first = t->data() + start;
+    const char* last = t->data() + end;
+    auto [ptr, ec] = std::from_chars(first, last, out[i]);
+    if (first == last || ec != std::errc() || ptr != last || !std::isfinite(out[i])) throw bad;
+    start = end + 1;
+  }
+  return out;
+}
+
+nlohmann::json parseJsonBody(const httplib::Request& req) {
+  try {
+    return nlohmann::json::parse(req.body);
+  } catch (const nlohmann::json::parse_error& e) {
+    throw HttpError(400, "bad_json", std::string("body is not valid JSON: ") + e.what());
+  }
+}
+
+}  // namespace terragrid::server

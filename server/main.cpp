@@ -1,0 +1,159 @@
+// terragrid-server [--config FILE] [--bind ADDR] [--port N] [--set key=value]...
+// Loads the configuration (default: <source>/config/default.json), serves HTTP API v1, prints
+// "terragrid-server listening on http://ADDR:PORT" once ready, and on SIGINT/SIGTERM finishes the
+// scans in flight and exits 0.
+#include <pthread.h>
+#include <csignal>
+#include <cstdlib>
+#include <filesystem>
+#include <iostream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "map_service.hpp"
+#include "routes.hpp"
+#include "terragrid/config.hpp"
+// httplib last (its <resolv.h> breaks Eigen).
+#include <httplib.h>
+
+namespace {
+
+constexpr const char* kUsage =
+    "usage: terragrid-server [--config FILE] [--bind ADDR] [--port N] [--set key=value]...\n";
+
+struct Arguments {
+  std::string config_path;
+  std::string bind;
+  std::optional<int> port;
+  std::vector<std::string> overrides;
+};
+
+// Returns false (with a message) on a bad command line.
+bool parseArguments(int argc, char** argv, Arguments& args, std::string& error) {
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&](std::string& out) {
+      if (i + 1 >= argc) {
+        error = a + " needs a value";
+        return false;
+      }
+      out = argv[++i];
+      return true;
+    };
+    std::string v;
+    if (a == "--config") {
+      if (!value(args.config_path)) return false;
+    } else if (a == "--bind") {
+      if (!value(args.bind)) return false;
+    } else if (a == "--port") {
+      if (!value(v)) return false;
+      char* end = nullptr;
+      const long port = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end != '\0' || port < 0 || port > 65535) {
+        error = "--port must be an integer in [0, 65535], got '" + v + "'";
+        return false;
+      }
+      args.port = static_cast<int>(port);
+    } else if (a == "--set") {
+      if (!value(v)) return false;
+      args.overrides.push_back(v);
+    } else if (a == "--help" || a == "-h") {
+      std::cout << kUsage;
+      std::exit(0);
+    } else {
+      error = "unknown argument '" + a + "'";
+      return false;
+    }
+  }
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Arguments args;
+  std::string error;
+  if (!parseArguments(argc, argv, args, error)) {
+    std::cerr << "terragrid-server: " << error << "\n" << kUsage;
+    return 2;
+  }
+  terragrid::Config config;
+  try {
+    std::string path = args.config_path;
+    if (path.empty()) {
+      const std::string fallback = std::string(TERRAGRID_SOURCE_DIR) + "/config/default.json";
+      if (std::filesystem::exists(fallback)) path = fallback;
+    }
+    config = path.empty() ? terragrid::configWithOverrides(args.overrides)
+                          : terragrid::loadConfig(path, args.overrides);
+  } catch (const std::exception& e) {
+    std::cerr << "terragrid-server: " << e.what() << "\n";
+    return 2;
+  }
+  if (!args.bind.empty()) config.server.bind = args.bind;
+  if (args.port) config.server.port = *args.port;
+  if (const char* token = std::getenv("TERRAGRID_TOKEN"); token && *token)
+    config.server.api_token = token;
+  terragrid::server::RouteOptions options;
+  options.api_token = config.server.api_token;
+  options.web_dir = config.server.web_dir.empty() ? std::string(TERRAGRID_SOURCE_DIR) + "/web"
+                                                  : config.server.web_dir;
+
+  // SIGINT/SIGTERM go to one thread (blocked everywhere else, before any thread starts).
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  std::signal(SIGPIPE, SIG_IGN);
+
+  terragrid::server::MapService service(config);
+  httplib::Server server;
+  const int threads = std::max(config.server.http_threads, 1);
+  server.new_task_queue = [threads] {
+    return new httplib::ThreadPool(static_cast<size_t>(threads));
+  };
+  server.set_payload_max_length(static_cast<size_t>(config.server.max_body_bytes));
+  const double timeout = config.server.read_timeout_s;
+  server.set_read_timeout(static_cast<time_t>(timeout),
+                          static_cast<time_t>((timeout - std::floor(timeout)) * 1e6));
+  server.set_keep_alive_timeout(2);
+  terragrid::server::registerRoutes(server, service, options);
+
+  int port = config.server.port;
+  if (port == 0) {
+    port = server.bind_to_any_port(config.server.bind);
+    if (port < 0) port = 0;
+  } else if (!server.bind_to_port(config.server.bind, port)) {
+    port = 0;
+  }
+  if (port <= 0) {
+    std::cerr << "terragrid-server: cannot listen on " << config.server.bind << ":"
+              << config.server.port << "\n";
+    return 1;
+  }
+
+  std::thread signal_thread([&] {
+    int sig = 0;
+    sigwait(&signals, &sig);
+    if (sig != 0) {
+      std::cerr << "terragrid-server: signal " << sig << ", finishing the scans in flight\n";
+      server.stop();
+    }
+  });
+
+  const std::string host = config.server.bind.find(':') != std::string::npos
+                               ? "[" + config.server.bind + "]"
+                               : config.server.bind;
+  std::cout << "terragrid-server listening on http://" << host << ":" << port << std::endl;
+  const bool ok = server.listen_after_bind();
+  // listen returns after the HTTP workers finished their requests; then the queued scans.
+  service.stop();
+  if (signal_thread.joinable()) {
+    pthread_kill(signal_thread.native_handle(), SIGTERM);  // wakes sigwait if still waiting
+    signal_thread.join();
+  }
+  std::cerr << "terragrid-server: stopped\n";
+  return ok ? 0 : 1;
+}

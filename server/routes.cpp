@@ -1,0 +1,580 @@
+// Every route of the server, in one table (registerRoutes, at the end). A handler parses and
+// validates with the helpers of http_util.hpp, calls the core, and serializes; errors are
+// HttpError values turned into the same JSON answer everywhere.
+#include "routes.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+
+#include "pcd_input.hpp"
+#include "terragrid/label.hpp"
+#include "terragrid/scan_decoder.hpp"
+#include "terragrid/tile_renderer.hpp"
+// httplib last (its <resolv.h> breaks Eigen).
+#include "http_util.hpp"
+
+namespace terragrid::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+using Handler = std::function<void(const httplib::Request&, httplib::Response&)>;
+
+double msSince(Clock::time_point t) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+std::string fixed(double v, int digits = 3) {
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), "%.*f", digits, v);
+  return buf;
+}
+
+bool wantsOctets(const httplib::Request& req) {
+  return req.get_header_value("Accept").find("application/octet-stream") != std::string::npos;
+}
+
+struct Context {
+  MapService& service;
+  RouteOptions options;
+  TileRenderer renderer;
+};
+
+// ---- POST /scans, POST /poses ------------------------------------------------------------------
+
+void postScans(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const auto arrived = Clock::now();
+  const Query q(req);
+  PointCloud cloud;
+  const auto format = q.text("format");
+  std::optional<std::string> error;
+  std::span<const std::uint8_t> body(reinterpret_cast<const std::uint8_t*>(req.body.data()),
+                                     req.body.size());
+  if (format && *format != "pcd" && *format != "raw") {
+    throw HttpError(415, "unsupported_media_type",
+                    "format '" + *format + "' is not supported (pcd, or raw with fields=)");
+  }
+  const bool pcd = format && *format == "pcd";
+  ScanFields fields = ScanFields::kXyzi;
+  if (!pcd) {
+    const std::string name = q.text("fields").value_or("xyzi");
+    if (!parseScanFields(name, fields))
+      throw HttpError(400, "bad_query", "fields must be xyzi, xyz or xyzir, got '" + name + "'");
+  }
+  const std::optional<double> stamp = q.number("stamp");
+  Pose pose = Pose::Identity();
+  if (const auto text = q.text("pose")) {
+    try {
+      pose = parsePoseList(*text);
+    } catch (const std::invalid_argument& e) {
+      throw HttpError(400, "bad_pose", e.what());
+    }
+  } else if (const auto posted = ctx.service.poseFor(stamp)) {
+    pose = *posted;
+  }
+  if (pcd) {
+    if ((error = decodePcd(body, cloud))) throw HttpError(400, "bad_body", *error);
+  } else if ((error = decodeRawScan(body, fields, cloud))) {
+    throw HttpError(400, "bad_length", *error);
+  }
+  if (cloud.size() == 0) throw HttpError(400, "bad_body", "the scan holds no points");
+
+  const std::size_t points = cloud.size();
+  auto future = ctx.service.submitScan(std::move(cloud), pose);
+  if (!future) {
+    res.set_header("Retry-After", "1");
+    throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
+  }
+  ScanOutcome outcome = future->get();
+  const double total_ms = msSince(arrived);
+  ctx.service.observeRequest(total_ms);
+  const ScanResult& r = outcome.result;
+  const SegmentationTiming& t = r.timing;
+  res.set_header("X-Scan", std::to_string(r.scan));
+  res.set_header("X-Segmentation-Ms", fixed(t.total_ms));
+  res.set_header("X-Total-Ms", fixed(total_ms));
+  noStore(res);
+  if (wantsOctets(req)) {
+    res.set_content(std::string(outcome.labels.begin(), outcome.labels.end()),
+                    "application/octet-stream");
+    return;
+  }
+  sendJson(res, {{"scan", r.scan},
+                 {"points", points},
+                 {"ground", r.counts.ground},
+                 {"obstacle", r.counts.obstacle},
+                 {"outlier", r.counts.outlier},
+                 {"unclassified", r.counts.unclassified},
+                 {"timing_ms",
+                  {{"segmentation", t.total_ms},
+                   {"move", t.move_ms},
+                   {"rasterize", t.rasterize_ms},
+                   {"patches", t.patches_ms},
+                   {"interpolate", t.interpolate_ms},
+                   {"classify", t.classify_ms},
+                   {"queue_wait", outcome.queue_wait_ms},
+                   {"total", total_ms}}}});
+}
+
+std::vector<double> numbers(const json& j, const char* key) {
+  if (!j.contains(key) || !j[key].is_array())
+    throw HttpError(400, "bad_pose", std::string("'") + key + "' must be an array of numbers");
+  std::vector<double> v;
+  for (const json& x : j[key]) {
+    if (!x.is_number())
+      throw HttpError(400, "bad_pose", std::string("'") + key + "' must hold numbers only");
+    v.push_back(x.get<double>());
+  }
+  return v;
+}
+
+void postPoses(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const std::string type = req.get_header_value("Content-Type");
+  if (!type.empty() && type.find("json") == std::string::npos)
+    throw HttpError(415, "unsupported_media_type", "poses are JSON, got Content-Type " + type);
+  const json j = parseJsonBody(req);
+  if (!j.is_object()) throw HttpError(400, "bad_json", "the body must be a JSON object");
+  if (!j.contains("stamp") || !j["stamp"].is_number() || !std::isfinite(j["stamp"].get<double>()))
+    throw HttpError(400, "bad_pose", "'stamp' (seconds) must be a finite number");
+  Pose pose;
+  try {
+    if (j.contains("matrix")) {
+      pose = poseFromRowMajor(numbers(j, "matrix"));
+    } else if (j.contains("position") && j.contains("orientation")) {
+      const auto p = numbers(j, "position");
+      const auto o = numbers(j, "orientation");
+      if (p.size() != 3 || o.size() != 4)
+        throw HttpError(400, "bad_pose", "position needs 3 numbers and orientation 4 (x,y,z,w)");
+      pose = poseFromPositionQuaternion({p[0], p[1], p[2]}, {o[0], o[1], o[2], o[3]});
+    } else {
+      throw HttpError(400, "bad_pose", "give 'matrix' (16 numbers) or 'position' + 'orientation'");
+    }
+  } catch (const std::invalid_argument& e) {
+    throw HttpError(400, "bad_pose", e.what());
+  }
+  ctx.service.addPose(j["stamp"].get<double>(), pose);
+  sendJson(res, {{"poses", ctx.service.poseCount()}});
+}
+
+// ---- terrain -----------------------------------------------------------------------------------
+
+void layerAndEncoding(const Query& q, TileLayer& layer, TileEncoding& encoding) {
+  const std::string l = q.text("layer").value_or("height");
+  const std::string e = q.text("encoding").value_or("terrarium");
+  if (!parseTileLayer(l, layer))
+    throw HttpError(400, "bad_query",
+                    "layer must be height, confidence or obstacles, got '" + l + "'");
+  if (!parseTileEncoding(e, encoding))
+    throw HttpError(400, "bad_query",
+                    "encoding must be terrarium, mapbox, gray16 or color, got '" + e + "'");
+}
+
+void sendPng(httplib::Response& res, const std::vector<std::uint8_t>& png, TileLayer layer,
+             TileEncoding encoding, const TerrainView& view) {
+  res.set_content(std::string(png.begin(), png.end()), "image/png");
+  noStore(res);
+  res.set_header("X-Terrain-Scans", std::to_string(view.grid.scan_count));
+  if (encoding == TileEncoding::kGray16) {
+    char buf[64];
+    std::snprintf(buf, sizeof(buf), "%.17g", TileRenderer::valueScale(layer));
+    res.set_header("X-Height-Scale", buf);
+    std::snprintf(buf, sizeof(buf), "%.17g", TileRenderer::valueOffset(layer));
+    res.set_header("X-Height-Offset", buf);
+  }
+}
+
+void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  TileLayer layer;
+  TileEncoding encoding;
+  layerAndEncoding(q, layer, encoding);
+  const std::string host = req.get_header_value("Host");
+  const std::string base = host.empty() ? "" : "http://" + host;
+  const std::string url = base +
+                          "/api/v1/terrain/tiles/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +
+                          "&encoding=" + tileEncodingName(encoding);
+  res.set_content(ctx.renderer.tileJson(*ctx.service.mapper().terrain(), url, layer, encoding),
+                  "application/json");
+  noStore(res);
+}
+
+void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  TileLayer layer;
+  TileEncoding encoding;
+  layerAndEncoding(q, layer, encoding);
+  long z = 0, x = 0, y = 0;
+  try {
+    z = std::stol(req.matches[1]);
+    x = std::stol(req.matches[2]);
+    y = std::stol(req.matches[3]);
+  } catch (const std::exception&) {
+    throw HttpError(400, "bad_query", "tile indices out of range");
+  }
+  if (!ctx.renderer.validZoom(static_cast<int>(z)))
+    throw HttpError(400, "bad_query",
+                    "zoom must be in [0, " + std::to_string(ctx.renderer.nativeZoom() + 8) + "]");
+  const auto view = ctx.service.mapper().terrain();
+  sendPng(res, ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding), layer,
+          encoding, *view);
+}
+
+void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  TileLayer layer;
+  TileEncoding encoding;
+  layerAndEncoding(q, layer, encoding);
+  const auto view = ctx.service.mapper().terrain();
+  sendPng(res, ctx.renderer.renderHeightmap(*view, layer, encoding), layer, encoding, *view);
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowWest(view->grid));
+  res.set_header("X-Map-West", buf);
+  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowNorth(view->grid));
+  res.set_header("X-Map-North", buf);
+  std::snprintf(buf, sizeof(buf), "%.6f", view->grid.resolution);
+  res.set_header("X-Metres-Per-Pixel", buf);
+}
+
+void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const auto x = q.number("x"), y = q.number("y");
+  if (!x || !y) throw HttpError(400, "bad_query", "x and y (map metres) are required");
+  const auto view = ctx.service.mapper().terrain();
+  const TerrainSample s = TileRenderer::sample(*view, *x, *y);
+  if (!s.inside) throw HttpError(404, "outside_grid", "the position is outside the terrain window");
+  sendJson(res, {{"x", *x},
+                 {"y", *y},
+                 {"height", s.height},
+                 {"confidence", s.confidence},
+                 {"known", s.known},
+                 {"obstacles", s.obstacles},
+                 {"scans", view->grid.scan_count}});
+}
+
+// ---- octree ------------------------------------------------------------------------------------
+
+void getOctree(Context& ctx, bool full, httplib::Response& res) {
+  const ObstacleOctree& octree = ctx.service.mapper().octree();
+  const std::string data = full ? octree.fullSnapshot() : octree.binarySnapshot();
+  res.set_content(data, "application/octet-stream");
+  res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
+                                             : "attachment; filename=\"octree.bt\"");
+  noStore(res);
+}
+
+std::optional<Eigen::Vector3d> jsonTriple(const json& j, const char* key) {
+  if (!j.contains(key)) return std::nullopt;
+  const json& v = j[key];
+  if (!v.is_array() || v.size() != 3 || !v[0].is_number() || !v[1].is_number() || !v[2].is_number())
+    throw HttpError(400, "bad_query", std::string("'") + key + "' must be [x, y, z]");
+  Eigen::Vector3d p(v[0].get<double>(), v[1].get<double>(), v[2].get<double>());
+  if (!p.allFinite()) throw HttpError(400, "bad_query", std::string("'") + key + "' not finite");
+  return p;
+}
+
+void postOctreeClear(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  std::optional<Eigen::Vector3d> lo, hi;
+  if (const auto a = q.triple("min")) lo = Eigen::Vector3d((*a)[0], (*a)[1], (*a)[2]);
+  if (const auto b = q.triple("max")) hi = Eigen::Vector3d((*b)[0], (*b)[1], (*b)[2]);
+  if (!req.body.empty()) {
+    const json j = parseJsonBody(req);
+    if (!j.is_object()) throw HttpError(400, "bad_json", "the body must be a JSON object");
+    if (auto v = jsonTriple(j, "min")) lo = v;
+    if (auto v = jsonTriple(j, "max")) hi = v;
+  }
+  if (!lo || !hi) throw HttpError(400, "bad_query", "min and max (x,y,z) are required");
+  if ((lo->array() > hi->array()).any())
+    throw HttpError(400, "bad_query", "min must not exceed max on any axis");
+  const std::size_t deleted = ctx.service.mapper().octree().clearBox(*lo, *hi);
+  sendJson(res, {{"deleted_leaves", deleted}});
+}
+
+void postMapReset(Context& ctx, const httplib::Request&, httplib::Response& res) {
+  auto done = ctx.service.submitReset();
+  if (!done) {
+    res.set_header("Retry-After", "1");
+    throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
+  }
+  done->get();
+  sendJson(res, {{"reset", true}});
+}
+
+// ---- viewer data -------------------------------------------------------------------------------
+
+void getLastScan(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const long max_points = q.integer("max_points", 0, 0, 100000000);
+  const auto scan = ctx.service.mapper().lastScan();
+  std::vector<float> out;
+  if (scan) {
+    std::vector<std::size_t> finite;
+    finite.reserve(scan->points.size());
+    for (std::size_t i = 0; i < scan->points.size(); ++i)
+      if (scan->points[i].allFinite()) finite.push_back(i);
+    const std::size_t n = finite.size();
+    const std::size_t k =
+        max_points > 0 && n > static_cast<std::size_t>(max_points)
+            ? (n + static_cast<std::size_t>(max_points) - 1) / static_cast<std::size_t>(max_points)
+            : 1;
+    out.reserve(4 * (n / k + 1));
+    for (std::size_t j = 0; j < n; j += k) {
+      const std::size_t i = finite[j];
+      const Eigen::Vector3f& p = scan->points[i];
+      out.insert(out.end(), {p.x(), p.y(), p.z(), static_cast<float>(scan->labels[i])});
+    }
+  }
+  res.set_header("X-Point-Count", std::to_string(out.size() / 4));
+  if (scan) res.set_header("X-Scan", std::to_string(scan->sequence));
+  noStore(res);
+  res.set_content(std::string(reinterpret_cast<const char*>(out.data()), out.size() * 4),
+                  "application/octet-stream");
+}
+
+void getVoxels(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const long max_voxels = q.integer("max_voxels", 0, 0, 100000000);
+  const std::vector<float> v =
+      ctx.service.mapper().octree().occupiedVoxels(static_cast<std::size_t>(max_voxels));
+  res.set_header("X-Voxel-Count", std::to_string(v.size() / 4));
+  noStore(res);
+  res.set_content(std::string(reinterpret_cast<const char*>(v.data()), v.size() * 4),
+                  "application/octet-stream");
+}
+
+void getPath(Context& ctx, const httplib::Request&, httplib::Response& res) {
+  json points = json::array();
+  for (const Eigen::Vector3d& p : ctx.service.mapper().path())
+    points.push_back({p.x(), p.y(), p.z()});
+  sendJson(res, {{"points", std::move(points)}});
+}
+
+// ---- status ------------------------------------------------------------------------------------
+
+void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
+  const IngestStats s = ctx.service.stats();
+  const TerrainMapper& mapper = ctx.service.mapper();
+  const OctreeStats o = mapper.octree().stats();
+  const auto view = mapper.terrain();
+  json timing = {{"segmentation_median", s.segmentation_median_ms}, {"request", s.request_ms_last}};
+  for (const char* k : {"segmentation", "move", "rasterize", "patches", "interpolate", "classify"})
+    timing[k] = nullptr;
+  json last = nullptr;
+  if (s.last) {
+    const SegmentationTiming& t = s.last->timing;
+    timing["segmentation"] = t.total_ms;
+    timing["move"] = t.move_ms;
+    timing["rasterize"] = t.rasterize_ms;
+    timing["patches"] = t.patches_ms;
+    timing["interpolate"] = t.interpolate_ms;
+    timing["classify"] = t.classify_ms;
+    timing["mapper"] = s.last->total_ms;
+    last = {{"scan", s.last->scan},
+            {"points", s.last->counts.points},
+            {"ground", s.last->counts.ground},
+            {"obstacle", s.last->counts.obstacle},
+            {"outlier", s.last->counts.outlier},
+            {"unclassified", s.last->counts.unclassified}};
+  }
+  json vehicle = nullptr;
+  if (const auto v = mapper.vehicle()) vehicle = {{"x", v->x()}, {"y", v->y()}, {"z", v->z()}};
+  const GridSnapshot& g = view->grid;
+  sendJson(res, {{"scans_processed", s.scans_processed},
+                 {"points_processed", s.points_processed},
+                 {"scans_rejected", s.scans_rejected},
+                 {"scans_per_second", s.scans_per_second},
+                 {"timing_ms", timing},
+                 {"last_scan", last},
+                 {"ingest_queue_depth", s.queue_depth},
+                 {"ingest_queue_capacity", s.queue_capacity},
+                 {"octree_queue_depth", o.queue_depth},
+                 {"octree_lag_scans", o.lag_scans},
+                 {"octree",
+                  {{"enabled", mapper.config().octree.enabled},
+                   {"nodes", o.nodes},
+                   {"leaves", o.leaves},
+                   {"memory_bytes", o.memory_bytes},
+                   {"resolution_m", o.resolution_m},
+                   {"scans_submitted", o.scans_submitted},
+                   {"scans_inserted", o.scans_inserted},
+                   {"scans_dropped", o.scans_dropped},
+                   {"updates", o.updates},
+                   {"insert_ms_last", o.insert_ms_last},
+                   {"raycast_ms_last", o.raycast_ms_last},
+                   {"apply_ms_last", o.apply_ms_last},
+                   {"rays_last", o.rays_last},
+                   {"free_voxels_last", o.free_voxels_last},
+                   {"occupied_voxels_last", o.occupied_voxels_last}}},
+                 {"grid",
+                  {{"position", {g.position.x(), g.position.y()}},
+                   {"cells", g.cells},
+                   {"resolution_m", g.resolution},
+                   {"initialized", g.initialized},
+                   {"scans", g.scan_count},
+                   {"memory_bytes", mapper.segmenterMemoryBytes()}}},
+                 {"vehicle", vehicle},
+                 {"poses", ctx.service.poseCount()},
+                 {"uptime_s", s.uptime_s}});
+}
+
+void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
+  const IngestStats s = ctx.service.stats();
+  const OctreeStats o = ctx.service.mapper().octree().stats();
+  std::ostringstream m;
+  auto metric = [&](const char* name, const char* type, const char* help, double value) {
+    m << "# HELP " << name << " " << help << "\n# TYPE " << name << " " << type << "\n"
+      << name << " " << value << "\n";
+  };
+  metric("terragrid_scans_total", "counter", "Scans processed.", double(s.scans_processed));
+  metric("terragrid_points_total", "counter", "Points processed.", double(s.points_processed));
+  metric("terragrid_scans_rejected_total", "counter", "POST /scans answered with an error.",
+         double(s.scans_rejected));
+  metric("terragrid_ingest_queue_depth", "gauge", "Scans waiting for segmentation.",
+         double(s.queue_depth));
+  metric("terragrid_octree_queue_depth", "gauge", "Scans waiting for octree insertion.",
+         double(o.queue_depth));
+  metric("terragrid_octree_lag_scans", "gauge", "Scans segmented but not yet in the octree.",
+         double(o.lag_scans));
+  metric("terragrid_octree_nodes", "gauge", "Octree nodes.", double(o.nodes));
+  metric("terragrid_octree_leaves", "gauge", "Octree leaves.", double(o.leaves));
+  metric("terragrid_octree_memory_bytes", "gauge", "Octree memory estimate.",
+         double(o.memory_bytes));
+  metric("terragrid_octree_scans_inserted_total", "counter", "Scans inserted into the octree.",
+         double(o.scans_inserted));
+  metric("terragrid_octree_scans_dropped_total", "counter",
+         "Scans thinned out of an overfull octree queue.", double(o.scans_dropped));
+  metric("terragrid_octree_insert_seconds_last", "gauge",
+         "Octree insertion wall time per scan, last update.", o.insert_ms_last / 1e3);
+  metric("terragrid_uptime_seconds", "gauge", "Seconds since start.", s.uptime_s);
+  m << s.histograms;
+  res.set_content(m.str(), "text/plain; version=0.0.4");
+  noStore(res);
+}
+
+void getHealth(Context&, const httplib::Request&, httplib::Response& res) {
+  sendJson(res, {{"status", "ok"}});
+}
+
+// ---- the table ---------------------------------------------------------------------------------
+
+struct Route {
+  const char* method;
+  const char* pattern;
+  void (*handler)(Context&, const httplib::Request&, httplib::Response&);
+};
+
+const Route kRoutes[] = {
+    {"POST", "/api/v1/scans", postScans},
+    {"POST", "/api/v1/poses", postPoses},
+    {"GET", "/api/v1/terrain/tiles.json", getTileJson},
+    {"GET", R"(/api/v1/terrain/tiles/(\d+)/(-?\d+)/(-?\d+)\.png)", getTile},
+    {"GET", "/api/v1/terrain/heightmap.png", getHeightmap},
+    {"GET", "/api/v1/terrain/height", getHeight},
+    {"GET", "/api/v1/octree.bt",
+     [](Context& c, const httplib::Request&, httplib::Response& r) { getOctree(c, false, r); }},
+    {"GET", "/api/v1/octree.ot",
+     [](Context& c, const httplib::Request&, httplib::Response& r) { getOctree(c, true, r); }},
+    {"GET", "/api/v1/octree/voxels.bin", getVoxels},
+    {"POST", "/api/v1/octree/clear", postOctreeClear},
+    {"POST", "/api/v1/map/reset", postMapReset},
+    {"GET", "/api/v1/scans/last.bin", getLastScan},
+    {"GET", "/api/v1/path", getPath},
+    {"GET", "/api/v1/status", getStatus},
+    {"GET", "/api/v1/metrics", getMetrics},
+    {"GET", "/api/v1/healthz", getHealth},
+    {"GET", "/metrics", getMetrics},
+    {"GET", "/healthz", getHealth},
+};
+
+bool tokenMatches(const std::string& header, const std::string& token) {
+  const std::string expected = "Bearer " + token;
+  if (header.size() != expected.size()) return false;
+  unsigned char diff = 0;  // constant time
+  for (std::size_t i = 0; i < header.size(); ++i)
+    diff |= static_cast<unsigned char>(header[i] ^ expected[i]);
+  return diff == 0;
+}
+
+const char* codeForStatus(int status) {
+  switch (status) {
+    case 400:
+      return "bad_request";
+    case 401:
+      return "unauthorized";
+    case 404:
+      return "not_found";
+    case 405:
+      return "method_not_allowed";
+    case 413:
+      return "payload_too_large";
+    case 415:
+      return "unsupported_media_type";
+    case 503:
+      return "unavailable";
+    default:
+      return "error";
+  }
+}
+
+}  // namespace
+
+void registerRoutes(httplib::Server& server, MapService& service, const RouteOptions& options) {
+  const Config& config = service.config();
+  auto ctx = std::make_shared<Context>(
+      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m)});
+  for (const Route& route : kRoutes) {
+    const bool post = std::strcmp(route.method, "POST") == 0;
+    const bool is_scan = post && std::strcmp(route.pattern, "/api/v1/scans") == 0;
+    Handler handler = [ctx, route, post, is_scan](const httplib::Request& req,
+                                                  httplib::Response& res) {
+      try {
+        if (post && !ctx->options.api_token.empty() &&
+            !tokenMatches(req.get_header_value("Authorization"), ctx->options.api_token)) {
+          res.set_header("WWW-Authenticate", "Bearer");
+          throw HttpError(401, "unauthorized",
+                          "a valid 'Authorization: Bearer <token>' is required");
+        }
+        route.handler(*ctx, req, res);
+      } catch (const HttpError& e) {
+        if (is_scan) ctx->service.countRejected();
+        sendError(res, e.status, e.code, e.what());
+      } catch (const std::exception& e) {
+        if (is_scan) ctx->service.countRejected();
+        sendError(res, 500, "internal", e.what());
+      }
+    };
+    if (post) {
+      server.Post(route.pattern, handler);
+    } else {
+      server.Get(route.pattern, handler);
+    }
+  }
+  // Errors httplib answers itself (unknown route, body over the limit, malformed request).
+  server.set_error_handler([ctx](const httplib::Request& req, httplib::Response& res) {
+    if (!res.body.empty()) return;
+    if (req.path == "/api/v1/scans" && req.method == "POST") ctx->service.countRejected();
+    std::string message = "HTTP " + std::to_string(res.status);
+    if (res.status == 404) message = "no route " + req.method + " " + req.path;
+    if (res.status == 413)
+      message = "body over the limit of " +
+                std::to_string(ctx->service.config().server.max_body_bytes) + " bytes";
+    sendError(res, res.status, codeForStatus(res.status), message);
+  });
+  server.set_exception_handler(
+      [](const httplib::Request&, httplib::Response& res, std::exception_ptr ep) {
+        std::string what = "unexpected error";
+        try {
+          if (ep) std::rethrow_exception(ep);
+        } catch (const std::exception& e) {
+          what = e.what();
+        } catch (...) {
+        }
+        sendError(res, 500, "internal", what);
+      });
+  if (!options.web_dir.empty() && std::filesystem::is_directory(options.web_dir))
+    server.set_mount_point("/", options.web_dir);
+}
+
+}  // namespace terragrid::server

@@ -1,0 +1,254 @@
+#!/usr/bin/python3
+"""End to end: a real terragrid-server on a free loopback port, scripts/kitti_replay.py
+streaming the shared KITTI scans into it over real HTTP, and terragrid-eval run on the same
+frames: the counts must be identical. Also the token, a stopped server and a broken sequence.
+
+  /usr/bin/python3 tests/e2e/test_replay_e2e.py --server build/bin/terragrid-server \
+      --eval build/bin/terragrid-eval --sequence ../shared/data/semantickitti/sequences/00
+
+Exit 0 all passed, 1 a failure, 77 skipped (shared data absent).
+"""
+
+import argparse
+import json
+import os
+import queue
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import unittest
+import urllib.request
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+REPLAY = os.path.join(REPO, "scripts", "kitti_replay.py")
+SKIP = 77
+OPTS = None  # the command line, set in main()
+
+
+class Server:
+    """terragrid-server --port 0 in its own temporary folder; the URL is read from its stdout."""
+
+    def __init__(self, *extra_args):
+        self.dir = tempfile.TemporaryDirectory(prefix="terragrid-e2e-")
+        self.proc = subprocess.Popen([OPTS.server, "--port", "0", *extra_args], cwd=self.dir.name,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        lines = queue.Queue()
+        self.stdout = []
+
+        def pump():
+            for line in self.proc.stdout:
+                self.stdout.append(line)
+                lines.put(line)
+            lines.put(None)
+        threading.Thread(target=pump, daemon=True).start()
+        self.url = None
+        while self.url is None:
+            try:
+                line = lines.get(timeout=60)
+            except queue.Empty:
+                self.stop()
+                raise AssertionError("terragrid-server printed no URL within 60 s")
+            if line is None:
+                err = self.proc.stderr.read()
+                self.stop()
+                raise AssertionError("terragrid-server exited at start-up: %s" % err)
+            m = re.search(r"http://[0-9.]+:[0-9]+", line)
+            if m:
+                self.url = m.group(0)
+
+    def get_json(self, path):
+        with urllib.request.urlopen(self.url + path, timeout=30) as r:
+            return json.loads(r.read())
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream:
+                stream.close()
+        self.dir.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def replay(url, *args, sequence=None):
+    proc = subprocess.run([sys.executable, REPLAY, "--url", url, "--sequence",
+                           sequence or OPTS.sequence, "--rate", "0", *args],
+                          capture_output=True, text=True, timeout=600)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def evaluate(*args):
+    proc = subprocess.run([OPTS.eval, "--sequence", OPTS.sequence, "--json", *args],
+                          capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        raise AssertionError("terragrid-eval %s failed: %s" % (" ".join(args), proc.stderr))
+    return json.loads(proc.stdout)
+
+
+COUNT_KEYS = ("frames", "evaluated", "tp", "fp", "fn", "tn", "precision", "recall", "f1",
+              "accuracy", "iou_ground", "per_scan_precision", "per_scan_recall", "per_class")
+
+
+class ReplayMatchesEvalTest(unittest.TestCase):
+    """The server's labels, scored by the replay client, give terragrid-eval's counts."""
+
+    def compare(self, *frame_args):
+        expected = evaluate(*frame_args)
+        with Server() as server:
+            code, out, err = replay(server.url, "--evaluate", "--json", *frame_args)
+            self.assertEqual(code, 0, err)
+            got = json.loads(out)
+            status = server.get_json("/api/v1/status")
+        for key in COUNT_KEYS:
+            self.assertEqual(got[key], expected[key], "%s differs for %s" % (key, frame_args))
+        self.assertGreater(got["tp"], 100000)  # real scans scored, not an empty comparison
+        self.assertEqual(status.get("scans_processed"), len(expected["frames"]))
+        for key in ("median", "p90", "max"):
+            self.assertGreater(got["timing_ms"][key], 0.0)
+        return got
+
+    def test_cold_start_frames_0_to_2(self):
+        got = self.compare("--frames", "0-2")
+        self.assertEqual(got["evaluated"], [0, 1, 2])
+
+    def test_warm_start_9_down_to_0_scoring_2_to_0(self):
+        got = self.compare("--frames", "9-0", "--eval", "2-0")
+        self.assertEqual(got["frames"], list(range(9, -1, -1)))
+
+    def test_readable_table_has_the_same_figures(self):
+        expected = evaluate("--frames", "0")
+        with Server() as server:
+            code, out, err = replay(server.url, "--evaluate", "--frames", "0")
+        self.assertEqual(code, 0, err)
+        self.assertIn("TP %d  FP %d  FN %d  TN %d" % (expected["tp"], expected["fp"],
+                                                      expected["fn"], expected["tn"]), out)
+        self.assertIn("F1 %.4f" % expected["f1"], out)
+        self.assertIn("road", out)
+
+
+class ScoringMatchesEvalTest(unittest.TestCase):
+    """The client's scoring alone: a scripted server answers every scan with the labels that
+    terragrid-eval wrote for it (--predictions-out); the client must score them to the same
+    figures. Isolates scoring from segmentation."""
+
+    def test_eval_predictions_scored_by_the_client(self):
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from test_replay_unit import ScriptedServer, send
+        with tempfile.TemporaryDirectory() as pred:
+            expected = evaluate("--frames", "9-0", "--eval", "2-0", "--predictions-out", pred)
+            scans = {}
+            for s in range(10):
+                with open(os.path.join(OPTS.sequence, "velodyne", "%06d.bin" % s), "rb") as f:
+                    scans[f.read()] = s
+
+            def answer(handler, query, body):
+                with open(os.path.join(pred, "%06d.label" % scans[body]), "rb") as f:
+                    send(handler, 200, f.read(), {"X-Segmentation-Ms": "1.5"},
+                         "application/octet-stream")
+            with ScriptedServer([answer]) as srv:
+                code, out, err = replay(srv.url, "--frames", "9-0", "--eval", "2-0",
+                                        "--evaluate", "--json")
+        self.assertEqual(code, 0, err)
+        got = json.loads(out)
+        for key in COUNT_KEYS:
+            self.assertEqual(got[key], expected[key], key)
+        self.assertEqual(got["timing_ms"], {"median": 1.5, "p90": 1.5, "max": 1.5})
+
+
+class TokenTest(unittest.TestCase):
+    def test_a_server_with_a_token_refuses_scans_without_it(self):
+        with Server("--set", "server.api_token=secret") as server:
+            code, out, err = replay(server.url, "--frames", "0-1", "--evaluate", "--json")
+            self.assertEqual(code, 1, err)
+            self.assertIn("401", err)
+            self.assertIn("scan 0", err)
+            self.assertEqual(out, "")
+            self.assertEqual(server.get_json("/api/v1/status").get("scans_processed"), 0)
+
+            code, out, err = replay(server.url, "--frames", "0-1", "--token", "wrong")
+            self.assertEqual(code, 1, err)
+            self.assertIn("401", err)
+
+            code, out, err = replay(server.url, "--frames", "0-1", "--evaluate", "--json",
+                                    "--token", "secret")
+            self.assertEqual(code, 0, err)
+            self.assertEqual(json.loads(out)["evaluated"], [0, 1])
+            self.assertEqual(server.get_json("/api/v1/status").get("scans_processed"), 2)
+
+
+class FailureTest(unittest.TestCase):
+    def test_a_stopped_server_is_exit_2_with_one_line(self):
+        server = Server()
+        url = server.url
+        server.stop()
+        code, out, err = replay(url, "--frames", "0-2", "--evaluate")
+        self.assertEqual(code, 2, err)
+        self.assertEqual(len(err.strip().splitlines()), 1, err)
+        self.assertIn(url, err)
+        self.assertEqual(out, "")
+
+    def test_a_broken_sequence_is_exit_1_naming_the_file(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            seq = os.path.join(tmp, "00")
+            os.makedirs(os.path.join(seq, "velodyne"))
+            os.makedirs(os.path.join(seq, "labels"))
+            for name in ("calib.txt", "poses.txt", "times.txt"):
+                shutil.copy(os.path.join(OPTS.sequence, name), seq)
+            for s in range(3):
+                shutil.copy(os.path.join(OPTS.sequence, "velodyne", "%06d.bin" % s),
+                            os.path.join(seq, "velodyne"))
+                shutil.copy(os.path.join(OPTS.sequence, "labels", "%06d.label" % s),
+                            os.path.join(seq, "labels"))
+            broken = os.path.join(seq, "velodyne", "000001.bin")
+            os.chmod(broken, 0o644)
+            with open(broken, "r+b") as f:
+                f.truncate(os.path.getsize(broken) - 7)
+            with Server() as server:
+                code, out, err = replay(server.url, "--evaluate", sequence=seq)
+                status = server.get_json("/api/v1/status")
+            self.assertEqual(code, 1, err)
+            self.assertIn(broken, err)
+            self.assertIn("multiple of 16", err)
+            # Checked before anything was sent: the server saw no scan.
+            self.assertEqual(status.get("scans_processed"), 0)
+
+
+def main():
+    global OPTS
+    p = argparse.ArgumentParser()
+    p.add_argument("--server", required=True)
+    p.add_argument("--eval", required=True)
+    p.add_argument("--sequence", required=True)
+    OPTS, rest = p.parse_known_args()
+    OPTS.server, OPTS.eval = os.path.abspath(OPTS.server), os.path.abspath(OPTS.eval)
+    if not os.path.isdir(os.path.join(OPTS.sequence, "velodyne")):
+        print("SKIPPED: the shared KITTI sequence is absent: %s" % OPTS.sequence)
+        return SKIP
+    for binary in (OPTS.server, OPTS.eval):
+        if not os.access(binary, os.X_OK):
+            print("FAILED: %s is not an executable" % binary)
+            return 1
+    runner = unittest.TextTestRunner(verbosity=2)
+    suite = unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__])
+    result = runner.run(suite)
+    failed = len(result.failures) + len(result.errors)
+    print("%d passed, %d failed, %d skipped" % (result.testsRun - failed - len(result.skipped),
+                                                failed, len(result.skipped)))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -62,6 +62,8 @@ if [ "$setup" -eq 1 ]; then
   echo "demo: scripts/setup.sh (packages, npm, build into build/)"
   scripts/setup.sh
 fi
+mkdir -p "$build" 2>/dev/null || true
+build="$(cd "$build" && pwd)"
 server_bin="$build/bin/terragrid-server"
 [ -x "$server_bin" ] || die "$server_bin is missing: run scripts/setup.sh (or drop --no-setup)"
 python=/usr/bin/python3
@@ -125,7 +127,8 @@ replay_status=$?
 set -e
 [ "$replay_status" -eq 0 ] || die "the replay failed (exit $replay_status); server log: $log"
 
-# A tile that has data: the one under the vehicle at the native zoom (TileJSON maxzoom).
+# A tile that has data: of the tiles around the vehicle at the native zoom (TileJSON maxzoom),
+# the one with the most known cells.
 tile="$("$python" - "$url" <<'EOF'
 import json, math, sys, urllib.request
 url = sys.argv[1]
@@ -155,15 +158,31 @@ metres = float(tj.get("metres_per_pixel", 0.33)) * 256.0
 p = position(status) or (0.0, 0.0)
 candidates = [(math.floor(p[0] / metres), math.floor(-p[1] / metres))]
 candidates += [(candidates[0][0] + dx, candidates[0][1] + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-for x, y in candidates:
+def known_pixels(png):
+    # Opaque pixels (cells with terrain); unknown cells are transparent. Without Pillow every
+    # tile that answers counts as one.
+    try:
+        import io
+        from PIL import Image
+        img = Image.open(io.BytesIO(png)).convert("RGBA")
+        return sum(1 for a in img.getchannel("A").getdata() if a > 0)
+    except ImportError:
+        return 1
+    except Exception:
+        return 0
+
+best, best_count = None, 0
+for x, y in dict.fromkeys(candidates):
     path = "/api/v1/terrain/tiles/%d/%d/%d.png" % (z, x, y)
     try:
         code, body = get(path)
     except Exception:
         continue
-    if code == 200 and len(body) > 0:
-        print(url + path)
-        break
+    count = known_pixels(body) if code == 200 else 0
+    if count > best_count:
+        best, best_count = url + path, count
+if best:
+    print(best)
 EOF
 )" || tile=""
 

@@ -89,21 +89,22 @@ echo "demo: starting $server_bin --port $port (log: $log)"
 (cd "$run_dir" && exec "$server_bin" --port "$port") >"$log" 2>&1 &
 server_pid=$!
 
-# Wait for /api/v1/healthz; with --port 0 the URL comes from the server's first output line.
+# Wait for the server's "listening on http://..." line (printed once it has bound its port, so a
+# different server already on that port is never mistaken for ours), then for /api/v1/healthz.
 url=""
+candidate=""
 for _ in $(seq 1 300); do
   if ! kill -0 "$server_pid" 2>/dev/null; then
     wait "$server_pid" 2>/dev/null || true
     server_pid=""
     echo "demo: the server exited during start-up; its log:" >&2
     sed 's/^/  /' "$log" >&2
+    if grep -q "cannot listen" "$log"; then
+      echo "demo: port $port is taken; pick another with --port N (0: any free port)" >&2
+    fi
     exit 1
   fi
-  if [ "$port" -eq 0 ]; then
-    candidate="$(grep -o 'http://[0-9.]*:[0-9]*' "$log" | head -n1 || true)"
-  else
-    candidate="http://127.0.0.1:$port"
-  fi
+  candidate="$(grep -o 'listening on http://[^ ]*' "$log" | head -n1 | sed 's/^listening on //' || true)"
   if [ -n "$candidate" ] && "$python" - "$candidate/api/v1/healthz" <<'EOF' 2>/dev/null
 import sys, urllib.request
 with urllib.request.urlopen(sys.argv[1], timeout=1) as r:
@@ -115,7 +116,7 @@ EOF
   fi
   sleep 0.1
 done
-[ -n "$url" ] || die "the server did not answer $candidate/api/v1/healthz within 30 s (log: $log)"
+[ -n "$url" ] || die "the server did not answer ${candidate:-on port $port} within 30 s (log: $log)"
 echo "demo: server up at $url"
 
 replay_args=(--url "$url" --sequence "$sequence" --evaluate --rate "$rate")

@@ -258,57 +258,61 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const int parts = m.pool.size();
   std::vector<char> candidates(static_cast<std::size_t>(parts), 0);
 
+  // Raw pointers: the byte-wide `kind` stores would otherwise make the compiler reload every
+  // vector's data pointer after each point.
+  const LidarPoint* const in = cloud.points.data();
+  const std::uint16_t* const ring = cloud.rings.data();
+  Eigen::Vector3f* const out = map_points_.data();
+  std::int32_t* const cell = m.cell.data();
+  std::int32_t* const offset = m.offset.data();
+  std::uint8_t* const kind = m.kind.data();
+  float* const distance = m.distance.data();
+  const double r00 = rot(0, 0), r01 = rot(0, 1), r02 = rot(0, 2);
+  const double r10 = rot(1, 0), r11 = rot(1, 1), r12 = rot(1, 2);
+  const double r20 = rot(2, 0), r21 = rot(2, 1), r22 = rot(2, 2);
+  const double tx = tr.x(), ty = tr.y(), tz = tr.z();
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(count, parts, part);
     bool any = false;
     for (std::size_t i = lo; i < hi; ++i) {
-      const LidarPoint& pt = cloud.points[i];
-      if (!std::isfinite(pt.x) || !std::isfinite(pt.y) || !std::isfinite(pt.z)) {
+      const float px = in[i].x, py = in[i].y, pz = in[i].z;
+      if (!std::isfinite(px) || !std::isfinite(py) || !std::isfinite(pz)) {
         const float nan = std::numeric_limits<float>::quiet_NaN();
-        map_points_[i] = Eigen::Vector3f(nan, nan, nan);
-        m.cell[i] = -1;
-        m.kind[i] = kOutside;
+        out[i] = Eigen::Vector3f(nan, nan, nan);
+        cell[i] = -1;
+        kind[i] = kOutside;
         continue;
       }
-      const Eigen::Vector3d q = rot * Eigen::Vector3d(pt.x, pt.y, pt.z) + tr;
-      const float x = static_cast<float>(q.x());
-      const float y = static_cast<float>(q.y());
-      const float z = static_cast<float>(q.z());
-      map_points_[i] = Eigen::Vector3f(x, y, z);
+      const float x = static_cast<float>(r00 * px + r01 * py + r02 * pz + tx);
+      const float y = static_cast<float>(r10 * px + r11 * py + r12 * pz + ty);
+      const float z = static_cast<float>(r20 * px + r21 * py + r22 * pz + tz);
+      out[i] = Eigen::Vector3f(x, y, z);
       // ALGORITHM 3.1 step 1 (Appendix A.1): outside the square → not used, unclassified.
       const double u = -((x - gx) - half);
       const double v = -((y - gy) - half);
-      if (!(u >= 0.0 && v >= 0.0 && u < length && v < length)) {
-        m.cell[i] = -1;
-        m.kind[i] = kOutside;
-        continue;
-      }
       const int r = static_cast<int>(-(((x - half) - gx) * inv_res));
       const int c = static_cast<int>(-(((y - half) - gy) * inv_res));
-      if (r >= n || c >= n) {
-        m.cell[i] = -1;
-        m.kind[i] = kOutside;
+      if (!(u >= 0.0 && v >= 0.0 && u < length && v < length) || r >= n || c >= n) {
+        cell[i] = -1;
+        kind[i] = kOutside;
         continue;
       }
-      m.cell[i] = r * n + c;
-      m.offset[i] = row_offset[r] + col_index[c];
+      const int o = row_offset[r] + col_index[c];
+      cell[i] = r * n + c;
+      offset[i] = o;
       const float dx = x - ox;
       const float dy = y - oy;
-      m.distance[i] = std::sqrt(dx * dx + dy * dy);
+      distance[i] = std::sqrt(dx * dx + dy * dy);
       const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
       // Step 2: self-hits and high rings are ignored for the statistics.
-      if ((rings && cloud.rings[i] > max_ring) || sqdist < min_dist_sq) {
-        m.kind[i] = kIgnored;
+      if ((rings && ring[i] > max_ring) || sqdist < min_dist_sq) {
+        kind[i] = kIgnored;
         continue;
       }
       // Step 3 pre-check against the previous state.
-      const float old_height = height[m.offset[i]];
-      if (z < old_height - precheck) {
-        m.kind[i] = kCandidate;
-        any = true;
-      } else {
-        m.kind[i] = kStatistics;
-      }
+      const bool candidate = z < height[o] - precheck;
+      kind[i] = candidate ? kCandidate : kStatistics;
+      any |= candidate;
     }
     candidates[static_cast<std::size_t>(part)] = any;
   });
@@ -438,21 +442,29 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     const float oz = static_cast<float>(origin_.z());
     auto& touched = m.touched_parts[static_cast<std::size_t>(part)];
     touched.clear();
+    const std::int32_t* const cells = m.cell.data();
+    const std::uint8_t* const kinds = m.kind.data();
+    const Eigen::Vector3f* const pts = map_points_.data();
+    float* const counts = m.count.data();
+    float* const means = m.mean.data();
+    float* const m2 = m.m2.data();
+    float* const min_z = m.min_z.data();
     for (std::size_t i = 0; i < count; ++i) {
-      const int cell = m.cell[i];
-      if (cell < lo || cell >= hi || m.kind[i] != kStatistics) continue;
+      const int cell = cells[i];
+      if (cell < lo || cell >= hi || kinds[i] != kStatistics) continue;
       const auto k = static_cast<std::size_t>(cell);
-      const float z = map_points_[i].z();
-      float& points = m.count[k];
-      float& mean = m.mean[k];
+      const float z = pts[i].z();
+      const float points = counts[k];
+      float mean = means[k];
       if (points == 0.f) touched.push_back(cell);
       const float plane_dist = z - oz;
       if (mean == 0.f) mean = plane_dist;  // Appendix A.5: Welford seeded by the first point
       const float delta = plane_dist - mean;
       mean += delta / (points + 1.f);
-      m.m2[k] += delta * (plane_dist - mean);
-      m.min_z[k] = std::min(m.min_z[k], z - 0.0001f);
-      points += 1.f;
+      means[k] = mean;
+      m2[k] += delta * (plane_dist - mean);
+      min_z[k] = std::min(min_z[k], z - 0.0001f);
+      counts[k] = points + 1.f;
     }
     for (int cell : touched) {
       const auto k = static_cast<std::size_t>(cell);
@@ -583,49 +595,50 @@ void GroundSegmenter::interpolateSpiral() {
 
   const double decrease = config_.segmentation.occupied_cells_decrease_factor;
   const double floor = config_.segmentation.confidence_floor;
-  // One side of a ring: `length` cells from (x0, y0) in direction (dx, dy). Within a side a
+  // One side of a ring: `length` cells from (x0, y0) in direction (DX, DY). Within a side a
   // cell's only neighbour updated earlier in the same side is the previous one, so the new
   // height is A + B · h_prev, where A and B depend only on cells not touched in this side and
   // on the previous cell's (already known) decayed confidence. This keeps the serial chain of
   // the in-place pass (ALGORITHM 3.3) down to one multiply-add per cell.
-  auto side = [&](int x0, int y0, int dx, int dy, int length) {
-    float h_prev = 0.f, c_prev = 0.f;
+  const std::uint8_t* const decays = m.decays.data();
+  auto side = [&]<int DX, int DY>(int x0, int y0, int length) {
+    // The previous cell's place in the 3 × 3 block (row, column).
+    constexpr int PR = 1 - DX, PC = 1 - DY;
+    std::size_t prev = static_cast<std::size_t>(row_offset[x0 - DX] + col_index[y0 - DY]);
+    float h_prev = height[prev], c_prev = confidence[prev];
     for (int j = 0; j < length; ++j) {
-      const int x = x0 + j * dx, y = y0 + j * dy;
-      const int* rows = row_offset + x - 1;
+      const int x = x0 + j * DX, y = y0 + j * DY;
+      const int rows[3] = {row_offset[x - 1], row_offset[x], row_offset[x + 1]};
       const int cols[3] = {col_index[y - 1], col_index[y], col_index[y + 1]};
-      const std::size_t prev =
-          j > 0 ? static_cast<std::size_t>(row_offset[x - dx] + col_index[y - dy]) : SIZE_MAX;
       float rest_c = 0.f, rest_w = 0.f;
       for (int dc = 0; dc < 3; ++dc) {
         for (int dr = 0; dr < 3; ++dr) {
+          if (dr == PR && dc == PC) continue;
           const std::size_t k = static_cast<std::size_t>(rows[dr] + cols[dc]);
-          if (k == prev) continue;
           rest_c += confidence[k];
           rest_w += confidence[k] * height[k];
         }
       }
       const std::size_t o = static_cast<std::size_t>(rows[1] + cols[1]);
       const float own_c = confidence[o];
-      const float conf_sum = (j > 0 ? rest_c + c_prev : rest_c) + kFloatMin;
-      const float scale = (1.0f - own_c) / conf_sum;
-      const float a = scale * rest_w + own_c * height[o];
-      const float h_new = j > 0 ? a + scale * c_prev * h_prev : a;
+      const float scale = (1.0f - own_c) / (rest_c + c_prev + kFloatMin);
+      const float h_new = scale * rest_w + own_c * height[o] + scale * c_prev * h_prev;
       height[o] = h_new;
-      const float c_new = m.decays[static_cast<std::size_t>(x) * n + y]
+      const float c_new = decays[static_cast<std::size_t>(x) * n + y]
                               ? static_cast<float>(std::max(own_c - own_c / decrease, floor))
                               : own_c;
       confidence[o] = c_new;
       h_prev = h_new;
       c_prev = c_new;
+      prev = o;
     }
   };
   for (int k = 1; k <= centre - 1; ++k) {
     const int a = centre - k, b = centre + k, len = b - a;
-    side(a, a, 0, 1, len);       // (a, a … b−1)
-    side(a, a, 1, 0, len);       // (a … b−1, a)
-    side(b, b, 0, -1, len + 1);  // (b, b … a)
-    side(b, b, -1, 0, len + 1);  // (b … a, b)
+    side.operator()<0, 1>(a, a, len);       // (a, a … b−1)
+    side.operator()<1, 0>(a, a, len);       // (a … b−1, a)
+    side.operator()<0, -1>(b, b, len + 1);  // (b, b … a)
+    side.operator()<-1, 0>(b, b, len + 1);  // (b … a, b)
   }
 }
 
@@ -641,27 +654,32 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   const double max_t = s.minimum_point_height_threshold;
   const double min_t = s.minimum_point_height_obstacle_threshold;
   const float* height = grid_.layer(height_layer_);
+  const std::uint8_t* const kinds = m.kind.data();
+  const std::int32_t* const cells = m.cell.data();
+  const std::int32_t* const offsets = m.offset.data();
+  const float* const distances = m.distance.data();
+  const float* const variances = m.variance.data();
+  const Eigen::Vector3f* const pts = map_points_.data();
+  std::uint8_t* const out = labels.data();
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(count, parts, part);
     for (std::size_t i = lo; i < hi; ++i) {
-      switch (m.kind[i]) {
-        case kOutside:
-          labels[i] = static_cast<std::uint8_t>(Label::kUnclassified);
-          continue;
-        case kOutlier:
-          labels[i] = static_cast<std::uint8_t>(Label::kOutlier);
-          continue;
-        default:
-          break;
+      const std::uint8_t k = kinds[i];
+      if (k == kOutside) {
+        out[i] = static_cast<std::uint8_t>(Label::kUnclassified);
+        continue;
       }
-      const double ground = height[m.offset[i]];
-      const float variance = m.variance[static_cast<std::size_t>(m.cell[i])];
+      if (k == kOutlier) {
+        out[i] = static_cast<std::uint8_t>(Label::kOutlier);
+        continue;
+      }
+      const double ground = height[offsets[i]];
+      const float variance = variances[cells[i]];
       // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
       const double tolerance =
-          std::max(std::min((slope * m.distance[i]) / variance * max_t, max_t), min_t);
-      labels[i] = static_cast<std::uint8_t>(tolerance + ground < map_points_[i].z()
-                                                ? Label::kObstacle
-                                                : Label::kGround);
+          std::max(std::min((slope * distances[i]) / variance * max_t, max_t), min_t);
+      out[i] = static_cast<std::uint8_t>(tolerance + ground < pts[i].z() ? Label::kObstacle
+                                                                          : Label::kGround);
     }
   });
 

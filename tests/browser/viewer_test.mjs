@@ -214,9 +214,9 @@ async function run() {
     check('every request goes to the server itself', offline.length === 0, offline.slice(0, 3).join(', '));
 
     // --- map: tiles loaded and not empty, pixelated
-    const tiles = await page.evaluate(() => {
+    const readTiles = (layer) => page.evaluate((layer) => {
       const out = [];
-      for (const { el, coords } of window.terragrid.map.loadedTiles()) {
+      for (const { el, coords } of window.terragrid.map.loadedTiles(layer)) {
         const c = document.createElement('canvas');
         c.width = el.naturalWidth;
         c.height = el.naturalHeight;
@@ -228,13 +228,38 @@ async function run() {
         out.push({ coords, opaque, w: c.width, h: c.height, src: el.src, rendering: getComputedStyle(el).imageRendering });
       }
       return out;
-    });
+    }, layer);
+    const tiles = await readTiles('terrain');
     const opaque = tiles.reduce((n, t) => n + t.opaque, 0);
     check('map tiles loaded', tiles.length > 0, `${tiles.length} tiles`);
     check('tiles are 256 x 256', tiles.every((t) => t.w === 256 && t.h === 256));
     check('tiles show terrain (non-transparent pixels)', opaque > 1000, `${opaque} opaque pixels`);
     check('tile URLs ask for the color encoding', tiles.every((t) => /encoding=color/.test(t.src) && /layer=height/.test(t.src)), tiles[0] && tiles[0].src);
     check('tile images are not smoothed', tiles.every((t) => t.rendering === 'pixelated'), tiles[0] && tiles[0].rendering);
+
+    // --- map: the overlays, switched on as a person would (the layer control)
+    for (const overlay of ['confidence', 'obstacles']) {
+      await page.locator('.leaflet-control-layers-overlays label', { hasText: overlay }).click();
+      let overlayTiles = [];
+      try {
+        await page.waitForFunction((name) => {
+          const m = window.terragrid.map;
+          const all = Object.values(m.layers[name]._tiles || {});
+          return all.length > 0 && all.every((t) => t.loaded);
+        }, overlay, { timeout: 20000 });
+        overlayTiles = await readTiles(overlay);
+      } catch (_) {
+        // reported below
+      }
+      const n = overlayTiles.reduce((k, t) => k + t.opaque, 0);
+      check(`${overlay} overlay shows pixels`, n > 0 && overlayTiles.every((t) => new RegExp(`layer=${overlay}`).test(t.src) && /encoding=color/.test(t.src)),
+        `${overlayTiles.length} tiles, ${n} opaque pixels`);
+    }
+    await page.waitForTimeout(300);
+    await page.locator('#map-panel').screenshot({ path: path.join(args.artifacts, 'viewer_map_overlays.png') });
+    for (const overlay of ['confidence', 'obstacles']) {
+      await page.locator('.leaflet-control-layers-overlays label', { hasText: overlay }).click();
+    }
 
     // --- map: the CRS puts tile (x, y) at z where ARCHITECTURE says
     const tj = await apiJson('terrain/tiles.json');
@@ -351,6 +376,22 @@ async function run() {
     check('3-D view holds the last scan', pointCount > 1000 && stats.points === pointCount, `${stats.points} of ${pointCount}`);
     check('last scan has ground and obstacle points', stats.pointLabels && stats.pointLabels[1] > 0 && stats.pointLabels[2] > 0, JSON.stringify(stats.pointLabels));
     check('3-D terrain surface built from the heightmap', stats.terrainTriangles > 1000, `${stats.terrainCells} cells, ${stats.terrainTriangles} triangles`);
+    // The terrain surface sits where the server says the terrain is (heightmap orientation).
+    const vertices = await page.evaluate(() => {
+      const g = window.terragrid.scene.terrain.geometry;
+      const pos = g.attributes.position.array;
+      const idx = g.index.array;
+      const out = [];
+      for (let k = 0; k < 8; ++k) {
+        const v = idx[Math.floor(((k + 0.5) * idx.length) / 8)];
+        out.push([pos[3 * v], pos[3 * v + 1], pos[3 * v + 2]]);
+      }
+      return out;
+    });
+    const heights = await Promise.all(vertices.map(([x, y]) => apiJson(`terrain/height?x=${x}&y=${y}`)));
+    const offTerrain = vertices.filter(([, , z], k) => !(heights[k].known !== false && Math.abs(heights[k].height - z) < 0.01));
+    check('3-D terrain vertices match /terrain/height at their x, y', vertices.length === 8 && offTerrain.length === 0,
+      offTerrain.length ? `${offTerrain.length} of 8 off, e.g. ${JSON.stringify(offTerrain[0])} vs ${JSON.stringify(heights[vertices.indexOf(offTerrain[0])])}` : '8 vertices');
     const drawn = await page.evaluate(() => {
       const s = window.terragrid.scene;
       const all = s.drawnFraction();

@@ -222,9 +222,9 @@ export class MapView {
     this.path.setLatLngs(points.map((p) => [p[1], p[0]]));
   }
 
-  // Loaded tile images of the terrain layer, for the browser test.
-  loadedTiles() {
-    return Object.values(this.layers.terrain._tiles || {})
+  // Loaded tile images of a layer (terrain, confidence, obstacles), for the browser test.
+  loadedTiles(name = 'terrain') {
+    return Object.values(this.layers[name]._tiles || {})
       .filter((t) => t.loaded && t.el.complete && t.el.naturalWidth > 0)
       .map((t) => ({ el: t.el, coords: { x: t.coords.x, y: t.coords.y, z: t.coords.z } }));
   }

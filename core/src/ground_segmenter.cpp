@@ -61,6 +61,8 @@ struct GroundSegmenter::Impl {
     confidence.assign(total, 0.f);
     touched.reserve(total);
     touched_parts.resize(static_cast<std::size_t>(pool.size()));
+    for (auto& part : touched_parts) part.reserve(total);  // no growth while scanning
+    part_flags.assign(static_cast<std::size_t>(pool.size()), 0);
   }
 
   ThreadPool pool;
@@ -75,6 +77,7 @@ struct GroundSegmenter::Impl {
   std::vector<float> confidence;          // previous confidences in logical order
   std::vector<int> touched;               // cells with points this scan
   std::vector<std::vector<int>> touched_parts;
+  std::vector<char> part_flags;  // one flag per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
   std::vector<float> expected;          // E(r, c)
   std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
@@ -256,7 +259,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const int* col_index = grid_.colIndices();
   const double precheck = config_.segmentation.outlier_precheck_m;
   const int parts = m.pool.size();
-  std::vector<char> candidates(static_cast<std::size_t>(parts), 0);
+  std::vector<char>& candidates = m.part_flags;
 
   // Raw pointers: the byte-wide `kind` stores would otherwise make the compiler reload every
   // vector's data pointer after each point.
@@ -348,7 +351,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     const int* row_offset = grid_.rowOffsets();
     const int* col_index = grid_.colIndices();
     bool any_blocker = false;
-    std::vector<char> part_blocker(static_cast<std::size_t>(parts), 0);
+    std::vector<char>& part_blocker = m.part_flags;
     m.pool.run(parts, [&](int part) {
       const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
       for (std::size_t r = lo; r < hi; ++r) {

@@ -18,14 +18,16 @@ ThreadPool::~ThreadPool() {
 void ThreadPool::drain() {
   while (true) {
     int task = 0;
-    const std::function<void(int)>* job = nullptr;
+    Trampoline call = nullptr;
+    void* fn = nullptr;
     {
       std::lock_guard<std::mutex> lock(mutex_);
       if (next_ >= tasks_) return;
       task = next_++;
-      job = job_;
+      call = call_;
+      fn = fn_;
     }
-    (*job)(task);
+    call(fn, task);
     {
       std::lock_guard<std::mutex> lock(mutex_);
       if (--pending_ == 0) done_.notify_all();
@@ -33,15 +35,16 @@ void ThreadPool::drain() {
   }
 }
 
-void ThreadPool::run(int tasks, const std::function<void(int)>& fn) {
+void ThreadPool::runTasks(int tasks, Trampoline call, void* fn) {
   if (tasks <= 0) return;
   if (workers_.empty() || tasks == 1) {
-    for (int t = 0; t < tasks; ++t) fn(t);
+    for (int t = 0; t < tasks; ++t) call(fn, t);
     return;
   }
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    job_ = &fn;
+    call_ = call;
+    fn_ = fn;
     tasks_ = tasks;
     next_ = 0;
     pending_ = tasks;
@@ -51,7 +54,8 @@ void ThreadPool::run(int tasks, const std::function<void(int)>& fn) {
   drain();
   std::unique_lock<std::mutex> lock(mutex_);
   done_.wait(lock, [this] { return pending_ == 0; });
-  job_ = nullptr;
+  call_ = nullptr;
+  fn_ = nullptr;
   tasks_ = 0;
 }
 

@@ -5,7 +5,7 @@
 // thread ran which task.
 #include <condition_variable>
 #include <cstddef>
-#include <functional>
+#include <type_traits>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -20,9 +20,17 @@ class ThreadPool {
   ThreadPool& operator=(const ThreadPool&) = delete;
 
   int size() const { return static_cast<int>(workers_.size()) + 1; }
-  void run(int tasks, const std::function<void(int)>& fn);
+  // No allocation: the callable is referenced, not copied.
+  template <typename F>
+  void run(int tasks, F&& fn) {
+    using Fn = std::remove_reference_t<F>;
+    runTasks(tasks, [](void* f, int task) { (*static_cast<Fn*>(f))(task); },
+             const_cast<void*>(static_cast<const void*>(&fn)));
+  }
 
  private:
+  using Trampoline = void (*)(void*, int);
+  void runTasks(int tasks, Trampoline call, void* fn);
   void workerLoop();
   void drain();
 
@@ -30,7 +38,8 @@ class ThreadPool {
   std::mutex mutex_;
   std::condition_variable wake_;
   std::condition_variable done_;
-  const std::function<void(int)>* job_ = nullptr;
+  Trampoline call_ = nullptr;
+  void* fn_ = nullptr;
   int tasks_ = 0;
   int next_ = 0;
   int pending_ = 0;

@@ -85,10 +85,12 @@ void BM_SegmentScan(benchmark::State& state) {
   }
   SegmentationTiming sum;
   long scans_done = 0;
-  const long allocations_before = g_allocations.load();
+  long allocations = 0;
   for (auto _ : state) {
     const std::size_t i = pingPong(step++, n);
+    const long before = g_allocations.load();
     seg.process(scans.clouds[i], scans.poses[i], labels);
+    allocations += g_allocations.load() - before;
     benchmark::DoNotOptimize(labels.data());
     const auto& t = seg.lastTiming();
     sum.move_ms += t.move_ms;
@@ -104,8 +106,7 @@ void BM_SegmentScan(benchmark::State& state) {
   state.counters["patches_ms"] = sum.patches_ms * k;
   state.counters["interpolate_ms"] = sum.interpolate_ms * k;
   state.counters["classify_ms"] = sum.classify_ms * k;
-  state.counters["allocs_per_scan"] =
-      static_cast<double>(g_allocations.load() - allocations_before) * k;
+  state.counters["allocs_per_scan"] = static_cast<double>(allocations) * k;
   state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;
   state.counters["points"] = static_cast<double>(scans.clouds[0].size());
 }

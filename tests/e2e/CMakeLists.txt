@@ -17,6 +17,7 @@ if(TARGET terragrid-server AND TARGET terragrid-eval AND EXISTS ${CMAKE_CURRENT_
                    --server $<TARGET_FILE:terragrid-server>
                    --eval $<TARGET_FILE:terragrid-eval>
                    --sequence ${TERRAGRID_E2E_SEQUENCE})
-  # Exit code 77: the shared KITTI data is absent (the test prints why).
+  # Also runs scripts/demo.sh --no-setup on this build. Exit code 77: the shared KITTI data is
+  # absent (the test prints why).
   set_tests_properties(e2e.replay_server PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900)
 endif()

@@ -226,6 +226,55 @@ class FailureTest(unittest.TestCase):
             self.assertEqual(status.get("scans_processed"), 0)
 
 
+class DemoTest(unittest.TestCase):
+    """scripts/demo.sh (without setup, on this build): starts the server, replays, prints the
+    metrics and working URLs, keeps serving until Ctrl-C, then stops the server."""
+
+    def test_demo_prints_metrics_and_urls_that_answer_then_stops_on_ctrl_c(self):
+        import signal
+        build = os.path.dirname(os.path.dirname(OPTS.server))
+        expected = evaluate("--frames", "0-2")
+        proc = subprocess.Popen(
+            [os.path.join(REPO, "scripts", "demo.sh"), "--no-setup", "--build", build, "--port",
+             "0", "--frames", "0-2", "--rate", "0", "--sequence", OPTS.sequence],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        out, urls = "", {}
+        try:
+            while "press Ctrl-C" not in out:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                out += line
+            self.assertIn("press Ctrl-C", out)
+            self.assertIn("TP %d  FP %d  FN %d  TN %d" % (expected["tp"], expected["fp"],
+                                                          expected["fn"], expected["tn"]), out)
+            urls = dict(re.findall(r"^  (viewer|tile|heightmap|octree)\s+(http://\S+)$", out,
+                                   re.M))
+            self.assertEqual(set(urls), {"viewer", "tile", "heightmap", "octree"}, out)
+            for name in ("tile", "heightmap"):
+                with urllib.request.urlopen(urls[name], timeout=30) as r:
+                    self.assertEqual(r.read(8), b"\x89PNG\r\n\x1a\n", name)
+            with urllib.request.urlopen(urls["octree"], timeout=30) as r:
+                self.assertTrue(r.read(64).startswith(b"# Octomap OcTree binary file"))
+            with urllib.request.urlopen(urls["viewer"], timeout=30) as r:
+                self.assertEqual(r.status, 200)
+        finally:
+            os.killpg(proc.pid, signal.SIGINT)
+            rest, _ = proc.communicate(timeout=60)
+        self.assertIn("server stopped", rest)
+        self.assertIn("viewer", urls)
+        with self.assertRaises(OSError):
+            urllib.request.urlopen(urls["viewer"], timeout=5)
+
+    def test_demo_without_the_data_says_so(self):
+        proc = subprocess.run([os.path.join(REPO, "scripts", "demo.sh"), "--no-setup",
+                               "--sequence", "/nonexistent/sequences/00"],
+                              capture_output=True, text=True, timeout=60)
+        self.assertEqual(proc.returncode, 1)
+        self.assertIn("/nonexistent/sequences/00", proc.stderr)
+        self.assertIn("not there", proc.stderr)
+
+
 def main():
     global OPTS
     p = argparse.ArgumentParser()

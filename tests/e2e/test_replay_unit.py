@@ -428,10 +428,10 @@ class HttpBehaviourTest(unittest.TestCase):
     def test_ctrl_c_prints_what_was_scored_so_far(self):
         import signal
         with ScriptedServer([answer_labels]) as srv:
-            # times.txt gaps of 0.1 s at --rate 0.1: a scan a second; interrupt after the first.
+            # times.txt gaps of 0.1 s at --rate 0.02: a scan every 5 s; interrupt after the first.
             proc = subprocess.Popen(
                 [sys.executable, REPLAY, "--url", srv.url, "--sequence", self.root, "--rate",
-                 "0.1", "--evaluate", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                 "0.02", "--evaluate", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                 text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
             deadline = time.monotonic() + 30
             while not srv.requests and time.monotonic() < deadline:

@@ -250,7 +250,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const double gx = grid_.position().x();
   const double gy = grid_.position().y();
   const double inv_res = 1.0 / grid_.resolution();
-  const double length = grid_.length();
+  const double n_cells = n;
   const double min_dist_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
   const bool rings = cloud.hasRings();
   const int max_ring = config_.segmentation.max_ring;
@@ -291,15 +291,16 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
       const float z = static_cast<float>(r20 * px + r21 * py + r22 * pz + tz);
       out[i] = Eigen::Vector3f(x, y, z);
       // ALGORITHM 3.1 step 1 (Appendix A.1): outside the square → not used, unclassified.
-      const double u = -((x - gx) - half);
-      const double v = -((y - gy) - half);
-      const int r = static_cast<int>(-(((x - half) - gx) * inv_res));
-      const int c = static_cast<int>(-(((y - half) - gy) * inv_res));
-      if (!(u >= 0.0 && v >= 0.0 && u < length && v < length) || r >= n || c >= n) {
+      // u, v: cells from the +x / +y edge; inside when 0 <= u, v < N.
+      const double u = ((gx + half) - x) * inv_res;
+      const double v = ((gy + half) - y) * inv_res;
+      if (!(u >= 0.0 && v >= 0.0 && u < n_cells && v < n_cells)) {
         cell[i] = -1;
         kind[i] = kOutside;
         continue;
       }
+      const int r = static_cast<int>(u);
+      const int c = static_cast<int>(v);
       const int o = row_offset[r] + col_index[c];
       cell[i] = r * n + c;
       offset[i] = o;

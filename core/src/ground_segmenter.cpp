@@ -602,39 +602,51 @@ void GroundSegmenter::interpolateSpiral() {
   // One side of a ring: `length` cells from (x0, y0) in direction (DX, DY). Within a side a
   // cell's only neighbour updated earlier in the same side is the previous one, so the new
   // height is A + B · h_prev, where A and B depend only on cells not touched in this side and
-  // on the previous cell's (already known) decayed confidence. This keeps the serial chain of
-  // the in-place pass (ALGORITHM 3.3) down to one multiply-add per cell.
+  // on the previous cell's (already known) decayed confidence: the serial chain of the in-place
+  // pass (ALGORITHM 3.3) is one multiply-add per cell. The 3 × 3 block is kept as three
+  // cross-sections (the two cells beside the side's line, summed), so each step loads only
+  // the cross-section ahead.
   const std::uint8_t* const decays = m.decays.data();
   auto side = [&]<int DX, int DY>(int x0, int y0, int length) {
-    // The previous cell's place in the 3 × 3 block (row, column).
-    constexpr int PR = 1 - DX, PC = 1 - DY;
-    std::size_t prev = static_cast<std::size_t>(row_offset[x0 - DX] + col_index[y0 - DY]);
-    float h_prev = height[prev], c_prev = confidence[prev];
+    // Cell (x, y) → storage; `beside` cells are ±1 across the direction of travel.
+    auto at = [&](int x, int y) {
+      return static_cast<std::size_t>(row_offset[x] + col_index[y]);
+    };
+    struct Section {
+      float c, w;  // confidence sum and confidence-weighted height sum of the two side cells
+    };
+    auto section = [&](int x, int y) {
+      const std::size_t a = DX == 0 ? at(x - 1, y) : at(x, y - 1);
+      const std::size_t b = DX == 0 ? at(x + 1, y) : at(x, y + 1);
+      return Section{confidence[a] + confidence[b],
+                     confidence[a] * height[a] + confidence[b] * height[b]};
+    };
+    Section behind = section(x0 - DX, y0 - DY), here = section(x0, y0);
+    const std::size_t p0 = at(x0 - DX, y0 - DY);
+    float h_prev = height[p0], c_prev = confidence[p0];
+    std::size_t o = at(x0, y0);
+    float h_own = height[o], c_own = confidence[o];
     for (int j = 0; j < length; ++j) {
       const int x = x0 + j * DX, y = y0 + j * DY;
-      const int rows[3] = {row_offset[x - 1], row_offset[x], row_offset[x + 1]};
-      const int cols[3] = {col_index[y - 1], col_index[y], col_index[y + 1]};
-      float rest_c = 0.f, rest_w = 0.f;
-      for (int dc = 0; dc < 3; ++dc) {
-        for (int dr = 0; dr < 3; ++dr) {
-          if (dr == PR && dc == PC) continue;
-          const std::size_t k = static_cast<std::size_t>(rows[dr] + cols[dc]);
-          rest_c += confidence[k];
-          rest_w += confidence[k] * height[k];
-        }
-      }
-      const std::size_t o = static_cast<std::size_t>(rows[1] + cols[1]);
-      const float own_c = confidence[o];
-      const float scale = (1.0f - own_c) / (rest_c + c_prev + kFloatMin);
-      const float h_new = scale * rest_w + own_c * height[o] + scale * c_prev * h_prev;
-      height[o] = h_new;
+      const Section ahead = section(x + DX, y + DY);
+      const std::size_t next = at(x + DX, y + DY);
+      const float c_next = confidence[next], h_next = height[next];
+      const float rest_c = behind.c + here.c + ahead.c + c_own + c_next;
+      const float rest_w = behind.w + here.w + ahead.w + c_own * h_own + c_next * h_next;
+      const float scale = (1.0f - c_own) / (rest_c + c_prev + kFloatMin);
+      const float h_new = scale * rest_w + c_own * h_own + scale * c_prev * h_prev;
       const float c_new = decays[static_cast<std::size_t>(x) * n + y]
-                              ? static_cast<float>(std::max(own_c - own_c / decrease, floor))
-                              : own_c;
+                              ? static_cast<float>(std::max(c_own - c_own / decrease, floor))
+                              : c_own;
+      height[o] = h_new;
       confidence[o] = c_new;
+      behind = here;
+      here = ahead;
       h_prev = h_new;
       c_prev = c_new;
-      prev = o;
+      h_own = h_next;
+      c_own = c_next;
+      o = next;
     }
   };
   for (int k = 1; k <= centre - 1; ++k) {

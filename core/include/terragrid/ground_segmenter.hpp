@@ -58,8 +58,8 @@ class GroundSegmenter {
   int obstacleLayer() const { return obstacle_layer_; }
   GridSnapshot snapshot() const;
 
-  // The points of the last scan in the map frame (float, as classified), in input order; NaN
-  // for points that were not finite.
+  // The points of the last scan in the map frame (float, as classified), in input order; a
+  // point that was not finite stays non-finite (its label is unclassified).
   const std::vector<Eigen::Vector3f>& mapPoints() const { return map_points_; }
   // The sensor origin of the last scan in the map frame.
   const Eigen::Vector3d& lastOrigin() const { return origin_; }

@@ -147,7 +147,7 @@ class MapTree : public octomap::OcTree {
           deleteChild(node, i);
         }
       } else if (visit(child, depth + 1, child_key, classify, deleted)) {
-        deleteChild(node, i);
+        deleteChild(node, i, true);
       }
     }
     if (!nodeHasChildren(node)) return true;
@@ -164,12 +164,16 @@ class MapTree : public octomap::OcTree {
   }
 
   // Frees the child's subtree bottom-up. A node whose children were all deleted still holds
-  // its (empty) child array; expanding and pruning it releases the array through the public API.
-  void deleteChild(octomap::OcTreeNode* parent, unsigned i) {
+  // its (empty) child array (`emptied`): expanding and pruning it releases the array through the
+  // public API, so that deleteNodeChild() then deletes a true leaf.
+  void deleteChild(octomap::OcTreeNode* parent, unsigned i, bool emptied = false) {
     octomap::OcTreeNode* child = getNodeChild(parent, i);
     if (nodeHasChildren(child)) {
       for (unsigned j = 0; j < 8; ++j)
         if (nodeChildExists(child, j)) deleteChild(child, j);
+      emptied = true;
+    }
+    if (emptied) {
       expandNode(child);
       pruneNode(child);
     }
@@ -216,7 +220,7 @@ struct ObstacleOctree::Impl {
 
   // Stats, under queue_mutex.
   OctreeStats stats;
-  Clock::time_point last_count = Clock::time_point::min();
+  Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
   Eigen::Vector2d last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
 
   // Scratch of the update (worker only).
@@ -330,7 +334,9 @@ struct ObstacleOctree::Impl {
     bool recount = trimmed;
     {
       std::lock_guard q(queue_mutex);
-      recount = recount || Clock::now() - last_count > std::chrono::seconds(1);
+      // Small trees are cheap to count: always; big ones at most once a second.
+      recount = recount || Clock::now() - last_count > std::chrono::seconds(1) ||
+                stats.nodes < 200000;
     }
     if (recount) refreshCounts();
     std::lock_guard q(queue_mutex);

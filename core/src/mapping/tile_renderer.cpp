@@ -220,7 +220,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         std::uint32_t rgb = 0;
         if (encoding == TileEncoding::kTerrarium) {
           const double v = std::clamp(static_cast<double>(values[k]) + 32768.0, 0.0, 65535.996);
-          rgb = static_cast<std::uint32_t>(std::floor(v * 256.0));  // 24-bit fixed point
+          rgb = static_cast<std::uint32_t>(std::min(std::round(v * 256.0), 16777215.0));
         } else {
           const double v = std::round((static_cast<double>(values[k]) + 10000.0) * 10.0);
           rgb = static_cast<std::uint32_t>(std::clamp(v, 0.0, 16777215.0));

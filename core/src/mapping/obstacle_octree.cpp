@@ -335,8 +335,8 @@ struct ObstacleOctree::Impl {
     {
       std::lock_guard q(queue_mutex);
       // Small trees are cheap to count: always; big ones at most once a second.
-      recount = recount || Clock::now() - last_count > std::chrono::seconds(1) ||
-                stats.nodes < 200000;
+      recount =
+          recount || Clock::now() - last_count > std::chrono::seconds(1) || stats.nodes < 200000;
     }
     if (recount) refreshCounts();
     std::lock_guard q(queue_mutex);

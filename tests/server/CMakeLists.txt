@@ -1,0 +1,27 @@
+# Server suite: unit tests of terragrid_mapping (octree, tiles, scan decoding) and HTTP tests
+# against a real terragrid-server on a free loopback port.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+find_package(octomap REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+
+add_executable(terragrid_mapping_tests test_obstacle_octree.cpp test_tile_renderer.cpp
+                                       test_scan_decoding.cpp)
+target_include_directories(terragrid_mapping_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
+                                                          ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(terragrid_mapping_tests PRIVATE terragrid_mapping terragrid_pcd
+                      ${OCTOMAP_LIBRARIES} opencv_core opencv_imgcodecs GTest::gtest_main)
+gtest_discover_tests(terragrid_mapping_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+add_executable(terragrid_server_tests test_server_http.cpp)
+target_include_directories(terragrid_server_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
+                                                          ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(terragrid_server_tests PRIVATE terragrid_core PkgConfig::HTTPLIB
+                      nlohmann_json::nlohmann_json ${OCTOMAP_LIBRARIES} opencv_core
+                      opencv_imgcodecs GTest::gtest_main)
+target_compile_definitions(terragrid_server_tests PRIVATE
+  TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}"
+  TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>"
+  TERRAGRID_EVAL_BIN="$<TARGET_FILE:terragrid-eval>")
+add_dependencies(terragrid_server_tests terragrid-server terragrid-eval)
+gtest_discover_tests(terragrid_server_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)

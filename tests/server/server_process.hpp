@@ -1,0 +1,108 @@
+#pragma once
+// A real terragrid-server for a test: started on a free loopback port (--port 0), its URL read
+// from the line it prints on stdout once ready, stopped with SIGTERM (its exit status checked).
+#include <fcntl.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <string>
+#include <thread>
+#include <vector>
+
+extern char** environ;
+
+namespace terragrid::test {
+
+class ServerProcess {
+ public:
+  // Starts the server with `args` after "--port 0"; waits up to 30 s for its URL.
+  explicit ServerProcess(const std::vector<std::string>& args,
+                         const std::vector<std::string>& env_extra = {}) {
+    int out[2];
+    if (pipe(out) != 0) return;
+    posix_spawn_file_actions_t actions;
+    posix_spawn_file_actions_init(&actions);
+    posix_spawn_file_actions_adddup2(&actions, out[1], STDOUT_FILENO);
+    posix_spawn_file_actions_addclose(&actions, out[0]);
+    std::vector<std::string> all = {TERRAGRID_SERVER_BIN, "--port", "0"};
+    all.insert(all.end(), args.begin(), args.end());
+    std::vector<char*> argv;
+    for (auto& a : all) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    std::vector<std::string> env_strings;
+    for (char** e = environ; *e; ++e) {
+      if (std::string(*e).rfind("TERRAGRID_TOKEN=", 0) == 0) continue;  // only what we pass
+      env_strings.emplace_back(*e);
+    }
+    env_strings.insert(env_strings.end(), env_extra.begin(), env_extra.end());
+    std::vector<char*> envp;
+    for (auto& e : env_strings) envp.push_back(e.data());
+    envp.push_back(nullptr);
+    if (posix_spawn(&pid_, argv[0], &actions, nullptr, argv.data(), envp.data()) != 0) pid_ = -1;
+    posix_spawn_file_actions_destroy(&actions);
+    close(out[1]);
+    fd_ = out[0];
+    if (pid_ <= 0) return;
+    // Read stdout until the URL line.
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+    fcntl(fd_, F_SETFL, O_NONBLOCK);
+    std::string text;
+    while (std::chrono::steady_clock::now() < deadline) {
+      char buf[256];
+      const ssize_t n = read(fd_, buf, sizeof(buf));
+      if (n > 0) text.append(buf, static_cast<std::size_t>(n));
+      const auto at = text.find("http://");
+      if (at != std::string::npos && text.find('\n', at) != std::string::npos) {
+        url_ = text.substr(at, text.find('\n', at) - at);
+        const auto colon = url_.rfind(':');
+        host_ = url_.substr(7, colon - 7);
+        port_ = std::stoi(url_.substr(colon + 1));
+        return;
+      }
+      if (n == 0) break;  // exited
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+  }
+
+  ~ServerProcess() { stop(); }
+
+  // SIGTERM, then the exit status (−1 if it did not exit within 30 s: then killed).
+  int stop() {
+    if (pid_ <= 0) return exit_status_;
+    kill(pid_, SIGTERM);
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+    int status = 0;
+    while (std::chrono::steady_clock::now() < deadline) {
+      if (waitpid(pid_, &status, WNOHANG) == pid_) {
+        exit_status_ = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+        pid_ = -1;
+        if (fd_ >= 0) close(fd_);
+        fd_ = -1;
+        return exit_status_;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    kill(pid_, SIGKILL);
+    waitpid(pid_, &status, 0);
+    pid_ = -1;
+    exit_status_ = -1;
+    return exit_status_;
+  }
+
+  bool ready() const { return port_ > 0; }
+  const std::string& url() const { return url_; }
+  const std::string& host() const { return host_; }
+  int port() const { return port_; }
+
+ private:
+  pid_t pid_ = -1;
+  int fd_ = -1;
+  std::string url_, host_;
+  int port_ = 0;
+  int exit_status_ = -1;
+};
+
+}  // namespace terragrid::test

@@ -1,0 +1,240 @@
+// ObstacleOctree: what a scan marks occupied, free or leaves unknown; box clearing; the rolling
+// window; merging when behind; snapshots that OctoMap reads back.
+#include <gtest/gtest.h>
+#include <octomap/AbstractOcTree.h>
+#include <octomap/OcTree.h>
+
+#include <memory>
+#include <sstream>
+
+#include "terragrid/label.hpp"
+#include "terragrid/obstacle_octree.hpp"
+
+namespace terragrid {
+namespace {
+
+constexpr std::uint8_t kGround = static_cast<std::uint8_t>(Label::kGround);
+constexpr std::uint8_t kObstacle = static_cast<std::uint8_t>(Label::kObstacle);
+constexpr std::uint8_t kOutlier = static_cast<std::uint8_t>(Label::kOutlier);
+
+std::shared_ptr<LabelledScan> scanOf(const Eigen::Vector3d& origin,
+                                     std::vector<std::pair<Eigen::Vector3f, std::uint8_t>> pts) {
+  auto s = std::make_shared<LabelledScan>();
+  s->origin = origin;
+  for (auto& [p, l] : pts) {
+    s->points.push_back(p);
+    s->labels.push_back(l);
+  }
+  return s;
+}
+
+OctreeConfig testConfig() {
+  OctreeConfig c;
+  c.resolution_m = 0.2;
+  c.keep_radius_m = 0.0;
+  return c;
+}
+
+TEST(ObstacleOctree, ObstacleHitIsOccupiedAndItsRayFree) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 2}, {{{10.05f, 0.05f, 2.05f}, kObstacle}}));
+  EXPECT_EQ(octree.processPending(), 1u);
+  EXPECT_TRUE(octree.isOccupied({10.05, 0.05, 2.05}));
+  EXPECT_GT(octree.occupancy({10.05, 0.05, 2.05}), 0.5);
+  const double mid = octree.occupancy({5.05, 0.05, 2.05});
+  EXPECT_GE(mid, 0.0);                                    // known ...
+  EXPECT_LT(mid, 0.5);                                    // ... and free
+  EXPECT_LT(octree.occupancy({0.05, 10.05, 2.05}), 0.0);  // never seen: unknown
+  const OctreeStats s = octree.stats();
+  EXPECT_EQ(s.scans_inserted, 1u);
+  EXPECT_EQ(s.lag_scans, 0u);
+  EXPECT_EQ(s.occupied_voxels_last, 1u);
+  EXPECT_EQ(s.free_voxels_last, 50u);  // 10 m / 0.2 m voxels along the x axis
+}
+
+TEST(ObstacleOctree, GroundPointClearsItsRayButNotItsEndVoxel) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 2.05}, {{{10.05f, 0.05f, 0.05f}, kGround}}));
+  octree.processPending();
+  EXPECT_LT(octree.occupancy({10.05, 0.05, 0.05}), 0.0);  // the ground voxel stays unknown
+  const double mid = octree.occupancy({5.05, 0.05, 1.05});
+  EXPECT_GE(mid, 0.0);
+  EXPECT_LT(mid, 0.5);
+}
+
+TEST(ObstacleOctree, GroundDoesNotClearWhenDisabledAndOutliersAreIgnored) {
+  OctreeConfig c = testConfig();
+  c.ground_clears = false;
+  ObstacleOctree octree(c, false);
+  octree.submit(scanOf({0, 0, 2.05},
+                       {{{10.05f, 0.05f, 0.05f}, kGround}, {{0.05f, 10.05f, -3.05f}, kOutlier}}));
+  octree.processPending();
+  EXPECT_LT(octree.occupancy({5.05, 0.05, 1.05}), 0.0);
+  EXPECT_LT(octree.occupancy({0.05, 5.05, -0.45}), 0.0);
+  EXPECT_EQ(octree.stats().nodes, 0u);
+}
+
+TEST(ObstacleOctree, RayBeyondMaxRangeOnlyClearsUpToMaxRange) {
+  OctreeConfig c = testConfig();
+  c.max_range_m = 5.0;
+  ObstacleOctree octree(c, false);
+  octree.submit(scanOf({0.05, 0.05, 0.05}, {{{10.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  EXPECT_LT(octree.occupancy({10.05, 0.05, 0.05}), 0.0);  // not trusted: unknown
+  const double near = octree.occupancy({4.05, 0.05, 0.05});
+  EXPECT_GE(near, 0.0);
+  EXPECT_LT(near, 0.5);
+  EXPECT_LT(octree.occupancy({6.05, 0.05, 0.05}), 0.0);  // past max range: untouched
+}
+
+TEST(ObstacleOctree, WithoutRayCastingOnlyEndPointsAreInserted) {
+  OctreeConfig c = testConfig();
+  c.ray_casting = false;
+  ObstacleOctree octree(c, false);
+  octree.submit(
+      scanOf({0, 0, 2}, {{{10.05f, 0.05f, 2.05f}, kObstacle}, {{5.05f, 5.05f, 0.05f}, kGround}}));
+  octree.processPending();
+  EXPECT_TRUE(octree.isOccupied({10.05, 0.05, 2.05}));
+  EXPECT_LT(octree.occupancy({5.05, 0.05, 2.05}), 0.0);
+  EXPECT_EQ(octree.stats().free_voxels_last, 0u);
+}
+
+TEST(ObstacleOctree, AVoxelSeenFreeOftenEnoughBecomesFreeAgain) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 0.05}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  ASSERT_TRUE(octree.isOccupied({5.05, 0.05, 0.05}));
+  // The car drove away: rays now pass through to a wall behind it.
+  for (int i = 0; i < 5; ++i) {
+    octree.submit(scanOf({0, 0, 0.05}, {{{10.05f, 0.05f, 0.05f}, kObstacle}}));
+    octree.processPending();
+  }
+  EXPECT_FALSE(octree.isOccupied({5.05, 0.05, 0.05}));
+  EXPECT_TRUE(octree.isOccupied({10.05, 0.05, 0.05}));
+}
+
+TEST(ObstacleOctree, ClearBoxDeletesExactlyTheVoxelsInside) {
+  OctreeConfig c = testConfig();
+  c.ray_casting = false;
+  ObstacleOctree octree(c, false);
+  std::vector<std::pair<Eigen::Vector3f, std::uint8_t>> wall;
+  for (int i = 1; i <= 10; ++i) wall.push_back({{i + 0.05f, 0.05f, 0.05f}, kObstacle});
+  octree.submit(scanOf({0, 0, 0}, wall));
+  octree.processPending();
+  EXPECT_EQ(octree.occupiedVoxels().size(), 40u);
+  EXPECT_EQ(octree.clearBox({2.5, -1, -1}, {6.5, 1, 1}), 4u);
+  for (int i = 1; i <= 10; ++i) {
+    const bool inside = i >= 3 && i <= 6;
+    EXPECT_EQ(octree.isOccupied({i + 0.05, 0.05, 0.05}), !inside) << "x = " << i;
+  }
+  EXPECT_EQ(octree.occupiedVoxels().size(), 24u);
+  // Clearing everything leaves an empty tree (every node accounted for).
+  octree.clearBox({-100, -100, -100}, {100, 100, 100});
+  EXPECT_EQ(octree.stats().nodes, 0u);
+  EXPECT_TRUE(octree.occupiedVoxels().empty());
+}
+
+TEST(ObstacleOctree, RollingWindowDeletesWhatIsFartherThanTheKeepRadius) {
+  OctreeConfig c = testConfig();
+  c.keep_radius_m = 20.0;
+  ObstacleOctree octree(c, false);
+  octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  ASSERT_TRUE(octree.isOccupied({5.05, 0.05, 0.05}));
+  const std::size_t nodes_before = octree.stats().nodes;
+  octree.submit(scanOf({100, 0, 0}, {{{105.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  EXPECT_LT(octree.occupancy({5.05, 0.05, 0.05}), 0.0);  // 95 m away: gone
+  EXPECT_LT(octree.occupancy({2.05, 0.05, 0.05}), 0.0);  // its free ray too
+  EXPECT_TRUE(octree.isOccupied({105.05, 0.05, 0.05}));
+  EXPECT_LE(octree.stats().nodes, nodes_before + 16);
+}
+
+TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
+  OctreeConfig c = testConfig();
+  c.queue_capacity = 2;
+  ObstacleOctree octree(c, false);
+  for (int i = 0; i < 10; ++i)
+    octree.submit(scanOf({0, 0, 0}, {{{5.05f, i + 0.05f, 0.05f}, kObstacle}}));
+  OctreeStats s = octree.stats();
+  EXPECT_EQ(s.queue_depth, 10u);
+  EXPECT_EQ(s.lag_scans, 10u);
+  EXPECT_EQ(octree.processPending(), 10u);
+  s = octree.stats();
+  EXPECT_EQ(s.updates, 1u);
+  EXPECT_EQ(s.lag_scans, 0u);
+  for (int i = 0; i < 10; ++i) EXPECT_TRUE(octree.isOccupied({5.05, i + 0.05, 0.05}));
+  // Far behind: the last slot thins its oldest scans instead of growing.
+  for (int i = 0; i < 200; ++i)
+    octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
+  s = octree.stats();
+  EXPECT_LE(s.queue_depth, 1u + 32u);
+  EXPECT_EQ(s.scans_dropped + s.queue_depth, 200u);
+  EXPECT_EQ(s.lag_scans, s.queue_depth);
+}
+
+TEST(ObstacleOctree, WorkerInsertsInTheBackground) {
+  ObstacleOctree octree(testConfig(), true);
+  for (int i = 0; i < 20; ++i)
+    octree.submit(scanOf({0, 0, 0}, {{{5.05f, i * 0.2f + 0.05f, 0.05f}, kObstacle}}));
+  octree.waitIdle();
+  const OctreeStats s = octree.stats();
+  EXPECT_EQ(s.scans_inserted + s.scans_dropped, 20u);
+  EXPECT_EQ(s.lag_scans, 0u);
+  EXPECT_TRUE(octree.isOccupied({5.05, 19 * 0.2 + 0.05, 0.05}));
+}
+
+TEST(ObstacleOctree, SnapshotsLoadInOctoMap) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(
+      scanOf({0, 0, 1}, {{{8.05f, 2.05f, 1.05f}, kObstacle}, {{8.05f, -2.05f, 0.05f}, kGround}}));
+  octree.processPending();
+  std::istringstream bt(octree.binarySnapshot());
+  octomap::OcTree tree(0.1);
+  ASSERT_TRUE(tree.readBinary(bt));
+  EXPECT_DOUBLE_EQ(tree.getResolution(), 0.2);
+  const octomap::OcTreeNode* hit = tree.search(8.05, 2.05, 1.05);
+  ASSERT_NE(hit, nullptr);
+  EXPECT_TRUE(tree.isNodeOccupied(hit));
+  std::istringstream ot(octree.fullSnapshot());
+  std::unique_ptr<octomap::AbstractOcTree> any(octomap::AbstractOcTree::read(ot));
+  auto* full = dynamic_cast<octomap::OcTree*>(any.get());
+  ASSERT_NE(full, nullptr);
+  const octomap::OcTreeNode* node = full->search(8.05, 2.05, 1.05);
+  ASSERT_NE(node, nullptr);
+  EXPECT_NEAR(node->getOccupancy(), 0.7, 1e-4);  // one hit: prob_hit
+  EXPECT_EQ(full->size(), octree.stats().nodes);
+}
+
+TEST(ObstacleOctree, OccupiedVoxelsListCentresAndSizesAndThin) {
+  OctreeConfig c = testConfig();
+  c.ray_casting = false;
+  ObstacleOctree octree(c, false);
+  std::vector<std::pair<Eigen::Vector3f, std::uint8_t>> pts;
+  for (int i = 0; i < 100; ++i) pts.push_back({{i * 0.2f + 0.05f, 0.05f, 0.05f}, kObstacle});
+  octree.submit(scanOf({0, 0, 0}, pts));
+  octree.processPending();
+  const std::vector<float> all = octree.occupiedVoxels();
+  ASSERT_EQ(all.size(), 400u);
+  for (std::size_t i = 0; i < 100; ++i) {
+    EXPECT_NEAR(all[4 * i + 1], 0.1f, 1e-5);
+    EXPECT_NEAR(all[4 * i + 3], 0.2f, 1e-5);
+  }
+  EXPECT_LE(octree.occupiedVoxels(30).size(), 120u);
+  EXPECT_GE(octree.occupiedVoxels(30).size(), 4u * 20);
+}
+
+TEST(ObstacleOctree, ResetDropsTheTreeAndTheQueue) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  octree.submit(scanOf({0, 0, 0}, {{{6.05f, 0.05f, 0.05f}, kObstacle}}));
+  octree.reset();
+  EXPECT_EQ(octree.processPending(), 0u);
+  EXPECT_EQ(octree.stats().nodes, 0u);
+  EXPECT_LT(octree.occupancy({5.05, 0.05, 0.05}), 0.0);
+  EXPECT_EQ(octree.stats().lag_scans, 0u);
+}
+
+}  // namespace
+}  // namespace terragrid

@@ -1,0 +1,124 @@
+// Scan bodies (xyzi, xyz, xyzir, PCD) and pose texts as the server receives them.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "pcd_input.hpp"
+#include "terragrid/pose_history.hpp"
+#include "terragrid/scan_decoder.hpp"
+
+namespace terragrid {
+namespace {
+
+std::vector<std::uint8_t> bytesOf(const std::vector<float>& v) {
+  std::vector<std::uint8_t> b(v.size() * 4);
+  std::memcpy(b.data(), v.data(), b.size());
+  return b;
+}
+
+TEST(ScanDecoding, XyziIsTheKittiLayout) {
+  PointCloud c;
+  EXPECT_FALSE(decodeRawScan(bytesOf({1, 2, 3, 0.5f, 4, 5, 6, 0.25f}), ScanFields::kXyzi, c));
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c.points[1].x, 4.f);
+  EXPECT_EQ(c.points[1].intensity, 0.25f);
+  EXPECT_FALSE(c.hasRings());
+}
+
+TEST(ScanDecoding, XyzAndXyzirCarryWhatTheyName) {
+  PointCloud c;
+  EXPECT_FALSE(decodeRawScan(bytesOf({1, 2, 3, 4, 5, 6}), ScanFields::kXyz, c));
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c.points[1].z, 6.f);
+  EXPECT_EQ(c.points[1].intensity, 0.f);
+  EXPECT_FALSE(
+      decodeRawScan(bytesOf({1, 2, 3, 0.5f, 63, 4, 5, 6, 0.5f, 7}), ScanFields::kXyzir, c));
+  ASSERT_EQ(c.rings.size(), 2u);
+  EXPECT_EQ(c.rings[0], 63);
+  EXPECT_EQ(c.rings[1], 7);
+}
+
+TEST(ScanDecoding, BadBodiesAreErrorsAndLeaveNothing) {
+  PointCloud c;
+  const auto e = decodeRawScan(bytesOf({1, 2, 3, 4, 5}), ScanFields::kXyzi, c);
+  ASSERT_TRUE(e);
+  EXPECT_NE(e->find("multiple"), std::string::npos);
+  EXPECT_EQ(c.size(), 0u);
+  EXPECT_TRUE(decodeRawScan(bytesOf({1, 2, 3, 0, 1.5f}), ScanFields::kXyzir, c));
+  EXPECT_TRUE(decodeRawScan(bytesOf({1, 2, 3, 0, -1.f}), ScanFields::kXyzir, c));
+  EXPECT_EQ(c.size(), 0u);
+  ScanFields f;
+  EXPECT_FALSE(parseScanFields("xyzrgb", f));
+  EXPECT_TRUE(parseScanFields("xyzir", f));
+  EXPECT_EQ(scanPointSize(f), 20u);
+}
+
+TEST(ScanDecoding, PosesMustBeRigidAndFinite) {
+  const Pose p = parsePoseList("1,0,0,5, 0,1,0,6, 0,0,1,7");
+  EXPECT_EQ(p.translation(), Eigen::Vector3d(5, 6, 7));
+  EXPECT_EQ(parsePoseList("0,-1,0,1,1,0,0,2,0,0,1,3,0,0,0,1").translation().y(), 2.0);
+  EXPECT_THROW(parsePoseList("1,0,0,5,0,1,0,6,0,0,1"), std::invalid_argument);
+  EXPECT_THROW(parsePoseList("1,0,0,nan,0,1,0,6,0,0,1,7"), std::invalid_argument);
+  EXPECT_THROW(parsePoseList("2,0,0,0,0,1,0,0,0,0,1,0"), std::invalid_argument);   // scaled
+  EXPECT_THROW(parsePoseList("1,0,0,0,0,1,0,0,0,0,-1,0"), std::invalid_argument);  // mirror
+  EXPECT_THROW(parsePoseList("1,0,0,x,0,1,0,0,0,0,1,0"), std::invalid_argument);
+  EXPECT_THROW(parsePoseList("1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,2"), std::invalid_argument);
+  EXPECT_THROW(parsePoseList(""), std::invalid_argument);
+}
+
+TEST(ScanDecoding, PoseHistoryInterpolatesBetweenStamps) {
+  PoseHistory h;
+  EXPECT_FALSE(h.at(1.0));
+  Pose a = Pose::Identity(), b = Pose::Identity();
+  b.translation() = Eigen::Vector3d(10, 0, 0);
+  b.linear() = Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  h.add(1.0, a);
+  h.add(2.0, b);
+  const Pose mid = *h.at(1.5);
+  EXPECT_NEAR(mid.translation().x(), 5.0, 1e-9);
+  EXPECT_NEAR(Eigen::AngleAxisd(mid.linear()).angle(), M_PI / 4, 1e-9);
+  EXPECT_NEAR(h.at(0.0)->translation().x(), 0.0, 1e-12);   // before: the first
+  EXPECT_NEAR(h.at(9.0)->translation().x(), 10.0, 1e-12);  // after: the last
+  EXPECT_NEAR(h.latest()->translation().x(), 10.0, 1e-12);
+}
+
+TEST(ScanDecoding, PcdAsciiAndBinaryBodies) {
+  const std::string ascii =
+      "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity ring\nSIZE 4 4 4 4 2\nTYPE F F F F U\n"
+      "COUNT 1 1 1 1 1\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n"
+      "1 2 3 0.5 7\n4 5 6 0.25 9\n";
+  PointCloud c;
+  const std::vector<std::uint8_t> a(ascii.begin(), ascii.end());
+  ASSERT_FALSE(server::decodePcd(a, c)) << *server::decodePcd(a, c);
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c.points[1].y, 5.f);
+  EXPECT_EQ(c.points[0].intensity, 0.5f);
+  ASSERT_TRUE(c.hasRings());
+  EXPECT_EQ(c.rings[1], 9);
+
+  std::string binary =
+      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\n"
+      "POINTS 3\nDATA binary\n";
+  const float xyz[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
+  binary.append(reinterpret_cast<const char*>(xyz), sizeof(xyz));
+  std::vector<std::uint8_t> b(binary.begin(), binary.end());
+  ASSERT_FALSE(server::decodePcd(b, c));
+  ASSERT_EQ(c.size(), 3u);
+  EXPECT_EQ(c.points[2].z, 9.f);
+  EXPECT_FALSE(c.hasRings());
+  b.resize(b.size() - 4);  // truncated
+  EXPECT_TRUE(server::decodePcd(b, c));
+  const std::string junk = "hello";
+  EXPECT_TRUE(
+      server::decodePcd({reinterpret_cast<const std::uint8_t*>(junk.data()), junk.size()}, c));
+  const std::string no_z =
+      "VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\n"
+      "HEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n";
+  EXPECT_TRUE(
+      server::decodePcd({reinterpret_cast<const std::uint8_t*>(no_z.data()), no_z.size()}, c));
+}
+
+}  // namespace
+}  // namespace terragrid

@@ -43,13 +43,15 @@ function skip(reason) {
 // ---------------------------------------------------------------------------------- results
 let passed = 0;
 let failed = 0;
+const t0 = Date.now();
+const elapsed = () => `${((Date.now() - t0) / 1000).toFixed(1)} s`;
 function check(name, ok, detail = '') {
   if (ok) {
     passed += 1;
-    console.log(`ok   ${name}${detail ? ` (${detail})` : ''}`);
+    console.log(`ok   ${name}${detail ? ` (${detail})` : ''} [${elapsed()}]`);
   } else {
     failed += 1;
-    console.log(`FAIL ${name}${detail ? `: ${detail}` : ''}`);
+    console.log(`FAIL ${name}${detail ? `: ${detail}` : ''} [${elapsed()}]`);
   }
   return ok;
 }
@@ -176,13 +178,7 @@ async function waitSettled(scans, timeoutMs = 240000) {
 async function run() {
   await startServer();
   console.log(`server at ${base}`);
-  for (const i of SCANS_BEFORE) {
-    const answer = await postScan(i);
-    console.log(`posted scan ${i}: ${JSON.stringify(answer).slice(0, 160)}`);
-  }
-  let status = await waitSettled(SCANS_BEFORE.length);
-  check('server processed the scans', status.scans_processed === SCANS_BEFORE.length, `scans_processed ${status.scans_processed}`);
-
+  let status;
   const browser = await chromium.launch({
     executablePath: CHROMIUM,
     args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update', '--no-first-run', '--disable-sync', '--disable-quic'],
@@ -203,8 +199,22 @@ async function run() {
       if (!r.url().startsWith(base) && !r.url().startsWith('data:')) offline.push(r.url());
     });
 
+    // The operator opens the page before the vehicle sends anything.
     await page.goto(`${base}/`, { waitUntil: 'load' });
     await page.evaluate(() => (window.__sameDocument = true));
+    await page.waitForFunction(() => window.terragrid && window.terragrid.polls > 0, null, { timeout: 30000 });
+    const empty = await page.evaluate(() => ({
+      scans: document.querySelector('dd[data-key="scans_processed"]').textContent,
+      badge: document.getElementById('connection').textContent,
+    }));
+    check('an empty server shows 0 scans', empty.scans === '0' && /live/.test(empty.badge), `${empty.scans}, "${empty.badge}"`);
+
+    for (const i of SCANS_BEFORE) {
+      const answer = await postScan(i);
+      console.log(`posted scan ${i}: ${answer.points} points, ${answer.ground} ground, ${answer.obstacle} obstacle [${elapsed()}]`);
+    }
+    status = await waitSettled(SCANS_BEFORE.length);
+    check('server processed the scans', status.scans_processed === SCANS_BEFORE.length, `scans_processed ${status.scans_processed}`);
     const wanted = `${status.scans_processed}.${status.octree.scans_inserted}`;
     await page.waitForFunction((v) => window.terragrid && window.terragrid.sceneVersion === v, wanted, { timeout: 60000 });
     await page.waitForFunction(() => window.terragrid.map.loadedTiles().length > 0, null, { timeout: 30000 });
@@ -341,7 +351,7 @@ async function run() {
       }, { url: tileUrl, i, j });
 
       await page.mouse.click(target.px, target.py);
-      await page.waitForFunction(() => /height|outside|no height/.test(document.getElementById('map-readout').textContent), null, { timeout: 10000 });
+      await page.waitForFunction(() => / m: /.test(document.getElementById('map-readout').textContent), null, { timeout: 20000 });
       const readout = await page.textContent('#map-readout');
       const m = readout.match(/x (-?[\d.]+) m, y (-?[\d.]+) m: height (-?[\d.]+) m, confidence ([\d.]+)/);
       if (check('clicking the map shows a height and confidence', !!m, readout)) {
@@ -370,6 +380,7 @@ async function run() {
     const pointCount = Number(scanResp.headers.get('X-Point-Count'));
     await scanResp.arrayBuffer();
     const stats = await page.evaluate(() => ({ ...window.terragrid.scene.stats }));
+    console.log(`3-D refresh (ms until built): ${JSON.stringify(await page.evaluate(() => window.terragrid.sceneTimings))}, last render ${stats.renderMs} ms`);
     check('voxels.bin answers float32x4 per voxel', voxelsResp.ok && voxelBytes === 16 * voxelCount, `${voxelCount} voxels, ${voxelBytes} bytes`);
     check('the octree has occupied voxels', voxelCount > 100, `${voxelCount}`);
     check('3-D view holds every voxel served', stats.voxels === voxelCount, `${stats.voxels} of ${voxelCount}`);
@@ -392,6 +403,7 @@ async function run() {
     const offTerrain = vertices.filter(([, , z], k) => !(heights[k].known !== false && Math.abs(heights[k].height - z) < 0.01));
     check('3-D terrain vertices match /terrain/height at their x, y', vertices.length === 8 && offTerrain.length === 0,
       offTerrain.length ? `${offTerrain.length} of 8 off, e.g. ${JSON.stringify(offTerrain[0])} vs ${JSON.stringify(heights[vertices.indexOf(offTerrain[0])])}` : '8 vertices');
+    const drawStart = Date.now();
     const drawn = await page.evaluate(() => {
       const s = window.terragrid.scene;
       const all = s.drawnFraction();
@@ -402,6 +414,7 @@ async function run() {
       s.setVisible('points', true);
       return { all, voxelsOnly };
     });
+    console.log(`two 3-D frames drawn and read back in ${Date.now() - drawStart} ms (software rasterizer: ${await page.evaluate(() => window.terragrid.scene.software)})`);
     check('3-D canvas drew the scene', drawn.all > 0.05, `${(100 * drawn.all).toFixed(1)} % of pixels`);
     check('3-D canvas drew voxels', drawn.voxelsOnly > 0.002, `${(100 * drawn.voxelsOnly).toFixed(2)} % of pixels with voxels alone`);
 
@@ -454,6 +467,7 @@ async function run() {
     const refreshes = await page.evaluate(() => ({ tiles: window.terragrid.tileRefreshes, scene: window.terragrid.sceneRefreshes }));
     await postScan(SCAN_LIVE);
     status = await waitSettled(SCANS_BEFORE.length + 1);
+    console.log(`posted scan ${SCAN_LIVE} while the page is open; server settled [${elapsed()}]`);
     const liveVersion = `${status.scans_processed}.${status.octree.scans_inserted}`;
     let live = true;
     try {
@@ -469,6 +483,7 @@ async function run() {
       vehicle: window.terragrid.scene.vehicle.position.toArray(),
       shown: document.querySelector('dd[data-key="scans_processed"]').textContent,
     }));
+    console.log(`live: 3-D refresh (ms until built): ${JSON.stringify(await page.evaluate(() => window.terragrid.sceneTimings))} [${elapsed()}]`);
     check('page follows a new scan without reloading', live && later.same && later.tiles > refreshes.tiles && later.scene > refreshes.scene,
       `scans shown ${later.shown}, tile refreshes ${refreshes.tiles}→${later.tiles}, 3-D refreshes ${refreshes.scene}→${later.scene}`);
     const v = status.vehicle;

@@ -49,21 +49,27 @@ async function loadTileJson() {
 // The 3-D data of one version: terrain, voxels, last scan, driven path. Each part fails alone.
 async function refreshScene(status) {
   const scene = viewer.scene;
+  const started = performance.now();
+  const timings = {};
+  const timed = (name, promise) =>
+    promise.finally(() => {
+      timings[name] = Math.round(performance.now() - started);
+    });
   const jobs = [
-    getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' }).then((img) => {
+    timed('terrain', getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' }).then((img) => {
       if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid));
-    }),
-    getVoxels(MAX_VOXELS).then((v) => {
+    })),
+    timed('voxels', getVoxels(MAX_VOXELS).then((v) => {
       scene.setVoxels(v);
       const [lo, hi] = scene.voxelRange;
       document.getElementById('voxel-range').textContent = v.count > 0 ? `${lo.toFixed(1)} … ${hi.toFixed(1)} m` : '';
-    }),
-    getLastScan(MAX_POINTS).then((p) => scene.setPoints(p)),
-    getPath().then((p) => {
+    })),
+    timed('points', getLastScan(MAX_POINTS).then((p) => scene.setPoints(p))),
+    timed('path', getPath().then((p) => {
       const points = Array.isArray(p.points) ? p.points : [];
       scene.setPath(points);
       viewer.map.setPath(points);
-    }),
+    })),
   ];
   const results = await Promise.allSettled(jobs);
   for (const r of results) {
@@ -73,6 +79,8 @@ async function refreshScene(status) {
       console.warn('terragrid: 3-D refresh:', r.reason);
     }
   }
+  timings.total = Math.round(performance.now() - started);
+  viewer.sceneTimings = timings; // ms from the start of the refresh until each part was built
   viewer.sceneRefreshes += 1;
 }
 

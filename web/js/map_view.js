@@ -197,8 +197,8 @@ export class MapView {
       const [gx, gy] = g.position;
       this.gridOutline.setBounds([[gy - half, gx - half], [gy + half, gx + half]]);
       this.hasGrid = true;
-      if (!this.centred) {
-        // First contact: show the whole window, then leave the view to the user.
+      if (!this.centred && g.initialized !== false) {
+        // First placed window: show all of it, then leave the view to the user.
         this.fitGrid();
         this.centred = true;
       }

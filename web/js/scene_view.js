@@ -53,12 +53,28 @@ function robustRange(values) {
   return hi > lo ? [lo, hi] : [lo - 0.5, lo + 0.5];
 }
 
+// True when WebGL runs on a CPU rasterizer.
+function softwareRenderer() {
+  try {
+    const gl = document.createElement('canvas').getContext('webgl2') || document.createElement('canvas').getContext('webgl');
+    if (!gl) return false;
+    const info = gl.getExtension('WEBGL_debug_renderer_info');
+    const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    gl.getExtension('WEBGL_lose_context')?.loseContext();
+    return /swiftshader|llvmpipe|softpipe|software/i.test(name);
+  } catch (_) {
+    return false;
+  }
+}
+
 export class SceneView {
   constructor(element) {
     this.element = element;
-    // preserveDrawingBuffer: the browser test reads the canvas back after drawing.
-    this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+    // preserveDrawingBuffer: the browser test reads the canvas back after drawing. On a software
+    // rasterizer (no GPU: SwiftShader, llvmpipe) multisampling costs more than the whole map.
+    this.software = softwareRenderer();
+    this.renderer = new THREE.WebGLRenderer({ antialias: !this.software, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(this.software ? 1 : Math.min(window.devicePixelRatio || 1, 2));
     this.renderer.setClearColor(new THREE.Color(BACKGROUND), 1);
     element.appendChild(this.renderer.domElement);
 
@@ -117,8 +133,10 @@ export class SceneView {
   }
 
   render() {
+    const t = performance.now();
     this.renderer.render(this.scene, this.camera);
     this.stats.renders += 1;
+    this.stats.renderMs = Math.round(performance.now() - t);
   }
 
   setVisible(what, on) {
@@ -284,6 +302,7 @@ export class SceneView {
   setVehicle(v) {
     if (!v || !Number.isFinite(v.x) || !Number.isFinite(v.y)) return;
     const p = new THREE.Vector3(v.x, v.y, Number.isFinite(v.z) ? v.z : 0);
+    if (this.vehiclePosition && this.vehiclePosition.equals(p)) return; // nothing to redraw
     if (!this.vehiclePosition) {
       this.vehiclePosition = p.clone();
       this.lookAtVehicle();

@@ -1,0 +1,92 @@
+#pragma once
+// RayCaster: exact ray casting against a Scene — the analytic primitives in closed form and
+// the terrain height function by marching and false-position refinement — and whole sensor
+// revolutions with noise, dropouts and intensities.
+//
+// Terrain: the ray is walked through 8 m blocks and 1 m cells whose height bounds (sampled on
+// first use, with a margin) let it skip everything it passes above; inside a cell that it may
+// cross it advances by safe steps (vertical gap / local slope bound, at least 5 cm) and, at
+// the first sign change of z_ray − h, refines the crossing with the Illinois false-position
+// method to 0.1 mm: the hit lies on the true surface to well under a millimetre.
+// Primitives: per revolution the primitives within range are binned by their azimuth extent
+// as seen from the sensor and sorted by distance, so a ray tests only the few in its column
+// and stops at the first that is farther than its best hit.
+//
+// Not thread-safe (terrain bounds are filled lazily): one RayCaster per thread.
+#include <Eigen/Core>
+#include <cstdint>
+#include <random>
+#include <vector>
+
+#include "terragrid/point_cloud.hpp"
+#include "terragrid/pose.hpp"
+#include "terragrid/sim/scene.hpp"
+#include "terragrid/sim/sensor_model.hpp"
+
+namespace terragrid::sim {
+
+struct RayHit {
+  double range = 0.0;
+  std::uint16_t label = 0;
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
+  int primitive = -1;  // index into scene.primitives, −1 for the terrain
+};
+
+// One simulated revolution: points in the sensor frame with rings, and the true class per point.
+struct SimulatedScan {
+  PointCloud cloud;
+  std::vector<std::uint16_t> labels;
+};
+
+class RayCaster {
+ public:
+  explicit RayCaster(const Scene& scene);
+
+  // Nearest surface along origin + t·dir (dir unit) with t in (0, t_max]; tests every primitive.
+  bool cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, double t_max, RayHit& hit);
+  // The terrain only.
+  bool castTerrain(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, double t_max,
+                   double& t);
+
+  // One revolution of `sensor` at `sensor_pose` (sensor→world).
+  void scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt19937_64& rng,
+            SimulatedScan& out);
+
+  // Rays cast and terrain height evaluations so far (for benchmarks).
+  std::uint64_t raysCast() const { return rays_; }
+  std::uint64_t heightEvaluations() const { return evaluations_; }
+
+ private:
+  struct CellBounds {
+    float min = 0.f, max = 0.f, slope = 0.f;
+  };
+  struct Block {
+    float min = 0.f, max = 0.f;
+    bool done = false;
+    int cells = -1;  // first of its 64 cells in cells_, −1 until needed
+  };
+  const Block& block(int bi, int bj);
+  const CellBounds& cell(int ai, int aj);
+  double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t);
+  double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
+                double fb);
+  bool castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                      const std::vector<std::pair<float, int>>& list, double t_max,
+                      RayHit& hit) const;
+
+  const Scene& scene_;
+  Eigen::Vector2d origin_;  // corner of block (0, 0)
+  int blocks_x_ = 0, blocks_y_ = 0;
+  std::vector<Block> blocks_;
+  std::vector<CellBounds> cells_;
+  std::vector<std::pair<float, int>> all_primitives_;
+  // Per-revolution azimuth bins: (nearest possible distance, primitive id), nearest first.
+  std::vector<std::vector<std::pair<float, int>>> bins_;
+  std::uint64_t rays_ = 0;
+  std::uint64_t evaluations_ = 0;
+};
+
+// Surface reflectivity by SemanticKITTI class, the base of the simulated intensity.
+double reflectivity(std::uint16_t semantic_class);
+
+}  // namespace terragrid::sim

@@ -1,0 +1,58 @@
+#pragma once
+// RoadPath: the centre line of the road the vehicle drives along, built from straight and
+// circular segments and kept as a dense polyline (0.5 m chords: under 2 mm off a 20 m arc).
+// It answers "where along the road and how far to the side is this point" (projection), which
+// the terrain uses for the road profile and the scene for placing objects.
+#include <Eigen/Core>
+#include <vector>
+
+namespace terragrid::sim {
+
+struct PathSegment {
+  double length_m = 0.0;
+  double curvature = 0.0;  // 1 / radius, positive turning left; 0 for a straight
+};
+
+class RoadPath {
+ public:
+  RoadPath() = default;
+  // `band_m` is the widest lateral offset project() must answer for.
+  RoadPath(const Eigen::Vector2d& start, double heading_rad,
+           const std::vector<PathSegment>& segments, double band_m, double step_m = 0.5);
+
+  bool empty() const { return points_.size() < 2; }
+  double length() const { return length_; }
+  double step() const { return step_; }
+  std::size_t vertexCount() const { return points_.size(); }
+  const Eigen::Vector2d& vertex(std::size_t i) const { return points_[i]; }
+  // Position and heading (rad) at arclength s, clamped to [0, length].
+  Eigen::Vector2d point(double s) const;
+  double heading(double s) const;
+  // Unit vector to the left of the direction of travel at s.
+  Eigen::Vector2d left(double s) const;
+  // Position at arclength s and lateral offset n (left positive).
+  Eigen::Vector2d at(double s, double n) const { return point(s) + n * left(s); }
+
+  // Arclength s and signed lateral offset n (left positive) of the nearest centre-line point;
+  // false if the point is farther than band_m from the line.
+  bool project(const Eigen::Vector2d& p, double& s, double& n) const;
+
+  Eigen::Vector2d boundsMin() const { return min_; }
+  Eigen::Vector2d boundsMax() const { return max_; }
+
+ private:
+  std::vector<Eigen::Vector2d> points_;  // samples every step_ metres
+  double step_ = 0.5;
+  double length_ = 0.0;
+  double band_ = 0.0;
+  Eigen::Vector2d min_ = Eigen::Vector2d::Zero(), max_ = Eigen::Vector2d::Zero();
+  // Uniform 1 m grid over the bounds (+ band): per cell the chord nearest to its centre (−1 if
+  // none within the band + 1 m). project() starts there and descends along the polyline.
+  double index_cell_ = 1.0;
+  Eigen::Vector2d index_origin_ = Eigen::Vector2d::Zero();
+  int index_cols_ = 0, index_rows_ = 0;
+  std::vector<int> hint_;
+  double chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const;
+};
+
+}  // namespace terragrid::sim

@@ -1,0 +1,377 @@
+#include "terragrid/sim/ray_caster.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numbers>
+
+namespace terragrid::sim {
+
+namespace {
+
+constexpr double kBlock = 8.0;             // m, coarse bounds
+constexpr double kCell = 1.0;              // m, fine bounds
+constexpr int kCellsPerBlock = 8;          // kBlock / kCell
+constexpr double kMinStep = 0.05;          // m, smallest march step inside a cell
+constexpr double kNudge = 1e-6;            // m, to step over a cell boundary
+constexpr double kRefineTolerance = 1e-4;  // m, bracket width
+// Vertical gap accepted as a hit: 0.01 mm, i.e. under 1 mm along even a ray grazing at 1°.
+constexpr double kGapTolerance = 1e-5;
+
+// Distance along d from p to the exit of the axis-aligned cell [lo, lo + size]².
+double cellExit(const Eigen::Vector2d& p, const Eigen::Vector2d& d, const Eigen::Vector2d& lo,
+                double size) {
+  double t = std::numeric_limits<double>::infinity();
+  if (d.x() > 0.0) t = std::min(t, (lo.x() + size - p.x()) / d.x());
+  if (d.x() < 0.0) t = std::min(t, (lo.x() - p.x()) / d.x());
+  if (d.y() > 0.0) t = std::min(t, (lo.y() + size - p.y()) / d.y());
+  if (d.y() < 0.0) t = std::min(t, (lo.y() - p.y()) / d.y());
+  return std::max(t, 0.0);
+}
+
+}  // namespace
+
+double reflectivity(std::uint16_t c) {
+  switch (c) {
+    case 40:
+      return 0.18;  // asphalt
+    case 44:
+      return 0.2;
+    case 48:
+      return 0.3;  // concrete
+    case 49:
+      return 0.28;
+    case 72:
+      return 0.26;  // soil, grass
+    case 70:
+      return 0.42;  // leaves
+    case 71:
+      return 0.3;
+    case 10:
+      return 0.55;  // paint, glass, metal
+    case 50:
+      return 0.33;
+    case 51:
+      return 0.3;
+    case 52:
+      return 0.32;
+    case 80:
+      return 0.4;
+    case 81:
+      return 0.9;  // retro-reflective sign
+    default:
+      return 0.3;
+  }
+}
+
+RayCaster::RayCaster(const Scene& scene) : scene_(scene) {
+  origin_ = scene.bounds_min;
+  const Eigen::Vector2d extent = scene.bounds_max - scene.bounds_min;
+  blocks_x_ = std::max(1, static_cast<int>(std::ceil(extent.x() / kBlock)));
+  blocks_y_ = std::max(1, static_cast<int>(std::ceil(extent.y() / kBlock)));
+  blocks_.assign(static_cast<std::size_t>(blocks_x_) * blocks_y_, Block{});
+  for (std::size_t i = 0; i < scene.primitives.size(); ++i)
+    all_primitives_.push_back({0.f, static_cast<int>(i)});
+}
+
+const RayCaster::Block& RayCaster::block(int bi, int bj) {
+  Block& b = blocks_[static_cast<std::size_t>(bj) * blocks_x_ + bi];
+  if (!b.done) {
+    // Bounds from 0.5 m samples, widened by the largest neighbour difference (which covers what
+    // lies between samples on smooth ground; steps like curbs are sampled on both sides).
+    const Eigen::Vector2d lo = origin_ + kBlock * Eigen::Vector2d(bi, bj);
+    constexpr int n = 17;
+    double h[n][n];
+    double mn = 1e300, mx = -1e300, diff = 0.0;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) {
+        h[j][i] = scene_.terrain.height(lo.x() + 0.5 * i, lo.y() + 0.5 * j);
+        mn = std::min(mn, h[j][i]);
+        mx = std::max(mx, h[j][i]);
+        if (i > 0) diff = std::max(diff, std::abs(h[j][i] - h[j][i - 1]));
+        if (j > 0) diff = std::max(diff, std::abs(h[j][i] - h[j - 1][i]));
+      }
+    evaluations_ += n * n;
+    b.min = static_cast<float>(mn - diff - 0.05);
+    b.max = static_cast<float>(mx + diff + 0.05);
+    b.done = true;
+  }
+  return b;
+}
+
+const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
+  const int bi = ai / kCellsPerBlock, bj = aj / kCellsPerBlock;
+  Block& b = blocks_[static_cast<std::size_t>(bj) * blocks_x_ + bi];
+  if (b.cells < 0) {
+    b.cells = static_cast<int>(cells_.size());
+    cells_.resize(cells_.size() + kCellsPerBlock * kCellsPerBlock, CellBounds{0.f, -1.f, 0.f});
+  }
+  CellBounds& c = cells_[static_cast<std::size_t>(b.cells) +
+                         (aj % kCellsPerBlock) * kCellsPerBlock + (ai % kCellsPerBlock)];
+  if (c.max < c.min) {
+    const Eigen::Vector2d lo = origin_ + kCell * Eigen::Vector2d(ai, aj);
+    constexpr int n = 6;  // 0.2 m samples
+    constexpr double spacing = kCell / (n - 1);
+    double h[n][n];
+    double mn = 1e300, mx = -1e300, diff = 0.0;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) {
+        h[j][i] = scene_.terrain.height(lo.x() + spacing * i, lo.y() + spacing * j);
+        mn = std::min(mn, h[j][i]);
+        mx = std::max(mx, h[j][i]);
+        if (i > 0) diff = std::max(diff, std::abs(h[j][i] - h[j][i - 1]));
+        if (j > 0) diff = std::max(diff, std::abs(h[j][i] - h[j - 1][i]));
+      }
+    evaluations_ += n * n;
+    c.min = static_cast<float>(mn - 0.5 * diff - 0.01);
+    c.max = static_cast<float>(mx + 0.5 * diff + 0.01);
+    // Slope bound for safe steps: steepest sampled rise per metre, with a safety factor.
+    c.slope = static_cast<float>(1.5 * diff / spacing + 0.05);
+  }
+  return c;
+}
+
+double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t) {
+  ++evaluations_;
+  const Eigen::Vector3d p = o + t * d;
+  return p.z() - scene_.terrain.height(p.x(), p.y());
+}
+
+// Illinois false position on [a, b] with gap(a) > 0 >= gap(b).
+double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa,
+                         double b, double fb) {
+  int side = 0;
+  for (int it = 0; it < 60 && b - a > kRefineTolerance; ++it) {
+    double m = (a * fb - b * fa) / (fb - fa);
+    // Keep the new point well inside, so the bracket always shrinks.
+    const double w = b - a;
+    m = std::clamp(m, a + 0.01 * w, b - 0.01 * w);
+    const double fm = gap(o, d, m);
+    if (fm > 0.0) {
+      a = m, fa = fm;
+      if (side == +1) fb *= 0.5;
+      side = +1;
+    } else {
+      b = m, fb = fm;
+      if (side == -1) fa *= 0.5;
+      side = -1;
+    }
+    if (std::abs(fm) < kGapTolerance) return m;
+  }
+  return (a * fb - b * fa) / (fb - fa);
+}
+
+bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_max,
+                            double& t_hit) {
+  const Eigen::Vector2d oxy(o.x(), o.y());
+  const Eigen::Vector2d dxy(d.x(), d.y());
+  const double horizontal = dxy.norm();
+  const double f0 = gap(o, d, 0.0);
+  if (f0 <= 0.0) return false;  // the origin is under the ground: no meaningful hit
+  if (horizontal < 1e-9) {
+    if (d.z() >= 0.0) return false;
+    t_hit = f0 / -d.z();  // straight down: exact
+    return t_hit <= t_max;
+  }
+  double t = 0.0;
+  double last_above = 0.0;             // the ray is known to be above the ground here
+  double t_eval = -1.0, f_eval = 0.0;  // the last sample (end of the last marched cell)
+  while (t < t_max) {
+    const Eigen::Vector2d p = oxy + t * dxy;
+    const int bi = static_cast<int>(std::floor((p.x() - origin_.x()) / kBlock));
+    const int bj = static_cast<int>(std::floor((p.y() - origin_.y()) / kBlock));
+    if (bi < 0 || bj < 0 || bi >= blocks_x_ || bj >= blocks_y_) return false;  // left the world
+    const double tb1 =
+        std::min(t + cellExit(p, dxy, origin_ + kBlock * Eigen::Vector2d(bi, bj), kBlock), t_max);
+    const Block& b = block(bi, bj);
+    if (std::min(o.z() + t * d.z(), o.z() + tb1 * d.z()) > b.max) {
+      last_above = tb1;
+      t = tb1 + kNudge;
+      continue;
+    }
+    while (t < tb1) {
+      const Eigen::Vector2d q = oxy + t * dxy;
+      const int ai = std::clamp(static_cast<int>(std::floor((q.x() - origin_.x()) / kCell)),
+                                bi * kCellsPerBlock, bi * kCellsPerBlock + kCellsPerBlock - 1);
+      const int aj = std::clamp(static_cast<int>(std::floor((q.y() - origin_.y()) / kCell)),
+                                bj * kCellsPerBlock, bj * kCellsPerBlock + kCellsPerBlock - 1);
+      const double ta1 =
+          std::min(t + cellExit(q, dxy, origin_ + kCell * Eigen::Vector2d(ai, aj), kCell), tb1);
+      const CellBounds& c = cell(ai, aj);
+      if (std::min(o.z() + t * d.z(), o.z() + ta1 * d.z()) > c.max) {
+        last_above = ta1;
+        t = ta1 + kNudge;
+        continue;
+      }
+      // The ray may cross the ground in this cell: march with safe steps. The last sample of
+      // the previous cell is this cell's first (they are a nudge apart).
+      double ft;
+      if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {
+        ft = f_eval;
+      } else {
+        ft = gap(o, d, t);
+      }
+      if (ft <= 0.0) {
+        // Crossed somewhere after the last point known above (bounds were too tight).
+        double fa = gap(o, d, last_above);
+        if (fa <= 0.0) last_above = 0.0, fa = f0;
+        t_hit = refine(o, d, last_above, fa, t, ft);
+        return t_hit <= t_max;
+      }
+      const double closing = c.slope * horizontal - d.z();  // fastest the gap can shrink per metre
+      while (t < ta1) {
+        // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
+        // skimmed by well under a millimetre at most).
+        const double step = closing > 1e-9 ? std::max(ft / closing, kMinStep) : ta1 - t;
+        const double t2 = std::min(t + step, ta1);
+        const double f2 = gap(o, d, t2);
+        if (f2 <= 0.0) {
+          t_hit = refine(o, d, t, ft, t2, f2);
+          return t_hit <= t_max;
+        }
+        t = t2, ft = f2;
+      }
+      t_eval = t, f_eval = ft;
+      last_above = t;
+      t += kNudge;
+    }
+  }
+  return false;
+}
+
+bool RayCaster::castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                               const std::vector<std::pair<float, int>>& list, double t_max,
+                               RayHit& hit) const {
+  bool found = false;
+  double best = t_max;
+  Eigen::Vector3d normal;
+  for (const auto& [near, id] : list) {
+    if (near > best) break;  // sorted: nothing farther can be nearer
+    double t = 0.0;
+    if (scene_.primitives[static_cast<std::size_t>(id)].intersect(o, d, 1e-6, best, t, normal)) {
+      best = t;
+      found = true;
+      hit.range = t;
+      hit.normal = normal;
+      hit.primitive = id;
+      hit.label = scene_.primitives[static_cast<std::size_t>(id)].label;
+    }
+  }
+  return found;
+}
+
+bool RayCaster::cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, double t_max,
+                     RayHit& hit) {
+  ++rays_;
+  bool found = castPrimitives(origin, dir, all_primitives_, t_max, hit);
+  double t = 0.0;
+  if (castTerrain(origin, dir, found ? hit.range : t_max, t)) {
+    const Eigen::Vector3d p = origin + t * dir;
+    hit.range = t;
+    hit.primitive = -1;
+    hit.label = scene_.terrain.label(p.x(), p.y());
+    // Normal from central differences (1 cm).
+    const double e = 0.01;
+    const double hx =
+        scene_.terrain.height(p.x() + e, p.y()) - scene_.terrain.height(p.x() - e, p.y());
+    const double hy =
+        scene_.terrain.height(p.x(), p.y() + e) - scene_.terrain.height(p.x(), p.y() - e);
+    hit.normal = Eigen::Vector3d(-hx / (2 * e), -hy / (2 * e), 1.0).normalized();
+    found = true;
+  }
+  return found;
+}
+
+void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt19937_64& rng,
+                     SimulatedScan& out) {
+  const Eigen::Matrix3d R = sensor_pose.linear();
+  const Eigen::Vector3d o = sensor_pose.translation();
+  const Pose world_to_sensor = sensor_pose.inverse();
+  const int steps = sensor.azimuth_steps;
+  const double two_pi = 2.0 * std::numbers::pi;
+
+  // Bin the primitives in range by the azimuth extent of their bounding sphere.
+  const int nbins = std::clamp(steps / 4, 16, 1024);
+  bins_.resize(static_cast<std::size_t>(nbins));
+  for (auto& bin : bins_) bin.clear();
+  for (std::size_t i = 0; i < scene_.primitives.size(); ++i) {
+    const Primitive& p = scene_.primitives[i];
+    const double rho = p.boundingRadius();
+    const Eigen::Vector3d c = world_to_sensor * p.centre;
+    const double dist = c.norm();
+    if (dist - rho > sensor.max_range_m) continue;
+    const float near = static_cast<float>(std::max(0.0, dist - rho));
+    const double rxy = std::hypot(c.x(), c.y());
+    if (rxy <= rho) {
+      for (auto& bin : bins_) bin.push_back({near, static_cast<int>(i)});
+      continue;
+    }
+    const double az = std::atan2(c.y(), c.x());
+    const double half = std::asin(rho / rxy);
+    const int b0 = static_cast<int>(std::floor((az - half) / two_pi * nbins));
+    const int b1 = static_cast<int>(std::floor((az + half) / two_pi * nbins));
+    for (int b = b0; b <= b1; ++b)
+      bins_[static_cast<std::size_t>(((b % nbins) + nbins) % nbins)].push_back(
+          {near, static_cast<int>(i)});
+  }
+  for (auto& bin : bins_) std::sort(bin.begin(), bin.end());
+
+  // Precomputed beam elevations.
+  const int rings = sensor.rings();
+  std::vector<double> ce(static_cast<std::size_t>(rings)), se(static_cast<std::size_t>(rings));
+  for (int r = 0; r < rings; ++r) {
+    const double e = sensor.elevation_deg[static_cast<std::size_t>(r)] * std::numbers::pi / 180.0;
+    ce[static_cast<std::size_t>(r)] = std::cos(e);
+    se[static_cast<std::size_t>(r)] = std::sin(e);
+  }
+
+  out.cloud.points.clear();
+  out.cloud.rings.clear();
+  out.labels.clear();
+  out.cloud.points.reserve(sensor.raysPerScan());
+  out.cloud.rings.reserve(sensor.raysPerScan());
+  out.labels.reserve(sensor.raysPerScan());
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  const double phase = unit(rng) * two_pi / steps;  // columns do not repeat between revolutions
+
+  for (int a = 0; a < steps; ++a) {
+    const double az = phase + two_pi * a / steps;
+    const double ca = std::cos(az), sa = std::sin(az);
+    int bin = static_cast<int>(az / two_pi * nbins);
+    bin = std::min(bin, nbins - 1);
+    const auto& list = bins_[static_cast<std::size_t>(bin)];
+    for (int r = 0; r < rings; ++r) {
+      const Eigen::Vector3d ds(ce[static_cast<std::size_t>(r)] * ca,
+                               ce[static_cast<std::size_t>(r)] * sa,
+                               se[static_cast<std::size_t>(r)]);
+      const Eigen::Vector3d dw = R * ds;
+      ++rays_;
+      RayHit hit;
+      bool found = castPrimitives(o, dw, list, sensor.max_range_m, hit);
+      double t = 0.0;
+      if (castTerrain(o, dw, found ? hit.range : sensor.max_range_m, t)) {
+        const Eigen::Vector3d p = o + t * dw;
+        hit.range = t;
+        hit.primitive = -1;
+        hit.label = scene_.terrain.label(p.x(), p.y());
+        hit.normal = Eigen::Vector3d::UnitZ();  // intensity only needs the incidence roughly
+        found = true;
+      }
+      if (!found || hit.range < sensor.min_range_m || hit.range > sensor.max_range_m) continue;
+      if (sensor.dropout > 0.0 && unit(rng) < sensor.dropout) continue;
+      const double range = std::max(0.0, hit.range + sensor.range_noise_m * gauss(rng));
+      const double incidence = std::abs(hit.normal.dot(dw));
+      double intensity =
+          reflectivity(hit.label) * (0.35 + 0.65 * incidence) + sensor.intensity_noise * gauss(rng);
+      intensity = std::clamp(intensity, 0.0, 1.0);
+      out.cloud.points.push_back(
+          {static_cast<float>(ds.x() * range), static_cast<float>(ds.y() * range),
+           static_cast<float>(ds.z() * range), static_cast<float>(intensity)});
+      out.cloud.rings.push_back(static_cast<std::uint16_t>(r));
+      out.labels.push_back(hit.label);
+    }
+  }
+}
+
+}  // namespace terragrid::sim

@@ -1,0 +1,138 @@
+#include "terragrid/sim/road_path.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace terragrid::sim {
+
+RoadPath::RoadPath(const Eigen::Vector2d& start, double heading_rad,
+                   const std::vector<PathSegment>& segments, double band_m, double step_m)
+    : step_(step_m), band_(band_m) {
+  if (step_m <= 0.0 || band_m < 0.0) throw std::invalid_argument("RoadPath: bad step or band");
+  // Integrate the segments exactly (arcs in closed form), sampling every step_.
+  Eigen::Vector2d p = start;
+  double heading = heading_rad;
+  points_.push_back(p);
+  double carry = 0.0;  // distance already travelled towards the next sample
+  for (const PathSegment& seg : segments) {
+    if (!(seg.length_m > 0.0)) throw std::invalid_argument("RoadPath: segment length must be > 0");
+    double done = 0.0;
+    while (done < seg.length_m - 1e-9) {
+      const double ds = std::min(step_ - carry, seg.length_m - done);
+      if (std::abs(seg.curvature) < 1e-12) {
+        p += ds * Eigen::Vector2d(std::cos(heading), std::sin(heading));
+      } else {
+        const double r = 1.0 / seg.curvature;
+        const double h1 = heading + ds * seg.curvature;
+        p +=
+            r * Eigen::Vector2d(std::sin(h1) - std::sin(heading), std::cos(heading) - std::cos(h1));
+        heading = h1;
+      }
+      done += ds;
+      carry += ds;
+      if (carry >= step_ - 1e-9) {
+        points_.push_back(p);
+        carry = 0.0;
+      }
+    }
+    length_ += seg.length_m;
+  }
+  if (carry > 1e-9) points_.push_back(p);  // the last, shorter chord
+  if (points_.size() < 2) throw std::invalid_argument("RoadPath: empty path");
+
+  min_ = max_ = points_.front();
+  for (const auto& q : points_) {
+    min_ = min_.cwiseMin(q);
+    max_ = max_.cwiseMax(q);
+  }
+  // Hint index: the nearest chord to every cell centre within band_ + 1 m.
+  index_origin_ = min_ - Eigen::Vector2d::Constant(band_ + 2.0);
+  const Eigen::Vector2d extent = max_ + Eigen::Vector2d::Constant(band_ + 2.0) - index_origin_;
+  index_cols_ = static_cast<int>(std::ceil(extent.x() / index_cell_)) + 1;
+  index_rows_ = static_cast<int>(std::ceil(extent.y() / index_cell_)) + 1;
+  hint_.assign(static_cast<std::size_t>(index_cols_) * index_rows_, -1);
+  std::vector<double> best(hint_.size(), (band_ + 1.0) * (band_ + 1.0));
+  for (std::size_t i = 0; i + 1 < points_.size(); ++i) {
+    const Eigen::Vector2d lo =
+        points_[i].cwiseMin(points_[i + 1]) - Eigen::Vector2d::Constant(band_ + 1.0);
+    const Eigen::Vector2d hi =
+        points_[i].cwiseMax(points_[i + 1]) + Eigen::Vector2d::Constant(band_ + 1.0);
+    const int c0 = std::max(0, static_cast<int>((lo.x() - index_origin_.x()) / index_cell_));
+    const int c1 =
+        std::min(index_cols_ - 1, static_cast<int>((hi.x() - index_origin_.x()) / index_cell_));
+    const int r0 = std::max(0, static_cast<int>((lo.y() - index_origin_.y()) / index_cell_));
+    const int r1 =
+        std::min(index_rows_ - 1, static_cast<int>((hi.y() - index_origin_.y()) / index_cell_));
+    for (int r = r0; r <= r1; ++r)
+      for (int c = c0; c <= c1; ++c) {
+        const Eigen::Vector2d centre =
+            index_origin_ + index_cell_ * Eigen::Vector2d(c + 0.5, r + 0.5);
+        double f = 0.0;
+        const double d2 = chordDistance2(i, centre, f);
+        const std::size_t k = static_cast<std::size_t>(r) * index_cols_ + c;
+        if (d2 < best[k]) best[k] = d2, hint_[k] = static_cast<int>(i);
+      }
+  }
+}
+
+Eigen::Vector2d RoadPath::point(double s) const {
+  const double u = std::clamp(s, 0.0, length_) / step_;
+  const std::size_t i = std::min(static_cast<std::size_t>(u), points_.size() - 2);
+  const double f = std::min(u - static_cast<double>(i), 1.0);
+  return points_[i] + f * (points_[i + 1] - points_[i]);
+}
+
+double RoadPath::heading(double s) const {
+  const double u = std::clamp(s, 0.0, length_) / step_;
+  const std::size_t i = std::min(static_cast<std::size_t>(u), points_.size() - 2);
+  const Eigen::Vector2d d = points_[i + 1] - points_[i];
+  return std::atan2(d.y(), d.x());
+}
+
+Eigen::Vector2d RoadPath::left(double s) const {
+  const double h = heading(s);
+  return {-std::sin(h), std::cos(h)};
+}
+
+double RoadPath::chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const {
+  const Eigen::Vector2d a = points_[i];
+  const Eigen::Vector2d d = points_[i + 1] - a;
+  f = std::clamp((p - a).dot(d) / d.squaredNorm(), 0.0, 1.0);
+  return (p - (a + f * d)).squaredNorm();
+}
+
+bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
+  const int c = static_cast<int>(std::floor((p.x() - index_origin_.x()) / index_cell_));
+  const int r = static_cast<int>(std::floor((p.y() - index_origin_.y()) / index_cell_));
+  if (c < 0 || r < 0 || c >= index_cols_ || r >= index_rows_) return false;
+  int i = hint_[static_cast<std::size_t>(r) * index_cols_ + c];
+  if (i < 0) return false;
+  // Descend along the polyline from the hint to the nearest chord (the distance is unimodal
+  // along the path within the band: curve radii exceed it).
+  const int last = static_cast<int>(points_.size()) - 2;
+  double f = 0.0;
+  double d2 = chordDistance2(static_cast<std::size_t>(i), p, f);
+  for (;;) {
+    double fm = 0.0, fp = 0.0;
+    const double dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
+    const double dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
+    if (dm < d2 && dm <= dp) {
+      --i, d2 = dm, f = fm;
+    } else if (dp < d2) {
+      ++i, d2 = dp, f = fp;
+    } else {
+      break;
+    }
+  }
+  if (d2 > band_ * band_) return false;
+  const Eigen::Vector2d a = points_[static_cast<std::size_t>(i)];
+  const Eigen::Vector2d d = points_[static_cast<std::size_t>(i) + 1] - a;
+  s = std::min((static_cast<double>(i) + f) * step_, length_);
+  const double cross = d.x() * (p.y() - a.y()) - d.y() * (p.x() - a.x());
+  n = (cross >= 0.0 ? 1.0 : -1.0) * std::sqrt(d2);
+  return true;
+}
+
+}  // namespace terragrid::sim

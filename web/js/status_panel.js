@@ -5,7 +5,8 @@ function lookup(object, key) {
   return key.split('.').reduce((o, k) => (o === null || o === undefined ? undefined : o[k]), object);
 }
 
-const fixed = (digits) => (v) => (Number.isFinite(v) ? v.toFixed(digits) : '–');
+// Never "-0.00": a value that rounds to zero shows as zero.
+const fixed = (digits) => (v) => (Number.isFinite(v) ? (Math.abs(v) < 0.5 * 10 ** -digits ? 0 : v).toFixed(digits) : '–');
 const integer = (v) => (Number.isFinite(v) ? String(Math.round(v)) : '–');
 
 function mebibytes(v) {

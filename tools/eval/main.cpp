@@ -1,6 +1,7 @@
 // terragrid-eval: runs the segmenter over a SemanticKITTI sequence and scores it (ALGORITHM 5).
 //   terragrid-eval --sequence DIR [--frames LIST] [--eval LIST] [--config FILE]
 //                  [--set key=value]... [--json] [--predictions-out DIR]
+//                  [--terrain-gt FILE [--terrain-min-confidence C]]
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -17,6 +18,7 @@
 #include "terragrid/ground_segmenter.hpp"
 #include "terragrid/kitti_sequence.hpp"
 #include "terragrid/segmentation_metrics.hpp"
+#include "terragrid/terrain_accuracy.hpp"
 
 namespace {
 
@@ -28,11 +30,14 @@ struct Options {
   std::vector<std::string> overrides;
   bool json = false;
   std::string predictions_out;
+  std::string terrain_gt;              // terrain truth raster (terragrid-sim's terrain_gt.bin)
+  double terrain_min_confidence = 0.1;  // a cell counts as observed at or above this
 };
 
 const char* kUsage =
     "usage: terragrid-eval --sequence DIR [--frames LIST] [--eval LIST] [--config FILE]\n"
     "                      [--set key=value]... [--json] [--predictions-out DIR]\n"
+    "                      [--terrain-gt FILE [--terrain-min-confidence C]]\n"
     "  LIST: comma list of scan numbers and ranges, ranges may run down (9-3,2-0)\n";
 
 Options parseArgs(int argc, char** argv) {
@@ -50,6 +55,19 @@ Options parseArgs(int argc, char** argv) {
     else if (a == "--set") o.overrides.push_back(value());
     else if (a == "--json") o.json = true;
     else if (a == "--predictions-out") o.predictions_out = value();
+    else if (a == "--terrain-gt") o.terrain_gt = value();
+    else if (a == "--terrain-min-confidence") {
+      const std::string v = value();
+      std::size_t used = 0;
+      double c = -1.0;
+      try {
+        c = std::stod(v, &used);
+      } catch (const std::exception&) {
+      }
+      if (used != v.size() || !(c >= 0.0 && c <= 1.0))
+        throw std::invalid_argument("--terrain-min-confidence: \"" + v + "\" is not a number in [0, 1]");
+      o.terrain_min_confidence = c;
+    }
     else if (a == "--help" || a == "-h") {
       std::cout << kUsage;
       std::exit(0);
@@ -103,6 +121,13 @@ int run(const Options& o) {
   const std::set<int> to_score(evaluated.begin(), evaluated.end());
   if (!o.predictions_out.empty()) std::filesystem::create_directories(o.predictions_out);
 
+  // Terrain truth (optional): the grid's height layer is compared with it after every scored scan.
+  TerrainRaster terrain_truth;
+  TerrainAccuracyOptions terrain_options;
+  terrain_options.min_confidence = o.terrain_min_confidence;
+  TerrainAccuracy terrain(terrain_options);
+  if (!o.terrain_gt.empty()) terrain_truth = readTerrainRaster(o.terrain_gt);
+
   GroundSegmenter segmenter(config);
   SegmentationMetrics metrics;
   std::vector<double> times;
@@ -124,6 +149,9 @@ int run(const Options& o) {
     }
     if (to_score.count(f) && last_index[f] == k) {
       metrics.addScan(labels, seq.readLabels(f, cloud.size()));
+      if (!o.terrain_gt.empty()) {
+        terrain.addSnapshot(segmenter.snapshot(), seq.pose(f).translation().head<2>(), terrain_truth);
+      }
     }
   }
 
@@ -155,6 +183,23 @@ int run(const Options& o) {
                     {"p90", percentile(times, 0.9)},
                     {"max", times.empty() ? 0.0 : *std::max_element(times.begin(), times.end())}};
   j["thread_count"] = config.segmentation.thread_count;
+  if (!o.terrain_gt.empty()) {
+    const TerrainErrorStats t = terrain.overall();
+    j["terrain_rmse_m"] = t.rmse_m;
+    j["terrain_mae_m"] = t.mae_m;
+    j["terrain_p95_m"] = t.p95_m;
+    j["terrain_bias_m"] = t.bias_m;
+    j["terrain_coverage"] = t.coverage;
+    j["terrain_min_confidence"] = o.terrain_min_confidence;
+    j["terrain_coverage_radius_m"] = terrain_options.coverage_radius_m;
+    nlohmann::json bands = nlohmann::json::array();
+    for (const TerrainBandStats& b : terrain.bands()) {
+      bands.push_back({{"from_m", b.from_m}, {"to_m", b.to_m}, {"rmse_m", b.stats.rmse_m},
+                       {"mae_m", b.stats.mae_m}, {"p95_m", b.stats.p95_m}, {"bias_m", b.stats.bias_m},
+                       {"coverage", b.stats.coverage}, {"observed_cells", b.stats.observed}});
+    }
+    j["terrain_by_band"] = bands;
+  }
 
   if (o.json) {
     std::cout << j.dump() << "\n";
@@ -179,6 +224,20 @@ int run(const Options& o) {
                 total > 0 ? 100.0 * counts.ground / total : 0.0,
                 total > 0 ? 100.0 * counts.obstacle / total : 0.0,
                 static_cast<unsigned long long>(counts.total()));
+  }
+  if (!o.terrain_gt.empty()) {
+    const TerrainErrorStats t = terrain.overall();
+    std::printf("  terrain height vs truth (cells with confidence >= %.2f, pooled over scored scans):\n",
+                o.terrain_min_confidence);
+    std::printf("  %-10s %8s %8s %8s %8s %9s\n", "band", "RMSE m", "MAE m", "p95 m", "bias m", "coverage");
+    std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f  (coverage within %.0f m)\n", "all", t.rmse_m, t.mae_m,
+                t.p95_m, t.bias_m, t.coverage, terrain_options.coverage_radius_m);
+    for (const TerrainBandStats& b : terrain.bands()) {
+      char name[32];
+      std::snprintf(name, sizeof name, "%.0f-%.0f m", b.from_m, b.to_m);
+      std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f\n", name, b.stats.rmse_m, b.stats.mae_m, b.stats.p95_m,
+                  b.stats.bias_m, b.stats.coverage);
+    }
   }
   return 0;
 }

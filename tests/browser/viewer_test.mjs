@@ -492,6 +492,18 @@ async function run() {
     const mapPath = await page.evaluate(() => window.terragrid.map.path.getLatLngs().length);
     check('driven path drawn on the map', mapPath === path_.points.length && mapPath >= SCANS_BEFORE.length + 1, `${mapPath} of ${path_.points.length} points`);
 
+    // --- the map follows the vehicle: pan far away, the next polls bring it back into view
+    const followed = await page.evaluate(async () => {
+      const m = window.terragrid.map;
+      const v = m.vehicle.getLatLng();
+      m.map.setView([v.lat + 2000, v.lng + 2000], m.map.getZoom(), { animate: false });
+      const away = m.map.getBounds().contains(v);
+      const polls = window.terragrid.polls;
+      while (window.terragrid.polls < polls + 2) await new Promise((r) => setTimeout(r, 100));
+      return { away, back: m.map.getBounds().pad(-0.19).contains(v) };
+    });
+    check('the map follows the vehicle', !followed.away && followed.back, JSON.stringify(followed));
+
     // --- console
     check('console has no errors', consoleErrors.length === 0, consoleErrors.slice(0, 5).join(' | '));
     await page.close();

@@ -96,6 +96,8 @@ async function main() {
     const box = document.getElementById(`show-${what}`);
     box.addEventListener('change', () => viewer.scene.setVisible(what, box.checked));
   }
+  const follow = document.getElementById('follow-vehicle');
+  follow.addEventListener('change', () => (viewer.map.follow = follow.checked));
   document.getElementById('scene-reset').addEventListener('click', () => viewer.scene.lookAtVehicle());
 
   let tileVersion = null;

@@ -142,6 +142,7 @@ export class MapView {
 
     this.map.setView(this.initialCentre(), Math.max(minzoom, maxzoom - 2));
     this.centred = false;
+    this.follow = true;
     this.map.on('click', (e) => this.showHeight(e.latlng));
     this.clickMarker = null;
   }
@@ -207,6 +208,10 @@ export class MapView {
     if (v && Number.isFinite(v.x) && Number.isFinite(v.y)) {
       this.vehicle.setLatLng([v.y, v.x]);
       if (!this.map.hasLayer(this.vehicle)) this.vehicle.addTo(this.map);
+      // Keep the vehicle in the middle 60 % of the view while following.
+      if (this.follow && this.centred && !this.map.getBounds().pad(-0.2).contains(this.vehicle.getLatLng())) {
+        this.map.panTo(this.vehicle.getLatLng(), { animate: false });
+      }
     }
   }
 

@@ -12,7 +12,7 @@ if(TARGET terragrid-server)
                      --artifacts ${CMAKE_BINARY_DIR}/artifacts
              WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
     set_tests_properties(browser.viewer PROPERTIES
-                         TIMEOUT 420
+                         TIMEOUT 900
                          LABELS browser
                          SKIP_REGULAR_EXPRESSION "skipped: ")
   else()

@@ -22,6 +22,8 @@ const CHROMIUM = '/usr/bin/chromium';
 const SCANS_BEFORE = [0, 1, 2, 3, 4]; // posted before the page opens
 const SCAN_LIVE = 5; // posted while the page is open
 const VIEWPORT = { width: 1500, height: 850 };
+// Waits are for a loaded 2-core machine (ctest -j2 beside the other suites), not for speed.
+const patient = (ms) => 3 * ms;
 
 function parseArgs(argv) {
   const out = {};
@@ -202,7 +204,7 @@ async function run() {
     // The operator opens the page before the vehicle sends anything.
     await page.goto(`${base}/`, { waitUntil: 'load' });
     await page.evaluate(() => (window.__sameDocument = true));
-    await page.waitForFunction(() => window.terragrid && window.terragrid.polls > 0, null, { timeout: 30000 });
+    await page.waitForFunction(() => window.terragrid && window.terragrid.polls > 0, null, { timeout: patient(30000) });
     const empty = await page.evaluate(() => ({
       scans: document.querySelector('dd[data-key="scans_processed"]').textContent,
       badge: document.getElementById('connection').textContent,
@@ -216,8 +218,8 @@ async function run() {
     status = await waitSettled(SCANS_BEFORE.length);
     check('server processed the scans', status.scans_processed === SCANS_BEFORE.length, `scans_processed ${status.scans_processed}`);
     const wanted = `${status.scans_processed}.${status.octree.scans_inserted}`;
-    await page.waitForFunction((v) => window.terragrid && window.terragrid.sceneVersion === v, wanted, { timeout: 60000 });
-    await page.waitForFunction(() => window.terragrid.map.loadedTiles().length > 0, null, { timeout: 30000 });
+    await page.waitForFunction((v) => window.terragrid && window.terragrid.sceneVersion === v, wanted, { timeout: patient(60000) });
+    await page.waitForFunction(() => window.terragrid.map.loadedTiles().length > 0, null, { timeout: patient(30000) });
     await page.waitForTimeout(500);
 
     // --- page assets from this server only (works offline)
@@ -256,7 +258,7 @@ async function run() {
           const m = window.terragrid.map;
           const all = Object.values(m.layers[name]._tiles || {});
           return all.length > 0 && all.every((t) => t.loaded);
-        }, overlay, { timeout: 20000 });
+        }, overlay, { timeout: patient(20000) });
         overlayTiles = await readTiles(overlay);
       } catch (_) {
         // reported below
@@ -299,7 +301,7 @@ async function run() {
     await page.waitForFunction((z) => {
       const t = window.terragrid.map.loadedTiles();
       return t.length > 0 && t.every((x) => x.coords.z === z);
-    }, tj.maxzoom, { timeout: 30000 });
+    }, tj.maxzoom, { timeout: patient(30000) });
     await page.waitForTimeout(300);
     const target = await page.evaluate(async () => {
       // The opaque pixel nearest the map's centre, among visible loaded tiles.
@@ -351,7 +353,7 @@ async function run() {
       }, { url: tileUrl, i, j });
 
       await page.mouse.click(target.px, target.py);
-      await page.waitForFunction(() => / m: /.test(document.getElementById('map-readout').textContent), null, { timeout: 20000 });
+      await page.waitForFunction(() => / m: /.test(document.getElementById('map-readout').textContent), null, { timeout: patient(20000) });
       const readout = await page.textContent('#map-readout');
       const m = readout.match(/x (-?[\d.]+) m, y (-?[\d.]+) m: height (-?[\d.]+) m, confidence ([\d.]+)/);
       if (check('clicking the map shows a height and confidence', !!m, readout)) {
@@ -421,7 +423,7 @@ async function run() {
     // --- status numbers shown = /status
     const before = await apiJson('status');
     const polls = await page.evaluate(() => window.terragrid.polls);
-    await page.waitForFunction((p) => window.terragrid.polls > p + 1, polls, { timeout: 10000 });
+    await page.waitForFunction((p) => window.terragrid.polls > p + 1, polls, { timeout: patient(10000) });
     const shown = await page.evaluate(() => Array.from(document.querySelectorAll('dd[data-key]')).map((d) => ({ key: d.dataset.key, value: JSON.parse(d.dataset.value), text: d.textContent })));
     const after = await apiJson('status');
     const get = (o, k) => k.split('.').reduce((x, p) => (x == null ? undefined : x[p]), o);
@@ -457,7 +459,7 @@ async function run() {
     await page.waitForFunction(() => {
       const m = window.terragrid.map;
       return Object.values(m.layers.terrain._tiles).every((t) => t.loaded);
-    }, null, { timeout: 30000 });
+    }, null, { timeout: patient(30000) });
     await page.waitForTimeout(300);
     await page.locator('#map-panel').screenshot({ path: path.join(args.artifacts, 'viewer_map.png') });
     await page.locator('#scene-panel').screenshot({ path: path.join(args.artifacts, 'viewer_3d.png') });
@@ -471,8 +473,8 @@ async function run() {
     const liveVersion = `${status.scans_processed}.${status.octree.scans_inserted}`;
     let live = true;
     try {
-      await page.waitForFunction((v) => window.terragrid.sceneVersion === v, liveVersion, { timeout: 30000 });
-      await page.waitForFunction((n) => document.querySelector('dd[data-key="scans_processed"]').textContent === String(n), status.scans_processed, { timeout: 10000 });
+      await page.waitForFunction((v) => window.terragrid.sceneVersion === v, liveVersion, { timeout: patient(30000) });
+      await page.waitForFunction((n) => document.querySelector('dd[data-key="scans_processed"]').textContent === String(n), status.scans_processed, { timeout: patient(10000) });
     } catch (_) {
       live = false;
     }

@@ -181,6 +181,7 @@ async function run() {
   await startServer();
   console.log(`server at ${base}`);
   let status;
+  let clickedAt = null; // the map position of the click on a known cell
   const browser = await chromium.launch({
     executablePath: CHROMIUM,
     args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update', '--no-first-run', '--disable-sync', '--disable-quic'],
@@ -358,6 +359,7 @@ async function run() {
       const m = readout.match(/x (-?[\d.]+) m, y (-?[\d.]+) m: height (-?[\d.]+) m, confidence ([\d.]+)/);
       if (check('clicking the map shows a height and confidence', !!m, readout)) {
         const [cx, cy, h] = [Number(m[1]), Number(m[2]), Number(m[3])];
+        clickedAt = { lat: cy, lng: cx };
         check('the click lands on the tile pixel clicked (CRS ↔ tile geometry)', Math.abs(cx - expectX) <= 0.5 * mpp + 0.01 && Math.abs(cy - expectY) <= 0.5 * mpp + 0.01,
           `clicked (${cx}, ${cy}), pixel centre (${expectX.toFixed(3)}, ${expectY.toFixed(3)})`);
         const truth = await apiJson(`terrain/height?x=${cx}&y=${cy}`);
@@ -452,10 +454,13 @@ async function run() {
     }
 
     // Screenshots: the state a person sees after the initial scans.
-    await page.evaluate(() => {
-      window.terragrid.map.map.closePopup();
-      window.terragrid.map.fitGrid();
-    });
+    await page.evaluate(async (at) => {
+      const m = window.terragrid.map;
+      m.fitGrid();
+      // The readout as a person left it: the height of a known cell, not the far-away probe.
+      if (at) await m.showHeight(at);
+      m.map.closePopup();
+    }, clickedAt);
     await page.waitForFunction(() => {
       const m = window.terragrid.map;
       return Object.values(m.layers.terrain._tiles).every((t) => t.loaded);

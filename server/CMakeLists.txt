@@ -26,3 +26,9 @@ if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_server.
                                      nlohmann_json::nlohmann_json)
   target_compile_definitions(bench_server PRIVATE TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}")
 endif()
+if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_server_octree.cpp)
+  add_executable(bench_server_octree ${CMAKE_SOURCE_DIR}/bench/bench_server_octree.cpp)
+  target_link_libraries(bench_server_octree PRIVATE terragrid_mapping)
+  target_compile_definitions(bench_server_octree PRIVATE
+    TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}")
+endif()

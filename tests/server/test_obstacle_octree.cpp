@@ -4,6 +4,7 @@
 #include <octomap/AbstractOcTree.h>
 #include <octomap/OcTree.h>
 
+#include <cmath>
 #include <memory>
 #include <sstream>
 
@@ -49,7 +50,41 @@ TEST(ObstacleOctree, ObstacleHitIsOccupiedAndItsRayFree) {
   EXPECT_EQ(s.scans_inserted, 1u);
   EXPECT_EQ(s.lag_scans, 0u);
   EXPECT_EQ(s.occupied_voxels_last, 1u);
-  EXPECT_EQ(s.free_voxels_last, 50u);  // 10 m / 0.2 m voxels along the x axis
+  // 10 m of free space: 12 coarse (0.8 m) leaves, then the hit's own coarse cell at full
+  // resolution: the 2 voxels before the hit.
+  EXPECT_EQ(s.free_voxels_last, 14u);
+}
+
+TEST(ObstacleOctree, FreeSpaceAwayFromObstaclesIsKeptCoarse) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 2}, {{{10.05f, 0.05f, 2.05f}, kObstacle}}));
+  octree.processPending();
+  std::istringstream in(octree.fullSnapshot());
+  std::unique_ptr<octomap::AbstractOcTree> any(octomap::AbstractOcTree::read(in));
+  auto* tree = dynamic_cast<octomap::OcTree*>(any.get());
+  ASSERT_NE(tree, nullptr);
+  std::size_t coarse = 0, fine = 0;
+  for (auto it = tree->begin_leafs(); it != tree->end_leafs(); ++it) {
+    if (std::abs(it.getSize() - 0.8) < 1e-6) ++coarse;
+    if (std::abs(it.getSize() - 0.2) < 1e-6) ++fine;
+  }
+  EXPECT_EQ(coarse, 12u);
+  EXPECT_GE(fine, 3u);  // the hit and the voxels before it (plus siblings of the refined cell)
+}
+
+TEST(ObstacleOctree, ARayPassingNextToAnObstacleDoesNotErodeIt) {
+  ObstacleOctree octree(testConfig(), false);
+  octree.submit(scanOf({0, 0, 0.05}, {{{5.05f, 0.25f, 0.05f}, kObstacle}}));
+  octree.processPending();
+  ASSERT_TRUE(octree.isOccupied({5.05, 0.25, 0.05}));
+  // Rays along y = 0.05 cross the obstacle's coarse cell, one voxel beside it.
+  for (int i = 0; i < 10; ++i) {
+    octree.submit(scanOf({0, 0.05, 0.05}, {{{10.05f, 0.05f, 0.05f}, kObstacle}}));
+    octree.processPending();
+  }
+  EXPECT_TRUE(octree.isOccupied({5.05, 0.25, 0.05}));
+  EXPECT_FALSE(octree.isOccupied({5.05, 0.05, 0.05}));
+  EXPECT_GE(octree.occupancy({5.05, 0.05, 0.05}), 0.0);
 }
 
 TEST(ObstacleOctree, GroundPointClearsItsRayButNotItsEndVoxel) {
@@ -168,7 +203,7 @@ TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
   for (int i = 0; i < 200; ++i)
     octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
   s = octree.stats();
-  EXPECT_LE(s.queue_depth, 1u + 32u);
+  EXPECT_LE(s.queue_depth, 1u + 8u);
   EXPECT_EQ(s.scans_dropped + s.queue_depth, 200u);
   EXPECT_EQ(s.lag_scans, s.queue_depth);
 }

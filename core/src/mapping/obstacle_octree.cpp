@@ -35,6 +35,20 @@ octomap::OcTreeKey unpackKey(std::uint64_t v) {
                             static_cast<octomap::key_type>((v >> 32) & 0xffff));
 }
 
+// Z-order (Morton) code of a packed key: keys sorted by it are visited depth-first, so
+// consecutive tree descents share their path and stay in cache (~4× faster than hash order).
+std::uint64_t spreadBits(std::uint64_t v) {
+  v &= 0xffff;
+  v = (v | (v << 16)) & 0x0000ff0000ffull;
+  v = (v | (v << 8)) & 0x00f00f00f00full;
+  v = (v | (v << 4)) & 0x0c30c30c30c3ull;
+  v = (v | (v << 2)) & 0x249249249249ull;
+  return v;
+}
+std::uint64_t mortonOf(std::uint64_t packed) {
+  return spreadBits(packed) | (spreadBits(packed >> 16) << 1) | (spreadBits(packed >> 32) << 2);
+}
+
 // Open addressing, linear probing; the all-ones word is the empty slot (no 48-bit key has it).
 class KeySet {
  public:
@@ -69,6 +83,15 @@ class KeySet {
     for (std::uint64_t v : slots_)
       if (v != kEmpty) f(v);
   }
+  // The keys in Z-order (see mortonOf).
+  template <typename F>
+  void forEachSorted(F&& f) const {
+    sorted_.clear();
+    for (std::uint64_t v : slots_)
+      if (v != kEmpty) sorted_.push_back({mortonOf(v), v});
+    std::sort(sorted_.begin(), sorted_.end());
+    for (const auto& [m, v] : sorted_) f(v);
+  }
 
  private:
   std::size_t slot(std::uint64_t key) const {
@@ -85,6 +108,7 @@ class KeySet {
       if (v != kEmpty) insert(v);
   }
   std::vector<std::uint64_t> slots_;
+  mutable std::vector<std::pair<std::uint64_t, std::uint64_t>> sorted_;
   std::size_t mask_ = 0;
   int shift_ = 48;
   std::size_t size_ = 0;
@@ -95,12 +119,45 @@ enum class Overlap { kOutside, kPartial, kInside };
 
 constexpr unsigned kTreeDepth = 16;
 constexpr octomap::key_type kTreeMaxVal = 32768;
+// Free space away from any detail is kept 2 levels up: 4 × 4 × 4 voxels per leaf.
+constexpr unsigned kCoarseShift = 2;
+constexpr unsigned kCoarseDepth = kTreeDepth - kCoarseShift;
+// Detail crossed on the way is walked at full resolution by every 8th free-space ray (measured:
+// 1 → 185k fine voxels and ~2× the insert time per KITTI scan, 8 → 55k; bench_server_octree).
+constexpr std::size_t kDetailRayStride = 8;
 
 // The OcTree with subtree deletion that frees every node and child array (OctoMap's own
 // deleteNode leaks the child arrays of the inner nodes it removes).
 class MapTree : public octomap::OcTree {
  public:
   using octomap::OcTree::OcTree;
+
+  // Adds `log_odds` to the depth-14 node containing `key`, creating it as a coarse leaf when
+  // missing. A node that has finer children is left alone (the caller walks those at full
+  // resolution). Returns whether a node was updated. Inner nodes are left stale (lazy).
+  bool updateCoarse(const octomap::OcTreeKey& key, float log_odds) {
+    if (root == nullptr) {
+      root = new octomap::OcTreeNode();
+      ++tree_size;
+    }
+    octomap::OcTreeNode* node = root;
+    bool created = false;  // nodes made on this descent are inner nodes, not coarser leaves
+    for (unsigned depth = 0; depth < kCoarseDepth; ++depth) {
+      const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - depth));
+      if (!nodeChildExists(node, pos)) {
+        if (depth > 0 && !created && !nodeHasChildren(node)) {
+          expandNode(node);  // a coarser leaf: refine it, its value goes to the children
+        } else {
+          createNodeChild(node, pos);
+          created = true;
+        }
+      }
+      node = getNodeChild(node, pos);
+    }
+    if (nodeHasChildren(node)) return false;
+    updateNodeLogOdds(node, log_odds);
+    return true;
+  }
 
   // Deletes every node whose box is inside the region (per `classify(centre, half_size)`);
   // returns the leaves deleted.
@@ -186,12 +243,13 @@ struct Batch {
   std::vector<std::shared_ptr<const LabelledScan>> scans;
 };
 
-constexpr std::size_t kMaxScansPerSlot = 32;  // the last slot absorbs at most this many
+constexpr std::size_t kMaxScansPerSlot = 8;  // the last slot absorbs at most this many
 
 }  // namespace
 
 struct ObstacleOctree::Impl {
-  explicit Impl(const OctreeConfig& c) : config(c), tree(c.resolution_m) {
+  explicit Impl(const OctreeConfig& c)
+      : config(c), tree(c.resolution_m), coarse_tree(c.resolution_m * (1 << kCoarseShift)) {
     tree.setProbHit(c.prob_hit);
     tree.setProbMiss(c.prob_miss);
     tree.setClampingThresMin(c.clamping_min);
@@ -227,8 +285,17 @@ struct ObstacleOctree::Impl {
   KeySet free_keys;
   KeySet hit_keys;
   KeySet ray_ends;
+  KeySet coarse_free;  // depth-14 cells cleared as a whole
+  KeySet detailed;     // depth-14 cells walked at full resolution
+  KeySet plain;        // depth-14 cells known to have no detail
   KeySet parents_a, parents_b;
-  octomap::KeyRay key_ray;
+  struct Ray {
+    octomap::point3d origin, end;
+    std::uint64_t end_key;
+  };
+  std::vector<Ray> rays;
+  octomap::OcTree coarse_tree;  // only for coarse ray keys; holds no nodes
+  octomap::KeyRay key_ray, fine_ray;
 
   void run() {
     for (;;) {
@@ -256,13 +323,9 @@ struct ObstacleOctree::Impl {
     return scans;
   }
 
-  // Casts a ray from origin to end (end voxel excluded) into free_keys.
-  void castFree(const octomap::point3d& origin, const octomap::point3d& end) {
-    if (!tree.computeRayKeys(origin, end, key_ray)) return;
-    for (const octomap::OcTreeKey& k : key_ray) free_keys.insert(packKey(k));
-  }
-
-  void collect(const LabelledScan& scan, std::uint64_t& rays) {
+  // Pass 1 over a scan: hit voxels, and the free-space rays to cast (one per end voxel and
+  // update: the end-point voxel downsampling), ends cut at max_range.
+  void collect(const LabelledScan& scan) {
     const octomap::point3d origin(static_cast<float>(scan.origin.x()),
                                   static_cast<float>(scan.origin.y()),
                                   static_cast<float>(scan.origin.z()));
@@ -278,24 +341,116 @@ struct ObstacleOctree::Impl {
       if (!p.allFinite()) continue;
       octomap::point3d end(p.x(), p.y(), p.z());
       const double range = (end - origin).norm();
-      if (max_range > 0.0 && range > max_range) {
+      const bool too_far = max_range > 0.0 && range > max_range;
+      if (too_far) {
         // Too far to trust the hit: the ray only clears, up to max_range.
         if (!rays_on) continue;
         end = origin + (end - origin) * static_cast<float>(max_range / range);
-        octomap::OcTreeKey key;
-        if (!tree.coordToKeyChecked(end, key) || !ray_ends.insert(packKey(key))) continue;
-        castFree(origin, end);
-        ++rays;
-        continue;
       }
       octomap::OcTreeKey key;
       if (!tree.coordToKeyChecked(end, key)) continue;
       const std::uint64_t packed = packKey(key);
-      if (obstacle) hit_keys.insert(packed);
-      // One free-space ray per end voxel and update (the hint's end-point voxel downsampling).
-      if (!rays_on || !ray_ends.insert(packed)) continue;
-      castFree(origin, end);
-      ++rays;
+      if (obstacle && !too_far) {
+        hit_keys.insert(packed);
+        detailed.insert(coarseOf(packed));
+      }
+      if (rays_on && ray_ends.insert(coarseOf(packed))) rays.push_back({origin, end, packed});
+    }
+  }
+
+  // The depth-14 ancestor of a fine key (4 × 4 × 4 voxels, 0.8 m at 0.2 m), packed.
+  static std::uint64_t coarseOf(std::uint64_t fine) {
+    const octomap::OcTreeKey k = unpackKey(fine);
+    return packKey(octomap::OcTreeKey(static_cast<octomap::key_type>(k.k[0] >> kCoarseShift),
+                                      static_cast<octomap::key_type>(k.k[1] >> kCoarseShift),
+                                      static_cast<octomap::key_type>(k.k[2] >> kCoarseShift)));
+  }
+  static octomap::OcTreeKey fineKeyOfCoarse(std::uint64_t coarse) {
+    const octomap::OcTreeKey k = unpackKey(coarse);
+    return octomap::OcTreeKey(static_cast<octomap::key_type>(k.k[0] << kCoarseShift),
+                              static_cast<octomap::key_type>(k.k[1] << kCoarseShift),
+                              static_cast<octomap::key_type>(k.k[2] << kCoarseShift));
+  }
+
+  // Whether a coarse cell holds finer detail (hits now or fine nodes in the tree). Caller holds
+  // the tree lock (shared is enough).
+  bool isDetailed(std::uint64_t coarse) {
+    if (detailed.contains(coarse)) return true;
+    if (plain.contains(coarse)) return false;
+    const octomap::OcTreeNode* node = tree.search(fineKeyOfCoarse(coarse), kCoarseDepth);
+    if (node != nullptr && tree.nodeHasChildren(node)) {
+      detailed.insert(coarse);
+      return true;
+    }
+    plain.insert(coarse);
+    return false;
+  }
+
+  // Pass 2: free space. Each ray is walked at the coarse level (0.8 m); a coarse cell with no
+  // finer detail is cleared as one coarse leaf, a cell with detail (hits, occupied voxels) is
+  // walked at full resolution so obstacles next to a ray are not eroded. Caller holds the tree
+  // lock shared.
+  void castRays() {
+    const double coarse_size = config.resolution_m * (1 << kCoarseShift);
+    const std::size_t every = kDetailRayStride;
+    for (std::size_t r = 0; r < rays.size(); ++r) {
+      const Ray& ray = rays[r];
+      // Detail crossed on the way (not at the end) is walked by every `every`-th ray only: enough
+      // to clear what moved within a few scans at a fraction of the cost.
+      const bool walk_detail = r % every == 0;
+      if (!coarse_tree.computeRayKeys(ray.origin, ray.end, key_ray)) continue;
+      // Coarse-tree keys → depth-14 keys of the fine tree: k_fine14 = k_coarse − 3·2^13.
+      auto fine14 = [](const octomap::OcTreeKey& k) {
+        return packKey(octomap::OcTreeKey(static_cast<octomap::key_type>(k.k[0] - 24576),
+                                          static_cast<octomap::key_type>(k.k[1] - 24576),
+                                          static_cast<octomap::key_type>(k.k[2] - 24576)));
+      };
+      for (const octomap::OcTreeKey& k : key_ray) {
+        const std::uint64_t c = fine14(k);
+        if (isDetailed(c)) {
+          if (walk_detail) fineSegment(ray, c, coarse_size);
+        } else {
+          coarse_free.insert(c);
+        }
+      }
+      // The end's own coarse cell (not in the ray keys): only its detail is walked.
+      const std::uint64_t end_cell = coarseOf(ray.end_key);
+      if (isDetailed(end_cell)) fineSegment(ray, end_cell, coarse_size);
+    }
+  }
+
+  // Fine voxels of `ray` inside coarse cell `c` (end voxel excluded).
+  void fineSegment(const Ray& ray, std::uint64_t c, double coarse_size) {
+    const octomap::OcTreeKey k = unpackKey(c);
+    const octomap::point3d d = ray.end - ray.origin;
+    double t0 = 0.0, t1 = 1.0;
+    for (unsigned a = 0; a < 3; ++a) {
+      const double lo = (static_cast<int>(k.k[a]) - 8192) * coarse_size, hi = lo + coarse_size;
+      const double o = ray.origin(a), v = d(a);
+      if (std::abs(v) < 1e-12) {
+        if (o < lo || o >= hi) return;
+        continue;
+      }
+      double ta = (lo - o) / v, tb = (hi - o) / v;
+      if (ta > tb) std::swap(ta, tb);
+      t0 = std::max(t0, ta);
+      t1 = std::min(t1, tb);
+    }
+    if (t0 >= t1) return;
+    // A little past both faces; the ancestor test keeps only this cell's voxels.
+    const double eps = 1e-3 / std::max(1e-6, static_cast<double>(d.norm()));
+    const octomap::point3d a = ray.origin + d * static_cast<float>(std::max(0.0, t0 - eps));
+    const octomap::point3d b = ray.origin + d * static_cast<float>(std::min(1.0, t1 + eps));
+    if (!tree.computeRayKeys(a, b, fine_ray)) return;
+    for (const octomap::OcTreeKey& f : fine_ray) {
+      const std::uint64_t packed = packKey(f);
+      if (packed != ray.end_key && coarseOf(packed) == c) free_keys.insert(packed);
+    }
+    // computeRayKeys stops before b: add b's voxel when it is still inside and not the end.
+    octomap::OcTreeKey last;
+    if (t1 < 1.0 && tree.coordToKeyChecked(b, last)) {
+      const std::uint64_t packed = packKey(last);
+      if (packed != ray.end_key && coarseOf(packed) == c) free_keys.insert(packed);
     }
   }
 
@@ -304,13 +459,20 @@ struct ObstacleOctree::Impl {
     free_keys.clear();
     hit_keys.clear();
     ray_ends.clear();
-    std::uint64_t rays = 0;
+    coarse_free.clear();
+    detailed.clear();
+    plain.clear();
+    rays.clear();
     // Newest first: with end-voxel thinning the newest origin casts the ray.
-    for (auto it = scans.rbegin(); it != scans.rend(); ++it) collect(**it, rays);
+    for (auto it = scans.rbegin(); it != scans.rend(); ++it) collect(**it);
+    {
+      std::shared_lock lock(tree_mutex);
+      castRays();
+    }
+    const std::uint64_t ray_count = rays.size();
     const double raycast_ms = msSince(start);
     const auto apply_start = Clock::now();
     std::size_t free_count = 0;
-    bool trimmed = false;
     {
       std::unique_lock lock(tree_mutex);
       if (gen != generation.load()) {  // reset() while we were casting: drop this update
@@ -320,18 +482,23 @@ struct ObstacleOctree::Impl {
         idle_cv.notify_all();
         return;
       }
-      free_keys.forEach([&](std::uint64_t k) {
+      free_keys.forEachSorted([&](std::uint64_t k) {
         if (hit_keys.contains(k)) return;  // hit wins (computeUpdate's rule)
         tree.updateNode(unpackKey(k), free_update, true);
         ++free_count;
       });
-      hit_keys.forEach([&](std::uint64_t k) { tree.updateNode(unpackKey(k), hit_update, true); });
+      hit_keys.forEachSorted(
+          [&](std::uint64_t k) { tree.updateNode(unpackKey(k), hit_update, true); });
+      coarse_free.forEachSorted([&](std::uint64_t c) {
+        if (tree.updateCoarse(fineKeyOfCoarse(c), free_update)) ++free_count;
+        free_keys.insert(packKey(fineKeyOfCoarse(c)));  // for the inner-node pass
+      });
       updateInnerAlongKeys();
-      trimmed = trimToRadius(scans.back()->origin);
+      trimToRadius(scans.back()->origin);
     }
     const double apply_ms = msSince(apply_start);
     const double total_ms = msSince(start);
-    bool recount = trimmed;
+    bool recount = false;
     {
       std::lock_guard q(queue_mutex);
       // Small trees are cheap to count: always; big ones at most once a second.
@@ -345,7 +512,7 @@ struct ObstacleOctree::Impl {
     stats.insert_ms_last = total_ms / static_cast<double>(scans.size());
     stats.raycast_ms_last = raycast_ms;
     stats.apply_ms_last = apply_ms;
-    stats.rays_last = rays;
+    stats.rays_last = ray_count;
     stats.free_voxels_last = free_count;
     stats.occupied_voxels_last = hit_keys.size();
     in_progress = 0;
@@ -369,7 +536,7 @@ struct ObstacleOctree::Impl {
                                static_cast<octomap::key_type>((key.k[1] >> shift) << shift),
                                static_cast<octomap::key_type>((key.k[2] >> shift) << shift))));
       });
-      parents.forEach([&](std::uint64_t k) {
+      parents.forEachSorted([&](std::uint64_t k) {
         octomap::OcTreeNode* node = tree.search(unpackKey(k), depth);
         if (node != nullptr && tree.nodeHasChildren(node)) node->updateOccupancyChildren();
       });

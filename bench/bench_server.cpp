@@ -1,0 +1,261 @@
+// bench_server: load test of a running terragrid-server (started by scripts/bench_server.sh).
+//
+// Posts the shared KITTI scans 0–9 in a loop, each with its own rotation but placed `--step`
+// metres further along a straight line (so the map keeps growing: 1000 scans × 5 m = 5 km),
+// either as fast as the server answers (--rate 0) or paced at --rate scans/s. Meanwhile one
+// thread GETs terrain tiles around the vehicle. Prints POST→labels latency (median, p99) next to
+// the server's own segmentation time, sustained scans/s, octree insertion per scan and its lag,
+// tile latency under load, and the server's peak RSS (--pid, from /proc).
+//
+//   bench_server --url http://127.0.0.1:PORT [--scans 1000] [--rate 0] [--step 5] [--pid PID]
+//                [--token T] [--json]
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "terragrid/kitti_sequence.hpp"
+#include "terragrid/pose.hpp"
+// httplib after Eigen.
+#include <httplib.h>
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+
+double msSince(Clock::time_point t) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(q * (v.size() - 1) + 0.5));
+  return v[i];
+}
+
+std::string readFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), {}};
+}
+
+long procKb(int pid, const char* key) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind(key, 0) == 0) return std::atol(line.c_str() + std::strlen(key));
+  }
+  return -1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string url, token,
+      sequence = std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
+  int scans = 1000, pid = 0;
+  double rate = 0.0, step = 5.0;
+  bool as_json = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::cerr << a << " needs a value\n";
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--url")
+      url = next();
+    else if (a == "--scans")
+      scans = std::stoi(next());
+    else if (a == "--rate")
+      rate = std::stod(next());
+    else if (a == "--step")
+      step = std::stod(next());
+    else if (a == "--pid")
+      pid = std::stoi(next());
+    else if (a == "--token")
+      token = next();
+    else if (a == "--sequence")
+      sequence = next();
+    else if (a == "--json")
+      as_json = true;
+    else {
+      std::cerr << "usage: bench_server --url URL [--scans N] [--rate R] [--step M] [--pid PID] "
+                   "[--token T] [--sequence DIR] [--json]\n";
+      return 2;
+    }
+  }
+  if (url.rfind("http://", 0) != 0) {
+    std::cerr << "bench_server: --url http://HOST:PORT is required\n";
+    return 2;
+  }
+  const std::string hostport = url.substr(7);
+  const std::string host = hostport.substr(0, hostport.rfind(':'));
+  const int port = std::stoi(hostport.substr(hostport.rfind(':') + 1));
+
+  const terragrid::KittiSequence seq(sequence);
+  std::vector<std::string> bodies;
+  std::vector<terragrid::Pose> poses;
+  for (int f = 0; f < 10 && seq.hasScan(f); ++f) {
+    bodies.push_back(readFile(seq.scanPath(f)));
+    poses.push_back(seq.pose(f));
+  }
+  if (bodies.empty()) {
+    std::cerr << "bench_server: no scans in " << sequence << "\n";
+    return 1;
+  }
+  const Eigen::Vector3d start = poses[0].translation();
+
+  httplib::Headers headers = {{"Accept", "application/octet-stream"}};
+  if (!token.empty()) headers.emplace("Authorization", "Bearer " + token);
+
+  std::atomic<bool> done{false};
+  std::atomic<double> vehicle_x{start.x()}, vehicle_y{start.y()};
+  std::vector<double> tile_ms;
+  std::thread tiler([&] {
+    httplib::Client c(host, port);
+    c.set_read_timeout(60, 0);
+    const double span = 256 * 0.33;
+    int k = 0;
+    while (!done) {
+      const long tx = static_cast<long>(std::floor(vehicle_x / span)) + (k % 3) - 1;
+      const long ty = static_cast<long>(std::floor(-vehicle_y / span)) + (k / 3 % 3) - 1;
+      const std::string path = "/api/v1/terrain/tiles/20/" + std::to_string(tx) + "/" +
+                               std::to_string(ty) + ".png" + (k % 2 ? "?encoding=color" : "");
+      const auto t0 = Clock::now();
+      auto r = c.Get(path.c_str());
+      if (r && r->status == 200) tile_ms.push_back(msSince(t0));
+      ++k;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+  });
+
+  httplib::Client client(host, port);
+  client.set_read_timeout(120, 0);
+  client.set_write_timeout(120, 0);
+  std::vector<double> latency, seg, server_total;
+  std::vector<double> lag_samples;
+  double insert_ms_sum = 0.0;
+  int insert_samples = 0, failures = 0;
+  const auto begin = Clock::now();
+  for (int k = 0; k < scans; ++k) {
+    if (rate > 0) {
+      const auto due = begin + std::chrono::duration_cast<Clock::duration>(
+                                   std::chrono::duration<double>(k / rate));
+      std::this_thread::sleep_until(due);
+    }
+    const std::size_t f = static_cast<std::size_t>(k) % bodies.size();
+    terragrid::Pose pose = poses[f];
+    pose.translation() = start + Eigen::Vector3d(step * k, 0.0, 0.0);
+    const std::string path = "/api/v1/scans?pose=" + terragrid::poseToString(pose);
+    const auto t0 = Clock::now();
+    auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream");
+    const double ms = msSince(t0);
+    if (!r || r->status != 200) {
+      ++failures;
+      continue;
+    }
+    latency.push_back(ms);
+    seg.push_back(std::stod(r->get_header_value("X-Segmentation-Ms")));
+    server_total.push_back(std::stod(r->get_header_value("X-Total-Ms")));
+    vehicle_x = pose.translation().x();
+    vehicle_y = pose.translation().y();
+    if (k % 20 == 19) {
+      auto s = client.Get("/api/v1/status");
+      if (s && s->status == 200) {
+        const json j = json::parse(s->body);
+        lag_samples.push_back(j["octree_lag_scans"].get<double>());
+        insert_ms_sum += j["octree"]["insert_ms_last"].get<double>();
+        ++insert_samples;
+      }
+    }
+  }
+  const double wall_s = msSince(begin) / 1e3;
+  // Let the octree catch up, then read its totals.
+  json status;
+  const auto drain = Clock::now();
+  for (;;) {
+    auto s = client.Get("/api/v1/status");
+    if (s && s->status == 200) status = json::parse(s->body);
+    if (status.is_object() && status["octree_lag_scans"].get<int>() == 0) break;
+    if (msSince(drain) > 120000) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  const double drain_s = msSince(drain) / 1e3;
+  done = true;
+  tiler.join();
+
+  const double med_latency = percentile(latency, 0.5), med_seg = percentile(seg, 0.5);
+  const json& o = status["octree"];
+  const double inserted = o["scans_inserted"].get<double>();
+  json out = {
+      {"scans_posted", scans},
+      {"failures", failures},
+      {"rate_requested", rate},
+      {"path_length_m", step * scans},
+      {"post_to_labels_ms", {{"median", med_latency}, {"p99", percentile(latency, 0.99)}}},
+      {"server_request_ms", {{"median", percentile(server_total, 0.5)}}},
+      {"segmentation_ms", {{"median", med_seg}, {"p99", percentile(seg, 0.99)}}},
+      {"overhead_ms_median", med_latency - med_seg},
+      {"scans_per_second", latency.size() / wall_s},
+      {"octree",
+       {{"scans_inserted", inserted},
+        {"scans_dropped", o["scans_dropped"]},
+        {"updates", o["updates"]},
+        {"inserted_per_second", inserted / (wall_s + drain_s)},
+        {"insert_ms_per_scan_mean_sampled", insert_samples ? insert_ms_sum / insert_samples : 0.0},
+        {"lag_scans_median", percentile(lag_samples, 0.5)},
+        {"lag_scans_max", percentile(lag_samples, 1.0)},
+        {"drain_s", drain_s},
+        {"nodes", o["nodes"]},
+        {"memory_bytes", o["memory_bytes"]}}},
+      {"tile_ms",
+       {{"median", percentile(tile_ms, 0.5)},
+        {"p99", percentile(tile_ms, 0.99)},
+        {"count", tile_ms.size()}}},
+  };
+  if (pid > 0) {
+    out["server_peak_rss_mib"] = procKb(pid, "VmHWM:") / 1024.0;
+    out["server_rss_mib"] = procKb(pid, "VmRSS:") / 1024.0;
+  }
+  if (as_json) {
+    std::cout << out.dump(2) << "\n";
+    return failures == 0 ? 0 : 1;
+  }
+  std::printf("scans posted            %d (%d failed), path %.0f m, rate %s\n", scans, failures,
+              step * scans, rate > 0 ? std::to_string(rate).c_str() : "max");
+  std::printf("POST->labels            median %.2f ms, p99 %.2f ms\n", med_latency,
+              percentile(latency, 0.99));
+  std::printf("segmentation (server)   median %.2f ms, p99 %.2f ms\n", med_seg,
+              percentile(seg, 0.99));
+  std::printf("overhead over seg.      median %.2f ms\n", med_latency - med_seg);
+  std::printf("sustained ingest        %.1f scans/s\n", latency.size() / wall_s);
+  std::printf(
+      "octree                  %.0f inserted (%.1f/s incl. %.1f s drain), %s dropped, "
+      "%s updates\n",
+      inserted, inserted / (wall_s + drain_s), drain_s, o["scans_dropped"].dump().c_str(),
+      o["updates"].dump().c_str());
+  std::printf(
+      "octree insert           %.1f ms per scan (sampled mean), lag median %.0f max %.0f "
+      "scans\n",
+      insert_samples ? insert_ms_sum / insert_samples : 0.0, percentile(lag_samples, 0.5),
+      percentile(lag_samples, 1.0));
+  std::printf("octree size             %s nodes, %.1f MiB\n", o["nodes"].dump().c_str(),
+              o["memory_bytes"].get<double>() / 1048576.0);
+  std::printf("tile GET under load     median %.2f ms, p99 %.2f ms (%zu tiles)\n",
+              percentile(tile_ms, 0.5), percentile(tile_ms, 0.99), tile_ms.size());
+  if (pid > 0)
+    std::printf("server RSS              peak %.0f MiB, now %.0f MiB\n",
+                out["server_peak_rss_mib"].get<double>(), out["server_rss_mib"].get<double>());
+  return failures == 0 ? 0 : 1;
+}

@@ -13,20 +13,23 @@ constexpr double kBlock = 8.0;             // m, coarse bounds
 constexpr double kCell = 1.0;              // m, fine bounds
 constexpr int kCellsPerBlock = 8;          // kBlock / kCell
 constexpr double kMinStep = 0.05;          // m, smallest march step inside a cell
+constexpr double kMaxSecantStep = 1.0;     // m
 constexpr double kNudge = 1e-6;            // m, to step over a cell boundary
 constexpr double kRefineTolerance = 1e-4;  // m, bracket width
 // Vertical gap accepted as a hit: 0.01 mm, i.e. under 1 mm along even a ray grazing at 1°.
 constexpr double kGapTolerance = 1e-5;
 
-// Distance along d from p to the exit of the axis-aligned cell [lo, lo + size]².
-double cellExit(const Eigen::Vector2d& p, const Eigen::Vector2d& d, const Eigen::Vector2d& lo,
-                double size) {
-  double t = std::numeric_limits<double>::infinity();
-  if (d.x() > 0.0) t = std::min(t, (lo.x() + size - p.x()) / d.x());
-  if (d.x() < 0.0) t = std::min(t, (lo.x() - p.x()) / d.x());
-  if (d.y() > 0.0) t = std::min(t, (lo.y() + size - p.y()) / d.y());
-  if (d.y() < 0.0) t = std::min(t, (lo.y() - p.y()) / d.y());
-  return std::max(t, 0.0);
+// Distance along d from p to the exit of the axis-aligned cell [lo, lo + size]², with inv the
+// componentwise inverse of d (infinite components never chosen).
+double cellExit(const Eigen::Vector2d& p, const Eigen::Vector2d& d, const Eigen::Vector2d& inv,
+                const Eigen::Vector2d& lo, double size) {
+  const double tx = d.x() > 0.0   ? (lo.x() + size - p.x()) * inv.x()
+                    : d.x() < 0.0 ? (lo.x() - p.x()) * inv.x()
+                                  : std::numeric_limits<double>::infinity();
+  const double ty = d.y() > 0.0   ? (lo.y() + size - p.y()) * inv.y()
+                    : d.y() < 0.0 ? (lo.y() - p.y()) * inv.y()
+                                  : std::numeric_limits<double>::infinity();
+  return std::max(std::min(tx, ty), 0.0);
 }
 
 }  // namespace
@@ -126,7 +129,7 @@ const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
     c.min = static_cast<float>(mn - 0.5 * diff - 0.01);
     c.max = static_cast<float>(mx + 0.5 * diff + 0.01);
     // Slope bound for safe steps: steepest sampled rise per metre, with a safety factor.
-    c.slope = static_cast<float>(1.5 * diff / spacing + 0.05);
+    c.slope = static_cast<float>(1.25 * diff / spacing + 0.01);
   }
   return c;
 }
@@ -166,23 +169,27 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
   const Eigen::Vector2d oxy(o.x(), o.y());
   const Eigen::Vector2d dxy(d.x(), d.y());
   const double horizontal = dxy.norm();
-  const double f0 = gap(o, d, 0.0);
-  if (f0 <= 0.0) return false;  // the origin is under the ground: no meaningful hit
+  const Eigen::Vector2d inv(dxy.x() != 0.0 ? 1.0 / dxy.x() : 0.0,
+                            dxy.y() != 0.0 ? 1.0 / dxy.y() : 0.0);
   if (horizontal < 1e-9) {
-    if (d.z() >= 0.0) return false;
+    const double f0 = gap(o, d, 0.0);
+    if (f0 <= 0.0 || d.z() >= 0.0) return false;
     t_hit = f0 / -d.z();  // straight down: exact
     return t_hit <= t_max;
   }
   double t = 0.0;
   double last_above = 0.0;             // the ray is known to be above the ground here
   double t_eval = -1.0, f_eval = 0.0;  // the last sample (end of the last marched cell)
+  double t_prev = -1.0, f_prev = 0.0;  // the sample before it, for the secant
   while (t < t_max) {
     const Eigen::Vector2d p = oxy + t * dxy;
-    const int bi = static_cast<int>(std::floor((p.x() - origin_.x()) / kBlock));
-    const int bj = static_cast<int>(std::floor((p.y() - origin_.y()) / kBlock));
-    if (bi < 0 || bj < 0 || bi >= blocks_x_ || bj >= blocks_y_) return false;  // left the world
-    const double tb1 =
-        std::min(t + cellExit(p, dxy, origin_ + kBlock * Eigen::Vector2d(bi, bj), kBlock), t_max);
+    const double bu = (p.x() - origin_.x()) * (1.0 / kBlock),
+                 bv = (p.y() - origin_.y()) * (1.0 / kBlock);
+    if (!(bu >= 0.0 && bv >= 0.0)) return false;                     // left the world
+    const int bi = static_cast<int>(bu), bj = static_cast<int>(bv);  // truncation is floor here
+    if (bi >= blocks_x_ || bj >= blocks_y_) return false;
+    const double tb1 = std::min(
+        t + cellExit(p, dxy, inv, origin_ + kBlock * Eigen::Vector2d(bi, bj), kBlock), t_max);
     const Block& b = block(bi, bj);
     if (std::min(o.z() + t * d.z(), o.z() + tb1 * d.z()) > b.max) {
       last_above = tb1;
@@ -191,12 +198,15 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
     }
     while (t < tb1) {
       const Eigen::Vector2d q = oxy + t * dxy;
-      const int ai = std::clamp(static_cast<int>(std::floor((q.x() - origin_.x()) / kCell)),
-                                bi * kCellsPerBlock, bi * kCellsPerBlock + kCellsPerBlock - 1);
-      const int aj = std::clamp(static_cast<int>(std::floor((q.y() - origin_.y()) / kCell)),
-                                bj * kCellsPerBlock, bj * kCellsPerBlock + kCellsPerBlock - 1);
-      const double ta1 =
-          std::min(t + cellExit(q, dxy, origin_ + kCell * Eigen::Vector2d(ai, aj), kCell), tb1);
+      // Non-negative inside the world, so truncation is floor; clamped into this block.
+      const int ai =
+          std::clamp(static_cast<int>(std::max(0.0, (q.x() - origin_.x()) * (1.0 / kCell))),
+                     bi * kCellsPerBlock, bi * kCellsPerBlock + kCellsPerBlock - 1);
+      const int aj =
+          std::clamp(static_cast<int>(std::max(0.0, (q.y() - origin_.y()) * (1.0 / kCell))),
+                     bj * kCellsPerBlock, bj * kCellsPerBlock + kCellsPerBlock - 1);
+      const double ta1 = std::min(
+          t + cellExit(q, dxy, inv, origin_ + kCell * Eigen::Vector2d(ai, aj), kCell), tb1);
       const CellBounds& c = cell(ai, aj);
       if (std::min(o.z() + t * d.z(), o.z() + ta1 * d.z()) > c.max) {
         last_above = ta1;
@@ -210,25 +220,48 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
         ft = f_eval;
       } else {
         ft = gap(o, d, t);
+        t_prev = -1.0;
       }
       if (ft <= 0.0) {
         // Crossed somewhere after the last point known above (bounds were too tight).
         double fa = gap(o, d, last_above);
-        if (fa <= 0.0) last_above = 0.0, fa = f0;
+        if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
+        if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
         t_hit = refine(o, d, last_above, fa, t, ft);
         return t_hit <= t_max;
       }
-      const double closing = c.slope * horizontal - d.z();  // fastest the gap can shrink per metre
+      // Gap rates: going forward it shrinks at most `closing` per metre and grows at most
+      // `opening` per metre (so, seen backwards from a sample, it stays positive for f/opening).
+      const double closing = c.slope * horizontal - d.z();
+      const double opening = c.slope * horizontal + d.z();
       while (t < ta1) {
         // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
         // skimmed by well under a millimetre at most).
-        const double step = closing > 1e-9 ? std::max(ft / closing, kMinStep) : ta1 - t;
-        const double t2 = std::min(t + step, ta1);
-        const double f2 = gap(o, d, t2);
+        const double safe = closing > 1e-9 ? std::max(ft / closing, kMinStep) : ta1 - t;
+        double step = safe;
+        // Once the gap is seen shrinking, try a step just past the secant's predicted crossing
+        // (over-relaxed sphere tracing): on smooth ground the next sample is below and the
+        // refinement needs one or two evaluations.
+        const bool secant = t_prev >= 0.0 && f_prev > ft && t > t_prev;
+        if (secant)
+          step = std::max(
+              safe, std::min(1.05 * ft * (t - t_prev) / (f_prev - ft) + 0.02, kMaxSecantStep));
+        double t2 = std::min(t + step, ta1);
+        double f2 = gap(o, d, t2);
+        if (f2 > 0.0 && t2 - t > safe) {
+          // Landed above: accept only if the safe intervals of both samples cover the step
+          // (no crest can hide between them); else fall back to the safe step.
+          const bool covered = opening <= 0.0 || ft / closing + f2 / opening >= t2 - t;
+          if (!covered) {
+            t2 = std::min(t + safe, ta1);
+            f2 = gap(o, d, t2);
+          }
+        }
         if (f2 <= 0.0) {
           t_hit = refine(o, d, t, ft, t2, f2);
           return t_hit <= t_max;
         }
+        t_prev = t, f_prev = ft;
         t = t2, ft = f2;
       }
       t_eval = t, f_eval = ft;
@@ -362,8 +395,10 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
       if (sensor.dropout > 0.0 && unit(rng) < sensor.dropout) continue;
       const double range = std::max(0.0, hit.range + sensor.range_noise_m * gauss(rng));
       const double incidence = std::abs(hit.normal.dot(dw));
+      // Intensity noise: a cheap near-Gaussian (sum of three uniforms, unit variance).
+      const double u3 = unit(rng) + unit(rng) + unit(rng) - 1.5;
       double intensity =
-          reflectivity(hit.label) * (0.35 + 0.65 * incidence) + sensor.intensity_noise * gauss(rng);
+          reflectivity(hit.label) * (0.35 + 0.65 * incidence) + sensor.intensity_noise * 2.0 * u3;
       intensity = std::clamp(intensity, 0.0, 1.0);
       out.cloud.points.push_back(
           {static_cast<float>(ds.x() * range), static_cast<float>(ds.y() * range),

@@ -42,6 +42,9 @@ RoadPath::RoadPath(const Eigen::Vector2d& start, double heading_rad,
   if (carry > 1e-9) points_.push_back(p);  // the last, shorter chord
   if (points_.size() < 2) throw std::invalid_argument("RoadPath: empty path");
 
+  inv_len2_.resize(points_.size() - 1);
+  for (std::size_t i = 0; i + 1 < points_.size(); ++i)
+    inv_len2_[i] = 1.0 / (points_[i + 1] - points_[i]).squaredNorm();
   min_ = max_ = points_.front();
   for (const auto& q : points_) {
     min_ = min_.cwiseMin(q);
@@ -99,14 +102,16 @@ Eigen::Vector2d RoadPath::left(double s) const {
 double RoadPath::chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const {
   const Eigen::Vector2d a = points_[i];
   const Eigen::Vector2d d = points_[i + 1] - a;
-  f = std::clamp((p - a).dot(d) / d.squaredNorm(), 0.0, 1.0);
+  f = std::clamp((p - a).dot(d) * inv_len2_[i], 0.0, 1.0);
   return (p - (a + f * d)).squaredNorm();
 }
 
 bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
-  const int c = static_cast<int>(std::floor((p.x() - index_origin_.x()) / index_cell_));
-  const int r = static_cast<int>(std::floor((p.y() - index_origin_.y()) / index_cell_));
-  if (c < 0 || r < 0 || c >= index_cols_ || r >= index_rows_) return false;
+  const double u = (p.x() - index_origin_.x()) / index_cell_;
+  const double v = (p.y() - index_origin_.y()) / index_cell_;
+  if (!(u >= 0.0 && v >= 0.0)) return false;
+  const int c = static_cast<int>(u), r = static_cast<int>(v);  // truncation is floor here
+  if (c >= index_cols_ || r >= index_rows_) return false;
   int i = hint_[static_cast<std::size_t>(r) * index_cols_ + c];
   if (i < 0) return false;
   // Descend along the polyline from the hint to the nearest chord (the distance is unimodal

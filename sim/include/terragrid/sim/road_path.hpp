@@ -42,6 +42,7 @@ class RoadPath {
 
  private:
   std::vector<Eigen::Vector2d> points_;  // samples every step_ metres
+  std::vector<double> inv_len2_;         // 1 / squared length of every chord
   double step_ = 0.5;
   double length_ = 0.0;
   double band_ = 0.0;

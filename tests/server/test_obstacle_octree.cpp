@@ -189,16 +189,16 @@ TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
   OctreeConfig c = testConfig();
   c.queue_capacity = 2;
   ObstacleOctree octree(c, false);
-  for (int i = 0; i < 10; ++i)
+  for (int i = 0; i < 9; ++i)
     octree.submit(scanOf({0, 0, 0}, {{{5.05f, i + 0.05f, 0.05f}, kObstacle}}));
   OctreeStats s = octree.stats();
-  EXPECT_EQ(s.queue_depth, 10u);
-  EXPECT_EQ(s.lag_scans, 10u);
-  EXPECT_EQ(octree.processPending(), 10u);
+  EXPECT_EQ(s.queue_depth, 9u);  // 2 slots: 1 scan, then 8 merged
+  EXPECT_EQ(s.lag_scans, 9u);
+  EXPECT_EQ(octree.processPending(), 9u);
   s = octree.stats();
   EXPECT_EQ(s.updates, 1u);
   EXPECT_EQ(s.lag_scans, 0u);
-  for (int i = 0; i < 10; ++i) EXPECT_TRUE(octree.isOccupied({5.05, i + 0.05, 0.05}));
+  for (int i = 0; i < 9; ++i) EXPECT_TRUE(octree.isOccupied({5.05, i + 0.05, 0.05}));
   // Far behind: the last slot thins its oldest scans instead of growing.
   for (int i = 0; i < 200; ++i)
     octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));

@@ -104,6 +104,18 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   impl_ = std::make_unique<Impl>(config, n);
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
+  // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for
+  // fresh pages (a 64-beam sensor gives about 125 000 points; larger scans grow them once).
+  // Non-zero fills: zero-filling fresh heap memory may be skipped by the allocator, leaving the
+  // pages untouched.
+  constexpr std::size_t kTypicalPoints = 160000;
+  map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
+  for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
+  for (auto* v : {&m.distance, &m.xs, &m.ys, &m.zs}) v->assign(kTypicalPoints, 1.f);
+  m.kind.assign(kTypicalPoints, kOutside + 1);
+  for (auto& part : m.touched_parts) part.assign(part.capacity(), -1), part.clear();
+  m.touched.assign(m.touched.capacity(), -1);
+  m.touched.clear();
 
   const auto& s = config.segmentation;
   const std::size_t total = static_cast<std::size_t>(n) * n;

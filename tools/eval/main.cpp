@@ -131,6 +131,7 @@ int run(const Options& o) {
   GroundSegmenter segmenter(config);
   SegmentationMetrics metrics;
   std::vector<double> times;
+  std::map<std::string, std::vector<double>> stage_times;
   std::vector<std::uint8_t> labels;
   // A scan processed more than once is scored at its last processing.
   std::map<int, std::size_t> last_index;
@@ -139,7 +140,13 @@ int run(const Options& o) {
     const int f = frames[k];
     const PointCloud cloud = seq.readScan(f);
     segmenter.process(cloud, seq.pose(f), labels);
-    times.push_back(segmenter.lastTiming().total_ms);
+    const SegmentationTiming& t = segmenter.lastTiming();
+    times.push_back(t.total_ms);
+    stage_times["move"].push_back(t.move_ms);
+    stage_times["rasterize"].push_back(t.rasterize_ms);
+    stage_times["patches"].push_back(t.patches_ms);
+    stage_times["interpolate"].push_back(t.interpolate_ms);
+    stage_times["classify"].push_back(t.classify_ms);
     if (!o.predictions_out.empty()) {
       const auto path = std::filesystem::path(o.predictions_out) / scanFileName(f);
       std::ofstream out(path, std::ios::binary);
@@ -183,6 +190,9 @@ int run(const Options& o) {
                     {"p90", percentile(times, 0.9)},
                     {"max", times.empty() ? 0.0 : *std::max_element(times.begin(), times.end())}};
   j["thread_count"] = config.segmentation.thread_count;
+  nlohmann::json stages = nlohmann::json::object();
+  for (const auto& [name, values] : stage_times) stages[name] = percentile(values, 0.5);
+  j["stage_ms_median"] = stages;
   if (!o.terrain_gt.empty()) {
     const TerrainErrorStats t = terrain.overall();
     j["terrain_rmse_m"] = t.rmse_m;

@@ -6,6 +6,7 @@
 
 #include <cstdio>
 #include <random>
+#include <tuple>
 
 #include "terragrid/config.hpp"
 #include "terragrid/ground_segmenter.hpp"
@@ -15,13 +16,6 @@
 #include "terragrid/sim/sequence_writer.hpp"
 #include "terragrid/sim/trajectory.hpp"
 #include "terragrid/terrain_accuracy.hpp"
-
-#define FLOOR_URBAN_32 0, 0, 100, 100, 0
-#define FLOOR_HILLS_64 0, 0, 100, 100, 0
-#define FLOOR_SLOPE_64 0, 0, 100, 100, 0
-#define FLOOR_OFFROAD_64 0, 0, 100, 100, 0
-#define FLOOR_PRESET_F1 0
-#define FLOOR_PRESET_RMSE 100
 
 namespace {
 
@@ -109,22 +103,39 @@ TEST(SimDrive, Urban300ScansHdl32e) {
   const DriveResult r = drive("urban", "hdl32e", 300);
   EXPECT_GT(r.driven_m, 200.0);
   EXPECT_GT(r.grid_travel_m, 150.0) << "the grid must have slid with the vehicle";
-  expectFloors(r, {FLOOR_URBAN_32});
+  // Measured: F1 0.9861, IoU 0.9725, RMSE 0.849 m, p95 0.915 m, coverage 0.268.
+  expectFloors(r, {0.98, 0.965, 1.0, 1.1, 0.24});
 }
 
-TEST(SimDrive, HillsHdl64e) { expectFloors(drive("hills", "hdl64e", 60), {FLOOR_HILLS_64}); }
-TEST(SimDrive, Slope25Hdl64e) { expectFloors(drive("slope25", "hdl64e", 60), {FLOOR_SLOPE_64}); }
-TEST(SimDrive, OffroadHdl64e) { expectFloors(drive("offroad", "hdl64e", 60), {FLOOR_OFFROAD_64}); }
+// Shorter drives of the other scenes with the HDL-64E. Measured (60 scans):
+// hills F1 0.9878 IoU 0.9758 RMSE 0.078 p95 0.093 coverage 0.779;
+// slope25 F1 0.9632 IoU 0.9290 RMSE 0.139 p95 0.241 coverage 0.847;
+// offroad F1 0.9641 IoU 0.9307 RMSE 0.440 p95 0.351 coverage 0.537.
+TEST(SimDrive, HillsHdl64e) {
+  expectFloors(drive("hills", "hdl64e", 60), {0.98, 0.965, 0.10, 0.12, 0.72});
+}
+TEST(SimDrive, Slope25Hdl64e) {
+  expectFloors(drive("slope25", "hdl64e", 60), {0.955, 0.915, 0.17, 0.29, 0.80});
+}
+TEST(SimDrive, OffroadHdl64e) {
+  expectFloors(drive("offroad", "hdl64e", 60), {0.955, 0.915, 0.53, 0.42, 0.49});
+}
 
 // Every sensor preset end to end on the street: simulated, segmented with its config preset,
 // scored.
 TEST(SimDrive, EverySensorPresetEndToEnd) {
-  for (const std::string sensor : {"hdl64e", "hdl32e", "os1-64", "os-128"}) {
+  // Measured (25 scans): F1 / terrain RMSE hdl64e 0.9902 / 0.135, hdl32e 0.9883 / 0.564,
+  // os1-64 0.9767 / 0.169, os-128 0.9846 / 0.100.
+  const std::vector<std::tuple<std::string, double, double>> presets = {{"hdl64e", 0.985, 0.17},
+                                                                        {"hdl32e", 0.98, 0.7},
+                                                                        {"os1-64", 0.97, 0.21},
+                                                                        {"os-128", 0.975, 0.13}};
+  for (const auto& [sensor, f1, rmse] : presets) {
     SCOPED_TRACE(sensor);
     const DriveResult r = drive("urban", sensor, 25);
     EXPECT_GT(r.counts.tp, 10000u);
-    EXPECT_GE(r.counts.f1(), FLOOR_PRESET_F1);
-    EXPECT_LE(r.terrain.rmse_m, FLOOR_PRESET_RMSE);
+    EXPECT_GE(r.counts.f1(), f1);
+    EXPECT_LE(r.terrain.rmse_m, rmse);
   }
 }
 

@@ -124,6 +124,7 @@ int main(int argc, char** argv) {
   std::vector<double> tile_ms;
   std::thread tiler([&] {
     httplib::Client c(host, port);
+    c.set_tcp_nodelay(true);
     c.set_read_timeout(60, 0);
     const double span = 256 * 0.33;
     int k = 0;
@@ -141,6 +142,7 @@ int main(int argc, char** argv) {
   });
 
   httplib::Client client(host, port);
+  client.set_tcp_nodelay(true);
   client.set_read_timeout(120, 0);
   client.set_write_timeout(120, 0);
   std::vector<double> latency, seg, server_total;
@@ -238,6 +240,8 @@ int main(int argc, char** argv) {
               percentile(latency, 0.99));
   std::printf("segmentation (server)   median %.2f ms, p99 %.2f ms\n", med_seg,
               percentile(seg, 0.99));
+  std::printf("server handler->labels  median %.2f ms (parse, queue, segmentation)\n",
+              percentile(server_total, 0.5));
   std::printf("overhead over seg.      median %.2f ms\n", med_latency - med_seg);
   std::printf("sustained ingest        %.1f scans/s\n", latency.size() / wall_s);
   std::printf(

@@ -119,6 +119,9 @@ int main(int argc, char** argv) {
   server.set_read_timeout(static_cast<time_t>(timeout),
                           static_cast<time_t>((timeout - std::floor(timeout)) * 1e6));
   server.set_keep_alive_timeout(2);
+  // Small answers after big bodies: without TCP_NODELAY, Nagle + delayed ACK add up to 40 ms.
+  server.set_tcp_nodelay(true);
+
   terragrid::server::registerRoutes(server, service, options);
 
   int port = config.server.port;

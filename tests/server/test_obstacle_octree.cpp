@@ -189,21 +189,21 @@ TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
   OctreeConfig c = testConfig();
   c.queue_capacity = 2;
   ObstacleOctree octree(c, false);
-  for (int i = 0; i < 9; ++i)
+  for (int i = 0; i < 17; ++i)
     octree.submit(scanOf({0, 0, 0}, {{{5.05f, i + 0.05f, 0.05f}, kObstacle}}));
   OctreeStats s = octree.stats();
-  EXPECT_EQ(s.queue_depth, 9u);  // 2 slots: 1 scan, then 8 merged
-  EXPECT_EQ(s.lag_scans, 9u);
-  EXPECT_EQ(octree.processPending(), 9u);
+  EXPECT_EQ(s.queue_depth, 17u);  // 2 slots: 1 scan, then 16 merged
+  EXPECT_EQ(s.lag_scans, 17u);
+  EXPECT_EQ(octree.processPending(), 17u);
   s = octree.stats();
   EXPECT_EQ(s.updates, 1u);
   EXPECT_EQ(s.lag_scans, 0u);
-  for (int i = 0; i < 9; ++i) EXPECT_TRUE(octree.isOccupied({5.05, i + 0.05, 0.05}));
+  for (int i = 0; i < 17; ++i) EXPECT_TRUE(octree.isOccupied({5.05, i + 0.05, 0.05}));
   // Far behind: the last slot thins its oldest scans instead of growing.
   for (int i = 0; i < 200; ++i)
     octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
   s = octree.stats();
-  EXPECT_LE(s.queue_depth, 1u + 8u);
+  EXPECT_LE(s.queue_depth, 1u + 16u);
   EXPECT_EQ(s.scans_dropped + s.queue_depth, 200u);
   EXPECT_EQ(s.lag_scans, s.queue_depth);
 }

@@ -125,6 +125,8 @@ constexpr unsigned kCoarseDepth = kTreeDepth - kCoarseShift;
 // Detail crossed on the way is walked at full resolution by every 8th free-space ray (measured:
 // 1 → 185k fine voxels and ~2× the insert time per KITTI scan, 8 → 55k; bench_server_octree).
 constexpr std::size_t kDetailRayStride = 8;
+// Scans of a merged update whose free space is cast (the newest ones).
+constexpr std::size_t kRayScansPerUpdate = 2;
 
 // The OcTree with subtree deletion that frees every node and child array (OctoMap's own
 // deleteNode leaks the child arrays of the inner nodes it removes).
@@ -243,7 +245,7 @@ struct Batch {
   std::vector<std::shared_ptr<const LabelledScan>> scans;
 };
 
-constexpr std::size_t kMaxScansPerSlot = 8;  // the last slot absorbs at most this many
+constexpr std::size_t kMaxScansPerSlot = 16;  // the last slot absorbs at most this many
 
 }  // namespace
 
@@ -325,12 +327,12 @@ struct ObstacleOctree::Impl {
 
   // Pass 1 over a scan: hit voxels, and the free-space rays to cast (one per end voxel and
   // update: the end-point voxel downsampling), ends cut at max_range.
-  void collect(const LabelledScan& scan) {
+  void collect(const LabelledScan& scan, bool with_rays) {
     const octomap::point3d origin(static_cast<float>(scan.origin.x()),
                                   static_cast<float>(scan.origin.y()),
                                   static_cast<float>(scan.origin.z()));
     const double max_range = config.max_range_m;
-    const bool rays_on = config.ray_casting;
+    const bool rays_on = config.ray_casting && with_rays;
     const std::size_t n = std::min(scan.points.size(), scan.labels.size());
     for (std::size_t i = 0; i < n; ++i) {
       const std::uint8_t label = scan.labels[i];
@@ -464,7 +466,11 @@ struct ObstacleOctree::Impl {
     plain.clear();
     rays.clear();
     // Newest first: with end-voxel thinning the newest origin casts the ray.
-    for (auto it = scans.rbegin(); it != scans.rend(); ++it) collect(**it);
+    // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
+    // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
+    std::size_t k = 0;
+    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k)
+      collect(**it, k < kRayScansPerUpdate);
     {
       std::shared_lock lock(tree_mutex);
       castRays();

@@ -16,18 +16,20 @@ double smoothstep(double u) {
 // sin to ~4e-8 absolute (Taylor to x^13 after folding into [-pi/2, pi/2]); the waves are the
 // definition of the terrain, so this is exact by construction, and 4x faster than std::sin.
 double fastSin(double x) {
+  // Branch-free, so the wave sums vectorize: reduce to turns in [-1/2, 1/2] (round by the
+  // 1.5 * 2^52 trick), fold into [-1/4, 1/4] (sin(pi - x) = sin x), back to radians.
   constexpr double kTwoPi = 2.0 * std::numbers::pi;
-  const double turns = x * (1.0 / kTwoPi);
-  x -= kTwoPi * static_cast<double>(
-                    static_cast<long long>(turns + (turns >= 0.0 ? 0.5 : -0.5)));  // [-pi, pi]
-  if (x > 0.5 * std::numbers::pi) x = std::numbers::pi - x;
-  if (x < -0.5 * std::numbers::pi) x = -std::numbers::pi - x;
-  const double x2 = x * x;
-  return x * (1.0 + x2 * (-1.0 / 6 +
-                          x2 * (1.0 / 120 +
-                                x2 * (-1.0 / 5040 +
-                                      x2 * (1.0 / 362880 +
-                                            x2 * (-1.0 / 39916800 + x2 * (1.0 / 6227020800.0)))))));
+  constexpr double kRound = 6755399441055744.0;
+  double u = x * (1.0 / kTwoPi);
+  u -= (u + kRound) - kRound;
+  const double a = 0.25 - std::abs(0.25 - std::abs(u));
+  const double v = std::copysign(a, u) * kTwoPi;
+  const double v2 = v * v;
+  return v * (1.0 + v2 * (-1.0 / 6 +
+                          v2 * (1.0 / 120 +
+                                v2 * (-1.0 / 5040 +
+                                      v2 * (1.0 / 362880 +
+                                            v2 * (-1.0 / 39916800 + v2 * (1.0 / 6227020800.0)))))));
 }
 
 double waves(const std::vector<PlaneWave>& ws, double x, double y) {
@@ -118,7 +120,7 @@ double TerrainFunction::featureHeight(double x, double y, double s, double n) co
   for (const Ditch& d : ditches) {
     if (s < d.from_s || s > d.to_s) continue;
     const double v = std::abs(n - d.offset_m) / (0.5 * d.width_m);
-    if (v < 1.0) z -= d.depth_m * 0.5 * (1.0 + std::cos(std::numbers::pi * v));
+    if (v < 1.0) z -= d.depth_m * 0.5 * (1.0 + fastSin(std::numbers::pi * (v + 0.5)));
   }
   for (const Ramp& r : ramps) z += rampHeight(r, s, n);
   return z;

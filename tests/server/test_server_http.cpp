@@ -705,3 +705,39 @@ TEST_F(Server, TokenFromTheEnvironmentAndOpenGets) {
 
 }  // namespace
 }  // namespace terragrid
+
+namespace terragrid {
+namespace {
+
+TEST_F(Server, SigtermFinishesTheScanInFlightAndExitsZero) {
+  REQUIRE_KITTI();
+  start();
+  const KittiSequence seq(sequenceDir());
+  const std::string body = readFile(seq.scanPath(0));
+  std::atomic<int> ok{0}, started{0};
+  std::atomic<bool> bad_answer{false};
+  std::thread poster([&] {
+    httplib::Client c(server_->host(), server_->port());
+    c.set_read_timeout(60, 0);
+    for (int k = 0; k < 200; ++k) {
+      ++started;
+      auto r = c.Post(("/api/v1/scans?pose=" + poseQuery(seq.pose(0))).c_str(), auth(), body,
+                      "application/octet-stream");
+      if (!r) break;  // the server is gone: refused or closed before the request was read
+      if (r->status == 200) {
+        ++ok;
+      } else if (r->status != 503) {
+        bad_answer = true;  // anything else would be a half-finished scan
+      }
+    }
+  });
+  while (ok < 3) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  EXPECT_EQ(server_->stop(), 0);
+  poster.join();
+  EXPECT_FALSE(bad_answer);
+  EXPECT_GE(ok.load(), 3);
+  EXPECT_LT(started.load(), 200);  // it did stop
+}
+
+}  // namespace
+}  // namespace terragrid

@@ -741,3 +741,46 @@ TEST_F(Server, SigtermFinishesTheScanInFlightAndExitsZero) {
 
 }  // namespace
 }  // namespace terragrid
+
+namespace terragrid {
+namespace {
+
+// Many clients against a one-slot ingest queue: every answer is labels or a 503 with
+// Retry-After, and the counters add up to exactly what the clients saw.
+TEST_F(Server, AFullIngestQueueAnswers503AndTheCountsAddUp) {
+  REQUIRE_KITTI();
+  start({"--set", "server.ingest_queue_capacity=1", "--set", "octree.enabled=false"});
+  const KittiSequence seq(sequenceDir());
+  const std::string body = readFile(seq.scanPath(0));
+  std::atomic<int> ok{0}, full{0}, other{0};
+  std::vector<std::thread> clients;
+  for (int t = 0; t < 6; ++t) {
+    clients.emplace_back([&] {
+      httplib::Client c(server_->host(), server_->port());
+      c.set_read_timeout(60, 0);
+      for (int k = 0; k < 15; ++k) {
+        auto r = c.Post(("/api/v1/scans?pose=" + poseQuery(seq.pose(0))).c_str(), auth(), body,
+                        "application/octet-stream");
+        if (r && r->status == 200) {
+          ++ok;
+        } else if (r && r->status == 503 && r->get_header_value("Retry-After") == "1" &&
+                   json::parse(r->body)["error"]["code"] == "queue_full") {
+          ++full;
+        } else {
+          ++other;
+        }
+      }
+    });
+  }
+  for (auto& c : clients) c.join();
+  std::printf("%d labelled, %d answered 503\n", ok.load(), full.load());
+  EXPECT_EQ(other.load(), 0);
+  EXPECT_EQ(ok + full, 90);
+  const json s = waitProcessed(static_cast<std::uint64_t>(ok.load()));
+  EXPECT_EQ(s["scans_processed"].get<int>(), ok.load());
+  EXPECT_EQ(s["scans_rejected"].get<int>(), full.load());
+  EXPECT_EQ(s["ingest_queue_capacity"], 1);
+}
+
+}  // namespace
+}  // namespace terragrid

@@ -10,12 +10,18 @@
 // - a point beyond max_range only frees its ray up to max_range;
 // - below-ground outliers and unclassified points are not used.
 // A voxel both hit and crossed in one update counts as hit (OctoMap's computeUpdate rule).
-// Free-space rays are thinned by end voxel: one ray per end voxel per update.
+//
+// Representation (to keep up on 2 cores; see obstacle_octree.cpp): hits at full resolution;
+// free space as leaves two levels up (4 × 4 × 4 voxels) wherever the tree has no finer detail,
+// walked at full resolution inside cells with detail (at the ray's end always, on the way by
+// every 8th ray); one free-space ray per coarse end cell and update.
 //
 // Threads: submit() never blocks for long; the worker takes every queued scan at once and applies
-// them as one update (this is how it merges scans when it falls behind; at most
-// `queue_capacity` slots wait, the last slot absorbs further scans). Readers serialize or list
-// voxels under a shared lock, so they always see the tree between two updates, never inside one.
+// them as one update (this is how it merges scans when it falls behind: `queue_capacity` slots,
+// the last one absorbs up to 16 scans and then drops its oldest; in a merged update all hits go
+// in, free space comes from the newest 2 scans). Readers serialize or list voxels under a shared
+// lock, so they see the tree between two updates, never inside one. Rolling window: subtrees
+// farther (horizontally) than keep_radius from the newest origin are deleted.
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>

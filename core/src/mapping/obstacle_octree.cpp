@@ -240,7 +240,7 @@ class MapTree : public octomap::OcTree {
   }
 };
 
-// One free-space or hit ray, collected from a scan.
+// One queue slot: a scan, or several merged when the worker fell behind.
 struct Batch {
   std::vector<std::shared_ptr<const LabelledScan>> scans;
 };

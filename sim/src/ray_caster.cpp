@@ -115,23 +115,50 @@ const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
     const Eigen::Vector2d lo = origin_ + kCell * Eigen::Vector2d(ai, aj);
     constexpr int n = 6;  // 0.2 m samples
     constexpr double spacing = kCell / (n - 1);
-    double h[n][n];
     double mn = 1e300, mx = -1e300, diff = 0.0;
     for (int j = 0; j < n; ++j)
       for (int i = 0; i < n; ++i) {
-        h[j][i] = scene_.terrain.height(lo.x() + spacing * i, lo.y() + spacing * j);
-        mn = std::min(mn, h[j][i]);
-        mx = std::max(mx, h[j][i]);
-        if (i > 0) diff = std::max(diff, std::abs(h[j][i] - h[j][i - 1]));
-        if (j > 0) diff = std::max(diff, std::abs(h[j][i] - h[j - 1][i]));
+        const double h = scene_.terrain.height(lo.x() + spacing * i, lo.y() + spacing * j);
+        c.h[j * n + i] = static_cast<float>(h);
+        mn = std::min(mn, h);
+        mx = std::max(mx, h);
+        if (i > 0) diff = std::max(diff, std::abs(h - c.h[j * n + i - 1]));
+        if (j > 0) diff = std::max(diff, std::abs(h - c.h[(j - 1) * n + i]));
       }
-    evaluations_ += n * n;
-    c.min = static_cast<float>(mn - 0.5 * diff - 0.01);
-    c.max = static_cast<float>(mx + 0.5 * diff + 0.01);
+    // How far the interpolant strays from the truth: at the centre of every lattice square
+    // (where bilinear = the corners' mean), with a safety factor, plus the float storage.
+    double dev = 0.0;
+    for (int j = 0; j + 1 < n; ++j)
+      for (int i = 0; i + 1 < n; ++i) {
+        const double mid =
+            scene_.terrain.height(lo.x() + spacing * (i + 0.5), lo.y() + spacing * (j + 0.5));
+        const double bil = 0.25 * (c.h[j * n + i] + c.h[j * n + i + 1] + c.h[(j + 1) * n + i] +
+                                   c.h[(j + 1) * n + i + 1]);
+        dev = std::max(dev, std::abs(mid - bil));
+      }
+    evaluations_ += n * n + (n - 1) * (n - 1);
+    c.eps = static_cast<float>(2.0 * dev + 1e-3 + 1e-6 * std::abs(mx));
+    c.min = static_cast<float>(std::min(mn - 0.5 * diff - 0.01, mn - c.eps));
+    c.max = static_cast<float>(std::max(mx + 0.5 * diff + 0.01, mx + c.eps));
     // Slope bound for safe steps: steepest sampled rise per metre, with a safety factor.
     c.slope = static_cast<float>(1.25 * diff / spacing + 0.01);
+    // The interpolant's gradient is a mix of lattice differences: |grad| <= sqrt(2) · diff /
+    // spacing.
+    c.lattice_slope = static_cast<float>(1.415 * diff / spacing + 1e-6);
   }
   return c;
+}
+
+double RayCaster::CellBounds::bilinear(double u, double v) const {
+  constexpr int n = 6;
+  constexpr double inv_spacing = (n - 1) / kCell;
+  const double x = std::clamp(u * inv_spacing, 0.0, n - 1.0),
+               y = std::clamp(v * inv_spacing, 0.0, n - 1.0);
+  const int i = std::min(static_cast<int>(x), n - 2), j = std::min(static_cast<int>(y), n - 2);
+  const double fx = x - i, fy = y - j;
+  const float* r0 = &h[j * n + i];
+  const float* r1 = r0 + n;
+  return (1.0 - fy) * ((1.0 - fx) * r0[0] + fx * r0[1]) + fy * ((1.0 - fx) * r1[0] + fx * r1[1]);
 }
 
 double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t) {
@@ -213,7 +240,35 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
         t = ta1 + kNudge;
         continue;
       }
-      // The ray may cross the ground in this cell: march with safe steps. The last sample of
+      // The ray may cross the ground in this cell. First march on the lattice interpolant,
+      // with safe steps on its lower bound (interpolant − eps <= true gap), until the ray comes
+      // within eps of the ground; only from there on is the exact height evaluated.
+      {
+        const Eigen::Vector2d clo = origin_ + kCell * Eigen::Vector2d(ai, aj);
+        auto lower = [&](double tt) {
+          const Eigen::Vector3d pp = o + tt * d;
+          return pp.z() - c.bilinear(pp.x() - clo.x(), pp.y() - clo.y()) - c.eps;
+        };
+        const double closing_l = c.lattice_slope * horizontal - d.z();
+        double lb = lower(t);
+        bool reached = lb <= 0.0;
+        while (!reached && t < ta1) {
+          const double step = closing_l > 1e-9 ? std::max(lb / closing_l, kMinStep) : ta1 - t;
+          const double t2 = std::min(t + step, ta1);
+          const double lb2 = lower(t2);
+          if (lb2 <= 0.0) {
+            reached = true;
+            break;
+          }
+          t = t2, lb = lb2;
+        }
+        if (!reached) {  // above the ground through the whole cell
+          last_above = ta1;
+          t = ta1 + kNudge;
+          continue;
+        }
+      }
+      // Within eps of the ground: march the exact height with safe steps. The last sample of
       // the previous cell is this cell's first (they are a nudge apart).
       double ft;
       if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {

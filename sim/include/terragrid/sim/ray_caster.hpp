@@ -57,8 +57,16 @@ class RayCaster {
   std::uint64_t heightEvaluations() const { return evaluations_; }
 
  private:
+  // A 1 m cell: height bounds, a slope bound, and the 6 × 6 lattice of exact heights (0.2 m)
+  // whose bilinear interpolant is within `eps` of the true ground (checked at the lattice
+  // squares' centres, with a safety factor): rays march on the cheap interpolant and switch
+  // to the exact height function only within eps of the ground.
   struct CellBounds {
     float min = 0.f, max = 0.f, slope = 0.f;
+    float lattice_slope = 0.f;  // bound on the interpolant's gradient
+    float eps = 0.f;
+    float h[36] = {};
+    double bilinear(double u, double v) const;  // local metres from the cell corner
   };
   struct Block {
     float min = 0.f, max = 0.f;

@@ -97,6 +97,21 @@ const RayCaster::Block& RayCaster::block(int bi, int bj) {
     evaluations_ += n * n;
     b.min = static_cast<float>(mn - diff - 0.05);
     b.max = static_cast<float>(mx + diff + 0.05);
+    // The slab: mean gradient from the opposite edges, height at the corner through the mean.
+    double gx = 0.0, gy = 0.0, mean = 0.0;
+    for (int k = 0; k < n; ++k) {
+      gx += h[k][n - 1] - h[k][0];
+      gy += h[n - 1][k] - h[0][k];
+    }
+    gx /= n * kBlock, gy /= n * kBlock;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) mean += h[j][i] - 0.5 * (gx * i + gy * j);
+    b.plane_gx = gx, b.plane_gy = gy, b.plane_z = mean / (n * n);
+    double above = 0.0;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i)
+        above = std::max(above, h[j][i] - (b.plane_z + 0.5 * (gx * i + gy * j)));
+    b.above = static_cast<float>(above + diff + 0.05);
     b.done = true;
   }
   return b;
@@ -218,7 +233,15 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
     const double tb1 = std::min(
         t + cellExit(p, dxy, inv, origin_ + kBlock * Eigen::Vector2d(bi, bj), kBlock), t_max);
     const Block& b = block(bi, bj);
-    if (std::min(o.z() + t * d.z(), o.z() + tb1 * d.z()) > b.max) {
+    // Above the slab: the ray's height over the plane is linear in t, so its ends decide.
+    const Eigen::Vector2d corner = origin_ + kBlock * Eigen::Vector2d(bi, bj);
+    auto over = [&](double tt) {
+      const Eigen::Vector3d pp = o + tt * d;
+      return pp.z() -
+             (b.plane_z + b.plane_gx * (pp.x() - corner.x()) + b.plane_gy * (pp.y() - corner.y()));
+    };
+    if (std::min(o.z() + t * d.z(), o.z() + tb1 * d.z()) > b.max ||
+        std::min(over(t), over(tb1)) > b.above) {
       last_above = tb1;
       t = tb1 + kNudge;
       continue;

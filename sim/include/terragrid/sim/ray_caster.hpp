@@ -68,8 +68,12 @@ class RayCaster {
     float h[36] = {};
     double bilinear(double u, double v) const;  // local metres from the cell corner
   };
+  // An 8 m block: height bounds, and a tilted slab (plane through the block's mean height with
+  // its mean gradient, ± `above`) that bounds sloping ground much more tightly.
   struct Block {
     float min = 0.f, max = 0.f;
+    double plane_z = 0.0, plane_gx = 0.0, plane_gy = 0.0;  // at the block's corner
+    float above = 0.f;                                     // the ground is below plane + above
     bool done = false;
     int cells = -1;  // first of its 64 cells in cells_, −1 until needed
   };

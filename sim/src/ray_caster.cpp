@@ -131,15 +131,27 @@ const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
     constexpr int n = 6;  // 0.2 m samples
     constexpr double spacing = kCell / (n - 1);
     double mn = 1e300, mx = -1e300, diff = 0.0;
+    double gx_lo = 1e300, gx_hi = -1e300, gy_lo = 1e300, gy_hi = -1e300;
     for (int j = 0; j < n; ++j)
       for (int i = 0; i < n; ++i) {
         const double h = scene_.terrain.height(lo.x() + spacing * i, lo.y() + spacing * j);
         c.h[j * n + i] = static_cast<float>(h);
         mn = std::min(mn, h);
         mx = std::max(mx, h);
-        if (i > 0) diff = std::max(diff, std::abs(h - c.h[j * n + i - 1]));
-        if (j > 0) diff = std::max(diff, std::abs(h - c.h[(j - 1) * n + i]));
+        if (i > 0) {
+          const double g = (h - c.h[j * n + i - 1]) / spacing;
+          gx_lo = std::min(gx_lo, g), gx_hi = std::max(gx_hi, g);
+          diff = std::max(diff, std::abs(h - c.h[j * n + i - 1]));
+        }
+        if (j > 0) {
+          const double g = (h - c.h[(j - 1) * n + i]) / spacing;
+          gy_lo = std::min(gy_lo, g), gy_hi = std::max(gy_hi, g);
+          diff = std::max(diff, std::abs(h - c.h[(j - 1) * n + i]));
+        }
       }
+    // float storage rounds the lattice: widen by a hair.
+    c.gx_lo = static_cast<float>(gx_lo - 1e-5), c.gx_hi = static_cast<float>(gx_hi + 1e-5);
+    c.gy_lo = static_cast<float>(gy_lo - 1e-5), c.gy_hi = static_cast<float>(gy_hi + 1e-5);
     // How far the interpolant strays from the truth: at the centre of every lattice square
     // (where bilinear = the corners' mean), with a safety factor, plus the float storage.
     double dev = 0.0;
@@ -240,13 +252,26 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
       return pp.z() -
              (b.plane_z + b.plane_gx * (pp.x() - corner.x()) + b.plane_gy * (pp.y() - corner.y()));
     };
-    if (std::min(o.z() + t * d.z(), o.z() + tb1 * d.z()) > b.max ||
-        std::min(over(t), over(tb1)) > b.above) {
+    // Both margins (over the slab, over the block's top) are linear in t: the ray is above the
+    // ground wherever either is positive. Skip to where it first can touch the ground, and
+    // stop looking where it has risen clear of it again.
+    const double s0 = over(t) - b.above, s1 = over(tb1) - b.above;
+    const double m0 = o.z() + t * d.z() - b.max, m1 = o.z() + tb1 * d.z() - b.max;
+    if ((s0 > 0.0 && s1 > 0.0) || (m0 > 0.0 && m1 > 0.0)) {
       last_above = tb1;
       t = tb1 + kNudge;
       continue;
     }
-    while (t < tb1) {
+    auto zero = [&](double a0, double a1) { return t + a0 / (a0 - a1) * (tb1 - t); };
+    double t_in = t, t_out = tb1;  // the part of the block where a hit is possible
+    if (s0 > 0.0) t_in = std::max(t_in, zero(s0, s1));
+    if (m0 > 0.0) t_in = std::max(t_in, zero(m0, m1));
+    if (s1 > 0.0) t_out = std::min(t_out, zero(s0, s1));
+    if (m1 > 0.0) t_out = std::min(t_out, zero(m0, m1));
+    if (t_in > t) last_above = t_in, t = t_in;
+    const double block_end = tb1;
+    const double tb_search = std::min(tb1, t_out + kNudge);
+    while (t < tb_search) {
       const Eigen::Vector2d q = oxy + t * dxy;
       // Non-negative inside the world, so truncation is floor; clamped into this block.
       const int ai =
@@ -272,7 +297,10 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
           const Eigen::Vector3d pp = o + tt * d;
           return pp.z() - c.bilinear(pp.x() - clo.x(), pp.y() - clo.y()) - c.eps;
         };
-        const double closing_l = c.lattice_slope * horizontal - d.z();
+        // Fastest the interpolant's gap can shrink along this ray: the largest ∂h along it.
+        const double rise = (dxy.x() > 0.0 ? c.gx_hi : c.gx_lo) * dxy.x() +
+                            (dxy.y() > 0.0 ? c.gy_hi : c.gy_lo) * dxy.y();
+        const double closing_l = rise - d.z();
         double lb = lower(t);
         bool reached = lb <= 0.0;
         while (!reached && t < ta1) {
@@ -310,8 +338,15 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
       }
       // Gap rates: going forward it shrinks at most `closing` per metre and grows at most
       // `opening` per metre (so, seen backwards from a sample, it stays positive for f/opening).
-      const double closing = c.slope * horizontal - d.z();
-      const double opening = c.slope * horizontal + d.z();
+      // For the true ground: the lattice's directional slope range, widened (the truth bends
+      // between lattice points) by a quarter of the slope bound and 1 %.
+      const double widen = 0.25 * c.slope * horizontal + 0.01;
+      const double rise_hi = (dxy.x() > 0.0 ? c.gx_hi : c.gx_lo) * dxy.x() +
+                             (dxy.y() > 0.0 ? c.gy_hi : c.gy_lo) * dxy.y() + widen;
+      const double rise_lo = (dxy.x() > 0.0 ? c.gx_lo : c.gx_hi) * dxy.x() +
+                             (dxy.y() > 0.0 ? c.gy_lo : c.gy_hi) * dxy.y() - widen;
+      const double closing = std::min(rise_hi, c.slope * horizontal) - d.z();
+      const double opening = std::min(-rise_lo, c.slope * horizontal) + d.z();
       while (t < ta1) {
         // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
         // skimmed by well under a millimetre at most).
@@ -345,6 +380,10 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
       t_eval = t, f_eval = ft;
       last_above = t;
       t += kNudge;
+    }
+    if (t < block_end) {  // risen clear of the ground for the rest of the block
+      last_above = block_end;
+      t = block_end + kNudge;
     }
   }
   return false;

@@ -64,6 +64,8 @@ class RayCaster {
   struct CellBounds {
     float min = 0.f, max = 0.f, slope = 0.f;
     float lattice_slope = 0.f;  // bound on the interpolant's gradient
+    // Ranges of the interpolant's ∂h/∂x and ∂h/∂y (exact: they are mixes of lattice differences).
+    float gx_lo = 0.f, gx_hi = 0.f, gy_lo = 0.f, gy_hi = 0.f;
     float eps = 0.f;
     float h[36] = {};
     double bilinear(double u, double v) const;  // local metres from the cell corner

@@ -54,6 +54,15 @@ void TerrainFunction::finalize() {
   const double g = std::tan(slope_deg * std::numbers::pi / 180.0);
   slope_gradient_ = g * Eigen::Vector2d(std::cos(a), std::sin(a));
   band_ = road.enabled ? road.band() : 0.0;
+  wave_amp_.clear(), wave_kx_.clear(), wave_ky_.clear(), wave_phase_.clear();
+  if (base_kind == BaseKind::kHills)
+    for (const PlaneWave& w : hills)
+      wave_amp_.push_back(w.amplitude), wave_kx_.push_back(w.k.x()), wave_ky_.push_back(w.k.y()),
+          wave_phase_.push_back(w.phase);
+  hill_waves_ = wave_amp_.size();
+  for (const PlaneWave& w : roughness)
+    wave_amp_.push_back(w.amplitude), wave_kx_.push_back(w.k.x()), wave_ky_.push_back(w.k.y()),
+        wave_phase_.push_back(w.phase);
   centre_z_.clear();
   if (!path.empty()) {
     for (std::size_t i = 0; i < path.vertexCount(); ++i) {
@@ -72,17 +81,16 @@ double TerrainFunction::featureBand() const { return band_; }
 
 double TerrainFunction::baseHeight(double x, double y) const {
   double z = base_z;
-  switch (base_kind) {
-    case BaseKind::kFlat:
-      break;
-    case BaseKind::kSlope:
-      z += slope_gradient_.x() * x + slope_gradient_.y() * y;
-      break;
-    case BaseKind::kHills:
-      z += waves(hills, x, y);
-      break;
-  }
-  return z + waves(roughness, x, y);
+  if (base_kind == BaseKind::kSlope) z += slope_gradient_.x() * x + slope_gradient_.y() * y;
+  // Hills and roughness in one flat loop (finalize() lays them out).
+  const std::size_t n = wave_amp_.size();
+  const double* a = wave_amp_.data();
+  const double* kx = wave_kx_.data();
+  const double* ky = wave_ky_.data();
+  const double* ph = wave_phase_.data();
+  double sum = 0.0;
+  for (std::size_t i = 0; i < n; ++i) sum += a[i] * fastSin(kx[i] * x + ky[i] * y + ph[i]);
+  return z + sum;
 }
 
 // Height of the road features at (s, n); weight_base says how much of the base terrain shows

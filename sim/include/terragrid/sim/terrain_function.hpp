@@ -109,6 +109,9 @@ class TerrainFunction {
   double featureHeight(double x, double y, double s, double n) const;
   Eigen::Vector2d slope_gradient_ = Eigen::Vector2d::Zero();
   double band_ = 0.0;
+  // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes.
+  std::vector<double> wave_amp_, wave_kx_, wave_ky_, wave_phase_;
+  std::size_t hill_waves_ = 0;
   std::vector<double> centre_z_;  // road reference height at every path vertex
 };
 

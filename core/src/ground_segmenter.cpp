@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <numeric>
 
 #include "terragrid/label.hpp"
 #include "thread_pool.hpp"
@@ -58,11 +59,11 @@ struct GroundSegmenter::Impl {
     blocker.assign(total, 0);
     patch_input.assign(total, kEmptyCell);
     block_points.assign(static_cast<std::size_t>(pool.size()), std::vector<float>(cells, 0.f));
-    confidence.assign(total, 0.f);
     touched.reserve(total);
     touched_parts.resize(static_cast<std::size_t>(pool.size()));
     for (auto& part : touched_parts) part.reserve(total);  // no growth while scanning
     part_flags.assign(static_cast<std::size_t>(pool.size()), 0);
+    part_counts.assign(static_cast<std::size_t>(pool.size()), 0);
   }
 
   ThreadPool pool;
@@ -74,10 +75,10 @@ struct GroundSegmenter::Impl {
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
   std::vector<int> small_lo, small_hi;    // per row: the 3 × 3 patches are c in [lo, hi)
   std::vector<std::uint8_t> blocker;      // ALGORITHM 3.1 step 3 (a) and (b), per cell
-  std::vector<float> confidence;          // previous confidences in logical order
   std::vector<int> touched;               // cells with points this scan
   std::vector<std::vector<int>> touched_parts;
-  std::vector<char> part_flags;  // one flag per task
+  std::vector<char> part_flags;          // one flag per task
+  std::vector<std::size_t> part_counts;  // one count per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
   std::vector<float> expected;          // E(r, c)
   std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
@@ -90,7 +91,7 @@ struct GroundSegmenter::Impl {
   std::vector<float> distance;  // horizontal sensor–point distance
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
   std::vector<float> xs, ys, zs;     // map-frame coordinates, one array each
-  bool any_candidate = false;
+  std::size_t candidates = 0;  // points below the old ground, for the ray test
 };
 
 GroundSegmenter::GroundSegmenter(const Config& config)
@@ -182,7 +183,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
   total += bytes(m.count) + bytes(m.mean) + bytes(m.m2) + bytes(m.min_z) + bytes(m.variance);
-  total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker) + bytes(m.confidence);
+  total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker);
   total += bytes(m.touched) + bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
@@ -276,7 +277,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const int* col_index = grid_.colIndices();
   const double precheck = config_.segmentation.outlier_precheck_m;
   const int parts = m.pool.size();
-  std::vector<char>& candidates = m.part_flags;
+  std::vector<std::size_t>& candidates = m.part_counts;
 
   // Raw pointers: the byte-wide `kind` stores would otherwise make the compiler reload every
   // vector's data pointer after each point.
@@ -303,7 +304,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
       ys[i] = static_cast<float>(r10 * px + r11 * py + r12 * pz + ty);
       zs[i] = static_cast<float>(r20 * px + r21 * py + r22 * pz + tz);
     }
-    bool any = false;
+    std::size_t below = 0;
     for (std::size_t i = lo; i < hi; ++i) {
       const float x = xs[i], y = ys[i], z = zs[i];
       out[i] = Eigen::Vector3f(x, y, z);
@@ -334,11 +335,11 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
       // Step 3 pre-check against the previous state.
       const bool candidate = z < height[o] - precheck;
       kind[i] = candidate ? kCandidate : kStatistics;
-      any |= candidate;
+      below += candidate;
     }
-    candidates[static_cast<std::size_t>(part)] = any;
+    candidates[static_cast<std::size_t>(part)] = below;
   });
-  m.any_candidate = std::any_of(candidates.begin(), candidates.end(), [](char c) { return c; });
+  m.candidates = std::accumulate(candidates.begin(), candidates.begin() + parts, std::size_t{0});
 }
 
 // ALGORITHM 3.1: the below-ground outlier test (rays that pass under confident ground), then
@@ -363,57 +364,46 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
   }
   m.touched.clear();
 
-  if (m.any_candidate) {
-    // Blockers: cells whose 3×3 confidence sum (top-left corner clamped to 2, Appendix A.6)
-    // exceeds the threshold and whose own confidence exceeds 0.01.
+  if (m.candidates > 0) {
+    // A blocker is a cell whose own confidence exceeds 0.01 and whose 3×3 confidence sum (top-left
+    // corner clamped to 2, Appendix A.6) exceeds the threshold. With many candidates (a cold
+    // start, when every ground point is below the initial height) a mask of all blockers is
+    // cheaper; with the few of a warm grid, each step tests its own cell.
     const float* conf = grid_.layer(confidence_layer_);
     const int* row_offset = grid_.rowOffsets();
     const int* col_index = grid_.colIndices();
-    bool any_blocker = false;
-    std::vector<char>& part_blocker = m.part_flags;
-    m.pool.run(parts, [&](int part) {
-      const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
-      for (std::size_t r = lo; r < hi; ++r) {
-        const float* row = conf + row_offset[r];
-        float* dst = m.confidence.data() + r * static_cast<std::size_t>(n);
-        for (int c = 0; c < n; ++c) dst[c] = row[col_index[c]];
-      }
-    });
     const float threshold = static_cast<float>(s.min_outlier_detection_ground_confidence);
-    m.pool.run(parts, [&](int part) {
-      const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
-      bool any = false;
-      for (std::size_t r = lo; r < hi; ++r) {
-        std::uint8_t* dst = m.blocker.data() + r * static_cast<std::size_t>(n);
-        if (r == 0 || r + 1 >= static_cast<std::size_t>(n)) {
-          std::fill(dst, dst + n, 0);
-          continue;
-        }
-        const int r0 = std::max(static_cast<int>(r) - 1, 2);
-        for (int c = 0; c < n; ++c) {
-          if (c == 0 || c + 1 >= n) {
-            dst[c] = 0;
-            continue;
-          }
-          const float own = m.confidence[r * static_cast<std::size_t>(n) + c];
-          if (!(own > 0.01f)) {
-            dst[c] = 0;
-            continue;
-          }
-          const int c0 = std::max(c - 1, 2);
-          float sum = 0.f;
-          for (int dc = 0; dc < 3; ++dc) {
-            for (int dr = 0; dr < 3; ++dr) {
-              sum += m.confidence[static_cast<std::size_t>(r0 + dr) * n + c0 + dc];
-            }
-          }
-          dst[c] = sum > threshold;
-          any |= dst[c] != 0;
-        }
+    auto blockSum = [&](int r, int c) {
+      const int r0 = std::max(r - 1, 2), c0 = std::max(c - 1, 2);
+      float sum = 0.f;
+      for (int dc = 0; dc < 3; ++dc) {
+        for (int dr = 0; dr < 3; ++dr) sum += conf[row_offset[r0 + dr] + col_index[c0 + dc]];
       }
-      part_blocker[static_cast<std::size_t>(part)] = any;
-    });
-    any_blocker = std::any_of(part_blocker.begin(), part_blocker.end(), [](char c) { return c; });
+      return sum;
+    };
+    constexpr std::size_t kMaskFrom = 10000;
+    const bool use_mask = m.candidates >= kMaskFrom;
+    bool any_blocker = true;
+    if (use_mask) {
+      std::vector<char>& part_blocker = m.part_flags;
+      m.pool.run(parts, [&](int part) {
+        const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
+        bool any = false;
+        for (int r = static_cast<int>(lo); r < static_cast<int>(hi); ++r) {
+          std::uint8_t* dst = m.blocker.data() + static_cast<std::size_t>(r) * n;
+          std::fill(dst, dst + n, 0);
+          if (r == 0 || r + 1 >= n) continue;
+          for (int c = 1; c + 1 < n; ++c) {
+            if (!(conf[row_offset[r] + col_index[c]] > 0.01f)) continue;
+            dst[c] = blockSum(r, c) > threshold;
+            any |= dst[c] != 0;
+          }
+        }
+        part_blocker[static_cast<std::size_t>(part)] = any;
+      });
+      any_blocker = std::any_of(part_blocker.begin(), part_blocker.begin() + parts,
+                                [](char c) { return c; });
+    }
 
     const float* height = grid_.layer(height_layer_);
     const float ox = static_cast<float>(origin_.x());
@@ -424,13 +414,15 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     const double gy = grid_.position().y();
     const double res = grid_.resolution();
     const float min_descent = static_cast<float>(-s.outlier_ray_min_descent);
+    std::uint8_t* const kinds = m.kind.data();
+    const Eigen::Vector3f* const pts = map_points_.data();
     m.pool.run(parts, [&](int part) {
       const auto [lo, hi] = chunk(count, parts, part);
       for (std::size_t i = lo; i < hi; ++i) {
-        if (m.kind[i] != kCandidate) continue;
-        m.kind[i] = kStatistics;
+        if (kinds[i] != kCandidate) continue;
+        kinds[i] = kStatistics;
         if (!any_blocker) continue;
-        const Eigen::Vector3f& p = map_points_[i];
+        const Eigen::Vector3f& p = pts[i];
         float vx = p.x() - ox, vy = p.y() - oy, vz = p.z() - oz;
         const float len = std::sqrt(vx * vx + vy * vy + vz * vz);
         vx /= len, vy /= len, vz /= len;
@@ -445,10 +437,14 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
           const int r = static_cast<int>(-(((px - half) - gx) / res));
           const int c = static_cast<int>(-(((py - half) - gy) / res));
           if (r <= 0 || c <= 0 || r >= n - 1 || c >= n - 1) continue;
-          if (!m.blocker[static_cast<std::size_t>(r) * n + c]) continue;
-          const float h = height[row_offset[r] + col_index[c]];
-          if (h >= fs * vz + oz + s.outlier_tolerance) {
-            m.kind[i] = kOutlier;
+          const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
+          // (c) the line of sight passes under the cell's ground ...
+          if (!(height[o] >= fs * vz + oz + s.outlier_tolerance)) continue;
+          // ... (a), (b): which is confident.
+          const bool blocker = use_mask ? m.blocker[static_cast<std::size_t>(r) * n + c] != 0
+                                        : conf[o] > 0.01f && blockSum(r, c) > threshold;
+          if (blocker) {
+            kinds[i] = kOutlier;
             break;
           }
         }

@@ -90,7 +90,6 @@ struct GroundSegmenter::Impl {
   std::vector<std::uint8_t> kind;
   std::vector<float> distance;  // horizontal sensor–point distance
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
-  std::vector<float> xs, ys, zs;     // map-frame coordinates, one array each
   std::size_t candidates = 0;  // points below the old ground, for the ray test
 };
 
@@ -112,7 +111,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   constexpr std::size_t kTypicalPoints = 160000;
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
   for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
-  for (auto* v : {&m.distance, &m.xs, &m.ys, &m.zs}) v->assign(kTypicalPoints, 1.f);
+  m.distance.assign(kTypicalPoints, 1.f);
   m.kind.assign(kTypicalPoints, kOutside + 1);
   for (auto& part : m.touched_parts) part.assign(part.capacity(), -1), part.clear();
   m.touched.assign(m.touched.capacity(), -1);
@@ -187,7 +186,6 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.touched) + bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
-  total += bytes(m.xs) + bytes(m.ys) + bytes(m.zs);
   for (const auto& part : m.touched_parts) total += bytes(part);
   return total;
 }
@@ -256,9 +254,6 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   m.kind.resize(count);
   m.distance.resize(count);
   m.offset.resize(count);
-  m.xs.resize(count);
-  m.ys.resize(count);
-  m.zs.resize(count);
   const Eigen::Matrix3d rot = sensor_pose.linear();
   const Eigen::Vector3d tr = sensor_pose.translation();
   const float ox = static_cast<float>(origin_.x());
@@ -292,22 +287,18 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const double r10 = rot(1, 0), r11 = rot(1, 1), r12 = rot(1, 2);
   const double r20 = rot(2, 0), r21 = rot(2, 1), r22 = rot(2, 2);
   const double tx = tr.x(), ty = tr.y(), tz = tr.z();
-  float* const xs = m.xs.data();
-  float* const ys = m.ys.data();
-  float* const zs = m.zs.data();
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(count, parts, part);
     // A branch-free pass the compiler can vectorize; non-finite inputs give NaN here.
     for (std::size_t i = lo; i < hi; ++i) {
       const double px = in[i].x, py = in[i].y, pz = in[i].z;
-      xs[i] = static_cast<float>(r00 * px + r01 * py + r02 * pz + tx);
-      ys[i] = static_cast<float>(r10 * px + r11 * py + r12 * pz + ty);
-      zs[i] = static_cast<float>(r20 * px + r21 * py + r22 * pz + tz);
+      out[i] = Eigen::Vector3f(static_cast<float>(r00 * px + r01 * py + r02 * pz + tx),
+                               static_cast<float>(r10 * px + r11 * py + r12 * pz + ty),
+                               static_cast<float>(r20 * px + r21 * py + r22 * pz + tz));
     }
     std::size_t below = 0;
     for (std::size_t i = lo; i < hi; ++i) {
-      const float x = xs[i], y = ys[i], z = zs[i];
-      out[i] = Eigen::Vector3f(x, y, z);
+      const float x = out[i].x(), y = out[i].y(), z = out[i].z();
       // ALGORITHM 3.1 step 1 (Appendix A.1): outside the square → not used, unclassified.
       // u, v: cells from the +x / +y edge; inside when 0 <= u, v < N. A non-finite input makes
       // x or y NaN or infinite (or z, with an axis-aligned pose), which fails these tests too.

@@ -15,9 +15,9 @@ constexpr int kCellsPerBlock = 8;          // kBlock / kCell
 constexpr double kMinStep = 0.05;          // m, smallest march step inside a cell
 constexpr double kMaxSecantStep = 1.0;     // m
 constexpr double kNudge = 1e-6;            // m, to step over a cell boundary
-constexpr double kRefineTolerance = 1e-4;  // m, bracket width
-// Vertical gap accepted as a hit: 0.01 mm, i.e. under 1 mm along even a ray grazing at 1°.
-constexpr double kGapTolerance = 1e-5;
+constexpr double kRefineTolerance = 5e-4;  // m, bracket width (the estimate inside is far better)
+// Vertical gap accepted as a hit: 0.05 mm, i.e. under 3 mm along even a ray grazing at 1°.
+constexpr double kGapTolerance = 5e-5;
 
 // Distance along d from p to the exit of the axis-aligned cell [lo, lo + size]², with inv the
 // componentwise inverse of d (infinite components never chosen).

@@ -47,7 +47,11 @@ std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
 // Per-scan layers (logical row-major order, reset every scan) and the tables that depend only
 // on the geometry and the configuration.
 struct GroundSegmenter::Impl {
-  explicit Impl(const Config& c, int cells) : pool(c.segmentation.thread_count), n(cells) {
+  explicit Impl(const Config& c, int cells)
+      : pool(c.segmentation.thread_count),
+        // More tasks than threads, so that a thread the OS delays does not hold up the others.
+        tasks(pool.size() == 1 ? 1 : 4 * pool.size()),
+        n(cells) {
     const std::size_t total = static_cast<std::size_t>(n) * n;
     count.assign(total, 0.f);
     mean.assign(total, 0.f);
@@ -58,15 +62,16 @@ struct GroundSegmenter::Impl {
     row_sum5.assign(total, 0.f);
     blocker.assign(total, 0);
     patch_input.assign(total, kEmptyCell);
-    block_points.assign(static_cast<std::size_t>(pool.size()), std::vector<float>(cells, 0.f));
+    block_points.assign(static_cast<std::size_t>(tasks), std::vector<float>(cells, 0.f));
     touched.reserve(total);
     touched_parts.resize(static_cast<std::size_t>(pool.size()));
     for (auto& part : touched_parts) part.reserve(total);  // no growth while scanning
-    part_flags.assign(static_cast<std::size_t>(pool.size()), 0);
-    part_counts.assign(static_cast<std::size_t>(pool.size()), 0);
+    part_flags.assign(static_cast<std::size_t>(tasks), 0);
+    part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
 
   ThreadPool pool;
+  int tasks;
   int n;
   float resolution = 0.f;
   std::vector<float> count, mean, m2, min_z, variance;
@@ -271,7 +276,7 @@ void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& senso
   const int* row_offset = grid_.rowOffsets();
   const int* col_index = grid_.colIndices();
   const double precheck = config_.segmentation.outlier_precheck_m;
-  const int parts = m.pool.size();
+  const int parts = m.tasks;
   std::vector<std::size_t>& candidates = m.part_counts;
 
   // Raw pointers: the byte-wide `kind` stores would otherwise make the compiler reload every
@@ -340,7 +345,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
   Impl& m = *impl_;
   const int n = grid_.cells();
   const std::size_t count = cloud.size();
-  const int parts = m.pool.size();
+  const int parts = m.tasks;
   const auto& s = config_.segmentation;
 
   // Reset the per-scan layers of the cells the last scan touched.
@@ -443,9 +448,11 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     });
   }
 
-  // Statistics (step 4), each task owning a band of rows, points in input order.
-  m.pool.run(parts, [&](int part) {
-    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), parts, part);
+  // Statistics (step 4), each thread owning a band of rows, points in input order (every band
+  // reads all points, so one band per thread).
+  const int bands = m.pool.size();
+  m.pool.run(bands, [&](int part) {
+    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
     const int lo = static_cast<int>(row_lo) * n;
     const int hi = static_cast<int>(row_hi) * n;
     const float oz = static_cast<float>(origin_.z());
@@ -490,7 +497,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
 void GroundSegmenter::detectGroundPatches() {
   Impl& m = *impl_;
   const int n = grid_.cells();
-  const int parts = m.pool.size();
+  const int parts = m.tasks;
   const auto& s = config_.segmentation;
 
   // Point counts summed along c over 3 and 5 cells (exact: counts are small integers).
@@ -669,7 +676,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   Impl& m = *impl_;
   const std::size_t count = map_points_.size();
   labels.resize(count);
-  const int parts = m.pool.size();
+  const int parts = m.tasks;
   const auto& s = config_.segmentation;
   const double slope = s.minimum_distance_factor * 5.0;
   const double max_t = s.minimum_point_height_threshold;

@@ -13,6 +13,11 @@
 #include <shared_mutex>
 #include <sstream>
 #include <thread>
+#ifdef __linux__
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+#endif
 
 #include "terragrid/label.hpp"
 
@@ -590,10 +595,26 @@ struct ObstacleOctree::Impl {
   }
 };
 
+namespace {
+// The worker yields the CPU to segmentation and to the HTTP threads: insertion must never delay
+// the labels (ARCHITECTURE "Data flow"), and on a 2-core machine ray casting would otherwise take
+// a whole core from them. When the machine is otherwise idle it still runs at full speed.
+void lowerWorkerPriority() {
+#ifdef __linux__
+  setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
+#endif
+}
+}  // namespace
+
 ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
     : config_(config), impl_(std::make_unique<Impl>(config)) {
   impl_->stats.resolution_m = config.resolution_m;
-  if (start_worker) impl_->worker = std::thread([this] { impl_->run(); });
+  if (start_worker) {
+    impl_->worker = std::thread([this] {
+      lowerWorkerPriority();
+      impl_->run();
+    });
+  }
 }
 
 ObstacleOctree::~ObstacleOctree() {

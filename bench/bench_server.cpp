@@ -143,6 +143,7 @@ int main(int argc, char** argv) {
 
   httplib::Client client(host, port);
   client.set_tcp_nodelay(true);
+  client.set_keep_alive(true);  // a vehicle keeps its connection open
   client.set_read_timeout(120, 0);
   client.set_write_timeout(120, 0);
   std::vector<double> latency, seg, server_total;

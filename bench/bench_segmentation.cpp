@@ -55,6 +55,14 @@ const Scans& sharedScans() {
   return scans;
 }
 
+// The shared scans, or nullptr after marking the benchmark skipped.
+const Scans* scansOrSkip(benchmark::State& state) {
+  const Scans& scans = sharedScans();
+  if (scans.error.empty()) return &scans;
+  state.SkipWithError(scans.error.c_str());
+  return nullptr;
+}
+
 // Scan order for the steady state: back and forth through the sequence (9, 8, …, 0, 1, …),
 // so the grid keeps moving.
 std::size_t pingPong(std::size_t step, std::size_t n) {
@@ -70,11 +78,9 @@ Config benchConfig(int threads) {
 }
 
 void BM_SegmentScan(benchmark::State& state) {
-  const Scans& scans = sharedScans();
-  if (!scans.error.empty()) {
-    state.SkipWithError(scans.error.c_str());
-    return;
-  }
+  const Scans* loaded = scansOrSkip(state);
+  if (!loaded) return;
+  const Scans& scans = *loaded;
   GroundSegmenter seg(benchConfig(static_cast<int>(state.range(0))));
   std::vector<std::uint8_t> labels;
   const std::size_t n = scans.clouds.size();
@@ -115,11 +121,9 @@ BENCHMARK(BM_SegmentScan)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRea
 
 // The first scan of a fresh segmenter (construction not timed).
 void BM_FirstScan(benchmark::State& state) {
-  const Scans& scans = sharedScans();
-  if (!scans.error.empty()) {
-    state.SkipWithError(scans.error.c_str());
-    return;
-  }
+  const Scans* loaded = scansOrSkip(state);
+  if (!loaded) return;
+  const Scans& scans = *loaded;
   std::vector<std::uint8_t> labels;
   for (auto _ : state) {
     state.PauseTiming();
@@ -136,11 +140,9 @@ BENCHMARK(BM_FirstScan)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealT
 
 // Construction (tables, grid, threads) plus the first scan: what a new process pays.
 void BM_CreateAndFirstScan(benchmark::State& state) {
-  const Scans& scans = sharedScans();
-  if (!scans.error.empty()) {
-    state.SkipWithError(scans.error.c_str());
-    return;
-  }
+  const Scans* loaded = scansOrSkip(state);
+  if (!loaded) return;
+  const Scans& scans = *loaded;
   std::vector<std::uint8_t> labels;
   for (auto _ : state) {
     GroundSegmenter seg(benchConfig(1));

@@ -46,6 +46,27 @@ bool parseNumbers(const std::string& text, std::size_t count, std::vector<double
   return out.size() == count;
 }
 
+// The lines of a text file, each of `count` finite numbers (blank lines skipped); a malformed
+// line is a KittiError naming the file and the line.
+std::vector<std::vector<double>> readNumberLines(const std::string& path, std::size_t count,
+                                                 const char* what) {
+  std::ifstream in(path);
+  if (!in) throw KittiError(path + ": cannot open");
+  std::vector<std::vector<double>> rows;
+  std::string line;
+  std::vector<double> v;
+  int number = 0;
+  while (std::getline(in, line)) {
+    ++number;
+    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    if (!parseNumbers(line, count, v)) {
+      throw KittiError(path + ": line " + std::to_string(number) + " is not " + what);
+    }
+    rows.push_back(v);
+  }
+  return rows;
+}
+
 Pose fromRows34(const std::vector<double>& v) {
   Pose p = Pose::Identity();
   for (int r = 0; r < 3; ++r) {
@@ -73,19 +94,8 @@ Pose readKittiCalibration(const std::string& path) {
 }
 
 std::vector<Pose> readKittiPoses(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw KittiError(path + ": cannot open");
   std::vector<Pose> poses;
-  std::string line;
-  std::vector<double> v;
-  int number = 0;
-  while (std::getline(in, line)) {
-    ++number;
-    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    if (!parseNumbers(line, 12, v)) {
-      throw KittiError(path + ": line " + std::to_string(number) +
-                       " is not a pose of 12 finite numbers");
-    }
+  for (const auto& v : readNumberLines(path, 12, "a pose of 12 finite numbers")) {
     poses.push_back(fromRows34(v));
   }
   return poses;
@@ -126,17 +136,7 @@ KittiSequence::KittiSequence(const std::string& directory) : directory_(director
   }
   const fs::path times = dir / "times.txt";
   if (fs::exists(times)) {
-    std::ifstream in(times);
-    std::string line;
-    std::vector<double> v;
-    int number = 0;
-    while (std::getline(in, line)) {
-      ++number;
-      if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-      if (!parseNumbers(line, 1, v)) {
-        throw KittiError(times.string() + ": line " + std::to_string(number) +
-                         " is not one finite number");
-      }
+    for (const auto& v : readNumberLines(times.string(), 1, "one finite number")) {
       times_.push_back(v[0]);
     }
   }

@@ -22,7 +22,8 @@ TerrainMapper::TerrainMapper(const Config& config)
     : config_(config),
       segmenter_(config),
       octree_(std::make_unique<ObstacleOctree>(config.octree, config.octree.enabled)),
-      observed_(config.gridCells(), config.grid.resolution_m),
+      // The same lattice as the segmenter's grid (its cell size is kept as a float).
+      observed_(config.gridCells(), segmenter_.grid().resolution()),
       terrain_(emptyView(config)) {
   observed_layer_ = observed_.addLayer("observed", 0.f);
 }
@@ -92,7 +93,7 @@ void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
 void TerrainMapper::reset() {
   segmenter_.reset();
   octree_->reset();
-  observed_ = SlidingGrid(config_.gridCells(), config_.grid.resolution_m);
+  observed_ = SlidingGrid(config_.gridCells(), segmenter_.grid().resolution());
   observed_layer_ = observed_.addLayer("observed", 0.f);
   std::lock_guard lock(readers_mutex_);
   terrain_ = emptyView(config_);

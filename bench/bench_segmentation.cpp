@@ -39,8 +39,7 @@ struct Scans {
 const Scans& sharedScans() {
   static const Scans scans = [] {
     Scans s;
-    const std::string dir =
-        std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
+    const std::string dir = std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
     if (!std::filesystem::exists(dir)) {
       s.error = "shared KITTI scans not found at " + dir;
       return s;
@@ -116,7 +115,11 @@ void BM_SegmentScan(benchmark::State& state) {
   state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;
   state.counters["points"] = static_cast<double>(scans.clouds[0].size());
 }
-BENCHMARK(BM_SegmentScan)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime()
+BENCHMARK(BM_SegmentScan)
+    ->Arg(1)
+    ->Arg(2)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
     ->MinTime(3.0);
 
 // The first scan of a fresh segmenter (construction not timed).

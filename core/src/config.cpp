@@ -32,18 +32,46 @@ std::vector<Param> paramsOf(Config& c) {
       {"sensor.height_m", &c.sensor.height_m, -10.0, 10.0, {}},
       {"sensor.vertical_angular_step", &c.sensor.vertical_angular_step, 1e-5, 0.5, {}},
       {"sensor.min_distance_m", &c.sensor.min_distance_m, 0.0, 50.0, {}},
-      {"segmentation.point_count_cell_variance_threshold", &s.point_count_cell_variance_threshold, 0, 30, {}},
+      {"segmentation.point_count_cell_variance_threshold",
+       &s.point_count_cell_variance_threshold,
+       0,
+       30,
+       {}},
       {"segmentation.max_ring", &s.max_ring, 0, 1024, {}},
       {"segmentation.distance_factor", &s.distance_factor, 0.0, 0.01, {}},
       {"segmentation.minimum_distance_factor", &s.minimum_distance_factor, 0.0, 0.01, {}},
-      {"segmentation.minimum_point_height_threshold", &s.minimum_point_height_threshold, 0.0, 1.0, {}},
-      {"segmentation.minimum_point_height_obstacle_threshold", &s.minimum_point_height_obstacle_threshold, 0.0, 0.2, {}},
+      {"segmentation.minimum_point_height_threshold",
+       &s.minimum_point_height_threshold,
+       0.0,
+       1.0,
+       {}},
+      {"segmentation.minimum_point_height_obstacle_threshold",
+       &s.minimum_point_height_obstacle_threshold,
+       0.0,
+       0.2,
+       {}},
       {"segmentation.outlier_tolerance", &s.outlier_tolerance, -0.5, 0.5, {}},
-      {"segmentation.ground_patch_detection_minimum_point_count_threshold", &s.ground_patch_detection_minimum_point_count_threshold, 0.01, 1.0, {}},
+      {"segmentation.ground_patch_detection_minimum_point_count_threshold",
+       &s.ground_patch_detection_minimum_point_count_threshold,
+       0.01,
+       1.0,
+       {}},
       {"segmentation.patch_size_change_distance", &s.patch_size_change_distance, 0.0, 50.0, {}},
-      {"segmentation.occupied_cells_decrease_factor", &s.occupied_cells_decrease_factor, 1.0, 100.0, {}},
-      {"segmentation.occupied_cells_point_count_factor", &s.occupied_cells_point_count_factor, 1.0, 50.0, {}},
-      {"segmentation.min_outlier_detection_ground_confidence", &s.min_outlier_detection_ground_confidence, 0.0, 5.0, {}},
+      {"segmentation.occupied_cells_decrease_factor",
+       &s.occupied_cells_decrease_factor,
+       1.0,
+       100.0,
+       {}},
+      {"segmentation.occupied_cells_point_count_factor",
+       &s.occupied_cells_point_count_factor,
+       1.0,
+       50.0,
+       {}},
+      {"segmentation.min_outlier_detection_ground_confidence",
+       &s.min_outlier_detection_ground_confidence,
+       0.0,
+       5.0,
+       {}},
       {"segmentation.thread_count", &s.thread_count, 1, 64, {}},
       {"segmentation.outlier_precheck_m", &s.outlier_precheck_m, 0.0, 5.0, {}},
       {"segmentation.outlier_ray_start_m", &s.outlier_ray_start_m, 0.0, 50.0, {}},
@@ -97,8 +125,8 @@ std::string rangeText(const Param& p) {
             for (const auto& ch : p.choices) out << " \"" << ch << "\"";
           }
         } else {
-          out << (std::is_same_v<T, double> ? "a number" : "an integer") << " in [" << p.min
-              << ", " << p.max << "]";
+          out << (std::is_same_v<T, double> ? "a number" : "an integer") << " in [" << p.min << ", "
+              << p.max << "]";
         }
       },
       p.target);
@@ -181,7 +209,9 @@ void checkConsistency(const Config& c) {
 
 }  // namespace
 
-int Config::gridCells() const { return static_cast<int>(std::lround(grid.size_m / grid.resolution_m)); }
+int Config::gridCells() const {
+  return static_cast<int>(std::lround(grid.size_m / grid.resolution_m));
+}
 
 void applyConfigJson(Config& config, const std::string& json_text, const std::string& origin) {
   json doc;

@@ -7,7 +7,8 @@ namespace terragrid {
 
 namespace {
 int parseNumber(const std::string& text, const std::string& item) {
-  if (text.empty() || text.size() > 9) throw std::invalid_argument("bad scan number in '" + item + "'");
+  if (text.empty() || text.size() > 9)
+    throw std::invalid_argument("bad scan number in '" + item + "'");
   for (char ch : text) {
     if (!std::isdigit(static_cast<unsigned char>(ch))) {
       throw std::invalid_argument("bad scan number in '" + item + "'");

@@ -18,11 +18,11 @@ constexpr float kFloatMin = std::numeric_limits<float>::min();
 
 // What rasterization decided for a point (ALGORITHM 3.1).
 enum PointKind : std::uint8_t {
-  kOutside = 0,    // outside the grid or not finite: unclassified
-  kStatistics = 1, // updates its cell's statistics
-  kIgnored = 2,    // too close or ring too high: classified, no statistics
-  kOutlier = 3,    // seen through confident ground: ground-side noise
-  kCandidate = 4,  // below the old ground: needs the ray test
+  kOutside = 0,     // outside the grid or not finite: unclassified
+  kStatistics = 1,  // updates its cell's statistics
+  kIgnored = 2,     // too close or ring too high: classified, no statistics
+  kOutlier = 3,     // seen through confident ground: ground-side noise
+  kCandidate = 4,   // below the old ground: needs the ray test
 };
 
 // What patch detection needs of a cell, packed so a block is summed four lanes at a time:
@@ -75,12 +75,12 @@ struct GroundSegmenter::Impl {
   int n;
   float resolution = 0.f;
   std::vector<float> count, mean, m2, min_z, variance;
-  std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
-  std::vector<CellVec> patch_input;       // per cell, see CellVec
+  std::vector<float> row_sum3, row_sum5;         // counts summed along c, for the patch sums
+  std::vector<CellVec> patch_input;              // per cell, see CellVec
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
-  std::vector<int> small_lo, small_hi;    // per row: the 3 × 3 patches are c in [lo, hi)
-  std::vector<std::uint8_t> blocker;      // ALGORITHM 3.1 step 3 (a) and (b), per cell
-  std::vector<int> touched;               // cells with points this scan
+  std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
+  std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
+  std::vector<int> touched;                      // cells with points this scan
   std::vector<std::vector<int>> touched_parts;
   std::vector<char> part_flags;          // one flag per task
   std::vector<std::size_t> part_counts;  // one count per task
@@ -93,9 +93,9 @@ struct GroundSegmenter::Impl {
   // Per point.
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
-  std::vector<float> distance;  // horizontal sensor–point distance
+  std::vector<float> distance;       // horizontal sensor–point distance
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
-  std::size_t candidates = 0;  // points below the old ground, for the ray test
+  std::size_t candidates = 0;        // points below the old ground, for the ray test
 };
 
 GroundSegmenter::GroundSegmenter(const Config& config)
@@ -144,10 +144,9 @@ GroundSegmenter::GroundSegmenter(const Config& config)
       const bool five = sqdist > s.patch_size_change_distance * s.patch_size_change_distance;
       const int size = five ? 5 : 3;
       m.patch5[i] = five;
-      m.min_patch_points[i] = static_cast<float>(
-          std::max(std::floor(s.ground_patch_detection_minimum_point_count_threshold * size *
-                              m.expected[i]),
-                   static_cast<double>(s.minimum_patch_points)));
+      m.min_patch_points[i] = static_cast<float>(std::max(
+          std::floor(s.ground_patch_detection_minimum_point_count_threshold * size * m.expected[i]),
+          static_cast<double>(s.minimum_patch_points)));
       m.var_threshold_sq[i] = static_cast<float>(
           std::min(std::max(sqdist * s.distance_factor * s.distance_factor,
                             s.minimum_distance_factor * s.minimum_distance_factor),
@@ -231,9 +230,8 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   const Eigen::Vector3d p = sensor_pose.translation();
   if (!grid_.initialized()) {
     grid_.place(p.x(), p.y());
-    const double z0 = config_.segmentation.initial_height == "base"
-                          ? base_pose_.translation().z()
-                          : p.z();
+    const double z0 =
+        config_.segmentation.initial_height == "base" ? base_pose_.translation().z() : p.z();
     grid_.fill(height_layer_, static_cast<float>(z0));
     grid_.fill(confidence_layer_, static_cast<float>(config_.segmentation.initial_confidence));
     return;
@@ -397,8 +395,8 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
         }
         part_blocker[static_cast<std::size_t>(part)] = any;
       });
-      any_blocker = std::any_of(part_blocker.begin(), part_blocker.begin() + parts,
-                                [](char c) { return c; });
+      any_blocker =
+          std::any_of(part_blocker.begin(), part_blocker.begin() + parts, [](char c) { return c; });
     }
 
     const float* height = grid_.layer(height_layer_);
@@ -485,11 +483,12 @@ void GroundSegmenter::rasterize(const PointCloud& cloud) {
     for (int cell : touched) {
       const auto k = static_cast<std::size_t>(cell);
       m.variance[k] = m.m2[k] / (m.count[k] + kFloatMin);
-      m.patch_input[k] = CellVec{m.count[k], m.count[k] * m.variance[k],
-                                 m.count[k] * m.min_z[k], m.min_z[k]};
+      m.patch_input[k] =
+          CellVec{m.count[k], m.count[k] * m.variance[k], m.count[k] * m.min_z[k], m.min_z[k]};
     }
   });
-  for (const auto& part : m.touched_parts) m.touched.insert(m.touched.end(), part.begin(), part.end());
+  for (const auto& part : m.touched_parts)
+    m.touched.insert(m.touched.end(), part.begin(), part.end());
 }
 
 // ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this
@@ -521,8 +520,7 @@ void GroundSegmenter::detectGroundPatches() {
   const int first = 2, last = n - 3;
   const float point_threshold = static_cast<float>(s.point_count_cell_variance_threshold);
   m.pool.run(parts, [&](int part) {
-    const auto [lo, hi] =
-        chunk(static_cast<std::size_t>(last - first + 1), parts, part);
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
     for (int r = first + static_cast<int>(lo); r < first + static_cast<int>(hi); ++r) {
       // Step 1's point count N of every patch in the row: 3 × 3 inside the disc, else 5 × 5.
@@ -562,8 +560,8 @@ void GroundSegmenter::detectGroundPatches() {
         const float weighted_var = sum[1];
         const float weighted_min = sum[2];
         const float local_min = minimum[3];
-        const float patch_var = m.count[i] >= point_threshold ? m.variance[i]
-                                                               : weighted_var / block_points;
+        const float patch_var =
+            m.count[i] >= point_threshold ? m.variance[i] : weighted_var / block_points;
         const float ground_level = weighted_min / block_points;
         // Step 5: upward steps need more support.
         const float ground_diff =
@@ -577,13 +575,12 @@ void GroundSegmenter::detectGroundPatches() {
         if (m.var_threshold_sq[i] > std::pow(patch_var, 2.0) && patch_var > 0 &&
             block_points > (ground_diff * expected * size) *
                                s.ground_patch_detection_minimum_point_count_threshold) {
-          const float new_confidence = static_cast<float>(
-              std::min(block_points / s.occupied_cells_point_count_factor, 1.0));
+          const float new_confidence =
+              static_cast<float>(std::min(block_points / s.occupied_cells_point_count_factor, 1.0));
           old_height = (ground_level * new_confidence + old_confidence * old_height * 2) /
                        (new_confidence + old_confidence * 2);
           old_confidence = static_cast<float>(std::min(
-              (block_points / (s.occupied_cells_point_count_factor * 2.0f) + old_confidence) /
-                  2.0,
+              (block_points / (s.occupied_cells_point_count_factor * 2.0f) + old_confidence) / 2.0,
               1.0));
         } else if (local_min < old_height) {
           // Step 8: ground may always move down.
@@ -621,9 +618,7 @@ void GroundSegmenter::interpolateSpiral() {
   const std::uint8_t* const decays = m.decays.data();
   auto side = [&]<int DX, int DY>(int x0, int y0, int length) {
     // Cell (x, y) → storage; `beside` cells are ±1 across the direction of travel.
-    auto at = [&](int x, int y) {
-      return static_cast<std::size_t>(row_offset[x] + col_index[y]);
-    };
+    auto at = [&](int x, int y) { return static_cast<std::size_t>(row_offset[x] + col_index[y]); };
     struct Section {
       float c, w;  // confidence sum and confidence-weighted height sum of the two side cells
     };
@@ -707,7 +702,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       const double tolerance =
           std::max(std::min((slope * distances[i]) / variance * max_t, max_t), min_t);
       out[i] = static_cast<std::uint8_t>(tolerance + ground < pts[i].z() ? Label::kObstacle
-                                                                          : Label::kGround);
+                                                                         : Label::kGround);
     }
   });
 
@@ -723,9 +718,15 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
         obstacles[m.offset[i]] += 1.f;
         break;
       }
-      case Label::kGround: ++counts_.ground; break;
-      case Label::kOutlier: ++counts_.outlier; break;
-      case Label::kUnclassified: ++counts_.unclassified; break;
+      case Label::kGround:
+        ++counts_.ground;
+        break;
+      case Label::kOutlier:
+        ++counts_.outlier;
+        break;
+      case Label::kUnclassified:
+        ++counts_.unclassified;
+        break;
     }
   }
 }

@@ -12,9 +12,16 @@ double ratio(double num, double den) { return den > 0.0 ? num / den : 0.0; }
 
 GroundTruthKind groundTruthKind(std::uint16_t c) {
   switch (c) {
-    case 40: case 44: case 48: case 49: case 60: case 72:
+    case 40:
+    case 44:
+    case 48:
+    case 49:
+    case 60:
+    case 72:
       return GroundTruthKind::kGround;
-    case 0: case 1: case 70:
+    case 0:
+    case 1:
+    case 70:
       return GroundTruthKind::kExcluded;
     default:
       return GroundTruthKind::kNonGround;
@@ -23,41 +30,76 @@ GroundTruthKind groundTruthKind(std::uint16_t c) {
 
 const char* semanticClassName(std::uint16_t c) {
   switch (c) {
-    case 0: return "unlabeled";
-    case 1: return "outlier";
-    case 10: return "car";
-    case 11: return "bicycle";
-    case 13: return "bus";
-    case 15: return "motorcycle";
-    case 16: return "on-rails";
-    case 18: return "truck";
-    case 20: return "other-vehicle";
-    case 30: return "person";
-    case 31: return "bicyclist";
-    case 32: return "motorcyclist";
-    case 40: return "road";
-    case 44: return "parking";
-    case 48: return "sidewalk";
-    case 49: return "other-ground";
-    case 50: return "building";
-    case 51: return "fence";
-    case 52: return "other-structure";
-    case 60: return "lane-marking";
-    case 70: return "vegetation";
-    case 71: return "trunk";
-    case 72: return "terrain";
-    case 80: return "pole";
-    case 81: return "traffic-sign";
-    case 99: return "other-object";
-    case 252: return "moving-car";
-    case 253: return "moving-bicyclist";
-    case 254: return "moving-person";
-    case 255: return "moving-motorcyclist";
-    case 256: return "moving-on-rails";
-    case 257: return "moving-bus";
-    case 258: return "moving-truck";
-    case 259: return "moving-other-vehicle";
-    default: return "unknown";
+    case 0:
+      return "unlabeled";
+    case 1:
+      return "outlier";
+    case 10:
+      return "car";
+    case 11:
+      return "bicycle";
+    case 13:
+      return "bus";
+    case 15:
+      return "motorcycle";
+    case 16:
+      return "on-rails";
+    case 18:
+      return "truck";
+    case 20:
+      return "other-vehicle";
+    case 30:
+      return "person";
+    case 31:
+      return "bicyclist";
+    case 32:
+      return "motorcyclist";
+    case 40:
+      return "road";
+    case 44:
+      return "parking";
+    case 48:
+      return "sidewalk";
+    case 49:
+      return "other-ground";
+    case 50:
+      return "building";
+    case 51:
+      return "fence";
+    case 52:
+      return "other-structure";
+    case 60:
+      return "lane-marking";
+    case 70:
+      return "vegetation";
+    case 71:
+      return "trunk";
+    case 72:
+      return "terrain";
+    case 80:
+      return "pole";
+    case 81:
+      return "traffic-sign";
+    case 99:
+      return "other-object";
+    case 252:
+      return "moving-car";
+    case 253:
+      return "moving-bicyclist";
+    case 254:
+      return "moving-person";
+    case 255:
+      return "moving-motorcyclist";
+    case 256:
+      return "moving-on-rails";
+    case 257:
+      return "moving-bus";
+    case 258:
+      return "moving-truck";
+    case 259:
+      return "moving-other-vehicle";
+    default:
+      return "unknown";
   }
 }
 

@@ -15,7 +15,8 @@ int wrap(int i, int n) {
 
 Eigen::Vector2d GridSnapshot::cellCentre(int r, int c) const {
   const double half = 0.5 * length();
-  return {position.x() + half - (r + 0.5) * resolution, position.y() + half - (c + 0.5) * resolution};
+  return {position.x() + half - (r + 0.5) * resolution,
+          position.y() + half - (c + 0.5) * resolution};
 }
 
 bool GridSnapshot::cellOf(double x, double y, int& r, int& c) const {

@@ -5,9 +5,9 @@
 // thread ran which task.
 #include <condition_variable>
 #include <cstddef>
-#include <type_traits>
 #include <mutex>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 namespace terragrid {
@@ -24,8 +24,9 @@ class ThreadPool {
   template <typename F>
   void run(int tasks, F&& fn) {
     using Fn = std::remove_reference_t<F>;
-    runTasks(tasks, [](void* f, int task) { (*static_cast<Fn*>(f))(task); },
-             const_cast<void*>(static_cast<const void*>(&fn)));
+    runTasks(
+        tasks, [](void* f, int task) { (*static_cast<Fn*>(f))(task); },
+        const_cast<void*>(static_cast<const void*>(&fn)));
   }
 
  private:

@@ -14,12 +14,12 @@ inline std::string referenceDir(const std::string& run) {
   return std::string(TERRAGRID_SHARED_DIR) + "/data/reference/groundgrid/" + run;
 }
 
-#define TERRAGRID_REQUIRE_KITTI()                                                        \
-  do {                                                                                   \
-    if (!std::filesystem::exists(::terragrid::test::sharedSequence() + "/velodyne")) {   \
+#define TERRAGRID_REQUIRE_KITTI()                                                               \
+  do {                                                                                          \
+    if (!std::filesystem::exists(::terragrid::test::sharedSequence() + "/velodyne")) {          \
       GTEST_SKIP() << "shared KITTI scans not found at " << ::terragrid::test::sharedSequence() \
-                   << " (tests that need them are skipped)";                            \
-    }                                                                                    \
+                   << " (tests that need them are skipped)";                                    \
+    }                                                                                           \
   } while (0)
 
 }  // namespace terragrid::test

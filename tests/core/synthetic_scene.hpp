@@ -16,13 +16,13 @@ struct Box {
 };
 
 struct SyntheticScene {
-  float slope_deg = 0.f;     // ground z = tan(slope) · x
-  float ground_z = 0.f;      // ground height at x = 0
+  float slope_deg = 0.f;  // ground z = tan(slope) · x
+  float ground_z = 0.f;   // ground height at x = 0
   std::vector<Box> boxes;
   float sensor_height = 1.73f;
   float noise_m = 0.01f;     // uniform ± noise on the range
   int azimuth_steps = 1500;  // per revolution
-  float max_range = 55.f;  // inside the 120 m grid
+  float max_range = 55.f;    // inside the 120 m grid
 
   float groundAt(float x) const { return ground_z + std::tan(slope_deg * float(M_PI) / 180.f) * x; }
 

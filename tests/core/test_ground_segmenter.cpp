@@ -35,10 +35,18 @@ Share count(const std::vector<std::uint8_t>& labels, const std::vector<bool>* ma
   for (std::size_t i = 0; i < labels.size(); ++i) {
     if (mask && (*mask)[i] != want) continue;
     switch (static_cast<Label>(labels[i])) {
-      case Label::kGround: ++s.ground; break;
-      case Label::kObstacle: ++s.obstacle; break;
-      case Label::kOutlier: ++s.outlier; break;
-      case Label::kUnclassified: ++s.unclassified; break;
+      case Label::kGround:
+        ++s.ground;
+        break;
+      case Label::kObstacle:
+        ++s.obstacle;
+        break;
+      case Label::kOutlier:
+        ++s.outlier;
+        break;
+      case Label::kUnclassified:
+        ++s.unclassified;
+        break;
     }
   }
   return s;

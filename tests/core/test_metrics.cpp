@@ -27,8 +27,9 @@ TEST(SegmentationMetrics, PooledCountsFollowTheProtocol) {
 
 TEST(SegmentationMetrics, PerScanAveragesDifferFromPooled) {
   SegmentationMetrics m;
-  m.addScan(std::vector<std::uint8_t>{1, 1}, std::vector<std::uint16_t>{40, 10});      // P = 0.5
-  m.addScan(std::vector<std::uint8_t>{1, 1, 1, 1}, std::vector<std::uint16_t>{40, 40, 40, 40});  // P = 1
+  m.addScan(std::vector<std::uint8_t>{1, 1}, std::vector<std::uint16_t>{40, 10});  // P = 0.5
+  m.addScan(std::vector<std::uint8_t>{1, 1, 1, 1},
+            std::vector<std::uint16_t>{40, 40, 40, 40});  // P = 1
   EXPECT_DOUBLE_EQ(m.perScanPrecision(), 0.75);
   EXPECT_DOUBLE_EQ(m.pooled().precision(), 5.0 / 6.0);
   EXPECT_EQ(m.scans(), 2u);

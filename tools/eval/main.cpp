@@ -30,7 +30,7 @@ struct Options {
   std::vector<std::string> overrides;
   bool json = false;
   std::string predictions_out;
-  std::string terrain_gt;              // terrain truth raster (terragrid-sim's terrain_gt.bin)
+  std::string terrain_gt;               // terrain truth raster (terragrid-sim's terrain_gt.bin)
   double terrain_min_confidence = 0.1;  // a cell counts as observed at or above this
 };
 
@@ -48,14 +48,22 @@ Options parseArgs(int argc, char** argv) {
       if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
       return argv[++i];
     };
-    if (a == "--sequence") o.sequence = value();
-    else if (a == "--frames") o.frames = value();
-    else if (a == "--eval") o.eval = value();
-    else if (a == "--config") o.config = value();
-    else if (a == "--set") o.overrides.push_back(value());
-    else if (a == "--json") o.json = true;
-    else if (a == "--predictions-out") o.predictions_out = value();
-    else if (a == "--terrain-gt") o.terrain_gt = value();
+    if (a == "--sequence")
+      o.sequence = value();
+    else if (a == "--frames")
+      o.frames = value();
+    else if (a == "--eval")
+      o.eval = value();
+    else if (a == "--config")
+      o.config = value();
+    else if (a == "--set")
+      o.overrides.push_back(value());
+    else if (a == "--json")
+      o.json = true;
+    else if (a == "--predictions-out")
+      o.predictions_out = value();
+    else if (a == "--terrain-gt")
+      o.terrain_gt = value();
     else if (a == "--terrain-min-confidence") {
       const std::string v = value();
       std::size_t used = 0;
@@ -65,10 +73,10 @@ Options parseArgs(int argc, char** argv) {
       } catch (const std::exception&) {
       }
       if (used != v.size() || !(c >= 0.0 && c <= 1.0))
-        throw std::invalid_argument("--terrain-min-confidence: \"" + v + "\" is not a number in [0, 1]");
+        throw std::invalid_argument("--terrain-min-confidence: \"" + v +
+                                    "\" is not a number in [0, 1]");
       o.terrain_min_confidence = c;
-    }
-    else if (a == "--help" || a == "-h") {
+    } else if (a == "--help" || a == "-h") {
       std::cout << kUsage;
       std::exit(0);
     } else {
@@ -96,8 +104,8 @@ std::string scanFileName(int scan) {
 
 int run(const Options& o) {
   using namespace terragrid;
-  const Config config = o.config.empty() ? configWithOverrides(o.overrides)
-                                         : loadConfig(o.config, o.overrides);
+  const Config config =
+      o.config.empty() ? configWithOverrides(o.overrides) : loadConfig(o.config, o.overrides);
   const KittiSequence seq(o.sequence);
   const std::vector<int> frames = o.frames.empty() ? seq.scans() : parseFrameList(o.frames);
   for (int f : frames) {
@@ -157,7 +165,8 @@ int run(const Options& o) {
     if (to_score.count(f) && last_index[f] == k) {
       metrics.addScan(labels, seq.readLabels(f, cloud.size()));
       if (!o.terrain_gt.empty()) {
-        terrain.addSnapshot(segmenter.snapshot(), seq.pose(f).translation().head<2>(), terrain_truth);
+        terrain.addSnapshot(segmenter.snapshot(), seq.pose(f).translation().head<2>(),
+                            terrain_truth);
       }
     }
   }
@@ -204,9 +213,14 @@ int run(const Options& o) {
     j["terrain_coverage_radius_m"] = terrain_options.coverage_radius_m;
     nlohmann::json bands = nlohmann::json::array();
     for (const TerrainBandStats& b : terrain.bands()) {
-      bands.push_back({{"from_m", b.from_m}, {"to_m", b.to_m}, {"rmse_m", b.stats.rmse_m},
-                       {"mae_m", b.stats.mae_m}, {"p95_m", b.stats.p95_m}, {"bias_m", b.stats.bias_m},
-                       {"coverage", b.stats.coverage}, {"observed_cells", b.stats.observed}});
+      bands.push_back({{"from_m", b.from_m},
+                       {"to_m", b.to_m},
+                       {"rmse_m", b.stats.rmse_m},
+                       {"mae_m", b.stats.mae_m},
+                       {"p95_m", b.stats.p95_m},
+                       {"bias_m", b.stats.bias_m},
+                       {"coverage", b.stats.coverage},
+                       {"observed_cells", b.stats.observed}});
     }
     j["terrain_by_band"] = bands;
   }
@@ -237,16 +251,19 @@ int run(const Options& o) {
   }
   if (!o.terrain_gt.empty()) {
     const TerrainErrorStats t = terrain.overall();
-    std::printf("  terrain height vs truth (cells with confidence >= %.2f, pooled over scored scans):\n",
-                o.terrain_min_confidence);
-    std::printf("  %-10s %8s %8s %8s %8s %9s\n", "band", "RMSE m", "MAE m", "p95 m", "bias m", "coverage");
-    std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f  (coverage within %.0f m)\n", "all", t.rmse_m, t.mae_m,
-                t.p95_m, t.bias_m, t.coverage, terrain_options.coverage_radius_m);
+    std::printf(
+        "  terrain height vs truth (cells with confidence >= %.2f, pooled over scored scans):\n",
+        o.terrain_min_confidence);
+    std::printf("  %-10s %8s %8s %8s %8s %9s\n", "band", "RMSE m", "MAE m", "p95 m", "bias m",
+                "coverage");
+    std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f  (coverage within %.0f m)\n", "all",
+                t.rmse_m, t.mae_m, t.p95_m, t.bias_m, t.coverage,
+                terrain_options.coverage_radius_m);
     for (const TerrainBandStats& b : terrain.bands()) {
       char name[32];
       std::snprintf(name, sizeof name, "%.0f-%.0f m", b.from_m, b.to_m);
-      std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f\n", name, b.stats.rmse_m, b.stats.mae_m, b.stats.p95_m,
-                  b.stats.bias_m, b.stats.coverage);
+      std::printf("  %-10s %8.3f %8.3f %8.3f %+8.3f %9.3f\n", name, b.stats.rmse_m, b.stats.mae_m,
+                  b.stats.p95_m, b.stats.bias_m, b.stats.coverage);
     }
   }
   return 0;

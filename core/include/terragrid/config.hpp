@@ -38,16 +38,16 @@ struct SegmentationConfig {
   double min_outlier_detection_ground_confidence = 1.25;
   int thread_count = 2;
   // Hard constants of the reference, exposed.
-  double outlier_precheck_m = 0.2;           // only points this far below ground are ray-tested
-  double outlier_ray_start_m = 3.0;          // the ray walk starts here ...
-  double outlier_ray_step_m = 1.0;           // ... in steps of this
-  double outlier_ray_min_descent = 0.01;     // ... and only for rays with u_z < −this
-  double upward_block_confidence = 0.5;      // step 6: confident ground does not jump up
-  double fallback_confidence_step = 0.1;     // step 8: c += this ...
-  double fallback_confidence_cap = 0.5;      // ... capped here
-  double confidence_floor = 0.001;           // decay never goes below
-  int minimum_patch_points = 3;              // step 1: at least this many points per patch
-  double initial_confidence = 1e-7;          // confidence of every cell of a new grid
+  double outlier_precheck_m = 0.2;        // only points this far below ground are ray-tested
+  double outlier_ray_start_m = 3.0;       // the ray walk starts here ...
+  double outlier_ray_step_m = 1.0;        // ... in steps of this
+  double outlier_ray_min_descent = 0.01;  // ... and only for rays with u_z < −this
+  double upward_block_confidence = 0.5;   // step 6: confident ground does not jump up
+  double fallback_confidence_step = 0.1;  // step 8: c += this ...
+  double fallback_confidence_cap = 0.5;   // ... capped here
+  double confidence_floor = 0.001;        // decay never goes below
+  int minimum_patch_points = 3;           // step 1: at least this many points per patch
+  double initial_confidence = 1e-7;       // confidence of every cell of a new grid
   // Where a new grid's heights start: "sensor" (the reference: the first pose's z) or "base"
   // (the vehicle base, 1 sensor height lower).
   std::string initial_height = "sensor";

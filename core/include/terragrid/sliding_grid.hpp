@@ -28,10 +28,10 @@ struct GridSnapshot {
   double resolution = 0.0;
   Eigen::Vector2d position = Eigen::Vector2d::Zero();  // corner between the centre cells
   bool initialized = false;
-  std::uint64_t scan_count = 0;     // scans the grid has seen when the copy was taken
-  std::vector<float> height;        // terrain z (m, map frame)
-  std::vector<float> confidence;    // [0, 1]
-  std::vector<float> obstacles;     // obstacle points in the cell in the last scan
+  std::uint64_t scan_count = 0;   // scans the grid has seen when the copy was taken
+  std::vector<float> height;      // terrain z (m, map frame)
+  std::vector<float> confidence;  // [0, 1]
+  std::vector<float> obstacles;   // obstacle points in the cell in the last scan
 
   // Map (x, y) of the centre of logical cell (r, c).
   Eigen::Vector2d cellCentre(int r, int c) const;

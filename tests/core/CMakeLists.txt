@@ -2,6 +2,8 @@
 file(GLOB CORE_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(terragrid_core_tests ${CORE_TEST_SOURCES})
 target_link_libraries(terragrid_core_tests PRIVATE terragrid_core GTest::gtest_main)
+# The thread pool is internal to the core; its test reaches it directly.
+target_include_directories(terragrid_core_tests PRIVATE ${CMAKE_SOURCE_DIR}/core/src)
 target_compile_definitions(terragrid_core_tests PRIVATE
   TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}")
 gtest_discover_tests(terragrid_core_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

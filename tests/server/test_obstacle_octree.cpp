@@ -208,6 +208,28 @@ TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
   EXPECT_EQ(s.lag_scans, s.queue_depth);
 }
 
+TEST(ObstacleOctree, AWorkerThatKeepsUpAppliesOneScanPerUpdateWhateverTheTiming) {
+  // Five scans submitted at once fit the queue's slots: each is its own update, so the tree is
+  // the same as when they arrive one by one.
+  auto scans = [](ObstacleOctree& octree) {
+    for (int i = 0; i < 5; ++i) {
+      octree.submit(scanOf({0, 0, 1}, {{{6.05f, i * 0.4f + 0.05f, 0.05f}, kObstacle},
+                                       {{4.05f, -i * 0.4f - 0.05f, -0.95f}, kGround}}));
+    }
+  };
+  ObstacleOctree burst(testConfig(), true);
+  scans(burst);
+  burst.waitIdle();
+  EXPECT_EQ(burst.stats().updates, 5u);
+  ObstacleOctree one_by_one(testConfig(), false);
+  for (int i = 0; i < 5; ++i) {
+    one_by_one.submit(scanOf({0, 0, 1}, {{{6.05f, i * 0.4f + 0.05f, 0.05f}, kObstacle},
+                                         {{4.05f, -i * 0.4f - 0.05f, -0.95f}, kGround}}));
+    one_by_one.processPending();
+  }
+  EXPECT_EQ(burst.binarySnapshot(), one_by_one.binarySnapshot());
+}
+
 TEST(ObstacleOctree, WorkerInsertsInTheBackground) {
   ObstacleOctree octree(testConfig(), true);
   for (int i = 0; i < 20; ++i)

@@ -16,10 +16,11 @@
 // walked at full resolution inside cells with detail (at the ray's end always, on the way by
 // every 8th ray); one free-space ray per coarse end cell and update.
 //
-// Threads: submit() never blocks for long; the worker takes every queued scan at once and applies
-// them as one update (this is how it merges scans when it falls behind: `queue_capacity` slots,
-// the last one absorbs up to 16 scans and then drops its oldest; in a merged update all hits go
-// in, free space comes from the newest 2 scans). Readers serialize or list voxels under a shared
+// Threads: submit() never blocks for long. While it keeps up, the worker applies one queued scan
+// per update, so the tree does not depend on request timing. Once all `queue_capacity` slots are
+// in use it takes everything queued as one update: this is how it merges scans when it falls
+// behind (the last slot absorbs up to 16 scans and then drops its oldest; in a merged update all
+// hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a shared
 // lock, so they see the tree between two updates, never inside one. Rolling window: subtrees
 // farther (horizontally) than keep_radius from the newest origin are deleted.
 #include <Eigen/Core>

@@ -312,11 +312,23 @@ struct ObstacleOctree::Impl {
         std::unique_lock lock(queue_mutex);
         queue_cv.wait(lock, [&] { return stop || !queue.empty(); });
         if (stop) return;
-        scans = takeAll();
+        // Keeping up: one slot (normally one scan) per update, so the tree does not depend on
+        // how requests were timed. Behind (every slot in use): everything queued at once.
+        const auto slots = static_cast<std::size_t>(std::max(config.queue_capacity, 1));
+        scans = queue.size() < slots ? takeFront() : takeAll();
         gen = generation;
       }
       update(scans, gen);
     }
+  }
+
+  std::vector<std::shared_ptr<const LabelledScan>> takeFront() {
+    std::vector<std::shared_ptr<const LabelledScan>> scans = std::move(queue.front().scans);
+    queue.pop_front();
+    queued_scans -= scans.size();
+    in_progress = scans.size();
+    stats.queue_depth = queued_scans;
+    return scans;
   }
 
   std::vector<std::shared_ptr<const LabelledScan>> takeAll() {

@@ -101,21 +101,15 @@ void postScans(Context& ctx, const httplib::Request& req, httplib::Response& res
                     "application/octet-stream");
     return;
   }
+  json timing = {{"queue_wait", outcome.queue_wait_ms}, {"total", total_ms}};
+  forEachStage(t, [&](const char* stage, double ms) { timing[stage] = ms; });
   sendJson(res, {{"scan", r.scan},
                  {"points", points},
                  {"ground", r.counts.ground},
                  {"obstacle", r.counts.obstacle},
                  {"outlier", r.counts.outlier},
                  {"unclassified", r.counts.unclassified},
-                 {"timing_ms",
-                  {{"segmentation", t.total_ms},
-                   {"move", t.move_ms},
-                   {"rasterize", t.rasterize_ms},
-                   {"patches", t.patches_ms},
-                   {"interpolate", t.interpolate_ms},
-                   {"classify", t.classify_ms},
-                   {"queue_wait", outcome.queue_wait_ms},
-                   {"total", total_ms}}}});
+                 {"timing_ms", timing}});
 }
 
 std::vector<double> numbers(const json& j, const char* key) {
@@ -359,17 +353,11 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
   const OctreeStats o = mapper.octree().stats();
   const auto view = mapper.terrain();
   json timing = {{"segmentation_median", s.segmentation_median_ms}, {"request", s.request_ms_last}};
-  for (const char* k : {"segmentation", "move", "rasterize", "patches", "interpolate", "classify"})
-    timing[k] = nullptr;
+  forEachStage(SegmentationTiming{}, [&](const char* stage, double) { timing[stage] = nullptr; });
   json last = nullptr;
   if (s.last) {
     const SegmentationTiming& t = s.last->timing;
-    timing["segmentation"] = t.total_ms;
-    timing["move"] = t.move_ms;
-    timing["rasterize"] = t.rasterize_ms;
-    timing["patches"] = t.patches_ms;
-    timing["interpolate"] = t.interpolate_ms;
-    timing["classify"] = t.classify_ms;
+    forEachStage(t, [&](const char* stage, double ms) { timing[stage] = ms; });
     timing["mapper"] = s.last->total_ms;
     last = {{"scan", s.last->scan},
             {"points", s.last->counts.points},

@@ -150,11 +150,7 @@ int run(const Options& o) {
     segmenter.process(cloud, seq.pose(f), labels);
     const SegmentationTiming& t = segmenter.lastTiming();
     times.push_back(t.total_ms);
-    stage_times["move"].push_back(t.move_ms);
-    stage_times["rasterize"].push_back(t.rasterize_ms);
-    stage_times["patches"].push_back(t.patches_ms);
-    stage_times["interpolate"].push_back(t.interpolate_ms);
-    stage_times["classify"].push_back(t.classify_ms);
+    forEachStage(t, [&](const char* stage, double ms) { stage_times[stage].push_back(ms); });
     if (!o.predictions_out.empty()) {
       const auto path = std::filesystem::path(o.predictions_out) / scanFileName(f);
       std::ofstream out(path, std::ios::binary);

@@ -28,6 +28,17 @@ struct SegmentationTiming {
   double total_ms = 0.0;
 };
 
+// Visits the stage times by name, in pipeline order, then the total as "segmentation".
+template <typename Visit>
+void forEachStage(const SegmentationTiming& t, Visit&& visit) {
+  visit("move", t.move_ms);
+  visit("rasterize", t.rasterize_ms);
+  visit("patches", t.patches_ms);
+  visit("interpolate", t.interpolate_ms);
+  visit("classify", t.classify_ms);
+  visit("segmentation", t.total_ms);
+}
+
 // Counts of the last scan.
 struct SegmentationCounts {
   std::size_t points = 0;

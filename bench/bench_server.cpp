@@ -8,7 +8,9 @@
 // tile latency under load, and the server's peak RSS (--pid, from /proc).
 //
 //   bench_server --url http://127.0.0.1:PORT [--scans 1000] [--rate 0] [--step 5] [--pid PID]
-//                [--token T] [--json]
+//                [--token T] [--client raw|httplib] [--json]
+// The scans go through RawHttpClient (one writev per request, large reads: the figure is the
+// server's) unless --client httplib.
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -21,6 +23,7 @@
 #include <thread>
 #include <vector>
 
+#include "raw_http_client.hpp"
 #include "terragrid/kitti_sequence.hpp"
 #include "terragrid/pose.hpp"
 // httplib after Eigen.
@@ -60,6 +63,7 @@ long procKb(int pid, const char* key) {
 
 int main(int argc, char** argv) {
   std::string url, token,
+      client_kind = "raw",
       sequence = std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
   int scans = 1000, pid = 0;
   double rate = 0.0, step = 5.0;
@@ -87,13 +91,19 @@ int main(int argc, char** argv) {
       token = next();
     else if (a == "--sequence")
       sequence = next();
+    else if (a == "--client")
+      client_kind = next();
     else if (a == "--json")
       as_json = true;
     else {
       std::cerr << "usage: bench_server --url URL [--scans N] [--rate R] [--step M] [--pid PID] "
-                   "[--token T] [--sequence DIR] [--json]\n";
+                   "[--token T] [--sequence DIR] [--client raw|httplib] [--json]\n";
       return 2;
     }
+  }
+  if (client_kind != "raw" && client_kind != "httplib") {
+    std::cerr << "bench_server: --client is raw or httplib, got '" << client_kind << "'\n";
+    return 2;
   }
   if (url.rfind("http://", 0) != 0) {
     std::cerr << "bench_server: --url http://HOST:PORT is required\n";
@@ -146,6 +156,9 @@ int main(int argc, char** argv) {
   client.set_keep_alive(true);  // a vehicle keeps its connection open
   client.set_read_timeout(120, 0);
   client.set_write_timeout(120, 0);
+  terragrid::bench::RawHttpClient raw(host, port);
+  const std::string raw_headers = "Accept: application/octet-stream\r\n" +
+                                  (token.empty() ? "" : "Authorization: Bearer " + token + "\r\n");
   std::vector<double> latency, seg, server_total;
   std::vector<double> lag_samples;
   double insert_ms_sum = 0.0;
@@ -161,16 +174,36 @@ int main(int argc, char** argv) {
     terragrid::Pose pose = poses[f];
     pose.translation() = start + Eigen::Vector3d(step * k, 0.0, 0.0);
     const std::string path = "/api/v1/scans?pose=" + terragrid::poseToString(pose);
+    std::string seg_ms, total_ms;
     const auto t0 = Clock::now();
-    auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream");
-    const double ms = msSince(t0);
-    if (!r || r->status != 200) {
-      ++failures;
-      continue;
+    if (client_kind == "raw") {
+      terragrid::bench::RawResponse r;
+      try {
+        r = raw.post(path, raw_headers, bodies[f], "application/octet-stream");
+      } catch (const std::exception& e) {
+        std::cerr << "bench_server: " << e.what() << "\n";
+      }
+      const double ms = msSince(t0);
+      if (r.status != 200 || r.body.size() * 16 != bodies[f].size()) {
+        ++failures;
+        continue;
+      }
+      latency.push_back(ms);
+      seg_ms = r.header("x-segmentation-ms");
+      total_ms = r.header("x-total-ms");
+    } else {
+      auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream");
+      const double ms = msSince(t0);
+      if (!r || r->status != 200 || r->body.size() * 16 != bodies[f].size()) {
+        ++failures;
+        continue;
+      }
+      latency.push_back(ms);
+      seg_ms = r->get_header_value("X-Segmentation-Ms");
+      total_ms = r->get_header_value("X-Total-Ms");
     }
-    latency.push_back(ms);
-    seg.push_back(std::stod(r->get_header_value("X-Segmentation-Ms")));
-    server_total.push_back(std::stod(r->get_header_value("X-Total-Ms")));
+    seg.push_back(std::stod(seg_ms));
+    server_total.push_back(std::stod(total_ms));
     vehicle_x = pose.translation().x();
     vehicle_y = pose.translation().y();
     if (k % 20 == 19) {
@@ -205,6 +238,7 @@ int main(int argc, char** argv) {
       {"scans_posted", scans},
       {"failures", failures},
       {"rate_requested", rate},
+      {"client", client_kind},
       {"path_length_m", step * scans},
       {"post_to_labels_ms", {{"median", med_latency}, {"p99", percentile(latency, 0.99)}}},
       {"server_request_ms", {{"median", percentile(server_total, 0.5)}}},

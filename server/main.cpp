@@ -2,6 +2,7 @@
 // Loads the configuration (default: <source>/config/default.json), serves HTTP API v1, prints
 // "terragrid-server listening on http://ADDR:PORT" once ready, and on SIGINT/SIGTERM finishes the
 // scans in flight and exits 0.
+#include <malloc.h>
 #include <pthread.h>
 #include <csignal>
 #include <cstdlib>
@@ -16,6 +17,8 @@
 #include "terragrid/config.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
 #include <httplib.h>
+
+#include "buffered_http_server.hpp"
 
 namespace {
 
@@ -108,8 +111,14 @@ int main(int argc, char** argv) {
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
   std::signal(SIGPIPE, SIG_IGN);
 
+  // Every scan allocates a few MB (body, point cloud, answer) and frees them again. By default
+  // glibc hands such blocks back to the kernel, and the next scan pays ~1,000 page faults (≈ 5 ms
+  // here) to touch fresh memory. Keep freed blocks up to 32 MB in the heap for reuse instead.
+  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
+  mallopt(M_TRIM_THRESHOLD, 256 * 1024 * 1024);
+
   terragrid::server::MapService service(config);
-  httplib::Server server;
+  terragrid::server::BufferedHttpServer server;
   const int threads = std::max(config.server.http_threads, 1);
   server.new_task_queue = [threads] {
     return new httplib::ThreadPool(static_cast<size_t>(threads));
@@ -119,6 +128,8 @@ int main(int argc, char** argv) {
   server.set_read_timeout(static_cast<time_t>(timeout),
                           static_cast<time_t>((timeout - std::floor(timeout)) * 1e6));
   server.set_keep_alive_timeout(2);
+  // A vehicle keeps one connection open (httplib closes it after 5 requests by default).
+  server.set_keep_alive_max_count(100000);
   // Small answers after big bodies: without TCP_NODELAY, Nagle + delayed ACK add up to 40 ms.
   server.set_tcp_nodelay(true);
 

@@ -14,6 +14,7 @@ target_link_libraries(terragrid_mapping_tests PRIVATE terragrid_mapping terragri
 gtest_discover_tests(terragrid_mapping_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 
 add_executable(terragrid_server_tests test_server_http.cpp)
+target_include_directories(terragrid_server_tests PRIVATE ${CMAKE_SOURCE_DIR}/bench)
 target_include_directories(terragrid_server_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
                                                           ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(terragrid_server_tests PRIVATE terragrid_core PkgConfig::HTTPLIB

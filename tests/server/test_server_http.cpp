@@ -23,6 +23,7 @@
 // httplib after Eigen (its <resolv.h> defines `_res`).
 #include <httplib.h>
 
+#include "raw_http_client.hpp"
 #include "server_process.hpp"
 
 namespace terragrid {
@@ -687,6 +688,74 @@ TEST_F(Server, ScansWithoutAPoseUseThePosesPostedByStamp) {
   EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 9.0, 1e-9);  // after the last: the last
   EXPECT_NEAR(st["vehicle"]["y"].get<double>(), 1.0, 1e-9);
   EXPECT_EQ(st["poses"], 3);
+}
+
+// The server's own connection layer (BufferedHttpServer): a kept-alive connection carries many
+// requests (more than httplib's default of 5), requests sent back to back in one write are
+// answered in order, a body that arrives in slow pieces is read whole, and a body cut short by
+// a closing client changes nothing.
+TEST_F(Server, OneConnectionCarriesPipelinedRequestsSlowBodiesAndCutBodies) {
+  REQUIRE_KITTI();
+  start();
+  const KittiSequence seq(sequenceDir());
+  const std::string body = readFile(seq.scanPath(0));
+  const std::size_t points = body.size() / 16;
+  const std::string head = "POST /api/v1/scans?pose=" + poseQuery(seq.pose(0)) +
+                           " HTTP/1.1\r\nHost: t\r\nAuthorization: Bearer " + kToken +
+                           "\r\nAccept: application/octet-stream\r\nContent-Type: "
+                           "application/octet-stream\r\nContent-Length: " +
+                           std::to_string(body.size()) + "\r\n\r\n";
+  const std::string health = "GET /api/v1/healthz HTTP/1.1\r\nHost: t\r\n\r\n";
+
+  bench::RawHttpClient raw(server_->host(), server_->port());
+  // Pipelined: a scan and a GET in one write, both answered, in order.
+  ASSERT_TRUE(raw.sendBytes(head + body + health));
+  bench::RawResponse first, second;
+  ASSERT_TRUE(raw.receive(first));
+  EXPECT_EQ(first.status, 200);
+  EXPECT_EQ(first.body.size(), points);
+  ASSERT_TRUE(raw.receive(second));
+  EXPECT_EQ(second.status, 200);
+  EXPECT_NE(second.body.find("ok"), std::string::npos) << second.body;
+
+  // A body in three pieces 100 ms apart: read whole, same labels.
+  ASSERT_TRUE(raw.sendBytes(head + body.substr(0, 1000)));
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_TRUE(raw.sendBytes(body.substr(1000, 700000)));
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_TRUE(raw.sendBytes(body.substr(701000)));
+  bench::RawResponse slow;
+  ASSERT_TRUE(raw.receive(slow));
+  EXPECT_EQ(slow.status, 200);
+  EXPECT_EQ(slow.body.size(), points);
+
+  // Twelve more requests on the same connection, none of them closing it.
+  for (int i = 0; i < 12; ++i) {
+    bench::RawResponse r = raw.post(
+        "/api/v1/poses", "Authorization: Bearer " + kToken + "\r\n",
+        R"({"stamp": )" + std::to_string(i) + R"(, "matrix": [1,0,0,0, 0,1,0,0, 0,0,1,0]})",
+        "application/json");
+    EXPECT_EQ(r.status, 200) << r.body;
+    EXPECT_NE(r.header("connection"), "close") << "request " << i;
+  }
+  json s = waitProcessed(2);
+  EXPECT_EQ(s["scans_processed"], 2);
+  EXPECT_EQ(s["poses"], 12);
+
+  // A client that sends half a body and closes: no scan, no answer, the server goes on.
+  {
+    bench::RawHttpClient cut(server_->host(), server_->port());
+    ASSERT_TRUE(cut.sendBytes(head + body.substr(0, body.size() / 2)));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  s = status();
+  EXPECT_EQ(s["scans_processed"], 2);
+  bench::RawResponse again =
+      raw.post("/api/v1/scans?pose=" + poseQuery(seq.pose(1)),
+               "Authorization: Bearer " + kToken + "\r\nAccept: application/octet-stream\r\n",
+               readFile(seq.scanPath(1)), "application/octet-stream");
+  EXPECT_EQ(again.status, 200);
+  EXPECT_EQ(again.body.size() * 16, readFile(seq.scanPath(1)).size());
 }
 
 TEST_F(Server, TokenFromTheEnvironmentAndOpenGets) {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -84,7 +85,13 @@ TileRenderer::TileRenderer(const TilesConfig& tiles, double resolution_m)
     : native_zoom_(tiles.native_zoom),
       min_zoom_(tiles.min_zoom),
       resolution_(resolution_m),
-      frame_(tiles.frame) {}
+      frame_(tiles.frame) {
+  // OpenCV's parallel loops (applyColorMap's LUT, the PNG encoder) run on TBB workers that spin
+  // on sched_yield() after every tile, taking a core from segmentation. A tile is a small image
+  // rendered on its HTTP thread; requests already run in parallel. Process-wide, set once.
+  static std::once_flag sequential;
+  std::call_once(sequential, [] { cv::setNumThreads(0); });
+}
 
 double TileRenderer::pixelSize(int z) const {
   return resolution_ * std::ldexp(1.0, native_zoom_ - z);

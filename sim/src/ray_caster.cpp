@@ -196,7 +196,7 @@ double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double
 
 // Illinois false position on [a, b] with gap(a) > 0 >= gap(b).
 double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa,
-                         double b, double fb) {
+                         double b, double fb, double& clear) {
   int side = 0;
   for (int it = 0; it < 60 && b - a > kRefineTolerance; ++it) {
     double m = (a * fb - b * fa) / (fb - fa);
@@ -213,13 +213,24 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
       if (side == -1) fa *= 0.5;
       side = -1;
     }
-    if (std::abs(fm) < kGapTolerance) return m;
+    if (std::abs(fm) < kGapTolerance) {
+      clear = a;
+      return m;
+    }
   }
+  clear = a;
   return (a * fb - b * fa) / (fb - fa);
 }
 
 bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_max,
                             double& t_hit) {
+  double clear = 0.0;
+  return marchTerrain(o, d, 0.0, t_max, t_hit, clear);
+}
+
+bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_start,
+                             double t_max, double& t_hit, double& t_clear) {
+  t_clear = t_start;
   const Eigen::Vector2d oxy(o.x(), o.y());
   const Eigen::Vector2d dxy(d.x(), d.y());
   const double horizontal = dxy.norm();
@@ -231,17 +242,18 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
     t_hit = f0 / -d.z();  // straight down: exact
     return t_hit <= t_max;
   }
-  double t = 0.0;
-  double last_above = 0.0;             // the ray is known to be above the ground here
+  double t = t_start;
+  double last_above = t_start;         // the ray is known to be above the ground here
   double t_eval = -1.0, f_eval = 0.0;  // the last sample (end of the last marched cell)
   double t_prev = -1.0, f_prev = 0.0;  // the sample before it, for the secant
   while (t < t_max) {
     const Eigen::Vector2d p = oxy + t * dxy;
     const double bu = (p.x() - origin_.x()) * (1.0 / kBlock),
                  bv = (p.y() - origin_.y()) * (1.0 / kBlock);
-    if (!(bu >= 0.0 && bv >= 0.0)) return false;                     // left the world
+    // Left the world (a rectangle: the ray does not come back), nothing on the rest of it.
+    if (!(bu >= 0.0 && bv >= 0.0)) return t_clear = t_max, false;
     const int bi = static_cast<int>(bu), bj = static_cast<int>(bv);  // truncation is floor here
-    if (bi >= blocks_x_ || bj >= blocks_y_) return false;
+    if (bi >= blocks_x_ || bj >= blocks_y_) return t_clear = t_max, false;
     const double tb1 = std::min(
         t + cellExit(p, dxy, inv, origin_ + kBlock * Eigen::Vector2d(bi, bj), kBlock), t_max);
     const Block& b = block(bi, bj);
@@ -333,7 +345,7 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
         double fa = gap(o, d, last_above);
         if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
         if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
-        t_hit = refine(o, d, last_above, fa, t, ft);
+        t_hit = refine(o, d, last_above, fa, t, ft, t_clear);
         return t_hit <= t_max;
       }
       // Gap rates: going forward it shrinks at most `closing` per metre and grows at most
@@ -371,7 +383,7 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
           }
         }
         if (f2 <= 0.0) {
-          t_hit = refine(o, d, t, ft, t2, f2);
+          t_hit = refine(o, d, t, ft, t2, f2, t_clear);
           return t_hit <= t_max;
         }
         t_prev = t, f_prev = ft;
@@ -386,6 +398,7 @@ bool RayCaster::castTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, 
       t = block_end + kNudge;
     }
   }
+  t_clear = t_max;
   return false;
 }
 
@@ -466,7 +479,7 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
   }
   for (auto& bin : bins_) std::sort(bin.begin(), bin.end());
 
-  // Precomputed beam elevations.
+  // Precomputed beam elevations, and the rings from the lowest beam up (see column coherence).
   const int rings = sensor.rings();
   std::vector<double> ce(static_cast<std::size_t>(rings)), se(static_cast<std::size_t>(rings));
   for (int r = 0; r < rings; ++r) {
@@ -474,6 +487,12 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
     ce[static_cast<std::size_t>(r)] = std::cos(e);
     se[static_cast<std::size_t>(r)] = std::sin(e);
   }
+  std::vector<int> upward(static_cast<std::size_t>(rings));
+  for (int r = 0; r < rings; ++r) upward[static_cast<std::size_t>(r)] = r;
+  std::stable_sort(upward.begin(), upward.end(), [&](int a, int b) {
+    return se[static_cast<std::size_t>(a)] < se[static_cast<std::size_t>(b)];
+  });
+  const bool coherent = columnCoherent(R, ce);
 
   out.cloud.points.clear();
   out.cloud.rings.clear();
@@ -485,31 +504,51 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
   std::normal_distribution<double> gauss(0.0, 1.0);
   const double phase = unit(rng) * two_pi / steps;  // columns do not repeat between revolutions
 
+  column_.resize(static_cast<std::size_t>(rings));
   for (int a = 0; a < steps; ++a) {
     const double az = phase + two_pi * a / steps;
     const double ca = std::cos(az), sa = std::sin(az);
     int bin = static_cast<int>(az / two_pi * nbins);
     bin = std::min(bin, nbins - 1);
     const auto& list = bins_[static_cast<std::size_t>(bin)];
-    for (int r = 0; r < rings; ++r) {
-      const Eigen::Vector3d ds(ce[static_cast<std::size_t>(r)] * ca,
-                               ce[static_cast<std::size_t>(r)] * sa,
-                               se[static_cast<std::size_t>(r)]);
-      const Eigen::Vector3d dw = R * ds;
+    // Column coherence: the beams of a column lie in one plane through the sensor, spanned by
+    // the column's forward axis A and the sensor's up axis B. A beam above another is, at the
+    // same distance u along A, displaced from it along B; while B is steeper than the ground
+    // is steep (columnCoherent), that point is above the ground whenever the lower one is.
+    // So the terrain lies beyond `clear_u` (how far along A the beams cast so far are known
+    // to be clear of it) for every higher beam, and each beam, lowest first, marches on from
+    // there instead of from the sensor.
+    double clear_u = 0.0;
+    for (const int r : upward) {
+      const std::size_t ri = static_cast<std::size_t>(r);
+      const Eigen::Vector3d dw = R * Eigen::Vector3d(ce[ri] * ca, ce[ri] * sa, se[ri]);
       ++rays_;
-      RayHit hit;
-      bool found = castPrimitives(o, dw, list, sensor.max_range_m, hit);
-      double t = 0.0;
-      if (castTerrain(o, dw, found ? hit.range : sensor.max_range_m, t)) {
+      ColumnHit& ch = column_[ri];
+      ch.hit = RayHit{};
+      ch.found = castPrimitives(o, dw, list, sensor.max_range_m, ch.hit);
+      const double t_lim = ch.found ? ch.hit.range : sensor.max_range_m;
+      const double t_start = coherent ? clear_u / ce[ri] : 0.0;
+      if (t_start >= t_lim) continue;  // the terrain is beyond this beam's object
+      double t = 0.0, t_clear = t_start;
+      if (marchTerrain(o, dw, t_start, t_lim, t, t_clear)) {
         const Eigen::Vector3d p = o + t * dw;
-        hit.range = t;
-        hit.primitive = -1;
-        hit.label = scene_.terrain.label(p.x(), p.y());
-        hit.normal = Eigen::Vector3d::UnitZ();  // intensity only needs the incidence roughly
-        found = true;
+        ch.hit.range = t;
+        ch.hit.primitive = -1;
+        ch.hit.label = scene_.terrain.label(p.x(), p.y());
+        ch.hit.normal = Eigen::Vector3d::UnitZ();  // intensity only needs the incidence roughly
+        ch.found = true;
       }
-      if (!found || hit.range < sensor.min_range_m || hit.range > sensor.max_range_m) continue;
+      clear_u = std::max(clear_u, t_clear * ce[ri]);
+    }
+    // Noise, dropouts and intensities ring by ring (the random draws in ring order).
+    for (int r = 0; r < rings; ++r) {
+      const std::size_t ri = static_cast<std::size_t>(r);
+      const ColumnHit& ch = column_[ri];
+      const RayHit& hit = ch.hit;
+      if (!ch.found || hit.range < sensor.min_range_m || hit.range > sensor.max_range_m) continue;
       if (sensor.dropout > 0.0 && unit(rng) < sensor.dropout) continue;
+      const Eigen::Vector3d ds(ce[ri] * ca, ce[ri] * sa, se[ri]);
+      const Eigen::Vector3d dw = R * ds;
       const double range = std::max(0.0, hit.range + sensor.range_noise_m * gauss(rng));
       const double incidence = std::abs(hit.normal.dot(dw));
       // Intensity noise: a cheap near-Gaussian (sum of three uniforms, unit variance).
@@ -524,6 +563,15 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
       out.labels.push_back(hit.label);
     }
   }
+}
+
+bool RayCaster::columnCoherent(const Eigen::Matrix3d& R,
+                               const std::vector<double>& cos_elevation) const {
+  for (const double c : cos_elevation)
+    if (!(c > 1e-6)) return false;  // a beam at ±90° has no distance along A
+  // The gap to the ground grows along B by at least B.z − |∇h| · |B.xy| per metre.
+  const Eigen::Vector3d B = R.col(2);
+  return B.z() - 2.0 * scene_.terrain.slopeBound() * B.head<2>().norm() > 0.1;
 }
 
 }  // namespace terragrid::sim

@@ -75,6 +75,50 @@ void TerrainFunction::finalize() {
   }
   for (const Ditch& d : ditches) band_ = std::max(band_, std::abs(d.offset_m) + 0.5 * d.width_m);
   for (const Ramp& r : ramps) band_ = std::max(band_, std::abs(r.offset_m) + 0.5 * r.width_m);
+  slope_bound_ = slopeBoundOfParts();
+}
+
+double TerrainFunction::slopeBoundOfParts() const {
+  // The base: |∇ Σ a sin(k·x + φ)| <= Σ |a| |k|.
+  double base = slope_gradient_.norm();
+  for (std::size_t i = 0; i < wave_amp_.size(); ++i)
+    base += std::abs(wave_amp_[i]) * std::hypot(wave_kx_[i], wave_ky_[i]);
+  double bound = base;
+  if (road.enabled && centre_z_.size() >= 2) {
+    // Along the road: the centre line's grade, doubled for |∇s| beside the line on bends
+    // (radii exceed the band); across it: the crown, the curb face, the sidewalk.
+    double grade = 0.0;
+    for (std::size_t i = 0; i + 1 < centre_z_.size(); ++i)
+      grade = std::max(grade, std::abs(centre_z_[i + 1] - centre_z_[i]) /
+                                  (path.vertex(i + 1) - path.vertex(i)).norm());
+    double across = 2.0 * road.cross_slope;
+    if (road.curb_face_m > 0.0) across = std::max(across, road.curb_height_m / road.curb_face_m);
+    across = std::max(across, std::abs(road.sidewalk_slope));
+    // The verge blends the road's outer height into the base: |w'| <= 1.5 / verge times the
+    // largest difference between them (sampled at every vertex, plus what the base can change
+    // between the samples), plus both slopes.
+    double blend = 0.0;
+    if (road.verge_m > 0.0) {
+      const double outer =
+          road.curb_height_m + road.sidewalk_slope * (road.outerEdge() - road.halfWidth());
+      double diff = 0.0;
+      for (std::size_t i = 0; i < centre_z_.size(); ++i) {
+        const Eigen::Vector2d c = path.vertex(i);
+        const Eigen::Vector2d l = path.left(static_cast<double>(i) * path.step());
+        for (int side = -1; side <= 1; side += 2)
+          for (int k = 0; k <= 4; ++k) {
+            const Eigen::Vector2d q = c + side * (road.outerEdge() + 0.25 * k * road.verge_m) * l;
+            diff = std::max(diff, std::abs(centre_z_[i] + outer - baseHeight(q.x(), q.y())));
+          }
+      }
+      diff += base * (0.125 * road.verge_m + path.step()) + grade * path.step();
+      blend = 1.5 / road.verge_m * diff;
+    }
+    bound += 2.0 * grade + across + blend;
+  }
+  for (const Ditch& d : ditches) bound += std::numbers::pi * d.depth_m / d.width_m;
+  for (const Ramp& r : ramps) bound += std::abs(r.height_m) / r.length_m;
+  return bound;
 }
 
 double TerrainFunction::featureBand() const { return band_; }

@@ -8,6 +8,12 @@
 // cross it advances by safe steps (vertical gap / local slope bound, at least 5 cm) and, at
 // the first sign change of z_ray − h, refines the crossing with the Illinois false-position
 // method to 0.1 mm: the hit lies on the true surface to well under a millimetre.
+// Columns: the beams of one azimuth column are cast lowest first, each starting where the beams
+// below it were known to be clear of the ground (a higher beam is above a lower one at the same
+// distance along the column, as long as the sensor's up axis is steeper than the ground can be
+// steep — TerrainFunction::slopeBound; otherwise every beam starts at the sensor). A step in
+// the ground that this skips over shows as the start lying under the ground, and the crossing
+// is then searched from the sensor.
 // Primitives: per revolution the primitives within range are binned by their azimuth extent
 // as seen from the sensor and sorted by distance, so a ray tests only the few in its column
 // and stops at the first that is farther than its best hit.
@@ -82,8 +88,17 @@ class RayCaster {
   const Block& block(int bi, int bj);
   const CellBounds& cell(int ai, int aj);
   double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t);
+  // Illinois false position on [a, b] with gap(a) > 0 >= gap(b); `clear` is the last point
+  // found above the ground.
   double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
-                double fb);
+                double fb, double& clear);
+  // castTerrain from t_start, where the ray is known to be above the ground (and before it);
+  // t_clear is how far it is known to stay above (t_max when it hits nothing before t_max).
+  bool marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_start,
+                    double t_max, double& t_hit, double& t_clear);
+  // Whether a beam may start where the beam below it in its column was known to be clear of
+  // the ground, for the sensor orientation R (see scan()).
+  bool columnCoherent(const Eigen::Matrix3d& R, const std::vector<double>& cos_elevation) const;
   bool castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
                       const std::vector<std::pair<float, int>>& list, double t_max,
                       RayHit& hit) const;
@@ -96,6 +111,12 @@ class RayCaster {
   std::vector<std::pair<float, int>> all_primitives_;
   // Per-revolution azimuth bins: (nearest possible distance, primitive id), nearest first.
   std::vector<std::vector<std::pair<float, int>>> bins_;
+  // One column's results, by ring, before the noise is drawn in ring order.
+  struct ColumnHit {
+    RayHit hit;
+    bool found = false;
+  };
+  std::vector<ColumnHit> column_;
   std::uint64_t rays_ = 0;
   std::uint64_t evaluations_ = 0;
 };

@@ -104,11 +104,17 @@ class TerrainFunction {
   double baseHeight(double x, double y) const;
   // Lateral band around the path the features reach into.
   double featureBand() const;
+  // An upper bound on |∇h| wherever h is continuous (the ramps' sides and the ditches' ends are
+  // steps): the waves' Σ amplitude·|k|, the slope, and the road's, verge's, ditches' and ramps'
+  // steepest parts added up.
+  double slopeBound() const { return slope_bound_; }
 
  private:
   double featureHeight(double x, double y, double s, double n) const;
+  double slopeBoundOfParts() const;
   Eigen::Vector2d slope_gradient_ = Eigen::Vector2d::Zero();
   double band_ = 0.0;
+  double slope_bound_ = 0.0;
   // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes.
   std::vector<double> wave_amp_, wave_kx_, wave_ky_, wave_phase_;
   std::size_t hill_waves_ = 0;

@@ -5,8 +5,10 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <span>
 
 #include "pcd_input.hpp"
 #include "terragrid/label.hpp"
@@ -44,14 +46,14 @@ struct Context {
 
 // ---- POST /scans, POST /poses ------------------------------------------------------------------
 
-void postScans(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+// `body` was read by the route wrapper (readBody) straight from the connection.
+void postScans(Context& ctx, const httplib::Request& req, std::span<const std::uint8_t> body,
+               httplib::Response& res) {
   const auto arrived = Clock::now();
   const Query q(req);
   PointCloud cloud;
   const auto format = q.text("format");
   std::optional<std::string> error;
-  std::span<const std::uint8_t> body(reinterpret_cast<const std::uint8_t*>(req.body.data()),
-                                     req.body.size());
   if (format && *format != "pcd" && *format != "raw") {
     throw HttpError(415, "unsupported_media_type",
                     "format '" + *format + "' is not supported (pcd, or raw with fields=)");
@@ -451,10 +453,13 @@ struct Route {
   const char* method;
   const char* pattern;
   void (*handler)(Context&, const httplib::Request&, httplib::Response&);
+  // Routes that take big bodies read them themselves (readBody), not into req.body.
+  void (*body_handler)(Context&, const httplib::Request&, std::span<const std::uint8_t>,
+                       httplib::Response&) = nullptr;
 };
 
 const Route kRoutes[] = {
-    {"POST", "/api/v1/scans", postScans},
+    {"POST", "/api/v1/scans", nullptr, postScans},
     {"POST", "/api/v1/poses", postPoses},
     {"GET", "/api/v1/terrain/tiles.json", getTileJson},
     {"GET", R"(/api/v1/terrain/tiles/(\d+)/(-?\d+)/(-?\d+)\.png)", getTile},
@@ -476,6 +481,32 @@ const Route kRoutes[] = {
     {"GET", "/healthz", getHealth},
 };
 
+// Reads a request body into a buffer that stays with the HTTP thread: a scan is a few MB, and a
+// fresh, growing string per request costs copies and page faults (≈ 1 ms per 2 MB scan here).
+// Sized from Content-Length up front; a body over the limit is 413, one cut short 400.
+std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Response& res,
+                                       const httplib::ContentReader& reader,
+                                       std::size_t max_bytes) {
+  thread_local std::string body;
+  constexpr std::size_t kKeepBytes = 16u << 20;  // larger buffers are not kept
+  if (body.capacity() > kKeepBytes) std::string().swap(body);
+  body.clear();
+  const std::string length = req.get_header_value("Content-Length");
+  const unsigned long long declared = std::strtoull(length.c_str(), nullptr, 10);
+  if (declared > 0 && declared <= max_bytes) body.reserve(static_cast<std::size_t>(declared));
+  const bool complete = reader([&](const char* data, std::size_t n) {
+    body.append(data, n);
+    return true;
+  });
+  if (!complete) {
+    if (res.status == 413)
+      throw HttpError(413, "payload_too_large",
+                      "body over the limit of " + std::to_string(max_bytes) + " bytes");
+    throw HttpError(400, "bad_body", "the body ended before its Content-Length");
+  }
+  return {reinterpret_cast<const std::uint8_t*>(body.data()), body.size()};
+}
+
 bool tokenMatches(const std::string& header, const std::string& token) {
   const std::string expected = "Bearer " + token;
   if (header.size() != expected.size()) return false;
@@ -483,6 +514,15 @@ bool tokenMatches(const std::string& header, const std::string& token) {
   for (std::size_t i = 0; i < header.size(); ++i)
     diff |= static_cast<unsigned char>(header[i] ^ expected[i]);
   return diff == 0;
+}
+
+// POSTs need the bearer token when one is configured (401 otherwise).
+void requireToken(const Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  if (ctx.options.api_token.empty() ||
+      tokenMatches(req.get_header_value("Authorization"), ctx.options.api_token))
+    return;
+  res.set_header("WWW-Authenticate", "Bearer");
+  throw HttpError(401, "unauthorized", "a valid 'Authorization: Bearer <token>' is required");
 }
 
 const char* codeForStatus(int status) {
@@ -515,16 +555,10 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
   for (const Route& route : kRoutes) {
     const bool post = std::strcmp(route.method, "POST") == 0;
     const bool is_scan = post && std::strcmp(route.pattern, "/api/v1/scans") == 0;
-    Handler handler = [ctx, route, post, is_scan](const httplib::Request& req,
-                                                  httplib::Response& res) {
+    // HttpError → the JSON error answer; rejected scans counted.
+    auto guarded = [ctx, is_scan](httplib::Response& res, auto&& run) {
       try {
-        if (post && !ctx->options.api_token.empty() &&
-            !tokenMatches(req.get_header_value("Authorization"), ctx->options.api_token)) {
-          res.set_header("WWW-Authenticate", "Bearer");
-          throw HttpError(401, "unauthorized",
-                          "a valid 'Authorization: Bearer <token>' is required");
-        }
-        route.handler(*ctx, req, res);
+        run();
       } catch (const HttpError& e) {
         if (is_scan) ctx->service.countRejected();
         sendError(res, e.status, e.code, e.what());
@@ -533,7 +567,27 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
         sendError(res, 500, "internal", e.what());
       }
     };
-    if (post) {
+    Handler handler = [ctx, route, post, guarded](const httplib::Request& req,
+                                                  httplib::Response& res) {
+      guarded(res, [&] {
+        if (post) requireToken(*ctx, req, res);
+        route.handler(*ctx, req, res);
+      });
+    };
+    if (route.body_handler) {
+      const auto limit = static_cast<std::size_t>(config.server.max_body_bytes);
+      auto with_body = [ctx, route, guarded, limit](const httplib::Request& req,
+                                                    httplib::Response& res,
+                                                    const httplib::ContentReader& reader) {
+        guarded(res, [&] {
+          // Body first, whatever the answer: keeps a kept-alive connection in step.
+          const auto body = readBody(req, res, reader, limit);
+          requireToken(*ctx, req, res);
+          route.body_handler(*ctx, req, body, res);
+        });
+      };
+      server.Post(route.pattern, httplib::Server::HandlerWithContentReader(with_body));
+    } else if (post) {
       server.Post(route.pattern, handler);
     } else {
       server.Get(route.pattern, handler);

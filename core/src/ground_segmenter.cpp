@@ -105,6 +105,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   height_layer_ = grid_.addLayer("height", 0.f);
   confidence_layer_ = grid_.addLayer("confidence", 0.f);
   obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
+  observed_layer_ = grid_.addLayer("observed", 0.f);
   const int n = grid_.cells();
   impl_ = std::make_unique<Impl>(config, n);
   Impl& m = *impl_;
@@ -171,12 +172,13 @@ void GroundSegmenter::reset() {
   height_layer_ = grid_.addLayer("height", 0.f);
   confidence_layer_ = grid_.addLayer("confidence", 0.f);
   obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
+  observed_layer_ = grid_.addLayer("observed", 0.f);
   scans_ = 0;
   map_points_.clear();
 }
 
 GridSnapshot GroundSegmenter::snapshot() const {
-  GridSnapshot s = grid_.snapshot("height", "confidence", "obstacles");
+  GridSnapshot s = grid_.snapshot("height", "confidence", "obstacles", "observed");
   s.scan_count = scans_;
   return s;
 }
@@ -239,12 +241,14 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   const Pose map_to_base = base_pose_.inverse();
   float* height = grid_.layer(height_layer_);
   float* confidence = grid_.layer(confidence_layer_);
+  float* observed = grid_.layer(observed_layer_);
   grid_.moveTo(p.x(), p.y(), [&](int r, int c) {
     const Eigen::Vector2d centre = grid_.cellCentre(r, c);
     const Eigen::Vector3d in_base = map_to_base * Eigen::Vector3d(centre.x(), centre.y(), 0.0);
     const std::size_t o = grid_.offset(r, c);
     height[o] = static_cast<float>(-in_base.z());
     confidence[o] = 0.f;
+    observed[o] = 0.f;
   });
 }
 
@@ -706,8 +710,10 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
     }
   });
 
-  // The obstacle layer: obstacle points per cell in this scan.
+  // The obstacle layer: obstacle points per cell in this scan. The observed layer: 1 where a
+  // classified point fell since the cell entered the window.
   float* obstacles = grid_.layer(obstacle_layer_);
+  float* observed = grid_.layer(observed_layer_);
   grid_.fill(obstacle_layer_, 0.f);
   counts_ = SegmentationCounts{};
   counts_.points = count;
@@ -716,13 +722,16 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       case Label::kObstacle: {
         ++counts_.obstacle;
         obstacles[m.offset[i]] += 1.f;
+        observed[m.offset[i]] = 1.f;
         break;
       }
       case Label::kGround:
         ++counts_.ground;
+        observed[m.offset[i]] = 1.f;
         break;
       case Label::kOutlier:
         ++counts_.outlier;
+        observed[m.offset[i]] = 1.f;
         break;
       case Label::kUnclassified:
         ++counts_.unclassified;

@@ -111,7 +111,8 @@ Eigen::Vector2d SlidingGrid::cellCentre(int r, int c) const {
 
 GridSnapshot SlidingGrid::snapshot(const std::string& height_layer,
                                    const std::string& confidence_layer,
-                                   const std::string& obstacle_layer) const {
+                                   const std::string& obstacle_layer,
+                                   const std::string& observed_layer) const {
   GridSnapshot s;
   s.cells = cells_;
   s.resolution = resolution_;
@@ -131,6 +132,7 @@ GridSnapshot SlidingGrid::snapshot(const std::string& height_layer,
   copy(height_layer, s.height);
   copy(confidence_layer, s.confidence);
   copy(obstacle_layer, s.obstacles);
+  copy(observed_layer, s.observed);
   return s;
 }
 

@@ -224,6 +224,43 @@ TEST(GroundSegmenter, LabelsAreTheSameForEveryThreadCount) {
   EXPECT_EQ(heights[0], heights[2]);
 }
 
+TEST(GroundSegmenter, ObservedMarksCellsOfClassifiedPointsUntilTheyLeaveTheWindow) {
+  GroundSegmenter seg{Config{}};
+  PointCloud cloud;
+  // Two classified points and one outside the window.
+  cloud.points = {{10.f, 0.f, -1.73f, 0.f}, {-20.f, 15.f, -1.73f, 0.f}, {70.f, 0.f, -1.7f, 0.f}};
+  std::vector<std::uint8_t> labels;
+  seg.process(cloud, at(0, 0, 1.73f), labels);
+  auto observed = [&](double x, double y) {
+    const auto snap = seg.snapshot();
+    int r, c;
+    if (!snap.cellOf(x, y, r, c)) return -1.f;
+    return snap.observed[static_cast<std::size_t>(r) * snap.cells + c];
+  };
+  const auto snap = seg.snapshot();
+  ASSERT_EQ(snap.observed.size(), snap.height.size());
+  double marked = 0;
+  for (float v : snap.observed) marked += v;
+  EXPECT_EQ(marked, 2.0);
+  EXPECT_EQ(observed(10.0, 0.0), 1.f);
+  EXPECT_EQ(observed(-20.0, 15.0), 1.f);
+  EXPECT_EQ(observed(5.0, 5.0), 0.f);
+  // Kept while the cell stays in the window, with no point in it any more.
+  PointCloud empty;
+  seg.process(empty, at(30, 0, 1.73f), labels);
+  EXPECT_EQ(observed(10.0, 0.0), 1.f);
+  // At x = 45 the window is x ∈ [-15, 105): (-20, 15) has left it.
+  seg.process(empty, at(45, 0, 1.73f), labels);
+  EXPECT_EQ(observed(-20.0, 15.0), -1.f);
+  // Back again: the cell re-entered empty.
+  seg.process(empty, at(0, 0, 1.73f), labels);
+  EXPECT_EQ(observed(-20.0, 15.0), 0.f);
+  EXPECT_EQ(observed(10.0, 0.0), 1.f);
+  seg.reset();
+  seg.process(empty, at(0, 0, 1.73f), labels);
+  EXPECT_EQ(observed(10.0, 0.0), 0.f);
+}
+
 TEST(GroundSegmenter, ResetStartsANewGrid) {
   SyntheticScene scene;
   GroundSegmenter a{Config{}}, b{Config{}};

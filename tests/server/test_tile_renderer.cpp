@@ -25,10 +25,10 @@ TerrainView testView() {
   g.height.resize(n);
   g.confidence.assign(n, 0.8f);
   g.obstacles.assign(n, 0.f);
-  v.observed.assign(n, 1);
+  v.grid.observed.assign(n, 1.f);
   for (int r = 0; r < 16; ++r)
     for (int c = 0; c < 16; ++c) g.height[r * 16 + c] = -2.0f + 0.37f * r + 0.113f * c * c;
-  v.observed[3 * 16 + 4] = 0;
+  v.grid.observed[3 * 16 + 4] = 0.f;
   g.confidence[5 * 16 + 5] = 0.f;
   g.obstacles[2 * 16 + 9] = 6.f;
   return v;

@@ -67,6 +67,8 @@ class GroundSegmenter {
   int heightLayer() const { return height_layer_; }
   int confidenceLayer() const { return confidence_layer_; }
   int obstacleLayer() const { return obstacle_layer_; }
+  // 1 where a classified point fell since the cell entered the window, else 0.
+  int observedLayer() const { return observed_layer_; }
   GridSnapshot snapshot() const;
 
   // The points of the last scan in the map frame (float, as classified), in input order; a
@@ -97,6 +99,7 @@ class GroundSegmenter {
   int height_layer_ = -1;
   int confidence_layer_ = -1;
   int obstacle_layer_ = -1;
+  int observed_layer_ = -1;
   std::unique_ptr<Impl> impl_;
   std::vector<Eigen::Vector3f> map_points_;
   Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();

@@ -32,6 +32,7 @@ struct GridSnapshot {
   std::vector<float> height;      // terrain z (m, map frame)
   std::vector<float> confidence;  // [0, 1]
   std::vector<float> obstacles;   // obstacle points in the cell in the last scan
+  std::vector<float> observed;    // 1 where a classified point fell since the cell entered
 
   // Map (x, y) of the centre of logical cell (r, c).
   Eigen::Vector2d cellCentre(int r, int c) const;
@@ -86,7 +87,8 @@ class SlidingGrid {
 
   // The named layers in logical order (missing names give empty vectors).
   GridSnapshot snapshot(const std::string& height_layer, const std::string& confidence_layer,
-                        const std::string& obstacle_layer) const;
+                        const std::string& obstacle_layer,
+                        const std::string& observed_layer = "") const;
 
   std::size_t memoryBytes() const;
 

@@ -65,14 +65,11 @@ class TerrainMapper {
   std::size_t segmenterMemoryBytes() const;
 
  private:
-  void markObserved(const std::vector<std::uint8_t>& labels);
   void publish(std::shared_ptr<const LabelledScan> scan);
 
   Config config_;
   GroundSegmenter segmenter_;
   std::unique_ptr<ObstacleOctree> octree_;
-  SlidingGrid observed_;  // one layer: 1 where a classified point fell since the cell entered
-  int observed_layer_ = -1;
   std::uint64_t next_scan_ = 0;
 
   mutable std::mutex readers_mutex_;

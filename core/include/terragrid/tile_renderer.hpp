@@ -25,11 +25,10 @@
 
 namespace terragrid {
 
-// A consistent copy of the terrain for readers: the grid's layers plus which cells were observed
-// (both in logical order, r·N + c; `observed` may be empty: then only confidence decides).
+// A consistent copy of the terrain for readers: the grid's layers in logical order, r·N + c
+// (`grid.observed` may be empty: then only confidence decides).
 struct TerrainView {
   GridSnapshot grid;
-  std::vector<std::uint8_t> observed;
 };
 
 enum class TileLayer { kHeight, kConfidence, kObstacles };

@@ -2,8 +2,6 @@
 
 #include <chrono>
 
-#include "terragrid/label.hpp"
-
 namespace terragrid {
 namespace {
 
@@ -22,11 +20,7 @@ TerrainMapper::TerrainMapper(const Config& config)
     : config_(config),
       segmenter_(config),
       octree_(std::make_unique<ObstacleOctree>(config.octree, config.octree.enabled)),
-      // The same lattice as the segmenter's grid (its cell size is kept as a float).
-      observed_(config.gridCells(), segmenter_.grid().resolution()),
-      terrain_(emptyView(config)) {
-  observed_layer_ = observed_.addLayer("observed", 0.f);
-}
+      terrain_(emptyView(config)) {}
 
 TerrainMapper::~TerrainMapper() = default;
 
@@ -48,38 +42,13 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
   scan->points = segmenter_.mapPoints();
   scan->labels = labels;
   if (config_.octree.enabled) octree_->submit(scan);
-  markObserved(labels);
   publish(std::move(scan));
   return result;
-}
-
-void TerrainMapper::markObserved(const std::vector<std::uint8_t>& labels) {
-  // The observed mask slides with the segmenter's grid: same lattice, same position.
-  const SlidingGrid& grid = segmenter_.grid();
-  const Eigen::Vector2d position = grid.position();
-  if (!observed_.initialized()) {
-    observed_.place(position.x(), position.y());
-  } else {
-    float* layer = observed_.layer(observed_layer_);
-    observed_.moveTo(position.x(), position.y(),
-                     [&](int r, int c) { layer[observed_.offset(r, c)] = 0.f; });
-  }
-  float* layer = observed_.layer(observed_layer_);
-  const auto& points = segmenter_.mapPoints();
-  const std::size_t n = std::min(points.size(), labels.size());
-  for (std::size_t i = 0; i < n; ++i) {
-    if (labels[i] == static_cast<std::uint8_t>(Label::kUnclassified)) continue;
-    int r = 0, c = 0;
-    if (observed_.cellOf(points[i].x(), points[i].y(), r, c)) layer[observed_.offset(r, c)] = 1.f;
-  }
 }
 
 void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
   auto view = std::make_shared<TerrainView>();
   view->grid = segmenter_.snapshot();
-  const GridSnapshot mask = observed_.snapshot("observed", "", "");
-  view->observed.resize(mask.height.size());
-  for (std::size_t i = 0; i < mask.height.size(); ++i) view->observed[i] = mask.height[i] > 0.f;
   const Eigen::Vector3d origin = scan->origin;
   const std::size_t memory = segmenter_.memoryBytes();
   std::lock_guard lock(readers_mutex_);
@@ -93,8 +62,6 @@ void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
 void TerrainMapper::reset() {
   segmenter_.reset();
   octree_->reset();
-  observed_ = SlidingGrid(config_.gridCells(), segmenter_.grid().resolution());
-  observed_layer_ = observed_.addLayer("observed", 0.f);
   std::lock_guard lock(readers_mutex_);
   terrain_ = emptyView(config_);
   last_scan_.reset();

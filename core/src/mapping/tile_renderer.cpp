@@ -34,7 +34,7 @@ float layerValue(const GridSnapshot& g, std::size_t i, TileLayer layer) {
 bool cellKnown(const TerrainView& view, std::size_t i) {
   const GridSnapshot& g = view.grid;
   if (!g.initialized || i >= g.confidence.size()) return false;
-  if (!view.observed.empty() && (i >= view.observed.size() || view.observed[i] == 0)) return false;
+  if (!g.observed.empty() && (i >= g.observed.size() || !(g.observed[i] > 0.f))) return false;
   return g.confidence[i] >= TileRenderer::kMinConfidence;
 }
 

@@ -4,9 +4,11 @@
 #include <octomap/AbstractOcTree.h>
 #include <octomap/OcTree.h>
 
+#include <chrono>
 #include <cmath>
 #include <memory>
 #include <sstream>
+#include <thread>
 
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
@@ -239,6 +241,22 @@ TEST(ObstacleOctree, WorkerInsertsInTheBackground) {
   EXPECT_EQ(s.scans_inserted + s.scans_dropped, 20u);
   EXPECT_EQ(s.lag_scans, 0u);
   EXPECT_TRUE(octree.isOccupied({5.05, 19 * 0.2 + 0.05, 0.05}));
+}
+
+TEST(ObstacleOctree, AHeldOffWorkerWaitsAndResumes) {
+  ObstacleOctree octree(testConfig(), true);
+  octree.holdOff(true);
+  octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
+  // The worker stops at its first checkpoint (a pause lasts at most 200 ms).
+  std::this_thread::sleep_for(std::chrono::milliseconds(30));
+  EXPECT_EQ(octree.stats().scans_inserted, 0u);
+  octree.holdOff(false);
+  octree.waitIdle();
+  EXPECT_EQ(octree.stats().scans_inserted, 1u);
+  EXPECT_TRUE(octree.isOccupied({5.05, 0.05, 0.05}));
+  // Held again at destruction: the destructor lets go and joins.
+  octree.holdOff(true);
+  octree.submit(scanOf({0, 0, 0}, {{{6.05f, 0.05f, 0.05f}, kObstacle}}));
 }
 
 TEST(ObstacleOctree, SnapshotsLoadInOctoMap) {

@@ -20,8 +20,8 @@
 // per update, so the tree does not depend on request timing. Once all `queue_capacity` slots are
 // in use it takes everything queued as one update: this is how it merges scans when it falls
 // behind (the last slot absorbs up to 16 scans and then drops its oldest; in a merged update all
-// hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a shared
-// lock, so they see the tree between two updates, never inside one. Rolling window: subtrees
+// hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a
+// shared lock, so they see the tree between two updates, never inside one. Rolling window: subtrees
 // farther (horizontally) than keep_radius from the newest origin are deleted.
 #include <Eigen/Core>
 #include <cstddef>
@@ -71,6 +71,10 @@ class ObstacleOctree {
 
   // Queues a scan for insertion; returns at once.
   void submit(std::shared_ptr<const LabelledScan> scan);
+  // While on, the worker pauses at its next checkpoint (every 256 rays or voxel updates, at most
+  // 200 ms per pause): the mapper holds it off while a scan is segmented, so on 2 cores ray
+  // casting never takes a core from the segmenter. The tree does not depend on it.
+  void holdOff(bool on);
   // Applies every queued scan now, on the calling thread (only without a worker). Returns the
   // number of scans applied.
   std::size_t processPending();

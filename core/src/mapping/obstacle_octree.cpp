@@ -283,6 +283,20 @@ struct ObstacleOctree::Impl {
   std::atomic<std::uint64_t> generation{0};
   std::thread worker;
 
+  // holdOff(): while segmentation runs the worker waits at its next checkpoint, so the
+  // segmenter has every core (insertion must never delay the labels).
+  std::atomic<bool> held{false};
+  std::mutex hold_mutex;
+  std::condition_variable hold_cv;
+  static constexpr std::size_t kCheckEvery = 256;  // rays or keys between checkpoints
+
+  void waitWhileHeld() {
+    if (!held.load(std::memory_order_acquire)) return;
+    std::unique_lock lock(hold_mutex);
+    // Bounded: a foreground that never lets go cannot stop insertion for good.
+    hold_cv.wait_for(lock, std::chrono::milliseconds(200), [&] { return !held.load(); });
+  }
+
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
@@ -413,6 +427,7 @@ struct ObstacleOctree::Impl {
     const double coarse_size = config.resolution_m * (1 << kCoarseShift);
     const std::size_t every = kDetailRayStride;
     for (std::size_t r = 0; r < rays.size(); ++r) {
+      if (r % kCheckEvery == 0) waitWhileHeld();
       const Ray& ray = rays[r];
       // Detail crossed on the way (not at the end) is walked by every `every`-th ray only: enough
       // to clear what moved within a few scans at a fraction of the cost.
@@ -486,8 +501,10 @@ struct ObstacleOctree::Impl {
     // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
     // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
     std::size_t k = 0;
-    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k)
+    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k) {
+      waitWhileHeld();
       collect(**it, k < kRayScansPerUpdate);
+    }
     {
       std::shared_lock lock(tree_mutex);
       castRays();
@@ -505,14 +522,23 @@ struct ObstacleOctree::Impl {
         idle_cv.notify_all();
         return;
       }
+      // Held off here too (readers wait for the update anyway; ingest never takes this lock).
+      std::size_t visited = 0;
+      auto checkpoint = [&] {
+        if (++visited % kCheckEvery == 0) waitWhileHeld();
+      };
       free_keys.forEachSorted([&](std::uint64_t k) {
+        checkpoint();
         if (hit_keys.contains(k)) return;  // hit wins (computeUpdate's rule)
         tree.updateNode(unpackKey(k), free_update, true);
         ++free_count;
       });
-      hit_keys.forEachSorted(
-          [&](std::uint64_t k) { tree.updateNode(unpackKey(k), hit_update, true); });
+      hit_keys.forEachSorted([&](std::uint64_t k) {
+        checkpoint();
+        tree.updateNode(unpackKey(k), hit_update, true);
+      });
       coarse_free.forEachSorted([&](std::uint64_t c) {
+        checkpoint();
         if (tree.updateCoarse(fineKeyOfCoarse(c), free_update)) ++free_count;
         free_keys.insert(packKey(fineKeyOfCoarse(c)));  // for the inner-node pass
       });
@@ -630,12 +656,25 @@ ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
 }
 
 ObstacleOctree::~ObstacleOctree() {
+  holdOff(false);
   {
     std::lock_guard lock(impl_->queue_mutex);
     impl_->stop = true;
   }
   impl_->queue_cv.notify_all();
   if (impl_->worker.joinable()) impl_->worker.join();
+}
+
+void ObstacleOctree::holdOff(bool on) {
+  if (on) {
+    impl_->held.store(true, std::memory_order_release);
+    return;
+  }
+  {
+    std::lock_guard lock(impl_->hold_mutex);
+    impl_->held.store(false, std::memory_order_release);
+  }
+  impl_->hold_cv.notify_all();
 }
 
 void ObstacleOctree::submit(std::shared_ptr<const LabelledScan> scan) {

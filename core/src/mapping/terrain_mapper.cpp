@@ -27,6 +27,15 @@ TerrainMapper::~TerrainMapper() = default;
 ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_pose,
                                   std::vector<std::uint8_t>& labels, const LabelsReady& on_labels) {
   const auto start = Clock::now();
+  // The octree worker pauses while this scan is segmented and published, so that the segmenter
+  // and the HTTP thread sending the labels have the cores (released also on an exception).
+  struct HoldOff {
+    ObstacleOctree& octree;
+    explicit HoldOff(ObstacleOctree& o) : octree(o) { octree.holdOff(true); }
+    ~HoldOff() { octree.holdOff(false); }
+    HoldOff(const HoldOff&) = delete;
+    HoldOff& operator=(const HoldOff&) = delete;
+  } hold(*octree_);
   segmenter_.process(cloud, sensor_pose, labels);
   ScanResult result;
   result.scan = next_scan_++;

@@ -74,7 +74,7 @@ RayCaster::RayCaster(const Scene& scene) : scene_(scene) {
   blocks_y_ = std::max(1, static_cast<int>(std::ceil(extent.y() / kBlock)));
   blocks_.assign(static_cast<std::size_t>(blocks_x_) * blocks_y_, Block{});
   for (std::size_t i = 0; i < scene.primitives.size(); ++i)
-    all_primitives_.push_back({0.f, static_cast<int>(i)});
+    all_primitives_.push_back({0.f, static_cast<int>(i)});  // no cone: every one is tested
 }
 
 const RayCaster::Block& RayCaster::block(int bi, int bj) {
@@ -403,13 +403,15 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
 }
 
 bool RayCaster::castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
-                               const std::vector<std::pair<float, int>>& list, double t_max,
-                               RayHit& hit) const {
+                               const Eigen::Vector3d& ds, const std::vector<Candidate>& list,
+                               double t_max, RayHit& hit) const {
   bool found = false;
   double best = t_max;
   Eigen::Vector3d normal;
-  for (const auto& [near, id] : list) {
-    if (near > best) break;  // sorted: nothing farther can be nearer
+  for (const Candidate& c : list) {
+    if (c.near > best) break;  // sorted: nothing farther can be nearer
+    if (ds.x() * c.axis_x + ds.y() * c.axis_y + ds.z() * c.axis_z < c.cos_half) continue;
+    const int id = c.id;
     double t = 0.0;
     if (scene_.primitives[static_cast<std::size_t>(id)].intersect(o, d, 1e-6, best, t, normal)) {
       best = t;
@@ -426,7 +428,7 @@ bool RayCaster::castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& 
 bool RayCaster::cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, double t_max,
                      RayHit& hit) {
   ++rays_;
-  bool found = castPrimitives(origin, dir, all_primitives_, t_max, hit);
+  bool found = castPrimitives(origin, dir, dir, all_primitives_, t_max, hit);
   double t = 0.0;
   if (castTerrain(origin, dir, found ? hit.range : t_max, t)) {
     const Eigen::Vector3d p = origin + t * dir;
@@ -463,10 +465,21 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
     const Eigen::Vector3d c = world_to_sensor * p.centre;
     const double dist = c.norm();
     if (dist - rho > sensor.max_range_m) continue;
-    const float near = static_cast<float>(std::max(0.0, dist - rho));
+    Candidate cand;
+    cand.near = static_cast<float>(std::max(0.0, dist - rho));
+    cand.id = static_cast<int>(i);
+    if (dist > rho) {
+      // A ray within the sphere's cone: angle to the axis <= asin(rho / dist). The margin
+      // covers the float rounding of the axis and of the bound.
+      const Eigen::Vector3d axis = c / dist;
+      cand.axis_x = static_cast<float>(axis.x());
+      cand.axis_y = static_cast<float>(axis.y());
+      cand.axis_z = static_cast<float>(axis.z());
+      cand.cos_half = static_cast<float>(std::sqrt(1.0 - (rho / dist) * (rho / dist)) - 1e-5);
+    }
     const double rxy = std::hypot(c.x(), c.y());
     if (rxy <= rho) {
-      for (auto& bin : bins_) bin.push_back({near, static_cast<int>(i)});
+      for (auto& bin : bins_) bin.push_back(cand);
       continue;
     }
     const double az = std::atan2(c.y(), c.x());
@@ -474,8 +487,7 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
     const int b0 = static_cast<int>(std::floor((az - half) / two_pi * nbins));
     const int b1 = static_cast<int>(std::floor((az + half) / two_pi * nbins));
     for (int b = b0; b <= b1; ++b)
-      bins_[static_cast<std::size_t>(((b % nbins) + nbins) % nbins)].push_back(
-          {near, static_cast<int>(i)});
+      bins_[static_cast<std::size_t>(((b % nbins) + nbins) % nbins)].push_back(cand);
   }
   for (auto& bin : bins_) std::sort(bin.begin(), bin.end());
 
@@ -521,11 +533,12 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
     double clear_u = 0.0;
     for (const int r : upward) {
       const std::size_t ri = static_cast<std::size_t>(r);
-      const Eigen::Vector3d dw = R * Eigen::Vector3d(ce[ri] * ca, ce[ri] * sa, se[ri]);
+      const Eigen::Vector3d ds(ce[ri] * ca, ce[ri] * sa, se[ri]);
+      const Eigen::Vector3d dw = R * ds;
       ++rays_;
       ColumnHit& ch = column_[ri];
       ch.hit = RayHit{};
-      ch.found = castPrimitives(o, dw, list, sensor.max_range_m, ch.hit);
+      ch.found = castPrimitives(o, dw, ds, list, sensor.max_range_m, ch.hit);
       const double t_lim = ch.found ? ch.hit.range : sensor.max_range_m;
       const double t_start = coherent ? clear_u / ce[ri] : 0.0;
       if (t_start >= t_lim) continue;  // the terrain is beyond this beam's object

@@ -42,9 +42,12 @@ RoadPath::RoadPath(const Eigen::Vector2d& start, double heading_rad,
   if (carry > 1e-9) points_.push_back(p);  // the last, shorter chord
   if (points_.size() < 2) throw std::invalid_argument("RoadPath: empty path");
 
-  inv_len2_.resize(points_.size() - 1);
-  for (std::size_t i = 0; i + 1 < points_.size(); ++i)
-    inv_len2_[i] = 1.0 / (points_[i + 1] - points_[i]).squaredNorm();
+  chords_.resize(points_.size() - 1);
+  for (std::size_t i = 0; i + 1 < points_.size(); ++i) {
+    chords_[i].a = points_[i];
+    chords_[i].d = points_[i + 1] - points_[i];
+    chords_[i].inv_len2 = 1.0 / chords_[i].d.squaredNorm();
+  }
   min_ = max_ = points_.front();
   for (const auto& q : points_) {
     min_ = min_.cwiseMin(q);
@@ -99,13 +102,6 @@ Eigen::Vector2d RoadPath::left(double s) const {
   return {-std::sin(h), std::cos(h)};
 }
 
-double RoadPath::chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const {
-  const Eigen::Vector2d a = points_[i];
-  const Eigen::Vector2d d = points_[i + 1] - a;
-  f = std::clamp((p - a).dot(d) * inv_len2_[i], 0.0, 1.0);
-  return (p - (a + f * d)).squaredNorm();
-}
-
 bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
   const double u = (p.x() - index_origin_.x()) / index_cell_;
   const double v = (p.y() - index_origin_.y()) / index_cell_;
@@ -115,27 +111,28 @@ bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
   int i = hint_[static_cast<std::size_t>(r) * index_cols_ + c];
   if (i < 0) return false;
   // Descend along the polyline from the hint to the nearest chord (the distance is unimodal
-  // along the path within the band: curve radii exceed it).
+  // along the path within the band: curve radii exceed it). A step reuses the distances it
+  // already has.
   const int last = static_cast<int>(points_.size()) - 2;
-  double f = 0.0;
+  double f = 0.0, fm = 0.0, fp = 0.0;
   double d2 = chordDistance2(static_cast<std::size_t>(i), p, f);
+  double dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
+  double dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
   for (;;) {
-    double fm = 0.0, fp = 0.0;
-    const double dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
-    const double dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
     if (dm < d2 && dm <= dp) {
-      --i, d2 = dm, f = fm;
+      --i, dp = d2, fp = f, d2 = dm, f = fm;
+      dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
     } else if (dp < d2) {
-      ++i, d2 = dp, f = fp;
+      ++i, dm = d2, fm = f, d2 = dp, f = fp;
+      dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
     } else {
       break;
     }
   }
   if (d2 > band_ * band_) return false;
-  const Eigen::Vector2d a = points_[static_cast<std::size_t>(i)];
-  const Eigen::Vector2d d = points_[static_cast<std::size_t>(i) + 1] - a;
+  const Chord& chord = chords_[static_cast<std::size_t>(i)];
   s = std::min((static_cast<double>(i) + f) * step_, length_);
-  const double cross = d.x() * (p.y() - a.y()) - d.y() * (p.x() - a.x());
+  const double cross = chord.d.x() * (p.y() - chord.a.y()) - chord.d.y() * (p.x() - chord.a.x());
   n = (cross >= 0.0 ? 1.0 : -1.0) * std::sqrt(d2);
   return true;
 }

@@ -123,7 +123,10 @@ double TerrainFunction::slopeBoundOfParts() const {
 
 double TerrainFunction::featureBand() const { return band_; }
 
-double TerrainFunction::baseHeight(double x, double y) const {
+// The wave sum is most of the cost of a height: compiled also for wider vectors, chosen at load
+// time. Same operations in the same order (no FMA contraction), so the same bits on any CPU.
+__attribute__((target_clones("avx512f", "avx2", "default"))) double TerrainFunction::baseHeight(
+    double x, double y) const {
   double z = base_z;
   if (base_kind == BaseKind::kSlope) z += slope_gradient_.x() * x + slope_gradient_.y() * y;
   // Hills and roughness in one flat loop (finalize() lays them out).

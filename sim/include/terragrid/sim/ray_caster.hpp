@@ -99,18 +99,30 @@ class RayCaster {
   // Whether a beam may start where the beam below it in its column was known to be clear of
   // the ground, for the sensor orientation R (see scan()).
   bool columnCoherent(const Eigen::Matrix3d& R, const std::vector<double>& cos_elevation) const;
-  bool castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
-                      const std::vector<std::pair<float, int>>& list, double t_max,
-                      RayHit& hit) const;
+  // A primitive a ray may hit: the nearest distance its bounding sphere allows, and the cone of
+  // directions (from the sensor, in its frame) the sphere fills.
+  struct Candidate {
+    float near = 0.f;
+    int id = 0;
+    float axis_x = 0.f, axis_y = 0.f, axis_z = 0.f;  // unit, towards the sphere's centre
+    float cos_half = -2.f;                           // −2: the sensor is inside the sphere
+    bool operator<(const Candidate& o) const {
+      return near < o.near || (near == o.near && id < o.id);
+    }
+  };
+  // The nearest primitive of `list` (sorted by near) hit by o + t·d, t in (0, t_max); `ds` is d
+  // in the sensor frame of the cones.
+  bool castPrimitives(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Eigen::Vector3d& ds,
+                      const std::vector<Candidate>& list, double t_max, RayHit& hit) const;
 
   const Scene& scene_;
   Eigen::Vector2d origin_;  // corner of block (0, 0)
   int blocks_x_ = 0, blocks_y_ = 0;
   std::vector<Block> blocks_;
   std::vector<CellBounds> cells_;
-  std::vector<std::pair<float, int>> all_primitives_;
-  // Per-revolution azimuth bins: (nearest possible distance, primitive id), nearest first.
-  std::vector<std::vector<std::pair<float, int>>> bins_;
+  std::vector<Candidate> all_primitives_;
+  // Per-revolution azimuth bins of candidates, nearest first.
+  std::vector<std::vector<Candidate>> bins_;
   // One column's results, by ring, before the noise is drawn in ring order.
   struct ColumnHit {
     RayHit hit;

@@ -4,6 +4,7 @@
 // It answers "where along the road and how far to the side is this point" (projection), which
 // the terrain uses for the road profile and the scene for placing objects.
 #include <Eigen/Core>
+#include <algorithm>
 #include <vector>
 
 namespace terragrid::sim {
@@ -42,7 +43,11 @@ class RoadPath {
 
  private:
   std::vector<Eigen::Vector2d> points_;  // samples every step_ metres
-  std::vector<double> inv_len2_;         // 1 / squared length of every chord
+  struct Chord {
+    Eigen::Vector2d a, d;  // start, and end − start
+    double inv_len2;       // 1 / |d|²
+  };
+  std::vector<Chord> chords_;
   double step_ = 0.5;
   double length_ = 0.0;
   double band_ = 0.0;
@@ -53,7 +58,12 @@ class RoadPath {
   Eigen::Vector2d index_origin_ = Eigen::Vector2d::Zero();
   int index_cols_ = 0, index_rows_ = 0;
   std::vector<int> hint_;
-  double chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const;
+  // Squared distance from p to chord i, and the fraction along it of the nearest point.
+  double chordDistance2(std::size_t i, const Eigen::Vector2d& p, double& f) const {
+    const Chord& c = chords_[i];
+    f = std::clamp((p - c.a).dot(c.d) * c.inv_len2, 0.0, 1.0);
+    return (p - (c.a + f * c.d)).squaredNorm();
+  }
 };
 
 }  // namespace terragrid::sim

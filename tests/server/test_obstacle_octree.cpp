@@ -246,10 +246,18 @@ TEST(ObstacleOctree, WorkerInsertsInTheBackground) {
 TEST(ObstacleOctree, AHeldOffWorkerWaitsAndResumes) {
   ObstacleOctree octree(testConfig(), true);
   octree.holdOff(true);
+  octree.holdOff(true);  // holds nest
+  const auto submitted = std::chrono::steady_clock::now();
   octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
-  // The worker stops at its first checkpoint (a pause lasts at most 200 ms).
-  std::this_thread::sleep_for(std::chrono::milliseconds(30));
-  EXPECT_EQ(octree.stats().scans_inserted, 0u);
+  // The worker stops at its first checkpoint; a pause lasts up to 20 ms, then it works on for
+  // 16 checkpoints — far more than this one-point scan needs. Unheld it would be done at once.
+  std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  const std::uint64_t inserted = octree.stats().scans_inserted;
+  // (Not checkable when this thread was descheduled that long.)
+  if (std::chrono::steady_clock::now() - submitted < std::chrono::milliseconds(15)) {
+    EXPECT_EQ(inserted, 0u);
+  }
+  octree.holdOff(false);
   octree.holdOff(false);
   octree.waitIdle();
   EXPECT_EQ(octree.stats().scans_inserted, 1u);

@@ -71,9 +71,10 @@ class ObstacleOctree {
 
   // Queues a scan for insertion; returns at once.
   void submit(std::shared_ptr<const LabelledScan> scan);
-  // While on, the worker pauses at its next checkpoint (every 256 rays or voxel updates, at most
-  // 200 ms per pause): the mapper holds it off while a scan is segmented, so on 2 cores ray
-  // casting never takes a core from the segmenter. The tree does not depend on it.
+  // While held (holdOff(true) calls not yet matched by holdOff(false)), the worker pauses at its
+  // next checkpoint (every 256 rays or voxel updates; after a 20 ms pause it works on for 16
+  // checkpoints): the mapper holds it off while a scan is segmented and published, so on 2 cores
+  // ray casting never takes a core from the labels. The tree does not depend on it.
   void holdOff(bool on);
   // Applies every queued scan now, on the calling thread (only without a worker). Returns the
   // number of scans applied.

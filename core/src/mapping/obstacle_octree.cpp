@@ -285,16 +285,23 @@ struct ObstacleOctree::Impl {
 
   // holdOff(): while segmentation runs the worker waits at its next checkpoint, so the
   // segmenter has every core (insertion must never delay the labels).
-  std::atomic<bool> held{false};
+  std::atomic<int> holds{0};  // holdOff(true) calls not yet matched by holdOff(false)
   std::mutex hold_mutex;
   std::condition_variable hold_cv;
+  int unheld_checkpoints = 0;                      // worker only
   static constexpr std::size_t kCheckEvery = 256;  // rays or keys between checkpoints
 
   void waitWhileHeld() {
-    if (!held.load(std::memory_order_acquire)) return;
+    if (holds.load(std::memory_order_acquire) <= 0) return;
+    if (unheld_checkpoints > 0) {
+      --unheld_checkpoints;
+      return;
+    }
     std::unique_lock lock(hold_mutex);
-    // Bounded: a foreground that never lets go cannot stop insertion for good.
-    hold_cv.wait_for(lock, std::chrono::milliseconds(200), [&] { return !held.load(); });
+    // Bounded: a request that takes long (a slow client) must not stop insertion. After a
+    // pause of 20 ms the worker runs 16 checkpoints' worth (~4k rays) before it pauses again.
+    if (!hold_cv.wait_for(lock, std::chrono::milliseconds(20), [&] { return holds.load() <= 0; }))
+      unheld_checkpoints = 16;
   }
 
   // Stats, under queue_mutex.
@@ -656,7 +663,9 @@ ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
 }
 
 ObstacleOctree::~ObstacleOctree() {
-  holdOff(false);
+  impl_->holds.store(0);
+  { std::lock_guard lock(impl_->hold_mutex); }
+  impl_->hold_cv.notify_all();
   {
     std::lock_guard lock(impl_->queue_mutex);
     impl_->stop = true;
@@ -667,14 +676,15 @@ ObstacleOctree::~ObstacleOctree() {
 
 void ObstacleOctree::holdOff(bool on) {
   if (on) {
-    impl_->held.store(true, std::memory_order_release);
+    impl_->holds.fetch_add(1, std::memory_order_acq_rel);
     return;
   }
+  int left = 0;
   {
     std::lock_guard lock(impl_->hold_mutex);
-    impl_->held.store(false, std::memory_order_release);
+    left = impl_->holds.fetch_sub(1, std::memory_order_acq_rel) - 1;
   }
-  impl_->hold_cv.notify_all();
+  if (left <= 0) impl_->hold_cv.notify_all();
 }
 
 void ObstacleOctree::submit(std::shared_ptr<const LabelledScan> scan) {

@@ -117,7 +117,20 @@ const RayCaster::Block& RayCaster::block(int bi, int bj) {
   return b;
 }
 
-const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
+// The marching loop's lookup: inlined there, the filling out of line.
+[[gnu::always_inline]] inline const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
+  // Cell indices are non-negative: shifts and masks are the divisions and remainders.
+  static_assert(kCellsPerBlock == 8);
+  const Block& b = blocks_[static_cast<std::size_t>(aj >> 3) * blocks_x_ + (ai >> 3)];
+  if (b.cells >= 0) {
+    const CellBounds& c =
+        cells_[static_cast<std::size_t>(b.cells) + (aj & 7) * kCellsPerBlock + (ai & 7)];
+    if (!(c.max < c.min)) return c;
+  }
+  return fillCell(ai, aj);
+}
+
+const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
   const int bi = ai / kCellsPerBlock, bj = aj / kCellsPerBlock;
   Block& b = blocks_[static_cast<std::size_t>(bj) * blocks_x_ + bi];
   if (b.cells < 0) {
@@ -176,7 +189,7 @@ const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
   return c;
 }
 
-double RayCaster::CellBounds::bilinear(double u, double v) const {
+[[gnu::always_inline]] inline double RayCaster::CellBounds::bilinear(double u, double v) const {
   constexpr int n = 6;
   constexpr double inv_spacing = (n - 1) / kCell;
   const double x = std::clamp(u * inv_spacing, 0.0, n - 1.0),
@@ -196,7 +209,7 @@ double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double
 
 // Illinois false position on [a, b] with gap(a) > 0 >= gap(b).
 double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa,
-                         double b, double fb, double& clear) {
+                         double b, double fb, double& clear, bool fa_exact) {
   int side = 0;
   for (int it = 0; it < 60 && b - a > kRefineTolerance; ++it) {
     double m = (a * fb - b * fa) / (fb - fa);
@@ -205,7 +218,7 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
     m = std::clamp(m, a + 0.01 * w, b - 0.01 * w);
     const double fm = gap(o, d, m);
     if (fm > 0.0) {
-      a = m, fa = fm;
+      a = m, fa = fm, fa_exact = true;
       if (side == +1) fb *= 0.5;
       side = +1;
     } else {
@@ -219,6 +232,7 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
     }
   }
   clear = a;
+  if (!fa_exact) fa = gap(o, d, a);  // the final interpolation needs the true gap at a
   return (a * fb - b * fa) / (fb - fa);
 }
 
@@ -243,9 +257,10 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
     return t_hit <= t_max;
   }
   double t = t_start;
-  double last_above = t_start;         // the ray is known to be above the ground here
-  double t_eval = -1.0, f_eval = 0.0;  // the last sample (end of the last marched cell)
-  double t_prev = -1.0, f_prev = 0.0;  // the sample before it, for the secant
+  double last_above = t_start;          // the ray is known to be above the ground here
+  double t_eval = -1.0, f_eval = 0.0;   // the last sample (end of the last marched cell)
+  double t_prev = -1.0, f_prev = 0.0;   // the sample before it, for the secant
+  double t_pred = -1.0, lb_pred = 0.0;  // the lattice's predicted crossing, see below
   while (t < t_max) {
     const Eigen::Vector2d p = oxy + t * dxy;
     const double bu = (p.x() - origin_.x()) * (1.0 / kBlock),
@@ -321,6 +336,10 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
           const double lb2 = lower(t2);
           if (lb2 <= 0.0) {
             reached = true;
+            // Where the interpolant itself (lb + eps) crosses, linearly between t and t2: the
+            // true crossing is usually within a millimetre or two of it.
+            t_pred = std::min(t + (lb + c.eps) / (lb - lb2) * (t2 - t), ta1);
+            lb_pred = lb;
             break;
           }
           t = t2, lb = lb2;
@@ -330,23 +349,6 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
           t = ta1 + kNudge;
           continue;
         }
-      }
-      // Within eps of the ground: march the exact height with safe steps. The last sample of
-      // the previous cell is this cell's first (they are a nudge apart).
-      double ft;
-      if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {
-        ft = f_eval;
-      } else {
-        ft = gap(o, d, t);
-        t_prev = -1.0;
-      }
-      if (ft <= 0.0) {
-        // Crossed somewhere after the last point known above (bounds were too tight).
-        double fa = gap(o, d, last_above);
-        if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
-        if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
-        t_hit = refine(o, d, last_above, fa, t, ft, t_clear);
-        return t_hit <= t_max;
       }
       // Gap rates: going forward it shrinks at most `closing` per metre and grows at most
       // `opening` per metre (so, seen backwards from a sample, it stays positive for f/opening).
@@ -359,6 +361,46 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
                              (dxy.y() > 0.0 ? c.gy_lo : c.gy_hi) * dxy.y() - widen;
       const double closing = std::min(rise_hi, c.slope * horizontal) - d.z();
       const double opening = std::min(-rise_lo, c.slope * horizontal) + d.z();
+      // Within eps of the ground: march the exact height with safe steps. The last sample of
+      // the previous cell is this cell's first (they are a nudge apart).
+      double ft;
+      bool ft_known = false;
+      if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {
+        ft = f_eval;
+        ft_known = true;
+      }
+      if (!ft_known && t_pred > t) {
+        // The first exact sample at the interpolant's crossing; at t the gap is known to be at
+        // least lb_pred (> 0) and about lb_pred + eps.
+        const double fp = gap(o, d, t_pred);
+        if (fp <= 0.0) {
+          if (fp > -kGapTolerance) {  // on the ground already (as refine would accept it)
+            t_hit = t_pred, t_clear = t;
+          } else {
+            t_hit = refine(o, d, t, lb_pred + c.eps, t_pred, fp, t_clear, false);
+          }
+          return t_hit <= t_max;
+        }
+        // Landed above: go on from there if no crest can hide in between (as below).
+        if (closing <= 1e-9 || opening <= 0.0 || lb_pred / closing + fp / opening >= t_pred - t) {
+          t_prev = t, f_prev = lb_pred + c.eps;
+          t = t_pred, ft = fp;
+          ft_known = true;
+        }
+      }
+      t_pred = -1.0;
+      if (!ft_known) {
+        ft = gap(o, d, t);
+        t_prev = -1.0;
+      }
+      if (ft <= 0.0) {
+        // Crossed somewhere after the last point known above (bounds were too tight).
+        double fa = gap(o, d, last_above);
+        if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
+        if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
+        t_hit = refine(o, d, last_above, fa, t, ft, t_clear);
+        return t_hit <= t_max;
+      }
       while (t < ta1) {
         // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
         // skimmed by well under a millimetre at most).

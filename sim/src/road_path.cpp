@@ -103,8 +103,8 @@ Eigen::Vector2d RoadPath::left(double s) const {
 }
 
 bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
-  const double u = (p.x() - index_origin_.x()) / index_cell_;
-  const double v = (p.y() - index_origin_.y()) / index_cell_;
+  const double u = (p.x() - index_origin_.x()) * inv_index_cell_;
+  const double v = (p.y() - index_origin_.y()) * inv_index_cell_;
   if (!(u >= 0.0 && v >= 0.0)) return false;
   const int c = static_cast<int>(u), r = static_cast<int>(v);  // truncation is floor here
   if (c >= index_cols_ || r >= index_rows_) return false;

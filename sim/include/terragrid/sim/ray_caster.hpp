@@ -87,11 +87,12 @@ class RayCaster {
   };
   const Block& block(int bi, int bj);
   const CellBounds& cell(int ai, int aj);
+  const CellBounds& fillCell(int ai, int aj);  // samples the cell on first use
   double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t);
   // Illinois false position on [a, b] with gap(a) > 0 >= gap(b); `clear` is the last point
-  // found above the ground.
+  // found above the ground. fa may be an estimate (fa_exact false) as long as gap(a) > 0.
   double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
-                double fb, double& clear);
+                double fb, double& clear, bool fa_exact = true);
   // castTerrain from t_start, where the ray is known to be above the ground (and before it);
   // t_clear is how far it is known to stay above (t_max when it hits nothing before t_max).
   bool marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_start,

@@ -52,9 +52,10 @@ class RoadPath {
   double length_ = 0.0;
   double band_ = 0.0;
   Eigen::Vector2d min_ = Eigen::Vector2d::Zero(), max_ = Eigen::Vector2d::Zero();
-  // Uniform 1 m grid over the bounds (+ band): per cell the chord nearest to its centre (−1 if
+  // Uniform 0.5 m grid over the bounds (+ band): per cell the chord nearest to its centre (−1 if
   // none within the band + 1 m). project() starts there and descends along the polyline.
-  double index_cell_ = 1.0;
+  static constexpr double index_cell_ = 0.5;
+  static constexpr double inv_index_cell_ = 2.0;  // exact, so u = (x − x0) · 2 is (x − x0) / 0.5
   Eigen::Vector2d index_origin_ = Eigen::Vector2d::Zero();
   int index_cols_ = 0, index_rows_ = 0;
   std::vector<int> hint_;

@@ -185,6 +185,35 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
     // The interpolant's gradient is a mix of lattice differences: |grad| <= sqrt(2) · diff /
     // spacing.
     c.lattice_slope = static_cast<float>(1.415 * diff / spacing + 1e-6);
+    // The slab: least-squares plane of the lattice (regular grid: the gradients are
+    // independent), rounded as stored; then the lattice's largest rise above it and the same
+    // margins as for max, taken on the heights over the plane.
+    constexpr double mean_i = 0.5 * (n - 1);
+    double sx = 0.0, sy = 0.0, sxx = 0.0, mean = 0.0;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) {
+        const double hij = c.h[j * n + i];
+        sx += (i - mean_i) * hij, sy += (j - mean_i) * hij;
+        sxx += (i - mean_i) * (i - mean_i);
+        mean += hij;
+      }
+    mean /= n * n;
+    c.plane_gx = static_cast<float>(sx / (sxx * spacing));
+    c.plane_gy = static_cast<float>(sy / (sxx * spacing));
+    c.plane_z = mean - (double(c.plane_gx) + double(c.plane_gy)) * mean_i * spacing;
+    auto over = [&](int i, int j) {
+      return double(c.h[j * n + i]) -
+             (c.plane_z + c.plane_gx * (spacing * i) + c.plane_gy * (spacing * j));
+    };
+    double rise = -1e300, rise_diff = 0.0;
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) {
+        rise = std::max(rise, over(i, j));
+        if (i > 0) rise_diff = std::max(rise_diff, std::abs(over(i, j) - over(i - 1, j)));
+        if (j > 0) rise_diff = std::max(rise_diff, std::abs(over(i, j) - over(i, j - 1)));
+      }
+    c.above = static_cast<float>(rise + std::max(0.5 * rise_diff + 0.01, double(c.eps)) +
+                                 1e-6 * std::abs(mx) + 1e-5);
   }
   return c;
 }
@@ -215,7 +244,7 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
     double m = (a * fb - b * fa) / (fb - fa);
     // Keep the new point well inside, so the bracket always shrinks.
     const double w = b - a;
-    m = std::clamp(m, a + 0.01 * w, b - 0.01 * w);
+    m = std::clamp(m, a + 1e-3 * w, b - 1e-3 * w);
     const double fm = gap(o, d, m);
     if (fm > 0.0) {
       a = m, fa = fm, fa_exact = true;
@@ -310,16 +339,24 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       const double ta1 = std::min(
           t + cellExit(q, dxy, inv, origin_ + kCell * Eigen::Vector2d(ai, aj), kCell), tb1);
       const CellBounds& c = cell(ai, aj);
-      if (std::min(o.z() + t * d.z(), o.z() + ta1 * d.z()) > c.max) {
+      const Eigen::Vector2d clo = origin_ + kCell * Eigen::Vector2d(ai, aj);
+      // The ray's height over the cell's slab top is linear in t: its ends decide.
+      auto overSlab = [&](double tt) {
+        const Eigen::Vector3d pp = o + tt * d;
+        return pp.z() - (c.plane_z + c.plane_gx * (pp.x() - clo.x()) +
+                         c.plane_gy * (pp.y() - clo.y()) + c.above);
+      };
+      const double s0 = overSlab(t), s1 = overSlab(ta1);
+      if ((s0 > 0.0 && s1 > 0.0) || std::min(o.z() + t * d.z(), o.z() + ta1 * d.z()) > c.max) {
         last_above = ta1;
         t = ta1 + kNudge;
         continue;
       }
+      if (s0 > 0.0) last_above = t = t + s0 / (s0 - s1) * (ta1 - t);  // enters the slab here
       // The ray may cross the ground in this cell. First march on the lattice interpolant,
       // with safe steps on its lower bound (interpolant − eps <= true gap), until the ray comes
       // within eps of the ground; only from there on is the exact height evaluated.
       {
-        const Eigen::Vector2d clo = origin_ + kCell * Eigen::Vector2d(ai, aj);
         auto lower = [&](double tt) {
           const Eigen::Vector3d pp = o + tt * d;
           return pp.z() - c.bilinear(pp.x() - clo.x(), pp.y() - clo.y()) - c.eps;
@@ -328,10 +365,11 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         const double rise = (dxy.x() > 0.0 ? c.gx_hi : c.gx_lo) * dxy.x() +
                             (dxy.y() > 0.0 ? c.gy_hi : c.gy_lo) * dxy.y();
         const double closing_l = rise - d.z();
+        const double inv_closing_l = closing_l > 1e-9 ? 1.0 / closing_l : 0.0;
         double lb = lower(t);
         bool reached = lb <= 0.0;
         while (!reached && t < ta1) {
-          const double step = closing_l > 1e-9 ? std::max(lb / closing_l, kMinStep) : ta1 - t;
+          const double step = closing_l > 1e-9 ? std::max(lb * inv_closing_l, kMinStep) : ta1 - t;
           const double t2 = std::min(t + step, ta1);
           const double lb2 = lower(t2);
           if (lb2 <= 0.0) {
@@ -361,6 +399,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
                              (dxy.y() > 0.0 ? c.gy_lo : c.gy_hi) * dxy.y() - widen;
       const double closing = std::min(rise_hi, c.slope * horizontal) - d.z();
       const double opening = std::min(-rise_lo, c.slope * horizontal) + d.z();
+      const double inv_closing = closing > 1e-9 ? 1.0 / closing : 0.0;
       // Within eps of the ground: march the exact height with safe steps. The last sample of
       // the previous cell is this cell's first (they are a nudge apart).
       double ft;
@@ -404,7 +443,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       while (t < ta1) {
         // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
         // skimmed by well under a millimetre at most).
-        const double safe = closing > 1e-9 ? std::max(ft / closing, kMinStep) : ta1 - t;
+        const double safe = closing > 1e-9 ? std::max(ft * inv_closing, kMinStep) : ta1 - t;
         double step = safe;
         // Once the gap is seen shrinking, try a step just past the secant's predicted crossing
         // (over-relaxed sphere tracing): on smooth ground the next sample is below and the

@@ -73,6 +73,11 @@ class RayCaster {
     // Ranges of the interpolant's ∂h/∂x and ∂h/∂y (exact: they are mixes of lattice differences).
     float gx_lo = 0.f, gx_hi = 0.f, gy_lo = 0.f, gy_hi = 0.f;
     float eps = 0.f;
+    // A tilted slab: the ground is below plane_z + plane_gx·u + plane_gy·v + above (u, v from
+    // the corner; the least-squares plane of the lattice), which on slopes is far tighter than
+    // max.
+    double plane_z = 0.0;
+    float plane_gx = 0.f, plane_gy = 0.f, above = 0.f;
     float h[36] = {};
     double bilinear(double u, double v) const;  // local metres from the cell corner
   };

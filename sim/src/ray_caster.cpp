@@ -403,7 +403,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       // Within eps of the ground: march the exact height with safe steps. The last sample of
       // the previous cell is this cell's first (they are a nudge apart).
       double ft;
-      bool ft_known = false;
+      bool ft_known = false, ft_exact = true;
       if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {
         ft = f_eval;
         ft_known = true;
@@ -424,8 +424,11 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         if (closing <= 1e-9 || opening <= 0.0 || lb_pred / closing + fp / opening >= t_pred - t) {
           t_prev = t, f_prev = lb_pred + c.eps;
           t = t_pred, ft = fp;
-          ft_known = true;
+        } else {  // march on from t, where lb_pred is a lower bound of the gap
+          ft = lb_pred, ft_exact = false;
+          t_prev = -1.0;
         }
+        ft_known = true;
       }
       t_pred = -1.0;
       if (!ft_known) {
@@ -464,13 +467,13 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
           }
         }
         if (f2 <= 0.0) {
-          t_hit = refine(o, d, t, ft, t2, f2, t_clear);
+          t_hit = refine(o, d, t, ft, t2, f2, t_clear, ft_exact);
           return t_hit <= t_max;
         }
-        t_prev = t, f_prev = ft;
-        t = t2, ft = f2;
+        t_prev = ft_exact ? t : -1.0, f_prev = ft;
+        t = t2, ft = f2, ft_exact = true;
       }
-      t_eval = t, f_eval = ft;
+      t_eval = ft_exact ? t : -1.0, f_eval = ft;
       last_above = t;
       t += kNudge;
     }

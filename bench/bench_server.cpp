@@ -174,34 +174,31 @@ int main(int argc, char** argv) {
     terragrid::Pose pose = poses[f];
     pose.translation() = start + Eigen::Vector3d(step * k, 0.0, 0.0);
     const std::string path = "/api/v1/scans?pose=" + terragrid::poseToString(pose);
+    // Status, label bytes and the server's timing headers, from either client.
+    int status = 0;
+    std::size_t label_bytes = 0;
     std::string seg_ms, total_ms;
     const auto t0 = Clock::now();
     if (client_kind == "raw") {
-      terragrid::bench::RawResponse r;
       try {
-        r = raw.post(path, raw_headers, bodies[f], "application/octet-stream");
+        const terragrid::bench::RawResponse r =
+            raw.post(path, raw_headers, bodies[f], "application/octet-stream");
+        status = r.status, label_bytes = r.body.size();
+        seg_ms = r.header("x-segmentation-ms"), total_ms = r.header("x-total-ms");
       } catch (const std::exception& e) {
         std::cerr << "bench_server: " << e.what() << "\n";
       }
-      const double ms = msSince(t0);
-      if (r.status != 200 || r.body.size() * 16 != bodies[f].size()) {
-        ++failures;
-        continue;
-      }
-      latency.push_back(ms);
-      seg_ms = r.header("x-segmentation-ms");
-      total_ms = r.header("x-total-ms");
-    } else {
-      auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream");
-      const double ms = msSince(t0);
-      if (!r || r->status != 200 || r->body.size() * 16 != bodies[f].size()) {
-        ++failures;
-        continue;
-      }
-      latency.push_back(ms);
+    } else if (auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream")) {
+      status = r->status, label_bytes = r->body.size();
       seg_ms = r->get_header_value("X-Segmentation-Ms");
       total_ms = r->get_header_value("X-Total-Ms");
     }
+    const double ms = msSince(t0);
+    if (status != 200 || label_bytes * 16 != bodies[f].size()) {
+      ++failures;
+      continue;
+    }
+    latency.push_back(ms);
     seg.push_back(std::stod(seg_ms));
     server_total.push_back(std::stod(total_ms));
     vehicle_x = pose.translation().x();

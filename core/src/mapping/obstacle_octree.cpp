@@ -663,8 +663,11 @@ ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
 }
 
 ObstacleOctree::~ObstacleOctree() {
-  impl_->holds.store(0);
-  { std::lock_guard lock(impl_->hold_mutex); }
+  // Let go of any hold (under the mutex, so a worker about to wait sees it).
+  {
+    std::lock_guard lock(impl_->hold_mutex);
+    impl_->holds.store(0);
+  }
   impl_->hold_cv.notify_all();
   {
     std::lock_guard lock(impl_->queue_mutex);

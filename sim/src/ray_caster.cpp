@@ -5,6 +5,8 @@
 #include <limits>
 #include <numbers>
 
+#include "terragrid/sim/random_stream.hpp"
+
 namespace terragrid::sim {
 
 namespace {
@@ -83,12 +85,13 @@ const RayCaster::Block& RayCaster::block(int bi, int bj) {
     // Bounds from 0.5 m samples, widened by the largest neighbour difference (which covers what
     // lies between samples on smooth ground; steps like curbs are sampled on both sides).
     const Eigen::Vector2d lo = origin_ + kBlock * Eigen::Vector2d(bi, bj);
+    const bool base_only = scene_.terrain.baseOnly(lo, lo + Eigen::Vector2d::Constant(kBlock));
     constexpr int n = 17;
     double h[n][n];
     double mn = 1e300, mx = -1e300, diff = 0.0;
     for (int j = 0; j < n; ++j)
       for (int i = 0; i < n; ++i) {
-        h[j][i] = scene_.terrain.height(lo.x() + 0.5 * i, lo.y() + 0.5 * j);
+        h[j][i] = terrainHeight(lo.x() + 0.5 * i, lo.y() + 0.5 * j, base_only);
         mn = std::min(mn, h[j][i]);
         mx = std::max(mx, h[j][i]);
         if (i > 0) diff = std::max(diff, std::abs(h[j][i] - h[j][i - 1]));
@@ -141,13 +144,17 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
                          (aj % kCellsPerBlock) * kCellsPerBlock + (ai % kCellsPerBlock)];
   if (c.max < c.min) {
     const Eigen::Vector2d lo = origin_ + kCell * Eigen::Vector2d(ai, aj);
+    // With a margin: the march evaluates points a nudge outside the cell too.
+    const Eigen::Vector2d margin = Eigen::Vector2d::Constant(0.01);
+    c.base_only =
+        scene_.terrain.baseOnly(lo - margin, lo + Eigen::Vector2d::Constant(kCell) + margin);
     constexpr int n = 6;  // 0.2 m samples
     constexpr double spacing = kCell / (n - 1);
     double mn = 1e300, mx = -1e300, diff = 0.0;
     double gx_lo = 1e300, gx_hi = -1e300, gy_lo = 1e300, gy_hi = -1e300;
     for (int j = 0; j < n; ++j)
       for (int i = 0; i < n; ++i) {
-        const double h = scene_.terrain.height(lo.x() + spacing * i, lo.y() + spacing * j);
+        const double h = terrainHeight(lo.x() + spacing * i, lo.y() + spacing * j, c.base_only);
         c.h[j * n + i] = static_cast<float>(h);
         mn = std::min(mn, h);
         mx = std::max(mx, h);
@@ -171,7 +178,7 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
     for (int j = 0; j + 1 < n; ++j)
       for (int i = 0; i + 1 < n; ++i) {
         const double mid =
-            scene_.terrain.height(lo.x() + spacing * (i + 0.5), lo.y() + spacing * (j + 0.5));
+            terrainHeight(lo.x() + spacing * (i + 0.5), lo.y() + spacing * (j + 0.5), c.base_only);
         const double bil = 0.25 * (c.h[j * n + i] + c.h[j * n + i + 1] + c.h[(j + 1) * n + i] +
                                    c.h[(j + 1) * n + i + 1]);
         dev = std::max(dev, std::abs(mid - bil));
@@ -230,22 +237,39 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
   return (1.0 - fy) * ((1.0 - fx) * r0[0] + fx * r0[1]) + fy * ((1.0 - fx) * r1[0] + fx * r1[1]);
 }
 
-double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t) {
+std::uint16_t RayCaster::terrainLabel(const Eigen::Vector3d& p) const {
+  // The cell the point lies in, if it was sampled, may say that the base alone is there.
+  const double u = (p.x() - origin_.x()) * (1.0 / kCell), v = (p.y() - origin_.y()) * (1.0 / kCell);
+  if (u >= 0.0 && v >= 0.0 && u < blocks_x_ * kCellsPerBlock && v < blocks_y_ * kCellsPerBlock) {
+    const int ai = static_cast<int>(u), aj = static_cast<int>(v);
+    const Block& b =
+        blocks_[static_cast<std::size_t>(aj / kCellsPerBlock) * blocks_x_ + ai / kCellsPerBlock];
+    if (b.cells >= 0) {
+      const CellBounds& c = cells_[static_cast<std::size_t>(b.cells) +
+                                   (aj % kCellsPerBlock) * kCellsPerBlock + ai % kCellsPerBlock];
+      if (!(c.max < c.min) && c.base_only) return scene_.terrain.base_label;
+    }
+  }
+  return scene_.terrain.label(p.x(), p.y());
+}
+
+double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t,
+                      bool base_only) {
   ++evaluations_;
   const Eigen::Vector3d p = o + t * d;
-  return p.z() - scene_.terrain.height(p.x(), p.y());
+  return p.z() - terrainHeight(p.x(), p.y(), base_only);
 }
 
 // Illinois false position on [a, b] with gap(a) > 0 >= gap(b).
 double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa,
-                         double b, double fb, double& clear, bool fa_exact) {
+                         double b, double fb, double& clear, bool fa_exact, bool base_only) {
   int side = 0;
   for (int it = 0; it < 60 && b - a > kRefineTolerance; ++it) {
     double m = (a * fb - b * fa) / (fb - fa);
     // Keep the new point well inside, so the bracket always shrinks.
     const double w = b - a;
     m = std::clamp(m, a + 1e-3 * w, b - 1e-3 * w);
-    const double fm = gap(o, d, m);
+    const double fm = gap(o, d, m, base_only);
     if (fm > 0.0) {
       a = m, fa = fm, fa_exact = true;
       if (side == +1) fb *= 0.5;
@@ -261,7 +285,7 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
     }
   }
   clear = a;
-  if (!fa_exact) fa = gap(o, d, a);  // the final interpolation needs the true gap at a
+  if (!fa_exact) fa = gap(o, d, a, base_only);  // the final interpolation needs the true gap at a
   return (a * fb - b * fa) / (fb - fa);
 }
 
@@ -411,12 +435,12 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       if (!ft_known && t_pred > t) {
         // The first exact sample at the interpolant's crossing; at t the gap is known to be at
         // least lb_pred (> 0) and about lb_pred + eps.
-        const double fp = gap(o, d, t_pred);
+        const double fp = gap(o, d, t_pred, c.base_only);
         if (fp <= 0.0) {
           if (fp > -kGapTolerance) {  // on the ground already (as refine would accept it)
             t_hit = t_pred, t_clear = t;
           } else {
-            t_hit = refine(o, d, t, lb_pred + c.eps, t_pred, fp, t_clear, false);
+            t_hit = refine(o, d, t, lb_pred + c.eps, t_pred, fp, t_clear, false, c.base_only);
           }
           return t_hit <= t_max;
         }
@@ -432,7 +456,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       }
       t_pred = -1.0;
       if (!ft_known) {
-        ft = gap(o, d, t);
+        ft = gap(o, d, t, c.base_only);
         t_prev = -1.0;
       }
       if (ft <= 0.0) {
@@ -456,18 +480,18 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
           step = std::max(
               safe, std::min(1.05 * ft * (t - t_prev) / (f_prev - ft) + 0.02, kMaxSecantStep));
         double t2 = std::min(t + step, ta1);
-        double f2 = gap(o, d, t2);
+        double f2 = gap(o, d, t2, c.base_only);
         if (f2 > 0.0 && t2 - t > safe) {
           // Landed above: accept only if the safe intervals of both samples cover the step
           // (no crest can hide between them); else fall back to the safe step.
           const bool covered = opening <= 0.0 || ft / closing + f2 / opening >= t2 - t;
           if (!covered) {
             t2 = std::min(t + safe, ta1);
-            f2 = gap(o, d, t2);
+            f2 = gap(o, d, t2, c.base_only);
           }
         }
         if (f2 <= 0.0) {
-          t_hit = refine(o, d, t, ft, t2, f2, t_clear, ft_exact);
+          t_hit = refine(o, d, t, ft, t2, f2, t_clear, ft_exact, c.base_only);
           return t_hit <= t_max;
         }
         t_prev = ft_exact ? t : -1.0, f_prev = ft;
@@ -596,9 +620,9 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
   out.cloud.points.reserve(sensor.raysPerScan());
   out.cloud.rings.reserve(sensor.raysPerScan());
   out.labels.reserve(sensor.raysPerScan());
-  std::uniform_real_distribution<double> unit(0.0, 1.0);
-  std::normal_distribution<double> gauss(0.0, 1.0);
-  const double phase = unit(rng) * two_pi / steps;  // columns do not repeat between revolutions
+  RandomStream noise(rng());
+  const double phase =
+      noise.uniform() * two_pi / steps;  // columns do not repeat between revolutions
 
   column_.resize(static_cast<std::size_t>(rings));
   for (int a = 0; a < steps; ++a) {
@@ -631,7 +655,7 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
         const Eigen::Vector3d p = o + t * dw;
         ch.hit.range = t;
         ch.hit.primitive = -1;
-        ch.hit.label = scene_.terrain.label(p.x(), p.y());
+        ch.hit.label = terrainLabel(p);
         ch.hit.normal = Eigen::Vector3d::UnitZ();  // intensity only needs the incidence roughly
         ch.found = true;
       }
@@ -643,15 +667,13 @@ void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt
       const ColumnHit& ch = column_[ri];
       const RayHit& hit = ch.hit;
       if (!ch.found || hit.range < sensor.min_range_m || hit.range > sensor.max_range_m) continue;
-      if (sensor.dropout > 0.0 && unit(rng) < sensor.dropout) continue;
+      if (sensor.dropout > 0.0 && noise.uniform() < sensor.dropout) continue;
       const Eigen::Vector3d ds(ce[ri] * ca, ce[ri] * sa, se[ri]);
       const Eigen::Vector3d dw = R * ds;
-      const double range = std::max(0.0, hit.range + sensor.range_noise_m * gauss(rng));
+      const double range = std::max(0.0, hit.range + sensor.range_noise_m * noise.gaussian());
       const double incidence = std::abs(hit.normal.dot(dw));
-      // Intensity noise: a cheap near-Gaussian (sum of three uniforms, unit variance).
-      const double u3 = unit(rng) + unit(rng) + unit(rng) - 1.5;
-      double intensity =
-          reflectivity(hit.label) * (0.35 + 0.65 * incidence) + sensor.intensity_noise * 2.0 * u3;
+      double intensity = reflectivity(hit.label) * (0.35 + 0.65 * incidence) +
+                         sensor.intensity_noise * noise.nearNormal();
       intensity = std::clamp(intensity, 0.0, 1.0);
       out.cloud.points.push_back(
           {static_cast<float>(ds.x() * range), static_cast<float>(ds.y() * range),

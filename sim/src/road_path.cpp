@@ -102,6 +102,23 @@ Eigen::Vector2d RoadPath::left(double s) const {
   return {-std::sin(h), std::cos(h)};
 }
 
+bool RoadPath::mayReach(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) const {
+  // An index cell without a hint has its centre at least band_ + 1 m from every chord, so all
+  // of it (within 0.36 m of the centre) is beyond band_; outside the index nothing projects.
+  const double u0 = (lo.x() - index_origin_.x()) * inv_index_cell_;
+  const double v0 = (lo.y() - index_origin_.y()) * inv_index_cell_;
+  const double u1 = (hi.x() - index_origin_.x()) * inv_index_cell_;
+  const double v1 = (hi.y() - index_origin_.y()) * inv_index_cell_;
+  if (!(u1 >= 0.0 && v1 >= 0.0 && u0 < index_cols_ && v0 < index_rows_)) return false;
+  const int c0 = static_cast<int>(std::max(u0, 0.0)), r0 = static_cast<int>(std::max(v0, 0.0));
+  const int c1 = static_cast<int>(std::min(u1, index_cols_ - 1.0));
+  const int r1 = static_cast<int>(std::min(v1, index_rows_ - 1.0));
+  for (int r = r0; r <= r1; ++r)
+    for (int c = c0; c <= c1; ++c)
+      if (hint_[static_cast<std::size_t>(r) * index_cols_ + c] >= 0) return true;
+  return false;
+}
+
 bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
   const double u = (p.x() - index_origin_.x()) * inv_index_cell_;
   const double v = (p.y() - index_origin_.y()) * inv_index_cell_;

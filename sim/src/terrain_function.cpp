@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <numbers>
 
 namespace terragrid::sim {
@@ -13,7 +15,18 @@ double smoothstep(double u) {
   return u * u * (3.0 - 2.0 * u);
 }
 
-// sin to ~4e-8 absolute (Taylor to x^13 after folding into [-pi/2, pi/2]); the waves are the
+// The odd Taylor polynomial of sin to v^13 (~4e-8 absolute on [-pi/2, pi/2]), in Estrin's
+// scheme: 7 dependent operations instead of Horner's 14. For doubles and for lanes of them.
+template <class T>
+[[gnu::always_inline]] inline T sinPolynomial(T v) {
+  const T w = v * v, w2 = w * w, w4 = w2 * w2;
+  const T p01 = 1.0 + w * (-1.0 / 6);
+  const T p23 = 1.0 / 120 + w * (-1.0 / 5040);
+  const T p45 = 1.0 / 362880 + w * (-1.0 / 39916800);
+  return v * ((p01 + w2 * p23) + w4 * (p45 + w2 * (1.0 / 6227020800.0)));
+}
+
+// sin to ~4e-8 absolute (the polynomial after folding into [-pi/2, pi/2]); the waves are the
 // definition of the terrain, so this is exact by construction, and 4x faster than std::sin.
 double fastSin(double x) {
   // Branch-free, so the wave sums vectorize: reduce to turns in [-1/2, 1/2] (round by the
@@ -23,13 +36,7 @@ double fastSin(double x) {
   double u = x * (1.0 / kTwoPi);
   u -= (u + kRound) - kRound;
   const double a = 0.25 - std::abs(0.25 - std::abs(u));
-  const double v = std::copysign(a, u) * kTwoPi;
-  const double v2 = v * v;
-  return v * (1.0 + v2 * (-1.0 / 6 +
-                          v2 * (1.0 / 120 +
-                                v2 * (-1.0 / 5040 +
-                                      v2 * (1.0 / 362880 +
-                                            v2 * (-1.0 / 39916800 + v2 * (1.0 / 6227020800.0)))))));
+  return sinPolynomial(std::copysign(a, u) * kTwoPi);
 }
 
 double waves(const std::vector<PlaneWave>& ws, double x, double y) {
@@ -63,6 +70,10 @@ void TerrainFunction::finalize() {
   for (const PlaneWave& w : roughness)
     wave_amp_.push_back(w.amplitude), wave_kx_.push_back(w.k.x()), wave_ky_.push_back(w.k.y()),
         wave_phase_.push_back(w.phase);
+  // Padded with silent waves (0 · sin 0 adds an exact 0) to whole groups of lanes.
+  while (wave_amp_.size() % kWaveLanes != 0)
+    wave_amp_.push_back(0.0), wave_kx_.push_back(0.0), wave_ky_.push_back(0.0),
+        wave_phase_.push_back(0.0);
   centre_z_.clear();
   if (!path.empty()) {
     for (std::size_t i = 0; i < path.vertexCount(); ++i) {
@@ -123,21 +134,61 @@ double TerrainFunction::slopeBoundOfParts() const {
 
 double TerrainFunction::featureBand() const { return band_; }
 
-// The wave sum is most of the cost of a height: compiled also for wider vectors, chosen at load
-// time. Same operations in the same order (no FMA contraction), so the same bits on any CPU.
-__attribute__((target_clones("avx512f", "avx2", "default"))) double TerrainFunction::baseHeight(
+// height() and label() fall back to the base exactly where project() fails.
+bool TerrainFunction::baseOnly(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) const {
+  return band_ <= 0.0 || path.empty() || !path.mayReach(lo, hi);
+}
+
+// The wave sum is most of the cost of a height. It is defined lane-wise: wave i goes to lane
+// i mod 4, each lane adds its waves in order, the lanes are added pairwise at the end. So it is
+// written on 4-wide vectors (GCC vector extensions: lane-wise IEEE operations, two SSE2 halves
+// where AVX is missing), without a serial chain of additions, and compiled also for AVX2
+// (chosen at load time). Same operations in the same order, and this file is built without FMA
+// contraction: every CPU gets the same bits.
+namespace {
+using Lanes = double __attribute__((vector_size(32)));
+using LaneBits = std::int64_t __attribute__((vector_size(32)));
+static_assert(sizeof(Lanes) == TerrainFunction::kWaveLanes * sizeof(double));
+
+[[gnu::always_inline]] inline Lanes loadLanes(const double* p) {
+  Lanes v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+
+// fastSin, lane by lane (the same operations).
+[[gnu::always_inline]] inline Lanes fastSinLanes(Lanes x) {
+  constexpr double kTwoPi = 2.0 * std::numbers::pi;
+  constexpr double kRound = 6755399441055744.0;
+  const LaneBits sign = {INT64_MIN, INT64_MIN, INT64_MIN, INT64_MIN};
+  auto abs = [&](Lanes v) {
+    return reinterpret_cast<Lanes>(reinterpret_cast<LaneBits>(v) & ~sign);
+  };
+  Lanes u = x * (1.0 / kTwoPi);
+  u -= (u + kRound) - kRound;
+  const Lanes a = 0.25 - abs(0.25 - abs(u));
+  const Lanes v = reinterpret_cast<Lanes>(reinterpret_cast<LaneBits>(a) |
+                                          (reinterpret_cast<LaneBits>(u) & sign)) *
+                  kTwoPi;
+  return sinPolynomial(v);
+}
+}  // namespace
+
+__attribute__((target_clones("avx2", "default"))) double TerrainFunction::baseHeight(
     double x, double y) const {
   double z = base_z;
   if (base_kind == BaseKind::kSlope) z += slope_gradient_.x() * x + slope_gradient_.y() * y;
-  // Hills and roughness in one flat loop (finalize() lays them out).
+  // Hills and roughness in one flat loop (finalize() lays them out, padded to whole groups).
   const std::size_t n = wave_amp_.size();
   const double* a = wave_amp_.data();
   const double* kx = wave_kx_.data();
   const double* ky = wave_ky_.data();
   const double* ph = wave_phase_.data();
-  double sum = 0.0;
-  for (std::size_t i = 0; i < n; ++i) sum += a[i] * fastSin(kx[i] * x + ky[i] * y + ph[i]);
-  return z + sum;
+  Lanes lane = {0.0, 0.0, 0.0, 0.0};
+  for (std::size_t i = 0; i < n; i += kWaveLanes)
+    lane += loadLanes(a + i) *
+            fastSinLanes(loadLanes(kx + i) * x + loadLanes(ky + i) * y + loadLanes(ph + i));
+  return z + ((lane[0] + lane[1]) + (lane[2] + lane[3]));
 }
 
 // Height of the road features at (s, n); weight_base says how much of the base terrain shows

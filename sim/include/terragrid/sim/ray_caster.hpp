@@ -73,6 +73,7 @@ class RayCaster {
     // Ranges of the interpolant's ∂h/∂x and ∂h/∂y (exact: they are mixes of lattice differences).
     float gx_lo = 0.f, gx_hi = 0.f, gy_lo = 0.f, gy_hi = 0.f;
     float eps = 0.f;
+    bool base_only = false;  // no road feature reaches the cell: the base height is exact
     // A tilted slab: the ground is below plane_z + plane_gx·u + plane_gy·v + above (u, v from
     // the corner; the least-squares plane of the lattice), which on slopes is far tighter than
     // max.
@@ -93,11 +94,18 @@ class RayCaster {
   const Block& block(int bi, int bj);
   const CellBounds& cell(int ai, int aj);
   const CellBounds& fillCell(int ai, int aj);  // samples the cell on first use
-  double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t);
+  // z of the ray at t over the ground; base_only: the point is known to lie where the base alone
+  // is the ground (TerrainFunction::baseOnly), which spares the road projection.
+  double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t, bool base_only = false);
+  double terrainHeight(double x, double y, bool base_only) const {
+    return base_only ? scene_.terrain.baseHeight(x, y) : scene_.terrain.height(x, y);
+  }
+  // The class of the ground at p (the sampled cells spare the road projection where they can).
+  std::uint16_t terrainLabel(const Eigen::Vector3d& p) const;
   // Illinois false position on [a, b] with gap(a) > 0 >= gap(b); `clear` is the last point
   // found above the ground. fa may be an estimate (fa_exact false) as long as gap(a) > 0.
   double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
-                double fb, double& clear, bool fa_exact = true);
+                double fb, double& clear, bool fa_exact = true, bool base_only = false);
   // castTerrain from t_start, where the ray is known to be above the ground (and before it);
   // t_clear is how far it is known to stay above (t_max when it hits nothing before t_max).
   bool marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_start,

@@ -38,6 +38,10 @@ class RoadPath {
   // false if the point is farther than band_m from the line.
   bool project(const Eigen::Vector2d& p, double& s, double& n) const;
 
+  // Whether project() can succeed anywhere in the box [lo, hi]: false when every point of it is
+  // known to be farther than band_m from the line (from the index, so cheap, and conservative).
+  bool mayReach(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) const;
+
   Eigen::Vector2d boundsMin() const { return min_; }
   Eigen::Vector2d boundsMax() const { return max_; }
 

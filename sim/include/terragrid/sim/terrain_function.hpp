@@ -102,6 +102,9 @@ class TerrainFunction {
   std::uint16_t label(double x, double y) const;
   // The base (no road, no ditches, no ramps).
   double baseHeight(double x, double y) const;
+  // Whether the base alone is the ground everywhere in the box [lo, hi] (no road, ditch or ramp
+  // reaches into it): there height() is baseHeight() and label() is base_label. Conservative.
+  bool baseOnly(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) const;
   // Lateral band around the path the features reach into.
   double featureBand() const;
   // An upper bound on |∇h| wherever h is continuous (the ramps' sides and the ditches' ends are
@@ -109,13 +112,17 @@ class TerrainFunction {
   // steepest parts added up.
   double slopeBound() const { return slope_bound_; }
 
+  // baseHeight() sums the waves in this many lanes (see there).
+  static constexpr std::size_t kWaveLanes = 4;
+
  private:
   double featureHeight(double x, double y, double s, double n) const;
   double slopeBoundOfParts() const;
   Eigen::Vector2d slope_gradient_ = Eigen::Vector2d::Zero();
   double band_ = 0.0;
   double slope_bound_ = 0.0;
-  // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes.
+  // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes,
+  // padded with silent waves to a multiple of kWaveLanes.
   std::vector<double> wave_amp_, wave_kx_, wave_ky_, wave_phase_;
   std::size_t hill_waves_ = 0;
   std::vector<double> centre_z_;  // road reference height at every path vertex

@@ -237,7 +237,7 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
   return (1.0 - fy) * ((1.0 - fx) * r0[0] + fx * r0[1]) + fy * ((1.0 - fx) * r1[0] + fx * r1[1]);
 }
 
-std::uint16_t RayCaster::terrainLabel(const Eigen::Vector3d& p) const {
+std::uint16_t RayCaster::terrainLabel(const Eigen::Vector3d& p) {
   // The cell the point lies in, if it was sampled, may say that the base alone is there.
   const double u = (p.x() - origin_.x()) * (1.0 / kCell), v = (p.y() - origin_.y()) * (1.0 / kCell);
   if (u >= 0.0 && v >= 0.0 && u < blocks_x_ * kCellsPerBlock && v < blocks_y_ * kCellsPerBlock) {
@@ -250,7 +250,7 @@ std::uint16_t RayCaster::terrainLabel(const Eigen::Vector3d& p) const {
       if (!(c.max < c.min) && c.base_only) return scene_.terrain.base_label;
     }
   }
-  return scene_.terrain.label(p.x(), p.y());
+  return scene_.terrain.label(p.x(), p.y(), &cursor_);
 }
 
 double RayCaster::gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t,

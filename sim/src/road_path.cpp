@@ -48,23 +48,27 @@ RoadPath::RoadPath(const Eigen::Vector2d& start, double heading_rad,
     chords_[i].d = points_[i + 1] - points_[i];
     chords_[i].inv_len2 = 1.0 / chords_[i].d.squaredNorm();
   }
+  for (std::size_t i = 0; i < chords_.size(); ++i)
+    chords_[i].start_normal = chords_[i].d.normalized() +
+                              (i > 0 ? chords_[i - 1].d.normalized() : chords_[i].d.normalized());
   min_ = max_ = points_.front();
   for (const auto& q : points_) {
     min_ = min_.cwiseMin(q);
     max_ = max_.cwiseMax(q);
   }
-  // Hint index: the nearest chord to every cell centre within band_ + 1 m.
+  // Hint index: the nearest chord to every cell centre within band_ + 0.5 m (a point within
+  // band_ of the line is at most 0.36 m from its cell's centre).
   index_origin_ = min_ - Eigen::Vector2d::Constant(band_ + 2.0);
   const Eigen::Vector2d extent = max_ + Eigen::Vector2d::Constant(band_ + 2.0) - index_origin_;
   index_cols_ = static_cast<int>(std::ceil(extent.x() / index_cell_)) + 1;
   index_rows_ = static_cast<int>(std::ceil(extent.y() / index_cell_)) + 1;
   hint_.assign(static_cast<std::size_t>(index_cols_) * index_rows_, -1);
-  std::vector<double> best(hint_.size(), (band_ + 1.0) * (band_ + 1.0));
+  std::vector<double> best(hint_.size(), (band_ + kHintMargin) * (band_ + kHintMargin));
   for (std::size_t i = 0; i + 1 < points_.size(); ++i) {
     const Eigen::Vector2d lo =
-        points_[i].cwiseMin(points_[i + 1]) - Eigen::Vector2d::Constant(band_ + 1.0);
+        points_[i].cwiseMin(points_[i + 1]) - Eigen::Vector2d::Constant(band_ + kHintMargin);
     const Eigen::Vector2d hi =
-        points_[i].cwiseMax(points_[i + 1]) + Eigen::Vector2d::Constant(band_ + 1.0);
+        points_[i].cwiseMax(points_[i + 1]) + Eigen::Vector2d::Constant(band_ + kHintMargin);
     const int c0 = std::max(0, static_cast<int>((lo.x() - index_origin_.x()) / index_cell_));
     const int c1 =
         std::min(index_cols_ - 1, static_cast<int>((hi.x() - index_origin_.x()) / index_cell_));
@@ -103,8 +107,8 @@ Eigen::Vector2d RoadPath::left(double s) const {
 }
 
 bool RoadPath::mayReach(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) const {
-  // An index cell without a hint has its centre at least band_ + 1 m from every chord, so all
-  // of it (within 0.36 m of the centre) is beyond band_; outside the index nothing projects.
+  // An index cell without a hint has its centre at least band_ + 0.5 m from every chord, so
+  // all of it (within 0.36 m of the centre) is beyond band_; outside the index nothing projects.
   const double u0 = (lo.x() - index_origin_.x()) * inv_index_cell_;
   const double v0 = (lo.y() - index_origin_.y()) * inv_index_cell_;
   const double u1 = (hi.x() - index_origin_.x()) * inv_index_cell_;
@@ -119,34 +123,38 @@ bool RoadPath::mayReach(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi) co
   return false;
 }
 
-bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n) const {
-  const double u = (p.x() - index_origin_.x()) * inv_index_cell_;
-  const double v = (p.y() - index_origin_.y()) * inv_index_cell_;
-  if (!(u >= 0.0 && v >= 0.0)) return false;
-  const int c = static_cast<int>(u), r = static_cast<int>(v);  // truncation is floor here
-  if (c >= index_cols_ || r >= index_rows_) return false;
-  int i = hint_[static_cast<std::size_t>(r) * index_cols_ + c];
-  if (i < 0) return false;
-  // Descend along the polyline from the hint to the nearest chord (the distance is unimodal
-  // along the path within the band: curve radii exceed it). A step reuses the distances it
-  // already has.
-  const int last = static_cast<int>(points_.size()) - 2;
-  double f = 0.0, fm = 0.0, fp = 0.0;
-  double d2 = chordDistance2(static_cast<std::size_t>(i), p, f);
-  double dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
-  double dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
-  for (;;) {
-    if (dm < d2 && dm <= dp) {
-      --i, dp = d2, fp = f, d2 = dm, f = fm;
-      dm = i > 0 ? chordDistance2(static_cast<std::size_t>(i - 1), p, fm) : 1e300;
-    } else if (dp < d2) {
-      ++i, dm = d2, fm = f, d2 = dp, f = fp;
-      dp = i < last ? chordDistance2(static_cast<std::size_t>(i + 1), p, fp) : 1e300;
-    } else {
-      break;
-    }
+bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n, Cursor* cursor) const {
+  int i = -1;
+  if (cursor && cursor->chord >= 0 && (p - cursor->at).squaredNorm() < 1.0) {
+    i = cursor->chord;  // the nearest chord to a point of the band within a metre
+  } else {
+    const double u = (p.x() - index_origin_.x()) * inv_index_cell_;
+    const double v = (p.y() - index_origin_.y()) * inv_index_cell_;
+    if (!(u >= 0.0 && v >= 0.0)) return false;
+    const int c = static_cast<int>(u), r = static_cast<int>(v);  // truncation is floor here
+    if (c >= index_cols_ || r >= index_rows_) return false;
+    i = hint_[static_cast<std::size_t>(r) * index_cols_ + c];
+    if (i < 0) return false;
   }
+  // Walk along the polyline from the hint to the chord whose share of the plane holds p. Within
+  // the band and a metre beyond (curve radii exceed it) the shares are bounded by the bisectors
+  // at the vertices, the lines through a vertex equally far from both chords' lines: one side
+  // test per vertex instead of two distances. The walk only goes one way, so it ends.
+  const int last = static_cast<int>(chords_.size()) - 1;
+  auto beforeStart = [&](int k) {
+    const Chord& ck = chords_[static_cast<std::size_t>(k)];
+    return (p - ck.a).dot(ck.start_normal) < 0.0;
+  };
+  if (i > 0 && beforeStart(i)) {
+    do --i;
+    while (i > 0 && beforeStart(i));
+  } else {
+    while (i < last && !beforeStart(i + 1)) ++i;
+  }
+  double f = 0.0;
+  const double d2 = chordDistance2(static_cast<std::size_t>(i), p, f);
   if (d2 > band_ * band_) return false;
+  if (cursor) cursor->chord = i, cursor->at = p;
   const Chord& chord = chords_[static_cast<std::size_t>(i)];
   s = std::min((static_cast<double>(i) + f) * step_, length_);
   const double cross = chord.d.x() * (p.y() - chord.a.y()) - chord.d.y() * (p.x() - chord.a.x());

@@ -232,16 +232,17 @@ double TerrainFunction::featureHeight(double x, double y, double s, double n) co
   return z;
 }
 
-double TerrainFunction::height(double x, double y) const {
+double TerrainFunction::height(double x, double y, RoadPath::Cursor* cursor) const {
   double s = 0.0, n = 0.0;
-  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n) || std::abs(n) >= band_)
+  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n, cursor) ||
+      std::abs(n) >= band_)
     return baseHeight(x, y);
   return featureHeight(x, y, s, n);
 }
 
-std::uint16_t TerrainFunction::label(double x, double y) const {
+std::uint16_t TerrainFunction::label(double x, double y, RoadPath::Cursor* cursor) const {
   double s = 0.0, n = 0.0;
-  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n)) return base_label;
+  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n, cursor)) return base_label;
   for (const Ramp& r : ramps) {
     if (rampHeight(r, s, n) > 0.0) return r.label;
   }

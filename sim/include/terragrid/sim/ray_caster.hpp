@@ -97,11 +97,11 @@ class RayCaster {
   // z of the ray at t over the ground; base_only: the point is known to lie where the base alone
   // is the ground (TerrainFunction::baseOnly), which spares the road projection.
   double gap(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t, bool base_only = false);
-  double terrainHeight(double x, double y, bool base_only) const {
-    return base_only ? scene_.terrain.baseHeight(x, y) : scene_.terrain.height(x, y);
+  double terrainHeight(double x, double y, bool base_only) {
+    return base_only ? scene_.terrain.baseHeight(x, y) : scene_.terrain.height(x, y, &cursor_);
   }
   // The class of the ground at p (the sampled cells spare the road projection where they can).
-  std::uint16_t terrainLabel(const Eigen::Vector3d& p) const;
+  std::uint16_t terrainLabel(const Eigen::Vector3d& p);
   // Illinois false position on [a, b] with gap(a) > 0 >= gap(b); `clear` is the last point
   // found above the ground. fa may be an estimate (fa_exact false) as long as gap(a) > 0.
   double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
@@ -143,6 +143,7 @@ class RayCaster {
     bool found = false;
   };
   std::vector<ColumnHit> column_;
+  RoadPath::Cursor cursor_;  // the last road projection, where the next one starts
   std::uint64_t rays_ = 0;
   std::uint64_t evaluations_ = 0;
 };

@@ -34,9 +34,18 @@ class RoadPath {
   // Position at arclength s and lateral offset n (left positive).
   Eigen::Vector2d at(double s, double n) const { return point(s) + n * left(s); }
 
+  // Where a projection landed: a caller projecting many nearby points (the samples along one
+  // ray) keeps one and passes it back, and the next projection within a metre starts from
+  // there instead of the index. Empty until a projection succeeds.
+  struct Cursor {
+    int chord = -1;
+    Eigen::Vector2d at = Eigen::Vector2d::Zero();
+  };
+
   // Arclength s and signed lateral offset n (left positive) of the nearest centre-line point;
-  // false if the point is farther than band_m from the line.
-  bool project(const Eigen::Vector2d& p, double& s, double& n) const;
+  // false if the point is farther than band_m from the line. Assumes curve radii exceed the
+  // band by a metre.
+  bool project(const Eigen::Vector2d& p, double& s, double& n, Cursor* cursor = nullptr) const;
 
   // Whether project() can succeed anywhere in the box [lo, hi]: false when every point of it is
   // known to be farther than band_m from the line (from the index, so cheap, and conservative).
@@ -50,6 +59,9 @@ class RoadPath {
   struct Chord {
     Eigen::Vector2d a, d;  // start, and end − start
     double inv_len2;       // 1 / |d|²
+    // Normal of the bisector at a (the sum of this and the previous chord's unit directions):
+    // points p with (p − a) · start_normal < 0 are nearer the previous chord.
+    Eigen::Vector2d start_normal;
   };
   std::vector<Chord> chords_;
   double step_ = 0.5;
@@ -57,8 +69,9 @@ class RoadPath {
   double band_ = 0.0;
   Eigen::Vector2d min_ = Eigen::Vector2d::Zero(), max_ = Eigen::Vector2d::Zero();
   // Uniform 0.5 m grid over the bounds (+ band): per cell the chord nearest to its centre (−1 if
-  // none within the band + 1 m). project() starts there and descends along the polyline.
+  // none within the band + kHintMargin). project() starts there and walks along the polyline.
   static constexpr double index_cell_ = 0.5;
+  static constexpr double kHintMargin = 0.5;  // beyond the band, > the half diagonal of a cell
   static constexpr double inv_index_cell_ = 2.0;  // exact, so u = (x − x0) · 2 is (x − x0) / 0.5
   Eigen::Vector2d index_origin_ = Eigen::Vector2d::Zero();
   int index_cols_ = 0, index_rows_ = 0;

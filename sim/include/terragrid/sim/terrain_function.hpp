@@ -98,8 +98,9 @@ class TerrainFunction {
   // centre-line heights).
   void finalize();
 
-  double height(double x, double y) const;
-  std::uint16_t label(double x, double y) const;
+  // `cursor` (optional) carries the road projection from one call to the next nearby one.
+  double height(double x, double y, RoadPath::Cursor* cursor = nullptr) const;
+  std::uint16_t label(double x, double y, RoadPath::Cursor* cursor = nullptr) const;
   // The base (no road, no ditches, no ramps).
   double baseHeight(double x, double y) const;
   // Whether the base alone is the ground everywhere in the box [lo, hi] (no road, ditch or ramp

@@ -428,6 +428,9 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       // the previous cell is this cell's first (they are a nudge apart).
       double ft;
       bool ft_known = false, ft_exact = true;
+      // A sample known above the ground ahead of t, not yet known to be reachable without a
+      // crest in between: the march jumps to it as soon as the safe intervals cover the rest.
+      double t_ahead = -1.0, f_ahead = 0.0;
       if (t_eval >= 0.0 && t - t_eval <= 2.0 * kNudge) {
         ft = f_eval;
         ft_known = true;
@@ -451,6 +454,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         } else {  // march on from t, where lb_pred is a lower bound of the gap
           ft = lb_pred, ft_exact = false;
           t_prev = -1.0;
+          t_ahead = t_pred, f_ahead = fp;
         }
         ft_known = true;
       }
@@ -468,6 +472,12 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         return t_hit <= t_max;
       }
       while (t < ta1) {
+        if (t_ahead > t && ft * inv_closing + f_ahead / opening >= t_ahead - t) {
+          t_prev = ft_exact ? t : -1.0, f_prev = ft;
+          t = t_ahead, ft = f_ahead, ft_exact = true;
+          t_ahead = -1.0;
+          continue;
+        }
         // A safe step: the gap cannot close within it (at least kMinStep, so a crest can be
         // skimmed by well under a millimetre at most).
         const double safe = closing > 1e-9 ? std::max(ft * inv_closing, kMinStep) : ta1 - t;
@@ -486,6 +496,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
           // (no crest can hide between them); else fall back to the safe step.
           const bool covered = opening <= 0.0 || ft / closing + f2 / opening >= t2 - t;
           if (!covered) {
+            t_ahead = t2, f_ahead = f2;
             t2 = std::min(t + safe, ta1);
             f2 = gap(o, d, t2, c.base_only);
           }

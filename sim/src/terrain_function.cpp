@@ -15,29 +15,34 @@ double smoothstep(double u) {
   return u * u * (3.0 - 2.0 * u);
 }
 
-// The odd Taylor polynomial of sin to v^13 (~4e-8 absolute on [-pi/2, pi/2]), in Estrin's
-// scheme: 7 dependent operations instead of Horner's 14. For doubles and for lanes of them.
+constexpr double kTwoPi = 2.0 * std::numbers::pi;
+constexpr double kRound = 6755399441055744.0;  // 1.5 · 2^52: x + kRound − kRound rounds x
+
+// sin(2π a) for a in [-1/4, 1/4] turns: the odd Taylor polynomial of sin to the 13th power
+// (~4e-8 absolute), its coefficients scaled to turns, in Estrin's scheme (7 dependent
+// operations instead of Horner's 14). For doubles and for lanes of them.
 template <class T>
-[[gnu::always_inline]] inline T sinPolynomial(T v) {
-  const T w = v * v, w2 = w * w, w4 = w2 * w2;
-  const T p01 = 1.0 + w * (-1.0 / 6);
-  const T p23 = 1.0 / 120 + w * (-1.0 / 5040);
-  const T p45 = 1.0 / 362880 + w * (-1.0 / 39916800);
-  return v * ((p01 + w2 * p23) + w4 * (p45 + w2 * (1.0 / 6227020800.0)));
+[[gnu::always_inline]] inline T sinTurnsPolynomial(T a) {
+  constexpr double k1 = kTwoPi, k2 = k1 * k1;
+  constexpr double c1 = k1, c3 = -c1 * k2 / 6, c5 = -c3 * k2 / 20, c7 = -c5 * k2 / 42;
+  constexpr double c9 = -c7 * k2 / 72, c11 = -c9 * k2 / 110, c13 = -c11 * k2 / 156;
+  const T w = a * a, w2 = w * w, w4 = w2 * w2;
+  const T p01 = c1 + w * c3;
+  const T p23 = c5 + w * c7;
+  const T p45 = c9 + w * c11;
+  return a * ((p01 + w2 * p23) + w4 * (p45 + w2 * c13));
 }
 
-// sin to ~4e-8 absolute (the polynomial after folding into [-pi/2, pi/2]); the waves are the
-// definition of the terrain, so this is exact by construction, and 4x faster than std::sin.
-double fastSin(double x) {
-  // Branch-free, so the wave sums vectorize: reduce to turns in [-1/2, 1/2] (round by the
-  // 1.5 * 2^52 trick), fold into [-1/4, 1/4] (sin(pi - x) = sin x), back to radians.
-  constexpr double kTwoPi = 2.0 * std::numbers::pi;
-  constexpr double kRound = 6755399441055744.0;
-  double u = x * (1.0 / kTwoPi);
+// sin of u turns (2π u radians) to ~4e-8 absolute; the waves are the definition of the terrain,
+// so this is exact by construction, and 4x faster than std::sin. Branch-free, so the wave sums
+// vectorize: reduce to [-1/2, 1/2] turns, fold into [-1/4, 1/4] (sin(π − x) = sin x).
+double sinTurns(double u) {
   u -= (u + kRound) - kRound;
   const double a = 0.25 - std::abs(0.25 - std::abs(u));
-  return sinPolynomial(std::copysign(a, u) * kTwoPi);
+  return sinTurnsPolynomial(std::copysign(a, u));
 }
+
+double fastSin(double x) { return sinTurns(x * (1.0 / kTwoPi)); }
 
 double waves(const std::vector<PlaneWave>& ws, double x, double y) {
   double z = 0.0;
@@ -62,14 +67,16 @@ void TerrainFunction::finalize() {
   slope_gradient_ = g * Eigen::Vector2d(std::cos(a), std::sin(a));
   band_ = road.enabled ? road.band() : 0.0;
   wave_amp_.clear(), wave_kx_.clear(), wave_ky_.clear(), wave_phase_.clear();
+  // In turns (cycles per metre, cycles): the sum needs no conversion to radians.
+  auto add = [&](const PlaneWave& w) {
+    wave_amp_.push_back(w.amplitude);
+    wave_kx_.push_back(w.k.x() * (1.0 / kTwoPi));
+    wave_ky_.push_back(w.k.y() * (1.0 / kTwoPi));
+    wave_phase_.push_back(w.phase * (1.0 / kTwoPi));
+  };
   if (base_kind == BaseKind::kHills)
-    for (const PlaneWave& w : hills)
-      wave_amp_.push_back(w.amplitude), wave_kx_.push_back(w.k.x()), wave_ky_.push_back(w.k.y()),
-          wave_phase_.push_back(w.phase);
-  hill_waves_ = wave_amp_.size();
-  for (const PlaneWave& w : roughness)
-    wave_amp_.push_back(w.amplitude), wave_kx_.push_back(w.k.x()), wave_ky_.push_back(w.k.y()),
-        wave_phase_.push_back(w.phase);
+    for (const PlaneWave& w : hills) add(w);
+  for (const PlaneWave& w : roughness) add(w);
   // Padded with silent waves (0 · sin 0 adds an exact 0) to whole groups of lanes.
   while (wave_amp_.size() % kWaveLanes != 0)
     wave_amp_.push_back(0.0), wave_kx_.push_back(0.0), wave_ky_.push_back(0.0),
@@ -93,7 +100,7 @@ double TerrainFunction::slopeBoundOfParts() const {
   // The base: |∇ Σ a sin(k·x + φ)| <= Σ |a| |k|.
   double base = slope_gradient_.norm();
   for (std::size_t i = 0; i < wave_amp_.size(); ++i)
-    base += std::abs(wave_amp_[i]) * std::hypot(wave_kx_[i], wave_ky_[i]);
+    base += std::abs(wave_amp_[i]) * kTwoPi * std::hypot(wave_kx_[i], wave_ky_[i]);
   double bound = base;
   if (road.enabled && centre_z_.size() >= 2) {
     // Along the road: the centre line's grade, doubled for |∇s| beside the line on bends
@@ -156,21 +163,16 @@ static_assert(sizeof(Lanes) == TerrainFunction::kWaveLanes * sizeof(double));
   return v;
 }
 
-// fastSin, lane by lane (the same operations).
-[[gnu::always_inline]] inline Lanes fastSinLanes(Lanes x) {
-  constexpr double kTwoPi = 2.0 * std::numbers::pi;
-  constexpr double kRound = 6755399441055744.0;
+// sinTurns, lane by lane (the same operations).
+[[gnu::always_inline]] inline Lanes sinTurnsLanes(Lanes u) {
   const LaneBits sign = {INT64_MIN, INT64_MIN, INT64_MIN, INT64_MIN};
   auto abs = [&](Lanes v) {
     return reinterpret_cast<Lanes>(reinterpret_cast<LaneBits>(v) & ~sign);
   };
-  Lanes u = x * (1.0 / kTwoPi);
   u -= (u + kRound) - kRound;
   const Lanes a = 0.25 - abs(0.25 - abs(u));
-  const Lanes v = reinterpret_cast<Lanes>(reinterpret_cast<LaneBits>(a) |
-                                          (reinterpret_cast<LaneBits>(u) & sign)) *
-                  kTwoPi;
-  return sinPolynomial(v);
+  return sinTurnsPolynomial(reinterpret_cast<Lanes>(reinterpret_cast<LaneBits>(a) |
+                                                    (reinterpret_cast<LaneBits>(u) & sign)));
 }
 }  // namespace
 
@@ -187,7 +189,7 @@ __attribute__((target_clones("avx2", "default"))) double TerrainFunction::baseHe
   Lanes lane = {0.0, 0.0, 0.0, 0.0};
   for (std::size_t i = 0; i < n; i += kWaveLanes)
     lane += loadLanes(a + i) *
-            fastSinLanes(loadLanes(kx + i) * x + loadLanes(ky + i) * y + loadLanes(ph + i));
+            sinTurnsLanes(loadLanes(kx + i) * x + loadLanes(ky + i) * y + loadLanes(ph + i));
   return z + ((lane[0] + lane[1]) + (lane[2] + lane[3]));
 }
 
@@ -234,8 +236,7 @@ double TerrainFunction::featureHeight(double x, double y, double s, double n) co
 
 double TerrainFunction::height(double x, double y, RoadPath::Cursor* cursor) const {
   double s = 0.0, n = 0.0;
-  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n, cursor) ||
-      std::abs(n) >= band_)
+  if (band_ <= 0.0 || path.empty() || !path.project({x, y}, s, n, cursor) || std::abs(n) >= band_)
     return baseHeight(x, y);
   return featureHeight(x, y, s, n);
 }

@@ -71,7 +71,7 @@ class RoadPath {
   // Uniform 0.5 m grid over the bounds (+ band): per cell the chord nearest to its centre (−1 if
   // none within the band + kHintMargin). project() starts there and walks along the polyline.
   static constexpr double index_cell_ = 0.5;
-  static constexpr double kHintMargin = 0.5;  // beyond the band, > the half diagonal of a cell
+  static constexpr double kHintMargin = 0.5;      // beyond the band, > the half diagonal of a cell
   static constexpr double inv_index_cell_ = 2.0;  // exact, so u = (x − x0) · 2 is (x − x0) / 0.5
   Eigen::Vector2d index_origin_ = Eigen::Vector2d::Zero();
   int index_cols_ = 0, index_rows_ = 0;

@@ -122,10 +122,10 @@ class TerrainFunction {
   Eigen::Vector2d slope_gradient_ = Eigen::Vector2d::Zero();
   double band_ = 0.0;
   double slope_bound_ = 0.0;
-  // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes,
-  // padded with silent waves to a multiple of kWaveLanes.
+  // Every wave of the base (hills, then roughness) as flat arrays, so the sum vectorizes, in
+  // turns (wave vector in cycles per metre, phase in cycles), padded with silent waves to a
+  // multiple of kWaveLanes.
   std::vector<double> wave_amp_, wave_kx_, wave_ky_, wave_phase_;
-  std::size_t hill_waves_ = 0;
   std::vector<double> centre_z_;  // road reference height at every path vertex
 };
 

@@ -47,6 +47,7 @@ RoadPath::RoadPath(const Eigen::Vector2d& start, double heading_rad,
     chords_[i].a = points_[i];
     chords_[i].d = points_[i + 1] - points_[i];
     chords_[i].inv_len2 = 1.0 / chords_[i].d.squaredNorm();
+    chords_[i].inv_len = 1.0 / chords_[i].d.norm();
   }
   for (std::size_t i = 0; i < chords_.size(); ++i)
     chords_[i].start_normal = chords_[i].d.normalized() +
@@ -151,14 +152,21 @@ bool RoadPath::project(const Eigen::Vector2d& p, double& s, double& n, Cursor* c
   } else {
     while (i < last && !beforeStart(i + 1)) ++i;
   }
-  double f = 0.0;
-  const double d2 = chordDistance2(static_cast<std::size_t>(i), p, f);
-  if (d2 > band_ * band_) return false;
-  if (cursor) cursor->chord = i, cursor->at = p;
   const Chord& chord = chords_[static_cast<std::size_t>(i)];
+  const Eigen::Vector2d r = p - chord.a;
+  double f = r.dot(chord.d) * chord.inv_len2;
+  const double cross = chord.d.x() * r.y() - chord.d.y() * r.x();
+  if (f > 0.0 && f < 1.0) {
+    n = cross * chord.inv_len;  // the foot is inside the chord: the distance to its line
+    if (std::abs(n) > band_) return false;
+  } else {  // nearest to an end of the chord
+    f = std::clamp(f, 0.0, 1.0);
+    const double d2 = (r - f * chord.d).squaredNorm();
+    if (d2 > band_ * band_) return false;
+    n = (cross >= 0.0 ? 1.0 : -1.0) * std::sqrt(d2);
+  }
+  if (cursor) cursor->chord = i, cursor->at = p;
   s = std::min((static_cast<double>(i) + f) * step_, length_);
-  const double cross = chord.d.x() * (p.y() - chord.a.y()) - chord.d.y() * (p.x() - chord.a.x());
-  n = (cross >= 0.0 ? 1.0 : -1.0) * std::sqrt(d2);
   return true;
 }
 

@@ -59,6 +59,7 @@ class RoadPath {
   struct Chord {
     Eigen::Vector2d a, d;  // start, and end − start
     double inv_len2;       // 1 / |d|²
+    double inv_len;        // 1 / |d|
     // Normal of the bisector at a (the sum of this and the previous chord's unit directions):
     // points p with (p − a) · start_normal < 0 are nearer the previous chord.
     Eigen::Vector2d start_normal;

@@ -1,6 +1,7 @@
 #include "terragrid/sim/ray_caster.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <limits>
 #include <numbers>
@@ -225,13 +226,17 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
   return c;
 }
 
-[[gnu::always_inline]] inline double RayCaster::CellBounds::bilinear(double u, double v) const {
+[[gnu::always_inline]] inline double RayCaster::CellBounds::bilinear(double x, double y) const {
   constexpr int n = 6;
-  constexpr double inv_spacing = (n - 1) / kCell;
-  const double x = std::clamp(u * inv_spacing, 0.0, n - 1.0),
-               y = std::clamp(v * inv_spacing, 0.0, n - 1.0);
-  const int i = std::min(static_cast<int>(x), n - 2), j = std::min(static_cast<int>(y), n - 2);
-  const double fx = x - i, fy = y - j;
+  constexpr double kRound = 6755399441055744.0;  // 1.5 · 2^52: v + kRound holds round(v)
+  x = std::clamp(x, 0.0, n - 1.0), y = std::clamp(y, 0.0, n - 1.0);
+  // The square: x − ½ rounded is floor(x) (or x − 1 on a lattice line, where both squares
+  // agree), without a round trip through an integer register on the way to fx; the index is
+  // in the low bits of the rounded value.
+  const double rx = (x - 0.5) + kRound, ry = (y - 0.5) + kRound;
+  const double fx = x - (rx - kRound), fy = y - (ry - kRound);
+  const int i = static_cast<int>(std::bit_cast<std::uint64_t>(rx) & 0xFF);
+  const int j = static_cast<int>(std::bit_cast<std::uint64_t>(ry) & 0xFF);
   const float* r0 = &h[j * n + i];
   const float* r1 = r0 + n;
   return (1.0 - fy) * ((1.0 - fx) * r0[0] + fx * r0[1]) + fy * ((1.0 - fx) * r1[0] + fx * r1[1]);
@@ -381,9 +386,12 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
       // with safe steps on its lower bound (interpolant − eps <= true gap), until the ray comes
       // within eps of the ground; only from there on is the exact height evaluated.
       {
+        // The ray in lattice units from the cell corner, linear in t.
+        constexpr double inv_spacing = 5.0 / kCell;
+        const double lx = (o.x() - clo.x()) * inv_spacing, ly = (o.y() - clo.y()) * inv_spacing;
+        const double ldx = d.x() * inv_spacing, ldy = d.y() * inv_spacing;
         auto lower = [&](double tt) {
-          const Eigen::Vector3d pp = o + tt * d;
-          return pp.z() - c.bilinear(pp.x() - clo.x(), pp.y() - clo.y()) - c.eps;
+          return o.z() + tt * d.z() - c.bilinear(lx + tt * ldx, ly + tt * ldy) - c.eps;
         };
         // Fastest the interpolant's gap can shrink along this ray: the largest ∂h along it.
         const double rise = (dxy.x() > 0.0 ? c.gx_hi : c.gx_lo) * dxy.x() +

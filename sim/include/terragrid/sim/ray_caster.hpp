@@ -80,7 +80,7 @@ class RayCaster {
     double plane_z = 0.0;
     float plane_gx = 0.f, plane_gy = 0.f, above = 0.f;
     float h[36] = {};
-    double bilinear(double u, double v) const;  // local metres from the cell corner
+    double bilinear(double x, double y) const;  // in lattice units (0.2 m) from the corner
   };
   // An 8 m block: height bounds, and a tilted slab (plane through the block's mean height with
   // its mean gradient, ± `above`) that bounds sloping ground much more tightly.

@@ -297,6 +297,12 @@ RoadPath readPath(Section s, double band) {
       p.length_m = seg.number("straight", 100.0, 0.5, 100000.0);
     } else {
       const double radius = seg.number("arc_radius", 50.0, 15.0, 100000.0);
+      // The road projection (RoadPath::project) needs every point of the band nearer the arc
+      // than its centre, with a metre to spare.
+      if (radius < band + 1.0)
+        throw SceneError(seg.name("arc_radius") + ": must be at least the road's band + 1 m (" +
+                         std::to_string(band + 1.0) +
+                         " m: half the width, sidewalk, verge, ditches and ramps)");
       const double angle = seg.number("angle_deg", 90.0, -360.0, 360.0);
       if (angle == 0.0) throw SceneError(seg.name("angle_deg") + ": must not be 0");
       p.length_m = radius * std::abs(angle) * kDeg;

@@ -75,6 +75,10 @@ TEST(SimScene, BadDescriptionsNameTheKey) {
               "angle_deg");
   expectError(R"({"path": {"segments": []}})", "t.path.segments");
   expectError(R"({"path": {"segments": [{"arc_radius": 5, "angle_deg": 90}]}})", "arc_radius");
+  // A bend tighter than the road is wide (the projection onto the centre line needs it wider).
+  expectError(R"({"path": {"segments": [{"arc_radius": 20, "angle_deg": 90}]},
+                  "road": {"width_m": 10, "sidewalk_width_m": 3, "verge_m": 15}})",
+              "t.path.segments[0].arc_radius: must be at least the road's band");
   expectError("{" + path + R"(, "objects": {"parked_cars": {"per_100m": "many"}}})",
               "per_100m: must be a number");
   expectError("{" + path + R"(, "objects": {"buildings": {"height_m": [20, 5]}}})",

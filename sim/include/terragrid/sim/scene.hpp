@@ -8,6 +8,8 @@
 //   "name", "description", "seed"
 //   "path":    the road centre line: "start" [x, y], "heading_deg", "segments":
 //              [{"straight": m} | {"arc_radius": m, "angle_deg": deg (positive left)}]
+//              (a radius at least 15 m and 1 m more than the road's band: half the width,
+//              sidewalk, verge, and the ditches' and ramps' reach)
 //   "terrain": "base" {"type": "flat"|"slope"|"hills", ...}, "roughness", "label"
 //   "road":    the road profile along the path (width, crown, curb, sidewalk, verge, labels)
 //   "ditches", "ramps": terrain features in road coordinates (arclength s, offset n)

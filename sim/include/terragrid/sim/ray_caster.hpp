@@ -7,7 +7,9 @@
 // first use, with a margin) let it skip everything it passes above; inside a cell that it may
 // cross it advances by safe steps (vertical gap / local slope bound, at least 5 cm) and, at
 // the first sign change of z_ray − h, refines the crossing with the Illinois false-position
-// method to 0.1 mm: the hit lies on the true surface to well under a millimetre.
+// method to 0.1 mm: the hit lies on the true surface to well under a millimetre. In cells no
+// road feature reaches the exact height is the base's alone (no road projection); elsewhere
+// the projections of one ray's samples share a cursor.
 // Columns: the beams of one azimuth column are cast lowest first, each starting where the beams
 // below it were known to be clear of the ground (a higher beam is above a lower one at the same
 // distance along the column, as long as the sensor's up axis is steeper than the ground can be

@@ -186,8 +186,10 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
       }
     evaluations_ += n * n + (n - 1) * (n - 1);
     c.eps = static_cast<float>(2.0 * dev + 1e-3 + 1e-6 * std::abs(mx));
-    c.min = static_cast<float>(std::min(mn - 0.5 * diff - 0.01, mn - c.eps));
-    c.max = static_cast<float>(std::max(mx + 0.5 * diff + 0.01, mx + c.eps));
+    // Height bounds: the interpolant's extremes are lattice points, and the ground is within
+    // eps of the interpolant (what the lattice march relies on too); plus the float rounding.
+    c.min = static_cast<float>(mn - c.eps - 1e-6 * std::abs(mn) - 1e-5);
+    c.max = static_cast<float>(mx + c.eps + 1e-6 * std::abs(mx) + 1e-5);
     // Slope bound for safe steps: steepest sampled rise per metre, with a safety factor.
     c.slope = static_cast<float>(1.25 * diff / spacing + 0.01);
     // The interpolant's gradient is a mix of lattice differences: |grad| <= sqrt(2) · diff /
@@ -195,7 +197,7 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
     c.lattice_slope = static_cast<float>(1.415 * diff / spacing + 1e-6);
     // The slab: least-squares plane of the lattice (regular grid: the gradients are
     // independent), rounded as stored; then the lattice's largest rise above it and the same
-    // margins as for max, taken on the heights over the plane.
+    // margins as for max.
     constexpr double mean_i = 0.5 * (n - 1);
     double sx = 0.0, sy = 0.0, sxx = 0.0, mean = 0.0;
     for (int j = 0; j < n; ++j)
@@ -213,15 +215,10 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
       return double(c.h[j * n + i]) -
              (c.plane_z + c.plane_gx * (spacing * i) + c.plane_gy * (spacing * j));
     };
-    double rise = -1e300, rise_diff = 0.0;
+    double rise = -1e300;
     for (int j = 0; j < n; ++j)
-      for (int i = 0; i < n; ++i) {
-        rise = std::max(rise, over(i, j));
-        if (i > 0) rise_diff = std::max(rise_diff, std::abs(over(i, j) - over(i - 1, j)));
-        if (j > 0) rise_diff = std::max(rise_diff, std::abs(over(i, j) - over(i, j - 1)));
-      }
-    c.above = static_cast<float>(rise + std::max(0.5 * rise_diff + 0.01, double(c.eps)) +
-                                 1e-6 * std::abs(mx) + 1e-5);
+      for (int i = 0; i < n; ++i) rise = std::max(rise, over(i, j));
+    c.above = static_cast<float>(rise + double(c.eps) + 1e-6 * std::abs(mx) + 1e-5);
   }
   return c;
 }

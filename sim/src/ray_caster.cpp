@@ -287,7 +287,12 @@ double RayCaster::refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, dou
     }
   }
   clear = a;
-  if (!fa_exact) fa = gap(o, d, a, base_only);  // the final interpolation needs the true gap at a
+  if (!fa_exact) {
+    fa = gap(o, d, a, base_only);  // the final interpolation needs the true gap at a
+    // The estimate said above, the truth is not (the lattice's error bound was too tight here,
+    // e.g. on a curb face between its samples): the crossing lies before a.
+    if (fa <= 0.0) return -1.0;
+  }
   return (a * fb - b * fa) / (fb - fa);
 }
 
@@ -316,6 +321,16 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
   double t_eval = -1.0, f_eval = 0.0;   // the last sample (end of the last marched cell)
   double t_prev = -1.0, f_prev = 0.0;   // the sample before it, for the secant
   double t_pred = -1.0, lb_pred = 0.0;  // the lattice's predicted crossing, see below
+  // The ground is crossed before t_below (under it), somewhere after the last point known
+  // above, when bounds were too tight: search that interval, from the sensor if need be.
+  auto searchBack = [&](double t_below, bool base_only) {
+    const double fb = gap(o, d, t_below, base_only);
+    double fa = gap(o, d, last_above);
+    if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
+    if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
+    t_hit = refine(o, d, last_above, fa, t_below, fb, t_clear);
+    return t_hit <= t_max;
+  };
   while (t < t_max) {
     const Eigen::Vector2d p = oxy + t * dxy;
     const double bu = (p.x() - origin_.x()) * (1.0 / kBlock),
@@ -449,6 +464,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
             t_hit = t_pred, t_clear = t;
           } else {
             t_hit = refine(o, d, t, lb_pred + c.eps, t_pred, fp, t_clear, false, c.base_only);
+            if (t_hit < 0.0) return searchBack(t_clear, c.base_only);
           }
           return t_hit <= t_max;
         }
@@ -469,12 +485,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         t_prev = -1.0;
       }
       if (ft <= 0.0) {
-        // Crossed somewhere after the last point known above (bounds were too tight).
-        double fa = gap(o, d, last_above);
-        if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
-        if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
-        t_hit = refine(o, d, last_above, fa, t, ft, t_clear);
-        return t_hit <= t_max;
+        return searchBack(t, c.base_only);
       }
       while (t < ta1) {
         if (t_ahead > t && ft * inv_closing + f_ahead / opening >= t_ahead - t) {
@@ -508,6 +519,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         }
         if (f2 <= 0.0) {
           t_hit = refine(o, d, t, ft, t2, f2, t_clear, ft_exact, c.base_only);
+          if (t_hit < 0.0) return searchBack(t_clear, c.base_only);
           return t_hit <= t_max;
         }
         t_prev = ft_exact ? t : -1.0, f_prev = ft;

@@ -11,6 +11,7 @@
 #include "terragrid/sim/ray_caster.hpp"
 #include "terragrid/sim/scene.hpp"
 #include "terragrid/sim/sensor_model.hpp"
+#include "terragrid/sim/trajectory.hpp"
 
 namespace {
 
@@ -138,6 +139,39 @@ TEST(SimGeometry, CylinderAndEllipsoidAtAnalyticDistances) {
   EXPECT_NEAR(t, 2.5, 1e-9);
   EXPECT_TRUE(crown.contains({10.0, 2.9, 4.0}));
   EXPECT_FALSE(crown.contains({12.5, 0.0, 4.0}));
+}
+
+// Grazing rays meeting the curb face of the urban drive where it falls between the lattice's
+// samples: the lattice's error bound is too tight there, and the refinement must notice that
+// its start was not above the ground after all (a hit used to land 26 cm early, 15 cm above
+// the road: pose 270, column 115, ring 14).
+TEST(SimGeometry, GrazingRaysMeetACurbFaceOnTheFace) {
+  const Scene scene = loadScene(std::string(TERRAGRID_SOURCE_DIR) + "/config/scenes/urban.json");
+  const SensorModel sensor = SensorModel::preset("hdl64e");
+  const Trajectory tr = Trajectory::drive(scene, sensor.mount_height_m, 300);
+  RayCaster caster(scene);
+  const auto& pose = tr[270].sensor_pose;
+  const Eigen::Vector3d o = pose.translation();
+  auto gap = [&](const Eigen::Vector3d& d, double t) {
+    const Eigen::Vector3d q = o + t * d;
+    return q.z() - scene.terrain.height(q.x(), q.y());
+  };
+  int checked = 0;
+  for (int a = 105; a <= 125; ++a)
+    for (int r = 8; r <= 20; ++r) {
+      const double az = 2.0 * std::numbers::pi * a / sensor.azimuth_steps;
+      const double e = sensor.elevation_deg[static_cast<std::size_t>(r)] * std::numbers::pi / 180;
+      const Eigen::Vector3d d =
+          pose.linear() *
+          Eigen::Vector3d(std::cos(e) * std::cos(az), std::cos(e) * std::sin(az), std::sin(e));
+      RayHit hit;
+      if (!caster.cast(o, d, sensor.max_range_m, hit) || hit.primitive != -1) continue;
+      ++checked;
+      // Above the ground a millimetre before the hit, under it a millimetre after.
+      EXPECT_GT(gap(d, hit.range - 1e-3), 0.0) << "column " << a << " ring " << r;
+      EXPECT_LE(gap(d, hit.range + 1e-3), 0.0) << "column " << a << " ring " << r;
+    }
+  EXPECT_GT(checked, 150);
 }
 
 TEST(SimGeometry, BridgeDeckIsSeenFromBelowAndGroundUnderIt) {

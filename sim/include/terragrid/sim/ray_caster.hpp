@@ -105,7 +105,8 @@ class RayCaster {
   // The class of the ground at p (the sampled cells spare the road projection where they can).
   std::uint16_t terrainLabel(const Eigen::Vector3d& p);
   // Illinois false position on [a, b] with gap(a) > 0 >= gap(b); `clear` is the last point
-  // found above the ground. fa may be an estimate (fa_exact false) as long as gap(a) > 0.
+  // found above the ground. fa may be an estimate (fa_exact false) of a gap believed > 0; if the
+  // true gap at a turns out not to be, the result is −1 and `clear` = a (a point under it).
   double refine(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double a, double fa, double b,
                 double fb, double& clear, bool fa_exact = true, bool base_only = false);
   // castTerrain from t_start, where the ray is known to be above the ground (and before it);

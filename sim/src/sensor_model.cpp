@@ -20,6 +20,12 @@ std::vector<double> uniformBeams(int count, double top, double bottom) {
 
 }  // namespace
 
+Eigen::Vector3d SensorModel::beamDirection(int column, int ring, double phase) const {
+  const double az = phase + 2.0 * std::numbers::pi * column / azimuth_steps;
+  const double e = elevation_deg[static_cast<std::size_t>(ring)] * std::numbers::pi / 180.0;
+  return {std::cos(e) * std::cos(az), std::cos(e) * std::sin(az), std::sin(e)};
+}
+
 double SensorModel::meanVerticalStep() const {
   if (elevation_deg.size() < 2) return 0.0;
   const auto [lo, hi] = std::minmax_element(elevation_deg.begin(), elevation_deg.end());

@@ -159,11 +159,7 @@ TEST(SimGeometry, GrazingRaysMeetACurbFaceOnTheFace) {
   int checked = 0;
   for (int a = 105; a <= 125; ++a)
     for (int r = 8; r <= 20; ++r) {
-      const double az = 2.0 * std::numbers::pi * a / sensor.azimuth_steps;
-      const double e = sensor.elevation_deg[static_cast<std::size_t>(r)] * std::numbers::pi / 180;
-      const Eigen::Vector3d d =
-          pose.linear() *
-          Eigen::Vector3d(std::cos(e) * std::cos(az), std::cos(e) * std::sin(az), std::sin(e));
+      const Eigen::Vector3d d = pose.linear() * sensor.beamDirection(a, r);
       RayHit hit;
       if (!caster.cast(o, d, sensor.max_range_m, hit) || hit.primitive != -1) continue;
       ++checked;

@@ -12,7 +12,6 @@
 #include <cmath>
 #include <cstdio>
 #include <exception>
-#include <numbers>
 #include <string>
 #include <vector>
 
@@ -53,11 +52,7 @@ void measure(const std::string& name) {
     const Eigen::Vector3d o = pose.translation();
     for (int a = 0; a < sensor.azimuth_steps; a += 5)
       for (int r = 0; r < sensor.rings(); ++r) {
-        const double az = 2.0 * std::numbers::pi * a / sensor.azimuth_steps;
-        const double e = sensor.elevation_deg[static_cast<std::size_t>(r)] * std::numbers::pi / 180;
-        const Eigen::Vector3d d =
-            pose.linear() *
-            Eigen::Vector3d(std::cos(e) * std::cos(az), std::cos(e) * std::sin(az), std::sin(e));
+        const Eigen::Vector3d d = pose.linear() * sensor.beamDirection(a, r);
         RayHit hit;
         if (!caster.cast(o, d, sensor.max_range_m, hit) || hit.primitive != -1) continue;
         ++hits;

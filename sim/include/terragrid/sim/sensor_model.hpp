@@ -8,6 +8,7 @@
 // "hdl32e" (+10.67° … −30.67° in 1.33° steps), "os1-64" (Ouster OS1-64, ±16.6° uniform,
 // 1024 columns) and "os-128" (Ouster OS1-128 style, ±22.5° uniform, 1024 columns). A JSON file
 // in the same terms (see toJson) describes any other sensor.
+#include <Eigen/Core>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -35,6 +36,9 @@ struct SensorModel {
   std::size_t raysPerScan() const {
     return elevation_deg.size() * static_cast<std::size_t>(azimuth_steps);
   }
+  // Unit direction of the beam of `ring` in azimuth column `column` (sensor frame, column 0
+  // along +x, counter-clockwise), `phase` radians on.
+  Eigen::Vector3d beamDirection(int column, int ring, double phase = 0.0) const;
   // Mean elevation step between neighbouring beams (rad): the segmenter's vertical_angular_step.
   double meanVerticalStep() const;
 

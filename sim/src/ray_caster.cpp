@@ -122,16 +122,20 @@ const RayCaster::Block& RayCaster::block(int bi, int bj) {
 }
 
 // The marching loop's lookup: inlined there, the filling out of line.
-[[gnu::always_inline]] inline const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
+[[gnu::always_inline]] inline const RayCaster::CellBounds* RayCaster::sampledCell(int ai,
+                                                                                  int aj) const {
   // Cell indices are non-negative: shifts and masks are the divisions and remainders.
   static_assert(kCellsPerBlock == 8);
   const Block& b = blocks_[static_cast<std::size_t>(aj >> 3) * blocks_x_ + (ai >> 3)];
-  if (b.cells >= 0) {
-    const CellBounds& c =
-        cells_[static_cast<std::size_t>(b.cells) + (aj & 7) * kCellsPerBlock + (ai & 7)];
-    if (!(c.max < c.min)) return c;
-  }
-  return fillCell(ai, aj);
+  if (b.cells < 0) return nullptr;
+  const CellBounds& c =
+      cells_[static_cast<std::size_t>(b.cells) + (aj & 7) * kCellsPerBlock + (ai & 7)];
+  return c.max < c.min ? nullptr : &c;
+}
+
+[[gnu::always_inline]] inline const RayCaster::CellBounds& RayCaster::cell(int ai, int aj) {
+  const CellBounds* c = sampledCell(ai, aj);
+  return c ? *c : fillCell(ai, aj);
 }
 
 const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
@@ -243,14 +247,8 @@ std::uint16_t RayCaster::terrainLabel(const Eigen::Vector3d& p) {
   // The cell the point lies in, if it was sampled, may say that the base alone is there.
   const double u = (p.x() - origin_.x()) * (1.0 / kCell), v = (p.y() - origin_.y()) * (1.0 / kCell);
   if (u >= 0.0 && v >= 0.0 && u < blocks_x_ * kCellsPerBlock && v < blocks_y_ * kCellsPerBlock) {
-    const int ai = static_cast<int>(u), aj = static_cast<int>(v);
-    const Block& b =
-        blocks_[static_cast<std::size_t>(aj / kCellsPerBlock) * blocks_x_ + ai / kCellsPerBlock];
-    if (b.cells >= 0) {
-      const CellBounds& c = cells_[static_cast<std::size_t>(b.cells) +
-                                   (aj % kCellsPerBlock) * kCellsPerBlock + ai % kCellsPerBlock];
-      if (!(c.max < c.min) && c.base_only) return scene_.terrain.base_label;
-    }
+    const CellBounds* c = sampledCell(static_cast<int>(u), static_cast<int>(v));
+    if (c && c->base_only) return scene_.terrain.base_label;
   }
   return scene_.terrain.label(p.x(), p.y(), &cursor_);
 }
@@ -323,8 +321,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
   double t_pred = -1.0, lb_pred = 0.0;  // the lattice's predicted crossing, see below
   // The ground is crossed before t_below (under it), somewhere after the last point known
   // above, when bounds were too tight: search that interval, from the sensor if need be.
-  auto searchBack = [&](double t_below, bool base_only) {
-    const double fb = gap(o, d, t_below, base_only);
+  auto searchBack = [&](double t_below, double fb) {
     double fa = gap(o, d, last_above);
     if (fa <= 0.0) last_above = 0.0, fa = gap(o, d, 0.0);
     if (fa <= 0.0) return false;  // the origin is under the ground: no meaningful hit
@@ -464,7 +461,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
             t_hit = t_pred, t_clear = t;
           } else {
             t_hit = refine(o, d, t, lb_pred + c.eps, t_pred, fp, t_clear, false, c.base_only);
-            if (t_hit < 0.0) return searchBack(t_clear, c.base_only);
+            if (t_hit < 0.0) return searchBack(t_clear, gap(o, d, t_clear, c.base_only));
           }
           return t_hit <= t_max;
         }
@@ -484,11 +481,10 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         ft = gap(o, d, t, c.base_only);
         t_prev = -1.0;
       }
-      if (ft <= 0.0) {
-        return searchBack(t, c.base_only);
-      }
+      if (ft <= 0.0) return searchBack(t, ft);
       while (t < ta1) {
-        if (t_ahead > t && ft * inv_closing + f_ahead / opening >= t_ahead - t) {
+        if (t_ahead > t &&
+            (opening <= 0.0 || ft * inv_closing + f_ahead / opening >= t_ahead - t)) {
           t_prev = ft_exact ? t : -1.0, f_prev = ft;
           t = t_ahead, ft = f_ahead, ft_exact = true;
           t_ahead = -1.0;
@@ -519,7 +515,7 @@ bool RayCaster::marchTerrain(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
         }
         if (f2 <= 0.0) {
           t_hit = refine(o, d, t, ft, t2, f2, t_clear, ft_exact, c.base_only);
-          if (t_hit < 0.0) return searchBack(t_clear, c.base_only);
+          if (t_hit < 0.0) return searchBack(t_clear, gap(o, d, t_clear, c.base_only));
           return t_hit <= t_max;
         }
         t_prev = ft_exact ? t : -1.0, f_prev = ft;

@@ -94,6 +94,7 @@ class RayCaster {
     int cells = -1;  // first of its 64 cells in cells_, −1 until needed
   };
   const Block& block(int bi, int bj);
+  const CellBounds* sampledCell(int ai, int aj) const;  // nullptr until filled
   const CellBounds& cell(int ai, int aj);
   const CellBounds& fillCell(int ai, int aj);  // samples the cell on first use
   // z of the ray at t over the ground; base_only: the point is known to lie where the base alone

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Simulated drives through the segmenter: the README's accuracy table and the simulator's speed.
+"""Simulated drives through the segmenter: the accuracy table of docs/benchmarks.md and the simulator's speed.
 
 For every scene and sensor: terragrid-sim writes the drive into a temporary folder, then
 terragrid-eval scores it (default configuration + the sensor's fragment, every scan, terrain

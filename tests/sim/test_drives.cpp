@@ -1,7 +1,7 @@
 // Long synthetic drives through the segmenter: the map slides over hundreds of metres while
 // the simulated truth scores every label and every confident terrain cell. The floors below
-// were measured (README, section sim) and sit a little under the measured values: a change
-// that makes the segmenter or the simulator worse fails here.
+// were measured (docs/benchmarks.md, Simulator) and sit a little under the measured values: a
+// change that makes the segmenter or the simulator worse fails here.
 #include <gtest/gtest.h>
 
 #include <cstdio>

@@ -33,6 +33,9 @@ set(TERRAGRID_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "The shared/
 set(TERRAGRID_SOURCE_DIR "${CMAKE_SOURCE_DIR}")
 
 add_subdirectory(core)
+if(EXISTS ${CMAKE_SOURCE_DIR}/store/CMakeLists.txt)
+  add_subdirectory(store)
+endif()
 if(EXISTS ${CMAKE_SOURCE_DIR}/sim/CMakeLists.txt)
   add_subdirectory(sim)
 endif()

@@ -11,6 +11,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   python3-numpy python3-pil
   nodejs npm chromium
+  libsqlite3-dev sqlite3
 )
 missing=()
 for p in "${packages[@]}"; do

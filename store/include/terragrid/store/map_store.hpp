@@ -1,0 +1,139 @@
+#pragma once
+// MapStore: the map that outlives the sliding window and the process (ARCHITECTURE "Data flow",
+// step 5). One small interface, one file per backend (sqlite_map_store.cpp; PostgreSQL later),
+// every backend run through the same test suite (tests/store/test_map_store.cpp).
+//
+// What it holds:
+// - terrain chunks: squares of chunk_cells × chunk_cells lattice cells (TerrainLattice), keyed by
+//   integer chunk coordinates (cx, cy) = (⌊ix / n⌋, ⌊iy / n⌋), with every persistent layer of
+//   each cell (TerrainCell) and the time of the last change;
+// - obstacle regions: the octree cut into squares of region_size_m (all heights), keyed by
+//   (rx, ry) = (⌊x / size⌋, ⌊y / size⌋) in the map frame, each an OctoMap serialization of its
+//   subtree in coordinates local to its own origin (so the stored map has no ±6553.6 m key limit);
+// - the layout: the lattice, chunk and region sizes and resolutions the data was written with.
+//
+// Promises (every backend):
+// - write() applies a whole StoreBatch in one transaction: after a crash at any moment a reader
+//   finds either all of it or none of it (a checkpoint is one batch);
+// - readers see the last committed batch, never part of one, and do not wait for a writer;
+// - a failed write (full disk, I/O error) throws StoreError and changes nothing stored: the
+//   caller keeps its data and retries;
+// - opening a store of another schema version, a file that is not a store, or a damaged one
+//   throws StoreError naming the file and what is wrong; nothing is ever wiped on open;
+// - every method may be called from any thread.
+#include <Eigen/Core>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "terragrid/terrain_lattice.hpp"
+
+namespace terragrid::store {
+
+struct ChunkKey {
+  std::int64_t cx = 0;
+  std::int64_t cy = 0;
+  auto operator<=>(const ChunkKey&) const = default;
+};
+
+struct RegionKey {
+  std::int64_t rx = 0;
+  std::int64_t ry = 0;
+  auto operator<=>(const RegionKey&) const = default;
+};
+
+struct TerrainChunk {
+  ChunkKey key;
+  double updated_s = 0.0;          // Unix time of the last change
+  std::vector<TerrainCell> cells;  // n × n, index lx · n + ly, (lx, ly) = (ix − cx·n, iy − cy·n)
+};
+
+struct ObstacleRegion {
+  RegionKey key;
+  double updated_s = 0.0;
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // map position of the tree's (0, 0, 0)
+  std::string octree;  // OctoMap OcTree::write() (.ot) bytes, coordinates relative to origin
+};
+
+// What the data was written with; a server whose configuration disagrees refuses to start.
+struct MapLayout {
+  TerrainLattice lattice;
+  int chunk_cells = 0;
+  double region_size_m = 0.0;
+  double octree_resolution_m = 0.0;
+  bool operator==(const MapLayout&) const = default;
+};
+
+// Everything one transaction writes.
+struct StoreBatch {
+  std::optional<MapLayout> layout;  // set (first checkpoint) or confirmed
+  std::vector<TerrainChunk> chunks;
+  std::vector<ObstacleRegion> regions;
+  bool empty() const { return !layout && chunks.empty() && regions.empty(); }
+};
+
+struct StoreExtent {
+  std::size_t chunks = 0;
+  std::size_t regions = 0;
+  ChunkKey chunk_min, chunk_max;     // inclusive; meaningful when chunks > 0
+  RegionKey region_min, region_max;  // inclusive; meaningful when regions > 0
+  std::uint64_t bytes = 0;           // on disk (database and journal)
+};
+
+class StoreError : public std::runtime_error {
+ public:
+  enum class Kind { kOpen, kSchema, kCorrupt, kWrite, kFull, kRead, kInUse };
+  StoreError(Kind kind, const std::string& message) : std::runtime_error(message), kind_(kind) {}
+  Kind kind() const { return kind_; }
+
+ private:
+  Kind kind_;
+};
+
+class MapStore {
+ public:
+  // Version of the layout of tables and blobs; bumped by any change a reader must know about.
+  static constexpr int kSchemaVersion = 1;
+
+  virtual ~MapStore() = default;
+
+  // "sqlite:/path/to/map.sqlite": what messages and /status call this store.
+  virtual std::string location() const = 0;
+  virtual int schemaVersion() const = 0;
+  // The layout the data was written with; nothing before the first write of one.
+  virtual std::optional<MapLayout> layout() = 0;
+
+  // One transaction (see the promises above).
+  virtual void write(const StoreBatch& batch) = 0;
+
+  virtual std::optional<TerrainChunk> chunk(const ChunkKey& key) = 0;
+  // Every stored chunk with min ≤ key ≤ max on both axes.
+  virtual std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) = 0;
+  virtual std::optional<ObstacleRegion> region(const RegionKey& key) = 0;
+  virtual std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) = 0;
+  // Keys only (cheap), for listing what exists.
+  virtual std::vector<RegionKey> regionKeys() = 0;
+
+  virtual StoreExtent extent() = 0;
+  // Deletes every chunk, region and the layout (POST /map/reset?scope=all), in one transaction.
+  virtual void clear() = 0;
+};
+
+struct StoreOptions {
+  std::string backend = "sqlite";
+  std::string path;  // the database file
+};
+
+// Opens (creating when absent) the store; throws StoreError.
+std::unique_ptr<MapStore> openMapStore(const StoreOptions& options);
+
+// Chunk blobs (every backend stores the same bytes): the cells as little-endian float32 planes,
+// height, confidence, observed, obstacles, each n × n in cell order.
+std::string encodeChunkCells(const std::vector<TerrainCell>& cells);
+// False when the size does not fit n × n cells.
+bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<TerrainCell>& cells);
+
+}  // namespace terragrid::store

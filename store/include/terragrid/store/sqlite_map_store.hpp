@@ -1,0 +1,59 @@
+#pragma once
+// SqliteMapStore: the embedded MapStore backend, one SQLite file (Debian libsqlite3-dev).
+//
+// - WAL journal, synchronous=NORMAL: a committed write survives the process being killed at any
+//   moment (kill -9); after a power loss the last few commits may be gone, never half of one.
+// - One connection writes (its own mutex), another reads (its own mutex): with WAL a reader
+//   sees the last commit and never waits for a write in progress.
+// - Statements are prepared once per connection.
+// - A lock file (path + ".lock", flock) keeps a second server off the same store.
+// Tables: schema_version(version), meta(key, value), terrain_chunk(cx, cy, updated, cells),
+// obstacle_region(rx, ry, updated, ox, oy, oz, octree).
+#include <atomic>
+#include <mutex>
+#include <string>
+
+#include "terragrid/store/map_store.hpp"
+
+struct sqlite3;
+struct sqlite3_stmt;
+
+namespace terragrid::store {
+
+class SqliteMapStore : public MapStore {
+ public:
+  // Opens or creates `path` (its folder must exist); throws StoreError.
+  explicit SqliteMapStore(const std::string& path);
+  ~SqliteMapStore() override;
+  SqliteMapStore(const SqliteMapStore&) = delete;
+  SqliteMapStore& operator=(const SqliteMapStore&) = delete;
+
+  std::string location() const override { return "sqlite:" + path_; }
+  int schemaVersion() const override { return kSchemaVersion; }
+  std::optional<MapLayout> layout() override;
+  void write(const StoreBatch& batch) override;
+  std::optional<TerrainChunk> chunk(const ChunkKey& key) override;
+  std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) override;
+  std::optional<ObstacleRegion> region(const RegionKey& key) override;
+  std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) override;
+  std::vector<RegionKey> regionKeys() override;
+  StoreExtent extent() override;
+  void clear() override;
+
+ private:
+  struct Connection;
+  void openConnection(Connection& c, bool writer);
+  void checkSchema();
+  [[noreturn]] void fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const;
+  std::optional<MapLayout> readLayout(Connection& c);
+
+  std::string path_;
+  int lock_fd_ = -1;
+  std::mutex write_mutex_;
+  std::mutex read_mutex_;
+  std::unique_ptr<Connection> writer_;
+  std::unique_ptr<Connection> reader_;
+  std::atomic<int> chunk_cells_{0};  // of the layout, for decoding (0 before one is written)
+};
+
+}  // namespace terragrid::store

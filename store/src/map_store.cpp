@@ -1,0 +1,54 @@
+#include "terragrid/store/map_store.hpp"
+
+#include <bit>
+#include <cstring>
+
+#include "terragrid/store/sqlite_map_store.hpp"
+
+namespace terragrid::store {
+
+static_assert(std::endian::native == std::endian::little,
+              "chunk blobs are little-endian float32; add byte swapping for this host");
+
+std::unique_ptr<MapStore> openMapStore(const StoreOptions& options) {
+  if (options.backend == "sqlite") return std::make_unique<SqliteMapStore>(options.path);
+  throw StoreError(StoreError::Kind::kOpen,
+                   "map store: unknown backend '" + options.backend + "' (this build has: sqlite)");
+}
+
+std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {
+  const std::size_t n = cells.size();
+  std::string out(n * 4 * sizeof(float), '\0');
+  char* p = out.data();
+  auto plane = [&](float TerrainCell::*field) {
+    for (const TerrainCell& c : cells) {
+      std::memcpy(p, &(c.*field), sizeof(float));
+      p += sizeof(float);
+    }
+  };
+  plane(&TerrainCell::height);
+  plane(&TerrainCell::confidence);
+  plane(&TerrainCell::observed);
+  plane(&TerrainCell::obstacles);
+  return out;
+}
+
+bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<TerrainCell>& cells) {
+  const std::size_t count = n > 0 ? static_cast<std::size_t>(n) * static_cast<std::size_t>(n) : 0;
+  if (count == 0 || size != count * 4 * sizeof(float) || data == nullptr) return false;
+  cells.resize(count);
+  const char* p = static_cast<const char*>(data);
+  auto plane = [&](float TerrainCell::*field) {
+    for (TerrainCell& c : cells) {
+      std::memcpy(&(c.*field), p, sizeof(float));
+      p += sizeof(float);
+    }
+  };
+  plane(&TerrainCell::height);
+  plane(&TerrainCell::confidence);
+  plane(&TerrainCell::observed);
+  plane(&TerrainCell::obstacles);
+  return true;
+}
+
+}  // namespace terragrid::store

@@ -1,0 +1,482 @@
+#include "terragrid/store/sqlite_map_store.hpp"
+
+#include <fcntl.h>
+#include <sqlite3.h>
+#include <sys/file.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+
+namespace terragrid::store {
+namespace {
+
+// The statements every connection prepares once.
+enum Statement {
+  kGetMeta,
+  kPutMeta,
+  kGetChunk,
+  kGetChunks,
+  kPutChunk,
+  kGetRegion,
+  kGetRegions,
+  kPutRegion,
+  kRegionKeys,
+  kBegin,
+  kCommit,
+  kRollback,
+  kStatementCount
+};
+
+const char* const kStatementText[kStatementCount] = {
+    "SELECT value FROM meta WHERE key = ?1",
+    "INSERT INTO meta(key, value) VALUES (?1, ?2) "
+    "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+    "SELECT updated, cells FROM terrain_chunk WHERE cx = ?1 AND cy = ?2",
+    "SELECT cx, cy, updated, cells FROM terrain_chunk "
+    "WHERE cx BETWEEN ?1 AND ?2 AND cy BETWEEN ?3 AND ?4",
+    "INSERT INTO terrain_chunk(cx, cy, updated, cells) VALUES (?1, ?2, ?3, ?4) "
+    "ON CONFLICT(cx, cy) DO UPDATE SET updated = excluded.updated, cells = excluded.cells",
+    "SELECT updated, ox, oy, oz, octree FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
+    "SELECT rx, ry, updated, ox, oy, oz, octree FROM obstacle_region "
+    "WHERE rx BETWEEN ?1 AND ?2 AND ry BETWEEN ?3 AND ?4",
+    "INSERT INTO obstacle_region(rx, ry, updated, ox, oy, oz, octree) "
+    "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7) ON CONFLICT(rx, ry) DO UPDATE SET "
+    "updated = excluded.updated, ox = excluded.ox, oy = excluded.oy, oz = excluded.oz, "
+    "octree = excluded.octree",
+    "SELECT rx, ry FROM obstacle_region",
+    "BEGIN IMMEDIATE",
+    "COMMIT",
+    "ROLLBACK",
+};
+
+const char* const kCreateSchema =
+    "CREATE TABLE schema_version(version INTEGER NOT NULL);"
+    "CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);"
+    "CREATE TABLE terrain_chunk(cx INTEGER NOT NULL, cy INTEGER NOT NULL, updated REAL NOT NULL,"
+    " cells BLOB NOT NULL, PRIMARY KEY(cx, cy));"
+    "CREATE TABLE obstacle_region(rx INTEGER NOT NULL, ry INTEGER NOT NULL,"
+    " updated REAL NOT NULL, ox REAL NOT NULL, oy REAL NOT NULL, oz REAL NOT NULL,"
+    " octree BLOB NOT NULL, PRIMARY KEY(rx, ry));";
+
+std::string text(double v) {
+  char buf[40];
+  std::snprintf(buf, sizeof(buf), "%.17g", v);
+  return buf;
+}
+
+StoreError::Kind kindOf(int code, StoreError::Kind otherwise) {
+  switch (code & 0xff) {
+    case SQLITE_FULL:
+      return StoreError::Kind::kFull;
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+      return StoreError::Kind::kCorrupt;
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+      return StoreError::Kind::kInUse;
+    default:
+      return otherwise;
+  }
+}
+
+}  // namespace
+
+struct SqliteMapStore::Connection {
+  sqlite3* db = nullptr;
+  sqlite3_stmt* statements[kStatementCount] = {};
+  ~Connection() {
+    for (sqlite3_stmt* s : statements) sqlite3_finalize(s);
+    if (db) sqlite3_close(db);
+  }
+};
+
+// Resets a statement when it goes out of scope (also on a throw), so the connection holds no
+// read transaction open between calls.
+class StatementUse {
+ public:
+  explicit StatementUse(sqlite3_stmt* s) : s_(s) {}
+  ~StatementUse() {
+    sqlite3_reset(s_);
+    sqlite3_clear_bindings(s_);
+  }
+  sqlite3_stmt* operator*() const { return s_; }
+  StatementUse(const StatementUse&) = delete;
+  StatementUse& operator=(const StatementUse&) = delete;
+
+ private:
+  sqlite3_stmt* s_;
+};
+
+void SqliteMapStore::fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const {
+  const int code = db ? sqlite3_extended_errcode(db) : SQLITE_ERROR;
+  const std::string detail = db ? sqlite3_errmsg(db) : "unknown error";
+  const StoreError::Kind k = kindOf(code, kind);
+  std::string message = "map store " + path_ + ": " + what + ": " + detail;
+  if (k == StoreError::Kind::kCorrupt)
+    message += " (the file is damaged or not an SQLite database; it was left untouched)";
+  throw StoreError(k, message);
+}
+
+SqliteMapStore::SqliteMapStore(const std::string& path) : path_(path) {
+  // One server per store: the second would fight the first over every chunk.
+  lock_fd_ = ::open((path + ".lock").c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (lock_fd_ < 0)
+    throw StoreError(StoreError::Kind::kOpen, "map store " + path + ": cannot create " + path +
+                                                  ".lock: " + std::strerror(errno));
+  if (flock(lock_fd_, LOCK_EX | LOCK_NB) != 0) {
+    ::close(lock_fd_);
+    lock_fd_ = -1;
+    throw StoreError(StoreError::Kind::kInUse,
+                     "map store " + path + ": in use by another process (" + path + ".lock)");
+  }
+  try {
+    writer_ = std::make_unique<Connection>();
+    openConnection(*writer_, true);
+    checkSchema();
+    reader_ = std::make_unique<Connection>();
+    openConnection(*reader_, false);
+    if (auto l = readLayout(*reader_)) chunk_cells_ = l->chunk_cells;
+  } catch (...) {
+    writer_.reset();
+    reader_.reset();
+    ::close(lock_fd_);
+    lock_fd_ = -1;
+    throw;
+  }
+}
+
+SqliteMapStore::~SqliteMapStore() {
+  reader_.reset();
+  writer_.reset();  // the last connection checkpoints the WAL into the database
+  if (lock_fd_ >= 0) ::close(lock_fd_);
+}
+
+void SqliteMapStore::openConnection(Connection& c, bool writer) {
+  const int flags =
+      SQLITE_OPEN_READWRITE | SQLITE_OPEN_FULLMUTEX | (writer ? SQLITE_OPEN_CREATE : 0);
+  if (sqlite3_open_v2(path_.c_str(), &c.db, flags, nullptr) != SQLITE_OK)
+    fail(StoreError::Kind::kOpen, "cannot open", c.db);
+  sqlite3_extended_result_codes(c.db, 1);
+  sqlite3_busy_timeout(c.db, 5000);
+  // The first statement reads the header: a file that is not a database fails here.
+  if (sqlite3_exec(c.db, "PRAGMA journal_mode=WAL; PRAGMA synchronous=NORMAL;", nullptr, nullptr,
+                   nullptr) != SQLITE_OK)
+    fail(StoreError::Kind::kOpen, "cannot switch to WAL", c.db);
+}
+
+void SqliteMapStore::checkSchema() {
+  sqlite3* db = writer_->db;
+  auto count = [&](const char* sql) {
+    sqlite3_stmt* s = nullptr;
+    if (sqlite3_prepare_v2(db, sql, -1, &s, nullptr) != SQLITE_OK)
+      fail(StoreError::Kind::kCorrupt, "cannot read the schema", db);
+    const int rc = sqlite3_step(s);
+    const std::int64_t n = rc == SQLITE_ROW ? sqlite3_column_int64(s, 0) : 0;
+    sqlite3_finalize(s);
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kCorrupt, "cannot read the schema", db);
+    return n;
+  };
+  const std::int64_t tables = count("SELECT count(*) FROM sqlite_master");
+  if (tables == 0) {
+    const std::string create = std::string("BEGIN;") + kCreateSchema +
+                               "INSERT INTO schema_version(version) VALUES (" +
+                               std::to_string(kSchemaVersion) + ");COMMIT;";
+    if (sqlite3_exec(db, create.c_str(), nullptr, nullptr, nullptr) != SQLITE_OK) {
+      sqlite3_exec(db, "ROLLBACK", nullptr, nullptr, nullptr);
+      fail(StoreError::Kind::kOpen, "cannot create the schema", db);
+    }
+  } else {
+    if (count("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND "
+              "name = 'schema_version'") == 0)
+      throw StoreError(StoreError::Kind::kSchema,
+                       "map store " + path_ +
+                           ": not a terragrid map store (an SQLite database without a "
+                           "schema_version table); it was left untouched");
+    const std::int64_t version = count("SELECT coalesce(max(version), -1) FROM schema_version");
+    if (version != kSchemaVersion)
+      throw StoreError(
+          StoreError::Kind::kSchema,
+          "map store " + path_ + ": schema version " + std::to_string(version) +
+              (version < kSchemaVersion ? " is older than" : " is newer than") +
+              " this server's version " + std::to_string(kSchemaVersion) +
+              (version < kSchemaVersion ? " (written by an older terragrid)"
+                                        : " (written by a newer terragrid)") +
+              "; it was left untouched: use a matching terragrid or another store.path");
+  }
+  // Every table the statements need; a damaged schema fails to prepare.
+  for (int i = 0; i < kStatementCount; ++i) {
+    if (sqlite3_prepare_v3(db, kStatementText[i], -1, SQLITE_PREPARE_PERSISTENT,
+                           &writer_->statements[i], nullptr) != SQLITE_OK)
+      fail(StoreError::Kind::kSchema,
+           "the tables do not match schema version " + std::to_string(kSchemaVersion), db);
+  }
+}
+
+std::optional<MapLayout> SqliteMapStore::readLayout(Connection& c) {
+  if (!c.statements[kGetMeta]) {
+    for (int i = 0; i < kStatementCount; ++i) {
+      if (sqlite3_prepare_v3(c.db, kStatementText[i], -1, SQLITE_PREPARE_PERSISTENT,
+                             &c.statements[i], nullptr) != SQLITE_OK)
+        fail(StoreError::Kind::kSchema, "cannot prepare statements", c.db);
+    }
+  }
+  auto get = [&](const char* key) -> std::optional<std::string> {
+    StatementUse s(c.statements[kGetMeta]);
+    sqlite3_bind_text(*s, 1, key, -1, SQLITE_STATIC);
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_ROW)
+      return std::string(reinterpret_cast<const char*>(sqlite3_column_text(*s, 0)));
+    if (rc != SQLITE_DONE) fail(StoreError::Kind::kRead, "cannot read the layout", c.db);
+    return std::nullopt;
+  };
+  const auto cells = get("chunk_cells");
+  if (!cells) return std::nullopt;
+  MapLayout l;
+  try {
+    l.chunk_cells = std::stoi(*cells);
+    l.lattice.corner.x() = std::stod(get("lattice_corner_x").value_or(""));
+    l.lattice.corner.y() = std::stod(get("lattice_corner_y").value_or(""));
+    l.lattice.resolution = std::stod(get("resolution_m").value_or(""));
+    l.region_size_m = std::stod(get("region_size_m").value_or(""));
+    l.octree_resolution_m = std::stod(get("octree_resolution_m").value_or(""));
+  } catch (const std::exception&) {
+    throw StoreError(
+        StoreError::Kind::kCorrupt,
+        "map store " + path_ + ": the layout in table meta is incomplete or not numbers");
+  }
+  if (l.chunk_cells <= 0 || !(l.lattice.resolution > 0.0))
+    throw StoreError(StoreError::Kind::kCorrupt, "map store " + path_ + ": invalid layout in meta");
+  return l;
+}
+
+std::optional<MapLayout> SqliteMapStore::layout() {
+  std::lock_guard lock(read_mutex_);
+  return readLayout(*reader_);
+}
+
+void SqliteMapStore::write(const StoreBatch& batch) {
+  if (batch.empty()) return;
+  std::lock_guard lock(write_mutex_);
+  Connection& c = *writer_;
+  sqlite3* db = c.db;
+  auto step = [&](sqlite3_stmt* s, const char* what) {
+    if (sqlite3_step(s) != SQLITE_DONE) fail(StoreError::Kind::kWrite, what, db);
+  };
+  {
+    StatementUse begin(c.statements[kBegin]);
+    step(*begin, "cannot begin a transaction");
+  }
+  try {
+    int n = chunk_cells_;
+    if (batch.layout) {
+      const MapLayout& l = *batch.layout;
+      const std::pair<const char*, std::string> rows[] = {
+          {"chunk_cells", std::to_string(l.chunk_cells)},
+          {"lattice_corner_x", text(l.lattice.corner.x())},
+          {"lattice_corner_y", text(l.lattice.corner.y())},
+          {"resolution_m", text(l.lattice.resolution)},
+          {"region_size_m", text(l.region_size_m)},
+          {"octree_resolution_m", text(l.octree_resolution_m)},
+      };
+      for (const auto& [key, value] : rows) {
+        StatementUse s(c.statements[kPutMeta]);
+        sqlite3_bind_text(*s, 1, key, -1, SQLITE_STATIC);
+        sqlite3_bind_text(*s, 2, value.c_str(), -1, SQLITE_TRANSIENT);
+        step(*s, "cannot write the layout");
+      }
+      n = l.chunk_cells;
+    }
+    for (const TerrainChunk& chunk : batch.chunks) {
+      if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
+        throw StoreError(StoreError::Kind::kWrite,
+                         "map store " + path_ + ": a chunk of " +
+                             std::to_string(chunk.cells.size()) +
+                             " cells does not fit the layout (write the layout first)");
+      const std::string blob = encodeChunkCells(chunk.cells);
+      StatementUse s(c.statements[kPutChunk]);
+      sqlite3_bind_int64(*s, 1, chunk.key.cx);
+      sqlite3_bind_int64(*s, 2, chunk.key.cy);
+      sqlite3_bind_double(*s, 3, chunk.updated_s);
+      sqlite3_bind_blob(*s, 4, blob.data(), static_cast<int>(blob.size()), SQLITE_STATIC);
+      step(*s, "cannot write a terrain chunk");
+    }
+    for (const ObstacleRegion& region : batch.regions) {
+      StatementUse s(c.statements[kPutRegion]);
+      sqlite3_bind_int64(*s, 1, region.key.rx);
+      sqlite3_bind_int64(*s, 2, region.key.ry);
+      sqlite3_bind_double(*s, 3, region.updated_s);
+      sqlite3_bind_double(*s, 4, region.origin.x());
+      sqlite3_bind_double(*s, 5, region.origin.y());
+      sqlite3_bind_double(*s, 6, region.origin.z());
+      sqlite3_bind_blob(*s, 7, region.octree.data(), static_cast<int>(region.octree.size()),
+                        SQLITE_STATIC);
+      step(*s, "cannot write an obstacle region");
+    }
+    StatementUse commit(c.statements[kCommit]);
+    step(*commit, "cannot commit");
+    chunk_cells_ = n;
+  } catch (...) {
+    // A failed COMMIT may already have rolled back; ROLLBACK then just reports "no transaction".
+    if (!sqlite3_get_autocommit(db)) {
+      StatementUse rollback(c.statements[kRollback]);
+      sqlite3_step(*rollback);
+    }
+    throw;
+  }
+}
+
+std::optional<TerrainChunk> SqliteMapStore::chunk(const ChunkKey& key) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kGetChunk]);
+  sqlite3_bind_int64(*s, 1, key.cx);
+  sqlite3_bind_int64(*s, 2, key.cy);
+  const int rc = sqlite3_step(*s);
+  if (rc == SQLITE_DONE) return std::nullopt;
+  if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read a terrain chunk", c.db);
+  TerrainChunk chunk;
+  chunk.key = key;
+  chunk.updated_s = sqlite3_column_double(*s, 0);
+  if (!decodeChunkCells(sqlite3_column_blob(*s, 1),
+                        static_cast<std::size_t>(sqlite3_column_bytes(*s, 1)), chunk_cells_,
+                        chunk.cells))
+    throw StoreError(StoreError::Kind::kCorrupt, "map store " + path_ + ": terrain chunk (" +
+                                                     std::to_string(key.cx) + ", " +
+                                                     std::to_string(key.cy) + ") has a bad size");
+  return chunk;
+}
+
+std::vector<TerrainChunk> SqliteMapStore::chunks(const ChunkKey& min, const ChunkKey& max) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kGetChunks]);
+  sqlite3_bind_int64(*s, 1, min.cx);
+  sqlite3_bind_int64(*s, 2, max.cx);
+  sqlite3_bind_int64(*s, 3, min.cy);
+  sqlite3_bind_int64(*s, 4, max.cy);
+  std::vector<TerrainChunk> out;
+  for (;;) {
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_DONE) break;
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read terrain chunks", c.db);
+    TerrainChunk& chunk = out.emplace_back();
+    chunk.key = {sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)};
+    chunk.updated_s = sqlite3_column_double(*s, 2);
+    if (!decodeChunkCells(sqlite3_column_blob(*s, 3),
+                          static_cast<std::size_t>(sqlite3_column_bytes(*s, 3)), chunk_cells_,
+                          chunk.cells))
+      throw StoreError(StoreError::Kind::kCorrupt,
+                       "map store " + path_ + ": a terrain chunk has a bad size");
+  }
+  return out;
+}
+
+namespace {
+ObstacleRegion regionFrom(sqlite3_stmt* s, int first, const RegionKey& key) {
+  ObstacleRegion r;
+  r.key = key;
+  r.updated_s = sqlite3_column_double(s, first);
+  r.origin = {sqlite3_column_double(s, first + 1), sqlite3_column_double(s, first + 2),
+              sqlite3_column_double(s, first + 3)};
+  const void* blob = sqlite3_column_blob(s, first + 4);
+  r.octree.assign(static_cast<const char*>(blob),
+                  static_cast<std::size_t>(sqlite3_column_bytes(s, first + 4)));
+  return r;
+}
+}  // namespace
+
+std::optional<ObstacleRegion> SqliteMapStore::region(const RegionKey& key) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kGetRegion]);
+  sqlite3_bind_int64(*s, 1, key.rx);
+  sqlite3_bind_int64(*s, 2, key.ry);
+  const int rc = sqlite3_step(*s);
+  if (rc == SQLITE_DONE) return std::nullopt;
+  if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read an obstacle region", c.db);
+  return regionFrom(*s, 0, key);
+}
+
+std::vector<ObstacleRegion> SqliteMapStore::regions(const RegionKey& min, const RegionKey& max) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kGetRegions]);
+  sqlite3_bind_int64(*s, 1, min.rx);
+  sqlite3_bind_int64(*s, 2, max.rx);
+  sqlite3_bind_int64(*s, 3, min.ry);
+  sqlite3_bind_int64(*s, 4, max.ry);
+  std::vector<ObstacleRegion> out;
+  for (;;) {
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_DONE) break;
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read obstacle regions", c.db);
+    out.push_back(regionFrom(*s, 2, {sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)}));
+  }
+  return out;
+}
+
+std::vector<RegionKey> SqliteMapStore::regionKeys() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kRegionKeys]);
+  std::vector<RegionKey> out;
+  for (;;) {
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_DONE) break;
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot list obstacle regions", c.db);
+    out.push_back({sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)});
+  }
+  return out;
+}
+
+StoreExtent SqliteMapStore::extent() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StoreExtent e;
+  auto query = [&](const char* sql, auto&& row) {
+    sqlite3_stmt* s = nullptr;
+    if (sqlite3_prepare_v2(c.db, sql, -1, &s, nullptr) != SQLITE_OK)
+      fail(StoreError::Kind::kRead, "cannot read the extent", c.db);
+    const int rc = sqlite3_step(s);
+    if (rc == SQLITE_ROW) row(s);
+    sqlite3_finalize(s);
+    if (rc != SQLITE_ROW && rc != SQLITE_DONE)
+      fail(StoreError::Kind::kRead, "cannot read the extent", c.db);
+  };
+  // The primary-key index answers min/max and count without reading blobs.
+  query("SELECT count(*), min(cx), max(cx), min(cy), max(cy) FROM terrain_chunk",
+        [&](sqlite3_stmt* s) {
+          e.chunks = static_cast<std::size_t>(sqlite3_column_int64(s, 0));
+          e.chunk_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};
+          e.chunk_max = {sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 4)};
+        });
+  query("SELECT count(*), min(rx), max(rx), min(ry), max(ry) FROM obstacle_region",
+        [&](sqlite3_stmt* s) {
+          e.regions = static_cast<std::size_t>(sqlite3_column_int64(s, 0));
+          e.region_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};
+          e.region_max = {sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 4)};
+        });
+  std::error_code ec;
+  for (const char* suffix : {"", "-wal"}) {
+    const auto size = std::filesystem::file_size(path_ + suffix, ec);
+    if (!ec) e.bytes += size;
+  }
+  return e;
+}
+
+void SqliteMapStore::clear() {
+  std::lock_guard lock(write_mutex_);
+  sqlite3* db = writer_->db;
+  if (sqlite3_exec(db,
+                   "BEGIN IMMEDIATE; DELETE FROM terrain_chunk; DELETE FROM obstacle_region; "
+                   "DELETE FROM meta; COMMIT;",
+                   nullptr, nullptr, nullptr) != SQLITE_OK) {
+    if (!sqlite3_get_autocommit(db)) sqlite3_exec(db, "ROLLBACK", nullptr, nullptr, nullptr);
+    fail(StoreError::Kind::kWrite, "cannot clear", db);
+  }
+  chunk_cells_ = 0;
+}
+
+}  // namespace terragrid::store

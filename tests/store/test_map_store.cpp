@@ -1,0 +1,421 @@
+// The MapStore contract (store/include/terragrid/store/map_store.hpp), run against every backend
+// (typed tests: a backend adds a Backend struct to `Backends`), then what only SQLite's file
+// can show: a damaged file, another schema, a second server, a full disk.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sqlite3.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <random>
+
+#include "terragrid/store/map_store.hpp"
+#include "terragrid/store/sqlite_map_store.hpp"
+
+namespace terragrid::store {
+namespace {
+
+namespace fs = std::filesystem;
+
+// A fresh folder per test, removed afterwards.
+class TempDir {
+ public:
+  TempDir() {
+    char name[] = "/tmp/terragrid_store_XXXXXX";
+    path_ = mkdtemp(name);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+struct SqliteBackend {
+  static std::unique_ptr<MapStore> open(const std::string& dir) {
+    StoreOptions o;
+    o.backend = "sqlite";
+    o.path = dir + "/map.sqlite";
+    return openMapStore(o);
+  }
+};
+
+MapLayout testLayout(int n = 8) {
+  MapLayout l;
+  l.lattice.corner = {-60.165, 12.5};
+  l.lattice.resolution = 0.33000001311302185;
+  l.chunk_cells = n;
+  l.region_size_m = 51.2;
+  l.octree_resolution_m = 0.2;
+  return l;
+}
+
+TerrainChunk testChunk(ChunkKey key, int n, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-5.f, 5.f);
+  TerrainChunk c;
+  c.key = key;
+  c.updated_s = 1.7e9 + seed;
+  c.cells.resize(static_cast<std::size_t>(n) * n);
+  for (TerrainCell& cell : c.cells)
+    cell = {u(rng), std::abs(u(rng)) / 5.f, 1.f, std::floor(u(rng) + 5)};
+  c.cells[0].height = std::numeric_limits<float>::quiet_NaN();  // stored bit for bit
+  return c;
+}
+
+ObstacleRegion testRegion(RegionKey key, std::size_t bytes) {
+  ObstacleRegion r;
+  r.key = key;
+  r.updated_s = 1.7e9;
+  r.origin = {key.rx * 51.2, key.ry * 51.2, 0.0};
+  r.octree.resize(bytes);
+  for (std::size_t i = 0; i < bytes; ++i) r.octree[i] = static_cast<char>(i * 7 + key.rx);
+  return r;
+}
+
+bool sameBits(const std::vector<TerrainCell>& a, const std::vector<TerrainCell>& b) {
+  return a.size() == b.size() &&
+         std::memcmp(a.data(), b.data(), a.size() * sizeof(TerrainCell)) == 0;
+}
+
+template <typename Backend>
+class MapStoreContract : public ::testing::Test {
+ protected:
+  std::unique_ptr<MapStore> open() { return Backend::open(dir_.path()); }
+  TempDir dir_;
+};
+
+using Backends = ::testing::Types<SqliteBackend>;
+TYPED_TEST_SUITE(MapStoreContract, Backends);
+
+TYPED_TEST(MapStoreContract, NewStoreIsEmptyWithItsSchemaVersion) {
+  auto store = this->open();
+  EXPECT_EQ(store->schemaVersion(), MapStore::kSchemaVersion);
+  EXPECT_FALSE(store->layout());
+  const StoreExtent e = store->extent();
+  EXPECT_EQ(e.chunks, 0u);
+  EXPECT_EQ(e.regions, 0u);
+  EXPECT_FALSE(store->chunk({0, 0}));
+  EXPECT_FALSE(store->region({0, 0}));
+  EXPECT_TRUE(store->regionKeys().empty());
+}
+
+TYPED_TEST(MapStoreContract, ChunksAndRegionsComeBackBitForBit) {
+  auto store = this->open();
+  StoreBatch b;
+  b.layout = testLayout();
+  b.chunks = {testChunk({-3, 7}, 8, 1), testChunk({0, 0}, 8, 2), testChunk({5, -2}, 8, 3)};
+  b.regions = {testRegion({-1, 2}, 1000), testRegion({4, 4}, 70000)};
+  store->write(b);
+  ASSERT_TRUE(store->layout());
+  EXPECT_EQ(*store->layout(), testLayout());
+  for (const TerrainChunk& c : b.chunks) {
+    const auto got = store->chunk(c.key);
+    ASSERT_TRUE(got);
+    EXPECT_TRUE(sameBits(got->cells, c.cells));
+    EXPECT_EQ(got->updated_s, c.updated_s);
+  }
+  for (const ObstacleRegion& r : b.regions) {
+    const auto got = store->region(r.key);
+    ASSERT_TRUE(got);
+    EXPECT_EQ(got->octree, r.octree);
+    EXPECT_EQ(got->origin, r.origin);
+  }
+  const StoreExtent e = store->extent();
+  EXPECT_EQ(e.chunks, 3u);
+  EXPECT_EQ(e.chunk_min, (ChunkKey{-3, -2}));
+  EXPECT_EQ(e.chunk_max, (ChunkKey{5, 7}));
+  EXPECT_EQ(e.regions, 2u);
+  EXPECT_EQ(e.region_min, (RegionKey{-1, 2}));
+  EXPECT_EQ(e.region_max, (RegionKey{4, 4}));
+  EXPECT_GT(e.bytes, 0u);
+}
+
+TYPED_TEST(MapStoreContract, BoxQueriesReturnExactlyTheKeysInside) {
+  auto store = this->open();
+  StoreBatch b;
+  b.layout = testLayout(4);
+  for (int x = -3; x <= 3; ++x)
+    for (int y = -3; y <= 3; ++y) b.chunks.push_back(testChunk({x, y}, 4, 100 + x * 10 + y));
+  for (int x = -2; x <= 2; ++x) b.regions.push_back(testRegion({x, -x}, 10));
+  store->write(b);
+  const auto got = store->chunks({-1, 0}, {2, 1});
+  EXPECT_EQ(got.size(), 8u);
+  for (const TerrainChunk& c : got) {
+    EXPECT_TRUE(c.key.cx >= -1 && c.key.cx <= 2 && c.key.cy >= 0 && c.key.cy <= 1);
+    EXPECT_TRUE(sameBits(c.cells, testChunk(c.key, 4, 100 + c.key.cx * 10 + c.key.cy).cells));
+  }
+  EXPECT_EQ(store->regions({-2, -2}, {0, 2}).size(), 3u);
+  EXPECT_EQ(store->regionKeys().size(), 5u);
+}
+
+TYPED_TEST(MapStoreContract, AWriteReplacesTheStoredChunkAndRegion) {
+  auto store = this->open();
+  StoreBatch a;
+  a.layout = testLayout();
+  a.chunks = {testChunk({1, 1}, 8, 1)};
+  a.regions = {testRegion({1, 1}, 100)};
+  store->write(a);
+  StoreBatch b;
+  b.chunks = {testChunk({1, 1}, 8, 9)};
+  b.regions = {testRegion({1, 1}, 5)};
+  store->write(b);
+  EXPECT_TRUE(sameBits(store->chunk({1, 1})->cells, b.chunks[0].cells));
+  EXPECT_EQ(store->region({1, 1})->octree.size(), 5u);
+  EXPECT_EQ(store->extent().chunks, 1u);
+}
+
+TYPED_TEST(MapStoreContract, AFailedBatchLeavesNothingOfItself) {
+  auto store = this->open();
+  StoreBatch a;
+  a.layout = testLayout();
+  a.chunks = {testChunk({0, 0}, 8, 1)};
+  store->write(a);
+  StoreBatch bad;
+  bad.chunks = {testChunk({0, 0}, 8, 2), testChunk({1, 0}, 8, 3), testChunk({2, 0}, 5, 4)};
+  bad.regions = {testRegion({0, 0}, 10)};
+  EXPECT_THROW(store->write(bad), StoreError);
+  EXPECT_TRUE(sameBits(store->chunk({0, 0})->cells, a.chunks[0].cells));
+  EXPECT_FALSE(store->chunk({1, 0}));
+  EXPECT_FALSE(store->region({0, 0}));
+  // And the store still takes the next batch.
+  StoreBatch good;
+  good.chunks = {testChunk({1, 0}, 8, 3)};
+  store->write(good);
+  EXPECT_TRUE(store->chunk({1, 0}));
+}
+
+TYPED_TEST(MapStoreContract, AChunkNeedsALayoutFirst) {
+  auto store = this->open();
+  StoreBatch b;
+  b.chunks = {testChunk({0, 0}, 8, 1)};
+  EXPECT_THROW(store->write(b), StoreError);
+  EXPECT_EQ(store->extent().chunks, 0u);
+}
+
+TYPED_TEST(MapStoreContract, EverythingIsThereAfterReopening) {
+  StoreBatch b;
+  b.layout = testLayout();
+  b.chunks = {testChunk({2, 3}, 8, 5)};
+  b.regions = {testRegion({7, -7}, 300)};
+  this->open()->write(b);
+  auto store = this->open();
+  ASSERT_TRUE(store->layout());
+  EXPECT_EQ(*store->layout(), testLayout());
+  EXPECT_TRUE(sameBits(store->chunk({2, 3})->cells, b.chunks[0].cells));
+  EXPECT_EQ(store->region({7, -7})->octree, b.regions[0].octree);
+}
+
+TYPED_TEST(MapStoreContract, ClearDropsChunksRegionsAndLayout) {
+  auto store = this->open();
+  StoreBatch b;
+  b.layout = testLayout();
+  b.chunks = {testChunk({2, 3}, 8, 5)};
+  b.regions = {testRegion({7, -7}, 300)};
+  store->write(b);
+  store->clear();
+  EXPECT_FALSE(store->layout());
+  EXPECT_EQ(store->extent().chunks, 0u);
+  EXPECT_EQ(store->extent().regions, 0u);
+  StoreBatch again;
+  again.layout = testLayout(4);  // a new layout after a clear
+  again.chunks = {testChunk({0, 0}, 4, 1)};
+  store->write(again);
+  EXPECT_EQ(store->layout()->chunk_cells, 4);
+}
+
+TYPED_TEST(MapStoreContract, AReaderSeesCommittedBatchesWhileAnotherThreadWrites) {
+  auto store = this->open();
+  StoreBatch first;
+  first.layout = testLayout(4);
+  store->write(first);
+  std::atomic<bool> done{false};
+  std::atomic<int> bad{0};
+  std::thread reader([&] {
+    // Every batch writes chunks (0..9, 0) with the same seed: a reader sees all ten of one
+    // batch or none, never a mixture.
+    for (int i = 0; i < 2000 && !done; ++i) {
+      const auto got = store->chunks({0, 0}, {9, 0});
+      if (got.empty()) continue;
+      if (got.size() != 10) ++bad;
+      for (const TerrainChunk& c : got)
+        if (c.updated_s != got[0].updated_s) ++bad;
+    }
+  });
+  for (std::uint32_t s = 0; s < 30; ++s) {
+    StoreBatch b;
+    for (int x = 0; x < 10; ++x) b.chunks.push_back(testChunk({x, 0}, 4, s));
+    store->write(b);
+  }
+  done = true;
+  reader.join();
+  EXPECT_EQ(bad.load(), 0);
+}
+
+// ---- SQLite's file -----------------------------------------------------------------------------
+
+TEST(SqliteMapStore, ADamagedFileStopsTheOpenAndIsLeftAsItWas) {
+  TempDir dir;
+  const std::string path = dir.path() + "/map.sqlite";
+  {
+    std::ofstream f(path, std::ios::binary);
+    for (int i = 0; i < 4096; ++i) f.put(static_cast<char>(i * 31));
+  }
+  const auto before = fs::file_size(path);
+  try {
+    SqliteMapStore store(path);
+    FAIL() << "opened a damaged file";
+  } catch (const StoreError& e) {
+    EXPECT_EQ(e.kind(), StoreError::Kind::kCorrupt) << e.what();
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(fs::file_size(path), before);
+}
+
+TEST(SqliteMapStore, ADamagedPageInsideAStoreIsAnError) {
+  TempDir dir;
+  const std::string path = dir.path() + "/map.sqlite";
+  {
+    SqliteMapStore store(path);
+    StoreBatch b;
+    b.layout = testLayout();
+    for (int x = 0; x < 50; ++x) b.chunks.push_back(testChunk({x, 0}, 8, x));
+    store.write(b);
+  }
+  // Overwrite the second page (the first page of the schema tree's children) with noise.
+  {
+    std::fstream f(path, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(4096);
+    for (int i = 0; i < 4096; ++i) f.put(static_cast<char>(0xA5));
+  }
+  try {
+    SqliteMapStore store(path);
+    // Opening may pass (the header is fine): reading the damaged tables must not.
+    store.chunks({0, 0}, {49, 0});
+    store.extent();
+    FAIL() << "read a damaged store without an error";
+  } catch (const StoreError& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+}
+
+void setSchemaVersion(const std::string& path, int version) {
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  const std::string sql = "UPDATE schema_version SET version = " + std::to_string(version);
+  EXPECT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+}
+
+TEST(SqliteMapStore, AnOlderOrNewerSchemaStopsTheOpenNamingBoth) {
+  for (int version : {MapStore::kSchemaVersion - 1, MapStore::kSchemaVersion + 1}) {
+    TempDir dir;
+    const std::string path = dir.path() + "/map.sqlite";
+    {
+      SqliteMapStore store(path);
+      StoreBatch b;
+      b.layout = testLayout();
+      b.chunks = {testChunk({0, 0}, 8, 1)};
+      store.write(b);
+    }
+    setSchemaVersion(path, version);
+    try {
+      SqliteMapStore store(path);
+      FAIL() << "opened schema " << version;
+    } catch (const StoreError& e) {
+      EXPECT_EQ(e.kind(), StoreError::Kind::kSchema);
+      const std::string m = e.what();
+      EXPECT_NE(m.find(path), std::string::npos) << m;
+      EXPECT_NE(m.find(version < MapStore::kSchemaVersion ? "older" : "newer"), std::string::npos)
+          << m;
+    }
+    setSchemaVersion(path, MapStore::kSchemaVersion);  // nothing was wiped
+    SqliteMapStore store(path);
+    EXPECT_TRUE(store.chunk({0, 0}));
+  }
+}
+
+TEST(SqliteMapStore, ADatabaseThatIsNotAStoreIsRefused) {
+  TempDir dir;
+  const std::string path = dir.path() + "/other.sqlite";
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(
+      sqlite3_exec(db, "CREATE TABLE t(x); INSERT INTO t VALUES (1);", nullptr, nullptr, nullptr),
+      SQLITE_OK);
+  sqlite3_close(db);
+  EXPECT_THROW(SqliteMapStore store(path), StoreError);
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);  // still there
+  EXPECT_EQ(sqlite3_exec(db, "SELECT x FROM t", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+}
+
+TEST(SqliteMapStore, ASecondOpenOfTheSameFileIsRefused) {
+  TempDir dir;
+  const std::string path = dir.path() + "/map.sqlite";
+  SqliteMapStore first(path);
+  try {
+    SqliteMapStore second(path);
+    FAIL() << "two stores on one file";
+  } catch (const StoreError& e) {
+    EXPECT_EQ(e.kind(), StoreError::Kind::kInUse);
+  }
+}
+
+// A full disk: the process may not grow files past RLIMIT_FSIZE (SIGXFSZ ignored, so writes fail
+// with EFBIG as on a full file system). The failed batch changes nothing; the same batch goes in
+// once there is room again.
+TEST(SqliteMapStore, AFullDiskFailsTheBatchAndARetryLaterSucceeds) {
+  TempDir dir;
+  const std::string path = dir.path() + "/map.sqlite";
+  SqliteMapStore store(path);
+  StoreBatch first;
+  first.layout = testLayout(32);
+  first.chunks = {testChunk({0, 0}, 32, 1)};
+  store.write(first);
+  StoreBatch big;
+  for (int x = 1; x <= 200; ++x) big.chunks.push_back(testChunk({x, 0}, 32, x));  // ~3 MB
+
+  struct rlimit old {};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old), 0);
+  auto old_handler = signal(SIGXFSZ, SIG_IGN);
+  struct rlimit small = old;
+  small.rlim_cur = 512 * 1024;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &small), 0);
+  bool threw = false;
+  try {
+    store.write(big);
+  } catch (const StoreError& e) {
+    threw = true;
+    EXPECT_TRUE(e.kind() == StoreError::Kind::kFull || e.kind() == StoreError::Kind::kWrite)
+        << e.what();
+  }
+  setrlimit(RLIMIT_FSIZE, &old);
+  signal(SIGXFSZ, old_handler);
+  EXPECT_TRUE(threw);
+  EXPECT_FALSE(store.chunk({1, 0}));
+  EXPECT_TRUE(store.chunk({0, 0}));
+  store.write(big);
+  EXPECT_EQ(store.extent().chunks, 201u);
+}
+
+TEST(ChunkCells, EncodeDecodeRoundTripAndSizeCheck) {
+  const TerrainChunk c = testChunk({0, 0}, 6, 3);
+  const std::string blob = encodeChunkCells(c.cells);
+  EXPECT_EQ(blob.size(), 36u * 16u);
+  std::vector<TerrainCell> back;
+  ASSERT_TRUE(decodeChunkCells(blob.data(), blob.size(), 6, back));
+  EXPECT_TRUE(sameBits(back, c.cells));
+  EXPECT_FALSE(decodeChunkCells(blob.data(), blob.size() - 1, 6, back));
+  EXPECT_FALSE(decodeChunkCells(blob.data(), blob.size(), 5, back));
+}
+
+}  // namespace
+}  // namespace terragrid::store

@@ -1,39 +1,52 @@
 #!/usr/bin/env bash
 # The main demo: set up and build (scripts/setup.sh), start terragrid-server with the default
-# configuration, replay the shared SemanticKITTI sample into it as a vehicle would, print the
-# ground-segmentation metrics and the URLs of the viewer, a tile, the heightmap and the octree,
-# and keep the server running until Ctrl-C.
+# configuration, replay the shared SemanticKITTI sample into it as a vehicle would (without the
+# sample: a simulated drive, written by terragrid-sim), print the ground-segmentation metrics and
+# the URLs of the viewer, a tile, the heightmap and the octree, and keep the server running until
+# Ctrl-C.
 #
-#   scripts/demo.sh [--port N] [--sequence DIR] [--frames LIST] [--rate R] [--stop]
-#                   [--no-setup] [--build DIR]
+#   scripts/demo.sh [--port N] [--sequence DIR | --sim SCENE [--sim-scans N]] [--frames LIST]
+#                   [--rate R] [--stop] [--no-setup] [--build DIR]
 #
 #   --port N        port of the server (default 8080; 0: any free port)
-#   --sequence DIR  a SemanticKITTI sequence folder (default ../shared/data/semantickitti/sequences/00)
+#   --sequence DIR  a SemanticKITTI sequence folder (default ../shared/data/semantickitti/sequences/00;
+#                   when that default is absent the demo drives a simulated urban street instead)
+#   --sim SCENE     drive a simulated scene instead: urban, hills, slope25, offroad
+#                   (config/scenes/) or a scene file; HDL-64E sensor, written into BUILD/demo/
+#   --sim-scans N   scans of the simulated drive (default 100, about 75 m; 10 s at --rate 1)
 #   --frames LIST   scans to replay, e.g. 0-2 or 9-3,2-0 (default: all)
 #   --rate R        replay speed, a multiple of times.txt (default 1 = real time; 0 = flat out)
 #   --stop          stop the server after printing the URLs instead of waiting for Ctrl-C
 #   --no-setup      skip scripts/setup.sh (packages installed, already built)
 #   --build DIR     build folder holding bin/terragrid-server (default build; with --no-setup)
+#
+# TERRAGRID_SHARED_DIR in the environment replaces ../shared as the place of the sample.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
 
 port=8080
-sequence="$here/../shared/data/semantickitti/sequences/00"
+shared="${TERRAGRID_SHARED_DIR:-$here/../shared}"
+sequence="$shared/data/semantickitti/sequences/00"
+sequence_given=0
+sim=""
+sim_scans=100
 frames=""
 rate=1
 stop=0
 setup=1
 build="$here/build"
 
-usage() { sed -n '2,17s/^# \{0,1\}//p' "$0"; }
+usage() { sed -n '2,25s/^# \{0,1\}//p' "$0"; }
 die() { echo "demo: $*" >&2; exit 1; }
 need_value() { [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value (see --help)"; }
 
 while [ $# -gt 0 ]; do
   case "$1" in
     --port) need_value "$@"; port="$2"; shift 2 ;;
-    --sequence) need_value "$@"; sequence="$2"; shift 2 ;;
+    --sequence) need_value "$@"; sequence="$2"; sequence_given=1; shift 2 ;;
+    --sim) need_value "$@"; sim="$2"; shift 2 ;;
+    --sim-scans) need_value "$@"; sim_scans="$2"; shift 2 ;;
     --frames) need_value "$@"; frames="$2"; shift 2 ;;
     --rate) need_value "$@"; rate="$2"; shift 2 ;;
     --build) need_value "$@"; build="$2"; shift 2 ;;
@@ -44,9 +57,21 @@ while [ $# -gt 0 ]; do
   esac
 done
 [[ "$port" =~ ^[0-9]+$ ]] && [ "$port" -le 65535 ] || die "--port must be a number 0-65535, got '$port'"
+[[ "$sim_scans" =~ ^[0-9]+$ ]] && [ "$sim_scans" -ge 1 ] || die "--sim-scans must be a number >= 1, got '$sim_scans'"
+[ -z "$sim" ] || [ "$sequence_given" -eq 0 ] || die "--sim and --sequence exclude each other"
+case "$sim" in /* | "") ;; */*) sim="$OLDPWD/$sim" ;; esac  # a scene file named from the caller's folder
+if [ -n "$sim" ] && [[ "$sim" != */* ]] && [ ! -f "config/scenes/$sim.json" ]; then
+  die "--sim: no scene '$sim' (config/scenes/ has: $(cd config/scenes && ls *.json | sed 's/\.json$//' | tr '\n' ' '))"
+fi
 
-# The data first: no point installing and building for minutes to find it missing.
-if [ ! -d "$sequence/velodyne" ]; then
+# The data first: no point installing and building for minutes to find it missing. Without the
+# default sample the demo still runs, on a simulated drive (terragrid-sim writes the same format).
+if [ -z "$sim" ] && [ "$sequence_given" -eq 0 ] && [ ! -d "$sequence/velodyne" ]; then
+  echo "demo: the KITTI sample is not at $sequence:" >&2
+  echo "demo: driving a simulated urban street instead (terragrid-sim; --sim SCENE picks another)" >&2
+  sim=urban
+fi
+if [ -z "$sim" ] && [ ! -d "$sequence/velodyne" ]; then
   cat >&2 <<EOF
 demo: the KITTI sample sequence is not there:
 demo:   $sequence
@@ -56,7 +81,7 @@ demo: repository (CC BY-NC-SA, never copied into it). Put it there or pass --seq
 EOF
   exit 1
 fi
-sequence="$(cd "$sequence" && pwd)"
+[ -n "$sim" ] || sequence="$(cd "$sequence" && pwd)"
 
 if [ "$setup" -eq 1 ]; then
   echo "demo: scripts/setup.sh (packages, npm, build into build/)"
@@ -118,10 +143,24 @@ EOF
 done
 [ -n "$url" ] || die "the server did not answer ${candidate:-on port $port} within 30 s (log: $log)"
 echo "demo: server up at $url"
+echo "demo: open the viewer now, it fills as the scans arrive: $url/"
+
+if [ -n "$sim" ]; then
+  # The simulated drive, written once per scene and length and kept for the next run.
+  sim_bin="$build/bin/terragrid-sim"
+  [ -x "$sim_bin" ] || die "$sim_bin is missing: run scripts/setup.sh (or drop --no-setup)"
+  sequence="$run_dir/sim-$(basename "$sim" .json)-$sim_scans"
+  if [ ! -f "$sequence/scene.json" ]; then
+    rm -rf "$sequence"
+    echo "demo: simulating $sim_scans scans of the '$sim' scene (HDL-64E) into $sequence"
+    "$sim_bin" --scene "$sim" --sensor hdl64e --scans "$sim_scans" --out "$sequence" \
+      || die "terragrid-sim failed"
+  fi
+fi
 
 replay_args=(--url "$url" --sequence "$sequence" --evaluate --rate "$rate")
 [ -n "$frames" ] && replay_args+=(--frames "$frames")
-echo "demo: replaying $sequence${frames:+ (frames $frames)}"
+echo "demo: replaying ${sim:+the simulated drive }$sequence${frames:+ (frames $frames)}"
 set +e
 "$python" scripts/kitti_replay.py "${replay_args[@]}"
 replay_status=$?

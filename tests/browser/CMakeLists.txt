@@ -1,6 +1,6 @@
-# Browser test of the web viewer: the real server, real KITTI scans, Debian's Chromium driven by
-# playwright-core from web/node_modules. Skips (with a message) when Chromium, the shared data or
-# web/node_modules is absent.
+# Browser test of the web viewer: the real server, real KITTI scans (without them the simulated
+# test drive), Debian's Chromium driven by playwright-core from web/node_modules. Skips (with a
+# message) when Chromium or web/node_modules is absent.
 if(TARGET terragrid-server)
   find_program(TERRAGRID_NODE node)
   if(TERRAGRID_NODE)
@@ -9,6 +9,7 @@ if(TARGET terragrid-server)
                      --server $<TARGET_FILE:terragrid-server>
                      --web ${TERRAGRID_SOURCE_DIR}/web
                      --shared ${TERRAGRID_SHARED_DIR}
+                     --fallback-sequence ${TERRAGRID_TEST_DRIVE}
                      --artifacts ${CMAKE_BINARY_DIR}/artifacts
              WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
     set_tests_properties(browser.viewer PROPERTIES

@@ -1,7 +1,9 @@
 #!/usr/bin/env node
-// Browser test of the web viewer against the real terragrid-server and real KITTI scans.
+// Browser test of the web viewer against the real terragrid-server and real KITTI scans (or,
+// without them, the simulated test drive the build writes, in the same format).
 //
-//   node viewer_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR [--keep-server]
+//   node viewer_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR
+//                        [--fallback-sequence DIR] [--keep-server]
 //
 // Starts the server on a free loopback port, posts SemanticKITTI scans of sequence 00 with
 // their poses (T_world_velo = inv(Tr)·P_i·Tr), opens the page in headless Chromium (Debian's,
@@ -10,7 +12,8 @@
 // a height, the 3-D canvas drawing voxels, the status numbers, the downloads, the page
 // following a new scan without reloading, and a clean console. Screenshots of both views go to
 // the artefacts folder. Exits non-zero on failure; prints "N passed, N failed" last; prints
-// "skipped: ..." and exits 0 when Chromium, the shared data or playwright-core is absent.
+// "skipped: ..." and exits 0 when Chromium, playwright-core or both the shared data and the
+// fallback sequence are absent.
 import { spawn } from 'node:child_process';
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
@@ -65,9 +68,14 @@ for (const k of ['server', 'web', 'shared', 'artifacts']) {
     process.exit(2);
   }
 }
-const sequence = path.join(args.shared, 'data', 'semantickitti', 'sequences', '00');
+const hasScans = (dir) => dir && fs.existsSync(path.join(dir, 'velodyne', '000000.bin'));
+let sequence = path.join(args.shared, 'data', 'semantickitti', 'sequences', '00');
 if (!fs.existsSync(CHROMIUM)) skip(`${CHROMIUM} not installed`);
-if (!fs.existsSync(path.join(sequence, 'velodyne', '000000.bin'))) skip(`no KITTI scans under ${sequence}`);
+if (!hasScans(sequence)) {
+  if (!hasScans(args['fallback-sequence'])) skip(`no KITTI scans under ${sequence} and no --fallback-sequence`);
+  console.log(`no KITTI scans under ${sequence}: running on the simulated drive ${args['fallback-sequence']}`);
+  sequence = args['fallback-sequence'];
+}
 if (!fs.existsSync(args.server)) {
   console.error(`terragrid-server not found at ${args.server}`);
   process.exit(1);

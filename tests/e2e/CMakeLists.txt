@@ -16,8 +16,9 @@ if(TARGET terragrid-server AND TARGET terragrid-eval AND EXISTS ${CMAKE_CURRENT_
            COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py
                    --server $<TARGET_FILE:terragrid-server>
                    --eval $<TARGET_FILE:terragrid-eval>
-                   --sequence ${TERRAGRID_E2E_SEQUENCE})
-  # Also runs scripts/demo.sh --no-setup on this build. Exit code 77: the shared KITTI data is
-  # absent (the test prints why).
+                   --sequence ${TERRAGRID_E2E_SEQUENCE}
+                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+  # Also runs scripts/demo.sh --no-setup on this build. Without the shared KITTI data it runs on
+  # the simulated test drive; exit code 77 only when neither is there (the test prints why).
   set_tests_properties(e2e.replay_server PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900)
 endif()

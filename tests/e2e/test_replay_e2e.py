@@ -1,12 +1,13 @@
 #!/usr/bin/python3
 """End to end: a real terragrid-server on a free loopback port, scripts/kitti_replay.py
-streaming the shared KITTI scans into it over real HTTP, and terragrid-eval run on the same
-frames: the counts must be identical. Also the token, a stopped server and a broken sequence.
+streaming the shared KITTI scans (or, without them, the simulated test drive) into it over real
+HTTP, and terragrid-eval run on the same frames: the counts must be identical. Also the token,
+a stopped server and a broken sequence.
 
   /usr/bin/python3 tests/e2e/test_replay_e2e.py --server build/bin/terragrid-server \
       --eval build/bin/terragrid-eval --sequence ../shared/data/semantickitti/sequences/00
 
-Exit 0 all passed, 1 a failure, 77 skipped (shared data absent).
+Exit 0 all passed, 1 a failure, 77 skipped (neither the shared data nor the simulated drive).
 """
 
 import argparse
@@ -266,6 +267,49 @@ class DemoTest(unittest.TestCase):
         with self.assertRaises(OSError):
             urllib.request.urlopen(urls["viewer"], timeout=5)
 
+    def test_demo_without_the_sample_drives_a_simulated_street_and_says_so(self):
+        # A clone without ../shared: the demo still serves a live map, from terragrid-sim.
+        import signal
+        build = os.path.dirname(os.path.dirname(OPTS.server))
+        env = dict(os.environ, TERRAGRID_SHARED_DIR="/nonexistent")
+        proc = subprocess.Popen(
+            [os.path.join(REPO, "scripts", "demo.sh"), "--no-setup", "--build", build, "--port",
+             "0", "--rate", "0", "--sim-scans", "4"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+            env=env)
+        out = ""
+        try:
+            while "press Ctrl-C" not in out:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                out += line
+            self.assertIn("press Ctrl-C", out)
+            self.assertIn("the KITTI sample is not at /nonexistent/", out)
+            self.assertIn("simulated", out)
+            self.assertIn("4 scans processed", out)
+            urls = dict(re.findall(r"^  (tile|status)\s+(http://\S+)$", out, re.M))
+            with urllib.request.urlopen(urls["status"], timeout=30) as r:
+                self.assertEqual(json.loads(r.read())["scans_processed"], 4)
+            with urllib.request.urlopen(urls["tile"], timeout=30) as r:
+                png = r.read()
+            self.assertEqual(png[:8], b"\x89PNG\r\n\x1a\n")
+            from PIL import Image
+            import io
+            alpha = Image.open(io.BytesIO(png)).convert("RGBA").getchannel("A")
+            self.assertGreater(sum(1 for a in alpha.getdata() if a > 0), 1000, "a live map")
+        finally:
+            os.killpg(proc.pid, signal.SIGINT)
+            rest, _ = proc.communicate(timeout=60)
+        self.assertIn("server stopped", rest)
+
+    def test_demo_sim_rejects_an_unknown_scene(self):
+        proc = subprocess.run([os.path.join(REPO, "scripts", "demo.sh"), "--no-setup",
+                               "--sim", "moon"], capture_output=True, text=True, timeout=60)
+        self.assertEqual(proc.returncode, 1)
+        self.assertIn("no scene 'moon'", proc.stderr)
+        self.assertIn("urban", proc.stderr)
+
     def test_demo_without_the_data_says_so(self):
         proc = subprocess.run([os.path.join(REPO, "scripts", "demo.sh"), "--no-setup",
                                "--sequence", "/nonexistent/sequences/00"],
@@ -281,11 +325,19 @@ def main():
     p.add_argument("--server", required=True)
     p.add_argument("--eval", required=True)
     p.add_argument("--sequence", required=True)
+    p.add_argument("--fallback-sequence",
+                   help="a simulated drive in the same format, used when --sequence is absent")
     OPTS, rest = p.parse_known_args()
     OPTS.server, OPTS.eval = os.path.abspath(OPTS.server), os.path.abspath(OPTS.eval)
     if not os.path.isdir(os.path.join(OPTS.sequence, "velodyne")):
-        print("SKIPPED: the shared KITTI sequence is absent: %s" % OPTS.sequence)
-        return SKIP
+        fallback = OPTS.fallback_sequence
+        if not fallback or not os.path.isdir(os.path.join(fallback, "velodyne")):
+            print("SKIPPED: neither the shared KITTI sequence (%s) nor a simulated drive (%s)"
+                  % (OPTS.sequence, fallback))
+            return SKIP
+        print("the shared KITTI sequence is absent (%s): running on the simulated drive %s"
+              % (OPTS.sequence, fallback))
+        OPTS.sequence = fallback
     for binary in (OPTS.server, OPTS.eval):
         if not os.access(binary, os.X_OK):
             print("FAILED: %s is not an executable" % binary)

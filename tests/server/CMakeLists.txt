@@ -22,7 +22,11 @@ target_link_libraries(terragrid_server_tests PRIVATE terragrid_core PkgConfig::H
                       opencv_imgcodecs GTest::gtest_main)
 target_compile_definitions(terragrid_server_tests PRIVATE
   TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}"
+  TERRAGRID_TEST_DRIVE="${TERRAGRID_TEST_DRIVE}"
   TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>"
   TERRAGRID_EVAL_BIN="$<TARGET_FILE:terragrid-eval>")
 add_dependencies(terragrid_server_tests terragrid-server terragrid-eval)
+if(TARGET terragrid_test_drive)
+  add_dependencies(terragrid_server_tests terragrid_test_drive)
+endif()
 gtest_discover_tests(terragrid_server_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)

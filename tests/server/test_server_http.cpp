@@ -34,14 +34,17 @@ namespace fs = std::filesystem;
 
 const std::string kToken = "test-token-42";
 
+// A KITTI-format sequence: the shared KITTI scans when they are there, else the simulated drive
+// the build writes (tests/CMakeLists.txt), so every test here runs on any clone.
 std::string sequenceDir() {
-  return std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
+  const std::string kitti = std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
+  return fs::exists(kitti + "/velodyne") ? kitti : std::string(TERRAGRID_TEST_DRIVE);
 }
 
-#define REQUIRE_KITTI()                                                                    \
-  do {                                                                                     \
-    if (!fs::exists(sequenceDir() + "/velodyne"))                                          \
-      GTEST_SKIP() << "shared KITTI scans not found at " << sequenceDir() << " (skipped)"; \
+#define REQUIRE_KITTI()                                                                        \
+  do {                                                                                         \
+    ASSERT_TRUE(fs::exists(sequenceDir() + "/velodyne"))                                       \
+        << "neither the shared KITTI scans nor the simulated test drive at " << sequenceDir(); \
   } while (0)
 
 std::string readFile(const std::string& path) {

@@ -6,6 +6,7 @@
 #include <limits>
 #include <numeric>
 
+#include "point_indexing.hpp"
 #include "terragrid/label.hpp"
 #include "thread_pool.hpp"
 
@@ -16,19 +17,20 @@ namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr float kFloatMin = std::numeric_limits<float>::min();
 
-// What rasterization decided for a point (ALGORITHM 3.1).
-enum PointKind : std::uint8_t {
-  kOutside = 0,     // outside the grid or not finite: unclassified
-  kStatistics = 1,  // updates its cell's statistics
-  kIgnored = 2,     // too close or ring too high: classified, no statistics
-  kOutlier = 3,     // seen through confident ground: ground-side noise
-  kCandidate = 4,   // below the old ground: needs the ray test
-};
-
 // What patch detection needs of a cell, packed so a block is summed four lanes at a time:
 // {point count, count · variance, count · minimum z, minimum z}.
 typedef float CellVec __attribute__((vector_size(16)));
 constexpr CellVec kEmptyCell = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
+
+// A cell's running statistics (ALGORITHM 3.1 step 4), together so a point touches one line.
+struct CellStats {
+  float count, mean, m2, min_z;
+};
+constexpr CellStats kNoStats = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
+
+// Points per block of the rasterization pass: the block's records stay in L1 between indexing
+// and statistics.
+constexpr std::size_t kBlockPoints = 1024;
 
 using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point start) {
@@ -53,19 +55,18 @@ struct GroundSegmenter::Impl {
         tasks(pool.size() == 1 ? 1 : 4 * pool.size()),
         n(cells) {
     const std::size_t total = static_cast<std::size_t>(n) * n;
+    stats.assign(total, kNoStats);
     count.assign(total, 0.f);
-    mean.assign(total, 0.f);
-    m2.assign(total, 0.f);
-    min_z.assign(total, kFloatMax);
     variance.assign(total, 0.f);
     row_sum3.assign(total, 0.f);
     row_sum5.assign(total, 0.f);
     blocker.assign(total, 0);
     patch_input.assign(total, kEmptyCell);
     block_points.assign(static_cast<std::size_t>(tasks), std::vector<float>(cells, 0.f));
-    touched.reserve(total);
-    touched_parts.resize(static_cast<std::size_t>(pool.size()));
-    for (auto& part : touched_parts) part.reserve(total);  // no growth while scanning
+    // Every cell at most once per part: no growth while scanning (filled with −1 so the pages
+    // are faulted in now, not in the first scan).
+    touched_parts.assign(static_cast<std::size_t>(pool.size()), std::vector<int>(total, -1));
+    touched_count.assign(static_cast<std::size_t>(pool.size()), 0);
     part_flags.assign(static_cast<std::size_t>(tasks), 0);
     part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
@@ -74,16 +75,17 @@ struct GroundSegmenter::Impl {
   int tasks;
   int n;
   float resolution = 0.f;
-  std::vector<float> count, mean, m2, min_z, variance;
-  std::vector<float> row_sum3, row_sum5;         // counts summed along c, for the patch sums
-  std::vector<CellVec> patch_input;              // per cell, see CellVec
+  std::vector<CellStats> stats;
+  std::vector<float> count, variance;     // of the touched cells, for patches and classification
+  std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
+  std::vector<CellVec> patch_input;       // per cell, see CellVec
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
   std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
-  std::vector<int> touched;                      // cells with points this scan
-  std::vector<std::vector<int>> touched_parts;
-  std::vector<char> part_flags;          // one flag per task
-  std::vector<std::size_t> part_counts;  // one count per task
+  std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
+  std::vector<std::size_t> touched_count;        // per band: how many
+  std::vector<char> part_flags;                  // one flag per task
+  std::vector<std::size_t> part_counts;          // one count per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
   std::vector<float> expected;          // E(r, c)
   std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
@@ -95,7 +97,9 @@ struct GroundSegmenter::Impl {
   std::vector<std::uint8_t> kind;
   std::vector<float> distance;       // horizontal sensor–point distance
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
-  std::size_t candidates = 0;        // points below the old ground, for the ray test
+  // Points below the old ground in the last scan; many (a cold start) → blocker mask.
+  std::size_t candidates = std::numeric_limits<std::size_t>::max();
+  PointIndexing indexing;  // this scan's pose and grid for indexPoints
 };
 
 GroundSegmenter::GroundSegmenter(const Config& config)
@@ -119,9 +123,6 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
   m.distance.assign(kTypicalPoints, 1.f);
   m.kind.assign(kTypicalPoints, kOutside + 1);
-  for (auto& part : m.touched_parts) part.assign(part.capacity(), -1), part.clear();
-  m.touched.assign(m.touched.capacity(), -1);
-  m.touched.clear();
 
   const auto& s = config.segmentation;
   const std::size_t total = static_cast<std::size_t>(n) * n;
@@ -175,6 +176,7 @@ void GroundSegmenter::reset() {
   observed_layer_ = grid_.addLayer("observed", 0.f);
   scans_ = 0;
   map_points_.clear();
+  impl_->candidates = std::numeric_limits<std::size_t>::max();
 }
 
 GridSnapshot GroundSegmenter::snapshot() const {
@@ -187,9 +189,9 @@ std::size_t GroundSegmenter::memoryBytes() const {
   const Impl& m = *impl_;
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
-  total += bytes(m.count) + bytes(m.mean) + bytes(m.m2) + bytes(m.min_z) + bytes(m.variance);
+  total += bytes(m.stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_input);
   total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker);
-  total += bytes(m.touched) + bytes(m.expected) + bytes(m.min_patch_points);
+  total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
@@ -207,8 +209,7 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   timing_.move_ms = msSince(t);
 
   t = Clock::now();
-  transformPoints(cloud, sensor_pose);
-  rasterize(cloud);
+  rasterize(cloud, sensor_pose);
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
@@ -252,247 +253,257 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   });
 }
 
-// Appendix A.8: points go to the map frame in double precision and are stored as float.
-void GroundSegmenter::transformPoints(const PointCloud& cloud, const Pose& sensor_pose) {
-  const std::size_t count = cloud.size();
-  map_points_.resize(count);
-  Impl& m = *impl_;
-  m.cell.resize(count);
-  m.kind.resize(count);
-  m.distance.resize(count);
-  m.offset.resize(count);
-  const Eigen::Matrix3d rot = sensor_pose.linear();
-  const Eigen::Vector3d tr = sensor_pose.translation();
-  const float ox = static_cast<float>(origin_.x());
-  const float oy = static_cast<float>(origin_.y());
-  const int n = grid_.cells();
-  const double half = 0.5 * grid_.length();
-  const double gx = grid_.position().x();
-  const double gy = grid_.position().y();
-  const double inv_res = 1.0 / grid_.resolution();
-  const double n_cells = n;
-  const double min_dist_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
-  const bool rings = cloud.hasRings();
-  const int max_ring = config_.segmentation.max_ring;
-  const float* height = grid_.layer(height_layer_);
-  const int* row_offset = grid_.rowOffsets();
-  const int* col_index = grid_.colIndices();
-  const double precheck = config_.segmentation.outlier_precheck_m;
-  const int parts = m.tasks;
-  std::vector<std::size_t>& candidates = m.part_counts;
+namespace {
 
-  // Raw pointers: the byte-wide `kind` stores would otherwise make the compiler reload every
-  // vector's data pointer after each point.
-  const LidarPoint* const in = cloud.points.data();
-  const std::uint16_t* const ring = cloud.rings.data();
-  Eigen::Vector3f* const out = map_points_.data();
-  std::int32_t* const cell = m.cell.data();
-  std::int32_t* const offset = m.offset.data();
-  std::uint8_t* const kind = m.kind.data();
-  float* const distance = m.distance.data();
-  const double r00 = rot(0, 0), r01 = rot(0, 1), r02 = rot(0, 2);
-  const double r10 = rot(1, 0), r11 = rot(1, 1), r12 = rot(1, 2);
-  const double r20 = rot(2, 0), r21 = rot(2, 1), r22 = rot(2, 2);
-  const double tx = tr.x(), ty = tr.y(), tz = tr.z();
-  m.pool.run(parts, [&](int part) {
-    const auto [lo, hi] = chunk(count, parts, part);
-    // A branch-free pass the compiler can vectorize; non-finite inputs give NaN here.
-    for (std::size_t i = lo; i < hi; ++i) {
-      const double px = in[i].x, py = in[i].y, pz = in[i].z;
-      out[i] = Eigen::Vector3f(static_cast<float>(r00 * px + r01 * py + r02 * pz + tx),
-                               static_cast<float>(r10 * px + r11 * py + r12 * pz + ty),
-                               static_cast<float>(r20 * px + r21 * py + r22 * pz + tz));
-    }
-    std::size_t below = 0;
-    for (std::size_t i = lo; i < hi; ++i) {
-      const float x = out[i].x(), y = out[i].y(), z = out[i].z();
-      // ALGORITHM 3.1 step 1 (Appendix A.1): outside the square → not used, unclassified.
-      // u, v: cells from the +x / +y edge; inside when 0 <= u, v < N. A non-finite input makes
-      // x or y NaN or infinite (or z, with an axis-aligned pose), which fails these tests too.
-      const double u = ((gx + half) - x) * inv_res;
-      const double v = ((gy + half) - y) * inv_res;
-      if (!(u >= 0.0 && v >= 0.0 && u < n_cells && v < n_cells && std::fabs(z) <= kFloatMax)) {
-        cell[i] = -1;
-        kind[i] = kOutside;
-        continue;
-      }
-      const int r = static_cast<int>(u);
-      const int c = static_cast<int>(v);
-      const int o = row_offset[r] + col_index[c];
-      cell[i] = r * n + c;
-      offset[i] = o;
-      const float dx = x - ox;
-      const float dy = y - oy;
-      distance[i] = std::sqrt(dx * dx + dy * dy);
-      const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
-      // Step 2: self-hits and high rings are ignored for the statistics.
-      if ((rings && ring[i] > max_ring) || sqdist < min_dist_sq) {
-        kind[i] = kIgnored;
-        continue;
-      }
-      // Step 3 pre-check against the previous state.
-      const bool candidate = z < height[o] - precheck;
-      kind[i] = candidate ? kCandidate : kStatistics;
-      below += candidate;
-    }
-    candidates[static_cast<std::size_t>(part)] = below;
-  });
-  m.candidates = std::accumulate(candidates.begin(), candidates.begin() + parts, std::size_t{0});
-}
+// ALGORITHM 3.1 step 4 for a run of points: Welford per cell in input order (Appendix A.5).
+// A cell's statistics stay in registers while consecutive points fall into it (a ring sweeps
+// through a near cell point after point); the floats are those of updating memory point by point.
+// Cells seen for the first time are appended to `touched`.
+class StatsAccumulator {
+ public:
+  StatsAccumulator(CellStats* stats, int* touched, float origin_z, int cell_lo, int cell_hi)
+      : stats_(stats), touched_(touched), oz_(origin_z), lo_(cell_lo), hi_(cell_hi) {}
 
-// ALGORITHM 3.1: the below-ground outlier test (rays that pass under confident ground), then
-// the per-cell statistics, accumulated in input order so that any thread count gives the same
-// floats.
-void GroundSegmenter::rasterize(const PointCloud& cloud) {
+  // Adds the kStatistics points of [lo, hi) whose cell is in this accumulator's range.
+  void add(const std::uint8_t* kinds, const std::int32_t* cells, const Eigen::Vector3f* pts,
+           std::size_t lo, std::size_t hi) {
+    // Locals, not members: they stay in registers across the loop.
+    int current = current_;
+    CellStats s = s_;
+    int* touched = touched_;
+    CellStats* const stats = stats_;
+    const float oz = oz_;
+    const int cell_lo = lo_, cell_hi = hi_;
+    for (std::size_t i = lo; i < hi; ++i) {
+      const int cell = cells[i];
+      if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
+      if (cell != current) {
+        if (current >= 0) stats[current] = s;
+        current = cell;
+        s = stats[cell];
+        if (s.count == 0.f) *touched++ = cell;
+      }
+      const float z = pts[i].z();
+      const float plane_dist = z - oz;
+      float mean = s.mean;
+      if (mean == 0.f) mean = plane_dist;  // Welford seeded by the first point
+      const float delta = plane_dist - mean;
+      mean += delta / (s.count + 1.f);
+      s.mean = mean;
+      s.m2 += delta * (plane_dist - mean);
+      s.min_z = std::min(s.min_z, z - 0.0001f);
+      s.count += 1.f;
+    }
+    current_ = current;
+    s_ = s;
+    touched_ = touched;
+  }
+
+  // Writes the open cell back; returns the end of the touched cells.
+  int* finish() {
+    if (current_ >= 0) stats_[current_] = s_;
+    current_ = -1;
+    return touched_;
+  }
+
+ private:
+  CellStats* stats_;
+  int* touched_;
+  float oz_;
+  int lo_, hi_;
+  int current_ = -1;
+  CellStats s_ = kNoStats;
+};
+
+}  // namespace
+
+// ALGORITHM 3.1 in one pass over the points, block by block: each point goes to the map frame
+// (Appendix A.8: in double precision, stored as float) and to its cell, candidates below the old
+// ground take the ray test (rays that pass under confident ground are outliers), and the cell
+// statistics are accumulated in input order so that any thread count gives the same floats. On
+// one thread the statistics follow each block while its records are in L1; on more, they come
+// after the pass, each thread owning a band of rows.
+void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& sensor_pose) {
   Impl& m = *impl_;
   const int n = grid_.cells();
   const std::size_t count = cloud.size();
   const int parts = m.tasks;
   const auto& s = config_.segmentation;
+  map_points_.resize(count);
+  m.cell.resize(count);
+  m.kind.resize(count);
+  m.distance.resize(count);
+  m.offset.resize(count);
 
   // Reset the per-scan layers of the cells the last scan touched.
-  for (int i : m.touched) {
-    const auto k = static_cast<std::size_t>(i);
-    m.count[k] = 0.f;
-    m.mean[k] = 0.f;
-    m.m2[k] = 0.f;
-    m.min_z[k] = kFloatMax;
-    m.variance[k] = 0.f;
-    m.patch_input[k] = kEmptyCell;
-  }
-  m.touched.clear();
-
-  if (m.candidates > 0) {
-    // A blocker is a cell whose own confidence exceeds 0.01 and whose 3×3 confidence sum (top-left
-    // corner clamped to 2, Appendix A.6) exceeds the threshold. With many candidates (a cold
-    // start, when every ground point is below the initial height) a mask of all blockers is
-    // cheaper; with the few of a warm grid, each step tests its own cell.
-    const float* conf = grid_.layer(confidence_layer_);
-    const int* row_offset = grid_.rowOffsets();
-    const int* col_index = grid_.colIndices();
-    const float threshold = static_cast<float>(s.min_outlier_detection_ground_confidence);
-    auto blockSum = [&](int r, int c) {
-      const int r0 = std::max(r - 1, 2), c0 = std::max(c - 1, 2);
-      float sum = 0.f;
-      for (int dc = 0; dc < 3; ++dc) {
-        for (int dr = 0; dr < 3; ++dr) sum += conf[row_offset[r0 + dr] + col_index[c0 + dc]];
-      }
-      return sum;
-    };
-    constexpr std::size_t kMaskFrom = 10000;
-    const bool use_mask = m.candidates >= kMaskFrom;
-    bool any_blocker = true;
-    if (use_mask) {
-      std::vector<char>& part_blocker = m.part_flags;
-      m.pool.run(parts, [&](int part) {
-        const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
-        bool any = false;
-        for (int r = static_cast<int>(lo); r < static_cast<int>(hi); ++r) {
-          std::uint8_t* dst = m.blocker.data() + static_cast<std::size_t>(r) * n;
-          std::fill(dst, dst + n, 0);
-          if (r == 0 || r + 1 >= n) continue;
-          for (int c = 1; c + 1 < n; ++c) {
-            if (!(conf[row_offset[r] + col_index[c]] > 0.01f)) continue;
-            dst[c] = blockSum(r, c) > threshold;
-            any |= dst[c] != 0;
-          }
-        }
-        part_blocker[static_cast<std::size_t>(part)] = any;
-      });
-      any_blocker =
-          std::any_of(part_blocker.begin(), part_blocker.begin() + parts, [](char c) { return c; });
+  for (std::size_t part = 0; part < m.touched_parts.size(); ++part) {
+    const int* touched = m.touched_parts[part].data();
+    for (std::size_t t = 0; t < m.touched_count[part]; ++t) {
+      const auto k = static_cast<std::size_t>(touched[t]);
+      m.stats[k] = kNoStats;
+      m.count[k] = 0.f;
+      m.variance[k] = 0.f;
+      m.patch_input[k] = kEmptyCell;
     }
+    m.touched_count[part] = 0;
+  }
 
-    const float* height = grid_.layer(height_layer_);
-    const float ox = static_cast<float>(origin_.x());
-    const float oy = static_cast<float>(origin_.y());
-    const float oz = static_cast<float>(origin_.z());
-    const double half = 0.5 * grid_.length();
-    const double gx = grid_.position().x();
-    const double gy = grid_.position().y();
-    const double res = grid_.resolution();
-    const float min_descent = static_cast<float>(-s.outlier_ray_min_descent);
-    std::uint8_t* const kinds = m.kind.data();
-    const Eigen::Vector3f* const pts = map_points_.data();
+  PointIndexing& g = m.indexing;
+  const Eigen::Matrix3d rot = sensor_pose.linear();
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) g.rot[3 * r + c] = rot(r, c);
+    g.tr[r] = sensor_pose.translation()[r];
+  }
+  const double half = 0.5 * grid_.length();
+  const double gx = grid_.position().x();
+  const double gy = grid_.position().y();
+  const double res = grid_.resolution();
+  g.edge_x = gx + half;
+  g.edge_y = gy + half;
+  g.inv_res = 1.0 / res;
+  g.cells = n;
+  g.row0 = grid_.rowOffsets()[0] / n;
+  g.col0 = grid_.colIndices()[0];
+  g.origin_x = static_cast<float>(origin_.x());
+  g.origin_y = static_cast<float>(origin_.y());
+  g.min_dist_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
+  g.rings = cloud.hasRings() ? cloud.rings.data() : nullptr;
+  g.max_ring = s.max_ring;
+  g.height = grid_.layer(height_layer_);
+  g.precheck = s.outlier_precheck_m;
+  const PointRecords records{map_points_.data(), m.cell.data(), m.offset.data(), m.kind.data(),
+                             m.distance.data()};
+
+  // Step 3 (a), (b): a blocker is a cell whose own confidence exceeds 0.01 and whose 3×3
+  // confidence sum (top-left corner clamped to 2, Appendix A.6) exceeds the threshold. After a
+  // scan with many candidates (a cold start, when every ground point is below the initial
+  // height) a mask of all blockers is cheaper; with the few of a warm grid, each step tests its
+  // own cell. Both give the same answers.
+  const float* conf = grid_.layer(confidence_layer_);
+  const int* row_offset = grid_.rowOffsets();
+  const int* col_index = grid_.colIndices();
+  const float threshold = static_cast<float>(s.min_outlier_detection_ground_confidence);
+  auto blockSum = [&](int r, int c) {
+    const int r0 = std::max(r - 1, 2), c0 = std::max(c - 1, 2);
+    float sum = 0.f;
+    for (int dc = 0; dc < 3; ++dc) {
+      for (int dr = 0; dr < 3; ++dr) sum += conf[row_offset[r0 + dr] + col_index[c0 + dc]];
+    }
+    return sum;
+  };
+  constexpr std::size_t kMaskFrom = 10000;
+  const bool use_mask = m.candidates >= kMaskFrom;
+  bool any_blocker = true;
+  if (use_mask) {
+    std::vector<char>& part_blocker = m.part_flags;
+    m.pool.run(parts, [&](int part) {
+      const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
+      bool any = false;
+      for (int r = static_cast<int>(lo); r < static_cast<int>(hi); ++r) {
+        std::uint8_t* dst = m.blocker.data() + static_cast<std::size_t>(r) * n;
+        std::fill(dst, dst + n, 0);
+        if (r == 0 || r + 1 >= n) continue;
+        for (int c = 1; c + 1 < n; ++c) {
+          if (!(conf[row_offset[r] + col_index[c]] > 0.01f)) continue;
+          dst[c] = blockSum(r, c) > threshold;
+          any |= dst[c] != 0;
+        }
+      }
+      part_blocker[static_cast<std::size_t>(part)] = any;
+    });
+    any_blocker =
+        std::any_of(part_blocker.begin(), part_blocker.begin() + parts, [](char c) { return c; });
+  }
+
+  // Step 3 (c): the line of sight from the sensor to point i passes under a blocker's ground.
+  const float* height = grid_.layer(height_layer_);
+  const float ox = static_cast<float>(origin_.x());
+  const float oy = static_cast<float>(origin_.y());
+  const float oz = static_cast<float>(origin_.z());
+  const float min_descent = static_cast<float>(-s.outlier_ray_min_descent);
+  auto seenThroughGround = [&](const Eigen::Vector3f& p) {
+    if (!any_blocker) return false;
+    float vx = p.x() - ox, vy = p.y() - oy, vz = p.z() - oz;
+    const float len = std::sqrt(vx * vx + vy * vy + vz * vz);
+    vx /= len, vy /= len, vz /= len;
+    if (!(vz < min_descent)) return false;
+    const double len_sq = static_cast<double>(len) * len;
+    for (double step = s.outlier_ray_start_m;; step += s.outlier_ray_step_m) {
+      const float fs = static_cast<float>(step);
+      const double ax = fs * vx, ay = fs * vy, az = fs * vz;
+      if (!(ax * ax + ay * ay + az * az < len_sq)) return false;
+      const double px = fs * vx + ox;
+      const double py = fs * vy + oy;
+      const int r = static_cast<int>(-(((px - half) - gx) / res));
+      const int c = static_cast<int>(-(((py - half) - gy) / res));
+      if (r <= 0 || c <= 0 || r >= n - 1 || c >= n - 1) continue;
+      const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
+      // (c) the line of sight passes under the cell's ground ...
+      if (!(height[o] >= fs * vz + oz + s.outlier_tolerance)) continue;
+      // ... (a), (b): which is confident.
+      const bool blocker = use_mask ? m.blocker[static_cast<std::size_t>(r) * n + c] != 0
+                                    : conf[o] > 0.01f && blockSum(r, c) > threshold;
+      if (blocker) return true;
+    }
+  };
+  // Indexes [lo, hi) and settles its candidates; returns how many there were.
+  const LidarPoint* const in = cloud.points.data();
+  std::uint8_t* const kinds = m.kind.data();
+  const std::int32_t* const cells = m.cell.data();
+  const Eigen::Vector3f* const pts = map_points_.data();
+  auto indexBlock = [&](std::size_t lo, std::size_t hi) {
+    const std::size_t below = indexPoints(g, in, lo, hi, records);
+    if (below == 0) return below;
+    for (std::size_t i = lo; i < hi; ++i) {
+      if (kinds[i] == kCandidate) kinds[i] = seenThroughGround(pts[i]) ? kOutlier : kStatistics;
+    }
+    return below;
+  };
+
+  if (m.pool.size() == 1) {
+    std::size_t below = 0;
+    StatsAccumulator stats(m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n);
+    for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
+      const std::size_t hi = std::min(lo + kBlockPoints, count);
+      below += indexBlock(lo, hi);
+      stats.add(kinds, cells, pts, lo, hi);
+    }
+    m.touched_count[0] = static_cast<std::size_t>(stats.finish() - m.touched_parts[0].data());
+    m.candidates = below;
+  } else {
+    std::vector<std::size_t>& below = m.part_counts;
     m.pool.run(parts, [&](int part) {
       const auto [lo, hi] = chunk(count, parts, part);
-      for (std::size_t i = lo; i < hi; ++i) {
-        if (kinds[i] != kCandidate) continue;
-        kinds[i] = kStatistics;
-        if (!any_blocker) continue;
-        const Eigen::Vector3f& p = pts[i];
-        float vx = p.x() - ox, vy = p.y() - oy, vz = p.z() - oz;
-        const float len = std::sqrt(vx * vx + vy * vy + vz * vz);
-        vx /= len, vy /= len, vz /= len;
-        if (!(vz < min_descent)) continue;
-        const double len_sq = static_cast<double>(len) * len;
-        for (double step = s.outlier_ray_start_m;; step += s.outlier_ray_step_m) {
-          const float fs = static_cast<float>(step);
-          const double ax = fs * vx, ay = fs * vy, az = fs * vz;
-          if (!(ax * ax + ay * ay + az * az < len_sq)) break;
-          const double px = fs * vx + ox;
-          const double py = fs * vy + oy;
-          const int r = static_cast<int>(-(((px - half) - gx) / res));
-          const int c = static_cast<int>(-(((py - half) - gy) / res));
-          if (r <= 0 || c <= 0 || r >= n - 1 || c >= n - 1) continue;
-          const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
-          // (c) the line of sight passes under the cell's ground ...
-          if (!(height[o] >= fs * vz + oz + s.outlier_tolerance)) continue;
-          // ... (a), (b): which is confident.
-          const bool blocker = use_mask ? m.blocker[static_cast<std::size_t>(r) * n + c] != 0
-                                        : conf[o] > 0.01f && blockSum(r, c) > threshold;
-          if (blocker) {
-            kinds[i] = kOutlier;
-            break;
-          }
-        }
-      }
+      std::size_t sum = 0;
+      for (std::size_t b = lo; b < hi; b += kBlockPoints)
+        sum += indexBlock(b, std::min(b + kBlockPoints, hi));
+      below[static_cast<std::size_t>(part)] = sum;
     });
+    m.candidates = std::accumulate(below.begin(), below.begin() + parts, std::size_t{0});
   }
 
-  // Statistics (step 4), each thread owning a band of rows, points in input order (every band
-  // reads all points, so one band per thread).
+  // Statistics on more threads (each band reads all points, so one band per thread), then each
+  // touched cell's variance and patch input.
   const int bands = m.pool.size();
   m.pool.run(bands, [&](int part) {
-    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
-    const int lo = static_cast<int>(row_lo) * n;
-    const int hi = static_cast<int>(row_hi) * n;
-    const float oz = static_cast<float>(origin_.z());
-    auto& touched = m.touched_parts[static_cast<std::size_t>(part)];
-    touched.clear();
-    const std::int32_t* const cells = m.cell.data();
-    const std::uint8_t* const kinds = m.kind.data();
-    const Eigen::Vector3f* const pts = map_points_.data();
-    float* const counts = m.count.data();
-    float* const means = m.mean.data();
-    float* const m2 = m.m2.data();
-    float* const min_z = m.min_z.data();
-    for (std::size_t i = 0; i < count; ++i) {
-      const int cell = cells[i];
-      if (cell < lo || cell >= hi || kinds[i] != kStatistics) continue;
-      const auto k = static_cast<std::size_t>(cell);
-      const float z = pts[i].z();
-      const float points = counts[k];
-      float mean = means[k];
-      if (points == 0.f) touched.push_back(cell);
-      const float plane_dist = z - oz;
-      if (mean == 0.f) mean = plane_dist;  // Appendix A.5: Welford seeded by the first point
-      const float delta = plane_dist - mean;
-      mean += delta / (points + 1.f);
-      means[k] = mean;
-      m2[k] += delta * (plane_dist - mean);
-      min_z[k] = std::min(min_z[k], z - 0.0001f);
-      counts[k] = points + 1.f;
+    int* const touched = m.touched_parts[static_cast<std::size_t>(part)].data();
+    std::size_t& touched_count = m.touched_count[static_cast<std::size_t>(part)];
+    if (bands > 1) {
+      const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
+      StatsAccumulator stats(m.stats.data(), touched, oz, static_cast<int>(row_lo) * n,
+                             static_cast<int>(row_hi) * n);
+      stats.add(kinds, cells, pts, 0, count);
+      touched_count = static_cast<std::size_t>(stats.finish() - touched);
     }
-    for (int cell : touched) {
-      const auto k = static_cast<std::size_t>(cell);
-      m.variance[k] = m.m2[k] / (m.count[k] + kFloatMin);
-      m.patch_input[k] =
-          CellVec{m.count[k], m.count[k] * m.variance[k], m.count[k] * m.min_z[k], m.min_z[k]};
+    for (std::size_t t = 0; t < touched_count; ++t) {
+      const auto k = static_cast<std::size_t>(touched[t]);
+      const CellStats& st = m.stats[k];
+      const float variance = st.m2 / (st.count + kFloatMin);
+      m.count[k] = st.count;
+      m.variance[k] = variance;
+      m.patch_input[k] = CellVec{st.count, st.count * variance, st.count * st.min_z, st.min_z};
     }
   });
-  for (const auto& part : m.touched_parts)
-    m.touched.insert(m.touched.end(), part.begin(), part.end());
 }
 
 // ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this

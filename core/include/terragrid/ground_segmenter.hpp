@@ -88,8 +88,7 @@ class GroundSegmenter {
  private:
   struct Impl;
   void moveGrid(const Pose& sensor_pose);
-  void transformPoints(const PointCloud& cloud, const Pose& sensor_pose);
-  void rasterize(const PointCloud& cloud);
+  void rasterize(const PointCloud& cloud, const Pose& sensor_pose);
   void detectGroundPatches();
   void interpolateSpiral();
   void classify(std::vector<std::uint8_t>& labels);

@@ -1,11 +1,14 @@
 #include "terragrid/ground_segmenter.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <limits>
 #include <numeric>
 
+#include "patch_sums.hpp"
+#include "point_classification.hpp"
 #include "point_indexing.hpp"
 #include "terragrid/label.hpp"
 #include "thread_pool.hpp"
@@ -16,11 +19,6 @@ namespace {
 
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr float kFloatMin = std::numeric_limits<float>::min();
-
-// What patch detection needs of a cell, packed so a block is summed four lanes at a time:
-// {point count, count · variance, count · minimum z, minimum z}.
-typedef float CellVec __attribute__((vector_size(16)));
-constexpr CellVec kEmptyCell = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
 
 // A cell's running statistics (ALGORITHM 3.1 step 4), together so a point touches one line.
 struct CellStats {
@@ -61,12 +59,18 @@ struct GroundSegmenter::Impl {
     row_sum3.assign(total, 0.f);
     row_sum5.assign(total, 0.f);
     blocker.assign(total, 0);
-    patch_input.assign(total, kEmptyCell);
+    patch_var.assign(total, 0.f);
+    patch_min.assign(total, 0.f);
+    patch_low.assign(total, kFloatMax);
+    block_sums.assign(static_cast<std::size_t>(tasks), std::vector<float>(3 * cells, 0.f));
     block_points.assign(static_cast<std::size_t>(tasks), std::vector<float>(cells, 0.f));
     // Every cell at most once per part: no growth while scanning (filled with −1 so the pages
     // are faulted in now, not in the first scan).
     touched_parts.assign(static_cast<std::size_t>(pool.size()), std::vector<int>(total, -1));
     touched_count.assign(static_cast<std::size_t>(pool.size()), 0);
+    obstacle_cells.assign(static_cast<std::size_t>(pool.size()), std::vector<int>(total, -1));
+    obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
+    part_label_counts.assign(static_cast<std::size_t>(tasks), {});
     part_flags.assign(static_cast<std::size_t>(tasks), 0);
     part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
@@ -78,14 +82,19 @@ struct GroundSegmenter::Impl {
   std::vector<CellStats> stats;
   std::vector<float> count, variance;     // of the touched cells, for patches and classification
   std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
-  std::vector<CellVec> patch_input;       // per cell, see CellVec
+  // What patch detection sums over a block, one plane each (see PatchPlanes).
+  std::vector<float> patch_var, patch_min, patch_low;
+  std::vector<std::vector<float>> block_sums;    // per task: a row's block sums (3 × N)
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
   std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
   std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
   std::vector<std::size_t> touched_count;        // per band: how many
-  std::vector<char> part_flags;                  // one flag per task
-  std::vector<std::size_t> part_counts;          // one count per task
+  std::vector<std::vector<int>> obstacle_cells;  // per band: offsets with obstacles this scan
+  std::vector<std::size_t> obstacle_count;       // per band: how many
+  std::vector<std::array<std::size_t, 4>> part_label_counts;  // per task: points per label
+  std::vector<char> part_flags;                               // one flag per task
+  std::vector<std::size_t> part_counts;                       // one count per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
   std::vector<float> expected;          // E(r, c)
   std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
@@ -189,12 +198,14 @@ std::size_t GroundSegmenter::memoryBytes() const {
   const Impl& m = *impl_;
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
-  total += bytes(m.stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_input);
+  total += bytes(m.stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_var) +
+           bytes(m.patch_min) + bytes(m.patch_low);
   total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
+  for (const auto& part : m.obstacle_cells) total += bytes(part);
   return total;
 }
 
@@ -343,7 +354,9 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& sensor_pose
       m.stats[k] = kNoStats;
       m.count[k] = 0.f;
       m.variance[k] = 0.f;
-      m.patch_input[k] = kEmptyCell;
+      m.patch_var[k] = 0.f;
+      m.patch_min[k] = 0.f;
+      m.patch_low[k] = kFloatMax;
     }
     m.touched_count[part] = 0;
   }
@@ -501,7 +514,9 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& sensor_pose
       const float variance = st.m2 / (st.count + kFloatMin);
       m.count[k] = st.count;
       m.variance[k] = variance;
-      m.patch_input[k] = CellVec{st.count, st.count * variance, st.count * st.min_z, st.min_z};
+      m.patch_var[k] = st.count * variance;
+      m.patch_min[k] = st.count * st.min_z;
+      m.patch_low[k] = st.min_z;
     }
   });
 }
@@ -534,6 +549,7 @@ void GroundSegmenter::detectGroundPatches() {
   const int* col_index = grid_.colIndices();
   const int first = 2, last = n - 3;
   const float point_threshold = static_cast<float>(s.point_count_cell_variance_threshold);
+  const PatchPlanes planes{m.patch_var.data(), m.patch_min.data(), m.patch_low.data(), n};
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
@@ -549,7 +565,26 @@ void GroundSegmenter::detectGroundPatches() {
       }
       for (int c = small_lo; c < small_hi; ++c) points[c] = s3[c - n] + s3[c] + s3[c + n];
 
+      // Steps 3 and 4 over the cells step 1 keeps: block sums of count · variance and
+      // count · minimum and the minimum of the minima, 5 × 5 outside the disc, 3 × 3 inside.
+      int keep_lo = last + 1, keep_hi = first;
       for (int c = first; c <= last; ++c) {
+        if (points[c] < m.min_patch_points[row + c]) continue;
+        keep_lo = std::min(keep_lo, c);
+        keep_hi = c + 1;
+      }
+      if (keep_lo >= keep_hi) continue;
+      float* const sum_var = m.block_sums[static_cast<std::size_t>(part)].data();
+      float* const sum_min = sum_var + n;
+      float* const low = sum_min + n;
+      auto blockSums = [&](int half, int c_lo, int c_hi) {
+        if (c_lo < c_hi) patchBlockSums(planes, half, r, c_lo, c_hi, sum_var, sum_min, low);
+      };
+      blockSums(2, keep_lo, std::min(keep_hi, small_lo));
+      blockSums(1, std::max(keep_lo, small_lo), std::min(keep_hi, small_hi));
+      blockSums(2, std::max(keep_lo, std::max(small_lo, small_hi)), keep_hi);
+
+      for (int c = keep_lo; c < keep_hi; ++c) {
         const std::size_t i = row + c;
         const float block_points = points[c];
         // Step 1: skip (almost) empty patches.
@@ -562,19 +597,9 @@ void GroundSegmenter::detectGroundPatches() {
         float& old_confidence = confidence[o];
         const float expected = m.expected[i];
         const int size = 2 * half + 1;
-        // Steps 3 and 4: patch variance and ground candidates over the block.
-        CellVec sum = kEmptyCell, minimum = kEmptyCell;
-        for (int dr = -half; dr <= half; ++dr) {
-          const CellVec* cells = m.patch_input.data() + i + dr * n;
-          for (int dc = -half; dc <= half; ++dc) {
-            const CellVec v = cells[dc];
-            sum += v;
-            minimum = minimum < v ? minimum : v;
-          }
-        }
-        const float weighted_var = sum[1];
-        const float weighted_min = sum[2];
-        const float local_min = minimum[3];
+        const float weighted_var = sum_var[c];
+        const float weighted_min = sum_min[c];
+        const float local_min = low[c];
         const float patch_var =
             m.count[i] >= point_threshold ? m.variance[i] : weighted_var / block_points;
         const float ground_level = weighted_min / block_points;
@@ -681,74 +706,94 @@ void GroundSegmenter::interpolateSpiral() {
 }
 
 // ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's
-// variance; every point inside the grid is classified (Appendix A.7 fix).
+// variance; every point inside the grid is classified (Appendix A.7 fix). Then the obstacle
+// layer (obstacle points per cell in this scan) and the observed layer (1 where a classified
+// point fell since the cell entered the window). On one thread both follow each block while its
+// records are in L1; on more, the layers come after, each thread owning a band of rows.
 void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   Impl& m = *impl_;
+  const int n = grid_.cells();
   const std::size_t count = map_points_.size();
   labels.resize(count);
   const int parts = m.tasks;
   const auto& s = config_.segmentation;
-  const double slope = s.minimum_distance_factor * 5.0;
-  const double max_t = s.minimum_point_height_threshold;
-  const double min_t = s.minimum_point_height_obstacle_threshold;
-  const float* height = grid_.layer(height_layer_);
-  const std::uint8_t* const kinds = m.kind.data();
+  PointClassification in;
+  in.kind = m.kind.data();
+  in.cell = m.cell.data();
+  in.offset = m.offset.data();
+  in.distance = m.distance.data();
+  in.points = map_points_.data();
+  in.variance = m.variance.data();
+  in.height = grid_.layer(height_layer_);
+  in.slope = s.minimum_distance_factor * 5.0;
+  in.max_tolerance = s.minimum_point_height_threshold;
+  in.min_tolerance = s.minimum_point_height_obstacle_threshold;
+  std::uint8_t* const out = labels.data();
+
+  // The obstacle layer is 0 but where the last scan counted obstacles.
+  float* const obstacles = grid_.layer(obstacle_layer_);
+  float* const observed = grid_.layer(observed_layer_);
+  for (std::size_t band = 0; band < m.obstacle_cells.size(); ++band) {
+    const int* cells = m.obstacle_cells[band].data();
+    for (std::size_t k = 0; k < m.obstacle_count[band]; ++k) obstacles[cells[k]] = 0.f;
+    m.obstacle_count[band] = 0;
+  }
+  // The layers for the points [lo, hi) whose cell is in [cell_lo, cell_hi); cells whose first
+  // obstacle this is are appended to `first`.
   const std::int32_t* const cells = m.cell.data();
   const std::int32_t* const offsets = m.offset.data();
-  const float* const distances = m.distance.data();
-  const float* const variances = m.variance.data();
-  const Eigen::Vector3f* const pts = map_points_.data();
-  std::uint8_t* const out = labels.data();
-  m.pool.run(parts, [&](int part) {
-    const auto [lo, hi] = chunk(count, parts, part);
+  auto markLayers = [&](std::size_t lo, std::size_t hi, int cell_lo, int cell_hi, int* first) {
     for (std::size_t i = lo; i < hi; ++i) {
-      const std::uint8_t k = kinds[i];
-      if (k == kOutside) {
-        out[i] = static_cast<std::uint8_t>(Label::kUnclassified);
+      const std::uint8_t label = out[i];
+      if (label == static_cast<std::uint8_t>(Label::kUnclassified) || cells[i] < cell_lo ||
+          cells[i] >= cell_hi)
         continue;
+      const std::int32_t o = offsets[i];
+      observed[o] = 1.f;
+      if (label == static_cast<std::uint8_t>(Label::kObstacle)) {
+        if (obstacles[o] == 0.f) *first++ = o;
+        obstacles[o] += 1.f;
       }
-      if (k == kOutlier) {
-        out[i] = static_cast<std::uint8_t>(Label::kOutlier);
-        continue;
-      }
-      const double ground = height[offsets[i]];
-      const float variance = variances[cells[i]];
-      // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
-      const double tolerance =
-          std::max(std::min((slope * distances[i]) / variance * max_t, max_t), min_t);
-      out[i] = static_cast<std::uint8_t>(tolerance + ground < pts[i].z() ? Label::kObstacle
-                                                                         : Label::kGround);
     }
-  });
+    return first;
+  };
 
-  // The obstacle layer: obstacle points per cell in this scan. The observed layer: 1 where a
-  // classified point fell since the cell entered the window.
-  float* obstacles = grid_.layer(obstacle_layer_);
-  float* observed = grid_.layer(observed_layer_);
-  grid_.fill(obstacle_layer_, 0.f);
+  std::size_t totals[4] = {0, 0, 0, 0};
+  if (m.pool.size() == 1) {
+    int* const first = m.obstacle_cells[0].data();
+    int* end = first;
+    for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
+      const std::size_t hi = std::min(lo + kBlockPoints, count);
+      classifyPoints(in, lo, hi, out, totals);
+      end = markLayers(lo, hi, 0, n * n, end);
+    }
+    m.obstacle_count[0] = static_cast<std::size_t>(end - first);
+  } else {
+    m.pool.run(parts, [&](int part) {
+      const auto [lo, hi] = chunk(count, parts, part);
+      std::size_t* c = m.part_label_counts[static_cast<std::size_t>(part)].data();
+      std::fill(c, c + 4, 0);
+      classifyPoints(in, lo, hi, out, c);
+    });
+    for (int part = 0; part < parts; ++part) {
+      for (int k = 0; k < 4; ++k)
+        totals[k] += m.part_label_counts[static_cast<std::size_t>(part)][k];
+    }
+    const int bands = m.pool.size();
+    m.pool.run(bands, [&](int band) {
+      const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, band);
+      int* const first = m.obstacle_cells[static_cast<std::size_t>(band)].data();
+      int* const end =
+          markLayers(0, count, static_cast<int>(row_lo) * n, static_cast<int>(row_hi) * n, first);
+      m.obstacle_count[static_cast<std::size_t>(band)] = static_cast<std::size_t>(end - first);
+    });
+  }
   counts_ = SegmentationCounts{};
   counts_.points = count;
-  for (std::size_t i = 0; i < count; ++i) {
-    switch (static_cast<Label>(labels[i])) {
-      case Label::kObstacle: {
-        ++counts_.obstacle;
-        obstacles[m.offset[i]] += 1.f;
-        observed[m.offset[i]] = 1.f;
-        break;
-      }
-      case Label::kGround:
-        ++counts_.ground;
-        observed[m.offset[i]] = 1.f;
-        break;
-      case Label::kOutlier:
-        ++counts_.outlier;
-        observed[m.offset[i]] = 1.f;
-        break;
-      case Label::kUnclassified:
-        ++counts_.unclassified;
-        break;
-    }
-  }
+  counts_.unclassified = totals[static_cast<int>(Label::kUnclassified)];
+  counts_.ground = totals[static_cast<int>(Label::kGround)];
+  counts_.obstacle = totals[static_cast<int>(Label::kObstacle)];
+  counts_.outlier = totals[static_cast<int>(Label::kOutlier)];
 }
 
 }  // namespace terragrid

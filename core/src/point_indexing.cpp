@@ -79,8 +79,11 @@ template <typename V>
 __attribute__((target_clones("avx2", "default")))
 #endif
 std::size_t
-indexPoints(const PointIndexing& g, const LidarPoint* in, std::size_t lo, std::size_t hi,
-            const PointRecords& out) {
+indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo, std::size_t hi,
+            const PointRecords& records) {
+  // Local copies: the byte-wide kind stores could otherwise alias the inputs' pointers.
+  const PointIndexing g = indexing;
+  const PointRecords out = records;
   std::size_t below = 0;
   std::size_t i = lo;
   const Ints n_lanes = {g.cells, g.cells, g.cells, g.cells};

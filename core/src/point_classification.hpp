@@ -1,0 +1,30 @@
+#pragma once
+// Point classification (ALGORITHM 3.4): obstacle if z > h + t, with the tolerance t from the
+// distance and the cell's variance. Four points at a time on double lanes (the tolerance's
+// division is the cost), compiled also for AVX2 and chosen at load time; every lane does the
+// scalar expression's IEEE operations in its order, without FMA contraction, so the labels are
+// the same on every CPU.
+#include <Eigen/Core>
+#include <cstddef>
+#include <cstdint>
+
+namespace terragrid {
+
+struct PointClassification {
+  const std::uint8_t* kind = nullptr;       // PointKind per point
+  const std::int32_t* cell = nullptr;       // logical cell per point
+  const std::int32_t* offset = nullptr;     // physical offset per point
+  const float* distance = nullptr;          // horizontal sensor distance per point
+  const Eigen::Vector3f* points = nullptr;  // map frame
+  const float* variance = nullptr;          // per logical cell, this scan
+  const float* height = nullptr;            // terrain per physical offset, after this scan
+  double slope = 0.0;                       // minimum_distance_factor · 5
+  double max_tolerance = 0.0;               // minimum_point_height_threshold
+  double min_tolerance = 0.0;               // minimum_point_height_obstacle_threshold
+};
+
+// Labels points [lo, hi) (Label codes) and adds how many got each code to counts[code].
+void classifyPoints(const PointClassification& p, std::size_t lo, std::size_t hi,
+                    std::uint8_t* labels, std::size_t counts[4]);
+
+}  // namespace terragrid

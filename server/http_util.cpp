@@ -77,7 +77,33 @@ std::optional<std::array<double, 3>> Query::triple(const char* name) const {
   return out;
 }
 
+bool jsonDeeperThan(std::string_view text, std::size_t max_depth) {
+  std::size_t depth = 0;
+  bool in_string = false, escaped = false;
+  for (const char c : text) {
+    if (in_string) {
+      if (escaped) {
+        escaped = false;
+      } else if (c == '\\') {
+        escaped = true;
+      } else if (c == '"') {
+        in_string = false;
+      }
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > max_depth) return true;
+    } else if ((c == ']' || c == '}') && depth > 0) {
+      --depth;
+    }
+  }
+  return false;
+}
+
 nlohmann::json parseJsonBody(const httplib::Request& req) {
+  if (jsonDeeperThan(req.body, kMaxJsonDepth))
+    throw HttpError(400, "bad_json",
+                    "body nests arrays/objects deeper than " + std::to_string(kMaxJsonDepth));
   try {
     return nlohmann::json::parse(req.body);
   } catch (const nlohmann::json::parse_error& e) {

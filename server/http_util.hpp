@@ -42,7 +42,14 @@ class Query {
   const httplib::Request& req_;
 };
 
-// Parses a request body as JSON (400 "bad_json" with the parser's message).
+// Parses a request body as JSON (400 "bad_json" with the parser's message; deeper than
+// kMaxJsonDepth: 400 "bad_json" before parsing).
 nlohmann::json parseJsonBody(const httplib::Request& req);
+
+// Arrays and objects nested deeper than this are refused (a pose needs 2).
+constexpr std::size_t kMaxJsonDepth = 32;
+// Whether JSON text nests arrays/objects deeper than `max_depth` (brackets inside strings do
+// not count). A linear scan without allocation, done before the parser builds anything.
+bool jsonDeeperThan(std::string_view text, std::size_t max_depth);
 
 }  // namespace terragrid::server

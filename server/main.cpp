@@ -19,6 +19,7 @@
 #include <httplib.h>
 
 #include "buffered_http_server.hpp"
+#include "request_policy.hpp"
 
 namespace {
 
@@ -102,6 +103,10 @@ int main(int argc, char** argv) {
   options.api_token = config.server.api_token;
   options.web_dir = config.server.web_dir.empty() ? std::string(TERRAGRID_SOURCE_DIR) + "/web"
                                                   : config.server.web_dir;
+  options.cors_allowed_origins =
+      terragrid::server::RequestPolicy::splitList(config.server.cors_allowed_origins);
+  options.allowed_hosts = terragrid::server::RequestPolicy::splitList(config.server.allowed_hosts);
+  options.loopback_bind = terragrid::server::RequestPolicy::isLoopback(config.server.bind);
 
   // SIGINT/SIGTERM go to one thread (blocked everywhere else, before any thread starts).
   sigset_t signals;
@@ -118,18 +123,15 @@ int main(int argc, char** argv) {
   mallopt(M_TRIM_THRESHOLD, 256 * 1024 * 1024);
 
   terragrid::server::MapService service(config);
-  terragrid::server::BufferedHttpServer server;
-  const int threads = std::max(config.server.http_threads, 1);
-  server.new_task_queue = [threads] {
-    return new httplib::ThreadPool(static_cast<size_t>(threads));
-  };
+  terragrid::server::ConnectionLimits limits;
+  limits.max_connections = static_cast<std::size_t>(config.server.max_connections);
+  limits.request_timeout_s = config.server.request_timeout_s;
+  limits.read_timeout_s = config.server.read_timeout_s;
+  limits.keep_alive_timeout_s = config.server.keep_alive_timeout_s;
+  limits.max_header_count = static_cast<std::size_t>(config.server.max_header_count);
+  limits.max_header_bytes = static_cast<std::size_t>(config.server.max_header_bytes);
+  terragrid::server::BufferedHttpServer server(limits);
   server.set_payload_max_length(static_cast<size_t>(config.server.max_body_bytes));
-  const double timeout = config.server.read_timeout_s;
-  server.set_read_timeout(static_cast<time_t>(timeout),
-                          static_cast<time_t>((timeout - std::floor(timeout)) * 1e6));
-  server.set_keep_alive_timeout(2);
-  // A vehicle keeps one connection open (httplib closes it after 5 requests by default).
-  server.set_keep_alive_max_count(100000);
   // Small answers after big bodies: without TCP_NODELAY, Nagle + delayed ACK add up to 40 ms.
   server.set_tcp_nodelay(true);
 
@@ -153,7 +155,7 @@ int main(int argc, char** argv) {
     sigwait(&signals, &sig);
     if (sig != 0) {
       std::cerr << "terragrid-server: signal " << sig << ", finishing the scans in flight\n";
-      server.stop();
+      server.stopAll();  // idle connections close at once, requests in flight get 0.5 s
     }
   });
 
@@ -161,7 +163,7 @@ int main(int argc, char** argv) {
                                ? "[" + config.server.bind + "]"
                                : config.server.bind;
   std::cout << "terragrid-server listening on http://" << host << ":" << port << std::endl;
-  const bool ok = server.listen_after_bind();
+  const bool ok = server.serve();
   // listen returns after the HTTP workers finished their requests; then the queued scans.
   service.stop();
   if (signal_thread.joinable()) {

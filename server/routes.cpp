@@ -15,7 +15,9 @@
 #include "terragrid/scan_decoder.hpp"
 #include "terragrid/tile_renderer.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
+#include "buffered_http_server.hpp"
 #include "http_util.hpp"
+#include "request_policy.hpp"
 
 namespace terragrid::server {
 namespace {
@@ -502,27 +504,14 @@ std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Res
     if (res.status == 413)
       throw HttpError(413, "payload_too_large",
                       "body over the limit of " + std::to_string(max_bytes) + " bytes");
+    if (requestTimedOut())
+      throw HttpError(408, "request_timeout",
+                      "the body did not arrive within server.request_timeout_s");
     throw HttpError(400, "bad_body", "the body ended before its Content-Length");
   }
+  if (body.empty())
+    throw HttpError(400, "empty_body", "the request has no body: send the scan as the body");
   return {reinterpret_cast<const std::uint8_t*>(body.data()), body.size()};
-}
-
-bool tokenMatches(const std::string& header, const std::string& token) {
-  const std::string expected = "Bearer " + token;
-  if (header.size() != expected.size()) return false;
-  unsigned char diff = 0;  // constant time
-  for (std::size_t i = 0; i < header.size(); ++i)
-    diff |= static_cast<unsigned char>(header[i] ^ expected[i]);
-  return diff == 0;
-}
-
-// POSTs need the bearer token when one is configured (401 otherwise).
-void requireToken(const Context& ctx, const httplib::Request& req, httplib::Response& res) {
-  if (ctx.options.api_token.empty() ||
-      tokenMatches(req.get_header_value("Authorization"), ctx.options.api_token))
-    return;
-  res.set_header("WWW-Authenticate", "Bearer");
-  throw HttpError(401, "unauthorized", "a valid 'Authorization: Bearer <token>' is required");
 }
 
 const char* codeForStatus(int status) {
@@ -531,10 +520,14 @@ const char* codeForStatus(int status) {
       return "bad_request";
     case 401:
       return "unauthorized";
+    case 403:
+      return "forbidden";
     case 404:
       return "not_found";
     case 405:
       return "method_not_allowed";
+    case 408:
+      return "request_timeout";
     case 413:
       return "payload_too_large";
     case 415:
@@ -567,12 +560,8 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
         sendError(res, 500, "internal", e.what());
       }
     };
-    Handler handler = [ctx, route, post, guarded](const httplib::Request& req,
-                                                  httplib::Response& res) {
-      guarded(res, [&] {
-        if (post) requireToken(*ctx, req, res);
-        route.handler(*ctx, req, res);
-      });
+    Handler handler = [ctx, route, guarded](const httplib::Request& req, httplib::Response& res) {
+      guarded(res, [&] { route.handler(*ctx, req, res); });
     };
     if (route.body_handler) {
       const auto limit = static_cast<std::size_t>(config.server.max_body_bytes);
@@ -582,7 +571,6 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
         guarded(res, [&] {
           // Body first, whatever the answer: keeps a kept-alive connection in step.
           const auto body = readBody(req, res, reader, limit);
-          requireToken(*ctx, req, res);
           route.body_handler(*ctx, req, body, res);
         });
       };
@@ -615,8 +603,22 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
         }
         sendError(res, 500, "internal", what);
       });
-  if (!options.web_dir.empty() && std::filesystem::is_directory(options.web_dir))
-    server.set_mount_point("/", options.web_dir);
+  // Host, method, origin and token checks before any route (and before any body is read);
+  // CORS headers on every answer; the viewer's static files.
+  std::vector<RouteMethod> methods;
+  for (const Route& route : kRoutes) methods.push_back({route.method, route.pattern});
+  PolicyOptions policy_options{options.api_token, options.cors_allowed_origins,
+                               options.allowed_hosts, options.loopback_bind, options.web_dir};
+  auto policy = std::make_shared<RequestPolicy>(std::move(policy_options), methods);
+  server.set_pre_routing_handler(
+      [policy, ctx](const httplib::Request& req, httplib::Response& res) {
+        if (!policy->screen(req, res)) return httplib::Server::HandlerResponse::Unhandled;
+        if (req.path == "/api/v1/scans" && req.method == "POST") ctx->service.countRejected();
+        return httplib::Server::HandlerResponse::Handled;
+      });
+  server.set_post_routing_handler([policy](const httplib::Request& req, httplib::Response& res) {
+    policy->decorate(req, res);
+  });
 }
 
 }  // namespace terragrid::server

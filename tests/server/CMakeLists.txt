@@ -30,3 +30,19 @@ if(TARGET terragrid_test_drive)
   add_dependencies(terragrid_server_tests terragrid_test_drive)
 endif()
 gtest_discover_tests(terragrid_server_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+
+# The connection layer and the HTTP conventions (issues 11 and 14) against a real server,
+# through raw loopback sockets (tests/server/loopback_socket.hpp).
+add_executable(terragrid_connection_tests test_connections.cpp test_http_conventions.cpp)
+target_link_libraries(terragrid_connection_tests PRIVATE nlohmann_json::nlohmann_json
+                      GTest::gtest_main)
+target_compile_definitions(terragrid_connection_tests PRIVATE
+  TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}"
+  TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
+add_dependencies(terragrid_connection_tests terragrid-server)
+gtest_discover_tests(terragrid_connection_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
+# Octree readers against a big merged update (issue 11 item 9).
+add_executable(terragrid_octree_reader_tests test_octree_readers.cpp)
+target_link_libraries(terragrid_octree_reader_tests PRIVATE terragrid_mapping GTest::gtest_main)
+gtest_discover_tests(terragrid_octree_reader_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

@@ -79,8 +79,16 @@ struct ServerConfig {
   std::string api_token;  // empty: no token (TERRAGRID_TOKEN in the environment also sets it)
   std::int64_t max_body_bytes = 64ll * 1024 * 1024;
   int ingest_queue_capacity = 16;
-  double read_timeout_s = 10.0;
-  int http_threads = 8;
+  double read_timeout_s = 10.0;  // no byte of a request for this long: it fails
+  // The connection layer (server/buffered_http_server.hpp): a thread per open connection.
+  int max_connections = 512;          // more at once are answered 503 and closed
+  double request_timeout_s = 30.0;    // head + body of one request (408 for a late head)
+  double keep_alive_timeout_s = 5.0;  // an idle kept-alive connection is closed after this
+  int max_header_count = 64;          // header lines per request (431 beyond)
+  int max_header_bytes = 16384;       // request line + headers (431 beyond)
+  // Request policy (server/request_policy.hpp), comma-separated lists.
+  std::string cors_allowed_origins;  // e.g. "https://a.example,http://localhost:3000"; "*": any
+  std::string allowed_hosts;         // Host names accepted; empty: automatic (see configuration.md)
   std::string data_dir = "data";
   std::string web_dir = "";  // empty: <source>/web, found next to the binary's build tree
 };

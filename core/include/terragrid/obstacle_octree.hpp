@@ -21,7 +21,9 @@
 // in use it takes everything queued as one update: this is how it merges scans when it falls
 // behind (the last slot absorbs up to 16 scans and then drops its oldest; in a merged update all
 // hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a
-// shared lock, so they see the tree between two updates, never inside one. Rolling window: subtrees
+// shared lock. An update takes the exclusive lock in slices of ≤ 10 ms of work (releasing it in
+// between), so a reader never waits long behind a big merged update; it may see an update in
+// part (every slice leaves a valid tree). Rolling window: subtrees
 // farther (horizontally) than keep_radius from the newest origin are deleted.
 #include <Eigen/Core>
 #include <cstddef>
@@ -55,7 +57,8 @@ struct OctreeStats {
   std::uint64_t lag_scans = 0;       // submitted − inserted − dropped
   double insert_ms_last = 0.0;       // wall time of the last update, per scan in it
   double raycast_ms_last = 0.0;      // of which ray casting (no lock held)
-  double apply_ms_last = 0.0;        // of which applying to the tree (exclusive lock)
+  double apply_ms_last = 0.0;        // of which applying to the tree (exclusive lock, sliced)
+  double max_lock_ms_last = 0.0;     // longest single hold of the exclusive lock in it
   std::uint64_t rays_last = 0;       // rays cast in the last update
   std::uint64_t free_voxels_last = 0;
   std::uint64_t occupied_voxels_last = 0;

@@ -281,6 +281,7 @@ struct ObstacleOctree::Impl {
   // Bumped by reset() under the exclusive tree lock: an update cast before it is discarded.
   // Lock order everywhere: tree_mutex before queue_mutex.
   std::atomic<std::uint64_t> generation{0};
+  std::atomic<bool> stopping{false};  // the destructor runs: an update in progress stops
   std::thread worker;
 
   // holdOff(): while segmentation runs the worker waits at its next checkpoint, so the
@@ -517,40 +518,62 @@ struct ObstacleOctree::Impl {
       castRays();
     }
     const std::uint64_t ray_count = rays.size();
+    double max_lock_ms = 0.0;
     const double raycast_ms = msSince(start);
     const auto apply_start = Clock::now();
     std::size_t free_count = 0;
+    // Sorted outside the lock (Z-order, see mortonOf); the inner-node levels too.
+    std::vector<std::uint64_t> free_sorted, hit_sorted, coarse_sorted;
+    free_keys.forEachSorted([&](std::uint64_t k) {
+      if (!hit_keys.contains(k)) free_sorted.push_back(k);  // hit wins (computeUpdate's rule)
+    });
+    hit_keys.forEachSorted([&](std::uint64_t k) { hit_sorted.push_back(k); });
+    coarse_free.forEachSorted([&](std::uint64_t c) { coarse_sorted.push_back(c); });
+    for (std::uint64_t c : coarse_sorted) free_keys.insert(packKey(fineKeyOfCoarse(c)));
+    const std::vector<std::vector<std::uint64_t>> inner_levels = innerLevels();
     {
-      std::unique_lock lock(tree_mutex);
-      if (gen != generation.load()) {  // reset() while we were casting: drop this update
+      // Applied in slices of at most kSliceBudget under the exclusive lock: readers (.bt, voxels)
+      // get the tree between two slices, so none waits long on a big (merged) update. They may
+      // see part of an update: every slice leaves a consistent tree, inner nodes refreshed last.
+      ExclusiveSlices slices(*this, gen);
+      bool live = slices.begin();
+      for (std::size_t i = 0; live && i < free_sorted.size(); ++i) {
+        if (!(live = slices.step())) break;
+        tree.updateNode(unpackKey(free_sorted[i]), free_update, true);
+        ++free_count;
+      }
+      for (std::size_t i = 0; live && i < hit_sorted.size(); ++i) {
+        if (!(live = slices.step())) break;
+        tree.updateNode(unpackKey(hit_sorted[i]), hit_update, true);
+      }
+      for (std::size_t i = 0; live && i < coarse_sorted.size(); ++i) {
+        if (!(live = slices.step())) break;
+        if (tree.updateCoarse(fineKeyOfCoarse(coarse_sorted[i]), free_update)) ++free_count;
+      }
+      // Bottom up: depth 15 first, the root last.
+      for (std::size_t level = 0; live && level < inner_levels.size(); ++level) {
+        const unsigned depth = kTreeDepth - 1 - static_cast<unsigned>(level);
+        for (std::size_t i = 0; live && i < inner_levels[level].size(); ++i) {
+          if (!(live = slices.step())) break;
+          octomap::OcTreeNode* node = tree.search(unpackKey(inner_levels[level][i]), depth);
+          if (node != nullptr && tree.nodeHasChildren(node)) node->updateOccupancyChildren();
+        }
+      }
+      if (live) {
+        octomap::OcTreeNode* root = tree.getRoot();
+        if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
+        trimToRadius(scans.back()->origin);
+      }
+      slices.end();
+      max_lock_ms = slices.longestMs();
+      if (!live) {  // reset() between two slices, or the octree is going away: drop the rest
         std::lock_guard q(queue_mutex);
         stats.scans_dropped += scans.size();
+        stats.max_lock_ms_last = max_lock_ms;
         in_progress = 0;
         idle_cv.notify_all();
         return;
       }
-      // Held off here too (readers wait for the update anyway; ingest never takes this lock).
-      std::size_t visited = 0;
-      auto checkpoint = [&] {
-        if (++visited % kCheckEvery == 0) waitWhileHeld();
-      };
-      free_keys.forEachSorted([&](std::uint64_t k) {
-        checkpoint();
-        if (hit_keys.contains(k)) return;  // hit wins (computeUpdate's rule)
-        tree.updateNode(unpackKey(k), free_update, true);
-        ++free_count;
-      });
-      hit_keys.forEachSorted([&](std::uint64_t k) {
-        checkpoint();
-        tree.updateNode(unpackKey(k), hit_update, true);
-      });
-      coarse_free.forEachSorted([&](std::uint64_t c) {
-        checkpoint();
-        if (tree.updateCoarse(fineKeyOfCoarse(c), free_update)) ++free_count;
-        free_keys.insert(packKey(fineKeyOfCoarse(c)));  // for the inner-node pass
-      });
-      updateInnerAlongKeys();
-      trimToRadius(scans.back()->origin);
     }
     const double apply_ms = msSince(apply_start);
     const double total_ms = msSince(start);
@@ -571,15 +594,18 @@ struct ObstacleOctree::Impl {
     stats.rays_last = ray_count;
     stats.free_voxels_last = free_count;
     stats.occupied_voxels_last = hit_keys.size();
+    stats.max_lock_ms_last = max_lock_ms;
     in_progress = 0;
     idle_cv.notify_all();
   }
 
   // Lazy updates leave the inner nodes stale. OctoMap's updateInnerOccupancy() walks the whole
-  // tree; this recomputes only the ancestors of the voxels just updated, level by level bottom
-  // up (each level has ~8× fewer distinct ancestors). Caller holds the tree lock.
-  void updateInnerAlongKeys() {
-    KeySet* level = &free_keys;  // all updated keys: free ∪ hit
+  // tree; only the ancestors of the voxels just updated (free_keys ∪ hit_keys) are recomputed,
+  // level by level bottom up (each level has ~8× fewer distinct ancestors). Returns the sorted
+  // ancestor keys per depth, 15 down to 1; needs no tree lock (keys only).
+  std::vector<std::vector<std::uint64_t>> innerLevels() {
+    std::vector<std::vector<std::uint64_t>> levels;
+    KeySet* level = &free_keys;
     hit_keys.forEach([&](std::uint64_t k) { free_keys.insert(k); });
     for (unsigned depth = kTreeDepth - 1; depth >= 1; --depth) {
       const unsigned shift = kTreeDepth - depth;
@@ -592,15 +618,56 @@ struct ObstacleOctree::Impl {
                                static_cast<octomap::key_type>((key.k[1] >> shift) << shift),
                                static_cast<octomap::key_type>((key.k[2] >> shift) << shift))));
       });
-      parents.forEachSorted([&](std::uint64_t k) {
-        octomap::OcTreeNode* node = tree.search(unpackKey(k), depth);
-        if (node != nullptr && tree.nodeHasChildren(node)) node->updateOccupancyChildren();
-      });
+      levels.emplace_back();
+      levels.back().reserve(parents.size());
+      parents.forEachSorted([&](std::uint64_t k) { levels.back().push_back(k); });
       level = &parents;
     }
-    octomap::OcTreeNode* root = tree.getRoot();
-    if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
+    return levels;
   }
+
+  // The exclusive tree lock of an update, taken in slices: step() before each unit of work
+  // releases it once the slice has run kSliceBudget (or segmentation wants the CPU: the pause of
+  // holdOff() then happens without the lock), and false when the update must stop (reset() in
+  // between: generation changed; or the octree is being destroyed).
+  class ExclusiveSlices {
+   public:
+    ExclusiveSlices(Impl& impl, std::uint64_t gen) : impl_(impl), gen_(gen) {}
+    ~ExclusiveSlices() { end(); }
+    bool begin() {
+      lock_ = std::unique_lock(impl_.tree_mutex);
+      start_ = Clock::now();
+      return live();
+    }
+    bool step() {
+      if (++count_ % kStepsPerCheck != 0) return true;
+      const bool held = impl_.holds.load(std::memory_order_acquire) > 0;
+      if (!held && Clock::now() - start_ < kSliceBudget) return true;
+      end();
+      impl_.waitWhileHeld();
+      if (!held) std::this_thread::yield();  // let a waiting reader take the lock
+      return begin();
+    }
+    void end() {
+      if (!lock_.owns_lock()) return;
+      longest_ms_ = std::max(longest_ms_, msSince(start_));
+      lock_.unlock();
+    }
+    double longestMs() const { return longest_ms_; }
+
+   private:
+    bool live() const {
+      return gen_ == impl_.generation.load() && !impl_.stopping.load(std::memory_order_relaxed);
+    }
+    static constexpr std::size_t kStepsPerCheck = 256;
+    static constexpr auto kSliceBudget = std::chrono::milliseconds(10);
+    Impl& impl_;
+    std::uint64_t gen_;
+    std::unique_lock<std::shared_mutex> lock_;
+    Clock::time_point start_;
+    std::size_t count_ = 0;
+    double longest_ms_ = 0.0;
+  };
 
   // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
   // each time the vehicle has moved a tenth of the radius. Caller holds the tree lock.
@@ -669,6 +736,7 @@ ObstacleOctree::~ObstacleOctree() {
     impl_->holds.store(0);
   }
   impl_->hold_cv.notify_all();
+  impl_->stopping.store(true);
   {
     std::lock_guard lock(impl_->queue_mutex);
     impl_->stop = true;

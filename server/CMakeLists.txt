@@ -34,3 +34,10 @@ if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_server_
   target_compile_definitions(bench_server_octree PRIVATE
     TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}")
 endif()
+if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_connections.cpp)
+  add_executable(bench_connections ${CMAKE_SOURCE_DIR}/bench/bench_connections.cpp)
+  target_link_libraries(bench_connections PRIVATE terragrid_core PkgConfig::HTTPLIB
+                                          nlohmann_json::nlohmann_json)
+  target_compile_definitions(bench_connections PRIVATE
+    TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}")
+endif()

@@ -275,6 +275,18 @@ class ConnectionStream final : public httplib::Stream {
   // Reads until the buffer holds a whole request head (request line, headers, empty line);
   // `head_bytes` is then its length from the buffer's start of unread data.
   Head readHead(std::size_t& head_bytes) {
+    in_head_ = true;
+    const Head h = readHeadBytes(head_bytes);
+    in_head_ = false;
+    return h;
+  }
+
+  std::string_view head(std::size_t head_bytes) const {
+    return {buffer_.data() + begin_, head_bytes};
+  }
+
+ private:
+  Head readHeadBytes(std::size_t& head_bytes) {
     std::size_t scanned = 0;  // bytes after begin_ already searched for the end of the head
     for (;;) {
       // Empty lines before a request line are ignored (RFC 9112 §2.2).
@@ -307,10 +319,7 @@ class ConnectionStream final : public httplib::Stream {
     }
   }
 
-  std::string_view head(std::size_t head_bytes) const {
-    return {buffer_.data() + begin_, head_bytes};
-  }
-
+ public:
   // Inserts `text` at `offset` bytes into the unread data (a header added to the head).
   void insert(std::size_t offset, std::string_view text) {
     if (buffer_.size() - end_ < text.size()) buffer_.resize(end_ + text.size());
@@ -364,6 +373,7 @@ class ConnectionStream final : public httplib::Stream {
       if (w == Wait::kReady) return true;
       if (w == Wait::kStopping) {
         beginStopping();
+        if (in_head_) return false;  // no grace for a request whose head is not even there
         continue;
       }
       if (!stopping_ || Clock::now() < grace_end_) t_timed_out = true;
@@ -396,6 +406,7 @@ class ConnectionStream final : public httplib::Stream {
   std::size_t delivered_ = 0;  // bytes handed to httplib so far
   Clock::time_point deadline_ = Clock::time_point::max();
   mutable bool stopping_ = false;
+  bool in_head_ = false;
   mutable Clock::time_point grace_end_{};
 };
 

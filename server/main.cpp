@@ -4,6 +4,8 @@
 // scans in flight and exits 0.
 #include <malloc.h>
 #include <pthread.h>
+#include <atomic>
+#include <chrono>
 #include <csignal>
 #include <cstdlib>
 #include <filesystem>
@@ -150,10 +152,12 @@ int main(int argc, char** argv) {
     return 1;
   }
 
+  std::atomic<std::int64_t> signalled_ns{0};
   std::thread signal_thread([&] {
     int sig = 0;
     sigwait(&signals, &sig);
     if (sig != 0) {
+      signalled_ns = std::chrono::steady_clock::now().time_since_epoch().count();
       std::cerr << "terragrid-server: signal " << sig << ", finishing the scans in flight\n";
       server.stopAll();  // idle connections close at once, requests in flight get 0.5 s
     }
@@ -170,6 +174,11 @@ int main(int argc, char** argv) {
     pthread_kill(signal_thread.native_handle(), SIGTERM);  // wakes sigwait if still waiting
     signal_thread.join();
   }
-  std::cerr << "terragrid-server: stopped\n";
+  if (const std::int64_t t = signalled_ns.load(); t != 0) {
+    const double ms = (std::chrono::steady_clock::now().time_since_epoch().count() - t) / 1e6;
+    std::cerr << "terragrid-server: stopped " << static_cast<long>(ms) << " ms after the signal\n";
+  } else {
+    std::cerr << "terragrid-server: stopped\n";
+  }
   return ok ? 0 : 1;
 }

@@ -102,6 +102,17 @@ class LoopbackSocket {
     return r;
   }
 
+  // Whether the server has closed the connection or answered on it (without waiting).
+  bool peerClosedOrAnswered() {
+    if (fd_ < 0) return true;
+    pollfd p{fd_, POLLIN, 0};
+    if (::poll(&p, 1, 0) <= 0) return false;
+    char buf[4096];
+    const ssize_t n = ::recv(fd_, buf, sizeof buf, MSG_DONTWAIT);
+    (void)n;  // data (an answer such as 408), EOF or an error: this request is over
+    return true;
+  }
+
   // Whether the server closes the connection (EOF or reset) within `timeout_ms`.
   bool closedWithin(int timeout_ms) {
     const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);

@@ -435,7 +435,10 @@ struct ObstacleOctree::Impl {
     const double coarse_size = config.resolution_m * (1 << kCoarseShift);
     const std::size_t every = kDetailRayStride;
     for (std::size_t r = 0; r < rays.size(); ++r) {
-      if (r % kCheckEvery == 0) waitWhileHeld();
+      if (r % kCheckEvery == 0) {
+        if (stopping.load(std::memory_order_relaxed)) return;  // the octree goes away
+        waitWhileHeld();
+      }
       const Ray& ray = rays[r];
       // Detail crossed on the way (not at the end) is walked by every `every`-th ray only: enough
       // to clear what moved within a few scans at a fraction of the cost.

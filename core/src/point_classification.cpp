@@ -11,7 +11,8 @@ namespace terragrid {
 namespace {
 
 using Doubles = double __attribute__((vector_size(32)));
-using Longs = std::int64_t __attribute__((vector_size(32)));
+using Ints = std::int32_t __attribute__((vector_size(16)));
+using Bytes = std::uint8_t __attribute__((vector_size(4)));
 
 constexpr auto kUnclassified = static_cast<std::uint8_t>(Label::kUnclassified);
 constexpr auto kGround = static_cast<std::uint8_t>(Label::kGround);
@@ -43,7 +44,44 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
   // A local copy: the byte-wide label stores could otherwise alias the inputs' pointers.
   const PointClassification p = input;
   std::size_t count[4] = {0, 0, 0, 0};
-  for (std::size_t i = lo; i < hi; ++i) {
+  std::size_t i = lo;
+  const Doubles max_t = {p.max_tolerance, p.max_tolerance, p.max_tolerance, p.max_tolerance};
+  const Doubles min_t = {p.min_tolerance, p.min_tolerance, p.min_tolerance, p.min_tolerance};
+  for (; i + 4 <= hi; i += 4) {
+    Bytes kinds;
+    std::memcpy(&kinds, p.kind + i, sizeof kinds);
+    const Ints kind = __builtin_convertvector(kinds, Ints);
+    const Ints outside = kind == static_cast<int>(kOutside);
+    const Ints outlier = kind == static_cast<int>(kOutlier);
+    // Outside and outlier lanes read cell 0 (a valid index); their label does not use it.
+    const Ints used = ~(outside | outlier);
+    Ints cell, offset;
+    std::memcpy(&cell, p.cell + i, sizeof cell);
+    std::memcpy(&offset, p.offset + i, sizeof offset);
+    cell &= used;
+    offset &= used;
+    const Doubles ground = {p.height[offset[0]], p.height[offset[1]], p.height[offset[2]],
+                            p.height[offset[3]]};
+    const Doubles variance = {p.variance[cell[0]], p.variance[cell[1]], p.variance[cell[2]],
+                              p.variance[cell[3]]};
+    const Doubles distance = {p.distance[i], p.distance[i + 1], p.distance[i + 2],
+                              p.distance[i + 3]};
+    const Doubles z = {p.points[i].z(), p.points[i + 1].z(), p.points[i + 2].z(),
+                       p.points[i + 3].z()};
+    // std::min(a, b) is b < a ? b : a; std::max(a, b) is a < b ? b : a (a NaN stays).
+    const Doubles a = (p.slope * distance) / variance * p.max_tolerance;
+    const Doubles low = max_t < a ? max_t : a;
+    const Doubles tolerance = low < min_t ? min_t : low;
+    const Ints obstacle = __builtin_convertvector(tolerance + ground < z, Ints);
+    const Ints label = outside    ? Ints{kUnclassified, kUnclassified, kUnclassified, kUnclassified}
+                       : outlier  ? Ints{kOutlierLabel, kOutlierLabel, kOutlierLabel, kOutlierLabel}
+                       : obstacle ? Ints{kObstacle, kObstacle, kObstacle, kObstacle}
+                                  : Ints{kGround, kGround, kGround, kGround};
+    const Bytes bytes = __builtin_convertvector(label, Bytes);
+    std::memcpy(labels + i, &bytes, sizeof bytes);
+    for (int l = 0; l < 4; ++l) ++count[label[l]];
+  }
+  for (; i < hi; ++i) {
     const std::uint8_t label = classifyOne(p, i);
     labels[i] = label;
     ++count[label];

@@ -56,6 +56,7 @@ using Floats = float __attribute__((vector_size(16)));
 using Ints = std::int32_t __attribute__((vector_size(16)));
 using Doubles = double __attribute__((vector_size(32)));
 using Longs = std::int64_t __attribute__((vector_size(32)));
+using Bytes = std::uint8_t __attribute__((vector_size(4)));
 
 [[gnu::always_inline]] inline Floats loadFloats(const void* p) {
   Floats v;
@@ -145,19 +146,19 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
       const Ints ring = {g.rings[i], g.rings[i + 1], g.rings[i + 2], g.rings[i + 3]};
       ignored |= ring > g.max_ring;
     }
-    for (int k = 0; k < 4; ++k) {
-      std::uint8_t kind = kOutside;
-      if (inside[k]) {
-        if (ignored[k]) {
-          kind = kIgnored;
-        } else {
-          const bool candidate = z[k] < g.height[o[k]] - g.precheck;
-          kind = candidate ? kCandidate : kStatistics;
-          below += candidate;
-        }
-      }
-      out.kind[i + k] = kind;
-    }
+    // Step 3 pre-check against the previous state (every lane's offset is a valid cell).
+    const Floats h = {g.height[o[0]], g.height[o[1]], g.height[o[2]], g.height[o[3]]};
+    const Ints below_h = __builtin_convertvector(
+        __builtin_convertvector(z, Doubles) < __builtin_convertvector(h, Doubles) - g.precheck,
+        Ints);
+    const Ints candidate = inside & ~ignored & below_h;
+    const Ints kind =
+        inside ? (ignored ? Ints{kIgnored, kIgnored, kIgnored, kIgnored}
+                          : (below_h ? Ints{kCandidate, kCandidate, kCandidate, kCandidate}
+                                     : Ints{kStatistics, kStatistics, kStatistics, kStatistics}))
+               : Ints{kOutside, kOutside, kOutside, kOutside};
+    store(out.kind + i, __builtin_convertvector(kind, Bytes));
+    below += static_cast<std::size_t>(-(candidate[0] + candidate[1] + candidate[2] + candidate[3]));
   }
   for (; i < hi; ++i) below += indexOne(g, in[i], i, out);
   return below;

@@ -71,7 +71,9 @@ RequestPolicy::RequestPolicy(PolicyOptions options, const std::vector<RouteMetho
     auto it = std::find_if(paths_.begin(), paths_.end(),
                            [&](const Path& p) { return p.text == r.pattern; });
     if (it == paths_.end()) {
-      paths_.push_back({r.pattern, std::regex(r.pattern), {}});
+      // Most patterns are plain paths: compared as strings (std::regex costs microseconds).
+      const bool literal = r.pattern.find_first_of("\\()[]{}*+?^$|") == std::string::npos;
+      paths_.push_back({r.pattern, literal, std::regex(r.pattern), {}});
       it = paths_.end() - 1;
     }
     it->methods.push_back(r.method);
@@ -113,7 +115,7 @@ bool RequestPolicy::isLoopback(const std::string& bind) {
 
 const RequestPolicy::Path* RequestPolicy::findPath(const std::string& path) const {
   for (const Path& p : paths_)
-    if (std::regex_match(path, p.pattern)) return &p;
+    if (p.literal ? path == p.text : std::regex_match(path, p.pattern)) return &p;
   return nullptr;
 }
 

@@ -60,6 +60,7 @@ class RequestPolicy {
  private:
   struct Path {
     std::string text;
+    bool literal = false;  // no regular-expression syntax: compared as a string
     std::regex pattern;
     std::vector<std::string> methods;
   };

@@ -29,6 +29,8 @@ constexpr CellStats kNoStats = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()
 // Points per block of the rasterization pass: the block's records stay in L1 between indexing
 // and statistics.
 constexpr std::size_t kBlockPoints = 1024;
+// How far ahead the statistics pass asks for a point's cell.
+constexpr std::size_t kPrefetchAhead = 16;
 
 using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point start) {
@@ -286,6 +288,10 @@ class StatsAccumulator {
     const float oz = oz_;
     const int cell_lo = lo_, cell_hi = hi_;
     for (std::size_t i = lo; i < hi; ++i) {
+      // The cell a few points ahead: its line is on the way while this chain runs (a ring's
+      // cells are scattered over the 2 MB of statistics; −1 outside fetches cell 0).
+      if (i + kPrefetchAhead < hi)
+        __builtin_prefetch(stats + std::max(cells[i + kPrefetchAhead], 0));
       const int cell = cells[i];
       if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
       if (cell != current) {

@@ -13,6 +13,8 @@ target_link_libraries(terragrid_pcd PUBLIC terragrid_core PRIVATE ${PCL_LIBRARIE
 add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
                                        buffered_http_server.cpp request_policy.cpp
                                        viewer_files.cpp)
+# ETag / If-None-Match for tiles, the heightmap and the octree downloads.
+target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd PkgConfig::HTTPLIB
                                            nlohmann_json::nlohmann_json)

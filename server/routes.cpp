@@ -3,6 +3,7 @@
 // HttpError values turned into the same JSON answer everywhere.
 #include "routes.hpp"
 
+#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -10,6 +11,7 @@
 #include <filesystem>
 #include <span>
 
+#include "conditional_get.hpp"
 #include "pcd_input.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/scan_decoder.hpp"
@@ -169,17 +171,43 @@ void layerAndEncoding(const Query& q, TileLayer& layer, TileEncoding& encoding) 
                     "encoding must be terrarium, mapbox, gray16 or color, got '" + e + "'");
 }
 
-void sendPng(httplib::Response& res, const std::vector<std::uint8_t>& png, TileLayer layer,
-             TileEncoding encoding, const TerrainView& view) {
-  res.set_content(std::string(png.begin(), png.end()), "image/png");
-  noStore(res);
+// min_confidence= (cells below are unknown) and, for encoding=color, min= and max= (the ramp's
+// ends in metres, both or neither, so a colour keeps its meaning from tile to tile).
+TileOptions tileOptions(const Context& ctx, const Query& q) {
+  TileOptions o;
+  o.min_confidence = q.number("min_confidence").value_or(ctx.renderer.defaultMinConfidence());
+  if (o.min_confidence < 0.0 || o.min_confidence > 1.0)
+    throw HttpError(400, "bad_query", "min_confidence must be in [0, 1]");
+  o.color_min = q.number("min");
+  o.color_max = q.number("max");
+  if (o.color_min.has_value() != o.color_max.has_value())
+    throw HttpError(400, "bad_query", "give both min and max (the colour range in metres)");
+  if (o.color_min && !(*o.color_max > *o.color_min))
+    throw HttpError(400, "bad_query", "max must be above min");
+  return o;
+}
+
+// The shortest text that reads back as `v` (0.01, not 0.010000000000000000208).
+std::string shortestNumber(double v) {
+  char buf[32];
+  const auto end = std::to_chars(buf, buf + sizeof(buf), v).ptr;
+  return std::string(buf, end);
+}
+
+void sendPng(const httplib::Request& req, httplib::Response& res,
+             const std::vector<std::uint8_t>& png, TileLayer layer, TileEncoding encoding,
+             const TerrainView& view, const TileOptions& options) {
+  sendWithEntityTag(req, res, std::string(png.begin(), png.end()), "image/png");
   res.set_header("X-Terrain-Scans", std::to_string(view.grid.scan_count));
+  res.set_header("X-Min-Confidence", shortestNumber(options.min_confidence));
   if (encoding == TileEncoding::kGray16) {
-    char buf[64];
-    std::snprintf(buf, sizeof(buf), "%.17g", TileRenderer::valueScale(layer));
-    res.set_header("X-Height-Scale", buf);
-    std::snprintf(buf, sizeof(buf), "%.17g", TileRenderer::valueOffset(layer));
-    res.set_header("X-Height-Offset", buf);
+    res.set_header("X-Height-Scale", shortestNumber(TileRenderer::valueScale(layer)));
+    res.set_header("X-Height-Offset", shortestNumber(TileRenderer::valueOffset(layer)));
+  }
+  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles) {
+    const auto [lo, hi] = TileRenderer::colorRange(view, layer, options);
+    res.set_header("X-Color-Min", shortestNumber(lo));
+    res.set_header("X-Color-Max", shortestNumber(hi));
   }
 }
 
@@ -188,13 +216,17 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
+  const TileOptions options = tileOptions(ctx, q);
   const std::string host = req.get_header_value("Host");
   const std::string base = host.empty() ? "" : "http://" + host;
-  const std::string url = base +
-                          "/api/v1/terrain/tiles/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +
-                          "&encoding=" + tileEncodingName(encoding);
-  res.set_content(ctx.renderer.tileJson(*ctx.service.mapper().terrain(), url, layer, encoding),
-                  "application/json");
+  // The template repeats the request's choices, so every tile a client fetches matches.
+  std::string url = base + "/api/v1/terrain/tiles/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +
+                    "&encoding=" + tileEncodingName(encoding);
+  for (const char* key : {"min_confidence", "min", "max"})
+    if (const auto v = q.text(key)) url += std::string("&") + key + "=" + *v;
+  res.set_content(
+      ctx.renderer.tileJson(*ctx.service.mapper().terrain(), url, layer, encoding, options),
+      "application/json");
   noStore(res);
 }
 
@@ -203,6 +235,7 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
+  const TileOptions options = tileOptions(ctx, q);
   long z = 0, x = 0, y = 0;
   try {
     z = std::stol(req.matches[1]);
@@ -215,8 +248,19 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
     throw HttpError(400, "bad_query",
                     "zoom must be in [0, " + std::to_string(ctx.renderer.nativeZoom() + 8) + "]");
   const auto view = ctx.service.mapper().terrain();
-  sendPng(res, ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding), layer,
-          encoding, *view);
+  sendPng(req, res,
+          ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options),
+          layer, encoding, *view, options);
+}
+
+void setHeightmapPlacement(httplib::Response& res, const GridSnapshot& grid) {
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowWest(grid));
+  res.set_header("X-Map-West", buf);
+  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowNorth(grid));
+  res.set_header("X-Map-North", buf);
+  std::snprintf(buf, sizeof(buf), "%.6f", grid.resolution);
+  res.set_header("X-Metres-Per-Pixel", buf);
 }
 
 void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -224,15 +268,22 @@ void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& 
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
+  const TileOptions options = tileOptions(ctx, q);
   const auto view = ctx.service.mapper().terrain();
-  sendPng(res, ctx.renderer.renderHeightmap(*view, layer, encoding), layer, encoding, *view);
-  char buf[64];
-  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowWest(view->grid));
-  res.set_header("X-Map-West", buf);
-  std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowNorth(view->grid));
-  res.set_header("X-Map-North", buf);
-  std::snprintf(buf, sizeof(buf), "%.6f", view->grid.resolution);
-  res.set_header("X-Metres-Per-Pixel", buf);
+  sendPng(req, res, ctx.renderer.renderHeightmap(*view, layer, encoding, options), layer, encoding,
+          *view, options);
+  setHeightmapPlacement(res, view->grid);
+}
+
+// The world file that places a saved heightmap.png in GIS tools (heightmap.png + heightmap.pgw
+// side by side). The window moves with the vehicle: X-Terrain-Scans equal on both answers means
+// they belong together.
+void getHeightmapWorldFile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const auto view = ctx.service.mapper().terrain();
+  sendWithEntityTag(req, res, TileRenderer::worldFile(view->grid), "text/plain");
+  res.set_header("Content-Disposition", "attachment; filename=\"heightmap.pgw\"");
+  res.set_header("X-Terrain-Scans", std::to_string(view->grid.scan_count));
+  setHeightmapPlacement(res, view->grid);
 }
 
 void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -240,7 +291,7 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
   const auto x = q.number("x"), y = q.number("y");
   if (!x || !y) throw HttpError(400, "bad_query", "x and y (map metres) are required");
   const auto view = ctx.service.mapper().terrain();
-  const TerrainSample s = TileRenderer::sample(*view, *x, *y);
+  const TerrainSample s = TileRenderer::sample(*view, *x, *y, tileOptions(ctx, q).min_confidence);
   if (!s.inside) throw HttpError(404, "outside_grid", "the position is outside the terrain window");
   sendJson(res, {{"x", *x},
                  {"y", *y},
@@ -253,13 +304,12 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
 
 // ---- octree ------------------------------------------------------------------------------------
 
-void getOctree(Context& ctx, bool full, httplib::Response& res) {
+void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
   const ObstacleOctree& octree = ctx.service.mapper().octree();
-  const std::string data = full ? octree.fullSnapshot() : octree.binarySnapshot();
-  res.set_content(data, "application/octet-stream");
+  sendWithEntityTag(req, res, full ? octree.fullSnapshot() : octree.prunedBinarySnapshot(),
+                    "application/octet-stream");
   res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
                                              : "attachment; filename=\"octree.bt\"");
-  noStore(res);
 }
 
 std::optional<Eigen::Vector3d> jsonTriple(const json& j, const char* key) {
@@ -466,11 +516,14 @@ const Route kRoutes[] = {
     {"GET", "/api/v1/terrain/tiles.json", getTileJson},
     {"GET", R"(/api/v1/terrain/tiles/(\d+)/(-?\d+)/(-?\d+)\.png)", getTile},
     {"GET", "/api/v1/terrain/heightmap.png", getHeightmap},
+    {"GET", "/api/v1/terrain/heightmap.pgw", getHeightmapWorldFile},
     {"GET", "/api/v1/terrain/height", getHeight},
     {"GET", "/api/v1/octree.bt",
-     [](Context& c, const httplib::Request&, httplib::Response& r) { getOctree(c, false, r); }},
+     [](Context& c, const httplib::Request& q, httplib::Response& r) {
+       getOctree(c, false, q, r);
+     }},
     {"GET", "/api/v1/octree.ot",
-     [](Context& c, const httplib::Request&, httplib::Response& r) { getOctree(c, true, r); }},
+     [](Context& c, const httplib::Request& q, httplib::Response& r) { getOctree(c, true, q, r); }},
     {"GET", "/api/v1/octree/voxels.bin", getVoxels},
     {"POST", "/api/v1/octree/clear", postOctreeClear},
     {"POST", "/api/v1/map/reset", postMapReset},

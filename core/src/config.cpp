@@ -71,6 +71,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"tiles.native_zoom", &c.tiles.native_zoom, 0, 30, {}},
       {"tiles.min_zoom", &c.tiles.min_zoom, 0, 30, {}},
       {"tiles.frame", &c.tiles.frame, 0, 0, {}},
+      {"tiles.min_confidence", &c.tiles.min_confidence, 0.0, 1.0, {}},
       {"server.bind", &c.server.bind, 0, 0, {}},
       {"server.port", &c.server.port, 0, 65535, {}},
       {"server.api_token", &c.server.api_token, 0, 0, {}},

@@ -46,3 +46,12 @@ gtest_discover_tests(terragrid_connection_tests DISCOVERY_TIMEOUT 60 PROPERTIES 
 add_executable(terragrid_octree_reader_tests test_octree_readers.cpp)
 target_link_libraries(terragrid_octree_reader_tests PRIVATE terragrid_mapping GTest::gtest_main)
 gtest_discover_tests(terragrid_octree_reader_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
+# The terrain as GIS tools read it (PIL, gdalinfo where installed), against a real server on the
+# shared KITTI scans or, without them, the simulated test drive.
+add_test(NAME server.gis_readers
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_gis_readers.py
+                 --server $<TARGET_FILE:terragrid-server>
+                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
+                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+set_tests_properties(server.gis_readers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)

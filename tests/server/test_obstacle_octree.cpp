@@ -12,6 +12,7 @@
 
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
+#include "terragrid/octree_binary.hpp"
 
 namespace terragrid {
 namespace {
@@ -287,6 +288,56 @@ TEST(ObstacleOctree, SnapshotsLoadInOctoMap) {
   ASSERT_NE(node, nullptr);
   EXPECT_NEAR(node->getOccupancy(), 0.7, 1e-4);  // one hit: prob_hit
   EXPECT_EQ(full->size(), octree.stats().nodes);
+}
+
+// The .bt download is pruned (eight children that are leaves of one state are one leaf), written
+// from the const tree: every cell reads back as in the unpruned writeBinaryConst, the file is no
+// larger than what OctoMap's own writeBinary makes of a copy (whose prune stops at the first
+// level with nothing to merge) and smaller than the unpruned one, and the live tree keeps its
+// nodes.
+TEST(ObstacleOctree, PrunedSnapshotReadsBackLikeTheTreeAndLeavesItAlone) {
+  OctreeConfig c = testConfig();
+  ObstacleOctree octree(c, false);
+  std::vector<std::pair<Eigen::Vector3f, std::uint8_t>> pts;
+  // A wall (many occupied voxels, whole blocks of 8 equal) and ground rays (free space).
+  for (int i = 0; i < 40; ++i)
+    for (int k = 0; k < 16; ++k)
+      pts.push_back({{6.05f, -4.0f + i * 0.2f + 0.05f, k * 0.2f + 0.05f}, kObstacle});
+  for (int i = 0; i < 60; ++i) pts.push_back({{4.0f, -6.0f + i * 0.2f, -1.7f}, kGround});
+  octree.submit(scanOf({0, 0, 0}, pts));
+  octree.processPending();
+  const std::size_t nodes_before = octree.stats().nodes;
+
+  const std::string unpruned = octree.binarySnapshot();
+  const std::string pruned = octree.prunedBinarySnapshot();
+  octomap::OcTree full(0.1), back(0.1);
+  std::istringstream in(unpruned), pin(pruned);
+  ASSERT_TRUE(full.readBinary(in));
+  ASSERT_TRUE(back.readBinary(pin));
+  std::size_t leaves = 0;
+  for (auto it = full.begin_leafs(), end = full.end_leafs(); it != end; ++it, ++leaves) {
+    const octomap::OcTreeNode* n = back.search(it.getKey(), it.getDepth());
+    ASSERT_NE(n, nullptr);
+    ASSERT_EQ(back.isNodeOccupied(n), full.isNodeOccupied(*it));
+  }
+  EXPECT_GT(leaves, 500u);
+  EXPECT_LT(back.getNumLeafNodes(), leaves);  // merged
+  std::ostringstream octomap_pruned;
+  ASSERT_TRUE(full.writeBinary(octomap_pruned));  // prunes this copy
+  EXPECT_LE(pruned.size(), octomap_pruned.str().size());
+  EXPECT_LT(pruned.size(), unpruned.size());
+  // The header's size is the node count of the file.
+  const std::size_t at = pruned.find("\nsize ") + 6;
+  EXPECT_EQ(std::stoul(pruned.substr(at, pruned.find('\n', at) - at)), back.size());
+  EXPECT_EQ(octree.stats().nodes, nodes_before);
+  EXPECT_EQ(octree.binarySnapshot(), unpruned);
+
+  // An empty tree gives a valid file too.
+  ObstacleOctree empty(c, false);
+  octomap::OcTree none(0.1);
+  std::istringstream ein(empty.prunedBinarySnapshot());
+  EXPECT_TRUE(none.readBinary(ein));
+  EXPECT_EQ(none.size(), 0u);
 }
 
 TEST(ObstacleOctree, OccupiedVoxelsListCentresAndSizesAndThin) {

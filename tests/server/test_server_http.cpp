@@ -192,9 +192,10 @@ TEST_F(Server, PcdBodyAfterResetGivesTheSameLabelsAsRaw) {
 double decodePixel(const cv::Mat& m, int i, int j, const std::string& enc, double scale,
                    double offset, bool& opaque) {
   if (enc == "gray16") {
-    const auto p = m.at<cv::Vec<std::uint16_t, 4>>(j, i);
-    opaque = p[3] == 65535;
-    return p[0] * scale + offset;
+    EXPECT_EQ(m.type(), CV_16UC1) << "gray16 is one 16-bit gray band";
+    const std::uint16_t s = m.at<std::uint16_t>(j, i);
+    opaque = s != 0;  // 0 is unknown
+    return s * scale + offset;
   }
   const cv::Vec4b p = m.at<cv::Vec4b>(j, i);
   opaque = p[3] == 255;
@@ -268,7 +269,8 @@ TEST_F(Server, TilesDecodeToTheHeightsOfTerrainHeight) {
       const auto& t = tiles.at(path);
       ASSERT_TRUE(t && t->status == 200);
       EXPECT_EQ(t->get_header_value("Content-Type"), "image/png");
-      EXPECT_EQ(t->get_header_value("Cache-Control"), "no-store");
+      // Kept by clients but revalidated with the ETag.
+      EXPECT_EQ(t->get_header_value("Cache-Control"), "no-cache");
       double scale = 0, offset = 0;
       if (enc == "gray16") {
         scale = std::stod(t->get_header_value("X-Height-Scale"));
@@ -852,6 +854,124 @@ TEST_F(Server, AFullIngestQueueAnswers503AndTheCountsAddUp) {
   EXPECT_EQ(s["scans_processed"].get<int>(), ok.load());
   EXPECT_EQ(s["scans_rejected"].get<int>(), full.load());
   EXPECT_EQ(s["ingest_queue_capacity"], 1);
+}
+
+// What GIS tools and polling clients need from the terrain and octree downloads: TileJSON without
+// WGS84 fields misused (the metric extent under its own keys, also before the first scan), ETags
+// answered with 304 on If-None-Match, min_confidence=, a fixed colour range, and the heightmap's
+// world file.
+TEST_F(Server, TerrainDownloadsServeGisToolsAndConditionalGets) {
+  REQUIRE_KITTI();
+  start();
+  const KittiSequence seq(sequenceDir());
+  auto tj0 = client_->Get("/api/v1/terrain/tiles.json");
+  ASSERT_TRUE(tj0 && tj0->status == 200);
+  const json before = json::parse(tj0->body);
+  EXPECT_FALSE(before.contains("bounds"));
+  EXPECT_FALSE(before.contains("center"));
+  ASSERT_TRUE(before["extent_m"].is_array()) << tj0->body;
+  ASSERT_EQ(before["extent_m"].size(), 4u);
+  for (int f = 0; f < 3; ++f) ASSERT_EQ(postScan(seq, f)->status, 200);
+  const json st = waitProcessed(3, true);
+  const double vx = st["vehicle"]["x"], vy = st["vehicle"]["y"];
+  const json tiles =
+      json::parse(client_->Get("/api/v1/terrain/tiles.json?min_confidence=0.1")->body);
+  const auto& e = tiles["extent_m"];
+  EXPECT_LT(e[0].get<double>(), vx);
+  EXPECT_GT(e[2].get<double>(), vx);
+  EXPECT_LT(e[1].get<double>(), vy);
+  EXPECT_GT(e[3].get<double>(), vy);
+  EXPECT_DOUBLE_EQ(tiles["min_confidence"].get<double>(), 0.1);
+  EXPECT_NE(tiles["tiles"][0].get<std::string>().find("min_confidence=0.1"), std::string::npos);
+
+  // The tile under the vehicle at the native zoom.
+  const double span = 256 * 0.33;
+  const std::string tile = "/api/v1/terrain/tiles/20/" +
+                           std::to_string(static_cast<long>(std::floor(vx / span))) + "/" +
+                           std::to_string(static_cast<long>(std::floor(-vy / span))) + ".png";
+  auto first = client_->Get(tile.c_str());
+  ASSERT_TRUE(first && first->status == 200);
+  const std::string etag = first->get_header_value("ETag");
+  ASSERT_FALSE(etag.empty());
+  auto same = client_->Get(tile.c_str(), {{"If-None-Match", etag}});
+  ASSERT_TRUE(same);
+  EXPECT_EQ(same->status, 304);
+  EXPECT_TRUE(same->body.empty());
+  EXPECT_EQ(same->get_header_value("ETag"), etag);
+  auto listed = client_->Get(tile.c_str(), {{"If-None-Match", "\"other\", W/" + etag}});
+  EXPECT_EQ(listed->status, 304);
+  auto other = client_->Get(tile.c_str(), {{"If-None-Match", "\"other\""}});
+  EXPECT_EQ(other->status, 200);
+  EXPECT_EQ(other->body, first->body);
+  // Another encoding is another entity.
+  auto gray = client_->Get((tile + "?encoding=gray16").c_str(), {{"If-None-Match", etag}});
+  EXPECT_EQ(gray->status, 200);
+  EXPECT_NE(gray->get_header_value("ETag"), etag);
+
+  // min_confidence hides weak cells: fewer opaque pixels at 0.1 than at the default.
+  auto opaque = [&](const std::string& query) {
+    auto r = client_->Get((tile + query).c_str());
+    EXPECT_TRUE(r && r->status == 200) << query;
+    const cv::Mat m = cv::imdecode(std::vector<std::uint8_t>(r->body.begin(), r->body.end()),
+                                   cv::IMREAD_UNCHANGED);
+    std::vector<cv::Mat> ch;
+    cv::split(m, ch);
+    return cv::countNonZero(ch[3]);
+  };
+  const int all = opaque(""), trusted = opaque("?min_confidence=0.1"),
+            none = opaque("?min_confidence=1");
+  EXPECT_GT(all, trusted);
+  EXPECT_GT(trusted, 0);
+  EXPECT_LE(none, trusted);
+  for (const char* bad : {"?min_confidence=2", "?min_confidence=-0.1", "?min_confidence=x",
+                          "?encoding=color&min=3", "?encoding=color&min=3&max=2"}) {
+    auto r = client_->Get((tile + bad).c_str());
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->status, 400) << bad;
+    EXPECT_EQ(json::parse(r->body)["error"]["code"], "bad_query") << bad;
+  }
+  // A fixed colour range is what the answer says it used.
+  auto color = client_->Get((tile + "?encoding=color&min=-5&max=10").c_str());
+  EXPECT_EQ(color->get_header_value("X-Color-Min"), "-5");
+  EXPECT_EQ(color->get_header_value("X-Color-Max"), "10");
+  // /terrain/height takes min_confidence too.
+  const std::string at =
+      "/api/v1/terrain/height?x=" + std::to_string(vx) + "&y=" + std::to_string(vy);
+  EXPECT_FALSE(
+      json::parse(client_->Get((at + "&min_confidence=1").c_str())->body)["known"].get<bool>());
+
+  // The world file places the heightmap as its headers do.
+  auto hm = client_->Get("/api/v1/terrain/heightmap.png?encoding=gray16");
+  auto pgw = client_->Get("/api/v1/terrain/heightmap.pgw");
+  ASSERT_TRUE(hm && pgw && pgw->status == 200);
+  EXPECT_EQ(pgw->get_header_value("X-Terrain-Scans"), hm->get_header_value("X-Terrain-Scans"));
+  std::istringstream lines(pgw->body);
+  std::vector<double> w;
+  for (double d; lines >> d;) w.push_back(d);
+  ASSERT_EQ(w.size(), 6u) << pgw->body;
+  const double mpp = std::stod(hm->get_header_value("X-Metres-Per-Pixel"));
+  EXPECT_NEAR(w[0], mpp, 1e-6);
+  EXPECT_EQ(w[1], 0.0);
+  EXPECT_EQ(w[2], 0.0);
+  EXPECT_NEAR(w[3], -mpp, 1e-6);
+  EXPECT_NEAR(w[4], std::stod(hm->get_header_value("X-Map-West")) + mpp / 2, 1e-5);
+  EXPECT_NEAR(w[5], std::stod(hm->get_header_value("X-Map-North")) - mpp / 2, 1e-5);
+
+  // The octree downloads: ETag and 304; the .bt pruned (writing it again pruned changes nothing).
+  for (const char* path : {"/api/v1/octree.bt", "/api/v1/octree.ot"}) {
+    auto o = client_->Get(path);
+    ASSERT_TRUE(o && o->status == 200);
+    const std::string tag = o->get_header_value("ETag");
+    ASSERT_FALSE(tag.empty()) << path;
+    EXPECT_EQ(client_->Get(path, {{"If-None-Match", tag}})->status, 304) << path;
+  }
+  const std::string bt = client_->Get("/api/v1/octree.bt")->body;
+  octomap::OcTree tree(0.1);
+  std::istringstream in(bt);
+  ASSERT_TRUE(tree.readBinary(in));
+  const std::size_t nodes = tree.size();
+  tree.prune();
+  EXPECT_EQ(tree.size(), nodes) << "the .bt download is not pruned";
 }
 
 }  // namespace

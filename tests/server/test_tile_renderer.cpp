@@ -3,9 +3,14 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+
+#include "terragrid/png_chunks.hpp"
 #include "terragrid/tile_renderer.hpp"
 
 namespace terragrid {
@@ -50,9 +55,11 @@ cv::Mat decode(const std::vector<std::uint8_t>& png) {
 // Decoded value and alpha of pixel (i, j), per encoding.
 double decodedValue(const cv::Mat& m, int i, int j, TileEncoding e, double& alpha) {
   if (e == TileEncoding::kGray16) {
-    const auto p = m.at<cv::Vec<std::uint16_t, 4>>(j, i);
-    alpha = p[3] / 65535.0;
-    return p[0] * TileRenderer::kHeightScale + TileRenderer::kHeightOffset;
+    // One 16-bit gray band; 0 is unknown.
+    EXPECT_EQ(m.type(), CV_16UC1);
+    const std::uint16_t s = m.at<std::uint16_t>(j, i);
+    alpha = s == 0 ? 0.0 : 1.0;
+    return s * TileRenderer::kHeightScale + TileRenderer::kHeightOffset;
   }
   const cv::Vec4b p = m.at<cv::Vec4b>(j, i);  // B, G, R, A
   alpha = p[3] / 255.0;
@@ -149,7 +156,8 @@ TEST(TileRenderer, TilesOutsideTheWindowAreFullyTransparent) {
     ASSERT_EQ(m.rows, 256);
     std::vector<cv::Mat> channels;
     cv::split(m, channels);
-    EXPECT_EQ(cv::countNonZero(channels[3]), 0);
+    // gray16 has no alpha: its unknown value is 0.
+    EXPECT_EQ(cv::countNonZero(channels.size() == 4 ? channels[3] : channels[0]), 0);
   }
   TerrainView empty;  // before any scan
   const cv::Mat m =
@@ -169,7 +177,8 @@ TEST(TileRenderer, ConfidenceAndObstacleLayersEncodeTheirValues) {
       decode(r.renderHeightmap(view, TileLayer::kObstacles, TileEncoding::kTerrarium));
   const int i = static_cast<int>(std::floor(p.x() - TileRenderer::windowWest(view.grid)));
   const int j = static_cast<int>(std::floor(TileRenderer::windowNorth(view.grid) - p.y()));
-  const double stored = c16.at<cv::Vec<std::uint16_t, 4>>(j, i)[0];
+  ASSERT_EQ(c16.type(), CV_16UC1);
+  const double stored = c16.at<std::uint16_t>(j, i);
   EXPECT_NEAR(stored * TileRenderer::valueScale(TileLayer::kConfidence), 0.8, 1e-4);
   double alpha = 0;
   EXPECT_NEAR(decodedValue(obs, i, j, TileEncoding::kTerrarium, alpha), 6.0, 1e-6);
@@ -211,8 +220,174 @@ TEST(TileRenderer, TileJsonCarriesZoomsScaleAndFrame) {
   EXPECT_EQ(j["frame"], "map");
   EXPECT_DOUBLE_EQ(j["gray16"]["scale"].get<double>(), 0.01);
   EXPECT_DOUBLE_EQ(j["gray16"]["offset"].get<double>(), -327.68);
-  EXPECT_DOUBLE_EQ(j["bounds"][0].get<double>(), -8.0);
-  EXPECT_DOUBLE_EQ(j["bounds"][3].get<double>(), 8.0);
+  // The window in metres under its own keys; TileJSON's WGS84 `bounds`/`center` are absent.
+  EXPECT_FALSE(j.contains("bounds"));
+  EXPECT_FALSE(j.contains("center"));
+  ASSERT_EQ(j["extent_m"].size(), 4u);
+  EXPECT_DOUBLE_EQ(j["extent_m"][0].get<double>(), -8.0);
+  EXPECT_DOUBLE_EQ(j["extent_m"][1].get<double>(), -8.0);
+  EXPECT_DOUBLE_EQ(j["extent_m"][2].get<double>(), 8.0);
+  EXPECT_DOUBLE_EQ(j["extent_m"][3].get<double>(), 8.0);
+  EXPECT_EQ(j["gray16"]["nodata"], 0);
+}
+
+// The chunks of a PNG in file order: type and data.
+std::vector<std::pair<std::string, std::string>> pngChunks(const std::vector<std::uint8_t>& png) {
+  std::vector<std::pair<std::string, std::string>> out;
+  std::size_t at = 8;
+  while (at + 12 <= png.size()) {
+    const std::uint32_t n = (std::uint32_t{png[at]} << 24) | (std::uint32_t{png[at + 1]} << 16) |
+                            (std::uint32_t{png[at + 2]} << 8) | png[at + 3];
+    out.emplace_back(std::string(png.begin() + at + 4, png.begin() + at + 8),
+                     std::string(png.begin() + at + 8, png.begin() + at + 8 + n));
+    at += 12 + n;
+  }
+  return out;
+}
+
+// gray16 is what GIS tools read as one band: 16-bit grayscale (colour type 0), a tRNS chunk
+// making 0 (unknown) transparent, and the scale and offset as text, all before the image data.
+TEST(TileRenderer, Gray16IsOneGrayBandWithNoDataAndItsScaleAsText) {
+  const TerrainView view = testView();
+  const TileRenderer r(tilesConfig(), 1.0);
+  const auto png = r.renderHeightmap(view, TileLayer::kHeight, TileEncoding::kGray16);
+  ASSERT_GT(png.size(), 26u);
+  EXPECT_EQ(png[24], 16);  // bit depth
+  EXPECT_EQ(png[25], 0);   // colour type 0: grayscale, no alpha
+  const auto chunks = pngChunks(png);
+  std::map<std::string, std::string> text;
+  bool trns_before_idat = false, seen_idat = false;
+  for (const auto& [type, data] : chunks) {
+    if (type == "IDAT") seen_idat = true;
+    if (type == "tRNS") trns_before_idat = !seen_idat && data == std::string("\0\0", 2);
+    if (type == "tEXt" && !seen_idat) {
+      const std::size_t nul = data.find('\0');
+      text[data.substr(0, nul)] = data.substr(nul + 1);
+    }
+  }
+  EXPECT_TRUE(trns_before_idat);
+  EXPECT_EQ(text["scale"], "0.01");
+  EXPECT_EQ(text["offset"], "-327.68");
+  EXPECT_EQ(text["layer"], "height");
+  const cv::Mat m = decode(png);
+  ASSERT_EQ(m.type(), CV_16UC1);
+  // The never-observed cell (3, 4) is 0; every known one is at least 1.
+  const Eigen::Vector2d p = view.grid.cellCentre(3, 4);
+  const int i = static_cast<int>(std::floor(p.x() - TileRenderer::windowWest(view.grid)));
+  const int j = static_cast<int>(std::floor(TileRenderer::windowNorth(view.grid) - p.y()));
+  EXPECT_EQ(m.at<std::uint16_t>(j, i), 0);
+  EXPECT_EQ(cv::countNonZero(m), 16 * 16 - 2);
+  // Obstacle counts: stored = count + 1, so a cell without obstacles is not unknown.
+  const cv::Mat obs = decode(r.renderHeightmap(view, TileLayer::kObstacles, TileEncoding::kGray16));
+  EXPECT_EQ(cv::countNonZero(obs), 16 * 16 - 2);
+  EXPECT_DOUBLE_EQ(TileRenderer::valueScale(TileLayer::kObstacles) * 1 +
+                       TileRenderer::valueOffset(TileLayer::kObstacles),
+                   0.0);
+}
+
+TEST(PngChunks, ChunksCarryTheStandardCrc) {
+  const TerrainView view = testView();
+  const TileRenderer r(tilesConfig(), 1.0);
+  const auto plain = r.renderHeightmap(view, TileLayer::kHeight, TileEncoding::kTerrarium);
+  EXPECT_THROW(withPngChunks(plain, true, 0, {}), std::invalid_argument);  // RGBA: no gray tRNS
+  const auto png = withPngChunks(plain, false, 0, {{"scale", "0.01"}});
+  // Signature 8 + IHDR 25, then the new chunk: length 10, "tEXt", "scale\00.01", CRC.
+  const std::vector<std::uint8_t> crc(png.begin() + 33 + 8 + 10, png.begin() + 33 + 8 + 10 + 4);
+  EXPECT_EQ(crc, (std::vector<std::uint8_t>{0xca, 0xc8, 0x54, 0x87}));  // zlib.crc32
+  EXPECT_FALSE(decode(png).empty());
+  EXPECT_THROW(withPngChunks({1, 2, 3}, false, 0, {}), std::invalid_argument);
+}
+
+// min_confidence: cells below it are unknown (transparent), in tiles, the heightmap and samples.
+TEST(TileRenderer, MinConfidenceHidesWeakCells) {
+  TerrainView view = testView();
+  view.grid.confidence[7 * 16 + 7] = 0.05f;
+  const TileRenderer r(tilesConfig(), 1.0);
+  TileOptions strict;
+  strict.min_confidence = 0.1;
+  const cv::Mat all = decode(r.renderHeightmap(view, TileLayer::kHeight, TileEncoding::kGray16));
+  const cv::Mat trusted =
+      decode(r.renderHeightmap(view, TileLayer::kHeight, TileEncoding::kGray16, strict));
+  EXPECT_EQ(cv::countNonZero(all) - cv::countNonZero(trusted), 1);
+  const Eigen::Vector2d p = view.grid.cellCentre(7, 7);
+  EXPECT_TRUE(TileRenderer::sample(view, p.x(), p.y()).known);
+  EXPECT_FALSE(TileRenderer::sample(view, p.x(), p.y(), 0.1).known);
+  // The same on the tile that holds the cell (native zoom: one 1 m pixel per cell).
+  const long tx = static_cast<long>(std::floor(p.x() / 256.0));
+  const long ty = static_cast<long>(std::floor(-p.y() / 256.0));
+  const cv::Mat t_all =
+      decode(r.renderTile(view, 20, tx, ty, TileLayer::kHeight, TileEncoding::kTerrarium));
+  const cv::Mat t_strict =
+      decode(r.renderTile(view, 20, tx, ty, TileLayer::kHeight, TileEncoding::kTerrarium, strict));
+  std::vector<cv::Mat> a, b;
+  cv::split(t_all, a);
+  cv::split(t_strict, b);
+  EXPECT_EQ(cv::countNonZero(a[3]) - cv::countNonZero(b[3]), 1);
+}
+
+// encoding=color with a range: a height has the same colour whatever else the window holds.
+TEST(TileRenderer, ColorRangeGivenByTheRequestFixesTheMeaningOfAColour) {
+  TerrainView low = testView(), high = testView();
+  high.grid.height[0] = 500.f;  // one far higher cell stretches a window-relative ramp
+  const TileRenderer r(tilesConfig(), 1.0);
+  TileOptions fixed;
+  fixed.color_min = -5.0;
+  fixed.color_max = 30.0;
+  const auto lo_range = TileRenderer::colorRange(low, TileLayer::kHeight, {});
+  const auto hi_range = TileRenderer::colorRange(high, TileLayer::kHeight, {});
+  EXPECT_NE(lo_range.second, hi_range.second);
+  EXPECT_EQ(TileRenderer::colorRange(high, TileLayer::kHeight, fixed), std::make_pair(-5.0, 30.0));
+  const cv::Mat a = decode(r.renderHeightmap(low, TileLayer::kHeight, TileEncoding::kColor, fixed));
+  const cv::Mat b =
+      decode(r.renderHeightmap(high, TileLayer::kHeight, TileEncoding::kColor, fixed));
+  const cv::Mat c = decode(r.renderHeightmap(high, TileLayer::kHeight, TileEncoding::kColor));
+  EXPECT_EQ(a.at<cv::Vec4b>(8, 8), b.at<cv::Vec4b>(8, 8));
+  EXPECT_NE(a.at<cv::Vec4b>(8, 8), c.at<cv::Vec4b>(8, 8));
+}
+
+// The obstacle overlay's colour is nowhere on the height ramp.
+TEST(TileRenderer, ObstaclesAreDrawnInAColourOutsideTheRamp) {
+  const TerrainView view = testView();
+  const TileRenderer r(tilesConfig(), 1.0);
+  const cv::Mat obs = decode(r.renderHeightmap(view, TileLayer::kObstacles, TileEncoding::kColor));
+  const Eigen::Vector2d p = view.grid.cellCentre(2, 9);
+  const int i = static_cast<int>(std::floor(p.x() - TileRenderer::windowWest(view.grid)));
+  const int j = static_cast<int>(std::floor(TileRenderer::windowNorth(view.grid) - p.y()));
+  const cv::Vec4b o = obs.at<cv::Vec4b>(j, i);
+  ASSERT_GT(o[3], 0);
+  cv::Mat levels(1, 256, CV_8UC1), ramp;
+  for (int k = 0; k < 256; ++k) levels.at<std::uint8_t>(0, k) = static_cast<std::uint8_t>(k);
+  cv::applyColorMap(levels, ramp, cv::COLORMAP_TURBO);
+  double nearest = 1e9;
+  for (int k = 0; k < 256; ++k) {
+    const cv::Vec3b q = ramp.at<cv::Vec3b>(0, k);
+    double d = 0;
+    for (int ch = 0; ch < 3; ++ch) d += std::pow(double(q[ch]) - double(o[ch]), 2.0);
+    nearest = std::min(nearest, std::sqrt(d));
+  }
+  EXPECT_GT(nearest, 120.0) << "obstacle colour too close to the height ramp";
+}
+
+// The world file places the heightmap: pixel size, no rotation, the upper-left pixel's centre.
+TEST(TileRenderer, WorldFilePlacesTheHeightmap) {
+  const TerrainView view = testView();
+  std::istringstream in(TileRenderer::worldFile(view.grid));
+  std::vector<double> v;
+  for (double d; in >> d;) v.push_back(d);
+  ASSERT_EQ(v.size(), 6u);
+  EXPECT_EQ(v, (std::vector<double>{1.0, 0.0, 0.0, -1.0, -7.5, 7.5}));
+}
+
+// Before the first scan the extent is there (never null), around where the grid starts.
+TEST(TileRenderer, TileJsonExtentIsNeverNull) {
+  TerrainView view = testView();
+  view.grid.initialized = false;
+  const TileRenderer r(tilesConfig(), 1.0);
+  const auto j = nlohmann::json::parse(
+      r.tileJson(view, "http://h/{z}/{x}/{y}.png", TileLayer::kHeight, TileEncoding::kColor));
+  ASSERT_TRUE(j["extent_m"].is_array());
+  for (const auto& v : j["extent_m"]) EXPECT_TRUE(v.is_number());
+  EXPECT_FALSE(j.contains("bounds"));
 }
 
 }  // namespace

@@ -152,7 +152,8 @@ export class MapView {
   }
 
   initialCentre() {
-    const b = this.tileJson.bounds;
+    // The window in map metres (west, south, east, north); TileJSON's `bounds` would be WGS84.
+    const b = this.tileJson.extent_m;
     if (Array.isArray(b) && b.length === 4 && b.every(Number.isFinite) && b[2] > b[0] && b[3] > b[1]) {
       return [(b[1] + b[3]) / 2, (b[0] + b[2]) / 2];
     }

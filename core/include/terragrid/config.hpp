@@ -71,6 +71,9 @@ struct TilesConfig {
   int native_zoom = 20;  // at it one tile pixel is one grid cell (TileJSON maxzoom)
   int min_zoom = 14;
   std::string frame = "map";
+  // Tiles, the heightmap and /terrain/height treat cells below this confidence as unknown
+  // unless the request gives min_confidence=.
+  double min_confidence = 1e-4;
 };
 
 struct ServerConfig {

@@ -92,6 +92,9 @@ class ObstacleOctree {
 
   // Serialized snapshots: .bt (maximum likelihood, writeBinaryConst) and .ot (full, write).
   std::string binarySnapshot() const;
+  // The .bt that OctoMap itself would write (writeBinary: maximum likelihood, then pruned, so
+  // eight equal children become one leaf), made from a copy: the live tree is never pruned.
+  std::string prunedBinarySnapshot() const;
   std::string fullSnapshot() const;
   // Occupied leaves: x, y, z (centre) and edge length per voxel; at most max_voxels (0: all),
   // evenly thinned.

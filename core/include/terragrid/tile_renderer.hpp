@@ -1,5 +1,5 @@
 #pragma once
-// TileRenderer: the terrain window as PNG images (ARCHITECTURE "HTTP API v1", tiles).
+// TileRenderer: the terrain window as PNG images (docs/api.md, the terrain routes).
 //
 // Geometry: 256 × 256 px tiles; at zoom z a pixel is resolution · 2^(native_zoom − z) metres and
 // tile (x, y) covers map x ∈ [x·T, (x+1)·T) and map y ∈ (−(y+1)·T, −y·T], T = 256 · pixel. Pixel
@@ -8,15 +8,20 @@
 //
 // Values per layer: height (terrain z, m), confidence ([0, 1]), obstacles (obstacle points in
 // the cell in the last scan). A cell is known when it has been observed (a point fell into it
-// since it entered the window) and its confidence is at least kMinConfidence; unknown cells and
-// everything outside the window are transparent (alpha 0).
+// since it entered the window) and its confidence is at least the request's min_confidence
+// (default kMinConfidence); unknown cells and everything outside the window are transparent.
 //
-// Encodings (RGBA PNG, alpha 255 where known):
-// - terrarium: v + 32768 = R·256 + G + B/256 (step 1/256);
-// - mapbox:    v = −10000 + (R·65536 + G·256 + B) · 0.1 (step 0.1);
-// - gray16:    16-bit RGBA, R = G = B = round((v − offset) / scale), alpha 0 or 65535;
-// - color:     8-bit shaded colour ramp for people (not for decoding).
+// Encodings:
+// - terrarium: RGBA, v + 32768 = R·256 + G + B/256 (step 1/256), alpha 0 unknown, 255 known;
+// - mapbox:    RGBA, v = −10000 + (R·65536 + G·256 + B) · 0.1 (step 0.1), alpha as terrarium;
+// - gray16:    one 16-bit gray band (PNG colour type 0) as GIS tools read it: stored s ≥ 1 for a
+//              known cell, v = s · scale + offset; s = 0 is unknown (a tRNS chunk says so, GDAL
+//              reports NoData 0); tEXt chunks carry scale, offset and layer;
+// - color:     RGBA shaded colour ramp for people (not for decoding): heights over a fixed range
+//              given by the request (color_min/color_max) or else the window's known range,
+//              confidence over [0, 1]; obstacles in magenta, a colour outside the ramp.
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -32,6 +37,13 @@ struct TerrainView {
 };
 
 enum class TileLayer { kHeight, kConfidence, kObstacles };
+
+// What a request may choose beyond layer and encoding.
+struct TileOptions {
+  double min_confidence = 1e-4;  // cells below are unknown (transparent)
+  // encoding=color, height layer: the ramp's ends in metres (both or neither).
+  std::optional<double> color_min, color_max;
+};
 enum class TileEncoding { kTerrarium, kMapbox, kGray16, kColor };
 
 bool parseTileLayer(const std::string& text, TileLayer& layer);
@@ -60,6 +72,8 @@ class TileRenderer {
 
   int nativeZoom() const { return native_zoom_; }
   int minZoom() const { return min_zoom_; }
+  // tiles.min_confidence: what a request that gives no min_confidence gets.
+  double defaultMinConfidence() const { return default_min_confidence_; }
   double pixelSize(int z) const;  // metres per pixel at zoom z
   double tileSpan(int z) const;   // metres per tile side at zoom z
   bool validZoom(int z) const;    // within [0, native_zoom + 8]
@@ -68,32 +82,46 @@ class TileRenderer {
   static double valueScale(TileLayer layer);
   static double valueOffset(TileLayer layer);
 
-  static TerrainSample sample(const TerrainView& view, double x, double y);
+  static TerrainSample sample(const TerrainView& view, double x, double y,
+                              double min_confidence = kMinConfidence);
 
   // One tile as PNG bytes.
   std::vector<std::uint8_t> renderTile(const TerrainView& view, int z, long x, long y,
-                                       TileLayer layer, TileEncoding encoding) const;
+                                       TileLayer layer, TileEncoding encoding,
+                                       const TileOptions& options = {}) const;
   // The whole window, one pixel per cell, north up: pixel (i, j) is the cell whose centre is
   // at x = west + (i + ½)·res, y = north − (j + ½)·res (see windowWest/North).
   std::vector<std::uint8_t> renderHeightmap(const TerrainView& view, TileLayer layer,
-                                            TileEncoding encoding) const;
+                                            TileEncoding encoding,
+                                            const TileOptions& options = {}) const;
   static double windowWest(const GridSnapshot& grid);
   static double windowNorth(const GridSnapshot& grid);
+  // The ESRI world file (.pgw) of the heightmap: pixel size, rotations 0, −pixel size, and the
+  // map position of the upper-left pixel's centre, one number a line.
+  static std::string worldFile(const GridSnapshot& grid);
 
-  // TileJSON 3.0 (plus metres_per_pixel, frame, gray16) with `url_template` as tiles[0].
+  // The ends of the colour ramp of encoding=color: [0, 1] for confidence, the request's range
+  // for heights when it gives one, else the window's known heights.
+  static std::pair<double, double> colorRange(const TerrainView& view, TileLayer layer,
+                                              const TileOptions& options);
+
+  // TileJSON 3.0.0 with `url_template` as tiles[0]. The map frame is local and metric, so the
+  // WGS84 fields `bounds` and `center` are left out; the window is under `extent_m` (west,
+  // south, east, north) and `center_m`, always present.
   std::string tileJson(const TerrainView& view, const std::string& url_template, TileLayer layer,
-                       TileEncoding encoding) const;
+                       TileEncoding encoding, const TileOptions& options = {}) const;
 
  private:
   std::vector<std::uint8_t> encode(const std::vector<float>& values,
                                    const std::vector<std::uint8_t>& known, int width, int height,
                                    double pixel_m, TileLayer layer, TileEncoding encoding,
-                                   const TerrainView& view) const;
+                                   const TerrainView& view, const TileOptions& options) const;
 
   int native_zoom_;
   int min_zoom_;
   double resolution_;
   std::string frame_;
+  double default_min_confidence_;
 };
 
 }  // namespace terragrid

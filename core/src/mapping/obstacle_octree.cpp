@@ -20,6 +20,7 @@
 #endif
 
 #include "terragrid/label.hpp"
+#include "terragrid/octree_binary.hpp"
 
 namespace terragrid {
 namespace {
@@ -849,6 +850,11 @@ std::string ObstacleOctree::binarySnapshot() const {
   std::shared_lock lock(impl_->tree_mutex);
   impl_->tree.writeBinaryConst(out);
   return std::move(out).str();
+}
+
+std::string ObstacleOctree::prunedBinarySnapshot() const {
+  std::shared_lock lock(impl_->tree_mutex);
+  return prunedBinaryTree(impl_->tree);
 }
 
 std::string ObstacleOctree::fullSnapshot() const {

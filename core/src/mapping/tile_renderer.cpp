@@ -1,6 +1,7 @@
 #include "terragrid/tile_renderer.hpp"
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <limits>
 #include <mutex>
@@ -8,6 +9,8 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+
+#include "terragrid/png_chunks.hpp"
 
 namespace terragrid {
 namespace {
@@ -31,11 +34,17 @@ float layerValue(const GridSnapshot& g, std::size_t i, TileLayer layer) {
   return 0.f;
 }
 
-bool cellKnown(const TerrainView& view, std::size_t i) {
+bool cellKnown(const TerrainView& view, std::size_t i, double min_confidence) {
   const GridSnapshot& g = view.grid;
   if (!g.initialized || i >= g.confidence.size()) return false;
   if (!g.observed.empty() && (i >= g.observed.size() || !(g.observed[i] > 0.f))) return false;
-  return g.confidence[i] >= TileRenderer::kMinConfidence;
+  return g.confidence[i] >= min_confidence;
+}
+
+// The shortest text that reads back as `v` (0.01, not 0.010000000000000000208).
+std::string shortest(double v) {
+  char buf[32];
+  return std::string(buf, std::to_chars(buf, buf + sizeof(buf), v).ptr);
 }
 
 }  // namespace
@@ -85,7 +94,8 @@ TileRenderer::TileRenderer(const TilesConfig& tiles, double resolution_m)
     : native_zoom_(tiles.native_zoom),
       min_zoom_(tiles.min_zoom),
       resolution_(resolution_m),
-      frame_(tiles.frame) {
+      frame_(tiles.frame),
+      default_min_confidence_(tiles.min_confidence) {
   // OpenCV's parallel loops (applyColorMap's LUT, the PNG encoder) run on TBB workers that spin
   // on sched_yield() after every tile, taking a core from segmentation. A tile is a small image
   // rendered on its HTTP thread; requests already run in parallel. Process-wide, set once.
@@ -114,10 +124,20 @@ double TileRenderer::valueScale(TileLayer layer) {
 }
 
 double TileRenderer::valueOffset(TileLayer layer) {
-  return layer == TileLayer::kHeight ? kHeightOffset : 0.0;
+  // Stored 0 means unknown, so a count of 0 obstacles is stored as 1.
+  switch (layer) {
+    case TileLayer::kHeight:
+      return kHeightOffset;
+    case TileLayer::kConfidence:
+      return 0.0;
+    case TileLayer::kObstacles:
+      return -1.0;
+  }
+  return kHeightOffset;
 }
 
-TerrainSample TileRenderer::sample(const TerrainView& view, double x, double y) {
+TerrainSample TileRenderer::sample(const TerrainView& view, double x, double y,
+                                   double min_confidence) {
   TerrainSample s;
   const GridSnapshot& g = view.grid;
   int r = 0, c = 0;
@@ -125,7 +145,7 @@ TerrainSample TileRenderer::sample(const TerrainView& view, double x, double y) 
   const std::size_t i =
       static_cast<std::size_t>(r) * static_cast<std::size_t>(g.cells) + static_cast<std::size_t>(c);
   s.inside = true;
-  s.known = cellKnown(view, i);
+  s.known = cellKnown(view, i, min_confidence);
   s.height = layerValue(g, i, TileLayer::kHeight);
   s.confidence = layerValue(g, i, TileLayer::kConfidence);
   s.obstacles = layerValue(g, i, TileLayer::kObstacles);
@@ -140,8 +160,15 @@ double TileRenderer::windowNorth(const GridSnapshot& grid) {
   return grid.position.y() + grid.length() / 2.0;
 }
 
+std::string TileRenderer::worldFile(const GridSnapshot& grid) {
+  const double r = grid.resolution;
+  return shortest(r) + "\n0\n0\n" + shortest(-r) + "\n" + shortest(windowWest(grid) + r / 2) +
+         "\n" + shortest(windowNorth(grid) - r / 2) + "\n";
+}
+
 std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int z, long x, long y,
-                                                   TileLayer layer, TileEncoding encoding) const {
+                                                   TileLayer layer, TileEncoding encoding,
+                                                   const TileOptions& options) const {
   const double pixel = pixelSize(z);
   const double span = kTileSize * pixel;
   const double x0 = static_cast<double>(x) * span;
@@ -168,17 +195,18 @@ std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int 
       for (int i = 0; i < kTileSize; ++i) {
         if (rows[i] < 0) continue;
         const std::size_t cell = static_cast<std::size_t>(rows[i]) * g.cells + cols[j];
-        if (!cellKnown(view, cell)) continue;
+        if (!cellKnown(view, cell, options.min_confidence)) continue;
         values[j * kTileSize + i] = layerValue(g, cell, layer);
         known[j * kTileSize + i] = 1;
       }
     }
   }
-  return encode(values, known, kTileSize, kTileSize, pixel, layer, encoding, view);
+  return encode(values, known, kTileSize, kTileSize, pixel, layer, encoding, view, options);
 }
 
 std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view, TileLayer layer,
-                                                        TileEncoding encoding) const {
+                                                        TileEncoding encoding,
+                                                        const TileOptions& options) const {
   const GridSnapshot& g = view.grid;
   const int n = std::max(g.cells, 1);
   std::vector<float> values(static_cast<std::size_t>(n) * n, 0.f);
@@ -188,34 +216,56 @@ std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view,
     for (int j = 0; j < n; ++j) {
       for (int i = 0; i < n; ++i) {
         const std::size_t cell = static_cast<std::size_t>(n - 1 - i) * n + j;
-        if (!cellKnown(view, cell)) continue;
+        if (!cellKnown(view, cell, options.min_confidence)) continue;
         values[static_cast<std::size_t>(j) * n + i] = layerValue(g, cell, layer);
         known[static_cast<std::size_t>(j) * n + i] = 1;
       }
     }
   }
-  return encode(values, known, n, n, g.resolution, layer, encoding, view);
+  return encode(values, known, n, n, g.resolution, layer, encoding, view, options);
+}
+
+std::pair<double, double> TileRenderer::colorRange(const TerrainView& view, TileLayer layer,
+                                                   const TileOptions& options) {
+  if (layer != TileLayer::kHeight) return {0.0, 1.0};
+  if (options.color_min && options.color_max && *options.color_max > *options.color_min)
+    return {*options.color_min, *options.color_max};
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  const GridSnapshot& g = view.grid;
+  for (std::size_t c = 0; c < g.height.size(); ++c) {
+    if (!cellKnown(view, c, options.min_confidence)) continue;
+    lo = std::min(lo, static_cast<double>(g.height[c]));
+    hi = std::max(hi, static_cast<double>(g.height[c]));
+  }
+  if (!std::isfinite(lo)) return {0.0, 1.0};
+  if (!(hi > lo)) hi = lo + 1.0;
+  return {lo, hi};
 }
 
 std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                                                const std::vector<std::uint8_t>& known, int width,
                                                int height, double pixel_m, TileLayer layer,
-                                               TileEncoding encoding,
-                                               const TerrainView& view) const {
+                                               TileEncoding encoding, const TerrainView& view,
+                                               const TileOptions& options) const {
   if (encoding == TileEncoding::kGray16) {
-    cv::Mat image(height, width, CV_16UC4, cv::Scalar::all(0));
+    cv::Mat image(height, width, CV_16UC1, cv::Scalar(0));
     const double scale = valueScale(layer), offset = valueOffset(layer);
     for (int j = 0; j < height; ++j) {
-      auto* row = image.ptr<cv::Vec<std::uint16_t, 4>>(j);
+      auto* row = image.ptr<std::uint16_t>(j);
       for (int i = 0; i < width; ++i) {
         const std::size_t k = static_cast<std::size_t>(j) * width + i;
         if (!known[k]) continue;
-        const double q = std::clamp(std::round((values[k] - offset) / scale), 0.0, 65535.0);
-        const auto v = static_cast<std::uint16_t>(q);
-        row[i] = {v, v, v, 65535};
+        // 0 is reserved for unknown: a known value at or below the offset is stored as 1.
+        const double q = std::clamp(std::round((values[k] - offset) / scale), 1.0, 65535.0);
+        row[i] = static_cast<std::uint16_t>(q);
       }
     }
-    return toPng(image);
+    return withPngChunks(toPng(image), true, 0,
+                         {{"layer", tileLayerName(layer)},
+                          {"scale", shortest(scale)},
+                          {"offset", shortest(offset)},
+                          {"nodata", "0"},
+                          {"value", "stored * scale + offset"}});
   }
   cv::Mat image(height, width, CV_8UC4, cv::Scalar::all(0));  // OpenCV order: B, G, R, A
   if (encoding == TileEncoding::kTerrarium || encoding == TileEncoding::kMapbox) {
@@ -239,7 +289,8 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
     }
     return toPng(image);
   }
-  // color: a ramp (turbo) over the window's known range, hill-shaded for heights; obstacles red.
+  // color: a ramp (turbo) over colorRange, hill-shaded for heights; obstacles in magenta, which
+  // the turbo ramp (blue → green → yellow → red) never shows.
   if (layer == TileLayer::kObstacles) {
     for (int j = 0; j < height; ++j) {
       auto* row = image.ptr<cv::Vec4b>(j);
@@ -247,22 +298,12 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         const std::size_t k = static_cast<std::size_t>(j) * width + i;
         if (!known[k] || values[k] <= 0.f) continue;
         const double a = std::min(1.0, 0.4 + 0.1 * values[k]);
-        row[i] = {30, 30, 230, static_cast<std::uint8_t>(255 * a)};
+        row[i] = {255, 0, 255, static_cast<std::uint8_t>(255 * a)};
       }
     }
     return toPng(image);
   }
-  double lo = 0.0, hi = 1.0;
-  if (layer == TileLayer::kHeight) {
-    lo = std::numeric_limits<double>::infinity(), hi = -lo;
-    const GridSnapshot& g = view.grid;
-    for (std::size_t c = 0; c < g.height.size(); ++c) {
-      if (!cellKnown(view, c)) continue;
-      lo = std::min(lo, static_cast<double>(g.height[c]));
-      hi = std::max(hi, static_cast<double>(g.height[c]));
-    }
-    if (!(hi > lo)) lo = hi = std::isfinite(lo) ? lo : 0.0, hi = lo + 1.0;
-  }
+  const auto [lo, hi] = colorRange(view, layer, options);
   cv::Mat level(height, width, CV_8UC1, cv::Scalar(0));
   for (int j = 0; j < height; ++j)
     for (int i = 0; i < width; ++i) {
@@ -303,7 +344,8 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
 }
 
 std::string TileRenderer::tileJson(const TerrainView& view, const std::string& url_template,
-                                   TileLayer layer, TileEncoding encoding) const {
+                                   TileLayer layer, TileEncoding encoding,
+                                   const TileOptions& options) const {
   const GridSnapshot& g = view.grid;
   nlohmann::json j;
   j["tilejson"] = "3.0.0";
@@ -317,17 +359,19 @@ std::string TileRenderer::tileJson(const TerrainView& view, const std::string& u
   j["encoding"] = tileEncodingName(encoding);
   j["metres_per_pixel"] = pixelSize(native_zoom_);
   j["frame"] = frame_;
-  j["gray16"] = {{"scale", valueScale(layer)}, {"offset", valueOffset(layer)}};
-  // Bounds of the current window in map metres (west, south, east, north): the map frame is
-  // local and metric, not WGS84.
-  if (g.initialized) {
-    const double w = windowWest(g), n = windowNorth(g);
-    j["bounds"] = {w, n - g.length(), w + g.length(), n};
-    j["center"] = {g.position.x(), g.position.y(), native_zoom_ - 2};
-  } else {
-    j["bounds"] = nullptr;
+  j["gray16"] = {{"scale", valueScale(layer)}, {"offset", valueOffset(layer)}, {"nodata", 0}};
+  j["min_confidence"] = options.min_confidence;
+  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles) {
+    const auto [lo, hi] = colorRange(view, layer, options);
+    j["color_range"] = {lo, hi};
   }
-  j["bounds_units"] = "m";
+  // The window in map metres (west, south, east, north), also before the first scan (then
+  // around where the grid starts). TileJSON's `bounds` and `center` are WGS84 degrees, which
+  // this local metric frame is not, so they are absent.
+  const double w = windowWest(g), n = windowNorth(g);
+  j["extent_m"] = {w, n - g.length(), w + g.length(), n};
+  j["center_m"] = {g.position.x(), g.position.y()};
+  j["scans"] = g.scan_count;
   j["unknown"] = "transparent";
   return j.dump();
 }

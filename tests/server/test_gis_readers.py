@@ -1,0 +1,212 @@
+#!/usr/bin/python3
+"""The terrain as GIS tools read it, against a real terragrid-server on a free loopback port:
+PIL reads a gray16 tile and the gray16 heightmap as one 16-bit gray band whose decoded heights
+equal /terrain/height, 0 unknown; gdalinfo (where installed) sees one UInt16 band with NoData 0,
+the scale and offset, and places the heightmap by its world file (.pgw).
+
+  /usr/bin/python3 tests/server/test_gis_readers.py --server build/bin/terragrid-server \\
+      --sequence ../shared/data/semantickitti/sequences/00 --fallback-sequence build/test_drive/urban
+
+Exit 0 all passed, 1 a failure, 77 skipped (no sequence at all).
+"""
+
+import argparse
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import unittest
+import urllib.error
+import urllib.request
+
+import numpy as np
+from PIL import Image
+
+OPTS = None
+SKIP = 77
+
+
+def matrices(path, prefix=None):
+    out = []
+    with open(path) as f:
+        for line in f:
+            if prefix and not line.startswith(prefix):
+                continue
+            v = [float(x) for x in (line[len(prefix):] if prefix else line).split()]
+            if len(v) == 12:
+                out.append(np.vstack([np.array(v).reshape(3, 4), [0, 0, 0, 1]]))
+    return out
+
+
+class Server:
+    """terragrid-server --port 0, stopped with SIGTERM."""
+
+    def __enter__(self):
+        self.proc = subprocess.Popen([OPTS.server, "--port", "0"], stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"http://[\d.]+:\d+", line)
+        if not m:
+            self.proc.kill()
+            raise RuntimeError("no URL from the server: %r" % line)
+        self.url = m.group(0)
+        return self
+
+    def __exit__(self, *exc):
+        self.proc.terminate()
+        self.proc.wait(timeout=60)
+
+    def get(self, path):
+        with urllib.request.urlopen(self.url + path, timeout=60) as r:
+            return r.read(), dict(r.headers)
+
+    def post_scans(self, sequence, count):
+        tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
+        poses = matrices(os.path.join(sequence, "poses.txt"))
+        for i in range(count):
+            pose = np.linalg.inv(tr) @ poses[i] @ tr
+            with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
+                body = f.read()
+            query = ",".join("%.17g" % v for v in pose.reshape(-1))
+            req = urllib.request.Request(self.url + "/api/v1/scans?pose=" + query, data=body,
+                                         headers={"Content-Type": "application/octet-stream"})
+            with urllib.request.urlopen(req, timeout=120) as r:
+                r.read()
+        for _ in range(600):
+            status = json.loads(self.get("/api/v1/status")[0])
+            if status["scans_processed"] >= count:
+                return status
+            time.sleep(0.05)
+        raise RuntimeError("the server did not process the scans")
+
+
+def png_header(data):
+    # IHDR: bit depth at byte 24, colour type at 25.
+    return data[24], data[25]
+
+
+class GisReadersTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.server = Server().__enter__()
+        cls.status = cls.server.post_scans(OPTS.sequence, 5)
+        cls.tiles = json.loads(cls.server.get("/api/v1/terrain/tiles.json?encoding=gray16")[0])
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.server.__exit__(None, None, None)
+
+    def height_at(self, x, y):
+        try:
+            return json.loads(self.server.get("/api/v1/terrain/height?x=%.6f&y=%.6f" % (x, y))[0])
+        except urllib.error.HTTPError as e:
+            self.assertEqual(e.code, 404)
+            return {"known": False}
+
+    def check_band(self, data, headers):
+        self.assertEqual(png_header(data), (16, 0), "16-bit grayscale, colour type 0")
+        img = Image.open(io.BytesIO(data))
+        self.assertEqual(len(img.getbands()), 1)
+        self.assertIn(img.mode, ("I;16", "I;16B", "I"))
+        self.assertEqual(img.info.get("transparency"), 0, "0 is unknown (tRNS)")
+        self.assertEqual(float(img.info["scale"]), float(headers["X-Height-Scale"]))
+        self.assertEqual(float(img.info["offset"]), float(headers["X-Height-Offset"]))
+        stored = np.array(img, dtype=np.int64)
+        self.assertLessEqual(stored.max(), 65535)
+        self.assertGreater(stored.max(), 255, "values beyond 8 bits: read as 16-bit")
+        return stored
+
+    def compare_with_terrain_height(self, stored, west, north, pixel):
+        scale, offset = self.tiles["gray16"]["scale"], self.tiles["gray16"]["offset"]
+        known = checked = 0
+        rows, cols = stored.shape
+        for j in range(3, rows, max(1, rows // 24)):
+            for i in range(5, cols, max(1, cols // 24)):
+                h = self.height_at(west + (i + 0.5) * pixel, north - (j + 0.5) * pixel)
+                checked += 1
+                self.assertEqual(stored[j, i] != 0, h["known"], "pixel %d,%d" % (i, j))
+                if stored[j, i]:
+                    self.assertAlmostEqual(stored[j, i] * scale + offset, h["height"],
+                                           delta=scale / 2 + 1e-4)
+                    known += 1
+        self.assertGreater(known, 20, "too few known pixels among %d" % checked)
+
+    def test_pil_reads_a_gray16_tile_as_one_16_bit_band_of_heights(self):
+        pixel = self.tiles["metres_per_pixel"]
+        z = self.tiles["maxzoom"]
+        span = 256 * pixel
+        vx, vy = self.status["vehicle"]["x"], self.status["vehicle"]["y"]
+        tx, ty = int(np.floor(vx / span)), int(np.floor(-vy / span))
+        data, headers = self.server.get("/api/v1/terrain/tiles/%d/%d/%d.png?encoding=gray16" %
+                                        (z, tx, ty))
+        stored = self.check_band(data, headers)
+        self.assertEqual(stored.shape, (256, 256))
+        self.compare_with_terrain_height(stored, tx * span, -ty * span, pixel)
+
+    def test_pil_reads_the_gray16_heightmap_and_its_world_file_places_it(self):
+        data, headers = self.server.get("/api/v1/terrain/heightmap.png?encoding=gray16")
+        stored = self.check_band(data, headers)
+        pgw = [float(v) for v in self.server.get("/api/v1/terrain/heightmap.pgw")[0].split()]
+        pixel, west, north = pgw[0], pgw[4] - pgw[0] / 2, pgw[5] - pgw[3] / 2
+        self.assertAlmostEqual(west, float(headers["X-Map-West"]), places=5)
+        self.assertAlmostEqual(north, float(headers["X-Map-North"]), places=5)
+        self.compare_with_terrain_height(stored, west, north, pixel)
+
+    @unittest.skipUnless(shutil.which("gdalinfo"), "gdalinfo is not installed")
+    def test_gdalinfo_sees_one_band_with_nodata_scale_offset_and_the_world_file(self):
+        data, _ = self.server.get("/api/v1/terrain/heightmap.png?encoding=gray16")
+        pgw, _ = self.server.get("/api/v1/terrain/heightmap.pgw")
+        with tempfile.TemporaryDirectory() as tmp:
+            with open(os.path.join(tmp, "heightmap.png"), "wb") as f:
+                f.write(data)
+            with open(os.path.join(tmp, "heightmap.pgw"), "wb") as f:
+                f.write(pgw)
+            out = subprocess.run(["gdalinfo", "-json", os.path.join(tmp, "heightmap.png")],
+                                 capture_output=True, text=True, timeout=60)
+        self.assertEqual(out.returncode, 0, out.stderr)
+        info = json.loads(out.stdout)
+        self.assertEqual(len(info["bands"]), 1)
+        band = info["bands"][0]
+        self.assertEqual(band["type"], "UInt16")
+        self.assertEqual(band.get("noDataValue"), 0)
+        meta = info["metadata"][""]
+        self.assertEqual(float(meta["scale"]), self.tiles["gray16"]["scale"])
+        self.assertEqual(float(meta["offset"]), self.tiles["gray16"]["offset"])
+        w = [float(v) for v in pgw.split()]
+        gt = info["geoTransform"]
+        self.assertAlmostEqual(gt[0], w[4] - w[0] / 2, places=6)
+        self.assertAlmostEqual(gt[1], w[0], places=9)
+        self.assertAlmostEqual(gt[3], w[5] - w[3] / 2, places=6)
+        self.assertAlmostEqual(gt[5], w[3], places=9)
+
+
+def main():
+    global OPTS
+    p = argparse.ArgumentParser()
+    p.add_argument("--server", required=True)
+    p.add_argument("--sequence", required=True)
+    p.add_argument("--fallback-sequence")
+    OPTS, _ = p.parse_known_args()
+    if not os.path.isdir(os.path.join(OPTS.sequence, "velodyne")):
+        if not OPTS.fallback_sequence or not os.path.isdir(
+                os.path.join(OPTS.fallback_sequence, "velodyne")):
+            print("SKIPPED: no sequence at %s or %s" % (OPTS.sequence, OPTS.fallback_sequence))
+            return SKIP
+        print("no KITTI sequence at %s: the simulated drive %s" % (OPTS.sequence,
+                                                                 OPTS.fallback_sequence))
+        OPTS.sequence = OPTS.fallback_sequence
+    result = unittest.TextTestRunner(verbosity=2).run(
+        unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__]))
+    failed = len(result.failures) + len(result.errors)
+    print("%d passed, %d failed, %d skipped" % (result.testsRun - failed - len(result.skipped),
+                                                failed, len(result.skipped)))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

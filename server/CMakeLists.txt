@@ -15,6 +15,8 @@ add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
                                        viewer_files.cpp)
 # ETag / If-None-Match for tiles, the heightmap and the octree downloads.
 target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
+# The stderr log: access lines, scan lines, start and stop.
+target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd PkgConfig::HTTPLIB
                                            nlohmann_json::nlohmann_json)

@@ -22,6 +22,7 @@
 
 #include "buffered_http_server.hpp"
 #include "request_policy.hpp"
+#include "server_log.hpp"
 
 namespace {
 
@@ -97,6 +98,9 @@ int main(int argc, char** argv) {
     std::cerr << "terragrid-server: " << e.what() << "\n";
     return 2;
   }
+  terragrid::server::LogLevel log_level = terragrid::server::LogLevel::kInfo;
+  terragrid::server::parseLogLevel(config.server.log_level, log_level);  // validated by the loader
+  terragrid::server::ServerLog::setLevel(log_level);
   if (!args.bind.empty()) config.server.bind = args.bind;
   if (args.port) config.server.port = *args.port;
   if (const char* token = std::getenv("TERRAGRID_TOKEN"); token && *token)
@@ -158,7 +162,9 @@ int main(int argc, char** argv) {
     sigwait(&signals, &sig);
     if (sig != 0) {
       signalled_ns = std::chrono::steady_clock::now().time_since_epoch().count();
-      std::cerr << "terragrid-server: signal " << sig << ", finishing the scans in flight\n";
+      terragrid::server::ServerLog::line(
+          terragrid::server::LogLevel::kInfo,
+          "signal " + std::to_string(sig) + ", finishing the scans in flight");
       server.stopAll();  // idle connections close at once, requests in flight get 0.5 s
     }
   });
@@ -166,6 +172,9 @@ int main(int argc, char** argv) {
   const std::string host = config.server.bind.find(':') != std::string::npos
                                ? "[" + config.server.bind + "]"
                                : config.server.bind;
+  terragrid::server::ServerLog::line(terragrid::server::LogLevel::kInfo,
+                                     "listening on http://" + host + ":" + std::to_string(port) +
+                                         " (log level " + config.server.log_level + ")");
   std::cout << "terragrid-server listening on http://" << host << ":" << port << std::endl;
   const bool ok = server.serve();
   // listen returns after the HTTP workers finished their requests; then the queued scans.
@@ -176,9 +185,11 @@ int main(int argc, char** argv) {
   }
   if (const std::int64_t t = signalled_ns.load(); t != 0) {
     const double ms = (std::chrono::steady_clock::now().time_since_epoch().count() - t) / 1e6;
-    std::cerr << "terragrid-server: stopped " << static_cast<long>(ms) << " ms after the signal\n";
+    terragrid::server::ServerLog::line(
+        terragrid::server::LogLevel::kInfo,
+        "stopped " + std::to_string(static_cast<long>(ms)) + " ms after the signal");
   } else {
-    std::cerr << "terragrid-server: stopped\n";
+    terragrid::server::ServerLog::line(terragrid::server::LogLevel::kInfo, "stopped");
   }
   return ok ? 0 : 1;
 }

@@ -2,7 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <sstream>
+
+#include "server_log.hpp"
 
 namespace terragrid::server {
 namespace {
@@ -137,6 +140,17 @@ void MapService::runScan(Job& job) {
     h_segmentation_.observe(t.total_ms / 1e3);
     h_mapper_.observe(msBetween(start, Clock::now()) / 1e3);
     h_queue_wait_.observe(msBetween(job.submitted, start) / 1e3);
+    if (ServerLog::enabled(LogLevel::kInfo)) {
+      char line[256];
+      std::snprintf(line, sizeof(line),
+                    "scan %llu: %zu points, %zu ground, %zu obstacle, %zu outlier, "
+                    "%zu unclassified; segmentation %.1f ms, queue wait %.1f ms, mapper %.1f ms",
+                    static_cast<unsigned long long>(result.scan), job.cloud.size(),
+                    result.counts.ground, result.counts.obstacle, result.counts.outlier,
+                    result.counts.unclassified, t.total_ms, msBetween(job.submitted, start),
+                    msBetween(start, Clock::now()));
+      ServerLog::line(LogLevel::kInfo, line);
+    }
   } catch (...) {
     if (!answered) job.scan_done.set_exception(std::current_exception());
   }

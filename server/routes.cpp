@@ -13,6 +13,7 @@
 
 #include "conditional_get.hpp"
 #include "pcd_input.hpp"
+#include "server_log.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/scan_decoder.hpp"
 #include "terragrid/tile_renderer.hpp"
@@ -665,6 +666,7 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
   auto policy = std::make_shared<RequestPolicy>(std::move(policy_options), methods);
   server.set_pre_routing_handler(
       [policy, ctx](const httplib::Request& req, httplib::Response& res) {
+        markRequestStart();
         if (!policy->screen(req, res)) return httplib::Server::HandlerResponse::Unhandled;
         if (req.path == "/api/v1/scans" && req.method == "POST") ctx->service.countRejected();
         return httplib::Server::HandlerResponse::Handled;
@@ -672,6 +674,8 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
   server.set_post_routing_handler([policy](const httplib::Request& req, httplib::Response& res) {
     policy->decorate(req, res);
   });
+  // One access line per answered request on stderr (server_log.hpp).
+  server.set_logger(logRequest);
 }
 
 }  // namespace terragrid::server

@@ -87,6 +87,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"server.allowed_hosts", &c.server.allowed_hosts, 0, 0, {}},
       {"server.data_dir", &c.server.data_dir, 0, 0, {}},
       {"server.web_dir", &c.server.web_dir, 0, 0, {}},
+      {"server.log_level", &c.server.log_level, 0, 0, {"error", "warn", "info", "debug"}},
   };
   // clang-format on
 }

@@ -55,3 +55,12 @@ add_test(NAME server.gis_readers
                  --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
                  --fallback-sequence ${TERRAGRID_TEST_DRIVE})
 set_tests_properties(server.gis_readers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# What the server prints: stdout only the "listening on" line, stderr an access line per request
+# and a line per scan at server.log_level info, fewer at warn, queries at debug.
+add_test(NAME server.logs
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_server_logs.py
+                 --server $<TARGET_FILE:terragrid-server>
+                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
+                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+set_tests_properties(server.logs PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)

@@ -14,12 +14,10 @@ import argparse
 import io
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 import unittest
 import urllib.error
 import urllib.request
@@ -27,62 +25,11 @@ import urllib.request
 import numpy as np
 from PIL import Image
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from live_server import LiveServer, pick_sequence  # noqa: E402
+
 OPTS = None
 SKIP = 77
-
-
-def matrices(path, prefix=None):
-    out = []
-    with open(path) as f:
-        for line in f:
-            if prefix and not line.startswith(prefix):
-                continue
-            v = [float(x) for x in (line[len(prefix):] if prefix else line).split()]
-            if len(v) == 12:
-                out.append(np.vstack([np.array(v).reshape(3, 4), [0, 0, 0, 1]]))
-    return out
-
-
-class Server:
-    """terragrid-server --port 0, stopped with SIGTERM."""
-
-    def __enter__(self):
-        self.proc = subprocess.Popen([OPTS.server, "--port", "0"], stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True)
-        line = self.proc.stdout.readline()
-        m = re.search(r"http://[\d.]+:\d+", line)
-        if not m:
-            self.proc.kill()
-            raise RuntimeError("no URL from the server: %r" % line)
-        self.url = m.group(0)
-        return self
-
-    def __exit__(self, *exc):
-        self.proc.terminate()
-        self.proc.wait(timeout=60)
-
-    def get(self, path):
-        with urllib.request.urlopen(self.url + path, timeout=60) as r:
-            return r.read(), dict(r.headers)
-
-    def post_scans(self, sequence, count):
-        tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
-        poses = matrices(os.path.join(sequence, "poses.txt"))
-        for i in range(count):
-            pose = np.linalg.inv(tr) @ poses[i] @ tr
-            with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
-                body = f.read()
-            query = ",".join("%.17g" % v for v in pose.reshape(-1))
-            req = urllib.request.Request(self.url + "/api/v1/scans?pose=" + query, data=body,
-                                         headers={"Content-Type": "application/octet-stream"})
-            with urllib.request.urlopen(req, timeout=120) as r:
-                r.read()
-        for _ in range(600):
-            status = json.loads(self.get("/api/v1/status")[0])
-            if status["scans_processed"] >= count:
-                return status
-            time.sleep(0.05)
-        raise RuntimeError("the server did not process the scans")
 
 
 def png_header(data):
@@ -93,7 +40,7 @@ def png_header(data):
 class GisReadersTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.server = Server().__enter__()
+        cls.server = LiveServer(OPTS.server).__enter__()
         cls.status = cls.server.post_scans(OPTS.sequence, 5)
         cls.tiles = json.loads(cls.server.get("/api/v1/terrain/tiles.json?encoding=gray16")[0])
 
@@ -192,14 +139,13 @@ def main():
     p.add_argument("--sequence", required=True)
     p.add_argument("--fallback-sequence")
     OPTS, _ = p.parse_known_args()
-    if not os.path.isdir(os.path.join(OPTS.sequence, "velodyne")):
-        if not OPTS.fallback_sequence or not os.path.isdir(
-                os.path.join(OPTS.fallback_sequence, "velodyne")):
-            print("SKIPPED: no sequence at %s or %s" % (OPTS.sequence, OPTS.fallback_sequence))
-            return SKIP
-        print("no KITTI sequence at %s: the simulated drive %s" % (OPTS.sequence,
-                                                                 OPTS.fallback_sequence))
-        OPTS.sequence = OPTS.fallback_sequence
+    sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
+    if not sequence:
+        print("SKIPPED: no sequence at %s or %s" % (OPTS.sequence, OPTS.fallback_sequence))
+        return SKIP
+    if sequence != OPTS.sequence:
+        print("no KITTI sequence at %s: the simulated drive %s" % (OPTS.sequence, sequence))
+    OPTS.sequence = sequence
     result = unittest.TextTestRunner(verbosity=2).run(
         unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__]))
     failed = len(result.failures) + len(result.errors)

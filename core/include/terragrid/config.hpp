@@ -93,7 +93,9 @@ struct ServerConfig {
   std::string cors_allowed_origins;  // e.g. "https://a.example,http://localhost:3000"; "*": any
   std::string allowed_hosts;         // Host names accepted; empty: automatic (see configuration.md)
   std::string data_dir = "data";
-  std::string web_dir = "";  // empty: <source>/web, found next to the binary's build tree
+  std::string web_dir = "";
+  // stderr log: error | warn | info (a line per request and per scan) | debug (with queries).
+  std::string log_level = "info";  // empty: <source>/web, found next to the binary's build tree
 };
 
 struct Config {

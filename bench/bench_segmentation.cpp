@@ -70,17 +70,23 @@ std::size_t pingPong(std::size_t step, std::size_t n) {
   return k < n ? n - 1 - k : k - (n - 1);
 }
 
-Config benchConfig(int threads) {
+Config benchConfig(int threads, const char* mode = "terragrid") {
   Config c;
   c.segmentation.thread_count = threads;
+  c.segmentation.mode = mode;
   return c;
 }
+
+// BM_SegmentScan's second argument: 0 = the default mode "terragrid", 1 = the reference
+// "groundgrid" (issue 13: the default may cost at most 15 % more).
+const char* modeArg(std::int64_t arg) { return arg == 1 ? "groundgrid" : "terragrid"; }
 
 void BM_SegmentScan(benchmark::State& state) {
   const Scans* loaded = scansOrSkip(state);
   if (!loaded) return;
   const Scans& scans = *loaded;
-  GroundSegmenter seg(benchConfig(static_cast<int>(state.range(0))));
+  GroundSegmenter seg(benchConfig(static_cast<int>(state.range(0)), modeArg(state.range(1))));
+  state.SetLabel(modeArg(state.range(1)));
   std::vector<std::uint8_t> labels;
   const std::size_t n = scans.clouds.size();
   std::size_t step = 0;
@@ -116,8 +122,8 @@ void BM_SegmentScan(benchmark::State& state) {
   state.counters["points"] = static_cast<double>(scans.clouds[0].size());
 }
 BENCHMARK(BM_SegmentScan)
-    ->Arg(1)
-    ->Arg(2)
+    ->ArgNames({"threads", "reference"})
+    ->ArgsProduct({{1, 2}, {0, 1}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->MinTime(3.0);

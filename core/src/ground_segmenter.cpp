@@ -11,6 +11,7 @@
 #include "point_classification.hpp"
 #include "point_indexing.hpp"
 #include "terragrid/label.hpp"
+#include "terrain_patch_fit.hpp"
 #include "thread_pool.hpp"
 
 namespace terragrid {
@@ -126,6 +127,8 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   observed_layer_ = grid_.addLayer("observed", 0.f);
   const int n = grid_.cells();
   impl_ = std::make_unique<Impl>(config, n);
+  if (config.segmentation.mode == "terragrid")
+    terrain_ = std::make_unique<TerrainPatchFit>(config, n);
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
   // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for
@@ -212,6 +215,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   for (const auto& part : m.touched_parts) total += bytes(part);
   total += bytes(m.touched);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
+  if (terrain_) total += terrain_->memoryBytes();
   return total;
 }
 
@@ -227,10 +231,34 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
 
   t = Clock::now();
   rasterize(cloud, sensor_pose);
+  Impl& m = *impl_;
+  const PatchTables tables{m.count.data(),
+                           &m.stats[0].mean,
+                           &m.stats[0].min_z,
+                           sizeof(CellStats) / sizeof(float),
+                           m.variance.data(),
+                           m.expected.data(),
+                           m.min_patch_points.data(),
+                           m.var_threshold_sq.data(),
+                           m.patch5.data(),
+                           m.row_sum3.data(),
+                           m.row_sum5.data(),
+                           &m.touched_parts,
+                           &m.touched_count};
+  if (terrain_) {
+    terrain_->accumulate(m.pool, tables, grid_, grid_.layer(height_layer_),
+                         static_cast<float>(origin_.z()), map_points_.data(), m.cell.data(),
+                         m.offset.data(), m.kind.data(), cloud.size(), kStatistics);
+  }
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
-  detectGroundPatches();
+  if (terrain_) {
+    terrain_->detect(m.pool, m.tasks, tables, grid_, grid_.layer(height_layer_),
+                     grid_.layer(confidence_layer_));
+  } else {
+    detectGroundPatches();
+  }
   timing_.patches_ms = msSince(t);
 
   t = Clock::now();
@@ -250,6 +278,7 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   const Eigen::Vector3d p = sensor_pose.translation();
   if (!grid_.initialized()) {
     grid_.place(p.x(), p.y());
+    if (terrain_) return terrain_->seedGrid(grid_, height_layer_, confidence_layer_, base_pose_);
     const double z0 =
         config_.segmentation.initial_height == "base" ? base_pose_.translation().z() : p.z();
     grid_.fill(height_layer_, static_cast<float>(z0));

@@ -638,9 +638,42 @@ void readOverhang(Section s, Builder& b, const RoadProfile& road) {
   b.place({c, {0.5 * along, 0.5 * span}, yaw});  // nothing else under or beside it
 }
 
+// Objects at given places along the road ("placed": a list), to build one situation on purpose
+// (a car and a van beside the vehicle at the first scan, a loading platform): "car" is the
+// parked-car model, "box" a plain box of a class (default other-structure, 52) standing on the
+// lowest ground under it. Placed before every generator, so they win the space.
+void readPlaced(const json& list, Builder& b) {
+  if (!list.is_array()) throw SceneError("objects.placed: must be a list");
+  for (std::size_t i = 0; i < list.size(); ++i) {
+    Section p(list[i], "objects.placed[" + std::to_string(i) + "]");
+    const std::string type = p.text("type", "car");
+    if (type != "car" && type != "box")
+      throw SceneError(p.name("type") + R"(: must be "car" or "box")");
+    const double at = p.number("s", 10.0, 0.0, 100000.0);
+    const double offset = p.number("offset_m", 3.0, -100.0, 100.0);
+    const double len = p.number("length_m", 4.5, 0.2, 100.0);
+    const double wid = p.number("width_m", 1.8, 0.2, 100.0);
+    const double hei = p.number("height_m", 1.5, 0.1, 50.0);
+    const double yaw = b.path().heading(at) + p.number("yaw_deg", 0.0, -360.0, 360.0) * kDeg;
+    const std::uint16_t label = labelValue(p, "label", semantic::kOtherStructure);
+    p.done();
+    const Eigen::Vector2d c = b.path().at(at, offset);
+    const Footprint f{c, {0.5 * len, 0.5 * wid}, yaw};
+    if (type == "car") {
+      addCar(b, c, yaw, len, wid, hei);  // places its footprint itself
+      continue;
+    }
+    const double z = b.groundUnder(f);
+    b.add(Primitive::box({c.x(), c.y(), z + 0.5 * hei}, {0.5 * len, 0.5 * wid, 0.5 * hei}, yaw,
+                         label));
+    b.place(f);
+  }
+}
+
 void readObjects(Section s, Builder& b, Scene& scene) {
   const RoadProfile& road = scene.terrain.road;
   // Order matters: what is placed first wins the space.
+  if (s.has("placed")) readPlaced(s.raw("placed"), b);
   if (s.has("overhang")) readOverhang(s.child("overhang"), b, road);
   if (s.has("buildings")) readBuildings(s.child("buildings"), b, road);
   if (s.has("parked_cars")) readCars(s.child("parked_cars"), b, road, false);

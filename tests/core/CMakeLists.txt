@@ -13,3 +13,8 @@ add_test(NAME terragrid_eval_cli
   COMMAND ${CMAKE_COMMAND} -DEVAL=$<TARGET_FILE:terragrid-eval> -DSHARED=${TERRAGRID_SHARED_DIR}
           -DSOURCE=${TERRAGRID_SOURCE_DIR} -DWORK=${CMAKE_CURRENT_BINARY_DIR}/eval_cli
           -P ${CMAKE_CURRENT_SOURCE_DIR}/eval_cli.cmake)
+
+# No allocation per scan in steady state (its own program: it replaces the global operator new).
+add_executable(terragrid_alloc_tests steady_state_allocations.cpp)
+target_link_libraries(terragrid_alloc_tests PRIVATE terragrid_core GTest::gtest_main)
+gtest_discover_tests(terragrid_alloc_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

@@ -27,6 +27,8 @@ RunResult run(const std::string& frames, const std::vector<int>& scored, int thr
   KittiSequence seq(test::sharedSequence());
   Config config;
   config.segmentation.thread_count = threads;
+  // These floors and the agreement are the reference's: pinned to its mode.
+  config.segmentation.mode = "groundgrid";
   auto seg = std::make_unique<GroundSegmenter>(config);
   SegmentationMetrics metrics;
   RunResult out;

@@ -26,16 +26,21 @@ struct DriveResult {
   terragrid::TerrainErrorStats terrain;
   std::vector<terragrid::TerrainBandStats> bands;
   double driven_m = 0.0;
-  double grid_travel_m = 0.0;  // how far the grid's position moved
+  double grid_travel_m = 0.0;             // how far the grid's position moved
+  terragrid::ConfusionCounts first_scan;  // the cold start alone
 };
 
 // Drives `scans` scans of `scene_name` with `sensor_name`, segmenting with the sensor's
-// terragrid configuration preset (config/<sensor>.json), scoring every scan.
-DriveResult drive(const std::string& scene_name, const std::string& sensor_name, int scans) {
+// terragrid configuration preset (config/<sensor>.json) in segmentation mode `mode`, scoring
+// every scan. The floors of the scenes that came before the terragrid mode are the reference's
+// ("groundgrid"), so they keep guarding it.
+DriveResult drive(const std::string& scene_name, const std::string& sensor_name, int scans,
+                  const std::string& mode = "groundgrid") {
   const std::string root = TERRAGRID_SOURCE_DIR;
   const Scene scene = loadScene(root + "/config/scenes/" + scene_name + ".json");
   const SensorModel sensor = SensorModel::preset(sensor_name);
-  const terragrid::Config config = terragrid::loadConfig(root + "/config/" + sensor_name + ".json");
+  const terragrid::Config config = terragrid::loadConfig(root + "/config/" + sensor_name + ".json",
+                                                         {"segmentation.mode=" + mode});
   EXPECT_DOUBLE_EQ(config.sensor.height_m, sensor.mount_height_m)
       << "the preset must match the simulated mount";
   const Trajectory tr = Trajectory::drive(scene, sensor.mount_height_m, scans);
@@ -64,6 +69,11 @@ DriveResult drive(const std::string& scene_name, const std::string& sensor_name,
     cloud.points = scan.cloud.points;
     segmenter.process(cloud, tr[i].sensor_pose, labels);
     metrics.addScan(labels, scan.labels);
+    if (i == 0) {
+      terragrid::SegmentationMetrics first;
+      first.addScan(labels, scan.labels);
+      result.first_scan = first.pooled();
+    }
     accuracy.addSnapshot(segmenter.snapshot(), tr[i].sensor_pose.translation().head<2>(), truth);
     if (i == 0) first_grid = segmenter.grid().position();
   }
@@ -73,13 +83,14 @@ DriveResult drive(const std::string& scene_name, const std::string& sensor_name,
   result.driven_m = tr.length();
   result.grid_travel_m = (segmenter.grid().position() - first_grid).norm();
   std::printf(
-      "[ measured ] %s/%s %d scans, %.0f m: F1 %.4f IoU %.4f precision %.4f recall %.4f | terrain "
+      "[ measured ] %s/%s/%s %d scans, %.0f m: first scan F1 %.4f, F1 %.4f IoU %.4f precision %.4f "
+      "recall %.4f | terrain "
       "RMSE %.3f "
       "MAE %.3f p95 %.3f bias %+.3f coverage(40 m) %.3f\n",
-      scene_name.c_str(), sensor_name.c_str(), scans, result.driven_m, result.counts.f1(),
-      result.counts.iouGround(), result.counts.precision(), result.counts.recall(),
-      result.terrain.rmse_m, result.terrain.mae_m, result.terrain.p95_m, result.terrain.bias_m,
-      result.terrain.coverage);
+      scene_name.c_str(), sensor_name.c_str(), mode.c_str(), scans, result.driven_m,
+      result.first_scan.f1(), result.counts.f1(), result.counts.iouGround(),
+      result.counts.precision(), result.counts.recall(), result.terrain.rmse_m,
+      result.terrain.mae_m, result.terrain.p95_m, result.terrain.bias_m, result.terrain.coverage);
   for (const auto& b : result.bands)
     std::printf("[ measured ]   %2.0f-%2.0f m: RMSE %.3f p95 %.3f coverage %.3f\n", b.from_m,
                 b.to_m, b.stats.rmse_m, b.stats.p95_m, b.stats.coverage);
@@ -140,3 +151,49 @@ TEST(SimDrive, EverySensorPresetEndToEnd) {
 }
 
 }  // namespace
+
+// The scenes that isolate GroundGrid's weaknesses (issue 13), 40 scans each with the HDL-64E:
+// the default mode "terragrid" must beat the reference on each, with floors just under what it
+// measured (docs/simulator.md; measured terragrid / groundgrid F1 in the comments).
+struct ModeFloors {
+  const char* scene;
+  double f1;             // terragrid pooled F1 floor
+  double first_scan_f1;  // terragrid first-scan F1 floor
+  double rmse;           // terragrid terrain RMSE ceiling
+};
+
+TEST(SimDrive, TerragridModeBeatsTheReferenceOnTheWeaknessScenes) {
+  const std::vector<ModeFloors> scenes = {
+      // measured terragrid / groundgrid: F1 0.9936 / 0.9622, first scan 0.9976 / 0.7875,
+      // terrain RMSE 0.029 / 0.068 m
+      {"parked", 0.99, 0.99, 0.05},
+      // F1 0.9589 / 0.9411, first scan 0.9725 / 0.9143, RMSE 0.200 / 0.205 (the dock tops
+      // deeper than the cone reaches still become terrain)
+      {"platform", 0.955, 0.965, 0.22},
+      // F1 0.9979 / 0.9465, first scan 0.9961 / 0.9676, RMSE 0.131 / 0.156
+      {"wavyslope", 0.995, 0.99, 0.15},
+      // F1 0.9990 / 0.9992, first scan 0.9993 / 0.9994, RMSE 0.008 / 0.141: here the gain is
+      // the terrain (crowns no longer become terrain), the labels are equal
+      {"treeroad", 0.998, 0.998, 0.03},
+  };
+  for (const ModeFloors& f : scenes) {
+    SCOPED_TRACE(f.scene);
+    const DriveResult ours = drive(f.scene, "hdl64e", 40, "terragrid");
+    const DriveResult ref = drive(f.scene, "hdl64e", 40, "groundgrid");
+    EXPECT_GE(ours.counts.f1(), f.f1);
+    EXPECT_GE(ours.first_scan.f1(), f.first_scan_f1);
+    EXPECT_LE(ours.terrain.rmse_m, f.rmse);
+    EXPECT_GE(ours.counts.f1(), ref.counts.f1() - 0.0005) << "the default mode must not be worse";
+    EXPECT_LE(ours.terrain.rmse_m, ref.terrain.rmse_m);
+  }
+}
+
+// The cold start beside parked vehicles: the reference takes their roofs and bonnets for
+// terrain on the first scan; the vehicle prior and the elevated-surface bound do not.
+TEST(SimDrive, ParkedCarsFirstScanIsRight) {
+  const DriveResult ours = drive("parked", "hdl64e", 1, "terragrid");
+  const DriveResult ref = drive("parked", "hdl64e", 1, "groundgrid");
+  // Measured: 0.9976 / 0.7875.
+  EXPECT_GE(ours.first_scan.f1(), 0.97);
+  EXPECT_GT(ours.first_scan.f1(), ref.first_scan.f1() + 0.05);
+}

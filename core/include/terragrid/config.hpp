@@ -51,6 +51,15 @@ struct SegmentationConfig {
   // Where a new grid's heights start: "sensor" (the reference: the first pose's z) or "base"
   // (the vehicle base, 1 sensor height lower).
   std::string initial_height = "sensor";
+
+  // Which segmenter: "terragrid" (default: plane fit per patch, elevated-surface bound, vehicle
+  // prior; core/src/terrain_patch_fit.hpp) or "groundgrid" (the reference, label for label).
+  std::string mode = "terragrid";
+  // terragrid mode only.
+  double terrain_max_slope_deg = 32.0;    // steeper cell planes are not flat ground; cone slope
+  double terrain_max_step_m = 0.3;        // a flat patch this far above the cone is elevated
+  double vehicle_prior_confidence = 1.0;  // confidence that the base plane is ground at d = 0 ...
+  double vehicle_prior_radius_m = 4.0;    // ... falling as exp(−(d / radius)²); 0: no prior
 };
 
 struct OctreeConfig {

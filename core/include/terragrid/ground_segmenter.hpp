@@ -18,6 +18,8 @@
 
 namespace terragrid {
 
+class TerrainPatchFit;
+
 // Wall time of the stages of the last scan, milliseconds.
 struct SegmentationTiming {
   double move_ms = 0.0;
@@ -100,6 +102,7 @@ class GroundSegmenter {
   int obstacle_layer_ = -1;
   int observed_layer_ = -1;
   std::unique_ptr<Impl> impl_;
+  std::unique_ptr<TerrainPatchFit> terrain_;  // segmentation.mode "terragrid"; null: reference
   std::vector<Eigen::Vector3f> map_points_;
   Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
   Pose base_pose_ = Pose::Identity();

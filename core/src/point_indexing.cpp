@@ -94,16 +94,16 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
     // Four points (x, y, z, intensity) transposed to x, y, z lanes.
     const Floats p0 = loadFloats(in + i), p1 = loadFloats(in + i + 1);
     const Floats p2 = loadFloats(in + i + 2), p3 = loadFloats(in + i + 3);
-    const Floats t0 = __builtin_shuffle(p0, p1, Ints{0, 4, 1, 5});  // x0 x1 y0 y1
-    const Floats t1 = __builtin_shuffle(p2, p3, Ints{0, 4, 1, 5});  // x2 x3 y2 y3
-    const Floats t2 = __builtin_shuffle(p0, p1, Ints{2, 6, 3, 7});  // z0 z1 · ·
-    const Floats t3 = __builtin_shuffle(p2, p3, Ints{2, 6, 3, 7});  // z2 z3 · ·
+    const Floats t0 = __builtin_shufflevector(p0, p1, 0, 4, 1, 5);  // x0 x1 y0 y1
+    const Floats t1 = __builtin_shufflevector(p2, p3, 0, 4, 1, 5);  // x2 x3 y2 y3
+    const Floats t2 = __builtin_shufflevector(p0, p1, 2, 6, 3, 7);  // z0 z1 · ·
+    const Floats t3 = __builtin_shufflevector(p2, p3, 2, 6, 3, 7);  // z2 z3 · ·
     const Doubles px =
-        __builtin_convertvector(__builtin_shuffle(t0, t1, Ints{0, 1, 4, 5}), Doubles);
+        __builtin_convertvector(__builtin_shufflevector(t0, t1, 0, 1, 4, 5), Doubles);
     const Doubles py =
-        __builtin_convertvector(__builtin_shuffle(t0, t1, Ints{2, 3, 6, 7}), Doubles);
+        __builtin_convertvector(__builtin_shufflevector(t0, t1, 2, 3, 6, 7), Doubles);
     const Doubles pz =
-        __builtin_convertvector(__builtin_shuffle(t2, t3, Ints{0, 1, 4, 5}), Doubles);
+        __builtin_convertvector(__builtin_shufflevector(t2, t3, 0, 1, 4, 5), Doubles);
     const Floats x =
         __builtin_convertvector(g.rot[0] * px + g.rot[1] * py + g.rot[2] * pz + g.tr[0], Floats);
     const Floats y =
@@ -111,13 +111,13 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
     const Floats z =
         __builtin_convertvector(g.rot[6] * px + g.rot[7] * py + g.rot[8] * pz + g.tr[2], Floats);
     // Back to (x, y, z) triples: 12 floats in three stores.
-    const Floats xy01 = __builtin_shuffle(x, y, Ints{0, 4, 1, 5});      // x0 y0 x1 y1
-    const Floats xy23 = __builtin_shuffle(x, y, Ints{2, 6, 3, 7});      // x2 y2 x3 y3
-    const Floats z1xy2 = __builtin_shuffle(z, xy23, Ints{1, 4, 5, 6});  // z1 x2 y2 x3
+    const Floats xy01 = __builtin_shufflevector(x, y, 0, 4, 1, 5);      // x0 y0 x1 y1
+    const Floats xy23 = __builtin_shufflevector(x, y, 2, 6, 3, 7);      // x2 y2 x3 y3
+    const Floats z1xy2 = __builtin_shufflevector(z, xy23, 1, 4, 5, 6);  // z1 x2 y2 x3
     float* dst = out.map[i].data();
-    store(dst, __builtin_shuffle(xy01, z, Ints{0, 1, 4, 2}));          // x0 y0 z0 x1
-    store(dst + 4, __builtin_shuffle(xy01, z1xy2, Ints{3, 4, 5, 6}));  // y1 z1 x2 y2
-    store(dst + 8, __builtin_shuffle(xy23, z, Ints{6, 2, 3, 7}));      // z2 x3 y3 z3
+    store(dst, __builtin_shufflevector(xy01, z, 0, 1, 4, 2));          // x0 y0 z0 x1
+    store(dst + 4, __builtin_shufflevector(xy01, z1xy2, 3, 4, 5, 6));  // y1 z1 x2 y2
+    store(dst + 8, __builtin_shufflevector(xy23, z, 6, 2, 3, 7));      // z2 x3 y3 z3
 
     const Doubles u = (g.edge_x - __builtin_convertvector(x, Doubles)) * g.inv_res;
     const Doubles v = (g.edge_y - __builtin_convertvector(y, Doubles)) * g.inv_res;

@@ -142,8 +142,16 @@ const RayCaster::CellBounds& RayCaster::fillCell(int ai, int aj) {
   const int bi = ai / kCellsPerBlock, bj = aj / kCellsPerBlock;
   Block& b = blocks_[static_cast<std::size_t>(bj) * blocks_x_ + bi];
   if (b.cells < 0) {
-    b.cells = static_cast<int>(cells_.size());
-    cells_.resize(cells_.size() + kCellsPerBlock * kCellsPerBlock, CellBounds{0.f, -1.f, 0.f});
+    constexpr std::size_t kSlot = kCellsPerBlock * kCellsPerBlock;
+    if (!free_slots_.empty()) {
+      b.cells = free_slots_.back();
+      free_slots_.pop_back();
+      std::fill_n(cells_.begin() + b.cells, kSlot, CellBounds{0.f, -1.f, 0.f});
+    } else {
+      b.cells = static_cast<int>(cells_.size());
+      cells_.resize(cells_.size() + kSlot, CellBounds{0.f, -1.f, 0.f});
+    }
+    cached_blocks_.push_back(bj * blocks_x_ + bi);
   }
   CellBounds& c = cells_[static_cast<std::size_t>(b.cells) +
                          (aj % kCellsPerBlock) * kCellsPerBlock + (ai % kCellsPerBlock)];
@@ -579,10 +587,29 @@ bool RayCaster::cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, 
   return found;
 }
 
+void RayCaster::evictCells(const Eigen::Vector2d& centre, double radius) {
+  if (cached_blocks_.size() <= kCachedBlocks) return;
+  std::size_t kept = 0;
+  for (const int id : cached_blocks_) {
+    Block& b = blocks_[static_cast<std::size_t>(id)];
+    const Eigen::Vector2d mid =
+        origin_ + kBlock * Eigen::Vector2d(id % blocks_x_ + 0.5, id / blocks_x_ + 0.5);
+    if ((mid - centre).squaredNorm() > radius * radius) {
+      free_slots_.push_back(b.cells);
+      b.cells = -1;
+    } else {
+      cached_blocks_[kept++] = id;
+    }
+  }
+  cached_blocks_.resize(kept);
+}
+
 void RayCaster::scan(const SensorModel& sensor, const Pose& sensor_pose, std::mt19937_64& rng,
                      SimulatedScan& out) {
   const Eigen::Matrix3d R = sensor_pose.linear();
   const Eigen::Vector3d o = sensor_pose.translation();
+  // Cells beyond twice the range (and a block's diagonal) are not needed for this revolution.
+  evictCells(o.head<2>(), 2.0 * sensor.max_range_m + 2.0 * kBlock);
   const Pose world_to_sensor = sensor_pose.inverse();
   const int steps = sensor.azimuth_steps;
   const double two_pi = 2.0 * std::numbers::pi;

@@ -4,11 +4,13 @@
 #include <cmath>
 #include <fstream>
 #include <functional>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <numbers>
 #include <random>
 #include <set>
 #include <sstream>
+#include <unordered_map>
 
 namespace terragrid::sim {
 
@@ -141,6 +143,107 @@ bool overlaps(const Footprint& a, const Footprint& b) {
   return true;
 }
 
+// The placed footprints, bucketed by the boxes round their bounding circles, so a test for
+// overlap looks at the neighbours only (a 20 km road holds tens of thousands of objects). Two
+// footprints can overlap only when their circles meet, and then their boxes share a bucket.
+class FootprintIndex {
+ public:
+  void add(const Footprint& f) {
+    const int id = static_cast<int>(all_.size());
+    all_.push_back(f);
+    forBuckets(f, [&](std::int64_t key) {
+      buckets_[key].push_back(id);
+      return false;
+    });
+  }
+  bool overlapsAny(const Footprint& f) const {
+    return forBuckets(f, [&](std::int64_t key) {
+      const auto it = buckets_.find(key);
+      if (it == buckets_.end()) return false;
+      for (int id : it->second)
+        if (overlaps(f, all_[static_cast<std::size_t>(id)])) return true;
+      return false;
+    });
+  }
+
+ private:
+  static constexpr double kBucket = 16.0;
+  // Calls visit(key) for every bucket the box round f's circle touches, until one returns true.
+  template <class Visit>
+  static bool forBuckets(const Footprint& f, Visit&& visit) {
+    const double r = f.half.norm();
+    const auto lo = [](double v) { return static_cast<std::int64_t>(std::floor(v / kBucket)); };
+    for (std::int64_t j = lo(f.c.y() - r); j <= lo(f.c.y() + r); ++j)
+      for (std::int64_t i = lo(f.c.x() - r); i <= lo(f.c.x() + r); ++i)
+        if (visit((j << 32) ^ (i & 0xffffffff))) return true;
+    return false;
+  }
+  std::vector<Footprint> all_;
+  std::unordered_map<std::int64_t, std::vector<int>> buckets_;
+};
+
+// The path sampled every metre (t = 0, 1, 2, … ≤ length), bucketed, for the nearest sample to a
+// point beyond the band: the first sample of least distance, the same one as trying them all
+// in order, found by searching rings of buckets outwards.
+class PathSamples {
+ public:
+  explicit PathSamples(const RoadPath& path) {
+    for (double t = 0.0; t <= path.length(); t += 1.0) points_.push_back(path.point(t));
+    lo_ = hi_ = points_.front();
+    for (const auto& q : points_) lo_ = lo_.cwiseMin(q), hi_ = hi_.cwiseMax(q);
+    cols_ = static_cast<int>(std::floor((hi_.x() - lo_.x()) / kBucket)) + 1;
+    rows_ = static_cast<int>(std::floor((hi_.y() - lo_.y()) / kBucket)) + 1;
+    buckets_.resize(static_cast<std::size_t>(cols_) * rows_);
+    for (std::size_t t = 0; t < points_.size(); ++t) {
+      int c = 0, r = 0;
+      bucketOf(points_[t], c, r);
+      buckets_[static_cast<std::size_t>(r) * cols_ + c].push_back(static_cast<int>(t));
+    }
+  }
+  // The index t of the nearest sample (ties: the smallest t).
+  int nearest(const Eigen::Vector2d& p) const {
+    int pc = 0, pr = 0;
+    bucketOf(p, pc, pr);  // may lie outside the grid
+    double best = 1e300;
+    int best_t = 0;
+    const int reach = std::max({pc, cols_ - 1 - pc, pr, rows_ - 1 - pr, 0});
+    for (int k = 0; k <= reach; ++k) {
+      // Every sample in ring k + 1 or beyond is at least k buckets away from p.
+      for (int r = pr - k; r <= pr + k; ++r) {
+        if (r < 0 || r >= rows_) continue;
+        const bool edge = r == pr - k || r == pr + k;
+        for (int c = pc - k; c <= pc + k; c += edge ? 1 : 2 * k) {
+          if (c >= 0 && c < cols_)
+            for (int t : buckets_[static_cast<std::size_t>(r) * cols_ + c]) {
+              const double d = (points_[static_cast<std::size_t>(t)] - p).squaredNorm();
+              if (d < best || (d == best && t < best_t)) best = d, best_t = t;
+            }
+          if (k == 0) break;
+        }
+      }
+      const double bound = k * kBucket - 1e-6;
+      if (bound > 0.0 && best < bound * bound) break;
+    }
+    return best_t;
+  }
+
+ private:
+  static constexpr double kBucket = 8.0;
+  void bucketOf(const Eigen::Vector2d& p, int& c, int& r) const {
+    c = static_cast<int>(std::floor((p.x() - lo_.x()) / kBucket));
+    r = static_cast<int>(std::floor((p.y() - lo_.y()) / kBucket));
+    if (c < 0 || c >= cols_ || r < 0 || r >= rows_) {
+      // Outside: rings from the clamped bucket still reach every sample (reach covers the grid),
+      // the distance bound only from the point's own bucket, so search from the clamped one.
+      c = std::clamp(c, 0, cols_ - 1), r = std::clamp(r, 0, rows_ - 1);
+    }
+  }
+  std::vector<Eigen::Vector2d> points_;
+  Eigen::Vector2d lo_ = Eigen::Vector2d::Zero(), hi_ = Eigen::Vector2d::Zero();
+  int cols_ = 0, rows_ = 0;
+  std::vector<std::vector<int>> buckets_;
+};
+
 class Builder {
  public:
   Builder(Scene& scene, std::uint64_t seed) : scene_(scene), rng_(seed) {}
@@ -169,11 +272,7 @@ class Builder {
   }
 
   // Whether a footprint is free: no overlap with placed objects, clear of the drive corridor.
-  bool free(const Footprint& f) const {
-    for (const Footprint& g : placed_)
-      if (overlaps(f, g)) return false;
-    return !inCorridor(f);
-  }
+  bool free(const Footprint& f) const { return !placed_.overlapsAny(f) && !inCorridor(f); }
   bool inCorridor(const Footprint& f) const {
     if (corridor_half_ <= 0.0) return false;
     const Eigen::Vector2d u(std::cos(f.yaw), std::sin(f.yaw)), v(-std::sin(f.yaw), std::cos(f.yaw));
@@ -191,23 +290,21 @@ class Builder {
   bool nearest(const Eigen::Vector2d& p, double& s, double& n) const {
     if (path().empty()) return false;
     if (path().project(p, s, n)) return true;
-    double best = 1e300;
-    for (double t = 0.0; t <= path().length(); t += 1.0) {
-      const double d = (path().point(t) - p).squaredNorm();
-      if (d < best) best = d, s = t;
-    }
+    if (!samples_) samples_ = std::make_unique<PathSamples>(path());
+    s = samples_->nearest(p);
     const Eigen::Vector2d l = path().left(s);
     n = (p - path().point(s)).dot(l);
     return true;
   }
-  void place(const Footprint& f) { placed_.push_back(f); }
+  void place(const Footprint& f) { placed_.add(f); }
   void add(const Primitive& p) { scene_.primitives.push_back(p); }
   void setCorridor(double half) { corridor_half_ = half; }
 
  private:
   Scene& scene_;
   std::mt19937_64 rng_;
-  std::vector<Footprint> placed_;
+  FootprintIndex placed_;
+  mutable std::unique_ptr<PathSamples> samples_;  // built on the first point beyond the band
   double corridor_half_ = 0.0;
 };
 
@@ -286,6 +383,7 @@ RoadPath readPath(Section s, double band) {
     start = {v[0].get<double>(), v[1].get<double>()};
   }
   const double heading = s.number("heading_deg", 0.0, -360.0, 360.0) * kDeg;
+  const bool closed = s.boolean("closed", false);
   if (!s.has("segments")) throw SceneError(s.name("segments") + ": missing");
   const json& list = s.raw("segments");
   if (!list.is_array() || list.empty())
@@ -312,7 +410,11 @@ RoadPath readPath(Section s, double band) {
     segs.push_back(p);
   }
   s.done();
-  return RoadPath(start, heading, segs, band);
+  try {
+    return RoadPath(start, heading, segs, band, 0.5, closed);
+  } catch (const std::invalid_argument& e) {
+    throw SceneError(s.where() + ": " + e.what());
+  }
 }
 
 // ---------- objects ----------

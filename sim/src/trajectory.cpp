@@ -52,7 +52,7 @@ Trajectory Trajectory::drive(const Scene& scene, double mount_height, int scans)
     const double time = i * dt;
     const double speed =
         d.speed_mps * (1.0 + d.speed_variation * std::sin(2.0 * std::numbers::pi * time / 20.0));
-    if (s > scene.terrain.path.length() - 3.0)
+    if (!scene.terrain.path.closed() && s > scene.terrain.path.length() - 3.0)
       throw SceneError("scene " + scene.name + ": the drive runs off the end of the path after " +
                        std::to_string(i) + " scans (path " +
                        std::to_string(scene.terrain.path.length()) +
@@ -60,6 +60,8 @@ Trajectory Trajectory::drive(const Scene& scene, double mount_height, int scans)
     TrajectoryPoint tp = vehicleAt(scene, s, d.lane_offset_m, mount_height);
     tp.time = time;
     tp.speed = speed;
+    if (scene.terrain.path.closed())
+      tp.lap = static_cast<int>(std::floor((s - d.start_s) / scene.terrain.path.length()));
     tr.points_.push_back(tp);
     s += speed * dt;
   }

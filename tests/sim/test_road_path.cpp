@@ -119,4 +119,52 @@ TEST(SimRoadPath, MayReachIsFalseOnlyWhereNothingProjects) {
   EXPECT_GT(unreached, 100);
 }
 
+// A circuit: four straights and four left quarter arcs (radius 20 m), closed, starting in the
+// middle of a straight so the seam is on it.
+RoadPath circuit() {
+  const double arc = 20.0 * 3.14159265358979323846 / 2.0;
+  std::vector<PathSegment> segs = {{15.0, 0.0},       {arc, 1.0 / 20.0}, {40.0, 0.0},
+                                   {arc, 1.0 / 20.0}, {30.0, 0.0},       {arc, 1.0 / 20.0},
+                                   {40.0, 0.0},       {arc, 1.0 / 20.0}, {15.0, 0.0}};
+  return RoadPath(Eigen::Vector2d(5.0, 1.0), 0.0, segs, kBand, kStep, true);
+}
+
+TEST(SimRoadPath, AClosedPathProjectsAcrossItsSeamAndWrapsArclengths) {
+  const RoadPath path = circuit();
+  ASSERT_TRUE(path.closed());
+  EXPECT_NEAR((path.point(0.0) - path.point(path.length())).norm(), 0.0, 1e-12);
+  EXPECT_NEAR((path.point(3.0) - path.point(3.0 + 2.0 * path.length())).norm(), 0.0, 1e-9);
+  EXPECT_NEAR((path.point(-2.0) - path.point(path.length() - 2.0)).norm(), 0.0, 1e-9);
+  std::mt19937 rng(17);
+  std::uniform_real_distribution<double> along(-4.0, 4.0), side(-kBand + 0.01, kBand - 0.01);
+  int checked = 0;
+  for (int k = 0; k < 5000; ++k) {
+    // Points round the seam (the start, s = 0 = length), where the open path had ends.
+    const double s0 = along(rng), n0 = side(rng);
+    const Eigen::Vector2d p = path.at(s0, n0);
+    const Nearest truth = bruteForce(path, p);
+    double s = 0.0, n = 0.0;
+    ASSERT_TRUE(path.project(p, s, n)) << "at " << p.transpose();
+    EXPECT_NEAR(n, n0, 1e-6) << "at s0 " << s0;
+    EXPECT_NEAR(std::abs(n), truth.distance, 1e-9);
+    const double expected = s0 < 0.0 ? s0 + path.length() : s0;
+    // On the seam both 0 and length name the place.
+    EXPECT_NEAR(std::remainder(s - expected, path.length()), 0.0, 1e-6) << "at s0 " << s0;
+    EXPECT_GE(s, 0.0);
+    EXPECT_LT(s, path.length());
+    ++checked;
+  }
+  EXPECT_EQ(checked, 5000);
+}
+
+TEST(SimRoadPath, AClosedPathMustEndWhereItStarts) {
+  std::vector<PathSegment> segs = {{30.0, 0.0}, {20.0 * 3.0, 1.0 / 20.0}, {30.0, 0.0}};
+  try {
+    RoadPath(Eigen::Vector2d::Zero(), 0.0, segs, kBand, kStep, true);
+    FAIL() << "an open shape accepted as closed";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("must end where it starts"), std::string::npos);
+  }
+}
+
 }  // namespace

@@ -41,6 +41,36 @@ TEST(SimScene, ShippedScenesLoadAndTheirDrivesFitTheirPaths) {
   }
 }
 
+// The long-drive scene: a 10.5 km closed circuit, built in well under a second (the object
+// placement is indexed), driven round more than once; laps counted, the second lap retraces the
+// first.
+TEST(SimScene, TheLongLoopIsAClosedCircuitDrivenTwice) {
+  const Scene scene = loadScene(scenePath("long_loop"));
+  ASSERT_TRUE(scene.terrain.path.closed());
+  EXPECT_GT(scene.terrain.path.length(), 10000.0);
+  EXPECT_GT(scene.primitives.size(), 3000u);
+  EXPECT_GE(scene.drive.scans, 20000);
+  // Two laps' worth at the drive's speed, sampled: every 97th scan of the whole drive.
+  const Trajectory tr = Trajectory::drive(scene, 1.8, scene.drive.scans);
+  EXPECT_GT(tr.length(), 20000.0);
+  EXPECT_EQ(tr[0].lap, 0);
+  EXPECT_EQ(tr[tr.size() - 1].lap, 1);
+  for (std::size_t i = 0; i < tr.size(); i += 97) {
+    for (const Primitive& prim : scene.primitives) {
+      if ((prim.centre.head<2>() - tr[i].ground.head<2>()).norm() < 30.0) {
+        ASSERT_FALSE(prim.contains(tr[i].sensor_pose.translation())) << "scan " << i;
+      }
+    }
+  }
+  // The same place on both laps: the same ground under the vehicle.
+  const double lap = scene.terrain.path.length();
+  const TrajectoryPoint a = vehicleAt(scene, 1234.5, -1.6, 1.8);
+  const TrajectoryPoint b = vehicleAt(scene, 1234.5 + lap, -1.6, 1.8);
+  EXPECT_NEAR((a.ground - b.ground).norm(), 0.0, 1e-6);
+  expectError(R"({"path": {"closed": true, "segments": [{"straight": 100}]}})",
+              "must end where it starts");
+}
+
 TEST(SimScene, SameSeedSameWorldOtherSeedOtherWorld) {
   const Scene a = loadScene(scenePath("urban"));
   const Scene b = loadScene(scenePath("urban"));

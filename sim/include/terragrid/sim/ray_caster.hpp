@@ -20,6 +20,10 @@
 // as seen from the sensor and sorted by distance, so a ray tests only the few in its column
 // and stops at the first that is farther than its best hit.
 //
+// The 1 m cells are a cache (they follow from the scene alone): on a long drive the blocks far
+// behind the sensor give their cells back once more than kCachedBlocks hold some, so memory
+// stays flat over any distance (a 10 km lap would otherwise keep ~1 GB of cells).
+//
 // Not thread-safe (terrain bounds are filled lazily): one RayCaster per thread.
 #include <Eigen/Core>
 #include <cstdint>
@@ -138,6 +142,12 @@ class RayCaster {
   int blocks_x_ = 0, blocks_y_ = 0;
   std::vector<Block> blocks_;
   std::vector<CellBounds> cells_;
+  // Blocks holding cells, and the slots of cells_ given back (each kCellsPerBlock² cells).
+  static constexpr std::size_t kCachedBlocks = 4096;  // ~55 MB of cells
+  std::vector<int> cached_blocks_;
+  std::vector<int> free_slots_;
+  // Gives back the cells of blocks farther than `radius` from `centre` (when over the limit).
+  void evictCells(const Eigen::Vector2d& centre, double radius);
   std::vector<Candidate> all_primitives_;
   // Per-revolution azimuth bins of candidates, nearest first.
   std::vector<std::vector<Candidate>> bins_;

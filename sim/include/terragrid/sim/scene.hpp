@@ -7,7 +7,9 @@
 // key or a bad value is a SceneError naming it) has these sections:
 //   "name", "description", "seed"
 //   "path":    the road centre line: "start" [x, y], "heading_deg", "segments":
-//              [{"straight": m} | {"arc_radius": m, "angle_deg": deg (positive left)}]
+//              [{"straight": m} | {"arc_radius": m, "angle_deg": deg (positive left)}],
+//              "closed" (a circuit: the segments must end where they start; the drive then
+//              goes round it as many laps as its scans take)
 //              (a radius at least 15 m and 1 m more than the road's band: half the width,
 //              sidewalk, verge, and the ditches' and ramps' reach)
 //   "terrain": "base" {"type": "flat"|"slope"|"hills", ...}, "roughness", "label"

@@ -13,10 +13,11 @@
 namespace terragrid::sim {
 
 struct TrajectoryPoint {
-  double time = 0.0;                                 // s since the first scan
-  double s = 0.0;                                    // arclength along the path
-  double speed = 0.0;                                // m/s
-  double curvature = 0.0;                            // 1/m, positive turning left
+  double time = 0.0;       // s since the first scan
+  double s = 0.0;          // arclength along the path (closed path: counted on over the laps)
+  int lap = 0;             // closed path: completed laps since the drive's start_s (0 on the first)
+  double speed = 0.0;      // m/s
+  double curvature = 0.0;  // 1/m, positive turning left
   Eigen::Vector3d ground = Eigen::Vector3d::Zero();  // point on the terrain under the sensor
   Pose sensor_pose = Pose::Identity();               // sensor→world (x forward, y left, z up)
 };
@@ -24,7 +25,7 @@ struct TrajectoryPoint {
 class Trajectory {
  public:
   // `scans` scans of the scene's drive with the sensor `mount_height` above the ground. Throws
-  // SceneError if the drive runs off the end of the path.
+  // SceneError if the drive runs off the end of the path (a closed path has no end).
   static Trajectory drive(const Scene& scene, double mount_height, int scans);
 
   const std::vector<TrajectoryPoint>& points() const { return points_; }

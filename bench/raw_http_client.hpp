@@ -1,5 +1,6 @@
 #pragma once
-// RawHttpClient: the benchmark's POST client (also used by the server tests for raw requests) — one
+// RawHttpClient: the benchmark's POST client (also used by the server tests for raw requests and
+// by terragrid-sim --post, which streams a simulated drive into a server) — one
 // kept-alive TCP connection, each request sent with one writev() (headers and body), the answer
 // read in large pieces. It measures the server, not a client library: httplib's client reads 4 KiB
 // per poll + recv and Python's http.client adds its own copies, both milliseconds on a 2 MB scan.
@@ -9,6 +10,7 @@
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <sys/socket.h>
+#include <sys/time.h>
 #include <sys/uio.h>
 #include <unistd.h>
 
@@ -34,7 +36,9 @@ struct RawResponse {
 
 class RawHttpClient {
  public:
-  RawHttpClient(std::string host, int port) : host_(std::move(host)), port_(port) {}
+  // `timeout_s` > 0: a send or a read that waits longer fails (the request throws).
+  RawHttpClient(std::string host, int port, double timeout_s = 0.0)
+      : host_(std::move(host)), port_(port), timeout_s_(timeout_s) {}
   ~RawHttpClient() { disconnect(); }
   RawHttpClient(const RawHttpClient&) = delete;
   RawHttpClient& operator=(const RawHttpClient&) = delete;
@@ -43,9 +47,18 @@ class RawHttpClient {
   // reached or answers garbage. A connection the server closed in between is reopened once.
   RawResponse post(const std::string& target, const std::string& extra_headers,
                    const std::string& body, const std::string& content_type) {
-    const std::string head =
-        "POST " + target + " HTTP/1.1\r\nHost: " + host_ + "\r\nContent-Type: " + content_type +
-        "\r\nContent-Length: " + std::to_string(body.size()) + "\r\n" + extra_headers + "\r\n";
+    return request("POST", target, extra_headers + "Content-Type: " + content_type + "\r\n", body);
+  }
+  // A GET (no body), the same way.
+  RawResponse get(const std::string& target, const std::string& extra_headers = "") {
+    return request("GET", target, extra_headers, std::string());
+  }
+  // Any request; `extra_headers` are complete lines ("Name: value\r\n").
+  RawResponse request(const std::string& method, const std::string& target,
+                      const std::string& extra_headers, const std::string& body) {
+    const std::string head = method + " " + target + " HTTP/1.1\r\nHost: " + host_ +
+                             "\r\nContent-Length: " + std::to_string(body.size()) + "\r\n" +
+                             extra_headers + "\r\n";
     for (int attempt = 0;; ++attempt) {
       if (fd_ < 0) connect();
       if (sendAll(head, body)) {
@@ -56,7 +69,7 @@ class RawHttpClient {
         }
       }
       disconnect();
-      if (attempt == 1) throw std::runtime_error("connection lost during POST " + target);
+      if (attempt == 1) throw std::runtime_error("connection lost during " + method + " " + target);
     }
   }
 
@@ -86,6 +99,13 @@ class RawHttpClient {
       throw std::runtime_error("cannot connect to " + host_ + ":" + std::to_string(port_));
     const int one = 1;
     ::setsockopt(fd_, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    if (timeout_s_ > 0.0) {
+      timeval tv{};
+      tv.tv_sec = static_cast<time_t>(timeout_s_);
+      tv.tv_usec = static_cast<suseconds_t>((timeout_s_ - static_cast<double>(tv.tv_sec)) * 1e6);
+      ::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+      ::setsockopt(fd_, SOL_SOCKET, SO_SNDTIMEO, &tv, sizeof tv);
+    }
     buffer_.clear();
   }
   void disconnect() {
@@ -166,6 +186,7 @@ class RawHttpClient {
 
   std::string host_;
   int port_;
+  double timeout_s_ = 0.0;
   int fd_ = -1;
   std::string buffer_;
 };

@@ -1,5 +1,6 @@
 // terragrid-sim: drives a simulated LiDAR through a procedural scene and writes the scans as a
-// SemanticKITTI sequence, with the true terrain raster beside them.
+// SemanticKITTI sequence, with the true terrain raster beside them; or, with --post, streams the
+// scans into running servers and scores the labels they answer (drive_stream.hpp).
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -11,6 +12,7 @@
 #include <random>
 #include <string>
 
+#include "drive_stream.hpp"
 #include "terragrid/sim/ray_caster.hpp"
 #include "terragrid/sim/scene.hpp"
 #include "terragrid/sim/sensor_model.hpp"
@@ -25,6 +27,11 @@ void usage(std::ostream& out) {
   out << "usage: terragrid-sim --scene NAME|FILE --sensor NAME|FILE --out DIR [--scans N] [--seed "
          "N]\n"
          "                     [--gt-resolution M] [--quiet]\n"
+         "       terragrid-sim --scene … --sensor … --post URL [--post URL …] [--rate HZ] [--scans "
+         "N]\n"
+         "                     [--per-scan FILE.csv] [--summary FILE.json] [--token T]\n"
+         "                     [--probe-every M [--probe-behind M] [--probe-repeats N]]\n"
+         "                     [--reentry-scans N] [--warmup-scans N] [--quiet]\n"
          "       terragrid-sim --print-sensor NAME\n"
          "  --scene   a scene description (config/scenes/NAME.json, or a path)\n"
          "  --sensor  hdl64e | hdl32e | os1-64 | os-128, or a sensor JSON file\n"
@@ -32,7 +39,18 @@ void usage(std::ostream& out) {
          "            times.txt, terrain_gt.bin, scene.json)\n"
          "  --scans   number of scans (default: the scene's drive.scans)\n"
          "  --seed    overrides the scene's seed (objects, terrain waves, noise)\n"
-         "  --gt-resolution  sample spacing of terrain_gt.bin (default 0.2 m)\n";
+         "  --gt-resolution  sample spacing of terrain_gt.bin (default 0.2 m)\n"
+         "  --post    stream the scans to this server (http://HOST:PORT; repeat for several,\n"
+         "            each scan goes to all in turn) instead of writing them: labels are scored\n"
+         "            against the truth, hashed and timed; a JSON summary goes to stdout\n"
+         "  --rate    scans per second to post (default 0: as fast as the servers answer)\n"
+         "  --per-scan  CSV of every scan: lap, distance, latency, F1, labels hash per server\n"
+         "  --summary   the summary JSON also to this file\n"
+         "  --probe-every M   probe places every M m of the first lap: what the live window\n"
+         "            held there, asked again --probe-behind M (default 10000) m later,\n"
+         "            --probe-repeats N (default 20) times (heights and the tile)\n"
+         "  --reentry-scans N  the revisit figure: F1 of the first N scans of lap 2 (default 5)\n"
+         "  --warmup-scans N   scans left out of the first lap's warm F1 (default 200)\n";
 }
 
 std::string resolveScene(const std::string& arg) {
@@ -68,6 +86,7 @@ int main(int argc, char** argv) {
   bool has_seed = false, quiet = false;
   std::uint64_t seed = 0;
   double gt_resolution = 0.2;
+  StreamOptions stream;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&]() -> std::string {
@@ -91,6 +110,30 @@ int main(int argc, char** argv) {
       gt_resolution = std::strtod(v.c_str(), &end);
       if (*end != '\0' || !(gt_resolution >= 0.02 && gt_resolution <= 5.0))
         fail("--gt-resolution: must be a number in [0.02, 5]");
+    } else if (a == "--post") {
+      stream.urls.push_back(value());
+    } else if (a == "--rate") {
+      const std::string v = value();
+      char* end = nullptr;
+      stream.rate_hz = std::strtod(v.c_str(), &end);
+      if (v.empty() || *end != '\0' || !(stream.rate_hz >= 0.0 && stream.rate_hz <= 1000.0))
+        fail("--rate: must be a number in [0, 1000]");
+    } else if (a == "--per-scan") {
+      stream.per_scan_path = value();
+    } else if (a == "--summary") {
+      stream.summary_path = value();
+    } else if (a == "--token") {
+      stream.token = value();
+    } else if (a == "--probe-every") {
+      stream.probe_every_m = static_cast<double>(parseInteger(a, value(), 1, 1000000));
+    } else if (a == "--probe-behind") {
+      stream.probe_behind_m = static_cast<double>(parseInteger(a, value(), 0, 10000000));
+    } else if (a == "--probe-repeats") {
+      stream.probe_repeats = static_cast<int>(parseInteger(a, value(), 1, 10000));
+    } else if (a == "--reentry-scans") {
+      stream.reentry_scans = static_cast<int>(parseInteger(a, value(), 1, 10000));
+    } else if (a == "--warmup-scans") {
+      stream.warmup_scans = static_cast<int>(parseInteger(a, value(), 0, 1000000));
     } else if (a == "--print-sensor") {
       print_sensor = value();
     } else if (a == "--quiet") {
@@ -108,14 +151,22 @@ int main(int argc, char** argv) {
       std::cout << SensorModel::load(print_sensor).toJson() << "\n";
       return 0;
     }
-    if (scene_arg.empty() || sensor_arg.empty() || out_dir.empty()) {
+    const bool streaming = !stream.urls.empty();
+    if (scene_arg.empty() || sensor_arg.empty() || (out_dir.empty() == !streaming)) {
       usage(std::cerr);
-      fail("--scene, --sensor and --out are required");
+      fail("--scene, --sensor and one of --out or --post are required");
     }
+    if (!streaming && (stream.rate_hz > 0.0 || stream.probe_every_m > 0.0 ||
+                       !stream.per_scan_path.empty() || !stream.summary_path.empty()))
+      fail("--rate, --probe-every, --per-scan and --summary go with --post");
     const SensorModel sensor = SensorModel::load(sensor_arg);
     const Scene scene = loadScene(resolveScene(scene_arg), has_seed, seed);
     if (scans < 0) scans = scene.drive.scans;
     const Trajectory trajectory = Trajectory::drive(scene, sensor.mount_height_m, scans);
+    if (streaming) {
+      stream.quiet = quiet;
+      return streamDrive(scene, sensor, trajectory, stream);
+    }
 
     SequenceWriter writer(out_dir);
     RayCaster caster(scene);

@@ -10,6 +10,12 @@ target_include_directories(terragrid_pcd PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
 target_compile_definitions(terragrid_pcd PRIVATE ${PCL_DEFINITIONS})
 target_link_libraries(terragrid_pcd PUBLIC terragrid_core PRIVATE ${PCL_LIBRARIES})
 
+# GDAL only in dem_export.cpp (the GeoTIFF of GET /terrain/dem.tif).
+find_package(GDAL REQUIRED)
+add_library(terragrid_dem STATIC dem_export.cpp)
+target_include_directories(terragrid_dem PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(terragrid_dem PUBLIC terragrid_mapping PRIVATE GDAL::GDAL)
+
 add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
                                        buffered_http_server.cpp request_policy.cpp
                                        viewer_files.cpp)
@@ -18,8 +24,8 @@ target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 # The stderr log: access lines, scan lines, start and stop.
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd PkgConfig::HTTPLIB
-                                           nlohmann_json::nlohmann_json)
+target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd terragrid_dem
+                                           PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
 
 add_executable(terragrid-server main.cpp)
 target_link_libraries(terragrid-server PRIVATE terragrid_server_lib)

@@ -12,6 +12,7 @@
 #include <span>
 
 #include "conditional_get.hpp"
+#include "dem_export.hpp"
 #include "pcd_input.hpp"
 #include "server_log.hpp"
 #include "terragrid/label.hpp"
@@ -303,6 +304,25 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
                  {"scans", view->grid.scan_count}});
 }
 
+// GET /terrain/dem.tif: the query checked and the GeoTIFF made in dem_export.cpp.
+void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const auto view = ctx.service.mapper().terrain();
+  std::string tiff;
+  try {
+    const auto box = DemExport::parseBox(q.text("min"), q.text("max"));
+    const float min_confidence = DemExport::parseMinConfidence(
+        q.text("min_confidence"), static_cast<float>(ctx.renderer.defaultMinConfidence()));
+    tiff = DemExport::fromView(*view, box, min_confidence);
+  } catch (const DemError& e) {
+    throw HttpError(400, "bad_query", e.what());
+  }
+  res.set_content(tiff, "image/tiff");
+  res.set_header("Content-Disposition", "attachment; filename=\"dem.tif\"");
+  res.set_header("X-Terrain-Scans", std::to_string(view->grid.scan_count));
+  noStore(res);
+}
+
 // ---- octree ------------------------------------------------------------------------------------
 
 void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
@@ -519,6 +539,7 @@ const Route kRoutes[] = {
     {"GET", "/api/v1/terrain/heightmap.png", getHeightmap},
     {"GET", "/api/v1/terrain/heightmap.pgw", getHeightmapWorldFile},
     {"GET", "/api/v1/terrain/height", getHeight},
+    {"GET", "/api/v1/terrain/dem.tif", getDem},
     {"GET", "/api/v1/octree.bt",
      [](Context& c, const httplib::Request& q, httplib::Response& r) {
        getOctree(c, false, q, r);

@@ -64,3 +64,14 @@ add_test(NAME server.logs
                  --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
                  --fallback-sequence ${TERRAGRID_TEST_DRIVE})
 set_tests_properties(server.logs PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# GET /terrain/dem.tif: a simulated drive into a real server, the GeoTIFF decoded with GDAL.
+find_package(GDAL REQUIRED)
+add_executable(terragrid_dem_tests test_dem_export.cpp)
+target_include_directories(terragrid_dem_tests PRIVATE ${CMAKE_SOURCE_DIR}/bench)
+target_link_libraries(terragrid_dem_tests PRIVATE terragrid_sim terragrid_core GDAL::GDAL
+                      nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(terragrid_dem_tests PRIVATE TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}"
+  TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
+add_dependencies(terragrid_dem_tests terragrid-server)
+gtest_discover_tests(terragrid_dem_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

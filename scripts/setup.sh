@@ -10,7 +10,7 @@ packages=(
   libeigen3-dev nlohmann-json3-dev liboctomap-dev libpcl-dev libcpp-httplib-dev libopencv-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   python3-numpy python3-pil
-  libgdal-dev gdal-bin
+  libgdal-dev gdal-bin curl
   nodejs npm chromium
   libsqlite3-dev sqlite3
 )

@@ -22,3 +22,13 @@ if(TARGET terragrid-server AND TARGET terragrid-eval AND EXISTS ${CMAKE_CURRENT_
   # the simulated test drive; exit code 77 only when neither is there (the test prints why).
   set_tests_properties(e2e.replay_server PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900)
 endif()
+
+# The long-drive benchmark in its short mode (1 km of the long_loop scene streamed at 20 Hz into
+# real servers, store on and off when the build has the store): the pipeline end to end, about a
+# minute. The figures are printed, not judged here (docs/benchmarks.md has the full run).
+if(TARGET terragrid-server AND TARGET terragrid-sim)
+  add_test(NAME e2e.long_drive_smoke
+           COMMAND ${CMAKE_SOURCE_DIR}/scripts/bench_long_drive.sh ${CMAKE_BINARY_DIR} --km 1 --quiet)
+  set_tests_properties(e2e.long_drive_smoke PROPERTIES TIMEOUT 300
+                       PASS_REGULAR_EXPRESSION "complete: True")
+endif()

@@ -15,7 +15,12 @@ function(expect_failure tool needle)
   endif()
 endfunction()
 
-expect_failure(${SIM} "--scene, --sensor and --out are required" --scene urban)
+expect_failure(${SIM} "--scene, --sensor and one of --out or --post are required" --scene urban)
+expect_failure(${SIM} "--scene, --sensor and one of --out or --post are required" --scene urban
+               --sensor hdl64e --out ${WORK}/x --post http://127.0.0.1:9)
+expect_failure(${SIM} "go with --post" --scene urban --sensor hdl64e --out ${WORK}/x --rate 20)
+expect_failure(${SIM} "--rate" --scene urban --sensor hdl64e --post http://127.0.0.1:9 --rate -1)
+expect_failure(${SIM} "only http://" --scene urban --sensor hdl64e --post ftp://127.0.0.1:9 --scans 1)
 expect_failure(${SIM} "unknown sensor" --scene urban --sensor hdl16 --out ${WORK}/x)
 expect_failure(${SIM} "cannot open the scene file" --scene ${WORK}/none.json --sensor hdl64e --out ${WORK}/x)
 expect_failure(${SIM} "--scans" --scene urban --sensor hdl64e --out ${WORK}/x --scans 0)

@@ -27,6 +27,7 @@
 #   --behind  how far behind the vehicle the probed places are (default 10 km; short mode km/2)
 #   --store   auto: on and off when the build has the store (default); off: the off server only
 #   --out     keep the per-scan CSV, summaries and RSS samples here (default: a temporary folder)
+# TERRAGRID_SIM=PATH takes terragrid-sim from another build (the servers' build may lack it).
 # Exit: 0 when the drive completed (figures are printed, not judged), 1 otherwise.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -49,11 +50,14 @@ while [ $# -gt 0 ]; do
 done
 py=/usr/bin/python3
 server="$build/bin/terragrid-server"
-sim="$build/bin/terragrid-sim"
+sim="${TERRAGRID_SIM:-$build/bin/terragrid-sim}"  # the environment may name another build's
+# The server's own source tree (its default.json says whether it has the store).
+src="$(sed -n 's/^terragrid_SOURCE_DIR:STATIC=//p' "$build/CMakeCache.txt" 2>/dev/null || true)"
+[ -n "$src" ] && [ -d "$src/config" ] || src="$here"
 for b in "$server" "$sim"; do
   [ -x "$b" ] || { echo "bench_long_drive.sh: $b not built (cmake --build $build --target terragrid-server terragrid-sim)" >&2; exit 1; }
 done
-[ -f "$here/config/$sensor.json" ] || { echo "bench_long_drive.sh: no config/$sensor.json" >&2; exit 2; }
+[ -f "$src/config/$sensor.json" ] || { echo "bench_long_drive.sh: no $src/config/$sensor.json" >&2; exit 2; }
 case "$store_mode" in auto|off) ;; *) echo "bench_long_drive.sh: --store auto|off" >&2; exit 2 ;; esac
 scans=$($py -c "import sys; k=float(sys.argv[1]); assert 0 < k <= 100; print(int(round(k*1000)))" "$km") \
   || { echo "bench_long_drive.sh: --km must be in (0, 100]" >&2; exit 2; }
@@ -64,7 +68,7 @@ probe_every=$($py -c "import sys; k=float(sys.argv[1]); print(1000 if k >= 15 el
 # The store is on main once config/default.json has a "store" block with "enabled".
 has_store=0
 if [ "$store_mode" = auto ] &&
-   sed -n '/"store"[[:space:]]*:/,/}/p' "$here/config/default.json" | grep -q '"enabled"'; then
+   sed -n '/"store"[[:space:]]*:/,/}/p' "$src/config/default.json" | grep -q '"enabled"'; then
   has_store=1
 fi
 
@@ -85,7 +89,7 @@ trap cleanup EXIT
 start() {
   local name="$1" data="$2"; shift 2
   mkdir -p "$data"
-  nice -n 5 "$server" --port 0 --config "$here/config/$sensor.json" \
+  nice -n 5 "$server" --port 0 --config "$src/config/$sensor.json" \
     --set "server.data_dir=\"$data\"" "$@" >"$work/$name.out" 2>"$work/$name.err" &
   local pid=$!
   pids+=("$pid")

@@ -24,6 +24,8 @@
 #   --rate    scans per second (default 20; the drive is 1 m per scan at ~20 m/s)
 #   --sensor  simulated sensor preset (default os1-64, the fastest preset to cast and label;
 #             a real OS1-64 mode is 1024 columns at 20 Hz) with its config/<sensor>.json
+#   --scene   default long_loop; small_loop (1.09 km, --km 2.2: two laps) gives the revisit
+#             figure in minutes
 #   --behind  how far behind the vehicle the probed places are (default 10 km; short mode km/2)
 #   --store   auto: on and off when the build has the store (default); off: the off server only
 #   --out     keep the per-scan CSV, summaries and RSS samples here (default: a temporary folder)
@@ -34,12 +36,13 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="build"
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then build="$1"; shift; fi
 case "$build" in /*) ;; *) build="$here/$build" ;; esac
-km=21 rate=20 sensor=os1-64 behind="" store_mode=auto out="" quiet=""
+km=21 rate=20 sensor=os1-64 behind="" store_mode=auto out="" quiet="" scene=long_loop
 while [ $# -gt 0 ]; do
   case "$1" in
     --km) km="$2"; shift 2 ;;
     --rate) rate="$2"; shift 2 ;;
     --sensor) sensor="$2"; shift 2 ;;
+    --scene) scene="$2"; shift 2 ;;
     --behind) behind="$2"; shift 2 ;;
     --store) store_mode="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
@@ -112,7 +115,7 @@ if [ $has_store = 1 ]; then
   posts+=(--post "$url_on")
   names="off on"
 fi
-echo "bench_long_drive: long_loop, $km km ($scans scans) at $rate Hz, sensor $sensor, store: $([ $has_store = 1 ] && echo 'on and off' || echo 'off only (no store.enabled in this build)'), work $work"
+echo "bench_long_drive: $scene, $km km ($scans scans) at $rate Hz, sensor $sensor, store: $([ $has_store = 1 ] && echo 'on and off' || echo 'off only (no store.enabled in this build)'), work $work"
 
 # RSS of every server every 2 s (bounded by the drive: the sampler is stopped after it).
 (
@@ -130,7 +133,7 @@ echo "bench_long_drive: long_loop, $km km ($scans scans) at $rate Hz, sensor $se
 sampler=$!
 
 set +e
-nice -n 5 "$sim" --scene long_loop --sensor "$sensor" --scans "$scans" --rate "$rate" "${posts[@]}" \
+nice -n 5 "$sim" --scene "$scene" --sensor "$sensor" --scans "$scans" --rate "$rate" "${posts[@]}" \
   --per-scan "$work/scans.csv" --summary "$work/summary.json" \
   --probe-every "$probe_every" --probe-behind "$behind_m" --probe-repeats 20 $quiet >/dev/null
 sim_rc=$?
@@ -181,8 +184,8 @@ servers = s["servers"]
 names = ["off", "on"][: len(servers)]
 drive_km = s["drive_length_m"] / 1000.0
 print()
-print("long_loop %.2f km (%d scans, lap %.0f m), sensor %s, %s Hz asked, %.1f Hz achieved, %d late scans, "
-      "ray casting %.1f ms/scan" % (drive_km, s["scans"], s["lap_length_m"], sensor, rate,
+print("%s %.2f km (%d scans, lap %.0f m), sensor %s, %s Hz asked, %.1f Hz achieved, %d late scans, "
+      "ray casting %.1f ms/scan" % (s["scene"], drive_km, s["scans"], s["lap_length_m"], sensor, rate,
                                    s["achieved_rate_hz"], s["late_scans"], s["ray_cast_ms_per_scan"]))
 first_lap_scans = s["first_later_lap_scan"] if s["first_later_lap_scan"] >= 0 else s["scans"]
 def fmt(v, spec="%.3f"):

@@ -57,6 +57,14 @@ void answered(const httplib::Request& req, httplib::Response& res) {
   }
 }
 
+// Client text quoted in an error message: printable ASCII only (the JSON error must stay valid
+// UTF-8 whatever was sent), at most 200 bytes.
+std::string quoted(const std::string& text) {
+  std::string out;
+  for (const char c : text.substr(0, 200)) out += (c >= 0x20 && c < 0x7f) ? c : '?';
+  return out;
+}
+
 constexpr const char* kExposedHeaders =
     "X-Scan, X-Segmentation-Ms, X-Total-Ms, X-Terrain-Scans, X-Height-Scale, X-Height-Offset, "
     "X-Map-West, X-Map-North, X-Metres-Per-Pixel, X-Point-Count, X-Voxel-Count, Retry-After, "
@@ -147,7 +155,7 @@ bool RequestPolicy::sameOrigin(const httplib::Request& req, const std::string& o
 bool RequestPolicy::screen(const httplib::Request& req, httplib::Response& res) const {
   if (!hostAllowed(req)) {
     sendError(res, 403, "host_not_allowed",
-              "Host '" + hostName(req.get_header_value("Host")) +
+              "Host '" + quoted(hostName(req.get_header_value("Host"))) +
                   "' is not served here (server.allowed_hosts)");
     answered(req, res);
     return true;
@@ -161,20 +169,21 @@ bool RequestPolicy::screen(const httplib::Request& req, httplib::Response& res) 
   if (!api) {  // static viewer files
     if (req.method == "GET" || req.method == "HEAD") {
       if (files_.serve(req, res)) return true;
-      sendError(res, 404, "not_found", "no route or file " + req.method + " " + req.path);
+      sendError(res, 404, "not_found", "no route or file " + req.method + " " + quoted(req.path));
       answered(req, res);
       return true;
     }
     const bool file = !files_.allowedPath(req.path).empty();
     if (file && req.method != "OPTIONS") {
       res.set_header("Allow", "GET, HEAD, OPTIONS");
-      sendError(res, 405, "method_not_allowed",
-                req.method + " is not allowed on " + req.path + " (allowed: GET, HEAD, OPTIONS)");
+      sendError(
+          res, 405, "method_not_allowed",
+          req.method + " is not allowed on " + quoted(req.path) + " (allowed: GET, HEAD, OPTIONS)");
     } else if (file) {
       res.status = 204;
       res.set_header("Allow", "GET, HEAD, OPTIONS");
     } else {
-      sendError(res, 404, "not_found", "no route " + req.method + " " + req.path);
+      sendError(res, 404, "not_found", "no route " + req.method + " " + quoted(req.path));
     }
     answered(req, res);
     return true;
@@ -184,7 +193,7 @@ bool RequestPolicy::screen(const httplib::Request& req, httplib::Response& res) 
   if (req.method == "OPTIONS") {
     if (has_origin && !origin_ok) {
       sendError(res, 403, "origin_not_allowed",
-                "origin '" + origin + "' is not in server.cors_allowed_origins");
+                "origin '" + quoted(origin) + "' is not in server.cors_allowed_origins");
     } else {
       res.status = 204;
       res.set_header("Allow", allow);
@@ -204,14 +213,14 @@ bool RequestPolicy::screen(const httplib::Request& req, httplib::Response& res) 
   if (std::find(path->methods.begin(), path->methods.end(), req.method) == path->methods.end()) {
     res.set_header("Allow", allow);
     sendError(res, 405, "method_not_allowed",
-              req.method + " is not allowed on " + req.path + " (allowed: " + allow + ")");
+              req.method + " is not allowed on " + quoted(req.path) + " (allowed: " + allow + ")");
     answered(req, res);
     return true;
   }
   const bool changes_state = req.method != "GET" && req.method != "HEAD";
   if (changes_state && !origin_ok) {
     sendError(res, 403, "origin_not_allowed",
-              "a " + req.method + " from origin '" + origin +
+              "a " + req.method + " from origin '" + quoted(origin) +
                   "' is refused: it is not in server.cors_allowed_origins");
     answered(req, res);
     return true;

@@ -346,5 +346,26 @@ TEST(HttpConventions, JsonNestingDepthIsLimited) {
   EXPECT_EQ(ask(s, "GET", "/healthz").status, 200);
 }
 
+// The policy's own answers quote what the client sent as printable ASCII: invalid UTF-8 in a
+// path, Origin or Host gives its 4xx (a JSON error that parses), never a 500.
+TEST(HttpConventions, PolicyAnswersQuoteClientTextSafely) {
+  ServerProcess s(quiet({}));
+  ASSERT_TRUE(s.ready());
+  SimpleResponse r = ask(s, "GET", "/%FF");
+  EXPECT_EQ(r.status, 404) << r.body;
+  EXPECT_EQ(errorCode(r), "not_found");
+  r = ask(s, "PUT", "/api/v1/scans?x=%FF", "", "x");
+  EXPECT_EQ(r.status, 405) << r.body;
+  r = ask(s, "POST", "/api/v1/map/reset", "Origin: http://\xff\xfe.example\r\n");
+  EXPECT_EQ(r.status, 403) << r.body;
+  EXPECT_EQ(errorCode(r), "origin_not_allowed");
+  LoopbackSocket c(s.port());
+  c.send("GET /healthz HTTP/1.1\r\nHost: \xff.evil.example\r\n\r\n");
+  r = c.read(3000);
+  EXPECT_EQ(r.status, 403) << r.body;
+  EXPECT_EQ(errorCode(r), "host_not_allowed");
+  EXPECT_EQ(ask(s, "GET", "/healthz").status, 200);
+}
+
 }  // namespace
 }  // namespace terragrid::test

@@ -1,13 +1,17 @@
 #!/usr/bin/env python3
-"""Simulated drives through the segmenter: the accuracy table of docs/benchmarks.md and the simulator's speed.
+"""Simulated drives through the segmenter: the accuracy table and the simulator's speed.
 
 For every scene and sensor: terragrid-sim writes the drive into a temporary folder, then
-terragrid-eval scores it (default configuration + the sensor's fragment, every scan, terrain
-against terrain_gt.bin) and one Markdown row is printed. With --speed-only the drives are only
-cast, --repeat times each (alternating), and the ray-casting speed that terragrid-sim measures
-(CPU time of its casting thread, scene.json ray_cast_scans_per_s) is printed as median and best.
+terragrid-eval scores it (the sensor's configuration fragment, every scan, terrain against
+terrain_gt.bin) once per segmentation mode (--modes, default both: terragrid and groundgrid,
+one row each, side by side), and once more on the first five scans alone (cold start: column
+"first 5 F1"). Terrain columns: RMSE and the share of confident cells (confidence >= 0.1) more
+than 0.3 m off, both within 40 m of the vehicle, then the older whole-window figures. With
+--speed-only the drives are only cast, --repeat times each (alternating), and the ray-casting
+speed that terragrid-sim measures (CPU time of its casting thread, scene.json
+ray_cast_scans_per_s) is printed as median and best.
 
-  scripts/sim_table.py [--build build] [--scenes urban,hills,slope25,offroad]
+  scripts/sim_table.py [--build build] [--scenes urban,hills,...] [--modes terragrid,groundgrid]
                        [--sensors hdl64e,hdl32e,os1-64,os-128] [--scans N]
   scripts/sim_table.py --speed-only --sensors hdl64e --repeat 3
 """
@@ -39,35 +43,42 @@ def simulate(build, scene, sensor, scans, out):
         return json.load(f)
 
 
-def evaluate(build, sensor, out):
+def evaluate(build, sensor, out, mode, first=False):
     config = os.path.join(ROOT, "config", f"{sensor}.json")
     cmd = [os.path.join(build, "bin", "terragrid-eval"), "--sequence", out, "--config", config,
-           "--terrain-gt", os.path.join(out, "terrain_gt.bin"), "--json"]
+           "--set", f"segmentation.mode={mode}", "--json"]
+    if first:
+        cmd += ["--frames", "0-4"]
+    else:
+        cmd += ["--terrain-gt", os.path.join(out, "terrain_gt.bin")]
     return json.loads(run(cmd))
 
 
-def accuracy_row(scene, sensor, info, r):
+def accuracy_row(scene, sensor, mode, info, r, first):
     bands = r["terrain_by_band"]
     rmse = " / ".join("%.2f" % b["rmse_m"] for b in bands)
     coverage = " / ".join("%.2f" % b["coverage"] for b in bands)
-    return (f"| {scene} | {sensor} | {info['mean_points_per_scan'] / 1000:.0f} "
-            f"| {r['f1']:.4f} | {r['iou_ground']:.4f} | {r['precision']:.4f} "
-            f"| {r['recall']:.4f} | {r['terrain_rmse_m']:.3f} | {r['terrain_mae_m']:.3f} "
-            f"| {r['terrain_p95_m']:.3f} | {r['terrain_bias_m']:+.3f} "
-            f"| {r['terrain_coverage']:.3f} "
+    return (f"| {scene} | {sensor} | {mode} | {info['mean_points_per_scan'] / 1000:.0f} "
+            f"| {r['f1']:.4f} | {first['f1']:.4f} | {r['precision']:.4f} "
+            f"| {r['recall']:.4f} | {r['terrain_rmse_within_m']:.3f} "
+            f"| {100 * r['terrain_off_share_within']:.2f} "
+            f"| {r['terrain_rmse_m']:.3f} | {r['terrain_mae_m']:.3f} "
+            f"| {r['terrain_bias_m']:+.3f} | {r['terrain_coverage']:.3f} "
             f"| {rmse} | {coverage} |")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--build", default=os.path.join(ROOT, "build"))
-    ap.add_argument("--scenes", default="urban,hills,slope25,offroad")
+    ap.add_argument("--scenes",
+                    default="urban,hills,slope25,offroad,parked,platform,wavyslope,treeroad")
     ap.add_argument("--sensors", default="hdl64e,hdl32e,os1-64,os-128")
     ap.add_argument("--scans", type=int, default=0, help="default: the scene's drive.scans")
+    ap.add_argument("--modes", default="terragrid,groundgrid", help="segmentation modes")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="runs per drive with --speed-only")
     a = ap.parse_args()
-    scenes, sensors = a.scenes.split(","), a.sensors.split(",")
+    scenes, sensors, modes = a.scenes.split(","), a.sensors.split(","), a.modes.split(",")
     if a.repeat < 1:
         sys.exit("sim_table: --repeat must be >= 1")
     with tempfile.TemporaryDirectory(prefix="terragrid-sim-") as tmp:
@@ -88,16 +99,19 @@ def main():
                 print(f"| {scene} | {sensor} | {m:.1f} | {max(v):.1f} | {1000 / m:.0f} "
                       f"| {' '.join(f'{x:.1f}' for x in v)} |")
             return
-        print("| scene | sensor | k points/scan | F1 | IoU_ground | precision | recall "
-              "| terrain RMSE m | MAE m | p95 m | bias m | coverage ≤ 40 m "
+        print("| scene | sensor | mode | k points/scan | F1 | first 5 F1 | precision | recall "
+              "| RMSE ≤ 40 m | % > 0.3 m off ≤ 40 m | RMSE m | MAE m | bias m | coverage ≤ 40 m "
               "| RMSE by band (0–10 / 10–20 / 20–40 / 40–60 m) | coverage by band |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for scene in scenes:
             for sensor in sensors:
                 out = os.path.join(tmp, f"{scene}-{sensor}")
                 info = simulate(a.build, scene, sensor, a.scans, out)
-                print(accuracy_row(scene, sensor, info, evaluate(a.build, sensor, out)),
-                      flush=True)
+                for mode in modes:
+                    row = accuracy_row(scene, sensor, mode, info,
+                                       evaluate(a.build, sensor, out, mode),
+                                       evaluate(a.build, sensor, out, mode, first=True))
+                    print(row, flush=True)
                 subprocess.run(["rm", "-rf", out], check=True)
 
 

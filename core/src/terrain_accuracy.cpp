@@ -178,6 +178,10 @@ void TerrainAccuracy::addSnapshot(const GridSnapshot& grid, const Eigen::Vector2
       const double error = static_cast<double>(grid.height[k]) - truth_z;
       bands_[band].add(error);
       overall_.add(error);
+      if (d2 < cov2) {
+        within_.add(error);
+        within_off_ += std::abs(error) > options_.off_threshold_m;
+      }
     }
   }
 }
@@ -188,6 +192,19 @@ TerrainErrorStats TerrainAccuracy::overall() const {
   s.coverage = coverage_cells_ > 0
                    ? static_cast<double>(coverage_observed_) / static_cast<double>(coverage_cells_)
                    : 0.0;
+  return s;
+}
+
+TerrainErrorStats TerrainAccuracy::within() const {
+  TerrainErrorStats s = overall();
+  const TerrainErrorStats w = within_.stats();
+  s.observed = w.observed;
+  s.rmse_m = w.rmse_m;
+  s.mae_m = w.mae_m;
+  s.p95_m = w.p95_m;
+  s.bias_m = w.bias_m;
+  s.off_share = w.observed > 0 ? static_cast<double>(within_off_) / static_cast<double>(w.observed)
+                               : 0.0;
   return s;
 }
 

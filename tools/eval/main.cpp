@@ -207,6 +207,11 @@ int run(const Options& o) {
     j["terrain_coverage"] = t.coverage;
     j["terrain_min_confidence"] = o.terrain_min_confidence;
     j["terrain_coverage_radius_m"] = terrain_options.coverage_radius_m;
+    // Within the coverage radius only: RMSE and the share of observed cells > 0.3 m off.
+    const TerrainErrorStats w = terrain.within();
+    j["terrain_rmse_within_m"] = w.rmse_m;
+    j["terrain_off_share_within"] = w.off_share;
+    j["terrain_off_threshold_m"] = terrain_options.off_threshold_m;
     nlohmann::json bands = nlohmann::json::array();
     for (const TerrainBandStats& b : terrain.bands()) {
       bands.push_back({{"from_m", b.from_m},

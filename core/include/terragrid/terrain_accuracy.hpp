@@ -50,6 +50,7 @@ void writeTerrainRaster(const std::string& path, const TerrainRaster& raster);
 struct TerrainAccuracyOptions {
   double min_confidence = 0.1;      // a cell counts as observed at or above this confidence
   double coverage_radius_m = 40.0;  // the overall coverage is measured within this radius
+  double off_threshold_m = 0.3;     // within() counts observed cells more than this off
   std::vector<double> band_edges_m = {0.0, 10.0, 20.0, 40.0, 60.0};
 };
 
@@ -61,6 +62,7 @@ struct TerrainErrorStats {
   double p95_m = 0.0;
   double bias_m = 0.0;  // mean signed error (grid − truth)
   double coverage = 0.0;
+  double off_share = 0.0;  // within(): observed cells more than off_threshold_m off / observed
 };
 
 struct TerrainBandStats {
@@ -82,6 +84,9 @@ class TerrainAccuracy {
   // coverage_radius_m.
   TerrainErrorStats overall() const;
   std::vector<TerrainBandStats> bands() const;
+  // Errors of the observed cells within coverage_radius_m only, with their off_share (issue 13
+  // measures the terrain there: RMSE ≤ 0.2 m, ≤ 1 % of the confident cells > 0.3 m off).
+  TerrainErrorStats within() const;
   const TerrainAccuracyOptions& options() const { return options_; }
 
  private:
@@ -94,8 +99,8 @@ class TerrainAccuracy {
   };
   TerrainAccuracyOptions options_;
   std::vector<Accumulator> bands_;
-  Accumulator overall_;
-  std::uint64_t coverage_cells_ = 0, coverage_observed_ = 0;
+  Accumulator overall_, within_;
+  std::uint64_t coverage_cells_ = 0, coverage_observed_ = 0, within_off_ = 0;
   std::size_t snapshots_ = 0;
 };
 

@@ -246,9 +246,9 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                            &m.touched_parts,
                            &m.touched_count};
   if (terrain_) {
-    terrain_->accumulate(m.pool, tables, grid_, grid_.layer(height_layer_),
-                         static_cast<float>(origin_.z()), map_points_.data(), m.cell.data(),
-                         m.offset.data(), m.kind.data(), cloud.size(), kStatistics);
+    terrain_->accumulate(m.pool, tables, grid_, static_cast<float>(origin_.z()),
+                         map_points_.data(), m.cell.data(), m.kind.data(), cloud.size(),
+                         kStatistics);
   }
   timing_.rasterize_ms = msSince(t);
 

@@ -52,8 +52,6 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells)
   const CellVec empty = {0.f, 0.f, 0.f, kFloatMax};
   patch_input_.assign(total, empty);
   cone_.assign(total, kFloatMax);
-  row_x_.assign(static_cast<std::size_t>(n_), 0.f);
-  col_y_.assign(static_cast<std::size_t>(n_), 0.f);
 }
 
 float TerrainPatchFit::prior(double d) const {
@@ -80,20 +78,20 @@ void TerrainPatchFit::seedGrid(SlidingGrid& grid, int height_layer, int confiden
 }
 
 void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
-                                 const SlidingGrid& grid, const float* height, float origin_z,
+                                 const SlidingGrid& grid, float origin_z,
                                  const Eigen::Vector3f* points, const std::int32_t* cells,
-                                 const std::int32_t* offsets, const std::uint8_t* kinds,
-                                 std::size_t count, std::uint8_t statistics_kind) {
-  // Cell centres (Appendix A.1: r grows towards −x, c towards −y).
-  const double half = 0.5 * grid.length();
-  const double gx = grid.position().x(), gy = grid.position().y();
-  for (int i = 0; i < n_; ++i) {
-    row_x_[static_cast<std::size_t>(i)] = static_cast<float>(gx + half - (i + 0.5) * resolution_);
-    col_y_[static_cast<std::size_t>(i)] = static_cast<float>(gy + half - (i + 0.5) * resolution_);
-  }
+                                 const std::uint8_t* kinds, std::size_t count,
+                                 std::uint8_t statistics_kind) {
+  // Offsets from the cell centre (Appendix A.1: r grows towards −x, c towards −y): with
+  // u = (X + L/2 − x) / res, r = ⌊u⌋ and x − centre = res · (r + ½ − u); no division by N.
+  const float edge_x = static_cast<float>(grid.position().x() + 0.5 * grid.length());
+  const float edge_y = static_cast<float>(grid.position().y() + 0.5 * grid.length());
+  const float res = static_cast<float>(resolution_);
+  const float inv_res = 1.f / res;
 
   // Moments in input order, each task owning a band of rows (as the reference statistics). The
-  // count, mean and variance of z come from the reference's statistics.
+  // count, mean and variance of z − sensor z come from the reference's statistics; z is taken
+  // from the sensor height here too (the cross moments with the small x, y keep their digits).
   const int bands = pool.size();
   const int n = n_;
   pool.run(bands, [&](int part) {
@@ -103,10 +101,11 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
     for (std::size_t i = 0; i < count; ++i) {
       const int cell = cells[i];
       if (cell < lo || cell >= hi || kinds[i] != statistics_kind) continue;
-      const int r = cell / n, c = cell - r * n;
-      const float x = points[i].x() - row_x_[static_cast<std::size_t>(r)];
-      const float y = points[i].y() - col_y_[static_cast<std::size_t>(c)];
-      const float z = points[i].z() - height[offsets[i]];
+      const float u = (edge_x - points[i].x()) * inv_res;
+      const float v = (edge_y - points[i].y()) * inv_res;
+      const float x = res * (std::floor(u) + 0.5f - u);
+      const float y = res * (std::floor(v) + 0.5f - v);
+      const float z = points[i].z() - origin_z;
       Moments& m = mom[cell];
       m.sx += x, m.sy += y;
       m.sxx += x * x, m.sxy += x * y, m.syy += y * y;
@@ -116,8 +115,6 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
 
   // The plane of every touched cell; its moments are cleared for the next scan.
   const float steep_sq = static_cast<float>(max_slope_tan_ * max_slope_tan_);
-  const int* row_offset = grid.rowOffsets();
-  const int* col_index = grid.colIndices();
   const int parts = static_cast<int>(tables.touched->size());
   pool.run(parts, [&](int part) {
     const int* touched = (*tables.touched)[static_cast<std::size_t>(part)].data();
@@ -127,10 +124,8 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
       Moments& m = moments_[k];
       const float points_in_cell = tables.count[k];
       const float inv = 1.f / points_in_cell;
-      const int r = touched[t] / n, c = touched[t] - r * n;
-      const float h_ref = height[row_offset[r] + col_index[c]];
       const float mx = m.sx * inv, my = m.sy * inv;
-      const float mz = tables.mean[k * tables.stride] + origin_z - h_ref;  // mean of z − h_ref
+      const float mz = tables.mean[k * tables.stride];  // mean of z − sensor z
       const float czz = tables.variance[k];
       float var = czz, low = 0.f;
       if (points_in_cell >= 3.f) {
@@ -147,7 +142,7 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
         var = std::max(czz - 2.f * (b * cxz + g * cyz) + fit, 0.f);
         if (b * b + g * g > steep_sq) var = kSteepVariance;
         // The plane at the cell centre, lowered by the noise.
-        low = h_ref + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
+        low = origin_z + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
       } else {
         low = -kFloatMax;  // no plane: the minimum decides
       }
@@ -300,7 +295,7 @@ void TerrainPatchFit::detect(ThreadPool& pool, int tasks, const PatchTables& tab
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  return bytes(moments_) + bytes(patch_input_) + bytes(cone_) + bytes(row_x_) + bytes(col_y_);
+  return bytes(moments_) + bytes(patch_input_) + bytes(cone_);
 }
 
 }  // namespace terragrid

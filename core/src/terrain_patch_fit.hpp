@@ -56,12 +56,10 @@ class TerrainPatchFit {
                 const Pose& base_pose) const;
 
   // Per-cell plane moments of this scan's statistics points (kind == `statistics_kind`), read
-  // in input order, then the plane fit of every touched cell. `height` is the previous terrain
-  // (the moments are taken relative to it, for float precision).
+  // in input order, then the plane fit of every touched cell.
   void accumulate(ThreadPool& pool, const PatchTables& tables, const SlidingGrid& grid,
-                  const float* height, float origin_z, const Eigen::Vector3f* points,
-                  const std::int32_t* cells, const std::int32_t* offsets, const std::uint8_t* kinds,
-                  std::size_t count, std::uint8_t statistics_kind);
+                  float origin_z, const Eigen::Vector3f* points, const std::int32_t* cells,
+                  const std::uint8_t* kinds, std::size_t count, std::uint8_t statistics_kind);
 
   // Ground patch detection (replaces ALGORITHM 3.2) on the grid's height and confidence.
   void detect(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
@@ -73,7 +71,7 @@ class TerrainPatchFit {
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
 
-  // Sums over a cell's points of x, y (from the cell centre) and z (from the old terrain).
+  // Sums over a cell's points of x, y (from the cell centre) and z (from the sensor height).
   struct Moments {
     float sx, sy, sxx, sxy, syy, sxz, syz;
   };
@@ -92,7 +90,6 @@ class TerrainPatchFit {
   std::vector<Moments> moments_;
   std::vector<CellVec> patch_input_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit
-  std::vector<float> row_x_, col_y_;  // cell centres of this scan's grid
 };
 
 }  // namespace terragrid

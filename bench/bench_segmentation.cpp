@@ -121,8 +121,9 @@ void BM_SegmentScan(benchmark::State& state) {
   state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;
   state.counters["points"] = static_cast<double>(scans.clouds[0].size());
 }
+// Named BM_SegmentScan/THREADS/REFERENCE (no ArgNames): ../shared/tools/reference_ratio.sh
+// selects '^BM_SegmentScan/1(/|$)' and takes the first, BM_SegmentScan/1/0 (the default mode).
 BENCHMARK(BM_SegmentScan)
-    ->ArgNames({"threads", "reference"})
     ->ArgsProduct({{1, 2}, {0, 1}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

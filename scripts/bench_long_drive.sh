@@ -201,11 +201,13 @@ for n, srv in zip(names, servers):
               srv["first_lap_warm"]["f1"], srv["later_laps"]["f1"]))
 if len(servers) == 2:
     off, on = servers
-    eq = on["scans_equal_to_server_0_first_lap"]
-    print("first lap (never visited before): %d of %d scans' labels byte-identical on vs off; "
-          "digest off %s, on %s: %s" % (eq, first_lap_scans, off["labels_fnv64_first_lap"],
-                                        on["labels_fnv64_first_lap"],
-                                        "EQUAL" if off["labels_fnv64_first_lap"] == on["labels_fnv64_first_lap"] else "DIFFERENT"))
+    eq = on["scans_equal_to_server_0_new_ground"]
+    print("new ground (never seen before: the first lap up to %.0f m, %d scans): %d byte-identical on vs off; "
+          "digest off %s, on %s: %s" % (s["new_ground_until_m"], s["new_ground_scans"], eq,
+                                        off["labels_fnv64_new_ground"], on["labels_fnv64_new_ground"],
+                                        "EQUAL" if off["labels_fnv64_new_ground"] == on["labels_fnv64_new_ground"] else "DIFFERENT"))
+    print("whole first lap: %d of %d scans identical (its end reaches back to the start's map)"
+          % (on["scans_equal_to_server_0_first_lap"], first_lap_scans))
     print("later laps: %d scans' labels identical on vs off (the store may change them: warm start)"
           % on["scans_equal_to_server_0_later_laps"])
     r = on["latency_ms"]["median"] / off["latency_ms"]["median"]

@@ -127,6 +127,9 @@ struct HeightAnswer {
 };
 
 constexpr int kProbePoints = 3;
+// The last metres of a circuit's first lap are not new ground: the first scans saw them (range
+// 120 m) and the first window held them (half diagonal 85 m).
+constexpr double kSeenFromTheStart = 250.0;
 
 struct Probe {
   std::size_t scan = 0;   // taken at this scan of the first lap
@@ -156,8 +159,8 @@ struct Target {
   std::vector<int> busy_retries;
   ConfusionCounts pooled, first_lap, first_lap_warm, later_laps, reentry;
   std::vector<double> reentry_f1;
-  Fnv64 digest_first_lap, digest_all;
-  std::size_t equal_first_lap = 0, equal_later = 0;  // labels equal to target 0's
+  Fnv64 digest_first_lap, digest_new_ground, digest_all;
+  std::size_t equal_first_lap = 0, equal_new_ground = 0, equal_later = 0;  // equal to target 0's
   std::vector<ProbeState> probes;
   int stale_snapshots = 0;  // probe captures that could not wait for the newest snapshot
   int native_zoom = 20;
@@ -424,7 +427,7 @@ int streamDrive(const Scene& scene, const SensorModel& sensor, const Trajectory&
   std::string body;
   std::vector<std::string> labels(targets.size());
   double cast_s = 0.0;
-  std::size_t late = 0, points = 0, reentry_seen = 0;
+  std::size_t late = 0, points = 0, reentry_seen = 0, new_ground_scans = 0;
   std::ptrdiff_t first_later_lap = -1;
   const auto start = Clock::now();
   int exit_code = 0;
@@ -449,6 +452,12 @@ int streamDrive(const Scene& scene, const SensorModel& sensor, const Trajectory&
         std::this_thread::sleep_until(due);
       }
       const bool first_lap = tp.lap == 0;
+      // New ground: the first lap but its end, where the window and the sensor's range reach
+      // back to what the first scans mapped round the start.
+      const bool new_ground =
+          first_lap && (!scene.terrain.path.closed() ||
+                        distance[i] < scene.terrain.path.length() - kSeenFromTheStart);
+      new_ground_scans += new_ground;
       if (!first_lap && first_later_lap < 0) first_later_lap = static_cast<std::ptrdiff_t>(i);
       const bool reentry =
           !first_lap && reentry_seen < static_cast<std::size_t>(options.reentry_scans);
@@ -479,13 +488,16 @@ int streamDrive(const Scene& scene, const SensorModel& sensor, const Trajectory&
         h.add(r.body);
         t.scan_hash.push_back(h.hex());
         if (first_lap) t.digest_first_lap.add(r.body);
+        if (new_ground) t.digest_new_ground.add(r.body);
         t.digest_all.add(r.body);
         labels[static_cast<std::size_t>(&t - targets.data())] = r.body;
       }
       if (reentry) ++reentry_seen;
-      for (std::size_t k = 1; k < targets.size(); ++k)
-        if (labels[k] == labels[0])
-          ++(first_lap ? targets[k].equal_first_lap : targets[k].equal_later);
+      for (std::size_t k = 1; k < targets.size(); ++k) {
+        if (labels[k] != labels[0]) continue;
+        ++(first_lap ? targets[k].equal_first_lap : targets[k].equal_later);
+        if (new_ground) ++targets[k].equal_new_ground;
+      }
       // Probes: capture while in the window, check probe_behind_m later (a few scans in a row).
       for (std::size_t p = 0; p < probes.size(); ++p) {
         if (probes[p].scan > i) break;
@@ -534,6 +546,9 @@ int streamDrive(const Scene& scene, const SensorModel& sensor, const Trajectory&
   summary["drive_length_m"] = done ? distance[done - 1] : 0.0;
   summary["lap_length_m"] = scene.terrain.path.closed() ? scene.terrain.path.length() : 0.0;
   summary["first_later_lap_scan"] = first_later_lap;
+  summary["new_ground_scans"] = new_ground_scans;
+  summary["new_ground_until_m"] =
+      scene.terrain.path.closed() ? scene.terrain.path.length() - kSeenFromTheStart : -1.0;
   summary["rate_hz"] = options.rate_hz;
   summary["achieved_rate_hz"] = wall_s > 0 ? double(done) / wall_s : 0.0;
   summary["late_scans"] = late;
@@ -562,9 +577,11 @@ int streamDrive(const Scene& scene, const SensorModel& sensor, const Trajectory&
         {"min_f1",
          t.reentry_f1.empty() ? 0.0 : *std::min_element(t.reentry_f1.begin(), t.reentry_f1.end())}};
     s["labels_fnv64_first_lap"] = t.digest_first_lap.hex();
+    s["labels_fnv64_new_ground"] = t.digest_new_ground.hex();
     s["labels_fnv64_all"] = t.digest_all.hex();
     if (k > 0) {
       s["scans_equal_to_server_0_first_lap"] = t.equal_first_lap;
+      s["scans_equal_to_server_0_new_ground"] = t.equal_new_ground;
       s["scans_equal_to_server_0_later_laps"] = t.equal_later;
     }
     if (!probes.empty()) {

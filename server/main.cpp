@@ -27,7 +27,20 @@
 namespace {
 
 constexpr const char* kUsage =
-    "usage: terragrid-server [--config FILE] [--bind ADDR] [--port N] [--set key=value]...\n";
+    "usage: terragrid-server [--config FILE] [--bind ADDR] [--port N] [--set key=value]...\n"
+    "Terrain mapping server: POST scans and poses to /api/v1, GET terrain tiles, the heightmap,\n"
+    "the octree, status and metrics; the web viewer at /. Prints \"terragrid-server listening\n"
+    "on http://ADDR:PORT\" on stdout once ready (nothing else on stdout); logs on stderr.\n"
+    "  --config FILE    configuration file (default: config/default.json of the source tree);\n"
+    "                   every key, range and effect: docs/configuration.md\n"
+    "  --bind ADDR      address to listen on (server.bind, default 127.0.0.1)\n"
+    "  --port N         port, 0 = any free port (server.port, default 8080)\n"
+    "  --set key=value  overrides one configuration key, e.g. --set server.log_level=warn\n"
+    "                   (repeatable; applied after --config)\n"
+    "  --help, -h       this text\n"
+    "Environment: TERRAGRID_TOKEN sets server.api_token (POSTs then need\n"
+    "  Authorization: Bearer <token>). SIGINT/SIGTERM finish the queued scans and exit 0.\n"
+    "Routes with example answers: docs/api.md.\n";
 
 struct Arguments {
   std::string config_path;

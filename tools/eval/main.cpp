@@ -38,6 +38,19 @@ const char* kUsage =
     "usage: terragrid-eval --sequence DIR [--frames LIST] [--eval LIST] [--config FILE]\n"
     "                      [--set key=value]... [--json] [--predictions-out DIR]\n"
     "                      [--terrain-gt FILE [--terrain-min-confidence C]]\n"
+    "Segments a SemanticKITTI sequence offline and scores the labels (and, with --terrain-gt,\n"
+    "the terrain heights) against its ground truth.\n"
+    "  --sequence DIR          the sequence folder (velodyne/, labels/, poses.txt, calib.txt)\n"
+    "  --frames LIST           scans to process, in order (default: all)\n"
+    "  --eval LIST             scans to score (default: every processed scan with labels)\n"
+    "  --config FILE           a configuration file (default: the built-in defaults, which\n"
+    "                          equal config/default.json)\n"
+    "  --set key=value         overrides one configuration key (repeatable)\n"
+    "  --json                  prints one JSON object instead of the table\n"
+    "  --predictions-out DIR   writes DIR/NNNNNN.label, one label byte per point\n"
+    "  --terrain-gt FILE       scores the grid's heights against a terrain_gt.bin (terragrid-sim)\n"
+    "  --terrain-min-confidence C  cells below this confidence are not scored (default 0.1)\n"
+    "  --help, -h              this text\n"
     "  LIST: comma list of scan numbers and ranges, ranges may run down (9-3,2-0)\n";
 
 Options parseArgs(int argc, char** argv) {

@@ -50,7 +50,10 @@ void usage(std::ostream& out) {
          "            held there, asked again --probe-behind M (default 10000) m later,\n"
          "            --probe-repeats N (default 20) times (heights and the tile)\n"
          "  --reentry-scans N  the revisit figure: F1 of the first N scans of lap 2 (default 5)\n"
-         "  --warmup-scans N   scans left out of the first lap's warm F1 (default 200)\n";
+         "  --warmup-scans N   scans left out of the first lap's warm F1 (default 200)\n"
+         "  --quiet   no progress lines and no summary\n"
+         "  --print-sensor NAME  prints a preset in the sensor-file format and exits\n"
+         "  --help, -h  this text\n";
 }
 
 std::string resolveScene(const std::string& arg) {

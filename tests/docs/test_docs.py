@@ -1,0 +1,107 @@
+#!/usr/bin/python3
+"""The documentation against the code: every key of config/default.json has a row in
+docs/configuration.md (and no row names a key that is gone); the --help of terragrid-server,
+terragrid-eval and terragrid-sim lists every option their argument parsers accept; no file of
+the repository points at design files outside it.
+
+  /usr/bin/python3 tests/docs/test_docs.py --source . --bin build/bin
+"""
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import unittest
+
+OPTS = None
+
+
+def strip_comments(text):
+    # // comments outside strings (the loader allows them).
+    out = []
+    for line in text.splitlines():
+        in_string = False
+        for i, ch in enumerate(line):
+            if ch == '"' and (i == 0 or line[i - 1] != "\\"):
+                in_string = not in_string
+            if not in_string and line[i:i + 2] == "//":
+                line = line[:i]
+                break
+        out.append(line)
+    return "\n".join(out)
+
+
+def dotted_keys(obj, prefix=""):
+    for k, v in obj.items():
+        if isinstance(v, dict):
+            yield from dotted_keys(v, prefix + k + ".")
+        else:
+            yield prefix + k
+
+
+class ConfigurationTableTest(unittest.TestCase):
+    def test_every_default_key_has_a_row_and_every_row_a_key(self):
+        with open(os.path.join(OPTS.source, "config", "default.json")) as f:
+            keys = set(dotted_keys(json.loads(strip_comments(f.read()))))
+        with open(os.path.join(OPTS.source, "docs", "configuration.md")) as f:
+            rows = set(re.findall(r"^\| `([a-z_]+\.[a-z_.]+)` \|", f.read(), re.M))
+        self.assertGreater(len(keys), 40)
+        self.assertEqual(sorted(keys - rows), [],
+                         "keys of config/default.json without a row in docs/configuration.md")
+        self.assertEqual(sorted(rows - keys), [],
+                         "rows of docs/configuration.md for keys not in config/default.json")
+
+
+class HelpTest(unittest.TestCase):
+    PROGRAMS = {
+        "terragrid-server": "server/main.cpp",
+        "terragrid-eval": "tools/eval/main.cpp",
+        "terragrid-sim": "tools/sim/main.cpp",
+    }
+
+    def test_help_lists_every_option_the_parser_accepts(self):
+        for program, source in self.PROGRAMS.items():
+            with open(os.path.join(OPTS.source, source)) as f:
+                accepted = set(re.findall(r'== "(--[a-z][a-z-]*)"', f.read()))
+            self.assertGreater(len(accepted), 2, source)
+            p = subprocess.run([os.path.join(OPTS.bin, program), "--help"], capture_output=True,
+                               text=True, timeout=60)
+            self.assertEqual(p.returncode, 0, program)
+            listed = set(re.findall(r"(--[a-z][a-z-]*)", p.stdout))
+            self.assertEqual(sorted(accepted - listed), [], "%s --help lacks" % program)
+
+
+class NoOutsidePointersTest(unittest.TestCase):
+    def test_no_file_points_at_the_design_folder_outside_the_repository(self):
+        files = subprocess.run(["git", "-C", OPTS.source, "ls-files"], capture_output=True,
+                               text=True, check=True).stdout.split()
+        offenders = []
+        for name in files:
+            path = os.path.join(OPTS.source, name)
+            if not os.path.isfile(path) or name.startswith("tests/docs/"):
+                continue
+            try:
+                with open(path, encoding="utf-8") as f:
+                    text = f.read()
+            except (UnicodeDecodeError, OSError):
+                continue
+            if re.search(r"shared/design|(ALGORITHM|ARCHITECTURE|STYLE)\.md", text):
+                offenders.append(name)
+        self.assertEqual(offenders, [])
+
+
+def main():
+    global OPTS
+    p = argparse.ArgumentParser()
+    p.add_argument("--source", required=True)
+    p.add_argument("--bin", required=True)
+    OPTS, _ = p.parse_known_args()
+    result = unittest.TextTestRunner(verbosity=2).run(
+        unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__]))
+    return 0 if result.wasSuccessful() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

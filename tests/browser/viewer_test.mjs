@@ -219,6 +219,11 @@ async function run() {
       badge: document.getElementById('connection').textContent,
     }));
     check('an empty server shows 0 scans', empty.scans === '0' && /live/.test(empty.badge), `${empty.scans}, "${empty.badge}"`);
+    const emptyHint = await page.evaluate(() => {
+      const e = document.getElementById('empty-state');
+      return { shown: !e.hidden && e.offsetHeight > 0, text: e.textContent };
+    });
+    check('an empty map says how to feed data', emptyHint.shown && /curl -X POST/.test(emptyHint.text) && /api\/v1\/scans/.test(emptyHint.text), emptyHint.text.slice(0, 80));
 
     for (const i of SCANS_BEFORE) {
       const answer = await postScan(i);
@@ -518,6 +523,18 @@ async function run() {
       return { away, back: m.map.getBounds().pad(-0.19).contains(v) };
     });
     check('the map follows the vehicle', !followed.away && followed.back, JSON.stringify(followed));
+
+    check('the feeding hint is gone once scans arrived', await page.evaluate(() => document.getElementById('empty-state').hidden));
+
+    // --- a reset: the page shows an empty map again, not the old scan count
+    const reset = await fetch(`${base}/api/v1/map/reset`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: '{}' });
+    check('map reset answered', reset.ok, `${reset.status}`);
+    await page.waitForFunction(() => !document.getElementById('empty-state').hidden, null, { timeout: patient(10000) }).catch(() => {});
+    const afterReset = await page.evaluate(() => ({
+      hint: !document.getElementById('empty-state').hidden,
+      badge: document.getElementById('connection').textContent,
+    }));
+    check('after a reset the page shows an empty map', afterReset.hint && /live · 0 scans in the map/.test(afterReset.badge), JSON.stringify(afterReset));
 
     // --- console
     check('console has no errors', consoleErrors.length === 0, consoleErrors.slice(0, 5).join(' | '));

@@ -17,6 +17,14 @@ const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 const badge = document.getElementById('connection');
 const statusError = document.getElementById('status-error');
 
+const emptyState = document.getElementById('empty-state');
+document.getElementById('empty-state-curl').textContent =
+  `curl -X POST '${location.origin}/api/v1/scans?fields=xyzi&pose=1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1' \\\n` +
+  `     -H 'Content-Type: application/octet-stream' --data-binary @scan.bin`;
+function showEmptyState(show) {
+  emptyState.hidden = !show;
+}
+
 function setConnection(state, text) {
   badge.dataset.state = state;
   badge.textContent = text;
@@ -104,6 +112,7 @@ async function main() {
   let lastTileRefresh = 0;
   let lastSceneRefresh = 0;
   let sceneBusy = false;
+  let lastInMap = null;
 
   for (;;) {
     const started = performance.now();
@@ -113,7 +122,19 @@ async function main() {
       viewer.polls += 1;
       panel.update(status);
       statusError.hidden = true;
-      setConnection('live', `live · ${status.scans_processed} scans`);
+      // Scans in the current map (after a reset the map starts over; scans_processed does not).
+      const inMap = status.grid && Number.isFinite(status.grid.scans) ? status.grid.scans : status.scans_processed;
+      setConnection('live', `live · ${inMap} scans in the map`);
+      showEmptyState(!(status.grid && status.grid.initialized) || inMap === 0);
+      // A reset (fewer scans in the map than before): refetch tiles and 3-D data at once, or
+      // the old map would stay on screen.
+      if (lastInMap !== null && inMap < lastInMap) {
+        tileVersion = null;
+        lastTileRefresh = 0;
+        viewer.sceneVersion = null;
+        lastSceneRefresh = 0;
+      }
+      lastInMap = inMap;
 
       viewer.map.updateGeometry(status);
       viewer.scene.setVehicle(status.vehicle);

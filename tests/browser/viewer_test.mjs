@@ -261,6 +261,7 @@ async function run() {
     check('tiles are 256 x 256', tiles.every((t) => t.w === 256 && t.h === 256));
     check('tiles show terrain (non-transparent pixels)', opaque > 1000, `${opaque} opaque pixels`);
     check('tile URLs ask for the color encoding', tiles.every((t) => /encoding=color/.test(t.src) && /layer=height/.test(t.src)), tiles[0] && tiles[0].src);
+    check('terrain tiles hide cells below confidence 0.1', tiles.every((t) => /min_confidence=0\.1(&|$)/.test(t.src)), tiles[0] && tiles[0].src);
     check('tile images are not smoothed', tiles.every((t) => t.rendering === 'pixelated'), tiles[0] && tiles[0].rendering);
 
     // --- map: the overlays, switched on as a person would (the layer control)

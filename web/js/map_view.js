@@ -32,6 +32,8 @@ const TerrainTileLayer = L.TileLayer.extend({
     const params = new URLSearchParams(query || '');
     params.set('layer', this.options.layer);
     params.set('encoding', this.options.encoding);
+    // Cells below this confidence are left transparent (0.1: the terrain evaluation's threshold).
+    if (this.options.minConfidence !== undefined) params.set('min_confidence', String(this.options.minConfidence));
     // The viewer's own cache key: a tile changes with every scan, its URL must too.
     params.set('v', String(this.options.version));
     return `${base}?${params}`;
@@ -91,7 +93,7 @@ export class MapView {
       updateWhenZooming: false,
     };
     this.layers = {
-      terrain: new TerrainTileLayer(template, { ...common, layer: 'height', encoding: 'color' }),
+      terrain: new TerrainTileLayer(template, { ...common, layer: 'height', encoding: 'color', minConfidence: 0.1 }),
       confidence: new TerrainTileLayer(template, { ...common, layer: 'confidence', encoding: 'color', opacity: 0.75 }),
       obstacles: new TerrainTileLayer(template, { ...common, layer: 'obstacles', encoding: 'color' }),
     };

@@ -252,10 +252,10 @@ void TerrainPatchFit::detect(ThreadPool& pool, int tasks, const PatchTables& tab
         const float patch_var =
             tables.count[i] >= point_threshold ? centre[1] / centre[0] : sum[1] / block_points;
         const float ground_level = sum[2] / block_points;
-        // Step 8's target: the centre's own low point, or the cone where it is lower (the
-        // reference's block minimum would be the downhill neighbour on a slope: wavyslope F1
-        // 0.998 → 0.979, though KITTI run b gains 0.002 with it).
-        const float local_min = std::min(centre[3], cone_[i]);
+        // Step 8's target: the centre's own low point. (Measured: the reference's block minimum
+        // is the downhill neighbour on a slope, wavyslope F1 0.998 → 0.979, though KITTI run b
+        // gains 0.002 with it; the cone, where lower, costs KITTI scans 1 and 2 alone 0.015.)
+        const float local_min = centre[3];
         const float ground_diff =
             std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
         if (old_confidence > s.upward_block_confidence &&

@@ -261,6 +261,25 @@ async function run() {
     check('tiles are 256 x 256', tiles.every((t) => t.w === 256 && t.h === 256));
     check('tiles show terrain (non-transparent pixels)', opaque > 1000, `${opaque} opaque pixels`);
     check('tile URLs ask for the color encoding', tiles.every((t) => /encoding=color/.test(t.src) && /layer=height/.test(t.src)), tiles[0] && tiles[0].src);
+    const legend = await page.evaluate(() => ({
+      min: Number(document.getElementById('legend-min').value),
+      max: Number(document.getElementById('legend-max').value),
+      text: document.getElementById('legend').textContent,
+    }));
+    check('the height legend shows an absolute range the tiles use',
+      legend.max > legend.min && /confidence/.test(legend.text) && /obstacles/.test(legend.text) &&
+        tiles.every((t) => new RegExp(`min=${legend.min}&max=${legend.max}`).test(t.src)),
+      `${JSON.stringify(legend)} ${tiles[0] && tiles[0].src}`);
+    // The user changes the range: the terrain tiles are fetched again over it.
+    await page.evaluate(() => {
+      const input = document.getElementById('legend-min');
+      input.value = '-10';
+      input.dispatchEvent(new Event('change'));
+    });
+    const adjusted = await page
+      .waitForFunction(() => [...document.querySelectorAll('#map .leaflet-tile-container img')].some((t) => /[?&]min=-10&/.test(t.src) && /layer=height/.test(t.src)), null, { timeout: patient(15000) })
+      .then(() => true, () => false);
+    check('a height range typed into the legend is what the tiles use', adjusted);
     check('terrain tiles hide cells below confidence 0.1', tiles.every((t) => /min_confidence=0\.1(&|$)/.test(t.src)), tiles[0] && tiles[0].src);
     check('tile images are not smoothed', tiles.every((t) => t.rendering === 'pixelated'), tiles[0] && tiles[0].rendering);
 

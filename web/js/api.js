@@ -55,7 +55,7 @@ export async function getFloat4(path, countHeader, params) {
 }
 
 export const getStatus = () => getJson('status');
-export const getTileJson = () => getJson('terrain/tiles.json');
+export const getTileJson = (params) => getJson('terrain/tiles.json', params);
 export const getPath = () => getJson('path');
 export const getHeight = (x, y) => getJson('terrain/height', { x: x.toFixed(3), y: y.toFixed(3) });
 export const getLastScan = (maxPoints) => getFloat4('scans/last.bin', 'X-Point-Count', { max_points: maxPoints });

@@ -113,6 +113,16 @@ async function main() {
   let lastSceneRefresh = 0;
   let sceneBusy = false;
   let lastInMap = null;
+  // The height legend: an absolute range, first the window's heights when the map fills, then
+  // whatever the user types; the terrain tiles are drawn over it.
+  const legendMin = document.getElementById('legend-min');
+  const legendMax = document.getElementById('legend-max');
+  let legendSet = false;
+  const applyLegend = () => {
+    if (viewer.map.setHeightRange(Number(legendMin.value), Number(legendMax.value))) tileVersion = null;
+  };
+  legendMin.addEventListener('change', applyLegend);
+  legendMax.addEventListener('change', applyLegend);
 
   for (;;) {
     const started = performance.now();
@@ -135,6 +145,15 @@ async function main() {
         lastSceneRefresh = 0;
       }
       lastInMap = inMap;
+      if (!legendSet && status.grid && status.grid.initialized && inMap > 0) {
+        const tj = await getTileJson({ encoding: 'color' }).catch(() => null);
+        if (tj && Array.isArray(tj.color_range)) {
+          legendMin.value = Math.floor(tj.color_range[0]);
+          legendMax.value = Math.ceil(tj.color_range[1]);
+          legendSet = true;
+          applyLegend();
+        }
+      }
 
       viewer.map.updateGeometry(status);
       viewer.scene.setVehicle(status.vehicle);

@@ -34,6 +34,11 @@ const TerrainTileLayer = L.TileLayer.extend({
     params.set('encoding', this.options.encoding);
     // Cells below this confidence are left transparent (0.1: the terrain evaluation's threshold).
     if (this.options.minConfidence !== undefined) params.set('min_confidence', String(this.options.minConfidence));
+    // A fixed height range (the legend's): a colour then means the same height everywhere.
+    if (this.options.range) {
+      params.set('min', String(this.options.range[0]));
+      params.set('max', String(this.options.range[1]));
+    }
     // The viewer's own cache key: a tile changes with every scan, its URL must too.
     params.set('v', String(this.options.version));
     return `${base}?${params}`;
@@ -219,6 +224,14 @@ export class MapView {
   }
 
   // A new data version: every tile shown is fetched again and swapped in when it has loaded.
+  // The height legend's range (metres): the terrain tiles are drawn over it from now on.
+  setHeightRange(lo, hi) {
+    if (!(Number.isFinite(lo) && Number.isFinite(hi) && hi > lo)) return false;
+    this.layers.terrain.options.range = [lo, hi];
+    this.layers.terrain.options.version = null;
+    return true;
+  }
+
   refreshTiles(version) {
     for (const layer of Object.values(this.layers)) {
       if (this.map.hasLayer(layer)) layer.refresh(version);

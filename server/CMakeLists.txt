@@ -1,14 +1,8 @@
 # terragrid-server: the HTTP shell around terragrid_mapping (routes, ingest queue, main()).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
-find_package(PCL REQUIRED COMPONENTS common io)
-
-# PCL only in pcd_input.cpp (heavy headers, VTK behind them).
-add_library(terragrid_pcd STATIC pcd_input.cpp)
-target_include_directories(terragrid_pcd PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
-                                         SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
-target_compile_definitions(terragrid_pcd PRIVATE ${PCL_DEFINITIONS})
-target_link_libraries(terragrid_pcd PUBLIC terragrid_core PRIVATE ${PCL_LIBRARIES})
+# PCD bodies are read by terragrid_mapping's own reader (core/src/mapping/pcd_reader.cpp): the
+# server does not link PCL (only the PCD compatibility test does, to write files with it).
 
 # GDAL only in dem_export.cpp (the GeoTIFF of GET /terrain/dem.tif).
 find_package(GDAL REQUIRED)
@@ -16,7 +10,7 @@ add_library(terragrid_dem STATIC dem_export.cpp)
 target_include_directories(terragrid_dem PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_dem PUBLIC terragrid_mapping PRIVATE GDAL::GDAL)
 
-add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
+add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp pose_json.cpp
                                        buffered_http_server.cpp request_policy.cpp
                                        viewer_files.cpp)
 # ETag / If-None-Match for tiles, the heightmap and the octree downloads.
@@ -24,7 +18,7 @@ target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 # The stderr log: access lines, scan lines, start and stop.
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_pcd terragrid_dem
+target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
 
 add_executable(terragrid-server main.cpp)

@@ -6,16 +6,27 @@
 
 namespace terragrid::server {
 
+std::string dumpJson(const nlohmann::json& body) {
+  // Replace, not throw: messages quote client text (paths, query values, header values), which
+  // may hold any bytes; an invalid UTF-8 sequence becomes U+FFFD.
+  return body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+std::string validUtf8(const std::string& text) {
+  const std::string quoted = dumpJson(nlohmann::json(text));  // "..." with U+FFFD
+  return nlohmann::json::parse(quoted).get<std::string>();
+}
+
 void sendError(httplib::Response& res, int status, const std::string& code,
                const std::string& message) {
   res.status = status;
   nlohmann::json body = {{"error", {{"code", code}, {"message", message}}}};
-  res.set_content(body.dump(), "application/json");
+  res.set_content(dumpJson(body), "application/json");
   noStore(res);
 }
 
 void sendJson(httplib::Response& res, const nlohmann::json& body) {
-  res.set_content(body.dump(), "application/json");
+  res.set_content(dumpJson(body), "application/json");
   noStore(res);
 }
 
@@ -100,15 +111,32 @@ bool jsonDeeperThan(std::string_view text, std::size_t max_depth) {
   return false;
 }
 
-nlohmann::json parseJsonBody(const httplib::Request& req) {
-  if (jsonDeeperThan(req.body, kMaxJsonDepth))
+nlohmann::json parseJsonBody(const httplib::Request& req) { return parseJsonText(req.body); }
+
+nlohmann::json parseJsonText(const std::string& text) {
+  if (jsonDeeperThan(text, kMaxJsonDepth))
     throw HttpError(400, "bad_json",
                     "body nests arrays/objects deeper than " + std::to_string(kMaxJsonDepth));
   try {
-    return nlohmann::json::parse(req.body);
-  } catch (const nlohmann::json::parse_error& e) {
+    return nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    // parse_error (syntax, invalid UTF-8) and out_of_range (a number like 1e400): both the
+    // client's body.
     throw HttpError(400, "bad_json", std::string("body is not valid JSON: ") + e.what());
   }
+}
+
+std::array<long, 3> parseTileIndices(std::string_view z, std::string_view x, std::string_view y) {
+  std::array<long, 3> out{};
+  const std::string_view parts[3] = {z, x, y};
+  for (int i = 0; i < 3; ++i) {
+    const char* first = parts[i].data();
+    const char* last = first + parts[i].size();
+    auto [ptr, ec] = std::from_chars(first, last, out[static_cast<std::size_t>(i)]);
+    if (parts[i].empty() || ec != std::errc() || ptr != last)
+      throw HttpError(400, "bad_query", "tile indices out of range");
+  }
+  return out;
 }
 
 }  // namespace terragrid::server

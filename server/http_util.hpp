@@ -22,6 +22,12 @@ struct HttpError : std::runtime_error {
   std::string code;
 };
 
+// The JSON text of `body`, invalid UTF-8 in any string replaced by U+FFFD (never throws).
+std::string dumpJson(const nlohmann::json& body);
+// `text` with every invalid UTF-8 sequence replaced by U+FFFD (for client text put into
+// answers: a Host header in a URL, a path in a message).
+std::string validUtf8(const std::string& text);
+
 void sendError(httplib::Response& res, int status, const std::string& code,
                const std::string& message);
 void sendJson(httplib::Response& res, const nlohmann::json& body);
@@ -42,9 +48,14 @@ class Query {
   const httplib::Request& req_;
 };
 
-// Parses a request body as JSON (400 "bad_json" with the parser's message; deeper than
-// kMaxJsonDepth: 400 "bad_json" before parsing).
+// Parses a request body as JSON (400 "bad_json" with the parser's message, also for invalid
+// UTF-8 and for numbers out of double range such as 1e400; deeper than kMaxJsonDepth: 400
+// "bad_json" before parsing).
 nlohmann::json parseJsonBody(const httplib::Request& req);
+nlohmann::json parseJsonText(const std::string& text);
+
+// The z/x/y of a tile path (400 "bad_query" when one is not a long).
+std::array<long, 3> parseTileIndices(std::string_view z, std::string_view x, std::string_view y);
 
 // Arrays and objects nested deeper than this are refused (a pose needs 2).
 constexpr std::size_t kMaxJsonDepth = 32;

@@ -71,6 +71,10 @@ std::optional<std::future<void>> MapService::submitReset() {
   const std::size_t capacity =
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
   if (stopping_ || queue_.size() >= capacity) return std::nullopt;
+  {
+    std::lock_guard poses(poses_mutex_);
+    poses_.clear();
+  }
   Job& job = queue_.emplace_back();
   job.reset = true;
   job.submitted = Clock::now();
@@ -164,12 +168,21 @@ void MapService::observeRequest(double ms) {
 
 void MapService::addPose(double stamp, const Pose& pose) {
   std::lock_guard lock(poses_mutex_);
+  const auto latest = poses_.latestStamp();
+  if (!latest || stamp >= *latest) latest_pose_posted_ = Clock::now();
   poses_.add(stamp, pose);
 }
 
-std::optional<Pose> MapService::poseFor(std::optional<double> stamp) const {
+std::optional<PoseLookup> MapService::lookupPose(std::optional<double> stamp) const {
   std::lock_guard lock(poses_mutex_);
-  return stamp ? poses_.at(*stamp) : poses_.latest();
+  if (stamp) return poses_.lookup(*stamp);
+  const auto latest = poses_.latest();
+  if (!latest) return std::nullopt;
+  PoseLookup out;
+  out.pose = *latest;
+  out.source = PoseSource::kLatest;
+  out.age_s = std::chrono::duration<double>(Clock::now() - latest_pose_posted_).count();
+  return out;
 }
 
 std::size_t MapService::poseCount() const {

@@ -64,14 +64,16 @@ class MapService {
 
   // Queues a scan; nothing when the ingest queue is full (or stopping).
   std::optional<std::future<ScanOutcome>> submitScan(PointCloud cloud, const Pose& pose);
-  // Queues a map reset behind the scans already queued; nothing when full.
+  // Queues a map reset behind the scans already queued (their poses are already resolved) and
+  // clears the posted poses at once; nothing when full.
   std::optional<std::future<void>> submitReset();
   // Finishes the queued work, then stops the ingest thread.
   void stop();
 
-  // Poses by stamp (POST /poses) and the pose for a scan without one.
+  // Poses by stamp (POST /poses) and the pose for a scan without one: at its stamp (interpolated
+  // or nearest), or without a stamp the latest (its age then is the time since it was posted).
   void addPose(double stamp, const Pose& pose);
-  std::optional<Pose> poseFor(std::optional<double> stamp) const;
+  std::optional<PoseLookup> lookupPose(std::optional<double> stamp) const;
   std::size_t poseCount() const;
 
   void countRejected() { rejected_.fetch_add(1); }
@@ -107,6 +109,7 @@ class MapService {
 
   mutable std::mutex poses_mutex_;
   PoseHistory poses_;
+  std::chrono::steady_clock::time_point latest_pose_posted_;  // when the latest stamp arrived
 
   std::atomic<std::uint64_t> rejected_{0};
   mutable std::mutex stats_mutex_;

@@ -11,11 +11,11 @@
 #include <filesystem>
 #include <span>
 
-#include "conditional_get.hpp"
-#include "dem_export.hpp"
-#include "pcd_input.hpp"
-#include "server_log.hpp"
+  const TileOptions options = tileOptions(ctx, q);
+  const std::string host = validUtf8(req.get_header_value("Host"));
 #include "terragrid/label.hpp"
+#include "terragrid/pcd_reader.hpp"
+#include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
 #include "terragrid/tile_renderer.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
@@ -52,6 +52,36 @@ struct Context {
 
 // ---- POST /scans, POST /poses ------------------------------------------------------------------
 
+// The pose of a scan: its `pose` query (bounded by pose.max_translation_m), else the posted pose
+// for its stamp (or the latest without one) if that is at most pose.max_age_s old, else
+// identity when nothing was posted.
+PoseLookup scanPose(Context& ctx, const Query& q, std::optional<double> stamp) {
+  const PoseConfig& limits = ctx.service.config().pose;
+  PoseLookup used;
+  if (const auto text = q.text("pose")) {
+    try {
+      used.pose = parsePoseList(*text);
+      checkPoseTranslation(used.pose, limits.max_translation_m);
+    } catch (const std::invalid_argument& e) {
+      throw HttpError(400, "bad_pose", e.what());
+    }
+    used.source = PoseSource::kQuery;
+    return used;
+  }
+  const auto posted = ctx.service.lookupPose(stamp);
+  if (!posted) return used;  // identity
+  if (limits.max_age_s > 0.0 && !(posted->age_s <= limits.max_age_s)) {
+    const std::string age = std::isfinite(posted->age_s) ? fixed(posted->age_s) : "inf";
+    throw HttpError(400, "stale_pose",
+                    std::string("the nearest posted pose (") + poseSourceName(posted->source) +
+                        ") is " + age + " s from the scan" +
+                        (stamp ? "'s stamp" : " (posted that long ago; no stamp given)") +
+                        ", more than pose.max_age_s = " + fixed(limits.max_age_s) +
+                        " s: post a pose nearer to the scan, or send the pose with it (pose=)");
+  }
+  return *posted;
+}
+
 // `body` was read by the route wrapper (readBody) straight from the connection.
 void postScans(Context& ctx, const httplib::Request& req, std::span<const std::uint8_t> body,
                httplib::Response& res) {
@@ -72,25 +102,19 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
       throw HttpError(400, "bad_query", "fields must be xyzi, xyz or xyzir, got '" + name + "'");
   }
   const std::optional<double> stamp = q.number("stamp");
-  Pose pose = Pose::Identity();
-  if (const auto text = q.text("pose")) {
-    try {
-      pose = parsePoseList(*text);
-    } catch (const std::invalid_argument& e) {
-      throw HttpError(400, "bad_pose", e.what());
-    }
-  } else if (const auto posted = ctx.service.poseFor(stamp)) {
-    pose = *posted;
-  }
+  const PoseLookup used = scanPose(ctx, q, stamp);
   if (pcd) {
-    if ((error = decodePcd(body, cloud))) throw HttpError(400, "bad_body", *error);
+    const auto limit = static_cast<std::size_t>(ctx.service.config().server.max_body_bytes);
+    if (const auto e = decodePcd(body, cloud, limit))
+      throw HttpError(e->too_large ? 413 : 400, e->too_large ? "payload_too_large" : "bad_body",
+                      e->message);
   } else if ((error = decodeRawScan(body, fields, cloud))) {
     throw HttpError(400, "bad_length", *error);
   }
   if (cloud.size() == 0) throw HttpError(400, "bad_body", "the scan holds no points");
 
   const std::size_t points = cloud.size();
-  auto future = ctx.service.submitScan(std::move(cloud), pose);
+  auto future = ctx.service.submitScan(std::move(cloud), used.pose);
   if (!future) {
     res.set_header("Retry-After", "1");
     throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
@@ -103,6 +127,19 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   res.set_header("X-Scan", std::to_string(r.scan));
   res.set_header("X-Segmentation-Ms", fixed(t.total_ms));
   res.set_header("X-Total-Ms", fixed(total_ms));
+  res.set_header("X-Pose-Source", poseSourceName(used.source));
+  if (used.source != PoseSource::kIdentity) res.set_header("X-Pose-Age-S", fixed(used.age_s, 6));
+  json warnings = json::array();
+  if (r.teleport) {
+    res.set_header("X-Teleport-M", fixed(r.jump_m));
+    const Config& c = ctx.service.config();
+    warnings.push_back("teleport: the sensor moved " + fixed(r.jump_m) +
+                       " m since the last scan, at least the grid side (" +
+                       fixed(c.gridCells() * c.grid.resolution_m) +
+                       " m): the terrain grid was re-seated at the new position, and the octree "
+                       "keeps only what lies within octree.keep_radius_m (" +
+                       fixed(c.octree.keep_radius_m) + " m) of it");
+  }
   noStore(res);
   if (wantsOctets(req)) {
     res.set_content(std::string(outcome.labels.begin(), outcome.labels.end()),
@@ -111,25 +148,17 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   }
   json timing = {{"queue_wait", outcome.queue_wait_ms}, {"total", total_ms}};
   forEachStage(t, [&](const char* stage, double ms) { timing[stage] = ms; });
+  json pose_used = {{"source", poseSourceName(used.source)}, {"age_s", used.age_s}};
+  if (used.source == PoseSource::kIdentity) pose_used["age_s"] = nullptr;
   sendJson(res, {{"scan", r.scan},
                  {"points", points},
+                 {"pose", pose_used},
+                 {"warnings", warnings},
                  {"ground", r.counts.ground},
                  {"obstacle", r.counts.obstacle},
                  {"outlier", r.counts.outlier},
                  {"unclassified", r.counts.unclassified},
                  {"timing_ms", timing}});
-}
-
-std::vector<double> numbers(const json& j, const char* key) {
-  if (!j.contains(key) || !j[key].is_array())
-    throw HttpError(400, "bad_pose", std::string("'") + key + "' must be an array of numbers");
-  std::vector<double> v;
-  for (const json& x : j[key]) {
-    if (!x.is_number())
-      throw HttpError(400, "bad_pose", std::string("'") + key + "' must hold numbers only");
-    v.push_back(x.get<double>());
-  }
-  return v;
 }
 
 void postPoses(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -138,25 +167,13 @@ void postPoses(Context& ctx, const httplib::Request& req, httplib::Response& res
     throw HttpError(415, "unsupported_media_type", "poses are JSON, got Content-Type " + type);
   const json j = parseJsonBody(req);
   if (!j.is_object()) throw HttpError(400, "bad_json", "the body must be a JSON object");
-  if (!j.contains("stamp") || !j["stamp"].is_number() || !std::isfinite(j["stamp"].get<double>()))
-    throw HttpError(400, "bad_pose", "'stamp' (seconds) must be a finite number");
-  Pose pose;
+  PostedPose posted;
   try {
-    if (j.contains("matrix")) {
-      pose = poseFromRowMajor(numbers(j, "matrix"));
-    } else if (j.contains("position") && j.contains("orientation")) {
-      const auto p = numbers(j, "position");
-      const auto o = numbers(j, "orientation");
-      if (p.size() != 3 || o.size() != 4)
-        throw HttpError(400, "bad_pose", "position needs 3 numbers and orientation 4 (x,y,z,w)");
-      pose = poseFromPositionQuaternion({p[0], p[1], p[2]}, {o[0], o[1], o[2], o[3]});
-    } else {
-      throw HttpError(400, "bad_pose", "give 'matrix' (16 numbers) or 'position' + 'orientation'");
-    }
+    posted = parsePoseJson(j, ctx.service.config().pose.max_translation_m);
   } catch (const std::invalid_argument& e) {
     throw HttpError(400, "bad_pose", e.what());
   }
-  ctx.service.addPose(j["stamp"].get<double>(), pose);
+  ctx.service.addPose(posted.stamp, posted.pose);
   sendJson(res, {{"poses", ctx.service.poseCount()}});
 }
 
@@ -219,7 +236,8 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
   const TileOptions options = tileOptions(ctx, q);
-  const std::string host = req.get_header_value("Host");
+  const auto [z, x, y] =
+      parseTileIndices(req.matches[1].str(), req.matches[2].str(), req.matches[3].str());
   const std::string base = host.empty() ? "" : "http://" + host;
   // The template repeats the request's choices, so every tile a client fetches matches.
   std::string url = base + "/api/v1/terrain/tiles/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +
@@ -238,14 +256,8 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
   const TileOptions options = tileOptions(ctx, q);
-  long z = 0, x = 0, y = 0;
-  try {
-    z = std::stol(req.matches[1]);
-    x = std::stol(req.matches[2]);
-    y = std::stol(req.matches[3]);
-  } catch (const std::exception&) {
-    throw HttpError(400, "bad_query", "tile indices out of range");
-  }
+  const auto [z, x, y] =
+      parseTileIndices(req.matches[1].str(), req.matches[2].str(), req.matches[3].str());
   if (!ctx.renderer.validZoom(static_cast<int>(z)))
     throw HttpError(400, "bad_query",
                     "zoom must be in [0, " + std::to_string(ctx.renderer.nativeZoom() + 8) + "]");
@@ -443,6 +455,15 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
   }
   json vehicle = nullptr;
   if (const auto v = mapper.vehicle()) vehicle = {{"x", v->x()}, {"y", v->y()}, {"z", v->z()}};
+  const TeleportStats tp = mapper.teleports();
+  json teleports = {{"count", tp.count}, {"last", nullptr}};
+  if (tp.count > 0) {
+    auto xyz = [](const Eigen::Vector3d& p) { return json::array({p.x(), p.y(), p.z()}); };
+    teleports["last"] = {{"scan", tp.last_scan},
+                         {"jump_m", tp.last_jump_m},
+                         {"from", xyz(tp.last_from)},
+                         {"to", xyz(tp.last_to)}};
+  }
   const GridSnapshot& g = view->grid;
   sendJson(res, {{"scans_processed", s.scans_processed},
                  {"points_processed", s.points_processed},
@@ -469,7 +490,12 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"apply_ms_last", o.apply_ms_last},
                    {"rays_last", o.rays_last},
                    {"free_voxels_last", o.free_voxels_last},
-                   {"occupied_voxels_last", o.occupied_voxels_last}}},
+                   {"occupied_voxels_last", o.occupied_voxels_last},
+                   {"points_unstored", o.points_unstored},
+                   {"points_unstored_last", o.points_unstored_last},
+                   {"window_deleted_leaves", o.window_deleted_leaves},
+                   {"window_deleted_leaves_last", o.window_deleted_leaves_last},
+                   {"window_trims", o.window_trims}}},
                  {"grid",
                   {{"position", {g.position.x(), g.position.y()}},
                    {"cells", g.cells},
@@ -478,6 +504,7 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"scans", g.scan_count},
                    {"memory_bytes", mapper.segmenterMemoryBytes()}}},
                  {"vehicle", vehicle},
+                 {"teleports", teleports},
                  {"poses", ctx.service.poseCount()},
                  {"uptime_s", s.uptime_s}});
 }
@@ -508,6 +535,14 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
          double(o.scans_inserted));
   metric("terragrid_octree_scans_dropped_total", "counter",
          "Scans thinned out of an overfull octree queue.", double(o.scans_dropped));
+  metric("terragrid_octree_points_unstored_total", "counter",
+         "Labelled points outside the octree's key range (not stored).", double(o.points_unstored));
+  metric("terragrid_octree_window_deleted_leaves_total", "counter",
+         "Octree leaves deleted by the rolling window (octree.keep_radius_m).",
+         double(o.window_deleted_leaves));
+  metric("terragrid_teleports_total", "counter",
+         "Scans whose sensor jumped at least one grid side (grid re-seated).",
+         double(ctx.service.mapper().teleports().count));
   metric("terragrid_octree_insert_seconds_last", "gauge",
          "Octree insertion wall time per scan, last update.", o.insert_ms_last / 1e3);
   metric("terragrid_uptime_seconds", "gauge", "Seconds since start.", s.uptime_s);
@@ -571,6 +606,15 @@ std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Res
   const std::string length = req.get_header_value("Content-Length");
   const unsigned long long declared = std::strtoull(length.c_str(), nullptr, 10);
   if (declared > 0 && declared <= max_bytes) body.reserve(static_cast<std::size_t>(declared));
+  if (req.is_multipart_form_data()) {
+    // httplib reads such a body only with part handlers; drained (bounded by the body limit)
+    // so that the connection stays in step, then refused.
+    reader([](const httplib::MultipartFormData&) { return true; },
+           [](const char*, std::size_t) { return true; });
+    throw HttpError(415, "unsupported_media_type",
+                    "a scan body is the points themselves (application/octet-stream), not "
+                    "multipart/form-data");
+  }
   const bool complete = reader([&](const char* data, std::size_t n) {
     body.append(data, n);
     return true;
@@ -630,9 +674,20 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
       } catch (const HttpError& e) {
         if (is_scan) ctx->service.countRejected();
         sendError(res, e.status, e.code, e.what());
+      } catch (const nlohmann::json::exception& e) {
+        // Only client JSON is parsed or read here (answers are dumped without throwing).
+        if (is_scan) ctx->service.countRejected();
+        sendError(res, 400, "bad_json", e.what());
+      } catch (const std::bad_alloc&) {
+        if (is_scan) ctx->service.countRejected();
+        res.set_header("Retry-After", "1");
+        sendError(res, 503, "unavailable", "out of memory; retry later");
       } catch (const std::exception& e) {
         if (is_scan) ctx->service.countRejected();
         sendError(res, 500, "internal", e.what());
+      } catch (...) {
+        if (is_scan) ctx->service.countRejected();
+        sendError(res, 500, "internal", "unexpected error");
       }
     };
     Handler handler = [ctx, route, guarded](const httplib::Request& req, httplib::Response& res) {
@@ -657,15 +712,22 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
     }
   }
   // Errors httplib answers itself (unknown route, body over the limit, malformed request).
+  // httplib calls it outside its exception guard: it must not throw (the path may hold any
+  // bytes; sendError replaces invalid UTF-8).
   server.set_error_handler([ctx](const httplib::Request& req, httplib::Response& res) {
-    if (!res.body.empty()) return;
-    if (req.path == "/api/v1/scans" && req.method == "POST") ctx->service.countRejected();
-    std::string message = "HTTP " + std::to_string(res.status);
-    if (res.status == 404) message = "no route " + req.method + " " + req.path;
-    if (res.status == 413)
-      message = "body over the limit of " +
-                std::to_string(ctx->service.config().server.max_body_bytes) + " bytes";
-    sendError(res, res.status, codeForStatus(res.status), message);
+    try {
+      if (!res.body.empty()) return;
+      if (req.path == "/api/v1/scans" && req.method == "POST") ctx->service.countRejected();
+      std::string message = "HTTP " + std::to_string(res.status);
+      if (res.status == 404) message = "no route " + req.method + " " + req.path;
+      if (res.status == 413)
+        message = "body over the limit of " +
+                  std::to_string(ctx->service.config().server.max_body_bytes) + " bytes";
+      sendError(res, res.status, codeForStatus(res.status), message);
+    } catch (...) {
+      res.set_content(R"({"error":{"code":"internal","message":"unexpected error"}})",
+                      "application/json");
+    }
   });
   server.set_exception_handler(
       [](const httplib::Request&, httplib::Response& res, std::exception_ptr ep) {
@@ -676,7 +738,11 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
           what = e.what();
         } catch (...) {
         }
-        sendError(res, 500, "internal", what);
+        try {
+          sendError(res, 500, "internal", what);
+        } catch (...) {
+          res.status = 500;
+        }
       });
   // Host, method, origin and token checks before any route (and before any body is read);
   // CORS headers on every answer; the viewer's static files.

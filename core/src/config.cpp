@@ -93,6 +93,8 @@ std::vector<Param> paramsOf(Config& c) {
       {"server.data_dir", &c.server.data_dir, 0, 0, {}},
       {"server.web_dir", &c.server.web_dir, 0, 0, {}},
       {"server.log_level", &c.server.log_level, 0, 0, {"error", "warn", "info", "debug"}},
+      {"pose.max_translation_m", &c.pose.max_translation_m, 1.0, 1e9, {}},
+      {"pose.max_age_s", &c.pose.max_age_s, 0.0, 1e9, {}},
   };
   // clang-format on
 }

@@ -45,11 +45,29 @@ Pose poseFromPositionQuaternion(const Eigen::Vector3d& position, const Eigen::Ve
   }
   const double n = xyzw.norm();
   if (n < 1e-9) throw std::invalid_argument("pose orientation quaternion is zero");
+  // A unit quaternion with float rounding is fine; anything farther from unit length is a
+  // client bug (an unnormalised or mixed-up orientation), not something to guess around.
+  if (std::abs(n - 1.0) > kQuaternionNormTolerance) {
+    std::ostringstream msg;
+    msg << "pose orientation quaternion must have unit length (|q| = " << n << ", tolerance "
+        << kQuaternionNormTolerance << ")";
+    throw std::invalid_argument(msg.str());
+  }
   const Eigen::Quaterniond q(xyzw.w() / n, xyzw.x() / n, xyzw.y() / n, xyzw.z() / n);
   Pose pose = Pose::Identity();
   pose.linear() = q.toRotationMatrix();
   pose.translation() = position;
   return pose;
+}
+
+void checkPoseTranslation(const Pose& pose, double max_translation_m) {
+  const double d = pose.translation().stableNorm();  // no overflow for 1e300
+  if (!std::isfinite(d) || d > max_translation_m) {
+    std::ostringstream msg;
+    msg << "the pose's translation is " << d << " m from the map origin, beyond "
+        << "pose.max_translation_m = " << max_translation_m << " m";
+    throw std::invalid_argument(msg.str());
+  }
 }
 
 std::string poseToString(const Pose& pose) {

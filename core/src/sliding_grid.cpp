@@ -66,20 +66,22 @@ void SlidingGrid::fill(int layer_id, float value) {
   std::fill(layer.begin(), layer.end(), value);
 }
 
-Eigen::Vector2i SlidingGrid::shiftFor(double x, double y) const {
-  // Appendix A.2: the displacement rounded to whole cells, halves away from zero.
+Eigen::Vector2d SlidingGrid::shiftFor(double x, double y) const {
+  // Appendix A.2: the displacement rounded to whole cells, halves away from zero (std::trunc is
+  // the int conversion of before, without its overflow on a far jump).
   auto cellsOf = [this](double d) {
     const double k = d / resolution_;
-    return static_cast<int>(k + 0.5 * (k > 0 ? 1 : -1));
+    return std::trunc(k + 0.5 * (k > 0 ? 1 : -1));
   };
   return {cellsOf(x - position_.x()), cellsOf(y - position_.y())};
 }
 
-void SlidingGrid::applyShift(const Eigen::Vector2i& shift) {
-  position_ += shift.cast<double>() * resolution_;
-  // The same map point moves from logical row r to r + k; its storage must not move.
-  r0_ = wrap(r0_ - shift.x() % cells_, cells_);
-  c0_ = wrap(c0_ - shift.y() % cells_, cells_);
+void SlidingGrid::applyShift(const Eigen::Vector2d& shift) {
+  position_ += shift * resolution_;
+  // The same map point moves from logical row r to r + k; its storage must not move. fmod of a
+  // whole double is exact and below cells_, so this is the integer remainder of any shift.
+  r0_ = wrap(r0_ - static_cast<int>(std::fmod(shift.x(), cells_)), cells_);
+  c0_ = wrap(c0_ - static_cast<int>(std::fmod(shift.y(), cells_)), cells_);
   rebuildLookup();
 }
 

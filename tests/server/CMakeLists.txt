@@ -9,7 +9,7 @@ add_executable(terragrid_mapping_tests test_obstacle_octree.cpp test_tile_render
                                        test_scan_decoding.cpp)
 target_include_directories(terragrid_mapping_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
                                                           ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(terragrid_mapping_tests PRIVATE terragrid_mapping terragrid_pcd
+target_link_libraries(terragrid_mapping_tests PRIVATE terragrid_mapping
                       ${OCTOMAP_LIBRARIES} opencv_core opencv_imgcodecs GTest::gtest_main)
 gtest_discover_tests(terragrid_mapping_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 
@@ -75,3 +75,23 @@ target_compile_definitions(terragrid_dem_tests PRIVATE TERRAGRID_SOURCE_DIR="${T
   TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
 add_dependencies(terragrid_dem_tests terragrid-server)
 gtest_discover_tests(terragrid_dem_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+# PCD reader: unit cases and files written by PCL itself (round trip; PCL only here).
+find_package(PCL REQUIRED COMPONENTS common io)
+add_executable(terragrid_pcd_tests test_pcd_reader.cpp)
+target_include_directories(terragrid_pcd_tests SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(terragrid_pcd_tests PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(terragrid_pcd_tests PRIVATE terragrid_mapping ${PCL_LIBRARIES}
+                      GTest::gtest_main)
+gtest_discover_tests(terragrid_pcd_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
+# Every bad input of issue 11 (and the pose rules of issue 14) against a real server process:
+# synthetic scans only, no KITTI data.
+add_executable(terragrid_bad_input_tests test_bad_input.cpp)
+target_include_directories(terragrid_bad_input_tests PRIVATE ${CMAKE_SOURCE_DIR}/bench)
+target_link_libraries(terragrid_bad_input_tests PRIVATE terragrid_core PkgConfig::HTTPLIB
+                      nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(terragrid_bad_input_tests PRIVATE
+  TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
+add_dependencies(terragrid_bad_input_tests terragrid-server)
+gtest_discover_tests(terragrid_bad_input_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

@@ -93,6 +93,7 @@ class ServerProcess {
   }
 
   bool ready() const { return port_ > 0; }
+  pid_t pid() const { return pid_; }  // -1 once stopped
   const std::string& url() const { return url_; }
   const std::string& host() const { return host_; }
   int port() const { return port_; }

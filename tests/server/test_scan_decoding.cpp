@@ -1,11 +1,11 @@
-// Scan bodies (xyzi, xyz, xyzir, PCD) and pose texts as the server receives them.
+// Scan bodies (xyzi, xyz, xyzir; PCD in test_pcd_reader.cpp) and pose texts as the server receives
+// them.
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <cstring>
 #include <limits>
 
-#include "pcd_input.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
 
@@ -82,42 +82,6 @@ TEST(ScanDecoding, PoseHistoryInterpolatesBetweenStamps) {
   EXPECT_NEAR(h.at(0.0)->translation().x(), 0.0, 1e-12);   // before: the first
   EXPECT_NEAR(h.at(9.0)->translation().x(), 10.0, 1e-12);  // after: the last
   EXPECT_NEAR(h.latest()->translation().x(), 10.0, 1e-12);
-}
-
-TEST(ScanDecoding, PcdAsciiAndBinaryBodies) {
-  const std::string ascii =
-      "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity ring\nSIZE 4 4 4 4 2\nTYPE F F F F U\n"
-      "COUNT 1 1 1 1 1\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n"
-      "1 2 3 0.5 7\n4 5 6 0.25 9\n";
-  PointCloud c;
-  const std::vector<std::uint8_t> a(ascii.begin(), ascii.end());
-  ASSERT_FALSE(server::decodePcd(a, c)) << *server::decodePcd(a, c);
-  ASSERT_EQ(c.size(), 2u);
-  EXPECT_EQ(c.points[1].y, 5.f);
-  EXPECT_EQ(c.points[0].intensity, 0.5f);
-  ASSERT_TRUE(c.hasRings());
-  EXPECT_EQ(c.rings[1], 9);
-
-  std::string binary =
-      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\n"
-      "POINTS 3\nDATA binary\n";
-  const float xyz[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
-  binary.append(reinterpret_cast<const char*>(xyz), sizeof(xyz));
-  std::vector<std::uint8_t> b(binary.begin(), binary.end());
-  ASSERT_FALSE(server::decodePcd(b, c));
-  ASSERT_EQ(c.size(), 3u);
-  EXPECT_EQ(c.points[2].z, 9.f);
-  EXPECT_FALSE(c.hasRings());
-  b.resize(b.size() - 4);  // truncated
-  EXPECT_TRUE(server::decodePcd(b, c));
-  const std::string junk = "hello";
-  EXPECT_TRUE(
-      server::decodePcd({reinterpret_cast<const std::uint8_t*>(junk.data()), junk.size()}, c));
-  const std::string no_z =
-      "VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\n"
-      "HEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n";
-  EXPECT_TRUE(
-      server::decodePcd({reinterpret_cast<const std::uint8_t*>(no_z.data()), no_z.size()}, c));
 }
 
 }  // namespace

@@ -688,9 +688,11 @@ TEST_F(Server, ScansWithoutAPoseUseThePosesPostedByStamp) {
   EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 4.0, 1e-9);  // no stamp: the latest
   json q = {{"stamp", 12.0}, {"position", {9.0, 1.0, 1.73}}, {"orientation", {0, 0, 0, 1}}};
   ASSERT_EQ(client_->Post("/api/v1/poses", auth(), q.dump(), "application/json")->status, 200);
-  r = client_->Post("/api/v1/scans?stamp=50", auth(), body, "application/octet-stream");
+  // After the last: the last (within pose.max_age_s = 1 s; farther is refused, see
+  // test_bad_input.cpp).
+  r = client_->Post("/api/v1/scans?stamp=12.5", auth(), body, "application/octet-stream");
   st = waitProcessed(3);
-  EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 9.0, 1e-9);  // after the last: the last
+  EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 9.0, 1e-9);
   EXPECT_NEAR(st["vehicle"]["y"].get<double>(), 1.0, 1e-9);
   EXPECT_EQ(st["poses"], 3);
 }

@@ -107,6 +107,16 @@ struct ServerConfig {
   std::string log_level = "info";  // empty: <source>/web, found next to the binary's build tree
 };
 
+// Bounds on the poses clients send (issue 11 item 4, issue 14 item 4).
+struct PoseConfig {
+  // A pose farther than this from the map origin is a 400 (beyond it the grid and octree
+  // arithmetic lose meaning; 1e6 m is far past any drive in one map frame).
+  double max_translation_m = 1e6;
+  // A scan whose pose comes from /poses (interpolated, nearest or latest) more than this many
+  // seconds from the pose(s) it uses is refused (400 stale_pose); 0: no limit.
+  double max_age_s = 1.0;
+};
+
 struct Config {
   GridConfig grid;
   SensorConfig sensor;
@@ -114,6 +124,7 @@ struct Config {
   OctreeConfig octree;
   TilesConfig tiles;
   ServerConfig server;
+  PoseConfig pose;
 
   // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
   int gridCells() const;

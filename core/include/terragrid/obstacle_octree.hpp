@@ -62,6 +62,16 @@ struct OctreeStats {
   std::uint64_t rays_last = 0;       // rays cast in the last update
   std::uint64_t free_voxels_last = 0;
   std::uint64_t occupied_voxels_last = 0;
+  // Labelled points the tree could not store: their voxel lies beyond OctoMap's key range
+  // (±2^15 voxels from the map origin, ±6553.6 m at 0.2 m). Counted until the map store gives
+  // the octree unlimited range.
+  std::uint64_t points_unstored = 0;
+  std::uint64_t points_unstored_last = 0;  // in the last update
+  // Leaves deleted by the rolling window (keep_radius_m), so that a jump that empties the tree
+  // is visible rather than silent.
+  std::uint64_t window_deleted_leaves = 0;
+  std::uint64_t window_deleted_leaves_last = 0;  // by the last trim that deleted any
+  std::uint64_t window_trims = 0;                // trims that deleted leaves
 };
 
 class ObstacleOctree {

@@ -14,9 +14,16 @@ using Pose = Eigen::Isometry3d;
 // `tolerance` on RᵀR − I).
 Pose poseFromRowMajor(std::span<const double> values, double tolerance = 1e-3);
 
-// A pose from a position and a unit quaternion (x, y, z, w); the quaternion is normalised, a
-// zero or non-finite one is an error.
+// How far from 1 a quaternion's norm may be (float rounding of a normalised one is ~1e-7).
+inline constexpr double kQuaternionNormTolerance = 1e-3;
+
+// A pose from a position and a unit quaternion (x, y, z, w); the quaternion is normalised. A
+// zero, non-finite or non-unit one (|‖q‖ − 1| > kQuaternionNormTolerance) is an error.
 Pose poseFromPositionQuaternion(const Eigen::Vector3d& position, const Eigen::Vector4d& xyzw);
+
+// Throws std::invalid_argument when the translation is farther than `max_translation_m` from the
+// map origin (pose.max_translation_m): beyond it the grid and octree arithmetic lose meaning.
+void checkPoseTranslation(const Pose& pose, double max_translation_m);
 
 // The 16 row-major numbers of a pose.
 std::string poseToString(const Pose& pose);

@@ -14,6 +14,7 @@
 //   `onEnter(r, c)` (which resets them), after the shift.
 // - Layers are addressed by id (fast) or by name; every layer has the same geometry.
 #include <Eigen/Core>
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -63,7 +64,10 @@ class SlidingGrid {
   void fill(int layer, float value);
 
   // Slides the grid to (x, y) (Appendix A.2). Calls onEnter(r, c) once for every cell that
-  // entered (logical indices after the move). Returns the shift in whole cells along (x, y).
+  // entered (logical indices after the move). Returns the shift in whole cells along (x, y),
+  // clamped to ±cells: a move of a whole side or more (a teleport) replaces every cell, and is
+  // computed in double so that no jump, however far, overflows an integer. A non-finite target
+  // does not move the grid.
   template <typename OnEnter>
   Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter);
 
@@ -93,8 +97,9 @@ class SlidingGrid {
   std::size_t memoryBytes() const;
 
  private:
-  Eigen::Vector2i shiftFor(double x, double y) const;
-  void applyShift(const Eigen::Vector2i& shift);
+  // Whole cells (as doubles: a teleport may be more cells than an int holds).
+  Eigen::Vector2d shiftFor(double x, double y) const;
+  void applyShift(const Eigen::Vector2d& shift);
   void rebuildLookup();
 
   int cells_;
@@ -113,9 +118,12 @@ class SlidingGrid {
 
 template <typename OnEnter>
 Eigen::Vector2i SlidingGrid::moveTo(double x, double y, OnEnter&& onEnter) {
-  const Eigen::Vector2i shift = shiftFor(x, y);
-  if (shift.x() == 0 && shift.y() == 0) return shift;
-  applyShift(shift);
+  const Eigen::Vector2d whole = shiftFor(x, y);
+  if (!whole.allFinite() || (whole.x() == 0 && whole.y() == 0)) return Eigen::Vector2i::Zero();
+  applyShift(whole);
+  const double n = cells_;
+  const Eigen::Vector2i shift(static_cast<int>(std::clamp(whole.x(), -n, n)),
+                              static_cast<int>(std::clamp(whole.y(), -n, n)));
   // Moving towards +x by k cells brings in logical rows [0, k); towards −x rows [N − k, N).
   auto entering = [this](int k, int& lo, int& hi) {
     if (k >= cells_ || -k >= cells_) {

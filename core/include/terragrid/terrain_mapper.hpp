@@ -33,6 +33,20 @@ struct ScanResult {
   SegmentationCounts counts;
   SegmentationTiming timing;  // the segmenter's stages
   double total_ms = 0.0;      // process() up to the labels
+  // The sensor moved (horizontally) at least one grid side since the previous scan: the grid was
+  // re-seated (every cell entered anew) and the octree's rolling window will drop what is
+  // farther than keep_radius_m from here. Reported, never an error.
+  bool teleport = false;
+  double jump_m = 0.0;  // horizontal distance from the previous scan's sensor position
+};
+
+// Teleports since start (not reset by reset()), for /status.
+struct TeleportStats {
+  std::uint64_t count = 0;
+  std::uint64_t last_scan = 0;
+  double last_jump_m = 0.0;
+  Eigen::Vector3d last_from = Eigen::Vector3d::Zero();
+  Eigen::Vector3d last_to = Eigen::Vector3d::Zero();
 };
 
 class TerrainMapper {
@@ -63,6 +77,7 @@ class TerrainMapper {
   const ObstacleOctree& octree() const { return *octree_; }
   const Config& config() const { return config_; }
   std::size_t segmenterMemoryBytes() const;
+  TeleportStats teleports() const;
 
  private:
   void publish(std::shared_ptr<const LabelledScan> scan);
@@ -71,12 +86,14 @@ class TerrainMapper {
   GroundSegmenter segmenter_;
   std::unique_ptr<ObstacleOctree> octree_;
   std::uint64_t next_scan_ = 0;
+  std::optional<Eigen::Vector3d> last_origin_;  // of the previous scan (ingest thread only)
 
   mutable std::mutex readers_mutex_;
   std::shared_ptr<const TerrainView> terrain_;
   std::shared_ptr<const LabelledScan> last_scan_;
   std::deque<Eigen::Vector3d> path_;
   std::size_t segmenter_memory_ = 0;
+  TeleportStats teleports_;
 };
 
 }  // namespace terragrid

@@ -324,6 +324,7 @@ struct ObstacleOctree::Impl {
     std::uint64_t end_key;
   };
   std::vector<Ray> rays;
+  std::uint64_t unstored_points = 0;  // points of this update outside the key range
   octomap::OcTree coarse_tree;  // only for coarse ray keys; holds no nodes
   octomap::KeyRay key_ray, fine_ray;
 
@@ -390,7 +391,10 @@ struct ObstacleOctree::Impl {
         end = origin + (end - origin) * static_cast<float>(max_range / range);
       }
       octomap::OcTreeKey key;
-      if (!tree.coordToKeyChecked(end, key)) continue;
+      if (!tree.coordToKeyChecked(end, key)) {
+        ++unstored_points;  // beyond OctoMap's key range (±2^15 voxels from the origin)
+        continue;
+      }
       const std::uint64_t packed = packKey(key);
       if (obstacle && !too_far) {
         hit_keys.insert(packed);
@@ -509,6 +513,7 @@ struct ObstacleOctree::Impl {
     detailed.clear();
     plain.clear();
     rays.clear();
+    unstored_points = 0;
     // Newest first: with end-voxel thinning the newest origin casts the ray.
     // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
     // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
@@ -535,6 +540,7 @@ struct ObstacleOctree::Impl {
     coarse_free.forEachSorted([&](std::uint64_t c) { coarse_sorted.push_back(c); });
     for (std::uint64_t c : coarse_sorted) free_keys.insert(packKey(fineKeyOfCoarse(c)));
     const std::vector<std::vector<std::uint64_t>> inner_levels = innerLevels();
+    std::size_t trimmed = 0;
     {
       // Applied in slices of at most kSliceBudget under the exclusive lock: readers (.bt, voxels)
       // get the tree between two slices, so none waits long on a big (merged) update. They may
@@ -566,7 +572,7 @@ struct ObstacleOctree::Impl {
       if (live) {
         octomap::OcTreeNode* root = tree.getRoot();
         if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
-        trimToRadius(scans.back()->origin);
+        trimmed = trimToRadius(scans.back()->origin);
       }
       slices.end();
       max_lock_ms = slices.longestMs();
@@ -599,6 +605,13 @@ struct ObstacleOctree::Impl {
     stats.free_voxels_last = free_count;
     stats.occupied_voxels_last = hit_keys.size();
     stats.max_lock_ms_last = max_lock_ms;
+    stats.points_unstored += unstored_points;
+    stats.points_unstored_last = unstored_points;
+    if (trimmed > 0) {
+      stats.window_deleted_leaves += trimmed;
+      stats.window_deleted_leaves_last = trimmed;
+      stats.window_trims += 1;
+    }
     in_progress = 0;
     idle_cv.notify_all();
   }
@@ -674,14 +687,16 @@ struct ObstacleOctree::Impl {
   };
 
   // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
-  // each time the vehicle has moved a tenth of the radius. Caller holds the tree lock.
-  bool trimToRadius(const Eigen::Vector3d& vehicle) {
+  // each time the vehicle has moved a tenth of the radius. Returns the leaves deleted (counted in
+  // the stats: a teleport that empties the tree is visible in /status). Caller holds the tree
+  // lock.
+  std::size_t trimToRadius(const Eigen::Vector3d& vehicle) {
     const double radius = config.keep_radius_m;
-    if (radius <= 0.0) return false;
+    if (radius <= 0.0) return 0;
     const Eigen::Vector2d here = vehicle.head<2>();
-    if ((here - last_trim_position).norm() < radius / 10.0) return false;
+    if ((here - last_trim_position).norm() < radius / 10.0) return 0;
     last_trim_position = here;
-    tree.deleteRegion([&](const octomap::point3d& c, double half) {
+    return tree.deleteRegion([&](const octomap::point3d& c, double half) {
       // Horizontal distances from the vehicle to the nearest and farthest point of the box.
       const double dx = std::abs(c.x() - here.x()), dy = std::abs(c.y() - here.y());
       const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
@@ -690,7 +705,6 @@ struct ObstacleOctree::Impl {
       if (far <= radius) return Overlap::kOutside;
       return Overlap::kPartial;
     });
-    return true;
   }
 
   // Node and leaf counts walk the whole tree: done at most once a second (and after a trim,

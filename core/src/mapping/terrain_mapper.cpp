@@ -36,9 +36,24 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
     HoldOff(const HoldOff&) = delete;
     HoldOff& operator=(const HoldOff&) = delete;
   } hold(*octree_);
-  segmenter_.process(cloud, sensor_pose, labels);
   ScanResult result;
+  const Eigen::Vector3d origin = sensor_pose.translation();
+  if (last_origin_) {
+    result.jump_m = (origin - *last_origin_).head<2>().norm();
+    result.teleport = result.jump_m >= config_.gridCells() * config_.grid.resolution_m;
+  }
+  const std::optional<Eigen::Vector3d> from = last_origin_;
+  last_origin_ = origin;
+  segmenter_.process(cloud, sensor_pose, labels);
   result.scan = next_scan_++;
+  if (result.teleport) {
+    std::lock_guard lock(readers_mutex_);
+    teleports_.count += 1;
+    teleports_.last_scan = result.scan;
+    teleports_.last_jump_m = result.jump_m;
+    teleports_.last_from = *from;
+    teleports_.last_to = origin;
+  }
   result.counts = segmenter_.lastCounts();
   result.timing = segmenter_.lastTiming();
   result.total_ms = std::chrono::duration<double, std::milli>(Clock::now() - start).count();
@@ -69,6 +84,7 @@ void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
 }
 
 void TerrainMapper::reset() {
+  last_origin_.reset();
   segmenter_.reset();
   octree_->reset();
   std::lock_guard lock(readers_mutex_);
@@ -96,6 +112,11 @@ std::optional<Eigen::Vector3d> TerrainMapper::vehicle() const {
   std::lock_guard lock(readers_mutex_);
   if (path_.empty()) return std::nullopt;
   return path_.back();
+}
+
+TeleportStats TerrainMapper::teleports() const {
+  std::lock_guard lock(readers_mutex_);
+  return teleports_;
 }
 
 std::size_t TerrainMapper::segmenterMemoryBytes() const {

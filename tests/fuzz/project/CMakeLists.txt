@@ -1,0 +1,38 @@
+# The fuzz targets, a project of their own (scripts/fuzz.sh configures it into build-fuzz/ with
+# clang): libFuzzer + ASan + UBSan, and only the sources each parser needs, so that the fuzz
+# build needs none of PCL, OpenCV or OctoMap (Eigen, nlohmann-json and cpp-httplib only).
+cmake_minimum_required(VERSION 3.22)
+project(terragrid_fuzz LANGUAGES CXX)
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.9 REQUIRED)
+find_package(Threads REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+
+get_filename_component(ROOT ${CMAKE_CURRENT_SOURCE_DIR}/../../.. ABSOLUTE)
+set(FUZZ_DIR ${ROOT}/tests/fuzz)
+# Warnings as in the main build, but not errors: the gcc build is the gate, and a clang-only
+# warning must not hide the fuzz run.
+add_compile_options(-Wall -Wextra -g -O1 -fno-omit-frame-pointer
+                    -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
+add_link_options(-fsanitize=fuzzer,address,undefined)
+
+function(fuzz_target name)
+  add_executable(fuzz_${name} ${FUZZ_DIR}/fuzz_${name}.cpp ${ARGN})
+  target_include_directories(fuzz_${name} PRIVATE ${ROOT}/core/include ${ROOT}/core/src
+                                                  ${ROOT}/server ${FUZZ_DIR})
+  target_link_libraries(fuzz_${name} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
+                                             Threads::Threads)
+endfunction()
+
+fuzz_target(raw_scan ${ROOT}/core/src/mapping/scan_decoder.cpp ${ROOT}/core/src/pose.cpp)
+fuzz_target(pcd ${ROOT}/core/src/mapping/pcd_reader.cpp ${ROOT}/core/src/mapping/lzf.cpp)
+fuzz_target(pose_query ${ROOT}/core/src/mapping/scan_decoder.cpp ${ROOT}/core/src/pose.cpp)
+fuzz_target(pose_json ${ROOT}/server/pose_json.cpp ${ROOT}/core/src/pose.cpp
+            ${ROOT}/core/src/mapping/pose_history.cpp)
+fuzz_target(route_params ${ROOT}/server/http_util.cpp)
+target_link_libraries(fuzz_route_params PRIVATE PkgConfig::HTTPLIB)
+fuzz_target(segmenter ${ROOT}/core/src/ground_segmenter.cpp ${ROOT}/core/src/sliding_grid.cpp
+            ${ROOT}/core/src/config.cpp ${ROOT}/core/src/thread_pool.cpp ${ROOT}/core/src/pose.cpp)

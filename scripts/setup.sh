@@ -12,6 +12,7 @@ packages=(
   python3-numpy python3-pil
   libgdal-dev gdal-bin curl
   nodejs npm chromium
+  clang libclang-rt-14-dev libfuzzer-14-dev
   libsqlite3-dev sqlite3
 )
 missing=()

@@ -17,7 +17,7 @@ if(TARGET terragrid-sim)
 endif()
 
 # Each suite lives in its own folder with its own CMakeLists.txt.
-foreach(suite IN ITEMS core store server e2e browser sim docs)
+foreach(suite IN ITEMS core store server e2e browser sim docs fuzz)
   if(suite STREQUAL "server" AND NOT TARGET terragrid-server)
     continue()  # built with TERRAGRID_BUILD_SERVER=OFF
   endif()

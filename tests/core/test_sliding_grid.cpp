@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include <set>
 
 #include "terragrid/sliding_grid.hpp"
@@ -105,6 +107,26 @@ TEST(SlidingGrid, AJumpLargerThanTheGridResetsEverything) {
   int calls = 0;
   g.moveTo(10.0 + 500.0, -5.0, [&](int, int) { ++calls; });
   EXPECT_EQ(calls, 364 * 364);
+}
+
+// Issue 11 item 4: a jump of more cells than an int holds (1e12 m at 0.33 m) used to overflow
+// the shift; it re-seats the grid, and a non-finite target does not move it.
+TEST(SlidingGrid, AnyJumpReseatsWithoutOverflow) {
+  SlidingGrid g = makeGrid();
+  int calls = 0;
+  const Eigen::Vector2i shift = g.moveTo(1e12, -1e12, [&](int, int) { ++calls; });
+  EXPECT_EQ(calls, 364 * 364);
+  EXPECT_EQ(shift, Eigen::Vector2i(364, -364));  // clamped to ±cells
+  EXPECT_NEAR(g.position().x(), 1e12, 0.33);
+  EXPECT_NEAR(g.position().y(), -1e12, 0.33);
+  calls = 0;
+  g.moveTo(1e12 + 1.0, -1e12, [&](int, int) { ++calls; });  // and slides on normally
+  EXPECT_EQ(calls, 3 * 364);
+  calls = 0;
+  const Eigen::Vector2d before = g.position();
+  EXPECT_EQ(g.moveTo(std::nan(""), 0.0, [&](int, int) { ++calls; }), Eigen::Vector2i(0, 0));
+  EXPECT_EQ(calls, 0);
+  EXPECT_EQ(g.position(), before);
 }
 
 TEST(SlidingGrid, SnapshotIsInLogicalOrder) {

@@ -84,5 +84,46 @@ TEST(ScanDecoding, PoseHistoryInterpolatesBetweenStamps) {
   EXPECT_NEAR(h.latest()->translation().x(), 10.0, 1e-12);
 }
 
+// Issue 11 item 4: poses at stamps ±1.7e308 interpolated to NaN; now every lookup is finite and
+// says where it came from and how far its poses are.
+TEST(ScanDecoding, PoseLookupIsFiniteForAnyStampsAndSaysItsSource) {
+  PoseHistory h;
+  Pose a = Pose::Identity(), b = Pose::Identity();
+  b.translation() = Eigen::Vector3d(10, 0, 0);
+  h.add(-1.7e308, a);
+  h.add(1.7e308, b);
+  for (const double stamp : {1e308, -1e308, 0.0, 1.7e308, 1.79e308, -1.79e308}) {
+    const auto l = h.lookup(stamp);
+    ASSERT_TRUE(l);
+    EXPECT_TRUE(l->pose.matrix().allFinite()) << stamp;
+    EXPECT_GE(l->pose.translation().x(), 0.0);
+    EXPECT_LE(l->pose.translation().x(), 10.0);
+  }
+  EXPECT_EQ(h.lookup(0.0)->source, PoseSource::kInterpolated);
+  EXPECT_NEAR(h.lookup(0.0)->pose.translation().x(), 5.0, 1e-9);
+  EXPECT_EQ(h.lookup(1.79e308)->source, PoseSource::kNearest);
+  PoseHistory k;
+  k.add(10.0, a);
+  k.add(11.0, b);
+  EXPECT_NEAR(k.lookup(10.25)->age_s, 0.25, 1e-12);
+  EXPECT_EQ(k.lookup(11.0)->age_s, 0.0);
+  EXPECT_NEAR(k.lookup(13.0)->age_s, 2.0, 1e-12);
+  EXPECT_EQ(k.lookup(13.0)->source, PoseSource::kNearest);
+  EXPECT_STREQ(poseSourceName(PoseSource::kLatest), "latest");
+}
+
+TEST(ScanDecoding, PosesBeyondTheTranslationLimitAndNonUnitQuaternionsAreErrors) {
+  Pose p = Pose::Identity();
+  p.translation() = Eigen::Vector3d(1e6, 0, 0);
+  EXPECT_NO_THROW(checkPoseTranslation(p, 1e6));
+  p.translation() = Eigen::Vector3d(0, 0, 1e6 + 1);
+  EXPECT_THROW(checkPoseTranslation(p, 1e6), std::invalid_argument);
+  EXPECT_THROW(checkPoseTranslation(parsePoseList("1,0,0,1e300,0,1,0,0,0,0,1,0"), 1e6),
+               std::invalid_argument);
+  EXPECT_NO_THROW(poseFromPositionQuaternion({0, 0, 0}, {0, 0, 0, 1.0000001}));
+  EXPECT_THROW(poseFromPositionQuaternion({0, 0, 0}, {0, 0, 0, 2}), std::invalid_argument);
+  EXPECT_THROW(poseFromPositionQuaternion({0, 0, 0}, {0.1, 0, 0, 0.9}), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace terragrid

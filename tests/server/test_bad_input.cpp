@@ -388,7 +388,7 @@ TEST_F(BadInput, TheAnswerSaysWhichPoseWasUsedAndStalePosesAreRefused) {
   a = postScanOk("");
   EXPECT_EQ(a["pose"]["source"], "latest");
   // 3,999 s after the last pose: refused (pose.max_age_s = 1 s), nothing changes.
-  const auto before = status()["scans_processed"];
+  const auto before = waitProcessed(5)["scans_processed"];
   auto r = postScan("?stamp=4010", syntheticScan());
   ASSERT_TRUE(r);
   expectError(400, "stale_pose", r->status, r->body, "stamp 3,999 s after the last pose");

@@ -19,20 +19,27 @@ add_compile_options(-Wall -Wextra -g -O1 -fno-omit-frame-pointer
                     -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
 add_link_options(-fsanitize=fuzzer,address,undefined)
 
+# The core (no HTTP, no OctoMap/OpenCV/PCL) and the mapping files the parsers are in, as one
+# instrumented static library: a target links only the objects it uses, and the segmenter's
+# files may be split or added without touching this list.
+file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/core/src/*.cpp)
+add_library(fuzz_core STATIC ${CORE_SOURCES} ${ROOT}/core/src/mapping/scan_decoder.cpp
+                             ${ROOT}/core/src/mapping/pcd_reader.cpp ${ROOT}/core/src/mapping/lzf.cpp
+                             ${ROOT}/core/src/mapping/pose_history.cpp)
+target_include_directories(fuzz_core PUBLIC ${ROOT}/core/include PRIVATE ${ROOT}/core/src)
+target_link_libraries(fuzz_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
+                                       Threads::Threads)
+
 function(fuzz_target name)
   add_executable(fuzz_${name} ${FUZZ_DIR}/fuzz_${name}.cpp ${ARGN})
-  target_include_directories(fuzz_${name} PRIVATE ${ROOT}/core/include ${ROOT}/core/src
-                                                  ${ROOT}/server ${FUZZ_DIR})
-  target_link_libraries(fuzz_${name} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
-                                             Threads::Threads)
+  target_include_directories(fuzz_${name} PRIVATE ${ROOT}/server ${FUZZ_DIR})
+  target_link_libraries(fuzz_${name} PRIVATE fuzz_core)
 endfunction()
 
-fuzz_target(raw_scan ${ROOT}/core/src/mapping/scan_decoder.cpp ${ROOT}/core/src/pose.cpp)
-fuzz_target(pcd ${ROOT}/core/src/mapping/pcd_reader.cpp ${ROOT}/core/src/mapping/lzf.cpp)
-fuzz_target(pose_query ${ROOT}/core/src/mapping/scan_decoder.cpp ${ROOT}/core/src/pose.cpp)
-fuzz_target(pose_json ${ROOT}/server/pose_json.cpp ${ROOT}/core/src/pose.cpp
-            ${ROOT}/core/src/mapping/pose_history.cpp)
+fuzz_target(raw_scan)
+fuzz_target(pcd)
+fuzz_target(pose_query)
+fuzz_target(pose_json ${ROOT}/server/pose_json.cpp)
 fuzz_target(route_params ${ROOT}/server/http_util.cpp)
 target_link_libraries(fuzz_route_params PRIVATE PkgConfig::HTTPLIB)
-fuzz_target(segmenter ${ROOT}/core/src/ground_segmenter.cpp ${ROOT}/core/src/sliding_grid.cpp
-            ${ROOT}/core/src/config.cpp ${ROOT}/core/src/thread_pool.cpp ${ROOT}/core/src/pose.cpp)
+fuzz_target(segmenter)

@@ -40,8 +40,20 @@ launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S tests/fuzz/project -B "$out" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=None \
   "${launcher[@]}" >"$out/cmake.log" 2>&1 || { cat "$out/cmake.log"; exit 1; }
+# A target the project did not define (fuzz_segmenter where the core needs GCC builtins) is
+# reported as not built, not run.
 build_targets=()
-for t in "${targets[@]}"; do build_targets+=("fuzz_$t"); done
+runnable=()
+for t in "${targets[@]}"; do
+  if grep -q "^fuzz_$t:" <(cmake --build "$out" --target help 2>/dev/null | sed 's/^\.\.\. //; s/ .*//; s/$/:/'); then
+    build_targets+=("fuzz_$t")
+    runnable+=("$t")
+  else
+    echo "fuzz: fuzz_$t not built here ($(grep -o 'fuzz_segmenter not built.*' "$out/cmake.log" || echo 'no such target'))"
+  fi
+done
+[ ${#runnable[@]} -eq 0 ] && { echo "fuzz: skipped (no target buildable)"; exit 77; }
+targets=("${runnable[@]}")
 cmake --build "$out" -j2 --target "${build_targets[@]}" >"$out/build.log" 2>&1 ||
   { tail -40 "$out/build.log"; exit 1; }
 

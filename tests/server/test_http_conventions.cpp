@@ -338,10 +338,15 @@ TEST(HttpConventions, JsonNestingDepthIsLimited) {
   EXPECT_EQ(r.status, 400) << r.body;
   EXPECT_EQ(errorCode(r), "bad_json");
   EXPECT_NE(r.body.find("deeper"), std::string::npos) << r.body;
-  // Brackets inside strings do not count; a normal pose still works.
+  // Brackets inside strings do not count: past the depth check, the unknown key is what is
+  // refused (bad_pose, issue 14: unknown pose keys are errors); a normal pose still works.
   r = ask(s, "POST", "/api/v1/poses", "Content-Type: application/json\r\n",
           R"({"stamp": 1, "note": "[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[", )"
           R"("matrix": [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]})");
+  EXPECT_EQ(r.status, 400) << r.body;
+  EXPECT_EQ(errorCode(r), "bad_pose") << r.body;
+  r = ask(s, "POST", "/api/v1/poses", "Content-Type: application/json\r\n",
+          R"({"stamp": 1, "matrix": [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]})");
   EXPECT_EQ(r.status, 200) << r.body;
   EXPECT_EQ(ask(s, "GET", "/healthz").status, 200);
 }

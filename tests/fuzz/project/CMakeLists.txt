@@ -19,27 +19,45 @@ add_compile_options(-Wall -Wextra -g -O1 -fno-omit-frame-pointer
                     -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
 add_link_options(-fsanitize=fuzzer,address,undefined)
 
-# The core (no HTTP, no OctoMap/OpenCV/PCL) and the mapping files the parsers are in, as one
-# instrumented static library: a target links only the objects it uses, and the segmenter's
-# files may be split or added without touching this list.
-file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/core/src/*.cpp)
-add_library(fuzz_core STATIC ${CORE_SOURCES} ${ROOT}/core/src/mapping/scan_decoder.cpp
-                             ${ROOT}/core/src/mapping/pcd_reader.cpp ${ROOT}/core/src/mapping/lzf.cpp
-                             ${ROOT}/core/src/mapping/pose_history.cpp)
-target_include_directories(fuzz_core PUBLIC ${ROOT}/core/include PRIVATE ${ROOT}/core/src)
-target_link_libraries(fuzz_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
-                                       Threads::Threads)
+# The parsers' sources (no HTTP, no OctoMap/OpenCV/PCL) as one instrumented static library.
+add_library(fuzz_parsers STATIC ${ROOT}/core/src/pose.cpp ${ROOT}/core/src/mapping/scan_decoder.cpp
+                                ${ROOT}/core/src/mapping/pcd_reader.cpp
+                                ${ROOT}/core/src/mapping/lzf.cpp
+                                ${ROOT}/core/src/mapping/pose_history.cpp)
+target_include_directories(fuzz_parsers PUBLIC ${ROOT}/core/include)
+target_link_libraries(fuzz_parsers PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
+                                          Threads::Threads)
 
-function(fuzz_target name)
+function(fuzz_target name lib)
   add_executable(fuzz_${name} ${FUZZ_DIR}/fuzz_${name}.cpp ${ARGN})
   target_include_directories(fuzz_${name} PRIVATE ${ROOT}/server ${FUZZ_DIR})
-  target_link_libraries(fuzz_${name} PRIVATE fuzz_core)
+  target_link_libraries(fuzz_${name} PRIVATE ${lib})
 endfunction()
 
-fuzz_target(raw_scan)
-fuzz_target(pcd)
-fuzz_target(pose_query)
-fuzz_target(pose_json ${ROOT}/server/pose_json.cpp)
-fuzz_target(route_params ${ROOT}/server/http_util.cpp)
+fuzz_target(raw_scan fuzz_parsers)
+fuzz_target(pcd fuzz_parsers)
+fuzz_target(pose_query fuzz_parsers)
+fuzz_target(pose_json fuzz_parsers ${ROOT}/server/pose_json.cpp)
+fuzz_target(route_params fuzz_parsers ${ROOT}/server/http_util.cpp)
 target_link_libraries(fuzz_route_params PRIVATE PkgConfig::HTTPLIB)
-fuzz_target(segmenter)
+
+# The segmenter: the whole core (globbed, so that split or added files need no list). The
+# segmentation kernels use GCC's vector builtins (__builtin_shuffle), which clang lacks: the
+# target is built only when the core compiles with clang, and fuzz.sh says when it is not.
+include(CheckCXXSourceCompiles)
+check_cxx_source_compiles("
+typedef float F __attribute__((vector_size(16)));
+typedef int I __attribute__((vector_size(16)));
+int main() { F a = {1, 2, 3, 4}; F b = __builtin_shuffle(a, a, I{0, 4, 1, 5}); return b[0] > 0 ? 0 : 1; }"
+  TERRAGRID_CLANG_HAS_BUILTIN_SHUFFLE)
+if(TERRAGRID_CLANG_HAS_BUILTIN_SHUFFLE OR NOT EXISTS ${ROOT}/core/src/point_indexing.cpp)
+  file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/core/src/*.cpp)
+  add_library(fuzz_core STATIC ${CORE_SOURCES})
+  target_include_directories(fuzz_core PUBLIC ${ROOT}/core/include PRIVATE ${ROOT}/core/src)
+  target_link_libraries(fuzz_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
+                                         Threads::Threads)
+  fuzz_target(segmenter fuzz_core)
+else()
+  message(STATUS "fuzz_segmenter not built: the core's segmentation kernels need GCC's "
+                 "__builtin_shuffle, which ${CMAKE_CXX_COMPILER_ID} lacks")
+endif()

@@ -11,8 +11,10 @@
 #include <filesystem>
 #include <span>
 
-  const TileOptions options = tileOptions(ctx, q);
-  const std::string host = validUtf8(req.get_header_value("Host"));
+#include "conditional_get.hpp"
+#include "dem_export.hpp"
+#include "pose_json.hpp"
+#include "server_log.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/pcd_reader.hpp"
 #include "terragrid/pose_history.hpp"
@@ -236,8 +238,7 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
   const TileOptions options = tileOptions(ctx, q);
-  const auto [z, x, y] =
-      parseTileIndices(req.matches[1].str(), req.matches[2].str(), req.matches[3].str());
+  const std::string host = validUtf8(req.get_header_value("Host"));
   const std::string base = host.empty() ? "" : "http://" + host;
   // The template repeats the request's choices, so every tile a client fetches matches.
   std::string url = base + "/api/v1/terrain/tiles/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +

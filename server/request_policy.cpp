@@ -1,3 +1,8 @@
+// GCC 12 warns that std::regex's std::function "may be used uninitialized" when this file is
+// built with -O2 and the sanitizers (a known false positive inside libstdc++'s <regex>).
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include "request_policy.hpp"
 
 #include <arpa/inet.h>

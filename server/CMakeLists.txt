@@ -18,7 +18,7 @@ target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 # The stderr log: access lines, scan lines, start and stop.
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_dem
+target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
 
 add_executable(terragrid-server main.cpp)

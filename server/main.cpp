@@ -1,7 +1,7 @@
 // terragrid-server [--config FILE] [--bind ADDR] [--port N] [--set key=value]...
 // Loads the configuration (default: <source>/config/default.json), serves HTTP API v1, prints
 // "terragrid-server listening on http://ADDR:PORT" once ready, and on SIGINT/SIGTERM finishes the
-// scans in flight and exits 0.
+// scans in flight, writes the whole map to the store (store.enabled) and exits 0.
 #include <malloc.h>
 #include <pthread.h>
 #include <atomic>
@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -141,7 +142,34 @@ int main(int argc, char** argv) {
   mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
   mallopt(M_TRIM_THRESHOLD, 256 * 1024 * 1024);
 
-  terragrid::server::MapService service(config);
+  // A file-size limit (ulimit -f) must fail a store write, not kill the process.
+  std::signal(SIGXFSZ, SIG_IGN);
+
+  // The map store: opened before anything listens, so a bad store stops the start with its
+  // message (it is never wiped or replaced).
+  std::unique_ptr<terragrid::store::MapStore> store;
+  if (config.store.enabled) {
+    terragrid::store::StoreOptions so;
+    so.backend = config.store.backend;
+    so.path =
+        config.store.path.empty() ? config.server.data_dir + "/map.sqlite" : config.store.path;
+    try {
+      const auto folder = std::filesystem::path(so.path).parent_path();
+      if (!folder.empty()) std::filesystem::create_directories(folder);
+      store = terragrid::store::openMapStore(so);
+    } catch (const std::exception& e) {
+      std::cerr << "terragrid-server: cannot start: " << e.what() << "\n";
+      return 2;
+    }
+  }
+  std::unique_ptr<terragrid::server::MapService> service_ptr;
+  try {
+    service_ptr = std::make_unique<terragrid::server::MapService>(config, std::move(store));
+  } catch (const std::exception& e) {
+    std::cerr << "terragrid-server: cannot start: " << e.what() << "\n";
+    return 2;
+  }
+  terragrid::server::MapService& service = *service_ptr;
   terragrid::server::ConnectionLimits limits;
   limits.max_connections = static_cast<std::size_t>(config.server.max_connections);
   limits.request_timeout_s = config.server.request_timeout_s;

@@ -45,7 +45,17 @@ std::string Histogram::render(const std::string& name, const std::string& label)
   return out.str();
 }
 
-MapService::MapService(const Config& config) : config_(config), mapper_(config) {
+MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> store)
+    : config_(config), mapper_(config), store_(std::move(store)) {
+  if (store_) {
+    store::KeeperOptions o;
+    o.chunk_cells = config.store.chunk_cells;
+    o.region_size_m = config.store.region_size_m;
+    o.checkpoint_interval_s = config.store.checkpoint_interval_s;
+    o.prefetch_margin_m = config.store.prefetch_margin_m;
+    o.max_backlog_chunks = static_cast<std::size_t>(config.store.max_backlog_chunks);
+    keeper_ = std::make_unique<store::MapKeeper>(*store_, mapper_, o);
+  }
   worker_ = std::thread([this] { run(); });
 }
 
@@ -66,7 +76,7 @@ std::optional<std::future<ScanOutcome>> MapService::submitScan(PointCloud cloud,
   return future;
 }
 
-std::optional<std::future<void>> MapService::submitReset() {
+std::optional<std::future<void>> MapService::submitReset(bool wipe_store) {
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
@@ -77,6 +87,7 @@ std::optional<std::future<void>> MapService::submitReset() {
   }
   Job& job = queue_.emplace_back();
   job.reset = true;
+  job.wipe_store = wipe_store;
   job.submitted = Clock::now();
   auto future = job.reset_done.get_future();
   lock.unlock();
@@ -92,6 +103,7 @@ void MapService::stop() {
   }
   queue_cv_.notify_all();
   if (worker_.joinable()) worker_.join();
+  if (keeper_) keeper_->stop();  // the last checkpoint: everything up to the last scan
 }
 
 void MapService::run() {
@@ -105,8 +117,16 @@ void MapService::run() {
       queue_.pop_front();
     }
     if (job.reset) {
-      mapper_.reset();
-      job.reset_done.set_value();
+      try {
+        if (keeper_) {
+          keeper_->onReset(job.wipe_store, [&] { mapper_.reset(job.wipe_store); });
+        } else {
+          mapper_.reset();
+        }
+        job.reset_done.set_value();
+      } catch (...) {
+        job.reset_done.set_exception(std::current_exception());
+      }
       continue;
     }
     runScan(job);

@@ -15,6 +15,8 @@
 
 #include "terragrid/config.hpp"
 #include "terragrid/pose_history.hpp"
+#include "terragrid/store/map_keeper.hpp"
+#include "terragrid/store/map_store.hpp"
 #include "terragrid/terrain_mapper.hpp"
 
 namespace terragrid::server {
@@ -57,7 +59,9 @@ struct IngestStats {
 
 class MapService {
  public:
-  explicit MapService(const Config& config);
+  // With a store, the map is kept in it (MapKeeper); throws store::StoreError when the store's
+  // layout does not fit the configuration.
+  explicit MapService(const Config& config, std::unique_ptr<store::MapStore> store = nullptr);
   ~MapService();  // stop()
   MapService(const MapService&) = delete;
   MapService& operator=(const MapService&) = delete;
@@ -65,10 +69,14 @@ class MapService {
   // Queues a scan; nothing when the ingest queue is full (or stopping).
   std::optional<std::future<ScanOutcome>> submitScan(PointCloud cloud, const Pose& pose);
   // Queues a map reset behind the scans already queued (their poses are already resolved) and
-  // clears the posted poses at once; nothing when full.
-  std::optional<std::future<void>> submitReset();
-  // Finishes the queued work, then stops the ingest thread.
+  // clears the posted poses at once; nothing when full. `wipe_store`: the store is emptied too
+  // (else only the live window and octree start over).
+  std::optional<std::future<void>> submitReset(bool wipe_store = false);
+  // Finishes the queued work, stops the ingest thread, then writes the whole map to the store.
   void stop();
+
+  // The store keeper (null without a store).
+  store::MapKeeper* keeper() { return keeper_.get(); }
 
   // Poses by stamp (POST /poses) and the pose for a scan without one: at its stamp (interpolated
   // or nearest), or without a stamp the latest (its age then is the time since it was posted).
@@ -88,6 +96,7 @@ class MapService {
  private:
   struct Job {
     bool reset = false;
+    bool wipe_store = false;
     PointCloud cloud;
     Pose pose = Pose::Identity();
     std::chrono::steady_clock::time_point submitted;
@@ -99,6 +108,8 @@ class MapService {
 
   Config config_;
   TerrainMapper mapper_;
+  std::unique_ptr<store::MapStore> store_;
+  std::unique_ptr<store::MapKeeper> keeper_;
   const std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 
   mutable std::mutex queue_mutex_;

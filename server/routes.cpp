@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 #include <span>
 
 #include "conditional_get.hpp"
@@ -245,10 +246,36 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
                     "&encoding=" + tileEncodingName(encoding);
   for (const char* key : {"min_confidence", "min", "max"})
     if (const auto v = q.text(key)) url += std::string("&") + key + "=" + *v;
-  res.set_content(
-      ctx.renderer.tileJson(*ctx.service.mapper().terrain(), url, layer, encoding, options),
-      "application/json");
+  std::shared_ptr<const TerrainView> view = ctx.service.mapper().terrain();
+  if (auto* keeper = ctx.service.keeper()) {
+    // The extent of the whole map (live window and store), not only the window.
+    if (const auto b = keeper->bounds()) {
+      auto whole = std::make_shared<TerrainView>(*view);
+      whole->map_extent = std::array<double, 4>{b->west, b->south, b->east, b->north};
+      view = std::move(whole);
+    }
+  }
+  res.set_content(ctx.renderer.tileJson(*view, url, layer, encoding, options), "application/json");
   noStore(res);
+}
+
+// The terrain a tile samples: the live window when the tile lies inside it, else (with a store)
+// the tile's pixel grid sampled from the live window first, then the store.
+std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y) {
+  auto live = ctx.service.mapper().terrain();
+  store::MapKeeper* keeper = ctx.service.keeper();
+  if (!keeper) return live;
+  const double pixel = ctx.renderer.pixelSize(z);
+  const double span = TileRenderer::kTileSize * pixel;
+  const double west = static_cast<double>(x) * span, north = -static_cast<double>(y) * span;
+  const GridSnapshot& g = live->grid;
+  if (g.initialized) {
+    const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
+    if (west >= w && west + span <= w + g.length() && north <= n && north - span >= n - g.length())
+      return live;
+  }
+  auto sampled = keeper->sampledView(west, north, pixel, TileRenderer::kTileSize);
+  return sampled ? sampled : live;
 }
 
 void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -262,7 +289,7 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
   if (!ctx.renderer.validZoom(static_cast<int>(z)))
     throw HttpError(400, "bad_query",
                     "zoom must be in [0, " + std::to_string(ctx.renderer.nativeZoom() + 8) + "]");
-  const auto view = ctx.service.mapper().terrain();
+  const auto view = tileView(ctx, static_cast<int>(z), x, y);
   sendPng(req, res,
           ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options),
           layer, encoding, *view, options);
@@ -305,15 +332,37 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
   const Query q(req);
   const auto x = q.number("x"), y = q.number("y");
   if (!x || !y) throw HttpError(400, "bad_query", "x and y (map metres) are required");
+  if (!std::isfinite(*x) || !std::isfinite(*y))
+    throw HttpError(400, "bad_query", "x and y must be finite");
   const auto view = ctx.service.mapper().terrain();
-  const TerrainSample s = TileRenderer::sample(*view, *x, *y, tileOptions(ctx, q).min_confidence);
-  if (!s.inside) throw HttpError(404, "outside_grid", "the position is outside the terrain window");
+  const TileOptions options = tileOptions(ctx, q);
+  const TerrainSample s = TileRenderer::sample(*view, *x, *y, options.min_confidence);
+  if (!s.inside) {
+    // Outside the window: the stored map, if any.
+    TerrainCell cell;
+    store::MapKeeper* keeper = ctx.service.keeper();
+    if (!keeper || !keeper->cellAt(*x, *y, cell))
+      throw HttpError(404, "outside_grid",
+                      keeper ? "nothing is mapped at this position (window or store)"
+                             : "the position is outside the terrain window");
+    sendJson(res,
+             {{"x", *x},
+              {"y", *y},
+              {"height", cell.height},
+              {"confidence", cell.confidence},
+              {"known", cell.observed > 0.f && cell.confidence >= options.min_confidence},
+              {"obstacles", cell.obstacles},
+              {"source", "store"},
+              {"scans", view->grid.scan_count}});
+    return;
+  }
   sendJson(res, {{"x", *x},
                  {"y", *y},
                  {"height", s.height},
                  {"confidence", s.confidence},
                  {"known", s.known},
                  {"obstacles", s.obstacles},
+                 {"source", "live"},
                  {"scans", view->grid.scan_count}});
 }
 
@@ -338,10 +387,39 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
 
 // ---- octree ------------------------------------------------------------------------------------
 
+// The whole obstacle map, or the leaves whose centre is in ?min=x,y,z&max=x,y,z: the live tree,
+// and with a store every stored region too.
 void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const auto lo = q.triple("min"), hi = q.triple("max");
+  if (lo.has_value() != hi.has_value())
+    throw HttpError(400, "bad_query", "give both min and max (x,y,z), or neither");
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  Eigen::Vector3d min = Eigen::Vector3d::Constant(-kInf), max = Eigen::Vector3d::Constant(kInf);
+  if (lo) {
+    min = {(*lo)[0], (*lo)[1], (*lo)[2]};
+    max = {(*hi)[0], (*hi)[1], (*hi)[2]};
+    if (!min.allFinite() || !max.allFinite() || (min.array() > max.array()).any())
+      throw HttpError(400, "bad_query", "min and max must be finite with min <= max on every axis");
+  }
   const ObstacleOctree& octree = ctx.service.mapper().octree();
-  sendWithEntityTag(req, res, full ? octree.fullSnapshot() : octree.prunedBinarySnapshot(),
-                    "application/octet-stream");
+  std::string data;
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  if (store::MapKeeper* keeper = ctx.service.keeper()) {
+    try {
+      data = keeper->octreeFile(full, min, max, origin);
+    } catch (const std::length_error& e) {
+      throw HttpError(400, "box_too_large", e.what());
+    }
+  } else if (lo) {
+    data = octree.exportMap({}, ctx.service.config().store.region_size_m, min, max, full, 0, 0);
+  } else {
+    data = full ? octree.fullSnapshot() : octree.prunedBinarySnapshot();
+  }
+  char buf[96];
+  std::snprintf(buf, sizeof(buf), "%.3f,%.3f,%.3f", origin.x(), origin.y(), origin.z());
+  res.set_header("X-Map-Origin", buf);
+  sendWithEntityTag(req, res, data, "application/octet-stream");
   res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
                                              : "attachment; filename=\"octree.bt\"");
 }
@@ -374,14 +452,48 @@ void postOctreeClear(Context& ctx, const httplib::Request& req, httplib::Respons
   sendJson(res, {{"deleted_leaves", deleted}});
 }
 
-void postMapReset(Context& ctx, const httplib::Request&, httplib::Response& res) {
-  auto done = ctx.service.submitReset();
+// ?scope=live (default): the live window, octree, path and last scan start over; a store keeps
+// everything it holds (the new window starts from it). ?scope=all: the store is emptied too.
+void postMapReset(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const std::string scope = q.text("scope").value_or("live");
+  if (scope != "live" && scope != "all")
+    throw HttpError(400, "bad_query", "scope must be live or all, got '" + scope + "'");
+  const bool all = scope == "all";
+  auto done = ctx.service.submitReset(all);
   if (!done) {
     res.set_header("Retry-After", "1");
     throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
   }
-  done->get();
-  sendJson(res, {{"reset", true}});
+  try {
+    done->get();
+  } catch (const store::StoreError& e) {
+    res.set_header("Retry-After", "5");
+    throw HttpError(503, "store_error", std::string("the store could not be wiped: ") + e.what());
+  }
+  const bool store = ctx.service.keeper() != nullptr;
+  json wiped = {"live_window", "octree", "path", "last_scan"};
+  if (all && store) wiped.push_back("store");
+  sendJson(res,
+           {{"reset", true}, {"scope", scope}, {"wiped", wiped}, {"store_kept", store && !all}});
+}
+
+// Writes the live map to the store now and answers once it is committed.
+void postMapCheckpoint(Context& ctx, const httplib::Request&, httplib::Response& res) {
+  store::MapKeeper* keeper = ctx.service.keeper();
+  if (!keeper) throw HttpError(404, "no_store", "the map store is off (store.enabled = false)");
+  const auto start = Clock::now();
+  const bool ok = keeper->checkpointNow();
+  const store::KeeperStatus s = keeper->status();
+  if (!ok) {
+    res.set_header("Retry-After", "5");
+    throw HttpError(503, "store_error", "the checkpoint failed: " + s.last_error);
+  }
+  sendJson(res, {{"checkpoint", s.checkpoints},
+                 {"scan", s.last_checkpoint_scan},
+                 {"chunks", s.extent.chunks},
+                 {"regions", s.extent.regions},
+                 {"ms", msSince(start)}});
 }
 
 // ---- viewer data -------------------------------------------------------------------------------
@@ -434,6 +546,35 @@ void getPath(Context& ctx, const httplib::Request&, httplib::Response& res) {
 }
 
 // ---- status ------------------------------------------------------------------------------------
+
+json storeStatus(Context& ctx) {
+  store::MapKeeper* keeper = ctx.service.keeper();
+  if (!keeper) return {{"enabled", false}};
+  const store::KeeperStatus s = keeper->status();
+  return {{"enabled", true},
+          {"location", s.location},
+          {"ok", s.last_error.empty()},
+          {"last_error", s.last_error.empty() ? json(nullptr) : json(s.last_error)},
+          {"errors", s.write_errors + s.read_errors},
+          {"write_errors", s.write_errors},
+          {"read_errors", s.read_errors},
+          {"backlog_chunks", s.backlog_chunks},
+          {"backlog_regions", s.backlog_regions},
+          {"chunks_dropped", s.chunks_dropped},
+          {"cached_chunks", s.cached_chunks},
+          {"checkpoints", s.checkpoints},
+          {"last_checkpoint_scan", s.last_checkpoint_scan},
+          {"last_checkpoint_ms", s.last_checkpoint_ms},
+          {"last_checkpoint_age_s", s.last_checkpoint_age_s},
+          {"chunks_written", s.chunks_written},
+          {"regions_written", s.regions_written},
+          {"regions_loaded", s.regions_loaded},
+          {"prior_cells", s.prior_cells},
+          {"prior_misses", s.prior_misses},
+          {"chunks", s.extent.chunks},
+          {"regions", s.extent.regions},
+          {"bytes", s.extent.bytes}};
+}
 
 void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
   const IngestStats s = ctx.service.stats();
@@ -506,6 +647,7 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"memory_bytes", mapper.segmenterMemoryBytes()}}},
                  {"vehicle", vehicle},
                  {"teleports", teleports},
+                 {"store", storeStatus(ctx)},
                  {"poses", ctx.service.poseCount()},
                  {"uptime_s", s.uptime_s}});
 }
@@ -547,6 +689,30 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
   metric("terragrid_octree_insert_seconds_last", "gauge",
          "Octree insertion wall time per scan, last update.", o.insert_ms_last / 1e3);
   metric("terragrid_uptime_seconds", "gauge", "Seconds since start.", s.uptime_s);
+  if (store::MapKeeper* keeper = ctx.service.keeper()) {
+    const store::KeeperStatus k = keeper->status();
+    metric("terragrid_store_errors_total", "counter", "Failed store reads and writes.",
+           double(k.write_errors + k.read_errors));
+    metric("terragrid_store_backlog_chunks", "gauge", "Terrain chunks waiting to be written.",
+           double(k.backlog_chunks));
+    metric("terragrid_store_backlog_regions", "gauge", "Obstacle regions waiting to be written.",
+           double(k.backlog_regions));
+    metric("terragrid_store_chunks_dropped_total", "counter",
+           "Dirty chunks dropped past store.max_backlog_chunks.", double(k.chunks_dropped));
+    metric("terragrid_store_checkpoints_total", "counter", "Committed checkpoints.",
+           double(k.checkpoints));
+    metric("terragrid_store_checkpoint_seconds_last", "gauge", "Wall time of the last checkpoint.",
+           k.last_checkpoint_ms / 1e3);
+    metric("terragrid_store_prior_cells_total", "counter",
+           "Cells that entered the window with their stored values.", double(k.prior_cells));
+    metric("terragrid_store_prior_misses_total", "counter",
+           "Cells that entered before their stored chunk was read.", double(k.prior_misses));
+    metric("terragrid_store_chunks", "gauge", "Terrain chunks in the store.",
+           double(k.extent.chunks));
+    metric("terragrid_store_regions", "gauge", "Obstacle regions in the store.",
+           double(k.extent.regions));
+    metric("terragrid_store_bytes", "gauge", "Store size on disk.", double(k.extent.bytes));
+  }
   m << s.histograms;
   res.set_content(m.str(), "text/plain; version=0.0.4");
   noStore(res);
@@ -585,6 +751,7 @@ const Route kRoutes[] = {
     {"GET", "/api/v1/octree/voxels.bin", getVoxels},
     {"POST", "/api/v1/octree/clear", postOctreeClear},
     {"POST", "/api/v1/map/reset", postMapReset},
+    {"POST", "/api/v1/map/checkpoint", postMapCheckpoint},
     {"GET", "/api/v1/scans/last.bin", getLastScan},
     {"GET", "/api/v1/path", getPath},
     {"GET", "/api/v1/status", getStatus},

@@ -95,6 +95,14 @@ std::vector<Param> paramsOf(Config& c) {
       {"server.log_level", &c.server.log_level, 0, 0, {"error", "warn", "info", "debug"}},
       {"pose.max_translation_m", &c.pose.max_translation_m, 1.0, 1e9, {}},
       {"pose.max_age_s", &c.pose.max_age_s, 0.0, 1e9, {}},
+      {"store.enabled", &c.store.enabled, 0, 0, {}},
+      {"store.backend", &c.store.backend, 0, 0, {"sqlite"}},
+      {"store.path", &c.store.path, 0, 0, {}},
+      {"store.chunk_cells", &c.store.chunk_cells, 4, 256, {}},
+      {"store.region_size_m", &c.store.region_size_m, 1.0, 2000.0, {}},
+      {"store.checkpoint_interval_s", &c.store.checkpoint_interval_s, 0.1, 86400.0, {}},
+      {"store.prefetch_margin_m", &c.store.prefetch_margin_m, 0.0, 1000.0, {}},
+      {"store.max_backlog_chunks", &c.store.max_backlog_chunks, 16, 10000000, {}},
   };
   // clang-format on
 }
@@ -188,6 +196,15 @@ void checkConsistency(const Config& c) {
   }
   if (c.octree.clamping_min >= c.octree.clamping_max) {
     throw ConfigError("octree.clamping_min must be below octree.clamping_max");
+  }
+  // A region is one octree node: its side in voxels must be a power of two (≥ 4, the coarse
+  // free-space leaves), so that regions cut the tree at node boundaries.
+  const double voxels = c.store.region_size_m / c.octree.resolution_m;
+  const long v = std::lround(voxels);
+  if (std::abs(voxels - static_cast<double>(v)) > 1e-6 || v < 4 || (v & (v - 1)) != 0) {
+    throw ConfigError(
+        "store.region_size_m / octree.resolution_m must be a power of two >= 4 (got " +
+        std::to_string(voxels) + "); e.g. 51.2 m at 0.2 m (256 voxels)");
   }
   const int cells = c.gridCells();
   if (cells < 16 || cells > 8192) {

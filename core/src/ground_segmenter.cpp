@@ -219,9 +219,12 @@ std::size_t GroundSegmenter::memoryBytes() const {
   return total;
 }
 
+TerrainLattice GroundSegmenter::lattice() const { return lattice_; }
+
 void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                               std::vector<std::uint8_t>& labels) {
   const auto start = Clock::now();
+  departed_.clear();
   auto t = start;
   origin_ = sensor_pose.translation();
   base_pose_ = sensor_pose * Eigen::Translation3d(0.0, 0.0, -config_.sensor.height_m);
@@ -276,27 +279,71 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
 // height of the vehicle base plane at their centre and no confidence.
 void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   const Eigen::Vector3d p = sensor_pose.translation();
-  if (!grid_.initialized()) {
-    grid_.place(p.x(), p.y());
-    if (terrain_) return terrain_->seedGrid(grid_, height_layer_, confidence_layer_, base_pose_);
-    const double z0 =
-        config_.segmentation.initial_height == "base" ? base_pose_.translation().z() : p.z();
-    grid_.fill(height_layer_, static_cast<float>(z0));
-    grid_.fill(confidence_layer_, static_cast<float>(config_.segmentation.initial_confidence));
-    return;
-  }
-  const Pose map_to_base = base_pose_.inverse();
   float* height = grid_.layer(height_layer_);
   float* confidence = grid_.layer(confidence_layer_);
   float* observed = grid_.layer(observed_layer_);
-  grid_.moveTo(p.x(), p.y(), [&](int r, int c) {
+  float* obstacles = grid_.layer(obstacle_layer_);
+  // With a store: a stored cell replaces the new cell's start values (a warm start).
+  auto takeStored = [&](int r, int c, const TerrainLattice& lattice) {
+    const Eigen::Vector2d centre = grid_.cellCentre(r, c);
+    TerrainCell stored;
+    if (!link_->storedCell(lattice.cellOfCentre(centre.x(), centre.y()), stored)) return;
+    const std::size_t o = grid_.offset(r, c);
+    height[o] = stored.height;
+    confidence[o] = stored.confidence;
+    observed[o] = stored.observed;
+  };
+  if (!grid_.initialized()) {
+    // On a store's lattice the window snaps to it (less than half a cell from the sensor).
+    const Eigen::Vector2d at = fixed_lattice_
+                                   ? fixed_lattice_->snapGrid(p.x(), p.y(), grid_.length())
+                                   : Eigen::Vector2d(p.x(), p.y());
+    grid_.place(at.x(), at.y());
+    // The lattice's cell (0, 0) is the window's corner cell at its first placement.
+    lattice_ = fixed_lattice_.value_or(
+        TerrainLattice{at - Eigen::Vector2d::Constant(0.5 * grid_.length()), grid_.resolution()});
+    if (terrain_) {
+      terrain_->seedGrid(grid_, height_layer_, confidence_layer_, base_pose_);
+    } else {
+      const double z0 =
+          config_.segmentation.initial_height == "base" ? base_pose_.translation().z() : p.z();
+      grid_.fill(height_layer_, static_cast<float>(z0));
+      grid_.fill(confidence_layer_, static_cast<float>(config_.segmentation.initial_confidence));
+    }
+    if (link_) {
+      link_->windowPlaced(at.x(), at.y(), 0.5 * grid_.length());
+      for (int r = 0; r < grid_.cells(); ++r)
+        for (int c = 0; c < grid_.cells(); ++c) takeStored(r, c, lattice_);
+    }
+    return;
+  }
+  const Pose map_to_base = base_pose_.inverse();
+  const TerrainLattice& before = lattice_;
+  auto leave = [&](int r, int c) {
+    const Eigen::Vector2d centre = grid_.cellCentre(r, c);
+    const std::size_t o = grid_.offset(r, c);
+    departed_.push_back({before.cellOfCentre(centre.x(), centre.y()),
+                         TerrainCell{height[o], confidence[o], observed[o], obstacles[o]}});
+  };
+  auto enter = [&](int r, int c) {
     const Eigen::Vector2d centre = grid_.cellCentre(r, c);
     const Eigen::Vector3d in_base = map_to_base * Eigen::Vector3d(centre.x(), centre.y(), 0.0);
     const std::size_t o = grid_.offset(r, c);
     height[o] = static_cast<float>(-in_base.z());
     confidence[o] = 0.f;
     observed[o] = 0.f;
-  });
+  };
+  if (!link_) {
+    grid_.moveTo(p.x(), p.y(), enter);
+    return;
+  }
+  grid_.moveTo(
+      p.x(), p.y(),
+      [&](int r, int c) {
+        enter(r, c);
+        takeStored(r, c, lattice_);
+      },
+      leave);
 }
 
 namespace {

@@ -23,6 +23,7 @@ enum Statement {
   kGetRegions,
   kPutRegion,
   kRegionKeys,
+  kChunkKeys,
   kBegin,
   kCommit,
   kRollback,
@@ -46,6 +47,7 @@ const char* const kStatementText[kStatementCount] = {
     "updated = excluded.updated, ox = excluded.ox, oy = excluded.oy, oz = excluded.oz, "
     "octree = excluded.octree",
     "SELECT rx, ry FROM obstacle_region",
+    "SELECT cx, cy FROM terrain_chunk",
     "BEGIN IMMEDIATE",
     "COMMIT",
     "ROLLBACK",
@@ -426,6 +428,20 @@ std::vector<RegionKey> SqliteMapStore::regionKeys() {
     const int rc = sqlite3_step(*s);
     if (rc == SQLITE_DONE) break;
     if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot list obstacle regions", c.db);
+    out.push_back({sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)});
+  }
+  return out;
+}
+
+std::vector<ChunkKey> SqliteMapStore::chunkKeys() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = *reader_;
+  StatementUse s(c.statements[kChunkKeys]);
+  std::vector<ChunkKey> out;
+  for (;;) {
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_DONE) break;
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot list terrain chunks", c.db);
     out.push_back({sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)});
   }
   return out;

@@ -154,6 +154,7 @@ TYPED_TEST(MapStoreContract, BoxQueriesReturnExactlyTheKeysInside) {
   }
   EXPECT_EQ(store->regions({-2, -2}, {0, 2}).size(), 3u);
   EXPECT_EQ(store->regionKeys().size(), 5u);
+  EXPECT_EQ(store->chunkKeys().size(), 49u);
 }
 
 TYPED_TEST(MapStoreContract, AWriteReplacesTheStoredChunkAndRegion) {

@@ -117,6 +117,18 @@ struct PoseConfig {
   double max_age_s = 1.0;
 };
 
+// The map store (store/): the map that outlives the window and the process.
+struct StoreConfig {
+  bool enabled = false;  // off: nothing is kept beyond the window (as before the store)
+  std::string backend = "sqlite";
+  std::string path;                    // empty: <server.data_dir>/map.sqlite
+  int chunk_cells = 32;                // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
+  double region_size_m = 51.2;         // obstacle region side; octree.resolution_m · 2^k
+  double checkpoint_interval_s = 5.0;  // the live window is written this often
+  double prefetch_margin_m = 30.0;     // chunks this far beyond the window are read ahead
+  int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)
+};
+
 struct Config {
   GridConfig grid;
   SensorConfig sensor;
@@ -125,6 +137,7 @@ struct Config {
   TilesConfig tiles;
   ServerConfig server;
   PoseConfig pose;
+  StoreConfig store;
 
   // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
   int gridCells() const;

@@ -9,9 +9,11 @@
 // unless a scan is larger than any before.
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <vector>
 
 #include "terragrid/config.hpp"
+#include "terragrid/map_link.hpp"
 #include "terragrid/point_cloud.hpp"
 #include "terragrid/pose.hpp"
 #include "terragrid/sliding_grid.hpp"
@@ -61,8 +63,22 @@ class GroundSegmenter {
   // cloud.size() and filled with Label codes.
   void process(const PointCloud& cloud, const Pose& sensor_pose, std::vector<std::uint8_t>& labels);
 
-  // Forgets the terrain: the next scan starts a new grid.
+  // Forgets the terrain: the next scan starts a new grid (on the fixed lattice, if one is set).
   void reset();
+
+  // The store behind the window (nullptr: none, the default). With a link, cells entering the
+  // window take the link's stored cell when it has one, and the cells leaving are collected for
+  // it (departedCells()). Without one nothing changes (same labels, bit for bit).
+  void setLink(MapLink* link) { link_ = link; }
+  // A lattice every later placement of the grid snaps to (a store's; see TerrainLattice). Unset
+  // (the default), the first placement defines the lattice and a reset forgets it.
+  void setLattice(std::optional<TerrainLattice> lattice) { fixed_lattice_ = lattice; }
+  const std::optional<TerrainLattice>& fixedLattice() const { return fixed_lattice_; }
+  // The lattice of the current window: the fixed one, else the one of its first placement
+  // (valid once the grid is placed).
+  TerrainLattice lattice() const;
+  // The cells that left the window in the last scan's move, with their values then (link only).
+  std::vector<DepartedCell>& departedCells() { return departed_; }
 
   const SlidingGrid& grid() const { return grid_; }
   // The grid's persistent layers, as ids into grid().
@@ -109,6 +125,10 @@ class GroundSegmenter {
   SegmentationTiming timing_;
   SegmentationCounts counts_;
   std::uint64_t scans_ = 0;
+  MapLink* link_ = nullptr;
+  std::optional<TerrainLattice> fixed_lattice_;
+  TerrainLattice lattice_;
+  std::vector<DepartedCell> departed_;
 };
 
 }  // namespace terragrid

@@ -114,6 +114,35 @@ class ObstacleOctree {
   // Occupancy probability at p, or a negative value for unknown.
   double occupancy(const Eigen::Vector3d& p) const;
 
+  // ---- regions: the store's unit (see MapStore) -----------------------------------------------
+  // Region (rx, ry) of side size_m is map x ∈ [rx·size, (rx+1)·size), y likewise, every z; size_m
+  // must be resolution · 2^k. A region outside the tree's key range (±6553.6 m at 0.2 m) is empty.
+  //
+  // The region's leaves as an OctoMap .ot file (OcTree::write) in coordinates relative to its
+  // corner (rx·size, ry·size, 0); empty when the tree has nothing there. With `take`, the region
+  // is deleted from the live tree in the same exclusive hold (nothing inserted in between is lost).
+  std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false);
+  // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
+  // know: what was observed since the region left wins. Returns the leaves set; throws
+  // std::invalid_argument for data that is not an OcTree of this resolution.
+  std::size_t loadRegion(std::int64_t rx, std::int64_t ry, double size_m, const std::string& data);
+  // The regions that have nodes in the live tree, sorted.
+  std::vector<std::pair<std::int64_t, std::int64_t>> liveRegions(double size_m) const;
+  // One OctoMap file (.ot when `full`, else .bt) of the live tree and the given stored regions
+  // (live voxels win; stored ones fill what the live tree does not know), leaves whose centre is
+  // inside the box [min, max]. The file's origin is map (shift_rx · size, shift_ry · size, 0):
+  // a map wider than the key range (±6553.6 m at 0.2 m) is served relative to such an origin.
+  // Regions outside the file's key range are left out (the caller chooses the shift).
+  struct StoredRegion {
+    std::int64_t rx = 0, ry = 0;
+    const std::string* data = nullptr;  // .ot of regionSnapshot()
+  };
+  std::string exportMap(const std::vector<StoredRegion>& stored, double size_m,
+                        const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
+                        std::int64_t shift_rx, std::int64_t shift_ry) const;
+  // The rolling window's own trim (keep_radius); a store switches it off and moves whole regions.
+  void setRadiusTrim(bool on);
+
   OctreeStats stats() const;
   const OctreeConfig& config() const { return config_; }
 

@@ -63,13 +63,18 @@ class SlidingGrid {
   // Sets one layer to a constant everywhere.
   void fill(int layer, float value);
 
-  // Slides the grid to (x, y) (Appendix A.2). Calls onEnter(r, c) once for every cell that
-  // entered (logical indices after the move). Returns the shift in whole cells along (x, y),
-  // clamped to ±cells: a move of a whole side or more (a teleport) replaces every cell, and is
-  // computed in double so that no jump, however far, overflows an integer. A non-finite target
-  // does not move the grid.
+  // Slides the grid to (x, y) (Appendix A.2). Calls onLeave(r, c) once for every cell about to
+  // leave (logical indices before the move, its layers still intact), then onEnter(r, c) once for
+  // every cell that entered (logical indices after the move). Returns the shift in whole cells
+  // along (x, y), clamped to ±cells: a move of a whole side or more (a teleport) replaces every
+  // cell, and is computed in double so that no jump, however far, overflows an integer. A
+  // non-finite target does not move the grid.
+  template <typename OnEnter, typename OnLeave>
+  Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter, OnLeave&& onLeave);
   template <typename OnEnter>
-  Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter);
+  Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter) {
+    return moveTo(x, y, onEnter, [](int, int) {});
+  }
 
   // Logical cell of a map position; false outside the square.
   bool cellOf(double x, double y, int& r, int& c) const;
@@ -116,15 +121,15 @@ class SlidingGrid {
   std::vector<int> col_index_;
 };
 
-template <typename OnEnter>
-Eigen::Vector2i SlidingGrid::moveTo(double x, double y, OnEnter&& onEnter) {
+template <typename OnEnter, typename OnLeave>
+Eigen::Vector2i SlidingGrid::moveTo(double x, double y, OnEnter&& onEnter, OnLeave&& onLeave) {
   const Eigen::Vector2d whole = shiftFor(x, y);
   if (!whole.allFinite() || (whole.x() == 0 && whole.y() == 0)) return Eigen::Vector2i::Zero();
-  applyShift(whole);
   const double n = cells_;
   const Eigen::Vector2i shift(static_cast<int>(std::clamp(whole.x(), -n, n)),
                               static_cast<int>(std::clamp(whole.y(), -n, n)));
   // Moving towards +x by k cells brings in logical rows [0, k); towards −x rows [N − k, N).
+  // A map point moves from row r to r + k, so the rows that leave are the mirror band.
   auto entering = [this](int k, int& lo, int& hi) {
     if (k >= cells_ || -k >= cells_) {
       lo = 0, hi = cells_;
@@ -134,16 +139,21 @@ Eigen::Vector2i SlidingGrid::moveTo(double x, double y, OnEnter&& onEnter) {
       lo = cells_ + k, hi = cells_;
     }
   };
-  int rlo = 0, rhi = 0, clo = 0, chi = 0;
-  if (shift.x() != 0) entering(shift.x(), rlo, rhi);
-  if (shift.y() != 0) entering(shift.y(), clo, chi);
-  for (int r = 0; r < cells_; ++r) {
-    if (r >= rlo && r < rhi) {
-      for (int c = 0; c < cells_; ++c) onEnter(r, c);
-    } else {
-      for (int c = clo; c < chi; ++c) onEnter(r, c);
+  auto band = [&](const Eigen::Vector2i& s, auto&& visit) {
+    int rlo = 0, rhi = 0, clo = 0, chi = 0;
+    if (s.x() != 0) entering(s.x(), rlo, rhi);
+    if (s.y() != 0) entering(s.y(), clo, chi);
+    for (int r = 0; r < cells_; ++r) {
+      if (r >= rlo && r < rhi) {
+        for (int c = 0; c < cells_; ++c) visit(r, c);
+      } else {
+        for (int c = clo; c < chi; ++c) visit(r, c);
+      }
     }
-  }
+  };
+  band(Eigen::Vector2i(-shift.x(), -shift.y()), onLeave);
+  applyShift(whole);
+  band(shift, onEnter);
   return shift;
 }
 

@@ -20,6 +20,7 @@
 
 #include "terragrid/config.hpp"
 #include "terragrid/ground_segmenter.hpp"
+#include "terragrid/map_link.hpp"
 #include "terragrid/obstacle_octree.hpp"
 #include "terragrid/point_cloud.hpp"
 #include "terragrid/pose.hpp"
@@ -64,8 +65,15 @@ class TerrainMapper {
   ScanResult process(const PointCloud& cloud, const Pose& sensor_pose,
                      std::vector<std::uint8_t>& labels, const LabelsReady& on_labels = {});
 
-  // Starts over: empty grid, octree, path and last scan (the scan numbers keep counting).
-  void reset();
+  // Starts over: empty grid, octree, path and last scan (the scan numbers keep counting). The
+  // lattice stays fixed unless `forget_lattice` (the store behind it was wiped too).
+  void reset(bool forget_lattice = true);
+
+  // The store behind the live map (see MapLink; nullptr: none). Set before the first scan; with a
+  // link the lattice of the first placement becomes fixed (later windows snap to it).
+  void setLink(MapLink* link);
+  // A stored map's lattice (before the first scan).
+  void setLattice(const TerrainLattice& lattice) { segmenter_.setLattice(lattice); }
 
   // Reader copies (thread-safe, never null).
   std::shared_ptr<const TerrainView> terrain() const;
@@ -84,6 +92,7 @@ class TerrainMapper {
 
   Config config_;
   GroundSegmenter segmenter_;
+  MapLink* link_ = nullptr;
   std::unique_ptr<ObstacleOctree> octree_;
   std::uint64_t next_scan_ = 0;
   std::optional<Eigen::Vector3d> last_origin_;  // of the previous scan (ingest thread only)

@@ -20,6 +20,7 @@
 // - color:     RGBA shaded colour ramp for people (not for decoding): heights over a fixed range
 //              given by the request (color_min/color_max) or else the window's known range,
 //              confidence over [0, 1]; obstacles in magenta, a colour outside the ramp.
+#include <array>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -27,6 +28,7 @@
 
 #include "terragrid/config.hpp"
 #include "terragrid/sliding_grid.hpp"
+#include "terragrid/terrain_lattice.hpp"
 
 namespace terragrid {
 
@@ -34,6 +36,10 @@ namespace terragrid {
 // (`grid.observed` may be empty: then only confidence decides).
 struct TerrainView {
   GridSnapshot grid;
+  TerrainLattice lattice;  // of the grid's cells (global indices; valid once initialized)
+  // The whole map's extent (west, south, east, north; map metres) when a store keeps more than
+  // the window: tiles.json's bounds cover it.
+  std::optional<std::array<double, 4>> map_extent;
 };
 
 enum class TileLayer { kHeight, kConfidence, kObstacles };

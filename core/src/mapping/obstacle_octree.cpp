@@ -167,6 +167,34 @@ class MapTree : public octomap::OcTree {
     return true;
   }
 
+  // Sets the node of depth `depth` containing `key` to `log_odds` as a leaf, creating the path to
+  // it; false (and nothing changed) when the tree already has a node there or above it (a
+  // known voxel, or finer detail). Inner nodes are left stale (the caller updates them).
+  bool setUnknownAtDepth(const octomap::OcTreeKey& key, unsigned depth, float log_odds) {
+    if (root == nullptr) {
+      root = new octomap::OcTreeNode();
+      ++tree_size;
+    } else if (!nodeHasChildren(root)) {
+      return false;  // the whole tree is one known leaf
+    }
+    octomap::OcTreeNode* node = root;
+    bool created = false;
+    for (unsigned d = 0; d < depth; ++d) {
+      const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - d));
+      if (!nodeChildExists(node, pos)) {
+        createNodeChild(node, pos);
+        created = true;
+      } else if (!created && d + 1 <= depth) {
+        octomap::OcTreeNode* child = getNodeChild(node, pos);
+        if (!nodeHasChildren(child)) return false;  // a known leaf covers the key
+        if (d + 1 == depth) return false;           // the node exists (with detail)
+      }
+      node = getNodeChild(node, pos);
+    }
+    node->setLogOdds(log_odds);
+    return true;
+  }
+
   // Deletes every node whose box is inside the region (per `classify(centre, half_size)`);
   // returns the leaves deleted.
   template <typename Classify>
@@ -253,6 +281,8 @@ struct Batch {
 
 constexpr std::size_t kMaxScansPerSlot = 16;  // the last slot absorbs at most this many
 
+long floorDivide(long a, long b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+
 }  // namespace
 
 struct ObstacleOctree::Impl {
@@ -288,6 +318,8 @@ struct ObstacleOctree::Impl {
   // holdOff(): while segmentation runs the worker waits at its next checkpoint, so the
   // segmenter has every core (insertion must never delay the labels).
   std::atomic<int> holds{0};  // holdOff(true) calls not yet matched by holdOff(false)
+  // Off when a store moves regions out instead (setRadiusTrim).
+  std::atomic<bool> radius_trim{true};
   std::mutex hold_mutex;
   std::condition_variable hold_cv;
   int unheld_checkpoints = 0;                      // worker only
@@ -692,7 +724,7 @@ struct ObstacleOctree::Impl {
   // lock.
   std::size_t trimToRadius(const Eigen::Vector3d& vehicle) {
     const double radius = config.keep_radius_m;
-    if (radius <= 0.0) return 0;
+    if (radius <= 0.0 || !radius_trim.load()) return 0;
     const Eigen::Vector2d here = vehicle.head<2>();
     if ((here - last_trim_position).norm() < radius / 10.0) return 0;
     last_trim_position = here;
@@ -910,6 +942,218 @@ bool ObstacleOctree::isOccupied(const Eigen::Vector3d& p) const {
   std::shared_lock lock(impl_->tree_mutex);
   const octomap::OcTreeNode* node = impl_->tree.search(p.x(), p.y(), p.z());
   return node != nullptr && impl_->tree.isNodeOccupied(node);
+}
+
+// ---- regions --------------------------------------------------------------------------------
+
+namespace {
+
+// A region's place in the live tree's keys: x keys [kx0, kx0 + side), y likewise, all z; `depth`
+// is the depth of a node exactly one region wide.
+struct RegionKeys {
+  bool inside = false;  // within the live tree's key range
+  long kx0 = 0, ky0 = 0;
+  long side = 0;
+  unsigned depth = 0;
+};
+
+RegionKeys regionKeys(std::int64_t rx, std::int64_t ry, double size_m, double resolution) {
+  RegionKeys k;
+  k.side = std::lround(size_m / resolution);
+  unsigned levels = 0;
+  while ((1L << levels) < k.side) ++levels;
+  k.depth = kTreeDepth - levels;
+  const long x0 = static_cast<long>(rx) * k.side + kTreeMaxVal;
+  const long y0 = static_cast<long>(ry) * k.side + kTreeMaxVal;
+  k.kx0 = x0;
+  k.ky0 = y0;
+  k.inside = (1L << levels) == k.side && x0 >= 0 && y0 >= 0 && x0 + k.side <= 65536 &&
+             y0 + k.side <= 65536;
+  return k;
+}
+
+octomap::OcTreeKey offsetKey(const octomap::OcTreeKey& k, long dx, long dy) {
+  return octomap::OcTreeKey(static_cast<octomap::key_type>(k.k[0] + dx),
+                            static_cast<octomap::key_type>(k.k[1] + dy), k.k[2]);
+}
+
+void configureTree(octomap::OcTree& tree, const OctreeConfig& c) {
+  tree.setProbHit(c.prob_hit);
+  tree.setProbMiss(c.prob_miss);
+  tree.setClampingThresMin(c.clamping_min);
+  tree.setClampingThresMax(c.clamping_max);
+}
+
+// Copies the leaves of `from` inside the key box into `to` (empty where `to` knows the voxel),
+// keys shifted by (dx, dy). A leaf wider than the box is cut to it in nodes of `clip_depth`.
+template <typename From>
+std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& lo,
+                       const octomap::OcTreeKey& hi, unsigned clip_depth, long dx, long dy) {
+  std::size_t copied = 0;
+  for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end; ++it) {
+    const unsigned depth = it.getDepth();
+    const float value = it->getLogOdds();
+    const octomap::OcTreeKey corner = it.getIndexKey();
+    if (depth >= clip_depth) {
+      copied += to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, value);
+      continue;
+    }
+    // Wider than the box: its part inside, as nodes one box wide (z in the same steps).
+    const long step = 1L << (kTreeDepth - clip_depth);
+    const long span = 1L << (kTreeDepth - depth);
+    for (long z = corner.k[2]; z < corner.k[2] + span; z += step) {
+      const octomap::OcTreeKey k(lo.k[0], lo.k[1], static_cast<octomap::key_type>(z));
+      copied += to.setUnknownAtDepth(offsetKey(k, dx, dy), clip_depth, value);
+    }
+  }
+  return copied;
+}
+
+}  // namespace
+
+std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
+                                           bool take) {
+  const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m);
+  if (!k.inside) return {};
+  MapTree local(config_.resolution_m);
+  configureTree(local, config_);
+  const octomap::OcTreeKey lo(static_cast<octomap::key_type>(k.kx0),
+                              static_cast<octomap::key_type>(k.ky0), 0);
+  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(k.kx0 + k.side - 1),
+                              static_cast<octomap::key_type>(k.ky0 + k.side - 1), 65535);
+  // Local keys: the region's corner moves to the local origin (key 32768).
+  const long dx = kTreeMaxVal - k.kx0, dy = kTreeMaxVal - k.ky0;
+  std::size_t copied = 0;
+  if (take) {
+    std::unique_lock lock(impl_->tree_mutex);
+    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy);
+    if (copied > 0) {
+      const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
+      impl_->tree.deleteRegion([&](const octomap::point3d& c, double half) {
+        const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m || c.y() + half <= y0 ||
+                         c.y() - half >= y0 + size_m;
+        if (out) return Overlap::kOutside;
+        const bool in = c.x() - half >= x0 && c.x() + half <= x0 + size_m && c.y() - half >= y0 &&
+                        c.y() + half <= y0 + size_m;
+        return in ? Overlap::kInside : Overlap::kPartial;
+      });
+    }
+  } else {
+    std::shared_lock lock(impl_->tree_mutex);
+    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy);
+  }
+  if (take && copied > 0) impl_->refreshCounts();
+  if (copied == 0) return {};
+  local.updateInnerOccupancy();
+  std::ostringstream out;
+  local.write(out);
+  return std::move(out).str();
+}
+
+std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,
+                                       const std::string& data) {
+  const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m);
+  if (!k.inside || data.empty()) return 0;
+  std::istringstream in(data);
+  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+  auto* stored = dynamic_cast<octomap::OcTree*>(read.get());
+  if (stored == nullptr || std::abs(stored->getResolution() - config_.resolution_m) > 1e-9)
+    throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
+  const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
+  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1),
+                              static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1), 65535);
+  std::size_t copied = 0;
+  {
+    std::unique_lock lock(impl_->tree_mutex);
+    copied =
+        copyLeaves(*stored, impl_->tree, lo, hi, k.depth, k.kx0 - kTreeMaxVal, k.ky0 - kTreeMaxVal);
+    if (copied > 0) impl_->tree.updateInnerOccupancy();
+  }
+  if (copied > 0) impl_->refreshCounts();
+  return copied;
+}
+
+std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
+    double size_m) const {
+  const RegionKeys k0 = regionKeys(0, 0, size_m, config_.resolution_m);
+  std::vector<std::pair<std::int64_t, std::int64_t>> out;
+  std::shared_lock lock(impl_->tree_mutex);
+  const MapTree& tree = impl_->tree;
+  for (auto it = tree.begin_tree(static_cast<unsigned char>(k0.depth)), end = tree.end_tree();
+       it != end; ++it) {
+    if (it.getDepth() != k0.depth && !it.isLeaf()) continue;
+    if (it.getDepth() < k0.depth && !it.isLeaf()) continue;
+    const octomap::OcTreeKey corner = it.getIndexKey();
+    const long span = 1L << (kTreeDepth - std::min<unsigned>(it.getDepth(), k0.depth));
+    for (long x = corner.k[0]; x < corner.k[0] + span; x += k0.side)
+      for (long y = corner.k[1]; y < corner.k[1] + span; y += k0.side)
+        out.emplace_back(floorDivide(x - kTreeMaxVal, k0.side),
+                         floorDivide(y - kTreeMaxVal, k0.side));
+  }
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
+void ObstacleOctree::setRadiusTrim(bool on) { impl_->radius_trim.store(on); }
+
+namespace {
+// Copies leaves of `from` whose centre lies in the map box into `to`, keys shifted by (dx, dy);
+// `to_map` turns a key of `from` into map coordinates of the leaf centre.
+template <typename From, typename ToMap>
+void copyBox(const From& from, MapTree& to, long dx, long dy, const Eigen::Vector3d& min,
+             const Eigen::Vector3d& max, ToMap&& to_map) {
+  for (auto it = from.begin_leafs(), end = from.end_leafs(); it != end; ++it) {
+    const unsigned depth = it.getDepth();
+    const Eigen::Vector3d c = to_map(it.getKey(), depth);
+    if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) continue;
+    const octomap::OcTreeKey corner = it.getIndexKey();
+    const long x = corner.k[0] + dx, y = corner.k[1] + dy;
+    if (x < 0 || y < 0 || x > 65535 || y > 65535) continue;
+    to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, it->getLogOdds());
+  }
+}
+}  // namespace
+
+std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, double size_m,
+                                      const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                      bool full, std::int64_t shift_rx,
+                                      std::int64_t shift_ry) const {
+  const double res = config_.resolution_m;
+  const long side = std::lround(size_m / res);
+  MapTree out(res);
+  configureTree(out, config_);
+  const long sx = static_cast<long>(shift_rx) * side, sy = static_cast<long>(shift_ry) * side;
+  {
+    std::shared_lock lock(impl_->tree_mutex);
+    const MapTree& tree = impl_->tree;
+    copyBox(tree, out, -sx, -sy, min, max, [&](const octomap::OcTreeKey& k, unsigned d) {
+      return Eigen::Vector3d(tree.keyToCoord(k[0], d), tree.keyToCoord(k[1], d),
+                             tree.keyToCoord(k[2], d));
+    });
+  }
+  for (const StoredRegion& r : stored) {
+    if (r.data == nullptr || r.data->empty()) continue;
+    std::istringstream in(*r.data);
+    std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+    const auto* tree = dynamic_cast<const octomap::OcTree*>(read.get());
+    if (tree == nullptr || std::abs(tree->getResolution() - res) > 1e-9)
+      throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
+    const double ox = static_cast<double>(r.rx) * size_m, oy = static_cast<double>(r.ry) * size_m;
+    copyBox(*tree, out, static_cast<long>(r.rx) * side - sx, static_cast<long>(r.ry) * side - sy,
+            min, max, [&](const octomap::OcTreeKey& k, unsigned d) {
+              return Eigen::Vector3d(ox + tree->keyToCoord(k[0], d), oy + tree->keyToCoord(k[1], d),
+                                     tree->keyToCoord(k[2], d));
+            });
+  }
+  out.updateInnerOccupancy();
+  std::ostringstream file;
+  if (full) {
+    out.write(file);
+  } else {
+    out.writeBinary(file);  // a copy: pruning it to maximum likelihood is fine
+  }
+  return std::move(file).str();
 }
 
 OctreeStats ObstacleOctree::stats() const {

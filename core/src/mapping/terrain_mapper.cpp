@@ -58,6 +58,10 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
   result.timing = segmenter_.lastTiming();
   result.total_ms = std::chrono::duration<double, std::milli>(Clock::now() - start).count();
   if (on_labels) on_labels(result, labels);
+  if (link_) {
+    if (!segmenter_.fixedLattice()) segmenter_.setLattice(segmenter_.lattice());
+    link_->cellsLeft(segmenter_.departedCells(), result.scan, segmenter_.grid().position());
+  }
 
   // Step 4: everything readers and the octree need, after the caller has its labels.
   auto scan = std::make_shared<LabelledScan>();
@@ -66,13 +70,16 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
   scan->points = segmenter_.mapPoints();
   scan->labels = labels;
   if (config_.octree.enabled) octree_->submit(scan);
+  const Eigen::Vector3d origin = scan->origin;
   publish(std::move(scan));
+  if (link_) link_->scanPublished(result.scan, origin);
   return result;
 }
 
 void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
   auto view = std::make_shared<TerrainView>();
   view->grid = segmenter_.snapshot();
+  view->lattice = segmenter_.lattice();
   const Eigen::Vector3d origin = scan->origin;
   const std::size_t memory = segmenter_.memoryBytes();
   std::lock_guard lock(readers_mutex_);
@@ -83,9 +90,15 @@ void TerrainMapper::publish(std::shared_ptr<const LabelledScan> scan) {
   while (path_.size() > kPathCapacity) path_.pop_front();
 }
 
-void TerrainMapper::reset() {
+void TerrainMapper::setLink(MapLink* link) {
+  link_ = link;
+  segmenter_.setLink(link);
+}
+
+void TerrainMapper::reset(bool forget_lattice) {
   last_origin_.reset();
   segmenter_.reset();
+  if (forget_lattice) segmenter_.setLattice(std::nullopt);
   octree_->reset();
   std::lock_guard lock(readers_mutex_);
   terrain_ = emptyView(config_);

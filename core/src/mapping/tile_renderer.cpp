@@ -368,9 +368,16 @@ std::string TileRenderer::tileJson(const TerrainView& view, const std::string& u
   // The window in map metres (west, south, east, north), also before the first scan (then
   // around where the grid starts). TileJSON's `bounds` and `center` are WGS84 degrees, which
   // this local metric frame is not, so they are absent.
-  const double w = windowWest(g), n = windowNorth(g);
-  j["extent_m"] = {w, n - g.length(), w + g.length(), n};
-  j["center_m"] = {g.position.x(), g.position.y()};
+  // With a store the extent covers the whole map (window and store), not only the window.
+  if (view.map_extent) {
+    const auto& e = *view.map_extent;
+    j["extent_m"] = {e[0], e[1], e[2], e[3]};
+    j["center_m"] = {0.5 * (e[0] + e[2]), 0.5 * (e[1] + e[3])};
+  } else {
+    const double w = windowWest(g), n = windowNorth(g);
+    j["extent_m"] = {w, n - g.length(), w + g.length(), n};
+    j["center_m"] = {g.position.x(), g.position.y()};
+  }
   j["scans"] = g.scan_count;
   j["unknown"] = "transparent";
   return j.dump();

@@ -114,7 +114,8 @@ class MapStore {
   virtual std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) = 0;
   virtual std::optional<ObstacleRegion> region(const RegionKey& key) = 0;
   virtual std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) = 0;
-  // Keys only (cheap), for listing what exists.
+  // Keys only (cheap, no blobs), for listing what exists.
+  virtual std::vector<ChunkKey> chunkKeys() = 0;
   virtual std::vector<RegionKey> regionKeys() = 0;
 
   virtual StoreExtent extent() = 0;

@@ -36,6 +36,7 @@ class SqliteMapStore : public MapStore {
   std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) override;
   std::optional<ObstacleRegion> region(const RegionKey& key) override;
   std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) override;
+  std::vector<ChunkKey> chunkKeys() override;
   std::vector<RegionKey> regionKeys() override;
   StoreExtent extent() override;
   void clear() override;

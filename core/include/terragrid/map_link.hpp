@@ -1,0 +1,44 @@
+#pragma once
+// MapLink: how the live map talks to a map that outlives it (the store), without knowing what
+// that is (core has no database code). The TerrainMapper calls it on the ingest thread; every
+// call must return at once — no I/O, no waiting for a writer — so that a scan's labels never
+// wait for the store (ARCHITECTURE "Data flow", step 5).
+//
+// Per scan, in this order:
+//   1. while the grid moves: storedCell() for every cell that enters the window (a cell the link
+//      has at hand takes its stored height and confidence instead of the base plane);
+//   2. after the labels: cellsLeft() with every cell that left the window in this scan's move,
+//      with the values it had when it left;
+//   3. after the reader copies are published: scanPublished() with the vehicle position.
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+#include "terragrid/terrain_lattice.hpp"
+
+namespace terragrid {
+
+struct DepartedCell {
+  CellIndex index;
+  TerrainCell value;
+};
+
+class MapLink {
+ public:
+  virtual ~MapLink() = default;
+
+  // A new window is about to be placed around (x, y) (the first scan, after a reset or a
+  // teleport): the link may make the cells of that square ready now. This is the one call that
+  // may wait for storage (once per placement; bounded by the window's chunks).
+  virtual void windowPlaced(double x, double y, double half_size_m) = 0;
+  // The stored cell at `index`, if the link has it at hand (never waits).
+  virtual bool storedCell(const CellIndex& index, TerrainCell& out) = 0;
+  // The cells that left the window in this scan's move (the link may take them by swap); the
+  // window is now centred at `window_position` (the grid position, see SlidingGrid).
+  virtual void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
+                         const Eigen::Vector2d& window_position) = 0;
+  // The reader copies of `scan` are published; the vehicle is at `vehicle` (map frame).
+  virtual void scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) = 0;
+};
+
+}  // namespace terragrid

@@ -1,0 +1,180 @@
+#pragma once
+// MapKeeper: keeps the live map (TerrainMapper) and a MapStore in step, on a thread of its own,
+// so that no scan's labels wait for storage (ARCHITECTURE "Data flow", step 5).
+//
+// Terrain (the MapLink calls come on the ingest thread and never wait for I/O):
+// - cells that leave the window go into the ChunkCache at once (dirty);
+// - every checkpoint_interval_s the thread writes, in one transaction, every dirty chunk and
+//   every chunk under the live window (the newest published window, cells the vehicle has
+//   driven out of since excluded: their departure values are newer), plus the obstacle regions;
+// - chunks within window/2 + prefetch_margin_m of the vehicle are read ahead into the cache; a
+//   cell entering the window whose chunk is in the cache starts from its stored height and
+//   confidence. A chunk not read in time (the vehicle outran the prefetch, or the store failed)
+//   leaves its cells to start from the base plane, as without a store, and counts as a
+//   prior miss; only the first placement of a window (start, reset) reads its chunks at once.
+// Obstacles: the live octree keeps the regions within keep_radius_m (its own radius trim is off);
+// a region wholly farther away is taken out of the tree and written, and a stored region coming
+// back within the radius is loaded back (filling only voxels the live tree does not know).
+//
+// Faults: a failed write (full disk, I/O error) changes nothing stored; the data stays in memory
+// (dirty chunks, taken regions), labelling goes on, the error shows in status(), and the next
+// interval retries. Past max_backlog_chunks dirty chunks the ones farthest from the vehicle are
+// dropped (counted in chunks_dropped).
+#include <atomic>
+#include <condition_variable>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <string>
+#include <thread>
+
+#include "terragrid/map_link.hpp"
+#include "terragrid/store/chunk_cache.hpp"
+#include "terragrid/store/map_store.hpp"
+#include "terragrid/terrain_mapper.hpp"
+
+namespace terragrid::store {
+
+struct KeeperOptions {
+  int chunk_cells = 32;
+  double region_size_m = 51.2;
+  double checkpoint_interval_s = 5.0;
+  double prefetch_margin_m = 30.0;
+  std::size_t max_backlog_chunks = 65536;
+};
+
+struct KeeperStatus {
+  std::string location;
+  std::uint64_t checkpoints = 0;
+  std::uint64_t chunks_written = 0;
+  std::uint64_t regions_written = 0;
+  std::uint64_t regions_loaded = 0;
+  std::uint64_t write_errors = 0;
+  std::uint64_t read_errors = 0;
+  std::uint64_t chunks_dropped = 0;
+  std::size_t backlog_chunks = 0;   // dirty chunks not yet committed
+  std::size_t backlog_regions = 0;  // regions taken out of the tree, not yet committed
+  std::size_t cached_chunks = 0;
+  std::uint64_t prior_cells = 0;           // entering cells that took a stored value
+  std::uint64_t prior_misses = 0;          // entering cells whose stored chunk was not ready
+  std::int64_t last_checkpoint_scan = -1;  // the newest scan the last commit covers
+  double last_checkpoint_ms = 0.0;
+  double last_checkpoint_age_s = -1.0;  // seconds since the last commit (−1: none yet)
+  std::string last_error;               // empty after a successful commit
+  StoreExtent extent;                   // after the last commit
+};
+
+// Cells of a box on the lattice, north up: row 0 is the northernmost row of cells.
+struct TerrainRaster {
+  TerrainLattice lattice;
+  std::int64_t ix0 = 0;  // lattice column of raster column 0 (west)
+  std::int64_t iy1 = 0;  // lattice row of raster row 0 (north)
+  int columns = 0, rows = 0;
+  std::vector<TerrainCell> cells;   // rows × columns
+  std::vector<std::uint8_t> known;  // 1 where observed and confident (as tiles show it)
+  double west() const { return lattice.corner.x() + static_cast<double>(ix0) * lattice.resolution; }
+  double north() const {
+    return lattice.corner.y() + static_cast<double>(iy1 + 1) * lattice.resolution;
+  }
+};
+
+// The metric extent of everything known (live window ∪ store), map frame.
+struct MapBounds {
+  double west = 0, south = 0, east = 0, north = 0;
+};
+
+class MapKeeper final : public MapLink {
+ public:
+  // Adopts the store's layout (fixing the mapper's lattice) or, on an empty store, the mapper's
+  // first window's; attaches itself to the mapper and starts its thread. Throws StoreError when
+  // the stored layout disagrees with the configuration (naming both).
+  MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions& options);
+  ~MapKeeper() override;
+
+  // MapLink (ingest thread).
+  void windowPlaced(double x, double y, double half_size_m) override;
+  bool storedCell(const CellIndex& index, TerrainCell& out) override;
+  void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
+                 const Eigen::Vector2d& window_position) override;
+  void scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) override;
+
+  // Writes the live map now and waits for the commit; false (error in status()) when it failed.
+  bool checkpointNow();
+  // Stops the thread and writes everything (up to 3 attempts); false if the last one failed.
+  bool stop();
+  // POST /map/reset (ingest thread, between scans): runs `reset_live` (which empties the live
+  // window and octree) with no checkpoint in between; `all` also wipes the store and the cache.
+  void onReset(bool all, const std::function<void()>& reset_live);
+
+  KeeperStatus status() const;
+  MapStore& store() { return store_; }
+  const KeeperOptions& options() const { return options_; }
+
+  // ---- readers (any thread): the live window first, then the cache, then the store ----------
+  // The cell at a map position; false when nothing is known there.
+  bool cellAt(double x, double y, TerrainCell& out, bool* from_live = nullptr);
+  // The cells of a box (map metres, inclusive of every cell it touches); throws
+  // std::length_error past max_cells.
+  TerrainRaster raster(double min_x, double min_y, double max_x, double max_y,
+                       std::size_t max_cells);
+  // A square window of size × size cells of `pixel` metres whose cells are sampled from the map
+  // at their centres (for tiles: pass the tile's pixel grid). Null before any lattice exists.
+  std::shared_ptr<const TerrainView> sampledView(double west, double north, double pixel, int size);
+  std::optional<MapBounds> bounds();
+  // The obstacle map of a box (whole map: infinite box) as one OctoMap file; `origin` is the
+  // map position of the file's (0, 0, 0) (non-zero only for maps wider than ±6553.6 m).
+  std::string octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                         Eigen::Vector3d& origin);
+
+ private:
+  void run();
+  bool checkpoint(bool final);
+  void prefetch(const Eigen::Vector2d& at);
+  void maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch);
+  void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
+  void trimBacklog(const Eigen::Vector2d& at);
+  double nowSeconds() const;
+  bool regionFar(const RegionKey& k, const Eigen::Vector2d& at) const;
+  const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);
+
+  MapStore& store_;
+  TerrainMapper& mapper_;
+  KeeperOptions options_;
+  ChunkCache cache_;
+  std::optional<MapLayout> currentLayout() const;
+  mutable std::mutex layout_mutex_;
+  std::optional<MapLayout> layout_;  // written with the first checkpoint on an empty store
+  bool layout_written_ = false;
+
+  // Ingest-thread state the keeper reads (under cache_.mutex()).
+  Eigen::Vector2d window_position_ = Eigen::Vector2d::Zero();
+  double window_half_ = 0.0;
+  bool window_placed_ = false;
+  std::uint64_t last_scan_ = 0;
+  bool any_scan_ = false;
+  Eigen::Vector2d vehicle_ = Eigen::Vector2d::Zero();
+
+  // Regions (under work_mutex_): which stored regions are in the live tree, taken ones waiting.
+  std::mutex work_mutex_;  // one checkpoint / maintenance at a time, and resets
+  std::set<RegionKey> stored_regions_;
+  std::set<RegionKey> loaded_regions_;
+  std::map<RegionKey, ObstacleRegion> taken_regions_;
+  Eigen::Vector2d last_region_check_ = Eigen::Vector2d::Constant(1e300);
+
+  mutable std::mutex status_mutex_;
+  KeeperStatus status_;
+  std::chrono::steady_clock::time_point last_commit_;
+  std::atomic<std::uint64_t> prior_cells_{0}, prior_misses_{0};
+
+  std::mutex wake_mutex_;
+  std::condition_variable wake_cv_;
+  bool wake_ = false;
+  bool stopping_ = false;
+  bool stopped_ = false;
+  std::thread thread_;
+};
+
+}  // namespace terragrid::store

@@ -1,0 +1,854 @@
+#include "terragrid/store/map_keeper.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace terragrid::store {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double msSince(Clock::time_point t) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+bool knownCell(const TerrainCell& c) { return c.observed > 0.f && c.confidence >= 1e-4f; }
+
+std::string layoutText(const MapLayout& l) {
+  char buf[256];
+  std::snprintf(buf, sizeof(buf),
+                "grid resolution %.9g m, chunk %d cells, region %.9g m, octree resolution %.9g m",
+                l.lattice.resolution, l.chunk_cells, l.region_size_m, l.octree_resolution_m);
+  return buf;
+}
+
+}  // namespace
+
+MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions& options)
+    : store_(store), mapper_(mapper), options_(options), cache_(options.chunk_cells) {
+  const Config& config = mapper.config();
+  MapLayout wanted;
+  // The grid keeps its cell size as a float (GroundSegmenter): so does the layout.
+  wanted.lattice.resolution = static_cast<double>(static_cast<float>(config.grid.resolution_m));
+  wanted.chunk_cells = options.chunk_cells;
+  wanted.region_size_m = options.region_size_m;
+  wanted.octree_resolution_m = config.octree.resolution_m;
+  if (const auto stored = store.layout()) {
+    MapLayout same = wanted;
+    same.lattice.corner = stored->lattice.corner;
+    if (!(same == *stored))
+      throw StoreError(StoreError::Kind::kSchema,
+                       "map store " + store.location() + " was written with " +
+                           layoutText(*stored) + "; this configuration has " + layoutText(wanted) +
+                           " (use the same settings, another store.path, or reset it)");
+    layout_ = *stored;
+    layout_written_ = true;
+    mapper.setLattice(stored->lattice);
+  }
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (const ChunkKey& k : store.chunkKeys()) cache_.storedKeys().insert(k);
+  }
+  for (const RegionKey& k : store.regionKeys()) stored_regions_.insert(k);
+  status_.location = store.location();
+  status_.extent = store.extent();
+  if (config.octree.enabled && config.octree.keep_radius_m > 0.0)
+    mapper.octree().setRadiusTrim(false);  // whole regions move to the store instead
+  mapper.setLink(this);
+  last_commit_ = Clock::now();
+  thread_ = std::thread([this] { run(); });
+}
+
+MapKeeper::~MapKeeper() { stop(); }
+
+std::optional<MapLayout> MapKeeper::currentLayout() const {
+  std::lock_guard lock(layout_mutex_);
+  return layout_;
+}
+
+double MapKeeper::nowSeconds() const {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+// ---- MapLink (ingest thread) --------------------------------------------------------------------
+
+void MapKeeper::windowPlaced(double x, double y, double half_size_m) {
+  {
+    std::lock_guard lock(cache_.mutex());
+    window_position_ = {x, y};
+    window_half_ = half_size_m;
+    window_placed_ = true;
+  }
+  const auto layout = currentLayout();
+  if (!layout) return;  // an empty store: nothing to read
+  const TerrainLattice& l = layout->lattice;
+  loadChunks(cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
+             cache_.keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
+}
+
+bool MapKeeper::storedCell(const CellIndex& index, TerrainCell& out) {
+  const ChunkKey k = cache_.keyOf(index);
+  std::lock_guard lock(cache_.mutex());
+  if (CachedChunk* chunk = cache_.find(k)) {
+    const std::size_t i = cache_.slotOf(index, k);
+    if (chunk->have[i]) {
+      out = chunk->cells[i];
+      prior_cells_.fetch_add(1, std::memory_order_relaxed);
+      return true;
+    }
+    if (chunk->loaded) return false;
+  }
+  if (cache_.storedKeys().count(k)) prior_misses_.fetch_add(1, std::memory_order_relaxed);
+  return false;
+}
+
+void MapKeeper::cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
+                          const Eigen::Vector2d& window_position) {
+  const double now = nowSeconds();
+  std::lock_guard lock(cache_.mutex());
+  for (const DepartedCell& d : cells) cache_.put(d.index, d.value, now);
+  window_position_ = window_position;
+  last_scan_ = scan;
+}
+
+void MapKeeper::scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) {
+  {
+    std::lock_guard lock(cache_.mutex());
+    vehicle_ = vehicle.head<2>();
+    last_scan_ = scan;
+    any_scan_ = true;
+  }
+  {
+    std::lock_guard lock(wake_mutex_);
+    wake_ = true;
+  }
+  wake_cv_.notify_one();
+}
+
+// ---- the thread
+// -----------------------------------------------------------------------------------
+
+void MapKeeper::run() {
+  const auto interval = std::chrono::duration_cast<Clock::duration>(
+      std::chrono::duration<double>(options_.checkpoint_interval_s));
+  auto next_checkpoint = Clock::now() + interval;
+  Eigen::Vector2d last_prefetch = Eigen::Vector2d::Constant(1e300);
+  const double chunk_m =
+      options_.chunk_cells *
+      static_cast<double>(static_cast<float>(mapper_.config().grid.resolution_m));
+  for (;;) {
+    {
+      std::unique_lock lock(wake_mutex_);
+      wake_cv_.wait_until(lock, next_checkpoint, [&] { return wake_ || stopping_; });
+      if (stopping_) return;
+      wake_ = false;
+    }
+    Eigen::Vector2d at;
+    bool moving = false;
+    {
+      std::lock_guard lock(cache_.mutex());
+      at = vehicle_;
+      moving = any_scan_;
+    }
+    try {
+      if (moving && (at - last_prefetch).norm() >= 0.5 * chunk_m) {
+        prefetch(at);
+        last_prefetch = at;
+      }
+      if (moving && (at - last_region_check_).norm() >= 0.25 * options_.region_size_m) {
+        std::lock_guard work(work_mutex_);
+        maintainRegions(at, nullptr);
+        last_region_check_ = at;
+      }
+    } catch (const StoreError& e) {
+      std::lock_guard lock(status_mutex_);
+      status_.read_errors += 1;
+      status_.last_error = e.what();
+    }
+    if (Clock::now() >= next_checkpoint) {
+      checkpoint(false);
+      next_checkpoint = Clock::now() + interval;
+    }
+  }
+}
+
+void MapKeeper::loadChunks(const ChunkKey& lo, const ChunkKey& hi) {
+  std::vector<ChunkKey> wanted;
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (std::int64_t cx = lo.cx; cx <= hi.cx; ++cx)
+      for (std::int64_t cy = lo.cy; cy <= hi.cy; ++cy) {
+        const ChunkKey k{cx, cy};
+        if (!cache_.storedKeys().count(k)) continue;
+        const CachedChunk* c = cache_.find(k);
+        if (c == nullptr || !c->loaded) wanted.push_back(k);
+      }
+  }
+  for (const ChunkKey& k : wanted) {
+    const auto stored = store_.chunk(k);  // outside the lock: the ingest thread never waits on I/O
+    std::lock_guard lock(cache_.mutex());
+    if (stored) {
+      cache_.merge(*stored);
+    } else if (CachedChunk* c = cache_.find(k)) {
+      c->loaded = true;
+    }
+  }
+}
+
+void MapKeeper::prefetch(const Eigen::Vector2d& at) {
+  const auto layout = currentLayout();
+  if (!layout) return;
+  double half = 0.0;
+  {
+    std::lock_guard lock(cache_.mutex());
+    half = window_half_;
+  }
+  if (half <= 0.0) half = 0.5 * mapper_.config().grid.size_m;
+  const double reach = half + options_.prefetch_margin_m;
+  const TerrainLattice& l = layout->lattice;
+  loadChunks(cache_.keyOf(l.cellOf(at.x() - reach, at.y() - reach)),
+             cache_.keyOf(l.cellOf(at.x() + reach, at.y() + reach)));
+}
+
+bool MapKeeper::regionFar(const RegionKey& k, const Eigen::Vector2d& at) const {
+  const double radius = mapper_.config().octree.keep_radius_m;
+  if (radius <= 0.0) return false;
+  const double s = options_.region_size_m;
+  const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
+  const double dx = std::max({x0 - at.x(), 0.0, at.x() - (x0 + s)});
+  const double dy = std::max({y0 - at.y(), 0.0, at.y() - (y0 + s)});
+  return std::hypot(dx, dy) > radius;
+}
+
+// Caller holds work_mutex_.
+void MapKeeper::maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch) {
+  if (!mapper_.config().octree.enabled) return;
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m;
+  const double now = nowSeconds();
+  auto loadStored = [&](const RegionKey& k) {
+    if (loaded_regions_.count(k)) return;
+    if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
+      octree.loadRegion(k.rx, k.ry, s, t->second.octree);
+      taken_regions_.erase(t);  // back in the tree: the next checkpoint writes it from there
+    } else if (stored_regions_.count(k)) {
+      if (const auto r = store_.region(k)) {
+        try {
+          octree.loadRegion(k.rx, k.ry, s, r->octree);
+        } catch (const std::invalid_argument& e) {
+          throw StoreError(StoreError::Kind::kCorrupt, "map store " + store_.location() +
+                                                           ": obstacle region (" +
+                                                           std::to_string(k.rx) + ", " +
+                                                           std::to_string(k.ry) + "): " + e.what());
+        }
+        std::lock_guard lock(status_mutex_);
+        status_.regions_loaded += 1;
+      }
+    }
+    loaded_regions_.insert(k);
+  };
+  // Out: regions wholly beyond the radius (a stored one merged first, so nothing is overwritten).
+  for (const auto& [rx, ry] : octree.liveRegions(s)) {
+    const RegionKey k{rx, ry};
+    if (!regionFar(k, at)) continue;
+    loadStored(k);
+    ObstacleRegion r;
+    r.key = k;
+    r.updated_s = now;
+    r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
+    r.octree = octree.regionSnapshot(rx, ry, s, true);
+    loaded_regions_.erase(k);
+    if (!r.octree.empty()) taken_regions_[k] = std::move(r);
+  }
+  // In: stored (or taken) regions back within the radius.
+  std::vector<RegionKey> near;
+  for (const RegionKey& k : stored_regions_)
+    if (!regionFar(k, at) && !loaded_regions_.count(k)) near.push_back(k);
+  for (const auto& [k, r] : taken_regions_)
+    if (!regionFar(k, at) && !loaded_regions_.count(k)) near.push_back(k);
+  for (const RegionKey& k : near) loadStored(k);
+  if (!batch) return;
+  for (const auto& [rx, ry] : octree.liveRegions(s)) {
+    const RegionKey k{rx, ry};
+    loadStored(k);  // a stored region the live tree grew into before it was loaded
+    ObstacleRegion r;
+    r.key = k;
+    r.updated_s = now;
+    r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
+    r.octree = octree.regionSnapshot(rx, ry, s, false);
+    if (!r.octree.empty()) batch->regions.push_back(std::move(r));
+  }
+  for (const auto& [k, r] : taken_regions_) batch->regions.push_back(r);
+}
+
+bool MapKeeper::checkpointNow() { return checkpoint(false); }
+
+bool MapKeeper::checkpoint(bool final) {
+  std::lock_guard work(work_mutex_);
+  const auto start = Clock::now();
+  const auto view = mapper_.terrain();
+  StoreBatch batch;
+  std::uint64_t scan = 0;
+  Eigen::Vector2d at;
+  bool any = false;
+  {
+    std::lock_guard lock(cache_.mutex());
+    scan = last_scan_;
+    at = vehicle_;
+    any = any_scan_;
+  }
+  const GridSnapshot& g = view->grid;
+  if (!layout_ && g.initialized) {
+    MapLayout l;
+    l.lattice = view->lattice;
+    l.chunk_cells = options_.chunk_cells;
+    l.region_size_m = options_.region_size_m;
+    l.octree_resolution_m = mapper_.config().octree.resolution_m;
+    std::lock_guard lock(layout_mutex_);
+    layout_ = l;
+  }
+  if (layout_ && !layout_written_) batch.layout = layout_;
+  // The live window over the cache, except cells the vehicle has left since this copy (their
+  // departure values are newer than the copy).
+  std::vector<ChunkKey> partial;
+  if (layout_ && g.initialized) {
+    const double now = nowSeconds();
+    const TerrainLattice& l = layout_->lattice;
+    std::lock_guard lock(cache_.mutex());
+    const Eigen::Vector2d p = window_position_;
+    const double half = window_half_ > 0.0 ? window_half_ : 0.5 * g.length();
+    for (int r = 0; r < g.cells; ++r) {
+      for (int c = 0; c < g.cells; ++c) {
+        const Eigen::Vector2d centre = g.cellCentre(r, c);
+        if (std::abs(centre.x() - p.x()) >= half || std::abs(centre.y() - p.y()) >= half) continue;
+        const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
+        const TerrainCell cell{g.height[i], g.confidence[i],
+                               g.observed.empty() ? 1.f : g.observed[i],
+                               g.obstacles.empty() ? 0.f : g.obstacles[i]};
+        cache_.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
+      }
+    }
+    for (auto& [k, chunk] : cache_.chunks())
+      if (chunk.dirty && !chunk.loaded) partial.push_back(k);
+  }
+  // A partial chunk needs the stored one under it before it may be written.
+  bool read_failed = false;
+  try {
+    for (const ChunkKey& k : partial) {
+      const auto stored = store_.chunk(k);
+      std::lock_guard lock(cache_.mutex());
+      if (stored) {
+        cache_.merge(*stored);
+      } else if (CachedChunk* c = cache_.find(k)) {
+        c->loaded = true;
+      }
+    }
+  } catch (const StoreError& e) {
+    read_failed = true;
+    std::lock_guard lock(status_mutex_);
+    status_.read_errors += 1;
+    status_.last_error = e.what();
+  }
+  std::vector<std::pair<ChunkKey, std::uint64_t>> versions;
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (auto& [k, chunk] : cache_.chunks()) {
+      if (!chunk.dirty || !chunk.loaded) continue;
+      batch.chunks.push_back({k, chunk.updated_s, chunk.cells});
+      versions.emplace_back(k, chunk.version);
+    }
+  }
+  try {
+    if (any) maintainRegions(at, &batch);
+  } catch (const StoreError& e) {
+    read_failed = true;
+    std::lock_guard lock(status_mutex_);
+    status_.read_errors += 1;
+    status_.last_error = e.what();
+  }
+  bool ok = true;
+  std::string error;
+  StoreError::Kind kind = StoreError::Kind::kWrite;
+  try {
+    store_.write(batch);
+  } catch (const StoreError& e) {
+    ok = false;
+    error = e.what();
+    kind = e.kind();
+  }
+  (void)kind;
+  const double ms = msSince(start);
+  if (ok) {
+    if (batch.layout) layout_written_ = true;
+    {
+      std::lock_guard lock(cache_.mutex());
+      for (const auto& [k, version] : versions) {
+        CachedChunk* c = cache_.find(k);
+        if (c && c->version == version) c->dirty = false;
+        cache_.storedKeys().insert(k);
+      }
+    }
+    for (const ObstacleRegion& r : batch.regions) {
+      stored_regions_.insert(r.key);
+      const auto t = taken_regions_.find(r.key);
+      if (t == taken_regions_.end()) {
+        // A live region written now is the stored version: nothing to merge when it comes back.
+        loaded_regions_.insert(r.key);
+      } else if (t->second.updated_s == r.updated_s) {
+        taken_regions_.erase(t);  // out of the tree and now in the store
+      }
+    }
+  }
+  trimBacklog(at);
+  StoreExtent extent;
+  bool have_extent = false;
+  if (ok) {
+    try {
+      extent = store_.extent();
+      have_extent = true;
+    } catch (const StoreError&) {
+    }
+  }
+  std::size_t backlog = 0, cached = 0;
+  {
+    std::lock_guard lock(cache_.mutex());
+    cached = cache_.chunks().size();
+    for (const auto& [k, c] : cache_.chunks()) backlog += c.dirty;
+  }
+  std::lock_guard lock(status_mutex_);
+  status_.backlog_chunks = backlog;
+  status_.backlog_regions = taken_regions_.size();
+  status_.cached_chunks = cached;
+  if (ok) {
+    status_.checkpoints += 1;
+    status_.chunks_written += batch.chunks.size();
+    status_.regions_written += batch.regions.size();
+    status_.last_checkpoint_scan = any ? static_cast<std::int64_t>(scan) : -1;
+    status_.last_checkpoint_ms = ms;
+    if (!read_failed) status_.last_error.clear();
+    if (have_extent) status_.extent = extent;
+    last_commit_ = Clock::now();
+  } else {
+    status_.write_errors += 1;
+    status_.last_error = error;
+  }
+  (void) final;
+  return ok && !read_failed;
+}
+
+// Keeps the cache near the vehicle: clean chunks far away go (the store has them); past the
+// backlog bound, the dirty chunks farthest away are dropped and counted.
+void MapKeeper::trimBacklog(const Eigen::Vector2d& at) {
+  const auto layout = currentLayout();
+  if (!layout) return;
+  const TerrainLattice& l = layout->lattice;
+  const double n = options_.chunk_cells * l.resolution;
+  double half = 0.5 * mapper_.config().grid.size_m;
+  std::lock_guard lock(cache_.mutex());
+  if (window_half_ > 0.0) half = window_half_;
+  const double keep = half + 3.0 * options_.prefetch_margin_m + n;
+  auto distance = [&](const ChunkKey& k) {
+    const double cx = l.corner.x() + (static_cast<double>(k.cx) + 0.5) * n;
+    const double cy = l.corner.y() + (static_cast<double>(k.cy) + 0.5) * n;
+    return std::max(std::abs(cx - at.x()), std::abs(cy - at.y()));
+  };
+  auto& chunks = cache_.chunks();
+  std::vector<std::pair<double, ChunkKey>> dirty;
+  for (auto it = chunks.begin(); it != chunks.end();) {
+    const double d = distance(it->first);
+    if (!it->second.dirty && d > keep) {
+      it = chunks.erase(it);
+      continue;
+    }
+    if (it->second.dirty) dirty.emplace_back(d, it->first);
+    ++it;
+  }
+  if (dirty.size() <= options_.max_backlog_chunks) return;
+  std::sort(dirty.begin(), dirty.end(),
+            [](const auto& a, const auto& b) { return a.first > b.first; });
+  const std::size_t drop = dirty.size() - options_.max_backlog_chunks;
+  for (std::size_t i = 0; i < drop; ++i) chunks.erase(dirty[i].second);
+  std::lock_guard s(status_mutex_);
+  status_.chunks_dropped += drop;
+}
+
+bool MapKeeper::stop() {
+  {
+    std::lock_guard lock(wake_mutex_);
+    if (stopped_) return true;
+    stopping_ = true;
+  }
+  wake_cv_.notify_all();
+  if (thread_.joinable()) thread_.join();
+  bool ok = false;
+  for (int attempt = 0; attempt < 3 && !ok; ++attempt) ok = checkpoint(true);
+  mapper_.setLink(nullptr);
+  std::lock_guard lock(wake_mutex_);
+  stopped_ = true;
+  return ok;
+}
+
+void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
+  std::lock_guard work(work_mutex_);
+  if (all) store_.clear();  // throws StoreError: then nothing is reset
+  reset_live();
+  loaded_regions_.clear();  // the live tree is empty now
+  last_region_check_ = Eigen::Vector2d::Constant(1e300);
+  {
+    std::lock_guard lock(cache_.mutex());
+    window_placed_ = false;
+    any_scan_ = false;
+  }
+  if (!all) return;
+  taken_regions_.clear();
+  stored_regions_.clear();
+  {
+    std::lock_guard lock(layout_mutex_);
+    layout_.reset();
+  }
+  layout_written_ = false;
+  {
+    std::lock_guard lock(cache_.mutex());
+    cache_.chunks().clear();
+    cache_.storedKeys().clear();
+  }
+  std::lock_guard lock(status_mutex_);
+  status_.extent = StoreExtent{};
+  status_.backlog_chunks = 0;
+  status_.backlog_regions = 0;
+}
+
+KeeperStatus MapKeeper::status() const {
+  std::lock_guard lock(status_mutex_);
+  KeeperStatus s = status_;
+  s.prior_cells = prior_cells_.load();
+  s.prior_misses = prior_misses_.load();
+  if (s.checkpoints > 0)
+    s.last_checkpoint_age_s = std::chrono::duration<double>(Clock::now() - last_commit_).count();
+  return s;
+}
+
+// ---- readers ------------------------------------------------------------------------------------
+
+namespace {
+
+// Cells of the live window by lattice index.
+bool liveCell(const TerrainView& view, const TerrainLattice& l, const CellIndex& i,
+              TerrainCell& out) {
+  const GridSnapshot& g = view.grid;
+  if (!g.initialized) return false;
+  const Eigen::Vector2d c = l.centre(i);
+  int r = 0, col = 0;
+  if (!g.cellOf(c.x(), c.y(), r, col)) return false;
+  const std::size_t k = static_cast<std::size_t>(r) * g.cells + col;
+  out = {g.height[k], g.confidence[k], g.observed.empty() ? 1.f : g.observed[k],
+         g.obstacles.empty() ? 0.f : g.obstacles[k]};
+  return true;
+}
+
+}  // namespace
+
+bool MapKeeper::cellAt(double x, double y, TerrainCell& out, bool* from_live) {
+  const auto view = mapper_.terrain();
+  if (from_live) *from_live = false;
+  int r = 0, c = 0;
+  if (view->grid.initialized && view->grid.cellOf(x, y, r, c)) {
+    const std::size_t k = static_cast<std::size_t>(r) * view->grid.cells + c;
+    const GridSnapshot& g = view->grid;
+    out = {g.height[k], g.confidence[k], g.observed.empty() ? 1.f : g.observed[k],
+           g.obstacles.empty() ? 0.f : g.obstacles[k]};
+    if (from_live) *from_live = true;
+    return true;
+  }
+  const auto layout = currentLayout();
+  if (!layout) return false;
+  const TerrainLattice l = layout->lattice;
+  const CellIndex i = l.cellOf(x, y);
+  const ChunkKey k = cache_.keyOf(i);
+  {
+    std::lock_guard lock(cache_.mutex());
+    if (CachedChunk* chunk = cache_.find(k)) {
+      const std::size_t s = cache_.slotOf(i, k);
+      if (chunk->have[s]) {
+        out = chunk->cells[s];
+        return true;
+      }
+      if (chunk->loaded) return false;
+    }
+    if (!cache_.storedKeys().count(k)) return false;
+  }
+  const auto stored = store_.chunk(k);
+  if (!stored) return false;
+  out = stored->cells[cache_.slotOf(i, k)];
+  return true;
+}
+
+TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double max_y,
+                                std::size_t max_cells) {
+  TerrainRaster out;
+  const auto view = mapper_.terrain();
+  const auto layout = currentLayout();
+  if (layout) {
+    out.lattice = layout->lattice;
+  } else if (view->grid.initialized) {
+    out.lattice = view->lattice;
+  } else {
+    return out;
+  }
+  const TerrainLattice& l = out.lattice;
+  const CellIndex lo = l.cellOf(min_x, min_y), hi = l.cellOf(max_x, max_y);
+  const double columns = static_cast<double>(hi.ix - lo.ix + 1);
+  const double rows = static_cast<double>(hi.iy - lo.iy + 1);
+  if (!(columns > 0 && rows > 0)) return out;
+  if (columns * rows > static_cast<double>(max_cells))
+    throw std::length_error("the box holds " +
+                            std::to_string(static_cast<long long>(columns * rows)) +
+                            " cells, more than " + std::to_string(max_cells));
+  out.ix0 = lo.ix;
+  out.iy1 = hi.iy;
+  out.columns = static_cast<int>(columns);
+  out.rows = static_cast<int>(rows);
+  const std::size_t total = static_cast<std::size_t>(out.columns) * out.rows;
+  out.cells.assign(total, TerrainCell{});
+  out.known.assign(total, 0);
+  std::vector<std::uint8_t> have(total, 0);
+  for (int row = 0; row < out.rows; ++row)
+    for (int col = 0; col < out.columns; ++col) {
+      const std::size_t k = static_cast<std::size_t>(row) * out.columns + col;
+      have[k] = liveCell(*view, l, {out.ix0 + col, out.iy1 - row}, out.cells[k]);
+    }
+  if (!layout) {
+    for (std::size_t k = 0; k < total; ++k) out.known[k] = have[k] && knownCell(out.cells[k]);
+    return out;
+  }
+  const ChunkKey klo = cache_.keyOf(lo), khi = cache_.keyOf(hi);
+  const int n = cache_.chunkCells();
+  auto fill = [&](const ChunkKey& key, const std::vector<TerrainCell>& cells,
+                  const std::vector<std::uint8_t>* known_here) {
+    const std::int64_t x0 = std::max(key.cx * n, lo.ix), x1 = std::min(key.cx * n + n - 1, hi.ix);
+    const std::int64_t y0 = std::max(key.cy * n, lo.iy), y1 = std::min(key.cy * n + n - 1, hi.iy);
+    for (std::int64_t ix = x0; ix <= x1; ++ix)
+      for (std::int64_t iy = y0; iy <= y1; ++iy) {
+        const std::size_t k = static_cast<std::size_t>(out.iy1 - iy) * out.columns +
+                              static_cast<std::size_t>(ix - out.ix0);
+        if (have[k]) continue;
+        const std::size_t s = cache_.slotOf({ix, iy}, key);
+        if (known_here && !(*known_here)[s]) continue;
+        out.cells[k] = cells[s];
+        have[k] = 1;
+      }
+  };
+  std::vector<ChunkKey> from_store;
+  {
+    std::lock_guard lock(cache_.mutex());
+    auto visit = [&](const ChunkKey& key) {
+      if (const CachedChunk* c = cache_.find(key)) {
+        fill(key, c->cells, &c->have);
+        if (c->loaded) return;
+      }
+      if (cache_.storedKeys().count(key)) from_store.push_back(key);
+    };
+    const double box_chunks =
+        static_cast<double>(khi.cx - klo.cx + 1) * static_cast<double>(khi.cy - klo.cy + 1);
+    if (box_chunks <=
+        4.0 * static_cast<double>(cache_.chunks().size() + cache_.storedKeys().size())) {
+      for (std::int64_t cx = klo.cx; cx <= khi.cx; ++cx)
+        for (std::int64_t cy = klo.cy; cy <= khi.cy; ++cy) visit({cx, cy});
+    } else {  // a huge box over a small map: walk what exists instead
+      std::vector<ChunkKey> keys;
+      for (const auto& [k, c] : cache_.chunks()) keys.push_back(k);
+      for (const ChunkKey& k : cache_.storedKeys())
+        if (!cache_.find(k)) keys.push_back(k);
+      for (const ChunkKey& k : keys)
+        if (k.cx >= klo.cx && k.cx <= khi.cx && k.cy >= klo.cy && k.cy <= khi.cy) visit(k);
+    }
+  }
+  if (!from_store.empty()) {
+    std::sort(from_store.begin(), from_store.end());
+    // One query for the box when it is mostly wanted, else one per chunk.
+    const double box =
+        static_cast<double>(khi.cx - klo.cx + 1) * static_cast<double>(khi.cy - klo.cy + 1);
+    if (static_cast<double>(from_store.size()) * 2.0 >= box) {
+      for (const TerrainChunk& c : store_.chunks(klo, khi))
+        if (std::binary_search(from_store.begin(), from_store.end(), c.key))
+          fill(c.key, c.cells, nullptr);
+    } else {
+      for (const ChunkKey& k : from_store)
+        if (const auto c = store_.chunk(k)) fill(k, c->cells, nullptr);
+    }
+  }
+  for (std::size_t k = 0; k < total; ++k) out.known[k] = have[k] && knownCell(out.cells[k]);
+  return out;
+}
+
+std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double north, double pixel,
+                                                          int size) {
+  const auto view = mapper_.terrain();
+  const auto layout = currentLayout();
+  TerrainLattice l;
+  if (layout) {
+    l = layout->lattice;
+  } else if (view->grid.initialized) {
+    l = view->lattice;
+  } else {
+    return nullptr;
+  }
+  auto out = std::make_shared<TerrainView>();
+  GridSnapshot& g = out->grid;
+  g.cells = size;
+  g.resolution = pixel;
+  g.position = {west + 0.5 * size * pixel, north - 0.5 * size * pixel};
+  g.initialized = true;
+  g.scan_count = view->grid.scan_count;
+  out->lattice = l;
+  const std::size_t total = static_cast<std::size_t>(size) * size;
+  g.height.assign(total, 0.f);
+  g.confidence.assign(total, 0.f);
+  g.obstacles.assign(total, 0.f);
+  g.observed.assign(total, 0.f);
+  // The lattice cells under the pixel centres; a raster of the cells' bounding box would be far
+  // bigger at coarse zooms, so gather per needed chunk.
+  std::vector<CellIndex> idx(total);
+  for (int r = 0; r < size; ++r)
+    for (int c = 0; c < size; ++c) {
+      const Eigen::Vector2d p = g.cellCentre(r, c);
+      idx[static_cast<std::size_t>(r) * size + c] = l.cellOf(p.x(), p.y());
+    }
+  std::vector<std::uint8_t> have(total, 0);
+  for (std::size_t k = 0; k < total; ++k) {
+    TerrainCell cell;
+    if (liveCell(*view, l, idx[k], cell)) {
+      g.height[k] = cell.height;
+      g.confidence[k] = cell.confidence;
+      g.observed[k] = cell.observed;
+      g.obstacles[k] = cell.obstacles;
+      have[k] = 1;
+    }
+  }
+  if (!layout) return out;
+  // Needed chunks → pixels.
+  std::unordered_map<ChunkKey, std::vector<std::size_t>, ChunkKeyHash> wanted;
+  for (std::size_t k = 0; k < total; ++k)
+    if (!have[k]) wanted[cache_.keyOf(idx[k])].push_back(k);
+  auto fill = [&](const ChunkKey& key, const std::vector<TerrainCell>& cells,
+                  const std::vector<std::uint8_t>* known_here) {
+    for (std::size_t k : wanted[key]) {
+      if (have[k]) continue;
+      const std::size_t s = cache_.slotOf(idx[k], key);
+      if (known_here && !(*known_here)[s]) continue;
+      const TerrainCell& cell = cells[s];
+      g.height[k] = cell.height;
+      g.confidence[k] = cell.confidence;
+      g.observed[k] = cell.observed;
+      g.obstacles[k] = cell.obstacles;
+      have[k] = 1;
+    }
+  };
+  std::vector<ChunkKey> from_store;
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (const auto& [key, pixels] : wanted) {
+      if (const CachedChunk* c = cache_.find(key)) {
+        fill(key, c->cells, &c->have);
+        if (c->loaded) continue;
+      }
+      if (cache_.storedKeys().count(key)) from_store.push_back(key);
+    }
+  }
+  for (const ChunkKey& key : from_store)
+    if (const auto c = store_.chunk(key)) fill(key, c->cells, nullptr);
+  return out;
+}
+
+std::optional<MapBounds> MapKeeper::bounds() {
+  std::optional<MapBounds> b;
+  auto add = [&](double w, double s, double e, double n) {
+    if (!b) {
+      b = MapBounds{w, s, e, n};
+      return;
+    }
+    b->west = std::min(b->west, w);
+    b->south = std::min(b->south, s);
+    b->east = std::max(b->east, e);
+    b->north = std::max(b->north, n);
+  };
+  const auto view = mapper_.terrain();
+  const GridSnapshot& g = view->grid;
+  if (g.initialized) {
+    const double half = 0.5 * g.length();
+    add(g.position.x() - half, g.position.y() - half, g.position.x() + half, g.position.y() + half);
+  }
+  const auto layout = currentLayout();
+  if (!layout) return b;
+  const TerrainLattice& l = layout->lattice;
+  const double m = options_.chunk_cells * l.resolution;
+  auto addChunk = [&](const ChunkKey& lo, const ChunkKey& hi) {
+    add(l.corner.x() + static_cast<double>(lo.cx) * m,
+        l.corner.y() + static_cast<double>(lo.cy) * m,
+        l.corner.x() + static_cast<double>(hi.cx + 1) * m,
+        l.corner.y() + static_cast<double>(hi.cy + 1) * m);
+  };
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (const auto& [k, c] : cache_.chunks()) addChunk(k, k);
+  }
+  const StoreExtent e = status().extent;
+  if (e.chunks > 0) addChunk(e.chunk_min, e.chunk_max);
+  return b;
+}
+
+std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                  Eigen::Vector3d& origin) {
+  const double s = options_.region_size_m;
+  std::lock_guard work(work_mutex_);
+  auto inBox = [&](const RegionKey& k) {
+    const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
+    return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
+  };
+  // Stored regions the live tree has not merged, and taken ones (the live tree has the rest).
+  std::vector<RegionKey> keys;
+  for (const RegionKey& k : stored_regions_)
+    if (inBox(k) && !taken_regions_.count(k) && !loaded_regions_.count(k)) keys.push_back(k);
+  std::vector<ObstacleRegion> stored;
+  for (const RegionKey& k : keys)
+    if (auto r = store_.region(k)) stored.push_back(std::move(*r));
+  for (const auto& [k, r] : taken_regions_)
+    if (inBox(k)) stored.push_back(r);
+  std::vector<ObstacleOctree::StoredRegion> refs;
+  std::int64_t lo_x = std::numeric_limits<std::int64_t>::max(),
+               hi_x = std::numeric_limits<std::int64_t>::min();
+  std::int64_t lo_y = lo_x, hi_y = hi_x;
+  auto extend = [&](std::int64_t rx, std::int64_t ry) {
+    lo_x = std::min(lo_x, rx), hi_x = std::max(hi_x, rx);
+    lo_y = std::min(lo_y, ry), hi_y = std::max(hi_y, ry);
+  };
+  for (const ObstacleRegion& r : stored) {
+    refs.push_back({r.key.rx, r.key.ry, &r.octree});
+    extend(r.key.rx, r.key.ry);
+  }
+  for (const auto& [rx, ry] : mapper_.octree().liveRegions(s))
+    if (inBox({rx, ry})) extend(rx, ry);
+  // Regions per file side: the key range (65536 voxels) in regions, half each way of the centre.
+  const auto per_side =
+      static_cast<std::int64_t>(65536.0 * mapper_.config().octree.resolution_m / s);
+  std::int64_t shift_x = 0, shift_y = 0;
+  if (lo_x <= hi_x) {
+    if (hi_x - lo_x + 1 > per_side || hi_y - lo_y + 1 > per_side)
+      throw std::length_error("the obstacle map in the box spans more than " +
+                              std::to_string(per_side * s) +
+                              " m, the most one OctoMap file holds; ask for a smaller box");
+    // Origin 0 when everything fits around it, else the centre region's corner.
+    if (lo_x < -per_side / 2 || hi_x >= per_side / 2 || lo_y < -per_side / 2 ||
+        hi_y >= per_side / 2) {
+      shift_x = lo_x + (hi_x - lo_x + 1) / 2;
+      shift_y = lo_y + (hi_y - lo_y + 1) / 2;
+    }
+  }
+  origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
+  return mapper_.octree().exportMap(refs, s, min, max, full, shift_x, shift_y);
+}
+
+}  // namespace terragrid::store

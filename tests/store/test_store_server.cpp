@@ -1,0 +1,381 @@
+// The map store through a real terragrid-server: a real SQLite file in a temporary folder, real
+// HTTP on a loopback port, real SIGKILL. Scans come from the analytic scene of
+// tests/core/synthetic_scene.hpp (no ../shared needed): a 64-beam sensor driving along +x over
+// flat ground with boxes beside the road.
+#include <gtest/gtest.h>
+#include <octomap/OcTree.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <thread>
+
+#include "../core/synthetic_scene.hpp"
+#include "../server/server_process.hpp"
+#include "terragrid/pose.hpp"
+// httplib after Eigen (its <resolv.h> defines `_res`).
+#include <httplib.h>
+
+namespace terragrid {
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+
+class TempDir {
+ public:
+  TempDir() {
+    char name[] = "/tmp/terragrid_store_server_XXXXXX";
+    path_ = mkdtemp(name);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+test::SyntheticScene roadScene() {
+  test::SyntheticScene scene;
+  scene.azimuth_steps = 600;  // ~38k points per scan: quick, still dense enough for patches
+  for (int i = -6; i < 40; ++i) {
+    const float x = 10.f * static_cast<float>(i);
+    scene.boxes.push_back({{x, 6.f, 0.f}, {x + 2.f, 8.f, 1.5f}});
+    scene.boxes.push_back({{x + 5.f, -9.f, 0.f}, {x + 6.f, -8.f, 2.5f}});
+  }
+  return scene;
+}
+
+// The sensor at (x, y) over the scene's ground (axes aligned with the map).
+std::string poseAt(const test::SyntheticScene& scene, float x, float y) {
+  Pose p = Pose::Identity();
+  p.translation() = Eigen::Vector3d(x, y, scene.groundAt(x) + scene.sensor_height);
+  return poseToString(p);
+}
+
+std::string body(const PointCloud& cloud) {
+  std::string b(cloud.points.size() * 16, '\0');
+  for (std::size_t i = 0; i < cloud.points.size(); ++i) {
+    const float v[4] = {cloud.points[i].x, cloud.points[i].y, cloud.points[i].z,
+                        cloud.points[i].intensity};
+    std::memcpy(&b[i * 16], v, 16);
+  }
+  return b;
+}
+
+class StoreServer {
+ public:
+  explicit StoreServer(std::vector<std::string> args) {
+    server_ = std::make_unique<test::ServerProcess>(args);
+    if (!server_->ready()) return;
+    client_ = std::make_unique<httplib::Client>(server_->host(), server_->port());
+    client_->set_read_timeout(60, 0);
+  }
+  bool ready() const { return client_ != nullptr; }
+  httplib::Client& http() { return *client_; }
+  test::ServerProcess& process() { return *server_; }
+
+  // POSTs the scan seen from (x, y); the labels (empty on an error).
+  std::string drive(const test::SyntheticScene& scene, float x, float y) {
+    const PointCloud cloud = scene.scan(x, 0.f);
+    (void)y;
+    auto r = client_->Post(("/api/v1/scans?pose=" + poseAt(scene, x, 0.f)).c_str(),
+                           {{"Accept", "application/octet-stream"}}, body(cloud),
+                           "application/octet-stream");
+    if (!r || r->status != 200) return {};
+    return r->body;
+  }
+  json status() {
+    auto r = client_->Get("/api/v1/status");
+    return r && r->status == 200 ? json::parse(r->body) : json();
+  }
+  // Waits (bounded) until the octree has every scan.
+  void waitOctree() {
+    for (int i = 0; i < 1500; ++i) {
+      const json s = status();
+      if (!s.is_null() && s["octree_lag_scans"].get<std::uint64_t>() == 0) return;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    ADD_FAILURE() << "the octree did not catch up";
+  }
+  std::string get(const std::string& path, int expect = 200) {
+    auto r = client_->Get(path.c_str());
+    EXPECT_TRUE(r) << path;
+    if (!r) return {};
+    EXPECT_EQ(r->status, expect) << path << ": " << r->body.substr(0, 300);
+    return r->body;
+  }
+
+ private:
+  std::unique_ptr<test::ServerProcess> server_;
+  std::unique_ptr<httplib::Client> client_;
+};
+
+std::vector<std::string> storeArgs(const std::string& dir, double interval_s) {
+  return {"--set", "store.enabled=true",
+          "--set", "store.path=\"" + dir + "/map.sqlite\"",
+          "--set", "store.checkpoint_interval_s=" + std::to_string(interval_s)};
+}
+
+// The tiles around the drive (native zoom: 84.48 m per tile; one coarser zoom).
+std::vector<std::string> tilePaths() {
+  std::vector<std::string> out;
+  for (int x = -1; x <= 2; ++x)
+    for (int y = -1; y <= 0; ++y)
+      out.push_back("/api/v1/terrain/tiles/20/" + std::to_string(x) + "/" + std::to_string(y) +
+                    ".png");
+  out.push_back("/api/v1/terrain/tiles/18/0/-1.png");
+  out.push_back("/api/v1/terrain/tiles/18/0/0.png?layer=confidence&encoding=gray16");
+  return out;
+}
+
+// Occupied and free leaves of a .bt answer, by centre.
+std::map<std::tuple<long, long, long>, bool> leaves(const std::string& bt) {
+  std::istringstream in(bt);
+  octomap::OcTree tree(0.1);
+  EXPECT_TRUE(tree.readBinary(in));
+  std::map<std::tuple<long, long, long>, bool> out;
+  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+    // Expand to finest voxels so that a different pruning does not matter.
+    const double size = it.getSize(), res = tree.getResolution();
+    const int n = static_cast<int>(std::lround(size / res));
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j)
+        for (int k = 0; k < n; ++k) {
+          const double x = it.getX() - size / 2 + (i + 0.5) * res;
+          const double y = it.getY() - size / 2 + (j + 0.5) * res;
+          const double z = it.getZ() - size / 2 + (k + 0.5) * res;
+          out[{std::lround(x / res * 2), std::lround(y / res * 2), std::lround(z / res * 2)}] =
+              tree.isNodeOccupied(*it);
+        }
+  }
+  return out;
+}
+
+// Runs the server expecting it to stop at start; its exit status and stderr + stdout.
+std::pair<int, std::string> runToExit(const std::vector<std::string>& args) {
+  int out[2];
+  if (pipe(out) != 0) return {-1, ""};
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_adddup2(&actions, out[1], STDOUT_FILENO);
+  posix_spawn_file_actions_adddup2(&actions, out[1], STDERR_FILENO);
+  posix_spawn_file_actions_addclose(&actions, out[0]);
+  std::vector<std::string> all = {TERRAGRID_SERVER_BIN, "--port", "0"};
+  all.insert(all.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (auto& a : all) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  pid_t pid = -1;
+  const int rc = posix_spawn(&pid, argv[0], &actions, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&actions);
+  close(out[1]);
+  std::string text;
+  if (rc == 0) {
+    const auto deadline = Clock::now() + std::chrono::seconds(20);
+    char buf[512];
+    ssize_t n = 0;
+    while (Clock::now() < deadline && (n = read(out[0], buf, sizeof(buf))) > 0)
+      text.append(buf, static_cast<std::size_t>(n));
+    if (text.find("listening on") != std::string::npos) kill(pid, SIGKILL);  // it started
+  }
+  close(out[0]);
+  int status = 0;
+  if (rc == 0) waitpid(pid, &status, 0);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status), text};
+}
+
+// ---- labels: the store changes nothing where the vehicle has not been ---------------------------
+
+TEST(StoreServer, LabelsAreByteIdenticalWithTheStoreOnAndOffOnANewDrive) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer on(storeArgs(dir.path(), 0.3));
+  StoreServer off({});
+  ASSERT_TRUE(on.ready() && off.ready());
+  int differing = 0;
+  for (int i = 0; i < 90; ++i) {
+    const float x = 1.1f * static_cast<float>(i);  // cells leave the 120 m window from scan ~1
+    const std::string a = on.drive(scene, x, 0.f), b = off.drive(scene, x, 0.f);
+    ASSERT_FALSE(a.empty());
+    ASSERT_EQ(a.size(), b.size());
+    differing += a != b;
+  }
+  EXPECT_EQ(differing, 0) << "scans whose labels differ with the store on";
+  // Back over mapped ground: entering cells now come from the store.
+  for (int i = 0; i < 30; ++i) ASSERT_FALSE(on.drive(scene, 99.f - 3.f * i, 0.f).empty());
+  const json s = on.status()["store"];
+  EXPECT_TRUE(s["enabled"].get<bool>());
+  EXPECT_GT(s["prior_cells"].get<std::uint64_t>(), 0u) << s.dump();
+  EXPECT_GT(s["checkpoints"].get<std::uint64_t>(), 0u) << s.dump();
+  EXPECT_EQ(s["errors"].get<std::uint64_t>(), 0u) << s.dump();
+}
+
+// ---- kill -9: the map of the last checkpoint survives ------------------------------------------
+
+TEST(StoreServer, AfterSigkillTheRestartedServerServesTheLastCheckpoint) {
+  TempDir dir;
+  const auto scene = roadScene();
+  // No timed checkpoints: only the one asked for below, so the test knows what was committed.
+  const auto args = storeArgs(dir.path(), 3600.0);
+  std::map<std::string, std::string> tiles;
+  std::string bt, height_json, tilejson;
+  {
+    StoreServer s(args);
+    ASSERT_TRUE(s.ready());
+    for (int i = 0; i < 80; ++i) ASSERT_FALSE(s.drive(scene, 1.5f * i, 0.f).empty());
+    s.waitOctree();
+    auto r = s.http().Post("/api/v1/map/checkpoint", "", "application/json");
+    ASSERT_TRUE(r);
+    ASSERT_EQ(r->status, 200) << r->body;
+    for (const std::string& p : tilePaths()) tiles[p] = s.get(p);
+    bt = s.get("/api/v1/octree.bt");
+    height_json = s.get("/api/v1/terrain/height?x=5.2&y=-1.1");  // left the window long ago
+    // Later scans, never committed: lost by the kill (at most one checkpoint interval).
+    for (int i = 80; i < 95; ++i) ASSERT_FALSE(s.drive(scene, 1.5f * i, 0.f).empty());
+    kill(s.process().pid(), SIGKILL);
+  }
+  const auto start = Clock::now();
+  StoreServer s(args);
+  ASSERT_TRUE(s.ready());
+  const std::string first = s.get(tilePaths()[0]);
+  const double first_tile_s = std::chrono::duration<double>(Clock::now() - start).count();
+  std::printf("first tile %.3f s after the restart began\n", first_tile_s);
+  EXPECT_LT(first_tile_s, 2.0);
+  for (const std::string& p : tilePaths()) EXPECT_EQ(s.get(p), tiles[p]) << p;
+  const json h0 = json::parse(height_json),
+             h1 = json::parse(s.get("/api/v1/terrain/height?x=5.2&y=-1.1"));
+  EXPECT_EQ(h1["height"], h0["height"]);
+  EXPECT_EQ(h1["confidence"], h0["confidence"]);
+  EXPECT_EQ(h1["source"], "store");
+  const auto before = leaves(bt), after = leaves(s.get("/api/v1/octree.bt"));
+  EXPECT_GT(before.size(), 1000u);
+  EXPECT_EQ(after.size(), before.size());
+  std::size_t same = 0;
+  for (const auto& [k, occupied] : before) {
+    const auto it = after.find(k);
+    same += it != after.end() && it->second == occupied;
+  }
+  EXPECT_EQ(same, before.size());
+  // tiles.json covers the whole map, from the store.
+  const json tj = json::parse(s.get("/api/v1/terrain/tiles.json"));
+  ASSERT_TRUE(tj["extent_m"].is_array()) << tj.dump();
+  EXPECT_LT(tj["extent_m"][0].get<double>(), -50.0);
+  EXPECT_GT(tj["extent_m"][2].get<double>(), 170.0);
+  // A box of the octree.
+  const auto box = leaves(s.get("/api/v1/octree.bt?min=0,0,-5&max=30,20,5"));
+  EXPECT_GT(box.size(), 0u);
+  EXPECT_LT(box.size(), before.size());
+}
+
+// ---- a bad store stops the start, and is left alone
+// ----------------------------------------------
+
+TEST(StoreServer, ACorruptStoreStopsTheStartNamingTheFile) {
+  TempDir dir;
+  const std::string path = dir.path() + "/map.sqlite";
+  {
+    std::ofstream f(path, std::ios::binary);
+    for (int i = 0; i < 8192; ++i) f.put(static_cast<char>((i * 131) ^ 0x5a));
+  }
+  const auto size = fs::file_size(path);
+  const auto [status, output] = runToExit(storeArgs(dir.path(), 5.0));
+  EXPECT_EQ(status, 2) << output;
+  EXPECT_NE(output.find(path), std::string::npos) << output;
+  EXPECT_NE(output.find("not an SQLite database"), std::string::npos) << output;
+  EXPECT_EQ(fs::file_size(path), size);
+}
+
+TEST(StoreServer, AStoreOfAnotherLayoutStopsTheStart) {
+  TempDir dir;
+  const auto scene = roadScene();
+  {
+    StoreServer s(storeArgs(dir.path(), 0.2));
+    ASSERT_TRUE(s.ready());
+    ASSERT_FALSE(s.drive(scene, 0.f, 0.f).empty());
+    EXPECT_EQ(s.process().stop(), 0);
+  }
+  auto args = storeArgs(dir.path(), 5.0);
+  args.insert(args.end(), {"--set", "store.chunk_cells=16"});
+  const auto [status, output] = runToExit(args);
+  EXPECT_EQ(status, 2) << output;
+  EXPECT_NE(output.find("chunk 32 cells"), std::string::npos) << output;
+}
+
+// ---- a full disk: labelling goes on, the errors show, the backlog is written later --------------
+
+TEST(StoreServer, AFullDiskKeepsLabellingAndIsRetried) {
+  TempDir dir;
+  const auto scene = roadScene();
+  struct rlimit old {};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old), 0);
+  struct rlimit small = old;
+  small.rlim_cur = 256 * 1024;  // the server may not grow any file past 256 KiB
+  auto old_handler = signal(SIGXFSZ, SIG_IGN);
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &small), 0);
+  StoreServer s(storeArgs(dir.path(), 0.2));
+  setrlimit(RLIMIT_FSIZE, &old);  // only the server keeps the limit
+  signal(SIGXFSZ, old_handler);
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 40; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  json st;
+  for (int i = 0; i < 200; ++i) {
+    st = s.status()["store"];
+    if (st["write_errors"].get<std::uint64_t>() > 0) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_GT(st["write_errors"].get<std::uint64_t>(), 0u) << st.dump();
+  EXPECT_FALSE(st["ok"].get<bool>()) << st.dump();
+  EXPECT_GT(st["backlog_chunks"].get<std::uint64_t>(), 0u) << st.dump();
+  EXPECT_NE(s.get("/api/v1/metrics").find("terragrid_store_errors_total"), std::string::npos);
+  EXPECT_EQ(s.status()["scans_processed"].get<std::uint64_t>(), 40u);
+  // Room again: the next attempts write the backlog.
+  ASSERT_EQ(prlimit(s.process().pid(), RLIMIT_FSIZE, &old, nullptr), 0);
+  for (int i = 0; i < 500; ++i) {
+    st = s.status()["store"];
+    if (st["ok"].get<bool>() && st["backlog_chunks"].get<std::uint64_t>() == 0) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_TRUE(st["ok"].get<bool>()) << st.dump();
+  EXPECT_EQ(st["backlog_chunks"].get<std::uint64_t>(), 0u) << st.dump();
+  EXPECT_GT(st["chunks"].get<std::uint64_t>(), 100u) << st.dump();
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
+// ---- reset scopes
+// --------------------------------------------------------------------------------
+
+TEST(StoreServer, ResetLiveKeepsTheStoreAndResetAllWipesIt) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 3600.0));
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 40; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
+  ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+  auto r = s.http().Post("/api/v1/map/reset?scope=live", "", "application/json");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_TRUE(json::parse(r->body)["store_kept"].get<bool>());
+  EXPECT_EQ(json::parse(s.get("/api/v1/terrain/height?x=5&y=0"))["source"], "store");
+  EXPECT_EQ(s.http().Post("/api/v1/map/reset?scope=bogus", "", "application/json")->status, 400);
+  r = s.http().Post("/api/v1/map/reset?scope=all", "", "application/json");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_EQ(s.status()["store"]["chunks"].get<std::uint64_t>(), 0u);
+  s.get("/api/v1/terrain/height?x=5&y=0", 404);
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
+}  // namespace
+}  // namespace terragrid

@@ -345,15 +345,14 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
       throw HttpError(404, "outside_grid",
                       keeper ? "nothing is mapped at this position (window or store)"
                              : "the position is outside the terrain window");
-    sendJson(res,
-             {{"x", *x},
-              {"y", *y},
-              {"height", cell.height},
-              {"confidence", cell.confidence},
-              {"known", cell.observed > 0.f && cell.confidence >= options.min_confidence},
-              {"obstacles", cell.obstacles},
-              {"source", "store"},
-              {"scans", view->grid.scan_count}});
+    sendJson(res, {{"x", *x},
+                   {"y", *y},
+                   {"height", cell.height},
+                   {"confidence", cell.confidence},
+                   {"known", cell.observed > 0.f && cell.confidence >= options.min_confidence},
+                   {"obstacles", cell.obstacles},
+                   {"source", "store"},
+                   {"scans", view->grid.scan_count}});
     return;
   }
   sendJson(res, {{"x", *x},
@@ -375,7 +374,28 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
     const auto box = DemExport::parseBox(q.text("min"), q.text("max"));
     const float min_confidence = DemExport::parseMinConfidence(
         q.text("min_confidence"), static_cast<float>(ctx.renderer.defaultMinConfidence()));
-    tiff = DemExport::fromView(*view, box, min_confidence);
+    store::MapKeeper* keeper = ctx.service.keeper();
+    if (keeper && box) {
+      // With a store the box may lie anywhere on the map: the cells of the box from the live
+      // window, then the store (MapKeeper::raster), each pixel the cell under its centre.
+      const DemGrid grid = DemExport::gridFor(*box, view->grid.resolution);
+      const double pad = view->grid.resolution;
+      const store::TerrainRaster r =
+          keeper->raster(grid.west - pad, grid.north - grid.height * grid.pixel - pad,
+                         grid.west + grid.width * grid.pixel + pad, grid.north + pad,
+                         static_cast<std::size_t>(DemExport::kMaxPixels) * 2);
+      tiff = DemExport::geoTiff(grid, min_confidence, [&](double x, double y) {
+        if (r.columns == 0) return DemSample{};
+        const CellIndex i = r.lattice.cellOf(x, y);
+        const std::int64_t col = i.ix - r.ix0, row = r.iy1 - i.iy;
+        if (col < 0 || row < 0 || col >= r.columns || row >= r.rows) return DemSample{};
+        const TerrainCell& c = r.cells[static_cast<std::size_t>(row) * r.columns + col];
+        const bool known = c.observed > 0.f && c.confidence >= min_confidence;
+        return DemSample{known, c.height, c.confidence};
+      });
+    } else {
+      tiff = DemExport::fromView(*view, box, min_confidence);
+    }
   } catch (const DemError& e) {
     throw HttpError(400, "bad_query", e.what());
   }

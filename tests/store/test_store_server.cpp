@@ -275,6 +275,10 @@ TEST(StoreServer, AfterSigkillTheRestartedServerServesTheLastCheckpoint) {
   ASSERT_TRUE(tj["extent_m"].is_array()) << tj.dump();
   EXPECT_LT(tj["extent_m"][0].get<double>(), -50.0);
   EXPECT_GT(tj["extent_m"][2].get<double>(), 170.0);
+  // The DEM of a place that only the store holds now.
+  const std::string tif = s.get("/api/v1/terrain/dem.tif?min=0,-20&max=40,20");
+  ASSERT_GT(tif.size(), 1000u);
+  EXPECT_TRUE(tif.rfind("II*", 0) == 0 || tif.rfind("MM", 0) == 0) << "not a TIFF";
   // A box of the octree.
   const auto box = leaves(s.get("/api/v1/octree.bt?min=0,0,-5&max=30,20,5"));
   EXPECT_GT(box.size(), 0u);

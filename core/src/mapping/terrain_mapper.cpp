@@ -70,9 +70,9 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
   scan->points = segmenter_.mapPoints();
   scan->labels = labels;
   if (config_.octree.enabled) octree_->submit(scan);
-  const Eigen::Vector3d origin = scan->origin;
+  const Eigen::Vector3d sensor = scan->origin;
   publish(std::move(scan));
-  if (link_) link_->scanPublished(result.scan, origin);
+  if (link_) link_->scanPublished(result.scan, sensor);
   return result;
 }
 

@@ -440,6 +440,45 @@ async function run() {
     const offTerrain = vertices.filter(([, , z], k) => !(heights[k].known !== false && Math.abs(heights[k].height - z) < 0.01));
     check('3-D terrain vertices match /terrain/height at their x, y', vertices.length === 8 && offTerrain.length === 0,
       offTerrain.length ? `${offTerrain.length} of 8 off, e.g. ${JSON.stringify(offTerrain[0])} vs ${JSON.stringify(heights[vertices.indexOf(offTerrain[0])])}` : '8 vertices');
+    // The 3-D terrain is coloured like the map legend: the legend's turbo ramp (read off the
+    // page's CSS gradient) over the legend's height range, or over confidence 0–1.
+    const terrainColours = () => page.evaluate(() => {
+      const g = window.terragrid.scene.terrain.geometry;
+      const pos = g.attributes.position.array;
+      const col = g.attributes.color.array;
+      const idx = g.index.array;
+      const stops = (getComputedStyle(document.querySelector('#legend .turbo')).backgroundImage.match(/rgb\([^)]*\)/g) || [])
+        .map((c) => c.match(/\d+/g).map((v) => Number(v) / 255));
+      const out = [];
+      for (let k = 0; k < 6; ++k) {
+        const v = idx[Math.floor(((k + 0.5) * idx.length) / 6)];
+        out.push({ x: pos[3 * v], y: pos[3 * v + 1], z: pos[3 * v + 2], rgb: [col[3 * v], col[3 * v + 1], col[3 * v + 2]] });
+      }
+      return { out, stops, lo: Number(document.getElementById('legend-min').value), hi: Number(document.getElementById('legend-max').value),
+        mode: window.terragrid.scene.stats.terrainColouring };
+    });
+    const turboAt = (stops, t) => {
+      t = Math.min(1, Math.max(0, t)) * (stops.length - 1);
+      const k = Math.min(stops.length - 2, Math.floor(t));
+      const u = t - k;
+      return [0, 1, 2].map((c) => stops[k][c] + (stops[k + 1][c] - stops[k][c]) * u);
+    };
+    const colourOff = (a, b) => Math.max(...a.map((v, c) => Math.abs(v - b[c])));
+    const byHeight = await terrainColours();
+    const heightOff = byHeight.out.filter((v) => colourOff(v.rgb, turboAt(byHeight.stops, (v.z - byHeight.lo) / (byHeight.hi - byHeight.lo))) > 0.02);
+    check('3-D terrain coloured by height over the legend range with the legend ramp',
+      byHeight.stops.length >= 5 && byHeight.hi > byHeight.lo && heightOff.length === 0,
+      `${byHeight.stops.length} stops, range ${byHeight.lo}..${byHeight.hi}, ${heightOff.length} of 6 off`);
+    const versionBefore = await page.evaluate(() => window.terragrid.sceneVersion);
+    await page.selectOption('#terrain-colour', 'confidence');
+    await page.waitForFunction((v) => window.terragrid.sceneVersion === v && window.terragrid.scene.stats.terrainColouring === 'confidence',
+      versionBefore, { timeout: patient(60000) }).catch(() => {});
+    const byConf = await terrainColours();
+    const confs = await Promise.all(byConf.out.map((v) => apiJson(`terrain/height?x=${v.x}&y=${v.y}`)));
+    const confOff = byConf.out.filter((v, k) => colourOff(v.rgb, turboAt(byConf.stops, confs[k].confidence)) > 0.03);
+    check('3-D terrain coloured by confidence when chosen', byConf.mode === 'confidence' && confOff.length === 0,
+      `${byConf.mode}, ${confOff.length} of 6 off`);
+    await page.selectOption('#terrain-colour', 'height');
     const drawStart = Date.now();
     const drawn = await page.evaluate(() => {
       const s = window.terragrid.scene;

@@ -54,6 +54,25 @@ async function loadTileJson() {
   }
 }
 
+// How the 3-D terrain is coloured: by height over the map legend's absolute range, or by
+// confidence (the heightmap's confidence layer, decoded like the heights).
+function terrainColouringChoice() {
+  const mode = document.getElementById('terrain-colour').value;
+  const lo = Number(document.getElementById('legend-min').value);
+  const hi = Number(document.getElementById('legend-max').value);
+  return { mode, lo, hi };
+}
+
+async function terrainWithColouring() {
+  const colouring = terrainColouringChoice();
+  const img = await getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' });
+  if (colouring.mode === 'confidence') {
+    const conf = await getImagePixels('terrain/heightmap.png', { encoding: 'terrarium', layer: 'confidence' });
+    if (conf.width === img.width && conf.height === img.height) colouring.confidence = decodeTerrarium(conf).heights;
+  }
+  return { img, colouring };
+}
+
 // The 3-D data of one version: terrain, voxels, last scan, driven path. Each part fails alone.
 async function refreshScene(status) {
   const scene = viewer.scene;
@@ -64,8 +83,8 @@ async function refreshScene(status) {
       timings[name] = Math.round(performance.now() - started);
     });
   const jobs = [
-    timed('terrain', getImagePixels('terrain/heightmap.png', { encoding: 'terrarium' }).then((img) => {
-      if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid));
+    timed('terrain', terrainWithColouring().then(({ img, colouring }) => {
+      if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid), colouring);
     })),
     timed('voxels', getVoxels(MAX_VOXELS).then((v) => {
       scene.setVoxels(v);
@@ -120,7 +139,14 @@ async function main() {
   let legendSet = false;
   const applyLegend = () => {
     if (viewer.map.setHeightRange(Number(legendMin.value), Number(legendMax.value))) tileVersion = null;
+    if (terrainColouringChoice().mode === 'height') viewer.scene.recolourTerrain(terrainColouringChoice());
   };
+  // Height ↔ confidence colouring of the 3-D terrain: refetch the 3-D data at once.
+  document.getElementById('terrain-colour').addEventListener('change', () => {
+    viewer.scene.recolourTerrain(terrainColouringChoice());
+    viewer.sceneVersion = null;
+    lastSceneRefresh = 0;
+  });
   legendMin.addEventListener('change', applyLegend);
   legendMax.addEventListener('change', applyLegend);
 

@@ -42,6 +42,22 @@ function ramp(t, out) {
   return out;
 }
 
+// OpenCV's turbo ramp, sampled at the stops the map legend draws (web/css/viewer.css), for
+// the terrain: the tiles' encoding=color uses the same ramp.
+const TURBO = ['#30123b', '#4686fb', '#1ae4b6', '#a2fc3c', '#fabb39', '#e4460a', '#7a0403'].map((h) => [
+  parseInt(h.slice(1, 3), 16) / 255,
+  parseInt(h.slice(3, 5), 16) / 255,
+  parseInt(h.slice(5, 7), 16) / 255,
+]);
+
+export function turbo(t, out) {
+  t = Math.min(1, Math.max(0, t)) * (TURBO.length - 1);
+  const k = Math.min(TURBO.length - 2, Math.floor(t));
+  const u = t - k;
+  for (let c = 0; c < 3; ++c) out[c] = TURBO[k][c] + (TURBO[k + 1][c] - TURBO[k][c]) * u;
+  return out;
+}
+
 // Robust range of values (2nd to 98th percentile of a sample), so one stray voxel does not wash
 // out the colours.
 function robustRange(values) {
@@ -106,7 +122,7 @@ export class SceneView {
     this.vehiclePosition = null;
 
     // What was drawn, for the browser test and the page's own readouts.
-    this.stats = { voxels: 0, points: 0, terrainCells: 0, terrainTriangles: 0, renders: 0 };
+    this.stats = { voxels: 0, points: 0, terrainCells: 0, terrainTriangles: 0, terrainColouring: 'height', renders: 0 };
     this.visibility = { terrain: true, voxels: true, points: true };
 
     this.pending = false;
@@ -147,12 +163,14 @@ export class SceneView {
   }
 
   // Terrain surface from a placed heightmap (heightmap.js): one vertex per known cell, two
-  // triangles per 2×2 block of known cells, shaded by the sun and coloured by height.
-  setTerrain(hm) {
+  // triangles per 2×2 block of known cells, shaded by the sun. Coloured like the map's legend:
+  // by height over the legend's absolute range, or by confidence (0–1), with the same turbo ramp
+  // as the tiles, so a colour means the same in both views.
+  setTerrain(hm, colouring = this.terrainColouring) {
     const { width, height, heights } = hm;
+    this.terrainData = hm;
+    this.terrainColouring = colouring || { mode: 'height' };
     const positions = new Float32Array(width * height * 3);
-    const colours = new Float32Array(width * height * 3);
-    const [lo, hi] = robustRange(Array.from(heights.filter((_, i) => i % 7 === 0)));
     for (let i = 0; i < height; ++i) {
       for (let j = 0; j < width; ++j) {
         const k = i * width + j;
@@ -161,11 +179,6 @@ export class SceneView {
         positions[3 * k] = x;
         positions[3 * k + 1] = y;
         positions[3 * k + 2] = Number.isFinite(z) ? z : 0;
-        // Earthy, muted colours (olive low → sand high): the voxels carry the vivid ramp.
-        const t = Number.isFinite(z) ? Math.min(1, Math.max(0, (z - lo) / (hi - lo))) : 0;
-        colours[3 * k] = 0.3 + 0.42 * t;
-        colours[3 * k + 1] = 0.4 + 0.24 * t;
-        colours[3 * k + 2] = 0.3 + 0.18 * t;
       }
     }
     const index = [];
@@ -186,7 +199,7 @@ export class SceneView {
     }
     const geometry = new THREE.BufferGeometry();
     geometry.setAttribute('position', new THREE.BufferAttribute(positions, 3));
-    geometry.setAttribute('color', new THREE.BufferAttribute(colours, 3));
+    geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(hm), 3));
     geometry.setIndex(index);
     geometry.computeVertexNormals();
     if (this.terrain) {
@@ -202,6 +215,42 @@ export class SceneView {
     this.terrain.visible = this.visibility.terrain;
     this.stats.terrainCells = hm.known;
     this.stats.terrainTriangles = index.length / 3;
+    this.requestRender();
+  }
+
+  // Per-vertex colours of the terrain for the current colouring: {mode: 'height', lo, hi} (the
+  // legend's range; without one, the heights' own 2–98 % range) or {mode: 'confidence',
+  // confidence: Float32Array per pixel of the heightmap}. Unknown values are grey.
+  terrainColours(hm) {
+    const { heights } = hm;
+    const c = this.terrainColouring;
+    const colours = new Float32Array(heights.length * 3);
+    let lo = Number(c.lo);
+    let hi = Number(c.hi);
+    if (c.mode !== 'confidence' && !(Number.isFinite(lo) && Number.isFinite(hi) && hi > lo)) {
+      [lo, hi] = robustRange(Array.from(heights.filter((_, i) => i % 7 === 0)));
+    }
+    const rgb = [0, 0, 0];
+    for (let k = 0; k < heights.length; ++k) {
+      const v = c.mode === 'confidence' ? (c.confidence ? c.confidence[k] : NaN) : heights[k];
+      if (!Number.isFinite(v)) {
+        rgb[0] = rgb[1] = rgb[2] = 0.55;
+      } else {
+        turbo(c.mode === 'confidence' ? v : (v - lo) / (hi - lo), rgb);
+      }
+      colours[3 * k] = rgb[0];
+      colours[3 * k + 1] = rgb[1];
+      colours[3 * k + 2] = rgb[2];
+    }
+    return colours;
+  }
+
+  // New colouring of the terrain already shown (the legend changed, or height ↔ confidence).
+  recolourTerrain(colouring) {
+    this.terrainColouring = colouring;
+    this.stats.terrainColouring = colouring.mode;
+    if (!this.terrain || !this.terrainData) return;
+    this.terrain.geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(this.terrainData), 3));
     this.requestRender();
   }
 

@@ -4,27 +4,13 @@
 //   build/bin/bench_segmentation [--benchmark_repetitions=5 ...]
 #include <benchmark/benchmark.h>
 
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-
-#include <atomic>
-#include <cstdlib>
 #include <filesystem>
-#include <new>
 #include <vector>
 
+#include "allocation_counter.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/ground_segmenter.hpp"
 #include "terragrid/kitti_sequence.hpp"
-
-// Counts heap allocations so the benchmark can report allocations per scan.
-static std::atomic<long> g_allocations{0};
-void* operator new(std::size_t size) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
 
 namespace {
 

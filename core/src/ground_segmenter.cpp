@@ -8,6 +8,7 @@
 #include <numeric>
 
 #include "patch_sums.hpp"
+#include "patch_update.hpp"
 #include "point_classification.hpp"
 #include "point_indexing.hpp"
 #include "terragrid/label.hpp"
@@ -707,18 +708,10 @@ void GroundSegmenter::detectGroundPatches() {
         if (m.var_threshold_sq[i] > std::pow(patch_var, 2.0) && patch_var > 0 &&
             block_points > (ground_diff * expected * size) *
                                s.ground_patch_detection_minimum_point_count_threshold) {
-          const float new_confidence =
-              static_cast<float>(std::min(block_points / s.occupied_cells_point_count_factor, 1.0));
-          old_height = (ground_level * new_confidence + old_confidence * old_height * 2) /
-                       (new_confidence + old_confidence * 2);
-          old_confidence = static_cast<float>(std::min(
-              (block_points / (s.occupied_cells_point_count_factor * 2.0f) + old_confidence) / 2.0,
-              1.0));
+          fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
         } else if (local_min < old_height) {
           // Step 8: ground may always move down.
-          old_height = local_min;
-          old_confidence = std::min(old_confidence + static_cast<float>(s.fallback_confidence_step),
-                                    static_cast<float>(s.fallback_confidence_cap));
+          lowerGround(s, local_min, old_height, old_confidence);
         }
       }
     }

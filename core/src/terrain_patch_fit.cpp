@@ -1,5 +1,7 @@
 #include "terrain_patch_fit.hpp"
 
+#include "patch_update.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -267,17 +269,9 @@ void TerrainPatchFit::detect(ThreadPool& pool, int tasks, const PatchTables& tab
                           ground_level <= cone_[i] + step;
         if (flat && block_points > (ground_diff * tables.expected[i] * size) *
                                        s.ground_patch_detection_minimum_point_count_threshold) {
-          const float new_confidence =
-              static_cast<float>(std::min(block_points / s.occupied_cells_point_count_factor, 1.0));
-          old_height = (ground_level * new_confidence + old_confidence * old_height * 2) /
-                       (new_confidence + old_confidence * 2);
-          old_confidence = static_cast<float>(std::min(
-              (block_points / (s.occupied_cells_point_count_factor * 2.0f) + old_confidence) / 2.0,
-              1.0));
+          fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
         } else if (local_min < old_height) {
-          old_height = local_min;
-          old_confidence = std::min(old_confidence + static_cast<float>(s.fallback_confidence_step),
-                                    static_cast<float>(s.fallback_confidence_cap));
+          lowerGround(s, local_min, old_height, old_confidence);
         }
       }
     }

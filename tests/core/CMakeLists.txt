@@ -17,4 +17,5 @@ add_test(NAME terragrid_eval_cli
 # No allocation per scan in steady state (its own program: it replaces the global operator new).
 add_executable(terragrid_alloc_tests steady_state_allocations.cpp)
 target_link_libraries(terragrid_alloc_tests PRIVATE terragrid_core GTest::gtest_main)
+target_include_directories(terragrid_alloc_tests PRIVATE ${CMAKE_SOURCE_DIR}/bench)
 gtest_discover_tests(terragrid_alloc_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

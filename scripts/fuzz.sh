@@ -23,6 +23,7 @@ while [ $# -gt 0 ]; do
 done
 [ ${#targets[@]} -eq 0 ] && targets=("${all[@]}")
 out="${TERRAGRID_FUZZ_BUILD:-$here/build-fuzz}"
+mkdir -p "$out" && out="$(cd "$out" && pwd)"  # absolute: the fuzzers run in their own folder
 mkdir -p "$out"
 
 if ! command -v clang++ >/dev/null 2>&1; then
@@ -63,16 +64,19 @@ failed=0
 total=0
 printf '%-14s %12s %8s  %s\n' target executions seconds result
 for t in "${targets[@]}"; do
-  mkdir -p "$out/corpus/$t" "$out/artifacts/$t"
+  mkdir -p "$out/corpus/$t" "$out/artifacts/$t" "$out/work/$t"
   log="$out/$t.log"
   set +e
-  "$out/fuzz_$t" -max_total_time="$seconds" -max_len=65536 -timeout=10 -rss_limit_mb=2048 \
-    -malloc_limit_mb=16 -print_final_stats=1 -jobs="$jobs" -workers="$jobs" \
-    -artifact_prefix="$out/artifacts/$t/" "$out/corpus/$t" "tests/fuzz/corpus/$t" >"$log" 2>&1
+  # Run inside build-fuzz/work/<target>: with -jobs libFuzzer writes its workers' fuzz-<n>.log
+  # into the working directory, which must not be the source tree.
+  (cd "$out/work/$t" && rm -f fuzz-*.log &&
+    "$out/fuzz_$t" -max_total_time="$seconds" -max_len=65536 -timeout=10 -rss_limit_mb=2048 \
+      -malloc_limit_mb=16 -print_final_stats=1 -jobs="$jobs" -workers="$jobs" \
+      -artifact_prefix="$out/artifacts/$t/" "$out/corpus/$t" "$here/tests/fuzz/corpus/$t") >"$log" 2>&1
   rc=$?
   set -e
-  # With -jobs the stats are in fuzz-<n>.log files of the working directory.
-  if [ "$jobs" -gt 1 ]; then cat fuzz-*.log >>"$log" 2>/dev/null || true; rm -f fuzz-*.log; fi
+  # With -jobs the stats are in the workers' fuzz-<n>.log files.
+  cat "$out/work/$t"/fuzz-*.log >>"$log" 2>/dev/null || true
   execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | awk '{s += $2} END {print s + 0}')
   total=$((total + execs))
   result=ok

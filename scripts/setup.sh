@@ -14,6 +14,7 @@ packages=(
   nodejs npm chromium
   clang libclang-rt-14-dev libfuzzer-14-dev
   libsqlite3-dev sqlite3
+  postgresql libpq-dev
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -153,9 +153,15 @@ int main(int argc, char** argv) {
     so.backend = config.store.backend;
     so.path =
         config.store.path.empty() ? config.server.data_dir + "/map.sqlite" : config.store.path;
+    so.url = config.store.url;
+    so.writer = config.store.writer.empty() ? terragrid::store::defaultWriterName(
+                                                  config.server.data_dir)
+                                            : config.store.writer;
     try {
-      const auto folder = std::filesystem::path(so.path).parent_path();
-      if (!folder.empty()) std::filesystem::create_directories(folder);
+      if (so.backend == "sqlite") {
+        const auto folder = std::filesystem::path(so.path).parent_path();
+        if (!folder.empty()) std::filesystem::create_directories(folder);
+      }
       store = terragrid::store::openMapStore(so);
     } catch (const std::exception& e) {
       std::cerr << "terragrid-server: cannot start: " << e.what() << "\n";

@@ -1,9 +1,15 @@
 # terragrid_store: the map store (MapStore interface, one file per backend). Depends on
 # terragrid_core for the lattice and cell types only; core knows nothing of it.
 find_package(SQLite3 REQUIRED)
-add_library(terragrid_store STATIC src/map_store.cpp src/sqlite_map_store.cpp)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
+find_package(octomap REQUIRED)
+add_library(terragrid_store STATIC src/map_store.cpp src/sqlite_map_store.cpp
+            src/postgres_map_store.cpp src/writer_fusion.cpp)
 target_include_directories(terragrid_store PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(terragrid_store PUBLIC terragrid_core PRIVATE SQLite::SQLite3)
+target_include_directories(terragrid_store SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+target_link_libraries(terragrid_store PUBLIC terragrid_core PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ
+                      ${OCTOMAP_LIBRARIES})
 
 # terragrid_store_link: the MapKeeper between the live map (terragrid_mapping) and a MapStore —
 # write-through, prefetch, checkpoints, and the whole-map readers.

@@ -96,7 +96,9 @@ std::vector<Param> paramsOf(Config& c) {
       {"pose.max_translation_m", &c.pose.max_translation_m, 1.0, 1e9, {}},
       {"pose.max_age_s", &c.pose.max_age_s, 0.0, 1e9, {}},
       {"store.enabled", &c.store.enabled, 0, 0, {}},
-      {"store.backend", &c.store.backend, 0, 0, {"sqlite"}},
+      {"store.backend", &c.store.backend, 0, 0, {"sqlite", "postgresql"}},
+      {"store.url", &c.store.url, 0, 0, {}},
+      {"store.writer", &c.store.writer, 0, 0, {}},
       {"store.path", &c.store.path, 0, 0, {}},
       {"store.chunk_cells", &c.store.chunk_cells, 4, 256, {}},
       {"store.region_size_m", &c.store.region_size_m, 1.0, 2000.0, {}},
@@ -206,6 +208,18 @@ void checkConsistency(const Config& c) {
         "store.region_size_m / octree.resolution_m must be a power of two >= 4 (got " +
         std::to_string(voxels) + "); e.g. 51.2 m at 0.2 m (256 voxels)");
   }
+  // The PostgreSQL store: a libpq URL (its host, database and user are checked when the server
+  // connects), and a writer name that fits the table's key.
+  if (c.store.backend == "postgresql") {
+    const std::string& u = c.store.url;
+    if (u.rfind("postgresql://", 0) != 0 && u.rfind("postgres://", 0) != 0)
+      throw ConfigError("store.url = \"" + u +
+                        "\" is invalid: store.backend = \"postgresql\" needs a URL "
+                        "postgresql://[user@]host[:port]/database[?...]");
+  }
+  if (c.store.writer.size() > 200)
+    throw ConfigError("store.writer is invalid: at most 200 characters (got " +
+                      std::to_string(c.store.writer.size()) + ")");
   const int cells = c.gridCells();
   if (cells < 16 || cells > 8192) {
     throw ConfigError("grid.size_m / grid.resolution_m gives " + std::to_string(cells) +

@@ -1,8 +1,12 @@
 #include "terragrid/store/map_store.hpp"
 
+#include <unistd.h>
+
 #include <bit>
 #include <cstring>
+#include <filesystem>
 
+#include "terragrid/store/postgres_map_store.hpp"
 #include "terragrid/store/sqlite_map_store.hpp"
 
 namespace terragrid::store {
@@ -12,8 +16,21 @@ static_assert(std::endian::native == std::endian::little,
 
 std::unique_ptr<MapStore> openMapStore(const StoreOptions& options) {
   if (options.backend == "sqlite") return std::make_unique<SqliteMapStore>(options.path);
-  throw StoreError(StoreError::Kind::kOpen,
-                   "map store: unknown backend '" + options.backend + "' (this build has: sqlite)");
+  if (options.backend == "postgresql")
+    return std::make_unique<PostgresMapStore>(options.url, options.writer);
+  throw StoreError(StoreError::Kind::kOpen, "map store: unknown backend '" + options.backend +
+                                                "' (this build has: sqlite, postgresql)");
+}
+
+std::string defaultWriterName(const std::string& data_dir) {
+  char host[256] = {};
+  if (gethostname(host, sizeof(host) - 1) != 0) std::strcpy(host, "localhost");
+  std::error_code ec;
+  const auto absolute = std::filesystem::weakly_canonical(std::filesystem::absolute(data_dir), ec);
+  std::string name = std::string(host) + ":" + (ec ? data_dir : absolute.string());
+  if (name.size() > 200)
+    name = name.substr(name.size() - 200);  // the folder's end tells them apart
+  return name;
 }
 
 std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {

@@ -3,9 +3,34 @@ if(NOT TARGET terragrid_store)
   return()
 endif()
 find_package(SQLite3 REQUIRED)
-add_executable(terragrid_store_tests test_map_store.cpp)
-target_link_libraries(terragrid_store_tests PRIVATE terragrid_store SQLite::SQLite3 GTest::gtest_main)
-gtest_discover_tests(terragrid_store_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
+find_package(octomap REQUIRED)
+
+# A real PostgreSQL for every test that needs one: a throwaway cluster (scripts/pg_cluster.sh:
+# initdb + pg_ctl, Unix socket in /tmp) started before them and stopped after them, also when
+# they fail (ctest fixture). A test binary run by hand starts its own (pg_test_cluster.hpp).
+string(MD5 TERRAGRID_PG_TAG "${CMAKE_BINARY_DIR}")
+string(SUBSTRING "${TERRAGRID_PG_TAG}" 0 10 TERRAGRID_PG_TAG)
+set(TERRAGRID_PG_DIR /tmp/terragrid_pg_ctest_${TERRAGRID_PG_TAG})
+set(TERRAGRID_PG_SCRIPT ${CMAKE_SOURCE_DIR}/scripts/pg_cluster.sh)
+add_test(NAME pg_cluster_start COMMAND ${TERRAGRID_PG_SCRIPT} fresh ${TERRAGRID_PG_DIR})
+add_test(NAME pg_cluster_stop COMMAND ${TERRAGRID_PG_SCRIPT} stop ${TERRAGRID_PG_DIR})
+set_tests_properties(pg_cluster_start PROPERTIES FIXTURES_SETUP pg_cluster TIMEOUT 60)
+set_tests_properties(pg_cluster_stop PROPERTIES FIXTURES_CLEANUP pg_cluster TIMEOUT 60)
+execute_process(COMMAND ${TERRAGRID_PG_SCRIPT} url ${TERRAGRID_PG_DIR}
+                OUTPUT_VARIABLE TERRAGRID_PG_URL OUTPUT_STRIP_TRAILING_WHITESPACE)
+set(TERRAGRID_PG_TEST_PROPERTIES FIXTURES_REQUIRED pg_cluster
+    ENVIRONMENT "TERRAGRID_TEST_PG_URL=${TERRAGRID_PG_URL}")
+
+add_executable(terragrid_store_tests test_map_store.cpp test_postgres_map_store.cpp)
+target_include_directories(terragrid_store_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+target_link_libraries(terragrid_store_tests PRIVATE terragrid_store SQLite::SQLite3
+                      PkgConfig::LIBPQ ${OCTOMAP_LIBRARIES} GTest::gtest_main)
+target_compile_definitions(terragrid_store_tests PRIVATE
+  TERRAGRID_PG_CLUSTER_SCRIPT="${TERRAGRID_PG_SCRIPT}")
+gtest_discover_tests(terragrid_store_tests DISCOVERY_TIMEOUT 60
+                     PROPERTIES TIMEOUT 120 ${TERRAGRID_PG_TEST_PROPERTIES})
 
 # The store through a real server process (needs the server build).
 if(TARGET terragrid-server)

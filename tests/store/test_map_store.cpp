@@ -11,8 +11,10 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <random>
 
+#include "pg_test_cluster.hpp"
 #include "terragrid/store/map_store.hpp"
 #include "terragrid/store/sqlite_map_store.hpp"
 
@@ -43,6 +45,20 @@ struct SqliteBackend {
     StoreOptions o;
     o.backend = "sqlite";
     o.path = dir + "/map.sqlite";
+    return openMapStore(o);
+  }
+};
+
+// A database of its own per test folder (the contract reopens a store by its folder).
+struct PostgresBackend {
+  static std::unique_ptr<MapStore> open(const std::string& dir) {
+    static std::map<std::string, std::string> databases;
+    auto& url = databases[dir];
+    if (url.empty()) url = test::PgCluster::shared().freshDatabase();
+    StoreOptions o;
+    o.backend = "postgresql";
+    o.url = url;
+    o.writer = "contract";
     return openMapStore(o);
   }
 };
@@ -92,7 +108,7 @@ class MapStoreContract : public ::testing::Test {
   TempDir dir_;
 };
 
-using Backends = ::testing::Types<SqliteBackend>;
+using Backends = ::testing::Types<SqliteBackend, PostgresBackend>;
 TYPED_TEST_SUITE(MapStoreContract, Backends);
 
 TYPED_TEST(MapStoreContract, NewStoreIsEmptyWithItsSchemaVersion) {

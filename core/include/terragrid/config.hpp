@@ -120,8 +120,10 @@ struct PoseConfig {
 // The map store (store/): the map that outlives the window and the process.
 struct StoreConfig {
   bool enabled = false;  // off: nothing is kept beyond the window (as before the store)
-  std::string backend = "sqlite";
+  std::string backend = "sqlite";      // "sqlite" | "postgresql"
   std::string path;                    // empty: <server.data_dir>/map.sqlite
+  std::string url;                     // postgresql: postgresql://user@host:port/database
+  std::string writer;                  // postgresql: this server's rows; empty: host:data_dir
   int chunk_cells = 32;                // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
   double region_size_m = 51.2;         // obstacle region side; octree.resolution_m · 2^k
   double checkpoint_interval_s = 5.0;  // the live window is written this often

@@ -124,9 +124,16 @@ class MapStore {
 };
 
 struct StoreOptions {
-  std::string backend = "sqlite";
-  std::string path;  // the database file
+  std::string backend = "sqlite";  // "sqlite" | "postgresql"
+  std::string path;                // sqlite: the database file
+  std::string url;                 // postgresql: the libpq connection URL
+  std::string writer;              // postgresql: this server's name among the writers
 };
+
+// A server's writer name when store.writer is empty: "<hostname>:<absolute data_dir>", the same
+// across restarts of one server (its rows are replaced, not joined by new ones) and different
+// for two servers on one machine (their data folders differ).
+std::string defaultWriterName(const std::string& data_dir);
 
 // Opens (creating when absent) the store; throws StoreError.
 std::unique_ptr<MapStore> openMapStore(const StoreOptions& options);

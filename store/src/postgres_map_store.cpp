@@ -1,0 +1,570 @@
+#include "terragrid/store/postgres_map_store.hpp"
+
+#include <endian.h>
+#include <libpq-fe.h>
+
+#include <bit>
+#include <cstring>
+#include <map>
+
+#include "terragrid/store/writer_fusion.hpp"
+
+namespace terragrid::store {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// Type OIDs of the binary parameters (pg_type.h).
+constexpr Oid kInt8 = 20, kFloat8 = 701, kText = 25, kBytea = 17;
+// Any constant both servers agree on: the lock serializes the schema creation.
+constexpr long long kSchemaLockKey = 0x74657272616772LL;  // "terragr"
+
+const char* const kCreateSchema =
+    "CREATE TABLE terragrid_schema(version integer NOT NULL);"
+    "CREATE TABLE terragrid_meta(key text PRIMARY KEY, value text NOT NULL);"
+    "CREATE TABLE terrain_chunk(cx bigint NOT NULL, cy bigint NOT NULL, writer text NOT NULL,"
+    " updated double precision NOT NULL, writes bigint NOT NULL DEFAULT 1, cells bytea NOT NULL,"
+    " PRIMARY KEY(cx, cy, writer));"
+    "CREATE TABLE obstacle_region(rx bigint NOT NULL, ry bigint NOT NULL, writer text NOT NULL,"
+    " updated double precision NOT NULL, writes bigint NOT NULL DEFAULT 1,"
+    " ox double precision NOT NULL, oy double precision NOT NULL, oz double precision NOT NULL,"
+    " octree bytea NOT NULL, PRIMARY KEY(rx, ry, writer));";
+
+using Result = std::unique_ptr<PGresult, decltype(&PQclear)>;
+
+// Binary parameters of one statement.
+class Params {
+ public:
+  Params& int8(std::int64_t v) {
+    const std::uint64_t be = htobe64(static_cast<std::uint64_t>(v));
+    return add(std::string(reinterpret_cast<const char*>(&be), 8), kInt8);
+  }
+  Params& float8(double v) { return int8(std::bit_cast<std::int64_t>(v)).retype(kFloat8); }
+  Params& text(const std::string& v) { return add(v, kText); }
+  Params& bytea(const std::string& v) { return add(v, kBytea); }
+
+  int count() const { return static_cast<int>(values_.size()); }
+  const Oid* types() const { return types_.data(); }
+  const char* const* values() {
+    pointers_.clear();
+    for (const std::string& v : values_) pointers_.push_back(v.data());
+    return pointers_.data();
+  }
+  const int* lengths() {
+    lengths_.clear();
+    for (const std::string& v : values_) lengths_.push_back(static_cast<int>(v.size()));
+    return lengths_.data();
+  }
+  const int* formats() {
+    formats_.assign(values_.size(), 1);
+    return formats_.data();
+  }
+
+ private:
+  Params& add(std::string v, Oid type) {
+    values_.push_back(std::move(v));
+    types_.push_back(type);
+    return *this;
+  }
+  Params& retype(Oid type) {
+    types_.back() = type;
+    return *this;
+  }
+  std::vector<std::string> values_;
+  std::vector<Oid> types_;
+  std::vector<const char*> pointers_;
+  std::vector<int> lengths_, formats_;
+};
+
+std::int64_t getInt8(const PGresult* r, int row, int col) {
+  std::uint64_t be = 0;
+  std::memcpy(&be, PQgetvalue(r, row, col), 8);
+  return static_cast<std::int64_t>(be64toh(be));
+}
+double getFloat8(const PGresult* r, int row, int col) {
+  return std::bit_cast<double>(getInt8(r, row, col));
+}
+std::string getBytes(const PGresult* r, int row, int col) {
+  return std::string(PQgetvalue(r, row, col), static_cast<std::size_t>(PQgetlength(r, row, col)));
+}
+
+std::string text(double v) {
+  char buf[40];
+  std::snprintf(buf, sizeof(buf), "%.17g", v);
+  return buf;
+}
+
+// What messages and /status call the database: the URL's parts, never its password.
+std::string locationOf(const std::string& url) {
+  char* error = nullptr;
+  PQconninfoOption* options = PQconninfoParse(url.c_str(), &error);
+  if (options == nullptr) {
+    std::string why = error ? error : "not a connection string";
+    PQfreemem(error);
+    while (!why.empty() && (why.back() == '\n' || why.back() == ' ')) why.pop_back();
+    throw StoreError(StoreError::Kind::kOpen,
+                     "map store: store.url is not a valid PostgreSQL "
+                     "connection URL (" +
+                         why + ")");
+  }
+  std::map<std::string, std::string> v;
+  for (PQconninfoOption* o = options; o->keyword != nullptr; ++o)
+    if (o->val != nullptr) v[o->keyword] = o->val;
+  PQconninfoFree(options);
+  std::string out = "postgresql://";
+  if (v.count("user")) out += v["user"] + "@";
+  out += v.count("host") ? v["host"] : "localhost";
+  if (v.count("port")) out += ":" + v["port"];
+  out += "/" + (v.count("dbname") ? v["dbname"] : std::string("(default database)"));
+  return out;
+}
+
+StoreError::Kind kindOf(const PGresult* r, StoreError::Kind otherwise) {
+  const char* state = r ? PQresultErrorField(r, PG_DIAG_SQLSTATE) : nullptr;
+  if (state == nullptr) return otherwise;
+  if (std::strcmp(state, "53100") == 0) return StoreError::Kind::kFull;  // disk_full
+  if (std::strncmp(state, "XX", 2) == 0) return StoreError::Kind::kCorrupt;
+  return otherwise;
+}
+
+std::string trimmed(const char* message) {
+  std::string m = message ? message : "";
+  while (!m.empty() && (m.back() == '\n' || m.back() == ' ')) m.pop_back();
+  return m;
+}
+
+}  // namespace
+
+struct PostgresMapStore::Connection {
+  PGconn* conn = nullptr;
+  Clock::time_point last_attempt{};
+  std::string last_failure;
+  ~Connection() {
+    if (conn) PQfinish(conn);
+  }
+};
+
+namespace {
+
+// Runs one statement; throws StoreError naming the database and `what` unless it gives
+// `expected`. Results come in binary.
+Result run(PGconn* conn, const std::string& location, const char* sql, Params* params,
+           ExecStatusType expected, StoreError::Kind kind, const std::string& what) {
+  PGresult* raw = params ? PQexecParams(conn, sql, params->count(), params->types(),
+                                        params->values(), params->lengths(), params->formats(), 1)
+                         : PQexecParams(conn, sql, 0, nullptr, nullptr, nullptr, nullptr, 1);
+  Result r(raw, &PQclear);
+  if (r && PQresultStatus(r.get()) == expected) return r;
+  const std::string detail = trimmed(r ? PQresultErrorMessage(r.get()) : PQerrorMessage(conn));
+  throw StoreError(kindOf(r.get(), kind),
+                   "map store " + location + ": " + what + ": " +
+                       (detail.empty() ? trimmed(PQerrorMessage(conn)) : detail));
+}
+
+void exec(PGconn* conn, const std::string& location, const char* sql, StoreError::Kind kind,
+          const std::string& what) {
+  Result r(PQexec(conn, sql), &PQclear);
+  if (r && PQresultStatus(r.get()) == PGRES_COMMAND_OK) return;
+  throw StoreError(kindOf(r.get(), kind),
+                   "map store " + location + ": " + what + ": " +
+                       trimmed(r ? PQresultErrorMessage(r.get()) : PQerrorMessage(conn)));
+}
+
+// Rolls back an open transaction when a write throws (a broken connection has none left).
+class Transaction {
+ public:
+  Transaction(PGconn* conn, const std::string& location) : conn_(conn) {
+    exec(conn, location, "BEGIN", StoreError::Kind::kWrite, "cannot begin a transaction");
+  }
+  void commit(const std::string& location) {
+    exec(conn_, location, "COMMIT", StoreError::Kind::kWrite, "cannot commit");
+    done_ = true;
+  }
+  ~Transaction() {
+    if (!done_ && PQstatus(conn_) == CONNECTION_OK) PQclear(PQexec(conn_, "ROLLBACK"));
+  }
+  Transaction(const Transaction&) = delete;
+  Transaction& operator=(const Transaction&) = delete;
+
+ private:
+  PGconn* conn_;
+  bool done_ = false;
+};
+
+}  // namespace
+
+PostgresMapStore::PostgresMapStore(const std::string& url, const std::string& writer)
+    : url_(url), writer_(writer), location_(locationOf(url)) {
+  if (writer_.empty() || writer_.size() > 200)
+    throw StoreError(StoreError::Kind::kOpen, "map store " + location_ +
+                                                  ": the writer name must have 1 to 200 "
+                                                  "characters (store.writer)");
+  writer_conn_ = std::make_unique<Connection>();
+  reader_conn_ = std::make_unique<Connection>();
+  Connection& w = ready(*writer_conn_, StoreError::Kind::kOpen);
+  checkSchema(w);
+  if (auto l = readLayout(w)) chunk_cells_ = l->chunk_cells;
+}
+
+PostgresMapStore::~PostgresMapStore() = default;
+
+PostgresMapStore::Connection& PostgresMapStore::ready(Connection& c, StoreError::Kind kind) {
+  if (c.conn != nullptr && PQstatus(c.conn) == CONNECTION_OK) return c;
+  // A database that went away: one attempt per second, the calls in between fail at once (the
+  // keeper keeps its backlog, readers answer 503) instead of each waiting for a connect.
+  const auto now = Clock::now();
+  if (c.last_attempt != Clock::time_point{} && now - c.last_attempt < std::chrono::seconds(1))
+    throw StoreError(kind, "map store " + location_ + ": the database is unreachable (" +
+                               c.last_failure + "); retrying");
+  c.last_attempt = now;
+  if (c.conn != nullptr) {
+    PQfinish(c.conn);
+    c.conn = nullptr;
+  }
+  // Defaults first: what the URL says overrides them.
+  const char* keywords[] = {
+      "connect_timeout",  "application_name", "keepalives_idle", "keepalives_interval",
+      "keepalives_count", "tcp_user_timeout", "dbname",          nullptr};
+  const char* values[] = {"5", "terragrid", "10", "5", "3", "15000", url_.c_str(), nullptr};
+  c.conn = PQconnectdbParams(keywords, values, 1);
+  if (c.conn == nullptr || PQstatus(c.conn) != CONNECTION_OK) {
+    c.last_failure = trimmed(c.conn ? PQerrorMessage(c.conn) : "out of memory");
+    if (c.conn) PQfinish(c.conn);
+    c.conn = nullptr;
+    throw StoreError(kind, "map store " + location_ + ": cannot connect: " + c.last_failure);
+  }
+  c.last_failure.clear();
+  // Readers see committed rows only (PostgreSQL never shows another transaction's uncommitted
+  // rows); a statement that hangs (a locked table, a dead network) fails after 30 s.
+  exec(c.conn, location_, "SET statement_timeout = 30000; SET client_min_messages = warning", kind,
+       "cannot configure the session");
+  return c;
+}
+
+void PostgresMapStore::checkSchema(Connection& c) {
+  PGconn* conn = c.conn;
+  Transaction tx(conn, location_);
+  run(conn, location_,
+      ("SELECT pg_advisory_xact_lock(" + std::to_string(kSchemaLockKey) + ")").c_str(), nullptr,
+      PGRES_TUPLES_OK, StoreError::Kind::kOpen, "cannot lock the schema");
+  auto exists = [&](const char* table) {
+    Params p;
+    p.text(table);
+    Result r = run(conn, location_, "SELECT to_regclass($1) IS NOT NULL", &p, PGRES_TUPLES_OK,
+                   StoreError::Kind::kOpen, "cannot read the schema");
+    return PQgetvalue(r.get(), 0, 0)[0] != 0;
+  };
+  if (!exists("terragrid_schema")) {
+    if (exists("terrain_chunk") || exists("obstacle_region"))
+      throw StoreError(StoreError::Kind::kSchema,
+                       "map store " + location_ +
+                           ": not a terragrid map store (tables terrain_chunk/obstacle_region "
+                           "without terragrid_schema); it was left untouched");
+    exec(conn, location_, kCreateSchema, StoreError::Kind::kOpen, "cannot create the schema");
+    exec(conn, location_,
+         ("INSERT INTO terragrid_schema(version) VALUES (" + std::to_string(kSchemaVersion) + ")")
+             .c_str(),
+         StoreError::Kind::kOpen, "cannot create the schema");
+  } else {
+    Result r =
+        run(conn, location_, "SELECT coalesce(max(version), -1)::bigint FROM terragrid_schema",
+            nullptr, PGRES_TUPLES_OK, StoreError::Kind::kSchema, "cannot read the schema");
+    const std::int64_t version = getInt8(r.get(), 0, 0);
+    if (version != kSchemaVersion)
+      throw StoreError(StoreError::Kind::kSchema,
+                       "map store " + location_ + ": schema version " + std::to_string(version) +
+                           (version < kSchemaVersion ? " is older than" : " is newer than") +
+                           " this server's version " + std::to_string(kSchemaVersion) +
+                           (version < kSchemaVersion ? " (written by an older terragrid)"
+                                                     : " (written by a newer terragrid)") +
+                           "; it was left untouched: use a matching terragrid or another database");
+    for (const char* table : {"terragrid_meta", "terrain_chunk", "obstacle_region"})
+      if (!exists(table))
+        throw StoreError(StoreError::Kind::kSchema,
+                         "map store " + location_ + ": table " + table + " of schema version " +
+                             std::to_string(kSchemaVersion) + " is missing; it was left untouched");
+  }
+  tx.commit(location_);
+}
+
+std::optional<MapLayout> PostgresMapStore::readLayout(Connection& c) {
+  Result r = run(c.conn, location_, "SELECT key, value FROM terragrid_meta", nullptr,
+                 PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the layout");
+  std::map<std::string, std::string> meta;
+  for (int i = 0; i < PQntuples(r.get()); ++i)
+    meta[getBytes(r.get(), i, 0)] = getBytes(r.get(), i, 1);
+  if (!meta.count("chunk_cells")) return std::nullopt;
+  MapLayout l;
+  try {
+    l.chunk_cells = std::stoi(meta.at("chunk_cells"));
+    l.lattice.corner.x() = std::stod(meta.at("lattice_corner_x"));
+    l.lattice.corner.y() = std::stod(meta.at("lattice_corner_y"));
+    l.lattice.resolution = std::stod(meta.at("resolution_m"));
+    l.region_size_m = std::stod(meta.at("region_size_m"));
+    l.octree_resolution_m = std::stod(meta.at("octree_resolution_m"));
+  } catch (const std::exception&) {
+    throw StoreError(StoreError::Kind::kCorrupt,
+                     "map store " + location_ +
+                         ": the layout in table terragrid_meta is incomplete or not numbers");
+  }
+  if (l.chunk_cells <= 0 || !(l.lattice.resolution > 0.0))
+    throw StoreError(StoreError::Kind::kCorrupt,
+                     "map store " + location_ + ": invalid layout in terragrid_meta");
+  return l;
+}
+
+int PostgresMapStore::chunkCells(Connection& c) {
+  // Another server may have written the layout since this one opened the store.
+  if (chunk_cells_ == 0)
+    if (auto l = readLayout(c)) chunk_cells_ = l->chunk_cells;
+  return chunk_cells_;
+}
+
+std::optional<MapLayout> PostgresMapStore::layout() {
+  std::lock_guard lock(read_mutex_);
+  auto l = readLayout(ready(*reader_conn_, StoreError::Kind::kRead));
+  chunk_cells_ = l ? l->chunk_cells : 0;
+  return l;
+}
+
+void PostgresMapStore::write(const StoreBatch& batch) {
+  if (batch.empty()) return;
+  std::lock_guard lock(write_mutex_);
+  Connection& c = ready(*writer_conn_, StoreError::Kind::kWrite);
+  PGconn* conn = c.conn;
+  const auto kWrite = StoreError::Kind::kWrite;
+  Transaction tx(conn, location_);
+  int n = 0;
+  if (batch.layout) {
+    const MapLayout& l = *batch.layout;
+    const std::pair<const char*, std::string> rows[] = {
+        {"chunk_cells", std::to_string(l.chunk_cells)},
+        {"lattice_corner_x", text(l.lattice.corner.x())},
+        {"lattice_corner_y", text(l.lattice.corner.y())},
+        {"resolution_m", text(l.lattice.resolution)},
+        {"region_size_m", text(l.region_size_m)},
+        {"octree_resolution_m", text(l.octree_resolution_m)},
+    };
+    // The first server's layout stays: a second one's differing layout fails its write.
+    for (const auto& [key, value] : rows) {
+      Params p;
+      p.text(key).text(value);
+      run(conn, location_,
+          "INSERT INTO terragrid_meta(key, value) VALUES ($1, $2) ON CONFLICT (key) DO NOTHING", &p,
+          PGRES_COMMAND_OK, kWrite, "cannot write the layout");
+    }
+    const auto stored = readLayout(c);
+    if (!stored || !(*stored == l))
+      throw StoreError(
+          StoreError::Kind::kSchema,
+          "map store " + location_ +
+              ": another server wrote a different layout first (lattice corner " +
+              (stored ? text(stored->lattice.corner.x()) + ", " + text(stored->lattice.corner.y())
+                      : std::string("?")) +
+              " vs this server's " + text(l.lattice.corner.x()) + ", " +
+              text(l.lattice.corner.y()) +
+              "); restart this server so that it adopts the stored layout");
+    n = l.chunk_cells;
+  } else if (!batch.chunks.empty()) {
+    const auto stored = readLayout(c);
+    n = stored ? stored->chunk_cells : 0;
+  }
+  for (const TerrainChunk& chunk : batch.chunks) {
+    if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
+      throw StoreError(kWrite, "map store " + location_ + ": a chunk of " +
+                                   std::to_string(chunk.cells.size()) +
+                                   " cells does not fit the layout (write the layout first)");
+    Params p;
+    p.int8(chunk.key.cx)
+        .int8(chunk.key.cy)
+        .text(writer_)
+        .float8(chunk.updated_s)
+        .bytea(encodeChunkCells(chunk.cells));
+    run(conn, location_,
+        "INSERT INTO terrain_chunk(cx, cy, writer, updated, cells) VALUES ($1, $2, $3, $4, $5) "
+        "ON CONFLICT (cx, cy, writer) DO UPDATE SET updated = excluded.updated, "
+        "cells = excluded.cells, writes = terrain_chunk.writes + 1",
+        &p, PGRES_COMMAND_OK, kWrite, "cannot write a terrain chunk");
+  }
+  for (const ObstacleRegion& region : batch.regions) {
+    Params p;
+    p.int8(region.key.rx)
+        .int8(region.key.ry)
+        .text(writer_)
+        .float8(region.updated_s)
+        .float8(region.origin.x())
+        .float8(region.origin.y())
+        .float8(region.origin.z())
+        .bytea(region.octree);
+    run(conn, location_,
+        "INSERT INTO obstacle_region(rx, ry, writer, updated, ox, oy, oz, octree) "
+        "VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (rx, ry, writer) DO UPDATE SET "
+        "updated = excluded.updated, ox = excluded.ox, oy = excluded.oy, oz = excluded.oz, "
+        "octree = excluded.octree, writes = obstacle_region.writes + 1",
+        &p, PGRES_COMMAND_OK, kWrite, "cannot write an obstacle region");
+  }
+  tx.commit(location_);
+  if (n > 0) chunk_cells_ = n;
+}
+
+namespace {
+
+// Rows (cx, cy, writer, updated, cells) → fused chunks, in key order.
+std::vector<TerrainChunk> fusedChunks(const PGresult* r, int n, const std::string& location) {
+  std::map<ChunkKey, std::vector<WriterChunk>> rows;
+  for (int i = 0; i < PQntuples(r); ++i) {
+    WriterChunk w;
+    w.chunk.key = {getInt8(r, i, 0), getInt8(r, i, 1)};
+    w.writer = getBytes(r, i, 2);
+    w.chunk.updated_s = getFloat8(r, i, 3);
+    if (!decodeChunkCells(PQgetvalue(r, i, 4), static_cast<std::size_t>(PQgetlength(r, i, 4)), n,
+                          w.chunk.cells))
+      throw StoreError(StoreError::Kind::kCorrupt,
+                       "map store " + location + ": terrain chunk (" +
+                           std::to_string(w.chunk.key.cx) + ", " + std::to_string(w.chunk.key.cy) +
+                           ") of writer " + w.writer + " has a bad size");
+    rows[w.chunk.key].push_back(std::move(w));
+  }
+  std::vector<TerrainChunk> out;
+  out.reserve(rows.size());
+  for (auto& [key, writers] : rows) out.push_back(fuseWriterChunks(std::move(writers)));
+  return out;
+}
+
+std::vector<ObstacleRegion> mergedRegions(const PGresult* r) {
+  std::map<RegionKey, std::vector<WriterRegion>> rows;
+  for (int i = 0; i < PQntuples(r); ++i) {
+    WriterRegion w;
+    w.region.key = {getInt8(r, i, 0), getInt8(r, i, 1)};
+    w.writer = getBytes(r, i, 2);
+    w.region.updated_s = getFloat8(r, i, 3);
+    w.region.origin = {getFloat8(r, i, 4), getFloat8(r, i, 5), getFloat8(r, i, 6)};
+    w.region.octree = getBytes(r, i, 7);
+    rows[w.region.key].push_back(std::move(w));
+  }
+  std::vector<ObstacleRegion> out;
+  out.reserve(rows.size());
+  for (auto& [key, writers] : rows) out.push_back(mergeWriterRegions(std::move(writers)));
+  return out;
+}
+
+}  // namespace
+
+std::optional<TerrainChunk> PostgresMapStore::chunk(const ChunkKey& key) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(key.cx).int8(key.cy);
+  Result r = run(c.conn, location_,
+                 "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
+                 "WHERE cx = $1 AND cy = $2",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read a terrain chunk");
+  if (PQntuples(r.get()) == 0) return std::nullopt;
+  auto fused = fusedChunks(r.get(), chunkCells(c), location_);
+  return std::move(fused.front());
+}
+
+std::vector<TerrainChunk> PostgresMapStore::chunks(const ChunkKey& min, const ChunkKey& max) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(min.cx).int8(max.cx).int8(min.cy).int8(max.cy);
+  Result r = run(c.conn, location_,
+                 "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
+                 "WHERE cx BETWEEN $1 AND $2 AND cy BETWEEN $3 AND $4",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read terrain chunks");
+  if (PQntuples(r.get()) == 0) return {};
+  return fusedChunks(r.get(), chunkCells(c), location_);
+}
+
+std::optional<ObstacleRegion> PostgresMapStore::region(const RegionKey& key) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(key.rx).int8(key.ry);
+  Result r = run(c.conn, location_,
+                 "SELECT rx, ry, writer, updated, ox, oy, oz, octree FROM obstacle_region "
+                 "WHERE rx = $1 AND ry = $2",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read an obstacle region");
+  if (PQntuples(r.get()) == 0) return std::nullopt;
+  auto merged = mergedRegions(r.get());
+  return std::move(merged.front());
+}
+
+std::vector<ObstacleRegion> PostgresMapStore::regions(const RegionKey& min, const RegionKey& max) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(min.rx).int8(max.rx).int8(min.ry).int8(max.ry);
+  Result r = run(c.conn, location_,
+                 "SELECT rx, ry, writer, updated, ox, oy, oz, octree FROM obstacle_region "
+                 "WHERE rx BETWEEN $1 AND $2 AND ry BETWEEN $3 AND $4",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read obstacle regions");
+  return mergedRegions(r.get());
+}
+
+std::vector<ChunkKey> PostgresMapStore::chunkKeys() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Result r = run(c.conn, location_, "SELECT DISTINCT cx, cy FROM terrain_chunk", nullptr,
+                 PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list terrain chunks");
+  std::vector<ChunkKey> out;
+  for (int i = 0; i < PQntuples(r.get()); ++i)
+    out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
+  return out;
+}
+
+std::vector<RegionKey> PostgresMapStore::regionKeys() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Result r = run(c.conn, location_, "SELECT DISTINCT rx, ry FROM obstacle_region", nullptr,
+                 PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list obstacle regions");
+  std::vector<RegionKey> out;
+  for (int i = 0; i < PQntuples(r.get()); ++i)
+    out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
+  return out;
+}
+
+StoreExtent PostgresMapStore::extent() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  StoreExtent e;
+  // Keys, not rows: a chunk two writers keep is one chunk of the map.
+  Result r = run(c.conn, location_,
+                 "SELECT count(*)::bigint, coalesce(min(cx), 0), coalesce(max(cx), 0), "
+                 "coalesce(min(cy), 0), coalesce(max(cy), 0) "
+                 "FROM (SELECT DISTINCT cx, cy FROM terrain_chunk) k",
+                 nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
+  e.chunks = static_cast<std::size_t>(getInt8(r.get(), 0, 0));
+  e.chunk_min = {getInt8(r.get(), 0, 1), getInt8(r.get(), 0, 3)};
+  e.chunk_max = {getInt8(r.get(), 0, 2), getInt8(r.get(), 0, 4)};
+  r = run(c.conn, location_,
+          "SELECT count(*)::bigint, coalesce(min(rx), 0), coalesce(max(rx), 0), "
+          "coalesce(min(ry), 0), coalesce(max(ry), 0) "
+          "FROM (SELECT DISTINCT rx, ry FROM obstacle_region) k",
+          nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
+  e.regions = static_cast<std::size_t>(getInt8(r.get(), 0, 0));
+  e.region_min = {getInt8(r.get(), 0, 1), getInt8(r.get(), 0, 3)};
+  e.region_max = {getInt8(r.get(), 0, 2), getInt8(r.get(), 0, 4)};
+  r = run(c.conn, location_,
+          "SELECT (pg_total_relation_size('terrain_chunk') + "
+          "pg_total_relation_size('obstacle_region') + pg_total_relation_size('terragrid_meta'))"
+          "::bigint",
+          nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
+  e.bytes = static_cast<std::uint64_t>(getInt8(r.get(), 0, 0));
+  return e;
+}
+
+void PostgresMapStore::clear() {
+  std::lock_guard lock(write_mutex_);
+  Connection& c = ready(*writer_conn_, StoreError::Kind::kWrite);
+  // Every writer's rows: a reset of the whole map is one for the whole fleet.
+  Transaction tx(c.conn, location_);
+  exec(c.conn, location_,
+       "DELETE FROM terrain_chunk; DELETE FROM obstacle_region; DELETE FROM terragrid_meta",
+       StoreError::Kind::kWrite, "cannot clear");
+  tx.commit(location_);
+  chunk_cells_ = 0;
+}
+
+}  // namespace terragrid::store

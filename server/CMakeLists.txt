@@ -15,6 +15,8 @@ add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
                                        viewer_files.cpp)
 # ETag / If-None-Match for tiles, the heightmap and the octree downloads.
 target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
+# POST /scans?origin=: registered clouds (points in the map frame).
+target_sources(terragrid_server_lib PRIVATE registered_scan.cpp)
 # The stderr log: access lines, scan lines, start and stop.
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

@@ -20,10 +20,12 @@
 #include "terragrid/pcd_reader.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
+#include "terragrid/sensor_mount.hpp"
 #include "terragrid/tile_renderer.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
 #include "buffered_http_server.hpp"
 #include "http_util.hpp"
+#include "registered_scan.hpp"
 #include "request_policy.hpp"
 
 namespace terragrid::server {
@@ -105,7 +107,11 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
       throw HttpError(400, "bad_query", "fields must be xyzi, xyz or xyzir, got '" + name + "'");
   }
   const std::optional<double> stamp = q.number("stamp");
-  const PoseLookup used = scanPose(ctx, q, stamp);
+  // origin= (registered_scan.hpp): points in the map frame, the sensor origin given apart.
+  const auto origin = registeredOrigin(q, ctx.service.config().pose);
+  PoseLookup used = scanPose(ctx, q, stamp);
+  used.pose = sensorPoseOf(used.pose, ctx.service.config());  // pose.frame (sensor_mount.hpp)
+  if (origin) used = registeredPose(*origin, used);
   if (pcd) {
     const auto limit = static_cast<std::size_t>(ctx.service.config().server.max_body_bytes);
     if (const auto e = decodePcd(body, cloud, limit))
@@ -115,6 +121,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
     throw HttpError(400, "bad_length", *error);
   }
   if (cloud.size() == 0) throw HttpError(400, "bad_body", "the scan holds no points");
+  if (origin) cloud.frame = PointFrame::kMap;
 
   const std::size_t points = cloud.size();
   auto future = ctx.service.submitScan(std::move(cloud), used.pose);
@@ -153,6 +160,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   forEachStage(t, [&](const char* stage, double ms) { timing[stage] = ms; });
   json pose_used = {{"source", poseSourceName(used.source)}, {"age_s", used.age_s}};
   if (used.source == PoseSource::kIdentity) pose_used["age_s"] = nullptr;
+  if (origin) pose_used["origin"] = {origin->x(), origin->y(), origin->z()};
   sendJson(res, {{"scan", r.scan},
                  {"points", points},
                  {"pose", pose_used},

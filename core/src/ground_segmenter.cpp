@@ -12,6 +12,7 @@
 #include "point_classification.hpp"
 #include "point_indexing.hpp"
 #include "terragrid/label.hpp"
+#include "terragrid/sensor_mount.hpp"
 #include "terrain_patch_fit.hpp"
 #include "thread_pool.hpp"
 
@@ -120,6 +121,7 @@ struct GroundSegmenter::Impl {
 
 GroundSegmenter::GroundSegmenter(const Config& config)
     : config_(config),
+      base_to_sensor_(baseToSensor(config.sensor)),
       // The reference keeps the cell size as a float; its grid geometry follows from that.
       grid_(config.gridCells(), static_cast<double>(static_cast<float>(config.grid.resolution_m))) {
   height_layer_ = grid_.addLayer("height", 0.f);
@@ -228,13 +230,15 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   departed_.clear();
   auto t = start;
   origin_ = sensor_pose.translation();
-  base_pose_ = sensor_pose * Eigen::Translation3d(0.0, 0.0, -config_.sensor.height_m);
+  base_pose_ = sensor_pose * base_to_sensor_;
 
   moveGrid(sensor_pose);
   timing_.move_ms = msSince(t);
 
   t = Clock::now();
-  rasterize(cloud, sensor_pose);
+  // A registered cloud (already in the map frame) is taken as it is: with the identity its
+  // coordinates reach the map frame unchanged, bit for bit.
+  rasterize(cloud, cloud.frame == PointFrame::kMap ? Pose::Identity() : sensor_pose);
   Impl& m = *impl_;
   const PatchTables tables{m.count.data(),
                            &m.stats[0].mean,
@@ -421,7 +425,7 @@ class StatsAccumulator {
 // statistics are accumulated in input order so that any thread count gives the same floats. On
 // one thread the statistics follow each block while its records are in L1; on more, they come
 // after the pass, each thread owning a band of rows.
-void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& sensor_pose) {
+void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_map) {
   Impl& m = *impl_;
   const int n = grid_.cells();
   const std::size_t count = cloud.size();
@@ -449,10 +453,10 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& sensor_pose
   }
 
   PointIndexing& g = m.indexing;
-  const Eigen::Matrix3d rot = sensor_pose.linear();
+  const Eigen::Matrix3d rot = points_to_map.linear();
   for (int r = 0; r < 3; ++r) {
     for (int c = 0; c < 3; ++c) g.rot[3 * r + c] = rot(r, c);
-    g.tr[r] = sensor_pose.translation()[r];
+    g.tr[r] = points_to_map.translation()[r];
   }
   const double half = 0.5 * grid_.length();
   const double gx = grid_.position().x();

@@ -32,3 +32,14 @@ if(TARGET terragrid-server AND TARGET terragrid-sim)
   set_tests_properties(e2e.long_drive_smoke PROPERTIES TIMEOUT 300
                        PASS_REGULAR_EXPRESSION "complete: True")
 endif()
+
+# Registered clouds (POST /scans?origin=) and the sensor->base extrinsic (pose.frame=base)
+# against real servers, on the scans kitti_replay.py sends (KITTI, else the simulated drive).
+if(TARGET terragrid-server)
+  add_test(NAME e2e.registered_clouds
+           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_registered_clouds.py
+                   --server $<TARGET_FILE:terragrid-server>
+                   --sequence ${TERRAGRID_E2E_SEQUENCE}
+                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+  set_tests_properties(e2e.registered_clouds PROPERTIES TIMEOUT 300)
+endif()

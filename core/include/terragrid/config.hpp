@@ -20,6 +20,15 @@ struct SensorConfig {
   // Elevation step between lasers; sets the expected points per cell (ALGORITHM 3.2).
   double vertical_angular_step = 0.0034906585;
   double min_distance_m = 3.4641016151377544;  // sqrt(12): closer points are self-hits, ignored
+  // The rest of the sensor→base extrinsic (sensor_mount.hpp): with height_m the sensor's
+  // position in the base frame (x forward, y left, z up), and its rotation as roll, pitch, yaw
+  // (URDF order: R = Rz(yaw)·Ry(pitch)·Rx(roll)). All zero: the sensor sits height_m straight
+  // above the base, axes aligned (KITTI, and every configuration before these keys).
+  double x_m = 0.0;
+  double y_m = 0.0;
+  double roll_deg = 0.0;
+  double pitch_deg = 0.0;
+  double yaw_deg = 0.0;
 };
 
 // Every parameter of ALGORITHM 4, with the reference's defaults, plus its hard constants.
@@ -115,6 +124,10 @@ struct PoseConfig {
   // A scan whose pose comes from /poses (interpolated, nearest or latest) more than this many
   // seconds from the pose(s) it uses is refused (400 stale_pose); 0: no limit.
   double max_age_s = 1.0;
+  // Whose poses clients send (pose= and /poses): "sensor" (sensor→map, as KITTI) or "base"
+  // (base→map, as odometry and TF give them); a base pose becomes the sensor pose through the
+  // sensor→base extrinsic (sensor.x_m … sensor.yaw_deg, sensor.height_m).
+  std::string frame = "sensor";
 };
 
 // The map store (store/): the map that outlives the window and the process.

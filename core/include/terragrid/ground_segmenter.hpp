@@ -59,8 +59,9 @@ class GroundSegmenter {
   GroundSegmenter(const GroundSegmenter&) = delete;
   GroundSegmenter& operator=(const GroundSegmenter&) = delete;
 
-  // Labels `cloud` (sensor frame) seen from `sensor_pose` (sensor→map); `labels` is resized to
-  // cloud.size() and filled with Label codes.
+  // Labels `cloud` (sensor frame, or map frame for PointFrame::kMap) seen from `sensor_pose`
+  // (sensor→map; for a map-frame cloud only its origin and the base plane it gives are used);
+  // `labels` is resized to cloud.size() and filled with Label codes.
   void process(const PointCloud& cloud, const Pose& sensor_pose, std::vector<std::uint8_t>& labels);
 
   // Forgets the terrain: the next scan starts a new grid (on the fixed lattice, if one is set).
@@ -106,12 +107,14 @@ class GroundSegmenter {
  private:
   struct Impl;
   void moveGrid(const Pose& sensor_pose);
-  void rasterize(const PointCloud& cloud, const Pose& sensor_pose);
+  // `points_to_map`: the sensor pose, or the identity for a registered cloud (PointFrame::kMap).
+  void rasterize(const PointCloud& cloud, const Pose& points_to_map);
   void detectGroundPatches();
   void interpolateSpiral();
   void classify(std::vector<std::uint8_t>& labels);
 
   Config config_;
+  Pose base_to_sensor_;  // the mount's inverse (sensor_mount.hpp): base pose = sensor pose · it
   SlidingGrid grid_;
   int height_layer_ = -1;
   int confidence_layer_ = -1;

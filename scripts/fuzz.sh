@@ -41,7 +41,7 @@ launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S tests/fuzz/project -B "$out" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=None \
   "${launcher[@]}" >"$out/cmake.log" 2>&1 || { cat "$out/cmake.log"; exit 1; }
-# A target the project did not define (fuzz_segmenter where the core needs GCC builtins) is
+# A target the project did not define (fuzz_segmenter where the compiler lacks the vector builtins) is
 # reported as not built, not run.
 build_targets=()
 runnable=()

@@ -665,7 +665,9 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"points_unstored_last", o.points_unstored_last},
                    {"window_deleted_leaves", o.window_deleted_leaves},
                    {"window_deleted_leaves_last", o.window_deleted_leaves_last},
-                   {"window_trims", o.window_trims}}},
+                   {"window_trims", o.window_trims},
+                   {"lock_hold_max_ms", o.lock_hold_max_ms},
+                   {"lock_holds_over_50ms", o.lock_holds_over_50ms}}},
                  {"grid",
                   {{"position", {g.position.x(), g.position.y()}},
                    {"cells", g.cells},
@@ -711,6 +713,11 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
   metric("terragrid_octree_window_deleted_leaves_total", "counter",
          "Octree leaves deleted by the rolling window (octree.keep_radius_m).",
          double(o.window_deleted_leaves));
+  metric("terragrid_octree_lock_hold_max_seconds", "gauge",
+         "Longest single hold of the octree's exclusive lock since start (readers wait for it).",
+         o.lock_hold_max_ms / 1e3);
+  metric("terragrid_octree_lock_holds_over_50ms_total", "counter",
+         "Holds of the octree's exclusive lock longer than 50 ms.", double(o.lock_holds_over_50ms));
   metric("terragrid_teleports_total", "counter",
          "Scans whose sensor jumped at least one grid side (grid re-seated).",
          double(ctx.service.mapper().teleports().count));

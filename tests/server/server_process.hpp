@@ -1,6 +1,8 @@
 #pragma once
 // A real terragrid-server for a test: started on a free loopback port (--port 0), its URL read
 // from the line it prints on stdout once ready, stopped with SIGTERM (its exit status checked).
+// TERRAGRID_TEST_SERVER in the environment names another server binary to test (the ASan+UBSan
+// build of scripts/sanitize_check.sh), else the one this test was built with.
 #include <fcntl.h>
 #include <signal.h>
 #include <spawn.h>
@@ -8,6 +10,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <string>
 #include <thread>
 #include <vector>
@@ -27,7 +30,9 @@ class ServerProcess {
     posix_spawn_file_actions_init(&actions);
     posix_spawn_file_actions_adddup2(&actions, out[1], STDOUT_FILENO);
     posix_spawn_file_actions_addclose(&actions, out[0]);
-    std::vector<std::string> all = {TERRAGRID_SERVER_BIN, "--port", "0"};
+    const char* other = std::getenv("TERRAGRID_TEST_SERVER");
+    std::vector<std::string> all = {
+        other != nullptr && *other != '\0' ? other : TERRAGRID_SERVER_BIN, "--port", "0"};
     all.insert(all.end(), args.begin(), args.end());
     std::vector<char*> argv;
     for (auto& a : all) argv.push_back(a.data());

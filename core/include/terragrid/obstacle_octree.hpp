@@ -21,10 +21,12 @@
 // in use it takes everything queued as one update: this is how it merges scans when it falls
 // behind (the last slot absorbs up to 16 scans and then drops its oldest; in a merged update all
 // hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a
-// shared lock. An update takes the exclusive lock in slices of ≤ 10 ms of work (releasing it in
-// between), so a reader never waits long behind a big merged update; it may see an update in
-// part (every slice leaves a valid tree). Rolling window: subtrees
-// farther (horizontally) than keep_radius from the newest origin are deleted.
+// shared lock. Every writer (an update, the rolling-window trim, clearBox, reset, region moves)
+// takes the exclusive lock in slices of ≤ 10 ms of work (releasing it in between, one writer at
+// a time), so a reader never waits long behind a big merged update or deletion; it may see a
+// write in part (every slice leaves a valid tree). reset() swaps the tree out and frees it
+// unlocked. Rolling window: subtrees farther (horizontally) than keep_radius from the newest
+// origin are deleted.
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
@@ -59,7 +61,12 @@ struct OctreeStats {
   double raycast_ms_last = 0.0;      // of which ray casting (no lock held)
   double apply_ms_last = 0.0;        // of which applying to the tree (exclusive lock, sliced)
   double max_lock_ms_last = 0.0;     // longest single hold of the exclusive lock in it
-  std::uint64_t rays_last = 0;       // rays cast in the last update
+  // Since start, every writer (updates, rolling-window trims, clearBox, reset, region moves):
+  // the longest single hold of the exclusive lock, and the holds longer than 50 ms (readers
+  // wait at most about that long; none should).
+  double lock_hold_max_ms = 0.0;
+  std::uint64_t lock_holds_over_50ms = 0;
+  std::uint64_t rays_last = 0;  // rays cast in the last update
   std::uint64_t free_voxels_last = 0;
   std::uint64_t occupied_voxels_last = 0;
   // Labelled points the tree could not store: their voxel lies beyond OctoMap's key range

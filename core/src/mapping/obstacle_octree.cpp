@@ -196,33 +196,101 @@ class MapTree : public octomap::OcTree {
   }
 
   // Deletes every node whose box is inside the region (per `classify(centre, half_size)`);
-  // returns the leaves deleted.
-  template <typename Classify>
-  std::size_t deleteRegion(Classify&& classify) {
+  // returns the leaves deleted. `step()` is called before each node is freed and may release and
+  // retake the tree lock (the caller keeps other writers out meanwhile); when it returns false
+  // the deletion stops there, leaving a valid tree (a node whose children are all gone reads as
+  // a leaf). A region covering the whole tree moves the tree into `graveyard` in O(1), so that
+  // the caller frees it after letting go of the lock.
+  template <typename Classify, typename Step>
+  std::size_t deleteRegion(Classify&& classify, Step&& step, MapTree& graveyard) {
     octomap::OcTreeNode* root = getRoot();
     if (root == nullptr) return 0;
     const octomap::OcTreeKey root_key(kTreeMaxVal, kTreeMaxVal, kTreeMaxVal);
     std::size_t deleted = 0;
     const Overlap o = classify(keyToCoord(root_key, 0), getNodeSize(0) / 2.0);
     if (o == Overlap::kOutside) return 0;
-    if (o == Overlap::kInside || visit(root, 0, root_key, classify, deleted)) {
-      deleted = o == Overlap::kInside ? getNumLeafNodes() : deleted;
-      clear();
+    if (o == Overlap::kInside) {
+      deleted = getNumLeafNodes();
+      moveInto(graveyard);
+      return deleted;
     }
+    bool going = true;
+    if (visit(root, 0, root_key, classify, step, deleted, going)) moveInto(graveyard);
     return deleted;
   }
 
+  // Recomputes the inner nodes of every node at depth `depth` whose x-y column contains `key`
+  // (a region: all z), bottom up, then their ancestors up to the root. `step()` as in
+  // deleteRegion (it may release the lock; no other writer runs); stops when it returns false.
+  template <typename Step>
+  void refreshInner(const octomap::OcTreeKey& key, unsigned depth, Step&& step) {
+    if (root == nullptr) return;
+    std::vector<std::pair<octomap::OcTreeNode*, unsigned>> path;  // ancestors, root first
+    std::vector<octomap::OcTreeNode*> columns;                    // nodes at `depth`
+    collectColumn(root, 0, octomap::OcTreeKey(kTreeMaxVal, kTreeMaxVal, kTreeMaxVal), key, depth,
+                  path, columns);
+    bool going = true;
+    for (octomap::OcTreeNode* node : columns) {
+      refreshSubtree(node, step, going);
+      if (!going) return;
+    }
+    for (auto it = path.rbegin(); it != path.rend(); ++it)
+      if (nodeHasChildren(it->first)) it->first->updateOccupancyChildren();
+  }
+
+  // Hands the whole tree to `to` (which must be empty) in O(1); this tree is empty afterwards.
+  void moveInto(MapTree& to) {
+    std::swap(root, to.root);
+    std::swap(tree_size, to.tree_size);
+    size_changed = true;
+    to.size_changed = true;
+  }
+
  private:
-  // Returns true when `node` ended up without children and must itself go.
-  template <typename Classify>
+  // The nodes at `depth` in the x-y column of `key` (every z), and their ancestors.
+  void collectColumn(octomap::OcTreeNode* node, unsigned d, const octomap::OcTreeKey& node_key,
+                     const octomap::OcTreeKey& key, unsigned depth,
+                     std::vector<std::pair<octomap::OcTreeNode*, unsigned>>& path,
+                     std::vector<octomap::OcTreeNode*>& columns) {
+    if (d == depth) {
+      columns.push_back(node);
+      return;
+    }
+    if (!nodeHasChildren(node)) return;
+    path.emplace_back(node, d);
+    const octomap::key_type offset = kTreeMaxVal >> (d + 1);
+    const unsigned bit = kTreeDepth - 1 - d;
+    for (unsigned i = 0; i < 8; ++i) {
+      // Child i: bit 0 x, bit 1 y, bit 2 z (computeChildIdx); only the column's x and y.
+      if (((i & 1u) != 0) != (((key.k[0] >> bit) & 1u) != 0)) continue;
+      if (((i & 2u) != 0) != (((key.k[1] >> bit) & 1u) != 0)) continue;
+      if (!nodeChildExists(node, i)) continue;
+      octomap::OcTreeKey child_key;
+      octomap::computeChildKey(i, offset, node_key, child_key);
+      collectColumn(getNodeChild(node, i), d + 1, child_key, key, depth, path, columns);
+    }
+  }
+
+  template <typename Step>
+  void refreshSubtree(octomap::OcTreeNode* node, Step& step, bool& going) {
+    if (!nodeHasChildren(node)) return;
+    for (unsigned i = 0; i < 8 && going; ++i)
+      if (nodeChildExists(node, i)) refreshSubtree(getNodeChild(node, i), step, going);
+    if (!going || !(going = step())) return;
+    node->updateOccupancyChildren();
+  }
+
+  // Returns true when `node` ended up without children and must itself go. `going` turns false
+  // once step() asked to stop; the rest of the walk then only leaves the tree valid.
+  template <typename Classify, typename Step>
   bool visit(octomap::OcTreeNode* node, unsigned depth, const octomap::OcTreeKey& key,
-             Classify& classify, std::size_t& deleted) {
+             Classify& classify, Step& step, std::size_t& deleted, bool& going) {
     if (!nodeHasChildren(node)) {
       if (depth >= kTreeDepth) return false;  // partial at the finest level: keep
       expandNode(node);                       // a pruned leaf across the border
     }
     const octomap::key_type offset = kTreeMaxVal >> (depth + 1);
-    for (unsigned i = 0; i < 8; ++i) {
+    for (unsigned i = 0; i < 8 && going; ++i) {
       if (!nodeChildExists(node, i)) continue;
       octomap::OcTreeKey child_key;
       octomap::computeChildKey(i, offset, key, child_key);
@@ -231,16 +299,12 @@ class MapTree : public octomap::OcTree {
       if (o == Overlap::kOutside) continue;
       octomap::OcTreeNode* child = getNodeChild(node, i);
       if (o == Overlap::kInside) {
-        deleted += countLeaves(child);
-        deleteChild(node, i);
+        deleteChild(node, i, step, deleted, going);
       } else if (depth + 1 >= kTreeDepth) {
         // A finest voxel across the border: its centre decides.
-        if (classify(centre, 0.0) == Overlap::kInside) {
-          ++deleted;
-          deleteChild(node, i);
-        }
-      } else if (visit(child, depth + 1, child_key, classify, deleted)) {
-        deleteChild(node, i, true);
+        if (classify(centre, 0.0) == Overlap::kInside) deleteChild(node, i, step, deleted, going);
+      } else if (visit(child, depth + 1, child_key, classify, step, deleted, going)) {
+        deleteChild(node, i, step, deleted, going, true);
       }
     }
     if (!nodeHasChildren(node)) return true;
@@ -248,24 +312,23 @@ class MapTree : public octomap::OcTree {
     return false;
   }
 
-  std::size_t countLeaves(const octomap::OcTreeNode* node) const {
-    if (!nodeHasChildren(node)) return 1;
-    std::size_t n = 0;
-    for (unsigned i = 0; i < 8; ++i)
-      if (nodeChildExists(node, i)) n += countLeaves(getNodeChild(node, i));
-    return n;
-  }
-
-  // Frees the child's subtree bottom-up. A node whose children were all deleted still holds
-  // its (empty) child array (`emptied`): expanding and pruning it releases the array through the
-  // public API, so that deleteNodeChild() then deletes a true leaf.
-  void deleteChild(octomap::OcTreeNode* parent, unsigned i, bool emptied = false) {
+  // Frees the child's subtree bottom-up, counting the leaves freed. A node whose children were
+  // all deleted still holds its (empty) child array (`emptied`): expanding and pruning it
+  // releases the array through the public API, so that deleteNodeChild() then deletes a true
+  // leaf. Stops (the subtree partly freed, still a valid tree) once step() returns false.
+  template <typename Step>
+  void deleteChild(octomap::OcTreeNode* parent, unsigned i, Step& step, std::size_t& deleted,
+                   bool& going, bool emptied = false) {
     octomap::OcTreeNode* child = getNodeChild(parent, i);
     if (nodeHasChildren(child)) {
-      for (unsigned j = 0; j < 8; ++j)
-        if (nodeChildExists(child, j)) deleteChild(child, j);
+      for (unsigned j = 0; j < 8 && going; ++j)
+        if (nodeChildExists(child, j)) deleteChild(child, j, step, deleted, going);
+      if (!going) return;
       emptied = true;
+    } else if (!emptied) {
+      ++deleted;  // a leaf
     }
+    if (!(going = going && step())) return;
     if (emptied) {
       expandNode(child);
       pruneNode(child);
@@ -301,6 +364,21 @@ struct ObstacleOctree::Impl {
   float free_update = 0.f;
   float hit_update = 0.f;
   mutable std::shared_mutex tree_mutex;  // exclusive while applying, shared for readers
+  // One writer of the tree at a time (update, trim, clear, reset, region moves): a writer that
+  // lets go of tree_mutex between two slices of its work keeps this, so that only readers get in
+  // between and its node pointers stay valid. Lock order: write_mutex, tree_mutex, queue_mutex.
+  std::mutex write_mutex;
+  // The longest single hold of the exclusive tree lock since start, any writer, and how many
+  // holds took longer than kLongHold (the readers' promise: none should).
+  std::atomic<double> longest_hold_ms{0.0};
+  std::atomic<std::uint64_t> long_holds{0};
+  static constexpr double kLongHoldMs = 50.0;
+  void recordHold(double ms) {
+    double seen = longest_hold_ms.load(std::memory_order_relaxed);
+    while (ms > seen && !longest_hold_ms.compare_exchange_weak(seen, ms)) {
+    }
+    if (ms > kLongHoldMs) long_holds.fetch_add(1, std::memory_order_relaxed);
+  }
 
   std::mutex queue_mutex;
   std::condition_variable queue_cv;
@@ -309,8 +387,8 @@ struct ObstacleOctree::Impl {
   std::size_t queued_scans = 0;
   std::size_t in_progress = 0;
   bool stop = false;
-  // Bumped by reset() under the exclusive tree lock: an update cast before it is discarded.
-  // Lock order everywhere: tree_mutex before queue_mutex.
+  // Bumped by reset() (under queue_mutex): an update cast before it is discarded, a sliced
+  // writer stops at its next slice.
   std::atomic<std::uint64_t> generation{0};
   std::atomic<bool> stopping{false};  // the destructor runs: an update in progress stops
   std::thread worker;
@@ -357,7 +435,7 @@ struct ObstacleOctree::Impl {
   };
   std::vector<Ray> rays;
   std::uint64_t unstored_points = 0;  // points of this update outside the key range
-  octomap::OcTree coarse_tree;  // only for coarse ray keys; holds no nodes
+  octomap::OcTree coarse_tree;        // only for coarse ray keys; holds no nodes
   octomap::KeyRay key_ray, fine_ray;
 
   void run() {
@@ -574,10 +652,12 @@ struct ObstacleOctree::Impl {
     const std::vector<std::vector<std::uint64_t>> inner_levels = innerLevels();
     std::size_t trimmed = 0;
     {
+      std::lock_guard writer(write_mutex);
+      MapTree graveyard(config.resolution_m);  // a trim that takes the whole tree: freed unlocked
       // Applied in slices of at most kSliceBudget under the exclusive lock: readers (.bt, voxels)
       // get the tree between two slices, so none waits long on a big (merged) update. They may
       // see part of an update: every slice leaves a consistent tree, inner nodes refreshed last.
-      ExclusiveSlices slices(*this, gen);
+      ExclusiveSlices slices(*this, gen, true);
       bool live = slices.begin();
       for (std::size_t i = 0; live && i < free_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
@@ -604,7 +684,8 @@ struct ObstacleOctree::Impl {
       if (live) {
         octomap::OcTreeNode* root = tree.getRoot();
         if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
-        trimmed = trimToRadius(scans.back()->origin);
+        trimmed = trimToRadius(scans.back()->origin, slices, graveyard);
+        live = slices.live();
       }
       slices.end();
       max_lock_ms = slices.longestMs();
@@ -623,8 +704,8 @@ struct ObstacleOctree::Impl {
     {
       std::lock_guard q(queue_mutex);
       // Small trees are cheap to count: always; big ones at most once a second.
-      recount =
-          recount || Clock::now() - last_count > std::chrono::seconds(1) || stats.nodes < 200000;
+      recount = trimmed > 0 || Clock::now() - last_count > std::chrono::seconds(1) ||
+                stats.nodes < 200000;
     }
     if (recount) refreshCounts();
     std::lock_guard q(queue_mutex);
@@ -675,13 +756,16 @@ struct ObstacleOctree::Impl {
     return levels;
   }
 
-  // The exclusive tree lock of an update, taken in slices: step() before each unit of work
-  // releases it once the slice has run kSliceBudget (or segmentation wants the CPU: the pause of
-  // holdOff() then happens without the lock), and false when the update must stop (reset() in
-  // between: generation changed; or the octree is being destroyed).
+  // The exclusive tree lock of a writer, taken in slices: step() before each unit of work
+  // releases it once the slice has run kSliceBudget, and returns false when the work must stop
+  // (reset() in between: generation changed; or the octree is being destroyed). For the worker
+  // (`worker`), a slice also ends when segmentation wants the CPU, and the pause of holdOff()
+  // then happens without the lock. The caller holds write_mutex throughout. Every hold is
+  // recorded (recordHold).
   class ExclusiveSlices {
    public:
-    ExclusiveSlices(Impl& impl, std::uint64_t gen) : impl_(impl), gen_(gen) {}
+    ExclusiveSlices(Impl& impl, std::uint64_t gen, bool worker)
+        : impl_(impl), gen_(gen), worker_(worker) {}
     ~ExclusiveSlices() { end(); }
     bool begin() {
       lock_ = std::unique_lock(impl_.tree_mutex);
@@ -690,53 +774,71 @@ struct ObstacleOctree::Impl {
     }
     bool step() {
       if (++count_ % kStepsPerCheck != 0) return true;
-      const bool held = impl_.holds.load(std::memory_order_acquire) > 0;
-      if (!held && Clock::now() - start_ < kSliceBudget) return true;
+      const bool held = worker_ && impl_.holds.load(std::memory_order_acquire) > 0;
+      if (!held && Clock::now() - start_ < kSliceBudget) return live();
       end();
-      impl_.waitWhileHeld();
+      if (worker_) impl_.waitWhileHeld();
       if (!held) std::this_thread::yield();  // let a waiting reader take the lock
       return begin();
     }
     void end() {
       if (!lock_.owns_lock()) return;
-      longest_ms_ = std::max(longest_ms_, msSince(start_));
+      const double ms = msSince(start_);
+      longest_ms_ = std::max(longest_ms_, ms);
+      impl_.recordHold(ms);
       lock_.unlock();
     }
     double longestMs() const { return longest_ms_; }
-
-   private:
     bool live() const {
       return gen_ == impl_.generation.load() && !impl_.stopping.load(std::memory_order_relaxed);
     }
+
+   private:
     static constexpr std::size_t kStepsPerCheck = 256;
     static constexpr auto kSliceBudget = std::chrono::milliseconds(10);
     Impl& impl_;
     std::uint64_t gen_;
+    bool worker_;
     std::unique_lock<std::shared_mutex> lock_;
     Clock::time_point start_;
     std::size_t count_ = 0;
     double longest_ms_ = 0.0;
   };
 
+  // Deletes every node inside the region `classify` describes, in slices of the exclusive lock
+  // (the caller holds write_mutex); a whole-tree delete frees the nodes after the lock is let go.
+  // Returns the leaves deleted.
+  template <typename Classify>
+  std::size_t deleteSliced(Classify&& classify, bool worker) {
+    MapTree graveyard(config.resolution_m);  // destroyed after `slices` let go of the lock
+    ExclusiveSlices slices(*this, generation.load(), worker);
+    if (!slices.begin()) return 0;
+    return tree.deleteRegion(
+        classify, [&] { return slices.step(); }, graveyard);
+  }
+
   // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
   // each time the vehicle has moved a tenth of the radius. Returns the leaves deleted (counted in
   // the stats: a teleport that empties the tree is visible in /status). Caller holds the tree
-  // lock.
-  std::size_t trimToRadius(const Eigen::Vector3d& vehicle) {
+  // lock in `slices` (and write_mutex); a whole tree deleted goes to `graveyard`.
+  std::size_t trimToRadius(const Eigen::Vector3d& vehicle, ExclusiveSlices& slices,
+                           MapTree& graveyard) {
     const double radius = config.keep_radius_m;
     if (radius <= 0.0 || !radius_trim.load()) return 0;
     const Eigen::Vector2d here = vehicle.head<2>();
     if ((here - last_trim_position).norm() < radius / 10.0) return 0;
     last_trim_position = here;
-    return tree.deleteRegion([&](const octomap::point3d& c, double half) {
-      // Horizontal distances from the vehicle to the nearest and farthest point of the box.
-      const double dx = std::abs(c.x() - here.x()), dy = std::abs(c.y() - here.y());
-      const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
-      const double far = std::hypot(dx + half, dy + half);
-      if (near > radius) return Overlap::kInside;  // inside the region to delete
-      if (far <= radius) return Overlap::kOutside;
-      return Overlap::kPartial;
-    });
+    return tree.deleteRegion(
+        [&](const octomap::point3d& c, double half) {
+          // Horizontal distances from the vehicle to the nearest and farthest point of the box.
+          const double dx = std::abs(c.x() - here.x()), dy = std::abs(c.y() - here.y());
+          const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
+          const double far = std::hypot(dx + half, dy + half);
+          if (near > radius) return Overlap::kInside;  // inside the region to delete
+          if (far <= radius) return Overlap::kOutside;
+          return Overlap::kPartial;
+        },
+        [&] { return slices.step(); }, graveyard);
   }
 
   // Node and leaf counts walk the whole tree: done at most once a second (and after a trim,
@@ -858,37 +960,47 @@ void ObstacleOctree::waitIdle() {
 std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
   std::size_t deleted = 0;
   {
-    std::unique_lock lock(impl_->tree_mutex);
-    deleted = impl_->tree.deleteRegion([&](const octomap::point3d& c, double half) {
-      bool inside = true, outside = false;
-      for (int a = 0; a < 3; ++a) {
-        const double v = c(static_cast<unsigned>(a));
-        if (v + half < lo[a] || v - half > hi[a]) outside = true;
-        if (v - half < lo[a] || v + half > hi[a]) inside = false;
-      }
-      if (outside) return Overlap::kOutside;
-      return inside ? Overlap::kInside : Overlap::kPartial;
-    });
+    std::lock_guard writer(impl_->write_mutex);
+    deleted = impl_->deleteSliced(
+        [&](const octomap::point3d& c, double half) {
+          bool inside = true, outside = false;
+          for (int a = 0; a < 3; ++a) {
+            const double v = c(static_cast<unsigned>(a));
+            if (v + half < lo[a] || v - half > hi[a]) outside = true;
+            if (v - half < lo[a] || v + half > hi[a]) inside = false;
+          }
+          if (outside) return Overlap::kOutside;
+          return inside ? Overlap::kInside : Overlap::kPartial;
+        },
+        false);
   }
   impl_->refreshCounts();
   return deleted;
 }
 
 void ObstacleOctree::reset() {
+  Impl& m = *impl_;
+  auto dropQueue = [&m] {
+    std::lock_guard q(m.queue_mutex);
+    m.stats.scans_dropped += m.queued_scans;
+    m.queue.clear();
+    m.queued_scans = 0;
+    m.stats.queue_depth = 0;
+    m.generation += 1;
+  };
+  dropQueue();  // an update under way stops at its next slice and lets go of write_mutex
   {
-    std::unique_lock lock(impl_->tree_mutex);
-    {
-      std::lock_guard q(impl_->queue_mutex);
-      impl_->stats.scans_dropped += impl_->queued_scans;
-      impl_->queue.clear();
-      impl_->queued_scans = 0;
-      impl_->stats.queue_depth = 0;
-      impl_->generation += 1;
-    }
-    impl_->tree.clear();
-    impl_->last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+    MapTree old(m.config.resolution_m);  // the old tree, freed after the lock is let go
+    std::lock_guard writer(m.write_mutex);
+    std::unique_lock lock(m.tree_mutex);
+    const auto start = Clock::now();
+    dropQueue();  // what was submitted while the update stopped belongs to the old map too
+    m.tree.moveInto(old);
+    m.last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+    m.recordHold(msSince(start));
+    lock.unlock();
   }
-  impl_->refreshCounts();
+  m.refreshCounts();
 }
 
 std::string ObstacleOctree::binarySnapshot() const {
@@ -986,11 +1098,15 @@ void configureTree(octomap::OcTree& tree, const OctreeConfig& c) {
 
 // Copies the leaves of `from` inside the key box into `to` (empty where `to` knows the voxel),
 // keys shifted by (dx, dy). A leaf wider than the box is cut to it in nodes of `clip_depth`.
-template <typename From>
+// `step()` runs before each leaf (it may release and retake the lock on `to`); the copy stops
+// when it returns false.
+template <typename From, typename Step>
 std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& lo,
-                       const octomap::OcTreeKey& hi, unsigned clip_depth, long dx, long dy) {
+                       const octomap::OcTreeKey& hi, unsigned clip_depth, long dx, long dy,
+                       Step&& step) {
   std::size_t copied = 0;
   for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end; ++it) {
+    if (!step()) break;
     const unsigned depth = it.getDepth();
     const float value = it->getLogOdds();
     const octomap::OcTreeKey corner = it.getIndexKey();
@@ -1024,23 +1140,31 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
   // Local keys: the region's corner moves to the local origin (key 32768).
   const long dx = kTreeMaxVal - k.kx0, dy = kTreeMaxVal - k.ky0;
   std::size_t copied = 0;
+  auto always = [] { return true; };
   if (take) {
-    std::unique_lock lock(impl_->tree_mutex);
-    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy);
+    // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
+    // keeps every other writer out in between, so nothing inserted meanwhile is lost.
+    std::lock_guard writer(impl_->write_mutex);
+    {
+      std::shared_lock lock(impl_->tree_mutex);
+      copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
+    }
     if (copied > 0) {
       const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
-      impl_->tree.deleteRegion([&](const octomap::point3d& c, double half) {
-        const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m || c.y() + half <= y0 ||
-                         c.y() - half >= y0 + size_m;
-        if (out) return Overlap::kOutside;
-        const bool in = c.x() - half >= x0 && c.x() + half <= x0 + size_m && c.y() - half >= y0 &&
-                        c.y() + half <= y0 + size_m;
-        return in ? Overlap::kInside : Overlap::kPartial;
-      });
+      impl_->deleteSliced(
+          [&](const octomap::point3d& c, double half) {
+            const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m ||
+                             c.y() + half <= y0 || c.y() - half >= y0 + size_m;
+            if (out) return Overlap::kOutside;
+            const bool in = c.x() - half >= x0 && c.x() + half <= x0 + size_m &&
+                            c.y() - half >= y0 && c.y() + half <= y0 + size_m;
+            return in ? Overlap::kInside : Overlap::kPartial;
+          },
+          false);
     }
   } else {
     std::shared_lock lock(impl_->tree_mutex);
-    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy);
+    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
   }
   if (take && copied > 0) impl_->refreshCounts();
   if (copied == 0) return {};
@@ -1064,10 +1188,19 @@ std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double 
                               static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1), 65535);
   std::size_t copied = 0;
   {
-    std::unique_lock lock(impl_->tree_mutex);
-    copied =
-        copyLeaves(*stored, impl_->tree, lo, hi, k.depth, k.kx0 - kTreeMaxVal, k.ky0 - kTreeMaxVal);
-    if (copied > 0) impl_->tree.updateInnerOccupancy();
+    // In slices of the exclusive lock (write_mutex keeps other writers out in between); then the
+    // inner nodes of the region and its ancestors only, not the whole tree.
+    std::lock_guard writer(impl_->write_mutex);
+    Impl::ExclusiveSlices slices(*impl_, impl_->generation.load(), false);
+    if (slices.begin()) {
+      copied = copyLeaves(*stored, impl_->tree, lo, hi, k.depth, k.kx0 - kTreeMaxVal,
+                          k.ky0 - kTreeMaxVal, [&] { return slices.step(); });
+      if (copied > 0 && slices.live()) {
+        const octomap::OcTreeKey corner(static_cast<octomap::key_type>(k.kx0),
+                                        static_cast<octomap::key_type>(k.ky0), 0);
+        impl_->tree.refreshInner(corner, k.depth, [&] { return slices.step(); });
+      }
+    }
   }
   if (copied > 0) impl_->refreshCounts();
   return copied;
@@ -1160,6 +1293,8 @@ OctreeStats ObstacleOctree::stats() const {
   std::lock_guard lock(impl_->queue_mutex);
   OctreeStats s = impl_->stats;
   s.lag_scans = s.scans_submitted - s.scans_inserted - s.scans_dropped;
+  s.lock_hold_max_ms = impl_->longest_hold_ms.load();
+  s.lock_holds_over_50ms = impl_->long_holds.load();
   return s;
 }
 

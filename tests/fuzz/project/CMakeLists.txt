@@ -42,15 +42,17 @@ fuzz_target(route_params fuzz_parsers ${ROOT}/server/http_util.cpp)
 target_link_libraries(fuzz_route_params PRIVATE PkgConfig::HTTPLIB)
 
 # The segmenter: the whole core (globbed, so that split or added files need no list). The
-# segmentation kernels use GCC's vector builtins (__builtin_shuffle), which clang lacks: the
-# target is built only when the core compiles with clang, and fuzz.sh says when it is not.
+# segmentation kernels use vector builtins (__builtin_shufflevector, __builtin_convertvector)
+# that GCC 12 and clang share; the check stays so that a compiler without them says so (fuzz.sh
+# prints the reason) instead of failing the whole fuzz build.
 include(CheckCXXSourceCompiles)
 check_cxx_source_compiles("
 typedef float F __attribute__((vector_size(16)));
-typedef int I __attribute__((vector_size(16)));
-int main() { F a = {1, 2, 3, 4}; F b = __builtin_shuffle(a, a, I{0, 4, 1, 5}); return b[0] > 0 ? 0 : 1; }"
-  TERRAGRID_CLANG_HAS_BUILTIN_SHUFFLE)
-if(TERRAGRID_CLANG_HAS_BUILTIN_SHUFFLE OR NOT EXISTS ${ROOT}/core/src/point_indexing.cpp)
+typedef double D __attribute__((vector_size(32)));
+int main() { F a = {1, 2, 3, 4}; F b = __builtin_shufflevector(a, a, 0, 4, 1, 5);
+  D d = __builtin_convertvector(b, D); return d[0] > 0 ? 0 : 1; }"
+  TERRAGRID_HAS_SHUFFLEVECTOR)
+if(TERRAGRID_HAS_SHUFFLEVECTOR)
   file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/core/src/*.cpp)
   add_library(fuzz_core STATIC ${CORE_SOURCES})
   target_include_directories(fuzz_core PUBLIC ${ROOT}/core/include PRIVATE ${ROOT}/core/src)
@@ -58,6 +60,7 @@ if(TERRAGRID_CLANG_HAS_BUILTIN_SHUFFLE OR NOT EXISTS ${ROOT}/core/src/point_inde
                                          Threads::Threads)
   fuzz_target(segmenter fuzz_core)
 else()
-  message(STATUS "fuzz_segmenter not built: the core's segmentation kernels need GCC's "
-                 "__builtin_shuffle, which ${CMAKE_CXX_COMPILER_ID} lacks")
+  message(STATUS "fuzz_segmenter not built: the core's segmentation kernels need "
+                 "__builtin_shufflevector/__builtin_convertvector, which "
+                 "${CMAKE_CXX_COMPILER_ID} lacks")
 endif()

@@ -3,7 +3,7 @@
 optionally scores the labels that come back (ALGORITHM 5, the same counts as terragrid-eval).
 
   /usr/bin/python3 scripts/kitti_replay.py --url URL --sequence DIR [--frames LIST] [--rate R]
-                   [--evaluate] [--eval LIST] [--json] [--token T]
+                   [--evaluate] [--eval LIST] [--labels-out DIR] [--json] [--token T]
 
 Exit codes: 0 done; 1 a broken file, a bad argument or an error answer from the server;
 2 the server cannot be reached; 130 interrupted (Ctrl-C; what was scored so far is printed).
@@ -606,6 +606,9 @@ def parse_args(argv):
                         "as the server answers; default 1)")
     p.add_argument("--evaluate", action="store_true",
                    help="ask for the labels and score them against labels/")
+    p.add_argument("--labels-out", metavar="DIR",
+                   help="write the server's labels, DIR/NNNNNN.label, one byte per point (as "
+                        "terragrid-eval --predictions-out)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--token", metavar="T", default=os.environ.get("TERRAGRID_TOKEN") or None,
                    help="bearer token (default: $TERRAGRID_TOKEN)")
@@ -662,7 +665,18 @@ def plan(args, sequence):
     return frames, evaluated, points
 
 
+def write_labels(directory, scan, labels):
+    try:
+        with open(os.path.join(directory, "%06d.label" % scan), "wb") as f:
+            f.write(labels)
+    except OSError as e:
+        raise ReplayError("--labels-out %s: cannot write (%s)" % (directory, e.strerror or e))
+
+
 def replay(args, out=sys.stdout, err=sys.stderr):
+    labels_out = getattr(args, "labels_out", None)
+    if labels_out is not None and not os.path.isdir(labels_out):
+        raise ReplayError("--labels-out %s: not a folder" % labels_out)
     sequence = KittiSequence(args.sequence)
     frames, planned_eval, points = plan(args, sequence)
     to_score = set(planned_eval)
@@ -686,7 +700,8 @@ def replay(args, out=sys.stdout, err=sys.stderr):
             if len(body) // 16 != points[scan]:
                 raise ReplayError("%s: changed size while replaying" % sequence.scan_path(scan))
             labels, ms, total_ms = post_scan(client, scan, body, sequence.time(scan),
-                                             sequence.pose(scan), args.evaluate)
+                                             sequence.pose(scan),
+                                             args.evaluate or labels_out is not None)
             processed.append(scan)
             if ms is not None:
                 seg_ms.append(ms)
@@ -694,6 +709,8 @@ def replay(args, out=sys.stdout, err=sys.stderr):
                 if len(labels) != points[scan]:
                     raise ReplayError("scan %d: the server sent %d labels for %d points"
                                       % (scan, len(labels), points[scan]))
+                if labels_out is not None:
+                    write_labels(labels_out, scan, labels)
                 if scan in to_score and last_index[scan] == k:
                     classes = sequence.read_classes(scan, points[scan])
                     try:

@@ -15,6 +15,7 @@ packages=(
   clang libclang-rt-14-dev libfuzzer-14-dev
   libsqlite3-dev sqlite3
   postgresql libpq-dev
+  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-tf2-msgs python3-geometry-msgs
 )
 missing=()
 for p in "${packages[@]}"; do

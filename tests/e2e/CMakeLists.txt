@@ -43,3 +43,14 @@ if(TARGET terragrid-server)
                    --fallback-sequence ${TERRAGRID_TEST_DRIVE})
   set_tests_properties(e2e.registered_clouds PROPERTIES TIMEOUT 300)
 endif()
+
+# scripts/bag_replay.py: ROS 1 bags written by the test (rosbag's writer) from the scans and poses
+# kitti_replay.py sends, replayed into real servers: labels byte-identical to kitti_replay.py's.
+if(TARGET terragrid-server)
+  add_test(NAME e2e.bag_replay
+           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_bag_replay.py
+                   --server $<TARGET_FILE:terragrid-server>
+                   --sequence ${TERRAGRID_E2E_SEQUENCE}
+                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+  set_tests_properties(e2e.bag_replay PROPERTIES TIMEOUT 300)
+endif()

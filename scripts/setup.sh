@@ -47,6 +47,11 @@ if [ -f web/package.json ]; then
   fi
 fi
 
+# The ROS 2 .mcap replay client's packages (@mcap/core, @mcap/support, @foxglove/cdr).
+if [ -f scripts/package-lock.json ]; then
+  (cd scripts && npm ci --no-audit --no-fund --loglevel=error)
+fi
+
 if [ "${1:-}" = "--no-build" ]; then exit 0; fi
 cmake -S . -B build -DCMAKE_BUILD_TYPE=Release "$@"
 cmake --build build -j"$(nproc)"

@@ -54,3 +54,16 @@ if(TARGET terragrid-server)
                    --fallback-sequence ${TERRAGRID_TEST_DRIVE})
   set_tests_properties(e2e.bag_replay PROPERTIES TIMEOUT 300)
 endif()
+
+# scripts/mcap_replay.mjs: ROS 2 .mcap files written by the test (@mcap/core's writer,
+# tests/e2e/write_mcap.mjs) from the same scans and poses, replayed into real servers: labels
+# byte-identical to kitti_replay.py's. Needs scripts/node_modules (scripts/setup.sh: npm ci).
+find_program(TERRAGRID_NODE node)
+if(TARGET terragrid-server AND TERRAGRID_NODE)
+  add_test(NAME e2e.mcap_replay
+           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_mcap_replay.py
+                   --server $<TARGET_FILE:terragrid-server>
+                   --sequence ${TERRAGRID_E2E_SEQUENCE}
+                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+  set_tests_properties(e2e.mcap_replay PROPERTIES TIMEOUT 300)
+endif()

@@ -60,11 +60,12 @@ class McapReplay(unittest.TestCase):
     def path(self, name):
         return os.path.join(self.tmp.name, name)
 
-    def write(self, name, messages, chunked=True):
+    def write(self, name, messages, chunked=True, compression=None):
         out = self.path(name)
         spec = self.path(name + ".json")
         with open(spec, "w") as f:
-            json.dump({"out": out, "chunked": chunked, "messages": messages}, f)
+            json.dump({"out": out, "chunked": chunked, "compression": compression,
+                       "messages": messages}, f)
         r = subprocess.run([NODE, WRITER, spec], capture_output=True, text=True, timeout=120)
         self.assertEqual(r.returncode, 0, r.stderr)
         return out
@@ -110,8 +111,10 @@ class McapReplay(unittest.TestCase):
         return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder],
                                 self.path(name + "_labels"))
 
-    def test_tf_chain_mcap_labels_are_byte_identical_to_kitti_replay(self):
-        bag = self.write("tf.mcap", self.tf_messages())
+    def test_tf_chain_zstd_mcap_labels_are_byte_identical_to_kitti_replay(self):
+        bag = self.write("tf.mcap", self.tf_messages(), compression="zstd")
+        with open(bag, "rb") as f:
+            self.assertIn(b"zstd", f.read())  # the chunks really are compressed
         expected = self.reference("tf_reference", self.drive.tf_poses())
         got = fx.replay_labels(OPTS.server, MCAP_REPLAY + ["--bag", bag, "--tf"],
                                self.path("tf_labels"))

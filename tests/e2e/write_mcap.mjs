@@ -1,6 +1,6 @@
 // Writes a small ROS 2 .mcap (CDR, ros2msg schemas) for tests/e2e/test_mcap_replay.py with
 // @mcap/core's writer: node tests/e2e/write_mcap.mjs SPEC.json. SPEC: {"out": file, "chunked":
-// bool, "messages": [...]} with messages in log order, each {"topic", "kind": "cloud" | "odom" |
+// bool, "compression": "zstd" or absent, "messages": [...]} with messages in log order, each {"topic", "kind": "cloud" | "odom" |
 // "tf" | "tf_static", "log_ns", ...}:
 //   cloud: stamp_ns, frame_id, points (a file of float32 x y z intensity), layout ("padded":
 //          FLOAT32 x y z at 0 4 8, intensity at 16, a uint16 ring at 20, point_step 32, one row;
@@ -80,7 +80,17 @@ const writable = {
     position += BigInt(buffer.byteLength);
   },
 };
-const writer = new McapWriter({ writable, useChunks: spec.chunked !== false, chunkSize: 256 * 1024 });
+// "compression": "zstd" compresses every chunk (rosbag2's mcap storage can), with the zstd
+// build @mcap/support brings along.
+let compressChunk;
+if (spec.compression === "zstd") {
+  const zstd = (await import(
+    new URL("../../scripts/node_modules/@foxglove/wasm-zstd/dist/index.js", import.meta.url))).default;
+  await zstd.isLoaded;
+  compressChunk = (data) => ({ compression: "zstd", compressedData: zstd.compress(data, 3) });
+}
+const writer = new McapWriter({
+  writable, useChunks: spec.chunked !== false, chunkSize: 256 * 1024, compressChunk });
 await writer.start({ profile: "ros2", library: "terragrid tests" });
 const schemaIds = {};
 for (const name of [POINT_CLOUD2, ODOMETRY, TF_MESSAGE]) {

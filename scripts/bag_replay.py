@@ -266,6 +266,11 @@ class RosBag:
         self.tolerance_ns = int(round(args.pose_tolerance * 1e9))
         # The clouds' bag times, so that a cloud is read again by its index.
         self.times = [t for _, _, t in self.bag.read_messages(topics=[self.topic], raw=True)]
+        # Clouds sharing a bag time are told apart by their rank among those.
+        self.ranks, seen = [], {}
+        for t in self.times:
+            self.ranks.append(seen.get(t, 0))
+            seen[t] = self.ranks[-1] + 1
         self.tf = None
         self.odom = None
         if args.odom_topic is not None:
@@ -297,7 +302,7 @@ class RosBag:
     def cloud(self, index):
         """(xyzi float32 array, stamp seconds, stamp ns, frame_id) of cloud `index`."""
         t = self.times[index]
-        rank = sum(1 for k in range(index) if self.times[k] == t)
+        rank = self.ranks[index]
         seen = 0
         for _, msg, _ in self.bag.read_messages(topics=[self.topic], start_time=t, end_time=t):
             if seen == rank:

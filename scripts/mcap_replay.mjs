@@ -330,6 +330,13 @@ class McapBag {
     bag.toleranceNs = BigInt(Math.round(args.poseTolerance * 1e9));
     bag.times = [];
     for await (const m of bag.messages({ topics: [bag.topic] })) bag.times.push(m.logTime);
+    // Clouds sharing a log time are told apart by their rank among those.
+    const seen = new Map();
+    bag.ranks = bag.times.map((t) => {
+      const r = seen.get(t) ?? 0;
+      seen.set(t, r + 1);
+      return r;
+    });
     bag.mapFrame = args.mapFrame;
     bag.poseFrame = args.poseFrame;
     try {
@@ -380,8 +387,7 @@ class McapBag {
 
   async cloud(index) {
     const t = this.times[index];
-    let rank = 0;
-    for (let k = 0; k < index; ++k) if (this.times[k] === t) ++rank;
+    const rank = this.ranks[index];
     let seen = 0;
     for await (const m of this.messages({ topics: [this.topic], startTime: t, endTime: t })) {
       if (seen++ !== rank) continue;

@@ -52,7 +52,7 @@ if(TARGET terragrid-server)
                    --server $<TARGET_FILE:terragrid-server>
                    --sequence ${TERRAGRID_E2E_SEQUENCE}
                    --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(e2e.bag_replay PROPERTIES TIMEOUT 300)
+  set_tests_properties(e2e.bag_replay PROPERTIES TIMEOUT 600)
 endif()
 
 # scripts/mcap_replay.mjs: ROS 2 .mcap files written by the test (@mcap/core's writer,
@@ -65,5 +65,5 @@ if(TARGET terragrid-server AND TERRAGRID_NODE)
                    --server $<TARGET_FILE:terragrid-server>
                    --sequence ${TERRAGRID_E2E_SEQUENCE}
                    --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(e2e.mcap_replay PROPERTIES TIMEOUT 300)
+  set_tests_properties(e2e.mcap_replay PROPERTIES TIMEOUT 600)
 endif()

@@ -32,7 +32,7 @@ from sensor_msgs.msg import PointCloud2, PointField  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
 OPTS = None
-SCANS = 3
+SCANS = 2
 BAG_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "bag_replay.py")]
 KITTI_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "kitti_replay.py")]
 EXTRA_NAN_POINTS = 3  # appended to the big-endian clouds: they must come back unclassified

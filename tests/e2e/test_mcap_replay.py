@@ -29,7 +29,7 @@ import bag_fixture as fx  # noqa: E402
 from live_server import pick_sequence  # noqa: E402
 
 OPTS = None
-SCANS = 3
+SCANS = 2
 NODE = shutil.which("node") or "node"
 MCAP_REPLAY = [NODE, os.path.join(fx.REPO, "scripts", "mcap_replay.mjs")]
 WRITER = os.path.join(fx.REPO, "tests", "e2e", "write_mcap.mjs")

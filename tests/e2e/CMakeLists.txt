@@ -67,3 +67,9 @@ if(TARGET terragrid-server AND TERRAGRID_NODE)
                    --fallback-sequence ${TERRAGRID_TEST_DRIVE})
   set_tests_properties(e2e.mcap_replay PROPERTIES TIMEOUT 600)
 endif()
+
+# The two bag clients' PointCloud2 decoding and pose arithmetic on the same inputs, no server:
+# every layout decoded alike, broken clouds refused, the same bytes and bits from Python and node.
+add_test(NAME e2e.point_cloud2_unit
+         COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_point_cloud2_unit.py)
+set_tests_properties(e2e.point_cloud2_unit PROPERTIES TIMEOUT 120)

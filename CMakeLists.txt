@@ -21,6 +21,11 @@ option(TERRAGRID_BUILD_SERVER "Build terragrid-server (OctoMap, OpenCV, PCL, cpp
 add_compile_options(-Wall -Wextra -Werror)
 if(TERRAGRID_SANITIZE)
   add_compile_options(-fsanitize=${TERRAGRID_SANITIZE} -fno-omit-frame-pointer -g)
+  # GCC's -Wmaybe-uninitialized misfires under the sanitizers' instrumentation (e.g. on an
+  # std::optional assigned std::nullopt); the plain build keeps the warning as an error.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    add_compile_options(-Wno-maybe-uninitialized)
+  endif()
   add_link_options(-fsanitize=${TERRAGRID_SANITIZE})
 endif()
 

@@ -10,9 +10,16 @@
 // --mode readers: 3 posters at 10 Hz each (one drive, 30 scans/s together), a tile reader and an
 //   octree .bt reader, for 2 × --seconds. Prints tile, .bt and POST p50/p99/max and the octree's
 //   lag and dropped scans.
+// --mode mixed: everything at once for --seconds (scripts/sanitize_check.sh runs it against the
+//   ASan+UBSan server): 3 posters at 10 Hz, tile, .bt, /status and /metrics readers, a sender of
+//   bad requests (every input of issue 11: invalid UTF-8, malformed and oversized PCDs, far
+//   poses, multipart, deep JSON, header floods, foreign-Origin resets, ...), and --slow
+//   slow/idle connections. Every answer is checked (posts 200 with one label per point, bad
+//   requests 4xx, readers 200); exits 1 on any other answer, on no answer, or when /healthz does
+//   not answer at the end.
 // The scans: KITTI scans 0–9 of --sequence when present, else a synthetic scan (ground, walls).
 //
-//   bench_connections --url http://127.0.0.1:PORT --mode slow|readers [--pid PID]
+//   bench_connections --url http://127.0.0.1:PORT --mode slow|readers|mixed [--pid PID]
 //                     [--seconds 10] [--slow 256] [--sequence DIR] [--token T]
 #include <poll.h>
 #include <signal.h>
@@ -33,9 +40,8 @@
 #include <thread>
 #include <vector>
 
+#include "load_client.hpp"
 #include "raw_http_client.hpp"
-#include "terragrid/kitti_sequence.hpp"
-#include "terragrid/pose.hpp"
 // httplib after Eigen.
 #include <httplib.h>
 
@@ -43,85 +49,12 @@
 
 namespace {
 
-using Clock = std::chrono::steady_clock;
 using nlohmann::json;
-
-double msSince(Clock::time_point t) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
-}
-
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(q * (v.size() - 1) + 0.5));
-  return v[i];
-}
-
-std::string stats(const std::vector<double>& v) {
-  char buf[160];
-  std::snprintf(buf, sizeof buf, "n %4zu  p50 %7.1f ms  p99 %7.1f ms  max %7.1f ms", v.size(),
-                percentile(v, 0.5), percentile(v, 0.99),
-                v.empty() ? 0.0 : *std::max_element(v.begin(), v.end()));
-  return buf;
-}
-
-std::string readFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), {}};
-}
-
-// ~120k xyzi points in the sensor frame: a ground disc 1.73 m below and a few walls.
-std::string syntheticScan(unsigned seed) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> angle(0.f, 6.2831853f), unit(0.f, 1.f);
-  std::vector<float> p;
-  p.reserve(4 * 120000);
-  for (int i = 0; i < 100000; ++i) {
-    const float a = angle(rng), r = 3.5f + 60.f * unit(rng) * unit(rng);
-    p.insert(p.end(), {r * std::cos(a), r * std::sin(a), -1.73f + 0.02f * unit(rng), 0.3f});
-  }
-  for (int i = 0; i < 20000; ++i) {
-    const float x = (i % 2 ? 12.f : -15.f), y = -30.f + 60.f * unit(rng), z = -1.7f + 3 * unit(rng);
-    p.insert(p.end(), {x, y, z, 0.6f});
-  }
-  return {reinterpret_cast<const char*>(p.data()), p.size() * sizeof(float)};
-}
-
-struct Drive {
-  std::vector<std::string> bodies;
-  std::vector<terragrid::Pose> poses;
-  Eigen::Vector3d start = Eigen::Vector3d::Zero();
-  bool kitti = false;
-  // Scan k of the drive: its body and its pose, `step` m further along x per scan.
-  std::pair<const std::string*, std::string> scan(long k, double step) const {
-    const std::size_t f = static_cast<std::size_t>(k) % bodies.size();
-    terragrid::Pose pose = poses[f];
-    pose.translation() = start + Eigen::Vector3d(step * static_cast<double>(k), 0.0, 0.0);
-    return {&bodies[f], "/api/v1/scans?pose=" + terragrid::poseToString(pose)};
-  }
-};
-
-Drive loadDrive(const std::string& sequence) {
-  Drive d;
-  if (std::filesystem::exists(sequence + "/poses.txt")) {
-    const terragrid::KittiSequence seq(sequence);
-    for (int f = 0; f < 10 && seq.hasScan(f); ++f) {
-      d.bodies.push_back(readFile(seq.scanPath(f)));
-      d.poses.push_back(seq.pose(f));
-    }
-  }
-  d.kitti = !d.bodies.empty();
-  if (!d.kitti) {
-    for (unsigned f = 0; f < 4; ++f) {
-      d.bodies.push_back(syntheticScan(f));
-      terragrid::Pose pose = terragrid::Pose::Identity();
-      pose.translation() = Eigen::Vector3d(0.0, 0.0, 1.73);
-      d.poses.push_back(pose);
-    }
-  }
-  d.start = d.poses[0].translation();
-  return d;
-}
+using terragrid::bench::Clock;
+using terragrid::bench::Drive;
+using terragrid::bench::msSince;
+using terragrid::bench::percentile;
+std::string summary(const std::vector<double>& v) { return terragrid::bench::latencySummary(v); }
 
 // A vehicle: one kept-alive connection, scans paced at `rate` Hz; scan numbers from `next`.
 class Poster {
@@ -138,14 +71,15 @@ class Poster {
                                                 std::chrono::duration<double>(n / rate)));
       if (stop) break;
       const long k = next_++;
-      const auto [body, path] = drive_.scan(k, kStep);
+      const std::string& body = drive_.body(k);
+      const std::string path = drive_.path(k, kStep);
       vehicle_x = drive_.start.x() + kStep * static_cast<double>(k);
       const auto t0 = Clock::now();
       try {
-        const auto r = raw_.post(path, headers_, *body, "application/octet-stream");
+        const auto r = raw_.post(path, headers_, body, "application/octet-stream");
         const double ms = msSince(t0);
         std::lock_guard lock(mutex_);
-        if (r.status == 200 && r.body.size() * 16 == body->size()) {
+        if (r.status == 200 && r.body.size() * 16 == body.size()) {
           (*phase_).push_back(ms);
         } else {
           ++failures_;
@@ -286,11 +220,11 @@ int slowMode(const std::string& host, int port, int pid, const Drive& drive,
   vehicle.join();
   std::printf("scans: %s, 10 Hz, %d failed posts\n", drive.kitti ? "KITTI 00 (0-9)" : "synthetic",
               poster.failures());
-  std::printf("POST->labels without the crowd : %s\n", stats(unloaded).c_str());
-  std::printf("POST->labels with %3d slow/idle: %s\n", slow, stats(loaded).c_str());
+  std::printf("POST->labels without the crowd : %s\n", summary(unloaded).c_str());
+  std::printf("POST->labels with %3d slow/idle: %s\n", slow, summary(loaded).c_str());
   std::printf("p99 difference: %+.1f ms (target: within 20 ms)\n",
               percentile(loaded, 0.99) - percentile(unloaded, 0.99));
-  std::printf("/healthz (fresh connection) with the crowd: %s\n", stats(health).c_str());
+  std::printf("/healthz (fresh connection) with the crowd: %s\n", summary(health).c_str());
   if (pid > 0) {
     SlowCrowd last(port, slow);
     last.start();
@@ -330,12 +264,8 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   threads.emplace_back([&] {
     httplib::Client c(host, port);
     c.set_read_timeout(60, 0);
-    const double span = 256 * 0.33;
     for (int k = 0; !stop; ++k) {
-      const long tx = static_cast<long>(std::floor(vehicle_x / span)) + (k % 3) - 1;
-      const long ty = static_cast<long>(std::floor(-drive.start.y() / span)) + (k / 3 % 3) - 1;
-      const std::string path = "/api/v1/terrain/tiles/20/" + std::to_string(tx) + "/" +
-                               std::to_string(ty) + ".png" + (k % 2 ? "?encoding=color" : "");
+      const std::string path = terragrid::bench::tileAround(vehicle_x, drive.start.y(), k);
       const auto t0 = Clock::now();
       auto r = c.Get(path.c_str());
       if (r && r->status == 200) tile_ms.push_back(msSince(t0));
@@ -369,9 +299,9 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   if (auto r = c.Get("/api/v1/status")) st = json::parse(r->body, nullptr, false);
   std::printf("scans: %s, 3 posters at 10 Hz for %.0f s, %d failed posts\n",
               drive.kitti ? "KITTI 00 (0-9)" : "synthetic", 2 * seconds, failures);
-  std::printf("POST->labels: %s\n", stats(all_posts).c_str());
-  std::printf("tile        : %s (target p99 <= 50 ms)\n", stats(tile_ms).c_str());
-  std::printf(".bt         : %s (target p99 <= 500 ms), last %zu bytes\n", stats(bt_ms).c_str(),
+  std::printf("POST->labels: %s\n", summary(all_posts).c_str());
+  std::printf("tile        : %s (target p99 <= 50 ms)\n", summary(tile_ms).c_str());
+  std::printf(".bt         : %s (target p99 <= 500 ms), last %zu bytes\n", summary(bt_ms).c_str(),
               bt_bytes);
   if (st.is_object())
     std::printf("octree: %s scans inserted, %s dropped (merged away), %s updates, lag %s\n",
@@ -379,6 +309,203 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
                 st["octree"]["scans_dropped"].dump().c_str(),
                 st["octree"]["updates"].dump().c_str(), st["octree_lag_scans"].dump().c_str());
   return 0;
+}
+
+// The bad requests of the mixed load: each must get a 4xx and change nothing (the posters' map
+// goes on). `what` names it in the summary.
+struct BadRequest {
+  std::string what;
+  std::string bytes;  // the whole request, as sent
+};
+
+std::vector<BadRequest> badRequests(int port, const std::string& auth) {
+  using terragrid::test::request;
+  const std::string host = "Host: 127.0.0.1:" + std::to_string(port) + "\r\n";
+  auto post = [&](const std::string& path, const std::string& type, const std::string& body,
+                  const std::string& extra = "") {
+    return "POST " + path + " HTTP/1.1\r\n" + host + auth + extra + "Content-Type: " + type +
+           "\r\nContent-Length: " + std::to_string(body.size()) + "\r\nConnection: close\r\n\r\n" +
+           body;
+  };
+  auto get = [&](const std::string& path, const std::string& extra = "") {
+    return "GET " + path + " HTTP/1.1\r\n" + host + auth + extra + "Connection: close\r\n\r\n";
+  };
+  const std::string octets = "application/octet-stream";
+  const std::string scan16(16 * 100, '\0');  // 100 points at the origin
+  std::string many_headers;
+  for (int i = 0; i < 400; ++i) many_headers += "X-H" + std::to_string(i) + ": v\r\n";
+  std::string deep(5000, '[');
+  deep += std::string(5000, ']');
+  return {
+      {"invalid UTF-8 path", get("/%FF")},
+      {"invalid UTF-8 query", get("/api/v1/terrain/height?x=%FF%FE&y=1")},
+      {"PCD garbage header", post("/api/v1/scans?format=pcd", octets,
+                                  "# A N 7\nFIELDS T 0 0 /\nPOINTS 3\nSIZE 4 4 8072 P\n")},
+      {"PCD COUNT -1", post("/api/v1/scans?format=pcd", octets,
+                            "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 -1\n"
+                            "WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary\n" +
+                                std::string(12, '\0'))},
+      {"PCD 1.8e9 points", post("/api/v1/scans?format=pcd", octets,
+                                "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+                                "WIDTH 1800000000\nHEIGHT 1\nPOINTS 1800000000\nDATA binary\n")},
+      {"PCD compressed short",
+       post("/api/v1/scans?format=pcd", octets,
+            "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1000\n"
+            "HEIGHT 1\nPOINTS 1000\nDATA binary_compressed\n" +
+                std::string("\x10\x00\x00\x00\xe0\x2e\x00\x00", 8) + std::string(16, 'a'))},
+      {"PCD ascii word", post("/api/v1/scans?format=pcd", octets,
+                              "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+                              "WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n1 2 3\n1 two 3\n")},
+      {"pose 1e300 m", post("/api/v1/scans?pose=1,0,0,1e300,0,1,0,0,0,0,1,0", octets, scan16)},
+      {"pose 7.2e8 m", post("/api/v1/scans?pose=1,0,0,7.2e8,0,1,0,0,0,0,1,0", octets, scan16)},
+      {"pose not rigid", post("/api/v1/scans?pose=2,0,0,0,0,1,0,0,0,0,1,0", octets, scan16)},
+      {"posted pose 1e400", post("/api/v1/poses", "application/json",
+                                 R"({"stamp": 1e400, "position": [0, 0, 0], )"
+                                 R"("orientation": [0, 0, 0, 1]})")},
+      {"posted pose far", post("/api/v1/poses", "application/json",
+                               R"({"stamp": 5, "position": [1e9, 0, 0], )"
+                               R"("orientation": [0, 0, 0, 1]})")},
+      {"JSON invalid UTF-8",
+       post("/api/v1/poses", "application/json", "{\"stamp\": 1, \"x\": \"\xff\xfe\"}")},
+      {"JSON 10k deep", post("/api/v1/poses", "application/json", deep)},
+      {"multipart scan", post("/api/v1/scans", "multipart/form-data; boundary=zz",
+                              "--zz\r\nContent-Disposition: form-data; name=\"f\"\r\n\r\n" +
+                                  scan16 + "\r\n--zz--\r\n")},
+      {"scan of 15 bytes", post("/api/v1/scans", octets, std::string(15, '\1'))},
+      {"PCD POINTS -1", post("/api/v1/scans?format=pcd", octets,
+                             "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+                             "WIDTH -1\nHEIGHT 1\nPOINTS -1\nDATA binary\n")},
+      {"PCD POINTS 2^31", post("/api/v1/scans?format=pcd", octets,
+                               "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+                               "WIDTH 2147483648\nHEIGHT 1\nPOINTS 2147483648\nDATA ascii\n")},
+      {"foreign Origin reset",
+       post("/api/v1/map/reset", "text/plain", "", "Origin: http://evil.example\r\n")},
+      {"foreign Origin clear", post("/api/v1/octree/clear?min=-1e4,-1e4,-1e4&max=1e4,1e4,1e4",
+                                    "text/plain", "", "Origin: http://evil.example\r\n")},
+      {"400 headers", get("/api/v1/healthz", many_headers)},
+      {"wrong method", get("/api/v1/octree/clear")},
+      {"dotfile", get("/.git/config")},
+      {"path escape", get("/../../../../etc/passwd")},
+      {"node_modules", get("/node_modules/playwright-core/package.json")},
+      {"tile out of range", get("/api/v1/terrain/tiles/99/1/1.png")},
+  };
+}
+
+int mixedMode(const std::string& host, int port, const Drive& drive, const std::string& headers,
+              const std::string& auth, double seconds, int slow) {
+  std::atomic<long> next{0};
+  std::atomic<bool> stop{false};
+  std::atomic<double> vehicle_x{drive.start.x()};
+  std::vector<std::unique_ptr<Poster>> posters;
+  std::vector<std::vector<double>> post_ms(3);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 3; ++i) {
+    posters.push_back(std::make_unique<Poster>(host, port, drive, headers, next));
+    posters.back()->phase(&post_ms[i]);
+    threads.emplace_back([&, i] {
+      std::this_thread::sleep_for(std::chrono::milliseconds(33 * i));
+      posters[i]->run(10.0, stop, vehicle_x);
+    });
+  }
+  // Readers: every answer must be a 200.
+  struct Reader {
+    std::string name;
+    int period_ms;
+    std::vector<double> ms;
+    int bad = 0;
+    std::string last_bad;
+  };
+  std::vector<Reader> readers = {{"tile", 50, {}, 0, {}},
+                                 {".bt", 200, {}, 0, {}},
+                                 {"status", 100, {}, 0, {}},
+                                 {"metrics", 250, {}, 0, {}},
+                                 {"height", 100, {}, 0, {}}};
+  for (Reader& rd : readers) {
+    threads.emplace_back([&] {
+      httplib::Client c(host, port);
+      c.set_read_timeout(60, 0);
+      for (int k = 0; !stop; ++k) {
+        std::string path = rd.name == "tile"     ? terragrid::bench::tileAround(vehicle_x, 0.0, k)
+                           : rd.name == ".bt"    ? "/api/v1/octree.bt"
+                           : rd.name == "status" ? "/api/v1/status"
+                           : rd.name == "metrics"
+                               ? "/api/v1/metrics"
+                               : "/api/v1/terrain/height?x=" + std::to_string(vehicle_x.load()) +
+                                     "&y=" + std::to_string(k % 20 - 10);
+        const auto t0 = Clock::now();
+        auto r = c.Get(path.c_str());
+        // /terrain/height answers 404 where the map has no height yet: a valid answer too.
+        const bool ok = r && (r->status == 200 || (rd.name == "height" && r->status == 404));
+        if (ok) {
+          rd.ms.push_back(msSince(t0));
+        } else {
+          ++rd.bad;
+          rd.last_bad = path + " -> " + (r ? std::to_string(r->status) : "no answer");
+        }
+        std::this_thread::sleep_for(std::chrono::milliseconds(rd.period_ms));
+      }
+    });
+  }
+  // Bad requests, one after the other on fresh connections.
+  const std::vector<BadRequest> bad = badRequests(port, auth);
+  std::vector<int> sent(bad.size(), 0), wrong(bad.size(), 0);
+  std::vector<std::string> wrong_answer(bad.size());
+  threads.emplace_back([&] {
+    for (std::size_t k = 0; !stop; ++k) {
+      const std::size_t i = k % bad.size();
+      terragrid::test::LoopbackSocket c(port);
+      c.send(bad[i].bytes);
+      const auto r = c.read(10000);
+      ++sent[i];
+      if (r.status < 400 || r.status > 499) {
+        ++wrong[i];
+        wrong_answer[i] = r.status == 0 ? "no answer" : std::to_string(r.status);
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+  });
+  SlowCrowd crowd(port, slow);
+  if (slow > 0) crowd.start();
+  std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
+  stop = true;
+  for (auto& t : threads) t.join();
+  const int crowd_open = crowd.open(), crowd_reopened = crowd.reopened();
+  crowd.stop();
+
+  int failures = 0;
+  std::vector<double> all_posts;
+  for (int i = 0; i < 3; ++i) {
+    all_posts.insert(all_posts.end(), post_ms[i].begin(), post_ms[i].end());
+    failures += posters[i]->failures();
+  }
+  std::printf(
+      "mixed load for %.0f s: scans %s, 3 posters at 10 Hz, %d slow/idle connections "
+      "(%d open at the end, %d reopened after the server closed them)\n",
+      seconds, drive.kitti ? "KITTI 00 (0-9)" : "synthetic", slow, crowd_open, crowd_reopened);
+  std::printf("POST->labels   : %s, %d failed\n", summary(all_posts).c_str(), failures);
+  for (const Reader& rd : readers) {
+    std::printf("%-15s: %s, %d not answered 200%s%s\n", rd.name.c_str(), summary(rd.ms).c_str(),
+                rd.bad, rd.bad ? ", last: " : "", rd.last_bad.c_str());
+    failures += rd.bad;
+  }
+  int bad_total = 0, bad_wrong = 0;
+  for (std::size_t i = 0; i < bad.size(); ++i) {
+    bad_total += sent[i];
+    bad_wrong += wrong[i];
+    if (wrong[i] > 0)
+      std::printf("bad request '%s': %d of %d not answered 4xx (last: %s)\n", bad[i].what.c_str(),
+                  wrong[i], sent[i], wrong_answer[i].c_str());
+  }
+  failures += bad_wrong;
+  std::printf("bad requests   : %d sent (%zu kinds), %d not answered 4xx\n", bad_total, bad.size(),
+              bad_wrong);
+  terragrid::test::LoopbackSocket h(port);
+  h.send(terragrid::test::request("GET", "/api/v1/healthz", port));
+  const bool alive = h.read(5000).status == 200;
+  std::printf("/healthz after the load: %s\n", alive ? "200" : "NO ANSWER");
+  const bool ok = failures == 0 && alive && !all_posts.empty();
+  std::printf("mixed load: %s\n", ok ? "ok" : "FAILED");
+  return ok ? 0 : 1;
 }
 
 }  // namespace
@@ -413,19 +540,24 @@ int main(int argc, char** argv) {
     } else if (a == "--token") {
       token = next();
     } else {
-      std::cerr << "usage: bench_connections --url http://127.0.0.1:PORT --mode slow|readers "
+      std::cerr << "usage: bench_connections --url http://127.0.0.1:PORT --mode slow|readers|mixed "
                    "[--pid PID] [--seconds S] [--slow N] [--sequence DIR] [--token T]\n";
       return 2;
     }
   }
-  if (url.rfind("http://127.0.0.1:", 0) != 0 || (mode != "slow" && mode != "readers")) {
-    std::cerr << "bench_connections: --url http://127.0.0.1:PORT and --mode slow|readers\n";
+  if (url.rfind("http://127.0.0.1:", 0) != 0 ||
+      (mode != "slow" && mode != "readers" && mode != "mixed")) {
+    std::cerr << "bench_connections: --url http://127.0.0.1:PORT and --mode slow|readers|mixed\n";
     return 2;
   }
   const int port = std::stoi(url.substr(url.rfind(':') + 1));
-  const Drive drive = loadDrive(sequence);
+  const Drive drive = terragrid::bench::loadDrive(sequence, true);
   const std::string headers = "Accept: application/octet-stream\r\n" +
                               (token.empty() ? "" : "Authorization: Bearer " + token + "\r\n");
+  if (mode == "mixed") {
+    const std::string auth = token.empty() ? "" : "Authorization: Bearer " + token + "\r\n";
+    return mixedMode("127.0.0.1", port, drive, headers, auth, seconds, slow);
+  }
   return mode == "slow" ? slowMode("127.0.0.1", port, pid, drive, headers, seconds, slow)
                         : readersMode("127.0.0.1", port, drive, headers, seconds);
 }

@@ -23,41 +23,18 @@
 #include <thread>
 #include <vector>
 
+#include "load_client.hpp"
 #include "raw_http_client.hpp"
-#include "terragrid/kitti_sequence.hpp"
-#include "terragrid/pose.hpp"
 // httplib after Eigen.
 #include <httplib.h>
 
 namespace {
 
-using Clock = std::chrono::steady_clock;
 using nlohmann::json;
-
-double msSince(Clock::time_point t) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
-}
-
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(q * (v.size() - 1) + 0.5));
-  return v[i];
-}
-
-std::string readFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), {}};
-}
-
-long procKb(int pid, const char* key) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind(key, 0) == 0) return std::atol(line.c_str() + std::strlen(key));
-  }
-  return -1;
-}
+using terragrid::bench::Clock;
+using terragrid::bench::msSince;
+using terragrid::bench::percentile;
+using terragrid::bench::procKb;
 
 }  // namespace
 
@@ -113,18 +90,12 @@ int main(int argc, char** argv) {
   const std::string host = hostport.substr(0, hostport.rfind(':'));
   const int port = std::stoi(hostport.substr(hostport.rfind(':') + 1));
 
-  const terragrid::KittiSequence seq(sequence);
-  std::vector<std::string> bodies;
-  std::vector<terragrid::Pose> poses;
-  for (int f = 0; f < 10 && seq.hasScan(f); ++f) {
-    bodies.push_back(readFile(seq.scanPath(f)));
-    poses.push_back(seq.pose(f));
-  }
-  if (bodies.empty()) {
+  const terragrid::bench::Drive drive = terragrid::bench::loadDrive(sequence, false);
+  if (drive.bodies.empty()) {
     std::cerr << "bench_server: no scans in " << sequence << "\n";
     return 1;
   }
-  const Eigen::Vector3d start = poses[0].translation();
+  const Eigen::Vector3d start = drive.start;
 
   httplib::Headers headers = {{"Accept", "application/octet-stream"}};
   if (!token.empty()) headers.emplace("Authorization", "Bearer " + token);
@@ -136,17 +107,11 @@ int main(int argc, char** argv) {
     httplib::Client c(host, port);
     c.set_tcp_nodelay(true);
     c.set_read_timeout(60, 0);
-    const double span = 256 * 0.33;
-    int k = 0;
-    while (!done) {
-      const long tx = static_cast<long>(std::floor(vehicle_x / span)) + (k % 3) - 1;
-      const long ty = static_cast<long>(std::floor(-vehicle_y / span)) + (k / 3 % 3) - 1;
-      const std::string path = "/api/v1/terrain/tiles/20/" + std::to_string(tx) + "/" +
-                               std::to_string(ty) + ".png" + (k % 2 ? "?encoding=color" : "");
+    for (int k = 0; !done; ++k) {
+      const std::string path = terragrid::bench::tileAround(vehicle_x, vehicle_y, k);
       const auto t0 = Clock::now();
       auto r = c.Get(path.c_str());
       if (r && r->status == 200) tile_ms.push_back(msSince(t0));
-      ++k;
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
   });
@@ -170,10 +135,9 @@ int main(int argc, char** argv) {
                                    std::chrono::duration<double>(k / rate));
       std::this_thread::sleep_until(due);
     }
-    const std::size_t f = static_cast<std::size_t>(k) % bodies.size();
-    terragrid::Pose pose = poses[f];
-    pose.translation() = start + Eigen::Vector3d(step * k, 0.0, 0.0);
-    const std::string path = "/api/v1/scans?pose=" + terragrid::poseToString(pose);
+    const std::string& body = drive.body(k);
+    const terragrid::Pose pose = drive.pose(k, step);
+    const std::string path = drive.path(k, step);
     // Status, label bytes and the server's timing headers, from either client.
     int status = 0;
     std::size_t label_bytes = 0;
@@ -182,19 +146,19 @@ int main(int argc, char** argv) {
     if (client_kind == "raw") {
       try {
         const terragrid::bench::RawResponse r =
-            raw.post(path, raw_headers, bodies[f], "application/octet-stream");
+            raw.post(path, raw_headers, body, "application/octet-stream");
         status = r.status, label_bytes = r.body.size();
         seg_ms = r.header("x-segmentation-ms"), total_ms = r.header("x-total-ms");
       } catch (const std::exception& e) {
         std::cerr << "bench_server: " << e.what() << "\n";
       }
-    } else if (auto r = client.Post(path.c_str(), headers, bodies[f], "application/octet-stream")) {
+    } else if (auto r = client.Post(path.c_str(), headers, body, "application/octet-stream")) {
       status = r->status, label_bytes = r->body.size();
       seg_ms = r->get_header_value("X-Segmentation-Ms");
       total_ms = r->get_header_value("X-Total-Ms");
     }
     const double ms = msSince(t0);
-    if (status != 200 || label_bytes * 16 != bodies[f].size()) {
+    if (status != 200 || label_bytes * 16 != body.size()) {
       ++failures;
       continue;
     }

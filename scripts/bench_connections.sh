@@ -6,38 +6,24 @@
 #            POST→labels p99 difference, /healthz under the crowd, then SIGTERM with the crowd
 #            open → exit time.
 # Usage: scripts/bench_connections.sh [BUILD_DIR] [--seconds S] [--slow N]   (default: build, 10, 256)
-# Uses the KITTI scans of ../shared when present, else synthetic scans.
+# Uses the KITTI scans of ../shared when present, else synthetic scans. Prints the load average
+# before and after each part (the figures depend on what else runs on the machine).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-build="${1:-build}"
+. "$here/scripts/lib/start_server.sh"
+require_built "${1:-build}" terragrid-server bench_connections
 [ $# -gt 0 ] && shift
-case "$build" in /*) ;; *) build="$here/$build" ;; esac
 server="$build/bin/terragrid-server"
 bench="$build/bin/bench_connections"
-for b in "$server" "$bench"; do
-  [ -x "$b" ] || { echo "bench_connections.sh: $b not built (cmake --build $build --target terragrid-server bench_connections)" >&2; exit 1; }
-done
-pid=""
-out="$(mktemp)"
-trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; [ -n "$pid" ] && wait "$pid" 2>/dev/null; rm -f "$out" "$out.err"' EXIT
-start_server() {
-  : >"$out"
-  "$server" --port 0 >"$out" 2>"$out.err" &
-  pid=$!
-  url=""
-  for _ in $(seq 1 300); do
-    url="$(grep -o 'http://[^ ]*' "$out" || true)"
-    [ -n "$url" ] && break
-    sleep 0.1
-  done
-  [ -n "$url" ] || { echo "bench_connections.sh: server did not start" >&2; cat "$out.err" >&2; exit 1; }
-}
-echo "== readers: 3 posters at 10 Hz, tiles and .bt"
-start_server
+trap cleanup_server EXIT
+echo "== readers: 3 posters at 10 Hz, tiles and .bt (load average $(cut -d' ' -f1-3 /proc/loadavg))"
+start_server "$server"
 "$bench" --url "$url" --mode readers "$@"
-kill -TERM "$pid"; wait "$pid" || true; pid=""
-echo "== slow: 10 Hz poster with and without slow/idle connections, then SIGTERM"
-start_server
+stop_server || true
+echo "== slow: 10 Hz poster with and without slow/idle connections, then SIGTERM (load average $(cut -d' ' -f1-3 /proc/loadavg))"
+start_server "$server"
 "$bench" --url "$url" --mode slow --pid "$pid" "$@"
-wait "$pid"; status=$?; pid=""
-echo "server exit status $status"
+status=0
+wait "$pid" || status=$?
+pid=""
+echo "server exit status $status (load average $(cut -d' ' -f1-3 /proc/loadavg))"

@@ -7,24 +7,12 @@
 #        scripts/bench_server.sh build --scans 300 --rate 20   (paced at 20 scans/s)
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-build="${1:-build}"
+. "$here/scripts/lib/start_server.sh"
+require_built "${1:-build}" terragrid-server bench_server
 [ $# -gt 0 ] && shift
-case "$build" in /*) ;; *) build="$here/$build" ;; esac
 server="$build/bin/terragrid-server"
 bench="$build/bin/bench_server"
-for b in "$server" "$bench"; do
-  [ -x "$b" ] || { echo "bench_server.sh: $b not built (cmake --build $build --target terragrid-server bench_server)" >&2; exit 1; }
-done
-out="$(mktemp)"
-"$server" --port 0 >"$out" 2>"$out.err" &
-pid=$!
-trap 'kill -TERM $pid 2>/dev/null || true; wait $pid 2>/dev/null || true; rm -f "$out" "$out.err"' EXIT
-url=""
-for _ in $(seq 1 300); do
-  url="$(grep -o 'http://[^ ]*' "$out" || true)"
-  [ -n "$url" ] && break
-  sleep 0.1
-done
-[ -n "$url" ] || { echo "bench_server.sh: server did not start" >&2; cat "$out.err" >&2; exit 1; }
+trap cleanup_server EXIT
+start_server "$server"
 echo "server $url (pid $pid)"
 "$bench" --url "$url" --pid "$pid" "$@"

@@ -46,7 +46,11 @@ terragrid::Pose pose(FuzzedDataProvider& in) {
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   FuzzedDataProvider in(data, size);
-  terragrid::GroundSegmenter segmenter(config());  // fresh per input: crashes reproduce
+  // One segmenter for the whole run, reset per input: a fresh map every time (so a crash
+  // reproduces from its input alone) without allocating its ~15 MB of scratch each time, which
+  // made an execution ~35 ms; reset() is fuzzed with it.
+  static terragrid::GroundSegmenter segmenter(config());
+  segmenter.reset();
   const int scans = in.ConsumeIntegralInRange(1, 3);
   for (int s = 0; s < scans; ++s) {
     const terragrid::Pose sensor = pose(in);
@@ -74,6 +78,5 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     for (const std::uint8_t l : labels)
       if (l > 3) std::abort();
   }
-  if (in.ConsumeBool()) segmenter.reset();
   return 0;
 }

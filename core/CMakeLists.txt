@@ -24,4 +24,7 @@ if(TERRAGRID_BUILD_SERVER)
   target_link_libraries(terragrid_mapping PUBLIC terragrid_core Threads::Threads
                                           PRIVATE ${OCTOMAP_LIBRARIES} opencv_core opencv_imgproc
                                                   opencv_imgcodecs nlohmann_json::nlohmann_json)
+  # PROJ only in geo_anchor.cpp (map.geo: the map frame on the Earth).
+  find_package(PROJ CONFIG REQUIRED)
+  target_link_libraries(terragrid_mapping PRIVATE PROJ::proj)
 endif()

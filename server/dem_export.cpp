@@ -5,6 +5,7 @@
 #include <cpl_conv.h>
 #include <cpl_string.h>
 #include <cpl_vsi.h>
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -87,14 +88,17 @@ DemGrid DemExport::gridFor(const DemBox& box, double pixel) {
 }
 
 std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
-                               const std::function<DemSample(double, double)>& sample) {
+                               const std::function<DemSample(double, double)>& sample,
+                               const DemGeoreference* georef) {
+  const float height_offset = georef ? static_cast<float>(georef->height_offset) : 0.f;
   std::vector<float> values(static_cast<std::size_t>(grid.width) * grid.height);
   for (int j = 0; j < grid.height; ++j) {
     const double y = grid.north - (j + 0.5) * grid.pixel;
     for (int i = 0; i < grid.width; ++i) {
       const DemSample s = sample(grid.west + (i + 0.5) * grid.pixel, y);
       values[static_cast<std::size_t>(j) * grid.width + i] =
-          s.known && s.confidence >= min_confidence ? s.height : static_cast<float>(kNoData);
+          s.known && s.confidence >= min_confidence ? s.height + height_offset
+                                                    : static_cast<float>(kNoData);
     }
   }
 
@@ -114,11 +118,21 @@ std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
   if (!ds)
     throw std::runtime_error(std::string("GDAL could not create the GeoTIFF: ") +
                              CPLGetLastErrorMsg());
-  // North up: x = west + column · pixel, y = north − row · pixel (outer pixel edges). The map
-  // frame is a local metric frame, not a projection GDAL knows.
+  // North up in the map frame: x = west + column · pixel, y = north − row · pixel (outer pixel
+  // edges). Without an anchor the map frame is a local metric frame, not a projection GDAL
+  // knows; with one, the map frame's affine into the CRS follows (rotated when the map x axis
+  // is not east: GDAL and QGIS read the rotation terms).
   double transform[6] = {grid.west, grid.pixel, 0.0, grid.north, 0.0, -grid.pixel};
+  if (georef) {
+    const auto& a = georef->map_to_crs;
+    const double p = grid.pixel;
+    const double t[6] = {a[0] + a[1] * grid.west + a[2] * grid.north, a[1] * p, -a[2] * p,
+                         a[3] + a[4] * grid.west + a[5] * grid.north, a[4] * p, -a[5] * p};
+    std::copy(t, t + 6, transform);
+  }
   bool ok = GDALSetGeoTransform(ds, transform) == CE_None;
-  ok = ok && GDALSetProjection(ds, R"(LOCAL_CS["terragrid map frame",UNIT["metre",1]])") == CE_None;
+  const char* local = R"(LOCAL_CS["terragrid map frame",UNIT["metre",1]])";
+  ok = ok && GDALSetProjection(ds, georef ? georef->wkt.c_str() : local) == CE_None;
   GDALRasterBandH band = GDALGetRasterBand(ds, 1);
   ok = ok && GDALSetRasterNoDataValue(band, kNoData) == CE_None;
   GDALSetDescription(band, "height_m");
@@ -139,16 +153,20 @@ std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
 }
 
 std::string DemExport::fromView(const TerrainView& view, const std::optional<DemBox>& box,
-                                float min_confidence, DemGrid* grid_out) {
+                                float min_confidence, DemGrid* grid_out,
+                                const DemGeoreference* georef) {
   const GridSnapshot& g = view.grid;
   const double west = TileRenderer::windowWest(g), north = TileRenderer::windowNorth(g);
   const DemGrid grid = gridFor(
       box.value_or(DemBox{west, north - g.length(), west + g.length(), north}), g.resolution);
   if (grid_out) *grid_out = grid;
-  return geoTiff(grid, min_confidence, [&](double x, double y) {
-    const TerrainSample s = TileRenderer::sample(view, x, y, min_confidence);
-    return DemSample{s.known, s.height, s.confidence};
-  });
+  return geoTiff(
+      grid, min_confidence,
+      [&](double x, double y) {
+        const TerrainSample s = TileRenderer::sample(view, x, y, min_confidence);
+        return DemSample{s.known, s.height, s.confidence};
+      },
+      georef);
 }
 
 }  // namespace terragrid::server

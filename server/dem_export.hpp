@@ -5,6 +5,7 @@
 // origin (the terrain tiles' pixels at their native zoom), each pixel the cell under its centre.
 // GDAL writes it into an in-memory /vsimem/ file whose bytes are the answer; GDAL's headers stay
 // in dem_export.cpp.
+#include <array>
 #include <cstdint>
 #include <functional>
 #include <optional>
@@ -33,6 +34,14 @@ struct DemGrid {
   int width = 0, height = 0;
 };
 
+// Where a geo-anchored map lies (GeoAnchor, map.geo): the GeoTIFF then carries this projected
+// CRS, a geotransform from pixels through map metres to the CRS, and heights + height_offset.
+struct DemGeoreference {
+  std::string wkt;                     // the CRS (GeoAnchor::crsWkt)
+  std::array<double, 6> map_to_crs{};  // E = a0 + a1·x + a2·y, N = a3 + a4·x + a5·y
+  double height_offset = 0.0;          // the anchor's vertical datum: height = z + this
+};
+
 struct DemSample {
   bool known = false;  // observed and confident enough (see the source)
   float height = 0.f;
@@ -59,16 +68,18 @@ class DemExport {
 
   // The GeoTIFF bytes: every pixel sampled at its centre from `sample(x, y)`; heights of known
   // cells with confidence >= min_confidence, kNoData elsewhere. Throws std::runtime_error when
-  // GDAL fails.
+  // GDAL fails. Without `georef` the CRS is the local map frame (LOCAL_CS).
   static std::string geoTiff(const DemGrid& grid, float min_confidence,
-                             const std::function<DemSample(double x, double y)>& sample);
+                             const std::function<DemSample(double x, double y)>& sample,
+                             const DemGeoreference* georef = nullptr);
 
   // From the live window (TerrainMapper::terrain()): `box`, or without one the window itself
   // (grown to whole pixels). Cells are known as in the tiles (TileRenderer::sample with the
   // same min_confidence). `grid_out`
   // (optional) gets the pixel grid. Throws DemError for a box over the limit.
   static std::string fromView(const TerrainView& view, const std::optional<DemBox>& box,
-                              float min_confidence, DemGrid* grid_out = nullptr);
+                              float min_confidence, DemGrid* grid_out = nullptr,
+                              const DemGeoreference* georef = nullptr);
 };
 
 }  // namespace terragrid::server

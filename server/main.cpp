@@ -18,6 +18,7 @@
 #include "map_service.hpp"
 #include "routes.hpp"
 #include "terragrid/config.hpp"
+#include "terragrid/geo_anchor.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
 #include <httplib.h>
 
@@ -127,6 +128,12 @@ int main(int argc, char** argv) {
       terragrid::server::RequestPolicy::splitList(config.server.cors_allowed_origins);
   options.allowed_hosts = terragrid::server::RequestPolicy::splitList(config.server.allowed_hosts);
   options.loopback_bind = terragrid::server::RequestPolicy::isLoopback(config.server.bind);
+  try {
+    options.geo_anchor = terragrid::GeoAnchor::fromConfig(config.map.geo);
+  } catch (const std::exception& e) {
+    std::cerr << "terragrid-server: cannot start: " << e.what() << "\n";
+    return 2;
+  }
 
   // SIGINT/SIGTERM go to one thread (blocked everywhere else, before any thread starts).
   sigset_t signals;

@@ -16,7 +16,9 @@
 #include "dem_export.hpp"
 #include "pose_json.hpp"
 #include "server_log.hpp"
+#include "terragrid/geo_anchor.hpp"
 #include "terragrid/label.hpp"
+#include "terragrid/mercator_tiles.hpp"
 #include "terragrid/pcd_reader.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
@@ -53,6 +55,8 @@ struct Context {
   MapService& service;
   RouteOptions options;
   TileRenderer renderer;
+  // With map.geo: the Web-Mercator tiles (over `renderer`, so set once the context is in place).
+  std::unique_ptr<MercatorTiles> mercator;
 };
 
 // ---- POST /scans, POST /poses ------------------------------------------------------------------
@@ -303,6 +307,103 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
           layer, encoding, *view, options);
 }
 
+// ---- Web-Mercator tiles (map.geo) -------------------------------------------------------------
+
+MercatorTiles& mercatorTiles(Context& ctx) {
+  if (!ctx.mercator)
+    throw HttpError(404, "not_anchored",
+                    "the map frame has no geodetic anchor (map.geo.mode is none): Web-Mercator "
+                    "tiles need map.geo.origin or map.geo.epsg (docs/configuration.md)");
+  return *ctx.mercator;
+}
+
+// The map in map metres (west, south, east, north): with a store the whole stored map and the
+// window, else the window.
+Box mapExtent(Context& ctx, const TerrainView& live) {
+  const GridSnapshot& g = live.grid;
+  const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
+  Box extent{w, n - g.length(), w + g.length(), n};
+  if (auto* keeper = ctx.service.keeper())
+    if (const auto b = keeper->bounds())
+      extent = {std::min(extent[0], b->west), std::min(extent[1], b->south),
+                std::max(extent[2], b->east), std::max(extent[3], b->north)};
+  return extent;
+}
+
+void mercatorLayerAndEncoding(const Query& q, TileLayer& layer, TileEncoding& encoding) {
+  layerAndEncoding(q, layer, encoding);
+  if (!MercatorTiles::servesEncoding(encoding))
+    throw HttpError(400, "bad_query",
+                    "the Web-Mercator tiles are terrarium, mapbox or color (gray16 is in the map "
+                    "frame's tiles: its ±327 m do not hold heights above a datum)");
+}
+
+void getMercatorTileJson(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const MercatorTiles& tiles = mercatorTiles(ctx);
+  const Query q(req);
+  TileLayer layer;
+  TileEncoding encoding;
+  mercatorLayerAndEncoding(q, layer, encoding);
+  const TileOptions options = tileOptions(ctx, q);
+  const std::string host = validUtf8(req.get_header_value("Host"));
+  std::string url = (host.empty() ? "" : "http://" + host) +
+                    "/api/v1/terrain/mercator/{z}/{x}/{y}.png?layer=" + tileLayerName(layer) +
+                    "&encoding=" + tileEncodingName(encoding);
+  for (const char* key : {"min_confidence", "min", "max"})
+    if (const auto v = q.text(key)) url += std::string("&") + key + "=" + *v;
+  const auto view = ctx.service.mapper().terrain();
+  res.set_content(tiles.tileJson(*view, mapExtent(ctx, *view), url, layer, encoding, options),
+                  "application/json");
+  noStore(res);
+}
+
+// The terrain under a Web-Mercator tile whose map box is `box`: the live window when the box
+// lies in it, else (with a store) the box sampled from window and store at the tile's ground
+// pixel (at least a cell, at most 1024 samples a side).
+std::shared_ptr<const TerrainView> mercatorTileView(Context& ctx, int z, long x, long y,
+                                                    const Box& box,
+                                                    std::shared_ptr<const TerrainView> live) {
+  store::MapKeeper* keeper = ctx.service.keeper();
+  const GridSnapshot& g = live->grid;
+  const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
+  if (!keeper || (g.initialized && box[0] >= w && box[2] <= w + g.length() && box[3] <= n &&
+                  box[1] >= n - g.length()))
+    return live;
+  const double side = std::max(box[2] - box[0], box[3] - box[1]);
+  const Box tile = MercatorTiles::tileBox(z, x, y);
+  double lon = 0.0, lat = 0.0;
+  GeoAnchor::webMercatorToLonLat(0.5 * (tile[0] + tile[2]), 0.5 * (tile[1] + tile[3]), lon, lat);
+  const double ground = MercatorTiles::groundPixel(z, lat);
+  const double pixel = std::max({g.resolution, std::min(ground, side), side / 1024.0});
+  const int size = std::clamp(static_cast<int>(std::ceil(side / pixel)) + 1, 1, 1025);
+  auto sampled = keeper->sampledView(box[0], box[3], pixel, size);
+  return sampled ? sampled : live;
+}
+
+void getMercatorTile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const MercatorTiles& tiles = mercatorTiles(ctx);
+  const Query q(req);
+  TileLayer layer;
+  TileEncoding encoding;
+  mercatorLayerAndEncoding(q, layer, encoding);
+  const TileOptions options = tileOptions(ctx, q);
+  const auto [z, x, y] =
+      parseTileIndices(req.matches[1].str(), req.matches[2].str(), req.matches[3].str());
+  if (!tiles.validTile(z, x, y))
+    throw HttpError(400, "bad_query",
+                    "a Web-Mercator tile has z in [0, " + std::to_string(tiles.maxRequestZoom()) +
+                        "] and x, y in [0, 2^z)");
+  const auto live = ctx.service.mapper().terrain();
+  const Box extent = mapExtent(ctx, *live);
+  const auto box = tiles.mapBoxOfTile(static_cast<int>(z), x, y, extent);
+  if (!box) throw HttpError(404, "outside_map", "the tile does not touch the map");
+  const auto view = mercatorTileView(ctx, static_cast<int>(z), x, y, *box, live);
+  const auto png =
+      tiles.renderTile(*view, extent, static_cast<int>(z), x, y, layer, encoding, options);
+  if (!png) throw HttpError(404, "no_terrain", "no known cell under this tile");
+  sendPng(req, res, *png, layer, encoding, *view, options);
+}
+
 void setHeightmapPlacement(httplib::Response& res, const GridSnapshot& grid) {
   char buf[64];
   std::snprintf(buf, sizeof(buf), "%.6f", TileRenderer::windowWest(grid));
@@ -378,6 +479,10 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
   const auto view = ctx.service.mapper().terrain();
   std::string tiff;
+  std::optional<DemGeoreference> georef;
+  if (const GeoAnchor* anchor = ctx.options.geo_anchor.get())
+    georef = DemGeoreference{anchor->crsWkt(), anchor->mapToCrs(), anchor->heightOffset()};
+  const DemGeoreference* geo = georef ? &*georef : nullptr;
   try {
     const auto box = DemExport::parseBox(q.text("min"), q.text("max"));
     const float min_confidence = DemExport::parseMinConfidence(
@@ -392,17 +497,20 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
           keeper->raster(grid.west - pad, grid.north - grid.height * grid.pixel - pad,
                          grid.west + grid.width * grid.pixel + pad, grid.north + pad,
                          static_cast<std::size_t>(DemExport::kMaxPixels) * 2);
-      tiff = DemExport::geoTiff(grid, min_confidence, [&](double x, double y) {
-        if (r.columns == 0) return DemSample{};
-        const CellIndex i = r.lattice.cellOf(x, y);
-        const std::int64_t col = i.ix - r.ix0, row = r.iy1 - i.iy;
-        if (col < 0 || row < 0 || col >= r.columns || row >= r.rows) return DemSample{};
-        const TerrainCell& c = r.cells[static_cast<std::size_t>(row) * r.columns + col];
-        const bool known = c.observed > 0.f && c.confidence >= min_confidence;
-        return DemSample{known, c.height, c.confidence};
-      });
+      tiff = DemExport::geoTiff(
+          grid, min_confidence,
+          [&](double x, double y) {
+            if (r.columns == 0) return DemSample{};
+            const CellIndex i = r.lattice.cellOf(x, y);
+            const std::int64_t col = i.ix - r.ix0, row = r.iy1 - i.iy;
+            if (col < 0 || row < 0 || col >= r.columns || row >= r.rows) return DemSample{};
+            const TerrainCell& c = r.cells[static_cast<std::size_t>(row) * r.columns + col];
+            const bool known = c.observed > 0.f && c.confidence >= min_confidence;
+            return DemSample{known, c.height, c.confidence};
+          },
+          geo);
     } else {
-      tiff = DemExport::fromView(*view, box, min_confidence);
+      tiff = DemExport::fromView(*view, box, min_confidence, nullptr, geo);
     }
   } catch (const DemError& e) {
     throw HttpError(400, "bad_query", e.what());
@@ -777,6 +885,8 @@ const Route kRoutes[] = {
     {"GET", "/api/v1/terrain/heightmap.pgw", getHeightmapWorldFile},
     {"GET", "/api/v1/terrain/height", getHeight},
     {"GET", "/api/v1/terrain/dem.tif", getDem},
+    {"GET", "/api/v1/terrain/mercator/tiles.json", getMercatorTileJson},
+    {"GET", R"(/api/v1/terrain/mercator/(\d+)/(-?\d+)/(-?\d+)\.png)", getMercatorTile},
     {"GET", "/api/v1/octree.bt",
      [](Context& c, const httplib::Request& q, httplib::Response& r) {
        getOctree(c, false, q, r);
@@ -866,7 +976,10 @@ const char* codeForStatus(int status) {
 void registerRoutes(httplib::Server& server, MapService& service, const RouteOptions& options) {
   const Config& config = service.config();
   auto ctx = std::make_shared<Context>(
-      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m)});
+      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m), nullptr});
+  if (options.geo_anchor)
+    ctx->mercator = std::make_unique<MercatorTiles>(*options.geo_anchor, ctx->renderer,
+                                                    config.grid.resolution_m);
   for (const Route& route : kRoutes) {
     const bool post = std::strcmp(route.method, "POST") == 0;
     const bool is_scan = post && std::strcmp(route.pattern, "/api/v1/scans") == 0;

@@ -1,5 +1,6 @@
 #pragma once
 // The HTTP API v1 route table (ARCHITECTURE "HTTP API v1"), all in routes.cpp.
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -7,6 +8,10 @@
 
 namespace httplib {
 class Server;
+}
+
+namespace terragrid {
+class GeoAnchor;
 }
 
 namespace terragrid::server {
@@ -18,6 +23,9 @@ struct RouteOptions {
   std::vector<std::string> cors_allowed_origins;
   std::vector<std::string> allowed_hosts;
   bool loopback_bind = true;
+  // map.geo (geo_anchor.hpp): null for a local map frame; built in main() so that a CRS PROJ
+  // cannot use stops the start.
+  std::shared_ptr<const GeoAnchor> geo_anchor;
 };
 
 void registerRoutes(httplib::Server& server, MapService& service, const RouteOptions& options);

@@ -112,6 +112,16 @@ std::vector<Param> paramsOf(Config& c) {
       {"store.checkpoint_interval_s", &c.store.checkpoint_interval_s, 0.1, 86400.0, {}},
       {"store.prefetch_margin_m", &c.store.prefetch_margin_m, 0.0, 1000.0, {}},
       {"store.max_backlog_chunks", &c.store.max_backlog_chunks, 16, 10000000, {}},
+      // map.geo: the map frame's geodetic anchor (geo_anchor.hpp); |lat| ≤ 85°, Web Mercator's reach
+      {"map.geo.mode", &c.map.geo.mode, 0, 0, {"none", "origin", "epsg"}},
+      {"map.geo.origin.lat_deg", &c.map.geo.origin_lat_deg, -85.0, 85.0, {}},
+      {"map.geo.origin.lon_deg", &c.map.geo.origin_lon_deg, -180.0, 180.0, {}},
+      {"map.geo.origin.alt_m", &c.map.geo.origin_alt_m, -1000.0, 10000.0, {}},
+      {"map.geo.origin.heading_deg", &c.map.geo.origin_heading_deg, 0.0, 360.0, {}},
+      {"map.geo.epsg", &c.map.geo.epsg, 0, 999999, {}},
+      {"map.geo.offset.easting_m", &c.map.geo.offset_easting_m, -1e8, 1e8, {}},
+      {"map.geo.offset.northing_m", &c.map.geo.offset_northing_m, -1e8, 1e8, {}},
+      {"map.geo.offset.up_m", &c.map.geo.offset_up_m, -1e4, 1e4, {}},
   };
   // clang-format on
 }
@@ -188,7 +198,7 @@ void applyObject(Config& config, const json& object, const std::string& prefix,
     const std::string key = prefix.empty() ? it.key() : prefix + "." + it.key();
     if (const Param* p = findParam(params, key)) {
       assign(*p, it.value(), origin);
-    } else if (it.value().is_object() && prefix.empty()) {
+    } else if (it.value().is_object()) {
       bool known_section = false;
       for (const auto& q : params) known_section |= q.key.rfind(key + ".", 0) == 0;
       if (!known_section) throw ConfigError(origin + ": unknown key \"" + key + "\"");
@@ -227,6 +237,25 @@ void checkConsistency(const Config& c) {
   if (c.store.writer.size() > 200)
     throw ConfigError("store.writer is invalid: at most 200 characters (got " +
                       std::to_string(c.store.writer.size()) + ")");
+  // map.geo: the keys of one mode only, so that no key is set without effect.
+  const GeoConfig& geo = c.map.geo;
+  const GeoConfig unset;
+  const bool origin_set =
+      geo.origin_lat_deg != unset.origin_lat_deg || geo.origin_lon_deg != unset.origin_lon_deg ||
+      geo.origin_alt_m != unset.origin_alt_m || geo.origin_heading_deg != unset.origin_heading_deg;
+  const bool epsg_set = geo.epsg != unset.epsg || geo.offset_easting_m != unset.offset_easting_m ||
+                        geo.offset_northing_m != unset.offset_northing_m ||
+                        geo.offset_up_m != unset.offset_up_m;
+  if (origin_set && geo.mode != "origin")
+    throw ConfigError("map.geo.origin.* is set but map.geo.mode is \"" + geo.mode +
+                      "\": set map.geo.mode to \"origin\" (or remove the origin)");
+  if (epsg_set && geo.mode != "epsg")
+    throw ConfigError("map.geo.epsg / map.geo.offset.* is set but map.geo.mode is \"" + geo.mode +
+                      "\": set map.geo.mode to \"epsg\" (or remove them)");
+  if (geo.mode == "epsg" && geo.epsg < 1024)
+    throw ConfigError(
+        "map.geo.mode \"epsg\" needs map.geo.epsg, the code of a projected CRS "
+        "in metres (e.g. 32632 for UTM zone 32N)");
   const int cells = c.gridCells();
   if (cells < 16 || cells > 8192) {
     throw ConfigError("grid.size_m / grid.resolution_m gives " + std::to_string(cells) +
@@ -240,7 +269,12 @@ int Config::gridCells() const {
   return static_cast<int>(std::lround(grid.size_m / grid.resolution_m));
 }
 
-void applyConfigJson(Config& config, const std::string& json_text, const std::string& origin) {
+namespace {
+
+// The keys of one JSON text / one "key=value" over `config`, without the consistency checks:
+// a file and its --set overrides are checked once, together (so that the order of --set
+// options, e.g. map.geo.mode before map.geo.epsg, does not matter).
+void assignJson(Config& config, const std::string& json_text, const std::string& origin) {
   json doc;
   try {
     doc = json::parse(json_text, nullptr, true, /*ignore_comments=*/true);
@@ -248,22 +282,18 @@ void applyConfigJson(Config& config, const std::string& json_text, const std::st
     throw ConfigError(origin + ": not valid JSON: " + e.what());
   }
   if (!doc.is_object()) throw ConfigError(origin + ": the configuration must be a JSON object");
-  Config updated = config;
-  const auto params = paramsOf(updated);
-  applyObject(updated, doc, "", origin, params);
-  checkConsistency(updated);
-  config = updated;
+  const auto params = paramsOf(config);
+  applyObject(config, doc, "", origin, params);
 }
 
-void applyConfigOverride(Config& config, const std::string& assignment) {
+void assignOverride(Config& config, const std::string& assignment) {
   const auto eq = assignment.find('=');
   if (eq == std::string::npos || eq == 0) {
     throw ConfigError("--set " + assignment + ": expected key=value");
   }
   const std::string key = assignment.substr(0, eq);
   const std::string text = assignment.substr(eq + 1);
-  Config updated = config;
-  const auto params = paramsOf(updated);
+  const auto params = paramsOf(config);
   const Param* p = findParam(params, key);
   if (!p) throw ConfigError("--set: unknown key \"" + key + "\"");
   json value;
@@ -273,13 +303,28 @@ void applyConfigOverride(Config& config, const std::string& assignment) {
     value = text;  // a bare word is a string
   }
   assign(*p, value, "--set");
+}
+
+}  // namespace
+
+void applyConfigJson(Config& config, const std::string& json_text, const std::string& origin) {
+  Config updated = config;
+  assignJson(updated, json_text, origin);
+  checkConsistency(updated);
+  config = updated;
+}
+
+void applyConfigOverride(Config& config, const std::string& assignment) {
+  Config updated = config;
+  assignOverride(updated, assignment);
   checkConsistency(updated);
   config = updated;
 }
 
 Config configWithOverrides(const std::vector<std::string>& overrides) {
   Config config;
-  for (const auto& o : overrides) applyConfigOverride(config, o);
+  for (const auto& o : overrides) assignOverride(config, o);
+  checkConsistency(config);
   return config;
 }
 
@@ -289,8 +334,9 @@ Config loadConfig(const std::string& path, const std::vector<std::string>& overr
   std::stringstream text;
   text << in.rdbuf();
   Config config;
-  applyConfigJson(config, text.str(), path);
-  for (const auto& o : overrides) applyConfigOverride(config, o);
+  assignJson(config, text.str(), path);
+  for (const auto& o : overrides) assignOverride(config, o);
+  checkConsistency(config);
   return config;
 }
 
@@ -298,10 +344,10 @@ std::string configToJson(const Config& config, int indent) {
   Config copy = config;
   json out = json::object();
   for (const auto& p : paramsOf(copy)) {
-    const auto dot = p.key.find('.');
-    const std::string section = p.key.substr(0, dot);
-    const std::string name = p.key.substr(dot + 1);
-    std::visit([&](auto* ptr) { out[section][name] = *ptr; }, p.target);
+    // "a.b.c" → out["a"]["b"]["c"], the nesting of the configuration file.
+    std::string pointer = "/" + p.key;
+    std::replace(pointer.begin(), pointer.end(), '.', '/');
+    std::visit([&](auto* ptr) { out[json::json_pointer(pointer)] = *ptr; }, p.target);
   }
   // Never echo a secret.
   if (!config.server.api_token.empty()) out["server"]["api_token"] = "(set)";

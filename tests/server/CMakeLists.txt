@@ -42,6 +42,13 @@ target_compile_definitions(terragrid_connection_tests PRIVATE
 add_dependencies(terragrid_connection_tests terragrid-server)
 gtest_discover_tests(terragrid_connection_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
 
+# map.geo: GeoAnchor (PROJ) against closed formulas, the Web-Mercator tiles decoded (issue 16 item 4).
+add_executable(terragrid_geo_tests test_geo_anchor.cpp)
+target_include_directories(terragrid_geo_tests SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(terragrid_geo_tests PRIVATE terragrid_mapping opencv_core opencv_imgcodecs
+                      nlohmann_json::nlohmann_json GTest::gtest_main)
+gtest_discover_tests(terragrid_geo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
 # Octree readers against a big merged update (issue 11 item 9).
 add_executable(terragrid_octree_reader_tests test_octree_readers.cpp)
 target_link_libraries(terragrid_octree_reader_tests PRIVATE terragrid_mapping GTest::gtest_main)
@@ -55,6 +62,16 @@ add_test(NAME server.gis_readers
                  --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
                  --fallback-sequence ${TERRAGRID_TEST_DRIVE})
 set_tests_properties(server.gis_readers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# map.geo against real servers: the Web-Mercator TileJSON and tiles decoded (PIL) against
+# /terrain/height, 404/400 at the edges, gdalinfo on dem.tif (CRS, WGS84 corners) for an origin
+# and a UTM anchor (issue 16 item 4).
+add_test(NAME server.geo
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_geo_server.py
+                 --server $<TARGET_FILE:terragrid-server>
+                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
+                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
+set_tests_properties(server.geo PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
 
 # What the server prints: stdout only the "listening on" line, stderr an access line per request
 # and a line per scan at server.log_level info, fewer at warn, queries at debug.

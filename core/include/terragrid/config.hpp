@@ -144,6 +144,23 @@ struct StoreConfig {
   int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)
 };
 
+// The map frame's place on the Earth (map.geo.*, docs/configuration.md "map.geo"): none (a
+// local metric frame), a geodetic origin with the heading of the map x axis, or a projected CRS
+// by EPSG code minus an offset. GeoAnchor (geo_anchor.hpp) turns it into transforms.
+struct GeoConfig {
+  std::string mode = "none";  // none | origin | epsg
+  // mode origin: the map origin (WGS84) and the compass bearing of the map +x axis (90: east).
+  double origin_lat_deg = 0.0, origin_lon_deg = 0.0, origin_alt_m = 0.0;
+  double origin_heading_deg = 90.0;
+  // mode epsg: map x, y, z = easting − offset_easting, northing − offset_northing, h − offset_up.
+  int epsg = 0;
+  double offset_easting_m = 0.0, offset_northing_m = 0.0, offset_up_m = 0.0;
+};
+
+struct MapConfig {
+  GeoConfig geo;
+};
+
 struct Config {
   GridConfig grid;
   SensorConfig sensor;
@@ -153,6 +170,7 @@ struct Config {
   ServerConfig server;
   PoseConfig pose;
   StoreConfig store;
+  MapConfig map;
 
   // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
   int gridCells() const;

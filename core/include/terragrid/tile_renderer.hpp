@@ -90,6 +90,10 @@ class TileRenderer {
 
   static TerrainSample sample(const TerrainView& view, double x, double y,
                               double min_confidence = kMinConfidence);
+  // The value of `layer` in the cell under map (x, y), if that cell is inside the view and
+  // known (as in the tiles); false otherwise. The Web-Mercator tiles sample with it.
+  static bool layerValueAt(const TerrainView& view, double x, double y, TileLayer layer,
+                           double min_confidence, float& value);
 
   // One tile as PNG bytes.
   std::vector<std::uint8_t> renderTile(const TerrainView& view, int z, long x, long y,
@@ -117,12 +121,17 @@ class TileRenderer {
   std::string tileJson(const TerrainView& view, const std::string& url_template, TileLayer layer,
                        TileEncoding encoding, const TileOptions& options = {}) const;
 
- private:
+  // terrarium / mapbox: the 24-bit R·65536 + G·256 + B that encodes height v (clamped).
+  static std::uint32_t demRgb(double v, TileEncoding encoding);
+
+  // A width × height image of `values` (row-major, north up) as PNG in `encoding`; pixels with
+  // known[k] == 0 unknown; `pixel_m` (ground metres per pixel) for the colour shading.
   std::vector<std::uint8_t> encode(const std::vector<float>& values,
                                    const std::vector<std::uint8_t>& known, int width, int height,
                                    double pixel_m, TileLayer layer, TileEncoding encoding,
                                    const TerrainView& view, const TileOptions& options) const;
 
+ private:
   int native_zoom_;
   int min_zoom_;
   double resolution_;

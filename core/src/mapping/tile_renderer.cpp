@@ -152,6 +152,18 @@ TerrainSample TileRenderer::sample(const TerrainView& view, double x, double y,
   return s;
 }
 
+bool TileRenderer::layerValueAt(const TerrainView& view, double x, double y, TileLayer layer,
+                                double min_confidence, float& value) {
+  const GridSnapshot& g = view.grid;
+  int r = 0, c = 0;
+  if (!g.initialized || !g.cellOf(x, y, r, c)) return false;
+  const std::size_t i =
+      static_cast<std::size_t>(r) * static_cast<std::size_t>(g.cells) + static_cast<std::size_t>(c);
+  if (!cellKnown(view, i, min_confidence)) return false;
+  value = layerValue(g, i, layer);
+  return true;
+}
+
 double TileRenderer::windowWest(const GridSnapshot& grid) {
   return grid.position.x() - grid.length() / 2.0;
 }
@@ -242,6 +254,15 @@ std::pair<double, double> TileRenderer::colorRange(const TerrainView& view, Tile
   return {lo, hi};
 }
 
+std::uint32_t TileRenderer::demRgb(double value, TileEncoding encoding) {
+  if (encoding == TileEncoding::kTerrarium) {
+    const double v = std::clamp(value + 32768.0, 0.0, 65535.996);
+    return static_cast<std::uint32_t>(std::min(std::round(v * 256.0), 16777215.0));
+  }
+  const double v = std::round((value + 10000.0) * 10.0);
+  return static_cast<std::uint32_t>(std::clamp(v, 0.0, 16777215.0));
+}
+
 std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                                                const std::vector<std::uint8_t>& known, int width,
                                                int height, double pixel_m, TileLayer layer,
@@ -274,14 +295,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
       for (int i = 0; i < width; ++i) {
         const std::size_t k = static_cast<std::size_t>(j) * width + i;
         if (!known[k]) continue;
-        std::uint32_t rgb = 0;
-        if (encoding == TileEncoding::kTerrarium) {
-          const double v = std::clamp(static_cast<double>(values[k]) + 32768.0, 0.0, 65535.996);
-          rgb = static_cast<std::uint32_t>(std::min(std::round(v * 256.0), 16777215.0));
-        } else {
-          const double v = std::round((static_cast<double>(values[k]) + 10000.0) * 10.0);
-          rgb = static_cast<std::uint32_t>(std::clamp(v, 0.0, 16777215.0));
-        }
+        const std::uint32_t rgb = demRgb(values[k], encoding);
         row[i] = {static_cast<std::uint8_t>(rgb & 0xff),
                   static_cast<std::uint8_t>((rgb >> 8) & 0xff),
                   static_cast<std::uint8_t>(rgb >> 16), 255};

@@ -76,7 +76,10 @@ GeoAnchor::GeoAnchor(const GeoConfig& config)
                   " +lon_0=" + number(config.origin_lon_deg) +
                   " +k=1 +x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs +type=crs";
     const double h = config.origin_heading_deg * kDeg;
-    affine_ = {0.0, std::sin(h), -std::cos(h), 0.0, std::cos(h), std::sin(h)};
+    // cos(90°) is 6e-17 in doubles: exact zeros for the axis-aligned headings.
+    auto exact = [](double v) { return std::abs(v) < 1e-15 ? 0.0 : v; };
+    const double s = exact(std::sin(h)), c = exact(std::cos(h));
+    affine_ = {0.0, s, -c, 0.0, c, s};
     height_offset_ = config.origin_alt_m;
   } else if (mode_ == "epsg") {
     definition_ = "EPSG:" + std::to_string(config.epsg);

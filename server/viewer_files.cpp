@@ -13,7 +13,8 @@ namespace fs = std::filesystem;
 
 // The vendor files the viewer loads (web/index.html, the import map, web/js/*.js and the images
 // leaflet.css names). A test checks that every node_modules path those files name is here.
-constexpr std::array<std::string_view, 9> kVendorFiles = {
+// The geo view (web/geo.html) loads MapLibre GL's bundle (its worker is inside it) and stylesheet.
+constexpr std::array<std::string_view, 11> kVendorFiles = {
     "node_modules/leaflet/dist/leaflet.css",
     "node_modules/leaflet/dist/leaflet.js",
     "node_modules/leaflet/dist/images/layers.png",
@@ -23,6 +24,8 @@ constexpr std::array<std::string_view, 9> kVendorFiles = {
     "node_modules/leaflet/dist/images/marker-shadow.png",
     "node_modules/three/build/three.module.js",
     "node_modules/three/examples/jsm/controls/OrbitControls.js",
+    "node_modules/maplibre-gl/dist/maplibre-gl.js",
+    "node_modules/maplibre-gl/dist/maplibre-gl.css",
 };
 
 const char* contentType(std::string_view path) {
@@ -61,7 +64,8 @@ std::string ViewerFiles::allowedPath(const std::string& url_path) const {
       return "";
     start = end + 1;
   }
-  const bool own = rel == "index.html" || rel.rfind("css/", 0) == 0 || rel.rfind("js/", 0) == 0;
+  const bool own = rel == "index.html" || rel == "geo.html" || rel.rfind("css/", 0) == 0 ||
+                   rel.rfind("js/", 0) == 0;
   bool vendor = false;
   for (std::string_view v : kVendorFiles) vendor = vendor || rel == v;
   if (!own && !vendor) return "";

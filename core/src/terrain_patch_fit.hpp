@@ -86,6 +86,7 @@ class TerrainPatchFit {
   double prior_confidence_;
   double prior_radius_m_;
   double point_count_cell_variance_threshold_;
+  float object_variance_;  // terrain_object_spread_m²
   SegmentationConfig seg_;
   std::vector<Moments> moments_;
   std::vector<CellVec> patch_input_;

@@ -22,13 +22,13 @@ struct RunResult {
 };
 
 // Processes `frames` with one segmenter (or a fresh one per scan) and scores `scored`.
+// The floors and the agreement of the reference are pinned to its mode, "groundgrid".
 RunResult run(const std::string& frames, const std::vector<int>& scored, int threads = 2,
-              bool fresh_each_scan = false) {
+              bool fresh_each_scan = false, const std::string& mode = "groundgrid") {
   KittiSequence seq(test::sharedSequence());
   Config config;
   config.segmentation.thread_count = threads;
-  // These floors and the agreement are the reference's: pinned to its mode.
-  config.segmentation.mode = "groundgrid";
+  config.segmentation.mode = mode;
   auto seg = std::make_unique<GroundSegmenter>(config);
   SegmentationMetrics metrics;
   RunResult out;
@@ -109,6 +109,31 @@ TEST(KittiRegression, AgreesWithTheReferenceImplementationPointByPoint) {
     EXPECT_GE(agreement(b.labels.at(scan), readReference("b_seq00_rev_warm", scan)), 0.999) << scan;
     EXPECT_GE(agreement(d.labels.at(scan), readReference("d_seq00_cold", scan)), 0.999) << scan;
   }
+}
+
+// Issue 13: the default mode is never below the reference on the real scans: run b (warm)
+// F1 ≥ 0.9922, run a (cold) ≥ 0.9910, run d (each scan alone on a fresh grid, pooled) ≥ 0.992.
+// Measured: 0.9928, 0.9936, 0.9922 (docs/simulator.md, scripts/kitti_modes.sh).
+TEST(KittiRegression, DefaultModeIsNeverBelowTheReference) {
+  TERRAGRID_REQUIRE_KITTI();
+  ASSERT_EQ(Config{}.segmentation.mode, "terragrid");
+  const RunResult b = run("9-0", {2, 1, 0}, 2, false, "terragrid");
+  const RunResult a = run("0-2", {0, 1, 2}, 2, false, "terragrid");
+  const RunResult d = run("0-2", {0, 1, 2}, 2, /*fresh_each_scan=*/true, "terragrid");
+  EXPECT_GE(b.pooled.f1(), 0.9922);
+  EXPECT_GE(b.pooled.f1(), referenceScores("b_seq00_rev_warm").f1());
+  EXPECT_GE(a.pooled.f1(), 0.9910);
+  EXPECT_GE(a.pooled.f1(), referenceScores("a_seq00_fwd").f1());
+  EXPECT_GE(d.pooled.f1(), 0.992);
+}
+
+TEST(KittiRegression, DefaultModeLabelsAreIdenticalForOneTwoAndEightThreads) {
+  TERRAGRID_REQUIRE_KITTI();
+  const RunResult one = run("9-0", {2, 1, 0}, 1, false, "terragrid");
+  const RunResult two = run("9-0", {2, 1, 0}, 2, false, "terragrid");
+  const RunResult eight = run("9-0", {2, 1, 0}, 8, false, "terragrid");
+  EXPECT_EQ(one.labels, two.labels);
+  EXPECT_EQ(one.labels, eight.labels);
 }
 
 TEST(KittiRegression, LabelsAreIdenticalForOneTwoAndEightThreads) {

@@ -69,6 +69,9 @@ struct SegmentationConfig {
   double terrain_max_step_m = 0.3;        // a flat patch this far above the cone is elevated
   double vehicle_prior_confidence = 1.0;  // confidence that the base plane is ground at d = 0 ...
   double vehicle_prior_radius_m = 4.0;    // ... falling as exp(−(d / radius)²); 0: no prior
+  // A cell whose points spread in z by more than this (standard deviation, m) holds an object's
+  // side: a non-flat patch there moves down to the block's lowest point, not the cell's own.
+  double terrain_object_spread_m = 0.1;
 };
 
 struct OctreeConfig {

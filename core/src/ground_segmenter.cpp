@@ -245,28 +245,20 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                            &m.stats[0].min_z,
                            sizeof(CellStats) / sizeof(float),
                            m.variance.data(),
-                           m.expected.data(),
-                           m.min_patch_points.data(),
-                           m.var_threshold_sq.data(),
-                           m.patch5.data(),
-                           m.row_sum3.data(),
-                           m.row_sum5.data(),
+                           m.patch_var.data(),
+                           m.patch_min.data(),
+                           m.patch_low.data(),
                            &m.touched_parts,
                            &m.touched_count};
-  if (terrain_) {
-    terrain_->accumulate(m.pool, tables, grid_, static_cast<float>(origin_.z()),
-                         map_points_.data(), m.cell.data(), m.kind.data(), cloud.size(),
-                         kStatistics);
-  }
+  if (terrain_) terrain_->fit(m.pool, tables, static_cast<float>(origin_.z()));
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
   if (terrain_) {
-    terrain_->detect(m.pool, m.tasks, tables, grid_, grid_.layer(height_layer_),
-                     grid_.layer(confidence_layer_));
-  } else {
-    detectGroundPatches();
+    terrain_->buildCone(m.pool, m.tasks, tables, grid_, grid_.layer(height_layer_),
+                        grid_.layer(confidence_layer_));
   }
+  detectGroundPatches();
   timing_.patches_ms = msSince(t);
 
   t = Clock::now();
@@ -356,18 +348,50 @@ namespace {
 // ALGORITHM 3.1 step 4 for a run of points: Welford per cell in input order (Appendix A.5).
 // A cell's statistics stay in registers while consecutive points fall into it (a ring sweeps
 // through a near cell point after point); the floats are those of updating memory point by point.
-// Cells seen for the first time are appended to `touched`.
+// Cells seen for the first time are appended to `touched`. With `moments` (the terragrid mode)
+// the same pass adds each point's plane moments (TerrainPatchFit), kept in registers alike.
 class StatsAccumulator {
  public:
-  StatsAccumulator(CellStats* stats, int* touched, float origin_z, int cell_lo, int cell_hi)
-      : stats_(stats), touched_(touched), oz_(origin_z), lo_(cell_lo), hi_(cell_hi) {}
+  StatsAccumulator(CellStats* stats, int* touched, float origin_z, int cell_lo, int cell_hi,
+                   PlaneMoments* moments = nullptr, const PlaneFrame& frame = {})
+      : stats_(stats),
+        touched_(touched),
+        oz_(origin_z),
+        lo_(cell_lo),
+        hi_(cell_hi),
+        moments_(moments),
+        frame_(frame) {}
 
   // Adds the kStatistics points of [lo, hi) whose cell is in this accumulator's range.
   void add(const std::uint8_t* kinds, const std::int32_t* cells, const Eigen::Vector3f* pts,
            std::size_t lo, std::size_t hi) {
+    if (moments_) {
+      addPoints<true>(kinds, cells, pts, lo, hi);
+    } else {
+      addPoints<false>(kinds, cells, pts, lo, hi);
+    }
+  }
+
+  // Writes the open cell back; returns the end of the touched cells.
+  int* finish() {
+    if (current_ >= 0) {
+      stats_[current_] = s_;
+      if (moments_) moments_[current_] = pm_;
+    }
+    current_ = -1;
+    return touched_;
+  }
+
+ private:
+  template <bool kPlane>
+  void addPoints(const std::uint8_t* kinds, const std::int32_t* cells, const Eigen::Vector3f* pts,
+                 std::size_t lo, std::size_t hi) {
     // Locals, not members: they stay in registers across the loop.
     int current = current_;
     CellStats s = s_;
+    PlaneMoments pm = pm_;
+    PlaneMoments* const moments = moments_;
+    const PlaneFrame frame = frame_;
     int* touched = touched_;
     CellStats* const stats = stats_;
     const float oz = oz_;
@@ -380,11 +404,16 @@ class StatsAccumulator {
       const int cell = cells[i];
       if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
       if (cell != current) {
-        if (current >= 0) stats[current] = s;
+        if (current >= 0) {
+          stats[current] = s;
+          if constexpr (kPlane) moments[current] = pm;
+        }
         current = cell;
         s = stats[cell];
+        if constexpr (kPlane) pm = moments[cell];
         if (s.count == 0.f) *touched++ = cell;
       }
+      if constexpr (kPlane) frame.add(pm, pts[i]);
       const float z = pts[i].z();
       const float plane_dist = z - oz;
       float mean = s.mean;
@@ -398,23 +427,19 @@ class StatsAccumulator {
     }
     current_ = current;
     s_ = s;
+    pm_ = pm;
     touched_ = touched;
   }
 
-  // Writes the open cell back; returns the end of the touched cells.
-  int* finish() {
-    if (current_ >= 0) stats_[current_] = s_;
-    current_ = -1;
-    return touched_;
-  }
-
- private:
   CellStats* stats_;
   int* touched_;
   float oz_;
   int lo_, hi_;
+  PlaneMoments* moments_;
+  PlaneFrame frame_;
   int current_ = -1;
   CellStats s_ = kNoStats;
+  PlaneMoments pm_ = {};
 };
 
 }  // namespace
@@ -564,9 +589,13 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     return below;
   };
 
+  // The terragrid mode's plane moments come with the statistics.
+  PlaneMoments* const moments = terrain_ ? terrain_->moments() : nullptr;
+  const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
   if (m.pool.size() == 1) {
     std::size_t below = 0;
-    StatsAccumulator stats(m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n);
+    StatsAccumulator stats(m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n, moments,
+                           plane_frame);
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
       const std::size_t hi = std::min(lo + kBlockPoints, count);
       below += indexBlock(lo, hi);
@@ -595,7 +624,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     if (bands > 1) {
       const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
       StatsAccumulator stats(m.stats.data(), touched, oz, static_cast<int>(row_lo) * n,
-                             static_cast<int>(row_hi) * n);
+                             static_cast<int>(row_hi) * n, moments, plane_frame);
       stats.add(kinds, cells, pts, 0, count);
       touched_count = static_cast<std::size_t>(stats.finish() - touched);
     }
@@ -619,7 +648,10 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 }
 
 // ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this
-// scan's statistics; cells are independent.
+// scan's statistics; cells are independent. In the terragrid mode the planes hold the cells'
+// plane fits (TerrainPatchFit::accumulate) and three rules differ: the centre's own variance is
+// its plane residual, a flat patch must not stand above the cone, and step 8 moves to the
+// centre's own low point unless the centre holds an object's side.
 void GroundSegmenter::detectGroundPatches() {
   Impl& m = *impl_;
   const int n = grid_.cells();
@@ -647,6 +679,10 @@ void GroundSegmenter::detectGroundPatches() {
   const int first = 2, last = n - 3;
   const float point_threshold = static_cast<float>(s.point_count_cell_variance_threshold);
   const PatchPlanes planes{m.patch_var.data(), m.patch_min.data(), m.patch_low.data(), n};
+  const TerrainPatchFit* const terrain = terrain_.get();
+  const float* const cone = terrain ? terrain->cone() : nullptr;
+  const float max_step = terrain ? terrain->maxStep() : 0.f;
+  const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
@@ -696,10 +732,36 @@ void GroundSegmenter::detectGroundPatches() {
         const int size = 2 * half + 1;
         const float weighted_var = sum_var[c];
         const float weighted_min = sum_min[c];
+        const float ground_level = weighted_min / block_points;
+        if (terrain) {
+          const float patch_var =
+              m.count[i] >= point_threshold ? m.patch_var[i] / m.count[i] : weighted_var / block_points;
+          // Step 8's target: the centre's own low point (the block's lowest is the downhill
+          // neighbour on a slope), unless the centre holds an object's side: its lowest point is
+          // then the object's lowest visible point, and the block's the ground beside it.
+          // (Measured: the block minimum everywhere, wavyslope F1 0.998 → 0.976; the centre's
+          // own everywhere, KITTI b 0.9928 → 0.9912, d 0.9922 → 0.9907.)
+          const float local_min = m.variance[i] > object_variance ? low[c] : m.patch_low[i];
+          const float ground_diff =
+              std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
+          if (old_confidence > s.upward_block_confidence &&
+              ground_level >= old_height + s.outlier_tolerance) {
+            continue;
+          }
+          // Flat: small plane residuals (steep cells fail them) and not above the cone.
+          const bool flat = m.var_threshold_sq[i] > patch_var * patch_var && patch_var > 0 &&
+                            ground_level <= cone[i] + max_step;
+          if (flat && block_points > (ground_diff * expected * size) *
+                                         s.ground_patch_detection_minimum_point_count_threshold) {
+            fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
+          } else if (local_min < old_height) {
+            lowerGround(s, local_min, old_height, old_confidence);
+          }
+          continue;
+        }
         const float local_min = low[c];
         const float patch_var =
             m.count[i] >= point_threshold ? m.variance[i] : weighted_var / block_points;
-        const float ground_level = weighted_min / block_points;
         // Step 5: upward steps need more support.
         const float ground_diff =
             std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);

@@ -1,7 +1,5 @@
 #include "terrain_patch_fit.hpp"
 
-#include "patch_update.hpp"
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -47,14 +45,11 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells)
       max_step_m_(config.segmentation.terrain_max_step_m),
       prior_confidence_(config.segmentation.vehicle_prior_confidence),
       prior_radius_m_(config.segmentation.vehicle_prior_radius_m),
-      point_count_cell_variance_threshold_(config.segmentation.point_count_cell_variance_threshold),
       object_variance_(static_cast<float>(config.segmentation.terrain_object_spread_m *
                                           config.segmentation.terrain_object_spread_m)),
       seg_(config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
-  moments_.assign(total, Moments{});
-  const CellVec empty = {0.f, 0.f, 0.f, kFloatMax};
-  patch_input_.assign(total, empty);
+  moments_.assign(total, PlaneMoments{});
   cone_.assign(total, kFloatMax);
 }
 
@@ -81,43 +76,19 @@ void TerrainPatchFit::seedGrid(SlidingGrid& grid, int height_layer, int confiden
   }
 }
 
-void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
-                                 const SlidingGrid& grid, float origin_z,
-                                 const Eigen::Vector3f* points, const std::int32_t* cells,
-                                 const std::uint8_t* kinds, std::size_t count,
-                                 std::uint8_t statistics_kind) {
-  // Offsets from the cell centre (Appendix A.1: r grows towards −x, c towards −y): with
-  // u = (X + L/2 − x) / res, r = ⌊u⌋ and x − centre = res · (r + ½ − u); no division by N.
-  const float edge_x = static_cast<float>(grid.position().x() + 0.5 * grid.length());
-  const float edge_y = static_cast<float>(grid.position().y() + 0.5 * grid.length());
-  const float res = static_cast<float>(resolution_);
-  const float inv_res = 1.f / res;
+PlaneFrame TerrainPatchFit::frame(const SlidingGrid& grid, float origin_z) const {
+  PlaneFrame f;
+  f.edge_x = static_cast<float>(grid.position().x() + 0.5 * grid.length());
+  f.edge_y = static_cast<float>(grid.position().y() + 0.5 * grid.length());
+  f.res = static_cast<float>(resolution_);
+  f.inv_res = 1.f / f.res;
+  f.origin_z = origin_z;
+  return f;
+}
 
-  // Moments in input order, each task owning a band of rows (as the reference statistics). The
-  // count, mean and variance of z − sensor z come from the reference's statistics; z is taken
-  // from the sensor height here too (the cross moments with the small x, y keep their digits).
-  const int bands = pool.size();
-  const int n = n_;
-  pool.run(bands, [&](int part) {
-    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
-    const int lo = static_cast<int>(row_lo) * n, hi = static_cast<int>(row_hi) * n;
-    Moments* const mom = moments_.data();
-    for (std::size_t i = 0; i < count; ++i) {
-      const int cell = cells[i];
-      if (cell < lo || cell >= hi || kinds[i] != statistics_kind) continue;
-      const float u = (edge_x - points[i].x()) * inv_res;
-      const float v = (edge_y - points[i].y()) * inv_res;
-      const float x = res * (std::floor(u) + 0.5f - u);
-      const float y = res * (std::floor(v) + 0.5f - v);
-      const float z = points[i].z() - origin_z;
-      Moments& m = mom[cell];
-      m.sx += x, m.sy += y;
-      m.sxx += x * x, m.sxy += x * y, m.syy += y * y;
-      m.sxz += x * z, m.syz += y * z;
-    }
-  });
-
-  // The plane of every touched cell; its moments are cleared for the next scan.
+void TerrainPatchFit::fit(ThreadPool& pool, const PatchTables& tables, float origin_z) {
+  // The plane of every touched cell into the patch planes; its moments are cleared for the next
+  // scan.
   const float steep_sq = static_cast<float>(max_slope_tan_ * max_slope_tan_);
   const int parts = static_cast<int>(tables.touched->size());
   pool.run(parts, [&](int part) {
@@ -125,13 +96,13 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
     const std::size_t touched_count = (*tables.touched_count)[static_cast<std::size_t>(part)];
     for (std::size_t t = 0; t < touched_count; ++t) {
       const auto k = static_cast<std::size_t>(touched[t]);
-      Moments& m = moments_[k];
+      PlaneMoments& m = moments_[k];
       const float points_in_cell = tables.count[k];
       const float inv = 1.f / points_in_cell;
       const float mx = m.sx * inv, my = m.sy * inv;
       const float mz = tables.mean[k * tables.stride];  // mean of z − sensor z
       const float czz = tables.variance[k];
-      float var = czz, low = 0.f;
+      float var = czz, plane_low = 0.f;
       if (points_in_cell >= 3.f) {
         const float cxx = m.sxx * inv - mx * mx + kRidge;
         const float cyy = m.syy * inv - my * my + kRidge;
@@ -146,56 +117,61 @@ void TerrainPatchFit::accumulate(ThreadPool& pool, const PatchTables& tables,
         var = std::max(czz - 2.f * (b * cxz + g * cyz) + fit, 0.f);
         if (b * b + g * g > steep_sq) var = kSteepVariance;
         // The plane at the cell centre, lowered by the noise.
-        low = origin_z + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
+        plane_low = origin_z + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
       } else {
-        low = -kFloatMax;  // no plane: the minimum decides
+        plane_low = -kFloatMax;  // no plane: the minimum decides
       }
-      m = Moments{};
-      // detect() turns lanes 2 and 3 into count · low and low once the minima are known.
-      patch_input_[k] = CellVec{points_in_cell, points_in_cell * var, low, 0.f};
+      m = PlaneMoments{};
+      // The low point: the cell's minimum, raised to the plane's noise band (so a slope does not
+      // drag it down).
+      const float low = std::max(tables.min_z[k * tables.stride], plane_low);
+      tables.weighted_var[k] = points_in_cell * var;
+      tables.weighted_low[k] = points_in_cell * low;
+      tables.low[k] = low;
     }
   });
 }
 
-void TerrainPatchFit::detect(ThreadPool& pool, int tasks, const PatchTables& tables,
-                             const SlidingGrid& grid, float* height, float* confidence) {
+void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& tables,
+                                const SlidingGrid& grid, const float* height,
+                                const float* confidence) {
   const int n = n_;
   const int* row_offset = grid.rowOffsets();
   const int* col_index = grid.colIndices();
-  const auto& s = seg_;
-
-  // The low point of every touched cell: its minimum, raised to the plane's noise band (so a
-  // slope does not drag it down), and the patch input lanes that depend on it.
-  const int touched_parts = static_cast<int>(tables.touched->size());
-  pool.run(touched_parts, [&](int part) {
-    const int* touched = (*tables.touched)[static_cast<std::size_t>(part)].data();
-    const std::size_t touched_count = (*tables.touched_count)[static_cast<std::size_t>(part)];
-    for (std::size_t t = 0; t < touched_count; ++t) {
-      const auto k = static_cast<std::size_t>(touched[t]);
-      CellVec& v = patch_input_[k];
-      const float low = std::max(tables.min_z[k * tables.stride], v[2]);
-      v[2] = v[0] * low;
-      v[3] = low;
-    }
-  });
-
-  // The cone: the lowest ground reachable from any cell's low point (or confident old
-  // terrain) rising at the slope limit, over L1 distance (four separable sweeps).
+  // From every cell's low point (or confident old terrain) the lowest ground reachable rising
+  // at the slope limit, over L1 distance (four separable sweeps).
   const float rise = static_cast<float>(max_slope_tan_ * resolution_);
-  const float confident = static_cast<float>(s.upward_block_confidence);
+  const float confident = static_cast<float>(seg_.upward_block_confidence);
+  // Along a row each cell waits for its neighbour's minimum: the row sweeps run eight rows side
+  // by side, so eight independent chains fill the pipeline (the same floats per row).
+  constexpr std::size_t kRows = 8;
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
-    for (std::size_t r = lo; r < hi; ++r) {
-      float* row = cone_.data() + r * n;
-      const CellVec* in = patch_input_.data() + r * n;
-      const int ro = row_offset[r];
-      for (int c = 0; c < n; ++c) {
-        const std::size_t o = static_cast<std::size_t>(ro + col_index[c]);
-        const float old = confidence[o] > confident ? height[o] : kFloatMax;
-        row[c] = std::min(in[c][3], old);
+    for (std::size_t r0 = lo; r0 < hi; r0 += kRows) {
+      const std::size_t rows = std::min(kRows, hi - r0);
+      float* const first = cone_.data() + r0 * n;
+      for (std::size_t k = 0; k < rows; ++k) {
+        float* row = first + k * n;
+        const float* low = tables.low + (r0 + k) * n;
+        const int ro = row_offset[r0 + k];
+        for (int c = 0; c < n; ++c) {
+          const std::size_t o = static_cast<std::size_t>(ro + col_index[c]);
+          const float old = confidence[o] > confident ? height[o] : kFloatMax;
+          row[c] = std::min(low[c], old);
+        }
       }
-      for (int c = 1; c < n; ++c) row[c] = std::min(row[c], row[c - 1] + rise);
-      for (int c = n - 2; c >= 0; --c) row[c] = std::min(row[c], row[c + 1] + rise);
+      for (int c = 1; c < n; ++c) {
+        for (std::size_t k = 0; k < rows; ++k) {
+          float* row = first + k * n;
+          row[c] = std::min(row[c], row[c - 1] + rise);
+        }
+      }
+      for (int c = n - 2; c >= 0; --c) {
+        for (std::size_t k = 0; k < rows; ++k) {
+          float* row = first + k * n;
+          row[c] = std::min(row[c], row[c + 1] + rise);
+        }
+      }
     }
   });
   pool.run(tasks, [&](int part) {
@@ -212,96 +188,11 @@ void TerrainPatchFit::detect(ThreadPool& pool, int tasks, const PatchTables& tab
       for (std::size_t c = lo; c < hi; ++c) row[c] = std::min(row[c], next[c] + rise);
     }
   });
-
-  // Patch point counts (as the reference: row sums, then column sums).
-  pool.run(tasks, [&](int part) {
-    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
-    for (std::size_t r = lo; r < hi; ++r) {
-      const float* cnt = tables.count + r * n;
-      float* s3 = tables.row_sum3 + r * n;
-      float* s5 = tables.row_sum5 + r * n;
-      for (int c = 2; c < n - 2; ++c) {
-        s3[c] = cnt[c - 1] + cnt[c] + cnt[c + 1];
-        s5[c] = s3[c] + cnt[c - 2] + cnt[c + 2];
-      }
-    }
-  });
-
-  const int first = 2, last = n - 3;
-  const float point_threshold = static_cast<float>(point_count_cell_variance_threshold_);
-  const float step = static_cast<float>(max_step_m_);
-  pool.run(tasks, [&](int part) {
-    const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), tasks, part);
-    for (int r = first + static_cast<int>(lo); r < first + static_cast<int>(hi); ++r) {
-      const std::size_t row = static_cast<std::size_t>(r) * n;
-      const float* s3 = tables.row_sum3 + row;
-      const float* s5 = tables.row_sum5 + row;
-      for (int c = first; c <= last; ++c) {
-        const std::size_t i = row + c;
-        const float block_points =
-            tables.patch5[i] ? s5[c - 2 * n] + s5[c - n] + s5[c] + s5[c + n] + s5[c + 2 * n]
-                             : s3[c - n] + s3[c] + s3[c + n];
-        if (block_points < tables.min_patch_points[i]) continue;
-        const int half = tables.patch5[i] ? 2 : 1;
-        const int size = 2 * half + 1;
-        const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
-        float& old_height = height[o];
-        float& old_confidence = confidence[o];
-        CellVec sum = {0.f, 0.f, 0.f, 0.f};
-        for (int dr = -half; dr <= half; ++dr) {
-          const CellVec* cells = patch_input_.data() + i + dr * n;
-          for (int dc = -half; dc <= half; ++dc) sum += cells[dc];
-        }
-        const CellVec& centre = patch_input_[i];
-        const float patch_var =
-            tables.count[i] >= point_threshold ? centre[1] / centre[0] : sum[1] / block_points;
-        const float ground_level = sum[2] / block_points;
-        // Step 8's target: the centre's own low point, unless the centre holds an object's side
-        // (its z spread over terrain_object_spread_m): its lowest point is then the object's
-        // lowest visible point, and the block's lowest point (the reference's target) is the
-        // ground beside it. (Measured: the block minimum everywhere is the downhill neighbour
-        // on a slope, wavyslope F1 0.998 → 0.976; only under spread cells it keeps the slopes
-        // and gains KITTI b 0.9912 → 0.9928, d 0.9907 → 0.9922. The cone, where lower, costs
-        // KITTI scans 1 and 2 alone 0.015.)
-        float local_min = centre[3];
-        if (tables.variance[i] > object_variance_) {
-          for (int dr = -half; dr <= half; ++dr) {
-            const CellVec* cells = patch_input_.data() + i + dr * n;
-            for (int dc = -half; dc <= half; ++dc) local_min = std::min(local_min, cells[dc][3]);
-          }
-        }
-        const float ground_diff =
-            std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
-        if (old_confidence > s.upward_block_confidence &&
-            ground_level >= old_height + s.outlier_tolerance) {
-          continue;
-        }
-        // Flat: small plane residuals (steep cells fail them) and not standing above the cone.
-        const bool flat = tables.var_threshold_sq[i] > patch_var * patch_var && patch_var > 0 &&
-                          ground_level <= cone_[i] + step;
-        if (flat && block_points > (ground_diff * tables.expected[i] * size) *
-                                       s.ground_patch_detection_minimum_point_count_threshold) {
-          fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
-        } else if (local_min < old_height) {
-          lowerGround(s, local_min, old_height, old_confidence);
-        }
-      }
-    }
-  });
-
-  // Empty again for the next scan.
-  const CellVec empty = {0.f, 0.f, 0.f, kFloatMax};
-  for (int part = 0; part < touched_parts; ++part) {
-    const int* touched = (*tables.touched)[static_cast<std::size_t>(part)].data();
-    const std::size_t touched_count = (*tables.touched_count)[static_cast<std::size_t>(part)];
-    for (std::size_t t = 0; t < touched_count; ++t)
-      patch_input_[static_cast<std::size_t>(touched[t])] = empty;
-  }
 }
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  return bytes(moments_) + bytes(patch_input_) + bytes(cone_);
+  return bytes(moments_) + bytes(cone_);
 }
 
 }  // namespace terragrid

@@ -4,13 +4,14 @@
 //
 // - seedGrid: a new grid starts at the vehicle base plane (not the sensor height), with a prior
 //   confidence that the ground near the vehicle is that plane, decaying with distance.
-// - accumulate + detect (instead of ALGORITHM 3.2): per cell a least-squares plane through its
-//   points; a patch is flat when the residual variance of those planes (not the variance of z,
-//   which a tilted or wavy but smooth surface fails) is below τ and the planes are no steeper
-//   than the slope limit. Its ground level is the lowest point of each cell with the slope
-//   taken out. A flat patch that stands more than a step above the lowest ground around it
-//   (a cone of the slope limit from every cell's low point and from confident old terrain) is
-//   an elevated surface — a car roof, a bonnet, a loading platform — and does not become terrain.
+// - accumulate: per cell a least-squares plane through its points, written into the reference's
+//   patch planes in place of its statistics: count · residual variance (not the variance of z,
+//   which a tilted or wavy but smooth surface fails; a cell steeper than the slope limit gets a
+//   variance no patch passes with) and the low point with the slope taken out. The reference's
+//   patch step (GroundSegmenter::detectGroundPatches, ALGORITHM 3.2) then sums them as its own.
+// - buildCone: the lowest ground reachable from every cell's low point and from confident old
+//   terrain, rising at the slope limit. A flat patch more than a step above it is an elevated
+//   surface — a car roof, a bonnet, a loading platform — and does not become terrain.
 // (Tried and dropped, measured: holding the cells within the self-hit radius to the base plane
 // on every scan; KITTI run a F1 0.9899 with it, 0.9929 without; wavyslope 0.982 / 0.998.)
 // Classification is the reference's (its tolerance from the variance of z: measured, the plane
@@ -18,6 +19,7 @@
 //
 // Every step either writes disjoint cells per task or accumulates points in input order, so the
 // result is the same for every thread count; all buffers are sized at construction.
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -28,20 +30,44 @@
 
 namespace terragrid {
 
-// What detect() reads of the reference pipeline's per-scan layers and tables (logical
-// row-major, N × N).
+// Sums over a cell's points of x, y (from the cell centre) and z (from the sensor height): the
+// plane fit's input, accumulated by the reference's statistics pass (GroundSegmenter::rasterize)
+// point by point in input order, so every thread count gives the same floats.
+struct PlaneMoments {
+  float sx, sy, sxx, sxy, syy, sxz, syz;
+};
+
+// Where a map point sits in its cell. Offsets from the cell centre come from the point
+// coordinates (Appendix A.1: r grows towards −x, c towards −y): with u = (X + L/2 − x) / res,
+// r = ⌊u⌋ and x − centre = res · (r + ½ − u); no division by N, no table.
+struct PlaneFrame {
+  float edge_x = 0.f, edge_y = 0.f;  // grid position + L/2
+  float res = 0.f, inv_res = 0.f;
+  float origin_z = 0.f;  // the sensor height
+
+  void add(PlaneMoments& m, const Eigen::Vector3f& p) const {
+    const float u = (edge_x - p.x()) * inv_res;
+    const float v = (edge_y - p.y()) * inv_res;
+    const float x = res * (std::floor(u) + 0.5f - u);
+    const float y = res * (std::floor(v) + 0.5f - v);
+    const float z = p.z() - origin_z;
+    m.sx += x, m.sy += y;
+    m.sxx += x * x, m.sxy += x * y, m.syy += y * y;
+    m.sxz += x * z, m.syz += y * z;
+  }
+};
+
+// What the fit reads of the reference pipeline's per-scan layers and writes into its patch
+// planes (logical row-major, N × N).
 struct PatchTables {
   const float* count = nullptr;  // points per touched cell this scan
   const float* mean = nullptr;   // mean of z − sensor z per cell, every `stride` floats
   const float* min_z = nullptr;  // lowest point per cell, every `stride` floats
   std::size_t stride = 1;
-  const float* variance = nullptr;          // variance of z per touched cell
-  const float* expected = nullptr;          // E(r, c)
-  const float* min_patch_points = nullptr;  // skip threshold
-  const float* var_threshold_sq = nullptr;  // τ²
-  const std::uint8_t* patch5 = nullptr;     // 5 × 5 patch (else 3 × 3)
-  float* row_sum3 = nullptr;                // scratch N × N (the reference's row sums, unused
-  float* row_sum5 = nullptr;                // by it in this mode)
+  const float* variance = nullptr;  // variance of z per touched cell
+  float* weighted_var = nullptr;    // out: count · residual variance of the cell's plane
+  float* weighted_low = nullptr;    // out: count · low point
+  float* low = nullptr;             // out: low point (float max for an untouched cell)
   // This scan's cells with points, per band of rows (disjoint), and how many in each.
   const std::vector<std::vector<int>>* touched = nullptr;
   const std::vector<std::size_t>* touched_count = nullptr;
@@ -55,15 +81,24 @@ class TerrainPatchFit {
   void seedGrid(SlidingGrid& grid, int height_layer, int confidence_layer,
                 const Pose& base_pose) const;
 
-  // Per-cell plane moments of this scan's statistics points (kind == `statistics_kind`), read
-  // in input order, then the plane fit of every touched cell.
-  void accumulate(ThreadPool& pool, const PatchTables& tables, const SlidingGrid& grid,
-                  float origin_z, const Eigen::Vector3f* points, const std::int32_t* cells,
-                  const std::uint8_t* kinds, std::size_t count, std::uint8_t statistics_kind);
+  // Where this scan's statistics pass adds each point's plane moments (logical row-major, all
+  // zero between scans), in the frame of this grid placement.
+  PlaneMoments* moments() { return moments_.data(); }
+  PlaneFrame frame(const SlidingGrid& grid, float origin_z) const;
 
-  // Ground patch detection (replaces ALGORITHM 3.2) on the grid's height and confidence.
-  void detect(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
-              float* height, float* confidence);
+  // The plane fit of every touched cell into the patch planes; clears its moments.
+  void fit(ThreadPool& pool, const PatchTables& tables, float origin_z);
+
+  // The cone over the patch planes' low points and the grid's confident old terrain.
+  void buildCone(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
+                 const float* height, const float* confidence);
+
+  // What the patch step adds in this mode (logical row-major): a flat patch's ground level must
+  // be at most cone()[i] + maxStep(); under a cell whose z variance exceeds objectVariance() a
+  // patch that is not flat moves down to its block's lowest point, else to the cell's own.
+  const float* cone() const { return cone_.data(); }
+  float maxStep() const { return static_cast<float>(max_step_m_); }
+  float objectVariance() const { return object_variance_; }
 
   std::size_t memoryBytes() const;
 
@@ -71,25 +106,15 @@ class TerrainPatchFit {
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
 
-  // Sums over a cell's points of x, y (from the cell centre) and z (from the sensor height).
-  struct Moments {
-    float sx, sy, sxx, sxy, syy, sxz, syz;
-  };
-  // What a patch sums of a cell: {count, count · residual variance, count · low, low}; a cell
-  // whose plane is steeper than the limit carries a residual variance no patch passes with.
-  typedef float CellVec __attribute__((vector_size(16)));
-
   int n_;
   double resolution_;
   double max_slope_tan_;
   double max_step_m_;
   double prior_confidence_;
   double prior_radius_m_;
-  double point_count_cell_variance_threshold_;
   float object_variance_;  // terrain_object_spread_m²
   SegmentationConfig seg_;
-  std::vector<Moments> moments_;
-  std::vector<CellVec> patch_input_;
+  std::vector<PlaneMoments> moments_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit
 };
 

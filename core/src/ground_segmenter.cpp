@@ -250,7 +250,6 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                            m.patch_low.data(),
                            &m.touched_parts,
                            &m.touched_count};
-  if (terrain_) terrain_->fit(m.pool, tables, static_cast<float>(origin_.z()));
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
@@ -589,7 +588,9 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     return below;
   };
 
-  // The terragrid mode's plane moments come with the statistics.
+  // The terragrid mode's plane moments come with the statistics, its plane fits go into the
+  // patch planes.
+  TerrainPatchFit* const terrain = terrain_.get();
   PlaneMoments* const moments = terrain_ ? terrain_->moments() : nullptr;
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
   if (m.pool.size() == 1) {
@@ -634,6 +635,11 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       const float variance = st.m2 / (st.count + kFloatMin);
       m.count[k] = st.count;
       m.variance[k] = variance;
+      if (terrain) {
+        terrain->fitCell(k, st.count, st.mean, variance, st.min_z, oz, m.patch_var[k],
+                         m.patch_min[k], m.patch_low[k]);
+        continue;
+      }
       m.patch_var[k] = st.count * variance;
       m.patch_min[k] = st.count * st.min_z;
       m.patch_low[k] = st.min_z;

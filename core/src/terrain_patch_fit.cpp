@@ -10,15 +10,6 @@ namespace {
 
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr double kDeg = 3.14159265358979323846 / 180.0;
-// Ridge term of the per-cell plane fit (m²): points of one scan line fix the slope along the
-// line only; across it the fitted slope stays near 0 instead of blowing up.
-constexpr float kRidge = 1e-4f;
-// The low point of a flat cell is at most this many residual deviations below its plane (the
-// slope no longer drags the minimum down; on level ground the minimum itself is kept).
-constexpr float kLowSigmas = 2.0f;
-// The residual variance given to a cell whose plane is steeper than the slope limit (m²): far
-// above any τ, so a patch with such a cell among its points is not flat.
-constexpr float kSteepVariance = 1.0f;
 
 std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
   const std::size_t lo = n * static_cast<std::size_t>(k) / static_cast<std::size_t>(parts);
@@ -43,6 +34,7 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells)
       resolution_(static_cast<float>(config.grid.resolution_m)),
       max_slope_tan_(std::tan(config.segmentation.terrain_max_slope_deg * kDeg)),
       max_step_m_(config.segmentation.terrain_max_step_m),
+      steep_sq_(static_cast<float>(max_slope_tan_ * max_slope_tan_)),
       prior_confidence_(config.segmentation.vehicle_prior_confidence),
       prior_radius_m_(config.segmentation.vehicle_prior_radius_m),
       object_variance_(static_cast<float>(config.segmentation.terrain_object_spread_m *
@@ -86,58 +78,13 @@ PlaneFrame TerrainPatchFit::frame(const SlidingGrid& grid, float origin_z) const
   return f;
 }
 
-void TerrainPatchFit::fit(ThreadPool& pool, const PatchTables& tables, float origin_z) {
-  // The plane of every touched cell into the patch planes; its moments are cleared for the next
-  // scan.
-  const float steep_sq = static_cast<float>(max_slope_tan_ * max_slope_tan_);
-  const int parts = static_cast<int>(tables.touched->size());
-  pool.run(parts, [&](int part) {
-    const int* touched = (*tables.touched)[static_cast<std::size_t>(part)].data();
-    const std::size_t touched_count = (*tables.touched_count)[static_cast<std::size_t>(part)];
-    for (std::size_t t = 0; t < touched_count; ++t) {
-      const auto k = static_cast<std::size_t>(touched[t]);
-      PlaneMoments& m = moments_[k];
-      const float points_in_cell = tables.count[k];
-      const float inv = 1.f / points_in_cell;
-      const float mx = m.sx * inv, my = m.sy * inv;
-      const float mz = tables.mean[k * tables.stride];  // mean of z − sensor z
-      const float czz = tables.variance[k];
-      float var = czz, plane_low = 0.f;
-      if (points_in_cell >= 3.f) {
-        const float cxx = m.sxx * inv - mx * mx + kRidge;
-        const float cyy = m.syy * inv - my * my + kRidge;
-        const float cxy = m.sxy * inv - mx * my;
-        const float cxz = m.sxz * inv - mx * mz;
-        const float cyz = m.syz * inv - my * mz;
-        const float det = cxx * cyy - cxy * cxy;
-        const float b = (cyy * cxz - cxy * cyz) / det;
-        const float g = (cxx * cyz - cxy * cxz) / det;
-        // Residual variance of z about the plane (the ridge terms are not data).
-        const float fit = b * b * (cxx - kRidge) + 2.f * b * g * cxy + g * g * (cyy - kRidge);
-        var = std::max(czz - 2.f * (b * cxz + g * cyz) + fit, 0.f);
-        if (b * b + g * g > steep_sq) var = kSteepVariance;
-        // The plane at the cell centre, lowered by the noise.
-        plane_low = origin_z + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
-      } else {
-        plane_low = -kFloatMax;  // no plane: the minimum decides
-      }
-      m = PlaneMoments{};
-      // The low point: the cell's minimum, raised to the plane's noise band (so a slope does not
-      // drag it down).
-      const float low = std::max(tables.min_z[k * tables.stride], plane_low);
-      tables.weighted_var[k] = points_in_cell * var;
-      tables.weighted_low[k] = points_in_cell * low;
-      tables.low[k] = low;
-    }
-  });
-}
-
 void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& tables,
                                 const SlidingGrid& grid, const float* height,
                                 const float* confidence) {
   const int n = n_;
   const int* row_offset = grid.rowOffsets();
-  const int* col_index = grid.colIndices();
+  const int col0 = grid.colIndices()[0];
+  const int split = n - col0;
   // From every cell's low point (or confident old terrain) the lowest ground reachable rising
   // at the slope limit, over L1 distance (four separable sweeps).
   const float rise = static_cast<float>(max_slope_tan_ * resolution_);
@@ -153,10 +100,17 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
       for (std::size_t k = 0; k < rows; ++k) {
         float* row = first + k * n;
         const float* low = tables.low + (r0 + k) * n;
-        const int ro = row_offset[r0 + k];
-        for (int c = 0; c < n; ++c) {
-          const std::size_t o = static_cast<std::size_t>(ro + col_index[c]);
-          const float old = confidence[o] > confident ? height[o] : kFloatMax;
+        const std::size_t ro = static_cast<std::size_t>(row_offset[r0 + k]);
+        // The ring buffer's columns are two contiguous runs: c → c + col0 up to the wrap, then
+        // c → c − split (so both loops vectorize).
+        const float* h = height + ro;
+        const float* conf = confidence + ro;
+        for (int c = 0; c < split; ++c) {
+          const float old = conf[c + col0] > confident ? h[c + col0] : kFloatMax;
+          row[c] = std::min(low[c], old);
+        }
+        for (int c = split; c < n; ++c) {
+          const float old = conf[c - split] > confident ? h[c - split] : kFloatMax;
           row[c] = std::min(low[c], old);
         }
       }

@@ -19,8 +19,10 @@
 //
 // Every step either writes disjoint cells per task or accumulates points in input order, so the
 // result is the same for every thread count; all buffers are sized at construction.
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include "terragrid/config.hpp"
@@ -86,8 +88,40 @@ class TerrainPatchFit {
   PlaneMoments* moments() { return moments_.data(); }
   PlaneFrame frame(const SlidingGrid& grid, float origin_z) const;
 
-  // The plane fit of every touched cell into the patch planes; clears its moments.
-  void fit(ThreadPool& pool, const PatchTables& tables, float origin_z);
+  // The plane fit of touched cell k (its count, mean of z − sensor z, variance of z and
+  // minimum from the reference's statistics) into the patch planes: count · residual variance,
+  // count · low point and the low point. Clears the cell's moments for the next scan.
+  void fitCell(std::size_t k, float count, float mean, float variance, float min_z,
+               float origin_z, float& weighted_var, float& weighted_low, float& low) {
+    PlaneMoments& m = moments_[k];
+    const float inv = 1.f / count;
+    const float mx = m.sx * inv, my = m.sy * inv;
+    const float mz = mean;
+    const float czz = variance;
+    float var = czz, plane_low = -kPlaneless;  // no plane: the minimum decides
+    if (count >= 3.f) {
+      const float cxx = m.sxx * inv - mx * mx + kRidge;
+      const float cyy = m.syy * inv - my * my + kRidge;
+      const float cxy = m.sxy * inv - mx * my;
+      const float cxz = m.sxz * inv - mx * mz;
+      const float cyz = m.syz * inv - my * mz;
+      const float det = cxx * cyy - cxy * cxy;
+      const float b = (cyy * cxz - cxy * cyz) / det;
+      const float g = (cxx * cyz - cxy * cxz) / det;
+      // Residual variance of z about the plane (the ridge terms are not data).
+      const float fit = b * b * (cxx - kRidge) + 2.f * b * g * cxy + g * g * (cyy - kRidge);
+      var = std::max(czz - 2.f * (b * cxz + g * cyz) + fit, 0.f);
+      if (b * b + g * g > steep_sq_) var = kSteepVariance;
+      // The plane at the cell centre, lowered by the noise.
+      plane_low = origin_z + mz - b * mx - g * my - kLowSigmas * std::sqrt(var);
+    }
+    m = PlaneMoments{};
+    // The low point: the cell's minimum, raised to the plane's noise band (so a slope does not
+    // drag it down).
+    low = std::max(min_z, plane_low);
+    weighted_var = count * var;
+    weighted_low = count * low;
+  }
 
   // The cone over the patch planes' low points and the grid's confident old terrain.
   void buildCone(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
@@ -103,6 +137,17 @@ class TerrainPatchFit {
   std::size_t memoryBytes() const;
 
  private:
+  // Ridge term of the per-cell plane fit (m²): points of one scan line fix the slope along the
+  // line only; across it the fitted slope stays near 0 instead of blowing up.
+  static constexpr float kRidge = 1e-4f;
+  // The low point of a flat cell is at most this many residual deviations below its plane (the
+  // slope no longer drags the minimum down; on level ground the minimum itself is kept).
+  static constexpr float kLowSigmas = 2.0f;
+  // The residual variance given to a cell whose plane is steeper than the slope limit (m²): far
+  // above any τ, so a patch with such a cell among its points is not flat.
+  static constexpr float kSteepVariance = 1.0f;
+  static constexpr float kPlaneless = std::numeric_limits<float>::max();
+
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
 
@@ -110,6 +155,7 @@ class TerrainPatchFit {
   double resolution_;
   double max_slope_tan_;
   double max_step_m_;
+  float steep_sq_;  // tan² of the slope limit
   double prior_confidence_;
   double prior_radius_m_;
   float object_variance_;  // terrain_object_spread_m²

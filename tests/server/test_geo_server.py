@@ -24,14 +24,16 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import unittest
 import urllib.error
+import urllib.request
 
 import numpy as np
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, pick_sequence  # noqa: E402
+from live_server import LiveServer, matrices, pick_sequence  # noqa: E402
 
 OPTS = None
 SKIP = 77
@@ -282,6 +284,65 @@ class EpsgAnchorTest(unittest.TestCase):
             ul = info["wgs84Extent"]["coordinates"][0][0]
             self.assertAlmostEqual(ul[0], 9.0 - math.degrees(33 / (k0 * A)), delta=1e-7)
             self.assertAlmostEqual(ul[1], math.degrees(33 / (k0 * A * (1 - E2))), delta=1e-7)
+
+
+class StoredMapTest(unittest.TestCase):
+    """With store.enabled the Web-Mercator tiles cover the whole map: after the vehicle has
+    jumped 400 m away, the tile of where it was comes from the store, and the TileJSON bounds
+    span both places."""
+
+    def post_scan(self, server, sequence, i, shift_x=0.0):
+        tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
+        pose = np.linalg.inv(tr) @ matrices(os.path.join(sequence, "poses.txt"))[i] @ tr
+        pose[0, 3] += shift_x
+        with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
+            body = f.read()
+        query = ",".join("%.17g" % v for v in pose.reshape(-1))
+        req = urllib.request.Request(server.url + "/api/v1/scans?pose=" + query, data=body,
+                                     headers={"Content-Type": "application/octet-stream"})
+        with urllib.request.urlopen(req, timeout=120) as r:
+            r.read()
+
+    def wait_processed(self, server, count):
+        for _ in range(1200):
+            if json.loads(server.get("/api/v1/status")[0])["scans_processed"] >= count:
+                return
+            time.sleep(0.05)
+        self.fail("scans not processed")
+
+    def tile(self, server, z, x, y):
+        rgba = np.array(Image.open(io.BytesIO(
+            server.get("/api/v1/terrain/mercator/%d/%d/%d.png" % (z, x, y))[0])))
+        return decode(rgba, "terrarium"), rgba[..., 3] == 255
+
+    def test_tiles_from_the_store(self):
+        with tempfile.TemporaryDirectory() as tmp, LiveServer(
+                OPTS.server, "--set", "store.enabled=true",
+                "--set", "store.path=%s" % os.path.join(tmp, "map.sqlite"),
+                "--set", "map.geo.mode=origin", "--set", "map.geo.origin.lat_deg=%r" % LAT,
+                "--set", "map.geo.origin.lon_deg=%r" % LON) as server:
+            for i in range(3):
+                self.post_scan(server, OPTS.sequence, i)
+            self.wait_processed(server, 3)
+            tj = json.loads(server.get("/api/v1/terrain/mercator/tiles.json")[0])
+            z = tj["maxzoom"]
+            x, y = tile_of(tj["center"][0], tj["center"][1], z)
+            before, known_before = self.tile(server, z, x, y)
+            self.post_scan(server, OPTS.sequence, 3, shift_x=400.0)
+            self.wait_processed(server, 4)
+            req = urllib.request.Request(server.url + "/api/v1/map/checkpoint", data=b"",
+                                         method="POST")
+            with urllib.request.urlopen(req, timeout=120) as r:
+                r.read()
+            tj2 = json.loads(server.get("/api/v1/terrain/mercator/tiles.json")[0])
+            _, n = radii(LAT)
+            span = math.radians(tj2["bounds"][2] - tj2["bounds"][0]) * n * math.cos(math.radians(LAT))
+            self.assertGreater(span, 400.0, "the bounds span the old and the new place")
+            after, known_after = self.tile(server, z, x, y)
+            both = known_before & known_after
+            self.assertGreater(both.sum(), 0.8 * known_before.sum(), "the old place is still known")
+            close = np.abs(after[both] - before[both]) <= 0.05
+            self.assertGreater(close.mean(), 0.9, "the same heights, from the store")
 
 
 class NoAnchorTest(unittest.TestCase):

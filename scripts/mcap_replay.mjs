@@ -114,13 +114,34 @@ export function cloudToXyzi(msg, where) {
     readers.push({ read, offset: f.offset });
   }
   const out = new Float32Array(width * height * 4);
-  let k = 0;
-  for (let row = 0; row < height; ++row) {
-    for (let col = 0; col < width; ++col) {
-      const base = row * rowStep + col * step;
-      for (let c = 0; c < 4; ++c) {
-        const r = readers[c];
-        out[k++] = r ? r.read(base + r.offset) : 0;  // Float32Array rounds a FLOAT64 once
+  // Little-endian FLOAT32 on 4-byte strides (the usual cloud): read through a Float32Array of
+  // the data (copied once to an aligned buffer when the message's bytes are not aligned).
+  const hostLittle = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
+  let words = null;
+  if (little === hostLittle && step % 4 === 0 && rowStep % 4 === 0) {
+    const aligned = data.byteOffset % 4 === 0 ? data : data.slice();
+    words = new Float32Array(aligned.buffer, aligned.byteOffset, Math.floor(aligned.byteLength / 4));
+  }
+  // Field by field, a tight loop each (FLOAT32 and FLOAT64 without a call per value).
+  for (let c = 0; c < 4; ++c) {
+    const r = readers[c];
+    if (!r) continue;  // no intensity: 0
+    const { offset } = r;
+    const datatype = byName.get(["x", "y", "z", "intensity"][c]).datatype;
+    let k = c;
+    for (let row = 0; row < height; ++row) {
+      let o = row * rowStep + offset;
+      if (datatype === 7 && words !== null && offset % 4 === 0) {
+        const stride = step / 4;
+        let w = o / 4;
+        for (let col = 0; col < width; ++col, w += stride, k += 4) out[k] = words[w];
+      } else if (datatype === 7) {
+        for (let col = 0; col < width; ++col, o += step, k += 4) out[k] = view.getFloat32(o, little);
+      } else if (datatype === 8) {
+        // Float32Array rounds a FLOAT64 once, to nearest, as numpy's astype.
+        for (let col = 0; col < width; ++col, o += step, k += 4) out[k] = view.getFloat64(o, little);
+      } else {
+        for (let col = 0; col < width; ++col, o += step, k += 4) out[k] = r.read(o);
       }
     }
   }

@@ -689,6 +689,8 @@ json storeStatus(Context& ctx) {
   const store::KeeperStatus s = keeper->status();
   return {{"enabled", true},
           {"location", s.location},
+          {"backend", ctx.service.config().store.backend},
+          {"shared", keeper->store().shared()},
           {"ok", s.last_error.empty()},
           {"last_error", s.last_error.empty() ? json(nullptr) : json(s.last_error)},
           {"errors", s.write_errors + s.read_errors},
@@ -707,6 +709,8 @@ json storeStatus(Context& ctx) {
           {"regions_loaded", s.regions_loaded},
           {"prior_cells", s.prior_cells},
           {"prior_misses", s.prior_misses},
+          {"refreshes", s.refreshes},
+          {"chunks_refreshed", s.chunks_refreshed},
           {"chunks", s.extent.chunks},
           {"regions", s.extent.regions},
           {"bytes", s.extent.bytes}};
@@ -836,6 +840,11 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
     const store::KeeperStatus k = keeper->status();
     metric("terragrid_store_errors_total", "counter", "Failed store reads and writes.",
            double(k.write_errors + k.read_errors));
+    metric("terragrid_store_up", "gauge",
+           "1 when the last store operation succeeded, 0 while it fails (a database away).",
+           k.last_error.empty() ? 1.0 : 0.0);
+    metric("terragrid_store_chunks_written_total", "counter",
+           "Terrain chunk writes committed by this server.", double(k.chunks_written));
     metric("terragrid_store_backlog_chunks", "gauge", "Terrain chunks waiting to be written.",
            double(k.backlog_chunks));
     metric("terragrid_store_backlog_regions", "gauge", "Obstacle regions waiting to be written.",
@@ -994,6 +1003,11 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
         // Only client JSON is parsed or read here (answers are dumped without throwing).
         if (is_scan) ctx->service.countRejected();
         sendError(res, 400, "bad_json", e.what());
+      } catch (const store::StoreError& e) {
+        // A read the live window could not answer and the store failed (a database away):
+        // the client may retry; nothing changed.
+        res.set_header("Retry-After", "1");
+        sendError(res, 503, "store_unavailable", e.what());
       } catch (const std::bad_alloc&) {
         if (is_scan) ctx->service.countRejected();
         res.set_header("Retry-After", "1");

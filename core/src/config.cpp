@@ -226,15 +226,13 @@ void checkConsistency(const Config& c) {
         "store.region_size_m / octree.resolution_m must be a power of two >= 4 (got " +
         std::to_string(voxels) + "); e.g. 51.2 m at 0.2 m (256 voxels)");
   }
-  // The PostgreSQL store: a libpq URL (its host, database and user are checked when the server
-  // connects), and a writer name that fits the table's key.
-  if (c.store.backend == "postgresql") {
-    const std::string& u = c.store.url;
-    if (u.rfind("postgresql://", 0) != 0 && u.rfind("postgres://", 0) != 0)
-      throw ConfigError("store.url = \"" + u +
-                        "\" is invalid: store.backend = \"postgresql\" needs a URL "
-                        "postgresql://[user@]host[:port]/database[?...]");
-  }
+  // The PostgreSQL store's URL (its host, database and user are checked when the server
+  // connects; an empty one with store.backend = "postgresql" stops the start there, since
+  // --set applies one key at a time).
+  const std::string& u = c.store.url;
+  if (!u.empty() && u.rfind("postgresql://", 0) != 0 && u.rfind("postgres://", 0) != 0)
+    throw ConfigError("store.url = \"" + u +
+                      "\" is invalid: expected postgresql://[user@]host[:port]/database[?...]");
   if (c.store.writer.size() > 200)
     throw ConfigError("store.writer is invalid: at most 200 characters (got " +
                       std::to_string(c.store.writer.size()) + ")");

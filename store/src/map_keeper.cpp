@@ -170,6 +170,15 @@ void MapKeeper::run() {
     }
     if (Clock::now() >= next_checkpoint) {
       checkpoint(false);
+      if (store_.shared()) {
+        try {
+          refreshFromStore();
+        } catch (const StoreError& e) {
+          std::lock_guard lock(status_mutex_);
+          status_.read_errors += 1;
+          status_.last_error = e.what();
+        }
+      }
       next_checkpoint = Clock::now() + interval;
     }
   }
@@ -284,6 +293,55 @@ void MapKeeper::maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch) {
   for (const auto& [k, r] : taken_regions_) batch->regions.push_back(r);
 }
 
+// Other servers' commits: new keys, and fresh (fused) copies of the clean chunks held here. Reads
+// happen outside the cache lock; a chunk changed meanwhile (dirty, or a new version) keeps its
+// own cells.
+void MapKeeper::refreshFromStore() {
+  if (!currentLayout()) {
+    // Another server wrote the first layout since this one started: its readers adopt it. The
+    // live grid keeps the lattice it has (it cannot change under the ingest thread); a window
+    // placed before the layout existed fails its checkpoints (see checkpoint()).
+    if (auto stored = store_.layout()) {
+      std::lock_guard work(work_mutex_);
+      std::lock_guard lock(layout_mutex_);
+      if (!layout_) {
+        layout_ = *stored;
+        layout_written_ = true;
+      }
+    }
+  }
+  const std::vector<ChunkKey> chunk_keys = store_.chunkKeys();
+  const std::vector<RegionKey> region_keys = store_.regionKeys();
+  std::vector<std::pair<ChunkKey, std::uint64_t>> clean;
+  {
+    std::lock_guard lock(cache_.mutex());
+    for (const ChunkKey& k : chunk_keys) cache_.storedKeys().insert(k);
+    for (const auto& [k, c] : cache_.chunks())
+      if (!c.dirty && c.loaded && cache_.storedKeys().count(k)) clean.emplace_back(k, c.version);
+  }
+  {
+    std::lock_guard work(work_mutex_);
+    for (const RegionKey& k : region_keys) stored_regions_.insert(k);
+  }
+  std::uint64_t replaced = 0;
+  for (const auto& [k, version] : clean) {
+    const auto stored = store_.chunk(k);
+    if (!stored) continue;
+    std::lock_guard lock(cache_.mutex());
+    CachedChunk* c = cache_.find(k);
+    if (c == nullptr || c->dirty || c->version != version ||
+        stored->cells.size() != c->cells.size())
+      continue;
+    c->cells = stored->cells;
+    c->have.assign(c->cells.size(), 1);
+    c->updated_s = stored->updated_s;
+    ++replaced;
+  }
+  std::lock_guard lock(status_mutex_);
+  status_.refreshes += 1;
+  status_.chunks_refreshed += replaced;
+}
+
 bool MapKeeper::checkpointNow() { return checkpoint(false); }
 
 bool MapKeeper::checkpoint(bool final) {
@@ -311,6 +369,17 @@ bool MapKeeper::checkpoint(bool final) {
     layout_ = l;
   }
   if (layout_ && !layout_written_) batch.layout = layout_;
+  if (layout_ && g.initialized && !(view->lattice == layout_->lattice)) {
+    // Only on a shared store: this window was placed on its own lattice before another server's
+    // first layout arrived. Its cells do not lie on the stored ones: write nothing of them.
+    const std::string error = "map store " + store_.location() +
+                              ": another server wrote the map layout after this server placed "
+                              "its window on another lattice; restart this server to adopt it";
+    std::lock_guard lock(status_mutex_);
+    status_.write_errors += 1;
+    status_.last_error = error;
+    return false;
+  }
   // The live window over the cache, except cells the vehicle has left since this copy (their
   // departure values are newer than the copy).
   std::vector<ChunkKey> partial;

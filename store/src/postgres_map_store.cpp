@@ -194,7 +194,11 @@ class Transaction {
 }  // namespace
 
 PostgresMapStore::PostgresMapStore(const std::string& url, const std::string& writer)
-    : url_(url), writer_(writer), location_(locationOf(url)) {
+    : url_(url), writer_(writer), location_(url.empty() ? std::string() : locationOf(url)) {
+  if (url_.empty())
+    throw StoreError(StoreError::Kind::kOpen,
+                     "map store: store.backend = \"postgresql\" needs store.url "
+                     "(postgresql://[user@]host[:port]/database)");
   if (writer_.empty() || writer_.size() > 200)
     throw StoreError(StoreError::Kind::kOpen, "map store " + location_ +
                                                   ": the writer name must have 1 to 200 "

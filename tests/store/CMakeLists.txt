@@ -45,6 +45,19 @@ if(TARGET terragrid-server)
     TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
   add_dependencies(terragrid_store_server_tests terragrid-server)
   gtest_discover_tests(terragrid_store_server_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+  # Several servers on one PostgreSQL (the fixture's cluster; the outage test starts its own).
+  add_executable(terragrid_pg_server_tests test_pg_server.cpp)
+  target_include_directories(terragrid_pg_server_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+  target_link_libraries(terragrid_pg_server_tests PRIVATE terragrid_core PkgConfig::HTTPLIB
+                        PkgConfig::LIBPQ nlohmann_json::nlohmann_json ${OCTOMAP_LIBRARIES}
+                        GTest::gtest_main)
+  target_compile_definitions(terragrid_pg_server_tests PRIVATE
+    TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>"
+    TERRAGRID_PG_CLUSTER_SCRIPT="${TERRAGRID_PG_SCRIPT}")
+  add_dependencies(terragrid_pg_server_tests terragrid-server)
+  gtest_discover_tests(terragrid_pg_server_tests DISCOVERY_TIMEOUT 60
+                       PROPERTIES TIMEOUT 300 ${TERRAGRID_PG_TEST_PROPERTIES})
 endif()
 
 if(TARGET terragrid_mapping)

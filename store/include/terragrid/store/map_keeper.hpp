@@ -16,6 +16,11 @@
 // a region wholly farther away is taken out of the tree and written, and a stored region coming
 // back within the radius is loaded back (filling only voxels the live tree does not know).
 //
+// A shared store (several servers, PostgreSQL): after every checkpoint the keeper re-lists the
+// stored chunk and region keys and re-reads every clean cached chunk, so readers and entering
+// cells see other servers' commits within one checkpoint interval of their commit (counted in
+// refreshes / chunks_refreshed). Regions already merged into the live tree are not re-merged.
+//
 // Faults: a failed write (full disk, I/O error) changes nothing stored; the data stays in memory
 // (dirty chunks, taken regions), labelling goes on, the error shows in status(), and the next
 // interval retries. Past max_backlog_chunks dirty chunks the ones farthest from the vehicle are
@@ -55,6 +60,8 @@ struct KeeperStatus {
   std::uint64_t write_errors = 0;
   std::uint64_t read_errors = 0;
   std::uint64_t chunks_dropped = 0;
+  std::uint64_t refreshes = 0;        // shared store: re-reads of the keys and clean chunks
+  std::uint64_t chunks_refreshed = 0;  // clean cached chunks replaced by the store's fused copy
   std::size_t backlog_chunks = 0;   // dirty chunks not yet committed
   std::size_t backlog_regions = 0;  // regions taken out of the tree, not yet committed
   std::size_t cached_chunks = 0;
@@ -136,6 +143,7 @@ class MapKeeper final : public MapLink {
   void maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch);
   void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
   void trimBacklog(const Eigen::Vector2d& at);
+  void refreshFromStore();
   double nowSeconds() const;
   bool regionFar(const RegionKey& k, const Eigen::Vector2d& at) const;
   const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);

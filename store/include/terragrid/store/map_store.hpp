@@ -102,6 +102,9 @@ class MapStore {
 
   // "sqlite:/path/to/map.sqlite": what messages and /status call this store.
   virtual std::string location() const = 0;
+  // True when other servers write to this store too (PostgreSQL): a server then re-reads what
+  // it holds of the store every checkpoint interval (MapKeeper, "refresh").
+  virtual bool shared() const { return false; }
   virtual int schemaVersion() const = 0;
   // The layout the data was written with; nothing before the first write of one.
   virtual std::optional<MapLayout> layout() = 0;

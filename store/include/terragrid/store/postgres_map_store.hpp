@@ -39,6 +39,7 @@ class PostgresMapStore : public MapStore {
   PostgresMapStore& operator=(const PostgresMapStore&) = delete;
 
   std::string location() const override { return location_; }
+  bool shared() const override { return true; }
   int schemaVersion() const override { return kSchemaVersion; }
   std::optional<MapLayout> layout() override;
   void write(const StoreBatch& batch) override;

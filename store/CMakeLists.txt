@@ -18,3 +18,9 @@ if(TARGET terragrid_mapping)
   target_include_directories(terragrid_store_link PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
   target_link_libraries(terragrid_store_link PUBLIC terragrid_store terragrid_mapping)
 endif()
+
+# bench_store_writes: chunk writes per second a store sustains (scripts/bench_pg.sh).
+if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_store_writes.cpp)
+  add_executable(bench_store_writes ${CMAKE_SOURCE_DIR}/bench/bench_store_writes.cpp)
+  target_link_libraries(bench_store_writes PRIVATE terragrid_store PkgConfig::LIBPQ)
+endif()

@@ -184,7 +184,13 @@ TEST(PgFleet, EveryServerServesTheFleetMapAndNoWriteIsLost) {
       << "a and c wrote no common chunks";
   // Outside every live window now (a's 58.5 … 178.5 m, c's -90 … 28.5 m), seen by both: x = 45
   // is only in the store (and the servers' refreshed caches).
-  std::this_thread::sleep_for(std::chrono::milliseconds(900));  // everyone's refresh
+  // Everyone's refresh after the last commit: two more refreshes each (bounded wait).
+  auto refreshes = [](FleetServer& s) { return s.store()["refreshes"].get<std::uint64_t>(); };
+  const std::uint64_t ra = refreshes(a), rb = refreshes(b), rc = refreshes(c);
+  for (int i = 0; i < 300; ++i) {
+    if (refreshes(a) >= ra + 2 && refreshes(b) >= rb + 2 && refreshes(c) >= rc + 2) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
   int compared = 0;
   for (double x = 35.3; x < 56.0; x += 2.3)
     for (double y = -3.1; y < 3.5; y += 1.3) {

@@ -8,8 +8,10 @@
 //   hits both), /healthz latency on fresh connections under the crowd, and then, with the crowd
 //   still open, sends SIGTERM to --pid and prints how long the process took to exit.
 // --mode readers: 3 posters at 10 Hz each (one drive, 30 scans/s together), a tile reader and an
-//   octree .bt reader, for 2 × --seconds. Prints tile, .bt and POST p50/p99/max and the octree's
-//   lag and dropped scans.
+//   octree .bt reader: posting --seconds, paused --seconds/2, twice. Prints POST p50/p99/max,
+//   tile and .bt latencies with the posters on and paused (interleaved: what the posters cost a
+//   reader, against the machine's own noise), the octree's lag, dropped scans and longest lock
+//   hold.
 // --mode mixed: everything at once for --seconds (scripts/sanitize_check.sh runs it against the
 //   ASan+UBSan server): 3 posters at 10 Hz, tile, .bt, /status and /metrics readers, a sender of
 //   bad requests (every input of issue 11: invalid UTF-8, malformed and oversized PCDs, far
@@ -64,12 +66,15 @@ class Poster {
       : raw_(host, port), drive_(drive), headers_(std::move(headers)), next_(next) {}
 
   // Posts until `stop`; latencies of successful posts go to the current phase's vector.
-  void run(double rate, const std::atomic<bool>& stop, std::atomic<double>& vehicle_x) {
+  // While `*paused`, the poster skips its turns (the map stays as it is).
+  void run(double rate, const std::atomic<bool>& stop, std::atomic<double>& vehicle_x,
+           const std::atomic<bool>* paused = nullptr) {
     const auto begin = Clock::now();
     for (long n = 0; !stop; ++n) {
       std::this_thread::sleep_until(begin + std::chrono::duration_cast<Clock::duration>(
                                                 std::chrono::duration<double>(n / rate)));
       if (stop) break;
+      if (paused != nullptr && *paused) continue;
       const long k = next_++;
       const std::string& body = drive_.body(k);
       const std::string path = drive_.path(k, kStep);
@@ -246,7 +251,7 @@ int slowMode(const std::string& host, int port, int pid, const Drive& drive,
 int readersMode(const std::string& host, int port, const Drive& drive, const std::string& headers,
                 double seconds) {
   std::atomic<long> next{0};
-  std::atomic<bool> stop{false};
+  std::atomic<bool> stop{false}, paused{false};
   std::atomic<double> vehicle_x{drive.start.x()};
   std::vector<std::unique_ptr<Poster>> posters;
   std::vector<std::vector<double>> post_ms(3);
@@ -256,19 +261,22 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
     posters.back()->phase(&post_ms[i]);
     threads.emplace_back([&, i] {
       std::this_thread::sleep_for(std::chrono::milliseconds(33 * i));  // spread over the period
-      posters[i]->run(10.0, stop, vehicle_x);
+      posters[i]->run(10.0, stop, vehicle_x, &paused);
     });
   }
-  std::vector<double> tile_ms, bt_ms;
+  // Readers' latencies while the posters post (index 1) and while they pause (index 0): the
+  // same map, the same machine, interleaved, so the posters' share of a reader's wait shows.
+  std::vector<double> tile_ms[2], bt_ms[2];
   std::size_t bt_bytes = 0;
   threads.emplace_back([&] {
     httplib::Client c(host, port);
     c.set_read_timeout(60, 0);
     for (int k = 0; !stop; ++k) {
       const std::string path = terragrid::bench::tileAround(vehicle_x, drive.start.y(), k);
+      const bool posting = !paused;
       const auto t0 = Clock::now();
       auto r = c.Get(path.c_str());
-      if (r && r->status == 200) tile_ms.push_back(msSince(t0));
+      if (r && r->status == 200 && posting == !paused) tile_ms[posting].push_back(msSince(t0));
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
   });
@@ -276,16 +284,21 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
     httplib::Client c(host, port);
     c.set_read_timeout(60, 0);
     while (!stop) {
+      const bool posting = !paused;
       const auto t0 = Clock::now();
       auto r = c.Get("/api/v1/octree.bt");
-      if (r && r->status == 200) {
-        bt_ms.push_back(msSince(t0));
+      if (r && r->status == 200 && posting == !paused) {
+        bt_ms[posting].push_back(msSince(t0));
         bt_bytes = r->body.size();
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(200));
     }
   });
-  std::this_thread::sleep_for(std::chrono::duration<double>(2 * seconds));
+  // Posting, paused, posting, paused: 2 × seconds of posting in all.
+  for (int phase = 0; phase < 4; ++phase) {
+    paused = phase % 2 == 1;
+    std::this_thread::sleep_for(std::chrono::duration<double>(phase % 2 ? seconds / 2 : seconds));
+  }
   stop = true;
   for (auto& t : threads) t.join();
   std::vector<double> all_posts;
@@ -297,17 +310,26 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   httplib::Client c(host, port);
   json st;
   if (auto r = c.Get("/api/v1/status")) st = json::parse(r->body, nullptr, false);
-  std::printf("scans: %s, 3 posters at 10 Hz for %.0f s, %d failed posts\n",
-              drive.kitti ? "KITTI 00 (0-9)" : "synthetic", 2 * seconds, failures);
-  std::printf("POST->labels: %s\n", summary(all_posts).c_str());
-  std::printf("tile        : %s (target p99 <= 50 ms)\n", summary(tile_ms).c_str());
-  std::printf(".bt         : %s (target p99 <= 500 ms), last %zu bytes\n", summary(bt_ms).c_str(),
-              bt_bytes);
-  if (st.is_object())
-    std::printf("octree: %s scans inserted, %s dropped (merged away), %s updates, lag %s\n",
-                st["octree"]["scans_inserted"].dump().c_str(),
-                st["octree"]["scans_dropped"].dump().c_str(),
-                st["octree"]["updates"].dump().c_str(), st["octree_lag_scans"].dump().c_str());
+  std::printf(
+      "scans: %s, 3 posters at 10 Hz for 2 x %.0f s (paused 2 x %.0f s between), %d "
+      "failed posts\n",
+      drive.kitti ? "KITTI 00 (0-9)" : "synthetic", seconds, seconds / 2, failures);
+  std::printf("POST->labels        : %s\n", summary(all_posts).c_str());
+  std::printf("tile, posters on    : %s (target p99 <= 50 ms)\n", summary(tile_ms[1]).c_str());
+  std::printf("tile, posters paused: %s\n", summary(tile_ms[0]).c_str());
+  std::printf(".bt, posters on     : %s (target p99 <= 500 ms), last %zu bytes\n",
+              summary(bt_ms[1]).c_str(), bt_bytes);
+  std::printf(".bt, posters paused : %s\n", summary(bt_ms[0]).c_str());
+  if (st.is_object()) {
+    const json& o = st["octree"];
+    std::printf(
+        "octree: %s scans inserted, %s dropped (merged away), %s updates, lag %s; longest "
+        "exclusive lock hold %s ms, %s holds over 50 ms\n",
+        o["scans_inserted"].dump().c_str(), o["scans_dropped"].dump().c_str(),
+        o["updates"].dump().c_str(), st["octree_lag_scans"].dump().c_str(),
+        o.value("lock_hold_max_ms", json()).dump().c_str(),
+        o.value("lock_holds_over_50ms", json()).dump().c_str());
+  }
   return 0;
 }
 

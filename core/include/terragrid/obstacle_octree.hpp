@@ -22,7 +22,7 @@
 // behind (the last slot absorbs up to 16 scans and then drops its oldest; in a merged update all
 // hits go in, free space comes from the newest 2 scans). Readers serialize or list voxels under a
 // shared lock. Every writer (an update, the rolling-window trim, clearBox, reset, region moves)
-// takes the exclusive lock in slices of ≤ 10 ms of work (releasing it in between, one writer at
+// takes the exclusive lock in slices of ≤ 3 ms of work (releasing it in between, one writer at
 // a time), so a reader never waits long behind a big merged update or deletion; it may see a
 // write in part (every slice leaves a valid tree). reset() swaps the tree out and frees it
 // unlocked. Rolling window: subtrees farther (horizontally) than keep_radius from the newest

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <deque>
+#include <functional>
 #include <limits>
 #include <mutex>
 #include <shared_mutex>
@@ -348,6 +349,65 @@ long floorDivide(long a, long b) { return a >= 0 ? a / b : -((-a + b - 1) / b); 
 
 }  // namespace
 
+// Runs a task on a thread of its own at normal priority and waits for it. The worker lowers its
+// priority (lowerWorkerPriority: ray casting must not take a core from segmentation); applying
+// to the tree holds the exclusive lock, and a low-priority thread holding it is the one the
+// scheduler of a loaded machine passes over — readers then wait far longer than a slice (247 ms
+// measured at load 30 with the worker applying itself). Without a thread (tests calling
+// processPending), the task runs on the caller.
+class Applier {
+ public:
+  Applier() = default;
+  Applier(const Applier&) = delete;
+  Applier& operator=(const Applier&) = delete;
+  ~Applier() { stop(); }
+  void start() {
+    thread_ = std::thread([this] { loop(); });
+  }
+  // Finishes a task under way, then ends the thread.
+  void stop() {
+    {
+      std::lock_guard lock(mutex_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    if (thread_.joinable()) thread_.join();
+  }
+  void run(const std::function<void()>& task) {
+    if (!thread_.joinable()) {
+      task();
+      return;
+    }
+    std::unique_lock lock(mutex_);
+    task_ = &task;
+    done_ = false;
+    cv_.notify_all();
+    done_cv_.wait(lock, [&] { return done_; });
+  }
+
+ private:
+  void loop() {
+    std::unique_lock lock(mutex_);
+    for (;;) {
+      cv_.wait(lock, [&] { return stop_ || task_ != nullptr; });
+      if (task_ == nullptr) return;  // stopping
+      const std::function<void()>* task = task_;
+      lock.unlock();
+      (*task)();
+      lock.lock();
+      task_ = nullptr;
+      done_ = true;
+      done_cv_.notify_all();
+    }
+  }
+  std::mutex mutex_;
+  std::condition_variable cv_, done_cv_;
+  const std::function<void()>* task_ = nullptr;
+  bool done_ = false;
+  bool stop_ = false;
+  std::thread thread_;
+};
+
 struct ObstacleOctree::Impl {
   explicit Impl(const OctreeConfig& c)
       : config(c), tree(c.resolution_m), coarse_tree(c.resolution_m * (1 << kCoarseShift)) {
@@ -392,6 +452,7 @@ struct ObstacleOctree::Impl {
   std::atomic<std::uint64_t> generation{0};
   std::atomic<bool> stopping{false};  // the destructor runs: an update in progress stops
   std::thread worker;
+  Applier applier;  // applies the worker's updates to the tree at normal priority
 
   // holdOff(): while segmentation runs the worker waits at its next checkpoint, so the
   // segmenter has every core (insertion must never delay the labels).
@@ -651,14 +712,17 @@ struct ObstacleOctree::Impl {
     for (std::uint64_t c : coarse_sorted) free_keys.insert(packKey(fineKeyOfCoarse(c)));
     const std::vector<std::vector<std::uint64_t>> inner_levels = innerLevels();
     std::size_t trimmed = 0;
-    {
+    bool live = true;
+    // On the applier thread (normal priority): a thread the scheduler passes over must not be
+    // the one holding the exclusive lock while readers wait (see Applier).
+    applier.run([&] {
       std::lock_guard writer(write_mutex);
       MapTree graveyard(config.resolution_m);  // a trim that takes the whole tree: freed unlocked
       // Applied in slices of at most kSliceBudget under the exclusive lock: readers (.bt, voxels)
       // get the tree between two slices, so none waits long on a big (merged) update. They may
       // see part of an update: every slice leaves a consistent tree, inner nodes refreshed last.
       ExclusiveSlices slices(*this, gen, true);
-      bool live = slices.begin();
+      live = slices.begin();
       for (std::size_t i = 0; live && i < free_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
         tree.updateNode(unpackKey(free_sorted[i]), free_update, true);
@@ -689,14 +753,14 @@ struct ObstacleOctree::Impl {
       }
       slices.end();
       max_lock_ms = slices.longestMs();
-      if (!live) {  // reset() between two slices, or the octree is going away: drop the rest
-        std::lock_guard q(queue_mutex);
-        stats.scans_dropped += scans.size();
-        stats.max_lock_ms_last = max_lock_ms;
-        in_progress = 0;
-        idle_cv.notify_all();
-        return;
-      }
+    });
+    if (!live) {  // reset() between two slices, or the octree is going away: drop the rest
+      std::lock_guard q(queue_mutex);
+      stats.scans_dropped += scans.size();
+      stats.max_lock_ms_last = max_lock_ms;
+      in_progress = 0;
+      idle_cv.notify_all();
+      return;
     }
     const double apply_ms = msSince(apply_start);
     const double total_ms = msSince(start);
@@ -795,7 +859,10 @@ struct ObstacleOctree::Impl {
 
    private:
     static constexpr std::size_t kStepsPerCheck = 256;
-    static constexpr auto kSliceBudget = std::chrono::milliseconds(10);
+    // Short: on a loaded machine a slice can lose its core midway, and readers wait until it gets
+    // it back (one noisy comparison at load 28-30: 24 holds over 50 ms in 20 s with 10 ms slices,
+    // 16 with 3 ms; docs/benchmarks.md).
+    static constexpr auto kSliceBudget = std::chrono::milliseconds(3);
     Impl& impl_;
     std::uint64_t gen_;
     bool worker_;
@@ -874,6 +941,7 @@ ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
     : config_(config), impl_(std::make_unique<Impl>(config)) {
   impl_->stats.resolution_m = config.resolution_m;
   if (start_worker) {
+    impl_->applier.start();
     impl_->worker = std::thread([this] {
       lowerWorkerPriority();
       impl_->run();
@@ -895,6 +963,7 @@ ObstacleOctree::~ObstacleOctree() {
   }
   impl_->queue_cv.notify_all();
   if (impl_->worker.joinable()) impl_->worker.join();
+  impl_->applier.stop();  // after the worker: it may be waiting for its last task
 }
 
 void ObstacleOctree::holdOff(bool on) {

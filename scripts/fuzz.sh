@@ -75,9 +75,13 @@ for t in "${targets[@]}"; do
       -artifact_prefix="$out/artifacts/$t/" "$out/corpus/$t" "$here/tests/fuzz/corpus/$t") >"$log" 2>&1
   rc=$?
   set -e
-  # With -jobs the stats are in the workers' fuzz-<n>.log files.
+  # With -jobs the stats are in the workers' fuzz-<n>.log files (libFuzzer also echoes a
+  # finished job's log into its own output: counted from the workers' files only, once).
+  stats_from="$log"
+  ls "$out/work/$t"/fuzz-*.log >/dev/null 2>&1 && stats_from="$out/work/$t/fuzz-*.log"
   cat "$out/work/$t"/fuzz-*.log >>"$log" 2>/dev/null || true
-  execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | awk '{s += $2} END {print s + 0}')
+  # shellcheck disable=SC2086
+  execs=$(cat $stats_from | grep -o 'stat::number_of_executed_units: *[0-9]*' | awk '{s += $2} END {print s + 0}')
   total=$((total + execs))
   result=ok
   if [ $rc -ne 0 ] || grep -q 'ERROR: \(AddressSanitizer\|libFuzzer\|LeakSanitizer\)\|runtime error:\|==ERROR' "$log"; then

@@ -69,13 +69,24 @@ struct GroundSegmenter::Impl {
     patch_low.assign(total, kFloatMax);
     block_sums.assign(static_cast<std::size_t>(tasks), std::vector<float>(3 * cells, 0.f));
     block_points.assign(static_cast<std::size_t>(tasks), std::vector<float>(cells, 0.f));
-    // Every cell at most once per part: no growth while scanning (filled with −1 so the pages
-    // are faulted in now, not in the first scan).
-    touched_parts.assign(static_cast<std::size_t>(pool.size()), std::vector<int>(total, -1));
+    // Every cell of a band at most once in its part: no growth while scanning (filled with −1
+    // so the pages are faulted in now, not in the first scan). A band is a range of rows
+    // (chunk(N, bands, b)), so its part holds at most its rows' cells.
+    const int bands = pool.size();
+    auto bandSized = [&] {
+      std::vector<std::vector<int>> parts(static_cast<std::size_t>(bands));
+      for (int b = 0; b < bands; ++b) {
+        const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, b);
+        parts[static_cast<std::size_t>(b)].assign((row_hi - row_lo) * static_cast<std::size_t>(n),
+                                                  -1);
+      }
+      return parts;
+    };
+    touched_parts = bandSized();
     touched_count.assign(static_cast<std::size_t>(pool.size()), 0);
     touched.assign(total, -1);  // faulted in now; capacity for every cell, so no growth
     touched.clear();
-    obstacle_cells.assign(static_cast<std::size_t>(pool.size()), std::vector<int>(total, -1));
+    obstacle_cells = bandSized();
     obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
     part_label_counts.assign(static_cast<std::size_t>(tasks), {});
     part_flags.assign(static_cast<std::size_t>(tasks), 0);

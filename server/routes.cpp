@@ -267,7 +267,15 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
       view = std::move(whole);
     }
   }
-  res.set_content(ctx.renderer.tileJson(*view, url, layer, encoding, options), "application/json");
+  std::string body = ctx.renderer.tileJson(*view, url, layer, encoding, options);
+  if (ctx.mercator) {
+    // A geo-anchored map: this TileJSON stays in the map frame (no WGS84 bounds, which would
+    // send a GIS client to these tiles with Web-Mercator indices); it names the one that is not.
+    json j = json::parse(body);
+    j["webmercator_tilejson"] = base + "/api/v1/terrain/mercator/tiles.json";
+    body = j.dump();
+  }
+  res.set_content(body, "application/json");
   noStore(res);
 }
 

@@ -144,6 +144,9 @@ class OriginAnchorTest(unittest.TestCase):
         self.assertAlmostEqual(tj["center"][0], lon, delta=2e-8)
         self.assertAlmostEqual(tj["center"][1], lat, delta=2e-8)
         self.assertTrue(tj["minzoom"] <= tj["center"][2] <= tj["maxzoom"])
+        metric = json.loads(self.server.get("/api/v1/terrain/tiles.json")[0])
+        self.assertNotIn("bounds", metric, "the map-frame TileJSON has no WGS84 bounds")
+        self.assertTrue(metric["webmercator_tilejson"].endswith("/api/v1/terrain/mercator/tiles.json"))
         mapbox = json.loads(self.server.get("/api/v1/terrain/mercator/tiles.json?encoding=mapbox")[0])
         self.assertIn("encoding=mapbox", mapbox["tiles"][0])
 
@@ -351,6 +354,8 @@ class NoAnchorTest(unittest.TestCase):
             for path in ("/api/v1/terrain/mercator/tiles.json", "/api/v1/terrain/mercator/3/1/1.png"):
                 code, body = http_error(server, path)
                 self.assertEqual((code, body["error"]["code"]), (404, "not_anchored"), path)
+            metric = json.loads(server.get("/api/v1/terrain/tiles.json")[0])
+            self.assertNotIn("webmercator_tilejson", metric)
 
     def test_a_crs_proj_cannot_use_stops_the_start(self):
         out = subprocess.run([OPTS.server, "--port", "0", "--set", "map.geo.mode=epsg",

@@ -4,6 +4,7 @@
 // process is still alive and answers the next request.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -364,6 +365,48 @@ TEST_F(BadInput, OctreeCountsUnstoredPointsAndWhatTheWindowDeleted) {
   EXPECT_NE(m->body.find("terragrid_octree_points_unstored_total"), std::string::npos);
   EXPECT_NE(m->body.find("terragrid_octree_window_deleted_leaves_total"), std::string::npos);
   EXPECT_EQ(m->body.find("terragrid_octree_points_unstored_total 0\n"), std::string::npos);
+}
+
+// Item 9 against a real server: while the octree is filled, box-cleared and reset, `.bt` and
+// /status readers on their own connection are answered every time; the longest exclusive hold
+// is reported (the timing itself is a benchmark: scripts/bench_connections.sh).
+TEST_F(BadInput, OctreeReadersAreAnsweredWhileItIsFilledClearedAndReset) {
+  start();
+  std::atomic<bool> stop{false};
+  int reads = 0, bad_reads = 0;
+  std::thread reader([&] {
+    httplib::Client c(server_->host(), server_->port());
+    c.set_read_timeout(60, 0);
+    for (int k = 0; !stop && k < 5000; ++k) {
+      auto r = c.Get(k % 2 ? "/api/v1/octree.bt" : "/api/v1/status", auth());
+      ++reads;
+      if (!r || r->status != 200) ++bad_reads;
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+  });
+  for (int i = 0; i < 6; ++i) postScanOk("?pose=" + poseAt(3.0 * i));
+  waitOctree(6);
+  auto clear = client_->Post("/api/v1/octree/clear?min=-100,-100,-100&max=6,100,100", auth(), "",
+                             "text/plain");
+  ASSERT_TRUE(clear);
+  EXPECT_EQ(clear->status, 200) << clear->body;
+  auto reset = client_->Post("/api/v1/map/reset", auth(), "", "text/plain");
+  ASSERT_TRUE(reset);
+  EXPECT_EQ(reset->status, 200) << reset->body;
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  stop = true;
+  reader.join();
+  EXPECT_GT(reads, 4);
+  EXPECT_EQ(bad_reads, 0);
+  const json s = status();
+  EXPECT_EQ(s["octree"]["leaves"], 0) << s["octree"].dump();
+  ASSERT_TRUE(s["octree"]["lock_hold_max_ms"].is_number()) << s["octree"].dump();
+  EXPECT_GT(s["octree"]["lock_hold_max_ms"].get<double>(), 0.0);
+  EXPECT_TRUE(s["octree"]["lock_holds_over_50ms"].is_number_unsigned());
+  auto m = client_->Get("/metrics");
+  ASSERT_TRUE(m);
+  EXPECT_NE(m->body.find("terragrid_octree_lock_hold_max_seconds "), std::string::npos);
+  expectAlive("octree fill, clear and reset with readers");
 }
 
 // ---- issue 14 item 4: poses that cannot corrupt the map silently -----------------------------

@@ -264,13 +264,8 @@ class RosBag:
                            % (path, args.cloud_topic, ", ".join(clouds) or "none"))
         self.topic = args.cloud_topic
         self.tolerance_ns = int(round(args.pose_tolerance * 1e9))
-        # The clouds' bag times, so that a cloud is read again by its index.
-        self.times = [t for _, _, t in self.bag.read_messages(topics=[self.topic], raw=True)]
-        # Clouds sharing a bag time are told apart by their rank among those.
-        self.ranks, seen = [], {}
-        for t in self.times:
-            self.ranks.append(seen.get(t, 0))
-            seen[t] = self.ranks[-1] + 1
+        self.total = info[self.topic].message_count  # from the bag's index
+        self.times = None  # the clouds' bag times, read when a cloud is wanted by its index
         self.tf = None
         self.odom = None
         if args.odom_topic is not None:
@@ -297,23 +292,40 @@ class RosBag:
         self.pose_frame = args.pose_frame
 
     def count(self):
-        return len(self.times)
+        return self.total
+
+    def decode(self, msg, index):
+        """(xyzi float32 array, stamp seconds, stamp ns, frame_id) of one cloud message."""
+        where = "%s: %s message %d" % (self.path, self.topic, index)
+        fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+        points = cloud_to_xyzi(fields, msg.width, msg.height, msg.point_step, msg.row_step,
+                               msg.is_bigendian, msg.data, where)
+        ns = stamp_ns(msg.header.stamp)
+        return points, ns * 1e-9, ns, msg.header.frame_id.lstrip("/")
 
     def cloud(self, index):
-        """(xyzi float32 array, stamp seconds, stamp ns, frame_id) of cloud `index`."""
+        """Cloud `index`, read by its bag time (any order of --frames)."""
+        if self.times is None:
+            self.times = [t for _, _, t in self.bag.read_messages(topics=[self.topic], raw=True)]
+            # Clouds sharing a bag time are told apart by their rank among those.
+            self.ranks, seen = [], {}
+            for t in self.times:
+                self.ranks.append(seen.get(t, 0))
+                seen[t] = self.ranks[-1] + 1
         t = self.times[index]
-        rank = self.ranks[index]
         seen = 0
         for _, msg, _ in self.bag.read_messages(topics=[self.topic], start_time=t, end_time=t):
-            if seen == rank:
-                where = "%s: %s message %d" % (self.path, self.topic, index)
-                fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
-                points = cloud_to_xyzi(fields, msg.width, msg.height, msg.point_step,
-                                       msg.row_step, msg.is_bigendian, msg.data, where)
-                ns = stamp_ns(msg.header.stamp)
-                return points, ns * 1e-9, ns, msg.header.frame_id.lstrip("/")
+            if seen == self.ranks[index]:
+                return self.decode(msg, index)
             seen += 1
         raise BagError("%s: %s message %d vanished while replaying" % (self.path, self.topic, index))
+
+    def in_order(self):
+        """Every cloud from the first, in one pass over the bag."""
+        index = 0
+        for _, msg, _ in self.bag.read_messages(topics=[self.topic]):
+            yield self.decode(msg, index)
+            index += 1
 
     def pose(self, index, ns, frame):
         if self.odom is not None:
@@ -401,12 +413,8 @@ def replay(args, out=sys.stdout, err=sys.stderr):
             if scan >= bag.count():
                 raise BagError("--frames: cloud %d, but %s has %d clouds"
                                % (scan, bag.topic, bag.count()))
-        if bag.odom is not None and bag.odom_frames:
-            first_frame = bag.cloud(frames[0])[3]
-            if first_frame not in bag.odom_frames and not args.quiet:
-                err.write("%s: note: the odometry is of '%s', the clouds of '%s': the server "
-                          "needs pose.frame=base and the sensor->base extrinsic\n"
-                          % (PROG, "', '".join(sorted(bag.odom_frames)), first_frame))
+        # --frames 0, 1, 2, … (the default): one pass over the clouds; any other order: by time.
+        sequential = bag.in_order() if frames == list(range(len(frames))) else None
         client = kr.ServerClient(args.url, args.token, args.timeout)
         progress = kr.Progress(len(frames), err, enabled=not args.quiet)
         processed, seg_ms = [], []
@@ -414,7 +422,16 @@ def replay(args, out=sys.stdout, err=sys.stderr):
         stamps = {}
         try:
             for k, scan in enumerate(frames):
-                points, stamp, ns, frame = bag.cloud(scan)
+                cloud = next(sequential, None) if sequential else bag.cloud(scan)
+                if cloud is None:
+                    raise BagError("%s: %s has fewer clouds than its index says"
+                                   % (args.bag, bag.topic))
+                points, stamp, ns, frame = cloud
+                if k == 0 and bag.odom is not None and bag.odom_frames and \
+                        frame not in bag.odom_frames and not args.quiet:
+                    err.write("%s: note: the odometry is of '%s', the clouds of '%s': the server "
+                              "needs pose.frame=base and the sensor->base extrinsic\n"
+                              % (PROG, "', '".join(sorted(bag.odom_frames)), frame))
                 stamps[scan] = stamp
                 pose = bag.pose(scan, ns, frame)
                 if args.rate > 0 and k > 0:

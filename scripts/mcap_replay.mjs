@@ -20,7 +20,6 @@ import https from "node:https";
 import path from "node:path";
 
 import { McapIndexedReader, McapStreamReader } from "@mcap/core";
-import { loadDecompressHandlers } from "@mcap/support";
 
 import {
   ODOMETRY,
@@ -287,6 +286,11 @@ class TfTree {
 
 // ---- the .mcap ----------------------------------------------------------------------------------
 
+async function decompressHandlers() {
+  const { loadDecompressHandlers } = await import("@mcap/support");
+  return loadDecompressHandlers();
+}
+
 class FileReadable {
   constructor(fd, size) {
     this.fd = fd;
@@ -314,10 +318,13 @@ class McapBag {
     bag.fd = await fs.promises.open(file, "r");
     const size = (await bag.fd.stat()).size;
     try {
-      bag.reader = await McapIndexedReader.Initialize({
-        readable: new FileReadable(bag.fd, size),
-        decompressHandlers: await loadDecompressHandlers(),
-      });
+      const readable = new FileReadable(bag.fd, size);
+      bag.reader = await McapIndexedReader.Initialize({ readable });
+      // The decompressors (wasm builds, ~1 s of CPU to load) only for a file that needs them.
+      if (bag.reader.chunkIndexes.some((c) => c.compression !== "")) {
+        bag.decompressHandlers = await decompressHandlers();
+        bag.reader = await McapIndexedReader.Initialize({ readable, decompressHandlers: bag.decompressHandlers });
+      }
     } catch (e) {
       await bag.fd.close();
       throw new ReplayError(`${file}: not a readable indexed MCAP file (${e.message})`);
@@ -325,7 +332,7 @@ class McapBag {
     if (bag.reader.chunkIndexes.length === 0) {
       // An unchunked file has no message index: its messages are read once, in file order.
       bag.unchunked = [];
-      const stream = new McapStreamReader({ decompressHandlers: await loadDecompressHandlers() });
+      const stream = new McapStreamReader();  // no chunks: nothing to decompress
       stream.append(new Uint8Array(fs.readFileSync(file)));
       const channelTopic = new Map();
       for (let rec; (rec = stream.nextRecord()) !== undefined;) {
@@ -349,15 +356,16 @@ class McapBag {
     }
     bag.topic = args.cloudTopic;
     bag.toleranceNs = BigInt(Math.round(args.poseTolerance * 1e9));
-    bag.times = [];
-    for await (const m of bag.messages({ topics: [bag.topic] })) bag.times.push(m.logTime);
-    // Clouds sharing a log time are told apart by their rank among those.
-    const seen = new Map();
-    bag.ranks = bag.times.map((t) => {
-      const r = seen.get(t) ?? 0;
-      seen.set(t, r + 1);
-      return r;
-    });
+    // The cloud count from the summary's statistics; without them, from the clouds' log times.
+    const stats = bag.unchunked ? undefined : bag.reader.statistics;
+    if (stats) {
+      bag.total = 0;
+      for (const [id, n] of stats.channelMessageCounts)
+        if (bag.reader.channelsById.get(id)?.topic === bag.topic) bag.total += Number(n);
+    } else {
+      await bag.readTimes();
+      bag.total = bag.times.length;
+    }
     bag.mapFrame = args.mapFrame;
     bag.poseFrame = args.poseFrame;
     try {
@@ -390,7 +398,21 @@ class McapBag {
   }
 
   count() {
-    return this.times.length;
+    return this.total;
+  }
+
+  // The clouds' log times (for reading a cloud by its index), in one pass over them.
+  async readTimes() {
+    if (this.times) return;
+    this.times = [];
+    for await (const m of this.messages({ topics: [this.topic] })) this.times.push(m.logTime);
+    // Clouds sharing a log time are told apart by their rank among those.
+    const seen = new Map();
+    this.ranks = this.times.map((t) => {
+      const r = seen.get(t) ?? 0;
+      seen.set(t, r + 1);
+      return r;
+    });
   }
 
   // The messages of `topics` in log-time order (indexed files), or file order (unchunked).
@@ -406,23 +428,35 @@ class McapBag {
     }
   }
 
+  decodeCloud(m, index) {
+    const where = `${this.path}: ${this.topic} message ${index}`;
+    let msg;
+    try {
+      msg = decodePointCloud2(m.data);
+    } catch (e) {
+      throw new ReplayError(`${where}: does not decode as PointCloud2 (${e.message})`);
+    }
+    const ns = stampNs(msg.header.stamp);
+    return { points: cloudToXyzi(msg, where), stamp: Number(ns) * 1e-9, ns, frame: stripSlash(msg.header.frame_id) };
+  }
+
+  // Cloud `index`, read by its log time (any order of --frames).
   async cloud(index) {
+    await this.readTimes();
     const t = this.times[index];
     const rank = this.ranks[index];
     let seen = 0;
     for await (const m of this.messages({ topics: [this.topic], startTime: t, endTime: t })) {
-      if (seen++ !== rank) continue;
-      const where = `${this.path}: ${this.topic} message ${index}`;
-      let msg;
-      try {
-        msg = decodePointCloud2(m.data);
-      } catch (e) {
-        throw new ReplayError(`${where}: does not decode as PointCloud2 (${e.message})`);
-      }
-      const ns = stampNs(msg.header.stamp);
-      return { points: cloudToXyzi(msg, where), stamp: Number(ns) * 1e-9, ns, frame: stripSlash(msg.header.frame_id) };
+      if (seen++ === rank) return this.decodeCloud(m, index);
     }
     throw new ReplayError(`${this.path}: ${this.topic} message ${index} vanished while replaying`);
+  }
+
+  // Every cloud from the first, in one pass (each chunk read and decompressed once).
+  async *inOrder() {
+    let index = 0;
+    for await (const m of this.messages({ topics: [this.topic] })) yield this.decodeCloud(m, index++);
+    throw new ReplayError(`${this.path}: ${this.topic} has ${index} clouds, fewer than its statistics say`);
   }
 
   pose(index, ns, frame) {
@@ -687,11 +721,8 @@ async function replay(args) {
     if (!frames.length) throw new ReplayError(`${args.bag}: no clouds on ${bag.topic}`);
     for (const f of frames)
       if (f >= bag.count()) throw new ReplayError(`--frames: cloud ${f}, but ${bag.topic} has ${bag.count()} clouds`);
-    if (bag.odom && bag.odomFrames.size) {
-      const first = (await bag.cloud(frames[0])).frame;
-      if (!bag.odomFrames.has(first) && !args.quiet)
-        process.stderr.write(`${PROG}: note: the odometry is of '${[...bag.odomFrames].sort().join("', '")}', the clouds of '${first}': the server needs pose.frame=base and the sensor->base extrinsic\n`);
-    }
+    // --frames 0, 1, 2, … (the default): one pass over the clouds; any other order: by time.
+    const sequential = frames.every((f, k) => f === k) ? bag.inOrder() : null;
     const client = new ServerClient(args.url, args.token, args.timeout);
     const progress = new Progress(frames.length, !args.quiet);
     const onInterrupt = () => { interrupted = true; };
@@ -700,7 +731,9 @@ async function replay(args) {
     try {
       for (let k = 0; k < frames.length && !interrupted; ++k) {
         const scan = frames[k];
-        const c = await bag.cloud(scan);
+        const c = sequential ? (await sequential.next()).value : await bag.cloud(scan);
+        if (k === 0 && bag.odom && bag.odomFrames.size && !bag.odomFrames.has(c.frame) && !args.quiet)
+          process.stderr.write(`${PROG}: note: the odometry is of '${[...bag.odomFrames].sort().join("', '")}', the clouds of '${c.frame}': the server needs pose.frame=base and the sensor->base extrinsic\n`);
         const pose = bag.pose(scan, c.ns, c.frame);
         if (args.rate > 0 && k > 0) {
           const gap = Math.abs(c.stamp - lastStamp) / args.rate;

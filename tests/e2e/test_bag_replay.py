@@ -122,9 +122,9 @@ class BagReplay(unittest.TestCase):
     def path(self, name):
         return os.path.join(self.tmp.name, name)
 
-    def reference(self, name, poses):
+    def reference(self, name, poses, *extra):
         folder = self.drive.reference_sequence(self.path(name), poses)
-        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder],
+        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder, *extra],
                                 self.path(name + "_labels"))
 
     def write_tf_bag(self, path):
@@ -180,9 +180,11 @@ class BagReplay(unittest.TestCase):
     def test_odometry_bag_big_endian_float64_rows_labels_are_byte_identical(self):
         bag = self.path("odom.bag")
         self.write_odom_bag(bag)
-        expected = self.reference("odom_reference", self.drive.odom_poses())
+        # Backwards (--frames 1,0): the clouds are read by their time, not in one pass.
+        expected = self.reference("odom_reference", self.drive.odom_poses(), "--frames", "1,0")
         got = fx.replay_labels(OPTS.server, BAG_REPLAY + ["--bag", bag, "--odom-topic", "/odom",
-                                                          "--cloud-topic", "/os_cloud"],
+                                                          "--cloud-topic", "/os_cloud",
+                                                          "--frames", "1,0"],
                                self.path("odom_labels"))
         for i in range(SCANS):
             name = "%06d.label" % i

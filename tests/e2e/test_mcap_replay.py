@@ -106,9 +106,9 @@ class McapReplay(unittest.TestCase):
                          "big_endian": True, "nan_points": nan_count(d.points[i])})
         return msgs
 
-    def reference(self, name, poses):
+    def reference(self, name, poses, *extra):
         folder = self.drive.reference_sequence(self.path(name), poses)
-        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder],
+        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder, *extra],
                                 self.path(name + "_labels"))
 
     def test_tf_chain_zstd_mcap_labels_are_byte_identical_to_kitti_replay(self):
@@ -124,8 +124,10 @@ class McapReplay(unittest.TestCase):
 
     def test_odometry_mcap_big_endian_float64_rows_labels_are_byte_identical(self):
         bag = self.write("odom.mcap", self.odom_messages(), chunked=False)
-        expected = self.reference("odom_reference", self.drive.odom_poses())
-        got = fx.replay_labels(OPTS.server, MCAP_REPLAY + ["--bag", bag, "--odom-topic", "/odom"],
+        # Backwards (--frames 1,0): the clouds are read by their time, not in one pass.
+        expected = self.reference("odom_reference", self.drive.odom_poses(), "--frames", "1,0")
+        got = fx.replay_labels(OPTS.server, MCAP_REPLAY + ["--bag", bag, "--odom-topic", "/odom",
+                                                           "--frames", "1,0"],
                                self.path("odom_labels"))
         for i in range(SCANS):
             name = "%06d.label" % i

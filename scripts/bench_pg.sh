@@ -30,6 +30,7 @@ for b in "$server" "$sim" "$bench"; do
 done
 
 work="$(mktemp -d /tmp/terragrid_bench_pg_XXXXXX)"
+chmod 0755 "$work"  # the cluster below runs as the postgres user
 cluster="$work/pg"
 pids=()
 cleanup() {

@@ -12,7 +12,8 @@ target_link_libraries(terragrid_dem PUBLIC terragrid_mapping PRIVATE GDAL::GDAL)
 
 add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp pose_json.cpp
                                        buffered_http_server.cpp request_policy.cpp
-                                       viewer_files.cpp)
+                                       viewer_files.cpp vehicle.cpp vehicle_query.cpp
+                                       fleet_terrain.cpp)
 # ETag / If-None-Match for tiles, the heightmap and the octree downloads.
 target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 # POST /scans?origin=: registered clouds (points in the map frame).

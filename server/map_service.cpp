@@ -46,7 +46,10 @@ std::string Histogram::render(const std::string& name, const std::string& label)
 }
 
 MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> store)
-    : config_(config), mapper_(config), store_(std::move(store)) {
+    : config_(config),
+      default_(
+          std::make_shared<Vehicle>(kDefaultVehicleId, 0, std::make_unique<TerrainMapper>(config))),
+      store_(std::move(store)) {
   if (store_) {
     store::KeeperOptions o;
     o.chunk_cells = config.store.chunk_cells;
@@ -54,19 +57,49 @@ MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> st
     o.checkpoint_interval_s = config.store.checkpoint_interval_s;
     o.prefetch_margin_m = config.store.prefetch_margin_m;
     o.max_backlog_chunks = static_cast<std::size_t>(config.store.max_backlog_chunks);
-    keeper_ = std::make_unique<store::MapKeeper>(*store_, mapper_, o);
+    keeper_ = std::make_unique<store::MapKeeper>(*store_, default_->mapper(), o);
   }
   worker_ = std::thread([this] { run(); });
 }
 
 MapService::~MapService() { stop(); }
 
-std::optional<std::future<ScanOutcome>> MapService::submitScan(PointCloud cloud, const Pose& pose) {
+std::shared_ptr<Vehicle> MapService::vehicleFor(const std::string& id) {
+  if (const auto it = named_.find(id); it != named_.end()) return it->second;
+  if (named_.size() >= static_cast<std::size_t>(std::max(config_.fleet.max_vehicles, 0))) {
+    fleet_refused_ += 1;
+    throw FleetFull("the server has " + std::to_string(named_.size()) +
+                    " vehicles besides the default one, fleet.max_vehicles = " +
+                    std::to_string(config_.fleet.max_vehicles) + ": vehicle '" + id +
+                    "' is not added (retry after an idle vehicle is freed, fleet."
+                    "vehicle_idle_timeout_s = " +
+                    std::to_string(config_.fleet.vehicle_idle_timeout_s) + " s)");
+  }
+  // Its own grid and segmenter; the default vehicle's octree, which is every vehicle's.
+  auto mapper =
+      std::make_unique<TerrainMapper>(config_, default_->mapper().sharedOctree(), next_source_);
+  auto vehicle = std::make_shared<Vehicle>(id, next_source_++, std::move(mapper));
+  if (keeper_) keeper_->attach(vehicle->mapper());
+  named_.emplace(id, vehicle);
+  if (ServerLog::enabled(LogLevel::kInfo))
+    ServerLog::line(LogLevel::kInfo, "vehicle " + id + " added (" + std::to_string(named_.size()) +
+                                         " named vehicles)");
+  return vehicle;
+}
+
+std::optional<std::future<ScanOutcome>> MapService::submitScan(
+    PointCloud cloud, const Pose& pose, const std::optional<std::string>& vehicle_id) {
+  std::unique_lock fleet(fleet_mutex_);
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
   if (stopping_ || queue_.size() >= capacity) return std::nullopt;
+  std::shared_ptr<Vehicle> vehicle = vehicle_id ? vehicleFor(*vehicle_id) : default_;
+  fleet.unlock();
+  vehicle->touch();
+  vehicle->queued.fetch_add(1);
   Job& job = queue_.emplace_back();
+  job.vehicle = std::move(vehicle);
   job.cloud = std::move(cloud);
   job.pose = pose;
   job.submitted = Clock::now();
@@ -77,14 +110,12 @@ std::optional<std::future<ScanOutcome>> MapService::submitScan(PointCloud cloud,
 }
 
 std::optional<std::future<void>> MapService::submitReset(bool wipe_store) {
+  const auto all = vehicles();  // before queue_mutex_ (lock order)
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
   if (stopping_ || queue_.size() >= capacity) return std::nullopt;
-  {
-    std::lock_guard poses(poses_mutex_);
-    poses_.clear();
-  }
+  for (const auto& vehicle : all) vehicle->clearPoses();
   Job& job = queue_.emplace_back();
   job.reset = true;
   job.wipe_store = wipe_store;
@@ -111,17 +142,40 @@ void MapService::run() {
     Job job;
     {
       std::unique_lock lock(queue_mutex_);
-      queue_cv_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
-      if (queue_.empty()) return;  // stopping, and everything queued is done
+      // Woken at least once a second to free idle vehicles.
+      queue_cv_.wait_for(lock, std::chrono::seconds(1),
+                         [&] { return stopping_ || !queue_.empty(); });
+      if (queue_.empty()) {
+        if (stopping_) return;  // stopping, and everything queued is done
+        lock.unlock();
+        freeIdleVehicles();
+        continue;
+      }
       job = std::move(queue_.front());
       queue_.pop_front();
     }
+    freeIdleVehicles();
     if (job.reset) {
       try {
+        // Every vehicle starts over; the named ones keep their IDs (and links to the store).
+        std::vector<std::shared_ptr<Vehicle>> named;
+        {
+          std::lock_guard fleet(fleet_mutex_);
+          for (const auto& [id, v] : named_) named.push_back(v);
+        }
+        auto reset_live = [&] {
+          default_->mapper().reset(job.wipe_store || !keeper_);
+          for (const auto& v : named) {
+            if (keeper_) keeper_->detach(v->mapper(), false);
+            v->mapper().reset(true);
+          }
+        };
         if (keeper_) {
-          keeper_->onReset(job.wipe_store, [&] { mapper_.reset(job.wipe_store); });
+          keeper_->onReset(job.wipe_store, reset_live);
+          // After the keeper forgot a wiped store's layout: they take the lattice anew.
+          for (const auto& v : named) keeper_->attach(v->mapper());
         } else {
-          mapper_.reset();
+          reset_live();
         }
         job.reset_done.set_value();
       } catch (...) {
@@ -133,12 +187,56 @@ void MapService::run() {
   }
 }
 
+void MapService::shareLattice(Vehicle& vehicle) {
+  if (!keeper_ || vehicle.mapper().fixedLattice()) return;
+  std::optional<TerrainLattice> lattice = default_->mapper().fixedLattice();
+  if (!lattice) {
+    std::lock_guard fleet(fleet_mutex_);
+    for (const auto& [id, v] : named_) {
+      if (v.get() == &vehicle || !v->mapper().fixedLattice()) continue;
+      lattice = v->mapper().fixedLattice();
+      break;
+    }
+  }
+  if (lattice) vehicle.mapper().setLattice(*lattice);
+}
+
+void MapService::freeIdleVehicles() {
+  const double timeout = config_.fleet.vehicle_idle_timeout_s;
+  const auto now = Clock::now();
+  if (timeout <= 0.0 || now - last_idle_check_ < std::chrono::seconds(1)) return;
+  last_idle_check_ = now;
+  std::vector<std::shared_ptr<Vehicle>> idle;
+  {
+    std::lock_guard fleet(fleet_mutex_);
+    for (auto it = named_.begin(); it != named_.end();) {
+      // None queued: a scan being submitted holds fleet_mutex_ until it is counted.
+      if (it->second->queued.load() == 0 && it->second->idleSeconds() > timeout) {
+        idle.push_back(it->second);
+        it = named_.erase(it);
+        fleet_freed_ += 1;
+      } else {
+        ++it;
+      }
+    }
+  }
+  for (const auto& v : idle) {
+    if (keeper_) keeper_->detach(v->mapper(), true);  // its window into the store
+    mapper().octree().forgetSource(v->source());
+    if (ServerLog::enabled(LogLevel::kInfo))
+      ServerLog::line(LogLevel::kInfo, "vehicle " + v->id() + " freed after " +
+                                           std::to_string(v->idleSeconds()) + " s idle");
+  }
+}
+
 void MapService::runScan(Job& job) {
   const auto start = Clock::now();
   std::vector<std::uint8_t> labels;
   bool answered = false;
+  Vehicle& vehicle = *job.vehicle;
+  shareLattice(vehicle);
   try {
-    const ScanResult result = mapper_.process(
+    const ScanResult result = vehicle.mapper().process(
         job.cloud, job.pose, labels, [&](const ScanResult& r, const std::vector<std::uint8_t>& l) {
           ScanOutcome outcome;
           outcome.result = r;
@@ -148,6 +246,9 @@ void MapService::runScan(Job& job) {
           answered = true;
         });
     const SegmentationTiming& t = result.timing;
+    vehicle.queued.fetch_sub(1);
+    vehicle.scans.fetch_add(1);
+    vehicle.points.fetch_add(job.cloud.size());
     std::lock_guard lock(stats_mutex_);
     scans_processed_ += 1;
     points_processed_ += job.cloud.size();
@@ -176,6 +277,7 @@ void MapService::runScan(Job& job) {
       ServerLog::line(LogLevel::kInfo, line);
     }
   } catch (...) {
+    vehicle.queued.fetch_sub(1);
     if (!answered) job.scan_done.set_exception(std::current_exception());
   }
 }
@@ -186,28 +288,59 @@ void MapService::observeRequest(double ms) {
   h_request_.observe(ms / 1e3);
 }
 
-void MapService::addPose(double stamp, const Pose& pose) {
-  std::lock_guard lock(poses_mutex_);
-  const auto latest = poses_.latestStamp();
-  if (!latest || stamp >= *latest) latest_pose_posted_ = Clock::now();
-  poses_.add(stamp, pose);
+std::size_t MapService::addPose(double stamp, const Pose& pose,
+                                const std::optional<std::string>& vehicle_id) {
+  if (!vehicle_id) {
+    default_->addPose(stamp, pose);
+    return default_->poseCount();
+  }
+  // Under the fleet lock: an idle vehicle is not freed between its lookup and this pose.
+  std::lock_guard fleet(fleet_mutex_);
+  const std::shared_ptr<Vehicle> vehicle = vehicleFor(*vehicle_id);
+  vehicle->touch();
+  vehicle->addPose(stamp, pose);
+  return vehicle->poseCount();
 }
 
-std::optional<PoseLookup> MapService::lookupPose(std::optional<double> stamp) const {
-  std::lock_guard lock(poses_mutex_);
-  if (stamp) return poses_.lookup(*stamp);
-  const auto latest = poses_.latest();
-  if (!latest) return std::nullopt;
-  PoseLookup out;
-  out.pose = *latest;
-  out.source = PoseSource::kLatest;
-  out.age_s = std::chrono::duration<double>(Clock::now() - latest_pose_posted_).count();
+std::optional<PoseLookup> MapService::lookupPose(std::optional<double> stamp,
+                                                 const std::optional<std::string>& vehicle) const {
+  const auto v = findVehicle(vehicle);
+  if (!v) return std::nullopt;
+  return v->lookupPose(stamp);
+}
+
+std::size_t MapService::poseCount() const { return default_->poseCount(); }
+
+std::shared_ptr<Vehicle> MapService::findVehicle(const std::optional<std::string>& id) const {
+  if (!id) return default_;
+  std::lock_guard fleet(fleet_mutex_);
+  const auto it = named_.find(*id);
+  return it == named_.end() ? nullptr : it->second;
+}
+
+std::vector<std::shared_ptr<Vehicle>> MapService::vehicles() const {
+  std::vector<std::shared_ptr<Vehicle>> out{default_};
+  std::lock_guard fleet(fleet_mutex_);
+  for (const auto& [id, v] : named_) out.push_back(v);
   return out;
 }
 
-std::size_t MapService::poseCount() const {
-  std::lock_guard lock(poses_mutex_);
-  return poses_.size();
+std::vector<std::shared_ptr<const TerrainView>> MapService::fleetWindows() const {
+  std::vector<std::shared_ptr<const TerrainView>> out;
+  bool named = false;
+  for (const auto& v : vehicles()) {
+    auto view = v->mapper().terrain();
+    if (!view->grid.initialized) continue;
+    named = named || v != default_;
+    out.push_back(std::move(view));
+  }
+  if (!named) out.clear();
+  return out;
+}
+
+MapService::FleetCounts MapService::fleetCounts() const {
+  std::lock_guard fleet(fleet_mutex_);
+  return {fleet_refused_, fleet_freed_};
 }
 
 IngestStats MapService::stats() const {

@@ -1,14 +1,19 @@
 #pragma once
-// MapService: the server's state around the TerrainMapper — the bounded ingest queue and its
-// thread (scans and resets are applied strictly in arrival order, one at a time), the posted
-// poses, and the counters and timings behind /status and /metrics. No HTTP here.
+// MapService: the server's state around the TerrainMappers — the vehicles (the default one and
+// the named ones of `vehicle=`, each with its own mapper and posted poses, all on one obstacle
+// map and store), the bounded ingest queue and its thread (scans and resets are applied strictly
+// in arrival order, one at a time, whatever the vehicle), and the counters and timings behind
+// /status and /metrics. No HTTP here.
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <deque>
 #include <future>
+#include <map>
+#include <memory>
 #include <mutex>
 #include <optional>
+#include <stdexcept>
 #include <string>
 #include <thread>
 #include <vector>
@@ -18,6 +23,7 @@
 #include "terragrid/store/map_keeper.hpp"
 #include "terragrid/store/map_store.hpp"
 #include "terragrid/terrain_mapper.hpp"
+#include "vehicle.hpp"
 
 namespace terragrid::server {
 
@@ -57,6 +63,11 @@ struct IngestStats {
   std::string histograms;  // rendered Prometheus lines of the stage histograms
 };
 
+// A scan or pose for a new vehicle past fleet.max_vehicles (the request changes nothing).
+struct FleetFull : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
 class MapService {
  public:
   // With a store, the map is kept in it (MapKeeper); throws store::StoreError when the store's
@@ -66,11 +77,14 @@ class MapService {
   MapService(const MapService&) = delete;
   MapService& operator=(const MapService&) = delete;
 
-  // Queues a scan; nothing when the ingest queue is full (or stopping).
-  std::optional<std::future<ScanOutcome>> submitScan(PointCloud cloud, const Pose& pose);
+  // Queues a scan of `vehicle` (nullopt: the default one; a new ID is added, or FleetFull past
+  // fleet.max_vehicles); nothing when the ingest queue is full (or stopping).
+  std::optional<std::future<ScanOutcome>> submitScan(
+      PointCloud cloud, const Pose& pose, const std::optional<std::string>& vehicle = {});
   // Queues a map reset behind the scans already queued (their poses are already resolved) and
-  // clears the posted poses at once; nothing when full. `wipe_store`: the store is emptied too
-  // (else only the live window and octree start over).
+  // clears the posted poses of every vehicle at once; nothing when full. Every vehicle's window,
+  // path and last scan start over (the vehicles stay). `wipe_store`: the store is emptied too
+  // (else only the live windows and octree start over).
   std::optional<std::future<void>> submitReset(bool wipe_store = false);
   // Finishes the queued work, stops the ingest thread, then writes the whole map to the store.
   void stop();
@@ -80,17 +94,35 @@ class MapService {
 
   // Poses by stamp (POST /poses) and the pose for a scan without one: at its stamp (interpolated
   // or nearest), or without a stamp the latest (its age then is the time since it was posted).
-  void addPose(double stamp, const Pose& pose);
-  std::optional<PoseLookup> lookupPose(std::optional<double> stamp) const;
+  // With `vehicle`, that vehicle's (addPose adds a new ID, or FleetFull; lookupPose: nothing
+  // for an unknown one). addPose returns the vehicle's pose count.
+  std::size_t addPose(double stamp, const Pose& pose,
+                      const std::optional<std::string>& vehicle = {});
+  std::optional<PoseLookup> lookupPose(std::optional<double> stamp,
+                                       const std::optional<std::string>& vehicle = {}) const;
   std::size_t poseCount() const;
+
+  // The vehicle `id` (nullopt: the default one); null when there is none of that ID.
+  std::shared_ptr<Vehicle> findVehicle(const std::optional<std::string>& id) const;
+  // Every vehicle: the default one first, then by ID.
+  std::vector<std::shared_ptr<Vehicle>> vehicles() const;
+  // The live windows of the vehicles that have one (initialized), in vehicles() order, when a
+  // named vehicle has one; else none (the default vehicle alone: reads as before vehicles).
+  std::vector<std::shared_ptr<const TerrainView>> fleetWindows() const;
+  struct FleetCounts {
+    std::uint64_t refused = 0;  // scans and poses refused past fleet.max_vehicles
+    std::uint64_t freed = 0;    // vehicles freed after fleet.vehicle_idle_timeout_s
+  };
+  FleetCounts fleetCounts() const;
 
   void countRejected() { rejected_.fetch_add(1); }
   // Time from the request's arrival to its labels being ready, for the histogram.
   void observeRequest(double ms);
 
   IngestStats stats() const;
-  const TerrainMapper& mapper() const { return mapper_; }
-  TerrainMapper& mapper() { return mapper_; }
+  // The default vehicle's mapper (its octree is every vehicle's).
+  const TerrainMapper& mapper() const { return default_->mapper(); }
+  TerrainMapper& mapper() { return default_->mapper(); }
   const Config& config() const { return config_; }
 
  private:
@@ -99,15 +131,22 @@ class MapService {
     bool wipe_store = false;
     PointCloud cloud;
     Pose pose = Pose::Identity();
+    std::shared_ptr<Vehicle> vehicle;
     std::chrono::steady_clock::time_point submitted;
     std::promise<ScanOutcome> scan_done;
     std::promise<void> reset_done;
   };
   void run();
   void runScan(Job& job);
+  // Under fleet_mutex_: the named vehicle `id`, added when new (FleetFull past the cap).
+  std::shared_ptr<Vehicle> vehicleFor(const std::string& id);
+  // Ingest thread: frees the named vehicles idle past fleet.vehicle_idle_timeout_s.
+  void freeIdleVehicles();
+  // Ingest thread: with a store every vehicle's grid snaps to one lattice (the first fixed one).
+  void shareLattice(Vehicle& vehicle);
 
   Config config_;
-  TerrainMapper mapper_;
+  std::shared_ptr<Vehicle> default_;
   std::unique_ptr<store::MapStore> store_;
   std::unique_ptr<store::MapKeeper> keeper_;
   const std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
@@ -118,9 +157,12 @@ class MapService {
   bool stopping_ = false;
   std::thread worker_;
 
-  mutable std::mutex poses_mutex_;
-  PoseHistory poses_;
-  std::chrono::steady_clock::time_point latest_pose_posted_;  // when the latest stamp arrived
+  // The named vehicles; lock order fleet_mutex_ → queue_mutex_.
+  mutable std::mutex fleet_mutex_;
+  std::map<std::string, std::shared_ptr<Vehicle>> named_;
+  std::uint32_t next_source_ = 1;
+  std::uint64_t fleet_refused_ = 0, fleet_freed_ = 0;
+  std::chrono::steady_clock::time_point last_idle_check_ = std::chrono::steady_clock::now();
 
   std::atomic<std::uint64_t> rejected_{0};
   mutable std::mutex stats_mutex_;

@@ -14,6 +14,7 @@
 
 #include "conditional_get.hpp"
 #include "dem_export.hpp"
+#include "fleet_terrain.hpp"
 #include "pose_json.hpp"
 #include "server_log.hpp"
 #include "terragrid/geo_anchor.hpp"
@@ -29,6 +30,7 @@
 #include "http_util.hpp"
 #include "registered_scan.hpp"
 #include "request_policy.hpp"
+#include "vehicle_query.hpp"
 
 namespace terragrid::server {
 namespace {
@@ -59,12 +61,23 @@ struct Context {
   std::unique_ptr<MercatorTiles> mercator;
 };
 
+// The vehicle a read is about (?vehicle=; without it the default one); 404 for an unknown ID.
+std::shared_ptr<Vehicle> readVehicle(Context& ctx, const Query& q) {
+  const auto id = vehicleQuery(q);
+  auto vehicle = ctx.service.findVehicle(id);
+  if (!vehicle)
+    throw HttpError(404, "unknown_vehicle",
+                    "no vehicle '" + *id + "' on this server (GET /api/v1/status lists them)");
+  return vehicle;
+}
+
 // ---- POST /scans, POST /poses ------------------------------------------------------------------
 
 // The pose of a scan: its `pose` query (bounded by pose.max_translation_m), else the posted pose
 // for its stamp (or the latest without one) if that is at most pose.max_age_s old, else
 // identity when nothing was posted.
-PoseLookup scanPose(Context& ctx, const Query& q, std::optional<double> stamp) {
+PoseLookup scanPose(Context& ctx, const Query& q, std::optional<double> stamp,
+                    const std::optional<std::string>& vehicle) {
   const PoseConfig& limits = ctx.service.config().pose;
   PoseLookup used;
   if (const auto text = q.text("pose")) {
@@ -77,7 +90,7 @@ PoseLookup scanPose(Context& ctx, const Query& q, std::optional<double> stamp) {
     used.source = PoseSource::kQuery;
     return used;
   }
-  const auto posted = ctx.service.lookupPose(stamp);
+  const auto posted = ctx.service.lookupPose(stamp, vehicle);
   if (!posted) return used;  // identity
   if (limits.max_age_s > 0.0 && !(posted->age_s <= limits.max_age_s)) {
     const std::string age = std::isfinite(posted->age_s) ? fixed(posted->age_s) : "inf";
@@ -113,7 +126,9 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   const std::optional<double> stamp = q.number("stamp");
   // origin= (registered_scan.hpp): points in the map frame, the sensor origin given apart.
   const auto origin = registeredOrigin(q, ctx.service.config().pose);
-  PoseLookup used = scanPose(ctx, q, stamp);
+  // vehicle= (vehicle_query.hpp): which vehicle's grid, poses and path.
+  const std::optional<std::string> vehicle = vehicleQuery(q);
+  PoseLookup used = scanPose(ctx, q, stamp, vehicle);
   used.pose = sensorPoseOf(used.pose, ctx.service.config());  // pose.frame (sensor_mount.hpp)
   if (origin) used = registeredPose(*origin, used);
   if (pcd) {
@@ -128,7 +143,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   if (origin) cloud.frame = PointFrame::kMap;
 
   const std::size_t points = cloud.size();
-  auto future = ctx.service.submitScan(std::move(cloud), used.pose);
+  auto future = ctx.service.submitScan(std::move(cloud), used.pose, vehicle);
   if (!future) {
     res.set_header("Retry-After", "1");
     throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
@@ -142,6 +157,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   res.set_header("X-Segmentation-Ms", fixed(t.total_ms));
   res.set_header("X-Total-Ms", fixed(total_ms));
   res.set_header("X-Pose-Source", poseSourceName(used.source));
+  if (vehicle) res.set_header("X-Vehicle", *vehicle);
   if (used.source != PoseSource::kIdentity) res.set_header("X-Pose-Age-S", fixed(used.age_s, 6));
   json warnings = json::array();
   if (r.teleport) {
@@ -165,7 +181,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   json pose_used = {{"source", poseSourceName(used.source)}, {"age_s", used.age_s}};
   if (used.source == PoseSource::kIdentity) pose_used["age_s"] = nullptr;
   if (origin) pose_used["origin"] = {origin->x(), origin->y(), origin->z()};
-  sendJson(res, {{"scan", r.scan},
+  json answer = {{"scan", r.scan},
                  {"points", points},
                  {"pose", pose_used},
                  {"warnings", warnings},
@@ -173,10 +189,13 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
                  {"obstacle", r.counts.obstacle},
                  {"outlier", r.counts.outlier},
                  {"unclassified", r.counts.unclassified},
-                 {"timing_ms", timing}});
+                 {"timing_ms", timing}};
+  if (vehicle) answer["vehicle"] = *vehicle;
+  sendJson(res, answer);
 }
 
 void postPoses(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const std::optional<std::string> vehicle = vehicleQuery(Query(req));
   const std::string type = req.get_header_value("Content-Type");
   if (!type.empty() && type.find("json") == std::string::npos)
     throw HttpError(415, "unsupported_media_type", "poses are JSON, got Content-Type " + type);
@@ -188,8 +207,10 @@ void postPoses(Context& ctx, const httplib::Request& req, httplib::Response& res
   } catch (const std::invalid_argument& e) {
     throw HttpError(400, "bad_pose", e.what());
   }
-  ctx.service.addPose(posted.stamp, posted.pose);
-  sendJson(res, {{"poses", ctx.service.poseCount()}});
+  const std::size_t poses = ctx.service.addPose(posted.stamp, posted.pose, vehicle);
+  json answer = {{"poses", poses}};
+  if (vehicle) answer["vehicle"] = *vehicle;
+  sendJson(res, answer);
 }
 
 // ---- terrain -----------------------------------------------------------------------------------
@@ -259,13 +280,24 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
   for (const char* key : {"min_confidence", "min", "max"})
     if (const auto v = q.text(key)) url += std::string("&") + key + "=" + *v;
   std::shared_ptr<const TerrainView> view = ctx.service.mapper().terrain();
+  std::optional<std::array<double, 4>> extent;
+  const LiveWindows windows = ctx.service.fleetWindows();
+  if (!windows.empty()) extent = fleetExtent(windows);  // every vehicle's window
   if (auto* keeper = ctx.service.keeper()) {
     // The extent of the whole map (live window and store), not only the window.
     if (const auto b = keeper->bounds()) {
-      auto whole = std::make_shared<TerrainView>(*view);
-      whole->map_extent = std::array<double, 4>{b->west, b->south, b->east, b->north};
-      view = std::move(whole);
+      std::array<double, 4> e{b->west, b->south, b->east, b->north};
+      if (extent)
+        e = {std::min(e[0], (*extent)[0]), std::min(e[1], (*extent)[1]),
+             std::max(e[2], (*extent)[2]), std::max(e[3], (*extent)[3])};
+      extent = e;
     }
+  }
+  if (extent) {
+    auto whole = std::make_shared<TerrainView>(*view);
+    if (!whole->grid.initialized && !windows.empty()) whole->grid = windows.front()->grid;
+    whole->map_extent = extent;
+    view = std::move(whole);
   }
   std::string body = ctx.renderer.tileJson(*view, url, layer, encoding, options);
   if (ctx.mercator) {
@@ -281,13 +313,21 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
 
 // The terrain a tile samples: the live window when the tile lies inside it, else (with a store)
 // the tile's pixel grid sampled from the live window first, then the store.
+// With several vehicles, the tile's pixel grid sampled from every live window (FleetTerrain's
+// rule where they overlap), then the store.
 std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y) {
   auto live = ctx.service.mapper().terrain();
   store::MapKeeper* keeper = ctx.service.keeper();
-  if (!keeper) return live;
   const double pixel = ctx.renderer.pixelSize(z);
   const double span = TileRenderer::kTileSize * pixel;
   const double west = static_cast<double>(x) * span, north = -static_cast<double>(y) * span;
+  const LiveWindows windows = ctx.service.fleetWindows();
+  if (!windows.empty()) {
+    const auto base =
+        keeper ? keeper->sampledView(west, north, pixel, TileRenderer::kTileSize) : nullptr;
+    return fleetTileView(windows, base, west, north, pixel, TileRenderer::kTileSize);
+  }
+  if (!keeper) return live;
   const GridSnapshot& g = live->grid;
   if (g.initialized) {
     const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
@@ -372,10 +412,11 @@ std::shared_ptr<const TerrainView> mercatorTileView(Context& ctx, int z, long x,
                                                     const Box& box,
                                                     std::shared_ptr<const TerrainView> live) {
   store::MapKeeper* keeper = ctx.service.keeper();
-  const GridSnapshot& g = live->grid;
+  const LiveWindows windows = ctx.service.fleetWindows();  // several vehicles: all their windows
+  const GridSnapshot& g = windows.empty() ? live->grid : windows.front()->grid;
   const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
-  if (!keeper || (g.initialized && box[0] >= w && box[2] <= w + g.length() && box[3] <= n &&
-                  box[1] >= n - g.length()))
+  if (windows.empty() && (!keeper || (g.initialized && box[0] >= w && box[2] <= w + g.length() &&
+                                      box[3] <= n && box[1] >= n - g.length())))
     return live;
   const double side = std::max(box[2] - box[0], box[3] - box[1]);
   const Box tile = MercatorTiles::tileBox(z, x, y);
@@ -384,7 +425,8 @@ std::shared_ptr<const TerrainView> mercatorTileView(Context& ctx, int z, long x,
   const double ground = MercatorTiles::groundPixel(z, lat);
   const double pixel = std::max({g.resolution, std::min(ground, side), side / 1024.0});
   const int size = std::clamp(static_cast<int>(std::ceil(side / pixel)) + 1, 1, 1025);
-  auto sampled = keeper->sampledView(box[0], box[3], pixel, size);
+  auto sampled = keeper ? keeper->sampledView(box[0], box[3], pixel, size) : nullptr;
+  if (!windows.empty()) return fleetTileView(windows, sampled, box[0], box[3], pixel, size);
   return sampled ? sampled : live;
 }
 
@@ -428,7 +470,7 @@ void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& 
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
   const TileOptions options = tileOptions(ctx, q);
-  const auto view = ctx.service.mapper().terrain();
+  const auto view = readVehicle(ctx, q)->mapper().terrain();
   sendPng(req, res, ctx.renderer.renderHeightmap(*view, layer, encoding, options), layer, encoding,
           *view, options);
   setHeightmapPlacement(res, view->grid);
@@ -438,7 +480,7 @@ void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& 
 // side by side). The window moves with the vehicle: X-Terrain-Scans equal on both answers means
 // they belong together.
 void getHeightmapWorldFile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
-  const auto view = ctx.service.mapper().terrain();
+  const auto view = readVehicle(ctx, Query(req))->mapper().terrain();
   sendWithEntityTag(req, res, TileRenderer::worldFile(view->grid), "text/plain");
   res.set_header("Content-Disposition", "attachment; filename=\"heightmap.pgw\"");
   res.set_header("X-Terrain-Scans", std::to_string(view->grid.scan_count));
@@ -453,7 +495,11 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
     throw HttpError(400, "bad_query", "x and y must be finite");
   const auto view = ctx.service.mapper().terrain();
   const TileOptions options = tileOptions(ctx, q);
-  const TerrainSample s = TileRenderer::sample(*view, *x, *y, options.min_confidence);
+  const LiveWindows windows = ctx.service.fleetWindows();
+  // Several vehicles: every live window (FleetTerrain's rule where they overlap), then the store.
+  const TerrainSample s = !windows.empty()
+                              ? fleetSample(windows, *x, *y, options.min_confidence)
+                              : TileRenderer::sample(*view, *x, *y, options.min_confidence);
   if (!s.inside) {
     // Outside the window: the stored map, if any.
     TerrainCell cell;
@@ -496,18 +542,28 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
     const float min_confidence = DemExport::parseMinConfidence(
         q.text("min_confidence"), static_cast<float>(ctx.renderer.defaultMinConfidence()));
     store::MapKeeper* keeper = ctx.service.keeper();
-    if (keeper && box) {
-      // With a store the box may lie anywhere on the map: the cells of the box from the live
-      // window, then the store (MapKeeper::raster), each pixel the cell under its centre.
+    const LiveWindows windows = ctx.service.fleetWindows();
+    const bool fleet = !windows.empty();
+    if ((keeper || fleet) && box) {
+      // With a store (or several vehicles) the box may lie anywhere on the map: the cells of the
+      // box from the live windows (FleetTerrain's rule), then the store (MapKeeper::raster),
+      // each pixel the cell under its centre.
       const DemGrid grid = DemExport::gridFor(*box, view->grid.resolution);
       const double pad = view->grid.resolution;
       const store::TerrainRaster r =
-          keeper->raster(grid.west - pad, grid.north - grid.height * grid.pixel - pad,
-                         grid.west + grid.width * grid.pixel + pad, grid.north + pad,
-                         static_cast<std::size_t>(DemExport::kMaxPixels) * 2);
+          keeper ? keeper->raster(grid.west - pad, grid.north - grid.height * grid.pixel - pad,
+                                  grid.west + grid.width * grid.pixel + pad, grid.north + pad,
+                                  static_cast<std::size_t>(DemExport::kMaxPixels) * 2)
+                 : store::TerrainRaster{};
       tiff = DemExport::geoTiff(
           grid, min_confidence,
           [&](double x, double y) {
+            if (fleet) {
+              TerrainCell live;
+              if (fleetCell(windows, x, y, live))
+                return DemSample{live.observed > 0.f && live.confidence >= min_confidence,
+                                 live.height, live.confidence};
+            }
             if (r.columns == 0) return DemSample{};
             const CellIndex i = r.lattice.cellOf(x, y);
             const std::int64_t col = i.ix - r.ix0, row = r.iy1 - i.iy;
@@ -645,7 +701,7 @@ void postMapCheckpoint(Context& ctx, const httplib::Request&, httplib::Response&
 void getLastScan(Context& ctx, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
   const long max_points = q.integer("max_points", 0, 0, 100000000);
-  const auto scan = ctx.service.mapper().lastScan();
+  const auto scan = readVehicle(ctx, q)->mapper().lastScan();
   std::vector<float> out;
   if (scan) {
     std::vector<std::size_t> finite;
@@ -682,11 +738,14 @@ void getVoxels(Context& ctx, const httplib::Request& req, httplib::Response& res
                   "application/octet-stream");
 }
 
-void getPath(Context& ctx, const httplib::Request&, httplib::Response& res) {
+void getPath(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  const auto vehicle = readVehicle(ctx, q);
   json points = json::array();
-  for (const Eigen::Vector3d& p : ctx.service.mapper().path())
-    points.push_back({p.x(), p.y(), p.z()});
-  sendJson(res, {{"points", std::move(points)}});
+  for (const Eigen::Vector3d& p : vehicle->mapper().path()) points.push_back({p.x(), p.y(), p.z()});
+  json answer = {{"points", std::move(points)}};
+  if (q.text("vehicle")) answer["vehicle"] = vehicle->id();
+  sendJson(res, answer);
 }
 
 // ---- status ------------------------------------------------------------------------------------
@@ -755,6 +814,30 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                          {"to", xyz(tp.last_to)}};
   }
   const GridSnapshot& g = view->grid;
+  json vehicles = json::array();
+  for (const auto& v : ctx.service.vehicles()) {
+    const TerrainMapper& m = v->mapper();
+    json position = nullptr;
+    if (const auto p = m.vehicle()) position = {{"x", p->x()}, {"y", p->y()}, {"z", p->z()}};
+    const auto w = m.terrain();
+    vehicles.push_back({{"id", v->id()},
+                        {"position", position},
+                        {"scans", v->scans.load()},
+                        {"points", v->points.load()},
+                        {"queued_scans", v->queued.load()},
+                        {"last_seen_s", v->idleSeconds()},
+                        {"poses", v->poseCount()},
+                        {"teleports", m.teleports().count},
+                        {"grid_position", {w->grid.position.x(), w->grid.position.y()}},
+                        {"grid_initialized", w->grid.initialized},
+                        {"memory_bytes", m.segmenterMemoryBytes()}});
+  }
+  const MapService::FleetCounts fc = ctx.service.fleetCounts();
+  json fleet = {{"vehicles", vehicles.size()},
+                {"max_vehicles", ctx.service.config().fleet.max_vehicles},
+                {"idle_timeout_s", ctx.service.config().fleet.vehicle_idle_timeout_s},
+                {"refused", fc.refused},
+                {"freed", fc.freed}};
   sendJson(res, {{"scans_processed", s.scans_processed},
                  {"points_processed", s.points_processed},
                  {"scans_rejected", s.scans_rejected},
@@ -799,6 +882,8 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                  {"teleports", teleports},
                  {"store", storeStatus(ctx)},
                  {"poses", ctx.service.poseCount()},
+                 {"vehicles", vehicles},
+                 {"fleet", fleet},
                  {"uptime_s", s.uptime_s}});
 }
 
@@ -872,6 +957,33 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
     metric("terragrid_store_regions", "gauge", "Obstacle regions in the store.",
            double(k.extent.regions));
     metric("terragrid_store_bytes", "gauge", "Store size on disk.", double(k.extent.bytes));
+  }
+  {
+    const MapService::FleetCounts fc = ctx.service.fleetCounts();
+    const auto all = ctx.service.vehicles();
+    metric("terragrid_vehicles", "gauge", "Vehicles on the server (the default one included).",
+           double(all.size()));
+    metric("terragrid_vehicles_refused_total", "counter",
+           "Scans and poses refused for a new vehicle past fleet.max_vehicles.",
+           double(fc.refused));
+    metric("terragrid_vehicles_freed_total", "counter",
+           "Vehicles freed after fleet.vehicle_idle_timeout_s.", double(fc.freed));
+    auto perVehicle = [&](const char* name, const char* type, const char* help, auto value) {
+      m << "# HELP " << name << " " << help << "\n# TYPE " << name << " " << type << "\n";
+      for (const auto& v : all)
+        m << name << "{vehicle=\"" << v->id() << "\"} " << double(value(*v)) << "\n";
+    };
+    perVehicle("terragrid_vehicle_scans_total", "counter", "Scans processed, per vehicle.",
+               [](const Vehicle& v) { return v.scans.load(); });
+    perVehicle("terragrid_vehicle_queued_scans", "gauge",
+               "Scans of the vehicle waiting in the ingest queue.",
+               [](const Vehicle& v) { return v.queued.load(); });
+    perVehicle("terragrid_vehicle_idle_seconds", "gauge",
+               "Seconds since the vehicle's last scan or pose.",
+               [](const Vehicle& v) { return v.idleSeconds(); });
+    perVehicle("terragrid_vehicle_grid_memory_bytes", "gauge",
+               "Memory of the vehicle's grid and segmenter.",
+               [](const Vehicle& v) { return v.mapper().segmenterMemoryBytes(); });
   }
   m << s.histograms;
   res.set_content(m.str(), "text/plain; version=0.0.4");
@@ -1007,6 +1119,10 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
       } catch (const HttpError& e) {
         if (is_scan) ctx->service.countRejected();
         sendError(res, e.status, e.code, e.what());
+      } catch (const FleetFull& e) {
+        if (is_scan) ctx->service.countRejected();
+        res.set_header("Retry-After", "10");
+        sendError(res, 503, "too_many_vehicles", e.what());
       } catch (const nlohmann::json::exception& e) {
         // Only client JSON is parsed or read here (answers are dumped without throwing).
         if (is_scan) ctx->service.countRejected();

@@ -123,6 +123,8 @@ std::vector<Param> paramsOf(Config& c) {
       {"map.geo.offset.easting_m", &c.map.geo.offset_easting_m, -1e8, 1e8, {}},
       {"map.geo.offset.northing_m", &c.map.geo.offset_northing_m, -1e8, 1e8, {}},
       {"map.geo.offset.up_m", &c.map.geo.offset_up_m, -1e4, 1e4, {}},
+      {"fleet.max_vehicles", &c.fleet.max_vehicles, 0, 1000, {}},
+      {"fleet.vehicle_idle_timeout_s", &c.fleet.vehicle_idle_timeout_s, 0.0, 1e7, {}},
   };
   // clang-format on
 }

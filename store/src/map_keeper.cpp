@@ -1,5 +1,7 @@
 #include "terragrid/store/map_keeper.hpp"
 
+#include "fleet_link.hpp"
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -148,20 +150,54 @@ void MapKeeper::run() {
     }
     Eigen::Vector2d at;
     bool moving = false;
+    double half = 0.0;
+    // Every further vehicle that has scanned: where it is, its window, where it last read ahead.
+    struct Spot {
+      FleetLink* link;
+      Eigen::Vector2d at;
+      double half;
+      Eigen::Vector2d last_prefetch;
+    };
+    std::vector<Spot> spots;
     {
+      std::lock_guard fleet(fleet_mutex_);
       std::lock_guard lock(cache_.mutex());
       at = vehicle_;
       moving = any_scan_;
+      half = window_half_;
+      for (const auto& link : fleet_)
+        if (link->any_scan)
+          spots.push_back({link.get(), link->vehicle, link->window_half, link->last_prefetch});
     }
+    std::vector<Eigen::Vector2d> everyone;
+    if (moving) everyone.push_back(at);
+    for (const Spot& spot : spots) everyone.push_back(spot.at);
     try {
       if (moving && (at - last_prefetch).norm() >= 0.5 * chunk_m) {
-        prefetch(at);
+        prefetch(at, half);
         last_prefetch = at;
       }
-      if (moving && (at - last_region_check_).norm() >= 0.25 * options_.region_size_m) {
+      bool prefetched = false;
+      for (Spot& spot : spots) {
+        if ((spot.at - spot.last_prefetch).norm() < 0.5 * chunk_m) continue;
+        prefetch(spot.at, spot.half);
+        spot.last_prefetch = spot.at;
+        prefetched = true;
+      }
+      if (prefetched) {
+        std::lock_guard fleet(fleet_mutex_);
+        for (const Spot& spot : spots)
+          for (const auto& link : fleet_)
+            if (link.get() == spot.link) link->last_prefetch = spot.last_prefetch;
+      }
+      bool region_check = everyone.size() != last_region_check_.size();
+      for (std::size_t i = 0; !region_check && i < everyone.size(); ++i)
+        region_check =
+            (everyone[i] - last_region_check_[i]).norm() >= 0.25 * options_.region_size_m;
+      if (!everyone.empty() && region_check) {
         std::lock_guard work(work_mutex_);
-        maintainRegions(at, nullptr);
-        last_region_check_ = at;
+        maintainRegions(everyone, nullptr);
+        last_region_check_ = everyone;
       }
     } catch (const StoreError& e) {
       std::lock_guard lock(status_mutex_);
@@ -207,14 +243,9 @@ void MapKeeper::loadChunks(const ChunkKey& lo, const ChunkKey& hi) {
   }
 }
 
-void MapKeeper::prefetch(const Eigen::Vector2d& at) {
+void MapKeeper::prefetch(const Eigen::Vector2d& at, double half) {
   const auto layout = currentLayout();
   if (!layout) return;
-  double half = 0.0;
-  {
-    std::lock_guard lock(cache_.mutex());
-    half = window_half_;
-  }
   if (half <= 0.0) half = 0.5 * mapper_.config().grid.size_m;
   const double reach = half + options_.prefetch_margin_m;
   const TerrainLattice& l = layout->lattice;
@@ -222,18 +253,34 @@ void MapKeeper::prefetch(const Eigen::Vector2d& at) {
              cache_.keyOf(l.cellOf(at.x() + reach, at.y() + reach)));
 }
 
-bool MapKeeper::regionFar(const RegionKey& k, const Eigen::Vector2d& at) const {
+// Beyond the radius of every vehicle.
+bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at) const {
   const double radius = mapper_.config().octree.keep_radius_m;
   if (radius <= 0.0) return false;
   const double s = options_.region_size_m;
   const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
-  const double dx = std::max({x0 - at.x(), 0.0, at.x() - (x0 + s)});
-  const double dy = std::max({y0 - at.y(), 0.0, at.y() - (y0 + s)});
-  return std::hypot(dx, dy) > radius;
+  for (const Eigen::Vector2d& p : at) {
+    const double dx = std::max({x0 - p.x(), 0.0, p.x() - (x0 + s)});
+    const double dy = std::max({y0 - p.y(), 0.0, p.y() - (y0 + s)});
+    if (std::hypot(dx, dy) <= radius) return false;
+  }
+  return true;
+}
+
+std::vector<Eigen::Vector2d> MapKeeper::vehiclePositions(bool* any_scan) {
+  std::vector<Eigen::Vector2d> out;
+  std::lock_guard fleet(fleet_mutex_);
+  std::lock_guard lock(cache_.mutex());
+  if (any_scan_) out.push_back(vehicle_);
+  for (const auto& link : fleet_)
+    if (link->any_scan) out.push_back(link->vehicle);
+  if (any_scan) *any_scan = !out.empty();
+  if (out.empty()) out.push_back(vehicle_);
+  return out;
 }
 
 // Caller holds work_mutex_.
-void MapKeeper::maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch) {
+void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch) {
   if (!mapper_.config().octree.enabled) return;
   ObstacleOctree& octree = mapper_.octree();
   const double s = options_.region_size_m;
@@ -344,24 +391,60 @@ void MapKeeper::refreshFromStore() {
 
 bool MapKeeper::checkpointNow() { return checkpoint(false); }
 
+// The window's cells, except those the vehicle has left since this copy (their departure values,
+// already in the cache, are newer than the copy).
+void MapKeeper::putWindow(const TerrainView& view, const TerrainLattice& l,
+                          const Eigen::Vector2d& p, double half, double now) {
+  const GridSnapshot& g = view.grid;
+  for (int r = 0; r < g.cells; ++r) {
+    for (int c = 0; c < g.cells; ++c) {
+      const Eigen::Vector2d centre = g.cellCentre(r, c);
+      if (std::abs(centre.x() - p.x()) >= half || std::abs(centre.y() - p.y()) >= half) continue;
+      const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
+      const TerrainCell cell{g.height[i], g.confidence[i], g.observed.empty() ? 1.f : g.observed[i],
+                             g.obstacles.empty() ? 0.f : g.obstacles[i]};
+      cache_.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
+    }
+  }
+}
+
 bool MapKeeper::checkpoint(bool final) {
   std::lock_guard work(work_mutex_);
   const auto start = Clock::now();
   const auto view = mapper_.terrain();
   StoreBatch batch;
   std::uint64_t scan = 0;
-  Eigen::Vector2d at;
   bool any = false;
+  const std::vector<Eigen::Vector2d> at = vehiclePositions(&any);
   {
     std::lock_guard lock(cache_.mutex());
     scan = last_scan_;
-    at = vehicle_;
-    any = any_scan_;
+  }
+  // The further vehicles' windows (their mappers outlive their links: detach() comes first).
+  struct Window {
+    std::shared_ptr<const TerrainView> view;
+    Eigen::Vector2d position;
+    double half;
+  };
+  std::vector<Window> fleet_windows;
+  {
+    std::lock_guard fleet(fleet_mutex_);
+    for (const auto& link : fleet_) {
+      auto v = link->mapper().terrain();
+      if (!v->grid.initialized) continue;
+      std::lock_guard lock(cache_.mutex());
+      fleet_windows.push_back({std::move(v), link->window_position, link->window_half});
+    }
   }
   const GridSnapshot& g = view->grid;
-  if (!layout_ && g.initialized) {
+  // The layout comes from the first window placed (the first vehicle's, else another's: every
+  // vehicle's grid snaps to the same lattice, see MapService).
+  const TerrainView* first = g.initialized           ? view.get()
+                             : fleet_windows.empty() ? nullptr
+                                                     : fleet_windows.front().view.get();
+  if (!layout_ && first) {
     MapLayout l;
-    l.lattice = view->lattice;
+    l.lattice = first->lattice;
     l.chunk_cells = options_.chunk_cells;
     l.region_size_m = options_.region_size_m;
     l.octree_resolution_m = mapper_.config().octree.resolution_m;
@@ -383,23 +466,15 @@ bool MapKeeper::checkpoint(bool final) {
   // The live window over the cache, except cells the vehicle has left since this copy (their
   // departure values are newer than the copy).
   std::vector<ChunkKey> partial;
-  if (layout_ && g.initialized) {
+  if (layout_ && (g.initialized || !fleet_windows.empty())) {
     const double now = nowSeconds();
-    const TerrainLattice& l = layout_->lattice;
     std::lock_guard lock(cache_.mutex());
-    const Eigen::Vector2d p = window_position_;
-    const double half = window_half_ > 0.0 ? window_half_ : 0.5 * g.length();
-    for (int r = 0; r < g.cells; ++r) {
-      for (int c = 0; c < g.cells; ++c) {
-        const Eigen::Vector2d centre = g.cellCentre(r, c);
-        if (std::abs(centre.x() - p.x()) >= half || std::abs(centre.y() - p.y()) >= half) continue;
-        const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
-        const TerrainCell cell{g.height[i], g.confidence[i],
-                               g.observed.empty() ? 1.f : g.observed[i],
-                               g.obstacles.empty() ? 0.f : g.obstacles[i]};
-        cache_.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
-      }
-    }
+    if (g.initialized)
+      putWindow(*view, layout_->lattice, window_position_,
+                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now);
+    for (const Window& w : fleet_windows)
+      putWindow(*w.view, layout_->lattice, w.position,
+                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now);
     for (auto& [k, chunk] : cache_.chunks())
       if (chunk.dirty && !chunk.loaded) partial.push_back(k);
   }
@@ -510,7 +585,7 @@ bool MapKeeper::checkpoint(bool final) {
 
 // Keeps the cache near the vehicle: clean chunks far away go (the store has them); past the
 // backlog bound, the dirty chunks farthest away are dropped and counted.
-void MapKeeper::trimBacklog(const Eigen::Vector2d& at) {
+void MapKeeper::trimBacklog(const std::vector<Eigen::Vector2d>& at) {
   const auto layout = currentLayout();
   if (!layout) return;
   const TerrainLattice& l = layout->lattice;
@@ -522,7 +597,10 @@ void MapKeeper::trimBacklog(const Eigen::Vector2d& at) {
   auto distance = [&](const ChunkKey& k) {
     const double cx = l.corner.x() + (static_cast<double>(k.cx) + 0.5) * n;
     const double cy = l.corner.y() + (static_cast<double>(k.cy) + 0.5) * n;
-    return std::max(std::abs(cx - at.x()), std::abs(cy - at.y()));
+    double nearest = std::numeric_limits<double>::infinity();
+    for (const Eigen::Vector2d& p : at)
+      nearest = std::min(nearest, std::max(std::abs(cx - p.x()), std::abs(cy - p.y())));
+    return nearest;
   };
   auto& chunks = cache_.chunks();
   std::vector<std::pair<double, ChunkKey>> dirty;
@@ -555,6 +633,11 @@ bool MapKeeper::stop() {
   bool ok = false;
   for (int attempt = 0; attempt < 3 && !ok; ++attempt) ok = checkpoint(true);
   mapper_.setLink(nullptr);
+  {
+    std::lock_guard fleet(fleet_mutex_);
+    for (const auto& link : fleet_) link->mapper().setLink(nullptr);
+    fleet_.clear();
+  }
   std::lock_guard lock(wake_mutex_);
   stopped_ = true;
   return ok;
@@ -565,7 +648,7 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   if (all) store_.clear();  // throws StoreError: then nothing is reset
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
-  last_region_check_ = Eigen::Vector2d::Constant(1e300);
+  last_region_check_.clear();
   {
     std::lock_guard lock(cache_.mutex());
     window_placed_ = false;

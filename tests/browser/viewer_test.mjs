@@ -159,11 +159,15 @@ async function apiJson(route) {
   return r.json();
 }
 
-async function postScan(i) {
+// `vehicle`: a named vehicle (POST /scans?vehicle=), driving the scan shifted by `dx` metres in x.
+async function postScan(i, vehicle = null, dx = 0) {
   const name = String(i).padStart(6, '0');
   const body = fs.readFileSync(path.join(sequence, 'velodyne', `${name}.bin`));
-  const pose = veloPose(i).map((v) => v.toPrecision(12)).join(',');
-  const r = await api(`scans?fields=xyzi&pose=${pose}`, {
+  const m = veloPose(i);
+  m[3] += dx; // row-major: x translation
+  const pose = m.map((v) => v.toPrecision(12)).join(',');
+  const who = vehicle ? `&vehicle=${encodeURIComponent(vehicle)}` : '';
+  const r = await api(`scans?fields=xyzi&pose=${pose}${who}`, {
     method: 'POST',
     body,
     headers: { 'Content-Type': 'application/octet-stream' },
@@ -584,6 +588,37 @@ async function run() {
     check('the map follows the vehicle', !followed.away && followed.back, JSON.stringify(followed));
 
     check('the feeding hint is gone once scans arrived', await page.evaluate(() => document.getElementById('empty-state').hidden));
+
+    // --- a second vehicle (POST /scans?vehicle=): its own path, marker, colour and list entry
+    for (const i of [0, 1, 2]) await postScan(i, 'bravo', 25);
+    status = await waitSettled(SCANS_BEFORE.length + 4);
+    let fleetShown = null;
+    try {
+      await page.waitForFunction(() => {
+        const d = window.terragrid.fleet.drawn().bravo;
+        return d && d.pathPoints === 3 && d.marker && document.querySelectorAll('#vehicle-list li').length === 2;
+      }, null, { timeout: patient(15000) });
+    } catch (_) {
+      // reported below
+    }
+    fleetShown = await page.evaluate(() => ({
+      drawn: window.terragrid.fleet.drawn(),
+      list: [...document.querySelectorAll('#vehicle-list li')].map((li) => ({
+        id: li.dataset.vehicle,
+        colour: getComputedStyle(li.querySelector('.swatch')).backgroundColor,
+        text: li.textContent,
+      })),
+      defaultPath: window.terragrid.map.path.getLatLngs().length,
+    }));
+    const bravoPath = await apiJson('path?vehicle=bravo');
+    const b = fleetShown.drawn.bravo;
+    check('two vehicles in the list, each its own colour',
+      fleetShown.list.length === 2 && fleetShown.list[0].id === 'default' && fleetShown.list[1].id === 'bravo' &&
+        fleetShown.list[0].colour !== fleetShown.list[1].colour && /3 scans/.test(fleetShown.list[1].text),
+      JSON.stringify(fleetShown.list));
+    check('the second vehicle\'s path and marker drawn on the map',
+      b && b.marker && b.pathPoints === bravoPath.points.length && b.pathPoints === 3 && fleetShown.defaultPath >= SCANS_BEFORE.length + 1,
+      JSON.stringify(fleetShown.drawn));
 
     // --- a reset: the page shows an empty map again, not the old scan count
     const reset = await fetch(`${base}/api/v1/map/reset`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: '{}' });

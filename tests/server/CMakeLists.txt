@@ -112,3 +112,13 @@ target_compile_definitions(terragrid_bad_input_tests PRIVATE
   TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
 add_dependencies(terragrid_bad_input_tests terragrid-server)
 gtest_discover_tests(terragrid_bad_input_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+# Several vehicles on one server (issue 17 item 3): interleaved labels equal to each vehicle
+# alone, bad IDs, the cap, /status and /metrics per vehicle, idle vehicles freed into the store,
+# both vehicles' terrain in tiles with the SQLite store (live and after a restart).
+add_test(NAME server.fleet
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_fleet.py
+                 --server $<TARGET_FILE:terragrid-server>
+                 --sequence ${TERRAGRID_TEST_DRIVE}
+                 --fallback-sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00)
+set_tests_properties(server.fleet PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)

@@ -56,7 +56,7 @@ export async function getFloat4(path, countHeader, params) {
 
 export const getStatus = () => getJson('status');
 export const getTileJson = (params) => getJson('terrain/tiles.json', params);
-export const getPath = () => getJson('path');
+export const getPath = (vehicle) => getJson('path', vehicle ? { vehicle } : undefined);
 export const getHeight = (x, y) => getJson('terrain/height', { x: x.toFixed(3), y: y.toFixed(3) });
 export const getLastScan = (maxPoints) => getFloat4('scans/last.bin', 'X-Point-Count', { max_points: maxPoints });
 export const getVoxels = (maxVoxels) => getFloat4('octree/voxels.bin', 'X-Voxel-Count', { max_voxels: maxVoxels });

@@ -4,6 +4,7 @@ import { getStatus, getTileJson, getPath, getLastScan, getVoxels, getImagePixels
 import { MapView } from './map_view.js';
 import { SceneView } from './scene_view.js';
 import { StatusPanel } from './status_panel.js';
+import { FleetView } from './fleet_view.js';
 import { decodeTerrarium, placeHeightmap } from './heightmap.js';
 
 const POLL_MS = 1000;
@@ -97,6 +98,7 @@ async function refreshScene(status) {
       scene.setPath(points);
       viewer.map.setPath(points);
     })),
+    timed('fleet', viewer.fleet.refreshPaths(getPath)),
   ];
   const results = await Promise.allSettled(jobs);
   for (const r of results) {
@@ -118,6 +120,7 @@ async function main() {
   viewer.map = new MapView(document.getElementById('map'), tileJson, document.getElementById('map-readout'));
   viewer.scene = new SceneView(document.getElementById('scene'));
   const panel = new StatusPanel(document.getElementById('status-panel'));
+  viewer.fleet = new FleetView(viewer.map, document.getElementById('vehicle-list'));
 
   for (const what of ['terrain', 'voxels', 'points']) {
     const box = document.getElementById(`show-${what}`);
@@ -161,7 +164,9 @@ async function main() {
       // Scans in the current map (after a reset the map starts over; scans_processed does not).
       const inMap = status.grid && Number.isFinite(status.grid.scans) ? status.grid.scans : status.scans_processed;
       setConnection('live', `live · ${inMap} scans in the map`);
-      showEmptyState(!(status.grid && status.grid.initialized) || inMap === 0);
+      // Any vehicle's window counts (a server fed only by named vehicles is not empty).
+      const anyWindow = Array.isArray(status.vehicles) && status.vehicles.some((v) => v.grid_initialized);
+      showEmptyState(!anyWindow && (!(status.grid && status.grid.initialized) || inMap === 0));
       // A reset (fewer scans in the map than before): refetch tiles and 3-D data at once, or
       // the old map would stay on screen.
       if (lastInMap !== null && inMap < lastInMap) {
@@ -182,6 +187,7 @@ async function main() {
       }
 
       viewer.map.updateGeometry(status);
+      viewer.fleet.update(status);
       viewer.scene.setVehicle(status.vehicle);
 
       // A data version changes with every processed scan and every octree insertion.

@@ -164,6 +164,16 @@ struct MapConfig {
   GeoConfig geo;
 };
 
+// Several vehicles on one server (POST /scans?vehicle=ID): each has its own grid (~15–22 MB of
+// state at the defaults), segmenter, pose history and path; all share the obstacle map and store.
+struct FleetConfig {
+  // Named vehicles at once, besides the default one (no `vehicle=`); one more is refused (503).
+  int max_vehicles = 8;
+  // A named vehicle that sent nothing (scan or pose) for this long is freed: its window goes to
+  // the store (when on), its grid and path are dropped. 0: never.
+  double vehicle_idle_timeout_s = 600.0;
+};
+
 struct Config {
   GridConfig grid;
   SensorConfig sensor;
@@ -174,6 +184,7 @@ struct Config {
   PoseConfig pose;
   StoreConfig store;
   MapConfig map;
+  FleetConfig fleet;
 
   // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
   int gridCells() const;

@@ -26,7 +26,7 @@
 // a time), so a reader never waits long behind a big merged update or deletion; it may see a
 // write in part (every slice leaves a valid tree). reset() swaps the tree out and frees it
 // unlocked. Rolling window: subtrees farther (horizontally) than keep_radius from the newest
-// origin are deleted.
+// origin of every vehicle (scan source) are deleted; with one vehicle, from the newest origin.
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
@@ -44,6 +44,9 @@ struct LabelledScan {
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // sensor origin, map frame
   std::vector<Eigen::Vector3f> points;  // map frame, NaN where the input was not finite
   std::vector<std::uint8_t> labels;     // Label codes, one per point
+  // The vehicle that saw it (0: the server's default vehicle). Several vehicles share one tree:
+  // the rolling window keeps what is near any of them (see ObstacleOctree).
+  std::uint32_t source = 0;
 };
 
 struct OctreeStats {
@@ -149,6 +152,9 @@ class ObstacleOctree {
                         std::int64_t shift_rx, std::int64_t shift_ry) const;
   // The rolling window's own trim (keep_radius); a store switches it off and moves whole regions.
   void setRadiusTrim(bool on);
+  // A vehicle (scan source) left the server: the rolling window no longer keeps what is near its
+  // last position.
+  void forgetSource(std::uint32_t source);
 
   OctreeStats stats() const;
   const OctreeConfig& config() const { return config_; }

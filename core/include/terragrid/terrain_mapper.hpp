@@ -55,6 +55,10 @@ class TerrainMapper {
   static constexpr std::size_t kPathCapacity = 10000;
 
   explicit TerrainMapper(const Config& config);
+  // One vehicle of several on one obstacle map: its own grid, segmenter and path, the octree
+  // `shared` with the others (its scans go in tagged with `source`, see LabelledScan). reset()
+  // then leaves the shared octree alone.
+  TerrainMapper(const Config& config, std::shared_ptr<ObstacleOctree> shared, std::uint32_t source);
   ~TerrainMapper();
   TerrainMapper(const TerrainMapper&) = delete;
   TerrainMapper& operator=(const TerrainMapper&) = delete;
@@ -74,6 +78,8 @@ class TerrainMapper {
   void setLink(MapLink* link);
   // A stored map's lattice (before the first scan).
   void setLattice(const TerrainLattice& lattice) { segmenter_.setLattice(lattice); }
+  // The lattice later windows snap to, once fixed (ingest thread only).
+  const std::optional<TerrainLattice>& fixedLattice() const { return segmenter_.fixedLattice(); }
 
   // Reader copies (thread-safe, never null).
   std::shared_ptr<const TerrainView> terrain() const;
@@ -82,6 +88,8 @@ class TerrainMapper {
   std::optional<Eigen::Vector3d> vehicle() const;
 
   ObstacleOctree& octree() { return *octree_; }
+  // The octree to share with further vehicles (see the second constructor).
+  std::shared_ptr<ObstacleOctree> sharedOctree() { return octree_; }
   const ObstacleOctree& octree() const { return *octree_; }
   const Config& config() const { return config_; }
   std::size_t segmenterMemoryBytes() const;
@@ -93,7 +101,9 @@ class TerrainMapper {
   Config config_;
   GroundSegmenter segmenter_;
   MapLink* link_ = nullptr;
-  std::unique_ptr<ObstacleOctree> octree_;
+  std::shared_ptr<ObstacleOctree> octree_;
+  bool owns_octree_ = true;  // false: shared with other vehicles (reset() leaves it)
+  std::uint32_t source_ = 0;
   std::uint64_t next_scan_ = 0;
   std::optional<Eigen::Vector3d> last_origin_;  // of the previous scan (ingest thread only)
 

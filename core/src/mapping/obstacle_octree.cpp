@@ -10,6 +10,7 @@
 #include <deque>
 #include <functional>
 #include <limits>
+#include <map>
 #include <mutex>
 #include <shared_mutex>
 #include <sstream>
@@ -480,7 +481,11 @@ struct ObstacleOctree::Impl {
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
-  Eigen::Vector2d last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+  // Rolling window, per vehicle (scan source): its newest origin and where it last trimmed.
+  // Under sources_mutex (the worker writes, forgetSource() erases).
+  std::mutex sources_mutex;
+  std::map<std::uint32_t, Eigen::Vector2d> source_positions;
+  std::map<std::uint32_t, Eigen::Vector2d> last_trim_positions;
 
   // Scratch of the update (worker only).
   KeySet free_keys;
@@ -748,7 +753,7 @@ struct ObstacleOctree::Impl {
       if (live) {
         octomap::OcTreeNode* root = tree.getRoot();
         if (root != nullptr && tree.nodeHasChildren(root)) root->updateOccupancyChildren();
-        trimmed = trimToRadius(scans.back()->origin, slices, graveyard);
+        trimmed = trimToRadius(scans, slices, graveyard);
         live = slices.live();
       }
       slices.end();
@@ -887,23 +892,38 @@ struct ObstacleOctree::Impl {
   // Rolling window: deletes what is farther (horizontally) than keep_radius from the vehicle,
   // each time the vehicle has moved a tenth of the radius. Returns the leaves deleted (counted in
   // the stats: a teleport that empties the tree is visible in /status). Caller holds the tree
-  // lock in `slices` (and write_mutex); a whole tree deleted goes to `graveyard`.
-  std::size_t trimToRadius(const Eigen::Vector3d& vehicle, ExclusiveSlices& slices,
-                           MapTree& graveyard) {
+  // lock in `slices` (and write_mutex); a whole tree deleted goes to `graveyard`. Several
+  // vehicles (scan sources): what is beyond the radius of every vehicle's newest origin goes,
+  // each time the newest scan's vehicle has moved a tenth of the radius.
+  std::size_t trimToRadius(const std::vector<std::shared_ptr<const LabelledScan>>& scans,
+                           ExclusiveSlices& slices, MapTree& graveyard) {
     const double radius = config.keep_radius_m;
-    if (radius <= 0.0 || !radius_trim.load()) return 0;
-    const Eigen::Vector2d here = vehicle.head<2>();
-    if ((here - last_trim_position).norm() < radius / 10.0) return 0;
-    last_trim_position = here;
+    if (radius <= 0.0 || !radius_trim.load() || scans.empty()) return 0;
+    std::vector<Eigen::Vector2d> keep;
+    {
+      std::lock_guard lock(sources_mutex);
+      for (const auto& s : scans) source_positions[s->source] = s->origin.head<2>();
+      const LabelledScan& newest = *scans.back();
+      const Eigen::Vector2d here = newest.origin.head<2>();
+      const auto last = last_trim_positions.find(newest.source);
+      if (last != last_trim_positions.end() && (here - last->second).norm() < radius / 10.0)
+        return 0;
+      last_trim_positions[newest.source] = here;
+      for (const auto& [source, at] : source_positions) keep.push_back(at);
+    }
     return tree.deleteRegion(
         [&](const octomap::point3d& c, double half) {
-          // Horizontal distances from the vehicle to the nearest and farthest point of the box.
-          const double dx = std::abs(c.x() - here.x()), dy = std::abs(c.y() - here.y());
-          const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
-          const double far = std::hypot(dx + half, dy + half);
-          if (near > radius) return Overlap::kInside;  // inside the region to delete
-          if (far <= radius) return Overlap::kOutside;
-          return Overlap::kPartial;
+          // Horizontal distances from each vehicle to the nearest and farthest point of the box:
+          // it goes when it is beyond the radius of every vehicle, stays whole within one's.
+          bool partial = false;
+          for (const Eigen::Vector2d& at : keep) {
+            const double dx = std::abs(c.x() - at.x()), dy = std::abs(c.y() - at.y());
+            const double near = std::hypot(std::max(dx - half, 0.0), std::max(dy - half, 0.0));
+            const double far = std::hypot(dx + half, dy + half);
+            if (far <= radius) return Overlap::kOutside;
+            if (near <= radius) partial = true;
+          }
+          return partial ? Overlap::kPartial : Overlap::kInside;  // kInside: to delete
         },
         [&] { return slices.step(); }, graveyard);
   }
@@ -1065,7 +1085,11 @@ void ObstacleOctree::reset() {
     const auto start = Clock::now();
     dropQueue();  // what was submitted while the update stopped belongs to the old map too
     m.tree.moveInto(old);
-    m.last_trim_position = Eigen::Vector2d(std::numeric_limits<double>::infinity(), 0);
+    {
+      std::lock_guard sources(m.sources_mutex);
+      m.source_positions.clear();
+      m.last_trim_positions.clear();
+    }
     m.recordHold(msSince(start));
     lock.unlock();
   }
@@ -1298,6 +1322,12 @@ std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
 }
 
 void ObstacleOctree::setRadiusTrim(bool on) { impl_->radius_trim.store(on); }
+
+void ObstacleOctree::forgetSource(std::uint32_t source) {
+  std::lock_guard lock(impl_->sources_mutex);
+  impl_->source_positions.erase(source);
+  impl_->last_trim_positions.erase(source);
+}
 
 namespace {
 // Copies leaves of `from` whose centre lies in the map box into `to`, keys shifted by (dx, dy);

@@ -19,7 +19,16 @@ std::shared_ptr<const TerrainView> emptyView(const Config& config) {
 TerrainMapper::TerrainMapper(const Config& config)
     : config_(config),
       segmenter_(config),
-      octree_(std::make_unique<ObstacleOctree>(config.octree, config.octree.enabled)),
+      octree_(std::make_shared<ObstacleOctree>(config.octree, config.octree.enabled)),
+      terrain_(emptyView(config)) {}
+
+TerrainMapper::TerrainMapper(const Config& config, std::shared_ptr<ObstacleOctree> shared,
+                             std::uint32_t source)
+    : config_(config),
+      segmenter_(config),
+      octree_(std::move(shared)),
+      owns_octree_(false),
+      source_(source),
       terrain_(emptyView(config)) {}
 
 TerrainMapper::~TerrainMapper() = default;
@@ -69,6 +78,7 @@ ScanResult TerrainMapper::process(const PointCloud& cloud, const Pose& sensor_po
   scan->origin = segmenter_.lastOrigin();
   scan->points = segmenter_.mapPoints();
   scan->labels = labels;
+  scan->source = source_;
   if (config_.octree.enabled) octree_->submit(scan);
   const Eigen::Vector3d sensor = scan->origin;
   publish(std::move(scan));
@@ -99,7 +109,7 @@ void TerrainMapper::reset(bool forget_lattice) {
   last_origin_.reset();
   segmenter_.reset();
   if (forget_lattice) segmenter_.setLattice(std::nullopt);
-  octree_->reset();
+  if (owns_octree_) octree_->reset();
   std::lock_guard lock(readers_mutex_);
   terrain_ = emptyView(config_);
   last_scan_.reset();

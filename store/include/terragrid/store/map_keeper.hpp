@@ -25,6 +25,12 @@
 // (dirty chunks, taken regions), labelling goes on, the error shows in status(), and the next
 // interval retries. Past max_backlog_chunks dirty chunks the ones farthest from the vehicle are
 // dropped (counted in chunks_dropped).
+//
+// Fleet: the keeper's own MapLink is the first (default) vehicle's; further vehicles on the same
+// server get a link each (attach()). All share the cache, the store and the octree: their
+// departing cells go into the one cache, every checkpoint writes every vehicle's window, chunks
+// are read ahead around every vehicle, and an obstacle region leaves the live tree only when it is
+// beyond keep_radius_m of every vehicle.
 #include <atomic>
 #include <condition_variable>
 #include <functional>
@@ -35,6 +41,7 @@
 #include <set>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "terragrid/map_link.hpp"
 #include "terragrid/store/chunk_cache.hpp"
@@ -116,6 +123,13 @@ class MapKeeper final : public MapLink {
   // window and octree) with no checkpoint in between; `all` also wipes the store and the cache.
   void onReset(bool all, const std::function<void()>& reset_live);
 
+  // Fleet (ingest thread, between scans). attach(): `mapper` (another vehicle, sharing the first
+  // vehicle's octree) gets a link of its own, and the store's lattice when there is one. detach():
+  // with `keep_window` its live window goes into the cache first (dirty: the next checkpoint
+  // writes it), then the vehicle is forgotten and its mapper has no link.
+  void attach(TerrainMapper& mapper);
+  void detach(TerrainMapper& mapper, bool keep_window);
+
   KeeperStatus status() const;
   MapStore& store() { return store_; }
   const KeeperOptions& options() const { return options_; }
@@ -137,15 +151,24 @@ class MapKeeper final : public MapLink {
                          Eigen::Vector3d& origin);
 
  private:
+  class FleetLink;  // fleet_link.hpp
   void run();
   bool checkpoint(bool final);
-  void prefetch(const Eigen::Vector2d& at);
-  void maintainRegions(const Eigen::Vector2d& at, StoreBatch* batch);
+  void prefetch(const Eigen::Vector2d& at, double half);
+  // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
+  void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
-  void trimBacklog(const Eigen::Vector2d& at);
+  void trimBacklog(const std::vector<Eigen::Vector2d>& at);
   void refreshFromStore();
   double nowSeconds() const;
-  bool regionFar(const RegionKey& k, const Eigen::Vector2d& at) const;
+  bool regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at) const;
+  // The positions of every vehicle that has scanned, the first vehicle's first (or its position
+  // alone when none has). Takes fleet_mutex_ and cache_.mutex().
+  std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
+  // Puts the cells of a live window (centred at `position`, half side `half`) into the cache.
+  // Caller holds cache_.mutex().
+  void putWindow(const TerrainView& view, const TerrainLattice& lattice,
+                 const Eigen::Vector2d& position, double half, double now);
   const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);
 
   MapStore& store_;
@@ -170,12 +193,16 @@ class MapKeeper final : public MapLink {
   std::set<RegionKey> stored_regions_;
   std::set<RegionKey> loaded_regions_;
   std::map<RegionKey, ObstacleRegion> taken_regions_;
-  Eigen::Vector2d last_region_check_ = Eigen::Vector2d::Constant(1e300);
+  std::vector<Eigen::Vector2d> last_region_check_;  // every vehicle's position at the last check
 
   mutable std::mutex status_mutex_;
   KeeperStatus status_;
   std::chrono::steady_clock::time_point last_commit_;
   std::atomic<std::uint64_t> prior_cells_{0}, prior_misses_{0};
+
+  // Further vehicles (attach()); lock order fleet_mutex_ → cache_.mutex().
+  std::mutex fleet_mutex_;
+  std::vector<std::unique_ptr<FleetLink>> fleet_;
 
   std::mutex wake_mutex_;
   std::condition_variable wake_cv_;

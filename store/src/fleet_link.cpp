@@ -1,0 +1,91 @@
+#include "fleet_link.hpp"
+
+#include <chrono>
+
+namespace terragrid::store {
+
+// The same steps as the keeper's own link (map_keeper.cpp), on this vehicle's window state.
+
+void MapKeeper::FleetLink::windowPlaced(double x, double y, double half_size_m) {
+  {
+    std::lock_guard lock(keeper_.cache_.mutex());
+    window_position = {x, y};
+    window_half = half_size_m;
+  }
+  const auto layout = keeper_.currentLayout();
+  if (!layout) return;  // an empty store: nothing to read
+  const TerrainLattice& l = layout->lattice;
+  keeper_.loadChunks(keeper_.cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
+                     keeper_.cache_.keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
+}
+
+bool MapKeeper::FleetLink::storedCell(const CellIndex& index, TerrainCell& out) {
+  return keeper_.storedCell(index, out);  // the keeper's own link keeps no vehicle state there
+}
+
+void MapKeeper::FleetLink::cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t,
+                                     const Eigen::Vector2d& position) {
+  const double now = keeper_.nowSeconds();
+  std::lock_guard lock(keeper_.cache_.mutex());
+  for (const DepartedCell& d : cells) keeper_.cache_.put(d.index, d.value, now);
+  window_position = position;
+}
+
+void MapKeeper::FleetLink::scanPublished(std::uint64_t, const Eigen::Vector3d& at) {
+  {
+    std::lock_guard lock(keeper_.cache_.mutex());
+    vehicle = at.head<2>();
+    any_scan = true;
+  }
+  {
+    std::lock_guard lock(keeper_.wake_mutex_);
+    keeper_.wake_ = true;
+  }
+  keeper_.wake_cv_.notify_one();
+}
+
+void MapKeeper::attach(TerrainMapper& mapper) {
+  auto link = std::make_unique<FleetLink>(*this, mapper);
+  if (const auto layout = currentLayout()) mapper.setLattice(layout->lattice);
+  mapper.setLink(link.get());
+  std::lock_guard lock(fleet_mutex_);
+  fleet_.push_back(std::move(link));
+}
+
+void MapKeeper::detach(TerrainMapper& mapper, bool keep_window) {
+  std::unique_ptr<FleetLink> gone;
+  {
+    std::lock_guard lock(fleet_mutex_);
+    for (auto it = fleet_.begin(); it != fleet_.end(); ++it) {
+      if (&(*it)->mapper() != &mapper) continue;
+      gone = std::move(*it);
+      fleet_.erase(it);
+      break;
+    }
+  }
+  if (!gone) return;
+  mapper.setLink(nullptr);
+  const auto view = mapper.terrain();
+  if (!keep_window || !view->grid.initialized) return;
+  auto layout = currentLayout();
+  if (!layout) {
+    // No checkpoint has fixed the layout yet (the first interval): this window fixes it, as a
+    // checkpoint would (the one place detach() waits for the keeper's thread).
+    std::lock_guard work(work_mutex_);
+    std::lock_guard lock(layout_mutex_);
+    if (!layout_) {
+      MapLayout l;
+      l.lattice = view->lattice;
+      l.chunk_cells = options_.chunk_cells;
+      l.region_size_m = options_.region_size_m;
+      l.octree_resolution_m = mapper_.config().octree.resolution_m;
+      layout_ = l;
+    }
+    layout = layout_;
+  }
+  std::lock_guard lock(cache_.mutex());
+  const double half = gone->window_half > 0.0 ? gone->window_half : 0.5 * view->grid.length();
+  putWindow(*view, layout->lattice, gone->window_position, half, nowSeconds());
+}
+
+}  // namespace terragrid::store

@@ -1,0 +1,33 @@
+#pragma once
+// MapKeeper::FleetLink: the MapLink of one more vehicle on the keeper's store (see map_keeper.hpp,
+// "Fleet"). Its window state is the vehicle's own; the cache, store and octree are the keeper's.
+#include "terragrid/store/map_keeper.hpp"
+
+namespace terragrid::store {
+
+class MapKeeper::FleetLink final : public MapLink {
+ public:
+  FleetLink(MapKeeper& keeper, TerrainMapper& mapper) : keeper_(keeper), mapper_(mapper) {}
+
+  void windowPlaced(double x, double y, double half_size_m) override;
+  bool storedCell(const CellIndex& index, TerrainCell& out) override;
+  void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
+                 const Eigen::Vector2d& window_position) override;
+  void scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) override;
+
+  TerrainMapper& mapper() { return mapper_; }
+
+  // Under the keeper's cache_.mutex() (written on the ingest thread, read by the keeper's).
+  Eigen::Vector2d window_position = Eigen::Vector2d::Zero();
+  double window_half = 0.0;
+  Eigen::Vector2d vehicle = Eigen::Vector2d::Zero();
+  bool any_scan = false;
+  // The keeper thread's own: where it last read ahead for this vehicle.
+  Eigen::Vector2d last_prefetch = Eigen::Vector2d::Constant(1e300);
+
+ private:
+  MapKeeper& keeper_;
+  TerrainMapper& mapper_;
+};
+
+}  // namespace terragrid::store

@@ -1,0 +1,327 @@
+#!/usr/bin/python3
+"""Several vehicles on one server (POST /scans?vehicle=ID), against real terragrid-server
+processes on 127.0.0.1 --port 0, with real HTTP and real PNG decoding:
+
+- each vehicle's labels, interleaved with another's on one server, equal the labels of the same
+  scans on a server of its own (byte for byte, and at another thread count); the default vehicle
+  (no vehicle=) is today's server;
+- bad vehicle IDs are 400 bad_vehicle and change nothing; unknown IDs on reads are 404;
+- fleet.max_vehicles: one more is 503 too_many_vehicles with Retry-After, changes nothing;
+- /status lists every vehicle (id, position, scans, last seen, queued scans), /metrics per
+  vehicle; poses are per vehicle;
+- fleet.vehicle_idle_timeout_s frees an idle vehicle (its window goes to the store);
+- with the SQLite store: tiles show both vehicles' terrain, live and, after a restart, stored.
+
+The scans: the simulator's test drive (or a KITTI sequence); the second vehicle drives the same
+scans shifted by an offset.
+
+  /usr/bin/python3 tests/server/test_fleet.py --server build/bin/terragrid-server \\
+      --sequence build/test_drive/urban
+"""
+
+import argparse
+import io
+import json
+import os
+import sys
+import tempfile
+import time
+import unittest
+import urllib.error
+import urllib.request
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from live_server import LiveServer, matrices, pick_sequence  # noqa: E402
+
+OPTS = None
+SCANS = 8          # scans per vehicle
+OFFSET_B = 300.0   # the second vehicle's shift in x (m): beyond the first one's window
+
+
+def drive(sequence, count, offset=(0.0, 0.0)):
+    """[(pose 4x4 in the sensor frame, scan bytes)] of the first `count` scans, shifted."""
+    tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
+    poses = matrices(os.path.join(sequence, "poses.txt"))
+    out = []
+    for i in range(min(count, len(poses))):
+        pose = np.linalg.inv(tr) @ poses[i] @ tr
+        pose[0, 3] += offset[0]
+        pose[1, 3] += offset[1]
+        with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
+            out.append((pose, f.read()))
+    return out
+
+
+def request(url, method="GET", body=None, headers=None):
+    """(status, headers, body) without raising on 4xx/5xx."""
+    req = urllib.request.Request(url, data=body, method=method, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=120) as r:
+            return r.status, dict(r.headers), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, dict(e.headers), e.read()
+
+
+def post_scan(server, pose, body, vehicle=None, extra=""):
+    query = "pose=" + ",".join("%.17g" % v for v in pose.reshape(-1)) + extra
+    if vehicle is not None:
+        query += "&vehicle=" + urllib.request.quote(vehicle, safe="")
+    return request(server.url + "/api/v1/scans?" + query, "POST", body,
+                   {"Content-Type": "application/octet-stream",
+                    "Accept": "application/octet-stream"})
+
+
+def labels_of(server, scans, vehicle=None):
+    out = []
+    for pose, body in scans:
+        status, _, data = post_scan(server, pose, body, vehicle)
+        assert status == 200, (status, data[:200])
+        out.append(data)
+    return out
+
+
+def status_of(server, scans=None):
+    """/status; with `scans`, once that many scans are processed (the labels are answered before
+    the counters and the path are updated)."""
+    if scans is None:
+        return json.loads(server.get("/api/v1/status")[0])
+    return wait_for(lambda: (lambda st: st if st["scans_processed"] >= scans else None)(
+        json.loads(server.get("/api/v1/status")[0])), 20.0) or status_of(server)
+
+
+def wait_for(predicate, seconds=20.0):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    return predicate()
+
+
+class FleetTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.a = drive(OPTS.sequence, SCANS)
+        cls.b = drive(OPTS.sequence, SCANS, (OFFSET_B, 40.0))
+
+    def server(self, *args):
+        return LiveServer(OPTS.server, "--set", "server.log_level=warn", *args)
+
+    def test_interleaved_labels_equal_each_vehicle_alone(self):
+        with self.server() as alone:
+            alone_a = labels_of(alone, self.a)  # the default vehicle: today's server
+        with self.server() as alone:
+            alone_b = labels_of(alone, self.b, "bravo")
+        # Interleaved, at another thread count: the default vehicle, a named one driving A's
+        # scans too, and B.
+        with self.server("--set", "segmentation.thread_count=1") as fleet:
+            got = {"default": [], "alpha": [], "bravo": []}
+            for i in range(SCANS):
+                got["default"] += labels_of(fleet, self.a[i:i + 1])
+                got["bravo"] += labels_of(fleet, self.b[i:i + 1], "bravo")
+                got["alpha"] += labels_of(fleet, self.a[i:i + 1], "alpha")
+            status = status_of(fleet, 3 * SCANS)
+        self.assertEqual(len(alone_a), SCANS)
+        self.assertTrue(any(any(x == 1 for x in l) for l in alone_a), "no ground label at all")
+        for i in range(SCANS):
+            self.assertEqual(got["default"][i], alone_a[i], "default vehicle, scan %d" % i)
+            self.assertEqual(got["alpha"][i], alone_a[i], "alpha, scan %d" % i)
+            self.assertEqual(got["bravo"][i], alone_b[i], "bravo, scan %d" % i)
+        self.assertEqual(status["scans_processed"], 3 * SCANS)
+        ids = [v["id"] for v in status["vehicles"]]
+        self.assertEqual(ids, ["default", "alpha", "bravo"])
+        for v in status["vehicles"]:
+            self.assertEqual(v["scans"], SCANS)
+            self.assertEqual(v["queued_scans"], 0)
+            self.assertGreater(v["memory_bytes"], 1 << 20)
+            self.assertLess(v["last_seen_s"], 600)
+        bravo = status["vehicles"][2]["position"]
+        self.assertGreater(bravo["x"], OFFSET_B - 50)  # where its poses put it
+        self.assertLess(status["vehicles"][0]["position"]["x"], 100)
+
+    def test_json_answer_names_the_vehicle_only_when_given(self):
+        with self.server() as s:
+            pose, body = self.a[0]
+            query = "pose=" + ",".join("%.17g" % v for v in pose.reshape(-1))
+            st, h, data = request(s.url + "/api/v1/scans?" + query, "POST", body,
+                                  {"Content-Type": "application/octet-stream"})
+            self.assertEqual(st, 200)
+            self.assertNotIn("vehicle", json.loads(data))
+            self.assertNotIn("X-Vehicle", h)
+            st, h, data = request(s.url + "/api/v1/scans?vehicle=v.1_x-2&" + query, "POST", body,
+                                  {"Content-Type": "application/octet-stream"})
+            self.assertEqual(st, 200)
+            answer = json.loads(data)
+            self.assertEqual(answer["vehicle"], "v.1_x-2")
+            self.assertEqual(answer["scan"], 0)  # scans are numbered per vehicle
+            self.assertEqual(h.get("X-Vehicle"), "v.1_x-2")
+            # vehicle=default is the default vehicle.
+            st, _, data = request(s.url + "/api/v1/scans?vehicle=default&" + query, "POST", body,
+                                  {"Content-Type": "application/octet-stream"})
+            self.assertEqual(json.loads(data)["scan"], 1)
+            status_of(s, 3)
+            path = json.loads(s.get("/api/v1/path?vehicle=v.1_x-2")[0])
+            self.assertEqual(len(path["points"]), 1)
+            self.assertEqual(len(json.loads(s.get("/api/v1/path")[0])["points"]), 2)
+
+    def test_bad_ids_are_400_and_change_nothing(self):
+        with self.server() as s:
+            pose, body = self.a[0]
+            before = status_of(s)
+            for bad in ["", "a b", "x" * 65, "caf\u00e9", "../up", "a/b", "a%00b", "ve;hicle"]:
+                st, _, data = post_scan(s, pose, body, bad)
+                self.assertEqual(st, 400, bad)
+                self.assertEqual(json.loads(data)["error"]["code"], "bad_vehicle", bad)
+                st, _, data = request(
+                    s.url + "/api/v1/poses?vehicle=" + urllib.request.quote(bad, safe=""),
+                    "POST", json.dumps({"stamp": 1.0, "matrix": pose.reshape(-1).tolist()}).encode(),
+                    {"Content-Type": "application/json"})
+                self.assertEqual(st, 400, bad)
+                self.assertEqual(json.loads(data)["error"]["code"], "bad_vehicle", bad)
+            self.assertEqual(post_scan(s, pose, body, "x" * 64)[0], 200)  # the longest ID
+            after = status_of(s, before["scans_processed"] + 1)
+            self.assertEqual(after["scans_processed"], before["scans_processed"] + 1)
+            self.assertEqual([v["id"] for v in after["vehicles"]], ["default", "x" * 64])
+            for path in ["/api/v1/path", "/api/v1/scans/last.bin", "/api/v1/terrain/heightmap.png"]:
+                st, _, data = request(s.url + path + "?vehicle=nobody")
+                self.assertEqual(st, 404, path)
+                self.assertEqual(json.loads(data)["error"]["code"], "unknown_vehicle")
+                self.assertEqual(request(s.url + path + "?vehicle=no%20body")[0], 400, path)
+
+    def test_the_cap_refuses_one_more_and_changes_nothing(self):
+        with self.server("--set", "fleet.max_vehicles=2") as s:
+            pose, body = self.a[0]
+            self.assertEqual(post_scan(s, pose, body, "one")[0], 200)
+            st, _, _ = request(s.url + "/api/v1/poses?vehicle=two", "POST",
+                               json.dumps({"stamp": 5.0, "matrix": pose.reshape(-1).tolist()})
+                               .encode(), {"Content-Type": "application/json"})
+            self.assertEqual(st, 200)  # a pose adds a vehicle too
+            st, h, data = post_scan(s, pose, body, "three")
+            self.assertEqual(st, 503)
+            self.assertEqual(json.loads(data)["error"]["code"], "too_many_vehicles")
+            self.assertIn("Retry-After", h)
+            st, _, data = request(s.url + "/api/v1/poses?vehicle=three", "POST",
+                                  json.dumps({"stamp": 5.0, "matrix": pose.reshape(-1).tolist()})
+                                  .encode(), {"Content-Type": "application/json"})
+            self.assertEqual(st, 503)
+            # The known ones and the default vehicle still go on.
+            self.assertEqual(post_scan(s, pose, body, "one")[0], 200)
+            self.assertEqual(post_scan(s, pose, body)[0], 200)
+            status = status_of(s, 3)
+            self.assertEqual([v["id"] for v in status["vehicles"]], ["default", "one", "two"])
+            self.assertEqual(status["scans_processed"], 3)
+            self.assertEqual(status["fleet"]["refused"], 2)
+            metrics = s.get("/metrics")[0].decode()
+            self.assertIn('terragrid_vehicle_scans_total{vehicle="one"} 2', metrics)
+            self.assertIn('terragrid_vehicle_scans_total{vehicle="two"} 0', metrics)
+            self.assertIn("terragrid_vehicles 3", metrics)
+            self.assertIn("terragrid_vehicles_refused_total 2", metrics)
+
+    def test_poses_are_per_vehicle(self):
+        with self.server() as s:
+            pose, body = self.b[0]
+            st, _, data = request(s.url + "/api/v1/poses?vehicle=bravo", "POST",
+                                  json.dumps({"stamp": 10.0, "matrix": pose.reshape(-1).tolist()})
+                                  .encode(), {"Content-Type": "application/json"})
+            self.assertEqual(st, 200)
+            self.assertEqual(json.loads(data), {"poses": 1, "vehicle": "bravo"})
+            headers = {"Content-Type": "application/octet-stream"}
+            st, h, data = request(s.url + "/api/v1/scans?vehicle=bravo&stamp=10", "POST", body,
+                                  headers)
+            self.assertEqual(st, 200, data)
+            self.assertNotEqual(json.loads(data)["pose"]["source"], "identity")  # its own pose
+            # The default vehicle has no posted pose: identity, as on a server of its own.
+            st, h, data = request(s.url + "/api/v1/scans?stamp=10", "POST", body, headers)
+            self.assertEqual(st, 200, data)
+            self.assertEqual(json.loads(data)["pose"]["source"], "identity")
+            status = status_of(s, 2)
+            self.assertEqual(status["poses"], 0)
+            self.assertEqual(status["vehicles"][1]["poses"], 1)
+            self.assertGreater(status["vehicles"][1]["position"]["x"], OFFSET_B - 50)
+
+    def test_an_idle_vehicle_is_freed_into_the_store(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            store = os.path.join(tmp, "map.sqlite")
+            with self.server("--set", "fleet.vehicle_idle_timeout_s=1", "--set", "store.enabled=true",
+                             "--set", "store.path=" + store,
+                             "--set", "store.checkpoint_interval_s=0.5") as s:
+                labels_of(s, self.b[:3], "bravo")
+                freed = wait_for(lambda: status_of(s)["fleet"]["freed"] == 1, 15.0)
+                self.assertTrue(freed, "bravo was not freed")
+                status = status_of(s)
+                self.assertEqual([v["id"] for v in status["vehicles"]], ["default"])
+                x, y = self.b[2][0][0, 3], self.b[2][0][1, 3]
+
+                def stored():
+                    st, _, data = request(s.url + "/api/v1/terrain/height?x=%f&y=%f" % (x + 5, y))
+                    return st == 200 and json.loads(data)["source"] == "store"
+                self.assertTrue(wait_for(stored, 15.0), "bravo's window is not in the store")
+                # The ID comes back as a new vehicle (scan numbers from 0).
+                st, _, _ = post_scan(s, *self.b[3], "bravo")
+                self.assertEqual(st, 200)
+                self.assertEqual(status_of(s, 4)["vehicles"][1]["scans"], 1)
+
+    def test_store_tiles_show_both_vehicles(self):
+        from PIL import Image
+        with tempfile.TemporaryDirectory() as tmp:
+            store = os.path.join(tmp, "map.sqlite")
+            args = ["--set", "store.enabled=true", "--set", "store.path=" + store]
+            with self.server(*args) as s:
+                for i in range(SCANS):
+                    labels_of(s, self.a[i:i + 1])
+                    labels_of(s, self.b[i:i + 1], "bravo")
+                live = {k: self.known_pixels(s, p, Image) for k, p in self.places().items()}
+                meta = json.loads(s.get("/api/v1/terrain/tiles.json")[0])
+                st, _, data = request(s.url + "/api/v1/map/checkpoint", "POST", b"")
+                self.assertEqual(st, 200, data)
+            for k, n in live.items():
+                self.assertGreater(n, 1000, "live tile of %s has %d known pixels" % (k, n))
+            west, south, east, north = meta["extent_m"]  # both vehicles' terrain
+            self.assertLess(west, 20)
+            self.assertGreater(east, OFFSET_B)
+            # A server restarted on the store serves both vehicles' terrain without a scan.
+            with self.server(*args) as s:
+                for k, p in self.places().items():
+                    n = self.known_pixels(s, p, Image)
+                    self.assertGreater(n, 1000, "stored tile of %s has %d known pixels" % (k, n))
+                    st, _, data = request(s.url + "/api/v1/terrain/height?x=%f&y=%f" % p)
+                    self.assertEqual(st, 200, (k, data))
+                    self.assertEqual(json.loads(data)["source"], "store")
+
+    def places(self):
+        # A point 6 m ahead of each vehicle's last scan: inside its window.
+        return {"default": (self.a[-1][0][0, 3] + 6, self.a[-1][0][1, 3]),
+                "bravo": (self.b[-1][0][0, 3] + 6, self.b[-1][0][1, 3])}
+
+    @staticmethod
+    def known_pixels(server, point, Image):
+        meta = json.loads(server.get("/api/v1/terrain/tiles.json")[0])
+        z = meta["maxzoom"]
+        span = 256 * 0.33  # grid.resolution_m at the native zoom
+        x, y = int(np.floor(point[0] / span)), int(np.floor(-point[1] / span))
+        data, _ = server.get("/api/v1/terrain/tiles/%d/%d/%d.png?encoding=color&min=-10&max=10"
+                             % (z, x, y))
+        img = np.array(Image.open(io.BytesIO(data)).convert("RGBA"))
+        return int((img[:, :, 3] > 0).sum())
+
+
+def main():
+    global OPTS
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--server", required=True)
+    parser.add_argument("--sequence", required=True)
+    parser.add_argument("--fallback-sequence", default="")
+    OPTS, rest = parser.parse_known_args()
+    sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
+    if sequence is None:
+        print("no scans: neither the test drive nor the KITTI sequence is there")
+        return 77
+    OPTS.sequence = sequence
+    return 0 if unittest.main(argv=[sys.argv[0]] + rest, exit=False).result.wasSuccessful() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

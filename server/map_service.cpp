@@ -291,6 +291,7 @@ void MapService::observeRequest(double ms) {
 std::size_t MapService::addPose(double stamp, const Pose& pose,
                                 const std::optional<std::string>& vehicle_id) {
   if (!vehicle_id) {
+    default_->touch();
     default_->addPose(stamp, pose);
     return default_->poseCount();
   }

@@ -394,7 +394,8 @@ bool MapKeeper::checkpointNow() { return checkpoint(false); }
 // The window's cells, except those the vehicle has left since this copy (their departure values,
 // already in the cache, are newer than the copy).
 void MapKeeper::putWindow(const TerrainView& view, const TerrainLattice& l,
-                          const Eigen::Vector2d& p, double half, double now) {
+                          const Eigen::Vector2d& p, double half, double now,
+                          const std::vector<const TerrainView*>& before) {
   const GridSnapshot& g = view.grid;
   for (int r = 0; r < g.cells; ++r) {
     for (int c = 0; c < g.cells; ++c) {
@@ -403,6 +404,16 @@ void MapKeeper::putWindow(const TerrainView& view, const TerrainLattice& l,
       const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
       const TerrainCell cell{g.height[i], g.confidence[i], g.observed.empty() ? 1.f : g.observed[i],
                              g.obstacles.empty() ? 0.f : g.obstacles[i]};
+      // Where windows overlap, the readers' rule (server/fleet_terrain.hpp): the higher
+      // confidence wins, equal ones the earlier window's (already put).
+      bool beaten = false;
+      for (const TerrainView* other : before) {
+        int orow = 0, ocol = 0;
+        if (!other->grid.cellOf(centre.x(), centre.y(), orow, ocol)) continue;
+        const std::size_t k = static_cast<std::size_t>(orow) * other->grid.cells + ocol;
+        if (!(cell.confidence > other->grid.confidence[k])) beaten = true;
+      }
+      if (beaten) continue;
       cache_.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
     }
   }
@@ -469,12 +480,17 @@ bool MapKeeper::checkpoint(bool final) {
   if (layout_ && (g.initialized || !fleet_windows.empty())) {
     const double now = nowSeconds();
     std::lock_guard lock(cache_.mutex());
-    if (g.initialized)
+    std::vector<const TerrainView*> before;
+    if (g.initialized) {
       putWindow(*view, layout_->lattice, window_position_,
-                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now);
-    for (const Window& w : fleet_windows)
+                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now, before);
+      before.push_back(view.get());
+    }
+    for (const Window& w : fleet_windows) {
       putWindow(*w.view, layout_->lattice, w.position,
-                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now);
+                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now, before);
+      before.push_back(w.view.get());
+    }
     for (auto& [k, chunk] : cache_.chunks())
       if (chunk.dirty && !chunk.loaded) partial.push_back(k);
   }

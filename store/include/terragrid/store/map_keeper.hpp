@@ -165,10 +165,12 @@ class MapKeeper final : public MapLink {
   // The positions of every vehicle that has scanned, the first vehicle's first (or its position
   // alone when none has). Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
-  // Puts the cells of a live window (centred at `position`, half side `half`) into the cache.
+  // Puts the cells of a live window (centred at `position`, half side `half`) into the cache,
+  // except those where a window `before` it holds a cell of at least the same confidence.
   // Caller holds cache_.mutex().
   void putWindow(const TerrainView& view, const TerrainLattice& lattice,
-                 const Eigen::Vector2d& position, double half, double now);
+                 const Eigen::Vector2d& position, double half, double now,
+                 const std::vector<const TerrainView*>& before = {});
   const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);
 
   MapStore& store_;

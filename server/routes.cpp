@@ -371,6 +371,9 @@ Box mapExtent(Context& ctx, const TerrainView& live) {
   const GridSnapshot& g = live.grid;
   const double w = TileRenderer::windowWest(g), n = TileRenderer::windowNorth(g);
   Box extent{w, n - g.length(), w + g.length(), n};
+  if (const auto f = fleetExtent(ctx.service.fleetWindows()))  // every vehicle's window
+    extent = {std::min(extent[0], (*f)[0]), std::min(extent[1], (*f)[1]),
+              std::max(extent[2], (*f)[2]), std::max(extent[3], (*f)[3])};
   if (auto* keeper = ctx.service.keeper())
     if (const auto b = keeper->bounds())
       extent = {std::min(extent[0], b->west), std::min(extent[1], b->south),

@@ -39,6 +39,7 @@ def main():
     p.add_argument("--sequence", required=True)
     p.add_argument("--vehicles", type=int, default=4)
     p.add_argument("--scans", type=int, default=12)
+    p.add_argument("--config", default="", help="the server's --config (default: its own)")
     o = p.parse_args()
     tr = matrices(os.path.join(o.sequence, "calib.txt"), "Tr:")[0]
     poses = matrices(os.path.join(o.sequence, "poses.txt"))
@@ -51,7 +52,8 @@ def main():
                                             "grid MB each", "scans/s", "scans/s each"))
     base_rss = None
     for n in range(1, o.vehicles + 1):
-        with LiveServer(o.server, "--set", "server.log_level=warn",
+        extra = ["--config", o.config] if o.config else []
+        with LiveServer(o.server, *extra, "--set", "server.log_level=warn",
                         "--set", "fleet.max_vehicles=%d" % max(n, 1)) as s:
             start = time.monotonic()
             for i in range(count):

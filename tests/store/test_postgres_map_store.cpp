@@ -301,7 +301,17 @@ TEST(PostgresMapStore, TheDatabaseGoingAwayFailsCallsAndItsReturnIsUsedAgain) {
     }
   }
   EXPECT_TRUE(written);
-  EXPECT_EQ(s->extent().chunks, 2u);
+  // The read connection retries on its own 1 s back-off after its failed call above.
+  StoreExtent e;
+  for (int i = 0; i < 40; ++i) {
+    try {
+      e = s->extent();
+      break;
+    } catch (const StoreError&) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  }
+  EXPECT_EQ(e.chunks, 2u);
   EXPECT_FLOAT_EQ(s->chunk({0, 0})->cells[0].height, 1.f);
 }
 

@@ -14,8 +14,8 @@ target_link_libraries(terragrid_store PUBLIC terragrid_core PRIVATE SQLite::SQLi
 # terragrid_store_link: the MapKeeper between the live map (terragrid_mapping) and a MapStore —
 # write-through, prefetch, checkpoints, and the whole-map readers.
 if(TARGET terragrid_mapping)
-  add_library(terragrid_store_link STATIC src/chunk_cache.cpp src/map_keeper.cpp
-              src/fleet_link.cpp)
+  add_library(terragrid_store_link STATIC src/chunk_cache.cpp src/chunk_read_cache.cpp
+                                          src/map_keeper.cpp src/fleet_link.cpp)
   target_include_directories(terragrid_store_link PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
   target_link_libraries(terragrid_store_link PUBLIC terragrid_store terragrid_mapping)
 endif()

@@ -2,6 +2,10 @@
 
 #include "fleet_link.hpp"
 
+#ifdef __GLIBC__
+#include <malloc.h>
+#endif
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -30,7 +34,11 @@ std::string layoutText(const MapLayout& l) {
 }  // namespace
 
 MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions& options)
-    : store_(store), mapper_(mapper), options_(options), cache_(options.chunk_cells) {
+    : store_(store),
+      mapper_(mapper),
+      options_(options),
+      cache_(options.chunk_cells),
+      read_cache_(options.read_cache_chunks) {
   const Config& config = mapper.config();
   MapLayout wanted;
   // The grid keeps its cell size as a float (GroundSegmenter): so does the layout.
@@ -215,6 +223,7 @@ void MapKeeper::run() {
           status_.last_error = e.what();
         }
       }
+      releaseFreedMemory();
       next_checkpoint = Clock::now() + interval;
     }
   }
@@ -384,9 +393,21 @@ void MapKeeper::refreshFromStore() {
     c->updated_s = stored->updated_s;
     ++replaced;
   }
+  // Other servers' commits may have changed any chunk the readers hold: they read it again.
+  read_cache_.clear();
   std::lock_guard lock(status_mutex_);
   status_.refreshes += 1;
   status_.chunks_refreshed += replaced;
+}
+
+// Regions moved out of the live tree free their nodes, but glibc keeps freed pages in its arenas
+// (one per thread), so without this the process's RSS stays at its highest octree size ever
+// (measured on small_loop: 333 MiB held after the octree shrank from 56 to 30 MiB on the
+// revisit). Once per checkpoint interval, off the labelling path.
+void MapKeeper::releaseFreedMemory() {
+#ifdef __GLIBC__
+  malloc_trim(0);
+#endif
 }
 
 bool MapKeeper::checkpointNow() { return checkpoint(false); }
@@ -543,6 +564,7 @@ bool MapKeeper::checkpoint(bool final) {
   const double ms = msSince(start);
   if (ok) {
     if (batch.layout) layout_written_ = true;
+    read_cache_.dropWritten(versions);
     {
       std::lock_guard lock(cache_.mutex());
       for (const auto& [k, version] : versions) {
@@ -683,6 +705,7 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
     cache_.chunks().clear();
     cache_.storedKeys().clear();
   }
+  read_cache_.clear();
   std::lock_guard lock(status_mutex_);
   status_.extent = StoreExtent{};
   status_.backlog_chunks = 0;
@@ -748,10 +771,59 @@ bool MapKeeper::cellAt(double x, double y, TerrainCell& out, bool* from_live) {
     }
     if (!cache_.storedKeys().count(k)) return false;
   }
-  const auto stored = store_.chunk(k);
+  const auto stored = storedChunk(k);
   if (!stored) return false;
   out = stored->cells[cache_.slotOf(i, k)];
   return true;
+}
+
+std::shared_ptr<const TerrainChunk> MapKeeper::storedChunk(const ChunkKey& k) {
+  if (auto held = read_cache_.find(k)) return held;
+  const std::uint64_t generation = read_cache_.generation();
+  auto stored = store_.chunk(k);
+  if (!stored) return nullptr;
+  auto chunk = std::make_shared<const TerrainChunk>(std::move(*stored));
+  read_cache_.insert(chunk, generation);
+  return chunk;
+}
+
+void MapKeeper::storedChunks(std::vector<ChunkKey>& keys,
+                             const std::function<void(const TerrainChunk&)>& use) {
+  std::sort(keys.begin(), keys.end());
+  std::vector<ChunkKey> missing;
+  for (const ChunkKey& k : keys) {
+    if (const auto held = read_cache_.find(k)) {
+      use(*held);
+    } else {
+      missing.push_back(k);
+    }
+  }
+  if (missing.empty()) return;
+  ChunkKey lo = missing.front(), hi = missing.front();
+  for (const ChunkKey& k : missing) {
+    lo = {std::min(lo.cx, k.cx), std::min(lo.cy, k.cy)};
+    hi = {std::max(hi.cx, k.cx), std::max(hi.cy, k.cy)};
+  }
+  const std::uint64_t generation = read_cache_.generation();
+  const double box =
+      static_cast<double>(hi.cx - lo.cx + 1) * static_cast<double>(hi.cy - lo.cy + 1);
+  // One query for the box when most of it is wanted (one statement, one pass over the index),
+  // else one per chunk.
+  if (static_cast<double>(missing.size()) * 2.0 >= box) {
+    for (TerrainChunk& c : store_.chunks(lo, hi)) {
+      if (!std::binary_search(missing.begin(), missing.end(), c.key)) continue;
+      auto chunk = std::make_shared<const TerrainChunk>(std::move(c));
+      use(*chunk);
+      read_cache_.insert(std::move(chunk), generation);
+    }
+  } else {
+    for (const ChunkKey& k : missing)
+      if (auto c = store_.chunk(k)) {
+        auto chunk = std::make_shared<const TerrainChunk>(std::move(*c));
+        use(*chunk);
+        read_cache_.insert(std::move(chunk), generation);
+      }
+  }
 }
 
 TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double max_y,
@@ -834,20 +906,8 @@ TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double
         if (k.cx >= klo.cx && k.cx <= khi.cx && k.cy >= klo.cy && k.cy <= khi.cy) visit(k);
     }
   }
-  if (!from_store.empty()) {
-    std::sort(from_store.begin(), from_store.end());
-    // One query for the box when it is mostly wanted, else one per chunk.
-    const double box =
-        static_cast<double>(khi.cx - klo.cx + 1) * static_cast<double>(khi.cy - klo.cy + 1);
-    if (static_cast<double>(from_store.size()) * 2.0 >= box) {
-      for (const TerrainChunk& c : store_.chunks(klo, khi))
-        if (std::binary_search(from_store.begin(), from_store.end(), c.key))
-          fill(c.key, c.cells, nullptr);
-    } else {
-      for (const ChunkKey& k : from_store)
-        if (const auto c = store_.chunk(k)) fill(k, c->cells, nullptr);
-    }
-  }
+  if (!from_store.empty())
+    storedChunks(from_store, [&](const TerrainChunk& c) { fill(c.key, c.cells, nullptr); });
   for (std::size_t k = 0; k < total; ++k) out.known[k] = have[k] && knownCell(out.cells[k]);
   return out;
 }
@@ -897,13 +957,33 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
     }
   }
   if (!layout) return out;
-  // Needed chunks → pixels.
-  std::unordered_map<ChunkKey, std::vector<std::size_t>, ChunkKeyHash> wanted;
-  for (std::size_t k = 0; k < total; ++k)
-    if (!have[k]) wanted[cache_.keyOf(idx[k])].push_back(k);
-  auto fill = [&](const ChunkKey& key, const std::vector<TerrainCell>& cells,
+  // Needed chunks → pixels. Neighbouring pixels mostly share a chunk (32 per chunk along a row
+  // at the native zoom): look the key up only when it changes.
+  std::unordered_map<ChunkKey, std::size_t, ChunkKeyHash> group_of;
+  std::vector<ChunkKey> group_key;
+  std::vector<std::vector<std::size_t>> group_pixels;
+  {
+    ChunkKey last{};
+    std::size_t last_group = static_cast<std::size_t>(-1);
+    for (std::size_t k = 0; k < total; ++k) {
+      if (have[k]) continue;
+      const ChunkKey key = cache_.keyOf(idx[k]);
+      if (last_group == static_cast<std::size_t>(-1) || !(key == last)) {
+        const auto [it, added] = group_of.try_emplace(key, group_key.size());
+        if (added) {
+          group_key.push_back(key);
+          group_pixels.emplace_back();
+        }
+        last = key;
+        last_group = it->second;
+      }
+      group_pixels[last_group].push_back(k);
+    }
+  }
+  auto fill = [&](std::size_t group, const std::vector<TerrainCell>& cells,
                   const std::vector<std::uint8_t>* known_here) {
-    for (std::size_t k : wanted[key]) {
+    const ChunkKey& key = group_key[group];
+    for (std::size_t k : group_pixels[group]) {
       if (have[k]) continue;
       const std::size_t s = cache_.slotOf(idx[k], key);
       if (known_here && !(*known_here)[s]) continue;
@@ -918,16 +998,18 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   std::vector<ChunkKey> from_store;
   {
     std::lock_guard lock(cache_.mutex());
-    for (const auto& [key, pixels] : wanted) {
+    for (std::size_t group = 0; group < group_key.size(); ++group) {
+      const ChunkKey& key = group_key[group];
       if (const CachedChunk* c = cache_.find(key)) {
-        fill(key, c->cells, &c->have);
+        fill(group, c->cells, &c->have);
         if (c->loaded) continue;
       }
       if (cache_.storedKeys().count(key)) from_store.push_back(key);
     }
   }
-  for (const ChunkKey& key : from_store)
-    if (const auto c = store_.chunk(key)) fill(key, c->cells, nullptr);
+  if (!from_store.empty())
+    storedChunks(from_store,
+                 [&](const TerrainChunk& c) { fill(group_of.at(c.key), c.cells, nullptr); });
   return out;
 }
 

@@ -5,9 +5,7 @@
 #include <gtest/gtest.h>
 #include <octomap/OcTree.h>
 #include <signal.h>
-#include <spawn.h>
 #include <sys/resource.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -165,39 +163,6 @@ std::map<std::tuple<long, long, long>, bool> leaves(const std::string& bt) {
   return out;
 }
 
-// Runs the server expecting it to stop at start; its exit status and stderr + stdout.
-std::pair<int, std::string> runToExit(const std::vector<std::string>& args) {
-  int out[2];
-  if (pipe(out) != 0) return {-1, ""};
-  posix_spawn_file_actions_t actions;
-  posix_spawn_file_actions_init(&actions);
-  posix_spawn_file_actions_adddup2(&actions, out[1], STDOUT_FILENO);
-  posix_spawn_file_actions_adddup2(&actions, out[1], STDERR_FILENO);
-  posix_spawn_file_actions_addclose(&actions, out[0]);
-  std::vector<std::string> all = {TERRAGRID_SERVER_BIN, "--port", "0"};
-  all.insert(all.end(), args.begin(), args.end());
-  std::vector<char*> argv;
-  for (auto& a : all) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  pid_t pid = -1;
-  const int rc = posix_spawn(&pid, argv[0], &actions, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&actions);
-  close(out[1]);
-  std::string text;
-  if (rc == 0) {
-    const auto deadline = Clock::now() + std::chrono::seconds(20);
-    char buf[512];
-    ssize_t n = 0;
-    while (Clock::now() < deadline && (n = read(out[0], buf, sizeof(buf))) > 0)
-      text.append(buf, static_cast<std::size_t>(n));
-    if (text.find("listening on") != std::string::npos) kill(pid, SIGKILL);  // it started
-  }
-  close(out[0]);
-  int status = 0;
-  if (rc == 0) waitpid(pid, &status, 0);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status), text};
-}
-
 // ---- labels: the store changes nothing where the vehicle has not been ---------------------------
 
 TEST(StoreServer, LabelsAreByteIdenticalWithTheStoreOnAndOffOnANewDrive) {
@@ -296,7 +261,7 @@ TEST(StoreServer, ACorruptStoreStopsTheStartNamingTheFile) {
     for (int i = 0; i < 8192; ++i) f.put(static_cast<char>((i * 131) ^ 0x5a));
   }
   const auto size = fs::file_size(path);
-  const auto [status, output] = runToExit(storeArgs(dir.path(), 5.0));
+  const auto [status, output] = test::ServerProcess::runToExit(storeArgs(dir.path(), 5.0));
   EXPECT_EQ(status, 2) << output;
   EXPECT_NE(output.find(path), std::string::npos) << output;
   EXPECT_NE(output.find("not an SQLite database"), std::string::npos) << output;
@@ -314,7 +279,7 @@ TEST(StoreServer, AStoreOfAnotherLayoutStopsTheStart) {
   }
   auto args = storeArgs(dir.path(), 5.0);
   args.insert(args.end(), {"--set", "store.chunk_cells=16"});
-  const auto [status, output] = runToExit(args);
+  const auto [status, output] = test::ServerProcess::runToExit(args);
   EXPECT_EQ(status, 2) << output;
   EXPECT_NE(output.find("chunk 32 cells"), std::string::npos) << output;
 }

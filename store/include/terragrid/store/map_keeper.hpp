@@ -45,6 +45,7 @@
 
 #include "terragrid/map_link.hpp"
 #include "terragrid/store/chunk_cache.hpp"
+#include "terragrid/store/chunk_read_cache.hpp"
 #include "terragrid/store/map_store.hpp"
 #include "terragrid/terrain_mapper.hpp"
 
@@ -56,6 +57,8 @@ struct KeeperOptions {
   double checkpoint_interval_s = 5.0;
   double prefetch_margin_m = 30.0;
   std::size_t max_backlog_chunks = 65536;
+  // Decoded chunks kept for readers far from the vehicle (16 KiB each at 32 cells: 16 MiB).
+  std::size_t read_cache_chunks = 1024;
 };
 
 struct KeeperStatus {
@@ -67,10 +70,10 @@ struct KeeperStatus {
   std::uint64_t write_errors = 0;
   std::uint64_t read_errors = 0;
   std::uint64_t chunks_dropped = 0;
-  std::uint64_t refreshes = 0;        // shared store: re-reads of the keys and clean chunks
+  std::uint64_t refreshes = 0;         // shared store: re-reads of the keys and clean chunks
   std::uint64_t chunks_refreshed = 0;  // clean cached chunks replaced by the store's fused copy
-  std::size_t backlog_chunks = 0;   // dirty chunks not yet committed
-  std::size_t backlog_regions = 0;  // regions taken out of the tree, not yet committed
+  std::size_t backlog_chunks = 0;      // dirty chunks not yet committed
+  std::size_t backlog_regions = 0;     // regions taken out of the tree, not yet committed
   std::size_t cached_chunks = 0;
   std::uint64_t prior_cells = 0;           // entering cells that took a stored value
   std::uint64_t prior_misses = 0;          // entering cells whose stored chunk was not ready
@@ -158,6 +161,7 @@ class MapKeeper final : public MapLink {
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
+  static void releaseFreedMemory();
   void trimBacklog(const std::vector<Eigen::Vector2d>& at);
   void refreshFromStore();
   double nowSeconds() const;
@@ -172,11 +176,17 @@ class MapKeeper final : public MapLink {
                  const Eigen::Vector2d& position, double half, double now,
                  const std::vector<const TerrainView*>& before = {});
   const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);
+  // Readers' path to stored chunks: the read cache, else the store (then kept in the cache).
+  std::shared_ptr<const TerrainChunk> storedChunk(const ChunkKey& k);
+  // The same for many keys (sorted in place); `use` gets each one the store holds.
+  void storedChunks(std::vector<ChunkKey>& keys,
+                    const std::function<void(const TerrainChunk&)>& use);
 
   MapStore& store_;
   TerrainMapper& mapper_;
   KeeperOptions options_;
   ChunkCache cache_;
+  ChunkReadCache read_cache_;
   std::optional<MapLayout> currentLayout() const;
   mutable std::mutex layout_mutex_;
   std::optional<MapLayout> layout_;  // written with the first checkpoint on an empty store

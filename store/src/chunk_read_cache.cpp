@@ -1,0 +1,55 @@
+#include "terragrid/store/chunk_read_cache.hpp"
+
+namespace terragrid::store {
+
+std::shared_ptr<const TerrainChunk> ChunkReadCache::find(const ChunkKey& k) {
+  std::lock_guard lock(mutex_);
+  const auto it = entries_.find(k);
+  if (it == entries_.end()) return nullptr;
+  order_.splice(order_.begin(), order_, it->second.at);
+  return it->second.chunk;
+}
+
+std::uint64_t ChunkReadCache::generation() const {
+  std::lock_guard lock(mutex_);
+  return generation_;
+}
+
+void ChunkReadCache::insert(std::shared_ptr<const TerrainChunk> chunk, std::uint64_t generation) {
+  if (!chunk || capacity_ == 0) return;
+  std::lock_guard lock(mutex_);
+  if (generation != generation_) return;  // a commit came between the read and now
+  const ChunkKey k = chunk->key;
+  if (const auto it = entries_.find(k); it != entries_.end()) {
+    it->second.chunk = std::move(chunk);
+    order_.splice(order_.begin(), order_, it->second.at);
+    return;
+  }
+  order_.push_front(k);
+  entries_.emplace(k, Entry{std::move(chunk), order_.begin()});
+  while (entries_.size() > capacity_) {
+    entries_.erase(order_.back());
+    order_.pop_back();
+  }
+}
+
+void ChunkReadCache::eraseLocked(const ChunkKey& k) {
+  const auto it = entries_.find(k);
+  if (it == entries_.end()) return;
+  order_.erase(it->second.at);
+  entries_.erase(it);
+}
+
+void ChunkReadCache::clear() {
+  std::lock_guard lock(mutex_);
+  ++generation_;
+  entries_.clear();
+  order_.clear();
+}
+
+std::size_t ChunkReadCache::size() const {
+  std::lock_guard lock(mutex_);
+  return entries_.size();
+}
+
+}  // namespace terragrid::store

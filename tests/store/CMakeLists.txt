@@ -37,10 +37,13 @@ if(TARGET terragrid-server)
   find_package(PkgConfig REQUIRED)
   pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
   find_package(octomap REQUIRED)
+  find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)  # real PNG decoding of the tiles
   add_executable(terragrid_store_server_tests test_store_server.cpp)
-  target_include_directories(terragrid_store_server_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+  target_include_directories(terragrid_store_server_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
+                                                                          ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(terragrid_store_server_tests PRIVATE terragrid_core PkgConfig::HTTPLIB
-                        nlohmann_json::nlohmann_json ${OCTOMAP_LIBRARIES} GTest::gtest_main)
+                        nlohmann_json::nlohmann_json ${OCTOMAP_LIBRARIES} opencv_core
+                        opencv_imgcodecs GTest::gtest_main)
   target_compile_definitions(terragrid_store_server_tests PRIVATE
     TERRAGRID_SERVER_BIN="$<TARGET_FILE:terragrid-server>")
   add_dependencies(terragrid_store_server_tests terragrid-server)

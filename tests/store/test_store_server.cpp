@@ -7,6 +7,7 @@
 #include <signal.h>
 #include <sys/resource.h>
 #include <unistd.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include <chrono>
 #include <cstring>
@@ -187,6 +188,101 @@ TEST(StoreServer, LabelsAreByteIdenticalWithTheStoreOnAndOffOnANewDrive) {
   EXPECT_GT(s["prior_cells"].get<std::uint64_t>(), 0u) << s.dump();
   EXPECT_GT(s["checkpoints"].get<std::uint64_t>(), 0u) << s.dump();
   EXPECT_EQ(s["errors"].get<std::uint64_t>(), 0u) << s.dump();
+}
+
+// ---- far behind: the store answers what the live grid held when the place left it --------------
+
+TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 0.3));
+  ASSERT_TRUE(s.ready());
+  // Tile 21/0/0: x in [0, 42.24], y in [-42.24, 0] (0.165 m pixels), once wholly inside the
+  // 120 m window, then (vehicle past x = 102) wholly out of it. Heights as gray16 pixels.
+  const std::string tile = "/api/v1/terrain/tiles/21/0/0.png?encoding=gray16";
+  const double pixel = 84.48 / 512.0;
+  const int side = 256;
+  std::vector<int> last_live(side * side, -1);  // the last pixel value while its cell was live
+  struct Point {
+    double x, y;
+    json live;  // the last live answer
+  };
+  std::vector<Point> points;
+  for (double x : {3.0, 12.5, 21.0, 33.7})
+    for (double y : {-1.5, -7.9, -20.0}) points.push_back({x, y, json()});
+  auto fetchTile = [&](std::uint64_t scans, cv::Mat& out) {
+    for (int attempt = 0; attempt < 200; ++attempt) {  // until the view has scan `scans`
+      auto r = s.http().Get(tile.c_str());
+      if (!r || r->status != 200) break;
+      if (r->get_header_value("X-Terrain-Scans") == std::to_string(scans)) {
+        out = cv::imdecode(std::vector<std::uint8_t>(r->body.begin(), r->body.end()),
+                           cv::IMREAD_UNCHANGED);
+        return true;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    return false;
+  };
+  int scans = 0;
+  for (; scans < 115; ++scans) {
+    const float x = 1.5f * static_cast<float>(scans);
+    ASSERT_FALSE(s.drive(scene, x, 0.f).empty());
+    cv::Mat m;
+    ASSERT_TRUE(fetchTile(static_cast<std::uint64_t>(scans + 1), m)) << "scan " << scans;
+    ASSERT_EQ(m.type(), CV_16UC1);
+    const json grid = s.status()["grid"];
+    ASSERT_EQ(grid["scans"].get<int>(), scans + 1);  // nothing moved between the two answers
+    const double res = grid["resolution_m"].get<double>();
+    const double half = 0.5 * grid["cells"].get<double>() * res;
+    const double west = grid["position"][0].get<double>() - half + res;  // one cell inside
+    const double east = grid["position"][0].get<double>() + half - res;
+    const double south = grid["position"][1].get<double>() - half + res;
+    const double north = grid["position"][1].get<double>() + half - res;
+    for (int r = 0; r < side; ++r)
+      for (int c = 0; c < side; ++c) {
+        const double px = (c + 0.5) * pixel, py = -(r + 0.5) * pixel;
+        if (px > west && px < east && py > south && py < north)
+          last_live[r * side + c] = m.at<std::uint16_t>(r, c);
+      }
+    for (Point& p : points) {
+      const json h = json::parse(
+          s.get("/api/v1/terrain/height?x=" + std::to_string(p.x) + "&y=" + std::to_string(p.y)));
+      if (h["source"] == "live") p.live = h;
+    }
+  }
+  // Far behind now: the tile and the heights come from the store (via a checkpoint or not).
+  cv::Mat stored;
+  ASSERT_TRUE(fetchTile(static_cast<std::uint64_t>(scans), stored));
+  std::size_t compared = 0, equal = 0, known = 0;
+  for (int r = 0; r < side; ++r)
+    for (int c = 0; c < side; ++c) {
+      const int v = last_live[r * side + c];
+      ASSERT_GE(v, 0) << "pixel " << r << "," << c << " was never live";
+      compared += 1;
+      equal += stored.at<std::uint16_t>(r, c) == v;
+      known += v != 0;
+    }
+  EXPECT_EQ(equal, compared) << "tile pixels that differ from the live grid at departure";
+  EXPECT_GT(known, compared / 2) << "most of the tile is mapped ground";
+  for (const Point& p : points) {
+    ASSERT_FALSE(p.live.is_null()) << p.x << "," << p.y;
+    const json h = json::parse(
+        s.get("/api/v1/terrain/height?x=" + std::to_string(p.x) + "&y=" + std::to_string(p.y)));
+    EXPECT_EQ(h["source"], "store") << p.x << "," << p.y;
+    EXPECT_EQ(h["height"], p.live["height"]) << p.x << "," << p.y;
+    EXPECT_EQ(h["confidence"], p.live["confidence"]) << p.x << "," << p.y;
+    EXPECT_EQ(h["known"], p.live["known"]) << p.x << "," << p.y;
+  }
+  // The same after a restart (the answers come from the SQLite file alone).
+  EXPECT_EQ(s.process().stop(), 0);
+  StoreServer again(storeArgs(dir.path(), 0.3));
+  ASSERT_TRUE(again.ready());
+  for (const Point& p : points) {
+    const json h = json::parse(
+        again.get("/api/v1/terrain/height?x=" + std::to_string(p.x) + "&y=" + std::to_string(p.y)));
+    EXPECT_EQ(h["height"], p.live["height"]) << p.x << "," << p.y;
+    EXPECT_EQ(h["confidence"], p.live["confidence"]) << p.x << "," << p.y;
+  }
 }
 
 // ---- kill -9: the map of the last checkpoint survives ------------------------------------------

@@ -16,7 +16,8 @@ packages=(
   libsqlite3-dev sqlite3
   postgresql libpq-dev
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-tf2-msgs python3-geometry-msgs
-  libproj-dev
+  libproj-dev proj-bin
+  python3-gdal
 )
 missing=()
 for p in "${packages[@]}"; do

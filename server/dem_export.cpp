@@ -89,8 +89,13 @@ DemGrid DemExport::gridFor(const DemBox& box, double pixel) {
 
 std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
                                const std::function<DemSample(double, double)>& sample,
-                               const DemGeoreference* georef) {
+                               const DemGeoreference* georef,
+                               const std::vector<DemBand>& extra) {
   const float height_offset = georef ? static_cast<float>(georef->height_offset) : 0.f;
+  const std::size_t pixels = static_cast<std::size_t>(grid.width) * grid.height;
+  for (const DemBand& b : extra)
+    if (b.values.size() != pixels)
+      throw std::runtime_error("DEM band " + b.name + " does not match the pixel grid");
   std::vector<float> values(static_cast<std::size_t>(grid.width) * grid.height);
   for (int j = 0; j < grid.height; ++j) {
     const double y = grid.north - (j + 0.5) * grid.pixel;
@@ -112,8 +117,8 @@ std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
   options = CSLSetNameValue(options, "COMPRESS", "DEFLATE");
   options = CSLSetNameValue(options, "PREDICTOR", "3");  // floating-point differences
   options = CSLSetNameValue(options, "TILED", "YES");
-  GDALDatasetH ds =
-      GDALCreate(driver, name.c_str(), grid.width, grid.height, 1, GDT_Float32, options);
+  GDALDatasetH ds = GDALCreate(driver, name.c_str(), grid.width, grid.height,
+                               1 + static_cast<int>(extra.size()), GDT_Float32, options);
   CSLDestroy(options);
   if (!ds)
     throw std::runtime_error(std::string("GDAL could not create the GeoTIFF: ") +
@@ -138,6 +143,16 @@ std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
   GDALSetDescription(band, "height_m");
   ok = ok && GDALRasterIO(band, GF_Write, 0, 0, grid.width, grid.height, values.data(), grid.width,
                           grid.height, GDT_Float32, 0, 0) == CE_None;
+  for (std::size_t b = 0; b < extra.size() && ok; ++b) {
+    GDALRasterBandH h = GDALGetRasterBand(ds, static_cast<int>(b) + 2);
+    for (std::size_t k = 0; k < pixels; ++k)
+      values[k] =
+          std::isfinite(extra[b].values[k]) ? extra[b].values[k] : static_cast<float>(kNoData);
+    ok = GDALSetRasterNoDataValue(h, kNoData) == CE_None;
+    GDALSetDescription(h, extra[b].name.c_str());
+    ok = ok && GDALRasterIO(h, GF_Write, 0, 0, grid.width, grid.height, values.data(), grid.width,
+                            grid.height, GDT_Float32, 0, 0) == CE_None;
+  }
   const std::string error = ok ? std::string() : CPLGetLastErrorMsg();
   GDALClose(ds);  // writes the file out
   vsi_l_offset length = 0;
@@ -152,13 +167,17 @@ std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
   return out;
 }
 
-std::string DemExport::fromView(const TerrainView& view, const std::optional<DemBox>& box,
-                                float min_confidence, DemGrid* grid_out,
-                                const DemGeoreference* georef) {
+DemGrid DemExport::gridOf(const TerrainView& view, const std::optional<DemBox>& box) {
   const GridSnapshot& g = view.grid;
   const double west = TileRenderer::windowWest(g), north = TileRenderer::windowNorth(g);
-  const DemGrid grid = gridFor(
-      box.value_or(DemBox{west, north - g.length(), west + g.length(), north}), g.resolution);
+  return gridFor(box.value_or(DemBox{west, north - g.length(), west + g.length(), north}),
+                 g.resolution);
+}
+
+std::string DemExport::fromView(const TerrainView& view, const std::optional<DemBox>& box,
+                                float min_confidence, DemGrid* grid_out,
+                                const DemGeoreference* georef, const std::vector<DemBand>& extra) {
+  const DemGrid grid = gridOf(view, box);
   if (grid_out) *grid_out = grid;
   return geoTiff(
       grid, min_confidence,
@@ -166,7 +185,7 @@ std::string DemExport::fromView(const TerrainView& view, const std::optional<Dem
         const TerrainSample s = TileRenderer::sample(view, x, y, min_confidence);
         return DemSample{s.known, s.height, s.confidence};
       },
-      georef);
+      georef, extra);
 }
 
 }  // namespace terragrid::server

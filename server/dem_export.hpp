@@ -11,6 +11,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 namespace terragrid {
 struct TerrainView;
@@ -42,6 +43,13 @@ struct DemGeoreference {
   double height_offset = 0.0;          // the anchor's vertical datum: height = z + this
 };
 
+// A band after the heights (the terrain analysis layers): grid.width × grid.height values, row 0
+// north, NaN where nothing is known (written as kNoData).
+struct DemBand {
+  std::string name;  // the band's description, e.g. "slope_deg"
+  std::vector<float> values;
+};
+
 struct DemSample {
   bool known = false;  // observed and confident enough (see the source)
   float height = 0.f;
@@ -66,12 +74,14 @@ class DemExport {
   // The whole pixels covering `box` at `pixel` metres; DemError when more than kMaxPixels.
   static DemGrid gridFor(const DemBox& box, double pixel);
 
-  // The GeoTIFF bytes: every pixel sampled at its centre from `sample(x, y)`; heights of known
-  // cells with confidence >= min_confidence, kNoData elsewhere. Throws std::runtime_error when
-  // GDAL fails. Without `georef` the CRS is the local map frame (LOCAL_CS).
+  // The GeoTIFF bytes: every pixel sampled at its centre from `sample(x, y)`; band 1 the heights
+  // of known cells with confidence >= min_confidence, kNoData elsewhere; then the `extra` bands
+  // in order (same nodata). Throws std::runtime_error when GDAL fails. Without `georef` the CRS
+  // is the local map frame (LOCAL_CS).
   static std::string geoTiff(const DemGrid& grid, float min_confidence,
                              const std::function<DemSample(double x, double y)>& sample,
-                             const DemGeoreference* georef = nullptr);
+                             const DemGeoreference* georef = nullptr,
+                             const std::vector<DemBand>& extra = {});
 
   // From the live window (TerrainMapper::terrain()): `box`, or without one the window itself
   // (grown to whole pixels). Cells are known as in the tiles (TileRenderer::sample with the
@@ -79,7 +89,10 @@ class DemExport {
   // (optional) gets the pixel grid. Throws DemError for a box over the limit.
   static std::string fromView(const TerrainView& view, const std::optional<DemBox>& box,
                               float min_confidence, DemGrid* grid_out = nullptr,
-                              const DemGeoreference* georef = nullptr);
+                              const DemGeoreference* georef = nullptr,
+                              const std::vector<DemBand>& extra = {});
+  // The pixel grid fromView() uses: `box`, or without one the window grown to whole pixels.
+  static DemGrid gridOf(const TerrainView& view, const std::optional<DemBox>& box);
 };
 
 }  // namespace terragrid::server

@@ -15,11 +15,13 @@
 #include "conditional_get.hpp"
 #include "dem_export.hpp"
 #include "fleet_terrain.hpp"
+#include "nav_maps.hpp"
 #include "pose_json.hpp"
 #include "server_log.hpp"
 #include "terragrid/geo_anchor.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/mercator_tiles.hpp"
+#include "terragrid/occupancy_map_files.hpp"
 #include "terragrid/pcd_reader.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
@@ -59,6 +61,7 @@ struct Context {
   TileRenderer renderer;
   // With map.geo: the Web-Mercator tiles (over `renderer`, so set once the context is in place).
   std::unique_ptr<MercatorTiles> mercator;
+  NavMaps nav;
 };
 
 // The vehicle a read is about (?vehicle=; without it the default one); 404 for an unknown ID.
@@ -220,7 +223,9 @@ void layerAndEncoding(const Query& q, TileLayer& layer, TileEncoding& encoding) 
   const std::string e = q.text("encoding").value_or("terrarium");
   if (!parseTileLayer(l, layer))
     throw HttpError(400, "bad_query",
-                    "layer must be height, confidence or obstacles, got '" + l + "'");
+                    "layer must be height, confidence, obstacles, occupancy, slope, roughness, "
+                    "step or traversability, got '" +
+                        l + "'");
   if (!parseTileEncoding(e, encoding))
     throw HttpError(400, "bad_query",
                     "encoding must be terrarium, mapbox, gray16 or color, got '" + e + "'");
@@ -242,6 +247,17 @@ TileOptions tileOptions(const Context& ctx, const Query& q) {
   return o;
 }
 
+// encoding=color of slope, roughness and step without min/max: the ramp runs from 0 to the
+// layer's traversability limit, so its top colour means "not traversable by this measure".
+TileOptions navigationColorRange(const Context& ctx, TileLayer layer, TileOptions o) {
+  if (o.color_min) return o;
+  const TraversabilityConfig& t = ctx.service.config().traversability;
+  if (layer == TileLayer::kSlope) o.color_min = 0.0, o.color_max = t.max_slope_deg;
+  if (layer == TileLayer::kRoughness) o.color_min = 0.0, o.color_max = t.max_roughness_m;
+  if (layer == TileLayer::kStep) o.color_min = 0.0, o.color_max = t.max_step_m;
+  return o;
+}
+
 // The shortest text that reads back as `v` (0.01, not 0.010000000000000000208).
 std::string shortestNumber(double v) {
   char buf[32];
@@ -259,7 +275,8 @@ void sendPng(const httplib::Request& req, httplib::Response& res,
     res.set_header("X-Height-Scale", shortestNumber(TileRenderer::valueScale(layer)));
     res.set_header("X-Height-Offset", shortestNumber(TileRenderer::valueOffset(layer)));
   }
-  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles) {
+  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles &&
+      layer != TileLayer::kOccupancy) {
     const auto [lo, hi] = TileRenderer::colorRange(view, layer, options);
     res.set_header("X-Color-Min", shortestNumber(lo));
     res.set_header("X-Color-Max", shortestNumber(hi));
@@ -271,7 +288,7 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
-  const TileOptions options = tileOptions(ctx, q);
+  const TileOptions options = navigationColorRange(ctx, layer, tileOptions(ctx, q));
   const std::string host = validUtf8(req.get_header_value("Host"));
   const std::string base = host.empty() ? "" : "http://" + host;
   // The template repeats the request's choices, so every tile a client fetches matches.
@@ -338,17 +355,81 @@ std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y)
   return sampled ? sampled : live;
 }
 
+// The values of a navigation layer at the samples of `grid`: occupancy 1 occupied, 0 free
+// (unknown not known), else the analysis layer.
+void navigationValues(Context& ctx, const RasterGrid& grid, TileLayer layer, double min_confidence,
+                      std::vector<float>& values, std::vector<std::uint8_t>& known) {
+  values.assign(grid.size(), 0.f);
+  known.assign(grid.size(), 0);
+  if (layer == TileLayer::kOccupancy) {
+    const OccupancyRaster occ = ctx.nav.occupancy(grid, min_confidence);
+    for (std::size_t k = 0; k < grid.size(); ++k) {
+      known[k] = occ.cells[k] != CellOccupancy::kUnknown;
+      values[k] = occ.cells[k] == CellOccupancy::kOccupied ? 1.f : 0.f;
+    }
+    return;
+  }
+  TerrainAnalysis a = ctx.nav.analysis(grid, min_confidence);
+  values = std::move(layer == TileLayer::kSlope       ? a.slope_deg
+                     : layer == TileLayer::kRoughness ? a.roughness_m
+                     : layer == TileLayer::kStep      ? a.step_m
+                                                      : a.traversability);
+  known = std::move(a.known);
+}
+
+// A tile of a navigation layer (occupancy, slope, roughness, step, traversability), computed now
+// over the whole map (NavMaps): on samples one cell apart, or one tile pixel apart at zooms coarser
+// than the cells; each pixel shows the sample under its centre.
+std::vector<std::uint8_t> navigationTile(Context& ctx, int z, long x, long y, TileLayer layer,
+                                         TileEncoding encoding, const TileOptions& options,
+                                         const TerrainView& view) {
+  constexpr int kSize = TileRenderer::kTileSize;
+  const double pixel = ctx.renderer.pixelSize(z);
+  const double span = kSize * pixel;
+  const double spacing = std::max(pixel, ctx.service.config().grid.resolution_m);
+  const int n = std::max(1, static_cast<int>(std::ceil(span / spacing - 1e-9)));
+  const RasterGrid grid{static_cast<double>(x) * span, -static_cast<double>(y) * span, spacing, n,
+                        n};
+  std::vector<float> samples;
+  std::vector<std::uint8_t> have;
+  navigationValues(ctx, grid, layer, options.min_confidence, samples, have);
+  std::vector<float> values(kSize * kSize, 0.f);
+  std::vector<std::uint8_t> known(kSize * kSize, 0);
+  for (int j = 0; j < kSize; ++j) {
+    const int sj = std::min(n - 1, static_cast<int>((j + 0.5) * pixel / spacing));
+    for (int i = 0; i < kSize; ++i) {
+      const int si = std::min(n - 1, static_cast<int>((i + 0.5) * pixel / spacing));
+      const std::size_t k = grid.index(si, sj);
+      values[j * kSize + i] = samples[k];
+      known[j * kSize + i] = have[k];
+    }
+  }
+  return ctx.renderer.renderValues(values, known, kSize, kSize, pixel, layer, encoding, view,
+                                   options);
+}
+
 void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
-  const TileOptions options = tileOptions(ctx, q);
+  const TileOptions options = navigationColorRange(ctx, layer, tileOptions(ctx, q));
   const auto [z, x, y] =
       parseTileIndices(req.matches[1].str(), req.matches[2].str(), req.matches[3].str());
   if (!ctx.renderer.validZoom(static_cast<int>(z)))
     throw HttpError(400, "bad_query",
                     "zoom must be in [0, " + std::to_string(ctx.renderer.nativeZoom() + 8) + "]");
+  if (isNavigationLayer(layer)) {
+    const auto live = ctx.service.mapper().terrain();
+    try {
+      sendPng(req, res,
+              navigationTile(ctx, static_cast<int>(z), x, y, layer, encoding, options, *live),
+              layer, encoding, *live, options);
+    } catch (const std::length_error& e) {
+      throw HttpError(400, "box_too_large", e.what());
+    }
+    return;
+  }
   const auto view = tileView(ctx, static_cast<int>(z), x, y);
   sendPng(req, res,
           ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options),
@@ -383,6 +464,11 @@ Box mapExtent(Context& ctx, const TerrainView& live) {
 
 void mercatorLayerAndEncoding(const Query& q, TileLayer& layer, TileEncoding& encoding) {
   layerAndEncoding(q, layer, encoding);
+  if (isNavigationLayer(layer))
+    throw HttpError(400, "bad_query",
+                    std::string("the Web-Mercator tiles are height, confidence or obstacles; the "
+                                "navigation layer ") +
+                        tileLayerName(layer) + " is in the map frame's tiles");
   if (!MercatorTiles::servesEncoding(encoding))
     throw HttpError(400, "bad_query",
                     "the Web-Mercator tiles are terrarium, mapbox or color (gray16 is in the map "
@@ -472,10 +558,22 @@ void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& 
   TileLayer layer;
   TileEncoding encoding;
   layerAndEncoding(q, layer, encoding);
-  const TileOptions options = tileOptions(ctx, q);
+  const TileOptions options = navigationColorRange(ctx, layer, tileOptions(ctx, q));
   const auto view = readVehicle(ctx, q)->mapper().terrain();
-  sendPng(req, res, ctx.renderer.renderHeightmap(*view, layer, encoding, options), layer, encoding,
-          *view, options);
+  if (isNavigationLayer(layer)) {
+    // The window's cells, one pixel each, of the navigation layer (computed now).
+    const RasterGrid grid = ctx.nav.windowGrid();
+    std::vector<float> values;
+    std::vector<std::uint8_t> known;
+    navigationValues(ctx, grid, layer, options.min_confidence, values, known);
+    sendPng(req, res,
+            ctx.renderer.renderValues(values, known, grid.columns, grid.rows, grid.spacing, layer,
+                                      encoding, *view, options),
+            layer, encoding, *view, options);
+  } else {
+    sendPng(req, res, ctx.renderer.renderHeightmap(*view, layer, encoding, options), layer,
+            encoding, *view, options);
+  }
   setHeightmapPlacement(res, view->grid);
 }
 
@@ -488,6 +586,28 @@ void getHeightmapWorldFile(Context& ctx, const httplib::Request& req, httplib::R
   res.set_header("Content-Disposition", "attachment; filename=\"heightmap.pgw\"");
   res.set_header("X-Terrain-Scans", std::to_string(view->grid.scan_count));
   setHeightmapPlacement(res, view->grid);
+}
+
+// The navigation layers at one position (the cell under it): slope, roughness, step and
+// traversability (null where the analysis knows nothing) and the occupancy state.
+json navigationAt(Context& ctx, double x, double y, double min_confidence) {
+  const double res = ctx.service.config().grid.resolution_m;
+  const RasterGrid one{x - 0.5 * res, y + 0.5 * res, res, 1, 1};
+  const TerrainAnalysis a = ctx.nav.analysis(one, min_confidence);
+  // Occupancy with the neighbours the PGM has around the cell (a voxel over unknown terrain
+  // borrows the terrain of a neighbour within 3 cells): the centre of 7 × 7.
+  const RasterGrid around{x - 3.5 * res, y + 3.5 * res, res, 7, 7};
+  const OccupancyRaster o = ctx.nav.occupancy(around, min_confidence);
+  const bool known = a.known[0] != 0;
+  auto value = [&](float v) { return known ? json(v) : json(nullptr); };
+  const CellOccupancy state = o.cells[around.index(3, 3)];
+  return {{"slope_deg", value(a.slope_deg[0])},
+          {"roughness_m", value(a.roughness_m[0])},
+          {"step_m", value(a.step_m[0])},
+          {"traversability", value(a.traversability[0])},
+          {"occupancy", state == CellOccupancy::kOccupied ? "occupied"
+                        : state == CellOccupancy::kFree   ? "free"
+                                                          : "unknown"}};
 }
 
 void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -511,24 +631,28 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
       throw HttpError(404, "outside_grid",
                       keeper ? "nothing is mapped at this position (window or store)"
                              : "the position is outside the terrain window");
-    sendJson(res, {{"x", *x},
+    json answer = {{"x", *x},
                    {"y", *y},
                    {"height", cell.height},
                    {"confidence", cell.confidence},
                    {"known", cell.observed > 0.f && cell.confidence >= options.min_confidence},
                    {"obstacles", cell.obstacles},
                    {"source", "store"},
-                   {"scans", view->grid.scan_count}});
+                   {"scans", view->grid.scan_count}};
+    answer.update(navigationAt(ctx, *x, *y, options.min_confidence));
+    sendJson(res, answer);
     return;
   }
-  sendJson(res, {{"x", *x},
+  json answer = {{"x", *x},
                  {"y", *y},
                  {"height", s.height},
                  {"confidence", s.confidence},
                  {"known", s.known},
                  {"obstacles", s.obstacles},
                  {"source", "live"},
-                 {"scans", view->grid.scan_count}});
+                 {"scans", view->grid.scan_count}};
+  answer.update(navigationAt(ctx, *x, *y, options.min_confidence));
+  sendJson(res, answer);
 }
 
 // GET /terrain/dem.tif: the query checked and the GeoTIFF made in dem_export.cpp.
@@ -547,6 +671,20 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
     store::MapKeeper* keeper = ctx.service.keeper();
     const LiveWindows windows = ctx.service.fleetWindows();
     const bool fleet = !windows.empty();
+    // Bands 2-5: the terrain analysis of the same pixels (slope, roughness, step,
+    // traversability), over the whole map like the heights.
+    const DemGrid pixels = DemExport::gridOf(*view, box);
+    const TerrainAnalysis a = ctx.nav.analysis(
+        {pixels.west, pixels.north, pixels.pixel, pixels.width, pixels.height}, min_confidence);
+    auto band = [&](const char* name, const std::vector<float>& v) {
+      DemBand b{name, v};
+      for (std::size_t k = 0; k < b.values.size(); ++k)
+        if (!a.known[k]) b.values[k] = std::numeric_limits<float>::quiet_NaN();
+      return b;
+    };
+    const std::vector<DemBand> bands = {
+        band("slope_deg", a.slope_deg), band("roughness_m", a.roughness_m),
+        band("step_m", a.step_m), band("traversability", a.traversability)};
     if ((keeper || fleet) && box) {
       // With a store (or several vehicles) the box may lie anywhere on the map: the cells of the
       // box from the live windows (FleetTerrain's rule), then the store (MapKeeper::raster),
@@ -575,17 +713,60 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
             const bool known = c.observed > 0.f && c.confidence >= min_confidence;
             return DemSample{known, c.height, c.confidence};
           },
-          geo);
+          geo, bands);
     } else {
-      tiff = DemExport::fromView(*view, box, min_confidence, nullptr, geo);
+      tiff = DemExport::fromView(*view, box, min_confidence, nullptr, geo, bands);
     }
   } catch (const DemError& e) {
     throw HttpError(400, "bad_query", e.what());
+  } catch (const std::length_error& e) {
+    throw HttpError(400, "box_too_large", e.what());
   }
   res.set_content(tiff, "image/tiff");
   res.set_header("Content-Disposition", "attachment; filename=\"dem.tif\"");
   res.set_header("X-Terrain-Scans", std::to_string(view->grid.scan_count));
   noStore(res);
+}
+
+// ---- navigation map: GET /map/occupancy.pgm and .yaml (ROS map_server / Nav2)
+// ----------------------
+
+// The pixels of ?min=x,y&max=x,y (whole cells of the map frame, at most DemExport::kMaxPixels), or
+// without a box the live window.
+RasterGrid occupancyGridOf(Context& ctx, const Query& q, float& min_confidence) {
+  try {
+    const auto box = DemExport::parseBox(q.text("min"), q.text("max"));
+    min_confidence = DemExport::parseMinConfidence(
+        q.text("min_confidence"), static_cast<float>(ctx.renderer.defaultMinConfidence()));
+    if (!box) return ctx.nav.windowGrid();
+    const DemGrid g = DemExport::gridFor(*box, ctx.service.config().grid.resolution_m);
+    return {g.west, g.north, g.pixel, g.width, g.height};
+  } catch (const DemError& e) {
+    throw HttpError(400, "bad_query", e.what());
+  }
+}
+
+void getOccupancyPgm(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  float min_confidence = 0.f;
+  const RasterGrid grid = occupancyGridOf(ctx, Query(req), min_confidence);
+  OccupancyRaster map;
+  try {
+    map = ctx.nav.occupancy(grid, min_confidence);
+  } catch (const std::length_error& e) {
+    throw HttpError(400, "box_too_large", e.what());
+  }
+  sendWithEntityTag(req, res, occupancyPgm(map), "image/x-portable-graymap");
+  res.set_header("Content-Disposition", "attachment; filename=\"occupancy.pgm\"");
+  res.set_header("X-Terrain-Scans",
+                 std::to_string(ctx.service.mapper().terrain()->grid.scan_count));
+}
+
+void getOccupancyYaml(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  float min_confidence = 0.f;
+  OccupancyRaster placement;
+  placement.grid = occupancyGridOf(ctx, Query(req), min_confidence);
+  sendWithEntityTag(req, res, occupancyYaml(placement, "occupancy.pgm"), "application/yaml");
+  res.set_header("Content-Disposition", "attachment; filename=\"occupancy.yaml\"");
 }
 
 // ---- octree ------------------------------------------------------------------------------------
@@ -1019,6 +1200,8 @@ const Route kRoutes[] = {
     {"GET", "/api/v1/terrain/dem.tif", getDem},
     {"GET", "/api/v1/terrain/mercator/tiles.json", getMercatorTileJson},
     {"GET", R"(/api/v1/terrain/mercator/(\d+)/(-?\d+)/(-?\d+)\.png)", getMercatorTile},
+    {"GET", "/api/v1/map/occupancy.pgm", getOccupancyPgm},
+    {"GET", "/api/v1/map/occupancy.yaml", getOccupancyYaml},
     {"GET", "/api/v1/octree.bt",
      [](Context& c, const httplib::Request& q, httplib::Response& r) {
        getOctree(c, false, q, r);
@@ -1108,7 +1291,8 @@ const char* codeForStatus(int status) {
 void registerRoutes(httplib::Server& server, MapService& service, const RouteOptions& options) {
   const Config& config = service.config();
   auto ctx = std::make_shared<Context>(
-      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m), nullptr});
+      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m), nullptr,
+              NavMaps(service)});
   if (options.geo_anchor)
     ctx->mercator = std::make_unique<MercatorTiles>(*options.geo_anchor, ctx->renderer,
                                                     config.grid.resolution_m);

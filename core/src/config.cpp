@@ -125,6 +125,13 @@ std::vector<Param> paramsOf(Config& c) {
       {"map.geo.offset.up_m", &c.map.geo.offset_up_m, -1e4, 1e4, {}},
       {"fleet.max_vehicles", &c.fleet.max_vehicles, 0, 1000, {}},
       {"fleet.vehicle_idle_timeout_s", &c.fleet.vehicle_idle_timeout_s, 0.0, 1e7, {}},
+      {"occupancy.min_height_above_ground_m", &c.occupancy.min_height_above_ground_m, -1.0, 10.0, {}},
+      {"occupancy.max_height_above_ground_m", &c.occupancy.max_height_above_ground_m, 0.0, 50.0, {}},
+      {"traversability.radius_m", &c.traversability.radius_m, 0.05, 5.0, {}},
+      {"traversability.step_radius_m", &c.traversability.step_radius_m, 0.05, 10.0, {}},
+      {"traversability.max_slope_deg", &c.traversability.max_slope_deg, 1.0, 89.0, {}},
+      {"traversability.max_step_m", &c.traversability.max_step_m, 0.01, 5.0, {}},
+      {"traversability.max_roughness_m", &c.traversability.max_roughness_m, 0.001, 5.0, {}},
   };
   // clang-format on
 }
@@ -257,6 +264,10 @@ void checkConsistency(const Config& c) {
     throw ConfigError(
         "map.geo.mode \"epsg\" needs map.geo.epsg, the code of a projected CRS "
         "in metres (e.g. 32632 for UTM zone 32N)");
+  if (!(c.occupancy.min_height_above_ground_m < c.occupancy.max_height_above_ground_m)) {
+    throw ConfigError(
+        "occupancy.min_height_above_ground_m must be below occupancy.max_height_above_ground_m");
+  }
   const int cells = c.gridCells();
   if (cells < 16 || cells > 8192) {
     throw ConfigError("grid.size_m / grid.resolution_m gives " + std::to_string(cells) +

@@ -311,6 +311,75 @@ async function run() {
       await page.locator('.leaflet-control-layers-overlays label', { hasText: overlay }).click();
     }
 
+    // --- map: the navigation overlays (occupancy, traversability) with their legend: switched on
+    // in the layer control, their tiles' pixels in the colours the legend shows.
+    const navLegend = await page.evaluate(() => {
+      const el = document.getElementById('legend-navigation');
+      const css = (sel) => getComputedStyle(el.querySelector(sel)).backgroundImage + getComputedStyle(el.querySelector(sel)).backgroundColor;
+      return { text: el ? el.textContent : '', occupied: css('.occupied'), free: css('.free'), ramp: css('.traversability') };
+    });
+    check('the legend explains occupancy and traversability',
+      /occupied/.test(navLegend.text) && /free/.test(navLegend.text) && /traversability/.test(navLegend.text) &&
+        /rgb\(255, 0, 0\)/.test(navLegend.ramp) && /rgb\(0, 255, 0\)/.test(navLegend.ramp),
+      JSON.stringify(navLegend));
+    for (const overlay of ['occupancy', 'traversability']) {
+      await page.locator('.leaflet-control-layers-overlays label', { hasText: overlay }).click();
+      let colours = null;
+      try {
+        await page.waitForFunction((name) => {
+          const all = Object.values(window.terragrid.map.layers[name]._tiles || {});
+          return all.length > 0 && all.every((t) => t.loaded);
+        }, overlay, { timeout: patient(30000) });
+        colours = await page.evaluate((name) => {
+          // Classify every opaque pixel: occupancy occupied (20,20,20) / free (255,255,255);
+          // traversability on the red → yellow → green ramp (blue 0, red or green 255).
+          const out = { tiles: 0, opaque: 0, occupied: 0, free: 0, ramp: 0, red: 0, green: 0, other: 0, urls: true };
+          for (const { el } of window.terragrid.map.loadedTiles(name)) {
+            ++out.tiles;
+            out.urls = out.urls && new RegExp(`layer=${name}`).test(el.src) && /encoding=color/.test(el.src);
+            const c = document.createElement('canvas');
+            c.width = el.naturalWidth;
+            c.height = el.naturalHeight;
+            const ctx = c.getContext('2d');
+            ctx.drawImage(el, 0, 0);
+            const d = ctx.getImageData(0, 0, c.width, c.height).data;
+            for (let p = 0; p < d.length; p += 4) {
+              if (d[p + 3] === 0) continue;
+              ++out.opaque;
+              const [r, g, b] = [d[p], d[p + 1], d[p + 2]];
+              if (name === 'occupancy') {
+                if (r < 40 && g < 40 && b < 40) ++out.occupied;
+                else if (r > 240 && g > 240 && b > 240) ++out.free;
+                else ++out.other;
+              } else if (b < 8 && (r > 247 || g > 247)) {
+                ++out.ramp;
+                if (r > 247 && g < 200) ++out.red;
+                if (g > 247 && r < 128) ++out.green;
+              } else {
+                ++out.other;
+              }
+            }
+          }
+          return out;
+        }, overlay);
+      } catch (_) {
+        // reported below
+      }
+      if (overlay === 'occupancy') {
+        check('occupancy overlay shows occupied and free cells, nothing else',
+          !!colours && colours.urls && colours.occupied > 20 && colours.free > 1000 && colours.other === 0, JSON.stringify(colours));
+      } else {
+        check('traversability overlay shows the red-green ramp, mostly green on the drive',
+          !!colours && colours.urls && colours.ramp === colours.opaque && colours.opaque > 1000 && colours.green > colours.red && colours.red > 0,
+          JSON.stringify(colours));
+      }
+    }
+    await page.waitForTimeout(300);
+    await page.locator('#map-panel').screenshot({ path: path.join(args.artifacts, 'viewer_map_navigation.png') });
+    for (const overlay of ['occupancy', 'traversability']) {
+      await page.locator('.leaflet-control-layers-overlays label', { hasText: overlay }).click();
+    }
+
     // --- map: the CRS puts tile (x, y) at z where ARCHITECTURE says
     const tj = await apiJson('terrain/tiles.json');
     const geometry = await page.evaluate((cases) => cases.map(([x, y, z]) => window.terragrid.map.tileBounds(x, y, z)), [

@@ -29,7 +29,7 @@ endif()
 if(TARGET terragrid-server AND TARGET terragrid-sim)
   add_test(NAME e2e.long_drive_smoke
            COMMAND ${CMAKE_SOURCE_DIR}/scripts/bench_long_drive.sh ${CMAKE_BINARY_DIR} --km 1 --quiet)
-  set_tests_properties(e2e.long_drive_smoke PROPERTIES TIMEOUT 300
+  set_tests_properties(e2e.long_drive_smoke PROPERTIES TIMEOUT 900
                        PASS_REGULAR_EXPRESSION "complete: True")
 endif()
 

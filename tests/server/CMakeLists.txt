@@ -6,6 +6,7 @@ find_package(octomap REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
 
 add_executable(terragrid_mapping_tests test_obstacle_octree.cpp test_tile_renderer.cpp
+                                       test_navigation_layers.cpp
                                        test_scan_decoding.cpp)
 target_include_directories(terragrid_mapping_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
                                                           ${OpenCV_INCLUDE_DIRS})
@@ -122,3 +123,24 @@ add_test(NAME server.fleet
                  --sequence ${TERRAGRID_TEST_DRIVE}
                  --fallback-sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00)
 set_tests_properties(server.fleet PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+# The navigation outputs (issue 16) of a real server on the simulated test drive: occupancy.pgm/.yaml
+# (PIL), navigation tile layers, dem.tif bands (GDAL), accumulation, the store after a restart.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py)
+  add_test(NAME server.nav_maps
+           COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py
+                   --server $<TARGET_FILE:terragrid-server>
+                   --sequence ${TERRAGRID_TEST_DRIVE})
+  set_tests_properties(server.nav_maps PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+endif()
+
+# Issue 16 "what it must reach", with thresholds that can fail: occupancy against the scenes'
+# obstacle footprints (>= 98 % of the observed cells within 30 m), slope RMSE <= 2 deg within 20 m
+# on slope25 and hills, every curb of urban found by the step layer (scripts/nav_check.py prints
+# the figures; docs/benchmarks.md has the longer drives).
+if(TARGET terragrid-sim AND EXISTS ${CMAKE_SOURCE_DIR}/scripts/nav_check.py)
+  add_test(NAME nav.must_reach
+           COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/scripts/nav_check.py
+                   --build ${CMAKE_BINARY_DIR} --scenes urban,slope25,hills
+                   --sequence urban=${TERRAGRID_TEST_DRIVE} --scans 20 --check)
+  set_tests_properties(nav.must_reach PROPERTIES TIMEOUT 300)
+endif()

@@ -45,6 +45,9 @@ struct Decoded {
   bool has_nodata = false;
   double nodata = 0.0;
   std::vector<float> values;
+  // Bands 2… (the terrain analysis): description and values.
+  std::vector<std::string> names;
+  std::vector<std::vector<float>> extra;
   float at(int i, int j) const { return values[static_cast<std::size_t>(j) * width + i]; }
 };
 
@@ -68,6 +71,14 @@ Decoded decode(const std::string& bytes, const std::string& path) {
   if (GDALRasterIO(band, GF_Read, 0, 0, d.width, d.height, d.values.data(), d.width, d.height,
                    GDT_Float32, 0, 0) != CE_None)
     d.values.clear();
+  for (int b = 2; b <= d.bands; ++b) {
+    GDALRasterBandH h = GDALGetRasterBand(ds, b);
+    d.names.push_back(GDALGetDescription(h));
+    d.extra.emplace_back(d.values.size());
+    if (GDALRasterIO(h, GF_Read, 0, 0, d.width, d.height, d.extra.back().data(), d.width, d.height,
+                     GDT_Float32, 0, 0) != CE_None)
+      d.extra.back().clear();
+  }
   GDALClose(ds);
   return d;
 }
@@ -171,7 +182,10 @@ TEST_F(DemExport, TheLiveWindowIsAFloat32GeoTiffWithNodataInTheMapFrameGrid) {
   ASSERT_EQ(r.status, 200) << r.body;
   EXPECT_EQ(r.header("content-type"), "image/tiff");
   const Decoded d = decode(r.body, (dir_ / "window.tif").string());
-  ASSERT_EQ(d.bands, 1);
+  // Band 1 the heights (what existing readers read); 2-5 the terrain analysis.
+  ASSERT_EQ(d.bands, 5);
+  EXPECT_EQ(d.names,
+            (std::vector<std::string>{"slope_deg", "roughness_m", "step_m", "traversability"}));
   EXPECT_EQ(d.type, GDT_Float32);
   ASSERT_TRUE(d.has_nodata);
   EXPECT_EQ(d.nodata, kNoData);
@@ -201,7 +215,7 @@ TEST_F(DemExport, TheLiveWindowIsAFloat32GeoTiffWithNodataInTheMapFrameGrid) {
     while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) text.append(buf, n);
     ASSERT_EQ(::pclose(p), 0);
     const json info = json::parse(text);
-    ASSERT_EQ(info["bands"].size(), 1u);
+    ASSERT_EQ(info["bands"].size(), 5u);
     EXPECT_EQ(info["bands"][0]["type"], "Float32");
     EXPECT_EQ(info["bands"][0]["noDataValue"].get<double>(), kNoData);
     EXPECT_EQ(info["size"][0].get<int>(), d.width);
@@ -218,7 +232,7 @@ TEST_F(DemExport, ABoxAndAConfidenceFloorChooseThePixels) {
       http_->get("/api/v1/terrain/dem.tif?min=10.1,-20.05&max=40,5.5&min_confidence=0.05");
   ASSERT_EQ(r.status, 200) << r.body;
   const Decoded d = decode(r.body, (dir_ / "box.tif").string());
-  ASSERT_EQ(d.bands, 1);
+  ASSERT_EQ(d.bands, 5);
   EXPECT_NEAR(d.transform[0], std::floor(10.1 / res) * res, 1e-9);
   EXPECT_NEAR(d.transform[3], std::ceil(5.5 / res) * res, 1e-9);
   EXPECT_EQ(d.width, static_cast<int>(std::ceil(40 / res) - std::floor(10.1 / res)));
@@ -230,6 +244,43 @@ TEST_F(DemExport, ABoxAndAConfidenceFloorChooseThePixels) {
   const Decoded f = decode(far.body, (dir_ / "far.tif").string());
   ASSERT_FALSE(f.values.empty());
   for (float v : f.values) ASSERT_EQ(v, kNoData);
+}
+
+TEST_F(DemExport, AnalysisBandsAgreeWithTheHeightAnswers) {
+  drive();
+  const RawResponse r = http_->get("/api/v1/terrain/dem.tif?min=-10,-10&max=20,10");
+  ASSERT_EQ(r.status, 200) << r.body;
+  const Decoded d = decode(r.body, (dir_ / "bands.tif").string());
+  ASSERT_EQ(d.bands, 5);
+  ASSERT_EQ(d.extra.size(), 4u);
+  int compared = 0, known = 0;
+  for (int j = 0; j < d.height; j += 3)
+    for (int i = 0; i < d.width; i += 3) {
+      const std::size_t k = static_cast<std::size_t>(j) * d.width + i;
+      const float slope = d.extra[0][k], trav = d.extra[3][k];
+      if (slope == kNoData) {
+        for (const auto& band : d.extra) ASSERT_EQ(band[k], kNoData);  // all or none
+        continue;
+      }
+      ++known;
+      ASSERT_NE(d.values[k], kNoData);  // analysed only where the height is known
+      ASSERT_GE(slope, 0.f);
+      ASSERT_LE(slope, 90.f);
+      ASSERT_GE(trav, 0.f);
+      ASSERT_LE(trav, 1.f);
+      if (compared >= 25 || (i + j) % 7) continue;
+      const double x = d.transform[0] + (i + 0.5) * d.transform[1];
+      const double y = d.transform[3] + (j + 0.5) * d.transform[5];
+      const json h = getJson("/api/v1/terrain/height?x=" + number(x) + "&y=" + number(y));
+      ASSERT_TRUE(h["slope_deg"].is_number()) << h.dump();
+      EXPECT_NEAR(h["slope_deg"].get<double>(), slope, 1e-4);
+      EXPECT_NEAR(h["roughness_m"].get<double>(), d.extra[1][k], 1e-5);
+      EXPECT_NEAR(h["step_m"].get<double>(), d.extra[2][k], 1e-5);
+      EXPECT_NEAR(h["traversability"].get<double>(), trav, 1e-5);
+      ++compared;
+    }
+  EXPECT_GT(known, 100);
+  EXPECT_GT(compared, 5);
 }
 
 TEST_F(DemExport, BadBoxesAreBadRequestsAndChangeNothing) {

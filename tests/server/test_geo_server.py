@@ -98,7 +98,9 @@ def gdalinfo(path):
 
 
 def dem_value(path, col, row):
-    out = subprocess.run(["gdallocationinfo", "-valonly", path, str(col), str(row)],
+    # Band 1 is the height; bands 2-5 are the terrain analysis (slope, roughness, step,
+    # traversability).
+    out = subprocess.run(["gdallocationinfo", "-valonly", "-b", "1", path, str(col), str(row)],
                          capture_output=True, text=True, timeout=60)
     return float(out.stdout.strip())
 

@@ -101,6 +101,10 @@ export class MapView {
       terrain: new TerrainTileLayer(template, { ...common, layer: 'height', encoding: 'color', minConfidence: 0.1 }),
       confidence: new TerrainTileLayer(template, { ...common, layer: 'confidence', encoding: 'color', opacity: 0.75 }),
       obstacles: new TerrainTileLayer(template, { ...common, layer: 'obstacles', encoding: 'color' }),
+      // Navigation layers, computed by the server per tile over the whole map: the 2-D occupancy
+      // grid (from the accumulated octree) and the traversability 0-1 (slope, step, roughness).
+      occupancy: new TerrainTileLayer(template, { ...common, layer: 'occupancy', encoding: 'color', minConfidence: 0.1 }),
+      traversability: new TerrainTileLayer(template, { ...common, layer: 'traversability', encoding: 'color', minConfidence: 0.1, opacity: 0.85 }),
     };
     this.layers.terrain.addTo(this.map);
 
@@ -120,6 +124,8 @@ export class MapView {
         {
           confidence: this.layers.confidence,
           obstacles: this.layers.obstacles,
+          occupancy: this.layers.occupancy,
+          traversability: this.layers.traversability,
           'driven path': this.path,
           'grid window': this.gridOutline,
         },
@@ -186,6 +192,11 @@ export class MapView {
         text = `${where}: no height measured yet`;
       } else {
         text = `${where}: height ${Number(h.height).toFixed(2)} m, confidence ${Number(h.confidence).toFixed(3)}`;
+        // The navigation layers of the cell, where the server knows them.
+        if (Number.isFinite(h.slope_deg)) {
+          text += `, slope ${h.slope_deg.toFixed(1)}°, step ${h.step_m.toFixed(2)} m, traversability ${h.traversability.toFixed(2)}`;
+        }
+        if (h.occupancy) text += `, ${h.occupancy}`;
       }
     } catch (err) {
       text = err instanceof ApiError && err.status === 404 ? `${where}: outside the grid` : `${where}: ${err.message}`;
@@ -243,7 +254,8 @@ export class MapView {
     this.path.setLatLngs(points.map((p) => [p[1], p[0]]));
   }
 
-  // Loaded tile images of a layer (terrain, confidence, obstacles), for the browser test.
+  // Loaded tile images of a layer (terrain, confidence, obstacles, occupancy, traversability),
+  // for the browser test.
   loadedTiles(name = 'terrain') {
     return Object.values(this.layers[name]._tiles || {})
       .filter((t) => t.loaded && t.el.complete && t.el.naturalWidth > 0)

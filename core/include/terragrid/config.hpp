@@ -135,13 +135,13 @@ struct PoseConfig {
 
 // The map store (store/): the map that outlives the window and the process.
 struct StoreConfig {
-  bool enabled = false;  // off: nothing is kept beyond the window (as before the store)
-  std::string backend = "sqlite";      // "sqlite" | "postgresql"
-  std::string path;                    // empty: <server.data_dir>/map.sqlite
-  std::string url;                     // postgresql: postgresql://user@host:port/database
-  std::string writer;                  // postgresql: this server's rows; empty: host:data_dir
-  int chunk_cells = 32;                // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
-  double region_size_m = 51.2;         // obstacle region side; octree.resolution_m · 2^k
+  bool enabled = false;            // off: nothing is kept beyond the window (as before the store)
+  std::string backend = "sqlite";  // "sqlite" | "postgresql"
+  std::string path;                // empty: <server.data_dir>/map.sqlite
+  std::string url;                 // postgresql: postgresql://user@host:port/database
+  std::string writer;              // postgresql: this server's rows; empty: host:data_dir
+  int chunk_cells = 32;            // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
+  double region_size_m = 51.2;     // obstacle region side; octree.resolution_m · 2^k
   double checkpoint_interval_s = 5.0;  // the live window is written this often
   double prefetch_margin_m = 30.0;     // chunks this far beyond the window are read ahead
   int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)
@@ -174,6 +174,24 @@ struct FleetConfig {
   double vehicle_idle_timeout_s = 600.0;
 };
 
+// Navigation outputs (issue 16): the 2-D occupancy grid a navigation stack loads. A cell is
+// occupied when an occupied octree voxel reaches into the band of heights above the terrain
+// under it (not absolute z, so a slope does not become a wall).
+struct OccupancyConfig {
+  double min_height_above_ground_m = 0.3;  // lower edge of the band (curbs below are steps)
+  double max_height_above_ground_m = 2.0;  // upper edge (a canopy above is no obstacle)
+};
+
+// Terrain analysis (issue 16): slope, roughness and step height over a radius, and the
+// traversability 0-1 from them with these limits (core/include/terragrid/terrain_analysis.hpp).
+struct TraversabilityConfig {
+  double radius_m = 1.4;         // neighbourhood of a cell's plane fit
+  double step_radius_m = 2.0;    // half the line along which a step is looked for
+  double max_slope_deg = 30.0;   // steeper: traversability 0
+  double max_step_m = 0.2;       // a higher step: 0
+  double max_roughness_m = 0.1;  // rougher (RMS about the plane): 0
+};
+
 struct Config {
   GridConfig grid;
   SensorConfig sensor;
@@ -185,6 +203,8 @@ struct Config {
   StoreConfig store;
   MapConfig map;
   FleetConfig fleet;
+  OccupancyConfig occupancy;
+  TraversabilityConfig traversability;
 
   // Cells per side of the grid: round(size / resolution) (ALGORITHM 2).
   int gridCells() const;

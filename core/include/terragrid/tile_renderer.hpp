@@ -42,12 +42,28 @@ struct TerrainView {
   std::optional<std::array<double, 4>> map_extent;
 };
 
-enum class TileLayer { kHeight, kConfidence, kObstacles };
+// The first three are the window's own layers; the rest are the navigation layers (issue 16),
+// computed per request over the whole map (server/nav_maps.hpp) and drawn with renderValues():
+// occupancy (0 free, 1 occupied; occupancy_grid.hpp), slope (degrees), roughness (m), step
+// height (m) and traversability (0 … 1) (terrain_analysis.hpp).
+enum class TileLayer {
+  kHeight,
+  kConfidence,
+  kObstacles,
+  kOccupancy,
+  kSlope,
+  kRoughness,
+  kStep,
+  kTraversability
+};
+// Whether a layer is a navigation layer (not a layer of the window's cells).
+bool isNavigationLayer(TileLayer layer);
 
 // What a request may choose beyond layer and encoding.
 struct TileOptions {
   double min_confidence = 1e-4;  // cells below are unknown (transparent)
-  // encoding=color, height layer: the ramp's ends in metres (both or neither).
+  // encoding=color, height layer: the ramp's ends in metres (both or neither); slope, roughness
+  // and step: the ramp's ends in the layer's unit (the route fills in [0, limit] by default).
   std::optional<double> color_min, color_max;
 };
 enum class TileEncoding { kTerrarium, kMapbox, kGray16, kColor };
@@ -99,6 +115,15 @@ class TileRenderer {
   std::vector<std::uint8_t> renderTile(const TerrainView& view, int z, long x, long y,
                                        TileLayer layer, TileEncoding encoding,
                                        const TileOptions& options = {}) const;
+  // A tile (or any image) of values computed elsewhere (the navigation layers): `values` and
+  // `known` row-major, row 0 north, `pixel_m` metres per pixel; encoded like renderTile's.
+  // encoding=color: occupancy occupied dark, free white, half transparent; traversability red
+  // (0) → yellow → green (1); slope, roughness and step on the turbo ramp over colorRange.
+  std::vector<std::uint8_t> renderValues(const std::vector<float>& values,
+                                         const std::vector<std::uint8_t>& known, int width,
+                                         int height, double pixel_m, TileLayer layer,
+                                         TileEncoding encoding, const TerrainView& view,
+                                         const TileOptions& options = {}) const;
   // The whole window, one pixel per cell, north up: pixel (i, j) is the cell whose centre is
   // at x = west + (i + ½)·res, y = north − (j + ½)·res (see windowWest/North).
   std::vector<std::uint8_t> renderHeightmap(const TerrainView& view, TileLayer layer,
@@ -110,8 +135,9 @@ class TileRenderer {
   // map position of the upper-left pixel's centre, one number a line.
   static std::string worldFile(const GridSnapshot& grid);
 
-  // The ends of the colour ramp of encoding=color: [0, 1] for confidence, the request's range
-  // for heights when it gives one, else the window's known heights.
+  // The ends of the colour ramp of encoding=color: [0, 1] for confidence and traversability, the
+  // request's range for heights (and slope, roughness, step) when it gives one, else the
+  // window's known heights ([0, 1] for the other layers).
   static std::pair<double, double> colorRange(const TerrainView& view, TileLayer layer,
                                               const TileOptions& options);
 

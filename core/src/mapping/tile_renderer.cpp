@@ -30,6 +30,8 @@ float layerValue(const GridSnapshot& g, std::size_t i, TileLayer layer) {
       return i < g.confidence.size() ? g.confidence[i] : 0.f;
     case TileLayer::kObstacles:
       return i < g.obstacles.size() ? g.obstacles[i] : 0.f;
+    default:  // navigation layers are not in the window (renderValues)
+      return 0.f;
   }
   return 0.f;
 }
@@ -53,7 +55,17 @@ bool parseTileLayer(const std::string& text, TileLayer& layer) {
   if (text == "height") return layer = TileLayer::kHeight, true;
   if (text == "confidence") return layer = TileLayer::kConfidence, true;
   if (text == "obstacles") return layer = TileLayer::kObstacles, true;
+  if (text == "occupancy") return layer = TileLayer::kOccupancy, true;
+  if (text == "slope") return layer = TileLayer::kSlope, true;
+  if (text == "roughness") return layer = TileLayer::kRoughness, true;
+  if (text == "step") return layer = TileLayer::kStep, true;
+  if (text == "traversability") return layer = TileLayer::kTraversability, true;
   return false;
+}
+
+bool isNavigationLayer(TileLayer layer) {
+  return layer != TileLayer::kHeight && layer != TileLayer::kConfidence &&
+         layer != TileLayer::kObstacles;
 }
 
 bool parseTileEncoding(const std::string& text, TileEncoding& encoding) {
@@ -72,6 +84,16 @@ const char* tileLayerName(TileLayer layer) {
       return "confidence";
     case TileLayer::kObstacles:
       return "obstacles";
+    case TileLayer::kOccupancy:
+      return "occupancy";
+    case TileLayer::kSlope:
+      return "slope";
+    case TileLayer::kRoughness:
+      return "roughness";
+    case TileLayer::kStep:
+      return "step";
+    case TileLayer::kTraversability:
+      return "traversability";
   }
   return "height";
 }
@@ -118,7 +140,15 @@ double TileRenderer::valueScale(TileLayer layer) {
     case TileLayer::kConfidence:
       return 1.0 / 65535.0;
     case TileLayer::kObstacles:
+    case TileLayer::kOccupancy:
       return 1.0;
+    case TileLayer::kSlope:
+      return 0.01;  // degrees
+    case TileLayer::kRoughness:
+    case TileLayer::kStep:
+      return 0.001;  // metres
+    case TileLayer::kTraversability:
+      return 1e-4;
   }
   return kHeightScale;
 }
@@ -131,7 +161,13 @@ double TileRenderer::valueOffset(TileLayer layer) {
     case TileLayer::kConfidence:
       return 0.0;
     case TileLayer::kObstacles:
+    case TileLayer::kOccupancy:  // free 0 → 1, occupied 1 → 2
       return -1.0;
+    case TileLayer::kSlope:
+    case TileLayer::kRoughness:
+    case TileLayer::kStep:
+    case TileLayer::kTraversability:
+      return -valueScale(layer);  // 0 → 1
   }
   return kHeightOffset;
 }
@@ -216,6 +252,15 @@ std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int 
   return encode(values, known, kTileSize, kTileSize, pixel, layer, encoding, view, options);
 }
 
+std::vector<std::uint8_t> TileRenderer::renderValues(const std::vector<float>& values,
+                                                     const std::vector<std::uint8_t>& known,
+                                                     int width, int height, double pixel_m,
+                                                     TileLayer layer, TileEncoding encoding,
+                                                     const TerrainView& view,
+                                                     const TileOptions& options) const {
+  return encode(values, known, width, height, pixel_m, layer, encoding, view, options);
+}
+
 std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view, TileLayer layer,
                                                         TileEncoding encoding,
                                                         const TileOptions& options) const {
@@ -239,9 +284,12 @@ std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view,
 
 std::pair<double, double> TileRenderer::colorRange(const TerrainView& view, TileLayer layer,
                                                    const TileOptions& options) {
-  if (layer != TileLayer::kHeight) return {0.0, 1.0};
+  const bool ranged = layer == TileLayer::kHeight || layer == TileLayer::kSlope ||
+                      layer == TileLayer::kRoughness || layer == TileLayer::kStep;
+  if (!ranged) return {0.0, 1.0};
   if (options.color_min && options.color_max && *options.color_max > *options.color_min)
     return {*options.color_min, *options.color_max};
+  if (layer != TileLayer::kHeight) return {0.0, 1.0};
   double lo = std::numeric_limits<double>::infinity(), hi = -lo;
   const GridSnapshot& g = view.grid;
   for (std::size_t c = 0; c < g.height.size(); ++c) {
@@ -317,6 +365,33 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
     }
     return toPng(image);
   }
+  if (layer == TileLayer::kOccupancy) {
+    // As a navigation map shows it: occupied dark, free light, both see-through over the terrain.
+    for (int j = 0; j < height; ++j) {
+      auto* row = image.ptr<cv::Vec4b>(j);
+      for (int i = 0; i < width; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * width + i;
+        if (!known[k]) continue;
+        row[i] = values[k] > 0.5f ? cv::Vec4b{20, 20, 20, 230} : cv::Vec4b{255, 255, 255, 120};
+      }
+    }
+    return toPng(image);
+  }
+  if (layer == TileLayer::kTraversability) {
+    // Red (0, not traversable) → yellow (0.5) → green (1).
+    for (int j = 0; j < height; ++j) {
+      auto* row = image.ptr<cv::Vec4b>(j);
+      for (int i = 0; i < width; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * width + i;
+        if (!known[k]) continue;
+        const double t = std::clamp(static_cast<double>(values[k]), 0.0, 1.0);
+        const auto red = cv::saturate_cast<std::uint8_t>(255.0 * std::min(1.0, 2.0 - 2.0 * t));
+        const auto green = cv::saturate_cast<std::uint8_t>(255.0 * std::min(1.0, 2.0 * t));
+        row[i] = {0, green, red, 255};
+      }
+    }
+    return toPng(image);
+  }
   const auto [lo, hi] = colorRange(view, layer, options);
   cv::Mat level(height, width, CV_8UC1, cv::Scalar(0));
   for (int j = 0; j < height; ++j)
@@ -375,7 +450,8 @@ std::string TileRenderer::tileJson(const TerrainView& view, const std::string& u
   j["frame"] = frame_;
   j["gray16"] = {{"scale", valueScale(layer)}, {"offset", valueOffset(layer)}, {"nodata", 0}};
   j["min_confidence"] = options.min_confidence;
-  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles) {
+  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles &&
+      layer != TileLayer::kOccupancy) {
     const auto [lo, hi] = colorRange(view, layer, options);
     j["color_range"] = {lo, hi};
   }

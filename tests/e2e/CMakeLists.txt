@@ -1,7 +1,7 @@
 # End-to-end tests: scripts/kitti_replay.py against a real terragrid-server, compared with
 # terragrid-eval on the shared KITTI scans. Python (standard library + Debian's numpy).
 set(TERRAGRID_E2E_PYTHON /usr/bin/python3)
-set(TERRAGRID_E2E_SEQUENCE ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00)
+set(TERRAGRID_E2E_SEQUENCE ${TERRAGRID_KITTI_SEQUENCE})
 
 # The replay client alone: scan lists, poses, file checks, scoring, HTTP behaviour against a
 # scripted loopback server.
@@ -12,15 +12,10 @@ set_tests_properties(e2e.replay_unit PROPERTIES
                      TIMEOUT 300)
 
 if(TARGET terragrid-server AND TARGET terragrid-eval AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py)
-  add_test(NAME e2e.replay_server
-           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py
-                   --server $<TARGET_FILE:terragrid-server>
-                   --eval $<TARGET_FILE:terragrid-eval>
-                   --sequence ${TERRAGRID_E2E_SEQUENCE}
-                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
   # Also runs scripts/demo.sh --no-setup on this build. Without the shared KITTI data it runs on
   # the simulated test drive; exit code 77 only when neither is there (the test prints why).
-  set_tests_properties(e2e.replay_server PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900)
+  terragrid_live_server_test(e2e.replay_server ${CMAKE_CURRENT_SOURCE_DIR}/test_replay_e2e.py
+                             TIMEOUT 900 ARGS --eval $<TARGET_FILE:terragrid-eval>)
 endif()
 
 # The long-drive benchmark in its short mode (1 km of the long_loop scene streamed at 20 Hz into
@@ -36,23 +31,15 @@ endif()
 # Registered clouds (POST /scans?origin=) and the sensor->base extrinsic (pose.frame=base)
 # against real servers, on the scans kitti_replay.py sends (KITTI, else the simulated drive).
 if(TARGET terragrid-server)
-  add_test(NAME e2e.registered_clouds
-           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_registered_clouds.py
-                   --server $<TARGET_FILE:terragrid-server>
-                   --sequence ${TERRAGRID_E2E_SEQUENCE}
-                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(e2e.registered_clouds PROPERTIES TIMEOUT 300)
+  terragrid_live_server_test(e2e.registered_clouds
+                             ${CMAKE_CURRENT_SOURCE_DIR}/test_registered_clouds.py)
 endif()
 
 # scripts/bag_replay.py: ROS 1 bags written by the test (rosbag's writer) from the scans and poses
 # kitti_replay.py sends, replayed into real servers: labels byte-identical to kitti_replay.py's.
 if(TARGET terragrid-server)
-  add_test(NAME e2e.bag_replay
-           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_bag_replay.py
-                   --server $<TARGET_FILE:terragrid-server>
-                   --sequence ${TERRAGRID_E2E_SEQUENCE}
-                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(e2e.bag_replay PROPERTIES TIMEOUT 600)
+  terragrid_live_server_test(e2e.bag_replay ${CMAKE_CURRENT_SOURCE_DIR}/test_bag_replay.py
+                             TIMEOUT 600)
 endif()
 
 # scripts/mcap_replay.mjs: ROS 2 .mcap files written by the test (@mcap/core's writer,
@@ -60,12 +47,8 @@ endif()
 # byte-identical to kitti_replay.py's. Needs scripts/node_modules (scripts/setup.sh: npm ci).
 find_program(TERRAGRID_NODE node)
 if(TARGET terragrid-server AND TERRAGRID_NODE)
-  add_test(NAME e2e.mcap_replay
-           COMMAND ${TERRAGRID_E2E_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_mcap_replay.py
-                   --server $<TARGET_FILE:terragrid-server>
-                   --sequence ${TERRAGRID_E2E_SEQUENCE}
-                   --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(e2e.mcap_replay PROPERTIES TIMEOUT 600)
+  terragrid_live_server_test(e2e.mcap_replay ${CMAKE_CURRENT_SOURCE_DIR}/test_mcap_replay.py
+                             TIMEOUT 600)
 endif()
 
 # The two bag clients' PointCloud2 decoding and pose arithmetic on the same inputs, no server:

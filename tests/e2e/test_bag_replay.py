@@ -10,9 +10,7 @@ byte-identical to those kitti_replay.py gets for the same scans and poses. Also 
 Exit 0 all passed, 1 a failure.
 """
 
-import argparse
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -22,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bag_fixture as fx  # noqa: E402
-from live_server import pick_sequence  # noqa: E402
+from live_server import TestOptions, run_tests, unused_url  # noqa: E402
 
 import genpy  # noqa: E402
 import rosbag  # noqa: E402
@@ -31,7 +29,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from sensor_msgs.msg import PointCloud2, PointField  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
-OPTS = None
+OPTS = TestOptions()
 SCANS = 2
 BAG_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "bag_replay.py")]
 KITTI_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "kitti_replay.py")]
@@ -201,10 +199,7 @@ class BagReplay(unittest.TestCase):
         bag = self.path("codes.bag")
         self.write_odom_bag(bag)
         # No server on this port: exit 2.
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        url = "http://127.0.0.1:%d" % port
+        url = unused_url()
         r = self.run_client("--url", url, "--bag", bag, "--odom-topic", "/odom",
                             "--cloud-topic", "/os_cloud", "--quiet")
         self.assertEqual(r.returncode, 2, r.stderr)
@@ -229,21 +224,5 @@ class BagReplay(unittest.TestCase):
             self.assertEqual(r.stderr.count("\n"), 1, r.stderr)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", default="")
-    p.add_argument("--fallback-sequence", default="")
-    OPTS, rest = p.parse_known_args()
-    OPTS.sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if OPTS.sequence is None:
-        print("neither the KITTI sequence nor the simulated drive is there")
-        return 1
-    print("scans from %s" % OPTS.sequence)
-    result = unittest.main(argv=[sys.argv[0]] + rest, exit=False, verbosity=2).result
-    return 0 if result.wasSuccessful() else 1
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS, missing_status=1))

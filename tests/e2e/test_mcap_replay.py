@@ -12,23 +12,20 @@ Also the exit codes.
 Exit 0 all passed, 1 a failure.
 """
 
-import argparse
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import unittest
 
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bag_fixture as fx  # noqa: E402
-from live_server import pick_sequence  # noqa: E402
+from live_server import TestOptions, run_tests, unused_url  # noqa: E402
 
-OPTS = None
+OPTS = TestOptions()
 SCANS = 2
 NODE = shutil.which("node") or "node"
 MCAP_REPLAY = [NODE, os.path.join(fx.REPO, "scripts", "mcap_replay.mjs")]
@@ -142,10 +139,7 @@ class McapReplay(unittest.TestCase):
 
     def test_exit_codes(self):
         bag = self.write("codes.mcap", self.odom_messages()[:2])
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        url = "http://127.0.0.1:%d" % port
+        url = unused_url()
         r = self.run_client("--url", url, "--bag", bag, "--odom-topic", "/odom", "--quiet")
         self.assertEqual(r.returncode, 2, r.stderr)
         self.assertIn("connection refused", r.stderr)
@@ -169,24 +163,11 @@ class McapReplay(unittest.TestCase):
         self.assertIn("--tf --odom-topic", r.stderr)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", default="")
-    p.add_argument("--fallback-sequence", default="")
-    OPTS, rest = p.parse_known_args()
-    OPTS.sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if OPTS.sequence is None:
-        print("neither the KITTI sequence nor the simulated drive is there")
-        return 1
+def node_modules_missing(_):
     if not os.path.isdir(os.path.join(fx.REPO, "scripts", "node_modules", "@mcap", "core")):
-        print("scripts/node_modules is missing: run (cd scripts && npm ci) (scripts/setup.sh does)")
-        return 1
-    print("scans from %s" % OPTS.sequence)
-    result = unittest.main(argv=[sys.argv[0]] + rest, exit=False, verbosity=2).result
-    return 0 if result.wasSuccessful() else 1
+        return "scripts/node_modules is missing: run (cd scripts && npm ci) (scripts/setup.sh does)"
+    return None
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS, missing_status=1, require=node_modules_missing))

@@ -10,15 +10,12 @@ poses), KITTI when ../shared is there, else the simulated test drive.
 Exit 0 all passed, 1 a failure.
 """
 
-import argparse
 import json
 import os
 import sys
 import time
 import unittest
-import urllib.error
 import urllib.parse
-import urllib.request
 
 import numpy as np
 
@@ -26,33 +23,22 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, os.path.join(REPO, "scripts"))
 sys.path.insert(0, os.path.join(REPO, "tests", "server"))
 import kitti_replay as kr  # noqa: E402
-from live_server import LiveServer, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, http_request, run_tests  # noqa: E402
 
-OPTS = None
+OPTS = TestOptions()
 SCANS = 4
-
-
-def request(url, path, body=None, headers=None):
-    """(status, headers, body); 4xx/5xx answers are returned, not raised."""
-    req = urllib.request.Request(url + path, data=body, headers=headers or {},
-                                 method="POST" if body is not None else "GET")
-    try:
-        with urllib.request.urlopen(req, timeout=120) as r:
-            return r.status, dict(r.headers), r.read()
-    except urllib.error.HTTPError as e:
-        return e.code, dict(e.headers), e.read()
 
 
 def post_scan(url, body, **query):
     q = urllib.parse.urlencode(query, safe=",")
-    return request(url, "/api/v1/scans?" + q, body,
+    return http_request(url + "/api/v1/scans?" + q, body,
                    {"Content-Type": "application/octet-stream",
                     "Accept": "application/octet-stream"})
 
 
 def post_pose(url, stamp, matrix):
     body = json.dumps({"stamp": stamp, "matrix": [float(v) for v in np.asarray(matrix).ravel()]})
-    status, _, data = request(url, "/api/v1/poses", body.encode(),
+    status, _, data = http_request(url + "/api/v1/poses", body.encode(),
                               {"Content-Type": "application/json"})
     assert status == 200, data
 
@@ -115,7 +101,7 @@ def sensor_path(server, count):
 
 
 def scans_processed(server):
-    return json.loads(server.get("/api/v1/status")[0])["scans_processed"]
+    return server.get_json("/api/v1/status")["scans_processed"]
 
 
 class RegisteredClouds(unittest.TestCase):
@@ -149,8 +135,8 @@ class RegisteredClouds(unittest.TestCase):
             registered = to_map_frame(d.points[0], d.poses[0])
             origin = ",".join(repr(float(v)) for v in d.poses[0][:3, 3])
             q = urllib.parse.urlencode({"origin": origin}, safe=",")
-            status, _, data = request(s.url, "/api/v1/scans?" + q, registered.tobytes(),
-                                      {"Content-Type": "application/octet-stream"})
+            status, _, data = s.request("/api/v1/scans?" + q, registered.tobytes(),
+                                        {"Content-Type": "application/octet-stream"})
             self.assertEqual(status, 200, data)
             answer = json.loads(data)
             self.assertEqual(answer["pose"]["source"], "identity")
@@ -268,21 +254,5 @@ class Extrinsic(unittest.TestCase):
             self.assertIn(key, proc.stderr)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", default="")
-    p.add_argument("--fallback-sequence", default="")
-    OPTS, rest = p.parse_known_args()
-    OPTS.sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if OPTS.sequence is None:
-        print("neither the KITTI sequence nor the simulated drive is there")
-        return 1
-    print("scans from %s" % OPTS.sequence)
-    result = unittest.main(argv=[sys.argv[0]] + rest, exit=False, verbosity=2).result
-    return 0 if result.wasSuccessful() else 1
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS, missing_status=1))

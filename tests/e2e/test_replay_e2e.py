@@ -10,78 +10,26 @@ a stopped server and a broken sequence.
 Exit 0 all passed, 1 a failure, 77 skipped (neither the shared data nor the simulated drive).
 """
 
-import argparse
 import json
 import os
-import queue
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
-import threading
 import unittest
 import urllib.request
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 REPLAY = os.path.join(REPO, "scripts", "kitti_replay.py")
-SKIP = 77
-OPTS = None  # the command line, set in main()
+sys.path.insert(0, os.path.join(REPO, "tests", "server"))
+from live_server import LiveServer, TestOptions, run_tests  # noqa: E402
+OPTS = TestOptions()  # the command line, set by run_tests
 
 
-class Server:
-    """terragrid-server --port 0 in its own temporary folder; the URL is read from its stdout."""
-
-    def __init__(self, *extra_args):
-        self.dir = tempfile.TemporaryDirectory(prefix="terragrid-e2e-")
-        self.proc = subprocess.Popen([OPTS.server, "--port", "0", *extra_args], cwd=self.dir.name,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        lines = queue.Queue()
-        self.stdout = []
-
-        def pump():
-            for line in self.proc.stdout:
-                self.stdout.append(line)
-                lines.put(line)
-            lines.put(None)
-        threading.Thread(target=pump, daemon=True).start()
-        self.url = None
-        while self.url is None:
-            try:
-                line = lines.get(timeout=60)
-            except queue.Empty:
-                self.stop()
-                raise AssertionError("terragrid-server printed no URL within 60 s")
-            if line is None:
-                err = self.proc.stderr.read()
-                self.stop()
-                raise AssertionError("terragrid-server exited at start-up: %s" % err)
-            m = re.search(r"http://[0-9.]+:[0-9]+", line)
-            if m:
-                self.url = m.group(0)
-
-    def get_json(self, path):
-        with urllib.request.urlopen(self.url + path, timeout=30) as r:
-            return json.loads(r.read())
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream:
-                stream.close()
-        self.dir.cleanup()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
+def Server(*extra_args):
+    """terragrid-server --port 0 in its own temporary folder (tests/server/live_server.py)."""
+    return LiveServer(OPTS.server, *extra_args, workdir=True)
 
 
 def replay(url, *args, sequence=None):
@@ -192,9 +140,8 @@ class TokenTest(unittest.TestCase):
 
 class FailureTest(unittest.TestCase):
     def test_a_stopped_server_is_exit_2_with_one_line(self):
-        server = Server()
-        url = server.url
-        server.stop()
+        with Server() as server:
+            url = server.url
         code, out, err = replay(url, "--frames", "0-2", "--evaluate")
         self.assertEqual(code, 2, err)
         self.assertEqual(len(err.strip().splitlines()), 1, err)
@@ -319,37 +266,6 @@ class DemoTest(unittest.TestCase):
         self.assertIn("not there", proc.stderr)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--eval", required=True)
-    p.add_argument("--sequence", required=True)
-    p.add_argument("--fallback-sequence",
-                   help="a simulated drive in the same format, used when --sequence is absent")
-    OPTS, rest = p.parse_known_args()
-    OPTS.server, OPTS.eval = os.path.abspath(OPTS.server), os.path.abspath(OPTS.eval)
-    if not os.path.isdir(os.path.join(OPTS.sequence, "velodyne")):
-        fallback = OPTS.fallback_sequence
-        if not fallback or not os.path.isdir(os.path.join(fallback, "velodyne")):
-            print("SKIPPED: neither the shared KITTI sequence (%s) nor a simulated drive (%s)"
-                  % (OPTS.sequence, fallback))
-            return SKIP
-        print("the shared KITTI sequence is absent (%s): running on the simulated drive %s"
-              % (OPTS.sequence, fallback))
-        OPTS.sequence = fallback
-    for binary in (OPTS.server, OPTS.eval):
-        if not os.access(binary, os.X_OK):
-            print("FAILED: %s is not an executable" % binary)
-            return 1
-    runner = unittest.TextTestRunner(verbosity=2)
-    suite = unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__])
-    result = runner.run(suite)
-    failed = len(result.failures) + len(result.errors)
-    print("%d passed, %d failed, %d skipped" % (result.testsRun - failed - len(result.skipped),
-                                                failed, len(result.skipped)))
-    return 1 if failed else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    # Without the shared KITTI sequence the simulated drive (--fallback-sequence) stands in.
+    sys.exit(run_tests(OPTS, arguments=[("--eval", {"required": True, "type": os.path.abspath})]))

@@ -57,31 +57,16 @@ gtest_discover_tests(terragrid_octree_reader_tests DISCOVERY_TIMEOUT 60 PROPERTI
 
 # The terrain as GIS tools read it (PIL, gdalinfo where installed), against a real server on the
 # shared KITTI scans or, without them, the simulated test drive.
-add_test(NAME server.gis_readers
-         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_gis_readers.py
-                 --server $<TARGET_FILE:terragrid-server>
-                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
-                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-set_tests_properties(server.gis_readers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+terragrid_live_server_test(server.gis_readers ${CMAKE_CURRENT_SOURCE_DIR}/test_gis_readers.py)
 
 # map.geo against real servers: the Web-Mercator TileJSON and tiles decoded (PIL) against
 # /terrain/height, 404/400 at the edges, gdalinfo on dem.tif (CRS, WGS84 corners) for an origin
 # and a UTM anchor (issue 16 item 4).
-add_test(NAME server.geo
-         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_geo_server.py
-                 --server $<TARGET_FILE:terragrid-server>
-                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
-                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-set_tests_properties(server.geo PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+terragrid_live_server_test(server.geo ${CMAKE_CURRENT_SOURCE_DIR}/test_geo_server.py)
 
 # What the server prints: stdout only the "listening on" line, stderr an access line per request
 # and a line per scan at server.log_level info, fewer at warn, queries at debug.
-add_test(NAME server.logs
-         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_server_logs.py
-                 --server $<TARGET_FILE:terragrid-server>
-                 --sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00
-                 --fallback-sequence ${TERRAGRID_TEST_DRIVE})
-set_tests_properties(server.logs PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+terragrid_live_server_test(server.logs ${CMAKE_CURRENT_SOURCE_DIR}/test_server_logs.py)
 
 # GET /terrain/dem.tif: a simulated drive into a real server, the GeoTIFF decoded with GDAL.
 find_package(GDAL REQUIRED)
@@ -117,20 +102,13 @@ gtest_discover_tests(terragrid_bad_input_tests DISCOVERY_TIMEOUT 60 PROPERTIES T
 # Several vehicles on one server (issue 17 item 3): interleaved labels equal to each vehicle
 # alone, bad IDs, the cap, /status and /metrics per vehicle, idle vehicles freed into the store,
 # both vehicles' terrain in tiles with the SQLite store (live and after a restart).
-add_test(NAME server.fleet
-         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_fleet.py
-                 --server $<TARGET_FILE:terragrid-server>
-                 --sequence ${TERRAGRID_TEST_DRIVE}
-                 --fallback-sequence ${TERRAGRID_SHARED_DIR}/data/semantickitti/sequences/00)
-set_tests_properties(server.fleet PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+terragrid_live_server_test(server.fleet ${CMAKE_CURRENT_SOURCE_DIR}/test_fleet.py
+                           SEQUENCE ${TERRAGRID_TEST_DRIVE} FALLBACK ${TERRAGRID_KITTI_SEQUENCE})
 # The navigation outputs (issue 16) of a real server on the simulated test drive: occupancy.pgm/.yaml
 # (PIL), navigation tile layers, dem.tif bands (GDAL), accumulation, the store after a restart.
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py)
-  add_test(NAME server.nav_maps
-           COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py
-                   --server $<TARGET_FILE:terragrid-server>
-                   --sequence ${TERRAGRID_TEST_DRIVE})
-  set_tests_properties(server.nav_maps PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+  terragrid_live_server_test(server.nav_maps ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py
+                             SEQUENCE ${TERRAGRID_TEST_DRIVE})
 endif()
 
 # Issue 16 "what it must reach", with thresholds that can fail: occupancy against the scenes'

@@ -19,7 +19,6 @@ scans shifted by an offset.
       --sequence build/test_drive/urban
 """
 
-import argparse
 import io
 import json
 import os
@@ -27,41 +26,21 @@ import sys
 import tempfile
 import time
 import unittest
-import urllib.error
 import urllib.request
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, matrices, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, http_request, run_tests, sequence_scans  # noqa: E402
 
-OPTS = None
+OPTS = TestOptions()
 SCANS = 8          # scans per vehicle
 OFFSET_B = 300.0   # the second vehicle's shift in x (m): beyond the first one's window
 
 
-def drive(sequence, count, offset=(0.0, 0.0)):
-    """[(pose 4x4 in the sensor frame, scan bytes)] of the first `count` scans, shifted."""
-    tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
-    poses = matrices(os.path.join(sequence, "poses.txt"))
-    out = []
-    for i in range(min(count, len(poses))):
-        pose = np.linalg.inv(tr) @ poses[i] @ tr
-        pose[0, 3] += offset[0]
-        pose[1, 3] += offset[1]
-        with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
-            out.append((pose, f.read()))
-    return out
-
-
 def request(url, method="GET", body=None, headers=None):
     """(status, headers, body) without raising on 4xx/5xx."""
-    req = urllib.request.Request(url, data=body, method=method, headers=headers or {})
-    try:
-        with urllib.request.urlopen(req, timeout=120) as r:
-            return r.status, dict(r.headers), r.read()
-    except urllib.error.HTTPError as e:
-        return e.code, dict(e.headers), e.read()
+    return http_request(url, body, headers, method)
 
 
 def post_scan(server, pose, body, vehicle=None, extra=""):
@@ -104,8 +83,8 @@ def wait_for(predicate, seconds=20.0):
 class FleetTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.a = drive(OPTS.sequence, SCANS)
-        cls.b = drive(OPTS.sequence, SCANS, (OFFSET_B, 40.0))
+        cls.a = sequence_scans(OPTS.sequence, SCANS)
+        cls.b = sequence_scans(OPTS.sequence, SCANS, (OFFSET_B, 40.0))
 
     def server(self, *args):
         return LiveServer(OPTS.server, "--set", "server.log_level=warn", *args)
@@ -308,20 +287,5 @@ class FleetTest(unittest.TestCase):
         return int((img[:, :, 3] > 0).sum())
 
 
-def main():
-    global OPTS
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--server", required=True)
-    parser.add_argument("--sequence", required=True)
-    parser.add_argument("--fallback-sequence", default="")
-    OPTS, rest = parser.parse_known_args()
-    sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if sequence is None:
-        print("no scans: neither the test drive nor the KITTI sequence is there")
-        return 77
-    OPTS.sequence = sequence
-    return 0 if unittest.main(argv=[sys.argv[0]] + rest, exit=False).result.wasSuccessful() else 1
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS))

@@ -15,7 +15,6 @@ equator at the central meridian.
 Exit 0 all passed, 1 a failure, 77 skipped (no sequence at all).
 """
 
-import argparse
 import io
 import json
 import math
@@ -24,7 +23,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 import unittest
 import urllib.error
 import urllib.request
@@ -33,10 +31,9 @@ import numpy as np
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, matrices, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, run_tests, sequence_scans  # noqa: E402
 
-OPTS = None
-SKIP = 77
+OPTS = TestOptions()
 A, F = 6378137.0, 1 / 298.257223563
 E2 = F * (2 - F)
 WORLD = 2 * math.pi * A
@@ -81,14 +78,6 @@ def pixel_lonlat(z, x, y, i, j):
 def decode(rgba, encoding):
     rgb = rgba[..., 0].astype(np.float64) * 65536 + rgba[..., 1] * 256.0 + rgba[..., 2]
     return rgb / 256.0 - 32768.0 if encoding == "terrarium" else -10000.0 + rgb * 0.1
-
-
-def http_error(server, path):
-    try:
-        server.get(path)
-    except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read() or b"{}")
-    return 200, None
 
 
 def gdalinfo(path):
@@ -191,9 +180,9 @@ class OriginAnchorTest(unittest.TestCase):
     def test_off_map_and_bad_tiles(self):
         z = self.tj["maxzoom"]
         x, y = tile_of(self.tj["center"][0], self.tj["center"][1], z)
-        code, body = http_error(self.server, "/api/v1/terrain/mercator/%d/%d/%d.png" % (z, x + 40, y))
+        code, body = self.server.error("/api/v1/terrain/mercator/%d/%d/%d.png" % (z, x + 40, y))
         self.assertEqual((code, body["error"]["code"]), (404, "outside_map"))
-        code, _ = http_error(self.server, "/api/v1/terrain/mercator/%d/%d/%d.png" % (z, x, y + 40))
+        code, _ = self.server.error("/api/v1/terrain/mercator/%d/%d/%d.png" % (z, x, y + 40))
         self.assertEqual(code, 404)
         for path in ("/api/v1/terrain/mercator/3/8/0.png", "/api/v1/terrain/mercator/3/0/8.png",
                      "/api/v1/terrain/mercator/40/0/0.png",
@@ -202,7 +191,7 @@ class OriginAnchorTest(unittest.TestCase):
                      "/api/v1/terrain/mercator/%d/%d/%d.png?layer=slopes" % (z, x, y),
                      "/api/v1/terrain/mercator/%d/%d/%d.png?min_confidence=2" % (z, x, y),
                      "/api/v1/terrain/mercator/tiles.json?encoding=gray16"):
-            code, body = http_error(self.server, path)
+            code, body = self.server.error(path)
             self.assertEqual(code, 400, path)
             self.assertEqual(body["error"]["code"], "bad_query", path)
         # The server goes on answering.
@@ -297,23 +286,9 @@ class StoredMapTest(unittest.TestCase):
     span both places."""
 
     def post_scan(self, server, sequence, i, shift_x=0.0):
-        tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
-        pose = np.linalg.inv(tr) @ matrices(os.path.join(sequence, "poses.txt"))[i] @ tr
-        pose[0, 3] += shift_x
-        with open(os.path.join(sequence, "velodyne", "%06d.bin" % i), "rb") as f:
-            body = f.read()
-        query = ",".join("%.17g" % v for v in pose.reshape(-1))
-        req = urllib.request.Request(server.url + "/api/v1/scans?pose=" + query, data=body,
-                                     headers={"Content-Type": "application/octet-stream"})
-        with urllib.request.urlopen(req, timeout=120) as r:
-            r.read()
-
-    def wait_processed(self, server, count):
-        for _ in range(1200):
-            if json.loads(server.get("/api/v1/status")[0])["scans_processed"] >= count:
-                return
-            time.sleep(0.05)
-        self.fail("scans not processed")
+        pose, body = sequence_scans(sequence, i + 1, (shift_x, 0.0))[i]
+        status, _, data = server.post_scan(pose, body)
+        self.assertEqual(status, 200, data)
 
     def tile(self, server, z, x, y):
         rgba = np.array(Image.open(io.BytesIO(
@@ -328,17 +303,15 @@ class StoredMapTest(unittest.TestCase):
                 "--set", "map.geo.origin.lon_deg=%r" % LON) as server:
             for i in range(3):
                 self.post_scan(server, OPTS.sequence, i)
-            self.wait_processed(server, 3)
+            server.wait_for_scans(3)
             tj = json.loads(server.get("/api/v1/terrain/mercator/tiles.json")[0])
             z = tj["maxzoom"]
             x, y = tile_of(tj["center"][0], tj["center"][1], z)
             before, known_before = self.tile(server, z, x, y)
             self.post_scan(server, OPTS.sequence, 3, shift_x=400.0)
-            self.wait_processed(server, 4)
-            req = urllib.request.Request(server.url + "/api/v1/map/checkpoint", data=b"",
-                                         method="POST")
-            with urllib.request.urlopen(req, timeout=120) as r:
-                r.read()
+            server.wait_for_scans(4)
+            status, _, data = server.request("/api/v1/map/checkpoint", b"", method="POST")
+            self.assertEqual(status, 200, data)
             tj2 = json.loads(server.get("/api/v1/terrain/mercator/tiles.json")[0])
             _, n = radii(LAT)
             span = math.radians(tj2["bounds"][2] - tj2["bounds"][0]) * n * math.cos(math.radians(LAT))
@@ -354,7 +327,7 @@ class NoAnchorTest(unittest.TestCase):
     def test_mercator_routes_need_an_anchor(self):
         with LiveServer(OPTS.server) as server:
             for path in ("/api/v1/terrain/mercator/tiles.json", "/api/v1/terrain/mercator/3/1/1.png"):
-                code, body = http_error(server, path)
+                code, body = server.error(path)
                 self.assertEqual((code, body["error"]["code"]), (404, "not_anchored"), path)
             metric = json.loads(server.get("/api/v1/terrain/tiles.json")[0])
             self.assertNotIn("webmercator_tilejson", metric)
@@ -367,20 +340,5 @@ class NoAnchorTest(unittest.TestCase):
         self.assertIn("not a projected CRS", out.stderr)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", default="")
-    p.add_argument("--fallback-sequence", default="")
-    OPTS, rest = p.parse_known_args()
-    OPTS.sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if not OPTS.sequence:
-        print("skipped: no KITTI sequence and no simulated drive")
-        return SKIP
-    result = unittest.main(argv=[sys.argv[0]] + rest, exit=False, verbosity=2).result
-    return 0 if result.wasSuccessful() else 1
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS))

@@ -10,7 +10,6 @@ the scale and offset, and places the heightmap by its world file (.pgw).
 Exit 0 all passed, 1 a failure, 77 skipped (no sequence at all).
 """
 
-import argparse
 import io
 import json
 import os
@@ -26,10 +25,9 @@ import numpy as np
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, run_tests  # noqa: E402
 
-OPTS = None
-SKIP = 77
+OPTS = TestOptions()
 
 
 def png_header(data):
@@ -132,27 +130,5 @@ class GisReadersTest(unittest.TestCase):
         self.assertAlmostEqual(gt[5], w[3], places=9)
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", required=True)
-    p.add_argument("--fallback-sequence")
-    OPTS, _ = p.parse_known_args()
-    sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if not sequence:
-        print("SKIPPED: no sequence at %s or %s" % (OPTS.sequence, OPTS.fallback_sequence))
-        return SKIP
-    if sequence != OPTS.sequence:
-        print("no KITTI sequence at %s: the simulated drive %s" % (OPTS.sequence, sequence))
-    OPTS.sequence = sequence
-    result = unittest.TextTestRunner(verbosity=2).run(
-        unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__]))
-    failed = len(result.failures) + len(result.errors)
-    print("%d passed, %d failed, %d skipped" % (result.testsRun - failed - len(result.skipped),
-                                                failed, len(result.skipped)))
-    return 1 if failed else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS))

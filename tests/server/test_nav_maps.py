@@ -8,7 +8,6 @@ nothing. Runs on the simulated test drive (or the shared KITTI scans).
 
   test_nav_maps.py --server BIN --sequence DIR [--fallback-sequence DIR]
 """
-import argparse
 import io
 import json
 import math
@@ -16,15 +15,14 @@ import os
 import sys
 import tempfile
 import unittest
-import urllib.error
 
 import numpy as np
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, matrices, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, run_tests, sequence_scans  # noqa: E402
 
-ARGS = None
+ARGS = TestOptions()
 SCANS = 8
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
                       "config", "hdl64e.json")
@@ -49,20 +47,12 @@ def pgm_states(server, query):
     return img, np.array(img), headers
 
 
-def status_code(server, path):
-    try:
-        server.get(path)
-        return 200, b""
-    except urllib.error.HTTPError as e:
-        return e.code, e.read()
-
-
 class NavMaps(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.server = LiveServer(ARGS.server, "--config", CONFIG).__enter__()
         cls.server.post_scans(ARGS.sequence, SCANS)
-        wait_for_octree(cls.server, SCANS)
+        cls.server.wait_for_octree(SCANS)
 
     @classmethod
     def tearDownClass(cls):
@@ -180,11 +170,11 @@ class NavMaps(unittest.TestCase):
             for q in ("min=0,0", "max=1,1", "min=a,b&max=1,1", "min=5,0&max=1,1",
                       "min=0,0&max=nan,1", "min=0,0&max=5000,5000", "min_confidence=2",
                       "min=0,0&max=1,1&min_confidence=x"):
-                code, body = status_code(self.server, "/api/v1/%s?%s" % (route, q))
+                code, _, body = self.server.request("/api/v1/%s?%s" % (route, q))
                 self.assertEqual(code, 400, (route, q, body))
                 self.assertIn(b"bad_query", body, (route, q))
         for q in ("layer=slopes", "layer=occupancy&encoding=jpeg", "layer=step&min=1"):
-            code, _ = status_code(self.server, "/api/v1/terrain/tiles/20/0/0.png?" + q)
+            code, _, _ = self.server.request("/api/v1/terrain/tiles/20/0/0.png?" + q)
             self.assertEqual(code, 400, q)
         self.assertEqual(json.loads(self.server.get("/api/v1/status")[0])["grid"], before)
         self.assertEqual(json.loads(self.server.get("/api/v1/healthz")[0])["status"], "ok")
@@ -197,24 +187,18 @@ class Accumulation(unittest.TestCase):
         # (GT labels), the occupied cells stay.
         with LiveServer(ARGS.server, "--config", CONFIG) as s:
             s.post_scans(ARGS.sequence, SCANS)
-            wait_for_octree(s, SCANS)
+            s.wait_for_octree(SCANS)
             _, before, _ = pgm_states(s, box_query())
             seq = ARGS.sequence
-            tr = matrices(os.path.join(seq, "calib.txt"), "Tr:")[0]
-            pose = np.linalg.inv(tr) @ matrices(os.path.join(seq, "poses.txt"))[SCANS - 1] @ tr
+            pose, _ = sequence_scans(seq, SCANS)[SCANS - 1]
             pts = np.fromfile(os.path.join(seq, "velodyne", "%06d.bin" % (SCANS - 1)), "<f4")
             pts = pts.reshape(-1, 4)
             label_file = os.path.join(seq, "labels", "%06d.label" % (SCANS - 1))
             labels = np.fromfile(label_file, "<u4") & 0xFFFF
             ground = pts[np.isin(labels, (40, 44, 48, 49, 60, 72))]
-            import urllib.request
-            query = ",".join("%.17g" % v for v in pose.reshape(-1))
-            req = urllib.request.Request(s.url + "/api/v1/scans?pose=" + query,
-                                         data=ground.astype("<f4").tobytes(),
-                                         headers={"Content-Type": "application/octet-stream"})
-            with urllib.request.urlopen(req, timeout=120) as r:
-                r.read()
-            wait_for_octree(s, SCANS + 1)
+            status, _, data = s.post_scan(pose, ground.astype("<f4").tobytes())
+            self.assertEqual(status, 200, data)
+            s.wait_for_octree(SCANS + 1)
             _, after, _ = pgm_states(s, box_query())
             occupied = before == 0
             self.assertGreater(int(occupied.sum()), 20)
@@ -229,7 +213,7 @@ class WholeMap(unittest.TestCase):
                      "store.path=" + os.path.join(tmp, "map.sqlite")]
             with LiveServer(ARGS.server, "--config", CONFIG, *store) as s:
                 s.post_scans(ARGS.sequence, SCANS)
-                wait_for_octree(s, SCANS)
+                s.wait_for_octree(SCANS)
                 _, before, _ = pgm_states(s, box_query())
                 status, _, _ = s.stop()
                 self.assertEqual(status, 0)
@@ -243,32 +227,11 @@ class WholeMap(unittest.TestCase):
         self.assertGreater(occupied_back, 0.95, occupied_back)
 
 
-def wait_for_octree(server, scans):
-    import time
-    for _ in range(1200):
-        s = json.loads(server.get("/api/v1/status")[0])
-        o = s["octree"]
-        if s["scans_processed"] >= scans and s["octree_lag_scans"] == 0 and s["octree_queue_depth"] == 0:
-            return
-        time.sleep(0.05)
-    raise RuntimeError("the octree did not catch up")
-
-
-def main():
-    global ARGS
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--server", required=True)
-    ap.add_argument("--sequence", default="")
-    ap.add_argument("--fallback-sequence", default="")
-    ARGS, rest = ap.parse_known_args()
-    ARGS.sequence = pick_sequence(ARGS.sequence, ARGS.fallback_sequence)
-    if not ARGS.sequence or not os.path.exists(os.path.join(ARGS.sequence, "labels")):
-        print("skipped: no scans with labels (neither the KITTI sequence nor the test drive)")
-        return 77
-    result = unittest.main(argv=[sys.argv[0]] + rest, exit=False, verbosity=2,
-                           warnings="ignore").result
-    return 0 if result.wasSuccessful() else 1
+def labels_missing(options):
+    if not os.path.exists(os.path.join(options.sequence, "labels")):
+        return "skipped: no scans with labels (neither the KITTI sequence nor the test drive)"
+    return None
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(ARGS, require=labels_missing))

@@ -10,7 +10,6 @@ warn keeps only the failed requests, debug adds the query strings.
 Exit 0 all passed, 1 a failure, 77 skipped (no sequence at all).
 """
 
-import argparse
 import os
 import re
 import sys
@@ -18,10 +17,9 @@ import unittest
 import urllib.error
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from live_server import LiveServer, pick_sequence  # noqa: E402
+from live_server import LiveServer, TestOptions, run_tests  # noqa: E402
 
-OPTS = None
-SKIP = 77
+OPTS = TestOptions()
 LINE = re.compile(r"^terragrid-server: \d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z (.*)$")
 
 
@@ -92,25 +90,5 @@ class ServerLogTest(unittest.TestCase):
         self.assertEqual(p.stdout, "")
 
 
-def main():
-    global OPTS
-    p = argparse.ArgumentParser()
-    p.add_argument("--server", required=True)
-    p.add_argument("--sequence", required=True)
-    p.add_argument("--fallback-sequence")
-    OPTS, _ = p.parse_known_args()
-    sequence = pick_sequence(OPTS.sequence, OPTS.fallback_sequence)
-    if not sequence:
-        print("SKIPPED: no sequence at %s or %s" % (OPTS.sequence, OPTS.fallback_sequence))
-        return SKIP
-    OPTS.sequence = sequence
-    result = unittest.TextTestRunner(verbosity=2).run(
-        unittest.defaultTestLoader.loadTestsFromModule(sys.modules[__name__]))
-    failed = len(result.failures) + len(result.errors)
-    print("%d passed, %d failed, %d skipped" % (result.testsRun - failed - len(result.skipped),
-                                                failed, len(result.skipped)))
-    return 1 if failed else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tests(OPTS))

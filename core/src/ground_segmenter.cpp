@@ -409,8 +409,15 @@ class StatsAccumulator {
     for (std::size_t i = lo; i < hi; ++i) {
       // The cell a few points ahead: its line is on the way while this chain runs (a ring's
       // cells are scattered over the 2 MB of statistics; −1 outside fetches cell 0).
-      if (i + kPrefetchAhead < hi)
-        __builtin_prefetch(stats + std::max(cells[i + kPrefetchAhead], 0));
+      if (i + kPrefetchAhead < hi) {
+        const int ahead = std::max(cells[i + kPrefetchAhead], 0);
+        __builtin_prefetch(stats + ahead);
+        // A 28-byte moment record: its first and last byte may sit on two lines.
+        if constexpr (kPlane) {
+          __builtin_prefetch(moments + ahead);
+          __builtin_prefetch(reinterpret_cast<const char*>(moments + ahead + 1) - 1);
+        }
+      }
       const int cell = cells[i];
       if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
       if (cell != current) {
@@ -427,7 +434,13 @@ class StatsAccumulator {
       const float z = pts[i].z();
       const float plane_dist = z - oz;
       float mean = s.mean;
-      if (mean == 0.f) mean = plane_dist;  // Welford seeded by the first point
+      // Welford seeded by the first point (Appendix A.5: whenever the mean is 0). For an empty
+      // cell (mean 0) the seed changes no bit: delta = d − 0 and d / 1 give mean d, and m2 adds
+      // d · 0 = ±0 to 0 either way. So only a mean that returned to exactly 0 is seeded, on a
+      // branch that is almost never taken: the select stays off the division chain, which is
+      // the statistics pass's critical path (a cmove through an integer register added ~7
+      // cycles per point).
+      if (__builtin_expect(mean == 0.f && s.count != 0.f, 0)) mean = plane_dist;
       const float delta = plane_dist - mean;
       mean += delta / (s.count + 1.f);
       s.mean = mean;

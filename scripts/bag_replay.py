@@ -28,12 +28,12 @@ import argparse
 import math
 import os
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import kitti_replay as kr  # noqa: E402  (ServerClient, Progress, frame lists, exit codes)
+import kitti_replay as kr  # noqa: E402  (frame lists)
+import replay_posting  # noqa: E402  (the flags, HTTP client, posting loop and exit codes)
 
 PROG = "bag_replay"
 
@@ -41,7 +41,7 @@ PROG = "bag_replay"
 POINT_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-class BagError(kr.ReplayError):
+class BagError(replay_posting.ReplayError):
     pass
 
 
@@ -343,22 +343,11 @@ class RosBag:
         self.bag.close()
 
 
-def post_scan(client, scan, points, stamp, pose, want_labels):
-    """kitti_replay's post_scan (503 retries, error answers) with this scan's body."""
-    return kr.post_scan(client, scan, points.astype("<f4").tobytes(), stamp, pose, want_labels)
-
-
-def write_labels(directory, scan, labels):
-    path = os.path.join(directory, "%06d.label" % scan)
-    with open(path, "wb") as f:
-        f.write(labels)
-
-
 def parse_args(argv):
     p = argparse.ArgumentParser(
         prog="bag_replay.py",
         description="Replay the PointCloud2 scans of a ROS 1 bag into terragrid-server.")
-    p.add_argument("--url", required=True, help="server, e.g. http://127.0.0.1:8080")
+    replay_posting.add_arguments(p)
     p.add_argument("--bag", required=True, metavar="FILE", help="the ROS 1 .bag")
     p.add_argument("--cloud-topic", metavar="T",
                    help="sensor_msgs/PointCloud2 topic (default: the bag's only one)")
@@ -375,31 +364,16 @@ def parse_args(argv):
     p.add_argument("--frames", metavar="LIST",
                    help="clouds to replay by index in the bag (0-based), e.g. 0-2 or 9-3,2-0 "
                         "(default: all)")
-    p.add_argument("--rate", type=float, default=1.0, metavar="R",
-                   help="playback speed as a multiple of the header stamps (2: twice as fast; "
-                        "0: as fast as the server answers; default 1)")
-    p.add_argument("--labels-out", metavar="DIR",
-                   help="write the server's labels, DIR/NNNNNN.label, one byte per point")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--token", metavar="T", default=os.environ.get("TERRAGRID_TOKEN") or None,
-                   help="bearer token (default: $TERRAGRID_TOKEN)")
-    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
-                   help="seconds to wait for an answer (default 60)")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    replay_posting.add_output_arguments(p, "the header stamps")
     args = p.parse_args(argv)
-    if not math.isfinite(args.rate) or args.rate < 0:
-        p.error("--rate must be a finite number >= 0")
-    if not math.isfinite(args.timeout) or args.timeout <= 0:
-        p.error("--timeout must be > 0")
+    replay_posting.check_arguments(p, args)
     if not math.isfinite(args.pose_tolerance) or args.pose_tolerance < 0:
         p.error("--pose-tolerance must be a finite number >= 0")
     return args
 
 
 def replay(args, out=sys.stdout, err=sys.stderr):
-    import json
-    if args.labels_out is not None and not os.path.isdir(args.labels_out):
-        raise BagError("--labels-out %s: not a folder" % args.labels_out)
+    replay_posting.check_labels_out(args)
     bag = RosBag(args.bag, args)
     try:
         try:
@@ -415,59 +389,27 @@ def replay(args, out=sys.stdout, err=sys.stderr):
                                % (scan, bag.topic, bag.count()))
         # --frames 0, 1, 2, … (the default): one pass over the clouds; any other order: by time.
         sequential = bag.in_order() if frames == list(range(len(frames))) else None
-        client = kr.ServerClient(args.url, args.token, args.timeout)
-        progress = kr.Progress(len(frames), err, enabled=not args.quiet)
-        processed, seg_ms = [], []
-        interrupted = False
-        stamps = {}
-        try:
-            for k, scan in enumerate(frames):
-                cloud = next(sequential, None) if sequential else bag.cloud(scan)
-                if cloud is None:
-                    raise BagError("%s: %s has fewer clouds than its index says"
-                                   % (args.bag, bag.topic))
-                points, stamp, ns, frame = cloud
-                if k == 0 and bag.odom is not None and bag.odom_frames and \
-                        frame not in bag.odom_frames and not args.quiet:
-                    err.write("%s: note: the odometry is of '%s', the clouds of '%s': the server "
-                              "needs pose.frame=base and the sensor->base extrinsic\n"
-                              % (PROG, "', '".join(sorted(bag.odom_frames)), frame))
-                stamps[scan] = stamp
-                pose = bag.pose(scan, ns, frame)
-                if args.rate > 0 and k > 0:
-                    gap = abs(stamp - stamps[frames[k - 1]]) / args.rate
-                    delay = last_send + gap - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                last_send = time.monotonic()
-                want = args.labels_out is not None
-                labels, ms, total_ms = post_scan(client, scan, points, stamp, pose, want)
-                if labels is not None:
-                    if len(labels) != len(points):
-                        raise BagError("scan %d: the server sent %d labels for %d points"
-                                       % (scan, len(labels), len(points)))
-                    write_labels(args.labels_out, scan, labels)
-                processed.append(scan)
-                if ms is not None:
-                    seg_ms.append(ms)
-                progress.update(scan, ms, total_ms)
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            progress.finish()
-            client.close()
+
+        def scan_at(k, scan):
+            cloud = next(sequential, None) if sequential else bag.cloud(scan)
+            if cloud is None:
+                raise BagError("%s: %s has fewer clouds than its index says"
+                               % (args.bag, bag.topic))
+            points, stamp, ns, frame = cloud
+            if k == 0 and bag.odom is not None and bag.odom_frames and \
+                    frame not in bag.odom_frames and not args.quiet:
+                err.write("%s: note: the odometry is of '%s', the clouds of '%s': the server "
+                          "needs pose.frame=base and the sensor->base extrinsic\n"
+                          % (PROG, "', '".join(sorted(bag.odom_frames)), frame))
+            return points.astype("<f4").tobytes(), len(points), stamp, bag.pose(scan, ns, frame)
+
+        processed, seg_ms, interrupted = replay_posting.post_scans(args, frames, scan_at, err=err)
     finally:
         bag.close()
     if interrupted:
         err.write("%s: interrupted after %d of %d scans\n" % (PROG, len(processed), len(frames)))
-    summary = {"bag": args.bag, "topic": bag.topic, "frames": processed,
-               "timing_ms": kr.timing_summary(seg_ms)}
-    if args.json:
-        out.write(json.dumps(summary) + "\n")
-    else:
-        t = summary["timing_ms"]
-        out.write("replayed %d scans; segmentation per scan (server) median %.2f ms, "
-                  "p90 %.2f ms, max %.2f ms\n" % (len(processed), t["median"], t["p90"], t["max"]))
+    replay_posting.write_summary(args, {"bag": args.bag, "topic": bag.topic}, processed, seg_ms,
+                                 out)
     out.flush()
     return 130 if interrupted else 0
 
@@ -476,7 +418,7 @@ def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         return replay(args)
-    except kr.ReplayError as e:
+    except replay_posting.ReplayError as e:
         sys.stderr.write("%s: %s\n" % (PROG, e))
         return e.code
     except KeyboardInterrupt:

@@ -11,16 +11,19 @@ Standard library and numpy only (runs with Debian's /usr/bin/python3).
 """
 
 import argparse
-import http.client
 import json
 import math
 import os
-import socket
 import sys
-import time
-import urllib.parse
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+# The HTTP client, the posting loop and the flags every replay client shares (names kept here
+# for the clients and tests that use them as kitti_replay.*).
+from replay_posting import (MAX_BUSY_TRIES, Progress, ReplayError, ServerClient,  # noqa: E402,F401
+                            pose_query, post_scan, timing_summary)
+import replay_posting  # noqa: E402
 
 PROG = "kitti_replay"
 
@@ -42,15 +45,6 @@ CLASS_NAMES = {
 # Label codes (ARCHITECTURE): 0 unclassified, 1 ground, 2 obstacle, 3 below-ground outlier.
 LABEL_UNCLASSIFIED, LABEL_GROUND, LABEL_OBSTACLE, LABEL_OUTLIER = 0, 1, 2, 3
 
-MAX_BUSY_TRIES = 10  # 503 answers in a row before giving up on a scan
-
-
-class ReplayError(Exception):
-    """A problem that ends the replay with a one-line message and an exit code."""
-
-    def __init__(self, message, code=1):
-        super().__init__(message)
-        self.code = code
 
 
 def class_name(semantic_class):
@@ -110,12 +104,6 @@ def rigid_product(a, b):
 
 def rows34(values):
     return [list(values[0:4]), list(values[4:8]), list(values[8:12])]
-
-
-def pose_query(m):
-    """The 16 row-major numbers, shortest round-trip text (the server reads them exactly)."""
-    flat = [x for row in m for x in row] + [0.0, 0.0, 0.0, 1.0]
-    return ",".join(repr(float(x)) for x in flat)
 
 
 def parse_finite_numbers(text, count):
@@ -330,23 +318,6 @@ class SegmentationMetrics:
         return {int(c): (int(self.ground[c]), int(self.obstacle[c])) for c in seen}
 
 
-def percentile(values, q):
-    """Linear interpolation between closest ranks, as terragrid-eval (0 for an empty list)."""
-    if not values:
-        return 0.0
-    v = sorted(values)
-    pos = q * (len(v) - 1.0)
-    lo = int(pos)
-    hi = min(lo + 1, len(v) - 1)
-    return v[lo] + (pos - lo) * (v[hi] - v[lo])
-
-
-def timing_summary(values):
-    """median, p90 and max in ms of the server's segmentation time per scan."""
-    return {"median": percentile(values, 0.5), "p90": percentile(values, 0.9),
-            "max": max(values) if values else 0.0}
-
-
 def result_object(sequence, frames, evaluated, metrics, seg_ms):
     per_class = {}
     for c, (g, o) in sorted(metrics.per_class().items()):
@@ -395,231 +366,23 @@ def format_table(result):
 
 
 # ----------------------------------------------------------------------------------------------
-# HTTP.
-
-class ServerClient:
-    def __init__(self, url, token=None, timeout=60.0):
-        parsed = urllib.parse.urlsplit(url)
-        if parsed.scheme not in ("http", "https") or not parsed.hostname:
-            raise ReplayError("--url %s: expected http://HOST:PORT" % url)
-        self.url = url.rstrip("/")
-        self.scheme = parsed.scheme
-        self.host = parsed.hostname
-        try:
-            self.port = parsed.port
-        except ValueError:
-            raise ReplayError("--url %s: bad port" % url)
-        self.prefix = parsed.path.rstrip("/")
-        self.token = token
-        self.timeout = timeout
-        self.conn = None
-
-    def _connect(self):
-        cls = http.client.HTTPSConnection if self.scheme == "https" else http.client.HTTPConnection
-        self.conn = cls(self.host, self.port, timeout=self.timeout)
-
-    def close(self):
-        if self.conn is not None:
-            self.conn.close()
-            self.conn = None
-
-    def request(self, method, path, body=None, headers=None):
-        """One request on a kept-alive connection; (status, headers, body). A connection that
-        the server closed between requests is reopened once; an unreachable server is exit 2."""
-        headers = dict(headers or {})
-        if self.token:
-            headers["Authorization"] = "Bearer " + self.token
-        for attempt in (1, 2):
-            if self.conn is None:
-                self._connect()
-            try:
-                self.conn.request(method, self.prefix + path, body=body, headers=headers)
-                response = self.conn.getresponse()
-                data = response.read()
-                if response.getheader("Connection", "").lower() == "close":
-                    self.close()
-                return response.status, response, data
-            except (http.client.RemoteDisconnected, BrokenPipeError, ConnectionResetError) as e:
-                self.close()
-                if attempt == 2:
-                    raise ReplayError("%s: the server closed the connection (%s)"
-                                      % (self.url, e.__class__.__name__), code=2)
-            except ConnectionRefusedError:
-                self.close()
-                raise ReplayError("cannot connect to %s: connection refused "
-                                  "(is terragrid-server running?)" % self.url, code=2)
-            except socket.timeout:
-                self.close()
-                raise ReplayError("%s: no answer within %.0f s" % (self.url, self.timeout), code=2)
-            except OSError as e:
-                self.close()
-                raise ReplayError("cannot connect to %s: %s" % (self.url, e.strerror or e), code=2)
-        raise AssertionError("unreachable")
-
-
-def error_message(status, response, data):
-    """The server's {"error": {"code", "message"}}, or the start of whatever it sent."""
-    try:
-        err = json.loads(data.decode("utf-8"))["error"]
-        return "%d %s: %s" % (status, err.get("code", ""), err.get("message", ""))
-    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError):
-        text = data[:200].decode("utf-8", "replace").strip()
-        return "%d %s%s" % (status, response.reason, (": " + text) if text else "")
-
-
-def header_float(response, name):
-    value = response.getheader(name)
-    if value is None:
-        return None
-    try:
-        v = float(value)
-    except ValueError:
-        return None
-    return v if math.isfinite(v) else None
-
-
-def post_scan(client, scan, body, stamp, pose, want_labels, sleep=time.sleep):
-    """POSTs one scan; retries 503 after Retry-After. Returns (labels or None, seg ms, total ms)."""
-    query = urllib.parse.urlencode({"fields": "xyzi", "stamp": repr(float(stamp)),
-                                    "pose": pose_query(pose)}, safe=",")
-    headers = {"Content-Type": "application/octet-stream",
-               "Accept": "application/octet-stream" if want_labels else "application/json"}
-    for attempt in range(1, MAX_BUSY_TRIES + 1):
-        status, response, data = client.request("POST", "/api/v1/scans?" + query, body, headers)
-        if status == 503:
-            if attempt == MAX_BUSY_TRIES:
-                raise ReplayError("scan %d: server still busy after %d tries (%s)"
-                                  % (scan, MAX_BUSY_TRIES, error_message(status, response, data)))
-            wait = header_float(response, "Retry-After")
-            sleep(min(max(wait if wait is not None else 1.0, 0.05), 30.0))
-            continue
-        if status >= 400:
-            raise ReplayError("scan %d: %s" % (scan, error_message(status, response, data)))
-        if status != 200:
-            raise ReplayError("scan %d: unexpected answer %d %s" % (scan, status, response.reason))
-        seg_ms = header_float(response, "X-Segmentation-Ms")
-        total_ms = header_float(response, "X-Total-Ms")
-        if want_labels:
-            return data, seg_ms, total_ms
-        try:
-            answer = json.loads(data.decode("utf-8"))
-        except (ValueError, UnicodeDecodeError):
-            answer = {}
-        if seg_ms is None and isinstance(answer, dict):
-            seg_ms = _find_number(answer, ("segmentation_ms", "segmentation"))
-        if total_ms is None and isinstance(answer, dict):
-            total_ms = _find_number(answer, ("total_ms", "total"))
-        return None, seg_ms, total_ms
-    raise AssertionError("unreachable")
-
-
-def _find_number(obj, names):
-    for name in names:
-        v = obj.get(name)
-        if isinstance(v, (int, float)):
-            return float(v)
-    for v in obj.values():
-        if isinstance(v, dict):
-            found = _find_number(v, names)
-            if found is not None:
-                return found
-    return None
-
-
-# ----------------------------------------------------------------------------------------------
-# Progress on stderr: one updating line on a terminal, plain lines (at most one a second)
-# otherwise.
-
-class Progress:
-    def __init__(self, total, stream=sys.stderr, enabled=True):
-        self.total = total
-        self.stream = stream
-        self.enabled = enabled
-        self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
-        self.start = time.monotonic()
-        self.last_print = 0.0
-        self.done = 0
-        self.seg_ms = []
-        self.total_ms = []
-        self.shown = False
-
-    def update(self, scan, seg_ms, total_ms):
-        self.done += 1
-        if seg_ms is not None:
-            self.seg_ms.append(seg_ms)
-        if total_ms is not None:
-            self.total_ms.append(total_ms)
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        final = self.done == self.total
-        if not final and now - self.last_print < (0.1 if self.tty else 1.0):
-            return
-        self.last_print = now
-        elapsed = max(now - self.start, 1e-9)
-        rate = self.done / elapsed
-        eta = (self.total - self.done) / rate if rate > 0 else 0.0
-        mean = lambda v: "%.1f" % (sum(v) / len(v)) if v else "?"
-        line = ("%d/%d scans (last %06d)  %.1f scans/s  server ms/scan: segmentation %s, "
-                "total %s  ETA %s" % (self.done, self.total, scan, rate, mean(self.seg_ms),
-                                      mean(self.total_ms), _duration(eta)))
-        if self.tty:
-            self.stream.write("\r\x1b[K" + line)
-            if final:
-                self.stream.write("\n")
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def finish(self):
-        if self.tty and self.shown and self.done != self.total:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _duration(seconds):
-    seconds = int(round(seconds))
-    if seconds < 60:
-        return "%ds" % seconds
-    if seconds < 3600:
-        return "%dm%02ds" % divmod(seconds, 60)
-    h, rest = divmod(seconds, 3600)
-    return "%dh%02dm" % (h, rest // 60)
-
-
-# ----------------------------------------------------------------------------------------------
 
 def parse_args(argv):
     p = argparse.ArgumentParser(
         prog="kitti_replay.py",
         description="Replay a SemanticKITTI sequence into terragrid-server and score the labels.")
-    p.add_argument("--url", required=True, help="server, e.g. http://127.0.0.1:8080")
+    replay_posting.add_arguments(p)
     p.add_argument("--sequence", required=True, metavar="DIR",
                    help="SemanticKITTI sequence folder (velodyne/, labels/, poses.txt, calib.txt, times.txt)")
     p.add_argument("--frames", metavar="LIST",
                    help="scans to replay in this order, e.g. 0-2 or 9-3,2-0 (default: all)")
     p.add_argument("--eval", metavar="LIST", dest="eval_list",
                    help="which replayed scans are scored (default: every replayed scan with labels)")
-    p.add_argument("--rate", type=float, default=1.0, metavar="R",
-                   help="playback speed as a multiple of times.txt (2: twice as fast; 0: as fast "
-                        "as the server answers; default 1)")
     p.add_argument("--evaluate", action="store_true",
                    help="ask for the labels and score them against labels/")
-    p.add_argument("--labels-out", metavar="DIR",
-                   help="write the server's labels, DIR/NNNNNN.label, one byte per point (as "
-                        "terragrid-eval --predictions-out)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--token", metavar="T", default=os.environ.get("TERRAGRID_TOKEN") or None,
-                   help="bearer token (default: $TERRAGRID_TOKEN)")
-    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
-                   help="seconds to wait for an answer (default 60)")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    replay_posting.add_output_arguments(p, "times.txt")
     args = p.parse_args(argv)
-    if not math.isfinite(args.rate) or args.rate < 0:
-        p.error("--rate must be a finite number >= 0")
-    if not math.isfinite(args.timeout) or args.timeout <= 0:
-        p.error("--timeout must be > 0")
+    replay_posting.check_arguments(p, args)
     return args
 
 
@@ -665,66 +428,33 @@ def plan(args, sequence):
     return frames, evaluated, points
 
 
-def write_labels(directory, scan, labels):
-    try:
-        with open(os.path.join(directory, "%06d.label" % scan), "wb") as f:
-            f.write(labels)
-    except OSError as e:
-        raise ReplayError("--labels-out %s: cannot write (%s)" % (directory, e.strerror or e))
-
-
 def replay(args, out=sys.stdout, err=sys.stderr):
-    labels_out = getattr(args, "labels_out", None)
-    if labels_out is not None and not os.path.isdir(labels_out):
-        raise ReplayError("--labels-out %s: not a folder" % labels_out)
+    replay_posting.check_labels_out(args)
     sequence = KittiSequence(args.sequence)
     frames, planned_eval, points = plan(args, sequence)
     to_score = set(planned_eval)
     # A scan replayed more than once is scored at its last replay (as terragrid-eval does).
     last_index = {scan: k for k, scan in enumerate(frames)}
-    client = ServerClient(args.url, args.token, args.timeout)
     metrics = SegmentationMetrics()
-    processed, scored, seg_ms = [], set(), []
-    progress = Progress(len(frames), err, enabled=not args.quiet)
-    interrupted = False
-    try:
-        for k, scan in enumerate(frames):
-            if args.rate > 0 and k > 0:
-                # Pace by the recorded gap (absolute: a range may run down), never catching up.
-                gap = abs(sequence.time(scan) - sequence.time(frames[k - 1])) / args.rate
-                delay = last_send + gap - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            last_send = time.monotonic()
-            body = sequence.read_scan(scan)
-            if len(body) // 16 != points[scan]:
-                raise ReplayError("%s: changed size while replaying" % sequence.scan_path(scan))
-            labels, ms, total_ms = post_scan(client, scan, body, sequence.time(scan),
-                                             sequence.pose(scan),
-                                             args.evaluate or labels_out is not None)
-            processed.append(scan)
-            if ms is not None:
-                seg_ms.append(ms)
-            if labels is not None:
-                if len(labels) != points[scan]:
-                    raise ReplayError("scan %d: the server sent %d labels for %d points"
-                                      % (scan, len(labels), points[scan]))
-                if labels_out is not None:
-                    write_labels(labels_out, scan, labels)
-                if scan in to_score and last_index[scan] == k:
-                    classes = sequence.read_classes(scan, points[scan])
-                    try:
-                        metrics.add_scan(np.frombuffer(labels, dtype=np.uint8), classes)
-                    except ValueError as e:
-                        raise ReplayError("scan %d: the server's labels: %s" % (scan, e))
-                    scored.add(scan)
-            progress.update(scan, ms, total_ms)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        progress.finish()
-        client.close()
+    scored = set()
 
+    def scan_at(k, scan):
+        body = sequence.read_scan(scan)
+        if len(body) // 16 != points[scan]:
+            raise ReplayError("%s: changed size while replaying" % sequence.scan_path(scan))
+        return body, points[scan], sequence.time(scan), sequence.pose(scan)
+
+    def score(k, scan, labels):
+        if scan in to_score and last_index[scan] == k:
+            classes = sequence.read_classes(scan, points[scan])
+            try:
+                metrics.add_scan(np.frombuffer(labels, dtype=np.uint8), classes)
+            except ValueError as e:
+                raise ReplayError("scan %d: the server's labels: %s" % (scan, e))
+            scored.add(scan)
+
+    processed, seg_ms, interrupted = replay_posting.post_scans(
+        args, frames, scan_at, want_labels=args.evaluate, on_labels=score, err=err)
     if interrupted:
         err.write("%s: interrupted after %d of %d scans\n" % (PROG, len(processed), len(frames)))
     if args.evaluate:
@@ -735,15 +465,8 @@ def replay(args, out=sys.stdout, err=sys.stderr):
         else:
             out.write(format_table(result) + "\n")
     else:
-        summary = {"sequence": sequence.directory, "frames": processed,
-                   "timing_ms": timing_summary(seg_ms)}
-        if args.json:
-            out.write(json.dumps(summary) + "\n")
-        else:
-            t = summary["timing_ms"]
-            out.write("replayed %d scans; segmentation per scan (server) median %.2f ms, "
-                      "p90 %.2f ms, max %.2f ms\n" % (len(processed), t["median"], t["p90"],
-                                                      t["max"]))
+        replay_posting.write_summary(args, {"sequence": sequence.directory}, processed, seg_ms,
+                                     out)
     out.flush()
     return 130 if interrupted else 0
 

@@ -14,139 +14,19 @@
 // negative correlation), which a fixed or blank image cannot do. Screenshots go to the artefacts
 // folder (geo_view.png: what a person sees, hillshade over the coloured heights). Prints "N passed, N failed" last; "skipped: ..." and exit 0 without Chromium,
 // playwright-core, maplibre-gl or any scans.
-import { spawn } from 'node:child_process';
-import { createRequire } from 'node:module';
-import fs from 'node:fs';
 import path from 'node:path';
-import os from 'node:os';
+import { check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
-const CHROMIUM = '/usr/bin/chromium';
 const SCANS = [0, 1, 2, 3, 4, 5];
 const VIEWPORT = { width: 640, height: 520 }; // SwiftShader draws every pixel on the CPU
 const ANCHOR = { lat: 48.137, lon: 11.575, alt: 520, heading: 60 };
-const patient = (ms) => 3 * ms; // a loaded 2-core machine
 
-const args = {};
-{
-  const argv = process.argv.slice(2);
-  for (let i = 0; i < argv.length; ++i) {
-    if (!argv[i].startsWith('--')) throw new Error(`unexpected argument ${argv[i]}`);
-    args[argv[i].slice(2)] = argv[++i];
-  }
-}
-const skip = (reason) => {
-  console.log(`skipped: ${reason}`);
-  process.exit(0);
-};
-let passed = 0;
-let failed = 0;
-const t0 = Date.now();
-const elapsed = () => `${((Date.now() - t0) / 1000).toFixed(1)} s`;
-function check(name, ok, detail = '') {
-  if (ok) passed += 1;
-  else failed += 1;
-  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}${detail ? ` (${detail})` : ''} [${elapsed()}]`);
-  return ok;
-}
-
-for (const k of ['server', 'web', 'shared', 'artifacts']) {
-  if (!args[k]) {
-    console.error(`usage: geo_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR (missing --${k})`);
-    process.exit(2);
-  }
-}
-const hasScans = (dir) => dir && fs.existsSync(path.join(dir, 'velodyne', '000000.bin'));
-let sequence = path.join(args.shared, 'data', 'semantickitti', 'sequences', '00');
-if (!fs.existsSync(CHROMIUM)) skip(`${CHROMIUM} not installed`);
-if (!hasScans(sequence)) {
-  if (!hasScans(args['fallback-sequence'])) skip(`no KITTI scans under ${sequence} and no --fallback-sequence`);
-  sequence = args['fallback-sequence'];
-}
-console.log(`scans from ${sequence}`);
-const web = path.resolve(args.web);
-if (!fs.existsSync(path.join(web, 'node_modules/maplibre-gl/dist/maplibre-gl.js')))
-  skip(`maplibre-gl not installed in ${web}/node_modules (run npm ci in web/)`);
-let chromium;
-try {
-  ({ chromium } = createRequire(path.join(web, 'package.json'))('playwright-core'));
-} catch (err) {
-  skip(`playwright-core not installed in ${web}/node_modules: ${err.message}`);
-}
-fs.mkdirSync(args.artifacts, { recursive: true });
-
-// ------------------------------------------------------------- KITTI poses (as viewer_test.mjs)
-function readMatrices(file, prefix) {
-  return fs.readFileSync(file, 'utf8').split('\n')
-    .filter((l) => l.trim() && (!prefix || l.startsWith(prefix)))
-    .map((l) => [...l.replace(prefix || '', '').trim().split(/\s+/).map(Number), 0, 0, 0, 1]);
-}
-const mul = (a, b) => {
-  const c = new Array(16).fill(0);
-  for (let r = 0; r < 4; ++r) for (let k = 0; k < 4; ++k) for (let col = 0; col < 4; ++col) c[4 * r + col] += a[4 * r + k] * b[4 * k + col];
-  return c;
-};
-const invRigid = (m) => {
-  const r = [m[0], m[4], m[8], m[1], m[5], m[9], m[2], m[6], m[10]];
-  const t = [m[3], m[7], m[11]];
-  const ti = [0, 1, 2].map((i) => -(r[3 * i] * t[0] + r[3 * i + 1] * t[1] + r[3 * i + 2] * t[2]));
-  return [r[0], r[1], r[2], ti[0], r[3], r[4], r[5], ti[1], r[6], r[7], r[8], ti[2], 0, 0, 0, 1];
-};
-const Tr = readMatrices(path.join(sequence, 'calib.txt'), 'Tr:')[0];
-const poses = readMatrices(path.join(sequence, 'poses.txt'));
-const veloPose = (i) => mul(mul(invRigid(Tr), poses[i]), Tr);
-
-// ------------------------------------------------------------------------------------ server
-const dataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'terragrid-geo-'));
-let server = null;
+const args = parseArgs(process.argv.slice(2));
+const { sequence, web, chromium } = prepare('geo_test.mjs', args, ['node_modules/maplibre-gl/dist/maplibre-gl.js']);
+const veloPose = kittiPoses(sequence);
+const server = new Server(args.server, web, ['map.geo.mode=origin', `map.geo.origin.lat_deg=${ANCHOR.lat}`,
+  `map.geo.origin.lon_deg=${ANCHOR.lon}`, `map.geo.origin.alt_m=${ANCHOR.alt}`, `map.geo.origin.heading_deg=${ANCHOR.heading}`]);
 let base = null;
-function startServer() {
-  const set = (kv) => ['--set', kv];
-  const argv = ['--port', '0', ...set(`server.web_dir=${web}`), ...set(`server.data_dir=${dataDir}`),
-    ...set('map.geo.mode=origin'), ...set(`map.geo.origin.lat_deg=${ANCHOR.lat}`),
-    ...set(`map.geo.origin.lon_deg=${ANCHOR.lon}`), ...set(`map.geo.origin.alt_m=${ANCHOR.alt}`),
-    ...set(`map.geo.origin.heading_deg=${ANCHOR.heading}`)];
-  return new Promise((resolve, reject) => {
-    server = spawn(args.server, argv, { stdio: ['ignore', 'pipe', 'pipe'] });
-    let out = '';
-    const timer = setTimeout(() => reject(new Error(`server printed no URL in 60 s: ${out}`)), 60000);
-    server.stdout.on('data', (d) => {
-      out += d;
-      const m = out.match(/http:\/\/127\.0\.0\.1:(\d+)/);
-      if (m && !base) {
-        clearTimeout(timer);
-        base = `http://127.0.0.1:${m[1]}`;
-        resolve();
-      }
-    });
-    let errors = '';
-    server.stderr.on('data', (d) => (errors = (errors + d).slice(-4000)));
-    server.on('exit', (code, signal) => {
-      clearTimeout(timer);
-      if (!base) reject(new Error(`server exited (${code ?? signal}) before listening: ${errors}`));
-    });
-  });
-}
-function stopServer() {
-  if (server && server.exitCode === null) server.kill('SIGTERM');
-  fs.rmSync(dataDir, { recursive: true, force: true });
-}
-async function postScan(i) {
-  const body = fs.readFileSync(path.join(sequence, 'velodyne', `${String(i).padStart(6, '0')}.bin`));
-  const pose = veloPose(i).map((v) => v.toPrecision(12)).join(',');
-  const r = await fetch(`${base}/api/v1/scans?fields=xyzi&pose=${pose}`, {
-    method: 'POST', body, headers: { 'Content-Type': 'application/octet-stream' },
-  });
-  if (!r.ok) throw new Error(`POST scan ${i}: ${r.status} ${await r.text()}`);
-}
-async function waitProcessed(count) {
-  const until = Date.now() + patient(60000);
-  for (;;) {
-    const s = await (await fetch(`${base}/api/v1/status`)).json();
-    if (s.scans_processed >= count && s.ingest_queue_depth === 0) return s;
-    if (Date.now() > until) throw new Error(`scans not processed: ${JSON.stringify(s)}`);
-    await new Promise((r) => setTimeout(r, 200));
-  }
-}
 
 // ------------------------------------------------------------------------ screenshot analysis
 // The screenshot's PNG decoded by Chromium itself (an <img> drawn into a 2-D canvas): per pixel
@@ -200,37 +80,22 @@ const waitIdle = (page) => page.evaluate(() => new Promise((resolve) => {
 
 // --------------------------------------------------------------------------------------- run
 async function run() {
-  await startServer();
-  for (const i of SCANS) await postScan(i);
-  const status = await waitProcessed(SCANS.length);
+  base = await server.start();
+  for (const i of SCANS) await server.postScan(sequence, veloPose, i);
+  const status = await server.waitSettled(SCANS.length, { octree: false, timeoutMs: patient(60000) });
   console.log(`server at ${base}, ${status.scans_processed} scans [${elapsed()}]`);
   const tj = await (await fetch(`${base}/api/v1/terrain/mercator/tiles.json?encoding=terrarium&min_confidence=0.1`)).json();
 
   // SwiftShader: WebGL in software, no GPU needed (MapLibre needs WebGL 2).
-  const browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update',
-      '--no-first-run', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-  });
+  const browser = await launchBrowser(chromium, ['--use-angle=swiftshader', '--enable-unsafe-swiftshader']);
   try {
     const page = await browser.newPage({ viewport: VIEWPORT });
-    const consoleErrors = [];
-    page.on('console', (m) => {
-      if (m.type() !== 'error') return;
-      const where = m.location().url || '';
-      // MapLibre asks for tiles next to the map that have no terrain: 404 is the documented answer.
-      if (/status of 404/.test(m.text()) && /\/terrain\/mercator\/\d+\/\d+\/\d+\.png/.test(where)) return;
-      consoleErrors.push(`${m.text()} @ ${where}`);
-    });
-    page.on('pageerror', (e) => consoleErrors.push(`page error: ${e.message}`));
+    // MapLibre asks for tiles next to the map that have no terrain: 404 is the documented answer.
+    const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/mercator\/\d+\/\d+\/\d+\.png/.test(where));
     const tiles = [];
-    const offline = [];
     page.on('response', (r) => {
       const m = r.url().match(/\/api\/v1\/terrain\/mercator\/(\d+)\/(\d+)\/(\d+)\.png\?(.*)$/);
       if (m) tiles.push({ z: +m[1], x: +m[2], y: +m[3], status: r.status(), query: m[4] });
-    });
-    page.on('request', (r) => {
-      if (!r.url().startsWith(base) && !/^(data|blob):/.test(r.url())) offline.push(r.url());
     });
 
     await page.goto(`${base}/geo.html`, { waitUntil: 'load' });
@@ -305,14 +170,13 @@ async function run() {
 
 const watchdog = setTimeout(() => {
   console.log('FAIL the test did not finish in 280 s');
-  stopServer();
+  server.stop();
   process.exit(1);
 }, 280000);
 run()
   .catch((err) => check('test ran', false, err.stack || String(err)))
   .finally(() => {
     clearTimeout(watchdog);
-    stopServer();
-    console.log(`${passed} passed, ${failed} failed`);
-    process.exit(failed === 0 && passed > 0 ? 0 : 1);
+    server.stop();
+    finish();
   });

@@ -14,205 +14,36 @@
 // the artefacts folder. Exits non-zero on failure; prints "N passed, N failed" last; prints
 // "skipped: ..." and exits 0 when Chromium, playwright-core or both the shared data and the
 // fallback sequence are absent.
-import { spawn } from 'node:child_process';
-import { createRequire } from 'node:module';
-import fs from 'node:fs';
 import path from 'node:path';
-import os from 'node:os';
+import { check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
-const args = parseArgs(process.argv.slice(2));
-const CHROMIUM = '/usr/bin/chromium';
+const args = parseArgs(process.argv.slice(2), ['keep-server']);
 const SCANS_BEFORE = [0, 1, 2, 3, 4]; // posted before the page opens
 const SCAN_LIVE = 5; // posted while the page is open
 const VIEWPORT = { width: 1500, height: 850 };
-// Waits are for a loaded 2-core machine (ctest -j2 beside the other suites), not for speed.
-const patient = (ms) => 3 * ms;
 
-function parseArgs(argv) {
-  const out = {};
-  for (let i = 0; i < argv.length; ++i) {
-    const a = argv[i];
-    if (!a.startsWith('--')) throw new Error(`unexpected argument ${a}`);
-    const key = a.slice(2);
-    if (key === 'keep-server') out[key] = true;
-    else out[key] = argv[++i];
-  }
-  return out;
-}
-
-function skip(reason) {
-  console.log(`skipped: ${reason}`);
-  process.exit(0);
-}
-
-// ---------------------------------------------------------------------------------- results
-let passed = 0;
-let failed = 0;
-const t0 = Date.now();
-const elapsed = () => `${((Date.now() - t0) / 1000).toFixed(1)} s`;
-function check(name, ok, detail = '') {
-  if (ok) {
-    passed += 1;
-    console.log(`ok   ${name}${detail ? ` (${detail})` : ''} [${elapsed()}]`);
-  } else {
-    failed += 1;
-    console.log(`FAIL ${name}${detail ? `: ${detail}` : ''} [${elapsed()}]`);
-  }
-  return ok;
-}
-
-// ------------------------------------------------------------------------------ preconditions
-for (const k of ['server', 'web', 'shared', 'artifacts']) {
-  if (!args[k]) {
-    console.error(`usage: viewer_test.mjs --server BIN --web DIR --shared DIR --artifacts DIR (missing --${k})`);
-    process.exit(2);
-  }
-}
-const hasScans = (dir) => dir && fs.existsSync(path.join(dir, 'velodyne', '000000.bin'));
-let sequence = path.join(args.shared, 'data', 'semantickitti', 'sequences', '00');
-if (!fs.existsSync(CHROMIUM)) skip(`${CHROMIUM} not installed`);
-if (!hasScans(sequence)) {
-  if (!hasScans(args['fallback-sequence'])) skip(`no KITTI scans under ${sequence} and no --fallback-sequence`);
-  console.log(`no KITTI scans under ${sequence}: running on the simulated drive ${args['fallback-sequence']}`);
-  sequence = args['fallback-sequence'];
-}
-if (!fs.existsSync(args.server)) {
-  console.error(`terragrid-server not found at ${args.server}`);
-  process.exit(1);
-}
-let chromium;
-try {
-  ({ chromium } = createRequire(path.join(path.resolve(args.web), 'package.json'))('playwright-core'));
-} catch (err) {
-  skip(`playwright-core not installed in ${args.web}/node_modules (run npm ci in web/): ${err.message}`);
-}
-fs.mkdirSync(args.artifacts, { recursive: true });
-
-// ------------------------------------------------------------------------------- KITTI poses
-function readMatrices(file, prefix) {
-  return fs
-    .readFileSync(file, 'utf8')
-    .split('\n')
-    .filter((l) => l.trim() && (!prefix || l.startsWith(prefix)))
-    .map((l) => l.replace(prefix || '', '').trim().split(/\s+/).map(Number))
-    .map((v) => {
-      if (v.length !== 12 || !v.every(Number.isFinite)) throw new Error(`bad 3x4 matrix in ${file}`);
-      return [...v, 0, 0, 0, 1];
-    });
-}
-const mul = (a, b) => {
-  const c = new Array(16).fill(0);
-  for (let r = 0; r < 4; ++r) for (let k = 0; k < 4; ++k) for (let col = 0; col < 4; ++col) c[4 * r + col] += a[4 * r + k] * b[4 * k + col];
-  return c;
-};
-// Inverse of a rigid 4x4 transform [R t; 0 1]: [Rᵀ −Rᵀt; 0 1].
-const invRigid = (m) => {
-  const r = [m[0], m[4], m[8], m[1], m[5], m[9], m[2], m[6], m[10]];
-  const t = [m[3], m[7], m[11]];
-  const ti = [0, 1, 2].map((i) => -(r[3 * i] * t[0] + r[3 * i + 1] * t[1] + r[3 * i + 2] * t[2]));
-  return [r[0], r[1], r[2], ti[0], r[3], r[4], r[5], ti[1], r[6], r[7], r[8], ti[2], 0, 0, 0, 1];
-};
-const Tr = readMatrices(path.join(sequence, 'calib.txt'), 'Tr:')[0];
-const poses = readMatrices(path.join(sequence, 'poses.txt'));
-const veloPose = (i) => mul(mul(invRigid(Tr), poses[i]), Tr);
-
-// ------------------------------------------------------------------------------------ server
-const dataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'terragrid-browser-'));
-let server = null;
+const { sequence, web, chromium } = prepare('viewer_test.mjs', args);
+const veloPose = kittiPoses(sequence);
+const server = new Server(args.server, web, [], { echo: true });
 let base = null;
-
-function startServer() {
-  return new Promise((resolve, reject) => {
-    const argv = ['--port', '0', '--set', `server.web_dir=${path.resolve(args.web)}`, '--set', `server.data_dir=${dataDir}`];
-    server = spawn(args.server, argv, { stdio: ['ignore', 'pipe', 'pipe'] });
-    let out = '';
-    const timer = setTimeout(() => reject(new Error(`server printed no URL in 60 s; stdout: ${out}`)), 60000);
-    server.stdout.on('data', (d) => {
-      out += d;
-      const m = out.match(/https?:\/\/(127\.0\.0\.1|localhost|\[::1\]):(\d+)/);
-      if (m && !base) {
-        clearTimeout(timer);
-        base = `http://127.0.0.1:${m[2]}`;
-        resolve(base);
-      }
-    });
-    server.stderr.on('data', (d) => process.stderr.write(`[server] ${d}`));
-    server.on('exit', (code, signal) => {
-      clearTimeout(timer);
-      if (!base) reject(new Error(`server exited (${code ?? signal}) before listening; stdout: ${out}`));
-    });
-  });
-}
-
-function stopServer() {
-  if (server && server.exitCode === null) server.kill('SIGTERM');
-  fs.rmSync(dataDir, { recursive: true, force: true });
-}
-
-async function api(route, init) {
-  const r = await fetch(`${base}/api/v1/${route}`, init);
-  return r;
-}
-async function apiJson(route) {
-  const r = await api(route);
-  if (!r.ok) throw new Error(`GET ${route}: ${r.status} ${await r.text()}`);
-  return r.json();
-}
-
+const api = (route, init) => server.api(route, init);
+const apiJson = (route) => server.apiJson(route);
 // `vehicle`: a named vehicle (POST /scans?vehicle=), driving the scan shifted by `dx` metres in x.
-async function postScan(i, vehicle = null, dx = 0) {
-  const name = String(i).padStart(6, '0');
-  const body = fs.readFileSync(path.join(sequence, 'velodyne', `${name}.bin`));
-  const m = veloPose(i);
-  m[3] += dx; // row-major: x translation
-  const pose = m.map((v) => v.toPrecision(12)).join(',');
-  const who = vehicle ? `&vehicle=${encodeURIComponent(vehicle)}` : '';
-  const r = await api(`scans?fields=xyzi&pose=${pose}${who}`, {
-    method: 'POST',
-    body,
-    headers: { 'Content-Type': 'application/octet-stream' },
-  });
-  const text = await r.text();
-  if (!r.ok) throw new Error(`POST scan ${name}: ${r.status} ${text}`);
-  return JSON.parse(text);
-}
-
+const postScan = (i, vehicle = null, dx = 0) => server.postScan(sequence, veloPose, i, { vehicle, dx });
 // Waits until every posted scan is segmented and in the octree.
-async function waitSettled(scans, timeoutMs = 240000) {
-  const until = Date.now() + timeoutMs;
-  for (;;) {
-    const s = await apiJson('status');
-    if (s.scans_processed >= scans && s.ingest_queue_depth === 0 && s.octree_queue_depth === 0 && s.octree_lag_scans === 0) return s;
-    if (Date.now() > until) throw new Error(`server not settled after ${timeoutMs / 1000} s: ${JSON.stringify(s)}`);
-    await new Promise((r) => setTimeout(r, 250));
-  }
-}
+const waitSettled = (scans) => server.waitSettled(scans);
 
 // ------------------------------------------------------------------------------------- tests
 async function run() {
-  await startServer();
+  base = await server.start();
   console.log(`server at ${base}`);
   let status;
   let clickedAt = null; // the map position of the click on a known cell
-  const browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-background-networking', '--disable-component-update', '--no-first-run', '--disable-sync', '--disable-quic'],
-  });
+  const browser = await launchBrowser(chromium);
   try {
     const page = await browser.newPage({ viewport: VIEWPORT });
-    const consoleErrors = [];
-    const allowed404 = []; // the deliberate click outside the grid
-    page.on('console', (m) => {
-      if (m.type() !== 'error') return;
-      const where = m.location().url || '';
-      if (/status of 404/.test(m.text()) && /\/terrain\/height\?/.test(where)) allowed404.push(where);
-      else consoleErrors.push(`${m.text()} @ ${where}`);
-    });
-    page.on('pageerror', (e) => consoleErrors.push(`page error: ${e.message}`));
-    const offline = [];
-    page.on('request', (r) => {
-      if (!r.url().startsWith(base) && !r.url().startsWith('data:')) offline.push(r.url());
-    });
+    // The deliberate click outside the grid is a 404 of /terrain/height.
+    const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/height\?/.test(where));
 
     // The operator opens the page before the vehicle sends anything.
     await page.goto(`${base}/`, { waitUntil: 'load' });
@@ -712,8 +543,7 @@ try {
 } catch (err) {
   check('test ran to the end', false, err.stack || String(err));
 } finally {
-  if (!args['keep-server']) stopServer();
+  if (!args['keep-server']) server.stop();
 }
 console.log(`artefacts: ${path.resolve(args.artifacts)}/viewer_map.png, viewer_3d.png`);
-console.log(`${passed} passed, ${failed} failed`);
-process.exit(failed === 0 ? 0 : 1);
+finish();

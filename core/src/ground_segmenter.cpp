@@ -7,6 +7,7 @@
 #include <limits>
 #include <numeric>
 
+#include "cell_statistics.hpp"
 #include "patch_sums.hpp"
 #include "patch_update.hpp"
 #include "point_classification.hpp"
@@ -23,17 +24,9 @@ namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr float kFloatMin = std::numeric_limits<float>::min();
 
-// A cell's running statistics (ALGORITHM 3.1 step 4), together so a point touches one line.
-struct CellStats {
-  float count, mean, m2, min_z;
-};
-constexpr CellStats kNoStats = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
-
 // Points per block of the rasterization pass: the block's records stay in L1 between indexing
 // and statistics.
 constexpr std::size_t kBlockPoints = 1024;
-// How far ahead the statistics pass asks for a point's cell.
-constexpr std::size_t kPrefetchAhead = 16;
 
 using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point start) {
@@ -353,120 +346,6 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
       leave);
 }
 
-namespace {
-
-// ALGORITHM 3.1 step 4 for a run of points: Welford per cell in input order (Appendix A.5).
-// A cell's statistics stay in registers while consecutive points fall into it (a ring sweeps
-// through a near cell point after point); the floats are those of updating memory point by point.
-// Cells seen for the first time are appended to `touched`. With `moments` (the terragrid mode)
-// the same pass adds each point's plane moments (TerrainPatchFit), kept in registers alike.
-class StatsAccumulator {
- public:
-  StatsAccumulator(CellStats* stats, int* touched, float origin_z, int cell_lo, int cell_hi,
-                   PlaneMoments* moments = nullptr, const PlaneFrame& frame = {})
-      : stats_(stats),
-        touched_(touched),
-        oz_(origin_z),
-        lo_(cell_lo),
-        hi_(cell_hi),
-        moments_(moments),
-        frame_(frame) {}
-
-  // Adds the kStatistics points of [lo, hi) whose cell is in this accumulator's range.
-  void add(const std::uint8_t* kinds, const std::int32_t* cells, const Eigen::Vector3f* pts,
-           std::size_t lo, std::size_t hi) {
-    if (moments_) {
-      addPoints<true>(kinds, cells, pts, lo, hi);
-    } else {
-      addPoints<false>(kinds, cells, pts, lo, hi);
-    }
-  }
-
-  // Writes the open cell back; returns the end of the touched cells.
-  int* finish() {
-    if (current_ >= 0) {
-      stats_[current_] = s_;
-      if (moments_) moments_[current_] = pm_;
-    }
-    current_ = -1;
-    return touched_;
-  }
-
- private:
-  template <bool kPlane>
-  void addPoints(const std::uint8_t* kinds, const std::int32_t* cells, const Eigen::Vector3f* pts,
-                 std::size_t lo, std::size_t hi) {
-    // Locals, not members: they stay in registers across the loop.
-    int current = current_;
-    CellStats s = s_;
-    PlaneMoments pm = pm_;
-    PlaneMoments* const moments = moments_;
-    const PlaneFrame frame = frame_;
-    int* touched = touched_;
-    CellStats* const stats = stats_;
-    const float oz = oz_;
-    const int cell_lo = lo_, cell_hi = hi_;
-    for (std::size_t i = lo; i < hi; ++i) {
-      // The cell a few points ahead: its line is on the way while this chain runs (a ring's
-      // cells are scattered over the 2 MB of statistics; −1 outside fetches cell 0).
-      if (i + kPrefetchAhead < hi) {
-        const int ahead = std::max(cells[i + kPrefetchAhead], 0);
-        __builtin_prefetch(stats + ahead);
-        // A 28-byte moment record: its first and last byte may sit on two lines.
-        if constexpr (kPlane) {
-          __builtin_prefetch(moments + ahead);
-          __builtin_prefetch(reinterpret_cast<const char*>(moments + ahead + 1) - 1);
-        }
-      }
-      const int cell = cells[i];
-      if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
-      if (cell != current) {
-        if (current >= 0) {
-          stats[current] = s;
-          if constexpr (kPlane) moments[current] = pm;
-        }
-        current = cell;
-        s = stats[cell];
-        if constexpr (kPlane) pm = moments[cell];
-        if (s.count == 0.f) *touched++ = cell;
-      }
-      if constexpr (kPlane) frame.add(pm, pts[i]);
-      const float z = pts[i].z();
-      const float plane_dist = z - oz;
-      float mean = s.mean;
-      // Welford seeded by the first point (Appendix A.5: whenever the mean is 0). For an empty
-      // cell (mean 0) the seed changes no bit: delta = d − 0 and d / 1 give mean d, and m2 adds
-      // d · 0 = ±0 to 0 either way. So only a mean that returned to exactly 0 is seeded, on a
-      // branch that is almost never taken: the select stays off the division chain, which is
-      // the statistics pass's critical path (a cmove through an integer register added ~7
-      // cycles per point).
-      if (__builtin_expect(mean == 0.f && s.count != 0.f, 0)) mean = plane_dist;
-      const float delta = plane_dist - mean;
-      mean += delta / (s.count + 1.f);
-      s.mean = mean;
-      s.m2 += delta * (plane_dist - mean);
-      s.min_z = std::min(s.min_z, z - 0.0001f);
-      s.count += 1.f;
-    }
-    current_ = current;
-    s_ = s;
-    pm_ = pm;
-    touched_ = touched;
-  }
-
-  CellStats* stats_;
-  int* touched_;
-  float oz_;
-  int lo_, hi_;
-  PlaneMoments* moments_;
-  PlaneFrame frame_;
-  int current_ = -1;
-  CellStats s_ = kNoStats;
-  PlaneMoments pm_ = {};
-};
-
-}  // namespace
-
 // ALGORITHM 3.1 in one pass over the points, block by block: each point goes to the map frame
 // (Appendix A.8: in double precision, stored as float) and to its cell, candidates below the old
 // ground take the ray test (rays that pass under confident ground are outliers), and the cell
@@ -619,14 +498,15 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
   if (m.pool.size() == 1) {
     std::size_t below = 0;
-    StatsAccumulator stats(m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n, moments,
-                           plane_frame);
+    CellStatistics stats{m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n, moments,
+                         plane_frame};
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
       const std::size_t hi = std::min(lo + kBlockPoints, count);
       below += indexBlock(lo, hi);
-      stats.add(kinds, cells, pts, lo, hi);
+      addCellStatistics(stats, kinds, cells, pts, lo, hi);
     }
-    m.touched_count[0] = static_cast<std::size_t>(stats.finish() - m.touched_parts[0].data());
+    m.touched_count[0] =
+        static_cast<std::size_t>(finishCellStatistics(stats) - m.touched_parts[0].data());
     m.candidates = below;
   } else {
     std::vector<std::size_t>& below = m.part_counts;
@@ -648,10 +528,15 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     std::size_t& touched_count = m.touched_count[static_cast<std::size_t>(part)];
     if (bands > 1) {
       const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
-      StatsAccumulator stats(m.stats.data(), touched, oz, static_cast<int>(row_lo) * n,
-                             static_cast<int>(row_hi) * n, moments, plane_frame);
-      stats.add(kinds, cells, pts, 0, count);
-      touched_count = static_cast<std::size_t>(stats.finish() - touched);
+      CellStatistics stats{m.stats.data(),
+                           touched,
+                           oz,
+                           static_cast<int>(row_lo) * n,
+                           static_cast<int>(row_hi) * n,
+                           moments,
+                           plane_frame};
+      addCellStatistics(stats, kinds, cells, pts, 0, count);
+      touched_count = static_cast<std::size_t>(finishCellStatistics(stats) - touched);
     }
     for (std::size_t t = 0; t < touched_count; ++t) {
       const auto k = static_cast<std::size_t>(touched[t]);

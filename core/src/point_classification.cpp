@@ -44,6 +44,9 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
   // A local copy: the byte-wide label stores could otherwise alias the inputs' pointers.
   const PointClassification p = input;
   std::size_t count[4] = {0, 0, 0, 0};
+  // Labels counted on the lanes (−1 per lane that matches): one increment per point through
+  // memory was a store-to-load chain on the ground counter.
+  Ints lanes_unclassified = {}, lanes_ground = {}, lanes_obstacle = {}, lanes_outlier = {};
   std::size_t i = lo;
   const Doubles max_t = {p.max_tolerance, p.max_tolerance, p.max_tolerance, p.max_tolerance};
   const Doubles min_t = {p.min_tolerance, p.min_tolerance, p.min_tolerance, p.min_tolerance};
@@ -79,8 +82,18 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
                                   : Ints{kGround, kGround, kGround, kGround};
     const Bytes bytes = __builtin_convertvector(label, Bytes);
     std::memcpy(labels + i, &bytes, sizeof bytes);
-    for (int l = 0; l < 4; ++l) ++count[label[l]];
+    lanes_unclassified += label == static_cast<int>(kUnclassified);
+    lanes_ground += label == static_cast<int>(kGround);
+    lanes_obstacle += label == static_cast<int>(kObstacle);
+    lanes_outlier += label == static_cast<int>(kOutlierLabel);
   }
+  auto total = [](const Ints& v) {
+    return static_cast<std::size_t>(-(static_cast<std::int64_t>(v[0]) + v[1] + v[2] + v[3]));
+  };
+  count[kUnclassified] += total(lanes_unclassified);
+  count[kGround] += total(lanes_ground);
+  count[kObstacle] += total(lanes_obstacle);
+  count[kOutlierLabel] += total(lanes_outlier);
   for (; i < hi; ++i) {
     const std::uint8_t label = classifyOne(p, i);
     labels[i] = label;

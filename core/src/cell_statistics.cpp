@@ -1,0 +1,98 @@
+#include "cell_statistics.hpp"
+
+#include <algorithm>
+
+#include "point_indexing.hpp"
+
+namespace terragrid {
+
+namespace {
+
+// How far ahead the pass asks for a point's cell.
+constexpr std::size_t kPrefetchAhead = 16;
+
+template <bool kPlane>
+[[gnu::always_inline]] inline void addPoints(CellStatistics& acc, const std::uint8_t* kinds,
+                                             const std::int32_t* cells, const Eigen::Vector3f* pts,
+                                             std::size_t lo, std::size_t hi) {
+  // Locals, not members: they stay in registers across the loop.
+  int current = acc.current;
+  CellStats s = acc.open;
+  PlaneMoments pm = acc.open_moments;
+  PlaneMoments* const moments = acc.moments;
+  const PlaneFrame frame = acc.frame;
+  int* touched = acc.touched;
+  CellStats* const stats = acc.stats;
+  const float oz = acc.origin_z;
+  const int cell_lo = acc.cell_lo, cell_hi = acc.cell_hi;
+  for (std::size_t i = lo; i < hi; ++i) {
+    // The cell a few points ahead: its lines are on the way while this chain runs (a ring's
+    // cells are scattered over the 2 MB of statistics; −1 outside fetches cell 0).
+    if (i + kPrefetchAhead < hi) {
+      const int ahead = std::max(cells[i + kPrefetchAhead], 0);
+      __builtin_prefetch(stats + ahead);
+      // A 28-byte moment record: its first and last byte may sit on two lines.
+      if constexpr (kPlane) {
+        __builtin_prefetch(moments + ahead);
+        __builtin_prefetch(reinterpret_cast<const char*>(moments + ahead + 1) - 1);
+      }
+    }
+    const int cell = cells[i];
+    if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
+    if (cell != current) {
+      if (current >= 0) {
+        stats[current] = s;
+        if constexpr (kPlane) moments[current] = pm;
+      }
+      current = cell;
+      s = stats[cell];
+      if constexpr (kPlane) pm = moments[cell];
+      if (s.count == 0.f) *touched++ = cell;
+    }
+    if constexpr (kPlane) frame.add(pm, pts[i]);
+    const float z = pts[i].z();
+    const float plane_dist = z - oz;
+    float mean = s.mean;
+    // Welford seeded by the first point (Appendix A.5: whenever the mean is 0). For an empty
+    // cell (mean 0) the seed changes no bit: delta = d − 0 and d / 1 give mean d, and m2 adds
+    // d · 0 = ±0 to 0 either way. So only a mean that returned to exactly 0 is seeded, on a
+    // branch that is almost never taken: the select stays off the division chain, which is the
+    // pass's critical path (a cmove through an integer register added ~7 cycles per point).
+    if (__builtin_expect(mean == 0.f && s.count != 0.f, 0)) mean = plane_dist;
+    const float delta = plane_dist - mean;
+    mean += delta / (s.count + 1.f);
+    s.mean = mean;
+    s.m2 += delta * (plane_dist - mean);
+    s.min_z = std::min(s.min_z, z - 0.0001f);
+    s.count += 1.f;
+  }
+  acc.current = current;
+  acc.open = s;
+  acc.open_moments = pm;
+  acc.touched = touched;
+}
+
+}  // namespace
+
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void addCellStatistics(CellStatistics& acc, const std::uint8_t* kinds, const std::int32_t* cells,
+                       const Eigen::Vector3f* points, std::size_t lo, std::size_t hi) {
+  if (acc.moments) {
+    addPoints<true>(acc, kinds, cells, points, lo, hi);
+  } else {
+    addPoints<false>(acc, kinds, cells, points, lo, hi);
+  }
+}
+
+int* finishCellStatistics(CellStatistics& acc) {
+  if (acc.current >= 0) {
+    acc.stats[acc.current] = acc.open;
+    if (acc.moments) acc.moments[acc.current] = acc.open_moments;
+  }
+  acc.current = -1;
+  return acc.touched;
+}
+
+}  // namespace terragrid

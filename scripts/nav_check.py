@@ -42,6 +42,8 @@ import urllib.request
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "scripts"))
+import kitti_replay as kr  # noqa: E402  (the sequence's poses)
 GROUND_CLASSES = (40, 44, 48, 49, 60, 72)
 NOT_SCORED = (0, 1)  # unlabelled, outlier
 SLOPE_SCENES = ("slope25", "hills")
@@ -52,22 +54,11 @@ def fail(message, code=2):
     sys.exit(code)
 
 
-def matrices(path, prefix=None):
-    out = []
-    with open(path) as f:
-        for line in f:
-            if prefix and not line.startswith(prefix):
-                continue
-            v = [float(x) for x in (line[len(prefix):] if prefix else line).split()]
-            if len(v) == 12:
-                out.append(np.vstack([np.array(v).reshape(3, 4), [0, 0, 0, 1]]))
-    return out
-
-
 def sensor_poses(sequence):
-    """T_world_velo per scan (the map frame of the server: Tr⁻¹ · P · Tr)."""
-    tr = matrices(os.path.join(sequence, "calib.txt"), "Tr:")[0]
-    return [np.linalg.inv(tr) @ p @ tr for p in matrices(os.path.join(sequence, "poses.txt"))]
+    """T_world_velo per scan (the map frame of the server: Tr⁻¹ · P · Tr), 4x4, exactly as
+    kitti_replay.py computes and sends it."""
+    seq = kr.KittiSequence(sequence)
+    return [np.vstack([np.array(p), [0.0, 0.0, 0.0, 1.0]]) for p in seq.poses or []]
 
 
 class TerrainTruth:
@@ -164,7 +155,6 @@ class Server:
     def wait_for_octree(self, scans):
         for _ in range(1200):  # at most 60 s
             s = json.loads(self.get("/api/v1/status"))
-            o = s["octree"]
             if s["scans_processed"] >= scans and s["octree_lag_scans"] == 0 and s["octree_queue_depth"] == 0:
                 return s
             time.sleep(0.05)

@@ -415,15 +415,7 @@ def replay(args, out=sys.stdout, err=sys.stderr):
 
 
 def main(argv=None):
-    args = parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        return replay(args)
-    except replay_posting.ReplayError as e:
-        sys.stderr.write("%s: %s\n" % (PROG, e))
-        return e.code
-    except KeyboardInterrupt:
-        sys.stderr.write("%s: interrupted\n" % PROG)
-        return 130
+    return replay_posting.run(PROG, replay, parse_args(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

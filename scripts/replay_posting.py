@@ -337,3 +337,16 @@ def write_summary(args, summary, processed, seg_ms, out=sys.stdout):
         t = summary["timing_ms"]
         out.write("replayed %d scans; segmentation per scan (server) median %.2f ms, "
                   "p90 %.2f ms, max %.2f ms\n" % (len(processed), t["median"], t["p90"], t["max"]))
+
+
+def run(prog, replay, args):
+    """main() of a replay client: replay(args)'s exit status; a ReplayError is one line on
+    stderr and its code (1 or 2), Ctrl-C outside the loop 130."""
+    try:
+        return replay(args)
+    except ReplayError as e:
+        sys.stderr.write("%s: %s\n" % (prog, e))
+        return e.code
+    except KeyboardInterrupt:
+        sys.stderr.write("%s: interrupted\n" % prog)
+        return 130

@@ -147,6 +147,16 @@ class LiveServer:
             return 200, None
         return status, json.loads(body or b"{}")
 
+    def height_at(self, x, y):
+        """GET /terrain/height at map (x, y): its JSON, {"known": False} for the 404 of an
+        unknown cell; any other answer is an AssertionError."""
+        status, _, body = self.request("/api/v1/terrain/height?x=%.6f&y=%.6f" % (x, y))
+        if status == 404:
+            return {"known": False}
+        if status != 200:
+            raise AssertionError("/terrain/height: %d %s" % (status, body[:200]))
+        return json.loads(body)
+
     def post_scan(self, pose, body, query="", labels=False):
         """POST /scans?pose=...&QUERY; (status, headers, body). labels=True asks for the label
         bytes (Accept: application/octet-stream) instead of the JSON summary."""

@@ -24,8 +24,6 @@ import subprocess
 import sys
 import tempfile
 import unittest
-import urllib.error
-import urllib.request
 
 import numpy as np
 from PIL import Image
@@ -109,13 +107,6 @@ class OriginAnchorTest(unittest.TestCase):
     def tearDownClass(cls):
         cls.server.__exit__(None, None, None)
 
-    def height_at(self, x, y):
-        try:
-            return json.loads(self.server.get("/api/v1/terrain/height?x=%.6f&y=%.6f" % (x, y))[0])
-        except urllib.error.HTTPError as e:
-            self.assertEqual(e.code, 404)
-            return {"known": False}
-
     def test_tilejson_is_what_maplibre_reads(self):
         tj = self.tj
         self.assertEqual(tj["tilejson"], "3.0.0")
@@ -157,7 +148,7 @@ class OriginAnchorTest(unittest.TestCase):
         for j in range(2, 256, 9):
             for i in range(3, 256, 9):
                 mx, my = lonlat_to_map(*pixel_lonlat(z, x, y, i, j))
-                h = self.height_at(mx, my)
+                h = self.server.height_at(mx, my)
                 if rgba[j, i, 3] == 0:
                     unknown += 1
                     # An unknown pixel: nothing known there (or a cell edge within the 2 mm the
@@ -226,7 +217,7 @@ class OriginAnchorTest(unittest.TestCase):
             checked = 0
             for col, row in ((90, 70), (100, 60), (80, 80), (95, 75), (110, 65), (70, 72)):
                 v = dem_value(path, col, row)
-                h = self.height_at(west + (col + 0.5) * pixel, north - (row + 0.5) * pixel)
+                h = self.server.height_at(west + (col + 0.5) * pixel, north - (row + 0.5) * pixel)
                 if not h["known"]:
                     self.assertEqual(v, -9999)
                     continue

@@ -18,8 +18,6 @@ import subprocess
 import sys
 import tempfile
 import unittest
-import urllib.error
-import urllib.request
 
 import numpy as np
 from PIL import Image
@@ -46,13 +44,6 @@ class GisReadersTest(unittest.TestCase):
     def tearDownClass(cls):
         cls.server.__exit__(None, None, None)
 
-    def height_at(self, x, y):
-        try:
-            return json.loads(self.server.get("/api/v1/terrain/height?x=%.6f&y=%.6f" % (x, y))[0])
-        except urllib.error.HTTPError as e:
-            self.assertEqual(e.code, 404)
-            return {"known": False}
-
     def check_band(self, data, headers):
         self.assertEqual(png_header(data), (16, 0), "16-bit grayscale, colour type 0")
         img = Image.open(io.BytesIO(data))
@@ -72,7 +63,7 @@ class GisReadersTest(unittest.TestCase):
         rows, cols = stored.shape
         for j in range(3, rows, max(1, rows // 24)):
             for i in range(5, cols, max(1, cols // 24)):
-                h = self.height_at(west + (i + 0.5) * pixel, north - (j + 0.5) * pixel)
+                h = self.server.height_at(west + (i + 0.5) * pixel, north - (j + 0.5) * pixel)
                 checked += 1
                 self.assertEqual(stored[j, i] != 0, h["known"], "pixel %d,%d" % (i, j))
                 if stored[j, i]:

@@ -10,13 +10,22 @@ through the one ingest thread, so the total rate is what one server sustains.
 
   /usr/bin/python3 scripts/bench_fleet.py --server build/bin/terragrid-server \\
       --sequence build/test_drive/urban --vehicles 4 --scans 12
+
+--flood K: fair ingest instead. One vehicle ("steady") posts --scans scans at 10 Hz (or as fast
+as its labels come back, if slower), first alone, then while another ("flood") posts the same
+scans as fast as it can on K connections; rounds alternate (--rounds) so that the machine's load
+falls on both alike. Printed per round: the steady vehicle's POST -> labels (median, p90, max, ms),
+the most scans it waited for (X-Queue-Wait-Scans), its refusals, and the flooder's answered scans/s
+and 429s.
 """
 
 import argparse
 import json
 import os
 import sys
+import threading
 import time
+import urllib.error
 import urllib.request
 
 import numpy as np
@@ -33,6 +42,79 @@ def rss_bytes(pid):
     return 0
 
 
+def post(url, pose, body, vehicle):
+    """(status, X-Queue-Wait-Scans or -1)."""
+    q = "pose=" + ",".join("%.17g" % x for x in pose.reshape(-1)) + "&vehicle=" + vehicle
+    req = urllib.request.Request(url + "/api/v1/scans?" + q, data=body,
+                                 headers={"Content-Type": "application/octet-stream",
+                                          "Accept": "application/octet-stream"})
+    try:
+        with urllib.request.urlopen(req, timeout=120) as r:
+            r.read()
+            return r.status, int(r.headers.get("X-Queue-Wait-Scans", -1))
+    except urllib.error.HTTPError as e:
+        e.read()
+        return e.code, -1
+
+
+def flood_rounds(o, scans):
+    """scans: [(pose, body)]. Prints one line per round and mode."""
+    print("%-7s %-6s %8s %8s %8s %10s %8s %12s %10s" % (
+        "round", "mode", "med ms", "p90 ms", "max ms", "max wait", "refused", "flood scan/s",
+        "flood 429"))
+    extra = ["--config", o.config] if o.config else []
+    with LiveServer(o.server, *extra, "--set", "server.log_level=warn") as s:
+        for rnd in range(o.rounds):
+            for mode in ("alone", "flood"):
+                stop = threading.Event()
+                counts = {"ok": 0, "429": 0}
+                lock = threading.Lock()
+
+                def flooder(k):
+                    i = k
+                    deadline = time.monotonic() + 300.0
+                    while not stop.is_set() and time.monotonic() < deadline:
+                        st, _ = post(s.url, *scans[i % len(scans)], "flood")
+                        i += 1
+                        with lock:
+                            counts["ok" if st == 200 else "429"] += 1
+                        if st != 200:
+                            time.sleep(0.005)
+
+                threads = []
+                if mode == "flood":
+                    threads = [threading.Thread(target=flooder, args=(k,)) for k in range(o.flood)]
+                    for t in threads:
+                        t.start()
+                    time.sleep(1.0)  # until it holds its share
+                flood_start = time.monotonic()
+                with lock:
+                    ok_before = counts["ok"]
+                lat, waits, refused = [], [], 0
+                start = time.monotonic()
+                for i in range(o.scans):
+                    pose, body = scans[i % len(scans)]
+                    time.sleep(max(0.0, start + 0.1 * i - time.monotonic()))
+                    t0 = time.monotonic()
+                    st, w = post(s.url, pose, body, "steady")
+                    lat.append(1e3 * (time.monotonic() - t0))
+                    if st == 200:
+                        waits.append(w)
+                    else:
+                        refused += 1
+                elapsed = time.monotonic() - flood_start
+                stop.set()
+                for t in threads:
+                    t.join()
+                lat.sort()
+                rate = (counts["ok"] - ok_before) / elapsed if mode == "flood" else 0.0
+                print("%-7d %-6s %8.0f %8.0f %8.0f %10d %8d %12.2f %10d" % (
+                    rnd, mode, lat[len(lat) // 2], lat[int(0.9 * (len(lat) - 1))], lat[-1],
+                    max(waits) if waits else -1, refused, rate, counts["429"]))
+                sys.stdout.flush()
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--server", required=True)
@@ -40,6 +122,9 @@ def main():
     p.add_argument("--vehicles", type=int, default=4)
     p.add_argument("--scans", type=int, default=12)
     p.add_argument("--config", default="", help="the server's --config (default: its own)")
+    p.add_argument("--flood", type=int, default=0,
+                   help="fair ingest: the flooder's connections (0: the memory/rate table)")
+    p.add_argument("--rounds", type=int, default=2, help="--flood: alone/flood rounds")
     o = p.parse_args()
     tr = matrices(os.path.join(o.sequence, "calib.txt"), "Tr:")[0]
     poses = matrices(os.path.join(o.sequence, "poses.txt"))
@@ -48,6 +133,12 @@ def main():
     for i in range(count):
         with open(os.path.join(o.sequence, "velodyne", "%06d.bin" % i), "rb") as f:
             bodies.append(f.read())
+    if o.flood > 0:
+        scans = []
+        for i in range(count):
+            pose = np.linalg.inv(tr) @ poses[i] @ tr
+            scans.append((pose, bodies[i]))
+        return flood_rounds(o, scans)
     print("%-9s %10s %14s %14s %10s %14s" % ("vehicles", "RSS MB", "RSS/vehicle MB",
                                             "grid MB each", "scans/s", "scans/s each"))
     base_rss = None

@@ -14,6 +14,8 @@ add_library(terragrid_server_lib STATIC map_service.cpp http_util.cpp routes.cpp
                                        buffered_http_server.cpp request_policy.cpp
                                        viewer_files.cpp vehicle.cpp vehicle_query.cpp
                                        fleet_terrain.cpp)
+# The ingest queue's order: each vehicle's scans in order, turns between vehicles.
+target_sources(terragrid_server_lib PRIVATE ingest_queue.cpp)
 # The navigation layers (occupancy, terrain analysis) over the whole map (issue 16).
 target_sources(terragrid_server_lib PRIVATE nav_maps.cpp)
 # ETag / If-None-Match for tiles, the heightmap and the octree downloads.

@@ -37,6 +37,8 @@ std::optional<std::string> Query::text(const char* name) const {
   return req_.get_param_value(name);
 }
 
+std::size_t Query::count(const char* name) const { return req_.get_param_value_count(name); }
+
 long Query::integer(const char* name, long fallback, long lo, long hi) const {
   const auto t = text(name);
   if (!t) return fallback;

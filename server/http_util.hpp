@@ -38,6 +38,8 @@ class Query {
  public:
   explicit Query(const httplib::Request& req) : req_(req) {}
   std::optional<std::string> text(const char* name) const;
+  // How many times the parameter is given.
+  std::size_t count(const char* name) const;
   // An integer in [lo, hi]; `fallback` when absent.
   long integer(const char* name, long fallback, long lo, long hi) const;
   std::optional<double> number(const char* name) const;

@@ -93,17 +93,32 @@ std::optional<std::future<ScanOutcome>> MapService::submitScan(
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
-  if (stopping_ || queue_.size() >= capacity) return std::nullopt;
+  if (stopping_) return std::nullopt;
   std::shared_ptr<Vehicle> vehicle = vehicle_id ? vehicleFor(*vehicle_id) : default_;
-  fleet.unlock();
+  // Its share first, so a vehicle holding none is taken even when others filled the queue.
+  const std::size_t held = vehicle->queued.load();
+  if (held > 0 && queue_.size() >= capacity) return std::nullopt;
+  const std::size_t share =
+      static_cast<std::size_t>(std::max(config_.fleet.vehicle_queue_scans, 1));
+  if (held >= share) {
+    vehicle->refused.fetch_add(1);
+    over_share_ += 1;
+    throw VehicleQueueFull("vehicle '" + vehicle->id() + "' has " + std::to_string(held) +
+                           " scans queued or being segmented, its share of the ingest queue "
+                           "(fleet.vehicle_queue_scans = " +
+                           std::to_string(share) + "); retry after one is answered");
+  }
   vehicle->touch();
   vehicle->queued.fetch_add(1);
-  Job& job = queue_.emplace_back();
+  fleet.unlock();  // counted: an idle vehicle is not freed with this scan queued
+  IngestJob job;
   job.vehicle = std::move(vehicle);
   job.cloud = std::move(cloud);
   job.pose = pose;
   job.submitted = Clock::now();
+  job.started_before = scans_started_;
   auto future = job.scan_done.get_future();
+  queue_.push(std::move(job));
   lock.unlock();
   queue_cv_.notify_one();
   return future;
@@ -116,11 +131,12 @@ std::optional<std::future<void>> MapService::submitReset(bool wipe_store) {
       static_cast<std::size_t>(std::max(config_.server.ingest_queue_capacity, 1));
   if (stopping_ || queue_.size() >= capacity) return std::nullopt;
   for (const auto& vehicle : all) vehicle->clearPoses();
-  Job& job = queue_.emplace_back();
+  IngestJob job;
   job.reset = true;
   job.wipe_store = wipe_store;
   job.submitted = Clock::now();
   auto future = job.reset_done.get_future();
+  queue_.push(std::move(job));
   lock.unlock();
   queue_cv_.notify_one();
   return future;
@@ -134,12 +150,18 @@ void MapService::stop() {
   }
   queue_cv_.notify_all();
   if (worker_.joinable()) worker_.join();
-  if (keeper_) keeper_->stop();  // the last checkpoint: everything up to the last scan
+  if (keeper_) {
+    // The scans the octree has not applied yet are answered scans: their obstacles go into the
+    // last checkpoint too (else a stop with the octree behind loses them from the store).
+    default_->mapper().octree().waitIdle();
+    keeper_->stop();  // the last checkpoint: everything up to the last scan
+  }
 }
 
 void MapService::run() {
   for (;;) {
-    Job job;
+    IngestJob job;
+    std::uint64_t queue_wait_scans = 0;
     {
       std::unique_lock lock(queue_mutex_);
       // Woken at least once a second to free idle vehicles.
@@ -151,8 +173,8 @@ void MapService::run() {
         freeIdleVehicles();
         continue;
       }
-      job = std::move(queue_.front());
-      queue_.pop_front();
+      job = queue_.pop();
+      if (!job.reset) queue_wait_scans = scans_started_++ - job.started_before;
     }
     freeIdleVehicles();
     if (job.reset) {
@@ -183,7 +205,7 @@ void MapService::run() {
       }
       continue;
     }
-    runScan(job);
+    runScan(job, queue_wait_scans);
   }
 }
 
@@ -229,7 +251,7 @@ void MapService::freeIdleVehicles() {
   }
 }
 
-void MapService::runScan(Job& job) {
+void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
   const auto start = Clock::now();
   std::vector<std::uint8_t> labels;
   bool answered = false;
@@ -242,11 +264,13 @@ void MapService::runScan(Job& job) {
           outcome.result = r;
           outcome.labels = l;
           outcome.queue_wait_ms = msBetween(job.submitted, start);
-          job.scan_done.set_value(std::move(outcome));
+          outcome.queue_wait_scans = queue_wait_scans;
+          // Answered: it no longer counts against the vehicle's share of the queue.
+          vehicle.queued.fetch_sub(1);
           answered = true;
+          job.scan_done.set_value(std::move(outcome));
         });
     const SegmentationTiming& t = result.timing;
-    vehicle.queued.fetch_sub(1);
     vehicle.scans.fetch_add(1);
     vehicle.points.fetch_add(job.cloud.size());
     std::lock_guard lock(stats_mutex_);
@@ -277,8 +301,10 @@ void MapService::runScan(Job& job) {
       ServerLog::line(LogLevel::kInfo, line);
     }
   } catch (...) {
-    vehicle.queued.fetch_sub(1);
-    if (!answered) job.scan_done.set_exception(std::current_exception());
+    if (!answered) {
+      vehicle.queued.fetch_sub(1);
+      job.scan_done.set_exception(std::current_exception());
+    }
   }
 }
 
@@ -340,8 +366,13 @@ std::vector<std::shared_ptr<const TerrainView>> MapService::fleetWindows() const
 }
 
 MapService::FleetCounts MapService::fleetCounts() const {
+  std::uint64_t over_share = 0;
+  {
+    std::lock_guard lock(queue_mutex_);
+    over_share = over_share_;
+  }
   std::lock_guard fleet(fleet_mutex_);
-  return {fleet_refused_, fleet_freed_};
+  return {fleet_refused_, fleet_freed_, over_share};
 }
 
 IngestStats MapService::stats() const {

@@ -18,6 +18,7 @@
 #include <thread>
 #include <vector>
 
+#include "ingest_queue.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/store/map_keeper.hpp"
@@ -42,12 +43,6 @@ class Histogram {
   double sum_ = 0.0;
 };
 
-struct ScanOutcome {
-  ScanResult result;
-  std::vector<std::uint8_t> labels;
-  double queue_wait_ms = 0.0;  // from submit to the start of processing
-};
-
 // What /status and /metrics show about ingest, copied under one lock.
 struct IngestStats {
   std::uint64_t scans_processed = 0;
@@ -68,6 +63,12 @@ struct FleetFull : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// A scan of a vehicle that already holds its share of the ingest queue (fleet.vehicle_queue_scans
+// scans queued or being segmented): refused so that it cannot starve the other vehicles.
+struct VehicleQueueFull : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
 class MapService {
  public:
   // With a store, the map is kept in it (MapKeeper); throws store::StoreError when the store's
@@ -78,7 +79,10 @@ class MapService {
   MapService& operator=(const MapService&) = delete;
 
   // Queues a scan of `vehicle` (nullopt: the default one; a new ID is added, or FleetFull past
-  // fleet.max_vehicles); nothing when the ingest queue is full (or stopping).
+  // fleet.max_vehicles). Fair between vehicles (IngestQueue takes turns): a vehicle holding
+  // fleet.vehicle_queue_scans scans is refused (VehicleQueueFull); one holding none is always
+  // taken, so the queue holds at most server.ingest_queue_capacity plus one scan per vehicle;
+  // nothing (the queue is full and the vehicle holds a scan, or stopping) otherwise.
   std::optional<std::future<ScanOutcome>> submitScan(
       PointCloud cloud, const Pose& pose, const std::optional<std::string>& vehicle = {});
   // Queues a map reset behind the scans already queued (their poses are already resolved) and
@@ -110,8 +114,9 @@ class MapService {
   // named vehicle has one; else none (the default vehicle alone: reads as before vehicles).
   std::vector<std::shared_ptr<const TerrainView>> fleetWindows() const;
   struct FleetCounts {
-    std::uint64_t refused = 0;  // scans and poses refused past fleet.max_vehicles
-    std::uint64_t freed = 0;    // vehicles freed after fleet.vehicle_idle_timeout_s
+    std::uint64_t refused = 0;     // scans and poses refused past fleet.max_vehicles
+    std::uint64_t freed = 0;       // vehicles freed after fleet.vehicle_idle_timeout_s
+    std::uint64_t over_share = 0;  // scans refused past fleet.vehicle_queue_scans (all vehicles)
   };
   FleetCounts fleetCounts() const;
 
@@ -126,18 +131,8 @@ class MapService {
   const Config& config() const { return config_; }
 
  private:
-  struct Job {
-    bool reset = false;
-    bool wipe_store = false;
-    PointCloud cloud;
-    Pose pose = Pose::Identity();
-    std::shared_ptr<Vehicle> vehicle;
-    std::chrono::steady_clock::time_point submitted;
-    std::promise<ScanOutcome> scan_done;
-    std::promise<void> reset_done;
-  };
   void run();
-  void runScan(Job& job);
+  void runScan(IngestJob& job, std::uint64_t queue_wait_scans);
   // Under fleet_mutex_: the named vehicle `id`, added when new (FleetFull past the cap).
   std::shared_ptr<Vehicle> vehicleFor(const std::string& id);
   // Ingest thread: frees the named vehicles idle past fleet.vehicle_idle_timeout_s.
@@ -153,7 +148,9 @@ class MapService {
 
   mutable std::mutex queue_mutex_;
   std::condition_variable queue_cv_;
-  std::deque<Job> queue_;
+  IngestQueue queue_;
+  std::uint64_t scans_started_ = 0;  // by the ingest thread (queue_wait_scans)
+  std::uint64_t over_share_ = 0;
   bool stopping_ = false;
   std::thread worker_;
 

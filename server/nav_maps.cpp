@@ -5,6 +5,7 @@
 #include <limits>
 #include <stdexcept>
 
+#include "fleet_terrain.hpp"
 #include "terragrid/octree_file_voxels.hpp"
 #include "terragrid/tile_renderer.hpp"
 #include "terragrid/view_raster.hpp"
@@ -16,32 +17,44 @@ HeightRaster NavMaps::heights(const RasterGrid& grid, double min_confidence) con
     throw std::length_error("the box holds " + std::to_string(grid.size()) +
                             " samples, more than " + std::to_string(kMaxCells));
   const auto live = service_.mapper().terrain();
+  // Several vehicles: every live window by FleetTerrain's rule, before the store (as the height
+  // tiles read them); none when the default vehicle is alone.
+  const LiveWindows windows = service_.fleetWindows();
   store::MapKeeper* keeper = service_.keeper();
-  if (!keeper) return sampleHeights(*live, grid, min_confidence);
-  const double res = live->grid.resolution;
+  if (!keeper && windows.empty()) return sampleHeights(*live, grid, min_confidence);
+  const double res = service_.config().grid.resolution_m;
   if (std::abs(grid.spacing - res) > 1e-9 * res) {
     // Coarser (or finer) than the cells: one sample per cell under each centre, read as the
-    // tiles read them (MapKeeper::sampledView over the grid's square).
+    // tiles read them (MapKeeper::sampledView over the grid's square, the windows over it).
     const int size = std::max(grid.columns, grid.rows);
-    const auto view = keeper->sampledView(grid.west, grid.north, grid.spacing, size);
+    auto view = keeper ? keeper->sampledView(grid.west, grid.north, grid.spacing, size) : nullptr;
+    if (!windows.empty())
+      view = fleetTileView(windows, view, grid.west, grid.north, grid.spacing, size);
     return view ? sampleHeights(*view, grid, min_confidence)
                 : sampleHeights(*live, grid, min_confidence);
   }
-  // One sample per lattice cell: the cells of the box from the live window, then the store.
+  // One sample per lattice cell: the cells of the box from the live windows, then the store.
   HeightRaster out;
   out.grid = grid;
   out.height.assign(grid.size(), 0.f);
   out.known.assign(grid.size(), 0);
   const store::TerrainRaster r =
-      keeper->raster(grid.west, grid.south(), grid.east(), grid.north, kMaxCells * 2);
-  if (r.columns == 0) return out;
+      keeper ? keeper->raster(grid.west, grid.south(), grid.east(), grid.north, kMaxCells * 2)
+             : store::TerrainRaster{};
+  if (r.columns == 0 && windows.empty()) return out;
   for (int j = 0; j < grid.rows; ++j)
     for (int i = 0; i < grid.columns; ++i) {
-      const CellIndex c = r.lattice.cellOf(grid.x(i), grid.y(j));
-      const std::int64_t col = c.ix - r.ix0, row = r.iy1 - c.iy;
-      if (col < 0 || row < 0 || col >= r.columns || row >= r.rows) continue;
-      const TerrainCell& cell = r.cells[static_cast<std::size_t>(row) * r.columns + col];
-      if (!(cell.observed > 0.f && cell.confidence >= min_confidence)) continue;
+      TerrainCell cell;
+      bool have = !windows.empty() && fleetCell(windows, grid.x(i), grid.y(j), cell);
+      if (!have && r.columns > 0) {
+        const CellIndex c = r.lattice.cellOf(grid.x(i), grid.y(j));
+        const std::int64_t col = c.ix - r.ix0, row = r.iy1 - c.iy;
+        if (col >= 0 && row >= 0 && col < r.columns && row < r.rows) {
+          cell = r.cells[static_cast<std::size_t>(row) * r.columns + col];
+          have = true;
+        }
+      }
+      if (!have || !(cell.observed > 0.f && cell.confidence >= min_confidence)) continue;
       out.height[grid.index(i, j)] = cell.height;
       out.known[grid.index(i, j)] = 1;
     }
@@ -81,8 +94,8 @@ TerrainAnalysis NavMaps::analysis(const RasterGrid& grid, double min_confidence)
   return analyseTerrain(heights(grid.grown(margin), min_confidence), config, margin);
 }
 
-RasterGrid NavMaps::windowGrid() const {
-  const GridSnapshot& g = service_.mapper().terrain()->grid;
+RasterGrid NavMaps::windowGrid(const TerrainView& view) {
+  const GridSnapshot& g = view.grid;
   return {TileRenderer::windowWest(g), TileRenderer::windowNorth(g), g.resolution, g.cells,
           g.cells};
 }

@@ -1,8 +1,9 @@
 #pragma once
 // NavMaps: the navigation layers (issue 16) over the whole map — the 2-D occupancy grid and the
 // terrain analysis — for the routes (tiles, occupancy.pgm/.yaml, /terrain/height, dem.tif).
-// Computed when asked, never on the labelling path. The terrain comes from the live window first,
-// then (with a store) the stored map, the obstacles from the live octree and the stored regions;
+// Computed when asked, never on the labelling path. The terrain comes from the live window first
+// (several vehicles: every vehicle's window, FleetTerrain's rule where they overlap), then (with a
+// store) the stored map, the obstacles from the live octree and the stored regions;
 // the computing itself is core's (terrain_analysis.hpp, occupancy_grid.hpp). No HTTP here.
 #include <vector>
 
@@ -28,8 +29,8 @@ class NavMaps {
   // read around it).
   TerrainAnalysis analysis(const RasterGrid& grid, double min_confidence) const;
 
-  // The grid of the live window (one sample per cell, north up), as the DEM without a box.
-  RasterGrid windowGrid() const;
+  // The grid of a live window (one sample per cell, north up), as the DEM without a box.
+  static RasterGrid windowGrid(const TerrainView& view);
 
   // Samples per call: a DEM or occupancy box of DemExport::kMaxPixels plus the analysis margin.
   static constexpr std::size_t kMaxCells = 4160u * 4160u;

@@ -146,7 +146,13 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   if (origin) cloud.frame = PointFrame::kMap;
 
   const std::size_t points = cloud.size();
-  auto future = ctx.service.submitScan(std::move(cloud), used.pose, vehicle);
+  std::optional<std::future<ScanOutcome>> future;
+  try {
+    future = ctx.service.submitScan(std::move(cloud), used.pose, vehicle);
+  } catch (const VehicleQueueFull& e) {
+    res.set_header("Retry-After", "1");  // a share frees in a scan's time
+    throw HttpError(429, "vehicle_queue_full", e.what());
+  }
   if (!future) {
     res.set_header("Retry-After", "1");
     throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
@@ -160,6 +166,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   res.set_header("X-Segmentation-Ms", fixed(t.total_ms));
   res.set_header("X-Total-Ms", fixed(total_ms));
   res.set_header("X-Pose-Source", poseSourceName(used.source));
+  res.set_header("X-Queue-Wait-Scans", std::to_string(outcome.queue_wait_scans));
   if (vehicle) res.set_header("X-Vehicle", *vehicle);
   if (used.source != PoseSource::kIdentity) res.set_header("X-Pose-Age-S", fixed(used.age_s, 6));
   json warnings = json::array();
@@ -192,6 +199,7 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
                  {"obstacle", r.counts.obstacle},
                  {"outlier", r.counts.outlier},
                  {"unclassified", r.counts.unclassified},
+                 {"queue_wait_scans", outcome.queue_wait_scans},
                  {"timing_ms", timing}};
   if (vehicle) answer["vehicle"] = *vehicle;
   sendJson(res, answer);
@@ -561,8 +569,9 @@ void getHeightmap(Context& ctx, const httplib::Request& req, httplib::Response& 
   const TileOptions options = navigationColorRange(ctx, layer, tileOptions(ctx, q));
   const auto view = readVehicle(ctx, q)->mapper().terrain();
   if (isNavigationLayer(layer)) {
-    // The window's cells, one pixel each, of the navigation layer (computed now).
-    const RasterGrid grid = ctx.nav.windowGrid();
+    // The window's cells, one pixel each, of the navigation layer (computed now; where another
+    // vehicle's window overlaps it, FleetTerrain's rule as in the height tiles).
+    const RasterGrid grid = NavMaps::windowGrid(*view);
     std::vector<float> values;
     std::vector<std::uint8_t> known;
     navigationValues(ctx, grid, layer, options.min_confidence, values, known);
@@ -732,13 +741,13 @@ void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
 // ----------------------
 
 // The pixels of ?min=x,y&max=x,y (whole cells of the map frame, at most DemExport::kMaxPixels), or
-// without a box the live window.
+// without a box the live window (?vehicle=ID: that vehicle's).
 RasterGrid occupancyGridOf(Context& ctx, const Query& q, float& min_confidence) {
   try {
     const auto box = DemExport::parseBox(q.text("min"), q.text("max"));
     min_confidence = DemExport::parseMinConfidence(
         q.text("min_confidence"), static_cast<float>(ctx.renderer.defaultMinConfidence()));
-    if (!box) return ctx.nav.windowGrid();
+    if (!box) return NavMaps::windowGrid(*readVehicle(ctx, q)->mapper().terrain());
     const DemGrid g = DemExport::gridFor(*box, ctx.service.config().grid.resolution_m);
     return {g.west, g.north, g.pixel, g.width, g.height};
   } catch (const DemError& e) {
@@ -1009,6 +1018,7 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                         {"scans", v->scans.load()},
                         {"points", v->points.load()},
                         {"queued_scans", v->queued.load()},
+                        {"refused_scans", v->refused.load()},
                         {"last_seen_s", v->idleSeconds()},
                         {"poses", v->poseCount()},
                         {"teleports", m.teleports().count},
@@ -1021,7 +1031,9 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                 {"max_vehicles", ctx.service.config().fleet.max_vehicles},
                 {"idle_timeout_s", ctx.service.config().fleet.vehicle_idle_timeout_s},
                 {"refused", fc.refused},
-                {"freed", fc.freed}};
+                {"freed", fc.freed},
+                {"vehicle_queue_scans", ctx.service.config().fleet.vehicle_queue_scans},
+                {"over_share", fc.over_share}};
   sendJson(res, {{"scans_processed", s.scans_processed},
                  {"points_processed", s.points_processed},
                  {"scans_rejected", s.scans_rejected},
@@ -1152,6 +1164,9 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
            double(fc.refused));
     metric("terragrid_vehicles_freed_total", "counter",
            "Vehicles freed after fleet.vehicle_idle_timeout_s.", double(fc.freed));
+    metric("terragrid_vehicle_over_share_total", "counter",
+           "Scans refused (429) to a vehicle holding fleet.vehicle_queue_scans, all vehicles.",
+           double(fc.over_share));
     auto perVehicle = [&](const char* name, const char* type, const char* help, auto value) {
       m << "# HELP " << name << " " << help << "\n# TYPE " << name << " " << type << "\n";
       for (const auto& v : all)
@@ -1162,6 +1177,9 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
     perVehicle("terragrid_vehicle_queued_scans", "gauge",
                "Scans of the vehicle waiting in the ingest queue.",
                [](const Vehicle& v) { return v.queued.load(); });
+    perVehicle("terragrid_vehicle_scans_refused_total", "counter",
+               "Scans refused (429) because the vehicle held its share of the ingest queue.",
+               [](const Vehicle& v) { return v.refused.load(); });
     perVehicle("terragrid_vehicle_idle_seconds", "gauge",
                "Seconds since the vehicle's last scan or pose.",
                [](const Vehicle& v) { return v.idleSeconds(); });

@@ -43,7 +43,10 @@ class Vehicle {
 
   std::atomic<std::uint64_t> scans{0};   // processed
   std::atomic<std::uint64_t> points{0};  // processed
-  std::atomic<std::size_t> queued{0};    // scans of this vehicle in the ingest queue
+  // Scans of this vehicle queued or being segmented (until their labels are answered).
+  std::atomic<std::size_t> queued{0};
+  // Scans refused because it held its share of the ingest queue (fleet.vehicle_queue_scans).
+  std::atomic<std::uint64_t> refused{0};
 
  private:
   std::string id_;

@@ -9,8 +9,9 @@
 
 namespace terragrid::server {
 
-// 1 to kMaxVehicleIdLength characters of A–Z a–z 0–9 . _ - (safe in a URL, a file name, a
-// Prometheus label and JSON without escaping).
+// 1 to kMaxVehicleIdLength characters of A–Z a–z 0–9 . _ -, the first a letter or digit (safe in
+// a URL, a file name — never "." or "..", never an option — a Prometheus label and JSON without
+// escaping).
 constexpr std::size_t kMaxVehicleIdLength = 64;
 
 // Why `id` is not a vehicle ID (empty when it is one).

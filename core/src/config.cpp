@@ -125,6 +125,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"map.geo.offset.up_m", &c.map.geo.offset_up_m, -1e4, 1e4, {}},
       {"fleet.max_vehicles", &c.fleet.max_vehicles, 0, 1000, {}},
       {"fleet.vehicle_idle_timeout_s", &c.fleet.vehicle_idle_timeout_s, 0.0, 1e7, {}},
+      {"fleet.vehicle_queue_scans", &c.fleet.vehicle_queue_scans, 1, 4096, {}},
       {"occupancy.min_height_above_ground_m", &c.occupancy.min_height_above_ground_m, -1.0, 10.0, {}},
       {"occupancy.max_height_above_ground_m", &c.occupancy.max_height_above_ground_m, 0.0, 50.0, {}},
       {"traversability.radius_m", &c.traversability.radius_m, 0.05, 5.0, {}},

@@ -7,10 +7,18 @@ processes on 127.0.0.1 --port 0, with real HTTP and real PNG decoding:
   (no vehicle=) is today's server;
 - bad vehicle IDs are 400 bad_vehicle and change nothing; unknown IDs on reads are 404;
 - fleet.max_vehicles: one more is 503 too_many_vehicles with Retry-After, changes nothing;
+- fair ingest: a vehicle posting as fast as it can on many connections gets 429
+  vehicle_queue_full past fleet.vehicle_queue_scans, while another at 10 Hz is never refused and
+  never waits behind more than one of the flooder's scans (X-Queue-Wait-Scans);
 - /status lists every vehicle (id, position, scans, last seen, queued scans), /metrics per
   vehicle; poses are per vehicle;
 - fleet.vehicle_idle_timeout_s frees an idle vehicle (its window goes to the store);
-- with the SQLite store: tiles show both vehicles' terrain, live and, after a restart, stored.
+- the navigation layers (slope, roughness, step, traversability and occupancy tiles, the
+  heightmap of a vehicle, /terrain/height, dem.tif bands 2-5, occupancy.pgm/.yaml) cover a place
+  only the second vehicle saw, from its live window;
+- with the SQLite store: tiles show both vehicles' terrain, live and, after a restart, stored;
+  the restarted server (no scan) serves the second vehicle's place in every output: height and
+  navigation tiles, heights, dem.tif, occupancy and the .bt box.
 
 The scans: the simulator's test drive (or a KITTI sequence); the second vehicle drives the same
 scans shifted by an offset.
@@ -24,11 +32,13 @@ import json
 import os
 import sys
 import tempfile
+import threading
 import time
 import unittest
 import urllib.request
 
 import numpy as np
+from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from live_server import LiveServer, TestOptions, http_request, run_tests, sequence_scans  # noqa: E402
@@ -68,6 +78,16 @@ def status_of(server, scans=None):
         return json.loads(server.get("/api/v1/status")[0])
     return wait_for(lambda: (lambda st: st if st["scans_processed"] >= scans else None)(
         json.loads(server.get("/api/v1/status")[0])), 20.0) or status_of(server)
+
+
+def wait_octree(server, scans):
+    """Until `scans` are processed and the octree applied them all."""
+    def done():
+        st = status_of(server)
+        return st["scans_processed"] >= scans and st["octree_lag_scans"] == 0 and \
+            st["octree_queue_depth"] == 0
+    if not wait_for(done, 60.0):
+        raise RuntimeError("the octree did not catch up")
 
 
 def wait_for(predicate, seconds=20.0):
@@ -150,7 +170,9 @@ class FleetTest(unittest.TestCase):
         with self.server() as s:
             pose, body = self.a[0]
             before = status_of(s)
-            for bad in ["", "a b", "x" * 65, "caf\u00e9", "../up", "a/b", "a%00b", "ve;hicle"]:
+            for bad in ["", "a b", "x" * 65, "caf\u00e9", "../up", "a/b", "a%00b", "ve;hicle",
+                        "\x00", "a\x00b", "..", ".hidden", "-rf", "_x", "a\nb", "\u00e9t\u00e9",
+                        "\U0001F697"]:
                 st, _, data = post_scan(s, pose, body, bad)
                 self.assertEqual(st, 400, bad)
                 self.assertEqual(json.loads(data)["error"]["code"], "bad_vehicle", bad)
@@ -160,6 +182,11 @@ class FleetTest(unittest.TestCase):
                     {"Content-Type": "application/json"})
                 self.assertEqual(st, 400, bad)
                 self.assertEqual(json.loads(data)["error"]["code"], "bad_vehicle", bad)
+            # Given twice: whose scan it is would be a guess.
+            st, _, data = request(s.url + "/api/v1/scans?vehicle=a&vehicle=b&pose=" +
+                                  ",".join("%.17g" % v for v in pose.reshape(-1)), "POST", body,
+                                  {"Content-Type": "application/octet-stream"})
+            self.assertEqual((st, json.loads(data)["error"]["code"]), (400, "bad_vehicle"))
             self.assertEqual(post_scan(s, pose, body, "x" * 64)[0], 200)  # the longest ID
             after = status_of(s, before["scans_processed"] + 1)
             self.assertEqual(after["scans_processed"], before["scans_processed"] + 1)
@@ -199,6 +226,79 @@ class FleetTest(unittest.TestCase):
             self.assertIn("terragrid_vehicles 3", metrics)
             self.assertIn("terragrid_vehicles_refused_total 2", metrics)
 
+    def test_a_flooding_vehicle_does_not_starve_another(self):
+        share = 3
+        with self.server("--set", "fleet.vehicle_queue_scans=%d" % share) as s:
+            stop = threading.Event()
+            flood = {"ok": 0, "refused": 0, "other": [], "wait_scans": []}
+            lock = threading.Lock()
+
+            def flooder(k):
+                deadline = time.monotonic() + 60.0  # bounded even if the 10 Hz side hangs
+                i = k
+                while not stop.is_set() and time.monotonic() < deadline:
+                    st, h, data = post_scan(s, *self.a[i % len(self.a)], "flood")
+                    i += 1
+                    with lock:
+                        if st == 200:
+                            flood["ok"] += 1
+                            flood["wait_scans"].append(int(h["X-Queue-Wait-Scans"]))
+                        elif st == 429:
+                            flood["refused"] += 1
+                            body = json.loads(data)
+                            if body["error"]["code"] != "vehicle_queue_full" or \
+                                    "Retry-After" not in h:
+                                flood["other"].append((st, data[:200]))
+                        else:
+                            flood["other"].append((st, data[:200]))
+                    if st == 429:
+                        time.sleep(0.005)  # ignores Retry-After, but does not spin a core
+
+            threads = [threading.Thread(target=flooder, args=(k,)) for k in range(3 * share)]
+            for t in threads:
+                t.start()
+            try:
+                # Until the flooder holds its share (it is refused at least once).
+                self.assertTrue(wait_for(lambda: flood["refused"] > 0, 30.0), "no 429 at all")
+                steady = []
+                start = time.monotonic()
+                for i, (pose, body) in enumerate(self.b):  # 10 Hz, or slower when labels are
+                    time.sleep(max(0.0, start + 0.1 * i - time.monotonic()))
+                    t0 = time.monotonic()
+                    st, h, data = post_scan(s, pose, body, "steady")
+                    steady.append((st, int(h.get("X-Queue-Wait-Scans", -1)),
+                                   time.monotonic() - t0, data[:200]))
+            finally:
+                stop.set()
+                for t in threads:
+                    t.join(90)
+            self.assertEqual(flood["other"], [])
+            for i, (st, waited, seconds, data) in enumerate(steady):
+                self.assertEqual(st, 200, "steady scan %d refused: %r" % (i, data))
+                # Round robin between two vehicles: the flooder's scan being segmented when it
+                # came is not counted, so it never waits for another one of them.
+                self.assertLessEqual(waited, 1, "steady scan %d waited for %d scans" % (i, waited))
+            self.assertGreater(flood["ok"], 0)
+            # The flooder's scans do wait behind its own backlog (the measure counts).
+            self.assertGreaterEqual(max(flood["wait_scans"]), 1, flood["wait_scans"])
+            latencies = sorted(x[2] for x in steady)
+            print("\nfair ingest: steady POST->labels median %.0f ms, max %.0f ms; flooder "
+                  "%d answered, %d refused (429), its max queue wait %d scans"
+                  % (1e3 * latencies[len(latencies) // 2], 1e3 * latencies[-1], flood["ok"],
+                     flood["refused"], max(flood["wait_scans"])))
+            status = status_of(s)
+            by_id = {v["id"]: v for v in status["vehicles"]}
+            self.assertEqual(by_id["steady"]["refused_scans"], 0)
+            self.assertEqual(by_id["steady"]["scans"], len(self.b))
+            self.assertEqual(by_id["flood"]["refused_scans"], flood["refused"])
+            self.assertEqual(status["fleet"]["over_share"], flood["refused"])
+            self.assertEqual(status["fleet"]["vehicle_queue_scans"], share)
+            metrics = s.get("/metrics")[0].decode()
+            self.assertIn('terragrid_vehicle_scans_refused_total{vehicle="flood"} %d'
+                          % flood["refused"], metrics)
+            self.assertIn('terragrid_vehicle_scans_refused_total{vehicle="steady"} 0', metrics)
+            self.assertIn("terragrid_vehicle_over_share_total %d" % flood["refused"], metrics)
+
     def test_poses_are_per_vehicle(self):
         with self.server() as s:
             pose, body = self.b[0]
@@ -225,23 +325,40 @@ class FleetTest(unittest.TestCase):
         with tempfile.TemporaryDirectory() as tmp:
             store = os.path.join(tmp, "map.sqlite")
             with self.server("--set", "fleet.vehicle_idle_timeout_s=1", "--set", "store.enabled=true",
-                             "--set", "store.path=" + store,
+                             "--set", "store.path=" + store, "--set", "fleet.max_vehicles=1",
                              "--set", "store.checkpoint_interval_s=0.5") as s:
                 labels_of(s, self.b[:3], "bravo")
+                # The cap (1) is full while bravo is on the server.
+                self.assertEqual(post_scan(s, *self.a[0], "charlie")[0], 503)
                 freed = wait_for(lambda: status_of(s)["fleet"]["freed"] == 1, 15.0)
                 self.assertTrue(freed, "bravo was not freed")
                 status = status_of(s)
                 self.assertEqual([v["id"] for v in status["vehicles"]], ["default"])
+                for path in ["/api/v1/path", "/api/v1/terrain/heightmap.png"]:
+                    st, _, data = request(s.url + path + "?vehicle=bravo")
+                    self.assertEqual((st, json.loads(data)["error"]["code"]),
+                                     (404, "unknown_vehicle"), path)
                 x, y = self.b[2][0][0, 3], self.b[2][0][1, 3]
 
                 def stored():
                     st, _, data = request(s.url + "/api/v1/terrain/height?x=%f&y=%f" % (x + 5, y))
                     return st == 200 and json.loads(data)["source"] == "store"
                 self.assertTrue(wait_for(stored, 15.0), "bravo's window is not in the store")
-                # The ID comes back as a new vehicle (scan numbers from 0).
-                st, _, _ = post_scan(s, *self.b[3], "bravo")
-                self.assertEqual(st, 200)
-                self.assertEqual(status_of(s, 4)["vehicles"][1]["scans"], 1)
+                # The ID comes back as a new vehicle: scan numbers from 0, a path of its own new
+                # scan only, a grid around where it is now; its old window is the store's.
+                st, h, _ = post_scan(s, *self.b[3], "bravo")
+                self.assertEqual((st, h.get("X-Scan")), (200, "0"))
+                back = status_of(s, 4)
+                bravo = back["vehicles"][1]
+                self.assertEqual((bravo["id"], bravo["scans"], bravo["queued_scans"]),
+                                 ("bravo", 1, 0))
+                self.assertTrue(bravo["grid_initialized"])
+                self.assertLess(abs(bravo["grid_position"][0] - self.b[3][0][0, 3]), 5.0)
+                self.assertLess(abs(bravo["position"]["x"] - self.b[3][0][0, 3]), 1.0)
+                path = json.loads(s.get("/api/v1/path?vehicle=bravo")[0])["points"]
+                self.assertEqual(len(path), 1)
+                self.assertEqual(back["fleet"]["freed"], 1)
+                self.assertEqual(back["fleet"]["refused"], 1)  # charlie
 
     def test_store_tiles_show_both_vehicles(self):
         from PIL import Image
@@ -269,6 +386,77 @@ class FleetTest(unittest.TestCase):
                     st, _, data = request(s.url + "/api/v1/terrain/height?x=%f&y=%f" % p)
                     self.assertEqual(st, 200, (k, data))
                     self.assertEqual(json.loads(data)["source"], "store")
+                # Every output at the place only bravo saw, from the store at once.
+                point = self.places()["bravo"]
+                self.check_navigation_at(s, point, "store")
+
+                def bt(x, y):
+                    return s.get("/api/v1/octree.bt?min=%r,%r,-20&max=%r,%r,20"
+                                 % (x - 15, y - 15, x + 15, y + 15))[0]
+                nothing = len(bt(-5000.0, -5000.0))  # a box nobody drove: an empty tree
+                self.assertGreater(len(bt(*point)), nothing + 1000, "no stored obstacles")
+
+    def test_navigation_layers_cover_a_place_only_bravo_saw(self):
+        with self.server() as s:
+            for i in range(SCANS):
+                labels_of(s, self.a[i:i + 1])
+                labels_of(s, self.b[i:i + 1], "bravo")
+            wait_octree(s, 2 * SCANS)
+            self.check_navigation_at(s, self.places()["bravo"], "live")
+            # The vehicle's own heightmap of a navigation layer is its window's.
+            status = status_of(s)
+            cells = status["grid"]["cells"]
+            data, h = s.get("/api/v1/terrain/heightmap.png?vehicle=bravo&layer=slope&encoding=gray16")
+            img = np.array(Image.open(io.BytesIO(data)))
+            self.assertEqual(img.shape, (cells, cells))
+            self.assertGreater(int((img > 0).sum()), 2000)
+            self.assertGreater(float(h["X-Map-West"]), OFFSET_B - 100)
+            _, h = s.get("/api/v1/terrain/heightmap.png?layer=slope&encoding=gray16")
+            self.assertLess(float(h["X-Map-West"]), 100)  # the default vehicle's, as before
+            # occupancy.yaml without a box: the vehicle's window.
+            yaml = s.get("/api/v1/map/occupancy.yaml?vehicle=bravo")[0].decode()
+            origin = [float(v) for v in yaml.split("origin:")[1].split("]")[0].strip(" [").split(",")]
+            self.assertGreater(origin[0], OFFSET_B - 100)
+            data, _ = s.get("/api/v1/map/occupancy.pgm?vehicle=bravo")
+            self.assertEqual(Image.open(io.BytesIO(data)).size, (cells, cells))
+            self.assertEqual(request(s.url + "/api/v1/map/occupancy.pgm?vehicle=nobody")[0], 404)
+
+    def check_navigation_at(self, s, point, source):
+        """Every navigation output knows the terrain around `point` (map metres)."""
+        from osgeo import gdal
+        meta = json.loads(s.get("/api/v1/terrain/tiles.json")[0])
+        z = meta["maxzoom"]
+        span = 256 * 0.33
+        tx, ty = int(np.floor(point[0] / span)), int(np.floor(-point[1] / span))
+        for layer in ("height", "occupancy", "slope", "roughness", "step", "traversability"):
+            data, _ = s.get("/api/v1/terrain/tiles/%d/%d/%d.png?layer=%s&encoding=color"
+                            % (z, tx, ty, layer) + ("&min=-10&max=10" if layer == "height" else ""))
+            alpha = np.array(Image.open(io.BytesIO(data)).convert("RGBA"))[:, :, 3]
+            self.assertGreater(int((alpha > 0).sum()), 1000, "%s tile (%s)" % (layer, source))
+        h = json.loads(s.get("/api/v1/terrain/height?x=%r&y=%r" % point)[0])
+        self.assertEqual(h["source"], source)
+        for key in ("slope_deg", "roughness_m", "step_m", "traversability"):
+            self.assertIsNotNone(h[key], (key, h))
+        self.assertIn(h["occupancy"], ("free", "occupied"), h)
+        box = "min=%r,%r&max=%r,%r" % (point[0] - 12, point[1] - 12, point[0] + 12, point[1] + 12)
+        dem, _ = s.get("/api/v1/terrain/dem.tif?" + box)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "dem.tif")
+            with open(path, "wb") as f:
+                f.write(dem)
+            ds = gdal.Open(path)
+            self.assertEqual(ds.RasterCount, 5)
+            for b in range(1, 6):
+                band = ds.GetRasterBand(b)
+                values = band.ReadAsArray()
+                known = int((values != band.GetNoDataValue()).sum()) if band.GetNoDataValue() \
+                    is not None else int(np.isfinite(values).sum())
+                self.assertGreater(known, 1000, "dem.tif band %d (%s)" % (b, source))
+            ds = None
+        data, _ = s.get("/api/v1/map/occupancy.pgm?" + box)
+        states = np.array(Image.open(io.BytesIO(data)))
+        self.assertGreater(int((states == 254).sum()), 1000, "occupancy free (%s)" % source)
+        self.assertGreater(int((states == 0).sum()), 5, "occupancy occupied (%s)" % source)
 
     def places(self):
         # A point 6 m ahead of each vehicle's last scan: inside its window.

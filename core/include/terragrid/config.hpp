@@ -172,6 +172,9 @@ struct FleetConfig {
   // A named vehicle that sent nothing (scan or pose) for this long is freed: its window goes to
   // the store (when on), its grid and path are dropped. 0: never.
   double vehicle_idle_timeout_s = 600.0;
+  // Scans one vehicle may hold in the ingest queue (queued or being segmented); one more is
+  // refused (429), so a vehicle posting as fast as it can does not starve the others.
+  int vehicle_queue_scans = 4;
 };
 
 // Navigation outputs (issue 16): the 2-D occupancy grid a navigation stack loads. A cell is

@@ -80,16 +80,6 @@ def status_of(server, scans=None):
         json.loads(server.get("/api/v1/status")[0])), 20.0) or status_of(server)
 
 
-def wait_octree(server, scans):
-    """Until `scans` are processed and the octree applied them all."""
-    def done():
-        st = status_of(server)
-        return st["scans_processed"] >= scans and st["octree_lag_scans"] == 0 and \
-            st["octree_queue_depth"] == 0
-    if not wait_for(done, 60.0):
-        raise RuntimeError("the octree did not catch up")
-
-
 def wait_for(predicate, seconds=20.0):
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
@@ -361,7 +351,6 @@ class FleetTest(unittest.TestCase):
                 self.assertEqual(back["fleet"]["refused"], 1)  # charlie
 
     def test_store_tiles_show_both_vehicles(self):
-        from PIL import Image
         with tempfile.TemporaryDirectory() as tmp:
             store = os.path.join(tmp, "map.sqlite")
             args = ["--set", "store.enabled=true", "--set", "store.path=" + store]
@@ -401,7 +390,7 @@ class FleetTest(unittest.TestCase):
             for i in range(SCANS):
                 labels_of(s, self.a[i:i + 1])
                 labels_of(s, self.b[i:i + 1], "bravo")
-            wait_octree(s, 2 * SCANS)
+            s.wait_for_octree(2 * SCANS)
             self.check_navigation_at(s, self.places()["bravo"], "live")
             # The vehicle's own heightmap of a navigation layer is its window's.
             status = status_of(s)

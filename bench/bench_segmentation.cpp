@@ -4,6 +4,7 @@
 //   build/bin/bench_segmentation [--benchmark_repetitions=5 ...]
 #include <benchmark/benchmark.h>
 
+#include <ctime>
 #include <filesystem>
 #include <vector>
 
@@ -48,6 +49,12 @@ const Scans* scansOrSkip(benchmark::State& state) {
   return nullptr;
 }
 
+double processCpuMs() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) * 1e3 + static_cast<double>(t.tv_nsec) * 1e-6;
+}
+
 // Scan order for the steady state: back and forth through the sequence (9, 8, …, 0, 1, …),
 // so the grid keeps moving.
 std::size_t pingPong(std::size_t step, std::size_t n) {
@@ -83,6 +90,9 @@ void BM_SegmentScan(benchmark::State& state) {
   SegmentationTiming sum;
   long scans_done = 0;
   long allocations = 0;
+  // CPU time of every thread of the process (the benchmark's own cpu_time is the calling
+  // thread's): with two threads, how much the second one worked.
+  const double process_cpu_start = processCpuMs();
   for (auto _ : state) {
     const std::size_t i = pingPong(step++, n);
     const long before = g_allocations.load();
@@ -98,6 +108,7 @@ void BM_SegmentScan(benchmark::State& state) {
     ++scans_done;
   }
   const double k = scans_done ? 1.0 / scans_done : 0.0;
+  state.counters["process_cpu_ms"] = (processCpuMs() - process_cpu_start) * k;
   state.counters["move_ms"] = sum.move_ms * k;
   state.counters["rasterize_ms"] = sum.rasterize_ms * k;
   state.counters["patches_ms"] = sum.patches_ms * k;

@@ -615,13 +615,16 @@ void GroundSegmenter::detectGroundPatches() {
 
       // Steps 3 and 4 over the cells step 1 keeps: block sums of count · variance and
       // count · minimum and the minimum of the minima, 5 × 5 outside the disc, 3 × 3 inside.
-      int keep_lo = last + 1, keep_hi = first;
-      for (int c = first; c <= last; ++c) {
-        if (points[c] < m.min_patch_points[row + c]) continue;
-        keep_lo = std::min(keep_lo, c);
-        keep_hi = c + 1;
-      }
-      if (keep_lo >= keep_hi) continue;
+      // The first and the last kept cell, scanned from either end (a row's kept cells lie in
+      // the middle: the long runs before and after are skipped without a branch per cell that
+      // mispredicts at every change).
+      const float* const min_points = m.min_patch_points.data() + row;
+      int keep_lo = first;
+      while (keep_lo <= last && points[keep_lo] < min_points[keep_lo]) ++keep_lo;
+      if (keep_lo > last) continue;
+      int keep_hi = last;
+      while (points[keep_hi] < min_points[keep_hi]) --keep_hi;
+      ++keep_hi;
       float* const sum_var = m.block_sums[static_cast<std::size_t>(part)].data();
       float* const sum_min = sum_var + n;
       float* const low = sum_min + n;

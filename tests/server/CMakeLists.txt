@@ -104,6 +104,16 @@ gtest_discover_tests(terragrid_bad_input_tests DISCOVERY_TIMEOUT 60 PROPERTIES T
 # both vehicles' terrain in tiles with the SQLite store (live and after a restart).
 terragrid_live_server_test(server.fleet ${CMAKE_CURRENT_SOURCE_DIR}/test_fleet.py
                            SEQUENCE ${TERRAGRID_TEST_DRIVE} FALLBACK ${TERRAGRID_KITTI_SEQUENCE})
+# Every server serves the fleet's map from one PostgreSQL (a server that saw no scan, a restarted
+# one): the store suite's throwaway cluster (its ctest fixture and URL, tests/store); without it
+# the test skips.
+get_directory_property(TERRAGRID_FLEET_PG_PROPERTIES DIRECTORY ${CMAKE_SOURCE_DIR}/tests/store
+                       DEFINITION TERRAGRID_PG_TEST_PROPERTIES)
+terragrid_live_server_test(server.fleet_pg ${CMAKE_CURRENT_SOURCE_DIR}/test_fleet_pg.py
+                           SEQUENCE ${TERRAGRID_TEST_DRIVE} FALLBACK ${TERRAGRID_KITTI_SEQUENCE})
+if(TERRAGRID_FLEET_PG_PROPERTIES)
+  set_tests_properties(server.fleet_pg PROPERTIES ${TERRAGRID_FLEET_PG_PROPERTIES})
+endif()
 # The navigation outputs (issue 16) of a real server on the simulated test drive: occupancy.pgm/.yaml
 # (PIL), navigation tile layers, dem.tif bands (GDAL), accumulation, the store after a restart.
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_nav_maps.py)

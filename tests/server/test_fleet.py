@@ -90,6 +90,51 @@ def wait_for(predicate, seconds=20.0):
     return predicate()
 
 
+def check_navigation_at(test, s, point, source):
+    """Every navigation output of server `s` knows the terrain around `point` (map metres); the
+    height answer there comes from `source` (live or store). `test`: the TestCase."""
+    from osgeo import gdal
+    meta = json.loads(s.get("/api/v1/terrain/tiles.json")[0])
+    z = meta["maxzoom"]
+    span = 256 * 0.33
+    tx, ty = int(np.floor(point[0] / span)), int(np.floor(-point[1] / span))
+    for layer in ("height", "occupancy", "slope", "roughness", "step", "traversability"):
+        data, _ = s.get("/api/v1/terrain/tiles/%d/%d/%d.png?layer=%s&encoding=color"
+                        % (z, tx, ty, layer) + ("&min=-10&max=10" if layer == "height" else ""))
+        alpha = np.array(Image.open(io.BytesIO(data)).convert("RGBA"))[:, :, 3]
+        test.assertGreater(int((alpha > 0).sum()), 1000, "%s tile (%s)" % (layer, source))
+    h = json.loads(s.get("/api/v1/terrain/height?x=%r&y=%r" % point)[0])
+    test.assertEqual(h["source"], source)
+    for key in ("slope_deg", "roughness_m", "step_m", "traversability"):
+        test.assertIsNotNone(h[key], (key, h))
+    test.assertIn(h["occupancy"], ("free", "occupied"), h)
+    box = "min=%r,%r&max=%r,%r" % (point[0] - 12, point[1] - 12, point[0] + 12, point[1] + 12)
+    dem, _ = s.get("/api/v1/terrain/dem.tif?" + box)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "dem.tif")
+        with open(path, "wb") as f:
+            f.write(dem)
+        ds = gdal.Open(path)
+        test.assertEqual(ds.RasterCount, 5)
+        for b in range(1, 6):
+            band = ds.GetRasterBand(b)
+            values = band.ReadAsArray()
+            known = int((values != band.GetNoDataValue()).sum()) if band.GetNoDataValue() \
+                is not None else int(np.isfinite(values).sum())
+            test.assertGreater(known, 1000, "dem.tif band %d (%s)" % (b, source))
+        ds = None
+    data, _ = s.get("/api/v1/map/occupancy.pgm?" + box)
+    states = np.array(Image.open(io.BytesIO(data)))
+    test.assertGreater(int((states == 254).sum()), 1000, "occupancy free (%s)" % source)
+    test.assertGreater(int((states == 0).sum()), 5, "occupancy occupied (%s)" % source)
+
+    def bt(x, y):
+        return s.get("/api/v1/octree.bt?min=%r,%r,-20&max=%r,%r,20"
+                     % (x - 15, y - 15, x + 15, y + 15))[0]
+    nothing = len(bt(-5000.0, -5000.0))  # a box nobody drove: an empty tree
+    test.assertGreater(len(bt(*point)), nothing + 1000, "no obstacles in the .bt (%s)" % source)
+
+
 class FleetTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -377,13 +422,7 @@ class FleetTest(unittest.TestCase):
                     self.assertEqual(json.loads(data)["source"], "store")
                 # Every output at the place only bravo saw, from the store at once.
                 point = self.places()["bravo"]
-                self.check_navigation_at(s, point, "store")
-
-                def bt(x, y):
-                    return s.get("/api/v1/octree.bt?min=%r,%r,-20&max=%r,%r,20"
-                                 % (x - 15, y - 15, x + 15, y + 15))[0]
-                nothing = len(bt(-5000.0, -5000.0))  # a box nobody drove: an empty tree
-                self.assertGreater(len(bt(*point)), nothing + 1000, "no stored obstacles")
+                check_navigation_at(self, s, point, "store")
 
     def test_navigation_layers_cover_a_place_only_bravo_saw(self):
         with self.server() as s:
@@ -391,7 +430,7 @@ class FleetTest(unittest.TestCase):
                 labels_of(s, self.a[i:i + 1])
                 labels_of(s, self.b[i:i + 1], "bravo")
             s.wait_for_octree(2 * SCANS)
-            self.check_navigation_at(s, self.places()["bravo"], "live")
+            check_navigation_at(self, s, self.places()["bravo"], "live")
             # The vehicle's own heightmap of a navigation layer is its window's.
             status = status_of(s)
             cells = status["grid"]["cells"]
@@ -409,43 +448,6 @@ class FleetTest(unittest.TestCase):
             data, _ = s.get("/api/v1/map/occupancy.pgm?vehicle=bravo")
             self.assertEqual(Image.open(io.BytesIO(data)).size, (cells, cells))
             self.assertEqual(request(s.url + "/api/v1/map/occupancy.pgm?vehicle=nobody")[0], 404)
-
-    def check_navigation_at(self, s, point, source):
-        """Every navigation output knows the terrain around `point` (map metres)."""
-        from osgeo import gdal
-        meta = json.loads(s.get("/api/v1/terrain/tiles.json")[0])
-        z = meta["maxzoom"]
-        span = 256 * 0.33
-        tx, ty = int(np.floor(point[0] / span)), int(np.floor(-point[1] / span))
-        for layer in ("height", "occupancy", "slope", "roughness", "step", "traversability"):
-            data, _ = s.get("/api/v1/terrain/tiles/%d/%d/%d.png?layer=%s&encoding=color"
-                            % (z, tx, ty, layer) + ("&min=-10&max=10" if layer == "height" else ""))
-            alpha = np.array(Image.open(io.BytesIO(data)).convert("RGBA"))[:, :, 3]
-            self.assertGreater(int((alpha > 0).sum()), 1000, "%s tile (%s)" % (layer, source))
-        h = json.loads(s.get("/api/v1/terrain/height?x=%r&y=%r" % point)[0])
-        self.assertEqual(h["source"], source)
-        for key in ("slope_deg", "roughness_m", "step_m", "traversability"):
-            self.assertIsNotNone(h[key], (key, h))
-        self.assertIn(h["occupancy"], ("free", "occupied"), h)
-        box = "min=%r,%r&max=%r,%r" % (point[0] - 12, point[1] - 12, point[0] + 12, point[1] + 12)
-        dem, _ = s.get("/api/v1/terrain/dem.tif?" + box)
-        with tempfile.TemporaryDirectory() as tmp:
-            path = os.path.join(tmp, "dem.tif")
-            with open(path, "wb") as f:
-                f.write(dem)
-            ds = gdal.Open(path)
-            self.assertEqual(ds.RasterCount, 5)
-            for b in range(1, 6):
-                band = ds.GetRasterBand(b)
-                values = band.ReadAsArray()
-                known = int((values != band.GetNoDataValue()).sum()) if band.GetNoDataValue() \
-                    is not None else int(np.isfinite(values).sum())
-                self.assertGreater(known, 1000, "dem.tif band %d (%s)" % (b, source))
-            ds = None
-        data, _ = s.get("/api/v1/map/occupancy.pgm?" + box)
-        states = np.array(Image.open(io.BytesIO(data)))
-        self.assertGreater(int((states == 254).sum()), 1000, "occupancy free (%s)" % source)
-        self.assertGreater(int((states == 0).sum()), 5, "occupancy occupied (%s)" % source)
 
     def places(self):
         # A point 6 m ahead of each vehicle's last scan: inside its window.

@@ -489,14 +489,17 @@ async function run() {
 
     check('the feeding hint is gone once scans arrived', await page.evaluate(() => document.getElementById('empty-state').hidden));
 
-    // --- a second vehicle (POST /scans?vehicle=): its own path, marker, colour and list entry
+    // --- two more vehicles (POST /scans?vehicle=): each its own path, marker, colour and list
+    // entry, drawn where the server has them
     for (const i of [0, 1, 2]) await postScan(i, 'bravo', 25);
-    status = await waitSettled(SCANS_BEFORE.length + 4);
+    for (const i of [0, 1]) await postScan(i, 'charlie', -25);
+    status = await waitSettled(SCANS_BEFORE.length + 6);
     let fleetShown = null;
     try {
       await page.waitForFunction(() => {
-        const d = window.terragrid.fleet.drawn().bravo;
-        return d && d.pathPoints === 3 && d.marker && document.querySelectorAll('#vehicle-list li').length === 2;
+        const d = window.terragrid.fleet.drawn();
+        return d.bravo && d.bravo.pathPoints === 3 && d.bravo.marker && d.charlie &&
+          d.charlie.pathPoints === 2 && d.charlie.marker && document.querySelectorAll('#vehicle-list li').length === 3;
       }, null, { timeout: patient(15000) });
     } catch (_) {
       // reported below
@@ -510,15 +513,28 @@ async function run() {
       })),
       defaultPath: window.terragrid.map.path.getLatLngs().length,
     }));
-    const bravoPath = await apiJson('path?vehicle=bravo');
-    const b = fleetShown.drawn.bravo;
-    check('two vehicles in the list, each its own colour',
-      fleetShown.list.length === 2 && fleetShown.list[0].id === 'default' && fleetShown.list[1].id === 'bravo' &&
-        fleetShown.list[0].colour !== fleetShown.list[1].colour && /3 scans/.test(fleetShown.list[1].text),
-      JSON.stringify(fleetShown.list));
-    check('the second vehicle\'s path and marker drawn on the map',
-      b && b.marker && b.pathPoints === bravoPath.points.length && b.pathPoints === 3 && fleetShown.defaultPath >= SCANS_BEFORE.length + 1,
-      JSON.stringify(fleetShown.drawn));
+    const fleetStatus = await apiJson('status');
+    const list = fleetShown.list;
+    check('three vehicles in the list in /status order, each its own colour',
+      list.length === 3 && list.map((v) => v.id).join() === fleetStatus.vehicles.map((v) => v.id).join() &&
+        list[0].id === 'default' && new Set(list.map((v) => v.colour)).size === 3 &&
+        /3 scans/.test(list[1].text) && /2 scans/.test(list[2].text),
+      JSON.stringify(list));
+    const near = (a, b) => a && b && Math.hypot(a[0] - b[0], a[1] - b[1]) < 1e-6;
+    for (const [id, scans] of [['bravo', 3], ['charlie', 2]]) {
+      const served = await apiJson(`path?vehicle=${id}`);
+      const d = fleetShown.drawn[id];
+      const v = fleetStatus.vehicles.find((x) => x.id === id);
+      check(`${id}'s path drawn point for point as /path?vehicle=${id} has it`,
+        d && d.pathPoints === scans && served.points.length === scans &&
+          served.points.every((p, k) => near([p[0], p[1]], d.path[k])),
+        JSON.stringify({ drawn: d && d.path, served: served.points }));
+      check(`${id}'s marker drawn at its /status position`,
+        d && d.marker && v && v.position && near(d.markerAt, [v.position.x, v.position.y]),
+        JSON.stringify({ marker: d && d.markerAt, status: v && v.position }));
+    }
+    check('the default vehicle keeps its own path', fleetShown.defaultPath >= SCANS_BEFORE.length + 1,
+      `${fleetShown.defaultPath}`);
 
     // --- a reset: the page shows an empty map again, not the old scan count
     const reset = await fetch(`${base}/api/v1/map/reset`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: '{}' });

@@ -97,10 +97,13 @@ export class FleetView {
   drawn() {
     const out = {};
     for (const [id, layer] of this.layers) {
+      const at = layer.marker.getLatLng();
       out[id] = {
         colour: layer.colour,
         pathPoints: layer.path.getLatLngs().length,
+        path: layer.path.getLatLngs().map((q) => [q.lng, q.lat]),
         marker: this.mapView.map.hasLayer(layer.marker),
+        markerAt: [at.lng, at.lat],
       };
     }
     return out;

@@ -1,7 +1,8 @@
 # Unit tests of terragrid_core, and the regression test on the shared KITTI scans.
 file(GLOB CORE_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(terragrid_core_tests ${CORE_TEST_SOURCES})
-target_link_libraries(terragrid_core_tests PRIVATE terragrid_core GTest::gtest_main)
+target_link_libraries(terragrid_core_tests PRIVATE terragrid_core nlohmann_json::nlohmann_json
+                      GTest::gtest_main)
 # The thread pool is internal to the core; its test reaches it directly.
 target_include_directories(terragrid_core_tests PRIVATE ${CMAKE_SOURCE_DIR}/core/src)
 target_compile_definitions(terragrid_core_tests PRIVATE

@@ -1,6 +1,10 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <vector>
 
 #include "terragrid/config.hpp"
 
@@ -62,6 +66,70 @@ TEST(Config, WrongTypeAndRangeNameTheKeyAndRange) {
   EXPECT_NE(msg.find("true or false"), std::string::npos) << msg;
   // A failed load changes nothing.
   EXPECT_EQ(terragrid::configToJson(c), terragrid::configToJson(Config{}));
+}
+
+namespace {
+// "a.b.c" → value of every leaf of config/default.json (its comments allowed).
+void leaves(const nlohmann::json& j, const std::string& prefix,
+            std::vector<std::pair<std::string, nlohmann::json>>& out) {
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    const std::string key = prefix.empty() ? it.key() : prefix + "." + it.key();
+    if (it.value().is_object()) {
+      leaves(it.value(), key, out);
+    } else {
+      out.emplace_back(key, it.value());
+    }
+  }
+}
+
+std::vector<std::pair<std::string, nlohmann::json>> defaultLeaves() {
+  std::ifstream in(std::string(TERRAGRID_SOURCE_DIR) + "/config/default.json");
+  std::stringstream text;
+  text << in.rdbuf();
+  std::vector<std::pair<std::string, nlohmann::json>> out;
+  leaves(nlohmann::json::parse(text.str(), nullptr, true, /*ignore_comments=*/true), "", out);
+  return out;
+}
+}  // namespace
+
+// Every key of config/default.json is one the loader knows, validates by type and range (each
+// numeric key has a finite range), and writes back: the table of keys and the defaults file
+// name the same keys. A key parsed but never refused, or one the defaults lack, fails here.
+TEST(Config, EveryDefaultKeyIsParsedAndValidated) {
+  const auto keys = defaultLeaves();
+  ASSERT_GT(keys.size(), 40u);
+  std::vector<std::pair<std::string, nlohmann::json>> written;
+  leaves(nlohmann::json::parse(terragrid::configToJson(Config{})), "", written);
+  std::vector<std::string> a, b;
+  for (const auto& [k, v] : keys) a.push_back(k);
+  for (const auto& [k, v] : written) b.push_back(k);
+  std::sort(a.begin(), a.end());
+  std::sort(b.begin(), b.end());
+  EXPECT_EQ(a, b) << "config/default.json and the keys config.cpp parses differ";
+  int refused = 0;
+  for (const auto& [key, value] : keys) {
+    const Config base =
+        terragrid::loadConfig(std::string(TERRAGRID_SOURCE_DIR) + "/config/default.json");
+    Config c = base;
+    EXPECT_NO_THROW(terragrid::applyConfigOverride(c, key + "=" + value.dump())) << key;
+    std::vector<std::string> wrong;
+    if (value.is_boolean()) {
+      wrong = {"1", "\"yes\"", "[]"};
+    } else if (value.is_string()) {
+      wrong = {"12", "[]", "{}"};
+    } else {
+      wrong = {"\"ten\"", "true", "[]", "1e300", "-1e300"};
+      if (value.is_number_integer()) wrong.push_back(std::to_string(value.get<long long>()) + ".5");
+    }
+    for (const auto& w : wrong) {
+      const std::string msg = errorOf([&] { terragrid::applyConfigOverride(c, key + "=" + w); });
+      EXPECT_NE(msg.find(key), std::string::npos) << "--set " << key << "=" << w << ": " << msg;
+      ++refused;
+    }
+    // A refused value changes nothing.
+    EXPECT_EQ(terragrid::configToJson(c), terragrid::configToJson(base)) << key;
+  }
+  EXPECT_GT(refused, 300);
 }
 
 TEST(Config, OverridesUseDottedKeys) {

@@ -1,4 +1,5 @@
 # The documentation checked against the code: docs/configuration.md against config/default.json,
+# docs/api.md against the route table of server/routes.cpp,
 # the programs' --help against their argument parsers, no pointers outside the repository.
 if(TARGET terragrid-server AND TARGET terragrid-eval AND TARGET terragrid-sim)
   add_test(NAME docs.consistency

@@ -1,8 +1,11 @@
 #!/usr/bin/python3
 """The documentation against the code: every key of config/default.json has a row in
-docs/configuration.md (and no row names a key that is gone); the --help of terragrid-server,
-terragrid-eval and terragrid-sim lists every option their argument parsers accept; no file of
-the repository points at design files outside it.
+docs/configuration.md (and no row names a key that is gone); every route of server/routes.cpp
+has a section in docs/api.md (and no section a route that is gone); the --help of
+terragrid-server, terragrid-eval and terragrid-sim lists every option their argument parsers
+accept; no file of the repository points at design files outside it. (That every key of
+config/default.json is parsed and validated by core/src/config.cpp, and no other: the core test
+Config.EveryDefaultKeyIsParsedAndValidated.)
 
   /usr/bin/python3 tests/docs/test_docs.py --source . --bin build/bin
 """
@@ -43,15 +46,61 @@ def dotted_keys(obj, prefix=""):
 
 class ConfigurationTableTest(unittest.TestCase):
     def test_every_default_key_has_a_row_and_every_row_a_key(self):
-        with open(os.path.join(OPTS.source, "config", "default.json")) as f:
-            keys = set(dotted_keys(json.loads(strip_comments(f.read()))))
+        keys = set(dotted_keys(default_keys()))
         with open(os.path.join(OPTS.source, "docs", "configuration.md")) as f:
-            rows = set(re.findall(r"^\| `([a-z_]+\.[a-z_.]+)` \|", f.read(), re.M))
+            rows = set(re.findall(r"^\| `([a-z0-9_]+\.[a-z0-9_.]+)` \|", f.read(), re.M))
         self.assertGreater(len(keys), 40)
         self.assertEqual(sorted(keys - rows), [],
                          "keys of config/default.json without a row in docs/configuration.md")
         self.assertEqual(sorted(rows - keys), [],
                          "rows of docs/configuration.md for keys not in config/default.json")
+
+
+def default_keys():
+    with open(os.path.join(OPTS.source, "config", "default.json")) as f:
+        return json.loads(strip_comments(f.read()))
+
+
+def api_sections():
+    """Every `METHOD /path` named in a ### heading of docs/api.md (prefix /api/v1 implied), and
+    every /path named there as "(also `/path`)" (the same route without the prefix)."""
+    with open(os.path.join(OPTS.source, "docs", "api.md")) as f:
+        headings = re.findall(r"^### (.*)$", f.read(), re.M)
+    routes = set()
+    for h in headings:
+        for method, path in re.findall(r"`(GET|POST) (/[^`?]*)(?:\?[^`]*)?`", h):
+            routes.add((method, "/api/v1" + path))
+        for method_path in re.findall(r"\(also `(/[^`]*)`\)", h):
+            for method, _ in re.findall(r"`(GET|POST) (/[^`]*)`", h):
+                routes.add((method, method_path))
+    return routes
+
+
+def code_routes():
+    """(METHOD, path) of every entry of kRoutes in server/routes.cpp, regex captures written as
+    the {z}/{x}/{y} of the docs."""
+    with open(os.path.join(OPTS.source, "server", "routes.cpp")) as f:
+        text = f.read()
+    table = text[text.index("const Route kRoutes[] = {"):]
+    table = table[:table.index("\n};")]
+    out = set()
+    for method, raw, plain in re.findall(r'\{"(GET|POST)", (?:R"\((.*?)\)"|"([^"]*)")', table):
+        path = raw or plain
+        if raw:
+            names = iter(("{z}", "{x}", "{y}"))
+            path = re.sub(r"\([^)]*\)", lambda _: next(names), path).replace("\\.", ".")
+        out.add((method, path))
+    return out
+
+
+class ApiSectionsTest(unittest.TestCase):
+    def test_every_route_has_a_section_and_every_section_a_route(self):
+        code, docs = code_routes(), api_sections()
+        self.assertGreater(len(code), 20)
+        self.assertEqual(sorted(code - docs), [],
+                         "routes of server/routes.cpp without a section in docs/api.md")
+        self.assertEqual(sorted(docs - code), [],
+                         "sections of docs/api.md for routes server/routes.cpp does not have")
 
 
 class HelpTest(unittest.TestCase):

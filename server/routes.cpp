@@ -667,7 +667,8 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
 // GET /terrain/dem.tif: the query checked and the GeoTIFF made in dem_export.cpp.
 void getDem(Context& ctx, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
-  const auto view = ctx.service.mapper().terrain();
+  // Without a box: the window of the vehicle (?vehicle=ID; the default one without it).
+  const auto view = readVehicle(ctx, q)->mapper().terrain();
   std::string tiff;
   std::optional<DemGeoreference> georef;
   if (const GeoAnchor* anchor = ctx.options.geo_anchor.get())

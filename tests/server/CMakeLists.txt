@@ -32,6 +32,11 @@ if(TARGET terragrid_test_drive)
 endif()
 gtest_discover_tests(terragrid_server_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 
+# The ingest queue's order between vehicles (server/ingest_queue.*), on the real queue.
+add_executable(terragrid_ingest_queue_tests test_ingest_queue.cpp)
+target_link_libraries(terragrid_ingest_queue_tests PRIVATE terragrid_server_lib GTest::gtest_main)
+gtest_discover_tests(terragrid_ingest_queue_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 60)
+
 # The connection layer and the HTTP conventions (issues 11 and 14) against a real server,
 # through raw loopback sockets (tests/server/loopback_socket.hpp).
 add_executable(terragrid_connection_tests test_connections.cpp test_http_conventions.cpp)

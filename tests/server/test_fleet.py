@@ -445,6 +445,20 @@ class FleetTest(unittest.TestCase):
             yaml = s.get("/api/v1/map/occupancy.yaml?vehicle=bravo")[0].decode()
             origin = [float(v) for v in yaml.split("origin:")[1].split("]")[0].strip(" [").split(",")]
             self.assertGreater(origin[0], OFFSET_B - 100)
+            # dem.tif without a box: the vehicle's window, all five bands known there.
+            from osgeo import gdal
+            dem, _ = s.get("/api/v1/terrain/dem.tif?vehicle=bravo")
+            with tempfile.TemporaryDirectory() as tmp:
+                path = os.path.join(tmp, "dem.tif")
+                with open(path, "wb") as f:
+                    f.write(dem)
+                ds = gdal.Open(path)
+                west = ds.GetGeoTransform()[0]
+                slope = ds.GetRasterBand(2)
+                known = int((slope.ReadAsArray() != slope.GetNoDataValue()).sum())
+                ds = None
+            self.assertGreater(west, OFFSET_B - 100)
+            self.assertGreater(known, 2000)
             data, _ = s.get("/api/v1/map/occupancy.pgm?vehicle=bravo")
             self.assertEqual(Image.open(io.BytesIO(data)).size, (cells, cells))
             self.assertEqual(request(s.url + "/api/v1/map/occupancy.pgm?vehicle=nobody")[0], 404)

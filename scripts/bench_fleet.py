@@ -12,8 +12,9 @@ through the one ingest thread, so the total rate is what one server sustains.
       --sequence build/test_drive/urban --vehicles 4 --scans 12
 
 --flood K: fair ingest instead. One vehicle ("steady") posts --scans scans at 10 Hz (or as fast
-as its labels come back, if slower), first alone, then while another ("flood") posts the same
-scans as fast as it can on K connections; rounds alternate (--rounds) so that the machine's load
+as its labels come back, if slower), first alone, then while another ("flood0") posts the same
+scans as fast as it can on K connections (--flood-vehicles M: the K connections spread over M
+flooding vehicles flood0, flood1, ...); rounds alternate (--rounds) so that the machine's load
 falls on both alike. Printed per round: the steady vehicle's POST -> labels (median, p90, max, ms),
 the most scans it waited for (X-Queue-Wait-Scans), its refusals, and the flooder's answered scans/s
 and 429s.
@@ -74,7 +75,8 @@ def flood_rounds(o, scans):
                     i = k
                     deadline = time.monotonic() + 300.0
                     while not stop.is_set() and time.monotonic() < deadline:
-                        st, _ = post(s.url, *scans[i % len(scans)], "flood")
+                        st, _ = post(s.url, *scans[i % len(scans)],
+                                     "flood%d" % (k % o.flood_vehicles))
                         i += 1
                         with lock:
                             counts["ok" if st == 200 else "429"] += 1
@@ -125,6 +127,8 @@ def main():
     p.add_argument("--flood", type=int, default=0,
                    help="fair ingest: the flooder's connections (0: the memory/rate table)")
     p.add_argument("--rounds", type=int, default=2, help="--flood: alone/flood rounds")
+    p.add_argument("--flood-vehicles", type=int, default=1,
+                   help="--flood: the flooding connections spread over this many vehicles")
     o = p.parse_args()
     tr = matrices(os.path.join(o.sequence, "calib.txt"), "Tr:")[0]
     poses = matrices(os.path.join(o.sequence, "poses.txt"))

@@ -12,13 +12,17 @@
 #      OUTAGE_S seconds (pg_ctl stop) and started again: scans labelled during the outage, the
 #      backlog at its peak, seconds until it is written, chunks dropped, and the database's count
 #      of chunk writes against the server's (nothing lost).
-# Usage: scripts/bench_pg.sh [BUILD_DIR]   (env: SECONDS_WRITES=10 SCANS=300 OUTAGE_S=30)
+# Usage: scripts/bench_pg.sh [BUILD_DIR]   (env: SECONDS_WRITES=10 SCANS=300 OUTAGE_S=30;
+#   PARTS="1 2 3" runs only the parts named; BASELINE_BENCH=PATH another tree's bench_store_writes,
+#   run in turn with this tree's in part 1 (a before/after ratio measured in one run))
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${1:-$here/build}"
 writes_s="${SECONDS_WRITES:-10}"
 scans="${SCANS:-300}"
 outage_s="${OUTAGE_S:-30}"
+parts=" ${PARTS:-1 2 3} "
+baseline="${BASELINE_BENCH:-}"
 server="$build/bin/terragrid-server"
 sim="$build/bin/terragrid-sim"
 bench="$build/bin/bench_store_writes"
@@ -65,12 +69,21 @@ start_server() {
 }
 status_field() { curl -s "$1/api/v1/status" | /usr/bin/python3 -c "import json,sys; d=json.load(sys.stdin); print(d$2)"; }
 
+if [[ "$parts" == *" 1 "* ]]; then
 echo
 echo "== 1. chunk writes per second (batches of 144 chunks of 16 KiB, ${writes_s} s)"
-"$bench" --url "$(newdb writes4)" --writers 4 --seconds "$writes_s"
-"$bench" --url "$(newdb writes1)" --writers 1 --seconds "$writes_s"
+for round in 1 2; do
+  for b in ${baseline:+"$baseline"} "$bench"; do
+    [ "$b" = "$bench" ] && name=this || name=baseline
+    echo "-- $name (round $round): $b"
+    "$b" --url "$(newdb "writes4_${name}_$round")" --writers 4 --seconds "$writes_s"
+    "$b" --url "$(newdb "writes1_${name}_$round")" --writers 1 --seconds "$writes_s"
+  done
+done
 "$bench" --sqlite "$work/writes.sqlite" --seconds "$writes_s"
+fi
 
+if [[ "$parts" == *" 2 "* ]]; then
 echo
 echo "== 2. ingest per vehicle, SQLite vs PostgreSQL (urban, $scans scans, each to both in turn)"
 common=(--set store.enabled=true --set store.checkpoint_interval_s=5)
@@ -95,7 +108,9 @@ EOF
 for u in "$sqlite_url" "$pg_url"; do
   echo "$u store: $(status_field "$u" "['store']['chunks_written']") chunk writes, $(status_field "$u" "['store']['checkpoints']") checkpoints, last $(status_field "$u" "['store']['last_checkpoint_ms']") ms"
 done
+fi
 
+if [[ "$parts" == *" 3 "* ]]; then
 echo
 echo "== 3. the database away for ${outage_s} s under a 20 Hz vehicle"
 outdb="$(newdb outage)"
@@ -140,3 +155,4 @@ echo "scans labelled during the ${outage_s} s outage: $during (20 Hz: $((outage_
 echo "backlog peak: $peak chunks; written $drain s after the database was back; chunks dropped: $dropped"
 echo "chunk writes: server $written, database sum(writes) $counted"
 /usr/bin/python3 -c "import json; s=json.load(open('$work/outage.json')); t=s['servers'][0]; print('POST->labels over the run: median %.1f ms p95 %.1f ms max %.1f ms; %d scans, %d late' % (t['latency_ms']['median'], t['latency_ms']['p95'], t['latency_ms']['max'], s['scans'], s['late_scans']))"
+fi

@@ -104,7 +104,12 @@ bool MapKeeper::storedCell(const CellIndex& index, TerrainCell& out) {
   std::lock_guard lock(cache_.mutex());
   if (CachedChunk* chunk = cache_.find(k)) {
     const std::size_t i = cache_.slotOf(index, k);
+    // Only an observed cell is a prior. A stored chunk also holds the cells no window ever
+    // covered (zeros) and those a window covered without a point (that window's base plane):
+    // taken, they replaced the new window's own base plane, and whether they were in the cache
+    // yet (a shared store re-reads clean chunks each interval) decided the labels.
     if (chunk->have[i]) {
+      if (!(chunk->cells[i].observed > 0.f)) return false;
       out = chunk->cells[i];
       prior_cells_.fetch_add(1, std::memory_order_relaxed);
       return true;

@@ -3,9 +3,11 @@
 #include <endian.h>
 #include <libpq-fe.h>
 
+#include <algorithm>
 #include <bit>
 #include <cstring>
 #include <map>
+#include <set>
 
 #include "terragrid/store/writer_fusion.hpp"
 
@@ -29,6 +31,12 @@ const char* const kCreateSchema =
     " updated double precision NOT NULL, writes bigint NOT NULL DEFAULT 1,"
     " ox double precision NOT NULL, oy double precision NOT NULL, oz double precision NOT NULL,"
     " octree bytea NOT NULL, PRIMARY KEY(rx, ry, writer));";
+// The blobs compressed with LZ4 instead of the default pglz: a checkpoint's upserts spend most of
+// the database's time compressing 16 KiB chunks, and LZ4 doubles the chunk writes per second
+// (docs/benchmarks.md). Only when the server has LZ4 (Debian's has); else pglz stays.
+const char* const kLz4Blobs =
+    "ALTER TABLE terrain_chunk ALTER COLUMN cells SET COMPRESSION lz4;"
+    "ALTER TABLE obstacle_region ALTER COLUMN octree SET COMPRESSION lz4";
 
 using Result = std::unique_ptr<PGresult, decltype(&PQclear)>;
 
@@ -42,7 +50,6 @@ class Params {
   Params& float8(double v) { return int8(std::bit_cast<std::int64_t>(v)).retype(kFloat8); }
   Params& text(const std::string& v) { return add(v, kText); }
   Params& bytea(const std::string& v) { return add(v, kBytea); }
-
   int count() const { return static_cast<int>(values_.size()); }
   const Oid* types() const { return types_.data(); }
   const char* const* values() {
@@ -191,6 +198,111 @@ class Transaction {
   bool done_ = false;
 };
 
+// The rows one checkpoint writes into one table (terrain_chunk or obstacle_region): one upsert
+// per row (INSERT … ON CONFLICT (key, writer) DO UPDATE), sent in libpq's pipeline mode, so a
+// checkpoint of a window's ~150 chunks waits for the database once per kRowsPerSync rows instead
+// of once per row. (One statement upserting every row from arrays, unnest($1, …), measured
+// slower on the server: docs/benchmarks.md.) The first two columns are the key.
+class Upsert {
+ public:
+  struct Column {
+    const char* name;
+    Oid type;  // kInt8, kFloat8 or kBytea
+  };
+  Upsert(const std::string& table, const std::vector<Column>& columns, const std::string& writer)
+      : sql_(statement(table, columns)), writer_(writer) {}
+
+  // A row: its key, then its other columns in order with value().
+  Upsert& row(std::int64_t a, std::int64_t b) {
+    rows_.emplace_back();
+    rows_.back().int8(a).int8(b).text(writer_);
+    return *this;
+  }
+  Upsert& value(double v) {
+    rows_.back().float8(v);
+    return *this;
+  }
+  Upsert& value(const std::string& bytes) {
+    rows_.back().bytea(bytes);
+    return *this;
+  }
+
+  // Runs the rows inside the caller's transaction; throws StoreError (`what`) at the first
+  // failing row (the caller's transaction then rolls every row back).
+  void run(PGconn* conn, const std::string& location, const std::string& what) {
+    if (rows_.empty()) return;
+    if (PQenterPipelineMode(conn) != 1) fail(conn, location, what, nullptr);
+    std::string error;
+    StoreError::Kind kind = StoreError::Kind::kWrite;
+    for (std::size_t first = 0; first < rows_.size() && error.empty(); first += kRowsPerSync) {
+      const std::size_t end = std::min(rows_.size(), first + kRowsPerSync);
+      bool sent = true;
+      for (std::size_t i = first; i < end && sent; ++i) {
+        Params& p = rows_[i];
+        sent = PQsendQueryParams(conn, sql_.c_str(), p.count(), p.types(), p.values(), p.lengths(),
+                                 p.formats(), 1) == 1;
+      }
+      if (!sent || PQpipelineSync(conn) != 1) {
+        error = trimmed(PQerrorMessage(conn));
+        break;
+      }
+      drain(conn, error, kind);
+    }
+    // Pipeline mode ends only with every result read; a broken connection has none left.
+    if (PQpipelineStatus(conn) != PQ_PIPELINE_OFF && PQexitPipelineMode(conn) != 1 && error.empty())
+      error = trimmed(PQerrorMessage(conn));
+    if (!error.empty())
+      throw StoreError(kind, "map store " + location + ": " + what + ": " + error);
+  }
+
+ private:
+  static constexpr std::size_t kRowsPerSync = 64;
+
+  // Reads the results up to the sync, keeping the first error (later rows come back aborted).
+  static void drain(PGconn* conn, std::string& error, StoreError::Kind& kind) {
+    for (int empty = 0; empty < 2;) {
+      Result r(PQgetResult(conn), &PQclear);
+      if (!r) {
+        // NULL ends each statement's results; twice in a row, or a dead connection: no sync.
+        if (PQstatus(conn) != CONNECTION_OK) break;
+        ++empty;
+        continue;
+      }
+      empty = 0;
+      const ExecStatusType status = PQresultStatus(r.get());
+      if (status == PGRES_PIPELINE_SYNC) return;
+      if (status != PGRES_COMMAND_OK && status != PGRES_PIPELINE_ABORTED && error.empty()) {
+        error = trimmed(PQresultErrorMessage(r.get()));
+        kind = kindOf(r.get(), StoreError::Kind::kWrite);
+      }
+    }
+    if (error.empty()) error = "no answer to the pipeline: " + trimmed(PQerrorMessage(conn));
+  }
+  [[noreturn]] static void fail(PGconn* conn, const std::string& location, const std::string& what,
+                                const PGresult* r) {
+    throw StoreError(kindOf(r, StoreError::Kind::kWrite),
+                     "map store " + location + ": " + what + ": " + trimmed(PQerrorMessage(conn)));
+  }
+  // INSERT INTO t(k1, k2, writer, v…) VALUES ($1, …) ON CONFLICT (k1, k2, writer) DO UPDATE
+  // SET v = excluded.v, …, writes = t.writes + 1
+  static std::string statement(const std::string& table, const std::vector<Column>& columns) {
+    std::string names = std::string(columns[0].name) + ", " + columns[1].name + ", writer";
+    std::string values = "$1, $2, $3", updates;
+    for (std::size_t c = 2; c < columns.size(); ++c) {
+      names += std::string(", ") + columns[c].name;
+      values += ", $" + std::to_string(c + 2);
+      updates += std::string(columns[c].name) + " = excluded." + columns[c].name + ", ";
+    }
+    return "INSERT INTO " + table + "(" + names + ") VALUES (" + values + ") ON CONFLICT (" +
+           columns[0].name + ", " + columns[1].name + ", writer) DO UPDATE SET " + updates +
+           "writes = " + table + ".writes + 1";
+  }
+
+  std::string sql_;
+  std::string writer_;
+  std::vector<Params> rows_;
+};
+
 }  // namespace
 
 PostgresMapStore::PostgresMapStore(const std::string& url, const std::string& writer)
@@ -265,6 +377,12 @@ void PostgresMapStore::checkSchema(Connection& c) {
                            ": not a terragrid map store (tables terrain_chunk/obstacle_region "
                            "without terragrid_schema); it was left untouched");
     exec(conn, location_, kCreateSchema, StoreError::Kind::kOpen, "cannot create the schema");
+    exec(conn, location_, "SAVEPOINT lz4", StoreError::Kind::kOpen, "cannot create the schema");
+    Result lz4(PQexec(conn, kLz4Blobs), &PQclear);
+    exec(conn, location_,
+         PQresultStatus(lz4.get()) == PGRES_COMMAND_OK ? "RELEASE SAVEPOINT lz4"
+                                                       : "ROLLBACK TO SAVEPOINT lz4",
+         StoreError::Kind::kOpen, "cannot create the schema");
     exec(conn, location_,
          ("INSERT INTO terragrid_schema(version) VALUES (" + std::to_string(kSchemaVersion) + ")")
              .c_str(),
@@ -373,40 +491,35 @@ void PostgresMapStore::write(const StoreBatch& batch) {
     const auto stored = readLayout(c);
     n = stored ? stored->chunk_cells : 0;
   }
+  Upsert chunks("terrain_chunk",
+                {{"cx", kInt8}, {"cy", kInt8}, {"updated", kFloat8}, {"cells", kBytea}}, writer_);
   for (const TerrainChunk& chunk : batch.chunks) {
     if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
       throw StoreError(kWrite, "map store " + location_ + ": a chunk of " +
                                    std::to_string(chunk.cells.size()) +
                                    " cells does not fit the layout (write the layout first)");
-    Params p;
-    p.int8(chunk.key.cx)
-        .int8(chunk.key.cy)
-        .text(writer_)
-        .float8(chunk.updated_s)
-        .bytea(encodeChunkCells(chunk.cells));
-    run(conn, location_,
-        "INSERT INTO terrain_chunk(cx, cy, writer, updated, cells) VALUES ($1, $2, $3, $4, $5) "
-        "ON CONFLICT (cx, cy, writer) DO UPDATE SET updated = excluded.updated, "
-        "cells = excluded.cells, writes = terrain_chunk.writes + 1",
-        &p, PGRES_COMMAND_OK, kWrite, "cannot write a terrain chunk");
+    chunks.row(chunk.key.cx, chunk.key.cy)
+        .value(chunk.updated_s)
+        .value(encodeChunkCells(chunk.cells));
   }
-  for (const ObstacleRegion& region : batch.regions) {
-    Params p;
-    p.int8(region.key.rx)
-        .int8(region.key.ry)
-        .text(writer_)
-        .float8(region.updated_s)
-        .float8(region.origin.x())
-        .float8(region.origin.y())
-        .float8(region.origin.z())
-        .bytea(region.octree);
-    run(conn, location_,
-        "INSERT INTO obstacle_region(rx, ry, writer, updated, ox, oy, oz, octree) "
-        "VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (rx, ry, writer) DO UPDATE SET "
-        "updated = excluded.updated, ox = excluded.ox, oy = excluded.oy, oz = excluded.oz, "
-        "octree = excluded.octree, writes = obstacle_region.writes + 1",
-        &p, PGRES_COMMAND_OK, kWrite, "cannot write an obstacle region");
-  }
+  chunks.run(conn, location_, "cannot write terrain chunks");
+  Upsert regions("obstacle_region",
+                 {{"rx", kInt8},
+                  {"ry", kInt8},
+                  {"updated", kFloat8},
+                  {"ox", kFloat8},
+                  {"oy", kFloat8},
+                  {"oz", kFloat8},
+                  {"octree", kBytea}},
+                 writer_);
+  for (const ObstacleRegion& region : batch.regions)
+    regions.row(region.key.rx, region.key.ry)
+        .value(region.updated_s)
+        .value(region.origin.x())
+        .value(region.origin.y())
+        .value(region.origin.z())
+        .value(region.octree);
+  regions.run(conn, location_, "cannot write obstacle regions");
   tx.commit(location_);
   if (n > 0) chunk_cells_ = n;
 }

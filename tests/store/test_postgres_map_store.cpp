@@ -43,17 +43,33 @@ std::int64_t number(const std::string& url, const std::string& query) {
   return std::stoll(test::PgCluster::value(url, query));
 }
 
+// One batch of chunks (and regions).
+StoreBatch batchOf(std::vector<TerrainChunk> chunks, std::vector<ObstacleRegion> regions = {}) {
+  StoreBatch b;
+  b.chunks = std::move(chunks);
+  b.regions = std::move(regions);
+  return b;
+}
+
+// A fresh database, two servers' stores on it ("a" and "b"), the layout (n cells a chunk side)
+// written by a.
+struct TwoWriters {
+  explicit TwoWriters(int n = 4, bool write_layout = true) {
+    if (!write_layout) return;
+    StoreBatch layout;
+    layout.layout = layoutOf(n);
+    a->write(layout);
+  }
+  std::string url = test::PgCluster::shared().freshDatabase();
+  std::unique_ptr<PostgresMapStore> a = openAs(url, "a");
+  std::unique_ptr<PostgresMapStore> b = openAs(url, "b");
+};
+
 TEST(PostgresMapStore, TwoWritersOfOneChunkAreFusedByConfidence) {
-  const std::string url = test::PgCluster::shared().freshDatabase();
-  auto a = openAs(url, "server-a");
-  auto b = openAs(url, "server-b");
-  StoreBatch first;
-  first.layout = layoutOf(4);
-  first.chunks = {uniformChunk({2, -1}, 4, {1.0f, 0.5f, 1.f, 0.f}, 100.0)};
-  a->write(first);
-  StoreBatch second;
-  second.chunks = {uniformChunk({2, -1}, 4, {2.0f, 1.0f, 1.f, 3.f}, 200.0)};
-  b->write(second);
+  TwoWriters w;
+  auto& [url, a, b] = w;
+  a->write(batchOf({uniformChunk({2, -1}, 4, {1.0f, 0.5f, 1.f, 0.f}, 100.0)}));
+  b->write(batchOf({uniformChunk({2, -1}, 4, {2.0f, 1.0f, 1.f, 3.f}, 200.0)}));
   for (MapStore* s : {static_cast<MapStore*>(a.get()), static_cast<MapStore*>(b.get())}) {
     const auto got = s->chunk({2, -1});
     ASSERT_TRUE(got);
@@ -69,36 +85,24 @@ TEST(PostgresMapStore, TwoWritersOfOneChunkAreFusedByConfidence) {
 }
 
 TEST(PostgresMapStore, AWriterReWritingItsWindowReplacesItsRowAndCountsEveryWrite) {
-  const std::string url = test::PgCluster::shared().freshDatabase();
-  auto a = openAs(url, "server-a");
-  auto b = openAs(url, "server-b");
-  StoreBatch layout;
-  layout.layout = layoutOf(4);
-  a->write(layout);
-  StoreBatch from_b;
-  from_b.chunks = {uniformChunk({0, 0}, 4, {2.0f, 0.5f, 1.f, 0.f})};
-  b->write(from_b);
+  TwoWriters w;
+  auto& [url, a, b] = w;
+  b->write(batchOf({uniformChunk({0, 0}, 4, {2.0f, 0.5f, 1.f, 0.f})}));
   // Server a checkpoints the same live window ten times: its observations count once.
-  StoreBatch from_a;
-  from_a.chunks = {uniformChunk({0, 0}, 4, {1.0f, 0.5f, 1.f, 0.f})};
+  const StoreBatch from_a = batchOf({uniformChunk({0, 0}, 4, {1.0f, 0.5f, 1.f, 0.f})});
   for (int i = 0; i < 10; ++i) a->write(from_a);
   EXPECT_NEAR(a->chunk({0, 0})->cells[0].height, 1.5, 1e-6);
   EXPECT_EQ(number(url, "SELECT count(*) FROM terrain_chunk"), 2);
   EXPECT_EQ(number(url, "SELECT sum(writes) FROM terrain_chunk"), 11);
-  EXPECT_EQ(number(url, "SELECT writes FROM terrain_chunk WHERE writer = 'server-a'"), 10);
+  EXPECT_EQ(number(url, "SELECT writes FROM terrain_chunk WHERE writer = 'a'"), 10);
 }
 
 TEST(PostgresMapStore, AWriterThatDidNotObserveACellDoesNotPullItsHeight) {
-  const std::string url = test::PgCluster::shared().freshDatabase();
-  auto a = openAs(url, "a");
-  auto b = openAs(url, "b");
-  StoreBatch first;
-  first.layout = layoutOf(4);
-  first.chunks = {uniformChunk({0, 0}, 4, {0.3f, 0.8f, 1.f, 0.f})};
-  a->write(first);
-  StoreBatch second;  // b's window covered the chunk, no point fell there: its base plane
-  second.chunks = {uniformChunk({0, 0}, 4, {-1.7f, 0.9f, 0.f, 0.f})};
-  b->write(second);
+  TwoWriters w;
+  auto& [url, a, b] = w;
+  a->write(batchOf({uniformChunk({0, 0}, 4, {0.3f, 0.8f, 1.f, 0.f})}));
+  // b's window covered the chunk, no point fell there: its base plane
+  b->write(batchOf({uniformChunk({0, 0}, 4, {-1.7f, 0.9f, 0.f, 0.f})}));
   const auto got = a->chunk({0, 0});
   EXPECT_FLOAT_EQ(got->cells[3].height, 0.3f);
   EXPECT_FLOAT_EQ(got->cells[3].confidence, 0.8f);
@@ -140,6 +144,38 @@ TEST(PostgresMapStore, FourWritersAtOnceLoseNoUpdate) {
     EXPECT_FLOAT_EQ(c.cells[7].height, 1.5f);
 }
 
+// A checkpoint's upserts go through libpq's pipeline in groups (64 rows per sync): a batch of
+// several groups, a key twice in it (the later row wins, both writes counted), and a row the
+// database refuses in a later group (the whole batch rolled back, the connection usable after).
+TEST(PostgresMapStore, ABatchOfManyGroupsIsOneTransaction) {
+  TwoWriters w;
+  auto& [url, a, b] = w;
+  std::vector<TerrainChunk> many;
+  for (int k = 0; k < 300; ++k)
+    many.push_back(uniformChunk({k, 0}, 4, {static_cast<float>(k), 0.5f, 1.f, 0.f}));
+  many.push_back(uniformChunk({7, 0}, 4, {-3.f, 0.5f, 1.f, 0.f}));
+  a->write(batchOf(many));
+  EXPECT_EQ(number(url, "SELECT count(*) FROM terrain_chunk"), 300);
+  EXPECT_EQ(number(url, "SELECT sum(writes) FROM terrain_chunk"), 301);
+  EXPECT_FLOAT_EQ(b->chunk({7, 0})->cells[0].height, -3.f);
+  EXPECT_FLOAT_EQ(b->chunk({299, 0})->cells[0].height, 299.f);
+  // The blobs are LZ4-compressed (Debian's server has LZ4).
+  EXPECT_EQ(test::PgCluster::value(url,
+                                   "SELECT attcompression FROM pg_attribute WHERE attrelid = "
+                                   "'terrain_chunk'::regclass AND attname = 'cells'"),
+            "l");
+
+  test::PgCluster::sql(url,
+                       "ALTER TABLE terrain_chunk ADD CONSTRAINT below CHECK (cy = 0 OR cx < 250)");
+  std::vector<TerrainChunk> refused;
+  for (int k = 0; k < 300; ++k) refused.push_back(uniformChunk({k, 1}, 4, {1.f, 0.5f, 1.f, 0.f}));
+  EXPECT_THROW(b->write(batchOf(refused)), StoreError);
+  EXPECT_EQ(number(url, "SELECT count(*) FROM terrain_chunk WHERE cy = 1"), 0);
+  refused.resize(200);
+  b->write(batchOf(refused));
+  EXPECT_EQ(number(url, "SELECT count(*) FROM terrain_chunk WHERE cy = 1"), 200);
+}
+
 std::string treeWith(const std::vector<std::pair<octomap::point3d, bool>>& voxels,
                      int repeats = 1) {
   octomap::OcTree tree(0.2);
@@ -157,9 +193,8 @@ std::unique_ptr<octomap::OcTree> readTree(const std::string& blob) {
 }
 
 TEST(PostgresMapStore, RegionsOfTwoWritersMergeTheirVoxels) {
-  const std::string url = test::PgCluster::shared().freshDatabase();
-  auto a = openAs(url, "a");
-  auto b = openAs(url, "b");
+  TwoWriters w(4, false);
+  auto& [url, a, b] = w;
   const octomap::point3d only_a(1.1f, 1.1f, 0.5f), only_b(3.1f, 2.1f, 0.7f), both(5.1f, 5.1f, 0.3f);
   ObstacleRegion ra;
   ra.key = {1, -2};
@@ -167,11 +202,9 @@ TEST(PostgresMapStore, RegionsOfTwoWritersMergeTheirVoxels) {
   ra.octree = treeWith({{only_a, true}, {both, true}}, 5);  // a saw `both` occupied 5 times
   ObstacleRegion rb = ra;
   rb.octree = treeWith({{only_b, true}, {both, false}}, 1);  // b saw it free once
-  StoreBatch ba, bb;
-  ba.regions = {ra};
-  bb.regions = {rb};
+  const StoreBatch ba = batchOf({}, {ra});
   a->write(ba);
-  b->write(bb);
+  b->write(batchOf({}, {rb}));
   const auto got = b->region({1, -2});
   ASSERT_TRUE(got);
   EXPECT_EQ(got->origin, ra.origin);
@@ -191,12 +224,8 @@ TEST(PostgresMapStore, RegionsOfTwoWritersMergeTheirVoxels) {
 }
 
 TEST(PostgresMapStore, ASecondLayoutFromAnotherServerIsRefusedNamingBoth) {
-  const std::string url = test::PgCluster::shared().freshDatabase();
-  auto a = openAs(url, "a");
-  auto b = openAs(url, "b");
-  StoreBatch la;
-  la.layout = layoutOf(8);
-  a->write(la);
+  TwoWriters w(8);
+  auto& [url, a, b] = w;
   StoreBatch lb;
   lb.layout = layoutOf(8, -61.0);
   lb.chunks = {uniformChunk({0, 0}, 8, {1.f, 1.f, 1.f, 0.f})};

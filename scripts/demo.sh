@@ -11,8 +11,8 @@
 #   --port N        port of the server (default 8080; 0: any free port)
 #   --sequence DIR  a SemanticKITTI sequence folder (default ../shared/data/semantickitti/sequences/00;
 #                   when that default is absent the demo drives a simulated urban street instead)
-#   --sim SCENE     drive a simulated scene instead: urban, hills, slope25, offroad
-#                   (config/scenes/) or a scene file; HDL-64E sensor, written into BUILD/demo/
+#   --sim SCENE     drive a simulated scene instead: urban, hills, offroad, … (any scene of
+#                   config/scenes/) or a scene file; HDL-64E sensor, written into BUILD/demo/
 #   --sim-scans N   scans of the simulated drive (default 100, about 75 m; 10 s at --rate 1)
 #   --frames LIST   scans to replay, e.g. 0-2 or 9-3,2-0 (default: all)
 #   --rate R        replay speed, a multiple of times.txt (default 1 = real time; 0 = flat out)

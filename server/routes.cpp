@@ -1176,7 +1176,7 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
     perVehicle("terragrid_vehicle_scans_total", "counter", "Scans processed, per vehicle.",
                [](const Vehicle& v) { return v.scans.load(); });
     perVehicle("terragrid_vehicle_queued_scans", "gauge",
-               "Scans of the vehicle waiting in the ingest queue.",
+               "Scans of the vehicle queued or being segmented (its share of the ingest queue).",
                [](const Vehicle& v) { return v.queued.load(); });
     perVehicle("terragrid_vehicle_scans_refused_total", "counter",
                "Scans refused (429) because the vehicle held its share of the ingest queue.",

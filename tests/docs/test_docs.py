@@ -1,7 +1,8 @@
 #!/usr/bin/python3
 """The documentation against the code: every key of config/default.json has a row in
-docs/configuration.md (and no row names a key that is gone); every route of server/routes.cpp
-has a section in docs/api.md (and no section a route that is gone); the --help of
+docs/configuration.md (and no row names a key that is gone) giving its default and the range or
+choices core/src/config.cpp validates it by; every route of server/routes.cpp
+has a section in docs/api.md with an example (and no section a route that is gone); the --help of
 terragrid-server, terragrid-eval and terragrid-sim lists every option their argument parsers
 accept; no file of the repository points at design files outside it. (That every key of
 config/default.json is parsed and validated by core/src/config.cpp, and no other: the core test
@@ -61,6 +62,76 @@ def default_keys():
         return json.loads(strip_comments(f.read()))
 
 
+# One entry of paramsOf() in core/src/config.cpp: {"key", &target, min, max, {choices}}.
+PARAM = re.compile(r'^\s*\{"([a-z0-9_.]+)", &[^,]+, ([^,]+), ([^,]+), \{([^}]*)\}\},', re.M)
+
+
+def config_table():
+    """{key: (min, max, [choices])}: the table config.cpp parses and validates every key by."""
+    with open(os.path.join(OPTS.source, "core", "src", "config.cpp")) as f:
+        text = f.read()
+    return {m.group(1): (float(m.group(2)), float(m.group(3)),
+                         re.findall(r'"([^"]*)"', m.group(4))) for m in PARAM.finditer(text)}
+
+
+def configuration_rows():
+    """{key: (default text, range text)} of the rows of docs/configuration.md."""
+    with open(os.path.join(OPTS.source, "docs", "configuration.md")) as f:
+        rows = re.findall(r"^\| `([a-z0-9_]+\.[a-z0-9_.]+)` \| `([^`]*)` \| ([^|]*) \|", f.read(),
+                          re.M)
+    return {k: (d, r.strip()) for k, d, r in rows}
+
+
+def number(text):
+    return float(text.replace("\u2212", "-"))
+
+
+def documented_range(text):
+    """(min, max) of a range column: "a … b" (then any note) or "±a"; None for no range."""
+    m = re.match(r"([-\u2212]?[0-9.e+-]+) … ([-\u2212]?[0-9.e+-]+)", text)
+    if m:
+        return number(m.group(1)), number(m.group(2))
+    m = re.match(r"±([0-9.e+-]+)", text)
+    if m:
+        return -number(m.group(1)), number(m.group(1))
+    return None
+
+
+class ConfigurationValuesTest(unittest.TestCase):
+    def test_every_row_gives_the_default_and_the_range_the_code_has(self):
+        defaults = default_keys()
+        table = config_table()
+        rows = configuration_rows()
+        self.assertGreater(len(rows), 40)
+        wrong = []
+        for key, (default_text, range_text) in sorted(rows.items()):
+            value = defaults
+            for part in key.split("."):
+                value = value[part]
+            try:
+                documented = json.loads(default_text)
+            except ValueError:
+                documented = default_text
+            if documented != value or type(documented) is not type(value) and \
+                    not isinstance(value, float):
+                wrong.append("%s: default %s documented, %s in config/default.json"
+                             % (key, default_text, json.dumps(value)))
+            low, high, choices = table[key]
+            if isinstance(value, bool):
+                continue
+            if isinstance(value, str):
+                # The choices a string key takes, listed (free text: nothing to compare).
+                listed = re.findall(r'"([^"]*)"', range_text) if choices else []
+                if sorted(listed) != sorted(choices):
+                    wrong.append("%s: choices %s documented, %s in config.cpp"
+                                 % (key, listed, choices))
+                continue
+            if documented_range(range_text) != (low, high):
+                wrong.append("%s: range '%s' documented, [%g, %g] in config.cpp"
+                             % (key, range_text, low, high))
+        self.assertEqual(wrong, [])
+
+
 def api_sections():
     """Every `METHOD /path` named in a ### heading of docs/api.md (prefix /api/v1 implied), and
     every /path named there as "(also `/path`)" (the same route without the prefix)."""
@@ -94,6 +165,14 @@ def code_routes():
 
 
 class ApiSectionsTest(unittest.TestCase):
+    def test_every_route_section_has_an_example(self):
+        with open(os.path.join(OPTS.source, "docs", "api.md")) as f:
+            parts = re.split(r"^(### .*)$", f.read(), flags=re.M)
+        bare = [h for h, body in zip(parts[1::2], parts[2::2])
+                if re.search(r"`(GET|POST) /", h) and "```" not in body and "Example:" not in body]
+        self.assertEqual(bare, [], "route sections of docs/api.md without an example answer")
+
+
     def test_every_route_has_a_section_and_every_section_a_route(self):
         code, docs = code_routes(), api_sections()
         self.assertGreater(len(code), 20)

@@ -90,10 +90,31 @@ def wait_for(predicate, seconds=20.0):
     return predicate()
 
 
+def dem_bands(tiff):
+    """GDAL's reading of a GeoTIFF's bytes (in memory): its west edge and per band the mask of
+    known pixels (finite, not the band's no-data value)."""
+    from osgeo import gdal
+    name = "/vsimem/fleet_dem_%d.tif" % threading.get_ident()
+    gdal.FileFromMemBuffer(name, tiff)
+    try:
+        ds = gdal.Open(name)
+        bands = []
+        for b in range(1, ds.RasterCount + 1):
+            values, nodata = ds.GetRasterBand(b).ReadAsArray(), ds.GetRasterBand(b).GetNoDataValue()
+            known = np.isfinite(values)
+            if nodata is not None:
+                known &= values != nodata
+            bands.append(known)
+        west = ds.GetGeoTransform()[0]
+        ds = None
+    finally:
+        gdal.Unlink(name)
+    return west, bands
+
+
 def check_navigation_at(test, s, point, source):
     """Every navigation output of server `s` knows the terrain around `point` (map metres); the
     height answer there comes from `source` (live or store). `test`: the TestCase."""
-    from osgeo import gdal
     meta = json.loads(s.get("/api/v1/terrain/tiles.json")[0])
     z = meta["maxzoom"]
     span = 256 * 0.33
@@ -109,20 +130,10 @@ def check_navigation_at(test, s, point, source):
         test.assertIsNotNone(h[key], (key, h))
     test.assertIn(h["occupancy"], ("free", "occupied"), h)
     box = "min=%r,%r&max=%r,%r" % (point[0] - 12, point[1] - 12, point[0] + 12, point[1] + 12)
-    dem, _ = s.get("/api/v1/terrain/dem.tif?" + box)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "dem.tif")
-        with open(path, "wb") as f:
-            f.write(dem)
-        ds = gdal.Open(path)
-        test.assertEqual(ds.RasterCount, 5)
-        for b in range(1, 6):
-            band = ds.GetRasterBand(b)
-            values = band.ReadAsArray()
-            known = int((values != band.GetNoDataValue()).sum()) if band.GetNoDataValue() \
-                is not None else int(np.isfinite(values).sum())
-            test.assertGreater(known, 1000, "dem.tif band %d (%s)" % (b, source))
-        ds = None
+    west, bands = dem_bands(s.get("/api/v1/terrain/dem.tif?" + box)[0])
+    test.assertEqual(len(bands), 5)
+    for b, known in enumerate(bands, 1):
+        test.assertGreater(int(known.sum()), 1000, "dem.tif band %d (%s)" % (b, source))
     data, _ = s.get("/api/v1/map/occupancy.pgm?" + box)
     states = np.array(Image.open(io.BytesIO(data)))
     test.assertGreater(int((states == 254).sum()), 1000, "occupancy free (%s)" % source)
@@ -446,17 +457,8 @@ class FleetTest(unittest.TestCase):
             origin = [float(v) for v in yaml.split("origin:")[1].split("]")[0].strip(" [").split(",")]
             self.assertGreater(origin[0], OFFSET_B - 100)
             # dem.tif without a box: the vehicle's window, all five bands known there.
-            from osgeo import gdal
-            dem, _ = s.get("/api/v1/terrain/dem.tif?vehicle=bravo")
-            with tempfile.TemporaryDirectory() as tmp:
-                path = os.path.join(tmp, "dem.tif")
-                with open(path, "wb") as f:
-                    f.write(dem)
-                ds = gdal.Open(path)
-                west = ds.GetGeoTransform()[0]
-                slope = ds.GetRasterBand(2)
-                known = int((slope.ReadAsArray() != slope.GetNoDataValue()).sum())
-                ds = None
+            west, bands = dem_bands(s.get("/api/v1/terrain/dem.tif?vehicle=bravo")[0])
+            known = int(bands[1].sum())  # slope
             self.assertGreater(west, OFFSET_B - 100)
             self.assertGreater(known, 2000)
             data, _ = s.get("/api/v1/map/occupancy.pgm?vehicle=bravo")

@@ -4,16 +4,7 @@
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK})
 
-function(expect_failure tool needle)
-  execute_process(COMMAND ${tool} ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
-  if(rc EQUAL 0)
-    message(FATAL_ERROR "${tool} ${ARGN} should fail")
-  endif()
-  string(FIND "${err}" "${needle}" pos)
-  if(pos EQUAL -1)
-    message(FATAL_ERROR "${tool} ${ARGN}: expected '${needle}' in: ${err}")
-  endif()
-endfunction()
+include(${CMAKE_CURRENT_LIST_DIR}/../expect_failure.cmake)
 
 expect_failure(${SIM} "--scene, --sensor and one of --out or --post are required" --scene urban)
 expect_failure(${SIM} "--scene, --sensor and one of --out or --post are required" --scene urban

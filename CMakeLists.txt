@@ -20,7 +20,9 @@ option(TERRAGRID_BUILD_SERVER "Build terragrid-server (OctoMap, OpenCV, PCL, cpp
 
 add_compile_options(-Wall -Wextra -Werror)
 if(TERRAGRID_SANITIZE)
-  add_compile_options(-fsanitize=${TERRAGRID_SANITIZE} -fno-omit-frame-pointer -g)
+  # -g1: the line tables a sanitizer report's stack needs; full -g doubles the compile time of
+  # the template-heavy files (nlohmann, Eigen, httplib) without adding to a report.
+  add_compile_options(-fsanitize=${TERRAGRID_SANITIZE} -fno-omit-frame-pointer -g1)
   # GCC's -Wmaybe-uninitialized misfires under the sanitizers' instrumentation (e.g. on an
   # std::optional assigned std::nullopt); the plain build keeps the warning as an error.
   if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # ASan + UBSan check (issue 11): builds terragrid-server and the in-process suites of the octree
-# and the PCD reader with -DTERRAGRID_SANITIZE=address,undefined into build-asan/ (under nice),
+# and the PCD reader with -DTERRAGRID_SANITIZE=address,undefined at -O1 -g1 into build-asan/ (under nice),
 # then runs against that sanitized server
 #   1. the bad-input suite: terragrid_bad_input_tests and terragrid_connection_tests of the normal
 #      build (their servers: TERRAGRID_TEST_SERVER=build-asan/bin/terragrid-server), and the
@@ -38,9 +38,13 @@ case "$asan" in /*) ;; *) asan="$here/$asan" ;; esac
 launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 if [ $do_build -eq 1 ]; then
-  echo "== build: $asan (ASan+UBSan, RelWithDebInfo) and the clients in $normal"
-  cmake -S . -B "$asan" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DTERRAGRID_SANITIZE=address,undefined \
-    "${launcher[@]}" >"$asan.cmake.log" 2>&1 || { tail -20 "$asan.cmake.log"; exit 1; }
+  echo "== build: $asan (ASan+UBSan, -O1 -g1) and the clients in $normal"
+  # -O1 -g1 (the sanitizers' own advice): every check stays; at -O2 -g GCC needs more than twice
+  # the CPU per file (config.cpp: 33 s at -O1 -g1, over 67 s at -O2 -g), and under nice on a
+  # loaded machine the build is what takes the time (docs/benchmarks.md).
+  cmake -S . -B "$asan" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
+    -DTERRAGRID_SANITIZE=address,undefined "${launcher[@]}" >"$asan.cmake.log" 2>&1 ||
+    { tail -20 "$asan.cmake.log"; exit 1; }
   nice -n 10 cmake --build "$asan" -j2 --target terragrid-server terragrid_octree_reader_tests \
     terragrid_pcd_tests >"$asan.build.log" 2>&1 || { tail -40 "$asan.build.log"; exit 1; }
   nice -n 10 cmake --build "$normal" -j2 --target terragrid_bad_input_tests \

@@ -5,7 +5,8 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
+
+#include "png_encode.hpp"
 
 namespace terragrid {
 
@@ -230,9 +231,7 @@ std::optional<std::vector<std::uint8_t>> MercatorTiles::renderTile(
                 static_cast<std::uint8_t>(known[k] ? 255 : 0)};
     }
   }
-  std::vector<std::uint8_t> png;
-  cv::imencode(".png", image, png, {cv::IMWRITE_PNG_COMPRESSION, 1});
-  return png;
+  return encodePng(image);
 }
 
 std::string MercatorTiles::tileJson(const TerrainView& view, const Box& map_extent,

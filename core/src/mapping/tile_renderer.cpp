@@ -7,20 +7,13 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "png_encode.hpp"
 #include "terragrid/png_chunks.hpp"
 
 namespace terragrid {
 namespace {
-
-std::vector<std::uint8_t> toPng(const cv::Mat& image) {
-  std::vector<std::uint8_t> png;
-  // Level 1: a tile is encoded in well under a millisecond; higher levels cost several.
-  cv::imencode(".png", image, png, {cv::IMWRITE_PNG_COMPRESSION, 1});
-  return png;
-}
 
 float layerValue(const GridSnapshot& g, std::size_t i, TileLayer layer) {
   switch (layer) {
@@ -329,7 +322,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         row[i] = static_cast<std::uint16_t>(q);
       }
     }
-    return withPngChunks(toPng(image), true, 0,
+    return withPngChunks(encodePng(image), true, 0,
                          {{"layer", tileLayerName(layer)},
                           {"scale", shortest(scale)},
                           {"offset", shortest(offset)},
@@ -349,7 +342,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                   static_cast<std::uint8_t>(rgb >> 16), 255};
       }
     }
-    return toPng(image);
+    return encodePng(image);
   }
   // color: a ramp (turbo) over colorRange, hill-shaded for heights; obstacles in magenta, which
   // the turbo ramp (blue → green → yellow → red) never shows.
@@ -363,7 +356,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         row[i] = {255, 0, 255, static_cast<std::uint8_t>(255 * a)};
       }
     }
-    return toPng(image);
+    return encodePng(image);
   }
   if (layer == TileLayer::kOccupancy) {
     // As a navigation map shows it: occupied dark, free light, both see-through over the terrain.
@@ -375,7 +368,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         row[i] = values[k] > 0.5f ? cv::Vec4b{20, 20, 20, 230} : cv::Vec4b{255, 255, 255, 120};
       }
     }
-    return toPng(image);
+    return encodePng(image);
   }
   if (layer == TileLayer::kTraversability) {
     // Red (0, not traversable) → yellow (0.5) → green (1).
@@ -390,7 +383,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
         row[i] = {0, green, red, 255};
       }
     }
-    return toPng(image);
+    return encodePng(image);
   }
   const auto [lo, hi] = colorRange(view, layer, options);
   cv::Mat level(height, width, CV_8UC1, cv::Scalar(0));
@@ -429,7 +422,7 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                 cv::saturate_cast<std::uint8_t>(src[i][2] * shade), 255};
     }
   }
-  return toPng(image);
+  return encodePng(image);
 }
 
 std::string TileRenderer::tileJson(const TerrainView& view, const std::string& url_template,

@@ -1,7 +1,7 @@
 // bench_connections: the figures of issue 11 for a running terragrid-server (started by
 // scripts/bench_connections.sh), on 127.0.0.1 only.
 //
-// --mode slow: a vehicle posts scans at 10 Hz over one kept-alive connection; phases of
+// --mode slow: a vehicle posts scans at 10 Hz over one kept-alive connection; --phases phases of
 //   --seconds alternate without and with a crowd of --slow connections (half dripping a request
 //   head a byte every 0.5 s, half idle kept-alive connections, each reopened when the server
 //   closes it). Prints POST→labels p50/p99 unloaded vs loaded (interleaved: the machine's noise
@@ -22,7 +22,8 @@
 // The scans: KITTI scans 0–9 of --sequence when present, else a synthetic scan (ground, walls).
 //
 //   bench_connections --url http://127.0.0.1:PORT --mode slow|readers|mixed [--pid PID]
-//                     [--seconds 10] [--slow 256] [--sequence DIR] [--token T]
+//                     [--seconds 10] [--slow 256] [--phases 4] [--sequence DIR] [--token T]
+//                     [--samples FILE]   (every latency appended as "SERIES MS", for pooling)
 #include <poll.h>
 #include <signal.h>
 #include <sys/socket.h>
@@ -57,6 +58,11 @@ using terragrid::bench::Drive;
 using terragrid::bench::msSince;
 using terragrid::bench::percentile;
 std::string summary(const std::vector<double>& v) { return terragrid::bench::latencySummary(v); }
+// --samples FILE: every latency also appended as "SERIES MS" (terragrid::bench::appendSamples).
+std::string g_samples;
+void keep(const std::string& series, const std::vector<double>& v) {
+  terragrid::bench::appendSamples(g_samples, series, v);
+}
 
 // A vehicle: one kept-alive connection, scans paced at `rate` Hz; scan numbers from `next`.
 class Poster {
@@ -182,7 +188,7 @@ bool exited(int pid) {
 }
 
 int slowMode(const std::string& host, int port, int pid, const Drive& drive,
-             const std::string& headers, double seconds, int slow) {
+             const std::string& headers, double seconds, int slow, int phases) {
   std::atomic<long> next{0};
   std::atomic<bool> stop{false};
   std::atomic<double> vehicle_x{0.0};
@@ -203,8 +209,8 @@ int slowMode(const std::string& host, int port, int pid, const Drive& drive,
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
     }
   };
-  // A B A B: unloaded, loaded, unloaded, loaded.
-  for (int phase = 0; phase < 4; ++phase) {
+  // A B A B ...: unloaded, loaded, alternating for `phases` phases.
+  for (int phase = 0; phase < phases; ++phase) {
     const bool with_crowd = phase % 2 == 1;
     if (with_crowd && !crowd_started) {
       crowd.start();
@@ -216,20 +222,25 @@ int slowMode(const std::string& host, int port, int pid, const Drive& drive,
     } else {
       std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
     }
-    if (phase == 1) {  // the crowd stays; the next unloaded phase needs it gone
+    if (with_crowd) {  // the next unloaded phase needs it gone
       crowd.stop();
       crowd_started = false;
     }
   }
   stop = true;
   vehicle.join();
-  std::printf("scans: %s, 10 Hz, %d failed posts\n", drive.kitti ? "KITTI 00 (0-9)" : "synthetic",
-              poster.failures());
+  std::printf(
+      "scans: %s, 10 Hz, %d failed posts; %d phases of %.0f s, without and with the crowd "
+      "in turn\n",
+      drive.kitti ? "KITTI 00 (0-9)" : "synthetic", poster.failures(), phases, seconds);
   std::printf("POST->labels without the crowd : %s\n", summary(unloaded).c_str());
   std::printf("POST->labels with %3d slow/idle: %s\n", slow, summary(loaded).c_str());
   std::printf("p99 difference: %+.1f ms (target: within 20 ms)\n",
               percentile(loaded, 0.99) - percentile(unloaded, 0.99));
   std::printf("/healthz (fresh connection) with the crowd: %s\n", summary(health).c_str());
+  keep("post_unloaded", unloaded);
+  keep("post_loaded", loaded);
+  keep("healthz_loaded", health);
   if (pid > 0) {
     SlowCrowd last(port, slow);
     last.start();
@@ -320,6 +331,11 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   std::printf(".bt, posters on     : %s (target p99 <= 500 ms), last %zu bytes\n",
               summary(bt_ms[1]).c_str(), bt_bytes);
   std::printf(".bt, posters paused : %s\n", summary(bt_ms[0]).c_str());
+  keep("post", all_posts);
+  keep("tile_posting", tile_ms[1]);
+  keep("tile_paused", tile_ms[0]);
+  keep("bt_posting", bt_ms[1]);
+  keep("bt_paused", bt_ms[0]);
   if (st.is_object()) {
     const json& o = st["octree"];
     std::printf(
@@ -509,7 +525,9 @@ int mixedMode(const std::string& host, int port, const Drive& drive, const std::
     std::printf("%-15s: %s, %d not answered 200%s%s\n", rd.name.c_str(), summary(rd.ms).c_str(),
                 rd.bad, rd.bad ? ", last: " : "", rd.last_bad.c_str());
     failures += rd.bad;
+    keep(rd.name == ".bt" ? "bt" : rd.name, rd.ms);
   }
+  keep("post", all_posts);
   int bad_total = 0, bad_wrong = 0;
   for (std::size_t i = 0; i < bad.size(); ++i) {
     bad_total += sent[i];
@@ -536,7 +554,7 @@ int main(int argc, char** argv) {
   std::string url, token,
       mode = "slow",
       sequence = std::string(TERRAGRID_SHARED_DIR) + "/data/semantickitti/sequences/00";
-  int pid = 0, slow = 256;
+  int pid = 0, slow = 256, phases = 4;
   double seconds = 10.0;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -561,9 +579,14 @@ int main(int argc, char** argv) {
       sequence = next();
     } else if (a == "--token") {
       token = next();
+    } else if (a == "--phases") {
+      phases = std::stoi(next());
+    } else if (a == "--samples") {
+      g_samples = next();
     } else {
       std::cerr << "usage: bench_connections --url http://127.0.0.1:PORT --mode slow|readers|mixed "
-                   "[--pid PID] [--seconds S] [--slow N] [--sequence DIR] [--token T]\n";
+                   "[--pid PID] [--seconds S] [--slow N] [--phases N] [--sequence DIR] [--token T] "
+                   "[--samples FILE]\n";
       return 2;
     }
   }
@@ -580,6 +603,7 @@ int main(int argc, char** argv) {
     const std::string auth = token.empty() ? "" : "Authorization: Bearer " + token + "\r\n";
     return mixedMode("127.0.0.1", port, drive, headers, auth, seconds, slow);
   }
-  return mode == "slow" ? slowMode("127.0.0.1", port, pid, drive, headers, seconds, slow)
-                        : readersMode("127.0.0.1", port, drive, headers, seconds);
+  return mode == "slow"
+             ? slowMode("127.0.0.1", port, pid, drive, headers, seconds, slow, std::max(2, phases))
+             : readersMode("127.0.0.1", port, drive, headers, seconds);
 }

@@ -35,13 +35,22 @@ inline double percentile(std::vector<double> v, double q) {
   return v[i];
 }
 
-// "n … p50 … p99 … max …" of latencies in ms.
+// "n … p50 … p95 … p99 … max …" of latencies in ms.
 inline std::string latencySummary(const std::vector<double>& v) {
-  char buf[160];
-  std::snprintf(buf, sizeof buf, "n %4zu  p50 %7.1f ms  p99 %7.1f ms  max %7.1f ms", v.size(),
-                percentile(v, 0.5), percentile(v, 0.99),
+  char buf[200];
+  std::snprintf(buf, sizeof buf, "n %4zu  p50 %7.1f ms  p95 %7.1f ms  p99 %7.1f ms  max %7.1f ms",
+                v.size(), percentile(v, 0.5), percentile(v, 0.95), percentile(v, 0.99),
                 v.empty() ? 0.0 : *std::max_element(v.begin(), v.end()));
   return buf;
+}
+
+// Appends "SERIES MS" lines to `path` (nothing when empty), so that a script can pool the samples
+// of several runs (scripts/bench_connections_ab.sh) instead of averaging percentiles.
+inline void appendSamples(const std::string& path, const std::string& series,
+                          const std::vector<double>& v) {
+  if (path.empty()) return;
+  std::ofstream out(path, std::ios::app);
+  for (const double ms : v) out << series << ' ' << ms << '\n';
 }
 
 inline std::string readFile(const std::string& path) {

@@ -403,11 +403,10 @@ def replay(args, out=sys.stdout, err=sys.stderr):
                           % (PROG, "', '".join(sorted(bag.odom_frames)), frame))
             return points.astype("<f4").tobytes(), len(points), stamp, bag.pose(scan, ns, frame)
 
-        processed, seg_ms, interrupted = replay_posting.post_scans(args, frames, scan_at, err=err)
+        processed, seg_ms, interrupted = replay_posting.post_scans(PROG, args, frames, scan_at,
+                                                                   err=err)
     finally:
         bag.close()
-    if interrupted:
-        err.write("%s: interrupted after %d of %d scans\n" % (PROG, len(processed), len(frames)))
     replay_posting.write_summary(args, {"bag": args.bag, "topic": bag.topic}, processed, seg_ms,
                                  out)
     out.flush()

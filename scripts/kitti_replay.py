@@ -454,9 +454,7 @@ def replay(args, out=sys.stdout, err=sys.stderr):
             scored.add(scan)
 
     processed, seg_ms, interrupted = replay_posting.post_scans(
-        args, frames, scan_at, want_labels=args.evaluate, on_labels=score, err=err)
-    if interrupted:
-        err.write("%s: interrupted after %d of %d scans\n" % (PROG, len(processed), len(frames)))
+        PROG, args, frames, scan_at, want_labels=args.evaluate, on_labels=score, err=err)
     if args.evaluate:
         evaluated = [scan for scan in planned_eval if scan in scored]
         result = result_object(sequence.directory, processed, evaluated, metrics, seg_ms)

@@ -285,12 +285,12 @@ def check_labels_out(args):
         raise ReplayError("--labels-out %s: not a folder" % labels_out)
 
 
-def post_scans(args, frames, scan_at, want_labels=False, on_labels=None, err=sys.stderr):
+def post_scans(prog, args, frames, scan_at, want_labels=False, on_labels=None, err=sys.stderr):
     """Posts frames[k] for k = 0, 1, ...: scan_at(k, scan) gives (body, point count, stamp s,
     3x4 pose). Paced by the stamps' gaps over --rate (absolute: a range may run down; never
     catching up), labels asked for when --labels-out or want_labels, their count checked, written
-    to --labels-out, then on_labels(k, scan, labels). Returns (the scans posted, segmentation ms
-    of each, whether Ctrl-C ended it)."""
+    to --labels-out, then on_labels(k, scan, labels). Ctrl-C ends it with a line on stderr.
+    Returns (the scans posted, segmentation ms of each, whether Ctrl-C ended it)."""
     labels_out = getattr(args, "labels_out", None)
     want_labels = want_labels or labels_out is not None
     client = ServerClient(args.url, args.token, args.timeout)
@@ -324,6 +324,8 @@ def post_scans(args, frames, scan_at, want_labels=False, on_labels=None, err=sys
     finally:
         progress.finish()
         client.close()
+    if interrupted:
+        err.write("%s: interrupted after %d of %d scans\n" % (prog, len(processed), len(frames)))
     return processed, seg_ms, interrupted
 
 

@@ -10,6 +10,8 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
+import unittest
 
 import numpy as np
 
@@ -18,7 +20,9 @@ sys.path.insert(0, os.path.join(REPO, "scripts"))
 sys.path.insert(0, os.path.join(REPO, "tests", "server"))
 import bag_replay as br  # noqa: E402
 import kitti_replay as kr  # noqa: E402
-from live_server import LiveServer  # noqa: E402
+from live_server import LiveServer, unused_url  # noqa: E402
+
+KITTI_REPLAY = [sys.executable, os.path.join(REPO, "scripts", "kitti_replay.py")]
 
 # base_link → velodyne (a static TF): a mount ahead of and above the base, slightly pitched.
 MOUNT_TRANSLATION = (0.27, 0.0, 1.73)
@@ -111,3 +115,55 @@ def replay_labels(server_binary, command, out_dir):
         with open(os.path.join(out_dir, name), "rb") as f:
             labels[name] = f.read()
     return labels
+
+
+class BagClientTest(unittest.TestCase):
+    """What the tests of both bag clients share: a temporary folder, the drive of `SCANS` scans,
+    the labels kitti_replay.py gets for the same scans and poses, the client run by itself, and
+    its exit codes. A test sets CLIENT (the client's command), OPTIONS (its TestOptions, filled
+    by run_tests before the cases run) and SCANS."""
+
+    CLIENT = None
+    OPTIONS = None
+    SCANS = 2
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory(prefix="terragrid-bag-")
+        cls.drive = Drive(cls.OPTIONS.sequence, cls.SCANS)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def path(self, name):
+        return os.path.join(self.tmp.name, name)
+
+    def reference(self, name, poses, *extra):
+        """kitti_replay.py's labels for the drive's scans at `poses` (a fresh server)."""
+        folder = self.drive.reference_sequence(self.path(name), poses)
+        return replay_labels(self.OPTIONS.server, KITTI_REPLAY + ["--sequence", folder, *extra],
+                             self.path(name + "_labels"))
+
+    def replayed(self, name, *args):
+        """The client's labels for `args` (a fresh server)."""
+        return replay_labels(self.OPTIONS.server, self.CLIENT + list(args),
+                             self.path(name + "_labels"))
+
+    def run_client(self, *args):
+        return subprocess.run(self.CLIENT + list(args), capture_output=True, text=True,
+                              timeout=60)
+
+    def check_exit_codes(self, refused_args, cases):
+        """No server listening: exit 2 naming it. Each (args, message) of `cases`: exit 1 with
+        one line holding `message`, before anything is sent."""
+        url = unused_url()
+        r = self.run_client("--url", url, *refused_args, "--quiet")
+        self.assertEqual(r.returncode, 2, r.stderr)
+        self.assertIn("connection refused", r.stderr)
+        for args, message in cases:
+            r = self.run_client("--url", url, *args, "--quiet")
+            self.assertEqual(r.returncode, 1, (args, r.stderr))
+            self.assertIn(message, r.stderr, args)
+            self.assertEqual(r.stderr.count("\n"), 1, r.stderr)
+        return url

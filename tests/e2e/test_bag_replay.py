@@ -11,16 +11,13 @@ Exit 0 all passed, 1 a failure.
 """
 
 import os
-import subprocess
 import sys
-import tempfile
-import unittest
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bag_fixture as fx  # noqa: E402
-from live_server import TestOptions, run_tests, unused_url  # noqa: E402
+from live_server import TestOptions, run_tests  # noqa: E402
 
 import genpy  # noqa: E402
 import rosbag  # noqa: E402
@@ -32,7 +29,6 @@ from tf2_msgs.msg import TFMessage  # noqa: E402
 OPTS = TestOptions()
 SCANS = 2
 BAG_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "bag_replay.py")]
-KITTI_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "kitti_replay.py")]
 EXTRA_NAN_POINTS = 3  # appended to the big-endian clouds: they must come back unclassified
 
 
@@ -107,23 +103,10 @@ def with_nans(points):
     return np.vstack([points, nan])
 
 
-class BagReplay(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        cls.tmp = tempfile.TemporaryDirectory(prefix="terragrid-bag-")
-        cls.drive = fx.Drive(OPTS.sequence, SCANS)
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.tmp.cleanup()
-
-    def path(self, name):
-        return os.path.join(self.tmp.name, name)
-
-    def reference(self, name, poses, *extra):
-        folder = self.drive.reference_sequence(self.path(name), poses)
-        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder, *extra],
-                                self.path(name + "_labels"))
+class BagReplay(fx.BagClientTest):
+    CLIENT = BAG_REPLAY
+    OPTIONS = OPTS
+    SCANS = SCANS
 
     def write_tf_bag(self, path):
         d = self.drive
@@ -168,8 +151,7 @@ class BagReplay(unittest.TestCase):
         bag = self.path("tf.bag")
         self.write_tf_bag(bag)
         expected = self.reference("tf_reference", self.drive.tf_poses())
-        got = fx.replay_labels(OPTS.server, BAG_REPLAY + ["--bag", bag, "--tf"],
-                               self.path("tf_labels"))
+        got = self.replayed("tf", "--bag", bag, "--tf")
         self.assertEqual(sorted(got), ["%06d.label" % i for i in range(SCANS)])
         for name in expected:
             self.assertEqual(len(got[name]), len(expected[name]), name)
@@ -180,10 +162,8 @@ class BagReplay(unittest.TestCase):
         self.write_odom_bag(bag)
         # Backwards (--frames 1,0): the clouds are read by their time, not in one pass.
         expected = self.reference("odom_reference", self.drive.odom_poses(), "--frames", "1,0")
-        got = fx.replay_labels(OPTS.server, BAG_REPLAY + ["--bag", bag, "--odom-topic", "/odom",
-                                                          "--cloud-topic", "/os_cloud",
-                                                          "--frames", "1,0"],
-                               self.path("odom_labels"))
+        got = self.replayed("odom", "--bag", bag, "--odom-topic", "/odom",
+                            "--cloud-topic", "/os_cloud", "--frames", "1,0")
         for i in range(SCANS):
             name = "%06d.label" % i
             n = len(expected[name])
@@ -192,18 +172,9 @@ class BagReplay(unittest.TestCase):
             self.assertEqual(len(got[name]), len(with_nans(self.drive.points[i])), name)
             self.assertEqual(set(got[name][n:]), {0}, name)
 
-    def run_client(self, *args):
-        return subprocess.run(BAG_REPLAY + list(args), capture_output=True, text=True, timeout=60)
-
     def test_exit_codes(self):
         bag = self.path("codes.bag")
         self.write_odom_bag(bag)
-        # No server on this port: exit 2.
-        url = unused_url()
-        r = self.run_client("--url", url, "--bag", bag, "--odom-topic", "/odom",
-                            "--cloud-topic", "/os_cloud", "--quiet")
-        self.assertEqual(r.returncode, 2, r.stderr)
-        self.assertIn("connection refused", r.stderr)
         # A broken bag, a missing topic, two cloud topics without --cloud-topic, no TF chain,
         # a frame beyond the bag: exit 1 with a line naming the problem, before anything is sent.
         broken = self.path("broken.bag")
@@ -217,11 +188,9 @@ class BagReplay(unittest.TestCase):
                  (["--bag", bag, "--tf", "--cloud-topic", "/os_cloud"], "no chain from 'map'"),
                  (["--bag", bag, "--odom-topic", "/odom", "--cloud-topic", "/os_cloud",
                    "--frames", "7"], "has %d clouds" % SCANS)]
-        for args, message in cases:
-            r = self.run_client("--url", url, *args, "--quiet")
-            self.assertEqual(r.returncode, 1, (args, r.stderr))
-            self.assertIn(message, r.stderr, args)
-            self.assertEqual(r.stderr.count("\n"), 1, r.stderr)
+        # No server on this port: exit 2.
+        self.check_exit_codes(["--bag", bag, "--odom-topic", "/odom", "--cloud-topic", "/os_cloud"],
+                              cases)
 
 
 if __name__ == "__main__":

@@ -17,20 +17,17 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
-import unittest
 
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bag_fixture as fx  # noqa: E402
-from live_server import TestOptions, run_tests, unused_url  # noqa: E402
+from live_server import TestOptions, run_tests  # noqa: E402
 
 OPTS = TestOptions()
 SCANS = 2
 NODE = shutil.which("node") or "node"
 MCAP_REPLAY = [NODE, os.path.join(fx.REPO, "scripts", "mcap_replay.mjs")]
 WRITER = os.path.join(fx.REPO, "tests", "e2e", "write_mcap.mjs")
-KITTI_REPLAY = [sys.executable, os.path.join(fx.REPO, "scripts", "kitti_replay.py")]
 NAN_POINTS = 3
 
 
@@ -39,23 +36,19 @@ def nan_count(points):
     return NAN_POINTS + (len(points) + NAN_POINTS) % 2
 
 
-class McapReplay(unittest.TestCase):
+class McapReplay(fx.BagClientTest):
+    CLIENT = MCAP_REPLAY
+    OPTIONS = OPTS
+    SCANS = SCANS
+
     @classmethod
     def setUpClass(cls):
-        cls.tmp = tempfile.TemporaryDirectory(prefix="terragrid-mcap-")
-        cls.drive = fx.Drive(OPTS.sequence, SCANS)
+        super().setUpClass()
         cls.scan_files = []
         for i in range(SCANS):
             path = os.path.join(cls.tmp.name, "scan%d.bin" % i)
             cls.drive.points[i].astype("<f4").tofile(path)
             cls.scan_files.append(path)
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.tmp.cleanup()
-
-    def path(self, name):
-        return os.path.join(self.tmp.name, name)
 
     def write(self, name, messages, chunked=True, compression=None):
         out = self.path(name)
@@ -103,18 +96,12 @@ class McapReplay(unittest.TestCase):
                          "big_endian": True, "nan_points": nan_count(d.points[i])})
         return msgs
 
-    def reference(self, name, poses, *extra):
-        folder = self.drive.reference_sequence(self.path(name), poses)
-        return fx.replay_labels(OPTS.server, KITTI_REPLAY + ["--sequence", folder, *extra],
-                                self.path(name + "_labels"))
-
     def test_tf_chain_zstd_mcap_labels_are_byte_identical_to_kitti_replay(self):
         bag = self.write("tf.mcap", self.tf_messages(), compression="zstd")
         with open(bag, "rb") as f:
             self.assertIn(b"zstd", f.read())  # the chunks really are compressed
         expected = self.reference("tf_reference", self.drive.tf_poses())
-        got = fx.replay_labels(OPTS.server, MCAP_REPLAY + ["--bag", bag, "--tf"],
-                               self.path("tf_labels"))
+        got = self.replayed("tf", "--bag", bag, "--tf")
         self.assertEqual(sorted(got), ["%06d.label" % i for i in range(SCANS)])
         for name in expected:
             self.assertEqual(got[name], expected[name], name)
@@ -123,9 +110,7 @@ class McapReplay(unittest.TestCase):
         bag = self.write("odom.mcap", self.odom_messages(), chunked=False)
         # Backwards (--frames 1,0): the clouds are read by their time, not in one pass.
         expected = self.reference("odom_reference", self.drive.odom_poses(), "--frames", "1,0")
-        got = fx.replay_labels(OPTS.server, MCAP_REPLAY + ["--bag", bag, "--odom-topic", "/odom",
-                                                           "--frames", "1,0"],
-                               self.path("odom_labels"))
+        got = self.replayed("odom", "--bag", bag, "--odom-topic", "/odom", "--frames", "1,0")
         for i in range(SCANS):
             name = "%06d.label" % i
             n = len(expected[name])
@@ -133,16 +118,8 @@ class McapReplay(unittest.TestCase):
             self.assertEqual(len(got[name]) - n, nan_count(self.drive.points[i]), name)
             self.assertEqual(set(got[name][n:]), {0}, name)  # NaN points: unclassified
 
-    def run_client(self, *args):
-        return subprocess.run(MCAP_REPLAY + list(args), capture_output=True, text=True,
-                              timeout=60)
-
     def test_exit_codes(self):
         bag = self.write("codes.mcap", self.odom_messages()[:2])
-        url = unused_url()
-        r = self.run_client("--url", url, "--bag", bag, "--odom-topic", "/odom", "--quiet")
-        self.assertEqual(r.returncode, 2, r.stderr)
-        self.assertIn("connection refused", r.stderr)
         broken = self.path("broken.mcap")
         with open(broken, "wb") as f:
             f.write(b"\x89MCAP0\r\nnot an mcap at all")
@@ -152,11 +129,7 @@ class McapReplay(unittest.TestCase):
                  (["--bag", bag, "--tf"], "no chain from 'map'"),
                  (["--bag", bag, "--odom-topic", "/odom", "--frames", "3"], "has 1 clouds"),
                  (["--bag", bag, "--odom-topic", "/odom", "--frames", "1-x"], "--frames")]
-        for args, message in cases:
-            r = self.run_client("--url", url, *args, "--quiet")
-            self.assertEqual(r.returncode, 1, (args, r.stderr))
-            self.assertIn(message, r.stderr, args)
-            self.assertEqual(r.stderr.count("\n"), 1, r.stderr)
+        url = self.check_exit_codes(["--bag", bag, "--odom-topic", "/odom"], cases)
         # A malformed command line: exit 2 with the usage, as argparse does.
         r = self.run_client("--url", url, "--bag", bag)
         self.assertEqual(r.returncode, 2)

@@ -842,7 +842,10 @@ void postOctreeClear(Context& ctx, const httplib::Request& req, httplib::Respons
   if (!lo || !hi) throw HttpError(400, "bad_query", "min and max (x,y,z) are required");
   if ((lo->array() > hi->array()).any())
     throw HttpError(400, "bad_query", "min must not exceed max on any axis");
-  const std::size_t deleted = ctx.service.mapper().octree().clearBox(*lo, *hi);
+  // With a store, the box is cleared in the whole map (and stays cleared after a restart).
+  store::MapKeeper* keeper = ctx.service.keeper();
+  const std::size_t deleted =
+      keeper ? keeper->clearObstacles(*lo, *hi) : ctx.service.mapper().octree().clearBox(*lo, *hi);
   sendJson(res, {{"deleted_leaves", deleted}});
 }
 

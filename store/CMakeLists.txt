@@ -25,3 +25,9 @@ if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_store_w
   add_executable(bench_store_writes ${CMAKE_SOURCE_DIR}/bench/bench_store_writes.cpp)
   target_link_libraries(bench_store_writes PRIVATE terragrid_store PkgConfig::LIBPQ)
 endif()
+
+# bench_fill_store: a long synthetic map in an SQLite store (scripts/bench_store_reads.sh).
+if(TERRAGRID_BUILD_BENCHMARKS)
+  add_executable(bench_fill_store ${CMAKE_SOURCE_DIR}/bench/bench_fill_store.cpp)
+  target_link_libraries(bench_fill_store PRIVATE terragrid_store)
+endif()

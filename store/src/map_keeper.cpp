@@ -299,27 +299,7 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   ObstacleOctree& octree = mapper_.octree();
   const double s = options_.region_size_m;
   const double now = nowSeconds();
-  auto loadStored = [&](const RegionKey& k) {
-    if (loaded_regions_.count(k)) return;
-    if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
-      octree.loadRegion(k.rx, k.ry, s, t->second.octree);
-      taken_regions_.erase(t);  // back in the tree: the next checkpoint writes it from there
-    } else if (stored_regions_.count(k)) {
-      if (const auto r = store_.region(k)) {
-        try {
-          octree.loadRegion(k.rx, k.ry, s, r->octree);
-        } catch (const std::invalid_argument& e) {
-          throw StoreError(StoreError::Kind::kCorrupt, "map store " + store_.location() +
-                                                           ": obstacle region (" +
-                                                           std::to_string(k.rx) + ", " +
-                                                           std::to_string(k.ry) + "): " + e.what());
-        }
-        std::lock_guard lock(status_mutex_);
-        status_.regions_loaded += 1;
-      }
-    }
-    loaded_regions_.insert(k);
-  };
+  auto loadStored = [&](const RegionKey& k) { loadRegionBack(k); };
   // Out: regions wholly beyond the radius (a stored one merged first, so nothing is overwritten).
   for (const auto& [rx, ry] : octree.liveRegions(s)) {
     const RegionKey k{rx, ry};
@@ -329,6 +309,7 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     r.key = k;
     r.updated_s = now;
     r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
+    std::lock_guard regions(regions_mutex_);
     r.octree = octree.regionSnapshot(rx, ry, s, true);
     loaded_regions_.erase(k);
     if (!r.octree.empty()) taken_regions_[k] = std::move(r);
@@ -341,7 +322,14 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     if (!regionFar(k, at) && !loaded_regions_.count(k)) near.push_back(k);
   for (const RegionKey& k : near) loadStored(k);
   if (!batch) return;
-  for (const auto& [rx, ry] : octree.liveRegions(s)) {
+  const std::vector<std::pair<std::int64_t, std::int64_t>> live = octree.liveRegions(s);
+  // A stored region merged into the live tree that holds nothing there now was cleared
+  // (POST /octree/clear): its stored copy goes, or it would come back after a restart.
+  const std::set<std::pair<std::int64_t, std::int64_t>> live_set(live.begin(), live.end());
+  for (const RegionKey& k : loaded_regions_)
+    if (stored_regions_.count(k) && !taken_regions_.count(k) && !live_set.count({k.rx, k.ry}))
+      batch->deleted_regions.push_back(k);
+  for (const auto& [rx, ry] : live) {
     const RegionKey k{rx, ry};
     loadStored(k);  // a stored region the live tree grew into before it was loaded
     ObstacleRegion r;
@@ -352,6 +340,59 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     if (!r.octree.empty()) batch->regions.push_back(std::move(r));
   }
   for (const auto& [k, r] : taken_regions_) batch->regions.push_back(r);
+}
+
+// A stored (or taken) region back into the live tree, merged under what the tree knows; caller
+// holds work_mutex_.
+void MapKeeper::loadRegionBack(const RegionKey& k) {
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m;
+  // Every change of the region sets together with the tree change it stands for, under
+  // regions_mutex_ (octreeFile() reads them so, without waiting for a checkpoint's write).
+  if (loaded_regions_.count(k)) return;
+  if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
+    std::lock_guard regions(regions_mutex_);
+    octree.loadRegion(k.rx, k.ry, s, t->second.octree);
+    taken_regions_.erase(t);  // back in the tree: the next checkpoint writes it from there
+    loaded_regions_.insert(k);
+    return;
+  }
+  std::optional<ObstacleRegion> r;
+  if (stored_regions_.count(k)) r = store_.region(k);  // outside the lock: I/O
+  std::lock_guard regions(regions_mutex_);
+  if (r) {
+    try {
+      octree.loadRegion(k.rx, k.ry, s, r->octree);
+    } catch (const std::invalid_argument& e) {
+      throw StoreError(StoreError::Kind::kCorrupt,
+                       "map store " + store_.location() + ": obstacle region (" +
+                           std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
+    }
+    std::lock_guard lock(status_mutex_);
+    status_.regions_loaded += 1;
+  }
+  loaded_regions_.insert(k);
+}
+
+std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max) {
+  std::lock_guard work(work_mutex_);
+  if (mapper_.config().octree.enabled) {
+    // Regions of the box that only the store (or the keeper) holds come back into the live tree
+    // first, so that the clear reaches them; the checkpoints then write what is left of them and
+    // delete the ones left empty.
+    const double s = options_.region_size_m;
+    auto touches = [&](const RegionKey& k) {
+      const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
+      return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
+    };
+    std::vector<RegionKey> back;
+    for (const RegionKey& k : stored_regions_)
+      if (touches(k) && !loaded_regions_.count(k)) back.push_back(k);
+    for (const auto& [k, r] : taken_regions_)
+      if (touches(k) && !loaded_regions_.count(k) && !stored_regions_.count(k)) back.push_back(k);
+    for (const RegionKey& k : back) loadRegionBack(k);
+  }
+  return mapper_.octree().clearBox(min, max);
 }
 
 // Other servers' commits: new keys, and fresh (fused) copies of the clean chunks held here. Reads
@@ -382,6 +423,7 @@ void MapKeeper::refreshFromStore() {
   }
   {
     std::lock_guard work(work_mutex_);
+    std::lock_guard regions(regions_mutex_);
     for (const RegionKey& k : region_keys) stored_regions_.insert(k);
   }
   std::uint64_t replaced = 0;
@@ -578,6 +620,8 @@ bool MapKeeper::checkpoint(bool final) {
         cache_.storedKeys().insert(k);
       }
     }
+    std::lock_guard regions(regions_mutex_);
+    for (const RegionKey& k : batch.deleted_regions) stored_regions_.erase(k);
     for (const ObstacleRegion& r : batch.regions) {
       stored_regions_.insert(r.key);
       const auto t = taken_regions_.find(r.key);
@@ -689,6 +733,7 @@ bool MapKeeper::stop() {
 void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   std::lock_guard work(work_mutex_);
   if (all) store_.clear();  // throws StoreError: then nothing is reset
+  std::lock_guard regions(regions_mutex_);
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
   last_region_check_.clear();
@@ -1058,7 +1103,9 @@ std::optional<MapBounds> MapKeeper::bounds() {
 std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                   Eigen::Vector3d& origin) {
   const double s = options_.region_size_m;
-  std::lock_guard work(work_mutex_);
+  // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
+  // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
+  std::lock_guard regions(regions_mutex_);
   auto inBox = [&](const RegionKey& k) {
     const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
     return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();

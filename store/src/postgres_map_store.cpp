@@ -520,6 +520,13 @@ void PostgresMapStore::write(const StoreBatch& batch) {
         .value(region.origin.z())
         .value(region.octree);
   regions.run(conn, location_, "cannot write obstacle regions");
+  // A region cleared on one server is cleared for the fleet: every writer's row goes.
+  for (const RegionKey& k : batch.deleted_regions) {
+    Params p;
+    p.int8(k.rx).int8(k.ry);
+    run(conn, location_, "DELETE FROM obstacle_region WHERE rx = $1 AND ry = $2", &p,
+        PGRES_COMMAND_OK, kWrite, "cannot delete an obstacle region");
+  }
   tx.commit(location_);
   if (n > 0) chunk_cells_ = n;
 }

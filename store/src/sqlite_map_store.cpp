@@ -5,9 +5,11 @@
 #include <sys/file.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
+#include <type_traits>
 
 namespace terragrid::store {
 namespace {
@@ -18,10 +20,13 @@ enum Statement {
   kPutMeta,
   kGetChunk,
   kGetChunks,
-  kPutChunk,
+  kInsertChunk,
+  kUpdateChunk,
   kGetRegion,
   kGetRegions,
-  kPutRegion,
+  kInsertRegion,
+  kUpdateRegion,
+  kDeleteRegion,
   kRegionKeys,
   kChunkKeys,
   kBegin,
@@ -37,15 +42,18 @@ const char* const kStatementText[kStatementCount] = {
     "SELECT updated, cells FROM terrain_chunk WHERE cx = ?1 AND cy = ?2",
     "SELECT cx, cy, updated, cells FROM terrain_chunk "
     "WHERE cx BETWEEN ?1 AND ?2 AND cy BETWEEN ?3 AND ?4",
+    // Insert, else update: the store learns which keys are new (its extent is kept, not scanned).
     "INSERT INTO terrain_chunk(cx, cy, updated, cells) VALUES (?1, ?2, ?3, ?4) "
-    "ON CONFLICT(cx, cy) DO UPDATE SET updated = excluded.updated, cells = excluded.cells",
+    "ON CONFLICT(cx, cy) DO NOTHING",
+    "UPDATE terrain_chunk SET updated = ?3, cells = ?4 WHERE cx = ?1 AND cy = ?2",
     "SELECT updated, ox, oy, oz, octree FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry, updated, ox, oy, oz, octree FROM obstacle_region "
     "WHERE rx BETWEEN ?1 AND ?2 AND ry BETWEEN ?3 AND ?4",
     "INSERT INTO obstacle_region(rx, ry, updated, ox, oy, oz, octree) "
-    "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7) ON CONFLICT(rx, ry) DO UPDATE SET "
-    "updated = excluded.updated, ox = excluded.ox, oy = excluded.oy, oz = excluded.oz, "
-    "octree = excluded.octree",
+    "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7) ON CONFLICT(rx, ry) DO NOTHING",
+    "UPDATE obstacle_region SET updated = ?3, ox = ?4, oy = ?5, oz = ?6, octree = ?7 "
+    "WHERE rx = ?1 AND ry = ?2",
+    "DELETE FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry FROM obstacle_region",
     "SELECT cx, cy FROM terrain_chunk",
     "BEGIN IMMEDIATE",
@@ -111,6 +119,46 @@ class StatementUse {
   sqlite3_stmt* s_;
 };
 
+// A read connection for one call. Every reader has its own (taken from the idle ones, else
+// opened): with WAL none of them waits for the writer or for another reader, so a tile far behind
+// the vehicle is not queued behind the keeper's prefetch or a checkpoint's reads.
+struct SqliteMapStore::Lease {
+  explicit Lease(SqliteMapStore& store) : store_(store) {
+    {
+      std::lock_guard lock(store.pool_mutex_);
+      if (!store.idle_readers_.empty()) {
+        c_ = std::move(store.idle_readers_.back());
+        store.idle_readers_.pop_back();
+        return;
+      }
+    }
+    c_ = std::make_unique<Connection>();
+    store.openConnection(*c_, false);
+    store.prepare(*c_);
+  }
+  ~Lease() {
+    std::lock_guard lock(store_.pool_mutex_);
+    if (store_.idle_readers_.size() < kIdleReaders) store_.idle_readers_.push_back(std::move(c_));
+  }
+  Connection& operator*() { return *c_; }
+  Lease(const Lease&) = delete;
+  Lease& operator=(const Lease&) = delete;
+
+ private:
+  static constexpr std::size_t kIdleReaders = 8;  // more readers at once open (and close) their own
+  SqliteMapStore& store_;
+  std::unique_ptr<Connection> c_;
+};
+
+void SqliteMapStore::prepare(Connection& c) {
+  for (int i = 0; i < kStatementCount; ++i) {
+    if (c.statements[i]) continue;
+    if (sqlite3_prepare_v3(c.db, kStatementText[i], -1, SQLITE_PREPARE_PERSISTENT, &c.statements[i],
+                           nullptr) != SQLITE_OK)
+      fail(StoreError::Kind::kSchema, "cannot prepare statements", c.db);
+  }
+}
+
 void SqliteMapStore::fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const {
   const int code = db ? sqlite3_extended_errcode(db) : SQLITE_ERROR;
   const std::string detail = db ? sqlite3_errmsg(db) : "unknown error";
@@ -137,12 +185,12 @@ SqliteMapStore::SqliteMapStore(const std::string& path) : path_(path) {
     writer_ = std::make_unique<Connection>();
     openConnection(*writer_, true);
     checkSchema();
-    reader_ = std::make_unique<Connection>();
-    openConnection(*reader_, false);
-    if (auto l = readLayout(*reader_)) chunk_cells_ = l->chunk_cells;
+    Lease reader(*this);
+    if (auto l = readLayout(*reader)) chunk_cells_ = l->chunk_cells;
+    extent_ = scanExtent(*reader);  // once; write() and clear() keep it from here on
   } catch (...) {
     writer_.reset();
-    reader_.reset();
+    idle_readers_.clear();
     ::close(lock_fd_);
     lock_fd_ = -1;
     throw;
@@ -150,7 +198,7 @@ SqliteMapStore::SqliteMapStore(const std::string& path) : path_(path) {
 }
 
 SqliteMapStore::~SqliteMapStore() {
-  reader_.reset();
+  idle_readers_.clear();
   writer_.reset();  // the last connection checkpoints the WAL into the database
   if (lock_fd_ >= 0) ::close(lock_fd_);
 }
@@ -217,13 +265,7 @@ void SqliteMapStore::checkSchema() {
 }
 
 std::optional<MapLayout> SqliteMapStore::readLayout(Connection& c) {
-  if (!c.statements[kGetMeta]) {
-    for (int i = 0; i < kStatementCount; ++i) {
-      if (sqlite3_prepare_v3(c.db, kStatementText[i], -1, SQLITE_PREPARE_PERSISTENT,
-                             &c.statements[i], nullptr) != SQLITE_OK)
-        fail(StoreError::Kind::kSchema, "cannot prepare statements", c.db);
-    }
-  }
+  prepare(c);
   auto get = [&](const char* key) -> std::optional<std::string> {
     StatementUse s(c.statements[kGetMeta]);
     sqlite3_bind_text(*s, 1, key, -1, SQLITE_STATIC);
@@ -254,8 +296,8 @@ std::optional<MapLayout> SqliteMapStore::readLayout(Connection& c) {
 }
 
 std::optional<MapLayout> SqliteMapStore::layout() {
-  std::lock_guard lock(read_mutex_);
-  return readLayout(*reader_);
+  Lease reader(*this);
+  return readLayout(*reader);
 }
 
 void SqliteMapStore::write(const StoreBatch& batch) {
@@ -270,6 +312,23 @@ void SqliteMapStore::write(const StoreBatch& batch) {
     StatementUse begin(c.statements[kBegin]);
     step(*begin, "cannot begin a transaction");
   }
+  // What this batch adds to the extent, applied once it is committed.
+  StoreExtent added;
+  auto grow = [](std::size_t& count, auto& lo, auto& hi, const auto& k) {
+    if (count++ == 0) {
+      lo = hi = k;
+      return;
+    }
+    using K = std::decay_t<decltype(k)>;
+    if constexpr (std::is_same_v<K, ChunkKey>) {
+      lo = {std::min(lo.cx, k.cx), std::min(lo.cy, k.cy)};
+      hi = {std::max(hi.cx, k.cx), std::max(hi.cy, k.cy)};
+    } else {
+      lo = {std::min(lo.rx, k.rx), std::min(lo.ry, k.ry)};
+      hi = {std::max(hi.rx, k.rx), std::max(hi.ry, k.ry)};
+    }
+  };
+  std::size_t deleted = 0;
   try {
     int n = chunk_cells_;
     if (batch.layout) {
@@ -297,24 +356,43 @@ void SqliteMapStore::write(const StoreBatch& batch) {
                              std::to_string(chunk.cells.size()) +
                              " cells does not fit the layout (write the layout first)");
       const std::string blob = encodeChunkCells(chunk.cells);
-      StatementUse s(c.statements[kPutChunk]);
-      sqlite3_bind_int64(*s, 1, chunk.key.cx);
-      sqlite3_bind_int64(*s, 2, chunk.key.cy);
-      sqlite3_bind_double(*s, 3, chunk.updated_s);
-      sqlite3_bind_blob(*s, 4, blob.data(), static_cast<int>(blob.size()), SQLITE_STATIC);
-      step(*s, "cannot write a terrain chunk");
+      for (const Statement which : {kInsertChunk, kUpdateChunk}) {
+        StatementUse s(c.statements[which]);
+        sqlite3_bind_int64(*s, 1, chunk.key.cx);
+        sqlite3_bind_int64(*s, 2, chunk.key.cy);
+        sqlite3_bind_double(*s, 3, chunk.updated_s);
+        sqlite3_bind_blob(*s, 4, blob.data(), static_cast<int>(blob.size()), SQLITE_STATIC);
+        step(*s, "cannot write a terrain chunk");
+        if (which == kInsertChunk && sqlite3_changes(db) == 1) {
+          grow(added.chunks, added.chunk_min, added.chunk_max, chunk.key);
+          break;  // a new key: inserted
+        }
+      }
     }
     for (const ObstacleRegion& region : batch.regions) {
-      StatementUse s(c.statements[kPutRegion]);
-      sqlite3_bind_int64(*s, 1, region.key.rx);
-      sqlite3_bind_int64(*s, 2, region.key.ry);
-      sqlite3_bind_double(*s, 3, region.updated_s);
-      sqlite3_bind_double(*s, 4, region.origin.x());
-      sqlite3_bind_double(*s, 5, region.origin.y());
-      sqlite3_bind_double(*s, 6, region.origin.z());
-      sqlite3_bind_blob(*s, 7, region.octree.data(), static_cast<int>(region.octree.size()),
-                        SQLITE_STATIC);
-      step(*s, "cannot write an obstacle region");
+      for (const Statement which : {kInsertRegion, kUpdateRegion}) {
+        StatementUse s(c.statements[which]);
+        sqlite3_bind_int64(*s, 1, region.key.rx);
+        sqlite3_bind_int64(*s, 2, region.key.ry);
+        sqlite3_bind_double(*s, 3, region.updated_s);
+        sqlite3_bind_double(*s, 4, region.origin.x());
+        sqlite3_bind_double(*s, 5, region.origin.y());
+        sqlite3_bind_double(*s, 6, region.origin.z());
+        sqlite3_bind_blob(*s, 7, region.octree.data(), static_cast<int>(region.octree.size()),
+                          SQLITE_STATIC);
+        step(*s, "cannot write an obstacle region");
+        if (which == kInsertRegion && sqlite3_changes(db) == 1) {
+          grow(added.regions, added.region_min, added.region_max, region.key);
+          break;
+        }
+      }
+    }
+    for (const RegionKey& k : batch.deleted_regions) {
+      StatementUse s(c.statements[kDeleteRegion]);
+      sqlite3_bind_int64(*s, 1, k.rx);
+      sqlite3_bind_int64(*s, 2, k.ry);
+      step(*s, "cannot delete an obstacle region");
+      deleted += static_cast<std::size_t>(sqlite3_changes(db));
     }
     StatementUse commit(c.statements[kCommit]);
     step(*commit, "cannot commit");
@@ -327,11 +405,50 @@ void SqliteMapStore::write(const StoreBatch& batch) {
     }
     throw;
   }
+  // Committed: the extent grows by the new keys (a deletion may shrink the regions' range:
+  // those few rows are counted again).
+  std::optional<StoreExtent> regions_now;
+  if (deleted > 0) {
+    try {
+      regions_now = scanExtent(c);
+    } catch (const StoreError&) {
+    }
+  }
+  std::lock_guard extent(extent_mutex_);
+  StoreExtent& e = extent_;
+  if (added.chunks > 0) {
+    if (e.chunks == 0) {
+      e.chunk_min = added.chunk_min;
+      e.chunk_max = added.chunk_max;
+    } else {
+      e.chunk_min = {std::min(e.chunk_min.cx, added.chunk_min.cx),
+                     std::min(e.chunk_min.cy, added.chunk_min.cy)};
+      e.chunk_max = {std::max(e.chunk_max.cx, added.chunk_max.cx),
+                     std::max(e.chunk_max.cy, added.chunk_max.cy)};
+    }
+    e.chunks += added.chunks;
+  }
+  if (regions_now) {
+    e.regions = regions_now->regions;
+    e.region_min = regions_now->region_min;
+    e.region_max = regions_now->region_max;
+  } else if (added.regions > 0) {
+    if (e.regions == 0) {
+      e.region_min = added.region_min;
+      e.region_max = added.region_max;
+    } else {
+      e.region_min = {std::min(e.region_min.rx, added.region_min.rx),
+                      std::min(e.region_min.ry, added.region_min.ry)};
+      e.region_max = {std::max(e.region_max.rx, added.region_max.rx),
+                      std::max(e.region_max.ry, added.region_max.ry)};
+    }
+    e.regions += added.regions;
+  }
 }
 
 std::optional<TerrainChunk> SqliteMapStore::chunk(const ChunkKey& key) {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kGetChunk]);
   sqlite3_bind_int64(*s, 1, key.cx);
   sqlite3_bind_int64(*s, 2, key.cy);
@@ -351,8 +468,8 @@ std::optional<TerrainChunk> SqliteMapStore::chunk(const ChunkKey& key) {
 }
 
 std::vector<TerrainChunk> SqliteMapStore::chunks(const ChunkKey& min, const ChunkKey& max) {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kGetChunks]);
   sqlite3_bind_int64(*s, 1, min.cx);
   sqlite3_bind_int64(*s, 2, max.cx);
@@ -390,8 +507,8 @@ ObstacleRegion regionFrom(sqlite3_stmt* s, int first, const RegionKey& key) {
 }  // namespace
 
 std::optional<ObstacleRegion> SqliteMapStore::region(const RegionKey& key) {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kGetRegion]);
   sqlite3_bind_int64(*s, 1, key.rx);
   sqlite3_bind_int64(*s, 2, key.ry);
@@ -402,8 +519,8 @@ std::optional<ObstacleRegion> SqliteMapStore::region(const RegionKey& key) {
 }
 
 std::vector<ObstacleRegion> SqliteMapStore::regions(const RegionKey& min, const RegionKey& max) {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kGetRegions]);
   sqlite3_bind_int64(*s, 1, min.rx);
   sqlite3_bind_int64(*s, 2, max.rx);
@@ -420,8 +537,8 @@ std::vector<ObstacleRegion> SqliteMapStore::regions(const RegionKey& min, const 
 }
 
 std::vector<RegionKey> SqliteMapStore::regionKeys() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kRegionKeys]);
   std::vector<RegionKey> out;
   for (;;) {
@@ -434,8 +551,8 @@ std::vector<RegionKey> SqliteMapStore::regionKeys() {
 }
 
 std::vector<ChunkKey> SqliteMapStore::chunkKeys() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  Lease reader(*this);
+  Connection& c = *reader;
   StatementUse s(c.statements[kChunkKeys]);
   std::vector<ChunkKey> out;
   for (;;) {
@@ -448,8 +565,22 @@ std::vector<ChunkKey> SqliteMapStore::chunkKeys() {
 }
 
 StoreExtent SqliteMapStore::extent() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = *reader_;
+  StoreExtent e;
+  {
+    std::lock_guard lock(extent_mutex_);
+    e = extent_;
+  }
+  std::error_code ec;
+  for (const char* suffix : {"", "-wal"}) {
+    const auto size = std::filesystem::file_size(path_ + suffix, ec);
+    if (!ec) e.bytes += size;
+  }
+  return e;
+}
+
+// Counts and key ranges by a scan of the primary-key indexes (no blobs read): at open, and for
+// the regions after a write deleted some (the range may shrink).
+StoreExtent SqliteMapStore::scanExtent(Connection& c) {
   StoreExtent e;
   auto query = [&](const char* sql, auto&& row) {
     sqlite3_stmt* s = nullptr;
@@ -474,11 +605,6 @@ StoreExtent SqliteMapStore::extent() {
           e.region_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};
           e.region_max = {sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 4)};
         });
-  std::error_code ec;
-  for (const char* suffix : {"", "-wal"}) {
-    const auto size = std::filesystem::file_size(path_ + suffix, ec);
-    if (!ec) e.bytes += size;
-  }
   return e;
 }
 
@@ -493,6 +619,8 @@ void SqliteMapStore::clear() {
     fail(StoreError::Kind::kWrite, "cannot clear", db);
   }
   chunk_cells_ = 0;
+  std::lock_guard extent(extent_mutex_);
+  extent_ = StoreExtent{};
 }
 
 }  // namespace terragrid::store

@@ -248,6 +248,48 @@ TYPED_TEST(MapStoreContract, ClearDropsChunksRegionsAndLayout) {
   EXPECT_EQ(store->layout()->chunk_cells, 4);
 }
 
+// The extent follows every batch (new keys, re-written keys, deleted regions) and after
+// reopening is the same as what the batches made it; a deleted region is gone.
+TYPED_TEST(MapStoreContract, TheExtentFollowsWritesAndDeletedRegions) {
+  auto store = this->open();
+  auto expectExtent = [&](MapStore& s, std::size_t chunks, ChunkKey lo, ChunkKey hi,
+                          std::size_t regions, RegionKey rlo, RegionKey rhi) {
+    const StoreExtent e = s.extent();
+    EXPECT_EQ(e.chunks, chunks);
+    EXPECT_EQ(e.regions, regions);
+    if (chunks > 0) {
+      EXPECT_EQ(e.chunk_min, lo);
+      EXPECT_EQ(e.chunk_max, hi);
+    }
+    if (regions > 0) {
+      EXPECT_EQ(e.region_min, rlo);
+      EXPECT_EQ(e.region_max, rhi);
+    }
+  };
+  StoreBatch b;
+  b.layout = testLayout();
+  b.chunks = {testChunk({2, 3}, 8, 1), testChunk({-4, 9}, 8, 2)};
+  b.regions = {testRegion({1, 1}, 50), testRegion({-3, 5}, 60), testRegion({8, -2}, 70)};
+  store->write(b);
+  expectExtent(*store, 2, {-4, 3}, {2, 9}, 3, {-3, -2}, {8, 5});
+  StoreBatch again;  // re-written keys count once; one new chunk widens the range
+  again.chunks = {testChunk({2, 3}, 8, 3), testChunk({5, -1}, 8, 4)};
+  again.regions = {testRegion({1, 1}, 55)};
+  store->write(again);
+  expectExtent(*store, 3, {-4, -1}, {5, 9}, 3, {-3, -2}, {8, 5});
+  StoreBatch cleared;  // the region at the range's edge is deleted: the range shrinks
+  cleared.deleted_regions = {{8, -2}};
+  EXPECT_FALSE(cleared.empty());
+  store->write(cleared);
+  EXPECT_FALSE(store->region({8, -2}));
+  EXPECT_TRUE(store->region({1, 1}));
+  expectExtent(*store, 3, {-4, -1}, {5, 9}, 2, {-3, 1}, {1, 5});
+  store.reset();
+  auto reopened = this->open();
+  expectExtent(*reopened, 3, {-4, -1}, {5, 9}, 2, {-3, 1}, {1, 5});
+  EXPECT_EQ(reopened->regionKeys().size(), 2u);
+}
+
 TYPED_TEST(MapStoreContract, AReaderSeesCommittedBatchesWhileAnotherThreadWrites) {
   auto store = this->open();
   StoreBatch first;

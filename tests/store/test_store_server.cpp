@@ -447,5 +447,47 @@ TEST(StoreServer, ResetLiveKeepsTheStoreAndResetAllWipesIt) {
   EXPECT_EQ(s.process().stop(), 0);
 }
 
+// POST /octree/clear with a store: the cleared obstacle regions are deleted from the store (not
+// skipped as empty), so they stay cleared after a restart; the rest of the map is untouched.
+TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
+  TempDir dir;
+  const auto scene = roadScene();
+  const auto args = storeArgs(dir.path(), 3600.0);
+  // Leaf centres (map metres) with x in [x0, x1).
+  auto countIn = [](const std::map<std::tuple<long, long, long>, bool>& l, double x0, double x1) {
+    std::size_t n = 0;
+    for (const auto& [k, occupied] : l) {
+      const double x = static_cast<double>(std::get<0>(k)) * 0.1;  // keys are 2·x / 0.2 m
+      n += x >= x0 && x < x1;
+    }
+    return n;
+  };
+  std::map<std::tuple<long, long, long>, bool> before;
+  {
+    StoreServer s(args);
+    ASSERT_TRUE(s.ready());
+    for (int i = 0; i < 40; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
+    s.waitOctree();
+    ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+    before = leaves(s.get("/api/v1/octree.bt"));
+    ASSERT_GT(countIn(before, -51.2, 0.0), 100u) << "the drive saw nothing behind its start";
+    ASSERT_GT(countIn(before, 0.0, 1e9), 100u);
+    // Regions (-1, ry) (x in [-51.2, 0)) wholly, at every height.
+    auto r = s.http().Post("/api/v1/octree/clear?min=-51.3,-200,-1000&max=-0.05,200,1000", "",
+                           "application/json");
+    ASSERT_TRUE(r);
+    ASSERT_EQ(r->status, 200) << r->body;
+    EXPECT_GT(json::parse(r->body)["deleted_leaves"].get<std::size_t>(), 0u);
+    EXPECT_EQ(countIn(leaves(s.get("/api/v1/octree.bt")), -51.2, 0.0), 0u);
+    EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes the clear
+  }
+  StoreServer s(args);
+  ASSERT_TRUE(s.ready());
+  const auto after = leaves(s.get("/api/v1/octree.bt"));
+  EXPECT_EQ(countIn(after, -51.2, 0.0), 0u) << "cleared obstacles came back from the store";
+  EXPECT_EQ(countIn(after, 0.0, 1e9), countIn(before, 0.0, 1e9));
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 }  // namespace
 }  // namespace terragrid

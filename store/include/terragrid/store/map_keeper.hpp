@@ -133,6 +133,12 @@ class MapKeeper final : public MapLink {
   void attach(TerrainMapper& mapper);
   void detach(TerrainMapper& mapper, bool keep_window);
 
+  // POST /octree/clear (any thread): the box is cleared in the whole obstacle map, not only in
+  // the live tree (stored regions of the box are loaded back first); a region left empty is
+  // deleted from the store at the next checkpoint, so it does not come back after a restart.
+  // The number of leaves deleted. Throws StoreError when a region cannot be read.
+  std::size_t clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max);
+
   KeeperStatus status() const;
   MapStore& store() { return store_; }
   const KeeperOptions& options() const { return options_; }
@@ -160,6 +166,7 @@ class MapKeeper final : public MapLink {
   void prefetch(const Eigen::Vector2d& at, double half);
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
+  void loadRegionBack(const RegionKey& k);
   void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
   static void releaseFreedMemory();
   void trimBacklog(const std::vector<Eigen::Vector2d>& at);
@@ -175,7 +182,6 @@ class MapKeeper final : public MapLink {
   void putWindow(const TerrainView& view, const TerrainLattice& lattice,
                  const Eigen::Vector2d& position, double half, double now,
                  const std::vector<const TerrainView*>& before = {});
-  const TerrainCell* cachedCell(const CellIndex& c, TerrainCell& scratch);
   // Readers' path to stored chunks: the read cache, else the store (then kept in the cache).
   std::shared_ptr<const TerrainChunk> storedChunk(const ChunkKey& k);
   // The same for many keys (sorted in place); `use` gets each one the store holds.
@@ -200,8 +206,11 @@ class MapKeeper final : public MapLink {
   bool any_scan_ = false;
   Eigen::Vector2d vehicle_ = Eigen::Vector2d::Zero();
 
-  // Regions (under work_mutex_): which stored regions are in the live tree, taken ones waiting.
+  // Regions: which stored regions are in the live tree, taken ones waiting. Changed only by a
+  // holder of work_mutex_ and then under regions_mutex_ too (with the tree change they stand
+  // for), so readers (octreeFile) take regions_mutex_ alone and never wait for a store write.
   std::mutex work_mutex_;  // one checkpoint / maintenance at a time, and resets
+  std::mutex regions_mutex_;
   std::set<RegionKey> stored_regions_;
   std::set<RegionKey> loaded_regions_;
   std::map<RegionKey, ObstacleRegion> taken_regions_;

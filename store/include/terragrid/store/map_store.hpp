@@ -72,7 +72,12 @@ struct StoreBatch {
   std::optional<MapLayout> layout;  // set (first checkpoint) or confirmed
   std::vector<TerrainChunk> chunks;
   std::vector<ObstacleRegion> regions;
-  bool empty() const { return !layout && chunks.empty() && regions.empty(); }
+  // Regions the live octree holds nothing of any more (POST /octree/clear): deleted, so that a
+  // cleared place stays clear after a restart instead of coming back from the store.
+  std::vector<RegionKey> deleted_regions;
+  bool empty() const {
+    return !layout && chunks.empty() && regions.empty() && deleted_regions.empty();
+  }
 };
 
 struct StoreExtent {
@@ -121,6 +126,7 @@ class MapStore {
   virtual std::vector<ChunkKey> chunkKeys() = 0;
   virtual std::vector<RegionKey> regionKeys() = 0;
 
+  // Cheap (no scan of the tables: backends keep it up to date); called after every checkpoint.
   virtual StoreExtent extent() = 0;
   // Deletes every chunk, region and the layout (POST /map/reset?scope=all), in one transaction.
   virtual void clear() = 0;

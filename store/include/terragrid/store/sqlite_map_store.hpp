@@ -3,8 +3,11 @@
 //
 // - WAL journal, synchronous=NORMAL: a committed write survives the process being killed at any
 //   moment (kill -9); after a power loss the last few commits may be gone, never half of one.
-// - One connection writes (its own mutex), another reads (its own mutex): with WAL a reader
-//   sees the last commit and never waits for a write in progress.
+// - One connection writes (its own mutex); every reader takes a connection of its own from a
+//   small pool (opened on demand, up to 8 kept idle): with WAL a reader sees the last commit and
+//   waits neither for a write in progress nor for another reader (the keeper's prefetch, a tile).
+// - The extent (counts, key ranges) is read once at open and kept up to date by write() and
+//   clear(), so asking for it after every checkpoint scans nothing.
 // - Statements are prepared once per connection.
 // - A lock file (path + ".lock", flock) keeps a second server off the same store.
 // Tables: schema_version(version), meta(key, value), terrain_chunk(cx, cy, updated, cells),
@@ -12,6 +15,7 @@
 #include <atomic>
 #include <mutex>
 #include <string>
+#include <vector>
 
 #include "terragrid/store/map_store.hpp"
 
@@ -43,7 +47,10 @@ class SqliteMapStore : public MapStore {
 
  private:
   struct Connection;
+  struct Lease;  // a reader's connection for one call
   void openConnection(Connection& c, bool writer);
+  void prepare(Connection& c);
+  StoreExtent scanExtent(Connection& c);
   void checkSchema();
   [[noreturn]] void fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const;
   std::optional<MapLayout> readLayout(Connection& c);
@@ -51,9 +58,11 @@ class SqliteMapStore : public MapStore {
   std::string path_;
   int lock_fd_ = -1;
   std::mutex write_mutex_;
-  std::mutex read_mutex_;
   std::unique_ptr<Connection> writer_;
-  std::unique_ptr<Connection> reader_;
+  std::mutex pool_mutex_;
+  std::vector<std::unique_ptr<Connection>> idle_readers_;
+  std::mutex extent_mutex_;
+  StoreExtent extent_;               // without bytes (the files' sizes are read when asked)
   std::atomic<int> chunk_cells_{0};  // of the layout, for decoding (0 before one is written)
 };
 

@@ -116,7 +116,6 @@ struct GroundSegmenter::Impl {
   // Per point.
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
-  std::vector<float> distance;       // horizontal sensor–point distance
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
@@ -145,7 +144,6 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   constexpr std::size_t kTypicalPoints = 160000;
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
   for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
-  m.distance.assign(kTypicalPoints, 1.f);
   m.kind.assign(kTypicalPoints, kOutside + 1);
 
   const auto& s = config.segmentation;
@@ -218,7 +216,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
-  total += bytes(m.cell) + bytes(m.kind) + bytes(m.distance) + bytes(m.offset) + bytes(map_points_);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   total += bytes(m.touched);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
@@ -361,7 +359,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   map_points_.resize(count);
   m.cell.resize(count);
   m.kind.resize(count);
-  m.distance.resize(count);
   m.offset.resize(count);
 
   // Reset the per-scan layers of the cells the last scan touched.
@@ -402,8 +399,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   g.max_ring = s.max_ring;
   g.height = grid_.layer(height_layer_);
   g.precheck = s.outlier_precheck_m;
-  const PointRecords records{map_points_.data(), m.cell.data(), m.offset.data(), m.kind.data(),
-                             m.distance.data()};
+  const PointRecords records{map_points_.data(), m.cell.data(), m.offset.data(), m.kind.data()};
 
   // Step 3 (a), (b): a blocker is a cell whose own confidence exceeds 0.01 and whose 3×3
   // confidence sum (top-left corner clamped to 2, Appendix A.6) exceeds the threshold. After a
@@ -790,7 +786,8 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   in.kind = m.kind.data();
   in.cell = m.cell.data();
   in.offset = m.offset.data();
-  in.distance = m.distance.data();
+  in.origin_x = static_cast<float>(origin_.x());
+  in.origin_y = static_cast<float>(origin_.y());
   in.points = map_points_.data();
   in.variance = m.variance.data();
   in.height = grid_.layer(height_layer_);

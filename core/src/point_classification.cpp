@@ -1,6 +1,7 @@
 #include "point_classification.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 
 #include "point_indexing.hpp"
@@ -19,6 +20,14 @@ constexpr auto kGround = static_cast<std::uint8_t>(Label::kGround);
 constexpr auto kObstacle = static_cast<std::uint8_t>(Label::kObstacle);
 constexpr auto kOutlierLabel = static_cast<std::uint8_t>(Label::kOutlier);
 
+// The horizontal sensor–point distance, in float (Appendix A.7's d).
+[[gnu::always_inline]] inline float horizontalDistance(const PointClassification& p,
+                                                       const Eigen::Vector3f& q) {
+  const float dx = q.x() - p.origin_x;
+  const float dy = q.y() - p.origin_y;
+  return std::sqrt(dx * dx + dy * dy);
+}
+
 // One point, the reference for the lanes below.
 [[gnu::always_inline]] inline std::uint8_t classifyOne(const PointClassification& p,
                                                        std::size_t i) {
@@ -29,7 +38,8 @@ constexpr auto kOutlierLabel = static_cast<std::uint8_t>(Label::kOutlier);
   const float variance = p.variance[p.cell[i]];
   // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
   const double tolerance =
-      std::max(std::min((p.slope * p.distance[i]) / variance * p.max_tolerance, p.max_tolerance),
+      std::max(std::min((p.slope * horizontalDistance(p, p.points[i])) / variance * p.max_tolerance,
+                        p.max_tolerance),
                p.min_tolerance);
   return tolerance + ground < p.points[i].z() ? kObstacle : kGround;
 }
@@ -67,8 +77,10 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
                             p.height[offset[3]]};
     const Doubles variance = {p.variance[cell[0]], p.variance[cell[1]], p.variance[cell[2]],
                               p.variance[cell[3]]};
-    const Doubles distance = {p.distance[i], p.distance[i + 1], p.distance[i + 2],
-                              p.distance[i + 3]};
+    // Lanes of outside points may be NaN here; their label does not use it.
+    const Doubles distance = {
+        horizontalDistance(p, p.points[i]), horizontalDistance(p, p.points[i + 1]),
+        horizontalDistance(p, p.points[i + 2]), horizontalDistance(p, p.points[i + 3])};
     const Doubles z = {p.points[i].z(), p.points[i + 1].z(), p.points[i + 2].z(),
                        p.points[i + 3].z()};
     // std::min(a, b) is b < a ? b : a; std::max(a, b) is a < b ? b : a (a NaN stays).

@@ -14,8 +14,8 @@ struct PointClassification {
   const std::uint8_t* kind = nullptr;       // PointKind per point
   const std::int32_t* cell = nullptr;       // logical cell per point
   const std::int32_t* offset = nullptr;     // physical offset per point
-  const float* distance = nullptr;          // horizontal sensor distance per point
   const Eigen::Vector3f* points = nullptr;  // map frame
+  float origin_x = 0.f, origin_y = 0.f;     // the sensor (horizontal distances from here)
   const float* variance = nullptr;          // per logical cell, this scan
   const float* height = nullptr;            // terrain per physical offset, after this scan
   double slope = 0.0;                       // minimum_distance_factor · 5

@@ -39,7 +39,6 @@ constexpr float kFloatMax = std::numeric_limits<float>::max();
   out.offset[i] = o;
   const float dx = x - g.origin_x;
   const float dy = y - g.origin_y;
-  out.distance[i] = std::sqrt(dx * dx + dy * dy);
   const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
   // Step 2: self-hits and high rings are ignored for the statistics.
   if ((g.rings && g.rings[i] > g.max_ring) || sqdist < g.min_dist_sq) {
@@ -66,12 +65,6 @@ using Bytes = std::uint8_t __attribute__((vector_size(4)));
 template <typename V>
 [[gnu::always_inline]] inline void store(void* p, const V& v) {
   std::memcpy(p, &v, sizeof v);
-}
-
-// sqrt lane by lane (correctly rounded, as std::sqrt).
-[[gnu::always_inline]] inline Floats sqrtLanes(Floats v) {
-  return Floats{__builtin_sqrtf(v[0]), __builtin_sqrtf(v[1]), __builtin_sqrtf(v[2]),
-                __builtin_sqrtf(v[3])};
 }
 
 }  // namespace
@@ -138,7 +131,6 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
     store(out.offset + i, o);
     const Floats dx = x - g.origin_x;
     const Floats dy = y - g.origin_y;
-    store(out.distance + i, sqrtLanes(dx * dx + dy * dy));
     const Doubles dxd = __builtin_convertvector(dx, Doubles);
     const Doubles dyd = __builtin_convertvector(dy, Doubles);
     Ints ignored = __builtin_convertvector(dxd * dxd + dyd * dyd < g.min_dist_sq, Ints);

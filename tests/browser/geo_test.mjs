@@ -15,7 +15,7 @@
 // folder (geo_view.png: what a person sees, hillshade over the coloured heights). Prints "N passed, N failed" last; "skipped: ..." and exit 0 without Chromium,
 // playwright-core, maplibre-gl or any scans.
 import path from 'node:path';
-import { check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
+import { addPixelReader, check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
 const SCANS = [0, 1, 2, 3, 4, 5];
 const VIEWPORT = { width: 640, height: 520 }; // SwiftShader draws every pixel on the CPU
@@ -38,23 +38,18 @@ async function analyse(page, png) {
     const img = new Image();
     img.src = `data:image/png;base64,${b64}`;
     await img.decode();
-    const c = document.createElement('canvas');
-    c.width = img.naturalWidth;
-    c.height = img.naturalHeight;
-    const ctx = c.getContext('2d');
-    ctx.drawImage(img, 0, 0);
-    const d = ctx.getImageData(0, 0, c.width, c.height).data;
+    const { data: d, width, height } = window.__testPixels(img);
     const bg = parseInt(background.slice(1, 3), 16);
     // The screenshot is of the map element: its pixels are the canvas's CSS pixels.
     const [w, s, e, n] = tileJson.bounds;
     const corners = [[w, s], [w, n], [e, s], [e, n]].map((p) => map.project(p));
     const x0 = Math.min(...corners.map((p) => p.x)) - pad, x1 = Math.max(...corners.map((p) => p.x)) + pad;
     const y0 = Math.min(...corners.map((p) => p.y)) - pad, y1 = Math.max(...corners.map((p) => p.y)) + pad;
-    const delta = new Int16Array(c.width * c.height);
+    const delta = new Int16Array(width * height);
     let inside = 0, outside = 0, levels = new Set(), sum = 0, sum2 = 0;
-    for (let y = 0; y < c.height; ++y)
-      for (let x = 0; x < c.width; ++x) {
-        const k = y * c.width + x;
+    for (let y = 0; y < height; ++y)
+      for (let x = 0; x < width; ++x) {
+        const k = y * width + x;
         const grey = (d[4 * k] + d[4 * k + 1] + d[4 * k + 2]) / 3;
         delta[k] = Math.round(grey - bg);
         if (Math.abs(delta[k]) <= 6) continue; // background (and antialiasing noise)
@@ -67,8 +62,8 @@ async function analyse(page, png) {
       }
     const count = inside + outside;
     const std = count ? Math.sqrt(sum2 / count - (sum / count) ** 2) : 0;
-    const area = Math.max(0, Math.min(x1, c.width) - Math.max(x0, 0)) * Math.max(0, Math.min(y1, c.height) - Math.max(y0, 0));
-    return { width: c.width, height: c.height, inside, outside, levels: levels.size, std, area, delta: Array.from(delta) };
+    const area = Math.max(0, Math.min(x1, width) - Math.max(x0, 0)) * Math.max(0, Math.min(y1, height) - Math.max(y0, 0));
+    return { width: width, height: height, inside, outside, levels: levels.size, std, area, delta: Array.from(delta) };
   }, { b64: png.toString('base64'), pad: 3 });
 }
 
@@ -90,6 +85,7 @@ async function run() {
   const browser = await launchBrowser(chromium, ['--use-angle=swiftshader', '--enable-unsafe-swiftshader']);
   try {
     const page = await browser.newPage({ viewport: VIEWPORT });
+    await addPixelReader(page);
     // MapLibre asks for tiles next to the map that have no terrain: 404 is the documented answer.
     const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/mercator\/\d+\/\d+\/\d+\.png/.test(where));
     const tiles = [];

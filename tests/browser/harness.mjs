@@ -231,3 +231,20 @@ export function watchPage(page, base, allowed = () => false) {
   });
   return seen;
 }
+
+// In every document of `page` (before its own scripts): window.__testPixels(image[, width,
+// height]) draws an <img>, ImageBitmap or canvas into a 2-D canvas at its own size (or the one
+// given) and returns { data, width, height } (RGBA bytes): how the tests read what Chromium
+// decoded. Call before page.goto.
+export function addPixelReader(page) {
+  return page.addInitScript(() => {
+    window.__testPixels = (image, width = image.naturalWidth || image.width, height = image.naturalHeight || image.height) => {
+      const c = document.createElement('canvas');
+      c.width = width;
+      c.height = height;
+      const ctx = c.getContext('2d');
+      ctx.drawImage(image, 0, 0);
+      return { data: ctx.getImageData(0, 0, width, height).data, width, height };
+    };
+  });
+}

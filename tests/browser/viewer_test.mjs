@@ -15,7 +15,7 @@
 // "skipped: ..." and exits 0 when Chromium, playwright-core or both the shared data and the
 // fallback sequence are absent.
 import path from 'node:path';
-import { check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
+import { addPixelReader, check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
 const args = parseArgs(process.argv.slice(2), ['keep-server']);
 const SCANS_BEFORE = [0, 1, 2, 3, 4]; // posted before the page opens
@@ -42,6 +42,7 @@ async function run() {
   const browser = await launchBrowser(chromium);
   try {
     const page = await browser.newPage({ viewport: VIEWPORT });
+    await addPixelReader(page);
     // The deliberate click outside the grid is a 404 of /terrain/height.
     const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/height\?/.test(where));
 
@@ -78,15 +79,10 @@ async function run() {
     const readTiles = (layer) => page.evaluate((layer) => {
       const out = [];
       for (const { el, coords } of window.terragrid.map.loadedTiles(layer)) {
-        const c = document.createElement('canvas');
-        c.width = el.naturalWidth;
-        c.height = el.naturalHeight;
-        const ctx = c.getContext('2d');
-        ctx.drawImage(el, 0, 0);
-        const d = ctx.getImageData(0, 0, c.width, c.height).data;
+        const { data: d, width, height } = window.__testPixels(el);
         let opaque = 0;
         for (let p = 3; p < d.length; p += 4) if (d[p] > 0) ++opaque;
-        out.push({ coords, opaque, w: c.width, h: c.height, src: el.src, rendering: getComputedStyle(el).imageRendering });
+        out.push({ coords, opaque, w: width, h: height, src: el.src, rendering: getComputedStyle(el).imageRendering });
       }
       return out;
     }, layer);
@@ -168,12 +164,7 @@ async function run() {
           for (const { el } of window.terragrid.map.loadedTiles(name)) {
             ++out.tiles;
             out.urls = out.urls && new RegExp(`layer=${name}`).test(el.src) && /encoding=color/.test(el.src);
-            const c = document.createElement('canvas');
-            c.width = el.naturalWidth;
-            c.height = el.naturalHeight;
-            const ctx = c.getContext('2d');
-            ctx.drawImage(el, 0, 0);
-            const d = ctx.getImageData(0, 0, c.width, c.height).data;
+            const d = window.__testPixels(el).data;
             for (let p = 0; p < d.length; p += 4) {
               if (d[p + 3] === 0) continue;
               ++out.opaque;
@@ -250,12 +241,7 @@ async function run() {
       for (const { el, coords } of window.terragrid.map.loadedTiles()) {
         const r = el.getBoundingClientRect();
         if (r.right < box.left || r.left > box.right || r.bottom < box.top || r.top > box.bottom) continue;
-        const c = document.createElement('canvas');
-        c.width = 256;
-        c.height = 256;
-        const ctx = c.getContext('2d');
-        ctx.drawImage(el, 0, 0);
-        const d = ctx.getImageData(0, 0, 256, 256).data;
+        const d = window.__testPixels(el, 256, 256).data;
         for (let i = 0; i < 256; i += 3) {
           for (let j = 0; j < 256; j += 3) {
             // Skip pixels whose neighbours are unknown: the click must land on this cell.
@@ -281,12 +267,8 @@ async function run() {
       const terrarium = await page.evaluate(async ({ url, i, j }) => {
         const blob = await (await fetch(url)).blob();
         const bmp = await createImageBitmap(blob, { premultiplyAlpha: 'none', colorSpaceConversion: 'none' });
-        const c = document.createElement('canvas');
-        c.width = bmp.width;
-        c.height = bmp.height;
-        const ctx = c.getContext('2d');
-        ctx.drawImage(bmp, 0, 0);
-        const d = ctx.getImageData(j, i, 1, 1).data;
+        const { data, width } = window.__testPixels(bmp);
+        const d = data.subarray(4 * (i * width + j), 4 * (i * width + j) + 4);
         return d[3] === 0 ? null : d[0] * 256 + d[1] + d[2] / 256 - 32768;
       }, { url: tileUrl, i, j });
 

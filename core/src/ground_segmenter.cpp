@@ -77,8 +77,6 @@ struct GroundSegmenter::Impl {
     };
     touched_parts = bandSized();
     touched_count.assign(static_cast<std::size_t>(pool.size()), 0);
-    touched.assign(total, -1);  // faulted in now; capacity for every cell, so no growth
-    touched.clear();
     obstacle_cells = bandSized();
     obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
     part_label_counts.assign(static_cast<std::size_t>(tasks), {});
@@ -101,7 +99,6 @@ struct GroundSegmenter::Impl {
   std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
   std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
   std::vector<std::size_t> touched_count;        // per band: how many
-  std::vector<int> touched;                      // this scan's touched cells, band by band
   std::vector<std::vector<int>> obstacle_cells;  // per band: offsets with obstacles this scan
   std::vector<std::size_t> obstacle_count;       // per band: how many
   std::vector<std::array<std::size_t, 4>> part_label_counts;  // per task: points per label
@@ -218,7 +215,6 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
-  total += bytes(m.touched);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
   if (terrain_) total += terrain_->memoryBytes();
   return total;
@@ -550,12 +546,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_low[k] = st.min_z;
     }
   });
-  // One list of the scan's touched cells for passes over cells (capacity for all: no growth).
-  m.touched.clear();
-  for (std::size_t part = 0; part < m.touched_parts.size(); ++part) {
-    const int* cells_of = m.touched_parts[part].data();
-    m.touched.insert(m.touched.end(), cells_of, cells_of + m.touched_count[part]);
-  }
 }
 
 // ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this

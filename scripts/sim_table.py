@@ -9,10 +9,12 @@ one row each, side by side), and once more on the first five scans alone (cold s
 than 0.3 m off, both within 40 m of the vehicle, then the older whole-window figures. With
 --speed-only the drives are only cast, --repeat times each (alternating), and the ray-casting
 speed that terragrid-sim measures (CPU time of its casting thread, scene.json
-ray_cast_scans_per_s) is printed as median and best.
+ray_cast_scans_per_s) is printed as median and best. With --drives DIR the cast drives are kept
+in DIR/SCENE-SENSOR-SCANS and taken from there when present (casting is most of the table's
+time; a changed simulator or scene file needs a fresh DIR).
 
   scripts/sim_table.py [--build build] [--scenes urban,hills,...] [--modes terragrid,groundgrid]
-                       [--sensors hdl64e,hdl32e,os1-64,os-128] [--scans N]
+                       [--sensors hdl64e,hdl32e,os1-64,os-128] [--scans N] [--drives DIR]
   scripts/sim_table.py --speed-only --sensors hdl64e --repeat 3
 """
 import argparse
@@ -75,12 +77,16 @@ def main():
     ap.add_argument("--sensors", default="hdl64e,hdl32e,os1-64,os-128")
     ap.add_argument("--scans", type=int, default=0, help="default: the scene's drive.scans")
     ap.add_argument("--modes", default="terragrid,groundgrid", help="segmentation modes")
+    ap.add_argument("--drives", help="keep the cast drives here and reuse them (not with "
+                    "--speed-only)")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="runs per drive with --speed-only")
     a = ap.parse_args()
     scenes, sensors, modes = a.scenes.split(","), a.sensors.split(","), a.modes.split(",")
     if a.repeat < 1:
         sys.exit("sim_table: --repeat must be >= 1")
+    if a.drives and a.speed_only:
+        sys.exit("sim_table: --drives is for the accuracy table (--speed-only casts every time)")
     with tempfile.TemporaryDirectory(prefix="terragrid-sim-") as tmp:
         if a.speed_only:
             speeds = {}
@@ -105,14 +111,23 @@ def main():
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for scene in scenes:
             for sensor in sensors:
-                out = os.path.join(tmp, f"{scene}-{sensor}")
-                info = simulate(a.build, scene, sensor, a.scans, out)
+                if a.drives:
+                    out = os.path.join(a.drives, f"{scene}-{sensor}-{a.scans or 'all'}")
+                    if os.path.exists(os.path.join(out, "scene.json")):
+                        with open(os.path.join(out, "scene.json")) as f:
+                            info = json.load(f)
+                    else:
+                        info = simulate(a.build, scene, sensor, a.scans, out)
+                else:
+                    out = os.path.join(tmp, f"{scene}-{sensor}")
+                    info = simulate(a.build, scene, sensor, a.scans, out)
                 for mode in modes:
                     row = accuracy_row(scene, sensor, mode, info,
                                        evaluate(a.build, sensor, out, mode),
                                        evaluate(a.build, sensor, out, mode, first=True))
                     print(row, flush=True)
-                subprocess.run(["rm", "-rf", out], check=True)
+                if not a.drives:
+                    subprocess.run(["rm", "-rf", out], check=True)
 
 
 if __name__ == "__main__":

@@ -584,6 +584,8 @@ void GroundSegmenter::detectGroundPatches() {
   const float* const cone = terrain ? terrain->cone() : nullptr;
   const float max_step = terrain ? terrain->maxStep() : 0.f;
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
+  const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
+  const float known_tolerance = static_cast<float>(s.outlier_tolerance);
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
@@ -644,8 +646,12 @@ void GroundSegmenter::detectGroundPatches() {
           // neighbour on a slope), unless the centre holds an object's side: its lowest point is
           // then the object's lowest visible point, and the block's the ground beside it.
           // (Measured: the block minimum everywhere, wavyslope F1 0.998 → 0.976; the centre's
-          // own everywhere, KITTI b 0.9928 → 0.9912, d 0.9922 → 0.9907.)
-          const float local_min = m.variance[i] > object_variance ? low[c] : m.patch_low[i];
+          // own everywhere, KITTI b 0.9928 → 0.9912, d 0.9922 → 0.9907.) Not where the centre's
+          // own low point lies on known old ground: rough ground under a bush (offroad).
+          const bool on_known_ground = old_confidence >= known_confidence &&
+                                       m.patch_low[i] - old_height <= known_tolerance;
+          const float local_min =
+              m.variance[i] > object_variance && !on_known_ground ? low[c] : m.patch_low[i];
           const float ground_diff =
               std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
           if (old_confidence > s.upward_block_confidence &&

@@ -39,6 +39,8 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells)
       prior_radius_m_(config.segmentation.vehicle_prior_radius_m),
       object_variance_(static_cast<float>(config.segmentation.terrain_object_spread_m *
                                           config.segmentation.terrain_object_spread_m)),
+      known_ground_confidence_(
+          static_cast<float>(config.segmentation.terrain_known_ground_confidence)),
       seg_(config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
   moments_.assign(total, PlaneMoments{});

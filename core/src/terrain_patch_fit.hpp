@@ -133,6 +133,11 @@ class TerrainPatchFit {
   const float* cone() const { return cone_.data(); }
   float maxStep() const { return static_cast<float>(max_step_m_); }
   float objectVariance() const { return object_variance_; }
+  // The exception under such a cell: its own low point lies on old ground at least this
+  // confident (within outlier_tolerance above it). Its lowest points are then that ground, with a
+  // bush or a rock over them; the block's lowest is the terrain's relief (a downhill neighbour, a
+  // ditch), which lowered rough ground under its own points.
+  float knownGroundConfidence() const { return known_ground_confidence_; }
 
   std::size_t memoryBytes() const;
 
@@ -159,6 +164,7 @@ class TerrainPatchFit {
   double prior_confidence_;
   double prior_radius_m_;
   float object_variance_;  // terrain_object_spread_m²
+  float known_ground_confidence_;
   SegmentationConfig seg_;
   std::vector<PlaneMoments> moments_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit

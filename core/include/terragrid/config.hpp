@@ -72,6 +72,10 @@ struct SegmentationConfig {
   // A cell whose points spread in z by more than this (standard deviation, m) holds an object's
   // side: a non-flat patch there moves down to the block's lowest point, not the cell's own.
   double terrain_object_spread_m = 0.1;
+  // ... unless the cell's old ground is at least this confident and the cell's own low point is
+  // not above it by more than outlier_tolerance: then its lowest points are that ground (rough
+  // ground with a bush or a rock) and the block's lowest is only the terrain's relief.
+  double terrain_known_ground_confidence = 0.05;
 };
 
 struct OctreeConfig {

@@ -7,11 +7,11 @@
 //   closes it). Prints POST→labels p50/p99 unloaded vs loaded (interleaved: the machine's noise
 //   hits both), /healthz latency on fresh connections under the crowd, and then, with the crowd
 //   still open, sends SIGTERM to --pid and prints how long the process took to exit.
-// --mode readers: 3 posters at 10 Hz each (one drive, 30 scans/s together), a tile reader and an
-//   octree .bt reader: posting --seconds, paused --seconds/2, twice. Prints POST p50/p99/max,
-//   tile and .bt latencies with the posters on and paused (interleaved: what the posters cost a
-//   reader, against the machine's own noise), the octree's lag, dropped scans and longest lock
-//   hold.
+// --mode readers: 3 posters at 10 Hz each (one drive, 30 scans/s together), a tile reader, an
+//   octree .bt reader and a /healthz reader (the floor): posting --seconds, paused --seconds/2,
+//   twice. Prints POST p50/p99/max, tile, .bt and /healthz latencies with the posters on and
+//   paused (interleaved: what the posters cost a reader, against the machine's own noise), the
+//   octree's lag, dropped scans and longest lock hold.
 // --mode mixed: everything at once for --seconds (scripts/sanitize_check.sh runs it against the
 //   ASan+UBSan server): 3 posters at 10 Hz, tile, .bt, /status and /metrics readers, a sender of
 //   bad requests (every input of issue 11: invalid UTF-8, malformed and oversized PCDs, far
@@ -277,7 +277,7 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   }
   // Readers' latencies while the posters post (index 1) and while they pause (index 0): the
   // same map, the same machine, interleaved, so the posters' share of a reader's wait shows.
-  std::vector<double> tile_ms[2], bt_ms[2];
+  std::vector<double> tile_ms[2], bt_ms[2], health_ms[2];
   std::size_t bt_bytes = 0;
   threads.emplace_back([&] {
     httplib::Client c(host, port);
@@ -305,6 +305,19 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
       std::this_thread::sleep_for(std::chrono::milliseconds(200));
     }
   });
+  // The floor: /healthz (no work at all) at the tile reader's pace on its own connection. What
+  // a tile takes beyond it is the tile's own; what healthz takes is the machine's scheduling.
+  threads.emplace_back([&] {
+    httplib::Client c(host, port);
+    c.set_read_timeout(60, 0);
+    while (!stop) {
+      const bool posting = !paused;
+      const auto t0 = Clock::now();
+      auto r = c.Get("/api/v1/healthz");
+      if (r && r->status == 200 && posting == !paused) health_ms[posting].push_back(msSince(t0));
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+  });
   // Posting, paused, posting, paused: 2 × seconds of posting in all.
   for (int phase = 0; phase < 4; ++phase) {
     paused = phase % 2 == 1;
@@ -328,12 +341,17 @@ int readersMode(const std::string& host, int port, const Drive& drive, const std
   std::printf("POST->labels        : %s\n", summary(all_posts).c_str());
   std::printf("tile, posters on    : %s (target p99 <= 50 ms)\n", summary(tile_ms[1]).c_str());
   std::printf("tile, posters paused: %s\n", summary(tile_ms[0]).c_str());
+  std::printf("healthz, posters on : %s (the floor: a request that does nothing)\n",
+              summary(health_ms[1]).c_str());
+  std::printf("healthz, paused     : %s\n", summary(health_ms[0]).c_str());
   std::printf(".bt, posters on     : %s (target p99 <= 500 ms), last %zu bytes\n",
               summary(bt_ms[1]).c_str(), bt_bytes);
   std::printf(".bt, posters paused : %s\n", summary(bt_ms[0]).c_str());
   keep("post", all_posts);
   keep("tile_posting", tile_ms[1]);
   keep("tile_paused", tile_ms[0]);
+  keep("healthz_posting", health_ms[1]);
+  keep("healthz_paused", health_ms[0]);
   keep("bt_posting", bt_ms[1]);
   keep("bt_paused", bt_ms[0]);
   if (st.is_object()) {

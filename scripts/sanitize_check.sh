@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# ASan + UBSan check (issue 11): builds terragrid-server and the in-process suites of the octree
-# and the PCD reader with -DTERRAGRID_SANITIZE=address,undefined at -O1 -g1 into build-asan/ (under nice),
-# then runs against that sanitized server
+# ASan + UBSan check (issue 11): builds terragrid-server with -DTERRAGRID_SANITIZE=address,undefined
+# at -O1 -g1 into build-asan/ (under nice), then runs against that sanitized server
 #   1. the bad-input suite: terragrid_bad_input_tests and terragrid_connection_tests of the normal
-#      build (their servers: TERRAGRID_TEST_SERVER=build-asan/bin/terragrid-server), and the
-#      sanitized terragrid_octree_reader_tests and terragrid_pcd_tests;
+#      build (their servers: TERRAGRID_TEST_SERVER=build-asan/bin/terragrid-server);
 #   2. a mixed load for --seconds (bench_connections --mode mixed: 3 posters at 10 Hz, tile/.bt/
 #      status/metrics/height readers, every bad input of issue 11 in turn, --slow slow/idle
-#      connections), then SIGTERM (exit status 0 expected).
+#      connections), then SIGTERM (exit status 0 expected);
+#   3. then builds and runs the sanitized in-process suites of the octree and the PCD reader.
+# Run it as `nice -n 10 scripts/sanitize_check.sh`. On a kernel with autogroup scheduling (one
+# group per session) nice weighs a job only against the same session's jobs: anything else run
+# at nice 0 from that session takes ~10x the sanitized build's share.
 # Every process writes its sanitizer reports to build-asan/sanitizer-logs/ (ASAN_OPTIONS/
 # UBSAN_OPTIONS log_path, leak check on); the script prints each step's outcome and the reports,
 # and exits 1 on a failed step or any report.
@@ -39,21 +41,22 @@ launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 if [ $do_build -eq 1 ]; then
   echo "== build: $asan (ASan+UBSan, -O1 -g1) and the clients in $normal"
+  : >"$asan.build.log"
   # -O1 -g1 (the sanitizers' own advice): every check stays; at -O2 -g GCC needs more than twice
   # the CPU per file (config.cpp: 33 s at -O1 -g1, over 67 s at -O2 -g), and under nice on a
   # loaded machine the build is what takes the time (docs/benchmarks.md).
   cmake -S . -B "$asan" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" \
     -DTERRAGRID_SANITIZE=address,undefined "${launcher[@]}" >"$asan.cmake.log" 2>&1 ||
     { tail -20 "$asan.cmake.log"; exit 1; }
-  nice -n 10 cmake --build "$asan" -j2 --target terragrid-server terragrid_octree_reader_tests \
-    terragrid_pcd_tests >"$asan.build.log" 2>&1 || { tail -40 "$asan.build.log"; exit 1; }
+  # The server now; the in-process suites after the server's checks (their results come first).
+  nice -n 10 cmake --build "$asan" -j2 --target terragrid-server >>"$asan.build.log" 2>&1 ||
+    { tail -40 "$asan.build.log"; exit 1; }
   nice -n 10 cmake --build "$normal" -j2 --target terragrid_bad_input_tests \
     terragrid_connection_tests bench_connections >"$asan.clients.log" 2>&1 ||
     { tail -40 "$asan.clients.log"; exit 1; }
 fi
 server="$asan/bin/terragrid-server"
-for b in "$server" "$asan/bin/terragrid_octree_reader_tests" "$asan/bin/terragrid_pcd_tests" \
-  "$normal/bin/terragrid_bad_input_tests" "$normal/bin/terragrid_connection_tests" \
+for b in "$server" "$normal/bin/terragrid_bad_input_tests" "$normal/bin/terragrid_connection_tests" \
   "$normal/bin/bench_connections"; do
   [ -x "$b" ] || { echo "sanitize_check.sh: $b not built" >&2; exit 1; }
 done
@@ -85,8 +88,6 @@ step() {  # step NAME COMMAND...: runs it, prints ok/FAILED and the time it took
 echo "== bad-input suite against $server"
 step bad_input_tests "$normal/bin/terragrid_bad_input_tests"
 step connection_tests "$normal/bin/terragrid_connection_tests"
-step octree_reader_tests "$asan/bin/terragrid_octree_reader_tests"
-step pcd_reader_tests "$asan/bin/terragrid_pcd_tests"
 
 echo "== mixed load for ${seconds} s (load average $(cut -d' ' -f1-3 /proc/loadavg))"
 . "$here/scripts/lib/start_server.sh"
@@ -103,6 +104,14 @@ if start_server "$server" --set server.log_level=warn; then
 else
   failed=1
 fi
+
+echo "== the in-process suites of the octree and the PCD reader, sanitized"
+if [ $do_build -eq 1 ]; then
+  nice -n 10 cmake --build "$asan" -j2 --target terragrid_octree_reader_tests terragrid_pcd_tests \
+    >>"$asan.build.log" 2>&1 || { tail -40 "$asan.build.log"; failed=1; }
+fi
+step octree_reader_tests "$asan/bin/terragrid_octree_reader_tests"
+step pcd_reader_tests "$asan/bin/terragrid_pcd_tests"
 
 reports=$(find "$logs" -name 'asan.*' -o -name 'ubsan.*' -o -name 'lsan.*' | sort)
 in_stderr=$(grep -l 'runtime error:\|ERROR: AddressSanitizer\|ERROR: LeakSanitizer' "$logs"/*.out "$logs"/*.err 2>/dev/null || true)

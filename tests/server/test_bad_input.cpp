@@ -152,6 +152,14 @@ class BadInput : public ::testing::Test {
     ADD_FAILURE() << "octree did not catch up: " << s.dump();
     return s;
   }
+  // Bytes the server has written so far (every write(2): its log on stderr included).
+  long bytesWritten() const {
+    std::ifstream in("/proc/" + std::to_string(server_->pid()) + "/io");
+    std::string line;
+    while (std::getline(in, line))
+      if (line.rfind("wchar:", 0) == 0) return std::stol(line.substr(6));
+    return -1;
+  }
   long peakRssKb() const {
     std::ifstream in("/proc/" + std::to_string(server_->pid()) + "/status");
     std::string line;
@@ -244,6 +252,22 @@ TEST_F(BadInput, MalformedPcdBodiesAre400sWithoutCrashOrBigAllocation) {
   std::string good = head + "WIDTH 3\nDATA ascii\n5 0 -1.73 1\n6 0 -1.73 1\n7 0 -1.73 1\n";
   const json ok = postScanOk("?format=pcd&pose=" + poseAt(0), good);
   EXPECT_EQ(ok["points"], 3);
+}
+
+// Item 7's second half: PCL logged a line per malformed ASCII point (a 400 KB body wrote 11.4 MB
+// to stderr). The answer is one 400 and the log one access line.
+TEST_F(BadInput, AMalformedAsciiPcdDoesNotFloodTheLog) {
+  start();
+  std::string body =
+      "FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nWIDTH 50000\nDATA ascii\n";
+  for (int i = 0; i < 50000; ++i) body += "1 b 3 4\n";  // 400 KB of points with a word in them
+  const long before = bytesWritten();
+  ASSERT_GE(before, 0) << "/proc/<pid>/io not readable";
+  auto r = postScan("?format=pcd&pose=" + poseAt(0), body);
+  ASSERT_TRUE(r);
+  expectError(400, "bad_body", r->status, r->body, "400 KB of malformed ASCII points");
+  const long written = bytesWritten() - before;
+  EXPECT_LT(written, 16 * 1024) << "the server wrote " << written << " bytes for one bad body";
 }
 
 // ---- item 8: client mistakes are 4xx, never 500 --------------------------------------------

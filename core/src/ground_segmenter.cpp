@@ -288,6 +288,15 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
     observed[o] = stored.observed;
   };
   if (!grid_.initialized()) {
+    // A store shared by several servers: the first window's lattice is the map's, unless another
+    // server's came first (the link answers it: this window snaps to it).
+    if (link_ && !fixed_lattice_) {
+      const TerrainLattice proposed{
+          Eigen::Vector2d(p.x(), p.y()) - Eigen::Vector2d::Constant(0.5 * grid_.length()),
+          grid_.resolution()};
+      if (auto claimed = link_->claimLattice(proposed); claimed && !(*claimed == proposed))
+        fixed_lattice_ = *claimed;
+    }
     // On a store's lattice the window snaps to it (less than half a cell from the sensor).
     const Eigen::Vector2d at = fixed_lattice_
                                    ? fixed_lattice_->snapGrid(p.x(), p.y(), grid_.length())

@@ -10,6 +10,9 @@ class MapKeeper::FleetLink final : public MapLink {
   FleetLink(MapKeeper& keeper, TerrainMapper& mapper) : keeper_(keeper), mapper_(mapper) {}
 
   void windowPlaced(double x, double y, double half_size_m) override;
+  std::optional<TerrainLattice> claimLattice(const TerrainLattice& proposed) override {
+    return keeper_.claimLattice(proposed);  // the map's one lattice, whichever vehicle is first
+  }
   bool storedCell(const CellIndex& index, TerrainCell& out) override;
   void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
                  const Eigen::Vector2d& window_position) override;

@@ -31,6 +31,17 @@ std::string layoutText(const MapLayout& l) {
   return buf;
 }
 
+// The layout this configuration writes; the lattice's corner is the first window's.
+MapLayout configuredLayout(const Config& config, const KeeperOptions& options) {
+  MapLayout l;
+  // The grid keeps its cell size as a float (GroundSegmenter): so does the layout.
+  l.lattice.resolution = static_cast<double>(static_cast<float>(config.grid.resolution_m));
+  l.chunk_cells = options.chunk_cells;
+  l.region_size_m = options.region_size_m;
+  l.octree_resolution_m = config.octree.resolution_m;
+  return l;
+}
+
 }  // namespace
 
 MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions& options)
@@ -40,12 +51,7 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
       cache_(options.chunk_cells),
       read_cache_(options.read_cache_chunks) {
   const Config& config = mapper.config();
-  MapLayout wanted;
-  // The grid keeps its cell size as a float (GroundSegmenter): so does the layout.
-  wanted.lattice.resolution = static_cast<double>(static_cast<float>(config.grid.resolution_m));
-  wanted.chunk_cells = options.chunk_cells;
-  wanted.region_size_m = options.region_size_m;
-  wanted.octree_resolution_m = config.octree.resolution_m;
+  const MapLayout wanted = configuredLayout(config, options);
   if (const auto stored = store.layout()) {
     MapLayout same = wanted;
     same.lattice.corner = stored->lattice.corner;
@@ -97,6 +103,45 @@ void MapKeeper::windowPlaced(double x, double y, double half_size_m) {
   const TerrainLattice& l = layout->lattice;
   loadChunks(cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
              cache_.keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
+}
+
+// A shared store: the first window placed by any server of the fleet fixes the map's lattice.
+// Written at once (one short transaction, INSERT … ON CONFLICT DO NOTHING) instead of with the
+// first checkpoint, so that two servers started at the same moment on an empty database cannot
+// both place windows on lattices of their own: the database takes the first, the other server
+// snaps to it. The database unreachable: the proposed lattice (the window's own; the first
+// checkpoint writes it, or fails naming the other layout if another server's came first).
+std::optional<TerrainLattice> MapKeeper::claimLattice(const TerrainLattice& proposed) {
+  if (!store_.shared()) return std::nullopt;  // one server: its first checkpoint writes it
+  if (const auto l = currentLayout()) return l->lattice;
+  MapLayout mine = configuredLayout(mapper_.config(), options_);
+  mine.lattice = proposed;
+  std::lock_guard work(work_mutex_);
+  std::optional<MapLayout> adopted;
+  try {
+    StoreBatch claim;
+    claim.layout = mine;
+    store_.write(claim);  // refused (kSchema) when another layout is stored
+    adopted = mine;
+  } catch (const StoreError& e) {
+    try {
+      if (e.kind() == StoreError::Kind::kSchema) adopted = store_.layout();
+    } catch (const StoreError&) {
+    }
+    if (!adopted) {
+      std::lock_guard lock(status_mutex_);
+      status_.write_errors += 1;
+      status_.last_error = e.what();
+    }
+  }
+  // Another configuration's layout is not adopted: this server's checkpoints then fail naming it.
+  if (!adopted || adopted->chunk_cells != mine.chunk_cells ||
+      adopted->lattice.resolution != mine.lattice.resolution)
+    return std::nullopt;
+  std::lock_guard lock(layout_mutex_);
+  layout_ = *adopted;
+  layout_written_ = true;
+  return adopted->lattice;
 }
 
 bool MapKeeper::storedCell(const CellIndex& index, TerrainCell& out) {

@@ -235,6 +235,45 @@ TEST(PgFleet, EveryServerServesTheFleetMapAndNoWriteIsLost) {
   EXPECT_EQ(number(url, "SELECT count(DISTINCT writer) FROM terrain_chunk"), 2);  // b wrote none
 }
 
+// Two servers started at the same moment on an empty database, their vehicles' first scans half
+// a cell apart on the lattice, posted at once: the first window placed claims the map's lattice
+// in the database, the other server's window snaps to it, and both servers' checkpoints succeed
+// (before, the later one failed until it was restarted: a start-order rule).
+TEST(PgFleet, ServersStartedAtOnceOnAnEmptyDatabaseAgreeOnTheLattice) {
+  const std::string url = test::PgCluster::shared().freshDatabase();
+  TempDir da, db;
+  const auto scene = roadScene();
+  std::unique_ptr<FleetServer> a, b;
+  std::thread start_b([&] { b = std::make_unique<FleetServer>(url, "b", db.path(), 0.3); });
+  a = std::make_unique<FleetServer>(url, "a", da.path(), 0.3);
+  start_b.join();
+  ASSERT_TRUE(a->ready() && b->ready());
+  std::thread drive_b([&] {
+    for (int i = 0; i < 12; ++i) EXPECT_FALSE(b->drive(scene, 20.17f + 1.5f * i).empty()) << i;
+  });
+  for (int i = 0; i < 12; ++i) EXPECT_FALSE(a->drive(scene, 1.5f * i).empty()) << i;
+  drive_b.join();
+  a->settle(12);
+  b->settle(12);
+  ASSERT_TRUE(a->checkpoint());
+  ASSERT_TRUE(b->checkpoint());
+  for (FleetServer* s : {a.get(), b.get()}) {
+    const json store = s->store();
+    EXPECT_EQ(store["write_errors"], 0) << store.dump();
+    EXPECT_EQ(store["ok"], true) << store.dump();
+    EXPECT_GT(store["chunks_written"].get<std::uint64_t>(), 0u) << store.dump();
+  }
+  EXPECT_EQ(number(url, "SELECT count(DISTINCT writer) FROM terrain_chunk"), 2);
+  EXPECT_EQ(number(url, "SELECT count(*) FROM terragrid_meta WHERE key = 'lattice_corner_x'"), 1);
+  // Where both windows lie (x 20 … 60 m), both serve the same fused heights.
+  for (double x = 25.3; x < 40.0; x += 3.1) {
+    const std::string probe = "/api/v1/terrain/height?x=" + std::to_string(x) + "&y=0.7";
+    const auto ha = a->get(probe), hb = b->get(probe);
+    ASSERT_EQ(ha.first, 200) << ha.second;
+    ASSERT_EQ(hb.first, 200) << hb.second;
+  }
+}
+
 // The database stopped for a few seconds (pg_ctl stop): every scan is still labelled, /status
 // and /metrics show the outage and the growing backlog, and once the database is back the
 // backlog is written (nothing lost: the database counts every chunk the server wrote).

@@ -12,6 +12,7 @@
 //   3. after the reader copies are published: scanPublished() with the vehicle position.
 #include <Eigen/Core>
 #include <cstdint>
+#include <optional>
 #include <vector>
 
 #include "terragrid/terrain_lattice.hpp"
@@ -31,6 +32,14 @@ class MapLink {
   // teleport): the link may make the cells of that square ready now. This is the one call that
   // may wait for storage (once per placement; bounded by the window's chunks).
   virtual void windowPlaced(double x, double y, double half_size_m) = 0;
+  // The first window of a map without a fixed lattice is about to be placed with `proposed` as
+  // its lattice: a link shared with other servers may claim it for the whole map, or answer the
+  // lattice another server claimed first (the window then snaps to that). May wait for storage
+  // (once per map). Nothing: the proposed lattice, as without a link.
+  virtual std::optional<TerrainLattice> claimLattice(const TerrainLattice& proposed) {
+    (void)proposed;
+    return std::nullopt;
+  }
   // The stored cell at `index`, if the link has it at hand (never waits).
   virtual bool storedCell(const CellIndex& index, TerrainCell& out) = 0;
   // The cells that left the window in this scan's move (the link may take them by swap); the

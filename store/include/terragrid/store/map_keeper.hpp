@@ -113,6 +113,7 @@ class MapKeeper final : public MapLink {
 
   // MapLink (ingest thread).
   void windowPlaced(double x, double y, double half_size_m) override;
+  std::optional<TerrainLattice> claimLattice(const TerrainLattice& proposed) override;
   bool storedCell(const CellIndex& index, TerrainCell& out) override;
   void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
                  const Eigen::Vector2d& window_position) override;

@@ -4,6 +4,7 @@
 #include <libpq-fe.h>
 
 #include <algorithm>
+#include <array>
 #include <bit>
 #include <cstring>
 #include <map>
@@ -627,54 +628,67 @@ std::vector<ObstacleRegion> PostgresMapStore::regions(const RegionKey& min, cons
   return mergedRegions(r.get());
 }
 
-std::vector<ChunkKey> PostgresMapStore::chunkKeys() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  Result r = run(c.conn, location_, "SELECT DISTINCT cx, cy FROM terrain_chunk", nullptr,
-                 PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list terrain chunks");
-  std::vector<ChunkKey> out;
+namespace {
+
+// The keys of a table's rows (chunks or regions: columns x, y), each once however many writers
+// keep it.
+template <class Key>
+std::vector<Key> distinctKeys(PGconn* conn, const std::string& location, const std::string& table,
+                              const std::string& x, const std::string& y) {
+  Result r = run(conn, location, ("SELECT DISTINCT " + x + ", " + y + " FROM " + table).c_str(),
+                 nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list " + table);
+  std::vector<Key> out;
   for (int i = 0; i < PQntuples(r.get()); ++i)
     out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
   return out;
 }
 
+// How many keys a table holds and their range: {count, min x, max x, min y, max y}.
+std::array<std::int64_t, 5> keyRange(PGconn* conn, const std::string& location,
+                                     const std::string& table, const std::string& x,
+                                     const std::string& y) {
+  // Keys, not rows: a chunk two writers keep is one chunk of the map.
+  const std::string sql = "SELECT count(*)::bigint, coalesce(min(" + x + "), 0), coalesce(max(" +
+                          x + "), 0), coalesce(min(" + y + "), 0), coalesce(max(" + y +
+                          "), 0) FROM (SELECT DISTINCT " + x + ", " + y + " FROM " + table + ") k";
+  Result r = run(conn, location, sql.c_str(), nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead,
+                 "cannot read the extent");
+  std::array<std::int64_t, 5> out{};
+  for (int i = 0; i < 5; ++i) out[static_cast<std::size_t>(i)] = getInt8(r.get(), 0, i);
+  return out;
+}
+
+}  // namespace
+
+std::vector<ChunkKey> PostgresMapStore::chunkKeys() {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  return distinctKeys<ChunkKey>(c.conn, location_, "terrain_chunk", "cx", "cy");
+}
+
 std::vector<RegionKey> PostgresMapStore::regionKeys() {
   std::lock_guard lock(read_mutex_);
   Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  Result r = run(c.conn, location_, "SELECT DISTINCT rx, ry FROM obstacle_region", nullptr,
-                 PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list obstacle regions");
-  std::vector<RegionKey> out;
-  for (int i = 0; i < PQntuples(r.get()); ++i)
-    out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
-  return out;
+  return distinctKeys<RegionKey>(c.conn, location_, "obstacle_region", "rx", "ry");
 }
 
 StoreExtent PostgresMapStore::extent() {
   std::lock_guard lock(read_mutex_);
   Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
   StoreExtent e;
-  // Keys, not rows: a chunk two writers keep is one chunk of the map.
+  const auto chunks = keyRange(c.conn, location_, "terrain_chunk", "cx", "cy");
+  e.chunks = static_cast<std::size_t>(chunks[0]);
+  e.chunk_min = {chunks[1], chunks[3]};
+  e.chunk_max = {chunks[2], chunks[4]};
+  const auto regions = keyRange(c.conn, location_, "obstacle_region", "rx", "ry");
+  e.regions = static_cast<std::size_t>(regions[0]);
+  e.region_min = {regions[1], regions[3]};
+  e.region_max = {regions[2], regions[4]};
   Result r = run(c.conn, location_,
-                 "SELECT count(*)::bigint, coalesce(min(cx), 0), coalesce(max(cx), 0), "
-                 "coalesce(min(cy), 0), coalesce(max(cy), 0) "
-                 "FROM (SELECT DISTINCT cx, cy FROM terrain_chunk) k",
+                 "SELECT (pg_total_relation_size('terrain_chunk') + "
+                 "pg_total_relation_size('obstacle_region') + "
+                 "pg_total_relation_size('terragrid_meta'))::bigint",
                  nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
-  e.chunks = static_cast<std::size_t>(getInt8(r.get(), 0, 0));
-  e.chunk_min = {getInt8(r.get(), 0, 1), getInt8(r.get(), 0, 3)};
-  e.chunk_max = {getInt8(r.get(), 0, 2), getInt8(r.get(), 0, 4)};
-  r = run(c.conn, location_,
-          "SELECT count(*)::bigint, coalesce(min(rx), 0), coalesce(max(rx), 0), "
-          "coalesce(min(ry), 0), coalesce(max(ry), 0) "
-          "FROM (SELECT DISTINCT rx, ry FROM obstacle_region) k",
-          nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
-  e.regions = static_cast<std::size_t>(getInt8(r.get(), 0, 0));
-  e.region_min = {getInt8(r.get(), 0, 1), getInt8(r.get(), 0, 3)};
-  e.region_max = {getInt8(r.get(), 0, 2), getInt8(r.get(), 0, 4)};
-  r = run(c.conn, location_,
-          "SELECT (pg_total_relation_size('terrain_chunk') + "
-          "pg_total_relation_size('obstacle_region') + pg_total_relation_size('terragrid_meta'))"
-          "::bigint",
-          nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read the extent");
   e.bytes = static_cast<std::uint64_t>(getInt8(r.get(), 0, 0));
   return e;
 }

@@ -253,7 +253,8 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   t = Clock::now();
   if (terrain_) {
     terrain_->buildCone(m.pool, m.tasks, tables, grid_, grid_.layer(height_layer_),
-                        grid_.layer(confidence_layer_));
+                        grid_.layer(confidence_layer_),
+                        static_cast<float>(base_pose_.translation().z()));
   }
   detectGroundPatches();
   timing_.patches_ms = msSince(t);

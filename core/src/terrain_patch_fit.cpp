@@ -45,6 +45,7 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells)
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
   moments_.assign(total, PlaneMoments{});
   cone_.assign(total, kFloatMax);
+  reach_.assign(total, kFloatMax);
 }
 
 float TerrainPatchFit::prior(double d) const {
@@ -82,7 +83,7 @@ PlaneFrame TerrainPatchFit::frame(const SlidingGrid& grid, float origin_z) const
 
 void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& tables,
                                 const SlidingGrid& grid, const float* height,
-                                const float* confidence) {
+                                const float* confidence, float base_z) {
   const int n = n_;
   const int* row_offset = grid.rowOffsets();
   const int col0 = grid.colIndices()[0];
@@ -144,11 +145,85 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
       for (std::size_t c = lo; c < hi; ++c) row[c] = std::min(row[c], next[c] + rise);
     }
   });
+  boundByReach(pool, tasks, tables, grid, height, confidence, base_z);
+}
+
+// The cone above takes every cell's low point as ground to rise from, so a flat elevated surface
+// wider than its step / slope (a 1.2 m dock top 2 m from its edge) is within its own cone. The
+// reach is the ground one can walk to from the seeds (confident old terrain, the cell under the
+// vehicle), a cell at a time: into a cell whose low point is at most `accept` above the
+// neighbour's reach, the reach follows the cone's rule (the low point or a rise at the slope
+// limit); into a cell without points it rises at the slope limit (unseen ground); into a cell
+// whose low point stands higher (an elevated surface, seen over its wall) it stays level — the
+// ground under the surface is not seen, and the surface cannot lift it. Four sweeps (rows both
+// ways, then columns both ways): each row or column is one task's, in order, so the floats do not
+// depend on the thread count. The cone is then the lower of the two.
+void TerrainPatchFit::boundByReach(ThreadPool& pool, int tasks, const PatchTables& tables,
+                                   const SlidingGrid& grid, const float* height,
+                                   const float* confidence, float base_z) {
+  const int n = n_;
+  const int* row_offset = grid.rowOffsets();
+  const int col0 = grid.colIndices()[0];
+  const float rise = static_cast<float>(max_slope_tan_ * resolution_);
+  const float accept = rise + static_cast<float>(max_step_m_);
+  const float confident = static_cast<float>(seg_.upward_block_confidence);
+  float* const reach = reach_.data();
+  pool.run(tasks, [&](int part) {
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
+    for (std::size_t r = lo; r < hi; ++r) {
+      float* row = reach + r * n;
+      const std::size_t ro = static_cast<std::size_t>(row_offset[r]);
+      for (int c = 0; c < n; ++c) {
+        const std::size_t o = ro + static_cast<std::size_t>((c + col0) % n);
+        row[c] = confidence[o] > confident ? height[o] : kFloatMax;
+      }
+    }
+  });
+  const std::size_t under = static_cast<std::size_t>(n / 2 - 1) * n + (n / 2 - 1);
+  reach[under] = std::min(reach[under], base_z);
+  // From a neighbour whose reach is r into a cell whose low point is l.
+  auto step = [rise, accept](float r, float l) {
+    if (r == kFloatMax) return kFloatMax;
+    if (l <= r + accept) return std::min(l, r + rise);
+    return l == kFloatMax ? r + rise : r;
+  };
+  pool.run(tasks, [&](int part) {
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
+    for (std::size_t r = lo; r < hi; ++r) {
+      float* row = reach + r * n;
+      const float* low = tables.low + r * n;
+      for (int c = 1; c < n; ++c) row[c] = std::min(row[c], step(row[c - 1], low[c]));
+      for (int c = n - 2; c >= 0; --c) row[c] = std::min(row[c], step(row[c + 1], low[c]));
+    }
+  });
+  pool.run(tasks, [&](int part) {
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
+    for (int r = 1; r < n; ++r) {
+      float* row = reach + static_cast<std::size_t>(r) * n;
+      const float* prev = row - n;
+      const float* low = tables.low + static_cast<std::size_t>(r) * n;
+      for (std::size_t c = lo; c < hi; ++c) row[c] = std::min(row[c], step(prev[c], low[c]));
+    }
+    float* const cone = cone_.data();
+    for (int r = n - 2; r >= 0; --r) {
+      float* row = reach + static_cast<std::size_t>(r) * n;
+      const float* next = row + n;
+      const float* low = tables.low + static_cast<std::size_t>(r) * n;
+      float* cone_row = cone + static_cast<std::size_t>(r) * n;
+      for (std::size_t c = lo; c < hi; ++c) {
+        row[c] = std::min(row[c], step(next[c], low[c]));
+        cone_row[c] = std::min(cone_row[c], row[c]);
+      }
+    }
+    // The last row has no row below it: its reach is final after the forward sweep.
+    const std::size_t last = static_cast<std::size_t>(n - 1) * n;
+    for (std::size_t c = lo; c < hi; ++c) cone[last + c] = std::min(cone[last + c], reach[last + c]);
+  });
 }
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  return bytes(moments_) + bytes(cone_);
+  return bytes(moments_) + bytes(cone_) + bytes(reach_);
 }
 
 }  // namespace terragrid

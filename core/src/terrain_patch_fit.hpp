@@ -10,8 +10,10 @@
 //   variance no patch passes with) and the low point with the slope taken out. The reference's
 //   patch step (GroundSegmenter::detectGroundPatches, ALGORITHM 3.2) then sums them as its own.
 // - buildCone: the lowest ground reachable from every cell's low point and from confident old
-//   terrain, rising at the slope limit. A flat patch more than a step above it is an elevated
-//   surface — a car roof, a bonnet, a loading platform — and does not become terrain.
+//   terrain, rising at the slope limit, lowered to the ground reached a cell at a time from the
+//   confident old terrain and the vehicle (an elevated surface does not lift it). A flat patch
+//   more than a step above it is an elevated surface — a car roof, a bonnet, a loading platform
+//   — and does not become terrain.
 // (Tried and dropped, measured: holding the cells within the self-hit radius to the base plane
 // on every scan; KITTI run a F1 0.9899 with it, 0.9929 without; wavyslope 0.982 / 0.998.)
 // Classification is the reference's (its tolerance from the variance of z: measured, the plane
@@ -123,9 +125,10 @@ class TerrainPatchFit {
     weighted_low = count * low;
   }
 
-  // The cone over the patch planes' low points and the grid's confident old terrain.
+  // The cone over the patch planes' low points and the grid's confident old terrain, bounded by
+  // the reach from that terrain and the vehicle's base height base_z (map frame).
   void buildCone(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
-                 const float* height, const float* confidence);
+                 const float* height, const float* confidence, float base_z);
 
   // What the patch step adds in this mode (logical row-major): a flat patch's ground level must
   // be at most cone()[i] + maxStep(); under a cell whose z variance exceeds objectVariance() a
@@ -153,6 +156,10 @@ class TerrainPatchFit {
   static constexpr float kSteepVariance = 1.0f;
   static constexpr float kPlaneless = std::numeric_limits<float>::max();
 
+  // The cone lowered to the reach from confident old terrain and the vehicle (see the .cpp).
+  void boundByReach(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
+                    const float* height, const float* confidence, float base_z);
+
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
 
@@ -168,6 +175,7 @@ class TerrainPatchFit {
   SegmentationConfig seg_;
   std::vector<PlaneMoments> moments_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit
+  std::vector<float> reach_;          // ground reached from the seeds (boundByReach)
 };
 
 }  // namespace terragrid

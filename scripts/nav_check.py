@@ -132,6 +132,10 @@ def true_slope_and_step(truth, xs, ys, spacing, config):
 
 class Server:
     def __init__(self, binary, config, overrides=()):
+        # The store is on by default: this check compares one drive's outputs, so it has none
+        # unless an override asks for it.
+        if not any("store.enabled" in o for o in overrides):
+            overrides = (*overrides, "store.enabled=false")
         sets = [a for o in overrides for a in ("--set", o)]
         self.proc = subprocess.Popen([binary, "--port", "0", "--config", config, *sets],
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

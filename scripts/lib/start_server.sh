@@ -10,7 +10,10 @@ start_server() {
   local bin="$1"
   shift
   : >"$server_out"
-  "$bin" --port 0 "$@" >"$server_out" 2>"$server_err" &
+  # The store is on by default; a benchmark that does not ask for one says so.
+  local store=(--set store.enabled=false)
+  case " $* " in *store.enabled*) store=() ;; esac
+  "$bin" --port 0 "$@" "${store[@]}" >"$server_out" 2>"$server_err" &
   pid=$!
   url=""
   for _ in $(seq 1 600); do

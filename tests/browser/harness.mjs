@@ -128,7 +128,9 @@ export class Server {
   constructor(binary, web, sets = [], { echo = false } = {}) {
     this.binary = binary;
     this.dataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'terragrid-browser-'));
-    this.argv = ['--port', '0', ...[`server.web_dir=${web}`, `server.data_dir=${this.dataDir}`, ...sets].flatMap((kv) => ['--set', kv])];
+    // The store is on by default; a test that does not ask for one says so.
+    const store = sets.some((kv) => kv.includes('store.enabled')) ? [] : ['store.enabled=false'];
+    this.argv = ['--port', '0', ...[`server.web_dir=${web}`, `server.data_dir=${this.dataDir}`, ...sets, ...store].flatMap((kv) => ['--set', kv])];
     this.echo = echo;
     this.base = null;
     this.proc = null;

@@ -88,7 +88,10 @@ class LiveServer:
     def __enter__(self):
         self.dir = tempfile.TemporaryDirectory(prefix="terragrid-live-") if self.workdir else None
         self.stderr_file = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen([self.binary, "--port", "0", *self.args],
+        # The store is on by default; a test that does not ask for one says so (no shared data/,
+        # no map left by an earlier run).
+        store = [] if any("store.enabled" in a for a in self.args) else ["--set", "store.enabled=false"]
+        self.proc = subprocess.Popen([self.binary, "--port", "0", *self.args, *store],
                                      cwd=self.dir.name if self.dir else None,
                                      stdout=subprocess.PIPE, stderr=self.stderr_file, text=True)
         ready, _, _ = select.select([self.proc.stdout], [], [], self.start_timeout)

@@ -139,7 +139,7 @@ struct PoseConfig {
 
 // The map store (store/): the map that outlives the window and the process.
 struct StoreConfig {
-  bool enabled = false;            // off: nothing is kept beyond the window (as before the store)
+  bool enabled = true;             // the map outlives the window and the process (issue 12)
   std::string backend = "sqlite";  // "sqlite" | "postgresql"
   std::string path;                // empty: <server.data_dir>/map.sqlite
   std::string url;                 // postgresql: postgresql://user@host:port/database

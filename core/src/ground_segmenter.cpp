@@ -24,6 +24,9 @@ namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr float kFloatMin = std::numeric_limits<float>::min();
 
+// Rows of count sums the patch step keeps per task: a 5 × 5 block's rows.
+constexpr int kRowSumRows = 5;
+
 // Points per block of the rasterization pass: the block's records stay in L1 between indexing
 // and statistics.
 constexpr std::size_t kBlockPoints = 1024;
@@ -54,8 +57,8 @@ struct GroundSegmenter::Impl {
     stats.assign(total, kNoStats);
     count.assign(total, 0.f);
     variance.assign(total, 0.f);
-    row_sum3.assign(total, 0.f);
-    row_sum5.assign(total, 0.f);
+    row_sums.assign(static_cast<std::size_t>(tasks),
+                    std::vector<float>(2 * kRowSumRows * static_cast<std::size_t>(cells), 0.f));
     blocker.assign(total, 0);
     patch_var.assign(total, 0.f);
     patch_min.assign(total, 0.f);
@@ -89,8 +92,10 @@ struct GroundSegmenter::Impl {
   int n;
   float resolution = 0.f;
   std::vector<CellStats> stats;
-  std::vector<float> count, variance;     // of the touched cells, for patches and classification
-  std::vector<float> row_sum3, row_sum5;  // counts summed along c, for the patch sums
+  std::vector<float> count, variance;  // of the touched cells, for patches and classification
+  // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
+  // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
+  std::vector<std::vector<float>> row_sums;
   // What patch detection sums over a block, one plane each (see PatchPlanes).
   std::vector<float> patch_var, patch_min, patch_low;
   std::vector<std::vector<float>> block_sums;    // per task: a row's block sums (3 × N)
@@ -210,7 +215,8 @@ std::size_t GroundSegmenter::memoryBytes() const {
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
   total += bytes(m.stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_var) +
            bytes(m.patch_min) + bytes(m.patch_low);
-  total += bytes(m.row_sum3) + bytes(m.row_sum5) + bytes(m.blocker);
+  for (const auto& part : m.row_sums) total += bytes(part);
+  total += bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(map_points_);
@@ -569,20 +575,6 @@ void GroundSegmenter::detectGroundPatches() {
   const int parts = m.tasks;
   const auto& s = config_.segmentation;
 
-  // Point counts summed along c over 3 and 5 cells (exact: counts are small integers).
-  m.pool.run(parts, [&](int part) {
-    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
-    for (std::size_t r = lo; r < hi; ++r) {
-      const float* cnt = m.count.data() + r * n;
-      float* s3 = m.row_sum3.data() + r * n;
-      float* s5 = m.row_sum5.data() + r * n;
-      for (int c = 2; c < n - 2; ++c) {
-        s3[c] = cnt[c - 1] + cnt[c] + cnt[c + 1];
-        s5[c] = s3[c] + cnt[c - 2] + cnt[c + 2];
-      }
-    }
-  });
-
   float* height = grid_.layer(height_layer_);
   float* confidence = grid_.layer(confidence_layer_);
   const int* row_offset = grid_.rowOffsets();
@@ -599,17 +591,36 @@ void GroundSegmenter::detectGroundPatches() {
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
-    for (int r = first + static_cast<int>(lo); r < first + static_cast<int>(hi); ++r) {
+    // Point counts of row q summed along c over 3 and 5 cells (exact: counts are small
+    // integers), into the ring slot of q; s3(q) and s5(q) find them.
+    float* const ring = m.row_sums[static_cast<std::size_t>(part)].data();
+    auto s3 = [&](int q) { return ring + static_cast<std::size_t>(q % kRowSumRows) * 2 * n; };
+    auto s5 = [&](int q) { return s3(q) + n; };
+    auto rowSums = [&](int q) {
+      const float* cnt = m.count.data() + static_cast<std::size_t>(q) * n;
+      float* const sum3 = s3(q);
+      float* const sum5 = s5(q);
+      for (int c = 2; c < n - 2; ++c) {
+        sum3[c] = cnt[c - 1] + cnt[c] + cnt[c + 1];
+        sum5[c] = sum3[c] + cnt[c - 2] + cnt[c + 2];
+      }
+    };
+    const int r_lo = first + static_cast<int>(lo), r_hi = first + static_cast<int>(hi);
+    if (r_lo < r_hi) {
+      for (int q = r_lo - 2; q < r_lo + 2; ++q) rowSums(q);
+    }
+    for (int r = r_lo; r < r_hi; ++r) {
+      rowSums(r + 2);  // rows r − 2 … r + 2 are in the ring now
       // Step 1's point count N of every patch in the row: 3 × 3 inside the disc, else 5 × 5.
       const std::size_t row = static_cast<std::size_t>(r) * n;
       const int small_lo = std::max(m.small_lo[static_cast<std::size_t>(r)], first);
       const int small_hi = std::min(m.small_hi[static_cast<std::size_t>(r)], last + 1);
-      const float* s3 = m.row_sum3.data() + row;
-      const float* s5 = m.row_sum5.data() + row;
-      for (int c = first; c <= last; ++c) {
-        points[c] = s5[c - 2 * n] + s5[c - n] + s5[c] + s5[c + n] + s5[c + 2 * n];
+      {
+        const float *a = s5(r - 2), *b = s5(r - 1), *d = s5(r), *e = s5(r + 1), *f = s5(r + 2);
+        for (int c = first; c <= last; ++c) points[c] = a[c] + b[c] + d[c] + e[c] + f[c];
+        const float *u = s3(r - 1), *v = s3(r), *w = s3(r + 1);
+        for (int c = small_lo; c < small_hi; ++c) points[c] = u[c] + v[c] + w[c];
       }
-      for (int c = small_lo; c < small_hi; ++c) points[c] = s3[c - n] + s3[c] + s3[c + n];
 
       // Steps 3 and 4 over the cells step 1 keeps: block sums of count · variance and
       // count · minimum and the minimum of the minima, 5 × 5 outside the disc, 3 × 3 inside.

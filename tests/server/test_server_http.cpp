@@ -670,7 +670,11 @@ TEST_F(Server, ViewerRoutesStatusMetricsAndStaticFiles) {
 
 TEST_F(Server, ScansWithoutAPoseUseThePosesPostedByStamp) {
   REQUIRE_KITTI();
-  start();
+  // This test is about which posted pose a scan takes, not about its age: a scan without a stamp
+  // takes the latest pose, whose age is wall-clock time since it was posted, and on a loaded
+  // machine the scans before it can take longer than the default pose.max_age_s = 1 s
+  // (the stale-pose refusal has its own test in test_bad_input.cpp).
+  start({"--set", "pose.max_age_s=0"});  // no age limit
   const KittiSequence seq(sequenceDir());
   auto post_pose = [&](double stamp, double x) {
     json j = {{"stamp", stamp}, {"matrix", {1, 0, 0, x, 0, 1, 0, 0, 0, 0, 1, 1.73, 0, 0, 0, 1}}};
@@ -684,13 +688,14 @@ TEST_F(Server, ScansWithoutAPoseUseThePosesPostedByStamp) {
   json st = waitProcessed(1);
   EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 1.0, 1e-9);  // interpolated
   r = client_->Post("/api/v1/scans", auth(), body, "application/octet-stream");
+  ASSERT_TRUE(r && r->status == 200) << (r ? r->body : "");
   st = waitProcessed(2);
   EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 4.0, 1e-9);  // no stamp: the latest
   json q = {{"stamp", 12.0}, {"position", {9.0, 1.0, 1.73}}, {"orientation", {0, 0, 0, 1}}};
   ASSERT_EQ(client_->Post("/api/v1/poses", auth(), q.dump(), "application/json")->status, 200);
-  // After the last: the last (within pose.max_age_s = 1 s; farther is refused, see
-  // test_bad_input.cpp).
+  // After the last: the last (with an age limit, farther is refused: see test_bad_input.cpp).
   r = client_->Post("/api/v1/scans?stamp=12.5", auth(), body, "application/octet-stream");
+  ASSERT_TRUE(r && r->status == 200) << (r ? r->body : "");
   st = waitProcessed(3);
   EXPECT_NEAR(st["vehicle"]["x"].get<double>(), 9.0, 1e-9);
   EXPECT_NEAR(st["vehicle"]["y"].get<double>(), 1.0, 1e-9);

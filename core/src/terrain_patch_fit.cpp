@@ -168,32 +168,47 @@ void TerrainPatchFit::boundByReach(ThreadPool& pool, int tasks, const PatchTable
   const float accept = rise + static_cast<float>(max_step_m_);
   const float confident = static_cast<float>(seg_.upward_block_confidence);
   float* const reach = reach_.data();
-  pool.run(tasks, [&](int part) {
-    const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
-    for (std::size_t r = lo; r < hi; ++r) {
-      float* row = reach + r * n;
-      const std::size_t ro = static_cast<std::size_t>(row_offset[r]);
-      for (int c = 0; c < n; ++c) {
-        const std::size_t o = ro + static_cast<std::size_t>((c + col0) % n);
-        row[c] = confidence[o] > confident ? height[o] : kFloatMax;
-      }
-    }
-  });
-  const std::size_t under = static_cast<std::size_t>(n / 2 - 1) * n + (n / 2 - 1);
-  reach[under] = std::min(reach[under], base_z);
-  // From a neighbour whose reach is r into a cell whose low point is l.
+  const int split = n - col0;
+  // From a neighbour whose reach is r into a cell whose low point is l (selects, no branches, so
+  // the column sweeps vectorize; r + accept of an unreached r stays float max).
   auto step = [rise, accept](float r, float l) {
-    if (r == kFloatMax) return kFloatMax;
-    if (l <= r + accept) return std::min(l, r + rise);
-    return l == kFloatMax ? r + rise : r;
+    const float walked = l <= r + accept ? std::min(l, r + rise) : (l == kFloatMax ? r + rise : r);
+    return r == kFloatMax ? kFloatMax : walked;
   };
+  // Along a row each cell waits for its neighbour: eight rows side by side (as the cone).
+  constexpr std::size_t kRows = 8;
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(n), tasks, part);
-    for (std::size_t r = lo; r < hi; ++r) {
-      float* row = reach + r * n;
-      const float* low = tables.low + r * n;
-      for (int c = 1; c < n; ++c) row[c] = std::min(row[c], step(row[c - 1], low[c]));
-      for (int c = n - 2; c >= 0; --c) row[c] = std::min(row[c], step(row[c + 1], low[c]));
+    for (std::size_t r0 = lo; r0 < hi; r0 += kRows) {
+      const std::size_t rows = std::min(kRows, hi - r0);
+      float* const first = reach + r0 * n;
+      const float* const first_low = tables.low + r0 * n;
+      for (std::size_t k = 0; k < rows; ++k) {
+        float* row = first + k * n;
+        // The ring buffer's columns are two contiguous runs (as in the cone's first sweep).
+        const std::size_t ro = static_cast<std::size_t>(row_offset[r0 + k]);
+        const float* h = height + ro;
+        const float* conf = confidence + ro;
+        for (int c = 0; c < split; ++c) row[c] = conf[c + col0] > confident ? h[c + col0] : kFloatMax;
+        for (int c = split; c < n; ++c) row[c] = conf[c - split] > confident ? h[c - split] : kFloatMax;
+      }
+      const std::size_t under_row = static_cast<std::size_t>(n / 2 - 1);
+      if (under_row >= r0 && under_row < r0 + rows) {
+        float& under = reach[under_row * n + (n / 2 - 1)];
+        under = std::min(under, base_z);
+      }
+      for (int c = 1; c < n; ++c) {
+        for (std::size_t k = 0; k < rows; ++k) {
+          float* row = first + k * n;
+          row[c] = std::min(row[c], step(row[c - 1], first_low[k * n + c]));
+        }
+      }
+      for (int c = n - 2; c >= 0; --c) {
+        for (std::size_t k = 0; k < rows; ++k) {
+          float* row = first + k * n;
+          row[c] = std::min(row[c], step(row[c + 1], first_low[k * n + c]));
+        }
+      }
     }
   });
   pool.run(tasks, [&](int part) {

@@ -91,6 +91,29 @@ StoreError::Kind kindOf(int code, StoreError::Kind otherwise) {
   }
 }
 
+// The corners of the box around two keys.
+ChunkKey lowerCorner(const ChunkKey& a, const ChunkKey& b) {
+  return {std::min(a.cx, b.cx), std::min(a.cy, b.cy)};
+}
+ChunkKey upperCorner(const ChunkKey& a, const ChunkKey& b) {
+  return {std::max(a.cx, b.cx), std::max(a.cy, b.cy)};
+}
+RegionKey lowerCorner(const RegionKey& a, const RegionKey& b) {
+  return {std::min(a.rx, b.rx), std::min(a.ry, b.ry)};
+}
+RegionKey upperCorner(const RegionKey& a, const RegionKey& b) {
+  return {std::max(a.rx, b.rx), std::max(a.ry, b.ry)};
+}
+// Grows a stored key range [lo, hi] (holding `n` keys) by `add_n` keys in [add_lo, add_hi].
+template <class Key>
+void growRange(std::size_t& n, Key& lo, Key& hi, std::size_t add_n, const Key& add_lo,
+               const Key& add_hi) {
+  if (add_n == 0) return;
+  lo = n == 0 ? add_lo : lowerCorner(lo, add_lo);
+  hi = n == 0 ? add_hi : upperCorner(hi, add_hi);
+  n += add_n;
+}
+
 }  // namespace
 
 struct SqliteMapStore::Connection {
@@ -416,33 +439,14 @@ void SqliteMapStore::write(const StoreBatch& batch) {
   }
   std::lock_guard extent(extent_mutex_);
   StoreExtent& e = extent_;
-  if (added.chunks > 0) {
-    if (e.chunks == 0) {
-      e.chunk_min = added.chunk_min;
-      e.chunk_max = added.chunk_max;
-    } else {
-      e.chunk_min = {std::min(e.chunk_min.cx, added.chunk_min.cx),
-                     std::min(e.chunk_min.cy, added.chunk_min.cy)};
-      e.chunk_max = {std::max(e.chunk_max.cx, added.chunk_max.cx),
-                     std::max(e.chunk_max.cy, added.chunk_max.cy)};
-    }
-    e.chunks += added.chunks;
-  }
+  growRange(e.chunks, e.chunk_min, e.chunk_max, added.chunks, added.chunk_min, added.chunk_max);
   if (regions_now) {
     e.regions = regions_now->regions;
     e.region_min = regions_now->region_min;
     e.region_max = regions_now->region_max;
-  } else if (added.regions > 0) {
-    if (e.regions == 0) {
-      e.region_min = added.region_min;
-      e.region_max = added.region_max;
-    } else {
-      e.region_min = {std::min(e.region_min.rx, added.region_min.rx),
-                      std::min(e.region_min.ry, added.region_min.ry)};
-      e.region_max = {std::max(e.region_max.rx, added.region_max.rx),
-                      std::max(e.region_max.ry, added.region_max.ry)};
-    }
-    e.regions += added.regions;
+  } else {
+    growRange(e.regions, e.region_min, e.region_max, added.regions, added.region_min,
+              added.region_max);
   }
 }
 

@@ -10,7 +10,7 @@ known) is written into an SQLite store, and real terragrid-servers (127.0.0.1, -
    (--post each, each scan to all in turn) at --rate Hz while this client asks, alternating the
    servers, for native-zoom tiles and /terrain/height at random places at least --behind km
    from the vehicle; it prints p50/p95/p99 per server and kind, and whether the servers' tiles
-   are byte-identical and their heights equal.
+   are byte-identical and their height answers (every field but the scan count) equal.
 
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--out DIR]
@@ -170,6 +170,8 @@ def main():
         # 2. Reads under ingest.
         for s in servers:
             s.start()
+        if res is None:  # --restarts 0: no restart read it
+            res = json.loads(servers[0].get("/api/v1/status")[1])["grid"]["resolution_m"]
         sim = subprocess.Popen(
             ["nice", "-n", "5", os.path.join(build, "bin", "terragrid-sim"), "--scene", "small_loop",
              "--sensor", a.sensor, "--scans", str(a.scans), "--rate", str(a.rate), "--quiet",
@@ -200,7 +202,12 @@ def main():
                 asked += 1
                 if code == 200 and json.loads(body).get("source") == "store":
                     answered += 1
-                heights[s.name] = json.loads(body).get("height") if code == 200 else None
+                # The whole answer (height, navigation fields, occupancy) but the scan count,
+                # which differs between servers by timing.
+                answer = json.loads(body) if code == 200 else None
+                if answer is not None:
+                    answer.pop("scans", None)
+                heights[s.name] = json.dumps(answer, sort_keys=True)
             if len(set(tiles.values())) > 1:
                 tiles_differ += 1
             if len(set(heights.values())) > 1:
@@ -217,7 +224,8 @@ def main():
                 print("  %-8s %-6s %s" % (s.name, k, percentiles(lat[(s.name, k)])))
         print("  heights answered from the store: %d of %d" % (answered, asked))
         if len(servers) > 1:
-            print("  tiles byte-identical across the servers: %d of %d; heights equal: %d of %d" % (
+            print("  tiles byte-identical across the servers: %d of %d; height answers (every field but "
+                  "scans) equal: %d of %d" % (
                 i - tiles_differ, i, i - heights_differ, i))
     finally:
         for s in servers:

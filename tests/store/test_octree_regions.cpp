@@ -4,7 +4,9 @@
 #include <octomap/OcTree.h>
 
 #include <cmath>
+#include <limits>
 #include <map>
+#include <memory>
 #include <random>
 #include <sstream>
 
@@ -89,6 +91,76 @@ TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
   const std::string taken = live.regionSnapshot(keys[0].first, keys[0].second, size, true);
   EXPECT_EQ(taken, data[0]);
   EXPECT_TRUE(live.regionSnapshot(keys[0].first, keys[0].second, size).empty());
+}
+
+// The finest voxels of the leaves of an .ot (unpruned) whose centre lies in the box: what an
+// export of that box holds, however the export finds them.
+std::map<std::tuple<long, long, long>, bool> voxelsOfLeavesIn(const std::string& ot,
+                                                              const Eigen::Vector3d& lo,
+                                                              const Eigen::Vector3d& hi, double ox,
+                                                              double oy) {
+  std::istringstream in(ot);
+  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+  const auto* tree = dynamic_cast<const octomap::OcTree*>(read.get());
+  EXPECT_NE(tree, nullptr);
+  std::map<std::tuple<long, long, long>, bool> out;
+  if (tree == nullptr) return out;
+  const double res = tree->getResolution();
+  for (auto it = tree->begin_leafs(), end = tree->end_leafs(); it != end; ++it) {
+    const Eigen::Vector3d c(ox + it.getX(), oy + it.getY(), it.getZ());
+    if ((c.array() < lo.array()).any() || (c.array() > hi.array()).any()) continue;
+    const double size = it.getSize();
+    const int n = static_cast<int>(std::lround(size / res));
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j)
+        for (int k = 0; k < n; ++k)
+          out[{std::lround((c.x() - size / 2 + (i + 0.5) * res) / res * 2),
+               std::lround((c.y() - size / 2 + (j + 0.5) * res) / res * 2),
+               std::lround((c.z() - size / 2 + (k + 0.5) * res) / res * 2)}] =
+              tree->isNodeOccupied(*it);
+  }
+  return out;
+}
+
+// A box's export visits only the leaves near the box (not a walk of the whole tree): it must
+// still hold exactly the leaves whose centre is inside, from the live tree and from stored
+// regions, for boxes of any size and place (unaligned, across region borders, infinite in z).
+TEST(OctreeRegions, BoxExportHoldsTheLeavesWhoseCentreIsInTheBox) {
+  OctreeConfig c;
+  ObstacleOctree live(c, false);
+  fill(live);
+  const double size = 51.2;
+  const auto keys = live.liveRegions(size);
+  std::vector<std::string> data;
+  for (const auto& [rx, ry] : keys) data.push_back(live.regionSnapshot(rx, ry, size));
+  std::vector<ObstacleOctree::StoredRegion> refs;
+  for (std::size_t i = 0; i < keys.size(); ++i)
+    refs.push_back({keys[i].first, keys[i].second, &data[i]});
+  ObstacleOctree empty(c, false);
+  const std::string whole = live.fullSnapshot();
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> at(-60.0, 60.0), side(0.3, 25.0), z(-1.0, 2.0);
+  const double inf = std::numeric_limits<double>::infinity();
+  std::size_t nonempty = 0;
+  for (int round = 0; round < 24; ++round) {
+    const double w = side(rng), x = at(rng), y = at(rng) * 0.5;
+    const bool all_z = round % 2 == 0;
+    const Eigen::Vector3d lo(x, y, all_z ? -inf : z(rng));
+    const Eigen::Vector3d hi(x + w, y + 0.7 * w, all_z ? inf : lo.z() + 1.5);
+    const auto want = voxelsOfLeavesIn(whole, lo, hi, 0.0, 0.0);
+    nonempty += !want.empty();
+    EXPECT_EQ(voxels(live.exportMap({}, size, lo, hi, false, 0, 0)), want)
+        << "live, round " << round;
+    std::map<std::tuple<long, long, long>, bool> stored;
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      const auto part =
+          voxelsOfLeavesIn(data[i], lo, hi, keys[i].first * size, keys[i].second * size);
+      stored.insert(part.begin(), part.end());
+    }
+    EXPECT_EQ(voxels(empty.exportMap(refs, size, lo, hi, false, 0, 0)), stored)
+        << "stored, round " << round;
+  }
+  EXPECT_GT(nonempty, 8u);  // the boxes hit the obstacles
 }
 
 }  // namespace

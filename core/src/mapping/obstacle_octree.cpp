@@ -1330,12 +1330,30 @@ void ObstacleOctree::forgetSource(std::uint32_t source) {
 }
 
 namespace {
+// The key of coordinate v (tree frame: map minus the tree's origin) on one axis, clamped to the
+// key range (an infinite or out-of-range bound becomes its end); OctoMap's coordToKey otherwise.
+octomap::key_type clampedKey(double v, double resolution) {
+  const double k = std::floor(v / resolution) + static_cast<double>(kTreeMaxVal);
+  if (!(k > 0.0)) return 0;  // NaN and below the range
+  return k >= 65535.0 ? octomap::key_type{65535} : static_cast<octomap::key_type>(k);
+}
+
 // Copies leaves of `from` whose centre lies in the map box into `to`, keys shifted by (dx, dy);
-// `to_map` turns a key of `from` into map coordinates of the leaf centre.
+// `to_map` turns a key of `from` into map coordinates of the leaf centre; (ox, oy) is the map
+// position of `from`'s coordinate origin. Only the leaves that overlap the box's keys are
+// visited (a leaf whose centre is inside does): a small box over a big live tree was a walk of
+// every leaf (measured: 40 % of a server's CPU answering /terrain/height far behind, whose
+// occupancy reads a 7 x 7-cell box).
 template <typename From, typename ToMap>
 void copyBox(const From& from, MapTree& to, long dx, long dy, const Eigen::Vector3d& min,
-             const Eigen::Vector3d& max, ToMap&& to_map) {
-  for (auto it = from.begin_leafs(), end = from.end_leafs(); it != end; ++it) {
+             const Eigen::Vector3d& max, double ox, double oy, ToMap&& to_map) {
+  const double res = from.getResolution();
+  const octomap::OcTreeKey lo(clampedKey(min.x() - ox, res), clampedKey(min.y() - oy, res),
+                              clampedKey(min.z(), res));
+  const octomap::OcTreeKey hi(clampedKey(max.x() - ox, res), clampedKey(max.y() - oy, res),
+                              clampedKey(max.z(), res));
+  if (lo.k[0] > hi.k[0] || lo.k[1] > hi.k[1] || lo.k[2] > hi.k[2]) return;
+  for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end; ++it) {
     const unsigned depth = it.getDepth();
     const Eigen::Vector3d c = to_map(it.getKey(), depth);
     if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) continue;
@@ -1359,7 +1377,7 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   {
     std::shared_lock lock(impl_->tree_mutex);
     const MapTree& tree = impl_->tree;
-    copyBox(tree, out, -sx, -sy, min, max, [&](const octomap::OcTreeKey& k, unsigned d) {
+    copyBox(tree, out, -sx, -sy, min, max, 0.0, 0.0, [&](const octomap::OcTreeKey& k, unsigned d) {
       return Eigen::Vector3d(tree.keyToCoord(k[0], d), tree.keyToCoord(k[1], d),
                              tree.keyToCoord(k[2], d));
     });
@@ -1373,7 +1391,7 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
       throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
     const double ox = static_cast<double>(r.rx) * size_m, oy = static_cast<double>(r.ry) * size_m;
     copyBox(*tree, out, static_cast<long>(r.rx) * side - sx, static_cast<long>(r.ry) * side - sy,
-            min, max, [&](const octomap::OcTreeKey& k, unsigned d) {
+            min, max, ox, oy, [&](const octomap::OcTreeKey& k, unsigned d) {
               return Eigen::Vector3d(ox + tree->keyToCoord(k[0], d), oy + tree->keyToCoord(k[1], d),
                                      tree->keyToCoord(k[2], d));
             });

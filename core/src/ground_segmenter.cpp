@@ -136,7 +136,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   const int n = grid_.cells();
   impl_ = std::make_unique<Impl>(config, n);
   if (config.segmentation.mode == "terragrid")
-    terrain_ = std::make_unique<TerrainPatchFit>(config, n);
+    terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->tasks);
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
   // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for

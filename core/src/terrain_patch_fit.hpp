@@ -79,7 +79,8 @@ struct PatchTables {
 
 class TerrainPatchFit {
  public:
-  TerrainPatchFit(const Config& config, int cells);
+  // `tasks`: at most how many tasks buildCone runs at once (each has its own scratch).
+  TerrainPatchFit(const Config& config, int cells, int tasks);
 
   // A new grid: heights on the base plane, confidence = the vehicle prior.
   void seedGrid(SlidingGrid& grid, int height_layer, int confidence_layer,
@@ -156,10 +157,6 @@ class TerrainPatchFit {
   static constexpr float kSteepVariance = 1.0f;
   static constexpr float kPlaneless = std::numeric_limits<float>::max();
 
-  // The cone lowered to the reach from confident old terrain and the vehicle (see the .cpp).
-  void boundByReach(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
-                    const float* height, const float* confidence, float base_z);
-
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
 
@@ -175,7 +172,9 @@ class TerrainPatchFit {
   SegmentationConfig seg_;
   std::vector<PlaneMoments> moments_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit
-  std::vector<float> reach_;          // ground reached from the seeds (boundByReach)
+  std::vector<float> reach_;          // ground reached from the seeds (see buildCone)
+  std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks
+  std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
 };
 
 }  // namespace terragrid

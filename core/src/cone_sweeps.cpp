@@ -1,0 +1,186 @@
+#include "cone_sweeps.hpp"
+
+#include <algorithm>
+#include <cstring>
+
+namespace terragrid {
+
+namespace {
+
+using Lanes = float __attribute__((vector_size(4 * kConeBlockRows)));
+constexpr float kMax = __FLT_MAX__;
+
+template <class V>
+[[gnu::always_inline]] inline V load(const float* p) {
+  V v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+template <class V>
+[[gnu::always_inline]] inline void store(float* p, const V& v) {
+  std::memcpy(p, &v, sizeof v);
+}
+template <class V>
+[[gnu::always_inline]] inline V splat(float x) {
+  if constexpr (sizeof(V) == sizeof(float)) {
+    return x;
+  } else {
+    return V{} + x;
+  }
+}
+
+// std::min(a, b) lane by lane: b if b < a, else a (the same operand for ±0 and NaN).
+template <class V>
+[[gnu::always_inline]] inline V minOf(V a, V b) {
+  return b < a ? b : a;
+}
+
+// From a neighbour whose reach is r into a cell whose low point is l: the low point or a rise
+// at the slope limit when l is at most `accept` above r; a rise into a cell without points
+// (unseen ground); level under a higher surface; nothing from an unreached neighbour.
+template <class V>
+[[gnu::always_inline]] inline V stepTo(V r, V l, float rise, float accept) {
+  const V max = splat<V>(kMax);
+  const V risen = r + rise;
+  const V walked = l <= r + accept ? minOf(l, risen) : (l == max ? risen : r);
+  return r == max ? max : walked;
+}
+
+// Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
+template <class V>
+[[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, const float* low,
+                                             std::ptrdiff_t at, std::ptrdiff_t from, float rise,
+                                             float accept) {
+  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + rise));
+  store(reach + at,
+        minOf(load<V>(reach + at), stepTo(load<V>(reach + from), load<V>(low + at), rise, accept)));
+}
+
+// The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
+// the lower of it and the low point into the cone.
+[[gnu::always_inline]] inline void seedRun(const float* height, const float* confidence,
+                                           const float* low, float confident, int count,
+                                           float* cone, float* reach) {
+  constexpr int kLanes = static_cast<int>(sizeof(Lanes) / sizeof(float));
+  auto cell = [&]<class V>(int c) {
+    const V old = load<V>(confidence + c) > confident ? load<V>(height + c) : splat<V>(kMax);
+    store(reach + c, old);
+    store(cone + c, minOf(load<V>(low + c), old));
+  };
+  int c = 0;
+  for (; c + kLanes <= count; c += kLanes) cell.operator()<Lanes>(c);
+  for (; c < count; ++c) cell.operator()<float>(c);
+}
+
+}  // namespace
+
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
+                   float* reach, float* scratch) {
+  constexpr std::ptrdiff_t kRows = static_cast<std::ptrdiff_t>(kConeBlockRows);
+  const int n = in.n;
+  const int split = n - in.col0;
+  const std::size_t under_row = static_cast<std::size_t>(n / 2 - 1);
+  const std::size_t under_col = static_cast<std::size_t>(n / 2 - 1);
+  // Column c of the block at [c · kRows, (c + 1) · kRows).
+  float* const t_cone = scratch;
+  float* const t_reach = t_cone + kRows * n;
+  float* const t_low = t_reach + kRows * n;
+  for (std::size_t r0 = r_lo; r0 < r_hi; r0 += kConeBlockRows) {
+    const std::size_t rows = std::min(kConeBlockRows, r_hi - r0);
+    for (std::size_t k = 0; k < kConeBlockRows; ++k) {
+      if (k >= rows) {
+        // Lanes without a row: any finite value, never written back.
+        for (int c = 0; c < n; ++c) {
+          t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
+        }
+        continue;
+      }
+      // The seeds into the row's own cells first (contiguous, on vector lanes), then into the
+      // block's lane k.
+      const float* low = in.low + (r0 + k) * n;
+      float* cone_row = cone + (r0 + k) * n;
+      float* reach_row = reach + (r0 + k) * n;
+      // The ring buffer's columns are two contiguous runs: c → c + col0 up to the wrap, then
+      // c → c − split.
+      const std::size_t ro = static_cast<std::size_t>(in.row_offset[r0 + k]);
+      seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, low, in.confident, split,
+              cone_row, reach_row);
+      seedRun(in.height + ro, in.confidence + ro, low + split, in.confident, n - split,
+              cone_row + split, reach_row + split);
+      if (r0 + k == under_row) reach_row[under_col] = std::min(reach_row[under_col], in.base_z);
+      for (int c = 0; c < n; ++c) {
+        t_low[c * kRows + k] = low[c];
+        t_cone[c * kRows + k] = cone_row[c];
+        t_reach[c * kRows + k] = reach_row[c];
+      }
+    }
+    for (std::ptrdiff_t c = 1; c < n; ++c)
+      sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c - 1) * kRows, in.rise, in.accept);
+    for (std::ptrdiff_t c = n - 2; c >= 0; --c)
+      sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c + 1) * kRows, in.rise, in.accept);
+    for (std::size_t k = 0; k < rows; ++k) {
+      float* cone_row = cone + (r0 + k) * n;
+      float* reach_row = reach + (r0 + k) * n;
+      for (int c = 0; c < n; ++c) {
+        cone_row[c] = t_cone[c * kRows + k];
+        reach_row[c] = t_reach[c * kRows + k];
+      }
+    }
+  }
+}
+
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
+                      float* reach, float* pure) {
+  constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
+  const std::ptrdiff_t n = in.n;
+  const float* const low = in.low;
+  const float rise = in.rise, accept = in.accept;
+  // Each row of columns [c_lo, c_hi): eight at a time, then one at a time.
+  auto alongRow = [&](auto&& vectors, auto&& scalar) {
+    std::size_t c = c_lo;
+    for (; c + kLanes <= c_hi; c += kLanes) vectors(static_cast<std::ptrdiff_t>(c));
+    for (; c < c_hi; ++c) scalar(static_cast<std::ptrdiff_t>(c));
+  };
+  for (std::ptrdiff_t r = 1; r < n; ++r) {
+    const std::ptrdiff_t row = r * n;
+    alongRow(
+        [&](std::ptrdiff_t c) {
+          sweepCell<Lanes>(cone, reach, low, row + c, row - n + c, rise, accept);
+        },
+        [&](std::ptrdiff_t c) {
+          sweepCell<float>(cone, reach, low, row + c, row - n + c, rise, accept);
+        });
+  }
+  // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
+  // the lower of it and the reach.
+  auto lastRow = [&]<class V>(std::ptrdiff_t c) {
+    const std::ptrdiff_t at = (n - 1) * n + c;
+    const V own = load<V>(cone + at);
+    store(pure + c, own);
+    store(cone + at, minOf(own, load<V>(reach + at)));
+  };
+  alongRow([&](std::ptrdiff_t c) { lastRow.operator()<Lanes>(c); },
+           [&](std::ptrdiff_t c) { lastRow.operator()<float>(c); });
+  for (std::ptrdiff_t r = n - 2; r >= 0; --r) {
+    const std::ptrdiff_t row = r * n;
+    auto cell = [&]<class V>(std::ptrdiff_t c) {
+      const std::ptrdiff_t at = row + c;
+      const V own = minOf(load<V>(cone + at), load<V>(pure + c) + rise);
+      const V reached = minOf(load<V>(reach + at),
+                              stepTo(load<V>(reach + at + n), load<V>(low + at), rise, accept));
+      store(reach + at, reached);
+      store(pure + c, own);
+      store(cone + at, minOf(own, reached));
+    };
+    alongRow([&](std::ptrdiff_t c) { cell.operator()<Lanes>(c); },
+             [&](std::ptrdiff_t c) { cell.operator()<float>(c); });
+  }
+}
+
+}  // namespace terragrid

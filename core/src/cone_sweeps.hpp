@@ -1,0 +1,46 @@
+#pragma once
+// The cone's and the reach's min-plus sweeps (TerrainPatchFit::buildCone): rows both ways, then
+// columns both ways, over the N × N grid, the cone and the reach side by side. On vector lanes
+// (compiled also for AVX2, chosen at load time): a row sweep runs eight rows at once on the lanes
+// of one vector, read into a transposed block (column-major, eight floats per column) so each
+// step along the row is one vector operation; a column sweep runs along the row's contiguous
+// cells. Every lane does the per-cell float operations of the scalar rule in the same order
+// (min and add only, no contraction), so the result is bit for bit that of one cell at a time,
+// for every thread count.
+#include <cstddef>
+
+namespace terragrid {
+
+struct ConeSweepInput {
+  int n = 0;                      // N
+  const float* low = nullptr;     // per cell (logical row-major): the low point, float max if none
+  const float* height = nullptr;  // the grid's height layer (ring buffer)
+  const float* confidence = nullptr;  // the grid's confidence layer (ring buffer)
+  const int* row_offset = nullptr;    // ring buffer offset of logical row r
+  int col0 = 0;                       // ring buffer column of logical column 0
+  float rise = 0.f;                   // the slope limit's rise over one cell
+  float accept = 0.f;     // rise + the step limit: how far above the reach a low point is walked to
+  float confident = 0.f;  // old terrain above this confidence seeds both
+  float base_z = 0.f;     // the vehicle's base height: seeds the reach under the vehicle
+};
+
+// Rows of a transposed block.
+inline constexpr std::size_t kConeBlockRows = 8;
+// Floats of scratch a call of coneRowSweeps needs (three transposed blocks).
+inline std::size_t coneRowScratch(int n) {
+  return 3 * kConeBlockRows * static_cast<std::size_t>(n);
+}
+
+// Rows [r_lo, r_hi): the seeds (the cone from the low point and confident old terrain, the reach
+// from that terrain and the cell under the vehicle) swept along each row both ways; written to
+// cone and reach (logical row-major). `scratch` holds coneRowScratch(n) floats.
+void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
+                   float* reach, float* scratch);
+
+// Columns [c_lo, c_hi) of the row-swept cone and reach: both swept along the columns both ways,
+// then the cone is the lower of the two. `pure` holds N floats (columns [c_lo, c_hi) are this
+// call's): the cone's own value of the row below during the backward sweep.
+void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
+                      float* reach, float* pure);
+
+}  // namespace terragrid

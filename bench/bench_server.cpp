@@ -31,6 +31,28 @@
 namespace {
 
 using nlohmann::json;
+
+// The server's stages of one scan from its Server-Timing header ("read;dur=0.5, decode;dur=…"),
+// appended per name; a header without them adds nothing.
+void addServerTiming(const std::string& header,
+                     std::vector<std::pair<std::string, std::vector<double>>>& stages) {
+  std::size_t at = 0;
+  while (at < header.size()) {
+    std::size_t end = header.find(',', at);
+    if (end == std::string::npos) end = header.size();
+    const std::string item = header.substr(at, end - at);
+    at = end + 1;
+    const std::size_t semi = item.find(";dur=");
+    if (semi == std::string::npos) continue;
+    std::string name = item.substr(0, semi);
+    name.erase(0, name.find_first_not_of(' '));
+    const double ms = std::strtod(item.c_str() + semi + 5, nullptr);
+    auto it =
+        std::find_if(stages.begin(), stages.end(), [&](const auto& s) { return s.first == name; });
+    if (it == stages.end()) it = stages.insert(stages.end(), {name, {}});
+    it->second.push_back(ms);
+  }
+}
 using terragrid::bench::Clock;
 using terragrid::bench::msSince;
 using terragrid::bench::percentile;
@@ -125,6 +147,10 @@ int main(int argc, char** argv) {
   const std::string raw_headers = "Accept: application/octet-stream\r\n" +
                                   (token.empty() ? "" : "Authorization: Bearer " + token + "\r\n");
   std::vector<double> latency, seg, server_total;
+  // Server-Timing stages per scan, and what is left of POST → labels outside them (the request
+  // head and the answer on the wire, the answer built and written, the client's own reading).
+  std::vector<std::pair<std::string, std::vector<double>>> stages;
+  std::vector<double> outside;
   std::vector<double> lag_samples;
   double insert_ms_sum = 0.0;
   int insert_samples = 0, failures = 0;
@@ -141,7 +167,7 @@ int main(int argc, char** argv) {
     // Status, label bytes and the server's timing headers, from either client.
     int status = 0;
     std::size_t label_bytes = 0;
-    std::string seg_ms, total_ms;
+    std::string seg_ms, total_ms, timing;
     const auto t0 = Clock::now();
     if (client_kind == "raw") {
       try {
@@ -149,6 +175,7 @@ int main(int argc, char** argv) {
             raw.post(path, raw_headers, body, "application/octet-stream");
         status = r.status, label_bytes = r.body.size();
         seg_ms = r.header("x-segmentation-ms"), total_ms = r.header("x-total-ms");
+        timing = r.header("server-timing");
       } catch (const std::exception& e) {
         std::cerr << "bench_server: " << e.what() << "\n";
       }
@@ -156,6 +183,7 @@ int main(int argc, char** argv) {
       status = r->status, label_bytes = r->body.size();
       seg_ms = r->get_header_value("X-Segmentation-Ms");
       total_ms = r->get_header_value("X-Total-Ms");
+      timing = r->get_header_value("Server-Timing");
     }
     const double ms = msSince(t0);
     if (status != 200 || label_bytes * 16 != body.size()) {
@@ -163,6 +191,11 @@ int main(int argc, char** argv) {
       continue;
     }
     latency.push_back(ms);
+    addServerTiming(timing, stages);
+    double in_server = 0.0;
+    for (const auto& [name, values] : stages)
+      if (values.size() == latency.size()) in_server += values.back();
+    outside.push_back(ms - in_server);
     seg.push_back(std::stod(seg_ms));
     server_total.push_back(std::stod(total_ms));
     vehicle_x = pose.translation().x();
@@ -194,6 +227,9 @@ int main(int argc, char** argv) {
 
   const double med_latency = percentile(latency, 0.5), med_seg = percentile(seg, 0.5);
   const json& o = status["octree"];
+  json stage_medians = json::object();
+  for (const auto& [name, values] : stages) stage_medians[name] = percentile(values, 0.5);
+  if (!stages.empty()) stage_medians["outside"] = percentile(outside, 0.5);
   const double inserted = o["scans_inserted"].get<double>();
   json out = {
       {"scans_posted", scans},
@@ -205,6 +241,7 @@ int main(int argc, char** argv) {
       {"server_request_ms", {{"median", percentile(server_total, 0.5)}}},
       {"segmentation_ms", {{"median", med_seg}, {"p99", percentile(seg, 0.99)}}},
       {"overhead_ms_median", med_latency - med_seg},
+      {"stage_ms_median", stage_medians},
       {"scans_per_second", latency.size() / wall_s},
       {"octree",
        {{"scans_inserted", inserted},
@@ -239,6 +276,12 @@ int main(int argc, char** argv) {
   std::printf("server handler->labels  median %.2f ms (parse, queue, segmentation)\n",
               percentile(server_total, 0.5));
   std::printf("overhead over seg.      median %.2f ms\n", med_latency - med_seg);
+  if (!stages.empty()) {
+    std::printf("stages (median ms)     ");
+    for (const auto& [name, values] : stages)
+      std::printf(" %s %.2f", name.c_str(), percentile(values, 0.5));
+    std::printf(" | outside them %.2f\n", percentile(outside, 0.5));
+  }
   std::printf("sustained ingest        %.1f scans/s\n", latency.size() / wall_s);
   std::printf(
       "octree                  %.0f inserted (%.1f/s incl. %.1f s drain), %s dropped, "

@@ -24,6 +24,8 @@ target_sources(terragrid_server_lib PRIVATE conditional_get.cpp)
 target_sources(terragrid_server_lib PRIVATE registered_scan.cpp)
 # The stderr log: access lines, scan lines, start and stop.
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
+# POST /scans stage by stage (Server-Timing header, /metrics).
+target_sources(terragrid_server_lib PRIVATE scan_request_timing.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

@@ -25,6 +25,9 @@ struct ScanOutcome {
   std::vector<std::uint8_t> labels;
   double queue_wait_ms = 0.0;          // from submit to the start of processing
   std::uint64_t queue_wait_scans = 0;  // scans started between submit and this one's start
+  // From the start of processing to the labels handed over, besides the segmenter's own time.
+  double prepare_ms = 0.0;
+  std::chrono::steady_clock::time_point labels_ready;  // handed over to the waiting request
 };
 
 struct IngestJob {

@@ -255,6 +255,7 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
   const auto start = Clock::now();
   std::vector<std::uint8_t> labels;
   bool answered = false;
+  double prepare_ms = 0.0;
   Vehicle& vehicle = *job.vehicle;
   shareLattice(vehicle);
   try {
@@ -265,6 +266,10 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
           outcome.labels = l;
           outcome.queue_wait_ms = msBetween(job.submitted, start);
           outcome.queue_wait_scans = queue_wait_scans;
+          outcome.labels_ready = Clock::now();
+          outcome.prepare_ms =
+              std::max(0.0, msBetween(start, outcome.labels_ready) - r.timing.total_ms);
+          prepare_ms = outcome.prepare_ms;
           // Answered: it no longer counts against the vehicle's share of the queue.
           vehicle.queued.fetch_sub(1);
           answered = true;
@@ -289,6 +294,7 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
     h_segmentation_.observe(t.total_ms / 1e3);
     h_mapper_.observe(msBetween(start, Clock::now()) / 1e3);
     h_queue_wait_.observe(msBetween(job.submitted, start) / 1e3);
+    h_prepare_.observe(prepare_ms / 1e3);
     if (ServerLog::enabled(LogLevel::kInfo)) {
       char line[256];
       std::snprintf(line, sizeof(line),
@@ -312,6 +318,19 @@ void MapService::observeRequest(double ms) {
   std::lock_guard lock(stats_mutex_);
   request_ms_last_ = ms;
   h_request_.observe(ms / 1e3);
+}
+
+void MapService::observeScanRequest(const ScanRequestStages& stages) {
+  std::lock_guard lock(stats_mutex_);
+  h_read_body_.observe(stages.read_body_ms / 1e3);
+  h_decode_.observe(stages.decode_ms / 1e3);
+  h_handoff_.observe(stages.handoff_ms / 1e3);
+  h_answer_.observe(stages.answer_ms / 1e3);
+}
+
+void MapService::observeAnswerWrite(double ms) {
+  std::lock_guard lock(stats_mutex_);
+  h_write_.observe(ms / 1e3);
 }
 
 std::size_t MapService::addPose(double stamp, const Pose& pose,
@@ -410,7 +429,10 @@ IngestStats MapService::stats() const {
   }
   std::ostringstream h;
   const std::string stage = "terragrid_stage_seconds";
-  h << "# HELP " << stage << " Wall time per scan of each processing stage.\n";
+  h << "# HELP " << stage
+    << " Wall time per scan of each processing stage (POST /scans in order: read_body, decode, "
+       "queue_wait, prepare, segmentation = move + rasterize + patches + interpolate + classify, "
+       "handoff, answer, write; mapper: the ingest thread's whole scan).\n";
   h << "# TYPE " << stage << " histogram\n";
   h << h_move_.render(stage, "stage=\"move\"");
   h << h_rasterize_.render(stage, "stage=\"rasterize\"");
@@ -420,6 +442,12 @@ IngestStats MapService::stats() const {
   h << h_segmentation_.render(stage, "stage=\"segmentation\"");
   h << h_mapper_.render(stage, "stage=\"mapper\"");
   h << h_queue_wait_.render(stage, "stage=\"queue_wait\"");
+  h << h_prepare_.render(stage, "stage=\"prepare\"");
+  h << h_read_body_.render(stage, "stage=\"read_body\"");
+  h << h_decode_.render(stage, "stage=\"decode\"");
+  h << h_handoff_.render(stage, "stage=\"handoff\"");
+  h << h_answer_.render(stage, "stage=\"answer\"");
+  h << h_write_.render(stage, "stage=\"write\"");
   h << "# HELP terragrid_scan_request_seconds POST /scans from arrival to labels ready.\n";
   h << "# TYPE terragrid_scan_request_seconds histogram\n";
   h << h_request_.render("terragrid_scan_request_seconds", "");

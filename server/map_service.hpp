@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "ingest_queue.hpp"
+#include "scan_request_timing.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/pose_history.hpp"
 #include "terragrid/store/map_keeper.hpp"
@@ -123,6 +124,10 @@ class MapService {
   void countRejected() { rejected_.fetch_add(1); }
   // Time from the request's arrival to its labels being ready, for the histogram.
   void observeRequest(double ms);
+  // A POST /scans' stages on the HTTP thread (read_body, decode, handoff, answer; the ingest
+  // thread's own are observed where they happen), and the answer's write once it is written.
+  void observeScanRequest(const ScanRequestStages& stages);
+  void observeAnswerWrite(double ms);
 
   IngestStats stats() const;
   // The default vehicle's mapper (its octree is every vehicle's).
@@ -170,7 +175,8 @@ class MapService {
   std::deque<std::chrono::steady_clock::time_point> completed_;  // the last 200
   double request_ms_last_ = 0.0;
   Histogram h_move_, h_rasterize_, h_patches_, h_interpolate_, h_classify_, h_segmentation_,
-      h_mapper_, h_request_, h_queue_wait_;
+      h_mapper_, h_request_, h_queue_wait_, h_prepare_, h_read_body_, h_decode_, h_handoff_,
+      h_answer_, h_write_;
 };
 
 }  // namespace terragrid::server

@@ -32,6 +32,7 @@
 #include "http_util.hpp"
 #include "registered_scan.hpp"
 #include "request_policy.hpp"
+#include "scan_request_timing.hpp"
 #include "vehicle_query.hpp"
 
 namespace terragrid::server {
@@ -146,6 +147,9 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   if (origin) cloud.frame = PointFrame::kMap;
 
   const std::size_t points = cloud.size();
+  ScanRequestStages stages;
+  stages.read_body_ms = scanBodyReadMs();
+  stages.decode_ms = msSince(arrived);
   std::optional<std::future<ScanOutcome>> future;
   try {
     future = ctx.service.submitScan(std::move(cloud), used.pose, vehicle);
@@ -158,10 +162,28 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
     throw HttpError(503, "queue_full", "the ingest queue is full; retry later");
   }
   ScanOutcome outcome = future->get();
+  const auto resumed = Clock::now();
   const double total_ms = msSince(arrived);
   ctx.service.observeRequest(total_ms);
   const ScanResult& r = outcome.result;
   const SegmentationTiming& t = r.timing;
+  stages.queue_wait_ms = outcome.queue_wait_ms;
+  stages.prepare_ms = outcome.prepare_ms;
+  stages.segmentation_ms = t.total_ms;
+  stages.handoff_ms =
+      std::chrono::duration<double, std::milli>(resumed - outcome.labels_ready).count();
+  res.set_header("Server-Timing", serverTimingHeader(stages));
+  // The answer's own time, once built (its write is timed by the access log hook).
+  struct Answered {
+    Context& ctx;
+    ScanRequestStages& stages;
+    Clock::time_point resumed;
+    ~Answered() {
+      stages.answer_ms = msSince(resumed);
+      ctx.service.observeScanRequest(stages);
+      markScanAnswered();
+    }
+  } answered{ctx, stages, resumed};
   res.set_header("X-Scan", std::to_string(r.scan));
   res.set_header("X-Segmentation-Ms", fixed(t.total_ms));
   res.set_header("X-Total-Ms", fixed(total_ms));
@@ -1312,9 +1334,9 @@ const char* codeForStatus(int status) {
 
 void registerRoutes(httplib::Server& server, MapService& service, const RouteOptions& options) {
   const Config& config = service.config();
-  auto ctx = std::make_shared<Context>(
-      Context{service, options, TileRenderer(config.tiles, config.grid.resolution_m), nullptr,
-              NavMaps(service)});
+  auto ctx = std::make_shared<Context>(Context{service, options,
+                                               TileRenderer(config.tiles, config.grid.resolution_m),
+                                               nullptr, NavMaps(service)});
   if (options.geo_anchor)
     ctx->mercator = std::make_unique<MercatorTiles>(*options.geo_anchor, ctx->renderer,
                                                     config.grid.resolution_m);
@@ -1363,7 +1385,9 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
                                                     const httplib::ContentReader& reader) {
         guarded(res, [&] {
           // Body first, whatever the answer: keeps a kept-alive connection in step.
+          const auto began = Clock::now();
           const auto body = readBody(req, res, reader, limit);
+          markScanBodyRead(began);
           route.body_handler(*ctx, req, body, res);
         });
       };
@@ -1425,7 +1449,13 @@ void registerRoutes(httplib::Server& server, MapService& service, const RouteOpt
     policy->decorate(req, res);
   });
   // One access line per answered request on stderr (server_log.hpp).
-  server.set_logger(logRequest);
+  // After httplib wrote the answer: the scan answer's write time (scan_request_timing.hpp).
+  server.set_logger([ctx](const httplib::Request& req, const httplib::Response& res) {
+    if (req.method == "POST" && req.path == "/api/v1/scans")
+      if (const double write_ms = takeScanWriteMs(); write_ms >= 0.0)
+        ctx->service.observeAnswerWrite(write_ms);
+    logRequest(req, res);
+  });
 }
 
 }  // namespace terragrid::server

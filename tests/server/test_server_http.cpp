@@ -608,7 +608,28 @@ TEST_F(Server, ViewerRoutesStatusMetricsAndStaticFiles) {
   EXPECT_TRUE(status()["vehicle"].is_null());
 
   const KittiSequence seq(sequenceDir());
-  for (int f = 0; f < 3; ++f) ASSERT_EQ(postScan(seq, f)->status, 200);
+  // One connection: its requests run one after another on one server thread, so each scan
+  // answer's write is observed (after it was written) before the next request is read.
+  client_->set_keep_alive(true);
+  for (int f = 0; f < 3; ++f) {
+    auto r = postScan(seq, f);
+    ASSERT_EQ(r->status, 200);
+    // Where the request's time went (scan_request_timing.hpp): every stage, and they add up to
+    // no more than the handler's own X-Total-Ms (decode … handoff; the body read is before it).
+    const std::string timing = r->get_header_value("Server-Timing");
+    double handler_stages = 0.0;
+    for (const char* stage : {"read", "decode", "queue", "prepare", "segmentation", "handoff"}) {
+      const std::string key = std::string(stage) + ";dur=";
+      const auto at = timing.find(key);
+      ASSERT_NE(at, std::string::npos) << stage << " in " << timing;
+      const double ms = std::stod(timing.substr(at + key.size()));
+      EXPECT_GE(ms, 0.0) << stage;
+      if (std::string(stage) != "read") handler_stages += ms;
+    }
+    EXPECT_LE(handler_stages, std::stod(r->get_header_value("X-Total-Ms")) + 0.01) << timing;
+    EXPECT_NEAR(std::stod(timing.substr(timing.find("segmentation;dur=") + 17)),
+                std::stod(r->get_header_value("X-Segmentation-Ms")), 0.0015);
+  }
   const json st = waitProcessed(3);
   auto last = client_->Get("/api/v1/scans/last.bin");
   ASSERT_TRUE(last && last->status == 200);
@@ -651,6 +672,13 @@ TEST_F(Server, ViewerRoutesStatusMetricsAndStaticFiles) {
   EXPECT_NE(metrics->body.find("terragrid_scans_total 3\n"), std::string::npos) << metrics->body;
   EXPECT_NE(metrics->body.find("terragrid_stage_seconds_count{stage=\"rasterize\"} 3\n"),
             std::string::npos);
+  // The request's own stages, every answered scan once.
+  for (const char* stage :
+       {"read_body", "decode", "queue_wait", "prepare", "handoff", "answer", "write"})
+    EXPECT_NE(metrics->body.find("terragrid_stage_seconds_count{stage=\"" + std::string(stage) +
+                                 "\"} 3\n"),
+              std::string::npos)
+        << stage;
   EXPECT_NE(metrics->body.find("terragrid_octree_memory_bytes"), std::string::npos);
   EXPECT_EQ(json::parse(client_->Get("/healthz")->body)["status"], "ok");
   EXPECT_EQ(client_->Get("/api/v1/healthz")->status, 200);

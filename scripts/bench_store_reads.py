@@ -132,8 +132,10 @@ def main():
     for name, _ in binaries[1:]:
         os.makedirs(os.path.join(work, name), exist_ok=True)
         shutil.copy(first, os.path.join(work, name, "map.sqlite"))
-    print("bench_store_reads: %.1f km synthetic map, %d chunks, %.0f MiB (written in %.1f s), work %s"
-          % (a.km, filled["chunks"], filled["bytes"] / 2**20, time.monotonic() - t, work))
+    print("bench_store_reads: %.1f km synthetic map, %d chunks, %d obstacle regions of %.0f KB, "
+          "%.0f MiB (written in %.1f s), work %s"
+          % (a.km, filled["chunks"], filled["regions"], filled["region_bytes"] / 1e3,
+             filled["bytes"] / 2**20, time.monotonic() - t, work))
     with open(os.path.join(work, "loadavg_start"), "w") as f:
         f.write(open("/proc/loadavg").read())
     print("load average at the start: %s" % open("/proc/loadavg").read().strip())

@@ -29,5 +29,5 @@ endif()
 # bench_fill_store: a long synthetic map in an SQLite store (scripts/bench_store_reads.sh).
 if(TERRAGRID_BUILD_BENCHMARKS)
   add_executable(bench_fill_store ${CMAKE_SOURCE_DIR}/bench/bench_fill_store.cpp)
-  target_link_libraries(bench_fill_store PRIVATE terragrid_store)
+  target_link_libraries(bench_fill_store PRIVATE terragrid_store terragrid_mapping)
 endif()

@@ -163,5 +163,40 @@ TEST(OctreeRegions, BoxExportHoldsTheLeavesWhoseCentreIsInTheBox) {
   EXPECT_GT(nonempty, 8u);  // the boxes hit the obstacles
 }
 
+// A stored region's bytes are read without OctoMap's parser: bytes that are not an OcTree of
+// this resolution, or are cut short anywhere, are refused (std::invalid_argument), never read
+// past their end.
+TEST(OctreeRegions, BoxExportRefusesBrokenRegionBytes) {
+  OctreeConfig c;
+  ObstacleOctree live(c, false);
+  fill(live);
+  const double size = 51.2;
+  const auto keys = live.liveRegions(size);
+  ASSERT_FALSE(keys.empty());
+  const auto [rx, ry] = keys.front();
+  const std::string data = live.regionSnapshot(rx, ry, size);
+  ASSERT_GT(data.size(), 200u);
+  ObstacleOctree empty(c, false);
+  const Eigen::Vector3d lo(rx * size, ry * size, -1e9), hi(lo.x() + size, lo.y() + size, 1e9);
+  auto exportOf = [&](const std::string& bytes) {
+    const std::vector<ObstacleOctree::StoredRegion> refs{{rx, ry, &bytes}};
+    return empty.exportMap(refs, size, lo, hi, false, 0, 0);
+  };
+  EXPECT_FALSE(voxels(exportOf(data)).empty());
+  for (const std::size_t cut : {data.size() - 1, data.size() / 2, std::size_t{60}}) {
+    const std::string shorter = data.substr(0, cut);
+    EXPECT_THROW(exportOf(shorter), std::invalid_argument) << "cut at " << cut;
+  }
+  EXPECT_THROW(exportOf("not an octree at all"), std::invalid_argument);
+  OctreeConfig coarse = c;
+  coarse.resolution_m = 0.4;
+  ObstacleOctree other(coarse, false);
+  fill(other);
+  const auto other_keys = other.liveRegions(size);
+  ASSERT_FALSE(other_keys.empty());
+  const std::string wrong = other.regionSnapshot(other_keys[0].first, other_keys[0].second, size);
+  EXPECT_THROW(exportOf(wrong), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace terragrid

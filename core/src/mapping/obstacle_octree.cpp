@@ -21,6 +21,7 @@
 #include <unistd.h>
 #endif
 
+#include "ot_leaf_reader.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/octree_binary.hpp"
 
@@ -1338,29 +1339,44 @@ octomap::key_type clampedKey(double v, double resolution) {
   return k >= 65535.0 ? octomap::key_type{65535} : static_cast<octomap::key_type>(k);
 }
 
-// Copies leaves of `from` whose centre lies in the map box into `to`, keys shifted by (dx, dy);
-// `to_map` turns a key of `from` into map coordinates of the leaf centre; (ox, oy) is the map
-// position of `from`'s coordinate origin. Only the leaves that overlap the box's keys are
-// visited (a leaf whose centre is inside does): a small box over a big live tree was a walk of
-// every leaf (measured: 40 % of a server's CPU answering /terrain/height far behind, whose
-// occupancy reads a 7 x 7-cell box).
-template <typename From, typename ToMap>
-void copyBox(const From& from, MapTree& to, long dx, long dy, const Eigen::Vector3d& min,
-             const Eigen::Vector3d& max, double ox, double oy, ToMap&& to_map) {
-  const double res = from.getResolution();
-  const octomap::OcTreeKey lo(clampedKey(min.x() - ox, res), clampedKey(min.y() - oy, res),
-                              clampedKey(min.z(), res));
-  const octomap::OcTreeKey hi(clampedKey(max.x() - ox, res), clampedKey(max.y() - oy, res),
-                              clampedKey(max.z(), res));
-  if (lo.k[0] > hi.k[0] || lo.k[1] > hi.k[1] || lo.k[2] > hi.k[2]) return;
+// The keys of the map box [min, max] in a tree whose coordinate origin is map (ox, oy, 0);
+// false when the box holds no key.
+bool keyBox(const Eigen::Vector3d& min, const Eigen::Vector3d& max, double ox, double oy,
+            double res, octomap::OcTreeKey& lo, octomap::OcTreeKey& hi) {
+  lo = octomap::OcTreeKey(clampedKey(min.x() - ox, res), clampedKey(min.y() - oy, res),
+                          clampedKey(min.z(), res));
+  hi = octomap::OcTreeKey(clampedKey(max.x() - ox, res), clampedKey(max.y() - oy, res),
+                          clampedKey(max.z(), res));
+  return lo.k[0] <= hi.k[0] && lo.k[1] <= hi.k[1] && lo.k[2] <= hi.k[2];
+}
+
+// One leaf (its iterator key and depth; `c` its centre, map frame) into `to` when the centre
+// lies in the map box, keys shifted by (dx, dy).
+void copyLeaf(MapTree& to, const Eigen::Vector3d& c, const octomap::OcTreeKey& key, unsigned depth,
+              float log_odds, long dx, long dy, const Eigen::Vector3d& min,
+              const Eigen::Vector3d& max) {
+  if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) return;
+  const octomap::OcTreeKey corner =
+      octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), key);
+  const long x = corner.k[0] + dx, y = corner.k[1] + dy;
+  if (x < 0 || y < 0 || x > 65535 || y > 65535) return;
+  to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, log_odds);
+}
+
+// Copies the leaves of the live tree whose centre lies in the map box into `to`, keys shifted by
+// (dx, dy). Only the leaves that overlap the box's keys are visited (a leaf whose centre is
+// inside does): a small box over a big live tree was a walk of every leaf (measured: 40 % of a
+// server's CPU answering /terrain/height far behind, whose occupancy reads a 7 x 7-cell box).
+void copyBox(const MapTree& from, MapTree& to, long dx, long dy, const Eigen::Vector3d& min,
+             const Eigen::Vector3d& max) {
+  octomap::OcTreeKey lo, hi;
+  if (!keyBox(min, max, 0.0, 0.0, from.getResolution(), lo, hi)) return;
   for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end; ++it) {
     const unsigned depth = it.getDepth();
-    const Eigen::Vector3d c = to_map(it.getKey(), depth);
-    if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) continue;
-    const octomap::OcTreeKey corner = it.getIndexKey();
-    const long x = corner.k[0] + dx, y = corner.k[1] + dy;
-    if (x < 0 || y < 0 || x > 65535 || y > 65535) continue;
-    to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, it->getLogOdds());
+    const octomap::OcTreeKey& k = it.getKey();
+    const Eigen::Vector3d c(from.keyToCoord(k[0], depth), from.keyToCoord(k[1], depth),
+                            from.keyToCoord(k[2], depth));
+    copyLeaf(to, c, k, depth, it->getLogOdds(), dx, dy, min, max);
   }
 }
 }  // namespace
@@ -1376,25 +1392,24 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   const long sx = static_cast<long>(shift_rx) * side, sy = static_cast<long>(shift_ry) * side;
   {
     std::shared_lock lock(impl_->tree_mutex);
-    const MapTree& tree = impl_->tree;
-    copyBox(tree, out, -sx, -sy, min, max, 0.0, 0.0, [&](const octomap::OcTreeKey& k, unsigned d) {
-      return Eigen::Vector3d(tree.keyToCoord(k[0], d), tree.keyToCoord(k[1], d),
-                             tree.keyToCoord(k[2], d));
-    });
+    copyBox(impl_->tree, out, -sx, -sy, min, max);
   }
+  // Stored regions: their leaves near the box read from the bytes (no tree built per region),
+  // by the same centre test as the live tree's, in the order a parsed tree's iterator gives.
+  const MapTree& coords = out;  // keyToCoord of the stored trees' keys (same resolution)
   for (const StoredRegion& r : stored) {
     if (r.data == nullptr || r.data->empty()) continue;
-    std::istringstream in(*r.data);
-    std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
-    const auto* tree = dynamic_cast<const octomap::OcTree*>(read.get());
-    if (tree == nullptr || std::abs(tree->getResolution() - res) > 1e-9)
-      throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
     const double ox = static_cast<double>(r.rx) * size_m, oy = static_cast<double>(r.ry) * size_m;
-    copyBox(*tree, out, static_cast<long>(r.rx) * side - sx, static_cast<long>(r.ry) * side - sy,
-            min, max, ox, oy, [&](const octomap::OcTreeKey& k, unsigned d) {
-              return Eigen::Vector3d(ox + tree->keyToCoord(k[0], d), oy + tree->keyToCoord(k[1], d),
-                                     tree->keyToCoord(k[2], d));
-            });
+    const long dx = static_cast<long>(r.rx) * side - sx, dy = static_cast<long>(r.ry) * side - sy;
+    octomap::OcTreeKey lo, hi;
+    if (!keyBox(min, max, ox, oy, res, lo, hi)) continue;
+    forEachOtLeafInBox(*r.data, res, lo, hi,
+                       [&](const octomap::OcTreeKey& k, unsigned depth, float log_odds) {
+                         const Eigen::Vector3d c(ox + coords.keyToCoord(k[0], depth),
+                                                 oy + coords.keyToCoord(k[1], depth),
+                                                 coords.keyToCoord(k[2], depth));
+                         copyLeaf(out, c, k, depth, log_odds, dx, dy, min, max);
+                       });
   }
   out.updateInnerOccupancy();
   std::ostringstream file;

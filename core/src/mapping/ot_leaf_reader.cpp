@@ -27,14 +27,26 @@ struct Walk {
     p += 5;
   }
 
+  // A subtree passed over: a loop over its nodes in file order with a count of the nodes still
+  // due per level (depth first), instead of a call per node (the recursive form was a quarter of
+  // a far /terrain/height's CPU under perf).
   void skip(unsigned depth) {
-    float value;
-    unsigned char children;
-    node(value, children);
-    if (children == 0) return;
-    if (depth >= kTreeDepth) throw std::invalid_argument("OctoMap .ot deeper than 16 levels");
-    for (unsigned i = 0; i < 8; ++i)
-      if (children & (1u << i)) skip(depth + 1);
+    unsigned pending[kTreeDepth + 1];
+    unsigned d = depth;
+    pending[d] = 1;
+    for (;;) {
+      while (pending[d] == 0) {
+        if (d == depth) return;
+        --d;
+      }
+      --pending[d];
+      float value;
+      unsigned char children;
+      node(value, children);
+      if (children == 0) continue;
+      if (d >= kTreeDepth) throw std::invalid_argument("OctoMap .ot deeper than 16 levels");
+      pending[++d] = static_cast<unsigned>(__builtin_popcount(children));
+    }
   }
 
   // The node at `depth` with centre key `key` (the leaf iterator's key); the caller checked it

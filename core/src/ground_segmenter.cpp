@@ -12,6 +12,7 @@
 #include "patch_update.hpp"
 #include "point_classification.hpp"
 #include "point_indexing.hpp"
+#include "spiral_interpolation.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/sensor_mount.hpp"
 #include "terrain_patch_fit.hpp"
@@ -373,8 +374,10 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   m.kind.resize(count);
   m.offset.resize(count);
 
-  // Reset the per-scan layers of the cells the last scan touched.
-  for (std::size_t part = 0; part < m.touched_parts.size(); ++part) {
+  // Reset the per-scan layers of the cells the last scan touched in band `part`: on one thread
+  // here, on more in the band's own statistics task (a band's cells are its rows, logical
+  // offsets, so the bands reset disjoint cells and nothing before the statistics reads them).
+  auto resetTouched = [&m](std::size_t part) {
     const int* touched = m.touched_parts[part].data();
     for (std::size_t t = 0; t < m.touched_count[part]; ++t) {
       const auto k = static_cast<std::size_t>(touched[t]);
@@ -386,7 +389,8 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_low[k] = kFloatMax;
     }
     m.touched_count[part] = 0;
-  }
+  };
+  if (m.pool.size() == 1) resetTouched(0);
 
   PointIndexing& g = m.indexing;
   const Eigen::Matrix3d rot = points_to_map.linear();
@@ -535,6 +539,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     int* const touched = m.touched_parts[static_cast<std::size_t>(part)].data();
     std::size_t& touched_count = m.touched_count[static_cast<std::size_t>(part)];
     if (bands > 1) {
+      resetTouched(static_cast<std::size_t>(part));
       const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
       CellStatistics stats{m.stats.data(),
                            touched,
@@ -715,7 +720,8 @@ void GroundSegmenter::detectGroundPatches() {
   });
 }
 
-// ALGORITHM 3.3 (Appendix A.4): rings around (N/2 − 1, N/2 − 1), inside out, in place.
+// ALGORITHM 3.3 (Appendix A.4): rings around (N/2 − 1, N/2 − 1), inside out, in place
+// (spiral_interpolation.*: on more threads a two-chain wavefront with the serial order's floats).
 void GroundSegmenter::interpolateSpiral() {
   Impl& m = *impl_;
   const int n = grid_.cells();
@@ -727,64 +733,16 @@ void GroundSegmenter::interpolateSpiral() {
   const std::size_t co = static_cast<std::size_t>(row_offset[centre] + col_index[centre]);
   confidence[co] = 1.0f;
   height[co] = static_cast<float>(base_pose_.translation().z());
-
-  const double decrease = config_.segmentation.occupied_cells_decrease_factor;
-  const double floor = config_.segmentation.confidence_floor;
-  // One side of a ring: `length` cells from (x0, y0) in direction (DX, DY). Within a side a
-  // cell's only neighbour updated earlier in the same side is the previous one, so the new
-  // height is A + B · h_prev, where A and B depend only on cells not touched in this side and
-  // on the previous cell's (already known) decayed confidence: the serial chain of the in-place
-  // pass (ALGORITHM 3.3) is one multiply-add per cell. The 3 × 3 block is kept as three
-  // cross-sections (the two cells beside the side's line, summed), so each step loads only
-  // the cross-section ahead.
-  const std::uint8_t* const decays = m.decays.data();
-  auto side = [&]<int DX, int DY>(int x0, int y0, int length) {
-    // Cell (x, y) → storage; `beside` cells are ±1 across the direction of travel.
-    auto at = [&](int x, int y) { return static_cast<std::size_t>(row_offset[x] + col_index[y]); };
-    struct Section {
-      float c, w;  // confidence sum and confidence-weighted height sum of the two side cells
-    };
-    auto section = [&](int x, int y) {
-      const std::size_t a = DX == 0 ? at(x - 1, y) : at(x, y - 1);
-      const std::size_t b = DX == 0 ? at(x + 1, y) : at(x, y + 1);
-      return Section{confidence[a] + confidence[b],
-                     confidence[a] * height[a] + confidence[b] * height[b]};
-    };
-    Section behind = section(x0 - DX, y0 - DY), here = section(x0, y0);
-    const std::size_t p0 = at(x0 - DX, y0 - DY);
-    float h_prev = height[p0], c_prev = confidence[p0];
-    std::size_t o = at(x0, y0);
-    float h_own = height[o], c_own = confidence[o];
-    for (int j = 0; j < length; ++j) {
-      const int x = x0 + j * DX, y = y0 + j * DY;
-      const Section ahead = section(x + DX, y + DY);
-      const std::size_t next = at(x + DX, y + DY);
-      const float c_next = confidence[next], h_next = height[next];
-      const float rest_c = behind.c + here.c + ahead.c + c_own + c_next;
-      const float rest_w = behind.w + here.w + ahead.w + c_own * h_own + c_next * h_next;
-      const float scale = (1.0f - c_own) / (rest_c + c_prev + kFloatMin);
-      const float h_new = scale * rest_w + c_own * h_own + scale * c_prev * h_prev;
-      const float c_new = decays[static_cast<std::size_t>(x) * n + y]
-                              ? static_cast<float>(std::max(c_own - c_own / decrease, floor))
-                              : c_own;
-      height[o] = h_new;
-      confidence[o] = c_new;
-      behind = here;
-      here = ahead;
-      h_prev = h_new;
-      c_prev = c_new;
-      h_own = h_next;
-      c_own = c_next;
-      o = next;
-    }
-  };
-  for (int k = 1; k <= centre - 1; ++k) {
-    const int a = centre - k, b = centre + k, len = b - a;
-    side.operator()<0, 1>(a, a, len);       // (a, a … b−1)
-    side.operator()<1, 0>(a, a, len);       // (a … b−1, a)
-    side.operator()<0, -1>(b, b, len + 1);  // (b, b … a)
-    side.operator()<-1, 0>(b, b, len + 1);  // (b … a, b)
-  }
+  SpiralGrid spiral;
+  spiral.height = height;
+  spiral.confidence = confidence;
+  spiral.row_offset = row_offset;
+  spiral.col_index = col_index;
+  spiral.decays = m.decays.data();
+  spiral.cells = n;
+  spiral.decrease = config_.segmentation.occupied_cells_decrease_factor;
+  spiral.floor = config_.segmentation.confidence_floor;
+  terragrid::interpolateSpiral(spiral, m.pool);
 }
 
 // ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's
@@ -813,14 +771,18 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   in.min_tolerance = s.minimum_point_height_obstacle_threshold;
   std::uint8_t* const out = labels.data();
 
-  // The obstacle layer is 0 but where the last scan counted obstacles.
+  // The obstacle layer is 0 but where the last scan counted obstacles: reset those cells' share
+  // `part` of `parts` (physical offsets: the grid moved since, so a band's list may hold cells
+  // of any band now; only the point labelling, which does not read the layer, runs beside it).
   float* const obstacles = grid_.layer(obstacle_layer_);
   float* const observed = grid_.layer(observed_layer_);
-  for (std::size_t band = 0; band < m.obstacle_cells.size(); ++band) {
-    const int* cells = m.obstacle_cells[band].data();
-    for (std::size_t k = 0; k < m.obstacle_count[band]; ++k) obstacles[cells[k]] = 0.f;
-    m.obstacle_count[band] = 0;
-  }
+  auto resetObstacles = [&](int part, int parts_total) {
+    for (std::size_t band = 0; band < m.obstacle_cells.size(); ++band) {
+      const int* cells = m.obstacle_cells[band].data();
+      const auto [lo, hi] = chunk(m.obstacle_count[band], parts_total, part);
+      for (std::size_t k = lo; k < hi; ++k) obstacles[cells[k]] = 0.f;
+    }
+  };
   // The layers for the points [lo, hi) whose cell is in [cell_lo, cell_hi); cells whose first
   // obstacle this is are appended to `first`.
   const std::int32_t* const cells = m.cell.data();
@@ -843,6 +805,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
 
   std::size_t totals[4] = {0, 0, 0, 0};
   if (m.pool.size() == 1) {
+    resetObstacles(0, 1);
     int* const first = m.obstacle_cells[0].data();
     int* end = first;
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
@@ -857,6 +820,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       std::size_t* c = m.part_label_counts[static_cast<std::size_t>(part)].data();
       std::fill(c, c + 4, 0);
       classifyPoints(in, lo, hi, out, c);
+      resetObstacles(part, parts);
     });
     for (int part = 0; part < parts; ++part) {
       for (int k = 0; k < 4; ++k)

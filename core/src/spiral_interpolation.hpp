@@ -1,0 +1,40 @@
+#pragma once
+// ALGORITHM 3.3 (Appendix A.4): the in-place interpolation in rings around the grid's centre
+// cell, inside out. Each ring reads the updated ring inside it and the old values of the ring
+// outside, so the pass is serial by definition; on two or more threads it runs as a wavefront
+// of two chains that performs exactly the serial order's float operations on every cell.
+//
+// Two updates depend on each other only if their cells are 3 × 3 neighbours (one reads what the
+// other writes). A ring's four sides (1: top row left to right, 2: left column down, 3: bottom
+// row right to left, 4: right column up) touch one another only at the corners, so chain 1
+// takes sides 1 and 2 of every ring, chain 2 sides 3 and 4, and each waits for the other only
+// at two corners per ring: the end of side 1 and side 2 (chain 1) wait until ring k − 1's
+// side 4 is done, the end of side 3 (chain 2) until ring k's side 2 is done. Everything that
+// may run side by side then touches no common neighbourhood, so every cell sees the values the
+// serial order gives it: heights and confidences bit-identical for every thread count.
+#include <cstdint>
+
+namespace terragrid {
+
+class ThreadPool;
+
+struct SpiralGrid {
+  float* height = nullptr;
+  float* confidence = nullptr;
+  const int* row_offset = nullptr;       // SlidingGrid's ring-buffer layout: storage of (r, c) is
+  const int* col_index = nullptr;        // row_offset[r] + col_index[c]
+  const std::uint8_t* decays = nullptr;  // logical row-major: the cell's confidence decays
+  int cells = 0;                         // N: the grid is N × N
+  double decrease = 1.0;                 // occupied_cells_decrease_factor
+  double floor = 0.0;                    // confidence_floor
+};
+
+// The rings 1 … N/2 − 2 around (N/2 − 1, N/2 − 1) (the centre cell itself is the caller's):
+// serial on a one-thread pool, the two-chain wavefront on more.
+void interpolateSpiral(const SpiralGrid& grid, ThreadPool& pool);
+
+// The wavefront's segments run on one thread in a random order that respects only the chains'
+// waits (`seed` picks it): for tests, the result must equal the serial pass for every seed.
+void interpolateSpiralShuffled(const SpiralGrid& grid, unsigned seed);
+
+}  // namespace terragrid

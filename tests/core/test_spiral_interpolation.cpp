@@ -1,0 +1,91 @@
+#include <gtest/gtest.h>
+
+#include <cstring>
+#include <random>
+#include <vector>
+
+#include "spiral_interpolation.hpp"  // core/src: internal to terragrid_core
+#include "thread_pool.hpp"
+
+using terragrid::SpiralGrid;
+using terragrid::ThreadPool;
+
+namespace {
+
+// A grid of random heights and confidences (some cells with none, as in a real window) in a
+// ring-buffer layout shifted by (shift_r, shift_c), as SlidingGrid stores a moved window.
+struct RandomGrid {
+  RandomGrid(int n, unsigned seed, int shift_r, int shift_c) : n(n) {
+    std::mt19937 random(seed);
+    std::uniform_real_distribution<float> h(-2.f, 3.f), c(0.f, 1.f);
+    const std::size_t total = static_cast<std::size_t>(n) * n;
+    height.resize(total);
+    confidence.resize(total);
+    decays.resize(total);
+    for (std::size_t i = 0; i < total; ++i) {
+      height[i] = h(random);
+      confidence[i] = random() % 4 == 0 ? 0.f : c(random);
+      decays[i] = random() % 8 != 0;
+    }
+    for (int i = 0; i < n; ++i) {
+      row_offset.push_back(((i + shift_r) % n) * n);
+      col_index.push_back((i + shift_c) % n);
+    }
+  }
+  SpiralGrid spiral() {
+    SpiralGrid g;
+    g.height = height.data();
+    g.confidence = confidence.data();
+    g.row_offset = row_offset.data();
+    g.col_index = col_index.data();
+    g.decays = decays.data();
+    g.cells = n;
+    g.decrease = 5.0;
+    g.floor = 0.1;
+    return g;
+  }
+  bool sameBits(const RandomGrid& o) const {
+    return std::memcmp(height.data(), o.height.data(), height.size() * sizeof(float)) == 0 &&
+           std::memcmp(confidence.data(), o.confidence.data(), confidence.size() * sizeof(float)) ==
+               0;
+  }
+  int n;
+  std::vector<float> height, confidence;
+  std::vector<std::uint8_t> decays;
+  std::vector<int> row_offset, col_index;
+};
+
+}  // namespace
+
+// The chains' waits are the only order the wavefront keeps: any order of its segments that
+// respects them must give the serial pass's bits. A wait too few lets some seed run a segment
+// before one whose cells it reads, and the floats differ.
+TEST(SpiralInterpolation, EveryOrderTheChainsAllowGivesTheSerialBits) {
+  for (int n : {12, 13, 40, 364}) {
+    ThreadPool serial(1);
+    RandomGrid expected(n, 7u + static_cast<unsigned>(n), 5, n / 3);
+    const RandomGrid input = expected;
+    terragrid::interpolateSpiral(expected.spiral(), serial);
+    ASSERT_FALSE(expected.sameBits(input)) << "the pass changed nothing: no test";
+    for (unsigned seed = 1; seed <= (n == 364 ? 4u : 40u); ++seed) {
+      RandomGrid shuffled = input;
+      terragrid::interpolateSpiralShuffled(shuffled.spiral(), seed);
+      ASSERT_TRUE(shuffled.sameBits(expected)) << "n " << n << " seed " << seed;
+    }
+  }
+}
+
+TEST(SpiralInterpolation, TwoThreeAndEightThreadsGiveTheSerialBits) {
+  ThreadPool serial(1);
+  for (int threads : {2, 3, 8}) {
+    ThreadPool pool(threads);
+    for (int round = 0; round < 6; ++round) {
+      const int n = round % 2 == 0 ? 364 : 41;
+      RandomGrid expected(n, 100u + static_cast<unsigned>(round), round, 2 * round);
+      RandomGrid parallel = expected;
+      terragrid::interpolateSpiral(expected.spiral(), serial);
+      terragrid::interpolateSpiral(parallel.spiral(), pool);
+      ASSERT_TRUE(parallel.sameBits(expected)) << threads << " threads, round " << round;
+    }
+  }
+}

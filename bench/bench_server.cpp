@@ -275,12 +275,23 @@ int main(int argc, char** argv) {
               percentile(seg, 0.99));
   std::printf("server handler->labels  median %.2f ms (parse, queue, segmentation)\n",
               percentile(server_total, 0.5));
-  std::printf("overhead over seg.      median %.2f ms\n", med_latency - med_seg);
+  std::vector<double> beside_seg;  // per scan: POST → labels minus its own segmentation
+  for (std::size_t i = 0; i < latency.size(); ++i) beside_seg.push_back(latency[i] - seg[i]);
+  std::printf("overhead over seg.      median %.2f ms (per scan: median %.2f ms)\n",
+              med_latency - med_seg, percentile(beside_seg, 0.5));
   if (!stages.empty()) {
     std::printf("stages (median ms)     ");
     for (const auto& [name, values] : stages)
       std::printf(" %s %.2f", name.c_str(), percentile(values, 0.5));
     std::printf(" | outside them %.2f\n", percentile(outside, 0.5));
+    auto mean = [](const std::vector<double>& v) {
+      double sum = 0.0;
+      for (double x : v) sum += x;
+      return v.empty() ? 0.0 : sum / static_cast<double>(v.size());
+    };
+    std::printf("stages (mean ms)       ");
+    for (const auto& [name, values] : stages) std::printf(" %s %.2f", name.c_str(), mean(values));
+    std::printf(" | outside them %.2f; POST->labels mean %.2f\n", mean(outside), mean(latency));
   }
   std::printf("sustained ingest        %.1f scans/s\n", latency.size() / wall_s);
   std::printf(

@@ -16,6 +16,8 @@
 #include <sstream>
 #include <thread>
 #ifdef __linux__
+#include <pthread.h>
+#include <sched.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -950,9 +952,18 @@ struct ObstacleOctree::Impl {
 namespace {
 // The worker yields the CPU to segmentation and to the HTTP threads: insertion must never delay
 // the labels (ARCHITECTURE "Data flow"), and on a 2-core machine ray casting would otherwise take
-// a whole core from them. When the machine is otherwise idle it still runs at full speed.
+// a whole core from them. SCHED_IDLE: a thread of normal priority that wants the core takes it at
+// once, whatever the worker is doing. holdOff() pauses it only at its checkpoints, and its passes
+// between them (collecting a scan's keys, sorting them, the inner-node levels: half its CPU under
+// perf) ran on through a scan's segmentation; at nice 10 it still kept about a tenth of a core it
+// shared with a segmenting thread. When the machine is otherwise idle it runs at full speed; the
+// applier (normal priority) holds the tree lock, so readers wait no longer than before. Where
+// SCHED_IDLE is refused, nice 10 as before.
 void lowerWorkerPriority() {
 #ifdef __linux__
+  sched_param param{};
+  param.sched_priority = 0;
+  if (pthread_setschedparam(pthread_self(), SCHED_IDLE, &param) == 0) return;
   setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
 #endif
 }

@@ -11,7 +11,8 @@ server builds from both streams interleaved by time?
    windows overlap all the way).
 2. A throwaway cluster (scripts/pg_cluster.sh) with two databases.
    Two servers: server 1 (writer s1) gets A's stream, server 2 (writer s2) B's, each at --rate
-   Hz on its own thread, on database `two`.
+   Hz on its own thread, on database `two` (B's first scan once A's is answered: A's first
+   window places the lattice in both setups).
    One server: vehicle=a and vehicle=b on one server (writer s3), the scans interleaved by time
    (A's i-th, then B's i-th), on database `one`.
 3. Every server checkpoints; the chunk writes each server counted (/status store.chunks_written)
@@ -63,8 +64,11 @@ def post(server, pose, body, query=""):
         raise RuntimeError("scan refused: %d %s" % (status, data[:200]))
 
 
-def stream(server, scans, rate, late):
-    """Posts `scans` at `rate` Hz (0: as fast as answered); counts the late ones."""
+def stream(server, scans, rate, late, after=None, first=None):
+    """Posts `scans` at `rate` Hz (0: as fast as answered); counts the late ones. Waits for
+    `after` (an Event) before its first scan and sets `first` once its first scan is answered."""
+    if after is not None:
+        after.wait(120.0)
     start = time.monotonic()
     for i, (pose, body) in enumerate(scans):
         due = start + i / rate if rate > 0 else 0
@@ -74,6 +78,8 @@ def stream(server, scans, rate, late):
         elif rate > 0 and wait < -1.0 / rate:
             late[0] += 1
         post(server, pose, body)
+        if first is not None:
+            first.set()
 
 
 def settled_counts(servers, url):
@@ -150,8 +156,12 @@ def compare(o, work, base, a, b):
             LiveServer(o.server, *store_args(two, "s2", os.path.join(work, "s2"),
                                              o.interval)) as s2:
         late = [0]
-        threads = [threading.Thread(target=stream, args=(s, v, o.rate, late))
-                   for s, v in ((s1, a), (s2, b))]
+        # B's first scan after A's first answer: A's first window places the map's lattice, as
+        # in the one-server run (A's scan is posted first there). Otherwise the lattice would be
+        # whichever server claimed first, and every cell would lie elsewhere in the two maps.
+        a_placed = threading.Event()
+        threads = [threading.Thread(target=stream, args=(s1, a, o.rate, late, None, a_placed)),
+                   threading.Thread(target=stream, args=(s2, b, o.rate, late, a_placed, None))]
         for t in threads:
             t.start()
         for t in threads:

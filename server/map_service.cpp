@@ -79,7 +79,7 @@ std::shared_ptr<Vehicle> MapService::vehicleFor(const std::string& id) {
   auto mapper =
       std::make_unique<TerrainMapper>(config_, default_->mapper().sharedOctree(), next_source_);
   auto vehicle = std::make_shared<Vehicle>(id, next_source_++, std::move(mapper));
-  if (keeper_) keeper_->attach(vehicle->mapper());
+  if (keeper_) keeper_->attach(vehicle->mapper(), id);
   named_.emplace(id, vehicle);
   if (ServerLog::enabled(LogLevel::kInfo))
     ServerLog::line(LogLevel::kInfo, "vehicle " + id + " added (" + std::to_string(named_.size()) +
@@ -195,7 +195,7 @@ void MapService::run() {
         if (keeper_) {
           keeper_->onReset(job.wipe_store, reset_live);
           // After the keeper forgot a wiped store's layout: they take the lattice anew.
-          for (const auto& v : named) keeper_->attach(v->mapper());
+          for (const auto& v : named) keeper_->attach(v->mapper(), v->id());
         } else {
           reset_live();
         }

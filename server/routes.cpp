@@ -996,7 +996,6 @@ json storeStatus(Context& ctx) {
           {"prior_cells", s.prior_cells},
           {"prior_misses", s.prior_misses},
           {"refreshes", s.refreshes},
-          {"chunks_refreshed", s.chunks_refreshed},
           {"chunks", s.extent.chunks},
           {"regions", s.extent.regions},
           {"bytes", s.extent.bytes}};

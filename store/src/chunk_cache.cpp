@@ -13,7 +13,7 @@ CachedChunk& ChunkCache::get(const ChunkKey& k) {
     const std::size_t cells = static_cast<std::size_t>(n_) * static_cast<std::size_t>(n_);
     it->second.cells.assign(cells, TerrainCell{});
     it->second.have.assign(cells, 0);
-    it->second.loaded = stored_.count(k) == 0;  // nothing stored: nothing to merge
+    it->second.loaded = stored_->count(k) == 0;  // nothing stored: nothing to merge
   }
   return it->second;
 }

@@ -15,19 +15,19 @@ void MapKeeper::FleetLink::windowPlaced(double x, double y, double half_size_m) 
   const auto layout = keeper_.currentLayout();
   if (!layout) return;  // an empty store: nothing to read
   const TerrainLattice& l = layout->lattice;
-  keeper_.loadChunks(keeper_.cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
-                     keeper_.cache_.keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
+  keeper_.loadChunks(*cache, id, cache->keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
+                     cache->keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
 }
 
 bool MapKeeper::FleetLink::storedCell(const CellIndex& index, TerrainCell& out) {
-  return keeper_.storedCell(index, out);  // the keeper's own link keeps no vehicle state there
+  return keeper_.storedCellIn(*cache, index, out);  // its own row only
 }
 
 void MapKeeper::FleetLink::cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t,
                                      const Eigen::Vector2d& position) {
   const double now = keeper_.nowSeconds();
   std::lock_guard lock(keeper_.cache_.mutex());
-  for (const DepartedCell& d : cells) keeper_.cache_.put(d.index, d.value, now);
+  for (const DepartedCell& d : cells) cache->put(d.index, d.value, now);
   window_position = position;
 }
 
@@ -44,11 +44,20 @@ void MapKeeper::FleetLink::scanPublished(std::uint64_t, const Eigen::Vector3d& a
   keeper_.wake_cv_.notify_one();
 }
 
-void MapKeeper::attach(TerrainMapper& mapper) {
-  auto link = std::make_unique<FleetLink>(*this, mapper);
+void MapKeeper::attach(TerrainMapper& mapper, const std::string& vehicle) {
   if (const auto layout = currentLayout()) mapper.setLattice(layout->lattice);
-  mapper.setLink(link.get());
   std::lock_guard lock(fleet_mutex_);
+  // The same vehicle back before its rows were committed: its own cache again (two caches of
+  // one row would each write it).
+  std::shared_ptr<ChunkCache> own;
+  if (const auto it = retired_.find(vehicle); it != retired_.end()) {
+    own = std::move(it->second);
+    retired_.erase(it);
+  } else {
+    own = std::make_shared<ChunkCache>(options_.chunk_cells, cache_);
+  }
+  auto link = std::make_unique<FleetLink>(*this, mapper, vehicle, std::move(own));
+  mapper.setLink(link.get());
   fleet_.push_back(std::move(link));
 }
 
@@ -65,6 +74,11 @@ void MapKeeper::detach(TerrainMapper& mapper, bool keep_window) {
   }
   if (!gone) return;
   mapper.setLink(nullptr);
+  {
+    // Its rows not committed yet stay until a checkpoint writes them.
+    std::lock_guard lock(fleet_mutex_);
+    retired_[gone->id] = gone->cache;
+  }
   const auto view = mapper.terrain();
   if (!keep_window || !view->grid.initialized) return;
   auto layout = currentLayout();
@@ -85,7 +99,7 @@ void MapKeeper::detach(TerrainMapper& mapper, bool keep_window) {
   }
   std::lock_guard lock(cache_.mutex());
   const double half = gone->window_half > 0.0 ? gone->window_half : 0.5 * view->grid.length();
-  putWindow(*view, layout->lattice, gone->window_position, half, nowSeconds());
+  putWindow(*gone->cache, *view, layout->lattice, gone->window_position, half, nowSeconds());
 }
 
 }  // namespace terragrid::store

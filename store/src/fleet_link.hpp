@@ -7,7 +7,9 @@ namespace terragrid::store {
 
 class MapKeeper::FleetLink final : public MapLink {
  public:
-  FleetLink(MapKeeper& keeper, TerrainMapper& mapper) : keeper_(keeper), mapper_(mapper) {}
+  FleetLink(MapKeeper& keeper, TerrainMapper& mapper, std::string vehicle,
+            std::shared_ptr<ChunkCache> own)
+      : cache(std::move(own)), id(std::move(vehicle)), keeper_(keeper), mapper_(mapper) {}
 
   void windowPlaced(double x, double y, double half_size_m) override;
   std::optional<TerrainLattice> claimLattice(const TerrainLattice& proposed) override {
@@ -20,6 +22,8 @@ class MapKeeper::FleetLink final : public MapLink {
 
   TerrainMapper& mapper() { return mapper_; }
 
+  const std::shared_ptr<ChunkCache> cache;  // its own rows
+  const std::string id;                    // its vehicle ID: names its rows
   // Under the keeper's cache_.mutex() (written on the ingest thread, read by the keeper's).
   Eigen::Vector2d window_position = Eigen::Vector2d::Zero();
   double window_half = 0.0;

@@ -1,6 +1,7 @@
 #include "terragrid/store/map_keeper.hpp"
 
 #include "fleet_link.hpp"
+#include "terragrid/store/writer_fusion.hpp"
 
 #ifdef __GLIBC__
 #include <malloc.h>
@@ -48,7 +49,8 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
     : store_(store),
       mapper_(mapper),
       options_(options),
-      cache_(options.chunk_cells),
+      own_(std::make_shared<ChunkCache>(options.chunk_cells)),
+      cache_(*own_),
       read_cache_(options.read_cache_chunks) {
   const Config& config = mapper.config();
   const MapLayout wanted = configuredLayout(config, options);
@@ -101,7 +103,7 @@ void MapKeeper::windowPlaced(double x, double y, double half_size_m) {
   const auto layout = currentLayout();
   if (!layout) return;  // an empty store: nothing to read
   const TerrainLattice& l = layout->lattice;
-  loadChunks(cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
+  loadChunks(cache_, "", cache_.keyOf(l.cellOf(x - half_size_m, y - half_size_m)),
              cache_.keyOf(l.cellOf(x + half_size_m, y + half_size_m)));
 }
 
@@ -145,10 +147,18 @@ std::optional<TerrainLattice> MapKeeper::claimLattice(const TerrainLattice& prop
 }
 
 bool MapKeeper::storedCell(const CellIndex& index, TerrainCell& out) {
-  const ChunkKey k = cache_.keyOf(index);
-  std::lock_guard lock(cache_.mutex());
-  if (CachedChunk* chunk = cache_.find(k)) {
-    const std::size_t i = cache_.slotOf(index, k);
+  return storedCellIn(cache_, index, out);
+}
+
+// The vehicle's own row only: another vehicle's data would make what this vehicle writes depend
+// on what the other had committed (and this server had read) when the cell entered the window.
+// A key only others hold is read like any (ownChunk() finds nothing): a miss until then and a
+// confirmed absence after both leave the cell to its base plane, so timing changes no label.
+bool MapKeeper::storedCellIn(ChunkCache& cache, const CellIndex& index, TerrainCell& out) {
+  const ChunkKey k = cache.keyOf(index);
+  std::lock_guard lock(cache.mutex());
+  if (CachedChunk* chunk = cache.find(k)) {
+    const std::size_t i = cache.slotOf(index, k);
     // Only an observed cell is a prior. A stored chunk also holds the cells no window ever
     // covered (zeros) and those a window covered without a point (that window's base plane):
     // taken, they replaced the new window's own base plane, and whether they were in the cache
@@ -161,7 +171,7 @@ bool MapKeeper::storedCell(const CellIndex& index, TerrainCell& out) {
     }
     if (chunk->loaded) return false;
   }
-  if (cache_.storedKeys().count(k)) prior_misses_.fetch_add(1, std::memory_order_relaxed);
+  if (cache.storedKeys().count(k)) prior_misses_.fetch_add(1, std::memory_order_relaxed);
   return false;
 }
 
@@ -211,7 +221,9 @@ void MapKeeper::run() {
     double half = 0.0;
     // Every further vehicle that has scanned: where it is, its window, where it last read ahead.
     struct Spot {
-      FleetLink* link;
+      FleetLink* link;  // compared only, never dereferenced outside fleet_mutex_
+      std::shared_ptr<ChunkCache> cache;
+      std::string vehicle;
       Eigen::Vector2d at;
       double half;
       Eigen::Vector2d last_prefetch;
@@ -225,20 +237,21 @@ void MapKeeper::run() {
       half = window_half_;
       for (const auto& link : fleet_)
         if (link->any_scan)
-          spots.push_back({link.get(), link->vehicle, link->window_half, link->last_prefetch});
+          spots.push_back({link.get(), link->cache, link->id, link->vehicle,
+                           link->window_half, link->last_prefetch});
     }
     std::vector<Eigen::Vector2d> everyone;
     if (moving) everyone.push_back(at);
     for (const Spot& spot : spots) everyone.push_back(spot.at);
     try {
       if (moving && (at - last_prefetch).norm() >= 0.5 * chunk_m) {
-        prefetch(at, half);
+        prefetch(cache_, "", at, half);
         last_prefetch = at;
       }
       bool prefetched = false;
       for (Spot& spot : spots) {
         if ((spot.at - spot.last_prefetch).norm() < 0.5 * chunk_m) continue;
-        prefetch(spot.at, spot.half);
+        prefetch(*spot.cache, spot.vehicle, spot.at, spot.half);
         spot.last_prefetch = spot.at;
         prefetched = true;
       }
@@ -279,36 +292,39 @@ void MapKeeper::run() {
   }
 }
 
-void MapKeeper::loadChunks(const ChunkKey& lo, const ChunkKey& hi) {
+void MapKeeper::loadChunks(ChunkCache& cache, const std::string& vehicle, const ChunkKey& lo,
+                           const ChunkKey& hi) {
   std::vector<ChunkKey> wanted;
   {
-    std::lock_guard lock(cache_.mutex());
+    std::lock_guard lock(cache.mutex());
     for (std::int64_t cx = lo.cx; cx <= hi.cx; ++cx)
       for (std::int64_t cy = lo.cy; cy <= hi.cy; ++cy) {
         const ChunkKey k{cx, cy};
-        if (!cache_.storedKeys().count(k)) continue;
-        const CachedChunk* c = cache_.find(k);
+        if (!cache.storedKeys().count(k)) continue;
+        const CachedChunk* c = cache.find(k);
         if (c == nullptr || !c->loaded) wanted.push_back(k);
       }
   }
   for (const ChunkKey& k : wanted) {
-    const auto stored = store_.chunk(k);  // outside the lock: the ingest thread never waits on I/O
-    std::lock_guard lock(cache_.mutex());
+    // Outside the lock: the ingest thread never waits on I/O. The vehicle's own row only.
+    const auto stored = store_.ownChunk(k, vehicle);
+    std::lock_guard lock(cache.mutex());
     if (stored) {
-      cache_.merge(*stored);
-    } else if (CachedChunk* c = cache_.find(k)) {
-      c->loaded = true;
+      cache.merge(*stored);
+    } else {
+      cache.get(k).loaded = true;  // nothing of its own there: known, not a miss
     }
   }
 }
 
-void MapKeeper::prefetch(const Eigen::Vector2d& at, double half) {
+void MapKeeper::prefetch(ChunkCache& cache, const std::string& vehicle, const Eigen::Vector2d& at,
+                         double half) {
   const auto layout = currentLayout();
   if (!layout) return;
   if (half <= 0.0) half = 0.5 * mapper_.config().grid.size_m;
   const double reach = half + options_.prefetch_margin_m;
   const TerrainLattice& l = layout->lattice;
-  loadChunks(cache_.keyOf(l.cellOf(at.x() - reach, at.y() - reach)),
+  loadChunks(cache, vehicle, cache.keyOf(l.cellOf(at.x() - reach, at.y() - reach)),
              cache_.keyOf(l.cellOf(at.x() + reach, at.y() + reach)));
 }
 
@@ -440,9 +456,8 @@ std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::V
   return mapper_.octree().clearBox(min, max);
 }
 
-// Other servers' commits: new keys, and fresh (fused) copies of the clean chunks held here. Reads
-// happen outside the cache lock; a chunk changed meanwhile (dirty, or a new version) keeps its
-// own cells.
+// Other servers' commits: new keys, and the readers' decoded copies dropped (they are fused over
+// every writer's rows). The vehicles' caches hold their own rows only: nothing to re-read there.
 void MapKeeper::refreshFromStore() {
   if (!currentLayout()) {
     // Another server wrote the first layout since this one started: its readers adopt it. The
@@ -459,37 +474,27 @@ void MapKeeper::refreshFromStore() {
   }
   const std::vector<ChunkKey> chunk_keys = store_.chunkKeys();
   const std::vector<RegionKey> region_keys = store_.regionKeys();
-  std::vector<std::pair<ChunkKey, std::uint64_t>> clean;
   {
     std::lock_guard lock(cache_.mutex());
     for (const ChunkKey& k : chunk_keys) cache_.storedKeys().insert(k);
-    for (const auto& [k, c] : cache_.chunks())
-      if (!c.dirty && c.loaded && cache_.storedKeys().count(k)) clean.emplace_back(k, c.version);
   }
   {
     std::lock_guard work(work_mutex_);
     std::lock_guard regions(regions_mutex_);
     for (const RegionKey& k : region_keys) stored_regions_.insert(k);
   }
-  std::uint64_t replaced = 0;
-  for (const auto& [k, version] : clean) {
-    const auto stored = store_.chunk(k);
-    if (!stored) continue;
-    std::lock_guard lock(cache_.mutex());
-    CachedChunk* c = cache_.find(k);
-    if (c == nullptr || c->dirty || c->version != version ||
-        stored->cells.size() != c->cells.size())
-      continue;
-    c->cells = stored->cells;
-    c->have.assign(c->cells.size(), 1);
-    c->updated_s = stored->updated_s;
-    ++replaced;
-  }
   // Other servers' commits may have changed any chunk the readers hold: they read it again.
   read_cache_.clear();
   std::lock_guard lock(status_mutex_);
   status_.refreshes += 1;
-  status_.chunks_refreshed += replaced;
+}
+
+std::vector<MapKeeper::VehicleRows> MapKeeper::everyCache() {
+  std::vector<VehicleRows> out;
+  out.push_back({own_, ""});
+  for (const auto& link : fleet_) out.push_back({link->cache, link->id});
+  for (const auto& [id, cache] : retired_) out.push_back({cache, id});
+  return out;
 }
 
 // Regions moved out of the live tree free their nodes, but glibc keeps freed pages in its arenas
@@ -506,9 +511,8 @@ bool MapKeeper::checkpointNow() { return checkpoint(false); }
 
 // The window's cells, except those the vehicle has left since this copy (their departure values,
 // already in the cache, are newer than the copy).
-void MapKeeper::putWindow(const TerrainView& view, const TerrainLattice& l,
-                          const Eigen::Vector2d& p, double half, double now,
-                          const std::vector<const TerrainView*>& before) {
+void MapKeeper::putWindow(ChunkCache& cache, const TerrainView& view, const TerrainLattice& l,
+                          const Eigen::Vector2d& p, double half, double now) {
   const GridSnapshot& g = view.grid;
   for (int r = 0; r < g.cells; ++r) {
     for (int c = 0; c < g.cells; ++c) {
@@ -517,17 +521,7 @@ void MapKeeper::putWindow(const TerrainView& view, const TerrainLattice& l,
       const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
       const TerrainCell cell{g.height[i], g.confidence[i], g.observed.empty() ? 1.f : g.observed[i],
                              g.obstacles.empty() ? 0.f : g.obstacles[i]};
-      // Where windows overlap, the readers' rule (server/fleet_terrain.hpp): the higher
-      // confidence wins, equal ones the earlier window's (already put).
-      bool beaten = false;
-      for (const TerrainView* other : before) {
-        int orow = 0, ocol = 0;
-        if (!other->grid.cellOf(centre.x(), centre.y(), orow, ocol)) continue;
-        const std::size_t k = static_cast<std::size_t>(orow) * other->grid.cells + ocol;
-        if (!(cell.confidence > other->grid.confidence[k])) beaten = true;
-      }
-      if (beaten) continue;
-      cache_.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
+      cache.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
     }
   }
 }
@@ -544,20 +538,24 @@ bool MapKeeper::checkpoint(bool final) {
     std::lock_guard lock(cache_.mutex());
     scan = last_scan_;
   }
-  // The further vehicles' windows (their mappers outlive their links: detach() comes first).
+  // The further vehicles' windows (their mappers outlive their links: detach() comes first), and
+  // every vehicle's cache (detached ones' too: their rows not committed yet).
   struct Window {
+    std::shared_ptr<ChunkCache> cache;
     std::shared_ptr<const TerrainView> view;
     Eigen::Vector2d position;
     double half;
   };
   std::vector<Window> fleet_windows;
+  std::vector<VehicleRows> caches;
   {
     std::lock_guard fleet(fleet_mutex_);
+    caches = everyCache();
     for (const auto& link : fleet_) {
       auto v = link->mapper().terrain();
       if (!v->grid.initialized) continue;
       std::lock_guard lock(cache_.mutex());
-      fleet_windows.push_back({std::move(v), link->window_position, link->window_half});
+      fleet_windows.push_back({link->cache, std::move(v), link->window_position, link->window_half});
     }
   }
   const GridSnapshot& g = view->grid;
@@ -587,35 +585,31 @@ bool MapKeeper::checkpoint(bool final) {
     status_.last_error = error;
     return false;
   }
-  // The live window over the cache, except cells the vehicle has left since this copy (their
-  // departure values are newer than the copy).
-  std::vector<ChunkKey> partial;
-  if (layout_ && (g.initialized || !fleet_windows.empty())) {
+  // Each live window over its own vehicle's cache, except cells the vehicle has left since this
+  // copy (their departure values are newer than the copy).
+  std::vector<std::pair<std::size_t, ChunkKey>> partial;  // (index in caches, key)
+  if (layout_) {
     const double now = nowSeconds();
     std::lock_guard lock(cache_.mutex());
-    std::vector<const TerrainView*> before;
-    if (g.initialized) {
-      putWindow(*view, layout_->lattice, window_position_,
-                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now, before);
-      before.push_back(view.get());
-    }
-    for (const Window& w : fleet_windows) {
-      putWindow(*w.view, layout_->lattice, w.position,
-                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now, before);
-      before.push_back(w.view.get());
-    }
-    for (auto& [k, chunk] : cache_.chunks())
-      if (chunk.dirty && !chunk.loaded) partial.push_back(k);
+    if (g.initialized)
+      putWindow(cache_, *view, layout_->lattice, window_position_,
+                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now);
+    for (const Window& w : fleet_windows)
+      putWindow(*w.cache, *w.view, layout_->lattice, w.position,
+                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now);
+    for (std::size_t i = 0; i < caches.size(); ++i)
+      for (auto& [k, chunk] : caches[i].cache->chunks())
+        if (chunk.dirty && !chunk.loaded) partial.emplace_back(i, k);
   }
-  // A partial chunk needs the stored one under it before it may be written.
+  // A partial chunk needs the vehicle's stored row under it before it may be written.
   bool read_failed = false;
   try {
-    for (const ChunkKey& k : partial) {
-      const auto stored = store_.chunk(k);
+    for (const auto& [i, k] : partial) {
+      const auto stored = store_.ownChunk(k, caches[i].vehicle);
       std::lock_guard lock(cache_.mutex());
       if (stored) {
-        cache_.merge(*stored);
-      } else if (CachedChunk* c = cache_.find(k)) {
+        caches[i].cache->merge(*stored);
+      } else if (CachedChunk* c = caches[i].cache->find(k)) {
         c->loaded = true;
       }
     }
@@ -625,14 +619,22 @@ bool MapKeeper::checkpoint(bool final) {
     status_.read_errors += 1;
     status_.last_error = e.what();
   }
-  std::vector<std::pair<ChunkKey, std::uint64_t>> versions;
+  struct Written {
+    std::size_t cache;
+    ChunkKey key;
+    std::uint64_t version;
+  };
+  std::vector<Written> written;
+  std::vector<ChunkKey> written_keys;
   {
     std::lock_guard lock(cache_.mutex());
-    for (auto& [k, chunk] : cache_.chunks()) {
-      if (!chunk.dirty || !chunk.loaded) continue;
-      batch.chunks.push_back({k, chunk.updated_s, chunk.cells});
-      versions.emplace_back(k, chunk.version);
-    }
+    for (std::size_t i = 0; i < caches.size(); ++i)
+      for (auto& [k, chunk] : caches[i].cache->chunks()) {
+        if (!chunk.dirty || !chunk.loaded) continue;
+        batch.chunks.push_back({k, chunk.updated_s, chunk.cells, caches[i].vehicle});
+        written.push_back({i, k, chunk.version});
+        written_keys.push_back(k);
+      }
   }
   try {
     if (any) maintainRegions(at, &batch);
@@ -656,13 +658,23 @@ bool MapKeeper::checkpoint(bool final) {
   const double ms = msSince(start);
   if (ok) {
     if (batch.layout) layout_written_ = true;
-    read_cache_.dropWritten(versions);
+    read_cache_.dropWritten(written_keys);
     {
       std::lock_guard lock(cache_.mutex());
-      for (const auto& [k, version] : versions) {
-        CachedChunk* c = cache_.find(k);
-        if (c && c->version == version) c->dirty = false;
-        cache_.storedKeys().insert(k);
+      for (const Written& w : written) {
+        CachedChunk* c = caches[w.cache].cache->find(w.key);
+        if (c && c->version == w.version) c->dirty = false;
+        cache_.storedKeys().insert(w.key);
+      }
+    }
+    {
+      // A detached vehicle whose rows are all committed is forgotten.
+      std::lock_guard fleet(fleet_mutex_);
+      std::lock_guard lock(cache_.mutex());
+      for (auto it = retired_.begin(); it != retired_.end();) {
+        bool dirty = false;
+        for (const auto& [k, c] : it->second->chunks()) dirty |= c.dirty;
+        it = dirty ? std::next(it) : retired_.erase(it);
       }
     }
     std::lock_guard regions(regions_mutex_);
@@ -691,8 +703,10 @@ bool MapKeeper::checkpoint(bool final) {
   std::size_t backlog = 0, cached = 0;
   {
     std::lock_guard lock(cache_.mutex());
-    cached = cache_.chunks().size();
-    for (const auto& [k, c] : cache_.chunks()) backlog += c.dirty;
+    for (const VehicleRows& v : caches) {
+      cached += v.cache->chunks().size();
+      for (const auto& [k, c] : v.cache->chunks()) backlog += c.dirty;
+    }
   }
   std::lock_guard lock(status_mutex_);
   status_.backlog_chunks = backlog;
@@ -723,6 +737,8 @@ void MapKeeper::trimBacklog(const std::vector<Eigen::Vector2d>& at) {
   const TerrainLattice& l = layout->lattice;
   const double n = options_.chunk_cells * l.resolution;
   double half = 0.5 * mapper_.config().grid.size_m;
+  std::lock_guard fleet(fleet_mutex_);
+  const std::vector<VehicleRows> caches = everyCache();
   std::lock_guard lock(cache_.mutex());
   if (window_half_ > 0.0) half = window_half_;
   const double keep = half + 3.0 * options_.prefetch_margin_m + n;
@@ -734,22 +750,29 @@ void MapKeeper::trimBacklog(const std::vector<Eigen::Vector2d>& at) {
       nearest = std::min(nearest, std::max(std::abs(cx - p.x()), std::abs(cy - p.y())));
     return nearest;
   };
-  auto& chunks = cache_.chunks();
-  std::vector<std::pair<double, ChunkKey>> dirty;
-  for (auto it = chunks.begin(); it != chunks.end();) {
-    const double d = distance(it->first);
-    if (!it->second.dirty && d > keep) {
-      it = chunks.erase(it);
-      continue;
+  struct Dirty {
+    double distance;
+    std::size_t cache;
+    ChunkKey key;
+  };
+  std::vector<Dirty> dirty;
+  for (std::size_t i = 0; i < caches.size(); ++i) {
+    auto& chunks = caches[i].cache->chunks();
+    for (auto it = chunks.begin(); it != chunks.end();) {
+      const double d = distance(it->first);
+      if (!it->second.dirty && d > keep) {
+        it = chunks.erase(it);
+        continue;
+      }
+      if (it->second.dirty) dirty.push_back({d, i, it->first});
+      ++it;
     }
-    if (it->second.dirty) dirty.emplace_back(d, it->first);
-    ++it;
   }
   if (dirty.size() <= options_.max_backlog_chunks) return;
   std::sort(dirty.begin(), dirty.end(),
-            [](const auto& a, const auto& b) { return a.first > b.first; });
+            [](const Dirty& a, const Dirty& b) { return a.distance > b.distance; });
   const std::size_t drop = dirty.size() - options_.max_backlog_chunks;
-  for (std::size_t i = 0; i < drop; ++i) chunks.erase(dirty[i].second);
+  for (std::size_t i = 0; i < drop; ++i) caches[dirty[i].cache].cache->chunks().erase(dirty[i].key);
   std::lock_guard s(status_mutex_);
   status_.chunks_dropped += drop;
 }
@@ -796,8 +819,10 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   }
   layout_written_ = false;
   {
+    std::lock_guard fleet(fleet_mutex_);
     std::lock_guard lock(cache_.mutex());
-    cache_.chunks().clear();
+    for (const VehicleRows& v : everyCache()) v.cache->chunks().clear();
+    retired_.clear();
     cache_.storedKeys().clear();
   }
   read_cache_.clear();
@@ -853,23 +878,116 @@ bool MapKeeper::cellAt(double x, double y, TerrainCell& out, bool* from_live) {
   if (!layout) return false;
   const TerrainLattice l = layout->lattice;
   const CellIndex i = l.cellOf(x, y);
-  const ChunkKey k = cache_.keyOf(i);
+  std::vector<ChunkKey> keys{cache_.keyOf(i)};
+  bool found = false;
+  mapChunks(keys, [&](const TerrainChunk& c, const std::vector<std::uint8_t>* known) {
+    const std::size_t s = cache_.slotOf(i, c.key);
+    if (known && !(*known)[s]) return;
+    out = c.cells[s];
+    found = true;
+  });
+  return found;
+}
+
+void MapKeeper::mapChunks(
+    std::vector<ChunkKey>& keys,
+    const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use) {
+  // Rows not committed yet: a copy of every vehicle's dirty chunk of these keys (the rest of its
+  // rows is what the store holds).
+  struct Pending {
+    std::string vehicle;
+    CachedChunk chunk;
+  };
+  std::map<ChunkKey, std::vector<Pending>> pending;
+  std::vector<ChunkKey> committed;
+  std::set<ChunkKey> stored;  // of the pending keys, those the store holds a row of
   {
+    std::lock_guard fleet(fleet_mutex_);
+    const std::vector<VehicleRows> caches = everyCache();
     std::lock_guard lock(cache_.mutex());
-    if (CachedChunk* chunk = cache_.find(k)) {
-      const std::size_t s = cache_.slotOf(i, k);
-      if (chunk->have[s]) {
-        out = chunk->cells[s];
-        return true;
-      }
-      if (chunk->loaded) return false;
+    for (const VehicleRows& v : caches) {
+      if (v.cache->chunks().empty()) continue;
+      for (const ChunkKey& k : keys)
+        if (const CachedChunk* c = v.cache->find(k); c && c->dirty)
+          pending[k].push_back({v.vehicle, *c});
     }
-    if (!cache_.storedKeys().count(k)) return false;
+    for (const ChunkKey& k : keys) {
+      if (!cache_.storedKeys().count(k)) continue;
+      if (pending.count(k)) {
+        stored.insert(k);
+      } else {
+        committed.push_back(k);
+      }
+    }
   }
-  const auto stored = storedChunk(k);
-  if (!stored) return false;
-  out = stored->cells[cache_.slotOf(i, k)];
-  return true;
+  if (!committed.empty()) {
+    std::set<ChunkKey> delivered;
+    try {
+      storedChunks(committed, [&](const TerrainChunk& c) {
+        delivered.insert(c.key);
+        use(c, nullptr);
+      });
+    } catch (const StoreError&) {
+      // The store unreachable: what the vehicles' caches hold of these keys (their own rows,
+      // committed before), fused; anything else fails the read.
+      std::map<ChunkKey, std::vector<Pending>> held;
+      {
+        std::lock_guard fleet(fleet_mutex_);
+        const std::vector<VehicleRows> caches = everyCache();
+        std::lock_guard lock(cache_.mutex());
+        for (const ChunkKey& k : committed) {
+          if (delivered.count(k)) continue;
+          for (const VehicleRows& v : caches)
+            if (const CachedChunk* c = v.cache->find(k); c && c->loaded)
+              held[k].push_back({v.vehicle, *c});
+          if (!held.count(k)) throw;
+        }
+      }
+      for (auto& [k, mine] : held) pending[k] = std::move(mine);
+    }
+  }
+  const std::size_t n = static_cast<std::size_t>(cache_.chunkCells()) * cache_.chunkCells();
+  for (auto& [k, mine] : pending) {
+    std::vector<WriterChunk> rows;
+    try {
+      if (stored.count(k)) rows = store_.chunkRows(k);
+    } catch (const StoreError&) {
+      // The store unreachable: the rows in memory alone (other vehicles' rows unknown until it
+      // is back), so a place the window left during an outage is still answered.
+      rows.clear();
+    }
+    // Only rows in memory: the cells some vehicle's cache knows (as the store would after the
+    // commit: the rest of the chunk is unknown, not zero height).
+    std::vector<std::uint8_t> known;
+    const bool memory_only = rows.empty();
+    if (memory_only) known.assign(n, 0);
+    for (Pending& p : mine) {
+      const std::string name = store_.rowName(p.vehicle);
+      auto row = std::find_if(rows.begin(), rows.end(),
+                              [&](const WriterChunk& w) { return w.writer == name; });
+      if (row == rows.end()) {
+        rows.push_back({name, TerrainChunk{k, 0.0, std::vector<TerrainCell>(n), p.vehicle}});
+        row = rows.end() - 1;
+      }
+      TerrainChunk& own = row->chunk;
+      if (own.cells.size() != n) own.cells.assign(n, TerrainCell{});
+      const CachedChunk& c = p.chunk;
+      for (std::size_t i = 0; i < n && i < c.cells.size(); ++i) {
+        // Loaded: the cache holds the whole row. Else its cells over the stored row, by
+        // ChunkCache::merge's rule (an observed stored cell is not replaced by an unobserved one).
+        const bool take = c.loaded || (c.have[i] && !(own.cells[i].observed > 0.f &&
+                                                      !(c.cells[i].observed > 0.f)));
+        if (take) own.cells[i] = c.cells[i];
+        if (memory_only && c.have[i]) known[i] = 1;
+      }
+      own.updated_s = std::max(own.updated_s, c.updated_s);
+    }
+    if (rows.size() == 1) {
+      use(rows.front().chunk, memory_only ? &known : nullptr);
+    } else {
+      use(fuseWriterChunks(std::move(rows)), memory_only ? &known : nullptr);
+    }
+  }
 }
 
 std::shared_ptr<const TerrainChunk> MapKeeper::storedChunk(const ChunkKey& k) {
@@ -976,33 +1094,36 @@ TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double
         have[k] = 1;
       }
   };
-  std::vector<ChunkKey> from_store;
+  // Chunks some row may hold: every key of the box, or for a huge box over a small map the keys
+  // that exist.
+  std::vector<ChunkKey> wanted;
   {
+    std::lock_guard fleet(fleet_mutex_);
+    const std::vector<VehicleRows> caches = everyCache();
     std::lock_guard lock(cache_.mutex());
-    auto visit = [&](const ChunkKey& key) {
-      if (const CachedChunk* c = cache_.find(key)) {
-        fill(key, c->cells, &c->have);
-        if (c->loaded) return;
-      }
-      if (cache_.storedKeys().count(key)) from_store.push_back(key);
-    };
+    std::size_t held = cache_.storedKeys().size();
+    for (const VehicleRows& v : caches) held += v.cache->chunks().size();
     const double box_chunks =
         static_cast<double>(khi.cx - klo.cx + 1) * static_cast<double>(khi.cy - klo.cy + 1);
-    if (box_chunks <=
-        4.0 * static_cast<double>(cache_.chunks().size() + cache_.storedKeys().size())) {
+    auto inBox = [&](const ChunkKey& k) {
+      return k.cx >= klo.cx && k.cx <= khi.cx && k.cy >= klo.cy && k.cy <= khi.cy;
+    };
+    if (box_chunks <= 4.0 * static_cast<double>(held)) {
       for (std::int64_t cx = klo.cx; cx <= khi.cx; ++cx)
-        for (std::int64_t cy = klo.cy; cy <= khi.cy; ++cy) visit({cx, cy});
-    } else {  // a huge box over a small map: walk what exists instead
-      std::vector<ChunkKey> keys;
-      for (const auto& [k, c] : cache_.chunks()) keys.push_back(k);
+        for (std::int64_t cy = klo.cy; cy <= khi.cy; ++cy) wanted.push_back({cx, cy});
+    } else {
+      std::set<ChunkKey> keys;
+      for (const VehicleRows& v : caches)
+        for (const auto& [k, c] : v.cache->chunks())
+          if (c.dirty && inBox(k)) keys.insert(k);
       for (const ChunkKey& k : cache_.storedKeys())
-        if (!cache_.find(k)) keys.push_back(k);
-      for (const ChunkKey& k : keys)
-        if (k.cx >= klo.cx && k.cx <= khi.cx && k.cy >= klo.cy && k.cy <= khi.cy) visit(k);
+        if (inBox(k)) keys.insert(k);
+      wanted.assign(keys.begin(), keys.end());
     }
   }
-  if (!from_store.empty())
-    storedChunks(from_store, [&](const TerrainChunk& c) { fill(c.key, c.cells, nullptr); });
+  mapChunks(wanted, [&](const TerrainChunk& c, const std::vector<std::uint8_t>* known) {
+    fill(c.key, c.cells, known);
+  });
   for (std::size_t k = 0; k < total; ++k) out.known[k] = have[k] && knownCell(out.cells[k]);
   return out;
 }
@@ -1090,21 +1211,9 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
       have[k] = 1;
     }
   };
-  std::vector<ChunkKey> from_store;
-  {
-    std::lock_guard lock(cache_.mutex());
-    for (std::size_t group = 0; group < group_key.size(); ++group) {
-      const ChunkKey& key = group_key[group];
-      if (const CachedChunk* c = cache_.find(key)) {
-        fill(group, c->cells, &c->have);
-        if (c->loaded) continue;
-      }
-      if (cache_.storedKeys().count(key)) from_store.push_back(key);
-    }
-  }
-  if (!from_store.empty())
-    storedChunks(from_store,
-                 [&](const TerrainChunk& c) { fill(group_of.at(c.key), c.cells, nullptr); });
+  mapChunks(group_key, [&](const TerrainChunk& c, const std::vector<std::uint8_t>* known) {
+    fill(group_of.at(c.key), c.cells, known);
+  });
   return out;
 }
 
@@ -1137,8 +1246,12 @@ std::optional<MapBounds> MapKeeper::bounds() {
         l.corner.y() + static_cast<double>(hi.cy + 1) * m);
   };
   {
+    std::lock_guard fleet(fleet_mutex_);
+    const std::vector<VehicleRows> caches = everyCache();
     std::lock_guard lock(cache_.mutex());
-    for (const auto& [k, c] : cache_.chunks()) addChunk(k, k);
+    for (const VehicleRows& v : caches)
+      for (const auto& [k, c] : v.cache->chunks())
+        if (c.dirty) addChunk(k, k);  // the rest is in the store's extent
   }
   const StoreExtent e = status().extent;
   if (e.chunks > 0) addChunk(e.chunk_min, e.chunk_max);

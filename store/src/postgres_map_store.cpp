@@ -9,6 +9,7 @@
 #include <cstring>
 #include <map>
 #include <set>
+#include <type_traits>
 
 #include "terragrid/store/writer_fusion.hpp"
 
@@ -199,6 +200,65 @@ class Transaction {
   bool done_ = false;
 };
 
+// The keys of a table's rows (chunks or regions: columns x, y), each once however many writers
+// keep it.
+template <class Key>
+std::vector<Key> distinctKeys(PGconn* conn, const std::string& location, const std::string& table,
+                              const std::string& x, const std::string& y) {
+  Result r = run(conn, location, ("SELECT DISTINCT " + x + ", " + y + " FROM " + table).c_str(),
+                 nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list " + table);
+  std::vector<Key> out;
+  for (int i = 0; i < PQntuples(r.get()); ++i)
+    out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
+  return out;
+}
+
+// How many keys a table holds and their range: {count, min x, max x, min y, max y}.
+std::array<std::int64_t, 5> keyRange(PGconn* conn, const std::string& location,
+                                     const std::string& table, const std::string& x,
+                                     const std::string& y) {
+  // Keys, not rows: a chunk two writers keep is one chunk of the map.
+  const std::string sql = "SELECT count(*)::bigint, coalesce(min(" + x + "), 0), coalesce(max(" +
+                          x + "), 0), coalesce(min(" + y + "), 0), coalesce(max(" + y +
+                          "), 0) FROM (SELECT DISTINCT " + x + ", " + y + " FROM " + table + ") k";
+  Result r = run(conn, location, sql.c_str(), nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead,
+                 "cannot read the extent");
+  std::array<std::int64_t, 5> out{};
+  for (int i = 0; i < 5; ++i) out[static_cast<std::size_t>(i)] = getInt8(r.get(), 0, i);
+  return out;
+}
+
+// Grows a kept key range [lo, hi] (holding `n` keys) by `add_n` keys in [add_lo, add_hi].
+template <class Key>
+void growRange(std::size_t& n, Key& lo, Key& hi, std::size_t add_n, const Key& add_lo,
+               const Key& add_hi) {
+  if (add_n == 0) return;
+  const bool first = n == 0;
+  auto lower = [](auto a, auto b) { return a < b ? a : b; };
+  auto upper = [](auto a, auto b) { return a < b ? b : a; };
+  if constexpr (std::is_same_v<Key, ChunkKey>) {
+    lo = first ? add_lo : ChunkKey{lower(lo.cx, add_lo.cx), lower(lo.cy, add_lo.cy)};
+    hi = first ? add_hi : ChunkKey{upper(hi.cx, add_hi.cx), upper(hi.cy, add_hi.cy)};
+  } else {
+    lo = first ? add_lo : RegionKey{lower(lo.rx, add_lo.rx), lower(lo.ry, add_lo.ry)};
+    hi = first ? add_hi : RegionKey{upper(hi.rx, add_hi.rx), upper(hi.ry, add_hi.ry)};
+  }
+  n += add_n;
+}
+
+// The key range kept in an extent: {count, min x, max x, min y, max y}.
+template <class Key>
+void setRange(std::size_t& n, Key& lo, Key& hi, const std::array<std::int64_t, 5>& r) {
+  n = static_cast<std::size_t>(r[0]);
+  lo = {r[1], r[3]};
+  hi = {r[2], r[4]};
+}
+// Grows a kept range [lo, hi] (holding `n` keys) by one new key (SqliteMapStore's rule).
+template <class Key>
+void growRange(std::size_t& n, Key& lo, Key& hi, const Key& k) {
+  growRange(n, lo, hi, 1, k, k);
+}
+
 // The rows one checkpoint writes into one table (terrain_chunk or obstacle_region): one upsert
 // per row (INSERT … ON CONFLICT (key, writer) DO UPDATE), sent in libpq's pipeline mode, so a
 // checkpoint of a window's ~150 chunks waits for the database once per kRowsPerSync rows instead
@@ -210,13 +270,13 @@ class Upsert {
     const char* name;
     Oid type;  // kInt8, kFloat8 or kBytea
   };
-  Upsert(const std::string& table, const std::vector<Column>& columns, const std::string& writer)
-      : sql_(statement(table, columns)), writer_(writer) {}
+  explicit Upsert(const std::string& table, const std::vector<Column>& columns)
+      : sql_(statement(table, columns)) {}
 
-  // A row: its key, then its other columns in order with value().
-  Upsert& row(std::int64_t a, std::int64_t b) {
+  // A row: its key and writer, then its other columns in order with value().
+  Upsert& row(std::int64_t a, std::int64_t b, const std::string& writer) {
     rows_.emplace_back();
-    rows_.back().int8(a).int8(b).text(writer_);
+    rows_.back().int8(a).int8(b).text(writer);
     return *this;
   }
   Upsert& value(double v) {
@@ -229,8 +289,11 @@ class Upsert {
   }
 
   // Runs the rows inside the caller's transaction; throws StoreError (`what`) at the first
-  // failing row (the caller's transaction then rolls every row back).
-  void run(PGconn* conn, const std::string& location, const std::string& what) {
+  // failing row (the caller's transaction then rolls every row back). `fresh` (one per row): the
+  // row made a key that no writer had before (inserted, no other writer's row at its key).
+  void run(PGconn* conn, const std::string& location, const std::string& what,
+           std::vector<std::uint8_t>& fresh) {
+    fresh.clear();
     if (rows_.empty()) return;
     if (PQenterPipelineMode(conn) != 1) fail(conn, location, what, nullptr);
     std::string error;
@@ -247,7 +310,7 @@ class Upsert {
         error = trimmed(PQerrorMessage(conn));
         break;
       }
-      drain(conn, error, kind);
+      drain(conn, error, kind, fresh);
     }
     // Pipeline mode ends only with every result read; a broken connection has none left.
     if (PQpipelineStatus(conn) != PQ_PIPELINE_OFF && PQexitPipelineMode(conn) != 1 && error.empty())
@@ -260,7 +323,8 @@ class Upsert {
   static constexpr std::size_t kRowsPerSync = 64;
 
   // Reads the results up to the sync, keeping the first error (later rows come back aborted).
-  static void drain(PGconn* conn, std::string& error, StoreError::Kind& kind) {
+  static void drain(PGconn* conn, std::string& error, StoreError::Kind& kind,
+                    std::vector<std::uint8_t>& fresh) {
     for (int empty = 0; empty < 2;) {
       Result r(PQgetResult(conn), &PQclear);
       if (!r) {
@@ -272,7 +336,11 @@ class Upsert {
       empty = 0;
       const ExecStatusType status = PQresultStatus(r.get());
       if (status == PGRES_PIPELINE_SYNC) return;
-      if (status != PGRES_COMMAND_OK && status != PGRES_PIPELINE_ABORTED && error.empty()) {
+      if (status == PGRES_TUPLES_OK) {
+        fresh.push_back(PQntuples(r.get()) == 1 && PQgetvalue(r.get(), 0, 0)[0] != 0);
+        continue;
+      }
+      if (status != PGRES_PIPELINE_ABORTED && error.empty()) {
         error = trimmed(PQresultErrorMessage(r.get()));
         kind = kindOf(r.get(), StoreError::Kind::kWrite);
       }
@@ -285,7 +353,9 @@ class Upsert {
                      "map store " + location + ": " + what + ": " + trimmed(PQerrorMessage(conn)));
   }
   // INSERT INTO t(k1, k2, writer, v…) VALUES ($1, …) ON CONFLICT (k1, k2, writer) DO UPDATE
-  // SET v = excluded.v, …, writes = t.writes + 1
+  // SET v = excluded.v, …, writes = t.writes + 1 RETURNING <a new key>: inserted (xmax = 0), and
+  // no other writer's row at the key (the statement's snapshot, which holds this transaction's
+  // earlier rows: a second vehicle's row of a key new in this batch is not a new key again).
   static std::string statement(const std::string& table, const std::vector<Column>& columns) {
     std::string names = std::string(columns[0].name) + ", " + columns[1].name + ", writer";
     std::string values = "$1, $2, $3", updates;
@@ -296,11 +366,12 @@ class Upsert {
     }
     return "INSERT INTO " + table + "(" + names + ") VALUES (" + values + ") ON CONFLICT (" +
            columns[0].name + ", " + columns[1].name + ", writer) DO UPDATE SET " + updates +
-           "writes = " + table + ".writes + 1";
+           "writes = " + table + ".writes + 1 RETURNING (" + table + ".xmax = 0 AND NOT EXISTS " +
+           "(SELECT 1 FROM " + table + " o WHERE o." + columns[0].name + " = $1 AND o." +
+           columns[1].name + " = $2 AND o.writer <> $3))";
   }
 
   std::string sql_;
-  std::string writer_;
   std::vector<Params> rows_;
 };
 
@@ -321,6 +392,11 @@ PostgresMapStore::PostgresMapStore(const std::string& url, const std::string& wr
   Connection& w = ready(*writer_conn_, StoreError::Kind::kOpen);
   checkSchema(w);
   if (auto l = readLayout(w)) chunk_cells_ = l->chunk_cells;
+  // Once; write() and the key listings keep it from here on.
+  setRange(extent_.chunks, extent_.chunk_min, extent_.chunk_max,
+           keyRange(w.conn, location_, "terrain_chunk", "cx", "cy"));
+  setRange(extent_.regions, extent_.region_min, extent_.region_max,
+           keyRange(w.conn, location_, "obstacle_region", "rx", "ry"));
 }
 
 PostgresMapStore::~PostgresMapStore() = default;
@@ -493,17 +569,21 @@ void PostgresMapStore::write(const StoreBatch& batch) {
     n = stored ? stored->chunk_cells : 0;
   }
   Upsert chunks("terrain_chunk",
-                {{"cx", kInt8}, {"cy", kInt8}, {"updated", kFloat8}, {"cells", kBytea}}, writer_);
+                {{"cx", kInt8}, {"cy", kInt8}, {"updated", kFloat8}, {"cells", kBytea}});
   for (const TerrainChunk& chunk : batch.chunks) {
     if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
       throw StoreError(kWrite, "map store " + location_ + ": a chunk of " +
                                    std::to_string(chunk.cells.size()) +
                                    " cells does not fit the layout (write the layout first)");
-    chunks.row(chunk.key.cx, chunk.key.cy)
+    chunks.row(chunk.key.cx, chunk.key.cy, rowName(chunk.vehicle))
         .value(chunk.updated_s)
         .value(encodeChunkCells(chunk.cells));
   }
-  chunks.run(conn, location_, "cannot write terrain chunks");
+  std::vector<std::uint8_t> fresh;
+  StoreExtent added;
+  chunks.run(conn, location_, "cannot write terrain chunks", fresh);
+  for (std::size_t i = 0; i < fresh.size() && i < batch.chunks.size(); ++i)
+    if (fresh[i]) growRange(added.chunks, added.chunk_min, added.chunk_max, batch.chunks[i].key);
   Upsert regions("obstacle_region",
                  {{"rx", kInt8},
                   {"ry", kInt8},
@@ -511,16 +591,18 @@ void PostgresMapStore::write(const StoreBatch& batch) {
                   {"ox", kFloat8},
                   {"oy", kFloat8},
                   {"oz", kFloat8},
-                  {"octree", kBytea}},
-                 writer_);
+                  {"octree", kBytea}});
   for (const ObstacleRegion& region : batch.regions)
-    regions.row(region.key.rx, region.key.ry)
+    regions.row(region.key.rx, region.key.ry, writer_)
         .value(region.updated_s)
         .value(region.origin.x())
         .value(region.origin.y())
         .value(region.origin.z())
         .value(region.octree);
-  regions.run(conn, location_, "cannot write obstacle regions");
+  regions.run(conn, location_, "cannot write obstacle regions", fresh);
+  for (std::size_t i = 0; i < fresh.size() && i < batch.regions.size(); ++i)
+    if (fresh[i])
+      growRange(added.regions, added.region_min, added.region_max, batch.regions[i].key);
   // A region cleared on one server is cleared for the fleet: every writer's row goes.
   for (const RegionKey& k : batch.deleted_regions) {
     Params p;
@@ -530,13 +612,31 @@ void PostgresMapStore::write(const StoreBatch& batch) {
   }
   tx.commit(location_);
   if (n > 0) chunk_cells_ = n;
+  // Committed: the kept extent grows by the new keys; a deletion may shrink the regions' range
+  // (those keys are listed again). Other servers' new keys arrive with the next listing.
+  std::optional<std::array<std::int64_t, 5>> regions_now;
+  if (!batch.deleted_regions.empty()) {
+    try {
+      regions_now = keyRange(conn, location_, "obstacle_region", "rx", "ry");
+    } catch (const StoreError&) {
+    }
+  }
+  std::lock_guard extent(extent_mutex_);
+  StoreExtent& e = extent_;
+  growRange(e.chunks, e.chunk_min, e.chunk_max, added.chunks, added.chunk_min, added.chunk_max);
+  if (regions_now) {
+    setRange(e.regions, e.region_min, e.region_max, *regions_now);
+  } else {
+    growRange(e.regions, e.region_min, e.region_max, added.regions, added.region_min,
+              added.region_max);
+  }
 }
 
 namespace {
 
-// Rows (cx, cy, writer, updated, cells) → fused chunks, in key order.
-std::vector<TerrainChunk> fusedChunks(const PGresult* r, int n, const std::string& location) {
-  std::map<ChunkKey, std::vector<WriterChunk>> rows;
+// Rows (cx, cy, writer, updated, cells) as they are.
+std::vector<WriterChunk> chunkRowsOf(const PGresult* r, int n, const std::string& location) {
+  std::vector<WriterChunk> rows;
   for (int i = 0; i < PQntuples(r); ++i) {
     WriterChunk w;
     w.chunk.key = {getInt8(r, i, 0), getInt8(r, i, 1)};
@@ -548,8 +648,15 @@ std::vector<TerrainChunk> fusedChunks(const PGresult* r, int n, const std::strin
                        "map store " + location + ": terrain chunk (" +
                            std::to_string(w.chunk.key.cx) + ", " + std::to_string(w.chunk.key.cy) +
                            ") of writer " + w.writer + " has a bad size");
-    rows[w.chunk.key].push_back(std::move(w));
+    rows.push_back(std::move(w));
   }
+  return rows;
+}
+
+// Rows (cx, cy, writer, updated, cells) → fused chunks, in key order.
+std::vector<TerrainChunk> fusedChunks(const PGresult* r, int n, const std::string& location) {
+  std::map<ChunkKey, std::vector<WriterChunk>> rows;
+  for (WriterChunk& w : chunkRowsOf(r, n, location)) rows[w.chunk.key].push_back(std::move(w));
   std::vector<TerrainChunk> out;
   out.reserve(rows.size());
   for (auto& [key, writers] : rows) out.push_back(fuseWriterChunks(std::move(writers)));
@@ -587,6 +694,40 @@ std::optional<TerrainChunk> PostgresMapStore::chunk(const ChunkKey& key) {
   if (PQntuples(r.get()) == 0) return std::nullopt;
   auto fused = fusedChunks(r.get(), chunkCells(c), location_);
   return std::move(fused.front());
+}
+
+std::string PostgresMapStore::rowName(const std::string& vehicle) const {
+  // '/' is no character of a vehicle ID (server/vehicle_query.cpp): the names cannot collide.
+  return vehicle.empty() ? writer_ : writer_ + "/" + vehicle;
+}
+
+std::optional<TerrainChunk> PostgresMapStore::ownChunk(const ChunkKey& key,
+                                                       const std::string& vehicle) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(key.cx).int8(key.cy).text(rowName(vehicle));
+  Result r = run(c.conn, location_,
+                 "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
+                 "WHERE cx = $1 AND cy = $2 AND writer = $3",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read a terrain chunk");
+  if (PQntuples(r.get()) == 0) return std::nullopt;
+  auto rows = chunkRowsOf(r.get(), chunkCells(c), location_);
+  TerrainChunk out = std::move(rows.front().chunk);
+  out.vehicle = vehicle;
+  return out;
+}
+
+std::vector<WriterChunk> PostgresMapStore::chunkRows(const ChunkKey& key) {
+  std::lock_guard lock(read_mutex_);
+  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+  Params p;
+  p.int8(key.cx).int8(key.cy);
+  Result r = run(c.conn, location_,
+                 "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
+                 "WHERE cx = $1 AND cy = $2",
+                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read a terrain chunk");
+  return chunkRowsOf(r.get(), chunkCells(c), location_);
 }
 
 std::vector<TerrainChunk> PostgresMapStore::chunks(const ChunkKey& min, const ChunkKey& max) {
@@ -628,62 +769,50 @@ std::vector<ObstacleRegion> PostgresMapStore::regions(const RegionKey& min, cons
   return mergedRegions(r.get());
 }
 
-namespace {
 
-// The keys of a table's rows (chunks or regions: columns x, y), each once however many writers
-// keep it.
-template <class Key>
-std::vector<Key> distinctKeys(PGconn* conn, const std::string& location, const std::string& table,
-                              const std::string& x, const std::string& y) {
-  Result r = run(conn, location, ("SELECT DISTINCT " + x + ", " + y + " FROM " + table).c_str(),
-                 nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot list " + table);
-  std::vector<Key> out;
-  for (int i = 0; i < PQntuples(r.get()); ++i)
-    out.push_back({getInt8(r.get(), i, 0), getInt8(r.get(), i, 1)});
-  return out;
-}
-
-// How many keys a table holds and their range: {count, min x, max x, min y, max y}.
-std::array<std::int64_t, 5> keyRange(PGconn* conn, const std::string& location,
-                                     const std::string& table, const std::string& x,
-                                     const std::string& y) {
-  // Keys, not rows: a chunk two writers keep is one chunk of the map.
-  const std::string sql = "SELECT count(*)::bigint, coalesce(min(" + x + "), 0), coalesce(max(" +
-                          x + "), 0), coalesce(min(" + y + "), 0), coalesce(max(" + y +
-                          "), 0) FROM (SELECT DISTINCT " + x + ", " + y + " FROM " + table + ") k";
-  Result r = run(conn, location, sql.c_str(), nullptr, PGRES_TUPLES_OK, StoreError::Kind::kRead,
-                 "cannot read the extent");
-  std::array<std::int64_t, 5> out{};
-  for (int i = 0; i < 5; ++i) out[static_cast<std::size_t>(i)] = getInt8(r.get(), 0, i);
-  return out;
-}
-
-}  // namespace
-
+// A listing sees every server's keys: the kept extent is set from it (between listings it grows
+// by this server's own new keys).
 std::vector<ChunkKey> PostgresMapStore::chunkKeys() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  return distinctKeys<ChunkKey>(c.conn, location_, "terrain_chunk", "cx", "cy");
+  std::vector<ChunkKey> keys;
+  {
+    std::lock_guard lock(read_mutex_);
+    Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+    keys = distinctKeys<ChunkKey>(c.conn, location_, "terrain_chunk", "cx", "cy");
+  }
+  StoreExtent listed;
+  for (const ChunkKey& k : keys) growRange(listed.chunks, listed.chunk_min, listed.chunk_max, k);
+  std::lock_guard extent(extent_mutex_);
+  extent_.chunks = listed.chunks;
+  extent_.chunk_min = listed.chunk_min;
+  extent_.chunk_max = listed.chunk_max;
+  return keys;
 }
 
 std::vector<RegionKey> PostgresMapStore::regionKeys() {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  return distinctKeys<RegionKey>(c.conn, location_, "obstacle_region", "rx", "ry");
+  std::vector<RegionKey> keys;
+  {
+    std::lock_guard lock(read_mutex_);
+    Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
+    keys = distinctKeys<RegionKey>(c.conn, location_, "obstacle_region", "rx", "ry");
+  }
+  StoreExtent listed;
+  for (const RegionKey& k : keys)
+    growRange(listed.regions, listed.region_min, listed.region_max, k);
+  std::lock_guard extent(extent_mutex_);
+  extent_.regions = listed.regions;
+  extent_.region_min = listed.region_min;
+  extent_.region_max = listed.region_max;
+  return keys;
 }
 
 StoreExtent PostgresMapStore::extent() {
+  StoreExtent e;
+  {
+    std::lock_guard extent(extent_mutex_);
+    e = extent_;
+  }
   std::lock_guard lock(read_mutex_);
   Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  StoreExtent e;
-  const auto chunks = keyRange(c.conn, location_, "terrain_chunk", "cx", "cy");
-  e.chunks = static_cast<std::size_t>(chunks[0]);
-  e.chunk_min = {chunks[1], chunks[3]};
-  e.chunk_max = {chunks[2], chunks[4]};
-  const auto regions = keyRange(c.conn, location_, "obstacle_region", "rx", "ry");
-  e.regions = static_cast<std::size_t>(regions[0]);
-  e.region_min = {regions[1], regions[3]};
-  e.region_max = {regions[2], regions[4]};
   Result r = run(c.conn, location_,
                  "SELECT (pg_total_relation_size('terrain_chunk') + "
                  "pg_total_relation_size('obstacle_region') + "
@@ -703,6 +832,8 @@ void PostgresMapStore::clear() {
        StoreError::Kind::kWrite, "cannot clear");
   tx.commit(location_);
   chunk_cells_ = 0;
+  std::lock_guard extent(extent_mutex_);
+  extent_ = StoreExtent{};
 }
 
 }  // namespace terragrid::store

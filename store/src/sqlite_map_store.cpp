@@ -1,5 +1,7 @@
 #include "terragrid/store/sqlite_map_store.hpp"
 
+#include "terragrid/store/writer_fusion.hpp"
+
 #include <fcntl.h>
 #include <sqlite3.h>
 #include <sys/file.h>
@@ -19,9 +21,11 @@ enum Statement {
   kGetMeta,
   kPutMeta,
   kGetChunk,
+  kGetOwnChunk,
   kGetChunks,
   kInsertChunk,
   kUpdateChunk,
+  kKeyRows,
   kGetRegion,
   kGetRegions,
   kInsertRegion,
@@ -39,13 +43,17 @@ const char* const kStatementText[kStatementCount] = {
     "SELECT value FROM meta WHERE key = ?1",
     "INSERT INTO meta(key, value) VALUES (?1, ?2) "
     "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-    "SELECT updated, cells FROM terrain_chunk WHERE cx = ?1 AND cy = ?2",
-    "SELECT cx, cy, updated, cells FROM terrain_chunk "
-    "WHERE cx BETWEEN ?1 AND ?2 AND cy BETWEEN ?3 AND ?4",
-    // Insert, else update: the store learns which keys are new (its extent is kept, not scanned).
-    "INSERT INTO terrain_chunk(cx, cy, updated, cells) VALUES (?1, ?2, ?3, ?4) "
-    "ON CONFLICT(cx, cy) DO NOTHING",
-    "UPDATE terrain_chunk SET updated = ?3, cells = ?4 WHERE cx = ?1 AND cy = ?2",
+    "SELECT writer, updated, cells FROM terrain_chunk WHERE cx = ?1 AND cy = ?2",
+    "SELECT updated, cells FROM terrain_chunk WHERE cx = ?1 AND cy = ?2 AND writer = ?3",
+    // In key order, so a key's rows come together.
+    "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
+    "WHERE cx BETWEEN ?1 AND ?2 AND cy BETWEEN ?3 AND ?4 ORDER BY cx, cy",
+    // Insert, else update: the store learns which rows are new, and of those which keys (its
+    // extent is kept, not scanned).
+    "INSERT INTO terrain_chunk(cx, cy, writer, updated, cells) VALUES (?1, ?2, ?5, ?3, ?4) "
+    "ON CONFLICT(cx, cy, writer) DO NOTHING",
+    "UPDATE terrain_chunk SET updated = ?3, cells = ?4 WHERE cx = ?1 AND cy = ?2 AND writer = ?5",
+    "SELECT count(*) FROM terrain_chunk WHERE cx = ?1 AND cy = ?2",
     "SELECT updated, ox, oy, oz, octree FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry, updated, ox, oy, oz, octree FROM obstacle_region "
     "WHERE rx BETWEEN ?1 AND ?2 AND ry BETWEEN ?3 AND ?4",
@@ -55,7 +63,7 @@ const char* const kStatementText[kStatementCount] = {
     "WHERE rx = ?1 AND ry = ?2",
     "DELETE FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry FROM obstacle_region",
-    "SELECT cx, cy FROM terrain_chunk",
+    "SELECT DISTINCT cx, cy FROM terrain_chunk",
     "BEGIN IMMEDIATE",
     "COMMIT",
     "ROLLBACK",
@@ -64,8 +72,8 @@ const char* const kStatementText[kStatementCount] = {
 const char* const kCreateSchema =
     "CREATE TABLE schema_version(version INTEGER NOT NULL);"
     "CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);"
-    "CREATE TABLE terrain_chunk(cx INTEGER NOT NULL, cy INTEGER NOT NULL, updated REAL NOT NULL,"
-    " cells BLOB NOT NULL, PRIMARY KEY(cx, cy));"
+    "CREATE TABLE terrain_chunk(cx INTEGER NOT NULL, cy INTEGER NOT NULL, writer TEXT NOT NULL,"
+    " updated REAL NOT NULL, cells BLOB NOT NULL, PRIMARY KEY(cx, cy, writer));"
     "CREATE TABLE obstacle_region(rx INTEGER NOT NULL, ry INTEGER NOT NULL,"
     " updated REAL NOT NULL, ox REAL NOT NULL, oy REAL NOT NULL, oz REAL NOT NULL,"
     " octree BLOB NOT NULL, PRIMARY KEY(rx, ry));";
@@ -385,10 +393,14 @@ void SqliteMapStore::write(const StoreBatch& batch) {
         sqlite3_bind_int64(*s, 2, chunk.key.cy);
         sqlite3_bind_double(*s, 3, chunk.updated_s);
         sqlite3_bind_blob(*s, 4, blob.data(), static_cast<int>(blob.size()), SQLITE_STATIC);
+        sqlite3_bind_text(*s, 5, chunk.vehicle.data(), static_cast<int>(chunk.vehicle.size()),
+                          SQLITE_STATIC);
         step(*s, "cannot write a terrain chunk");
         if (which == kInsertChunk && sqlite3_changes(db) == 1) {
-          grow(added.chunks, added.chunk_min, added.chunk_max, chunk.key);
-          break;  // a new key: inserted
+          // A new row; a new key only if no other vehicle has a row there.
+          if (keyRows(c, chunk.key) == 1)
+            grow(added.chunks, added.chunk_min, added.chunk_max, chunk.key);
+          break;
         }
       }
     }
@@ -450,21 +462,74 @@ void SqliteMapStore::write(const StoreBatch& batch) {
   }
 }
 
-std::optional<TerrainChunk> SqliteMapStore::chunk(const ChunkKey& key) {
+std::int64_t SqliteMapStore::keyRows(Connection& c, const ChunkKey& key) {
+  StatementUse s(c.statements[kKeyRows]);
+  sqlite3_bind_int64(*s, 1, key.cx);
+  sqlite3_bind_int64(*s, 2, key.cy);
+  if (sqlite3_step(*s) != SQLITE_ROW) fail(StoreError::Kind::kWrite, "cannot count rows", c.db);
+  return sqlite3_column_int64(*s, 0);
+}
+
+namespace {
+// A row's blob into `chunk`; false when its size does not fit the layout.
+bool decodeRow(sqlite3_stmt* s, int column, int n, TerrainChunk& chunk) {
+  return decodeChunkCells(sqlite3_column_blob(s, column),
+                          static_cast<std::size_t>(sqlite3_column_bytes(s, column)), n,
+                          chunk.cells);
+}
+std::string textColumn(sqlite3_stmt* s, int column) {
+  const auto* p = reinterpret_cast<const char*>(sqlite3_column_text(s, column));
+  return p ? std::string(p, static_cast<std::size_t>(sqlite3_column_bytes(s, column)))
+           : std::string();
+}
+}  // namespace
+
+std::vector<WriterChunk> SqliteMapStore::chunkRows(const ChunkKey& key) {
   Lease reader(*this);
   Connection& c = *reader;
   StatementUse s(c.statements[kGetChunk]);
   sqlite3_bind_int64(*s, 1, key.cx);
   sqlite3_bind_int64(*s, 2, key.cy);
+  std::vector<WriterChunk> rows;
+  for (;;) {
+    const int rc = sqlite3_step(*s);
+    if (rc == SQLITE_DONE) break;
+    if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read a terrain chunk", c.db);
+    WriterChunk& row = rows.emplace_back();
+    row.writer = textColumn(*s, 0);
+    row.chunk.key = key;
+    row.chunk.updated_s = sqlite3_column_double(*s, 1);
+    if (!decodeRow(*s, 2, chunk_cells_, row.chunk))
+      throw StoreError(StoreError::Kind::kCorrupt, "map store " + path_ + ": terrain chunk (" +
+                                                       std::to_string(key.cx) + ", " +
+                                                       std::to_string(key.cy) + ") has a bad size");
+  }
+  return rows;
+}
+
+std::optional<TerrainChunk> SqliteMapStore::chunk(const ChunkKey& key) {
+  std::vector<WriterChunk> rows = chunkRows(key);
+  if (rows.empty()) return std::nullopt;
+  if (rows.size() == 1) return std::move(rows.front().chunk);  // one vehicle: its row as written
+  return fuseWriterChunks(std::move(rows));
+}
+
+std::optional<TerrainChunk> SqliteMapStore::ownChunk(const ChunkKey& key,
+                                                     const std::string& vehicle) {
+  Lease reader(*this);
+  Connection& c = *reader;
+  StatementUse s(c.statements[kGetOwnChunk]);
+  sqlite3_bind_int64(*s, 1, key.cx);
+  sqlite3_bind_int64(*s, 2, key.cy);
+  sqlite3_bind_text(*s, 3, vehicle.data(), static_cast<int>(vehicle.size()), SQLITE_STATIC);
   const int rc = sqlite3_step(*s);
   if (rc == SQLITE_DONE) return std::nullopt;
   if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read a terrain chunk", c.db);
   TerrainChunk chunk;
   chunk.key = key;
+  chunk.vehicle = vehicle;
   chunk.updated_s = sqlite3_column_double(*s, 0);
-  if (!decodeChunkCells(sqlite3_column_blob(*s, 1),
-                        static_cast<std::size_t>(sqlite3_column_bytes(*s, 1)), chunk_cells_,
-                        chunk.cells))
+  if (!decodeRow(*s, 1, chunk_cells_, chunk))
     throw StoreError(StoreError::Kind::kCorrupt, "map store " + path_ + ": terrain chunk (" +
                                                      std::to_string(key.cx) + ", " +
                                                      std::to_string(key.cy) + ") has a bad size");
@@ -480,19 +545,28 @@ std::vector<TerrainChunk> SqliteMapStore::chunks(const ChunkKey& min, const Chun
   sqlite3_bind_int64(*s, 3, min.cy);
   sqlite3_bind_int64(*s, 4, max.cy);
   std::vector<TerrainChunk> out;
+  std::vector<WriterChunk> rows;  // of one key (the rows come in key order)
+  auto flush = [&] {
+    if (rows.empty()) return;
+    out.push_back(rows.size() == 1 ? std::move(rows.front().chunk)
+                                   : fuseWriterChunks(std::move(rows)));
+    rows.clear();
+  };
   for (;;) {
     const int rc = sqlite3_step(*s);
     if (rc == SQLITE_DONE) break;
     if (rc != SQLITE_ROW) fail(StoreError::Kind::kRead, "cannot read terrain chunks", c.db);
-    TerrainChunk& chunk = out.emplace_back();
-    chunk.key = {sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)};
-    chunk.updated_s = sqlite3_column_double(*s, 2);
-    if (!decodeChunkCells(sqlite3_column_blob(*s, 3),
-                          static_cast<std::size_t>(sqlite3_column_bytes(*s, 3)), chunk_cells_,
-                          chunk.cells))
+    const ChunkKey key{sqlite3_column_int64(*s, 0), sqlite3_column_int64(*s, 1)};
+    if (!rows.empty() && !(rows.front().chunk.key == key)) flush();
+    WriterChunk& row = rows.emplace_back();
+    row.writer = textColumn(*s, 2);
+    row.chunk.key = key;
+    row.chunk.updated_s = sqlite3_column_double(*s, 3);
+    if (!decodeRow(*s, 4, chunk_cells_, row.chunk))
       throw StoreError(StoreError::Kind::kCorrupt,
                        "map store " + path_ + ": a terrain chunk has a bad size");
   }
+  flush();
   return out;
 }
 
@@ -597,7 +671,9 @@ StoreExtent SqliteMapStore::scanExtent(Connection& c) {
       fail(StoreError::Kind::kRead, "cannot read the extent", c.db);
   };
   // The primary-key index answers min/max and count without reading blobs.
-  query("SELECT count(*), min(cx), max(cx), min(cy), max(cy) FROM terrain_chunk",
+  // Keys, not rows: a chunk two vehicles keep is one chunk of the map.
+  query("SELECT count(*), min(cx), max(cx), min(cy), max(cy) FROM "
+        "(SELECT DISTINCT cx, cy FROM terrain_chunk)",
         [&](sqlite3_stmt* s) {
           e.chunks = static_cast<std::size_t>(sqlite3_column_int64(s, 0));
           e.chunk_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};

@@ -290,6 +290,53 @@ TYPED_TEST(MapStoreContract, TheExtentFollowsWritesAndDeletedRegions) {
   EXPECT_EQ(reopened->regionKeys().size(), 2u);
 }
 
+// One row per vehicle (schema 2): two vehicles' rows of one key stay apart (each reads its own
+// back bit for bit), readers get them fused by the grid's rule, and the key is one chunk of the
+// map in the extent, also when the second vehicle's row comes in a later batch.
+TYPED_TEST(MapStoreContract, EachVehicleKeepsItsOwnRowAndReadersGetThemFused) {
+  auto store = this->open();
+  StoreBatch b;
+  b.layout = testLayout(4);
+  TerrainChunk a = testChunk({1, 2}, 4, 5), c = testChunk({1, 2}, 4, 6);
+  for (TerrainCell& cell : a.cells) cell = {1.0f, 0.25f, 1.f, 0.f};
+  for (TerrainCell& cell : c.cells) cell = {2.0f, 0.75f, 1.f, 0.f};
+  c.cells[3].observed = 0.f;  // seen by `a` alone: a's cell as it is
+  c.vehicle = "bravo";
+  b.chunks = {a};
+  store->write(b);
+  EXPECT_EQ(store->extent().chunks, 1u);
+  StoreBatch later;
+  later.chunks = {c};
+  store->write(later);
+  EXPECT_EQ(store->extent().chunks, 1u);  // a second row, not a second chunk
+  EXPECT_EQ(store->chunkKeys().size(), 1u);
+  const auto own_a = store->ownChunk({1, 2}, ""), own_c = store->ownChunk({1, 2}, "bravo");
+  ASSERT_TRUE(own_a && own_c);
+  EXPECT_TRUE(sameBits(own_a->cells, a.cells));
+  EXPECT_TRUE(sameBits(own_c->cells, c.cells));
+  EXPECT_FALSE(store->ownChunk({1, 2}, "charlie"));
+  const auto rows = store->chunkRows({1, 2});
+  ASSERT_EQ(rows.size(), 2u);
+  EXPECT_NE(rows[0].writer, rows[1].writer);
+  for (const WriterChunk& r : rows)
+    EXPECT_TRUE(r.writer == store->rowName("") || r.writer == store->rowName("bravo")) << r.writer;
+  const auto fused = store->chunk({1, 2});
+  ASSERT_TRUE(fused);
+  // Height weighted by confidence (0.25·1 + 0.75·2) / 1.0, confidence the larger.
+  EXPECT_FLOAT_EQ(fused->cells[0].height, 1.75f);
+  EXPECT_FLOAT_EQ(fused->cells[0].confidence, 0.75f);
+  EXPECT_FLOAT_EQ(fused->cells[3].height, 1.0f);
+  EXPECT_FLOAT_EQ(fused->cells[3].confidence, 0.25f);
+  const auto box = store->chunks({0, 0}, {3, 3});
+  ASSERT_EQ(box.size(), 1u);
+  EXPECT_TRUE(sameBits(box[0].cells, fused->cells));
+  // A vehicle re-writing its row replaces it: the fused value moves with it, nothing doubles.
+  for (TerrainCell& cell : c.cells) cell.height = 3.0f;
+  store->write(later = StoreBatch{std::nullopt, {c}, {}, {}});
+  EXPECT_FLOAT_EQ(store->chunk({1, 2})->cells[0].height, 0.25f * 1.0f + 0.75f * 3.0f);
+  EXPECT_EQ(store->chunkRows({1, 2}).size(), 2u);
+}
+
 TYPED_TEST(MapStoreContract, AReaderSeesCommittedBatchesWhileAnotherThreadWrites) {
   auto store = this->open();
   StoreBatch first;

@@ -240,6 +240,10 @@ TEST(PostgresMapStore, ASecondLayoutFromAnotherServerIsRefusedNamingBoth) {
   EXPECT_EQ(*b->layout(), layoutOf(8));
   lb.layout = layoutOf(8);  // the same layout is confirmed, not refused
   b->write(lb);
+  EXPECT_EQ(b->extent().chunks, 1u);  // kept by b's own commit
+  // a learns other servers' keys from its next listing (the keeper lists them every interval).
+  EXPECT_EQ(a->extent().chunks, 0u);
+  EXPECT_EQ(a->chunkKeys().size(), 1u);
   EXPECT_EQ(a->extent().chunks, 1u);
 }
 

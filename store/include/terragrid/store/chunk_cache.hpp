@@ -1,12 +1,15 @@
 #pragma once
-// ChunkCache: the terrain chunks the keeper holds in memory, between the live window and the
-// store. It is at once
-// - the source of stored cells for cells entering the window (prefetched ahead of the vehicle),
+// ChunkCache: one vehicle's own terrain rows that the keeper holds in memory, between the live
+// window and the store (every vehicle has one: its rows are its own, docs/architecture.md "One
+// row per vehicle"). It is at once
+// - the source of stored cells for cells entering the vehicle's window (its own row, prefetched
+//   ahead of it),
 // - the write-behind buffer of cells that left the window (dirty until a checkpoint commits them),
-// - and, for readers, the newest copy of any chunk it holds (the store has the rest).
+// - and, for readers, the newest copy of the vehicle's row (fused with the others on read).
 // A chunk may be partial: cells that left the window are known before the stored chunk was read;
-// `loaded` says the stored chunk was merged in (or the store has none). One mutex guards it; no
-// I/O happens under it.
+// `loaded` says the vehicle's stored row was merged in (or the store has none). One mutex guards
+// every vehicle's cache of a keeper, and they share the list of keys the store holds (any row);
+// no I/O happens under it.
 #include <cstdint>
 #include <mutex>
 #include <unordered_map>
@@ -35,7 +38,12 @@ struct CachedChunk {
 
 class ChunkCache {
  public:
-  explicit ChunkCache(int chunk_cells) : n_(chunk_cells) {}
+  explicit ChunkCache(int chunk_cells) : n_(chunk_cells), mutex_(&own_mutex_), stored_(&own_stored_) {}
+  // Another vehicle's cache under the same mutex, with the same list of stored keys.
+  ChunkCache(int chunk_cells, ChunkCache& share)
+      : n_(chunk_cells), mutex_(share.mutex_), stored_(share.stored_) {}
+  ChunkCache(const ChunkCache&) = delete;
+  ChunkCache& operator=(const ChunkCache&) = delete;
 
   int chunkCells() const { return n_; }
   ChunkKey keyOf(const CellIndex& c) const { return {floorDiv(c.ix, n_), floorDiv(c.iy, n_)}; }
@@ -43,7 +51,7 @@ class ChunkCache {
     return static_cast<std::size_t>((c.ix - k.cx * n_) * n_ + (c.iy - k.cy * n_));
   }
 
-  std::mutex& mutex() const { return mutex_; }
+  std::mutex& mutex() const { return *mutex_; }
   // Under mutex():
   CachedChunk* find(const ChunkKey& k);
   CachedChunk& get(const ChunkKey& k);  // creates an empty, not loaded chunk
@@ -53,13 +61,16 @@ class ChunkCache {
   // Merges a stored chunk under what is known here; marks it loaded.
   void merge(const TerrainChunk& stored);
   std::unordered_map<ChunkKey, CachedChunk, ChunkKeyHash>& chunks() { return chunks_; }
-  std::unordered_set<ChunkKey, ChunkKeyHash>& storedKeys() { return stored_; }
+  // Keys the store holds a row of (any vehicle's, committed).
+  std::unordered_set<ChunkKey, ChunkKeyHash>& storedKeys() { return *stored_; }
 
  private:
   int n_;
-  mutable std::mutex mutex_;
+  mutable std::mutex own_mutex_;
+  std::unordered_set<ChunkKey, ChunkKeyHash> own_stored_;
+  std::mutex* mutex_;
+  std::unordered_set<ChunkKey, ChunkKeyHash>* stored_;
   std::unordered_map<ChunkKey, CachedChunk, ChunkKeyHash> chunks_;
-  std::unordered_set<ChunkKey, ChunkKeyHash> stored_;  // keys the store holds (committed)
 };
 
 }  // namespace terragrid::store

@@ -16,10 +16,16 @@
 // a region wholly farther away is taken out of the tree and written, and a stored region coming
 // back within the radius is loaded back (filling only voxels the live tree does not know).
 //
+// One row per vehicle: every vehicle (of this server and of any other) keeps its own row of each
+// chunk, and its window warm-starts from that row only, so what a vehicle writes depends on its
+// own scans alone, never on how its stream interleaves with other vehicles' or when anyone
+// committed; readers fuse the rows (writer_fusion.hpp), the rows not committed yet included.
+// The cost: a vehicle entering a place only another vehicle mapped starts from its base plane
+// there (docs/architecture.md, "One row per vehicle").
 // A shared store (several servers, PostgreSQL): after every checkpoint the keeper re-lists the
-// stored chunk and region keys and re-reads every clean cached chunk, so readers and entering
-// cells see other servers' commits within one checkpoint interval of their commit (counted in
-// refreshes / chunks_refreshed). Regions already merged into the live tree are not re-merged.
+// stored chunk and region keys and drops the readers' decoded copies, so readers see other
+// servers' commits within one checkpoint interval of their commit (counted in refreshes).
+// Regions already merged into the live tree are not re-merged.
 //
 // Faults: a failed write (full disk, I/O error) changes nothing stored; the data stays in memory
 // (dirty chunks, taken regions), labelling goes on, the error shows in status(), and the next
@@ -27,10 +33,11 @@
 // dropped (counted in chunks_dropped).
 //
 // Fleet: the keeper's own MapLink is the first (default) vehicle's; further vehicles on the same
-// server get a link each (attach()). All share the cache, the store and the octree: their
-// departing cells go into the one cache, every checkpoint writes every vehicle's window, chunks
-// are read ahead around every vehicle, and an obstacle region leaves the live tree only when it is
-// beyond keep_radius_m of every vehicle.
+// server get a link each (attach()) with a chunk cache of their own (their own rows); they share
+// the store and the octree: every checkpoint writes every vehicle's window into its own rows,
+// each vehicle's own rows are read ahead around it, and an obstacle region leaves the live tree
+// only when it is beyond keep_radius_m of every vehicle. A vehicle detached (idle, reset) leaves
+// its cache behind until its rows are committed; attached again by the same ID, it takes it back.
 #include <atomic>
 #include <condition_variable>
 #include <functional>
@@ -70,8 +77,7 @@ struct KeeperStatus {
   std::uint64_t write_errors = 0;
   std::uint64_t read_errors = 0;
   std::uint64_t chunks_dropped = 0;
-  std::uint64_t refreshes = 0;         // shared store: re-reads of the keys and clean chunks
-  std::uint64_t chunks_refreshed = 0;  // clean cached chunks replaced by the store's fused copy
+  std::uint64_t refreshes = 0;  // shared store: re-listings of the keys (readers read anew)
   std::size_t backlog_chunks = 0;      // dirty chunks not yet committed
   std::size_t backlog_regions = 0;     // regions taken out of the tree, not yet committed
   std::size_t cached_chunks = 0;
@@ -131,7 +137,8 @@ class MapKeeper final : public MapLink {
   // vehicle's octree) gets a link of its own, and the store's lattice when there is one. detach():
   // with `keep_window` its live window goes into the cache first (dirty: the next checkpoint
   // writes it), then the vehicle is forgotten and its mapper has no link.
-  void attach(TerrainMapper& mapper);
+  // `vehicle`: its ID, which names its rows in the store (never "", the default vehicle's).
+  void attach(TerrainMapper& mapper, const std::string& vehicle);
   void detach(TerrainMapper& mapper, bool keep_window);
 
   // POST /octree/clear (any thread): the box is cleared in the whole obstacle map, not only in
@@ -164,11 +171,23 @@ class MapKeeper final : public MapLink {
   class FleetLink;  // fleet_link.hpp
   void run();
   bool checkpoint(bool final);
-  void prefetch(const Eigen::Vector2d& at, double half);
+  // A vehicle's own rows around `at` into its cache.
+  void prefetch(ChunkCache& cache, const std::string& vehicle, const Eigen::Vector2d& at,
+                double half);
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadRegionBack(const RegionKey& k);
-  void loadChunks(const ChunkKey& lo, const ChunkKey& hi);
+  void loadChunks(ChunkCache& cache, const std::string& vehicle, const ChunkKey& lo,
+                  const ChunkKey& hi);
+  // A vehicle's stored cell (its own row only) for a cell entering its window.
+  bool storedCellIn(ChunkCache& cache, const CellIndex& index, TerrainCell& out);
+  // Every vehicle's cache (this server's default vehicle's first, then the attached ones, then the
+  // detached ones not yet committed) with its vehicle ID. Caller holds fleet_mutex_.
+  struct VehicleRows {
+    std::shared_ptr<ChunkCache> cache;
+    std::string vehicle;
+  };
+  std::vector<VehicleRows> everyCache();
   static void releaseFreedMemory();
   void trimBacklog(const std::vector<Eigen::Vector2d>& at);
   void refreshFromStore();
@@ -177,22 +196,27 @@ class MapKeeper final : public MapLink {
   // The positions of every vehicle that has scanned, the first vehicle's first (or its position
   // alone when none has). Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
-  // Puts the cells of a live window (centred at `position`, half side `half`) into the cache,
-  // except those where a window `before` it holds a cell of at least the same confidence.
-  // Caller holds cache_.mutex().
-  void putWindow(const TerrainView& view, const TerrainLattice& lattice,
-                 const Eigen::Vector2d& position, double half, double now,
-                 const std::vector<const TerrainView*>& before = {});
+  // Puts the cells of a vehicle's live window (centred at `position`, half side `half`) into its
+  // own cache. Caller holds the caches' mutex.
+  void putWindow(ChunkCache& cache, const TerrainView& view, const TerrainLattice& lattice,
+                 const Eigen::Vector2d& position, double half, double now);
   // Readers' path to stored chunks: the read cache, else the store (then kept in the cache).
   std::shared_ptr<const TerrainChunk> storedChunk(const ChunkKey& k);
   // The same for many keys (sorted in place); `use` gets each one the store holds.
   void storedChunks(std::vector<ChunkKey>& keys,
                     const std::function<void(const TerrainChunk&)>& use);
+  // The map's chunks of `keys` (order kept): every stored row and every vehicle's rows not
+  // committed yet, fused. `use` gets each chunk some row holds; `known` is null when every cell
+  // comes from some row, else (only rows not committed yet) 1 where a vehicle's cache knows it.
+  void mapChunks(std::vector<ChunkKey>& keys,
+                 const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>&
+                     use);
 
   MapStore& store_;
   TerrainMapper& mapper_;
   KeeperOptions options_;
-  ChunkCache cache_;
+  std::shared_ptr<ChunkCache> own_;  // the default vehicle's rows ("")
+  ChunkCache& cache_;                // *own_: its mutex and stored keys are every cache's
   ChunkReadCache read_cache_;
   std::optional<MapLayout> currentLayout() const;
   mutable std::mutex layout_mutex_;
@@ -222,9 +246,11 @@ class MapKeeper final : public MapLink {
   std::chrono::steady_clock::time_point last_commit_;
   std::atomic<std::uint64_t> prior_cells_{0}, prior_misses_{0};
 
-  // Further vehicles (attach()); lock order fleet_mutex_ → cache_.mutex().
+  // Further vehicles (attach()); lock order work_mutex_ → fleet_mutex_ → cache_.mutex().
   std::mutex fleet_mutex_;
   std::vector<std::unique_ptr<FleetLink>> fleet_;
+  // Caches of detached vehicles with rows not committed yet, by vehicle ID.
+  std::map<std::string, std::shared_ptr<ChunkCache>> retired_;
 
   std::mutex wake_mutex_;
   std::condition_variable wake_cv_;

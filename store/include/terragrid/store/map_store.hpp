@@ -49,6 +49,15 @@ struct TerrainChunk {
   ChunkKey key;
   double updated_s = 0.0;          // Unix time of the last change
   std::vector<TerrainCell> cells;  // n × n, index lx · n + ly, (lx, ly) = (ix − cx·n, iy − cy·n)
+  // Whose row (write(), ownChunk()): a vehicle of this server, "" for its default vehicle. Every
+  // vehicle keeps a row of its own per key (the store names it, rowName()); a fused read ("").
+  std::string vehicle = {};
+};
+
+// One stored row of a chunk and the name of its writer (rowName() of a vehicle on some server).
+struct WriterChunk {
+  std::string writer;
+  TerrainChunk chunk;
 };
 
 struct ObstacleRegion {
@@ -101,7 +110,9 @@ class StoreError : public std::runtime_error {
 class MapStore {
  public:
   // Version of the layout of tables and blobs; bumped by any change a reader must know about.
-  static constexpr int kSchemaVersion = 1;
+  // 2: terrain chunks keyed (cx, cy, writer), one row per vehicle (docs/architecture.md,
+  // "One row per vehicle"); a version-1 store is refused by name, never converted on open.
+  static constexpr int kSchemaVersion = 2;
 
   virtual ~MapStore() = default;
 
@@ -117,9 +128,17 @@ class MapStore {
   // One transaction (see the promises above).
   virtual void write(const StoreBatch& batch) = 0;
 
+  // Terrain as readers see it: every row of the key fused (fuseWriterChunks, writer_fusion.hpp).
   virtual std::optional<TerrainChunk> chunk(const ChunkKey& key) = 0;
-  // Every stored chunk with min ≤ key ≤ max on both axes.
+  // Every stored chunk with min ≤ key ≤ max on both axes, fused.
   virtual std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) = 0;
+  // The row a vehicle of this server writes its chunks to (the `writer` of chunkRows()).
+  virtual std::string rowName(const std::string& vehicle) const = 0;
+  // That vehicle's own row alone: what its window warm-starts from, so that no other vehicle's
+  // data (and no timing of their commits) shapes what it writes.
+  virtual std::optional<TerrainChunk> ownChunk(const ChunkKey& key, const std::string& vehicle) = 0;
+  // Every row of a key, unfused (a reader fuses them with rows not yet committed).
+  virtual std::vector<WriterChunk> chunkRows(const ChunkKey& key) = 0;
   virtual std::optional<ObstacleRegion> region(const RegionKey& key) = 0;
   virtual std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) = 0;
   // Keys only (cheap, no blobs), for listing what exists.

@@ -2,10 +2,15 @@
 // PostgresMapStore: the MapStore on a PostgreSQL database (Debian libpq-dev, the C API), shared
 // by every server of a fleet (docs/architecture.md, "Several servers on one PostgreSQL").
 //
-// - Each server writes as its own writer (store.writer): one row per (key, writer), replaced at
-//   every checkpoint; a read fuses the rows of a key (writer_fusion.hpp). Two servers never
-//   write the same row, so their transactions cannot lose each other's data and never wait for
-//   each other; a server re-writing its window replaces its row, it is not fused with itself.
+// - Terrain: each vehicle of each server writes its own row, writer = rowName(vehicle)
+//   ("<store.writer>" for the default vehicle, "<store.writer>/<vehicle ID>"), one row per
+//   (key, writer), replaced at every checkpoint; a read fuses the rows of a key
+//   (writer_fusion.hpp). Obstacles: one row per server (writer = store.writer). Two servers
+//   never write the same row, so their transactions cannot lose each other's data and never wait
+//   for each other; a vehicle re-writing its window replaces its row, it is not fused with itself.
+// - The extent is counted once at open, grown by each commit's new keys (the upsert returns
+//   whether its key is new to every writer) and set again from every key listing (the keeper of
+//   a shared store lists the keys each interval, which brings other servers' keys).
 // - Tables terragrid_schema(version), terragrid_meta(key, value), terrain_chunk(cx, cy, writer,
 //   updated, writes, cells), obstacle_region(rx, ry, writer, updated, writes, ox, oy, oz, octree):
 //   created by the first server (under an advisory lock, so two starting at once create them
@@ -45,6 +50,10 @@ class PostgresMapStore : public MapStore {
   void write(const StoreBatch& batch) override;
   std::optional<TerrainChunk> chunk(const ChunkKey& key) override;
   std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) override;
+  // "<writer>" for the default vehicle, "<writer>/<vehicle ID>" for another.
+  std::string rowName(const std::string& vehicle) const override;
+  std::optional<TerrainChunk> ownChunk(const ChunkKey& key, const std::string& vehicle) override;
+  std::vector<WriterChunk> chunkRows(const ChunkKey& key) override;
   std::optional<ObstacleRegion> region(const RegionKey& key) override;
   std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) override;
   std::vector<ChunkKey> chunkKeys() override;
@@ -69,6 +78,8 @@ class PostgresMapStore : public MapStore {
   std::unique_ptr<Connection> writer_conn_;
   std::unique_ptr<Connection> reader_conn_;
   std::atomic<int> chunk_cells_{0};
+  std::mutex extent_mutex_;
+  StoreExtent extent_;  // without bytes: counted once at open, kept by write() and the listings
 };
 
 }  // namespace terragrid::store

@@ -10,8 +10,9 @@
 //   clear(), so asking for it after every checkpoint scans nothing.
 // - Statements are prepared once per connection.
 // - A lock file (path + ".lock", flock) keeps a second server off the same store.
-// Tables: schema_version(version), meta(key, value), terrain_chunk(cx, cy, updated, cells),
-// obstacle_region(rx, ry, updated, ox, oy, oz, octree).
+// Tables: schema_version(version), meta(key, value), terrain_chunk(cx, cy, writer, updated,
+// cells) with one row per vehicle (writer = the vehicle ID, "" the default vehicle; reads fuse
+// them, writer_fusion.hpp), obstacle_region(rx, ry, updated, ox, oy, oz, octree).
 #include <atomic>
 #include <mutex>
 #include <string>
@@ -38,6 +39,10 @@ class SqliteMapStore : public MapStore {
   void write(const StoreBatch& batch) override;
   std::optional<TerrainChunk> chunk(const ChunkKey& key) override;
   std::vector<TerrainChunk> chunks(const ChunkKey& min, const ChunkKey& max) override;
+  // A vehicle's row is named by its ID ("" the default vehicle): one server per file.
+  std::string rowName(const std::string& vehicle) const override { return vehicle; }
+  std::optional<TerrainChunk> ownChunk(const ChunkKey& key, const std::string& vehicle) override;
+  std::vector<WriterChunk> chunkRows(const ChunkKey& key) override;
   std::optional<ObstacleRegion> region(const RegionKey& key) override;
   std::vector<ObstacleRegion> regions(const RegionKey& min, const RegionKey& max) override;
   std::vector<ChunkKey> chunkKeys() override;
@@ -54,6 +59,7 @@ class SqliteMapStore : public MapStore {
   void checkSchema();
   [[noreturn]] void fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const;
   std::optional<MapLayout> readLayout(Connection& c);
+  std::int64_t keyRows(Connection& c, const ChunkKey& key);  // rows of every vehicle at `key`
 
   std::string path_;
   int lock_fd_ = -1;

@@ -1,13 +1,13 @@
 #pragma once
-// Writer fusion: how a store shared by several servers (PostgreSQL) turns the rows that each
-// writer keeps for one chunk or region into the one chunk or region a reader gets.
+// Writer fusion: how a store turns the rows that each writer keeps for one chunk or region into
+// the one chunk or region a reader gets.
 //
-// Each writer (a server, `store.writer`) owns one row per key and replaces it at every
-// checkpoint, so a re-write of the same observations replaces that writer's row instead of being
-// fused with itself. A writer's live map starts from what it read of the store, so its row may
-// carry copies of another writer's values: both merges are therefore idempotent (merging a value
-// with a copy of itself gives the value), commutative and associative, and a copy never counts
-// as new evidence. See docs/architecture.md, "Several servers on one PostgreSQL".
+// Terrain: each vehicle (on any server) owns one row per chunk key and replaces it at every
+// checkpoint; its window warm-starts from its own row only, so no row carries another vehicle's
+// values and the fused map depends on the vehicles' streams alone, not on how they interleave or
+// when anyone committed (docs/architecture.md, "One row per vehicle"). Obstacles: one row per
+// server (its one octree); a server's tree starts from the merged store, so the region merge is
+// idempotent (merging a value with a copy of itself gives the value), commutative and associative.
 #include <string>
 #include <vector>
 
@@ -15,11 +15,7 @@
 
 namespace terragrid::store {
 
-// One writer's row of a chunk or region.
-struct WriterChunk {
-  std::string writer;
-  TerrainChunk chunk;
-};
+// One writer's row of a region (a chunk's: WriterChunk, map_store.hpp).
 struct WriterRegion {
   std::string writer;
   ObstacleRegion region;

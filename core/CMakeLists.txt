@@ -13,6 +13,9 @@ set_source_files_properties(src/point_indexing.cpp src/cell_statistics.cpp
                             src/point_classification.cpp src/patch_sums.cpp src/cone_sweeps.cpp
                             PROPERTIES COMPILE_OPTIONS
                             "-ffp-contract=off;-fno-math-errno;-Wno-psabi")
+# The statistics loop carries a cell's record in scalar registers: GCC's SLP vectorizer packed it
+# into vector lanes and paid shuffles for every point.
+set_property(SOURCE src/cell_statistics.cpp APPEND PROPERTY COMPILE_OPTIONS "-fno-tree-slp-vectorize")
 
 # terragrid_mapping: the map behind the server (TerrainMapper, ObstacleOctree, TileRenderer, scan
 # decoding). Still no HTTP; OctoMap and OpenCV stay out of terragrid_core.

@@ -19,7 +19,7 @@ template <bool kPlane>
   int current = acc.current;
   CellStats s = acc.open;
   PlaneMoments pm = acc.open_moments;
-  PlaneMoments* const moments = acc.moments;
+  PlaneCellStats* const plane = acc.plane_stats;
   const PlaneFrame frame = acc.frame;
   int* touched = acc.touched;
   CellStats* const stats = acc.stats;
@@ -30,23 +30,32 @@ template <bool kPlane>
     // cells are scattered over the 2 MB of statistics; −1 outside fetches cell 0).
     if (i + kPrefetchAhead < hi) {
       const int ahead = std::max(cells[i + kPrefetchAhead], 0);
-      __builtin_prefetch(stats + ahead);
-      // A 28-byte moment record: its first and last byte may sit on two lines.
       if constexpr (kPlane) {
-        __builtin_prefetch(moments + ahead);
-        __builtin_prefetch(reinterpret_cast<const char*>(moments + ahead + 1) - 1);
+        // A 48-byte record: its first and last byte may sit on two lines.
+        __builtin_prefetch(plane + ahead);
+        __builtin_prefetch(reinterpret_cast<const char*>(plane + ahead + 1) - 1);
+      } else {
+        __builtin_prefetch(stats + ahead);
       }
     }
     const int cell = cells[i];
     if (kinds[i] != kStatistics || cell < cell_lo || cell >= cell_hi) continue;
     if (cell != current) {
       if (current >= 0) {
-        stats[current] = s;
-        if constexpr (kPlane) moments[current] = pm;
+        if constexpr (kPlane) {
+          plane[current].stats = s;
+          plane[current].moments = pm;
+        } else {
+          stats[current] = s;
+        }
       }
       current = cell;
-      s = stats[cell];
-      if constexpr (kPlane) pm = moments[cell];
+      if constexpr (kPlane) {
+        s = plane[cell].stats;
+        pm = plane[cell].moments;
+      } else {
+        s = stats[cell];
+      }
       if (s.count == 0.f) *touched++ = cell;
     }
     if constexpr (kPlane) frame.add(pm, pts[i]);
@@ -79,7 +88,7 @@ __attribute__((target_clones("avx2", "default")))
 #endif
 void addCellStatistics(CellStatistics& acc, const std::uint8_t* kinds, const std::int32_t* cells,
                        const Eigen::Vector3f* points, std::size_t lo, std::size_t hi) {
-  if (acc.moments) {
+  if (acc.plane_stats) {
     addPoints<true>(acc, kinds, cells, points, lo, hi);
   } else {
     addPoints<false>(acc, kinds, cells, points, lo, hi);
@@ -88,8 +97,12 @@ void addCellStatistics(CellStatistics& acc, const std::uint8_t* kinds, const std
 
 int* finishCellStatistics(CellStatistics& acc) {
   if (acc.current >= 0) {
-    acc.stats[acc.current] = acc.open;
-    if (acc.moments) acc.moments[acc.current] = acc.open_moments;
+    if (acc.plane_stats) {
+      acc.plane_stats[acc.current].stats = acc.open;
+      acc.plane_stats[acc.current].moments = acc.open_moments;
+    } else {
+      acc.stats[acc.current] = acc.open;
+    }
   }
   acc.current = -1;
   return acc.touched;

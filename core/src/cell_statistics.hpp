@@ -20,16 +20,26 @@ struct CellStats {
 };
 inline constexpr CellStats kNoStats = {0.f, 0.f, 0.f, std::numeric_limits<float>::max()};
 
+// The terragrid mode's record: a cell's statistics and its plane moments side by side, so a point
+// touches one line or two (a 16-byte and a 28-byte record in two arrays were two or three).
+struct alignas(16) PlaneCellStats {
+  CellStats stats;
+  PlaneMoments moments;  // all zero between scans (TerrainPatchFit::fitCell clears them)
+  float unused;
+};
+static_assert(sizeof(PlaneCellStats) == 48, "three records per three lines of 64 bytes");
+inline constexpr PlaneCellStats kNoPlaneStats = {kNoStats, {}, 0.f};
+
 // The accumulator over a run of points: the cells in [cell_lo, cell_hi) are its own (a band of
 // rows on more threads). The open cell stays in registers while consecutive points fall into
 // it (a ring sweeps through a near cell point after point); the floats are those of updating
 // memory point by point. Cells seen for the first time are appended to `touched`.
 struct CellStatistics {
-  CellStats* stats = nullptr;
+  CellStats* stats = nullptr;             // the groundgrid mode's records, or
+  PlaneCellStats* plane_stats = nullptr;  // the terragrid mode's: the plane moments too
   int* touched = nullptr;
   float origin_z = 0.f;
   int cell_lo = 0, cell_hi = 0;
-  PlaneMoments* moments = nullptr;  // the terragrid mode: the plane moments too
   PlaneFrame frame = {};
   int current = -1;  // the open cell, or −1
   CellStats open = kNoStats;

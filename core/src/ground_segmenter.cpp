@@ -55,7 +55,12 @@ struct GroundSegmenter::Impl {
         tasks(pool.size() == 1 ? 1 : 4 * pool.size()),
         n(cells) {
     const std::size_t total = static_cast<std::size_t>(n) * n;
-    stats.assign(total, kNoStats);
+    // One record array: the terragrid mode's holds the plane moments too.
+    if (c.segmentation.mode == "terragrid") {
+      plane_stats.assign(total, kNoPlaneStats);
+    } else {
+      stats.assign(total, kNoStats);
+    }
     count.assign(total, 0.f);
     variance.assign(total, 0.f);
     row_sums.assign(static_cast<std::size_t>(tasks),
@@ -92,7 +97,9 @@ struct GroundSegmenter::Impl {
   int tasks;
   int n;
   float resolution = 0.f;
-  std::vector<CellStats> stats;
+  std::vector<CellStats> stats;             // the groundgrid mode's cell statistics
+  std::vector<PlaneCellStats> plane_stats;  // the terragrid mode's, with the plane moments
+  CellStats& statsOf(std::size_t k) { return plane_stats.empty() ? stats[k] : plane_stats[k].stats; }
   std::vector<float> count, variance;  // of the touched cells, for patches and classification
   // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
   // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
@@ -214,7 +221,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   const Impl& m = *impl_;
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
-  total += bytes(m.stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_var) +
+  total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_var) +
            bytes(m.patch_min) + bytes(m.patch_low);
   for (const auto& part : m.row_sums) total += bytes(part);
   total += bytes(m.blocker);
@@ -246,9 +253,10 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   rasterize(cloud, cloud.frame == PointFrame::kMap ? Pose::Identity() : sensor_pose);
   Impl& m = *impl_;
   const PatchTables tables{m.count.data(),
-                           &m.stats[0].mean,
-                           &m.stats[0].min_z,
-                           sizeof(CellStats) / sizeof(float),
+                           &m.statsOf(0).mean,
+                           &m.statsOf(0).min_z,
+                           (m.plane_stats.empty() ? sizeof(CellStats) : sizeof(PlaneCellStats)) /
+                               sizeof(float),
                            m.variance.data(),
                            m.patch_var.data(),
                            m.patch_min.data(),
@@ -381,7 +389,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     const int* touched = m.touched_parts[part].data();
     for (std::size_t t = 0; t < m.touched_count[part]; ++t) {
       const auto k = static_cast<std::size_t>(touched[t]);
-      m.stats[k] = kNoStats;
+      m.statsOf(k) = kNoStats;  // (the plane moments were cleared by the fit)
       m.count[k] = 0.f;
       m.variance[k] = 0.f;
       m.patch_var[k] = 0.f;
@@ -506,11 +514,12 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   // The terragrid mode's plane moments come with the statistics, its plane fits go into the
   // patch planes.
   TerrainPatchFit* const terrain = terrain_.get();
-  PlaneMoments* const moments = terrain_ ? terrain_->moments() : nullptr;
+  PlaneCellStats* const plane_stats = terrain_ ? m.plane_stats.data() : nullptr;
+  CellStats* const cell_stats = terrain_ ? nullptr : m.stats.data();
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
   if (m.pool.size() == 1) {
     std::size_t below = 0;
-    CellStatistics stats{m.stats.data(), m.touched_parts[0].data(), oz, 0, n * n, moments,
+    CellStatistics stats{cell_stats,   plane_stats, m.touched_parts[0].data(), oz, 0, n * n,
                          plane_frame};
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
       const std::size_t hi = std::min(lo + kBlockPoints, count);
@@ -541,24 +550,41 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
     if (bands > 1) {
       resetTouched(static_cast<std::size_t>(part));
       const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
-      CellStatistics stats{m.stats.data(),
+      CellStatistics stats{cell_stats,
+                           plane_stats,
                            touched,
                            oz,
                            static_cast<int>(row_lo) * n,
                            static_cast<int>(row_hi) * n,
-                           moments,
                            plane_frame};
       addCellStatistics(stats, kinds, cells, pts, 0, count);
       touched_count = static_cast<std::size_t>(finishCellStatistics(stats) - touched);
     }
+    // The touched cells lie scattered over the grid: the records of the cell a few places
+    // ahead are fetched while this one is computed (the loop waited on the loads).
+    constexpr std::size_t kAhead = 8;
     for (std::size_t t = 0; t < touched_count; ++t) {
+      if (t + kAhead < touched_count) {
+        const auto a = static_cast<std::size_t>(touched[t + kAhead]);
+        if (plane_stats) {
+          __builtin_prefetch(plane_stats + a);
+          __builtin_prefetch(reinterpret_cast<const char*>(plane_stats + a + 1) - 1);
+        } else {
+          __builtin_prefetch(cell_stats + a);
+        }
+        __builtin_prefetch(&m.count[a], 1);
+        __builtin_prefetch(&m.variance[a], 1);
+        __builtin_prefetch(&m.patch_var[a], 1);
+        __builtin_prefetch(&m.patch_min[a], 1);
+        __builtin_prefetch(&m.patch_low[a], 1);
+      }
       const auto k = static_cast<std::size_t>(touched[t]);
-      const CellStats& st = m.stats[k];
+      const CellStats& st = plane_stats ? plane_stats[k].stats : cell_stats[k];
       const float variance = st.m2 / (st.count + kFloatMin);
       m.count[k] = st.count;
       m.variance[k] = variance;
       if (terrain) {
-        terrain->fitCell(k, st.count, st.mean, variance, st.min_z, oz, m.patch_var[k],
+        terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz, m.patch_var[k],
                          m.patch_min[k], m.patch_low[k]);
         continue;
       }

@@ -45,7 +45,6 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
           static_cast<float>(config.segmentation.terrain_known_ground_confidence)),
       seg_(config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
-  moments_.assign(total, PlaneMoments{});
   cone_.assign(total, kFloatMax);
   reach_.assign(total, kFloatMax);
   row_scratch_.assign(static_cast<std::size_t>(std::max(tasks, 1)),
@@ -129,7 +128,7 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  std::size_t total = bytes(moments_) + bytes(cone_) + bytes(reach_) + bytes(column_scratch_);
+  std::size_t total = bytes(cone_) + bytes(reach_) + bytes(column_scratch_);
   for (const auto& part : row_scratch_) total += bytes(part);
   return total;
 }

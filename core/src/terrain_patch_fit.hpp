@@ -86,17 +86,15 @@ class TerrainPatchFit {
   void seedGrid(SlidingGrid& grid, int height_layer, int confidence_layer,
                 const Pose& base_pose) const;
 
-  // Where this scan's statistics pass adds each point's plane moments (logical row-major, all
-  // zero between scans), in the frame of this grid placement.
-  PlaneMoments* moments() { return moments_.data(); }
+  // The frame of this grid placement in which the statistics pass adds each point's plane
+  // moments (into the cell's PlaneCellStats record, all zero between scans).
   PlaneFrame frame(const SlidingGrid& grid, float origin_z) const;
 
-  // The plane fit of touched cell k (its count, mean of z − sensor z, variance of z and
-  // minimum from the reference's statistics) into the patch planes: count · residual variance,
-  // count · low point and the low point. Clears the cell's moments for the next scan.
-  void fitCell(std::size_t k, float count, float mean, float variance, float min_z,
-               float origin_z, float& weighted_var, float& weighted_low, float& low) {
-    PlaneMoments& m = moments_[k];
+  // The plane fit of a touched cell (its moments m, its count, mean of z − sensor z, variance of
+  // z and minimum from the reference's statistics) into the patch planes: count · residual
+  // variance, count · low point and the low point. Clears the moments for the next scan.
+  void fitCell(PlaneMoments& m, float count, float mean, float variance, float min_z,
+               float origin_z, float& weighted_var, float& weighted_low, float& low) const {
     const float inv = 1.f / count;
     const float mx = m.sx * inv, my = m.sy * inv;
     const float mz = mean;
@@ -170,7 +168,6 @@ class TerrainPatchFit {
   float object_variance_;  // terrain_object_spread_m²
   float known_ground_confidence_;
   SegmentationConfig seg_;
-  std::vector<PlaneMoments> moments_;
   std::vector<float> cone_;           // lowest ground reachable within the slope limit
   std::vector<float> reach_;          // ground reached from the seeds (see buildCone)
   std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks

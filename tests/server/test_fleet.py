@@ -16,7 +16,9 @@ processes on 127.0.0.1 --port 0, with real HTTP and real PNG decoding:
 - the navigation layers (slope, roughness, step, traversability and occupancy tiles, the
   heightmap of a vehicle, /terrain/height, dem.tif bands 2-5, occupancy.pgm/.yaml) cover a place
   only the second vehicle saw, from its live window;
-- with the SQLite store: tiles show both vehicles' terrain, live and, after a restart, stored;
+- with the SQLite store: a vehicle driving where another mapped (committed) labels as on a
+  server of its own (it warm-starts from its own row only); tiles show both vehicles' terrain,
+  live and, after a restart, stored;
   the restarted server (no scan) serves the second vehicle's place in every output: height and
   navigation tiles, heights, dem.tif, occupancy and the .bt box.
 
@@ -30,6 +32,7 @@ scans shifted by an offset.
 import io
 import json
 import os
+import sqlite3
 import sys
 import tempfile
 import threading
@@ -186,6 +189,41 @@ class FleetTest(unittest.TestCase):
         bravo = status["vehicles"][2]["position"]
         self.assertGreater(bravo["x"], OFFSET_B - 50)  # where its poses put it
         self.assertLess(status["vehicles"][0]["position"]["x"], 100)
+
+    def test_a_vehicle_on_another_ones_mapped_ground_starts_from_its_own_row(self):
+        """One row per vehicle: alpha drives where the default vehicle mapped (committed to the
+        SQLite store) and its labels are those of a server of its own, byte for byte: its window
+        warm-starts from its own row only. Both vehicles' rows are in the store (SQLite
+        terrain_chunk, writer = the vehicle ID, "" the default vehicle) under the same keys."""
+        with self.server() as alone:
+            alone_a = labels_of(alone, self.a)
+        with tempfile.TemporaryDirectory() as tmp:
+            store = os.path.join(tmp, "map.sqlite")
+            with self.server("--set", "store.enabled=true", "--set", "store.path=" + store,
+                             "--set", "store.checkpoint_interval_s=0.2") as s:
+                first = labels_of(s, self.a)
+                st, _, data = request(s.url + "/api/v1/map/checkpoint", "POST", b"")
+                self.assertEqual(st, 200, data)
+                committed = status_of(s)["store"]["chunks"]
+                self.assertGreater(committed, 0)
+                again = labels_of(s, self.a, "alpha")
+                for i in range(SCANS):
+                    self.assertEqual(first[i], alone_a[i], "default vehicle, scan %d" % i)
+                    self.assertEqual(again[i], alone_a[i], "alpha on mapped ground, scan %d" % i)
+                st, _, data = request(s.url + "/api/v1/map/checkpoint", "POST", b"")
+                self.assertEqual(st, 200, data)
+                store_status = status_of(s)["store"]
+                # Same ground: alpha's rows are second rows of the same keys, not new chunks.
+                self.assertEqual(store_status["chunks"], committed)
+                self.assertEqual(store_status["prior_cells"], 0, store_status)
+                db = sqlite3.connect("file:%s?mode=ro" % store, uri=True)
+                try:
+                    rows = dict(db.execute("SELECT writer, count(*) FROM terrain_chunk "
+                                           "GROUP BY writer").fetchall())
+                finally:
+                    db.close()
+                self.assertEqual(set(rows), {"", "alpha"}, rows)
+                self.assertEqual(rows["alpha"], rows[""])
 
     def test_json_answer_names_the_vehicle_only_when_given(self):
         with self.server() as s:

@@ -12,8 +12,14 @@ known) is written into an SQLite store, and real terragrid-servers (127.0.0.1, -
    from the vehicle; it prints p50/p95/p99 per server and kind, and whether the servers' tiles
    are byte-identical and their height answers (every field but the scan count) equal.
 
+With --map FILE the servers open copies of that store instead (e.g. the map.sqlite a
+bench_long_drive.sh run left in its --out folder) and the places asked for are random cells of
+its stored chunks at least --min-distance m from the origin, where the vehicle drives (reads
+only: --restarts 0).
+
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--out DIR]
+       [--map FILE [--min-distance 1000]]
 Everything runs niced; every loop is bounded in count and time. Exit 0 when the run completed.
 """
 import argparse
@@ -94,6 +100,28 @@ def has_known_pixels(png):
     return im.getextrema()[3][1] > 0
 
 
+def stored_places(path, min_distance):
+    # Every stored chunk at least min_distance from the origin, as two functions from [0, 1) to
+    # the chunk's x and y span (map metres), from the store's own layout.
+    import math
+    import sqlite3
+    db = sqlite3.connect("file:%s?mode=ro" % path, uri=True)
+    meta = dict(db.execute("SELECT key, value FROM meta"))
+    n, res = int(meta["chunk_cells"]), float(meta["resolution_m"])
+    x0, y0 = float(meta["lattice_corner_x"]), float(meta["lattice_corner_y"])
+    side = n * res
+    out = []
+    for cx, cy in db.execute("SELECT cx, cy FROM terrain_chunk ORDER BY cx, cy"):
+        wx, sy = x0 + cx * side, y0 + cy * side
+        if math.hypot(wx + side / 2, sy + side / 2) < min_distance:
+            continue
+        out.append(((lambda u, wx=wx: wx + u * side), (lambda u, sy=sy: sy + u * side)))
+    db.close()
+    if not out:
+        raise SystemExit("bench_store_reads: no stored chunk %.0f m from the origin in %s" % (min_distance, path))
+    return out
+
+
 def tile_of(x, y, span):
     import math
     return int(math.floor(x / span)), int(math.floor(-y / span))
@@ -110,8 +138,14 @@ def main():
     ap.add_argument("--restarts", type=int, default=3)
     ap.add_argument("--sensor", default="os1-64")
     ap.add_argument("--out")
+    ap.add_argument("--map", help="an existing SQLite map store to read instead of a synthetic one")
+    ap.add_argument("--min-distance", type=float, default=1000.0,
+                    help="with --map: the places' least distance from the origin (m)")
     a = ap.parse_args()
-    if not (a.behind * 1000 + 1000 < X0 + a.km * 1000):
+    if a.map and a.restarts:
+        raise SystemExit("bench_store_reads: --map measures reads only (--restarts 0): a driven "
+                         "map's chunks also hold cells no scan saw, so no place is sure to show data")
+    if not a.map and not (a.behind * 1000 + 1000 < X0 + a.km * 1000):
         raise SystemExit("bench_store_reads: --km must exceed --behind by at least 1")
     build = os.path.abspath(a.build)
     config = os.path.join(SOURCE, "config", a.sensor + ".json")
@@ -125,17 +159,25 @@ def main():
     first = os.path.join(work, binaries[0][0], "map.sqlite")
     os.makedirs(os.path.dirname(first), exist_ok=True)
     t = time.monotonic()
-    fill = subprocess.run(["nice", "-n", "5", os.path.join(build, "bin", "bench_fill_store"),
-                           "--config", config, "--out", first, "--km", str(a.km), "--x0", str(X0)],
-                          check=True, capture_output=True, text=True)
-    filled = json.loads(fill.stdout)
+    map_places = None
+    if a.map:
+        map_places = stored_places(a.map, a.min_distance)
+        shutil.copy(a.map, first)
+        print("bench_store_reads: the map %s (%.0f MiB), %d stored chunks at least %.0f m from the "
+              "origin, work %s" % (a.map, os.path.getsize(a.map) / 2**20, len(map_places),
+                                   a.min_distance, work))
+    else:
+        fill = subprocess.run(["nice", "-n", "5", os.path.join(build, "bin", "bench_fill_store"),
+                               "--config", config, "--out", first, "--km", str(a.km), "--x0",
+                               str(X0)], check=True, capture_output=True, text=True)
+        filled = json.loads(fill.stdout)
+        print("bench_store_reads: %.1f km synthetic map, %d chunks, %d obstacle regions of %.0f KB, "
+              "%.0f MiB (written in %.1f s), work %s"
+              % (a.km, filled["chunks"], filled["regions"], filled["region_bytes"] / 1e3,
+                 filled["bytes"] / 2**20, time.monotonic() - t, work))
     for name, _ in binaries[1:]:
         os.makedirs(os.path.join(work, name), exist_ok=True)
         shutil.copy(first, os.path.join(work, name, "map.sqlite"))
-    print("bench_store_reads: %.1f km synthetic map, %d chunks, %d obstacle regions of %.0f KB, "
-          "%.0f MiB (written in %.1f s), work %s"
-          % (a.km, filled["chunks"], filled["regions"], filled["region_bytes"] / 1e3,
-             filled["bytes"] / 2**20, time.monotonic() - t, work))
     with open(os.path.join(work, "loadavg_start"), "w") as f:
         f.write(open("/proc/loadavg").read())
     print("load average at the start: %s" % open("/proc/loadavg").read().strip())
@@ -143,7 +185,7 @@ def main():
     servers = [Server(n, b, os.path.join(work, n), config, work) for n, b in binaries]
     res = None
     # 1. Restart: exec -> first tile with known pixels at the far end of the map.
-    far_x = X0 + a.km * 1000.0 - 200.0
+    far_x, far_y = X0 + a.km * 1000.0 - 200.0, 0.0
     restart = {s.name: [] for s in servers}
     try:
         for rnd in range(a.restarts):
@@ -188,7 +230,11 @@ def main():
         deadline = time.monotonic() + 3600
         i = 0
         while sim.poll() is None and time.monotonic() < deadline:
-            x, y = rng.uniform(lo, hi), rng.uniform(-50.0, 50.0)
+            if map_places:
+                px, py = map_places[rng.randrange(len(map_places))]
+                x, y = px(rng.random()), py(rng.random())
+            else:
+                x, y = rng.uniform(lo, hi), rng.uniform(-50.0, 50.0)
             tx, ty = tile_of(x, y, span)
             order = servers if i % 2 == 0 else servers[::-1]
             i += 1
@@ -217,10 +263,11 @@ def main():
         sim.wait(timeout=600)
         loads = open("/proc/loadavg").read().strip()
         sim_summary = json.load(open(os.path.join(work, "sim_summary.json")))
-        print("reads under ingest (small_loop at %s Hz asked, %.1f Hz achieved, %d scans), places %.1f-%.1f km "
-              "behind; load average at the end: %s" % (a.rate, sim_summary["achieved_rate_hz"],
-                                                      sim_summary["scans"], (lo - 600) / 1000,
-                                                      hi / 1000, loads))
+        where = ("places of the map at least %.0f m from the origin" % a.min_distance if map_places
+                 else "places %.1f-%.1f km behind" % ((lo - 600) / 1000, hi / 1000))
+        print("reads under ingest (small_loop at %s Hz asked, %.1f Hz achieved, %d scans), %s; "
+              "load average at the end: %s" % (a.rate, sim_summary["achieved_rate_hz"],
+                                               sim_summary["scans"], where, loads))
         for s in servers:
             for k in ("tile", "height"):
                 print("  %-8s %-6s %s" % (s.name, k, percentiles(lat[(s.name, k)])))

@@ -370,10 +370,21 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     r.key = k;
     r.updated_s = now;
     r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
-    std::lock_guard regions(regions_mutex_);
-    r.octree = octree.regionSnapshot(rx, ry, s, true);
-    loaded_regions_.erase(k);
-    if (!r.octree.empty()) taken_regions_[k] = std::move(r);
+    // The copy becomes the readers' before the live tree loses the region (regions_mutex_ only
+    // for the set change, not for the tree's copy and deletion: a far /terrain/height, whose
+    // occupancy reads octreeFile(), waited for whole region moves).
+    bool taken = false;
+    octree.regionSnapshot(rx, ry, s, true, [&](const std::string& data) {
+      r.octree = data;
+      std::lock_guard regions(regions_mutex_);
+      loaded_regions_.erase(k);
+      taken_regions_[k] = std::move(r);
+      taken = true;
+    });
+    if (!taken) {
+      std::lock_guard regions(regions_mutex_);
+      loaded_regions_.erase(k);
+    }
   }
   // In: stored (or taken) regions back within the radius.
   std::vector<RegionKey> near;
@@ -408,19 +419,20 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
 void MapKeeper::loadRegionBack(const RegionKey& k) {
   ObstacleOctree& octree = mapper_.octree();
   const double s = options_.region_size_m;
-  // Every change of the region sets together with the tree change it stands for, under
-  // regions_mutex_ (octreeFile() reads them so, without waiting for a checkpoint's write).
+  // The region sets change under regions_mutex_ (octreeFile() reads them so, without waiting
+  // for a checkpoint's write), but the tree fills in without it: until the set says "loaded", a
+  // reader takes the region from its copy (taken or stored) as well as from the live tree, which
+  // holds a part of it meanwhile (the live voxels win, the copy fills the rest: the same voxels).
   if (loaded_regions_.count(k)) return;
   if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
-    std::lock_guard regions(regions_mutex_);
     octree.loadRegion(k.rx, k.ry, s, t->second.octree);
+    std::lock_guard regions(regions_mutex_);
     taken_regions_.erase(t);  // back in the tree: the next checkpoint writes it from there
     loaded_regions_.insert(k);
     return;
   }
   std::optional<ObstacleRegion> r;
-  if (stored_regions_.count(k)) r = store_.region(k);  // outside the lock: I/O
-  std::lock_guard regions(regions_mutex_);
+  if (stored_regions_.count(k)) r = store_.region(k);
   if (r) {
     try {
       octree.loadRegion(k.rx, k.ry, s, r->octree);
@@ -432,6 +444,7 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
     std::lock_guard lock(status_mutex_);
     status_.regions_loaded += 1;
   }
+  std::lock_guard regions(regions_mutex_);
   loaded_regions_.insert(k);
 }
 

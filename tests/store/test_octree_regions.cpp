@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <octomap/OcTree.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -87,9 +88,19 @@ TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
   for (std::size_t i = 0; i < keys.size(); ++i)
     empty.loadRegion(keys[i].first, keys[i].second, size, data[i]);
   EXPECT_EQ(voxels(empty.binarySnapshot()), a);
-  // Taking a region out leaves the rest.
-  const std::string taken = live.regionSnapshot(keys[0].first, keys[0].second, size, true);
+  // Taking a region out leaves the rest; the caller sees the copy while the tree still holds
+  // the region (a store keeper makes it its readers' there).
+  std::string seen;
+  bool still_live = false;
+  const std::string taken =
+      live.regionSnapshot(keys[0].first, keys[0].second, size, true, [&](const std::string& d) {
+        seen = d;
+        const auto now = live.liveRegions(size);
+        still_live = std::find(now.begin(), now.end(), keys[0]) != now.end();
+      });
   EXPECT_EQ(taken, data[0]);
+  EXPECT_EQ(seen, taken);
+  EXPECT_TRUE(still_live);
   EXPECT_TRUE(live.regionSnapshot(keys[0].first, keys[0].second, size).empty());
 }
 

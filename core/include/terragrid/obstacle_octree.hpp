@@ -30,6 +30,7 @@
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -130,8 +131,12 @@ class ObstacleOctree {
   //
   // The region's leaves as an OctoMap .ot file (OcTree::write) in coordinates relative to its
   // corner (rx·size, ry·size, 0); empty when the tree has nothing there. With `take`, the region
-  // is deleted from the live tree in the same exclusive hold (nothing inserted in between is lost).
-  std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false);
+  // is deleted from the live tree in the same exclusive hold (nothing inserted in between is lost),
+  // and `copied` (if any) is called with the bytes before the deletion starts, every other writer
+  // still held off: a store keeper makes the copy visible to its readers there, so no reader
+  // finds the region in neither place.
+  std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false,
+                             const std::function<void(const std::string&)>& copied = {});
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
   // know: what was observed since the region left wins. Returns the leaves set; throws
   // std::invalid_argument for data that is not an OcTree of this resolution.

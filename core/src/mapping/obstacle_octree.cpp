@@ -1233,7 +1233,8 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
 }  // namespace
 
 std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
-                                           bool take) {
+                                           bool take,
+                                           const std::function<void(const std::string&)>& copied) {
   const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m);
   if (!k.inside) return {};
   MapTree local(config_.resolution_m);
@@ -1244,39 +1245,50 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
                               static_cast<octomap::key_type>(k.ky0 + k.side - 1), 65535);
   // Local keys: the region's corner moves to the local origin (key 32768).
   const long dx = kTreeMaxVal - k.kx0, dy = kTreeMaxVal - k.ky0;
-  std::size_t copied = 0;
   auto always = [] { return true; };
-  if (take) {
-    // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
-    // keeps every other writer out in between, so nothing inserted meanwhile is lost.
-    std::lock_guard writer(impl_->write_mutex);
+  auto serialize = [&] {
+    local.updateInnerOccupancy();
+    std::ostringstream out;
+    local.write(out);
+    return std::move(out).str();
+  };
+  if (!take) {
+    std::size_t n = 0;
     {
       std::shared_lock lock(impl_->tree_mutex);
-      copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
+      n = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
     }
-    if (copied > 0) {
-      const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
-      impl_->deleteSliced(
-          [&](const octomap::point3d& c, double half) {
-            const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m ||
-                             c.y() + half <= y0 || c.y() - half >= y0 + size_m;
-            if (out) return Overlap::kOutside;
-            const bool in = c.x() - half >= x0 && c.x() + half <= x0 + size_m &&
-                            c.y() - half >= y0 && c.y() + half <= y0 + size_m;
-            return in ? Overlap::kInside : Overlap::kPartial;
-          },
-          false);
-    }
-  } else {
-    std::shared_lock lock(impl_->tree_mutex);
-    copied = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
+    return n == 0 ? std::string() : serialize();
   }
-  if (take && copied > 0) impl_->refreshCounts();
-  if (copied == 0) return {};
-  local.updateInnerOccupancy();
-  std::ostringstream out;
-  local.write(out);
-  return std::move(out).str();
+  // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
+  // keeps every other writer out in between, so nothing inserted meanwhile is lost. `copied`
+  // sees the bytes before the deletion starts (readers of the caller then find the region in
+  // its copy while the live tree loses it).
+  std::string data;
+  {
+    std::lock_guard writer(impl_->write_mutex);
+    std::size_t n = 0;
+    {
+      std::shared_lock lock(impl_->tree_mutex);
+      n = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
+    }
+    if (n == 0) return {};
+    data = serialize();
+    if (copied) copied(data);
+    const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
+    impl_->deleteSliced(
+        [&](const octomap::point3d& c, double half) {
+          const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m ||
+                           c.y() + half <= y0 || c.y() - half >= y0 + size_m;
+          if (out) return Overlap::kOutside;
+          const bool in = c.x() - half >= x0 && c.x() + half <= x0 + size_m && c.y() - half >= y0 &&
+                          c.y() + half <= y0 + size_m;
+          return in ? Overlap::kInside : Overlap::kPartial;
+        },
+        false);
+  }
+  impl_->refreshCounts();
+  return data;
 }
 
 std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,

@@ -232,8 +232,11 @@ class MapKeeper final : public MapLink {
   Eigen::Vector2d vehicle_ = Eigen::Vector2d::Zero();
 
   // Regions: which stored regions are in the live tree, taken ones waiting. Changed only by a
-  // holder of work_mutex_ and then under regions_mutex_ too (with the tree change they stand
-  // for), so readers (octreeFile) take regions_mutex_ alone and never wait for a store write.
+  // holder of work_mutex_ and then under regions_mutex_ too, so readers (octreeFile) take
+  // regions_mutex_ alone and never wait for a store write. The tree changes they stand for run
+  // outside regions_mutex_, ordered so that a reader always finds a region in a copy or in the
+  // tree: a taken region's copy is in taken_regions_ before the tree loses it, and a region
+  // loaded back counts as loaded only once the tree holds it all.
   std::mutex work_mutex_;  // one checkpoint / maintenance at a time, and resets
   std::mutex regions_mutex_;
   std::set<RegionKey> stored_regions_;

@@ -3,13 +3,6 @@
 // fn(task) for task in [0, tasks) across the workers and the calling thread, and returns when
 // all are done. Tasks must write disjoint outputs; the result then does not depend on which
 // thread ran which task.
-//
-// Hand-off: a worker that finished its tasks watches for the next run for a short while
-// (kWatchMicroseconds) before it sleeps on the condition variable, and the calling thread
-// watches for the last task to finish before it sleeps: a scan's runs follow one another within
-// microseconds, and a futex wake-up costs tens of microseconds on a loaded machine (often more:
-// the woken thread waits for a core), during which the calling thread did the tasks alone.
-#include <atomic>
 #include <condition_variable>
 #include <cstddef>
 #include <mutex>
@@ -27,8 +20,6 @@ class ThreadPool {
   ThreadPool& operator=(const ThreadPool&) = delete;
 
   int size() const { return static_cast<int>(workers_.size()) + 1; }
-  // How long an idle thread watches for work before it sleeps.
-  static constexpr int kWatchMicroseconds = 50;
   // No allocation: the callable is referenced, not copied.
   template <typename F>
   void run(int tasks, F&& fn) {
@@ -55,9 +46,6 @@ class ThreadPool {
   int pending_ = 0;
   std::size_t generation_ = 0;
   bool stop_ = false;
-  // Mirrors of generation_ and pending_ for the watching threads (written under mutex_).
-  std::atomic<std::size_t> posted_{0};
-  std::atomic<int> unfinished_{0};
 };
 
 }  // namespace terragrid

@@ -130,6 +130,7 @@ struct GroundSegmenter::Impl {
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
   PointIndexing indexing;  // this scan's pose and grid for indexPoints
+  SpiralInterpolation spiral;  // serial or the wavefront, as the second thread keeps up
 };
 
 GroundSegmenter::GroundSegmenter(const Config& config)
@@ -768,7 +769,7 @@ void GroundSegmenter::interpolateSpiral() {
   spiral.cells = n;
   spiral.decrease = config_.segmentation.occupied_cells_decrease_factor;
   spiral.floor = config_.segmentation.confidence_floor;
-  terragrid::interpolateSpiral(spiral, m.pool);
+  m.spiral.run(spiral, m.pool);
 }
 
 // ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's

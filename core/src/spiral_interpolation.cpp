@@ -186,10 +186,12 @@ constexpr int kAbsentAfterTurns = 64;
 // deschedules between segments blocks nothing, and a thread that is alone runs both chains.
 // Segments of a chain therefore run in order, possibly on different threads: the claim, the
 // acquire/release of `done`, and the waits keep every cell's inputs those of the serial order.
-void runChains(const SpiralChains& chains, ChainProgress* progress, Heartbeat* heartbeat,
-               int preferred) {
+// Returns how many segments this thread ran.
+int runChains(const SpiralChains& chains, ChainProgress* progress, Heartbeat* heartbeat,
+              int preferred) {
   const int mine = preferred, theirs = 1 - preferred;
   unsigned my_beat = 0;
+  int segments = 0;
   // Chain c's next segment if it is ready now (its done count), else −1.
   auto nextReady = [&](int c) {
     const int done = progress[c].done.load(std::memory_order_acquire);
@@ -204,6 +206,7 @@ void runChains(const SpiralChains& chains, ChainProgress* progress, Heartbeat* h
     const int s = nextReady(c);
     if (s >= 0) {
       chains.run(c, s);
+      ++segments;
       heartbeat[mine].beat.store(++my_beat, std::memory_order_relaxed);
       progress[c].done.store(s + 1, std::memory_order_release);
     }
@@ -218,7 +221,7 @@ void runChains(const SpiralChains& chains, ChainProgress* progress, Heartbeat* h
     const bool mine_left = progress[mine].done.load(std::memory_order_acquire) < chains.count(mine);
     const bool theirs_left =
         progress[theirs].done.load(std::memory_order_acquire) < chains.count(theirs);
-    if (!mine_left && !theirs_left) return;
+    if (!mine_left && !theirs_left) return segments;
     bool ran = mine_left && nextReady(mine) >= 0 && runNext(mine);
     if (!ran && theirs_left && nextReady(theirs) >= 0) {
       // Read after their `done` (acquire): a segment they published comes with its heartbeat.
@@ -242,16 +245,46 @@ void runChains(const SpiralChains& chains, ChainProgress* progress, Heartbeat* h
 
 }  // namespace
 
-void interpolateSpiral(const SpiralGrid& grid, ThreadPool& pool) {
+namespace {
+
+void serialRings(const SpiralGrid& grid) {
   const int centre = grid.cells / 2 - 1;
-  if (pool.size() == 1 || centre - 1 < kFirstChainRing) {
-    for (int k = 1; k <= centre - 1; ++k) ring(grid, centre, k);
-    return;
-  }
+  for (int k = 1; k <= centre - 1; ++k) ring(grid, centre, k);
+}
+
+// The wavefront on two of the pool's threads; returns the smaller of the two threads' shares of
+// the segments (0.5: an even split; 0: one thread ran everything).
+double wavefront(const SpiralGrid& grid, ThreadPool& pool) {
   const SpiralChains chains(grid);
   ChainProgress progress[2];
   Heartbeat heartbeat[2];
-  pool.run(2, [&](int task) { runChains(chains, progress, heartbeat, task); });
+  int segments[2] = {0, 0};
+  pool.run(2, [&](int task) { segments[task] = runChains(chains, progress, heartbeat, task); });
+  const int total = segments[0] + segments[1];
+  return total == 0 ? 0.0 : static_cast<double>(std::min(segments[0], segments[1])) / total;
+}
+
+bool chainable(const SpiralGrid& grid, const ThreadPool& pool) {
+  return pool.size() > 1 && grid.cells / 2 - 2 >= kFirstChainRing;
+}
+
+}  // namespace
+
+void interpolateSpiral(const SpiralGrid& grid, ThreadPool& pool) {
+  if (chainable(grid, pool)) {
+    wavefront(grid, pool);
+  } else {
+    serialRings(grid);
+  }
+}
+
+void SpiralInterpolation::run(const SpiralGrid& grid, ThreadPool& pool) {
+  if (!chainable(grid, pool) || serial_left_ > 0) {
+    serial_left_ = std::max(serial_left_ - 1, 0);
+    serialRings(grid);
+    return;
+  }
+  if (wavefront(grid, pool) < kPartnerShare) serial_left_ = kSerialScans;
 }
 
 void interpolateSpiralShuffled(const SpiralGrid& grid, unsigned seed) {

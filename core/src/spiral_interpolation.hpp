@@ -33,6 +33,23 @@ struct SpiralGrid {
 // serial on a one-thread pool, the two-chain wavefront on more.
 void interpolateSpiral(const SpiralGrid& grid, ThreadPool& pool);
 
+// The segmenter's spiral, scan after scan. The wavefront pays only while a second thread runs at
+// the same time as the calling one; on a loaded machine it mostly does not (the worker is
+// woken late or descheduled, the calling thread runs both chains and spins where the other
+// thread holds a segment: measured 10–15 % slower than the serial pass at load 9–13). So when
+// the second thread ran less than kPartnerShare of a wavefront's segments, the next
+// kSerialScans scans run the serial pass (no hand-off), and then the wavefront is tried again.
+// Both ways give the same bits, so the labels never depend on the choice.
+class SpiralInterpolation {
+ public:
+  static constexpr double kPartnerShare = 0.125;
+  static constexpr int kSerialScans = 8;
+  void run(const SpiralGrid& grid, ThreadPool& pool);
+
+ private:
+  int serial_left_ = 0;
+};
+
 // The wavefront's segments run on one thread in a random order that respects only the chains'
 // waits (`seed` picks it): for tests, the result must equal the serial pass for every seed.
 void interpolateSpiralShuffled(const SpiralGrid& grid, unsigned seed);

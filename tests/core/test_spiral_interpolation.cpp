@@ -89,3 +89,17 @@ TEST(SpiralInterpolation, TwoThreeAndEightThreadsGiveTheSerialBits) {
     }
   }
 }
+
+// The segmenter's schedule switches between the wavefront and the serial pass by how much the
+// second thread ran; scan after scan, every result is the serial pass's.
+TEST(SpiralInterpolation, TheSchedulesChoiceNeverChangesTheBits) {
+  ThreadPool serial(1), pool(2);
+  terragrid::SpiralInterpolation schedule;
+  RandomGrid expected(364, 3u, 11, 17);
+  RandomGrid scheduled = expected;
+  for (int scan = 0; scan < 2 * terragrid::SpiralInterpolation::kSerialScans + 2; ++scan) {
+    terragrid::interpolateSpiral(expected.spiral(), serial);
+    schedule.run(scheduled.spiral(), pool);
+    ASSERT_TRUE(scheduled.sameBits(expected)) << "scan " << scan;
+  }
+}

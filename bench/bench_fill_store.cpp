@@ -12,7 +12,8 @@
 // what they cost on a driven map; `--regions 0` writes terrain only.
 //
 //   bench_fill_store --config config/os1-64.json --out /tmp/x/map.sqlite --km 20 [--x0 1000]
-//                    [--width 120] [--batch 500] [--regions 1]
+//                    [--width 120] [--batch 500] [--regions 1] [--vehicles 1]
+// `--vehicles N`: N rows per chunk key (one per vehicle, schema 2), so every read fuses N rows.
 // Prints one JSON line: chunks, regions, region_bytes (one region's .ot), seconds, bytes.
 #include <chrono>
 #include <cmath>
@@ -36,7 +37,7 @@ namespace {
 
 [[noreturn]] void usage() {
   std::cerr << "usage: bench_fill_store --config FILE --out PATH [--km 20] [--x0 1000] "
-               "[--width 120] [--batch 500] [--regions 1]\n";
+               "[--width 120] [--batch 500] [--regions 1] [--vehicles 1]\n";
   std::exit(2);
 }
 
@@ -84,6 +85,7 @@ int main(int argc, char** argv) {
   std::string config_path, out;
   double km = 20.0, x0 = 1000.0, width = 120.0;
   int batch_chunks = 500;
+  int vehicles = 1;  // rows per chunk key: a fleet's map, fused on every read
   bool regions = true;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -105,12 +107,14 @@ int main(int argc, char** argv) {
       batch_chunks = std::stoi(value());
     } else if (a == "--regions") {
       regions = std::stoi(value()) != 0;
+    } else if (a == "--vehicles") {
+      vehicles = std::stoi(value());
     } else {
       usage();
     }
   }
   if (config_path.empty() || out.empty() || !(km > 0 && km <= 200) || !(width > 0) ||
-      batch_chunks < 1)
+      batch_chunks < 1 || vehicles < 1 || vehicles > 64)
     usage();
   const Config config = loadConfig(config_path);
   MapLayout layout;
@@ -137,16 +141,23 @@ int main(int argc, char** argv) {
     batch.layout = layout;
     for (std::int64_t cx = cx0; cx <= cx1; ++cx) {
       for (std::int64_t cy = cy0; cy <= cy1; ++cy) {
-        TerrainChunk& c = batch.chunks.emplace_back();
-        c.key = {cx, cy};
-        c.updated_s = 1.7e9;
-        c.cells.resize(static_cast<std::size_t>(n) * n);
-        for (int lx = 0; lx < n; ++lx)
-          for (int ly = 0; ly < n; ++ly) {
-            const Eigen::Vector2d p = layout.lattice.centre({cx * n + lx, cy * n + ly});
-            c.cells[static_cast<std::size_t>(lx) * n + ly] = {heightAt(p.x(), p.y()), 0.8f, 1.f,
-                                                              0.f};
-          }
+        for (int v = 0; v < vehicles; ++v) {
+          // Vehicle 0 is a server's default vehicle (""), the others "v1", "v2", …, each 1 cm
+          // higher than the one before.
+          TerrainChunk& c = batch.chunks.emplace_back();
+          c.key = {cx, cy};
+          char id[16] = "";
+          if (v > 0) std::snprintf(id, sizeof(id), "v%d", v);
+          c.vehicle = id;
+          c.updated_s = 1.7e9;
+          c.cells.resize(static_cast<std::size_t>(n) * n);
+          for (int lx = 0; lx < n; ++lx)
+            for (int ly = 0; ly < n; ++ly) {
+              const Eigen::Vector2d p = layout.lattice.centre({cx * n + lx, cy * n + ly});
+              c.cells[static_cast<std::size_t>(lx) * n + ly] = {
+                  heightAt(p.x(), p.y()) + 0.01f * static_cast<float>(v), 0.8f, 1.f, 0.f};
+            }
+        }
         if (batch.chunks.size() >= static_cast<std::size_t>(batch_chunks)) {
           store.write(batch);
           written += batch.chunks.size();

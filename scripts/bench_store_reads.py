@@ -18,7 +18,7 @@ its stored chunks at least --min-distance m from the origin, where the vehicle d
 only: --restarts 0).
 
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
-       [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--out DIR]
+       [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--vehicles 1] [--out DIR]
        [--map FILE [--min-distance 1000]]
 Everything runs niced; every loop is bounded in count and time. Exit 0 when the run completed.
 """
@@ -111,7 +111,8 @@ def stored_places(path, min_distance):
     x0, y0 = float(meta["lattice_corner_x"]), float(meta["lattice_corner_y"])
     side = n * res
     out = []
-    for cx, cy in db.execute("SELECT cx, cy FROM terrain_chunk ORDER BY cx, cy"):
+    # DISTINCT: schema 2 keeps one row per vehicle and key.
+    for cx, cy in db.execute("SELECT DISTINCT cx, cy FROM terrain_chunk ORDER BY cx, cy"):
         wx, sy = x0 + cx * side, y0 + cy * side
         if math.hypot(wx + side / 2, sy + side / 2) < min_distance:
             continue
@@ -137,6 +138,8 @@ def main():
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--restarts", type=int, default=3)
     ap.add_argument("--sensor", default="os1-64")
+    ap.add_argument("--vehicles", type=int, default=1,
+                    help="rows per chunk key in the map (one per vehicle: every read fuses them)")
     ap.add_argument("--out")
     ap.add_argument("--map", help="an existing SQLite map store to read instead of a synthetic one")
     ap.add_argument("--min-distance", type=float, default=1000.0,
@@ -169,12 +172,14 @@ def main():
     else:
         fill = subprocess.run(["nice", "-n", "5", os.path.join(build, "bin", "bench_fill_store"),
                                "--config", config, "--out", first, "--km", str(a.km), "--x0",
-                               str(X0)], check=True, capture_output=True, text=True)
+                               str(X0), "--vehicles", str(a.vehicles)],
+                              check=True, capture_output=True, text=True)
         filled = json.loads(fill.stdout)
-        print("bench_store_reads: %.1f km synthetic map, %d chunks, %d obstacle regions of %.0f KB, "
-              "%.0f MiB (written in %.1f s), work %s"
-              % (a.km, filled["chunks"], filled["regions"], filled["region_bytes"] / 1e3,
-                 filled["bytes"] / 2**20, time.monotonic() - t, work))
+        print("bench_store_reads: %.1f km synthetic map, %d chunk rows (%d per key), %d obstacle "
+              "regions of %.0f KB, %.0f MiB (written in %.1f s), work %s"
+              % (a.km, filled["chunks"], a.vehicles, filled["regions"],
+                 filled["region_bytes"] / 1e3, filled["bytes"] / 2**20, time.monotonic() - t,
+                 work))
     for name, _ in binaries[1:]:
         os.makedirs(os.path.join(work, name), exist_ok=True)
         shutil.copy(first, os.path.join(work, name, "map.sqlite"))

@@ -26,8 +26,9 @@ if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_store_w
   target_link_libraries(bench_store_writes PRIVATE terragrid_store PkgConfig::LIBPQ)
 endif()
 
-# bench_fill_store: a long synthetic map in an SQLite store (scripts/bench_store_reads.sh).
-if(TERRAGRID_BUILD_BENCHMARKS)
+# bench_fill_store: a long synthetic map in an SQLite store (scripts/bench_store_reads.sh); its
+# obstacle regions come from the octree (terragrid_mapping).
+if(TERRAGRID_BUILD_BENCHMARKS AND TARGET terragrid_mapping)
   add_executable(bench_fill_store ${CMAKE_SOURCE_DIR}/bench/bench_fill_store.cpp)
   target_link_libraries(bench_fill_store PRIVATE terragrid_store terragrid_mapping)
 endif()

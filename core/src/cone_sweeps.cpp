@@ -72,6 +72,33 @@ template <class V>
   for (; c < count; ++c) cell.operator()<float>(c);
 }
 
+// Eight rows of eight floats (at src + k · src_stride) as eight columns (at dst + c · dst_stride):
+// the 8 × 8 transpose in three rounds of shuffles (pairs of floats, pairs of pairs, halves).
+static_assert(kConeBlockRows == 8, "transpose8 moves 8 × 8 tiles");
+[[gnu::always_inline]] inline void transpose8(const float* src, std::ptrdiff_t src_stride,
+                                              float* dst, std::ptrdiff_t dst_stride) {
+  Lanes r[8];
+  for (int k = 0; k < 8; ++k) r[k] = load<Lanes>(src + k * src_stride);
+  Lanes t[8];
+  for (int k = 0; k < 8; k += 2) {
+    t[k] = __builtin_shufflevector(r[k], r[k + 1], 0, 8, 1, 9, 4, 12, 5, 13);
+    t[k + 1] = __builtin_shufflevector(r[k], r[k + 1], 2, 10, 3, 11, 6, 14, 7, 15);
+  }
+  // s[q] holds columns q and q + 4 of rows 0-3 (q < 4) or of rows 4-7 (s[q + 4]).
+  Lanes s[8];
+  for (int h = 0; h < 8; h += 4) {
+    s[h] = __builtin_shufflevector(t[h], t[h + 2], 0, 1, 8, 9, 4, 5, 12, 13);
+    s[h + 1] = __builtin_shufflevector(t[h], t[h + 2], 2, 3, 10, 11, 6, 7, 14, 15);
+    s[h + 2] = __builtin_shufflevector(t[h + 1], t[h + 3], 0, 1, 8, 9, 4, 5, 12, 13);
+    s[h + 3] = __builtin_shufflevector(t[h + 1], t[h + 3], 2, 3, 10, 11, 6, 7, 14, 15);
+  }
+  for (int q = 0; q < 4; ++q) {
+    store(dst + q * dst_stride, __builtin_shufflevector(s[q], s[q + 4], 0, 1, 2, 3, 8, 9, 10, 11));
+    store(dst + (q + 4) * dst_stride,
+          __builtin_shufflevector(s[q], s[q + 4], 4, 5, 6, 7, 12, 13, 14, 15));
+  }
+}
+
 }  // namespace
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
@@ -98,8 +125,8 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         }
         continue;
       }
-      // The seeds into the row's own cells first (contiguous, on vector lanes), then into the
-      // block's lane k.
+      // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
+      // from the rows below.
       const float* low = in.low + (r0 + k) * n;
       float* cone_row = cone + (r0 + k) * n;
       float* reach_row = reach + (r0 + k) * n;
@@ -111,24 +138,36 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
       seedRun(in.height + ro, in.confidence + ro, low + split, in.confident, n - split,
               cone_row + split, reach_row + split);
       if (r0 + k == under_row) reach_row[under_col] = std::min(reach_row[under_col], in.base_z);
-      for (int c = 0; c < n; ++c) {
-        t_low[c * kRows + k] = low[c];
-        t_cone[c * kRows + k] = cone_row[c];
-        t_reach[c * kRows + k] = reach_row[c];
-      }
     }
+    // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes when the
+    // block is full, the rest one float at a time.
+    auto toBlock = [&](const float* rows_at, float* block) {
+      int c = 0;
+      if (rows == kConeBlockRows) {
+        for (; c + kRows <= n; c += kRows) transpose8(rows_at + c, n, block + c * kRows, kRows);
+      }
+      for (; c < n; ++c) {
+        for (std::size_t k = 0; k < rows; ++k) block[c * kRows + k] = rows_at[k * n + c];
+      }
+    };
+    auto fromBlock = [&](const float* block, float* rows_at) {
+      int c = 0;
+      if (rows == kConeBlockRows) {
+        for (; c + kRows <= n; c += kRows) transpose8(block + c * kRows, kRows, rows_at + c, n);
+      }
+      for (; c < n; ++c) {
+        for (std::size_t k = 0; k < rows; ++k) rows_at[k * n + c] = block[c * kRows + k];
+      }
+    };
+    toBlock(in.low + r0 * n, t_low);
+    toBlock(cone + r0 * n, t_cone);
+    toBlock(reach + r0 * n, t_reach);
     for (std::ptrdiff_t c = 1; c < n; ++c)
       sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c - 1) * kRows, in.rise, in.accept);
     for (std::ptrdiff_t c = n - 2; c >= 0; --c)
       sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c + 1) * kRows, in.rise, in.accept);
-    for (std::size_t k = 0; k < rows; ++k) {
-      float* cone_row = cone + (r0 + k) * n;
-      float* reach_row = reach + (r0 + k) * n;
-      for (int c = 0; c < n; ++c) {
-        cone_row[c] = t_cone[c * kRows + k];
-        reach_row[c] = t_reach[c * kRows + k];
-      }
-    }
+    fromBlock(t_cone, cone + r0 * n);
+    fromBlock(t_reach, reach + r0 * n);
   }
 }
 

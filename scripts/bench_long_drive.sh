@@ -123,7 +123,8 @@ echo "bench_long_drive: $scene, $km km ($scans scans) at $rate Hz, sensor $senso
   while true; do
     for n in $names; do
       eval "p=\$pid_$n; u=\$url_$n"
-      line=$(grep -E '^(VmRSS|VmHWM)' "/proc/$p/status" 2>/dev/null | awk '{printf "%s,", $2}')
+      # VmRSS then VmHWM, by name (/proc lists VmHWM first: read in file order they were swapped).
+      line=$(awk '/^VmRSS:/{r=$2} /^VmHWM:/{h=$2} END{if (r != "") printf "%s,%s,", r, h}' "/proc/$p/status" 2>/dev/null)
       s=$(curl -s --max-time 2 "$u/api/v1/status" | grep -o '"scans_processed":[0-9]*' | cut -d: -f2 || true)
       echo "$(date +%s.%N),$t0,$n,${line}${s:-}" >>"$work/rss.csv"
     done
@@ -232,11 +233,17 @@ for n in names:
     rss1 = after[0][1] / 1024.0 if after else None
     last = v[-1][1] / 1024.0
     peak_after = max(x[1] for x in after) / 1024.0 if after else None
+    # Least squares over every sample after the first km: VmRSS goes up and down with the
+    # keeper's malloc_trim after each checkpoint, so two end points say little.
     slope = None
     if len(after) >= 3 and after[-1][3] > after[0][3]:
-        slope = (after[-1][1] - after[0][1]) / 1024.0 / ((after[-1][3] - after[0][3]) / 1000.0)
+        xs = [x[3] / 1000.0 for x in after]
+        ys = [x[1] / 1024.0 for x in after]
+        mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
+        den = sum((a - mx) ** 2 for a in xs)
+        slope = sum((a - mx) * (b - my) for a, b in zip(xs, ys)) / den if den > 0 else None
     print("store %-3s peak RSS (VmHWM) %.0f MiB; VmRSS at %s %s MiB, at the end %.0f MiB, highest after %s %s MiB, "
-          "growth after %s %s MiB/km" % (n, hwm, ref_text, fmt(rss1, "%.0f"), last, ref_text,
+          "growth after %s %s MiB/km (least squares)" % (n, hwm, ref_text, fmt(rss1, "%.0f"), last, ref_text,
                                          fmt(peak_after, "%.0f"), ref_text, fmt(slope, "%+.1f")))
 store_bytes = None
 if os.path.exists(os.path.join(work, "store_bytes")):

@@ -26,6 +26,8 @@ target_sources(terragrid_server_lib PRIVATE registered_scan.cpp)
 target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 # POST /scans stage by stage (Server-Timing header, /metrics).
 target_sources(terragrid_server_lib PRIVATE scan_request_timing.cpp)
+# The scan body read into the HTTP thread's point cloud (no copy, no allocation per request).
+target_sources(terragrid_server_lib PRIVATE scan_body.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

@@ -33,7 +33,10 @@ struct ScanOutcome {
 struct IngestJob {
   bool reset = false;
   bool wipe_store = false;
-  PointCloud cloud;
+  // The scan's points, owned by the request that waits for scan_done (the HTTP thread's
+  // ScanBody): read only until the labels are handed over or scan_done fails.
+  const PointCloud* cloud = nullptr;
+  std::size_t points = 0;  // cloud's size (the cloud is not read after the hand-over)
   Pose pose = Pose::Identity();
   std::shared_ptr<Vehicle> vehicle;  // null for a reset
   std::chrono::steady_clock::time_point submitted;

@@ -88,7 +88,7 @@ std::shared_ptr<Vehicle> MapService::vehicleFor(const std::string& id) {
 }
 
 std::optional<std::future<ScanOutcome>> MapService::submitScan(
-    PointCloud cloud, const Pose& pose, const std::optional<std::string>& vehicle_id) {
+    const PointCloud& cloud, const Pose& pose, const std::optional<std::string>& vehicle_id) {
   std::unique_lock fleet(fleet_mutex_);
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
@@ -113,7 +113,8 @@ std::optional<std::future<ScanOutcome>> MapService::submitScan(
   fleet.unlock();  // counted: an idle vehicle is not freed with this scan queued
   IngestJob job;
   job.vehicle = std::move(vehicle);
-  job.cloud = std::move(cloud);
+  job.cloud = &cloud;
+  job.points = cloud.size();
   job.pose = pose;
   job.submitted = Clock::now();
   job.started_before = scans_started_;
@@ -260,7 +261,7 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
   shareLattice(vehicle);
   try {
     const ScanResult result = vehicle.mapper().process(
-        job.cloud, job.pose, labels, [&](const ScanResult& r, const std::vector<std::uint8_t>& l) {
+        *job.cloud, job.pose, labels, [&](const ScanResult& r, const std::vector<std::uint8_t>& l) {
           ScanOutcome outcome;
           outcome.result = r;
           outcome.labels = l;
@@ -277,10 +278,10 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
         });
     const SegmentationTiming& t = result.timing;
     vehicle.scans.fetch_add(1);
-    vehicle.points.fetch_add(job.cloud.size());
+    vehicle.points.fetch_add(job.points);
     std::lock_guard lock(stats_mutex_);
     scans_processed_ += 1;
-    points_processed_ += job.cloud.size();
+    points_processed_ += job.points;
     last_ = result;
     segmentation_ms_.push_back(t.total_ms);
     while (segmentation_ms_.size() > 101) segmentation_ms_.pop_front();
@@ -300,10 +301,9 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
       std::snprintf(line, sizeof(line),
                     "scan %llu: %zu points, %zu ground, %zu obstacle, %zu outlier, "
                     "%zu unclassified; segmentation %.1f ms, queue wait %.1f ms, mapper %.1f ms",
-                    static_cast<unsigned long long>(result.scan), job.cloud.size(),
-                    result.counts.ground, result.counts.obstacle, result.counts.outlier,
-                    result.counts.unclassified, t.total_ms, msBetween(job.submitted, start),
-                    msBetween(start, Clock::now()));
+                    static_cast<unsigned long long>(result.scan), job.points, result.counts.ground,
+                    result.counts.obstacle, result.counts.outlier, result.counts.unclassified,
+                    t.total_ms, msBetween(job.submitted, start), msBetween(start, Clock::now()));
       ServerLog::line(LogLevel::kInfo, line);
     }
   } catch (...) {

@@ -32,6 +32,7 @@
 #include "http_util.hpp"
 #include "registered_scan.hpp"
 #include "request_policy.hpp"
+#include "scan_body.hpp"
 #include "scan_request_timing.hpp"
 #include "vehicle_query.hpp"
 
@@ -113,7 +114,6 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
                httplib::Response& res) {
   const auto arrived = Clock::now();
   const Query q(req);
-  PointCloud cloud;
   const auto format = q.text("format");
   std::optional<std::string> error;
   if (format && *format != "pcd" && *format != "raw") {
@@ -135,24 +135,30 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   PoseLookup used = scanPose(ctx, q, stamp, vehicle);
   used.pose = sensorPoseOf(used.pose, ctx.service.config());  // pose.frame (sensor_mount.hpp)
   if (origin) used = registeredPose(*origin, used);
+  // The cloud stays with this thread (scan_body.hpp); the ingest thread reads it while this
+  // request waits for its labels.
+  ScanBody& held = ScanBody::local();
+  PointCloud* cloud = &held.decoded();
   if (pcd) {
     const auto limit = static_cast<std::size_t>(ctx.service.config().server.max_body_bytes);
-    if (const auto e = decodePcd(body, cloud, limit))
+    if (const auto e = decodePcd(body, *cloud, limit))
       throw HttpError(e->too_large ? 413 : 400, e->too_large ? "payload_too_large" : "bad_body",
                       e->message);
-  } else if ((error = decodeRawScan(body, fields, cloud))) {
+  } else if (fields == ScanFields::kXyzi && body.size() % scanPointSize(fields) == 0) {
+    cloud = &held.asXyzi();  // the body's bytes are the points: nothing to decode
+  } else if ((error = decodeRawScan(body, fields, *cloud))) {
     throw HttpError(400, "bad_length", *error);
   }
-  if (cloud.size() == 0) throw HttpError(400, "bad_body", "the scan holds no points");
-  if (origin) cloud.frame = PointFrame::kMap;
+  if (cloud->size() == 0) throw HttpError(400, "bad_body", "the scan holds no points");
+  if (origin) cloud->frame = PointFrame::kMap;
 
-  const std::size_t points = cloud.size();
+  const std::size_t points = cloud->size();
   ScanRequestStages stages;
   stages.read_body_ms = scanBodyReadMs();
   stages.decode_ms = msSince(arrived);
   std::optional<std::future<ScanOutcome>> future;
   try {
-    future = ctx.service.submitScan(std::move(cloud), used.pose, vehicle);
+    future = ctx.service.submitScan(*cloud, used.pose, vehicle);
   } catch (const VehicleQueueFull& e) {
     res.set_header("Retry-After", "1");  // a share frees in a scan's time
     throw HttpError(429, "vehicle_queue_full", e.what());
@@ -1264,19 +1270,17 @@ const Route kRoutes[] = {
     {"GET", "/healthz", getHealth},
 };
 
-// Reads a request body into a buffer that stays with the HTTP thread: a scan is a few MB, and a
-// fresh, growing string per request costs copies and page faults (≈ 1 ms per 2 MB scan here).
-// Sized from Content-Length up front; a body over the limit is 413, one cut short 400.
+// Reads a request body into the HTTP thread's ScanBody (scan_body.hpp: a raw xyzi scan lands in
+// the points the segmenter reads; a fresh, growing buffer per request costs copies and page
+// faults, ≈ 1 ms per 2 MB scan here). Sized from Content-Length up front; a body over the limit
+// is 413, one cut short 400.
 std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Response& res,
                                        const httplib::ContentReader& reader,
                                        std::size_t max_bytes) {
-  thread_local std::string body;
-  constexpr std::size_t kKeepBytes = 16u << 20;  // larger buffers are not kept
-  if (body.capacity() > kKeepBytes) std::string().swap(body);
-  body.clear();
+  ScanBody& body = ScanBody::local();
   const std::string length = req.get_header_value("Content-Length");
   const unsigned long long declared = std::strtoull(length.c_str(), nullptr, 10);
-  if (declared > 0 && declared <= max_bytes) body.reserve(static_cast<std::size_t>(declared));
+  body.begin(declared > 0 && declared <= max_bytes ? static_cast<std::size_t>(declared) : 0);
   if (req.is_multipart_form_data()) {
     // httplib reads such a body only with part handlers; drained (bounded by the body limit)
     // so that the connection stays in step, then refused.
@@ -1299,9 +1303,9 @@ std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Res
                       "the body did not arrive within server.request_timeout_s");
     throw HttpError(400, "bad_body", "the body ended before its Content-Length");
   }
-  if (body.empty())
+  if (body.bytes().empty())
     throw HttpError(400, "empty_body", "the request has no body: send the scan as the body");
-  return {reinterpret_cast<const std::uint8_t*>(body.data()), body.size()};
+  return body.bytes();
 }
 
 const char* codeForStatus(int status) {

@@ -2,6 +2,7 @@
 // vehicles taking turns, a reset a barrier after everything queued before it. The real queue with
 // real Vehicle objects (no mapper: the queue reads only the vehicle's source).
 #include <gtest/gtest.h>
+#include <deque>
 
 #include <memory>
 #include <string>
@@ -16,6 +17,7 @@ struct Fleet {
   std::vector<std::shared_ptr<Vehicle>> vehicles;
   IngestQueue queue;
   int next_scan = 0;
+  std::deque<PointCloud> clouds;  // the jobs' clouds (a job refers to its request's cloud)
 
   std::shared_ptr<Vehicle> add(const std::string& id, std::uint32_t source) {
     vehicles.push_back(std::make_shared<Vehicle>(id, source, nullptr));
@@ -25,7 +27,8 @@ struct Fleet {
   void scan(const std::shared_ptr<Vehicle>& v) {
     IngestJob job;
     job.vehicle = v;
-    job.cloud.points.resize(static_cast<std::size_t>(next_scan++));
+    clouds.emplace_back().points.resize(static_cast<std::size_t>(next_scan++));
+    job.cloud = &clouds.back();
     queue.push(std::move(job));
   }
   void reset() {
@@ -40,7 +43,7 @@ struct Fleet {
     while (!queue.empty()) {
       IngestJob job = queue.pop();
       if (!out.empty()) out += ' ';
-      out += job.reset ? std::string("R") : job.vehicle->id() + std::to_string(job.cloud.size());
+      out += job.reset ? std::string("R") : job.vehicle->id() + std::to_string(job.cloud->size());
     }
     return out;
   }
@@ -77,7 +80,7 @@ TEST(IngestQueue, AVehicleArrivingBehindABacklogIsNextInTurn) {
   Fleet f;
   const auto a = f.add("a", 3), c = f.add("c", 1);
   for (int i = 0; i < 4; ++i) f.scan(a);
-  EXPECT_EQ(f.queue.pop().cloud.size(), 0u);  // a0 is being segmented
+  EXPECT_EQ(f.queue.pop().cloud->size(), 0u);  // a0 is being segmented
   f.scan(c);                                  // c4 arrives behind a1 a2 a3
   EXPECT_EQ(f.drain(), "c4 a1 a2 a3");
 }

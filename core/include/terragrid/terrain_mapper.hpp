@@ -65,7 +65,8 @@ class TerrainMapper {
 
   using LabelsReady = std::function<void(const ScanResult&, const std::vector<std::uint8_t>&)>;
   // Labels `cloud` (sensor frame) seen from `sensor_pose` (sensor→map). `on_labels` is called as
-  // soon as the labels exist, before the octree and reader copies are updated.
+  // soon as the labels exist, before the octree and reader copies are updated; `cloud` is not
+  // read from then on (the server's request owns it and reuses it once it has its labels).
   ScanResult process(const PointCloud& cloud, const Pose& sensor_pose,
                      std::vector<std::uint8_t>& labels, const LabelsReady& on_labels = {});
 

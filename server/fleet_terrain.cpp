@@ -1,13 +1,24 @@
 #include "fleet_terrain.hpp"
 
 #include <algorithm>
+#include <cmath>
 
 namespace terragrid::server {
 namespace {
 
-// The window (index) whose cell at (x, y) wins, or -1; `out` its cell.
-int bestWindow(const LiveWindows& windows, double x, double y, TerrainCell& out) {
-  int best = -1;
+// The cell at (x, y) over every window that holds it, by the store's rule for vehicles' rows
+// (store/writer_fusion.hpp), so a place answers the same while windows cover it and after they
+// left it: over the windows that observed the cell the confidence-weighted height, confidence and
+// `observed` the maximum, the obstacle count of the most confident; none observed it: the most
+// confident window's cell. The sums run in window order (the default vehicle, then by ID), so
+// every request gets the same bits. The index of the most confident window, or -1 (none holds
+// it); `out` the fused cell.
+int fusedCell(const LiveWindows& windows, double x, double y, TerrainCell& out) {
+  int best = -1, best_observed = -1;
+  TerrainCell top{}, top_observed{};
+  double weighted = 0.0, weight = 0.0;
+  float confidence = 0.f, observed = 0.f;
+  int observers = 0;
   for (std::size_t w = 0; w < windows.size(); ++w) {
     const GridSnapshot& g = windows[w]->grid;
     int r = 0, c = 0;
@@ -15,9 +26,28 @@ int bestWindow(const LiveWindows& windows, double x, double y, TerrainCell& out)
     const std::size_t k = static_cast<std::size_t>(r) * g.cells + c;
     const TerrainCell cell{g.height[k], g.confidence[k], g.observed.empty() ? 1.f : g.observed[k],
                            g.obstacles.empty() ? 0.f : g.obstacles[k]};
-    if (best >= 0 && !(cell.confidence > out.confidence)) continue;  // equal: the earlier one
-    best = static_cast<int>(w);
-    out = cell;
+    if (best < 0 || cell.confidence > top.confidence) {
+      best = static_cast<int>(w);
+      top = cell;
+    }
+    if (!(cell.observed > 0.f) || !std::isfinite(cell.height)) continue;
+    ++observers;
+    weighted += static_cast<double>(cell.confidence) * cell.height;
+    weight += cell.confidence;
+    confidence = std::max(confidence, cell.confidence);
+    observed = std::max(observed, cell.observed);
+    if (best_observed < 0 || cell.confidence > top_observed.confidence) {
+      best_observed = static_cast<int>(w);
+      top_observed = cell;
+    }
+  }
+  if (best < 0) return -1;
+  if (observers == 0) {
+    out = top;
+  } else if (observers == 1 || !(weight > 0.0)) {
+    out = top_observed;
+  } else {
+    out = {static_cast<float>(weighted / weight), confidence, observed, top_observed.obstacles};
   }
   return best;
 }
@@ -25,14 +55,21 @@ int bestWindow(const LiveWindows& windows, double x, double y, TerrainCell& out)
 }  // namespace
 
 bool fleetCell(const LiveWindows& windows, double x, double y, TerrainCell& out) {
-  return bestWindow(windows, x, y, out) >= 0;
+  return fusedCell(windows, x, y, out) >= 0;
 }
 
 TerrainSample fleetSample(const LiveWindows& windows, double x, double y, double min_confidence) {
   TerrainCell cell;
-  const int w = bestWindow(windows, x, y, cell);
+  const int w = fusedCell(windows, x, y, cell);
   if (w < 0) return {};
-  return TileRenderer::sample(*windows[static_cast<std::size_t>(w)], x, y, min_confidence);
+  if (windows.size() == 1) return TileRenderer::sample(*windows.front(), x, y, min_confidence);
+  TerrainSample s;
+  s.inside = true;
+  s.known = cell.observed > 0.f && cell.confidence >= min_confidence;  // TileRenderer's rule
+  s.height = cell.height;
+  s.confidence = cell.confidence;
+  s.obstacles = cell.obstacles;
+  return s;
 }
 
 std::shared_ptr<const TerrainView> fleetTileView(const LiveWindows& windows,
@@ -64,7 +101,7 @@ std::shared_ptr<const TerrainView> fleetTileView(const LiveWindows& windows,
     for (int c = 0; c < size; ++c) {
       const Eigen::Vector2d p = g.cellCentre(r, c);
       TerrainCell cell;
-      if (bestWindow(windows, p.x(), p.y(), cell) < 0) continue;
+      if (fusedCell(windows, p.x(), p.y(), cell) < 0) continue;
       const std::size_t k = static_cast<std::size_t>(r) * size + c;
       g.height[k] = cell.height;
       g.confidence[k] = cell.confidence;

@@ -35,25 +35,62 @@ template <class V>
   return b < a ? b : a;
 }
 
-// From a neighbour whose reach is r into a cell whose low point is l: the low point or a rise
-// at the slope limit when l is at most `accept` above r; a rise into a cell without points
-// (unseen ground); level under a higher surface; nothing from an unreached neighbour.
+// std::max(a, b) lane by lane: b if a < b, else a.
 template <class V>
-[[gnu::always_inline]] inline V stepTo(V r, V l, float rise, float accept) {
+[[gnu::always_inline]] inline V maxOf(V a, V b) {
+  return a < b ? b : a;
+}
+
+// The reach from neighbour `from` into cell `at` (reach r, trend t: rise per cell of the ground
+// last seen before the gap, gap k: unseen cells since it). The neighbour's anchor is that ground:
+// its reach less the rise through its gap. Into a cell without points (l = float max) the gap
+// grows and the reach follows the anchor's trend, at most gap_rise above that line and never
+// steeper than the slope limit (a gap longer than gap_cells: the slope limit); into a cell whose
+// low point is at most `accept` above the neighbour's reach, the low point or a rise at the slope
+// limit, the trend measured from the anchor (less trend_noise, within 0 ... rise); under a higher
+// surface level. Nothing from an unreached neighbour. A cell already as low keeps its state; if
+// it is ground (gap 0, reached), its trend is the steeper of its sides'. Every lane does the
+// scalar rule's float operations in the same order.
+template <class V>
+[[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
+                                          std::ptrdiff_t at, std::ptrdiff_t from,
+                                          const ConeSweepInput& in) {
   const V max = splat<V>(kMax);
-  const V risen = r + rise;
-  const V walked = l <= r + accept ? minOf(l, risen) : (l == max ? risen : r);
-  return r == max ? max : walked;
+  const V zero = splat<V>(0.f);
+  const float rise = in.rise;
+  auto gap_rise_of = [&](V k, V t) {
+    return k > in.gap_cells ? k * rise : minOf(k * rise, k * t + in.gap_rise);
+  };
+  auto trend_of = [&](V r, V a, V k) {
+    return minOf(maxOf((r - a) / (k + 1.f) - in.trend_noise, zero), splat<V>(rise));
+  };
+  const V rp = load<V>(reach + from), tp = load<V>(trend + from), kp = load<V>(gap + from);
+  const V l = load<V>(low + at);
+  const V rc = load<V>(reach + at), tc = load<V>(trend + at), kc = load<V>(gap + at);
+  const V anchor = rp - gap_rise_of(kp, tp);
+  const V k_unseen = kp + 1.f;
+  const V r_unseen = anchor + gap_rise_of(k_unseen, tp);
+  const V r_ground = minOf(l, rp + rise);
+  const auto unseen = l == max;
+  const auto ground = l <= rp + in.accept;
+  const V cr = unseen ? r_unseen : (ground ? r_ground : rp);
+  const V ct = unseen ? tp : (ground ? trend_of(r_ground, anchor, kp) : tp);
+  const V ck = unseen ? k_unseen : (ground ? zero : kp);
+  const auto valid = rp != max;
+  const auto better = valid & (cr < rc);
+  const auto stand = valid & (better == 0) & (kc == 0.f) & (rc != max);
+  store(reach + at, better ? cr : rc);
+  store(trend + at, better ? ct : (stand ? maxOf(tc, trend_of(rc, anchor, kp)) : tc));
+  store(gap + at, better ? ck : kc);
 }
 
 // Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
 template <class V>
-[[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, const float* low,
-                                             std::ptrdiff_t at, std::ptrdiff_t from, float rise,
-                                             float accept) {
-  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + rise));
-  store(reach + at,
-        minOf(load<V>(reach + at), stepTo(load<V>(reach + from), load<V>(low + at), rise, accept)));
+[[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, float* trend, float* gap,
+                                             const float* low, std::ptrdiff_t at,
+                                             std::ptrdiff_t from, const ConeSweepInput& in) {
+  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + in.rise));
+  walkTo<V>(reach, trend, gap, low, at, from, in);
 }
 
 // The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
@@ -105,7 +142,7 @@ static_assert(kConeBlockRows == 8, "transpose8 moves 8 × 8 tiles");
 __attribute__((target_clones("avx2", "default")))
 #endif
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* scratch) {
+                   float* reach, float* trend, float* gap, float* scratch) {
   constexpr std::ptrdiff_t kRows = static_cast<std::ptrdiff_t>(kConeBlockRows);
   const int n = in.n;
   const int split = n - in.col0;
@@ -115,6 +152,8 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
   float* const t_cone = scratch;
   float* const t_reach = t_cone + kRows * n;
   float* const t_low = t_reach + kRows * n;
+  float* const t_trend = t_low + kRows * n;
+  float* const t_gap = t_trend + kRows * n;
   for (std::size_t r0 = r_lo; r0 < r_hi; r0 += kConeBlockRows) {
     const std::size_t rows = std::min(kConeBlockRows, r_hi - r0);
     for (std::size_t k = 0; k < kConeBlockRows; ++k) {
@@ -162,12 +201,17 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     toBlock(in.low + r0 * n, t_low);
     toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
+    // The reach's trend and gap start at 0 on every lane (a seed is ground; the rest is unreached).
+    std::fill(t_trend, t_trend + kRows * n, 0.f);
+    std::fill(t_gap, t_gap + kRows * n, 0.f);
     for (std::ptrdiff_t c = 1; c < n; ++c)
-      sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c - 1) * kRows, in.rise, in.accept);
+      sweepCell<Lanes>(t_cone, t_reach, t_trend, t_gap, t_low, c * kRows, (c - 1) * kRows, in);
     for (std::ptrdiff_t c = n - 2; c >= 0; --c)
-      sweepCell<Lanes>(t_cone, t_reach, t_low, c * kRows, (c + 1) * kRows, in.rise, in.accept);
+      sweepCell<Lanes>(t_cone, t_reach, t_trend, t_gap, t_low, c * kRows, (c + 1) * kRows, in);
     fromBlock(t_cone, cone + r0 * n);
     fromBlock(t_reach, reach + r0 * n);
+    fromBlock(t_trend, trend + r0 * n);
+    fromBlock(t_gap, gap + r0 * n);
   }
 }
 
@@ -175,11 +219,11 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
 __attribute__((target_clones("avx2", "default")))
 #endif
 void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                      float* reach, float* pure) {
+                      float* reach, float* trend, float* gap, float* pure) {
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
-  const float rise = in.rise, accept = in.accept;
+  const float rise = in.rise;
   // Each row of columns [c_lo, c_hi): eight at a time, then one at a time.
   auto alongRow = [&](auto&& vectors, auto&& scalar) {
     std::size_t c = c_lo;
@@ -190,10 +234,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     const std::ptrdiff_t row = r * n;
     alongRow(
         [&](std::ptrdiff_t c) {
-          sweepCell<Lanes>(cone, reach, low, row + c, row - n + c, rise, accept);
+          sweepCell<Lanes>(cone, reach, trend, gap, low, row + c, row - n + c, in);
         },
         [&](std::ptrdiff_t c) {
-          sweepCell<float>(cone, reach, low, row + c, row - n + c, rise, accept);
+          sweepCell<float>(cone, reach, trend, gap, low, row + c, row - n + c, in);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
@@ -211,9 +255,8 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     auto cell = [&]<class V>(std::ptrdiff_t c) {
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + rise);
-      const V reached = minOf(load<V>(reach + at),
-                              stepTo(load<V>(reach + at + n), load<V>(low + at), rise, accept));
-      store(reach + at, reached);
+      walkTo<V>(reach, trend, gap, low, at, at + n, in);
+      const V reached = load<V>(reach + at);
       store(pure + c, own);
       store(cone + at, minOf(own, reached));
     };

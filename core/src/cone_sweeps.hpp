@@ -22,25 +22,32 @@ struct ConeSweepInput {
   float accept = 0.f;     // rise + the step limit: how far above the reach a low point is walked to
   float confident = 0.f;  // old terrain above this confidence seeds both
   float base_z = 0.f;     // the vehicle's base height: seeds the reach under the vehicle
+  // The reach through unseen cells (TerrainPatchFit::buildCone): at most gap_rise above the
+  // trend of the ground before the gap, in gaps up to gap_cells; the trend leaves out
+  // trend_noise per cell.
+  float gap_rise = 0.f;
+  float gap_cells = 0.f;
+  float trend_noise = 0.f;
 };
 
 // Rows of a transposed block.
 inline constexpr std::size_t kConeBlockRows = 8;
-// Floats of scratch a call of coneRowSweeps needs (three transposed blocks).
+// Floats of scratch a call of coneRowSweeps needs (five transposed blocks).
 inline std::size_t coneRowScratch(int n) {
-  return 3 * kConeBlockRows * static_cast<std::size_t>(n);
+  return 5 * kConeBlockRows * static_cast<std::size_t>(n);
 }
 
 // Rows [r_lo, r_hi): the seeds (the cone from the low point and confident old terrain, the reach
 // from that terrain and the cell under the vehicle) swept along each row both ways; written to
-// cone and reach (logical row-major). `scratch` holds coneRowScratch(n) floats.
+// cone and reach (logical row-major), with the reach's trend and gap length per cell.
+// `scratch` holds coneRowScratch(n) floats.
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* scratch);
+                   float* reach, float* trend, float* gap, float* scratch);
 
 // Columns [c_lo, c_hi) of the row-swept cone and reach: both swept along the columns both ways,
 // then the cone is the lower of the two. `pure` holds N floats (columns [c_lo, c_hi) are this
 // call's): the cone's own value of the row below during the backward sweep.
 void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                      float* reach, float* pure);
+                      float* reach, float* trend, float* gap, float* pure);
 
 }  // namespace terragrid

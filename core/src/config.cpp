@@ -70,6 +70,8 @@ std::vector<Param> paramsOf(Config& c) {
       {"segmentation.vehicle_prior_radius_m", &s.vehicle_prior_radius_m, 0.0, 60.0, {}},
       {"segmentation.terrain_object_spread_m", &s.terrain_object_spread_m, 0.0, 10.0, {}},
       {"segmentation.terrain_known_ground_confidence", &s.terrain_known_ground_confidence, 0.0, 2.0, {}},
+      {"segmentation.terrain_gap_rise_m", &s.terrain_gap_rise_m, 0.0, 5.0, {}},
+      {"segmentation.terrain_gap_length_m", &s.terrain_gap_length_m, 0.0, 120.0, {}},
       {"octree.enabled", &c.octree.enabled, 0, 0, {}},
       {"octree.resolution_m", &c.octree.resolution_m, 0.01, 10.0, {}},
       {"octree.prob_hit", &c.octree.prob_hit, 0.5, 1.0, {}},

@@ -43,10 +43,15 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
                                           config.segmentation.terrain_object_spread_m)),
       known_ground_confidence_(
           static_cast<float>(config.segmentation.terrain_known_ground_confidence)),
+      gap_rise_m_(config.segmentation.terrain_gap_rise_m),
+      gap_cells_(
+          static_cast<float>(config.segmentation.terrain_gap_length_m / config.grid.resolution_m)),
       seg_(config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
   cone_.assign(total, kFloatMax);
   reach_.assign(total, kFloatMax);
+  trend_.assign(total, 0.f);
+  gap_.assign(total, 0.f);
   row_scratch_.assign(static_cast<std::size_t>(std::max(tasks, 1)),
                       std::vector<float>(coneRowScratch(n_), 0.f));
   column_scratch_.assign(static_cast<std::size_t>(n_), 0.f);
@@ -94,9 +99,14 @@ PlaneFrame TerrainPatchFit::frame(const SlidingGrid& grid, float origin_z) const
 // by the reach: the ground one can walk to from the seeds (confident old terrain, the cell under
 // the vehicle), a cell at a time: into a cell whose low point is at most `accept` above the
 // neighbour's reach, the reach follows the cone's rule (the low point or a rise at the slope
-// limit); into a cell without points it rises at the slope limit (unseen ground); into a cell
-// whose low point stands higher (an elevated surface, seen over its wall) it stays level — the
-// ground under the surface is not seen, and the surface cannot lift it. The same four sweeps,
+// limit); into a cell without points (unseen ground) it follows the trend of the ground seen
+// before the gap (its anchor), at most segmentation.terrain_gap_rise_m above that line and never
+// steeper than the slope limit — a gap longer than terrain_gap_length_m rises at the slope limit;
+// into a cell whose low point stands higher (an elevated surface, seen over its wall) it stays
+// level — the ground under the surface is not seen, and the surface cannot lift it. (Rising at
+// the slope limit through every gap made a dock top 1.2 m above flat ground reachable across the
+// unseen near field; a cap without the trend made uphill ground behind a gap an elevated
+// surface: slope25 F1 0.69-0.84.) The same four sweeps,
 // run beside the cone's (cone_sweeps.cpp); the cone is then the lower of the two. Each row or
 // column is one task's, in order, so the floats do not depend on the thread count.
 void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& tables,
@@ -113,22 +123,27 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   in.accept = in.rise + static_cast<float>(max_step_m_);
   in.confident = static_cast<float>(seg_.upward_block_confidence);
   in.base_z = base_z;
+  in.gap_rise = static_cast<float>(gap_rise_m_);
+  in.gap_cells = gap_cells_;
+  in.trend_noise = kTrendNoise;
   const std::size_t n = static_cast<std::size_t>(n_);
   tasks = std::min(tasks, static_cast<int>(row_scratch_.size()));
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = chunk(n, tasks, part);
-    coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(),
+    coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
                   row_scratch_[static_cast<std::size_t>(part)].data());
   });
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = chunk(n, tasks, part);
-    coneColumnSweeps(in, lo, hi, cone_.data(), reach_.data(), column_scratch_.data());
+    coneColumnSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
+                     column_scratch_.data());
   });
 }
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  std::size_t total = bytes(cone_) + bytes(reach_) + bytes(column_scratch_);
+  std::size_t total =
+      bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) + bytes(column_scratch_);
   for (const auto& part : row_scratch_) total += bytes(part);
   return total;
 }

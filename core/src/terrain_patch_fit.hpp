@@ -11,7 +11,8 @@
 //   patch step (GroundSegmenter::detectGroundPatches, ALGORITHM 3.2) then sums them as its own.
 // - buildCone: the lowest ground reachable from every cell's low point and from confident old
 //   terrain, rising at the slope limit, lowered to the ground reached a cell at a time from the
-//   confident old terrain and the vehicle (an elevated surface does not lift it). A flat patch
+//   confident old terrain and the vehicle (an elevated surface does not lift it; through unseen
+//   cells it follows the trend of the ground seen before the gap). A flat patch
 //   more than a step above it is an elevated surface — a car roof, a bonnet, a loading platform
 //   — and does not become terrain.
 // (Tried and dropped, measured: holding the cells within the self-hit radius to the base plane
@@ -154,6 +155,10 @@ class TerrainPatchFit {
   // above any τ, so a patch with such a cell among its points is not flat.
   static constexpr float kSteepVariance = 1.0f;
   static constexpr float kPlaneless = std::numeric_limits<float>::max();
+  // What the trend of the ground before a gap leaves out (m per cell): the difference of two
+  // neighbours' low points on level ground. Without it the steepest of a flat yard's noisy steps
+  // is its trend, and a long gap's allowance rises with it (measured: `platform` F1 −0.01).
+  static constexpr float kTrendNoise = 0.03f;
 
   // The prior confidence that the ground at horizontal distance d (m) is the base plane.
   float prior(double d) const;
@@ -167,9 +172,13 @@ class TerrainPatchFit {
   double prior_radius_m_;
   float object_variance_;  // terrain_object_spread_m²
   float known_ground_confidence_;
+  double gap_rise_m_;  // the reach's rise through unseen cells above the anchor's trend
+  float gap_cells_;    // longer gaps rise at the slope limit
   SegmentationConfig seg_;
-  std::vector<float> cone_;           // lowest ground reachable within the slope limit
-  std::vector<float> reach_;          // ground reached from the seeds (see buildCone)
+  std::vector<float> cone_;   // lowest ground reachable within the slope limit
+  std::vector<float> reach_;  // ground reached from the seeds (see buildCone)
+  std::vector<float> trend_;  // the reach's trend of the ground before its gap ...
+  std::vector<float> gap_;    // ... and the unseen cells walked since that ground
   std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks
   std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
 };

@@ -167,9 +167,9 @@ TEST(SimDrive, TerragridModeBeatsTheReferenceOnTheWeaknessScenes) {
       // measured terragrid / groundgrid: F1 0.9919 / 0.9622, first scan 0.9976 / 0.7875,
       // terrain RMSE 0.031 / 0.068 m
       {"parked", 0.99, 0.99, 0.05},
-      // F1 0.9549 / 0.9411, first scan 0.9725 / 0.9143, RMSE 0.197 / 0.205 (the dock tops
-      // deeper than the cone reaches still become terrain)
-      {"platform", 0.95, 0.965, 0.22},
+      // F1 0.9763 / 0.9411, first scan 0.9889 / 0.9143, RMSE 0.109 / 0.205 (session 3, the reach
+      // rising at the slope limit through every unseen cell: F1 0.9668, RMSE 0.162)
+      {"platform", 0.97, 0.98, 0.14},
       // F1 0.9978 / 0.9465, first scan 0.9958 / 0.9676, RMSE 0.130 / 0.156
       {"wavyslope", 0.995, 0.99, 0.15},
       // F1 0.9990 / 0.9992, first scan 0.9993 / 0.9994, RMSE 0.008 / 0.141: here the gain is

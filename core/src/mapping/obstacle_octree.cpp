@@ -16,8 +16,6 @@
 #include <sstream>
 #include <thread>
 #ifdef __linux__
-#include <pthread.h>
-#include <sched.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -952,18 +950,13 @@ struct ObstacleOctree::Impl {
 namespace {
 // The worker yields the CPU to segmentation and to the HTTP threads: insertion must never delay
 // the labels (ARCHITECTURE "Data flow"), and on a 2-core machine ray casting would otherwise take
-// a whole core from them. SCHED_IDLE: a thread of normal priority that wants the core takes it at
-// once, whatever the worker is doing. holdOff() pauses it only at its checkpoints, and its passes
-// between them (collecting a scan's keys, sorting them, the inner-node levels: half its CPU under
-// perf) ran on through a scan's segmentation; at nice 10 it still kept about a tenth of a core it
-// shared with a segmenting thread. When the machine is otherwise idle it runs at full speed; the
-// applier (normal priority) holds the tree lock, so readers wait no longer than before. Where
-// SCHED_IDLE is refused, nice 10 as before.
+// a whole core from them. When the machine is otherwise idle it still runs at full speed.
+// SCHED_IDLE was tried instead (issue 15, docs/benchmarks.md): on the loaded machine it made the
+// time beside segmentation longer in every one of four interleaved rounds, likely because a
+// starved SCHED_IDLE worker preempted inside queue_mutex or hold_mutex makes the ingest thread's
+// submit() and holdOff(false) wait for it.
 void lowerWorkerPriority() {
 #ifdef __linux__
-  sched_param param{};
-  param.sched_priority = 0;
-  if (pthread_setschedparam(pthread_self(), SCHED_IDLE, &param) == 0) return;
   setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
 #endif
 }

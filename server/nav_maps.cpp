@@ -72,8 +72,8 @@ std::vector<float> NavMaps::occupiedVoxels(double west, double south, double eas
   if (store::MapKeeper* keeper = service_.keeper()) {
     bt = keeper->octreeFile(false, min, max, origin);
   } else {
-    bt = service_.mapper().octree().exportMap({}, service_.config().store.region_size_m, min, max,
-                                              false, 0, 0);
+    bt = service_.mapper().octree().exportLive(service_.config().store.region_size_m, min, max,
+                                               false, origin);
   }
   return occupiedVoxelsInFile(bt, origin);
 }

@@ -833,8 +833,13 @@ void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Re
     } catch (const std::length_error& e) {
       throw HttpError(400, "box_too_large", e.what());
     }
-  } else if (lo) {
-    data = octree.exportMap({}, ctx.service.config().store.region_size_m, min, max, full, 0, 0);
+  } else if (lo || !octree.anchor().isZero()) {
+    // The live tree's keys are relative to its anchor: map coordinates in the file.
+    try {
+      data = octree.exportLive(ctx.service.config().store.region_size_m, min, max, full, origin);
+    } catch (const std::length_error& e) {
+      throw HttpError(400, "box_too_large", e.what());
+    }
   } else {
     data = full ? octree.fullSnapshot() : octree.prunedBinarySnapshot();
   }
@@ -1096,6 +1101,10 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"window_deleted_leaves", o.window_deleted_leaves},
                    {"window_deleted_leaves_last", o.window_deleted_leaves_last},
                    {"window_trims", o.window_trims},
+                   {"anchor", {o.anchor_x, o.anchor_y}},
+                   {"reanchors", o.reanchors},
+                   {"reanchor_ms_last", o.reanchor_ms_last},
+                   {"reanchor_dropped_leaves", o.reanchor_dropped_leaves},
                    {"lock_hold_max_ms", o.lock_hold_max_ms},
                    {"lock_holds_over_50ms", o.lock_holds_over_50ms}}},
                  {"grid",
@@ -1145,6 +1154,11 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
   metric("terragrid_octree_window_deleted_leaves_total", "counter",
          "Octree leaves deleted by the rolling window (octree.keep_radius_m).",
          double(o.window_deleted_leaves));
+  metric("terragrid_octree_reanchors_total", "counter",
+         "Moves of the live octree's origin to follow the vehicles.", double(o.reanchors));
+  metric("terragrid_octree_reanchor_dropped_leaves_total", "counter",
+         "Octree leaves a move of its origin could not keep (no store took them).",
+         double(o.reanchor_dropped_leaves));
   metric("terragrid_octree_lock_hold_max_seconds", "gauge",
          "Longest single hold of the octree's exclusive lock since start (readers wait for it).",
          o.lock_hold_max_ms / 1e3);

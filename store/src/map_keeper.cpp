@@ -1,6 +1,7 @@
 #include "terragrid/store/map_keeper.hpp"
 
 #include "fleet_link.hpp"
+#include "terragrid/octree_file_origin.hpp"
 #include "terragrid/store/writer_fusion.hpp"
 
 #ifdef __GLIBC__
@@ -75,6 +76,11 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
   status_.extent = store.extent();
   if (config.octree.enabled && config.octree.keep_radius_m > 0.0)
     mapper.octree().setRadiusTrim(false);  // whole regions move to the store instead
+  if (config.octree.enabled) {
+    // The live tree's origin follows the vehicles; what it can no longer hold becomes regions.
+    mapper.octree().setAnchorHandler(
+        [this](const Eigen::Vector2d& anchor, bool urgent) { return moveAnchor(anchor, urgent); });
+  }
   mapper.setLink(this);
   last_commit_ = Clock::now();
   thread_ = std::thread([this] { run(); });
@@ -237,8 +243,8 @@ void MapKeeper::run() {
       half = window_half_;
       for (const auto& link : fleet_)
         if (link->any_scan)
-          spots.push_back({link.get(), link->cache, link->id, link->vehicle,
-                           link->window_half, link->last_prefetch});
+          spots.push_back({link.get(), link->cache, link->id, link->vehicle, link->window_half,
+                           link->last_prefetch});
     }
     std::vector<Eigen::Vector2d> everyone;
     if (moving) everyone.push_back(at);
@@ -261,7 +267,8 @@ void MapKeeper::run() {
           for (const auto& link : fleet_)
             if (link.get() == spot.link) link->last_prefetch = spot.last_prefetch;
       }
-      bool region_check = everyone.size() != last_region_check_.size();
+      bool region_check =
+          regions_moved_.exchange(false) || everyone.size() != last_region_check_.size();
       for (std::size_t i = 0; !region_check && i < everyone.size(); ++i)
         region_check =
             (everyone[i] - last_region_check_[i]).norm() >= 0.25 * options_.region_size_m;
@@ -411,7 +418,80 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     r.octree = octree.regionSnapshot(rx, ry, s, false);
     if (!r.octree.empty()) batch->regions.push_back(std::move(r));
   }
-  for (const auto& [k, r] : taken_regions_) batch->regions.push_back(r);
+  for (const auto& [k, r] : taken_regions_) {
+    // Empty: cleared where it lay (clearObstacles); the stored copy goes.
+    if (!r.octree.empty()) {
+      batch->regions.push_back(r);
+    } else if (stored_regions_.count(k)) {
+      batch->deleted_regions.push_back(k);
+    }
+  }
+}
+
+// The octree worker's anchor handler (ObstacleOctree::setAnchorHandler): the live tree moves its
+// origin to `anchor`; what it can no longer hold leaves it as regions to be written (taken), with
+// their stored copies merged in first, so nothing observed is lost and readers always find every
+// region in the live tree, the taken ones or the store. Busy (a checkpoint writing): not now,
+// unless `urgent`; the worker asks again at its next update.
+bool MapKeeper::moveAnchor(const Eigen::Vector2d& anchor, bool urgent) {
+  std::unique_lock work(work_mutex_, std::defer_lock);
+  if (urgent) {
+    work.lock();
+  } else if (!work.try_lock()) {
+    return false;
+  }
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m;
+  for (const auto& [rx, ry] : octree.liveRegions(s)) {
+    if (octree.holdsRegion(rx, ry, s, anchor)) continue;
+    try {
+      loadRegionBack({rx, ry});
+    } catch (const StoreError& e) {
+      // Its stored copy unreadable: the live part still leaves whole and is written over it.
+      std::lock_guard lock(status_mutex_);
+      status_.read_errors += 1;
+      status_.last_error = e.what();
+    }
+  }
+  const double now = nowSeconds();
+  // The regions the moved tree cannot hold become the readers' (taken) before the swap, under
+  // regions_mutex_ only for the set change (as a region move): meanwhile a reader finds them in
+  // both places (the live voxels win: the same voxels), never in neither.
+  octree.reanchor(anchor, s, [&](const std::vector<ObstacleOctree::RegionFile>& spilled) {
+    std::lock_guard regions(regions_mutex_);
+    for (const ObstacleOctree::RegionFile& f : spilled) {
+      const RegionKey k{f.rx, f.ry};
+      loaded_regions_.erase(k);
+      ObstacleRegion r;
+      r.key = k;
+      r.updated_s = now;
+      r.origin = {static_cast<double>(f.rx) * s, static_cast<double>(f.ry) * s, 0.0};
+      r.octree = f.data;
+      taken_regions_[k] = std::move(r);
+    }
+    // Merged regions the moved tree will not hold that left nothing in it were cleared: their
+    // stored copies go with the next checkpoint (an empty taken region).
+    for (auto it = loaded_regions_.begin(); it != loaded_regions_.end();) {
+      if (octree.holdsRegion(it->rx, it->ry, s, anchor)) {
+        ++it;
+        continue;
+      }
+      if (stored_regions_.count(*it) && !taken_regions_.count(*it)) {
+        ObstacleRegion r;
+        r.key = *it;
+        r.updated_s = now;
+        taken_regions_[*it] = std::move(r);
+      }
+      it = loaded_regions_.erase(it);
+    }
+  });
+  regions_moved_.store(true);  // the keeper loads the stored regions now in range
+  {
+    std::lock_guard lock(wake_mutex_);
+    wake_ = true;
+  }
+  wake_cv_.notify_one();
+  return true;
 }
 
 // A stored (or taken) region back into the live tree, merged under what the tree knows; caller
@@ -424,6 +504,8 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
   // reader takes the region from its copy (taken or stored) as well as from the live tree, which
   // holds a part of it meanwhile (the live voxels win, the copy fills the rest: the same voxels).
   if (loaded_regions_.count(k)) return;
+  // Outside the live tree's key range (the anchor is elsewhere): it stays where it is.
+  if (!octree.holdsRegion(k.rx, k.ry, s)) return;
   if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
     octree.loadRegion(k.rx, k.ry, s, t->second.octree);
     std::lock_guard regions(regions_mutex_);
@@ -450,23 +532,67 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
 
 std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max) {
   std::lock_guard work(work_mutex_);
+  std::size_t deleted = 0;
   if (mapper_.config().octree.enabled) {
-    // Regions of the box that only the store (or the keeper) holds come back into the live tree
-    // first, so that the clear reaches them; the checkpoints then write what is left of them and
-    // delete the ones left empty.
+    // Regions of the box that only the store (or the keeper) holds are cleared where they lie,
+    // without the live tree (which may not even hold them: its anchor is near the vehicles). What
+    // is left of each waits as a taken region for the next checkpoint; one left empty is deleted
+    // from the store there, so it does not come back after a restart.
+    ObstacleOctree& octree = mapper_.octree();
     const double s = options_.region_size_m;
     auto touches = [&](const RegionKey& k) {
       const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
       return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
     };
-    std::vector<RegionKey> back;
+    std::set<RegionKey> apart;
     for (const RegionKey& k : stored_regions_)
-      if (touches(k) && !loaded_regions_.count(k)) back.push_back(k);
+      if (touches(k) && !loaded_regions_.count(k)) apart.insert(k);
     for (const auto& [k, r] : taken_regions_)
-      if (touches(k) && !loaded_regions_.count(k) && !stored_regions_.count(k)) back.push_back(k);
-    for (const RegionKey& k : back) loadRegionBack(k);
+      if (touches(k) && !loaded_regions_.count(k)) apart.insert(k);
+    // Everything read and cleared first, then put in place: a region that cannot be read
+    // (StoreError) leaves the whole map as it was.
+    struct Cleared {
+      RegionKey key;
+      std::string left;
+    };
+    std::vector<Cleared> cleared;
+    for (const RegionKey& k : apart) {
+      std::string data;
+      const auto t = taken_regions_.find(k);
+      if (t != taken_regions_.end()) {
+        data = t->second.octree;               // newer than the stored copy
+      } else if (auto r = store_.region(k)) {  // outside the lock: I/O
+        data = std::move(r->octree);
+      }
+      std::size_t gone = 0;
+      std::string left;
+      try {
+        left = octree.clearRegionBox(k.rx, k.ry, s, data, min, max, gone);
+      } catch (const std::invalid_argument& e) {
+        throw StoreError(StoreError::Kind::kCorrupt,
+                         "map store " + store_.location() + ": obstacle region (" +
+                             std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
+      }
+      if (gone == 0) continue;
+      deleted += gone;
+      cleared.push_back({k, std::move(left)});
+    }
+    const double now = nowSeconds();
+    std::lock_guard regions(regions_mutex_);
+    for (Cleared& c : cleared) {
+      if (c.left.empty() && !stored_regions_.count(c.key)) {
+        taken_regions_.erase(c.key);
+        continue;
+      }
+      ObstacleRegion r;
+      r.key = c.key;
+      r.updated_s = now;
+      r.origin = {static_cast<double>(c.key.rx) * s, static_cast<double>(c.key.ry) * s, 0.0};
+      r.octree = std::move(c.left);
+      taken_regions_[c.key] = std::move(r);
+    }
   }
-  return mapper_.octree().clearBox(min, max);
+  return deleted + mapper_.octree().clearBox(min, max);
 }
 
 // Other servers' commits: new keys, and the readers' decoded copies dropped (they are fused over
@@ -568,7 +694,8 @@ bool MapKeeper::checkpoint(bool final) {
       auto v = link->mapper().terrain();
       if (!v->grid.initialized) continue;
       std::lock_guard lock(cache_.mutex());
-      fleet_windows.push_back({link->cache, std::move(v), link->window_position, link->window_half});
+      fleet_windows.push_back(
+          {link->cache, std::move(v), link->window_position, link->window_half});
     }
   }
   const GridSnapshot& g = view->grid;
@@ -691,7 +818,11 @@ bool MapKeeper::checkpoint(bool final) {
       }
     }
     std::lock_guard regions(regions_mutex_);
-    for (const RegionKey& k : batch.deleted_regions) stored_regions_.erase(k);
+    for (const RegionKey& k : batch.deleted_regions) {
+      stored_regions_.erase(k);
+      const auto t = taken_regions_.find(k);
+      if (t != taken_regions_.end() && t->second.octree.empty()) taken_regions_.erase(t);
+    }
     for (const ObstacleRegion& r : batch.regions) {
       stored_regions_.insert(r.key);
       const auto t = taken_regions_.find(r.key);
@@ -796,6 +927,9 @@ bool MapKeeper::stop() {
     if (stopped_) return true;
     stopping_ = true;
   }
+  // Waits for a move under way (never under work_mutex_: the handler takes it). Afterwards the
+  // octree moves alone, dropping what it cannot hold: the last checkpoint has it.
+  mapper_.octree().setAnchorHandler(nullptr);
   wake_cv_.notify_all();
   if (thread_.joinable()) thread_.join();
   bool ok = false;
@@ -988,8 +1122,9 @@ void MapKeeper::mapChunks(
       for (std::size_t i = 0; i < n && i < c.cells.size(); ++i) {
         // Loaded: the cache holds the whole row. Else its cells over the stored row, by
         // ChunkCache::merge's rule (an observed stored cell is not replaced by an unobserved one).
-        const bool take = c.loaded || (c.have[i] && !(own.cells[i].observed > 0.f &&
-                                                      !(c.cells[i].observed > 0.f)));
+        const bool take =
+            c.loaded ||
+            (c.have[i] && !(own.cells[i].observed > 0.f && !(c.cells[i].observed > 0.f)));
         if (take) own.cells[i] = c.cells[i];
         if (memory_only && c.have[i]) known[i] = 1;
       }
@@ -1291,35 +1426,15 @@ std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const E
   for (const auto& [k, r] : taken_regions_)
     if (inBox(k)) stored.push_back(r);
   std::vector<ObstacleOctree::StoredRegion> refs;
-  std::int64_t lo_x = std::numeric_limits<std::int64_t>::max(),
-               hi_x = std::numeric_limits<std::int64_t>::min();
-  std::int64_t lo_y = lo_x, hi_y = hi_x;
-  auto extend = [&](std::int64_t rx, std::int64_t ry) {
-    lo_x = std::min(lo_x, rx), hi_x = std::max(hi_x, rx);
-    lo_y = std::min(lo_y, ry), hi_y = std::max(hi_y, ry);
-  };
+  RegionSpan span;
   for (const ObstacleRegion& r : stored) {
+    if (r.octree.empty()) continue;  // cleared, its deletion not yet committed
     refs.push_back({r.key.rx, r.key.ry, &r.octree});
-    extend(r.key.rx, r.key.ry);
+    span.add(r.key.rx, r.key.ry);
   }
   for (const auto& [rx, ry] : mapper_.octree().liveRegions(s))
-    if (inBox({rx, ry})) extend(rx, ry);
-  // Regions per file side: the key range (65536 voxels) in regions, half each way of the centre.
-  const auto per_side =
-      static_cast<std::int64_t>(65536.0 * mapper_.config().octree.resolution_m / s);
-  std::int64_t shift_x = 0, shift_y = 0;
-  if (lo_x <= hi_x) {
-    if (hi_x - lo_x + 1 > per_side || hi_y - lo_y + 1 > per_side)
-      throw std::length_error("the obstacle map in the box spans more than " +
-                              std::to_string(per_side * s) +
-                              " m, the most one OctoMap file holds; ask for a smaller box");
-    // Origin 0 when everything fits around it, else the centre region's corner.
-    if (lo_x < -per_side / 2 || hi_x >= per_side / 2 || lo_y < -per_side / 2 ||
-        hi_y >= per_side / 2) {
-      shift_x = lo_x + (hi_x - lo_x + 1) / 2;
-      shift_y = lo_y + (hi_y - lo_y + 1) / 2;
-    }
-  }
+    if (inBox({rx, ry})) span.add(rx, ry);
+  const auto [shift_x, shift_y] = octreeFileShift(span, s, mapper_.config().octree.resolution_m);
   origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
   return mapper_.octree().exportMap(refs, s, min, max, full, shift_x, shift_y);
 }

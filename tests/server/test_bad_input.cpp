@@ -375,19 +375,32 @@ TEST_F(BadInput, OctreeCountsUnstoredPointsAndWhatTheWindowDeleted) {
   ASSERT_GT(leaves, 0u);
   EXPECT_EQ(s["octree"]["points_unstored"], 0);
   EXPECT_EQ(s["octree"]["window_deleted_leaves"], 0);
-  // Beyond OctoMap's key range (±6553.6 m at 0.2 m): counted as unstored, not silently lost.
+  // 8 km out, beyond the ±6553.6 m OctoMap's keys hold around one origin: the live tree moved
+  // its origin with the vehicle and stored the scan; what it left behind (beyond
+  // octree.keep_radius_m anyway) is reported, not silently gone.
   postScanOk("?pose=" + poseAt(8000));
   s = waitOctree(2);
-  EXPECT_GT(s["octree"]["points_unstored"].get<std::uint64_t>(), 1000u) << s["octree"].dump();
-  EXPECT_EQ(s["octree"]["points_unstored"], s["octree"]["points_unstored_last"]);
-  // The rolling window emptied the tree around the origin: the leaves it deleted are reported.
-  EXPECT_GE(s["octree"]["window_deleted_leaves"].get<std::uint64_t>(), leaves)
+  EXPECT_EQ(s["octree"]["points_unstored"], 0) << s["octree"].dump();
+  EXPECT_EQ(s["octree"]["reanchors"], 1) << s["octree"].dump();
+  EXPECT_EQ(s["octree"]["anchor"], json::array({8192.0, 0.0})) << s["octree"].dump();
+  EXPECT_GT(s["octree"]["leaves"].get<std::uint64_t>(), 0u);
+  EXPECT_GE(s["octree"]["window_deleted_leaves"].get<std::uint64_t>() +
+                s["octree"]["reanchor_dropped_leaves"].get<std::uint64_t>(),
+            leaves)
       << s["octree"].dump();
   EXPECT_EQ(s["teleports"]["count"], 1);
+  // A second vehicle 20 km from the first: farther than one tree holds. The tree stays with the
+  // first (default) vehicle; the other's points are counted as unstored.
+  postScanOk("?vehicle=far&pose=" + poseAt(28000));
+  s = waitOctree(3);
+  EXPECT_GT(s["octree"]["points_unstored"].get<std::uint64_t>(), 1000u) << s["octree"].dump();
+  EXPECT_EQ(s["octree"]["points_unstored"], s["octree"]["points_unstored_last"]);
+  EXPECT_EQ(s["octree"]["reanchors"], 1) << s["octree"].dump();
   auto m = client_->Get("/metrics");
   ASSERT_TRUE(m);
   EXPECT_NE(m->body.find("terragrid_octree_points_unstored_total"), std::string::npos);
   EXPECT_NE(m->body.find("terragrid_octree_window_deleted_leaves_total"), std::string::npos);
+  EXPECT_NE(m->body.find("terragrid_octree_reanchors_total 1\n"), std::string::npos);
   EXPECT_EQ(m->body.find("terragrid_octree_points_unstored_total 0\n"), std::string::npos);
 }
 

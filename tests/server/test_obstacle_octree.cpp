@@ -370,5 +370,143 @@ TEST(ObstacleOctree, ResetDropsTheTreeAndTheQueue) {
   EXPECT_EQ(octree.stats().lag_scans, 0u);
 }
 
+// ---- the anchor: the live tree's origin follows the vehicle --------------------------------
+
+// A scan whose origin is at `at` with one obstacle d + 0.1 m ahead in x (a voxel centre, so the
+// float rounding of map coordinates far out cannot move the point into another voxel).
+std::shared_ptr<LabelledScan> farScan(double at, double d, std::uint32_t source = 0) {
+  auto s = scanOf({at, 0.1, 1.7}, {});
+  s->points.push_back({static_cast<float>(at + d + 0.1), 0.1f, 1.1f});
+  s->labels.push_back(kObstacle);
+  s->source = source;
+  return s;
+}
+
+TEST(ObstacleOctree, FarFromTheOriginTheAnchorMovesAndCoordinatesStayInTheMapFrame) {
+  ObstacleOctree octree(testConfig(), false);  // keep_radius 0: nothing trimmed
+  EXPECT_DOUBLE_EQ(octree.anchorStep(), 1638.4);
+  octree.submit(farScan(0.0, 10.0));
+  octree.processPending();
+  ASSERT_TRUE(octree.isOccupied({10.1, 0.1, 1.1}));
+  // 7 km out: beyond the ±6553.6 m the keys hold around the map origin.
+  octree.submit(farScan(7000.0, 10.0));
+  octree.processPending();
+  OctreeStats s = octree.stats();
+  EXPECT_EQ(s.reanchors, 1u);
+  EXPECT_DOUBLE_EQ(s.anchor_x, 4 * 1638.4);  // the step nearest the vehicle
+  EXPECT_DOUBLE_EQ(s.anchor_y, 0.0);
+  EXPECT_EQ(s.points_unstored, 0u);
+  EXPECT_TRUE(octree.isOccupied({7010.1, 0.1, 1.1}));
+  EXPECT_TRUE(octree.isOccupied({10.1, 0.1, 1.1}));  // still within the moved range
+  const double on_ray = octree.occupancy({7005.05, 0.1, 1.4});
+  EXPECT_GE(on_ray, 0.0);
+  EXPECT_LT(on_ray, 0.5);
+  bool listed = false;
+  const std::vector<float> v = octree.occupiedVoxels();
+  for (std::size_t i = 0; i < v.size(); i += 4)
+    listed = listed || (std::abs(v[i] - 7010.1f) < 0.01f && std::abs(v[i + 1] - 0.1f) < 0.01f &&
+                        std::abs(v[i + 2] - 1.1f) < 0.01f);
+  EXPECT_TRUE(listed);
+  // The live tree's own snapshot is in its frame (origin = the anchor).
+  std::istringstream bt(octree.binarySnapshot());
+  octomap::OcTree own(0.1);
+  ASSERT_TRUE(own.readBinary(bt));
+  const octomap::OcTreeNode* hit = own.search(7010.1 - s.anchor_x, 0.1, 1.1);
+  ASSERT_NE(hit, nullptr);
+  EXPECT_TRUE(own.isNodeOccupied(hit));
+  // A box export names its origin; both obstacles at their map coordinates relative to it.
+  Eigen::Vector3d origin;
+  const std::string file = octree.exportLive(51.2, Eigen::Vector3d(-100, -100, -100),
+                                             Eigen::Vector3d(8000, 100, 100), false, origin);
+  std::istringstream in(file);
+  octomap::OcTree exported(0.1);
+  ASSERT_TRUE(exported.readBinary(in));
+  for (const double x : {10.1, 7010.1}) {
+    const octomap::OcTreeNode* n = exported.search(x - origin.x(), 0.1 - origin.y(), 1.1);
+    ASSERT_NE(n, nullptr) << x;
+    EXPECT_TRUE(exported.isNodeOccupied(n)) << x;
+  }
+  // 14 km: the tree moves again; what it cannot hold any more is dropped and counted.
+  octree.submit(farScan(14000.0, 10.0));
+  octree.processPending();
+  s = octree.stats();
+  EXPECT_EQ(s.reanchors, 2u);
+  EXPECT_DOUBLE_EQ(s.anchor_x, 9 * 1638.4);
+  EXPECT_TRUE(octree.isOccupied({14010.1, 0.1, 1.1}));
+  EXPECT_LT(octree.occupancy({10.1, 0.1, 1.1}), 0.0);
+  EXPECT_LT(octree.occupancy({7010.1, 0.1, 1.1}), 0.0);
+  EXPECT_GT(s.reanchor_dropped_leaves, 0u);
+  EXPECT_EQ(s.points_unstored, 0u);
+  // Clearing by map coordinates reaches the moved tree.
+  EXPECT_GT(octree.clearBox({14009, -1, 0}, {14011, 1, 2}), 0u);
+  EXPECT_LT(octree.occupancy({14010.1, 0.1, 1.1}), 0.0);
+}
+
+TEST(ObstacleOctree, AMoveHandsBackAsRegionsWhatTheTreeCannotHold) {
+  OctreeConfig c = testConfig();
+  c.ray_casting = false;
+  ObstacleOctree octree(c, false);
+  octree.submit(farScan(0.0, 10.0));
+  octree.submit(farScan(0.0, -60.0));
+  octree.processPending();
+  const auto files = octree.reanchor({9 * 1638.4, 0.0}, 51.2);
+  ASSERT_EQ(files.size(), 2u);
+  EXPECT_EQ(octree.stats().reanchor_dropped_leaves, 0u);
+  EXPECT_EQ(octree.stats().leaves, 0u);
+  for (const auto& f : files) {
+    ASSERT_EQ(f.ry, 0);
+    ASSERT_TRUE(f.rx == 0 || f.rx == -2) << f.rx;
+    // Relative to the region's corner (rx · 51.2, 0, 0), as regionSnapshot writes it.
+    std::istringstream in(f.data);
+    std::unique_ptr<octomap::AbstractOcTree> any(octomap::AbstractOcTree::read(in));
+    auto* t = dynamic_cast<octomap::OcTree*>(any.get());
+    ASSERT_NE(t, nullptr);
+    const double x = (f.rx == 0 ? 10.1 : -59.9) - static_cast<double>(f.rx) * 51.2;
+    const octomap::OcTreeNode* n = t->search(x, 0.1, 1.1);
+    ASSERT_NE(n, nullptr);
+    EXPECT_TRUE(t->isNodeOccupied(n));
+  }
+  // The tree does not hold those regions now: loading one back is refused, nothing changes.
+  EXPECT_FALSE(octree.holdsRegion(0, 0, 51.2));
+  EXPECT_TRUE(octree.holdsRegion(9 * 32, 0, 51.2));
+  EXPECT_EQ(octree.loadRegion(0, 0, 51.2, files[0].data), 0u);
+  EXPECT_EQ(octree.stats().leaves, 0u);
+  // Back at the origin, the regions load where they were.
+  octree.reanchor({0.0, 0.0}, 51.2);
+  for (const auto& f : files) EXPECT_GT(octree.loadRegion(f.rx, f.ry, 51.2, f.data), 0u);
+  EXPECT_TRUE(octree.isOccupied({10.1, 0.1, 1.1}));
+  EXPECT_TRUE(octree.isOccupied({-59.9, 0.1, 1.1}));
+  // A region cleared where it lies (no live tree): only the box goes.
+  std::size_t gone = 0;
+  const std::string left =
+      octree.clearRegionBox(0, 0, 51.2, files[0].rx == 0 ? files[0].data : files[1].data,
+                            {10, 0, 1}, {10.2, 0.2, 1.2}, gone);
+  EXPECT_EQ(gone, 1u);
+  EXPECT_TRUE(left.empty());  // it held that voxel only
+}
+
+// Vehicles farther apart than one tree holds: the anchor follows the first (the default vehicle),
+// it does not hop between them, and the other's points are counted, not silently lost.
+TEST(ObstacleOctree, VehiclesFartherApartThanOneTreeHoldsAreCounted) {
+  OctreeConfig c = testConfig();
+  c.ray_casting = false;
+  ObstacleOctree octree(c, false);
+  for (int i = 0; i < 3; ++i) {
+    octree.submit(farScan(100.0 * i, 10.0, 0));
+    octree.submit(farScan(20000.0 + 100.0 * i, 10.0, 1));
+    octree.processPending();
+  }
+  const OctreeStats s = octree.stats();
+  EXPECT_EQ(s.reanchors, 0u);
+  EXPECT_EQ(s.points_unstored, 3u);
+  EXPECT_TRUE(octree.isOccupied({210.1, 0.1, 1.1}));
+  // The first vehicle gone, the anchor follows the one left.
+  octree.forgetSource(0);
+  octree.submit(farScan(20400.0, 10.0, 1));
+  octree.processPending();
+  EXPECT_EQ(octree.stats().reanchors, 1u);
+  EXPECT_TRUE(octree.isOccupied({20410.1, 0.1, 1.1}));
+}
+
 }  // namespace
 }  // namespace terragrid

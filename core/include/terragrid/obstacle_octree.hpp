@@ -27,6 +27,15 @@
 // write in part (every slice leaves a valid tree). reset() swaps the tree out and frees it
 // unlocked. Rolling window: subtrees farther (horizontally) than keep_radius from the newest
 // origin of every vehicle (scan source) are deleted; with one vehicle, from the newest origin.
+//
+// Anchor: OctoMap's 16-bit keys address ±2^15 voxels (±6553.6 m at 0.2 m) around the tree's
+// origin, so the live tree keeps its origin (the anchor, map x, y; z = 0) near the vehicles:
+// when a vehicle is more than two anchor steps (1638.4 m at 0.2 m) from it, the worker moves it
+// to the anchor step nearest the vehicles' centre before it inserts the next scan (reanchor():
+// every leaf copied to its new keys, nothing inserted meanwhile lost: the worker is the one doing
+// it). Everything in and out is in map coordinates; only the keys are relative to the anchor.
+// What the moved tree cannot hold (farther than ±2^15 voxels from the new anchor) is dropped and
+// counted, unless an anchor handler (a map store) takes it as regions.
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
@@ -74,8 +83,9 @@ struct OctreeStats {
   std::uint64_t free_voxels_last = 0;
   std::uint64_t occupied_voxels_last = 0;
   // Labelled points the tree could not store: their voxel lies beyond OctoMap's key range
-  // (±2^15 voxels from the map origin, ±6553.6 m at 0.2 m). Counted until the map store gives
-  // the octree unlimited range.
+  // (±2^15 voxels from the anchor, ±6553.6 m at 0.2 m): only vehicles farther apart than the
+  // tree holds (one is then outside the anchored range), or points farther than that from
+  // their sensor with max_range_m 0.
   std::uint64_t points_unstored = 0;
   std::uint64_t points_unstored_last = 0;  // in the last update
   // Leaves deleted by the rolling window (keep_radius_m), so that a jump that empties the tree
@@ -83,6 +93,12 @@ struct OctreeStats {
   std::uint64_t window_deleted_leaves = 0;
   std::uint64_t window_deleted_leaves_last = 0;  // by the last trim that deleted any
   std::uint64_t window_trims = 0;                // trims that deleted leaves
+  // The live tree's origin (map x, y; z = 0) and its moves (see "Anchor" above).
+  double anchor_x = 0.0, anchor_y = 0.0;
+  std::uint64_t reanchors = 0;
+  double reanchor_ms_last = 0.0;  // wall time of the last move (copy and swap)
+  // Leaves a move could not keep (beyond the new key range) and no handler took.
+  std::uint64_t reanchor_dropped_leaves = 0;
 };
 
 class ObstacleOctree {
@@ -111,7 +127,8 @@ class ObstacleOctree {
   // Drops the queue and the whole tree.
   void reset();
 
-  // Serialized snapshots: .bt (maximum likelihood, writeBinaryConst) and .ot (full, write).
+  // Serialized snapshots: .bt (maximum likelihood, writeBinaryConst) and .ot (full, write), in
+  // the tree's own frame: its (0, 0, 0) is map (anchor().x(), anchor().y(), 0).
   std::string binarySnapshot() const;
   // The .bt that OctoMap itself would write (writeBinary: maximum likelihood, then pruned, so
   // eight equal children become one leaf), made from a copy: the live tree is never pruned.
@@ -125,9 +142,43 @@ class ObstacleOctree {
   // Occupancy probability at p, or a negative value for unknown.
   double occupancy(const Eigen::Vector3d& p) const;
 
+  // ---- anchor (see the file comment) ----------------------------------------------------------
+  // The map position of the live tree's key origin (z = 0), a multiple of the anchor step.
+  Eigen::Vector2d anchor() const;
+  // The anchor moves in steps of max(2^13 voxels, region_size_m) (1638.4 m at 0.2 m), so that
+  // regions of that size stay whole tree nodes; a region wider than 2^14 voxels turns moving off.
+  void alignAnchor(double region_size_m);
+  double anchorStep() const;  // metres; 0: the anchor never moves
+  // Moves the live tree's origin to the anchor step nearest `anchor` (under write exclusion;
+  // readers see the old tree or the new one, never a mix). Leaves the new key range cannot hold
+  // come back as regions of side region_size_m (.ot as regionSnapshot), or are dropped and
+  // counted when region_size_m is 0. Returns nothing when the anchor does not change. `handed`
+  // (if any) gets those regions before the swap, every other writer still held off (as
+  // regionSnapshot's `copied`: a keeper makes them its readers' there, so no reader finds a
+  // region in neither place).
+  struct RegionFile {
+    std::int64_t rx = 0, ry = 0;
+    std::string data;
+  };
+  std::vector<RegionFile> reanchor(
+      const Eigen::Vector2d& anchor, double region_size_m,
+      const std::function<void(const std::vector<RegionFile>&)>& handed = {});
+  // Called by the worker, before it inserts a scan, when the anchor should move to `anchor`
+  // (instead of reanchor(anchor, 0)); `urgent` when a vehicle is within one step of the key
+  // range's edge. It returns whether it moved the tree; when not (busy), the worker asks again
+  // at its next update. Set it to null before its owner goes (it waits for a call under way).
+  using AnchorHandler = std::function<bool(const Eigen::Vector2d& anchor, bool urgent)>;
+  void setAnchorHandler(AnchorHandler handler);
+  // Whether the live tree's key range holds region (rx, ry) now (with the anchor at `anchor`
+  // when given).
+  bool holdsRegion(std::int64_t rx, std::int64_t ry, double size_m) const;
+  bool holdsRegion(std::int64_t rx, std::int64_t ry, double size_m,
+                   const Eigen::Vector2d& anchor) const;
+
   // ---- regions: the store's unit (see MapStore) -----------------------------------------------
   // Region (rx, ry) of side size_m is map x ∈ [rx·size, (rx+1)·size), y likewise, every z; size_m
-  // must be resolution · 2^k. A region outside the tree's key range (±6553.6 m at 0.2 m) is empty.
+  // must be resolution · 2^k. A region outside the tree's key range (±2^15 voxels around the
+  // anchor, see holdsRegion) is empty.
   //
   // The region's leaves as an OctoMap .ot file (OcTree::write) in coordinates relative to its
   // corner (rx·size, ry·size, 0); empty when the tree has nothing there. With `take`, the region
@@ -138,8 +189,9 @@ class ObstacleOctree {
   std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false,
                              const std::function<void(const std::string&)>& copied = {});
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
-  // know: what was observed since the region left wins. Returns the leaves set; throws
-  // std::invalid_argument for data that is not an OcTree of this resolution.
+  // know: what was observed since the region left wins. Returns the leaves set (0 and nothing
+  // read when the tree does not hold the region); throws std::invalid_argument for data that is
+  // not an OcTree of this resolution.
   std::size_t loadRegion(std::int64_t rx, std::int64_t ry, double size_m, const std::string& data);
   // The regions that have nodes in the live tree, sorted.
   std::vector<std::pair<std::int64_t, std::int64_t>> liveRegions(double size_m) const;
@@ -155,6 +207,15 @@ class ObstacleOctree {
   std::string exportMap(const std::vector<StoredRegion>& stored, double size_m,
                         const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
                         std::int64_t shift_rx, std::int64_t shift_ry) const;
+  // The live tree alone as one file of the box (exportMap with the origin chosen by
+  // octreeFileShift over its regions in the box); `origin` gets the file's origin.
+  std::string exportLive(double size_m, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                         bool full, Eigen::Vector3d& origin) const;
+  // Clears the box in a stored region (.ot of regionSnapshot) without the live tree: the region's
+  // new file (empty when nothing is left) and, in `deleted`, the leaves it lost.
+  std::string clearRegionBox(std::int64_t rx, std::int64_t ry, double size_m,
+                             const std::string& data, const Eigen::Vector3d& min,
+                             const Eigen::Vector3d& max, std::size_t& deleted) const;
   // The rolling window's own trim (keep_radius); a store switches it off and moves whole regions.
   void setRadiusTrim(bool on);
   // A vehicle (scan source) left the server: the rolling window no longer keeps what is near its

@@ -24,6 +24,7 @@
 #include "ot_leaf_reader.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/octree_binary.hpp"
+#include "terragrid/octree_file_origin.hpp"
 
 namespace terragrid {
 namespace {
@@ -479,6 +480,22 @@ struct ObstacleOctree::Impl {
       unheld_checkpoints = 16;
   }
 
+  // Anchor (voxels of the map frame at the tree's key origin, multiples of anchor_step_vox):
+  // changed only under write_mutex and the exclusive tree_mutex together (reanchor()), so a
+  // holder of either reads it steady.
+  std::atomic<long> anchor_vx{0}, anchor_vy{0};
+  std::atomic<long> anchor_step_vox{8192};
+  ObstacleOctree* self = nullptr;
+  std::mutex handler_mutex;  // held while the handler runs (setAnchorHandler waits for it)
+  AnchorHandler anchor_handler;
+  // Every vehicle's newest origin, for the anchor (under sources_mutex).
+  std::map<std::uint32_t, Eigen::Vector2d> anchor_positions;
+  // Map frame → the tree's frame (map minus the anchor; z unchanged).
+  Eigen::Vector3d anchorOffset() const {
+    return {static_cast<double>(anchor_vx.load()) * config.resolution_m,
+            static_cast<double>(anchor_vy.load()) * config.resolution_m, 0.0};
+  }
+
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
@@ -546,9 +563,14 @@ struct ObstacleOctree::Impl {
   // Pass 1 over a scan: hit voxels, and the free-space rays to cast (one per end voxel and
   // update: the end-point voxel downsampling), ends cut at max_range.
   void collect(const LabelledScan& scan, bool with_rays) {
-    const octomap::point3d origin(static_cast<float>(scan.origin.x()),
-                                  static_cast<float>(scan.origin.y()),
-                                  static_cast<float>(scan.origin.z()));
+    // In the tree's frame: the anchor is subtracted in double before the floats OctoMap takes,
+    // so voxel keys keep their precision however far the map reaches.
+    const Eigen::Vector3d offset = anchorOffset();
+    const Eigen::Vector3d local_origin = scan.origin - offset;
+
+    const octomap::point3d origin(static_cast<float>(local_origin.x()),
+                                  static_cast<float>(local_origin.y()),
+                                  static_cast<float>(local_origin.z()));
     const double max_range = config.max_range_m;
     const bool rays_on = config.ray_casting && with_rays;
     const std::size_t n = std::min(scan.points.size(), scan.labels.size());
@@ -559,7 +581,8 @@ struct ObstacleOctree::Impl {
       if (!obstacle && !(ground && config.ground_clears && rays_on)) continue;
       const Eigen::Vector3f& p = scan.points[i];
       if (!p.allFinite()) continue;
-      octomap::point3d end(p.x(), p.y(), p.z());
+      octomap::point3d end(static_cast<float>(static_cast<double>(p.x()) - offset.x()),
+                           static_cast<float>(static_cast<double>(p.y()) - offset.y()), p.z());
       const double range = (end - origin).norm();
       const bool too_far = max_range > 0.0 && range > max_range;
       if (too_far) {
@@ -569,7 +592,7 @@ struct ObstacleOctree::Impl {
       }
       octomap::OcTreeKey key;
       if (!tree.coordToKeyChecked(end, key)) {
-        ++unstored_points;  // beyond OctoMap's key range (±2^15 voxels from the origin)
+        ++unstored_points;  // beyond OctoMap's key range (±2^15 voxels from the anchor)
         continue;
       }
       const std::uint64_t packed = packKey(key);
@@ -691,6 +714,7 @@ struct ObstacleOctree::Impl {
     plain.clear();
     rays.clear();
     unstored_points = 0;
+    followVehicles(scans);
     // Newest first: with end-voxel thinning the newest origin casts the ray.
     // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
     // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
@@ -910,7 +934,8 @@ struct ObstacleOctree::Impl {
       if (last != last_trim_positions.end() && (here - last->second).norm() < radius / 10.0)
         return 0;
       last_trim_positions[newest.source] = here;
-      for (const auto& [source, at] : source_positions) keep.push_back(at);
+      const Eigen::Vector2d offset = anchorOffset().head<2>();  // node centres are tree-frame
+      for (const auto& [source, at] : source_positions) keep.push_back(at - offset);
     }
     return tree.deleteRegion(
         [&](const octomap::point3d& c, double half) {
@@ -927,6 +952,47 @@ struct ObstacleOctree::Impl {
           return partial ? Overlap::kPartial : Overlap::kInside;  // kInside: to delete
         },
         [&] { return slices.step(); }, graveyard);
+  }
+
+  // Before an update (worker, no lock held): moves the anchor when a vehicle is more than two
+  // steps from it (see the header's "Anchor"), to the step nearest the centre of every vehicle's
+  // newest origin; two steps of margin are left before the key range's edge (3.3 km at 0.2 m), so
+  // a handler that is busy may wait for a later update, past three it must move now. Vehicles
+  // spread wider than five steps cannot all be held with a margin: the anchor then follows the
+  // first one (lowest source: the server's default vehicle), never hopping between them (each
+  // move copies the tree), and the others' points beyond the range are counted as unstored.
+  void followVehicles(const std::vector<std::shared_ptr<const LabelledScan>>& scans) {
+    const long step = anchor_step_vox.load();
+    if (step <= 0 || scans.empty()) return;
+    const double res = config.resolution_m, step_m = static_cast<double>(step) * res;
+    Eigen::Vector2d lo = Eigen::Vector2d::Constant(std::numeric_limits<double>::infinity());
+    Eigen::Vector2d hi = -lo, first = Eigen::Vector2d::Zero();
+    {
+      std::lock_guard lock(sources_mutex);
+      for (const auto& s : scans)
+        if (s->origin.allFinite() && s->origin.cwiseAbs().maxCoeff() < 1e12)
+          anchor_positions[s->source] = s->origin.head<2>();
+      if (anchor_positions.empty()) return;
+      first = anchor_positions.begin()->second;
+      for (const auto& [source, at] : anchor_positions) {
+        lo = lo.cwiseMin(at);
+        hi = hi.cwiseMax(at);
+      }
+    }
+    if ((hi - lo).maxCoeff() > 5.0 * step_m) lo = hi = first;
+    const Eigen::Vector2d a = anchorOffset().head<2>();
+    const double worst = std::max((hi - a).cwiseAbs().maxCoeff(), (lo - a).cwiseAbs().maxCoeff());
+    if (worst <= 2.0 * step_m) return;
+    const Eigen::Vector2d centre = 0.5 * (lo + hi);
+    const Eigen::Vector2d wanted(std::round(centre.x() / step_m) * step_m,
+                                 std::round(centre.y() / step_m) * step_m);
+    if ((wanted - a).cwiseAbs().maxCoeff() < 0.5 * step_m) return;  // already the nearest step
+    std::lock_guard handler(handler_mutex);
+    if (anchor_handler) {
+      anchor_handler(wanted, worst > 3.0 * step_m);
+    } else {
+      self->reanchor(wanted, 0.0);
+    }
   }
 
   // Node and leaf counts walk the whole tree: done at most once a second (and after a trim,
@@ -964,6 +1030,7 @@ void lowerWorkerPriority() {
 
 ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
     : config_(config), impl_(std::make_unique<Impl>(config)) {
+  impl_->self = this;
   impl_->stats.resolution_m = config.resolution_m;
   if (start_worker) {
     impl_->applier.start();
@@ -1051,10 +1118,12 @@ void ObstacleOctree::waitIdle() {
   });
 }
 
-std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& map_lo, const Eigen::Vector3d& map_hi) {
   std::size_t deleted = 0;
   {
     std::lock_guard writer(impl_->write_mutex);
+    // Node centres are in the tree's frame (the anchor is steady under write_mutex).
+    const Eigen::Vector3d lo = map_lo - impl_->anchorOffset(), hi = map_hi - impl_->anchorOffset();
     deleted = impl_->deleteSliced(
         [&](const octomap::point3d& c, double half) {
           bool inside = true, outside = false;
@@ -1094,6 +1163,7 @@ void ObstacleOctree::reset() {
       std::lock_guard sources(m.sources_mutex);
       m.source_positions.clear();
       m.last_trim_positions.clear();
+      m.anchor_positions.clear();  // the anchor stays: the next scan moves it if it must
     }
     m.recordHold(msSince(start));
     lock.unlock();
@@ -1124,10 +1194,13 @@ std::vector<float> ObstacleOctree::occupiedVoxels(std::size_t max_voxels) const 
   std::vector<float> out;
   std::shared_lock lock(impl_->tree_mutex);
   const MapTree& tree = impl_->tree;
+  const Eigen::Vector3d offset = impl_->anchorOffset();
   for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
     if (!tree.isNodeOccupied(*it)) continue;
     const octomap::point3d c = it.getCoordinate();
-    out.insert(out.end(), {c.x(), c.y(), c.z(), static_cast<float>(it.getSize())});
+    out.insert(out.end(),
+               {static_cast<float>(c.x() + offset.x()), static_cast<float>(c.y() + offset.y()),
+                c.z(), static_cast<float>(it.getSize())});
   }
   const std::size_t count = out.size() / 4;
   if (max_voxels > 0 && count > max_voxels) {
@@ -1142,14 +1215,16 @@ std::vector<float> ObstacleOctree::occupiedVoxels(std::size_t max_voxels) const 
   return out;
 }
 
-double ObstacleOctree::occupancy(const Eigen::Vector3d& p) const {
+double ObstacleOctree::occupancy(const Eigen::Vector3d& map_p) const {
   std::shared_lock lock(impl_->tree_mutex);
+  const Eigen::Vector3d p = map_p - impl_->anchorOffset();
   const octomap::OcTreeNode* node = impl_->tree.search(p.x(), p.y(), p.z());
   return node == nullptr ? -1.0 : node->getOccupancy();
 }
 
-bool ObstacleOctree::isOccupied(const Eigen::Vector3d& p) const {
+bool ObstacleOctree::isOccupied(const Eigen::Vector3d& map_p) const {
   std::shared_lock lock(impl_->tree_mutex);
+  const Eigen::Vector3d p = map_p - impl_->anchorOffset();
   const octomap::OcTreeNode* node = impl_->tree.search(p.x(), p.y(), p.z());
   return node != nullptr && impl_->tree.isNodeOccupied(node);
 }
@@ -1167,14 +1242,16 @@ struct RegionKeys {
   unsigned depth = 0;
 };
 
-RegionKeys regionKeys(std::int64_t rx, std::int64_t ry, double size_m, double resolution) {
+// `ax`, `ay`: the anchor in voxels (the map voxel at key kTreeMaxVal).
+RegionKeys regionKeys(std::int64_t rx, std::int64_t ry, double size_m, double resolution, long ax,
+                      long ay) {
   RegionKeys k;
   k.side = std::lround(size_m / resolution);
   unsigned levels = 0;
   while ((1L << levels) < k.side) ++levels;
   k.depth = kTreeDepth - levels;
-  const long x0 = static_cast<long>(rx) * k.side + kTreeMaxVal;
-  const long y0 = static_cast<long>(ry) * k.side + kTreeMaxVal;
+  const long x0 = static_cast<long>(rx) * k.side + kTreeMaxVal - ax;
+  const long y0 = static_cast<long>(ry) * k.side + kTreeMaxVal - ay;
   k.kx0 = x0;
   k.ky0 = y0;
   k.inside = (1L << levels) == k.side && x0 >= 0 && y0 >= 0 && x0 + k.side <= 65536 &&
@@ -1228,31 +1305,34 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
 std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
                                            bool take,
                                            const std::function<void(const std::string&)>& copied) {
-  const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m);
-  if (!k.inside) return {};
   MapTree local(config_.resolution_m);
   configureTree(local, config_);
-  const octomap::OcTreeKey lo(static_cast<octomap::key_type>(k.kx0),
-                              static_cast<octomap::key_type>(k.ky0), 0);
-  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(k.kx0 + k.side - 1),
-                              static_cast<octomap::key_type>(k.ky0 + k.side - 1), 65535);
-  // Local keys: the region's corner moves to the local origin (key 32768).
-  const long dx = kTreeMaxVal - k.kx0, dy = kTreeMaxVal - k.ky0;
   auto always = [] { return true; };
+  // The region's leaves into `local`; false when the live tree's key range does not hold it. The
+  // anchor the keys depend on moves only under write_mutex and the exclusive tree lock together,
+  // so under the shared lock it is steady.
+  std::size_t n = 0;
+  auto copy = [&]() -> bool {
+    std::shared_lock lock(impl_->tree_mutex);
+    const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m, impl_->anchor_vx.load(),
+                                    impl_->anchor_vy.load());
+    if (!k.inside) return false;
+    const octomap::OcTreeKey lo(static_cast<octomap::key_type>(k.kx0),
+                                static_cast<octomap::key_type>(k.ky0), 0);
+    const octomap::OcTreeKey hi(static_cast<octomap::key_type>(k.kx0 + k.side - 1),
+                                static_cast<octomap::key_type>(k.ky0 + k.side - 1), 65535);
+    // Local keys: the region's corner moves to the local origin (key 32768).
+    n = copyLeaves(impl_->tree, local, lo, hi, k.depth, kTreeMaxVal - k.kx0, kTreeMaxVal - k.ky0,
+                   always);
+    return true;
+  };
   auto serialize = [&] {
     local.updateInnerOccupancy();
     std::ostringstream out;
     local.write(out);
     return std::move(out).str();
   };
-  if (!take) {
-    std::size_t n = 0;
-    {
-      std::shared_lock lock(impl_->tree_mutex);
-      n = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
-    }
-    return n == 0 ? std::string() : serialize();
-  }
+  if (!take) return copy() && n > 0 ? serialize() : std::string();
   // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
   // keeps every other writer out in between, so nothing inserted meanwhile is lost. `copied`
   // sees the bytes before the deletion starts (readers of the caller then find the region in
@@ -1260,15 +1340,13 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
   std::string data;
   {
     std::lock_guard writer(impl_->write_mutex);
-    std::size_t n = 0;
-    {
-      std::shared_lock lock(impl_->tree_mutex);
-      n = copyLeaves(impl_->tree, local, lo, hi, k.depth, dx, dy, always);
-    }
-    if (n == 0) return {};
+    if (!copy() || n == 0) return {};
     data = serialize();
     if (copied) copied(data);
-    const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
+    // The region's corner in the tree's frame (node centres are there).
+    const Eigen::Vector3d offset = impl_->anchorOffset();
+    const double x0 = static_cast<double>(rx) * size_m - offset.x(),
+                 y0 = static_cast<double>(ry) * size_m - offset.y();
     impl_->deleteSliced(
         [&](const octomap::point3d& c, double half) {
           const bool out = c.x() + half <= x0 || c.x() - half >= x0 + size_m ||
@@ -1286,21 +1364,24 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
 
 std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,
                                        const std::string& data) {
-  const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m);
-  if (!k.inside || data.empty()) return 0;
+  if (data.empty() || !holdsRegion(rx, ry, size_m)) return 0;
   std::istringstream in(data);
   std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
   auto* stored = dynamic_cast<octomap::OcTree*>(read.get());
   if (stored == nullptr || std::abs(stored->getResolution() - config_.resolution_m) > 1e-9)
     throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
-  const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
-  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1),
-                              static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1), 65535);
   std::size_t copied = 0;
   {
+    // The anchor moves only under write_mutex: held throughout, the keys stay the region's.
+    std::lock_guard writer(impl_->write_mutex);
+    const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m, impl_->anchor_vx.load(),
+                                    impl_->anchor_vy.load());
+    if (!k.inside) return 0;
+    const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
+    const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1),
+                                static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1), 65535);
     // In slices of the exclusive lock (write_mutex keeps other writers out in between); then the
     // inner nodes of the region and its ancestors only, not the whole tree.
-    std::lock_guard writer(impl_->write_mutex);
     Impl::ExclusiveSlices slices(*impl_, impl_->generation.load(), false);
     if (slices.begin()) {
       copied = copyLeaves(*stored, impl_->tree, lo, hi, k.depth, k.kx0 - kTreeMaxVal,
@@ -1318,9 +1399,10 @@ std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double 
 
 std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
     double size_m) const {
-  const RegionKeys k0 = regionKeys(0, 0, size_m, config_.resolution_m);
   std::vector<std::pair<std::int64_t, std::int64_t>> out;
   std::shared_lock lock(impl_->tree_mutex);
+  const long ax = impl_->anchor_vx.load(), ay = impl_->anchor_vy.load();
+  const RegionKeys k0 = regionKeys(0, 0, size_m, config_.resolution_m, 0, 0);
   const MapTree& tree = impl_->tree;
   for (auto it = tree.begin_tree(static_cast<unsigned char>(k0.depth)), end = tree.end_tree();
        it != end; ++it) {
@@ -1330,8 +1412,8 @@ std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
     const long span = 1L << (kTreeDepth - std::min<unsigned>(it.getDepth(), k0.depth));
     for (long x = corner.k[0]; x < corner.k[0] + span; x += k0.side)
       for (long y = corner.k[1]; y < corner.k[1] + span; y += k0.side)
-        out.emplace_back(floorDivide(x - kTreeMaxVal, k0.side),
-                         floorDivide(y - kTreeMaxVal, k0.side));
+        out.emplace_back(floorDivide(x - kTreeMaxVal + ax, k0.side),
+                         floorDivide(y - kTreeMaxVal + ay, k0.side));
   }
   std::sort(out.begin(), out.end());
   out.erase(std::unique(out.begin(), out.end()), out.end());
@@ -1340,10 +1422,151 @@ std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
 
 void ObstacleOctree::setRadiusTrim(bool on) { impl_->radius_trim.store(on); }
 
+// ---- anchor ---------------------------------------------------------------------------------
+
+Eigen::Vector2d ObstacleOctree::anchor() const { return impl_->anchorOffset().head<2>(); }
+
+void ObstacleOctree::alignAnchor(double region_size_m) {
+  const long side = std::lround(region_size_m / config_.resolution_m);
+  long step = 8192;  // 2^13 voxels: the key range (2^16) is ±4 steps
+  while (side > 0 && step % side != 0 && step <= 16384) step *= 2;
+  impl_->anchor_step_vox.store(side > 0 && step <= 16384 ? step : 0);
+}
+
+double ObstacleOctree::anchorStep() const {
+  return static_cast<double>(impl_->anchor_step_vox.load()) * config_.resolution_m;
+}
+
+void ObstacleOctree::setAnchorHandler(AnchorHandler handler) {
+  std::lock_guard lock(impl_->handler_mutex);
+  impl_->anchor_handler = std::move(handler);
+}
+
+bool ObstacleOctree::holdsRegion(std::int64_t rx, std::int64_t ry, double size_m) const {
+  return holdsRegion(rx, ry, size_m, anchor());
+}
+
+bool ObstacleOctree::holdsRegion(std::int64_t rx, std::int64_t ry, double size_m,
+                                 const Eigen::Vector2d& at) const {
+  const double res = config_.resolution_m;
+  return regionKeys(rx, ry, size_m, res, std::lround(at.x() / res), std::lround(at.y() / res))
+      .inside;
+}
+
+std::vector<ObstacleOctree::RegionFile> ObstacleOctree::reanchor(
+    const Eigen::Vector2d& anchor, double region_size_m,
+    const std::function<void(const std::vector<RegionFile>&)>& handed) {
+  Impl& m = *impl_;
+  std::vector<RegionFile> spilled;
+  const long step = m.anchor_step_vox.load();
+  const double res = config_.resolution_m, step_m = static_cast<double>(step) * res;
+  if (step <= 0 || !anchor.allFinite() || anchor.cwiseAbs().maxCoeff() > 1e12) return spilled;
+  const long nx = std::lround(anchor.x() / step_m) * step;
+  const long ny = std::lround(anchor.y() / step_m) * step;
+  const auto start = Clock::now();
+  std::lock_guard writer(m.write_mutex);
+  const long ox = m.anchor_vx.load(), oy = m.anchor_vy.load();
+  if (nx == ox && ny == oy) return spilled;
+  const long dx = ox - nx, dy = oy - ny;  // new key = old key + (dx, dy)
+  const long side = region_size_m > 0.0 ? std::lround(region_size_m / res) : 0;
+  // A leaf wider than `unit` is cut into nodes that wide, so that none crosses the new key range's
+  // edge (a multiple of the step) or a region's (never in practice: leaves are at most a region).
+  const long unit = side > 0 ? std::min(step, side) : step;
+  unsigned unit_levels = 0;
+  while ((1L << unit_levels) < unit) ++unit_levels;
+  const unsigned unit_depth = kTreeDepth - unit_levels;
+  MapTree fresh(res);
+  configureTree(fresh, config_);
+  std::map<std::pair<std::int64_t, std::int64_t>, std::unique_ptr<MapTree>> regions;
+  std::size_t dropped = 0;
+  const std::uint64_t gen = m.generation.load();
+  auto live = [&] { return gen == m.generation.load() && !m.stopping.load(); };
+  const bool on_worker = std::this_thread::get_id() == m.worker.get_id();
+  auto place = [&](const octomap::OcTreeKey& corner, unsigned depth, float value) {
+    const long span = 1L << (kTreeDepth - depth);
+    const long x = corner.k[0] + dx, y = corner.k[1] + dy;
+    if (x >= 0 && y >= 0 && x + span <= 65536 && y + span <= 65536) {
+      fresh.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, value);
+      return;
+    }
+    if (side <= 0) {
+      ++dropped;
+      return;
+    }
+    // Map voxel of the corner, then the region's own keys (its corner at the local origin).
+    const long mx = corner.k[0] - kTreeMaxVal + ox, my = corner.k[1] - kTreeMaxVal + oy;
+    const std::int64_t rx = floorDivide(mx, side), ry = floorDivide(my, side);
+    std::unique_ptr<MapTree>& tree = regions[{rx, ry}];
+    if (!tree) {
+      tree = std::make_unique<MapTree>(res);
+      configureTree(*tree, config_);
+    }
+    tree->setUnknownAtDepth(
+        offsetKey(corner, ox - static_cast<long>(rx) * side, oy - static_cast<long>(ry) * side),
+        depth, value);
+  };
+  {
+    // Copied under the shared lock: readers go on with the old tree; write_mutex keeps every
+    // other writer (and the worker's next update) out, so nothing changes under the copy.
+    std::shared_lock lock(m.tree_mutex);
+    std::size_t n = 0;
+    for (auto it = m.tree.begin_leafs(), end = m.tree.end_leafs(); it != end; ++it) {
+      if (++n % Impl::kCheckEvery == 0) {
+        if (!live()) return {};  // reset() waits for write_mutex: the old tree goes anyway
+        if (on_worker) m.waitWhileHeld();
+      }
+      const unsigned depth = it.getDepth();
+      const float value = it->getLogOdds();
+      const octomap::OcTreeKey corner = it.getIndexKey();
+      const long span = 1L << (kTreeDepth - depth);
+      if (span <= unit) {
+        place(corner, depth, value);
+        continue;
+      }
+      for (long x = 0; x < span; x += unit)
+        for (long y = 0; y < span; y += unit)
+          for (long z = 0; z < span; z += unit)
+            place(octomap::OcTreeKey(static_cast<octomap::key_type>(corner.k[0] + x),
+                                     static_cast<octomap::key_type>(corner.k[1] + y),
+                                     static_cast<octomap::key_type>(corner.k[2] + z)),
+                  unit_depth, value);
+    }
+  }
+  fresh.updateInnerOccupancy();
+  for (auto& [key, tree] : regions) {
+    tree->updateInnerOccupancy();
+    std::ostringstream file;
+    tree->write(file);
+    spilled.push_back({key.first, key.second, std::move(file).str()});
+  }
+  if (!live()) return {};
+  if (handed) handed(spilled);
+  {
+    MapTree old(res);  // declared before the lock: freed after it is let go
+    std::unique_lock lock(m.tree_mutex);
+    const auto hold = Clock::now();
+    m.tree.moveInto(old);
+    fresh.moveInto(m.tree);
+    m.anchor_vx.store(nx);
+    m.anchor_vy.store(ny);
+    m.recordHold(msSince(hold));
+    lock.unlock();
+  }
+  {
+    std::lock_guard q(m.queue_mutex);
+    m.stats.reanchors += 1;
+    m.stats.reanchor_ms_last = msSince(start);
+    m.stats.reanchor_dropped_leaves += dropped;
+  }
+  m.refreshCounts();
+  return spilled;
+}
+
 void ObstacleOctree::forgetSource(std::uint32_t source) {
   std::lock_guard lock(impl_->sources_mutex);
   impl_->source_positions.erase(source);
   impl_->last_trim_positions.erase(source);
+  impl_->anchor_positions.erase(source);
 }
 
 namespace {
@@ -1379,18 +1602,19 @@ void copyLeaf(MapTree& to, const Eigen::Vector3d& c, const octomap::OcTreeKey& k
   to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, log_odds);
 }
 
-// Copies the leaves of the live tree whose centre lies in the map box into `to`, keys shifted by
-// (dx, dy). Only the leaves that overlap the box's keys are visited (a leaf whose centre is
-// inside does): a small box over a big live tree was a walk of every leaf (measured: 40 % of a
-// server's CPU answering /terrain/height far behind, whose occupancy reads a 7 x 7-cell box).
-void copyBox(const MapTree& from, MapTree& to, long dx, long dy, const Eigen::Vector3d& min,
-             const Eigen::Vector3d& max) {
+// Copies the leaves of the live tree (its origin at map (ox, oy, 0): the anchor) whose centre
+// lies in the map box into `to`, keys shifted by (dx, dy). Only the leaves that overlap the box's
+// keys are visited (a leaf whose centre is inside does): a small box over a big live tree was a
+// walk of every leaf (measured: 40 % of a server's CPU answering /terrain/height far behind, whose
+// occupancy reads a 7 x 7-cell box).
+void copyBox(const MapTree& from, MapTree& to, long dx, long dy, double ox, double oy,
+             const Eigen::Vector3d& min, const Eigen::Vector3d& max) {
   octomap::OcTreeKey lo, hi;
-  if (!keyBox(min, max, 0.0, 0.0, from.getResolution(), lo, hi)) return;
+  if (!keyBox(min, max, ox, oy, from.getResolution(), lo, hi)) return;
   for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end; ++it) {
     const unsigned depth = it.getDepth();
     const octomap::OcTreeKey& k = it.getKey();
-    const Eigen::Vector3d c(from.keyToCoord(k[0], depth), from.keyToCoord(k[1], depth),
+    const Eigen::Vector3d c(ox + from.keyToCoord(k[0], depth), oy + from.keyToCoord(k[1], depth),
                             from.keyToCoord(k[2], depth));
     copyLeaf(to, c, k, depth, it->getLogOdds(), dx, dy, min, max);
   }
@@ -1408,7 +1632,10 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   const long sx = static_cast<long>(shift_rx) * side, sy = static_cast<long>(shift_ry) * side;
   {
     std::shared_lock lock(impl_->tree_mutex);
-    copyBox(impl_->tree, out, -sx, -sy, min, max);
+    // Live keys are relative to the anchor: key + anchor − file shift is the file's key.
+    const Eigen::Vector3d offset = impl_->anchorOffset();
+    copyBox(impl_->tree, out, impl_->anchor_vx.load() - sx, impl_->anchor_vy.load() - sy,
+            offset.x(), offset.y(), min, max);
   }
   // Stored regions: their leaves near the box read from the bytes (no tree built per region),
   // by the same centre test as the live tree's, in the order a parsed tree's iterator gives.
@@ -1437,9 +1664,69 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   return std::move(file).str();
 }
 
+std::string ObstacleOctree::exportLive(double size_m, const Eigen::Vector3d& min,
+                                       const Eigen::Vector3d& max, bool full,
+                                       Eigen::Vector3d& origin) const {
+  RegionSpan span;
+  for (const auto& [rx, ry] : liveRegions(size_m)) {
+    const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
+    if (x0 <= max.x() && x0 + size_m >= min.x() && y0 <= max.y() && y0 + size_m >= min.y())
+      span.add(rx, ry);
+  }
+  const auto [shift_x, shift_y] = octreeFileShift(span, size_m, config_.resolution_m);
+  origin = {static_cast<double>(shift_x) * size_m, static_cast<double>(shift_y) * size_m, 0.0};
+  return exportMap({}, size_m, min, max, full, shift_x, shift_y);
+}
+
+std::string ObstacleOctree::clearRegionBox(std::int64_t rx, std::int64_t ry, double size_m,
+                                           const std::string& data, const Eigen::Vector3d& min,
+                                           const Eigen::Vector3d& max, std::size_t& deleted) const {
+  deleted = 0;
+  if (data.empty()) return {};
+  std::istringstream in(data);
+  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+  const auto* stored = dynamic_cast<const octomap::OcTree*>(read.get());
+  if (stored == nullptr || std::abs(stored->getResolution() - config_.resolution_m) > 1e-9)
+    throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
+  MapTree tree(config_.resolution_m);
+  configureTree(tree, config_);
+  const long side = std::lround(size_m / config_.resolution_m);
+  unsigned levels = 0;
+  while ((1L << levels) < side) ++levels;
+  const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
+  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + side - 1),
+                              static_cast<octomap::key_type>(kTreeMaxVal + side - 1), 65535);
+  copyLeaves(*stored, tree, lo, hi, kTreeDepth - levels, 0, 0, [] { return true; });
+  // The box in the region's own frame (its corner at the origin), as clearBox decides it.
+  const Eigen::Vector3d corner(static_cast<double>(rx) * size_m, static_cast<double>(ry) * size_m,
+                               0.0);
+  const Eigen::Vector3d a = min - corner, b = max - corner;
+  MapTree graveyard(config_.resolution_m);
+  deleted = tree.deleteRegion(
+      [&](const octomap::point3d& c, double half) {
+        bool inside = true, outside = false;
+        for (unsigned axis = 0; axis < 3; ++axis) {
+          const double v = c(axis);
+          if (v + half < a[axis] || v - half > b[axis]) outside = true;
+          if (v - half < a[axis] || v + half > b[axis]) inside = false;
+        }
+        if (outside) return Overlap::kOutside;
+        return inside ? Overlap::kInside : Overlap::kPartial;
+      },
+      [] { return true; }, graveyard);
+  if (tree.getRoot() == nullptr || tree.getNumLeafNodes() == 0) return {};
+  if (deleted == 0) return data;
+  tree.updateInnerOccupancy();
+  std::ostringstream file;
+  tree.write(file);
+  return std::move(file).str();
+}
+
 OctreeStats ObstacleOctree::stats() const {
   std::lock_guard lock(impl_->queue_mutex);
   OctreeStats s = impl_->stats;
+  s.anchor_x = static_cast<double>(impl_->anchor_vx.load()) * config_.resolution_m;
+  s.anchor_y = static_cast<double>(impl_->anchor_vy.load()) * config_.resolution_m;
   s.lag_scans = s.scans_submitted - s.scans_inserted - s.scans_dropped;
   s.lock_hold_max_ms = impl_->longest_hold_ms.load();
   s.lock_holds_over_50ms = impl_->long_holds.load();

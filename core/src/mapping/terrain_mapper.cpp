@@ -20,7 +20,10 @@ TerrainMapper::TerrainMapper(const Config& config)
     : config_(config),
       segmenter_(config),
       octree_(std::make_shared<ObstacleOctree>(config.octree, config.octree.enabled)),
-      terrain_(emptyView(config)) {}
+      terrain_(emptyView(config)) {
+  // The live tree's origin follows the vehicle in steps that keep the store's regions whole.
+  octree_->alignAnchor(config.store.region_size_m);
+}
 
 TerrainMapper::TerrainMapper(const Config& config, std::shared_ptr<ObstacleOctree> shared,
                              std::uint32_t source)

@@ -14,7 +14,10 @@
 //   prior miss; only the first placement of a window (start, reset) reads its chunks at once.
 // Obstacles: the live octree keeps the regions within keep_radius_m (its own radius trim is off);
 // a region wholly farther away is taken out of the tree and written, and a stored region coming
-// back within the radius is loaded back (filling only voxels the live tree does not know).
+// back within the radius is loaded back (filling only voxels the live tree does not know). The
+// live tree's origin follows the vehicles (ObstacleOctree "Anchor"): the keeper is its anchor
+// handler, so what a move leaves outside the tree's key range becomes taken regions, written at
+// the next checkpoint; a region outside the key range is never loaded (it stays stored or taken).
 //
 // One row per vehicle: every vehicle (of this server and of any other) keeps its own row of each
 // chunk, and its window warm-starts from that row only, so what a vehicle writes depends on its
@@ -142,8 +145,9 @@ class MapKeeper final : public MapLink {
   void detach(TerrainMapper& mapper, bool keep_window);
 
   // POST /octree/clear (any thread): the box is cleared in the whole obstacle map, not only in
-  // the live tree (stored regions of the box are loaded back first); a region left empty is
-  // deleted from the store at the next checkpoint, so it does not come back after a restart.
+  // the live tree (stored regions of the box are cleared where they lie, as taken regions that
+  // the next checkpoint writes); a region left empty is deleted from the store at the next
+  // checkpoint, so it does not come back after a restart.
   // The number of leaves deleted. Throws StoreError when a region cannot be read.
   std::size_t clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max);
 
@@ -177,6 +181,8 @@ class MapKeeper final : public MapLink {
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadRegionBack(const RegionKey& k);
+  // The octree's anchor handler (worker thread): see the class comment.
+  bool moveAnchor(const Eigen::Vector2d& anchor, bool urgent);
   void loadChunks(ChunkCache& cache, const std::string& vehicle, const ChunkKey& lo,
                   const ChunkKey& hi);
   // A vehicle's stored cell (its own row only) for a cell entering its window.
@@ -243,6 +249,9 @@ class MapKeeper final : public MapLink {
   std::set<RegionKey> loaded_regions_;
   std::map<RegionKey, ObstacleRegion> taken_regions_;
   std::vector<Eigen::Vector2d> last_region_check_;  // every vehicle's position at the last check
+  std::atomic<bool> regions_moved_{false};          // the anchor moved: check the regions now
+  // Taken regions with an empty file are regions cleared where they lay (clearObstacles) or
+  // cleared ones a move left behind: the next checkpoint deletes their stored copies.
 
   mutable std::mutex status_mutex_;
   KeeperStatus status_;

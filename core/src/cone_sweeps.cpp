@@ -99,7 +99,7 @@ template <class V>
                                            const float* low, float confident, int count,
                                            float* cone, float* reach) {
   constexpr int kLanes = static_cast<int>(sizeof(Lanes) / sizeof(float));
-  auto cell = [&]<class V>(int c) {
+  auto cell = [&]<class V>(int c) __attribute__((always_inline)) {
     const V old = load<V>(confidence + c) > confident ? load<V>(height + c) : splat<V>(kMax);
     store(reach + c, old);
     store(cone + c, minOf(load<V>(low + c), old));
@@ -180,7 +180,7 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     }
     // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes when the
     // block is full, the rest one float at a time.
-    auto toBlock = [&](const float* rows_at, float* block) {
+    auto toBlock = [&](const float* rows_at, float* block) __attribute__((always_inline)) {
       int c = 0;
       if (rows == kConeBlockRows) {
         for (; c + kRows <= n; c += kRows) transpose8(rows_at + c, n, block + c * kRows, kRows);
@@ -189,7 +189,7 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         for (std::size_t k = 0; k < rows; ++k) block[c * kRows + k] = rows_at[k * n + c];
       }
     };
-    auto fromBlock = [&](const float* block, float* rows_at) {
+    auto fromBlock = [&](const float* block, float* rows_at) __attribute__((always_inline)) {
       int c = 0;
       if (rows == kConeBlockRows) {
         for (; c + kRows <= n; c += kRows) transpose8(block + c * kRows, kRows, rows_at + c, n);
@@ -224,8 +224,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
   const float rise = in.rise;
+  // (Every helper lambda here is always_inline: one left outlined is compiled for the default
+  // instruction set, not the AVX2 clone, and its eight-lane vectors go through memory.)
   // Each row of columns [c_lo, c_hi): eight at a time, then one at a time.
-  auto alongRow = [&](auto&& vectors, auto&& scalar) {
+  auto alongRow = [&](auto&& vectors, auto&& scalar) __attribute__((always_inline)) {
     std::size_t c = c_lo;
     for (; c + kLanes <= c_hi; c += kLanes) vectors(static_cast<std::ptrdiff_t>(c));
     for (; c < c_hi; ++c) scalar(static_cast<std::ptrdiff_t>(c));
@@ -233,26 +235,27 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   for (std::ptrdiff_t r = 1; r < n; ++r) {
     const std::ptrdiff_t row = r * n;
     alongRow(
-        [&](std::ptrdiff_t c) {
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
           sweepCell<Lanes>(cone, reach, trend, gap, low, row + c, row - n + c, in);
         },
-        [&](std::ptrdiff_t c) {
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
           sweepCell<float>(cone, reach, trend, gap, low, row + c, row - n + c, in);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
   // the lower of it and the reach.
-  auto lastRow = [&]<class V>(std::ptrdiff_t c) {
+  auto lastRow = [&]<class V>(std::ptrdiff_t c) __attribute__((always_inline)) {
     const std::ptrdiff_t at = (n - 1) * n + c;
     const V own = load<V>(cone + at);
     store(pure + c, own);
     store(cone + at, minOf(own, load<V>(reach + at)));
   };
-  alongRow([&](std::ptrdiff_t c) { lastRow.operator()<Lanes>(c); },
-           [&](std::ptrdiff_t c) { lastRow.operator()<float>(c); });
+  alongRow(
+      [&](std::ptrdiff_t c) __attribute__((always_inline)) { lastRow.operator()<Lanes>(c); },
+      [&](std::ptrdiff_t c) __attribute__((always_inline)) { lastRow.operator()<float>(c); });
   for (std::ptrdiff_t r = n - 2; r >= 0; --r) {
     const std::ptrdiff_t row = r * n;
-    auto cell = [&]<class V>(std::ptrdiff_t c) {
+    auto cell = [&]<class V>(std::ptrdiff_t c) __attribute__((always_inline)) {
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + rise);
       walkTo<V>(reach, trend, gap, low, at, at + n, in);
@@ -260,8 +263,9 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
       store(pure + c, own);
       store(cone + at, minOf(own, reached));
     };
-    alongRow([&](std::ptrdiff_t c) { cell.operator()<Lanes>(c); },
-             [&](std::ptrdiff_t c) { cell.operator()<float>(c); });
+    alongRow(
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<Lanes>(c); },
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<float>(c); });
   }
 }
 

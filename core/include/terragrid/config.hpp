@@ -76,8 +76,8 @@ struct SegmentationConfig {
   // not above it by more than outlier_tolerance: then its lowest points are that ground (rough
   // ground with a bush or a rock) and the block's lowest is only the terrain's relief.
   double terrain_known_ground_confidence = 0.05;
-  // The reach through cells without points (TerrainPatchFit::boundByReach): it follows the trend
-  // of the ground seen before the gap, at most this much above it (m) ...
+  // The reach through cells without points (TerrainPatchFit::buildCone, cone_sweeps.cpp): it
+  // follows the trend of the ground seen before the gap, at most this much above it (m) ...
   double terrain_gap_rise_m = 0.4;
   // ... in a gap up to this long (m, counted in cells); a longer gap rises at the slope limit.
   double terrain_gap_length_m = 5.0;

@@ -9,7 +9,7 @@
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
-all=(raw_scan pcd pose_query pose_json route_params segmenter)
+all=(raw_scan pcd pose_query pose_json route_params ot_leaf segmenter)
 seconds=30
 jobs=1
 targets=()

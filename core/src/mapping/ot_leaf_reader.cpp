@@ -120,7 +120,12 @@ void forEachOtLeafInBox(
   if (id != "OcTree" || !(std::abs(res - resolution) <= 1e-9))
     throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
   if (size == 0) return;
-  const auto start = static_cast<std::size_t>(in.tellg());
+  // tellg() is -1 once the header's last line ran into the end of the bytes (eofbit): no node
+  // follows it then, so a tree of nonzero size is cut short (not a read before the buffer).
+  const std::streamoff at = in.tellg();
+  if (at < 0 || static_cast<std::size_t>(at) > ot.size())
+    throw std::invalid_argument("OctoMap .ot data cut short");
+  const auto start = static_cast<std::size_t>(at);
   Walk walk{ot.data() + start, ot.data() + ot.size(), lo, hi, leaf};
   const octomap::OcTreeKey root(kTreeMaxVal, kTreeMaxVal, kTreeMaxVal);
   walk.visit(root, 0);

@@ -40,6 +40,9 @@ fuzz_target(pose_query fuzz_parsers)
 fuzz_target(pose_json fuzz_parsers ${ROOT}/server/pose_json.cpp)
 fuzz_target(route_params fuzz_parsers ${ROOT}/server/http_util.cpp)
 target_link_libraries(fuzz_route_params PRIVATE PkgConfig::HTTPLIB)
+# A stored obstacle region's bytes (OctoMap's key header only: no OctoMap library is linked).
+fuzz_target(ot_leaf fuzz_parsers ${ROOT}/core/src/mapping/ot_leaf_reader.cpp)
+target_include_directories(fuzz_ot_leaf PRIVATE ${ROOT}/core/src)
 
 # The segmenter: the whole core (globbed, so that split or added files need no list). The
 # segmentation kernels use vector builtins (__builtin_shufflevector, __builtin_convertvector)

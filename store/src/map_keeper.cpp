@@ -1310,7 +1310,17 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
       idx[static_cast<std::size_t>(r) * size + c] = l.cellOf(p.x(), p.y());
     }
   std::vector<std::uint8_t> have(total, 0);
-  for (std::size_t k = 0; k < total; ++k) {
+  // A tile away from the live window (a place behind the vehicle) has no pixel in it: skip the
+  // per-pixel look-up then. A pixel's lattice cell centre lies within one cell of the tile's box.
+  bool near_live = false;
+  if (view->grid.initialized) {
+    const GridSnapshot& lg = view->grid;
+    const double half = 0.5 * lg.length(), m = l.resolution;
+    const double east = west + size * pixel, south = north - size * pixel;
+    near_live = west - m <= lg.position.x() + half && east + m >= lg.position.x() - half &&
+                south - m <= lg.position.y() + half && north + m >= lg.position.y() - half;
+  }
+  for (std::size_t k = 0; near_live && k < total; ++k) {
     TerrainCell cell;
     if (liveCell(*view, l, idx[k], cell)) {
       g.height[k] = cell.height;

@@ -58,6 +58,7 @@ struct GroundSegmenter::Impl {
     // One record array: the terragrid mode's holds the plane moments too.
     if (c.segmentation.mode == "terragrid") {
       plane_stats.assign(total, kNoPlaneStats);
+      lift.assign(total, 0.f);
     } else {
       stats.assign(total, kNoStats);
     }
@@ -106,6 +107,9 @@ struct GroundSegmenter::Impl {
   std::vector<std::vector<float>> row_sums;
   // What patch detection sums over a block, one plane each (see PatchPlanes).
   std::vector<float> patch_var, patch_min, patch_low;
+  // The terragrid mode's: how far a cell's mean lies above its lowest point (m); against its
+  // spread it tells ground under an overhang from an object's base (step 8's target).
+  std::vector<float> lift;
   std::vector<std::vector<float>> block_sums;    // per task: a row's block sums (3 × N)
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
@@ -222,8 +226,8 @@ std::size_t GroundSegmenter::memoryBytes() const {
   const Impl& m = *impl_;
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
-  total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) + bytes(m.patch_var) +
-           bytes(m.patch_min) + bytes(m.patch_low);
+  total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) +
+           bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low) + bytes(m.lift);
   for (const auto& part : m.row_sums) total += bytes(part);
   total += bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
@@ -396,6 +400,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_var[k] = 0.f;
       m.patch_min[k] = 0.f;
       m.patch_low[k] = kFloatMax;
+      if (!m.lift.empty()) m.lift[k] = 0.f;
     }
     m.touched_count[part] = 0;
   };
@@ -585,6 +590,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.count[k] = st.count;
       m.variance[k] = variance;
       if (terrain) {
+        m.lift[k] = st.mean - (st.min_z - oz);
         terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz, m.patch_var[k],
                          m.patch_min[k], m.patch_low[k]);
         continue;
@@ -620,6 +626,7 @@ void GroundSegmenter::detectGroundPatches() {
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
+  const float overhang_lift_sq = terrain ? terrain->overhangLift() * terrain->overhangLift() : 0.f;
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
@@ -703,8 +710,13 @@ void GroundSegmenter::detectGroundPatches() {
           // own low point lies on known old ground: rough ground under a bush (offroad).
           const bool on_known_ground = old_confidence >= known_confidence &&
                                        m.patch_low[i] - old_height <= known_tolerance;
-          const float local_min =
-              m.variance[i] > object_variance && !on_known_ground ? low[c] : m.patch_low[i];
+          // Nor where the cell's points lie mostly low with few far above (mean less than
+          // overhang_lift standard deviations above the lowest point): ground under a bush top or
+          // a tree crown; an object's side rises from the ground up (a wall: 1.7 deviations).
+          const bool overhang = m.lift[i] * m.lift[i] < overhang_lift_sq * m.variance[i];
+          const float local_min = m.variance[i] > object_variance && !on_known_ground && !overhang
+                                      ? low[c]
+                                      : m.patch_low[i];
           const float ground_diff =
               std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
           if (old_confidence > s.upward_block_confidence &&

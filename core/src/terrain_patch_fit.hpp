@@ -141,6 +141,9 @@ class TerrainPatchFit {
   // bush or a rock over them; the block's lowest is the terrain's relief (a downhill neighbour, a
   // ditch), which lowered rough ground under its own points.
   float knownGroundConfidence() const { return known_ground_confidence_; }
+  // And where the cell's mean lies less than this many z standard deviations above its lowest
+  // point: mostly low points with a few far above, ground under an overhang (a crown, a bush top).
+  float overhangLift() const { return overhang_lift_; }
 
   std::size_t memoryBytes() const;
 
@@ -172,6 +175,7 @@ class TerrainPatchFit {
   double prior_radius_m_;
   float object_variance_;  // terrain_object_spread_m²
   float known_ground_confidence_;
+  float overhang_lift_;  // terrain_overhang_lift
   double gap_rise_m_;  // the reach's rise through unseen cells above the anchor's trend
   float gap_cells_;    // longer gaps rise at the slope limit
   SegmentationConfig seg_;

@@ -97,6 +97,18 @@ class StoreServer {
     if (!r || r->status != 200) return {};
     return r->body;
   }
+  // The scan the scene gives at local x, posted with the sensor `offset` metres farther along x:
+  // the scene's boxes then stand `offset` metres out (a straight track far from the origin).
+  std::string driveFar(const test::SyntheticScene& scene, float x, double offset) {
+    const PointCloud cloud = scene.scan(x, 0.f);
+    Pose p = Pose::Identity();
+    p.translation() = Eigen::Vector3d(offset + x, 0.0, scene.groundAt(x) + scene.sensor_height);
+    auto r = client_->Post(("/api/v1/scans?pose=" + poseToString(p)).c_str(),
+                           {{"Accept", "application/octet-stream"}}, body(cloud),
+                           "application/octet-stream");
+    if (!r || r->status != 200) return {};
+    return r->body;
+  }
   json status() {
     auto r = client_->Get("/api/v1/status");
     return r && r->status == 200 ? json::parse(r->body) : json();
@@ -487,6 +499,76 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
   EXPECT_EQ(countIn(after, -51.2, 0.0), 0u) << "cleared obstacles came back from the store";
   EXPECT_EQ(countIn(after, 0.0, 1e9), countIn(before, 0.0, 1e9));
   EXPECT_EQ(s.process().stop(), 0);
+}
+
+// Issue 12: no ±6.5 km limit. A straight track whose scans stand at 0, 7 km and 13.2 km from the
+// origin (past 6.6 and 13.2 km: the live octree moves its origin twice): the scene's box beside
+// the road is in the .bt box download at its map coordinates at every place, live and after a
+// restart from the store, and the labels equal a store-off server's for the same scans.
+TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
+  TempDir dir;
+  const auto scene = roadScene();
+  const auto args = storeArgs(dir.path(), 3600.0);
+  const double places[] = {0.0, 7000.0, 13200.0};
+  // Occupied leaves of the box download around the box at (D..D+2, 6..8, 0..1.5), counted by
+  // their map centres (file centre + X-Map-Origin).
+  auto boxLeaves = [](StoreServer& s, double d) {
+    char query[200];
+    std::snprintf(query, sizeof(query), "/api/v1/octree.bt?min=%.1f,-20,-5&max=%.1f,20,5", d - 10,
+                  d + 10);
+    auto r = s.http().Get(query);
+    EXPECT_TRUE(r && r->status == 200) << query;
+    if (!r || r->status != 200) return std::size_t{0};
+    double ox = 0, oy = 0, oz = 0;
+    EXPECT_EQ(
+        std::sscanf(r->get_header_value("X-Map-Origin").c_str(), "%lf,%lf,%lf", &ox, &oy, &oz), 3);
+    std::istringstream in(r->body);
+    octomap::OcTree tree(0.1);
+    EXPECT_TRUE(tree.readBinary(in));
+    std::size_t n = 0;
+    for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+      if (!tree.isNodeOccupied(*it)) continue;
+      const double x = it.getX() + ox, y = it.getY() + oy, z = it.getZ() + oz;
+      n += x > d - 0.3 && x < d + 2.3 && y > 5.7 && y < 8.3 && z > 0.0 && z < 1.7;
+    }
+    return n;
+  };
+  std::vector<std::string> labels;
+  std::map<double, std::size_t> live;
+  {
+    StoreServer s(args);
+    ASSERT_TRUE(s.ready());
+    for (const double d : places)
+      for (int i = 0; i < 3; ++i) {
+        labels.push_back(s.driveFar(scene, 2.f * static_cast<float>(i), d));
+        ASSERT_FALSE(labels.back().empty()) << d;
+      }
+    s.waitOctree();
+    const json o = s.status()["octree"];
+    EXPECT_EQ(o["points_unstored"], 0) << o.dump();
+    EXPECT_EQ(o["reanchors"], 2) << o.dump();
+    for (const double d : places) {
+      live[d] = boxLeaves(s, d);
+      EXPECT_GT(live[d], 10u) << "no box at " << d << " m";
+    }
+    EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes everything
+  }
+  {
+    StoreServer s(args);  // starts with its tree at the origin: everything from the store
+    ASSERT_TRUE(s.ready());
+    for (const double d : places) EXPECT_EQ(boxLeaves(s, d), live[d]) << d;
+    EXPECT_EQ(s.process().stop(), 0);
+  }
+  StoreServer off({"--set", "store.enabled=false"});
+  ASSERT_TRUE(off.ready());
+  std::size_t k = 0;
+  for (const double d : places)
+    for (int i = 0; i < 3; ++i, ++k)
+      EXPECT_EQ(off.driveFar(scene, 2.f * static_cast<float>(i), d), labels[k]) << d << " " << i;
+  off.waitOctree();
+  // Without a store the live tree moved too: the last place is there, at its map coordinates.
+  EXPECT_EQ(boxLeaves(off, 13200.0), live[13200.0]);
+  EXPECT_EQ(off.process().stop(), 0);
 }
 
 }  // namespace

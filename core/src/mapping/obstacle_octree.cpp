@@ -705,6 +705,21 @@ struct ObstacleOctree::Impl {
   }
 
   void update(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
+    // A merged batch that jumps by more than an anchor step (a teleport, or vehicles far apart)
+    // is applied in parts, so that each part's scans are inserted around an anchor that holds
+    // them (one anchor for the whole batch left the earlier part's points out of range).
+    const double step_m = static_cast<double>(anchor_step_vox.load()) * config.resolution_m;
+    for (std::size_t i = 1; step_m > 0.0 && i < scans.size(); ++i) {
+      const Eigen::Vector2d jump = scans[i]->origin.head<2>() - scans[i - 1]->origin.head<2>();
+      if (!(jump.cwiseAbs().maxCoeff() > step_m)) continue;
+      updateOne({scans.begin(), scans.begin() + static_cast<std::ptrdiff_t>(i)}, gen);
+      update({scans.begin() + static_cast<std::ptrdiff_t>(i), scans.end()}, gen);
+      return;
+    }
+    updateOne(scans, gen);
+  }
+
+  void updateOne(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
     const auto start = Clock::now();
     free_keys.clear();
     hit_keys.clear();
@@ -788,7 +803,7 @@ struct ObstacleOctree::Impl {
       std::lock_guard q(queue_mutex);
       stats.scans_dropped += scans.size();
       stats.max_lock_ms_last = max_lock_ms;
-      in_progress = 0;
+      in_progress -= std::min(in_progress, scans.size());  // a part of a batch: the rest follows
       idle_cv.notify_all();
       return;
     }
@@ -819,7 +834,7 @@ struct ObstacleOctree::Impl {
       stats.window_deleted_leaves_last = trimmed;
       stats.window_trims += 1;
     }
-    in_progress = 0;
+    in_progress -= std::min(in_progress, scans.size());
     idle_cv.notify_all();
   }
 

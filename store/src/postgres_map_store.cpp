@@ -683,17 +683,9 @@ std::vector<ObstacleRegion> mergedRegions(const PGresult* r) {
 }  // namespace
 
 std::optional<TerrainChunk> PostgresMapStore::chunk(const ChunkKey& key) {
-  std::lock_guard lock(read_mutex_);
-  Connection& c = ready(*reader_conn_, StoreError::Kind::kRead);
-  Params p;
-  p.int8(key.cx).int8(key.cy);
-  Result r = run(c.conn, location_,
-                 "SELECT cx, cy, writer, updated, cells FROM terrain_chunk "
-                 "WHERE cx = $1 AND cy = $2",
-                 &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read a terrain chunk");
-  if (PQntuples(r.get()) == 0) return std::nullopt;
-  auto fused = fusedChunks(r.get(), chunkCells(c), location_);
-  return std::move(fused.front());
+  std::vector<WriterChunk> rows = chunkRows(key);
+  if (rows.empty()) return std::nullopt;
+  return fuseWriterChunks(std::move(rows));
 }
 
 std::string PostgresMapStore::rowName(const std::string& vehicle) const {

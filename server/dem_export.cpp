@@ -89,8 +89,7 @@ DemGrid DemExport::gridFor(const DemBox& box, double pixel) {
 
 std::string DemExport::geoTiff(const DemGrid& grid, float min_confidence,
                                const std::function<DemSample(double, double)>& sample,
-                               const DemGeoreference* georef,
-                               const std::vector<DemBand>& extra) {
+                               const DemGeoreference* georef, const std::vector<DemBand>& extra) {
   const float height_offset = georef ? static_cast<float>(georef->height_offset) : 0.f;
   const std::size_t pixels = static_cast<std::size_t>(grid.width) * grid.height;
   for (const DemBand& b : extra)

@@ -161,9 +161,9 @@ int main(int argc, char** argv) {
     so.path =
         config.store.path.empty() ? config.server.data_dir + "/map.sqlite" : config.store.path;
     so.url = config.store.url;
-    so.writer = config.store.writer.empty() ? terragrid::store::defaultWriterName(
-                                                  config.server.data_dir)
-                                            : config.store.writer;
+    so.writer = config.store.writer.empty()
+                    ? terragrid::store::defaultWriterName(config.server.data_dir)
+                    : config.store.writer;
     try {
       if (so.backend == "sqlite") {
         const auto folder = std::filesystem::path(so.path).parent_path();

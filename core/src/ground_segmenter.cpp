@@ -100,7 +100,9 @@ struct GroundSegmenter::Impl {
   float resolution = 0.f;
   std::vector<CellStats> stats;             // the groundgrid mode's cell statistics
   std::vector<PlaneCellStats> plane_stats;  // the terragrid mode's, with the plane moments
-  CellStats& statsOf(std::size_t k) { return plane_stats.empty() ? stats[k] : plane_stats[k].stats; }
+  CellStats& statsOf(std::size_t k) {
+    return plane_stats.empty() ? stats[k] : plane_stats[k].stats;
+  }
   std::vector<float> count, variance;  // of the touched cells, for patches and classification
   // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
   // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
@@ -133,7 +135,7 @@ struct GroundSegmenter::Impl {
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
-  PointIndexing indexing;  // this scan's pose and grid for indexPoints
+  PointIndexing indexing;      // this scan's pose and grid for indexPoints
   SpiralInterpolation spiral;  // serial or the wavefront, as the second thread keeps up
 };
 
@@ -257,17 +259,17 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   // coordinates reach the map frame unchanged, bit for bit.
   rasterize(cloud, cloud.frame == PointFrame::kMap ? Pose::Identity() : sensor_pose);
   Impl& m = *impl_;
-  const PatchTables tables{m.count.data(),
-                           &m.statsOf(0).mean,
-                           &m.statsOf(0).min_z,
-                           (m.plane_stats.empty() ? sizeof(CellStats) : sizeof(PlaneCellStats)) /
-                               sizeof(float),
-                           m.variance.data(),
-                           m.patch_var.data(),
-                           m.patch_min.data(),
-                           m.patch_low.data(),
-                           &m.touched_parts,
-                           &m.touched_count};
+  const PatchTables tables{
+      m.count.data(),
+      &m.statsOf(0).mean,
+      &m.statsOf(0).min_z,
+      (m.plane_stats.empty() ? sizeof(CellStats) : sizeof(PlaneCellStats)) / sizeof(float),
+      m.variance.data(),
+      m.patch_var.data(),
+      m.patch_min.data(),
+      m.patch_low.data(),
+      &m.touched_parts,
+      &m.touched_count};
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
@@ -525,8 +527,8 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
   if (m.pool.size() == 1) {
     std::size_t below = 0;
-    CellStatistics stats{cell_stats,   plane_stats, m.touched_parts[0].data(), oz, 0, n * n,
-                         plane_frame};
+    CellStatistics stats{cell_stats, plane_stats, m.touched_parts[0].data(), oz, 0,
+                         n * n,      plane_frame};
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
       const std::size_t hi = std::min(lo + kBlockPoints, count);
       below += indexBlock(lo, hi);
@@ -591,8 +593,8 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.variance[k] = variance;
       if (terrain) {
         m.lift[k] = st.mean - (st.min_z - oz);
-        terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz, m.patch_var[k],
-                         m.patch_min[k], m.patch_low[k]);
+        terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz,
+                         m.patch_var[k], m.patch_min[k], m.patch_low[k]);
         continue;
       }
       m.patch_var[k] = st.count * variance;
@@ -700,16 +702,16 @@ void GroundSegmenter::detectGroundPatches() {
         const float weighted_min = sum_min[c];
         const float ground_level = weighted_min / block_points;
         if (terrain) {
-          const float patch_var =
-              m.count[i] >= point_threshold ? m.patch_var[i] / m.count[i] : weighted_var / block_points;
+          const float patch_var = m.count[i] >= point_threshold ? m.patch_var[i] / m.count[i]
+                                                                : weighted_var / block_points;
           // Step 8's target: the centre's own low point (the block's lowest is the downhill
           // neighbour on a slope), unless the centre holds an object's side: its lowest point is
           // then the object's lowest visible point, and the block's the ground beside it.
           // (Measured: the block minimum everywhere, wavyslope F1 0.998 → 0.976; the centre's
           // own everywhere, KITTI b 0.9928 → 0.9912, d 0.9922 → 0.9907.) Not where the centre's
           // own low point lies on known old ground: rough ground under a bush (offroad).
-          const bool on_known_ground = old_confidence >= known_confidence &&
-                                       m.patch_low[i] - old_height <= known_tolerance;
+          const bool on_known_ground =
+              old_confidence >= known_confidence && m.patch_low[i] - old_height <= known_tolerance;
           // Nor where the cell's points lie mostly low with few far above (mean less than
           // overhang_lift standard deviations above the lowest point): ground under a bush top or
           // a tree crown; an object's side rises from the ground up (a wall: 1.7 deviations).

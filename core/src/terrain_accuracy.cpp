@@ -203,8 +203,8 @@ TerrainErrorStats TerrainAccuracy::within() const {
   s.mae_m = w.mae_m;
   s.p95_m = w.p95_m;
   s.bias_m = w.bias_m;
-  s.off_share = w.observed > 0 ? static_cast<double>(within_off_) / static_cast<double>(w.observed)
-                               : 0.0;
+  s.off_share =
+      w.observed > 0 ? static_cast<double>(within_off_) / static_cast<double>(w.observed) : 0.0;
   return s;
 }
 

@@ -176,8 +176,8 @@ class TerrainPatchFit {
   float object_variance_;  // terrain_object_spread_m²
   float known_ground_confidence_;
   float overhang_lift_;  // terrain_overhang_lift
-  double gap_rise_m_;  // the reach's rise through unseen cells above the anchor's trend
-  float gap_cells_;    // longer gaps rise at the slope limit
+  double gap_rise_m_;    // the reach's rise through unseen cells above the anchor's trend
+  float gap_cells_;      // longer gaps rise at the slope limit
   SegmentationConfig seg_;
   std::vector<float> cone_;   // lowest ground reachable within the slope limit
   std::vector<float> reach_;  // ground reached from the seeds (see buildCone)

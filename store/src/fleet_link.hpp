@@ -23,7 +23,7 @@ class MapKeeper::FleetLink final : public MapLink {
   TerrainMapper& mapper() { return mapper_; }
 
   const std::shared_ptr<ChunkCache> cache;  // its own rows
-  const std::string id;                    // its vehicle ID: names its rows
+  const std::string id;                     // its vehicle ID: names its rows
   // Under the keeper's cache_.mutex() (written on the ingest thread, read by the keeper's).
   Eigen::Vector2d window_position = Eigen::Vector2d::Zero();
   double window_half = 0.0;

@@ -584,14 +584,13 @@ void PostgresMapStore::write(const StoreBatch& batch) {
   chunks.run(conn, location_, "cannot write terrain chunks", fresh);
   for (std::size_t i = 0; i < fresh.size() && i < batch.chunks.size(); ++i)
     if (fresh[i]) growRange(added.chunks, added.chunk_min, added.chunk_max, batch.chunks[i].key);
-  Upsert regions("obstacle_region",
-                 {{"rx", kInt8},
-                  {"ry", kInt8},
-                  {"updated", kFloat8},
-                  {"ox", kFloat8},
-                  {"oy", kFloat8},
-                  {"oz", kFloat8},
-                  {"octree", kBytea}});
+  Upsert regions("obstacle_region", {{"rx", kInt8},
+                                     {"ry", kInt8},
+                                     {"updated", kFloat8},
+                                     {"ox", kFloat8},
+                                     {"oy", kFloat8},
+                                     {"oz", kFloat8},
+                                     {"octree", kBytea}});
   for (const ObstacleRegion& region : batch.regions)
     regions.row(region.key.rx, region.key.ry, writer_)
         .value(region.updated_s)
@@ -760,7 +759,6 @@ std::vector<ObstacleRegion> PostgresMapStore::regions(const RegionKey& min, cons
                  &p, PGRES_TUPLES_OK, StoreError::Kind::kRead, "cannot read obstacle regions");
   return mergedRegions(r.get());
 }
-
 
 // A listing sees every server's keys: the kept extent is set from it (between listings it grows
 // by this server's own new keys).

@@ -672,13 +672,14 @@ StoreExtent SqliteMapStore::scanExtent(Connection& c) {
   };
   // The primary-key index answers min/max and count without reading blobs.
   // Keys, not rows: a chunk two vehicles keep is one chunk of the map.
-  query("SELECT count(*), min(cx), max(cx), min(cy), max(cy) FROM "
-        "(SELECT DISTINCT cx, cy FROM terrain_chunk)",
-        [&](sqlite3_stmt* s) {
-          e.chunks = static_cast<std::size_t>(sqlite3_column_int64(s, 0));
-          e.chunk_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};
-          e.chunk_max = {sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 4)};
-        });
+  query(
+      "SELECT count(*), min(cx), max(cx), min(cy), max(cy) FROM "
+      "(SELECT DISTINCT cx, cy FROM terrain_chunk)",
+      [&](sqlite3_stmt* s) {
+        e.chunks = static_cast<std::size_t>(sqlite3_column_int64(s, 0));
+        e.chunk_min = {sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 3)};
+        e.chunk_max = {sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 4)};
+      });
   query("SELECT count(*), min(rx), max(rx), min(ry), max(ry) FROM obstacle_region",
         [&](sqlite3_stmt* s) {
           e.regions = static_cast<std::size_t>(sqlite3_column_int64(s, 0));

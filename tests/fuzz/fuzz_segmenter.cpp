@@ -30,10 +30,9 @@ terragrid::Pose pose(FuzzedDataProvider& in) {
   const Eigen::Vector3d t(in.ConsumeFloatingPointInRange(-scale, scale),
                           in.ConsumeFloatingPointInRange(-scale, scale),
                           in.ConsumeFloatingPointInRange(-100.0, 100.0));
-  Eigen::Quaterniond q(in.ConsumeFloatingPointInRange(-1.0, 1.0),
-                       in.ConsumeFloatingPointInRange(-1.0, 1.0),
-                       in.ConsumeFloatingPointInRange(-1.0, 1.0),
-                       in.ConsumeFloatingPointInRange(-1.0, 1.0));
+  Eigen::Quaterniond q(
+      in.ConsumeFloatingPointInRange(-1.0, 1.0), in.ConsumeFloatingPointInRange(-1.0, 1.0),
+      in.ConsumeFloatingPointInRange(-1.0, 1.0), in.ConsumeFloatingPointInRange(-1.0, 1.0));
   if (q.norm() < 1e-3) q = Eigen::Quaterniond::Identity();
   q.normalize();
   terragrid::Pose p = terragrid::Pose::Identity();

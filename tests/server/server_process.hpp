@@ -133,8 +133,9 @@ class ServerProcess {
     all.insert(all.end(), args.begin(), args.end());
     // The store is on by default; a test that does not ask for one says so here, so that no two
     // test servers share the working folder's data/ or start from an earlier run's map.
-    if (std::none_of(args.begin(), args.end(),
-                     [](const std::string& a) { return a.find("store.enabled") != std::string::npos; }))
+    if (std::none_of(args.begin(), args.end(), [](const std::string& a) {
+          return a.find("store.enabled") != std::string::npos;
+        }))
       all.insert(all.end(), {"--set", "store.enabled=false"});
     std::vector<char*> argv;
     for (auto& a : all) argv.push_back(a.data());

@@ -81,7 +81,7 @@ TEST(IngestQueue, AVehicleArrivingBehindABacklogIsNextInTurn) {
   const auto a = f.add("a", 3), c = f.add("c", 1);
   for (int i = 0; i < 4; ++i) f.scan(a);
   EXPECT_EQ(f.queue.pop().cloud->size(), 0u);  // a0 is being segmented
-  f.scan(c);                                  // c4 arrives behind a1 a2 a3
+  f.scan(c);                                   // c4 arrives behind a1 a2 a3
   EXPECT_EQ(f.drain(), "c4 a1 a2 a3");
 }
 

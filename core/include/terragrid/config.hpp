@@ -147,13 +147,13 @@ struct PoseConfig {
 
 // The map store (store/): the map that outlives the window and the process.
 struct StoreConfig {
-  bool enabled = true;             // the map outlives the window and the process (issue 12)
-  std::string backend = "sqlite";  // "sqlite" | "postgresql"
-  std::string path;                // empty: <server.data_dir>/map.sqlite
-  std::string url;                 // postgresql: postgresql://user@host:port/database
-  std::string writer;              // postgresql: this server's rows; empty: host:data_dir
-  int chunk_cells = 32;            // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
-  double region_size_m = 51.2;     // obstacle region side; octree.resolution_m · 2^k
+  bool enabled = true;                 // the map outlives the window and the process (issue 12)
+  std::string backend = "sqlite";      // "sqlite" | "postgresql"
+  std::string path;                    // empty: <server.data_dir>/map.sqlite
+  std::string url;                     // postgresql: postgresql://user@host:port/database
+  std::string writer;                  // postgresql: this server's rows; empty: host:data_dir
+  int chunk_cells = 32;                // terrain chunk side in grid cells (32 × 0.33 m = 10.56 m)
+  double region_size_m = 51.2;         // obstacle region side; octree.resolution_m · 2^k
   double checkpoint_interval_s = 5.0;  // the live window is written this often
   double prefetch_margin_m = 30.0;     // chunks this far beyond the window are read ahead
   int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)

@@ -38,7 +38,8 @@ struct CachedChunk {
 
 class ChunkCache {
  public:
-  explicit ChunkCache(int chunk_cells) : n_(chunk_cells), mutex_(&own_mutex_), stored_(&own_stored_) {}
+  explicit ChunkCache(int chunk_cells)
+      : n_(chunk_cells), mutex_(&own_mutex_), stored_(&own_stored_) {}
   // Another vehicle's cache under the same mutex, with the same list of stored keys.
   ChunkCache(int chunk_cells, ChunkCache& share)
       : n_(chunk_cells), mutex_(share.mutex_), stored_(share.stored_) {}

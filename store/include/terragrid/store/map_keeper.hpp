@@ -80,9 +80,9 @@ struct KeeperStatus {
   std::uint64_t write_errors = 0;
   std::uint64_t read_errors = 0;
   std::uint64_t chunks_dropped = 0;
-  std::uint64_t refreshes = 0;  // shared store: re-listings of the keys (readers read anew)
-  std::size_t backlog_chunks = 0;      // dirty chunks not yet committed
-  std::size_t backlog_regions = 0;     // regions taken out of the tree, not yet committed
+  std::uint64_t refreshes = 0;      // shared store: re-listings of the keys (readers read anew)
+  std::size_t backlog_chunks = 0;   // dirty chunks not yet committed
+  std::size_t backlog_regions = 0;  // regions taken out of the tree, not yet committed
   std::size_t cached_chunks = 0;
   std::uint64_t prior_cells = 0;           // entering cells that took a stored value
   std::uint64_t prior_misses = 0;          // entering cells whose stored chunk was not ready
@@ -214,9 +214,9 @@ class MapKeeper final : public MapLink {
   // The map's chunks of `keys` (order kept): every stored row and every vehicle's rows not
   // committed yet, fused. `use` gets each chunk some row holds; `known` is null when every cell
   // comes from some row, else (only rows not committed yet) 1 where a vehicle's cache knows it.
-  void mapChunks(std::vector<ChunkKey>& keys,
-                 const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>&
-                     use);
+  void mapChunks(
+      std::vector<ChunkKey>& keys,
+      const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use);
 
   MapStore& store_;
   TerrainMapper& mapper_;

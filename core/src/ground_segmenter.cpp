@@ -58,7 +58,6 @@ struct GroundSegmenter::Impl {
     // One record array: the terragrid mode's holds the plane moments too.
     if (c.segmentation.mode == "terragrid") {
       plane_stats.assign(total, kNoPlaneStats);
-      lift.assign(total, 0.f);
     } else {
       stats.assign(total, kNoStats);
     }
@@ -109,9 +108,6 @@ struct GroundSegmenter::Impl {
   std::vector<std::vector<float>> row_sums;
   // What patch detection sums over a block, one plane each (see PatchPlanes).
   std::vector<float> patch_var, patch_min, patch_low;
-  // The terragrid mode's: how far a cell's mean lies above its lowest point (m); against its
-  // spread it tells ground under an overhang from an object's base (step 8's target).
-  std::vector<float> lift;
   std::vector<std::vector<float>> block_sums;    // per task: a row's block sums (3 × N)
   std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
@@ -229,7 +225,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
   std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
   total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) +
-           bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low) + bytes(m.lift);
+           bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low);
   for (const auto& part : m.row_sums) total += bytes(part);
   total += bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
@@ -402,7 +398,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_var[k] = 0.f;
       m.patch_min[k] = 0.f;
       m.patch_low[k] = kFloatMax;
-      if (!m.lift.empty()) m.lift[k] = 0.f;
     }
     m.touched_count[part] = 0;
   };
@@ -592,7 +587,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.count[k] = st.count;
       m.variance[k] = variance;
       if (terrain) {
-        m.lift[k] = st.mean - (st.min_z - oz);
         terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz,
                          m.patch_var[k], m.patch_min[k], m.patch_low[k]);
         continue;
@@ -629,6 +623,7 @@ void GroundSegmenter::detectGroundPatches() {
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
   const float overhang_lift_sq = terrain ? terrain->overhangLift() * terrain->overhangLift() : 0.f;
+  const float oz = static_cast<float>(origin_.z());  // as the statistics pass had it
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(part)].data();
@@ -715,8 +710,14 @@ void GroundSegmenter::detectGroundPatches() {
           // Nor where the cell's points lie mostly low with few far above (mean less than
           // overhang_lift standard deviations above the lowest point): ground under a bush top or
           // a tree crown; an object's side rises from the ground up (a wall: 1.7 deviations).
-          const bool overhang = m.lift[i] * m.lift[i] < overhang_lift_sq * m.variance[i];
-          const float local_min = m.variance[i] > object_variance && !on_known_ground && !overhang
+          // From this scan's statistics record (kept until the next scan's reset), only for the
+          // cells the test decides: a per-cell layer of it was 0.53 MB of state.
+          auto overhang = [&] {
+            const CellStats& st = m.plane_stats[i].stats;
+            const float lift = st.mean - (st.min_z - oz);
+            return lift * lift < overhang_lift_sq * m.variance[i];
+          };
+          const float local_min = m.variance[i] > object_variance && !on_known_ground && !overhang()
                                       ? low[c]
                                       : m.patch_low[i];
           const float ground_diff =

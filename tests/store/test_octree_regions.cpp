@@ -17,6 +17,18 @@
 namespace terragrid {
 namespace {
 
+// Every finest voxel of a leaf of `size` centred at `c`, by doubled centre, into `out`.
+void addFinestVoxels(std::map<std::tuple<long, long, long>, bool>& out, const Eigen::Vector3d& c,
+                     double size, double res, bool occupied) {
+  const int n = static_cast<int>(std::lround(size / res));
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j)
+      for (int k = 0; k < n; ++k)
+        out[{std::lround((c.x() - size / 2 + (i + 0.5) * res) / res * 2),
+             std::lround((c.y() - size / 2 + (j + 0.5) * res) / res * 2),
+             std::lround((c.z() - size / 2 + (k + 0.5) * res) / res * 2)}] = occupied;
+}
+
 // Finest voxels of a .bt, by doubled centre, with their occupancy.
 std::map<std::tuple<long, long, long>, bool> voxels(const std::string& bt) {
   std::istringstream in(bt);
@@ -24,17 +36,9 @@ std::map<std::tuple<long, long, long>, bool> voxels(const std::string& bt) {
   EXPECT_TRUE(tree.readBinary(in));
   std::map<std::tuple<long, long, long>, bool> out;
   const double res = tree.getResolution();
-  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
-    const double size = it.getSize();
-    const int n = static_cast<int>(std::lround(size / res));
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < n; ++j)
-        for (int k = 0; k < n; ++k)
-          out[{std::lround((it.getX() - size / 2 + (i + 0.5) * res) / res * 2),
-               std::lround((it.getY() - size / 2 + (j + 0.5) * res) / res * 2),
-               std::lround((it.getZ() - size / 2 + (k + 0.5) * res) / res * 2)}] =
-              tree.isNodeOccupied(*it);
-  }
+  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it)
+    addFinestVoxels(out, Eigen::Vector3d(it.getX(), it.getY(), it.getZ()), it.getSize(), res,
+                    tree.isNodeOccupied(*it));
   return out;
 }
 
@@ -120,15 +124,7 @@ std::map<std::tuple<long, long, long>, bool> voxelsOfLeavesIn(const std::string&
   for (auto it = tree->begin_leafs(), end = tree->end_leafs(); it != end; ++it) {
     const Eigen::Vector3d c(ox + it.getX(), oy + it.getY(), it.getZ());
     if ((c.array() < lo.array()).any() || (c.array() > hi.array()).any()) continue;
-    const double size = it.getSize();
-    const int n = static_cast<int>(std::lround(size / res));
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < n; ++j)
-        for (int k = 0; k < n; ++k)
-          out[{std::lround((c.x() - size / 2 + (i + 0.5) * res) / res * 2),
-               std::lround((c.y() - size / 2 + (j + 0.5) * res) / res * 2),
-               std::lround((c.z() - size / 2 + (k + 0.5) * res) / res * 2)}] =
-              tree->isNodeOccupied(*it);
+    addFinestVoxels(out, c, it.getSize(), res, tree->isNodeOccupied(*it));
   }
   return out;
 }

@@ -1301,14 +1301,14 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   g.confidence.assign(total, 0.f);
   g.obstacles.assign(total, 0.f);
   g.observed.assign(total, 0.f);
-  // The lattice cells under the pixel centres; a raster of the cells' bounding box would be far
-  // bigger at coarse zooms, so gather per needed chunk.
-  std::vector<CellIndex> idx(total);
-  for (int r = 0; r < size; ++r)
-    for (int c = 0; c < size; ++c) {
-      const Eigen::Vector2d p = g.cellCentre(r, c);
-      idx[static_cast<std::size_t>(r) * size + c] = l.cellOf(p.x(), p.y());
-    }
+  // The lattice cells under the pixel centres. A pixel centre's x depends on its row alone and
+  // its y on its column alone (GridSnapshot::cellCentre), so the cell of pixel (r, c) is
+  // (ix[r], iy[c]): two look-ups of `size` each instead of one per pixel (same arithmetic).
+  std::vector<std::int64_t> ix(static_cast<std::size_t>(size)), iy(static_cast<std::size_t>(size));
+  for (int i = 0; i < size; ++i) {
+    ix[static_cast<std::size_t>(i)] = l.cellOf(g.cellCentre(i, 0).x(), 0.0).ix;
+    iy[static_cast<std::size_t>(i)] = l.cellOf(0.0, g.cellCentre(0, i).y()).iy;
+  }
   std::vector<std::uint8_t> have(total, 0);
   // A tile away from the live window (a place behind the vehicle) has no pixel in it: skip the
   // per-pixel look-up then. A pixel's lattice cell centre lies within one cell of the tile's box.
@@ -1320,57 +1320,68 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
     near_live = west - m <= lg.position.x() + half && east + m >= lg.position.x() - half &&
                 south - m <= lg.position.y() + half && north + m >= lg.position.y() - half;
   }
-  for (std::size_t k = 0; near_live && k < total; ++k) {
-    TerrainCell cell;
-    if (liveCell(*view, l, idx[k], cell)) {
-      g.height[k] = cell.height;
-      g.confidence[k] = cell.confidence;
-      g.observed[k] = cell.observed;
-      g.obstacles[k] = cell.obstacles;
-      have[k] = 1;
-    }
-  }
-  if (!layout) return out;
-  // Needed chunks → pixels. Neighbouring pixels mostly share a chunk (32 per chunk along a row
-  // at the native zoom): look the key up only when it changes.
-  std::unordered_map<ChunkKey, std::size_t, ChunkKeyHash> group_of;
-  std::vector<ChunkKey> group_key;
-  std::vector<std::vector<std::size_t>> group_pixels;
-  {
-    ChunkKey last{};
-    std::size_t last_group = static_cast<std::size_t>(-1);
-    for (std::size_t k = 0; k < total; ++k) {
-      if (have[k]) continue;
-      const ChunkKey key = cache_.keyOf(idx[k]);
-      if (last_group == static_cast<std::size_t>(-1) || !(key == last)) {
-        const auto [it, added] = group_of.try_emplace(key, group_key.size());
-        if (added) {
-          group_key.push_back(key);
-          group_pixels.emplace_back();
-        }
-        last = key;
-        last_group = it->second;
+  for (int r = 0; near_live && r < size; ++r)
+    for (int c = 0; c < size; ++c) {
+      const std::size_t k = static_cast<std::size_t>(r) * size + c;
+      TerrainCell cell;
+      if (liveCell(*view, l, {ix[static_cast<std::size_t>(r)], iy[static_cast<std::size_t>(c)]},
+                   cell)) {
+        g.height[k] = cell.height;
+        g.confidence[k] = cell.confidence;
+        g.observed[k] = cell.observed;
+        g.obstacles[k] = cell.obstacles;
+        have[k] = 1;
       }
-      group_pixels[last_group].push_back(k);
     }
-  }
-  auto fill = [&](std::size_t group, const std::vector<TerrainCell>& cells,
-                  const std::vector<std::uint8_t>* known_here) {
-    const ChunkKey& key = group_key[group];
-    for (std::size_t k : group_pixels[group]) {
-      if (have[k]) continue;
-      const std::size_t s = cache_.slotOf(idx[k], key);
-      if (known_here && !(*known_here)[s]) continue;
-      const TerrainCell& cell = cells[s];
-      g.height[k] = cell.height;
-      g.confidence[k] = cell.confidence;
-      g.observed[k] = cell.observed;
-      g.obstacles[k] = cell.obstacles;
-      have[k] = 1;
-    }
+  if (!layout) return out;
+  // The cells are monotone in r and in c, so each chunk covers one run of rows times one run of
+  // columns: the tile's chunks are the products of those runs (8 x 8 at the native zoom).
+  const int n = cache_.chunkCells();
+  struct Run {
+    std::int64_t chunk;  // cx for row runs, cy for column runs
+    int begin, end;      // [begin, end) of the rows or columns
   };
-  mapChunks(group_key, [&](const TerrainChunk& c, const std::vector<std::uint8_t>* known) {
-    fill(group_of.at(c.key), c.cells, known);
+  auto runsOf = [&](const std::vector<std::int64_t>& cells) {
+    std::vector<Run> runs;
+    for (int i = 0; i < size; ++i) {
+      const std::int64_t chunk = floorDiv(cells[static_cast<std::size_t>(i)], n);
+      if (runs.empty() || runs.back().chunk != chunk) {
+        runs.push_back({chunk, i, i + 1});
+      } else {
+        runs.back().end = i + 1;
+      }
+    }
+    return runs;
+  };
+  const std::vector<Run> rows = runsOf(ix), columns = runsOf(iy);
+  std::unordered_map<ChunkKey, std::pair<const Run*, const Run*>, ChunkKeyHash> block_of;
+  std::vector<ChunkKey> keys;
+  for (const Run& rr : rows)
+    for (const Run& cr : columns) {
+      const ChunkKey key{rr.chunk, cr.chunk};
+      if (block_of.try_emplace(key, &rr, &cr).second) keys.push_back(key);
+    }
+  mapChunks(keys, [&](const TerrainChunk& chunk, const std::vector<std::uint8_t>* known_here) {
+    const auto [rr, cr] = block_of.at(chunk.key);
+    const std::vector<TerrainCell>& cells = chunk.cells;
+    for (int r = rr->begin; r < rr->end; ++r) {
+      // ChunkCache::slotOf: (ix - cx n) n + (iy - cy n).
+      const std::size_t base =
+          static_cast<std::size_t>(ix[static_cast<std::size_t>(r)] - chunk.key.cx * n) * n;
+      for (int c = cr->begin; c < cr->end; ++c) {
+        const std::size_t k = static_cast<std::size_t>(r) * size + c;
+        if (have[k]) continue;
+        const std::size_t s =
+            base + static_cast<std::size_t>(iy[static_cast<std::size_t>(c)] - chunk.key.cy * n);
+        if (known_here && !(*known_here)[s]) continue;
+        const TerrainCell& cell = cells[s];
+        g.height[k] = cell.height;
+        g.confidence[k] = cell.confidence;
+        g.observed[k] = cell.observed;
+        g.obstacles[k] = cell.obstacles;
+        have[k] = 1;
+      }
+    }
   });
   return out;
 }

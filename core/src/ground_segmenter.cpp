@@ -32,6 +32,26 @@ constexpr int kRowSumRows = 5;
 // and statistics.
 constexpr std::size_t kBlockPoints = 1024;
 
+// The rows [r_lo, r_hi] and columns [c_lo, c_hi] that hold every blocker (empty: r_lo > r_hi).
+struct BlockerBox {
+  int r_lo, r_hi, c_lo, c_hi;
+  void add(int r, int c) {
+    r_lo = std::min(r_lo, r), r_hi = std::max(r_hi, r);
+    c_lo = std::min(c_lo, c), c_hi = std::max(c_hi, c);
+  }
+  void add(const BlockerBox& b) {
+    r_lo = std::min(r_lo, b.r_lo), r_hi = std::max(r_hi, b.r_hi);
+    c_lo = std::min(c_lo, b.c_lo), c_hi = std::max(c_hi, b.c_hi);
+  }
+  // Whether a ray at row r, whose map x moves by the sign of dx per step (the row falls as x
+  // grows), has left the blockers' rows for good; passedColumn likewise for columns and y.
+  static bool passedRange(int i, float d, int lo, int hi) {
+    return d > 0.f ? i < lo : (d < 0.f ? i > hi : (i < lo || i > hi));
+  }
+  bool passed(int r, float dx) const { return passedRange(r, dx, r_lo, r_hi); }
+  bool passedColumn(int c, float dy) const { return passedRange(c, dy, c_lo, c_hi); }
+};
+
 using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point start) {
   return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
@@ -89,7 +109,7 @@ struct GroundSegmenter::Impl {
     obstacle_cells = bandSized();
     obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
     part_label_counts.assign(static_cast<std::size_t>(tasks), {});
-    part_flags.assign(static_cast<std::size_t>(tasks), 0);
+    part_boxes.assign(static_cast<std::size_t>(tasks), BlockerBox{0, -1, 0, -1});
     part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
 
@@ -117,7 +137,7 @@ struct GroundSegmenter::Impl {
   std::vector<std::vector<int>> obstacle_cells;  // per band: offsets with obstacles this scan
   std::vector<std::size_t> obstacle_count;       // per band: how many
   std::vector<std::array<std::size_t, 4>> part_label_counts;  // per task: points per label
-  std::vector<char> part_flags;                               // one flag per task
+  std::vector<BlockerBox> part_boxes;                         // one blocker box per task
   std::vector<std::size_t> part_counts;                       // one count per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
   std::vector<float> expected;          // E(r, c)
@@ -448,11 +468,13 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   constexpr std::size_t kMaskFrom = 10000;
   const bool use_mask = m.candidates >= kMaskFrom;
   bool any_blocker = true;
+  // With the mask: the rows and columns the blockers lie in (a new grid's are the vehicle prior's
+  // few metres around the sensor).
+  BlockerBox box{0, n - 1, 0, n - 1};
   if (use_mask) {
-    std::vector<char>& part_blocker = m.part_flags;
     m.pool.run(parts, [&](int part) {
       const auto [lo, hi] = chunk(static_cast<std::size_t>(n), parts, part);
-      bool any = false;
+      BlockerBox found{n, -1, n, -1};
       for (int r = static_cast<int>(lo); r < static_cast<int>(hi); ++r) {
         std::uint8_t* dst = m.blocker.data() + static_cast<std::size_t>(r) * n;
         std::fill(dst, dst + n, 0);
@@ -460,13 +482,14 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
         for (int c = 1; c + 1 < n; ++c) {
           if (!(conf[row_offset[r] + col_index[c]] > 0.01f)) continue;
           dst[c] = blockSum(r, c) > threshold;
-          any |= dst[c] != 0;
+          if (dst[c] != 0) found.add(r, c);
         }
       }
-      part_blocker[static_cast<std::size_t>(part)] = any;
+      m.part_boxes[static_cast<std::size_t>(part)] = found;
     });
-    any_blocker =
-        std::any_of(part_blocker.begin(), part_blocker.begin() + parts, [](char c) { return c; });
+    box = BlockerBox{n, -1, n, -1};
+    for (int part = 0; part < parts; ++part) box.add(m.part_boxes[static_cast<std::size_t>(part)]);
+    any_blocker = box.r_lo <= box.r_hi;
   }
 
   // Step 3 (c): the line of sight from the sensor to point i passes under a blocker's ground.
@@ -490,6 +513,10 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       const double py = fs * vy + oy;
       const int r = static_cast<int>(-(((px - half) - gx) / res));
       const int c = static_cast<int>(-(((py - half) - gy) / res));
+      // r and c move one way along the ray (each step's expression is monotonic in the step):
+      // once past the blockers' rows or columns, no later step meets one. (A new grid's rays
+      // walked on for tens of metres beyond the prior's blockers.)
+      if (box.passed(r, vx) || box.passedColumn(c, vy)) return false;
       if (r <= 0 || c <= 0 || r >= n - 1 || c >= n - 1) continue;
       const std::size_t o = static_cast<std::size_t>(row_offset[r] + col_index[c]);
       // (c) the line of sight passes under the cell's ground ...

@@ -19,16 +19,6 @@ std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
   return {lo, hi};
 }
 
-// The height of the vehicle base plane (through the base, normal to the vehicle's up axis) at
-// a map (x, y). (The grid move's −z of (x, y, 0) in the base frame is this times cos(tilt): on a
-// 25° slope 10 % of the absolute height off.)
-float basePlaneHeight(const Pose& base_pose, const Eigen::Vector2d& xy) {
-  const Eigen::Vector3d up = base_pose.linear().col(2);
-  const Eigen::Vector3d b = base_pose.translation();
-  const double nz = std::max(up.z(), 0.1);  // the vehicle is never on its side
-  return static_cast<float>(b.z() - (up.x() * (xy.x() - b.x()) + up.y() * (xy.y() - b.y())) / nz);
-}
-
 }  // namespace
 
 TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
@@ -70,13 +60,48 @@ void TerrainPatchFit::seedGrid(SlidingGrid& grid, int height_layer, int confiden
   float* height = grid.layer(height_layer);
   float* confidence = grid.layer(confidence_layer);
   const float floor = static_cast<float>(seg_.initial_confidence);
+  // Beyond `beyond` metres the prior is below the floor by a factor e² or more (its exp is at most
+  // e^−(ln(pc / floor) + 2)), so its float is below the floor and the cell takes the floor: the
+  // square root and the exp are left out there (the prior's disc is a few thousand of the 132 k
+  // cells). Without a positive floor and prior every cell takes them as before.
+  double beyond_sq = std::numeric_limits<double>::infinity();
+  if (floor > 0.f && prior_confidence_ > 0.0 && prior_radius_m_ > 0.0) {
+    const double bound = std::max(std::log(prior_confidence_ / floor) + 2.0, 0.0);
+    beyond_sq = prior_radius_m_ * prior_radius_m_ * bound;
+  }
+  // The per-cell doubles of cellCentre, (centre − vehicle).norm() and the base plane's height, with
+  // the terms that depend only on the row or only on the column computed once: the same operations
+  // in the same order, so the same bits (a first scan of a new process paid about 1 ms here
+  // for 132 k cell centres, norms, exps and divisions one call at a time). Once per grid
+  // placement: the two column tables are allocated here, not per scan.
+  // The height of the vehicle base plane (through the base, normal to the vehicle's up axis) at
+  // the cell centre's (x, y). (The grid move's −z of (x, y, 0) in the base frame is this times
+  // cos(tilt): on a 25° slope 10 % of the absolute height off.)
+  const Eigen::Vector3d up = base_pose.linear().col(2);
+  const Eigen::Vector3d b = base_pose.translation();
+  const double nz = std::max(up.z(), 0.1);  // the vehicle is never on its side
+  const std::size_t n = static_cast<std::size_t>(n_);
+  std::vector<double> dy(n), rise_y(n);
+  for (std::size_t c = 0; c < n; ++c) {
+    const double y = grid.cellCentre(0, static_cast<int>(c)).y();
+    dy[c] = y - vehicle.y();
+    rise_y[c] = up.y() * (y - b.y());
+  }
+  const int* col_index = grid.colIndices();
   for (int r = 0; r < n_; ++r) {
-    for (int c = 0; c < n_; ++c) {
-      const Eigen::Vector2d centre = grid.cellCentre(r, c);
-      const std::size_t o = grid.offset(r, c);
-      const float p = prior((centre - vehicle).norm());
-      height[o] = basePlaneHeight(base_pose, centre);
-      confidence[o] = std::max(p, floor);
+    const double x = grid.cellCentre(r, 0).x();
+    const double dx = x - vehicle.x();
+    const double dx_sq = dx * dx;
+    const double rise_x = up.x() * (x - b.x());
+    float* const height_row = height + grid.rowOffsets()[r];
+    float* const confidence_row = confidence + grid.rowOffsets()[r];
+    for (std::size_t c = 0; c < n; ++c) {
+      height_row[col_index[c]] = static_cast<float>(b.z() - (rise_x + rise_y[c]) / nz);
+    }
+    for (std::size_t c = 0; c < n; ++c) {
+      const double d_sq = dx_sq + dy[c] * dy[c];
+      confidence_row[col_index[c]] =
+          d_sq > beyond_sq ? floor : std::max(prior(std::sqrt(d_sq)), floor);
     }
   }
 }
@@ -129,13 +154,24 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   in.trend_noise = kTrendNoise;
   const std::size_t n = static_cast<std::size_t>(n_);
   tasks = std::min(tasks, static_cast<int>(row_scratch_.size()));
+  // A task's rows and columns start at a multiple of the eight lanes: a row sweep's partial block
+  // transposes one float at a time and a column sweep's last columns run one at a time, so with
+  // N / tasks rows and columns each task had its own partial block and scalar columns (on two
+  // threads the column sweeps took 1.8x the samples of one thread). Rows and columns are
+  // independent in their sweeps: the split does not change a float.
+  const std::size_t lane_blocks = (n + kConeBlockRows - 1) / kConeBlockRows;
+  auto laneChunk = [&](int part) {
+    const auto [lo, hi] = chunk(lane_blocks, tasks, part);
+    return std::pair<std::size_t, std::size_t>{std::min(lo * kConeBlockRows, n),
+                                               std::min(hi * kConeBlockRows, n)};
+  };
   pool.run(tasks, [&](int part) {
-    const auto [lo, hi] = chunk(n, tasks, part);
+    const auto [lo, hi] = laneChunk(part);
     coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
                   row_scratch_[static_cast<std::size_t>(part)].data());
   });
   pool.run(tasks, [&](int part) {
-    const auto [lo, hi] = chunk(n, tasks, part);
+    const auto [lo, hi] = laneChunk(part);
     coneColumnSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
                      column_scratch_.data());
   });

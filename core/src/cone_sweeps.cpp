@@ -7,7 +7,7 @@ namespace terragrid {
 
 namespace {
 
-using Lanes = float __attribute__((vector_size(4 * kConeBlockRows)));
+using Lanes = float __attribute__((vector_size(4 * kConeLaneRows)));
 constexpr float kMax = __FLT_MAX__;
 
 template <class V>
@@ -41,56 +41,95 @@ template <class V>
   return a < b ? b : a;
 }
 
-// The reach from neighbour `from` into cell `at` (reach r, trend t: rise per cell of the ground
-// last seen before the gap, gap k: unseen cells since it). The neighbour's anchor is that ground:
-// its reach less the rise through its gap. Into a cell without points (l = float max) the gap
-// grows and the reach follows the anchor's trend, at most gap_rise above that line and never
-// steeper than the slope limit (a gap longer than gap_cells: the slope limit); into a cell whose
-// low point is at most `accept` above the neighbour's reach, the low point or a rise at the slope
-// limit, the trend measured from the anchor (less trend_noise, within 0 ... rise); under a higher
-// surface level. Nothing from an unreached neighbour. A cell already as low keeps its state; if
-// it is ground (gap 0, reached), its trend is the steeper of its sides'. Every lane does the
-// scalar rule's float operations in the same order.
+// The sweeps' constants as vectors, built once per call: read through `in` inside the loops they
+// were loaded again for every cell (a store through a float pointer may alias the input's floats).
+template <class V>
+struct SweepConstants {
+  V max, zero, one, rise, accept, gap_rise, gap_cells, trend_noise;
+  [[gnu::always_inline]] explicit SweepConstants(const ConeSweepInput& in)
+      : max(splat<V>(kMax)),
+        zero(splat<V>(0.f)),
+        one(splat<V>(1.f)),
+        rise(splat<V>(in.rise)),
+        accept(splat<V>(in.accept)),
+        gap_rise(splat<V>(in.gap_rise)),
+        gap_cells(splat<V>(in.gap_cells)),
+        trend_noise(splat<V>(in.trend_noise)) {}
+};
+
+// A cell's reach r, trend t (rise per cell of the ground last seen before the gap) and gap k
+// (unseen cells since it).
+template <class V>
+struct ReachState {
+  V r, t, k;
+};
+
+template <class V>
+[[gnu::always_inline]] inline ReachState<V> loadReach(const float* reach, const float* trend,
+                                                      const float* gap, std::ptrdiff_t at) {
+  return {load<V>(reach + at), load<V>(trend + at), load<V>(gap + at)};
+}
+
+template <class V>
+[[gnu::always_inline]] inline void storeReach(float* reach, float* trend, float* gap,
+                                              std::ptrdiff_t at, const ReachState<V>& s) {
+  store(reach + at, s.r);
+  store(trend + at, s.t);
+  store(gap + at, s.k);
+}
+
+// The reach from a neighbour (state p) into a cell (state c, low point l). The neighbour's anchor
+// is the ground before its gap: its reach less the rise through its gap. Into a cell without
+// points (l = float max) the gap grows and the reach follows the anchor's trend, at most gap_rise
+// above that line and never steeper than the slope limit (a gap longer than gap_cells: the slope
+// limit); into a cell whose low point is at most `accept` above the neighbour's reach, the low
+// point or a rise at the slope limit, the trend measured from the anchor (less trend_noise,
+// within 0 ... rise); under a higher surface level. Nothing from an unreached neighbour. A cell
+// already as low keeps its state; if it is ground (gap 0, reached), its trend is the steeper of
+// its sides'. Every lane does the scalar rule's float operations in the same order.
+template <class V>
+[[gnu::always_inline]] inline ReachState<V> reachFrom(const ReachState<V>& p, V l,
+                                                      const ReachState<V>& c,
+                                                      const SweepConstants<V>& q) {
+  auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) {
+    return k > q.gap_cells ? k * q.rise : minOf(k * q.rise, k * t + q.gap_rise);
+  };
+  auto trend_of = [&](V r, V a, V k) __attribute__((always_inline)) {
+    return minOf(maxOf((r - a) / (k + q.one) - q.trend_noise, q.zero), q.rise);
+  };
+  const V anchor = p.r - gap_rise_of(p.k, p.t);
+  const V k_unseen = p.k + q.one;
+  const V r_unseen = anchor + gap_rise_of(k_unseen, p.t);
+  const V r_ground = minOf(l, p.r + q.rise);
+  const auto unseen = l == q.max;
+  const auto ground = l <= p.r + q.accept;
+  const V cr = unseen ? r_unseen : (ground ? r_ground : p.r);
+  const V ct = unseen ? p.t : (ground ? trend_of(r_ground, anchor, p.k) : p.t);
+  const V ck = unseen ? k_unseen : (ground ? q.zero : p.k);
+  const auto valid = p.r != q.max;
+  const auto better = valid & (cr < c.r);
+  const auto stand = valid & (better == 0) & (c.k == q.zero) & (c.r != q.max);
+  return {better ? cr : c.r, better ? ct : (stand ? maxOf(c.t, trend_of(c.r, anchor, p.k)) : c.t),
+          better ? ck : c.k};
+}
+
+// The reach from neighbour `from` into cell `at`, in memory.
 template <class V>
 [[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
                                           std::ptrdiff_t at, std::ptrdiff_t from,
-                                          const ConeSweepInput& in) {
-  const V max = splat<V>(kMax);
-  const V zero = splat<V>(0.f);
-  const float rise = in.rise;
-  auto gap_rise_of = [&](V k, V t) {
-    return k > in.gap_cells ? k * rise : minOf(k * rise, k * t + in.gap_rise);
-  };
-  auto trend_of = [&](V r, V a, V k) {
-    return minOf(maxOf((r - a) / (k + 1.f) - in.trend_noise, zero), splat<V>(rise));
-  };
-  const V rp = load<V>(reach + from), tp = load<V>(trend + from), kp = load<V>(gap + from);
-  const V l = load<V>(low + at);
-  const V rc = load<V>(reach + at), tc = load<V>(trend + at), kc = load<V>(gap + at);
-  const V anchor = rp - gap_rise_of(kp, tp);
-  const V k_unseen = kp + 1.f;
-  const V r_unseen = anchor + gap_rise_of(k_unseen, tp);
-  const V r_ground = minOf(l, rp + rise);
-  const auto unseen = l == max;
-  const auto ground = l <= rp + in.accept;
-  const V cr = unseen ? r_unseen : (ground ? r_ground : rp);
-  const V ct = unseen ? tp : (ground ? trend_of(r_ground, anchor, kp) : tp);
-  const V ck = unseen ? k_unseen : (ground ? zero : kp);
-  const auto valid = rp != max;
-  const auto better = valid & (cr < rc);
-  const auto stand = valid & (better == 0) & (kc == 0.f) & (rc != max);
-  store(reach + at, better ? cr : rc);
-  store(trend + at, better ? ct : (stand ? maxOf(tc, trend_of(rc, anchor, kp)) : tc));
-  store(gap + at, better ? ck : kc);
+                                          const SweepConstants<V>& q) {
+  storeReach(reach, trend, gap, at,
+             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at),
+                       loadReach<V>(reach, trend, gap, at), q));
 }
 
 // Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
 template <class V>
 [[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, float* trend, float* gap,
                                              const float* low, std::ptrdiff_t at,
-                                             std::ptrdiff_t from, const ConeSweepInput& in) {
-  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + in.rise));
-  walkTo<V>(reach, trend, gap, low, at, from, in);
+                                             std::ptrdiff_t from, const SweepConstants<V>& q) {
+  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + q.rise));
+  walkTo<V>(reach, trend, gap, low, at, from, q);
 }
 
 // The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
@@ -111,7 +150,7 @@ template <class V>
 
 // Eight rows of eight floats (at src + k · src_stride) as eight columns (at dst + c · dst_stride):
 // the 8 × 8 transpose in three rounds of shuffles (pairs of floats, pairs of pairs, halves).
-static_assert(kConeBlockRows == 8, "transpose8 moves 8 × 8 tiles");
+static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
 [[gnu::always_inline]] inline void transpose8(const float* src, std::ptrdiff_t src_stride,
                                               float* dst, std::ptrdiff_t dst_stride) {
   Lanes r[8];
@@ -144,26 +183,31 @@ __attribute__((target_clones("avx2", "default")))
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                    float* reach, float* trend, float* gap, float* scratch) {
   constexpr std::ptrdiff_t kRows = static_cast<std::ptrdiff_t>(kConeBlockRows);
+  constexpr std::ptrdiff_t kLaneRows = static_cast<std::ptrdiff_t>(kConeLaneRows);
   const int n = in.n;
   const int split = n - in.col0;
   const std::size_t under_row = static_cast<std::size_t>(n / 2 - 1);
   const std::size_t under_col = static_cast<std::size_t>(n / 2 - 1);
-  // Column c of the block at [c · kRows, (c + 1) · kRows).
+  // Column c of the block at [c · kRows, (c + 1) · kRows); group g of it (rows r0 + 8g …) at
+  // c · kRows + 8g.
   float* const t_cone = scratch;
   float* const t_reach = t_cone + kRows * n;
   float* const t_low = t_reach + kRows * n;
   float* const t_trend = t_low + kRows * n;
   float* const t_gap = t_trend + kRows * n;
+  using V = Lanes;
+  const SweepConstants<V> q(in);
   for (std::size_t r0 = r_lo; r0 < r_hi; r0 += kConeBlockRows) {
     const std::size_t rows = std::min(kConeBlockRows, r_hi - r0);
-    for (std::size_t k = 0; k < kConeBlockRows; ++k) {
-      if (k >= rows) {
-        // Lanes without a row: any finite value, never written back.
-        for (int c = 0; c < n; ++c) {
-          t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
-        }
-        continue;
+    // Groups with a row; lanes without one in the last: any finite value, never written back.
+    const std::ptrdiff_t groups =
+        static_cast<std::ptrdiff_t>((rows + kConeLaneRows - 1) / kConeLaneRows);
+    for (std::size_t k = rows; k < static_cast<std::size_t>(groups * kLaneRows); ++k) {
+      for (int c = 0; c < n; ++c) {
+        t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
       }
+    }
+    for (std::size_t k = 0; k < rows; ++k) {
       // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
       // from the rows below.
       const float* low = in.low + (r0 + k) * n;
@@ -178,36 +222,62 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
               cone_row + split, reach_row + split);
       if (r0 + k == under_row) reach_row[under_col] = std::min(reach_row[under_col], in.base_z);
     }
-    // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes when the
-    // block is full, the rest one float at a time.
+    // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes for each
+    // group of eight rows, the rest one float at a time.
     auto toBlock = [&](const float* rows_at, float* block) __attribute__((always_inline)) {
-      int c = 0;
-      if (rows == kConeBlockRows) {
-        for (; c + kRows <= n; c += kRows) transpose8(rows_at + c, n, block + c * kRows, kRows);
-      }
-      for (; c < n; ++c) {
-        for (std::size_t k = 0; k < rows; ++k) block[c * kRows + k] = rows_at[k * n + c];
+      for (std::size_t g = 0; g * kConeLaneRows < rows; ++g) {
+        const std::size_t lanes = std::min(kConeLaneRows, rows - g * kConeLaneRows);
+        const float* src = rows_at + g * kConeLaneRows * n;
+        float* dst = block + g * kConeLaneRows;
+        int c = 0;
+        if (lanes == kConeLaneRows) {
+          for (; c + kLaneRows <= n; c += kLaneRows) transpose8(src + c, n, dst + c * kRows, kRows);
+        }
+        for (; c < n; ++c) {
+          for (std::size_t k = 0; k < lanes; ++k) dst[c * kRows + k] = src[k * n + c];
+        }
       }
     };
     auto fromBlock = [&](const float* block, float* rows_at) __attribute__((always_inline)) {
-      int c = 0;
-      if (rows == kConeBlockRows) {
-        for (; c + kRows <= n; c += kRows) transpose8(block + c * kRows, kRows, rows_at + c, n);
-      }
-      for (; c < n; ++c) {
-        for (std::size_t k = 0; k < rows; ++k) rows_at[k * n + c] = block[c * kRows + k];
+      for (std::size_t g = 0; g * kConeLaneRows < rows; ++g) {
+        const std::size_t lanes = std::min(kConeLaneRows, rows - g * kConeLaneRows);
+        const float* src = block + g * kConeLaneRows;
+        float* dst = rows_at + g * kConeLaneRows * n;
+        int c = 0;
+        if (lanes == kConeLaneRows) {
+          for (; c + kLaneRows <= n; c += kLaneRows) transpose8(src + c * kRows, kRows, dst + c, n);
+        }
+        for (; c < n; ++c) {
+          for (std::size_t k = 0; k < lanes; ++k) dst[k * n + c] = src[c * kRows + k];
+        }
       }
     };
     toBlock(in.low + r0 * n, t_low);
     toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
-    // The reach's trend and gap start at 0 on every lane (a seed is ground; the rest is unreached).
-    std::fill(t_trend, t_trend + kRows * n, 0.f);
-    std::fill(t_gap, t_gap + kRows * n, 0.f);
-    for (std::ptrdiff_t c = 1; c < n; ++c)
-      sweepCell<Lanes>(t_cone, t_reach, t_trend, t_gap, t_low, c * kRows, (c - 1) * kRows, in);
-    for (std::ptrdiff_t c = n - 2; c >= 0; --c)
-      sweepCell<Lanes>(t_cone, t_reach, t_trend, t_gap, t_low, c * kRows, (c + 1) * kRows, in);
+    // Along the block both ways, the groups side by side: each group's step depends on its last
+    // one (a chain through a division), the groups' chains do not on each other. The reach's
+    // trend and gap start at 0 on every lane (a seed is ground; the rest is unreached): the
+    // forward sweep reads them as 0 and writes every column.
+    for (std::ptrdiff_t g = 0; g < groups; ++g) {
+      store(t_trend + g * kLaneRows, q.zero);
+      store(t_gap + g * kLaneRows, q.zero);
+    }
+    for (std::ptrdiff_t c = 1; c < n; ++c) {
+      for (std::ptrdiff_t g = 0; g < groups; ++g) {
+        const std::ptrdiff_t at = c * kRows + g * kLaneRows, from = at - kRows;
+        store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
+        storeReach(t_reach, t_trend, t_gap, at,
+                   reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
+                             ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
+      }
+    }
+    for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
+      for (std::ptrdiff_t g = 0; g < groups; ++g) {
+        const std::ptrdiff_t at = c * kRows + g * kLaneRows;
+        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, at, at + kRows, q);
+      }
+    }
     fromBlock(t_cone, cone + r0 * n);
     fromBlock(t_reach, reach + r0 * n);
     fromBlock(t_trend, trend + r0 * n);
@@ -223,7 +293,8 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
-  const float rise = in.rise;
+  const SweepConstants<Lanes> q(in);
+  const SweepConstants<float> q1(in);
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
   // instruction set, not the AVX2 clone, and its eight-lane vectors go through memory.)
   // Each row of columns [c_lo, c_hi): eight at a time, then one at a time.
@@ -236,10 +307,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     const std::ptrdiff_t row = r * n;
     alongRow(
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<Lanes>(cone, reach, trend, gap, low, row + c, row - n + c, in);
+          sweepCell<Lanes>(cone, reach, trend, gap, low, row + c, row - n + c, q);
         },
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<float>(cone, reach, trend, gap, low, row + c, row - n + c, in);
+          sweepCell<float>(cone, reach, trend, gap, low, row + c, row - n + c, q1);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
@@ -255,17 +326,19 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
       [&](std::ptrdiff_t c) __attribute__((always_inline)) { lastRow.operator()<float>(c); });
   for (std::ptrdiff_t r = n - 2; r >= 0; --r) {
     const std::ptrdiff_t row = r * n;
-    auto cell = [&]<class V>(std::ptrdiff_t c) __attribute__((always_inline)) {
+    auto cell = [&]<class V>(std::ptrdiff_t c, const SweepConstants<V>& k)
+        __attribute__((always_inline)) {
       const std::ptrdiff_t at = row + c;
-      const V own = minOf(load<V>(cone + at), load<V>(pure + c) + rise);
-      walkTo<V>(reach, trend, gap, low, at, at + n, in);
-      const V reached = load<V>(reach + at);
+      const V own = minOf(load<V>(cone + at), load<V>(pure + c) + k.rise);
+      const ReachState<V> s = reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
+                                        loadReach<V>(reach, trend, gap, at), k);
+      storeReach(reach, trend, gap, at, s);
       store(pure + c, own);
-      store(cone + at, minOf(own, reached));
+      store(cone + at, minOf(own, s.r));
     };
     alongRow(
-        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<Lanes>(c); },
-        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<float>(c); });
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<Lanes>(c, q); },
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) { cell.operator()<float>(c, q1); });
   }
 }
 

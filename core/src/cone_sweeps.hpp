@@ -30,8 +30,12 @@ struct ConeSweepInput {
   float trend_noise = 0.f;
 };
 
-// Rows of a transposed block.
-inline constexpr std::size_t kConeBlockRows = 8;
+// Rows on the lanes of one vector, and groups of them in a transposed block: a row sweep's step
+// along the block depends on its last (through the reach's division), so four groups' chains run
+// side by side.
+inline constexpr std::size_t kConeLaneRows = 8;
+inline constexpr std::size_t kConeBlockGroups = 4;
+inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
 // Floats of scratch a call of coneRowSweeps needs (five transposed blocks).
 inline std::size_t coneRowScratch(int n) {
   return 5 * kConeBlockRows * static_cast<std::size_t>(n);

@@ -159,11 +159,11 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   // N / tasks rows and columns each task had its own partial block and scalar columns (on two
   // threads the column sweeps took 1.8x the samples of one thread). Rows and columns are
   // independent in their sweeps: the split does not change a float.
-  const std::size_t lane_blocks = (n + kConeBlockRows - 1) / kConeBlockRows;
+  const std::size_t lane_blocks = (n + kConeLaneRows - 1) / kConeLaneRows;
   auto laneChunk = [&](int part) {
     const auto [lo, hi] = chunk(lane_blocks, tasks, part);
-    return std::pair<std::size_t, std::size_t>{std::min(lo * kConeBlockRows, n),
-                                               std::min(hi * kConeBlockRows, n)};
+    return std::pair<std::size_t, std::size_t>{std::min(lo * kConeLaneRows, n),
+                                               std::min(hi * kConeLaneRows, n)};
   };
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);

@@ -4,6 +4,7 @@
 //   build/bin/bench_segmentation [--benchmark_repetitions=5 ...]
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <ctime>
 #include <filesystem>
 #include <vector>
@@ -88,6 +89,10 @@ void BM_SegmentScan(benchmark::State& state) {
     seg.process(scans.clouds[i], scans.poses[i], labels);
   }
   SegmentationTiming sum;
+  // Each stage's shortest time over the scans: on a shared machine the scans that no other job
+  // interrupted, a figure that moves little with the load (the means above move with it).
+  constexpr double kNone = 1e30;
+  SegmentationTiming least{kNone, kNone, kNone, kNone, kNone, kNone};
   long scans_done = 0;
   long allocations = 0;
   // CPU time of every thread of the process (the benchmark's own cpu_time is the calling
@@ -105,6 +110,11 @@ void BM_SegmentScan(benchmark::State& state) {
     sum.patches_ms += t.patches_ms;
     sum.interpolate_ms += t.interpolate_ms;
     sum.classify_ms += t.classify_ms;
+    least.rasterize_ms = std::min(least.rasterize_ms, t.rasterize_ms);
+    least.patches_ms = std::min(least.patches_ms, t.patches_ms);
+    least.interpolate_ms = std::min(least.interpolate_ms, t.interpolate_ms);
+    least.classify_ms = std::min(least.classify_ms, t.classify_ms);
+    least.total_ms = std::min(least.total_ms, t.total_ms);
     ++scans_done;
   }
   const double k = scans_done ? 1.0 / scans_done : 0.0;
@@ -114,6 +124,13 @@ void BM_SegmentScan(benchmark::State& state) {
   state.counters["patches_ms"] = sum.patches_ms * k;
   state.counters["interpolate_ms"] = sum.interpolate_ms * k;
   state.counters["classify_ms"] = sum.classify_ms * k;
+  if (scans_done) {
+    state.counters["rasterize_min_ms"] = least.rasterize_ms;
+    state.counters["patches_min_ms"] = least.patches_ms;
+    state.counters["interpolate_min_ms"] = least.interpolate_ms;
+    state.counters["classify_min_ms"] = least.classify_ms;
+    state.counters["scan_min_ms"] = least.total_ms;
+  }
   state.counters["allocs_per_scan"] = static_cast<double>(allocations) * k;
   state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;
   state.counters["points"] = static_cast<double>(scans.clouds[0].size());

@@ -138,19 +138,22 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
       const Ints ring = {g.rings[i], g.rings[i + 1], g.rings[i + 2], g.rings[i + 3]};
       ignored |= ring > g.max_ring;
     }
-    // Step 3 pre-check against the previous state (every lane's offset is a valid cell).
-    const Floats h = {g.height[o[0]], g.height[o[1]], g.height[o[2]], g.height[o[3]]};
-    const Ints below_h = __builtin_convertvector(
-        __builtin_convertvector(z, Doubles) < __builtin_convertvector(h, Doubles) - g.precheck,
-        Ints);
-    const Ints candidate = inside & ~ignored & below_h;
-    const Ints kind =
-        inside ? (ignored ? Ints{kIgnored, kIgnored, kIgnored, kIgnored}
-                          : (below_h ? Ints{kCandidate, kCandidate, kCandidate, kCandidate}
-                                     : Ints{kStatistics, kStatistics, kStatistics, kStatistics}))
-               : Ints{kOutside, kOutside, kOutside, kOutside};
+    // The step 3 pre-check comes in a loop of its own below.
+    const Ints kind = inside ? (ignored ? Ints{kIgnored, kIgnored, kIgnored, kIgnored}
+                                        : Ints{kStatistics, kStatistics, kStatistics, kStatistics})
+                             : Ints{kOutside, kOutside, kOutside, kOutside};
     store(out.kind + i, __builtin_convertvector(kind, Bytes));
-    below += static_cast<std::size_t>(-(candidate[0] + candidate[1] + candidate[2] + candidate[3]));
+  }
+  // Step 3 pre-check against the previous state, for the points above: a loop of loads and a
+  // compare, so many height loads (scattered over the layer) are in flight at once; inside the
+  // loop above they waited behind its arithmetic.
+  for (std::size_t j = lo; j < i; ++j) {
+    const std::uint8_t k = out.kind[j];
+    const double h = g.height[out.offset[j]];  // every point's offset is a valid cell
+    const bool candidate =
+        (k == kStatistics) & (static_cast<double>(out.map[j].z()) < h - g.precheck);
+    out.kind[j] = candidate ? static_cast<std::uint8_t>(kCandidate) : k;
+    below += candidate;
   }
   for (; i < hi; ++i) below += indexOne(g, in[i], i, out);
   return below;

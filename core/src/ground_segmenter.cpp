@@ -11,6 +11,7 @@
 #include "patch_sums.hpp"
 #include "patch_update.hpp"
 #include "point_classification.hpp"
+#include "point_group_spans.hpp"
 #include "point_indexing.hpp"
 #include "spiral_interpolation.hpp"
 #include "terragrid/label.hpp"
@@ -149,6 +150,7 @@ struct GroundSegmenter::Impl {
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
   std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
+  std::vector<CellSpan> spans;       // on more threads: per group of points, its cells' span
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
   PointIndexing indexing;      // this scan's pose and grid for indexPoints
@@ -178,6 +180,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
   for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
   m.kind.assign(kTypicalPoints, kOutside + 1);
+  if (m.pool.size() > 1) m.spans.assign(pointGroups(kTypicalPoints), CellSpan{0, 0});
 
   const auto& s = config.segmentation;
   const std::size_t total = static_cast<std::size_t>(n) * n;
@@ -250,7 +253,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.blocker);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
-  total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(map_points_);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(m.spans) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
   if (terrain_) total += terrain_->memoryBytes();
@@ -560,19 +563,26 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
         static_cast<std::size_t>(finishCellStatistics(stats) - m.touched_parts[0].data());
     m.candidates = below;
   } else {
+    // Each task's points start at a group's first point, so every group's span is one task's.
     std::vector<std::size_t>& below = m.part_counts;
+    m.spans.resize(pointGroups(count));
     m.pool.run(parts, [&](int part) {
-      const auto [lo, hi] = chunk(count, parts, part);
+      const auto [group_lo, group_hi] = chunk(pointGroups(count), parts, part);
+      const std::size_t lo = group_lo * kGroupPoints, hi = std::min(group_hi * kGroupPoints, count);
       std::size_t sum = 0;
-      for (std::size_t b = lo; b < hi; b += kBlockPoints)
-        sum += indexBlock(b, std::min(b + kBlockPoints, hi));
+      for (std::size_t b = lo; b < hi; b += kBlockPoints) {
+        const std::size_t e = std::min(b + kBlockPoints, hi);
+        sum += indexBlock(b, e);
+        spanGroups(cells, b, e, m.spans.data());
+      }
       below[static_cast<std::size_t>(part)] = sum;
     });
     m.candidates = std::accumulate(below.begin(), below.begin() + parts, std::size_t{0});
   }
 
-  // Statistics on more threads (each band reads all points, so one band per thread), then each
-  // touched cell's variance and patch input.
+  // Statistics on more threads (each band reads, in input order, the runs of points that may
+  // hold one of its cells (point_group_spans.hpp): about 1 / bands of them plus the runs across a
+  // band's edge, so one band per thread), then each touched cell's variance and patch input.
   const int bands = m.pool.size();
   m.pool.run(bands, [&](int part) {
     int* const touched = m.touched_parts[static_cast<std::size_t>(part)].data();
@@ -587,7 +597,10 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
                            static_cast<int>(row_lo) * n,
                            static_cast<int>(row_hi) * n,
                            plane_frame};
-      addCellStatistics(stats, kinds, cells, pts, 0, count);
+      forEachBandRun(m.spans.data(), count, stats.cell_lo, stats.cell_hi,
+                     [&](std::size_t lo, std::size_t hi) {
+                       addCellStatistics(stats, kinds, cells, pts, lo, hi);
+                     });
       touched_count = static_cast<std::size_t>(finishCellStatistics(stats) - touched);
     }
     // The touched cells lie scattered over the grid: the records of the cell a few places
@@ -899,8 +912,11 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
     m.pool.run(bands, [&](int band) {
       const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, band);
       int* const first = m.obstacle_cells[static_cast<std::size_t>(band)].data();
-      int* const end =
-          markLayers(0, count, static_cast<int>(row_lo) * n, static_cast<int>(row_hi) * n, first);
+      int* end = first;
+      const int cell_lo = static_cast<int>(row_lo) * n, cell_hi = static_cast<int>(row_hi) * n;
+      forEachBandRun(m.spans.data(), count, cell_lo, cell_hi, [&](std::size_t lo, std::size_t hi) {
+        end = markLayers(lo, hi, cell_lo, cell_hi, end);
+      });
       m.obstacle_count[static_cast<std::size_t>(band)] = static_cast<std::size_t>(end - first);
     });
   }

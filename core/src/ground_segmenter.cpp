@@ -169,7 +169,10 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   const int n = grid_.cells();
   impl_ = std::make_unique<Impl>(config, n);
   if (config.segmentation.mode == "terragrid")
-    terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->tasks);
+    // The cone's sweeps run one task per thread, not 4 per thread: a column task's strip of each
+    // row is then 182 cells, not 48 (its samples on two threads 1.9x one thread's, now 1.3x), and
+    // its row sweeps' transposed blocks (58 KB a task) are 2 sets, not 8 (state -0.35 MB).
+    terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->pool.size());
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
   // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for
@@ -293,7 +296,7 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
 
   t = Clock::now();
   if (terrain_) {
-    terrain_->buildCone(m.pool, m.tasks, tables, grid_, grid_.layer(height_layer_),
+    terrain_->buildCone(m.pool, m.pool.size(), tables, grid_, grid_.layer(height_layer_),
                         grid_.layer(confidence_layer_),
                         static_cast<float>(base_pose_.translation().z()));
   }

@@ -19,6 +19,7 @@ template <bool kPlane>
   int current = acc.current;
   CellStats s = acc.open;
   PlaneMoments pm = acc.open_moments;
+  float top = acc.open_max;
   PlaneCellStats* const plane = acc.plane_stats;
   const PlaneFrame frame = acc.frame;
   int* touched = acc.touched;
@@ -45,6 +46,7 @@ template <bool kPlane>
         if constexpr (kPlane) {
           plane[current].stats = s;
           plane[current].moments = pm;
+          plane[current].max_z = top;
         } else {
           stats[current] = s;
         }
@@ -53,6 +55,7 @@ template <bool kPlane>
       if constexpr (kPlane) {
         s = plane[cell].stats;
         pm = plane[cell].moments;
+        top = plane[cell].max_z;
       } else {
         s = stats[cell];
       }
@@ -60,6 +63,7 @@ template <bool kPlane>
     }
     if constexpr (kPlane) frame.add(pm, pts[i]);
     const float z = pts[i].z();
+    if constexpr (kPlane) top = s.count == 0.f ? z : std::max(top, z);
     const float plane_dist = z - oz;
     float mean = s.mean;
     // Welford seeded by the first point (Appendix A.5: whenever the mean is 0). For an empty
@@ -78,6 +82,7 @@ template <bool kPlane>
   acc.current = current;
   acc.open = s;
   acc.open_moments = pm;
+  acc.open_max = top;
   acc.touched = touched;
 }
 
@@ -100,6 +105,7 @@ int* finishCellStatistics(CellStatistics& acc) {
     if (acc.plane_stats) {
       acc.plane_stats[acc.current].stats = acc.open;
       acc.plane_stats[acc.current].moments = acc.open_moments;
+      acc.plane_stats[acc.current].max_z = acc.open_max;
     } else {
       acc.stats[acc.current] = acc.open;
     }

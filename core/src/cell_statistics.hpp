@@ -25,7 +25,7 @@ inline constexpr CellStats kNoStats = {0.f, 0.f, 0.f, std::numeric_limits<float>
 struct alignas(16) PlaneCellStats {
   CellStats stats;
   PlaneMoments moments;  // all zero between scans (TerrainPatchFit::fitCell clears them)
-  float unused;
+  float max_z;           // the highest point (map z; set by the cell's first point of each scan)
 };
 static_assert(sizeof(PlaneCellStats) == 48, "three records per three lines of 64 bytes");
 inline constexpr PlaneCellStats kNoPlaneStats = {kNoStats, {}, 0.f};
@@ -44,6 +44,7 @@ struct CellStatistics {
   int current = -1;  // the open cell, or −1
   CellStats open = kNoStats;
   PlaneMoments open_moments = {};
+  float open_max = 0.f;
 };
 
 // Adds the kStatistics points of [lo, hi) whose cell is the accumulator's.

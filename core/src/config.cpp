@@ -70,7 +70,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"segmentation.vehicle_prior_radius_m", &s.vehicle_prior_radius_m, 0.0, 60.0, {}},
       {"segmentation.terrain_object_spread_m", &s.terrain_object_spread_m, 0.0, 10.0, {}},
       {"segmentation.terrain_known_ground_confidence", &s.terrain_known_ground_confidence, 0.0, 2.0, {}},
-      {"segmentation.terrain_overhang_lift", &s.terrain_overhang_lift, 0.0, 3.0, {}},
+      {"segmentation.terrain_overhang_layers", &s.terrain_overhang_layers, 0.0, 3.0, {}},
       {"segmentation.terrain_gap_rise_m", &s.terrain_gap_rise_m, 0.0, 5.0, {}},
       {"segmentation.terrain_gap_length_m", &s.terrain_gap_length_m, 0.0, 120.0, {}},
       {"octree.enabled", &c.octree.enabled, 0, 0, {}},

@@ -665,7 +665,7 @@ void GroundSegmenter::detectGroundPatches() {
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
-  const float overhang_lift_sq = terrain ? terrain->overhangLift() * terrain->overhangLift() : 0.f;
+  const float overhang_layers = terrain ? terrain->overhangLayers() : 0.f;
   const float oz = static_cast<float>(origin_.z());  // as the statistics pass had it
   m.pool.run(parts, [&](int part) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
@@ -750,15 +750,21 @@ void GroundSegmenter::detectGroundPatches() {
           // own low point lies on known old ground: rough ground under a bush (offroad).
           const bool on_known_ground =
               old_confidence >= known_confidence && m.patch_low[i] - old_height <= known_tolerance;
-          // Nor where the cell's points lie mostly low with few far above (mean less than
-          // overhang_lift standard deviations above the lowest point): ground under a bush top or
-          // a tree crown; an object's side rises from the ground up (a wall: 1.7 deviations).
-          // From this scan's statistics record (kept until the next scan's reset), only for the
-          // cells the test decides: a per-cell layer of it was 0.53 MB of state.
+          // Nor where the cell's points lie in two layers with nothing between: ground under a
+          // bush top or a tree crown. Any points have variance <= (max - mean) · (mean - min)
+          // (Bhatia–Davis), equal for two thin layers at the lowest and the highest point; an
+          // object's side seen from the ground up (a wall, a car's flank: points spread evenly)
+          // gives 3 times the variance. Below overhang_layers times it: two layers. (Measured
+          // against session 4's test, the mean less than 1.5 deviations above the lowest point,
+          // which spared only cells of mostly low points: offroad recall OS1-64 / OS-128
+          // 0.9674 / 0.9657 -> 0.9707 / 0.9692, KITTI d 0.9922 -> 0.9924.) From this scan's
+          // statistics record (kept until the next scan's reset), only for the cells the test
+          // decides: a per-cell layer of it was 0.53 MB of state.
           auto overhang = [&] {
-            const CellStats& st = m.plane_stats[i].stats;
-            const float lift = st.mean - (st.min_z - oz);
-            return lift * lift < overhang_lift_sq * m.variance[i];
+            const PlaneCellStats& record = m.plane_stats[i];
+            const float below = record.stats.mean - (record.stats.min_z - oz);
+            const float above = (record.max_z - oz) - record.stats.mean;
+            return below * above < overhang_layers * m.variance[i];
           };
           const float local_min = m.variance[i] > object_variance && !on_known_ground && !overhang()
                                       ? low[c]

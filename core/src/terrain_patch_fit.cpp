@@ -33,7 +33,7 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
                                           config.segmentation.terrain_object_spread_m)),
       known_ground_confidence_(
           static_cast<float>(config.segmentation.terrain_known_ground_confidence)),
-      overhang_lift_(static_cast<float>(config.segmentation.terrain_overhang_lift)),
+      overhang_layers_(static_cast<float>(config.segmentation.terrain_overhang_layers)),
       gap_rise_m_(config.segmentation.terrain_gap_rise_m),
       gap_cells_(
           static_cast<float>(config.segmentation.terrain_gap_length_m / config.grid.resolution_m)),

@@ -141,9 +141,10 @@ class TerrainPatchFit {
   // bush or a rock over them; the block's lowest is the terrain's relief (a downhill neighbour, a
   // ditch), which lowered rough ground under its own points.
   float knownGroundConfidence() const { return known_ground_confidence_; }
-  // And where the cell's mean lies less than this many z standard deviations above its lowest
-  // point: mostly low points with a few far above, ground under an overhang (a crown, a bush top).
-  float overhangLift() const { return overhang_lift_; }
+  // And where (max − mean) · (mean − min) of the cell's z is less than this many times its
+  // variance (1 for two thin layers, 3 for points spread evenly): ground under an overhang (a
+  // crown, a bush top) and the overhang's points, nothing between.
+  float overhangLayers() const { return overhang_layers_; }
 
   std::size_t memoryBytes() const;
 
@@ -175,9 +176,9 @@ class TerrainPatchFit {
   double prior_radius_m_;
   float object_variance_;  // terrain_object_spread_m²
   float known_ground_confidence_;
-  float overhang_lift_;  // terrain_overhang_lift
-  double gap_rise_m_;    // the reach's rise through unseen cells above the anchor's trend
-  float gap_cells_;      // longer gaps rise at the slope limit
+  float overhang_layers_;  // terrain_overhang_layers
+  double gap_rise_m_;      // the reach's rise through unseen cells above the anchor's trend
+  float gap_cells_;        // longer gaps rise at the slope limit
   SegmentationConfig seg_;
   std::vector<float> cone_;   // lowest ground reachable within the slope limit
   std::vector<float> reach_;  // ground reached from the seeds (see buildCone)

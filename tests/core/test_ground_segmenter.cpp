@@ -332,3 +332,38 @@ TEST(GroundSegmenter, StateStaysSmall) {
     EXPECT_LT(seg.memoryBytes(), limit * 1000 * 1000) << mode;
   }
 }
+
+// A bush top over a low terrace (the simulator's offroad: bushes over rough ground): the cells
+// under it hold two layers of points, the terrace seen below the bush and the bush's top 0.4 m
+// above, nothing between. The terragrid mode's step 8 keeps such a cell's own low point
+// (segmentation.terrain_overhang_layers); with the test off (1) it moves down to its block's
+// lowest point, the ground in front of the terrace 0.2 m lower. (The known-ground exception is
+// off here: it spares these cells once their ground is confident.)
+TEST(GroundSegmenter, GroundUnderABushTopKeepsItsOwnLowPoint) {
+  SyntheticScene scene;
+  scene.boxes.push_back(Box{{7.f, -6.f, 0.f}, {25.f, 6.f, 0.2f}});     // the terrace
+  scene.boxes.push_back(Box{{6.f, -1.5f, 0.6f}, {10.f, 1.5f, 1.0f}});  // the bush top over its edge
+  std::vector<double> errors;
+  for (const double layers : {2.0, 1.0}) {
+    Config config;
+    config.segmentation.terrain_overhang_layers = layers;
+    config.segmentation.terrain_known_ground_confidence = 2.0;
+    GroundSegmenter seg{config};
+    drive(seg, scene, 3);
+    const auto snap = seg.snapshot();
+    double sum = 0.0;
+    int cells = 0;
+    for (double x = 7.43; x < 8.3; x += 0.33) {
+      for (double y = -0.67; y <= 0.7; y += 0.33) {
+        int r, c;
+        ASSERT_TRUE(snap.cellOf(x, y, r, c));
+        sum += std::fabs(snap.height[static_cast<std::size_t>(r) * snap.cells + c] - 0.2);
+        ++cells;
+      }
+    }
+    errors.push_back(sum / cells);
+  }
+  // Measured: 0.023 m with the test, 0.053 m without (cells within 1 m of the terrace's edge).
+  EXPECT_LT(errors[0], 0.035) << "two layers: the cell's own low point (the terrace)";
+  EXPECT_GT(errors[1], errors[0] + 0.02) << "without the test: the ground in front of it";
+}

@@ -76,9 +76,10 @@ struct SegmentationConfig {
   // not above it by more than outlier_tolerance: then its lowest points are that ground (rough
   // ground with a bush or a rock) and the block's lowest is only the terrain's relief.
   double terrain_known_ground_confidence = 0.05;
-  // A second exception: the cell's mean lies less than this many z standard deviations above
-  // its lowest point (mostly low points, a few far above: ground under a crown or a bush top).
-  double terrain_overhang_lift = 1.5;
+  // A second exception: the cell's points lie in two layers, (max − mean) · (mean − min) of its
+  // z less than this many times its variance (1: two thin layers, ground under a crown or a
+  // bush top; 3: points spread evenly, a wall from the ground up); 1 or less: never.
+  double terrain_overhang_layers = 2.0;
   // The reach through cells without points (TerrainPatchFit::buildCone, cone_sweeps.cpp): it
   // follows the trend of the ground seen before the gap, at most this much above it (m) ...
   double terrain_gap_rise_m = 0.4;

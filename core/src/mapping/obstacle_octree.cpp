@@ -3,6 +3,7 @@
 #include <octomap/OcTree.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -59,6 +60,36 @@ std::uint64_t mortonOf(std::uint64_t packed) {
   return spreadBits(packed) | (spreadBits(packed >> 16) << 1) | (spreadBits(packed >> 32) << 2);
 }
 
+// A packed key with its Z-order code (the sort key).
+struct MortonKey {
+  std::uint64_t morton;
+  std::uint64_t key;
+};
+
+// Sorts by Z-order code: least significant digit first, 8 bits a pass over the codes' 48 bits
+// (std::sort of the same pairs was ~9 % of the worker's CPU). Codes are unique per key, so the
+// order is the one any sort gives. A pass whose digit is the same in every code is skipped: the
+// keys of one update lie close together and share their high bits.
+void sortByMorton(std::vector<MortonKey>& v, std::vector<MortonKey>& scratch) {
+  constexpr unsigned kPasses = 6;
+  std::array<std::array<std::size_t, 256>, kPasses> counts{};
+  for (const MortonKey& e : v)
+    for (unsigned p = 0; p < kPasses; ++p) ++counts[p][(e.morton >> (8 * p)) & 0xff];
+  scratch.resize(v.size());
+  for (unsigned p = 0; p < kPasses; ++p) {
+    std::array<std::size_t, 256>& c = counts[p];
+    if (v.empty() || c[(v.front().morton >> (8 * p)) & 0xff] == v.size()) continue;
+    std::size_t at = 0;
+    for (std::size_t& n : c) {
+      const std::size_t here = n;
+      n = at;
+      at += here;
+    }
+    for (const MortonKey& e : v) scratch[c[(e.morton >> (8 * p)) & 0xff]++] = e;
+    v.swap(scratch);
+  }
+}
+
 // Open addressing, linear probing; the all-ones word is the empty slot (no 48-bit key has it).
 class KeySet {
  public:
@@ -93,14 +124,13 @@ class KeySet {
     for (std::uint64_t v : slots_)
       if (v != kEmpty) f(v);
   }
-  // The keys in Z-order (see mortonOf).
-  template <typename F>
-  void forEachSorted(F&& f) const {
-    sorted_.clear();
+  // The keys `keep` accepts in Z-order (see mortonOf), each with its Z-order code, into `out`.
+  template <typename Keep>
+  void sortedInto(std::vector<MortonKey>& out, Keep&& keep) const {
+    out.clear();
     for (std::uint64_t v : slots_)
-      if (v != kEmpty) sorted_.push_back({mortonOf(v), v});
-    std::sort(sorted_.begin(), sorted_.end());
-    for (const auto& [m, v] : sorted_) f(v);
+      if (v != kEmpty && keep(v)) out.push_back({mortonOf(v), v});
+    sortByMorton(out, scratch_);
   }
 
  private:
@@ -118,7 +148,7 @@ class KeySet {
       if (v != kEmpty) insert(v);
   }
   std::vector<std::uint64_t> slots_;
-  mutable std::vector<std::pair<std::uint64_t, std::uint64_t>> sorted_;
+  mutable std::vector<MortonKey> scratch_;
   std::size_t mask_ = 0;
   int shift_ = 48;
   std::size_t size_ = 0;
@@ -242,6 +272,18 @@ class MapTree : public octomap::OcTree {
       if (nodeHasChildren(it->first)) it->first->updateOccupancyChildren();
   }
 
+  // Recomputes every inner node below the root that lies on the path of one of the finest keys
+  // whose Z-order codes are [first, last) (sorted), children before their parent: the nodes a
+  // search for each key's ancestor at every depth finds, each visited once in one descent (the
+  // ancestor sets per depth, their sorts and the searches from the root cost ~20 % of the
+  // worker's CPU). A node without children on the way ends that path. `step()` as in
+  // deleteRegion; returns false when it asked to stop. The root is left to the caller.
+  template <typename Step>
+  bool refreshAncestors(const std::uint64_t* first, const std::uint64_t* last, Step& step) {
+    if (root == nullptr || first == last) return true;
+    return refreshPath(root, 0, first, last, step);
+  }
+
   // Hands the whole tree to `to` (which must be empty) in O(1); this tree is empty afterwards.
   void moveInto(MapTree& to) {
     std::swap(root, to.root);
@@ -251,6 +293,29 @@ class MapTree : public octomap::OcTree {
   }
 
  private:
+  template <typename Step>
+  bool refreshPath(octomap::OcTreeNode* node, unsigned depth, const std::uint64_t* first,
+                   const std::uint64_t* last, Step& step) {
+    if (!nodeHasChildren(node)) return true;
+    if (depth + 1 < kTreeDepth) {
+      // A Z-order code holds the child index of every depth, root first (3 bits each: x, y, z
+      // as computeChildIdx); the codes under one child are contiguous.
+      const unsigned shift = 3 * (kTreeDepth - 1 - depth);
+      while (first != last) {
+        const unsigned i = static_cast<unsigned>(*first >> shift) & 7u;
+        const std::uint64_t* end = std::partition_point(
+            first, last, [&](std::uint64_t m) { return (static_cast<unsigned>(m >> shift) & 7u) == i; });
+        if (nodeChildExists(node, i) && !refreshPath(getNodeChild(node, i), depth + 1, first, end, step))
+          return false;
+        first = end;
+      }
+    }
+    if (depth == 0) return true;
+    if (!step()) return false;
+    node->updateOccupancyChildren();
+    return true;
+  }
+
   // The nodes at `depth` in the x-y column of `key` (every z), and their ancestors.
   void collectColumn(octomap::OcTreeNode* node, unsigned d, const octomap::OcTreeKey& node_key,
                      const octomap::OcTreeKey& key, unsigned depth,
@@ -512,7 +577,8 @@ struct ObstacleOctree::Impl {
   KeySet coarse_free;  // depth-14 cells cleared as a whole
   KeySet detailed;     // depth-14 cells walked at full resolution
   KeySet plain;        // depth-14 cells known to have no detail
-  KeySet parents_a, parents_b;
+  std::vector<MortonKey> free_sorted, hit_sorted, coarse_sorted;  // of one update, Z-ordered
+  std::vector<std::uint64_t> touched;  // Z-order codes whose ancestors are refreshed
   struct Ray {
     octomap::point3d origin, end;
     std::uint64_t end_key;
@@ -747,15 +813,14 @@ struct ObstacleOctree::Impl {
     const double raycast_ms = msSince(start);
     const auto apply_start = Clock::now();
     std::size_t free_count = 0;
-    // Sorted outside the lock (Z-order, see mortonOf); the inner-node levels too.
-    std::vector<std::uint64_t> free_sorted, hit_sorted, coarse_sorted;
-    free_keys.forEachSorted([&](std::uint64_t k) {
-      if (!hit_keys.contains(k)) free_sorted.push_back(k);  // hit wins (computeUpdate's rule)
+    // Sorted outside the lock (Z-order, see mortonOf), and every key whose ancestors are
+    // refreshed afterwards (free, hit and coarse cells) merged into one Z-ordered list.
+    free_keys.sortedInto(free_sorted, [&](std::uint64_t k) {
+      return !hit_keys.contains(k);  // hit wins (computeUpdate's rule)
     });
-    hit_keys.forEachSorted([&](std::uint64_t k) { hit_sorted.push_back(k); });
-    coarse_free.forEachSorted([&](std::uint64_t c) { coarse_sorted.push_back(c); });
-    for (std::uint64_t c : coarse_sorted) free_keys.insert(packKey(fineKeyOfCoarse(c)));
-    const std::vector<std::vector<std::uint64_t>> inner_levels = innerLevels();
+    hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
+    coarse_free.sortedInto(coarse_sorted, [](std::uint64_t) { return true; });
+    mergeTouched();
     std::size_t trimmed = 0;
     bool live = true;
     // On the applier thread (normal priority): a thread the scheduler passes over must not be
@@ -770,25 +835,21 @@ struct ObstacleOctree::Impl {
       live = slices.begin();
       for (std::size_t i = 0; live && i < free_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
-        tree.updateNode(unpackKey(free_sorted[i]), free_update, true);
+        tree.updateNode(unpackKey(free_sorted[i].key), free_update, true);
         ++free_count;
       }
       for (std::size_t i = 0; live && i < hit_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
-        tree.updateNode(unpackKey(hit_sorted[i]), hit_update, true);
+        tree.updateNode(unpackKey(hit_sorted[i].key), hit_update, true);
       }
       for (std::size_t i = 0; live && i < coarse_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
-        if (tree.updateCoarse(fineKeyOfCoarse(coarse_sorted[i]), free_update)) ++free_count;
+        if (tree.updateCoarse(fineKeyOfCoarse(coarse_sorted[i].key), free_update)) ++free_count;
       }
-      // Bottom up: depth 15 first, the root last.
-      for (std::size_t level = 0; live && level < inner_levels.size(); ++level) {
-        const unsigned depth = kTreeDepth - 1 - static_cast<unsigned>(level);
-        for (std::size_t i = 0; live && i < inner_levels[level].size(); ++i) {
-          if (!(live = slices.step())) break;
-          octomap::OcTreeNode* node = tree.search(unpackKey(inner_levels[level][i]), depth);
-          if (node != nullptr && tree.nodeHasChildren(node)) node->updateOccupancyChildren();
-        }
+      // Bottom up, the root last.
+      if (live) {
+        auto step = [&] { return slices.step(); };
+        live = tree.refreshAncestors(touched.data(), touched.data() + touched.size(), step);
       }
       if (live) {
         octomap::OcTreeNode* root = tree.getRoot();
@@ -839,30 +900,30 @@ struct ObstacleOctree::Impl {
   }
 
   // Lazy updates leave the inner nodes stale. OctoMap's updateInnerOccupancy() walks the whole
-  // tree; only the ancestors of the voxels just updated (free_keys ∪ hit_keys) are recomputed,
-  // level by level bottom up (each level has ~8× fewer distinct ancestors). Returns the sorted
-  // ancestor keys per depth, 15 down to 1; needs no tree lock (keys only).
-  std::vector<std::vector<std::uint64_t>> innerLevels() {
-    std::vector<std::vector<std::uint64_t>> levels;
-    KeySet* level = &free_keys;
-    hit_keys.forEach([&](std::uint64_t k) { free_keys.insert(k); });
-    for (unsigned depth = kTreeDepth - 1; depth >= 1; --depth) {
-      const unsigned shift = kTreeDepth - depth;
-      KeySet& parents = (depth % 2) ? parents_a : parents_b;
-      parents.clear();
-      level->forEach([&](std::uint64_t k) {
-        const octomap::OcTreeKey key = unpackKey(k);
-        parents.insert(packKey(
-            octomap::OcTreeKey(static_cast<octomap::key_type>((key.k[0] >> shift) << shift),
-                               static_cast<octomap::key_type>((key.k[1] >> shift) << shift),
-                               static_cast<octomap::key_type>((key.k[2] >> shift) << shift))));
-      });
-      levels.emplace_back();
-      levels.back().reserve(parents.size());
-      parents.forEachSorted([&](std::uint64_t k) { levels.back().push_back(k); });
-      level = &parents;
+  // tree; only the ancestors of the voxels just updated are recomputed (MapTree::
+  // refreshAncestors). Their Z-order codes: the three sorted lists merged (a coarse cell's code
+  // is its corner voxel's: four levels' bits lower, shifted by 6). Needs no tree lock.
+  void mergeTouched() {
+    touched.clear();
+    touched.reserve(free_sorted.size() + hit_sorted.size() + coarse_sorted.size());
+    std::size_t f = 0, h = 0;
+    auto fine = [&](std::uint64_t bound) {
+      while (f < free_sorted.size() || h < hit_sorted.size()) {
+        const bool take_free =
+            h >= hit_sorted.size() ||
+            (f < free_sorted.size() && free_sorted[f].morton < hit_sorted[h].morton);
+        const std::uint64_t m = take_free ? free_sorted[f].morton : hit_sorted[h].morton;
+        if (m >= bound) return;
+        touched.push_back(m);
+        ++(take_free ? f : h);
+      }
+    };
+    for (const MortonKey& c : coarse_sorted) {
+      const std::uint64_t m = c.morton << (3 * kCoarseShift);
+      fine(m);
+      touched.push_back(m);
     }
-    return levels;
+    fine(std::numeric_limits<std::uint64_t>::max());
   }
 
   // The exclusive tree lock of a writer, taken in slices: step() before each unit of work

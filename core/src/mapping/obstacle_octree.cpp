@@ -272,6 +272,77 @@ class MapTree : public octomap::OcTree {
       if (nodeHasChildren(it->first)) it->first->updateOccupancyChildren();
   }
 
+  // Applies one log-odds update to each finest voxel of a Z-ordered key list, exactly as
+  // OctoMap's updateNode(key, update, lazy_eval = true) for each in turn (the early stop at a
+  // clamped leaf, a pruned leaf expanded, missing nodes created), but each descent starts where
+  // it leaves the previous key's path instead of at the root, and the clamping test reads the
+  // leaf that descent reaches instead of a search of its own (the searches were ~10 % of the
+  // worker's CPU). The tree must not lose nodes between two calls (one writer: write_mutex).
+  class SortedUpdater {
+   public:
+    SortedUpdater(MapTree& tree, float log_odds) : tree_(tree), update_(log_odds) {}
+    void update(std::uint64_t morton, const octomap::OcTreeKey& key) {
+      unsigned d = 0;
+      if (reached_ > 0) {
+        const std::uint64_t differ = morton ^ previous_;
+        // The deepest node both paths share: the first depth whose child index differs.
+        const unsigned shared =
+            differ == 0 ? kTreeDepth
+                        : kTreeDepth - 1 - static_cast<unsigned>(63 - __builtin_clzll(differ)) / 3;
+        d = std::min(shared, reached_);
+      }
+      previous_ = morton;
+      bool created = false;  // whether path_[d] was made by this descent
+      if (tree_.root == nullptr) {
+        tree_.root = new octomap::OcTreeNode();
+        ++tree_.tree_size;
+        created = true;
+        d = 0;
+      }
+      if (d == 0) path_[0] = tree_.root;
+      octomap::OcTreeNode* node = path_[d];
+      // Down through the nodes that exist: the leaf a search would find.
+      while (d < kTreeDepth) {
+        const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - d));
+        if (!tree_.nodeChildExists(node, pos)) break;
+        node = tree_.getNodeChild(node, pos);
+        path_[++d] = node;
+      }
+      reached_ = d;
+      if (!created && (d == kTreeDepth || !tree_.nodeHasChildren(node))) {
+        const float v = node->getLogOdds();
+        if ((update_ >= 0 && v >= tree_.getClampingThresMaxLog()) ||
+            (update_ <= 0 && v <= tree_.getClampingThresMinLog()))
+          return;  // no change: the leaf is at its bound
+      }
+      // On down as updateNodeRecurs goes: a pruned leaf is expanded, a missing child created.
+      while (d < kTreeDepth) {
+        const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - d));
+        bool made = false;
+        if (!tree_.nodeChildExists(node, pos)) {
+          if (!tree_.nodeHasChildren(node) && !created) {
+            tree_.expandNode(node);
+          } else {
+            tree_.createNodeChild(node, pos);
+            made = true;
+          }
+        }
+        created = made;
+        node = tree_.getNodeChild(node, pos);
+        path_[++d] = node;
+      }
+      reached_ = d;
+      tree_.updateNodeLogOdds(node, update_);
+    }
+
+   private:
+    MapTree& tree_;
+    float update_;
+    std::array<octomap::OcTreeNode*, kTreeDepth + 1> path_{};  // the last descent, root first
+    unsigned reached_ = 0;  // depth of its deepest node (0: start at the root)
+    std::uint64_t previous_ = 0;
+  };
+
   // Recomputes every inner node below the root that lies on the path of one of the finest keys
   // whose Z-order codes are [first, last) (sorted), children before their parent: the nodes a
   // search for each key's ancestor at every depth finds, each visited once in one descent (the
@@ -833,14 +904,16 @@ struct ObstacleOctree::Impl {
       // see part of an update: every slice leaves a consistent tree, inner nodes refreshed last.
       ExclusiveSlices slices(*this, gen, true);
       live = slices.begin();
+      MapTree::SortedUpdater free_updater(tree, free_update);
       for (std::size_t i = 0; live && i < free_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
-        tree.updateNode(unpackKey(free_sorted[i].key), free_update, true);
+        free_updater.update(free_sorted[i].morton, unpackKey(free_sorted[i].key));
         ++free_count;
       }
+      MapTree::SortedUpdater hit_updater(tree, hit_update);
       for (std::size_t i = 0; live && i < hit_sorted.size(); ++i) {
         if (!(live = slices.step())) break;
-        tree.updateNode(unpackKey(hit_sorted[i].key), hit_update, true);
+        hit_updater.update(hit_sorted[i].morton, unpackKey(hit_sorted[i].key));
       }
       for (std::size_t i = 0; live && i < coarse_sorted.size(); ++i) {
         if (!(live = slices.step())) break;

@@ -11,6 +11,7 @@
 //                [--token T] [--client raw|httplib] [--json]
 // The scans go through RawHttpClient (one writev per request, large reads: the figure is the
 // server's) unless --client httplib.
+#include <dirent.h>
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -18,6 +19,7 @@
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <thread>
@@ -57,6 +59,28 @@ using terragrid::bench::Clock;
 using terragrid::bench::msSince;
 using terragrid::bench::percentile;
 using terragrid::bench::procKb;
+
+// On-CPU time of the server's threads by name (/proc/PID/task/*/comm and the first field of
+// schedstat, ns): the octree worker, its applier and the ingest thread name themselves; every
+// other thread is summed as "other". Threads that started after `before` count from zero.
+std::map<std::string, double> threadCpuMs(int pid) {
+  std::map<std::string, double> ms;
+  const std::string dir = "/proc/" + std::to_string(pid) + "/task";
+  DIR* d = opendir(dir.c_str());
+  if (d == nullptr) return ms;
+  while (const dirent* e = readdir(d)) {
+    if (e->d_name[0] == '.') continue;
+    std::ifstream comm(dir + "/" + e->d_name + "/comm"),
+        sched(dir + "/" + e->d_name + "/schedstat");
+    std::string name;
+    double ns = 0.0;
+    if (!std::getline(comm, name) || !(sched >> ns)) continue;
+    if (name != "octree-worker" && name != "octree-apply" && name != "ingest") name = "other";
+    ms[name] += ns * 1e-6;
+  }
+  closedir(d);
+  return ms;
+}
 
 }  // namespace
 
@@ -154,6 +178,8 @@ int main(int argc, char** argv) {
   std::vector<double> lag_samples;
   double insert_ms_sum = 0.0;
   int insert_samples = 0, failures = 0;
+  const std::map<std::string, double> cpu_before =
+      pid > 0 ? threadCpuMs(pid) : std::map<std::string, double>{};
   const auto begin = Clock::now();
   for (int k = 0; k < scans; ++k) {
     if (rate > 0) {
@@ -224,6 +250,20 @@ int main(int argc, char** argv) {
   const double drain_s = msSince(drain) / 1e3;
   done = true;
   tiler.join();
+  // The server's CPU over the run and the drain, per scan answered.
+  json thread_cpu = json::object();
+  if (pid > 0 && !latency.empty()) {
+    double total = 0.0;
+    std::map<std::string, double> after = threadCpuMs(pid);
+    for (auto& [name, ms] : after) {
+      const auto b = cpu_before.find(name);
+      const double per_scan =
+          (ms - (b == cpu_before.end() ? 0.0 : b->second)) / static_cast<double>(latency.size());
+      thread_cpu[name] = per_scan;
+      total += per_scan;
+    }
+    thread_cpu["total"] = total;
+  }
 
   const double med_latency = percentile(latency, 0.5), med_seg = percentile(seg, 0.5);
   const json& o = status["octree"];
@@ -254,6 +294,7 @@ int main(int argc, char** argv) {
         {"drain_s", drain_s},
         {"nodes", o["nodes"]},
         {"memory_bytes", o["memory_bytes"]}}},
+      {"server_cpu_ms_per_scan", thread_cpu},
       {"tile_ms",
        {{"median", percentile(tile_ms, 0.5)},
         {"p99", percentile(tile_ms, 0.99)},
@@ -306,6 +347,12 @@ int main(int argc, char** argv) {
       percentile(lag_samples, 1.0));
   std::printf("octree size             %s nodes, %.1f MiB\n", o["nodes"].dump().c_str(),
               o["memory_bytes"].get<double>() / 1048576.0);
+  if (!thread_cpu.empty()) {
+    std::printf("server CPU per scan    ");
+    for (const char* name : {"octree-worker", "octree-apply", "ingest", "other", "total"})
+      if (thread_cpu.contains(name)) std::printf(" %s %.2f", name, thread_cpu[name].get<double>());
+    std::printf(" ms (on-CPU time of its threads over the run and the drain)\n");
+  }
   std::printf("tile GET under load     median %.2f ms, p99 %.2f ms (%zu tiles)\n",
               percentile(tile_ms, 0.5), percentile(tile_ms, 0.99), tile_ms.size());
   if (pid > 0)

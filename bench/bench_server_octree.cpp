@@ -6,8 +6,8 @@
 //   bench_server_octree [--scans N] [--step M] [--set key=value]... [--out FILE]
 #include <algorithm>
 #include <chrono>
-#include <ctime>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <iostream>
 #include <memory>

@@ -4,6 +4,9 @@
 #include <cmath>
 #include <cstdio>
 #include <sstream>
+#ifdef __linux__
+#include <pthread.h>
+#endif
 
 #include "server_log.hpp"
 
@@ -59,7 +62,12 @@ MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> st
     o.max_backlog_chunks = static_cast<std::size_t>(config.store.max_backlog_chunks);
     keeper_ = std::make_unique<store::MapKeeper>(*store_, default_->mapper(), o);
   }
-  worker_ = std::thread([this] { run(); });
+  worker_ = std::thread([this] {
+#ifdef __linux__
+    pthread_setname_np(pthread_self(), "ingest");  // bench_server's CPU per thread
+#endif
+    run();
+  });
 }
 
 MapService::~MapService() { stop(); }

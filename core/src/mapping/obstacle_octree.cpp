@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 #ifdef __linux__
+#include <pthread.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -355,6 +356,15 @@ class MapTree : public octomap::OcTree {
     return refreshPath(root, 0, first, last, step);
   }
 
+  // getNumLeafNodes(), calling `pause()` every kPauseEvery nodes (the worker's hold-off
+  // checkpoint: the walk of a 2M-node tree takes tens of ms).
+  template <typename Pause>
+  std::size_t countLeaves(Pause&& pause) const {
+    if (root == nullptr) return 0;
+    std::size_t visited = 0;
+    return countLeaves(root, pause, visited);
+  }
+
   // Hands the whole tree to `to` (which must be empty) in O(1); this tree is empty afterwards.
   void moveInto(MapTree& to) {
     std::swap(root, to.root);
@@ -364,6 +374,18 @@ class MapTree : public octomap::OcTree {
   }
 
  private:
+  template <typename Pause>
+  std::size_t countLeaves(const octomap::OcTreeNode* node, Pause& pause,
+                          std::size_t& visited) const {
+    constexpr std::size_t kPauseEvery = 4096;
+    if (++visited % kPauseEvery == 0) pause();
+    if (!nodeHasChildren(node)) return 1;
+    std::size_t leaves = 0;
+    for (unsigned i = 0; i < 8; ++i)
+      if (nodeChildExists(node, i)) leaves += countLeaves(getNodeChild(node, i), pause, visited);
+    return leaves;
+  }
+
   template <typename Step>
   bool refreshPath(octomap::OcTreeNode* node, unsigned depth, const std::uint64_t* first,
                    const std::uint64_t* last, Step& step) {
@@ -374,9 +396,11 @@ class MapTree : public octomap::OcTree {
       const unsigned shift = 3 * (kTreeDepth - 1 - depth);
       while (first != last) {
         const unsigned i = static_cast<unsigned>(*first >> shift) & 7u;
-        const std::uint64_t* end = std::partition_point(
-            first, last, [&](std::uint64_t m) { return (static_cast<unsigned>(m >> shift) & 7u) == i; });
-        if (nodeChildExists(node, i) && !refreshPath(getNodeChild(node, i), depth + 1, first, end, step))
+        const std::uint64_t* end = std::partition_point(first, last, [&](std::uint64_t m) {
+          return (static_cast<unsigned>(m >> shift) & 7u) == i;
+        });
+        if (nodeChildExists(node, i) &&
+            !refreshPath(getNodeChild(node, i), depth + 1, first, end, step))
           return false;
         first = end;
       }
@@ -526,6 +550,9 @@ class Applier {
 
  private:
   void loop() {
+#ifdef __linux__
+    pthread_setname_np(pthread_self(), "octree-apply");  // bench_server's CPU per thread
+#endif
     std::unique_lock lock(mutex_);
     for (;;) {
       cv_.wait(lock, [&] { return stop_ || task_ != nullptr; });
@@ -600,8 +627,9 @@ struct ObstacleOctree::Impl {
   std::atomic<bool> radius_trim{true};
   std::mutex hold_mutex;
   std::condition_variable hold_cv;
-  int unheld_checkpoints = 0;                      // worker only
-  static constexpr std::size_t kCheckEvery = 256;  // rays or keys between checkpoints
+  int unheld_checkpoints = 0;                              // worker only
+  static constexpr std::size_t kCheckEvery = 256;          // rays or keys between checkpoints
+  static constexpr std::size_t kCollectCheckEvery = 8192;  // points between checkpoints
 
   void waitWhileHeld() {
     if (holds.load(std::memory_order_acquire) <= 0) return;
@@ -712,6 +740,7 @@ struct ObstacleOctree::Impl {
     const bool rays_on = config.ray_casting && with_rays;
     const std::size_t n = std::min(scan.points.size(), scan.labels.size());
     for (std::size_t i = 0; i < n; ++i) {
+      if (i % kCollectCheckEvery == 0) waitWhileHeld();  // a scan's points take a few ms
       const std::uint8_t label = scan.labels[i];
       const bool obstacle = label == static_cast<std::uint8_t>(Label::kObstacle);
       const bool ground = label == static_cast<std::uint8_t>(Label::kGround);
@@ -871,10 +900,8 @@ struct ObstacleOctree::Impl {
     // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
     // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
     std::size_t k = 0;
-    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k) {
-      waitWhileHeld();
-      collect(**it, k < kRayScansPerUpdate);
-    }
+    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k)
+      collect(**it, k < kRayScansPerUpdate);  // checks the hold-off as it goes
     {
       std::shared_lock lock(tree_mutex);
       castRays();
@@ -950,7 +977,7 @@ struct ObstacleOctree::Impl {
       recount = trimmed > 0 || Clock::now() - last_count > std::chrono::seconds(1) ||
                 stats.nodes < 200000;
     }
-    if (recount) refreshCounts();
+    if (recount) refreshCounts(true);
     std::lock_guard q(queue_mutex);
     stats.scans_inserted += scans.size();
     stats.updates += 1;
@@ -1145,13 +1172,14 @@ struct ObstacleOctree::Impl {
   }
 
   // Node and leaf counts walk the whole tree: done at most once a second (and after a trim,
-  // clear or reset). Caller holds no lock.
-  void refreshCounts() {
+  // clear or reset). Caller holds no lock. The worker's walk pauses for segmentation at its
+  // checkpoints (holding the shared lock, as while casting rays).
+  void refreshCounts(bool worker = false) {
     std::size_t nodes = 0, leaves = 0;
     {
       std::shared_lock lock(tree_mutex);
       nodes = tree.size();
-      leaves = tree.getNumLeafNodes();
+      leaves = worker ? tree.countLeaves([&] { waitWhileHeld(); }) : tree.getNumLeafNodes();
     }
     std::lock_guard q(queue_mutex);
     stats.nodes = nodes;
@@ -1173,6 +1201,7 @@ namespace {
 void lowerWorkerPriority() {
 #ifdef __linux__
   setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
+  pthread_setname_np(pthread_self(), "octree-worker");  // bench_server's CPU per thread
 #endif
 }
 }  // namespace

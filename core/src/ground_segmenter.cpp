@@ -4,6 +4,7 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <numeric>
 
@@ -63,6 +64,37 @@ std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
   const std::size_t lo = n * static_cast<std::size_t>(k) / static_cast<std::size_t>(parts);
   const std::size_t hi = n * static_cast<std::size_t>(k + 1) / static_cast<std::size_t>(parts);
   return {lo, hi};
+}
+
+// Step 1's keep test over a row, four cells per compare (a row's kept cells lie in its middle: the
+// runs before and after are long, and a compare per cell was a sixth of the patch step).
+using Floats4 = float __attribute__((vector_size(16)));
+using Ints4 = std::int32_t __attribute__((vector_size(16)));
+[[gnu::always_inline]] inline Ints4 skipped4(const float* points, const float* min_points, int c) {
+  Floats4 a, b;
+  std::memcpy(&a, points + c, sizeof a);
+  std::memcpy(&b, min_points + c, sizeof b);
+  return a < b;
+}
+// The first c in [lo, hi] that the test keeps (not points < min_points), or hi + 1.
+int firstKept(const float* points, const float* min_points, int lo, int hi) {
+  int c = lo;
+  for (; c + 3 <= hi; c += 4) {
+    const Ints4 skip = skipped4(points, min_points, c);
+    if ((skip[0] & skip[1] & skip[2] & skip[3]) != -1) break;
+  }
+  while (c <= hi && points[c] < min_points[c]) ++c;
+  return c;
+}
+// The last c in [lo, hi] that the test keeps; lo is kept.
+int lastKept(const float* points, const float* min_points, int lo, int hi) {
+  int c = hi;
+  for (; c - 3 >= lo; c -= 4) {
+    const Ints4 skip = skipped4(points, min_points, c - 3);
+    if ((skip[0] & skip[1] & skip[2] & skip[3]) != -1) break;
+  }
+  while (points[c] < min_points[c]) --c;
+  return c;
 }
 
 }  // namespace
@@ -707,12 +739,9 @@ void GroundSegmenter::detectGroundPatches() {
       // the middle: the long runs before and after are skipped without a branch per cell that
       // mispredicts at every change).
       const float* const min_points = m.min_patch_points.data() + row;
-      int keep_lo = first;
-      while (keep_lo <= last && points[keep_lo] < min_points[keep_lo]) ++keep_lo;
+      const int keep_lo = firstKept(points, min_points, first, last);
       if (keep_lo > last) continue;
-      int keep_hi = last;
-      while (points[keep_hi] < min_points[keep_hi]) --keep_hi;
-      ++keep_hi;
+      const int keep_hi = lastKept(points, min_points, keep_lo, last) + 1;
       float* const sum_var = m.block_sums[static_cast<std::size_t>(part)].data();
       float* const sum_min = sum_var + n;
       float* const low = sum_min + n;

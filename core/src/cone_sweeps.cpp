@@ -182,19 +182,11 @@ __attribute__((target_clones("avx2", "default")))
 #endif
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                    float* reach, float* trend, float* gap, float* scratch) {
-  constexpr std::ptrdiff_t kRows = static_cast<std::ptrdiff_t>(kConeBlockRows);
   constexpr std::ptrdiff_t kLaneRows = static_cast<std::ptrdiff_t>(kConeLaneRows);
   const int n = in.n;
   const int split = n - in.col0;
   const std::size_t under_row = static_cast<std::size_t>(n / 2 - 1);
   const std::size_t under_col = static_cast<std::size_t>(n / 2 - 1);
-  // Column c of the block at [c · kRows, (c + 1) · kRows); group g of it (rows r0 + 8g …) at
-  // c · kRows + 8g.
-  float* const t_cone = scratch;
-  float* const t_reach = t_cone + kRows * n;
-  float* const t_low = t_reach + kRows * n;
-  float* const t_trend = t_low + kRows * n;
-  float* const t_gap = t_trend + kRows * n;
   using V = Lanes;
   const SweepConstants<V> q(in);
   for (std::size_t r0 = r_lo; r0 < r_hi; r0 += kConeBlockRows) {
@@ -202,11 +194,19 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     // Groups with a row; lanes without one in the last: any finite value, never written back.
     const std::ptrdiff_t groups =
         static_cast<std::ptrdiff_t>((rows + kConeLaneRows - 1) / kConeLaneRows);
-    for (std::size_t k = rows; k < static_cast<std::size_t>(groups * kLaneRows); ++k) {
-      for (int c = 0; c < n; ++c) {
-        t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
-      }
-    }
+    // The block: column c at [c · kRows, (c + 1) · kRows), group g of it (rows r0 + 8g …) at
+    // c · kRows + 8g; kRows × N floats, at most the floats of this block's rows in an N-wide
+    // array (rounded up to the lanes). Four of the five blocks live in the rows of the outputs
+    // that the block writes last: the low points in trend's, the cone in gap's, the trend in
+    // cone's, the gap in reach's, the reach in `scratch`. Each is written back into rows whose
+    // block was read for the last time (trend, then cone, gap, reach), and the seeds go through
+    // cone's and reach's rows before the trend and gap take them.
+    const std::ptrdiff_t kRows = groups * kLaneRows;
+    float* const t_low = trend + r0 * n;
+    float* const t_cone = gap + r0 * n;
+    float* const t_trend = cone + r0 * n;
+    float* const t_gap = reach + r0 * n;
+    float* const t_reach = scratch;
     for (std::size_t k = 0; k < rows; ++k) {
       // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
       // from the rows below.
@@ -255,6 +255,11 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     toBlock(in.low + r0 * n, t_low);
     toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
+    for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
+      for (int c = 0; c < n; ++c) {
+        t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
+      }
+    }
     // Along the block both ways, the groups side by side: each group's step depends on its last
     // one (a chain through a division), the groups' chains do not on each other. The reach's
     // trend and gap start at 0 on every lane (a seed is ground; the rest is unreached): the
@@ -278,10 +283,10 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, at, at + kRows, q);
       }
     }
-    fromBlock(t_cone, cone + r0 * n);
-    fromBlock(t_reach, reach + r0 * n);
     fromBlock(t_trend, trend + r0 * n);
+    fromBlock(t_cone, cone + r0 * n);
     fromBlock(t_gap, gap + r0 * n);
+    fromBlock(t_reach, reach + r0 * n);
   }
 }
 

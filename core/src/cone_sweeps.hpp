@@ -36,15 +36,22 @@ struct ConeSweepInput {
 inline constexpr std::size_t kConeLaneRows = 8;
 inline constexpr std::size_t kConeBlockGroups = 4;
 inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
-// Floats of scratch a call of coneRowSweeps needs (five transposed blocks).
-inline std::size_t coneRowScratch(int n) {
-  return 5 * kConeBlockRows * static_cast<std::size_t>(n);
+// Floats of scratch a call of coneRowSweeps needs: one transposed block (the other four live in
+// the rows of cone, reach, trend and gap that the block is about to write).
+inline std::size_t coneRowScratch(int n) { return kConeBlockRows * static_cast<std::size_t>(n); }
+// Floats each of cone, reach, trend and gap holds: N rows rounded up to the eight lanes (the last
+// rows' block, with lanes without a row, runs into the rounding).
+inline std::size_t coneArrayFloats(int n) {
+  const std::size_t rows = (static_cast<std::size_t>(n) + kConeLaneRows - 1) / kConeLaneRows;
+  return rows * kConeLaneRows * static_cast<std::size_t>(n);
 }
 
 // Rows [r_lo, r_hi): the seeds (the cone from the low point and confident old terrain, the reach
 // from that terrain and the cell under the vehicle) swept along each row both ways; written to
 // cone and reach (logical row-major), with the reach's trend and gap length per cell.
-// `scratch` holds coneRowScratch(n) floats.
+// r_lo is a multiple of kConeLaneRows, and so is r_hi unless it is N; cone, reach, trend and gap
+// hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n). Rows outside [r_lo, r_hi) are not
+// touched.
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                    float* reach, float* trend, float* gap, float* scratch);
 

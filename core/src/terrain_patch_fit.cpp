@@ -39,10 +39,12 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
           static_cast<float>(config.segmentation.terrain_gap_length_m / config.grid.resolution_m)),
       seg_(config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
-  cone_.assign(total, kFloatMax);
-  reach_.assign(total, kFloatMax);
-  trend_.assign(total, 0.f);
-  gap_.assign(total, 0.f);
+  // The row sweeps keep their transposed blocks in these arrays' rows (coneArrayFloats).
+  const std::size_t swept = std::max(total, coneArrayFloats(n_));
+  cone_.assign(swept, kFloatMax);
+  reach_.assign(swept, kFloatMax);
+  trend_.assign(swept, 0.f);
+  gap_.assign(swept, 0.f);
   row_scratch_.assign(static_cast<std::size_t>(std::max(tasks, 1)),
                       std::vector<float>(coneRowScratch(n_), 0.f));
   column_scratch_.assign(static_cast<std::size_t>(n_), 0.f);

@@ -28,6 +28,8 @@ target_sources(terragrid_server_lib PRIVATE server_log.cpp)
 target_sources(terragrid_server_lib PRIVATE scan_request_timing.cpp)
 # The scan body read into the HTTP thread's point cloud (no copy, no allocation per request).
 target_sources(terragrid_server_lib PRIVATE scan_body.cpp)
+# Encoded far tiles the store alone answers, kept per read generation.
+target_sources(terragrid_server_lib PRIVATE stored_tile_cache.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

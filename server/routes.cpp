@@ -34,6 +34,7 @@
 #include "request_policy.hpp"
 #include "scan_body.hpp"
 #include "scan_request_timing.hpp"
+#include "stored_tile_cache.hpp"
 #include "vehicle_query.hpp"
 
 namespace terragrid::server {
@@ -64,6 +65,9 @@ struct Context {
   // With map.geo: the Web-Mercator tiles (over `renderer`, so set once the context is in place).
   std::unique_ptr<MercatorTiles> mercator;
   NavMaps nav;
+  // Map-frame tiles the store alone answers. 64 tiles (~2-4 MB of PNG): a viewer's screen of
+  // far tiles and the next zoom's, without growing with the map.
+  std::shared_ptr<StoredTileCache> stored_tiles = std::make_shared<StoredTileCache>(64);
 };
 
 // The vehicle a read is about (?vehicle=; without it the default one); 404 for an unknown ID.
@@ -301,22 +305,37 @@ std::string shortestNumber(double v) {
   return std::string(buf, end);
 }
 
+// Whether a tile's answer names its colour ramp's ends (X-Color-Min/Max).
+bool namesColorRange(TileLayer layer, TileEncoding encoding) {
+  return encoding == TileEncoding::kColor && layer != TileLayer::kObstacles &&
+         layer != TileLayer::kOccupancy;
+}
+
+// A tile's answer; `color_range` is read only where namesColorRange.
 void sendPng(const httplib::Request& req, httplib::Response& res,
              const std::vector<std::uint8_t>& png, TileLayer layer, TileEncoding encoding,
-             const TerrainView& view, const TileOptions& options) {
+             std::uint64_t scans, std::pair<double, double> color_range,
+             const TileOptions& options) {
   sendWithEntityTag(req, res, std::string(png.begin(), png.end()), "image/png");
-  res.set_header("X-Terrain-Scans", std::to_string(view.grid.scan_count));
+  res.set_header("X-Terrain-Scans", std::to_string(scans));
   res.set_header("X-Min-Confidence", shortestNumber(options.min_confidence));
   if (encoding == TileEncoding::kGray16) {
     res.set_header("X-Height-Scale", shortestNumber(TileRenderer::valueScale(layer)));
     res.set_header("X-Height-Offset", shortestNumber(TileRenderer::valueOffset(layer)));
   }
-  if (encoding == TileEncoding::kColor && layer != TileLayer::kObstacles &&
-      layer != TileLayer::kOccupancy) {
-    const auto [lo, hi] = TileRenderer::colorRange(view, layer, options);
-    res.set_header("X-Color-Min", shortestNumber(lo));
-    res.set_header("X-Color-Max", shortestNumber(hi));
+  if (namesColorRange(layer, encoding)) {
+    res.set_header("X-Color-Min", shortestNumber(color_range.first));
+    res.set_header("X-Color-Max", shortestNumber(color_range.second));
   }
+}
+
+void sendPng(const httplib::Request& req, httplib::Response& res,
+             const std::vector<std::uint8_t>& png, TileLayer layer, TileEncoding encoding,
+             const TerrainView& view, const TileOptions& options) {
+  sendPng(req, res, png, layer, encoding, view.grid.scan_count,
+          namesColorRange(layer, encoding) ? TileRenderer::colorRange(view, layer, options)
+                                           : std::pair<double, double>{0.0, 0.0},
+          options);
 }
 
 void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& res) {
@@ -368,13 +387,16 @@ void getTileJson(Context& ctx, const httplib::Request& req, httplib::Response& r
 // the tile's pixel grid sampled from the live window first, then the store.
 // With several vehicles, the tile's pixel grid sampled from every live window (FleetTerrain's
 // rule where they overlap), then the store.
-std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y) {
+// `source`: whether the view is the committed store's alone (store::SampledSource; never with
+// several vehicles' windows).
+std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y,
+                                            const LiveWindows& windows,
+                                            store::SampledSource* source) {
   auto live = ctx.service.mapper().terrain();
   store::MapKeeper* keeper = ctx.service.keeper();
   const double pixel = ctx.renderer.pixelSize(z);
   const double span = TileRenderer::kTileSize * pixel;
   const double west = static_cast<double>(x) * span, north = -static_cast<double>(y) * span;
-  const LiveWindows windows = ctx.service.fleetWindows();
   if (!windows.empty()) {
     const auto base =
         keeper ? keeper->sampledView(west, north, pixel, TileRenderer::kTileSize) : nullptr;
@@ -387,7 +409,7 @@ std::shared_ptr<const TerrainView> tileView(Context& ctx, int z, long x, long y)
     if (west >= w && west + span <= w + g.length() && north <= n && north - span >= n - g.length())
       return live;
   }
-  auto sampled = keeper->sampledView(west, north, pixel, TileRenderer::kTileSize);
+  auto sampled = keeper->sampledView(west, north, pixel, TileRenderer::kTileSize, source);
   return sampled ? sampled : live;
 }
 
@@ -466,10 +488,32 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
     }
     return;
   }
-  const auto view = tileView(ctx, static_cast<int>(z), x, y);
-  sendPng(req, res,
-          ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options),
-          layer, encoding, *view, options);
+  // A tile the store alone answers is made once per read generation (stored_tile_cache.hpp).
+  const LiveWindows windows = ctx.service.fleetWindows();
+  store::MapKeeper* keeper = windows.empty() ? ctx.service.keeper() : nullptr;
+  const StoredTileKey key{static_cast<int>(z), x, y, layer, encoding, options};
+  if (keeper) {
+    const double pixel = ctx.renderer.pixelSize(static_cast<int>(z));
+    const double span = TileRenderer::kTileSize * pixel;
+    if (const auto generation = keeper->storeOnlyGeneration(static_cast<double>(x) * span,
+                                                            -static_cast<double>(y) * span, pixel,
+                                                            TileRenderer::kTileSize))
+      if (const auto held = ctx.stored_tiles->find(key, *generation)) {
+        sendPng(req, res, *held->png, layer, encoding,
+                ctx.service.mapper().terrain()->grid.scan_count, held->color_range, options);
+        return;
+      }
+  }
+  store::SampledSource source;
+  const auto view = tileView(ctx, static_cast<int>(z), x, y, windows, keeper ? &source : nullptr);
+  auto png = std::make_shared<const std::vector<std::uint8_t>>(
+      ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options));
+  sendPng(req, res, *png, layer, encoding, *view, options);
+  if (source.store_only)
+    ctx.stored_tiles->insert(
+        key, {source.generation, png,
+              namesColorRange(layer, encoding) ? TileRenderer::colorRange(*view, layer, options)
+                                               : std::pair<double, double>{0.0, 0.0}});
 }
 
 // ---- Web-Mercator tiles (map.geo) -------------------------------------------------------------

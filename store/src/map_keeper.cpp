@@ -1038,7 +1038,8 @@ bool MapKeeper::cellAt(double x, double y, TerrainCell& out, bool* from_live) {
 
 void MapKeeper::mapChunks(
     std::vector<ChunkKey>& keys,
-    const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use) {
+    const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use,
+    bool* pending_rows) {
   // Rows not committed yet: a copy of every vehicle's dirty chunk of these keys (the rest of its
   // rows is what the store holds).
   struct Pending {
@@ -1093,6 +1094,7 @@ void MapKeeper::mapChunks(
       for (auto& [k, mine] : held) pending[k] = std::move(mine);
     }
   }
+  if (pending_rows) *pending_rows = !pending.empty();
   const std::size_t n = static_cast<std::size_t>(cache_.chunkCells()) * cache_.chunkCells();
   for (auto& [k, mine] : pending) {
     std::vector<WriterChunk> rows;
@@ -1276,8 +1278,95 @@ TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double
   return out;
 }
 
+// The lattice cells under a sampled square's pixel centres. A pixel centre's x depends on its row
+// alone and its y on its column alone (GridSnapshot::cellCentre), so the cell of pixel (r, c) is
+// (ix[r], iy[c]): two look-ups of `size` each instead of one per pixel (same arithmetic). The
+// cells are monotone in r and in c, so each chunk covers one run of rows times one run of
+// columns: the square's chunks are the products of those runs (8 x 8 for a native-zoom tile).
+struct MapKeeper::SampledFootprint {
+  struct Run {
+    std::int64_t chunk;  // cx for row runs, cy for column runs
+    int begin, end;      // [begin, end) of the rows or columns
+  };
+  std::vector<std::int64_t> ix, iy;
+  bool near_live = false;  // some pixel may lie in the live window
+  std::vector<ChunkKey> keys;
+  std::vector<std::pair<const Run*, const Run*>> blocks;  // of keys[i]
+  std::vector<Run> rows, columns;
+};
+
+MapKeeper::SampledFootprint MapKeeper::footprint(const TerrainView& live, const TerrainLattice& l,
+                                                 double west, double north, double pixel,
+                                                 int size) const {
+  SampledFootprint f;
+  GridSnapshot g;
+  g.cells = size;
+  g.resolution = pixel;
+  g.position = {west + 0.5 * size * pixel, north - 0.5 * size * pixel};
+  f.ix.resize(static_cast<std::size_t>(size));
+  f.iy.resize(static_cast<std::size_t>(size));
+  for (int i = 0; i < size; ++i) {
+    f.ix[static_cast<std::size_t>(i)] = l.cellOf(g.cellCentre(i, 0).x(), 0.0).ix;
+    f.iy[static_cast<std::size_t>(i)] = l.cellOf(0.0, g.cellCentre(0, i).y()).iy;
+  }
+  // A square away from the live window (a place behind the vehicle) has no pixel in it. A
+  // pixel's lattice cell centre lies within one cell of the square's box.
+  if (live.grid.initialized) {
+    const GridSnapshot& lg = live.grid;
+    const double half = 0.5 * lg.length(), m = l.resolution;
+    const double east = west + size * pixel, south = north - size * pixel;
+    f.near_live = west - m <= lg.position.x() + half && east + m >= lg.position.x() - half &&
+                  south - m <= lg.position.y() + half && north + m >= lg.position.y() - half;
+  }
+  const int n = cache_.chunkCells();
+  auto runsOf = [&](const std::vector<std::int64_t>& cells,
+                    std::vector<SampledFootprint::Run>& runs) {
+    for (int i = 0; i < size; ++i) {
+      const std::int64_t chunk = floorDiv(cells[static_cast<std::size_t>(i)], n);
+      if (runs.empty() || runs.back().chunk != chunk) {
+        runs.push_back({chunk, i, i + 1});
+      } else {
+        runs.back().end = i + 1;
+      }
+    }
+  };
+  runsOf(f.ix, f.rows);
+  runsOf(f.iy, f.columns);
+  for (const SampledFootprint::Run& rr : f.rows)
+    for (const SampledFootprint::Run& cr : f.columns) {
+      f.keys.push_back({rr.chunk, cr.chunk});
+      f.blocks.emplace_back(&rr, &cr);
+    }
+  return f;
+}
+
+bool MapKeeper::anyPending(const std::vector<ChunkKey>& keys) {
+  std::lock_guard fleet(fleet_mutex_);
+  const std::vector<VehicleRows> caches = everyCache();
+  std::lock_guard lock(cache_.mutex());
+  for (const VehicleRows& v : caches) {
+    if (v.cache->chunks().empty()) continue;
+    for (const ChunkKey& k : keys)
+      if (const CachedChunk* c = v.cache->find(k); c && c->dirty) return true;
+  }
+  return false;
+}
+
+std::optional<std::uint64_t> MapKeeper::storeOnlyGeneration(double west, double north, double pixel,
+                                                            int size) {
+  const auto view = mapper_.terrain();
+  const auto layout = currentLayout();
+  if (!layout) return std::nullopt;
+  // Taken first: a commit after it changes the generation, so a stale answer is never matched.
+  const std::uint64_t generation = read_cache_.generation();
+  const SampledFootprint f = footprint(*view, layout->lattice, west, north, pixel, size);
+  if (f.near_live || anyPending(f.keys)) return std::nullopt;
+  return generation;
+}
+
 std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double north, double pixel,
-                                                          int size) {
+                                                          int size, SampledSource* source) {
+  if (source) *source = {};
   const auto view = mapper_.terrain();
   const auto layout = currentLayout();
   TerrainLattice l;
@@ -1288,6 +1377,8 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   } else {
     return nullptr;
   }
+  // Before any read: a commit after this changes the generation (see SampledSource).
+  const std::uint64_t generation = read_cache_.generation();
   auto out = std::make_shared<TerrainView>();
   GridSnapshot& g = out->grid;
   g.cells = size;
@@ -1301,26 +1392,10 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   g.confidence.assign(total, 0.f);
   g.obstacles.assign(total, 0.f);
   g.observed.assign(total, 0.f);
-  // The lattice cells under the pixel centres. A pixel centre's x depends on its row alone and
-  // its y on its column alone (GridSnapshot::cellCentre), so the cell of pixel (r, c) is
-  // (ix[r], iy[c]): two look-ups of `size` each instead of one per pixel (same arithmetic).
-  std::vector<std::int64_t> ix(static_cast<std::size_t>(size)), iy(static_cast<std::size_t>(size));
-  for (int i = 0; i < size; ++i) {
-    ix[static_cast<std::size_t>(i)] = l.cellOf(g.cellCentre(i, 0).x(), 0.0).ix;
-    iy[static_cast<std::size_t>(i)] = l.cellOf(0.0, g.cellCentre(0, i).y()).iy;
-  }
+  const SampledFootprint f = footprint(*view, l, west, north, pixel, size);
+  const std::vector<std::int64_t>&ix = f.ix, &iy = f.iy;
   std::vector<std::uint8_t> have(total, 0);
-  // A tile away from the live window (a place behind the vehicle) has no pixel in it: skip the
-  // per-pixel look-up then. A pixel's lattice cell centre lies within one cell of the tile's box.
-  bool near_live = false;
-  if (view->grid.initialized) {
-    const GridSnapshot& lg = view->grid;
-    const double half = 0.5 * lg.length(), m = l.resolution;
-    const double east = west + size * pixel, south = north - size * pixel;
-    near_live = west - m <= lg.position.x() + half && east + m >= lg.position.x() - half &&
-                south - m <= lg.position.y() + half && north + m >= lg.position.y() - half;
-  }
-  for (int r = 0; near_live && r < size; ++r)
+  for (int r = 0; f.near_live && r < size; ++r)
     for (int c = 0; c < size; ++c) {
       const std::size_t k = static_cast<std::size_t>(r) * size + c;
       TerrainCell cell;
@@ -1334,55 +1409,37 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
       }
     }
   if (!layout) return out;
-  // The cells are monotone in r and in c, so each chunk covers one run of rows times one run of
-  // columns: the tile's chunks are the products of those runs (8 x 8 at the native zoom).
   const int n = cache_.chunkCells();
-  struct Run {
-    std::int64_t chunk;  // cx for row runs, cy for column runs
-    int begin, end;      // [begin, end) of the rows or columns
-  };
-  auto runsOf = [&](const std::vector<std::int64_t>& cells) {
-    std::vector<Run> runs;
-    for (int i = 0; i < size; ++i) {
-      const std::int64_t chunk = floorDiv(cells[static_cast<std::size_t>(i)], n);
-      if (runs.empty() || runs.back().chunk != chunk) {
-        runs.push_back({chunk, i, i + 1});
-      } else {
-        runs.back().end = i + 1;
-      }
-    }
-    return runs;
-  };
-  const std::vector<Run> rows = runsOf(ix), columns = runsOf(iy);
-  std::unordered_map<ChunkKey, std::pair<const Run*, const Run*>, ChunkKeyHash> block_of;
-  std::vector<ChunkKey> keys;
-  for (const Run& rr : rows)
-    for (const Run& cr : columns) {
-      const ChunkKey key{rr.chunk, cr.chunk};
-      if (block_of.try_emplace(key, &rr, &cr).second) keys.push_back(key);
-    }
-  mapChunks(keys, [&](const TerrainChunk& chunk, const std::vector<std::uint8_t>* known_here) {
-    const auto [rr, cr] = block_of.at(chunk.key);
-    const std::vector<TerrainCell>& cells = chunk.cells;
-    for (int r = rr->begin; r < rr->end; ++r) {
-      // ChunkCache::slotOf: (ix - cx n) n + (iy - cy n).
-      const std::size_t base =
-          static_cast<std::size_t>(ix[static_cast<std::size_t>(r)] - chunk.key.cx * n) * n;
-      for (int c = cr->begin; c < cr->end; ++c) {
-        const std::size_t k = static_cast<std::size_t>(r) * size + c;
-        if (have[k]) continue;
-        const std::size_t s =
-            base + static_cast<std::size_t>(iy[static_cast<std::size_t>(c)] - chunk.key.cy * n);
-        if (known_here && !(*known_here)[s]) continue;
-        const TerrainCell& cell = cells[s];
-        g.height[k] = cell.height;
-        g.confidence[k] = cell.confidence;
-        g.observed[k] = cell.observed;
-        g.obstacles[k] = cell.obstacles;
-        have[k] = 1;
-      }
-    }
-  });
+  std::unordered_map<ChunkKey, std::size_t, ChunkKeyHash> block_of;
+  for (std::size_t i = 0; i < f.keys.size(); ++i) block_of.emplace(f.keys[i], i);
+  std::vector<ChunkKey> keys = f.keys;
+  bool pending = false;
+  mapChunks(
+      keys,
+      [&](const TerrainChunk& chunk, const std::vector<std::uint8_t>* known_here) {
+        const auto [rr, cr] = f.blocks[block_of.at(chunk.key)];
+        const std::vector<TerrainCell>& cells = chunk.cells;
+        for (int r = rr->begin; r < rr->end; ++r) {
+          // ChunkCache::slotOf: (ix - cx n) n + (iy - cy n).
+          const std::size_t base =
+              static_cast<std::size_t>(ix[static_cast<std::size_t>(r)] - chunk.key.cx * n) * n;
+          for (int c = cr->begin; c < cr->end; ++c) {
+            const std::size_t k = static_cast<std::size_t>(r) * size + c;
+            if (have[k]) continue;
+            const std::size_t s =
+                base + static_cast<std::size_t>(iy[static_cast<std::size_t>(c)] - chunk.key.cy * n);
+            if (known_here && !(*known_here)[s]) continue;
+            const TerrainCell& cell = cells[s];
+            g.height[k] = cell.height;
+            g.confidence[k] = cell.confidence;
+            g.observed[k] = cell.observed;
+            g.obstacles[k] = cell.obstacles;
+            have[k] = 1;
+          }
+        }
+      },
+      &pending);
+  if (source) *source = {!f.near_live && !pending, generation};
   return out;
 }
 

@@ -295,6 +295,39 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
     EXPECT_EQ(h["height"], p.live["height"]) << p.x << "," << p.y;
     EXPECT_EQ(h["confidence"], p.live["confidence"]) << p.x << "," << p.y;
   }
+  // The tile from the SQLite file, then again (the second answer is the kept one: the store
+  // alone answers it, nothing was written in between): both what the live grid held.
+  // A kept far tile (the store alone answers it) holds only until the store changes there: the
+  // vehicle comes back over the tile for one scan (one more observation: other confidences),
+  // jumps away and the checkpoint commits the place; the tile is then what the live grid held.
+  const std::string confidence =
+      "/api/v1/terrain/tiles/21/0/0.png?layer=confidence&encoding=gray16";
+  auto fetchAt = [&](std::uint64_t scans) {
+    for (int attempt = 0; attempt < 200; ++attempt) {  // until the view has scan `scans`
+      auto r = again.http().Get(confidence.c_str());
+      if (!r || r->status != 200) break;
+      if (r->get_header_value("X-Terrain-Scans") == std::to_string(scans))
+        return cv::imdecode(std::vector<std::uint8_t>(r->body.begin(), r->body.end()),
+                            cv::IMREAD_UNCHANGED);
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    return cv::Mat();
+  };
+  auto differing = [](const cv::Mat& a, const cv::Mat& b) {
+    if (a.empty() || b.empty() || a.size() != b.size() || a.type() != b.type()) return -1;
+    return cv::countNonZero(a != b);
+  };
+  const cv::Mat kept = fetchAt(0), kept_again = fetchAt(0);
+  ASSERT_EQ(kept.type(), CV_16UC1);
+  EXPECT_EQ(differing(kept, kept_again), 0);
+  ASSERT_FALSE(again.drive(scene, 21.f, 0.f).empty());
+  const cv::Mat live = fetchAt(1);  // the tile lies wholly in the window around x = 21
+  ASSERT_GT(differing(kept, live), 0) << "the scan changed nothing in the tile: no test";
+  ASSERT_FALSE(again.drive(scene, 160.f, 0.f).empty());
+  ASSERT_EQ(again.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+  const cv::Mat stored_again = fetchAt(2), and_again = fetchAt(2);
+  EXPECT_EQ(differing(stored_again, live), 0) << "the far tile after the revisit";
+  EXPECT_EQ(differing(and_again, live), 0) << "the far tile asked again";
 }
 
 // ---- kill -9: the map of the last checkpoint survives ------------------------------------------

@@ -112,6 +112,16 @@ struct MapBounds {
   double west = 0, south = 0, east = 0, north = 0;
 };
 
+// Where a sampled view came from. `store_only`: no pixel from the live window and no vehicle's
+// rows pending (not committed) for its chunks, so the view is a function of the committed store
+// alone, the same for as long as the keeper's read generation stays `generation` (every commit,
+// refresh from other servers, clear or reset changes it). A reader may keep what it made of such
+// a view (an encoded tile) and reuse it while storeOnlyGeneration() answers the same generation.
+struct SampledSource {
+  bool store_only = false;
+  std::uint64_t generation = 0;
+};
+
 class MapKeeper final : public MapLink {
  public:
   // Adopts the store's layout (fixing the mapper's lattice) or, on an empty store, the mapper's
@@ -164,7 +174,13 @@ class MapKeeper final : public MapLink {
                        std::size_t max_cells);
   // A square window of size × size cells of `pixel` metres whose cells are sampled from the map
   // at their centres (for tiles: pass the tile's pixel grid). Null before any lattice exists.
-  std::shared_ptr<const TerrainView> sampledView(double west, double north, double pixel, int size);
+  // `source` (optional): whether the view is the committed store's alone (see SampledSource).
+  std::shared_ptr<const TerrainView> sampledView(double west, double north, double pixel, int size,
+                                                 SampledSource* source = nullptr);
+  // The read generation when a sampledView of this square would now be store-only; nullopt when
+  // it would take live pixels or pending rows (or no lattice exists). No store read.
+  std::optional<std::uint64_t> storeOnlyGeneration(double west, double north, double pixel,
+                                                   int size);
   std::optional<MapBounds> bounds();
   // The obstacle map of a box (whole map: infinite box) as one OctoMap file; `origin` is the
   // map position of the file's (0, 0, 0) (non-zero only for maps wider than ±6553.6 m).
@@ -214,9 +230,17 @@ class MapKeeper final : public MapLink {
   // The map's chunks of `keys` (order kept): every stored row and every vehicle's rows not
   // committed yet, fused. `use` gets each chunk some row holds; `known` is null when every cell
   // comes from some row, else (only rows not committed yet) 1 where a vehicle's cache knows it.
+  // `pending` (optional): set to whether some vehicle's rows not committed yet took part.
   void mapChunks(
       std::vector<ChunkKey>& keys,
-      const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use);
+      const std::function<void(const TerrainChunk&, const std::vector<std::uint8_t>*)>& use,
+      bool* pending = nullptr);
+  // The lattice cells under a sampled square's pixel centres and the chunks they lie in.
+  struct SampledFootprint;
+  SampledFootprint footprint(const TerrainView& live, const TerrainLattice& l, double west,
+                             double north, double pixel, int size) const;
+  // Whether some vehicle's cache holds a row not committed yet of one of `keys`.
+  bool anyPending(const std::vector<ChunkKey>& keys);
 
   MapStore& store_;
   TerrainMapper& mapper_;

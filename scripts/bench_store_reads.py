@@ -13,13 +13,20 @@ known) is written into an SQLite store, and real terragrid-servers (127.0.0.1, -
    are byte-identical and their height answers (every field but the scan count) equal.
 
 With --map FILE the servers open copies of that store instead (e.g. the map.sqlite a
-bench_long_drive.sh run left in its --out folder) and the places asked for are random cells of
-its stored chunks at least --min-distance m from the origin, where the vehicle drives (reads
-only: --restarts 0).
+bench_long_drive.sh run left in its --out folder, or that folder's data_on/) and the places
+asked for are random cells of its stored chunks at least --min-distance m from the origin, where
+the vehicle drives (reads only: --restarts 0).
+
+With --repeats N every place's tile is asked N times in a row (bench_long_drive.sh's probes ask
+each place 20 times while the vehicle drives on): the first asks, the later ones and all of them
+pooled get percentiles of their own. The far tile on the 21 km drive's map in ~3 minutes, two
+servers alternated:
+  scripts/bench_store_reads.py build --baseline OTHER --map /tmp/drive21b/data_on --restarts 0 \
+      --scans 2400 --repeats 20
 
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--vehicles 1] [--out DIR]
-       [--map FILE [--min-distance 1000]]
+       [--map FILE|DIR [--min-distance 1000]] [--repeats 1]
 Everything runs niced; every loop is bounded in count and time. Exit 0 when the run completed.
 """
 import argparse
@@ -144,7 +151,13 @@ def main():
     ap.add_argument("--map", help="an existing SQLite map store to read instead of a synthetic one")
     ap.add_argument("--min-distance", type=float, default=1000.0,
                     help="with --map: the places' least distance from the origin (m)")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="asks of each place's tile in a row (the long drive's probes: 20)")
     a = ap.parse_args()
+    if a.repeats < 1:
+        raise SystemExit("bench_store_reads: --repeats must be at least 1")
+    if a.map and os.path.isdir(a.map):
+        a.map = os.path.join(a.map, "map.sqlite")
     if a.map and a.restarts:
         raise SystemExit("bench_store_reads: --map measures reads only (--restarts 0): a driven "
                          "map's chunks also hold cells no scan saw, so no place is sure to show data")
@@ -229,8 +242,9 @@ def main():
             stdout=subprocess.DEVNULL, stderr=open(os.path.join(work, "sim.err"), "wb"))
         rng = random.Random(12)
         span = 256 * res
-        lat = {(s.name, k): [] for s in servers for k in ("tile", "height")}
-        tiles_differ = heights_differ = answered = asked = 0
+        kinds = ("tile", "tile again", "height") if a.repeats > 1 else ("tile", "height")
+        lat = {(s.name, k): [] for s in servers for k in kinds}
+        tiles_differ = heights_differ = answered = asked = tile_asks = 0
         lo, hi = X0 + a.behind * 1000.0 + 700.0, X0 + a.km * 1000.0 - 10.0
         deadline = time.monotonic() + 3600
         i = 0
@@ -243,12 +257,19 @@ def main():
             tx, ty = tile_of(x, y, span)
             order = servers if i % 2 == 0 else servers[::-1]
             i += 1
-            tiles, heights = {}, {}
+            heights = {}
+            for rep in range(a.repeats):
+                tiles = {}
+                for s in order:
+                    t0 = time.perf_counter()
+                    code, body = s.get("/api/v1/terrain/tiles/20/%d/%d.png" % (tx, ty))
+                    lat[(s.name, "tile" if rep == 0 else "tile again")].append(
+                        1000 * (time.perf_counter() - t0))
+                    tiles[s.name] = (code, body)
+                tile_asks += 1
+                if len(set(tiles.values())) > 1:
+                    tiles_differ += 1
             for s in order:
-                t0 = time.perf_counter()
-                code, body = s.get("/api/v1/terrain/tiles/20/%d/%d.png" % (tx, ty))
-                lat[(s.name, "tile")].append(1000 * (time.perf_counter() - t0))
-                tiles[s.name] = (code, body)
                 t0 = time.perf_counter()
                 code, body = s.get("/api/v1/terrain/height?x=%.3f&y=%.3f" % (x, y))
                 lat[(s.name, "height")].append(1000 * (time.perf_counter() - t0))
@@ -261,8 +282,6 @@ def main():
                 if answer is not None:
                     answer.pop("scans", None)
                 heights[s.name] = json.dumps(answer, sort_keys=True)
-            if len(set(tiles.values())) > 1:
-                tiles_differ += 1
             if len(set(heights.values())) > 1:
                 heights_differ += 1
         sim.wait(timeout=600)
@@ -274,13 +293,16 @@ def main():
               "load average at the end: %s" % (a.rate, sim_summary["achieved_rate_hz"],
                                                sim_summary["scans"], where, loads))
         for s in servers:
-            for k in ("tile", "height"):
-                print("  %-8s %-6s %s" % (s.name, k, percentiles(lat[(s.name, k)])))
+            for k in kinds:
+                print("  %-8s %-10s %s" % (s.name, k, percentiles(lat[(s.name, k)])))
+            if a.repeats > 1:
+                print("  %-8s %-10s %s" % (s.name, "tile, all", percentiles(
+                    lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
         print("  heights answered from the store: %d of %d" % (answered, asked))
         if len(servers) > 1:
             print("  tiles byte-identical across the servers: %d of %d; height answers (every field but "
                   "scans) equal: %d of %d" % (
-                i - tiles_differ, i, i - heights_differ, i))
+                tile_asks - tiles_differ, tile_asks, i - heights_differ, i))
     finally:
         for s in servers:
             try:

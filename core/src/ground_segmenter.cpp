@@ -678,6 +678,9 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 // plane fits (TerrainPatchFit::accumulate) and three rules differ: the centre's own variance is
 // its plane residual, a flat patch must not stand above the cone, and step 8 moves to the
 // centre's own low point unless the centre holds an object's side.
+// How many cells ahead the terragrid mode's patch step asks for a statistics record.
+constexpr int kOverhangAhead = 8;
+
 void GroundSegmenter::detectGroundPatches() {
   Impl& m = *impl_;
   const int n = grid_.cells();
@@ -769,6 +772,14 @@ void GroundSegmenter::detectGroundPatches() {
         const float weighted_min = sum_min[c];
         const float ground_level = weighted_min / block_points;
         if (terrain) {
+          // The overhang test below reads the statistics record of a cell whose variance exceeds
+          // object_variance: scattered 48-byte records, each a cache miss (a tenth of the patch
+          // step's samples under perf). Asked for 8 cells ahead; the test is as before.
+          if (c + kOverhangAhead < keep_hi && m.variance[i + kOverhangAhead] > object_variance) {
+            const PlaneCellStats* ahead = m.plane_stats.data() + i + kOverhangAhead;
+            __builtin_prefetch(ahead);
+            __builtin_prefetch(reinterpret_cast<const char*>(ahead + 1) - 1);
+          }
           const float patch_var = m.count[i] >= point_threshold ? m.patch_var[i] / m.count[i]
                                                                 : weighted_var / block_points;
           // Step 8's target: the centre's own low point (the block's lowest is the downhill

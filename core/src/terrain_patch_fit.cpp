@@ -89,7 +89,10 @@ void TerrainPatchFit::seedGrid(SlidingGrid& grid, int height_layer, int confiden
     dy[c] = y - vehicle.y();
     rise_y[c] = up.y() * (y - b.y());
   }
-  const int* col_index = grid.colIndices();
+  // A row's cells are two contiguous runs in the ring buffer (logical c at c + col0 up to the
+  // wrap, then at c − split), so the heights' divisions and the floor's fill run on vector lanes.
+  const std::size_t col0 = static_cast<std::size_t>(grid.colIndices()[0]);
+  const std::size_t split = n - col0;
   for (int r = 0; r < n_; ++r) {
     const double x = grid.cellCentre(r, 0).x();
     const double dx = x - vehicle.x();
@@ -97,13 +100,19 @@ void TerrainPatchFit::seedGrid(SlidingGrid& grid, int height_layer, int confiden
     const double rise_x = up.x() * (x - b.x());
     float* const height_row = height + grid.rowOffsets()[r];
     float* const confidence_row = confidence + grid.rowOffsets()[r];
-    for (std::size_t c = 0; c < n; ++c) {
-      height_row[col_index[c]] = static_cast<float>(b.z() - (rise_x + rise_y[c]) / nz);
+    for (std::size_t c = 0; c < split; ++c) {
+      height_row[c + col0] = static_cast<float>(b.z() - (rise_x + rise_y[c]) / nz);
     }
+    for (std::size_t c = split; c < n; ++c) {
+      height_row[c - split] = static_cast<float>(b.z() - (rise_x + rise_y[c]) / nz);
+    }
+    std::fill(confidence_row, confidence_row + n, floor);
+    // Only rows that reach into the prior's disc (dx² + dy² ≥ dx² in floats too).
+    if (dx_sq > beyond_sq) continue;
     for (std::size_t c = 0; c < n; ++c) {
       const double d_sq = dx_sq + dy[c] * dy[c];
-      confidence_row[col_index[c]] =
-          d_sq > beyond_sq ? floor : std::max(prior(std::sqrt(d_sq)), floor);
+      if (d_sq > beyond_sq) continue;
+      confidence_row[c < split ? c + col0 : c - split] = std::max(prior(std::sqrt(d_sq)), floor);
     }
   }
 }

@@ -822,7 +822,20 @@ void GroundSegmenter::detectGroundPatches() {
                                          s.ground_patch_detection_minimum_point_count_threshold) {
             fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
           } else if (local_min < old_height) {
-            lowerGround(s, local_min, old_height, old_confidence);
+            // Where the cell's points spread (an object's side, or ground under an overhang) and
+            // it keeps its own low point (the exceptions above), that point is only a bound:
+            // the ground is at most there, it may be a bush's lowest visible point. It earns no
+            // confidence, so the cell still follows flat evidence later (confident ground
+            // resists rising: steps 5 and 6). The patch's lowest point is ground seen beside
+            // the object and earns the step as in the reference. (Measured: offroad recall
+            // OS1-64 / OS-128 0.9707 / 0.9692 -> 0.9730 / 0.9714; no confidence for every move
+            // under a spread cell: 0.9764 / 0.9762 but urban F1 -0.0014..-0.0034, platform
+            // -0.002..-0.004, KITTI b 0.9938 -> 0.9929.)
+            if (m.variance[i] > object_variance && local_min == m.patch_low[i]) {
+              old_height = local_min;
+            } else {
+              lowerGround(s, local_min, old_height, old_confidence);
+            }
           }
           continue;
         }

@@ -363,7 +363,45 @@ TEST(GroundSegmenter, GroundUnderABushTopKeepsItsOwnLowPoint) {
     }
     errors.push_back(sum / cells);
   }
-  // Measured: 0.023 m with the test, 0.053 m without (cells within 1 m of the terrace's edge).
+  // Measured: 0.021 m with the test, 0.053 m without (cells within 1 m of the terrace's edge).
   EXPECT_LT(errors[0], 0.035) << "two layers: the cell's own low point (the terrace)";
   EXPECT_GT(errors[1], errors[0] + 0.02) << "without the test: the ground in front of it";
+}
+
+// Step 8 under a cell whose points spread, to the cell's own low point (here: ground under a bush
+// top, two layers), moves the terrain to a bound, the ground is at most there: in the terragrid
+// mode it earns no confidence (the reference adds fallback_confidence_step on every move down).
+// The bush top over the terrace's edge of GroundUnderABushTopKeepsItsOwnLowPoint; the cells under
+// it are lowered once the spiral carried the terrace's height over them.
+TEST(GroundSegmenter, LoweringToABoundEarnsNoConfidence) {
+  SyntheticScene scene;
+  scene.boxes.push_back(Box{{7.f, -6.f, 0.f}, {25.f, 6.f, 0.2f}});
+  scene.boxes.push_back(Box{{6.f, -1.5f, 0.6f}, {10.f, 1.5f, 1.0f}});
+  Config config;
+  config.segmentation.terrain_known_ground_confidence = 2.0;
+  GroundSegmenter seg{config};
+  int lowered = 0;
+  for (int k = 0; k < 3; ++k) {
+    const PointCloud cloud = scene.scan(static_cast<float>(k), 0.f);
+    std::vector<std::uint8_t> labels;
+    const auto was = seg.snapshot();
+    seg.process(cloud, at(static_cast<float>(k), 0.f, scene.sensorZ(static_cast<float>(k))),
+                labels);
+    const auto now = seg.snapshot();
+    if (!was.initialized) continue;
+    for (double x = 7.43; x < 8.3; x += 0.33) {
+      for (double y = -0.67; y <= 0.7; y += 0.33) {
+        int r0, c0, r1, c1;
+        ASSERT_TRUE(was.cellOf(x, y, r0, c0));
+        ASSERT_TRUE(now.cellOf(x, y, r1, c1));
+        const std::size_t k0 = static_cast<std::size_t>(r0) * was.cells + c0;
+        const std::size_t k1 = static_cast<std::size_t>(r1) * now.cells + c1;
+        if (now.height[k1] < was.height[k0] - 0.01f) {
+          ++lowered;
+          EXPECT_LE(now.confidence[k1], was.confidence[k0]) << "scan " << k << " x " << x;
+        }
+      }
+    }
+  }
+  EXPECT_GE(lowered, 3) << "cells under the bush moved down to their own low point";
 }

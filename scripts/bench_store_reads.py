@@ -177,8 +177,10 @@ def main():
     t = time.monotonic()
     map_places = None
     if a.map:
-        map_places = stored_places(a.map, a.min_distance)
+        # The places from the copy: even a read-only SQLite open leaves -shm/-wal files beside
+        # the database it opens, and the given store stays as it was.
         shutil.copy(a.map, first)
+        map_places = stored_places(first, a.min_distance)
         print("bench_store_reads: the map %s (%.0f MiB), %d stored chunks at least %.0f m from the "
               "origin, work %s" % (a.map, os.path.getsize(a.map) / 2**20, len(map_places),
                                    a.min_distance, work))

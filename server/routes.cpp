@@ -492,7 +492,7 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
   const LiveWindows windows = ctx.service.fleetWindows();
   store::MapKeeper* keeper = windows.empty() ? ctx.service.keeper() : nullptr;
   const StoredTileKey key{static_cast<int>(z), x, y, layer, encoding, options};
-  if (keeper) {
+  if (keeper && ctx.stored_tiles->holds(key)) {
     const double pixel = ctx.renderer.pixelSize(static_cast<int>(z));
     const double span = TileRenderer::kTileSize * pixel;
     if (const auto generation = keeper->storeOnlyGeneration(static_cast<double>(x) * span,

@@ -45,6 +45,11 @@ void StoredTileCache::insert(const StoredTileKey& key, StoredTile tile) {
   }
 }
 
+bool StoredTileCache::holds(const StoredTileKey& key) const {
+  std::lock_guard lock(mutex_);
+  return entries_.count(key) != 0;
+}
+
 std::size_t StoredTileCache::size() const {
   std::lock_guard lock(mutex_);
   return entries_.size();

@@ -47,6 +47,9 @@ class StoredTileCache {
   // The tile if held at `generation` (then the most recently used); one held at another
   // generation is out of date and dropped.
   std::optional<StoredTile> find(const StoredTileKey& key, std::uint64_t generation);
+  // Whether some generation of the tile is held (no check of the map: a miss then costs the
+  // caller no look-up in the keeper's caches, whose lock the ingest and checkpoints take).
+  bool holds(const StoredTileKey& key) const;
   void insert(const StoredTileKey& key, StoredTile tile);
   std::size_t size() const;
 

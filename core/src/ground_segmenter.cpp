@@ -354,16 +354,28 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
   float* confidence = grid_.layer(confidence_layer_);
   float* observed = grid_.layer(observed_layer_);
   float* obstacles = grid_.layer(obstacle_layer_);
-  // With a store: a stored cell replaces the new cell's start values (a warm start).
-  auto takeStored = [&](int r, int c, const TerrainLattice& lattice) {
+  // With a store: a stored cell replaces the new cell's start values (a warm start). The
+  // entering cells are collected during the move and asked of the link in one call after it
+  // (moveTo visits every leaving cell before any entering one, so no cell that enters is read
+  // again in the same move: the result is the same as asking cell by cell).
+  auto noteEntering = [&](int r, int c, const TerrainLattice& lattice) {
     const Eigen::Vector2d centre = grid_.cellCentre(r, c);
-    TerrainCell stored;
-    if (!link_->storedCell(lattice.cellOfCentre(centre.x(), centre.y()), stored)) return;
-    const std::size_t o = grid_.offset(r, c);
-    height[o] = stored.height;
-    confidence[o] = stored.confidence;
-    observed[o] = stored.observed;
+    entering_cells_.push_back(lattice.cellOfCentre(centre.x(), centre.y()));
+    entering_offsets_.push_back(grid_.offset(r, c));
   };
+  auto takeStored = [&] {
+    link_->storedCells(entering_cells_, entering_stored_, entering_found_);
+    for (std::size_t i = 0; i < entering_cells_.size(); ++i) {
+      if (!entering_found_[i]) continue;
+      const std::size_t o = entering_offsets_[i];
+      const TerrainCell& stored = entering_stored_[i];
+      height[o] = stored.height;
+      confidence[o] = stored.confidence;
+      observed[o] = stored.observed;
+    }
+  };
+  entering_cells_.clear();
+  entering_offsets_.clear();
   if (!grid_.initialized()) {
     // A store shared by several servers: the first window's lattice is the map's, unless another
     // server's came first (the link answers it: this window snaps to it).
@@ -392,8 +404,12 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
     }
     if (link_) {
       link_->windowPlaced(at.x(), at.y(), 0.5 * grid_.length());
-      for (int r = 0; r < grid_.cells(); ++r)
-        for (int c = 0; c < grid_.cells(); ++c) takeStored(r, c, lattice_);
+      for (int r = 0; r < grid_.cells(); ++r) {  // row by row: the lists stay a move's size
+        entering_cells_.clear();
+        entering_offsets_.clear();
+        for (int c = 0; c < grid_.cells(); ++c) noteEntering(r, c, lattice_);
+        takeStored();
+      }
     }
     return;
   }
@@ -421,9 +437,10 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
       p.x(), p.y(),
       [&](int r, int c) {
         enter(r, c);
-        takeStored(r, c, lattice_);
+        noteEntering(r, c, lattice_);
       },
       leave);
+  if (!entering_cells_.empty()) takeStored();
 }
 
 // ALGORITHM 3.1 in one pass over the points, block by block: each point goes to the map frame

@@ -16,6 +16,10 @@ class MapKeeper::FleetLink final : public MapLink {
     return keeper_.claimLattice(proposed);  // the map's one lattice, whichever vehicle is first
   }
   bool storedCell(const CellIndex& index, TerrainCell& out) override;
+  void storedCells(const std::vector<CellIndex>& cells, std::vector<TerrainCell>& out,
+                   std::vector<std::uint8_t>& found) override {
+    keeper_.storedCellsIn(*cache, cells, out, found);  // its own row only
+  }
   void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
                  const Eigen::Vector2d& window_position) override;
   void scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) override;

@@ -181,6 +181,52 @@ bool MapKeeper::storedCellIn(ChunkCache& cache, const CellIndex& index, TerrainC
   return false;
 }
 
+void MapKeeper::storedCells(const std::vector<CellIndex>& cells, std::vector<TerrainCell>& out,
+                            std::vector<std::uint8_t>& found) {
+  storedCellsIn(cache_, cells, out, found);
+}
+
+// storedCellIn's rule for a scan's entering cells under one hold of the cache's mutex (cell by
+// cell it was a lock, a hash look-up and often a second one in the stored keys per cell, ~1100
+// cells per scan on the labelling path); the chunk looked up last is reused while the cells stay
+// in it (a column of the move runs along 32 cells of one chunk).
+void MapKeeper::storedCellsIn(ChunkCache& cache, const std::vector<CellIndex>& cells,
+                              std::vector<TerrainCell>& out, std::vector<std::uint8_t>& found) {
+  out.resize(cells.size());
+  found.assign(cells.size(), 0);
+  std::uint64_t taken = 0, misses = 0;
+  {
+    std::lock_guard lock(cache.mutex());
+    bool have_last = false;
+    ChunkKey last{};
+    CachedChunk* chunk = nullptr;
+    bool stored = false;  // the store holds a row of `last`
+    for (std::size_t j = 0; j < cells.size(); ++j) {
+      const ChunkKey k = cache.keyOf(cells[j]);
+      if (!have_last || !(k == last)) {
+        last = k;
+        have_last = true;
+        chunk = cache.find(k);
+        stored = cache.storedKeys().count(k) != 0;
+      }
+      if (chunk != nullptr) {
+        const std::size_t i = cache.slotOf(cells[j], k);
+        if (chunk->have[i]) {
+          if (!(chunk->cells[i].observed > 0.f)) continue;
+          out[j] = chunk->cells[i];
+          found[j] = 1;
+          ++taken;
+          continue;
+        }
+        if (chunk->loaded) continue;
+      }
+      if (stored) ++misses;
+    }
+  }
+  if (taken) prior_cells_.fetch_add(taken, std::memory_order_relaxed);
+  if (misses) prior_misses_.fetch_add(misses, std::memory_order_relaxed);
+}
+
 void MapKeeper::cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
                           const Eigen::Vector2d& window_position) {
   const double now = nowSeconds();

@@ -132,6 +132,12 @@ class GroundSegmenter {
   std::optional<TerrainLattice> fixed_lattice_;
   TerrainLattice lattice_;
   std::vector<DepartedCell> departed_;
+  // The cells that entered in this scan's move (lattice index, grid offset) and what the link
+  // had stored for them: asked in one call after the move (kept: no allocation per scan).
+  std::vector<CellIndex> entering_cells_;
+  std::vector<std::size_t> entering_offsets_;
+  std::vector<TerrainCell> entering_stored_;
+  std::vector<std::uint8_t> entering_found_;
 };
 
 }  // namespace terragrid

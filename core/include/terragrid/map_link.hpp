@@ -5,8 +5,8 @@
 // wait for the store (ARCHITECTURE "Data flow", step 5).
 //
 // Per scan, in this order:
-//   1. while the grid moves: storedCell() for every cell that enters the window (a cell the link
-//      has at hand takes its stored height and confidence instead of the base plane);
+//   1. once the grid has moved: storedCells() with every cell that entered the window (a cell the
+//      link has at hand takes its stored height and confidence instead of the base plane);
 //   2. after the labels: cellsLeft() with every cell that left the window in this scan's move,
 //      with the values it had when it left;
 //   3. after the reader copies are published: scanPublished() with the vehicle position.
@@ -42,6 +42,15 @@ class MapLink {
   }
   // The stored cell at `index`, if the link has it at hand (never waits).
   virtual bool storedCell(const CellIndex& index, TerrainCell& out) = 0;
+  // The same for many cells at once (a scan's entering cells: ~1100 at 1 m per scan): found[i]
+  // is 1 where out[i] is the stored cell of cells[i]; both resized to cells.size(). A link
+  // behind a lock takes it once for all of them (the grid move is on the labelling path).
+  virtual void storedCells(const std::vector<CellIndex>& cells, std::vector<TerrainCell>& out,
+                           std::vector<std::uint8_t>& found) {
+    out.resize(cells.size());
+    found.resize(cells.size());
+    for (std::size_t i = 0; i < cells.size(); ++i) found[i] = storedCell(cells[i], out[i]) ? 1 : 0;
+  }
   // The cells that left the window in this scan's move (the link may take them by swap); the
   // window is now centred at `window_position` (the grid position, see SlidingGrid).
   virtual void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,

@@ -134,6 +134,8 @@ class MapKeeper final : public MapLink {
   void windowPlaced(double x, double y, double half_size_m) override;
   std::optional<TerrainLattice> claimLattice(const TerrainLattice& proposed) override;
   bool storedCell(const CellIndex& index, TerrainCell& out) override;
+  void storedCells(const std::vector<CellIndex>& cells, std::vector<TerrainCell>& out,
+                   std::vector<std::uint8_t>& found) override;
   void cellsLeft(std::vector<DepartedCell>& cells, std::uint64_t scan,
                  const Eigen::Vector2d& window_position) override;
   void scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle) override;
@@ -203,6 +205,8 @@ class MapKeeper final : public MapLink {
                   const ChunkKey& hi);
   // A vehicle's stored cell (its own row only) for a cell entering its window.
   bool storedCellIn(ChunkCache& cache, const CellIndex& index, TerrainCell& out);
+  void storedCellsIn(ChunkCache& cache, const std::vector<CellIndex>& cells,
+                     std::vector<TerrainCell>& out, std::vector<std::uint8_t>& found);
   // Every vehicle's cache (this server's default vehicle's first, then the attached ones, then the
   // detached ones not yet committed) with its vehicle ID. Caller holds fleet_mutex_.
   struct VehicleRows {

@@ -155,6 +155,63 @@ class KeySet {
   std::size_t size_ = 0;
 };
 
+// The depth-14 cells of one update and what is known of them, in one table (one probe per ray
+// step instead of three: a set each of detailed, plain and freed cells). The state sits in the
+// 16 bits above a packed key's 48.
+class CellStates {
+ public:
+  enum State : std::uint64_t { kUnknown = 0, kDetailed = 1, kPlain = 2, kFreed = 3 };
+  static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
+  static constexpr std::uint64_t kKeyBits = (std::uint64_t{1} << 48) - 1;
+  CellStates() { rehash(1 << 16); }
+  void clear() {
+    std::fill(slots_.begin(), slots_.end(), kEmpty);
+    size_ = 0;
+  }
+  // The state word of `key` (its key, state kUnknown, when it was missing); valid until the next
+  // call.
+  std::uint64_t& word(std::uint64_t key) {
+    if ((size_ + 1) * 2 > slots_.size()) rehash(slots_.size() * 2);
+    std::size_t i = slot(key);
+    while (slots_[i] != kEmpty) {
+      if ((slots_[i] & kKeyBits) == key) return slots_[i];
+      i = (i + 1) & mask_;
+    }
+    slots_[i] = key;
+    ++size_;
+    return slots_[i];
+  }
+  static State stateOf(std::uint64_t word) { return static_cast<State>(word >> 48); }
+  static void set(std::uint64_t& word, State s) { word = (word & kKeyBits) | (s << 48); }
+  // The cells in state `s`, Z-ordered, into `out`.
+  void sortedInto(std::vector<MortonKey>& out, State s) const {
+    out.clear();
+    for (std::uint64_t w : slots_)
+      if (w != kEmpty && stateOf(w) == s) out.push_back({mortonOf(w & kKeyBits), w & kKeyBits});
+    sortByMorton(out, scratch_);
+  }
+
+ private:
+  std::size_t slot(std::uint64_t key) const {
+    return static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> shift_) & mask_;
+  }
+  void rehash(std::size_t capacity) {
+    std::vector<std::uint64_t> old;
+    old.swap(slots_);
+    slots_.assign(capacity, kEmpty);
+    mask_ = capacity - 1;
+    shift_ = 64 - static_cast<int>(std::log2(static_cast<double>(capacity)));
+    size_ = 0;
+    for (std::uint64_t w : old)
+      if (w != kEmpty) word(w & kKeyBits) = w;
+  }
+  std::vector<std::uint64_t> slots_;
+  mutable std::vector<MortonKey> scratch_;
+  std::size_t mask_ = 0;
+  int shift_ = 48;
+  std::size_t size_ = 0;
+};
+
 // Where a node's box lies against a region.
 enum class Overlap { kOutside, kPartial, kInside };
 
@@ -673,9 +730,9 @@ struct ObstacleOctree::Impl {
   KeySet free_keys;
   KeySet hit_keys;
   KeySet ray_ends;
-  KeySet coarse_free;  // depth-14 cells cleared as a whole
-  KeySet detailed;     // depth-14 cells walked at full resolution
-  KeySet plain;        // depth-14 cells known to have no detail
+  // Depth-14 cells: walked at full resolution (detailed), known to have no detail (plain), or
+  // cleared as a whole by a ray (freed).
+  CellStates cells;
   std::vector<MortonKey> free_sorted, hit_sorted, coarse_sorted;  // of one update, Z-ordered
   std::vector<std::uint64_t> touched;  // Z-order codes whose ancestors are refreshed
   struct Ray {
@@ -764,7 +821,7 @@ struct ObstacleOctree::Impl {
       const std::uint64_t packed = packKey(key);
       if (obstacle && !too_far) {
         hit_keys.insert(packed);
-        detailed.insert(coarseOf(packed));
+        CellStates::set(cells.word(coarseOf(packed)), CellStates::kDetailed);
       }
       if (rays_on && ray_ends.insert(coarseOf(packed))) rays.push_back({origin, end, packed});
     }
@@ -786,16 +843,14 @@ struct ObstacleOctree::Impl {
 
   // Whether a coarse cell holds finer detail (hits now or fine nodes in the tree). Caller holds
   // the tree lock (shared is enough).
-  bool isDetailed(std::uint64_t coarse) {
-    if (detailed.contains(coarse)) return true;
-    if (plain.contains(coarse)) return false;
+  // `word` is the cell's state word (cells.word(coarse)); a cell not yet known is looked up.
+  bool isDetailed(std::uint64_t coarse, std::uint64_t& word) {
+    const CellStates::State state = CellStates::stateOf(word);
+    if (state != CellStates::kUnknown) return state == CellStates::kDetailed;
     const octomap::OcTreeNode* node = tree.search(fineKeyOfCoarse(coarse), kCoarseDepth);
-    if (node != nullptr && tree.nodeHasChildren(node)) {
-      detailed.insert(coarse);
-      return true;
-    }
-    plain.insert(coarse);
-    return false;
+    const bool detail = node != nullptr && tree.nodeHasChildren(node);
+    CellStates::set(word, detail ? CellStates::kDetailed : CellStates::kPlain);
+    return detail;
   }
 
   // Pass 2: free space. Each ray is walked at the coarse level (0.8 m); a coarse cell with no
@@ -823,15 +878,16 @@ struct ObstacleOctree::Impl {
       };
       for (const octomap::OcTreeKey& k : key_ray) {
         const std::uint64_t c = fine14(k);
-        if (isDetailed(c)) {
-          if (walk_detail) fineSegment(ray, c, coarse_size);
+        std::uint64_t& word = cells.word(c);
+        if (isDetailed(c, word)) {
+          if (walk_detail) fineSegment(ray, c, coarse_size);  // touches free_keys only
         } else {
-          coarse_free.insert(c);
+          CellStates::set(word, CellStates::kFreed);
         }
       }
       // The end's own coarse cell (not in the ray keys): only its detail is walked.
       const std::uint64_t end_cell = coarseOf(ray.end_key);
-      if (isDetailed(end_cell)) fineSegment(ray, end_cell, coarse_size);
+      if (isDetailed(end_cell, cells.word(end_cell))) fineSegment(ray, end_cell, coarse_size);
     }
   }
 
@@ -890,9 +946,7 @@ struct ObstacleOctree::Impl {
     free_keys.clear();
     hit_keys.clear();
     ray_ends.clear();
-    coarse_free.clear();
-    detailed.clear();
-    plain.clear();
+    cells.clear();
     rays.clear();
     unstored_points = 0;
     followVehicles(scans);
@@ -917,7 +971,7 @@ struct ObstacleOctree::Impl {
       return !hit_keys.contains(k);  // hit wins (computeUpdate's rule)
     });
     hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
-    coarse_free.sortedInto(coarse_sorted, [](std::uint64_t) { return true; });
+    cells.sortedInto(coarse_sorted, CellStates::kFreed);
     mergeTouched();
     std::size_t trimmed = 0;
     bool live = true;

@@ -45,16 +45,18 @@ template <class V>
 // were loaded again for every cell (a store through a float pointer may alias the input's floats).
 template <class V>
 struct SweepConstants {
-  V max, zero, one, rise, accept, gap_rise, gap_cells, trend_noise;
+  V max, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, wall_variance;
   [[gnu::always_inline]] explicit SweepConstants(const ConeSweepInput& in)
       : max(splat<V>(kMax)),
         zero(splat<V>(0.f)),
         one(splat<V>(1.f)),
+        minus_one(splat<V>(-1.f)),
         rise(splat<V>(in.rise)),
         accept(splat<V>(in.accept)),
         gap_rise(splat<V>(in.gap_rise)),
         gap_cells(splat<V>(in.gap_cells)),
-        trend_noise(splat<V>(in.trend_noise)) {}
+        trend_noise(splat<V>(in.trend_noise)),
+        wall_variance(splat<V>(in.wall_variance)) {}
 };
 
 // A cell's reach r, trend t (rise per cell of the ground last seen before the gap) and gap k
@@ -86,13 +88,21 @@ template <class V>
 // point or a rise at the slope limit, the trend measured from the anchor (less trend_noise,
 // within 0 ... rise); under a higher surface level. Nothing from an unreached neighbour. A cell
 // already as low keeps its state; if it is ground (gap 0, reached), its trend is the steeper of
-// its sides'. Every lane does the scalar rule's float operations in the same order.
+// its sides'. A ground cell whose variance w is above wall_variance (an object's side: points
+// spread evenly, not two layers) has trend -1 instead, and keeps it: no trend, a gap after it
+// rises at most gap_rise, also past gap_cells. (A dock top's scan lines are one long gap entered
+// over its wall, and the long-gap rule lifted the reach onto the top; a slope's long gaps start
+// on compact cells, and a bush's or a crown's cells are two layers. Measured: platform F1
+// +0.0021..+0.0063, offroad recall -0.0004 / -0.0012 on OS-128 / OS1-64; the test on the variance
+// alone, without the two-layer exception, took offroad OS-128 recall to 0.9696.) Every lane does
+// the scalar rule's float operations in the same order.
 template <class V>
-[[gnu::always_inline]] inline ReachState<V> reachFrom(const ReachState<V>& p, V l,
+[[gnu::always_inline]] inline ReachState<V> reachFrom(const ReachState<V>& p, V l, V w,
                                                       const ReachState<V>& c,
                                                       const SweepConstants<V>& q) {
   auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) {
-    return k > q.gap_cells ? k * q.rise : minOf(k * q.rise, k * t + q.gap_rise);
+    return t < q.zero ? minOf(k * q.rise, q.gap_rise)
+                      : (k > q.gap_cells ? k * q.rise : minOf(k * q.rise, k * t + q.gap_rise));
   };
   auto trend_of = [&](V r, V a, V k) __attribute__((always_inline)) {
     return minOf(maxOf((r - a) / (k + q.one) - q.trend_noise, q.zero), q.rise);
@@ -104,32 +114,35 @@ template <class V>
   const auto unseen = l == q.max;
   const auto ground = l <= p.r + q.accept;
   const V cr = unseen ? r_unseen : (ground ? r_ground : p.r);
-  const V ct = unseen ? p.t : (ground ? trend_of(r_ground, anchor, p.k) : p.t);
+  const auto wall = (unseen == 0) & (w > q.wall_variance);
+  const V ct =
+      unseen ? p.t : (ground ? (wall ? q.minus_one : trend_of(r_ground, anchor, p.k)) : p.t);
   const V ck = unseen ? k_unseen : (ground ? q.zero : p.k);
   const auto valid = p.r != q.max;
   const auto better = valid & (cr < c.r);
   const auto stand = valid & (better == 0) & (c.k == q.zero) & (c.r != q.max);
-  return {better ? cr : c.r, better ? ct : (stand ? maxOf(c.t, trend_of(c.r, anchor, p.k)) : c.t),
+  return {better ? cr : c.r,
+          better ? ct : ((stand & (wall == 0)) ? maxOf(c.t, trend_of(c.r, anchor, p.k)) : c.t),
           better ? ck : c.k};
 }
 
 // The reach from neighbour `from` into cell `at`, in memory.
 template <class V>
 [[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
-                                          std::ptrdiff_t at, std::ptrdiff_t from,
+                                          const float* var, std::ptrdiff_t at, std::ptrdiff_t from,
                                           const SweepConstants<V>& q) {
   storeReach(reach, trend, gap, at,
-             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at),
+             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at), load<V>(var + at),
                        loadReach<V>(reach, trend, gap, at), q));
 }
 
 // Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
 template <class V>
 [[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, float* trend, float* gap,
-                                             const float* low, std::ptrdiff_t at,
+                                             const float* low, const float* var, std::ptrdiff_t at,
                                              std::ptrdiff_t from, const SweepConstants<V>& q) {
   store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + q.rise));
-  walkTo<V>(reach, trend, gap, low, at, from, q);
+  walkTo<V>(reach, trend, gap, low, var, at, from, q);
 }
 
 // The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
@@ -207,6 +220,7 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     float* const t_trend = cone + r0 * n;
     float* const t_gap = reach + r0 * n;
     float* const t_reach = scratch;
+    float* const t_var = scratch + kConeBlockRows * static_cast<std::size_t>(n);
     for (std::size_t k = 0; k < rows; ++k) {
       // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
       // from the rows below.
@@ -255,9 +269,11 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     toBlock(in.low + r0 * n, t_low);
     toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
+    toBlock(in.variance + r0 * n, t_var);
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
         t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
+        t_var[c * kRows + k] = 0.f;
       }
     }
     // Along the block both ways, the groups side by side: each group's step depends on its last
@@ -274,13 +290,14 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
         storeReach(t_reach, t_trend, t_gap, at,
                    reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
+                             load<V>(t_var + at),
                              ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
       }
     }
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
       for (std::ptrdiff_t g = 0; g < groups; ++g) {
         const std::ptrdiff_t at = c * kRows + g * kLaneRows;
-        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, at, at + kRows, q);
+        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_var, at, at + kRows, q);
       }
     }
     fromBlock(t_trend, trend + r0 * n);
@@ -298,6 +315,7 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
+  const float* const var = in.variance;
   const SweepConstants<Lanes> q(in);
   const SweepConstants<float> q1(in);
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
@@ -312,10 +330,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     const std::ptrdiff_t row = r * n;
     alongRow(
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<Lanes>(cone, reach, trend, gap, low, row + c, row - n + c, q);
+          sweepCell<Lanes>(cone, reach, trend, gap, low, var, row + c, row - n + c, q);
         },
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<float>(cone, reach, trend, gap, low, row + c, row - n + c, q1);
+          sweepCell<float>(cone, reach, trend, gap, low, var, row + c, row - n + c, q1);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
@@ -336,7 +354,7 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + k.rise);
       const ReachState<V> s = reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
-                                        loadReach<V>(reach, trend, gap, at), k);
+                                        load<V>(var + at), loadReach<V>(reach, trend, gap, at), k);
       storeReach(reach, trend, gap, at, s);
       store(pure + c, own);
       store(cone + at, minOf(own, s.r));

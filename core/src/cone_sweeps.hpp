@@ -28,6 +28,11 @@ struct ConeSweepInput {
   float gap_rise = 0.f;
   float gap_cells = 0.f;
   float trend_noise = 0.f;
+  // A cell walked into as ground whose variance here is above wall_variance (an object's side;
+  // the step 8 spread test's terrain_object_spread_m²) starts no trend: a gap after it rises at
+  // most gap_rise, however long (a dock top is entered over a wall, a slope is not).
+  const float* variance = nullptr;  // per cell (logical row-major); read only where low is finite
+  float wall_variance = 0.f;
 };
 
 // Rows on the lanes of one vector, and groups of them in a transposed block: a row sweep's step
@@ -36,9 +41,12 @@ struct ConeSweepInput {
 inline constexpr std::size_t kConeLaneRows = 8;
 inline constexpr std::size_t kConeBlockGroups = 4;
 inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
-// Floats of scratch a call of coneRowSweeps needs: one transposed block (the other four live in
-// the rows of cone, reach, trend and gap that the block is about to write).
-inline std::size_t coneRowScratch(int n) { return kConeBlockRows * static_cast<std::size_t>(n); }
+// Floats of scratch a call of coneRowSweeps needs: two transposed blocks, the reach's and the
+// variances' (the other four live in the rows of cone, reach, trend and gap that the block is
+// about to write).
+inline std::size_t coneRowScratch(int n) {
+  return 2 * kConeBlockRows * static_cast<std::size_t>(n);
+}
 // Floats each of cone, reach, trend and gap holds: N rows rounded up to the eight lanes (the last
 // rows' block, with lanes without a row, runs into the rounding).
 inline std::size_t coneArrayFloats(int n) {

@@ -116,6 +116,7 @@ struct GroundSegmenter::Impl {
     }
     count.assign(total, 0.f);
     variance.assign(total, 0.f);
+    wall_variance.assign(c.segmentation.mode == "terragrid" ? total : 0, 0.f);
     row_sums.assign(static_cast<std::size_t>(tasks),
                     std::vector<float>(2 * kRowSumRows * static_cast<std::size_t>(cells), 0.f));
     blocker.assign(total, 0);
@@ -156,6 +157,9 @@ struct GroundSegmenter::Impl {
     return plane_stats.empty() ? stats[k] : plane_stats[k].stats;
   }
   std::vector<float> count, variance;  // of the touched cells, for patches and classification
+  // The terragrid mode's reach: a touched cell's variance where its points spread evenly (not in
+  // two layers), else 0 (TerrainPatchFit::buildCone's wall test).
+  std::vector<float> wall_variance;
   // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
   // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
   std::vector<std::vector<float>> row_sums;
@@ -323,7 +327,8 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
       m.patch_min.data(),
       m.patch_low.data(),
       &m.touched_parts,
-      &m.touched_count};
+      &m.touched_count,
+      m.wall_variance.data()};
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
@@ -599,6 +604,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   // The terragrid mode's plane moments come with the statistics, its plane fits go into the
   // patch planes.
   TerrainPatchFit* const terrain = terrain_.get();
+  const float overhang_layers = terrain ? terrain->overhangLayers() : 0.f;
   PlaneCellStats* const plane_stats = terrain_ ? m.plane_stats.data() : nullptr;
   CellStats* const cell_stats = terrain_ ? nullptr : m.stats.data();
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
@@ -679,6 +685,9 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.count[k] = st.count;
       m.variance[k] = variance;
       if (terrain) {
+        const float below = st.mean - (st.min_z - oz);
+        const float above = (plane_stats[k].max_z - oz) - st.mean;
+        m.wall_variance[k] = below * above < overhang_layers * variance ? 0.f : variance;
         terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz,
                          m.patch_var[k], m.patch_min[k], m.patch_low[k]);
         continue;

@@ -76,6 +76,8 @@ struct PatchTables {
   // This scan's cells with points, per band of rows (disjoint), and how many in each.
   const std::vector<std::vector<int>>* touched = nullptr;
   const std::vector<std::size_t>* touched_count = nullptr;
+  const float* wall_variance =
+      nullptr;  // per touched cell: its variance unless in two layers, else 0
 };
 
 class TerrainPatchFit {

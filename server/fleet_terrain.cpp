@@ -1,67 +1,33 @@
 #include "fleet_terrain.hpp"
 
 #include <algorithm>
-#include <cmath>
+
+#include "terragrid/store/writer_fusion.hpp"
 
 namespace terragrid::server {
-namespace {
 
-// The cell at (x, y) over every window that holds it, by the store's rule for vehicles' rows
-// (store/writer_fusion.hpp), so a place answers the same while windows cover it and after they
-// left it: over the windows that observed the cell the confidence-weighted height, confidence and
-// `observed` the maximum, the obstacle count of the most confident; none observed it: the most
-// confident window's cell. The sums run in window order (the default vehicle, then by ID), so
-// every request gets the same bits. The index of the most confident window, or -1 (none holds
-// it); `out` the fused cell.
-int fusedCell(const LiveWindows& windows, double x, double y, TerrainCell& out) {
-  int best = -1, best_observed = -1;
-  TerrainCell top{}, top_observed{};
-  double weighted = 0.0, weight = 0.0;
-  float confidence = 0.f, observed = 0.f;
-  int observers = 0;
-  for (std::size_t w = 0; w < windows.size(); ++w) {
-    const GridSnapshot& g = windows[w]->grid;
+// Over every window that holds (x, y), by the store's rule for vehicles' rows (CellFusion,
+// store/writer_fusion.hpp), so a place answers the same while windows cover it and after they
+// left it (the obstacle count too: the most confident observer's on both paths). The cells are
+// added in window order (the default vehicle, then by ID), so every request gets the same bits.
+bool fleetCell(const LiveWindows& windows, double x, double y, TerrainCell& out) {
+  store::CellFusion fusion;
+  for (const auto& window : windows) {
+    const GridSnapshot& g = window->grid;
     int r = 0, c = 0;
     if (!g.initialized || !g.cellOf(x, y, r, c)) continue;
     const std::size_t k = static_cast<std::size_t>(r) * g.cells + c;
-    const TerrainCell cell{g.height[k], g.confidence[k], g.observed.empty() ? 1.f : g.observed[k],
-                           g.obstacles.empty() ? 0.f : g.obstacles[k]};
-    if (best < 0 || cell.confidence > top.confidence) {
-      best = static_cast<int>(w);
-      top = cell;
-    }
-    if (!(cell.observed > 0.f) || !std::isfinite(cell.height)) continue;
-    ++observers;
-    weighted += static_cast<double>(cell.confidence) * cell.height;
-    weight += cell.confidence;
-    confidence = std::max(confidence, cell.confidence);
-    observed = std::max(observed, cell.observed);
-    if (best_observed < 0 || cell.confidence > top_observed.confidence) {
-      best_observed = static_cast<int>(w);
-      top_observed = cell;
-    }
+    fusion.add({g.height[k], g.confidence[k], g.observed.empty() ? 1.f : g.observed[k],
+                g.obstacles.empty() ? 0.f : g.obstacles[k]});
   }
-  if (best < 0) return -1;
-  if (observers == 0) {
-    out = top;
-  } else if (observers == 1 || !(weight > 0.0)) {
-    out = top_observed;
-  } else {
-    out = {static_cast<float>(weighted / weight), confidence, observed, top_observed.obstacles};
-  }
-  return best;
-}
-
-}  // namespace
-
-bool fleetCell(const LiveWindows& windows, double x, double y, TerrainCell& out) {
-  return fusedCell(windows, x, y, out) >= 0;
+  if (!fusion.any()) return false;
+  out = fusion.result();
+  return true;
 }
 
 TerrainSample fleetSample(const LiveWindows& windows, double x, double y, double min_confidence) {
   TerrainCell cell;
-  const int w = fusedCell(windows, x, y, cell);
-  if (w < 0) return {};
+  if (!fleetCell(windows, x, y, cell)) return {};
   if (windows.size() == 1) return TileRenderer::sample(*windows.front(), x, y, min_confidence);
   TerrainSample s;
   s.inside = true;
@@ -101,7 +67,7 @@ std::shared_ptr<const TerrainView> fleetTileView(const LiveWindows& windows,
     for (int c = 0; c < size; ++c) {
       const Eigen::Vector2d p = g.cellCentre(r, c);
       TerrainCell cell;
-      if (fusedCell(windows, p.x(), p.y(), cell) < 0) continue;
+      if (!fleetCell(windows, p.x(), p.y(), cell)) continue;
       const std::size_t k = static_cast<std::size_t>(r) * size + c;
       g.height[k] = cell.height;
       g.confidence[k] = cell.confidence;

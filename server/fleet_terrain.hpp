@@ -1,9 +1,10 @@
 #pragma once
 // FleetTerrain: the terrain where several vehicles' live windows are (MapService::liveWindows()),
 // for tiles, heights, the DEM and tiles.json. The rule where windows overlap is the store's for
-// vehicles' rows (writer_fusion.hpp): over the windows that observed the cell, the
-// confidence-weighted height and the largest confidence, so a place answers the same while
-// windows cover it and after it left them. Every live window comes before the store. No HTTP.
+// vehicles' rows, the one accumulator store::CellFusion (writer_fusion.hpp): over the windows
+// that observed the cell, the confidence-weighted height, the largest confidence and the most
+// confident observer's obstacle count, so a place answers the same while windows cover it and
+// after it left them. Every live window comes before the store. No HTTP.
 #include <array>
 #include <memory>
 #include <optional>

@@ -17,36 +17,9 @@ TerrainChunk fuseWriterChunks(std::vector<WriterChunk> rows) {
   for (const WriterChunk& row : rows) out.updated_s = std::max(out.updated_s, row.chunk.updated_s);
   const std::size_t n = out.cells.size();
   for (std::size_t i = 0; i < n; ++i) {
-    double weighted = 0.0, weight = 0.0;
-    float confidence = 0.f, observed = 0.f;
-    int observers = 0;
-    std::size_t best = 0;  // the most confident row, for cells nobody observed
-    std::size_t latest = rows.size();
-    for (std::size_t r = 0; r < rows.size(); ++r) {
-      const TerrainCell& c = rows[r].chunk.cells[i];
-      if (c.confidence > rows[best].chunk.cells[i].confidence) best = r;
-      if (!(c.observed > 0.f) || !std::isfinite(c.height)) continue;
-      ++observers;
-      weighted += static_cast<double>(c.confidence) * c.height;
-      weight += c.confidence;
-      confidence = std::max(confidence, c.confidence);
-      observed = std::max(observed, c.observed);
-      if (latest == rows.size() || rows[r].chunk.updated_s > rows[latest].chunk.updated_s)
-        latest = r;
-    }
-    TerrainCell& cell = out.cells[i];
-    if (observers == 0) {
-      cell = rows[best].chunk.cells[i];
-      continue;
-    }
-    if (observers == 1 || !(weight > 0.0)) {
-      cell = rows[latest].chunk.cells[i];
-      continue;
-    }
-    cell.height = static_cast<float>(weighted / weight);
-    cell.confidence = confidence;
-    cell.observed = observed;
-    cell.obstacles = rows[latest].chunk.cells[i].obstacles;
+    CellFusion fusion;
+    for (const WriterChunk& row : rows) fusion.add(row.chunk.cells[i]);
+    out.cells[i] = fusion.result();
   }
   return out;
 }

@@ -61,6 +61,12 @@ if(TARGET terragrid-server)
   add_dependencies(terragrid_pg_server_tests terragrid-server)
   gtest_discover_tests(terragrid_pg_server_tests DISCOVERY_TIMEOUT 60
                        PROPERTIES TIMEOUT 300 ${TERRAGRID_PG_TEST_PROPERTIES})
+
+  # The one cell fusion rule on the store's read path and the live windows' (fleet_terrain).
+  add_executable(terragrid_cell_fusion_tests test_cell_fusion.cpp)
+  target_link_libraries(terragrid_cell_fusion_tests PRIVATE terragrid_server_lib GTest::gtest_main)
+  gtest_discover_tests(terragrid_cell_fusion_tests TEST_PREFIX "store." DISCOVERY_TIMEOUT 60
+                       PROPERTIES TIMEOUT 60)
 endif()
 
 if(TARGET terragrid_mapping)

@@ -20,8 +20,10 @@ CachedChunk& ChunkCache::get(const ChunkKey& k) {
 
 void ChunkCache::put(const CellIndex& c, const TerrainCell& value, double now_s) {
   const ChunkKey k = keyOf(c);
-  CachedChunk& chunk = get(k);
-  const std::size_t i = slotOf(c, k);
+  putAt(get(k), slotOf(c, k), value, now_s);
+}
+
+void ChunkCache::putAt(CachedChunk& chunk, std::size_t i, const TerrainCell& value, double now_s) {
   TerrainCell& cell = chunk.cells[i];
   if (chunk.have[i] && cell.observed > 0.f && !(value.observed > 0.f)) return;
   if (chunk.have[i] && cell == value) return;

@@ -97,9 +97,17 @@ void MapKeeper::detach(TerrainMapper& mapper, bool keep_window) {
     }
     layout = layout_;
   }
+  // Under one hold of the mutex, as before putWindow went chunk by chunk: a checkpoint between
+  // two chunks could find the retired rows all committed and forget them before the rest of the
+  // window is in (detaching is rare; a checkpoint's own copy goes chunk by chunk).
   std::lock_guard lock(cache_.mutex());
-  const double half = gone->window_half > 0.0 ? gone->window_half : 0.5 * view->grid.length();
-  putWindow(*gone->cache, *view, layout->lattice, gone->window_position, half, nowSeconds());
+  putWindow(
+      *gone->cache, *view, layout->lattice,
+      [&](Eigen::Vector2d& p, double& half) {
+        p = gone->window_position;
+        half = gone->window_half > 0.0 ? gone->window_half : 0.5 * view->grid.length();
+      },
+      nowSeconds(), true);
 }
 
 }  // namespace terragrid::store

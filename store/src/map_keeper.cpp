@@ -381,10 +381,26 @@ void MapKeeper::prefetch(ChunkCache& cache, const std::string& vehicle, const Ei
              cache_.keyOf(l.cellOf(at.x() + reach, at.y() + reach)));
 }
 
+// Stored regions come back into the live tree once a vehicle's rays could reach them: within
+// octree.max_range_m (no voxel farther from the sensor is updated) plus half a region (the
+// regions are checked every quarter region of travel, with room for the keeper's thread being
+// late), and never beyond the keep radius, where they leave. Loaded back at the keep radius (150 m
+// against 80 m of rays), a revisit held the regions ahead as well as those behind: the live
+// octree at twice the first pass's size (small_loop, lap 2: 48-51 against 20-22 MiB, the RSS
+// 60 MiB higher). A region between the two radii stays where it is (in the tree, or stored), so
+// the tree does not load and drop it at every check. No range limit: the keep radius.
+double MapKeeper::loadRadius() const {
+  const OctreeConfig& o = mapper_.config().octree;
+  if (o.keep_radius_m <= 0.0 || o.max_range_m <= 0.0) return o.keep_radius_m;
+  return std::min(o.keep_radius_m, o.max_range_m + 0.5 * options_.region_size_m);
+}
+
 // Beyond the radius of every vehicle.
-bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at) const {
-  const double radius = mapper_.config().octree.keep_radius_m;
-  if (radius <= 0.0) return false;
+bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at,
+                          double radius) const {
+  const double keep = mapper_.config().octree.keep_radius_m;
+  if (keep <= 0.0) return false;  // the live tree keeps everything
+  if (radius < 0.0) radius = keep;
   const double s = options_.region_size_m;
   const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
   for (const Eigen::Vector2d& p : at) {
@@ -439,12 +455,13 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
       loaded_regions_.erase(k);
     }
   }
-  // In: stored (or taken) regions back within the radius.
+  // In: stored (or taken) regions back within the load radius.
+  const double load = loadRadius();
   std::vector<RegionKey> near;
   for (const RegionKey& k : stored_regions_)
-    if (!regionFar(k, at) && !loaded_regions_.count(k)) near.push_back(k);
+    if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
   for (const auto& [k, r] : taken_regions_)
-    if (!regionFar(k, at) && !loaded_regions_.count(k)) near.push_back(k);
+    if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
   for (const RegionKey& k : near) loadStored(k);
   if (!batch) return;
   const std::vector<std::pair<std::int64_t, std::int64_t>> live = octree.liveRegions(s);
@@ -695,19 +712,57 @@ void MapKeeper::releaseFreedMemory() {
 bool MapKeeper::checkpointNow() { return checkpoint(false); }
 
 // The window's cells, except those the vehicle has left since this copy (their departure values,
-// already in the cache, are newer than the copy).
+// already in the cache, are newer than the copy). Chunk by chunk: the whole window under one hold
+// was 132 k hashed puts during which the ingest thread's grid move (storedCells) and cellsLeft
+// waited; now they wait for one chunk's cells at most. A cell centre's x depends on its row only
+// and its y on its column only (GridSnapshot::cellCentre), so a chunk is a block of rows and
+// columns, and the lattice index and window test are those of the cell-by-cell loop.
 void MapKeeper::putWindow(ChunkCache& cache, const TerrainView& view, const TerrainLattice& l,
-                          const Eigen::Vector2d& p, double half, double now) {
+                          const std::function<void(Eigen::Vector2d&, double&)>& window, double now,
+                          bool caller_holds) {
   const GridSnapshot& g = view.grid;
-  for (int r = 0; r < g.cells; ++r) {
-    for (int c = 0; c < g.cells; ++c) {
-      const Eigen::Vector2d centre = g.cellCentre(r, c);
-      if (std::abs(centre.x() - p.x()) >= half || std::abs(centre.y() - p.y()) >= half) continue;
-      const std::size_t i = static_cast<std::size_t>(r) * g.cells + c;
-      const TerrainCell cell{g.height[i], g.confidence[i], g.observed.empty() ? 1.f : g.observed[i],
-                             g.obstacles.empty() ? 0.f : g.obstacles[i]};
-      cache.put(l.cellOfCentre(centre.x(), centre.y()), cell, now);
+  const int n = g.cells;
+  std::vector<double> xs(static_cast<std::size_t>(n)), ys(static_cast<std::size_t>(n));
+  std::vector<std::int64_t> ixs(static_cast<std::size_t>(n)), iys(static_cast<std::size_t>(n));
+  for (int r = 0; r < n; ++r) {
+    const Eigen::Vector2d centre = g.cellCentre(r, 0);
+    xs[r] = centre.x();
+    ixs[r] = l.cellOfCentre(centre.x(), centre.y()).ix;
+  }
+  for (int c = 0; c < n; ++c) {
+    const Eigen::Vector2d centre = g.cellCentre(0, c);
+    ys[c] = centre.y();
+    iys[c] = l.cellOfCentre(centre.x(), centre.y()).iy;
+  }
+  const std::int64_t side = cache.chunkCells();
+  for (int r0 = 0; r0 < n;) {
+    int r1 = r0 + 1;
+    while (r1 < n && floorDiv(ixs[r1], side) == floorDiv(ixs[r0], side)) ++r1;
+    for (int c0 = 0; c0 < n;) {
+      int c1 = c0 + 1;
+      while (c1 < n && floorDiv(iys[c1], side) == floorDiv(iys[c0], side)) ++c1;
+      const ChunkKey k{floorDiv(ixs[r0], side), floorDiv(iys[c0], side)};
+      std::unique_lock lock(cache.mutex(), std::defer_lock);
+      if (!caller_holds) lock.lock();
+      Eigen::Vector2d p;
+      double half = 0.0;
+      window(p, half);
+      CachedChunk* chunk = nullptr;
+      for (int r = r0; r < r1; ++r) {
+        if (std::abs(xs[r] - p.x()) >= half) continue;
+        for (int c = c0; c < c1; ++c) {
+          if (std::abs(ys[c] - p.y()) >= half) continue;
+          const std::size_t i = static_cast<std::size_t>(r) * n + c;
+          const TerrainCell cell{g.height[i], g.confidence[i],
+                                 g.observed.empty() ? 1.f : g.observed[i],
+                                 g.obstacles.empty() ? 0.f : g.obstacles[i]};
+          if (chunk == nullptr) chunk = &cache.get(k);
+          ChunkCache::putAt(*chunk, cache.slotOf({ixs[r], iys[c]}, k), cell, now);
+        }
+      }
+      c0 = c1;
     }
+    r0 = r1;
   }
 }
 
@@ -776,13 +831,23 @@ bool MapKeeper::checkpoint(bool final) {
   std::vector<std::pair<std::size_t, ChunkKey>> partial;  // (index in caches, key)
   if (layout_) {
     const double now = nowSeconds();
-    std::lock_guard lock(cache_.mutex());
     if (g.initialized)
-      putWindow(cache_, *view, layout_->lattice, window_position_,
-                window_half_ > 0.0 ? window_half_ : 0.5 * g.length(), now);
+      putWindow(
+          cache_, *view, layout_->lattice,
+          [&](Eigen::Vector2d& p, double& half) {
+            p = window_position_;
+            half = window_half_ > 0.0 ? window_half_ : 0.5 * g.length();
+          },
+          now);
     for (const Window& w : fleet_windows)
-      putWindow(*w.cache, *w.view, layout_->lattice, w.position,
-                w.half > 0.0 ? w.half : 0.5 * w.view->grid.length(), now);
+      putWindow(
+          *w.cache, *w.view, layout_->lattice,
+          [&](Eigen::Vector2d& p, double& half) {
+            p = w.position;
+            half = w.half > 0.0 ? w.half : 0.5 * w.view->grid.length();
+          },
+          now);
+    std::lock_guard lock(cache_.mutex());
     for (std::size_t i = 0; i < caches.size(); ++i)
       for (auto& [k, chunk] : caches[i].cache->chunks())
         if (chunk.dirty && !chunk.loaded) partial.emplace_back(i, k);

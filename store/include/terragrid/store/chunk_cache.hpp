@@ -59,6 +59,8 @@ class ChunkCache {
   // Puts a cell in: a cell nobody observed never replaces one that was observed (a window that
   // passed by without seeing it keeps the stored map).
   void put(const CellIndex& c, const TerrainCell& value, double now_s);
+  // The same into slot `i` of `chunk` (found or created by get()).
+  static void putAt(CachedChunk& chunk, std::size_t i, const TerrainCell& value, double now_s);
   // Merges a stored chunk under what is known here; marks it loaded.
   void merge(const TerrainChunk& stored);
   std::unordered_map<ChunkKey, CachedChunk, ChunkKeyHash>& chunks() { return chunks_; }

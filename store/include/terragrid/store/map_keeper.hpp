@@ -218,14 +218,21 @@ class MapKeeper final : public MapLink {
   void trimBacklog(const std::vector<Eigen::Vector2d>& at);
   void refreshFromStore();
   double nowSeconds() const;
-  bool regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at) const;
+  // Beyond `radius` of every vehicle (negative: octree.keep_radius_m).
+  bool regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at,
+                 double radius = -1.0) const;
+  // How near a vehicle a stored region comes back into the live tree (see the .cpp).
+  double loadRadius() const;
   // The positions of every vehicle that has scanned, the first vehicle's first (or its position
   // alone when none has). Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
-  // Puts the cells of a vehicle's live window (centred at `position`, half side `half`) into its
-  // own cache. Caller holds the caches' mutex.
+  // Puts the cells of a vehicle's live window copy into its own cache, chunk by chunk, each
+  // under the caches' mutex (`caller_holds`: the caller holds it throughout instead); `window`
+  // gives the window's centre and half side, asked under the mutex for each chunk (cells the
+  // vehicle has left are skipped).
   void putWindow(ChunkCache& cache, const TerrainView& view, const TerrainLattice& lattice,
-                 const Eigen::Vector2d& position, double half, double now);
+                 const std::function<void(Eigen::Vector2d&, double&)>& window, double now,
+                 bool caller_holds = false);
   // Readers' path to stored chunks: the read cache, else the store (then kept in the cache).
   std::shared_ptr<const TerrainChunk> storedChunk(const ChunkKey& k);
   // The same for many keys (sorted in place); `use` gets each one the store holds.

@@ -8,6 +8,7 @@ namespace terragrid {
 namespace {
 
 using Lanes = float __attribute__((vector_size(4 * kConeLaneRows)));
+using WallBytes = std::uint8_t __attribute__((vector_size(kConeLaneRows)));  // one per lane
 constexpr float kMax = __FLT_MAX__;
 
 template <class V>
@@ -15,6 +16,23 @@ template <class V>
   V v;
   std::memcpy(&v, p, sizeof v);
   return v;
+}
+// A cell's wall flag as 0 or 1 on every lane: from a transposed block of floats (the row sweep)
+// or from the bytes of the flags in memory (the column sweeps).
+template <class V>
+[[gnu::always_inline]] inline V loadWall(const float* p) {
+  return load<V>(p);
+}
+template <class V>
+[[gnu::always_inline]] inline V loadWall(const std::uint8_t* p) {
+  if constexpr (sizeof(V) == sizeof(float)) {
+    return static_cast<float>(*p);
+  } else {
+    static_assert(sizeof(V) == sizeof(Lanes));
+    WallBytes b;
+    std::memcpy(&b, p, sizeof b);
+    return __builtin_convertvector(b, V);
+  }
 }
 template <class V>
 [[gnu::always_inline]] inline void store(float* p, const V& v) {
@@ -45,7 +63,7 @@ template <class V>
 // were loaded again for every cell (a store through a float pointer may alias the input's floats).
 template <class V>
 struct SweepConstants {
-  V max, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, wall_variance;
+  V max, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, half;
   [[gnu::always_inline]] explicit SweepConstants(const ConeSweepInput& in)
       : max(splat<V>(kMax)),
         zero(splat<V>(0.f)),
@@ -56,7 +74,7 @@ struct SweepConstants {
         gap_rise(splat<V>(in.gap_rise)),
         gap_cells(splat<V>(in.gap_cells)),
         trend_noise(splat<V>(in.trend_noise)),
-        wall_variance(splat<V>(in.wall_variance)) {}
+        half(splat<V>(0.5f)) {}
 };
 
 // A cell's reach r, trend t (rise per cell of the ground last seen before the gap) and gap k
@@ -114,7 +132,7 @@ template <class V>
   const auto unseen = l == q.max;
   const auto ground = l <= p.r + q.accept;
   const V cr = unseen ? r_unseen : (ground ? r_ground : p.r);
-  const auto wall = (unseen == 0) & (w > q.wall_variance);
+  const auto wall = (unseen == 0) & (w > q.half);
   const V ct =
       unseen ? p.t : (ground ? (wall ? q.minus_one : trend_of(r_ground, anchor, p.k)) : p.t);
   const V ck = unseen ? k_unseen : (ground ? q.zero : p.k);
@@ -127,22 +145,22 @@ template <class V>
 }
 
 // The reach from neighbour `from` into cell `at`, in memory.
-template <class V>
+template <class V, class W>
 [[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
-                                          const float* var, std::ptrdiff_t at, std::ptrdiff_t from,
+                                          const W* wall, std::ptrdiff_t at, std::ptrdiff_t from,
                                           const SweepConstants<V>& q) {
   storeReach(reach, trend, gap, at,
-             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at), load<V>(var + at),
-                       loadReach<V>(reach, trend, gap, at), q));
+             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at),
+                       loadWall<V>(wall + at), loadReach<V>(reach, trend, gap, at), q));
 }
 
 // Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
-template <class V>
+template <class V, class W>
 [[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, float* trend, float* gap,
-                                             const float* low, const float* var, std::ptrdiff_t at,
+                                             const float* low, const W* wall, std::ptrdiff_t at,
                                              std::ptrdiff_t from, const SweepConstants<V>& q) {
   store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + q.rise));
-  walkTo<V>(reach, trend, gap, low, var, at, from, q);
+  walkTo<V>(reach, trend, gap, low, wall, at, from, q);
 }
 
 // The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
@@ -220,7 +238,7 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     float* const t_trend = cone + r0 * n;
     float* const t_gap = reach + r0 * n;
     float* const t_reach = scratch;
-    float* const t_var = scratch + kConeBlockRows * static_cast<std::size_t>(n);
+    float* const t_wall = scratch + kConeBlockRows * static_cast<std::size_t>(n);
     for (std::size_t k = 0; k < rows; ++k) {
       // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
       // from the rows below.
@@ -269,11 +287,14 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     toBlock(in.low + r0 * n, t_low);
     toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
-    toBlock(in.variance + r0 * n, t_var);
+    for (std::size_t k = 0; k < rows; ++k) {
+      const std::uint8_t* src = in.wall + (r0 + k) * n;
+      for (int c = 0; c < n; ++c) t_wall[c * kRows + k] = src[c];
+    }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
         t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
-        t_var[c * kRows + k] = 0.f;
+        t_wall[c * kRows + k] = 0.f;
       }
     }
     // Along the block both ways, the groups side by side: each group's step depends on its last
@@ -290,14 +311,14 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
         storeReach(t_reach, t_trend, t_gap, at,
                    reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
-                             load<V>(t_var + at),
+                             load<V>(t_wall + at),
                              ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
       }
     }
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
       for (std::ptrdiff_t g = 0; g < groups; ++g) {
         const std::ptrdiff_t at = c * kRows + g * kLaneRows;
-        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_var, at, at + kRows, q);
+        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, at, at + kRows, q);
       }
     }
     fromBlock(t_trend, trend + r0 * n);
@@ -315,7 +336,7 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
-  const float* const var = in.variance;
+  const std::uint8_t* const wall = in.wall;
   const SweepConstants<Lanes> q(in);
   const SweepConstants<float> q1(in);
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
@@ -330,10 +351,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     const std::ptrdiff_t row = r * n;
     alongRow(
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<Lanes>(cone, reach, trend, gap, low, var, row + c, row - n + c, q);
+          sweepCell<Lanes>(cone, reach, trend, gap, low, wall, row + c, row - n + c, q);
         },
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<float>(cone, reach, trend, gap, low, var, row + c, row - n + c, q1);
+          sweepCell<float>(cone, reach, trend, gap, low, wall, row + c, row - n + c, q1);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
@@ -353,8 +374,9 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
         __attribute__((always_inline)) {
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + k.rise);
-      const ReachState<V> s = reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
-                                        load<V>(var + at), loadReach<V>(reach, trend, gap, at), k);
+      const ReachState<V> s =
+          reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
+                    loadWall<V>(wall + at), loadReach<V>(reach, trend, gap, at), k);
       storeReach(reach, trend, gap, at, s);
       store(pure + c, own);
       store(cone + at, minOf(own, s.r));

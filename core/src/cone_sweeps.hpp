@@ -8,6 +8,7 @@
 // (min and add only, no contraction), so the result is bit for bit that of one cell at a time,
 // for every thread count.
 #include <cstddef>
+#include <cstdint>
 
 namespace terragrid {
 
@@ -28,11 +29,13 @@ struct ConeSweepInput {
   float gap_rise = 0.f;
   float gap_cells = 0.f;
   float trend_noise = 0.f;
-  // A cell walked into as ground whose variance here is above wall_variance (an object's side;
-  // the step 8 spread test's terrain_object_spread_m²) starts no trend: a gap after it rises at
-  // most gap_rise, however long (a dock top is entered over a wall, a slope is not).
-  const float* variance = nullptr;  // per cell (logical row-major); read only where low is finite
-  float wall_variance = 0.f;
+  // 1 where a cell is a wall (its points spread like an object's side: variance above the step 8
+  // spread test's terrain_object_spread_m², not two layers by terrain_overhang_layers' test), else
+  // 0. A wall walked into as ground starts no trend: a gap after it rises at most gap_rise,
+  // however long (a dock top is entered over a wall, a slope is not). One byte per cell, not a
+  // float: the segmenter's state stays within issue 15's 20 MB.
+  const std::uint8_t* wall =
+      nullptr;  // per cell (logical row-major); read only where low is finite
 };
 
 // Rows on the lanes of one vector, and groups of them in a transposed block: a row sweep's step
@@ -42,7 +45,7 @@ inline constexpr std::size_t kConeLaneRows = 8;
 inline constexpr std::size_t kConeBlockGroups = 4;
 inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
 // Floats of scratch a call of coneRowSweeps needs: two transposed blocks, the reach's and the
-// variances' (the other four live in the rows of cone, reach, trend and gap that the block is
+// wall flags' (the other four live in the rows of cone, reach, trend and gap that the block is
 // about to write).
 inline std::size_t coneRowScratch(int n) {
   return 2 * kConeBlockRows * static_cast<std::size_t>(n);

@@ -116,7 +116,7 @@ struct GroundSegmenter::Impl {
     }
     count.assign(total, 0.f);
     variance.assign(total, 0.f);
-    wall_variance.assign(c.segmentation.mode == "terragrid" ? total : 0, 0.f);
+    wall.assign(c.segmentation.mode == "terragrid" ? total : 0, 0);
     row_sums.assign(static_cast<std::size_t>(tasks),
                     std::vector<float>(2 * kRowSumRows * static_cast<std::size_t>(cells), 0.f));
     blocker.assign(total, 0);
@@ -157,9 +157,9 @@ struct GroundSegmenter::Impl {
     return plane_stats.empty() ? stats[k] : plane_stats[k].stats;
   }
   std::vector<float> count, variance;  // of the touched cells, for patches and classification
-  // The terragrid mode's reach: a touched cell's variance where its points spread evenly (not in
-  // two layers), else 0 (TerrainPatchFit::buildCone's wall test).
-  std::vector<float> wall_variance;
+  // The terragrid mode's reach: 1 where a touched cell's points spread like an object's side
+  // (variance above terrain_object_spread_m², not two layers), else 0 (ConeSweepInput::wall).
+  std::vector<std::uint8_t> wall;
   // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
   // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
   std::vector<std::vector<float>> row_sums;
@@ -289,7 +289,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) +
            bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low);
   for (const auto& part : m.row_sums) total += bytes(part);
-  total += bytes(m.blocker);
+  total += bytes(m.blocker) + bytes(m.wall);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(m.spans) + bytes(map_points_);
@@ -328,7 +328,7 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
       m.patch_low.data(),
       &m.touched_parts,
       &m.touched_count,
-      m.wall_variance.data()};
+      m.wall.data()};
   timing_.rasterize_ms = msSince(t);
 
   t = Clock::now();
@@ -605,6 +605,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   // patch planes.
   TerrainPatchFit* const terrain = terrain_.get();
   const float overhang_layers = terrain ? terrain->overhangLayers() : 0.f;
+  const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   PlaneCellStats* const plane_stats = terrain_ ? m.plane_stats.data() : nullptr;
   CellStats* const cell_stats = terrain_ ? nullptr : m.stats.data();
   const PlaneFrame plane_frame = terrain_ ? terrain_->frame(grid_, oz) : PlaneFrame{};
@@ -687,7 +688,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       if (terrain) {
         const float below = st.mean - (st.min_z - oz);
         const float above = (plane_stats[k].max_z - oz) - st.mean;
-        m.wall_variance[k] = below * above < overhang_layers * variance ? 0.f : variance;
+        m.wall[k] = !(below * above < overhang_layers * variance) && variance > object_variance;
         terrain->fitCell(plane_stats[k].moments, st.count, st.mean, variance, st.min_z, oz,
                          m.patch_var[k], m.patch_min[k], m.patch_low[k]);
         continue;

@@ -163,8 +163,7 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   in.gap_rise = static_cast<float>(gap_rise_m_);
   in.gap_cells = gap_cells_;
   in.trend_noise = kTrendNoise;
-  in.variance = tables.wall_variance;
-  in.wall_variance = object_variance_;
+  in.wall = tables.wall;
   const std::size_t n = static_cast<std::size_t>(n_);
   tasks = std::min(tasks, static_cast<int>(row_scratch_.size()));
   // A task's rows and columns start at a multiple of the eight lanes: a row sweep's partial block

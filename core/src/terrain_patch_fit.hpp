@@ -76,8 +76,8 @@ struct PatchTables {
   // This scan's cells with points, per band of rows (disjoint), and how many in each.
   const std::vector<std::vector<int>>* touched = nullptr;
   const std::vector<std::size_t>* touched_count = nullptr;
-  const float* wall_variance =
-      nullptr;  // per touched cell: its variance unless in two layers, else 0
+  // Per touched cell: 1 if its points spread like an object's side (ConeSweepInput::wall).
+  const std::uint8_t* wall = nullptr;
 };
 
 class TerrainPatchFit {

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cfloat>
+#include <cstdint>
 #include <vector>
 
 #include "cone_sweeps.hpp"  // core/src: internal to terragrid_core
@@ -14,11 +15,11 @@ constexpr int kN = 16;
 constexpr int kEntry = 2;  // the cell between the seeded ground and the gap
 constexpr int kTop = 14;   // the top's cells, after 11 unseen ones
 
-// The reach at the top after the row and column sweeps, with `entry_variance` at the entry cell.
-float reachAtTop(float entry_variance) {
+// The reach at the top after the row and column sweeps, with the entry cell a wall or not.
+float reachAtTop(bool entry_wall) {
   const std::size_t cells = static_cast<std::size_t>(kN) * kN;
-  std::vector<float> low(cells, FLT_MAX), variance(cells, 0.f), height(cells, 0.f),
-      confidence(cells, 0.f);
+  std::vector<float> low(cells, FLT_MAX), height(cells, 0.f), confidence(cells, 0.f);
+  std::vector<std::uint8_t> wall(cells, 0);
   std::vector<int> row_offset(kN);
   for (int r = 0; r < kN; ++r) {
     row_offset[static_cast<std::size_t>(r)] = r * kN;
@@ -26,7 +27,7 @@ float reachAtTop(float entry_variance) {
     row[0] = row[1] = row[kEntry] = 0.f;
     row[kTop] = 1.3f;
     confidence[static_cast<std::size_t>(r * kN)] = 1.f;  // confident old ground at column 0
-    variance[static_cast<std::size_t>(r * kN + kEntry)] = entry_variance;
+    wall[static_cast<std::size_t>(r * kN + kEntry)] = entry_wall ? 1 : 0;
   }
   ConeSweepInput in;
   in.n = kN;
@@ -41,8 +42,7 @@ float reachAtTop(float entry_variance) {
   in.gap_rise = 0.4f;
   in.gap_cells = 5.f;
   in.trend_noise = 0.f;
-  in.variance = variance.data();
-  in.wall_variance = 0.01f;
+  in.wall = wall.data();
   const std::size_t floats = coneArrayFloats(kN);
   std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
       scratch(coneRowScratch(kN)), pure(kN);
@@ -54,13 +54,13 @@ float reachAtTop(float entry_variance) {
 // Past gap_cells the reach rises at the slope limit (a slope's path that failed to climb), so
 // the top is reached from compact ground: 11 cells at 0.1 m, then the top at the step: 1.1 + 0.1 m.
 TEST(ConeSweeps, ALongGapAfterCompactGroundRisesAtTheSlopeLimit) {
-  EXPECT_NEAR(reachAtTop(0.f), 1.2f, 1e-5f);
+  EXPECT_NEAR(reachAtTop(false), 1.2f, 1e-5f);
 }
 
 // Entered over a wall (the entry cell's points spread like an object's side), the gap rises only
 // by its allowance: the top 1.3 m up stays above the reach, which stays level under it.
 TEST(ConeSweeps, AGapEnteredOverAWallRisesOnlyByItsAllowance) {
-  EXPECT_NEAR(reachAtTop(0.2f), 0.4f, 1e-5f);
+  EXPECT_NEAR(reachAtTop(true), 0.4f, 1e-5f);
 }
 
 }  // namespace

@@ -305,21 +305,25 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
       store(t_trend + g * kLaneRows, q.zero);
       store(t_gap + g * kLaneRows, q.zero);
     }
+    // (The steps are always_inline lambdas, as in coneColumnSweeps: clang refuses eight-lane
+    // vectors passed by value in the body of a function compiled without AVX, the default clone
+    // and the sanitizer builds, and accepts them inside an inlined lambda.)
+    auto forwardStep = [&](std::ptrdiff_t at) __attribute__((always_inline)) {
+      const std::ptrdiff_t from = at - kRows;
+      store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
+      storeReach(
+          t_reach, t_trend, t_gap, at,
+          reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
+                    load<V>(t_wall + at), ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
+    };
+    auto backwardStep = [&](std::ptrdiff_t at) __attribute__((always_inline)) {
+      sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, at, at + kRows, q);
+    };
     for (std::ptrdiff_t c = 1; c < n; ++c) {
-      for (std::ptrdiff_t g = 0; g < groups; ++g) {
-        const std::ptrdiff_t at = c * kRows + g * kLaneRows, from = at - kRows;
-        store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
-        storeReach(t_reach, t_trend, t_gap, at,
-                   reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
-                             load<V>(t_wall + at),
-                             ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
-      }
+      for (std::ptrdiff_t g = 0; g < groups; ++g) forwardStep(c * kRows + g * kLaneRows);
     }
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
-      for (std::ptrdiff_t g = 0; g < groups; ++g) {
-        const std::ptrdiff_t at = c * kRows + g * kLaneRows;
-        sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, at, at + kRows, q);
-      }
+      for (std::ptrdiff_t g = 0; g < groups; ++g) backwardStep(c * kRows + g * kLaneRows);
     }
     fromBlock(t_trend, trend + r0 * n);
     fromBlock(t_cone, cone + r0 * n);

@@ -107,8 +107,8 @@ template <class V>
 // within 0 ... rise); under a higher surface level. Nothing from an unreached neighbour. A cell
 // already as low keeps its state; if it is ground (gap 0, reached), its trend is the steeper of
 // its sides'. A ground cell whose wall flag w is 1 (ConeSweepInput::wall: an object's side,
-// points spread evenly, not two layers) has trend -1 instead, and keeps it: no trend, a gap after it
-// rises at most gap_rise, also past gap_cells. (A dock top's scan lines are one long gap entered
+// points spread evenly, not two layers) has trend -1 instead, and keeps it: no trend, a gap after
+// it rises at most gap_rise, also past gap_cells. (A dock top's scan lines are one long gap entered
 // over its wall, and the long-gap rule lifted the reach onto the top; a slope's long gaps start
 // on compact cells, and a bush's or a crown's cells are two layers. Measured: platform F1
 // +0.0021..+0.0063, offroad recall -0.0004 / -0.0012 on OS-128 / OS1-64; the test on the variance

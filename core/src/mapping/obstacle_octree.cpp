@@ -91,105 +91,39 @@ void sortByMorton(std::vector<MortonKey>& v, std::vector<MortonKey>& scratch) {
   }
 }
 
-// Open addressing, linear probing; the all-ones word is the empty slot (no 48-bit key has it).
-class KeySet {
+// Open addressing, linear probing over 64-bit words whose low 48 bits are a packed key (the
+// all-ones word is the empty slot: no 48-bit key has it). The table of KeySet and CellStates;
+// what a word holds above its key is theirs.
+class ProbedWords {
  public:
-  static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
-  KeySet() { rehash(1 << 16); }
-  void clear() {
-    std::fill(slots_.begin(), slots_.end(), kEmpty);
-    size_ = 0;
-  }
-  bool insert(std::uint64_t key) {
-    if ((size_ + 1) * 2 > slots_.size()) rehash(slots_.size() * 2);
-    std::size_t i = slot(key);
-    while (slots_[i] != kEmpty) {
-      if (slots_[i] == key) return false;
-      i = (i + 1) & mask_;
-    }
-    slots_[i] = key;
-    ++size_;
-    return true;
-  }
-  bool contains(std::uint64_t key) const {
-    std::size_t i = slot(key);
-    while (slots_[i] != kEmpty) {
-      if (slots_[i] == key) return true;
-      i = (i + 1) & mask_;
-    }
-    return false;
-  }
-  std::size_t size() const { return size_; }
-  template <typename F>
-  void forEach(F&& f) const {
-    for (std::uint64_t v : slots_)
-      if (v != kEmpty) f(v);
-  }
-  // The keys `keep` accepts in Z-order (see mortonOf), each with its Z-order code, into `out`.
-  template <typename Keep>
-  void sortedInto(std::vector<MortonKey>& out, Keep&& keep) const {
-    out.clear();
-    for (std::uint64_t v : slots_)
-      if (v != kEmpty && keep(v)) out.push_back({mortonOf(v), v});
-    sortByMorton(out, scratch_);
-  }
-
- private:
-  std::size_t slot(std::uint64_t key) const {
-    return static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> shift_) & mask_;
-  }
-  void rehash(std::size_t capacity) {
-    std::vector<std::uint64_t> old;
-    old.swap(slots_);
-    slots_.assign(capacity, kEmpty);
-    mask_ = capacity - 1;
-    shift_ = 64 - static_cast<int>(std::log2(static_cast<double>(capacity)));
-    size_ = 0;
-    for (std::uint64_t v : old)
-      if (v != kEmpty) insert(v);
-  }
-  std::vector<std::uint64_t> slots_;
-  mutable std::vector<MortonKey> scratch_;
-  std::size_t mask_ = 0;
-  int shift_ = 48;
-  std::size_t size_ = 0;
-};
-
-// The depth-14 cells of one update and what is known of them, in one table (one probe per ray
-// step instead of three: a set each of detailed, plain and freed cells). The state sits in the
-// 16 bits above a packed key's 48.
-class CellStates {
- public:
-  enum State : std::uint64_t { kUnknown = 0, kDetailed = 1, kPlain = 2, kFreed = 3 };
   static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
   static constexpr std::uint64_t kKeyBits = (std::uint64_t{1} << 48) - 1;
-  CellStates() { rehash(1 << 16); }
+  ProbedWords() { rehash(1 << 16); }
   void clear() {
     std::fill(slots_.begin(), slots_.end(), kEmpty);
     size_ = 0;
   }
-  // The state word of `key` (its key, state kUnknown, when it was missing); valid until the next
-  // call.
-  std::uint64_t& word(std::uint64_t key) {
-    if ((size_ + 1) * 2 > slots_.size()) rehash(slots_.size() * 2);
+  std::size_t size() const { return size_; }
+  // The slot of `key`'s word, or the empty slot where it would go.
+  std::size_t find(std::uint64_t key) const {
     std::size_t i = slot(key);
-    while (slots_[i] != kEmpty) {
-      if ((slots_[i] & kKeyBits) == key) return slots_[i];
-      i = (i + 1) & mask_;
+    while (slots_[i] != kEmpty && (slots_[i] & kKeyBits) != key) i = (i + 1) & mask_;
+    return i;
+  }
+  // The word of `key`, added as `key` itself (nothing above it) when it was missing; valid until
+  // the next call. `added` says which.
+  std::uint64_t& word(std::uint64_t key, bool& added) {
+    if ((size_ + 1) * 2 > slots_.size()) rehash(slots_.size() * 2);
+    const std::size_t i = find(key);
+    added = slots_[i] == kEmpty;
+    if (added) {
+      slots_[i] = key;
+      ++size_;
     }
-    slots_[i] = key;
-    ++size_;
     return slots_[i];
   }
-  static State stateOf(std::uint64_t word) { return static_cast<State>(word >> 48); }
-  static void set(std::uint64_t& word, State s) { word = (word & kKeyBits) | (s << 48); }
-  // The cells in state `s`, Z-ordered, into `out`.
-  void sortedInto(std::vector<MortonKey>& out, State s) const {
-    out.clear();
-    for (std::uint64_t w : slots_)
-      if (w != kEmpty && stateOf(w) == s) out.push_back({mortonOf(w & kKeyBits), w & kKeyBits});
-    sortByMorton(out, scratch_);
-  }
+  bool contains(std::uint64_t key) const { return slots_[find(key)] != kEmpty; }
+  const std::vector<std::uint64_t>& words() const { return slots_; }
 
  private:
   std::size_t slot(std::uint64_t key) const {
@@ -203,13 +137,75 @@ class CellStates {
     shift_ = 64 - static_cast<int>(std::log2(static_cast<double>(capacity)));
     size_ = 0;
     for (std::uint64_t w : old)
-      if (w != kEmpty) word(w & kKeyBits) = w;
+      if (w != kEmpty) {
+        slots_[find(w & kKeyBits)] = w;
+        ++size_;
+      }
   }
   std::vector<std::uint64_t> slots_;
-  mutable std::vector<MortonKey> scratch_;
   std::size_t mask_ = 0;
   int shift_ = 48;
   std::size_t size_ = 0;
+};
+
+// A set of packed keys.
+class KeySet {
+ public:
+  void clear() { table_.clear(); }
+  bool insert(std::uint64_t key) {
+    bool added = false;
+    table_.word(key, added);
+    return added;
+  }
+  bool contains(std::uint64_t key) const { return table_.contains(key); }
+  std::size_t size() const { return table_.size(); }
+  template <typename F>
+  void forEach(F&& f) const {
+    for (std::uint64_t v : table_.words())
+      if (v != ProbedWords::kEmpty) f(v);
+  }
+  // The keys `keep` accepts in Z-order (see mortonOf), each with its Z-order code, into `out`.
+  template <typename Keep>
+  void sortedInto(std::vector<MortonKey>& out, Keep&& keep) const {
+    out.clear();
+    for (std::uint64_t v : table_.words())
+      if (v != ProbedWords::kEmpty && keep(v)) out.push_back({mortonOf(v), v});
+    sortByMorton(out, scratch_);
+  }
+
+ private:
+  ProbedWords table_;
+  mutable std::vector<MortonKey> scratch_;
+};
+
+// The depth-14 cells of one update and what is known of them, in one table (one probe per ray
+// step instead of three: a set each of detailed, plain and freed cells). The state sits in the
+// 16 bits above a packed key's 48.
+class CellStates {
+ public:
+  enum State : std::uint64_t { kUnknown = 0, kDetailed = 1, kPlain = 2, kFreed = 3 };
+  static constexpr std::uint64_t kKeyBits = ProbedWords::kKeyBits;
+  void clear() { table_.clear(); }
+  // The state word of `key` (its key, state kUnknown, when it was missing); valid until the next
+  // call.
+  std::uint64_t& word(std::uint64_t key) {
+    bool added = false;
+    return table_.word(key, added);
+  }
+  static State stateOf(std::uint64_t word) { return static_cast<State>(word >> 48); }
+  static void set(std::uint64_t& word, State s) { word = (word & kKeyBits) | (s << 48); }
+  // The cells in state `s`, Z-ordered, into `out`.
+  void sortedInto(std::vector<MortonKey>& out, State s) const {
+    out.clear();
+    for (std::uint64_t w : table_.words())
+      if (w != ProbedWords::kEmpty && stateOf(w) == s)
+        out.push_back({mortonOf(w & kKeyBits), w & kKeyBits});
+    sortByMorton(out, scratch_);
+  }
+
+ private:
+  ProbedWords table_;
+  mutable std::vector<MortonKey> scratch_;
 };
 
 // Where a node's box lies against a region.

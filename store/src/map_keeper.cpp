@@ -699,6 +699,17 @@ std::vector<MapKeeper::VehicleRows> MapKeeper::everyCache() {
   return out;
 }
 
+template <class F>
+bool MapKeeper::eachDirty(const std::vector<VehicleRows>& caches, const std::vector<ChunkKey>& keys,
+                          F&& f) {
+  for (const VehicleRows& v : caches) {
+    if (v.cache->chunks().empty()) continue;
+    for (const ChunkKey& k : keys)
+      if (const CachedChunk* c = v.cache->find(k); c && c->dirty && !f(v, k, *c)) return false;
+  }
+  return true;
+}
+
 // Regions moved out of the live tree free their nodes, but glibc keeps freed pages in its arenas
 // (one per thread), so without this the process's RSS stays at its highest octree size ever
 // (measured on small_loop: 333 MiB held after the octree shrank from 56 to 30 MiB on the
@@ -1164,12 +1175,10 @@ void MapKeeper::mapChunks(
     std::lock_guard fleet(fleet_mutex_);
     const std::vector<VehicleRows> caches = everyCache();
     std::lock_guard lock(cache_.mutex());
-    for (const VehicleRows& v : caches) {
-      if (v.cache->chunks().empty()) continue;
-      for (const ChunkKey& k : keys)
-        if (const CachedChunk* c = v.cache->find(k); c && c->dirty)
-          pending[k].push_back({v.vehicle, *c});
-    }
+    eachDirty(caches, keys, [&](const VehicleRows& v, const ChunkKey& k, const CachedChunk& c) {
+      pending[k].push_back({v.vehicle, c});
+      return true;
+    });
     for (const ChunkKey& k : keys) {
       if (!cache_.storedKeys().count(k)) continue;
       if (pending.count(k)) {
@@ -1455,12 +1464,9 @@ bool MapKeeper::anyPending(const std::vector<ChunkKey>& keys) {
   std::lock_guard fleet(fleet_mutex_);
   const std::vector<VehicleRows> caches = everyCache();
   std::lock_guard lock(cache_.mutex());
-  for (const VehicleRows& v : caches) {
-    if (v.cache->chunks().empty()) continue;
-    for (const ChunkKey& k : keys)
-      if (const CachedChunk* c = v.cache->find(k); c && c->dirty) return true;
-  }
-  return false;
+  return !eachDirty(caches, keys, [](const VehicleRows&, const ChunkKey&, const CachedChunk&) {
+    return false;  // one is enough
+  });
 }
 
 std::optional<std::uint64_t> MapKeeper::storeOnlyGeneration(double west, double north, double pixel,

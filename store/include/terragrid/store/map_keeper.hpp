@@ -214,6 +214,12 @@ class MapKeeper final : public MapLink {
     std::string vehicle;
   };
   std::vector<VehicleRows> everyCache();
+  // The dirty chunks of `keys` in every vehicle's cache, vehicle by vehicle, to `f(vehicle rows,
+  // key, chunk)`; stops at the first false it returns (then false). The caller holds fleet_mutex_
+  // and the cache's mutex.
+  template <class F>
+  static bool eachDirty(const std::vector<VehicleRows>& caches, const std::vector<ChunkKey>& keys,
+                        F&& f);
   static void releaseFreedMemory();
   void trimBacklog(const std::vector<Eigen::Vector2d>& at);
   void refreshFromStore();

@@ -28,7 +28,6 @@ struct Grid {
     for (std::size_t i = 0; i < total; ++i) {
       height.push_back(h(random));
       confidence.push_back(random() % 4 == 0 ? 0.f : c(random));
-      decays.push_back(1);
     }
     for (int i = 0; i < kCells; ++i) {
       row_offset.push_back(((i + 100) % kCells) * kCells);
@@ -41,14 +40,12 @@ struct Grid {
     g.confidence = confidence.data();
     g.row_offset = row_offset.data();
     g.col_index = col_index.data();
-    g.decays = decays.data();
     g.cells = kCells;
     g.decrease = 5.0;
     g.floor = 0.1;
     return g;
   }
   std::vector<float> height, confidence;
-  std::vector<std::uint8_t> decays;
   std::vector<int> row_offset, col_index;
 };
 

@@ -117,14 +117,17 @@ struct GroundSegmenter::Impl {
     count.assign(total, 0.f);
     variance.assign(total, 0.f);
     wall.assign(c.segmentation.mode == "terragrid" ? total : 0, 0);
-    row_sums.assign(static_cast<std::size_t>(tasks),
+    // The patch step's scratch is per thread (a thread runs one task at a time, and a task
+    // writes every value before it reads it), not per task: 8 sets on two threads were 0.12 MB.
+    const auto threads = static_cast<std::size_t>(pool.size());
+    row_sums.assign(threads,
                     std::vector<float>(2 * kRowSumRows * static_cast<std::size_t>(cells), 0.f));
     blocker.assign(total, 0);
     patch_var.assign(total, 0.f);
     patch_min.assign(total, 0.f);
     patch_low.assign(total, kFloatMax);
-    block_sums.assign(static_cast<std::size_t>(tasks), std::vector<float>(3 * cells, 0.f));
-    block_points.assign(static_cast<std::size_t>(tasks), std::vector<float>(cells, 0.f));
+    block_sums.assign(threads, std::vector<float>(3 * static_cast<std::size_t>(cells), 0.f));
+    block_points.assign(threads, std::vector<float>(static_cast<std::size_t>(cells), 0.f));
     // Every cell of a band at most once in its part: no growth while scanning (filled with −1
     // so the pages are faulted in now, not in the first scan). A band is a range of rows
     // (chunk(N, bands, b)), so its part holds at most its rows' cells.
@@ -160,13 +163,13 @@ struct GroundSegmenter::Impl {
   // The terragrid mode's reach: 1 where a touched cell's points spread like an object's side
   // (variance above terrain_object_spread_m², not two layers), else 0 (ConeSweepInput::wall).
   std::vector<std::uint8_t> wall;
-  // Per task: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
-  // kRowSumRows rows around the task's current row (a ring; a whole-grid copy was 1.06 MB).
+  // Per thread: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
+  // kRowSumRows rows around its task's current row (a ring; a whole-grid copy was 1.06 MB).
   std::vector<std::vector<float>> row_sums;
   // What patch detection sums over a block, one plane each (see PatchPlanes).
   std::vector<float> patch_var, patch_min, patch_low;
-  std::vector<std::vector<float>> block_sums;    // per task: a row's block sums (3 × N)
-  std::vector<std::vector<float>> block_points;  // per task: patch point counts of one row
+  std::vector<std::vector<float>> block_sums;    // per thread: a row's block sums (3 × N)
+  std::vector<std::vector<float>> block_points;  // per thread: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
   std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
   std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
@@ -181,7 +184,6 @@ struct GroundSegmenter::Impl {
   std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
   std::vector<float> var_threshold_sq;  // τ²
   std::vector<std::uint8_t> patch5;     // S = 5 (else 3)
-  std::vector<std::uint8_t> decays;     // spiral: confidence decays in this cell
   // Per point.
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
@@ -227,13 +229,10 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   m.min_patch_points.resize(total);
   m.var_threshold_sq.resize(total);
   m.patch5.resize(total);
-  m.decays.resize(total);
   m.small_lo.assign(static_cast<std::size_t>(n), 0);
   m.small_hi.assign(static_cast<std::size_t>(n), 0);
   const double half = n / 2.0;  // Appendix A.3: patch distances from (182, 182)
-  const int spiral_centre = n / 2 - 1;
   const double res = m.resolution;
-  const double min_dist_sq = config.sensor.min_distance_m * config.sensor.min_distance_m;
   for (int r = 0; r < n; ++r) {
     for (int c = 0; c < n; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * n + c;
@@ -250,9 +249,6 @@ GroundSegmenter::GroundSegmenter(const Config& config)
           std::min(std::max(sqdist * s.distance_factor * s.distance_factor,
                             s.minimum_distance_factor * s.minimum_distance_factor),
                    std::pow(s.minimum_distance_factor * 10.0, 2.0)));
-      const double dr = static_cast<float>(r) - spiral_centre;
-      const double dc = static_cast<float>(c) - spiral_centre;
-      m.decays[i] = (dr * dr + dc * dc) * res * res > min_dist_sq;
     }
     // The 3 × 3 patches form a disc, so one interval per row.
     const std::uint8_t* row = m.patch5.data() + static_cast<std::size_t>(r) * n;
@@ -289,9 +285,15 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) +
            bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low);
   for (const auto& part : m.row_sums) total += bytes(part);
+  for (const auto& part : m.block_sums) total += bytes(part);
+  for (const auto& part : m.block_points) total += bytes(part);
+  total += bytes(m.small_lo) + bytes(m.small_hi) + bytes(m.touched_count) + bytes(m.obstacle_count);
+  total += bytes(m.part_label_counts) + bytes(m.part_boxes) + bytes(m.part_counts);
+  total += bytes(departed_) + bytes(entering_cells_) + bytes(entering_offsets_) +
+           bytes(entering_stored_) + bytes(entering_found_);
   total += bytes(m.blocker) + bytes(m.wall);
   total += bytes(m.expected) + bytes(m.min_patch_points);
-  total += bytes(m.var_threshold_sq) + bytes(m.patch5) + bytes(m.decays);
+  total += bytes(m.var_threshold_sq) + bytes(m.patch5);
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(m.spans) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
@@ -729,12 +731,12 @@ void GroundSegmenter::detectGroundPatches() {
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
   const float overhang_layers = terrain ? terrain->overhangLayers() : 0.f;
   const float oz = static_cast<float>(origin_.z());  // as the statistics pass had it
-  m.pool.run(parts, [&](int part) {
+  m.pool.runOnThreads(parts, [&](int part, int thread) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
-    float* points = m.block_points[static_cast<std::size_t>(part)].data();
+    float* points = m.block_points[static_cast<std::size_t>(thread)].data();
     // Point counts of row q summed along c over 3 and 5 cells (exact: counts are small
     // integers), into the ring slot of q; s3(q) and s5(q) find them.
-    float* const ring = m.row_sums[static_cast<std::size_t>(part)].data();
+    float* const ring = m.row_sums[static_cast<std::size_t>(thread)].data();
     auto s3 = [&](int q) { return ring + static_cast<std::size_t>(q % kRowSumRows) * 2 * n; };
     auto s5 = [&](int q) { return s3(q) + n; };
     auto rowSums = [&](int q) {
@@ -772,7 +774,7 @@ void GroundSegmenter::detectGroundPatches() {
       const int keep_lo = firstKept(points, min_points, first, last);
       if (keep_lo > last) continue;
       const int keep_hi = lastKept(points, min_points, keep_lo, last) + 1;
-      float* const sum_var = m.block_sums[static_cast<std::size_t>(part)].data();
+      float* const sum_var = m.block_sums[static_cast<std::size_t>(thread)].data();
       float* const sum_min = sum_var + n;
       float* const low = sum_min + n;
       auto blockSums = [&](int half, int c_lo, int c_hi) {
@@ -909,8 +911,9 @@ void GroundSegmenter::interpolateSpiral() {
   spiral.confidence = confidence;
   spiral.row_offset = row_offset;
   spiral.col_index = col_index;
-  spiral.decays = m.decays.data();
   spiral.cells = n;
+  spiral.resolution = m.resolution;
+  spiral.min_distance_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
   spiral.decrease = config_.segmentation.occupied_cells_decrease_factor;
   spiral.floor = config_.segmentation.confidence_floor;
   m.spiral.run(spiral, m.pool);

@@ -30,9 +30,10 @@ constexpr int kFirstChainRing = 4;
 // multiply-add per cell. The 3 × 3 block is kept as three cross-sections (the two cells beside
 // the side's line, summed), so each step loads only the cross-section ahead. Every value is read
 // from the grid at the start, so a side run as two calls (a head, then its tail) computes the
-// same floats as one call.
-template <int DX, int DY>
-void side(const SpiralGrid& g, int x0, int y0, int length) {
+// same floats as one call. kAllDecay: every cell of the side decays (ringDecays), else the
+// rule is asked per cell.
+template <int DX, int DY, bool kAllDecay>
+void sideOf(const SpiralGrid& g, int x0, int y0, int length) {
   float* const height = g.height;
   float* const confidence = g.confidence;
   const int* const row_offset = g.row_offset;
@@ -40,6 +41,16 @@ void side(const SpiralGrid& g, int x0, int y0, int length) {
   const int n = g.cells;
   const double decrease = g.decrease;
   const double floor = g.floor;
+  const int centre = n / 2 - 1;
+  // The segmenter's former table, (float(r) − centre)² + (float(c) − centre)²: exact integers.
+  auto decays = [&](int x, int y) {
+    if constexpr (kAllDecay) {
+      return true;
+    } else {
+      const double dr = x - centre, dc = y - centre;
+      return (dr * dr + dc * dc) * g.resolution * g.resolution > g.min_distance_sq;
+    }
+  };
   // Cell (x, y) → storage; `beside` cells are ±1 across the direction of travel.
   auto at = [&](int x, int y) { return static_cast<std::size_t>(row_offset[x] + col_index[y]); };
   struct Section {
@@ -65,9 +76,8 @@ void side(const SpiralGrid& g, int x0, int y0, int length) {
     const float rest_w = behind.w + here.w + ahead.w + c_own * h_own + c_next * h_next;
     const float scale = (1.0f - c_own) / (rest_c + c_prev + kFloatMin);
     const float h_new = scale * rest_w + c_own * h_own + scale * c_prev * h_prev;
-    const float c_new = g.decays[static_cast<std::size_t>(x) * n + y]
-                            ? static_cast<float>(std::max(c_own - c_own / decrease, floor))
-                            : c_own;
+    const float c_new =
+        decays(x, y) ? static_cast<float>(std::max(c_own - c_own / decrease, floor)) : c_own;
     height[o] = h_new;
     confidence[o] = c_new;
     behind = here;
@@ -80,14 +90,31 @@ void side(const SpiralGrid& g, int x0, int y0, int length) {
   }
 }
 
+// Whether every cell of ring k decays: its nearest cells are the sides' middles, (k, 0) from the
+// centre, and the rule's ((d² · res) · res) rounds monotonically in d², so the rest decay too.
+bool ringDecays(const SpiralGrid& g, int k) {
+  const double d2 = static_cast<double>(k) * k;
+  return d2 * g.resolution * g.resolution > g.min_distance_sq;
+}
+
+// One side of ring k (see sideOf).
+template <int DX, int DY>
+void side(const SpiralGrid& g, int k, int x0, int y0, int length) {
+  if (ringDecays(g, k)) {
+    sideOf<DX, DY, true>(g, x0, y0, length);
+  } else {
+    sideOf<DX, DY, false>(g, x0, y0, length);
+  }
+}
+
 // Ring k around the centre (a = centre − k, b = centre + k, side length b − a), in the serial
 // order: sides 1, 2, 3, 4. Corners (a, a) and (b, b) are updated twice, as the reference does.
 void ring(const SpiralGrid& g, int centre, int k) {
   const int a = centre - k, b = centre + k, len = b - a;
-  side<0, 1>(g, a, a, len);       // side 1: (a, a … b−1)
-  side<1, 0>(g, a, a, len);       // side 2: (a … b−1, a)
-  side<0, -1>(g, b, b, len + 1);  // side 3: (b, b … a)
-  side<-1, 0>(g, b, b, len + 1);  // side 4: (b … a, b)
+  side<0, 1>(g, k, a, a, len);       // side 1: (a, a … b−1)
+  side<1, 0>(g, k, a, a, len);       // side 2: (a … b−1, a)
+  side<0, -1>(g, k, b, b, len + 1);  // side 3: (b, b … a)
+  side<-1, 0>(g, k, b, b, len + 1);  // side 4: (b … a, b)
 }
 
 // The wavefront's two chains as numbered segments. Chain 0: segment 0 is rings 1 … K−1
@@ -130,17 +157,17 @@ class SpiralChains {
     const bool head = chain == 0 ? s % 2 == 1 : s % 2 == 0;
     if (chain == 0) {
       if (head) {
-        side<0, 1>(g_, a, a, len - 2);
+        side<0, 1>(g_, k, a, a, len - 2);
       } else {
-        side<0, 1>(g_, a, b - 2, 2);
-        side<1, 0>(g_, a, a, len);
+        side<0, 1>(g_, k, a, b - 2, 2);
+        side<1, 0>(g_, k, a, a, len);
       }
     } else {
       if (head) {
-        side<0, -1>(g_, b, b, len - 1);
+        side<0, -1>(g_, k, b, b, len - 1);
       } else {
-        side<0, -1>(g_, b, a + 1, 2);
-        side<-1, 0>(g_, b, b, len + 1);
+        side<0, -1>(g_, k, b, a + 1, 2);
+        side<-1, 0>(g_, k, b, b, len + 1);
       }
     }
   }

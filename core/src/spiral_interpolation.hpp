@@ -21,12 +21,17 @@ class ThreadPool;
 struct SpiralGrid {
   float* height = nullptr;
   float* confidence = nullptr;
-  const int* row_offset = nullptr;       // SlidingGrid's ring-buffer layout: storage of (r, c) is
-  const int* col_index = nullptr;        // row_offset[r] + col_index[c]
-  const std::uint8_t* decays = nullptr;  // logical row-major: the cell's confidence decays
-  int cells = 0;                         // N: the grid is N × N
-  double decrease = 1.0;                 // occupied_cells_decrease_factor
-  double floor = 0.0;                    // confidence_floor
+  const int* row_offset = nullptr;  // SlidingGrid's ring-buffer layout: storage of (r, c) is
+  const int* col_index = nullptr;   // row_offset[r] + col_index[c]
+  int cells = 0;                    // N: the grid is N × N
+  // A cell's confidence decays where ((dr² + dc²) · resolution) · resolution > min_distance_sq,
+  // (dr, dc) its offset from the centre cell (ALGORITHM 3.3: beyond sensor.min_distance_m). The
+  // rule, not a per-cell table: a ring decays everywhere once its nearest cells do (132 KB less
+  // state, and the column sides no longer read a table a cache line per cell).
+  double resolution = 1.0;
+  double min_distance_sq = -1.0;  // −1: every cell decays
+  double decrease = 1.0;          // occupied_cells_decrease_factor
+  double floor = 0.0;             // confidence_floor
 };
 
 // The rings 1 … N/2 − 2 around (N/2 − 1, N/2 − 1) (the centre cell itself is the caller's):

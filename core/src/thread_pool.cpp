@@ -3,7 +3,7 @@
 namespace terragrid {
 
 ThreadPool::ThreadPool(int threads) {
-  for (int i = 1; i < threads; ++i) workers_.emplace_back([this] { workerLoop(); });
+  for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i] { workerLoop(i); });
 }
 
 ThreadPool::~ThreadPool() {
@@ -15,7 +15,7 @@ ThreadPool::~ThreadPool() {
   for (auto& w : workers_) w.join();
 }
 
-void ThreadPool::drain() {
+void ThreadPool::drain(int thread) {
   while (true) {
     int task = 0;
     Trampoline call = nullptr;
@@ -27,7 +27,7 @@ void ThreadPool::drain() {
       call = call_;
       fn = fn_;
     }
-    call(fn, task);
+    call(fn, task, thread);
     {
       std::lock_guard<std::mutex> lock(mutex_);
       if (--pending_ == 0) done_.notify_all();
@@ -38,7 +38,7 @@ void ThreadPool::drain() {
 void ThreadPool::runTasks(int tasks, Trampoline call, void* fn) {
   if (tasks <= 0) return;
   if (workers_.empty() || tasks == 1) {
-    for (int t = 0; t < tasks; ++t) call(fn, t);
+    for (int t = 0; t < tasks; ++t) call(fn, t, 0);
     return;
   }
   {
@@ -51,7 +51,7 @@ void ThreadPool::runTasks(int tasks, Trampoline call, void* fn) {
     ++generation_;
   }
   wake_.notify_all();
-  drain();
+  drain(0);
   std::unique_lock<std::mutex> lock(mutex_);
   done_.wait(lock, [this] { return pending_ == 0; });
   call_ = nullptr;
@@ -59,7 +59,7 @@ void ThreadPool::runTasks(int tasks, Trampoline call, void* fn) {
   tasks_ = 0;
 }
 
-void ThreadPool::workerLoop() {
+void ThreadPool::workerLoop(int thread) {
   std::size_t seen = 0;
   while (true) {
     {
@@ -68,7 +68,7 @@ void ThreadPool::workerLoop() {
       if (stop_) return;
       seen = generation_;
     }
-    drain();
+    drain(thread);
   }
 }
 

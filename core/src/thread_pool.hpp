@@ -2,7 +2,8 @@
 // A fixed pool of worker threads for the segmenter's data-parallel steps. run(tasks, fn) calls
 // fn(task) for task in [0, tasks) across the workers and the calling thread, and returns when
 // all are done. Tasks must write disjoint outputs; the result then does not depend on which
-// thread ran which task.
+// thread ran which task. runOnThreads(tasks, fn) calls fn(task, thread), thread in [0, size())
+// (0: the calling thread), for scratch a thread reuses from one task to its next.
 #include <condition_variable>
 #include <cstddef>
 #include <mutex>
@@ -25,15 +26,22 @@ class ThreadPool {
   void run(int tasks, F&& fn) {
     using Fn = std::remove_reference_t<F>;
     runTasks(
-        tasks, [](void* f, int task) { (*static_cast<Fn*>(f))(task); },
+        tasks, [](void* f, int task, int) { (*static_cast<Fn*>(f))(task); },
+        const_cast<void*>(static_cast<const void*>(&fn)));
+  }
+  template <typename F>
+  void runOnThreads(int tasks, F&& fn) {
+    using Fn = std::remove_reference_t<F>;
+    runTasks(
+        tasks, [](void* f, int task, int thread) { (*static_cast<Fn*>(f))(task, thread); },
         const_cast<void*>(static_cast<const void*>(&fn)));
   }
 
  private:
-  using Trampoline = void (*)(void*, int);
+  using Trampoline = void (*)(void*, int, int);
   void runTasks(int tasks, Trampoline call, void* fn);
-  void workerLoop();
-  void drain();
+  void workerLoop(int thread);
+  void drain(int thread);
 
   std::vector<std::thread> workers_;
   std::mutex mutex_;

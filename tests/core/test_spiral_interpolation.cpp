@@ -1,5 +1,8 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <random>
 #include <vector>
@@ -21,11 +24,9 @@ struct RandomGrid {
     const std::size_t total = static_cast<std::size_t>(n) * n;
     height.resize(total);
     confidence.resize(total);
-    decays.resize(total);
     for (std::size_t i = 0; i < total; ++i) {
       height[i] = h(random);
       confidence[i] = random() % 4 == 0 ? 0.f : c(random);
-      decays[i] = random() % 8 != 0;
     }
     for (int i = 0; i < n; ++i) {
       row_offset.push_back(((i + shift_r) % n) * n);
@@ -38,8 +39,10 @@ struct RandomGrid {
     g.confidence = confidence.data();
     g.row_offset = row_offset.data();
     g.col_index = col_index.data();
-    g.decays = decays.data();
     g.cells = n;
+    // Rings 1 … 6 hold cells that do not decay (radius 6.2 cells), the rest decay everywhere.
+    g.resolution = 0.5;
+    g.min_distance_sq = 3.1 * 3.1;
     g.decrease = 5.0;
     g.floor = 0.1;
     return g;
@@ -51,11 +54,47 @@ struct RandomGrid {
   }
   int n;
   std::vector<float> height, confidence;
-  std::vector<std::uint8_t> decays;
   std::vector<int> row_offset, col_index;
 };
 
 }  // namespace
+
+// Which cells' confidence decays is the rule the segmenter's per-cell table held (its centre
+// cell N/2 − 1, its float offsets, its double products): with every confidence 1 a pass leaves
+// 1 − 1/5 where the table said "decays" (twice at the corners (a, a) and (b, b), which a ring
+// updates twice) and 1 elsewhere, on the default 0.33 m grid and sqrt(12) m. A ring's "every
+// cell decays" that took in one cell too many fails here.
+TEST(SpiralInterpolation, DecayFollowsTheSegmentersTable) {
+  for (int n : {364, 41}) {
+    RandomGrid grid(n, 5u, 3, 7);
+    std::fill(grid.confidence.begin(), grid.confidence.end(), 1.f);
+    SpiralGrid g = grid.spiral();
+    g.resolution = static_cast<double>(0.33f);
+    g.min_distance_sq = 3.4641016151377544 * 3.4641016151377544;
+    ThreadPool serial(1);
+    terragrid::interpolateSpiral(g, serial);
+    const int centre = n / 2 - 1;
+    int kept = 0, decayed = 0;
+    for (int r = 0; r < n; ++r) {
+      for (int c = 0; c < n; ++c) {
+        const int ring = std::max(std::abs(r - centre), std::abs(c - centre));
+        if (ring < 1 || ring > centre - 1) continue;
+        const double dr = static_cast<float>(r) - centre;
+        const double dc = static_cast<float>(c) - centre;
+        const bool decays = (dr * dr + dc * dc) * g.resolution * g.resolution > g.min_distance_sq;
+        float want = 1.f;
+        for (int times = r == c ? 2 : 1; decays && times > 0; --times)
+          want = static_cast<float>(std::max(want - want / 5.0, 0.1));
+        ASSERT_EQ(grid.confidence[static_cast<std::size_t>(grid.row_offset[r] + grid.col_index[c])],
+                  want)
+            << "n " << n << " cell " << r << ", " << c;
+        ++(decays ? decayed : kept);
+      }
+    }
+    EXPECT_GT(kept, 300);  // the disc of radius 10.5 cells, but its centre
+    EXPECT_GT(decayed, 1000);
+  }
+}
 
 // The chains' waits are the only order the wavefront keeps: any order of its segments that
 // respects them must give the serial pass's bits. A wait too few lets some seed run a segment

@@ -153,7 +153,13 @@ int run(const Options& o) {
   SegmentationMetrics metrics;
   std::vector<double> times;
   std::map<std::string, std::vector<double>> stage_times;
-  std::vector<std::uint8_t> labels;
+  // The label buffer is ours (the caller's), held across scans like the server's: faulted in
+  // before the first scan, as the segmenter faults in its own per-point buffers. A fresh page
+  // cost about 15 us of CPU on the team's VM, and a 124 k-point scan's labels are 30 pages: they
+  // were 0.5 ms of the first scan's timing_ms (bench_segmentation's BM_FirstScan reuses its
+  // buffer, so it never paid them). Non-zero: a zero fill of fresh memory may become calloc.
+  constexpr std::size_t kTypicalPoints = 160000;
+  std::vector<std::uint8_t> labels(kTypicalPoints, 1);
   // A scan processed more than once is scored at its last processing.
   std::map<int, std::size_t> last_index;
   for (std::size_t k = 0; k < frames.size(); ++k) last_index[frames[k]] = k;

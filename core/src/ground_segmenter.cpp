@@ -707,9 +707,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 // plane fits (TerrainPatchFit::accumulate) and three rules differ: the centre's own variance is
 // its plane residual, a flat patch must not stand above the cone, and step 8 moves to the
 // centre's own low point unless the centre holds an object's side.
-// How many cells ahead the terragrid mode's patch step asks for a statistics record.
-constexpr int kOverhangAhead = 8;
-
 void GroundSegmenter::detectGroundPatches() {
   Impl& m = *impl_;
   const int n = grid_.cells();
@@ -729,8 +726,6 @@ void GroundSegmenter::detectGroundPatches() {
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
-  const float overhang_layers = terrain ? terrain->overhangLayers() : 0.f;
-  const float oz = static_cast<float>(origin_.z());  // as the statistics pass had it
   m.pool.runOnThreads(parts, [&](int part, int thread) {
     const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
     float* points = m.block_points[static_cast<std::size_t>(thread)].data();
@@ -801,14 +796,6 @@ void GroundSegmenter::detectGroundPatches() {
         const float weighted_min = sum_min[c];
         const float ground_level = weighted_min / block_points;
         if (terrain) {
-          // The overhang test below reads the statistics record of a cell whose variance exceeds
-          // object_variance: scattered 48-byte records, each a cache miss (a tenth of the patch
-          // step's samples under perf). Asked for 8 cells ahead; the test is as before.
-          if (c + kOverhangAhead < keep_hi && m.variance[i + kOverhangAhead] > object_variance) {
-            const PlaneCellStats* ahead = m.plane_stats.data() + i + kOverhangAhead;
-            __builtin_prefetch(ahead);
-            __builtin_prefetch(reinterpret_cast<const char*>(ahead + 1) - 1);
-          }
           const float patch_var = m.count[i] >= point_threshold ? m.patch_var[i] / m.count[i]
                                                                 : weighted_var / block_points;
           // Step 8's target: the centre's own low point (the block's lowest is the downhill
@@ -826,18 +813,16 @@ void GroundSegmenter::detectGroundPatches() {
           // gives 3 times the variance. Below overhang_layers times it: two layers. (Measured
           // against session 4's test, the mean less than 1.5 deviations above the lowest point,
           // which spared only cells of mostly low points: offroad recall OS1-64 / OS-128
-          // 0.9674 / 0.9657 -> 0.9707 / 0.9692, KITTI d 0.9922 -> 0.9924.) From this scan's
-          // statistics record (kept until the next scan's reset), only for the cells the test
-          // decides: a per-cell layer of it was 0.53 MB of state.
-          auto overhang = [&] {
-            const PlaneCellStats& record = m.plane_stats[i];
-            const float below = record.stats.mean - (record.stats.min_z - oz);
-            const float above = (record.max_z - oz) - record.stats.mean;
-            return below * above < overhang_layers * m.variance[i];
-          };
-          const float local_min = m.variance[i] > object_variance && !on_known_ground && !overhang()
-                                      ? low[c]
-                                      : m.patch_low[i];
+          // 0.9674 / 0.9657 -> 0.9707 / 0.9692, KITTI d 0.9922 -> 0.9924.) The spread and the
+          // two-layer test together are the wall flag the statistics pass's touched loop sets for
+          // the reach (ConeSweepInput::wall), from the same floats of this scan's record; a cell
+          // without points this scan keeps a stale flag, but its variance is 0. (The test read
+          // the scattered 48-byte records here: a cache miss per spread cell, the patch step's
+          // hottest load even when asked for 8 cells ahead.)
+          const float local_min =
+              m.variance[i] > object_variance && m.wall[i] != 0 && !on_known_ground
+                  ? low[c]
+                  : m.patch_low[i];
           const float ground_diff =
               std::max((ground_level - old_height) * (2.0f * old_confidence), 1.0f);
           if (old_confidence > s.upward_block_confidence &&

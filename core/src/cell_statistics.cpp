@@ -1,6 +1,9 @@
 #include "cell_statistics.hpp"
 
 #include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstring>
 
 #include "point_indexing.hpp"
 
@@ -11,6 +14,30 @@ namespace {
 // How far ahead the pass asks for a point's cell.
 constexpr std::size_t kPrefetchAhead = 16;
 
+// The open cell's plane moments on the lanes of one vector (sx, sy, sxx, sxy, syy, sxz, syz, and
+// a lane that is never kept), so a point adds them with one multiply and one add: as seven scalars
+// they did not fit the registers beside the statistics and were spilled and reloaded per point.
+// Every lane does the scalar sum's operations (x · 1 is x, products commute), so the same bits.
+using MomentLanes = float __attribute__((vector_size(32)));
+using PointLanes = float __attribute__((vector_size(16)));
+// In the record the moments and the highest point are 32 contiguous bytes: loaded and stored as
+// one vector, the highest point written after it.
+static_assert(offsetof(PlaneCellStats, max_z) ==
+              offsetof(PlaneCellStats, moments) + sizeof(PlaneMoments));
+static_assert(sizeof(PlaneMoments) + sizeof(float) == sizeof(MomentLanes));
+
+[[gnu::always_inline]] inline MomentLanes loadMoments(const PlaneCellStats& record) {
+  MomentLanes m;
+  std::memcpy(&m, reinterpret_cast<const char*>(&record) + offsetof(PlaneCellStats, moments),
+              sizeof m);
+  return m;
+}
+[[gnu::always_inline]] inline void storeMoments(PlaneCellStats& record, const MomentLanes& m,
+                                                float max_z) {
+  std::memcpy(reinterpret_cast<char*>(&record) + offsetof(PlaneCellStats, moments), &m, sizeof m);
+  record.max_z = max_z;
+}
+
 template <bool kPlane>
 [[gnu::always_inline]] inline void addPoints(CellStatistics& acc, const std::uint8_t* kinds,
                                              const std::int32_t* cells, const Eigen::Vector3f* pts,
@@ -18,7 +45,8 @@ template <bool kPlane>
   // Locals, not members: they stay in registers across the loop.
   int current = acc.current;
   CellStats s = acc.open;
-  PlaneMoments pm = acc.open_moments;
+  MomentLanes pm = {};
+  if constexpr (kPlane) std::memcpy(&pm, &acc.open_moments, sizeof(PlaneMoments));
   float top = acc.open_max;
   PlaneCellStats* const plane = acc.plane_stats;
   const PlaneFrame frame = acc.frame;
@@ -45,8 +73,7 @@ template <bool kPlane>
       if (current >= 0) {
         if constexpr (kPlane) {
           plane[current].stats = s;
-          plane[current].moments = pm;
-          plane[current].max_z = top;
+          storeMoments(plane[current], pm, top);
         } else {
           stats[current] = s;
         }
@@ -54,14 +81,25 @@ template <bool kPlane>
       current = cell;
       if constexpr (kPlane) {
         s = plane[cell].stats;
-        pm = plane[cell].moments;
+        pm = loadMoments(plane[cell]);
         top = plane[cell].max_z;
       } else {
         s = stats[cell];
       }
       if (s.count == 0.f) *touched++ = cell;
     }
-    if constexpr (kPlane) frame.add(pm, pts[i]);
+    if constexpr (kPlane) {
+      // PlaneFrame::add's x, y and z, then its seven sums on the lanes: (x, y, x, x, y, x, y, 1)
+      // times (1, 1, x, y, y, z, z, 1).
+      const Eigen::Vector3f& p = pts[i];
+      const float u = (frame.edge_x - p.x()) * frame.inv_res;
+      const float v = (frame.edge_y - p.y()) * frame.inv_res;
+      const float x = frame.res * (std::floor(u) + 0.5f - u);
+      const float y = frame.res * (std::floor(v) + 0.5f - v);
+      const PointLanes xyz1 = {x, y, p.z() - frame.origin_z, 1.f};
+      pm += __builtin_shufflevector(xyz1, xyz1, 0, 1, 0, 0, 1, 0, 1, 3) *
+            __builtin_shufflevector(xyz1, xyz1, 3, 3, 0, 1, 1, 2, 2, 3);
+    }
     const float z = pts[i].z();
     if constexpr (kPlane) top = s.count == 0.f ? z : std::max(top, z);
     const float plane_dist = z - oz;
@@ -81,7 +119,7 @@ template <bool kPlane>
   }
   acc.current = current;
   acc.open = s;
-  acc.open_moments = pm;
+  if constexpr (kPlane) std::memcpy(&acc.open_moments, &pm, sizeof(PlaneMoments));
   acc.open_max = top;
   acc.touched = touched;
 }

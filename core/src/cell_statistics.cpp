@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstring>
+#include <limits>
 
 #include "point_indexing.hpp"
 
@@ -82,7 +83,9 @@ template <bool kPlane>
       if constexpr (kPlane) {
         s = plane[cell].stats;
         pm = loadMoments(plane[cell]);
-        top = plane[cell].max_z;
+        // The highest point restarts with the cell's first point of the scan: below any z, so
+        // the point's max takes it (the select per point before gave the same floats).
+        top = s.count == 0.f ? -std::numeric_limits<float>::infinity() : plane[cell].max_z;
       } else {
         s = stats[cell];
       }
@@ -101,7 +104,7 @@ template <bool kPlane>
             __builtin_shufflevector(xyz1, xyz1, 3, 3, 0, 1, 1, 2, 2, 3);
     }
     const float z = pts[i].z();
-    if constexpr (kPlane) top = s.count == 0.f ? z : std::max(top, z);
+    if constexpr (kPlane) top = std::max(top, z);
     const float plane_dist = z - oz;
     float mean = s.mean;
     // Welford seeded by the first point (Appendix A.5: whenever the mean is 0). For an empty

@@ -834,7 +834,21 @@ void GroundSegmenter::detectGroundPatches() {
                             ground_level <= cone[i] + max_step;
           if (flat && block_points > (ground_diff * expected * size) *
                                          s.ground_patch_detection_minimum_point_count_threshold) {
-            fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
+            if (five && m.count[i] == 0.f) {
+              // A 5 × 5 patch (beyond patch_size_change_distance) whose centre has no point of
+              // its own: its ground level is the block's, from points up to two cells away
+              // (0.66 m: on a 25 % slope 0.16 m off, on a wave's flank more). The height follows
+              // it; the confidence does not rise, so a guess between two far scan lines is not
+              // shown as confident and the spiral weighs it by what it had before. (Measured on
+              // the 40-scan drives: cells > 0.3 m off within 40 m, HDL-32E wavyslope / offroad /
+              // urban / slope25 3.50 / 4.13 / 1.17 / 1.29 % -> 0.72 / 2.18 / 0.33 / 0.38 %; the
+              // same rule for 3 × 3 patches too took wavyslope/OS1-64 and offroad/OS-128 recall
+              // below 0.97: 0.9680 / 0.9692.)
+              float guess = old_confidence;
+              fuseFlatPatch(s, block_points, ground_level, old_height, guess);
+            } else {
+              fuseFlatPatch(s, block_points, ground_level, old_height, old_confidence);
+            }
           } else if (local_min < old_height) {
             // Where the cell's points spread (an object's side, or ground under an overhang) and
             // it keeps its own low point (the exceptions above), that point is only a bound:

@@ -405,3 +405,34 @@ TEST(GroundSegmenter, LoweringToABoundEarnsNoConfidence) {
   }
   EXPECT_GE(lowered, 3) << "cells under the bush moved down to their own low point";
 }
+
+// Beyond patch_size_change_distance a flat 5 × 5 patch gives its centre the block's ground level
+// from points up to two cells away; a centre without a point of its own gains no confidence
+// from it (terragrid mode): between two far scan lines the height is a guess. One scan over flat
+// ground: from 22 m on, the cells on a scan line are confident, the cells between the lines are
+// not (the reference's fusion gave them (N / 40) / 2, at least 0.0375 before the decay).
+TEST(GroundSegmenter, AFarCellWithoutItsOwnPointsGainsNoConfidence) {
+  SyntheticScene scene;
+  GroundSegmenter seg{Config{}};
+  std::vector<std::uint8_t> labels;
+  seg.process(scene.scan(0.f, 0.f), at(0.f, 0.f, scene.sensorZ(0.f)), labels);
+  const auto snap = seg.snapshot();
+  ASSERT_FALSE(snap.observed.empty());
+  int seen_confident = 0, unseen = 0, unseen_confident = 0;
+  for (int r = 0; r < snap.cells; ++r) {
+    for (int c = 0; c < snap.cells; ++c) {
+      const double d = snap.cellCentre(r, c).norm();
+      if (d < 22.0 || d > 40.0) continue;
+      const std::size_t k = static_cast<std::size_t>(r) * snap.cells + c;
+      if (snap.observed[k] > 0.f) {
+        seen_confident += snap.confidence[k] >= 0.01f;
+      } else {
+        ++unseen;
+        unseen_confident += snap.confidence[k] >= 0.01f;
+      }
+    }
+  }
+  EXPECT_GT(seen_confident, 1000) << "cells on the scan lines gain confidence";
+  EXPECT_GT(unseen, 10000) << "the far scan lines leave cells between them";
+  EXPECT_EQ(unseen_confident, 0) << "of " << unseen << " cells without points";
+}

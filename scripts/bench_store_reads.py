@@ -24,12 +24,31 @@ servers alternated:
   scripts/bench_store_reads.py build --baseline OTHER --map /tmp/drive21b/data_on --restarts 0 \
       --scans 2400 --repeats 20
 
+A "cold" ask is the first ask of a tile that server has never been asked for (a place's
+first ask is drawn, among a few tries, from tiles not asked yet); "first ask" is the first of a
+place's --repeats, cold or not. Every tile answer's Server-Timing (tile_request_timing.hpp: the
+handler's read, fill, encode, its thread CPU and wall time) is split out for the cold asks, for
+all of them and for the slowest 5 %: the handler's wall minus its CPU is its wait for a core or
+a lock, the client's time minus the handler's wall is the request's read, write and the waits
+around them. The servers' CPU time per thread (/proc/PID/task/*/stat: ingest, octree-worker,
+octree-apply, map-keeper, http, ...) is printed per scan.
+
+With --alone the servers are measured one at a time: the scans go in blocks of --block-scans,
+each block to one server alone (a terragrid-sim of its own, small_loop from its start), the
+servers taking turns, and each server asks its places only during its own blocks (the same
+stream of places for each); without it every scan goes to every server and the asks alternate,
+so two ingesting servers share the cores. The issue's target is one server under ingest:
+  scripts/bench_store_reads.py build --baseline OTHER --map /tmp/drive21b/data_on --restarts 0 \
+      --scans 2400 --repeats 20 --alone
+
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--vehicles 1] [--out DIR]
-       [--map FILE|DIR [--min-distance 1000]] [--repeats 1]
+       [--map FILE|DIR [--min-distance 1000]] [--repeats 1] [--ask-interval 0]
+       [--alone [--block-scans 200]] [--set KEY=VALUE ...] [--baseline-set KEY=VALUE ...]
 Everything runs niced; every loop is bounded in count and time. Exit 0 when the run completed.
 """
 import argparse
+import hashlib
 import http.client
 import json
 import os
@@ -56,8 +75,9 @@ def percentiles(v):
 
 
 class Server:
-    def __init__(self, name, binary, data_dir, config, work):
+    def __init__(self, name, binary, data_dir, config, work, settings=()):
         self.name, self.binary, self.data_dir, self.config = name, binary, data_dir, config
+        self.settings = list(settings)
         self.err = open(os.path.join(work, name + ".err"), "ab")
         self.proc = None
         self.port = None
@@ -66,7 +86,8 @@ class Server:
         t0 = time.monotonic()
         self.proc = subprocess.Popen(
             ["nice", "-n", "5", self.binary, "--port", "0", "--config", self.config,
-             "--set", 'server.data_dir="%s"' % self.data_dir, "--set", "store.enabled=true"],
+             "--set", 'server.data_dir="%s"' % self.data_dir, "--set", "store.enabled=true"]
+            + sum([["--set", kv] for kv in self.settings], []),
             stdout=subprocess.PIPE, stderr=self.err)
         line = self.proc.stdout.readline().decode()
         if "http://" not in line:
@@ -75,11 +96,14 @@ class Server:
         self.conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)
         return t0
 
-    def get(self, path):
+    def get(self, path, timing=None):
         for attempt in range(2):
             try:
                 self.conn.request("GET", path)
                 r = self.conn.getresponse()
+                if timing is not None:
+                    timing.clear()
+                    timing.update(server_timing(r.getheader("Server-Timing", "")))
                 return r.status, r.read()
             except (http.client.HTTPException, OSError):
                 self.conn.close()
@@ -97,6 +121,57 @@ class Server:
     @property
     def url(self):
         return "http://127.0.0.1:%d" % self.port
+
+
+def server_timing(header):
+    # "read;dur=0.812, fill;dur=0.102, ..." -> {"read": 0.812, ...} (ms)
+    out = {}
+    for part in header.split(","):
+        name, _, rest = part.strip().partition(";")
+        if rest.startswith("dur="):
+            try:
+                out[name] = float(rest[4:])
+            except ValueError:
+                pass
+    return out
+
+
+def thread_cpu(pid):
+    # CPU seconds (utime + stime) per thread name of a process, from /proc/PID/task/*/stat.
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    try:
+        tasks = os.listdir("/proc/%d/task" % pid)
+    except OSError:
+        return out
+    for t in tasks:
+        try:
+            stat = open("/proc/%d/task/%s/stat" % (pid, t)).read()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def stage_lines(asks, label):
+    # asks: [(client ms, {stage: ms})]; the median of each stage, over all and over the slowest 5 %.
+    timed = [(ms, t) for ms, t in asks if "total" in t]
+    if not timed:
+        return []
+    def summary(group):
+        med = lambda xs: statistics.median(xs) if xs else float("nan")
+        keys = [k for k in ("kept", "read", "fill", "encode", "cpu", "total") if any(k in t for _, t in group)]
+        parts = ["%s %.2f" % (k, med([t.get(k, 0.0) for _, t in group])) for k in keys]
+        parts.append("wait in handler %.2f" % med([t["total"] - t["cpu"] for _, t in group]))
+        parts.append("outside handler %.2f" % med([ms - t["total"] for ms, t in group]))
+        parts.append("client %.2f" % med([ms for ms, _ in group]))
+        return ", ".join(parts)
+    timed.sort(key=lambda a: a[0])
+    slow = timed[int(0.95 * (len(timed) - 1)):]
+    return ["    %s, medians (ms): %s" % (label, summary(timed)),
+            "    %s, slowest 5 %% (n=%d), medians (ms): %s" % (label, len(slow), summary(slow))]
 
 
 def has_known_pixels(png):
@@ -153,7 +228,20 @@ def main():
                     help="with --map: the places' least distance from the origin (m)")
     ap.add_argument("--repeats", type=int, default=1,
                     help="asks of each place's tile in a row (the long drive's probes: 20)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration setting of the new server (repeatable)")
+    ap.add_argument("--baseline-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration setting of the baseline server (repeatable); with "
+                         "--baseline-set and no --baseline the baseline is the new binary")
+    ap.add_argument("--alone", action="store_true",
+                    help="one server under ingest at a time, in alternating blocks of scans")
+    ap.add_argument("--ask-interval", type=float, default=0.0,
+                    help="seconds from one place's first ask to the next place's (0: back to back)")
+    ap.add_argument("--block-scans", type=int, default=200,
+                    help="with --alone: scans per block (one server's turn)")
     a = ap.parse_args()
+    if a.alone and a.block_scans < 20:
+        raise SystemExit("bench_store_reads: --block-scans must be at least 20")
     if a.repeats < 1:
         raise SystemExit("bench_store_reads: --repeats must be at least 1")
     if a.map and os.path.isdir(a.map):
@@ -168,8 +256,8 @@ def main():
     work = a.out or tempfile.mkdtemp(prefix="bench_store_reads.")
     os.makedirs(work, exist_ok=True)
     binaries = [("new", os.path.join(build, "bin", "terragrid-server"))]
-    if a.baseline:
-        binaries.append(("baseline", os.path.abspath(a.baseline)))
+    if a.baseline or a.baseline_set:
+        binaries.append(("baseline", os.path.abspath(a.baseline) if a.baseline else binaries[0][1]))
 
     # The map, and a copy per server (one SQLite store per server: its lock admits one).
     first = os.path.join(work, binaries[0][0], "map.sqlite")
@@ -202,7 +290,10 @@ def main():
         f.write(open("/proc/loadavg").read())
     print("load average at the start: %s" % open("/proc/loadavg").read().strip())
 
-    servers = [Server(n, b, os.path.join(work, n), config, work) for n, b in binaries]
+    servers = [Server(n, b, os.path.join(work, n), config, work,
+                      a.set if n == "new" else a.baseline_set) for n, b in binaries]
+    for s in servers:
+        print("server %s: %s%s" % (s.name, s.binary, "".join(" --set " + kv for kv in s.settings)))
     res = None
     # 1. Restart: exec -> first tile with known pixels at the far end of the map.
     far_x, far_y = X0 + a.km * 1000.0 - 200.0, 0.0
@@ -236,75 +327,179 @@ def main():
             s.start()
         if res is None:  # --restarts 0: no restart read it
             res = json.loads(servers[0].get("/api/v1/status")[1])["grid"]["resolution_m"]
-        sim = subprocess.Popen(
-            ["nice", "-n", "5", os.path.join(build, "bin", "terragrid-sim"), "--scene", "small_loop",
-             "--sensor", a.sensor, "--scans", str(a.scans), "--rate", str(a.rate), "--quiet",
-             "--summary", os.path.join(work, "sim_summary.json")]
-            + sum([["--post", s.url] for s in servers], []),
-            stdout=subprocess.DEVNULL, stderr=open(os.path.join(work, "sim.err"), "wb"))
         rng = random.Random(12)
         span = 256 * res
         kinds = ("tile", "tile again", "height") if a.repeats > 1 else ("tile", "height")
-        lat = {(s.name, k): [] for s in servers for k in kinds}
-        tiles_differ = heights_differ = answered = asked = tile_asks = 0
+        lat = {(s.name, k): [] for s in servers for k in kinds + ("tile cold",)}
+        timed = {(s.name, k): [] for s in servers for k in ("tile cold", "tile")}
         lo, hi = X0 + a.behind * 1000.0 + 700.0, X0 + a.km * 1000.0 - 10.0
-        deadline = time.monotonic() + 3600
-        i = 0
-        while sim.poll() is None and time.monotonic() < deadline:
-            if map_places:
-                px, py = map_places[rng.randrange(len(map_places))]
-                x, y = px(rng.random()), py(rng.random())
-            else:
-                x, y = rng.uniform(lo, hi), rng.uniform(-50.0, 50.0)
-            tx, ty = tile_of(x, y, span)
-            order = servers if i % 2 == 0 else servers[::-1]
-            i += 1
-            heights = {}
-            for rep in range(a.repeats):
-                tiles = {}
-                for s in order:
-                    t0 = time.perf_counter()
-                    code, body = s.get("/api/v1/terrain/tiles/20/%d/%d.png" % (tx, ty))
-                    lat[(s.name, "tile" if rep == 0 else "tile again")].append(
-                        1000 * (time.perf_counter() - t0))
-                    tiles[s.name] = (code, body)
-                tile_asks += 1
-                if len(set(tiles.values())) > 1:
-                    tiles_differ += 1
-            for s in order:
-                t0 = time.perf_counter()
-                code, body = s.get("/api/v1/terrain/height?x=%.3f&y=%.3f" % (x, y))
-                lat[(s.name, "height")].append(1000 * (time.perf_counter() - t0))
-                asked += 1
-                if code == 200 and json.loads(body).get("source") == "store":
-                    answered += 1
+        stream = []  # the places every server asks, in this order: (x, y, tile)
+        asked = {s.name: set() for s in servers}  # tiles each server was asked for
+        answers = {}  # (server, place, repeat or "height") -> what it answered
+        store_answers = [0, 0]  # heights answered from the store, asked
+
+        def place(k, tiles_asked):
+            # Place k of the stream, drawn when first needed: among 50 tries, one whose tile the
+            # server about to ask has not been asked for (every server walks the stream in order,
+            # so each has then asked the same tiles).
+            while len(stream) <= k:
+                for _ in range(50):
+                    if map_places:
+                        px, py = map_places[rng.randrange(len(map_places))]
+                        x, y = px(rng.random()), py(rng.random())
+                    else:
+                        x, y = rng.uniform(lo, hi), rng.uniform(-50.0, 50.0)
+                    if tile_of(x, y, span) not in tiles_asked:
+                        break
+                stream.append((x, y, tile_of(x, y, span)))
+            return stream[k]
+
+        def ask_tile(s, k, rep):
+            x, y, (tx, ty) = stream[k]
+            cold = rep == 0 and (tx, ty) not in asked[s.name]
+            asked[s.name].add((tx, ty))
+            timing = {}
+            t0 = time.perf_counter()
+            code, body = s.get("/api/v1/terrain/tiles/20/%d/%d.png" % (tx, ty), timing)
+            ms = 1000 * (time.perf_counter() - t0)
+            lat[(s.name, "tile" if rep == 0 else "tile again")].append(ms)
+            timed[(s.name, "tile")].append((ms, timing))
+            if cold:
+                lat[(s.name, "tile cold")].append(ms)
+                timed[(s.name, "tile cold")].append((ms, timing))
+            answers[(s.name, k, rep)] = hashlib.sha1(b"%d " % code + body).hexdigest()
+
+        def ask_height(s, k):
+            x, y, _ = stream[k]
+            t0 = time.perf_counter()
+            code, body = s.get("/api/v1/terrain/height?x=%.3f&y=%.3f" % (x, y))
+            lat[(s.name, "height")].append(1000 * (time.perf_counter() - t0))
+            store_answers[1] += 1
+            answer = json.loads(body) if code == 200 else None
+            if answer is not None:
+                if answer.get("source") == "store":
+                    store_answers[0] += 1
                 # The whole answer (height, navigation fields, occupancy) but the scan count,
                 # which differs between servers by timing.
-                answer = json.loads(body) if code == 200 else None
-                if answer is not None:
-                    answer.pop("scans", None)
-                heights[s.name] = json.dumps(answer, sort_keys=True)
-            if len(set(heights.values())) > 1:
-                heights_differ += 1
-        sim.wait(timeout=600)
-        loads = open("/proc/loadavg").read().strip()
-        sim_summary = json.load(open(os.path.join(work, "sim_summary.json")))
+                answer.pop("scans", None)
+            answers[(s.name, k, "height")] = json.dumps(answer, sort_keys=True)
+
+        def simulate(targets, scans, summary):
+            return subprocess.Popen(
+                ["nice", "-n", "5", os.path.join(build, "bin", "terragrid-sim"), "--scene",
+                 "small_loop", "--sensor", a.sensor, "--scans", str(scans), "--rate", str(a.rate),
+                 "--quiet", "--summary", summary] + sum([["--post", s.url] for s in targets], []),
+                stdout=subprocess.DEVNULL, stderr=open(os.path.join(work, "sim.err"), "ab"))
+
+        cpu = {s.name: {} for s in servers}  # thread name -> CPU s while that server ingested
+        ingested = {s.name: 0 for s in servers}  # scans posted to it
+        achieved = []  # (scans, Hz) per simulator run
+        deadline = time.monotonic() + 3600
+        loads = [open("/proc/loadavg").read().split()[0]]
+
+        def add_cpu(s, before, scans):
+            after = thread_cpu(s.proc.pid)
+            for name, v in after.items():
+                cpu[s.name][name] = cpu[s.name].get(name, 0.0) + v - before.get(name, 0.0)
+            ingested[s.name] += scans
+
+        paced = [None]
+
+        def pace(now):
+            # --ask-interval: sleeps until the interval since the last place's first ask is over.
+            if paced[0] is not None and a.ask_interval > 0:
+                time.sleep(max(0.0, paced[0] + a.ask_interval - now))
+            paced[0] = time.monotonic()
+
+        if a.alone:
+            blocks = max(len(servers), int(round(a.scans / a.block_scans)))
+            next_place = {s.name: 0 for s in servers}
+            for b in range(blocks):
+                turn = b // len(servers)
+                order = servers if turn % 2 == 0 else servers[::-1]  # A B B A ...
+                s = order[b % len(servers)]
+                before = thread_cpu(s.proc.pid)
+                scans0 = json.loads(s.get("/api/v1/status")[1])["grid"]["scans"]
+                summary = os.path.join(work, "sim_summary_%d.json" % b)
+                sim = simulate([s], a.block_scans, summary)
+                # Asks only once this block's scans arrive (the simulator builds its scene first).
+                while sim.poll() is None and time.monotonic() < deadline:
+                    if json.loads(s.get("/api/v1/status")[1])["grid"]["scans"] != scans0:
+                        break
+                    time.sleep(0.02)
+                while sim.poll() is None and time.monotonic() < deadline:
+                    pace(time.monotonic())
+                    k = next_place[s.name]
+                    place(k, asked[s.name])
+                    for rep in range(a.repeats):
+                        ask_tile(s, k, rep)
+                    ask_height(s, k)
+                    next_place[s.name] += 1
+                sim.wait(timeout=600)
+                done = json.load(open(summary))
+                achieved.append((done["scans"], done["achieved_rate_hz"]))
+                add_cpu(s, before, done["scans"])
+                loads.append(open("/proc/loadavg").read().split()[0])
+            places_asked = min(next_place.values())
+        else:
+            before = {s.name: thread_cpu(s.proc.pid) for s in servers}
+            summary = os.path.join(work, "sim_summary.json")
+            sim = simulate(servers, a.scans, summary)
+            k = 0
+            while sim.poll() is None and time.monotonic() < deadline:
+                pace(time.monotonic())
+                order = servers if k % 2 == 0 else servers[::-1]
+                place(k, asked[order[0].name])
+                for rep in range(a.repeats):
+                    for s in order:
+                        ask_tile(s, k, rep)
+                for s in order:
+                    ask_height(s, k)
+                k += 1
+            sim.wait(timeout=600)
+            done = json.load(open(summary))
+            achieved.append((done["scans"], done["achieved_rate_hz"]))
+            for s in servers:
+                add_cpu(s, before[s.name], done["scans"])
+            places_asked = k
+            loads.append(open("/proc/loadavg").read().split()[0])
         where = ("places of the map at least %.0f m from the origin" % a.min_distance if map_places
                  else "places %.1f-%.1f km behind" % ((lo - 600) / 1000, hi / 1000))
-        print("reads under ingest (small_loop at %s Hz asked, %.1f Hz achieved, %d scans), %s; "
-              "load average at the end: %s" % (a.rate, sim_summary["achieved_rate_hz"],
-                                               sim_summary["scans"], where, loads))
+        scans = sum(n for n, _ in achieved)
+        hz = sum(n * r for n, r in achieved) / max(1, scans)
+        print("reads under ingest (small_loop at %s Hz asked, %.1f Hz achieved, %d scans%s), %s; "
+              "load average (1 min) %s" % (
+                  a.rate, hz, scans,
+                  ", one server at a time in %d blocks of %d" % (len(achieved), a.block_scans)
+                  if a.alone else ", every scan to every server", where, " ".join(loads)))
         for s in servers:
-            for k in kinds:
+            for k in kinds[:1] + ("tile cold",) + kinds[1:]:
                 print("  %-8s %-10s %s" % (s.name, k, percentiles(lat[(s.name, k)])))
             if a.repeats > 1:
                 print("  %-8s %-10s %s" % (s.name, "tile, all", percentiles(
                     lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
-        print("  heights answered from the store: %d of %d" % (answered, asked))
+            for line in stage_lines(timed[(s.name, "tile cold")], "cold tiles' Server-Timing"):
+                print(line)
+            for line in stage_lines(timed[(s.name, "tile")], "all asks' Server-Timing"):
+                print(line)
+            n = max(1, ingested[s.name])
+            print("    CPU per scan ingested (ms, by thread): " + ", ".join(
+                "%s %.2f" % (name, 1000 * v / n)
+                for name, v in sorted(cpu[s.name].items(), key=lambda kv: -kv[1]) if v > 0))
+        print("  places asked of every server: %d (%d distinct tiles); heights answered from the "
+              "store: %d of %d" % (places_asked, len({t for _, _, t in stream[:places_asked]}),
+                                   store_answers[0], store_answers[1]))
         if len(servers) > 1:
+            same_tiles = same_heights = tile_pairs = 0
+            for k in range(places_asked):
+                for rep in range(a.repeats):
+                    got = [answers.get((s.name, k, rep)) for s in servers]
+                    if None not in got:
+                        tile_pairs += 1
+                        same_tiles += len(set(got)) == 1
+                same_heights += len({answers.get((s.name, k, "height")) for s in servers}) == 1
             print("  tiles byte-identical across the servers: %d of %d; height answers (every field but "
-                  "scans) equal: %d of %d" % (
-                tile_asks - tiles_differ, tile_asks, i - heights_differ, i))
+                  "scans) equal: %d of %d" % (same_tiles, tile_pairs, same_heights, places_asked))
     finally:
         for s in servers:
             try:

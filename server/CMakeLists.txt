@@ -30,6 +30,8 @@ target_sources(terragrid_server_lib PRIVATE scan_request_timing.cpp)
 target_sources(terragrid_server_lib PRIVATE scan_body.cpp)
 # Encoded far tiles the store alone answers, kept per read generation.
 target_sources(terragrid_server_lib PRIVATE stored_tile_cache.cpp)
+# A map-frame tile's answer stage by stage (Server-Timing header).
+target_sources(terragrid_server_lib PRIVATE tile_request_timing.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

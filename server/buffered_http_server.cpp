@@ -4,6 +4,7 @@
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
+#include <pthread.h>
 #include <sys/eventfd.h>
 #include <sys/socket.h>
 #include <unistd.h>
@@ -174,6 +175,7 @@ class ConnectionThreads final : public httplib::TaskQueue {
 
  private:
   void work() {
+    pthread_setname_np(pthread_self(), "http");  // bench_store_reads' CPU per thread
     std::unique_lock lock(mutex_);
     for (;;) {
       ++idle_;

@@ -60,6 +60,7 @@ MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> st
     o.checkpoint_interval_s = config.store.checkpoint_interval_s;
     o.prefetch_margin_m = config.store.prefetch_margin_m;
     o.max_backlog_chunks = static_cast<std::size_t>(config.store.max_backlog_chunks);
+    o.keeper_nice = config.store.keeper_nice;
     keeper_ = std::make_unique<store::MapKeeper>(*store_, default_->mapper(), o);
   }
   worker_ = std::thread([this] {

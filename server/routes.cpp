@@ -35,6 +35,7 @@
 #include "scan_body.hpp"
 #include "scan_request_timing.hpp"
 #include "stored_tile_cache.hpp"
+#include "tile_request_timing.hpp"
 #include "vehicle_query.hpp"
 
 namespace terragrid::server {
@@ -489,6 +490,7 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
     return;
   }
   // A tile the store alone answers is made once per read generation (stored_tile_cache.hpp).
+  TileRequestTiming timing;
   const LiveWindows windows = ctx.service.fleetWindows();
   store::MapKeeper* keeper = windows.empty() ? ctx.service.keeper() : nullptr;
   const StoredTileKey key{static_cast<int>(z), x, y, layer, encoding, options};
@@ -499,16 +501,21 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
                                                             -static_cast<double>(y) * span, pixel,
                                                             TileRenderer::kTileSize))
       if (const auto held = ctx.stored_tiles->find(key, *generation)) {
+        timing.endKept();
         sendPng(req, res, *held->png, layer, encoding,
                 ctx.service.mapper().terrain()->grid.scan_count, held->color_range, options);
+        res.set_header("Server-Timing", timing.header());
         return;
       }
   }
   store::SampledSource source;
   const auto view = tileView(ctx, static_cast<int>(z), x, y, windows, keeper ? &source : nullptr);
+  timing.endView(source.read_ms);
   auto png = std::make_shared<const std::vector<std::uint8_t>>(
       ctx.renderer.renderTile(*view, static_cast<int>(z), x, y, layer, encoding, options));
+  timing.endEncode();
   sendPng(req, res, *png, layer, encoding, *view, options);
+  res.set_header("Server-Timing", timing.header());
   if (source.store_only)
     ctx.stored_tiles->insert(
         key, {source.generation, png,

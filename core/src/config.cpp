@@ -84,6 +84,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"octree.ray_casting", &c.octree.ray_casting, 0, 0, {}},
       {"octree.keep_radius_m", &c.octree.keep_radius_m, 0.0, 100000.0, {}},
       {"octree.queue_capacity", &c.octree.queue_capacity, 1, 1024, {}},
+      {"octree.worker_nice", &c.octree.worker_nice, 0, 19, {}},
       {"tiles.native_zoom", &c.tiles.native_zoom, 0, 30, {}},
       {"tiles.min_zoom", &c.tiles.min_zoom, 0, 30, {}},
       {"tiles.frame", &c.tiles.frame, 0, 0, {}},
@@ -117,6 +118,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"store.checkpoint_interval_s", &c.store.checkpoint_interval_s, 0.1, 86400.0, {}},
       {"store.prefetch_margin_m", &c.store.prefetch_margin_m, 0.0, 1000.0, {}},
       {"store.max_backlog_chunks", &c.store.max_backlog_chunks, 16, 10000000, {}},
+      {"store.keeper_nice", &c.store.keeper_nice, 0, 19, {}},
       // map.geo: the map frame's geodetic anchor (geo_anchor.hpp); |lat| ≤ 85°, Web Mercator's reach
       {"map.geo.mode", &c.map.geo.mode, 0, 0, {"none", "origin", "epsg"}},
       {"map.geo.origin.lat_deg", &c.map.geo.origin_lat_deg, -85.0, 85.0, {}},

@@ -1,6 +1,7 @@
 #include "terragrid/store/map_keeper.hpp"
 
 #include "fleet_link.hpp"
+#include "terragrid/background_thread.hpp"
 #include "terragrid/octree_file_origin.hpp"
 #include "terragrid/store/writer_fusion.hpp"
 
@@ -254,6 +255,7 @@ void MapKeeper::scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle
 // -----------------------------------------------------------------------------------
 
 void MapKeeper::run() {
+  becomeBackgroundThread("map-keeper", options_.keeper_nice);  // bench_store_reads' CPU per thread
   const auto interval = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(options_.checkpoint_interval_s));
   auto next_checkpoint = Clock::now() + interval;
@@ -1531,9 +1533,12 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   for (std::size_t i = 0; i < f.keys.size(); ++i) block_of.emplace(f.keys[i], i);
   std::vector<ChunkKey> keys = f.keys;
   bool pending = false;
+  const Clock::time_point read_start = Clock::now();
+  Clock::duration filling{};
   mapChunks(
       keys,
       [&](const TerrainChunk& chunk, const std::vector<std::uint8_t>* known_here) {
+        const Clock::time_point fill_start = Clock::now();
         const auto [rr, cr] = f.blocks[block_of.at(chunk.key)];
         const std::vector<TerrainCell>& cells = chunk.cells;
         for (int r = rr->begin; r < rr->end; ++r) {
@@ -1554,9 +1559,13 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
             have[k] = 1;
           }
         }
+        filling += Clock::now() - fill_start;
       },
       &pending);
-  if (source) *source = {!f.near_live && !pending, generation};
+  if (source)
+    *source = {
+        !f.near_live && !pending, generation,
+        std::chrono::duration<double, std::milli>(Clock::now() - read_start - filling).count()};
   return out;
 }
 

@@ -302,10 +302,12 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
   // jumps away and the checkpoint commits the place; the tile is then what the live grid held.
   const std::string confidence =
       "/api/v1/terrain/tiles/21/0/0.png?layer=confidence&encoding=gray16";
+  std::string timing;  // the last answer's Server-Timing
   auto fetchAt = [&](std::uint64_t scans) {
     for (int attempt = 0; attempt < 200; ++attempt) {  // until the view has scan `scans`
       auto r = again.http().Get(confidence.c_str());
       if (!r || r->status != 200) break;
+      timing = r->get_header_value("Server-Timing");
       if (r->get_header_value("X-Terrain-Scans") == std::to_string(scans))
         return cv::imdecode(std::vector<std::uint8_t>(r->body.begin(), r->body.end()),
                             cv::IMREAD_UNCHANGED);
@@ -317,7 +319,21 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
     if (a.empty() || b.empty() || a.size() != b.size() || a.type() != b.type()) return -1;
     return cv::countNonZero(a != b);
   };
-  const cv::Mat kept = fetchAt(0), kept_again = fetchAt(0);
+  // Server-Timing (ms): the first ask read the store and encoded; the second is the kept tile.
+  auto stage = [&](const std::string& name) {
+    const std::size_t at = timing.find(name + ";dur=");
+    return at == std::string::npos ? -1.0 : std::stod(timing.substr(at + name.size() + 5));
+  };
+  const cv::Mat kept = fetchAt(0);
+  EXPECT_GT(stage("read"), 0.0) << timing;
+  EXPECT_GE(stage("fill"), 0.0) << timing;
+  EXPECT_GT(stage("encode"), 0.0) << timing;
+  EXPECT_LT(stage("kept"), 0.0) << timing;
+  EXPECT_GT(stage("cpu"), 0.0) << timing;
+  EXPECT_GE(stage("total"), stage("read") + stage("encode")) << timing;
+  const cv::Mat kept_again = fetchAt(0);
+  EXPECT_GE(stage("kept"), 0.0) << timing;
+  EXPECT_LT(stage("read"), 0.0) << timing;
   ASSERT_EQ(kept.type(), CV_16UC1);
   EXPECT_EQ(differing(kept, kept_again), 0);
   ASSERT_FALSE(again.drive(scene, 21.f, 0.f).empty());
@@ -602,6 +618,47 @@ TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
   // Without a store the live tree moved too: the last place is there, at its map coordinates.
   EXPECT_EQ(boxLeaves(off, 13200.0), live[13200.0]);
   EXPECT_EQ(off.process().stop(), 0);
+}
+
+// The nice value of each named thread of a process, and of its main thread ("" key), from
+// /proc/PID/task/*/stat (field 19).
+std::map<std::string, int> threadNices(pid_t pid) {
+  std::map<std::string, int> out;
+  for (const auto& task : fs::directory_iterator("/proc/" + std::to_string(pid) + "/task")) {
+    std::ifstream in(task.path() / "stat");
+    std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    const std::size_t open = stat.find('('), close = stat.rfind(')');
+    if (open == std::string::npos || close == std::string::npos) continue;
+    std::istringstream fields(stat.substr(close + 2));
+    std::string f;
+    for (int i = 3; i <= 19 && fields >> f; ++i) {
+    }
+    const bool main = task.path().filename() == std::to_string(pid);
+    out[main ? "" : stat.substr(open + 1, close - open - 1)] = std::stoi(f);
+  }
+  return out;
+}
+
+TEST(StoreServer, TheBackgroundThreadsRunTheirConfiguredNiceStepsBelowTheProcess) {
+  for (const auto& [keeper, worker] : {std::pair{3, 5}, std::pair{0, 0}}) {
+    TempDir dir;
+    auto args = storeArgs(dir.path(), 5.0);
+    for (const std::string& kv : {"store.keeper_nice=" + std::to_string(keeper),
+                                  "octree.worker_nice=" + std::to_string(worker)}) {
+      args.push_back("--set");
+      args.push_back(kv);
+    }
+    StoreServer s(args);
+    ASSERT_TRUE(s.ready());
+    const auto nices = threadNices(s.process().pid());
+    ASSERT_TRUE(nices.count("") && nices.count("map-keeper") && nices.count("octree-worker") &&
+                nices.count("octree-apply") && nices.count("ingest"));
+    const int base = nices.at("");
+    EXPECT_EQ(nices.at("map-keeper"), std::min(19, base + keeper));
+    EXPECT_EQ(nices.at("octree-worker"), std::min(19, base + worker));
+    EXPECT_EQ(nices.at("octree-apply"), base) << "the applier holds the tree's lock: not lowered";
+    EXPECT_EQ(nices.at("ingest"), base);
+  }
 }
 
 }  // namespace

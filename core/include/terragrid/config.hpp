@@ -99,6 +99,8 @@ struct OctreeConfig {
   bool ray_casting = true;       // false: obstacle end points only, no free space
   double keep_radius_m = 150.0;  // nodes farther from the vehicle are deleted (0: keep all)
   int queue_capacity = 8;        // scans waiting for insertion before they are merged
+  // Nice steps the insertion worker (ray casting) runs below the process (background_thread.hpp).
+  int worker_nice = 10;
 };
 
 struct TilesConfig {
@@ -158,6 +160,9 @@ struct StoreConfig {
   double checkpoint_interval_s = 5.0;  // the live window is written this often
   double prefetch_margin_m = 30.0;     // chunks this far beyond the window are read ahead
   int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)
+  // Nice steps the map keeper's thread (checkpoints, store writes, prefetch, regions) runs below
+  // the process (background_thread.hpp).
+  int keeper_nice = 10;
 };
 
 // The map frame's place on the Earth (map.geo.*, docs/configuration.md "map.geo"): none (a

@@ -18,12 +18,10 @@
 #include <thread>
 #ifdef __linux__
 #include <pthread.h>
-#include <sys/resource.h>
-#include <sys/syscall.h>
-#include <unistd.h>
 #endif
 
 #include "ot_leaf_reader.hpp"
+#include "terragrid/background_thread.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/octree_binary.hpp"
 #include "terragrid/octree_file_origin.hpp"
@@ -1240,21 +1238,14 @@ struct ObstacleOctree::Impl {
   }
 };
 
-namespace {
 // The worker yields the CPU to segmentation and to the HTTP threads: insertion must never delay
 // the labels (ARCHITECTURE "Data flow"), and on a 2-core machine ray casting would otherwise take
-// a whole core from them. When the machine is otherwise idle it still runs at full speed.
+// a whole core from them (octree.worker_nice steps below the process, background_thread.hpp).
+// When the machine is otherwise idle it still runs at full speed.
 // SCHED_IDLE was tried instead (issue 15, docs/benchmarks.md): on the loaded machine it made the
 // time beside segmentation longer in every one of four interleaved rounds, likely because a
 // starved SCHED_IDLE worker preempted inside queue_mutex or hold_mutex makes the ingest thread's
 // submit() and holdOff(false) wait for it.
-void lowerWorkerPriority() {
-#ifdef __linux__
-  setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
-  pthread_setname_np(pthread_self(), "octree-worker");  // bench_server's CPU per thread
-#endif
-}
-}  // namespace
 
 ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
     : config_(config), impl_(std::make_unique<Impl>(config)) {
@@ -1263,7 +1254,8 @@ ObstacleOctree::ObstacleOctree(const OctreeConfig& config, bool start_worker)
   if (start_worker) {
     impl_->applier.start();
     impl_->worker = std::thread([this] {
-      lowerWorkerPriority();
+      becomeBackgroundThread("octree-worker",
+                             config_.worker_nice);  // bench_server's CPU per thread
       impl_->run();
     });
   }

@@ -69,6 +69,8 @@ struct KeeperOptions {
   std::size_t max_backlog_chunks = 65536;
   // Decoded chunks kept for readers far from the vehicle (16 KiB each at 32 cells: 16 MiB).
   std::size_t read_cache_chunks = 1024;
+  // Nice steps the keeper's thread runs below its creator (store.keeper_nice).
+  int keeper_nice = 10;
 };
 
 struct KeeperStatus {
@@ -117,9 +119,12 @@ struct MapBounds {
 // alone, the same for as long as the keeper's read generation stays `generation` (every commit,
 // refresh from other servers, clear or reset changes it). A reader may keep what it made of such
 // a view (an encoded tile) and reuse it while storeOnlyGeneration() answers the same generation.
+// `read_ms`: the view's time in finding, reading and decoding its chunk rows (the fill of its
+// pixels from them left out), for the tile's Server-Timing.
 struct SampledSource {
   bool store_only = false;
   std::uint64_t generation = 0;
+  double read_ms = 0.0;
 };
 
 class MapKeeper final : public MapLink {

@@ -1,0 +1,42 @@
+#pragma once
+// Where a map-frame tile's answer spends its time inside its handler (issue 12's far tiles, whose
+// first ask under ingest is mostly a wait for a core), for the Server-Timing header:
+//   kept    a kept encoded tile looked up and found (stored_tile_cache.hpp; only on that path)
+//   read    the store's chunk rows of the tile read and decoded (MapKeeper::sampledView less its
+//           fill; 0 for a tile the live window answers)
+//   fill    the rest of the view: the tile's pixels sampled from the window and the chunks
+//   encode  the tile rendered and PNG-encoded (TileRenderer::renderTile)
+//   cpu     the handler's own thread CPU time over all of these
+//   total   the handler's wall time over all of these
+// total − cpu is what the handler waited inside (for a core, or a lock); a client's time minus
+// total is the request's read, its write and the waits around them.
+#include <chrono>
+#include <ctime>
+#include <string>
+
+namespace terragrid::server {
+
+class TileRequestTiming {
+ public:
+  TileRequestTiming();
+  // Ends the current stage (kept, view or encode) now.
+  void endKept() { kept_ms_ = lap(); }
+  void endView(double read_ms) {
+    const double view = lap();
+    read_ms_ = read_ms < view ? read_ms : view;
+    fill_ms_ = view - read_ms_;
+  }
+  void endEncode() { encode_ms_ = lap(); }
+  // "read;dur=0.812, fill;dur=0.102, encode;dur=1.013, cpu;dur=1.902, total;dur=1.930" (ms, 3
+  // decimals), or "kept;dur=…, cpu;…, total;…" for a kept tile.
+  std::string header() const;
+
+ private:
+  double lap();
+  static double threadCpuMs();
+  std::chrono::steady_clock::time_point start_, last_;
+  double cpu_start_ms_;
+  double kept_ms_ = -1.0, read_ms_ = 0.0, fill_ms_ = 0.0, encode_ms_ = 0.0;
+};
+
+}  // namespace terragrid::server

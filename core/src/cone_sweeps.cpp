@@ -163,16 +163,12 @@ template <class V, class W>
   walkTo<V>(reach, trend, gap, low, wall, at, from, q);
 }
 
-// The seeds of `count` cells: old terrain where it is confident (else float max) into the reach,
-// the lower of it and the low point into the cone.
+// The reach's seeds of `count` cells: old terrain where it is confident, else float max.
 [[gnu::always_inline]] inline void seedRun(const float* height, const float* confidence,
-                                           const float* low, float confident, int count,
-                                           float* cone, float* reach) {
+                                           float confident, int count, float* reach) {
   constexpr int kLanes = static_cast<int>(sizeof(Lanes) / sizeof(float));
   auto cell = [&]<class V>(int c) __attribute__((always_inline)) {
-    const V old = load<V>(confidence + c) > confident ? load<V>(height + c) : splat<V>(kMax);
-    store(reach + c, old);
-    store(cone + c, minOf(load<V>(low + c), old));
+    store(reach + c, load<V>(confidence + c) > confident ? load<V>(height + c) : splat<V>(kMax));
   };
   int c = 0;
   for (; c + kLanes <= count; c += kLanes) cell.operator()<Lanes>(c);
@@ -240,19 +236,15 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     float* const t_reach = scratch;
     float* const t_wall = scratch + kConeBlockRows * static_cast<std::size_t>(n);
     for (std::size_t k = 0; k < rows; ++k) {
-      // The seeds into the row's own cells (contiguous, on vector lanes); the block is filled
-      // from the rows below.
-      const float* low = in.low + (r0 + k) * n;
-      float* cone_row = cone + (r0 + k) * n;
+      // The reach's seeds into the row's own cells (contiguous, on vector lanes); the block is
+      // filled from the rows below, and the cone's block from it and the low points' block.
       float* reach_row = reach + (r0 + k) * n;
       // The ring buffer's columns are two contiguous runs: c → c + col0 up to the wrap, then
       // c → c − split.
       const std::size_t ro = static_cast<std::size_t>(in.row_offset[r0 + k]);
-      seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, low, in.confident, split,
-              cone_row, reach_row);
-      seedRun(in.height + ro, in.confidence + ro, low + split, in.confident, n - split,
-              cone_row + split, reach_row + split);
-      if (r0 + k == under_row) reach_row[under_col] = std::min(reach_row[under_col], in.base_z);
+      seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, in.confident, split,
+              reach_row);
+      seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
     }
     // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes for each
     // group of eight rows, the rest one float at a time.
@@ -285,7 +277,6 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
       }
     };
     toBlock(in.low + r0 * n, t_low);
-    toBlock(cone + r0 * n, t_cone);
     toBlock(reach + r0 * n, t_reach);
     for (std::size_t k = 0; k < rows; ++k) {
       const std::uint8_t* src = in.wall + (r0 + k) * n;
@@ -293,9 +284,22 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
-        t_cone[c * kRows + k] = t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
+        t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
         t_wall[c * kRows + k] = 0.f;
       }
+    }
+    // The cone's seeds: the lower of the low point and the reach's seed, in the block (the
+    // cone's own rows and their transpose cost more), before the cell under the vehicle takes
+    // the base height into the reach alone.
+    // (An always_inline lambda, as the steps below.)
+    auto coneSeed = [&](std::ptrdiff_t j) __attribute__((always_inline)) {
+      store(t_cone + j, minOf(load<V>(t_low + j), load<V>(t_reach + j)));
+    };
+    for (std::ptrdiff_t j = 0; j < n * kRows; j += kLaneRows) coneSeed(j);
+    if (under_row >= r0 && under_row < r0 + rows) {
+      float& seed = t_reach[static_cast<std::ptrdiff_t>(under_col) * kRows +
+                            static_cast<std::ptrdiff_t>(under_row - r0)];
+      seed = std::min(seed, in.base_z);
     }
     // Along the block both ways, the groups side by side: each group's step depends on its last
     // one (a chain through a division), the groups' chains do not on each other. The reach's

@@ -53,6 +53,7 @@ import http.client
 import json
 import os
 import random
+import resource
 import shutil
 import signal
 import statistics
@@ -384,7 +385,15 @@ def main():
                 answer.pop("scans", None)
             answers[(s.name, k, "height")] = json.dumps(answer, sort_keys=True)
 
+        sim_cpu = [0.0, None]  # the simulators' CPU seconds; the children's usage at a start
+
+        def children_cpu():
+            # Children waited for: only the simulators (the servers run to the end).
+            u = resource.getrusage(resource.RUSAGE_CHILDREN)
+            return u.ru_utime + u.ru_stime
+
         def simulate(targets, scans, summary):
+            sim_cpu[1] = children_cpu()
             return subprocess.Popen(
                 ["nice", "-n", "5", os.path.join(build, "bin", "terragrid-sim"), "--scene",
                  "small_loop", "--sensor", a.sensor, "--scans", str(scans), "--rate", str(a.rate),
@@ -396,6 +405,10 @@ def main():
         achieved = []  # (scans, Hz) per simulator run
         deadline = time.monotonic() + 3600
         loads = [open("/proc/loadavg").read().split()[0]]
+
+        def wait_sim(sim):
+            sim.wait(timeout=600)
+            sim_cpu[0] += children_cpu() - sim_cpu[1]
 
         def add_cpu(s, before, scans):
             after = thread_cpu(s.proc.pid)
@@ -435,7 +448,7 @@ def main():
                         ask_tile(s, k, rep)
                     ask_height(s, k)
                     next_place[s.name] += 1
-                sim.wait(timeout=600)
+                wait_sim(sim)
                 done = json.load(open(summary))
                 achieved.append((done["scans"], done["achieved_rate_hz"]))
                 add_cpu(s, before, done["scans"])
@@ -456,7 +469,7 @@ def main():
                 for s in order:
                     ask_height(s, k)
                 k += 1
-            sim.wait(timeout=600)
+            wait_sim(sim)
             done = json.load(open(summary))
             achieved.append((done["scans"], done["achieved_rate_hz"]))
             for s in servers:
@@ -472,6 +485,8 @@ def main():
                   a.rate, hz, scans,
                   ", one server at a time in %d blocks of %d" % (len(achieved), a.block_scans)
                   if a.alone else ", every scan to every server", where, " ".join(loads)))
+        print("  the simulator's CPU per scan: %.2f ms (each scan cast once, posted to %s)" % (
+            1000 * sim_cpu[0] / max(1, scans), "one server" if a.alone else "every server"))
         for s in servers:
             for k in kinds[:1] + ("tile cold",) + kinds[1:]:
                 print("  %-8s %-10s %s" % (s.name, k, percentiles(lat[(s.name, k)])))

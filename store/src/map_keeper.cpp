@@ -78,6 +78,8 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
   if (config.octree.enabled && config.octree.keep_radius_m > 0.0)
     mapper.octree().setRadiusTrim(false);  // whole regions move to the store instead
   if (config.octree.enabled) {
+    // The checkpoint writes only the live regions changed since their last write.
+    mapper.octree().trackRegionChanges(options_.region_size_m);
     // The live tree's origin follows the vehicles; what it can no longer hold becomes regions.
     mapper.octree().setAnchorHandler(
         [this](const Eigen::Vector2d& anchor, bool urgent) { return moveAnchor(anchor, urgent); });
@@ -397,6 +399,20 @@ double MapKeeper::loadRadius() const {
   return std::min(o.keep_radius_m, o.max_range_m + 0.5 * options_.region_size_m);
 }
 
+// A live region leaves the tree once no vehicle's ray can reach it, with room so that it is not
+// loaded back at the next check: beyond the load radius plus a quarter region (the travel
+// between two checks), 118.4 m by default, and never later than at the keep radius. The store
+// holds it, and every read of the obstacle map (.bt/.ot, boxes, occupancy, /terrain/height,
+// navigation tiles: octreeFile) takes stored and taken regions besides the live tree, so what is
+// served does not change. At the keep radius (150 m) the live tree held the regions behind out
+// to 150 m while no ray reached past 80 m: on a revisit, with the regions ahead loaded back
+// full, twice the tree of new ground. No range limit: the keep radius.
+double MapKeeper::leaveRadius() const {
+  const OctreeConfig& o = mapper_.config().octree;
+  if (o.keep_radius_m <= 0.0 || o.max_range_m <= 0.0) return o.keep_radius_m;
+  return std::min(o.keep_radius_m, loadRadius() + 0.25 * options_.region_size_m);
+}
+
 // Beyond the radius of every vehicle.
 bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at,
                           double radius) const {
@@ -433,9 +449,10 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   const double now = nowSeconds();
   auto loadStored = [&](const RegionKey& k) { loadRegionBack(k); };
   // Out: regions wholly beyond the radius (a stored one merged first, so nothing is overwritten).
+  const double leave = leaveRadius();
   for (const auto& [rx, ry] : octree.liveRegions(s)) {
     const RegionKey k{rx, ry};
-    if (!regionFar(k, at)) continue;
+    if (!regionFar(k, at, leave)) continue;
     loadStored(k);
     ObstacleRegion r;
     r.key = k;
@@ -476,12 +493,20 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   for (const auto& [rx, ry] : live) {
     const RegionKey k{rx, ry};
     loadStored(k);  // a stored region the live tree grew into before it was loaded
+    // Unchanged since its last committed write (the stamp read before the copy; a change after
+    // it raises the stamp): the store holds it as it is. Rewriting every live region at every
+    // checkpoint was ~50 regions of ~300 KB every 5 s.
+    const std::uint64_t stamp = octree.regionStamp(rx, ry);
+    const auto w = region_written_.find(k);
+    if (w != region_written_.end() && w->second == stamp && stored_regions_.count(k)) continue;
     ObstacleRegion r;
     r.key = k;
     r.updated_s = now;
     r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
     r.octree = octree.regionSnapshot(rx, ry, s, false);
-    if (!r.octree.empty()) batch->regions.push_back(std::move(r));
+    if (r.octree.empty()) continue;
+    batch->regions.push_back(std::move(r));
+    batch_stamps_.emplace_back(k, stamp);
   }
   for (const auto& [k, r] : taken_regions_) {
     // Empty: cleared where it lay (clearObstacles); the stored copy goes.
@@ -900,6 +925,7 @@ bool MapKeeper::checkpoint(bool final) {
         written_keys.push_back(k);
       }
   }
+  batch_stamps_.clear();
   try {
     if (any) maintainRegions(at, &batch);
   } catch (const StoreError& e) {
@@ -941,8 +967,10 @@ bool MapKeeper::checkpoint(bool final) {
         it = dirty ? std::next(it) : retired_.erase(it);
       }
     }
+    for (const auto& [k, stamp] : batch_stamps_) region_written_[k] = stamp;
     std::lock_guard regions(regions_mutex_);
     for (const RegionKey& k : batch.deleted_regions) {
+      region_written_.erase(k);
       stored_regions_.erase(k);
       const auto t = taken_regions_.find(k);
       if (t != taken_regions_.end() && t->second.octree.empty()) taken_regions_.erase(t);
@@ -1075,6 +1103,7 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   std::lock_guard regions(regions_mutex_);
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
+  region_written_.clear();
   last_region_check_.clear();
   {
     std::lock_guard lock(cache_.mutex());

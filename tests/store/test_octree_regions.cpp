@@ -9,6 +9,7 @@
 #include <map>
 #include <memory>
 #include <random>
+#include <set>
 #include <sstream>
 
 #include "terragrid/label.hpp"
@@ -106,6 +107,96 @@ TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
   EXPECT_EQ(seen, taken);
   EXPECT_TRUE(still_live);
   EXPECT_TRUE(live.regionSnapshot(keys[0].first, keys[0].second, size).empty());
+}
+
+// One scan from `origin` whose obstacle points lie within `spread` metres of `at` (horizontally).
+std::shared_ptr<LabelledScan> scanNear(const Eigen::Vector3d& origin, const Eigen::Vector2d& at,
+                                       float spread, std::uint64_t seq) {
+  std::mt19937 rng(static_cast<unsigned>(seq));
+  std::uniform_real_distribution<float> u(-spread, spread), h(0.5f, 2.f);
+  auto scan = std::make_shared<LabelledScan>();
+  scan->sequence = seq;
+  scan->origin = origin;
+  for (int i = 0; i < 300; ++i) {
+    scan->points.push_back(
+        {static_cast<float>(at.x()) + u(rng), static_cast<float>(at.y()) + u(rng), h(rng)});
+    scan->labels.push_back(static_cast<std::uint8_t>(Label::kObstacle));
+  }
+  return scan;
+}
+
+// The store's dirty marks: a region's stamp stays while its leaves stay, and rises with every
+// change of it (an update, a clear, a load, a reset); the checkpoint skips a region whose stamp
+// it wrote. Fails without the marks of an update (the near scan's region keeps its stamp while
+// its snapshot changes), with a wrong region of a key (the far scan stamps the wrong regions), or
+// when a snapshot carries its west and south neighbours' edge leaves (OctoMap's box iterator
+// yields them; copyLeaves drops them): those change while the region's stamp stays.
+TEST(OctreeRegions, RegionStampsRiseWithEveryChangeOfTheRegionAndOnlyThen) {
+  OctreeConfig c;
+  c.keep_radius_m = 0.0;  // no rolling-window trim (a store switches it off)
+  ObstacleOctree live(c, false);
+  const double size = 51.2;
+  live.trackRegionChanges(size);
+  fill(live);
+  const auto keys = live.liveRegions(size);
+  ASSERT_GT(keys.size(), 3u);
+  std::map<std::pair<std::int64_t, std::int64_t>, std::uint64_t> stamp;
+  std::map<std::pair<std::int64_t, std::int64_t>, std::string> data;
+  auto record = [&] {
+    for (const auto& k : live.liveRegions(size)) {
+      stamp[k] = live.regionStamp(k.first, k.second);
+      data[k] = live.regionSnapshot(k.first, k.second, size);
+    }
+  };
+  // Every region whose stamp did not move holds what it held; `moved` are those that did.
+  auto check = [&](std::set<std::pair<std::int64_t, std::int64_t>> moved) {
+    for (const auto& [k, st] : stamp) {
+      const std::uint64_t now = live.regionStamp(k.first, k.second);
+      const std::string d = live.regionSnapshot(k.first, k.second, size);
+      if (now == st) {
+        EXPECT_TRUE(d == data[k]) << "region " << k.first << "," << k.second
+                                  << " changed unstamped";
+        EXPECT_FALSE(moved.count(k)) << "region " << k.first << "," << k.second;
+      } else {
+        EXPECT_GT(now, st);
+        EXPECT_TRUE(moved.count(k)) << "region " << k.first << "," << k.second << " stamped";
+      }
+    }
+  };
+  record();
+  for (const auto& [k, st] : stamp) EXPECT_GT(st, 0u);
+  // A scan far away (x 290-310 m, region 5) leaves every region here as it was.
+  live.submit(scanNear({300.0, 3.0, 1.7}, {305.0, 3.0}, 4.f, 10));
+  live.processPending();
+  check({});
+  EXPECT_GT(live.regionStamp(5, 0), stamp.begin()->second);
+  EXPECT_EQ(live.regionStamp(-3, 0), live.regionStamp(-30, 7));  // never changed: the same 0
+  // A scan inside region (0, 0) alone (its rays and hits within x, y 5-45 m).
+  record();
+  live.submit(scanNear({25.0, 25.0, 1.7}, {25.0, 25.0}, 15.f, 11));
+  live.processPending();
+  const std::string before = data[{0, 0}];
+  EXPECT_TRUE(live.regionSnapshot(0, 0, size) != before);
+  check({{0, 0}});
+  // A clear in region (-1, 0) alone.
+  record();
+  ASSERT_GT(live.clearBox({-40.0, 5.0, -5.0}, {-10.0, 25.0, 5.0}), 0u);
+  check({{-1, 0}});
+  // A region taken out, and loaded back: stamped both times.
+  record();
+  const auto k0 = keys.front();
+  const std::string taken = live.regionSnapshot(k0.first, k0.second, size, true);
+  ASSERT_FALSE(taken.empty());
+  check({k0});
+  record();
+  live.loadRegion(k0.first, k0.second, size, taken);
+  check({k0});
+  // A reset changes every region.
+  record();
+  live.reset();
+  std::set<std::pair<std::int64_t, std::int64_t>> all;
+  for (const auto& [k, st] : stamp) all.insert(k);
+  for (const auto& k : all) EXPECT_GT(live.regionStamp(k.first, k.second), stamp[k]);
 }
 
 // The finest voxels of the leaves of an .ot (unpruned) whose centre lies in the box: what an

@@ -358,11 +358,29 @@ TEST(StoreServer, AfterSigkillTheRestartedServerServesTheLastCheckpoint) {
   {
     StoreServer s(args);
     ASSERT_TRUE(s.ready());
-    for (int i = 0; i < 80; ++i) ASSERT_FALSE(s.drive(scene, 1.5f * i, 0.f).empty());
+    auto checkpoint = [&] {
+      auto r = s.http().Post("/api/v1/map/checkpoint", "", "application/json");
+      ASSERT_TRUE(r);
+      ASSERT_EQ(r->status, 200) << r->body;
+    };
+    // Two checkpoints with scans between: the second writes only the obstacle regions changed
+    // since the first (the regions the first scans alone reached keep their first copy), and
+    // the restart must still serve the whole octree.
+    for (int i = 0; i < 40; ++i) ASSERT_FALSE(s.drive(scene, 1.5f * i, 0.f).empty());
     s.waitOctree();
-    auto r = s.http().Post("/api/v1/map/checkpoint", "", "application/json");
-    ASSERT_TRUE(r);
-    ASSERT_EQ(r->status, 200) << r->body;
+    checkpoint();
+    const auto first = s.status()["store"]["regions_written"].get<std::uint64_t>();
+    for (int i = 40; i < 80; ++i) ASSERT_FALSE(s.drive(scene, 1.5f * i, 0.f).empty());
+    s.waitOctree();
+    checkpoint();
+    const auto second = s.status()["store"]["regions_written"].get<std::uint64_t>();
+    EXPECT_GT(second, first);
+    // Nothing changed since: no region is written again (every live one was, every 5 s).
+    checkpoint();
+    EXPECT_EQ(s.status()["store"]["regions_written"].get<std::uint64_t>(), second);
+    std::printf(
+        "regions written: %llu at the first checkpoint, %llu at the second, 0 at the third\n",
+        static_cast<unsigned long long>(first), static_cast<unsigned long long>(second - first));
     for (const std::string& p : tilePaths()) tiles[p] = s.get(p);
     bt = s.get("/api/v1/octree.bt");
     height_json = s.get("/api/v1/terrain/height?x=5.2&y=-1.1");  // left the window long ago

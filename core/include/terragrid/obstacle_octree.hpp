@@ -193,6 +193,14 @@ class ObstacleOctree {
   // read when the tree does not hold the region); throws std::invalid_argument for data that is
   // not an OcTree of this resolution.
   std::size_t loadRegion(std::int64_t rx, std::int64_t ry, double size_m, const std::string& data);
+  // Change stamps of regions of side size_m (a store's dirty marks, off until this is called):
+  // every writer (updates, clearBox, reset, loadRegion, a taking regionSnapshot, reanchor)
+  // raises the stamp of each region it changed after the change, so a caller that reads
+  // regionStamp() before a snapshot and finds the same stamp later knows the region is still
+  // what it copied. Conservative: a region may be stamped without a leaf of it changing (an
+  // update's ray only passing through it, a move of the anchor), never changed without.
+  void trackRegionChanges(double size_m);
+  std::uint64_t regionStamp(std::int64_t rx, std::int64_t ry) const;
   // The regions that have nodes in the live tree, sorted.
   std::vector<std::pair<std::int64_t, std::int64_t>> liveRegions(double size_m) const;
   // One OctoMap file (.ot when `full`, else .bt) of the live tree and the given stored regions

@@ -58,6 +58,15 @@ std::uint64_t spreadBits(std::uint64_t v) {
 std::uint64_t mortonOf(std::uint64_t packed) {
   return spreadBits(packed) | (spreadBits(packed >> 16) << 1) | (spreadBits(packed >> 32) << 2);
 }
+// The inverse of spreadBits: every third bit from bit 0 packed into 16 bits.
+std::uint64_t compactBits(std::uint64_t v) {
+  v &= 0x249249249249ull;
+  v = (v | (v >> 2)) & 0x0c30c30c30c3ull;
+  v = (v | (v >> 4)) & 0x00f00f00f00full;
+  v = (v | (v >> 8)) & 0x0000ff0000ffull;
+  v = (v | (v >> 16)) & 0xffffull;
+  return v;
+}
 
 // A packed key with its Z-order code (the sort key).
 struct MortonKey {
@@ -711,6 +720,73 @@ struct ObstacleOctree::Impl {
             static_cast<double>(anchor_vy.load()) * config.resolution_m, 0.0};
   }
 
+  // Region change stamps (trackRegionChanges): a clock raised by every writer after its change,
+  // and per region of side 2^stamp_shift voxels the clock of the last change there; stamp_all:
+  // every region changed then (reset, reanchor, a clear of an unbounded box, a radius trim).
+  // Under stamp_mutex.
+  mutable std::mutex stamp_mutex;
+  int stamp_shift = -1;  // -1: not tracked
+  std::uint64_t stamp_clock = 0, stamp_all = 0;
+  std::map<std::pair<std::int64_t, std::int64_t>, std::uint64_t> stamps;
+  void stampRegions(std::vector<std::pair<std::int64_t, std::int64_t>>& regions) {
+    std::sort(regions.begin(), regions.end());
+    regions.erase(std::unique(regions.begin(), regions.end()), regions.end());
+    std::lock_guard lock(stamp_mutex);
+    const std::uint64_t now = ++stamp_clock;
+    for (const auto& r : regions) stamps[r] = now;
+  }
+  void stampAll() {
+    std::lock_guard lock(stamp_mutex);
+    stamp_all = ++stamp_clock;
+  }
+  int stampShift() const {
+    std::lock_guard lock(stamp_mutex);
+    return stamp_shift;
+  }
+  // The regions of the voxel keys an update touched (Z-order codes, sorted: a region's keys at
+  // one height are consecutive), with the anchor of the update (the worker's: steady).
+  void stampTouched(const std::vector<std::uint64_t>& codes) {
+    const int shift = stampShift();
+    if (shift < 0 || codes.empty()) return;
+    const long side = 1L << shift;
+    const long ax = anchor_vx.load(), ay = anchor_vy.load();
+    std::vector<std::pair<std::int64_t, std::int64_t>> regions;
+    std::uint64_t last = ~std::uint64_t{0};
+    for (const std::uint64_t code : codes) {
+      const std::uint64_t high = code >> (3 * shift);
+      if (high == last) continue;
+      last = high;
+      const long kx = static_cast<long>(compactBits(high)) << shift;
+      const long ky = static_cast<long>(compactBits(high >> 1)) << shift;
+      regions.emplace_back(floorDivide(kx - kTreeMaxVal + ax, side),
+                           floorDivide(ky - kTreeMaxVal + ay, side));
+    }
+    stampRegions(regions);
+  }
+  // The regions a map-frame box touches (an unbounded one: all).
+  void stampBox(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+    const int shift = stampShift();
+    if (shift < 0) return;
+    const double size = static_cast<double>(1L << shift) * config.resolution_m;
+    const double span = std::max(hi.x() - lo.x(), hi.y() - lo.y());
+    if (!lo.head<2>().allFinite() || !hi.head<2>().allFinite() || span > 1e5 * size) {
+      stampAll();
+      return;
+    }
+    std::vector<std::pair<std::int64_t, std::int64_t>> regions;
+    const auto x0 = static_cast<std::int64_t>(std::floor(lo.x() / size)),
+               x1 = static_cast<std::int64_t>(std::floor(hi.x() / size)),
+               y0 = static_cast<std::int64_t>(std::floor(lo.y() / size)),
+               y1 = static_cast<std::int64_t>(std::floor(hi.y() / size));
+    if ((x1 - x0 + 1) * (y1 - y0 + 1) > 100000) {
+      stampAll();
+      return;
+    }
+    for (std::int64_t x = x0; x <= x1; ++x)
+      for (std::int64_t y = y0; y <= y1; ++y) regions.emplace_back(x, y);
+    stampRegions(regions);
+  }
+
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
@@ -1016,6 +1092,9 @@ struct ObstacleOctree::Impl {
       idle_cv.notify_all();
       return;
     }
+    // After the change (a reader that took the stamps before its copy then sees them move).
+    stampTouched(touched);
+    if (trimmed > 0) stampAll();
     const double apply_ms = msSince(apply_start);
     const double total_ms = msSince(start);
     bool recount = false;
@@ -1357,6 +1436,7 @@ std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& map_lo, const Eigen:
         },
         false);
   }
+  if (deleted > 0) impl_->stampBox(map_lo, map_hi);
   impl_->refreshCounts();
   return deleted;
 }
@@ -1388,6 +1468,7 @@ void ObstacleOctree::reset() {
     m.recordHold(msSince(start));
     lock.unlock();
   }
+  m.stampAll();
   m.refreshCounts();
 }
 
@@ -1505,6 +1586,14 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
     const unsigned depth = it.getDepth();
     const float value = it->getLogOdds();
     const octomap::OcTreeKey corner = it.getIndexKey();
+    // OctoMap's box iterator also yields a node whose last key lies one below the box (its test
+    // is min <= centre + half, one past the node): a leaf of the west or south neighbour along
+    // the edge. Not the box's: a region's file would carry its neighbours' edge leaves as they
+    // were when it was written, and those would come and go with the neighbour's nodes.
+    const long width = 1L << (kTreeDepth - depth);
+    bool outside = false;
+    for (int a = 0; a < 3; ++a) outside |= corner.k[a] + width <= lo.k[a] || corner.k[a] > hi.k[a];
+    if (outside) continue;
     if (depth >= clip_depth) {
       copied += to.setUnknownAtDepth(offsetKey(corner, dx, dy), depth, value);
       continue;
@@ -1578,6 +1667,8 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
         },
         false);
   }
+  std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
+  impl_->stampRegions(region);
   impl_->refreshCounts();
   return data;
 }
@@ -1613,8 +1704,28 @@ std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double 
       }
     }
   }
-  if (copied > 0) impl_->refreshCounts();
+  if (copied > 0) {
+    std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
+    impl_->stampRegions(region);
+    impl_->refreshCounts();
+  }
   return copied;
+}
+
+void ObstacleOctree::trackRegionChanges(double size_m) {
+  const long side = std::lround(size_m / config_.resolution_m);
+  int shift = 0;
+  while (shift < 16 && (1L << shift) < side) ++shift;
+  std::lock_guard lock(impl_->stamp_mutex);
+  impl_->stamp_shift = (1L << shift) == side && shift <= 15 ? shift : -1;
+  impl_->stamps.clear();
+  impl_->stamp_all = ++impl_->stamp_clock;
+}
+
+std::uint64_t ObstacleOctree::regionStamp(std::int64_t rx, std::int64_t ry) const {
+  std::lock_guard lock(impl_->stamp_mutex);
+  const auto it = impl_->stamps.find({rx, ry});
+  return std::max(impl_->stamp_all, it == impl_->stamps.end() ? 0 : it->second);
 }
 
 std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
@@ -1772,6 +1883,7 @@ std::vector<ObstacleOctree::RegionFile> ObstacleOctree::reanchor(
     m.recordHold(msSince(hold));
     lock.unlock();
   }
+  m.stampAll();  // the same voxels in the map frame, but a store writes its regions anew
   {
     std::lock_guard q(m.queue_mutex);
     m.stats.reanchors += 1;

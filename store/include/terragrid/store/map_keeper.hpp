@@ -234,6 +234,8 @@ class MapKeeper final : public MapLink {
                  double radius = -1.0) const;
   // How near a vehicle a stored region comes back into the live tree (see the .cpp).
   double loadRadius() const;
+  // How far from every vehicle a live region leaves the tree (see the .cpp).
+  double leaveRadius() const;
   // The positions of every vehicle that has scanned, the first vehicle's first (or its position
   // alone when none has). Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
@@ -296,6 +298,11 @@ class MapKeeper final : public MapLink {
   std::map<RegionKey, ObstacleRegion> taken_regions_;
   std::vector<Eigen::Vector2d> last_region_check_;  // every vehicle's position at the last check
   std::atomic<bool> regions_moved_{false};          // the anchor moved: check the regions now
+  // Dirty marks of the live regions: the octree's change stamp (ObstacleOctree::regionStamp) of
+  // each region at its last committed write; the checkpoint skips a live region whose stamp is
+  // still that. batch_stamps_: the stamps of the regions in the batch being written (work_mutex_).
+  std::map<RegionKey, std::uint64_t> region_written_;
+  std::vector<std::pair<RegionKey, std::uint64_t>> batch_stamps_;
   // Taken regions with an empty file are regions cleared where they lay (clearObstacles) or
   // cleared ones a move left behind: the next checkpoint deletes their stored copies.
 

@@ -185,10 +185,11 @@ struct GroundSegmenter::Impl {
   std::vector<float> var_threshold_sq;  // τ²
   std::vector<std::uint8_t> patch5;     // S = 5 (else 3)
   // Per point.
+  // Logical (−1 outside; the layers' offset is CellOffset's); on more threads classification
+  // overwrites it with the physical offset, for the bands' layers pass.
   std::vector<std::int32_t> cell;
   std::vector<std::uint8_t> kind;
-  std::vector<std::int32_t> offset;  // physical offset of the point's cell in the grid layers
-  std::vector<CellSpan> spans;       // on more threads: per group of points, its cells' span
+  std::vector<CellSpan> spans;  // on more threads: per group of points, its cells' span
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
   PointIndexing indexing;      // this scan's pose and grid for indexPoints
@@ -219,7 +220,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   // pages untouched.
   constexpr std::size_t kTypicalPoints = 160000;
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
-  for (auto* v : {&m.cell, &m.offset}) v->assign(kTypicalPoints, -1);
+  m.cell.assign(kTypicalPoints, -1);
   m.kind.assign(kTypicalPoints, kOutside + 1);
   if (m.pool.size() > 1) m.spans.assign(pointGroups(kTypicalPoints), CellSpan{0, 0});
 
@@ -294,7 +295,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.blocker) + bytes(m.wall);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5);
-  total += bytes(m.cell) + bytes(m.kind) + bytes(m.offset) + bytes(m.spans) + bytes(map_points_);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.spans) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
   if (terrain_) total += terrain_->memoryBytes();
@@ -465,7 +466,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   map_points_.resize(count);
   m.cell.resize(count);
   m.kind.resize(count);
-  m.offset.resize(count);
 
   // Reset the per-scan layers of the cells the last scan touched in band `part`: on one thread
   // here, on more in the band's own statistics task (a band's cells are its rows, logical
@@ -508,7 +508,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   g.max_ring = s.max_ring;
   g.height = grid_.layer(height_layer_);
   g.precheck = s.outlier_precheck_m;
-  const PointRecords records{map_points_.data(), m.cell.data(), m.offset.data(), m.kind.data()};
+  const PointRecords records{map_points_.data(), m.cell.data(), m.kind.data()};
 
   // Step 3 (a), (b): a blocker is a cell whose own confidence exceeds 0.01 and whose 3×3
   // confidence sum (top-left corner clamped to 2, Appendix A.6) exceeds the threshold. After a
@@ -933,7 +933,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   PointClassification in;
   in.kind = m.kind.data();
   in.cell = m.cell.data();
-  in.offset = m.offset.data();
+  in.grid = CellOffset(n, grid_.rowOffsets()[0] / n, grid_.colIndices()[0]);
   in.origin_x = static_cast<float>(origin_.x());
   in.origin_y = static_cast<float>(origin_.y());
   in.points = map_points_.data();
@@ -956,17 +956,18 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       for (std::size_t k = lo; k < hi; ++k) obstacles[cells[k]] = 0.f;
     }
   };
-  // The layers for the points [lo, hi) whose cell is in [cell_lo, cell_hi); cells whose first
-  // obstacle this is are appended to `first`.
-  const std::int32_t* const cells = m.cell.data();
-  const std::int32_t* const offsets = m.offset.data();
-  auto markLayers = [&](std::size_t lo, std::size_t hi, int cell_lo, int cell_hi, int* first) {
+  // The layers for the points [lo, hi), at the physical offsets classification wrote (`offsets`,
+  // indexed from lo), whose offset lies in the `span` offsets from `from` (modulo N², the rows of
+  // a band); cells whose first obstacle this is are appended to `first`.
+  const int cells_total = n * n;
+  auto markLayers = [&](std::size_t lo, std::size_t hi, const std::int32_t* offsets, int from,
+                        int span, int* first) {
     for (std::size_t i = lo; i < hi; ++i) {
       const std::uint8_t label = out[i];
-      if (label == static_cast<std::uint8_t>(Label::kUnclassified) || cells[i] < cell_lo ||
-          cells[i] >= cell_hi)
-        continue;
-      const std::int32_t o = offsets[i];
+      const std::int32_t o = offsets[i - lo];
+      int within = o - from;
+      if (within < 0) within += cells_total;
+      if (label == static_cast<std::uint8_t>(Label::kUnclassified) || within >= span) continue;
       observed[o] = 1.f;
       if (label == static_cast<std::uint8_t>(Label::kObstacle)) {
         if (obstacles[o] == 0.f) *first++ = o;
@@ -981,10 +982,11 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
     resetObstacles(0, 1);
     int* const first = m.obstacle_cells[0].data();
     int* end = first;
+    std::int32_t offsets[kBlockPoints];
     for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
       const std::size_t hi = std::min(lo + kBlockPoints, count);
-      classifyPoints(in, lo, hi, out, totals);
-      end = markLayers(lo, hi, 0, n * n, end);
+      classifyPoints(in, lo, hi, out, totals, offsets);
+      end = markLayers(lo, hi, offsets, 0, cells_total, end);
     }
     m.obstacle_count[0] = static_cast<std::size_t>(end - first);
   } else {
@@ -992,7 +994,9 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       const auto [lo, hi] = chunk(count, parts, part);
       std::size_t* c = m.part_label_counts[static_cast<std::size_t>(part)].data();
       std::fill(c, c + 4, 0);
-      classifyPoints(in, lo, hi, out, c);
+      // The logical cells are read here for the last time: each point's physical offset takes
+      // its place (the bands' layers pass below reads it; the next scan's indexing rewrites it).
+      classifyPoints(in, lo, hi, out, c, m.cell.data() + lo);
       resetObstacles(part, parts);
     });
     for (int part = 0; part < parts; ++part) {
@@ -1005,8 +1009,10 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       int* const first = m.obstacle_cells[static_cast<std::size_t>(band)].data();
       int* end = first;
       const int cell_lo = static_cast<int>(row_lo) * n, cell_hi = static_cast<int>(row_hi) * n;
+      // The band's rows in the layers: from the physical row of its first, N · rows offsets on.
+      const int from = (static_cast<int>(row_lo) + in.grid.row0) % n * n;
       forEachBandRun(m.spans.data(), count, cell_lo, cell_hi, [&](std::size_t lo, std::size_t hi) {
-        end = markLayers(lo, hi, cell_lo, cell_hi, end);
+        end = markLayers(lo, hi, m.cell.data() + lo, from, cell_hi - cell_lo, end);
       });
       m.obstacle_count[static_cast<std::size_t>(band)] = static_cast<std::size_t>(end - first);
     });

@@ -34,7 +34,7 @@ constexpr auto kOutlierLabel = static_cast<std::uint8_t>(Label::kOutlier);
   const std::uint8_t k = p.kind[i];
   if (k == kOutside) return kUnclassified;
   if (k == kOutlier) return kOutlierLabel;
-  const double ground = p.height[p.offset[i]];
+  const double ground = p.height[p.grid.of(p.cell[i])];
   const float variance = p.variance[p.cell[i]];
   // std::min/std::max keep the reference's NaN behaviour (0/0 → ground).
   const double tolerance =
@@ -50,7 +50,7 @@ constexpr auto kOutlierLabel = static_cast<std::uint8_t>(Label::kOutlier);
 __attribute__((target_clones("avx2", "default")))
 #endif
 void classifyPoints(const PointClassification& input, std::size_t lo, std::size_t hi,
-                    std::uint8_t* labels, std::size_t counts[4]) {
+                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets) {
   // A local copy: the byte-wide label stores could otherwise alias the inputs' pointers.
   const PointClassification p = input;
   std::size_t count[4] = {0, 0, 0, 0};
@@ -60,19 +60,28 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
   std::size_t i = lo;
   const Doubles max_t = {p.max_tolerance, p.max_tolerance, p.max_tolerance, p.max_tolerance};
   const Doubles min_t = {p.min_tolerance, p.min_tolerance, p.min_tolerance, p.min_tolerance};
+  const Ints n = {p.grid.cells, p.grid.cells, p.grid.cells, p.grid.cells};
+  const Ints row0 = {p.grid.row0, p.grid.row0, p.grid.row0, p.grid.row0};
+  const Ints col0 = {p.grid.col0, p.grid.col0, p.grid.col0, p.grid.col0};
   for (; i + 4 <= hi; i += 4) {
     Bytes kinds;
     std::memcpy(&kinds, p.kind + i, sizeof kinds);
     const Ints kind = __builtin_convertvector(kinds, Ints);
     const Ints outside = kind == static_cast<int>(kOutside);
     const Ints outlier = kind == static_cast<int>(kOutlier);
-    // Outside and outlier lanes read cell 0 (a valid index); their label does not use it.
-    const Ints used = ~(outside | outlier);
-    Ints cell, offset;
+    // Outside lanes read cell 0 (a valid index); their label does not use it. (Outlier lanes
+    // read their own cell: the layers' pass marks them observed at their offset.)
+    Ints cell;
     std::memcpy(&cell, p.cell + i, sizeof cell);
-    std::memcpy(&offset, p.offset + i, sizeof offset);
-    cell &= used;
-    offset &= used;
+    cell &= ~outside;
+    // CellOffset::of on the lanes.
+    const Ints r = __builtin_convertvector(
+        (__builtin_convertvector(cell, Doubles) + 0.5) * p.grid.inv_cells, Ints);
+    Ints pr = r + row0, pc = cell - r * n + col0;
+    pr -= (pr >= n) & n;
+    pc -= (pc >= n) & n;
+    const Ints offset = pr * n + pc;
+    if (offsets) std::memcpy(offsets + (i - lo), &offset, sizeof offset);
     const Doubles ground = {p.height[offset[0]], p.height[offset[1]], p.height[offset[2]],
                             p.height[offset[3]]};
     const Doubles variance = {p.variance[cell[0]], p.variance[cell[1]], p.variance[cell[2]],
@@ -108,6 +117,7 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
   count[kOutlierLabel] += total(lanes_outlier);
   for (; i < hi; ++i) {
     const std::uint8_t label = classifyOne(p, i);
+    if (offsets) offsets[i - lo] = label == kUnclassified ? 0 : p.grid.of(p.cell[i]);
     labels[i] = label;
     ++count[label];
   }

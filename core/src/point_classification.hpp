@@ -8,12 +8,14 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "cell_offset.hpp"
+
 namespace terragrid {
 
 struct PointClassification {
   const std::uint8_t* kind = nullptr;       // PointKind per point
   const std::int32_t* cell = nullptr;       // logical cell per point
-  const std::int32_t* offset = nullptr;     // physical offset per point
+  CellOffset grid;                          // the cells' physical offsets in the layers
   const Eigen::Vector3f* points = nullptr;  // map frame
   float origin_x = 0.f, origin_y = 0.f;     // the sensor (horizontal distances from here)
   const float* variance = nullptr;          // per logical cell, this scan
@@ -23,8 +25,10 @@ struct PointClassification {
   double min_tolerance = 0.0;               // minimum_point_height_obstacle_threshold
 };
 
-// Labels points [lo, hi) (Label codes) and adds how many got each code to counts[code].
+// Labels points [lo, hi) (Label codes) and adds how many got each code to counts[code]. With
+// `offsets`, also writes each point's physical offset there (indexed from lo; any value for
+// points outside the grid), for the layers' pass that follows.
 void classifyPoints(const PointClassification& p, std::size_t lo, std::size_t hi,
-                    std::uint8_t* labels, std::size_t counts[4]);
+                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets);
 
 }  // namespace terragrid

@@ -36,7 +36,6 @@ constexpr float kFloatMax = std::numeric_limits<float>::max();
   if (pc >= g.cells) pc -= g.cells;
   const int o = pr * g.cells + pc;
   out.cell[i] = r * g.cells + c;
-  out.offset[i] = o;
   const float dx = x - g.origin_x;
   const float dy = y - g.origin_y;
   const double sqdist = static_cast<double>(dx) * dx + static_cast<double>(dy) * dy;
@@ -67,17 +66,15 @@ template <typename V>
   std::memcpy(p, &v, sizeof v);
 }
 
-}  // namespace
+// Points per piece of a call: the piece's physical offsets (for the pre-check) stay on the stack.
+constexpr std::size_t kPiece = 1024;
 
-#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("avx2", "default")))
-#endif
-std::size_t
-indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo, std::size_t hi,
-            const PointRecords& records) {
-  // Local copies: the byte-wide kind stores could otherwise alias the inputs' pointers.
-  const PointIndexing g = indexing;
-  const PointRecords out = records;
+// Points [lo, hi), at most kPiece of them; `offsets` holds their cells' physical offsets for the
+// pre-check (indexed from lo).
+[[gnu::always_inline]] inline std::size_t indexPiece(const PointIndexing& g, const LidarPoint* in,
+                                                     std::size_t lo, std::size_t hi,
+                                                     const PointRecords& out,
+                                                     std::int32_t* offsets) {
   std::size_t below = 0;
   std::size_t i = lo;
   const Ints n_lanes = {g.cells, g.cells, g.cells, g.cells};
@@ -128,7 +125,7 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
     pc -= (pc >= n_lanes) & n_lanes;
     const Ints o = pr * g.cells + pc;
     store(out.cell + i, inside ? r * g.cells + c : Ints{-1, -1, -1, -1});
-    store(out.offset + i, o);
+    store(offsets + (i - lo), o);
     const Floats dx = x - g.origin_x;
     const Floats dy = y - g.origin_y;
     const Doubles dxd = __builtin_convertvector(dx, Doubles);
@@ -149,13 +146,33 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
   // loop above they waited behind its arithmetic.
   for (std::size_t j = lo; j < i; ++j) {
     const std::uint8_t k = out.kind[j];
-    const double h = g.height[out.offset[j]];  // every point's offset is a valid cell
+    const double h = g.height[offsets[j - lo]];  // every point's offset is a valid cell
     const bool candidate =
         (k == kStatistics) & (static_cast<double>(out.map[j].z()) < h - g.precheck);
     out.kind[j] = candidate ? static_cast<std::uint8_t>(kCandidate) : k;
     below += candidate;
   }
   for (; i < hi; ++i) below += indexOne(g, in[i], i, out);
+  return below;
+}
+
+}  // namespace
+
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+std::size_t
+indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo, std::size_t hi,
+            const PointRecords& records) {
+  // Local copies: the byte-wide kind stores could otherwise alias the inputs' pointers.
+  const PointIndexing g = indexing;
+  const PointRecords out = records;
+  std::int32_t offsets[kPiece];
+  std::size_t below = 0;
+  for (std::size_t piece = lo; piece < hi; piece += kPiece) {
+    const std::size_t end = hi - piece > kPiece ? piece + kPiece : hi;
+    below += indexPiece(g, in, piece, end, out, offsets);
+  }
   return below;
 }
 

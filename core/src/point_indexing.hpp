@@ -38,12 +38,12 @@ struct PointIndexing {
 };
 
 // Per-point outputs, indexed like the input. For kOutside points only `map`, `cell` (−1) and
-// `kind` are meaningful. (The horizontal sensor distance is not kept: classification takes it
-// from `map`, which saves a per-point array written here and read there.)
+// `kind` are meaningful. (Neither the horizontal sensor distance nor the cell's physical offset
+// is kept: classification takes them from `map` and `cell` (CellOffset), which saves two
+// per-point arrays written here and read there.)
 struct PointRecords {
   Eigen::Vector3f* map = nullptr;  // map-frame point (float)
   std::int32_t* cell = nullptr;    // logical cell r·N + c, or −1
-  std::int32_t* offset = nullptr;  // physical offset of the cell in the grid layers
   std::uint8_t* kind = nullptr;    // PointKind
 };
 

@@ -39,7 +39,7 @@ servers taking turns, and each server asks its places only during its own blocks
 stream of places for each); without it every scan goes to every server and the asks alternate,
 so two ingesting servers share the cores. The issue's target is one server under ingest:
   scripts/bench_store_reads.py build --baseline OTHER --map /tmp/drive21b/data_on --restarts 0 \
-      --scans 2400 --repeats 20 --alone
+      --scans 2400 --repeats 20 --alone --ask-interval 0.2
 
 Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [--km 20]
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--vehicles 1] [--out DIR]

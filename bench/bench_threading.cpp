@@ -1,8 +1,7 @@
-// The segmenter's threading on its own (issue 15's two threads): the spiral interpolation on
-// one thread and as the two-chain wavefront (a 364 × 364 grid of random heights and
-// confidences), and the thread pool's hand-off (how long after run() a worker starts its task).
-// Wall time is the figure (UseRealTime): on a machine without a free second core the wavefront
-// cannot be faster, and this says so.
+// The segmenter's threading on its own (issue 15's two threads): the serial spiral
+// interpolation (a 364 × 364 grid of random heights and confidences; on more threads the
+// segmenter runs it beside its patch step, see patch_frontier.hpp), and the thread pool's
+// hand-off (how long after run() a worker starts its task). Wall time is the figure.
 //   build/bin/bench_threading [--benchmark_repetitions=5 ...]
 #include <benchmark/benchmark.h>
 
@@ -50,15 +49,14 @@ struct Grid {
 };
 
 void BM_SpiralInterpolation(benchmark::State& state) {
-  ThreadPool pool(static_cast<int>(state.range(0)));
   Grid grid;
   const SpiralGrid g = grid.spiral();
   for (auto _ : state) {
-    interpolateSpiral(g, pool);
+    interpolateSpiral(g);
     benchmark::DoNotOptimize(grid.height.data());
   }
 }
-BENCHMARK(BM_SpiralInterpolation)->Arg(1)->Arg(2)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_SpiralInterpolation)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // One run of two tasks of which the first waits (at most 1 ms) until the second has started:
 // the time from run() to a worker starting its task, back to back as a scan's runs follow one

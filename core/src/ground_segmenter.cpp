@@ -7,8 +7,10 @@
 #include <cstring>
 #include <limits>
 #include <numeric>
+#include <thread>
 
 #include "cell_statistics.hpp"
+#include "patch_frontier.hpp"
 #include "patch_sums.hpp"
 #include "patch_update.hpp"
 #include "point_classification.hpp"
@@ -192,8 +194,8 @@ struct GroundSegmenter::Impl {
   std::vector<CellSpan> spans;  // on more threads: per group of points, its cells' span
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
-  PointIndexing indexing;      // this scan's pose and grid for indexPoints
-  SpiralInterpolation spiral;  // serial or the wavefront, as the second thread keeps up
+  PointIndexing indexing;  // this scan's pose and grid for indexPoints
+  PatchFrontier frontier;  // more threads: the patch step's rows beside the spiral
 };
 
 GroundSegmenter::GroundSegmenter(const Config& config)
@@ -230,6 +232,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   m.min_patch_points.resize(total);
   m.var_threshold_sq.resize(total);
   m.patch5.resize(total);
+  m.frontier.configure(2, n - 3, n / 2 - 1);  // detectGroundPatches' rows, the spiral's centre
   m.small_lo.assign(static_cast<std::size_t>(n), 0);
   m.small_hi.assign(static_cast<std::size_t>(n), 0);
   const double half = n / 2.0;  // Appendix A.3: patch distances from (182, 182)
@@ -298,6 +301,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.cell) + bytes(m.kind) + bytes(m.spans) + bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
+  total += m.frontier.memoryBytes();
   if (terrain_) total += terrain_->memoryBytes();
   return total;
 }
@@ -340,11 +344,18 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                         grid_.layer(confidence_layer_),
                         static_cast<float>(base_pose_.translation().z()));
   }
-  detectGroundPatches();
+  // On more threads the patch step runs with the spiral (patch_frontier.hpp): its time is the
+  // interpolation's then, and patches_ms is the cone's alone.
+  const bool alongside = m.pool.size() > 1;
+  if (!alongside) detectGroundPatches(false);
   timing_.patches_ms = msSince(t);
 
   t = Clock::now();
-  interpolateSpiral();
+  if (alongside) {
+    detectGroundPatches(true);
+  } else {
+    interpolateSpiral();
+  }
   timing_.interpolate_ms = msSince(t);
 
   t = Clock::now();
@@ -707,7 +718,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 // plane fits (TerrainPatchFit::accumulate) and three rules differ: the centre's own variance is
 // its plane residual, a flat patch must not stand above the cone, and step 8 moves to the
 // centre's own low point unless the centre holds an object's side.
-void GroundSegmenter::detectGroundPatches() {
+void GroundSegmenter::detectGroundPatches(bool with_spiral) {
   Impl& m = *impl_;
   const int n = grid_.cells();
   const int parts = m.tasks;
@@ -726,8 +737,8 @@ void GroundSegmenter::detectGroundPatches() {
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
-  m.pool.runOnThreads(parts, [&](int part, int thread) {
-    const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
+  // Rows [r_lo, r_hi) with the scratch of `thread`.
+  auto patchRows = [&](int r_lo, int r_hi, int thread) {
     float* points = m.block_points[static_cast<std::size_t>(thread)].data();
     // Point counts of row q summed along c over 3 and 5 cells (exact: counts are small
     // integers), into the ring slot of q; s3(q) and s5(q) find them.
@@ -743,7 +754,6 @@ void GroundSegmenter::detectGroundPatches() {
         sum5[c] = sum3[c] + cnt[c - 2] + cnt[c + 2];
       }
     };
-    const int r_lo = first + static_cast<int>(lo), r_hi = first + static_cast<int>(hi);
     if (r_lo < r_hi) {
       for (int q = r_lo - 2; q < r_lo + 2; ++q) rowSums(q);
     }
@@ -889,33 +899,78 @@ void GroundSegmenter::detectGroundPatches() {
         }
       }
     }
+  };
+  if (!with_spiral) {
+    m.pool.runOnThreads(parts, [&](int part, int thread) {
+      const auto [lo, hi] = chunk(static_cast<std::size_t>(last - first + 1), parts, part);
+      patchRows(first + static_cast<int>(lo), first + static_cast<int>(hi), thread);
+    });
+    return;
+  }
+  // With the spiral alongside (patch_frontier.hpp): task 0 runs the rings in order, each once
+  // its rows are patched, and patches rows while they are not; the other tasks patch rows. A
+  // thread that is late or descheduled holds up at most the unit it claimed.
+  PatchFrontier& frontier = m.frontier;
+  frontier.start();
+  const SpiralGrid spiral = spiralGrid();
+  const int rings = n / 2 - 2;
+  m.pool.runOnThreads(m.pool.size(), [&](int task, int thread) {
+    auto patchUnit = [&] {
+      int unit = 0, lo = 0, hi = 0;
+      if (!frontier.claim(unit, lo, hi)) return false;
+      patchRows(lo, hi, thread);
+      frontier.finish(unit);
+      return true;
+    };
+    if (task != 0) {
+      while (patchUnit()) {
+      }
+      return;
+    }
+    auto waitFor = [&](int k) {
+      while (!frontier.ringReady(k)) {
+        if (!patchUnit()) std::this_thread::yield();  // the last units are another thread's
+      }
+    };
+    waitFor(1);  // the centre cell's row is patched before the centre is set
+    setSpiralCentre();
+    for (int k = 1; k <= rings; ++k) {
+      waitFor(k);
+      interpolateRing(spiral, k);
+    }
+    while (patchUnit()) {
+    }
   });
 }
 
 // ALGORITHM 3.3 (Appendix A.4): rings around (N/2 − 1, N/2 − 1), inside out, in place
 // (spiral_interpolation.*: on more threads a two-chain wavefront with the serial order's floats).
 void GroundSegmenter::interpolateSpiral() {
-  Impl& m = *impl_;
-  const int n = grid_.cells();
-  float* height = grid_.layer(height_layer_);
-  float* confidence = grid_.layer(confidence_layer_);
-  const int* row_offset = grid_.rowOffsets();
-  const int* col_index = grid_.colIndices();
-  const int centre = n / 2 - 1;
-  const std::size_t co = static_cast<std::size_t>(row_offset[centre] + col_index[centre]);
-  confidence[co] = 1.0f;
-  height[co] = static_cast<float>(base_pose_.translation().z());
+  setSpiralCentre();
+  terragrid::interpolateSpiral(spiralGrid());
+}
+
+// The centre cell is the vehicle's base: confident ground at the base's height.
+void GroundSegmenter::setSpiralCentre() {
+  const int centre = grid_.cells() / 2 - 1;
+  const std::size_t co =
+      static_cast<std::size_t>(grid_.rowOffsets()[centre] + grid_.colIndices()[centre]);
+  grid_.layer(confidence_layer_)[co] = 1.0f;
+  grid_.layer(height_layer_)[co] = static_cast<float>(base_pose_.translation().z());
+}
+
+SpiralGrid GroundSegmenter::spiralGrid() {
   SpiralGrid spiral;
-  spiral.height = height;
-  spiral.confidence = confidence;
-  spiral.row_offset = row_offset;
-  spiral.col_index = col_index;
-  spiral.cells = n;
-  spiral.resolution = m.resolution;
+  spiral.height = grid_.layer(height_layer_);
+  spiral.confidence = grid_.layer(confidence_layer_);
+  spiral.row_offset = grid_.rowOffsets();
+  spiral.col_index = grid_.colIndices();
+  spiral.cells = grid_.cells();
+  spiral.resolution = impl_->resolution;
   spiral.min_distance_sq = config_.sensor.min_distance_m * config_.sensor.min_distance_m;
   spiral.decrease = config_.segmentation.occupied_cells_decrease_factor;
   spiral.floor = config_.segmentation.confidence_floor;
-  m.spiral.run(spiral, m.pool);
+  return spiral;
 }
 
 // ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's

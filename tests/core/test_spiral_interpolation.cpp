@@ -8,10 +8,8 @@
 #include <vector>
 
 #include "spiral_interpolation.hpp"  // core/src: internal to terragrid_core
-#include "thread_pool.hpp"
 
 using terragrid::SpiralGrid;
-using terragrid::ThreadPool;
 
 namespace {
 
@@ -71,8 +69,7 @@ TEST(SpiralInterpolation, DecayFollowsTheSegmentersTable) {
     SpiralGrid g = grid.spiral();
     g.resolution = static_cast<double>(0.33f);
     g.min_distance_sq = 3.4641016151377544 * 3.4641016151377544;
-    ThreadPool serial(1);
-    terragrid::interpolateSpiral(g, serial);
+    terragrid::interpolateSpiral(g);
     const int centre = n / 2 - 1;
     int kept = 0, decayed = 0;
     for (int r = 0; r < n; ++r) {
@@ -96,49 +93,15 @@ TEST(SpiralInterpolation, DecayFollowsTheSegmentersTable) {
   }
 }
 
-// The chains' waits are the only order the wavefront keeps: any order of its segments that
-// respects them must give the serial pass's bits. A wait too few lets some seed run a segment
-// before one whose cells it reads, and the floats differ.
-TEST(SpiralInterpolation, EveryOrderTheChainsAllowGivesTheSerialBits) {
-  for (int n : {12, 13, 40, 364}) {
-    ThreadPool serial(1);
-    RandomGrid expected(n, 7u + static_cast<unsigned>(n), 5, n / 3);
-    const RandomGrid input = expected;
-    terragrid::interpolateSpiral(expected.spiral(), serial);
-    ASSERT_FALSE(expected.sameBits(input)) << "the pass changed nothing: no test";
-    for (unsigned seed = 1; seed <= (n == 364 ? 4u : 40u); ++seed) {
-      RandomGrid shuffled = input;
-      terragrid::interpolateSpiralShuffled(shuffled.spiral(), seed);
-      ASSERT_TRUE(shuffled.sameBits(expected)) << "n " << n << " seed " << seed;
-    }
-  }
-}
-
-TEST(SpiralInterpolation, TwoThreeAndEightThreadsGiveTheSerialBits) {
-  ThreadPool serial(1);
-  for (int threads : {2, 3, 8}) {
-    ThreadPool pool(threads);
-    for (int round = 0; round < 6; ++round) {
-      const int n = round % 2 == 0 ? 364 : 41;
-      RandomGrid expected(n, 100u + static_cast<unsigned>(round), round, 2 * round);
-      RandomGrid parallel = expected;
-      terragrid::interpolateSpiral(expected.spiral(), serial);
-      terragrid::interpolateSpiral(parallel.spiral(), pool);
-      ASSERT_TRUE(parallel.sameBits(expected)) << threads << " threads, round " << round;
-    }
-  }
-}
-
-// The segmenter's schedule switches between the wavefront and the serial pass by how much the
-// second thread ran; scan after scan, every result is the serial pass's.
-TEST(SpiralInterpolation, TheSchedulesChoiceNeverChangesTheBits) {
-  ThreadPool serial(1), pool(2);
-  terragrid::SpiralInterpolation schedule;
-  RandomGrid expected(364, 3u, 11, 17);
-  RandomGrid scheduled = expected;
-  for (int scan = 0; scan < 2 * terragrid::SpiralInterpolation::kSerialScans + 2; ++scan) {
-    terragrid::interpolateSpiral(expected.spiral(), serial);
-    schedule.run(scheduled.spiral(), pool);
-    ASSERT_TRUE(scheduled.sameBits(expected)) << "scan " << scan;
+// The segmenter's pipeline runs the rings one call at a time: the same bits as the whole pass.
+TEST(SpiralInterpolation, RingByRingIsTheWholePass) {
+  for (int n : {364, 41, 12}) {
+    RandomGrid whole(n, 9u + static_cast<unsigned>(n), 4, n / 2);
+    RandomGrid rings = whole;
+    const RandomGrid input = whole;
+    terragrid::interpolateSpiral(whole.spiral());
+    ASSERT_FALSE(whole.sameBits(input)) << "the pass changed nothing: no test";
+    for (int k = 1; k <= n / 2 - 2; ++k) terragrid::interpolateRing(rings.spiral(), k);
+    EXPECT_TRUE(rings.sameBits(whole)) << "n " << n;
   }
 }

@@ -21,11 +21,14 @@
 namespace terragrid {
 
 class TerrainPatchFit;
+struct SpiralGrid;
 
 // Wall time of the stages of the last scan, milliseconds.
 struct SegmentationTiming {
   double move_ms = 0.0;
   double rasterize_ms = 0.0;
+  // On more than one thread the patch step runs alongside the spiral: patches_ms is then the
+  // terragrid mode's cone alone (0 in the groundgrid mode), interpolate_ms the two together.
   double patches_ms = 0.0;
   double interpolate_ms = 0.0;
   double classify_ms = 0.0;
@@ -109,8 +112,11 @@ class GroundSegmenter {
   void moveGrid(const Pose& sensor_pose);
   // `points_to_map`: the sensor pose, or the identity for a registered cloud (PointFrame::kMap).
   void rasterize(const PointCloud& cloud, const Pose& points_to_map);
-  void detectGroundPatches();
+  // with_spiral: the spiral runs alongside on the pool's threads (more than one).
+  void detectGroundPatches(bool with_spiral);
   void interpolateSpiral();
+  void setSpiralCentre();
+  SpiralGrid spiralGrid();
   void classify(std::vector<std::uint8_t>& labels);
 
   Config config_;

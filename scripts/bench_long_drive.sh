@@ -245,6 +245,27 @@ for n in names:
     print("store %-3s peak RSS (VmHWM) %.0f MiB; VmRSS at %s %s MiB, at the end %.0f MiB, highest after %s %s MiB, "
           "growth after %s %s MiB/km (least squares)" % (n, hwm, ref_text, fmt(rss1, "%.0f"), last, ref_text,
                                          fmt(peak_after, "%.0f"), ref_text, fmt(slope, "%+.1f")))
+    # "Flat" read from the per-km peaks: the highest sample of each km (1000 scans) after the
+    # first. The least squares above follow the checkpoints' malloc_trim swings and the revisit's
+    # step alike; a peak per km that does not rise (its slope about 0, the last laps' highest no
+    # higher than the first lap's) is what bounded memory looks like.
+    km_peak = {}
+    for x in after:
+        k = x[3] // 1000
+        km_peak[k] = max(km_peak.get(k, 0), x[1] / 1024.0)
+    ks = sorted(km_peak)
+    if len(ks) >= 3:
+        mx = sum(ks) / len(ks)
+        my = sum(km_peak[k] for k in ks) / len(ks)
+        den = sum((k - mx) ** 2 for k in ks)
+        pslope = sum((k - mx) * (km_peak[k] - my) for k in ks) / den
+        lap_km = s["lap_length_m"] / 1000.0
+        lap1 = [km_peak[k] for k in ks if k + 1 <= lap_km]
+        later = [km_peak[k] for k in ks if k >= lap_km]
+        print("store %-3s highest VmRSS per km after %s: %s MiB; slope %+.1f MiB/km (least squares over "
+              "the per-km peaks)%s" % (n, ref_text, " ".join("%.0f" % km_peak[k] for k in ks), pslope,
+                                       "; highest in lap 1 %.0f, after it %.0f MiB" % (max(lap1), max(later))
+                                       if lap1 and later else ""))
 store_bytes = None
 if os.path.exists(os.path.join(work, "store_bytes")):
     store_bytes = int(open(os.path.join(work, "store_bytes")).read())

@@ -12,8 +12,11 @@
 # both octree workers applied every scan one by one: the script prints scans_dropped and updates).
 #
 # Usage: scripts/bench_revisit_rss.sh [BUILD_DIR] [--baseline BUILD_DIR] [--laps N] [--rate HZ]
-#                                     [--sensor NAME] [--out DIR]
+#                                     [--sensor NAME] [--set KEY=VALUE] [--no-off] [--out DIR]
 #   --baseline  another build's terragrid-server, store on (the "before")
+#   --set       a configuration override for this build's servers (repeatable), e.g. to give them
+#               the baseline's thread priorities (store.keeper_nice, octree.worker_nice)
+#   --no-off    no store-off server (fewer servers to feed: a faster run)
 #   --laps      laps of small_loop (default 2: the first pass and the revisit)
 #   --rate      scans per second (default 10; 1 m per scan)
 #   --sensor    simulated sensor preset (default os1-64) with its config/<sensor>.json
@@ -24,13 +27,16 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="build"
 if [ $# -gt 0 ] && [ "${1#--}" = "$1" ]; then build="$1"; shift; fi
-baseline="" laps=2 rate=10 sensor=os1-64 out=""
+baseline="" laps=2 rate=10 sensor=os1-64 out="" no_off=""
+sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --baseline) baseline="$2"; shift 2 ;;
     --laps) laps="$2"; shift 2 ;;
     --rate) rate="$2"; shift 2 ;;
     --sensor) sensor="$2"; shift 2 ;;
+    --set) sets+=(--set "$2"); shift 2 ;;
+    --no-off) no_off=1; shift ;;
     --out) out="$2"; shift 2 ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) echo "bench_revisit_rss.sh: unknown argument $1" >&2; exit 2 ;;
@@ -82,16 +88,20 @@ start() {
   eval "url_$name=\$u; pid_$name=\$pid"
 }
 
-names="on off"
-start on "$build" --set store.enabled=true
-start off "$build" --set store.enabled=false
-posts=(--post "$url_on" --post "$url_off")
+names="on"
+start on "$build" --set store.enabled=true "${sets[@]}"
+posts=(--post "$url_on")
+if [ -z "$no_off" ]; then
+  start off "$build" --set store.enabled=false "${sets[@]}"
+  posts+=(--post "$url_off")
+  names="on off"
+fi
 if [ -n "$baseline" ]; then
   start base "$baseline" --set store.enabled=true
   posts+=(--post "$url_base")
-  names="on off base"
+  names="$names base"
 fi
-echo "bench_revisit_rss: small_loop, $laps laps ($scans scans) at $rate Hz, sensor $sensor; servers: on = $build store on, off = store off${baseline:+, base = $baseline store on}; load average $(cut -d' ' -f1-3 /proc/loadavg); work $work"
+echo "bench_revisit_rss: small_loop, $laps laps ($scans scans) at $rate Hz, sensor $sensor; servers: on = $build store on${sets[*]:+ (${sets[*]})}$([ -n "$no_off" ] || echo ", off = store off")${baseline:+, base = $baseline store on}; load average $(cut -d' ' -f1-3 /proc/loadavg); work $work"
 
 (
   while true; do

@@ -1035,15 +1035,11 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   std::size_t totals[4] = {0, 0, 0, 0};
   if (m.pool.size() == 1) {
     resetObstacles(0, 1);
+    // The layers as each point is labelled, in input order.
     int* const first = m.obstacle_cells[0].data();
-    int* end = first;
-    std::int32_t offsets[kBlockPoints];
-    for (std::size_t lo = 0; lo < count; lo += kBlockPoints) {
-      const std::size_t hi = std::min(lo + kBlockPoints, count);
-      classifyPoints(in, lo, hi, out, totals, offsets);
-      end = markLayers(lo, hi, offsets, 0, cells_total, end);
-    }
-    m.obstacle_count[0] = static_cast<std::size_t>(end - first);
+    LayerMarks marks{observed, obstacles, first};
+    classifyPoints(in, 0, count, out, totals, nullptr, &marks);
+    m.obstacle_count[0] = static_cast<std::size_t>(marks.first - first);
   } else {
     m.pool.run(parts, [&](int part) {
       const auto [lo, hi] = chunk(count, parts, part);
@@ -1051,7 +1047,7 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       std::fill(c, c + 4, 0);
       // The logical cells are read here for the last time: each point's physical offset takes
       // its place (the bands' layers pass below reads it; the next scan's indexing rewrites it).
-      classifyPoints(in, lo, hi, out, c, m.cell.data() + lo);
+      classifyPoints(in, lo, hi, out, c, m.cell.data() + lo, nullptr);
       resetObstacles(part, parts);
     });
     for (int part = 0; part < parts; ++part) {

@@ -44,15 +44,26 @@ constexpr auto kOutlierLabel = static_cast<std::uint8_t>(Label::kOutlier);
   return tolerance + ground < p.points[i].z() ? kObstacle : kGround;
 }
 
+// The layers of one classified point (not kUnclassified) at offset o.
+[[gnu::always_inline]] inline void mark(LayerMarks& m, std::int32_t o, int label) {
+  m.observed[o] = 1.f;
+  if (label == kObstacle) {
+    if (m.obstacles[o] == 0.f) *m.first++ = o;
+    m.obstacles[o] += 1.f;
+  }
+}
+
 }  // namespace
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))
 #endif
 void classifyPoints(const PointClassification& input, std::size_t lo, std::size_t hi,
-                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets) {
+                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets,
+                    LayerMarks* marks) {
   // A local copy: the byte-wide label stores could otherwise alias the inputs' pointers.
   const PointClassification p = input;
+  LayerMarks layers = marks ? *marks : LayerMarks{};
   std::size_t count[4] = {0, 0, 0, 0};
   // Labels counted on the lanes (−1 per lane that matches): one increment per point through
   // memory was a store-to-load chain on the ground counter.
@@ -107,6 +118,11 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
     lanes_ground += label == static_cast<int>(kGround);
     lanes_obstacle += label == static_cast<int>(kObstacle);
     lanes_outlier += label == static_cast<int>(kOutlierLabel);
+    if (marks) {
+      for (int k = 0; k < 4; ++k) {
+        if (label[k] != kUnclassified) mark(layers, offset[k], label[k]);
+      }
+    }
   }
   auto total = [](const Ints& v) {
     return static_cast<std::size_t>(-(static_cast<std::int64_t>(v[0]) + v[1] + v[2] + v[3]));
@@ -118,10 +134,12 @@ void classifyPoints(const PointClassification& input, std::size_t lo, std::size_
   for (; i < hi; ++i) {
     const std::uint8_t label = classifyOne(p, i);
     if (offsets) offsets[i - lo] = label == kUnclassified ? 0 : p.grid.of(p.cell[i]);
+    if (marks && label != kUnclassified) mark(layers, p.grid.of(p.cell[i]), label);
     labels[i] = label;
     ++count[label];
   }
   for (int k = 0; k < 4; ++k) counts[k] += count[k];
+  if (marks) marks->first = layers.first;
 }
 
 }  // namespace terragrid

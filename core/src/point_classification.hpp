@@ -25,10 +25,19 @@ struct PointClassification {
   double min_tolerance = 0.0;               // minimum_point_height_obstacle_threshold
 };
 
+// The observed and obstacle layers (physical offsets), marked as each point is labelled (one
+// thread: the points come in input order, as the layers' pass over them had it).
+struct LayerMarks {
+  float* observed = nullptr;   // 1 where a classified point fell
+  float* obstacles = nullptr;  // obstacle points per cell this scan (0 before the scan)
+  int* first = nullptr;        // the cells whose first obstacle point this is, appended here
+};
+
 // Labels points [lo, hi) (Label codes) and adds how many got each code to counts[code]. With
 // `offsets`, also writes each point's physical offset there (indexed from lo; any value for
-// points outside the grid), for the layers' pass that follows.
+// points outside the grid), for a layers' pass that follows; with `marks`, marks the layers.
 void classifyPoints(const PointClassification& p, std::size_t lo, std::size_t hi,
-                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets);
+                    std::uint8_t* labels, std::size_t counts[4], std::int32_t* offsets,
+                    LayerMarks* marks);
 
 }  // namespace terragrid

@@ -49,7 +49,8 @@ TEST(CellOffset, RowEdgesOfTheLargestGrid) {
 
 // classifyPoints writes each point's offset from its cell, on the vector lanes and on the
 // scalar tail alike (a range whose length is not a multiple of four, starting off a multiple);
-// points outside the grid (cell −1) are unclassified whatever offset they get.
+// points outside the grid (cell −1) are unclassified whatever offset they get. With the layers'
+// marks instead, the observed and obstacle layers are those of the labels at those offsets.
 TEST(CellOffset, ClassificationWritesTheOffsets) {
   constexpr int n = 365;
   const CellOffset grid(n, 200, 364);
@@ -86,7 +87,7 @@ TEST(CellOffset, ClassificationWritesTheOffsets) {
   std::vector<std::uint8_t> labels(kPoints, 255);
   std::vector<std::int32_t> offsets(hi - lo, -5);
   std::size_t counts[4] = {0, 0, 0, 0};
-  terragrid::classifyPoints(in, lo, hi, labels.data(), counts, offsets.data());
+  terragrid::classifyPoints(in, lo, hi, labels.data(), counts, offsets.data(), nullptr);
   using terragrid::Label;
   for (std::size_t i = lo; i < hi; ++i) {
     if (kinds[i] == terragrid::kOutside) {
@@ -99,4 +100,27 @@ TEST(CellOffset, ClassificationWritesTheOffsets) {
     EXPECT_EQ(labels[i], static_cast<std::uint8_t>(raised ? Label::kGround : Label::kObstacle))
         << "point " << i;
   }
+
+  std::vector<float> observed(height.size(), 0.f), obstacles(height.size(), 0.f);
+  std::vector<float> want_observed(height.size(), 0.f), want_obstacles(height.size(), 0.f);
+  std::vector<int> first(height.size(), -1);
+  terragrid::LayerMarks marks{observed.data(), obstacles.data(), first.data()};
+  std::vector<std::uint8_t> again(kPoints, 255);
+  std::size_t counts_again[4] = {0, 0, 0, 0};
+  terragrid::classifyPoints(in, lo, hi, again.data(), counts_again, nullptr, &marks);
+  std::size_t distinct = 0;
+  for (std::size_t i = lo; i < hi; ++i) {
+    EXPECT_EQ(again[i], labels[i]) << i;
+    if (kinds[i] == terragrid::kOutside) continue;
+    const auto o = static_cast<std::size_t>(offsets[i - lo]);
+    want_observed[o] = 1.f;
+    if (labels[i] == static_cast<std::uint8_t>(Label::kObstacle)) {
+      distinct += want_obstacles[o] == 0.f;
+      want_obstacles[o] += 1.f;
+    }
+  }
+  EXPECT_EQ(observed, want_observed);
+  EXPECT_EQ(obstacles, want_obstacles);
+  EXPECT_EQ(static_cast<std::size_t>(marks.first - first.data()), distinct);
+  for (int* f = first.data(); f != marks.first; ++f) EXPECT_GT(want_obstacles[*f], 0.f);
 }

@@ -29,6 +29,10 @@ if(TERRAGRID_BUILD_SERVER)
   target_link_libraries(terragrid_mapping PUBLIC terragrid_core Threads::Threads
                                           PRIVATE ${OCTOMAP_LIBRARIES} opencv_core opencv_imgproc
                                                   opencv_imgcodecs nlohmann_json::nlohmann_json)
+  # libdeflate only in png_encode.cpp (our PNG writer's one IDAT and its CRCs).
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(LIBDEFLATE REQUIRED IMPORTED_TARGET libdeflate)
+  target_link_libraries(terragrid_mapping PRIVATE PkgConfig::LIBDEFLATE)
   # PROJ only in geo_anchor.cpp (map.geo: the map frame on the Earth).
   find_package(PROJ CONFIG REQUIRED)
   target_link_libraries(terragrid_mapping PRIVATE PROJ::proj)

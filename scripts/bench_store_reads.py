@@ -10,7 +10,8 @@ known) is written into an SQLite store, and real terragrid-servers (127.0.0.1, -
    (--post each, each scan to all in turn) at --rate Hz while this client asks, alternating the
    servers, for native-zoom tiles and /terrain/height at random places at least --behind km
    from the vehicle; it prints p50/p95/p99 per server and kind, and whether the servers' tiles
-   are byte-identical and their height answers (every field but the scan count) equal.
+   are byte-identical (or, when their PNG encoders differ, pixel-identical) and their height
+   answers (every field but the scan count) equal.
 
 With --map FILE the servers open copies of that store instead (e.g. the map.sqlite a
 bench_long_drive.sh run left in its --out folder, or that folder's data_on/) and the places
@@ -183,6 +184,21 @@ def has_known_pixels(png):
     return im.getextrema()[3][1] > 0
 
 
+def pixel_digest(code, body):
+    # A tile answer by its decoded pixels (PIL: mode, size, samples), so that two servers whose
+    # PNG encoders write different bytes for the same pixels compare equal; a non-PNG answer by
+    # its bytes.
+    from PIL import Image
+    import io
+    try:
+        im = Image.open(io.BytesIO(body))
+        im.load()
+    except Exception:
+        return hashlib.sha1(b"raw %d " % code + body).hexdigest()
+    return hashlib.sha1(b"%d %s %dx%d " % (code, im.mode.encode(), im.size[0], im.size[1]) +
+                        im.tobytes()).hexdigest()
+
+
 def stored_places(path, min_distance):
     # Every stored chunk at least min_distance from the origin, as two functions from [0, 1) to
     # the chunk's x and y span (map metres), from the store's own layout.
@@ -337,6 +353,7 @@ def main():
         stream = []  # the places every server asks, in this order: (x, y, tile)
         asked = {s.name: set() for s in servers}  # tiles each server was asked for
         answers = {}  # (server, place, repeat or "height") -> what it answered
+        pixels_of = {}  # a tile answer's digest -> its decoded pixels' digest (pixel_digest)
         store_answers = [0, 0]  # heights answered from the store, asked
 
         def place(k, tiles_asked):
@@ -368,7 +385,10 @@ def main():
             if cold:
                 lat[(s.name, "tile cold")].append(ms)
                 timed[(s.name, "tile cold")].append((ms, timing))
-            answers[(s.name, k, rep)] = hashlib.sha1(b"%d " % code + body).hexdigest()
+            digest = hashlib.sha1(b"%d " % code + body).hexdigest()
+            answers[(s.name, k, rep)] = digest
+            if len(servers) > 1 and digest not in pixels_of:
+                pixels_of[digest] = pixel_digest(code, body)
 
         def ask_height(s, k):
             x, y, _ = stream[k]
@@ -505,16 +525,20 @@ def main():
               "store: %d of %d" % (places_asked, len({t for _, _, t in stream[:places_asked]}),
                                    store_answers[0], store_answers[1]))
         if len(servers) > 1:
-            same_tiles = same_heights = tile_pairs = 0
+            same_tiles = same_pixels = same_heights = tile_pairs = 0
             for k in range(places_asked):
                 for rep in range(a.repeats):
                     got = [answers.get((s.name, k, rep)) for s in servers]
                     if None not in got:
                         tile_pairs += 1
                         same_tiles += len(set(got)) == 1
+                        # Bytes differ when the servers' PNG encoders differ: the decoded pixels
+                        # (and the answer's code) must still be equal. Equal bytes need no decode.
+                        same_pixels += len(set(got)) == 1 or len({pixels_of[d] for d in got}) == 1
                 same_heights += len({answers.get((s.name, k, "height")) for s in servers}) == 1
-            print("  tiles byte-identical across the servers: %d of %d; height answers (every field but "
-                  "scans) equal: %d of %d" % (same_tiles, tile_pairs, same_heights, places_asked))
+            print("  tiles byte-identical across the servers: %d of %d, pixel-identical: %d of %d; "
+                  "height answers (every field but scans) equal: %d of %d"
+                  % (same_tiles, tile_pairs, same_pixels, tile_pairs, same_heights, places_asked))
     finally:
         for s in servers:
             try:

@@ -18,6 +18,7 @@ packages=(
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-tf2-msgs python3-geometry-msgs
   libproj-dev proj-bin
   python3-gdal
+  libdeflate-dev zlib1g-dev
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -53,6 +53,14 @@ if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_server_
   target_compile_definitions(bench_server_octree PRIVATE
     TERRAGRID_SHARED_DIR="${TERRAGRID_SHARED_DIR}" TERRAGRID_SOURCE_DIR="${TERRAGRID_SOURCE_DIR}")
 endif()
+# PNG encode time and size on real tiles: encodePng (core/src/mapping) against OpenCV's imencode.
+if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_png_encode.cpp)
+  find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+  add_executable(bench_png_encode ${CMAKE_SOURCE_DIR}/bench/bench_png_encode.cpp)
+  target_include_directories(bench_png_encode PRIVATE ${CMAKE_SOURCE_DIR}/core/src/mapping)
+  target_include_directories(bench_png_encode SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(bench_png_encode PRIVATE terragrid_mapping opencv_core opencv_imgcodecs)
+endif()
 if(TERRAGRID_BUILD_BENCHMARKS AND EXISTS ${CMAKE_SOURCE_DIR}/bench/bench_connections.cpp)
   add_executable(bench_connections ${CMAKE_SOURCE_DIR}/bench/bench_connections.cpp)
   target_link_libraries(bench_connections PRIVATE terragrid_core PkgConfig::HTTPLIB

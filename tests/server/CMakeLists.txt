@@ -7,11 +7,15 @@ find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
 
 add_executable(terragrid_mapping_tests test_obstacle_octree.cpp test_tile_renderer.cpp
                                        test_navigation_layers.cpp
-                                       test_scan_decoding.cpp)
+                                       test_scan_decoding.cpp test_png_encode.cpp)
+# test_png_encode.cpp: the encoder's own header, and zlib for a PNG reader independent of libpng.
+find_package(ZLIB REQUIRED)
+target_include_directories(terragrid_mapping_tests PRIVATE ${CMAKE_SOURCE_DIR}/core/src/mapping)
 target_include_directories(terragrid_mapping_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS}
                                                           ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(terragrid_mapping_tests PRIVATE terragrid_mapping
-                      ${OCTOMAP_LIBRARIES} opencv_core opencv_imgcodecs GTest::gtest_main)
+                      ${OCTOMAP_LIBRARIES} opencv_core opencv_imgcodecs ZLIB::ZLIB
+                      GTest::gtest_main)
 gtest_discover_tests(terragrid_mapping_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 
 add_executable(terragrid_server_tests test_server_http.cpp)

@@ -10,8 +10,8 @@ namespace terragrid {
 
 namespace {
 
-// zlib level of the one IDAT. Measured on real tiles (docs/benchmarks.md, seventh session's PNG
-// writer): level 1 is the fastest and the files barely shrink at the higher levels.
+// zlib level of the one IDAT. Measured on real tiles (docs/benchmarks.md, "our PNG writer over
+// libdeflate"): level 1 is the fastest; level 2 saves 5 % of the bytes for 22 % more CPU.
 constexpr int kDeflateLevel = 1;
 
 struct CompressorFree {

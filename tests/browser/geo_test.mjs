@@ -131,7 +131,10 @@ async function run() {
     const shotA = await page.screenshot({ clip: mapBox, path: path.join(args.artifacts, 'geo_hillshade.png') });
     const a = await analyse(page, shotA);
     const share = a.inside / Math.max(1, a.area);
-    check('the hillshade has terrain pixels inside the map bounds', a.inside > 2000 && share > 0.05,
+    // Only confident cells are terrain in a DEM tile. The terragrid mode gives no confidence to a
+    // far cell without points of its own, so 6 KITTI scans shade about 5 % of the bounds
+    // (5.6 % before that rule): the floor asks for terrain, not for a coverage figure.
+    check('the hillshade has terrain pixels inside the map bounds', a.inside > 2000 && share > 0.03,
       `${a.inside} of ${Math.round(a.area)} px in bounds (${(100 * share).toFixed(1)} %)`);
     check('next to none outside the bounds', a.outside <= 0.01 * (a.inside + a.outside), `${a.outside} outside`);
     check('the shades vary with the terrain', a.levels >= 20 && a.std > 8, `${a.levels} grey levels, std ${a.std.toFixed(1)}`);

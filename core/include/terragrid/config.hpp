@@ -161,8 +161,9 @@ struct StoreConfig {
   double prefetch_margin_m = 30.0;     // chunks this far beyond the window are read ahead
   int max_backlog_chunks = 65536;      // dirty chunks kept while the store fails (~1 GiB)
   // Nice steps the map keeper's thread (checkpoints, store writes, prefetch, regions) runs below
-  // the process (background_thread.hpp).
-  int keeper_nice = 10;
+  // the process (background_thread.hpp). 0: a lowered keeper misses checkpoint_interval_s
+  // under load (docs/configuration.md).
+  int keeper_nice = 0;
 };
 
 // The map frame's place on the Earth (map.geo.*, docs/configuration.md "map.geo"): none (a

@@ -70,7 +70,7 @@ struct KeeperOptions {
   // Decoded chunks kept for readers far from the vehicle (16 KiB each at 32 cells: 16 MiB).
   std::size_t read_cache_chunks = 1024;
   // Nice steps the keeper's thread runs below its creator (store.keeper_nice).
-  int keeper_nice = 10;
+  int keeper_nice = 0;
 };
 
 struct KeeperStatus {

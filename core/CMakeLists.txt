@@ -29,7 +29,7 @@ if(TERRAGRID_BUILD_SERVER)
   target_link_libraries(terragrid_mapping PUBLIC terragrid_core Threads::Threads
                                           PRIVATE ${OCTOMAP_LIBRARIES} opencv_core opencv_imgproc
                                                   opencv_imgcodecs nlohmann_json::nlohmann_json)
-  # libdeflate only in png_encode.cpp (our PNG writer's one IDAT and its CRCs).
+  # libdeflate only in png_encode.cpp and png_chunks.cpp (our PNG writer's IDAT, every chunk's CRC).
   find_package(PkgConfig REQUIRED)
   pkg_check_modules(LIBDEFLATE REQUIRED IMPORTED_TARGET libdeflate)
   target_link_libraries(terragrid_mapping PRIVATE PkgConfig::LIBDEFLATE)

@@ -1,6 +1,7 @@
 #include "terragrid/png_chunks.hpp"
 
-#include <array>
+#include <libdeflate.h>
+
 #include <cstring>
 #include <stdexcept>
 
@@ -8,21 +9,6 @@ namespace terragrid {
 namespace {
 
 constexpr std::uint8_t kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-
-// The CRC-32 of the PNG specification (ISO 3309, polynomial 0xEDB88320), over type and data.
-std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t crc = 0xffffffffu) {
-  static const std::array<std::uint32_t, 256> table = [] {
-    std::array<std::uint32_t, 256> t{};
-    for (std::uint32_t n = 0; n < 256; ++n) {
-      std::uint32_t c = n;
-      for (int k = 0; k < 8; ++k) c = (c & 1) ? 0xedb88320u ^ (c >> 1) : c >> 1;
-      t[n] = c;
-    }
-    return t;
-  }();
-  for (std::size_t i = 0; i < size; ++i) crc = table[(crc ^ data[i]) & 0xff] ^ (crc >> 8);
-  return crc;
-}
 
 void putBigEndian(std::vector<std::uint8_t>& out, std::uint32_t v) {
   for (int shift = 24; shift >= 0; shift -= 8) out.push_back(static_cast<std::uint8_t>(v >> shift));
@@ -34,7 +20,8 @@ void appendChunk(std::vector<std::uint8_t>& out, const char type[4],
   const std::size_t start = out.size();
   out.insert(out.end(), type, type + 4);
   out.insert(out.end(), data.begin(), data.end());
-  putBigEndian(out, crc32(out.data() + start, out.size() - start) ^ 0xffffffffu);
+  // The CRC-32 of the PNG specification over type and data, as png_encode.cpp writes it.
+  putBigEndian(out, libdeflate_crc32(0, out.data() + start, out.size() - start));
 }
 
 }  // namespace

@@ -126,15 +126,17 @@ class Server:
 
 
 def server_timing(header):
-    # "read;dur=0.812, fill;dur=0.102, ..." -> {"read": 0.812, ...} (ms)
+    # "read;dur=0.812, fill;dur=0.102, ..., faults;desc=12" -> {"read": 0.812, ..., "faults": 12}
+    # (ms; faults a count of the handler thread's page faults)
     out = {}
     for part in header.split(","):
         name, _, rest = part.strip().partition(";")
-        if rest.startswith("dur="):
-            try:
-                out[name] = float(rest[4:])
-            except ValueError:
-                pass
+        for field in ("dur=", "desc="):
+            if rest.startswith(field):
+                try:
+                    out[name] = float(rest[len(field):])
+                except ValueError:
+                    pass
     return out
 
 
@@ -166,6 +168,8 @@ def stage_lines(asks, label):
         med = lambda xs: statistics.median(xs) if xs else float("nan")
         keys = [k for k in ("kept", "read", "fill", "encode", "cpu", "total") if any(k in t for _, t in group)]
         parts = ["%s %.2f" % (k, med([t.get(k, 0.0) for _, t in group])) for k in keys]
+        if any("faults" in t for _, t in group):
+            parts.append("page faults %.0f" % med([t.get("faults", 0.0) for _, t in group]))
         parts.append("wait in handler %.2f" % med([t["total"] - t["cpu"] for _, t in group]))
         parts.append("outside handler %.2f" % med([ms - t["total"] for ms, t in group]))
         parts.append("client %.2f" % med([ms for ms, _ in group]))

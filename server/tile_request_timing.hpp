@@ -8,6 +8,10 @@
 //   encode  the tile rendered and PNG-encoded (TileRenderer::renderTile)
 //   cpu     the handler's own thread CPU time over all of these
 //   total   the handler's wall time over all of these
+//   faults  the page faults the handler's thread took over all of these (minor + major,
+//           getrusage(RUSAGE_THREAD)); a count, so in `desc`, not `dur`. A fresh page costs
+//           ~15 us of CPU on this VM: a cold tile whose buffers come from pages the allocator
+//           gave back (malloc_trim, mmap'd blocks) pays for each again.
 // total − cpu is what the handler waited inside (for a core, or a lock); a client's time minus
 // total is the request's read, its write and the waits around them.
 #include <chrono>
@@ -27,15 +31,18 @@ class TileRequestTiming {
     fill_ms_ = view - read_ms_;
   }
   void endEncode() { encode_ms_ = lap(); }
-  // "read;dur=0.812, fill;dur=0.102, encode;dur=1.013, cpu;dur=1.902, total;dur=1.930" (ms, 3
-  // decimals), or "kept;dur=…, cpu;…, total;…" for a kept tile.
+  // "read;dur=0.812, fill;dur=0.102, encode;dur=1.013, cpu;dur=1.902, total;dur=1.930,
+  // faults;desc=12" (ms, 3 decimals; faults a count), or "kept;dur=…, cpu;…, total;…, faults;…"
+  // for a kept tile.
   std::string header() const;
 
  private:
   double lap();
   static double threadCpuMs();
+  static long threadFaults();
   std::chrono::steady_clock::time_point start_, last_;
   double cpu_start_ms_;
+  long faults_start_;
   double kept_ms_ = -1.0, read_ms_ = 0.0, fill_ms_ = 0.0, encode_ms_ = 0.0;
 };
 

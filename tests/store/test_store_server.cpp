@@ -331,6 +331,7 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
   EXPECT_LT(stage("kept"), 0.0) << timing;
   EXPECT_GT(stage("cpu"), 0.0) << timing;
   EXPECT_GE(stage("total"), stage("read") + stage("encode")) << timing;
+  EXPECT_NE(timing.find("faults;desc="), std::string::npos) << timing;  // a count of page faults
   const cv::Mat kept_again = fetchAt(0);
   EXPECT_GE(stage("kept"), 0.0) << timing;
   EXPECT_LT(stage("read"), 0.0) << timing;

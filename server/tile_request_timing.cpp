@@ -9,7 +9,10 @@ namespace terragrid::server {
 using Clock = std::chrono::steady_clock;
 
 TileRequestTiming::TileRequestTiming()
-    : start_(Clock::now()), last_(start_), cpu_start_ms_(threadCpuMs()), faults_start_(threadFaults()) {}
+    : start_(Clock::now()),
+      last_(start_),
+      cpu_start_ms_(threadCpuMs()),
+      faults_start_(threadFaults()) {}
 
 double TileRequestTiming::lap() {
   const Clock::time_point now = Clock::now();

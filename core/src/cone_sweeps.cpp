@@ -29,9 +29,27 @@ template <class V>
     return static_cast<float>(*p);
   } else {
     static_assert(sizeof(V) == sizeof(Lanes));
-    WallBytes b;
-    std::memcpy(&b, p, sizeof b);
-    return __builtin_convertvector(b, V);
+    // The eight bytes as one 64-bit word in a vector's low half, spread to the low byte of each
+    // 32-bit lane by a shuffle with zeros, then converted: the same 0.0 / 1.0 per lane. (GCC
+    // compiled __builtin_convertvector of the eight bytes lane by lane, eight scalar conversions
+    // with shifts: a third of the column sweeps' instructions. The word, not an 8-byte copy into
+    // a 16-byte vector, which was stored and reloaded wider: a stalled store forwarding.)
+    using Word = std::uint64_t __attribute__((vector_size(16)));
+    using Bytes = std::uint8_t __attribute__((vector_size(16)));
+    using LaneBytes = std::uint8_t __attribute__((vector_size(4 * kConeLaneRows)));
+    using LaneInts = std::int32_t __attribute__((vector_size(4 * kConeLaneRows)));
+    static_assert(sizeof(WallBytes) == sizeof(std::uint64_t));
+    std::uint64_t flags;
+    std::memcpy(&flags, p, sizeof flags);
+    const Word word = {flags, 0};
+    Bytes b;
+    std::memcpy(&b, &word, sizeof b);
+    const LaneBytes spread =
+        __builtin_shufflevector(b, Bytes{}, 0, 16, 16, 16, 1, 16, 16, 16, 2, 16, 16, 16, 3, 16, 16,
+                                16, 4, 16, 16, 16, 5, 16, 16, 16, 6, 16, 16, 16, 7, 16, 16, 16);
+    LaneInts ints;
+    std::memcpy(&ints, &spread, sizeof ints);
+    return __builtin_convertvector(ints, V);
   }
 }
 template <class V>
@@ -63,9 +81,10 @@ template <class V>
 // were loaded again for every cell (a store through a float pointer may alias the input's floats).
 template <class V>
 struct SweepConstants {
-  V max, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, half;
+  V max, inf, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, half;
   [[gnu::always_inline]] explicit SweepConstants(const ConeSweepInput& in)
       : max(splat<V>(kMax)),
+        inf(splat<V>(__builtin_inff())),
         zero(splat<V>(0.f)),
         one(splat<V>(1.f)),
         minus_one(splat<V>(-1.f)),
@@ -119,8 +138,11 @@ template <class V>
                                                       const ReachState<V>& c,
                                                       const SweepConstants<V>& q) {
   auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) {
-    return t < q.zero ? minOf(k * q.rise, q.gap_rise)
-                      : (k > q.gap_cells ? k * q.rise : minOf(k * q.rise, k * t + q.gap_rise));
+    // min(k · rise, gap_rise) without a trend, k · rise past gap_cells (the min with +inf is
+    // k · rise: minOf keeps its first operand unless the second is lower), else
+    // min(k · rise, k · t + gap_rise): the same floats with one min instead of two.
+    return minOf(k * q.rise,
+                 t < q.zero ? q.gap_rise : (k > q.gap_cells ? q.inf : k * t + q.gap_rise));
   };
   auto trend_of = [&](V r, V a, V k) __attribute__((always_inline)) {
     return minOf(maxOf((r - a) / (k + q.one) - q.trend_noise, q.zero), q.rise);

@@ -483,7 +483,20 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   // offsets, so the bands reset disjoint cells and nothing before the statistics reads them).
   auto resetTouched = [&m](std::size_t part) {
     const int* touched = m.touched_parts[part].data();
-    for (std::size_t t = 0; t < m.touched_count[part]; ++t) {
+    const std::size_t touched_count = m.touched_count[part];
+    // Six scattered lines per cell, each a store miss: the lines of the cell a few places ahead
+    // are asked for while this one is written (the stores waited one miss after another).
+    constexpr std::size_t kAhead = 8;
+    for (std::size_t t = 0; t < touched_count; ++t) {
+      if (t + kAhead < touched_count) {
+        const auto a = static_cast<std::size_t>(touched[t + kAhead]);
+        __builtin_prefetch(&m.statsOf(a), 1);
+        __builtin_prefetch(&m.count[a], 1);
+        __builtin_prefetch(&m.variance[a], 1);
+        __builtin_prefetch(&m.patch_var[a], 1);
+        __builtin_prefetch(&m.patch_min[a], 1);
+        __builtin_prefetch(&m.patch_low[a], 1);
+      }
       const auto k = static_cast<std::size_t>(touched[t]);
       m.statsOf(k) = kNoStats;  // (the plane moments were cleared by the fit)
       m.count[k] = 0.f;

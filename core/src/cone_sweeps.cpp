@@ -300,9 +300,22 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     };
     toBlock(in.low + r0 * n, t_low);
     toBlock(reach + r0 * n, t_reach);
-    for (std::size_t k = 0; k < rows; ++k) {
-      const std::uint8_t* src = in.wall + (r0 + k) * n;
-      for (int c = 0; c < n; ++c) t_wall[c * kRows + k] = src[c];
+    // The wall flags as floats into the cone's block's rows (not written before the cone's
+    // seeds), a row at a time on vector lanes, then transposed like the rest (one float at a
+    // time into the block was a scalar load, conversion and store per cell).
+    {
+      auto wallLanes = [&](const std::uint8_t* src, float* dst) __attribute__((always_inline)) {
+        store(dst, loadWall<V>(src));
+      };
+      float* const wall_rows = t_cone;
+      for (std::size_t k = 0; k < rows; ++k) {
+        const std::uint8_t* src = in.wall + (r0 + k) * n;
+        float* dst = wall_rows + k * n;
+        int c = 0;
+        for (; c + kLaneRows <= n; c += kLaneRows) wallLanes(src + c, dst + c);
+        for (; c < n; ++c) dst[c] = src[c];
+      }
+      toBlock(wall_rows, t_wall);
     }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
@@ -310,19 +323,24 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
         t_wall[c * kRows + k] = 0.f;
       }
     }
-    // The cone's seeds: the lower of the low point and the reach's seed, in the block (the
-    // cone's own rows and their transpose cost more), before the cell under the vehicle takes
-    // the base height into the reach alone.
-    // (An always_inline lambda, as the steps below.)
+    // The cone's seeds: the lower of the low point and the reach's seed, made in the block as
+    // the forward sweep reaches each column (a pass of their own over the block before), and
+    // before the cell under the vehicle takes the base height into the reach alone.
+    // (Always_inline lambdas, as the steps below.)
     auto coneSeed = [&](std::ptrdiff_t j) __attribute__((always_inline)) {
-      store(t_cone + j, minOf(load<V>(t_low + j), load<V>(t_reach + j)));
+      return minOf(load<V>(t_low + j), load<V>(t_reach + j));
     };
-    for (std::ptrdiff_t j = 0; j < n * kRows; j += kLaneRows) coneSeed(j);
-    if (under_row >= r0 && under_row < r0 + rows) {
+    auto storeSeed = [&](std::ptrdiff_t j) __attribute__((always_inline)) {
+      store(t_cone + j, coneSeed(j));
+    };
+    const bool under_here = under_row >= r0 && under_row < r0 + rows;
+    auto seedUnder = [&] {
       float& seed = t_reach[static_cast<std::ptrdiff_t>(under_col) * kRows +
                             static_cast<std::ptrdiff_t>(under_row - r0)];
       seed = std::min(seed, in.base_z);
-    }
+    };
+    for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(g * kLaneRows);
+    if (under_here && under_col == 0) seedUnder();
     // Along the block both ways, the groups side by side: each group's step depends on its last
     // one (a chain through a division), the groups' chains do not on each other. The reach's
     // trend and gap start at 0 on every lane (a seed is ground; the rest is unreached): the
@@ -334,9 +352,11 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     // (The steps are always_inline lambdas, as in coneColumnSweeps: clang refuses eight-lane
     // vectors passed by value in the body of a function compiled without AVX, the default clone
     // and the sanitizer builds, and accepts them inside an inlined lambda.)
-    auto forwardStep = [&](std::ptrdiff_t at) __attribute__((always_inline)) {
+    // `stored`: the cone's seed is in the block already (the vehicle's column), else made here.
+    auto forwardStep = [&](std::ptrdiff_t at, bool stored) __attribute__((always_inline)) {
       const std::ptrdiff_t from = at - kRows;
-      store(t_cone + at, minOf(load<V>(t_cone + at), load<V>(t_cone + from) + q.rise));
+      const V seed = stored ? load<V>(t_cone + at) : coneSeed(at);
+      store(t_cone + at, minOf(seed, load<V>(t_cone + from) + q.rise));
       storeReach(
           t_reach, t_trend, t_gap, at,
           reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
@@ -346,7 +366,14 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
       sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, at, at + kRows, q);
     };
     for (std::ptrdiff_t c = 1; c < n; ++c) {
-      for (std::ptrdiff_t g = 0; g < groups; ++g) forwardStep(c * kRows + g * kLaneRows);
+      if (under_here && static_cast<std::size_t>(c) == under_col) {
+        // The vehicle's column: the cone's seeds first, then the base height into the reach.
+        for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(c * kRows + g * kLaneRows);
+        seedUnder();
+        for (std::ptrdiff_t g = 0; g < groups; ++g) forwardStep(c * kRows + g * kLaneRows, true);
+        continue;
+      }
+      for (std::ptrdiff_t g = 0; g < groups; ++g) forwardStep(c * kRows + g * kLaneRows, false);
     }
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
       for (std::ptrdiff_t g = 0; g < groups; ++g) backwardStep(c * kRows + g * kLaneRows);

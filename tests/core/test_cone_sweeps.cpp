@@ -2,8 +2,11 @@
 // a cell the reach walks into, a long gap of unseen cells and a top 1.3 m up behind it.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cfloat>
 #include <cstdint>
+#include <cstring>
+#include <random>
 #include <vector>
 
 #include "cone_sweeps.hpp"  // core/src: internal to terragrid_core
@@ -61,6 +64,152 @@ TEST(ConeSweeps, ALongGapAfterCompactGroundRisesAtTheSlopeLimit) {
 // by its allowance: the top 1.3 m up stays above the reach, which stays level under it.
 TEST(ConeSweeps, AGapEnteredOverAWallRisesOnlyByItsAllowance) {
   EXPECT_NEAR(reachAtTop(true), 0.4f, 1e-5f);
+}
+
+// The four sweeps one cell at a time, as cone_sweeps.hpp states them: rows both ways (the cone's
+// seed the lower of the low point and confident old terrain, then the base height into the reach
+// of the cell under the vehicle), then columns both ways, the cone the lower of its own and the
+// reach. The vector sweeps must give these floats bit for bit.
+struct ScalarSweeps {
+  struct State {
+    float r, t, k;
+  };
+  const ConeSweepInput& in;
+  static float minOf(float a, float b) { return b < a ? b : a; }
+  static float maxOf(float a, float b) { return a < b ? b : a; }
+  float gapRise(float k, float t) const {
+    return t < 0.f ? minOf(k * in.rise, in.gap_rise)
+                   : (k > in.gap_cells ? k * in.rise : minOf(k * in.rise, k * t + in.gap_rise));
+  }
+  float trendOf(float r, float a, float k) const {
+    return minOf(maxOf((r - a) / (k + 1.f) - in.trend_noise, 0.f), in.rise);
+  }
+  State reachFrom(State p, float l, float w, State c) const {
+    const float anchor = p.r - gapRise(p.k, p.t);
+    const float k_unseen = p.k + 1.f;
+    const float r_unseen = anchor + gapRise(k_unseen, p.t);
+    const float r_ground = minOf(l, p.r + in.rise);
+    const bool unseen = l == FLT_MAX;
+    const bool ground = l <= p.r + in.accept;
+    const float cr = unseen ? r_unseen : (ground ? r_ground : p.r);
+    const bool wall = !unseen && w > 0.5f;
+    const float ct = unseen ? p.t : (ground ? (wall ? -1.f : trendOf(r_ground, anchor, p.k)) : p.t);
+    const float ck = unseen ? k_unseen : (ground ? 0.f : p.k);
+    const bool valid = p.r != FLT_MAX;
+    const bool better = valid && cr < c.r;
+    const bool stand = valid && !better && c.k == 0.f && c.r != FLT_MAX;
+    return {better ? cr : c.r,
+            better ? ct : ((stand && !wall) ? maxOf(c.t, trendOf(c.r, anchor, p.k)) : c.t),
+            better ? ck : c.k};
+  }
+  void run(std::vector<float>& cone, std::vector<float>& reach) const {
+    const int n = in.n;
+    const std::size_t cells = static_cast<std::size_t>(n) * n;
+    cone.assign(cells, 0.f);
+    reach.assign(cells, 0.f);
+    std::vector<float> trend(cells, 0.f), gap(cells, 0.f), own(cells, 0.f);
+    auto at = [n](int r, int c) { return static_cast<std::size_t>(r) * n + c; };
+    auto state = [&](std::size_t i) { return State{reach[i], trend[i], gap[i]}; };
+    auto walk = [&](std::size_t to, std::size_t from) {
+      cone[to] = minOf(cone[to], cone[from] + in.rise);
+      const State s = reachFrom(state(from), in.low[to], in.wall[to], state(to));
+      reach[to] = s.r;
+      trend[to] = s.t;
+      gap[to] = s.k;
+    };
+    for (int r = 0; r < n; ++r) {
+      for (int c = 0; c < n; ++c) {
+        const std::size_t o = static_cast<std::size_t>(in.row_offset[r] + (c + in.col0) % n);
+        reach[at(r, c)] = in.confidence[o] > in.confident ? in.height[o] : FLT_MAX;
+        cone[at(r, c)] = minOf(in.low[at(r, c)], reach[at(r, c)]);
+      }
+      if (r == n / 2 - 1) {
+        float& seed = reach[at(r, n / 2 - 1)];
+        seed = std::min(seed, in.base_z);
+      }
+      for (int c = 1; c < n; ++c) walk(at(r, c), at(r, c - 1));
+      for (int c = n - 2; c >= 0; --c) walk(at(r, c), at(r, c + 1));
+    }
+    for (int r = 1; r < n; ++r) {
+      for (int c = 0; c < n; ++c) walk(at(r, c), at(r - 1, c));
+    }
+    // Backward: the cone's own value goes on from row to row, what is kept is the lower of it
+    // and the reach.
+    for (int c = 0; c < n; ++c) {
+      own[at(n - 1, c)] = cone[at(n - 1, c)];
+      cone[at(n - 1, c)] = minOf(own[at(n - 1, c)], reach[at(n - 1, c)]);
+    }
+    for (int r = n - 2; r >= 0; --r) {
+      for (int c = 0; c < n; ++c) {
+        const std::size_t i = at(r, c);
+        own[i] = minOf(cone[i], own[at(r + 1, c)] + in.rise);
+        const State s = reachFrom(state(at(r + 1, c)), in.low[i], in.wall[i], state(i));
+        reach[i] = s.r;
+        trend[i] = s.t;
+        gap[i] = s.k;
+        cone[i] = minOf(own[i], s.r);
+      }
+    }
+  }
+};
+
+// Grids of 3 (the vehicle's cell in column 0), 19, 37 and 45 cells (two row blocks, partial lane
+// groups, scalar tail columns) with points, walls, unseen cells, confident old terrain in a
+// shifted ring buffer and a base height below the ground, swept in one part and in two (as on
+// two threads): the cone and the reach equal the scalar sweeps' floats bit for bit.
+TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
+  std::mt19937 random(13);
+  std::uniform_real_distribution<float> unit(0.f, 1.f);
+  for (const int n : {3, 19, 37, 45}) {
+    const std::size_t cells = static_cast<std::size_t>(n) * n;
+    std::vector<float> low(cells), height(cells), confidence(cells);
+    std::vector<std::uint8_t> wall(cells);
+    std::vector<int> row_offset(static_cast<std::size_t>(n));
+    for (int r = 0; r < n; ++r) row_offset[static_cast<std::size_t>(r)] = ((r + 5) % n) * n;
+    for (std::size_t i = 0; i < cells; ++i) {
+      const bool seen = unit(random) < 0.3f;
+      low[i] = seen ? 3.f * unit(random) - 1.f : FLT_MAX;
+      wall[i] = seen && unit(random) < 0.3f ? 1 : 0;
+      height[i] = 2.f * unit(random) - 1.f;
+      confidence[i] = unit(random);
+    }
+    ConeSweepInput in;
+    in.n = n;
+    in.low = low.data();
+    in.height = height.data();
+    in.confidence = confidence.data();
+    in.row_offset = row_offset.data();
+    in.col0 = n / 3;
+    in.rise = 0.12f;
+    in.accept = 0.42f;
+    in.confident = 0.8f;
+    in.base_z = -1.5f;  // below every low point: the cone's seed there must not take it
+    in.gap_rise = 0.4f;
+    in.gap_cells = 5.f;
+    in.trend_noise = 0.03f;
+    in.wall = wall.data();
+    std::vector<float> want_cone, want_reach;
+    ScalarSweeps{in}.run(want_cone, want_reach);
+    for (const bool split : {false, true}) {
+      const std::size_t floats = coneArrayFloats(n);
+      std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
+          scratch(coneRowScratch(n)), pure(static_cast<std::size_t>(n));
+      const std::size_t size = static_cast<std::size_t>(n);
+      const std::size_t mid = split ? std::min<std::size_t>(kConeLaneRows * 2, size) : size;
+      coneRowSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(),
+                    scratch.data());
+      coneRowSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
+                    scratch.data());
+      coneColumnSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(),
+                       pure.data());
+      coneColumnSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
+                       pure.data());
+      EXPECT_EQ(std::memcmp(cone.data(), want_cone.data(), cells * sizeof(float)), 0)
+          << "cone, N = " << n << (split ? ", two parts" : "");
+      EXPECT_EQ(std::memcmp(reach.data(), want_reach.data(), cells * sizeof(float)), 0)
+          << "reach, N = " << n << (split ? ", two parts" : "");
+    }
+  }
 }
 
 }  // namespace

@@ -882,7 +882,21 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
             // OS1-64 / OS-128 0.9707 / 0.9692 -> 0.9730 / 0.9714; no confidence for every move
             // under a spread cell: 0.9764 / 0.9762 but urban F1 -0.0014..-0.0034, platform
             // -0.002..-0.004, KITTI b 0.9938 -> 0.9929.)
-            if (m.variance[i] > object_variance && local_min == m.patch_low[i]) {
+            // Nor a target more than a step above the cone, the lowest ground reachable from
+            // the seen low points and confident terrain at the slope limit, on a cell the grid
+            // already held as terrain (confidence >= the known-ground confidence): the target
+            // lies on an elevated surface (a dock's top under a height the spiral carried over
+            // it, a crown's lowest hit), a bound with lower ground beside it. On a cell the grid
+            // has not seen yet (the cold start's floor) the move is the first evidence and the
+            // cone, this scan's points and the base alone, a weak bound: it earns the step.
+            // (Session 7, the 40-scan drives: cells > 0.3 m off within 40 m platform OS1-64 /
+            // HDL-32E 1.32 / 1.24 % -> 0.85 / 1.12 %, offroad/HDL-32E 2.18 -> 1.95 %, offroad
+            // recall OS1-64 / OS-128 0.9707 / 0.9700 -> 0.9709 / 0.9706. On every cell: KITTI d
+            // 0.9934 -> 0.9919, scan 1 alone FN 248 -> 842.)
+            const bool own = local_min == m.patch_low[i];
+            const bool elevated =
+                local_min > cone[i] + max_step && old_confidence >= known_confidence;
+            if ((m.variance[i] > object_variance && own) || elevated) {
               old_height = local_min;
             } else {
               lowerGround(s, local_min, old_height, old_confidence);

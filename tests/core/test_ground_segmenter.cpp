@@ -436,3 +436,47 @@ TEST(GroundSegmenter, AFarCellWithoutItsOwnPointsGainsNoConfidence) {
   EXPECT_GT(unseen, 10000) << "the far scan lines leave cells between them";
   EXPECT_EQ(unseen_confident, 0) << "of " << unseen << " cells without points";
 }
+
+// Step 8's move down to a point more than a step above the cone (the lowest ground reachable
+// from the seen low points at the slope limit) lands on an elevated surface: in the terragrid
+// mode it earns no confidence on a cell the grid already held as terrain. Scan 0 sees flat
+// ground 1.5 m up (the cells become terrain at 1.5 m); scan 1, from the same place, a yard at 0
+// with a 1.3 m dock beside the vehicle. The dock's top cells near its edge (where the cone from
+// the yard is lower than the top by more than the step) move down from 1.5 m to their own low
+// point, the top; the reference's step would raise their confidence by
+// fallback_confidence_step (without the rule all 215 such cells beyond the undecayed near field
+// earn it).
+TEST(GroundSegmenter, AMoveDownOntoAnElevatedSurfaceEarnsNoConfidence) {
+  SyntheticScene high;
+  high.ground_z = 1.5f;
+  SyntheticScene yard;
+  yard.boxes.push_back(Box{{-4.f, 2.f, 0.f}, {4.5f, 8.f, 1.3f}});  // the dock
+  const Config config;
+  const auto decrease = static_cast<float>(config.segmentation.occupied_cells_decrease_factor);
+  GroundSegmenter seg{config};
+  std::vector<std::uint8_t> labels;
+  seg.process(high.scan(0.f, 0.f), at(0.f, 0.f, high.sensorZ(0.f)), labels);
+  // Empty scans: the spiral's decay takes the confidence below upward_block_confidence, so the
+  // old terrain no longer seeds the cone.
+  for (int k = 0; k < 3; ++k) seg.process(PointCloud{}, at(0.f, 0.f, high.sensorZ(0.f)), labels);
+  const auto was = seg.snapshot();
+  seg.process(yard.scan(0.f, 0.f), at(0.f, 0.f, yard.sensorZ(0.f)), labels);
+  const auto now = seg.snapshot();
+  int lowered = 0, gained = 0;
+  for (int r = 0; r < now.cells; ++r) {
+    for (int c = 0; c < now.cells; ++c) {
+      const Eigen::Vector2d p = now.cellCentre(r, c);
+      if (p.x() < -3.8 || p.x() > 4.3 || p.y() < 2.2 || p.y() > 7.8) continue;  // the top
+      if (p.norm() < config.sensor.min_distance_m + 0.5) continue;  // no decay near the sensor
+      const std::size_t k = static_cast<std::size_t>(r) * now.cells + c;  // the grid did not move
+      if (was.confidence[k] < 0.05f) continue;
+      if (std::fabs(now.height[k] - 1.3f) < 0.05f && was.height[k] > 1.45f) {
+        ++lowered;
+        // Nothing earned: only the spiral's decay, c − c / occupied_cells_decrease_factor.
+        gained += now.confidence[k] > was.confidence[k] * (1.f - 1.f / decrease) + 1e-4f;
+      }
+    }
+  }
+  EXPECT_GE(lowered, 10) << "top cells moved down from 1.5 m onto the dock's top";
+  EXPECT_EQ(gained, 0) << "of " << lowered << " top cells moved down";
+}

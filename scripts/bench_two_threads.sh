@@ -24,7 +24,7 @@ fi
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 run() {  # run BUILD FILE
-  echo "$(cut -d' ' -f1-3 /proc/loadavg)" >"$2.load"
+  cut -d' ' -f1-3 /proc/loadavg >"$2.load"
   "${fifo[@]}" "$1/bin/bench_segmentation" --benchmark_filter='^BM_SegmentScan/[12]/[01]/' \
     --benchmark_min_time="$min_time" --benchmark_repetitions="$reps" \
     --benchmark_enable_random_interleaving=true --benchmark_out="$2" \

@@ -1,5 +1,7 @@
 #include "terragrid/store/chunk_read_cache.hpp"
 
+#include "terragrid/store/chunk_cell_buffers.hpp"
+
 namespace terragrid::store {
 
 std::shared_ptr<const TerrainChunk> ChunkReadCache::find(const ChunkKey& k) {
@@ -15,21 +17,29 @@ std::uint64_t ChunkReadCache::generation() const {
   return generation_;
 }
 
-void ChunkReadCache::insert(std::shared_ptr<const TerrainChunk> chunk, std::uint64_t generation) {
+void ChunkReadCache::recycle(std::shared_ptr<TerrainChunk>&& chunk) {
+  // Under the cache's mutex: a reader gets a copy only from find(), under it too, so a count of
+  // one cannot rise while the cells move.
+  if (chunk && chunk.use_count() == 1) ChunkCellBuffers::shared().give(std::move(chunk->cells));
+  chunk.reset();
+}
+
+void ChunkReadCache::insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation) {
   if (!chunk || capacity_ == 0) return;
   std::lock_guard lock(mutex_);
   if (generation != generation_) return;  // a commit came between the read and now
   const ChunkKey k = chunk->key;
   if (const auto it = entries_.find(k); it != entries_.end()) {
-    it->second.chunk = std::move(chunk);
+    std::swap(it->second.chunk, chunk);
+    recycle(std::move(chunk));
     order_.splice(order_.begin(), order_, it->second.at);
     return;
   }
   order_.push_front(k);
   entries_.emplace(k, Entry{std::move(chunk), order_.begin()});
   while (entries_.size() > capacity_) {
-    entries_.erase(order_.back());
-    order_.pop_back();
+    const ChunkKey oldest = order_.back();
+    eraseLocked(oldest);
   }
 }
 
@@ -37,12 +47,14 @@ void ChunkReadCache::eraseLocked(const ChunkKey& k) {
   const auto it = entries_.find(k);
   if (it == entries_.end()) return;
   order_.erase(it->second.at);
+  recycle(std::move(it->second.chunk));
   entries_.erase(it);
 }
 
 void ChunkReadCache::clear() {
   std::lock_guard lock(mutex_);
   ++generation_;
+  for (auto& [k, e] : entries_) recycle(std::move(e.chunk));
   entries_.clear();
   order_.clear();
 }

@@ -1296,7 +1296,7 @@ std::shared_ptr<const TerrainChunk> MapKeeper::storedChunk(const ChunkKey& k) {
   const std::uint64_t generation = read_cache_.generation();
   auto stored = store_.chunk(k);
   if (!stored) return nullptr;
-  auto chunk = std::make_shared<const TerrainChunk>(std::move(*stored));
+  auto chunk = std::make_shared<TerrainChunk>(std::move(*stored));
   read_cache_.insert(chunk, generation);
   return chunk;
 }
@@ -1326,14 +1326,14 @@ void MapKeeper::storedChunks(std::vector<ChunkKey>& keys,
   if (static_cast<double>(missing.size()) * 2.0 >= box) {
     for (TerrainChunk& c : store_.chunks(lo, hi)) {
       if (!std::binary_search(missing.begin(), missing.end(), c.key)) continue;
-      auto chunk = std::make_shared<const TerrainChunk>(std::move(c));
+      auto chunk = std::make_shared<TerrainChunk>(std::move(c));
       use(*chunk);
       read_cache_.insert(std::move(chunk), generation);
     }
   } else {
     for (const ChunkKey& k : missing)
       if (auto c = store_.chunk(k)) {
-        auto chunk = std::make_shared<const TerrainChunk>(std::move(*c));
+        auto chunk = std::make_shared<TerrainChunk>(std::move(*c));
         use(*chunk);
         read_cache_.insert(std::move(chunk), generation);
       }
@@ -1527,7 +1527,11 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   }
   // Before any read: a commit after this changes the generation (see SampledSource).
   const std::uint64_t generation = read_cache_.generation();
-  auto out = std::make_shared<TerrainView>();
+  // Every field is set here; the kept vectors keep their capacity (assign reuses it).
+  const std::shared_ptr<SampledScratch> scratch =
+      size <= kKeptScratchSize ? sampled_scratch_.take() : std::make_shared<SampledScratch>();
+  const std::shared_ptr<TerrainView> out(scratch, &scratch->view);
+  out->map_extent.reset();
   GridSnapshot& g = out->grid;
   g.cells = size;
   g.resolution = pixel;
@@ -1542,7 +1546,8 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   g.observed.assign(total, 0.f);
   const SampledFootprint f = footprint(*view, l, west, north, pixel, size);
   const std::vector<std::int64_t>&ix = f.ix, &iy = f.iy;
-  std::vector<std::uint8_t> have(total, 0);
+  std::vector<std::uint8_t>& have = scratch->have;
+  have.assign(total, 0);
   for (int r = 0; f.near_live && r < size; ++r)
     for (int c = 0; c < size; ++c) {
       const std::size_t k = static_cast<std::size_t>(r) * size + c;

@@ -6,6 +6,7 @@
 #include <cstring>
 #include <filesystem>
 
+#include "terragrid/store/chunk_cell_buffers.hpp"
 #include "terragrid/store/postgres_map_store.hpp"
 #include "terragrid/store/sqlite_map_store.hpp"
 
@@ -53,6 +54,11 @@ std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {
 bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<TerrainCell>& cells) {
   const std::size_t count = n > 0 ? static_cast<std::size_t>(n) * static_cast<std::size_t>(n) : 0;
   if (count == 0 || size != count * 4 * sizeof(float) || data == nullptr) return false;
+  // Every cell is written below: a kept array of a chunk the read cache let go of will do.
+  if (cells.capacity() < count) {
+    std::vector<TerrainCell> kept = ChunkCellBuffers::shared().take(count);
+    if (!kept.empty()) cells.swap(kept);
+  }
   cells.resize(count);
   const char* p = static_cast<const char*>(data);
   auto plane = [&](float TerrainCell::*field) {

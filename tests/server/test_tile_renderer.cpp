@@ -167,6 +167,24 @@ TEST(TileRenderer, TilesOutsideTheWindowAreFullyTransparent) {
   EXPECT_EQ(cv::countNonZero(channels[3]), 0);
 }
 
+// The renderer keeps its tiles' buffers for the next tile (scratch_pool.hpp): a tile with known
+// pixels, then one outside the window, is answered as a fresh renderer answers it.
+TEST(TileRenderer, AKeptBufferCarriesNothingIntoTheNextTile) {
+  const TerrainView view = testView();
+  const TileRenderer used(tilesConfig(), 1.0);
+  for (TileEncoding e : {TileEncoding::kTerrarium, TileEncoding::kGray16, TileEncoding::kColor}) {
+    const cv::Mat known = decode(used.renderTile(view, 20, 0, 0, TileLayer::kHeight, e));
+    std::vector<cv::Mat> channels;
+    cv::split(known, channels);
+    ASSERT_GT(cv::countNonZero(channels.size() == 4 ? channels[3] : channels[0]), 0)
+        << "the first tile has no known pixel: no test";
+    const TileRenderer fresh(tilesConfig(), 1.0);
+    EXPECT_EQ(used.renderTile(view, 20, 5000, -3000, TileLayer::kHeight, e),
+              fresh.renderTile(view, 20, 5000, -3000, TileLayer::kHeight, e))
+        << tileEncodingName(e);
+  }
+}
+
 TEST(TileRenderer, ConfidenceAndObstacleLayersEncodeTheirValues) {
   const TerrainView view = testView();
   const TileRenderer r(tilesConfig(), 1.0);

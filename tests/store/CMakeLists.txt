@@ -76,4 +76,10 @@ if(TARGET terragrid_mapping)
   target_link_libraries(terragrid_store_region_tests PRIVATE terragrid_mapping ${OCTOMAP_LIBRARIES}
                         GTest::gtest_main)
   gtest_discover_tests(terragrid_store_region_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
+  # The read cache's evicted chunks' cell arrays handed to the next decode.
+  add_executable(terragrid_chunk_read_cache_tests test_chunk_read_cache.cpp)
+  target_link_libraries(terragrid_chunk_read_cache_tests PRIVATE terragrid_store_link
+                        GTest::gtest_main)
+  gtest_discover_tests(terragrid_chunk_read_cache_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 60)
 endif()

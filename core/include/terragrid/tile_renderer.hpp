@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "terragrid/config.hpp"
+#include "terragrid/scratch_pool.hpp"
 #include "terragrid/sliding_grid.hpp"
 #include "terragrid/terrain_lattice.hpp"
 
@@ -85,6 +86,8 @@ struct TerrainSample {
 class TileRenderer {
  public:
   static constexpr int kTileSize = 256;
+  // Tiles' working buffers kept idle between tiles (~0.7 MiB each; scratch_pool.hpp).
+  static constexpr std::size_t kKeptScratch = 4;
   static constexpr float kMinConfidence = 1e-4f;
   // gray16 for heights: 1 cm steps around 0 (−327.68 m … +327.67 m).
   static constexpr double kHeightScale = 0.01;
@@ -158,6 +161,15 @@ class TileRenderer {
                                    const TerrainView& view, const TileOptions& options) const;
 
  private:
+  // A tile's values, known mask and image, kept between tiles (scratch_pool.hpp: a far tile's
+  // first ask after the keeper's malloc_trim faulted them in afresh).
+  struct Scratch;
+  std::vector<std::uint8_t> encodeInto(const std::vector<float>& values,
+                                       const std::vector<std::uint8_t>& known, int width,
+                                       int height, double pixel_m, TileLayer layer,
+                                       TileEncoding encoding, const TerrainView& view,
+                                       const TileOptions& options, Scratch& scratch) const;
+  ScratchPool<Scratch> scratch_;
   int native_zoom_;
   int min_zoom_;
   double resolution_;

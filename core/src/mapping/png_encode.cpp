@@ -97,9 +97,14 @@ std::vector<std::uint8_t> encodePng(const cv::Mat& image) {
 
   libdeflate_compressor* compressor = threadCompressor();
   const std::size_t bound = libdeflate_zlib_compress_bound(compressor, filtered_bytes);
-  // Signature, IHDR (13 bytes of data), IDAT, IEND; written in place, the IDAT cut to its size.
-  std::vector<std::uint8_t> png(8 + 25 + 12 + bound + 12);
-  std::uint8_t* at = png.data();
+  // Signature, IHDR (13 bytes of data), IDAT, IEND; written in place into a buffer kept per
+  // thread, then copied out at its size: a buffer of the bound (~260 KiB for a 256 x 256 RGBA
+  // tile, ~30 KiB of it used) made and zeroed per tile was 64 page faults of a far tile's encode
+  // whenever the allocator had given its pages back, and the answer (kept in stored_tile_cache)
+  // held the whole bound.
+  thread_local std::vector<std::uint8_t> work;
+  work.resize(8 + 25 + 12 + bound + 12);
+  std::uint8_t* at = work.data();
   static constexpr std::uint8_t kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   std::memcpy(at, kSignature, 8);
   at += 8;
@@ -121,8 +126,7 @@ std::vector<std::uint8_t> encodePng(const cv::Mat& image) {
 
   std::memcpy(at + 4, "IEND", 4);
   at += closeChunk(at, 0);
-  png.resize(static_cast<std::size_t>(at - png.data()));
-  return png;
+  return std::vector<std::uint8_t>(work.data(), at);
 }
 
 }  // namespace terragrid

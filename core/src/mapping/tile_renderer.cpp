@@ -44,6 +44,12 @@ std::string shortest(double v) {
 
 }  // namespace
 
+struct TileRenderer::Scratch {
+  std::vector<float> values;
+  std::vector<std::uint8_t> known;
+  cv::Mat gray16, rgba;
+};
+
 bool parseTileLayer(const std::string& text, TileLayer& layer) {
   if (text == "height") return layer = TileLayer::kHeight, true;
   if (text == "confidence") return layer = TileLayer::kConfidence, true;
@@ -106,7 +112,8 @@ const char* tileEncodingName(TileEncoding encoding) {
 }
 
 TileRenderer::TileRenderer(const TilesConfig& tiles, double resolution_m)
-    : native_zoom_(tiles.native_zoom),
+    : scratch_(kKeptScratch),
+      native_zoom_(tiles.native_zoom),
       min_zoom_(tiles.min_zoom),
       resolution_(resolution_m),
       frame_(tiles.frame),
@@ -215,8 +222,11 @@ std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int 
   const double x0 = static_cast<double>(x) * span;
   const double y0 = -static_cast<double>(y) * span;  // the tile's north edge
   const GridSnapshot& g = view.grid;
-  std::vector<float> values(kTileSize * kTileSize, 0.f);
-  std::vector<std::uint8_t> known(kTileSize * kTileSize, 0);
+  const std::shared_ptr<Scratch> scratch = scratch_.take();
+  std::vector<float>& values = scratch->values;
+  std::vector<std::uint8_t>& known = scratch->known;
+  values.assign(kTileSize * kTileSize, 0.f);
+  known.assign(kTileSize * kTileSize, 0);
   // Whether the tile touches the window at all: if not, skip sampling.
   const bool overlaps = g.initialized && x0 < windowWest(g) + g.length() &&
                         x0 + span > windowWest(g) && y0 > windowNorth(g) - g.length() &&
@@ -242,7 +252,8 @@ std::vector<std::uint8_t> TileRenderer::renderTile(const TerrainView& view, int 
       }
     }
   }
-  return encode(values, known, kTileSize, kTileSize, pixel, layer, encoding, view, options);
+  return encodeInto(values, known, kTileSize, kTileSize, pixel, layer, encoding, view, options,
+                    *scratch);
 }
 
 std::vector<std::uint8_t> TileRenderer::renderValues(const std::vector<float>& values,
@@ -251,7 +262,11 @@ std::vector<std::uint8_t> TileRenderer::renderValues(const std::vector<float>& v
                                                      TileLayer layer, TileEncoding encoding,
                                                      const TerrainView& view,
                                                      const TileOptions& options) const {
-  return encode(values, known, width, height, pixel_m, layer, encoding, view, options);
+  // Tile-sized images from the kept buffers; a larger raster's own (the pool keeps no big ones).
+  if (static_cast<long>(width) * height > static_cast<long>(kTileSize) * kTileSize)
+    return encode(values, known, width, height, pixel_m, layer, encoding, view, options);
+  return encodeInto(values, known, width, height, pixel_m, layer, encoding, view, options,
+                    *scratch_.take());
 }
 
 std::vector<std::uint8_t> TileRenderer::renderHeightmap(const TerrainView& view, TileLayer layer,
@@ -309,8 +324,18 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                                                int height, double pixel_m, TileLayer layer,
                                                TileEncoding encoding, const TerrainView& view,
                                                const TileOptions& options) const {
+  Scratch scratch;  // not kept: a heightmap's or another caller's size
+  return encodeInto(values, known, width, height, pixel_m, layer, encoding, view, options, scratch);
+}
+
+std::vector<std::uint8_t> TileRenderer::encodeInto(
+    const std::vector<float>& values, const std::vector<std::uint8_t>& known, int width, int height,
+    double pixel_m, TileLayer layer, TileEncoding encoding, const TerrainView& view,
+    const TileOptions& options, Scratch& scratch) const {
   if (encoding == TileEncoding::kGray16) {
-    cv::Mat image(height, width, CV_16UC1, cv::Scalar(0));
+    cv::Mat& image = scratch.gray16;
+    image.create(height, width, CV_16UC1);  // the kept one when the size is the same
+    image.setTo(cv::Scalar(0));
     const double scale = valueScale(layer), offset = valueOffset(layer);
     for (int j = 0; j < height; ++j) {
       auto* row = image.ptr<std::uint16_t>(j);
@@ -329,7 +354,9 @@ std::vector<std::uint8_t> TileRenderer::encode(const std::vector<float>& values,
                           {"nodata", "0"},
                           {"value", "stored * scale + offset"}});
   }
-  cv::Mat image(height, width, CV_8UC4, cv::Scalar::all(0));  // OpenCV order: B, G, R, A
+  cv::Mat& image = scratch.rgba;  // OpenCV order: B, G, R, A
+  image.create(height, width, CV_8UC4);
+  image.setTo(cv::Scalar::all(0));
   if (encoding == TileEncoding::kTerrarium || encoding == TileEncoding::kMapbox) {
     for (int j = 0; j < height; ++j) {
       auto* row = image.ptr<cv::Vec4b>(j);

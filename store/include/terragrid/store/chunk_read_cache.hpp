@@ -4,7 +4,8 @@
 // every tile and height query over it. Bounded (least recently used out first). It is never the
 // newest copy of a chunk: the keeper's ChunkCache wins over it, and every commit of a chunk
 // drops that chunk here, so a reader never sees an older version than the store holds.
-// Thread-safe; no I/O under its mutex.
+// Thread-safe; no I/O under its mutex. A chunk it lets go of that no reader holds gives its cell
+// array to the next decode (chunk_cell_buffers.hpp).
 #include <cstdint>
 #include <list>
 #include <memory>
@@ -25,7 +26,8 @@ class ChunkReadCache {
   // Stamp to take before reading the store; insert() with it keeps the chunk only if no commit
   // dropped anything in between (the read might predate that commit).
   std::uint64_t generation() const;
-  void insert(std::shared_ptr<const TerrainChunk> chunk, std::uint64_t generation);
+  // Non-const: the cache may pass the chunk's cell array on once no reader holds it.
+  void insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation);
   // A commit wrote these chunks: their copies here are out of date.
   template <typename Keys>
   void dropWritten(const Keys& keys) {
@@ -43,10 +45,12 @@ class ChunkReadCache {
     return p.first;
   }
   void eraseLocked(const ChunkKey& k);
+  // The chunk leaves the cache: its cells to ChunkCellBuffers when this was the last holder.
+  static void recycle(std::shared_ptr<TerrainChunk>&& chunk);
 
   using Order = std::list<ChunkKey>;  // most recently used first
   struct Entry {
-    std::shared_ptr<const TerrainChunk> chunk;
+    std::shared_ptr<TerrainChunk> chunk;
     Order::iterator at;
   };
   std::size_t capacity_;

@@ -54,6 +54,7 @@
 #include <vector>
 
 #include "terragrid/map_link.hpp"
+#include "terragrid/scratch_pool.hpp"
 #include "terragrid/store/chunk_cache.hpp"
 #include "terragrid/store/chunk_read_cache.hpp"
 #include "terragrid/store/map_store.hpp"
@@ -265,6 +266,16 @@ class MapKeeper final : public MapLink {
                              double north, double pixel, int size) const;
   // Whether some vehicle's cache holds a row not committed yet of one of `keys`.
   bool anyPending(const std::vector<ChunkKey>& keys);
+  // A sampled view's layers and its filled-pixel mask, kept between tile-sized views (up to
+  // 256 x 256 pixels; larger ones are made and freed): releaseFreedMemory's malloc_trim gave a
+  // freed view's ~1.1 MiB back to the kernel, and the next far tile faulted it in again
+  // (scratch_pool.hpp).
+  struct SampledScratch {
+    TerrainView view;
+    std::vector<std::uint8_t> have;
+  };
+  static constexpr int kKeptScratchSize = 256;
+  ScratchPool<SampledScratch> sampled_scratch_{4};
 
   MapStore& store_;
   TerrainMapper& mapper_;

@@ -1,0 +1,73 @@
+// ChunkReadCache hands the cell arrays of chunks it lets go of to the next decode
+// (ChunkCellBuffers), but never one a reader still holds, and a decode into a handed-on array
+// gives exactly the stored cells.
+#include <gtest/gtest.h>
+
+#include <memory>
+
+#include "terragrid/store/chunk_cell_buffers.hpp"
+#include "terragrid/store/chunk_read_cache.hpp"
+#include "terragrid/store/map_store.hpp"
+
+namespace terragrid::store {
+namespace {
+
+constexpr int kCells = 32;
+
+std::shared_ptr<TerrainChunk> chunkAt(std::int64_t cx, float value) {
+  auto c = std::make_shared<TerrainChunk>();
+  c->key = {cx, 0};
+  c->cells.assign(kCells * kCells, TerrainCell{});
+  for (TerrainCell& cell : c->cells) cell = {value, 0.5f, 1.f, 2.f};
+  return c;
+}
+
+TEST(ChunkReadCache, AnEvictedChunkNoReaderHoldsGivesItsCellsToTheNextDecode) {
+  ChunkCellBuffers& buffers = ChunkCellBuffers::shared();
+  while (buffers.held() > 0) buffers.take(0);  // other tests' arrays
+  ChunkReadCache cache(2);
+  auto first = chunkAt(0, 1.f);
+  const TerrainCell* first_cells = first->cells.data();
+  cache.insert(std::move(first), cache.generation());
+  cache.insert(chunkAt(1, 2.f), cache.generation());
+  EXPECT_EQ(buffers.held(), 0u);
+  cache.insert(chunkAt(2, 3.f), cache.generation());  // (0, 0) out, least recently used
+  EXPECT_EQ(cache.find({0, 0}), nullptr);
+  ASSERT_EQ(buffers.held(), 1u);
+
+  // The next decode fills that array with the stored cells, every one of them.
+  TerrainChunk stored = *chunkAt(7, -4.25f);
+  stored.cells[5] = {9.f, 0.125f, 0.f, 3.f};
+  const std::string blob = encodeChunkCells(stored.cells);
+  std::vector<TerrainCell> decoded;
+  ASSERT_TRUE(decodeChunkCells(blob.data(), blob.size(), kCells, decoded));
+  EXPECT_EQ(decoded.data(), first_cells);
+  EXPECT_EQ(buffers.held(), 0u);
+  ASSERT_EQ(decoded.size(), stored.cells.size());
+  for (std::size_t i = 0; i < decoded.size(); ++i) {
+    EXPECT_EQ(decoded[i].height, stored.cells[i].height) << i;
+    EXPECT_EQ(decoded[i].confidence, stored.cells[i].confidence) << i;
+    EXPECT_EQ(decoded[i].observed, stored.cells[i].observed) << i;
+    EXPECT_EQ(decoded[i].obstacles, stored.cells[i].obstacles) << i;
+  }
+}
+
+TEST(ChunkReadCache, AChunkAReaderHoldsKeepsItsCells) {
+  ChunkCellBuffers& buffers = ChunkCellBuffers::shared();
+  while (buffers.held() > 0) buffers.take(0);
+  ChunkReadCache cache(1);
+  cache.insert(chunkAt(0, 1.f), cache.generation());
+  const std::shared_ptr<const TerrainChunk> reader = cache.find({0, 0});
+  ASSERT_NE(reader, nullptr);
+  cache.insert(chunkAt(1, 2.f), cache.generation());  // (0, 0) out while the reader holds it
+  cache.dropWritten(std::vector<ChunkKey>{{1, 0}});   // and (1, 0), which nobody holds
+  EXPECT_EQ(buffers.held(), 1u);                      // only (1, 0)'s array
+  ASSERT_EQ(reader->cells.size(), static_cast<std::size_t>(kCells * kCells));
+  for (const TerrainCell& c : reader->cells) ASSERT_EQ(c.height, 1.f);
+  cache.insert(chunkAt(2, 3.f), cache.generation());
+  cache.clear();  // the cleared chunks' arrays too
+  EXPECT_EQ(buffers.held(), 2u);
+}
+
+}  // namespace
+}  // namespace terragrid::store

@@ -750,6 +750,7 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
   const float object_variance = terrain ? terrain->objectVariance() : 0.f;
   const float known_confidence = terrain ? terrain->knownGroundConfidence() : 0.f;
   const float known_tolerance = static_cast<float>(s.outlier_tolerance);
+  const float far_level_step = static_cast<float>(s.terrain_far_level_step_m);
   // Rows [r_lo, r_hi) with the scratch of `thread`.
   auto patchRows = [&](int r_lo, int r_hi, int thread) {
     float* points = m.block_points[static_cast<std::size_t>(thread)].data();
@@ -857,7 +858,7 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
                             ground_level <= cone[i] + max_step;
           if (flat && block_points > (ground_diff * expected * size) *
                                          s.ground_patch_detection_minimum_point_count_threshold) {
-            if (five && m.count[i] == 0.f) {
+            if (five && (m.count[i] == 0.f || ground_level > cone[i] + far_level_step)) {
               // A 5 × 5 patch (beyond patch_size_change_distance) whose centre has no point of
               // its own: its ground level is the block's, from points up to two cells away
               // (0.66 m: on a 25 % slope 0.16 m off, on a wave's flank more). The height follows
@@ -866,7 +867,11 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
               // the 40-scan drives: cells > 0.3 m off within 40 m, HDL-32E wavyslope / offroad /
               // urban / slope25 3.50 / 4.13 / 1.17 / 1.29 % -> 0.72 / 2.18 / 0.33 / 0.38 %; the
               // same rule for 3 × 3 patches too took wavyslope/OS1-64 and offroad/OS-128 recall
-              // below 0.97: 0.9680 / 0.9692.)
+              // below 0.97: 0.9680 / 0.9692.) Nor where the block's level stands more than
+              // terrain_far_level_step_m above the cone: its cells do not lie on the lowest
+              // reachable ground, a far bush top or crown one scan line grazed (session 7:
+              // offroad/HDL-32E > 0.3 m off 1.95 -> 1.56 %, labels within 0.0002; for 3 x 3 patches
+              // too offroad recall OS1-64 / OS-128 0.9697 / 0.9688).
               float guess = old_confidence;
               fuseFlatPatch(s, block_points, ground_level, old_height, guess);
             } else {

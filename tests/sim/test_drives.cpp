@@ -24,6 +24,7 @@ using namespace terragrid::sim;
 struct DriveResult {
   terragrid::ConfusionCounts counts;
   terragrid::TerrainErrorStats terrain;
+  terragrid::TerrainErrorStats within;  // the observed cells within 40 m (off_share)
   std::vector<terragrid::TerrainBandStats> bands;
   double driven_m = 0.0;
   double grid_travel_m = 0.0;             // how far the grid's position moved
@@ -35,12 +36,15 @@ struct DriveResult {
 // every scan. The floors of the scenes that came before the terragrid mode are the reference's
 // ("groundgrid"), so they keep guarding it.
 DriveResult drive(const std::string& scene_name, const std::string& sensor_name, int scans,
-                  const std::string& mode = "groundgrid") {
+                  const std::string& mode = "groundgrid",
+                  const std::vector<std::string>& overrides = {}) {
   const std::string root = TERRAGRID_SOURCE_DIR;
   const Scene scene = loadScene(root + "/config/scenes/" + scene_name + ".json");
   const SensorModel sensor = SensorModel::preset(sensor_name);
-  const terragrid::Config config = terragrid::loadConfig(root + "/config/" + sensor_name + ".json",
-                                                         {"segmentation.mode=" + mode});
+  std::vector<std::string> settings = {"segmentation.mode=" + mode};
+  settings.insert(settings.end(), overrides.begin(), overrides.end());
+  const terragrid::Config config =
+      terragrid::loadConfig(root + "/config/" + sensor_name + ".json", settings);
   EXPECT_DOUBLE_EQ(config.sensor.height_m, sensor.mount_height_m)
       << "the preset must match the simulated mount";
   const Trajectory tr = Trajectory::drive(scene, sensor.mount_height_m, scans);
@@ -79,6 +83,7 @@ DriveResult drive(const std::string& scene_name, const std::string& sensor_name,
   }
   result.counts = metrics.pooled();
   result.terrain = accuracy.overall();
+  result.within = accuracy.within();
   result.bands = accuracy.bands();
   result.driven_m = tr.length();
   result.grid_travel_m = (segmenter.grid().position() - first_grid).norm();
@@ -196,4 +201,17 @@ TEST(SimDrive, ParkedCarsFirstScanIsRight) {
   // Measured: 0.9976 / 0.7875.
   EXPECT_GE(ours.first_scan.f1(), 0.97);
   EXPECT_GT(ours.first_scan.f1(), ref.first_scan.f1() + 0.05);
+}
+
+// Far flat 5 × 5 patches whose ground level stands more than terrain_far_level_step_m above the
+// cone (a far bush top one HDL-32E line grazes) earn no confidence: fewer confident cells within
+// 40 m are more than 0.3 m off than with the rule off (5 m), the labels as good.
+TEST(SimDrive, AFarPatchAboveTheConeEarnsNoConfidence) {
+  const DriveResult ours = drive("offroad", "hdl32e", 20, "terragrid");
+  const DriveResult off =
+      drive("offroad", "hdl32e", 20, "terragrid", {"segmentation.terrain_far_level_step_m=5"});
+  std::printf("[ measured ] > 0.3 m off within 40 m: %.4f with the rule, %.4f without\n",
+              ours.within.off_share, off.within.off_share);
+  EXPECT_LT(ours.within.off_share, off.within.off_share - 0.001);
+  EXPECT_GE(ours.counts.f1(), off.counts.f1() - 0.0005);
 }

@@ -85,6 +85,10 @@ struct SegmentationConfig {
   double terrain_gap_rise_m = 0.4;
   // ... in a gap up to this long (m, counted in cells); a longer gap rises at the slope limit.
   double terrain_gap_length_m = 5.0;
+  // A flat 5 × 5 patch (beyond patch_size_change_distance) whose ground level stands more than
+  // this above the cone moves its centre's height but earns no confidence: the block's cells do
+  // not lie on the lowest reachable ground (a far bush top or crown in it). 5: never.
+  double terrain_far_level_step_m = 0.15;
 };
 
 struct OctreeConfig {

@@ -1055,6 +1055,8 @@ json storeStatus(Context& ctx) {
           {"chunks_written", s.chunks_written},
           {"regions_written", s.regions_written},
           {"regions_loaded", s.regions_loaded},
+          {"regions_partly_back", s.regions_partly_back},
+          {"late_region_loads", s.late_region_loads},
           {"prior_cells", s.prior_cells},
           {"prior_misses", s.prior_misses},
           {"refreshes", s.refreshes},

@@ -18,6 +18,11 @@
 namespace terragrid::store {
 namespace {
 
+// A stored obstacle region comes back into the live tree in kPartsPerSide × kPartsPerSide parts
+// (MapKeeper::partRadius).
+constexpr unsigned kPartsPerSide = 4;
+constexpr std::uint64_t kAllParts = (std::uint64_t{1} << (kPartsPerSide * kPartsPerSide)) - 1;
+
 using Clock = std::chrono::steady_clock;
 
 double msSince(Clock::time_point t) {
@@ -83,6 +88,8 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
     // The live tree's origin follows the vehicles; what it can no longer hold becomes regions.
     mapper.octree().setAnchorHandler(
         [this](const Eigen::Vector2d& anchor, bool urgent) { return moveAnchor(anchor, urgent); });
+    mapper.octree().setReachHandler(
+        [this](const std::vector<Eigen::Vector2d>& origins) { reachFrom(origins); });
   }
   mapper.setLink(this);
   last_commit_ = Clock::now();
@@ -320,8 +327,7 @@ void MapKeeper::run() {
       bool region_check =
           regions_moved_.exchange(false) || everyone.size() != last_region_check_.size();
       for (std::size_t i = 0; !region_check && i < everyone.size(); ++i)
-        region_check =
-            (everyone[i] - last_region_check_[i]).norm() >= 0.25 * options_.region_size_m;
+        region_check = (everyone[i] - last_region_check_[i]).norm() >= regionCheckStep();
       if (!everyone.empty() && region_check) {
         std::lock_guard work(work_mutex_);
         maintainRegions(everyone, nullptr);
@@ -413,6 +419,25 @@ double MapKeeper::leaveRadius() const {
   return std::min(o.keep_radius_m, loadRadius() + 0.25 * options_.region_size_m);
 }
 
+// Stored regions come back part by part (kPartsPerSide² squares, 12.8 m at the default 51.2 m
+// region): a part once a vehicle is within octree.max_range_m (no ray is longer) plus one part
+// of it, checked every quarter part of travel (regionCheckStep), so it is in the tree before
+// the first ray reaches it, with three quarters of a part for a late check. Whole, a region
+// ahead came back at 105.6 m full of the first pass's voxels out to its far edge (up to ~180 m
+// ahead), where on new ground the regions ahead hold only what the rays reached: on small_loop
+// lap 2's live octree was 1.5 x lap 1's (docs/benchmarks.md, sixth and seventh sessions).
+// 0 (no keep radius or no range limit): whole regions at the load radius.
+double MapKeeper::partRadius() const {
+  const OctreeConfig& o = mapper_.config().octree;
+  if (o.keep_radius_m <= 0.0 || o.max_range_m <= 0.0) return 0.0;
+  return std::min(o.keep_radius_m, o.max_range_m + options_.region_size_m / kPartsPerSide);
+}
+
+double MapKeeper::regionCheckStep() const {
+  const double s = options_.region_size_m;
+  return partRadius() > 0.0 ? 0.25 * s / kPartsPerSide : 0.25 * s;
+}
+
 // Beyond the radius of every vehicle.
 bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>& at,
                           double radius) const {
@@ -420,7 +445,11 @@ bool MapKeeper::regionFar(const RegionKey& k, const std::vector<Eigen::Vector2d>
   if (keep <= 0.0) return false;  // the live tree keeps everything
   if (radius < 0.0) radius = keep;
   const double s = options_.region_size_m;
-  const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
+  return squareFar(static_cast<double>(k.rx) * s, static_cast<double>(k.ry) * s, s, at, radius);
+}
+
+bool MapKeeper::squareFar(double x0, double y0, double s, const std::vector<Eigen::Vector2d>& at,
+                          double radius) {
   for (const Eigen::Vector2d& p : at) {
     const double dx = std::max({x0 - p.x(), 0.0, p.x() - (x0 + s)});
     const double dy = std::max({y0 - p.y(), 0.0, p.y() - (y0 + s)});
@@ -448,12 +477,21 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   const double s = options_.region_size_m;
   const double now = nowSeconds();
   auto loadStored = [&](const RegionKey& k) { loadRegionBack(k); };
-  // Out: regions wholly beyond the radius (a stored one merged first, so nothing is overwritten).
+  // Out: regions wholly beyond the radius (a stored one merged first, so nothing is overwritten;
+  // one partly back taken with the rest of its stored copy under the live leaves, not loaded
+  // whole to leave at once).
   const double leave = leaveRadius();
-  for (const auto& [rx, ry] : octree.liveRegions(s)) {
+  const std::vector<std::pair<std::int64_t, std::int64_t>> live_before = octree.liveRegions(s);
+  for (const auto& [rx, ry] : live_before) {
     const RegionKey k{rx, ry};
     if (!regionFar(k, at, leave)) continue;
-    loadStored(k);
+    const bool partly = loaded_parts_.count(k) > 0;
+    std::optional<ObstacleRegion> under;
+    if (partly) {
+      under = store_.region(k);
+    } else {
+      loadStored(k);
+    }
     ObstacleRegion r;
     r.key = k;
     r.updated_s = now;
@@ -462,26 +500,51 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     // for the set change, not for the tree's copy and deletion: a far /terrain/height, whose
     // occupancy reads octreeFile(), waited for whole region moves).
     bool taken = false;
-    octree.regionSnapshot(rx, ry, s, true, [&](const std::string& data) {
-      r.octree = data;
-      std::lock_guard regions(regions_mutex_);
-      loaded_regions_.erase(k);
-      taken_regions_[k] = std::move(r);
-      taken = true;
-    });
+    octree.regionSnapshot(
+        rx, ry, s, true,
+        [&](const std::string& data) {
+          r.octree = data;
+          std::lock_guard regions(regions_mutex_);
+          loaded_regions_.erase(k);
+          taken_regions_[k] = std::move(r);
+          taken = true;
+        },
+        under ? &under->octree : nullptr);
+    loaded_parts_.erase(k);
     if (!taken) {
       std::lock_guard regions(regions_mutex_);
       loaded_regions_.erase(k);
     }
   }
-  // In: stored (or taken) regions back within the load radius.
+  // Partly back with nothing live left there (its parts were empty): its stored copy is whole.
+  const std::set<std::pair<std::int64_t, std::int64_t>> live_before_set(live_before.begin(),
+                                                                        live_before.end());
+  for (auto it = loaded_parts_.begin(); it != loaded_parts_.end();) {
+    const bool gone =
+        !live_before_set.count({it->first.rx, it->first.ry}) && regionFar(it->first, at, leave);
+    it = gone ? loaded_parts_.erase(it) : std::next(it);
+  }
+  // In: taken regions back whole within the load radius; stored ones part by part
+  // (loadReachableParts), or whole within the load radius when parts are off.
   const double load = loadRadius();
+  const bool parts = partRadius() > 0.0;
   std::vector<RegionKey> near;
-  for (const RegionKey& k : stored_regions_)
-    if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
+  if (!parts)
+    for (const RegionKey& k : stored_regions_)
+      if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
   for (const auto& [k, r] : taken_regions_)
     if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
   for (const RegionKey& k : near) loadStored(k);
+  if (parts) {
+    loadReachableParts(at, partRadius());
+    std::lock_guard reach(reach_mutex_);
+    reach_at_ = at;
+    reach_clear_ = std::min(load, partRadius());  // taken ones within `load`, parts within this
+  }
+  {
+    std::lock_guard lock(status_mutex_);
+    status_.regions_partly_back = loaded_parts_.size();
+  }
   if (!batch) return;
   const std::vector<std::pair<std::int64_t, std::int64_t>> live = octree.liveRegions(s);
   // A stored region merged into the live tree that holds nothing there now was cleared
@@ -492,7 +555,8 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
       batch->deleted_regions.push_back(k);
   for (const auto& [rx, ry] : live) {
     const RegionKey k{rx, ry};
-    loadStored(k);  // a stored region the live tree grew into before it was loaded
+    const bool partly = loaded_parts_.count(k) > 0;
+    if (!partly) loadStored(k);  // a stored region the live tree grew into before it was loaded
     // Unchanged since its last committed write (the stamp read before the copy; a change after
     // it raises the stamp): the store holds it as it is. Rewriting every live region at every
     // checkpoint was ~50 regions of ~300 KB every 5 s.
@@ -503,7 +567,10 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     r.key = k;
     r.updated_s = now;
     r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
-    r.octree = octree.regionSnapshot(rx, ry, s, false);
+    // Partly back: the file is the whole region, the stored copy under the live parts.
+    std::optional<ObstacleRegion> under;
+    if (partly) under = store_.region(k);
+    r.octree = octree.regionSnapshot(rx, ry, s, false, {}, under ? &under->octree : nullptr);
     if (r.octree.empty()) continue;
     batch->regions.push_back(std::move(r));
     batch_stamps_.emplace_back(k, stamp);
@@ -575,6 +642,15 @@ bool MapKeeper::moveAnchor(const Eigen::Vector2d& anchor, bool urgent) {
       it = loaded_regions_.erase(it);
     }
   });
+  {
+    std::lock_guard reach(reach_mutex_);
+    reach_clear_ = 0.0;  // the moved tree holds other regions: the next check says
+  }
+  // Partly back with nothing live (the live ones came back whole above): outside the moved
+  // tree, their stored copies are whole.
+  for (auto it = loaded_parts_.begin(); it != loaded_parts_.end();)
+    it =
+        octree.holdsRegion(it->first.rx, it->first.ry, s) ? std::next(it) : loaded_parts_.erase(it);
   regions_moved_.store(true);  // the keeper loads the stored regions now in range
   {
     std::lock_guard lock(wake_mutex_);
@@ -613,11 +689,111 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
                        "map store " + store_.location() + ": obstacle region (" +
                            std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
     }
-    std::lock_guard lock(status_mutex_);
-    status_.regions_loaded += 1;
+    if (!loaded_parts_.count(k)) {
+      std::lock_guard lock(status_mutex_);
+      status_.regions_loaded += 1;
+    }
   }
+  loaded_parts_.erase(k);  // the rest of a region partly back: fills only what the tree lacks
   std::lock_guard regions(regions_mutex_);
   loaded_regions_.insert(k);
+}
+
+// Parts of stored regions into the live tree: those within partRadius() of a vehicle, and those
+// the live tree grew into (rays reached them first: a check late) before their region is back,
+// so that no stored voxel is ever updated without its stored value under it (the tree a whole
+// load gives). A region all of whose parts are back is loaded. Caller holds work_mutex_.
+std::size_t MapKeeper::loadReachableParts(const std::vector<Eigen::Vector2d>& at, double radius) {
+  std::size_t read = 0;
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m, p = s / kPartsPerSide;
+  const auto n = static_cast<std::int64_t>(kPartsPerSide);
+  auto floorDiv = [](std::int64_t a, std::int64_t b) {
+    return a >= 0 ? a / b : -((-a + b - 1) / b);
+  };
+  std::set<std::pair<std::int64_t, std::int64_t>> grown;  // parts with live nodes
+  std::set<RegionKey> grown_regions;
+  for (const auto& q : octree.liveRegions(p)) {
+    grown.insert(q);
+    grown_regions.insert({floorDiv(q.first, n), floorDiv(q.second, n)});
+  }
+  for (const RegionKey& k : stored_regions_) {
+    if (loaded_regions_.count(k) || taken_regions_.count(k)) continue;
+    if (regionFar(k, at, radius) && !grown_regions.count(k)) continue;
+    const auto had = loaded_parts_.find(k);
+    const std::uint64_t have = had == loaded_parts_.end() ? 0 : had->second;
+    std::uint64_t want = 0;
+    for (std::int64_t j = 0; j < n; ++j)
+      for (std::int64_t i = 0; i < n; ++i) {
+        const std::uint64_t bit = std::uint64_t{1} << (j * n + i);
+        if (have & bit) continue;
+        const std::int64_t px = k.rx * n + i, py = k.ry * n + j;
+        if (grown.count({px, py}) ||
+            !squareFar(static_cast<double>(px) * p, static_cast<double>(py) * p, p, at, radius))
+          want |= bit;
+      }
+    if (want == 0 || !octree.holdsRegion(k.rx, k.ry, s)) continue;
+    std::optional<ObstacleRegion> r = store_.region(k);
+    ++read;
+    if (r) {
+      try {
+        octree.loadRegionParts(k.rx, k.ry, s, r->octree, kPartsPerSide, want);
+      } catch (const std::invalid_argument& e) {
+        throw StoreError(StoreError::Kind::kCorrupt,
+                         "map store " + store_.location() + ": obstacle region (" +
+                             std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
+      }
+      if (have == 0) {
+        std::lock_guard lock(status_mutex_);
+        status_.regions_loaded += 1;
+      }
+    }
+    if (!r || (have | want) == kAllParts) {
+      loaded_parts_.erase(k);
+      std::lock_guard regions(regions_mutex_);
+      loaded_regions_.insert(k);
+    } else {
+      loaded_parts_[k] = have | want;
+    }
+  }
+  return read;
+}
+
+// The octree worker's reach handler (ObstacleOctree::setReachHandler), before every update: the
+// stored voxels within octree.max_range_m of the scans' origins must be in the tree before the
+// rays reach them (a voxel updated without its stored value under it would hold the new
+// observations alone, and the stored copy then only fills around it). The keeper's checks put
+// them back ahead of the vehicle; when a check is late (its thread not run, or held by a
+// checkpoint's write), the worker loads them itself and waits for that.
+void MapKeeper::reachFrom(const std::vector<Eigen::Vector2d>& origins) {
+  const double range = mapper_.config().octree.max_range_m;
+  if (partRadius() <= 0.0 || origins.empty()) return;  // no range limit: whole regions
+  const double reach = range + 1.0;  // a voxel's half diagonal and the rays' float error
+  {
+    std::lock_guard lock(reach_mutex_);
+    bool covered = true;
+    for (const Eigen::Vector2d& o : origins) {
+      bool in = false;
+      for (const Eigen::Vector2d& p : reach_at_) in |= (o - p).norm() + reach <= reach_clear_;
+      covered &= in;
+    }
+    if (covered) return;
+  }
+  std::lock_guard work(work_mutex_);
+  try {
+    std::vector<RegionKey> near;
+    for (const auto& [k, r] : taken_regions_)
+      if (!regionFar(k, origins, reach) && !loaded_regions_.count(k)) near.push_back(k);
+    for (const RegionKey& k : near) loadRegionBack(k);
+    if (loadReachableParts(origins, reach) + near.size() == 0) return;  // nothing was missing
+  } catch (const StoreError& e) {
+    std::lock_guard lock(status_mutex_);
+    status_.read_errors += 1;
+    status_.last_error = e.what();
+    return;
+  }
+  std::lock_guard lock(status_mutex_);
+  status_.late_region_loads += 1;
 }
 
 std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max) {
@@ -634,6 +810,12 @@ std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::V
       const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
       return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
     };
+    // A region partly back comes back whole first (its stored copy and the tree both hold
+    // parts of what is cleared).
+    std::vector<RegionKey> partly;
+    for (const auto& [k, bits] : loaded_parts_)
+      if (touches(k)) partly.push_back(k);
+    for (const RegionKey& k : partly) loadRegionBack(k);
     std::set<RegionKey> apart;
     for (const RegionKey& k : stored_regions_)
       if (touches(k) && !loaded_regions_.count(k)) apart.insert(k);
@@ -711,6 +893,8 @@ void MapKeeper::refreshFromStore() {
     std::lock_guard work(work_mutex_);
     std::lock_guard regions(regions_mutex_);
     for (const RegionKey& k : region_keys) stored_regions_.insert(k);
+    std::lock_guard reach(reach_mutex_);
+    reach_clear_ = 0.0;  // other servers' regions may lie within reach
   }
   // Other servers' commits may have changed any chunk the readers hold: they read it again.
   read_cache_.clear();
@@ -979,8 +1163,9 @@ bool MapKeeper::checkpoint(bool final) {
       stored_regions_.insert(r.key);
       const auto t = taken_regions_.find(r.key);
       if (t == taken_regions_.end()) {
-        // A live region written now is the stored version: nothing to merge when it comes back.
-        loaded_regions_.insert(r.key);
+        // A live region written now is the stored version: nothing to merge when it comes back
+        // (one partly back is still partly back: the rest of it is in the file, not the tree).
+        if (!loaded_parts_.count(r.key)) loaded_regions_.insert(r.key);
       } else if (t->second.updated_s == r.updated_s) {
         taken_regions_.erase(t);  // out of the tree and now in the store
       }
@@ -1082,6 +1267,7 @@ bool MapKeeper::stop() {
   // Waits for a move under way (never under work_mutex_: the handler takes it). Afterwards the
   // octree moves alone, dropping what it cannot hold: the last checkpoint has it.
   mapper_.octree().setAnchorHandler(nullptr);
+  mapper_.octree().setReachHandler(nullptr);
   wake_cv_.notify_all();
   if (thread_.joinable()) thread_.join();
   bool ok = false;
@@ -1103,6 +1289,11 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   std::lock_guard regions(regions_mutex_);
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
+  loaded_parts_.clear();
+  {
+    std::lock_guard reach(reach_mutex_);
+    reach_clear_ = 0.0;
+  }
   region_written_.clear();
   last_region_check_.clear();
   {
@@ -1130,6 +1321,7 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   status_.extent = StoreExtent{};
   status_.backlog_chunks = 0;
   status_.backlog_regions = 0;
+  status_.regions_partly_back = 0;
 }
 
 KeeperStatus MapKeeper::status() const {

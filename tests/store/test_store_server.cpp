@@ -569,6 +569,61 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
   EXPECT_EQ(s.process().stop(), 0);
 }
 
+// Issue 12, memory on a revisit: stored obstacle regions come back part by part, only the parts
+// the rays can reach (MapKeeper::partRadius, and the worker's reach handler before each update).
+// Out along the road past where the first regions leave the live tree and back. The
+// served obstacle map (the whole .ot, a box's .bt) is the one of a store-on server whose live
+// tree never lets a region go (keep_radius_m 0) fed the same scans, on the way back (regions
+// partly back) and at the end; a checkpoint writing partly-back regions changes nothing served,
+// and a restart serves it all from the store.
+TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
+  TempDir dir, dir_all;
+  const auto scene = roadScene();
+  // Rays of 40 m (regions leave at 78.4 m, parts come back within 52.8 m): a shorter drive.
+  auto args = storeArgs(dir.path(), 0.5), args_all = storeArgs(dir_all.path(), 0.5);
+  args.insert(args.end(), {"--set", "octree.max_range_m=40"});
+  args_all.insert(args_all.end(),
+                  {"--set", "octree.max_range_m=40", "--set", "octree.keep_radius_m=0"});
+  const std::string box = "/api/v1/octree.bt?min=-10,-30,-5&max=90,30,5";
+  std::string whole, boxed;
+  {
+    StoreServer s(args), all(args_all);
+    ASSERT_TRUE(s.ready() && all.ready());
+    std::size_t partly = 0;
+    auto drive = [&](int i) {
+      const std::string a = s.drive(scene, 8.f * i, 0.f), b = all.drive(scene, 8.f * i, 0.f);
+      ASSERT_FALSE(a.empty());
+      ASSERT_EQ(a, b) << "labels differ at x = " << 8 * i;
+      s.waitOctree();  // one scan per update in both (merged updates depend on timing)
+      all.waitOctree();
+      partly = std::max(partly, s.status()["store"]["regions_partly_back"].get<std::size_t>());
+    };
+    for (int i = 0; i <= 26; ++i) ASSERT_NO_FATAL_FAILURE(drive(i));   // to x = 208 m
+    for (int i = 25; i >= 13; --i) ASSERT_NO_FATAL_FAILURE(drive(i));  // back to x = 104 m
+    EXPECT_GT(partly, 0u) << "no region came back in parts";
+    EXPECT_GT(s.status()["store"]["regions_loaded"].get<std::uint64_t>(), 0u);
+    whole = s.get("/api/v1/octree.ot");
+    boxed = s.get(box);
+    ASSERT_GT(leaves(boxed).size(), 1000u);
+    EXPECT_TRUE(all.get("/api/v1/octree.ot") == whole) << "not the tree that kept every region";
+    EXPECT_EQ(leaves(all.get(box)), leaves(boxed));
+    ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+    EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "a checkpoint changed the served map";
+    EXPECT_TRUE(s.get(box) == boxed);
+    for (int i = 12; i >= 0; --i) ASSERT_NO_FATAL_FAILURE(drive(i));
+    whole = s.get("/api/v1/octree.ot");
+    boxed = s.get(box);
+    EXPECT_TRUE(all.get("/api/v1/octree.ot") == whole) << "not the tree that kept every region";
+    EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes everything
+    EXPECT_EQ(all.process().stop(), 0);
+  }
+  StoreServer s(args);  // nothing live: everything from the store
+  ASSERT_TRUE(s.ready());
+  EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "the store lost part of a region";
+  EXPECT_EQ(leaves(s.get(box)), leaves(boxed));
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 // Issue 12: no ±6.5 km limit. A straight track whose scans stand at 0, 7 km and 13.2 km from the
 // origin (past 6.6 and 13.2 km: the live octree moves its origin twice): the scene's box beside
 // the road is in the .bt box download at its map coordinates at every place, live and after a

@@ -169,6 +169,13 @@ class ObstacleOctree {
   // at its next update. Set it to null before its owner goes (it waits for a call under way).
   using AnchorHandler = std::function<bool(const Eigen::Vector2d& anchor, bool urgent)>;
   void setAnchorHandler(AnchorHandler handler);
+  // Called by the worker before each update (no lock held, after the anchor handler) with the
+  // sensor origins of the scans it is about to insert (map frame, x-y): a store's keeper puts
+  // back every stored voxel within octree.max_range_m of them first, so that no stored voxel is
+  // updated without its stored value under it (the tree that never let the region go), however
+  // late the keeper's own region checks run. Set it to null before its owner goes.
+  using ReachHandler = std::function<void(const std::vector<Eigen::Vector2d>& origins)>;
+  void setReachHandler(ReachHandler handler);
   // Whether the live tree's key range holds region (rx, ry) now (with the anchor at `anchor`
   // when given).
   bool holdsRegion(std::int64_t rx, std::int64_t ry, double size_m) const;
@@ -186,13 +193,24 @@ class ObstacleOctree {
   // and `copied` (if any) is called with the bytes before the deletion starts, every other writer
   // still held off: a store keeper makes the copy visible to its readers there, so no reader
   // finds the region in neither place.
+  // With `under` (a stored copy of the region, .ot as above), its leaves fill the voxels the live
+  // tree does not know: the file of a region that is only partly back in the tree (loadRegionParts)
+  // is the whole region, as if it had been loaded whole. Nothing live there: empty, as without.
   std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false,
-                             const std::function<void(const std::string&)>& copied = {});
+                             const std::function<void(const std::string&)>& copied = {},
+                             const std::string* under = nullptr);
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
   // know: what was observed since the region left wins. Returns the leaves set (0 and nothing
   // read when the tree does not hold the region); throws std::invalid_argument for data that is
   // not an OcTree of this resolution.
   std::size_t loadRegion(std::int64_t rx, std::int64_t ry, double size_m, const std::string& data);
+  // The same for some parts of the region only: it is cut into per_side × per_side squares
+  // (per_side a power of two, at most 8), part (i, j) (i east, j north from the south-west
+  // corner) is bit j · per_side + i of `parts`. Its leaves are read from the bytes (no tree of
+  // the whole region is built). Loading every part, in any number of calls, gives the tree one
+  // whole load gives (no leaf is wider than a part: the updates' coarsest leaves are 0.8 m).
+  std::size_t loadRegionParts(std::int64_t rx, std::int64_t ry, double size_m,
+                              const std::string& data, unsigned per_side, std::uint64_t parts);
   // Change stamps of regions of side size_m (a store's dirty marks, off until this is called):
   // every writer (updates, clearBox, reset, loadRegion, a taking regionSnapshot, reanchor)
   // raises the stamp of each region it changed after the change, so a caller that reads

@@ -550,9 +550,14 @@ class MapTree : public octomap::OcTree {
       if (!going) return;
       emptied = true;
     } else if (!emptied) {
+      // step() (which may let readers in) only before a true leaf goes, while its parent still
+      // holds it: never between a node losing its last child and its own deletion. A node
+      // without children reads as a leaf, here one with its children's stale maximum over its
+      // whole box: a reader then took it for a coarse voxel and, the region's copy filling only
+      // where the tree knows nothing, served that block without the region's voxels.
+      if (!(going = going && step())) return;
       ++deleted;  // a leaf
     }
-    if (!(going = going && step())) return;
     if (emptied) {
       expandNode(child);
       pruneNode(child);
@@ -712,6 +717,8 @@ struct ObstacleOctree::Impl {
   ObstacleOctree* self = nullptr;
   std::mutex handler_mutex;  // held while the handler runs (setAnchorHandler waits for it)
   AnchorHandler anchor_handler;
+  ReachHandler reach_handler;
+  std::vector<Eigen::Vector2d> reach_origins;  // the worker's scratch for reach_handler
   // Every vehicle's newest origin, for the anchor (under sources_mutex).
   std::map<std::uint32_t, Eigen::Vector2d> anchor_positions;
   // Map frame → the tree's frame (map minus the anchor; z unchanged).
@@ -1020,6 +1027,15 @@ struct ObstacleOctree::Impl {
     rays.clear();
     unstored_points = 0;
     followVehicles(scans);
+    {
+      std::lock_guard handler(handler_mutex);
+      if (reach_handler) {
+        reach_origins.clear();
+        for (const auto& s : scans)
+          if (s->origin.allFinite()) reach_origins.push_back(s->origin.head<2>());
+        reach_handler(reach_origins);
+      }
+    }
     // Newest first: with end-voxel thinning the newest origin casts the ray.
     // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
     // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
@@ -1613,7 +1629,8 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
 
 std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
                                            bool take,
-                                           const std::function<void(const std::string&)>& copied) {
+                                           const std::function<void(const std::string&)>& copied,
+                                           const std::string* under) {
   MapTree local(config_.resolution_m);
   configureTree(local, config_);
   auto always = [] { return true; };
@@ -1636,6 +1653,23 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
     return true;
   };
   auto serialize = [&] {
+    if (under != nullptr && !under->empty()) {
+      // The stored copy under the live leaves (local keys, both with the corner at kTreeMaxVal).
+      const long side = std::lround(size_m / config_.resolution_m);
+      const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
+      const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + side - 1),
+                                  static_cast<octomap::key_type>(kTreeMaxVal + side - 1), 65535);
+      forEachOtLeafInBox(*under, config_.resolution_m, lo, hi,
+                         [&](const octomap::OcTreeKey& key, unsigned depth, float log_odds) {
+                           const octomap::OcTreeKey corner = octomap::computeIndexKey(
+                               static_cast<octomap::key_type>(kTreeDepth - depth), key);
+                           const long w = 1L << (kTreeDepth - depth);
+                           for (int a = 0; a < 2; ++a)
+                             if (corner.k[a] < kTreeMaxVal || corner.k[a] + w > kTreeMaxVal + side)
+                               return;  // not the region's own leaf
+                           local.setUnknownAtDepth(corner, depth, log_odds);
+                         });
+    }
     local.updateInnerOccupancy();
     std::ostringstream out;
     local.write(out);
@@ -1675,12 +1709,68 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
 
 std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,
                                        const std::string& data) {
-  if (data.empty() || !holdsRegion(rx, ry, size_m)) return 0;
-  std::istringstream in(data);
-  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
-  auto* stored = dynamic_cast<octomap::OcTree*>(read.get());
-  if (stored == nullptr || std::abs(stored->getResolution() - config_.resolution_m) > 1e-9)
-    throw std::invalid_argument("obstacle region is not an OcTree of this resolution");
+  return loadRegionParts(rx, ry, size_m, data, 1, 1);
+}
+
+std::size_t ObstacleOctree::loadRegionParts(std::int64_t rx, std::int64_t ry, double size_m,
+                                            const std::string& data, unsigned per_side,
+                                            std::uint64_t parts) {
+  if (data.empty() || parts == 0 || !holdsRegion(rx, ry, size_m)) return 0;
+  const long side = std::lround(size_m / config_.resolution_m);
+  if (per_side == 0 || per_side > 8 || (per_side & (per_side - 1)) != 0 || side % per_side != 0)
+    throw std::invalid_argument("a region's parts must be 1, 2, 4 or 8 per side");
+  const long part = side / static_cast<long>(per_side);
+  unsigned part_levels = 0;
+  while ((1L << part_levels) < part) ++part_levels;
+  const unsigned part_depth = kTreeDepth - part_levels;
+  auto wanted = [&](long i, long j) {
+    return i >= 0 && j >= 0 && i < static_cast<long>(per_side) && j < static_cast<long>(per_side) &&
+           ((parts >> (j * static_cast<long>(per_side) + i)) & 1u) != 0;
+  };
+  // The wanted parts' leaves (region keys: its corner at kTreeMaxVal), read from the bytes before
+  // any lock is taken; a leaf wider than a part is cut into part-wide nodes, as copyLeaves does.
+  struct Leaf {
+    octomap::OcTreeKey corner;
+    unsigned depth;
+    float log_odds;
+  };
+  std::vector<Leaf> leaves;
+  long lo_i = per_side, lo_j = per_side, hi_i = -1, hi_j = -1;
+  for (long j = 0; j < static_cast<long>(per_side); ++j)
+    for (long i = 0; i < static_cast<long>(per_side); ++i)
+      if (wanted(i, j)) {
+        lo_i = std::min(lo_i, i), hi_i = std::max(hi_i, i);
+        lo_j = std::min(lo_j, j), hi_j = std::max(hi_j, j);
+      }
+  const octomap::OcTreeKey lo(static_cast<octomap::key_type>(kTreeMaxVal + lo_i * part),
+                              static_cast<octomap::key_type>(kTreeMaxVal + lo_j * part), 0);
+  const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + (hi_i + 1) * part - 1),
+                              static_cast<octomap::key_type>(kTreeMaxVal + (hi_j + 1) * part - 1),
+                              65535);
+  forEachOtLeafInBox(
+      data, config_.resolution_m, lo, hi,
+      [&](const octomap::OcTreeKey& key, unsigned depth, float log_odds) {
+        const octomap::OcTreeKey corner =
+            octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), key);
+        const long width = 1L << (kTreeDepth - depth);
+        const long x = static_cast<long>(corner.k[0]) - kTreeMaxVal,
+                   y = static_cast<long>(corner.k[1]) - kTreeMaxVal;
+        if (width <= part) {
+          // Not the region's (a neighbour's edge leaf in an older file): left out.
+          if (x < 0 || y < 0 || x >= side || y >= side) return;
+          if (wanted(x / part, y / part)) leaves.push_back({corner, depth, log_odds});
+          return;
+        }
+        for (long px = std::max(x, 0L); px < std::min(x + width, side); px += part)
+          for (long py = std::max(y, 0L); py < std::min(y + width, side); py += part) {
+            if (!wanted(px / part, py / part)) continue;
+            for (long z = corner.k[2]; z < corner.k[2] + width; z += part)
+              leaves.push_back({octomap::OcTreeKey(static_cast<octomap::key_type>(kTreeMaxVal + px),
+                                                   static_cast<octomap::key_type>(kTreeMaxVal + py),
+                                                   static_cast<octomap::key_type>(z)),
+                                part_depth, log_odds});
+          }
+      });
   std::size_t copied = 0;
   {
     // The anchor moves only under write_mutex: held throughout, the keys stay the region's.
@@ -1688,20 +1778,23 @@ std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double 
     const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m, impl_->anchor_vx.load(),
                                     impl_->anchor_vy.load());
     if (!k.inside) return 0;
-    const octomap::OcTreeKey lo(kTreeMaxVal, kTreeMaxVal, 0);
-    const octomap::OcTreeKey hi(static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1),
-                                static_cast<octomap::key_type>(kTreeMaxVal + k.side - 1), 65535);
+    const long dx = k.kx0 - kTreeMaxVal, dy = k.ky0 - kTreeMaxVal;
     // In slices of the exclusive lock (write_mutex keeps other writers out in between); then the
-    // inner nodes of the region and its ancestors only, not the whole tree.
+    // inner nodes of the parts and their ancestors only, not the whole tree.
     Impl::ExclusiveSlices slices(*impl_, impl_->generation.load(), false);
     if (slices.begin()) {
-      copied = copyLeaves(*stored, impl_->tree, lo, hi, k.depth, k.kx0 - kTreeMaxVal,
-                          k.ky0 - kTreeMaxVal, [&] { return slices.step(); });
-      if (copied > 0 && slices.live()) {
-        const octomap::OcTreeKey corner(static_cast<octomap::key_type>(k.kx0),
-                                        static_cast<octomap::key_type>(k.ky0), 0);
-        impl_->tree.refreshInner(corner, k.depth, [&] { return slices.step(); });
+      for (const Leaf& leaf : leaves) {
+        if (!slices.step()) break;
+        copied += impl_->tree.setUnknownAtDepth(offsetKey(leaf.corner, dx, dy), leaf.depth,
+                                                leaf.log_odds);
       }
+      for (long j = 0; j < static_cast<long>(per_side) && copied > 0 && slices.live(); ++j)
+        for (long i = 0; i < static_cast<long>(per_side) && slices.live(); ++i) {
+          if (!wanted(i, j)) continue;
+          const octomap::OcTreeKey corner(static_cast<octomap::key_type>(k.kx0 + i * part),
+                                          static_cast<octomap::key_type>(k.ky0 + j * part), 0);
+          impl_->tree.refreshInner(corner, part_depth, [&] { return slices.step(); });
+        }
     }
   }
   if (copied > 0) {
@@ -1766,6 +1859,11 @@ void ObstacleOctree::alignAnchor(double region_size_m) {
 
 double ObstacleOctree::anchorStep() const {
   return static_cast<double>(impl_->anchor_step_vox.load()) * config_.resolution_m;
+}
+
+void ObstacleOctree::setReachHandler(ReachHandler handler) {
+  std::lock_guard lock(impl_->handler_mutex);
+  impl_->reach_handler = std::move(handler);
 }
 
 void ObstacleOctree::setAnchorHandler(AnchorHandler handler) {

@@ -80,6 +80,8 @@ struct KeeperStatus {
   std::uint64_t chunks_written = 0;
   std::uint64_t regions_written = 0;
   std::uint64_t regions_loaded = 0;
+  std::size_t regions_partly_back = 0;  // stored regions with only some parts in the live tree
+  std::uint64_t late_region_loads = 0;  // updates that waited for the worker to load regions
   std::uint64_t write_errors = 0;
   std::uint64_t read_errors = 0;
   std::uint64_t chunks_dropped = 0;
@@ -205,6 +207,11 @@ class MapKeeper final : public MapLink {
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadRegionBack(const RegionKey& k);
+  // The parts of stored regions that rays could reach soon, or that the live tree grew into,
+  // into the live tree (see the .cpp); caller holds work_mutex_. Returns the regions read.
+  std::size_t loadReachableParts(const std::vector<Eigen::Vector2d>& at, double radius);
+  // The octree's reach handler (worker thread, before an update): see the .cpp.
+  void reachFrom(const std::vector<Eigen::Vector2d>& origins);
   // The octree's anchor handler (worker thread): see the class comment.
   bool moveAnchor(const Eigen::Vector2d& anchor, bool urgent);
   void loadChunks(ChunkCache& cache, const std::string& vehicle, const ChunkKey& lo,
@@ -237,6 +244,13 @@ class MapKeeper final : public MapLink {
   double loadRadius() const;
   // How far from every vehicle a live region leaves the tree (see the .cpp).
   double leaveRadius() const;
+  // How near a vehicle a part of a stored region comes back (see the .cpp); 0: whole regions.
+  double partRadius() const;
+  // The vehicles' travel between two region checks.
+  double regionCheckStep() const;
+  // The square [x0, x0 + size) × [y0, y0 + size) beyond `radius` of every position.
+  static bool squareFar(double x0, double y0, double size, const std::vector<Eigen::Vector2d>& at,
+                        double radius);
   // The positions of every vehicle that has scanned, the first vehicle's first (or its position
   // alone when none has). Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
@@ -307,6 +321,16 @@ class MapKeeper final : public MapLink {
   std::set<RegionKey> stored_regions_;
   std::set<RegionKey> loaded_regions_;
   std::map<RegionKey, ObstacleRegion> taken_regions_;
+  // Stored regions partly back in the live tree: the parts merged (kPartsPerSide² bits, as
+  // ObstacleOctree::loadRegionParts). Not in loaded_regions_ (readers take their stored copy
+  // under the live tree's voxels); in it, and out of here, once every part is back. Never taken.
+  // work_mutex_ only (readers do not look at it).
+  std::map<RegionKey, std::uint64_t> loaded_parts_;
+  // Where the last region check put back everything stored within reach_clear_ (0: nothing is
+  // promised, after a reset, a move or other servers' keys); the worker's reach handler reads it.
+  std::mutex reach_mutex_;
+  std::vector<Eigen::Vector2d> reach_at_;
+  double reach_clear_ = 0.0;
   std::vector<Eigen::Vector2d> last_region_check_;  // every vehicle's position at the last check
   std::atomic<bool> regions_moved_{false};          // the anchor moved: check the regions now
   // Dirty marks of the live regions: the octree's change stamp (ObstacleOctree::regionStamp) of

@@ -77,34 +77,13 @@ fi
 
 work="${out:-$(mktemp -d /tmp/bench_long_drive.XXXXXX)}"
 mkdir -p "$work"
-pids=()
-sampler=""
-cleanup() {
-  [ -n "$sampler" ] && kill "$sampler" 2>/dev/null || true
-  for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
-  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
-  [ -z "$out" ] && rm -rf "$work"
-  return 0
-}
-trap cleanup EXIT
-
-# start NAME DATA_DIR [--set ...]: a server on a free loopback port; sets url_NAME and pid_NAME.
+bench=bench_long_drive.sh
+# shellcheck source=scripts/loopback_servers.sh
+. "$here/scripts/loopback_servers.sh"
+# start NAME DATA_DIR [--set ...]: this build's server (see loopback_servers.sh).
 start() {
   local name="$1" data="$2"; shift 2
-  mkdir -p "$data"
-  nice -n 5 "$server" --port 0 --config "$src/config/$sensor.json" \
-    --set "server.data_dir=\"$data\"" "$@" >"$work/$name.out" 2>"$work/$name.err" &
-  local pid=$!
-  pids+=("$pid")
-  local u=""
-  for _ in $(seq 1 300); do
-    u="$(grep -o 'http://[^ ]*' "$work/$name.out" | head -1 || true)"
-    [ -n "$u" ] && break
-    kill -0 "$pid" 2>/dev/null || break
-    sleep 0.1
-  done
-  [ -n "$u" ] || { echo "bench_long_drive.sh: server $name did not start" >&2; cat "$work/$name.err" >&2; exit 1; }
-  eval "url_$name=\$u; pid_$name=\$pid"
+  start_server "$name" "$server" "$src/config/$sensor.json" "$data" "$@"
 }
 
 start off "$work/data_off" $([ $has_store = 1 ] && echo --set store.enabled=false)

@@ -57,35 +57,14 @@ scans=$($py -c "import sys; n=float(sys.argv[1]); assert 0 < n <= 20; print(int(
 work="${out:-$(mktemp -d /tmp/bench_revisit_rss.XXXXXX)}"
 mkdir -p "$work"
 rm -f "$work/samples.csv"
-pids=()
-sampler=""
-cleanup() {
-  [ -n "$sampler" ] && kill "$sampler" 2>/dev/null || true
-  for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
-  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
-  [ -z "$out" ] && rm -rf "$work"
-  return 0
-}
-trap cleanup EXIT
-
-# start NAME BUILD [--set ...]: a server on a free loopback port; sets url_NAME and pid_NAME.
+bench=bench_revisit_rss.sh
+# shellcheck source=scripts/loopback_servers.sh
+. "$here/scripts/loopback_servers.sh"
+# start NAME BUILD [--set ...]: BUILD's server on a fresh store in $work/data_NAME.
 start() {
-  local name="$1" bin="$2/bin/terragrid-server"; shift 2
+  local name="$1"; shift
   rm -rf "$work/data_$name"
-  mkdir -p "$work/data_$name"
-  nice -n 5 "$bin" --port 0 --config "$here/config/$sensor.json" \
-    --set "server.data_dir=\"$work/data_$name\"" "$@" >"$work/$name.out" 2>"$work/$name.err" &
-  local pid=$!
-  pids+=("$pid")
-  local u=""
-  for _ in $(seq 1 300); do
-    u="$(grep -o 'http://[^ ]*' "$work/$name.out" | head -1 || true)"
-    [ -n "$u" ] && break
-    kill -0 "$pid" 2>/dev/null || break
-    sleep 0.1
-  done
-  [ -n "$u" ] || { echo "bench_revisit_rss.sh: server $name did not start" >&2; cat "$work/$name.err" >&2; exit 1; }
-  eval "url_$name=\$u; pid_$name=\$pid"
+  start_server "$name" "$1/bin/terragrid-server" "$here/config/$sensor.json" "$work/data_$name" "${@:2}"
 }
 
 names="on"

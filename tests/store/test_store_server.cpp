@@ -724,7 +724,22 @@ TEST(StoreServer, TheBackgroundThreadsRunTheirConfiguredNiceStepsBelowTheProcess
     }
     StoreServer s(args);
     ASSERT_TRUE(s.ready());
-    const auto nices = threadNices(s.process().pid());
+    // The server answers before every background thread has run far enough to name itself and
+    // take its nice step (each does both as it starts): look again for at most 5 s until they
+    // have, then check; a thread that never takes its step fails below after the bound.
+    const auto settled = [&](const std::map<std::string, int>& n) {
+      if (!(n.count("") && n.count("map-keeper") && n.count("octree-worker") &&
+            n.count("octree-apply") && n.count("ingest")))
+        return false;
+      const int base = n.at("");
+      return n.at("map-keeper") == std::min(19, base + keeper) &&
+             n.at("octree-worker") == std::min(19, base + worker);
+    };
+    auto nices = threadNices(s.process().pid());
+    for (int i = 0; i < 100 && !settled(nices); ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      nices = threadNices(s.process().pid());
+    }
     ASSERT_TRUE(nices.count("") && nices.count("map-keeper") && nices.count("octree-worker") &&
                 nices.count("octree-apply") && nices.count("ingest"));
     const int base = nices.at("");

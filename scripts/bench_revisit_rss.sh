@@ -150,9 +150,15 @@ for row in open(os.path.join(work, "samples.csv")):
     loads.append(float(p[4]))
     octree = st.get("octree", {})
     store = st.get("store") or {}
+    mem = st.get("memory") or {}
+    arenas = mem.get("arenas") or []
     per[p[1]].append({"rss": int(p[2]) / 1024.0, "hwm": int(p[3]) / 1024.0,
                       "scans": st.get("scans_processed", 0), "octree": octree.get("memory_bytes", 0) / 2**20,
-                      "checkpoints": store.get("checkpoints"), "regions_written": store.get("regions_written")})
+                      "checkpoints": store.get("checkpoints"), "regions_written": store.get("regions_written"),
+                      "in_use": mem.get("heap_in_use_bytes", 0) / 2**20, "free": mem.get("heap_free_bytes", 0) / 2**20,
+                      "mmapped": mem.get("heap_mmapped_bytes", 0) / 2**20, "sqlite": mem.get("sqlite_bytes", 0) / 2**20,
+                      "arenas": len(arenas), "arena_free": [a["free_bytes"] / 2**20 for a in arenas],
+                      "arena_system": [a["system_bytes"] / 2**20 for a in arenas], "has_memory": bool(mem)})
 if loads:
     print("load average (1 min) during the drive: %.1f-%.1f" % (min(loads), max(loads)))
 halves = int(2 * s["scans"] / lap + 0.999)
@@ -171,6 +177,22 @@ for n in names:
         cells.append("%.0f / %.0f, %.1f / %.1f" % (sum(a["rss"] for a in x) / len(x), max(a["rss"] for a in x),
                                                    sum(a["octree"] for a in x) / len(x), max(a["octree"] for a in x)))
     print("| %s | %s | %.0f |" % (n, " | ".join(cells), max((a["hwm"] for a in v), default=0)))
+# The parts at each half lap's highest VmRSS (servers that report /status "memory").
+if any(a["has_memory"] for n in names for a in per[n]):
+    print("\nat each half lap's highest VmRSS: VmRSS = heap in use + heap free + mmapped + rest (MiB);"
+          " octree model, SQLite's heap (inside in use), arenas (system / free per arena):")
+    for n in names:
+        v = [a for a in per[n] if a["has_memory"]]
+        for h in range(halves):
+            lo, hi = h * lap / 2, (h + 1) * lap / 2
+            x = [a for a in v if lo <= a["scans"] < hi]
+            if not x:
+                continue
+            a = max(x, key=lambda a: a["rss"])
+            print("  %-4s lap %d %s: %.0f = %.0f + %.0f + %.0f + %.0f; octree %.1f, sqlite %.1f; %d arenas %s" % (
+                n, h // 2 + 1, "ab"[h % 2], a["rss"], a["in_use"], a["free"], a["mmapped"],
+                a["rss"] - a["in_use"] - a["free"] - a["mmapped"], a["octree"], a["sqlite"], a["arenas"],
+                " ".join("%.0f/%.0f" % (s_, f_) for s_, f_ in zip(a["arena_system"], a["arena_free"]))))
 for n in names:
     v = [a for a in per[n] if a["checkpoints"] is not None]
     if len(v) >= 2 and v[-1]["checkpoints"] > v[0]["checkpoints"]:

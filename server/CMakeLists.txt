@@ -32,6 +32,8 @@ target_sources(terragrid_server_lib PRIVATE scan_body.cpp)
 target_sources(terragrid_server_lib PRIVATE stored_tile_cache.cpp)
 # A map-frame tile's answer stage by stage (Server-Timing header).
 target_sources(terragrid_server_lib PRIVATE tile_request_timing.cpp)
+# What the process holds: resident set, malloc heap per arena (/status memory, /metrics).
+target_sources(terragrid_server_lib PRIVATE process_memory.cpp)
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

@@ -17,6 +17,7 @@
 #include "fleet_terrain.hpp"
 #include "nav_maps.hpp"
 #include "pose_json.hpp"
+#include "process_memory.hpp"
 #include "server_log.hpp"
 #include "terragrid/geo_anchor.hpp"
 #include "terragrid/label.hpp"
@@ -26,6 +27,7 @@
 #include "terragrid/pose_history.hpp"
 #include "terragrid/scan_decoder.hpp"
 #include "terragrid/sensor_mount.hpp"
+#include "terragrid/store/sqlite_memory.hpp"
 #include "terragrid/tile_renderer.hpp"
 // httplib last (its <resolv.h> breaks Eigen).
 #include "buffered_http_server.hpp"
@@ -1065,6 +1067,26 @@ json storeStatus(Context& ctx) {
           {"bytes", s.extent.bytes}};
 }
 
+// What the process holds (process_memory.hpp): the resident set, the malloc heap per arena and
+// SQLite's own heap, beside the octree's model and the grid's size reported above.
+json memoryStatus() {
+  const ProcessMemory m = readProcessMemory();
+  const store::SqliteMemory q = store::sqliteMemory();
+  json arenas = json::array();
+  for (const MallocArena& a : m.arenas)
+    arenas.push_back({{"system_bytes", a.system_bytes}, {"free_bytes", a.free_bytes}});
+  return {{"resident_bytes", m.resident_bytes},
+          {"highest_resident_bytes", m.highest_resident_bytes},
+          {"heap_system_bytes", m.heap_system_bytes},
+          {"heap_in_use_bytes", m.heap_in_use_bytes},
+          {"heap_free_bytes", m.heap_free_bytes},
+          {"heap_mmapped_bytes", m.heap_mmapped_bytes},
+          {"heap_trimmable_bytes", m.heap_trimmable_bytes},
+          {"arenas", arenas},
+          {"sqlite_bytes", q.used_bytes},
+          {"sqlite_highest_bytes", q.highest_bytes}};
+}
+
 void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
   const IngestStats s = ctx.service.stats();
   const TerrainMapper& mapper = ctx.service.mapper();
@@ -1173,6 +1195,7 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                  {"poses", ctx.service.poseCount()},
                  {"vehicles", vehicles},
                  {"fleet", fleet},
+                 {"memory", memoryStatus()},
                  {"uptime_s", s.uptime_s}});
 }
 
@@ -1223,6 +1246,20 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
   metric("terragrid_octree_insert_seconds_last", "gauge",
          "Octree insertion wall time per scan, last update.", o.insert_ms_last / 1e3);
   metric("terragrid_uptime_seconds", "gauge", "Seconds since start.", s.uptime_s);
+  {
+    const ProcessMemory pm = readProcessMemory();
+    metric("terragrid_process_resident_bytes", "gauge", "Resident set (VmRSS).",
+           double(pm.resident_bytes));
+    metric("terragrid_heap_in_use_bytes", "gauge", "malloc heap handed out (all arenas).",
+           double(pm.heap_in_use_bytes));
+    metric("terragrid_heap_free_bytes", "gauge",
+           "malloc heap held from the kernel but free (all arenas).", double(pm.heap_free_bytes));
+    metric("terragrid_heap_mmapped_bytes", "gauge", "malloc blocks in their own mappings.",
+           double(pm.heap_mmapped_bytes));
+    metric("terragrid_heap_arenas", "gauge", "malloc arenas.", double(pm.arenas.size()));
+    metric("terragrid_sqlite_memory_bytes", "gauge", "SQLite's heap (page caches, statements).",
+           double(store::sqliteMemory().used_bytes));
+  }
   if (store::MapKeeper* keeper = ctx.service.keeper()) {
     const store::KeeperStatus k = keeper->status();
     metric("terragrid_store_errors_total", "counter", "Failed store reads and writes.",

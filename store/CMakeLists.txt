@@ -5,7 +5,8 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
 find_package(octomap REQUIRED)
 add_library(terragrid_store STATIC src/map_store.cpp src/sqlite_map_store.cpp
-            src/postgres_map_store.cpp src/writer_fusion.cpp src/chunk_cell_buffers.cpp)
+            src/postgres_map_store.cpp src/writer_fusion.cpp src/chunk_cell_buffers.cpp
+            src/sqlite_memory.cpp)
 target_include_directories(terragrid_store PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(terragrid_store SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
 target_link_libraries(terragrid_store PUBLIC terragrid_core PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ

@@ -694,6 +694,65 @@ TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
   EXPECT_EQ(off.process().stop(), 0);
 }
 
+// Issue 12, what the process holds: /status "memory" and /metrics give the resident set the
+// kernel counts, the malloc heap's parts (in use + free = what the heap holds from the kernel,
+// per arena too) and SQLite's heap, read from the live process, not estimated.
+std::uint64_t residentBytesOf(int pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("VmRSS:", 0) == 0) return std::stoull(line.substr(6)) * 1024u;
+  return 0;
+}
+
+TEST(StoreServer, StatusShowsWhatTheProcessHoldsInMemory) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 3600.0));
+  ASSERT_TRUE(s.ready());
+  const json before = s.status()["memory"];
+  ASSERT_TRUE(before.is_object());
+  for (int i = 0; i < 30; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
+  s.waitOctree();
+  ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+  const json st = s.status();
+  const json& m = st["memory"];
+  const std::uint64_t rss = residentBytesOf(s.process().pid());
+  ASSERT_GT(rss, 0u);
+  const auto resident = m["resident_bytes"].get<std::uint64_t>();
+  EXPECT_GT(resident, rss * 3 / 4) << "not the kernel's resident set";
+  EXPECT_LT(resident, rss * 5 / 4) << "not the kernel's resident set";
+  EXPECT_GE(m["highest_resident_bytes"].get<std::uint64_t>(), resident);
+  const auto system = m["heap_system_bytes"].get<std::uint64_t>();
+  const auto in_use = m["heap_in_use_bytes"].get<std::uint64_t>();
+  const auto heap_free = m["heap_free_bytes"].get<std::uint64_t>();
+  EXPECT_EQ(in_use + heap_free, system) << "mallinfo2: in use + free is what the heap holds";
+  // The live octree (30 scans of boxes) is in the heap: more in use than at the start, and more
+  // than its node model.
+  EXPECT_GT(in_use, before["heap_in_use_bytes"].get<std::uint64_t>());
+  EXPECT_GT(in_use + m["heap_mmapped_bytes"].get<std::uint64_t>(),
+            st["octree"]["memory_bytes"].get<std::uint64_t>());
+  ASSERT_GE(m["arenas"].size(), 2u) << "the main arena and at least one thread's";
+  std::uint64_t arena_system = 0, arena_free = 0;
+  for (const json& a : m["arenas"]) {
+    arena_system += a["system_bytes"].get<std::uint64_t>();
+    arena_free += a["free_bytes"].get<std::uint64_t>();
+    EXPECT_LE(a["free_bytes"].get<std::uint64_t>(), a["system_bytes"].get<std::uint64_t>());
+  }
+  // malloc_info is read just after mallinfo2: the idle server's heap barely moves in between.
+  EXPECT_NEAR(double(arena_system), double(system), 0.1 * double(system) + (4 << 20));
+  EXPECT_NEAR(double(arena_free), double(heap_free), 0.1 * double(system) + (4 << 20));
+  // The store's SQLite file was written and read: its page caches are in SQLite's heap.
+  EXPECT_GT(m["sqlite_bytes"].get<std::int64_t>(), 0);
+  EXPECT_GE(m["sqlite_highest_bytes"].get<std::int64_t>(), m["sqlite_bytes"].get<std::int64_t>());
+  const std::string metrics = s.get("/metrics");
+  for (const char* name : {"terragrid_process_resident_bytes ", "terragrid_heap_in_use_bytes ",
+                           "terragrid_heap_free_bytes ", "terragrid_heap_mmapped_bytes ",
+                           "terragrid_heap_arenas ", "terragrid_sqlite_memory_bytes "})
+    EXPECT_NE(metrics.find(std::string("\n") + name), std::string::npos) << name;
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 // The nice value of each named thread of a process, and of its main thread ("" key), from
 // /proc/PID/task/*/stat (field 19).
 std::map<std::string, int> threadNices(pid_t pid) {

@@ -15,6 +15,7 @@ time; a changed simulator or scene file needs a fresh DIR).
 
   scripts/sim_table.py [--build build] [--scenes urban,hills,...] [--modes terragrid,groundgrid]
                        [--sensors hdl64e,hdl32e,os1-64,os-128] [--scans N] [--drives DIR]
+                       [--set KEY=VALUE ...]
   scripts/sim_table.py --speed-only --sensors hdl64e --repeat 3
 """
 import argparse
@@ -45,10 +46,12 @@ def simulate(build, scene, sensor, scans, out):
         return json.load(f)
 
 
-def evaluate(build, sensor, out, mode, first=False):
+def evaluate(build, sensor, out, mode, first=False, sets=()):
     config = os.path.join(ROOT, "config", f"{sensor}.json")
     cmd = [os.path.join(build, "bin", "terragrid-eval"), "--sequence", out, "--config", config,
            "--set", f"segmentation.mode={mode}", "--json"]
+    for kv in sets:
+        cmd += ["--set", kv]
     if first:
         cmd += ["--frames", "0-4"]
     else:
@@ -81,6 +84,9 @@ def main():
                     "--speed-only)")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="runs per drive with --speed-only")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration key for every evaluation, after the sensor's fragment "
+                    "(repeatable; e.g. an ablation: segmentation.terrain_far_level_step_m=5)")
     a = ap.parse_args()
     scenes, sensors, modes = a.scenes.split(","), a.sensors.split(","), a.modes.split(",")
     if a.repeat < 1:
@@ -123,8 +129,9 @@ def main():
                     info = simulate(a.build, scene, sensor, a.scans, out)
                 for mode in modes:
                     row = accuracy_row(scene, sensor, mode, info,
-                                       evaluate(a.build, sensor, out, mode),
-                                       evaluate(a.build, sensor, out, mode, first=True))
+                                       evaluate(a.build, sensor, out, mode, sets=a.set),
+                                       evaluate(a.build, sensor, out, mode, first=True,
+                                                sets=a.set))
                     print(row, flush=True)
                 if not a.drives:
                     subprocess.run(["rm", "-rf", out], check=True)

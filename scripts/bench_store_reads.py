@@ -126,17 +126,24 @@ class Server:
 
 
 def server_timing(header):
-    # "read;dur=0.812, fill;dur=0.102, ..., faults;desc=12" -> {"read": 0.812, ..., "faults": 12}
-    # (ms; faults a count of the handler thread's page faults)
+    # "read;dur=0.812, ..., faults;desc=12, runq;dur=0.02, lock;dur=0.5;desc=keeper_cache, ..."
+    # -> {"read": 0.812, ..., "faults": 12, "runq": 0.02, "lock": 0.5, "lock_name": "keeper_cache"}
+    # (ms; faults a count of the handler thread's page faults; a desc that is not a number is
+    # the metric's name + "_name")
     out = {}
     for part in header.split(","):
-        name, _, rest = part.strip().partition(";")
-        for field in ("dur=", "desc="):
-            if rest.startswith(field):
-                try:
-                    out[name] = float(rest[len(field):])
-                except ValueError:
-                    pass
+        fields = part.strip().split(";")
+        name = fields[0]
+        for field in fields[1:]:
+            key, _, value = field.partition("=")
+            try:
+                v = float(value)
+            except ValueError:
+                if key == "desc":
+                    out[name + "_name"] = value.strip('"')
+                continue
+            if key == "dur" or (key == "desc" and name not in out):
+                out[name] = v
     return out
 
 
@@ -159,25 +166,53 @@ def thread_cpu(pid):
     return out
 
 
+BACKGROUND = ("ingest", "octree", "checkpoint", "commit", "trim", "regions", "prefetch")
+
+
 def stage_lines(asks, label):
-    # asks: [(client ms, {stage: ms})]; the median of each stage, over all and over the slowest 5 %.
+    # asks: [(client ms, {stage: ms})]; the median of each stage, over all and over the slowest 5 %;
+    # where the handler's wait went (runq: a core, sleep: a lock or I/O, lock: the largest named
+    # wait) and which of the server's own threads' work ran during the asks (bg_*).
     timed = [(ms, t) for ms, t in asks if "total" in t]
     if not timed:
         return []
+    med = lambda xs: statistics.median(xs) if xs else float("nan")
     def summary(group):
-        med = lambda xs: statistics.median(xs) if xs else float("nan")
         keys = [k for k in ("kept", "read", "fill", "encode", "cpu", "total") if any(k in t for _, t in group)]
         parts = ["%s %.2f" % (k, med([t.get(k, 0.0) for _, t in group])) for k in keys]
         if any("faults" in t for _, t in group):
             parts.append("page faults %.0f" % med([t.get("faults", 0.0) for _, t in group]))
         parts.append("wait in handler %.2f" % med([t["total"] - t["cpu"] for _, t in group]))
+        if any("runq" in t for _, t in group):
+            parts.append("of it runq %.2f, sleep %.2f, largest lock %.2f" % (
+                med([t.get("runq", 0.0) for _, t in group]), med([t.get("sleep", 0.0) for _, t in group]),
+                med([t.get("lock", 0.0) for _, t in group])))
         parts.append("outside handler %.2f" % med([ms - t["total"] for ms, t in group]))
         parts.append("client %.2f" % med([ms for ms, _ in group]))
         return ", ".join(parts)
+    def beside(group):
+        # Of the asks, the share during which each background work ran, and its mean overlap.
+        out = []
+        for b in BACKGROUND:
+            ran = [t.get("bg_" + b, 0.0) for _, t in group]
+            hit = [v for v in ran if v > 0]
+            if hit:
+                out.append("%s %d %% (%.2f ms)" % (b, round(100.0 * len(hit) / len(group)), statistics.mean(hit)))
+        return ", ".join(out) or "none"
     timed.sort(key=lambda a: a[0])
     slow = timed[int(0.95 * (len(timed) - 1)):]
-    return ["    %s, medians (ms): %s" % (label, summary(timed)),
-            "    %s, slowest 5 %% (n=%d), medians (ms): %s" % (label, len(slow), summary(slow))]
+    lines = ["    %s, medians (ms): %s" % (label, summary(timed)),
+             "    %s, slowest 5 %% (n=%d), medians (ms): %s" % (label, len(slow), summary(slow))]
+    if any("runq" in t for _, t in timed):
+        lines.append("    %s, the server's own work beside them (share of asks, mean overlap): all: %s; "
+                     "slowest 5 %%: %s" % (label, beside(timed), beside(slow)))
+        for ms, t in slow:
+            bg = " ".join("%s %.1f" % (b, t["bg_" + b]) for b in BACKGROUND if t.get("bg_" + b, 0.0) > 0)
+            lines.append("      slow ask %.2f ms: handler %.2f = cpu %.2f + runq %.2f + sleep %.2f "
+                         "(largest %s %.2f), faults %.0f; beside: %s" % (
+                             ms, t["total"], t["cpu"], t.get("runq", 0.0), t.get("sleep", 0.0),
+                             t.get("lock_name", "-"), t.get("lock", 0.0), t.get("faults", 0.0), bg or "-"))
+    return lines
 
 
 def has_known_pixels(png):

@@ -9,6 +9,8 @@
 #endif
 
 #include "server_log.hpp"
+#include "terragrid/activity_spans.hpp"
+#include "terragrid/wait_account.hpp"
 
 namespace terragrid::server {
 namespace {
@@ -269,6 +271,7 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
   Vehicle& vehicle = *job.vehicle;
   shareLattice(vehicle);
   try {
+    const ActivitySpan busy(Activity::kIngest);
     const ScanResult result = vehicle.mapper().process(
         *job.cloud, job.pose, labels, [&](const ScanResult& r, const std::vector<std::uint8_t>& l) {
           ScanOutcome outcome;
@@ -375,7 +378,7 @@ std::shared_ptr<Vehicle> MapService::findVehicle(const std::optional<std::string
 
 std::vector<std::shared_ptr<Vehicle>> MapService::vehicles() const {
   std::vector<std::shared_ptr<Vehicle>> out{default_};
-  std::lock_guard fleet(fleet_mutex_);
+  TimedLock fleet(fleet_mutex_, "service_fleet");
   for (const auto& [id, v] : named_) out.push_back(v);
   return out;
 }

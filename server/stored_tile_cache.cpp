@@ -2,6 +2,8 @@
 
 #include <functional>
 
+#include "terragrid/wait_account.hpp"
+
 namespace terragrid::server {
 
 std::size_t StoredTileCache::KeyHash::operator()(const StoredTileKey& k) const {
@@ -16,7 +18,7 @@ std::size_t StoredTileCache::KeyHash::operator()(const StoredTileKey& k) const {
 
 std::optional<StoredTile> StoredTileCache::find(const StoredTileKey& key,
                                                 std::uint64_t generation) {
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "stored_tiles");
   const auto it = entries_.find(key);
   if (it == entries_.end()) return std::nullopt;
   if (it->second.tile.generation != generation) {
@@ -30,7 +32,7 @@ std::optional<StoredTile> StoredTileCache::find(const StoredTileKey& key,
 
 void StoredTileCache::insert(const StoredTileKey& key, StoredTile tile) {
   if (capacity_ == 0 || !tile.png) return;
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "stored_tiles");
   if (const auto it = entries_.find(key); it != entries_.end()) {
     // Two readers made the same tile: the newer generation stays.
     if (tile.generation >= it->second.tile.generation) it->second.tile = std::move(tile);
@@ -46,12 +48,12 @@ void StoredTileCache::insert(const StoredTileKey& key, StoredTile tile) {
 }
 
 bool StoredTileCache::holds(const StoredTileKey& key) const {
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "stored_tiles");
   return entries_.count(key) != 0;
 }
 
 std::size_t StoredTileCache::size() const {
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "stored_tiles");
   return entries_.size();
 }
 

@@ -12,11 +12,22 @@
 //           getrusage(RUSAGE_THREAD)); a count, so in `desc`, not `dur`. A fresh page costs
 //           ~15 us of CPU on this VM: a cold tile whose buffers come from pages the allocator
 //           gave back (malloc_trim, mmap'd blocks) pays for each again.
-// total − cpu is what the handler waited inside (for a core, or a lock); a client's time minus
-// total is the request's read, its write and the waits around them.
+//   runq    the handler thread's time runnable but waiting for a core (wait_account.hpp)
+//   sleep   the rest of total − cpu: blocked on a lock or I/O
+//   lock    the largest named wait of the sleep (desc: its name), then every named wait as
+//           wait_<name> (TimedLock, SleepSection: the keeper's and the read cache's mutexes, the
+//           store's reads, ...), only those that waited
+//   bg_<activity>  how long that work of the server's own threads ran during the handler
+//           (activity_spans.hpp: ingest, octree, checkpoint, commit, trim, regions, prefetch),
+//           only those that ran
+// total − cpu is what the handler waited inside: runq (a core) + sleep (a lock, I/O); a client's
+// time minus total is the request's read, its write and the waits around them.
 #include <chrono>
 #include <ctime>
 #include <string>
+
+#include "terragrid/activity_spans.hpp"
+#include "terragrid/wait_account.hpp"
 
 namespace terragrid::server {
 
@@ -32,16 +43,17 @@ class TileRequestTiming {
   }
   void endEncode() { encode_ms_ = lap(); }
   // "read;dur=0.812, fill;dur=0.102, encode;dur=1.013, cpu;dur=1.902, total;dur=1.930,
-  // faults;desc=12" (ms, 3 decimals; faults a count), or "kept;dur=…, cpu;…, total;…, faults;…"
-  // for a kept tile.
+  // faults;desc=12, runq;dur=0.020, sleep;dur=0.008, lock;dur=0.006;desc=keeper_cache,
+  // wait_keeper_cache;dur=0.006, bg_ingest;dur=1.930" (ms, 3 decimals; faults a count), or
+  // "kept;dur=…, cpu;…, total;…, faults;…, runq;…" for a kept tile.
   std::string header() const;
 
  private:
   double lap();
-  static double threadCpuMs();
   static long threadFaults();
   std::chrono::steady_clock::time_point start_, last_;
-  double cpu_start_ms_;
+  ThreadClock clock_start_;
+  ActivityTimes activity_start_;
   long faults_start_;
   double kept_ms_ = -1.0, read_ms_ = 0.0, fill_ms_ = 0.0, encode_ms_ = 0.0;
 };

@@ -1,5 +1,7 @@
 #include "terragrid/store/chunk_cell_buffers.hpp"
 
+#include "terragrid/wait_account.hpp"
+
 namespace terragrid::store {
 
 ChunkCellBuffers& ChunkCellBuffers::shared() {
@@ -10,14 +12,14 @@ ChunkCellBuffers& ChunkCellBuffers::shared() {
 void ChunkCellBuffers::give(std::vector<TerrainCell>&& cells) {
   if (cells.capacity() == 0) return;
   std::vector<TerrainCell> mine = std::move(cells);
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "cell_buffers");
   if (kept_.size() < kKept) kept_.push_back(std::move(mine));
 }  // else freed here, after the lock
 
 std::vector<TerrainCell> ChunkCellBuffers::take(std::size_t count) {
   std::vector<TerrainCell> out;
   {
-    std::lock_guard lock(mutex_);
+    TimedLock lock(mutex_, "cell_buffers");
     if (kept_.empty() || kept_.back().capacity() < count) return out;
     out = std::move(kept_.back());
     kept_.pop_back();

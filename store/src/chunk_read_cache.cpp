@@ -1,11 +1,12 @@
 #include "terragrid/store/chunk_read_cache.hpp"
 
 #include "terragrid/store/chunk_cell_buffers.hpp"
+#include "terragrid/wait_account.hpp"
 
 namespace terragrid::store {
 
 std::shared_ptr<const TerrainChunk> ChunkReadCache::find(const ChunkKey& k) {
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "read_cache");
   const auto it = entries_.find(k);
   if (it == entries_.end()) return nullptr;
   order_.splice(order_.begin(), order_, it->second.at);
@@ -13,7 +14,7 @@ std::shared_ptr<const TerrainChunk> ChunkReadCache::find(const ChunkKey& k) {
 }
 
 std::uint64_t ChunkReadCache::generation() const {
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "read_cache");
   return generation_;
 }
 
@@ -26,7 +27,7 @@ void ChunkReadCache::recycle(std::shared_ptr<TerrainChunk>&& chunk) {
 
 void ChunkReadCache::insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation) {
   if (!chunk || capacity_ == 0) return;
-  std::lock_guard lock(mutex_);
+  TimedLock lock(mutex_, "read_cache");
   if (generation != generation_) return;  // a commit came between the read and now
   const ChunkKey k = chunk->key;
   if (const auto it = entries_.find(k); it != entries_.end()) {

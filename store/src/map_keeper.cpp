@@ -1,9 +1,11 @@
 #include "terragrid/store/map_keeper.hpp"
 
 #include "fleet_link.hpp"
+#include "terragrid/activity_spans.hpp"
 #include "terragrid/background_thread.hpp"
 #include "terragrid/octree_file_origin.hpp"
 #include "terragrid/store/writer_fusion.hpp"
+#include "terragrid/wait_account.hpp"
 
 #ifdef __GLIBC__
 #include <malloc.h>
@@ -99,7 +101,7 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
 MapKeeper::~MapKeeper() { stop(); }
 
 std::optional<MapLayout> MapKeeper::currentLayout() const {
-  std::lock_guard lock(layout_mutex_);
+  TimedLock lock(layout_mutex_, "layout");
   return layout_;
 }
 
@@ -308,6 +310,7 @@ void MapKeeper::run() {
     for (const Spot& spot : spots) everyone.push_back(spot.at);
     try {
       if (moving && (at - last_prefetch).norm() >= 0.5 * chunk_m) {
+        const ActivitySpan busy(Activity::kPrefetch);
         prefetch(cache_, "", at, half);
         last_prefetch = at;
       }
@@ -330,6 +333,7 @@ void MapKeeper::run() {
         region_check = (everyone[i] - last_region_check_[i]).norm() >= regionCheckStep();
       if (!everyone.empty() && region_check) {
         std::lock_guard work(work_mutex_);
+        const ActivitySpan busy(Activity::kRegions);
         maintainRegions(everyone, nullptr);
         last_region_check_ = everyone;
       }
@@ -927,6 +931,7 @@ bool MapKeeper::eachDirty(const std::vector<VehicleRows>& caches, const std::vec
 // revisit). Once per checkpoint interval, off the labelling path.
 void MapKeeper::releaseFreedMemory() {
 #ifdef __GLIBC__
+  const ActivitySpan busy(Activity::kTrim);
   malloc_trim(0);
 #endif
 }
@@ -990,6 +995,7 @@ void MapKeeper::putWindow(ChunkCache& cache, const TerrainView& view, const Terr
 
 bool MapKeeper::checkpoint(bool final) {
   std::lock_guard work(work_mutex_);
+  const ActivitySpan busy(Activity::kCheckpoint);
   const auto start = Clock::now();
   const auto view = mapper_.terrain();
   StoreBatch batch;
@@ -1122,6 +1128,7 @@ bool MapKeeper::checkpoint(bool final) {
   std::string error;
   StoreError::Kind kind = StoreError::Kind::kWrite;
   try {
+    const ActivitySpan commit(Activity::kCommit);
     store_.write(batch);
   } catch (const StoreError& e) {
     ok = false;
@@ -1395,9 +1402,9 @@ void MapKeeper::mapChunks(
   std::vector<ChunkKey> committed;
   std::set<ChunkKey> stored;  // of the pending keys, those the store holds a row of
   {
-    std::lock_guard fleet(fleet_mutex_);
+    TimedLock fleet(fleet_mutex_, "keeper_fleet");
     const std::vector<VehicleRows> caches = everyCache();
-    std::lock_guard lock(cache_.mutex());
+    TimedLock lock(cache_.mutex(), "keeper_cache");
     eachDirty(caches, keys, [&](const VehicleRows& v, const ChunkKey& k, const CachedChunk& c) {
       pending[k].push_back({v.vehicle, c});
       return true;
@@ -1442,7 +1449,10 @@ void MapKeeper::mapChunks(
   for (auto& [k, mine] : pending) {
     std::vector<WriterChunk> rows;
     try {
-      if (stored.count(k)) rows = store_.chunkRows(k);
+      if (stored.count(k)) {
+        SleepSection io("store_read");
+        rows = store_.chunkRows(k);
+      }
     } catch (const StoreError&) {
       // The store unreachable: the rows in memory alone (other vehicles' rows unknown until it
       // is back), so a place the window left during an outage is still answered.
@@ -1486,7 +1496,11 @@ void MapKeeper::mapChunks(
 std::shared_ptr<const TerrainChunk> MapKeeper::storedChunk(const ChunkKey& k) {
   if (auto held = read_cache_.find(k)) return held;
   const std::uint64_t generation = read_cache_.generation();
-  auto stored = store_.chunk(k);
+  std::optional<TerrainChunk> stored;
+  {
+    SleepSection io("store_read");
+    stored = store_.chunk(k);
+  }
   if (!stored) return nullptr;
   auto chunk = std::make_shared<TerrainChunk>(std::move(*stored));
   read_cache_.insert(chunk, generation);
@@ -1516,7 +1530,12 @@ void MapKeeper::storedChunks(std::vector<ChunkKey>& keys,
   // One query for the box when most of it is wanted (one statement, one pass over the index),
   // else one per chunk.
   if (static_cast<double>(missing.size()) * 2.0 >= box) {
-    for (TerrainChunk& c : store_.chunks(lo, hi)) {
+    std::vector<TerrainChunk> read;
+    {
+      SleepSection io("store_read");
+      read = store_.chunks(lo, hi);
+    }
+    for (TerrainChunk& c : read) {
       if (!std::binary_search(missing.begin(), missing.end(), c.key)) continue;
       auto chunk = std::make_shared<TerrainChunk>(std::move(c));
       use(*chunk);
@@ -1524,7 +1543,10 @@ void MapKeeper::storedChunks(std::vector<ChunkKey>& keys,
     }
   } else {
     for (const ChunkKey& k : missing)
-      if (auto c = store_.chunk(k)) {
+      if (auto c = [&] {
+            SleepSection io("store_read");
+            return store_.chunk(k);
+          }()) {
         auto chunk = std::make_shared<TerrainChunk>(std::move(*c));
         use(*chunk);
         read_cache_.insert(std::move(chunk), generation);
@@ -1684,9 +1706,9 @@ MapKeeper::SampledFootprint MapKeeper::footprint(const TerrainView& live, const 
 }
 
 bool MapKeeper::anyPending(const std::vector<ChunkKey>& keys) {
-  std::lock_guard fleet(fleet_mutex_);
+  TimedLock fleet(fleet_mutex_, "keeper_fleet");
   const std::vector<VehicleRows> caches = everyCache();
-  std::lock_guard lock(cache_.mutex());
+  TimedLock lock(cache_.mutex(), "keeper_cache");
   return !eachDirty(caches, keys, [](const VehicleRows&, const ChunkKey&, const CachedChunk&) {
     return false;  // one is enough
   });

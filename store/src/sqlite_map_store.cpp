@@ -1,6 +1,7 @@
 #include "terragrid/store/sqlite_map_store.hpp"
 
 #include "terragrid/store/writer_fusion.hpp"
+#include "terragrid/wait_account.hpp"
 
 #include <fcntl.h>
 #include <sqlite3.h>
@@ -156,7 +157,7 @@ class StatementUse {
 struct SqliteMapStore::Lease {
   explicit Lease(SqliteMapStore& store) : store_(store) {
     {
-      std::lock_guard lock(store.pool_mutex_);
+      TimedLock lock(store.pool_mutex_, "store_pool");
       if (!store.idle_readers_.empty()) {
         c_ = std::move(store.idle_readers_.back());
         store.idle_readers_.pop_back();
@@ -168,7 +169,7 @@ struct SqliteMapStore::Lease {
     store.prepare(*c_);
   }
   ~Lease() {
-    std::lock_guard lock(store_.pool_mutex_);
+    TimedLock lock(store_.pool_mutex_, "store_pool");
     if (store_.idle_readers_.size() < kIdleReaders) store_.idle_readers_.push_back(std::move(c_));
   }
   Connection& operator*() { return *c_; }

@@ -332,6 +332,10 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
   EXPECT_GT(stage("cpu"), 0.0) << timing;
   EXPECT_GE(stage("total"), stage("read") + stage("encode")) << timing;
   EXPECT_NE(timing.find("faults;desc="), std::string::npos) << timing;  // a count of page faults
+  // The handler's wait split into a core (runq) and the rest (sleep: a lock, I/O).
+  EXPECT_GE(stage("runq"), 0.0) << timing;
+  EXPECT_GE(stage("sleep"), 0.0) << timing;
+  EXPECT_LE(stage("cpu") + stage("runq"), stage("total") + 0.01) << timing;
   const cv::Mat kept_again = fetchAt(0);
   EXPECT_GE(stage("kept"), 0.0) << timing;
   EXPECT_LT(stage("read"), 0.0) << timing;

@@ -17,6 +17,8 @@
 #include <mutex>
 #include <vector>
 
+#include "terragrid/wait_account.hpp"
+
 namespace terragrid {
 
 template <class T>
@@ -29,7 +31,7 @@ class ScratchPool {
   std::shared_ptr<T> take() const {
     std::unique_ptr<T> object;
     {
-      std::lock_guard lock(state_->mutex);
+      TimedLock lock(state_->mutex, "scratch");
       if (!state_->idle.empty()) {
         object = std::move(state_->idle.back());
         state_->idle.pop_back();
@@ -40,7 +42,7 @@ class ScratchPool {
     return std::shared_ptr<T>(object.release(), [home](T* p) {
       std::unique_ptr<T> back(p);
       if (const auto state = home.lock()) {
-        std::lock_guard lock(state->mutex);
+        TimedLock lock(state->mutex, "scratch");
         if (state->idle.size() < state->keep) state->idle.push_back(std::move(back));
       }
     });

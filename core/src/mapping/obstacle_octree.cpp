@@ -21,6 +21,7 @@
 #endif
 
 #include "ot_leaf_reader.hpp"
+#include "terragrid/activity_spans.hpp"
 #include "terragrid/background_thread.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/octree_binary.hpp"
@@ -835,6 +836,7 @@ struct ObstacleOctree::Impl {
         scans = queue.size() < slots ? takeFront() : takeAll();
         gen = generation;
       }
+      const ActivitySpan busy(Activity::kOctree);
       update(scans, gen);
     }
   }

@@ -2,6 +2,8 @@
 
 #include <chrono>
 
+#include "terragrid/wait_account.hpp"
+
 namespace terragrid {
 namespace {
 
@@ -120,7 +122,7 @@ void TerrainMapper::reset(bool forget_lattice) {
 }
 
 std::shared_ptr<const TerrainView> TerrainMapper::terrain() const {
-  std::lock_guard lock(readers_mutex_);
+  TimedLock lock(readers_mutex_, "live_view");
   return terrain_;
 }
 

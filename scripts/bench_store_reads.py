@@ -169,7 +169,7 @@ def thread_cpu(pid):
 BACKGROUND = ("ingest", "octree", "checkpoint", "commit", "trim", "regions", "prefetch")
 
 
-def stage_lines(asks, label):
+def stage_lines(asks, label, detail=True):
     # asks: [(client ms, {stage: ms})]; the median of each stage, over all and over the slowest 5 %;
     # where the handler's wait went (runq: a core, sleep: a lock or I/O, lock: the largest named
     # wait) and which of the server's own threads' work ran during the asks (bg_*).
@@ -206,7 +206,7 @@ def stage_lines(asks, label):
     if any("runq" in t for _, t in timed):
         lines.append("    %s, the server's own work beside them (share of asks, mean overlap): all: %s; "
                      "slowest 5 %%: %s" % (label, beside(timed), beside(slow)))
-        for ms, t in slow:
+        for ms, t in (slow if detail else []):
             bg = " ".join("%s %.1f" % (b, t["bg_" + b]) for b in BACKGROUND if t.get("bg_" + b, 0.0) > 0)
             lines.append("      slow ask %.2f ms: handler %.2f = cpu %.2f + runq %.2f + sleep %.2f "
                          "(largest %s %.2f), faults %.0f; beside: %s" % (
@@ -387,7 +387,7 @@ def main():
         span = 256 * res
         kinds = ("tile", "tile again", "height") if a.repeats > 1 else ("tile", "height")
         lat = {(s.name, k): [] for s in servers for k in kinds + ("tile cold",)}
-        timed = {(s.name, k): [] for s in servers for k in ("tile cold", "tile")}
+        timed = {(s.name, k): [] for s in servers for k in ("tile cold", "tile", "height")}
         lo, hi = X0 + a.behind * 1000.0 + 700.0, X0 + a.km * 1000.0 - 10.0
         stream = []  # the places every server asks, in this order: (x, y, tile)
         asked = {s.name: set() for s in servers}  # tiles each server was asked for
@@ -432,8 +432,11 @@ def main():
         def ask_height(s, k):
             x, y, _ = stream[k]
             t0 = time.perf_counter()
-            code, body = s.get("/api/v1/terrain/height?x=%.3f&y=%.3f" % (x, y))
-            lat[(s.name, "height")].append(1000 * (time.perf_counter() - t0))
+            timing = {}
+            code, body = s.get("/api/v1/terrain/height?x=%.3f&y=%.3f" % (x, y), timing)
+            ms = 1000 * (time.perf_counter() - t0)
+            lat[(s.name, "height")].append(ms)
+            timed[(s.name, "height")].append((ms, timing))
             store_answers[1] += 1
             answer = json.loads(body) if code == 200 else None
             if answer is not None:
@@ -554,7 +557,9 @@ def main():
                     lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
             for line in stage_lines(timed[(s.name, "tile cold")], "cold tiles' Server-Timing"):
                 print(line)
-            for line in stage_lines(timed[(s.name, "tile")], "all asks' Server-Timing"):
+            for line in stage_lines(timed[(s.name, "tile")], "all asks' Server-Timing", False):
+                print(line)
+            for line in stage_lines(timed[(s.name, "height")], "far heights' Server-Timing"):
                 print(line)
             n = max(1, ingested[s.name])
             print("    CPU per scan ingested (ms, by thread): " + ", ".join(

@@ -701,6 +701,7 @@ json navigationAt(Context& ctx, double x, double y, double min_confidence) {
 }
 
 void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res) {
+  TileRequestTiming timing;  // cpu, total, runq, sleep and the named waits (docs/api.md)
   const Query q(req);
   const auto x = q.number("x"), y = q.number("y");
   if (!x || !y) throw HttpError(400, "bad_query", "x and y (map metres) are required");
@@ -731,6 +732,7 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
                    {"scans", view->grid.scan_count}};
     answer.update(navigationAt(ctx, *x, *y, options.min_confidence));
     sendJson(res, answer);
+    res.set_header("Server-Timing", timing.header());
     return;
   }
   json answer = {{"x", *x},
@@ -743,6 +745,7 @@ void getHeight(Context& ctx, const httplib::Request& req, httplib::Response& res
                  {"scans", view->grid.scan_count}};
   answer.update(navigationAt(ctx, *x, *y, options.min_confidence));
   sendJson(res, answer);
+  res.set_header("Server-Timing", timing.header());
 }
 
 // GET /terrain/dem.tif: the query checked and the GeoTIFF made in dem_export.cpp.

@@ -41,7 +41,10 @@ std::string TileRequestTiming::header() const {
   const long faults = threadFaults() - faults_start_;
   char buf[256];
   std::string out;
-  if (kept_ms_ >= 0.0) {
+  if (!staged_) {
+    std::snprintf(buf, sizeof(buf), "cpu;dur=%.3f, total;dur=%.3f, faults;desc=%ld", cpu, total,
+                  faults);
+  } else if (kept_ms_ >= 0.0) {
     std::snprintf(buf, sizeof(buf), "kept;dur=%.3f, cpu;dur=%.3f, total;dur=%.3f, faults;desc=%ld",
                   kept_ms_, cpu, total, faults);
   } else {
@@ -54,12 +57,13 @@ std::string TileRequestTiming::header() const {
   std::snprintf(buf, sizeof(buf), ", runq;dur=%.3f, sleep;dur=%.3f", runq, sleep);
   out += buf;
   const WaitAccount::Entry largest = WaitAccount::largest();
-  if (largest.name) {
+  if (largest.name && largest.ms >= 0.0005) {
     std::snprintf(buf, sizeof(buf), ", lock;dur=%.3f;desc=%s", largest.ms, largest.name);
     out += buf;
   }
   const WaitAccount::Entry* waits = WaitAccount::entries();
   for (int i = 0; i < WaitAccount::kNames && waits[i].name; ++i) {
+    if (!(waits[i].ms >= 0.0005)) continue;  // shows as 0.000
     std::snprintf(buf, sizeof(buf), ", wait_%s;dur=%.3f", waits[i].name, waits[i].ms);
     out += buf;
   }

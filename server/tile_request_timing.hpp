@@ -35,8 +35,12 @@ class TileRequestTiming {
  public:
   TileRequestTiming();
   // Ends the current stage (kept, view or encode) now.
-  void endKept() { kept_ms_ = lap(); }
+  void endKept() {
+    kept_ms_ = lap();
+    staged_ = true;
+  }
   void endView(double read_ms) {
+    staged_ = true;
     const double view = lap();
     read_ms_ = read_ms < view ? read_ms : view;
     fill_ms_ = view - read_ms_;
@@ -45,7 +49,8 @@ class TileRequestTiming {
   // "read;dur=0.812, fill;dur=0.102, encode;dur=1.013, cpu;dur=1.902, total;dur=1.930,
   // faults;desc=12, runq;dur=0.020, sleep;dur=0.008, lock;dur=0.006;desc=keeper_cache,
   // wait_keeper_cache;dur=0.006, bg_ingest;dur=1.930" (ms, 3 decimals; faults a count), or
-  // "kept;dur=…, cpu;…, total;…, faults;…, runq;…" for a kept tile.
+  // "kept;dur=…, cpu;…, total;…, faults;…, runq;…" for a kept tile, and without the stages
+  // "cpu;…, total;…, faults;…, runq;…" (a far /terrain/height).
   std::string header() const;
 
  private:
@@ -56,6 +61,7 @@ class TileRequestTiming {
   ActivityTimes activity_start_;
   long faults_start_;
   double kept_ms_ = -1.0, read_ms_ = 0.0, fill_ms_ = 0.0, encode_ms_ = 0.0;
+  bool staged_ = false;
 };
 
 }  // namespace terragrid::server

@@ -1613,9 +1613,9 @@ TerrainRaster MapKeeper::raster(double min_x, double min_y, double max_x, double
   // that exist.
   std::vector<ChunkKey> wanted;
   {
-    std::lock_guard fleet(fleet_mutex_);
+    TimedLock fleet(fleet_mutex_, "keeper_fleet");
     const std::vector<VehicleRows> caches = everyCache();
-    std::lock_guard lock(cache_.mutex());
+    TimedLock lock(cache_.mutex(), "keeper_cache");
     std::size_t held = cache_.storedKeys().size();
     for (const VehicleRows& v : caches) held += v.cache->chunks().size();
     const double box_chunks =
@@ -1863,7 +1863,7 @@ std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const E
   const double s = options_.region_size_m;
   // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
   // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
-  std::lock_guard regions(regions_mutex_);
+  TimedLock regions(regions_mutex_, "keeper_regions");
   auto inBox = [&](const RegionKey& k) {
     const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
     return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
@@ -1873,8 +1873,10 @@ std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const E
   for (const RegionKey& k : stored_regions_)
     if (inBox(k) && !taken_regions_.count(k) && !loaded_regions_.count(k)) keys.push_back(k);
   std::vector<ObstacleRegion> stored;
-  for (const RegionKey& k : keys)
+  for (const RegionKey& k : keys) {
+    SleepSection io("store_read");
     if (auto r = store_.region(k)) stored.push_back(std::move(*r));
+  }
   for (const auto& [k, r] : taken_regions_)
     if (inBox(k)) stored.push_back(r);
   std::vector<ObstacleOctree::StoredRegion> refs;

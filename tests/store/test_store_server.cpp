@@ -295,6 +295,16 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
     EXPECT_EQ(h["height"], p.live["height"]) << p.x << "," << p.y;
     EXPECT_EQ(h["confidence"], p.live["confidence"]) << p.x << "," << p.y;
   }
+  {  // A far height's Server-Timing: the handler's CPU, wall and wait split, no tile stages.
+    const Point& p = points.front();
+    auto r = again.http().Get(
+        ("/api/v1/terrain/height?x=" + std::to_string(p.x) + "&y=" + std::to_string(p.y)).c_str());
+    ASSERT_TRUE(r && r->status == 200);
+    const std::string t = r->get_header_value("Server-Timing");
+    for (const char* field : {"cpu;dur=", "total;dur=", "faults;desc=", "runq;dur=", "sleep;dur="})
+      EXPECT_NE(t.find(field), std::string::npos) << field << " in " << t;
+    EXPECT_EQ(t.rfind("cpu;dur=", 0), 0u) << t;  // not "read;…, fill;…, encode;…" first
+  }
   // The tile from the SQLite file, then again (the second answer is the kept one: the store
   // alone answers it, nothing was written in between): both what the live grid held.
   // A kept far tile (the store alone answers it) holds only until the store changes there: the

@@ -66,6 +66,24 @@ class TimedLock {
   Mutex& m_;
 };
 
+// The same for a reader's shared hold of a shared mutex (a writer's exclusive hold keeps it out).
+template <class SharedMutex>
+class TimedSharedLock {
+ public:
+  TimedSharedLock(SharedMutex& m, const char* name) : m_(m) {
+    if (m_.try_lock_shared()) return;
+    const ThreadClock start = ThreadClock::now();
+    m_.lock_shared();
+    WaitAccount::add(name, ThreadClock::now().sleepMsSince(start));
+  }
+  ~TimedSharedLock() { m_.unlock_shared(); }
+  TimedSharedLock(const TimedSharedLock&) = delete;
+  TimedSharedLock& operator=(const TimedSharedLock&) = delete;
+
+ private:
+  SharedMutex& m_;
+};
+
 // The calling thread's sleep over this object's life, to its account under `name`.
 class SleepSection {
  public:

@@ -26,6 +26,7 @@
 #include "terragrid/label.hpp"
 #include "terragrid/octree_binary.hpp"
 #include "terragrid/octree_file_origin.hpp"
+#include "terragrid/wait_account.hpp"
 
 namespace terragrid {
 namespace {
@@ -1826,7 +1827,7 @@ std::uint64_t ObstacleOctree::regionStamp(std::int64_t rx, std::int64_t ry) cons
 std::vector<std::pair<std::int64_t, std::int64_t>> ObstacleOctree::liveRegions(
     double size_m) const {
   std::vector<std::pair<std::int64_t, std::int64_t>> out;
-  std::shared_lock lock(impl_->tree_mutex);
+  TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
   const long ax = impl_->anchor_vx.load(), ay = impl_->anchor_vy.load();
   const RegionKeys k0 = regionKeys(0, 0, size_m, config_.resolution_m, 0, 0);
   const MapTree& tree = impl_->tree;
@@ -2063,7 +2064,7 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   configureTree(out, config_);
   const long sx = static_cast<long>(shift_rx) * side, sy = static_cast<long>(shift_ry) * side;
   {
-    std::shared_lock lock(impl_->tree_mutex);
+    TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
     // Live keys are relative to the anchor: key + anchor − file shift is the file's key.
     const Eigen::Vector3d offset = impl_->anchorOffset();
     copyBox(impl_->tree, out, impl_->anchor_vx.load() - sx, impl_->anchor_vy.load() - sy,

@@ -148,6 +148,9 @@ int main(int argc, char** argv) {
   // here) to touch fresh memory. Keep freed blocks up to 32 MB in the heap for reuse instead.
   mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
   mallopt(M_TRIM_THRESHOLD, 256 * 1024 * 1024);
+  // With an arena per allocating thread each keeps such blocks of its own (server.malloc_arenas:
+  // fewer arenas hold less, and the threads then wait for each other's allocations).
+  if (config.server.malloc_arenas > 0) mallopt(M_ARENA_MAX, config.server.malloc_arenas);
 
   // A file-size limit (ulimit -f) must fail a store write, not kill the process.
   std::signal(SIGXFSZ, SIG_IGN);

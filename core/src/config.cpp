@@ -106,6 +106,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"server.data_dir", &c.server.data_dir, 0, 0, {}},
       {"server.web_dir", &c.server.web_dir, 0, 0, {}},
       {"server.log_level", &c.server.log_level, 0, 0, {"error", "warn", "info", "debug"}},
+      {"server.malloc_arenas", &c.server.malloc_arenas, 0, 64, {}},
       {"pose.max_translation_m", &c.pose.max_translation_m, 1.0, 1e9, {}},
       {"pose.max_age_s", &c.pose.max_age_s, 0.0, 1e9, {}},
       {"pose.frame", &c.pose.frame, 0, 0, {"sensor", "base"}},

@@ -765,6 +765,16 @@ TEST(StoreServer, StatusShowsWhatTheProcessHoldsInMemory) {
                            "terragrid_heap_arenas ", "terragrid_sqlite_memory_bytes "})
     EXPECT_NE(metrics.find(std::string("\n") + name), std::string::npos) << name;
   EXPECT_EQ(s.process().stop(), 0);
+  // server.malloc_arenas 1: every thread (ingest, octree worker, keeper, connections) in one.
+  TempDir dir1;
+  auto args1 = storeArgs(dir1.path(), 3600.0);
+  args1.insert(args1.end(), {"--set", "server.malloc_arenas=1"});
+  StoreServer s1(args1);
+  ASSERT_TRUE(s1.ready());
+  for (int i = 0; i < 5; ++i) ASSERT_FALSE(s1.drive(scene, 2.f * i, 0.f).empty());
+  s1.waitOctree();
+  EXPECT_EQ(s1.status()["memory"]["arenas"].size(), 1u);
+  EXPECT_EQ(s1.process().stop(), 0);
 }
 
 // The nice value of each named thread of a process, and of its main thread ("" key), from

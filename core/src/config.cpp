@@ -74,6 +74,7 @@ std::vector<Param> paramsOf(Config& c) {
       {"segmentation.terrain_gap_rise_m", &s.terrain_gap_rise_m, 0.0, 5.0, {}},
       {"segmentation.terrain_gap_length_m", &s.terrain_gap_length_m, 0.0, 120.0, {}},
       {"segmentation.terrain_far_level_step_m", &s.terrain_far_level_step_m, 0.0, 5.0, {}},
+      {"segmentation.terrain_seen_low_margin_m", &s.terrain_seen_low_margin_m, 0.0, 5.0, {}},
       {"octree.enabled", &c.octree.enabled, 0, 0, {}},
       {"octree.resolution_m", &c.octree.resolution_m, 0.01, 10.0, {}},
       {"octree.prob_hit", &c.octree.prob_hit, 0.5, 1.0, {}},

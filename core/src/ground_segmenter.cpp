@@ -16,6 +16,7 @@
 #include "point_classification.hpp"
 #include "point_group_spans.hpp"
 #include "point_indexing.hpp"
+#include "seen_low_bound.hpp"
 #include "spiral_interpolation.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/sensor_mount.hpp"
@@ -214,6 +215,14 @@ GroundSegmenter::GroundSegmenter(const Config& config)
     // row is then 182 cells, not 48 (its samples on two threads 1.9x one thread's, now 1.3x), and
     // its row sweeps' transposed blocks (58 KB a task) are 2 sets, not 8 (state -0.35 MB).
     terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->pool.size());
+  // 5 m: never (no state, no pass).
+  if (terrain_ && config.segmentation.terrain_seen_low_margin_m < 5.0) {
+    const double rise = std::tan(config.segmentation.terrain_max_slope_deg * M_PI / 180.0) *
+                        static_cast<float>(config.grid.resolution_m);
+    seen_low_ = std::make_unique<SeenLowBound>(
+        n, static_cast<float>(rise),
+        static_cast<float>(config.segmentation.terrain_seen_low_margin_m));
+  }
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
   // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for
@@ -303,6 +312,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   for (const auto& part : m.obstacle_cells) total += bytes(part);
   total += m.frontier.memoryBytes();
   if (terrain_) total += terrain_->memoryBytes();
+  if (seen_low_) total += seen_low_->memoryBytes();
   return total;
 }
 
@@ -355,6 +365,12 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
     detectGroundPatches(true);
   } else {
     interpolateSpiral();
+  }
+  if (seen_low_) {
+    // After the spiral (measured: before it, in the patch step, offroad/OS-128 recall 0.9706 ->
+    // 0.9700 for less: the spiral then carries the lowered heights to the cells around).
+    seen_low_->apply(m.patch_low.data(), grid_.layer(height_layer_), grid_.rowOffsets(),
+                     grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
   }
   timing_.interpolate_ms = msSince(t);
 
@@ -413,6 +429,7 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
     // The lattice's cell (0, 0) is the window's corner cell at its first placement.
     lattice_ = fixed_lattice_.value_or(
         TerrainLattice{at - Eigen::Vector2d::Constant(0.5 * grid_.length()), grid_.resolution()});
+    if (seen_low_) seen_low_->reset(static_cast<float>(base_pose_.translation().z()));
     if (terrain_) {
       terrain_->seedGrid(grid_, height_layer_, confidence_layer_, base_pose_);
     } else {
@@ -447,6 +464,7 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
     height[o] = static_cast<float>(-in_base.z());
     confidence[o] = 0.f;
     observed[o] = 0.f;
+    if (seen_low_) seen_low_->forget(o);
   };
   if (!link_) {
     grid_.moveTo(p.x(), p.y(), enter);

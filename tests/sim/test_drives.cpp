@@ -215,3 +215,17 @@ TEST(SimDrive, AFarPatchAboveTheConeEarnsNoConfidence) {
   EXPECT_LT(ours.within.off_share, off.within.off_share - 0.001);
   EXPECT_GE(ours.counts.f1(), off.counts.f1() - 0.0005);
 }
+
+// A far cell's height stands at most at the lowest point any scan saw in it or in its 5 × 5
+// block, rising at the slope limit (SeenLowBound): the earlier scans' points below a far bush
+// top that one HDL-32E line grazes bound it. Fewer confident cells within 40 m are more than
+// 0.3 m off than with the rule off (5 m), the labels as good.
+TEST(SimDrive, AFarHeightStaysBelowThePointsSeenOnIt) {
+  const DriveResult ours = drive("offroad", "hdl32e", 20, "terragrid");
+  const DriveResult off =
+      drive("offroad", "hdl32e", 20, "terragrid", {"segmentation.terrain_seen_low_margin_m=5"});
+  std::printf("[ measured ] > 0.3 m off within 40 m: %.4f with the rule, %.4f without\n",
+              ours.within.off_share, off.within.off_share);
+  EXPECT_LT(ours.within.off_share, off.within.off_share - 0.002);
+  EXPECT_GE(ours.counts.f1(), off.counts.f1() - 0.0005);
+}

@@ -88,7 +88,11 @@ struct SegmentationConfig {
   // A flat 5 × 5 patch (beyond patch_size_change_distance) whose ground level stands more than
   // this above the cone moves its centre's height but earns no confidence: the block's cells do
   // not lie on the lowest reachable ground (a far bush top or crown in it). 5: never.
-  double terrain_far_level_step_m = 0.15;
+  double terrain_far_level_step_m = 0.1;
+  // A far cell's height (beyond patch_size_change_distance) stands at most this much above the
+  // lowest point any scan has seen in it, or in its 5 × 5 block rising at the slope limit per
+  // cell (m): ground cannot lie above a point seen on it (SeenLowBound). 5: never.
+  double terrain_seen_low_margin_m = 0.0;
 };
 
 struct OctreeConfig {

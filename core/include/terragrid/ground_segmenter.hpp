@@ -21,6 +21,7 @@
 namespace terragrid {
 
 class TerrainPatchFit;
+class SeenLowBound;
 struct SpiralGrid;
 
 // Wall time of the stages of the last scan, milliseconds.
@@ -128,6 +129,7 @@ class GroundSegmenter {
   int observed_layer_ = -1;
   std::unique_ptr<Impl> impl_;
   std::unique_ptr<TerrainPatchFit> terrain_;  // segmentation.mode "terragrid"; null: reference
+  std::unique_ptr<SeenLowBound> seen_low_;    // terragrid: far heights below the points seen
   std::vector<Eigen::Vector3f> map_points_;
   Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
   Pose base_pose_ = Pose::Identity();

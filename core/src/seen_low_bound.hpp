@@ -1,0 +1,66 @@
+#pragma once
+// SeenLowBound (segmentation.mode = "terragrid"): ground cannot stand above a point that was seen
+// on it. Per cell the lowest low point any scan put in it since the cell entered the grid (the
+// patch planes' low point: the cell's minimum, raised to its plane's noise band); after the
+// spiral, a far cell's height (beyond patch_size_change_distance, the 5 × 5 patches) is lowered
+// to the lowest of these bounds in its 5 × 5 block, rising at the slope limit per cell of
+// Chebyshev distance, plus segmentation.terrain_seen_low_margin_m.
+//
+// Why more than one scan: a far flat 5 × 5 patch whose whole block lies on a bush top one
+// HDL-32E line grazes (1-3 points at 27-40 m) looks like ground in that scan; the scans before
+// it, from further away, put points lower in the same cells or beside them (the bush's front
+// face, the ground before it) that one scan's block does not hold. Only the height moves; the
+// confidence stays (lowering far confidence relabels by the neighbours: session 7).
+//
+// State: one int16 per cell (cm above the height of the grid's first placement, rounded up, so a
+// decoded bound is never below the point; a point more than 327 m above it is not kept, one more
+// than 327 m below is kept at −327.68 m: both only loosen the bound). A cell that enters the grid
+// (also one a store brings back) starts with nothing seen. The pass reads this scan's low points
+// and writes heights of cells in its own row only: the same floats for every thread count.
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <vector>
+
+namespace terragrid {
+
+class SeenLowBound {
+ public:
+  // `cells`: the grid side N; `rise`: the slope limit's rise per cell (m); `margin` (m).
+  SeenLowBound(int cells, float rise, float margin);
+
+  // A new grid placement at the vehicle base height `z_ref`: nothing seen anywhere.
+  void reset(float z_ref);
+  // The cell at storage offset `offset` entered the grid: nothing seen there.
+  void forget(std::size_t offset) { seen_[offset] = kNone; }
+
+  // After the spiral: adds this scan's low points (`low`, logical row-major, float max where a
+  // cell has none) and lowers the height (storage layout: row_offset[r] + col_index[c]) of every
+  // cell in rows and columns [2, N − 3] outside the 3 × 3 disc (per row: columns [disc_lo[r],
+  // disc_hi[r]) are inside it) to the bound.
+  void apply(const float* low, float* height, const int* row_offset, const int* col_index,
+             const int* disc_lo, const int* disc_hi);
+
+  std::size_t memoryBytes() const;
+
+ private:
+  static constexpr std::int16_t kNone = std::numeric_limits<std::int16_t>::max();
+  static constexpr float kFloatMax = std::numeric_limits<float>::max();
+  static constexpr int kRing = 5;  // rows r − 2 … r + 2
+
+  // Adds row q's low points (`low`: the row's, logical) and puts its bounds in logical columns
+  // into ring slot q % 5: own, min over 3 and over 5 columns.
+  void decodeRow(int q, const float* low, const int* row_offset, const int* col_index);
+  float* own(int q) { return rows_.data() + static_cast<std::size_t>(q % kRing) * 3 * n_; }
+  float* min3(int q) { return own(q) + n_; }
+  float* min5(int q) { return own(q) + 2 * n_; }
+
+  int n_;
+  float rise_;
+  float margin_;
+  float z_ref_ = 0.f;
+  std::vector<std::int16_t> seen_;  // per cell (storage layout): the lowest low point seen, cm
+  std::vector<float> rows_;         // kRing rows × (own, min3, min5) × N, logical columns
+};
+
+}  // namespace terragrid

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <type_traits>
 
 namespace terragrid {
 
@@ -17,12 +18,11 @@ template <class V>
   std::memcpy(&v, p, sizeof v);
   return v;
 }
-// A cell's wall flag as 0 or 1 on every lane: from a transposed block of floats (the row sweep)
-// or from the bytes of the flags in memory (the column sweeps).
+// A cell's wall flag as 0 or 1 on every lane: from the row sweep's transposed block (bit 16 of
+// the 32-bit integer it holds per cell, beside the shadow's codes, see loadShadow) or from the
+// bytes of the flags in memory (the column sweeps).
 template <class V>
-[[gnu::always_inline]] inline V loadWall(const float* p) {
-  return load<V>(p);
-}
+[[gnu::always_inline]] inline V loadWall(const float* p);
 template <class V>
 [[gnu::always_inline]] inline V loadWall(const std::uint8_t* p) {
   if constexpr (sizeof(V) == sizeof(float)) {
@@ -56,6 +56,56 @@ template <class V>
 [[gnu::always_inline]] inline void store(float* p, const V& v) {
   std::memcpy(p, &v, sizeof v);
 }
+
+// A cell's shadow (ConeSweepInput::shadow) as one 32-bit integer per lane, ray code << 8 | far
+// ground code: from the row sweep's transposed block (its low 16 bits; bit 16 the wall flag: the
+// integers' bits in the block's floats, moved, never computed with as floats, so the row sweep's
+// scratch holds no block more than without shadows) or from the two bytes per cell in memory
+// (the column sweeps).
+using LaneInts = std::int32_t __attribute__((vector_size(4 * kConeLaneRows)));
+template <class V>
+using IntsOf = std::conditional_t<sizeof(V) == sizeof(float), std::int32_t, LaneInts>;
+template <class V>
+[[gnu::always_inline]] inline IntsOf<V> blockBits(const float* p) {
+  IntsOf<V> x;
+  std::memcpy(&x, p, sizeof x);
+  return x;
+}
+template <class V>
+[[gnu::always_inline]] inline IntsOf<V> loadShadow(const float* p) {
+  return blockBits<V>(p) & 0xffff;
+}
+template <class V>
+[[gnu::always_inline]] inline IntsOf<V> loadShadow(const std::uint16_t* p) {
+  if constexpr (sizeof(V) == sizeof(float)) {
+    return *p;
+  } else {
+    // The eight 16-bit codes spread to the low half of each 32-bit lane by a shuffle with zeros
+    // (as loadWall's bytes).
+    using Bytes = std::uint8_t __attribute__((vector_size(16)));
+    using LaneBytes = std::uint8_t __attribute__((vector_size(4 * kConeLaneRows)));
+    Bytes b;
+    std::memcpy(&b, p, sizeof b);
+    const LaneBytes spread =
+        __builtin_shufflevector(b, Bytes{}, 0, 1, 16, 16, 2, 3, 16, 16, 4, 5, 16, 16, 6, 7, 16, 16,
+                                8, 9, 16, 16, 10, 11, 16, 16, 12, 13, 16, 16, 14, 15, 16, 16);
+    LaneInts ints;
+    std::memcpy(&ints, &spread, sizeof ints);
+    return ints;
+  }
+}
+template <class V>
+[[gnu::always_inline]] inline V toFloats(const IntsOf<V>& x) {
+  if constexpr (sizeof(V) == sizeof(float)) {
+    return static_cast<float>(x);
+  } else {
+    return __builtin_convertvector(x, V);
+  }
+}
+template <class V>
+[[gnu::always_inline]] inline V loadWall(const float* p) {
+  return toFloats<V>(blockBits<V>(p) >> 16);
+}
 template <class V>
 [[gnu::always_inline]] inline V splat(float x) {
   if constexpr (sizeof(V) == sizeof(float)) {
@@ -81,19 +131,25 @@ template <class V>
 // were loaded again for every cell (a store through a float pointer may alias the input's floats).
 template <class V>
 struct SweepConstants {
-  V max, inf, zero, one, minus_one, rise, accept, gap_rise, gap_cells, trend_noise, half;
+  V max, inf, zero, one, minus_one, minus_one_half, minus_two, rise, accept, gap_rise, gap_cells,
+      trend_noise, half, shadow_base, shadow_step, shadow_over;
   [[gnu::always_inline]] explicit SweepConstants(const ConeSweepInput& in)
       : max(splat<V>(kMax)),
         inf(splat<V>(__builtin_inff())),
         zero(splat<V>(0.f)),
         one(splat<V>(1.f)),
         minus_one(splat<V>(-1.f)),
+        minus_one_half(splat<V>(-1.5f)),
+        minus_two(splat<V>(-2.f)),
         rise(splat<V>(in.rise)),
         accept(splat<V>(in.accept)),
         gap_rise(splat<V>(in.gap_rise)),
         gap_cells(splat<V>(in.gap_cells)),
         trend_noise(splat<V>(in.trend_noise)),
-        half(splat<V>(0.5f)) {}
+        half(splat<V>(0.5f)),
+        shadow_base(splat<V>(in.shadow_base)),
+        shadow_step(splat<V>(in.shadow_step)),
+        shadow_over(splat<V>(in.shadow_over)) {}
 };
 
 // A cell's reach r, trend t (rise per cell of the ground last seen before the gap) and gap k
@@ -131,32 +187,49 @@ template <class V>
 // over its wall, and the long-gap rule lifted the reach onto the top; a slope's long gaps start
 // on compact cells, and a bush's or a crown's cells are two layers. Measured: platform F1
 // +0.0021..+0.0063, offroad recall -0.0004 / -0.0012 on OS-128 / OS1-64; the test on the variance
-// alone, without the two-layer exception, took offroad OS-128 recall to 0.9696.) Every lane does
-// the scalar rule's float operations in the same order.
+// alone, without the two-layer exception, took offroad OS-128 recall to 0.9696.)
+// An unseen cell in a shadow `s` (its codes, ConeSweepInput::shadow) whose ray stands more than
+// shadow_over above the neighbour's anchor and whose far ground is at most gap_rise above it
+// marks the gap: trend t becomes −2 − t (below −1.5; a wall's −1 and a trend ≥ 0 are not), and a
+// marked gap follows its trend −2 − t but never takes the long-gap rise, until the path stands on
+// ground again (its trend then measured anew). Unmarked, every value is main's float for float.
+// (A dock top's far edge casts such a shadow, and the path onto the top ran through it and then
+// under the top's grazing scan lines at the long-gap rise: platform F1 +0.006 … +0.015, see
+// ray_shadows.hpp.) Every lane does the scalar rule's float operations in the same order.
 template <class V>
 [[gnu::always_inline]] inline ReachState<V> reachFrom(const ReachState<V>& p, V l, V w,
-                                                      const ReachState<V>& c,
+                                                      const IntsOf<V>& s, const ReachState<V>& c,
                                                       const SweepConstants<V>& q) {
   auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) {
     // min(k · rise, gap_rise) without a trend, k · rise past gap_cells (the min with +inf is
     // k · rise: minOf keeps its first operand unless the second is lower), else
-    // min(k · rise, k · t + gap_rise): the same floats with one min instead of two.
-    return minOf(k * q.rise,
-                 t < q.zero ? q.gap_rise : (k > q.gap_cells ? q.inf : k * t + q.gap_rise));
+    // min(k · rise, k · t + gap_rise): the same floats with one min instead of two. A marked gap
+    // (t < −1.5) follows its trend −2 − t, also past gap_cells.
+    const auto marked = t < q.minus_one_half;
+    const V trend = marked ? q.minus_two - t : t;
+    const auto long_gap = (k > q.gap_cells) & (marked == 0);
+    return minOf(k * q.rise, ((t < q.zero) & (marked == 0))
+                                 ? q.gap_rise
+                                 : (long_gap ? q.inf : k * trend + q.gap_rise));
   };
   auto trend_of = [&](V r, V a, V k) __attribute__((always_inline)) {
     return minOf(maxOf((r - a) / (k + q.one) - q.trend_noise, q.zero), q.rise);
   };
   const V anchor = p.r - gap_rise_of(p.k, p.t);
   const V k_unseen = p.k + q.one;
-  const V r_unseen = anchor + gap_rise_of(k_unseen, p.t);
-  const V r_ground = minOf(l, p.r + q.rise);
   const auto unseen = l == q.max;
+  const V over = toFloats<V>(s >> 8) * q.shadow_step + q.shadow_base;
+  const V far_ground = toFloats<V>(s & 255) * q.shadow_step + q.shadow_base;
+  const auto shadow =
+      unseen & (far_ground <= anchor + q.gap_rise) & (over - anchor > q.shadow_over);
+  const V t_unseen = (shadow & (p.t >= q.zero)) ? q.minus_two - p.t : p.t;
+  const V r_unseen = anchor + gap_rise_of(k_unseen, t_unseen);
+  const V r_ground = minOf(l, p.r + q.rise);
   const auto ground = l <= p.r + q.accept;
   const V cr = unseen ? r_unseen : (ground ? r_ground : p.r);
   const auto wall = (unseen == 0) & (w > q.half);
   const V ct =
-      unseen ? p.t : (ground ? (wall ? q.minus_one : trend_of(r_ground, anchor, p.k)) : p.t);
+      unseen ? t_unseen : (ground ? (wall ? q.minus_one : trend_of(r_ground, anchor, p.k)) : p.t);
   const V ck = unseen ? k_unseen : (ground ? q.zero : p.k);
   const auto valid = p.r != q.max;
   const auto better = valid & (cr < c.r);
@@ -167,22 +240,24 @@ template <class V>
 }
 
 // The reach from neighbour `from` into cell `at`, in memory.
-template <class V, class W>
+template <class V, class W, class S>
 [[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
-                                          const W* wall, std::ptrdiff_t at, std::ptrdiff_t from,
-                                          const SweepConstants<V>& q) {
-  storeReach(reach, trend, gap, at,
-             reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at),
-                       loadWall<V>(wall + at), loadReach<V>(reach, trend, gap, at), q));
+                                          const W* wall, const S* shadow, std::ptrdiff_t at,
+                                          std::ptrdiff_t from, const SweepConstants<V>& q) {
+  storeReach(
+      reach, trend, gap, at,
+      reachFrom(loadReach<V>(reach, trend, gap, from), load<V>(low + at), loadWall<V>(wall + at),
+                loadShadow<V>(shadow + at), loadReach<V>(reach, trend, gap, at), q));
 }
 
 // Cell `at` of the cone and the reach after a neighbour (`from`) with the low point of `at`.
-template <class V, class W>
+template <class V, class W, class S>
 [[gnu::always_inline]] inline void sweepCell(float* cone, float* reach, float* trend, float* gap,
-                                             const float* low, const W* wall, std::ptrdiff_t at,
-                                             std::ptrdiff_t from, const SweepConstants<V>& q) {
+                                             const float* low, const W* wall, const S* shadow,
+                                             std::ptrdiff_t at, std::ptrdiff_t from,
+                                             const SweepConstants<V>& q) {
   store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + q.rise));
-  walkTo<V>(reach, trend, gap, low, wall, at, from, q);
+  walkTo<V>(reach, trend, gap, low, wall, shadow, at, from, q);
 }
 
 // The reach's seeds of `count` cells: old terrain where it is confident, else float max.
@@ -300,27 +375,35 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
     };
     toBlock(in.low + r0 * n, t_low);
     toBlock(reach + r0 * n, t_reach);
-    // The wall flags as floats into the cone's block's rows (not written before the cone's
-    // seeds), a row at a time on vector lanes, then transposed like the rest (one float at a
-    // time into the block was a scalar load, conversion and store per cell).
+    // The wall flags and the shadows' codes as one 32-bit integer per cell (wall << 16 | codes,
+    // the bits in floats) into the cone's block's rows (not written before the cone's seeds), a
+    // row at a time on vector lanes, then transposed like the rest (one float at a time into the
+    // block was a scalar load, conversion and store per cell).
     {
-      auto wallLanes = [&](const std::uint8_t* src, float* dst) __attribute__((always_inline)) {
-        store(dst, loadWall<V>(src));
+      auto wallLanes = [&](const std::uint8_t* wall, const std::uint16_t* shadow, float* dst)
+          __attribute__((always_inline)) {
+        const LaneInts bits =
+            (__builtin_convertvector(loadWall<V>(wall), LaneInts) << 16) | loadShadow<V>(shadow);
+        std::memcpy(dst, &bits, sizeof bits);
       };
       float* const wall_rows = t_cone;
       for (std::size_t k = 0; k < rows; ++k) {
-        const std::uint8_t* src = in.wall + (r0 + k) * n;
+        const std::uint8_t* wall = in.wall + (r0 + k) * n;
+        const std::uint16_t* shadow = in.shadow + (r0 + k) * n;
         float* dst = wall_rows + k * n;
         int c = 0;
-        for (; c + kLaneRows <= n; c += kLaneRows) wallLanes(src + c, dst + c);
-        for (; c < n; ++c) dst[c] = src[c];
+        for (; c + kLaneRows <= n; c += kLaneRows) wallLanes(wall + c, shadow + c, dst + c);
+        for (; c < n; ++c) {
+          const std::int32_t bits = (std::int32_t{wall[c]} << 16) | std::int32_t{shadow[c]};
+          std::memcpy(dst + c, &bits, sizeof bits);
+        }
       }
       toBlock(wall_rows, t_wall);
     }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
         t_reach[c * kRows + k] = t_low[c * kRows + k] = kMax;
-        t_wall[c * kRows + k] = 0.f;
+        t_wall[c * kRows + k] = 0.f;  // no wall, shadow codes 0: the lane is never reached
       }
     }
     // The cone's seeds: the lower of the low point and the reach's seed, made in the block as
@@ -357,13 +440,13 @@ void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi,
       const std::ptrdiff_t from = at - kRows;
       const V seed = stored ? load<V>(t_cone + at) : coneSeed(at);
       store(t_cone + at, minOf(seed, load<V>(t_cone + from) + q.rise));
-      storeReach(
-          t_reach, t_trend, t_gap, at,
-          reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
-                    load<V>(t_wall + at), ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
+      storeReach(t_reach, t_trend, t_gap, at,
+                 reachFrom(loadReach<V>(t_reach, t_trend, t_gap, from), load<V>(t_low + at),
+                           loadWall<V>(t_wall + at), loadShadow<V>(t_wall + at),
+                           ReachState<V>{load<V>(t_reach + at), q.zero, q.zero}, q));
     };
     auto backwardStep = [&](std::ptrdiff_t at) __attribute__((always_inline)) {
-      sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, at, at + kRows, q);
+      sweepCell<V>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, t_wall, at, at + kRows, q);
     };
     for (std::ptrdiff_t c = 1; c < n; ++c) {
       if (under_here && static_cast<std::size_t>(c) == under_col) {
@@ -394,6 +477,7 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   const std::ptrdiff_t n = in.n;
   const float* const low = in.low;
   const std::uint8_t* const wall = in.wall;
+  const std::uint16_t* const shadow = in.shadow;
   const SweepConstants<Lanes> q(in);
   const SweepConstants<float> q1(in);
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
@@ -408,10 +492,10 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
     const std::ptrdiff_t row = r * n;
     alongRow(
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<Lanes>(cone, reach, trend, gap, low, wall, row + c, row - n + c, q);
+          sweepCell<Lanes>(cone, reach, trend, gap, low, wall, shadow, row + c, row - n + c, q);
         },
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          sweepCell<float>(cone, reach, trend, gap, low, wall, row + c, row - n + c, q1);
+          sweepCell<float>(cone, reach, trend, gap, low, wall, shadow, row + c, row - n + c, q1);
         });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
@@ -431,9 +515,9 @@ void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
         __attribute__((always_inline)) {
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + k.rise);
-      const ReachState<V> s =
-          reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
-                    loadWall<V>(wall + at), loadReach<V>(reach, trend, gap, at), k);
+      const ReachState<V> s = reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
+                                        loadWall<V>(wall + at), loadShadow<V>(shadow + at),
+                                        loadReach<V>(reach, trend, gap, at), k);
       storeReach(reach, trend, gap, at, s);
       store(pure + c, own);
       store(cone + at, minOf(own, s.r));

@@ -36,6 +36,15 @@ struct ConeSweepInput {
   // float: the segmenter's state stays within issue 15's 20 MB.
   const std::uint8_t* wall =
       nullptr;  // per cell (logical row-major); read only where low is finite
+  // Per cell (logical row-major; RayShadows::cells): the lowest ray over the cell (high byte) and
+  // the ground it ends on (low byte), heights shadow_base + code · shadow_step. Read where low
+  // is float max: the reach into such a cell takes no long-gap rise (the gap keeps following its
+  // trend until the path stands on ground again) if the ray stands more than shadow_over above
+  // the path's anchor and its ground is at most gap_rise above it (ray_shadows.hpp).
+  const std::uint16_t* shadow = nullptr;
+  float shadow_base = 0.f;
+  float shadow_step = 1.f;
+  float shadow_over = 0.f;
 };
 
 // Rows on the lanes of one vector, and groups of them in a transposed block: a row sweep's step
@@ -45,8 +54,8 @@ inline constexpr std::size_t kConeLaneRows = 8;
 inline constexpr std::size_t kConeBlockGroups = 4;
 inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
 // Floats of scratch a call of coneRowSweeps needs: two transposed blocks, the reach's and the
-// wall flags' (the other four live in the rows of cone, reach, trend and gap that the block is
-// about to write).
+// wall flags' with the shadows' codes (one 32-bit integer per cell; the other four live in the
+// rows of cone, reach, trend and gap that the block is about to write).
 inline std::size_t coneRowScratch(int n) {
   return 2 * kConeBlockRows * static_cast<std::size_t>(n);
 }

@@ -37,7 +37,8 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
       gap_rise_m_(config.segmentation.terrain_gap_rise_m),
       gap_cells_(
           static_cast<float>(config.segmentation.terrain_gap_length_m / config.grid.resolution_m)),
-      seg_(config.segmentation) {
+      seg_(config.segmentation),
+      shadows_(cells, cells * config.grid.resolution_m, config.segmentation) {
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
   // The row sweeps keep their transposed blocks in these arrays' rows (coneArrayFloats).
   const std::size_t swept = std::max(total, coneArrayFloats(n_));
@@ -164,6 +165,10 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   in.gap_cells = gap_cells_;
   in.trend_noise = kTrendNoise;
   in.wall = tables.wall;
+  in.shadow = shadows_.cells();
+  in.shadow_base = shadows_.base();
+  in.shadow_step = RayShadows::kStep;
+  in.shadow_over = shadows_.overM();
   const std::size_t n = static_cast<std::size_t>(n_);
   tasks = std::min(tasks, static_cast<int>(row_scratch_.size()));
   // A task's rows and columns start at a multiple of the eight lanes: a row sweep's partial block
@@ -194,7 +199,7 @@ std::size_t TerrainPatchFit::memoryBytes() const {
   std::size_t total =
       bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) + bytes(column_scratch_);
   for (const auto& part : row_scratch_) total += bytes(part);
-  return total;
+  return total + shadows_.memoryBytes();
 }
 
 }  // namespace terragrid

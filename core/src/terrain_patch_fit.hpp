@@ -28,6 +28,7 @@
 #include <limits>
 #include <vector>
 
+#include "ray_shadows.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/pose.hpp"
 #include "terragrid/sliding_grid.hpp"
@@ -129,6 +130,12 @@ class TerrainPatchFit {
 
   // The cone over the patch planes' low points and the grid's confident old terrain, bounded by
   // the reach from that terrain and the vehicle's base height base_z (map frame).
+  // This scan's shadows for the reach (ray_shadows.hpp), on the calling thread, before buildCone:
+  // `points` in the map frame, `origin` the sensor, `low` tables.low after the statistics.
+  void castShadows(const std::vector<Eigen::Vector3f>& points, const Eigen::Vector3d& origin,
+                   const SlidingGrid& grid, const float* low, double min_distance) {
+    shadows_.cast(points, origin, grid, low, min_distance);
+  }
   void buildCone(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
                  const float* height, const float* confidence, float base_z);
 
@@ -188,6 +195,7 @@ class TerrainPatchFit {
   std::vector<float> gap_;    // ... and the unseen cells walked since that ground
   std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks
   std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
+  RayShadows shadows_;  // this scan's shadows behind raised surfaces (the reach's shadow rule)
 };
 
 }  // namespace terragrid

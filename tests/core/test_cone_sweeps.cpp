@@ -1,5 +1,6 @@
 // The reach's sweeps (cone_sweeps.cpp) on a small grid whose rows are alike: a seeded ground,
-// a cell the reach walks into, a long gap of unseen cells and a top 1.3 m up behind it.
+// a cell the reach walks into, a long gap of unseen cells and a top 1.3 m up behind it; the gap
+// in no shadow, or in a shadow whose ray and far ground say a dock top's or a slope's.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -10,6 +11,7 @@
 #include <vector>
 
 #include "cone_sweeps.hpp"  // core/src: internal to terragrid_core
+#include "ray_shadows.hpp"
 
 namespace terragrid {
 namespace {
@@ -18,14 +20,34 @@ constexpr int kN = 16;
 constexpr int kEntry = 2;  // the cell between the seeded ground and the gap
 constexpr int kTop = 14;   // the top's cells, after 11 unseen ones
 
+// Heights of the shadows' codes in these grids: code 150 is 0 m.
+constexpr float kShadowBase = -6.f;
+std::uint16_t shadowCode(float over, float far_ground) {
+  const auto code = [](float z) {
+    return static_cast<std::uint16_t>((z - kShadowBase) / RayShadows::kStep + 0.5f);
+  };
+  return static_cast<std::uint16_t>(code(over) << 8 | code(far_ground));
+}
+
+// The gap's cells' shadow: none, or the lowest ray over them at `over` ending on `far_ground`.
+struct GapShadow {
+  bool cast = false;
+  float over = 0.f, far_ground = 0.f;
+};
+
 // The reach at the top after the row and column sweeps, with the entry cell a wall or not.
-float reachAtTop(bool entry_wall) {
+float reachAtTop(bool entry_wall, GapShadow gap_shadow = {}) {
   const std::size_t cells = static_cast<std::size_t>(kN) * kN;
   std::vector<float> low(cells, FLT_MAX), height(cells, 0.f), confidence(cells, 0.f);
   std::vector<std::uint8_t> wall(cells, 0);
+  std::vector<std::uint16_t> shadow(cells, RayShadows::kNoShadow);
   std::vector<int> row_offset(kN);
   for (int r = 0; r < kN; ++r) {
     row_offset[static_cast<std::size_t>(r)] = r * kN;
+    if (gap_shadow.cast) {
+      std::fill(shadow.begin() + r * kN + kEntry + 1, shadow.begin() + r * kN + kTop,
+                shadowCode(gap_shadow.over, gap_shadow.far_ground));
+    }
     float* row = low.data() + r * kN;
     row[0] = row[1] = row[kEntry] = 0.f;
     row[kTop] = 1.3f;
@@ -46,6 +68,10 @@ float reachAtTop(bool entry_wall) {
   in.gap_cells = 5.f;
   in.trend_noise = 0.f;
   in.wall = wall.data();
+  in.shadow = shadow.data();
+  in.shadow_base = kShadowBase;
+  in.shadow_step = RayShadows::kStep;
+  in.shadow_over = 0.7f;
   const std::size_t floats = coneArrayFloats(kN);
   std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
       scratch(coneRowScratch(kN)), pure(kN);
@@ -66,6 +92,22 @@ TEST(ConeSweeps, AGapEnteredOverAWallRisesOnlyByItsAllowance) {
   EXPECT_NEAR(reachAtTop(true), 0.4f, 1e-5f);
 }
 
+// A dock top seen from just above it: the gap before it lies in the shadow of its far edge, the
+// lowest ray over the gap 1.3 m up (more than shadow_over above the path's ground at 0) and
+// ending on ground at 0 (within gap_rise of it). The gap takes no long-gap rise: it follows its
+// trend (level) at most gap_rise above it, and the top stays above the reach.
+TEST(ConeSweeps, AGapInADockTopsShadowTakesNoLongGapRise) {
+  EXPECT_NEAR(reachAtTop(false, {true, 1.3f, 0.f}), 0.4f, 1e-5f);
+}
+
+// A slope's gap: its ray ends on the rising ground beyond, higher than the path's ground +
+// gap_rise; a crest's: its ray passes just above the ground the path walked (within
+// shadow_over). Both keep the long-gap rise, as without a shadow.
+TEST(ConeSweeps, ASlopesOrACrestsGapKeepsTheLongGapRise) {
+  EXPECT_NEAR(reachAtTop(false, {true, 1.5f, 1.3f}), 1.2f, 1e-5f);
+  EXPECT_NEAR(reachAtTop(false, {true, 0.5f, 0.f}), 1.2f, 1e-5f);
+}
+
 // The four sweeps one cell at a time, as cone_sweeps.hpp states them: rows both ways (the cone's
 // seed the lower of the low point and confident old terrain, then the base height into the reach
 // of the cell under the vehicle), then columns both ways, the cone the lower of its own and the
@@ -77,23 +119,33 @@ struct ScalarSweeps {
   const ConeSweepInput& in;
   static float minOf(float a, float b) { return b < a ? b : a; }
   static float maxOf(float a, float b) { return a < b ? b : a; }
+  // A marked gap (trend below −1.5, see reachFrom) follows its trend −2 − t, also past
+  // gap_cells.
   float gapRise(float k, float t) const {
+    if (t < -1.5f) return minOf(k * in.rise, k * (-2.f - t) + in.gap_rise);
     return t < 0.f ? minOf(k * in.rise, in.gap_rise)
                    : (k > in.gap_cells ? k * in.rise : minOf(k * in.rise, k * t + in.gap_rise));
   }
   float trendOf(float r, float a, float k) const {
     return minOf(maxOf((r - a) / (k + 1.f) - in.trend_noise, 0.f), in.rise);
   }
-  State reachFrom(State p, float l, float w, State c) const {
+  State reachFrom(State p, float l, float w, std::uint16_t s, State c) const {
     const float anchor = p.r - gapRise(p.k, p.t);
     const float k_unseen = p.k + 1.f;
-    const float r_unseen = anchor + gapRise(k_unseen, p.t);
+    // In a shadow cast from above the path onto ground within gap_rise of it the gap is marked.
+    const float over = static_cast<float>(s >> 8) * in.shadow_step + in.shadow_base;
+    const float far_ground = static_cast<float>(s & 255) * in.shadow_step + in.shadow_base;
+    const bool shadow =
+        l == FLT_MAX && far_ground <= anchor + in.gap_rise && over - anchor > in.shadow_over;
+    const float t_unseen = shadow && p.t >= 0.f ? -2.f - p.t : p.t;
+    const float r_unseen = anchor + gapRise(k_unseen, t_unseen);
     const float r_ground = minOf(l, p.r + in.rise);
     const bool unseen = l == FLT_MAX;
     const bool ground = l <= p.r + in.accept;
     const float cr = unseen ? r_unseen : (ground ? r_ground : p.r);
     const bool wall = !unseen && w > 0.5f;
-    const float ct = unseen ? p.t : (ground ? (wall ? -1.f : trendOf(r_ground, anchor, p.k)) : p.t);
+    const float ct =
+        unseen ? t_unseen : (ground ? (wall ? -1.f : trendOf(r_ground, anchor, p.k)) : p.t);
     const float ck = unseen ? k_unseen : (ground ? 0.f : p.k);
     const bool valid = p.r != FLT_MAX;
     const bool better = valid && cr < c.r;
@@ -112,7 +164,7 @@ struct ScalarSweeps {
     auto state = [&](std::size_t i) { return State{reach[i], trend[i], gap[i]}; };
     auto walk = [&](std::size_t to, std::size_t from) {
       cone[to] = minOf(cone[to], cone[from] + in.rise);
-      const State s = reachFrom(state(from), in.low[to], in.wall[to], state(to));
+      const State s = reachFrom(state(from), in.low[to], in.wall[to], in.shadow[to], state(to));
       reach[to] = s.r;
       trend[to] = s.t;
       gap[to] = s.k;
@@ -143,7 +195,8 @@ struct ScalarSweeps {
       for (int c = 0; c < n; ++c) {
         const std::size_t i = at(r, c);
         own[i] = minOf(cone[i], own[at(r + 1, c)] + in.rise);
-        const State s = reachFrom(state(at(r + 1, c)), in.low[i], in.wall[i], state(i));
+        const State s =
+            reachFrom(state(at(r + 1, c)), in.low[i], in.wall[i], in.shadow[i], state(i));
         reach[i] = s.r;
         trend[i] = s.t;
         gap[i] = s.k;
@@ -155,8 +208,8 @@ struct ScalarSweeps {
 
 // Grids of 3 (the vehicle's cell in column 0), 19, 37 and 45 cells (two row blocks, partial lane
 // groups, scalar tail columns) with points, walls, unseen cells, confident old terrain in a
-// shifted ring buffer and a base height below the ground, swept in one part and in two (as on
-// two threads): the cone and the reach equal the scalar sweeps' floats bit for bit.
+// shifted ring buffer, shadows, and a base height below the ground, swept in one part and in two
+// (as on two threads): the cone and the reach equal the scalar sweeps' floats bit for bit.
 TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
   std::mt19937 random(13);
   std::uniform_real_distribution<float> unit(0.f, 1.f);
@@ -164,12 +217,17 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
     const std::size_t cells = static_cast<std::size_t>(n) * n;
     std::vector<float> low(cells), height(cells), confidence(cells);
     std::vector<std::uint8_t> wall(cells);
+    std::vector<std::uint16_t> shadow(cells);
     std::vector<int> row_offset(static_cast<std::size_t>(n));
     for (int r = 0; r < n; ++r) row_offset[static_cast<std::size_t>(r)] = ((r + 5) % n) * n;
     for (std::size_t i = 0; i < cells; ++i) {
       const bool seen = unit(random) < 0.3f;
       low[i] = seen ? 3.f * unit(random) - 1.f : FLT_MAX;
       wall[i] = seen && unit(random) < 0.3f ? 1 : 0;
+      // Half the unseen cells in a shadow: the ray 0 … 2 m over ground −1 … 1 m (codes 125-200).
+      shadow[i] = !seen && unit(random) < 0.5f
+                      ? shadowCode(2.f * unit(random), 2.f * unit(random) - 1.f)
+                      : RayShadows::kNoShadow;
       height[i] = 2.f * unit(random) - 1.f;
       confidence[i] = unit(random);
     }
@@ -188,6 +246,10 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
     in.gap_cells = 5.f;
     in.trend_noise = 0.03f;
     in.wall = wall.data();
+    in.shadow = shadow.data();
+    in.shadow_base = kShadowBase;
+    in.shadow_step = RayShadows::kStep;
+    in.shadow_over = 0.5f;
     std::vector<float> want_cone, want_reach;
     ScalarSweeps{in}.run(want_cone, want_reach);
     for (const bool split : {false, true}) {
@@ -208,6 +270,13 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
           << "cone, N = " << n << (split ? ", two parts" : "");
       EXPECT_EQ(std::memcmp(reach.data(), want_reach.data(), cells * sizeof(float)), 0)
           << "reach, N = " << n << (split ? ", two parts" : "");
+      // Some gaps are marked (the shadow's branch ran), not only kNoShadow's.
+      if (n > 3) {
+        EXPECT_GT(std::count_if(trend.begin(), trend.begin() + static_cast<std::ptrdiff_t>(cells),
+                                [](float t) { return t < -1.5f; }),
+                  0)
+            << "N = " << n;
+      }
     }
   }
 }

@@ -229,3 +229,17 @@ TEST(SimDrive, AFarHeightStaysBelowThePointsSeenOnIt) {
   EXPECT_LT(ours.within.off_share, off.within.off_share - 0.002);
   EXPECT_GE(ours.counts.f1(), off.counts.f1() - 0.0005);
 }
+
+// The loading dock seen from just above its top (platform, OS1-64, scans 15-25): the path onto the
+// top ran through the shadow behind its far edge at the long-gap rise. With the shadow rule the
+// gap there takes no long-gap rise, and the top's points stay obstacles: F1 higher than with the
+// rule off (terrain_shadow_over_m 0; measured 0.9884 against 0.9823), recall kept.
+TEST(SimDrive, ADockTopsShadowTakesNoLongGapRise) {
+  const DriveResult ours = drive("platform", "os1-64", 30, "terragrid");
+  const DriveResult off =
+      drive("platform", "os1-64", 30, "terragrid", {"segmentation.terrain_shadow_over_m=0"});
+  std::printf("[ measured ] F1 %.4f with the rule, %.4f without; recall %.4f / %.4f\n",
+              ours.counts.f1(), off.counts.f1(), ours.counts.recall(), off.counts.recall());
+  EXPECT_GT(ours.counts.f1(), off.counts.f1() + 0.004);  // measured +0.0061
+  EXPECT_GE(ours.counts.recall(), off.counts.recall() - 0.0005);
+}

@@ -93,6 +93,16 @@ struct SegmentationConfig {
   // lowest point any scan has seen in it, or in its 5 × 5 block rising at the slope limit per
   // cell (m): ground cannot lie above a point seen on it (SeenLowBound). 5: never.
   double terrain_seen_low_margin_m = 0.0;
+
+  // The shadow rule (ray_shadows.hpp, cone_sweeps.cpp): the reach takes no long-gap rise
+  // through an unseen cell whose lowest ray is grazing (slope above −terrain_shadow_ray_slope),
+  // ends more than terrain_shadow_depth_m below the ray over the cell, passes more than
+  // terrain_shadow_over_m above the path's anchor and ends on ground no higher than the anchor +
+  // terrain_gap_rise_m: the shadow behind a dock top's far edge. 0 for terrain_shadow_over_m:
+  // the rule is off (no ray table).
+  double terrain_shadow_over_m = 0.7;
+  double terrain_shadow_ray_slope = 0.06;
+  double terrain_shadow_depth_m = 0.2;
 };
 
 struct OctreeConfig {

@@ -1,0 +1,85 @@
+#pragma once
+// Where an unseen cell lies in a shadow cast by something standing above the reach's path, from
+// the scan's own rays (TerrainPatchFit::buildCone, cone_sweeps.cpp's reach through unseen cells).
+//
+// Per azimuth and range bin the least ray slope t = (z_P − z_S) / r_P among the scan's points
+// (S the sensor, r_P the point's horizontal distance) and the height of the point that has it,
+// as a suffix minimum from far to near: over a cell at distance d the lowest ray of its azimuth
+// that passed over it (to a point beyond the cell), at height z_S + d · t, and the ground it
+// ends on. A cell without points is a shadow where that ray is grazing (t > −slope) and ends more
+// than `depth` below the ray over the cell: the ray passed over the cell without touching it and
+// came down only behind it. The reach takes no long-gap rise through such a cell when the ray
+// stands more than terrain_shadow_over_m above the path's anchor and ends on ground no higher
+// than the anchor + terrain_gap_rise_m (cone_sweeps.cpp): a dock top's far edge casts such a
+// shadow (its ray 1.3 m above the ground the path walked), a crest's is cast by the ground the
+// path walked over (its ray just above the anchor), and uphill ground behind a gap is higher
+// than the anchor + gap_rise. (Measured on the 40-scan drives, docs/simulator.md "Session 8,
+// second part".)
+//
+// Per bin a float slope and a byte for the far ground; per cell two bytes, the ray's height over it
+// and its far ground relative to the sensor height in steps of kStep (the state stays within issue
+// 15's 20 MB); the table and the cells are allocated once, built on the calling thread (the same
+// bytes for every thread count).
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "terragrid/config.hpp"
+
+namespace terragrid {
+
+class SlidingGrid;
+
+class RayShadows {
+ public:
+  // Height steps of the per-cell codes (m) and the codes' range below the sensor: codes
+  // 0 … 255 are the heights z_S − kBelow + code · kStep, z_S − 6 m … z_S + 4.2 m (a grazing ray
+  // over the grid, t > −0.06 within 85 m, is at most 5.1 m below the sensor).
+  static constexpr float kStep = 0.04f;
+  static constexpr float kBelow = 6.0f;
+  // A cell that is no shadow: its ray at the lowest code, its far ground at the highest. No
+  // anchor a passes both tests (a < ray − over and far ground ≤ a + gap_rise need
+  // 255 · kStep = 10.2 m < gap_rise − over, and gap_rise ≤ 5, over ≥ 0).
+  static constexpr std::uint16_t kNoShadow = 0x00ff;  // ray code 0 (high byte), far ground 255
+
+  RayShadows(int cells, double grid_length, const SegmentationConfig& seg);
+
+  // Whether the rule is on (segmentation.terrain_shadow_over_m > 0); off, every cell stays
+  // kNoShadow and cast() does nothing.
+  bool enabled() const { return over_m_ > 0.f; }
+  // This scan's shadows: `points` in the map frame, `origin` the sensor, `low` the cells' low
+  // points (logical row-major, float max for a cell without points). Points nearer than
+  // `min_distance` (horizontally) are left out.
+  void cast(const std::vector<Eigen::Vector3f>& points, const Eigen::Vector3d& origin,
+            const SlidingGrid& grid, const float* low, double min_distance);
+
+  // Per cell (logical row-major): the ray's code in the high byte, the far ground's in the low.
+  const std::uint16_t* cells() const { return cells_.data(); }
+  // The height of code 0 (z_S − kBelow) of the last cast.
+  float base() const { return base_; }
+  float overM() const { return over_m_; }
+  std::size_t memoryBytes() const;
+
+ private:
+  // The table's bins: 256 azimuths (by the pseudo-angle |dy| / (|dx| + |dy|) per quadrant, no
+  // atan2) × 1 m of range. Measured against 1024 × 0.33 m, 512 × 0.66 m and 360 / 720 × 1 m:
+  // the same targets met (docs/simulator.md, session 8).
+  static constexpr int kAzimuths = 256;
+  static constexpr float kRangeBin = 1.f;
+  int azimuthOf(float dx, float dy) const;
+
+  int n_;
+  int bins_;         // range bins: beyond the grid's farthest cell, the last holds the rest
+  float ray_slope_;  // terrain_shadow_ray_slope: a grazing ray has t > −this
+  float depth_m_;    // terrain_shadow_depth_m
+  float over_m_;     // terrain_shadow_over_m
+  float base_ = 0.f;
+  std::vector<float> slope_;            // per bin: the least ray slope (suffix minimum after cast)
+  std::vector<std::uint8_t> far_code_;  // per bin: the height of the point with it, a code
+  std::vector<std::uint16_t> cells_;
+  std::vector<float> column_dy_;  // per column: the cells' y − the sensor's (cast's scratch)
+};
+
+}  // namespace terragrid

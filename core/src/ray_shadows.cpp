@@ -3,6 +3,9 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "terragrid/sliding_grid.hpp"
 
@@ -10,6 +13,130 @@ namespace terragrid {
 
 namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
+// Points or cells per block of the lanes' stack buffers.
+constexpr int kBlock = 64;
+static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "points are packed xyz floats");
+
+// A block's per-point (or per-cell) results: the azimuth bin (−1: left out), the range bin, and
+// the slope and far ground code (points) or the distance (cells).
+struct Lanes {
+  int azimuth[kBlock];
+  int range[kBlock];
+  float value[kBlock];
+  int code[kBlock];
+};
+
+// One point, one at a time (the block's tail, and the whole block without SSE2).
+inline void pointLane(float x, float y, float z, const RayShadowsFrame& f, Lanes& out, int i) {
+  const float dx = x - f.ox, dy = y - f.oy;
+  const float r_sq = dx * dx + dy * dy;
+  out.azimuth[i] = -1;
+  if (!(r_sq >= f.min_sq) || !(r_sq > 0.f)) return;
+  const float r = std::sqrt(r_sq);
+  out.azimuth[i] = RayShadows::azimuthOf(dx, dy);
+  out.range[i] = static_cast<int>(std::min(r * (1.f / f.range_bin), f.last));
+  out.value[i] = (z - f.oz) / r;
+  const float steps = std::ceil((z - f.base) * (1.f / RayShadows::kStep));
+  out.code[i] = static_cast<int>(std::clamp(steps, 0.f, 255.f));
+}
+
+inline void cellLane(float dx, float dy, const RayShadowsFrame& f, Lanes& out, int i) {
+  const float d = std::sqrt(dx * dx + dy * dy);
+  out.value[i] = d;
+  out.azimuth[i] = -1;
+  if (!(d > 0.f)) return;
+  out.azimuth[i] = RayShadows::azimuthOf(dx, dy);
+  out.range[i] = static_cast<int>(std::min(d * (1.f / f.range_bin) + 1.f, f.last));
+}
+
+#if defined(__SSE2__)
+// The same IEEE operations as pointLane / cellLane, four lanes at a time (SSE2 is the baseline
+// x86-64's: no dispatch, no FMA), so the same bits. Left-out lanes compute on (1, 0) and are
+// marked −1 before any of their values is used.
+inline __m128 select(__m128 mask, __m128 a, __m128 b) {
+  return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b));
+}
+
+// RayShadows::azimuthOf on lanes: p, 4 − p, 2 − p or 2 + p by the quadrant as an offset plus ± p
+// (0 + p = p, x + (−p) = x − p), the bin clamped below kAzimuths before the truncation (the
+// same integer: the angle is never negative).
+inline __m128i azimuthLanes(__m128 dx, __m128 dy) {
+  const __m128 sign = _mm_set1_ps(-0.f), zero = _mm_setzero_ps();
+  const __m128 ax = _mm_andnot_ps(sign, dx), ay = _mm_andnot_ps(sign, dy);
+  const __m128 p = _mm_div_ps(ay, _mm_add_ps(ax, ay));
+  const __m128 east = _mm_cmpge_ps(dx, zero), north = _mm_cmpge_ps(dy, zero);
+  const __m128 offset = _mm_add_ps(_mm_andnot_ps(east, _mm_set1_ps(2.f)),
+                                   _mm_and_ps(_mm_andnot_ps(north, east), _mm_set1_ps(4.f)));
+  const __m128 signed_p = _mm_xor_ps(p, _mm_and_ps(_mm_xor_ps(east, north), sign));
+  const __m128 a = _mm_mul_ps(_mm_add_ps(offset, signed_p),
+                              _mm_set1_ps(static_cast<float>(RayShadows::kAzimuths / 4)));
+  return _mm_cvttps_epi32(
+      _mm_min_ps(a, _mm_set1_ps(static_cast<float>(RayShadows::kAzimuths - 1))));
+}
+
+inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, Lanes& out) {
+  const __m128 ox = _mm_set1_ps(f.ox), oy = _mm_set1_ps(f.oy), oz = _mm_set1_ps(f.oz),
+               min_sq = _mm_set1_ps(f.min_sq), last = _mm_set1_ps(f.last),
+               base = _mm_set1_ps(f.base), zero = _mm_setzero_ps(), one = _mm_set1_ps(1.f),
+               range_scale = _mm_set1_ps(1.f / f.range_bin),
+               step_scale = _mm_set1_ps(1.f / RayShadows::kStep), top = _mm_set1_ps(255.f);
+  int i = 0;
+  for (; i + 4 <= count; i += 4) {
+    const float* q = xyz + 3 * i;
+    const __m128 x = _mm_setr_ps(q[0], q[3], q[6], q[9]);
+    const __m128 y = _mm_setr_ps(q[1], q[4], q[7], q[10]);
+    const __m128 z = _mm_setr_ps(q[2], q[5], q[8], q[11]);
+    const __m128 dx = _mm_sub_ps(x, ox), dy = _mm_sub_ps(y, oy);
+    const __m128 r_sq = _mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy));
+    const __m128 ok = _mm_and_ps(_mm_cmpge_ps(r_sq, min_sq), _mm_cmpgt_ps(r_sq, zero));
+    const __m128 r = _mm_sqrt_ps(r_sq);
+    const __m128i az = azimuthLanes(select(ok, dx, one), _mm_and_ps(ok, dy));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.azimuth + i),
+                     _mm_or_si128(az, _mm_xor_si128(_mm_castps_si128(ok), _mm_set1_epi32(-1))));
+    const __m128 range = _mm_and_ps(ok, _mm_min_ps(_mm_mul_ps(r, range_scale), last));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.range + i), _mm_cvttps_epi32(range));
+    _mm_storeu_ps(out.value + i, _mm_div_ps(_mm_sub_ps(z, oz), r));
+    // ceil then clamp to 0 … 255 as clamp then ceil through the integer (the same code; a NaN
+    // height, whose slope is NaN and never stored, becomes 0).
+    const __m128 steps =
+        _mm_min_ps(_mm_max_ps(_mm_mul_ps(_mm_sub_ps(z, base), step_scale), zero), top);
+    const __m128i whole = _mm_cvttps_epi32(steps);
+    const __m128i up = _mm_castps_si128(_mm_cmplt_ps(_mm_cvtepi32_ps(whole), steps));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.code + i), _mm_sub_epi32(whole, up));
+  }
+  for (; i < count; ++i) pointLane(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], f, out, i);
+}
+
+inline void cellBlock(const float* column_dy, int count, float dx_row, const RayShadowsFrame& f,
+                      Lanes& out) {
+  const __m128 dx = _mm_set1_ps(dx_row), zero = _mm_setzero_ps(), one = _mm_set1_ps(1.f),
+               last = _mm_set1_ps(f.last), range_scale = _mm_set1_ps(1.f / f.range_bin);
+  const __m128 dx_sq = _mm_mul_ps(dx, dx);
+  int i = 0;
+  for (; i + 4 <= count; i += 4) {
+    const __m128 dy = _mm_loadu_ps(column_dy + i);
+    const __m128 d = _mm_sqrt_ps(_mm_add_ps(dx_sq, _mm_mul_ps(dy, dy)));
+    const __m128 ok = _mm_cmpgt_ps(d, zero);
+    _mm_storeu_ps(out.value + i, d);
+    const __m128i az = azimuthLanes(select(ok, dx, one), _mm_and_ps(ok, dy));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.azimuth + i),
+                     _mm_or_si128(az, _mm_xor_si128(_mm_castps_si128(ok), _mm_set1_epi32(-1))));
+    const __m128 range =
+        _mm_and_ps(ok, _mm_min_ps(_mm_add_ps(_mm_mul_ps(d, range_scale), one), last));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.range + i), _mm_cvttps_epi32(range));
+  }
+  for (; i < count; ++i) cellLane(dx_row, column_dy[i], f, out, i);
+}
+#else
+inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, Lanes& out) {
+  for (int i = 0; i < count; ++i) pointLane(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], f, out, i);
+}
+
+inline void cellBlock(const float* column_dy, int count, float dx_row, const RayShadowsFrame& f,
+                      Lanes& out) {
+  for (int i = 0; i < count; ++i) cellLane(dx_row, column_dy[i], f, out, i);
+}
+#endif
 }  // namespace
 
 RayShadows::RayShadows(int cells, double grid_length, const SegmentationConfig& seg)
@@ -31,7 +158,7 @@ RayShadows::RayShadows(int cells, double grid_length, const SegmentationConfig& 
 
 // The pseudo-angle of (dx, dy) in [0, 4) (a quarter per quadrant, dy / (|dx| + |dy|) in it),
 // as one of kAzimuths bins. Monotonic in the angle: each bin is a wedge, narrower along the axes.
-int RayShadows::azimuthOf(float dx, float dy) const {
+int RayShadows::azimuthOf(float dx, float dy) {
   const float ax = std::fabs(dx), ay = std::fabs(dy);
   const float p = ay / (ax + ay);
   float a;
@@ -57,25 +184,27 @@ void RayShadows::cast(const std::vector<Eigen::Vector3f>& points, const Eigen::V
   std::uint8_t* const far_codes = far_code_.data();
   base_ = oz - kBelow;
   const float base = base_;
+  const RayShadowsFrame frame{ox, oy, oz, min_sq, last, base, kRangeBin, bins_};
   // The least slope per bin, the first point of the scan's order on a tie (selects, not a
-  // branch: which point is lower in its bin is a coin toss for the branch predictor).
-  for (const Eigen::Vector3f& q : points) {
-    const float dx = q.x() - ox, dy = q.y() - oy;
-    const float r_sq = dx * dx + dy * dy;
-    if (!(r_sq >= min_sq) || !(r_sq > 0.f)) continue;
-    const float r = std::sqrt(r_sq);
-    const std::size_t at =
-        static_cast<std::size_t>(azimuthOf(dx, dy)) * static_cast<std::size_t>(bins_) +
-        static_cast<std::size_t>(std::min(r * (1.f / kRangeBin), last));
-    const float t = (q.z() - oz) / r;
-    // The point's height as a code rounded up (a higher far ground: never a wider shadow); 255
-    // for every height from the code's top up (no shadow, see below).
-    const float steps = std::ceil((q.z() - base) * (1.f / kStep));
-    const auto code = static_cast<std::uint8_t>(std::clamp(steps, 0.f, 255.f));
-    const float was = slopes[at];
-    const bool lower = t < was;
-    slopes[at] = lower ? t : was;
-    far_codes[at] = lower ? code : far_codes[at];
+  // branch: which point is lower in its bin is a coin toss for the branch predictor). Each block's
+  // arithmetic on lanes, its scatter one point at a time in the scan's order.
+  const float* const xyz = points.empty() ? nullptr : points.data()->data();
+  const int count = static_cast<int>(points.size());
+  Lanes lanes;
+  for (int i0 = 0; i0 < count; i0 += kBlock) {
+    const int m = std::min(kBlock, count - i0);
+    pointBlock(xyz + 3 * static_cast<std::size_t>(i0), m, frame, lanes);
+    for (int i = 0; i < m; ++i) {
+      if (lanes.azimuth[i] < 0) continue;
+      const std::size_t at =
+          static_cast<std::size_t>(lanes.azimuth[i]) * static_cast<std::size_t>(bins_) +
+          static_cast<std::size_t>(lanes.range[i]);
+      const float t = lanes.value[i];
+      const float was = slopes[at];
+      const bool lower = t < was;
+      slopes[at] = lower ? t : was;
+      far_codes[at] = lower ? static_cast<std::uint8_t>(lanes.code[i]) : far_codes[at];
+    }
   }
   for (int a = 0; a < kAzimuths; ++a) {
     float* slope = slope_.data() + static_cast<std::size_t>(a) * static_cast<std::size_t>(bins_);
@@ -94,28 +223,32 @@ void RayShadows::cast(const std::vector<Eigen::Vector3f>& points, const Eigen::V
     std::uint16_t* row = cells_.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(n_);
     const float* low_row = low + static_cast<std::size_t>(r) * static_cast<std::size_t>(n_);
     const float dx = static_cast<float>(corner.x() - r * res - origin.x());
-    for (int c = 0; c < n_; ++c) {
-      row[c] = kNoShadow;
-      if (low_row[c] != kFloatMax) continue;  // the reach reads shadows in unseen cells only
-      const float dy = column_dy_[static_cast<std::size_t>(c)];
-      const float d = std::sqrt(dx * dx + dy * dy);
-      if (!(d > 0.f)) continue;
-      const std::size_t at =
-          static_cast<std::size_t>(azimuthOf(dx, dy)) * static_cast<std::size_t>(bins_) +
-          static_cast<std::size_t>(std::min(d * (1.f / kRangeBin) + 1.f, last));
-      const float t = slope_[at];
-      if (!(t < kFloatMax) || !(t > -ray_slope_)) continue;
-      const float over = oz + d * t;
-      const std::uint8_t far_code = far_code_[at];
-      const float far = base + static_cast<float>(far_code) * kStep;
-      if (far_code == 255 || !(over - far > depth_m_)) continue;
-      // The ray's code rounded down and the far ground's up: the decoded shadow is never wider
-      // than the measured one (a lower ray, higher ground). Out of range the cell is no shadow
-      // (its ray below code 0, its ground at 255 or above) or the ray clamped the same safe way.
-      const float over_steps = std::floor((over - base) * (1.f / kStep));
-      if (over_steps < 0.f) continue;
-      const auto over_code = static_cast<std::uint16_t>(std::min(over_steps, 255.f));
-      row[c] = static_cast<std::uint16_t>((over_code << 8) | far_code);
+    for (int c0 = 0; c0 < n_; c0 += kBlock) {
+      const int m = std::min(kBlock, n_ - c0);
+      cellBlock(column_dy_.data() + c0, m, dx, frame, lanes);
+      for (int i = 0; i < m; ++i) {
+        const int c = c0 + i;
+        row[c] = kNoShadow;
+        // The reach reads shadows in unseen cells only.
+        if (low_row[c] != kFloatMax || lanes.azimuth[i] < 0) continue;
+        const std::size_t at =
+            static_cast<std::size_t>(lanes.azimuth[i]) * static_cast<std::size_t>(bins_) +
+            static_cast<std::size_t>(lanes.range[i]);
+        const float d = lanes.value[i];
+        const float t = slope_[at];
+        if (!(t < kFloatMax) || !(t > -ray_slope_)) continue;
+        const float over = oz + d * t;
+        const std::uint8_t far_code = far_code_[at];
+        const float far = base + static_cast<float>(far_code) * kStep;
+        if (far_code == 255 || !(over - far > depth_m_)) continue;
+        // The ray's code rounded down and the far ground's up: the decoded shadow is never wider
+        // than the measured one (a lower ray, higher ground). Out of range the cell is no shadow
+        // (its ray below code 0, its ground at 255 or above) or the ray clamped the same safe way.
+        const float over_steps = std::floor((over - base) * (1.f / kStep));
+        if (over_steps < 0.f) continue;
+        const auto over_code = static_cast<std::uint16_t>(std::min(over_steps, 255.f));
+        row[c] = static_cast<std::uint16_t>((over_code << 8) | far_code);
+      }
     }
   }
 }

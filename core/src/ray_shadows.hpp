@@ -32,6 +32,16 @@ namespace terragrid {
 
 class SlidingGrid;
 
+// A cast's sensor, bounds and bins, for its blocks on vector lanes (ray_shadows.cpp).
+struct RayShadowsFrame {
+  float ox, oy, oz;  // the sensor
+  float min_sq;      // the least horizontal distance squared of a point taken
+  float last;        // the last range bin
+  float base;        // the height of code 0
+  float range_bin;   // m per range bin
+  int bins;          // range bins per azimuth
+};
+
 class RayShadows {
  public:
   // Height steps of the per-cell codes (m) and the codes' range below the sensor: codes
@@ -43,6 +53,13 @@ class RayShadows {
   // anchor a passes both tests (a < ray − over and far ground ≤ a + gap_rise need
   // 255 · kStep = 10.2 m < gap_rise − over, and gap_rise ≤ 5, over ≥ 0).
   static constexpr std::uint16_t kNoShadow = 0x00ff;  // ray code 0 (high byte), far ground 255
+
+  // The table's bins: 256 azimuths (by the pseudo-angle |dy| / (|dx| + |dy|) per quadrant, no
+  // atan2) × 1 m of range (kRangeBin). Measured against 1024 × 0.33 m, 512 × 0.66 m and
+  // 360 / 720 × 1 m: the same targets met (docs/simulator.md, session 8).
+  static constexpr int kAzimuths = 256;
+  // The azimuth bin of (dx, dy) (dx, dy not both 0).
+  static int azimuthOf(float dx, float dy);
 
   RayShadows(int cells, double grid_length, const SegmentationConfig& seg);
 
@@ -63,12 +80,7 @@ class RayShadows {
   std::size_t memoryBytes() const;
 
  private:
-  // The table's bins: 256 azimuths (by the pseudo-angle |dy| / (|dx| + |dy|) per quadrant, no
-  // atan2) × 1 m of range. Measured against 1024 × 0.33 m, 512 × 0.66 m and 360 / 720 × 1 m:
-  // the same targets met (docs/simulator.md, session 8).
-  static constexpr int kAzimuths = 256;
-  static constexpr float kRangeBin = 1.f;
-  int azimuthOf(float dx, float dy) const;
+  static constexpr float kRangeBin = 1.f;  // m per range bin (see kAzimuths)
 
   int n_;
   int bins_;         // range bins: beyond the grid's farthest cell, the last holds the rest

@@ -31,7 +31,9 @@ inline void pointLane(float x, float y, float z, const RayShadowsFrame& f, Lanes
   const float dx = x - f.ox, dy = y - f.oy;
   const float r_sq = dx * dx + dy * dy;
   out.azimuth[i] = -1;
-  if (!(r_sq >= f.min_sq) || !(r_sq > 0.f)) return;
+  // Left out: inside the self-hit radius, and a point that is not finite (an infinite r² or
+  // height has no azimuth, bin or code: 0 / 0 and ∞ / ∞ are NaN, and a NaN cannot become an int).
+  if (!(r_sq >= f.min_sq) || !(r_sq > 0.f) || !(r_sq <= kFloatMax) || !(z - z == 0.f)) return;
   const float r = std::sqrt(r_sq);
   out.azimuth[i] = RayShadows::azimuthOf(dx, dy);
   out.range[i] = static_cast<int>(std::min(r * (1.f / f.range_bin), f.last));
@@ -79,7 +81,8 @@ inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, La
                min_sq = _mm_set1_ps(f.min_sq), last = _mm_set1_ps(f.last),
                base = _mm_set1_ps(f.base), zero = _mm_setzero_ps(), one = _mm_set1_ps(1.f),
                range_scale = _mm_set1_ps(1.f / f.range_bin),
-               step_scale = _mm_set1_ps(1.f / RayShadows::kStep), top = _mm_set1_ps(255.f);
+               step_scale = _mm_set1_ps(1.f / RayShadows::kStep), top = _mm_set1_ps(255.f),
+               float_max = _mm_set1_ps(kFloatMax);
   int i = 0;
   for (; i + 4 <= count; i += 4) {
     const float* q = xyz + 3 * i;
@@ -88,7 +91,10 @@ inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, La
     const __m128 z = _mm_setr_ps(q[2], q[5], q[8], q[11]);
     const __m128 dx = _mm_sub_ps(x, ox), dy = _mm_sub_ps(y, oy);
     const __m128 r_sq = _mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy));
-    const __m128 ok = _mm_and_ps(_mm_cmpge_ps(r_sq, min_sq), _mm_cmpgt_ps(r_sq, zero));
+    // pointLane's tests: r² in [min_sq, FLT_MAX] and above 0, the height finite (z − z is 0).
+    const __m128 ok =
+        _mm_and_ps(_mm_and_ps(_mm_cmpge_ps(r_sq, min_sq), _mm_cmpgt_ps(r_sq, zero)),
+                   _mm_and_ps(_mm_cmple_ps(r_sq, float_max), _mm_cmpeq_ps(_mm_sub_ps(z, z), zero)));
     const __m128 r = _mm_sqrt_ps(r_sq);
     const __m128i az = azimuthLanes(select(ok, dx, one), _mm_and_ps(ok, dy));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(out.azimuth + i),

@@ -157,6 +157,8 @@ for row in open(os.path.join(work, "samples.csv")):
                       "checkpoints": store.get("checkpoints"), "regions_written": store.get("regions_written"),
                       "in_use": mem.get("heap_in_use_bytes", 0) / 2**20, "free": mem.get("heap_free_bytes", 0) / 2**20,
                       "mmapped": mem.get("heap_mmapped_bytes", 0) / 2**20, "sqlite": mem.get("sqlite_bytes", 0) / 2**20,
+                      "resident_free": (mem["heap_resident_bytes"] - mem.get("heap_in_use_bytes", 0)) / 2**20
+                      if "heap_resident_bytes" in mem else None,
                       "arenas": len(arenas), "arena_free": [a["free_bytes"] / 2**20 for a in arenas],
                       "arena_system": [a["system_bytes"] / 2**20 for a in arenas], "has_memory": bool(mem)})
 if loads:
@@ -180,7 +182,7 @@ for n in names:
 # The parts at each half lap's highest VmRSS (servers that report /status "memory").
 if any(a["has_memory"] for n in names for a in per[n]):
     print("\nat each half lap's highest VmRSS: VmRSS = heap in use + heap free + mmapped + rest (MiB);"
-          " octree model, SQLite's heap (inside in use), arenas (system / free per arena):")
+          " the free heap kept resident (heap mappings' Rss − in use), octree model, SQLite's heap (inside in use), arenas (system / free per arena):")
     for n in names:
         v = [a for a in per[n] if a["has_memory"]]
         for h in range(halves):
@@ -189,9 +191,10 @@ if any(a["has_memory"] for n in names for a in per[n]):
             if not x:
                 continue
             a = max(x, key=lambda a: a["rss"])
-            print("  %-4s lap %d %s: %.0f = %.0f + %.0f + %.0f + %.0f; octree %.1f, sqlite %.1f; %d arenas %s" % (
+            print("  %-4s lap %d %s: %.0f = %.0f + %.0f + %.0f + %.0f; free heap resident %s; octree %.1f, sqlite %.1f; %d arenas %s" % (
                 n, h // 2 + 1, "ab"[h % 2], a["rss"], a["in_use"], a["free"], a["mmapped"],
-                a["rss"] - a["in_use"] - a["free"] - a["mmapped"], a["octree"], a["sqlite"], a["arenas"],
+                a["rss"] - a["in_use"] - a["free"] - a["mmapped"],
+                "-" if a["resident_free"] is None else "%.0f" % a["resident_free"], a["octree"], a["sqlite"], a["arenas"],
                 " ".join("%.0f/%.0f" % (s_, f_) for s_, f_ in zip(a["arena_system"], a["arena_free"]))))
 for n in names:
     v = [a for a in per[n] if a["checkpoints"] is not None]

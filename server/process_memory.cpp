@@ -27,6 +27,45 @@ void readStatus(ProcessMemory& m) {
 }
 
 #ifdef __GLIBC__
+// Rss of the malloc heap's mappings in /proc/self/smaps: [heap] (the main arena) and each thread
+// arena's heap. glibc maps those HEAP_MAX_SIZE-aligned (64 MiB on 64-bit: 2 × the largest mmap
+// threshold), read-write and anonymous; the rest of such a reservation is mapped without access
+// and has no resident pages. Other anonymous mappings (thread stacks, blocks above the mmap
+// threshold) are almost never so aligned; one that is would count here.
+std::uint64_t readHeapResident() {
+  constexpr std::uint64_t kHeapAlign = std::uint64_t{64} << 20;
+  std::ifstream in("/proc/self/smaps");
+  std::string line;
+  std::uint64_t resident = 0;
+  bool heap = false;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    const char c = line[0];
+    const bool header = (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f');
+    if (header && line.find('-') != std::string::npos && line.find(' ') > line.find('-')) {
+      // "start-end perms offset dev inode [name]"
+      char* end = nullptr;
+      const std::uint64_t start = std::strtoull(line.c_str(), &end, 16);
+      char perms[8] = {};
+      unsigned long long offset = 0, inode = 0;
+      char dev[16] = {};
+      int name_at = 0;
+      heap = false;
+      if (std::sscanf(end + 1, "%*x %7s %llx %15s %llu %n", perms, &offset, dev, &inode,
+                      &name_at) >= 4) {
+        const char* name = end + 1 + name_at;
+        const bool anonymous = inode == 0 && (*name == '\0' || *name == '\n');
+        heap = std::strcmp(name, "[heap]") == 0 ||
+               (anonymous && std::strncmp(perms, "rw", 2) == 0 && start % kHeapAlign == 0);
+      }
+      continue;
+    }
+    if (heap && line.rfind("Rss:", 0) == 0)
+      resident += std::strtoull(line.c_str() + 4, nullptr, 10) * 1024u;
+  }
+  return resident;
+}
+
 // The number after `attr="` in `line`, if the attribute is there.
 bool attribute(const std::string& line, const char* attr, std::uint64_t& out) {
   const std::string key = std::string(attr) + "=\"";
@@ -87,6 +126,7 @@ ProcessMemory readProcessMemory() {
   m.heap_mmapped_bytes = mi.hblkhd;
   m.heap_trimmable_bytes = mi.keepcost;
   m.arenas = readArenas();
+  m.heap_resident_bytes = readHeapResident();
 #endif
   return m;
 }

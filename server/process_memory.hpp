@@ -25,7 +25,12 @@ struct ProcessMemory {
   std::uint64_t heap_free_bytes = 0;       // fordblks: free inside the heap (system − in use)
   std::uint64_t heap_mmapped_bytes = 0;    // hblkhd: large blocks each in its own mapping
   std::uint64_t heap_trimmable_bytes = 0;  // keepcost: free at the main heap's top
-  std::vector<MallocArena> arenas;         // malloc_info's heaps, main arena first
+  // The kernel's resident pages of the heap's own mappings (/proc/self/smaps: the main arena's
+  // [heap] and every thread arena's heap, the 64 MiB-aligned anonymous mappings glibc makes for
+  // them). Resident minus in use is the free heap that stays in RSS: fragments of pages that
+  // still hold a live block, and free pages not yet given back (malloc_trim returns those).
+  std::uint64_t heap_resident_bytes = 0;
+  std::vector<MallocArena> arenas;  // malloc_info's heaps, main arena first
 };
 
 // Reads /proc/self/status and the allocator's counters. malloc_info takes each arena's lock in

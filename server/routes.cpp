@@ -1085,6 +1085,7 @@ json memoryStatus() {
           {"heap_free_bytes", m.heap_free_bytes},
           {"heap_mmapped_bytes", m.heap_mmapped_bytes},
           {"heap_trimmable_bytes", m.heap_trimmable_bytes},
+          {"heap_resident_bytes", m.heap_resident_bytes},
           {"arenas", arenas},
           {"sqlite_bytes", q.used_bytes},
           {"sqlite_highest_bytes", q.highest_bytes}};
@@ -1259,6 +1260,9 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
            "malloc heap held from the kernel but free (all arenas).", double(pm.heap_free_bytes));
     metric("terragrid_heap_mmapped_bytes", "gauge", "malloc blocks in their own mappings.",
            double(pm.heap_mmapped_bytes));
+    metric("terragrid_heap_resident_bytes", "gauge",
+           "Resident pages of the malloc heap's mappings (in use plus free kept in RSS).",
+           double(pm.heap_resident_bytes));
     metric("terragrid_heap_arenas", "gauge", "malloc arenas.", double(pm.arenas.size()));
     metric("terragrid_sqlite_memory_bytes", "gauge", "SQLite's heap (page caches, statements).",
            double(store::sqliteMemory().used_bytes));

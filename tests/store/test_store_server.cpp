@@ -741,6 +741,13 @@ TEST(StoreServer, StatusShowsWhatTheProcessHoldsInMemory) {
   const auto in_use = m["heap_in_use_bytes"].get<std::uint64_t>();
   const auto heap_free = m["heap_free_bytes"].get<std::uint64_t>();
   EXPECT_EQ(in_use + heap_free, system) << "mallinfo2: in use + free is what the heap holds";
+  // The heap's resident pages (smaps of [heap] and the thread arenas' heaps): no more than the
+  // process's nor than the heap holds, and most of what is in use (the blocks handed out were
+  // written; most of them live in the threads' arenas, so missing those fails this).
+  const auto heap_resident = m["heap_resident_bytes"].get<std::uint64_t>();
+  EXPECT_LE(heap_resident, resident);
+  EXPECT_LE(heap_resident, system + (1u << 20));
+  EXPECT_GT(heap_resident, in_use / 2) << "the thread arenas' heaps not found in smaps";
   // The live octree (30 scans of boxes) is in the heap: more in use than at the start, and more
   // than its node model.
   EXPECT_GT(in_use, before["heap_in_use_bytes"].get<std::uint64_t>());
@@ -762,7 +769,8 @@ TEST(StoreServer, StatusShowsWhatTheProcessHoldsInMemory) {
   const std::string metrics = s.get("/metrics");
   for (const char* name : {"terragrid_process_resident_bytes ", "terragrid_heap_in_use_bytes ",
                            "terragrid_heap_free_bytes ", "terragrid_heap_mmapped_bytes ",
-                           "terragrid_heap_arenas ", "terragrid_sqlite_memory_bytes "})
+                           "terragrid_heap_resident_bytes ", "terragrid_heap_arenas ",
+                           "terragrid_sqlite_memory_bytes "})
     EXPECT_NE(metrics.find(std::string("\n") + name), std::string::npos) << name;
   EXPECT_EQ(s.process().stop(), 0);
   // server.malloc_arenas 1: every thread (ingest, octree worker, keeper, connections) in one.

@@ -10,8 +10,8 @@
 #   - POST -> labels median (and p95) on vs off;
 #   - peak RSS of each server (VmHWM) and VmRSS over the drive (sampled every 2 s: at 1 km, at
 #     the end, growth per km after the first km), the highest VmRSS of each km after the first and
-#     what it is made of (/status memory: heap in use, heap free, SQLite's heap; the live
-#     octree's model);
+#     what it is made of (/status memory: heap in use, heap free, of it the free heap kept
+#     resident, SQLite's heap; the live octree's model);
 #   - store size per km (the data_dir of the store-on server);
 #   - /terrain/height and tile latency (median, p95) for places --behind km behind the vehicle,
 #     under ingest, and whether they equal what the live grid held when the place left it;
@@ -107,11 +107,11 @@ echo "bench_long_drive: $scene, $km km ($scans scans) at $rate Hz, sensor $senso
       # VmRSS then VmHWM, by name (/proc lists VmHWM first: read in file order they were swapped).
       line=$(awk '/^VmRSS:/{r=$2} /^VmHWM:/{h=$2} END{if (r != "") printf "%s,%s,", r, h}' "/proc/$p/status" 2>/dev/null)
       st=$(curl -s --max-time 2 "$u/api/v1/status" || true)
-      # scans, then /status memory's heap in use and free, the live octree's model and SQLite's
-      # heap (bytes).
+      # scans, then /status memory's heap in use and free, the live octree's model, SQLite's heap
+      # and the heap's resident pages (bytes).
       field() { printf '%s' "$st" | grep -o "$1\":[0-9]*" | head -1 | cut -d: -f2 || true; }
       s=$(field '"scans_processed')
-      parts="$(field '"heap_in_use_bytes'),$(field '"heap_free_bytes'),$(printf '%s' "$st" | grep -o '"octree":{[^}]*' | grep -o '"memory_bytes":[0-9]*' | cut -d: -f2 || true),$(field '"sqlite_bytes')"
+      parts="$(field '"heap_in_use_bytes'),$(field '"heap_free_bytes'),$(printf '%s' "$st" | grep -o '"octree":{[^}]*' | grep -o '"memory_bytes":[0-9]*' | cut -d: -f2 || true),$(field '"sqlite_bytes'),$(field '"heap_resident_bytes')"
       echo "$(date +%s.%N),$t0,$n,${line}${s:-},${parts}" >>"$work/rss.csv"
     done
     sleep 2
@@ -206,8 +206,9 @@ for line in open(os.path.join(work, "rss.csv")):
     if len(p) < 6 or not p[3] or not p[4]:
         continue
     scans = int(p[5]) if len(p) > 5 and p[5] else None
-    # /status memory (heap in use, heap free) and the octree model, MiB (None from an older server).
-    parts = tuple(int(x) / 2**20 if x else None for x in (p[6:10] + ["", "", "", ""])[:4])
+    # /status memory (heap in use, heap free), the octree model, SQLite's heap and the heap's
+    # resident pages, MiB (None from an older server).
+    parts = tuple(int(x) / 2**20 if x else None for x in (p[6:11] + [""] * 5)[:5])
     samples.setdefault(p[2], []).append((float(p[0]) - float(p[1]), int(p[3]), int(p[4]), scans) + parts)
 # "After the first km" (1000 scans of 1 m); in a drive shorter than 2 km: after its first half.
 ref_scans = min(1000, s["scans"] // 2)
@@ -259,9 +260,12 @@ for n in names:
                                        if lap1 and later else ""))
     if ks and all(km_at[k][4] is not None for k in ks):
         # What each km's peak is made of (/status memory): the heap handed out, the heap held
-        # free (resident or given back by malloc_trim), and the live octree's node model.
-        print("store %-3s at each km's highest VmRSS, heap in use / free / octree model / SQLite MiB: %s" % (
-            n, " ".join("%.0f/%.0f/%.0f/%.1f" % (km_at[k][4], km_at[k][5], km_at[k][6] or 0, km_at[k][7] or 0)
+        # free (resident or given back by malloc_trim), of it the part kept resident (the heap's
+        # resident pages minus in use), and the live octree's node model.
+        print("store %-3s at each km's highest VmRSS, heap in use / free / free resident / octree model / SQLite MiB: %s" % (
+            n, " ".join("%.0f/%.0f/%s/%.0f/%.1f" % (km_at[k][4], km_at[k][5],
+                                                   "-" if km_at[k][8] is None else "%.0f" % (km_at[k][8] - km_at[k][4]),
+                                                   km_at[k][6] or 0, km_at[k][7] or 0)
                         for k in ks)))
 store_bytes = None
 if os.path.exists(os.path.join(work, "store_bytes")):

@@ -28,7 +28,10 @@ void ChunkReadCache::recycle(std::shared_ptr<TerrainChunk>&& chunk) {
 void ChunkReadCache::insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation) {
   if (!chunk || capacity_ == 0) return;
   TimedLock lock(mutex_, "read_cache");
-  if (generation != generation_) return;  // a commit came between the read and now
+  if (generation != generation_) {  // a commit came between the read and now: not kept
+    recycle(std::move(chunk));
+    return;
+  }
   const ChunkKey k = chunk->key;
   if (const auto it = entries_.find(k); it != entries_.end()) {
     std::swap(it->second.chunk, chunk);

@@ -4,16 +4,21 @@
 #include "terragrid/activity_spans.hpp"
 #include "terragrid/background_thread.hpp"
 #include "terragrid/octree_file_origin.hpp"
+#include "terragrid/store/chunk_cell_buffers.hpp"
 #include "terragrid/store/writer_fusion.hpp"
 #include "terragrid/wait_account.hpp"
 
 #ifdef __GLIBC__
 #include <malloc.h>
 #endif
+#if defined(__SSE2__)
+#include <xmmintrin.h>
+#endif
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 
@@ -32,6 +37,41 @@ double msSince(Clock::time_point t) {
 }
 
 bool knownCell(const TerrainCell& c) { return c.observed > 0.f && c.confidence >= 1e-4f; }
+
+// `count` cells into four layers' runs, the cells read backwards from `last` (a tile's column
+// runs north to south, its cells' iy south to north): a 4 x 4 transpose of four cells at a time
+// on SSE lanes, their order reversed (moves only: the same bits as one field at a time).
+void copyCellRowBackwards(const TerrainCell* last, int count, float* height, float* confidence,
+                          float* observed, float* obstacles) {
+  int i = 0;
+#if defined(__SSE2__)
+  static_assert(sizeof(TerrainCell) == 4 * sizeof(float));
+  constexpr int kReverse = _MM_SHUFFLE(0, 1, 2, 3);
+  for (; i + 4 <= count; i += 4) {
+    const float* in = &(last - i - 3)->height;  // cells last-i-3 .. last-i, ascending
+    __m128 a = _mm_loadu_ps(in), b = _mm_loadu_ps(in + 4);
+    __m128 c = _mm_loadu_ps(in + 8), d = _mm_loadu_ps(in + 12);
+    _MM_TRANSPOSE4_PS(a, b, c, d);
+    _mm_storeu_ps(height + i, _mm_shuffle_ps(a, a, kReverse));
+    _mm_storeu_ps(confidence + i, _mm_shuffle_ps(b, b, kReverse));
+    _mm_storeu_ps(observed + i, _mm_shuffle_ps(c, c, kReverse));
+    _mm_storeu_ps(obstacles + i, _mm_shuffle_ps(d, d, kReverse));
+  }
+#endif
+  for (; i < count; ++i) {
+    const TerrainCell& cell = *(last - i);
+    height[i] = cell.height;
+    confidence[i] = cell.confidence;
+    observed[i] = cell.observed;
+    obstacles[i] = cell.obstacles;
+  }
+}
+
+// A stored row merged into a vehicle's cache (ChunkCache::merge copies its cells) gives its cell
+// array back to the next chunk decode. The decode took it from ChunkCellBuffers; freed here
+// instead, every prefetch over stored ground drained the arrays a far tile's 64 decodes reuse,
+// and those decodes then took fresh memory (after the keeper's malloc_trim ~4 page faults each).
+void lendBack(TerrainChunk& merged) { ChunkCellBuffers::shared().give(std::move(merged.cells)); }
 
 std::string layoutText(const MapLayout& l) {
   char buf[256];
@@ -374,10 +414,11 @@ void MapKeeper::loadChunks(ChunkCache& cache, const std::string& vehicle, const 
   }
   for (const ChunkKey& k : wanted) {
     // Outside the lock: the ingest thread never waits on I/O. The vehicle's own row only.
-    const auto stored = store_.ownChunk(k, vehicle);
+    auto stored = store_.ownChunk(k, vehicle);
     std::lock_guard lock(cache.mutex());
     if (stored) {
       cache.merge(*stored);
+      lendBack(*stored);
     } else {
       cache.get(k).loaded = true;  // nothing of its own there: known, not a miss
     }
@@ -1084,10 +1125,11 @@ bool MapKeeper::checkpoint(bool final) {
   bool read_failed = false;
   try {
     for (const auto& [i, k] : partial) {
-      const auto stored = store_.ownChunk(k, caches[i].vehicle);
+      auto stored = store_.ownChunk(k, caches[i].vehicle);
       std::lock_guard lock(cache_.mutex());
       if (stored) {
         caches[i].cache->merge(*stored);
+        lendBack(*stored);
       } else if (CachedChunk* c = caches[i].cache->find(k)) {
         c->loaded = true;
       }
@@ -1789,10 +1831,29 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
         const Clock::time_point fill_start = Clock::now();
         const auto [rr, cr] = f.blocks[block_of.at(chunk.key)];
         const std::vector<TerrainCell>& cells = chunk.cells;
+        // Away from the live window every pixel of the block is still to fill; with one column
+        // per cell (a native-zoom tile) a row's cells lie side by side in the chunk, iy falling
+        // as the columns run south: the row is one run of cells into the four layers
+        // (copyCellRowBackwards), not a test and four copies per pixel (a far tile's fill was
+        // 12 % of its CPU).
+        const int c0 = cr->begin, width = cr->end - cr->begin;
+        bool side_by_side = !f.near_live && !known_here;
+        for (int c = c0 + 1; side_by_side && c < cr->end; ++c)
+          side_by_side = iy[static_cast<std::size_t>(c)] == iy[static_cast<std::size_t>(c - 1)] - 1;
         for (int r = rr->begin; r < rr->end; ++r) {
           // ChunkCache::slotOf: (ix - cx n) n + (iy - cy n).
           const std::size_t base =
               static_cast<std::size_t>(ix[static_cast<std::size_t>(r)] - chunk.key.cx * n) * n;
+          if (side_by_side) {
+            const std::size_t k = static_cast<std::size_t>(r) * size + c0;
+            const std::size_t s = base + static_cast<std::size_t>(iy[static_cast<std::size_t>(c0)] -
+                                                                  chunk.key.cy * n);
+            copyCellRowBackwards(cells.data() + s, width, g.height.data() + k,
+                                 g.confidence.data() + k, g.observed.data() + k,
+                                 g.obstacles.data() + k);
+            std::memset(have.data() + k, 1, static_cast<std::size_t>(width));
+            continue;
+          }
           for (int c = cr->begin; c < cr->end; ++c) {
             const std::size_t k = static_cast<std::size_t>(r) * size + c;
             if (have[k]) continue;

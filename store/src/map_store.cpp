@@ -2,6 +2,10 @@
 
 #include <unistd.h>
 
+#if defined(__SSE2__)
+#include <xmmintrin.h>
+#endif
+
 #include <bit>
 #include <cstring>
 #include <filesystem>
@@ -61,16 +65,33 @@ bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<Ter
   }
   cells.resize(count);
   const char* p = static_cast<const char*>(data);
-  auto plane = [&](float TerrainCell::*field) {
-    for (TerrainCell& c : cells) {
-      std::memcpy(&(c.*field), p, sizeof(float));
-      p += sizeof(float);
-    }
+  // The four planes (height, confidence, observed, obstacles: count floats each) into the cells'
+  // four fields; four cells at a time as a 4 x 4 transpose on SSE lanes (moves only, the same
+  // bits), a far tile's 64 decodes were 8 % of its CPU one field at a time.
+  std::size_t i = 0;
+#if defined(__SSE2__)
+  static_assert(sizeof(TerrainCell) == 4 * sizeof(float));
+  const float* h = reinterpret_cast<const float*>(p);
+  const std::size_t plane = count;
+  float* out = &cells.data()->height;
+  for (; i + 4 <= count; i += 4) {
+    __m128 a = _mm_loadu_ps(h + i), b = _mm_loadu_ps(h + plane + i);
+    __m128 c = _mm_loadu_ps(h + 2 * plane + i), d = _mm_loadu_ps(h + 3 * plane + i);
+    _MM_TRANSPOSE4_PS(a, b, c, d);
+    _mm_storeu_ps(out + 4 * i, a);
+    _mm_storeu_ps(out + 4 * i + 4, b);
+    _mm_storeu_ps(out + 4 * i + 8, c);
+    _mm_storeu_ps(out + 4 * i + 12, d);
+  }
+#endif
+  auto field = [&](std::size_t plane_index, float TerrainCell::*f) {
+    for (std::size_t j = i; j < count; ++j)
+      std::memcpy(&(cells[j].*f), p + (plane_index * count + j) * sizeof(float), sizeof(float));
   };
-  plane(&TerrainCell::height);
-  plane(&TerrainCell::confidence);
-  plane(&TerrainCell::observed);
-  plane(&TerrainCell::obstacles);
+  field(0, &TerrainCell::height);
+  field(1, &TerrainCell::confidence);
+  field(2, &TerrainCell::observed);
+  field(3, &TerrainCell::obstacles);
   return true;
 }
 

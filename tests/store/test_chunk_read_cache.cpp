@@ -69,5 +69,16 @@ TEST(ChunkReadCache, AChunkAReaderHoldsKeepsItsCells) {
   EXPECT_EQ(buffers.held(), 2u);
 }
 
+TEST(ChunkReadCache, AChunkReadAcrossACommitIsNotKeptAndGivesItsCells) {
+  ChunkCellBuffers& buffers = ChunkCellBuffers::shared();
+  while (buffers.held() > 0) buffers.take(0);
+  ChunkReadCache cache(4);
+  const std::uint64_t before = cache.generation();
+  cache.dropWritten(std::vector<ChunkKey>{{9, 0}});  // a commit between the read and the insert
+  cache.insert(chunkAt(0, 1.f), before);
+  EXPECT_EQ(cache.find({0, 0}), nullptr);
+  EXPECT_EQ(buffers.held(), 1u);
+}
+
 }  // namespace
 }  // namespace terragrid::store

@@ -521,6 +521,11 @@ TEST(ChunkCells, EncodeDecodeRoundTripAndSizeCheck) {
   EXPECT_TRUE(sameBits(back, c.cells));
   EXPECT_FALSE(decodeChunkCells(blob.data(), blob.size() - 1, 6, back));
   EXPECT_FALSE(decodeChunkCells(blob.data(), blob.size(), 5, back));
+  // 25 cells: four at a time on the lanes, the last one alone; the same bits either way.
+  const TerrainChunk odd = testChunk({0, 0}, 5, 4);
+  const std::string odd_blob = encodeChunkCells(odd.cells);
+  ASSERT_TRUE(decodeChunkCells(odd_blob.data(), odd_blob.size(), 5, back));
+  EXPECT_TRUE(sameBits(back, odd.cells));
 }
 
 }  // namespace

@@ -350,7 +350,8 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
 
   t = Clock::now();
   if (terrain_) {
-    terrain_->castShadows(map_points_, origin_, grid_, tables.low, config_.sensor.min_distance_m);
+    terrain_->castShadows(m.pool, m.pool.size(), origin_, grid_, tables,
+                          config_.sensor.min_distance_m);
     terrain_->buildCone(m.pool, m.pool.size(), tables, grid_, grid_.layer(height_layer_),
                         grid_.layer(confidence_layer_),
                         static_cast<float>(base_pose_.translation().z()));

@@ -8,53 +8,63 @@
 #endif
 
 #include "terragrid/sliding_grid.hpp"
+#include "thread_pool.hpp"
 
 namespace terragrid {
 
 namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
-// Points or cells per block of the lanes' stack buffers.
+// Cells per block of the lanes' stack buffers.
 constexpr int kBlock = 64;
-static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "points are packed xyz floats");
 
-// A block's per-point (or per-cell) results: the azimuth bin (−1: left out), the range bin, and
-// the slope and far ground code (points) or the distance (cells).
+// A block's per-cell results: the azimuth bin (−1: the sensor's own cell centre), the cell's own
+// range bin (cellLane alone: the table's cells), the range bin its look-up reads (the one beyond
+// its own) and the distance; then the look-up's slope and far ground code, and the cell's codes.
 struct Lanes {
   int azimuth[kBlock];
-  int range[kBlock];
-  float value[kBlock];
-  int code[kBlock];
+  int own[kBlock];
+  int beyond[kBlock];
+  float distance[kBlock];
+  float slope[kBlock];
+  int far_code[kBlock];
+  int codes[kBlock];
 };
 
-// One point, one at a time (the block's tail, and the whole block without SSE2).
-inline void pointLane(float x, float y, float z, const RayShadowsFrame& f, Lanes& out, int i) {
-  const float dx = x - f.ox, dy = y - f.oy;
-  const float r_sq = dx * dx + dy * dy;
-  out.azimuth[i] = -1;
-  // Left out: inside the self-hit radius, and a point that is not finite (an infinite r² or
-  // height has no azimuth, bin or code: 0 / 0 and ∞ / ∞ are NaN, and a NaN cannot become an int).
-  if (!(r_sq >= f.min_sq) || !(r_sq > 0.f) || !(r_sq <= kFloatMax) || !(z - z == 0.f)) return;
-  const float r = std::sqrt(r_sq);
-  out.azimuth[i] = RayShadows::azimuthOf(dx, dy);
-  out.range[i] = static_cast<int>(std::min(r * (1.f / f.range_bin), f.last));
-  out.value[i] = (z - f.oz) / r;
-  const float steps = std::ceil((z - f.base) * (1.f / RayShadows::kStep));
-  out.code[i] = static_cast<int>(std::clamp(steps, 0.f, 255.f));
+// What a cast's look-ups compare with.
+struct ShadowTest {
+  float oz, base, ray_slope, depth;
+};
+
+// An unseen cell's codes from the lowest ray beyond it (its slope t and far ground code f) at its
+// distance d (RayShadows::cast).
+inline int shadowOf(float d, float t, int f, const ShadowTest& s) {
+  if (!(t < kFloatMax) || !(t > -s.ray_slope)) return RayShadows::kNoShadow;
+  const float over = s.oz + d * t;
+  const float far = s.base + static_cast<float>(f) * RayShadows::kStep;
+  if (f == 255 || !(over - far > s.depth)) return RayShadows::kNoShadow;
+  // The ray's code rounded down and the far ground's up: the decoded shadow is never wider than
+  // the measured one (a lower ray, higher ground). Out of range the cell is no shadow (its ray
+  // below code 0, its ground at 255 or above) or the ray clamped the same safe way.
+  const float over_steps = std::floor((over - s.base) * (1.f / RayShadows::kStep));
+  if (over_steps < 0.f) return RayShadows::kNoShadow;
+  return static_cast<int>(std::min(over_steps, 255.f)) << 8 | f;
 }
 
+// One cell, one at a time (the block's tail, and the whole block without SSE2).
 inline void cellLane(float dx, float dy, const RayShadowsFrame& f, Lanes& out, int i) {
   const float d = std::sqrt(dx * dx + dy * dy);
-  out.value[i] = d;
+  out.distance[i] = d;
   out.azimuth[i] = -1;
   if (!(d > 0.f)) return;
   out.azimuth[i] = RayShadows::azimuthOf(dx, dy);
-  out.range[i] = static_cast<int>(std::min(d * (1.f / f.range_bin) + 1.f, f.last));
+  out.own[i] = static_cast<int>(std::min(d * (1.f / f.range_bin), f.last));
+  out.beyond[i] = static_cast<int>(std::min(d * (1.f / f.range_bin) + 1.f, f.last));
 }
 
 #if defined(__SSE2__)
-// The same IEEE operations as pointLane / cellLane, four lanes at a time (SSE2 is the baseline
-// x86-64's: no dispatch, no FMA), so the same bits. Left-out lanes compute on (1, 0) and are
-// marked −1 before any of their values is used.
+// The same IEEE operations as cellLane, four lanes at a time (SSE2 is the baseline x86-64's: no
+// dispatch, no FMA), so the same bits. The sensor's own cell centre (d = 0) computes on (1, 0)
+// and is marked −1 before any of its values is used.
 inline __m128 select(__m128 mask, __m128 a, __m128 b) {
   return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b));
 }
@@ -76,43 +86,6 @@ inline __m128i azimuthLanes(__m128 dx, __m128 dy) {
       _mm_min_ps(a, _mm_set1_ps(static_cast<float>(RayShadows::kAzimuths - 1))));
 }
 
-inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, Lanes& out) {
-  const __m128 ox = _mm_set1_ps(f.ox), oy = _mm_set1_ps(f.oy), oz = _mm_set1_ps(f.oz),
-               min_sq = _mm_set1_ps(f.min_sq), last = _mm_set1_ps(f.last),
-               base = _mm_set1_ps(f.base), zero = _mm_setzero_ps(), one = _mm_set1_ps(1.f),
-               range_scale = _mm_set1_ps(1.f / f.range_bin),
-               step_scale = _mm_set1_ps(1.f / RayShadows::kStep), top = _mm_set1_ps(255.f),
-               float_max = _mm_set1_ps(kFloatMax);
-  int i = 0;
-  for (; i + 4 <= count; i += 4) {
-    const float* q = xyz + 3 * i;
-    const __m128 x = _mm_setr_ps(q[0], q[3], q[6], q[9]);
-    const __m128 y = _mm_setr_ps(q[1], q[4], q[7], q[10]);
-    const __m128 z = _mm_setr_ps(q[2], q[5], q[8], q[11]);
-    const __m128 dx = _mm_sub_ps(x, ox), dy = _mm_sub_ps(y, oy);
-    const __m128 r_sq = _mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy));
-    // pointLane's tests: r² in [min_sq, FLT_MAX] and above 0, the height finite (z − z is 0).
-    const __m128 ok =
-        _mm_and_ps(_mm_and_ps(_mm_cmpge_ps(r_sq, min_sq), _mm_cmpgt_ps(r_sq, zero)),
-                   _mm_and_ps(_mm_cmple_ps(r_sq, float_max), _mm_cmpeq_ps(_mm_sub_ps(z, z), zero)));
-    const __m128 r = _mm_sqrt_ps(r_sq);
-    const __m128i az = azimuthLanes(select(ok, dx, one), _mm_and_ps(ok, dy));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.azimuth + i),
-                     _mm_or_si128(az, _mm_xor_si128(_mm_castps_si128(ok), _mm_set1_epi32(-1))));
-    const __m128 range = _mm_and_ps(ok, _mm_min_ps(_mm_mul_ps(r, range_scale), last));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.range + i), _mm_cvttps_epi32(range));
-    _mm_storeu_ps(out.value + i, _mm_div_ps(_mm_sub_ps(z, oz), r));
-    // ceil then clamp to 0 … 255 as clamp then ceil through the integer (the same code; a NaN
-    // height, whose slope is NaN and never stored, becomes 0).
-    const __m128 steps =
-        _mm_min_ps(_mm_max_ps(_mm_mul_ps(_mm_sub_ps(z, base), step_scale), zero), top);
-    const __m128i whole = _mm_cvttps_epi32(steps);
-    const __m128i up = _mm_castps_si128(_mm_cmplt_ps(_mm_cvtepi32_ps(whole), steps));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.code + i), _mm_sub_epi32(whole, up));
-  }
-  for (; i < count; ++i) pointLane(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], f, out, i);
-}
-
 inline void cellBlock(const float* column_dy, int count, float dx_row, const RayShadowsFrame& f,
                       Lanes& out) {
   const __m128 dx = _mm_set1_ps(dx_row), zero = _mm_setzero_ps(), one = _mm_set1_ps(1.f),
@@ -123,24 +96,58 @@ inline void cellBlock(const float* column_dy, int count, float dx_row, const Ray
     const __m128 dy = _mm_loadu_ps(column_dy + i);
     const __m128 d = _mm_sqrt_ps(_mm_add_ps(dx_sq, _mm_mul_ps(dy, dy)));
     const __m128 ok = _mm_cmpgt_ps(d, zero);
-    _mm_storeu_ps(out.value + i, d);
+    _mm_storeu_ps(out.distance + i, d);
     const __m128i az = azimuthLanes(select(ok, dx, one), _mm_and_ps(ok, dy));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(out.azimuth + i),
                      _mm_or_si128(az, _mm_xor_si128(_mm_castps_si128(ok), _mm_set1_epi32(-1))));
     const __m128 range =
         _mm_and_ps(ok, _mm_min_ps(_mm_add_ps(_mm_mul_ps(d, range_scale), one), last));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.range + i), _mm_cvttps_epi32(range));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.beyond + i), _mm_cvttps_epi32(range));
   }
   for (; i < count; ++i) cellLane(dx_row, column_dy[i], f, out, i);
 }
-#else
-inline void pointBlock(const float* xyz, int count, const RayShadowsFrame& f, Lanes& out) {
-  for (int i = 0; i < count; ++i) pointLane(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], f, out, i);
-}
 
+// shadowOf on lanes for the block's cells whose low point is float max (the others: kNoShadow),
+// out.slope and out.far_code gathered: the same IEEE operations, the floor of a non-negative
+// value as its truncation (a negative one is no shadow).
+inline void shadowBlock(const float* low, int count, const ShadowTest& s, Lanes& out) {
+  const __m128 float_max = _mm_set1_ps(kFloatMax), ray_slope = _mm_set1_ps(-s.ray_slope),
+               oz = _mm_set1_ps(s.oz), base = _mm_set1_ps(s.base),
+               step = _mm_set1_ps(RayShadows::kStep), depth = _mm_set1_ps(s.depth),
+               step_scale = _mm_set1_ps(1.f / RayShadows::kStep), zero = _mm_setzero_ps(),
+               top = _mm_set1_ps(255.f);
+  const __m128i none = _mm_set1_epi32(RayShadows::kNoShadow), top_code = _mm_set1_epi32(255);
+  int i = 0;
+  for (; i + 4 <= count; i += 4) {
+    const __m128 d = _mm_loadu_ps(out.distance + i), t = _mm_loadu_ps(out.slope + i);
+    const __m128i f = _mm_loadu_si128(reinterpret_cast<const __m128i*>(out.far_code + i));
+    const __m128 over = _mm_add_ps(oz, _mm_mul_ps(d, t));
+    const __m128 far = _mm_add_ps(base, _mm_mul_ps(_mm_cvtepi32_ps(f), step));
+    const __m128 steps = _mm_mul_ps(_mm_sub_ps(over, base), step_scale);
+    const __m128 ok = _mm_and_ps(
+        _mm_and_ps(_mm_cmpeq_ps(_mm_loadu_ps(low + i), float_max),
+                   _mm_and_ps(_mm_cmplt_ps(t, float_max), _mm_cmpgt_ps(t, ray_slope))),
+        _mm_and_ps(_mm_cmpgt_ps(_mm_sub_ps(over, far), depth), _mm_cmpge_ps(steps, zero)));
+    const __m128i keep = _mm_andnot_si128(_mm_cmpeq_epi32(f, top_code), _mm_castps_si128(ok));
+    const __m128i codes =
+        _mm_or_si128(_mm_slli_epi32(_mm_cvttps_epi32(_mm_min_ps(steps, top)), 8), f);
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(out.codes + i),
+                     _mm_or_si128(_mm_and_si128(keep, codes), _mm_andnot_si128(keep, none)));
+  }
+  for (; i < count; ++i)
+    out.codes[i] = low[i] == kFloatMax ? shadowOf(out.distance[i], out.slope[i], out.far_code[i], s)
+                                       : RayShadows::kNoShadow;
+}
+#else
 inline void cellBlock(const float* column_dy, int count, float dx_row, const RayShadowsFrame& f,
                       Lanes& out) {
   for (int i = 0; i < count; ++i) cellLane(dx_row, column_dy[i], f, out, i);
+}
+
+inline void shadowBlock(const float* low, int count, const ShadowTest& s, Lanes& out) {
+  for (int i = 0; i < count; ++i)
+    out.codes[i] = low[i] == kFloatMax ? shadowOf(out.distance[i], out.slope[i], out.far_code[i], s)
+                                       : RayShadows::kNoShadow;
 }
 #endif
 }  // namespace
@@ -177,85 +184,104 @@ int RayShadows::azimuthOf(float dx, float dy) {
   return std::min(bin, kAzimuths - 1);
 }
 
-void RayShadows::cast(const std::vector<Eigen::Vector3f>& points, const Eigen::Vector3d& origin,
-                      const SlidingGrid& grid, const float* low, double min_distance) {
+void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin,
+                      const SlidingGrid& grid, const float* low,
+                      const std::vector<std::vector<int>>& touched,
+                      const std::vector<std::size_t>& touched_count, double min_distance) {
   if (!enabled()) return;
-  // In floats relative to the sensor (a map coordinate's float already rounds so).
-  const float ox = static_cast<float>(origin.x()), oy = static_cast<float>(origin.y()),
-              oz = static_cast<float>(origin.z());
-  const float min_sq = static_cast<float>(min_distance * min_distance);
+  // Heights in floats relative to the sensor's.
+  const float oz = static_cast<float>(origin.z());
+  const float min_d = static_cast<float>(min_distance);
   const float last = static_cast<float>(bins_ - 1);
   std::fill(slope_.begin(), slope_.end(), kFloatMax);
   float* const slopes = slope_.data();
   std::uint8_t* const far_codes = far_code_.data();
   base_ = oz - kBelow;
   const float base = base_;
-  const RayShadowsFrame frame{ox, oy, oz, min_sq, last, base, kRangeBin, bins_};
-  // The least slope per bin, the first point of the scan's order on a tie (selects, not a
-  // branch: which point is lower in its bin is a coin toss for the branch predictor). Each block's
-  // arithmetic on lanes, its scatter one point at a time in the scan's order.
-  const float* const xyz = points.empty() ? nullptr : points.data()->data();
-  const int count = static_cast<int>(points.size());
-  Lanes lanes;
-  for (int i0 = 0; i0 < count; i0 += kBlock) {
-    const int m = std::min(kBlock, count - i0);
-    pointBlock(xyz + 3 * static_cast<std::size_t>(i0), m, frame, lanes);
-    for (int i = 0; i < m; ++i) {
-      if (lanes.azimuth[i] < 0) continue;
-      const std::size_t at =
-          static_cast<std::size_t>(lanes.azimuth[i]) * static_cast<std::size_t>(bins_) +
-          static_cast<std::size_t>(lanes.range[i]);
-      const float t = lanes.value[i];
-      const float was = slopes[at];
-      const bool lower = t < was;
-      slopes[at] = lower ? t : was;
-      far_codes[at] = lower ? static_cast<std::uint8_t>(lanes.code[i]) : far_codes[at];
-    }
-  }
-  for (int a = 0; a < kAzimuths; ++a) {
-    float* slope = slope_.data() + static_cast<std::size_t>(a) * static_cast<std::size_t>(bins_);
-    std::uint8_t* far_code =
-        far_code_.data() + static_cast<std::size_t>(a) * static_cast<std::size_t>(bins_);
-    for (int b = bins_ - 2; b >= 0; --b) {
-      if (slope[b + 1] < slope[b]) slope[b] = slope[b + 1], far_code[b] = far_code[b + 1];
-    }
-  }
+  const RayShadowsFrame frame{last, kRangeBin};
   // Cell centres relative to the sensor: x by the row, y by the column (SlidingGrid::cellCentre).
   const Eigen::Vector2d corner = grid.cellCentre(0, 0);
   const double res = grid.resolution();
   for (int c = 0; c < n_; ++c)
     column_dy_[static_cast<std::size_t>(c)] = static_cast<float>(corner.y() - c * res - origin.y());
-  for (int r = 0; r < n_; ++r) {
-    std::uint16_t* row = cells_.data() + static_cast<std::size_t>(r) * static_cast<std::size_t>(n_);
-    const float* low_row = low + static_cast<std::size_t>(r) * static_cast<std::size_t>(n_);
-    const float dx = static_cast<float>(corner.x() - r * res - origin.x());
-    for (int c0 = 0; c0 < n_; c0 += kBlock) {
-      const int m = std::min(kBlock, n_ - c0);
-      cellBlock(column_dy_.data() + c0, m, dx, frame, lanes);
-      for (int i = 0; i < m; ++i) {
-        const int c = c0 + i;
-        row[c] = kNoShadow;
-        // The reach reads shadows in unseen cells only.
-        if (low_row[c] != kFloatMax || lanes.azimuth[i] < 0) continue;
-        const std::size_t at =
-            static_cast<std::size_t>(lanes.azimuth[i]) * static_cast<std::size_t>(bins_) +
-            static_cast<std::size_t>(lanes.range[i]);
-        const float d = lanes.value[i];
-        const float t = slope_[at];
-        if (!(t < kFloatMax) || !(t > -ray_slope_)) continue;
-        const float over = oz + d * t;
-        const std::uint8_t far_code = far_code_[at];
-        const float far = base + static_cast<float>(far_code) * kStep;
-        if (far_code == 255 || !(over - far > depth_m_)) continue;
-        // The ray's code rounded down and the far ground's up: the decoded shadow is never wider
-        // than the measured one (a lower ray, higher ground). Out of range the cell is no shadow
-        // (its ray below code 0, its ground at 255 or above) or the ray clamped the same safe way.
-        const float over_steps = std::floor((over - base) * (1.f / kStep));
-        if (over_steps < 0.f) continue;
-        const auto over_code = static_cast<std::uint16_t>(std::min(over_steps, 255.f));
-        row[c] = static_cast<std::uint16_t>((over_code << 8) | far_code);
+  const std::size_t n = static_cast<std::size_t>(n_);
+  auto rowDx = [&](int r) { return static_cast<float>(corner.x() - r * res - origin.x()); };
+  Lanes lanes;
+  // The table: per bin the least slope of a seen cell's low point from the sensor, at the cell's
+  // centre, the lower far ground on a tie (so the order of the touched cells, which depends on
+  // the thread count, does not matter); cells nearer than `min_distance` (no point is taken
+  // there) and a low point that is not finite left out. A seen cell is a touched one: every other
+  // cell's low point is float max.
+  for (std::size_t part = 0; part < touched_count.size(); ++part) {
+    const int* cells = touched[part].data();
+    for (std::size_t j = 0; j < touched_count[part]; ++j) {
+      const std::size_t k = static_cast<std::size_t>(cells[j]);
+      const float z = low[k];
+      if (z == kFloatMax || !(z - z == 0.f)) continue;
+      const int r = static_cast<int>(k / n), c = static_cast<int>(k % n);
+      cellLane(rowDx(r), column_dy_[static_cast<std::size_t>(c)], frame, lanes, 0);
+      const float d = lanes.distance[0];
+      if (lanes.azimuth[0] < 0 || !(d >= min_d)) continue;
+      const std::size_t at =
+          static_cast<std::size_t>(lanes.own[0]) * static_cast<std::size_t>(kAzimuths) +
+          static_cast<std::size_t>(lanes.azimuth[0]);
+      const float t = (z - oz) / d;
+      const float steps = std::ceil((z - base) * (1.f / kStep));
+      const auto code = static_cast<std::uint8_t>(std::clamp(steps, 0.f, 255.f));
+      if (t < slopes[at] || (t == slopes[at] && code < far_codes[at])) {
+        slopes[at] = t;
+        far_codes[at] = code;
       }
     }
+  }
+  // The suffix minimum from far to near, a range bin's azimuths at a time (range-major: they are
+  // contiguous, and the loop runs on vector lanes).
+  for (int b = bins_ - 2; b >= 0; --b) {
+    float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
+    std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
+    const float* const beyond = slope + kAzimuths;
+    const std::uint8_t* const far_beyond = far_code + kAzimuths;
+    for (int a = 0; a < kAzimuths; ++a) {
+      const bool lower = beyond[a] < slope[a];
+      far_code[a] = lower ? far_beyond[a] : far_code[a];
+      slope[a] = lower ? beyond[a] : slope[a];
+    }
+  }
+  // Every cell's look-up, a block of a row at a time: the bins on lanes, the table's slope and
+  // far ground gathered one cell at a time (the sensor's own cell centre reads a slope of float
+  // max: no ray), the test on lanes. The reach reads shadows in unseen cells only. Rows are
+  // independent: split over the pool's tasks, the same bytes.
+  const ShadowTest test{oz, base, ray_slope_, depth_m_};
+  auto shadeRows = [&](int r_lo, int r_hi) {
+    Lanes block;
+    for (int r = r_lo; r < r_hi; ++r) {
+      const float dx = rowDx(r);
+      const float* const low_row = low + static_cast<std::size_t>(r) * n;
+      std::uint16_t* const row = cells_.data() + static_cast<std::size_t>(r) * n;
+      for (int c0 = 0; c0 < n_; c0 += kBlock) {
+        const int m = std::min(kBlock, n_ - c0);
+        cellBlock(column_dy_.data() + c0, m, dx, frame, block);
+        for (int i = 0; i < m; ++i) {
+          const bool ray = block.azimuth[i] >= 0;
+          const std::size_t at = ray ? static_cast<std::size_t>(block.beyond[i]) *
+                                               static_cast<std::size_t>(kAzimuths) +
+                                           static_cast<std::size_t>(block.azimuth[i])
+                                     : 0;
+          block.slope[i] = ray ? slopes[at] : kFloatMax;
+          block.far_code[i] = far_codes[at];
+        }
+        shadowBlock(low_row + c0, m, test, block);
+        for (int i = 0; i < m; ++i) row[c0 + i] = static_cast<std::uint16_t>(block.codes[i]);
+      }
+    }
+  };
+  if (tasks <= 1) {
+    shadeRows(0, n_);
+  } else {
+    pool.run(tasks, [&](int part) {
+      shadeRows(static_cast<int>(static_cast<long long>(n_) * part / tasks),
+                static_cast<int>(static_cast<long long>(n_) * (part + 1) / tasks));
+    });
   }
 }
 

@@ -2,11 +2,14 @@
 // Where an unseen cell lies in a shadow cast by something standing above the reach's path, from
 // the scan's own rays (TerrainPatchFit::buildCone, cone_sweeps.cpp's reach through unseen cells).
 //
-// Per azimuth and range bin the least ray slope t = (z_P − z_S) / r_P among the scan's points
-// (S the sensor, r_P the point's horizontal distance) and the height of the point that has it,
-// as a suffix minimum from far to near: over a cell at distance d the lowest ray of its azimuth
-// that passed over it (to a point beyond the cell), at height z_S + d · t, and the ground it
-// ends on. A cell without points is a shadow where that ray is grazing (t > −slope) and ends more
+// Per azimuth and range bin the least ray slope t = (z_L − z_S) / d_L among this scan's seen
+// cells (S the sensor, L the cell's low point at its centre, d_L the centre's horizontal distance)
+// and the height of the low point that has it, as a suffix minimum from far to near: over a cell
+// at distance d the lowest ray of its azimuth that passed over it (to a cell beyond it), at height
+// z_S + d · t, and the ground it ends on. (The cells' low points, about 10 k a KITTI scan, stand
+// for the scan's ~120 k points: a cell's lowest point is its least slope within the cell's extent,
+// and the pass over every point was most of the rule's cost: docs/benchmarks.md, ninth session.)
+// A cell without points is a shadow where that ray is grazing (t > −slope) and ends more
 // than `depth` below the ray over the cell: the ray passed over the cell without touching it and
 // came down only behind it. The reach takes no long-gap rise through such a cell when the ray
 // stands more than terrain_shadow_over_m above the path's anchor and ends on ground no higher
@@ -19,7 +22,7 @@
 // Per bin a float slope and a byte for the far ground; per cell two bytes, the ray's height over it
 // and its far ground relative to the sensor height in steps of kStep (the state stays within issue
 // 15's 20 MB); the table and the cells are allocated once, built on the calling thread (the same
-// bytes for every thread count).
+// bytes for every thread count); the cells' codes in bands of rows on the pool's threads.
 #include <cstddef>
 #include <cstdint>
 #include <vector>
@@ -31,15 +34,12 @@
 namespace terragrid {
 
 class SlidingGrid;
+class ThreadPool;
 
-// A cast's sensor, bounds and bins, for its blocks on vector lanes (ray_shadows.cpp).
+// A cast's range bins, for its blocks on vector lanes (ray_shadows.cpp).
 struct RayShadowsFrame {
-  float ox, oy, oz;  // the sensor
-  float min_sq;      // the least horizontal distance squared of a point taken
-  float last;        // the last range bin
-  float base;        // the height of code 0
-  float range_bin;   // m per range bin
-  int bins;          // range bins per azimuth
+  float last;       // the last range bin
+  float range_bin;  // m per range bin
 };
 
 class RayShadows {
@@ -66,11 +66,14 @@ class RayShadows {
   // Whether the rule is on (segmentation.terrain_shadow_over_m > 0); off, every cell stays
   // kNoShadow and cast() does nothing.
   bool enabled() const { return over_m_ > 0.f; }
-  // This scan's shadows: `points` in the map frame, `origin` the sensor, `low` the cells' low
-  // points (logical row-major, float max for a cell without points). Points nearer than
-  // `min_distance` (horizontally) are left out.
-  void cast(const std::vector<Eigen::Vector3f>& points, const Eigen::Vector3d& origin,
-            const SlidingGrid& grid, const float* low, double min_distance);
+  // This scan's shadows: `origin` the sensor, `low` the cells' low points (logical row-major,
+  // float max for a cell without points), `touched[p][0 … touched_count[p])` the cells with points
+  // (logical indices, in any order). Cells nearer than `min_distance` (horizontally, from their
+  // centres) are left out of the table. The table is built on the calling thread, the cells' codes
+  // in `tasks` bands of rows on `pool` (the same bytes for every count).
+  void cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin, const SlidingGrid& grid,
+            const float* low, const std::vector<std::vector<int>>& touched,
+            const std::vector<std::size_t>& touched_count, double min_distance);
 
   // Per cell (logical row-major): the ray's code in the high byte, the far ground's in the low.
   const std::uint16_t* cells() const { return cells_.data(); }
@@ -83,13 +86,15 @@ class RayShadows {
   static constexpr float kRangeBin = 1.f;  // m per range bin (see kAzimuths)
 
   int n_;
-  int bins_;         // range bins: beyond the grid's farthest cell, the last holds the rest
+  int bins_;         // range bins: the last is the look-up of the grid's farthest cell
   float ray_slope_;  // terrain_shadow_ray_slope: a grazing ray has t > −this
   float depth_m_;    // terrain_shadow_depth_m
   float over_m_;     // terrain_shadow_over_m
   float base_ = 0.f;
-  std::vector<float> slope_;            // per bin: the least ray slope (suffix minimum after cast)
-  std::vector<std::uint8_t> far_code_;  // per bin: the height of the point with it, a code
+  // Per bin (range-major: range bin b's azimuths at b · kAzimuths) the least ray slope (a suffix
+  // minimum after cast) and the height of the low point with it, a code.
+  std::vector<float> slope_;
+  std::vector<std::uint8_t> far_code_;
   std::vector<std::uint16_t> cells_;
   std::vector<float> column_dy_;  // per column: the cells' y − the sensor's (cast's scratch)
 };

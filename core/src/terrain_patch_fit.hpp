@@ -130,11 +130,12 @@ class TerrainPatchFit {
 
   // The cone over the patch planes' low points and the grid's confident old terrain, bounded by
   // the reach from that terrain and the vehicle's base height base_z (map frame).
-  // This scan's shadows for the reach (ray_shadows.hpp), on the calling thread, before buildCone:
-  // `points` in the map frame, `origin` the sensor, `low` tables.low after the statistics.
-  void castShadows(const std::vector<Eigen::Vector3f>& points, const Eigen::Vector3d& origin,
-                   const SlidingGrid& grid, const float* low, double min_distance) {
-    shadows_.cast(points, origin, grid, low, min_distance);
+  // This scan's shadows for the reach (ray_shadows.hpp), before buildCone: `origin` the sensor;
+  // the tables' low points and touched cells after the statistics.
+  void castShadows(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin,
+                   const SlidingGrid& grid, const PatchTables& tables, double min_distance) {
+    shadows_.cast(pool, tasks, origin, grid, tables.low, *tables.touched, *tables.touched_count,
+                  min_distance);
   }
   void buildCone(ThreadPool& pool, int tasks, const PatchTables& tables, const SlidingGrid& grid,
                  const float* height, const float* confidence, float base_z);

@@ -18,7 +18,14 @@ void SeenLowBound::reset(float z_ref) {
 }
 
 // Every loop below is branch-free over contiguous runs, so it runs on vector lanes (the first
-// form, a branch per cell and the heights through col_index, took 0.45 ms a scan on KITTI).
+// form, a branch per cell and the heights through col_index, took 0.45 ms a scan on KITTI),
+// compiled also for AVX2's eight lanes (chosen at load time; min, add, multiply and conversions
+// only, no contraction: the same floats and integers). Not under clang: its clones of these
+// member functions left `apply` undefined when the fuzz build linked.
+#if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
 void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, const int* col_index) {
   const int n = n_;
   std::int16_t* const seen = seen_.data() + row_offset[q];
@@ -56,6 +63,10 @@ void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, con
     m5[c] = std::min(std::min(m3[c - 1], m3[c + 1]), std::min(out[c - 2], out[c + 2]));
 }
 
+#if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
 void SeenLowBound::apply(const float* low, float* height, const int* row_offset,
                          const int* col_index, const int* disc_lo, const int* disc_hi) {
   const int n = n_;

@@ -30,6 +30,17 @@ namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 constexpr float kFloatMin = std::numeric_limits<float>::min();
 
+// The per-point buffers are faulted in at construction for a scan this large (a 64-beam sensor
+// gives about 125 000 points; larger scans grow them once).
+constexpr std::size_t kTypicalPoints = 160000;
+
+// Address space the state's arena reserves (plane_arena.hpp): more than its planes take per cell
+// (about 130 bytes in the terragrid mode) and per point; only what they use stays mapped.
+std::size_t stateReserve(int cells) {
+  return static_cast<std::size_t>(cells) * static_cast<std::size_t>(cells) * 256 +
+         kTypicalPoints * 8 + (std::size_t{4} << 20);
+}
+
 // Rows of count sums the patch step keeps per task: a 5 × 5 block's rows.
 constexpr int kRowSumRows = 5;
 
@@ -105,8 +116,9 @@ int lastKept(const float* points, const float* min_points, int lo, int hi) {
 // Per-scan layers (logical row-major order, reset every scan) and the tables that depend only
 // on the geometry and the configuration.
 struct GroundSegmenter::Impl {
-  explicit Impl(const Config& c, int cells)
-      : pool(c.segmentation.thread_count),
+  explicit Impl(const Config& c, int cells, PlaneArena* a)
+      : arena(a),
+        pool(c.segmentation.thread_count),
         // More tasks than threads, so that a thread the OS delays does not hold up the others.
         tasks(pool.size() == 1 ? 1 : 4 * pool.size()),
         n(cells) {
@@ -153,28 +165,32 @@ struct GroundSegmenter::Impl {
     part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
 
+  PlaneArena* arena;  // where the per-cell planes and per-point buffers are allocated
   ThreadPool pool;
   int tasks;
   int n;
   float resolution = 0.f;
-  std::vector<CellStats> stats;             // the groundgrid mode's cell statistics
-  std::vector<PlaneCellStats> plane_stats;  // the terragrid mode's, with the plane moments
+  Plane<CellStats> stats = planeIn<CellStats>(arena);  // the groundgrid mode's cell statistics
+  // The terragrid mode's, with the plane moments.
+  Plane<PlaneCellStats> plane_stats = planeIn<PlaneCellStats>(arena);
   CellStats& statsOf(std::size_t k) {
     return plane_stats.empty() ? stats[k] : plane_stats[k].stats;
   }
-  std::vector<float> count, variance;  // of the touched cells, for patches and classification
+  // Of the touched cells, for patches and classification.
+  Plane<float> count = planeIn<float>(arena), variance = planeIn<float>(arena);
   // The terragrid mode's reach: 1 where a touched cell's points spread like an object's side
   // (variance above terrain_object_spread_m², not two layers), else 0 (ConeSweepInput::wall).
-  std::vector<std::uint8_t> wall;
+  Plane<std::uint8_t> wall = planeIn<std::uint8_t>(arena);
   // Per thread: the counts summed along c over 3 and over 5 cells, for the patch sums, of the
   // kRowSumRows rows around its task's current row (a ring; a whole-grid copy was 1.06 MB).
   std::vector<std::vector<float>> row_sums;
   // What patch detection sums over a block, one plane each (see PatchPlanes).
-  std::vector<float> patch_var, patch_min, patch_low;
+  Plane<float> patch_var = planeIn<float>(arena), patch_min = planeIn<float>(arena),
+               patch_low = planeIn<float>(arena);
   std::vector<std::vector<float>> block_sums;    // per thread: a row's block sums (3 × N)
   std::vector<std::vector<float>> block_points;  // per thread: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
-  std::vector<std::uint8_t> blocker;             // ALGORITHM 3.1 step 3 (a) and (b), per cell
+  Plane<std::uint8_t> blocker = planeIn<std::uint8_t>(arena);  // ALGORITHM 3.1 step 3 (a), (b)
   std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
   std::vector<std::size_t> touched_count;        // per band: how many
   std::vector<std::vector<int>> obstacle_cells;  // per band: offsets with obstacles this scan
@@ -183,15 +199,15 @@ struct GroundSegmenter::Impl {
   std::vector<BlockerBox> part_boxes;                         // one blocker box per task
   std::vector<std::size_t> part_counts;                       // one count per task
   // Geometry tables (ALGORITHM 3.2, Appendix A.3).
-  std::vector<float> expected;          // E(r, c)
-  std::vector<float> min_patch_points;  // skip threshold max(⌊thr·S·E⌋, 3)
-  std::vector<float> var_threshold_sq;  // τ²
-  std::vector<std::uint8_t> patch5;     // S = 5 (else 3)
+  Plane<float> expected = planeIn<float>(arena);          // E(r, c)
+  Plane<float> min_patch_points = planeIn<float>(arena);  // skip threshold max(⌊thr·S·E⌋, 3)
+  Plane<float> var_threshold_sq = planeIn<float>(arena);  // τ²
+  Plane<std::uint8_t> patch5 = planeIn<std::uint8_t>(arena);  // S = 5 (else 3)
   // Per point.
   // Logical (−1 outside; the layers' offset is CellOffset's); on more threads classification
   // overwrites it with the physical offset, for the bands' layers pass.
-  std::vector<std::int32_t> cell;
-  std::vector<std::uint8_t> kind;
+  Plane<std::int32_t> cell = planeIn<std::int32_t>(arena);
+  Plane<std::uint8_t> kind = planeIn<std::uint8_t>(arena);
   std::vector<CellSpan> spans;  // on more threads: per group of points, its cells' span
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
@@ -202,19 +218,21 @@ struct GroundSegmenter::Impl {
 GroundSegmenter::GroundSegmenter(const Config& config)
     : config_(config),
       base_to_sensor_(baseToSensor(config.sensor)),
+      arena_(std::make_unique<PlaneArena>(stateReserve(config.gridCells()))),
       // The reference keeps the cell size as a float; its grid geometry follows from that.
-      grid_(config.gridCells(), static_cast<double>(static_cast<float>(config.grid.resolution_m))) {
+      grid_(config.gridCells(), static_cast<double>(static_cast<float>(config.grid.resolution_m)),
+            arena_.get()) {
   height_layer_ = grid_.addLayer("height", 0.f);
   confidence_layer_ = grid_.addLayer("confidence", 0.f);
   obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
   observed_layer_ = grid_.addLayer("observed", 0.f);
   const int n = grid_.cells();
-  impl_ = std::make_unique<Impl>(config, n);
+  impl_ = std::make_unique<Impl>(config, n, arena_.get());
   if (config.segmentation.mode == "terragrid")
     // The cone's sweeps run one task per thread, not 4 per thread: a column task's strip of each
     // row is then 182 cells, not 48 (its samples on two threads 1.9x one thread's, now 1.3x), and
     // its row sweeps' transposed blocks (58 KB a task) are 2 sets, not 8 (state -0.35 MB).
-    terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->pool.size());
+    terrain_ = std::make_unique<TerrainPatchFit>(config, n, impl_->pool.size(), arena_.get());
   // 5 m: never (no state, no pass).
   if (terrain_ && config.segmentation.terrain_seen_low_margin_m < 5.0) {
     const double rise = std::tan(config.segmentation.terrain_max_slope_deg * M_PI / 180.0) *
@@ -226,10 +244,8 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
   // Fault in the per-point buffers for a typical scan now, so the first scan does not pay for
-  // fresh pages (a 64-beam sensor gives about 125 000 points; larger scans grow them once).
-  // Non-zero fills: zero-filling fresh heap memory may be skipped by the allocator, leaving the
-  // pages untouched.
-  constexpr std::size_t kTypicalPoints = 160000;
+  // fresh pages. Non-zero fills: zero-filling fresh heap memory may be skipped by the allocator,
+  // leaving the pages untouched.
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
   m.cell.assign(kTypicalPoints, -1);
   m.kind.assign(kTypicalPoints, kOutside + 1);
@@ -270,16 +286,14 @@ GroundSegmenter::GroundSegmenter(const Config& config)
     m.small_lo[static_cast<std::size_t>(r)] = static_cast<int>(lo - row);
     m.small_hi[static_cast<std::size_t>(r)] = static_cast<int>(hi - row);
   }
+  // Every plane is allocated and filled: its whole 2 MiB pages become huge pages.
+  arena_->seal();
 }
 
 GroundSegmenter::~GroundSegmenter() = default;
 
 void GroundSegmenter::reset() {
-  grid_ = SlidingGrid(grid_.cells(), grid_.resolution());
-  height_layer_ = grid_.addLayer("height", 0.f);
-  confidence_layer_ = grid_.addLayer("confidence", 0.f);
-  obstacle_layer_ = grid_.addLayer("obstacles", 0.f);
-  observed_layer_ = grid_.addLayer("observed", 0.f);
+  grid_.forget();  // a new grid's state, its layers where they are (on the arena's pages)
   scans_ = 0;
   map_points_.clear();
   impl_->candidates = std::numeric_limits<std::size_t>::max();
@@ -293,8 +307,10 @@ GridSnapshot GroundSegmenter::snapshot() const {
 
 std::size_t GroundSegmenter::memoryBytes() const {
   const Impl& m = *impl_;
-  auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
-  std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes();
+  // A plane in the arena is counted by the arena's mapped bytes (its padding and the rounding of
+  // its end to 4 KiB included), the rest by capacity.
+  auto bytes = [](const auto& v) { return heapBytes(v); };
+  std::size_t total = sizeof(*this) + sizeof(Impl) + grid_.memoryBytes() + arena_->mappedBytes();
   total += bytes(m.stats) + bytes(m.plane_stats) + bytes(m.count) + bytes(m.variance) +
            bytes(m.patch_var) + bytes(m.patch_min) + bytes(m.patch_low);
   for (const auto& part : m.row_sums) total += bytes(part);

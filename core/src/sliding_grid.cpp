@@ -29,8 +29,8 @@ bool GridSnapshot::cellOf(double x, double y, int& r, int& c) const {
   return r < cells && c < cells;
 }
 
-SlidingGrid::SlidingGrid(int cells, double resolution)
-    : cells_(cells), resolution_(resolution), length_(cells * resolution) {
+SlidingGrid::SlidingGrid(int cells, double resolution, PlaneArena* arena)
+    : cells_(cells), resolution_(resolution), length_(cells * resolution), arena_(arena) {
   if (cells < 5) throw std::invalid_argument("SlidingGrid needs at least 5 cells per side");
   if (!(resolution > 0.0)) throw std::invalid_argument("SlidingGrid resolution must be > 0");
   rebuildLookup();
@@ -40,7 +40,8 @@ int SlidingGrid::addLayer(const std::string& name, float initial) {
   if (layerId(name) >= 0) throw std::invalid_argument("SlidingGrid layer exists: " + name);
   names_.push_back(name);
   initial_.push_back(initial);
-  layers_.emplace_back(static_cast<std::size_t>(cells_) * cells_, initial);
+  layers_.emplace_back(static_cast<std::size_t>(cells_) * cells_, initial,
+                       PlaneAllocator<float>(arena_));
   return static_cast<int>(names_.size()) - 1;
 }
 
@@ -49,6 +50,16 @@ int SlidingGrid::layerId(const std::string& name) const {
     if (names_[i] == name) return static_cast<int>(i);
   }
   return -1;
+}
+
+void SlidingGrid::forget() {
+  initialized_ = false;
+  position_ = Eigen::Vector2d::Zero();
+  r0_ = c0_ = 0;
+  rebuildLookup();
+  for (std::size_t i = 0; i < layers_.size(); ++i) {
+    std::fill(layers_[i].begin(), layers_[i].end(), initial_[i]);
+  }
 }
 
 void SlidingGrid::place(double x, double y) {
@@ -140,7 +151,7 @@ GridSnapshot SlidingGrid::snapshot(const std::string& height_layer,
 
 std::size_t SlidingGrid::memoryBytes() const {
   std::size_t bytes = sizeof(*this);
-  for (const auto& l : layers_) bytes += l.capacity() * sizeof(float);
+  for (const auto& l : layers_) bytes += heapBytes(l);  // in an arena: its owner counts it
   bytes += (row_offset_.capacity() + col_index_.capacity()) * sizeof(int);
   return bytes;
 }

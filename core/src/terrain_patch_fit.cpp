@@ -21,7 +21,7 @@ std::pair<std::size_t, std::size_t> chunk(std::size_t n, int parts, int k) {
 
 }  // namespace
 
-TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
+TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks, PlaneArena* arena)
     : n_(cells),
       resolution_(static_cast<float>(config.grid.resolution_m)),
       max_slope_tan_(std::tan(config.segmentation.terrain_max_slope_deg * kDeg)),
@@ -39,6 +39,10 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks)
           static_cast<float>(config.segmentation.terrain_gap_length_m / config.grid.resolution_m)),
       seg_(config.segmentation),
       shadows_(cells, cells * config.grid.resolution_m, config.segmentation) {
+  cone_ = planeIn<float>(arena);
+  reach_ = planeIn<float>(arena);
+  trend_ = planeIn<float>(arena);
+  gap_ = planeIn<float>(arena);
   const std::size_t total = static_cast<std::size_t>(n_) * n_;
   // The row sweeps keep their transposed blocks in these arrays' rows (coneArrayFloats).
   const std::size_t swept = std::max(total, coneArrayFloats(n_));
@@ -195,7 +199,8 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
 }
 
 std::size_t TerrainPatchFit::memoryBytes() const {
-  auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
+  // Planes in an arena are its owner's to count.
+  auto bytes = [](const auto& v) { return heapBytes(v); };
   std::size_t total =
       bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) + bytes(column_scratch_);
   for (const auto& part : row_scratch_) total += bytes(part);

@@ -84,7 +84,8 @@ struct PatchTables {
 class TerrainPatchFit {
  public:
   // `tasks`: at most how many tasks buildCone runs at once (each has its own scratch).
-  TerrainPatchFit(const Config& config, int cells, int tasks);
+  // `arena`: where the cone's four planes are allocated (nullptr: the heap).
+  TerrainPatchFit(const Config& config, int cells, int tasks, PlaneArena* arena = nullptr);
 
   // A new grid: heights on the base plane, confidence = the vehicle prior.
   void seedGrid(SlidingGrid& grid, int height_layer, int confidence_layer,
@@ -190,10 +191,10 @@ class TerrainPatchFit {
   double gap_rise_m_;      // the reach's rise through unseen cells above the anchor's trend
   float gap_cells_;        // longer gaps rise at the slope limit
   SegmentationConfig seg_;
-  std::vector<float> cone_;   // lowest ground reachable within the slope limit
-  std::vector<float> reach_;  // ground reached from the seeds (see buildCone)
-  std::vector<float> trend_;  // the reach's trend of the ground before its gap ...
-  std::vector<float> gap_;    // ... and the unseen cells walked since that ground
+  Plane<float> cone_;   // lowest ground reachable within the slope limit
+  Plane<float> reach_;  // ground reached from the seeds (see buildCone)
+  Plane<float> trend_;  // the reach's trend of the ground before its gap ...
+  Plane<float> gap_;    // ... and the unseen cells walked since that ground
   std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks
   std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
   RayShadows shadows_;  // this scan's shadows behind raised surfaces (the reach's shadow rule)

@@ -14,6 +14,7 @@
 
 #include "terragrid/config.hpp"
 #include "terragrid/map_link.hpp"
+#include "terragrid/plane_arena.hpp"
 #include "terragrid/point_cloud.hpp"
 #include "terragrid/pose.hpp"
 #include "terragrid/sliding_grid.hpp"
@@ -122,6 +123,9 @@ class GroundSegmenter {
 
   Config config_;
   Pose base_to_sensor_;  // the mount's inverse (sensor_mount.hpp): base pose = sensor pose · it
+  // The large planes (grid layers, cell records and planes, per-point buffers) on 2 MiB pages
+  // (plane_arena.hpp); declared before everything allocated in it.
+  std::unique_ptr<PlaneArena> arena_;
   SlidingGrid grid_;
   int height_layer_ = -1;
   int confidence_layer_ = -1;

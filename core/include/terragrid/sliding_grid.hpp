@@ -20,6 +20,8 @@
 #include <string>
 #include <vector>
 
+#include "terragrid/plane_arena.hpp"
+
 namespace terragrid {
 
 // A copy of the grid in logical order (row-major, r·N + c), for readers (tiles, status): it
@@ -44,7 +46,8 @@ struct GridSnapshot {
 
 class SlidingGrid {
  public:
-  SlidingGrid(int cells, double resolution);
+  // `arena`: where the layers are allocated (nullptr: the heap); it must outlive the grid.
+  SlidingGrid(int cells, double resolution, PlaneArena* arena = nullptr);
 
   // Adds a layer with every cell at `initial`; returns its id. Names are unique.
   int addLayer(const std::string& name, float initial = 0.f);
@@ -58,6 +61,9 @@ class SlidingGrid {
   bool initialized() const { return initialized_; }
   Eigen::Vector2d position() const { return position_; }
 
+  // Back to the state of a new grid with the same layers (not placed, every cell at its layer's
+  // initial value), in the same memory.
+  void forget();
   // Places the grid at (x, y) and sets every cell of every layer to its initial value.
   void place(double x, double y);
   // Sets one layer to a constant everywhere.
@@ -99,6 +105,7 @@ class SlidingGrid {
                         const std::string& obstacle_layer,
                         const std::string& observed_layer = "") const;
 
+  // Bytes held (layers in an arena are left to the arena's owner to count).
   std::size_t memoryBytes() const;
 
  private:
@@ -116,7 +123,8 @@ class SlidingGrid {
   int c0_ = 0;  // physical column of logical column 0
   std::vector<std::string> names_;
   std::vector<float> initial_;
-  std::vector<std::vector<float>> layers_;
+  PlaneArena* arena_ = nullptr;
+  std::vector<Plane<float>> layers_;
   std::vector<int> row_offset_;
   std::vector<int> col_index_;
 };

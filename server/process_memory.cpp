@@ -28,16 +28,20 @@ void readStatus(ProcessMemory& m) {
 
 #ifdef __GLIBC__
 // Rss of the malloc heap's mappings in /proc/self/smaps: [heap] (the main arena) and each thread
-// arena's heap. glibc maps those HEAP_MAX_SIZE-aligned (64 MiB on 64-bit: 2 × the largest mmap
-// threshold), read-write and anonymous; the rest of such a reservation is mapped without access
-// and has no resident pages. Other anonymous mappings (thread stacks, blocks above the mmap
-// threshold) are almost never so aligned; one that is would count here.
+// arena's heap. glibc reserves each of those as HEAP_MAX_SIZE (64 MiB on 64-bit) at an aligned
+// start, read-write where it is in use and without access ("---p") for the rest of the
+// reservation. So a heap is an anonymous read-write mapping at a 64 MiB-aligned start that ends
+// there, or is followed directly by an anonymous mapping without access that ends there. Other
+// anonymous mappings (the segmenter's 2 MiB-aligned plane arena, thread stacks, blocks above the
+// mmap threshold) can start so aligned, but do not end as a heap does: they are not counted.
 std::uint64_t readHeapResident() {
-  constexpr std::uint64_t kHeapAlign = std::uint64_t{64} << 20;
+  constexpr std::uint64_t kHeapSize = std::uint64_t{64} << 20;
   std::ifstream in("/proc/self/smaps");
   std::string line;
   std::uint64_t resident = 0;
-  bool heap = false;
+  bool counted = false;  // the mapping being read is a heap: its Rss counts
+  bool pending = false;  // ... may be a thread arena's heap: its Rss waits for the next mapping
+  std::uint64_t pending_start = 0, pending_end = 0, pending_rss = 0;
   while (std::getline(in, line)) {
     if (line.empty()) continue;
     const char c = line[0];
@@ -46,22 +50,42 @@ std::uint64_t readHeapResident() {
       // "start-end perms offset dev inode [name]"
       char* end = nullptr;
       const std::uint64_t start = std::strtoull(line.c_str(), &end, 16);
+      const std::uint64_t stop = std::strtoull(end + 1, &end, 16);
       char perms[8] = {};
       unsigned long long offset = 0, inode = 0;
       char dev[16] = {};
       int name_at = 0;
-      heap = false;
-      if (std::sscanf(end + 1, "%*x %7s %llx %15s %llu %n", perms, &offset, dev, &inode,
-                      &name_at) >= 4) {
-        const char* name = end + 1 + name_at;
-        const bool anonymous = inode == 0 && (*name == '\0' || *name == '\n');
-        heap = std::strcmp(name, "[heap]") == 0 ||
-               (anonymous && std::strncmp(perms, "rw", 2) == 0 && start % kHeapAlign == 0);
+      bool anonymous = false, named_heap = false;
+      if (std::sscanf(end, " %7s %llx %15s %llu %n", perms, &offset, dev, &inode, &name_at) >= 4) {
+        const char* name = end + name_at;
+        anonymous = inode == 0 && (*name == '\0' || *name == '\n');
+        named_heap = std::strcmp(name, "[heap]") == 0;
+      }
+      const bool rw = std::strncmp(perms, "rw", 2) == 0;
+      if (pending) {
+        // The reservation's rest without access, ending where the heap's 64 MiB end: a heap.
+        if (anonymous && std::strncmp(perms, "---", 3) == 0 && start == pending_end &&
+            stop == pending_start + kHeapSize)
+          resident += pending_rss;
+        pending = false;
+      }
+      const bool aligned = anonymous && rw && start % kHeapSize == 0;
+      counted = named_heap || (aligned && stop == start + kHeapSize);
+      if (aligned && !counted) {
+        pending = true;
+        pending_start = start;
+        pending_end = stop;
+        pending_rss = 0;
       }
       continue;
     }
-    if (heap && line.rfind("Rss:", 0) == 0)
-      resident += std::strtoull(line.c_str() + 4, nullptr, 10) * 1024u;
+    if (line.rfind("Rss:", 0) == 0) {
+      const std::uint64_t rss = std::strtoull(line.c_str() + 4, nullptr, 10) * 1024u;
+      if (counted)
+        resident += rss;
+      else if (pending && pending_end != 0)
+        pending_rss += rss;
+    }
   }
   return resident;
 }

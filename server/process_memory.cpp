@@ -83,7 +83,7 @@ std::uint64_t readHeapResident() {
       const std::uint64_t rss = std::strtoull(line.c_str() + 4, nullptr, 10) * 1024u;
       if (counted)
         resident += rss;
-      else if (pending && pending_end != 0)
+      else if (pending)
         pending_rss += rss;
     }
   }

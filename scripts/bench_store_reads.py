@@ -203,6 +203,15 @@ def stage_lines(asks, label, detail=True):
     slow = timed[int(0.95 * (len(timed) - 1)):]
     lines = ["    %s, medians (ms): %s" % (label, summary(timed)),
              "    %s, slowest 5 %% (n=%d), medians (ms): %s" % (label, len(slow), summary(slow))]
+    waits = sorted({k for _, t in timed for k in t if k.startswith("wait_")})
+    if waits:
+        # Every named wait (wait_NAME: a lock or a library call's sleep, wait_account.hpp): the
+        # share of asks that waited on it, their total and the longest.
+        def named(k):
+            hit = [t[k] for _, t in timed if t.get(k, 0.0) > 0]
+            return "%s %d of %d asks, %.2f ms in all, longest %.2f" % (
+                k[5:], len(hit), len(timed), sum(hit), max(hit) if hit else 0.0)
+        lines.append("    %s, named waits: %s" % (label, "; ".join(named(k) for k in waits)))
     if any("runq" in t for _, t in timed):
         lines.append("    %s, the server's own work beside them (share of asks, mean overlap): all: %s; "
                      "slowest 5 %%: %s" % (label, beside(timed), beside(slow)))

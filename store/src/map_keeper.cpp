@@ -1947,11 +1947,15 @@ std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const E
     refs.push_back({r.key.rx, r.key.ry, &r.octree});
     span.add(r.key.rx, r.key.ry);
   }
-  for (const auto& [rx, ry] : mapper_.octree().liveRegions(s))
-    if (inBox({rx, ry})) span.add(rx, ry);
+  // A place no live leaf can be in (a far /terrain/height's occupancy): neither the live
+  // regions nor the box's leaves are read, so the tree's lock is not waited for.
+  const bool live = mapper_.octree().liveMayMeet(min, max);
+  if (live)
+    for (const auto& [rx, ry] : mapper_.octree().liveRegions(s))
+      if (inBox({rx, ry})) span.add(rx, ry);
   const auto [shift_x, shift_y] = octreeFileShift(span, s, mapper_.config().octree.resolution_m);
   origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
-  return mapper_.octree().exportMap(refs, s, min, max, full, shift_x, shift_y);
+  return mapper_.octree().exportMap(refs, s, min, max, full, shift_x, shift_y, live);
 }
 
 }  // namespace terragrid::store

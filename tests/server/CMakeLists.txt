@@ -59,9 +59,12 @@ target_link_libraries(terragrid_geo_tests PRIVATE terragrid_mapping opencv_core 
                       nlohmann_json::nlohmann_json GTest::gtest_main)
 gtest_discover_tests(terragrid_geo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
 
-# Octree readers against a big merged update (issue 11 item 9).
-add_executable(terragrid_octree_reader_tests test_octree_readers.cpp)
-target_link_libraries(terragrid_octree_reader_tests PRIVATE terragrid_mapping GTest::gtest_main)
+# Octree readers against a big merged update (issue 11 item 9); far readers that skip the live
+# tree (its live bound, issue 12) against racing writers.
+add_executable(terragrid_octree_reader_tests test_octree_readers.cpp test_octree_live_bound.cpp)
+target_include_directories(terragrid_octree_reader_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+target_link_libraries(terragrid_octree_reader_tests PRIVATE terragrid_mapping ${OCTOMAP_LIBRARIES}
+                      GTest::gtest_main)
 gtest_discover_tests(terragrid_octree_reader_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
 
 # The terrain as GIS tools read it (PIL, gdalinfo where installed), against a real server on the

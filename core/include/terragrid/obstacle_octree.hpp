@@ -230,9 +230,18 @@ class ObstacleOctree {
     std::int64_t rx = 0, ry = 0;
     const std::string* data = nullptr;  // .ot of regionSnapshot()
   };
+  // Without `live` the live tree is left out and its lock not taken (liveMayMeet said false).
   std::string exportMap(const std::vector<StoredRegion>& stored, double size_m,
                         const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
-                        std::int64_t shift_rx, std::int64_t shift_ry) const;
+                        std::int64_t shift_rx, std::int64_t shift_ry, bool live = true) const;
+  // Whether the live tree may hold a leaf whose centre lies in the map box [min, max] (x, y),
+  // answered without the tree's lock: false means it held none when this was asked, as a read
+  // under the lock then would have found. Tested against a bound the writers keep: squares of
+  // 2^8 voxels (51.2 m at 0.2 m) that every leaf lies in, each announced by a writer before it
+  // adds leaves there and dropped after a deletion once nothing is left there (and no writer
+  // that announced it is still under way). A far place's read (a far /terrain/height's
+  // occupancy) then does not wait for a writer's slice.
+  bool liveMayMeet(const Eigen::Vector3d& min, const Eigen::Vector3d& max) const;
   // The live tree alone as one file of the box (exportMap with the origin chosen by
   // octreeFileShift over its regions in the box); `origin` gets the file's origin.
   std::string exportLive(double size_m, const Eigen::Vector3d& min, const Eigen::Vector3d& max,

@@ -10,6 +10,7 @@
 #include <condition_variable>
 #include <deque>
 #include <functional>
+#include <iterator>
 #include <limits>
 #include <map>
 #include <mutex>
@@ -796,6 +797,93 @@ struct ObstacleOctree::Impl {
     stampRegions(regions);
   }
 
+  // The live bound (liveMayMeet): map-frame squares of 2^kBoundShift voxels (51.2 m at 0.2 m),
+  // sorted, a superset of the squares any leaf of the tree lies in, read by readers without the
+  // tree lock. A writer that adds leaves announces its squares before its first change
+  // (announce: into `bound_pending` and the published set) and retires them after its last
+  // (retire: the tree then holds what it wrote, or the write stopped); writers that delete
+  // shrink it afterwards (shrinkBound: the squares the tree holds under the shared lock, plus
+  // the announced ones still pending). A far reader whose box meets none of them skips the
+  // tree's lock: a writer's exclusive slice whose thread lost its core kept a far
+  // /terrain/height waiting 20-98 ms (docs/benchmarks.md, eighth and tenth sessions).
+  static constexpr int kBoundShift = 8;
+  using Square = std::pair<std::int64_t, std::int64_t>;
+  using Squares = std::vector<Square>;  // sorted, unique
+  std::atomic<std::shared_ptr<const Squares>> bound{std::make_shared<const Squares>()};
+  std::mutex bound_mutex;  // announce, retire and shrinkBound, one at a time
+  std::map<Square, int> bound_pending;
+
+  // The squares of the voxel keys of an update (Z-order codes, sorted), with the worker's anchor.
+  Squares squaresOfCodes(const std::vector<std::uint64_t>& codes) const {
+    const long side = 1L << kBoundShift;
+    const long ax = anchor_vx.load(), ay = anchor_vy.load();
+    Squares out;
+    std::uint64_t last = ~std::uint64_t{0};
+    for (const std::uint64_t code : codes) {
+      const std::uint64_t high = code >> (3 * kBoundShift);
+      if (high == last) continue;
+      last = high;
+      const long kx = static_cast<long>(compactBits(high)) << kBoundShift;
+      const long ky = static_cast<long>(compactBits(high >> 1)) << kBoundShift;
+      out.emplace_back(floorDivide(kx - kTreeMaxVal + ax, side),
+                       floorDivide(ky - kTreeMaxVal + ay, side));
+    }
+    std::sort(out.begin(), out.end());
+    out.erase(std::unique(out.begin(), out.end()), out.end());
+    return out;
+  }
+  // The squares of map voxels [x0, x1] × [y0, y1].
+  static Squares squaresOfVoxels(long x0, long y0, long x1, long y1) {
+    const long side = 1L << kBoundShift;
+    Squares out;
+    for (long x = floorDivide(x0, side); x <= floorDivide(x1, side); ++x)
+      for (long y = floorDivide(y0, side); y <= floorDivide(y1, side); ++y) out.emplace_back(x, y);
+    return out;
+  }
+  void announce(const Squares& squares) {
+    if (squares.empty()) return;
+    std::lock_guard lock(bound_mutex);
+    for (const Square& s : squares) ++bound_pending[s];
+    const std::shared_ptr<const Squares> now = bound.load();
+    if (std::includes(now->begin(), now->end(), squares.begin(), squares.end())) return;
+    auto merged = std::make_shared<Squares>();
+    merged->reserve(now->size() + squares.size());
+    std::set_union(now->begin(), now->end(), squares.begin(), squares.end(),
+                   std::back_inserter(*merged));
+    bound.store(std::move(merged));
+  }
+  void retire(const Squares& squares) {
+    if (squares.empty()) return;
+    std::lock_guard lock(bound_mutex);
+    for (const Square& s : squares) {
+      const auto it = bound_pending.find(s);
+      if (it != bound_pending.end() && --it->second <= 0) bound_pending.erase(it);
+    }
+  }
+  // After a deletion. Caller holds no tree lock. The shared lock is held until the new set is
+  // published: a writer that retires meanwhile has its leaves in the walk (it wrote before the
+  // lock) or is still pending.
+  void shrinkBound() {
+    std::shared_lock lock(tree_mutex);
+    Squares live;
+    const long ax = anchor_vx.load(), ay = anchor_vy.load();
+    const unsigned depth = kTreeDepth - kBoundShift;
+    for (auto it = tree.begin_tree(static_cast<unsigned char>(depth)), end = tree.end_tree();
+         it != end; ++it) {
+      if (it.getDepth() != depth && !it.isLeaf()) continue;
+      const octomap::OcTreeKey corner = it.getIndexKey();
+      const long span = 1L << (kTreeDepth - std::min<unsigned>(it.getDepth(), depth));
+      const long x0 = corner.k[0] - kTreeMaxVal + ax, y0 = corner.k[1] - kTreeMaxVal + ay;
+      const Squares s = squaresOfVoxels(x0, y0, x0 + span - 1, y0 + span - 1);
+      live.insert(live.end(), s.begin(), s.end());
+    }
+    std::lock_guard b(bound_mutex);
+    for (const auto& [s, n] : bound_pending) live.push_back(s);
+    std::sort(live.begin(), live.end());
+    live.erase(std::unique(live.begin(), live.end()), live.end());
+    bound.store(std::make_shared<const Squares>(std::move(live)));
+  }
+
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
@@ -1062,6 +1150,9 @@ struct ObstacleOctree::Impl {
     hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
     cells.sortedInto(coarse_sorted, CellStates::kFreed);
     mergeTouched();
+    // Announced before the first slice, retired after the last (the live bound, liveMayMeet).
+    const Squares squares = squaresOfCodes(touched);
+    announce(squares);
     std::size_t trimmed = 0;
     bool live = true;
     // On the applier thread (normal priority): a thread the scheduler passes over must not be
@@ -1103,6 +1194,8 @@ struct ObstacleOctree::Impl {
       slices.end();
       max_lock_ms = slices.longestMs();
     });
+    retire(squares);
+    if (trimmed > 0) shrinkBound();
     if (!live) {  // reset() between two slices, or the octree is going away: drop the rest
       std::lock_guard q(queue_mutex);
       stats.scans_dropped += scans.size();
@@ -1455,7 +1548,10 @@ std::size_t ObstacleOctree::clearBox(const Eigen::Vector3d& map_lo, const Eigen:
         },
         false);
   }
-  if (deleted > 0) impl_->stampBox(map_lo, map_hi);
+  if (deleted > 0) {
+    impl_->shrinkBound();
+    impl_->stampBox(map_lo, map_hi);
+  }
   impl_->refreshCounts();
   return deleted;
 }
@@ -1487,6 +1583,7 @@ void ObstacleOctree::reset() {
     m.recordHold(msSince(start));
     lock.unlock();
   }
+  m.shrinkBound();
   m.stampAll();
   m.refreshCounts();
 }
@@ -1704,6 +1801,7 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
         },
         false);
   }
+  impl_->shrinkBound();  // the region's squares leave the live bound
   std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
   impl_->stampRegions(region);
   impl_->refreshCounts();
@@ -1775,6 +1873,14 @@ std::size_t ObstacleOctree::loadRegionParts(std::int64_t rx, std::int64_t ry, do
           }
       });
   std::size_t copied = 0;
+  // The parts' squares into the live bound before the first leaf, retired after the last.
+  const long rx0 = static_cast<long>(rx) * side, ry0 = static_cast<long>(ry) * side;
+  const Impl::Squares squares =
+      leaves.empty()
+          ? Impl::Squares{}
+          : Impl::squaresOfVoxels(rx0 + lo_i * part, ry0 + lo_j * part, rx0 + (hi_i + 1) * part - 1,
+                                  ry0 + (hi_j + 1) * part - 1);
+  impl_->announce(squares);
   {
     // The anchor moves only under write_mutex: held throughout, the keys stay the region's.
     std::lock_guard writer(impl_->write_mutex);
@@ -1800,6 +1906,7 @@ std::size_t ObstacleOctree::loadRegionParts(std::int64_t rx, std::int64_t ry, do
         }
     }
   }
+  impl_->retire(squares);
   if (copied > 0) {
     std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
     impl_->stampRegions(region);
@@ -1984,7 +2091,8 @@ std::vector<ObstacleOctree::RegionFile> ObstacleOctree::reanchor(
     m.recordHold(msSince(hold));
     lock.unlock();
   }
-  m.stampAll();  // the same voxels in the map frame, but a store writes its regions anew
+  m.shrinkBound();  // without what the move handed on or dropped
+  m.stampAll();     // the same voxels in the map frame, but a store writes its regions anew
   {
     std::lock_guard q(m.queue_mutex);
     m.stats.reanchors += 1;
@@ -2056,14 +2164,14 @@ void copyBox(const MapTree& from, MapTree& to, long dx, long dy, double ox, doub
 
 std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, double size_m,
                                       const Eigen::Vector3d& min, const Eigen::Vector3d& max,
-                                      bool full, std::int64_t shift_rx,
-                                      std::int64_t shift_ry) const {
+                                      bool full, std::int64_t shift_rx, std::int64_t shift_ry,
+                                      bool live) const {
   const double res = config_.resolution_m;
   const long side = std::lround(size_m / res);
   MapTree out(res);
   configureTree(out, config_);
   const long sx = static_cast<long>(shift_rx) * side, sy = static_cast<long>(shift_ry) * side;
-  {
+  if (live) {
     TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
     // Live keys are relative to the anchor: key + anchor − file shift is the file's key.
     const Eigen::Vector3d offset = impl_->anchorOffset();
@@ -2101,14 +2209,33 @@ std::string ObstacleOctree::exportLive(double size_m, const Eigen::Vector3d& min
                                        const Eigen::Vector3d& max, bool full,
                                        Eigen::Vector3d& origin) const {
   RegionSpan span;
-  for (const auto& [rx, ry] : liveRegions(size_m)) {
+  const bool live = liveMayMeet(min, max);  // else the tree's lock is not taken
+  std::vector<std::pair<std::int64_t, std::int64_t>> regions;
+  if (live) regions = liveRegions(size_m);
+  for (const auto& [rx, ry] : regions) {
     const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
     if (x0 <= max.x() && x0 + size_m >= min.x() && y0 <= max.y() && y0 + size_m >= min.y())
       span.add(rx, ry);
   }
   const auto [shift_x, shift_y] = octreeFileShift(span, size_m, config_.resolution_m);
   origin = {static_cast<double>(shift_x) * size_m, static_cast<double>(shift_y) * size_m, 0.0};
-  return exportMap({}, size_m, min, max, full, shift_x, shift_y);
+  return exportMap({}, size_m, min, max, full, shift_x, shift_y, live);
+}
+
+bool ObstacleOctree::liveMayMeet(const Eigen::Vector3d& min, const Eigen::Vector3d& max) const {
+  if (std::isnan(min.x()) || std::isnan(min.y()) || std::isnan(max.x()) || std::isnan(max.y()))
+    return true;
+  const std::shared_ptr<const Impl::Squares> squares = impl_->bound.load();
+  // A leaf's centre lies inside its square; one voxel of room for the rounding of the box.
+  const double res = config_.resolution_m;
+  const double size = static_cast<double>(1L << Impl::kBoundShift) * res;
+  for (const auto& [sx, sy] : *squares) {
+    const double x0 = static_cast<double>(sx) * size, y0 = static_cast<double>(sy) * size;
+    if (x0 <= max.x() + res && x0 + size >= min.x() - res && y0 <= max.y() + res &&
+        y0 + size >= min.y() - res)
+      return true;
+  }
+  return false;
 }
 
 std::string ObstacleOctree::clearRegionBox(std::int64_t rx, std::int64_t ry, double size_m,

@@ -2,14 +2,42 @@
 
 #include <cmath>
 #include <cstring>
-#include <sstream>
+#include <istream>
 #include <stdexcept>
+#include <streambuf>
 
 namespace terragrid {
 namespace {
 
+// The bytes as a read-only stream without a copy: std::istringstream copied the whole file (a
+// stored region: ~343 KB, the third copy of it on a far /terrain/height's path) to read a
+// header of ~120 bytes. Nothing is ever written through it (no put area; putback only steps
+// back over the same byte, anything else fails); tellg() is the offset read so far.
+class BytesBuf : public std::streambuf {
+ public:
+  BytesBuf(const char* begin, const char* end) {
+    setg(const_cast<char*>(begin), const_cast<char*>(begin), const_cast<char*>(end));
+  }
+
+ protected:
+  pos_type seekoff(off_type off, std::ios_base::seekdir dir,
+                   std::ios_base::openmode which) override {
+    if (off != 0 || dir != std::ios_base::cur || !(which & std::ios_base::in))
+      return pos_type(off_type(-1));
+    return pos_type(static_cast<off_type>(gptr() - eback()));
+  }
+};
+
 constexpr unsigned kTreeDepth = 16;
 constexpr octomap::key_type kTreeMaxVal = 32768;
+
+// The children of a node's child bits: two nibbles from a table. __builtin_popcount is a call
+// into libgcc (__popcountdi2) without -mpopcnt, 4-6 % of a server's CPU answering far
+// /terrain/heights under perf, where the skip below runs once per node of a ~343 KB region.
+inline unsigned childCount(unsigned char bits) {
+  static constexpr unsigned char kNibble[16] = {0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4};
+  return kNibble[bits & 15u] + kNibble[bits >> 4];
+}
 
 struct Walk {
   const char* p;
@@ -27,26 +55,21 @@ struct Walk {
     p += 5;
   }
 
-  // A subtree passed over: a loop over its nodes in file order with a count of the nodes still
-  // due per level (depth first), instead of a call per node (the recursive form was a quarter of
-  // a far /terrain/height's CPU under perf).
-  void skip(unsigned depth) {
-    unsigned pending[kTreeDepth + 1];
-    unsigned d = depth;
-    pending[d] = 1;
-    for (;;) {
-      while (pending[d] == 0) {
-        if (d == depth) return;
-        --d;
-      }
-      --pending[d];
-      float value;
-      unsigned char children;
-      node(value, children);
-      if (children == 0) continue;
-      if (d >= kTreeDepth) throw std::invalid_argument("OctoMap .ot deeper than 16 levels");
-      pending[++d] = static_cast<unsigned>(__builtin_popcount(children));
-    }
+  // A subtree passed over: its nodes in file order, counted down (a node leaves the count, its
+  // children join it) until none is due, instead of a call per node (the recursive form was a
+  // quarter of a far /terrain/height's CPU under perf) or a count per level (a branch per node
+  // on whether it has children, a coin toss in a region's file). It runs once per node of a
+  // ~343 KB region for a 7 x 7-cell box. Depth is not tracked here: a node at depth 16 with
+  // children (never in OctoMap's files) is passed over like any other; the leaves reported are
+  // those visit() reaches, whose depth it checks.
+  void skip() {
+    std::size_t due = 1;
+    do {
+      if (end - p < 5) throw std::invalid_argument("OctoMap .ot data cut short");
+      due += childCount(static_cast<unsigned char>(p[4]));
+      --due;  // this node
+      p += 5;
+    } while (due != 0);
   }
 
   // The node at `depth` with centre key `key` (the leaf iterator's key); the caller checked it
@@ -76,7 +99,7 @@ struct Walk {
       if (overlaps) {
         visit(child, depth + 1);
       } else {
-        skip(depth + 1);
+        skip();
       }
     }
   }
@@ -90,7 +113,8 @@ void forEachOtLeafInBox(
     const std::function<void(const octomap::OcTreeKey&, unsigned, float)>& leaf) {
   if (ot.empty()) return;
   // The header as AbstractOcTree::read takes it: the file line, then keywords up to "data".
-  std::istringstream in(ot);
+  BytesBuf bytes(ot.data(), ot.data() + ot.size());
+  std::istream in(&bytes);
   std::string line;
   std::getline(in, line);
   static const std::string kFileHeader = "# Octomap OcTree file";

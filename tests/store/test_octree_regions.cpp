@@ -199,6 +199,42 @@ TEST(OctreeRegions, RegionStampsRiseWithEveryChangeOfTheRegionAndOnlyThen) {
   for (const auto& k : all) EXPECT_GT(live.regionStamp(k.first, k.second), stamp[k]);
 }
 
+// The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded
+// back are the tree's, though neither counts them any more (the next stats() does).
+TEST(OctreeRegions, CountsFollowARegionTakenOutAndLoadedBack) {
+  OctreeConfig c;
+  ObstacleOctree live(c, false);
+  fill(live);
+  const double size = 51.2;
+  auto counted = [&](std::size_t& nodes, std::size_t& leaves) {
+    std::istringstream ot(live.fullSnapshot());
+    std::unique_ptr<octomap::AbstractOcTree> any(octomap::AbstractOcTree::read(ot));
+    const auto* tree = dynamic_cast<const octomap::OcTree*>(any.get());
+    ASSERT_NE(tree, nullptr);
+    nodes = tree->size();
+    leaves = tree->getNumLeafNodes();
+  };
+  std::size_t nodes0 = 0, leaves0 = 0, nodes = 0, leaves = 0;
+  counted(nodes0, leaves0);
+  ASSERT_GT(leaves0, 0u);
+  EXPECT_EQ(live.stats().nodes, nodes0);
+  EXPECT_EQ(live.stats().leaves, leaves0);
+  const auto k = live.liveRegions(size).front();
+  const std::string taken = live.regionSnapshot(k.first, k.second, size, true);
+  ASSERT_FALSE(taken.empty());
+  counted(nodes, leaves);
+  EXPECT_LT(leaves, leaves0);
+  const OctreeStats out = live.stats();
+  EXPECT_EQ(out.nodes, nodes);
+  EXPECT_EQ(out.leaves, leaves);
+  ASSERT_GT(live.loadRegion(k.first, k.second, size, taken), 0u);
+  counted(nodes, leaves);
+  EXPECT_EQ(leaves, leaves0);
+  const OctreeStats back = live.stats();
+  EXPECT_EQ(back.nodes, nodes);
+  EXPECT_EQ(back.leaves, leaves);
+}
+
 // The finest voxels of the leaves of an .ot (unpruned) whose centre lies in the box: what an
 // export of that box holds, however the export finds them.
 std::map<std::tuple<long, long, long>, bool> voxelsOfLeavesIn(const std::string& ot,

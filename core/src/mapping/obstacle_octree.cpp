@@ -887,6 +887,11 @@ struct ObstacleOctree::Impl {
   // Stats, under queue_mutex.
   OctreeStats stats;
   Clock::time_point last_count = Clock::now() - std::chrono::hours(1);
+  // A region taken out or loaded back changed the node and leaf counts: the next stats() counts
+  // them (or the worker's next count, at most a second after its last). A store keeper moves
+  // regions at every region check (a quarter part of travel): a walk of the whole tree after each
+  // was a third of its thread's CPU on a revisit (docs/benchmarks.md, tenth session `slice`).
+  std::atomic<bool> counts_due{false};
   // Rolling window, per vehicle (scan source): its newest origin and where it last trimmed.
   // Under sources_mutex (the worker writes, forgetSource() erases).
   std::mutex sources_mutex;
@@ -1414,6 +1419,7 @@ struct ObstacleOctree::Impl {
   // clear or reset). Caller holds no lock. The worker's walk pauses for segmentation at its
   // checkpoints (holding the shared lock, as while casting rays).
   void refreshCounts(bool worker = false) {
+    counts_due = false;  // before the walk: a change after it marks the counts due again
     std::size_t nodes = 0, leaves = 0;
     {
       std::shared_lock lock(tree_mutex);
@@ -1804,7 +1810,7 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
   impl_->shrinkBound();  // the region's squares leave the live bound
   std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
   impl_->stampRegions(region);
-  impl_->refreshCounts();
+  impl_->counts_due = true;
   return data;
 }
 
@@ -1910,7 +1916,7 @@ std::size_t ObstacleOctree::loadRegionParts(std::int64_t rx, std::int64_t ry, do
   if (copied > 0) {
     std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
     impl_->stampRegions(region);
-    impl_->refreshCounts();
+    impl_->counts_due = true;
   }
   return copied;
 }
@@ -2283,6 +2289,7 @@ std::string ObstacleOctree::clearRegionBox(std::int64_t rx, std::int64_t ry, dou
 }
 
 OctreeStats ObstacleOctree::stats() const {
+  if (impl_->counts_due) impl_->refreshCounts();
   std::lock_guard lock(impl_->queue_mutex);
   OctreeStats s = impl_->stats;
   s.anchor_x = static_cast<double>(impl_->anchor_vx.load()) * config_.resolution_m;

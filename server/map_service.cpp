@@ -10,6 +10,7 @@
 
 #include "server_log.hpp"
 #include "terragrid/activity_spans.hpp"
+#include "terragrid/background_thread.hpp"
 #include "terragrid/wait_account.hpp"
 
 namespace terragrid::server {
@@ -71,6 +72,16 @@ MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> st
 #endif
     run();
   });
+  // The slice the background threads ask for (background_thread.hpp); this thread's own slice
+  // says whether the kernel takes a thread's request (0 before Linux 6.12).
+  const std::uint64_t own = threadSliceNs();
+  ServerLog::line(
+      LogLevel::kInfo,
+      "background threads (octree-worker, map-keeper) ask for a " +
+          std::to_string(kBackgroundSliceNs / 1'000'000) + " ms slice" +
+          (own > 0 ? " (the others keep this kernel's " +
+                         std::to_string(static_cast<double>(own) / 1e6).substr(0, 4) + " ms)"
+                   : " (this kernel ignores it)"));
 }
 
 MapService::~MapService() { stop(); }

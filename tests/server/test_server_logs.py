@@ -66,8 +66,10 @@ class ServerLogTest(unittest.TestCase):
         # The query is left out at info (a pose has 16 numbers).
         self.assertFalse(any("?" in a for a in access))
         others = [b for b in bodies if not b.startswith(("access ", "scan "))]
-        self.assertEqual(len(others), 3, others)  # listening, signal, stopped
-        self.assertTrue(others[0].startswith("listening on "))
+        self.assertEqual(len(others), 4, others)  # the background slice, listening, signal, stopped
+        self.assertTrue(others[0].startswith("background threads (octree-worker, map-keeper) ask "
+                                             "for a 20 ms slice"), others)
+        self.assertTrue(others[1].startswith("listening on "))
         self.assertTrue(others[-1].startswith("stopped"), others)
 
     def test_warn_keeps_only_failed_requests(self):

@@ -6,10 +6,12 @@
 #include <octomap/OcTree.h>
 #include <signal.h>
 #include <sys/resource.h>
+#include <sys/utsname.h>
 #include <unistd.h>
 #include <opencv2/imgcodecs.hpp>
 
 #include <chrono>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -838,6 +840,60 @@ TEST(StoreServer, TheBackgroundThreadsRunTheirConfiguredNiceStepsBelowTheProcess
     EXPECT_EQ(nices.at("octree-worker"), std::min(19, base + worker));
     EXPECT_EQ(nices.at("octree-apply"), base) << "the applier holds the tree's lock: not lowered";
     EXPECT_EQ(nices.at("ingest"), base);
+  }
+}
+
+// The slice each named thread of a process holds (ns), and its main thread's ("" key), from
+// /proc/PID/task/*/sched's se.slice (EEVDF kernels; none where the line is missing).
+std::map<std::string, long long> threadSlices(pid_t pid) {
+  std::map<std::string, long long> out;
+  for (const auto& task : fs::directory_iterator("/proc/" + std::to_string(pid) + "/task")) {
+    std::ifstream comm(task.path() / "comm"), sched(task.path() / "sched");
+    std::string name, line;
+    std::getline(comm, name);
+    if (task.path().filename() == std::to_string(pid)) name = "";
+    while (std::getline(sched, line))
+      if (line.rfind("se.slice", 0) == 0) out[name] = std::stoll(line.substr(line.find(':') + 1));
+  }
+  return out;
+}
+
+// The octree worker and the map keeper ask for a 20 ms slice (background_thread.hpp): a thread
+// woken with the default slice preempts them. The threads that answer keep the default.
+TEST(StoreServer, TheBackgroundThreadsAskForALongSlice) {
+  TempDir dir;
+  StoreServer s(storeArgs(dir.path(), 5.0));
+  ASSERT_TRUE(s.ready());
+  const pid_t pid = s.process().pid();
+  auto slices = threadSlices(pid);
+  if (!slices.count("")) GTEST_SKIP() << "this kernel shows no se.slice (before EEVDF, 6.6)";
+  const long long base = slices.at("");
+  ASSERT_GT(base, 0);
+  // As the nice test above: each thread names itself and asks as it starts; at most 5 s.
+  const auto settled = [&](const std::map<std::string, long long>& n) {
+    return n.count("map-keeper") && n.count("octree-worker") && n.count("octree-apply") &&
+           n.count("ingest") && n.at("map-keeper") == 20'000'000 &&
+           n.at("octree-worker") == 20'000'000;
+  };
+  for (int i = 0; i < 100 && !settled(slices); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    slices = threadSlices(pid);
+  }
+  ASSERT_TRUE(slices.count("map-keeper") && slices.count("octree-worker") &&
+              slices.count("octree-apply") && slices.count("ingest"));
+  // A 6.6-6.11 kernel shows se.slice but ignores the request: the threads keep the default.
+  utsname u{};
+  ASSERT_EQ(uname(&u), 0);
+  int major = 0, minor = 0;
+  ASSERT_EQ(std::sscanf(u.release, "%d.%d", &major, &minor), 2);
+  const bool honoured = major > 6 || (major == 6 && minor >= 12);
+  const long long asked = honoured ? 20'000'000 : base;
+  EXPECT_EQ(slices.at("map-keeper"), asked);
+  EXPECT_EQ(slices.at("octree-worker"), asked);
+  EXPECT_EQ(slices.at("octree-apply"), base) << "the applier holds the tree's lock: not behind";
+  EXPECT_EQ(slices.at("ingest"), base);
+  if (slices.count("http")) {
+    EXPECT_EQ(slices.at("http"), base);
   }
 }
 

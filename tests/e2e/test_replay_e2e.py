@@ -182,6 +182,10 @@ class DemoTest(unittest.TestCase):
         import signal
         build = os.path.dirname(os.path.dirname(OPTS.server))
         expected = evaluate("--frames", "0-2")
+        # The demo's server keeps its map in BUILD/demo/data (the default store): left from an
+        # earlier run, it starts warm and its labels are not terragrid-eval's cold ones (a second
+        # ctest in the same build failed here every time).
+        shutil.rmtree(os.path.join(build, "demo", "data"), ignore_errors=True)
         proc = subprocess.Popen(
             [os.path.join(REPO, "scripts", "demo.sh"), "--no-setup", "--build", build, "--port",
              "0", "--frames", "0-2", "--rate", "0", "--sequence", OPTS.sequence],

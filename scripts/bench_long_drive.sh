@@ -223,7 +223,7 @@ for n in names:
     last = v[-1][1] / 1024.0
     peak_after = max(x[1] for x in after) / 1024.0 if after else None
     # Least squares over every sample after the first km: VmRSS goes up and down with the
-    # keeper's malloc_trim after each checkpoint, so two end points say little.
+    # keeper's release of freed memory after each checkpoint, so two end points say little.
     slope = None
     if len(after) >= 3 and after[-1][3] > after[0][3]:
         xs = [x[3] / 1000.0 for x in after]
@@ -235,7 +235,7 @@ for n in names:
           "growth after %s %s MiB/km (least squares)" % (n, hwm, ref_text, fmt(rss1, "%.0f"), last, ref_text,
                                          fmt(peak_after, "%.0f"), ref_text, fmt(slope, "%+.1f")))
     # "Flat" read from the per-km peaks: the highest sample of each km (1000 scans) after the
-    # first. The least squares above follow the checkpoints' malloc_trim swings and the revisit's
+    # first. The least squares above follow the checkpoints' release swings and the revisit's
     # step alike; a peak per km that does not rise (its slope about 0, the last laps' highest no
     # higher than the first lap's) is what bounded memory looks like.
     km_peak = {}
@@ -260,7 +260,7 @@ for n in names:
                                        if lap1 and later else ""))
     if ks and all(km_at[k][4] is not None for k in ks):
         # What each km's peak is made of (/status memory): the heap handed out, the heap held
-        # free (resident or given back by malloc_trim), of it the part kept resident (the heap's
+        # free (resident, or given back to the kernel), of it the part kept resident (the heap's
         # resident pages minus in use), and the live octree's node model.
         print("store %-3s at each km's highest VmRSS, heap in use / free / free resident / octree model / SQLite MiB: %s" % (
             n, " ".join("%.0f/%.0f/%s/%.0f/%.1f" % (km_at[k][4], km_at[k][5],

@@ -159,7 +159,11 @@ for row in open(os.path.join(work, "samples.csv")):
                       "mmapped": mem.get("heap_mmapped_bytes", 0) / 2**20, "sqlite": mem.get("sqlite_bytes", 0) / 2**20,
                       "resident_free": (mem["heap_resident_bytes"] - mem.get("heap_in_use_bytes", 0)) / 2**20
                       if "heap_resident_bytes" in mem else None,
-                      "arenas": len(arenas), "arena_free": [a["free_bytes"] / 2**20 for a in arenas],
+                      "heap_resident": mem["heap_resident_bytes"] / 2**20 if "heap_resident_bytes" in mem else None,
+                      "dirty": mem["heap_dirty_bytes"] / 2**20 if "heap_dirty_bytes" in mem else None,
+                      "allocator": mem.get("allocator", "glibc"),
+                      "arenas": len(arenas) if arenas else mem.get("heap_arenas", 0),
+                      "arena_free": [a["free_bytes"] / 2**20 for a in arenas],
                       "arena_system": [a["system_bytes"] / 2**20 for a in arenas], "has_memory": bool(mem)})
 if loads:
     print("load average (1 min) during the drive: %.1f-%.1f" % (min(loads), max(loads)))
@@ -181,8 +185,11 @@ for n in names:
     print("| %s | %s | %.0f |" % (n, " | ".join(cells), max((a["hwm"] for a in v), default=0)))
 # The parts at each half lap's highest VmRSS (servers that report /status "memory").
 if any(a["has_memory"] for n in names for a in per[n]):
-    print("\nat each half lap's highest VmRSS: VmRSS = heap in use + heap free + mmapped + rest (MiB);"
-          " the free heap kept resident (heap mappings' Rss − in use), octree model, SQLite's heap (inside in use), arenas (system / free per arena):")
+    print("\nat each half lap's highest VmRSS (MiB): VmRSS = the heap's resident pages (glibc: its mappings' Rss"
+          " in smaps; jemalloc: stats.resident) + the rest (code, stacks, the segmenter's own mappings, glibc's"
+          " mmapped blocks); the heap's resident = in use + the free heap kept resident (jemalloc: of it dirty,"
+          " freed pages waiting for their decay time); octree model, SQLite's heap (inside in use), arenas"
+          " (glibc: system / free per arena):")
     for n in names:
         v = [a for a in per[n] if a["has_memory"]]
         for h in range(halves):
@@ -191,10 +198,12 @@ if any(a["has_memory"] for n in names for a in per[n]):
             if not x:
                 continue
             a = max(x, key=lambda a: a["rss"])
-            print("  %-4s lap %d %s: %.0f = %.0f + %.0f + %.0f + %.0f; free heap resident %s; octree %.1f, sqlite %.1f; %d arenas %s" % (
-                n, h // 2 + 1, "ab"[h % 2], a["rss"], a["in_use"], a["free"], a["mmapped"],
-                a["rss"] - a["in_use"] - a["free"] - a["mmapped"],
-                "-" if a["resident_free"] is None else "%.0f" % a["resident_free"], a["octree"], a["sqlite"], a["arenas"],
+            heap = a["heap_resident"]
+            print("  %-4s lap %d %s (%s): %.0f = %s + %s; in use %.0f, free kept resident %s%s; octree %.1f, sqlite %.1f; %d arenas %s" % (
+                n, h // 2 + 1, "ab"[h % 2], a["allocator"], a["rss"],
+                "-" if heap is None else "%.0f" % heap, "-" if heap is None else "%.0f" % (a["rss"] - heap),
+                a["in_use"], "-" if a["resident_free"] is None else "%.0f" % a["resident_free"],
+                "" if a["dirty"] is None else " (dirty %.0f)" % a["dirty"], a["octree"], a["sqlite"], a["arenas"],
                 " ".join("%.0f/%.0f" % (s_, f_) for s_, f_ in zip(a["arena_system"], a["arena_free"]))))
 for n in names:
     v = [a for a in per[n] if a["checkpoints"] is not None]

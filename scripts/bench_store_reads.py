@@ -212,6 +212,16 @@ def stage_lines(asks, label, detail=True):
             return "%s %d of %d asks, %.2f ms in all, longest %.2f" % (
                 k[5:], len(hit), len(timed), sum(hit), max(hit) if hit else 0.0)
         lines.append("    %s, named waits: %s" % (label, "; ".join(named(k) for k in waits)))
+    if any("faults" in t for _, t in timed):
+        # Fresh pages and the handler's CPU over all the asks, not only the slowest by time (an
+        # allocator's page return shows here first: ~15 us of CPU per fault on this VM).
+        q = lambda xs, f: sorted(xs)[min(len(xs) - 1, int(f * len(xs)))]
+        faults = [t.get("faults", 0.0) for _, t in timed]
+        cpu = [t["cpu"] for _, t in timed]
+        lines.append("    %s, page faults p50 / p95 / max %.0f / %.0f / %.0f, asks with > 50 faults %d of %d, "
+                     "handler CPU p50 / p95 %.2f / %.2f ms" % (
+                         label, q(faults, 0.5), q(faults, 0.95), max(faults), sum(f > 50 for f in faults),
+                         len(faults), q(cpu, 0.5), q(cpu, 0.95)))
     if any("runq" in t for _, t in timed):
         lines.append("    %s, the server's own work beside them (share of asks, mean overlap): all: %s; "
                      "slowest 5 %%: %s" % (label, beside(timed), beside(slow)))

@@ -19,6 +19,7 @@ packages=(
   libproj-dev proj-bin
   python3-gdal
   libdeflate-dev zlib1g-dev
+  libjemalloc-dev
 )
 missing=()
 for p in "${packages[@]}"; do

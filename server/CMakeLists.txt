@@ -32,8 +32,26 @@ target_sources(terragrid_server_lib PRIVATE scan_body.cpp)
 target_sources(terragrid_server_lib PRIVATE stored_tile_cache.cpp)
 # A map-frame tile's answer stage by stage (Server-Timing header).
 target_sources(terragrid_server_lib PRIVATE tile_request_timing.cpp)
-# What the process holds: resident set, malloc heap per arena (/status memory, /metrics).
+# What the process holds: resident set, the malloc heap (/status memory, /metrics).
 target_sources(terragrid_server_lib PRIVATE process_memory.cpp)
+# The server's allocator: jemalloc (Debian libjemalloc-dev), linked into terragrid-server and
+# every test that links this library. glibc's malloc held ~1.7x the live octree's model (a 16-byte
+# header per node) and kept a growing share of freed pages resident after the revisit (issue 12,
+# docs/benchmarks.md "ninth session" and "tenth session, `alloc`"). Sanitizer builds
+# (TERRAGRID_SANITIZE) keep the system allocator: ASan and TSan replace malloc themselves, and
+# /status then says "allocator": "system" with no heap figures.
+if(TERRAGRID_SANITIZE)
+  message(STATUS "terragrid-server: system allocator (TERRAGRID_SANITIZE=${TERRAGRID_SANITIZE})")
+else()
+  pkg_check_modules(JEMALLOC IMPORTED_TARGET jemalloc)
+  if(NOT JEMALLOC_FOUND)
+    message(FATAL_ERROR "terragrid-server links jemalloc: install Debian's libjemalloc-dev "
+                        "(scripts/setup.sh does), or configure with -DTERRAGRID_BUILD_SERVER=OFF")
+  endif()
+  target_link_libraries(terragrid_server_lib PUBLIC PkgConfig::JEMALLOC)
+  set_property(SOURCE process_memory.cpp main.cpp APPEND PROPERTY COMPILE_DEFINITIONS
+               TERRAGRID_JEMALLOC=1)
+endif()
 target_include_directories(terragrid_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(terragrid_server_lib PUBLIC terragrid_mapping terragrid_store_link terragrid_dem
                                            PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)

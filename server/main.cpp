@@ -2,7 +2,6 @@
 // Loads the configuration (default: <source>/config/default.json), serves HTTP API v1, prints
 // "terragrid-server listening on http://ADDR:PORT" once ready, and on SIGINT/SIGTERM finishes the
 // scans in flight, writes the whole map to the store (store.enabled) and exits 0.
-#include <malloc.h>
 #include <pthread.h>
 #include <atomic>
 #include <chrono>
@@ -25,6 +24,22 @@
 #include "buffered_http_server.hpp"
 #include "request_policy.hpp"
 #include "server_log.hpp"
+
+#ifdef TERRAGRID_JEMALLOC
+#include <jemalloc/jemalloc.h>
+// The server's allocator (server/CMakeLists.txt): jemalloc reads these options at its first
+// allocation, before main (the MALLOC_CONF environment variable still overrides them).
+// narenas:1: every thread allocates from one arena (thread caches in front of it), so what one
+// thread freed is there for the next: with jemalloc's 8 arenas here (4 per core) a far tile's
+// handler thread (one per connection) often landed in an arena without the pages earlier tiles had
+// freed, and faulted fresh ones (cold tiles with > 50 page faults 29 of 222 against 8 of 222 with
+// one arena or with glibc). dirty_decay_ms: a freed page stays resident for reuse and goes back to
+// the kernel after about 10 s unused (30 s changed nothing for the tiles' faults); a scan's few MB
+// of body, cloud and answer are taken again at once, where pages handed back each time would cost
+// ~1,000 page faults per scan. The map keeper runs the decay in every arena after each checkpoint
+// (MapKeeper::releaseFreedMemory). Measured: docs/benchmarks.md, "tenth session, `alloc`".
+const char* malloc_conf = "narenas:1,dirty_decay_ms:10000,muzzy_decay_ms:0";
+#endif
 
 namespace {
 
@@ -142,15 +157,6 @@ int main(int argc, char** argv) {
   sigaddset(&signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
   std::signal(SIGPIPE, SIG_IGN);
-
-  // Every scan allocates a few MB (body, point cloud, answer) and frees them again. By default
-  // glibc hands such blocks back to the kernel, and the next scan pays ~1,000 page faults (≈ 5 ms
-  // here) to touch fresh memory. Keep freed blocks up to 32 MB in the heap for reuse instead.
-  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
-  mallopt(M_TRIM_THRESHOLD, 256 * 1024 * 1024);
-  // With an arena per allocating thread each keeps such blocks of its own (server.malloc_arenas:
-  // fewer arenas hold less, and the threads then wait for each other's allocations).
-  if (config.server.malloc_arenas > 0) mallopt(M_ARENA_MAX, config.server.malloc_arenas);
 
   // A file-size limit (ulimit -f) must fail a store write, not kill the process.
   std::signal(SIGXFSZ, SIG_IGN);

@@ -1070,23 +1070,23 @@ json storeStatus(Context& ctx) {
           {"bytes", s.extent.bytes}};
 }
 
-// What the process holds (process_memory.hpp): the resident set, the malloc heap per arena and
-// SQLite's own heap, beside the octree's model and the grid's size reported above.
+// What the process holds (process_memory.hpp): the resident set, the malloc heap (jemalloc's
+// statistics) and SQLite's own heap, beside the octree's model and the grid's size reported above.
 json memoryStatus() {
   const ProcessMemory m = readProcessMemory();
   const store::SqliteMemory q = store::sqliteMemory();
-  json arenas = json::array();
-  for (const MallocArena& a : m.arenas)
-    arenas.push_back({{"system_bytes", a.system_bytes}, {"free_bytes", a.free_bytes}});
   return {{"resident_bytes", m.resident_bytes},
           {"highest_resident_bytes", m.highest_resident_bytes},
-          {"heap_system_bytes", m.heap_system_bytes},
+          {"allocator", m.allocator},
           {"heap_in_use_bytes", m.heap_in_use_bytes},
-          {"heap_free_bytes", m.heap_free_bytes},
-          {"heap_mmapped_bytes", m.heap_mmapped_bytes},
-          {"heap_trimmable_bytes", m.heap_trimmable_bytes},
+          {"heap_active_bytes", m.heap_active_bytes},
           {"heap_resident_bytes", m.heap_resident_bytes},
-          {"arenas", arenas},
+          {"heap_system_bytes", m.heap_system_bytes},
+          {"heap_free_bytes", m.heap_free_bytes},
+          {"heap_dirty_bytes", m.heap_dirty_bytes},
+          {"heap_retained_bytes", m.heap_retained_bytes},
+          {"heap_metadata_bytes", m.heap_metadata_bytes},
+          {"heap_arenas", m.heap_arenas},
           {"sqlite_bytes", q.used_bytes},
           {"sqlite_highest_bytes", q.highest_bytes}};
 }
@@ -1256,14 +1256,17 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
            double(pm.resident_bytes));
     metric("terragrid_heap_in_use_bytes", "gauge", "malloc heap handed out (all arenas).",
            double(pm.heap_in_use_bytes));
+    metric("terragrid_heap_active_bytes", "gauge", "malloc heap pages holding live blocks.",
+           double(pm.heap_active_bytes));
     metric("terragrid_heap_free_bytes", "gauge",
-           "malloc heap held from the kernel but free (all arenas).", double(pm.heap_free_bytes));
-    metric("terragrid_heap_mmapped_bytes", "gauge", "malloc blocks in their own mappings.",
-           double(pm.heap_mmapped_bytes));
+           "malloc heap held from the kernel but not handed out (all arenas).",
+           double(pm.heap_free_bytes));
+    metric("terragrid_heap_dirty_bytes", "gauge",
+           "Freed malloc pages kept resident until their decay time.", double(pm.heap_dirty_bytes));
     metric("terragrid_heap_resident_bytes", "gauge",
-           "Resident pages of the malloc heap's mappings (in use plus free kept in RSS).",
+           "Resident pages of the malloc heap (in use plus free kept in RSS).",
            double(pm.heap_resident_bytes));
-    metric("terragrid_heap_arenas", "gauge", "malloc arenas.", double(pm.arenas.size()));
+    metric("terragrid_heap_arenas", "gauge", "malloc arenas.", double(pm.heap_arenas));
     metric("terragrid_sqlite_memory_bytes", "gauge", "SQLite's heap (page caches, statements).",
            double(store::sqliteMemory().used_bytes));
   }

@@ -11,7 +11,7 @@
 //   faults  the page faults the handler's thread took over all of these (minor + major,
 //           getrusage(RUSAGE_THREAD)); a count, so in `desc`, not `dur`. A fresh page costs
 //           ~15 us of CPU on this VM: a cold tile whose buffers come from pages the allocator
-//           gave back (malloc_trim, mmap'd blocks) pays for each again.
+//           gave back (the keeper's release, jemalloc's decay) pays for each again.
 //   runq    the handler thread's time runnable but waiting for a core (wait_account.hpp)
 //   sleep   the rest of total − cpu: blocked on a lock or I/O
 //   lock    the largest named wait of the sleep (desc: its name), then every named wait as

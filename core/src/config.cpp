@@ -110,7 +110,6 @@ std::vector<Param> paramsOf(Config& c) {
       {"server.data_dir", &c.server.data_dir, 0, 0, {}},
       {"server.web_dir", &c.server.web_dir, 0, 0, {}},
       {"server.log_level", &c.server.log_level, 0, 0, {"error", "warn", "info", "debug"}},
-      {"server.malloc_arenas", &c.server.malloc_arenas, 0, 64, {}},
       {"pose.max_translation_m", &c.pose.max_translation_m, 1.0, 1e9, {}},
       {"pose.max_age_s", &c.pose.max_age_s, 0.0, 1e9, {}},
       {"pose.frame", &c.pose.frame, 0, 0, {"sensor", "base"}},
@@ -215,6 +214,20 @@ const Param* findParam(const std::vector<Param>& params, const std::string& key)
   return nullptr;
 }
 
+// Keys that existed and were taken out: a configuration still setting one gets why, not only
+// "unknown key".
+const char* removedKeyReason(const std::string& key) {
+  if (key == "server.malloc_arenas")
+    return "was removed: the server runs on jemalloc, whose arenas are set at its start "
+           "(docs/configuration.md, \"The server's allocator\"); delete the key";
+  return nullptr;
+}
+
+std::string unknownKey(const std::string& origin, const std::string& key) {
+  if (const char* reason = removedKeyReason(key)) return origin + ": key \"" + key + "\" " + reason;
+  return origin + ": unknown key \"" + key + "\"";
+}
+
 void applyObject(Config& config, const json& object, const std::string& prefix,
                  const std::string& origin, const std::vector<Param>& params) {
   for (auto it = object.begin(); it != object.end(); ++it) {
@@ -224,10 +237,10 @@ void applyObject(Config& config, const json& object, const std::string& prefix,
     } else if (it.value().is_object()) {
       bool known_section = false;
       for (const auto& q : params) known_section |= q.key.rfind(key + ".", 0) == 0;
-      if (!known_section) throw ConfigError(origin + ": unknown key \"" + key + "\"");
+      if (!known_section) throw ConfigError(unknownKey(origin, key));
       applyObject(config, it.value(), key, origin, params);
     } else {
-      throw ConfigError(origin + ": unknown key \"" + key + "\"");
+      throw ConfigError(unknownKey(origin, key));
     }
   }
 }
@@ -320,7 +333,7 @@ void assignOverride(Config& config, const std::string& assignment) {
   const std::string text = assignment.substr(eq + 1);
   const auto params = paramsOf(config);
   const Param* p = findParam(params, key);
-  if (!p) throw ConfigError("--set: unknown key \"" + key + "\"");
+  if (!p) throw ConfigError(unknownKey("--set", key));
   json value;
   try {
     value = json::parse(text);

@@ -22,6 +22,10 @@
 #include <limits>
 #include <stdexcept>
 
+// jemalloc's mallctl where the process links jemalloc (terragrid-server), null otherwise.
+extern "C" int mallctl(const char* name, void* oldp, std::size_t* oldlenp, void* newp,
+                       std::size_t newlen) __attribute__((weak));
+
 namespace terragrid::store {
 namespace {
 
@@ -70,7 +74,7 @@ void copyCellRowBackwards(const TerrainCell* last, int count, float* height, flo
 // A stored row merged into a vehicle's cache (ChunkCache::merge copies its cells) gives its cell
 // array back to the next chunk decode. The decode took it from ChunkCellBuffers; freed here
 // instead, every prefetch over stored ground drained the arrays a far tile's 64 decodes reuse,
-// and those decodes then took fresh memory (after the keeper's malloc_trim ~4 page faults each).
+// and those decodes then took fresh memory (after the keeper's trim ~4 page faults each).
 void lendBack(TerrainChunk& merged) { ChunkCellBuffers::shared().give(std::move(merged.cells)); }
 
 std::string layoutText(const MapLayout& l) {
@@ -966,13 +970,22 @@ bool MapKeeper::eachDirty(const std::vector<VehicleRows>& caches, const std::vec
   return true;
 }
 
-// Regions moved out of the live tree free their nodes, but glibc keeps freed pages in its arenas
-// (one per thread), so without this the process's RSS stays at its highest octree size ever
-// (measured on small_loop: 333 MiB held after the octree shrank from 56 to 30 MiB on the
-// revisit). Once per checkpoint interval, off the labelling path.
+// Regions moved out of the live tree free their nodes, and the allocator keeps freed pages for
+// reuse. terragrid-server runs on jemalloc (server/CMakeLists.txt), which gives a freed page back
+// once it has been unused for its decay time (server/main.cpp's malloc_conf) — but only when the
+// arena's own threads allocate again: this runs that decay in every arena, so RSS follows the
+// octree down also where a thread went idle. Unlike glibc's malloc_trim, pages freed less than the
+// decay time ago stay (the seventh session's page faults of the first far tile after a trim).
+// A process on glibc (a tool linking the store) still trims: there freed pages inside an arena
+// are otherwise kept for ever (measured on small_loop: 333 MiB held after the octree shrank from
+// 56 to 30 MiB on the revisit). Once per checkpoint interval, off the labelling path.
 void MapKeeper::releaseFreedMemory() {
-#ifdef __GLIBC__
   const ActivitySpan busy(Activity::kTrim);
+  if (mallctl != nullptr) {
+    mallctl("arena.4096.decay", nullptr, nullptr, nullptr, 0);  // 4096: MALLCTL_ARENAS_ALL
+    return;
+  }
+#ifdef __GLIBC__
   malloc_trim(0);
 #endif
 }

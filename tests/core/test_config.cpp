@@ -49,6 +49,18 @@ TEST(Config, UnknownKeyIsNamed) {
             std::string::npos);
 }
 
+// server.malloc_arenas (glibc's M_ARENA_MAX) went with glibc's malloc: a configuration that still
+// sets it is told so, in a file and in --set, instead of being silently ignored.
+TEST(Config, RemovedKeyIsNamedWithWhy) {
+  Config c;
+  const auto msg = errorOf(
+      [&] { terragrid::applyConfigJson(c, R"({"server": {"malloc_arenas": 1}})", "f.json"); });
+  EXPECT_NE(msg.find("f.json: key \"server.malloc_arenas\" was removed"), std::string::npos) << msg;
+  EXPECT_NE(msg.find("jemalloc"), std::string::npos) << msg;
+  const auto set = errorOf([&] { terragrid::applyConfigOverride(c, "server.malloc_arenas=1"); });
+  EXPECT_NE(set.find("--set: key \"server.malloc_arenas\" was removed"), std::string::npos) << set;
+}
+
 TEST(Config, WrongTypeAndRangeNameTheKeyAndRange) {
   Config c;
   auto msg = errorOf(

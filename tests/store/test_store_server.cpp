@@ -12,6 +12,7 @@
 
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -711,8 +712,8 @@ TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
 }
 
 // Issue 12, what the process holds: /status "memory" and /metrics give the resident set the
-// kernel counts, the malloc heap's parts (in use + free = what the heap holds from the kernel,
-// per arena too) and SQLite's heap, read from the live process, not estimated.
+// kernel counts, the malloc heap's parts as jemalloc counts them (the server links it) and
+// SQLite's heap, read from the live process, not estimated.
 std::uint64_t residentBytesOf(int pid) {
   std::ifstream in("/proc/" + std::to_string(pid) + "/status");
   std::string line;
@@ -739,52 +740,68 @@ TEST(StoreServer, StatusShowsWhatTheProcessHoldsInMemory) {
   EXPECT_GT(resident, rss * 3 / 4) << "not the kernel's resident set";
   EXPECT_LT(resident, rss * 5 / 4) << "not the kernel's resident set";
   EXPECT_GE(m["highest_resident_bytes"].get<std::uint64_t>(), resident);
-  const auto system = m["heap_system_bytes"].get<std::uint64_t>();
+  // The server's heap is jemalloc's (a build that lost the link says "system" and reads nothing).
+  ASSERT_EQ(m["allocator"], "jemalloc");
   const auto in_use = m["heap_in_use_bytes"].get<std::uint64_t>();
-  const auto heap_free = m["heap_free_bytes"].get<std::uint64_t>();
-  EXPECT_EQ(in_use + heap_free, system) << "mallinfo2: in use + free is what the heap holds";
-  // The heap's resident pages (smaps of [heap] and the thread arenas' heaps): no more than the
-  // process's nor than the heap holds, and most of what is in use (the blocks handed out were
-  // written; most of them live in the threads' arenas, so missing those fails this).
+  const auto active = m["heap_active_bytes"].get<std::uint64_t>();
   const auto heap_resident = m["heap_resident_bytes"].get<std::uint64_t>();
+  const auto system = m["heap_system_bytes"].get<std::uint64_t>();
+  const auto dirty = m["heap_dirty_bytes"].get<std::uint64_t>();
+  // jemalloc's own order: blocks handed out lie in active pages, which are resident and mapped;
+  // the dirty pages are resident beside the active ones.
+  EXPECT_LE(in_use, active);
+  EXPECT_LT(active, heap_resident);
+  EXPECT_LE(active + dirty, heap_resident);
+  EXPECT_LE(active, system);
+  EXPECT_EQ(m["heap_free_bytes"].get<std::uint64_t>(), system - in_use);
+  EXPECT_GT(m["heap_metadata_bytes"].get<std::uint64_t>(), 0u);
+  EXPECT_GE(m["heap_arenas"].get<std::uint64_t>(), 1u);
+  // The heap is the larger part of the process's resident set, and inside it (code, stacks and
+  // the segmenter's own mappings are the rest).
   EXPECT_LE(heap_resident, resident);
-  EXPECT_LE(heap_resident, system + (1u << 20));
-  EXPECT_GT(heap_resident, in_use / 2) << "the thread arenas' heaps not found in smaps";
+  EXPECT_GT(heap_resident, resident / 3);
   // The live octree (30 scans of boxes) is in the heap: more in use than at the start, and more
   // than its node model.
   EXPECT_GT(in_use, before["heap_in_use_bytes"].get<std::uint64_t>());
-  EXPECT_GT(in_use + m["heap_mmapped_bytes"].get<std::uint64_t>(),
-            st["octree"]["memory_bytes"].get<std::uint64_t>());
-  ASSERT_GE(m["arenas"].size(), 2u) << "the main arena and at least one thread's";
-  std::uint64_t arena_system = 0, arena_free = 0;
-  for (const json& a : m["arenas"]) {
-    arena_system += a["system_bytes"].get<std::uint64_t>();
-    arena_free += a["free_bytes"].get<std::uint64_t>();
-    EXPECT_LE(a["free_bytes"].get<std::uint64_t>(), a["system_bytes"].get<std::uint64_t>());
-  }
-  // malloc_info is read just after mallinfo2: the idle server's heap barely moves in between.
-  EXPECT_NEAR(double(arena_system), double(system), 0.1 * double(system) + (4 << 20));
-  EXPECT_NEAR(double(arena_free), double(heap_free), 0.1 * double(system) + (4 << 20));
+  EXPECT_GT(in_use, st["octree"]["memory_bytes"].get<std::uint64_t>());
   // The store's SQLite file was written and read: its page caches are in SQLite's heap.
   EXPECT_GT(m["sqlite_bytes"].get<std::int64_t>(), 0);
   EXPECT_GE(m["sqlite_highest_bytes"].get<std::int64_t>(), m["sqlite_bytes"].get<std::int64_t>());
   const std::string metrics = s.get("/metrics");
   for (const char* name : {"terragrid_process_resident_bytes ", "terragrid_heap_in_use_bytes ",
-                           "terragrid_heap_free_bytes ", "terragrid_heap_mmapped_bytes ",
-                           "terragrid_heap_resident_bytes ", "terragrid_heap_arenas ",
-                           "terragrid_sqlite_memory_bytes "})
+                           "terragrid_heap_active_bytes ", "terragrid_heap_free_bytes ",
+                           "terragrid_heap_dirty_bytes ", "terragrid_heap_resident_bytes ",
+                           "terragrid_heap_arenas ", "terragrid_sqlite_memory_bytes "})
     EXPECT_NE(metrics.find(std::string("\n") + name), std::string::npos) << name;
   EXPECT_EQ(s.process().stop(), 0);
-  // server.malloc_arenas 1: every thread (ingest, octree worker, keeper, connections) in one.
-  TempDir dir1;
-  auto args1 = storeArgs(dir1.path(), 3600.0);
-  args1.insert(args1.end(), {"--set", "server.malloc_arenas=1"});
-  StoreServer s1(args1);
-  ASSERT_TRUE(s1.ready());
-  for (int i = 0; i < 5; ++i) ASSERT_FALSE(s1.drive(scene, 2.f * i, 0.f).empty());
-  s1.waitOctree();
-  EXPECT_EQ(s1.status()["memory"]["arenas"].size(), 1u);
-  EXPECT_EQ(s1.process().stop(), 0);
+}
+
+// jemalloc keeps freed pages for reuse until their decay time (server/main.cpp's malloc_conf;
+// 1 s here through MALLOC_CONF, which overrides it), but an arena decays only when its own threads
+// allocate: the map keeper runs the decay in every arena after each checkpoint, so the pages the
+// ingest thread and the octree worker freed go back to the kernel while they sit idle (without
+// timed checkpoints, store.checkpoint_interval_s 3600, this fails: 16 MiB dirty stay for 10 s).
+TEST(StoreServer, FreedHeapGoesBackAfterItsDecayTimeWhileIdle) {
+  TempDir dir;
+  const auto scene = roadScene();
+  ASSERT_EQ(setenv("MALLOC_CONF", "dirty_decay_ms:1000", 1), 0);
+  StoreServer s(storeArgs(dir.path(), 0.5));
+  unsetenv("MALLOC_CONF");
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 30; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
+  s.waitOctree();
+  const auto dirtyNow = [&] {
+    return s.status()["memory"]["heap_dirty_bytes"].get<std::uint64_t>();
+  };
+  const std::uint64_t dirty = dirtyNow();
+  ASSERT_GT(dirty, 1u << 20) << "nothing freed: the check below would prove nothing";
+  std::uint64_t later = dirty;
+  for (int i = 0; i < 40 && later > dirty / 4; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(250));
+    later = dirtyNow();
+  }
+  EXPECT_LE(later, dirty / 4) << "dirty pages " << dirty << " -> " << later << " bytes in 10 s";
+  EXPECT_EQ(s.process().stop(), 0);
 }
 
 // The nice value of each named thread of a process, and of its main thread ("" key), from

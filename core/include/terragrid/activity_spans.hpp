@@ -15,7 +15,7 @@ enum class Activity : int {
   kOctree,      // an update of the obstacle octree (its worker and applier)
   kCheckpoint,  // the map keeper's checkpoint, its store transaction included
   kCommit,      // the store write (transaction) inside a checkpoint
-  kTrim,        // the keeper's malloc_trim after a checkpoint
+  kTrim,        // the keeper giving freed memory back after a checkpoint (jemalloc decay)
   kRegions,     // the keeper's obstacle region moves between checkpoints
   kPrefetch,    // the keeper's read-ahead of chunks around a vehicle
   kCount

@@ -150,10 +150,6 @@ struct ServerConfig {
   std::string web_dir = "";
   // stderr log: error | warn | info (a line per request and per scan) | debug (with queries).
   std::string log_level = "info";  // empty: <source>/web, found next to the binary's build tree
-  // glibc malloc arenas at most (mallopt M_ARENA_MAX, set before any thread starts); 0: glibc's
-  // own limit (8 per core). Every thread that allocates may get an arena of its own, and each
-  // keeps freed blocks (up to 32 MB, see main.cpp) for itself (issue 12, docs/benchmarks.md).
-  int malloc_arenas = 0;
 };
 
 // Bounds on the poses clients send (issue 11 item 4, issue 14 item 4).

@@ -2,12 +2,12 @@
 // ScratchPool: a few large working buffers (a far tile's sampled layers, its image) kept from one
 // request to the next instead of freed and allocated again.
 //
-// Why: the map keeper calls malloc_trim every checkpoint interval (MapKeeper::releaseFreedMemory,
-// for the octree's freed regions), which hands every free page of every arena back to the kernel.
-// A far tile freed ~2 MiB of buffers after its answer, so the first tile after a trim took 400-700
-// page faults (~15 us of CPU each on this VM): its read, fill and encode each ~3x slower at once
-// (issue 12's cold far tile, docs/benchmarks.md, seventh session). Buffers held here are in use,
-// so a trim leaves them resident.
+// Why: the map keeper gives freed memory back to the kernel every checkpoint interval
+// (MapKeeper::releaseFreedMemory, for the octree's freed regions; glibc's malloc_trim until the
+// tenth session, jemalloc's decay of pages unused for 10 s since). A far tile freed ~2 MiB of
+// buffers after its answer, so the first tile after a trim took 400-700 page faults (~15 us of
+// CPU each on this VM): its read, fill and encode each ~3x slower at once (issue 12's cold far
+// tile, docs/benchmarks.md, seventh session). Buffers held here are in use, so they stay resident.
 //
 // take() gives an idle object or a new one (default-constructed); it comes back when the last
 // pointer to it is gone, and is kept if fewer than `keep` are idle (else deleted), so the pool

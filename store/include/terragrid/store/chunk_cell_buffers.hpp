@@ -3,11 +3,11 @@
 // evictions and drops), handed to the next chunk decode (decodeChunkCells) instead of freed and
 // allocated again.
 //
-// Why: the map keeper's malloc_trim (MapKeeper::releaseFreedMemory, every checkpoint interval)
-// gives every free page back to the kernel, so a far tile's 64-81 chunk decodes after it (16 KiB
-// each, reusing the evicted chunks' freed memory) took ~256 fresh page faults, ~15 us each on this
-// VM: a third of the first tile after a trim (docs/benchmarks.md, issue 12, seventh session).
-// Kept arrays are allocated memory, which a trim leaves resident.
+// Why: the map keeper gives freed pages back to the kernel (MapKeeper::releaseFreedMemory, every
+// checkpoint interval: glibc's malloc_trim until the tenth session, jemalloc's decay since), so a
+// far tile's 64-81 chunk decodes after a trim (16 KiB each, reusing the evicted chunks' freed
+// memory) took ~256 fresh page faults, ~15 us each on this VM: a third of the first tile after it
+// (docs/benchmarks.md, issue 12, seventh session). Kept arrays are allocated memory: resident.
 //
 // Process-wide (every backend decodes through decodeChunkCells), bounded to kKept arrays
 // (~2 MiB of 32 x 32 chunks). Thread-safe.

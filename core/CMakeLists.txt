@@ -16,6 +16,15 @@ set_source_files_properties(src/point_indexing.cpp src/cell_statistics.cpp
 # The statistics loop carries a cell's record in scalar registers: GCC's SLP vectorizer packed it
 # into vector lanes and paid shuffles for every point.
 set_property(SOURCE src/cell_statistics.cpp APPEND PROPERTY COMPILE_OPTIONS "-fno-tree-slp-vectorize")
+# The cone's column sweeps on sixteen lanes: this file alone is built for AVX-512 (chosen at load
+# time on a CPU that has it, cone_sweeps.cpp); the same floats as eight lanes or one.
+# So are RayShadows::cast's look-ups of a row.
+set_property(SOURCE src/cone_sweeps_wide.cpp src/ray_shadows_wide.cpp APPEND PROPERTY
+             COMPILE_OPTIONS "-ffp-contract=off;-fno-math-errno;-Wno-psabi")
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  set_property(SOURCE src/cone_sweeps_wide.cpp src/ray_shadows_wide.cpp APPEND PROPERTY
+               COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl")
+endif()
 
 # terragrid_mapping: the map behind the server (TerrainMapper, ObstacleOctree, TileRenderer, scan
 # decoding). Still no HTTP; OctoMap and OpenCV stay out of terragrid_core.

@@ -212,8 +212,22 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   // the thread count, does not matter); cells nearer than `min_distance` (no point is taken
   // there) and a low point that is not finite left out. A seen cell is a touched one: every other
   // cell's low point is float max.
+#if defined(__x86_64__)
+  static const bool wide = __builtin_cpu_supports("avx512f") &&
+                           __builtin_cpu_supports("avx512bw") &&
+                           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl");
+#else
+  constexpr bool wide = false;
+#endif
   for (std::size_t part = 0; part < touched_count.size(); ++part) {
     const int* cells = touched[part].data();
+    // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same table).
+    if (wide &&
+        wideShadowTable(RayShadowTable{low, cells, touched_count[part], n_, corner.x(), res,
+                                       origin.x(), column_dy_.data(), last, 1.f / kRangeBin, oz,
+                                       base, min_d, kStep, kAzimuths, slopes, far_codes})) {
+      continue;
+    }
     for (std::size_t j = 0; j < touched_count[part]; ++j) {
       const std::size_t k = static_cast<std::size_t>(cells[j]);
       const float z = low[k];
@@ -258,6 +272,13 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
       const float dx = rowDx(r);
       const float* const low_row = low + static_cast<std::size_t>(r) * n;
       std::uint16_t* const row = cells_.data() + static_cast<std::size_t>(r) * n;
+      // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same codes).
+      if (wide && wideShadowRow(RayShadowRow{n_, dx, column_dy_.data(), low_row, slopes, far_codes,
+                                             frame.last, 1.f / frame.range_bin, oz, base,
+                                             ray_slope_, depth_m_, kStep, kAzimuths, kNoShadow},
+                                row)) {
+        continue;
+      }
       for (int c0 = 0; c0 < n_; c0 += kBlock) {
         const int m = std::min(kBlock, n_ - c0);
         cellBlock(column_dy_.data() + c0, m, dx, frame, block);

@@ -29,6 +29,7 @@
 
 #include <Eigen/Core>
 
+#include "ray_shadow_row.hpp"
 #include "terragrid/config.hpp"
 
 namespace terragrid {

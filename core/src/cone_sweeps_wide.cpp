@@ -1,0 +1,32 @@
+// The cone's row and column sweeps on sixteen lanes (cone_sweeps.cpp chooses them on a CPU with
+// AVX-512). This file alone is compiled for AVX-512 (core/CMakeLists.txt): GCC 12 expanded the
+// sixteen-lane rule lane by lane when only the calling function had the AVX-512 target (the
+// helpers' comparisons are typed in the default instruction set, where a sixteen-lane mask is not
+// one register), and compiles it on mask registers with the whole file built for AVX-512.
+#include "cone_sweep_lanes.hpp"
+
+namespace terragrid {
+
+bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
+                       float* reach, float* trend, float* gap, float* scratch) {
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch);
+  return true;
+#else
+  (void)in, (void)r_lo, (void)r_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)scratch;
+  return false;
+#endif
+}
+
+bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
+                          float* reach, float* trend, float* gap, float* pure) {
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+  columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure);
+  return true;
+#else
+  (void)in, (void)c_lo, (void)c_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)pure;
+  return false;
+#endif
+}
+
+}  // namespace terragrid

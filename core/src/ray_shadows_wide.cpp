@@ -1,0 +1,176 @@
+// RayShadows::cast's look-up of a row of cells on sixteen lanes (RayShadows::cast chooses it on a
+// CPU with AVX-512). This file alone is compiled for AVX-512 (core/CMakeLists.txt). The same IEEE
+// operations per cell as the SSE2 lanes and the scalar rule of ray_shadows.cpp (no FMA: built
+// with -ffp-contract=off), so the same codes; the table's slope and far ground gathered sixteen
+// cells at a time instead of one.
+#include "ray_shadow_row.hpp"
+
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+// GCC 12's AVX-512 intrinsics start vectors from an undefined value (_mm512_undefined_*), which
+// -Wmaybe-uninitialized reports as used uninitialized wherever they are inlined.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include <immintrin.h>
+#endif
+
+namespace terragrid {
+
+bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+  const __m512 dx = _mm512_set1_ps(in.dx), one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(),
+               last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale),
+               sign = _mm512_set1_ps(-0.f), two = _mm512_set1_ps(2.f), four = _mm512_set1_ps(4.f),
+               quarter = _mm512_set1_ps(static_cast<float>(in.azimuths / 4)),
+               top_bin = _mm512_set1_ps(static_cast<float>(in.azimuths - 1));
+  const __m512 float_max = _mm512_set1_ps(__FLT_MAX__), ray_slope = _mm512_set1_ps(-in.ray_slope),
+               oz = _mm512_set1_ps(in.oz), base = _mm512_set1_ps(in.base),
+               step = _mm512_set1_ps(in.step), depth = _mm512_set1_ps(in.depth),
+               step_scale = _mm512_set1_ps(1.f / in.step), top = _mm512_set1_ps(255.f);
+  const __m512i none = _mm512_set1_epi32(in.no_shadow), top_code = _mm512_set1_epi32(255),
+                azimuths = _mm512_set1_epi32(in.azimuths);
+  const __m512 dx_sq = _mm512_mul_ps(dx, dx);
+  for (int c0 = 0; c0 < in.n; c0 += 16) {
+    const int m = in.n - c0 < 16 ? in.n - c0 : 16;
+    const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
+    // The cell's distance, azimuth bin and the range bin beyond its own (cellBlock).
+    const __m512 dy = _mm512_maskz_loadu_ps(lanes, in.column_dy + c0);
+    const __m512 d = _mm512_sqrt_ps(_mm512_add_ps(dx_sq, _mm512_mul_ps(dy, dy)));
+    const __mmask16 ok = _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ);
+    const __m512 ex = _mm512_mask_blend_ps(ok, one, dx), ey = _mm512_maskz_mov_ps(ok, dy);
+    const __m512 ax = _mm512_andnot_ps(sign, ex), ay = _mm512_andnot_ps(sign, ey);
+    const __m512 p = _mm512_div_ps(ay, _mm512_add_ps(ax, ay));
+    const __mmask16 east = _mm512_cmp_ps_mask(ex, zero, _CMP_GE_OQ),
+                    north = _mm512_cmp_ps_mask(ey, zero, _CMP_GE_OQ);
+    const __m512 offset = _mm512_add_ps(_mm512_mask_blend_ps(east, two, zero),
+                                        _mm512_maskz_mov_ps(_kandn_mask16(north, east), four));
+    const __m512 signed_p =
+        _mm512_mask_xor_ps(p, _kxor_mask16(east, north), p, sign);  // −p where they differ
+    const __m512i azimuth = _mm512_cvttps_epi32(
+        _mm512_min_ps(_mm512_mul_ps(_mm512_add_ps(offset, signed_p), quarter), top_bin));
+    const __m512i beyond = _mm512_cvttps_epi32(_mm512_maskz_mov_ps(
+        ok, _mm512_min_ps(_mm512_add_ps(_mm512_mul_ps(d, range_scale), one), last)));
+    // The table's slope (float max where there is no ray: the sensor's own cell centre) and far
+    // ground code, one cell at a time (measured: as fast as AVX-512's gathers here).
+    const __m512i at = _mm512_add_epi32(_mm512_mullo_epi32(beyond, azimuths), azimuth);
+    const __mmask16 ray = ok & lanes;
+    alignas(64) int index[16];
+    alignas(64) float slope[16];
+    alignas(64) int far_code[16];
+    _mm512_store_si512(index, _mm512_maskz_mov_epi32(ray, at));
+    for (int i = 0; i < 16; ++i) {
+      slope[i] = in.slopes[index[i]];
+      far_code[i] = in.far_codes[index[i]];
+    }
+    const __m512 t = _mm512_mask_mov_ps(float_max, ray, _mm512_load_ps(slope));
+    const __m512i f = _mm512_maskz_mov_epi32(ray, _mm512_load_si512(far_code));
+    // The sensor's own cell centre reads the table's first far ground (ray_shadows.cpp): its
+    // slope is float max, so it is no shadow whatever the code.
+    // shadowBlock's test.
+    const __m512 low = _mm512_mask_loadu_ps(float_max, lanes, in.low_row + c0);
+    const __m512 over = _mm512_add_ps(oz, _mm512_mul_ps(d, t));
+    const __m512 far = _mm512_add_ps(base, _mm512_mul_ps(_mm512_cvtepi32_ps(f), step));
+    const __m512 steps = _mm512_mul_ps(_mm512_sub_ps(over, base), step_scale);
+    __mmask16 keep = _mm512_cmp_ps_mask(low, float_max, _CMP_EQ_OQ);
+    keep &= _mm512_cmp_ps_mask(t, float_max, _CMP_LT_OQ);
+    keep &= _mm512_cmp_ps_mask(t, ray_slope, _CMP_GT_OQ);
+    keep &= _mm512_cmp_ps_mask(_mm512_sub_ps(over, far), depth, _CMP_GT_OQ);
+    keep &= _mm512_cmp_ps_mask(steps, zero, _CMP_GE_OQ);
+    keep &= _mm512_cmpneq_epi32_mask(f, top_code);
+    const __m512i code =
+        _mm512_or_si512(_mm512_slli_epi32(_mm512_cvttps_epi32(_mm512_min_ps(steps, top)), 8), f);
+    _mm512_mask_cvtepi32_storeu_epi16(codes + c0, lanes, _mm512_mask_blend_epi32(keep, none, code));
+  }
+  return true;
+#else
+  (void)in, (void)codes;
+  return false;
+#endif
+}
+
+bool wideShadowTable(const RayShadowTable& in) {
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+  const __m512 one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(),
+               last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale),
+               sign = _mm512_set1_ps(-0.f), two = _mm512_set1_ps(2.f), four = _mm512_set1_ps(4.f),
+               quarter = _mm512_set1_ps(static_cast<float>(in.azimuths / 4)),
+               top_bin = _mm512_set1_ps(static_cast<float>(in.azimuths - 1)),
+               float_max = _mm512_set1_ps(__FLT_MAX__), oz = _mm512_set1_ps(in.oz),
+               base = _mm512_set1_ps(in.base), min_d = _mm512_set1_ps(in.min_distance),
+               step_scale = _mm512_set1_ps(1.f / in.step), top = _mm512_set1_ps(255.f);
+  const __m512d corner_x = _mm512_set1_pd(in.corner_x), res = _mm512_set1_pd(in.resolution),
+                origin_x = _mm512_set1_pd(in.origin_x);
+  const __m512i n = _mm512_set1_epi32(in.n), azimuths = _mm512_set1_epi32(in.azimuths);
+  const __m512 inverse_n = _mm512_set1_ps(1.f / static_cast<float>(in.n));
+  alignas(64) int at[16];
+  alignas(64) float slope[16];
+  alignas(64) int code[16];
+  for (std::size_t j0 = 0; j0 < in.count; j0 += 16) {
+    const int m = in.count - j0 < 16 ? static_cast<int>(in.count - j0) : 16;
+    const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
+    const __m512i k = _mm512_maskz_loadu_epi32(lanes, in.cells + j0);
+    const __m512 z = _mm512_mask_i32gather_ps(float_max, lanes, k, in.low, 4);
+    // The row and column of k: the quotient by a float estimate (k < 2^24: exact as a float),
+    // corrected by one either way (the exact integers).
+    __m512i r = _mm512_cvttps_epi32(_mm512_mul_ps(_mm512_cvtepi32_ps(k), inverse_n));
+    __m512i c = _mm512_sub_epi32(k, _mm512_mullo_epi32(r, n));
+    const __mmask16 under = _mm512_cmplt_epi32_mask(c, _mm512_setzero_si512());
+    r = _mm512_mask_sub_epi32(r, under, r, _mm512_set1_epi32(1));
+    c = _mm512_mask_add_epi32(c, under, c, n);
+    const __mmask16 over = _mm512_cmpge_epi32_mask(c, n);
+    r = _mm512_mask_add_epi32(r, over, r, _mm512_set1_epi32(1));
+    c = _mm512_mask_sub_epi32(c, over, c, n);
+    // The row's x in double as cast's rowDx (corner − r · resolution − origin), then a float.
+    auto rowDx = [&](__m256i rows) {
+      const __m512d x = _mm512_sub_pd(
+          _mm512_sub_pd(corner_x, _mm512_mul_pd(_mm512_cvtepi32_pd(rows), res)), origin_x);
+      return _mm512_cvtpd_ps(x);
+    };
+    const __m512 dx = _mm512_insertf32x8(_mm512_castps256_ps512(rowDx(_mm512_castsi512_si256(r))),
+                                         rowDx(_mm512_extracti32x8_epi32(r, 1)), 1);
+    const __m512 dy = _mm512_mask_i32gather_ps(zero, lanes, c, in.column_dy, 4);
+    // cellLane: the distance, the azimuth bin (RayShadows::azimuthOf) and the cell's range bin.
+    const __m512 d = _mm512_sqrt_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)));
+    const __mmask16 ok = _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ);
+    const __m512 ex = _mm512_mask_blend_ps(ok, one, dx), ey = _mm512_maskz_mov_ps(ok, dy);
+    const __m512 ax = _mm512_andnot_ps(sign, ex), ay = _mm512_andnot_ps(sign, ey);
+    const __m512 p = _mm512_div_ps(ay, _mm512_add_ps(ax, ay));
+    const __mmask16 east = _mm512_cmp_ps_mask(ex, zero, _CMP_GE_OQ),
+                    north = _mm512_cmp_ps_mask(ey, zero, _CMP_GE_OQ);
+    const __m512 offset = _mm512_add_ps(_mm512_mask_blend_ps(east, two, zero),
+                                        _mm512_maskz_mov_ps(_kandn_mask16(north, east), four));
+    const __m512 signed_p = _mm512_mask_xor_ps(p, _kxor_mask16(east, north), p, sign);
+    const __m512i azimuth = _mm512_cvttps_epi32(
+        _mm512_min_ps(_mm512_mul_ps(_mm512_add_ps(offset, signed_p), quarter), top_bin));
+    const __m512i own = _mm512_cvttps_epi32(
+        _mm512_maskz_mov_ps(ok, _mm512_min_ps(_mm512_mul_ps(d, range_scale), last)));
+    // The slope and the far ground's code rounded up, clamped to 0 … 255.
+    const __m512 t = _mm512_div_ps(_mm512_sub_ps(z, oz), d);
+    const __m512 steps = _mm512_roundscale_ps(_mm512_mul_ps(_mm512_sub_ps(z, base), step_scale),
+                                              _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+    const __m512i codes = _mm512_cvttps_epi32(_mm512_min_ps(_mm512_max_ps(steps, zero), top));
+    // A finite low point (not float max), off the sensor's own cell centre, at min_distance or
+    // farther.
+    __mmask16 take = lanes & ok;
+    take &= _mm512_cmp_ps_mask(z, float_max, _CMP_NEQ_UQ);
+    take &= _mm512_cmp_ps_mask(_mm512_sub_ps(z, z), zero, _CMP_EQ_OQ);
+    take &= _mm512_cmp_ps_mask(d, min_d, _CMP_GE_OQ);
+    _mm512_store_si512(at, _mm512_add_epi32(_mm512_mullo_epi32(own, azimuths), azimuth));
+    _mm512_store_ps(slope, t);
+    _mm512_store_si512(code, codes);
+    for (unsigned bits = take; bits != 0; bits &= bits - 1) {
+      const int i = __builtin_ctz(bits);
+      float& s = in.slopes[at[i]];
+      std::uint8_t& f = in.far_codes[at[i]];
+      const auto q = static_cast<std::uint8_t>(code[i]);
+      const bool lower = slope[i] < s || (slope[i] == s && q < f);
+      s = lower ? slope[i] : s;
+      f = lower ? q : f;
+    }
+  }
+  return true;
+#else
+  (void)in;
+  return false;
+#endif
+}
+
+}  // namespace terragrid

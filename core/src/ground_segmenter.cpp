@@ -239,7 +239,7 @@ GroundSegmenter::GroundSegmenter(const Config& config)
                         static_cast<float>(config.grid.resolution_m);
     seen_low_ = std::make_unique<SeenLowBound>(
         n, static_cast<float>(rise),
-        static_cast<float>(config.segmentation.terrain_seen_low_margin_m));
+        static_cast<float>(config.segmentation.terrain_seen_low_margin_m), impl_->pool.size());
   }
   Impl& m = *impl_;
   m.resolution = static_cast<float>(config.grid.resolution_m);
@@ -387,8 +387,8 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   if (seen_low_) {
     // After the spiral (measured: before it, in the patch step, offroad/OS-128 recall 0.9706 ->
     // 0.9700 for less: the spiral then carries the lowered heights to the cells around).
-    seen_low_->apply(m.patch_low.data(), grid_.layer(height_layer_), grid_.rowOffsets(),
-                     grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
+    seen_low_->apply(m.pool, m.pool.size(), m.patch_low.data(), grid_.layer(height_layer_),
+                     grid_.rowOffsets(), grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
   }
   timing_.interpolate_ms = msSince(t);
 

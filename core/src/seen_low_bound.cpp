@@ -3,14 +3,18 @@
 #include <algorithm>
 #include <cmath>
 
+#include "thread_pool.hpp"
+
 namespace terragrid {
 
-SeenLowBound::SeenLowBound(int cells, float rise, float margin)
+SeenLowBound::SeenLowBound(int cells, float rise, float margin, int tasks)
     : n_(cells),
       rise_(rise),
       margin_(margin),
       seen_(static_cast<std::size_t>(cells) * static_cast<std::size_t>(cells), kNone),
-      rows_(static_cast<std::size_t>(kRing) * 3 * static_cast<std::size_t>(cells), kFloatMax) {}
+      tasks_(std::max(tasks, 1)),
+      rows_(static_cast<std::size_t>(tasks_) * kRing * 3 * static_cast<std::size_t>(cells),
+            kFloatMax) {}
 
 void SeenLowBound::reset(float z_ref) {
   z_ref_ = z_ref;
@@ -26,28 +30,18 @@ void SeenLowBound::reset(float z_ref) {
     !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))
 #endif
-void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, const int* col_index) {
+void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, const int* col_index,
+                             float* ring) {
   const int n = n_;
   std::int16_t* const seen = seen_.data() + row_offset[q];
-  float* const out = own(q);
+  float* const out = own(ring, q);
   const float z_ref = z_ref_;
   // A row's cells are two contiguous runs in the ring buffer: logical c at c + col0 up to the
   // wrap, then at c − split.
   const int col0 = col_index[0];
   const int split = n - col0;
-  auto run = [&](int c_lo, int c_hi, std::int16_t* stored) {
-    for (int c = c_lo; c < c_hi; ++c) {
-      // This scan's low point x in cm above z_ref, rounded up (so the decoded bound is not below
-      // the point, within the float's rounding) as 32768 − ⌊32768 − x⌋, the floor a truncation
-      // of a non-negative float: no point (float max) and a point above the range become kNone,
-      // one below it the lowest value. (Written so, the loop runs on vector lanes.)
-      float y = (z_ref - low[c]) * 100.f + 32768.f;
-      y = y > 1.f ? y : 1.f;
-      y = y < 65536.f ? y : 65536.f;
-      const int cm = 32768 - static_cast<int>(y);
-      const int e = stored[c];
-      stored[c] = static_cast<std::int16_t>(e < cm ? e : cm);
-    }
+  if (low != nullptr) addRow(q, low, row_offset, col_index);
+  auto run = [&](int c_lo, int c_hi, const std::int16_t* stored) {
     // kNone decodes to float max (float max + a height is float max).
     for (int c = c_lo; c < c_hi; ++c) {
       const int e = stored[c];
@@ -56,8 +50,8 @@ void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, con
   };
   run(0, split, seen + col0);
   run(split, n, seen - split);
-  float* const m3 = min3(q);
-  float* const m5 = min5(q);
+  float* const m3 = min3(ring, q);
+  float* const m5 = min5(ring, q);
   for (int c = 1; c + 1 < n; ++c) m3[c] = std::min(std::min(out[c - 1], out[c]), out[c + 1]);
   for (int c = 2; c + 2 < n; ++c)
     m5[c] = std::min(std::min(m3[c - 1], m3[c + 1]), std::min(out[c - 2], out[c + 2]));
@@ -67,23 +61,24 @@ void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, con
     !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))
 #endif
-void SeenLowBound::apply(const float* low, float* height, const int* row_offset,
-                         const int* col_index, const int* disc_lo, const int* disc_hi) {
+void SeenLowBound::clampRows(int r_lo, int r_hi, const float* low, float* height,
+                             const int* row_offset, const int* col_index, const int* disc_lo,
+                             const int* disc_hi, float* ring) {
   const int n = n_;
-  if (n < 5) return;
   auto decode = [&](int q) {
-    decodeRow(q, low + static_cast<std::size_t>(q) * static_cast<std::size_t>(n), row_offset,
-              col_index);
+    decodeRow(q, low ? low + static_cast<std::size_t>(q) * static_cast<std::size_t>(n) : nullptr,
+              row_offset, col_index, ring);
   };
-  for (int q = 0; q < 4; ++q) decode(q);
+  for (int q = r_lo - 2; q < r_lo + 2; ++q) decode(q);
   const float rise = rise_, rise2 = 2.f * rise_, margin = margin_;
   const int col0 = col_index[0];
   const int split = n - col0;
-  for (int r = 2; r <= n - 3; ++r) {
+  for (int r = r_lo; r < r_hi; ++r) {
     decode(r + 2);  // rows r − 2 … r + 2 are in the ring now
-    const float *o = own(r), *a3 = min3(r - 1), *b3 = min3(r), *c3 = min3(r + 1);
-    const float *a5 = min5(r - 2), *b5 = min5(r - 1), *c5 = min5(r), *d5 = min5(r + 1),
-                *e5 = min5(r + 2);
+    const float *o = own(ring, r), *a3 = min3(ring, r - 1), *b3 = min3(ring, r),
+                *c3 = min3(ring, r + 1);
+    const float *a5 = min5(ring, r - 2), *b5 = min5(ring, r - 1), *c5 = min5(ring, r),
+                *d5 = min5(ring, r + 1), *e5 = min5(ring, r + 2);
     float* const row = height + row_offset[r];
     // Logical columns [c_lo, c_hi) with their heights at h[c].
     auto clampRun = [&](int c_lo, int c_hi, float* h) {
@@ -103,6 +98,71 @@ void SeenLowBound::apply(const float* low, float* height, const int* row_offset,
     clamp(2, lo);
     clamp(std::max(hi, lo), n - 2);
   }
+}
+
+#if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(__SANITIZE_THREAD__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void SeenLowBound::addRow(int q, const float* low, const int* row_offset, const int* col_index) {
+  const int n = n_;
+  std::int16_t* const seen = seen_.data() + row_offset[q];
+  const float z_ref = z_ref_;
+  const int col0 = col_index[0];
+  const int split = n - col0;
+  // A row's cells are two contiguous runs in the ring buffer: logical c at c + col0 up to the
+  // wrap, then at c − split.
+  auto run = [&](int c_lo, int c_hi, std::int16_t* stored) {
+    for (int c = c_lo; c < c_hi; ++c) {
+      // This scan's low point x in cm above z_ref, rounded up (so the decoded bound is not below
+      // the point, within the float's rounding) as 32768 − ⌊32768 − x⌋, the floor a truncation
+      // of a non-negative float: no point (float max) and a point above the range become kNone,
+      // one below it the lowest value. (Written so, the loop runs on vector lanes.)
+      float y = (z_ref - low[c]) * 100.f + 32768.f;
+      y = y > 1.f ? y : 1.f;
+      y = y < 65536.f ? y : 65536.f;
+      const int cm = 32768 - static_cast<int>(y);
+      const int e = stored[c];
+      stored[c] = static_cast<std::int16_t>(e < cm ? e : cm);
+    }
+  };
+  run(0, split, seen + col0);
+  run(split, n, seen - split);
+}
+
+void SeenLowBound::apply(const float* low, float* height, const int* row_offset,
+                         const int* col_index, const int* disc_lo, const int* disc_hi) {
+  if (n_ < 5) return;
+  clampRows(2, n_ - 2, low, height, row_offset, col_index, disc_lo, disc_hi, rows_.data());
+}
+
+void SeenLowBound::apply(ThreadPool& pool, int tasks, const float* low, float* height,
+                         const int* row_offset, const int* col_index, const int* disc_lo,
+                         const int* disc_hi) {
+  tasks = std::min(tasks, tasks_);
+  if (tasks <= 1 || n_ < 5) {
+    apply(low, height, row_offset, col_index, disc_lo, disc_hi);
+    return;
+  }
+  const int n = n_;
+  auto band = [&](int lo, int hi, int part) {
+    return lo + static_cast<int>(static_cast<long long>(hi - lo) * part / tasks);
+  };
+  // Every row's low points into the bounds, then the heights: a band decodes the rows beside
+  // its own, which another band added.
+  pool.run(tasks, [&](int part) {
+    for (int q = band(0, n, part); q < band(0, n, part + 1); ++q)
+      addRow(q, low + static_cast<std::size_t>(q) * static_cast<std::size_t>(n), row_offset,
+             col_index);
+  });
+  pool.run(tasks, [&](int part) {
+    const int r_lo = band(2, n - 2, part), r_hi = band(2, n - 2, part + 1);
+    if (r_lo < r_hi) {
+      clampRows(
+          r_lo, r_hi, nullptr, height, row_offset, col_index, disc_lo, disc_hi,
+          rows_.data() + static_cast<std::size_t>(part) * kRing * 3 * static_cast<std::size_t>(n));
+    }
+  });
 }
 
 std::size_t SeenLowBound::memoryBytes() const {

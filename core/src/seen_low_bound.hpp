@@ -16,7 +16,9 @@
 // decoded bound is never below the point; a point more than 327 m above it is not kept, one more
 // than 327 m below is kept at −327.68 m: both only loosen the bound). A cell that enters the grid
 // (also one a store brings back) starts with nothing seen. The pass reads this scan's low points
-// and writes heights of cells in its own row only: the same floats for every thread count.
+// and writes heights of cells in its own row only: the same floats for every thread count. On
+// more threads in bands of rows: the bounds first (each band adds its rows' low points), then the
+// heights (each band decodes the bounds of its rows and the two on either side into its own ring).
 #include <cstddef>
 #include <cstdint>
 #include <limits>
@@ -24,10 +26,13 @@
 
 namespace terragrid {
 
+class ThreadPool;
+
 class SeenLowBound {
  public:
-  // `cells`: the grid side N; `rise`: the slope limit's rise per cell (m); `margin` (m).
-  SeenLowBound(int cells, float rise, float margin);
+  // `cells`: the grid side N; `rise`: the slope limit's rise per cell (m); `margin` (m); `tasks`:
+  // the most bands apply() splits into (a ring of decoded rows each).
+  SeenLowBound(int cells, float rise, float margin, int tasks = 1);
 
   // A new grid placement at the vehicle base height `z_ref`: nothing seen anywhere.
   void reset(float z_ref);
@@ -40,6 +45,9 @@ class SeenLowBound {
   // disc_hi[r]) are inside it) to the bound.
   void apply(const float* low, float* height, const int* row_offset, const int* col_index,
              const int* disc_lo, const int* disc_hi);
+  // The same in `tasks` bands of rows on `pool` (at most the constructor's): the same heights.
+  void apply(ThreadPool& pool, int tasks, const float* low, float* height, const int* row_offset,
+             const int* col_index, const int* disc_lo, const int* disc_hi);
 
   std::size_t memoryBytes() const;
 
@@ -48,19 +56,28 @@ class SeenLowBound {
   static constexpr float kFloatMax = std::numeric_limits<float>::max();
   static constexpr int kRing = 5;  // rows r − 2 … r + 2
 
-  // Adds row q's low points (`low`: the row's, logical) and puts its bounds in logical columns
-  // into ring slot q % 5: own, min over 3 and over 5 columns.
-  void decodeRow(int q, const float* low, const int* row_offset, const int* col_index);
-  float* own(int q) { return rows_.data() + static_cast<std::size_t>(q % kRing) * 3 * n_; }
-  float* min3(int q) { return own(q) + n_; }
-  float* min5(int q) { return own(q) + 2 * n_; }
+  // Adds row q's low points (`low`: the row's, logical; nullptr: added already) and puts its
+  // bounds in logical columns into slot q % 5 of `ring`: own, min over 3 and over 5 columns.
+  void decodeRow(int q, const float* low, const int* row_offset, const int* col_index, float* ring);
+  // Adds row q's low points alone.
+  void addRow(int q, const float* low, const int* row_offset, const int* col_index);
+  // Lowers the heights of rows [r_lo, r_hi) (within [2, N − 3]), decoding rows r_lo − 2 …
+  // r_hi + 1 into `ring` (adding their low points first unless `low` is nullptr).
+  void clampRows(int r_lo, int r_hi, const float* low, float* height, const int* row_offset,
+                 const int* col_index, const int* disc_lo, const int* disc_hi, float* ring);
+  float* own(float* ring, int q) const {
+    return ring + static_cast<std::size_t>(q % kRing) * 3 * n_;
+  }
+  float* min3(float* ring, int q) const { return own(ring, q) + n_; }
+  float* min5(float* ring, int q) const { return own(ring, q) + 2 * n_; }
 
   int n_;
   float rise_;
   float margin_;
   float z_ref_ = 0.f;
   std::vector<std::int16_t> seen_;  // per cell (storage layout): the lowest low point seen, cm
-  std::vector<float> rows_;         // kRing rows × (own, min3, min5) × N, logical columns
+  int tasks_;
+  std::vector<float> rows_;  // per band: kRing rows × (own, min3, min5) × N, logical columns
 };
 
 }  // namespace terragrid

@@ -8,7 +8,9 @@
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
 // GCC 12's AVX-512 intrinsics start vectors from an undefined value (_mm512_undefined_*), which
 // -Wmaybe-uninitialized reports as used uninitialized wherever they are inlined.
+#if !defined(__clang__)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include <immintrin.h>
 #endif
 

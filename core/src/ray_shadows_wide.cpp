@@ -16,38 +16,58 @@
 
 namespace terragrid {
 
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+namespace {
+
+// A cell's distance from the sensor, whether it is off the sensor's own point, and its azimuth bin
+// (RayShadows::azimuthOf: the diamond angle of (dx, dy) scaled to `azimuths` bins), sixteen cells
+// at a time; the same IEEE operations as the scalar rule.
+struct CellLanes {
+  __m512 d;
+  __mmask16 ok;
+  __m512i azimuth;
+};
+
+inline CellLanes cellLanes(__m512 dx, __m512 dy, int azimuths) {
+  const __m512 one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(), sign = _mm512_set1_ps(-0.f),
+               two = _mm512_set1_ps(2.f), four = _mm512_set1_ps(4.f),
+               quarter = _mm512_set1_ps(static_cast<float>(azimuths / 4)),
+               top_bin = _mm512_set1_ps(static_cast<float>(azimuths - 1));
+  const __m512 d = _mm512_sqrt_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)));
+  const __mmask16 ok = _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ);
+  const __m512 ex = _mm512_mask_blend_ps(ok, one, dx), ey = _mm512_maskz_mov_ps(ok, dy);
+  const __m512 ax = _mm512_andnot_ps(sign, ex), ay = _mm512_andnot_ps(sign, ey);
+  const __m512 p = _mm512_div_ps(ay, _mm512_add_ps(ax, ay));
+  const __mmask16 east = _mm512_cmp_ps_mask(ex, zero, _CMP_GE_OQ),
+                  north = _mm512_cmp_ps_mask(ey, zero, _CMP_GE_OQ);
+  const __m512 offset = _mm512_add_ps(_mm512_mask_blend_ps(east, two, zero),
+                                      _mm512_maskz_mov_ps(_kandn_mask16(north, east), four));
+  const __m512 signed_p =
+      _mm512_mask_xor_ps(p, _kxor_mask16(east, north), p, sign);  // −p where they differ
+  const __m512i azimuth = _mm512_cvttps_epi32(
+      _mm512_min_ps(_mm512_mul_ps(_mm512_add_ps(offset, signed_p), quarter), top_bin));
+  return {d, ok, azimuth};
+}
+
+}  // namespace
+#endif
+
 bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
   const __m512 dx = _mm512_set1_ps(in.dx), one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(),
-               last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale),
-               sign = _mm512_set1_ps(-0.f), two = _mm512_set1_ps(2.f), four = _mm512_set1_ps(4.f),
-               quarter = _mm512_set1_ps(static_cast<float>(in.azimuths / 4)),
-               top_bin = _mm512_set1_ps(static_cast<float>(in.azimuths - 1));
+               last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale);
   const __m512 float_max = _mm512_set1_ps(__FLT_MAX__), ray_slope = _mm512_set1_ps(-in.ray_slope),
                oz = _mm512_set1_ps(in.oz), base = _mm512_set1_ps(in.base),
                step = _mm512_set1_ps(in.step), depth = _mm512_set1_ps(in.depth),
                step_scale = _mm512_set1_ps(1.f / in.step), top = _mm512_set1_ps(255.f);
   const __m512i none = _mm512_set1_epi32(in.no_shadow), top_code = _mm512_set1_epi32(255),
                 azimuths = _mm512_set1_epi32(in.azimuths);
-  const __m512 dx_sq = _mm512_mul_ps(dx, dx);
   for (int c0 = 0; c0 < in.n; c0 += 16) {
     const int m = in.n - c0 < 16 ? in.n - c0 : 16;
     const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
     // The cell's distance, azimuth bin and the range bin beyond its own (cellBlock).
     const __m512 dy = _mm512_maskz_loadu_ps(lanes, in.column_dy + c0);
-    const __m512 d = _mm512_sqrt_ps(_mm512_add_ps(dx_sq, _mm512_mul_ps(dy, dy)));
-    const __mmask16 ok = _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ);
-    const __m512 ex = _mm512_mask_blend_ps(ok, one, dx), ey = _mm512_maskz_mov_ps(ok, dy);
-    const __m512 ax = _mm512_andnot_ps(sign, ex), ay = _mm512_andnot_ps(sign, ey);
-    const __m512 p = _mm512_div_ps(ay, _mm512_add_ps(ax, ay));
-    const __mmask16 east = _mm512_cmp_ps_mask(ex, zero, _CMP_GE_OQ),
-                    north = _mm512_cmp_ps_mask(ey, zero, _CMP_GE_OQ);
-    const __m512 offset = _mm512_add_ps(_mm512_mask_blend_ps(east, two, zero),
-                                        _mm512_maskz_mov_ps(_kandn_mask16(north, east), four));
-    const __m512 signed_p =
-        _mm512_mask_xor_ps(p, _kxor_mask16(east, north), p, sign);  // −p where they differ
-    const __m512i azimuth = _mm512_cvttps_epi32(
-        _mm512_min_ps(_mm512_mul_ps(_mm512_add_ps(offset, signed_p), quarter), top_bin));
+    const auto [d, ok, azimuth] = cellLanes(dx, dy, in.azimuths);
     const __m512i beyond = _mm512_cvttps_epi32(_mm512_maskz_mov_ps(
         ok, _mm512_min_ps(_mm512_add_ps(_mm512_mul_ps(d, range_scale), one), last)));
     // The table's slope (float max where there is no ray: the sensor's own cell centre) and far
@@ -90,11 +110,8 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
 
 bool wideShadowTable(const RayShadowTable& in) {
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-  const __m512 one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(),
-               last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale),
-               sign = _mm512_set1_ps(-0.f), two = _mm512_set1_ps(2.f), four = _mm512_set1_ps(4.f),
-               quarter = _mm512_set1_ps(static_cast<float>(in.azimuths / 4)),
-               top_bin = _mm512_set1_ps(static_cast<float>(in.azimuths - 1)),
+  const __m512 zero = _mm512_setzero_ps(), last = _mm512_set1_ps(in.last),
+               range_scale = _mm512_set1_ps(in.range_scale),
                float_max = _mm512_set1_ps(__FLT_MAX__), oz = _mm512_set1_ps(in.oz),
                base = _mm512_set1_ps(in.base), min_d = _mm512_set1_ps(in.min_distance),
                step_scale = _mm512_set1_ps(1.f / in.step), top = _mm512_set1_ps(255.f);
@@ -130,18 +147,7 @@ bool wideShadowTable(const RayShadowTable& in) {
                                          rowDx(_mm512_extracti32x8_epi32(r, 1)), 1);
     const __m512 dy = _mm512_mask_i32gather_ps(zero, lanes, c, in.column_dy, 4);
     // cellLane: the distance, the azimuth bin (RayShadows::azimuthOf) and the cell's range bin.
-    const __m512 d = _mm512_sqrt_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)));
-    const __mmask16 ok = _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ);
-    const __m512 ex = _mm512_mask_blend_ps(ok, one, dx), ey = _mm512_maskz_mov_ps(ok, dy);
-    const __m512 ax = _mm512_andnot_ps(sign, ex), ay = _mm512_andnot_ps(sign, ey);
-    const __m512 p = _mm512_div_ps(ay, _mm512_add_ps(ax, ay));
-    const __mmask16 east = _mm512_cmp_ps_mask(ex, zero, _CMP_GE_OQ),
-                    north = _mm512_cmp_ps_mask(ey, zero, _CMP_GE_OQ);
-    const __m512 offset = _mm512_add_ps(_mm512_mask_blend_ps(east, two, zero),
-                                        _mm512_maskz_mov_ps(_kandn_mask16(north, east), four));
-    const __m512 signed_p = _mm512_mask_xor_ps(p, _kxor_mask16(east, north), p, sign);
-    const __m512i azimuth = _mm512_cvttps_epi32(
-        _mm512_min_ps(_mm512_mul_ps(_mm512_add_ps(offset, signed_p), quarter), top_bin));
+    const auto [d, ok, azimuth] = cellLanes(dx, dy, in.azimuths);
     const __m512i own = _mm512_cvttps_epi32(
         _mm512_maskz_mov_ps(ok, _mm512_min_ps(_mm512_mul_ps(d, range_scale), last)));
     // The slope and the far ground's code rounded up, clamped to 0 … 255.

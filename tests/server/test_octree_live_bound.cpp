@@ -16,6 +16,7 @@
 #include <thread>
 #include <tuple>
 
+#include "octree_voxels.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
 
@@ -23,27 +24,8 @@ namespace terragrid {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+using test::voxels;
 constexpr double kRegion = 51.2;
-
-// Finest voxels of a .bt by doubled centre, with their occupancy.
-std::map<std::tuple<long, long, long>, bool> voxels(const std::string& bt) {
-  std::istringstream in(bt);
-  octomap::OcTree tree(0.1);
-  EXPECT_TRUE(tree.readBinary(in));
-  std::map<std::tuple<long, long, long>, bool> out;
-  const double res = tree.getResolution();
-  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
-    const int n = static_cast<int>(std::lround(it.getSize() / res));
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < n; ++j)
-        for (int k = 0; k < n; ++k)
-          out[{std::lround((it.getX() - it.getSize() / 2 + (i + 0.5) * res) / res * 2),
-               std::lround((it.getY() - it.getSize() / 2 + (j + 0.5) * res) / res * 2),
-               std::lround((it.getZ() - it.getSize() / 2 + (k + 0.5) * res) / res * 2)}] =
-              tree.isNodeOccupied(*it);
-  }
-  return out;
-}
 
 // Obstacle points within `spread` m of `at` (horizontally), seen from `origin`.
 std::shared_ptr<LabelledScan> scanAt(const Eigen::Vector2d& at, float spread, std::uint64_t seq,

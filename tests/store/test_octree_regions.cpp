@@ -12,36 +12,15 @@
 #include <set>
 #include <sstream>
 
+#include "../server/octree_voxels.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
 
 namespace terragrid {
 namespace {
 
-// Every finest voxel of a leaf of `size` centred at `c`, by doubled centre, into `out`.
-void addFinestVoxels(std::map<std::tuple<long, long, long>, bool>& out, const Eigen::Vector3d& c,
-                     double size, double res, bool occupied) {
-  const int n = static_cast<int>(std::lround(size / res));
-  for (int i = 0; i < n; ++i)
-    for (int j = 0; j < n; ++j)
-      for (int k = 0; k < n; ++k)
-        out[{std::lround((c.x() - size / 2 + (i + 0.5) * res) / res * 2),
-             std::lround((c.y() - size / 2 + (j + 0.5) * res) / res * 2),
-             std::lround((c.z() - size / 2 + (k + 0.5) * res) / res * 2)}] = occupied;
-}
-
-// Finest voxels of a .bt, by doubled centre, with their occupancy.
-std::map<std::tuple<long, long, long>, bool> voxels(const std::string& bt) {
-  std::istringstream in(bt);
-  octomap::OcTree tree(0.1);
-  EXPECT_TRUE(tree.readBinary(in));
-  std::map<std::tuple<long, long, long>, bool> out;
-  const double res = tree.getResolution();
-  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it)
-    addFinestVoxels(out, Eigen::Vector3d(it.getX(), it.getY(), it.getZ()), it.getSize(), res,
-                    tree.isNodeOccupied(*it));
-  return out;
-}
+using test::addFinestVoxels;
+using test::voxels;
 
 // A few scans of random obstacles and ground rays around a short drive.
 void fill(ObstacleOctree& octree) {

@@ -22,6 +22,7 @@
 #include <thread>
 
 #include "../core/synthetic_scene.hpp"
+#include "../server/octree_voxels.hpp"
 #include "../server/server_process.hpp"
 #include "terragrid/pose.hpp"
 // httplib after Eigen (its <resolv.h> defines `_res`).
@@ -156,28 +157,7 @@ std::vector<std::string> tilePaths() {
   return out;
 }
 
-// Occupied and free leaves of a .bt answer, by centre.
-std::map<std::tuple<long, long, long>, bool> leaves(const std::string& bt) {
-  std::istringstream in(bt);
-  octomap::OcTree tree(0.1);
-  EXPECT_TRUE(tree.readBinary(in));
-  std::map<std::tuple<long, long, long>, bool> out;
-  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
-    // Expand to finest voxels so that a different pruning does not matter.
-    const double size = it.getSize(), res = tree.getResolution();
-    const int n = static_cast<int>(std::lround(size / res));
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < n; ++j)
-        for (int k = 0; k < n; ++k) {
-          const double x = it.getX() - size / 2 + (i + 0.5) * res;
-          const double y = it.getY() - size / 2 + (j + 0.5) * res;
-          const double z = it.getZ() - size / 2 + (k + 0.5) * res;
-          out[{std::lround(x / res * 2), std::lround(y / res * 2), std::lround(z / res * 2)}] =
-              tree.isNodeOccupied(*it);
-        }
-  }
-  return out;
-}
+using test::voxels;
 
 // ---- labels: the store changes nothing where the vehicle has not been ---------------------------
 
@@ -419,7 +399,7 @@ TEST(StoreServer, AfterSigkillTheRestartedServerServesTheLastCheckpoint) {
   EXPECT_EQ(h1["height"], h0["height"]);
   EXPECT_EQ(h1["confidence"], h0["confidence"]);
   EXPECT_EQ(h1["source"], "store");
-  const auto before = leaves(bt), after = leaves(s.get("/api/v1/octree.bt"));
+  const auto before = voxels(bt), after = voxels(s.get("/api/v1/octree.bt"));
   EXPECT_GT(before.size(), 1000u);
   EXPECT_EQ(after.size(), before.size());
   std::size_t same = 0;
@@ -438,7 +418,7 @@ TEST(StoreServer, AfterSigkillTheRestartedServerServesTheLastCheckpoint) {
   ASSERT_GT(tif.size(), 1000u);
   EXPECT_TRUE(tif.rfind("II*", 0) == 0 || tif.rfind("MM", 0) == 0) << "not a TIFF";
   // A box of the octree.
-  const auto box = leaves(s.get("/api/v1/octree.bt?min=0,0,-5&max=30,20,5"));
+  const auto box = voxels(s.get("/api/v1/octree.bt?min=0,0,-5&max=30,20,5"));
   EXPECT_GT(box.size(), 0u);
   EXPECT_LT(box.size(), before.size());
 }
@@ -566,7 +546,7 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
     for (int i = 0; i < 40; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
     s.waitOctree();
     ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
-    before = leaves(s.get("/api/v1/octree.bt"));
+    before = voxels(s.get("/api/v1/octree.bt"));
     ASSERT_GT(countIn(before, -51.2, 0.0), 100u) << "the drive saw nothing behind its start";
     ASSERT_GT(countIn(before, 0.0, 1e9), 100u);
     // Regions (-1, ry) (x in [-51.2, 0)) wholly, at every height.
@@ -575,12 +555,12 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
     ASSERT_TRUE(r);
     ASSERT_EQ(r->status, 200) << r->body;
     EXPECT_GT(json::parse(r->body)["deleted_leaves"].get<std::size_t>(), 0u);
-    EXPECT_EQ(countIn(leaves(s.get("/api/v1/octree.bt")), -51.2, 0.0), 0u);
+    EXPECT_EQ(countIn(voxels(s.get("/api/v1/octree.bt")), -51.2, 0.0), 0u);
     EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes the clear
   }
   StoreServer s(args);
   ASSERT_TRUE(s.ready());
-  const auto after = leaves(s.get("/api/v1/octree.bt"));
+  const auto after = voxels(s.get("/api/v1/octree.bt"));
   EXPECT_EQ(countIn(after, -51.2, 0.0), 0u) << "cleared obstacles came back from the store";
   EXPECT_EQ(countIn(after, 0.0, 1e9), countIn(before, 0.0, 1e9));
   EXPECT_EQ(s.process().stop(), 0);
@@ -621,9 +601,9 @@ TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
     EXPECT_GT(s.status()["store"]["regions_loaded"].get<std::uint64_t>(), 0u);
     whole = s.get("/api/v1/octree.ot");
     boxed = s.get(box);
-    ASSERT_GT(leaves(boxed).size(), 1000u);
+    ASSERT_GT(voxels(boxed).size(), 1000u);
     EXPECT_TRUE(all.get("/api/v1/octree.ot") == whole) << "not the tree that kept every region";
-    EXPECT_EQ(leaves(all.get(box)), leaves(boxed));
+    EXPECT_EQ(voxels(all.get(box)), voxels(boxed));
     ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
     EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "a checkpoint changed the served map";
     EXPECT_TRUE(s.get(box) == boxed);
@@ -637,7 +617,7 @@ TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
   StoreServer s(args);  // nothing live: everything from the store
   ASSERT_TRUE(s.ready());
   EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "the store lost part of a region";
-  EXPECT_EQ(leaves(s.get(box)), leaves(boxed));
+  EXPECT_EQ(voxels(s.get(box)), voxels(boxed));
   EXPECT_EQ(s.process().stop(), 0);
 }
 

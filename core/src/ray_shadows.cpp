@@ -16,6 +16,11 @@ namespace {
 constexpr float kFloatMax = std::numeric_limits<float>::max();
 // Cells per block of the lanes' stack buffers.
 constexpr int kBlock = 64;
+// Cells per run of a row that the look-up skips when none of them can be a shadow (cast; measured
+// on KITTI, the look-up's shortest time: runs of 8 / 16 / 32 / 64 cells 0.33 / 0.19 / 0.16 /
+// 0.15 ms against 0.27 ms without runs).
+constexpr std::size_t kRunCells = 64;
+constexpr int kRun = static_cast<int>(kRunCells);
 
 // A block's per-cell results: the azimuth bin (−1: the sensor's own cell centre), the cell's own
 // range bin (cellLane alone: the table's cells), the range bin its look-up reads (the one beyond
@@ -164,9 +169,11 @@ RayShadows::RayShadows(int cells, double grid_length, const SegmentationConfig& 
   if (enabled()) {
     slope_.assign(bins, kFloatMax);
     far_code_.assign(bins, 0);
+    candidates_.assign(static_cast<std::size_t>(bins_), 0);
   }
   cells_.assign(static_cast<std::size_t>(n_) * static_cast<std::size_t>(n_), kNoShadow);
   column_dy_.assign(static_cast<std::size_t>(n_), 0.f);
+  run_ends_.assign(2 * ((static_cast<std::size_t>(n_) + kRunCells - 1) / kRunCells), 0.f);
 }
 
 // The pseudo-angle of (dx, dy) in [0, 4) (a quarter per quadrant, dy / (|dx| + |dy|) in it),
@@ -204,6 +211,11 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   const double res = grid.resolution();
   for (int c = 0; c < n_; ++c)
     column_dy_[static_cast<std::size_t>(c)] = static_cast<float>(corner.y() - c * res - origin.y());
+  // Each run's first and last cell's dy (the look-up's runs, below).
+  for (std::size_t j = 0; 2 * j < run_ends_.size(); ++j) {
+    run_ends_[2 * j] = column_dy_[j * kRunCells];
+    run_ends_[2 * j + 1] = column_dy_[std::min((j + 1) * kRunCells, column_dy_.size()) - 1];
+  }
   const std::size_t n = static_cast<std::size_t>(n_);
   auto rowDx = [&](int r) { return static_cast<float>(corner.x() - r * res - origin.x()); };
   Lanes lanes;
@@ -261,39 +273,120 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
       slope[a] = lower ? beyond[a] : slope[a];
     }
   }
-  // Every cell's look-up, a block of a row at a time: the bins on lanes, the table's slope and
-  // far ground gathered one cell at a time (the sensor's own cell centre reads a slope of float
-  // max: no ray), the test on lanes. The reach reads shadows in unseen cells only. Rows are
-  // independent: split over the pool's tasks, the same bytes.
+  // The bins whose ray may shadow a cell that reads them: grazing, ending on a code below 255, and
+  // more than `depth` (less a margin far above the floats' rounding) below the ray at some
+  // distance of the cells that read the bin (its range bin is the one beyond theirs: d in
+  // [b − 1, b), the last bin every cell beyond; over = oz + d · t is linear in d, so its largest
+  // value is at an end). A cell reading a bin that is none is no shadow (shadowOf). Per range bin
+  // one bit per group of kGroupAzimuths azimuths: the group holds such a bin.
+  constexpr float kMargin = 0.01f;
+  constexpr int kGroupAzimuths = kAzimuths / 32;
+  for (int b = 0; b < bins_; ++b) {
+    const float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
+    const std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
+    const float d_lo = std::max(static_cast<float>(b) - 1.f - kMargin, 0.f);
+    const float d_hi =
+        b + 1 < bins_ ? static_cast<float>(b) + kMargin : static_cast<float>(bins_ + 1);
+    std::uint32_t bits = 0;
+    for (int a = 0; a < kAzimuths; ++a) {
+      const float t = slope[a];
+      const int f = far_code[a];
+      const float over = oz + std::max(d_lo * t, d_hi * t);
+      const float far = base + static_cast<float>(f) * kStep;
+      const bool may =
+          t < kFloatMax && t > -ray_slope_ && f != 255 && over - far > depth_m_ - kMargin;
+      bits |= static_cast<std::uint32_t>(may) << (a / kGroupAzimuths);
+    }
+    candidates_[static_cast<std::size_t>(b)] = bits;
+  }
+  // Whether range bins [b_lo, b_hi] hold a candidate at an azimuth in [a_lo, a_hi].
+  auto anyCandidate = [&](int b_lo, int b_hi, int a_lo, int a_hi) {
+    std::uint32_t bits = 0;
+    for (int b = b_lo; b <= b_hi; ++b) bits |= candidates_[static_cast<std::size_t>(b)];
+    const int g_lo = a_lo / kGroupAzimuths, g_hi = a_hi / kGroupAzimuths;
+    return (bits & (~std::uint32_t{0} << g_lo) & (~std::uint32_t{0} >> (31 - g_hi))) != 0;
+  };
+  // A run of kRun cells of a row none of whose cells can read a candidate bin is no shadow. Along
+  // the row dx is fixed and dy falls: the distance grows with |dy| and, while dy keeps its sign,
+  // the azimuth moves one way, so the bins of a run's cells lie between those of its two end cells
+  // (one bin wider each way: a correctly rounded operation is monotonic, but the azimuth's quotient
+  // of two rounded values may step back by an ulp at a bin's edge); where dy changes sign within
+  // the run, at any azimuth from the distance |dx| on. The ends' bins are the cells' own (cellBlock
+  // on lanes, a block of runs at a time); `across` is the bin at the distance |dx|.
+  const int runs = (n_ + kRun - 1) / kRun;
+  const int last_bin = bins_ - 1;
+  auto runMayShadow = [&](float dx, const Lanes& ends, int j, int run, int across) {
+    const float dy_first = run_ends_[static_cast<std::size_t>(2 * run)];
+    const float dy_last = run_ends_[static_cast<std::size_t>(2 * run + 1)];
+    const int a_first = ends.azimuth[2 * j], a_last = ends.azimuth[2 * j + 1];
+    const int b_first = a_first < 0 ? 0 : ends.beyond[2 * j];
+    const int b_last = a_last < 0 ? 0 : ends.beyond[2 * j + 1];
+    const bool one_side =
+        (dy_first >= 0.f) == (dy_last >= 0.f) && dx != 0.f && a_first >= 0 && a_last >= 0;
+    const int b_lo = std::max((one_side ? std::min(b_first, b_last) : across) - 1, 0);
+    const int b_hi = std::min(std::max(b_first, b_last) + 1, last_bin);
+    if (!one_side) return anyCandidate(b_lo, b_hi, 0, kAzimuths - 1);
+    return anyCandidate(b_lo, b_hi, std::max(std::min(a_first, a_last) - 1, 0),
+                        std::min(std::max(a_first, a_last) + 1, kAzimuths - 1));
+  };
+  // The look-up of the cells of the runs that may shadow, a block of a row at a time: the bins on
+  // lanes, the table's slope and far ground gathered one cell at a time (the sensor's own cell
+  // centre reads a slope of float max: no ray), the test on lanes. The reach reads shadows in
+  // unseen cells only. Rows are independent: split over the pool's tasks, the same bytes.
   const ShadowTest test{oz, base, ray_slope_, depth_m_};
+  // Cells [c_lo, c_hi) of row r (dx its cells' x − the sensor's) by the rule.
+  auto shadeCells = [&](int r, float dx, int c_lo, int c_hi, Lanes& block) {
+    const float* const low_row = low + static_cast<std::size_t>(r) * n;
+    std::uint16_t* const row = cells_.data() + static_cast<std::size_t>(r) * n;
+    // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same codes).
+    if (wide &&
+        wideShadowRow(RayShadowRow{c_hi - c_lo, dx, column_dy_.data() + c_lo, low_row + c_lo,
+                                   slopes, far_codes, frame.last, 1.f / frame.range_bin, oz, base,
+                                   ray_slope_, depth_m_, kStep, kAzimuths, kNoShadow},
+                      row + c_lo)) {
+      return;
+    }
+    for (int c0 = c_lo; c0 < c_hi; c0 += kBlock) {
+      const int m = std::min(kBlock, c_hi - c0);
+      cellBlock(column_dy_.data() + c0, m, dx, frame, block);
+      for (int i = 0; i < m; ++i) {
+        const bool ray = block.azimuth[i] >= 0;
+        const std::size_t at =
+            ray ? static_cast<std::size_t>(block.beyond[i]) * static_cast<std::size_t>(kAzimuths) +
+                      static_cast<std::size_t>(block.azimuth[i])
+                : 0;
+        block.slope[i] = ray ? slopes[at] : kFloatMax;
+        block.far_code[i] = far_codes[at];
+      }
+      shadowBlock(low_row + c0, m, test, block);
+      for (int i = 0; i < m; ++i) row[c0 + i] = static_cast<std::uint16_t>(block.codes[i]);
+    }
+  };
+  // Each row in runs of kRun cells: a run none of whose cells can read a candidate bin is no
+  // shadow (its codes kNoShadow, no look-up); the others by the rule, consecutive runs together.
   auto shadeRows = [&](int r_lo, int r_hi) {
-    Lanes block;
+    Lanes block, ends;
+    constexpr int kRunsPerBlock = kBlock / 2;  // two ends per run
     for (int r = r_lo; r < r_hi; ++r) {
       const float dx = rowDx(r);
-      const float* const low_row = low + static_cast<std::size_t>(r) * n;
       std::uint16_t* const row = cells_.data() + static_cast<std::size_t>(r) * n;
-      // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same codes).
-      if (wide && wideShadowRow(RayShadowRow{n_, dx, column_dy_.data(), low_row, slopes, far_codes,
-                                             frame.last, 1.f / frame.range_bin, oz, base,
-                                             ray_slope_, depth_m_, kStep, kAzimuths, kNoShadow},
-                                row)) {
-        continue;
-      }
-      for (int c0 = 0; c0 < n_; c0 += kBlock) {
-        const int m = std::min(kBlock, n_ - c0);
-        cellBlock(column_dy_.data() + c0, m, dx, frame, block);
-        for (int i = 0; i < m; ++i) {
-          const bool ray = block.azimuth[i] >= 0;
-          const std::size_t at = ray ? static_cast<std::size_t>(block.beyond[i]) *
-                                               static_cast<std::size_t>(kAzimuths) +
-                                           static_cast<std::size_t>(block.azimuth[i])
-                                     : 0;
-          block.slope[i] = ray ? slopes[at] : kFloatMax;
-          block.far_code[i] = far_codes[at];
+      cellLane(dx, 0.f, frame, ends, 0);
+      const int across = ends.azimuth[0] < 0 ? 0 : ends.beyond[0];
+      int pending = -1;  // the first column of the runs to shade, or −1
+      for (int j0 = 0; j0 < runs; j0 += kRunsPerBlock) {
+        const int count = std::min(kRunsPerBlock, runs - j0);
+        cellBlock(run_ends_.data() + 2 * j0, 2 * count, dx, frame, ends);
+        for (int j = 0; j < count; ++j) {
+          const int c0 = (j0 + j) * kRun, c1 = std::min(c0 + kRun, n_);
+          if (runMayShadow(dx, ends, j, j0 + j, across)) {
+            if (pending < 0) pending = c0;
+            continue;
+          }
+          if (pending >= 0) shadeCells(r, dx, pending, c0, block), pending = -1;
+          std::fill(row + c0, row + c1, kNoShadow);
         }
-        shadowBlock(low_row + c0, m, test, block);
-        for (int i = 0; i < m; ++i) row[c0 + i] = static_cast<std::uint16_t>(block.codes[i]);
       }
+      if (pending >= 0) shadeCells(r, dx, pending, n_, block);
     }
   };
   if (tasks <= 1) {
@@ -308,7 +401,9 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
 
 std::size_t RayShadows::memoryBytes() const {
   return slope_.capacity() * sizeof(float) + far_code_.capacity() * sizeof(std::uint8_t) +
-         cells_.capacity() * sizeof(std::uint16_t) + column_dy_.capacity() * sizeof(float);
+         candidates_.capacity() * sizeof(std::uint32_t) +
+         cells_.capacity() * sizeof(std::uint16_t) + column_dy_.capacity() * sizeof(float) +
+         run_ends_.capacity() * sizeof(float);
 }
 
 }  // namespace terragrid

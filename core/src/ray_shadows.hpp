@@ -59,6 +59,7 @@ class RayShadows {
   // atan2) × 1 m of range (kRangeBin). Measured against 1024 × 0.33 m, 512 × 0.66 m and
   // 360 / 720 × 1 m: the same targets met (docs/simulator.md, session 8).
   static constexpr int kAzimuths = 256;
+  static_assert(kAzimuths % 32 == 0, "the look-up's candidates: 32 groups of azimuths");
   // The azimuth bin of (dx, dy) (dx, dy not both 0).
   static int azimuthOf(float dx, float dy);
 
@@ -96,8 +97,12 @@ class RayShadows {
   // minimum after cast) and the height of the low point with it, a code.
   std::vector<float> slope_;
   std::vector<std::uint8_t> far_code_;
+  // Per range bin one bit per group of kAzimuths / 32 azimuths: a bin of the group whose ray may
+  // shadow a cell that reads it (cast; the look-up skips a run of cells that reads none).
+  std::vector<std::uint32_t> candidates_;
   std::vector<std::uint16_t> cells_;
   std::vector<float> column_dy_;  // per column: the cells' y − the sensor's (cast's scratch)
+  std::vector<float> run_ends_;   // per run of the look-up: its first and last column's dy
 };
 
 }  // namespace terragrid

@@ -99,6 +99,7 @@ class StoreServer {
                            {{"Accept", "application/octet-stream"}}, body(cloud),
                            "application/octet-stream");
     if (!r || r->status != 200) return {};
+    ++posted_;
     return r->body;
   }
   // The scan the scene gives at local x, posted with the sensor `offset` metres farther along x:
@@ -111,17 +112,21 @@ class StoreServer {
                            {{"Accept", "application/octet-stream"}}, body(cloud),
                            "application/octet-stream");
     if (!r || r->status != 200) return {};
+    ++posted_;
     return r->body;
   }
   json status() {
     auto r = client_->Get("/api/v1/status");
     return r && r->status == 200 ? json::parse(r->body) : json();
   }
-  // Waits (bounded) until the octree has every scan.
+  // Waits (bounded) until the octree has every scan posted: the server answers a scan's labels
+  // before it hands the scan to the octree, so a lag of 0 alone may come before the last one.
   void waitOctree() {
     for (int i = 0; i < 1500; ++i) {
       const json s = status();
-      if (!s.is_null() && s["octree_lag_scans"].get<std::uint64_t>() == 0) return;
+      if (!s.is_null() && s["octree"]["scans_submitted"].get<std::uint64_t>() >= posted_ &&
+          s["octree_lag_scans"].get<std::uint64_t>() == 0)
+        return;
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
     ADD_FAILURE() << "the octree did not catch up";
@@ -137,6 +142,7 @@ class StoreServer {
  private:
   std::unique_ptr<test::ServerProcess> server_;
   std::unique_ptr<httplib::Client> client_;
+  std::uint64_t posted_ = 0;  // scans answered 200 by this server
 };
 
 std::vector<std::string> storeArgs(const std::string& dir, double interval_s) {

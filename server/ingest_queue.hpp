@@ -22,7 +22,6 @@ namespace terragrid::server {
 
 struct ScanOutcome {
   ScanResult result;
-  std::vector<std::uint8_t> labels;
   double queue_wait_ms = 0.0;          // from submit to the start of processing
   std::uint64_t queue_wait_scans = 0;  // scans started between submit and this one's start
   // From the start of processing to the labels handed over, besides the segmenter's own time.
@@ -37,6 +36,9 @@ struct IngestJob {
   // ScanBody): read only until the labels are handed over or scan_done fails.
   const PointCloud* cloud = nullptr;
   std::size_t points = 0;  // cloud's size (the cloud is not read after the hand-over)
+  // Where the labels go before the hand-over (the request's ScanBody::labels(), also kept by the
+  // waiting HTTP thread), or null when the answer does not carry them.
+  std::vector<std::uint8_t>* labels_out = nullptr;
   Pose pose = Pose::Identity();
   std::shared_ptr<Vehicle> vehicle;  // null for a reset
   std::chrono::steady_clock::time_point submitted;

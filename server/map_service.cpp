@@ -110,7 +110,8 @@ std::shared_ptr<Vehicle> MapService::vehicleFor(const std::string& id) {
 }
 
 std::optional<std::future<ScanOutcome>> MapService::submitScan(
-    const PointCloud& cloud, const Pose& pose, const std::optional<std::string>& vehicle_id) {
+    const PointCloud& cloud, const Pose& pose, const std::optional<std::string>& vehicle_id,
+    std::vector<std::uint8_t>* labels_out) {
   std::unique_lock fleet(fleet_mutex_);
   std::unique_lock lock(queue_mutex_);
   const std::size_t capacity =
@@ -137,6 +138,7 @@ std::optional<std::future<ScanOutcome>> MapService::submitScan(
   job.vehicle = std::move(vehicle);
   job.cloud = &cloud;
   job.points = cloud.size();
+  job.labels_out = labels_out;
   job.pose = pose;
   job.submitted = Clock::now();
   job.started_before = scans_started_;
@@ -287,7 +289,10 @@ void MapService::runScan(IngestJob& job, std::uint64_t queue_wait_scans) {
         *job.cloud, job.pose, labels, [&](const ScanResult& r, const std::vector<std::uint8_t>& l) {
           ScanOutcome outcome;
           outcome.result = r;
-          outcome.labels = l;
+          // Into the waiting request's own buffer: it keeps its capacity and address from one
+          // request to the next (a fresh allocation per scan cost ~0.2 ms more in the answer's
+          // send(): docs/benchmarks.md, eleventh session, `post`).
+          if (job.labels_out) job.labels_out->assign(l.begin(), l.end());
           outcome.queue_wait_ms = msBetween(job.submitted, start);
           outcome.queue_wait_scans = queue_wait_scans;
           outcome.labels_ready = Clock::now();

@@ -84,9 +84,11 @@ class MapService {
   // fleet.vehicle_queue_scans scans is refused (VehicleQueueFull); one holding none is always
   // taken, so the queue holds at most server.ingest_queue_capacity plus one scan per vehicle;
   // nothing (the queue is full and the vehicle holds a scan, or stopping) otherwise.
-  // The ingest thread reads `cloud` until the future is ready: the caller keeps it until then.
+  // The ingest thread reads `cloud` until the future is ready and writes the scan's labels into
+  // `labels_out` (when not null) before it: the caller keeps both until then.
   std::optional<std::future<ScanOutcome>> submitScan(
-      const PointCloud& cloud, const Pose& pose, const std::optional<std::string>& vehicle = {});
+      const PointCloud& cloud, const Pose& pose, const std::optional<std::string>& vehicle = {},
+      std::vector<std::uint8_t>* labels_out = nullptr);
   // Queues a map reset behind the scans already queued (their poses are already resolved) and
   // clears the posted poses of every vehicle at once; nothing when full. Every vehicle's window,
   // path and last scan start over (the vehicles stay). `wipe_store`: the store is emptied too

@@ -165,7 +165,8 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   stages.decode_ms = msSince(arrived);
   std::optional<std::future<ScanOutcome>> future;
   try {
-    future = ctx.service.submitScan(*cloud, used.pose, vehicle);
+    future = ctx.service.submitScan(*cloud, used.pose, vehicle,
+                                    wantsOctets(req) ? &held.labels() : nullptr);
   } catch (const VehicleQueueFull& e) {
     res.set_header("Retry-After", "1");  // a share frees in a scan's time
     throw HttpError(429, "vehicle_queue_full", e.what());
@@ -217,8 +218,14 @@ void postScans(Context& ctx, const httplib::Request& req, std::span<const std::u
   }
   noStore(res);
   if (wantsOctets(req)) {
-    res.set_content(std::string(outcome.labels.begin(), outcome.labels.end()),
-                    "application/octet-stream");
+    // Sent from the thread's buffer the ingest thread wrote them into (httplib writes the
+    // answer on this thread, before the next request reuses it).
+    const std::vector<std::uint8_t>& labels = held.labels();
+    res.set_content_provider(
+        labels.size(), "application/octet-stream",
+        [&labels](std::size_t offset, std::size_t length, httplib::DataSink& sink) {
+          return sink.write(reinterpret_cast<const char*>(labels.data()) + offset, length);
+        });
     return;
   }
   json timing = {{"queue_wait", outcome.queue_wait_ms}, {"total", total_ms}};

@@ -9,6 +9,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <span>
+#include <vector>
 
 #include "terragrid/point_cloud.hpp"
 
@@ -29,11 +30,16 @@ class ScanBody {
   PointCloud& asXyzi();
   // The cloud other formats are decoded into (the decoders clear it), in the sensor frame.
   PointCloud& decoded();
+  // The answer's labels (application/octet-stream), one byte per point: the ingest thread writes
+  // them here (IngestJob::labels_out) and the answer is sent from here, so they too keep one
+  // buffer per thread.
+  std::vector<std::uint8_t>& labels() { return labels_; }
 
  private:
   PointCloud raw_;        // its points' storage holds the body's bytes
   std::size_t size_ = 0;  // bytes of the body so far
   PointCloud decoded_;
+  std::vector<std::uint8_t> labels_;
 };
 
 }  // namespace terragrid::server

@@ -34,6 +34,8 @@ thread_local bool t_refuse = false;
 // Per request, on the connection's thread (see the header).
 thread_local bool t_timed_out = false;
 thread_local bool t_close_after = false;
+class ConnectionStream;
+thread_local ConnectionStream* t_stream = nullptr;  // the request in process_request
 
 // After stopAll() a request in progress may still read or write for this long.
 constexpr auto kStopGrace = std::chrono::milliseconds(500);
@@ -229,6 +231,13 @@ class ConnectionStream final : public httplib::Stream {
     std::memcpy(ptr, buffer_.data() + begin_, n);
     begin_ += n;
     return count(static_cast<ssize_t>(n));
+  }
+
+  // Up to `size` bytes of the request into `ptr`: buffered ones first, else recv() into `ptr`
+  // (never more than asked).
+  ssize_t readDirect(char* ptr, std::size_t size) {
+    if (begin_ == end_) return count(receive(ptr, size));
+    return read(ptr, size);
   }
 
   ssize_t write(const char* ptr, std::size_t size) override {
@@ -449,6 +458,9 @@ HeadFacts factsOf(std::string_view head) {
 }  // namespace
 
 bool requestTimedOut() { return t_timed_out; }
+long long readRequestBody(char* dst, std::size_t n) {
+  return t_stream != nullptr ? t_stream->readDirect(dst, n) : -1;
+}
 void closeConnectionAfterResponse() { t_close_after = true; }
 
 BufferedHttpServer::BufferedHttpServer(const ConnectionLimits& limits)
@@ -539,7 +551,13 @@ bool BufferedHttpServer::process_and_close_socket(socket_t sock) {
       stream.expectBody(static_cast<unsigned long long>(facts.content_length));
     const std::size_t before = stream.delivered();
     bool connection_closed = false;
-    ok = process_request(stream, left == 1 || stream.stopping(), connection_closed, nullptr);
+    {
+      struct Current {  // readRequestBody's stream while httplib runs the request
+        explicit Current(ConnectionStream* s) { t_stream = s; }
+        ~Current() { t_stream = nullptr; }
+      } current(&stream);
+      ok = process_request(stream, left == 1 || stream.stopping(), connection_closed, nullptr);
+    }
     // A body its route did not read (answered early: 401, 403, 405, 404) is read and dropped,
     // up to server.max_body_bytes, so that the connection stays usable and the client, still
     // sending, gets its answer; a longer one closes the connection (after a lingering read).

@@ -64,5 +64,12 @@ class BufferedHttpServer : public httplib::Server {
 bool requestTimedOut();
 // - close the connection after this answer (the handler answered before reading the body).
 void closeConnectionAfterResponse();
+// - read the request's body itself, into `dst`: what the connection holds already, then recv()
+//   straight into `dst` (httplib's ContentReader copies every 4 KiB twice on the way). Up to `n`
+//   bytes (never past what is asked, so never into a next request); 0 when the client closed,
+//   negative on an error or timeout (requestTimedOut()). For a body of known length only
+//   (Content-Length, no transfer or content coding), and instead of the ContentReader, never
+//   both: the bytes read count as read for the connection's framing.
+long long readRequestBody(char* dst, std::size_t n);
 
 }  // namespace terragrid::server

@@ -1411,10 +1411,24 @@ std::span<const std::uint8_t> readBody(const httplib::Request& req, httplib::Res
                     "a scan body is the points themselves (application/octet-stream), not "
                     "multipart/form-data");
   }
-  const bool complete = reader([&](const char* data, std::size_t n) {
-    body.append(data, n);
-    return true;
-  });
+  bool complete = true;
+  if (declared > 0 && declared <= max_bytes && !req.has_header("Transfer-Encoding") &&
+      !req.has_header("Content-Encoding")) {
+    // Straight from the connection into the points (readRequestBody).
+    for (std::size_t left = static_cast<std::size_t>(declared); left > 0 && complete;) {
+      const long long n = readRequestBody(body.room(left), left);
+      complete = n > 0;
+      if (complete) {
+        body.added(static_cast<std::size_t>(n));
+        left -= static_cast<std::size_t>(n);
+      }
+    }
+  } else {
+    complete = reader([&](const char* data, std::size_t n) {
+      body.append(data, n);
+      return true;
+    });
+  }
   if (!complete) {
     if (res.status == 413)
       throw HttpError(413, "payload_too_large",

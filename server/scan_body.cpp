@@ -29,10 +29,14 @@ void ScanBody::begin(std::size_t declared) {
 
 void ScanBody::append(const char* data, std::size_t n) {
   if (n == 0) return;
+  std::memcpy(room(n), data, n);
+  size_ += n;
+}
+
+char* ScanBody::room(std::size_t n) {
   if (size_ + n > raw_.points.size() * kPoint)
     raw_.points.resize(std::max(pointsFor(size_ + n), 2 * raw_.points.size()));
-  std::memcpy(reinterpret_cast<char*>(raw_.points.data()) + size_, data, n);
-  size_ += n;
+  return reinterpret_cast<char*>(raw_.points.data()) + size_;
 }
 
 std::span<const std::uint8_t> ScanBody::bytes() const {

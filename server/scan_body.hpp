@@ -23,6 +23,9 @@ class ScanBody {
   // Starts a body; `declared` is its Content-Length when known (0: unknown, grown as it comes).
   void begin(std::size_t declared);
   void append(const char* data, std::size_t n);
+  // Room for the body's next `n` bytes, to be written in place (by recv()), then added(written).
+  char* room(std::size_t n);
+  void added(std::size_t n) { size_ += n; }
   std::span<const std::uint8_t> bytes() const;
 
   // The body as xyzi points (its size must be a multiple of 16 bytes): the cloud holding them,

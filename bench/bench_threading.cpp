@@ -62,8 +62,10 @@ BENCHMARK(BM_SpiralInterpolation)->Unit(benchmark::kMicrosecond)->UseRealTime();
 // the time from run() to a worker starting its task, back to back as a scan's runs follow one
 // another. `waited_us` is the mean wait; `alone` counts runs in which no worker came within the
 // 1 ms, so the calling thread took the second task itself.
+// /1: the runs inside ThreadPool::hold() (a scan's), /0: outside (every thread sleeps between).
 void BM_ThreadPoolHandOff(benchmark::State& state) {
   ThreadPool pool(2);
+  if (state.range(0) != 0) pool.hold();
   std::atomic<int> started{0};
   double alone = 0;
   for (auto _ : state) {
@@ -82,7 +84,7 @@ void BM_ThreadPoolHandOff(benchmark::State& state) {
   }
   state.counters["alone"] = benchmark::Counter(alone, benchmark::Counter::kAvgIterations);
 }
-BENCHMARK(BM_ThreadPoolHandOff)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_ThreadPoolHandOff)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 }  // namespace
 

@@ -1,6 +1,31 @@
 #include "thread_pool.hpp"
 
+#include <chrono>
+#include <stdexcept>
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
+
 namespace terragrid {
+
+namespace {
+
+void cpuRelax() {
+#if defined(__x86_64__) || defined(__i386__)
+  _mm_pause();
+#elif defined(__aarch64__)
+  asm volatile("yield");
+#endif
+}
+
+std::int64_t nowNs() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+}  // namespace
 
 ThreadPool::ThreadPool(int threads) {
   for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i] { workerLoop(i); });
@@ -9,66 +34,100 @@ ThreadPool::ThreadPool(int threads) {
 ThreadPool::~ThreadPool() {
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    stop_ = true;
+    stop_.store(true);
   }
   wake_.notify_all();
   for (auto& w : workers_) w.join();
 }
 
-void ThreadPool::drain(int thread) {
+void ThreadPool::wakeSleepers() {
+  // Pairs with a worker's sleepers_ increment before it tests its wait's condition (both
+  // sequentially consistent): either it sees the new work or hold, or we see it asleep.
+  if (sleepers_.load() == 0) return;
+  { std::lock_guard<std::mutex> lock(mutex_); }
+  wake_.notify_all();
+}
+
+void ThreadPool::hold() {
+  if (workers_.empty()) return;
+  holding_.store(true);
+  hold_epoch_.fetch_add(1);
+  wakeSleepers();
+}
+
+std::uint32_t ThreadPool::drain(int thread) {
+  constexpr std::uint64_t mask = (std::uint64_t{1} << kTaskBits) - 1;
   while (true) {
-    int task = 0;
-    Trampoline call = nullptr;
-    void* fn = nullptr;
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      if (next_ >= tasks_) return;
-      task = next_++;
-      call = call_;
-      fn = fn_;
-    }
-    call(fn, task, thread);
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      if (--pending_ == 0) done_.notify_all();
+    // A task is claimed from the word of its own run: a late thread's claim on a finished run's
+    // word finds no task left, and one on a new run's word sees that run's call_ and fn_
+    // (published before the word, which the read-modify-writes carry on).
+    const std::uint64_t w = work_.fetch_add(1, std::memory_order_acq_rel);
+    const int task = static_cast<int>(w & mask);
+    const int tasks = static_cast<int>((w >> kTaskBits) & mask);
+    if (task >= tasks) return generationOf(w);
+    call_(fn_, task, thread);
+    if (pending_.fetch_sub(1) == 1 && caller_asleep_.load()) {
+      { std::lock_guard<std::mutex> lock(mutex_); }
+      done_.notify_one();
     }
   }
 }
 
-void ThreadPool::runTasks(int tasks, Trampoline call, void* fn) {
-  if (tasks <= 0) return;
-  if (workers_.empty() || tasks == 1) {
+void ThreadPool::runTasks(int tasks, Trampoline call, void* fn, OwnTrampoline own_call, void* own) {
+  if (tasks > kMaxTasks) throw std::length_error("ThreadPool: more than 32767 tasks in one run");
+  if (workers_.empty() || tasks <= 0 || (tasks == 1 && own_call == nullptr)) {
+    if (own_call != nullptr) own_call(own);
     for (int t = 0; t < tasks; ++t) call(fn, t, 0);
     return;
   }
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    call_ = call;
-    fn_ = fn;
-    tasks_ = tasks;
-    next_ = 0;
-    pending_ = tasks;
-    ++generation_;
-  }
-  wake_.notify_all();
+  call_ = call;
+  fn_ = fn;
+  pending_.store(tasks, std::memory_order_relaxed);
+  ++generation_;
+  work_.store((std::uint64_t{generation_} << 32) |
+              (static_cast<std::uint64_t>(tasks) << kTaskBits));
+  wakeSleepers();
+  if (own_call != nullptr) own_call(own);
   drain(0);
-  std::unique_lock<std::mutex> lock(mutex_);
-  done_.wait(lock, [this] { return pending_ == 0; });
-  call_ = nullptr;
-  fn_ = nullptr;
-  tasks_ = 0;
+  if (pending_.load(std::memory_order_acquire) == 0) return;
+  const std::int64_t until = nowNs() + kCallerSpinNs;
+  for (int spins = 0; pending_.load(std::memory_order_acquire) != 0; ++spins) {
+    cpuRelax();
+    if ((spins & 63) == 63 && nowNs() > until) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      caller_asleep_.store(true);
+      done_.wait(lock, [this] { return pending_.load() == 0; });
+      caller_asleep_.store(false);
+      return;
+    }
+  }
 }
 
 void ThreadPool::workerLoop(int thread) {
-  std::size_t seen = 0;
+  std::uint32_t seen = 0;
+  std::uint32_t epoch = hold_epoch_.load();
   while (true) {
-    {
-      std::unique_lock<std::mutex> lock(mutex_);
-      wake_.wait(lock, [&] { return stop_ || generation_ != seen; });
-      if (stop_) return;
-      seen = generation_;
+    // Watch while the caller holds the pool, at most kHoldSpinNs, then sleep until a new run, a
+    // new hold or the end.
+    std::int64_t until = nowNs() + kHoldSpinNs;
+    for (int spins = 0;; ++spins) {
+      if (generationOf(work_.load(std::memory_order_acquire)) != seen) break;
+      if (stop_.load(std::memory_order_relaxed)) return;
+      if (!holding_.load(std::memory_order_relaxed) || ((spins & 63) == 63 && nowNs() > until)) {
+        std::unique_lock<std::mutex> lock(mutex_);
+        sleepers_.fetch_add(1);
+        wake_.wait(lock, [&] {
+          return stop_.load() || generationOf(work_.load()) != seen || hold_epoch_.load() != epoch;
+        });
+        sleepers_.fetch_sub(1);
+        epoch = hold_epoch_.load();
+        until = nowNs() + kHoldSpinNs;
+        if (stop_.load()) return;
+        continue;
+      }
+      cpuRelax();
     }
-    drain(thread);
+    seen = drain(thread);
   }
 }
 

@@ -1,6 +1,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
+#include <thread>
 #include <vector>
 
 #include "thread_pool.hpp"  // core/src: internal to terragrid_core
@@ -29,4 +31,54 @@ TEST(ThreadPool, ReturnsOnlyWhenAllTasksAreDone) {
   }
   pool.run(0, [&](int) { done.fetch_add(1000); });
   EXPECT_EQ(done.load(), 800);
+}
+
+TEST(ThreadPool, AHeldPoolRunsEveryTaskOnceAndSleepsAfterRelease) {
+  for (int threads : {2, 3}) {
+    ThreadPool pool(threads);
+    std::atomic<int> done{0};
+    for (int scan = 0; scan < 50; ++scan) {
+      pool.hold();
+      for (int run = 0; run < 10; ++run) {
+        const int tasks = 1 + (scan + run) % 9;
+        std::vector<int> hits(static_cast<std::size_t>(tasks), 0);
+        pool.runOnThreads(tasks, [&](int t, int thread) {
+          ASSERT_GE(thread, 0);
+          ASSERT_LT(thread, threads);
+          hits[static_cast<std::size_t>(t)] += 1;
+          done.fetch_add(1);
+        });
+        for (int t = 0; t < tasks; ++t) ASSERT_EQ(hits[static_cast<std::size_t>(t)], 1);
+      }
+      pool.release();
+      if (scan % 10 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(3));
+    }
+    int expected = 0;
+    for (int scan = 0; scan < 50; ++scan)
+      for (int run = 0; run < 10; ++run) expected += 1 + (scan + run) % 9;
+    EXPECT_EQ(done.load(), expected);
+  }
+}
+
+TEST(ThreadPool, RunAlongsideRunsTheCallersPartOnTheCallingThreadBesideEveryTask) {
+  for (int threads : {1, 2, 4}) {
+    ThreadPool pool(threads);
+    pool.hold();
+    for (int round = 0; round < 100; ++round) {
+      const int tasks = threads == 1 ? 1 : threads - 1 + round % 3;
+      std::vector<int> hits(static_cast<std::size_t>(tasks), 0);
+      std::thread::id own_thread;
+      int own_runs = 0;
+      pool.runAlongside(
+          tasks, [&](int t, int) { hits[static_cast<std::size_t>(t)] += 1; },
+          [&] {
+            own_thread = std::this_thread::get_id();
+            ++own_runs;
+          });
+      ASSERT_EQ(own_runs, 1);
+      ASSERT_EQ(own_thread, std::this_thread::get_id());
+      for (int t = 0; t < tasks; ++t) ASSERT_EQ(hits[static_cast<std::size_t>(t)], 1) << threads;
+    }
+    pool.release();
+  }
 }

@@ -337,6 +337,9 @@ TerrainLattice GroundSegmenter::lattice() const { return lattice_; }
 void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
                               std::vector<std::uint8_t>& labels) {
   const auto start = Clock::now();
+  // The scan's pool runs follow one another with short serial parts between them: the workers
+  // watch for them instead of sleeping (thread_pool.hpp), woken here while the grid moves.
+  impl_->pool.hold();
   departed_.clear();
   auto t = start;
   origin_ = sensor_pose.translation();
@@ -386,15 +389,22 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   }
   if (seen_low_) {
     // After the spiral (measured: before it, in the patch step, offroad/OS-128 recall 0.9706 ->
-    // 0.9700 for less: the spiral then carries the lowered heights to the cells around).
-    seen_low_->apply(m.pool, m.pool.size(), m.patch_low.data(), grid_.layer(height_layer_),
-                     grid_.rowOffsets(), grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
+    // 0.9700 for less: the spiral then carries the lowered heights to the cells around). On more
+    // threads this scan's low points went into the bounds beside the spiral (detectGroundPatches).
+    if (alongside) {
+      seen_low_->clamp(m.pool, m.pool.size(), grid_.layer(height_layer_), grid_.rowOffsets(),
+                       grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
+    } else {
+      seen_low_->apply(m.patch_low.data(), grid_.layer(height_layer_), grid_.rowOffsets(),
+                       grid_.colIndices(), m.small_lo.data(), m.small_hi.data());
+    }
   }
   timing_.interpolate_ms = msSince(t);
 
   t = Clock::now();
   classify(labels);
   timing_.classify_ms = msSince(t);
+  m.pool.release();
   timing_.total_ms = msSince(start);
   ++scans_;
 }
@@ -975,40 +985,46 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
     });
     return;
   }
-  // With the spiral alongside (patch_frontier.hpp): task 0 runs the rings in order, each once
-  // its rows are patched, and patches rows while they are not; the other tasks patch rows. A
-  // thread that is late or descheduled holds up at most the unit it claimed.
+  // With the spiral alongside (patch_frontier.hpp): the calling thread runs the rings in order,
+  // each once its rows are patched, and patches rows while they are not; the workers patch rows,
+  // then add this scan's low points to the seen-low bounds (terragrid mode; the spiral reads
+  // neither). A thread that is late or descheduled holds up at most the unit it claimed. The
+  // spiral, the stage's longest part, is the caller's own (ThreadPool::runAlongside): the caller
+  // never waits at the end for a worker that took it.
   PatchFrontier& frontier = m.frontier;
   frontier.start();
   const SpiralGrid spiral = spiralGrid();
   const int rings = n / 2 - 2;
-  m.pool.runOnThreads(m.pool.size(), [&](int task, int thread) {
-    auto patchUnit = [&] {
-      int unit = 0, lo = 0, hi = 0;
-      if (!frontier.claim(unit, lo, hi)) return false;
-      patchRows(lo, hi, thread);
-      frontier.finish(unit);
-      return true;
-    };
-    if (task != 0) {
-      while (patchUnit()) {
-      }
-      return;
-    }
-    auto waitFor = [&](int k) {
-      while (!frontier.ringReady(k)) {
-        if (!patchUnit()) std::this_thread::yield();  // the last units are another thread's
-      }
-    };
-    waitFor(1);  // the centre cell's row is patched before the centre is set
-    setSpiralCentre();
-    for (int k = 1; k <= rings; ++k) {
-      waitFor(k);
-      interpolateRing(spiral, k);
-    }
-    while (patchUnit()) {
-    }
-  });
+  auto patchUnit = [&](int thread) {
+    int unit = 0, lo = 0, hi = 0;
+    if (!frontier.claim(unit, lo, hi)) return false;
+    patchRows(lo, hi, thread);
+    frontier.finish(unit);
+    return true;
+  };
+  const int workers = m.pool.size() - 1;
+  m.pool.runAlongside(
+      workers,
+      [&](int task, int thread) {
+        while (patchUnit(thread)) {
+        }
+        if (seen_low_) {
+          seen_low_->addLowPoints(task, workers, m.patch_low.data(), row_offset, col_index);
+        }
+      },
+      [&] {
+        auto waitFor = [&](int k) {
+          while (!frontier.ringReady(k)) {
+            if (!patchUnit(0)) std::this_thread::yield();  // the last units are another thread's
+          }
+        };
+        waitFor(1);  // the centre cell's row is patched before the centre is set
+        setSpiralCentre();
+        for (int k = 1; k <= rings; ++k) {
+          waitFor(k);
+          interpolateRing(spiral, k);
+        }
+      });
 }
 
 // ALGORITHM 3.3 (Appendix A.4): rings around (N/2 − 1, N/2 − 1), inside out, in place

@@ -136,27 +136,25 @@ void SeenLowBound::apply(const float* low, float* height, const int* row_offset,
   clampRows(2, n_ - 2, low, height, row_offset, col_index, disc_lo, disc_hi, rows_.data());
 }
 
-void SeenLowBound::apply(ThreadPool& pool, int tasks, const float* low, float* height,
-                         const int* row_offset, const int* col_index, const int* disc_lo,
-                         const int* disc_hi) {
-  tasks = std::min(tasks, tasks_);
-  if (tasks <= 1 || n_ < 5) {
-    apply(low, height, row_offset, col_index, disc_lo, disc_hi);
-    return;
-  }
+void SeenLowBound::addLowPoints(int part, int parts, const float* low, const int* row_offset,
+                                const int* col_index) {
   const int n = n_;
-  auto band = [&](int lo, int hi, int part) {
-    return lo + static_cast<int>(static_cast<long long>(hi - lo) * part / tasks);
-  };
-  // Every row's low points into the bounds, then the heights: a band decodes the rows beside
-  // its own, which another band added.
+  const int q_lo = static_cast<int>(static_cast<long long>(n) * part / parts);
+  const int q_hi = static_cast<int>(static_cast<long long>(n) * (part + 1) / parts);
+  for (int q = q_lo; q < q_hi; ++q)
+    addRow(q, low + static_cast<std::size_t>(q) * static_cast<std::size_t>(n), row_offset,
+           col_index);
+}
+
+void SeenLowBound::clamp(ThreadPool& pool, int tasks, float* height, const int* row_offset,
+                         const int* col_index, const int* disc_lo, const int* disc_hi) {
+  if (n_ < 5) return;
+  tasks = std::max(std::min(tasks, tasks_), 1);
+  const int n = n_;
+  // A band decodes the rows beside its own, whose low points another band added.
   pool.run(tasks, [&](int part) {
-    for (int q = band(0, n, part); q < band(0, n, part + 1); ++q)
-      addRow(q, low + static_cast<std::size_t>(q) * static_cast<std::size_t>(n), row_offset,
-             col_index);
-  });
-  pool.run(tasks, [&](int part) {
-    const int r_lo = band(2, n - 2, part), r_hi = band(2, n - 2, part + 1);
+    const int r_lo = 2 + static_cast<int>(static_cast<long long>(n - 4) * part / tasks);
+    const int r_hi = 2 + static_cast<int>(static_cast<long long>(n - 4) * (part + 1) / tasks);
     if (r_lo < r_hi) {
       clampRows(
           r_lo, r_hi, nullptr, height, row_offset, col_index, disc_lo, disc_hi,

@@ -17,8 +17,9 @@
 // than 327 m below is kept at −327.68 m: both only loosen the bound). A cell that enters the grid
 // (also one a store brings back) starts with nothing seen. The pass reads this scan's low points
 // and writes heights of cells in its own row only: the same floats for every thread count. On
-// more threads in bands of rows: the bounds first (each band adds its rows' low points), then the
-// heights (each band decodes the bounds of its rows and the two on either side into its own ring).
+// more threads in bands of rows: the bounds first (each band adds its rows' low points, beside
+// the spiral), then the heights (each band decodes the bounds of its rows and the two on either
+// side into its own ring).
 #include <cstddef>
 #include <cstdint>
 #include <limits>
@@ -45,8 +46,14 @@ class SeenLowBound {
   // disc_hi[r]) are inside it) to the bound.
   void apply(const float* low, float* height, const int* row_offset, const int* col_index,
              const int* disc_lo, const int* disc_hi);
-  // The same in `tasks` bands of rows on `pool` (at most the constructor's): the same heights.
-  void apply(ThreadPool& pool, int tasks, const float* low, float* height, const int* row_offset,
+  // The same on more threads, in two steps with the same heights. addLowPoints(part, parts, …)
+  // adds the low points of band `part` of `parts` bands of rows (every band once, on any
+  // thread; the segmenter's workers run it beside the spiral, which reads none of this state),
+  // then clamp(pool, tasks, …) lowers the heights in `tasks` bands of rows (at most the
+  // constructor's), each decoding its rows and the two on either side into its own ring.
+  void addLowPoints(int part, int parts, const float* low, const int* row_offset,
+                    const int* col_index);
+  void clamp(ThreadPool& pool, int tasks, float* height, const int* row_offset,
              const int* col_index, const int* disc_lo, const int* disc_hi);
 
   std::size_t memoryBytes() const;

@@ -68,7 +68,9 @@ class ThreadPool {
   // The burst is over: idle workers sleep.
   void release() { holding_.store(false, std::memory_order_relaxed); }
 
-  static constexpr std::int64_t kHoldSpinNs = 2'000'000;  // a worker's watch without a run
+  // A worker's watch without a run: longer ones (2 ms) kept a core from the server's far tiles
+  // while a scan was segmented (cold far tile p95 11.38 against 8.39 ms at 50 µs).
+  static constexpr std::int64_t kHoldSpinNs = 50'000;
   static constexpr std::int64_t kCallerSpinNs = 200'000;  // the caller's watch for the last task
 
  private:

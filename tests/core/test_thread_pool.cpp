@@ -33,7 +33,9 @@ TEST(ThreadPool, ReturnsOnlyWhenAllTasksAreDone) {
   EXPECT_EQ(done.load(), 800);
 }
 
-TEST(ThreadPool, AHeldPoolRunsEveryTaskOnceAndSleepsAfterRelease) {
+TEST(ThreadPool, AHeldPoolRunsEveryTaskOnceAlsoAfterItsWorkersSlept) {
+  // Every 10th scan is followed by 3 ms without a hold: the workers fall asleep, and the next
+  // hold and run must wake them (a lost wake-up hangs here, a double claim fails the hits).
   for (int threads : {2, 3}) {
     ThreadPool pool(threads);
     std::atomic<int> done{0};

@@ -392,9 +392,13 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   if (tasks <= 1) {
     shadeRows(0, n_);
   } else {
-    pool.run(tasks, [&](int part) {
-      shadeRows(static_cast<int>(static_cast<long long>(n_) * part / tasks),
-                static_cast<int>(static_cast<long long>(n_) * (part + 1) / tasks));
+    // Four parts a thread, claimed as the threads come: the rows' work is uneven (the look-ups
+    // only where a run may shadow), and with one half of the rows a thread the larger half took
+    // 0.15 against 0.08 ms (KITTI, two threads).
+    const int parts = 4 * tasks;
+    pool.run(parts, [&](int part) {
+      shadeRows(static_cast<int>(static_cast<long long>(n_) * part / parts),
+                static_cast<int>(static_cast<long long>(n_) * (part + 1) / parts));
     });
   }
 }

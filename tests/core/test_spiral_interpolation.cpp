@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -55,7 +56,78 @@ struct RandomGrid {
   std::vector<int> row_offset, col_index;
 };
 
+// The serial in-place pass by its definition: sides 1, 2, 3, 4 of each ring, every cell reading
+// its 3 × 3 block from the grid as the step finds it (nothing carried from the cell before), in the
+// float order of spiral_interpolation.cpp.
+template <int DX, int DY>
+void serialSide(const SpiralGrid& g, int x0, int y0, int length) {
+  const int centre = g.cells / 2 - 1;
+  auto at = [&](int x, int y) {
+    return static_cast<std::size_t>(g.row_offset[x] + g.col_index[y]);
+  };
+  auto sectionC = [&](int x, int y) {
+    const std::size_t a = DX == 0 ? at(x - 1, y) : at(x, y - 1);
+    const std::size_t b = DX == 0 ? at(x + 1, y) : at(x, y + 1);
+    return g.confidence[a] + g.confidence[b];
+  };
+  auto sectionW = [&](int x, int y) {
+    const std::size_t a = DX == 0 ? at(x - 1, y) : at(x, y - 1);
+    const std::size_t b = DX == 0 ? at(x + 1, y) : at(x, y + 1);
+    return g.confidence[a] * g.height[a] + g.confidence[b] * g.height[b];
+  };
+  for (int j = 0; j < length; ++j) {
+    const int x = x0 + j * DX, y = y0 + j * DY;
+    const std::size_t prev = at(x - DX, y - DY), own = at(x, y), next = at(x + DX, y + DY);
+    const float c_own = g.confidence[own], h_own = g.height[own];
+    const float c_next = g.confidence[next], h_next = g.height[next];
+    const float c_prev = g.confidence[prev], h_prev = g.height[prev];
+    const float rest_c =
+        sectionC(x - DX, y - DY) + sectionC(x, y) + sectionC(x + DX, y + DY) + c_own + c_next;
+    const float rest_w = sectionW(x - DX, y - DY) + sectionW(x, y) + sectionW(x + DX, y + DY) +
+                         c_own * h_own + c_next * h_next;
+    const float scale = (1.0f - c_own) / (rest_c + c_prev + std::numeric_limits<float>::min());
+    g.height[own] = scale * rest_w + c_own * h_own + scale * c_prev * h_prev;
+    const double dr = x - centre, dc = y - centre;
+    const bool decays = (dr * dr + dc * dc) * g.resolution * g.resolution > g.min_distance_sq;
+    if (decays)
+      g.confidence[own] = static_cast<float>(std::max(c_own - c_own / g.decrease, g.floor));
+  }
+}
+
+void serialSpiral(const SpiralGrid& g) {
+  const int centre = g.cells / 2 - 1;
+  for (int k = 1; k <= centre - 1; ++k) {
+    const int a = centre - k, b = centre + k, len = b - a;
+    serialSide<0, 1>(g, a, a, len);
+    serialSide<1, 0>(g, a, a, len);
+    serialSide<0, -1>(g, b, b, len + 1);
+    serialSide<-1, 0>(g, b, b, len + 1);
+  }
+}
+
 }  // namespace
+
+// The spiral (its cross-sections carried from cell to cell, a ring's decay asked once) gives the
+// bits of the in-place pass by its definition, on grids of 12 to 700 cells a side, with rings
+// inside the no-decay radius and with every cell decaying, in a shifted ring-buffer layout. A
+// faster spiral must too (the twelfth session's two passes, terms on lanes and sides side by
+// side, docs/benchmarks.md, did): a cell read before another side wrote it (or after), or one
+// sum in another order, changes the heights around it and the comparison fails.
+TEST(SpiralInterpolation, SameBitsAsTheSerialPass) {
+  for (int n : {12, 41, 300, 364, 700}) {
+    for (double min_distance_sq : {3.1 * 3.1, -1.0}) {
+      RandomGrid fast(n, 17u + static_cast<unsigned>(n), 5, n / 3);
+      RandomGrid slow = fast;
+      const RandomGrid input = fast;
+      SpiralGrid f = fast.spiral(), s = slow.spiral();
+      f.min_distance_sq = s.min_distance_sq = min_distance_sq;
+      terragrid::interpolateSpiral(f);
+      serialSpiral(s);
+      ASSERT_FALSE(slow.sameBits(input)) << "the pass changed nothing: no test";
+      EXPECT_TRUE(fast.sameBits(slow)) << "n " << n << " min_distance_sq " << min_distance_sq;
+    }
+  }
+}
 
 // Which cells' confidence decays is the rule the segmenter's per-cell table held (its centre
 // cell N/2 − 1, its float offsets, its double products): with every confidence 1 a pass leaves

@@ -1176,6 +1176,7 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"scans_inserted", o.scans_inserted},
                    {"scans_dropped", o.scans_dropped},
                    {"updates", o.updates},
+                   {"reach_recasts", o.reach_recasts},
                    {"insert_ms_last", o.insert_ms_last},
                    {"raycast_ms_last", o.raycast_ms_last},
                    {"apply_ms_last", o.apply_ms_last},

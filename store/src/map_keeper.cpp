@@ -134,8 +134,12 @@ MapKeeper::MapKeeper(MapStore& store, TerrainMapper& mapper, const KeeperOptions
     // The live tree's origin follows the vehicles; what it can no longer hold becomes regions.
     mapper.octree().setAnchorHandler(
         [this](const Eigen::Vector2d& anchor, bool urgent) { return moveAnchor(anchor, urgent); });
-    mapper.octree().setReachHandler(
-        [this](const std::vector<Eigen::Vector2d>& origins) { reachFrom(origins); });
+    if (partRadius() > 0.0)
+      mapper.octree().setReachHandler(
+          [this](const std::vector<std::pair<std::int64_t, std::int64_t>>& squares) {
+            return reachSquares(squares);
+          },
+          options_.region_size_m / kPartsPerSide);
   }
   mapper.setLink(this);
   last_commit_ = Clock::now();
@@ -454,28 +458,32 @@ double MapKeeper::loadRadius() const {
   return std::min(o.keep_radius_m, o.max_range_m + 0.5 * options_.region_size_m);
 }
 
-// A live region leaves the tree once no vehicle's ray can reach it, with room so that it is not
-// loaded back at the next check: beyond the load radius plus a quarter region (the travel
-// between two checks), 118.4 m by default, and never later than at the keep radius. The store
-// holds it, and every read of the obstacle map (.bt/.ot, boxes, occupancy, /terrain/height,
-// navigation tiles: octreeFile) takes stored and taken regions besides the live tree, so what is
-// served does not change. At the keep radius (150 m) the live tree held the regions behind out
-// to 150 m while no ray reached past 80 m: on a revisit, with the regions ahead loaded back
-// full, twice the tree of new ground. No range limit: the keep radius.
+// A live region leaves the tree once no vehicle's ray can reach it: wholly beyond
+// octree.max_range_m plus one part (92.8 m by default: rays from anywhere within a part's travel
+// of the vehicle's last check cannot reach it, which covers the worker's lag behind the ingest),
+// and never later than at the keep radius. It comes back only when a ray reaches it again
+// (reachSquares), so it does not go and come back at every check; an update in flight that
+// reaches it refuses its take (ObstacleOctree::regionSnapshot). The store holds it, and every
+// read of the obstacle map (.bt/.ot, boxes, occupancy, /terrain/height, navigation tiles:
+// octreeFile) takes stored and taken regions besides the live tree, so what is served does not
+// change. Until the eleventh session regions left at 118.4 m (the load radius plus a quarter
+// region, for the parts that came back at 92.8 m whether a ray reached them or not), and before
+// the sixth at the keep radius (150 m). Without parts (no range limit or keep radius): the load
+// radius plus a quarter region.
 double MapKeeper::leaveRadius() const {
   const OctreeConfig& o = mapper_.config().octree;
   if (o.keep_radius_m <= 0.0 || o.max_range_m <= 0.0) return o.keep_radius_m;
+  if (partRadius() > 0.0) return partRadius();
   return std::min(o.keep_radius_m, loadRadius() + 0.25 * options_.region_size_m);
 }
 
 // Stored regions come back part by part (kPartsPerSide² squares, 12.8 m at the default 51.2 m
-// region): a part once a vehicle is within octree.max_range_m (no ray is longer) plus one part
-// of it, checked every quarter part of travel (regionCheckStep), so it is in the tree before
-// the first ray reaches it, with three quarters of a part for a late check. Whole, a region
-// ahead came back at 105.6 m full of the first pass's voxels out to its far edge (up to ~180 m
-// ahead), where on new ground the regions ahead hold only what the rays reached: on small_loop
-// lap 2's live octree was 1.5 x lap 1's (docs/benchmarks.md, sixth and seventh sessions).
-// 0 (no keep radius or no range limit): whole regions at the load radius.
+// region), each when an update's rays or hits first reach it (reachSquares). Until the eleventh
+// session a part came back once a vehicle was within octree.max_range_m plus one part (this
+// radius, now the leave radius), reached or not; whole, before the seventh, a region ahead came
+// back at 105.6 m full of the first pass's voxels out to its far edge (up to ~180 m ahead):
+// docs/benchmarks.md, sixth, seventh and eleventh sessions. 0 (no keep radius or no range
+// limit): whole regions at the load radius.
 double MapKeeper::partRadius() const {
   const OctreeConfig& o = mapper_.config().octree;
   if (o.keep_radius_m <= 0.0 || o.max_range_m <= 0.0) return 0.0;
@@ -534,6 +542,7 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   for (const auto& [rx, ry] : live_before) {
     const RegionKey k{rx, ry};
     if (!regionFar(k, at, leave)) continue;
+    forgetPresent(k);
     const bool partly = loaded_parts_.count(k) > 0;
     std::optional<ObstacleRegion> under;
     if (partly) {
@@ -547,18 +556,28 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
     // The copy becomes the readers' before the live tree loses the region (regions_mutex_ only
     // for the set change, not for the tree's copy and deletion: a far /terrain/height, whose
-    // occupancy reads octreeFile(), waited for whole region moves).
-    bool taken = false;
+    // occupancy reads octreeFile(), waited for whole region moves). Unchanged since its last
+    // committed write (the stamp read under the take's write exclusion, with no update in flight
+    // there: those refuse the take), the store holds it as it is: no copy to write, the readers
+    // take the stored one.
+    bool taken = false, refused = false;
     octree.regionSnapshot(
         rx, ry, s, true,
         [&](const std::string& data) {
-          r.octree = data;
+          const auto w = region_written_.find(k);
+          const bool unchanged = stored_regions_.count(k) && !taken_regions_.count(k) &&
+                                 w != region_written_.end() &&
+                                 w->second == octree.regionStamp(rx, ry);
           std::lock_guard regions(regions_mutex_);
           loaded_regions_.erase(k);
-          taken_regions_[k] = std::move(r);
+          if (!unchanged) {
+            r.octree = data;
+            taken_regions_[k] = std::move(r);
+          }
           taken = true;
         },
-        under ? &under->octree : nullptr);
+        under ? &under->octree : nullptr, &refused);
+    if (refused) continue;  // an update in flight writes there: it leaves at a later check
     loaded_parts_.erase(k);
     if (!taken) {
       std::lock_guard regions(regions_mutex_);
@@ -571,24 +590,20 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   for (auto it = loaded_parts_.begin(); it != loaded_parts_.end();) {
     const bool gone =
         !live_before_set.count({it->first.rx, it->first.ry}) && regionFar(it->first, at, leave);
+    if (gone) forgetPresent(it->first);
     it = gone ? loaded_parts_.erase(it) : std::next(it);
   }
-  // In: taken regions back whole within the load radius; stored ones part by part
-  // (loadReachableParts), or whole within the load radius when parts are off.
-  const double load = loadRadius();
-  const bool parts = partRadius() > 0.0;
-  std::vector<RegionKey> near;
-  if (!parts)
+  // In, without parts (no range limit): stored and taken regions back whole within the load
+  // radius. With parts, only what the rays reach comes back, part by part, when the octree
+  // worker is about to update it (reachSquares).
+  if (partRadius() <= 0.0) {
+    const double load = loadRadius();
+    std::vector<RegionKey> near;
     for (const RegionKey& k : stored_regions_)
       if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
-  for (const auto& [k, r] : taken_regions_)
-    if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
-  for (const RegionKey& k : near) loadStored(k);
-  if (parts) {
-    loadReachableParts(at, partRadius());
-    std::lock_guard reach(reach_mutex_);
-    reach_at_ = at;
-    reach_clear_ = std::min(load, partRadius());  // taken ones within `load`, parts within this
+    for (const auto& [k, r] : taken_regions_)
+      if (!regionFar(k, at, load) && !loaded_regions_.count(k)) near.push_back(k);
+    for (const RegionKey& k : near) loadStored(k);
   }
   {
     std::lock_guard lock(status_mutex_);
@@ -691,10 +706,7 @@ bool MapKeeper::moveAnchor(const Eigen::Vector2d& anchor, bool urgent) {
       it = loaded_regions_.erase(it);
     }
   });
-  {
-    std::lock_guard reach(reach_mutex_);
-    reach_clear_ = 0.0;  // the moved tree holds other regions: the next check says
-  }
+  forgetAllPresent();  // the moved tree holds other regions
   // Partly back with nothing live (the live ones came back whole above): outside the moved
   // tree, their stored copies are whole.
   for (auto it = loaded_parts_.begin(); it != loaded_parts_.end();)
@@ -748,101 +760,109 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
   loaded_regions_.insert(k);
 }
 
-// Parts of stored regions into the live tree: those within partRadius() of a vehicle, and those
-// the live tree grew into (rays reached them first: a check late) before their region is back,
-// so that no stored voxel is ever updated without its stored value under it (the tree a whole
-// load gives). A region all of whose parts are back is loaded. Caller holds work_mutex_.
-std::size_t MapKeeper::loadReachableParts(const std::vector<Eigen::Vector2d>& at, double radius) {
-  std::size_t read = 0;
+// Parts `want` of stored region k into the live tree (ObstacleOctree::loadRegionParts reads only
+// their leaves from the stored bytes; they fill only voxels the live tree does not know). A
+// region all of whose parts are back is loaded. Caller holds work_mutex_.
+bool MapKeeper::loadParts(const RegionKey& k, std::uint64_t want) {
   ObstacleOctree& octree = mapper_.octree();
-  const double s = options_.region_size_m, p = s / kPartsPerSide;
+  const double s = options_.region_size_m;
+  const auto had = loaded_parts_.find(k);
+  const std::uint64_t have = had == loaded_parts_.end() ? 0 : had->second;
+  want &= ~have;
+  if (want == 0 || !octree.holdsRegion(k.rx, k.ry, s)) return false;
+  std::optional<ObstacleRegion> r = store_.region(k);
+  if (r) {
+    try {
+      octree.loadRegionParts(k.rx, k.ry, s, r->octree, kPartsPerSide, want);
+    } catch (const std::invalid_argument& e) {
+      throw StoreError(StoreError::Kind::kCorrupt,
+                       "map store " + store_.location() + ": obstacle region (" +
+                           std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
+    }
+    if (have == 0) {
+      std::lock_guard lock(status_mutex_);
+      status_.regions_loaded += 1;
+    }
+  }
+  if (!r || (have | want) == kAllParts) {
+    loaded_parts_.erase(k);
+    std::lock_guard regions(regions_mutex_);
+    loaded_regions_.insert(k);
+  } else {
+    loaded_parts_[k] = have | want;
+  }
+  return true;
+}
+
+// The octree worker's reach handler (ObstacleOctree::setReachHandler), before every update, with
+// the squares (parts) its rays and hits reach: the stored voxels there must be in the tree
+// before the update reads or writes them (a voxel updated without its stored value under it
+// would hold the new observations alone, and the stored copy then only fills around it). Only
+// those parts come back: the seventh session's parts came back once a vehicle was within
+// octree.max_range_m plus a part (92.8 m), whether or not a ray ever reached them. A taken
+// region a ray reaches comes back whole. Asks whose parts are all known to be there answer from
+// reach_present_ without work_mutex_.
+bool MapKeeper::reachSquares(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares) {
   const auto n = static_cast<std::int64_t>(kPartsPerSide);
   auto floorDiv = [](std::int64_t a, std::int64_t b) {
     return a >= 0 ? a / b : -((-a + b - 1) / b);
   };
-  std::set<std::pair<std::int64_t, std::int64_t>> grown;  // parts with live nodes
-  std::set<RegionKey> grown_regions;
-  for (const auto& q : octree.liveRegions(p)) {
-    grown.insert(q);
-    grown_regions.insert({floorDiv(q.first, n), floorDiv(q.second, n)});
+  std::map<RegionKey, std::uint64_t> want;
+  for (const auto& [px, py] : squares) {
+    const RegionKey k{floorDiv(px, n), floorDiv(py, n)};
+    want[k] |= std::uint64_t{1} << ((py - k.ry * n) * n + (px - k.rx * n));
   }
-  for (const RegionKey& k : stored_regions_) {
-    if (loaded_regions_.count(k) || taken_regions_.count(k)) continue;
-    if (regionFar(k, at, radius) && !grown_regions.count(k)) continue;
-    const auto had = loaded_parts_.find(k);
-    const std::uint64_t have = had == loaded_parts_.end() ? 0 : had->second;
-    std::uint64_t want = 0;
-    for (std::int64_t j = 0; j < n; ++j)
-      for (std::int64_t i = 0; i < n; ++i) {
-        const std::uint64_t bit = std::uint64_t{1} << (j * n + i);
-        if (have & bit) continue;
-        const std::int64_t px = k.rx * n + i, py = k.ry * n + j;
-        if (grown.count({px, py}) ||
-            !squareFar(static_cast<double>(px) * p, static_cast<double>(py) * p, p, at, radius))
-          want |= bit;
-      }
-    if (want == 0 || !octree.holdsRegion(k.rx, k.ry, s)) continue;
-    std::optional<ObstacleRegion> r = store_.region(k);
-    ++read;
-    if (r) {
-      try {
-        octree.loadRegionParts(k.rx, k.ry, s, r->octree, kPartsPerSide, want);
-      } catch (const std::invalid_argument& e) {
-        throw StoreError(StoreError::Kind::kCorrupt,
-                         "map store " + store_.location() + ": obstacle region (" +
-                             std::to_string(k.rx) + ", " + std::to_string(k.ry) + "): " + e.what());
-      }
-      if (have == 0) {
-        std::lock_guard lock(status_mutex_);
-        status_.regions_loaded += 1;
-      }
-    }
-    if (!r || (have | want) == kAllParts) {
-      loaded_parts_.erase(k);
-      std::lock_guard regions(regions_mutex_);
-      loaded_regions_.insert(k);
-    } else {
-      loaded_parts_[k] = have | want;
-    }
-  }
-  return read;
-}
-
-// The octree worker's reach handler (ObstacleOctree::setReachHandler), before every update: the
-// stored voxels within octree.max_range_m of the scans' origins must be in the tree before the
-// rays reach them (a voxel updated without its stored value under it would hold the new
-// observations alone, and the stored copy then only fills around it). The keeper's checks put
-// them back ahead of the vehicle; when a check is late (its thread not run, or held by a
-// checkpoint's write), the worker loads them itself and waits for that.
-void MapKeeper::reachFrom(const std::vector<Eigen::Vector2d>& origins) {
-  const double range = mapper_.config().octree.max_range_m;
-  if (partRadius() <= 0.0 || origins.empty()) return;  // no range limit: whole regions
-  const double reach = range + 1.0;  // a voxel's half diagonal and the rays' float error
   {
-    std::lock_guard lock(reach_mutex_);
-    bool covered = true;
-    for (const Eigen::Vector2d& o : origins) {
-      bool in = false;
-      for (const Eigen::Vector2d& p : reach_at_) in |= (o - p).norm() + reach <= reach_clear_;
-      covered &= in;
+    std::lock_guard reach(reach_mutex_);
+    for (auto it = want.begin(); it != want.end();) {
+      const auto p = reach_present_.find(it->first);
+      it = p != reach_present_.end() && (it->second & ~p->second) == 0 ? want.erase(it)
+                                                                       : std::next(it);
     }
-    if (covered) return;
+    if (want.empty()) return false;
   }
   std::lock_guard work(work_mutex_);
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m;
+  bool changed = false;
   try {
-    std::vector<RegionKey> near;
-    for (const auto& [k, r] : taken_regions_)
-      if (!regionFar(k, origins, reach) && !loaded_regions_.count(k)) near.push_back(k);
-    for (const RegionKey& k : near) loadRegionBack(k);
-    if (loadReachableParts(origins, reach) + near.size() == 0) return;  // nothing was missing
+    for (const auto& [k, bits] : want) {
+      if (!octree.holdsRegion(k.rx, k.ry, s)) continue;  // nothing can be written there
+      std::uint64_t present = kAllParts;  // loaded, or nothing stored or taken to put back
+      if (!loaded_regions_.count(k)) {
+        if (taken_regions_.count(k)) {
+          loadRegionBack(k);
+          changed = true;
+        } else if (stored_regions_.count(k)) {
+          changed |= loadParts(k, bits);
+          const auto partly = loaded_parts_.find(k);
+          if (partly != loaded_parts_.end()) present = partly->second;
+        }
+      }
+      std::lock_guard reach(reach_mutex_);
+      reach_present_[k] = present;
+    }
   } catch (const StoreError& e) {
     std::lock_guard lock(status_mutex_);
     status_.read_errors += 1;
     status_.last_error = e.what();
-    return;
+    return changed;
   }
-  std::lock_guard lock(status_mutex_);
-  status_.late_region_loads += 1;
+  if (changed) {
+    std::lock_guard lock(status_mutex_);
+    status_.late_region_loads += 1;
+  }
+  return changed;
+}
+
+void MapKeeper::forgetPresent(const RegionKey& k) {
+  std::lock_guard reach(reach_mutex_);
+  reach_present_.erase(k);
+}
+
+void MapKeeper::forgetAllPresent() {
+  std::lock_guard reach(reach_mutex_);
+  reach_present_.clear();
 }
 
 std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::Vector3d& max) {
@@ -865,6 +885,7 @@ std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::V
     for (const auto& [k, bits] : loaded_parts_)
       if (touches(k)) partly.push_back(k);
     for (const RegionKey& k : partly) loadRegionBack(k);
+    forgetAllPresent();  // stored and taken regions of the box change
     std::set<RegionKey> apart;
     for (const RegionKey& k : stored_regions_)
       if (touches(k) && !loaded_regions_.count(k)) apart.insert(k);
@@ -942,9 +963,8 @@ void MapKeeper::refreshFromStore() {
     std::lock_guard work(work_mutex_);
     std::lock_guard regions(regions_mutex_);
     for (const RegionKey& k : region_keys) stored_regions_.insert(k);
-    std::lock_guard reach(reach_mutex_);
-    reach_clear_ = 0.0;  // other servers' regions may lie within reach
   }
+  forgetAllPresent();  // other servers' regions may lie within reach
   // Other servers' commits may have changed any chunk the readers hold: they read it again.
   read_cache_.clear();
   std::lock_guard lock(status_mutex_);
@@ -1352,10 +1372,7 @@ void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
   loaded_parts_.clear();
-  {
-    std::lock_guard reach(reach_mutex_);
-    reach_clear_ = 0.0;
-  }
+  forgetAllPresent();
   region_written_.clear();
   last_region_check_.clear();
   {

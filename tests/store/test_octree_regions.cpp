@@ -178,6 +178,53 @@ TEST(OctreeRegions, RegionStampsRiseWithEveryChangeOfTheRegionAndOnlyThen) {
   for (const auto& k : all) EXPECT_GT(live.regionStamp(k.first, k.second), stamp[k]);
 }
 
+// The reach handler (a store keeper's lazy region loads, MapKeeper::reachSquares) is given every
+// square an update writes in before it writes there, whether the rays' geometry shows it before
+// the cast (a range limit) or only the cast keys do (no range limit); meanwhile a take of a
+// region it was given is refused. When the handler changed the tree for squares found after the
+// cast, the update is cast again, and the tree is the one the same scans give without a handler.
+TEST(OctreeRegions, TheReachHandlerIsGivenEverySquareBeforeAnUpdateWritesThere) {
+  const double part = 12.8, size = 51.2;
+  for (const double range : {80.0, 0.0}) {
+    OctreeConfig c;
+    c.keep_radius_m = 0.0;
+    c.max_range_m = range;
+    ObstacleOctree live(c, false), plain(c, false);
+    std::set<std::pair<std::int64_t, std::int64_t>> given;
+    std::size_t refused_takes = 0, calls = 0;
+    live.setReachHandler(
+        [&](const std::vector<std::pair<std::int64_t, std::int64_t>>& squares) {
+          ++calls;
+          bool fresh = false;
+          for (const auto& q : squares) fresh |= given.insert(q).second;
+          // Claimed until applied: a take of the region of a square given now is refused.
+          bool refused = false;
+          const auto& q = squares.front();
+          const std::int64_t rx = q.first >= 0 ? q.first / 4 : -((-q.first + 3) / 4);
+          const std::int64_t ry = q.second >= 0 ? q.second / 4 : -((-q.second + 3) / 4);
+          EXPECT_TRUE(live.regionSnapshot(rx, ry, size, true, {}, nullptr, &refused).empty());
+          refused_takes += refused;
+          return fresh;  // "put back": without the geometry, the update is cast again
+        },
+        part);
+    fill(live);
+    fill(plain);
+    ASSERT_GT(calls, 0u) << range;
+    EXPECT_EQ(refused_takes, calls) << range;
+    const auto live_squares = live.liveRegions(part);
+    ASSERT_GT(live_squares.size(), 10u) << range;
+    for (const auto& q : live_squares)
+      EXPECT_TRUE(given.count(q)) << "square " << q.first << "," << q.second << " written unasked";
+    EXPECT_TRUE(live.fullSnapshot() == plain.fullSnapshot()) << range;
+    if (range > 0.0) {
+      EXPECT_EQ(live.stats().reach_recasts, 0u);  // the geometry showed every square
+    } else {
+      EXPECT_GT(live.stats().reach_recasts, 0u);
+    }
+    live.setReachHandler(nullptr);
+  }
+}
+
 // The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded
 // back are the tree's, though neither counts them any more (the next stats() does).
 TEST(OctreeRegions, CountsFollowARegionTakenOutAndLoadedBack) {

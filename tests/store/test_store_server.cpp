@@ -573,7 +573,7 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
 }
 
 // Issue 12, memory on a revisit: stored obstacle regions come back part by part, only the parts
-// the rays can reach (MapKeeper::partRadius, and the worker's reach handler before each update).
+// the rays reach (the worker's reach handler before each update, MapKeeper::reachSquares).
 // Out along the road past where the first regions leave the live tree and back. The
 // served obstacle map (the whole .ot, a box's .bt) is the one of a store-on server whose live
 // tree never lets a region go (keep_radius_m 0) fed the same scans, on the way back (regions
@@ -582,7 +582,7 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
 TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
   TempDir dir, dir_all;
   const auto scene = roadScene();
-  // Rays of 40 m (regions leave at 78.4 m, parts come back within 52.8 m): a shorter drive.
+  // Rays of 40 m (regions leave at 52.8 m, parts come back as rays reach them): a shorter drive.
   auto args = storeArgs(dir.path(), 0.5), args_all = storeArgs(dir_all.path(), 0.5);
   args.insert(args.end(), {"--set", "octree.max_range_m=40"});
   args_all.insert(args_all.end(),

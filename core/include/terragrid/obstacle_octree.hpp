@@ -99,6 +99,9 @@ struct OctreeStats {
   double reanchor_ms_last = 0.0;  // wall time of the last move (copy and swap)
   // Leaves a move could not keep (beyond the new key range) and no handler took.
   std::uint64_t reanchor_dropped_leaves = 0;
+  // Updates cast again because the reach handler put back squares the rays' geometry had not
+  // shown (see ObstacleOctree::setReachHandler).
+  std::uint64_t reach_recasts = 0;
 };
 
 class ObstacleOctree {
@@ -170,12 +173,19 @@ class ObstacleOctree {
   using AnchorHandler = std::function<bool(const Eigen::Vector2d& anchor, bool urgent)>;
   void setAnchorHandler(AnchorHandler handler);
   // Called by the worker before each update (no lock held, after the anchor handler) with the
-  // sensor origins of the scans it is about to insert (map frame, x-y): a store's keeper puts
-  // back every stored voxel within octree.max_range_m of them first, so that no stored voxel is
-  // updated without its stored value under it (the tree that never let the region go), however
-  // late the keeper's own region checks run. Set it to null before its owner goes.
-  using ReachHandler = std::function<void(const std::vector<Eigen::Vector2d>& origins)>;
-  void setReachHandler(ReachHandler handler);
+  // map-frame squares of side `square_m` (square (i, j) is x ∈ [i·side, (i+1)·side), y likewise)
+  // that the update's rays and hits reach, before the tree is read there: a store's keeper puts
+  // back every stored voxel of those squares first, so that no stored voxel is updated without
+  // its stored value under it (the tree that never let the region go), and loads nothing a ray
+  // does not reach. It returns whether it changed the tree. The worker first passes the squares
+  // its rays cross and its hits lie in (from their geometry), then, cast, checks the squares of
+  // every key it is about to write; a square missed the first time (a ray grazing a corner, or
+  // the geometry skipped: no range limit, vehicles far apart) is passed then, and when that
+  // changed the tree the update is cast again (`OctreeStats::reach_recasts`). Set it to null
+  // before its owner goes.
+  using ReachHandler =
+      std::function<bool(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares)>;
+  void setReachHandler(ReachHandler handler, double square_m = 0.0);
   // Whether the live tree's key range holds region (rx, ry) now (with the anchor at `anchor`
   // when given).
   bool holdsRegion(std::int64_t rx, std::int64_t ry, double size_m) const;
@@ -196,9 +206,12 @@ class ObstacleOctree {
   // With `under` (a stored copy of the region, .ot as above), its leaves fill the voxels the live
   // tree does not know: the file of a region that is only partly back in the tree (loadRegionParts)
   // is the whole region, as if it had been loaded whole. Nothing live there: empty, as without.
+  // A take is refused (nothing copied or deleted, `refused` set) while an update in flight has
+  // passed squares of the region to the reach handler (setReachHandler): it is about to write
+  // there, with the handler's word that the stored voxels are in the tree.
   std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false,
                              const std::function<void(const std::string&)>& copied = {},
-                             const std::string* under = nullptr);
+                             const std::string* under = nullptr, bool* refused = nullptr);
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
   // know: what was observed since the region left wins. Returns the leaves set (0 and nothing
   // read when the tree does not hold the region); throws std::invalid_argument for data that is

@@ -721,7 +721,38 @@ struct ObstacleOctree::Impl {
   std::mutex handler_mutex;  // held while the handler runs (setAnchorHandler waits for it)
   AnchorHandler anchor_handler;
   ReachHandler reach_handler;
-  std::vector<Eigen::Vector2d> reach_origins;  // the worker's scratch for reach_handler
+  double reach_square_m = 0.0;
+  int reach_shift = -1;  // log2 of the square's side in voxels
+  // The worker's scratch for reach_handler: the squares around the update's origins (reach_x0,
+  // reach_y0, reach_w × reach_h; none when the geometry is skipped), marked by the rays and hits
+  // (1) and passed to the handler; the squares passed outside that grid; the cast keys' squares.
+  std::int64_t reach_x0 = 0, reach_y0 = 0, reach_w = 0, reach_h = 0;
+  std::vector<std::uint8_t> reach_grid;
+  std::vector<std::pair<std::int64_t, std::int64_t>> reach_squares, reach_given;
+  // The squares the update in flight passed to the reach handler, until it has applied and
+  // stamped them: a region take there is refused (regionSnapshot), or the update would write
+  // into a region that left after the handler found its stored voxels in the tree.
+  mutable std::mutex claim_mutex;
+  std::vector<std::pair<std::int64_t, std::int64_t>> claimed;
+  void claim(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares) {
+    std::lock_guard lock(claim_mutex);
+    claimed.insert(claimed.end(), squares.begin(), squares.end());
+  }
+  void unclaim() {
+    std::lock_guard lock(claim_mutex);
+    claimed.clear();
+  }
+  bool claims(std::int64_t rx, std::int64_t ry, double size_m) const {
+    std::lock_guard lock(claim_mutex);
+    if (claimed.empty() || !(reach_square_m > 0.0)) return false;
+    const auto per = static_cast<std::int64_t>(std::lround(size_m / reach_square_m));
+    for (const auto& [i, j] : claimed) {
+      const std::int64_t ci = per > 1 ? floorDivide(i, per) : i,
+                         cj = per > 1 ? floorDivide(j, per) : j;
+      if (ci == rx && cj == ry) return true;
+    }
+    return false;
+  }
   // Every vehicle's newest origin, for the anchor (under sources_mutex).
   std::map<std::uint32_t, Eigen::Vector2d> anchor_positions;
   // Map frame → the tree's frame (map minus the anchor; z unchanged).
@@ -993,11 +1024,139 @@ struct ObstacleOctree::Impl {
       }
       const std::uint64_t packed = packKey(key);
       if (obstacle && !too_far) {
+        if (reach_w > 0) markReach(p.x(), p.y());
         hit_keys.insert(packed);
         CellStates::set(cells.word(coarseOf(packed)), CellStates::kDetailed);
       }
       if (rays_on && ray_ends.insert(coarseOf(packed))) rays.push_back({origin, end, packed});
     }
+  }
+
+  // ---- the reach handler's squares (ObstacleOctree::setReachHandler) ----
+  // The grid of squares that the update's rays and hits may reach: its origins' box widened by
+  // the rays' range and a square. None (reach_w 0) without a range limit or for origins far
+  // apart (a grid of more than 2^16 squares): the check after the cast finds the squares then.
+  void reachGridFor(const std::vector<std::shared_ptr<const LabelledScan>>& scans) {
+    reach_w = reach_h = 0;
+    reach_given.clear();
+    if (!reach_handler || reach_shift < 0 || !(config.max_range_m > 0.0)) return;
+    double x0 = std::numeric_limits<double>::infinity(), y0 = x0, x1 = -x0, y1 = -x0;
+    for (const auto& scan : scans) {
+      if (!scan->origin.allFinite()) continue;
+      x0 = std::min(x0, scan->origin.x());
+      y0 = std::min(y0, scan->origin.y());
+      x1 = std::max(x1, scan->origin.x());
+      y1 = std::max(y1, scan->origin.y());
+    }
+    if (!(x0 <= x1 && y0 <= y1)) return;
+    const double reach = config.max_range_m + reach_square_m;
+    const auto sq = [&](double v) {
+      return static_cast<std::int64_t>(std::floor(v / reach_square_m));
+    };
+    const std::int64_t w = sq(x1 + reach) - sq(x0 - reach) + 1,
+                       h = sq(y1 + reach) - sq(y0 - reach) + 1;
+    if (w <= 0 || h <= 0 || w * h > (std::int64_t{1} << 16)) return;
+    reach_x0 = sq(x0 - reach);
+    reach_y0 = sq(y0 - reach);
+    reach_w = w;
+    reach_h = h;
+    reach_grid.assign(static_cast<std::size_t>(w * h), 0);
+  }
+  void markReach(double x, double y) {
+    const auto i = static_cast<std::int64_t>(std::floor(x / reach_square_m)) - reach_x0;
+    const auto j = static_cast<std::int64_t>(std::floor(y / reach_square_m)) - reach_y0;
+    if (i >= 0 && j >= 0 && i < reach_w && j < reach_h)
+      reach_grid[static_cast<std::size_t>(j * reach_w + i)] = 1;
+  }
+  // The squares a ray's x-y segment crosses (map frame), cell by cell.
+  void markRay(double ax, double ay, double bx, double by) {
+    const double side = reach_square_m;
+    std::int64_t i = static_cast<std::int64_t>(std::floor(ax / side)),
+                 j = static_cast<std::int64_t>(std::floor(ay / side));
+    const std::int64_t ie = static_cast<std::int64_t>(std::floor(bx / side)),
+                       je = static_cast<std::int64_t>(std::floor(by / side));
+    auto mark = [&] {
+      const std::int64_t gi = i - reach_x0, gj = j - reach_y0;
+      if (gi >= 0 && gj >= 0 && gi < reach_w && gj < reach_h)
+        reach_grid[static_cast<std::size_t>(gj * reach_w + gi)] = 1;
+    };
+    mark();
+    const double dx = bx - ax, dy = by - ay;
+    const std::int64_t si = dx > 0 ? 1 : -1, sj = dy > 0 ? 1 : -1;
+    const double inf = std::numeric_limits<double>::infinity();
+    double tx =
+        dx != 0.0 ? ((static_cast<double>(i) + (dx > 0 ? 1.0 : 0.0)) * side - ax) / dx : inf;
+    double ty =
+        dy != 0.0 ? ((static_cast<double>(j) + (dy > 0 ? 1.0 : 0.0)) * side - ay) / dy : inf;
+    const double step_x = dx != 0.0 ? side / std::abs(dx) : inf;
+    const double step_y = dy != 0.0 ? side / std::abs(dy) : inf;
+    for (std::int64_t n = std::abs(ie - i) + std::abs(je - j); n > 0; --n) {
+      if (tx < ty) {
+        i += si;
+        tx += step_x;
+      } else {
+        j += sj;
+        ty += step_y;
+      }
+      mark();
+    }
+  }
+  // Before the cast: the squares the rays cross and the hits lie in, to the handler.
+  void reachAhead() {
+    if (reach_w <= 0) return;
+    const Eigen::Vector3d offset = anchorOffset();
+    for (const Ray& ray : rays)
+      markRay(ray.origin.x() + offset.x(), ray.origin.y() + offset.y(), ray.end.x() + offset.x(),
+              ray.end.y() + offset.y());
+    reach_squares.clear();
+    for (std::int64_t j = 0; j < reach_h; ++j)
+      for (std::int64_t i = 0; i < reach_w; ++i)
+        if (reach_grid[static_cast<std::size_t>(j * reach_w + i)] != 0)
+          reach_squares.emplace_back(reach_x0 + i, reach_y0 + j);
+    if (reach_squares.empty()) return;
+    claim(reach_squares);
+    std::lock_guard handler(handler_mutex);
+    if (reach_handler) reach_handler(reach_squares);
+  }
+  // After the cast: the squares of every key the update writes (touched) that were not passed
+  // before go to the handler now; true when it changed the tree (the update is cast again).
+  bool reachMissed() {
+    if (reach_shift < 0 || touched.empty()) return false;
+    {
+      std::lock_guard handler(handler_mutex);
+      if (!reach_handler) return false;
+    }
+    const int shift = reach_shift;
+    const long side = 1L << shift;
+    const long ax = anchor_vx.load(), ay = anchor_vy.load();
+    reach_squares.clear();
+    std::uint64_t last = ~std::uint64_t{0};
+    for (const std::uint64_t code : touched) {
+      const std::uint64_t high = code >> (3 * shift);
+      if (high == last) continue;
+      last = high;
+      const long kx = static_cast<long>(compactBits(high)) << shift;
+      const long ky = static_cast<long>(compactBits(high >> 1)) << shift;
+      const std::pair<std::int64_t, std::int64_t> q(floorDivide(kx - kTreeMaxVal + ax, side),
+                                                    floorDivide(ky - kTreeMaxVal + ay, side));
+      const std::int64_t gi = q.first - reach_x0, gj = q.second - reach_y0;
+      if (gi >= 0 && gj >= 0 && gi < reach_w && gj < reach_h &&
+          reach_grid[static_cast<std::size_t>(gj * reach_w + gi)] != 0)
+        continue;
+      reach_squares.push_back(q);
+    }
+    std::sort(reach_squares.begin(), reach_squares.end());
+    reach_squares.erase(std::unique(reach_squares.begin(), reach_squares.end()),
+                        reach_squares.end());
+    std::vector<std::pair<std::int64_t, std::int64_t>> missed;
+    std::set_difference(reach_squares.begin(), reach_squares.end(), reach_given.begin(),
+                        reach_given.end(), std::back_inserter(missed));
+    if (missed.empty()) return false;
+    reach_given.insert(reach_given.end(), missed.begin(), missed.end());
+    std::sort(reach_given.begin(), reach_given.end());
+    claim(missed);
+    std::lock_guard handler(handler_mutex);
+    return reach_handler && reach_handler(missed);
   }
 
   // The depth-14 ancestor of a fine key (4 × 4 × 4 voxels, 0.8 m at 0.2 m), packed.
@@ -1116,45 +1275,45 @@ struct ObstacleOctree::Impl {
 
   void updateOne(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
     const auto start = Clock::now();
-    free_keys.clear();
-    hit_keys.clear();
-    ray_ends.clear();
-    cells.clear();
-    rays.clear();
-    unstored_points = 0;
     followVehicles(scans);
-    {
-      std::lock_guard handler(handler_mutex);
-      if (reach_handler) {
-        reach_origins.clear();
-        for (const auto& s : scans)
-          if (s->origin.allFinite()) reach_origins.push_back(s->origin.head<2>());
-        reach_handler(reach_origins);
+    // Cast again (at most twice) when the reach handler put back squares found only after the
+    // cast: the cast reads the tree's detail along the rays (setReachHandler).
+    for (int pass = 0; pass < 3; ++pass) {
+      free_keys.clear();
+      hit_keys.clear();
+      ray_ends.clear();
+      cells.clear();
+      rays.clear();
+      unstored_points = 0;
+      if (pass == 0) reachGridFor(scans);
+      // Newest first: with end-voxel thinning the newest origin casts the ray.
+      // Behind (several scans merged): every scan's hits go in, free space is cast from the
+      // newest kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
+      std::size_t k = 0;
+      for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k)
+        collect(**it, k < kRayScansPerUpdate);  // checks the hold-off as it goes
+      if (pass == 0) reachAhead();
+      {
+        std::shared_lock lock(tree_mutex);
+        castRays();
       }
-    }
-    // Newest first: with end-voxel thinning the newest origin casts the ray.
-    // Behind (several scans merged): every scan's hits go in, free space is cast from the newest
-    // kRayScansPerUpdate only; ray casting is most of the cost, so the worker catches up.
-    std::size_t k = 0;
-    for (auto it = scans.rbegin(); it != scans.rend(); ++it, ++k)
-      collect(**it, k < kRayScansPerUpdate);  // checks the hold-off as it goes
-    {
-      std::shared_lock lock(tree_mutex);
-      castRays();
+      // Sorted outside the lock (Z-order, see mortonOf), and every key whose ancestors are
+      // refreshed afterwards (free, hit and coarse cells) merged into one Z-ordered list.
+      free_keys.sortedInto(free_sorted, [&](std::uint64_t key) {
+        return !hit_keys.contains(key);  // hit wins (computeUpdate's rule)
+      });
+      hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
+      cells.sortedInto(coarse_sorted, CellStates::kFreed);
+      mergeTouched();
+      if (!reachMissed()) break;
+      std::lock_guard q(queue_mutex);
+      stats.reach_recasts += 1;
     }
     const std::uint64_t ray_count = rays.size();
     double max_lock_ms = 0.0;
     const double raycast_ms = msSince(start);
     const auto apply_start = Clock::now();
     std::size_t free_count = 0;
-    // Sorted outside the lock (Z-order, see mortonOf), and every key whose ancestors are
-    // refreshed afterwards (free, hit and coarse cells) merged into one Z-ordered list.
-    free_keys.sortedInto(free_sorted, [&](std::uint64_t k) {
-      return !hit_keys.contains(k);  // hit wins (computeUpdate's rule)
-    });
-    hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
-    cells.sortedInto(coarse_sorted, CellStates::kFreed);
-    mergeTouched();
     // Announced before the first slice, retired after the last (the live bound, liveMayMeet).
     const Squares squares = squaresOfCodes(touched);
     announce(squares);
@@ -1202,6 +1361,7 @@ struct ObstacleOctree::Impl {
     retire(squares);
     if (trimmed > 0) shrinkBound();
     if (!live) {  // reset() between two slices, or the octree is going away: drop the rest
+      unclaim();
       std::lock_guard q(queue_mutex);
       stats.scans_dropped += scans.size();
       stats.max_lock_ms_last = max_lock_ms;
@@ -1211,6 +1371,7 @@ struct ObstacleOctree::Impl {
     }
     // After the change (a reader that took the stamps before its copy then sees them move).
     stampTouched(touched);
+    unclaim();  // applied and stamped: its regions may leave
     if (trimmed > 0) stampAll();
     const double apply_ms = msSince(apply_start);
     const double total_ms = msSince(start);
@@ -1736,7 +1897,8 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
 std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
                                            bool take,
                                            const std::function<void(const std::string&)>& copied,
-                                           const std::string* under) {
+                                           const std::string* under, bool* refused) {
+  if (refused != nullptr) *refused = false;
   MapTree local(config_.resolution_m);
   configureTree(local, config_);
   auto always = [] { return true; };
@@ -1789,6 +1951,10 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
   std::string data;
   {
     std::lock_guard writer(impl_->write_mutex);
+    if (impl_->claims(rx, ry, size_m)) {
+      if (refused != nullptr) *refused = true;
+      return {};
+    }
     if (!copy() || n == 0) return {};
     data = serialize();
     if (copied) copied(data);
@@ -1977,9 +2143,19 @@ double ObstacleOctree::anchorStep() const {
   return static_cast<double>(impl_->anchor_step_vox.load()) * config_.resolution_m;
 }
 
-void ObstacleOctree::setReachHandler(ReachHandler handler) {
+void ObstacleOctree::setReachHandler(ReachHandler handler, double square_m) {
+  int shift = -1;
+  if (handler) {
+    const long side = std::lround(square_m / config_.resolution_m);
+    for (int b = 0; b <= 15; ++b)
+      if ((1L << b) == side) shift = b;
+    if (shift < 0 || std::abs(static_cast<double>(side) * config_.resolution_m - square_m) > 1e-9)
+      throw std::invalid_argument("the reach handler's square must be resolution · 2^k, k ≤ 15");
+  }
   std::lock_guard lock(impl_->handler_mutex);
   impl_->reach_handler = std::move(handler);
+  impl_->reach_square_m = impl_->reach_handler ? square_m : 0.0;
+  impl_->reach_shift = impl_->reach_handler ? shift : -1;
 }
 
 void ObstacleOctree::setAnchorHandler(AnchorHandler handler) {

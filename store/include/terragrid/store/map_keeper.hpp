@@ -207,11 +207,15 @@ class MapKeeper final : public MapLink {
   // `at`: every vehicle that has scanned (never empty: the first vehicle's position otherwise).
   void maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBatch* batch);
   void loadRegionBack(const RegionKey& k);
-  // The parts of stored regions that rays could reach soon, or that the live tree grew into,
-  // into the live tree (see the .cpp); caller holds work_mutex_. Returns the regions read.
-  std::size_t loadReachableParts(const std::vector<Eigen::Vector2d>& at, double radius);
+  // Parts `want` (kPartsPerSide² bits) of stored region k into the live tree (see the .cpp);
+  // caller holds work_mutex_. Returns whether it read the region.
+  bool loadParts(const RegionKey& k, std::uint64_t want);
   // The octree's reach handler (worker thread, before an update): see the .cpp.
-  void reachFrom(const std::vector<Eigen::Vector2d>& origins);
+  bool reachSquares(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares);
+  // A region's parts no longer all known to be in the live tree (before it leaves, a move, a
+  // reset): the reach handler looks again.
+  void forgetPresent(const RegionKey& k);
+  void forgetAllPresent();
   // The octree's anchor handler (worker thread): see the class comment.
   bool moveAnchor(const Eigen::Vector2d& anchor, bool urgent);
   void loadChunks(ChunkCache& cache, const std::string& vehicle, const ChunkKey& lo,
@@ -326,11 +330,12 @@ class MapKeeper final : public MapLink {
   // under the live tree's voxels); in it, and out of here, once every part is back. Never taken.
   // work_mutex_ only (readers do not look at it).
   std::map<RegionKey, std::uint64_t> loaded_parts_;
-  // Where the last region check put back everything stored within reach_clear_ (0: nothing is
-  // promised, after a reset, a move or other servers' keys); the worker's reach handler reads it.
+  // The parts (kPartsPerSide² bits per region) the reach handler found in the live tree or with
+  // nothing stored to put back, so that its next asks there need not take work_mutex_ (which a
+  // checkpoint's write holds). A region leaves it before it leaves the tree; a move, a reset, a
+  // clear or other servers' keys empty it.
   std::mutex reach_mutex_;
-  std::vector<Eigen::Vector2d> reach_at_;
-  double reach_clear_ = 0.0;
+  std::map<RegionKey, std::uint64_t> reach_present_;
   std::vector<Eigen::Vector2d> last_region_check_;  // every vehicle's position at the last check
   std::atomic<bool> regions_moved_{false};          // the anchor moved: check the regions now
   // Dirty marks of the live regions: the octree's change stamp (ObstacleOctree::regionStamp) of

@@ -594,8 +594,10 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     it = gone ? loaded_parts_.erase(it) : std::next(it);
   }
   // In, without parts (no range limit): stored and taken regions back whole within the load
-  // radius. With parts, only what the rays reach comes back, part by part, when the octree
-  // worker is about to update it (reachSquares).
+  // radius. With parts, what the rays reach comes back part by part when the octree worker is
+  // about to update it (reachSquares), and the parts just inside the rays' reach before that,
+  // here (prefetchReach), so that the worker seldom waits for a store read.
+  if (partRadius() > 0.0) prefetchReach(at);
   if (partRadius() <= 0.0) {
     const double load = loadRadius();
     std::vector<RegionKey> near;
@@ -835,8 +837,10 @@ bool MapKeeper::reachSquares(const std::vector<std::pair<std::int64_t, std::int6
           changed = true;
         } else if (stored_regions_.count(k)) {
           changed |= loadParts(k, bits);
-          const auto partly = loaded_parts_.find(k);
-          if (partly != loaded_parts_.end()) present = partly->second;
+          if (!loaded_regions_.count(k)) {
+            const auto partly = loaded_parts_.find(k);
+            present = partly != loaded_parts_.end() ? partly->second : 0;
+          }
         }
       }
       std::lock_guard reach(reach_mutex_);
@@ -853,6 +857,52 @@ bool MapKeeper::reachSquares(const std::vector<std::pair<std::int64_t, std::int6
     status_.late_region_loads += 1;
   }
   return changed;
+}
+
+// The parts within octree.max_range_m + 1 m (a voxel's half diagonal and the rays' float error)
+// + one region check's travel of a vehicle back into the live tree on the keeper's thread, a taken
+// region there whole, and every region there known to need nothing more noted for the worker's
+// reach handler (reach_present_), which then answers without work_mutex_. Nearly every part
+// there is reached by a ray before it leaves at the leave radius (docs/benchmarks.md, eleventh
+// session: of the parts loaded within 92.8 m and never reached, 306 of 1193, 55 leaves in all),
+// so this loads about what the worker would, a few metres of travel earlier. Caller holds
+// work_mutex_.
+void MapKeeper::prefetchReach(const std::vector<Eigen::Vector2d>& at) {
+  ObstacleOctree& octree = mapper_.octree();
+  const double s = options_.region_size_m, p = s / kPartsPerSide;
+  const auto n = static_cast<std::int64_t>(kPartsPerSide);
+  const double r =
+      std::min(partRadius(), mapper_.config().octree.max_range_m + 1.0 + regionCheckStep());
+  std::set<RegionKey> near;
+  for (const Eigen::Vector2d& a : at)
+    for (auto rx = static_cast<std::int64_t>(std::floor((a.x() - r) / s));
+         static_cast<double>(rx) * s <= a.x() + r; ++rx)
+      for (auto ry = static_cast<std::int64_t>(std::floor((a.y() - r) / s));
+           static_cast<double>(ry) * s <= a.y() + r; ++ry)
+        if (!regionFar({rx, ry}, at, r)) near.insert({rx, ry});
+  for (const RegionKey& k : near) {
+    if (!octree.holdsRegion(k.rx, k.ry, s)) continue;
+    std::uint64_t present = kAllParts;  // loaded, or nothing stored or taken to put back
+    if (!loaded_regions_.count(k)) {
+      if (taken_regions_.count(k)) {
+        loadRegionBack(k);
+      } else if (stored_regions_.count(k)) {
+        std::uint64_t want = 0;
+        for (std::int64_t j = 0; j < n; ++j)
+          for (std::int64_t i = 0; i < n; ++i)
+            if (!squareFar(static_cast<double>(k.rx * n + i) * p,
+                           static_cast<double>(k.ry * n + j) * p, p, at, r))
+              want |= std::uint64_t{1} << (j * n + i);
+        loadParts(k, want);
+        if (!loaded_regions_.count(k)) {
+          const auto partly = loaded_parts_.find(k);
+          present = partly != loaded_parts_.end() ? partly->second : 0;
+        }
+      }
+    }
+    std::lock_guard reach(reach_mutex_);
+    reach_present_[k] = present;
+  }
 }
 
 void MapKeeper::forgetPresent(const RegionKey& k) {

@@ -210,6 +210,8 @@ class MapKeeper final : public MapLink {
   // Parts `want` (kPartsPerSide² bits) of stored region k into the live tree (see the .cpp);
   // caller holds work_mutex_. Returns whether it read the region.
   bool loadParts(const RegionKey& k, std::uint64_t want);
+  // The parts just inside the rays' reach of the vehicles into the live tree (see the .cpp).
+  void prefetchReach(const std::vector<Eigen::Vector2d>& at);
   // The octree's reach handler (worker thread, before an update): see the .cpp.
   bool reachSquares(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares);
   // A region's parts no longer all known to be in the live tree (before it leaves, a move, a

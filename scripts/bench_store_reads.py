@@ -46,6 +46,10 @@ Usage: scripts/bench_store_reads.py BUILD_DIR [--baseline OTHER_SERVER_BINARY] [
        [--behind 10] [--scans 600] [--rate 20] [--restarts 3] [--vehicles 1] [--out DIR]
        [--map FILE|DIR [--min-distance 1000]] [--repeats 1] [--ask-interval 0]
        [--alone [--block-scans 200]] [--set KEY=VALUE ...] [--baseline-set KEY=VALUE ...]
+       [--voxels HALF_M]
+With --voxels every place is also asked for /octree/voxels.bin of a square around it, then of one
+around the vehicle ("voxels car"), as the viewer's 3-D obstacle layer asks (160 m half side
+around where it looks; a server before the store's voxels answers its whole live tree).
 Everything runs niced; every loop is bounded in count and time. Exit 0 when the run completed.
 """
 import argparse
@@ -314,6 +318,9 @@ def main():
                     help="seconds from one place's first ask to the next place's (0: back to back)")
     ap.add_argument("--block-scans", type=int, default=200,
                     help="with --alone: scans per block (one server's turn)")
+    ap.add_argument("--voxels", type=float, default=0.0, metavar="HALF_M",
+                    help="also ask at every place /octree/voxels.bin of the square of this half "
+                         "side around it, all heights (the viewer's ask: 160); 0: none")
     a = ap.parse_args()
     if a.alone and a.block_scans < 20:
         raise SystemExit("bench_store_reads: --block-scans must be at least 20")
@@ -405,6 +412,9 @@ def main():
         rng = random.Random(12)
         span = 256 * res
         kinds = ("tile", "tile again", "height") if a.repeats > 1 else ("tile", "height")
+        if a.voxels > 0:
+            kinds += ("voxels", "voxels car")
+        voxel_counts = {(s.name, k): [] for s in servers for k in ("voxels", "voxels car")}
         lat = {(s.name, k): [] for s in servers for k in kinds + ("tile cold",)}
         timed = {(s.name, k): [] for s in servers for k in ("tile cold", "tile", "height")}
         lo, hi = X0 + a.behind * 1000.0 + 700.0, X0 + a.km * 1000.0 - 10.0
@@ -465,6 +475,20 @@ def main():
                 # which differs between servers by timing.
                 answer.pop("scans", None)
             answers[(s.name, k, "height")] = json.dumps(answer, sort_keys=True)
+
+        def ask_voxels(s, k):
+            if a.voxels <= 0:
+                return
+            # The place, then around the vehicle (where the viewer looks by default).
+            x, y, _ = stream[k]
+            v = json.loads(s.get("/api/v1/status")[1]).get("vehicle") or {"x": 0.0, "y": 0.0}
+            for kind, (cx, cy) in (("voxels", (x, y)), ("voxels car", (v["x"], v["y"]))):
+                h = a.voxels
+                t0 = time.perf_counter()
+                code, body = s.get("/api/v1/octree/voxels.bin?min=%.2f,%.2f,-100000&max=%.2f,%.2f,"
+                                   "100000&max_voxels=250000" % (cx - h, cy - h, cx + h, cy + h))
+                lat[(s.name, kind)].append(1000 * (time.perf_counter() - t0))
+                voxel_counts[(s.name, kind)].append(len(body) // 16 if code == 200 else -1)
 
         sim_cpu = [0.0, None]  # the simulators' CPU seconds; the children's usage at a start
 
@@ -528,6 +552,7 @@ def main():
                     for rep in range(a.repeats):
                         ask_tile(s, k, rep)
                     ask_height(s, k)
+                    ask_voxels(s, k)
                     next_place[s.name] += 1
                 wait_sim(sim)
                 done = json.load(open(summary))
@@ -549,6 +574,8 @@ def main():
                         ask_tile(s, k, rep)
                 for s in order:
                     ask_height(s, k)
+                for s in order:
+                    ask_voxels(s, k)
                 k += 1
             wait_sim(sim)
             done = json.load(open(summary))
@@ -580,6 +607,12 @@ def main():
                 print(line)
             for line in stage_lines(timed[(s.name, "height")], "far heights' Server-Timing"):
                 print(line)
+            for kind in ("voxels", "voxels car") if a.voxels > 0 else ():
+                v = voxel_counts[(s.name, kind)]
+                print("    %s: boxes of %.0f m half side, voxels per answer %s; none %d of %d, "
+                      "refused %d" % (kind, a.voxels, percentiles(v).replace(" ms", ""),
+                                      sum(1 for c in v if c == 0), len(v),
+                                      sum(1 for c in v if c < 0)))
             n = max(1, ingested[s.name])
             print("    CPU per scan ingested (ms, by thread): " + ", ".join(
                 "%s %.2f" % (name, 1000 * v / n)

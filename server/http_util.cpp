@@ -90,6 +90,17 @@ std::optional<std::array<double, 3>> Query::triple(const char* name) const {
   return out;
 }
 
+std::optional<std::array<std::array<double, 3>, 2>> Query::box() const {
+  const auto lo = triple("min"), hi = triple("max");
+  if (lo.has_value() != hi.has_value())
+    throw HttpError(400, "bad_query", "give both min and max (x,y,z), or neither");
+  if (!lo) return std::nullopt;
+  for (std::size_t i = 0; i < 3; ++i)
+    if ((*lo)[i] > (*hi)[i])
+      throw HttpError(400, "bad_query", "min and max must be finite with min <= max on every axis");
+  return std::array<std::array<double, 3>, 2>{*lo, *hi};
+}
+
 bool jsonDeeperThan(std::string_view text, std::size_t max_depth) {
   std::size_t depth = 0;
   bool in_string = false, escaped = false;

@@ -45,6 +45,9 @@ class Query {
   std::optional<double> number(const char* name) const;
   // A "x,y,z" triple.
   std::optional<std::array<double, 3>> triple(const char* name) const;
+  // The obstacle box ?min=x,y,z&max=x,y,z of the octree reads (.bt/.ot, voxels.bin): both, finite,
+  // min <= max on every axis; nullopt without either (the whole map); else 400 "bad_query".
+  std::optional<std::array<std::array<double, 3>, 2>> box() const;
 
  private:
   const httplib::Request& req_;

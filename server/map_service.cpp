@@ -399,6 +399,15 @@ std::vector<std::shared_ptr<Vehicle>> MapService::vehicles() const {
   return out;
 }
 
+std::vector<float> MapService::obstacleVoxels(const Eigen::Vector3d& min,
+                                              const Eigen::Vector3d& max, std::size_t max_voxels) {
+  const ObstacleOctree& octree = mapper().octree();
+  if (keeper_) return keeper_->octreeVoxels(min, max, max_voxels);
+  if (!min.allFinite() || !max.allFinite()) return octree.occupiedVoxels(max_voxels);
+  return octree.mapVoxels({}, config_.store.region_size_m, min, max, max_voxels,
+                          octree.liveMayMeet(min, max));
+}
+
 std::vector<std::shared_ptr<const TerrainView>> MapService::fleetWindows() const {
   std::vector<std::shared_ptr<const TerrainView>> out;
   bool named = false;

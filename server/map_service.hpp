@@ -99,6 +99,13 @@ class MapService {
 
   // The store keeper (null without a store).
   store::MapKeeper* keeper() { return keeper_.get(); }
+  // The occupied obstacle leaves (x, y, z, edge per leaf, map frame) whose centre is in [min, max]
+  // (infinite: the whole map): the live tree and, with a store, every stored region, merged as
+  // the .ot of the box is (live voxels win); at most max_voxels (0: all), evenly thinned. No store
+  // and no box: the live tree's leaves as ObstacleOctree::occupiedVoxels lists them. Throws
+  // std::length_error for a box the .ot refuses (mapped regions wider than one file holds).
+  std::vector<float> obstacleVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                    std::size_t max_voxels);
 
   // Poses by stamp (POST /poses) and the pose for a scan without one: at its stamp (interpolated
   // or nearest), or without a stamp the latest (its age then is the time since it was posted).

@@ -872,21 +872,25 @@ void getOccupancyYaml(Context& ctx, const httplib::Request& req, httplib::Respon
 
 // ---- octree ------------------------------------------------------------------------------------
 
+// The obstacle box of ?min=x,y,z&max=x,y,z (the leaves whose centre is in it); infinite (the
+// whole map) without one. `boxed` says whether one was given.
+std::pair<Eigen::Vector3d, Eigen::Vector3d> obstacleBox(const Query& q, bool* boxed = nullptr) {
+  const auto box = q.box();
+  if (boxed) *boxed = box.has_value();
+  if (!box) {
+    constexpr double kInf = std::numeric_limits<double>::infinity();
+    return {Eigen::Vector3d::Constant(-kInf), Eigen::Vector3d::Constant(kInf)};
+  }
+  const auto& [lo, hi] = *box;
+  return {Eigen::Vector3d(lo[0], lo[1], lo[2]), Eigen::Vector3d(hi[0], hi[1], hi[2])};
+}
+
 // The whole obstacle map, or the leaves whose centre is in ?min=x,y,z&max=x,y,z: the live tree,
 // and with a store every stored region too.
 void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
-  const auto lo = q.triple("min"), hi = q.triple("max");
-  if (lo.has_value() != hi.has_value())
-    throw HttpError(400, "bad_query", "give both min and max (x,y,z), or neither");
-  constexpr double kInf = std::numeric_limits<double>::infinity();
-  Eigen::Vector3d min = Eigen::Vector3d::Constant(-kInf), max = Eigen::Vector3d::Constant(kInf);
-  if (lo) {
-    min = {(*lo)[0], (*lo)[1], (*lo)[2]};
-    max = {(*hi)[0], (*hi)[1], (*hi)[2]};
-    if (!min.allFinite() || !max.allFinite() || (min.array() > max.array()).any())
-      throw HttpError(400, "bad_query", "min and max must be finite with min <= max on every axis");
-  }
+  bool lo = false;
+  const auto [min, max] = obstacleBox(q, &lo);
   const ObstacleOctree& octree = ctx.service.mapper().octree();
   std::string data;
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
@@ -1020,11 +1024,18 @@ void getLastScan(Context& ctx, const httplib::Request& req, httplib::Response& r
                   "application/octet-stream");
 }
 
+// The occupied leaves of the obstacle map (the .ot's merge of the live tree and the store), of
+// the whole map or of ?min=x,y,z&max=x,y,z, at map coordinates.
 void getVoxels(Context& ctx, const httplib::Request& req, httplib::Response& res) {
   const Query q(req);
   const long max_voxels = q.integer("max_voxels", 0, 0, 100000000);
-  const std::vector<float> v =
-      ctx.service.mapper().octree().occupiedVoxels(static_cast<std::size_t>(max_voxels));
+  const auto [min, max] = obstacleBox(q);
+  std::vector<float> v;
+  try {
+    v = ctx.service.obstacleVoxels(min, max, static_cast<std::size_t>(max_voxels));
+  } catch (const std::length_error& e) {
+    throw HttpError(400, "box_too_large", e.what());
+  }
   res.set_header("X-Voxel-Count", std::to_string(v.size() / 4));
   noStore(res);
   res.set_content(std::string(reinterpret_cast<const char*>(v.data()), v.size() * 4),

@@ -1999,20 +1999,31 @@ std::optional<MapBounds> MapKeeper::bounds() {
   return b;
 }
 
-std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
-                                  Eigen::Vector3d& origin) {
+std::vector<ObstacleRegion> MapKeeper::boxRegions(const Eigen::Vector3d& min,
+                                                  const Eigen::Vector3d& max, RegionSpan& span,
+                                                  bool& live, std::size_t max_reads) {
   const double s = options_.region_size_m;
-  // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
-  // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
-  TimedLock regions(regions_mutex_, "keeper_regions");
   auto inBox = [&](const RegionKey& k) {
     const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
     return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
   };
   // Stored regions the live tree has not merged, and taken ones (the live tree has the rest).
+  // A box over more stored regions than one file holds is refused before any is read (on a
+  // long drive a whole-map ask otherwise reads every region first).
   std::vector<RegionKey> keys;
+  RegionSpan keyed;
   for (const RegionKey& k : stored_regions_)
-    if (inBox(k) && !taken_regions_.count(k) && !loaded_regions_.count(k)) keys.push_back(k);
+    if (inBox(k) && !taken_regions_.count(k) && !loaded_regions_.count(k)) {
+      keys.push_back(k);
+      keyed.add(k.rx, k.ry);
+    }
+  for (const auto& [k, r] : taken_regions_)
+    if (inBox(k)) keyed.add(k.rx, k.ry);
+  octreeFileShift(keyed, s, mapper_.config().octree.resolution_m);  // std::length_error
+  if (keys.size() > max_reads)
+    throw std::length_error("the box touches " + std::to_string(keys.size()) +
+                            " stored obstacle regions, more than the " + std::to_string(max_reads) +
+                            " one answer reads; ask for a smaller box");
   std::vector<ObstacleRegion> stored;
   for (const RegionKey& k : keys) {
     SleepSection io("store_read");
@@ -2020,22 +2031,51 @@ std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const E
   }
   for (const auto& [k, r] : taken_regions_)
     if (inBox(k)) stored.push_back(r);
-  std::vector<ObstacleOctree::StoredRegion> refs;
-  RegionSpan span;
-  for (const ObstacleRegion& r : stored) {
-    if (r.octree.empty()) continue;  // cleared, its deletion not yet committed
-    refs.push_back({r.key.rx, r.key.ry, &r.octree});
-    span.add(r.key.rx, r.key.ry);
-  }
+  // The span of what holds leaves (a stored region cleared, its deletion not yet committed, is
+  // empty).
+  for (const ObstacleRegion& r : stored)
+    if (!r.octree.empty()) span.add(r.key.rx, r.key.ry);
   // A place no live leaf can be in (a far /terrain/height's occupancy): neither the live
   // regions nor the box's leaves are read, so the tree's lock is not waited for.
-  const bool live = mapper_.octree().liveMayMeet(min, max);
+  live = mapper_.octree().liveMayMeet(min, max);
   if (live)
     for (const auto& [rx, ry] : mapper_.octree().liveRegions(s))
       if (inBox({rx, ry})) span.add(rx, ry);
+  return stored;
+}
+
+namespace {
+std::vector<ObstacleOctree::StoredRegion> regionRefs(const std::vector<ObstacleRegion>& stored) {
+  std::vector<ObstacleOctree::StoredRegion> refs;
+  for (const ObstacleRegion& r : stored)
+    if (!r.octree.empty()) refs.push_back({r.key.rx, r.key.ry, &r.octree});  // empty: cleared
+  return refs;
+}
+}  // namespace
+
+std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                  Eigen::Vector3d& origin) {
+  const double s = options_.region_size_m;
+  // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
+  // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
+  TimedLock regions(regions_mutex_, "keeper_regions");
+  RegionSpan span;
+  bool live = false;
+  const std::vector<ObstacleRegion> stored = boxRegions(min, max, span, live);
   const auto [shift_x, shift_y] = octreeFileShift(span, s, mapper_.config().octree.resolution_m);
   origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
-  return mapper_.octree().exportMap(refs, s, min, max, full, shift_x, shift_y, live);
+  return mapper_.octree().exportMap(regionRefs(stored), s, min, max, full, shift_x, shift_y, live);
+}
+
+std::vector<float> MapKeeper::octreeVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                           std::size_t max_voxels) {
+  TimedLock regions(regions_mutex_, "keeper_regions");  // as octreeFile
+  RegionSpan span;
+  bool live = false;
+  const std::vector<ObstacleRegion> stored = boxRegions(min, max, span, live, kMaxVoxelRegions);
+  octreeFileShift(span, options_.region_size_m, mapper_.config().octree.resolution_m);
+  return mapper_.octree().mapVoxels(regionRefs(stored), options_.region_size_m, min, max,
+                                    max_voxels, live);
 }
 
 }  // namespace terragrid::store

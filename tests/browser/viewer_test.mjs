@@ -295,8 +295,11 @@ async function run() {
       await page.evaluate(() => window.terragrid.map.map.closePopup());
     }
 
-    // --- 3-D: voxels, points, terrain, drawn pixels
-    const voxelsResp = await api('octree/voxels.bin?max_voxels=250000');
+    // --- 3-D: voxels (the box the page asked for, around where the view looks), points,
+    // terrain, drawn pixels
+    const pageBox = await page.evaluate(() => window.terragrid.voxelBox);
+    check('the page asks for the voxels of a box around the view', pageBox && pageBox.half >= 150, JSON.stringify(pageBox));
+    const voxelsResp = await api(`octree/voxels.bin?max_voxels=250000&min=${pageBox.min.map((v) => v.toFixed(2))}&max=${pageBox.max.map((v) => v.toFixed(2))}`);
     const voxelCount = Number(voxelsResp.headers.get('X-Voxel-Count'));
     const voxelBytes = (await voxelsResp.arrayBuffer()).byteLength;
     const scanResp = await api('scans/last.bin?max_points=150000');
@@ -536,8 +539,87 @@ async function run() {
   }
 }
 
+// Issue 12 item 4: the viewer shows stored obstacles where the user looks. A server with a store
+// and a short keep radius: scans at the start, then the vehicle 600 m on, so the obstacles of the
+// start leave the live tree for the store. The page, looking at the start ("view map centre"
+// with the map there), draws them: voxels.bin of its box, drawn on the canvas. Before the store
+// was read (voxels.bin of the live tree only) the view there was empty.
+async function runStored(browser) {
+  const stored = new Server(args.server, web, ['store.enabled=true', 'store.checkpoint_interval_s=0.5', 'octree.keep_radius_m=50', 'octree.max_range_m=40'], { echo: false });
+  const storedBase = await stored.start();
+  try {
+    const first = [0, 1, 2];
+    for (const i of first) await stored.postScan(sequence, veloPose, i);
+    let s = await stored.waitSettled(first.length);
+    const start = s.vehicle;
+    for (const i of [3, 4]) await stored.postScan(sequence, veloPose, i, { dx: 600 });
+    s = await stored.waitSettled(first.length + 2);
+    // The start's regions in the store once the keeper has moved them (its checks follow the drive).
+    const box = `min=${start.x - 40},${start.y - 40},-100000&max=${start.x + 40},${start.y + 40},100000`;
+    let there = 0;
+    for (let k = 0; k < 40 && there === 0; ++k) {
+      await stored.api('map/checkpoint', { method: 'POST' });
+      const r = await stored.api(`octree/voxels.bin?${box}`);
+      there = Number(r.headers.get('X-Voxel-Count'));
+      await r.arrayBuffer();
+      if (there === 0) await new Promise((resolve) => setTimeout(resolve, 250));
+    }
+    const st = await stored.apiJson('status');
+    check('a stored place behind the vehicle has obstacles in voxels.bin', there > 100 && st.store.regions > 0,
+      `${there} voxels, ${st.store.regions} regions stored, vehicle at ${st.vehicle.x.toFixed(1)}, ${st.vehicle.y.toFixed(1)}`);
+    const page = await browser.newPage({ viewport: VIEWPORT });
+    const { consoleErrors } = watchPage(page, storedBase);
+    await page.goto(`${storedBase}/`, { waitUntil: 'load' });
+    const wanted = `${s.scans_processed}.${s.octree.scans_inserted}`;
+    await page.waitForFunction((v) => window.terragrid && window.terragrid.sceneVersion === v, wanted, { timeout: patient(60000) });
+    // The user takes the map to the start and asks the 3-D view to look there.
+    await page.evaluate((p) => {
+      const m = window.terragrid.map;
+      m.follow = false;
+      document.getElementById('follow-vehicle').checked = false;
+      m.map.setView([p.y, p.x], m.map.getZoom(), { animate: false });
+    }, start);
+    await page.click('#scene-map');
+    let shown = null;
+    try {
+      await page.waitForFunction((p) => {
+        const b = window.terragrid.voxelBox;
+        return b && Math.hypot(b.centre[0] - p.x, b.centre[1] - p.y) < 1 && window.terragrid.scene.stats.voxels > 0;
+      }, start, { timeout: patient(30000) });
+    } catch (_) {
+      // reported below
+    }
+    shown = await page.evaluate(() => {
+      const t = window.terragrid;
+      const s = t.scene;
+      s.setVisible('terrain', false);
+      s.setVisible('points', false);
+      return { box: t.voxelBox, voxels: s.stats.voxels, drawn: s.drawnFraction() };
+    });
+    const served = shown.box
+      ? await stored.api(`octree/voxels.bin?max_voxels=250000&min=${shown.box.min.map((v) => v.toFixed(2))}&max=${shown.box.max.map((v) => v.toFixed(2))}`)
+      : null;
+    const servedCount = served ? Number(served.headers.get('X-Voxel-Count')) : -1;
+    if (served) await served.arrayBuffer();
+    check('the 3-D view looking at the stored place holds its voxels', shown.voxels > 100 && shown.voxels === servedCount,
+      `${shown.voxels} shown, ${servedCount} served for ${JSON.stringify(shown.box)}`);
+    check('the 3-D canvas draws the stored voxels', shown.drawn > 0.002, `${(100 * shown.drawn).toFixed(2)} % of pixels with voxels alone`);
+    await page.locator('#scene-panel').screenshot({ path: path.join(args.artifacts, 'viewer_3d_stored.png') });
+    check('console has no errors (stored map)', consoleErrors.length === 0, consoleErrors.slice(0, 5).join(' | '));
+    await page.close();
+  } finally {
+    stored.stop();
+  }
+}
+
 try {
   await run();
+  const browser = await launchBrowser(chromium);
+  try {
+    await runStored(browser);
+  } finally {
+    await browser.close();
+  }
 } catch (err) {
   check('test ran to the end', false, err.stack || String(err));
 } finally {

@@ -42,6 +42,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   guarded([&] { query.number("x"); });
   guarded([&] { query.number("stamp"); });
   guarded([&] { query.triple("min"); });
+  guarded([&] { query.box(); });  // .bt/.ot and voxels.bin
   guarded([&] { query.text("layer"); });
   // The tile route's three path segments (z/x/y), whatever they hold.
   guarded([&] {

@@ -1,16 +1,22 @@
 // An octree file's finest voxels by doubled centre, with their occupancy: the same map compared
-// leaf-size independently (a pruned leaf of size 4 res equals its 64 finest voxels).
+// leaf-size independently (a pruned leaf of size 4 res equals its 64 finest voxels). And the
+// occupied leaves of an .ot or of /octree/voxels.bin, compared leaf by leaf.
 #pragma once
 
 #include <gtest/gtest.h>
 #include <octomap/OcTree.h>
 
 #include <Eigen/Core>
+#include <algorithm>
+#include <array>
 #include <cmath>
+#include <cstring>
 #include <map>
+#include <memory>
 #include <sstream>
 #include <string>
 #include <tuple>
+#include <vector>
 
 namespace terragrid::test {
 
@@ -39,6 +45,41 @@ inline Voxels voxels(const std::string& bt) {
     addFinestVoxels(out, Eigen::Vector3d(it.getX(), it.getY(), it.getZ()), it.getSize(), res,
                     tree.isNodeOccupied(*it));
   return out;
+}
+
+// Occupied leaves as (centre x, y, z, edge) in millimetres, sorted: an .ot's (its (0, 0, 0) at
+// map `origin`) against /octree/voxels.bin's float32 x 4 records.
+using Leaves = std::vector<std::array<long, 4>>;
+inline Leaves occupiedLeavesOf(const std::string& ot, const Eigen::Vector3d& origin) {
+  Leaves out;
+  std::istringstream in(ot);
+  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+  const auto* tree = dynamic_cast<const octomap::OcTree*>(read.get());
+  EXPECT_NE(tree, nullptr) << "not an .ot";
+  if (tree == nullptr) return out;
+  for (auto it = tree->begin_leafs(), end = tree->end_leafs(); it != end; ++it)
+    if (tree->isNodeOccupied(*it))
+      out.push_back({std::lround((it.getX() + origin.x()) * 1000),
+                     std::lround((it.getY() + origin.y()) * 1000),
+                     std::lround((it.getZ() + origin.z()) * 1000),
+                     std::lround(it.getSize() * 1000)});
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+inline Leaves leavesOf(const float* v, std::size_t floats) {
+  Leaves out;
+  for (std::size_t i = 0; i + 3 < floats; i += 4)
+    out.push_back({std::lround(v[i] * 1000.0), std::lround(v[i + 1] * 1000.0),
+                   std::lround(v[i + 2] * 1000.0), std::lround(v[i + 3] * 1000.0)});
+  std::sort(out.begin(), out.end());
+  return out;
+}
+inline Leaves leavesOf(const std::vector<float>& v) { return leavesOf(v.data(), v.size()); }
+inline Leaves leavesOfBytes(const std::string& bin) {
+  std::vector<float> v(bin.size() / 4);
+  std::memcpy(v.data(), bin.data(), v.size() * 4);
+  return leavesOf(v);
 }
 
 }  // namespace terragrid::test

@@ -299,15 +299,31 @@ TEST_F(BadInput, ClientMistakesAreNever500) {
   p = postPose("{\"stamp\": 1, \"matrix\": [1,0,0,0,0,1,0,0,0,0,1,0], \"\xc3\x28\": 1}");
   ASSERT_TRUE(p);
   expectError(400, "bad_json", p->status, p->body, "JSON key with invalid UTF-8");
-  // Point counts −1 and 2^31 in queries.
+  // Point counts −1 and 2^31 in queries; obstacle boxes of voxels.bin as the .ot refuses them
+  // (one corner alone, non-finite, min > max, two values), and a count that is not a number.
+  const std::uint64_t leaves = status()["octree"]["leaves"].get<std::uint64_t>();
   for (const char* q :
        {"/api/v1/scans/last.bin?max_points=-1", "/api/v1/scans/last.bin?max_points=2147483648",
-        "/api/v1/octree/voxels.bin?max_voxels=-1",
+        "/api/v1/octree/voxels.bin?max_voxels=-1", "/api/v1/octree/voxels.bin?max_voxels=ten",
+        "/api/v1/octree/voxels.bin?max_voxels=100000001", "/api/v1/octree/voxels.bin?min=0,0,0",
+        "/api/v1/octree/voxels.bin?max=1,1,1&max_voxels=5",
+        "/api/v1/octree/voxels.bin?min=nan,0,0&max=1,1,1",
+        "/api/v1/octree/voxels.bin?min=0,0,0&max=inf,1,1",
+        "/api/v1/octree/voxels.bin?min=0,0,1e400&max=1,1,1",
+        "/api/v1/octree/voxels.bin?min=5,0,0&max=1,1,1",
+        "/api/v1/octree/voxels.bin?min=0,0&max=1,1",
+        "/api/v1/octree/voxels.bin?min=0,0,0&max=1,1,1&max_voxels=-5",
         "/api/v1/terrain/tiles/20/99999999999999999999/0.png"}) {
     auto g = client_->Get(q);
     ASSERT_TRUE(g);
     expectError(400, "bad_query", g->status, g->body, q);
   }
+  EXPECT_EQ(status()["octree"]["leaves"].get<std::uint64_t>(), leaves)
+      << "a refused read changed the tree";
+  // A good box answers.
+  auto g = client_->Get("/api/v1/octree/voxels.bin?min=-50,-50,-5&max=50,50,5&max_voxels=10");
+  ASSERT_TRUE(g);
+  EXPECT_EQ(g->status, 200) << g->body;
 }
 
 // ---- item 4: poses bounded -------------------------------------------------------------------

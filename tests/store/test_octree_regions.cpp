@@ -4,6 +4,7 @@
 #include <octomap/OcTree.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -20,6 +21,9 @@ namespace terragrid {
 namespace {
 
 using test::addFinestVoxels;
+using test::Leaves;
+using test::leavesOf;
+using test::occupiedLeavesOf;
 using test::voxels;
 
 // A few scans of random obstacles and ground rays around a short drive.
@@ -321,6 +325,73 @@ TEST(OctreeRegions, BoxExportHoldsTheLeavesWhoseCentreIsInTheBox) {
         << "stored, round " << round;
   }
   EXPECT_GT(nonempty, 8u);  // the boxes hit the obstacles
+}
+
+// /octree/voxels.bin with a store (ObstacleOctree::mapVoxels): the occupied leaves of the .ot
+// exportMap writes for the same stored regions, live tree and box, whatever mixes: the live tree
+// alone, stored regions alone (also 15 km from the origin, where the file needs a shift), and a
+// live tree of other scans over the stored regions (its voxels win, the stored ones fill the
+// rest: each region of both goes through a tree of its own). Fails if a stored leaf the live tree
+// covers is listed too, if a live leaf outside the box is, or if a far region's centres are off.
+TEST(OctreeRegions, MapVoxelsAreTheOccupiedLeavesOfTheExportedFile) {
+  OctreeConfig c;
+  ObstacleOctree first(c, false);
+  fill(first);
+  const double size = 51.2;
+  const auto keys = first.liveRegions(size);
+  std::vector<std::string> data;
+  for (const auto& [rx, ry] : keys) data.push_back(first.regionSnapshot(rx, ry, size));
+  std::vector<ObstacleOctree::StoredRegion> refs, far;
+  const std::int64_t kFar = 300;  // regions 15.36 km east
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    refs.push_back({keys[i].first, keys[i].second, &data[i]});
+    far.push_back({keys[i].first + kFar, keys[i].second, &data[i]});
+  }
+  // Later scans over part of the same ground: the live tree of a server that took some back.
+  ObstacleOctree mixed(c, false);
+  for (int s = 0; s < 4; ++s) {
+    mixed.submit(scanNear({6.0 * s - 10.0, 1.0, 1.7}, {6.0 * s - 10.0, 2.0}, 14.f, 40 + s));
+    mixed.processPending();
+  }
+  ObstacleOctree empty(c, false);
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> at(-60.0, 60.0), side(0.3, 40.0), z(-1.0, 2.0);
+  const double inf = std::numeric_limits<double>::infinity();
+  std::size_t nonempty = 0, merged = 0;
+  for (int round = 0; round < 16; ++round) {
+    const double w = side(rng), x = at(rng), y = at(rng) * 0.5;
+    Eigen::Vector3d lo(x, y, round % 2 == 0 ? -inf : z(rng));
+    Eigen::Vector3d hi(x + w, y + 0.7 * w, round % 2 == 0 ? inf : lo.z() + 1.5);
+    if (round == 0) lo = Eigen::Vector3d::Constant(-inf), hi = Eigen::Vector3d::Constant(inf);
+    const Eigen::Vector3d zero = Eigen::Vector3d::Zero();
+    const Leaves live = occupiedLeavesOf(first.exportMap({}, size, lo, hi, true, 0, 0), zero);
+    EXPECT_EQ(leavesOf(first.mapVoxels({}, size, lo, hi, 0)), live) << "live, round " << round;
+    const Leaves stored = occupiedLeavesOf(empty.exportMap(refs, size, lo, hi, true, 0, 0), zero);
+    EXPECT_EQ(leavesOf(empty.mapVoxels(refs, size, lo, hi, 0, false)), stored)
+        << "stored, round " << round;
+    EXPECT_EQ(stored, live) << "round " << round;  // the same leaves, cut and put together
+    const Leaves both = occupiedLeavesOf(mixed.exportMap(refs, size, lo, hi, true, 0, 0), zero);
+    EXPECT_EQ(leavesOf(mixed.mapVoxels(refs, size, lo, hi, 0)), both) << "mixed, round " << round;
+    nonempty += !stored.empty();
+    merged += both != stored;
+    const Eigen::Vector3d shift(kFar * size, 0.0, 0.0);
+    const Leaves far_file =
+        occupiedLeavesOf(empty.exportMap(far, size, lo + shift, hi + shift, true, kFar, 0), shift);
+    EXPECT_EQ(leavesOf(empty.mapVoxels(far, size, lo + shift, hi + shift, 0, false)), far_file)
+        << "far, round " << round;
+    EXPECT_EQ(far_file.size(), stored.size()) << "far, round " << round;
+  }
+  EXPECT_GT(nonempty, 6u);  // the boxes hit the obstacles
+  EXPECT_GT(merged, 2u);    // and the live tree's voxels changed what the store alone gives
+  // Thinned evenly, as occupiedVoxels thins.
+  const std::vector<float> all = empty.mapVoxels(refs, size, Eigen::Vector3d::Constant(-inf),
+                                                 Eigen::Vector3d::Constant(inf), 0, false);
+  const std::vector<float> few = empty.mapVoxels(refs, size, Eigen::Vector3d::Constant(-inf),
+                                                 Eigen::Vector3d::Constant(inf), 100, false);
+  ASSERT_GT(all.size(), 4u * 1000);
+  EXPECT_LE(few.size(), 4u * 100);
+  EXPECT_GE(few.size(), 4u * 50);
+  EXPECT_TRUE(std::equal(few.begin(), few.begin() + 4, all.begin()));
 }
 
 // A stored region's bytes are read without OctoMap's parser: bytes that are not an OcTree of

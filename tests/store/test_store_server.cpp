@@ -627,6 +627,77 @@ TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
   EXPECT_EQ(s.process().stop(), 0);
 }
 
+// /octree/voxels.bin of a box (or the whole map) and the occupied leaves of the .ot of the same
+// box (its X-Map-Origin added), both decoded; X-Voxel-Count must agree with the body.
+test::Leaves voxelsBin(StoreServer& s, const std::string& query) {
+  auto r = s.http().Get(("/api/v1/octree/voxels.bin" + query).c_str());
+  EXPECT_TRUE(r && r->status == 200) << query << ": " << (r ? r->body.substr(0, 200) : "");
+  if (!r || r->status != 200) return {};
+  EXPECT_EQ(r->get_header_value("X-Voxel-Count"), std::to_string(r->body.size() / 16)) << query;
+  return test::leavesOfBytes(r->body);
+}
+test::Leaves otLeaves(StoreServer& s, const std::string& query) {
+  auto r = s.http().Get(("/api/v1/octree.ot" + query).c_str());
+  EXPECT_TRUE(r && r->status == 200) << query;
+  if (!r || r->status != 200) return {};
+  Eigen::Vector3d o = Eigen::Vector3d::Zero();
+  EXPECT_EQ(std::sscanf(r->get_header_value("X-Map-Origin").c_str(), "%lf,%lf,%lf", &o.x(), &o.y(),
+                        &o.z()),
+            3);
+  return test::occupiedLeavesOf(r->body, o);
+}
+
+// Issue 12 item 4: the viewer's voxels cover the whole map. Along the road and on, past where
+// the first regions leave the live tree (rays of 40 m, keep radius 60 m): the obstacles of a
+// place more than 100 m behind are in voxels.bin of a box there, leaf for leaf the occupied
+// leaves of the .ot of that box, live and after a restart (everything from the store); a
+// store-off server fed the same scans has none there, and around the vehicle both give the same
+// leaves. Fails when voxels.bin lists the live tree only (the answer before the store was read).
+TEST(StoreServer, VoxelsOfAPlaceLeftBehindAreItsStoredObstacles) {
+  TempDir dir;
+  const auto scene = roadScene();
+  const std::vector<std::string> radii = {"--set", "octree.max_range_m=40", "--set",
+                                          "octree.keep_radius_m=60"};
+  auto args = storeArgs(dir.path(), 0.5);
+  args.insert(args.end(), radii.begin(), radii.end());
+  std::vector<std::string> off_args = {"--set", "store.enabled=false"};
+  off_args.insert(off_args.end(), radii.begin(), radii.end());
+  const std::string behind = "?min=-10,-30,-5&max=40,30,5", near = "?min=130,-30,-5&max=180,30,5";
+  test::Leaves stored;
+  {
+    StoreServer s(args), off(off_args);
+    ASSERT_TRUE(s.ready() && off.ready());
+    for (int i = 0; i <= 20; ++i) {  // to x = 160 m
+      ASSERT_EQ(s.drive(scene, 8.f * i, 0.f), off.drive(scene, 8.f * i, 0.f)) << 8 * i;
+      s.waitOctree();
+      off.waitOctree();
+    }
+    ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+    stored = voxelsBin(s, behind);
+    EXPECT_GT(stored.size(), 200u) << "no obstacles behind";
+    EXPECT_EQ(stored, otLeaves(s, behind));
+    EXPECT_TRUE(voxelsBin(off, behind).empty()) << "the live tree still holds the place";
+    EXPECT_TRUE(otLeaves(off, behind).empty());
+    const test::Leaves around = voxelsBin(s, near);
+    EXPECT_GT(around.size(), 200u);
+    EXPECT_EQ(around, voxelsBin(off, near));
+    EXPECT_EQ(voxelsBin(s, ""), otLeaves(s, "")) << "the whole map";
+    EXPECT_GT(voxelsBin(s, "").size(), voxelsBin(off, "").size() + stored.size() / 2);
+    EXPECT_EQ(s.process().stop(), 0);
+    EXPECT_EQ(off.process().stop(), 0);
+  }
+  StoreServer s(args);  // nothing live: everything from the store
+  ASSERT_TRUE(s.ready());
+  EXPECT_EQ(voxelsBin(s, behind), stored);
+  EXPECT_EQ(voxelsBin(s, behind), otLeaves(s, behind));
+  // max_voxels thins the box's answer as it thins the live tree's.
+  auto r = s.http().Get(("/api/v1/octree/voxels.bin" + behind + "&max_voxels=50").c_str());
+  ASSERT_TRUE(r && r->status == 200);
+  EXPECT_LE(r->body.size(), 50u * 16);
+  EXPECT_GE(r->body.size(), 25u * 16);
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 // Issue 12: no ±6.5 km limit. A straight track whose scans stand at 0, 7 km and 13.2 km from the
 // origin (past 6.6 and 13.2 km: the live octree moves its origin twice): the scene's box beside
 // the road is in the .bt box download at its map coordinates at every place, live and after a
@@ -638,6 +709,11 @@ TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
   const double places[] = {0.0, 7000.0, 13200.0};
   // Occupied leaves of the box download around the box at (D..D+2, 6..8, 0..1.5), counted by
   // their map centres (file centre + X-Map-Origin).
+  auto boxQuery = [](double d) {
+    char query[120];
+    std::snprintf(query, sizeof(query), "?min=%.1f,-20,-5&max=%.1f,20,5", d - 10, d + 10);
+    return std::string(query);
+  };
   auto boxLeaves = [](StoreServer& s, double d) {
     char query[200];
     std::snprintf(query, sizeof(query), "/api/v1/octree.bt?min=%.1f,-20,-5&max=%.1f,20,5", d - 10,
@@ -676,13 +752,22 @@ TEST(StoreServer, ObstaclesFarFromTheOriginAreServedAtTheirMapCoordinates) {
     for (const double d : places) {
       live[d] = boxLeaves(s, d);
       EXPECT_GT(live[d], 10u) << "no box at " << d << " m";
+      EXPECT_EQ(voxelsBin(s, boxQuery(d)), otLeaves(s, boxQuery(d))) << d;
     }
+    // The whole map spans more than one file holds: refused as the .ot refuses it.
+    for (const char* route : {"/api/v1/octree/voxels.bin", "/api/v1/octree.ot"})
+      EXPECT_EQ(json::parse(s.get(route, 400))["error"]["code"], "box_too_large") << route;
     EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes everything
   }
   {
     StoreServer s(args);  // starts with its tree at the origin: everything from the store
     ASSERT_TRUE(s.ready());
-    for (const double d : places) EXPECT_EQ(boxLeaves(s, d), live[d]) << d;
+    for (const double d : places) {
+      EXPECT_EQ(boxLeaves(s, d), live[d]) << d;
+      const test::Leaves v = voxelsBin(s, boxQuery(d));
+      EXPECT_GT(v.size(), 10u) << d;
+      EXPECT_EQ(v, otLeaves(s, boxQuery(d))) << d;
+    }
     EXPECT_EQ(s.process().stop(), 0);
   }
   StoreServer off({"--set", "store.enabled=false"});

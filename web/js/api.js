@@ -59,7 +59,12 @@ export const getTileJson = (params) => getJson('terrain/tiles.json', params);
 export const getPath = (vehicle) => getJson('path', vehicle ? { vehicle } : undefined);
 export const getHeight = (x, y) => getJson('terrain/height', { x: x.toFixed(3), y: y.toFixed(3) });
 export const getLastScan = (maxPoints) => getFloat4('scans/last.bin', 'X-Point-Count', { max_points: maxPoints });
-export const getVoxels = (maxVoxels) => getFloat4('octree/voxels.bin', 'X-Voxel-Count', { max_voxels: maxVoxels });
+// The occupied voxels of the whole obstacle map (live tree and store) in `box` ({min: [x, y, z],
+// max: [x, y, z]}, map metres; without one the whole map).
+export const getVoxels = (maxVoxels, box) => getFloat4('octree/voxels.bin', 'X-Voxel-Count', {
+  max_voxels: maxVoxels,
+  ...(box ? { min: box.min.map((v) => v.toFixed(2)).join(','), max: box.max.map((v) => v.toFixed(2)).join(',') } : {}),
+});
 
 // Loads an image through fetch (no cache) and decodes it to RGBA pixels on a canvas.
 export async function getImagePixels(path, params) {

@@ -12,6 +12,10 @@ const TILE_REFRESH_MS = 1500; // at most this often, while scans arrive
 const SCENE_REFRESH_MS = 2500;
 const MAX_POINTS = 150000;
 const MAX_VOXELS = 250000;
+// Obstacle voxels are asked for in a square around where the 3-D view looks (live tree and
+// store: GET /octree/voxels.bin?min=&max=), at least this half side: above octree.keep_radius_m
+// (150 m by default), so around the vehicle the view holds the whole live tree as before.
+const VOXEL_HALF_M = 160;
 
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
@@ -74,6 +78,48 @@ async function terrainWithColouring() {
   return { img, colouring };
 }
 
+// The obstacle voxels around where the 3-D view looks; an answer for an older ask than the last
+// one is dropped (the view moved on meanwhile). A box over more stored regions than the server
+// reads for one answer (400 box_too_large) is asked again at half the size.
+let voxelAsks = 0;
+async function refreshVoxels() {
+  const scene = viewer.scene;
+  let box = scene.viewBox(VOXEL_HALF_M);
+  const ask = ++voxelAsks;
+  let v;
+  for (;;) {
+    try {
+      v = await getVoxels(MAX_VOXELS, box);
+      break;
+    } catch (err) {
+      if (!(err instanceof ApiError && err.code === 'box_too_large' && box.half > 20)) throw err;
+      const [cx, cy] = box.centre;
+      const half = box.half / 2;
+      box = { min: [cx - half, cy - half, box.min[2]], max: [cx + half, cy + half, box.max[2]], centre: box.centre, half };
+    }
+  }
+  if (ask !== voxelAsks) return;
+  scene.setVoxels(v);
+  viewer.voxelBox = box;
+  const [lo, hi] = scene.voxelRange;
+  document.getElementById('voxel-range').textContent = v.count > 0 ? `${lo.toFixed(1)} … ${hi.toFixed(1)} m` : '';
+}
+
+// The 3-D view moved: the voxels of the new place at once when it left the middle of the box
+// shown (or zoomed out of it), not only at the next data version.
+function viewMoved() {
+  const shown = viewer.voxelBox;
+  const now = viewer.scene.viewBox(VOXEL_HALF_M);
+  if (shown && Math.hypot(now.centre[0] - shown.centre[0], now.centre[1] - shown.centre[1]) < 0.25 * shown.half &&
+      now.half <= shown.half) {
+    return;
+  }
+  refreshVoxels().catch((err) => {
+    viewer.errors.push(String(err && err.message));
+    console.warn('terragrid: voxels:', err);
+  });
+}
+
 // The 3-D data of one version: terrain, voxels, last scan, driven path. Each part fails alone.
 async function refreshScene(status) {
   const scene = viewer.scene;
@@ -87,11 +133,7 @@ async function refreshScene(status) {
     timed('terrain', terrainWithColouring().then(({ img, colouring }) => {
       if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid), colouring);
     })),
-    timed('voxels', getVoxels(MAX_VOXELS).then((v) => {
-      scene.setVoxels(v);
-      const [lo, hi] = scene.voxelRange;
-      document.getElementById('voxel-range').textContent = v.count > 0 ? `${lo.toFixed(1)} … ${hi.toFixed(1)} m` : '';
-    })),
+    timed('voxels', refreshVoxels()),
     timed('points', getLastScan(MAX_POINTS).then((p) => scene.setPoints(p))),
     timed('path', getPath().then((p) => {
       const points = Array.isArray(p.points) ? p.points : [];
@@ -129,6 +171,12 @@ async function main() {
   const follow = document.getElementById('follow-vehicle');
   follow.addEventListener('change', () => (viewer.map.follow = follow.checked));
   document.getElementById('scene-reset').addEventListener('click', () => viewer.scene.lookAtVehicle());
+  // The 3-D view at the middle of the 2-D map (wherever the user took it: stored obstacles too).
+  document.getElementById('scene-map').addEventListener('click', () => {
+    const c = viewer.map.map.getCenter();
+    viewer.scene.lookAt(c.lng, c.lat, viewer.scene.vehiclePosition ? viewer.scene.vehiclePosition.z : 0);
+  });
+  viewer.scene.onViewMoved = viewMoved;
 
   let tileVersion = null;
   let lastTileRefresh = 0;

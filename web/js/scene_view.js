@@ -103,6 +103,10 @@ export class SceneView {
     this.controls.screenSpacePanning = false;
     this.controls.maxPolarAngle = Math.PI * 0.49;
     this.controls.addEventListener('change', () => this.requestRender());
+    // Called when the user has moved the view (a drag ended, lookAt): the obstacle voxels of the
+    // new place are asked for.
+    this.onViewMoved = null;
+    this.controls.addEventListener('end', () => this.onViewMoved && this.onViewMoved());
 
     this.scene.add(new THREE.HemisphereLight(0xdde8ff, 0x30281c, 1.4));
     this.sun = new THREE.DirectionalLight(0xffffff, 1.6);
@@ -369,10 +373,26 @@ export class SceneView {
 
   lookAtVehicle() {
     const p = this.vehiclePosition || new THREE.Vector3();
-    this.controls.target.copy(p);
-    this.camera.position.set(p.x - 55, p.y - 45, p.z + 50);
+    this.lookAt(p.x, p.y, p.z);
+  }
+
+  // Looks at map (x, y, z) from the default angle and distance.
+  lookAt(x, y, z = 0) {
+    this.controls.target.set(x, y, z);
+    this.camera.position.set(x - 55, y - 45, z + 50);
     this.controls.update();
     this.requestRender();
+    if (this.onViewMoved) this.onViewMoved();
+  }
+
+  // The square of map metres whose obstacle voxels the view shows: centred where the camera looks,
+  // half a side of at least `minHalf` (around the vehicle: the whole live tree, as before the
+  // store), growing with the camera's distance up to 2 × minHalf (each stored region in it is
+  // read for the answer); every height.
+  viewBox(minHalf) {
+    const t = this.controls.target;
+    const half = Math.min(2 * minHalf, Math.max(minHalf, 1.5 * this.camera.position.distanceTo(t)));
+    return { min: [t.x - half, t.y - half, -100000], max: [t.x + half, t.y + half, 100000], centre: [t.x, t.y], half };
   }
 
   // Share of canvas pixels that differ from the background, for the browser test.

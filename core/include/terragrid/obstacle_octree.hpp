@@ -247,6 +247,12 @@ class ObstacleOctree {
   std::string exportMap(const std::vector<StoredRegion>& stored, double size_m,
                         const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
                         std::int64_t shift_rx, std::int64_t shift_ry, bool live = true) const;
+  // The occupied leaves of exportMap's file (stored regions, the live tree unless !live, box and
+  // merge the same; no shift: no key range limits it), as occupiedVoxels gives them: x, y, z
+  // (centre, map frame) and edge per leaf, at most max_voxels (0: all), evenly thinned.
+  std::vector<float> mapVoxels(const std::vector<StoredRegion>& stored, double size_m,
+                               const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                               std::size_t max_voxels, bool live = true) const;
   // Whether the live tree may hold a leaf whose centre lies in the map box [min, max] (x, y),
   // answered without the tree's lock: false means it held none when this was asked, as a read
   // under the lock then would have found. Tested against a bound the writers keep: squares of

@@ -1774,6 +1774,20 @@ std::string ObstacleOctree::fullSnapshot() const {
   return std::move(out).str();
 }
 
+namespace {
+// Keeps every k-th voxel (four floats each) of `out`, k = ceil(count / max); all when max is 0.
+void thinVoxels(std::vector<float>& out, std::size_t max_voxels) {
+  const std::size_t count = out.size() / 4;
+  if (max_voxels == 0 || count <= max_voxels) return;
+  const std::size_t k = (count + max_voxels - 1) / max_voxels;
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < count; i += k, ++kept)
+    std::copy_n(out.begin() + static_cast<std::ptrdiff_t>(4 * i), 4,
+                out.begin() + static_cast<std::ptrdiff_t>(4 * kept));
+  out.resize(4 * kept);
+}
+}  // namespace
+
 std::vector<float> ObstacleOctree::occupiedVoxels(std::size_t max_voxels) const {
   std::vector<float> out;
   std::shared_lock lock(impl_->tree_mutex);
@@ -1786,16 +1800,7 @@ std::vector<float> ObstacleOctree::occupiedVoxels(std::size_t max_voxels) const 
                {static_cast<float>(c.x() + offset.x()), static_cast<float>(c.y() + offset.y()),
                 c.z(), static_cast<float>(it.getSize())});
   }
-  const std::size_t count = out.size() / 4;
-  if (max_voxels > 0 && count > max_voxels) {
-    // Every k-th voxel, k = ceil(count / max).
-    const std::size_t k = (count + max_voxels - 1) / max_voxels;
-    std::size_t kept = 0;
-    for (std::size_t i = 0; i < count; i += k, ++kept)
-      std::copy_n(out.begin() + static_cast<std::ptrdiff_t>(4 * i), 4,
-                  out.begin() + static_cast<std::ptrdiff_t>(4 * kept));
-    out.resize(4 * kept);
-  }
+  thinVoxels(out, max_voxels);
   return out;
 }
 
@@ -2402,6 +2407,88 @@ std::string ObstacleOctree::exportLive(double size_m, const Eigen::Vector3d& min
   const auto [shift_x, shift_y] = octreeFileShift(span, size_m, config_.resolution_m);
   origin = {static_cast<double>(shift_x) * size_m, static_cast<double>(shift_y) * size_m, 0.0};
   return exportMap({}, size_m, min, max, full, shift_x, shift_y, live);
+}
+
+// The occupied leaves of exportMap's tree, listed without building it whole: a live leaf wins
+// outright, a stored region the live tree has no leaf of in the box is read straight from its
+// bytes, and only a stored region that also has live leaves there goes through a tree of its own
+// (live leaves first, the stored ones filling what they leave unknown: exportMap's merge, one
+// region at a time: a region is a whole node, so no leaf crosses two). No key range is involved:
+// the centres are map coordinates, at any distance.
+std::vector<float> ObstacleOctree::mapVoxels(const std::vector<StoredRegion>& stored, double size_m,
+                                             const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                             std::size_t max_voxels, bool live) const {
+  const double res = config_.resolution_m;
+  const long side = std::lround(size_m / res);
+  MapTree coords(res);  // keyToCoord and the occupancy threshold (configureTree keeps 0.5)
+  configureTree(coords, config_);
+  const float occupied = coords.getOccupancyThresLog();
+  std::vector<float> out;
+  auto add = [&](double x, double y, double z, double size) {
+    out.insert(out.end(), {static_cast<float>(x), static_cast<float>(y), static_cast<float>(z),
+                           static_cast<float>(size)});
+  };
+  // The stored regions' trees, made for those the live tree has leaves of in the box.
+  std::map<std::pair<std::int64_t, std::int64_t>, std::unique_ptr<MapTree>> merged;
+  for (const StoredRegion& r : stored)
+    if (r.data != nullptr && !r.data->empty()) merged[{r.rx, r.ry}] = nullptr;
+  if (live) {
+    TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
+    const MapTree& tree = impl_->tree;
+    const long ax = impl_->anchor_vx.load(), ay = impl_->anchor_vy.load();
+    const Eigen::Vector3d offset = impl_->anchorOffset();
+    octomap::OcTreeKey lo, hi;
+    if (keyBox(min, max, offset.x(), offset.y(), res, lo, hi))
+      for (auto it = tree.begin_leafs_bbx(lo, hi), end = tree.end_leafs_bbx(); it != end; ++it) {
+        const unsigned depth = it.getDepth();
+        const octomap::OcTreeKey& k = it.getKey();
+        const Eigen::Vector3d c(offset.x() + tree.keyToCoord(k[0], depth),
+                                offset.y() + tree.keyToCoord(k[1], depth),
+                                tree.keyToCoord(k[2], depth));
+        if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) continue;
+        const std::pair<std::int64_t, std::int64_t> region{
+            floorDivide(static_cast<long>(k[0]) - kTreeMaxVal + ax, side),
+            floorDivide(static_cast<long>(k[1]) - kTreeMaxVal + ay, side)};
+        const auto m = merged.find(region);
+        if (m == merged.end()) {
+          if (it->getLogOdds() >= occupied) add(c.x(), c.y(), c.z(), it.getSize());
+          continue;
+        }
+        if (!m->second) {
+          m->second = std::make_unique<MapTree>(res);
+          configureTree(*m->second, config_);
+        }
+        // Into the region's own frame (its corner at key kTreeMaxVal), as it is stored.
+        const RegionKeys rk = regionKeys(region.first, region.second, size_m, res, ax, ay);
+        copyLeaf(*m->second, c, k, depth, it->getLogOdds(), kTreeMaxVal - rk.kx0,
+                 kTreeMaxVal - rk.ky0, min, max);
+      }
+  }
+  for (const StoredRegion& r : stored) {
+    if (r.data == nullptr || r.data->empty()) continue;
+    const double ox = static_cast<double>(r.rx) * size_m, oy = static_cast<double>(r.ry) * size_m;
+    octomap::OcTreeKey lo, hi;
+    if (!keyBox(min, max, ox, oy, res, lo, hi)) continue;
+    MapTree* tree = merged[{r.rx, r.ry}].get();
+    forEachOtLeafInBox(*r.data, res, lo, hi,
+                       [&](const octomap::OcTreeKey& k, unsigned depth, float log_odds) {
+                         const Eigen::Vector3d c(ox + coords.keyToCoord(k[0], depth),
+                                                 oy + coords.keyToCoord(k[1], depth),
+                                                 coords.keyToCoord(k[2], depth));
+                         if (tree != nullptr) {
+                           copyLeaf(*tree, c, k, depth, log_odds, 0, 0, min, max);
+                         } else if (log_odds >= occupied && (c.array() >= min.array()).all() &&
+                                    (c.array() <= max.array()).all()) {
+                           add(c.x(), c.y(), c.z(), coords.getNodeSize(depth));
+                         }
+                       });
+    if (tree == nullptr) continue;
+    for (auto it = tree->begin_leafs(), end = tree->end_leafs(); it != end; ++it)
+      if (it->getLogOdds() >= occupied)
+        add(ox + it.getX(), oy + it.getY(), it.getZ(), it.getSize());
+  }
+  thinVoxels(out, max_voxels);
+  return out;
 }
 
 bool ObstacleOctree::liveMayMeet(const Eigen::Vector3d& min, const Eigen::Vector3d& max) const {

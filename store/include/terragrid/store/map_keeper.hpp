@@ -43,6 +43,7 @@
 // its cache behind until its rows are committed; attached again by the same ID, it takes it back.
 #include <atomic>
 #include <condition_variable>
+#include <cstdint>
 #include <functional>
 #include <map>
 #include <memory>
@@ -54,6 +55,7 @@
 #include <vector>
 
 #include "terragrid/map_link.hpp"
+#include "terragrid/octree_file_origin.hpp"
 #include "terragrid/scratch_pool.hpp"
 #include "terragrid/store/chunk_cache.hpp"
 #include "terragrid/store/chunk_read_cache.hpp"
@@ -196,8 +198,24 @@ class MapKeeper final : public MapLink {
   // map position of the file's (0, 0, 0) (non-zero only for maps wider than ±6553.6 m).
   std::string octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                          Eigen::Vector3d& origin);
+  // The occupied leaves of the same box's .ot (ObstacleOctree::mapVoxels: x, y, z, edge, map
+  // frame), at most max_voxels (0: all). A box octreeFile refuses (std::length_error: mapped
+  // regions wider than one file holds) is refused alike, and so is a box over more than
+  // kMaxVoxelRegions stored regions, before any region is read: each costs a read of its ~300 KB
+  // under the regions lock (the whole map of the 21 km drive, 737 regions: 127 MB of voxels in
+  // 31-47 s at load 20, the lock held throughout).
+  static constexpr std::size_t kMaxVoxelRegions = 128;
+  std::vector<float> octreeVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                  std::size_t max_voxels);
 
  private:
+  // Under regions_mutex_: the stored regions in the box the live tree has not merged, read, and
+  // the taken ones; `span` gets those holding leaves and the live regions in the box (`live`:
+  // liveMayMeet). std::length_error before any read when the stored ones span too much, or are
+  // more than `max_reads` to read from the store.
+  std::vector<ObstacleRegion> boxRegions(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                         RegionSpan& span, bool& live,
+                                         std::size_t max_reads = SIZE_MAX);
   class FleetLink;  // fleet_link.hpp
   void run();
   bool checkpoint(bool final);

@@ -301,7 +301,10 @@ TEST_F(BadInput, ClientMistakesAreNever500) {
   expectError(400, "bad_json", p->status, p->body, "JSON key with invalid UTF-8");
   // Point counts −1 and 2^31 in queries; obstacle boxes of voxels.bin as the .ot refuses them
   // (one corner alone, non-finite, min > max, two values), and a count that is not a number.
-  const std::uint64_t leaves = status()["octree"]["leaves"].get<std::uint64_t>();
+  // The scans above in the octree first (it inserts them after their answers).
+  const std::uint64_t leaves =
+      waitOctree(status()["scans_processed"].get<std::uint64_t>())["octree"]["leaves"]
+          .get<std::uint64_t>();
   for (const char* q :
        {"/api/v1/scans/last.bin?max_points=-1", "/api/v1/scans/last.bin?max_points=2147483648",
         "/api/v1/octree/voxels.bin?max_voxels=-1", "/api/v1/octree/voxels.bin?max_voxels=ten",

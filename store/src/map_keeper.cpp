@@ -597,8 +597,9 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
   // radius. With parts, what the rays reach comes back part by part when the octree worker is
   // about to update it (reachSquares), and the parts just inside the rays' reach before that,
   // here (prefetchReach), so that the worker seldom waits for a store read.
-  if (partRadius() > 0.0) prefetchReach(at);
-  if (partRadius() <= 0.0) {
+  if (partRadius() > 0.0) {
+    prefetchReach(at);
+  } else {
     const double load = loadRadius();
     std::vector<RegionKey> near;
     for (const RegionKey& k : stored_regions_)
@@ -828,24 +829,9 @@ bool MapKeeper::reachSquares(const std::vector<std::pair<std::int64_t, std::int6
   const double s = options_.region_size_m;
   bool changed = false;
   try {
-    for (const auto& [k, bits] : want) {
-      if (!octree.holdsRegion(k.rx, k.ry, s)) continue;  // nothing can be written there
-      std::uint64_t present = kAllParts;  // loaded, or nothing stored or taken to put back
-      if (!loaded_regions_.count(k)) {
-        if (taken_regions_.count(k)) {
-          loadRegionBack(k);
-          changed = true;
-        } else if (stored_regions_.count(k)) {
-          changed |= loadParts(k, bits);
-          if (!loaded_regions_.count(k)) {
-            const auto partly = loaded_parts_.find(k);
-            present = partly != loaded_parts_.end() ? partly->second : 0;
-          }
-        }
-      }
-      std::lock_guard reach(reach_mutex_);
-      reach_present_[k] = present;
-    }
+    for (const auto& [k, bits] : want)
+      if (octree.holdsRegion(k.rx, k.ry, s))  // else nothing can be written there
+        changed |= putBack(k, bits);
   } catch (const StoreError& e) {
     std::lock_guard lock(status_mutex_);
     status_.read_errors += 1;
@@ -882,27 +868,37 @@ void MapKeeper::prefetchReach(const std::vector<Eigen::Vector2d>& at) {
         if (!regionFar({rx, ry}, at, r)) near.insert({rx, ry});
   for (const RegionKey& k : near) {
     if (!octree.holdsRegion(k.rx, k.ry, s)) continue;
-    std::uint64_t present = kAllParts;  // loaded, or nothing stored or taken to put back
-    if (!loaded_regions_.count(k)) {
-      if (taken_regions_.count(k)) {
-        loadRegionBack(k);
-      } else if (stored_regions_.count(k)) {
-        std::uint64_t want = 0;
-        for (std::int64_t j = 0; j < n; ++j)
-          for (std::int64_t i = 0; i < n; ++i)
-            if (!squareFar(static_cast<double>(k.rx * n + i) * p,
-                           static_cast<double>(k.ry * n + j) * p, p, at, r))
-              want |= std::uint64_t{1} << (j * n + i);
-        loadParts(k, want);
-        if (!loaded_regions_.count(k)) {
-          const auto partly = loaded_parts_.find(k);
-          present = partly != loaded_parts_.end() ? partly->second : 0;
-        }
+    std::uint64_t want = 0;
+    for (std::int64_t j = 0; j < n; ++j)
+      for (std::int64_t i = 0; i < n; ++i)
+        if (!squareFar(static_cast<double>(k.rx * n + i) * p, static_cast<double>(k.ry * n + j) * p,
+                       p, at, r))
+          want |= std::uint64_t{1} << (j * n + i);
+    putBack(k, want);
+  }
+}
+
+// Region k's parts `want` back into the live tree (a taken region whole) unless it is loaded,
+// and what of it is now known to be there noted for the reach handler (reach_present_).
+// Returns whether the live tree changed. Caller holds work_mutex_.
+bool MapKeeper::putBack(const RegionKey& k, std::uint64_t want) {
+  bool changed = false;
+  std::uint64_t present = kAllParts;  // loaded, or nothing stored or taken to put back
+  if (!loaded_regions_.count(k)) {
+    if (taken_regions_.count(k)) {
+      loadRegionBack(k);
+      changed = true;
+    } else if (stored_regions_.count(k)) {
+      changed = loadParts(k, want);
+      if (!loaded_regions_.count(k)) {
+        const auto partly = loaded_parts_.find(k);
+        present = partly != loaded_parts_.end() ? partly->second : 0;
       }
     }
-    std::lock_guard reach(reach_mutex_);
-    reach_present_[k] = present;
   }
+  std::lock_guard reach(reach_mutex_);
+  reach_present_[k] = present;
+  return changed;
 }
 
 void MapKeeper::forgetPresent(const RegionKey& k) {

@@ -230,6 +230,9 @@ class MapKeeper final : public MapLink {
   bool loadParts(const RegionKey& k, std::uint64_t want);
   // The parts just inside the rays' reach of the vehicles into the live tree (see the .cpp).
   void prefetchReach(const std::vector<Eigen::Vector2d>& at);
+  // Region k's parts `want` back unless loaded (a taken region whole), noted in reach_present_;
+  // caller holds work_mutex_. Returns whether the live tree changed.
+  bool putBack(const RegionKey& k, std::uint64_t want);
   // The octree's reach handler (worker thread, before an update): see the .cpp.
   bool reachSquares(const std::vector<std::pair<std::int64_t, std::int64_t>>& squares);
   // A region's parts no longer all known to be in the live tree (before it leaves, a move, a

@@ -11,7 +11,8 @@
 #   - peak RSS of each server (VmHWM) and VmRSS over the drive (sampled every 2 s: at 1 km, at
 #     the end, growth per km after the first km), the highest VmRSS of each km after the first and
 #     what it is made of (/status memory: heap in use, heap free, of it the free heap kept
-#     resident, SQLite's heap; the live octree's model);
+#     resident, SQLite's heap; the live octree's model) and how many scans the octree worker
+#     was behind then (/status octree_lag_scans; with the km's mean and highest);
 #   - store size per km (the data_dir of the store-on server);
 #   - /terrain/height and tile latency (median, p95) for places --behind km behind the vehicle,
 #     under ingest, and whether they equal what the live grid held when the place left it;
@@ -108,10 +109,10 @@ echo "bench_long_drive: $scene, $km km ($scans scans) at $rate Hz, sensor $senso
       line=$(awk '/^VmRSS:/{r=$2} /^VmHWM:/{h=$2} END{if (r != "") printf "%s,%s,", r, h}' "/proc/$p/status" 2>/dev/null)
       st=$(curl -s --max-time 2 "$u/api/v1/status" || true)
       # scans, then /status memory's heap in use and free, the live octree's model, SQLite's heap
-      # and the heap's resident pages (bytes).
+      # and the heap's resident pages (bytes), then the scans the octree worker is behind.
       field() { printf '%s' "$st" | grep -o "$1\":[0-9]*" | head -1 | cut -d: -f2 || true; }
       s=$(field '"scans_processed')
-      parts="$(field '"heap_in_use_bytes'),$(field '"heap_free_bytes'),$(printf '%s' "$st" | grep -o '"octree":{[^}]*' | grep -o '"memory_bytes":[0-9]*' | cut -d: -f2 || true),$(field '"sqlite_bytes'),$(field '"heap_resident_bytes')"
+      parts="$(field '"heap_in_use_bytes'),$(field '"heap_free_bytes'),$(printf '%s' "$st" | grep -o '"octree":{[^}]*' | grep -o '"memory_bytes":[0-9]*' | cut -d: -f2 || true),$(field '"sqlite_bytes'),$(field '"heap_resident_bytes'),$(field '"octree_lag_scans')"
       echo "$(date +%s.%N),$t0,$n,${line}${s:-},${parts}" >>"$work/rss.csv"
     done
     sleep 2
@@ -209,7 +210,9 @@ for line in open(os.path.join(work, "rss.csv")):
     # /status memory (heap in use, heap free), the octree model, SQLite's heap and the heap's
     # resident pages, MiB (None from an older server).
     parts = tuple(int(x) / 2**20 if x else None for x in (p[6:11] + [""] * 5)[:5])
-    samples.setdefault(p[2], []).append((float(p[0]) - float(p[1]), int(p[3]), int(p[4]), scans) + parts)
+    # The scans segmented but not yet in the octree (None from an older server).
+    lag = int(p[11]) if len(p) > 11 and p[11] else None
+    samples.setdefault(p[2], []).append((float(p[0]) - float(p[1]), int(p[3]), int(p[4]), scans) + parts + (lag,))
 # "After the first km" (1000 scans of 1 m); in a drive shorter than 2 km: after its first half.
 ref_scans = min(1000, s["scans"] // 2)
 ref_text = "%.1f km" % (ref_scans / 1000.0)
@@ -267,6 +270,14 @@ for n in names:
                                                    "-" if km_at[k][8] is None else "%.0f" % (km_at[k][8] - km_at[k][4]),
                                                    km_at[k][6] or 0, km_at[k][7] or 0)
                         for k in ks)))
+    if ks and all(km_at[k][9] is not None for k in ks):
+        # How far behind the octree worker was: its queued and in-flight scans hold their points,
+        # so a worker behind at a km's peak is part of that peak.
+        lags = {}
+        for x in after:
+            lags.setdefault(x[3] // 1000, []).append(x[9])
+        print("store %-3s octree worker behind, scans, at each km's highest VmRSS (the km's mean / highest): %s" % (
+            n, " ".join("%d (%.0f/%d)" % (km_at[k][9], sum(lags[k]) / len(lags[k]), max(lags[k])) for k in ks)))
 store_bytes = None
 if os.path.exists(os.path.join(work, "store_bytes")):
     store_bytes = int(open(os.path.join(work, "store_bytes")).read())

@@ -6,6 +6,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <memory>
 #include <sstream>
 #include <thread>
@@ -209,6 +210,48 @@ TEST(ObstacleOctree, QueuedScansMergeIntoOneUpdateAndTheQueueStaysBounded) {
   EXPECT_LE(s.queue_depth, 1u + 16u);
   EXPECT_EQ(s.scans_dropped + s.queue_depth, 200u);
   EXPECT_EQ(s.lag_scans, s.queue_depth);
+}
+
+// A full queue keeps only the obstacle points of the scans that will cast no free space (all but
+// the newest two of each part of the update, split where scans lie more than an anchor step
+// apart): the update is the one of the whole scans. The reference queue never fills; both take
+// the same 23 scans in one update. Jumps of 2 km (over the 1638.4 m anchor step) after scan 3
+// (single slots) and after scan 14 (inside the merged last slot) split the update in three parts,
+// whose newest two scans (2, 3; 13, 14; 21, 22) cast their rays.
+TEST(ObstacleOctree, AFullQueueKeepsOfEachScanWhatTheUpdateReads) {
+  auto scan = [](int i) {
+    const double x = (i >= 4 && i <= 14) ? 2000.0 : 0.0;
+    const float fx = static_cast<float>(x);
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    return scanOf({x, i * 0.5, 1.0},
+                  {{{fx + 6.05f, i * 0.5f + 0.05f, 0.05f}, kObstacle},
+                   {{fx + 4.05f, -i * 0.9f - 0.05f, -0.95f}, kGround},
+                   {{fx - 5.05f, i * 0.9f + 0.05f, -0.95f}, kGround},
+                   {{fx + 3.05f, i * 0.4f + 2.05f, 0.45f}, kOutlier},
+                   {{fx + 90.05f, i * 0.5f + 0.05f, 0.05f}, kObstacle},  // beyond max_range
+                   {{nan, nan, nan}, kObstacle},
+                   {{fx - 7.05f, -i * 0.5f - 0.05f, 0.85f}, kObstacle}});
+  };
+  OctreeConfig full = testConfig();
+  full.queue_capacity = 8;
+  OctreeConfig roomy = testConfig();
+  roomy.queue_capacity = 64;
+  ObstacleOctree thinned(full, false), reference(roomy, false);
+  for (int i = 0; i < 23; ++i) {
+    thinned.submit(scan(i));
+    reference.submit(scan(i));
+  }
+  EXPECT_EQ(thinned.stats().queue_depth, 23u);  // 7 single slots, 16 merged: none dropped
+  EXPECT_EQ(thinned.processPending(), 23u);
+  EXPECT_EQ(reference.processPending(), 23u);
+  const OctreeStats a = thinned.stats(), b = reference.stats();
+  EXPECT_EQ(a.updates, b.updates);
+  EXPECT_EQ(a.scans_dropped, 0u);
+  EXPECT_EQ(a.rays_last, b.rays_last);
+  EXPECT_EQ(a.free_voxels_last, b.free_voxels_last);
+  EXPECT_EQ(a.occupied_voxels_last, b.occupied_voxels_last);
+  EXPECT_EQ(a.points_unstored, b.points_unstored);
+  EXPECT_EQ(thinned.fullSnapshot(), reference.fullSnapshot());
 }
 
 TEST(ObstacleOctree, AWorkerThatKeepsUpAppliesOneScanPerUpdateWhateverTheTiming) {

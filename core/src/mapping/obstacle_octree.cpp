@@ -572,7 +572,37 @@ class MapTree : public octomap::OcTree {
 // One queue slot: a scan, or several merged when the worker fell behind.
 struct Batch {
   std::vector<std::shared_ptr<const LabelledScan>> scans;
+  // The first `hits_only` scans were looked at for thinning to their obstacle points (submit).
+  std::size_t hits_only = 0;
 };
+
+// Whether an update splits between two consecutive scans (Impl::update): they lie more than an
+// anchor step apart (`step_m` 0: never).
+bool splitsBetween(const LabelledScan& a, const LabelledScan& b, double step_m) {
+  const Eigen::Vector2d jump = b.origin.head<2>() - a.origin.head<2>();
+  return step_m > 0.0 && jump.cwiseAbs().maxCoeff() > step_m;
+}
+
+// A scan with only what an update reads of it once its points are collected (its origin and
+// source), plus its obstacle points when `obstacles`: all that collect() reads of a scan that
+// casts no free space. Labelled scans queued or in an update held ~0.6 MiB each, up to ~30 of
+// them while the worker was behind (docs/benchmarks.md, twelfth session, `heap`).
+std::shared_ptr<const LabelledScan> lighter(const LabelledScan& s, bool obstacles) {
+  auto out = std::make_shared<LabelledScan>();
+  out->sequence = s.sequence;
+  out->origin = s.origin;
+  out->source = s.source;
+  if (!obstacles) return out;
+  const auto obstacle = static_cast<std::uint8_t>(Label::kObstacle);
+  const std::size_t n = std::min(s.points.size(), s.labels.size());
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < n; ++i) kept += s.labels[i] == obstacle && s.points[i].allFinite();
+  out->points.reserve(kept);
+  for (std::size_t i = 0; i < n; ++i)
+    if (s.labels[i] == obstacle && s.points[i].allFinite()) out->points.push_back(s.points[i]);
+  out->labels.assign(kept, obstacle);
+  return out;
+}
 
 constexpr std::size_t kMaxScansPerSlot = 16;  // the last slot absorbs at most this many
 
@@ -1258,22 +1288,28 @@ struct ObstacleOctree::Impl {
     }
   }
 
-  void update(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
+  // Takes the scans' points: each scan is let go of once collected (see lighter()).
+  void update(std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
     // A merged batch that jumps by more than an anchor step (a teleport, or vehicles far apart)
     // is applied in parts, so that each part's scans are inserted around an anchor that holds
     // them (one anchor for the whole batch left the earlier part's points out of range).
     const double step_m = static_cast<double>(anchor_step_vox.load()) * config.resolution_m;
-    for (std::size_t i = 1; step_m > 0.0 && i < scans.size(); ++i) {
-      const Eigen::Vector2d jump = scans[i]->origin.head<2>() - scans[i - 1]->origin.head<2>();
-      if (!(jump.cwiseAbs().maxCoeff() > step_m)) continue;
-      updateOne({scans.begin(), scans.begin() + static_cast<std::ptrdiff_t>(i)}, gen);
-      update({scans.begin() + static_cast<std::ptrdiff_t>(i), scans.end()}, gen);
+    for (std::size_t i = 1; i < scans.size(); ++i) {
+      if (!splitsBetween(*scans[i - 1], *scans[i], step_m)) continue;
+      const auto cut = scans.begin() + static_cast<std::ptrdiff_t>(i);
+      std::vector<std::shared_ptr<const LabelledScan>> head(std::make_move_iterator(scans.begin()),
+                                                            std::make_move_iterator(cut));
+      std::vector<std::shared_ptr<const LabelledScan>> rest(std::make_move_iterator(cut),
+                                                            std::make_move_iterator(scans.end()));
+      scans.clear();
+      updateOne(head, gen);
+      update(rest, gen);
       return;
     }
     updateOne(scans, gen);
   }
 
-  void updateOne(const std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
+  void updateOne(std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
     const auto start = Clock::now();
     followVehicles(scans);
     // Cast again (at most twice) when the reach handler put back squares found only after the
@@ -1309,6 +1345,7 @@ struct ObstacleOctree::Impl {
       std::lock_guard q(queue_mutex);
       stats.reach_recasts += 1;
     }
+    for (auto& s : scans) s = lighter(*s, false);  // their points are not read again
     const std::uint64_t ray_count = rays.size();
     double max_lock_ms = 0.0;
     const double raycast_ms = msSince(start);
@@ -1666,8 +1703,34 @@ void ObstacleOctree::submit(std::shared_ptr<const LabelledScan> scan) {
       m.queued_scans += 1;
       if (last.scans.size() > kMaxScansPerSlot) {
         last.scans.erase(last.scans.begin());
+        if (last.hits_only > 0) last.hits_only -= 1;
         m.queued_scans -= 1;
         m.stats.scans_dropped += 1;
+      }
+    }
+    if (m.queue.size() == capacity) {
+      // A full queue goes to the worker whole (takeAll), where only the update's newest
+      // kRayScansPerUpdate scans cast free space: a scan with two newer ones after it that stay
+      // next to it, and no split of the update between them (Impl::update), gives the update only
+      // its obstacle points. Those stay next to it for the single slots but the last two (the
+      // oldest scan of the last slot may be thinned out) and within the last slot.
+      static_assert(kRayScansPerUpdate == 2, "two newer scans decide");
+      const double step_m = static_cast<double>(m.anchor_step_vox.load()) * config_.resolution_m;
+      auto thin = [&](std::shared_ptr<const LabelledScan>& s, const LabelledScan& next,
+                      const LabelledScan& after) {
+        if (!splitsBetween(*s, next, step_m) && !splitsBetween(next, after, step_m))
+          s = lighter(*s, true);
+      };
+      for (std::size_t k = 0; k + 3 < capacity; ++k)
+        if (m.queue[k].hits_only == 0) {
+          thin(m.queue[k].scans.front(), *m.queue[k + 1].scans.front(),
+               *m.queue[k + 2].scans.front());
+          m.queue[k].hits_only = 1;
+        }
+      Batch& last = m.queue.back();
+      for (; last.hits_only + 2 < last.scans.size(); ++last.hits_only) {
+        const std::size_t i = last.hits_only;
+        thin(last.scans[i], *last.scans[i + 1], *last.scans[i + 2]);
       }
     }
     m.stats.queue_depth = m.queued_scans;
@@ -1684,8 +1747,9 @@ std::size_t ObstacleOctree::processPending() {
     scans = impl_->takeAll();
     gen = impl_->generation;
   }
-  impl_->update(scans, gen);
-  return scans.size();
+  const std::size_t taken = scans.size();
+  impl_->update(scans, gen);  // takes the scans
+  return taken;
 }
 
 void ObstacleOctree::waitIdle() {

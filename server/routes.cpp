@@ -1082,6 +1082,7 @@ json storeStatus(Context& ctx) {
           {"late_region_loads", s.late_region_loads},
           {"prior_cells", s.prior_cells},
           {"prior_misses", s.prior_misses},
+          {"chunks_read", s.chunks_read},
           {"refreshes", s.refreshes},
           {"chunks", s.extent.chunks},
           {"regions", s.extent.regions},
@@ -1312,6 +1313,8 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
            "Cells that entered the window with their stored values.", double(k.prior_cells));
     metric("terragrid_store_prior_misses_total", "counter",
            "Cells that entered before their stored chunk was read.", double(k.prior_misses));
+    metric("terragrid_store_chunks_read_total", "counter",
+           "Stored chunk rows read into a vehicle's cache.", double(k.chunks_read));
     metric("terragrid_store_chunks", "gauge", "Terrain chunks in the store.",
            double(k.extent.chunks));
     metric("terragrid_store_regions", "gauge", "Obstacle regions in the store.",

@@ -423,6 +423,7 @@ void MapKeeper::loadChunks(ChunkCache& cache, const std::string& vehicle, const 
   for (const ChunkKey& k : wanted) {
     // Outside the lock: the ingest thread never waits on I/O. The vehicle's own row only.
     auto stored = store_.ownChunk(k, vehicle);
+    chunks_read_.fetch_add(1, std::memory_order_relaxed);
     std::lock_guard lock(cache.mutex());
     if (stored) {
       cache.merge(*stored);
@@ -1205,6 +1206,7 @@ bool MapKeeper::checkpoint(bool final) {
   try {
     for (const auto& [i, k] : partial) {
       auto stored = store_.ownChunk(k, caches[i].vehicle);
+      chunks_read_.fetch_add(1, std::memory_order_relaxed);
       std::lock_guard lock(cache_.mutex());
       if (stored) {
         caches[i].cache->merge(*stored);
@@ -1350,7 +1352,11 @@ void MapKeeper::trimBacklog(const std::vector<Eigen::Vector2d>& at) {
   const std::vector<VehicleRows> caches = everyCache();
   std::lock_guard lock(cache_.mutex());
   if (window_half_ > 0.0) half = window_half_;
-  const double keep = half + 3.0 * options_.prefetch_margin_m + n;
+  // The read-ahead's reach (prefetch) and a chunk: a chunk it reads stays while the vehicle is
+  // near, one behind goes once no read-ahead from here would read it. Kept to half +
+  // 3 · prefetch_margin_m + a chunk until the thirteenth session (160.6 m against the reach's
+  // 90 m: ~2 MiB more at a U-turn, docs/benchmarks.md, thirteenth session, `heap`).
+  const double keep = half + options_.prefetch_margin_m + n;
   auto distance = [&](const ChunkKey& k) {
     const double cx = l.corner.x() + (static_cast<double>(k.cx) + 0.5) * n;
     const double cy = l.corner.y() + (static_cast<double>(k.cy) + 0.5) * n;
@@ -1454,6 +1460,7 @@ KeeperStatus MapKeeper::status() const {
   KeeperStatus s = status_;
   s.prior_cells = prior_cells_.load();
   s.prior_misses = prior_misses_.load();
+  s.chunks_read = chunks_read_.load();
   if (s.checkpoints > 0)
     s.last_checkpoint_age_s = std::chrono::duration<double>(Clock::now() - last_commit_).count();
   return s;

@@ -302,8 +302,10 @@ TEST(PgFleet, TheDatabaseGoingAwayKeepsLabellingAndTheBacklogIsWrittenWhenItRetu
   EXPECT_NE(st["last_error"].get<std::string>().find("postgresql://"), std::string::npos);
   const auto metrics = s.get("/api/v1/metrics").second;
   EXPECT_NE(metrics.find("terragrid_store_up 0"), std::string::npos);
-  // A place the window has left during the outage: answered from the backlog in memory.
-  EXPECT_EQ(s.get("/api/v1/terrain/height?x=-40&y=0").first, 200);
+  // A place the window has left during the outage (the window's 60 m half behind the vehicle at
+  // 80-118 m): answered from the backlog in memory. (x = -40 m had left before it, was committed
+  // and lay 158 m behind: kept clean in memory only while the cache kept 160.6 m, not its 100.6.)
+  EXPECT_EQ(s.get("/api/v1/terrain/height?x=20&y=0").first, 200);
   s.settle(60);
   EXPECT_EQ(s.status()["scans_processed"].get<std::uint64_t>(), 60u);
   ASSERT_TRUE(own.resume());

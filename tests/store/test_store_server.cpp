@@ -191,6 +191,37 @@ TEST(StoreServer, LabelsAreByteIdenticalWithTheStoreOnAndOffOnANewDrive) {
   EXPECT_EQ(s["errors"].get<std::uint64_t>(), 0u) << s.dump();
 }
 
+// The vehicle's chunk cache keeps clean chunks only as far as the read-ahead reaches (the window's
+// half, store.prefetch_margin_m and a chunk: 100.6 m by default); a vehicle that turns back finds
+// those behind read again. With the earlier keep distance (three margins, 160.6 m) the cache held
+// 21-22 columns of chunks behind and under the 120 m window here instead of at most 17.
+TEST(StoreServer, TheChunkCacheKeepsCleanChunksAsFarAsTheReadAheadReaches) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 3600.0));  // no timed checkpoint: only those asked for
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 100; ++i) ASSERT_FALSE(s.drive(scene, 3.f * i, 0.f).empty());
+  // Everything committed is clean: the checkpoint's trim leaves what lies near the vehicle.
+  ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+  json st = s.status()["store"];
+  EXPECT_EQ(st["chunks_read"].get<std::uint64_t>(), 0u) << "nothing was stored before" << st.dump();
+  const double chunk = 32 * 0.33, half = 60.0, keep = half + 30.0 + chunk;
+  // Columns from `keep` behind the vehicle to the window's front edge, rows across the window.
+  const auto columns = static_cast<std::uint64_t>((keep + half + chunk) / chunk) + 1;
+  const auto rows = static_cast<std::uint64_t>(2.0 * half / chunk) + 2;
+  EXPECT_LE(st["cached_chunks"].get<std::uint64_t>(), columns * rows) << st.dump();
+  EXPECT_GT(st["cached_chunks"].get<std::uint64_t>(), 0u) << st.dump();
+  // Back 150 m: the chunks dropped behind are read ahead again as they come within reach.
+  for (int i = 0; i < 50; ++i) ASSERT_FALSE(s.drive(scene, 297.f - 3.f * i, 0.f).empty());
+  for (int i = 0; i < 500 && s.status()["store"]["chunks_read"].get<std::uint64_t>() == 0; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  st = s.status()["store"];
+  EXPECT_GT(st["chunks_read"].get<std::uint64_t>(), 0u) << st.dump();
+  EXPECT_GT(st["prior_cells"].get<std::uint64_t>(), 0u) << st.dump();
+  EXPECT_NE(s.get("/metrics").find("\nterragrid_store_chunks_read_total "), std::string::npos);
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 // ---- far behind: the store answers what the live grid held when the place left it --------------
 
 TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt) {

@@ -91,8 +91,9 @@ struct KeeperStatus {
   std::size_t backlog_chunks = 0;   // dirty chunks not yet committed
   std::size_t backlog_regions = 0;  // regions taken out of the tree, not yet committed
   std::size_t cached_chunks = 0;
-  std::uint64_t prior_cells = 0;           // entering cells that took a stored value
-  std::uint64_t prior_misses = 0;          // entering cells whose stored chunk was not ready
+  std::uint64_t prior_cells = 0;   // entering cells that took a stored value
+  std::uint64_t prior_misses = 0;  // entering cells whose stored chunk was not ready
+  std::uint64_t chunks_read = 0;   // stored rows read into a vehicle's cache (ahead, partial)
   std::int64_t last_checkpoint_scan = -1;  // the newest scan the last commit covers
   double last_checkpoint_ms = 0.0;
   double last_checkpoint_age_s = -1.0;  // seconds since the last commit (−1: none yet)
@@ -372,7 +373,7 @@ class MapKeeper final : public MapLink {
   mutable std::mutex status_mutex_;
   KeeperStatus status_;
   std::chrono::steady_clock::time_point last_commit_;
-  std::atomic<std::uint64_t> prior_cells_{0}, prior_misses_{0};
+  std::atomic<std::uint64_t> prior_cells_{0}, prior_misses_{0}, chunks_read_{0};
 
   // Further vehicles (attach()); lock order work_mutex_ → fleet_mutex_ → cache_.mutex().
   std::mutex fleet_mutex_;

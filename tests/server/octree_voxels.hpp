@@ -34,7 +34,30 @@ inline void addFinestVoxels(Voxels& out, const Eigen::Vector3d& c, double size, 
              std::lround((c.z() - size / 2 + (k + 0.5) * res) / res * 2)}] = occupied;
 }
 
-// Finest voxels of a .bt.
+// The .ot `ot` rewritten with every eight sibling leaves of one value merged into their parent
+// (bottom up, into leaves of at most 2^5 voxels, the octree's widest merge of free space at its
+// bound: MapTree::pruneFree): two trees that hold the same finest voxels with the same log-odds
+// give the same bytes, however much of each was merged. Empty when `ot` is not an .ot.
+inline void mergeEqualSiblings(octomap::OcTree& tree, octomap::OcTreeNode* node, unsigned depth) {
+  if (!tree.nodeHasChildren(node)) return;
+  for (unsigned i = 0; i < 8; ++i)
+    if (tree.nodeChildExists(node, i))
+      mergeEqualSiblings(tree, tree.getNodeChild(node, i), depth + 1);
+  if (depth >= 11) tree.pruneNode(node);  // OctoMap's test: eight leaves of one value
+}
+inline std::string canonicalOt(const std::string& ot) {
+  std::istringstream in(ot);
+  std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+  auto* tree = dynamic_cast<octomap::OcTree*>(read.get());
+  if (tree == nullptr) return {};
+  if (tree->getRoot() != nullptr) mergeEqualSiblings(*tree, tree->getRoot(), 0);
+  tree->updateInnerOccupancy();
+  std::ostringstream out;
+  tree->write(out);
+  return std::move(out).str();
+}
+
+// Finest voxels of a .bt.// Finest voxels of a .bt.
 inline Voxels voxels(const std::string& bt) {
   std::istringstream in(bt);
   octomap::OcTree tree(0.1);

@@ -231,6 +231,109 @@ TEST(OctreeRegions, TheReachHandlerIsGivenEverySquareBeforeAnUpdateWritesThere) 
 
 // The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded
 // back are the tree's, though neither counts them any more (the next stats() does).
+// One scan of a static street from (0.3 s, 0.1 s, 1.7): a wall 15 m ahead, the ground before it.
+std::shared_ptr<LabelledScan> streetScan(int s) {
+  auto scan = std::make_shared<LabelledScan>();
+  scan->sequence = static_cast<std::uint64_t>(s);
+  scan->origin = {0.3 * s, 0.1 * s, 1.7};
+  for (int i = 0; i <= 120; ++i)
+    for (int j = 0; j <= 12; ++j) {
+      scan->points.push_back(
+          {15.f, -6.f + 0.1f * static_cast<float>(i), 0.2f * static_cast<float>(j)});
+      scan->labels.push_back(static_cast<std::uint8_t>(Label::kObstacle));
+    }
+  for (int i = 0; i < 28; ++i)
+    for (int j = 0; j <= 24; ++j) {
+      scan->points.push_back(
+          {1.f + 0.5f * static_cast<float>(i), -6.f + 0.5f * static_cast<float>(j), 0.f});
+      scan->labels.push_back(static_cast<std::uint8_t>(Label::kGround));
+    }
+  return scan;
+}
+
+// Whether every finest voxel of the .ot `a` is in `b` with the same log-odds (leaf sizes aside).
+::testing::AssertionResult everyVoxelIn(const std::string& a, const std::string& b) {
+  std::istringstream ia(a), ib(b);
+  std::unique_ptr<octomap::AbstractOcTree> ra(octomap::AbstractOcTree::read(ia)),
+      rb(octomap::AbstractOcTree::read(ib));
+  const auto* ta = dynamic_cast<const octomap::OcTree*>(ra.get());
+  const auto* tb = dynamic_cast<const octomap::OcTree*>(rb.get());
+  if (ta == nullptr || tb == nullptr) return ::testing::AssertionFailure() << "not an .ot";
+  std::size_t n = 0;
+  for (auto it = ta->begin_leafs(), end = ta->end_leafs(); it != end; ++it) {
+    const unsigned level = 16 - it.getDepth();
+    const octomap::OcTreeKey c = octomap::computeIndexKey(level, it.getKey());
+    const unsigned w = 1u << level;
+    for (unsigned x = 0; x < w; ++x)
+      for (unsigned y = 0; y < w; ++y)
+        for (unsigned z = 0; z < w; ++z) {
+          const octomap::OcTreeKey k(static_cast<octomap::key_type>(c.k[0] + x),
+                                     static_cast<octomap::key_type>(c.k[1] + y),
+                                     static_cast<octomap::key_type>(c.k[2] + z));
+          const octomap::OcTreeNode* other = tb->search(k);
+          if (other == nullptr || other->getLogOdds() != it->getLogOdds())
+            return ::testing::AssertionFailure()
+                   << "voxel (" << k.k[0] << ", " << k.k[1] << ", " << k.k[2]
+                   << "): " << it->getLogOdds() << " against "
+                   << (other ? std::to_string(other->getLogOdds()) : "unknown");
+          ++n;
+        }
+  }
+  return ::testing::AssertionSuccess() << n << " voxels";
+}
+
+// Issue 12, the revisit's tree: a region loaded back has its free space at the clamping minimum
+// merged (eight sibling leaves of that value into their parent, OctoMap's prune for that value),
+// and the map stays the one of a tree that never let the region go, voxel for voxel with its
+// log-odds, also after a second pass over the place (the free space of whose rays stops at a
+// merged leaf, as OctoMap's updateNode stops at a clamped one). Fails without the merge (as many
+// nodes as the kept tree), and without the stop (the second pass's rays split the merged leaves
+// again: the saving goes).
+TEST(OctreeRegions, ALoadedRegionHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels) {
+  OctreeConfig c;
+  c.keep_radius_m = 0.0;
+  ObstacleOctree kept(c, false), back(c, false);
+  auto feed = [&](int from, int to) {
+    for (int s = from; s < to; ++s) {
+      const auto scan = streetScan(s);
+      kept.submit(scan);
+      kept.processPending();
+      back.submit(scan);
+      back.processPending();
+    }
+  };
+  feed(0, 12);
+  ASSERT_EQ(kept.fullSnapshot(), back.fullSnapshot());
+  const double size = 51.2;
+  const auto keys = back.liveRegions(size);
+  ASSERT_GE(keys.size(), 1u);
+  std::vector<std::string> taken;
+  for (const auto& [rx, ry] : keys) taken.push_back(back.regionSnapshot(rx, ry, size, true));
+  ASSERT_EQ(back.stats().leaves, 0u);
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    if (i % 2 == 0) {
+      ASSERT_GT(back.loadRegion(keys[i].first, keys[i].second, size, taken[i]), 0u);
+    } else {  // in parts, in two loads
+      back.loadRegionParts(keys[i].first, keys[i].second, size, taken[i], 4, 0x00ffu);
+      back.loadRegionParts(keys[i].first, keys[i].second, size, taken[i], 4, 0xff00u);
+    }
+  }
+  EXPECT_TRUE(everyVoxelIn(kept.fullSnapshot(), back.fullSnapshot()));
+  EXPECT_TRUE(everyVoxelIn(back.fullSnapshot(), kept.fullSnapshot()));
+  const std::size_t kept_nodes = kept.stats().nodes, loaded_nodes = back.stats().nodes;
+  EXPECT_LT(loaded_nodes, kept_nodes * 95 / 100) << "little free space merged";
+  feed(12, 30);  // the second pass
+  EXPECT_TRUE(everyVoxelIn(kept.fullSnapshot(), back.fullSnapshot()));
+  EXPECT_TRUE(everyVoxelIn(back.fullSnapshot(), kept.fullSnapshot()));
+  EXPECT_LT(back.stats().nodes + (kept_nodes - loaded_nodes) / 2, kept.stats().nodes)
+      << "the second pass split the merged leaves again: " << back.stats().nodes << " against "
+      << kept.stats().nodes << " (after the load " << loaded_nodes << " against " << kept_nodes
+      << ")";
+  std::printf(
+      "nodes kept / loaded back: %zu / %zu after the load, %zu / %zu after the second pass\n",
+      kept_nodes, loaded_nodes, kept.stats().nodes, back.stats().nodes);
+}
+
 TEST(OctreeRegions, CountsFollowARegionTakenOutAndLoadedBack) {
   OctreeConfig c;
   ObstacleOctree live(c, false);
@@ -265,8 +368,9 @@ TEST(OctreeRegions, CountsFollowARegionTakenOutAndLoadedBack) {
   EXPECT_EQ(back.leaves, leaves);
 }
 
-// The finest voxels of the leaves of an .ot (unpruned) whose centre lies in the box: what an
-// export of that box holds, however the export finds them.
+// The finest voxels of an .ot whose own centre lies in the box: what an export of that box
+// holds, however the export finds them and however the tree is pruned (a leaf across the box's
+// side gives the voxels inside).
 std::map<std::tuple<long, long, long>, bool> voxelsOfLeavesIn(const std::string& ot,
                                                               const Eigen::Vector3d& lo,
                                                               const Eigen::Vector3d& hi, double ox,
@@ -280,16 +384,26 @@ std::map<std::tuple<long, long, long>, bool> voxelsOfLeavesIn(const std::string&
   const double res = tree->getResolution();
   for (auto it = tree->begin_leafs(), end = tree->end_leafs(); it != end; ++it) {
     const Eigen::Vector3d c(ox + it.getX(), oy + it.getY(), it.getZ());
-    if ((c.array() < lo.array()).any() || (c.array() > hi.array()).any()) continue;
-    addFinestVoxels(out, c, it.getSize(), res, tree->isNodeOccupied(*it));
+    const double size = it.getSize();
+    const int n = static_cast<int>(std::lround(size / res));
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j)
+        for (int k = 0; k < n; ++k) {
+          const Eigen::Vector3d v =
+              c - Eigen::Vector3d::Constant(size / 2 - res / 2) + res * Eigen::Vector3d(i, j, k);
+          if ((v.array() < lo.array()).any() || (v.array() > hi.array()).any()) continue;
+          addFinestVoxels(out, v, res, res, tree->isNodeOccupied(*it));
+        }
   }
   return out;
 }
 
 // A box's export visits only the leaves near the box (not a walk of the whole tree): it must
-// still hold exactly the leaves whose centre is inside, from the live tree and from stored
-// regions, for boxes of any size and place (unaligned, across region borders, infinite in z).
-TEST(OctreeRegions, BoxExportHoldsTheLeavesWhoseCentreIsInTheBox) {
+// still hold exactly the finest voxels whose centre is inside (a 0.8 m leaf across a side by its
+// voxels: a pruned tree's box holds what the unpruned one's does), from the live tree and from
+// stored regions, for boxes of any size and place (unaligned, across region borders, infinite in
+// z). Fails when a leaf across a side goes whole or not at all by its own centre.
+TEST(OctreeRegions, BoxExportHoldsTheVoxelsWhoseCentreIsInTheBox) {
   OctreeConfig c;
   ObstacleOctree live(c, false);
   fill(live);

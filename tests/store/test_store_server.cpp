@@ -608,8 +608,9 @@ TEST(StoreServer, AnObstacleClearStaysClearedAfterARestart) {
 // Out along the road past where the first regions leave the live tree and back. The
 // served obstacle map (the whole .ot, a box's .bt) is the one of a store-on server whose live
 // tree never lets a region go (keep_radius_m 0) fed the same scans, on the way back (regions
-// partly back) and at the end; a checkpoint writing partly-back regions changes nothing served,
-// and a restart serves it all from the store.
+// partly back) and at the end, voxel for voxel with its log-odds (test::canonicalOt: a region
+// loaded back has its free space at the clamping minimum merged into wider leaves); a checkpoint
+// writing partly-back regions changes nothing served, and a restart serves it all from the store.
 TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
   TempDir dir, dir_all;
   const auto scene = roadScene();
@@ -639,7 +640,8 @@ TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
     whole = s.get("/api/v1/octree.ot");
     boxed = s.get(box);
     ASSERT_GT(voxels(boxed).size(), 1000u);
-    EXPECT_TRUE(all.get("/api/v1/octree.ot") == whole) << "not the tree that kept every region";
+    EXPECT_TRUE(test::canonicalOt(all.get("/api/v1/octree.ot")) == test::canonicalOt(whole))
+        << "not the tree that kept every region";
     EXPECT_EQ(voxels(all.get(box)), voxels(boxed));
     ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
     EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "a checkpoint changed the served map";
@@ -647,13 +649,15 @@ TEST(StoreServer, ARevisitedRegionComesBackPartByPartAndIsServedWhole) {
     for (int i = 12; i >= 0; --i) ASSERT_NO_FATAL_FAILURE(drive(i));
     whole = s.get("/api/v1/octree.ot");
     boxed = s.get(box);
-    EXPECT_TRUE(all.get("/api/v1/octree.ot") == whole) << "not the tree that kept every region";
+    EXPECT_TRUE(test::canonicalOt(all.get("/api/v1/octree.ot")) == test::canonicalOt(whole))
+        << "not the tree that kept every region";
     EXPECT_EQ(s.process().stop(), 0);  // SIGTERM: the last checkpoint writes everything
     EXPECT_EQ(all.process().stop(), 0);
   }
   StoreServer s(args);  // nothing live: everything from the store
   ASSERT_TRUE(s.ready());
-  EXPECT_TRUE(s.get("/api/v1/octree.ot") == whole) << "the store lost part of a region";
+  EXPECT_TRUE(test::canonicalOt(s.get("/api/v1/octree.ot")) == test::canonicalOt(whole))
+      << "the store lost part of a region";
   EXPECT_EQ(voxels(s.get(box)), voxels(boxed));
   EXPECT_EQ(s.process().stop(), 0);
 }

@@ -213,15 +213,20 @@ class ObstacleOctree {
                              const std::function<void(const std::string&)>& copied = {},
                              const std::string* under = nullptr, bool* refused = nullptr);
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
-  // know: what was observed since the region left wins. Returns the leaves set (0 and nothing
-  // read when the tree does not hold the region); throws std::invalid_argument for data that is
-  // not an OcTree of this resolution.
+  // know: what was observed since the region left wins. Then, in the region, eight sibling
+  // leaves of one value at the clamping minimum (free space no update can change) become their
+  // parent, into leaves of at most 6.4 m at 0.2 m (OctoMap's prune for that value only: every
+  // finest voxel keeps its value, and an update's free space stops at such a leaf as OctoMap's
+  // updateNode does).
+  // Returns the leaves set (0 and nothing read when the tree does not hold the region); throws
+  // std::invalid_argument for data that is not an OcTree of this resolution.
   std::size_t loadRegion(std::int64_t rx, std::int64_t ry, double size_m, const std::string& data);
   // The same for some parts of the region only: it is cut into per_side × per_side squares
   // (per_side a power of two, at most 8), part (i, j) (i east, j north from the south-west
   // corner) is bit j · per_side + i of `parts`. Its leaves are read from the bytes (no tree of
   // the whole region is built). Loading every part, in any number of calls, gives the tree one
-  // whole load gives (no leaf is wider than a part: the updates' coarsest leaves are 0.8 m).
+  // whole load gives (for a region of 51.2 m: no leaf is wider than its smallest part, 6.4 m; a
+  // stored leaf wider than a part is cut into part-wide ones).
   std::size_t loadRegionParts(std::int64_t rx, std::int64_t ry, double size_m,
                               const std::string& data, unsigned per_side, std::uint64_t parts);
   // Change stamps of regions of side size_m (a store's dirty marks, off until this is called):

@@ -226,6 +226,10 @@ constexpr octomap::key_type kTreeMaxVal = 32768;
 // Free space away from any detail is kept 2 levels up: 4 × 4 × 4 voxels per leaf.
 constexpr unsigned kCoarseShift = 2;
 constexpr unsigned kCoarseDepth = kTreeDepth - kCoarseShift;
+// Free space at its bound in a loaded region is merged (MapTree::pruneFree) into leaves of at most
+// 8 × 8 × 8 coarse cells (6.4 m at 0.2 m): no wider than a part of a 51.2 m region cut 8 per side
+// (loadRegionParts), so that its parts loaded one by one give the tree a whole load gives.
+constexpr unsigned kPruneDepth = kCoarseDepth - 3;
 // Detail crossed on the way is walked at full resolution by every 8th free-space ray (measured:
 // 1 → 185k fine voxels and ~2× the insert time per KITTI scan, 8 → 55k; bench_server_octree).
 constexpr std::size_t kDetailRayStride = 8;
@@ -252,6 +256,9 @@ class MapTree : public octomap::OcTree {
       const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - depth));
       if (!nodeChildExists(node, pos)) {
         if (depth > 0 && !created && !nodeHasChildren(node)) {
+          // A coarser leaf (free space merged at its bound, pruneFree) that the update
+          // cannot change: left whole, as OctoMap's updateNode stops at a clamped leaf.
+          if (log_odds <= 0.f && node->getLogOdds() <= getClampingThresMinLog()) return true;
           expandNode(node);  // a coarser leaf: refine it, its value goes to the children
         } else {
           createNodeChild(node, pos);
@@ -318,8 +325,11 @@ class MapTree : public octomap::OcTree {
   }
 
   // Recomputes the inner nodes of every node at depth `depth` whose x-y column contains `key`
-  // (a region: all z), bottom up, then their ancestors up to the root. `step()` as in
-  // deleteRegion (it may release the lock; no other writer runs); stops when it returns false.
+  // (a region: all z), bottom up, then their ancestors up to the root; on the way, eight sibling
+  // leaves of one value at the clamping minimum become their parent (OctoMap's pruneNode, for
+  // free space at its bound only: no update can change such a leaf, and every finest voxel keeps
+  // its value), within those nodes. `step()` as in deleteRegion (it may release the lock; no
+  // other writer runs); stops when it returns false.
   template <typename Step>
   void refreshInner(const octomap::OcTreeKey& key, unsigned depth, Step&& step) {
     if (root == nullptr) return;
@@ -329,7 +339,7 @@ class MapTree : public octomap::OcTree {
                   path, columns);
     bool going = true;
     for (octomap::OcTreeNode* node : columns) {
-      refreshSubtree(node, step, going);
+      refreshSubtree(node, depth, step, going);
       if (!going) return;
     }
     for (auto it = path.rbegin(); it != path.rend(); ++it)
@@ -499,12 +509,24 @@ class MapTree : public octomap::OcTree {
   }
 
   template <typename Step>
-  void refreshSubtree(octomap::OcTreeNode* node, Step& step, bool& going) {
+  void refreshSubtree(octomap::OcTreeNode* node, unsigned depth, Step& step, bool& going) {
     if (!nodeHasChildren(node)) return;
     for (unsigned i = 0; i < 8 && going; ++i)
-      if (nodeChildExists(node, i)) refreshSubtree(getNodeChild(node, i), step, going);
+      if (nodeChildExists(node, i)) refreshSubtree(getNodeChild(node, i), depth + 1, step, going);
     if (!going || !(going = step())) return;
-    node->updateOccupancyChildren();
+    if (depth < kPruneDepth || !pruneFree(node)) node->updateOccupancyChildren();
+  }
+
+  // `node`'s eight children, all leaves of one value at the clamping minimum, merged into it
+  // (it becomes a leaf of that value); false, and nothing changed, otherwise.
+  bool pruneFree(octomap::OcTreeNode* node) {
+    const float bound = getClampingThresMinLog();
+    for (unsigned i = 0; i < 8; ++i) {
+      if (!nodeChildExists(node, i)) return false;
+      const octomap::OcTreeNode* child = getNodeChild(node, i);
+      if (nodeHasChildren(child) || child->getLogOdds() > bound) return false;
+    }
+    return pruneNode(node);  // OctoMap's own test (equal values) and merge
   }
 
   // Returns true when `node` ended up without children and must itself go. `going` turns false
@@ -2386,7 +2408,36 @@ bool keyBox(const Eigen::Vector3d& min, const Eigen::Vector3d& max, double ox, d
 void copyLeaf(MapTree& to, const Eigen::Vector3d& c, const octomap::OcTreeKey& key, unsigned depth,
               float log_odds, long dx, long dy, const Eigen::Vector3d& min,
               const Eigen::Vector3d& max) {
-  if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) return;
+  const double half = to.getNodeSize(depth) / 2.0, res = to.getResolution();
+  if (depth < kTreeDepth) {
+    // A leaf wider than a voxel: whole when every finest voxel's centre is in the box, else its
+    // eight children (the same value) each by the same rule, so that the box holds the finest
+    // voxels whose centre is inside however the tree is pruned.
+    const Eigen::Vector3d inner = Eigen::Vector3d::Constant(half - res / 2.0);
+    const bool whole =
+        ((c - inner).array() >= min.array()).all() && ((c + inner).array() <= max.array()).all();
+    const bool none =
+        ((c + inner).array() < min.array()).any() || ((c - inner).array() > max.array()).any();
+    if (none) return;
+    if (!whole) {
+      const octomap::OcTreeKey corner =
+          octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), key);
+      const auto w = static_cast<octomap::key_type>(1u << (kTreeDepth - depth - 1));
+      for (unsigned i = 0; i < 8; ++i) {
+        const octomap::OcTreeKey child(
+            static_cast<octomap::key_type>(corner.k[0] + ((i & 1u) ? w : 0)),
+            static_cast<octomap::key_type>(corner.k[1] + ((i & 2u) ? w : 0)),
+            static_cast<octomap::key_type>(corner.k[2] + ((i & 4u) ? w : 0)));
+        const Eigen::Vector3d cc(c.x() + ((i & 1u) ? half : -half) / 2.0,
+                                 c.y() + ((i & 2u) ? half : -half) / 2.0,
+                                 c.z() + ((i & 4u) ? half : -half) / 2.0);
+        copyLeaf(to, cc, child, depth + 1, log_odds, dx, dy, min, max);
+      }
+      return;
+    }
+  } else if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) {
+    return;
+  }
   const octomap::OcTreeKey corner =
       octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), key);
   const long x = corner.k[0] + dx, y = corner.k[1] + dy;
@@ -2509,15 +2560,17 @@ std::vector<float> ObstacleOctree::mapVoxels(const std::vector<StoredRegion>& st
         const Eigen::Vector3d c(offset.x() + tree.keyToCoord(k[0], depth),
                                 offset.y() + tree.keyToCoord(k[1], depth),
                                 tree.keyToCoord(k[2], depth));
-        if ((c.array() < min.array()).any() || (c.array() > max.array()).any()) continue;
         const std::pair<std::int64_t, std::int64_t> region{
             floorDivide(static_cast<long>(k[0]) - kTreeMaxVal + ax, side),
             floorDivide(static_cast<long>(k[1]) - kTreeMaxVal + ay, side)};
         const auto m = merged.find(region);
         if (m == merged.end()) {
-          if (it->getLogOdds() >= occupied) add(c.x(), c.y(), c.z(), it.getSize());
+          if (it->getLogOdds() >= occupied && (c.array() >= min.array()).all() &&
+              (c.array() <= max.array()).all())
+            add(c.x(), c.y(), c.z(), it.getSize());
           continue;
         }
+        // copyLeaf's box test: a leaf wider than a voxel across the box's side by its voxels.
         if (!m->second) {
           m->second = std::make_unique<MapTree>(res);
           configureTree(*m->second, config_);

@@ -18,9 +18,11 @@ namespace terragrid {
 // compiled for AVX-512 (cone_sweeps_wide.cpp); false (and nothing done) where that file was built
 // without it. Call only on a CPU with AVX-512 F, BW, DQ and VL.
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                       float* reach, float* trend, float* gap, float* scratch);
+                       float* reach, float* trend, float* gap, float* scratch,
+                       std::uint64_t* active);
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                          float* reach, float* trend, float* gap, float* pure);
+                          float* reach, float* trend, float* gap, float* pure,
+                          const std::uint64_t* active);
 
 namespace {
 
@@ -234,6 +236,21 @@ template <class V>
   store(gap + at, s.k);
 }
 
+// The rise through a gap of k unseen cells after ground of trend t (reachFrom): min(k · rise,
+// gap_rise) without a trend, k · rise past gap_cells (the min with +inf is k · rise: minOf keeps
+// its first operand unless the second is lower), else min(k · rise, k · t + gap_rise): the same
+// floats with one min instead of two. A marked gap (t < −1.5) follows its trend −2 − t, also past
+// gap_cells.
+template <class V>
+[[gnu::always_inline]] inline V gapRiseOf(V k, V t, const SweepConstants<V>& q) {
+  const auto marked = t < q.minus_one_half;
+  const V trend = marked ? q.minus_two - t : t;
+  const auto long_gap = (k > q.gap_cells) & (marked == 0);
+  return minOf(k * q.rise, ((t < q.zero) & (marked == 0))
+                               ? q.gap_rise
+                               : (long_gap ? q.inf : k * trend + q.gap_rise));
+}
+
 // The reach from a neighbour (state p) into a cell (state c, low point l). The neighbour's anchor
 // is the ground before its gap: its reach less the rise through its gap. Into a cell without
 // points (l = float max) the gap grows and the reach follows the anchor's trend, at most gap_rise
@@ -261,18 +278,7 @@ template <class V>
 [[gnu::always_inline]] inline ReachState<V> reachFrom(const ReachState<V>& p, V l, V w,
                                                       const IntsOf<V>& s, const ReachState<V>& c,
                                                       const SweepConstants<V>& q) {
-  auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) {
-    // min(k · rise, gap_rise) without a trend, k · rise past gap_cells (the min with +inf is
-    // k · rise: minOf keeps its first operand unless the second is lower), else
-    // min(k · rise, k · t + gap_rise): the same floats with one min instead of two. A marked gap
-    // (t < −1.5) follows its trend −2 − t, also past gap_cells.
-    const auto marked = t < q.minus_one_half;
-    const V trend = marked ? q.minus_two - t : t;
-    const auto long_gap = (k > q.gap_cells) & (marked == 0);
-    return minOf(k * q.rise, ((t < q.zero) & (marked == 0))
-                                 ? q.gap_rise
-                                 : (long_gap ? q.inf : k * trend + q.gap_rise));
-  };
+  auto gap_rise_of = [&](V k, V t) __attribute__((always_inline)) { return gapRiseOf(k, t, q); };
   auto trend_of = [&](V r, V a, V k) __attribute__((always_inline)) {
     return minOf(maxOf((r - a) / (k + q.one) - q.trend_noise, q.zero), q.rise);
   };
@@ -300,6 +306,23 @@ template <class V>
           better ? ck : c.k};
 }
 
+// reachFrom into cells of a quiet chunk (coneRowSweeps' `active` bits clear): no low point (l is
+// float max on every lane), no shadow (every code kNoShadow, whose ray no anchor passes, see
+// RayShadows::kNoShadow) and no seed (neither confident old terrain nor the cell under the
+// vehicle), so the cell is unseen, its gap not marked, and it cannot stand (a gap of 0 with a
+// reach below float max is ground or a seed). The same floats as reachFrom on such cells, without
+// the low point's, the wall's, the shadow's and the trends' operations (both divisions).
+template <class V>
+[[gnu::always_inline]] inline ReachState<V> reachQuiet(const ReachState<V>& p,
+                                                       const ReachState<V>& c,
+                                                       const SweepConstants<V>& q) {
+  const V anchor = p.r - gapRiseOf(p.k, p.t, q);
+  const V k_unseen = p.k + q.one;
+  const V r_unseen = anchor + gapRiseOf(k_unseen, p.t, q);
+  const auto better = (p.r != q.max) & (r_unseen < c.r);
+  return {better ? r_unseen : c.r, better ? p.t : c.t, better ? k_unseen : c.k};
+}
+
 // The reach from neighbour `from` into cell `at`, in memory.
 template <class V, class W, class S>
 [[gnu::always_inline]] inline void walkTo(float* reach, float* trend, float* gap, const float* low,
@@ -321,11 +344,23 @@ template <class V, class W, class S>
   walkTo<V>(reach, trend, gap, low, wall, shadow, at, from, q);
 }
 
+// sweepCell into a quiet chunk's cells (reachQuiet).
+template <class V>
+[[gnu::always_inline]] inline void quietCell(float* cone, float* reach, float* trend, float* gap,
+                                             std::ptrdiff_t at, std::ptrdiff_t from,
+                                             const SweepConstants<V>& q) {
+  store(cone + at, minOf(load<V>(cone + at), load<V>(cone + from) + q.rise));
+  storeReach(
+      reach, trend, gap, at,
+      reachQuiet(loadReach<V>(reach, trend, gap, from), loadReach<V>(reach, trend, gap, at), q));
+}
+
 // The column sweeps with W's lanes along a row (eight or sixteen), then eight, then one at a time.
 template <class W>
 [[gnu::always_inline]] inline void columnSweeps(const ConeSweepInput& in, std::size_t c_lo,
                                                 std::size_t c_hi, float* cone, float* reach,
-                                                float* trend, float* gap, float* pure) {
+                                                float* trend, float* gap, float* pure,
+                                                const std::uint64_t* active) {
   constexpr std::size_t kWide = sizeof(W) / sizeof(float);
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
@@ -335,6 +370,17 @@ template <class W>
   const SweepConstants<W> qw(in);
   const SweepConstants<Lanes> q(in);
   const SweepConstants<float> q1(in);
+  const std::size_t words = coneActiveWords(static_cast<int>(n));
+  // Whether the chunks of columns [c, c + lanes) of row r are clear in `active` (c a multiple of
+  // the chunk's cells: c_lo is, and W's and eight lanes are whole chunks).
+  auto quietAt = [&](std::ptrdiff_t r, std::size_t c, std::size_t lanes)
+      __attribute__((always_inline)) {
+    const std::size_t j = c / kConeChunkCells;
+    const std::uint64_t* w = active + static_cast<std::size_t>(r) * words;
+    if (lanes == kConeChunkCells) return ((w[j / 64] >> (j % 64)) & 1) == 0;
+    // Sixteen lanes: chunks j and j + 1 (in two words where j is a word's last bit).
+    return (((w[j / 64] >> (j % 64)) | (w[(j + 1) / 64] >> ((j + 1) % 64))) & 1) == 0;
+  };
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
   // instruction set, not the AVX2 or AVX-512 function, and its vectors go through memory.)
   // Each row of columns [c_lo, c_hi): W's lanes at a time, then eight, then one at a time.
@@ -348,17 +394,23 @@ template <class W>
   };
   for (std::ptrdiff_t r = 1; r < n; ++r) {
     const std::ptrdiff_t row = r * n;
-    auto cell = [&]<class V>(std::ptrdiff_t c, const SweepConstants<V>& k)
+    auto cell = [&]<class V>(std::ptrdiff_t c, bool quiet, const SweepConstants<V>& k)
         __attribute__((always_inline)) {
-      sweepCell<V>(cone, reach, trend, gap, low, wall, shadow, row + c, row - n + c, k);
+      if (quiet) {
+        quietCell<V>(cone, reach, trend, gap, row + c, row - n + c, k);
+      } else {
+        sweepCell<V>(cone, reach, trend, gap, low, wall, shadow, row + c, row - n + c, k);
+      }
     };
     alongRow(
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          cell.template operator()<W>(c, quietAt(r, static_cast<std::size_t>(c), kWide), qw);
+        },
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          cell.template operator()<Lanes>(c, quietAt(r, static_cast<std::size_t>(c), kLanes), q);
+        },
         [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<W>(c, qw); },
-        [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<Lanes>(c, q); },
-        [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<float>(c, q1); });
+            __attribute__((always_inline)) { cell.template operator()<float>(c, false, q1); });
   }
   // Backward: the cone's own sweep carries its own value (pure) from row to row; what is stored is
   // the lower of it and the reach.
@@ -376,24 +428,29 @@ template <class W>
           __attribute__((always_inline)) { lastRow.template operator()<float>(c); });
   for (std::ptrdiff_t r = n - 2; r >= 0; --r) {
     const std::ptrdiff_t row = r * n;
-    auto cell = [&]<class V>(std::ptrdiff_t c, const SweepConstants<V>& k)
+    auto cell = [&]<class V>(std::ptrdiff_t c, bool quiet, const SweepConstants<V>& k)
         __attribute__((always_inline)) {
       const std::ptrdiff_t at = row + c;
       const V own = minOf(load<V>(cone + at), load<V>(pure + c) + k.rise);
-      const ReachState<V> s = reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
-                                        loadWall<V>(wall + at), loadShadow<V>(shadow + at),
-                                        loadReach<V>(reach, trend, gap, at), k);
+      const ReachState<V> s =
+          quiet ? reachQuiet(loadReach<V>(reach, trend, gap, at + n),
+                             loadReach<V>(reach, trend, gap, at), k)
+                : reachFrom(loadReach<V>(reach, trend, gap, at + n), load<V>(low + at),
+                            loadWall<V>(wall + at), loadShadow<V>(shadow + at),
+                            loadReach<V>(reach, trend, gap, at), k);
       storeReach(reach, trend, gap, at, s);
       store(pure + c, own);
       store(cone + at, minOf(own, s.r));
     };
     alongRow(
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          cell.template operator()<W>(c, quietAt(r, static_cast<std::size_t>(c), kWide), qw);
+        },
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          cell.template operator()<Lanes>(c, quietAt(r, static_cast<std::size_t>(c), kLanes), q);
+        },
         [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<W>(c, qw); },
-        [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<Lanes>(c, q); },
-        [&](std::ptrdiff_t c)
-            __attribute__((always_inline)) { cell.template operator()<float>(c, q1); });
+            __attribute__((always_inline)) { cell.template operator()<float>(c, false, q1); });
   }
 }
 
@@ -436,17 +493,60 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
   }
 }
 
+// Row's active words (coneRowSweeps' `active`): bit j set where cells [8j, 8j + 8) hold a low
+// point, a shadow code other than kNoShadow or a seed (`seeds`: the row's reach seeds, float max
+// where none), compared as bits (anything but float max's or kNoShadow's bits is active).
+[[gnu::always_inline]] inline void markActive(const float* low, const std::uint16_t* shadow,
+                                              const float* seeds, int n, std::uint64_t* words) {
+  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
+  static_assert(sizeof(float) == sizeof(kMaxBits) && __FLT_MAX__ == 0x1.fffffep127f);
+  constexpr std::uint64_t kMaxPair = std::uint64_t{kMaxBits} << 32 | kMaxBits;
+  constexpr std::uint64_t kNoShadowQuad = 0x0001000100010001ull * kConeNoShadow;
+  const std::size_t count = coneActiveWords(n);
+  for (std::size_t w = 0; w < count; ++w) words[w] = 0;
+  std::size_t j = 0;
+  int c = 0;
+  for (; c + static_cast<int>(kConeChunkCells) <= n; c += kConeChunkCells, ++j) {
+    std::uint64_t x = 0;
+    for (int k = 0; k < 8; k += 2) {
+      std::uint64_t a, b;
+      std::memcpy(&a, low + c + k, sizeof a);
+      std::memcpy(&b, seeds + c + k, sizeof b);
+      x |= (a ^ kMaxPair) | (b ^ kMaxPair);
+    }
+    for (int k = 0; k < 8; k += 4) {
+      std::uint64_t codes;
+      std::memcpy(&codes, shadow + c + k, sizeof codes);
+      x |= codes ^ kNoShadowQuad;
+    }
+    words[j / 64] |= std::uint64_t{x != 0} << (j % 64);
+  }
+  if (c < n) {
+    bool any = false;
+    for (; c < n; ++c) {
+      std::uint32_t a, b;
+      std::memcpy(&a, low + c, sizeof a);
+      std::memcpy(&b, seeds + c, sizeof b);
+      any |= a != kMaxBits || b != kMaxBits || shadow[c] != kConeNoShadow;
+    }
+    words[j / 64] |= std::uint64_t{any} << (j % 64);
+  }
+}
+
 // The row sweeps (coneRowSweeps) with W's lanes per step along the block (eight, or sixteen:
 // two groups of eight rows side by side), the transposes and seeds on eight.
 template <class W>
 [[gnu::always_inline]] inline void rowSweeps(const ConeSweepInput& in, std::size_t r_lo,
                                              std::size_t r_hi, float* cone, float* reach,
-                                             float* trend, float* gap, float* scratch) {
+                                             float* trend, float* gap, float* scratch,
+                                             std::uint64_t* active) {
   constexpr std::ptrdiff_t kLaneRows = static_cast<std::ptrdiff_t>(kConeLaneRows);
   const int n = in.n;
   const int split = n - in.col0;
   const std::size_t under_row = static_cast<std::size_t>(n / 2 - 1);
   const std::size_t under_col = static_cast<std::size_t>(n / 2 - 1);
+  const std::size_t words = coneActiveWords(n);
+  const bool quiet_ok = words <= kConeMaxActiveWords;
   using V = Lanes;
   const SweepConstants<V> q(in);
   const SweepConstants<W> qw(in);
@@ -482,7 +582,31 @@ template <class W>
       seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, in.confident, split,
               reach_row);
       seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
+      markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
+                 active + (r0 + k) * words);
     }
+    const bool under_here = under_row >= r0 && under_row < r0 + rows;
+    if (under_here) {
+      const std::size_t j = under_col / kConeChunkCells;
+      active[under_row * words + j / 64] |= std::uint64_t{1} << (j % 64);
+    }
+    // Each group's active words (the OR of its rows'): a step whose column's chunk is clear in
+    // them is quiet (reachQuiet). With more words than the stack holds, every step is active.
+    std::uint64_t group_active[kConeBlockGroups][kConeMaxActiveWords] = {};
+    for (std::size_t k = 0; k < rows && quiet_ok; ++k) {
+      for (std::size_t w = 0; w < words; ++w) {
+        group_active[k / kConeLaneRows][w] |= active[(r0 + k) * words + w];
+      }
+    }
+    // Whether the chunk of column c is clear in groups [g, g + count).
+    auto quietAt = [&](std::ptrdiff_t g, std::ptrdiff_t count, std::ptrdiff_t c)
+        __attribute__((always_inline)) {
+      if (!quiet_ok) return false;
+      const std::size_t j = static_cast<std::size_t>(c) / kConeChunkCells;
+      std::uint64_t bits = 0;
+      for (std::ptrdiff_t h = g; h < g + count; ++h) bits |= group_active[h][j / 64];
+      return ((bits >> (j % 64)) & 1) == 0;
+    };
     // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes for each
     // group of eight rows, the rest one float at a time.
     auto toBlock = [&](const float* rows_at, float* block) __attribute__((always_inline)) {
@@ -556,7 +680,6 @@ template <class W>
     auto storeSeed = [&](std::ptrdiff_t j) __attribute__((always_inline)) {
       store(t_cone + j, coneSeed(j));
     };
-    const bool under_here = under_row >= r0 && under_row < r0 + rows;
     auto seedUnder = [&] {
       float& seed = t_reach[static_cast<std::ptrdiff_t>(under_col) * kRows +
                             static_cast<std::ptrdiff_t>(under_row - r0)];
@@ -576,18 +699,28 @@ template <class W>
     // vectors passed by value in the body of a function compiled without AVX, the default clone
     // and the sanitizer builds, and accepts them inside an inlined lambda.)
     // `stored`: the cone's seed is in the block already (the vehicle's column), else made here.
-    auto forwardStep = [&]<class U>(std::ptrdiff_t at, bool stored, const SweepConstants<U>& k)
-        __attribute__((always_inline)) {
+    auto forwardStep = [&]<class U>(std::ptrdiff_t at, bool stored, bool quiet,
+                                    const SweepConstants<U>& k) __attribute__((always_inline)) {
       const std::ptrdiff_t from = at - kRows;
       const U seed = stored ? load<U>(t_cone + at) : coneSeed.template operator()<U>(at);
       store(t_cone + at, minOf(seed, load<U>(t_cone + from) + k.rise));
+      if (quiet) {
+        storeReach(t_reach, t_trend, t_gap, at,
+                   reachQuiet(loadReach<U>(t_reach, t_trend, t_gap, from),
+                              ReachState<U>{load<U>(t_reach + at), k.zero, k.zero}, k));
+        return;
+      }
       storeReach(t_reach, t_trend, t_gap, at,
                  reachFrom(loadReach<U>(t_reach, t_trend, t_gap, from), load<U>(t_low + at),
                            loadWall<U>(t_wall + at), loadShadow<U>(t_wall + at),
                            ReachState<U>{load<U>(t_reach + at), k.zero, k.zero}, k));
     };
-    auto backwardStep = [&]<class U>(std::ptrdiff_t at, const SweepConstants<U>& k)
+    auto backwardStep = [&]<class U>(std::ptrdiff_t at, bool quiet, const SweepConstants<U>& k)
         __attribute__((always_inline)) {
+      if (quiet) {
+        quietCell<U>(t_cone, t_reach, t_trend, t_gap, at, at + kRows, k);
+        return;
+      }
       sweepCell<U>(t_cone, t_reach, t_trend, t_gap, t_low, t_wall, t_wall, at, at + kRows, k);
     };
     // Column c's groups: W's lanes at a time (two groups' rows on sixteen), then eight.
@@ -595,18 +728,20 @@ template <class W>
         __attribute__((always_inline)) {
       std::ptrdiff_t g = 0;
       if constexpr (kWideGroups > 1) {
-        for (; g + kWideGroups <= groups; g += kWideGroups) wide(c * kRows + g * kLaneRows);
+        for (; g + kWideGroups <= groups; g += kWideGroups) {
+          wide(c * kRows + g * kLaneRows, quietAt(g, kWideGroups, c));
+        }
       }
-      for (; g < groups; ++g) eight(c * kRows + g * kLaneRows);
+      for (; g < groups; ++g) eight(c * kRows + g * kLaneRows, quietAt(g, 1, c));
     };
     auto forward = [&](std::ptrdiff_t c, bool stored) __attribute__((always_inline)) {
       eachGroup(
           c,
-          [&](std::ptrdiff_t at) __attribute__((always_inline)) {
-            forwardStep.template operator()<W>(at, stored, qw);
+          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
+            forwardStep.template operator()<W>(at, stored, quiet, qw);
           },
-          [&](std::ptrdiff_t at) __attribute__((always_inline)) {
-            forwardStep.template operator()<V>(at, stored, q);
+          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
+            forwardStep.template operator()<V>(at, stored, quiet, q);
           });
     };
     for (std::ptrdiff_t c = 1; c < n; ++c) {
@@ -622,10 +757,12 @@ template <class W>
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
       eachGroup(
           c,
-          [&](std::ptrdiff_t at)
-              __attribute__((always_inline)) { backwardStep.template operator()<W>(at, qw); },
-          [&](std::ptrdiff_t at)
-              __attribute__((always_inline)) { backwardStep.template operator()<V>(at, q); });
+          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
+            backwardStep.template operator()<W>(at, quiet, qw);
+          },
+          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
+            backwardStep.template operator()<V>(at, quiet, q);
+          });
     }
     fromBlock(t_trend, trend + r0 * n);
     fromBlock(t_cone, cone + r0 * n);

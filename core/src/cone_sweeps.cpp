@@ -1,8 +1,11 @@
 #include "cone_sweeps.hpp"
 
 #include "cone_sweep_lanes.hpp"
+#include "ray_shadows.hpp"
 
 namespace terragrid {
+
+static_assert(kConeNoShadow == RayShadows::kNoShadow, "the quiet chunks' shadow code");
 
 namespace {
 
@@ -10,16 +13,17 @@ namespace {
 __attribute__((target_clones("avx2", "default")))
 #endif
 void laneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch) {
-  rowSweeps<Lanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch);
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active) {
+  rowSweeps<Lanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
 }
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))
 #endif
 void laneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                      float* reach, float* trend, float* gap, float* pure) {
-  columnSweeps<Lanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure);
+                      float* reach, float* trend, float* gap, float* pure,
+                      const std::uint64_t* active) {
+  columnSweeps<Lanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
 }
 
 // The CPU has AVX-512 F, BW, DQ and VL (the sixteen-lane sweeps of cone_sweeps_wide.cpp).
@@ -37,18 +41,23 @@ bool wideLanes() {
 }  // namespace
 
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch) {
-  if (wideLanes() && wideConeRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch)) return;
-  laneRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch);
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active) {
+  if (wideLanes() && wideConeRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active)) {
+    return;
+  }
+  laneRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
 }
 
 // Sixteen lanes where the CPU has AVX-512 (cone_sweeps_wide.cpp; measured on the shared
 // machine's AMD EPYC: docs/benchmarks.md, tenth session), else eight (the AVX2 clone) or the
 // default clone's. The same floats on every path.
 void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                      float* reach, float* trend, float* gap, float* pure) {
-  if (wideLanes() && wideConeColumnSweeps(in, c_lo, c_hi, cone, reach, trend, gap, pure)) return;
-  laneColumnSweeps(in, c_lo, c_hi, cone, reach, trend, gap, pure);
+                      float* reach, float* trend, float* gap, float* pure,
+                      const std::uint64_t* active) {
+  if (wideLanes() && wideConeColumnSweeps(in, c_lo, c_hi, cone, reach, trend, gap, pure, active)) {
+    return;
+  }
+  laneColumnSweeps(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
 }
 
 }  // namespace terragrid

@@ -66,19 +66,37 @@ inline std::size_t coneArrayFloats(int n) {
   return rows * kConeLaneRows * static_cast<std::size_t>(n);
 }
 
+// The reach's quiet chunks: eight cells of a row (columns [8j, 8j + 8)) without a low point,
+// without a shadow code other than kConeNoShadow (RayShadows::kNoShadow) and without a seed
+// (confident old terrain, the cell under the vehicle). Into such cells the reach's rule needs
+// neither the low point, the wall, the shadow nor the trends' divisions (no cell of them is ground
+// or stands), and the sweeps take the shorter form with the same floats. Per row, coneActiveWords
+// words of bits, bit j set where chunk j is not quiet; n ≤ 8192 (the configuration's bound) fits
+// kConeMaxActiveWords, a larger grid sweeps every chunk in full.
+inline constexpr std::size_t kConeChunkCells = 8;
+inline constexpr std::size_t kConeMaxActiveWords = 16;
+inline constexpr std::uint16_t kConeNoShadow = 0x00ff;
+inline std::size_t coneActiveWords(int n) {
+  const std::size_t chunks = (static_cast<std::size_t>(n) + kConeChunkCells - 1) / kConeChunkCells;
+  return (chunks + 63) / 64;
+}
+
 // Rows [r_lo, r_hi): the seeds (the cone from the low point and confident old terrain, the reach
 // from that terrain and the cell under the vehicle) swept along each row both ways; written to
 // cone and reach (logical row-major), with the reach's trend and gap length per cell.
 // r_lo is a multiple of kConeLaneRows, and so is r_hi unless it is N; cone, reach, trend and gap
-// hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n). Rows outside [r_lo, r_hi) are not
-// touched.
+// hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n). The rows' active bits are written
+// to `active` (N · coneActiveWords(n) words; rows r_lo … at r · coneActiveWords(n)) for the
+// column sweeps. Rows outside [r_lo, r_hi) are not touched.
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch);
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active);
 
 // Columns [c_lo, c_hi) of the row-swept cone and reach: both swept along the columns both ways,
 // then the cone is the lower of the two. `pure` holds N floats (columns [c_lo, c_hi) are this
-// call's): the cone's own value of the row below during the backward sweep.
+// call's): the cone's own value of the row below during the backward sweep. `active`: every row's
+// bits, as coneRowSweeps wrote them. c_lo is a multiple of kConeChunkCells.
 void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                      float* reach, float* trend, float* gap, float* pure);
+                      float* reach, float* trend, float* gap, float* pure,
+                      const std::uint64_t* active);
 
 }  // namespace terragrid

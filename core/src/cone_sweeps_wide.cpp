@@ -8,23 +8,27 @@
 namespace terragrid {
 
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                       float* reach, float* trend, float* gap, float* scratch) {
+                       float* reach, float* trend, float* gap, float* scratch,
+                       std::uint64_t* active) {
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch);
+  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
   return true;
 #else
-  (void)in, (void)r_lo, (void)r_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)scratch;
+  (void)in, (void)r_lo, (void)r_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)scratch,
+      (void)active;
   return false;
 #endif
 }
 
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
-                          float* reach, float* trend, float* gap, float* pure) {
+                          float* reach, float* trend, float* gap, float* pure,
+                          const std::uint64_t* active) {
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-  columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure);
+  columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
   return true;
 #else
-  (void)in, (void)c_lo, (void)c_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)pure;
+  (void)in, (void)c_lo, (void)c_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)pure,
+      (void)active;
   return false;
 #endif
 }

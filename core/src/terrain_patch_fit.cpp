@@ -53,6 +53,7 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks, Pla
   row_scratch_.assign(static_cast<std::size_t>(std::max(tasks, 1)),
                       std::vector<float>(coneRowScratch(n_), 0.f));
   column_scratch_.assign(static_cast<std::size_t>(n_), 0.f);
+  active_.assign(static_cast<std::size_t>(n_) * coneActiveWords(n_), 0);
 }
 
 float TerrainPatchFit::prior(double d) const {
@@ -189,20 +190,20 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);
     coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
-                  row_scratch_[static_cast<std::size_t>(part)].data());
+                  row_scratch_[static_cast<std::size_t>(part)].data(), active_.data());
   });
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);
     coneColumnSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
-                     column_scratch_.data());
+                     column_scratch_.data(), active_.data());
   });
 }
 
 std::size_t TerrainPatchFit::memoryBytes() const {
   // Planes in an arena are its owner's to count.
   auto bytes = [](const auto& v) { return heapBytes(v); };
-  std::size_t total =
-      bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) + bytes(column_scratch_);
+  std::size_t total = bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) +
+                      bytes(column_scratch_) + bytes(active_);
   for (const auto& part : row_scratch_) total += bytes(part);
   return total + shadows_.memoryBytes();
 }

@@ -75,8 +75,11 @@ float reachAtTop(bool entry_wall, GapShadow gap_shadow = {}) {
   const std::size_t floats = coneArrayFloats(kN);
   std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
       scratch(coneRowScratch(kN)), pure(kN);
-  coneRowSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data());
-  coneColumnSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), pure.data());
+  std::vector<std::uint64_t> active(kN * coneActiveWords(kN));
+  coneRowSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
+                active.data());
+  coneColumnSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
+                   active.data());
   return reach[static_cast<std::size_t>(3 * kN + kTop)];
 }
 
@@ -209,11 +212,23 @@ struct ScalarSweeps {
 // Grids of 3 (the vehicle's cell in column 0), 19, 37 and 45 cells (two row blocks, partial lane
 // groups, scalar tail columns) with points, walls, unseen cells, confident old terrain in a
 // shifted ring buffer, shadows, and a base height below the ground, swept in one part and in two
-// (as on two threads): the cone and the reach equal the scalar sweeps' floats bit for bit.
+// (as on two threads): the cone and the reach equal the scalar sweeps' floats bit for bit. Dense
+// grids (every chunk of eight cells active) and sparse ones of 45, 67, 130 and 533 cells (most
+// chunks quiet: the short rule, sixteen-lane steps across a word's last chunk on 533; the test
+// fails with a seed or a shadow left out of the active bits).
+struct Density {
+  int n;
+  float seen, shadow, confident;
+};
 TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
   std::mt19937 random(13);
   std::uniform_real_distribution<float> unit(0.f, 1.f);
-  for (const int n : {3, 19, 37, 45}) {
+  const Density grids[] = {{3, 0.3f, 0.5f, 0.8f},        {19, 0.3f, 0.5f, 0.8f},
+                           {37, 0.3f, 0.5f, 0.8f},       {45, 0.3f, 0.5f, 0.8f},
+                           {45, 0.01f, 0.01f, 0.995f},   {67, 0.01f, 0.01f, 0.995f},
+                           {130, 0.005f, 0.01f, 0.997f}, {533, 0.002f, 0.002f, 0.999f}};
+  for (const Density& density : grids) {
+    const int n = density.n;
     const std::size_t cells = static_cast<std::size_t>(n) * n;
     std::vector<float> low(cells), height(cells), confidence(cells);
     std::vector<std::uint8_t> wall(cells);
@@ -221,11 +236,11 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
     std::vector<int> row_offset(static_cast<std::size_t>(n));
     for (int r = 0; r < n; ++r) row_offset[static_cast<std::size_t>(r)] = ((r + 5) % n) * n;
     for (std::size_t i = 0; i < cells; ++i) {
-      const bool seen = unit(random) < 0.3f;
+      const bool seen = unit(random) < density.seen;
       low[i] = seen ? 3.f * unit(random) - 1.f : FLT_MAX;
       wall[i] = seen && unit(random) < 0.3f ? 1 : 0;
       // Half the unseen cells in a shadow: the ray 0 … 2 m over ground −1 … 1 m (codes 125-200).
-      shadow[i] = !seen && unit(random) < 0.5f
+      shadow[i] = !seen && unit(random) < density.shadow
                       ? shadowCode(2.f * unit(random), 2.f * unit(random) - 1.f)
                       : RayShadows::kNoShadow;
       height[i] = 2.f * unit(random) - 1.f;
@@ -240,7 +255,7 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
     in.col0 = n / 3;
     in.rise = 0.12f;
     in.accept = 0.42f;
-    in.confident = 0.8f;
+    in.confident = density.confident;
     in.base_z = -1.5f;  // below every low point: the cone's seed there must not take it
     in.gap_rise = 0.4f;
     in.gap_cells = 5.f;
@@ -256,16 +271,28 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
       const std::size_t floats = coneArrayFloats(n);
       std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
           scratch(coneRowScratch(n)), pure(static_cast<std::size_t>(n));
+      std::vector<std::uint64_t> active(static_cast<std::size_t>(n) * coneActiveWords(n), ~0ull);
       const std::size_t size = static_cast<std::size_t>(n);
       const std::size_t mid = split ? std::min<std::size_t>(kConeLaneRows * 2, size) : size;
-      coneRowSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(),
-                    scratch.data());
+      coneRowSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
+                    active.data());
       coneRowSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
-                    scratch.data());
-      coneColumnSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(),
-                       pure.data());
+                    scratch.data(), active.data());
+      coneColumnSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
+                       active.data());
       coneColumnSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
-                       pure.data());
+                       pure.data(), active.data());
+      // The sparse grids sweep quiet chunks.
+      std::size_t quiet = 0;
+      const std::size_t chunks = (size + kConeChunkCells - 1) / kConeChunkCells;
+      for (std::size_t r = 0; r < size; ++r) {
+        for (std::size_t j = 0; j < chunks; ++j) {
+          quiet += (active[r * coneActiveWords(n) + j / 64] >> (j % 64) & 1) == 0;
+        }
+      }
+      if (density.seen < 0.1f) {
+        EXPECT_GT(quiet, size * chunks / 2) << "N = " << n;
+      }
       EXPECT_EQ(std::memcmp(cone.data(), want_cone.data(), cells * sizeof(float)), 0)
           << "cone, N = " << n << (split ? ", two parts" : "");
       EXPECT_EQ(std::memcmp(reach.data(), want_reach.data(), cells * sizeof(float)), 0)

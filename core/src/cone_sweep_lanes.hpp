@@ -609,14 +609,33 @@ template <class W>
     };
     // Rows r0 … of an N-wide array into a block and back: 8 × 8 tiles on vector lanes for each
     // group of eight rows, the rest one float at a time.
-    auto toBlock = [&](const float* rows_at, float* block) __attribute__((always_inline)) {
+    // A quiet tile (eight rows of a full group by a chunk's eight columns, quiet for the steps
+    // that take it: the group's pair on W's lanes, or the group alone) is read by no step's low
+    // point or wall (reachQuiet, and its cone seed is float max): toBlock leaves it out of those
+    // blocks (Tiles::kSkipQuiet) and writes float max into the reach's (Tiles::kMaxQuiet: no
+    // seed there).
+    const std::ptrdiff_t paired = kWideGroups > 1 ? groups / kWideGroups * kWideGroups : 0;
+    auto quietTile = [&](std::ptrdiff_t g, std::ptrdiff_t c) __attribute__((always_inline)) {
+      return g < paired ? quietAt(g - g % kWideGroups, kWideGroups, c) : quietAt(g, 1, c);
+    };
+    enum class Tiles { kAll, kSkipQuiet, kMaxQuiet };
+    auto toBlock = [&](const float* rows_at, float* block, Tiles tiles)
+        __attribute__((always_inline)) {
       for (std::size_t g = 0; g * kConeLaneRows < rows; ++g) {
         const std::size_t lanes = lesserOf(kConeLaneRows, rows - g * kConeLaneRows);
         const float* src = rows_at + g * kConeLaneRows * n;
         float* dst = block + g * kConeLaneRows;
         int c = 0;
         if (lanes == kConeLaneRows) {
-          for (; c + kLaneRows <= n; c += kLaneRows) transpose8(src + c, n, dst + c * kRows, kRows);
+          for (; c + kLaneRows <= n; c += kLaneRows) {
+            if (tiles != Tiles::kAll && quietTile(static_cast<std::ptrdiff_t>(g), c)) {
+              if (tiles == Tiles::kMaxQuiet) {
+                for (int k = 0; k < kLaneRows; ++k) store(dst + (c + k) * kRows, q.max);
+              }
+              continue;
+            }
+            transpose8(src + c, n, dst + c * kRows, kRows);
+          }
         }
         for (; c < n; ++c) {
           for (std::size_t k = 0; k < lanes; ++k) dst[c * kRows + k] = src[k * n + c];
@@ -637,8 +656,8 @@ template <class W>
         }
       }
     };
-    toBlock(in.low + r0 * n, t_low);
-    toBlock(reach + r0 * n, t_reach);
+    toBlock(in.low + r0 * n, t_low, Tiles::kSkipQuiet);
+    toBlock(reach + r0 * n, t_reach, Tiles::kMaxQuiet);
     // The wall flags and the shadows' codes as one 32-bit integer per cell (wall << 16 | codes,
     // the bits in floats) into the cone's block's rows (not written before the cone's seeds), a
     // row at a time on vector lanes, then transposed like the rest (one float at a time into the
@@ -656,13 +675,18 @@ template <class W>
         const std::uint16_t* shadow = in.shadow + (r0 + k) * n;
         float* dst = wall_rows + k * n;
         int c = 0;
-        for (; c + kLaneRows <= n; c += kLaneRows) wallLanes(wall + c, shadow + c, dst + c);
+        const bool full = (k / kConeLaneRows + 1) * kConeLaneRows <= rows;
+        for (; c + kLaneRows <= n; c += kLaneRows) {
+          // Rows of a quiet tile are left out of the wall's block (toBlock).
+          if (full && quietTile(static_cast<std::ptrdiff_t>(k / kConeLaneRows), c)) continue;
+          wallLanes(wall + c, shadow + c, dst + c);
+        }
         for (; c < n; ++c) {
           const std::int32_t bits = (std::int32_t{wall[c]} << 16) | std::int32_t{shadow[c]};
           std::memcpy(dst + c, &bits, sizeof bits);
         }
       }
-      toBlock(wall_rows, t_wall);
+      toBlock(wall_rows, t_wall, Tiles::kSkipQuiet);
     }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
@@ -673,19 +697,21 @@ template <class W>
     // The cone's seeds: the lower of the low point and the reach's seed, made in the block as
     // the forward sweep reaches each column (a pass of their own over the block before), and
     // before the cell under the vehicle takes the base height into the reach alone.
-    // (Always_inline lambdas, as the steps below.)
-    auto coneSeed = [&]<class U = V>(std::ptrdiff_t j) __attribute__((always_inline)) {
-      return minOf(load<U>(t_low + j), load<U>(t_reach + j));
+    // (Always_inline lambdas, as the steps below.) In a quiet tile both are float max and the
+    // low points' block holds none (toBlock): the seed is the reach's float max.
+    auto coneSeed = [&]<class U = V>(std::ptrdiff_t j, bool quiet) __attribute__((always_inline)) {
+      return quiet ? load<U>(t_reach + j) : minOf(load<U>(t_low + j), load<U>(t_reach + j));
     };
-    auto storeSeed = [&](std::ptrdiff_t j) __attribute__((always_inline)) {
-      store(t_cone + j, coneSeed(j));
+    auto storeSeed = [&](std::ptrdiff_t g, std::ptrdiff_t c) __attribute__((always_inline)) {
+      const std::ptrdiff_t j = c * kRows + g * kLaneRows;
+      store(t_cone + j, coneSeed(j, quietTile(g, c)));
     };
     auto seedUnder = [&] {
       float& seed = t_reach[static_cast<std::ptrdiff_t>(under_col) * kRows +
                             static_cast<std::ptrdiff_t>(under_row - r0)];
       seed = lesserOf(seed, in.base_z);
     };
-    for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(g * kLaneRows);
+    for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(g, 0);
     if (under_here && under_col == 0) seedUnder();
     // Along the block both ways, the groups side by side: each group's step depends on its last
     // one (a chain through a division), the groups' chains do not on each other. The reach's
@@ -702,7 +728,7 @@ template <class W>
     auto forwardStep = [&]<class U>(std::ptrdiff_t at, bool stored, bool quiet,
                                     const SweepConstants<U>& k) __attribute__((always_inline)) {
       const std::ptrdiff_t from = at - kRows;
-      const U seed = stored ? load<U>(t_cone + at) : coneSeed.template operator()<U>(at);
+      const U seed = stored ? load<U>(t_cone + at) : coneSeed.template operator()<U>(at, quiet);
       store(t_cone + at, minOf(seed, load<U>(t_cone + from) + k.rise));
       if (quiet) {
         storeReach(t_reach, t_trend, t_gap, at,
@@ -747,7 +773,7 @@ template <class W>
     for (std::ptrdiff_t c = 1; c < n; ++c) {
       if (under_here && static_cast<std::size_t>(c) == under_col) {
         // The vehicle's column: the cone's seeds first, then the base height into the reach.
-        for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(c * kRows + g * kLaneRows);
+        for (std::ptrdiff_t g = 0; g < groups; ++g) storeSeed(g, c);
         seedUnder();
         forward(c, true);
         continue;

@@ -631,22 +631,44 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     const std::uint64_t stamp = octree.regionStamp(rx, ry);
     const auto w = region_written_.find(k);
     if (w != region_written_.end() && w->second == stamp && stored_regions_.count(k)) continue;
-    ObstacleRegion r;
-    r.key = k;
-    r.updated_s = now;
-    r.origin = {static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0};
-    // Partly back: the file is the whole region, the stored copy under the live parts.
-    std::optional<ObstacleRegion> under;
-    if (partly) under = store_.region(k);
-    r.octree = octree.regionSnapshot(rx, ry, s, false, {}, under ? &under->octree : nullptr);
-    if (r.octree.empty()) continue;
-    batch->regions.push_back(std::move(r));
-    batch_stamps_.emplace_back(k, stamp);
+    // Serialized while the store writes, into its one buffer (RegionSource): at most one region's
+    // copy (its tree and its .ot) alive, where the batch held every changed region's .ot until
+    // the commit (up to ~16 MiB on a revisit). This thread holds work_mutex_ meanwhile, as it
+    // did for the copies before the write. Partly back: the file is the whole region, the stored
+    // copy under the live parts. Nothing live there: nothing written, no stamp recorded.
+    const Eigen::Vector3d origin(static_cast<double>(rx) * s, static_cast<double>(ry) * s, 0.0);
+    batch->region_sources.push_back(
+        {k, now, origin, [this, k, stamp, partly, now](std::string& buffer) -> const std::string& {
+           std::optional<ObstacleRegion> under;
+           if (partly) {
+             try {
+               under = store_.region(k);
+             } catch (const StoreError& e) {
+               batch_read_failed_ = true;
+               std::lock_guard lock(status_mutex_);
+               status_.read_errors += 1;
+               status_.last_error = e.what();
+               return buffer;  // empty: written at a later checkpoint
+             }
+           }
+           mapper_.octree().regionSnapshotInto(buffer, k.rx, k.ry, options_.region_size_m, false,
+                                               {}, under ? &under->octree : nullptr);
+           if (!buffer.empty()) {
+             batch_stamps_.emplace_back(k, stamp);
+             batch_regions_.emplace_back(k, now);
+           }
+           return buffer;
+         }});
   }
   for (const auto& [k, r] : taken_regions_) {
-    // Empty: cleared where it lay (clearObstacles); the stored copy goes.
+    // Empty: cleared where it lay (clearObstacles); the stored copy goes. Lent to the write, not
+    // copied into the batch (taken_regions_ changes only under work_mutex_, held until then).
     if (!r.octree.empty()) {
-      batch->regions.push_back(r);
+      batch->region_sources.push_back(
+          {k, r.updated_s, r.origin, [this, &r](std::string&) -> const std::string& {
+             batch_regions_.emplace_back(r.key, r.updated_s);
+             return r.octree;
+           }});
     } else if (stored_regions_.count(k)) {
       batch->deleted_regions.push_back(k);
     }
@@ -1239,6 +1261,8 @@ bool MapKeeper::checkpoint(bool final) {
       }
   }
   batch_stamps_.clear();
+  batch_regions_.clear();
+  batch_read_failed_ = false;
   try {
     if (any) maintainRegions(at, &batch);
   } catch (const StoreError& e) {
@@ -1258,6 +1282,7 @@ bool MapKeeper::checkpoint(bool final) {
     error = e.what();
     kind = e.kind();
   }
+  read_failed |= batch_read_failed_;
   (void)kind;
   const double ms = msSince(start);
   if (ok) {
@@ -1289,14 +1314,14 @@ bool MapKeeper::checkpoint(bool final) {
       const auto t = taken_regions_.find(k);
       if (t != taken_regions_.end() && t->second.octree.empty()) taken_regions_.erase(t);
     }
-    for (const ObstacleRegion& r : batch.regions) {
-      stored_regions_.insert(r.key);
-      const auto t = taken_regions_.find(r.key);
+    for (const auto& [key, updated_s] : batch_regions_) {
+      stored_regions_.insert(key);
+      const auto t = taken_regions_.find(key);
       if (t == taken_regions_.end()) {
         // A live region written now is the stored version: nothing to merge when it comes back
         // (one partly back is still partly back: the rest of it is in the file, not the tree).
-        if (!loaded_parts_.count(r.key)) loaded_regions_.insert(r.key);
-      } else if (t->second.updated_s == r.updated_s) {
+        if (!loaded_parts_.count(key)) loaded_regions_.insert(key);
+      } else if (t->second.updated_s == updated_s) {
         taken_regions_.erase(t);  // out of the tree and now in the store
       }
     }
@@ -1326,7 +1351,7 @@ bool MapKeeper::checkpoint(bool final) {
   if (ok) {
     status_.checkpoints += 1;
     status_.chunks_written += batch.chunks.size();
-    status_.regions_written += batch.regions.size();
+    status_.regions_written += batch_regions_.size();
     status_.last_checkpoint_scan = any ? static_cast<std::int64_t>(scan) : -1;
     status_.last_checkpoint_ms = ms;
     if (!read_failed) status_.last_error.clear();

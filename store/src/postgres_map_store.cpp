@@ -591,17 +591,29 @@ void PostgresMapStore::write(const StoreBatch& batch) {
                                      {"oy", kFloat8},
                                      {"oz", kFloat8},
                                      {"octree", kBytea}});
+  std::vector<RegionKey> region_keys;
+  auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
+                       const std::string& octree) {
+    regions.row(key.rx, key.ry, writer_)
+        .value(updated_s)
+        .value(origin.x())
+        .value(origin.y())
+        .value(origin.z())
+        .value(octree);
+    region_keys.push_back(key);
+  };
   for (const ObstacleRegion& region : batch.regions)
-    regions.row(region.key.rx, region.key.ry, writer_)
-        .value(region.updated_s)
-        .value(region.origin.x())
-        .value(region.origin.y())
-        .value(region.origin.z())
-        .value(region.octree);
+    putRegion(region.key, region.updated_s, region.origin, region.octree);
+  // One multi-row upsert: the sources' bytes are copied into it one at a time.
+  std::string buffer;
+  for (const RegionSource& source : batch.region_sources) {
+    buffer.clear();
+    const std::string& octree = source.bytes(buffer);
+    if (!octree.empty()) putRegion(source.key, source.updated_s, source.origin, octree);
+  }
   regions.run(conn, location_, "cannot write obstacle regions", fresh);
-  for (std::size_t i = 0; i < fresh.size() && i < batch.regions.size(); ++i)
-    if (fresh[i])
-      growRange(added.regions, added.region_min, added.region_max, batch.regions[i].key);
+  for (std::size_t i = 0; i < fresh.size() && i < region_keys.size(); ++i)
+    if (fresh[i]) growRange(added.regions, added.region_min, added.region_max, region_keys[i]);
   // A region cleared on one server is cleared for the fleet: every writer's row goes.
   for (const RegionKey& k : batch.deleted_regions) {
     Params p;

@@ -405,23 +405,31 @@ void SqliteMapStore::write(const StoreBatch& batch) {
         }
       }
     }
-    for (const ObstacleRegion& region : batch.regions) {
+    auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
+                         const std::string& octree) {
       for (const Statement which : {kInsertRegion, kUpdateRegion}) {
         StatementUse s(c.statements[which]);
-        sqlite3_bind_int64(*s, 1, region.key.rx);
-        sqlite3_bind_int64(*s, 2, region.key.ry);
-        sqlite3_bind_double(*s, 3, region.updated_s);
-        sqlite3_bind_double(*s, 4, region.origin.x());
-        sqlite3_bind_double(*s, 5, region.origin.y());
-        sqlite3_bind_double(*s, 6, region.origin.z());
-        sqlite3_bind_blob(*s, 7, region.octree.data(), static_cast<int>(region.octree.size()),
-                          SQLITE_STATIC);
+        sqlite3_bind_int64(*s, 1, key.rx);
+        sqlite3_bind_int64(*s, 2, key.ry);
+        sqlite3_bind_double(*s, 3, updated_s);
+        sqlite3_bind_double(*s, 4, origin.x());
+        sqlite3_bind_double(*s, 5, origin.y());
+        sqlite3_bind_double(*s, 6, origin.z());
+        sqlite3_bind_blob(*s, 7, octree.data(), static_cast<int>(octree.size()), SQLITE_STATIC);
         step(*s, "cannot write an obstacle region");
         if (which == kInsertRegion && sqlite3_changes(db) == 1) {
-          grow(added.regions, added.region_min, added.region_max, region.key);
+          grow(added.regions, added.region_min, added.region_max, key);
           break;
         }
       }
+    };
+    for (const ObstacleRegion& region : batch.regions)
+      putRegion(region.key, region.updated_s, region.origin, region.octree);
+    std::string buffer;  // one region's bytes at a time (RegionSource)
+    for (const RegionSource& source : batch.region_sources) {
+      buffer.clear();
+      const std::string& octree = source.bytes(buffer);
+      if (!octree.empty()) putRegion(source.key, source.updated_s, source.origin, octree);
     }
     for (const RegionKey& k : batch.deleted_regions) {
       StatementUse s(c.statements[kDeleteRegion]);

@@ -154,6 +154,50 @@ TYPED_TEST(MapStoreContract, ChunksAndRegionsComeBackBitForBit) {
   EXPECT_GT(e.bytes, 0u);
 }
 
+// Regions made while the transaction writes (RegionSource, the checkpoint's live regions): each
+// source fills the backend's one buffer, cleared in between (a large region then a smaller one
+// leaves none of the large one's tail), or lends bytes of its own; an empty one writes nothing.
+// Stored as the same regions in `regions` would be. Fails when the buffer is not cleared between
+// sources, when a lent or filled source is skipped, or when an empty one is written.
+TYPED_TEST(MapStoreContract, RegionSourcesAreWrittenOneAtATimeAsTheirBytes) {
+  auto store = this->open();
+  const ObstacleRegion big = testRegion({2, 3}, 90000), small = testRegion({-4, 1}, 700),
+                       lent = testRegion({0, -5}, 3000);
+  StoreBatch b;
+  b.layout = testLayout();
+  b.regions = {testRegion({7, 7}, 50)};
+  std::vector<std::size_t> sizes_seen;
+  auto filling = [&](const ObstacleRegion& r) {
+    return RegionSource{r.key, r.updated_s, r.origin,
+                        [&, r](std::string& buffer) -> const std::string& {
+                          sizes_seen.push_back(buffer.size());
+                          buffer.append(r.octree);
+                          return buffer;
+                        }};
+  };
+  b.region_sources.push_back(filling(big));
+  b.region_sources.push_back(filling(small));
+  b.region_sources.push_back({lent.key, lent.updated_s, lent.origin,
+                              [&](std::string&) -> const std::string& { return lent.octree; }});
+  b.region_sources.push_back(
+      {{9, 9}, 1.0, Eigen::Vector3d::Zero(), [](std::string& buffer) -> const std::string& {
+         return buffer;
+       }});
+  store->write(b);
+  EXPECT_EQ(sizes_seen, (std::vector<std::size_t>{0, 0}));  // each filled from empty
+  for (const ObstacleRegion* r :
+       std::vector<const ObstacleRegion*>{&big, &small, &lent, &b.regions[0]}) {
+    const auto got = store->region(r->key);
+    ASSERT_TRUE(got);
+    EXPECT_EQ(got->octree, r->octree);
+    EXPECT_EQ(got->origin, r->origin);
+    EXPECT_EQ(got->updated_s, r->updated_s);
+  }
+  EXPECT_FALSE(store->region({9, 9}));
+  EXPECT_EQ(store->extent().regions, 4u);
+  EXPECT_EQ(store->regionKeys().size(), 4u);
+}
+
 TYPED_TEST(MapStoreContract, BoxQueriesReturnExactlyTheKeysInside) {
   auto store = this->open();
   StoreBatch b;
@@ -332,7 +376,7 @@ TYPED_TEST(MapStoreContract, EachVehicleKeepsItsOwnRowAndReadersGetThemFused) {
   EXPECT_TRUE(sameBits(box[0].cells, fused->cells));
   // A vehicle re-writing its row replaces it: the fused value moves with it, nothing doubles.
   for (TerrainCell& cell : c.cells) cell.height = 3.0f;
-  store->write(later = StoreBatch{std::nullopt, {c}, {}, {}});
+  store->write(later = StoreBatch{std::nullopt, {c}, {}, {}, {}});
   EXPECT_FLOAT_EQ(store->chunk({1, 2})->cells[0].height, 0.25f * 1.0f + 0.75f * 3.0f);
   EXPECT_EQ(store->chunkRows({1, 2}).size(), 2u);
 }

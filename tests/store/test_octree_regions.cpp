@@ -92,6 +92,41 @@ TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
   EXPECT_TRUE(live.regionSnapshot(keys[0].first, keys[0].second, size).empty());
 }
 
+// A checkpoint serializes one region after another into one buffer (regionSnapshotInto): the
+// bytes are regionSnapshot's whatever the buffer held before, and the .ot OctoMap writes of the
+// same tree (read back and written again through an ostringstream: the stored bytes before the
+// buffer). Fails when the buffer is appended to instead of cleared, or when the sink loses or
+// reorders bytes.
+TEST(OctreeRegions, ARegionSerializedIntoAReusedBufferIsTheSameFile) {
+  OctreeConfig c;
+  ObstacleOctree live(c, false);
+  fill(live);
+  const double size = 51.2;
+  const auto keys = live.liveRegions(size);
+  ASSERT_GT(keys.size(), 3u);
+  std::vector<std::string> data;
+  for (const auto& [rx, ry] : keys) data.push_back(live.regionSnapshot(rx, ry, size));
+  const std::size_t largest =
+      std::max_element(data.begin(), data.end(),
+                       [](auto& a, auto& b) { return a.size() < b.size(); }) -
+      data.begin();
+  std::string buffer(3 * data[largest].size(), 'x');
+  for (std::size_t pass = 0; pass < 2; ++pass)
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      const std::size_t k = pass == 0 ? i : (largest + i) % keys.size();
+      live.regionSnapshotInto(buffer, keys[k].first, keys[k].second, size);
+      EXPECT_EQ(buffer, data[k]) << "region " << k << " pass " << pass;
+      std::istringstream in(buffer);
+      std::unique_ptr<octomap::AbstractOcTree> tree(octomap::AbstractOcTree::read(in));
+      ASSERT_TRUE(tree);
+      std::ostringstream again;
+      ASSERT_TRUE(tree->write(again));
+      EXPECT_EQ(again.str(), buffer);
+    }
+  live.regionSnapshotInto(buffer, 1000, 1000, size);  // nothing there
+  EXPECT_TRUE(buffer.empty());
+}
+
 // One scan from `origin` whose obstacle points lie within `spread` metres of `at` (horizontally).
 std::shared_ptr<LabelledScan> scanNear(const Eigen::Vector3d& origin, const Eigen::Vector2d& at,
                                        float spread, std::uint64_t seq) {

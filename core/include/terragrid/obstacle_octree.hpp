@@ -212,6 +212,12 @@ class ObstacleOctree {
   std::string regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m, bool take = false,
                              const std::function<void(const std::string&)>& copied = {},
                              const std::string* under = nullptr, bool* refused = nullptr);
+  // The same into `data` (cleared first; its capacity is kept, so a caller writing one region
+  // after another reuses one buffer).
+  void regionSnapshotInto(std::string& data, std::int64_t rx, std::int64_t ry, double size_m,
+                          bool take = false,
+                          const std::function<void(const std::string&)>& copied = {},
+                          const std::string* under = nullptr, bool* refused = nullptr);
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
   // know: what was observed since the region left wins. Then, in the region, eight sibling
   // leaves of one value at the clamping minimum (free space no update can change) become their

@@ -1985,10 +1985,44 @@ std::size_t copyLeaves(const From& from, MapTree& to, const octomap::OcTreeKey& 
 
 }  // namespace
 
+namespace {
+
+// An ostream's bytes appended to a string the caller keeps (its capacity reused from one region
+// to the next, where an ostringstream grows a buffer of its own per file and str() copies it).
+class StringSink : public std::streambuf {
+ public:
+  explicit StringSink(std::string& out) : out_(out) {}
+
+ protected:
+  int_type overflow(int_type c) override {
+    if (c != traits_type::eof()) out_.push_back(traits_type::to_char_type(c));
+    return traits_type::not_eof(c);
+  }
+  std::streamsize xsputn(const char* data, std::streamsize n) override {
+    out_.append(data, static_cast<std::size_t>(n));
+    return n;
+  }
+
+ private:
+  std::string& out_;
+};
+
+}  // namespace
+
 std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, double size_m,
                                            bool take,
                                            const std::function<void(const std::string&)>& copied,
                                            const std::string* under, bool* refused) {
+  std::string data;
+  regionSnapshotInto(data, rx, ry, size_m, take, copied, under, refused);
+  return data;
+}
+
+void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std::int64_t ry,
+                                        double size_m, bool take,
+                                        const std::function<void(const std::string&)>& copied,
+                                        const std::string* under, bool* refused) {
+  data.clear();
   if (refused != nullptr) *refused = false;
   MapTree local(config_.resolution_m);
   configureTree(local, config_);
@@ -2030,24 +2064,26 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
                          });
     }
     local.updateInnerOccupancy();
-    std::ostringstream out;
+    StringSink sink(data);
+    std::ostream out(&sink);
     local.write(out);
-    return std::move(out).str();
   };
-  if (!take) return copy() && n > 0 ? serialize() : std::string();
+  if (!take) {
+    if (copy() && n > 0) serialize();
+    return;
+  }
   // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
   // keeps every other writer out in between, so nothing inserted meanwhile is lost. `copied`
   // sees the bytes before the deletion starts (readers of the caller then find the region in
   // its copy while the live tree loses it).
-  std::string data;
   {
     std::lock_guard writer(impl_->write_mutex);
     if (impl_->claims(rx, ry, size_m)) {
       if (refused != nullptr) *refused = true;
-      return {};
+      return;
     }
-    if (!copy() || n == 0) return {};
-    data = serialize();
+    if (!copy() || n == 0) return;
+    serialize();
     if (copied) copied(data);
     // The region's corner in the tree's frame (node centres are there).
     const Eigen::Vector3d offset = impl_->anchorOffset();
@@ -2068,7 +2104,6 @@ std::string ObstacleOctree::regionSnapshot(std::int64_t rx, std::int64_t ry, dou
   std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
   impl_->stampRegions(region);
   impl_->counts_due = true;
-  return data;
 }
 
 std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,

@@ -367,6 +367,10 @@ class MapKeeper final : public MapLink {
   // still that. batch_stamps_: the stamps of the regions in the batch being written (work_mutex_).
   std::map<RegionKey, std::uint64_t> region_written_;
   std::vector<std::pair<RegionKey, std::uint64_t>> batch_stamps_;
+  // The regions the batch's sources wrote (key, updated_s), and whether a source's stored copy
+  // could not be read (that region waits for a later checkpoint), both work_mutex_.
+  std::vector<std::pair<RegionKey, double>> batch_regions_;
+  bool batch_read_failed_ = false;
   // Taken regions with an empty file are regions cleared where they lay (clearObstacles) or
   // cleared ones a move left behind: the next checkpoint deletes their stored copies.
 

@@ -23,6 +23,7 @@
 // - every method may be called from any thread.
 #include <Eigen/Core>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <stdexcept>
@@ -76,6 +77,18 @@ struct MapLayout {
   bool operator==(const MapLayout&) const = default;
 };
 
+// A region whose bytes are made while the transaction writes: write() asks each source in turn
+// for them (`bytes` fills `buffer`, cleared and reused from one source to the next, and returns
+// it, or returns bytes it lends until write() returns; empty: nothing to write), so a checkpoint
+// holds one region's .ot at a time instead of every changed region's (up to ~16 MiB on a
+// revisit, docs/benchmarks.md, thirteenth session). Written as a region of `regions` would be.
+struct RegionSource {
+  RegionKey key;
+  double updated_s = 0.0;
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  std::function<const std::string&(std::string& buffer)> bytes;
+};
+
 // Everything one transaction writes.
 struct StoreBatch {
   std::optional<MapLayout> layout;  // set (first checkpoint) or confirmed
@@ -84,8 +97,10 @@ struct StoreBatch {
   // Regions the live octree holds nothing of any more (POST /octree/clear): deleted, so that a
   // cleared place stays clear after a restart instead of coming back from the store.
   std::vector<RegionKey> deleted_regions;
+  std::vector<RegionSource> region_sources;  // written after `regions`, one at a time
   bool empty() const {
-    return !layout && chunks.empty() && regions.empty() && deleted_regions.empty();
+    return !layout && chunks.empty() && regions.empty() && region_sources.empty() &&
+           deleted_regions.empty();
   }
 };
 

@@ -108,7 +108,7 @@ class ProbedWords {
  public:
   static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
   static constexpr std::uint64_t kKeyBits = (std::uint64_t{1} << 48) - 1;
-  ProbedWords() { rehash(1 << 16); }
+  ProbedWords() { rehash(kInitialSlots); }
   void clear() {
     std::fill(slots_.begin(), slots_.end(), kEmpty);
     size_ = 0;
@@ -134,6 +134,15 @@ class ProbedWords {
   }
   bool contains(std::uint64_t key) const { return slots_[find(key)] != kEmpty; }
   const std::vector<std::uint64_t>& words() const { return slots_; }
+  std::size_t capacity() const { return slots_.size(); }
+  // The table at the smallest power of two (at least the first one) that holds `keys` words
+  // without growing, with one doubling to spare; what it holds stays.
+  void shrinkFor(std::size_t keys) {
+    std::size_t capacity = kInitialSlots;
+    while (capacity < 4 * keys + 4) capacity *= 2;
+    if (capacity < slots_.size()) rehash(capacity);
+  }
+  static constexpr std::size_t kInitialSlots = std::size_t{1} << 16;
 
  private:
   std::size_t slot(std::uint64_t key) const {
@@ -169,6 +178,8 @@ class KeySet {
   }
   bool contains(std::uint64_t key) const { return table_.contains(key); }
   std::size_t size() const { return table_.size(); }
+  ProbedWords& table() { return table_; }
+  std::vector<MortonKey>& scratch() { return scratch_; }
   template <typename F>
   void forEach(F&& f) const {
     for (std::uint64_t v : table_.words())
@@ -202,6 +213,8 @@ class CellStates {
     bool added = false;
     return table_.word(key, added);
   }
+  ProbedWords& table() { return table_; }
+  std::vector<MortonKey>& scratch() { return scratch_; }
   static State stateOf(std::uint64_t word) { return static_cast<State>(word >> 48); }
   static void set(std::uint64_t& word, State s) { word = (word & kKeyBits) | (s << 48); }
   // The cells in state `s`, Z-ordered, into `out`.
@@ -998,6 +1011,55 @@ struct ObstacleOctree::Impl {
   std::uint64_t unstored_points = 0;  // points of this update outside the key range
   octomap::OcTree coarse_tree;        // only for coarse ray keys; holds no nodes
   octomap::KeyRay key_ray, fine_ray;
+  // The scratch above keeps the capacity of the largest update it held: a merged update of a
+  // worker behind holds several scans' hits (7.4 -> 11.2 MiB of buffers over a revisit,
+  // docs/benchmarks.md, twelfth session). Every kSettleUpdates updates, a buffer far larger than
+  // the most any of them needed goes down to twice that (a table: ProbedWords::shrinkFor, one
+  // doubling to spare); one that fits is left alone, so in steady state nothing is reallocated.
+  static constexpr std::uint64_t kSettleUpdates = 16;
+  static constexpr std::size_t kKeptBufferBytes = std::size_t{256} << 10;
+  std::array<std::size_t, 12> buffer_high{};  // the most each held since the last settle
+  std::uint64_t updates_since_settle = 0;
+
+  // Before an update, with the last one's contents still in place (they are kept).
+  void settleBuffers() {
+    const bool due = ++updates_since_settle >= kSettleUpdates;
+    if (due) updates_since_settle = 0;
+    std::size_t i = 0;
+    auto table = [&](ProbedWords& t) {
+      std::size_t& high = buffer_high[i++];
+      high = std::max(high, t.size());
+      if (!due) return;
+      t.shrinkFor(high);
+      high = 0;
+    };
+    auto vector = [&](auto& v) {
+      std::size_t& high = buffer_high[i++];
+      high = std::max(high, v.size());
+      if (!due) return;
+      using Vector = std::decay_t<decltype(v)>;
+      if (v.capacity() * sizeof(typename Vector::value_type) > kKeptBufferBytes &&
+          v.capacity() > 4 * high) {
+        Vector fitted;
+        fitted.reserve(2 * high);
+        fitted.assign(v.begin(), v.end());
+        v.swap(fitted);
+      }
+      high = 0;
+    };
+    table(free_keys.table());
+    table(hit_keys.table());
+    table(ray_ends.table());
+    table(cells.table());
+    vector(free_keys.scratch());
+    vector(hit_keys.scratch());
+    vector(cells.scratch());
+    vector(free_sorted);
+    vector(hit_sorted);
+    vector(coarse_sorted);
+    vector(touched);
+    vector(rays);
+  }
 
   void run() {
     for (;;) {
@@ -1333,6 +1395,7 @@ struct ObstacleOctree::Impl {
 
   void updateOne(std::vector<std::shared_ptr<const LabelledScan>>& scans, std::uint64_t gen) {
     const auto start = Clock::now();
+    settleBuffers();
     followVehicles(scans);
     // Cast again (at most twice) when the reach handler put back squares found only after the
     // cast: the cast reads the tree's detail along the rays (setReachHandler).

@@ -45,15 +45,24 @@ void fill(ObstacleOctree& octree) {
   }
 }
 
-TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
+// A tree filled by fill(), cut into regions of 51.2 m: their keys and each one's file.
+struct FilledRegions {
   OctreeConfig c;
-  ObstacleOctree live(c, false);
-  fill(live);
+  ObstacleOctree live{c, false};
   const double size = 51.2;
-  const auto keys = live.liveRegions(size);
-  ASSERT_GT(keys.size(), 3u);
+  std::vector<std::pair<std::int64_t, std::int64_t>> keys;
   std::vector<std::string> data;
-  for (const auto& [rx, ry] : keys) data.push_back(live.regionSnapshot(rx, ry, size));
+  FilledRegions() {
+    fill(live);
+    keys = live.liveRegions(size);
+    for (const auto& [rx, ry] : keys) data.push_back(live.regionSnapshot(rx, ry, size));
+  }
+};
+
+TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
+  FilledRegions f;
+  auto& [c, live, size, keys, data] = f;
+  ASSERT_GT(keys.size(), 3u);
   std::vector<ObstacleOctree::StoredRegion> refs;
   for (std::size_t i = 0; i < keys.size(); ++i)
     refs.push_back({keys[i].first, keys[i].second, &data[i]});
@@ -98,14 +107,9 @@ TEST(OctreeRegions, CutIntoRegionsAndPutTogetherIsTheSameTree) {
 // buffer). Fails when the buffer is appended to instead of cleared, or when the sink loses or
 // reorders bytes.
 TEST(OctreeRegions, ARegionSerializedIntoAReusedBufferIsTheSameFile) {
-  OctreeConfig c;
-  ObstacleOctree live(c, false);
-  fill(live);
-  const double size = 51.2;
-  const auto keys = live.liveRegions(size);
+  FilledRegions f;
+  auto& [c, live, size, keys, data] = f;
   ASSERT_GT(keys.size(), 3u);
-  std::vector<std::string> data;
-  for (const auto& [rx, ry] : keys) data.push_back(live.regionSnapshot(rx, ry, size));
   const std::size_t largest =
       std::max_element(data.begin(), data.end(),
                        [](auto& a, auto& b) { return a.size() < b.size(); }) -
@@ -264,8 +268,6 @@ TEST(OctreeRegions, TheReachHandlerIsGivenEverySquareBeforeAnUpdateWritesThere) 
   }
 }
 
-// The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded
-// back are the tree's, though neither counts them any more (the next stats() does).
 // One scan of a static street from (0.3 s, 0.1 s, 1.7): a wall 15 m ahead, the ground before it.
 std::shared_ptr<LabelledScan> streetScan(int s) {
   auto scan = std::make_shared<LabelledScan>();
@@ -369,6 +371,8 @@ TEST(OctreeRegions, ALoadedRegionHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels
       kept_nodes, loaded_nodes, kept.stats().nodes, back.stats().nodes);
 }
 
+// The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded
+// back are the tree's, though neither counts them any more (the next stats() does).
 TEST(OctreeRegions, CountsFollowARegionTakenOutAndLoadedBack) {
   OctreeConfig c;
   ObstacleOctree live(c, false);

@@ -95,6 +95,11 @@ void BM_SegmentScan(benchmark::State& state) {
   SegmentationTiming least{kNone, kNone, kNone, kNone, kNone, kNone};
   long scans_done = 0;
   long allocations = 0;
+  // Each scan's time in 10 µs bins (the last one: 100 ms and more), allocated before the loop:
+  // the median scan of the repetition (scan_median_ms), a figure a few slow scans do not move,
+  // unlike the mean (scripts/bench_server.sh takes its reference from it).
+  constexpr double kBinMs = 0.01;
+  std::vector<long> scan_bins(10000, 0);
   // CPU time of every thread of the process (the benchmark's own cpu_time is the calling
   // thread's): with two threads, how much the second one worked.
   const double process_cpu_start = processCpuMs();
@@ -115,6 +120,7 @@ void BM_SegmentScan(benchmark::State& state) {
     least.interpolate_ms = std::min(least.interpolate_ms, t.interpolate_ms);
     least.classify_ms = std::min(least.classify_ms, t.classify_ms);
     least.total_ms = std::min(least.total_ms, t.total_ms);
+    scan_bins[std::min(scan_bins.size() - 1, static_cast<std::size_t>(t.total_ms / kBinMs))] += 1;
     ++scans_done;
   }
   const double k = scans_done ? 1.0 / scans_done : 0.0;
@@ -130,6 +136,11 @@ void BM_SegmentScan(benchmark::State& state) {
     state.counters["interpolate_min_ms"] = least.interpolate_ms;
     state.counters["classify_min_ms"] = least.classify_ms;
     state.counters["scan_min_ms"] = least.total_ms;
+    long seen = 0;
+    std::size_t bin = 0;
+    while (bin + 1 < scan_bins.size() && 2 * (seen + scan_bins[bin]) < scans_done)
+      seen += scan_bins[bin++];
+    state.counters["scan_median_ms"] = (static_cast<double>(bin) + 0.5) * kBinMs;
   }
   state.counters["allocs_per_scan"] = static_cast<double>(allocations) * k;
   state.counters["state_MB"] = static_cast<double>(seg.memoryBytes()) / 1e6;

@@ -294,7 +294,7 @@ TEST(ObstacleOctree, AHeldOffWorkerWaitsAndResumes) {
   const auto submitted = std::chrono::steady_clock::now();
   octree.submit(scanOf({0, 0, 0}, {{{5.05f, 0.05f, 0.05f}, kObstacle}}));
   // The worker stops at its first checkpoint; a pause lasts up to 20 ms, then it works on for
-  // 16 checkpoints — far more than this one-point scan needs. Unheld it would be done at once.
+  // 10 ms — far more than this one-point scan needs. Unheld it would be done at once.
   std::this_thread::sleep_for(std::chrono::milliseconds(5));
   const std::uint64_t inserted = octree.stats().scans_inserted;
   // (Not checkable when this thread was descheduled that long.)

@@ -760,21 +760,27 @@ struct ObstacleOctree::Impl {
   std::atomic<bool> radius_trim{true};
   std::mutex hold_mutex;
   std::condition_variable hold_cv;
-  int unheld_checkpoints = 0;                              // worker only
-  static constexpr std::size_t kCheckEvery = 256;          // rays or keys between checkpoints
-  static constexpr std::size_t kCollectCheckEvery = 8192;  // points between checkpoints
+  Clock::time_point unheld_until{};                // worker only
+  static constexpr std::size_t kCheckEvery = 256;  // keys between checkpoints
+  // Between two checkpoints the worker keeps a core the hold wants (256 rays are ~0.7 ms at ~13 ms
+  // for ~5000 rays), and the kernel does hand the niced worker a core in the middle of a
+  // segmentation (it is eligible after a wait; docs/benchmarks.md, fourteenth session `post`).
+  static constexpr std::size_t kRayCheckEvery = 32;        // rays between checkpoints
+  static constexpr std::size_t kCollectCheckEvery = 2048;  // points between checkpoints
+  // After a pause that ran out, the worker runs this long before it pauses again.
+  static constexpr auto kUnheldRun = std::chrono::milliseconds(10);
 
   void waitWhileHeld() {
     if (holds.load(std::memory_order_acquire) <= 0) return;
-    if (unheld_checkpoints > 0) {
-      --unheld_checkpoints;
-      return;
+    if (unheld_until != Clock::time_point{}) {
+      if (Clock::now() < unheld_until) return;
+      unheld_until = {};
     }
     std::unique_lock lock(hold_mutex);
     // Bounded: a request that takes long (a slow client) must not stop insertion. After a
-    // pause of 20 ms the worker runs 16 checkpoints' worth (~4k rays) before it pauses again.
+    // pause of 20 ms the worker runs kUnheldRun before it pauses again.
     if (!hold_cv.wait_for(lock, std::chrono::milliseconds(20), [&] { return holds.load() <= 0; }))
-      unheld_checkpoints = 16;
+      unheld_until = Clock::now() + kUnheldRun;
   }
 
   // Anchor (voxels of the map frame at the tree's key origin, multiples of anchor_step_vox):
@@ -1307,7 +1313,7 @@ struct ObstacleOctree::Impl {
     const double coarse_size = config.resolution_m * (1 << kCoarseShift);
     const std::size_t every = kDetailRayStride;
     for (std::size_t r = 0; r < rays.size(); ++r) {
-      if (r % kCheckEvery == 0) {
+      if (r % kRayCheckEvery == 0) {
         if (stopping.load(std::memory_order_relaxed)) return;  // the octree goes away
         waitWhileHeld();
       }
@@ -1420,12 +1426,17 @@ struct ObstacleOctree::Impl {
       }
       // Sorted outside the lock (Z-order, see mortonOf), and every key whose ancestors are
       // refreshed afterwards (free, hit and coarse cells) merged into one Z-ordered list.
+      // A checkpoint between these passes: none of them has one inside.
+      waitWhileHeld();
       free_keys.sortedInto(free_sorted, [&](std::uint64_t key) {
         return !hit_keys.contains(key);  // hit wins (computeUpdate's rule)
       });
+      waitWhileHeld();
       hit_keys.sortedInto(hit_sorted, [](std::uint64_t) { return true; });
       cells.sortedInto(coarse_sorted, CellStates::kFreed);
+      waitWhileHeld();
       mergeTouched();
+      waitWhileHeld();
       if (!reachMissed()) break;
       std::lock_guard q(queue_mutex);
       stats.reach_recasts += 1;

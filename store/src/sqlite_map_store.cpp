@@ -438,9 +438,16 @@ void SqliteMapStore::write(const StoreBatch& batch) {
       step(*s, "cannot delete an obstacle region");
       deleted += static_cast<std::size_t>(sqlite3_changes(db));
     }
-    StatementUse commit(c.statements[kCommit]);
-    step(*commit, "cannot commit");
+    {
+      StatementUse commit(c.statements[kCommit]);
+      step(*commit, "cannot commit");
+    }
     chunk_cells_ = n;
+    // Between checkpoints the writer keeps no pages. Its cache (SQLite's default, 2000 KiB)
+    // held at a commit the last pages it wrote, the last region files' (a checkpoint writes
+    // ~14-18 of 0.3-1 MB each after its chunks, far more than the cache holds), which the next
+    // checkpoint does not read: its first reads of the tables' upper pages come from the file.
+    sqlite3_db_release_memory(db);
   } catch (...) {
     // A failed COMMIT may already have rolled back; ROLLBACK then just reports "no transaction".
     if (!sqlite3_get_autocommit(db)) {

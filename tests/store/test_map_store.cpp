@@ -17,6 +17,7 @@
 #include "pg_test_cluster.hpp"
 #include "terragrid/store/map_store.hpp"
 #include "terragrid/store/sqlite_map_store.hpp"
+#include "terragrid/store/sqlite_memory.hpp"
 
 namespace terragrid::store {
 namespace {
@@ -454,6 +455,26 @@ TEST(SqliteMapStore, ADamagedPageInsideAStoreIsAnError) {
   } catch (const StoreError& e) {
     EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
   }
+}
+
+// Between checkpoints the writer keeps no pages: SQLite's default cache (2000 KiB a connection)
+// kept what the last write left in it until the next one, beside the readers' caches.
+TEST(SqliteMapStore, TheWriterKeepsNoPagesBetweenWrites) {
+  TempDir dir;
+  SqliteMapStore store(dir.path() + "/map.sqlite");
+  store.extent();
+  const std::int64_t opened = sqliteMemory().used_bytes;
+  for (int round = 0; round < 2; ++round) {
+    StoreBatch b;
+    if (round == 0) b.layout = testLayout(32);
+    for (int x = 0; x < 60; ++x) b.chunks.push_back(testChunk({x, round}, 32, x + 100 * round));
+    for (int x = 0; x < 8; ++x) b.regions.push_back(testRegion({x, round}, 300000));
+    store.write(b);
+    // What is left is the writer's statements and lookaside, not 120 chunks and 16 regions.
+    EXPECT_LT(sqliteMemory().used_bytes - opened, 256 * 1024) << "after write " << round;
+  }
+  EXPECT_EQ(store.region({3, 1})->octree, testRegion({3, 1}, 300000).octree);
+  EXPECT_EQ(store.chunks({0, 0}, {59, 1}).size(), 120u);
 }
 
 void setSchemaVersion(const std::string& path, int version) {

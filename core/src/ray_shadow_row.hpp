@@ -37,6 +37,14 @@ struct RayShadowTable {
   int azimuths;
   float* slopes;  // the table (range-major), its least slopes before the suffix minimum
   std::uint8_t* far_codes;
+  // The azimuth bins this call writes: [own_lo, own_hi) where `inside`, else every bin outside
+  // it (own_lo == own_hi and !inside: every bin). A cell of another bin goes into `deferred` (its
+  // logical index; `*deferred_count` counts them, those past `deferred_capacity` are not stored).
+  int own_lo = 0, own_hi = 0;
+  bool inside = false;
+  int* deferred = nullptr;
+  std::size_t deferred_capacity = 0;
+  std::size_t* deferred_count = nullptr;
 };
 // The part's cells into the table with the same IEEE operations per cell as cast's scalar loop
 // (distance, bins, slope and code on sixteen lanes, then the least slope and the lower code on a

@@ -169,11 +169,12 @@ RayShadows::RayShadows(int cells, double grid_length, const SegmentationConfig& 
   if (enabled()) {
     slope_.assign(bins, kFloatMax);
     far_code_.assign(bins, 0);
-    candidates_.assign(static_cast<std::size_t>(bins_), 0);
+    candidates_.assign(2 * static_cast<std::size_t>(bins_), 0);
   }
   cells_.assign(static_cast<std::size_t>(n_) * static_cast<std::size_t>(n_), kNoShadow);
   column_dy_.assign(static_cast<std::size_t>(n_), 0.f);
   run_ends_.assign(2 * ((static_cast<std::size_t>(n_) + kRunCells - 1) / kRunCells), 0.f);
+  if (enabled()) deferred_.assign(2 * static_cast<std::size_t>(n_), 0);
 }
 
 // The pseudo-angle of (dx, dy) in [0, 4) (a quarter per quadrant, dy / (|dx| + |dy|) in it),
@@ -218,7 +219,6 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   }
   const std::size_t n = static_cast<std::size_t>(n_);
   auto rowDx = [&](int r) { return static_cast<float>(corner.x() - r * res - origin.x()); };
-  Lanes lanes;
   // The table: per bin the least slope of a seen cell's low point from the sensor, at the cell's
   // centre, the lower far ground on a tie (so the order of the touched cells, which depends on
   // the thread count, does not matter); cells nearer than `min_distance` (no point is taken
@@ -231,16 +231,28 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
 #else
   constexpr bool wide = false;
 #endif
-  for (std::size_t part = 0; part < touched_count.size(); ++part) {
-    const int* cells = touched[part].data();
+  // Cells into the table: those of bins [own_lo, own_hi) where `inside`, else those of the bins
+  // outside it (own_lo == own_hi, !inside: every cell); a cell of another bin is deferred
+  // (appended to `deferred` while it has room, counted in `deferred_count` in any case).
+  struct Own {
+    int lo = 0, hi = 0;
+    bool inside = false;
+    int* deferred = nullptr;
+    std::size_t capacity = 0;
+    std::size_t* count = nullptr;
+  };
+  auto addCells = [&](const int* cells, std::size_t count, const Own& own) {
     // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same table).
-    if (wide &&
-        wideShadowTable(RayShadowTable{low, cells, touched_count[part], n_, corner.x(), res,
-                                       origin.x(), column_dy_.data(), last, 1.f / kRangeBin, oz,
-                                       base, min_d, kStep, kAzimuths, slopes, far_codes})) {
-      continue;
-    }
-    for (std::size_t j = 0; j < touched_count[part]; ++j) {
+    RayShadowTable part{
+        low,      cells,           count, n_,   corner.x(), res,   origin.x(), column_dy_.data(),
+        last,     1.f / kRangeBin, oz,    base, min_d,      kStep, kAzimuths,  slopes,
+        far_codes};
+    part.own_lo = own.lo, part.own_hi = own.hi, part.inside = own.inside;
+    part.deferred = own.deferred, part.deferred_capacity = own.capacity;
+    part.deferred_count = own.count;
+    if (wide && wideShadowTable(part)) return;
+    Lanes lanes;
+    for (std::size_t j = 0; j < count; ++j) {
       const std::size_t k = static_cast<std::size_t>(cells[j]);
       const float z = low[k];
       if (z == kFloatMax || !(z - z == 0.f)) continue;
@@ -248,6 +260,11 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
       cellLane(rowDx(r), column_dy_[static_cast<std::size_t>(c)], frame, lanes, 0);
       const float d = lanes.distance[0];
       if (lanes.azimuth[0] < 0 || !(d >= min_d)) continue;
+      if ((lanes.azimuth[0] >= own.lo && lanes.azimuth[0] < own.hi) != own.inside) {
+        const std::size_t at = (*own.count)++;
+        if (at < own.capacity) own.deferred[at] = cells[j];
+        continue;
+      }
       const std::size_t at =
           static_cast<std::size_t>(lanes.own[0]) * static_cast<std::size_t>(kAzimuths) +
           static_cast<std::size_t>(lanes.azimuth[0]);
@@ -259,50 +276,107 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
         far_codes[at] = code;
       }
     }
-  }
-  // The suffix minimum from far to near, a range bin's azimuths at a time (range-major: they are
-  // contiguous, and the loop runs on vector lanes).
-  for (int b = bins_ - 2; b >= 0; --b) {
-    float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
-    std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
-    const float* const beyond = slope + kAzimuths;
-    const std::uint8_t* const far_beyond = far_code + kAzimuths;
-    for (int a = 0; a < kAzimuths; ++a) {
-      const bool lower = beyond[a] < slope[a];
-      far_code[a] = lower ? far_beyond[a] : far_code[a];
-      slope[a] = lower ? beyond[a] : slope[a];
+  };
+  const bool two_halves = tasks == 2 && touched_count.size() == 2 && deferred_.size() >= 2 * n;
+  if (two_halves) {
+    // Two threads: the bands' cells (rows above and below the grid's middle: the sensor's x
+    // lies in the last row of the first) fall almost all into the east or the west half of the
+    // azimuths (pseudo-angles [3, 1) and [1, 3)): each half's bins are written by one task, the
+    // few cells of the other half's bins (the sensor's row, a bin on the boundary) afterwards.
+    // Each entry is the least of its cells' (slope, code), a minimum whatever the order and
+    // with a cell counted twice, so the table is the one-thread pass's.
+    const int quarter = kAzimuths / 4;
+    std::size_t deferred_count[2] = {0, 0};
+    const Own halves[2] = {
+        {quarter, 3 * quarter, false, deferred_.data(), n, &deferred_count[0]},
+        {quarter, 3 * quarter, true, deferred_.data() + n, n, &deferred_count[1]}};
+    pool.run(2, [&](int half) {
+      addCells(touched[static_cast<std::size_t>(half)].data(),
+               touched_count[static_cast<std::size_t>(half)], halves[half]);
+    });
+    for (int half = 0; half < 2; ++half) {
+      if (deferred_count[half] <= n) {
+        addCells(halves[half].deferred, deferred_count[half], Own{});
+      } else {  // more than fit: the band's cells again (those it wrote are counted twice)
+        addCells(touched[static_cast<std::size_t>(half)].data(),
+                 touched_count[static_cast<std::size_t>(half)], Own{});
+      }
     }
+  } else {
+    for (std::size_t part = 0; part < touched_count.size(); ++part)
+      addCells(touched[part].data(), touched_count[part], Own{});
   }
+  // The suffix minimum from far to near, a range bin's azimuths [a_lo, a_hi) at a time
+  // (range-major: they are contiguous, and the loop runs on vector lanes); each azimuth's column
+  // of bins is its own.
+  auto suffixMinimum = [&](int a_lo, int a_hi) {
+    for (int b = bins_ - 2; b >= 0; --b) {
+      float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
+      std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
+      const float* const beyond = slope + kAzimuths;
+      const std::uint8_t* const far_beyond = far_code + kAzimuths;
+      for (int a = a_lo; a < a_hi; ++a) {
+        const bool lower = beyond[a] < slope[a];
+        far_code[a] = lower ? far_beyond[a] : far_code[a];
+        slope[a] = lower ? beyond[a] : slope[a];
+      }
+    }
+  };
   // The bins whose ray may shadow a cell that reads them: grazing, ending on a code below 255, and
   // more than `depth` (less a margin far above the floats' rounding) below the ray at some
   // distance of the cells that read the bin (its range bin is the one beyond theirs: d in
   // [b − 1, b), the last bin every cell beyond; over = oz + d · t is linear in d, so its largest
   // value is at an end). A cell reading a bin that is none is no shadow (shadowOf). Per range bin
-  // one bit per group of kGroupAzimuths azimuths: the group holds such a bin.
+  // one bit per group of kGroupAzimuths azimuths: the group holds such a bin. Azimuths [a_lo,
+  // a_hi) (whole groups) into `words` (per range bin, or-ed in).
   constexpr float kMargin = 0.01f;
   constexpr int kGroupAzimuths = kAzimuths / 32;
-  for (int b = 0; b < bins_; ++b) {
-    const float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
-    const std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
-    const float d_lo = std::max(static_cast<float>(b) - 1.f - kMargin, 0.f);
-    const float d_hi =
-        b + 1 < bins_ ? static_cast<float>(b) + kMargin : static_cast<float>(bins_ + 1);
-    std::uint32_t bits = 0;
-    for (int a = 0; a < kAzimuths; ++a) {
-      const float t = slope[a];
-      const int f = far_code[a];
-      const float over = oz + std::max(d_lo * t, d_hi * t);
-      const float far = base + static_cast<float>(f) * kStep;
-      const bool may =
-          t < kFloatMax && t > -ray_slope_ && f != 255 && over - far > depth_m_ - kMargin;
-      bits |= static_cast<std::uint32_t>(may) << (a / kGroupAzimuths);
+  auto markCandidates = [&](int a_lo, int a_hi, std::uint32_t* words) {
+    for (int b = 0; b < bins_; ++b) {
+      const float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
+      const std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
+      const float d_lo = std::max(static_cast<float>(b) - 1.f - kMargin, 0.f);
+      const float d_hi =
+          b + 1 < bins_ ? static_cast<float>(b) + kMargin : static_cast<float>(bins_ + 1);
+      std::uint32_t bits = 0;
+      for (int a = a_lo; a < a_hi; ++a) {
+        const float t = slope[a];
+        const int f = far_code[a];
+        const float over = oz + std::max(d_lo * t, d_hi * t);
+        const float far = base + static_cast<float>(f) * kStep;
+        const bool may =
+            t < kFloatMax && t > -ray_slope_ && f != 255 && over - far > depth_m_ - kMargin;
+        bits |= static_cast<std::uint32_t>(may) << (a / kGroupAzimuths);
+      }
+      words[b] |= bits;
     }
-    candidates_[static_cast<std::size_t>(b)] = bits;
+  };
+  // The candidates in two halves of words (the look-up ors them): on two threads the east and
+  // the west azimuths each by one task, as their table above.
+  std::uint32_t* const east = candidates_.data();
+  std::uint32_t* const west = east + bins_;
+  std::fill(candidates_.begin(), candidates_.end(), 0u);
+  if (two_halves) {
+    const int quarter = kAzimuths / 4;
+    pool.run(2, [&](int half) {
+      if (half == 1) {
+        suffixMinimum(quarter, 3 * quarter);
+        markCandidates(quarter, 3 * quarter, west);
+        return;
+      }
+      suffixMinimum(0, quarter);
+      suffixMinimum(3 * quarter, kAzimuths);
+      markCandidates(0, quarter, east);
+      markCandidates(3 * quarter, kAzimuths, east);
+    });
+  } else {
+    suffixMinimum(0, kAzimuths);
+    markCandidates(0, kAzimuths, east);
   }
   // Whether range bins [b_lo, b_hi] hold a candidate at an azimuth in [a_lo, a_hi].
   auto anyCandidate = [&](int b_lo, int b_hi, int a_lo, int a_hi) {
     std::uint32_t bits = 0;
-    for (int b = b_lo; b <= b_hi; ++b) bits |= candidates_[static_cast<std::size_t>(b)];
+    for (int b = b_lo; b <= b_hi; ++b) bits |= east[b] | west[b];
     const int g_lo = a_lo / kGroupAzimuths, g_hi = a_hi / kGroupAzimuths;
     return (bits & (~std::uint32_t{0} << g_lo) & (~std::uint32_t{0} >> (31 - g_hi))) != 0;
   };
@@ -407,7 +481,7 @@ std::size_t RayShadows::memoryBytes() const {
   return slope_.capacity() * sizeof(float) + far_code_.capacity() * sizeof(std::uint8_t) +
          candidates_.capacity() * sizeof(std::uint32_t) +
          cells_.capacity() * sizeof(std::uint16_t) + column_dy_.capacity() * sizeof(float) +
-         run_ends_.capacity() * sizeof(float);
+         run_ends_.capacity() * sizeof(float) + deferred_.capacity() * sizeof(int);
 }
 
 }  // namespace terragrid

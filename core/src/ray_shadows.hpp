@@ -21,8 +21,9 @@
 //
 // Per bin a float slope and a byte for the far ground; per cell two bytes, the ray's height over it
 // and its far ground relative to the sensor height in steps of kStep (the state stays within issue
-// 15's 20 MB); the table and the cells are allocated once, built on the calling thread (the same
-// bytes for every thread count); the cells' codes in bands of rows on the pool's threads.
+// 15's 20 MB); the table and the cells are allocated once (the same bytes for every thread count);
+// on two threads the table in the east and the west halves of the azimuths, one task each; the
+// cells' codes in bands of rows on the pool's threads.
 #include <cstddef>
 #include <cstdint>
 #include <vector>
@@ -71,8 +72,13 @@ class RayShadows {
   // This scan's shadows: `origin` the sensor, `low` the cells' low points (logical row-major,
   // float max for a cell without points), `touched[p][0 … touched_count[p])` the cells with points
   // (logical indices, in any order). Cells nearer than `min_distance` (horizontally, from their
-  // centres) are left out of the table. The table is built on the calling thread, the cells' codes
-  // in `tasks` bands of rows on `pool` (the same bytes for every count).
+  // centres) are left out of the table. With two tasks and two parts (the segmenter's bands of
+  // rows above and below the grid's middle: their cells lie in the east and the west azimuths)
+  // each task writes the bins of one half from its part's cells, the few of the other half's bins
+  // after (a deferred list of N per part, the part again if more), then that half's suffix minimum
+  // and candidates; otherwise the table is built on the calling thread. The cells' codes in `tasks`
+  // bands of rows on `pool`. The same bytes for every count (a bin's entry is the least of its
+  // cells' (slope, code) in any order).
   void cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin, const SlidingGrid& grid,
             const float* low, const std::vector<std::vector<int>>& touched,
             const std::vector<std::size_t>& touched_count, double min_distance);
@@ -98,11 +104,14 @@ class RayShadows {
   std::vector<float> slope_;
   std::vector<std::uint8_t> far_code_;
   // Per range bin one bit per group of kAzimuths / 32 azimuths: a bin of the group whose ray may
-  // shadow a cell that reads it (cast; the look-up skips a run of cells that reads none).
+  // shadow a cell that reads it (cast; the look-up skips a run of cells that reads none). Two
+  // sets of bins_ words, the east and the west azimuths' bits (two threads write one each), or-ed.
   std::vector<std::uint32_t> candidates_;
   std::vector<std::uint16_t> cells_;
   std::vector<float> column_dy_;  // per column: the cells' y − the sensor's (cast's scratch)
   std::vector<float> run_ends_;   // per run of the look-up: its first and last column's dy
+  // The table on two threads: per half, the cells of the other half's azimuth bins (N each).
+  std::vector<int> deferred_;
 };
 
 }  // namespace terragrid

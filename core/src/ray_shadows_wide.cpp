@@ -119,6 +119,7 @@ bool wideShadowTable(const RayShadowTable& in) {
                 origin_x = _mm512_set1_pd(in.origin_x);
   const __m512i n = _mm512_set1_epi32(in.n), azimuths = _mm512_set1_epi32(in.azimuths);
   const __m512 inverse_n = _mm512_set1_ps(1.f / static_cast<float>(in.n));
+  const __m512i own_lo = _mm512_set1_epi32(in.own_lo), own_hi = _mm512_set1_epi32(in.own_hi);
   alignas(64) int at[16];
   alignas(64) float slope[16];
   alignas(64) int code[16];
@@ -161,6 +162,15 @@ bool wideShadowTable(const RayShadowTable& in) {
     take &= _mm512_cmp_ps_mask(z, float_max, _CMP_NEQ_UQ);
     take &= _mm512_cmp_ps_mask(_mm512_sub_ps(z, z), zero, _CMP_EQ_OQ);
     take &= _mm512_cmp_ps_mask(d, min_d, _CMP_GE_OQ);
+    // Cells of bins another call writes are deferred (their index kept for the caller).
+    const __mmask16 in_range =
+        _mm512_cmpge_epi32_mask(azimuth, own_lo) & _mm512_cmplt_epi32_mask(azimuth, own_hi);
+    const __mmask16 owned = in.inside ? in_range : static_cast<__mmask16>(~in_range);
+    for (unsigned bits = take & ~owned & 0xffffu; bits != 0; bits &= bits - 1) {
+      const std::size_t j = (*in.deferred_count)++;
+      if (j < in.deferred_capacity) in.deferred[j] = in.cells[j0 + __builtin_ctz(bits)];
+    }
+    take &= owned;
     _mm512_store_si512(at, _mm512_add_epi32(_mm512_mullo_epi32(own, azimuths), azimuth));
     _mm512_store_ps(slope, t);
     _mm512_store_si512(code, codes);

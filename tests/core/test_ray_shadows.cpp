@@ -229,5 +229,60 @@ TEST(RayShadows, VectorLanesGiveTheCodesOfOneCellAtATime) {
   EXPECT_GT(marked, 100) << "some cells must be shadows for the comparison to mean anything";
 }
 
+// Two threads and two bands (the segmenter's two-thread table: each task writes the bins of its
+// half of the azimuths from its band's cells, the cells of the other half's bins afterwards): the
+// bands split by rows at the grid's middle as the segmenter's, with a few cells of the other side
+// (deferred), swapped (nearly every cell deferred: more than fit, the band read again) and in
+// random halves: the same codes in every cell as one cell at a time.
+TEST(RayShadows, TwoThreadsHalvesOfTheAzimuthsGiveTheCodesOfOneCellAtATime) {
+  const SegmentationConfig seg = shadowConfig();
+  std::mt19937 rng(29);
+  std::uniform_real_distribution<float> ground(-2.2f, -1.2f), raised(-0.9f, 0.4f);
+  std::uniform_real_distribution<double> offset(-0.3, 0.3);
+  std::bernoulli_distribution seen(0.12), top(0.1), tie(0.05);
+  ThreadPool pool(2);
+  int marked = 0;
+  for (int n : {67, 130, 201}) {
+    for (int split = 0; split < 4; ++split) {
+      SCOPED_TRACE(testing::Message() << n << " cells, split " << split);
+      const double res = 0.33;
+      SlidingGrid grid(n, res);
+      grid.place(5.0, -3.0);
+      RayShadows shadows(n, n * res, seg);
+      const Eigen::Vector3d origin(5.0 + offset(rng), -3.0 + offset(rng), 1.7);
+      std::vector<float> low(static_cast<std::size_t>(n) * n, FLT_MAX);
+      for (float& z : low) {
+        if (!seen(rng)) continue;
+        z = 1.7f + (top(rng) ? raised(rng) : ground(rng));
+        if (tie(rng)) z = 1.7f;
+      }
+      Touched touched = touchedOf(low, 1, &rng);
+      const std::vector<int> all = touched.cells[0];
+      std::vector<int> bands[2];
+      const int middle = n / 2 * n;  // the segmenter's bands: rows [0, N / 2) and the rest
+      for (std::size_t j = 0; j < all.size(); ++j) {
+        const int k = all[j];
+        int band = k < middle ? 0 : 1;
+        if (split == 1 && j % 97 == 0) band = 1 - band;  // a few of the other side
+        if (split == 2) band = 1 - band;                 // swapped: nearly all deferred
+        if (split == 3) band = static_cast<int>(j % 2);  // random halves
+        bands[band].push_back(k);
+      }
+      touched.cells.assign({bands[0], bands[1]});
+      touched.count = {bands[0].size(), bands[1].size()};
+      shadows.cast(pool, 2, origin, grid, low.data(), touched.cells, touched.count, 3.46);
+      const std::vector<std::uint16_t> expected =
+          oneCellAtATime(n, res, origin, grid, low.data(), 3.46, seg);
+      int differ = 0;
+      for (std::size_t k = 0; k < expected.size(); ++k) {
+        differ += shadows.cells()[k] != expected[k];
+        marked += expected[k] != RayShadows::kNoShadow;
+      }
+      EXPECT_EQ(differ, 0);
+    }
+  }
+  EXPECT_GT(marked, 100) << "some cells must be shadows for the comparison to mean anything";
+}
+
 }  // namespace
 }  // namespace terragrid

@@ -321,15 +321,18 @@ std::shared_ptr<LabelledScan> streetScan(int s) {
 
 // Issue 12, the revisit's tree: a region loaded back has its free space at the clamping minimum
 // merged (eight sibling leaves of that value into their parent, OctoMap's prune for that value),
-// and the map stays the one of a tree that never let the region go, voxel for voxel with its
-// log-odds, also after a second pass over the place (the free space of whose rays stops at a
-// merged leaf, as OctoMap's updateNode stops at a clamped one). Fails without the merge (as many
-// nodes as the kept tree), and without the stop (the second pass's rays split the merged leaves
-// again: the saving goes).
+// also one stored without the merge (a store of an older build: here the regions of a tree with
+// the merge off), and the map stays the one of a tree that never let the region go and never
+// merged, voxel for voxel with its log-odds, also after a second pass over the place (the free
+// space of whose rays stops at a merged leaf, as OctoMap's updateNode stops at a clamped one).
+// Fails without the merge (as many nodes as the kept tree), and without the stop (the second
+// pass's rays split the merged leaves again: the saving goes).
 TEST(OctreeRegions, ALoadedRegionHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels) {
   OctreeConfig c;
   c.keep_radius_m = 0.0;
   ObstacleOctree kept(c, false), back(c, false);
+  kept.setMergeFreeSpace(false);
+  back.setMergeFreeSpace(false);  // until its regions are taken: they are stored unmerged
   auto feed = [&](int from, int to) {
     for (int s = from; s < to; ++s) {
       const auto scan = streetScan(s);
@@ -347,6 +350,7 @@ TEST(OctreeRegions, ALoadedRegionHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels
   std::vector<std::string> taken;
   for (const auto& [rx, ry] : keys) taken.push_back(back.regionSnapshot(rx, ry, size, true));
   ASSERT_EQ(back.stats().leaves, 0u);
+  back.setMergeFreeSpace(true);
   for (std::size_t i = 0; i < keys.size(); ++i) {
     if (i % 2 == 0) {
       ASSERT_GT(back.loadRegion(keys[i].first, keys[i].second, size, taken[i]), 0u);
@@ -369,6 +373,56 @@ TEST(OctreeRegions, ALoadedRegionHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels
   std::printf(
       "nodes kept / loaded back: %zu / %zu after the load, %zu / %zu after the second pass\n",
       kept_nodes, loaded_nodes, kept.stats().nodes, back.stats().nodes);
+}
+
+// Issue 12, the first pass's tree: every update's refresh merges the free space at the clamping
+// minimum it made (finest voxels and coarse cells, eight sibling leaves of that value into their
+// parent, up to 6.4 m), and the map stays the one of the tree that never merges: the served .ot
+// and every region's stored .ot hold every finest voxel with the same log-odds (canonicalOt: the
+// same bytes once both are merged alike), through a car that parks on merged free space (its hits
+// split the merged leaves), scans that leave it again, and (second round) the rolling window's
+// trims across merged leaves. Fails without the merge in the update's refresh (as many nodes as
+// the tree that never merges).
+TEST(OctreeRegions, TheLiveTreeHasItsFreeSpaceAtItsBoundMergedAndTheSameVoxels) {
+  for (const double keep : {0.0, 14.0}) {
+    SCOPED_TRACE("keep_radius_m " + std::to_string(keep));
+    OctreeConfig c;
+    c.keep_radius_m = keep;
+    ObstacleOctree merged(c, false), plain(c, false);
+    plain.setMergeFreeSpace(false);
+    for (int s = 0; s < 40; ++s) {
+      auto scan = streetScan(s);
+      if (s >= 16 && s < 28)  // a car on the street's merged free space, then gone again
+        for (int i = 0; i < 12; ++i)
+          for (int j = 0; j < 6; ++j) {
+            scan->points.push_back(
+                {9.f + 0.2f * static_cast<float>(i), -1.f, 0.2f + 0.2f * static_cast<float>(j)});
+            scan->labels.push_back(static_cast<std::uint8_t>(Label::kObstacle));
+          }
+      merged.submit(scan);
+      merged.processPending();
+      plain.submit(scan);
+      plain.processPending();
+    }
+    const std::string a = merged.fullSnapshot(), b = plain.fullSnapshot();
+    EXPECT_TRUE(everyVoxelIn(a, b));
+    EXPECT_TRUE(everyVoxelIn(b, a));
+    EXPECT_EQ(test::canonicalOt(a), test::canonicalOt(b));
+    const double size = 51.2;
+    const auto keys = plain.liveRegions(size);
+    ASSERT_GE(keys.size(), 1u);
+    EXPECT_EQ(merged.liveRegions(size), keys);
+    for (const auto& [rx, ry] : keys)
+      EXPECT_EQ(test::canonicalOt(merged.regionSnapshot(rx, ry, size, false)),
+                test::canonicalOt(plain.regionSnapshot(rx, ry, size, false)))
+          << "region " << rx << ", " << ry;
+    EXPECT_LT(merged.stats().nodes, plain.stats().nodes * 95 / 100)
+        << "little free space merged: " << merged.stats().nodes << " against "
+        << plain.stats().nodes;
+    std::printf("keep %.0f m: nodes merged / never merged: %zu / %zu, leaves %zu / %zu\n", keep,
+                merged.stats().nodes, plain.stats().nodes, merged.stats().leaves,
+                plain.stats().leaves);
+  }
 }
 
 // The node and leaf counts (stats(): /status, /metrics) after a region is taken out and loaded

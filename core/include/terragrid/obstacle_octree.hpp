@@ -235,6 +235,12 @@ class ObstacleOctree {
   // stored leaf wider than a part is cut into part-wide ones).
   std::size_t loadRegionParts(std::int64_t rx, std::int64_t ry, double size_m,
                               const std::string& data, unsigned per_side, std::uint64_t parts);
+  // Free space at its bound (eight sibling leaves of one value at the clamping minimum, which no
+  // update can change) is merged into their parent, into leaves of at most 6.4 m at 0.2 m, in
+  // every update's refresh and in every load: on by default. Off (tests and benchmarks: the tree
+  // without the merge) the tree keeps every such leaf; every finest voxel has the same log-odds
+  // either way. It holds from the next writer on.
+  void setMergeFreeSpace(bool on);
   // Change stamps of regions of side size_m (a store's dirty marks, off until this is called):
   // every writer (updates, clearBox, reset, loadRegion, a taking regionSnapshot, reanchor)
   // raises the stamp of each region it changed after the change, so a caller that reads

@@ -239,9 +239,10 @@ constexpr octomap::key_type kTreeMaxVal = 32768;
 // Free space away from any detail is kept 2 levels up: 4 × 4 × 4 voxels per leaf.
 constexpr unsigned kCoarseShift = 2;
 constexpr unsigned kCoarseDepth = kTreeDepth - kCoarseShift;
-// Free space at its bound in a loaded region is merged (MapTree::pruneFree) into leaves of at most
-// 8 × 8 × 8 coarse cells (6.4 m at 0.2 m): no wider than a part of a 51.2 m region cut 8 per side
-// (loadRegionParts), so that its parts loaded one by one give the tree a whole load gives.
+// Free space at its bound is merged (MapTree::pruneFree: in every update's refresh of the nodes it
+// touched, and in a loaded region) into leaves of at most 8 × 8 × 8 coarse cells (6.4 m at 0.2 m):
+// no wider than a part of a 51.2 m region cut 8 per side (loadRegionParts), so that its parts
+// loaded one by one give the tree a whole load gives.
 constexpr unsigned kPruneDepth = kCoarseDepth - 3;
 // Detail crossed on the way is walked at full resolution by every 8th free-space ray (measured:
 // 1 → 185k fine voxels and ~2× the insert time per KITTI scan, 8 → 55k; bench_server_octree).
@@ -451,6 +452,10 @@ class MapTree : public octomap::OcTree {
     return countLeaves(root, pause, visited);
   }
 
+  // Whether refreshes merge free space at its bound (pruneFree); on unless set off (tests and
+  // benchmarks: the tree as it was before the merge, every finest voxel the same).
+  void setMergeFree(bool on) { merge_free_ = on; }
+
   // Hands the whole tree to `to` (which must be empty) in O(1); this tree is empty afterwards.
   void moveInto(MapTree& to) {
     std::swap(root, to.root);
@@ -460,6 +465,8 @@ class MapTree : public octomap::OcTree {
   }
 
  private:
+  bool merge_free_ = true;
+
   template <typename Pause>
   std::size_t countLeaves(const octomap::OcTreeNode* node, Pause& pause,
                           std::size_t& visited) const {
@@ -493,7 +500,7 @@ class MapTree : public octomap::OcTree {
     }
     if (depth == 0) return true;
     if (!step()) return false;
-    node->updateOccupancyChildren();
+    if (depth < kPruneDepth || !pruneFree(node)) node->updateOccupancyChildren();
     return true;
   }
 
@@ -531,8 +538,10 @@ class MapTree : public octomap::OcTree {
   }
 
   // `node`'s eight children, all leaves of one value at the clamping minimum, merged into it
-  // (it becomes a leaf of that value); false, and nothing changed, otherwise.
+  // (it becomes a leaf of that value); false, and nothing changed, otherwise (or when merging is
+  // off, setMergeFree).
   bool pruneFree(octomap::OcTreeNode* node) {
+    if (!merge_free_) return false;
     const float bound = getClampingThresMinLog();
     for (unsigned i = 0; i < 8; ++i) {
       if (!nodeChildExists(node, i)) return false;
@@ -2178,6 +2187,11 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
   std::vector<std::pair<std::int64_t, std::int64_t>> region{{rx, ry}};
   impl_->stampRegions(region);
   impl_->counts_due = true;
+}
+
+void ObstacleOctree::setMergeFreeSpace(bool on) {
+  std::lock_guard writer(impl_->write_mutex);
+  impl_->tree.setMergeFree(on);
 }
 
 std::size_t ObstacleOctree::loadRegion(std::int64_t rx, std::int64_t ry, double size_m,

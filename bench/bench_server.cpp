@@ -293,7 +293,9 @@ int main(int argc, char** argv) {
         {"lag_scans_max", percentile(lag_samples, 1.0)},
         {"drain_s", drain_s},
         {"nodes", o["nodes"]},
-        {"memory_bytes", o["memory_bytes"]}}},
+        {"memory_bytes", o["memory_bytes"]},
+        {"lock_hold_max_ms", o["lock_hold_max_ms"]},
+        {"lock_holds_over_50ms", o["lock_holds_over_50ms"]}}},
       {"server_cpu_ms_per_scan", thread_cpu},
       {"tile_ms",
        {{"median", percentile(tile_ms, 0.5)},
@@ -347,6 +349,8 @@ int main(int argc, char** argv) {
       percentile(lag_samples, 1.0));
   std::printf("octree size             %s nodes, %.1f MiB\n", o["nodes"].dump().c_str(),
               o["memory_bytes"].get<double>() / 1048576.0);
+  std::printf("octree write lock       longest hold %.1f ms, %s holds over 50 ms\n",
+              o["lock_hold_max_ms"].get<double>(), o["lock_holds_over_50ms"].dump().c_str());
   if (!thread_cpu.empty()) {
     std::printf("server CPU per scan    ");
     for (const char* name : {"octree-worker", "octree-apply", "ingest", "other", "total"})

@@ -6,8 +6,9 @@
 #
 # Right before, it runs bench_segmentation's steady one-thread benchmark (BM_SegmentScan/1/0; with
 # REF_TWO=1 also /2/0, two threads, as the server segments) in REF_REPS repetitions of 3 s
-# (default 4), and once more right after the server: on this VM a single run lands on a faster or slower core or moment (one
-# benchmark has moved 4.7-7.2 ms within minutes), and the ratio with it. Its last lines are POST ->
+# (default 4), and once more right after the server: on this VM a single run lands on a faster or
+# slower core or moment (one benchmark has moved 4.7-7.2 ms within minutes), and the ratio with
+# it. Its last lines are POST ->
 # labels median over (a) the one-thread benchmark right before (the median of its repetitions'
 # means: issue 15's figure, <= 1.5 at 20 Hz) and (b) the fastest credible one-thread reference: the
 # lowest median scan of any repetition, before or after (the ratio that does not favour us), the

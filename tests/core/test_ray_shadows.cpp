@@ -184,6 +184,22 @@ std::vector<std::uint16_t> oneCellAtATime(int n, double res, const Eigen::Vector
   return cells;
 }
 
+// The cells whose code `shadows` gives otherwise than one cell at a time (oneCellAtATime, the
+// sensor's self-hit radius 3.46 m); the shadows among the expected codes are added to `marked`.
+int cellsNotAsOneAtATime(const RayShadows& shadows, int n, double res,
+                         const Eigen::Vector3d& origin, const SlidingGrid& grid,
+                         const std::vector<float>& low, const SegmentationConfig& seg,
+                         int& marked) {
+  const std::vector<std::uint16_t> expected =
+      oneCellAtATime(n, res, origin, grid, low.data(), 3.46, seg);
+  int differ = 0;
+  for (std::size_t k = 0; k < expected.size(); ++k) {
+    differ += shadows.cells()[k] != expected[k];
+    marked += expected[k] != RayShadows::kNoShadow;
+  }
+  return differ;
+}
+
 // Grids whose rows are not a multiple of the lanes or the blocks (the scalar tails), the sensor
 // on a cell corner and off it, some low points not finite, the touched cells in any order and
 // parts, some slopes alike (0, the sensor's height): the same codes in every cell.
@@ -216,14 +232,7 @@ TEST(RayShadows, VectorLanesGiveTheCodesOfOneCellAtATime) {
       // cells' codes on one task or on 1 + trial of two threads.
       const Touched touched = touchedOf(low, 1 + 2 * (trial % 2), &rng);
       shadows.cast(pool, 1 + trial, origin, grid, low.data(), touched.cells, touched.count, 3.46);
-      const std::vector<std::uint16_t> expected =
-          oneCellAtATime(n, res, origin, grid, low.data(), 3.46, seg);
-      int differ = 0;
-      for (std::size_t k = 0; k < expected.size(); ++k) {
-        differ += shadows.cells()[k] != expected[k];
-        marked += expected[k] != RayShadows::kNoShadow;
-      }
-      EXPECT_EQ(differ, 0);
+      EXPECT_EQ(cellsNotAsOneAtATime(shadows, n, res, origin, grid, low, seg, marked), 0);
     }
   }
   EXPECT_GT(marked, 100) << "some cells must be shadows for the comparison to mean anything";
@@ -271,14 +280,7 @@ TEST(RayShadows, TwoThreadsHalvesOfTheAzimuthsGiveTheCodesOfOneCellAtATime) {
       touched.cells.assign({bands[0], bands[1]});
       touched.count = {bands[0].size(), bands[1].size()};
       shadows.cast(pool, 2, origin, grid, low.data(), touched.cells, touched.count, 3.46);
-      const std::vector<std::uint16_t> expected =
-          oneCellAtATime(n, res, origin, grid, low.data(), 3.46, seg);
-      int differ = 0;
-      for (std::size_t k = 0; k < expected.size(); ++k) {
-        differ += shadows.cells()[k] != expected[k];
-        marked += expected[k] != RayShadows::kNoShadow;
-      }
-      EXPECT_EQ(differ, 0);
+      EXPECT_EQ(cellsNotAsOneAtATime(shadows, n, res, origin, grid, low, seg, marked), 0);
     }
   }
   EXPECT_GT(marked, 100) << "some cells must be shadows for the comparison to mean anything";

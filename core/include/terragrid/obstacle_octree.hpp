@@ -237,7 +237,7 @@ class ObstacleOctree {
                               const std::string& data, unsigned per_side, std::uint64_t parts);
   // Free space at its bound (eight sibling leaves of one value at the clamping minimum, which no
   // update can change) is merged into their parent, into leaves of at most 6.4 m at 0.2 m, in
-  // every update's refresh and in every load: on by default. Off (tests and benchmarks: the tree
+  // every update's refresh and in every load: on by default. Off (the tests' reference: the tree
   // without the merge) the tree keeps every such leaf; every finest voxel has the same log-odds
   // either way. It holds from the next writer on.
   void setMergeFreeSpace(bool on);

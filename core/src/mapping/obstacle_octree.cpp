@@ -452,8 +452,8 @@ class MapTree : public octomap::OcTree {
     return countLeaves(root, pause, visited);
   }
 
-  // Whether refreshes merge free space at its bound (pruneFree); on unless set off (tests and
-  // benchmarks: the tree as it was before the merge, every finest voxel the same).
+  // Whether refreshes merge free space at its bound (pruneFree); on unless set off (the tests'
+  // reference: the tree as it was before the merge, every finest voxel the same).
   void setMergeFree(bool on) { merge_free_ = on; }
 
   // Hands the whole tree to `to` (which must be empty) in O(1); this tree is empty afterwards.

@@ -493,6 +493,18 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
   }
 }
 
+// Whether any of a row's `n` reach seeds (float max where none) is a seed, compared as bits.
+[[gnu::always_inline]] inline bool rowHasSeed(const float* seeds, int n) {
+  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
+  std::uint32_t x = 0;
+  for (int c = 0; c < n; ++c) {
+    std::uint32_t b;
+    std::memcpy(&b, seeds + c, sizeof b);
+    x |= b ^ kMaxBits;
+  }
+  return x != 0;
+}
+
 // Row's active words (coneRowSweeps' `active`): bit j set where cells [8j, 8j + 8) hold a low
 // point, a shadow code other than kNoShadow or a seed (`seeds`: the row's reach seeds, float max
 // where none), compared as bits (anything but float max's or kNoShadow's bits is active).
@@ -572,6 +584,15 @@ template <class W>
     float* const t_gap = reach + r0 * n;
     float* const t_reach = scratch;
     float* const t_wall = scratch + kConeBlockRows * static_cast<std::size_t>(n);
+    // Groups of eight rows that hold a seed (confident old terrain, the cell under the vehicle).
+    // Along a row the reach starts only at a seed (into a cell from an unreached neighbour
+    // reachFrom keeps the cell's state), so a group without one leaves the row sweeps unreached
+    // on every lane: reach float max, trend and gap 0. Its steps sweep the cone alone, its
+    // blocks of the reach, trend and gap are those constants (not transposed), and its wall and
+    // shadow bits are not built (a step over unreached lanes of a reached pair reads them but
+    // keeps those lanes' state whatever they hold: reachFrom's `valid`). Counted on the KITTI
+    // scans of bench_segmentation: 61 % of the groups (docs/benchmarks.md, fifteenth session).
+    bool group_reached[kConeBlockGroups] = {};
     for (std::size_t k = 0; k < rows; ++k) {
       // The reach's seeds into the row's own cells (contiguous, on vector lanes); the block is
       // filled from the rows below, and the cone's block from it and the low points' block.
@@ -584,12 +605,22 @@ template <class W>
       seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
       markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
                  active + (r0 + k) * words);
+      if (!group_reached[k / kConeLaneRows] && rowHasSeed(reach_row, n)) {
+        group_reached[k / kConeLaneRows] = true;
+      }
     }
     const bool under_here = under_row >= r0 && under_row < r0 + rows;
     if (under_here) {
       const std::size_t j = under_col / kConeChunkCells;
       active[under_row * words + j / 64] |= std::uint64_t{1} << (j % 64);
+      group_reached[(under_row - r0) / kConeLaneRows] = true;
     }
+    // Whether any of groups [g, g + count) holds a seed.
+    auto reachedAt = [&](std::ptrdiff_t g, std::ptrdiff_t count) __attribute__((always_inline)) {
+      bool any = false;
+      for (std::ptrdiff_t h = g; h < g + count; ++h) any |= group_reached[h];
+      return any;
+    };
     // Each group's active words (the OR of its rows'): a step whose column's chunk is clear in
     // them is quiet (reachQuiet). With more words than the stack holds, every step is active.
     std::uint64_t group_active[kConeBlockGroups][kConeMaxActiveWords] = {};
@@ -618,13 +649,21 @@ template <class W>
     auto quietTile = [&](std::ptrdiff_t g, std::ptrdiff_t c) __attribute__((always_inline)) {
       return g < paired ? quietAt(g - g % kWideGroups, kWideGroups, c) : quietAt(g, 1, c);
     };
-    enum class Tiles { kAll, kSkipQuiet, kMaxQuiet };
+    // Tiles::kMaxQuiet (the reach's seeds) writes float max into an unreached group's columns
+    // without reading its rows (they hold no seed), Tiles::kSkipUnreached (the walls' and
+    // shadows' bits) leaves that group out as well as the quiet tiles.
+    enum class Tiles { kAll, kSkipQuiet, kMaxQuiet, kSkipUnreached };
     auto toBlock = [&](const float* rows_at, float* block, Tiles tiles)
         __attribute__((always_inline)) {
       for (std::size_t g = 0; g * kConeLaneRows < rows; ++g) {
         const std::size_t lanes = lesserOf(kConeLaneRows, rows - g * kConeLaneRows);
         const float* src = rows_at + g * kConeLaneRows * n;
         float* dst = block + g * kConeLaneRows;
+        if (!group_reached[g] && tiles == Tiles::kSkipUnreached) continue;
+        if (!group_reached[g] && tiles == Tiles::kMaxQuiet) {
+          for (int c = 0; c < n; ++c) store(dst + c * kRows, q.max);
+          continue;
+        }
         int c = 0;
         if (lanes == kConeLaneRows) {
           for (; c + kLaneRows <= n; c += kLaneRows) {
@@ -642,11 +681,19 @@ template <class W>
         }
       }
     };
-    auto fromBlock = [&](const float* block, float* rows_at) __attribute__((always_inline)) {
+    // `unreached`: what an unreached group's rows hold (the block's lanes are not read), or
+    // nullptr (the cone: every group's block).
+    auto fromBlock = [&](const float* block, float* rows_at, const float* unreached)
+        __attribute__((always_inline)) {
       for (std::size_t g = 0; g * kConeLaneRows < rows; ++g) {
         const std::size_t lanes = lesserOf(kConeLaneRows, rows - g * kConeLaneRows);
         const float* src = block + g * kConeLaneRows;
         float* dst = rows_at + g * kConeLaneRows * n;
+        if (unreached && !group_reached[g]) {
+          const float value = *unreached;
+          for (std::size_t k = 0; k < lanes * static_cast<std::size_t>(n); ++k) dst[k] = value;
+          continue;
+        }
         int c = 0;
         if (lanes == kConeLaneRows) {
           for (; c + kLaneRows <= n; c += kLaneRows) transpose8(src + c * kRows, kRows, dst + c, n);
@@ -676,6 +723,8 @@ template <class W>
         float* dst = wall_rows + k * n;
         int c = 0;
         const bool full = (k / kConeLaneRows + 1) * kConeLaneRows <= rows;
+        // An unreached group's rows are left out of the wall's block (toBlock).
+        if (!group_reached[k / kConeLaneRows]) continue;
         for (; c + kLaneRows <= n; c += kLaneRows) {
           // Rows of a quiet tile are left out of the wall's block (toBlock).
           if (full && quietTile(static_cast<std::ptrdiff_t>(k / kConeLaneRows), c)) continue;
@@ -686,7 +735,7 @@ template <class W>
           std::memcpy(dst + c, &bits, sizeof bits);
         }
       }
-      toBlock(wall_rows, t_wall, Tiles::kSkipQuiet);
+      toBlock(wall_rows, t_wall, Tiles::kSkipUnreached);
     }
     for (std::size_t k = rows; k < static_cast<std::size_t>(kRows); ++k) {
       for (int c = 0; c < n; ++c) {
@@ -725,11 +774,14 @@ template <class W>
     // vectors passed by value in the body of a function compiled without AVX, the default clone
     // and the sanitizer builds, and accepts them inside an inlined lambda.)
     // `stored`: the cone's seed is in the block already (the vehicle's column), else made here.
-    auto forwardStep = [&]<class U>(std::ptrdiff_t at, bool stored, bool quiet,
+    // `reached`: a group of the step holds a seed; without, the cone alone (the reach's lanes
+    // keep their state, fromBlock writes it).
+    auto forwardStep = [&]<class U>(std::ptrdiff_t at, bool stored, bool quiet, bool reached,
                                     const SweepConstants<U>& k) __attribute__((always_inline)) {
       const std::ptrdiff_t from = at - kRows;
       const U seed = stored ? load<U>(t_cone + at) : coneSeed.template operator()<U>(at, quiet);
       store(t_cone + at, minOf(seed, load<U>(t_cone + from) + k.rise));
+      if (!reached) return;
       if (quiet) {
         storeReach(t_reach, t_trend, t_gap, at,
                    reachQuiet(loadReach<U>(t_reach, t_trend, t_gap, from),
@@ -741,8 +793,12 @@ template <class W>
                            loadWall<U>(t_wall + at), loadShadow<U>(t_wall + at),
                            ReachState<U>{load<U>(t_reach + at), k.zero, k.zero}, k));
     };
-    auto backwardStep = [&]<class U>(std::ptrdiff_t at, bool quiet, const SweepConstants<U>& k)
-        __attribute__((always_inline)) {
+    auto backwardStep = [&]<class U>(std::ptrdiff_t at, bool quiet, bool reached,
+                                     const SweepConstants<U>& k) __attribute__((always_inline)) {
+      if (!reached) {
+        store(t_cone + at, minOf(load<U>(t_cone + at), load<U>(t_cone + at + kRows) + k.rise));
+        return;
+      }
       if (quiet) {
         quietCell<U>(t_cone, t_reach, t_trend, t_gap, at, at + kRows, k);
         return;
@@ -755,19 +811,19 @@ template <class W>
       std::ptrdiff_t g = 0;
       if constexpr (kWideGroups > 1) {
         for (; g + kWideGroups <= groups; g += kWideGroups) {
-          wide(c * kRows + g * kLaneRows, quietAt(g, kWideGroups, c));
+          wide(c * kRows + g * kLaneRows, quietAt(g, kWideGroups, c), reachedAt(g, kWideGroups));
         }
       }
-      for (; g < groups; ++g) eight(c * kRows + g * kLaneRows, quietAt(g, 1, c));
+      for (; g < groups; ++g) eight(c * kRows + g * kLaneRows, quietAt(g, 1, c), reachedAt(g, 1));
     };
     auto forward = [&](std::ptrdiff_t c, bool stored) __attribute__((always_inline)) {
       eachGroup(
           c,
-          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
-            forwardStep.template operator()<W>(at, stored, quiet, qw);
+          [&](std::ptrdiff_t at, bool quiet, bool reached) __attribute__((always_inline)) {
+            forwardStep.template operator()<W>(at, stored, quiet, reached, qw);
           },
-          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
-            forwardStep.template operator()<V>(at, stored, quiet, q);
+          [&](std::ptrdiff_t at, bool quiet, bool reached) __attribute__((always_inline)) {
+            forwardStep.template operator()<V>(at, stored, quiet, reached, q);
           });
     };
     for (std::ptrdiff_t c = 1; c < n; ++c) {
@@ -783,17 +839,18 @@ template <class W>
     for (std::ptrdiff_t c = n - 2; c >= 0; --c) {
       eachGroup(
           c,
-          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
-            backwardStep.template operator()<W>(at, quiet, qw);
+          [&](std::ptrdiff_t at, bool quiet, bool reached) __attribute__((always_inline)) {
+            backwardStep.template operator()<W>(at, quiet, reached, qw);
           },
-          [&](std::ptrdiff_t at, bool quiet) __attribute__((always_inline)) {
-            backwardStep.template operator()<V>(at, quiet, q);
+          [&](std::ptrdiff_t at, bool quiet, bool reached) __attribute__((always_inline)) {
+            backwardStep.template operator()<V>(at, quiet, reached, q);
           });
     }
-    fromBlock(t_trend, trend + r0 * n);
-    fromBlock(t_cone, cone + r0 * n);
-    fromBlock(t_gap, gap + r0 * n);
-    fromBlock(t_reach, reach + r0 * n);
+    const float zero = 0.f, unreached = kMax;
+    fromBlock(t_trend, trend + r0 * n, &zero);
+    fromBlock(t_cone, cone + r0 * n, nullptr);
+    fromBlock(t_gap, gap + r0 * n, &zero);
+    fromBlock(t_reach, reach + r0 * n, &unreached);
   }
 }
 

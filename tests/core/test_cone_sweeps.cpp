@@ -215,7 +215,10 @@ struct ScalarSweeps {
 // (as on two threads): the cone and the reach equal the scalar sweeps' floats bit for bit. Dense
 // grids (every chunk of eight cells active) and sparse ones of 45, 67, 130 and 533 cells (most
 // chunks quiet: the short rule, sixteen-lane steps across a word's last chunk on 533; the test
-// fails with a seed or a shadow left out of the active bits).
+// fails with a seed or a shadow left out of the active bits), and two with seeds so rare that
+// most groups of eight rows hold none (the row sweeps' cone alone there, beside groups with a
+// seed in the same sixteen-lane step; the test fails with the vehicle's cell left out of its
+// group's seeds or an unreached group's reach written as anything but float max).
 struct Density {
   int n;
   float seen, shadow, confident;
@@ -226,7 +229,8 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
   const Density grids[] = {{3, 0.3f, 0.5f, 0.8f},        {19, 0.3f, 0.5f, 0.8f},
                            {37, 0.3f, 0.5f, 0.8f},       {45, 0.3f, 0.5f, 0.8f},
                            {45, 0.01f, 0.01f, 0.995f},   {67, 0.01f, 0.01f, 0.995f},
-                           {130, 0.005f, 0.01f, 0.997f}, {533, 0.002f, 0.002f, 0.999f}};
+                           {130, 0.005f, 0.01f, 0.997f}, {533, 0.002f, 0.002f, 0.999f},
+                           {130, 0.01f, 0.01f, 0.9999f}, {533, 0.002f, 0.002f, 0.99998f}};
   for (const Density& density : grids) {
     const int n = density.n;
     const std::size_t cells = static_cast<std::size_t>(n) * n;
@@ -292,6 +296,20 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
       }
       if (density.seen < 0.1f) {
         EXPECT_GT(quiet, size * chunks / 2) << "N = " << n;
+      }
+      // Groups of eight rows without a seed of confident old terrain, and with one.
+      std::size_t groups = 0, unseeded = 0;
+      for (std::size_t r0 = 0; r0 < size; r0 += kConeLaneRows, ++groups) {
+        bool seed = false;
+        for (std::size_t r = r0; r < std::min(r0 + kConeLaneRows, size); ++r) {
+          const float* row = confidence.data() + row_offset[r];
+          for (std::size_t c = 0; c < size; ++c) seed |= row[c] > density.confident;
+        }
+        unseeded += !seed;
+      }
+      if (density.confident > 0.9998f) {
+        EXPECT_GT(unseeded, groups / 2) << "N = " << n;
+        EXPECT_LT(unseeded, groups) << "N = " << n;
       }
       EXPECT_EQ(std::memcmp(cone.data(), want_cone.data(), cells * sizeof(float)), 0)
           << "cone, N = " << n << (split ? ", two parts" : "");

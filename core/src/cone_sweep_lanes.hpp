@@ -190,6 +190,19 @@ template <class V>
   return a < b ? b : a;
 }
 
+// Whether any of floats [lo, hi) of `reach` (a row's seeds or reach, float max where none) is
+// other than float max, compared as bits.
+[[gnu::always_inline]] inline bool anyReached(const float* reach, std::size_t lo, std::size_t hi) {
+  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
+  std::uint32_t x = 0;
+  for (std::size_t c = lo; c < hi; ++c) {
+    std::uint32_t b;
+    std::memcpy(&b, reach + c, sizeof b);
+    x |= b ^ kMaxBits;
+  }
+  return x != 0;
+}
+
 // The sweeps' constants as vectors, built once per call: read through `in` inside the loops they
 // were loaded again for every cell (a store through a float pointer may alias the input's floats).
 template <class V>
@@ -392,7 +405,28 @@ template <class W>
     for (; c + kLanes <= c_hi; c += kLanes) vectors(static_cast<std::ptrdiff_t>(c));
     for (; c < c_hi; ++c) scalar(static_cast<std::ptrdiff_t>(c));
   };
-  for (std::ptrdiff_t r = 1; r < n; ++r) {
+  // Forward, the rows while the row above holds no reached cell in [c_lo, c_hi): from an unreached
+  // neighbour reachFrom keeps the cell's state, so the cone alone (on KITTI the rows above the
+  // first with a seed: the row sweeps reach every cell of a row with one, none of a row without).
+  std::ptrdiff_t r = 1;
+  for (; r < n && !anyReached(reach + (r - 1) * n, c_lo, c_hi); ++r) {
+    const std::ptrdiff_t row = r * n;
+    auto coneCell = [&]<class V>(std::ptrdiff_t c, const SweepConstants<V>& k)
+        __attribute__((always_inline)) {
+      const std::ptrdiff_t at = row + c;
+      store(cone + at, minOf(load<V>(cone + at), load<V>(cone + at - n) + k.rise));
+    };
+    alongRow(
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          coneCell.template operator()<W>(c, qw);
+        },
+        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
+          coneCell.template operator()<Lanes>(c, q);
+        },
+        [&](std::ptrdiff_t c)
+            __attribute__((always_inline)) { coneCell.template operator()<float>(c, q1); });
+  }
+  for (; r < n; ++r) {
     const std::ptrdiff_t row = r * n;
     auto cell = [&]<class V>(std::ptrdiff_t c, bool quiet, const SweepConstants<V>& k)
         __attribute__((always_inline)) {
@@ -491,18 +525,6 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
     store(dst + (q + 4) * dst_stride,
           __builtin_shufflevector(s[q], s[q + 4], 4, 5, 6, 7, 12, 13, 14, 15));
   }
-}
-
-// Whether any of a row's `n` reach seeds (float max where none) is a seed, compared as bits.
-[[gnu::always_inline]] inline bool rowHasSeed(const float* seeds, int n) {
-  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
-  std::uint32_t x = 0;
-  for (int c = 0; c < n; ++c) {
-    std::uint32_t b;
-    std::memcpy(&b, seeds + c, sizeof b);
-    x |= b ^ kMaxBits;
-  }
-  return x != 0;
 }
 
 // Row's active words (coneRowSweeps' `active`): bit j set where cells [8j, 8j + 8) hold a low
@@ -605,7 +627,7 @@ template <class W>
       seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
       markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
                  active + (r0 + k) * words);
-      if (!group_reached[k / kConeLaneRows] && rowHasSeed(reach_row, n)) {
+      if (!group_reached[k / kConeLaneRows] && anyReached(reach_row, 0, static_cast<std::size_t>(n))) {
         group_reached[k / kConeLaneRows] = true;
       }
     }

@@ -417,12 +417,10 @@ template <class W>
       store(cone + at, minOf(load<V>(cone + at), load<V>(cone + at - n) + k.rise));
     };
     alongRow(
-        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          coneCell.template operator()<W>(c, qw);
-        },
-        [&](std::ptrdiff_t c) __attribute__((always_inline)) {
-          coneCell.template operator()<Lanes>(c, q);
-        },
+        [&](std::ptrdiff_t c)
+            __attribute__((always_inline)) { coneCell.template operator()<W>(c, qw); },
+        [&](std::ptrdiff_t c)
+            __attribute__((always_inline)) { coneCell.template operator()<Lanes>(c, q); },
         [&](std::ptrdiff_t c)
             __attribute__((always_inline)) { coneCell.template operator()<float>(c, q1); });
   }
@@ -627,7 +625,8 @@ template <class W>
       seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
       markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
                  active + (r0 + k) * words);
-      if (!group_reached[k / kConeLaneRows] && anyReached(reach_row, 0, static_cast<std::size_t>(n))) {
+      if (!group_reached[k / kConeLaneRows] &&
+          anyReached(reach_row, 0, static_cast<std::size_t>(n))) {
         group_reached[k / kConeLaneRows] = true;
       }
     }

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -158,6 +159,7 @@ struct GroundSegmenter::Impl {
     };
     touched_parts = bandSized();
     touched_count.assign(static_cast<std::size_t>(pool.size()), 0);
+    if (bands > 1) std::vector<BandCells>(static_cast<std::size_t>(bands)).swap(band_cells);
     obstacle_cells = bandSized();
     obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
     part_label_counts.assign(static_cast<std::size_t>(tasks), {});
@@ -191,8 +193,25 @@ struct GroundSegmenter::Impl {
   std::vector<std::vector<float>> block_points;  // per thread: patch point counts of one row
   std::vector<int> small_lo, small_hi;           // per row: the 3 × 3 patches are c in [lo, hi)
   Plane<std::uint8_t> blocker = planeIn<std::uint8_t>(arena);  // ALGORITHM 3.1 step 3 (a), (b)
-  std::vector<std::vector<int>> touched_parts;   // per band: cells with points this scan
-  std::vector<std::size_t> touched_count;        // per band: how many
+  std::vector<std::vector<int>> touched_parts;  // per band: cells with points this scan
+  std::vector<std::size_t> touched_count;       // per band: how many
+  // On more threads, per band: its touched cells' variance and patch inputs are claimed in runs
+  // of kTouchedRun cells, the band's own thread from the front of its list, a thread whose band
+  // is done from the back (KITTI's bands touch 31 / 69 % of the cells: the band ahead of the
+  // vehicle took 2x the other's time for them while the other thread waited). Claimed from
+  // the back, a stolen run lies rings away from the owner's (from the front, each taking every
+  // other run, both threads wrote into the same lines of the planes).
+  static constexpr std::uint32_t kTouchedRun = 128;
+  static constexpr std::size_t kBandQueued = std::numeric_limits<std::size_t>::max();
+  static constexpr std::size_t kBandRunning = kBandQueued - 1;
+  struct BandCells {
+    // The cells not yet claimed: [front, back) of the band's list, front in the low 32 bits.
+    alignas(64) std::atomic<std::uint64_t> ends{0};
+    // Its touched cells once its statistics are written (released, after `ends`), else
+    // kBandQueued (no thread has begun it) or kBandRunning.
+    std::atomic<std::size_t> ready{kBandQueued};
+  };
+  std::vector<BandCells> band_cells;
   std::vector<std::vector<int>> obstacle_cells;  // per band: offsets with obstacles this scan
   std::vector<std::size_t> obstacle_count;       // per band: how many
   std::vector<std::array<std::size_t, 4>> part_label_counts;  // per task: points per label
@@ -317,6 +336,7 @@ std::size_t GroundSegmenter::memoryBytes() const {
   for (const auto& part : m.block_sums) total += bytes(part);
   for (const auto& part : m.block_points) total += bytes(part);
   total += bytes(m.small_lo) + bytes(m.small_hi) + bytes(m.touched_count) + bytes(m.obstacle_count);
+  total += bytes(m.band_cells);
   total += bytes(m.part_label_counts) + bytes(m.part_boxes) + bytes(m.part_counts);
   total += bytes(departed_) + bytes(entering_cells_) + bytes(entering_offsets_) +
            bytes(entering_stored_) + bytes(entering_found_);
@@ -526,15 +546,17 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 
   // Reset the per-scan layers of the cells the last scan touched in band `part`: on one thread
   // here, on more in the band's own statistics task (a band's cells are its rows, logical
-  // offsets, so the bands reset disjoint cells and nothing before the statistics reads them).
+  // offsets, so the bands reset disjoint cells and nothing before the statistics reads them;
+  // reset by another thread, the cells' lines were then the other core's when the band's
+  // statistics wrote them: the two-thread rasterize minimum +60 to +130 µs).
   auto resetTouched = [&m](std::size_t part) {
     const int* touched = m.touched_parts[part].data();
-    const std::size_t touched_count = m.touched_count[part];
+    const std::size_t hi = m.touched_count[part];
     // Six scattered lines per cell, each a store miss: the lines of the cell a few places ahead
     // are asked for while this one is written (the stores waited one miss after another).
     constexpr std::size_t kAhead = 8;
-    for (std::size_t t = 0; t < touched_count; ++t) {
-      if (t + kAhead < touched_count) {
+    for (std::size_t t = 0; t < hi; ++t) {
+      if (t + kAhead < hi) {
         const auto a = static_cast<std::size_t>(touched[t + kAhead]);
         __builtin_prefetch(&m.statsOf(a), 1);
         __builtin_prefetch(&m.count[a], 1);
@@ -551,7 +573,6 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_min[k] = 0.f;
       m.patch_low[k] = kFloatMax;
     }
-    m.touched_count[part] = 0;
   };
   if (m.pool.size() == 1) resetTouched(0);
 
@@ -713,32 +734,15 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 
   // Statistics on more threads (each band reads, in input order, the runs of points that may
   // hold one of its cells (point_group_spans.hpp): about 1 / bands of them plus the runs across a
-  // band's edge, so one band per thread), then each touched cell's variance and patch input.
-  const int bands = m.pool.size();
-  m.pool.run(bands, [&](int part) {
-    int* const touched = m.touched_parts[static_cast<std::size_t>(part)].data();
-    std::size_t& touched_count = m.touched_count[static_cast<std::size_t>(part)];
-    if (bands > 1) {
-      resetTouched(static_cast<std::size_t>(part));
-      const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
-      CellStatistics stats{cell_stats,
-                           plane_stats,
-                           touched,
-                           oz,
-                           static_cast<int>(row_lo) * n,
-                           static_cast<int>(row_hi) * n,
-                           plane_frame};
-      forEachBandRun(m.spans.data(), count, stats.cell_lo, stats.cell_hi,
-                     [&](std::size_t lo, std::size_t hi) {
-                       addCellStatistics(stats, kinds, cells, pts, lo, hi);
-                     });
-      touched_count = static_cast<std::size_t>(finishCellStatistics(stats) - touched);
-    }
+  // band's edge, so one band per thread), then each touched cell's variance and patch input:
+  // a cell's from its own record only, so any thread may compute it. A band's own cells first,
+  // then runs of the other bands' cells once their statistics are written.
+  auto finishCells = [&](const int* touched, std::size_t lo, std::size_t hi) {
     // The touched cells lie scattered over the grid: the records of the cell a few places
     // ahead are fetched while this one is computed (the loop waited on the loads).
     constexpr std::size_t kAhead = 8;
-    for (std::size_t t = 0; t < touched_count; ++t) {
-      if (t + kAhead < touched_count) {
+    for (std::size_t t = lo; t < hi; ++t) {
+      if (t + kAhead < hi) {
         const auto a = static_cast<std::size_t>(touched[t + kAhead]);
         if (plane_stats) {
           __builtin_prefetch(plane_stats + a);
@@ -769,7 +773,88 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       m.patch_min[k] = st.count * st.min_z;
       m.patch_low[k] = st.min_z;
     }
-  });
+  };
+  const int bands = m.pool.size();
+  if (bands == 1) {
+    finishCells(m.touched_parts[0].data(), 0, m.touched_count[0]);
+    return;
+  }
+  for (Impl::BandCells& band : m.band_cells) {
+    band.ends.store(0, std::memory_order_relaxed);
+    band.ready.store(Impl::kBandQueued, std::memory_order_relaxed);
+  }
+  // Claims a run of `band`'s unclaimed cells, from the back or the front; false when none is left.
+  auto claimRun = [](Impl::BandCells& band, bool from_back, std::size_t& lo, std::size_t& hi) {
+    std::uint64_t w = band.ends.load(std::memory_order_relaxed);
+    while (true) {
+      const std::uint32_t front = static_cast<std::uint32_t>(w),
+                          back = static_cast<std::uint32_t>(w >> 32);
+      if (front >= back) return false;
+      const std::uint32_t run = std::min(Impl::kTouchedRun, back - front);
+      const std::uint64_t rest = from_back ? (std::uint64_t{back - run} << 32) | front
+                                           : (std::uint64_t{back} << 32) | (front + run);
+      if (band.ends.compare_exchange_weak(w, rest, std::memory_order_relaxed)) {
+        lo = from_back ? back - run : front;
+        hi = lo + run;
+        return true;
+      }
+    }
+  };
+  auto bandTask = [&](int part) {
+    Impl::BandCells& own = m.band_cells[static_cast<std::size_t>(part)];
+    own.ready.store(Impl::kBandRunning, std::memory_order_relaxed);
+    resetTouched(static_cast<std::size_t>(part));
+    int* const touched = m.touched_parts[static_cast<std::size_t>(part)].data();
+    const auto [row_lo, row_hi] = chunk(static_cast<std::size_t>(n), bands, part);
+    CellStatistics stats{cell_stats,
+                         plane_stats,
+                         touched,
+                         oz,
+                         static_cast<int>(row_lo) * n,
+                         static_cast<int>(row_hi) * n,
+                         plane_frame};
+    forEachBandRun(m.spans.data(), count, stats.cell_lo, stats.cell_hi,
+                   [&](std::size_t lo, std::size_t hi) {
+                     addCellStatistics(stats, kinds, cells, pts, lo, hi);
+                   });
+    const auto touched_count = static_cast<std::size_t>(finishCellStatistics(stats) - touched);
+    m.touched_count[static_cast<std::size_t>(part)] = touched_count;
+    // The records written above are the other threads' to read once they see the count.
+    own.ends.store(static_cast<std::uint64_t>(touched_count) << 32, std::memory_order_relaxed);
+    own.ready.store(touched_count, std::memory_order_release);
+    for (int k = 0; k < bands; ++k) {
+      const auto b = static_cast<std::size_t>((part + k) % bands);
+      Impl::BandCells& band = m.band_cells[b];
+      std::size_t ready = band.ready.load(std::memory_order_acquire);
+      // A band still running its statistics is waited for a while (its cells are the most
+      // left); one no thread has begun is left to the thread that takes it.
+      if (ready == Impl::kBandRunning) {
+        const auto until =
+            std::chrono::steady_clock::now() + std::chrono::nanoseconds(ThreadPool::kHoldSpinNs);
+        for (int spins = 1; ready == Impl::kBandRunning;
+             ++spins, ready = band.ready.load(std::memory_order_acquire)) {
+          ThreadPool::relax();
+          if ((spins & 63) == 0 && std::chrono::steady_clock::now() > until) break;
+        }
+      }
+      if (ready >= Impl::kBandRunning) continue;
+      std::size_t lo = 0, hi = 0;
+      while (claimRun(band, k > 0, lo, hi)) finishCells(m.touched_parts[b].data(), lo, hi);
+    }
+  };
+  // The band that touched the most cells last scan (the rows ahead of the vehicle, on KITTI) is
+  // the calling thread's own (ThreadPool::runAlongside): it ends last, and the caller, which
+  // took either band, waited for the worker's longer one, past its watch, asleep (the band run
+  // 20-40 µs longer than its longer band, terragrid mode).
+  int heavy = 0;
+  for (int b = 1; b < bands; ++b) {
+    if (m.touched_count[static_cast<std::size_t>(b)] >
+        m.touched_count[static_cast<std::size_t>(heavy)])
+      heavy = b;
+  }
+  m.pool.runAlongside(
+      bands - 1, [&](int task, int) { bandTask(task < heavy ? task : task + 1); },
+      [&] { bandTask(heavy); });
 }
 
 // ALGORITHM 3.2: each cell in [2, N−3]² updates its own (h, c) from the S × S block of this

@@ -11,14 +11,6 @@ namespace terragrid {
 
 namespace {
 
-void cpuRelax() {
-#if defined(__x86_64__) || defined(__i386__)
-  _mm_pause();
-#elif defined(__aarch64__)
-  asm volatile("yield");
-#endif
-}
-
 std::int64_t nowNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
              std::chrono::steady_clock::now().time_since_epoch())
@@ -26,6 +18,14 @@ std::int64_t nowNs() {
 }
 
 }  // namespace
+
+void ThreadPool::relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  _mm_pause();
+#elif defined(__aarch64__)
+  asm volatile("yield");
+#endif
+}
 
 ThreadPool::ThreadPool(int threads) {
   for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i] { workerLoop(i); });
@@ -92,7 +92,7 @@ void ThreadPool::runTasks(int tasks, Trampoline call, void* fn, OwnTrampoline ow
   if (pending_.load(std::memory_order_acquire) == 0) return;
   const std::int64_t until = nowNs() + kCallerSpinNs;
   for (int spins = 0; pending_.load(std::memory_order_acquire) != 0; ++spins) {
-    cpuRelax();
+    relax();
     if ((spins & 63) == 63 && nowNs() > until) {
       std::unique_lock<std::mutex> lock(mutex_);
       caller_asleep_.store(true);
@@ -125,7 +125,7 @@ void ThreadPool::workerLoop(int thread) {
         if (stop_.load()) return;
         continue;
       }
-      cpuRelax();
+      relax();
     }
     seen = drain(thread);
   }

@@ -30,6 +30,8 @@ class ThreadPool {
   ThreadPool& operator=(const ThreadPool&) = delete;
 
   int size() const { return static_cast<int>(workers_.size()) + 1; }
+  // One step of a wait for another thread (the CPU's pause).
+  static void relax();
   // No allocation: the callable is referenced, not copied.
   template <typename F>
   void run(int tasks, F&& fn) {

@@ -5,7 +5,8 @@ A synthetic map of --km km (bench_fill_store: a straight strip along +x from x =
 known) is written into an SQLite store, and real terragrid-servers (127.0.0.1, --port 0) open it:
 
 1. restart: time from the server's exec to its first tile with known pixels at the far end of
-   the map (--restarts rounds; with --baseline the two binaries alternate, each on its own copy);
+   the map (--restarts rounds after one untimed start of each; with --baseline the two binaries
+   alternate, each on its own copy, the copies made alike and written out);
 2. reads under ingest: terragrid-sim streams small_loop (near the origin) into every server
    (--post each, each scan to all in turn) at --rate Hz while this client asks, alternating the
    servers, for native-zoom tiles and /terrain/height at random places at least --behind km
@@ -315,7 +316,9 @@ def main():
     ap.add_argument("--alone", action="store_true",
                     help="one server under ingest at a time, in alternating blocks of scans")
     ap.add_argument("--ask-interval", type=float, default=0.0,
-                    help="seconds from one place's first ask to the next place's (0: back to back)")
+                    help="seconds from one place's first ask to the next place's, on average "
+                         "(each drawn from 0.75-1.25 x it, so the asks meet the ingest at every "
+                         "phase; 0: back to back)")
     ap.add_argument("--block-scans", type=int, default=200,
                     help="with --alone: scans per block (one server's turn)")
     ap.add_argument("--voxels", type=float, default=0.0, metavar="HALF_M",
@@ -341,22 +344,25 @@ def main():
     if a.baseline or a.baseline_set:
         binaries.append(("baseline", os.path.abspath(a.baseline) if a.baseline else binaries[0][1]))
 
-    # The map, and a copy per server (one SQLite store per server: its lock admits one).
-    first = os.path.join(work, binaries[0][0], "map.sqlite")
-    os.makedirs(os.path.dirname(first), exist_ok=True)
+    # The map, and a copy per server (one SQLite store per server: its lock admits one). Every
+    # server opens a copy made the same way and written out (fsync: clean pages in the page
+    # cache, no writeback left), none the file the fill wrote: "new" opening that file and the
+    # baseline a copy started 0.2-0.4 s apart in the fourteenth session's restarts.
+    source = os.path.join(work, "source", "map.sqlite")
+    os.makedirs(os.path.dirname(source), exist_ok=True)
     t = time.monotonic()
     map_places = None
     if a.map:
-        # The places from the copy: even a read-only SQLite open leaves -shm/-wal files beside
-        # the database it opens, and the given store stays as it was.
-        shutil.copy(a.map, first)
-        map_places = stored_places(first, a.min_distance)
+        # The places from the source copy: even a read-only SQLite open leaves -shm/-wal files
+        # beside the database it opens, and the given store stays as it was.
+        shutil.copy(a.map, source)
+        map_places = stored_places(source, a.min_distance)
         print("bench_store_reads: the map %s (%.0f MiB), %d stored chunks at least %.0f m from the "
               "origin, work %s" % (a.map, os.path.getsize(a.map) / 2**20, len(map_places),
                                    a.min_distance, work))
     else:
         fill = subprocess.run(["nice", "-n", "5", os.path.join(build, "bin", "bench_fill_store"),
-                               "--config", config, "--out", first, "--km", str(a.km), "--x0",
+                               "--config", config, "--out", source, "--km", str(a.km), "--x0",
                                str(X0), "--vehicles", str(a.vehicles)],
                               check=True, capture_output=True, text=True)
         filled = json.loads(fill.stdout)
@@ -365,9 +371,13 @@ def main():
               % (a.km, filled["chunks"], a.vehicles, filled["regions"],
                  filled["region_bytes"] / 1e3, filled["bytes"] / 2**20, time.monotonic() - t,
                  work))
-    for name, _ in binaries[1:]:
-        os.makedirs(os.path.join(work, name), exist_ok=True)
-        shutil.copy(first, os.path.join(work, name, "map.sqlite"))
+    for name, _ in binaries:
+        copy = os.path.join(work, name, "map.sqlite")
+        os.makedirs(os.path.dirname(copy), exist_ok=True)
+        shutil.copy(source, copy)
+        with open(copy, "rb+") as f:
+            os.fsync(f.fileno())
+    shutil.rmtree(os.path.dirname(source), ignore_errors=True)
     with open(os.path.join(work, "loadavg_start"), "w") as f:
         f.write(open("/proc/loadavg").read())
     print("load average at the start: %s" % open("/proc/loadavg").read().strip())
@@ -381,6 +391,13 @@ def main():
     far_x, far_y = X0 + a.km * 1000.0 - 200.0, 0.0
     restart = {s.name: [] for s in servers}
     try:
+        if a.restarts:
+            # One start of each, not timed: the first exec of a binary and the first open of a
+            # copy load pages the later starts find (the first start was the slowest of each
+            # same-binary run); then every timed start finds the same.
+            for s in servers:
+                s.start()
+                s.stop()
         for rnd in range(a.restarts):
             order = servers if rnd % 2 == 0 else servers[::-1]
             for s in order:
@@ -522,11 +539,18 @@ def main():
             ingested[s.name] += scans
 
         paced = [None]
+        pace_rng = random.Random(5)
 
         def pace(now):
             # --ask-interval: sleeps until the interval since the last place's first ask is over.
+            # Each interval is drawn from 0.75-1.25 x the one asked (mean the same): a fixed one
+            # that is a whole number of scan periods (0.2 s at 20 Hz) held every ask of a block at
+            # one phase of the ingest, so how many cold asks met a segmentation (two threads on
+            # the two cores) was a few blocks' draw (3-36 % of them in the fourteenth session's
+            # quiet runs, one server against the other).
             if paced[0] is not None and a.ask_interval > 0:
-                time.sleep(max(0.0, paced[0] + a.ask_interval - now))
+                interval = a.ask_interval * pace_rng.uniform(0.75, 1.25)
+                time.sleep(max(0.0, paced[0] + interval - now))
             paced[0] = time.monotonic()
 
         if a.alone:
@@ -601,6 +625,14 @@ def main():
             if a.repeats > 1:
                 print("  %-8s %-10s %s" % (s.name, "tile, all", percentiles(
                     lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
+            # The cold asks split by whether the ingest (a segmentation) ran during the handler:
+            # the two groups' percentiles compare servers whose asks met it in different shares.
+            cold = timed[(s.name, "tile cold")]
+            met = [ms for ms, t in cold if t.get("bg_ingest", 0.0) > 0]
+            if any("total" in t for _, t in cold):
+                print("  %-8s %-10s ingest beside %d %%: %s; without: %s" % (
+                    s.name, "tile cold", round(100.0 * len(met) / max(1, len(cold))),
+                    percentiles(met), percentiles([ms for ms, t in cold if t.get("bg_ingest", 0.0) <= 0])))
             for line in stage_lines(timed[(s.name, "tile cold")], "cold tiles' Server-Timing"):
                 print(line)
             for line in stage_lines(timed[(s.name, "tile")], "all asks' Server-Timing", False):

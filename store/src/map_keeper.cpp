@@ -315,6 +315,7 @@ void MapKeeper::scanPublished(std::uint64_t scan, const Eigen::Vector3d& vehicle
 
 void MapKeeper::run() {
   becomeBackgroundThread("map-keeper", options_.keeper_nice);  // bench_store_reads' CPU per thread
+  store_.markLoaderThread();  // its reads are loads: the store need not keep their pages
   const auto interval = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(options_.checkpoint_interval_s));
   auto next_checkpoint = Clock::now() + interval;

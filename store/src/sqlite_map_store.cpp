@@ -151,16 +151,33 @@ class StatementUse {
   sqlite3_stmt* s_;
 };
 
+namespace {
+// Set by markLoaderThread: this thread's reads are loads into the live map (the keeper's).
+thread_local bool t_loader = false;
+// What a loader's connection keeps of its page cache when it goes back to the pool: a region
+// load reads 60-250 pages (0.25-1 MB) that no one reads again before the next commit resets
+// every reader's cache (WAL), and the keeper's reader was full (2000 KiB) through the revisits.
+constexpr int kLoaderKeptBytes = 256 * 1024;
+}  // namespace
+
 // A read connection for one call. Every reader has its own (taken from the idle ones, else
 // opened): with WAL none of them waits for the writer or for another reader, so a tile far behind
-// the vehicle is not queued behind the keeper's prefetch or a checkpoint's reads.
+// the vehicle is not queued behind the keeper's prefetch or a checkpoint's reads. The far reads
+// take the idle connection used last (the back: the tables' upper pages it read still there), a
+// loader the front, where its emptied connections go back.
 struct SqliteMapStore::Lease {
-  explicit Lease(SqliteMapStore& store) : store_(store) {
+  explicit Lease(SqliteMapStore& store) : store_(store), loader_(t_loader) {
     {
       TimedLock lock(store.pool_mutex_, "store_pool");
-      if (!store.idle_readers_.empty()) {
-        c_ = std::move(store.idle_readers_.back());
-        store.idle_readers_.pop_back();
+      auto& idle = store.idle_readers_;
+      if (!idle.empty()) {
+        if (loader_) {
+          c_ = std::move(idle.front());
+          idle.erase(idle.begin());
+        } else {
+          c_ = std::move(idle.back());
+          idle.pop_back();
+        }
         return;
       }
     }
@@ -169,8 +186,19 @@ struct SqliteMapStore::Lease {
     store.prepare(*c_);
   }
   ~Lease() {
+    if (loader_) {
+      int used = 0, highest = 0;
+      if (sqlite3_db_status(c_->db, SQLITE_DBSTATUS_CACHE_USED, &used, &highest, 0) == SQLITE_OK &&
+          used > kLoaderKeptBytes)
+        sqlite3_db_release_memory(c_->db);
+    }
     TimedLock lock(store_.pool_mutex_, "store_pool");
-    if (store_.idle_readers_.size() < kIdleReaders) store_.idle_readers_.push_back(std::move(c_));
+    auto& idle = store_.idle_readers_;
+    if (idle.size() >= kIdleReaders) return;
+    if (loader_)
+      idle.insert(idle.begin(), std::move(c_));
+    else
+      idle.push_back(std::move(c_));
   }
   Connection& operator*() { return *c_; }
   Lease(const Lease&) = delete;
@@ -179,8 +207,11 @@ struct SqliteMapStore::Lease {
  private:
   static constexpr std::size_t kIdleReaders = 8;  // more readers at once open (and close) their own
   SqliteMapStore& store_;
+  const bool loader_;
   std::unique_ptr<Connection> c_;
 };
+
+void SqliteMapStore::markLoaderThread() { t_loader = true; }
 
 void SqliteMapStore::prepare(Connection& c) {
   for (int i = 0; i < kStatementCount; ++i) {

@@ -13,6 +13,7 @@
 #include <limits>
 #include <map>
 #include <random>
+#include <thread>
 
 #include "pg_test_cluster.hpp"
 #include "terragrid/store/map_store.hpp"
@@ -475,6 +476,42 @@ TEST(SqliteMapStore, TheWriterKeepsNoPagesBetweenWrites) {
   }
   EXPECT_EQ(store.region({3, 1})->octree, testRegion({3, 1}, 300000).octree);
   EXPECT_EQ(store.chunks({0, 0}, {59, 1}).size(), 120u);
+}
+
+// A loader thread's reads (the keeper's: markLoaderThread) leave no pages behind, other readers'
+// keep theirs: the keeper's reader held SQLite's full default cache (2000 KiB) through a revisit.
+TEST(SqliteMapStore, ALoaderThreadsReadsKeepNoPages) {
+  TempDir dir;
+  SqliteMapStore store(dir.path() + "/map.sqlite");
+  StoreBatch b;
+  b.layout = testLayout(32);
+  for (int x = 0; x < 60; ++x) b.chunks.push_back(testChunk({x, 0}, 32, x));
+  for (int x = 0; x < 8; ++x) b.regions.push_back(testRegion({x, 0}, 300000));
+  store.write(b);
+  // SQLite's heap that reading every region and chunk one by one leaves, on a thread of its own
+  // (a connection opened, its statements prepared and a first read made before the count).
+  auto leftByReads = [&](bool loader) {
+    std::int64_t left = 0;
+    bool same = true;
+    std::thread t([&] {
+      if (loader) store.markLoaderThread();
+      same = store.chunk({0, 0}).has_value();
+      const std::int64_t before = sqliteMemory().used_bytes;
+      for (int x = 0; x < 8; ++x)
+        same = same && store.region({x, 0})->octree == testRegion({x, 0}, 300000).octree;
+      for (int x = 0; x < 60; ++x)
+        same = same && sameBits(store.ownChunk({x, 0}, "")->cells, testChunk({x, 0}, 32, x).cells);
+      left = sqliteMemory().used_bytes - before;
+    });
+    t.join();
+    EXPECT_TRUE(same) << (loader ? "loader" : "reader");
+    return left;
+  };
+  // The loader first: both take the one idle connection, the reader after the loader left it.
+  const std::int64_t loader = leftByReads(true), reader = leftByReads(false);
+  EXPECT_GT(reader, 1024 * 1024);  // a reader keeps what it read (up to its cache's size)
+  EXPECT_LT(loader, 320 * 1024);   // a loader at most 256 KiB of it
+  EXPECT_EQ(store.chunks({0, 0}, {59, 0}).size(), 60u);
 }
 
 void setSchemaVersion(const std::string& path, int version) {

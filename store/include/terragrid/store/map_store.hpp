@@ -160,6 +160,13 @@ class MapStore {
   virtual std::vector<ChunkKey> chunkKeys() = 0;
   virtual std::vector<RegionKey> regionKeys() = 0;
 
+  // The calling thread's reads are, from now on, loads into the live map (the keeper's thread:
+  // its region loads, its chunks read ahead, a checkpoint's own rows): each is copied into the
+  // live map once, so a backend need not keep what it read for them for other readers. SQLite:
+  // such a read's connection lets go of its page cache above 256 KiB as it goes back to the pool,
+  // and the far reads' connections keep theirs. The answers are the same either way.
+  virtual void markLoaderThread() {}
+
   // Cheap (no scan of the tables: backends keep it up to date); called after every checkpoint.
   virtual StoreExtent extent() = 0;
   // Deletes every chunk, region and the layout (POST /map/reset?scope=all), in one transaction.

@@ -6,6 +6,9 @@
 // - One connection writes (its own mutex); every reader takes a connection of its own from a
 //   small pool (opened on demand, up to 8 kept idle): with WAL a reader sees the last commit and
 //   waits neither for a write in progress nor for another reader (the keeper's prefetch, a tile).
+//   A loader thread's connection (markLoaderThread: the keeper's) lets go of its page cache
+//   above 256 KiB when it goes back, and is taken from the other end of the idle ones, so the
+//   far reads' connections keep the tables' upper pages they read (until the next commit).
 // - The extent (counts, key ranges) is read once at open and kept up to date by write() and
 //   clear(), so asking for it after every checkpoint scans nothing.
 // - Statements are prepared once per connection.
@@ -49,6 +52,7 @@ class SqliteMapStore : public MapStore {
   std::vector<RegionKey> regionKeys() override;
   StoreExtent extent() override;
   void clear() override;
+  void markLoaderThread() override;
 
  private:
   struct Connection;

@@ -417,7 +417,7 @@ def main():
                     time.sleep(0.01)
                 restart[s.name].append(got)
                 s.stop()
-        for s in servers:
+        for s in servers if a.restarts else []:
             print("restart, %s: first tile with data %s s after exec" % (
                 s.name, " ".join("-" if v is None else "%.3f" % v for v in restart[s.name])))
 

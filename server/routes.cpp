@@ -506,13 +506,15 @@ void getTile(Context& ctx, const httplib::Request& req, httplib::Response& res) 
   if (keeper && ctx.stored_tiles->holds(key)) {
     const double pixel = ctx.renderer.pixelSize(static_cast<int>(z));
     const double span = TileRenderer::kTileSize * pixel;
+    // The scans of the view judged store-only: a view taken after it may hold a scan that
+    // reaches the tile, and its count would name a live tile this kept one is not.
+    std::uint64_t scans = 0;
     if (const auto generation = keeper->storeOnlyGeneration(static_cast<double>(x) * span,
                                                             -static_cast<double>(y) * span, pixel,
-                                                            TileRenderer::kTileSize))
+                                                            TileRenderer::kTileSize, &scans))
       if (const auto held = ctx.stored_tiles->find(key, *generation)) {
         timing.endKept();
-        sendPng(req, res, *held->png, layer, encoding,
-                ctx.service.mapper().terrain()->grid.scan_count, held->color_range, options);
+        sendPng(req, res, *held->png, layer, encoding, scans, held->color_range, options);
         res.set_header("Server-Timing", timing.header());
         return;
       }

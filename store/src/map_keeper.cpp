@@ -1866,8 +1866,9 @@ bool MapKeeper::anyPending(const std::vector<ChunkKey>& keys) {
 }
 
 std::optional<std::uint64_t> MapKeeper::storeOnlyGeneration(double west, double north, double pixel,
-                                                            int size) {
+                                                            int size, std::uint64_t* scans) {
   const auto view = mapper_.terrain();
+  if (scans) *scans = view->grid.scan_count;
   const auto layout = currentLayout();
   if (!layout) return std::nullopt;
   // Taken first: a commit after it changes the generation, so a stale answer is never matched.

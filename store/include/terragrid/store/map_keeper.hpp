@@ -192,8 +192,10 @@ class MapKeeper final : public MapLink {
                                                  SampledSource* source = nullptr);
   // The read generation when a sampledView of this square would now be store-only; nullopt when
   // it would take live pixels or pending rows (or no lattice exists). No store read.
+  // `scans` (optional): the scan count of the live view that was judged, for the answer's
+  // X-Terrain-Scans (a later view may have taken a scan that reaches the square).
   std::optional<std::uint64_t> storeOnlyGeneration(double west, double north, double pixel,
-                                                   int size);
+                                                   int size, std::uint64_t* scans = nullptr);
   std::optional<MapBounds> bounds();
   // The obstacle map of a box (whole map: infinite box) as one OctoMap file; `origin` is the
   // map position of the file's (0, 0, 0) (non-zero only for maps wider than ±6553.6 m).

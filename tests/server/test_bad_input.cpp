@@ -301,10 +301,12 @@ TEST_F(BadInput, ClientMistakesAreNever500) {
   expectError(400, "bad_json", p->status, p->body, "JSON key with invalid UTF-8");
   // Point counts −1 and 2^31 in queries; obstacle boxes of voxels.bin as the .ot refuses them
   // (one corner alone, non-finite, min > max, two values), and a count that is not a number.
-  // The scans above in the octree first (it inserts them after their answers).
+  // The scan above in the octree first: it is published after its answer and inserted after
+  // that (waiting for the scans published at the answer waited for none in 4 of 10 runs).
   const std::uint64_t leaves =
-      waitOctree(status()["scans_processed"].get<std::uint64_t>())["octree"]["leaves"]
+      waitOctree(waitProcessed(1)["scans_processed"].get<std::uint64_t>())["octree"]["leaves"]
           .get<std::uint64_t>();
+  ASSERT_GT(leaves, 0u) << "the scan put nothing in the tree";
   for (const char* q :
        {"/api/v1/scans/last.bin?max_points=-1", "/api/v1/scans/last.bin?max_points=2147483648",
         "/api/v1/octree/voxels.bin?max_voxels=-1", "/api/v1/octree/voxels.bin?max_voxels=ten",

@@ -1003,6 +1003,12 @@ struct ObstacleOctree::Impl {
   // regions at every region check (a quarter part of travel): a walk of the whole tree after each
   // was a third of its thread's CPU on a revisit (docs/benchmarks.md, tenth session `slice`).
   std::atomic<bool> counts_due{false};
+  // Each count takes a ticket while it holds the tree's shared lock, so tickets order the trees
+  // the counts saw; a count writes its figures only over older ones (stats_ticket, under
+  // queue_mutex). Without it a stats() count (a region moved: counts_due) that read the tree
+  // before an update and wrote after the worker's own count of it put the older counts back.
+  std::atomic<std::uint64_t> count_tickets{0};
+  std::uint64_t stats_ticket = 0;
   // Rolling window, per vehicle (scan source): its newest origin and where it last trimmed.
   // Under sources_mutex (the worker writes, forgetSource() erases).
   std::mutex sources_mutex;
@@ -1724,12 +1730,16 @@ struct ObstacleOctree::Impl {
   void refreshCounts(bool worker = false) {
     counts_due = false;  // before the walk: a change after it marks the counts due again
     std::size_t nodes = 0, leaves = 0;
+    std::uint64_t ticket = 0;
     {
       std::shared_lock lock(tree_mutex);
+      ticket = ++count_tickets;
       nodes = tree.size();
       leaves = worker ? tree.countLeaves([&] { waitWhileHeld(); }) : tree.getNumLeafNodes();
     }
     std::lock_guard q(queue_mutex);
+    if (ticket < stats_ticket) return;  // a count of a later tree is already there
+    stats_ticket = ticket;
     stats.nodes = nodes;
     stats.leaves = leaves;
     stats.memory_bytes = sizeof(MapTree) + tree.memoryUsageNode() * nodes +

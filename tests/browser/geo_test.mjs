@@ -15,7 +15,7 @@
 // folder (geo_view.png: what a person sees, hillshade over the coloured heights). Prints "N passed, N failed" last; "skipped: ..." and exit 0 without Chromium,
 // playwright-core, maplibre-gl or any scans.
 import path from 'node:path';
-import { addPixelReader, check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
+import { addPixelReader, check, describeError, elapsed, finish, kittiPoses, launchBrowser, openPage, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
 const SCANS = [0, 1, 2, 3, 4, 5];
 const VIEWPORT = { width: 640, height: 520 }; // SwiftShader draws every pixel on the CPU
@@ -84,7 +84,7 @@ async function run() {
   // SwiftShader: WebGL in software, no GPU needed (MapLibre needs WebGL 2).
   const browser = await launchBrowser(chromium, ['--use-angle=swiftshader', '--enable-unsafe-swiftshader']);
   try {
-    const page = await browser.newPage({ viewport: VIEWPORT });
+    const page = await openPage(browser, { viewport: VIEWPORT });
     await addPixelReader(page);
     // MapLibre asks for tiles next to the map that have no terrain: 404 is the documented answer.
     const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/mercator\/\d+\/\d+\/\d+\.png/.test(where));
@@ -173,7 +173,7 @@ const watchdog = setTimeout(() => {
   process.exit(1);
 }, 280000);
 run()
-  .catch((err) => check('test ran', false, err.stack || String(err)))
+  .catch((err) => check('test ran', false, describeError(err)))
   .finally(() => {
     clearTimeout(watchdog);
     server.stop();

@@ -218,6 +218,23 @@ export function launchBrowser(chromium, extra = []) {
   });
 }
 
+// An error as a test failure's detail: its stack and, for a failed fetch, the cause (undici's
+// "fetch failed" says nothing without it).
+export function describeError(err) {
+  const cause = err && err.cause ? `; cause: ${err.cause.code || ''} ${err.cause.message || err.cause}` : '';
+  return `${(err && err.stack) || String(err)}${cause}`;
+}
+
+// A new page whose navigations and actions wait as patiently as the tests' own waits: Playwright's
+// 30 s default made page.goto fail while the page's scripts came in at 4.5 s each (a CI clone
+// beside another and three builds, load 25-30, the sixteenth session).
+export async function openPage(browser, options) {
+  const page = await browser.newPage(options);
+  page.setDefaultTimeout(patient(30000));
+  page.setDefaultNavigationTimeout(patient(30000));
+  return page;
+}
+
 // A page's console errors and page errors (those `allowed(text, url)` accepts are left out)
 // and every request that leaves the server at `base` (data: and blob: URLs stay in the page).
 export function watchPage(page, base, allowed = () => false) {

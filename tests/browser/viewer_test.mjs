@@ -15,7 +15,7 @@
 // "skipped: ..." and exits 0 when Chromium, playwright-core or both the shared data and the
 // fallback sequence are absent.
 import path from 'node:path';
-import { addPixelReader, check, elapsed, finish, kittiPoses, launchBrowser, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
+import { addPixelReader, check, describeError, elapsed, finish, kittiPoses, launchBrowser, openPage, parseArgs, patient, prepare, Server, watchPage } from './harness.mjs';
 
 const args = parseArgs(process.argv.slice(2), ['keep-server']);
 const SCANS_BEFORE = [0, 1, 2, 3, 4]; // posted before the page opens
@@ -41,7 +41,7 @@ async function run() {
   let clickedAt = null; // the map position of the click on a known cell
   const browser = await launchBrowser(chromium);
   try {
-    const page = await browser.newPage({ viewport: VIEWPORT });
+    const page = await openPage(browser, { viewport: VIEWPORT });
     await addPixelReader(page);
     // The deliberate click outside the grid is a 404 of /terrain/height.
     const { consoleErrors, offline } = watchPage(page, base, (text, where) => /status of 404/.test(text) && /\/terrain\/height\?/.test(where));
@@ -567,7 +567,7 @@ async function runStored(browser) {
     const st = await stored.apiJson('status');
     check('a stored place behind the vehicle has obstacles in voxels.bin', there > 100 && st.store.regions > 0,
       `${there} voxels, ${st.store.regions} regions stored, vehicle at ${st.vehicle.x.toFixed(1)}, ${st.vehicle.y.toFixed(1)}`);
-    const page = await browser.newPage({ viewport: VIEWPORT });
+    const page = await openPage(browser, { viewport: VIEWPORT });
     const { consoleErrors } = watchPage(page, storedBase);
     await page.goto(`${storedBase}/`, { waitUntil: 'load' });
     const wanted = `${s.scans_processed}.${s.octree.scans_inserted}`;
@@ -621,7 +621,7 @@ try {
     await browser.close();
   }
 } catch (err) {
-  check('test ran to the end', false, err.stack || String(err));
+  check('test ran to the end', false, describeError(err));
 } finally {
   if (!args['keep-server']) server.stop();
 }

@@ -486,16 +486,33 @@ template <class W>
   }
 }
 
-// The reach's seeds of `count` cells: old terrain where it is confident, else float max.
-[[gnu::always_inline]] inline void seedRun(const float* height, const float* confidence,
+// The reach's seeds of `count` cells: old terrain where it is confident, else float max. Whether
+// any seed it wrote is other than float max, compared as bits (anyReached of what it wrote, without
+// reading the row again).
+[[gnu::always_inline]] inline bool seedRun(const float* height, const float* confidence,
                                            float confident, int count, float* reach) {
   constexpr int kLanes = static_cast<int>(sizeof(Lanes) / sizeof(float));
-  auto cell = [&]<class V>(int c) __attribute__((always_inline)) {
-    store(reach + c, load<V>(confidence + c) > confident ? load<V>(height + c) : splat<V>(kMax));
-  };
+  constexpr std::int32_t kMaxBits = 0x7f7fffff;
+  LaneInts lanes_any = {};
+  std::int32_t any = 0;
   int c = 0;
-  for (; c + kLanes <= count; c += kLanes) cell.operator()<Lanes>(c);
-  for (; c < count; ++c) cell.operator()<float>(c);
+  for (; c + kLanes <= count; c += kLanes) {
+    const Lanes seed =
+        load<Lanes>(confidence + c) > confident ? load<Lanes>(height + c) : splat<Lanes>(kMax);
+    store(reach + c, seed);
+    LaneInts bits;
+    std::memcpy(&bits, &seed, sizeof bits);
+    lanes_any |= bits ^ kMaxBits;
+  }
+  for (; c < count; ++c) {
+    const float seed = confidence[c] > confident ? height[c] : kMax;
+    reach[c] = seed;
+    std::int32_t bits;
+    std::memcpy(&bits, &seed, sizeof bits);
+    any |= bits ^ kMaxBits;
+  }
+  for (int k = 0; k < kLanes; ++k) any |= lanes_any[k];
+  return any != 0;
 }
 
 // Eight rows of eight floats (at src + k · src_stride) as eight columns (at dst + c · dst_stride):
@@ -620,15 +637,14 @@ template <class W>
       // The ring buffer's columns are two contiguous runs: c → c + col0 up to the wrap, then
       // c → c − split.
       const std::size_t ro = static_cast<std::size_t>(in.row_offset[r0 + k]);
-      seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, in.confident, split,
-              reach_row);
-      seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
+      // Either run may hold the row's seeds (seedRun: whether it wrote one).
+      const bool seeded =
+          seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, in.confident, split,
+                  reach_row) |
+          seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
       markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
                  active + (r0 + k) * words);
-      if (!group_reached[k / kConeLaneRows] &&
-          anyReached(reach_row, 0, static_cast<std::size_t>(n))) {
-        group_reached[k / kConeLaneRows] = true;
-      }
+      group_reached[k / kConeLaneRows] |= seeded;
     }
     const bool under_here = under_row >= r0 && under_row < r0 + rows;
     if (under_here) {

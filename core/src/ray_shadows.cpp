@@ -155,6 +155,105 @@ inline void shadowBlock(const float* low, int count, const ShadowTest& s, Lanes&
                                        : RayShadows::kNoShadow;
 }
 #endif
+
+// Per range bin one bit per group of kGroupAzimuths azimuths: the group holds a bin whose ray may
+// shadow a cell that reads it (RayShadows::cast; the look-up skips a run of cells that reads none).
+constexpr int kGroupAzimuths = RayShadows::kAzimuths / 32;
+
+// What a bin's candidate test compares with (candidateBits): `depth` is terrain_shadow_depth_m
+// less the margin.
+struct CandidateTest {
+  float oz, base, ray_slope, depth;
+};
+
+// One azimuth of candidateBits: grazing, ending on a code below 255, and more than `depth` below
+// the ray at some distance in [d_lo, d_hi] (over = oz + d · t is linear in d, so its largest
+// value is at an end). A cell reading a bin that is none is no shadow (shadowOf).
+inline bool candidateAt(float t, int f, float d_lo, float d_hi, const CandidateTest& c) {
+  const float over = c.oz + std::max(d_lo * t, d_hi * t);
+  const float far = c.base + static_cast<float>(f) * RayShadows::kStep;
+  return t < kFloatMax && t > -c.ray_slope && f != 255 && over - far > c.depth;
+}
+
+#if defined(__SSE2__)
+// A range bin's azimuths [a_lo, a_hi) after the bin beyond it (kAzimuths further in the table):
+// the lower slope, and the far code that comes with it (the beyond's where it is lower), sixteen
+// azimuths at a time: min(beyond, slope) is `beyond < slope ? beyond : slope`, the same float.
+inline void suffixBin(float* slope, std::uint8_t* far_code, int a_lo, int a_hi) {
+  const float* const beyond = slope + RayShadows::kAzimuths;
+  const std::uint8_t* const far_beyond = far_code + RayShadows::kAzimuths;
+  int a = a_lo;
+  for (; a + 16 <= a_hi; a += 16) {
+    __m128i lower[4];
+    for (int i = 0; i < 4; ++i) {
+      const __m128 s = _mm_loadu_ps(slope + a + 4 * i), b = _mm_loadu_ps(beyond + a + 4 * i);
+      lower[i] = _mm_castps_si128(_mm_cmplt_ps(b, s));
+      _mm_storeu_ps(slope + a + 4 * i, _mm_min_ps(b, s));
+    }
+    // The lanes' masks (0 or −1) as sixteen bytes, by signed saturation.
+    const __m128i mask =
+        _mm_packs_epi16(_mm_packs_epi32(lower[0], lower[1]), _mm_packs_epi32(lower[2], lower[3]));
+    const __m128i own = _mm_loadu_si128(reinterpret_cast<const __m128i*>(far_code + a));
+    const __m128i far = _mm_loadu_si128(reinterpret_cast<const __m128i*>(far_beyond + a));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(far_code + a),
+                     _mm_or_si128(_mm_and_si128(mask, far), _mm_andnot_si128(mask, own)));
+  }
+  for (; a < a_hi; ++a) {
+    const bool lower = beyond[a] < slope[a];
+    far_code[a] = lower ? far_beyond[a] : far_code[a];
+    slope[a] = lower ? beyond[a] : slope[a];
+  }
+}
+
+// The candidate bits of a range bin's azimuths [a_lo, a_hi) (whole groups), candidateAt on four
+// lanes with the same IEEE operations: std::max(x, y) is `x < y ? y : x`, _mm_max_ps(y, x).
+inline std::uint32_t candidateBits(const float* slope, const std::uint8_t* far_code, int a_lo,
+                                   int a_hi, float d_lo, float d_hi, const CandidateTest& c) {
+  const __m128 lo = _mm_set1_ps(d_lo), hi = _mm_set1_ps(d_hi), oz = _mm_set1_ps(c.oz),
+               base = _mm_set1_ps(c.base), step = _mm_set1_ps(RayShadows::kStep),
+               float_max = _mm_set1_ps(kFloatMax), grazing = _mm_set1_ps(-c.ray_slope),
+               depth = _mm_set1_ps(c.depth);
+  const __m128i zero = _mm_setzero_si128(), top = _mm_set1_epi32(255);
+  std::uint32_t bits = 0;
+  static_assert(kGroupAzimuths == 8, "a group is two vectors of four azimuths");
+  for (int a = a_lo; a < a_hi; a += kGroupAzimuths) {
+    const __m128i bytes =
+        _mm_unpacklo_epi8(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(far_code + a)), zero);
+    const __m128i codes[2] = {_mm_unpacklo_epi16(bytes, zero), _mm_unpackhi_epi16(bytes, zero)};
+    __m128 may = _mm_setzero_ps();
+    for (int h = 0; h < 2; ++h) {
+      const __m128 t = _mm_loadu_ps(slope + a + 4 * h);
+      const __m128 over = _mm_add_ps(oz, _mm_max_ps(_mm_mul_ps(hi, t), _mm_mul_ps(lo, t)));
+      const __m128 far = _mm_add_ps(base, _mm_mul_ps(_mm_cvtepi32_ps(codes[h]), step));
+      const __m128 ok = _mm_and_ps(_mm_and_ps(_mm_cmplt_ps(t, float_max), _mm_cmpgt_ps(t, grazing)),
+                                   _mm_cmpgt_ps(_mm_sub_ps(over, far), depth));
+      may = _mm_or_ps(may, _mm_andnot_ps(_mm_castsi128_ps(_mm_cmpeq_epi32(codes[h], top)), ok));
+    }
+    bits |= static_cast<std::uint32_t>(_mm_movemask_ps(may) != 0) << (a / kGroupAzimuths);
+  }
+  return bits;
+}
+#else
+inline void suffixBin(float* slope, std::uint8_t* far_code, int a_lo, int a_hi) {
+  const float* const beyond = slope + RayShadows::kAzimuths;
+  const std::uint8_t* const far_beyond = far_code + RayShadows::kAzimuths;
+  for (int a = a_lo; a < a_hi; ++a) {
+    const bool lower = beyond[a] < slope[a];
+    far_code[a] = lower ? far_beyond[a] : far_code[a];
+    slope[a] = lower ? beyond[a] : slope[a];
+  }
+}
+
+inline std::uint32_t candidateBits(const float* slope, const std::uint8_t* far_code, int a_lo,
+                                   int a_hi, float d_lo, float d_hi, const CandidateTest& c) {
+  std::uint32_t bits = 0;
+  for (int a = a_lo; a < a_hi; ++a) {
+    const bool may = candidateAt(slope[a], far_code[a], d_lo, d_hi, c);
+    bits |= static_cast<std::uint32_t>(may) << (a / kGroupAzimuths);
+  }
+  return bits;
+}
+#endif
 }  // namespace
 
 RayShadows::RayShadows(int cells, double grid_length, const SegmentationConfig& seg)
@@ -307,48 +406,22 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
       addCells(touched[part].data(), touched_count[part], Own{});
   }
   // The suffix minimum from far to near, a range bin's azimuths [a_lo, a_hi) at a time
-  // (range-major: they are contiguous, and the loop runs on vector lanes); each azimuth's column
-  // of bins is its own.
-  auto suffixMinimum = [&](int a_lo, int a_hi) {
-    for (int b = bins_ - 2; b >= 0; --b) {
+  // (range-major: they are contiguous; suffixBin, on lanes); each azimuth's column of bins is its
+  // own. The bins whose ray may shadow a cell that reads them (candidateBits) are marked as each
+  // range bin's minimum is final (the last bin's is its own): one pass over the table, not two.
+  constexpr float kMargin = 0.01f;
+  const CandidateTest candidate{oz, base, ray_slope_, depth_m_ - kMargin};
+  auto settleBins = [&](int a_lo, int a_hi, std::uint32_t* words) {
+    for (int b = bins_ - 1; b >= 0; --b) {
       float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
       std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
-      const float* const beyond = slope + kAzimuths;
-      const std::uint8_t* const far_beyond = far_code + kAzimuths;
-      for (int a = a_lo; a < a_hi; ++a) {
-        const bool lower = beyond[a] < slope[a];
-        far_code[a] = lower ? far_beyond[a] : far_code[a];
-        slope[a] = lower ? beyond[a] : slope[a];
-      }
-    }
-  };
-  // The bins whose ray may shadow a cell that reads them: grazing, ending on a code below 255, and
-  // more than `depth` (less a margin far above the floats' rounding) below the ray at some
-  // distance of the cells that read the bin (its range bin is the one beyond theirs: d in
-  // [b − 1, b), the last bin every cell beyond; over = oz + d · t is linear in d, so its largest
-  // value is at an end). A cell reading a bin that is none is no shadow (shadowOf). Per range bin
-  // one bit per group of kGroupAzimuths azimuths: the group holds such a bin. Azimuths [a_lo,
-  // a_hi) (whole groups) into `words` (per range bin, or-ed in).
-  constexpr float kMargin = 0.01f;
-  constexpr int kGroupAzimuths = kAzimuths / 32;
-  auto markCandidates = [&](int a_lo, int a_hi, std::uint32_t* words) {
-    for (int b = 0; b < bins_; ++b) {
-      const float* const slope = slopes + static_cast<std::size_t>(b) * kAzimuths;
-      const std::uint8_t* const far_code = far_codes + static_cast<std::size_t>(b) * kAzimuths;
+      if (b + 1 < bins_) suffixBin(slope, far_code, a_lo, a_hi);
+      // The distances of the cells that read bin b (its range bin is the one beyond theirs: d in
+      // [b − 1, b), the last bin every cell beyond), a margin wider each way.
       const float d_lo = std::max(static_cast<float>(b) - 1.f - kMargin, 0.f);
       const float d_hi =
           b + 1 < bins_ ? static_cast<float>(b) + kMargin : static_cast<float>(bins_ + 1);
-      std::uint32_t bits = 0;
-      for (int a = a_lo; a < a_hi; ++a) {
-        const float t = slope[a];
-        const int f = far_code[a];
-        const float over = oz + std::max(d_lo * t, d_hi * t);
-        const float far = base + static_cast<float>(f) * kStep;
-        const bool may =
-            t < kFloatMax && t > -ray_slope_ && f != 255 && over - far > depth_m_ - kMargin;
-        bits |= static_cast<std::uint32_t>(may) << (a / kGroupAzimuths);
-      }
-      words[b] |= bits;
+      words[b] |= candidateBits(slope, far_code, a_lo, a_hi, d_lo, d_hi, candidate);
     }
   };
   // The candidates in two halves of words (the look-up ors them): on two threads the east and
@@ -360,18 +433,14 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
     const int quarter = kAzimuths / 4;
     pool.run(2, [&](int half) {
       if (half == 1) {
-        suffixMinimum(quarter, 3 * quarter);
-        markCandidates(quarter, 3 * quarter, west);
+        settleBins(quarter, 3 * quarter, west);
         return;
       }
-      suffixMinimum(0, quarter);
-      suffixMinimum(3 * quarter, kAzimuths);
-      markCandidates(0, quarter, east);
-      markCandidates(3 * quarter, kAzimuths, east);
+      settleBins(0, quarter, east);
+      settleBins(3 * quarter, kAzimuths, east);
     });
   } else {
-    suffixMinimum(0, kAzimuths);
-    markCandidates(0, kAzimuths, east);
+    settleBins(0, kAzimuths, east);
   }
   // Whether range bins [b_lo, b_hi] hold a candidate at an azimuth in [a_lo, a_hi].
   auto anyCandidate = [&](int b_lo, int b_hi, int a_lo, int a_hi) {

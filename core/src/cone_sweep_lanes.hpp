@@ -584,6 +584,9 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
 
 // The row sweeps (coneRowSweeps) with W's lanes per step along the block (eight, or sixteen:
 // two groups of eight rows side by side), the transposes and seeds on eight.
+// How many rows ahead the row sweeps ask for the seeds' lines (rowSweeps).
+constexpr std::size_t kSeedAhead = 2;
+
 template <class W>
 [[gnu::always_inline]] inline void rowSweeps(const ConeSweepInput& in, std::size_t r_lo,
                                              std::size_t r_hi, float* cone, float* reach,
@@ -637,6 +640,15 @@ template <class W>
       // The ring buffer's columns are two contiguous runs: c → c + col0 up to the wrap, then
       // c → c − split.
       const std::size_t ro = static_cast<std::size_t>(in.row_offset[r0 + k]);
+      // The grid's height and confidence are cold here (their last reader was the last scan's
+      // spiral): the lines of the row kSeedAhead rows on are asked for while this one is read.
+      if (r0 + k + kSeedAhead < r_hi) {
+        const std::size_t ahead = static_cast<std::size_t>(in.row_offset[r0 + k + kSeedAhead]);
+        for (int c = 0; c < n; c += 16) {
+          __builtin_prefetch(in.height + ahead + c);
+          __builtin_prefetch(in.confidence + ahead + c);
+        }
+      }
       // Either run may hold the row's seeds (seedRun: whether it wrote one).
       const bool seeded =
           seedRun(in.height + ro + in.col0, in.confidence + ro + in.col0, in.confident, split,

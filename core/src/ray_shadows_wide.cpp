@@ -127,6 +127,10 @@ bool wideShadowTable(const RayShadowTable& in) {
     const int m = in.count - j0 < 16 ? static_cast<int>(in.count - j0) : 16;
     const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
     const __m512i k = _mm512_maskz_loadu_epi32(lanes, in.cells + j0);
+    // The low points of the next block's cells, scattered over the grid, are asked for now.
+    if (j0 + 32 <= in.count) {
+      for (int i = 16; i < 32; ++i) __builtin_prefetch(in.low + in.cells[j0 + i]);
+    }
     const __m512 z = _mm512_mask_i32gather_ps(float_max, lanes, k, in.low, 4);
     // The row and column of k: the quotient by a float estimate (k < 2^24: exact as a float),
     // corrected by one either way (the exact integers).

@@ -829,13 +829,11 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
       // A band still running its statistics is waited for a while (its cells are the most
       // left); one no thread has begun is left to the thread that takes it.
       if (ready == Impl::kBandRunning) {
-        const auto until =
-            std::chrono::steady_clock::now() + std::chrono::nanoseconds(ThreadPool::kHoldSpinNs);
-        for (int spins = 1; ready == Impl::kBandRunning;
-             ++spins, ready = band.ready.load(std::memory_order_acquire)) {
-          ThreadPool::relax();
-          if ((spins & 63) == 0 && std::chrono::steady_clock::now() > until) break;
-        }
+        ThreadPool::spinUntil(
+            [&] {
+              return (ready = band.ready.load(std::memory_order_acquire)) != Impl::kBandRunning;
+            },
+            ThreadPool::kHoldSpinNs);
       }
       if (ready >= Impl::kBandRunning) continue;
       std::size_t lo = 0, hi = 0;

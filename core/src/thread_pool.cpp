@@ -9,15 +9,11 @@
 
 namespace terragrid {
 
-namespace {
-
-std::int64_t nowNs() {
+std::int64_t ThreadPool::nowNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
              std::chrono::steady_clock::now().time_since_epoch())
       .count();
 }
-
-}  // namespace
 
 void ThreadPool::relax() {
 #if defined(__x86_64__) || defined(__i386__)
@@ -89,18 +85,12 @@ void ThreadPool::runTasks(int tasks, Trampoline call, void* fn, OwnTrampoline ow
   wakeSleepers();
   if (own_call != nullptr) own_call(own);
   drain(0);
-  if (pending_.load(std::memory_order_acquire) == 0) return;
-  const std::int64_t until = nowNs() + kCallerSpinNs;
-  for (int spins = 0; pending_.load(std::memory_order_acquire) != 0; ++spins) {
-    relax();
-    if ((spins & 63) == 63 && nowNs() > until) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      caller_asleep_.store(true);
-      done_.wait(lock, [this] { return pending_.load() == 0; });
-      caller_asleep_.store(false);
-      return;
-    }
-  }
+  if (spinUntil([this] { return pending_.load(std::memory_order_acquire) == 0; }, kCallerSpinNs))
+    return;
+  std::unique_lock<std::mutex> lock(mutex_);
+  caller_asleep_.store(true);
+  done_.wait(lock, [this] { return pending_.load() == 0; });
+  caller_asleep_.store(false);
 }
 
 void ThreadPool::workerLoop(int thread) {
@@ -109,25 +99,26 @@ void ThreadPool::workerLoop(int thread) {
   while (true) {
     // Watch while the caller holds the pool, at most kHoldSpinNs, then sleep until a new run, a
     // new hold or the end.
-    std::int64_t until = nowNs() + kHoldSpinNs;
-    for (int spins = 0;; ++spins) {
-      if (generationOf(work_.load(std::memory_order_acquire)) != seen) break;
-      if (stop_.load(std::memory_order_relaxed)) return;
-      if (!holding_.load(std::memory_order_relaxed) || ((spins & 63) == 63 && nowNs() > until)) {
-        std::unique_lock<std::mutex> lock(mutex_);
-        sleepers_.fetch_add(1);
-        wake_.wait(lock, [&] {
-          return stop_.load() || generationOf(work_.load()) != seen || hold_epoch_.load() != epoch;
-        });
-        sleepers_.fetch_sub(1);
-        epoch = hold_epoch_.load();
-        until = nowNs() + kHoldSpinNs;
-        if (stop_.load()) return;
-        continue;
-      }
-      relax();
+    auto newRun = [&] { return generationOf(work_.load(std::memory_order_acquire)) != seen; };
+    spinUntil(
+        [&] {
+          return newRun() || stop_.load(std::memory_order_relaxed) ||
+                 !holding_.load(std::memory_order_relaxed);
+        },
+        kHoldSpinNs);
+    if (newRun()) {
+      seen = drain(thread);
+      continue;
     }
-    seen = drain(thread);
+    if (stop_.load(std::memory_order_relaxed)) return;
+    std::unique_lock<std::mutex> lock(mutex_);
+    sleepers_.fetch_add(1);
+    wake_.wait(lock, [&] {
+      return stop_.load() || generationOf(work_.load()) != seen || hold_epoch_.load() != epoch;
+    });
+    sleepers_.fetch_sub(1);
+    epoch = hold_epoch_.load();
+    if (stop_.load()) return;
   }
 }
 

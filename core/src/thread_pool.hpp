@@ -32,6 +32,21 @@ class ThreadPool {
   int size() const { return static_cast<int>(workers_.size()) + 1; }
   // One step of a wait for another thread (the CPU's pause).
   static void relax();
+  // The steady clock in nanoseconds.
+  static std::int64_t nowNs();
+  // Watches done() with a pause between looks until it holds (true) or `ns` nanoseconds passed
+  // (false; the clock is read every 64 looks). The pool's own watches and the segmenter's wait
+  // for another thread's band are this one loop.
+  template <typename Pred>
+  static bool spinUntil(Pred&& done, std::int64_t ns) {
+    if (done()) return true;
+    const std::int64_t until = nowNs() + ns;
+    for (int spins = 1;; ++spins) {
+      relax();
+      if (done()) return true;
+      if ((spins & 63) == 0 && nowNs() > until) return false;
+    }
+  }
   // No allocation: the callable is referenced, not copied.
   template <typename F>
   void run(int tasks, F&& fn) {

@@ -84,3 +84,28 @@ TEST(ThreadPool, RunAlongsideRunsTheCallersPartOnTheCallingThreadBesideEveryTask
     pool.release();
   }
 }
+
+// spinUntil, the one watch loop of the pool and the segmenter's bands: true as soon as another
+// thread makes the condition hold; false once the time is up (never before it), having looked
+// more than once.
+TEST(ThreadPool, SpinUntilSeesAnotherThreadsStoreAndGivesUpOnlyAfterItsTime) {
+  std::atomic<bool> flag{false};
+  std::thread setter([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    flag.store(true, std::memory_order_release);
+  });
+  // Ten seconds: a descheduled setter is late, not lost.
+  EXPECT_TRUE(
+      ThreadPool::spinUntil([&] { return flag.load(std::memory_order_acquire); }, 10'000'000'000));
+  setter.join();
+
+  int looks = 0;
+  const std::int64_t start = ThreadPool::nowNs();
+  EXPECT_FALSE(ThreadPool::spinUntil([&] { return ++looks < 0; }, 1'000'000));
+  EXPECT_GE(ThreadPool::nowNs() - start, 1'000'000);
+  EXPECT_GT(looks, 64);
+  // A condition that holds at once is looked at once.
+  looks = 0;
+  EXPECT_TRUE(ThreadPool::spinUntil([&] { return ++looks > 0; }, 0));
+  EXPECT_EQ(looks, 1);
+}

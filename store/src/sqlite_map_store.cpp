@@ -32,6 +32,7 @@ enum Statement {
   kInsertRegion,
   kUpdateRegion,
   kDeleteRegion,
+  kRegionRow,
   kRegionKeys,
   kChunkKeys,
   kBegin,
@@ -63,6 +64,7 @@ const char* const kStatementText[kStatementCount] = {
     "UPDATE obstacle_region SET updated = ?3, ox = ?4, oy = ?5, oz = ?6, octree = ?7 "
     "WHERE rx = ?1 AND ry = ?2",
     "DELETE FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
+    "SELECT rowid FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry FROM obstacle_region",
     "SELECT DISTINCT cx, cy FROM terrain_chunk",
     "BEGIN IMMEDIATE",
@@ -446,10 +448,15 @@ void SqliteMapStore::write(const StoreBatch& batch) {
         sqlite3_bind_double(*s, 4, origin.x());
         sqlite3_bind_double(*s, 5, origin.y());
         sqlite3_bind_double(*s, 6, origin.z());
-        sqlite3_bind_blob(*s, 7, octree.data(), static_cast<int>(octree.size()), SQLITE_STATIC);
+        // Its bytes written into the row's pages afterwards (writeRegionBytes): a bound blob is
+        // first copied whole into the row's record, a second copy of the region's file beside
+        // the caller's while the pages take it (0.3-4 MB on a revisit).
+        sqlite3_bind_zeroblob64(*s, 7, octree.size());
         step(*s, "cannot write an obstacle region");
-        if (which == kInsertRegion && sqlite3_changes(db) == 1) {
-          grow(added.regions, added.region_min, added.region_max, key);
+        const bool inserted = which == kInsertRegion && sqlite3_changes(db) == 1;
+        if (which == kUpdateRegion || inserted) {
+          writeRegionBytes(c, key, octree);
+          if (inserted) grow(added.regions, added.region_min, added.region_max, key);
           break;
         }
       }
@@ -507,6 +514,27 @@ void SqliteMapStore::write(const StoreBatch& batch) {
     growRange(e.regions, e.region_min, e.region_max, added.regions, added.region_min,
               added.region_max);
   }
+}
+
+void SqliteMapStore::writeRegionBytes(Connection& c, const RegionKey& key,
+                                      const std::string& octree) {
+  if (octree.empty()) return;
+  sqlite3_int64 row = 0;
+  {
+    StatementUse s(c.statements[kRegionRow]);
+    sqlite3_bind_int64(*s, 1, key.rx);
+    sqlite3_bind_int64(*s, 2, key.ry);
+    if (sqlite3_step(*s) != SQLITE_ROW)
+      fail(StoreError::Kind::kWrite, "cannot find the obstacle region just written", c.db);
+    row = sqlite3_column_int64(*s, 0);
+  }
+  sqlite3_blob* blob = nullptr;
+  int rc = sqlite3_blob_open(c.db, "main", "obstacle_region", "octree", row, 1, &blob);
+  if (rc == SQLITE_OK)
+    rc = sqlite3_blob_write(blob, octree.data(), static_cast<int>(octree.size()), 0);
+  const int closed = sqlite3_blob_close(blob);  // a null handle is a no-op
+  if (rc == SQLITE_OK) rc = closed;
+  if (rc != SQLITE_OK) fail(StoreError::Kind::kWrite, "cannot write an obstacle region", c.db);
 }
 
 std::int64_t SqliteMapStore::keyRows(Connection& c, const ChunkKey& key) {

@@ -478,6 +478,35 @@ TEST(SqliteMapStore, TheWriterKeepsNoPagesBetweenWrites) {
   EXPECT_EQ(store.chunks({0, 0}, {59, 1}).size(), 120u);
 }
 
+// The writer holds no copy of a region's file while it writes it: SQLite's heap at its highest
+// during a write of 4 MB regions (inserted, then updated, lent as sources and as regions) stays
+// below one region's bytes above what it held before (a bound blob is copied whole into the row's
+// record: ~4 MB more). The rows read back equal.
+TEST(SqliteMapStore, TheWriterHoldsNoCopyOfARegionsBytes) {
+  TempDir dir;
+  SqliteMapStore store(dir.path() + "/map.sqlite");
+  store.extent();
+  const std::size_t bytes = 4u << 20;
+  for (int round = 0; round < 2; ++round) {
+    std::vector<ObstacleRegion> sources;
+    for (int x = 0; x < 3; ++x) sources.push_back(testRegion({x, 0}, bytes + round));
+    StoreBatch b;
+    if (round == 0) b.layout = testLayout(32);
+    b.regions.push_back(testRegion({9, 9}, bytes));
+    for (const ObstacleRegion& r : sources)
+      b.region_sources.push_back({r.key, r.updated_s, r.origin,
+                                  [&r](std::string&) -> const std::string& { return r.octree; }});
+    sqlite3_int64 used = 0, highest = 0;
+    sqlite3_status64(SQLITE_STATUS_MEMORY_USED, &used, &highest, 1);  // the highest from here
+    const std::int64_t before = used;
+    store.write(b);
+    sqlite3_status64(SQLITE_STATUS_MEMORY_USED, &used, &highest, 0);
+    EXPECT_LT(highest - before, static_cast<std::int64_t>(bytes)) << "round " << round;
+    for (const ObstacleRegion& r : sources) EXPECT_TRUE(store.region(r.key)->octree == r.octree);
+  }
+  EXPECT_TRUE(store.region({9, 9})->octree == testRegion({9, 9}, bytes).octree);
+}
+
 // A loader thread's reads (the keeper's: markLoaderThread) leave no pages behind, other readers'
 // keep theirs: the keeper's reader held SQLite's full default cache (2000 KiB) through a revisit.
 TEST(SqliteMapStore, ALoaderThreadsReadsKeepNoPages) {

@@ -147,6 +147,63 @@ std::shared_ptr<LabelledScan> scanNear(const Eigen::Vector3d& origin, const Eige
   return scan;
 }
 
+// A region's file is written straight from the live tree's nodes (no copy of its leaves into a
+// tree of its own): the same bytes as the copy's, for every live region of a tree around a moved
+// anchor (keys offset), with its free space at the bound merged (leaves up to 6.4 m), a region
+// taken and loaded back in parts, one cleared in part; taken (and so deleted) too; into a buffer
+// holding junk. Fails with a child's bits in the tree's order instead of the file's, or when
+// the column's ancestors keep a branch that holds only neighbours' leaves.
+TEST(OctreeRegions, ARegionFileWrittenFromTheLiveNodesIsTheCopysFile) {
+  OctreeConfig c;
+  c.keep_radius_m = 0.0;
+  ObstacleOctree live(c, false);
+  const double size = 51.2;
+  fill(live);
+  // Far out (past two anchor steps, 3276.8 m): the anchor moves, the keys of every region shift.
+  for (int s = 0; s < 4; ++s) {
+    const double x = 3400.0 + 20.0 * s;
+    live.submit(scanNear({x, -40.0, 1.7}, {x + 10.0, -30.0}, 25.f, 100 + s));
+    live.processPending();
+  }
+  auto both = [&](std::int64_t rx, std::int64_t ry) {
+    live.setRegionFilesFromLiveNodes(false);
+    const std::string copy = live.regionSnapshot(rx, ry, size);
+    live.setRegionFilesFromLiveNodes(true);
+    std::string direct(copy.size() + 4096, 'x');
+    live.regionSnapshotInto(direct, rx, ry, size);
+    EXPECT_TRUE(direct == copy) << "region " << rx << "," << ry << ": " << direct.size()
+                                << " against " << copy.size() << " bytes";
+    return copy;
+  };
+  std::vector<std::pair<std::int64_t, std::int64_t>> keys = live.liveRegions(size);
+  ASSERT_GT(keys.size(), 5u);
+  std::size_t bytes = 0;
+  for (const auto& [rx, ry] : keys) bytes += both(rx, ry).size();
+  EXPECT_GT(bytes, 0u);
+  EXPECT_TRUE(both(1000, 1000).empty());
+  // A region taken, loaded back in two parts of 16 (merged at its bound as it loads), another
+  // cleared in part.
+  const auto k0 = keys.front();
+  live.setRegionFilesFromLiveNodes(false);
+  const std::string taken = live.regionSnapshot(k0.first, k0.second, size, true);
+  live.setRegionFilesFromLiveNodes(true);
+  ASSERT_FALSE(taken.empty());
+  live.loadRegionParts(k0.first, k0.second, size, taken, 4, 0x0021u);
+  ASSERT_GT(live.clearBox({-30.0, -10.0, -5.0}, {-12.0, 20.0, 1.0}), 0u);
+  keys = live.liveRegions(size);
+  for (const auto& [rx, ry] : keys) both(rx, ry);
+  // Taken from the live nodes: the copy's bytes, and the region gone.
+  for (const auto& [rx, ry] : keys) {
+    const std::string copy = both(rx, ry);
+    std::string seen;
+    const std::string out =
+        live.regionSnapshot(rx, ry, size, true, [&](const std::string& d) { seen = d; });
+    EXPECT_TRUE(out == copy && seen == copy) << "region " << rx << "," << ry;
+    EXPECT_TRUE(live.regionSnapshot(rx, ry, size).empty());
+  }
+  EXPECT_TRUE(live.liveRegions(size).empty());
+}
+
 // The store's dirty marks: a region's stamp stays while its leaves stay, and rises with every
 // change of it (an update, a clear, a load, a reset); the checkpoint skips a region whose stamp
 // it wrote. Fails without the marks of an update (the near scan's region keeps its stamp while

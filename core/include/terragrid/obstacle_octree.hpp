@@ -235,6 +235,11 @@ class ObstacleOctree {
   // stored leaf wider than a part is cut into part-wide ones).
   std::size_t loadRegionParts(std::int64_t rx, std::int64_t ry, double size_m,
                               const std::string& data, unsigned per_side, std::uint64_t parts);
+  // Region files (regionSnapshot without `under`) are written straight from the live tree's nodes
+  // under its shared lock, no copy of the region's leaves made: on by default. Off (the tests'
+  // reference) each is written as before, from a tree of its own holding a copy of the region's
+  // leaves; the bytes are the same either way.
+  void setRegionFilesFromLiveNodes(bool on);
   // Free space at its bound (eight sibling leaves of one value at the clamping minimum, which no
   // update can change) is merged into their parent, into leaves of at most 6.4 m at 0.2 m, in
   // every update's refresh and in every load: on by default. Off (the tests' reference: the tree

@@ -14,6 +14,7 @@
 #include <limits>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <shared_mutex>
 #include <sstream>
 #include <thread>
@@ -22,6 +23,7 @@
 #endif
 
 #include "ot_leaf_reader.hpp"
+#include "region_ot_writer.hpp"
 #include "terragrid/activity_spans.hpp"
 #include "terragrid/background_thread.hpp"
 #include "terragrid/label.hpp"
@@ -792,6 +794,9 @@ struct ObstacleOctree::Impl {
       unheld_until = Clock::now() + kUnheldRun;
   }
 
+  // Region files written from the live nodes (writeRegionOt); off, from a copy of the region's
+  // leaves (setRegionFilesFromLiveNodes, the tests' reference).
+  std::atomic<bool> region_files_direct{true};
   // Anchor (voxels of the map frame at the tree's key origin, multiples of anchor_step_vox):
   // changed only under write_mutex and the exclusive tree_mutex together (reanchor()), so a
   // holder of either reads it steady.
@@ -2117,8 +2122,9 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
                                         const std::string* under, bool* refused) {
   data.clear();
   if (refused != nullptr) *refused = false;
-  MapTree local(config_.resolution_m);
-  configureTree(local, config_);
+  // The copy's tree (only where a file is not written from the live nodes: a tree's
+  // construction alone allocates OctoMap's ray buffer, ~600 KB).
+  std::optional<MapTree> local_tree;
   auto always = [] { return true; };
   // The region's leaves into `local`; false when the live tree's key range does not hold it. The
   // anchor the keys depend on moves only under write_mutex and the exclusive tree lock together,
@@ -2134,11 +2140,14 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
     const octomap::OcTreeKey hi(static_cast<octomap::key_type>(k.kx0 + k.side - 1),
                                 static_cast<octomap::key_type>(k.ky0 + k.side - 1), 65535);
     // Local keys: the region's corner moves to the local origin (key 32768).
-    n = copyLeaves(impl_->tree, local, lo, hi, k.depth, kTreeMaxVal - k.kx0, kTreeMaxVal - k.ky0,
-                   always);
+    local_tree.emplace(config_.resolution_m);
+    configureTree(*local_tree, config_);
+    n = copyLeaves(impl_->tree, *local_tree, lo, hi, k.depth, kTreeMaxVal - k.kx0,
+                   kTreeMaxVal - k.ky0, always);
     return true;
   };
   auto serialize = [&] {
+    MapTree& local = *local_tree;
     if (under != nullptr && !under->empty()) {
       // The stored copy under the live leaves (local keys, both with the corner at kTreeMaxVal).
       const long side = std::lround(size_m / config_.resolution_m);
@@ -2161,8 +2170,24 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
     std::ostream out(&sink);
     local.write(out);
   };
-  if (!take) {
+  // Without a stored copy under it, the file is written straight from the live nodes under the
+  // shared lock (writeRegionOt: the same bytes as the copy's, without the copy).
+  const bool direct = (under == nullptr || under->empty()) && impl_->region_files_direct;
+  auto fill = [&] {
+    if (direct) {
+      std::shared_lock lock(impl_->tree_mutex);
+      const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m, impl_->anchor_vx.load(),
+                                      impl_->anchor_vy.load());
+      if (!k.inside) return;
+      if (k.kx0 % k.side == 0 && k.ky0 % k.side == 0) {
+        writeRegionOt(impl_->tree, k.depth, k.kx0, k.ky0, data);
+        return;
+      }
+    }
     if (copy() && n > 0) serialize();
+  };
+  if (!take) {
+    fill();
     return;
   }
   // Copied under the shared lock, then deleted in slices of the exclusive one; write_mutex
@@ -2175,8 +2200,8 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
       if (refused != nullptr) *refused = true;
       return;
     }
-    if (!copy() || n == 0) return;
-    serialize();
+    fill();
+    if (data.empty()) return;
     if (copied) copied(data);
     // The region's corner in the tree's frame (node centres are there).
     const Eigen::Vector3d offset = impl_->anchorOffset();
@@ -2198,6 +2223,8 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
   impl_->stampRegions(region);
   impl_->counts_due = true;
 }
+
+void ObstacleOctree::setRegionFilesFromLiveNodes(bool on) { impl_->region_files_direct = on; }
 
 void ObstacleOctree::setMergeFreeSpace(bool on) {
   std::lock_guard writer(impl_->write_mutex);

@@ -80,5 +80,16 @@ TEST(ChunkReadCache, AChunkReadAcrossACommitIsNotKeptAndGivesItsCells) {
   EXPECT_EQ(buffers.held(), 1u);
 }
 
+TEST(ChunkReadCache, ACommitThatWroteNoChunkKeepsTheGeneration) {
+  ChunkReadCache cache(4);
+  const std::uint64_t before = cache.generation();
+  cache.dropWritten(std::vector<ChunkKey>{});  // obstacle regions alone, or nothing
+  EXPECT_EQ(cache.generation(), before);
+  cache.insert(chunkAt(0, 1.f), before);  // a read before that commit is still good
+  EXPECT_NE(cache.find({0, 0}), nullptr);
+  cache.dropWritten(std::vector<ChunkKey>{{5, 5}});  // one chunk, held by nobody: a new generation
+  EXPECT_NE(cache.generation(), before);
+}
+
 }  // namespace
 }  // namespace terragrid::store

@@ -371,6 +371,13 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
   EXPECT_LT(stage("read"), 0.0) << timing;
   ASSERT_EQ(kept.type(), CV_16UC1);
   EXPECT_EQ(differing(kept, kept_again), 0);
+  // A checkpoint that writes no chunk (nothing driven since the restart) keeps the kept tile: the
+  // timed ones of this server (every 0.3 s) came between the two asks above under load and the
+  // second ask read the store again.
+  ASSERT_EQ(again.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+  const cv::Mat kept_after_checkpoint = fetchAt(0);
+  EXPECT_GE(stage("kept"), 0.0) << "after a checkpoint of nothing: " << timing;
+  EXPECT_EQ(differing(kept, kept_after_checkpoint), 0);
   ASSERT_FALSE(again.drive(scene, 21.f, 0.f).empty());
   const cv::Mat live = fetchAt(1);  // the tile lies wholly in the window around x = 21
   ASSERT_GT(differing(kept, live), 0) << "the scan changed nothing in the tile: no test";

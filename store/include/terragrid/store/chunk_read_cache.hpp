@@ -7,6 +7,7 @@
 // Thread-safe; no I/O under its mutex. A chunk it lets go of that no reader holds gives its cell
 // array to the next decode (chunk_cell_buffers.hpp).
 #include <cstdint>
+#include <iterator>
 #include <list>
 #include <memory>
 #include <mutex>
@@ -28,9 +29,13 @@ class ChunkReadCache {
   std::uint64_t generation() const;
   // Non-const: the cache may pass the chunk's cell array on once no reader holds it.
   void insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation);
-  // A commit wrote these chunks: their copies here are out of date.
+  // A commit wrote these chunks: their copies here are out of date. A commit that wrote none
+  // (a checkpoint of obstacle regions alone, or of nothing) leaves the generation: no chunk a
+  // reader read or kept a tile of changed (every checkpoint of a parked vehicle dropped every
+  // kept far tile).
   template <typename Keys>
   void dropWritten(const Keys& keys) {
+    if (std::empty(keys)) return;
     std::lock_guard lock(mutex_);
     ++generation_;
     for (const auto& k : keys) eraseLocked(keyOf(k));

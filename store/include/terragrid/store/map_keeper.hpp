@@ -122,11 +122,11 @@ struct MapBounds {
 
 // Where a sampled view came from. `store_only`: no pixel from the live window and no vehicle's
 // rows pending (not committed) for its chunks, so the view is a function of the committed store
-// alone, the same for as long as the keeper's read generation stays `generation` (every commit,
-// refresh from other servers, clear or reset changes it). A reader may keep what it made of such
-// a view (an encoded tile) and reuse it while storeOnlyGeneration() answers the same generation.
-// `read_ms`: the view's time in finding, reading and decoding its chunk rows (the fill of its
-// pixels from them left out), for the tile's Server-Timing.
+// alone, the same for as long as the keeper's read generation stays `generation` (every commit
+// that writes a chunk, refresh from other servers, clear or reset changes it). A reader may keep
+// what it made of such a view (an encoded tile) and reuse it while storeOnlyGeneration() answers
+// the same generation. `read_ms`: the view's time in finding, reading and decoding its chunk rows
+// (the fill of its pixels from them left out), for the tile's Server-Timing.
 struct SampledSource {
   bool store_only = false;
   std::uint64_t generation = 0;

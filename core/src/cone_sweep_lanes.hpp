@@ -29,6 +29,10 @@ namespace {
 using Lanes = float __attribute__((vector_size(4 * kConeLaneRows)));
 using WallBytes = std::uint8_t __attribute__((vector_size(kConeLaneRows)));  // one per lane
 constexpr float kMax = __FLT_MAX__;
+// kMax's bits: a cell is unreached where its reach has exactly these (anyReached, seedRun,
+// markActive compare bits, not floats).
+constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
+static_assert(sizeof(float) == sizeof(kMaxBits) && __FLT_MAX__ == 0x1.fffffep127f);
 // Sixteen lanes (AVX-512's registers) for the column sweeps on CPUs that have them (chosen at
 // load time, coneColumnSweeps): every lane does the float operations of eight lanes or one.
 using WideLanes = float __attribute__((vector_size(2 * sizeof(Lanes))));
@@ -193,7 +197,6 @@ template <class V>
 // Whether any of floats [lo, hi) of `reach` (a row's seeds or reach, float max where none) is
 // other than float max, compared as bits.
 [[gnu::always_inline]] inline bool anyReached(const float* reach, std::size_t lo, std::size_t hi) {
-  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
   std::uint32_t x = 0;
   for (std::size_t c = lo; c < hi; ++c) {
     std::uint32_t b;
@@ -492,7 +495,7 @@ template <class W>
 [[gnu::always_inline]] inline bool seedRun(const float* height, const float* confidence,
                                            float confident, int count, float* reach) {
   constexpr int kLanes = static_cast<int>(sizeof(Lanes) / sizeof(float));
-  constexpr std::int32_t kMaxBits = 0x7f7fffff;
+  constexpr auto kBits = static_cast<std::int32_t>(kMaxBits);
   LaneInts lanes_any = {};
   std::int32_t any = 0;
   int c = 0;
@@ -502,14 +505,14 @@ template <class W>
     store(reach + c, seed);
     LaneInts bits;
     std::memcpy(&bits, &seed, sizeof bits);
-    lanes_any |= bits ^ kMaxBits;
+    lanes_any |= bits ^ kBits;
   }
   for (; c < count; ++c) {
     const float seed = confidence[c] > confident ? height[c] : kMax;
     reach[c] = seed;
     std::int32_t bits;
     std::memcpy(&bits, &seed, sizeof bits);
-    any |= bits ^ kMaxBits;
+    any |= bits ^ kBits;
   }
   for (int k = 0; k < kLanes; ++k) any |= lanes_any[k];
   return any != 0;
@@ -547,8 +550,6 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
 // where none), compared as bits (anything but float max's or kNoShadow's bits is active).
 [[gnu::always_inline]] inline void markActive(const float* low, const std::uint16_t* shadow,
                                               const float* seeds, int n, std::uint64_t* words) {
-  constexpr std::uint32_t kMaxBits = 0x7f7fffffu;
-  static_assert(sizeof(float) == sizeof(kMaxBits) && __FLT_MAX__ == 0x1.fffffep127f);
   constexpr std::uint64_t kMaxPair = std::uint64_t{kMaxBits} << 32 | kMaxBits;
   constexpr std::uint64_t kNoShadowQuad = 0x0001000100010001ull * kConeNoShadow;
   const std::size_t count = coneActiveWords(n);

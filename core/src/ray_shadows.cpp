@@ -175,6 +175,18 @@ inline bool candidateAt(float t, int f, float d_lo, float d_hi, const CandidateT
   return t < kFloatMax && t > -c.ray_slope && f != 255 && over - far > c.depth;
 }
 
+// suffixBin one azimuth at a time: the lower of the bin's and the beyond's slope, and the far code
+// that comes with it.
+inline void suffixBinScalar(float* slope, std::uint8_t* far_code, int a_lo, int a_hi) {
+  const float* const beyond = slope + RayShadows::kAzimuths;
+  const std::uint8_t* const far_beyond = far_code + RayShadows::kAzimuths;
+  for (int a = a_lo; a < a_hi; ++a) {
+    const bool lower = beyond[a] < slope[a];
+    far_code[a] = lower ? far_beyond[a] : far_code[a];
+    slope[a] = lower ? beyond[a] : slope[a];
+  }
+}
+
 #if defined(__SSE2__)
 // A range bin's azimuths [a_lo, a_hi) after the bin beyond it (kAzimuths further in the table):
 // the lower slope, and the far code that comes with it (the beyond's where it is lower), sixteen
@@ -198,11 +210,7 @@ inline void suffixBin(float* slope, std::uint8_t* far_code, int a_lo, int a_hi) 
     _mm_storeu_si128(reinterpret_cast<__m128i*>(far_code + a),
                      _mm_or_si128(_mm_and_si128(mask, far), _mm_andnot_si128(mask, own)));
   }
-  for (; a < a_hi; ++a) {
-    const bool lower = beyond[a] < slope[a];
-    far_code[a] = lower ? far_beyond[a] : far_code[a];
-    slope[a] = lower ? beyond[a] : slope[a];
-  }
+  suffixBinScalar(slope, far_code, a, a_hi);
 }
 
 // The candidate bits of a range bin's azimuths [a_lo, a_hi) (whole groups), candidateAt on four
@@ -235,13 +243,7 @@ inline std::uint32_t candidateBits(const float* slope, const std::uint8_t* far_c
 }
 #else
 inline void suffixBin(float* slope, std::uint8_t* far_code, int a_lo, int a_hi) {
-  const float* const beyond = slope + RayShadows::kAzimuths;
-  const std::uint8_t* const far_beyond = far_code + RayShadows::kAzimuths;
-  for (int a = a_lo; a < a_hi; ++a) {
-    const bool lower = beyond[a] < slope[a];
-    far_code[a] = lower ? far_beyond[a] : far_code[a];
-    slope[a] = lower ? beyond[a] : slope[a];
-  }
+  suffixBinScalar(slope, far_code, a_lo, a_hi);
 }
 
 inline std::uint32_t candidateBits(const float* slope, const std::uint8_t* far_code, int a_lo,

@@ -14,6 +14,9 @@ struct RayShadowRow {
   const float* low_row;    // the row's low points (float max: unseen)
   const float* slopes;     // the table's suffix minima (range-major)
   const std::uint8_t* far_codes;
+  // Per range bin one bit per group of azimuths / 32 azimuths: a bin of the group whose ray may
+  // shadow a cell that reads it (RayShadows::cast's candidates); a cell reading none is no shadow.
+  const std::uint32_t* candidates;
   float last, range_scale;  // RayShadowsFrame's last bin and 1 / its range bin
   float oz, base, ray_slope, depth;
   float step;               // RayShadows::kStep
@@ -21,8 +24,9 @@ struct RayShadowRow {
   std::uint16_t no_shadow;  // RayShadows::kNoShadow
 };
 // The row's codes (RayShadows::cells) with the same IEEE operations per cell as cast's lanes,
-// sixteen at a time; false (and nothing written) where ray_shadows_wide.cpp was built without
-// AVX-512. Call only on a CPU with AVX-512 F, BW, DQ and VL.
+// sixteen at a time, the table read only for unseen cells whose bin is a candidate (the others
+// are no shadow whatever the table holds); false (and nothing written) where ray_shadows_wide.cpp
+// was built without AVX-512. Call only on a CPU with AVX-512 F, BW, DQ and VL.
 bool wideShadowRow(const RayShadowRow& row, std::uint16_t* codes);
 
 // A part of the touched cells for RayShadows::cast's table on sixteen lanes.

@@ -444,10 +444,12 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   } else {
     settleBins(0, kAzimuths, east);
   }
+  // The two halves' bits in one word per range bin (the look-up reads `east` alone).
+  for (int b = 0; b < bins_; ++b) east[b] |= west[b];
   // Whether range bins [b_lo, b_hi] hold a candidate at an azimuth in [a_lo, a_hi].
   auto anyCandidate = [&](int b_lo, int b_hi, int a_lo, int a_hi) {
     std::uint32_t bits = 0;
-    for (int b = b_lo; b <= b_hi; ++b) bits |= east[b] | west[b];
+    for (int b = b_lo; b <= b_hi; ++b) bits |= east[b];
     const int g_lo = a_lo / kGroupAzimuths, g_hi = a_hi / kGroupAzimuths;
     return (bits & (~std::uint32_t{0} << g_lo) & (~std::uint32_t{0} >> (31 - g_hi))) != 0;
   };
@@ -486,16 +488,20 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
     // Sixteen cells at a time where the CPU has AVX-512 (ray_shadows_wide.cpp: the same codes).
     if (wide &&
         wideShadowRow(RayShadowRow{c_hi - c_lo, dx, column_dy_.data() + c_lo, low_row + c_lo,
-                                   slopes, far_codes, frame.last, 1.f / frame.range_bin, oz, base,
-                                   ray_slope_, depth_m_, kStep, kAzimuths, kNoShadow},
+                                   slopes, far_codes, east, frame.last, 1.f / frame.range_bin, oz,
+                                   base, ray_slope_, depth_m_, kStep, kAzimuths, kNoShadow},
                       row + c_lo)) {
       return;
     }
     for (int c0 = c_lo; c0 < c_hi; c0 += kBlock) {
       const int m = std::min(kBlock, c_hi - c0);
       cellBlock(column_dy_.data() + c0, m, dx, frame, block);
+      // The table is read for an unseen cell whose bin is a candidate (wideShadowRow's rule: any
+      // other cell is no shadow whatever the table holds); the others read slope float max.
       for (int i = 0; i < m; ++i) {
-        const bool ray = block.azimuth[i] >= 0;
+        const int a = block.azimuth[i];
+        const bool ray = a >= 0 && low_row[c0 + i] == kFloatMax &&
+                         ((east[block.beyond[i]] >> (a / kGroupAzimuths)) & 1u) != 0;
         const std::size_t at =
             ray ? static_cast<std::size_t>(block.beyond[i]) * static_cast<std::size_t>(kAzimuths) +
                       static_cast<std::size_t>(block.azimuth[i])
@@ -515,6 +521,12 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
     for (int r = r_lo; r < r_hi; ++r) {
       const float dx = rowDx(r);
       std::uint16_t* const row = cells_.data() + static_cast<std::size_t>(r) * n;
+      // The low points of the row after the next are asked for now: the look-up's first test
+      // reads them, cold since the statistics (0.5 MB of them, evicted by the cells' records).
+      if (r + 2 < r_hi) {
+        const float* const ahead = low + static_cast<std::size_t>(r + 2) * n;
+        for (std::size_t c = 0; c < n; c += 16) __builtin_prefetch(ahead + c);
+      }
       cellLane(dx, 0.f, frame, ends, 0);
       const int across = ends.azimuth[0] < 0 ? 0 : ends.beyond[0];
       int pending = -1;  // the first column of the runs to shade, or −1

@@ -62,32 +62,51 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
                step_scale = _mm512_set1_ps(1.f / in.step), top = _mm512_set1_ps(255.f);
   const __m512i none = _mm512_set1_epi32(in.no_shadow), top_code = _mm512_set1_epi32(255),
                 azimuths = _mm512_set1_epi32(in.azimuths);
+  const __m512i one_bit = _mm512_set1_epi32(1);
+  const int group_shift = __builtin_ctz(static_cast<unsigned>(in.azimuths / 32));
   for (int c0 = 0; c0 < in.n; c0 += 16) {
     const int m = in.n - c0 < 16 ? in.n - c0 : 16;
     const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
+    // Only an unseen cell can be a shadow (shadowBlock's first test): a block of seen cells is
+    // none without its distances.
+    const __m512 low = _mm512_mask_loadu_ps(float_max, lanes, in.low_row + c0);
+    const __mmask16 unseen = _mm512_mask_cmp_ps_mask(lanes, low, float_max, _CMP_EQ_OQ);
+    if (unseen == 0) {
+      _mm512_mask_cvtepi32_storeu_epi16(codes + c0, lanes, none);
+      continue;
+    }
     // The cell's distance, azimuth bin and the range bin beyond its own (cellBlock).
     const __m512 dy = _mm512_maskz_loadu_ps(lanes, in.column_dy + c0);
     const auto [d, ok, azimuth] = cellLanes(dx, dy, in.azimuths);
     const __m512i beyond = _mm512_cvttps_epi32(_mm512_maskz_mov_ps(
         ok, _mm512_min_ps(_mm512_add_ps(_mm512_mul_ps(d, range_scale), one), last)));
-    // The table's slope (float max where there is no ray: the sensor's own cell centre) and far
-    // ground code, one cell at a time (measured: as fast as AVX-512's gathers here).
+    // Whether the bin it reads is a candidate (its group's bit in the range bin's word): a bin
+    // that is none makes no shadow (candidateAt's test is wider than shadowOf's), so its slope
+    // and far ground are not read. The sensor's own cell centre (not `ok`) reads no ray.
+    const __mmask16 ray = ok & unseen;
+    const __m512i words =
+        _mm512_mask_i32gather_epi32(_mm512_setzero_si512(), ray, beyond, in.candidates, 4);
+    const __mmask16 look = _mm512_test_epi32_mask(
+        _mm512_srlv_epi32(words, _mm512_srli_epi32(azimuth, group_shift)), one_bit);
+    if (look == 0) {
+      _mm512_mask_cvtepi32_storeu_epi16(codes + c0, lanes, none);
+      continue;
+    }
+    // The table's slope (float max where it is not read) and far ground code, one cell at a time
+    // (measured: as fast as AVX-512's gathers here).
     const __m512i at = _mm512_add_epi32(_mm512_mullo_epi32(beyond, azimuths), azimuth);
-    const __mmask16 ray = ok & lanes;
     alignas(64) int index[16];
     alignas(64) float slope[16];
     alignas(64) int far_code[16];
-    _mm512_store_si512(index, _mm512_maskz_mov_epi32(ray, at));
-    for (int i = 0; i < 16; ++i) {
+    _mm512_store_si512(index, at);
+    for (unsigned bits = look; bits != 0; bits &= bits - 1) {
+      const int i = __builtin_ctz(bits);
       slope[i] = in.slopes[index[i]];
       far_code[i] = in.far_codes[index[i]];
     }
-    const __m512 t = _mm512_mask_mov_ps(float_max, ray, _mm512_load_ps(slope));
-    const __m512i f = _mm512_maskz_mov_epi32(ray, _mm512_load_si512(far_code));
-    // The sensor's own cell centre reads the table's first far ground (ray_shadows.cpp): its
-    // slope is float max, so it is no shadow whatever the code.
-    // shadowBlock's test.
-    const __m512 low = _mm512_mask_loadu_ps(float_max, lanes, in.low_row + c0);
+    const __m512 t = _mm512_mask_load_ps(float_max, look, slope);
+    const __m512i f = _mm512_maskz_load_epi32(look, far_code);
+    // shadowBlock's test (a cell not looked up has slope float max: no shadow).
     const __m512 over = _mm512_add_ps(oz, _mm512_mul_ps(d, t));
     const __m512 far = _mm512_add_ps(base, _mm512_mul_ps(_mm512_cvtepi32_ps(f), step));
     const __m512 steps = _mm512_mul_ps(_mm512_sub_ps(over, base), step_scale);

@@ -1247,20 +1247,35 @@ bool MapKeeper::checkpoint(bool final) {
   struct Written {
     std::size_t cache;
     ChunkKey key;
-    std::uint64_t version;
+    std::uint64_t version = 0;  // of the cells the write took
+    bool copied = false;
   };
   std::vector<Written> written;
-  std::vector<ChunkKey> written_keys;
   {
     std::lock_guard lock(cache_.mutex());
     for (std::size_t i = 0; i < caches.size(); ++i)
       for (auto& [k, chunk] : caches[i].cache->chunks()) {
         if (!chunk.dirty || !chunk.loaded) continue;
-        batch.chunks.push_back({k, chunk.updated_s, chunk.cells, caches[i].vehicle});
-        written.push_back({i, k, chunk.version});
-        written_keys.push_back(k);
+        written.push_back({i, k});
       }
   }
+  // Each dirty chunk's cells are encoded while the transaction writes, one chunk at a time under
+  // the cache mutex (ChunkSource): the batch held a copy of every one of them until the commit.
+  // A chunk changed since the list above is written as it is then (its version is the one a
+  // commit compares).
+  batch.chunk_sources.reserve(written.size());
+  for (Written& w : written)
+    batch.chunk_sources.push_back(
+        {w.key, caches[w.cache].vehicle, [&](std::string& blob, double& updated_s) {
+           std::lock_guard lock(cache_.mutex());
+           const CachedChunk* c = caches[w.cache].cache->find(w.key);
+           if (c == nullptr || !c->loaded) return false;
+           encodeChunkCellsInto(c->cells, blob);
+           updated_s = c->updated_s;
+           w.version = c->version;
+           w.copied = true;
+           return true;
+         }});
   batch_stamps_.clear();
   batch_regions_.clear();
   batch_read_failed_ = false;
@@ -1288,10 +1303,14 @@ bool MapKeeper::checkpoint(bool final) {
   const double ms = msSince(start);
   if (ok) {
     if (batch.layout) layout_written_ = true;
+    std::vector<ChunkKey> written_keys;
+    for (const Written& w : written)
+      if (w.copied) written_keys.push_back(w.key);
     read_cache_.dropWritten(written_keys);
     {
       std::lock_guard lock(cache_.mutex());
       for (const Written& w : written) {
+        if (!w.copied) continue;  // gone before its turn: nothing of it written
         CachedChunk* c = caches[w.cache].cache->find(w.key);
         if (c && c->version == w.version) c->dirty = false;
         cache_.storedKeys().insert(w.key);
@@ -1351,7 +1370,7 @@ bool MapKeeper::checkpoint(bool final) {
   status_.cached_chunks = cached;
   if (ok) {
     status_.checkpoints += 1;
-    status_.chunks_written += batch.chunks.size();
+    for (const Written& w : written) status_.chunks_written += w.copied;
     status_.regions_written += batch_regions_.size();
     status_.last_checkpoint_scan = any ? static_cast<std::int64_t>(scan) : -1;
     status_.last_checkpoint_ms = ms;

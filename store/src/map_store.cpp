@@ -39,8 +39,14 @@ std::string defaultWriterName(const std::string& data_dir) {
 }
 
 std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {
+  std::string out;
+  encodeChunkCellsInto(cells, out);
+  return out;
+}
+
+void encodeChunkCellsInto(const std::vector<TerrainCell>& cells, std::string& out) {
   const std::size_t n = cells.size();
-  std::string out(n * 4 * sizeof(float), '\0');
+  out.resize(n * 4 * sizeof(float));
   char* p = out.data();
   auto plane = [&](float TerrainCell::*field) {
     for (const TerrainCell& c : cells) {
@@ -52,7 +58,6 @@ std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {
   plane(&TerrainCell::confidence);
   plane(&TerrainCell::observed);
   plane(&TerrainCell::obstacles);
-  return out;
 }
 
 bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<TerrainCell>& cells) {

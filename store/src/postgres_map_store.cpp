@@ -564,26 +564,39 @@ void PostgresMapStore::write(const StoreBatch& batch) {
               text(l.lattice.corner.y()) +
               "); restart this server so that it adopts the stored layout");
     n = l.chunk_cells;
-  } else if (!batch.chunks.empty()) {
+  } else if (!batch.chunks.empty() || !batch.chunk_sources.empty()) {
     const auto stored = readLayout(c);
     n = stored ? stored->chunk_cells : 0;
   }
   Upsert chunks("terrain_chunk",
                 {{"cx", kInt8}, {"cy", kInt8}, {"updated", kFloat8}, {"cells", kBytea}});
-  for (const TerrainChunk& chunk : batch.chunks) {
-    if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
+  const std::size_t chunk_bytes = n > 0 ? static_cast<std::size_t>(n) * n * 4 * sizeof(float) : 0;
+  std::vector<ChunkKey> chunk_keys;
+  auto putChunk = [&](const ChunkKey& key, double updated_s, const std::string& blob,
+                      const std::string& vehicle) {
+    if (n <= 0 || blob.size() != chunk_bytes)
       throw StoreError(kWrite, "map store " + location_ + ": a chunk of " +
-                                   std::to_string(chunk.cells.size()) +
+                                   std::to_string(blob.size() / (4 * sizeof(float))) +
                                    " cells does not fit the layout (write the layout first)");
-    chunks.row(chunk.key.cx, chunk.key.cy, rowName(chunk.vehicle))
-        .value(chunk.updated_s)
-        .value(encodeChunkCells(chunk.cells));
+    chunks.row(key.cx, key.cy, rowName(vehicle)).value(updated_s).value(blob);
+    chunk_keys.push_back(key);
+  };
+  // One multi-row upsert (one round trip): the sources' blobs are copied into it one at a time.
+  std::string blob;
+  for (const TerrainChunk& chunk : batch.chunks) {
+    encodeChunkCellsInto(chunk.cells, blob);
+    putChunk(chunk.key, chunk.updated_s, blob, chunk.vehicle);
+  }
+  for (const ChunkSource& source : batch.chunk_sources) {
+    blob.clear();
+    double updated_s = 0.0;
+    if (source.bytes(blob, updated_s)) putChunk(source.key, updated_s, blob, source.vehicle);
   }
   std::vector<std::uint8_t> fresh;
   StoreExtent added;
   chunks.run(conn, location_, "cannot write terrain chunks", fresh);
-  for (std::size_t i = 0; i < fresh.size() && i < batch.chunks.size(); ++i)
-    if (fresh[i]) growRange(added.chunks, added.chunk_min, added.chunk_max, batch.chunks[i].key);
+  for (std::size_t i = 0; i < fresh.size() && i < chunk_keys.size(); ++i)
+    if (fresh[i]) growRange(added.chunks, added.chunk_min, added.chunk_max, chunk_keys[i]);
   Upsert regions("obstacle_region", {{"rx", kInt8},
                                      {"ry", kInt8},
                                      {"updated", kFloat8},

@@ -64,6 +64,9 @@ const char* const kStatementText[kStatementCount] = {
     "UPDATE obstacle_region SET updated = ?3, ox = ?4, oy = ?5, oz = ?6, octree = ?7 "
     "WHERE rx = ?1 AND ry = ?2",
     "DELETE FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
+    // An updated row's rowid for its bytes (writeRegionBytes); an inserted row's is
+    // sqlite3_last_insert_rowid. (UPDATE … RETURNING rowid made the zero blob real: 6.5 MB of
+    // SQLite heap above the writer's for a 4 MB region, SqliteMapStore.TheWriterHoldsNoCopy….)
     "SELECT rowid FROM obstacle_region WHERE rx = ?1 AND ry = ?2",
     "SELECT rx, ry FROM obstacle_region",
     "SELECT DISTINCT cx, cy FROM terrain_chunk",
@@ -414,29 +417,38 @@ void SqliteMapStore::write(const StoreBatch& batch) {
       }
       n = l.chunk_cells;
     }
-    for (const TerrainChunk& chunk : batch.chunks) {
-      if (n <= 0 || chunk.cells.size() != static_cast<std::size_t>(n) * n)
+    const std::size_t chunk_bytes = n > 0 ? static_cast<std::size_t>(n) * n * 4 * sizeof(float) : 0;
+    auto putChunk = [&](const ChunkKey& key, double updated_s, const std::string& blob,
+                        const std::string& vehicle) {
+      if (n <= 0 || blob.size() != chunk_bytes)
         throw StoreError(StoreError::Kind::kWrite,
                          "map store " + path_ + ": a chunk of " +
-                             std::to_string(chunk.cells.size()) +
+                             std::to_string(blob.size() / (4 * sizeof(float))) +
                              " cells does not fit the layout (write the layout first)");
-      const std::string blob = encodeChunkCells(chunk.cells);
       for (const Statement which : {kInsertChunk, kUpdateChunk}) {
         StatementUse s(c.statements[which]);
-        sqlite3_bind_int64(*s, 1, chunk.key.cx);
-        sqlite3_bind_int64(*s, 2, chunk.key.cy);
-        sqlite3_bind_double(*s, 3, chunk.updated_s);
+        sqlite3_bind_int64(*s, 1, key.cx);
+        sqlite3_bind_int64(*s, 2, key.cy);
+        sqlite3_bind_double(*s, 3, updated_s);
         sqlite3_bind_blob(*s, 4, blob.data(), static_cast<int>(blob.size()), SQLITE_STATIC);
-        sqlite3_bind_text(*s, 5, chunk.vehicle.data(), static_cast<int>(chunk.vehicle.size()),
-                          SQLITE_STATIC);
+        sqlite3_bind_text(*s, 5, vehicle.data(), static_cast<int>(vehicle.size()), SQLITE_STATIC);
         step(*s, "cannot write a terrain chunk");
         if (which == kInsertChunk && sqlite3_changes(db) == 1) {
           // A new row; a new key only if no other vehicle has a row there.
-          if (keyRows(c, chunk.key) == 1)
-            grow(added.chunks, added.chunk_min, added.chunk_max, chunk.key);
+          if (keyRows(c, key) == 1) grow(added.chunks, added.chunk_min, added.chunk_max, key);
           break;
         }
       }
+    };
+    std::string blob;  // one chunk's cells at a time (ChunkSource)
+    for (const TerrainChunk& chunk : batch.chunks) {
+      encodeChunkCellsInto(chunk.cells, blob);
+      putChunk(chunk.key, chunk.updated_s, blob, chunk.vehicle);
+    }
+    for (const ChunkSource& source : batch.chunk_sources) {
+      blob.clear();
+      double updated_s = 0.0;
+      if (source.bytes(blob, updated_s)) putChunk(source.key, updated_s, blob, source.vehicle);
     }
     auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
                          const std::string& octree) {
@@ -452,13 +464,24 @@ void SqliteMapStore::write(const StoreBatch& batch) {
         // first copied whole into the row's record, a second copy of the region's file beside
         // the caller's while the pages take it (0.3-4 MB on a revisit).
         sqlite3_bind_zeroblob64(*s, 7, octree.size());
-        step(*s, "cannot write an obstacle region");
-        const bool inserted = which == kInsertRegion && sqlite3_changes(db) == 1;
-        if (which == kUpdateRegion || inserted) {
-          writeRegionBytes(c, key, octree);
-          if (inserted) grow(added.regions, added.region_min, added.region_max, key);
+        if (which == kInsertRegion) {
+          step(*s, "cannot write an obstacle region");
+          if (sqlite3_changes(db) != 1) continue;  // there already: updated next
+          writeRegionBytes(c, sqlite3_last_insert_rowid(db), octree);
+          grow(added.regions, added.region_min, added.region_max, key);
           break;
         }
+        step(*s, "cannot write an obstacle region");
+        sqlite3_int64 row = 0;
+        {
+          StatementUse r(c.statements[kRegionRow]);
+          sqlite3_bind_int64(*r, 1, key.rx);
+          sqlite3_bind_int64(*r, 2, key.ry);
+          if (sqlite3_step(*r) != SQLITE_ROW)
+            fail(StoreError::Kind::kWrite, "cannot find the obstacle region just written", db);
+          row = sqlite3_column_int64(*r, 0);
+        }
+        writeRegionBytes(c, row, octree);
       }
     };
     for (const ObstacleRegion& region : batch.regions)
@@ -516,18 +539,8 @@ void SqliteMapStore::write(const StoreBatch& batch) {
   }
 }
 
-void SqliteMapStore::writeRegionBytes(Connection& c, const RegionKey& key,
-                                      const std::string& octree) {
+void SqliteMapStore::writeRegionBytes(Connection& c, std::int64_t row, const std::string& octree) {
   if (octree.empty()) return;
-  sqlite3_int64 row = 0;
-  {
-    StatementUse s(c.statements[kRegionRow]);
-    sqlite3_bind_int64(*s, 1, key.rx);
-    sqlite3_bind_int64(*s, 2, key.ry);
-    if (sqlite3_step(*s) != SQLITE_ROW)
-      fail(StoreError::Kind::kWrite, "cannot find the obstacle region just written", c.db);
-    row = sqlite3_column_int64(*s, 0);
-  }
   sqlite3_blob* blob = nullptr;
   int rc = sqlite3_blob_open(c.db, "main", "obstacle_region", "octree", row, 1, &blob);
   if (rc == SQLITE_OK)

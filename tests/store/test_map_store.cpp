@@ -200,6 +200,63 @@ TYPED_TEST(MapStoreContract, RegionSourcesAreWrittenOneAtATimeAsTheirBytes) {
   EXPECT_EQ(store->regionKeys().size(), 4u);
 }
 
+// Chunk sources (the checkpoint's dirty chunks, encoded one at a time while the transaction
+// writes): each is asked with an empty blob, written as the chunk of `chunks` it encodes would
+// be (a new row, an update, another vehicle's row at a key), one that returns false writes
+// nothing, and one of the wrong size fails the write, which then changes nothing.
+TYPED_TEST(MapStoreContract, ChunkSourcesAreWrittenOneAtATimeAsTheirCells) {
+  auto store = this->open();
+  StoreBatch a;
+  a.layout = testLayout();
+  a.chunks = {testChunk({1, 1}, 8, 1)};
+  store->write(a);
+  const TerrainChunk plain = testChunk({0, 0}, 8, 2), updated = testChunk({1, 1}, 8, 3),
+                     fresh = testChunk({2, -3}, 8, 4);
+  TerrainChunk car = testChunk({2, -3}, 8, 5);
+  car.vehicle = "car";
+  std::vector<std::size_t> sizes_seen;
+  auto source = [&](const TerrainChunk& c) {
+    return ChunkSource{c.key, c.vehicle, [&, c](std::string& blob, double& updated_s) {
+                         sizes_seen.push_back(blob.size());
+                         encodeChunkCellsInto(c.cells, blob);
+                         updated_s = c.updated_s;
+                         return true;
+                       }};
+  };
+  StoreBatch b;
+  b.chunks = {plain};
+  b.chunk_sources = {source(updated), source(fresh), source(car)};
+  b.chunk_sources.push_back({{5, 5}, "", [&](std::string& blob, double&) {
+                               sizes_seen.push_back(blob.size());
+                               return false;  // gone since it was listed
+                             }});
+  store->write(b);
+  EXPECT_EQ(sizes_seen, (std::vector<std::size_t>{0, 0, 0, 0}));  // each from an empty blob
+  for (const TerrainChunk* c : {&plain, &updated, &fresh}) {
+    const auto got = store->ownChunk(c->key, "");
+    ASSERT_TRUE(got);
+    EXPECT_TRUE(sameBits(got->cells, c->cells));
+    EXPECT_EQ(got->updated_s, c->updated_s);
+  }
+  const auto got_car = store->ownChunk(car.key, "car");
+  ASSERT_TRUE(got_car);
+  EXPECT_TRUE(sameBits(got_car->cells, car.cells));
+  EXPECT_FALSE(store->chunk({5, 5}));
+  EXPECT_EQ(store->extent().chunks, 3u);  // (1, 1), (0, 0), (2, -3): two rows at the last
+  EXPECT_EQ(store->chunkKeys().size(), 3u);
+
+  StoreBatch bad;
+  bad.chunk_sources = {source(testChunk({7, 7}, 8, 6)),
+                       ChunkSource{{8, 8}, "", [](std::string& blob, double&) {
+                                     blob.assign(100, '\0');  // not 8 × 8 cells
+                                     return true;
+                                   }}};
+  EXPECT_THROW(store->write(bad), StoreError);
+  EXPECT_FALSE(store->chunk({7, 7}));
+  EXPECT_FALSE(store->chunk({8, 8}));
+  EXPECT_EQ(store->extent().chunks, 3u);
+}
+
 TYPED_TEST(MapStoreContract, BoxQueriesReturnExactlyTheKeysInside) {
   auto store = this->open();
   StoreBatch b;
@@ -378,7 +435,7 @@ TYPED_TEST(MapStoreContract, EachVehicleKeepsItsOwnRowAndReadersGetThemFused) {
   EXPECT_TRUE(sameBits(box[0].cells, fused->cells));
   // A vehicle re-writing its row replaces it: the fused value moves with it, nothing doubles.
   for (TerrainCell& cell : c.cells) cell.height = 3.0f;
-  store->write(later = StoreBatch{std::nullopt, {c}, {}, {}, {}});
+  store->write(later = StoreBatch{std::nullopt, {c}, {}, {}, {}, {}});
   EXPECT_FLOAT_EQ(store->chunk({1, 2})->cells[0].height, 0.25f * 1.0f + 0.75f * 3.0f);
   EXPECT_EQ(store->chunkRows({1, 2}).size(), 2u);
 }

@@ -2295,6 +2295,8 @@ std::size_t ObstacleOctree::loadRegionParts(std::int64_t rx, std::int64_t ry, do
                                 part_depth, log_odds});
           }
       });
+  // Nothing stored in those parts: no writer's turn taken (the worker's update waited for one).
+  if (leaves.empty()) return 0;
   std::size_t copied = 0;
   // The parts' squares into the live bound before the first leaf, retired after the last.
   const long rx0 = static_cast<long>(rx) * side, ry0 = static_cast<long>(ry) * side;

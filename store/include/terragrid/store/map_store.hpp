@@ -89,6 +89,18 @@ struct RegionSource {
   std::function<const std::string&(std::string& buffer)> bytes;
 };
 
+// A terrain chunk whose cells are encoded while the transaction writes: write() asks each source
+// in turn for them (`bytes` fills `blob`, cleared and reused from one source to the next, with
+// encodeChunkCellsInto's bytes and sets `updated_s`; false: nothing to write), so a checkpoint
+// holds one chunk's blob at a time instead of a copy of every dirty chunk's cells (3.3-3.6 MiB
+// beside a revisit's largest tree, docs/benchmarks.md, sixteenth session). Written as a chunk of
+// `chunks` would be.
+struct ChunkSource {
+  ChunkKey key;
+  std::string vehicle = {};  // TerrainChunk::vehicle
+  std::function<bool(std::string& blob, double& updated_s)> bytes;
+};
+
 // Everything one transaction writes.
 struct StoreBatch {
   std::optional<MapLayout> layout;  // set (first checkpoint) or confirmed
@@ -98,9 +110,10 @@ struct StoreBatch {
   // cleared place stays clear after a restart instead of coming back from the store.
   std::vector<RegionKey> deleted_regions;
   std::vector<RegionSource> region_sources;  // written after `regions`, one at a time
+  std::vector<ChunkSource> chunk_sources;    // written after `chunks`, one at a time
   bool empty() const {
-    return !layout && chunks.empty() && regions.empty() && region_sources.empty() &&
-           deleted_regions.empty();
+    return !layout && chunks.empty() && chunk_sources.empty() && regions.empty() &&
+           region_sources.empty() && deleted_regions.empty();
   }
 };
 
@@ -191,6 +204,8 @@ std::unique_ptr<MapStore> openMapStore(const StoreOptions& options);
 // Chunk blobs (every backend stores the same bytes): the cells as little-endian float32 planes,
 // height, confidence, observed, obstacles, each n × n in cell order.
 std::string encodeChunkCells(const std::vector<TerrainCell>& cells);
+// The same bytes into `out` (its capacity kept).
+void encodeChunkCellsInto(const std::vector<TerrainCell>& cells, std::string& out);
 // False when the size does not fit n × n cells.
 bool decodeChunkCells(const void* data, std::size_t size, int n, std::vector<TerrainCell>& cells);
 

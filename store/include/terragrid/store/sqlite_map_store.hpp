@@ -64,8 +64,9 @@ class SqliteMapStore : public MapStore {
   [[noreturn]] void fail(StoreError::Kind kind, const std::string& what, sqlite3* db) const;
   std::optional<MapLayout> readLayout(Connection& c);
   std::int64_t keyRows(Connection& c, const ChunkKey& key);  // rows of every vehicle at `key`
-  // The region's file into its row's zero blob (incremental blob I/O: no copy of the bytes).
-  void writeRegionBytes(Connection& c, const RegionKey& key, const std::string& octree);
+  // The region's file into the zero blob of its row `row` (a rowid of obstacle_region;
+  // incremental blob I/O: no copy of the bytes).
+  void writeRegionBytes(Connection& c, std::int64_t row, const std::string& octree);
 
   std::string path_;
   int lock_fd_ = -1;

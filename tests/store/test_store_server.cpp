@@ -903,6 +903,10 @@ TEST(StoreServer, FreedHeapGoesBackAfterItsDecayTimeWhileIdle) {
   ASSERT_TRUE(s.ready());
   for (int i = 0; i < 30; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty());
   s.waitOctree();
+  // The whole map's .ot (its tree and its file, freed once answered) leaves pages to decay
+  // whatever the checkpoints freed last: since their chunks are encoded one at a time they free
+  // less (at load the dirty pages were 0.5 MiB here once without it).
+  ASSERT_FALSE(s.get("/api/v1/octree.ot").empty());
   const auto dirtyNow = [&] {
     return s.status()["memory"]["heap_dirty_bytes"].get<std::uint64_t>();
   };

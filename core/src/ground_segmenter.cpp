@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <numeric>
@@ -162,7 +163,8 @@ struct GroundSegmenter::Impl {
     if (bands > 1) std::vector<BandCells>(static_cast<std::size_t>(bands)).swap(band_cells);
     obstacle_cells = bandSized();
     obstacle_count.assign(static_cast<std::size_t>(pool.size()), 0);
-    part_label_counts.assign(static_cast<std::size_t>(tasks), {});
+    // One more: the points labelled beside the spiral (classifyBesideSpiral).
+    part_label_counts.assign(static_cast<std::size_t>(tasks) + 1, {});
     part_boxes.assign(static_cast<std::size_t>(tasks), BlockerBox{0, -1, 0, -1});
     part_counts.assign(static_cast<std::size_t>(tasks), 0);
   }
@@ -228,6 +230,16 @@ struct GroundSegmenter::Impl {
   Plane<std::int32_t> cell = planeIn<std::int32_t>(arena);
   Plane<std::uint8_t> kind = planeIn<std::uint8_t>(arena);
   std::vector<CellSpan> spans;  // on more threads: per group of points, its cells' span
+  // On more threads: one bit per group of points, set where its points were labelled beside the
+  // spiral (classifyBesideSpiral); the rest are labelled after it.
+  std::vector<std::uint64_t> labelled_groups;
+  // The spiral's progress for the thread that labels beside it: the last ring written (−1 none;
+  // a ring's cells are final once it is: the later rings only read them), and its end.
+  struct alignas(64) SpiralProgress {
+    std::atomic<int> ring{-1};
+    std::atomic<bool> over{false};
+  };
+  SpiralProgress progress;
   // Points below the old ground in the last scan; many (a cold start) → blocker mask.
   std::size_t candidates = std::numeric_limits<std::size_t>::max();
   PointIndexing indexing;  // this scan's pose and grid for indexPoints
@@ -268,7 +280,10 @@ GroundSegmenter::GroundSegmenter(const Config& config)
   map_points_.assign(kTypicalPoints, Eigen::Vector3f::Constant(1.f));
   m.cell.assign(kTypicalPoints, -1);
   m.kind.assign(kTypicalPoints, kOutside + 1);
-  if (m.pool.size() > 1) m.spans.assign(pointGroups(kTypicalPoints), CellSpan{0, 0});
+  if (m.pool.size() > 1) {
+    m.spans.assign(pointGroups(kTypicalPoints), CellSpan{0, 0});
+    m.labelled_groups.assign((pointGroups(kTypicalPoints) + 63) / 64, 0);
+  }
 
   const auto& s = config.segmentation;
   const std::size_t total = static_cast<std::size_t>(n) * n;
@@ -343,7 +358,8 @@ std::size_t GroundSegmenter::memoryBytes() const {
   total += bytes(m.blocker) + bytes(m.wall);
   total += bytes(m.expected) + bytes(m.min_patch_points);
   total += bytes(m.var_threshold_sq) + bytes(m.patch5);
-  total += bytes(m.cell) + bytes(m.kind) + bytes(m.spans) + bytes(map_points_);
+  total += bytes(m.cell) + bytes(m.kind) + bytes(m.spans) + bytes(m.labelled_groups) +
+           bytes(map_points_);
   for (const auto& part : m.touched_parts) total += bytes(part);
   for (const auto& part : m.obstacle_cells) total += bytes(part);
   total += m.frontier.memoryBytes();
@@ -359,7 +375,8 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   const auto start = Clock::now();
   // The scan's pool runs follow one another with short serial parts between them: the workers
   // watch for them instead of sleeping (thread_pool.hpp), woken here while the grid moves.
-  impl_->pool.hold();
+  // (A scope: an early return or an exception releases the pool.)
+  ThreadPool::Hold held(impl_->pool);
   departed_.clear();
   auto t = start;
   origin_ = sensor_pose.translation();
@@ -398,12 +415,14 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   // On more threads the patch step runs with the spiral (patch_frontier.hpp): its time is the
   // interpolation's then, and patches_ms is the cone's alone.
   const bool alongside = m.pool.size() > 1;
-  if (!alongside) detectGroundPatches(false);
+  // Sized here: on more threads points are labelled beside the spiral (classifyBesideSpiral).
+  labels.resize(map_points_.size());
+  if (!alongside) detectGroundPatches(false, labels.data());
   timing_.patches_ms = msSince(t);
 
   t = Clock::now();
   if (alongside) {
-    detectGroundPatches(true);
+    detectGroundPatches(true, labels.data());
   } else {
     interpolateSpiral();
   }
@@ -424,7 +443,6 @@ void GroundSegmenter::process(const PointCloud& cloud, const Pose& sensor_pose,
   t = Clock::now();
   classify(labels);
   timing_.classify_ms = msSince(t);
-  m.pool.release();
   timing_.total_ms = msSince(start);
   ++scans_;
 }
@@ -860,7 +878,7 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
 // plane fits (TerrainPatchFit::accumulate) and three rules differ: the centre's own variance is
 // its plane residual, a flat patch must not stand above the cone, and step 8 moves to the
 // centre's own low point unless the centre holds an object's side.
-void GroundSegmenter::detectGroundPatches(bool with_spiral) {
+void GroundSegmenter::detectGroundPatches(bool with_spiral, std::uint8_t* labels) {
   Impl& m = *impl_;
   const int n = grid_.cells();
   const int parts = m.tasks;
@@ -1076,6 +1094,11 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
   // never waits at the end for a worker that took it.
   PatchFrontier& frontier = m.frontier;
   frontier.start();
+  m.progress.ring.store(-1, std::memory_order_relaxed);
+  m.progress.over.store(false, std::memory_order_relaxed);
+  const std::size_t groups = pointGroups(map_points_.size());
+  if (m.labelled_groups.size() < (groups + 63) / 64) m.labelled_groups.resize((groups + 63) / 64);
+  std::fill(m.labelled_groups.begin(), m.labelled_groups.end(), 0);
   const SpiralGrid spiral = spiralGrid();
   const int rings = n / 2 - 2;
   auto patchUnit = [&](int thread) {
@@ -1094,6 +1117,7 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
         if (seen_low_) {
           seen_low_->addLowPoints(task, workers, m.patch_low.data(), row_offset, col_index);
         }
+        if (task == 0) classifyBesideSpiral(labels);
       },
       [&] {
         auto waitFor = [&](int k) {
@@ -1103,10 +1127,13 @@ void GroundSegmenter::detectGroundPatches(bool with_spiral) {
         };
         waitFor(1);  // the centre cell's row is patched before the centre is set
         setSpiralCentre();
+        m.progress.ring.store(0, std::memory_order_release);
         for (int k = 1; k <= rings; ++k) {
           waitFor(k);
           interpolateRing(spiral, k);
+          m.progress.ring.store(k, std::memory_order_release);
         }
+        m.progress.over.store(true, std::memory_order_relaxed);
       });
 }
 
@@ -1140,17 +1167,10 @@ SpiralGrid GroundSegmenter::spiralGrid() {
   return spiral;
 }
 
-// ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's
-// variance; every point inside the grid is classified (Appendix A.7 fix). Then the obstacle
-// layer (obstacle points per cell in this scan) and the observed layer (1 where a classified
-// point fell since the cell entered the window). On one thread both follow each block while its
-// records are in L1; on more, the layers come after, each thread owning a band of rows.
-void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
+// The classification's inputs, this scan's.
+PointClassification GroundSegmenter::classificationInput() {
   Impl& m = *impl_;
   const int n = grid_.cells();
-  const std::size_t count = map_points_.size();
-  labels.resize(count);
-  const int parts = m.tasks;
   const auto& s = config_.segmentation;
   PointClassification in;
   in.kind = m.kind.data();
@@ -1164,6 +1184,78 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
   in.slope = s.minimum_distance_factor * 5.0;
   in.max_tolerance = s.minimum_point_height_threshold;
   in.min_tolerance = s.minimum_point_height_obstacle_threshold;
+  return in;
+}
+
+// On more threads the worker that has patched its rows would wait for the spiral's outer rings
+// (on KITTI about a third of the stage); it labels the groups of points whose cells are final
+// meanwhile: a cell of ring k or inside it once the spiral has written ring k (the later rings
+// read it, none writes it), and in the terragrid mode only where the seen-low bound's clamp after
+// the spiral leaves its height (inside the disc of 3 × 3 patches, seen_low_bound.hpp). Groups in
+// input order, one look each, until the spiral ends; a point's label reads its own cell's height
+// and variance alone, so it is the one classify() gives it. The groups it labels are marked.
+void GroundSegmenter::classifyBesideSpiral(std::uint8_t* labels) {
+  Impl& m = *impl_;
+  const int n = grid_.cells();
+  const int centre = n / 2 - 1;
+  const std::size_t count = map_points_.size();
+  const std::size_t groups = pointGroups(count);
+  const PointClassification in = classificationInput();
+  const bool clamped = seen_low_ != nullptr;
+  const int* const disc_lo = m.small_lo.data();
+  const int* const disc_hi = m.small_hi.data();
+  const std::int32_t* const cells = m.cell.data();
+  std::size_t* const counts = m.part_label_counts[static_cast<std::size_t>(m.tasks)].data();
+  std::fill(counts, counts + 4, 0);
+  // A logical cell's row: a product, then corrected by one where it rounded across (exact).
+  const double inv_n = 1.0 / n;
+  auto rowOf = [&](std::int64_t cell) {
+    int r = static_cast<int>(static_cast<double>(cell) * inv_n);
+    if (static_cast<std::int64_t>(r) * n > cell) --r;
+    if (static_cast<std::int64_t>(r + 1) * n <= cell) ++r;
+    return r;
+  };
+  auto ringOf = [&](int r, int c) { return std::max(std::abs(r - centre), std::abs(c - centre)); };
+  int ring = m.progress.ring.load(std::memory_order_acquire);
+  for (std::size_t g = 0; g < groups; ++g) {
+    if (m.progress.over.load(std::memory_order_relaxed)) return;
+    const CellSpan span = m.spans[g];
+    const std::size_t lo = g * kGroupPoints, hi = std::min(lo + kGroupPoints, count);
+    if (span.hi >= 0) {
+      // The rows of the group's lowest and highest cells bound every row it holds.
+      const int r_lo = rowOf(span.lo), r_hi = rowOf(span.hi);
+      const int rows_ring = std::max(std::abs(r_lo - centre), std::abs(r_hi - centre));
+      if (rows_ring > ring) ring = m.progress.ring.load(std::memory_order_acquire);
+      if (rows_ring > ring) continue;
+      bool final_cells = true;
+      for (std::size_t i = lo; i < hi && final_cells; ++i) {
+        if (cells[i] < 0) continue;  // outside the grid: unclassified, no cell read
+        const int r = rowOf(cells[i]);
+        const int c = cells[i] - r * n;
+        final_cells = ringOf(r, c) <= ring &&
+                      (!clamped || (r >= 2 && r < n - 2 && c >= disc_lo[r] && c < disc_hi[r]));
+      }
+      if (!final_cells) continue;
+    }
+    // The logical cells are read here for the last time: each point's physical offset takes
+    // its place, for the bands' layers pass (classify).
+    classifyPoints(in, lo, hi, labels, counts, m.cell.data() + lo, nullptr);
+    m.labelled_groups[g / 64] |= std::uint64_t{1} << (g % 64);
+  }
+}
+
+// ALGORITHM 3.4: obstacle if z > h + t, with the tolerance t from the distance and the cell's
+// variance; every point inside the grid is classified (Appendix A.7 fix). Then the obstacle
+// layer (obstacle points per cell in this scan) and the observed layer (1 where a classified
+// point fell since the cell entered the window). On one thread both follow each block while its
+// records are in L1; on more, the layers come after, each thread owning a band of rows.
+void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
+  Impl& m = *impl_;
+  const int n = grid_.cells();
+  const std::size_t count = map_points_.size();
+  labels.resize(count);
+  const int parts = m.tasks;
+  const PointClassification in = classificationInput();
   std::uint8_t* const out = labels.data();
 
   // The obstacle layer is 0 but where the last scan counted obstacles: reset those cells' share
@@ -1214,10 +1306,28 @@ void GroundSegmenter::classify(std::vector<std::uint8_t>& labels) {
       std::fill(c, c + 4, 0);
       // The logical cells are read here for the last time: each point's physical offset takes
       // its place (the bands' layers pass below reads it; the next scan's indexing rewrites it).
-      classifyPoints(in, lo, hi, out, c, m.cell.data() + lo, nullptr);
+      // The groups labelled beside the spiral are left out.
+      auto labelled = [&](std::size_t i) {
+        const std::size_t g = i / kGroupPoints;
+        return (m.labelled_groups[g / 64] >> (g % 64) & 1) != 0;
+      };
+      const std::size_t part_end = hi;  // (a lambda may not name a structured binding in C++17)
+      auto groupEnd = [&](std::size_t i) {
+        return std::min((i / kGroupPoints + 1) * kGroupPoints, part_end);
+      };
+      for (std::size_t i = lo; i < hi;) {
+        if (labelled(i)) {
+          i = groupEnd(i);
+          continue;
+        }
+        std::size_t j = groupEnd(i);
+        while (j < hi && !labelled(j)) j = groupEnd(j);
+        classifyPoints(in, i, j, out, c, m.cell.data() + i, nullptr);
+        i = j;
+      }
       resetObstacles(part, parts);
     });
-    for (int part = 0; part < parts; ++part) {
+    for (int part = 0; part <= parts; ++part) {
       for (int k = 0; k < 4; ++k)
         totals[k] += m.part_label_counts[static_cast<std::size_t>(part)][k];
     }

@@ -84,6 +84,18 @@ class ThreadPool {
   void hold();
   // The burst is over: idle workers sleep.
   void release() { holding_.store(false, std::memory_order_relaxed); }
+  bool holding() const { return holding_.load(std::memory_order_relaxed); }
+  // hold() … release() as a scope: an early return or an exception releases the pool.
+  class Hold {
+   public:
+    explicit Hold(ThreadPool& pool) : pool_(pool) { pool_.hold(); }
+    ~Hold() { pool_.release(); }
+    Hold(const Hold&) = delete;
+    Hold& operator=(const Hold&) = delete;
+
+   private:
+    ThreadPool& pool_;
+  };
 
   // A worker's watch without a run: longer ones (2 ms) kept a core from the server's far tiles
   // while a scan was segmented (cold far tile p95 11.38 against 8.39 ms at 50 µs).

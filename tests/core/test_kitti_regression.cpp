@@ -18,6 +18,7 @@ namespace {
 
 struct RunResult {
   std::map<int, std::vector<std::uint8_t>> labels;  // last labels of each scored scan
+  std::map<int, std::vector<std::uint8_t>> every;   // last labels of every scan
   ConfusionCounts pooled;
 };
 
@@ -37,6 +38,7 @@ RunResult run(const std::string& frames, const std::vector<int>& scored, int thr
     if (fresh_each_scan) seg = std::make_unique<GroundSegmenter>(config);
     const PointCloud cloud = seq.readScan(f);
     seg->process(cloud, seq.pose(f), labels);
+    out.every[f] = labels;
     if (std::find(scored.begin(), scored.end(), f) != scored.end()) {
       metrics.addScan(labels, seq.readLabels(f, cloud.size()));
       out.labels[f] = labels;
@@ -132,8 +134,11 @@ TEST(KittiRegression, DefaultModeLabelsAreIdenticalForOneTwoAndEightThreads) {
   const RunResult one = run("9-0", {2, 1, 0}, 1, false, "terragrid");
   const RunResult two = run("9-0", {2, 1, 0}, 2, false, "terragrid");
   const RunResult eight = run("9-0", {2, 1, 0}, 8, false, "terragrid");
-  EXPECT_EQ(one.labels, two.labels);
-  EXPECT_EQ(one.labels, eight.labels);
+  // Every scan's: on more threads a worker labels points beside the spiral's outer rings, as far
+  // as it gets, so a label from a cell that was not final yet shows in some scans only (a margin
+  // of 30 rings too many changed none of scans 0-2's labels).
+  EXPECT_EQ(one.every, two.every);
+  EXPECT_EQ(one.every, eight.every);
 }
 
 TEST(KittiRegression, LabelsAreIdenticalForOneTwoAndEightThreads) {
@@ -141,6 +146,6 @@ TEST(KittiRegression, LabelsAreIdenticalForOneTwoAndEightThreads) {
   const RunResult one = run("9-0", {2, 1, 0}, 1);
   const RunResult two = run("9-0", {2, 1, 0}, 2);
   const RunResult eight = run("9-0", {2, 1, 0}, 8);
-  EXPECT_EQ(one.labels, two.labels);
-  EXPECT_EQ(one.labels, eight.labels);
+  EXPECT_EQ(one.every, two.every);  // every scan's (see the test above)
+  EXPECT_EQ(one.every, eight.every);
 }

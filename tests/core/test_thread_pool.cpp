@@ -2,6 +2,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <stdexcept>
 #include <thread>
 #include <vector>
 
@@ -108,4 +109,23 @@ TEST(ThreadPool, SpinUntilSeesAnotherThreadsStoreAndGivesUpOnlyAfterItsTime) {
   looks = 0;
   EXPECT_TRUE(ThreadPool::spinUntil([&] { return ++looks > 0; }, 0));
   EXPECT_EQ(looks, 1);
+}
+
+TEST(ThreadPool, AHoldIsReleasedWhenItsScopeEndsAlsoByAnException) {
+  ThreadPool pool(2);
+  try {
+    ThreadPool::Hold held(pool);
+    EXPECT_TRUE(pool.holding());
+    std::atomic<int> done{0};
+    pool.run(4, [&](int) { done.fetch_add(1); });
+    EXPECT_EQ(done.load(), 4);
+    throw std::runtime_error("a bad scan");
+  } catch (const std::runtime_error&) {
+  }
+  EXPECT_FALSE(pool.holding());
+  {
+    ThreadPool::Hold held(pool);
+    EXPECT_TRUE(pool.holding());
+  }
+  EXPECT_FALSE(pool.holding());
 }

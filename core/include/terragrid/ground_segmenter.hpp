@@ -24,6 +24,7 @@ namespace terragrid {
 class TerrainPatchFit;
 class SeenLowBound;
 struct SpiralGrid;
+struct PointClassification;
 
 // Wall time of the stages of the last scan, milliseconds.
 struct SegmentationTiming {
@@ -115,11 +116,14 @@ class GroundSegmenter {
   // `points_to_map`: the sensor pose, or the identity for a registered cloud (PointFrame::kMap).
   void rasterize(const PointCloud& cloud, const Pose& points_to_map);
   // with_spiral: the spiral runs alongside on the pool's threads (more than one).
-  void detectGroundPatches(bool with_spiral);
+  void detectGroundPatches(bool with_spiral, std::uint8_t* labels);
   void interpolateSpiral();
   void setSpiralCentre();
   SpiralGrid spiralGrid();
   void classify(std::vector<std::uint8_t>& labels);
+  // On more threads, beside the spiral's last rings: the points whose cells are final.
+  void classifyBesideSpiral(std::uint8_t* labels);
+  PointClassification classificationInput();
 
   Config config_;
   Pose base_to_sensor_;  // the mount's inverse (sensor_mount.hpp): base pose = sensor pose · it

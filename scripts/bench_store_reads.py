@@ -625,6 +625,14 @@ def main():
             if a.repeats > 1:
                 print("  %-8s %-10s %s" % (s.name, "tile, all", percentiles(
                     lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
+                # A place's asks after its first are answered from its kept tile unless a commit
+                # of one of its chunks (or the live window, or rows pending there) came between.
+                asks = [t for _, t in timed[(s.name, "tile")] if "total" in t]
+                if asks:
+                    print("  %-8s %-10s %d of %d asks answered from a kept tile (at most %d: a "
+                          "place's first ask makes it)" % (
+                              s.name, "tile, all", sum(1 for t in asks if "kept" in t), len(asks),
+                              len(asks) - len(asks) // a.repeats))
             # The cold asks split by whether the ingest (a segmentation) ran during the handler:
             # the two groups' percentiles compare servers whose asks met it in different shares.
             cold = timed[(s.name, "tile cold")]

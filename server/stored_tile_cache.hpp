@@ -2,10 +2,11 @@
 // StoredTileCache: encoded map-frame tiles of places the store alone answers (no pixel from the
 // live window, no vehicle's rows pending: store::SampledSource), each kept with the keeper's read
 // generation it was made at and answered again while MapKeeper::storeOnlyGeneration() gives that
-// generation (every commit that writes a chunk, refresh, clear and reset changes it, so a kept
-// tile is never older than the store). A viewer asks the same far tiles again and again while
-// nothing there changes; making one is a store read, 65 536 pixels and a PNG deflate. Bounded
-// (least recently used out first); thread-safe, nothing rendered under its mutex.
+// generation (every commit that writes one of the tile's chunks, refresh, clear and reset changes
+// it, so a kept tile is never older than the store; a vehicle's checkpoints elsewhere leave it). A
+// viewer asks the same far tiles again and again while nothing there changes; making one is a store
+// read, 65 536 pixels and a PNG deflate. Bounded (least recently used out first); thread-safe,
+// nothing rendered under its mutex.
 #include <cstddef>
 #include <cstdint>
 #include <list>

@@ -536,14 +536,29 @@ void GroundSegmenter::moveGrid(const Pose& sensor_pose) {
     grid_.moveTo(p.x(), p.y(), enter);
     return;
   }
+  // A teleport places a new window: as for the first one, the link makes that square's stored
+  // cells ready first (MapLink::windowPlaced; the read-ahead follows the vehicle, so none of the
+  // new square was at hand and the window started cold where the store knew the ground), and
+  // the cells take them row by row.
+  const bool placed = grid_.replacesEveryCell(p.x(), p.y());
   grid_.moveTo(
       p.x(), p.y(),
       [&](int r, int c) {
         enter(r, c);
-        noteEntering(r, c, lattice_);
+        if (!placed) noteEntering(r, c, lattice_);
       },
       leave);
-  if (!entering_cells_.empty()) takeStored();
+  if (placed) {
+    link_->windowPlaced(grid_.position().x(), grid_.position().y(), 0.5 * grid_.length());
+    for (int r = 0; r < grid_.cells(); ++r) {
+      entering_cells_.clear();
+      entering_offsets_.clear();
+      for (int c = 0; c < grid_.cells(); ++c) noteEntering(r, c, lattice_);
+      takeStored();
+    }
+  } else if (!entering_cells_.empty()) {
+    takeStored();
+  }
 }
 
 // ALGORITHM 3.1 in one pass over the points, block by block: each point goes to the map frame

@@ -15,7 +15,14 @@ std::shared_ptr<const TerrainChunk> ChunkReadCache::find(const ChunkKey& k) {
 
 std::uint64_t ChunkReadCache::generation() const {
   TimedLock lock(mutex_, "read_cache");
-  return generation_;
+  return commits_;
+}
+
+std::uint64_t ChunkReadCache::lastWriteOf(const std::vector<ChunkKey>& keys) const {
+  TimedLock lock(mutex_, "read_cache");
+  std::uint64_t last = cleared_at_;
+  for (const ChunkKey& k : keys) last = std::max(last, written_at_[placeOf(k)]);
+  return last;
 }
 
 void ChunkReadCache::recycle(std::shared_ptr<TerrainChunk>&& chunk) {
@@ -28,7 +35,7 @@ void ChunkReadCache::recycle(std::shared_ptr<TerrainChunk>&& chunk) {
 void ChunkReadCache::insert(std::shared_ptr<TerrainChunk> chunk, std::uint64_t generation) {
   if (!chunk || capacity_ == 0) return;
   TimedLock lock(mutex_, "read_cache");
-  if (generation != generation_) {  // a commit came between the read and now: not kept
+  if (lastWriteLocked(chunk->key) > generation) {  // written between the read and now: not kept
     recycle(std::move(chunk));
     return;
   }
@@ -57,7 +64,7 @@ void ChunkReadCache::eraseLocked(const ChunkKey& k) {
 
 void ChunkReadCache::clear() {
   std::lock_guard lock(mutex_);
-  ++generation_;
+  cleared_at_ = ++commits_;
   for (auto& [k, e] : entries_) recycle(std::move(e.chunk));
   entries_.clear();
   order_.clear();

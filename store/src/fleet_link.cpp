@@ -11,6 +11,7 @@ void MapKeeper::FleetLink::windowPlaced(double x, double y, double half_size_m) 
     std::lock_guard lock(keeper_.cache_.mutex());
     window_position = {x, y};
     window_half = half_size_m;
+    vehicle = {x, y};  // there now: a trim before its scan is published keeps these chunks
   }
   const auto layout = keeper_.currentLayout();
   if (!layout) return;  // an empty store: nothing to read

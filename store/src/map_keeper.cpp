@@ -165,6 +165,10 @@ void MapKeeper::windowPlaced(double x, double y, double half_size_m) {
     window_position_ = {x, y};
     window_half_ = half_size_m;
     window_placed_ = true;
+    // The vehicle is there now (its scan is not published yet): a checkpoint's trim between this
+    // load and the scan's look-up would keep the cache near where it was and drop these chunks
+    // (after a teleport, under load, the new window then started cold).
+    vehicle_ = {x, y};
   }
   const auto layout = currentLayout();
   if (!layout) return;  // an empty store: nothing to read
@@ -1890,10 +1894,12 @@ std::optional<std::uint64_t> MapKeeper::storeOnlyGeneration(double west, double 
   if (scans) *scans = view->grid.scan_count;
   const auto layout = currentLayout();
   if (!layout) return std::nullopt;
-  // Taken first: a commit after it changes the generation, so a stale answer is never matched.
-  const std::uint64_t generation = read_cache_.generation();
   const SampledFootprint f = footprint(*view, layout->lattice, west, north, pixel, size);
-  if (f.near_live || anyPending(f.keys)) return std::nullopt;
+  if (f.near_live) return std::nullopt;
+  // Taken before the rows pending are looked at: a commit of the square's rows after it changes
+  // the square's generation, so a stale answer is never matched.
+  const std::uint64_t generation = read_cache_.lastWriteOf(f.keys);
+  if (anyPending(f.keys)) return std::nullopt;
   return generation;
 }
 
@@ -1910,8 +1916,6 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   } else {
     return nullptr;
   }
-  // Before any read: a commit after this changes the generation (see SampledSource).
-  const std::uint64_t generation = read_cache_.generation();
   // Every field is set here; the kept vectors keep their capacity (assign reuses it).
   const std::shared_ptr<SampledScratch> scratch =
       size <= kKeptScratchSize ? sampled_scratch_.take() : std::make_shared<SampledScratch>();
@@ -1930,6 +1934,9 @@ std::shared_ptr<const TerrainView> MapKeeper::sampledView(double west, double no
   g.obstacles.assign(total, 0.f);
   g.observed.assign(total, 0.f);
   const SampledFootprint f = footprint(*view, l, west, north, pixel, size);
+  // Before any read of the square's chunks: a commit of one of them after this changes the
+  // square's generation (see SampledSource).
+  const std::uint64_t generation = read_cache_.lastWriteOf(f.keys);
   const std::vector<std::int64_t>&ix = f.ix, &iy = f.iy;
   std::vector<std::uint8_t>& have = scratch->have;
   have.assign(total, 0);

@@ -1,9 +1,11 @@
 // ChunkReadCache hands the cell arrays of chunks it lets go of to the next decode
 // (ChunkCellBuffers), but never one a reader still holds, and a decode into a handed-on array
-// gives exactly the stored cells.
+// gives exactly the stored cells; it keeps a read, and a square of chunks its generation, across a
+// commit of other chunks.
 #include <gtest/gtest.h>
 
 #include <memory>
+#include <vector>
 
 #include "terragrid/store/chunk_cell_buffers.hpp"
 #include "terragrid/store/chunk_read_cache.hpp"
@@ -14,9 +16,9 @@ namespace {
 
 constexpr int kCells = 32;
 
-std::shared_ptr<TerrainChunk> chunkAt(std::int64_t cx, float value) {
+std::shared_ptr<TerrainChunk> chunkAt(std::int64_t cx, float value, std::int64_t cy = 0) {
   auto c = std::make_shared<TerrainChunk>();
-  c->key = {cx, 0};
+  c->key = {cx, cy};
   c->cells.assign(kCells * kCells, TerrainCell{});
   for (TerrainCell& cell : c->cells) cell = {value, 0.5f, 1.f, 2.f};
   return c;
@@ -74,10 +76,40 @@ TEST(ChunkReadCache, AChunkReadAcrossACommitIsNotKeptAndGivesItsCells) {
   while (buffers.held() > 0) buffers.take(0);
   ChunkReadCache cache(4);
   const std::uint64_t before = cache.generation();
-  cache.dropWritten(std::vector<ChunkKey>{{9, 0}});  // a commit between the read and the insert
+  cache.dropWritten(std::vector<ChunkKey>{{0, 0}});  // a commit of it between read and insert
   cache.insert(chunkAt(0, 1.f), before);
   EXPECT_EQ(cache.find({0, 0}), nullptr);
   EXPECT_EQ(buffers.held(), 1u);
+}
+
+TEST(ChunkReadCache, ACommitElsewhereKeepsAReadAndASquaresGeneration) {
+  ChunkReadCache cache(8);
+  const std::vector<ChunkKey> square{{0, 0}, {1, 0}, {0, 1}, {1, 1}};
+  const std::uint64_t square_before = cache.lastWriteOf(square);
+  const std::uint64_t before = cache.generation();
+  // The vehicle's checkpoint of chunks 2 to 127 places away, before the read is kept.
+  cache.dropWritten(std::vector<ChunkKey>{{2, 0}, {-1, 1}, {5, 9}, {127, 0}, {0, -1}});
+  cache.insert(chunkAt(0, 1.f), before);
+  EXPECT_NE(cache.find({0, 0}), nullptr) << "a commit of other chunks dropped a good read";
+  EXPECT_EQ(cache.lastWriteOf(square), square_before);
+  EXPECT_GT(cache.generation(), before);
+  // A commit of one chunk of the square changes its generation, and a read of that chunk from
+  // before it is not kept.
+  const std::uint64_t before_second = cache.generation();
+  cache.dropWritten(std::vector<ChunkKey>{{1, 1}});
+  EXPECT_GT(cache.lastWriteOf(square), square_before);
+  EXPECT_EQ(cache.lastWriteOf(square), cache.generation());
+  cache.insert(chunkAt(1, 2.f, 1), before_second);
+  EXPECT_EQ(cache.find({1, 1}), nullptr);
+  // A chunk 128 places away shares the stamp: its write counts as the square's (more reads,
+  // never a stale one), and so does a clear.
+  const std::uint64_t shared = cache.lastWriteOf(square);
+  cache.dropWritten(std::vector<ChunkKey>{{128, -128}});
+  EXPECT_GT(cache.lastWriteOf(square), shared);
+  const std::uint64_t before_clear = cache.lastWriteOf({{40, 40}});
+  cache.clear();
+  EXPECT_GT(cache.lastWriteOf({{40, 40}}), before_clear);
+  EXPECT_EQ(cache.find({0, 0}), nullptr);
 }
 
 TEST(ChunkReadCache, ACommitThatWroteNoChunkKeepsTheGeneration) {

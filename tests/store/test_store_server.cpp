@@ -378,12 +378,31 @@ TEST(StoreServer, FarBehindTheStoreAnswersWhatTheLiveGridHeldWhenThePlaceLeftIt)
   const cv::Mat kept_after_checkpoint = fetchAt(0);
   EXPECT_GE(stage("kept"), 0.0) << "after a checkpoint of nothing: " << timing;
   EXPECT_EQ(differing(kept, kept_after_checkpoint), 0);
+  // Nor does a checkpoint of chunks elsewhere: the vehicle maps x in [240, 360] and the store
+  // commits it (every checkpoint that wrote a chunk anywhere made every kept tile anew).
+  const long written_before = again.status()["store"]["chunks_written"].get<long>();
+  ASSERT_FALSE(again.drive(scene, 300.f, 0.f).empty());
+  long written = written_before;
+  for (int attempt = 0; attempt < 100 && written == written_before; ++attempt) {
+    // The scan is answered before the keeper has its rows: checkpoint until it wrote them.
+    ASSERT_EQ(again.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+    written = again.status()["store"]["chunks_written"].get<long>();
+    if (written == written_before) std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_GT(written, written_before);
+  const cv::Mat kept_after_elsewhere = fetchAt(1);
+  EXPECT_GE(stage("kept"), 0.0) << "after a checkpoint of chunks elsewhere: " << timing;
+  EXPECT_EQ(differing(kept, kept_after_elsewhere), 0);
+  // Back over the tile by a teleport from x = 300: the new window starts from the store's cells
+  // there (MapLink::windowPlaced; before the seventeenth session only a first window did, and a
+  // teleport's window started cold: the tile lost 44 384 of its known pixels until it left).
   ASSERT_FALSE(again.drive(scene, 21.f, 0.f).empty());
-  const cv::Mat live = fetchAt(1);  // the tile lies wholly in the window around x = 21
+  const cv::Mat live = fetchAt(2);  // the tile lies wholly in the window around x = 21
   ASSERT_GT(differing(kept, live), 0) << "the scan changed nothing in the tile: no test";
+  EXPECT_GE(cv::countNonZero(live), cv::countNonZero(kept)) << "a pixel the store knew is unknown";
   ASSERT_FALSE(again.drive(scene, 160.f, 0.f).empty());
   ASSERT_EQ(again.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
-  const cv::Mat stored_again = fetchAt(2), and_again = fetchAt(2);
+  const cv::Mat stored_again = fetchAt(3), and_again = fetchAt(3);
   EXPECT_EQ(differing(stored_again, live), 0) << "the far tile after the revisit";
   EXPECT_EQ(differing(and_again, live), 0) << "the far tile asked again";
 }

@@ -15,6 +15,7 @@
 // - Layers are addressed by id (fast) or by name; every layer has the same geometry.
 #include <Eigen/Core>
 #include <algorithm>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -77,6 +78,11 @@ class SlidingGrid {
   // non-finite target does not move the grid.
   template <typename OnEnter, typename OnLeave>
   Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter, OnLeave&& onLeave);
+  // Whether moveTo(x, y) would replace every cell (a teleport: a whole side or more).
+  bool replacesEveryCell(double x, double y) const {
+    const Eigen::Vector2d whole = shiftFor(x, y);
+    return whole.allFinite() && (std::abs(whole.x()) >= cells_ || std::abs(whole.y()) >= cells_);
+  }
   template <typename OnEnter>
   Eigen::Vector2i moveTo(double x, double y, OnEnter&& onEnter) {
     return moveTo(x, y, onEnter, [](int, int) {});

@@ -122,10 +122,11 @@ struct MapBounds {
 
 // Where a sampled view came from. `store_only`: no pixel from the live window and no vehicle's
 // rows pending (not committed) for its chunks, so the view is a function of the committed store
-// alone, the same for as long as the keeper's read generation stays `generation` (every commit
-// that writes a chunk, refresh from other servers, clear or reset changes it). A reader may keep
-// what it made of such a view (an encoded tile) and reuse it while storeOnlyGeneration() answers
-// the same generation. `read_ms`: the view's time in finding, reading and decoding its chunk rows
+// alone, the same for as long as the square's read generation stays `generation` (a commit that
+// writes one of its chunks, refresh from other servers, clear or reset changes it; a commit of
+// chunks elsewhere does not: ChunkReadCache::lastWriteOf). A reader may keep what it made of
+// such a view (an encoded tile) and reuse it while storeOnlyGeneration() answers the same
+// generation. `read_ms`: the view's time in finding, reading and decoding its chunk rows
 // (the fill of its pixels from them left out), for the tile's Server-Timing.
 struct SampledSource {
   bool store_only = false;
@@ -190,7 +191,7 @@ class MapKeeper final : public MapLink {
   // `source` (optional): whether the view is the committed store's alone (see SampledSource).
   std::shared_ptr<const TerrainView> sampledView(double west, double north, double pixel, int size,
                                                  SampledSource* source = nullptr);
-  // The read generation when a sampledView of this square would now be store-only; nullopt when
+  // The square's read generation when a sampledView of it would now be store-only; nullopt when
   // it would take live pixels or pending rows (or no lattice exists). No store read.
   // `scans` (optional): the scan count of the live view that was judged, for the answer's
   // X-Terrain-Scans (a later view may have taken a scan that reaches the square).

@@ -47,16 +47,23 @@ class WaitAccount {
   static Entry largest();
 };
 
-// A lock_guard that adds its wait for the mutex (its sleep, not its run-queue delay) to the
-// calling thread's account under `name`.
+// Takes a lock through `take` (try_lock or try_lock_shared first, then lock or lock_shared): only
+// when the try fails is the wait for it timed, and its sleep (not its run-queue delay) goes to
+// the calling thread's account under `name`.
+template <class TryTake, class Take>
+void takeTimed(TryTake&& try_take, Take&& take, const char* name) {
+  if (try_take()) return;
+  const ThreadClock start = ThreadClock::now();
+  take();
+  WaitAccount::add(name, ThreadClock::now().sleepMsSince(start));
+}
+
+// A lock_guard that adds its wait for the mutex to the calling thread's account under `name`.
 template <class Mutex>
 class TimedLock {
  public:
   TimedLock(Mutex& m, const char* name) : m_(m) {
-    if (m_.try_lock()) return;
-    const ThreadClock start = ThreadClock::now();
-    m_.lock();
-    WaitAccount::add(name, ThreadClock::now().sleepMsSince(start));
+    takeTimed([&] { return m_.try_lock(); }, [&] { m_.lock(); }, name);
   }
   ~TimedLock() { m_.unlock(); }
   TimedLock(const TimedLock&) = delete;
@@ -71,10 +78,7 @@ template <class SharedMutex>
 class TimedSharedLock {
  public:
   TimedSharedLock(SharedMutex& m, const char* name) : m_(m) {
-    if (m_.try_lock_shared()) return;
-    const ThreadClock start = ThreadClock::now();
-    m_.lock_shared();
-    WaitAccount::add(name, ThreadClock::now().sleepMsSince(start));
+    takeTimed([&] { return m_.try_lock_shared(); }, [&] { m_.lock_shared(); }, name);
   }
   ~TimedSharedLock() { m_.unlock_shared(); }
   TimedSharedLock(const TimedSharedLock&) = delete;

@@ -626,13 +626,14 @@ def main():
                 print("  %-8s %-10s %s" % (s.name, "tile, all", percentiles(
                     lat[(s.name, "tile")] + lat[(s.name, "tile again")])))
                 # A place's asks after its first are answered from its kept tile unless a commit
-                # of one of its chunks (or the live window, or rows pending there) came between.
+                # of one of its chunks (or the live window, or rows pending there) came between;
+                # a first ask may be too, when an earlier place asked the same tile.
                 asks = [t for _, t in timed[(s.name, "tile")] if "total" in t]
                 if asks:
-                    print("  %-8s %-10s %d of %d asks answered from a kept tile (at most %d: a "
-                          "place's first ask makes it)" % (
+                    print("  %-8s %-10s %d of %d asks answered from a kept tile (%d of them a "
+                          "place's first)" % (
                               s.name, "tile, all", sum(1 for t in asks if "kept" in t), len(asks),
-                              len(asks) - len(asks) // a.repeats))
+                              len(asks) // a.repeats))
             # The cold asks split by whether the ingest (a segmentation) ran during the handler:
             # the two groups' percentiles compare servers whose asks met it in different shares.
             cold = timed[(s.name, "tile cold")]

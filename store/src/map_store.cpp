@@ -38,6 +38,20 @@ std::string defaultWriterName(const std::string& data_dir) {
   return name;
 }
 
+void StoreBatch::eachChunkBlob(std::string& blob,
+                               const std::function<void(const ChunkKey&, double, const std::string&,
+                                                        const std::string&)>& put) const {
+  for (const TerrainChunk& chunk : chunks) {
+    encodeChunkCellsInto(chunk.cells, blob);
+    put(chunk.key, chunk.updated_s, blob, chunk.vehicle);
+  }
+  for (const ChunkSource& source : chunk_sources) {
+    blob.clear();
+    double updated_s = 0.0;
+    if (source.bytes(blob, updated_s)) put(source.key, updated_s, blob, source.vehicle);
+  }
+}
+
 std::string encodeChunkCells(const std::vector<TerrainCell>& cells) {
   std::string out;
   encodeChunkCellsInto(cells, out);

@@ -583,15 +583,7 @@ void PostgresMapStore::write(const StoreBatch& batch) {
   };
   // One multi-row upsert (one round trip): the sources' blobs are copied into it one at a time.
   std::string blob;
-  for (const TerrainChunk& chunk : batch.chunks) {
-    encodeChunkCellsInto(chunk.cells, blob);
-    putChunk(chunk.key, chunk.updated_s, blob, chunk.vehicle);
-  }
-  for (const ChunkSource& source : batch.chunk_sources) {
-    blob.clear();
-    double updated_s = 0.0;
-    if (source.bytes(blob, updated_s)) putChunk(source.key, updated_s, blob, source.vehicle);
-  }
+  batch.eachChunkBlob(blob, putChunk);
   std::vector<std::uint8_t> fresh;
   StoreExtent added;
   chunks.run(conn, location_, "cannot write terrain chunks", fresh);

@@ -441,15 +441,7 @@ void SqliteMapStore::write(const StoreBatch& batch) {
       }
     };
     std::string blob;  // one chunk's cells at a time (ChunkSource)
-    for (const TerrainChunk& chunk : batch.chunks) {
-      encodeChunkCellsInto(chunk.cells, blob);
-      putChunk(chunk.key, chunk.updated_s, blob, chunk.vehicle);
-    }
-    for (const ChunkSource& source : batch.chunk_sources) {
-      blob.clear();
-      double updated_s = 0.0;
-      if (source.bytes(blob, updated_s)) putChunk(source.key, updated_s, blob, source.vehicle);
-    }
+    batch.eachChunkBlob(blob, putChunk);
     auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
                          const std::string& octree) {
       for (const Statement which : {kInsertRegion, kUpdateRegion}) {

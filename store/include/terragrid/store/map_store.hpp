@@ -115,6 +115,11 @@ struct StoreBatch {
     return !layout && chunks.empty() && chunk_sources.empty() && regions.empty() &&
            region_sources.empty() && deleted_regions.empty();
   }
+  // Every chunk to write, `chunks` then the sources that give one, as its blob in `blob` (one
+  // chunk's bytes at a time, its capacity reused): put(key, updated_s, blob, vehicle).
+  void eachChunkBlob(std::string& blob,
+                     const std::function<void(const ChunkKey&, double, const std::string&,
+                                              const std::string&)>& put) const;
 };
 
 struct StoreExtent {

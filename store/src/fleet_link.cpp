@@ -12,6 +12,7 @@ void MapKeeper::FleetLink::windowPlaced(double x, double y, double half_size_m) 
     window_position = {x, y};
     window_half = half_size_m;
     vehicle = {x, y};  // there now: a trim before its scan is published keeps these chunks
+    window_placed = true;
   }
   const auto layout = keeper_.currentLayout();
   if (!layout) return;  // an empty store: nothing to read
@@ -45,7 +46,7 @@ void MapKeeper::FleetLink::scanPublished(std::uint64_t, const Eigen::Vector3d& a
   keeper_.wake_cv_.notify_one();
 }
 
-void MapKeeper::attach(TerrainMapper& mapper, const std::string& vehicle) {
+MapLink& MapKeeper::attach(TerrainMapper& mapper, const std::string& vehicle) {
   if (const auto layout = currentLayout()) mapper.setLattice(layout->lattice);
   std::lock_guard lock(fleet_mutex_);
   // The same vehicle back before its rows were committed: its own cache again (two caches of
@@ -60,6 +61,7 @@ void MapKeeper::attach(TerrainMapper& mapper, const std::string& vehicle) {
   auto link = std::make_unique<FleetLink>(*this, mapper, vehicle, std::move(own));
   mapper.setLink(link.get());
   fleet_.push_back(std::move(link));
+  return *fleet_.back();
 }
 
 void MapKeeper::detach(TerrainMapper& mapper, bool keep_window) {

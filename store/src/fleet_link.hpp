@@ -33,6 +33,7 @@ class MapKeeper::FleetLink final : public MapLink {
   double window_half = 0.0;
   Eigen::Vector2d vehicle = Eigen::Vector2d::Zero();
   bool any_scan = false;
+  bool window_placed = false;  // its window read from the store (its first scan may not be out)
   // The keeper thread's own: where it last read ahead for this vehicle.
   Eigen::Vector2d last_prefetch = Eigen::Vector2d::Constant(1e300);
 

@@ -525,10 +525,13 @@ std::vector<Eigen::Vector2d> MapKeeper::vehiclePositions(bool* any_scan) {
   std::vector<Eigen::Vector2d> out;
   std::lock_guard fleet(fleet_mutex_);
   std::lock_guard lock(cache_.mutex());
-  if (any_scan_) out.push_back(vehicle_);
-  for (const auto& link : fleet_)
-    if (link->any_scan) out.push_back(link->vehicle);
-  if (any_scan) *any_scan = !out.empty();
+  bool scanned = any_scan_;
+  if (any_scan_ || window_placed_) out.push_back(vehicle_);
+  for (const auto& link : fleet_) {
+    scanned = scanned || link->any_scan;
+    if (link->any_scan || link->window_placed) out.push_back(link->vehicle);
+  }
+  if (any_scan) *any_scan = scanned;
   if (out.empty()) out.push_back(vehicle_);
   return out;
 }

@@ -82,4 +82,9 @@ if(TARGET terragrid_mapping)
   target_link_libraries(terragrid_chunk_read_cache_tests PRIVATE terragrid_store_link
                         GTest::gtest_main)
   gtest_discover_tests(terragrid_chunk_read_cache_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 60)
+
+  # A fleet vehicle's first window through a checkpoint (MapKeeper, two mappers, a real SQLite file).
+  add_executable(terragrid_fleet_window_tests test_fleet_window.cpp)
+  target_link_libraries(terragrid_fleet_window_tests PRIVATE terragrid_store_link GTest::gtest_main)
+  gtest_discover_tests(terragrid_fleet_window_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
 endif()

@@ -165,7 +165,8 @@ class MapKeeper final : public MapLink {
   // with `keep_window` its live window goes into the cache first (dirty: the next checkpoint
   // writes it), then the vehicle is forgotten and its mapper has no link.
   // `vehicle`: its ID, which names its rows in the store (never "", the default vehicle's).
-  void attach(TerrainMapper& mapper, const std::string& vehicle);
+  // Returns the link given to the mapper (it lives until detach()).
+  MapLink& attach(TerrainMapper& mapper, const std::string& vehicle);
   void detach(TerrainMapper& mapper, bool keep_window);
 
   // POST /octree/clear (any thread): the box is cleared in the whole obstacle map, not only in
@@ -282,8 +283,10 @@ class MapKeeper final : public MapLink {
   // The square [x0, x0 + size) × [y0, y0 + size) beyond `radius` of every position.
   static bool squareFar(double x0, double y0, double size, const std::vector<Eigen::Vector2d>& at,
                         double radius);
-  // The positions of every vehicle that has scanned, the first vehicle's first (or its position
-  // alone when none has). Takes fleet_mutex_ and cache_.mutex().
+  // The positions of every vehicle that has scanned or placed its window (a window placed before
+  // its first scan is published: the chunks it read stay through a trim), the first vehicle's
+  // first (or its position alone when none has); `any_scan`: whether any vehicle has scanned.
+  // Takes fleet_mutex_ and cache_.mutex().
   std::vector<Eigen::Vector2d> vehiclePositions(bool* any_scan = nullptr);
   // Puts the cells of a vehicle's live window copy into its own cache, chunk by chunk, each
   // under the caches' mutex (`caller_holds`: the caller holds it throughout instead); `window`

@@ -589,6 +589,40 @@ async function runStored(browser) {
     } catch (_) {
       // reported below
     }
+    // The stored terrain there too (far_terrain.js): the 3-D view's far surface around the start,
+    // whose heights are the store's cells (each tile pixel is the cell under its centre).
+    try {
+      await page.waitForFunction((p) => {
+        const b = window.terragrid.farTerrainBox;
+        return b && Math.hypot(b.centre[0] - p.x, b.centre[1] - p.y) < 1 && window.terragrid.scene.stats.farTerrainCells > 0;
+      }, start, { timeout: patient(30000) });
+    } catch (_) {
+      // reported below
+    }
+    const far = await page.evaluate((p) => {
+      const s = window.terragrid.scene;
+      const hm = s.farTerrainData;
+      const samples = [];
+      if (hm) {
+        for (let i = 0; i < hm.height && samples.length < 8; i += 7) {
+          for (let j = 0; j < hm.width && samples.length < 8; j += 7) {
+            const [x, y] = hm.centre(i, j);
+            const h = hm.heights[i * hm.width + j];
+            if (Number.isFinite(h) && Math.hypot(x - p.x, y - p.y) < 50) samples.push({ x, y, h });
+          }
+        }
+      }
+      return { cells: s.stats.farTerrainCells, triangles: s.stats.farTerrainTriangles, zoom: s.stats.farTerrainZoom, samples };
+    }, start);
+    let equal = 0;
+    const unequal = [];
+    for (const q of far.samples) {
+      const h = await stored.apiJson(`terrain/height?x=${q.x.toFixed(3)}&y=${q.y.toFixed(3)}`);
+      if (h.source === 'store' && Math.abs(h.height - q.h) <= 0.01) ++equal;
+      else unequal.push(`${q.x.toFixed(1)},${q.y.toFixed(1)}: ${q.h.toFixed(3)} drawn, ${JSON.stringify(h)}`);
+    }
+    check('the 3-D view draws the stored terrain of the place left behind', far.cells > 100 && far.triangles > 100 && far.samples.length >= 4 && equal === far.samples.length,
+      `${far.cells} cells, ${far.triangles} triangles at z${far.zoom}; ${equal} of ${far.samples.length} samples equal to /terrain/height (store) ${unequal.slice(0, 3).join(' | ')}`);
     shown = await page.evaluate(() => {
       const t = window.terragrid;
       const s = t.scene;

@@ -6,6 +6,7 @@ import { SceneView } from './scene_view.js';
 import { StatusPanel } from './status_panel.js';
 import { FleetView } from './fleet_view.js';
 import { decodeTerrarium, placeHeightmap } from './heightmap.js';
+import { fetchFarTerrain } from './far_terrain.js';
 
 const POLL_MS = 1000;
 const TILE_REFRESH_MS = 1500; // at most this often, while scans arrive
@@ -16,6 +17,11 @@ const MAX_VOXELS = 250000;
 // store: GET /octree/voxels.bin?min=&max=), at least this half side: above octree.keep_radius_m
 // (150 m by default), so around the vehicle the view holds the whole live tree as before.
 const VOXEL_HALF_M = 160;
+// The terrain beyond the live window (with a store): the tiles of a square around where the 3-D
+// view looks, at least this half side (far_terrain.js), asked again when the view moves or
+// every FAR_REFRESH_MS while scans arrive (the store changes only as the vehicle leaves cells).
+const FAR_HALF_M = 300;
+const FAR_REFRESH_MS = 10000;
 
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
@@ -105,6 +111,25 @@ async function refreshVoxels() {
   document.getElementById('voxel-range').textContent = v.count > 0 ? `${lo.toFixed(1)} … ${hi.toFixed(1)} m` : '';
 }
 
+// The 3-D terrain beyond the live window around where the view looks, from the store (a server
+// without one has nothing there); an answer for an older ask than the last one is dropped.
+let farAsks = 0;
+async function refreshFarTerrain() {
+  const scene = viewer.scene;
+  if (!viewer.status || !viewer.status.store || !viewer.status.store.enabled) return;
+  const box = scene.viewBox(FAR_HALF_M);
+  const ask = ++farAsks;
+  const window = scene.terrainData || null;
+  const hm = await fetchFarTerrain(viewer.tileJson, box, window, 'height');
+  if (terrainColouringChoice().mode === 'confidence') {
+    hm.confidence = (await fetchFarTerrain(viewer.tileJson, box, window, 'confidence')).heights;
+  }
+  if (ask !== farAsks) return;
+  scene.setFarTerrain(hm);
+  viewer.farTerrainBox = box;
+  viewer.farTerrainAt = performance.now();
+}
+
 // The 3-D view moved: the voxels of the new place at once when it left the middle of the box
 // shown (or zoomed out of it), not only at the next data version.
 function viewMoved() {
@@ -118,6 +143,19 @@ function viewMoved() {
     viewer.errors.push(String(err && err.message));
     console.warn('terragrid: voxels:', err);
   });
+  refreshFarTerrain().catch((err) => {
+    viewer.errors.push(String(err && err.message));
+    console.warn('terragrid: far terrain:', err);
+  });
+}
+
+// The far terrain is asked again with a scene refresh when it is FAR_REFRESH_MS old, when none
+// is shown yet, or when the view has left the middle of the square shown.
+function farTerrainDue() {
+  const shown = viewer.farTerrainBox;
+  if (!shown || !(performance.now() - viewer.farTerrainAt < FAR_REFRESH_MS)) return true;
+  const now = viewer.scene.viewBox(FAR_HALF_M);
+  return Math.hypot(now.centre[0] - shown.centre[0], now.centre[1] - shown.centre[1]) >= 0.25 * shown.half || now.half > shown.half;
 }
 
 // The 3-D data of one version: terrain, voxels, last scan, driven path. Each part fails alone.
@@ -134,6 +172,7 @@ async function refreshScene(status) {
       if (status.grid && status.grid.cells > 0) scene.setTerrain(placeHeightmap(decodeTerrarium(img), img.headers, status.grid), colouring);
     })),
     timed('voxels', refreshVoxels()),
+    timed('far terrain', farTerrainDue() ? refreshFarTerrain() : Promise.resolve()),
     timed('points', getLastScan(MAX_POINTS).then((p) => scene.setPoints(p))),
     timed('path', getPath().then((p) => {
       const points = Array.isArray(p.points) ? p.points : [];
@@ -196,6 +235,7 @@ async function main() {
   document.getElementById('terrain-colour').addEventListener('change', () => {
     viewer.scene.recolourTerrain(terrainColouringChoice());
     viewer.sceneVersion = null;
+    viewer.farTerrainBox = null; // its confidence layer (or none) with the next refresh
     lastSceneRefresh = 0;
   });
   legendMin.addEventListener('change', applyLegend);

@@ -114,6 +114,7 @@ export class SceneView {
     this.scene.add(this.sun);
 
     this.terrain = null;
+    this.farTerrain = null; // the map beyond the live window (far_terrain.js), coarser
     this.voxels = null;
     this.points = null;
     this.pathLine = null;
@@ -126,7 +127,7 @@ export class SceneView {
     this.vehiclePosition = null;
 
     // What was drawn, for the browser test and the page's own readouts.
-    this.stats = { voxels: 0, points: 0, terrainCells: 0, terrainTriangles: 0, terrainColouring: 'height', renders: 0 };
+    this.stats = { voxels: 0, points: 0, terrainCells: 0, terrainTriangles: 0, farTerrainCells: 0, farTerrainTriangles: 0, terrainColouring: 'height', renders: 0 };
     this.visibility = { terrain: true, voxels: true, points: true };
 
     this.pending = false;
@@ -163,6 +164,7 @@ export class SceneView {
     this.visibility[what] = on;
     const object = this[what];
     if (object) object.visible = on;
+    if (what === 'terrain' && this.farTerrain) this.farTerrain.visible = on;
     this.requestRender();
   }
 
@@ -171,9 +173,26 @@ export class SceneView {
   // by height over the legend's absolute range, or by confidence (0–1), with the same turbo ramp
   // as the tiles, so a colour means the same in both views.
   setTerrain(hm, colouring = this.terrainColouring) {
-    const { width, height, heights } = hm;
     this.terrainData = hm;
     this.terrainColouring = colouring || { mode: 'height' };
+    const triangles = this.setSurface('terrain', hm);
+    this.stats.terrainCells = hm.known;
+    this.stats.terrainTriangles = triangles;
+  }
+
+  // The map beyond the live window (far_terrain.js: coarser tiles, the window's square left
+  // out), drawn and coloured like the window's surface; `hm.confidence` its confidence layer.
+  setFarTerrain(hm) {
+    this.farTerrainData = hm;
+    const triangles = this.setSurface('farTerrain', hm);
+    this.stats.farTerrainCells = hm.known;
+    this.stats.farTerrainTriangles = triangles;
+    this.stats.farTerrainZoom = hm.zoom;
+  }
+
+  // Builds (or rebuilds) the mesh this[name] from a placed heightmap; returns its triangles.
+  setSurface(name, hm) {
+    const { width, height, heights } = hm;
     const positions = new Float32Array(width * height * 3);
     for (let i = 0; i < height; ++i) {
       for (let j = 0; j < width; ++j) {
@@ -206,25 +225,25 @@ export class SceneView {
     geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(hm), 3));
     geometry.setIndex(index);
     geometry.computeVertexNormals();
-    if (this.terrain) {
-      this.terrain.geometry.dispose();
-      this.terrain.geometry = geometry;
+    if (this[name]) {
+      this[name].geometry.dispose();
+      this[name].geometry = geometry;
     } else {
-      this.terrain = new THREE.Mesh(
+      this[name] = new THREE.Mesh(
         geometry,
         new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide }),
       );
-      this.scene.add(this.terrain);
+      this.scene.add(this[name]);
     }
-    this.terrain.visible = this.visibility.terrain;
-    this.stats.terrainCells = hm.known;
-    this.stats.terrainTriangles = index.length / 3;
+    this[name].visible = this.visibility.terrain;
     this.requestRender();
+    return index.length / 3;
   }
 
   // Per-vertex colours of the terrain for the current colouring: {mode: 'height', lo, hi} (the
   // legend's range; without one, the heights' own 2–98 % range) or {mode: 'confidence',
-  // confidence: Float32Array per pixel of the heightmap}. Unknown values are grey.
+  // confidence: Float32Array per pixel of the heightmap, or the heightmap's own `confidence`}.
+  // Unknown values are grey.
   terrainColours(hm) {
     const { heights } = hm;
     const c = this.terrainColouring;
@@ -235,8 +254,9 @@ export class SceneView {
       [lo, hi] = robustRange(Array.from(heights.filter((_, i) => i % 7 === 0)));
     }
     const rgb = [0, 0, 0];
+    const confidence = hm.confidence || c.confidence;
     for (let k = 0; k < heights.length; ++k) {
-      const v = c.mode === 'confidence' ? (c.confidence ? c.confidence[k] : NaN) : heights[k];
+      const v = c.mode === 'confidence' ? (confidence ? confidence[k] : NaN) : heights[k];
       if (!Number.isFinite(v)) {
         rgb[0] = rgb[1] = rgb[2] = 0.55;
       } else {
@@ -253,8 +273,12 @@ export class SceneView {
   recolourTerrain(colouring) {
     this.terrainColouring = colouring;
     this.stats.terrainColouring = colouring.mode;
-    if (!this.terrain || !this.terrainData) return;
-    this.terrain.geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(this.terrainData), 3));
+    if (this.terrain && this.terrainData) {
+      this.terrain.geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(this.terrainData), 3));
+    }
+    if (this.farTerrain && this.farTerrainData) {
+      this.farTerrain.geometry.setAttribute('color', new THREE.BufferAttribute(this.terrainColours(this.farTerrainData), 3));
+    }
     this.requestRender();
   }
 

@@ -73,10 +73,19 @@ constexpr std::size_t kPiece = 1024;
 // pre-check (indexed from lo).
 [[gnu::always_inline]] inline std::size_t indexPiece(const PointIndexing& g, const LidarPoint* in,
                                                      std::size_t lo, std::size_t hi,
-                                                     const PointRecords& out,
-                                                     std::int32_t* offsets) {
+                                                     const PointRecords& out, std::int32_t* offsets,
+                                                     IndexLanes lanes) {
   std::size_t below = 0;
   std::size_t i = lo;
+  if (lanes == IndexLanes::kScalar) {
+    for (; i < hi; ++i) below += indexOne(g, in[i], i, out);
+    return below;
+  }
+  // Eight lanes first where the CPU has them; the four-lane loop takes what is left of eight.
+  static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "map points are x, y, z triples");
+  if (lanes == IndexLanes::kWidest && wideIndexing()) {
+    i = wideIndexLanes(g, in, lo, hi, out.map[0].data(), out.cell, out.kind, offsets);
+  }
   const Ints n_lanes = {g.cells, g.cells, g.cells, g.cells};
   const Ints abs_mask = {0x7fffffff, 0x7fffffff, 0x7fffffff, 0x7fffffff};
   const double n = g.cells;
@@ -158,12 +167,23 @@ constexpr std::size_t kPiece = 1024;
 
 }  // namespace
 
+bool wideIndexing() {
+#if defined(__x86_64__)
+  static const bool wide = __builtin_cpu_supports("avx512f") &&
+                           __builtin_cpu_supports("avx512bw") &&
+                           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl");
+  return wide;
+#else
+  return false;
+#endif
+}
+
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))
 #endif
 std::size_t
 indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo, std::size_t hi,
-            const PointRecords& records) {
+            const PointRecords& records, IndexLanes lanes) {
   // Local copies: the byte-wide kind stores could otherwise alias the inputs' pointers.
   const PointIndexing g = indexing;
   const PointRecords out = records;
@@ -171,7 +191,7 @@ indexPoints(const PointIndexing& indexing, const LidarPoint* in, std::size_t lo,
   std::size_t below = 0;
   for (std::size_t piece = lo; piece < hi; piece += kPiece) {
     const std::size_t end = hi - piece > kPiece ? piece + kPiece : hi;
-    below += indexPiece(g, in, piece, end, out, offsets);
+    below += indexPiece(g, in, piece, end, out, offsets, lanes);
   }
   return below;
 }

@@ -46,6 +46,8 @@ std::size_t wideIndexLanes(const PointIndexing& g, const LidarPoint* in, std::si
   const Ints max_bits = reinterpret_cast<Ints>(Floats{} + kFloatMax);
   const double n = g.cells;
   for (; i + 8 <= hi; i += 8) {
+    __builtin_prefetch(in + i + 64);
+    __builtin_prefetch(in + i + 68);
     // Eight points (x, y, z, intensity) in two registers, to x, y, z lanes.
     const Floats16 p0 = load<Floats16>(in + i), p1 = load<Floats16>(in + i + 4);
     const Floats x_in = __builtin_shufflevector(p0, p1, 0, 4, 8, 12, 16, 20, 24, 28);

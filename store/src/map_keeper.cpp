@@ -32,6 +32,8 @@ namespace {
 // A stored obstacle region comes back into the live tree in kPartsPerSide × kPartsPerSide parts
 // (MapKeeper::partRadius).
 constexpr unsigned kPartsPerSide = 4;
+// A streamed region file's pieces (RegionSource::stream): 16 SQLite pages of 4 KiB.
+constexpr std::size_t kRegionPieceBytes = 64 * 1024;
 constexpr std::uint64_t kAllParts = (std::uint64_t{1} << (kPartsPerSide * kPartsPerSide)) - 1;
 
 using Clock = std::chrono::steady_clock;
@@ -667,6 +669,26 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
            }
            return buffer;
          }});
+    // Not partly back: a backend that takes pieces gets the file streamed from the live nodes
+    // (ObstacleOctree::streamRegionFile), a piece at a time, instead of whole in the buffer.
+    if (!partly)
+      batch->region_sources.back().stream = [this, k, stamp, now](RegionFileSink& sink) {
+        bool any = false;
+        const bool streamed = mapper_.octree().streamRegionFile(
+            k.rx, k.ry, options_.region_size_m, kRegionPieceBytes,
+            [&](std::size_t size) {
+              sink.begin(size);
+              any = true;
+            },
+            [&](std::size_t offset, const char* data, std::size_t n) {
+              sink.write(offset, data, n);
+            });
+        if (any) {
+          batch_stamps_.emplace_back(k, stamp);
+          batch_regions_.emplace_back(k, now);
+        }
+        return streamed;
+      };
   }
   for (const auto& [k, r] : taken_regions_) {
     // Empty: cleared where it lay (clearObstacles); the stored copy goes. Lent to the write, not

@@ -12,6 +12,8 @@
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
+#include <functional>
+#include <limits>
 #include <type_traits>
 
 namespace terragrid::store {
@@ -282,6 +284,14 @@ void SqliteMapStore::openConnection(Connection& c, bool writer) {
   if (sqlite3_exec(c.db, "PRAGMA journal_mode=WAL; PRAGMA synchronous=NORMAL;", nullptr, nullptr,
                    nullptr) != SQLITE_OK)
     fail(StoreError::Kind::kOpen, "cannot switch to WAL", c.db);
+  // The writer's page cache: 256 KiB, where SQLite's default is 2000 KiB. A checkpoint writes
+  // ~14-18 region files of 0.3-5 MB and ~190 chunk rows that nothing reads back in the
+  // transaction; the default cache filled with their pages (SQLite's heap 1.5-2.3 MiB at the
+  // 21 km drive's km highs that met a checkpoint, docs/benchmarks.md, seventeenth session), and
+  // pages past the cache go on to the WAL as they are written (spilled) instead of at the commit.
+  if (writer &&
+      sqlite3_exec(c.db, "PRAGMA cache_size=-256;", nullptr, nullptr, nullptr) != SQLITE_OK)
+    fail(StoreError::Kind::kOpen, "cannot set the writer's cache size", c.db);
 }
 
 void SqliteMapStore::checkSchema() {
@@ -442,8 +452,12 @@ void SqliteMapStore::write(const StoreBatch& batch) {
     };
     std::string blob;  // one chunk's cells at a time (ChunkSource)
     batch.eachChunkBlob(blob, putChunk);
-    auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
-                         const std::string& octree) {
+    // A region's row with a zero blob of its file's size, its rowid returned; the bytes are
+    // written into the row's pages afterwards (writeRegionBytes, or a source's pieces): a bound
+    // blob is first copied whole into the row's record, a second copy of the region's file beside
+    // the caller's while the pages take it (0.3-4 MB on a revisit).
+    auto putRegionRow = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
+                            std::size_t size) -> sqlite3_int64 {
       for (const Statement which : {kInsertRegion, kUpdateRegion}) {
         StatementUse s(c.statements[which]);
         sqlite3_bind_int64(*s, 1, key.rx);
@@ -452,34 +466,78 @@ void SqliteMapStore::write(const StoreBatch& batch) {
         sqlite3_bind_double(*s, 4, origin.x());
         sqlite3_bind_double(*s, 5, origin.y());
         sqlite3_bind_double(*s, 6, origin.z());
-        // Its bytes written into the row's pages afterwards (writeRegionBytes): a bound blob is
-        // first copied whole into the row's record, a second copy of the region's file beside
-        // the caller's while the pages take it (0.3-4 MB on a revisit).
-        sqlite3_bind_zeroblob64(*s, 7, octree.size());
-        if (which == kInsertRegion) {
-          step(*s, "cannot write an obstacle region");
-          if (sqlite3_changes(db) != 1) continue;  // there already: updated next
-          writeRegionBytes(c, sqlite3_last_insert_rowid(db), octree);
-          grow(added.regions, added.region_min, added.region_max, key);
-          break;
-        }
+        sqlite3_bind_zeroblob64(*s, 7, size);
         step(*s, "cannot write an obstacle region");
-        sqlite3_int64 row = 0;
-        {
-          StatementUse r(c.statements[kRegionRow]);
-          sqlite3_bind_int64(*r, 1, key.rx);
-          sqlite3_bind_int64(*r, 2, key.ry);
-          if (sqlite3_step(*r) != SQLITE_ROW)
-            fail(StoreError::Kind::kWrite, "cannot find the obstacle region just written", db);
-          row = sqlite3_column_int64(*r, 0);
+        if (which == kInsertRegion) {
+          if (sqlite3_changes(db) != 1) continue;  // there already: updated next
+          grow(added.regions, added.region_min, added.region_max, key);
+          return sqlite3_last_insert_rowid(db);
         }
-        writeRegionBytes(c, row, octree);
       }
+      StatementUse r(c.statements[kRegionRow]);
+      sqlite3_bind_int64(*r, 1, key.rx);
+      sqlite3_bind_int64(*r, 2, key.ry);
+      if (sqlite3_step(*r) != SQLITE_ROW)
+        fail(StoreError::Kind::kWrite, "cannot find the obstacle region just written", db);
+      return sqlite3_column_int64(*r, 0);
+    };
+    auto putRegion = [&](const RegionKey& key, double updated_s, const Eigen::Vector3d& origin,
+                         const std::string& octree) {
+      writeRegionBytes(c, putRegionRow(key, updated_s, origin, octree.size()), octree);
     };
     for (const ObstacleRegion& region : batch.regions)
       putRegion(region.key, region.updated_s, region.origin, region.octree);
+    // A source that streams writes its pieces straight into the row's blob (RegionSource::stream:
+    // no file whole in memory, and with the writer's small cache few of its pages); one that
+    // cannot fills the one buffer.
+    struct BlobSink final : RegionFileSink {
+      SqliteMapStore& store;
+      sqlite3* db;
+      std::function<sqlite3_int64(std::size_t)> row;
+      sqlite3_blob* blob = nullptr;
+      bool begun = false;
+      std::size_t size = 0;
+      BlobSink(SqliteMapStore& st, sqlite3* d, std::function<sqlite3_int64(std::size_t)> r)
+          : store(st), db(d), row(std::move(r)) {}
+      ~BlobSink() override { sqlite3_blob_close(blob); }  // a null handle is a no-op
+      BlobSink(const BlobSink&) = delete;
+      BlobSink& operator=(const BlobSink&) = delete;
+      void begin(std::size_t n) override {
+        if (begun || n == 0 || n > static_cast<std::size_t>(std::numeric_limits<int>::max()))
+          throw StoreError(StoreError::Kind::kWrite, "map store " + store.path_ +
+                                                         ": a region file of " + std::to_string(n) +
+                                                         " bytes cannot be written");
+        begun = true;
+        size = n;
+        if (sqlite3_blob_open(db, "main", "obstacle_region", "octree", row(n), 1, &blob) !=
+            SQLITE_OK)
+          store.fail(StoreError::Kind::kWrite, "cannot write an obstacle region", db);
+      }
+      void write(std::size_t offset, const char* data, std::size_t n) override {
+        if (blob == nullptr || offset > size || n > size - offset)
+          throw StoreError(StoreError::Kind::kWrite,
+                           "map store " + store.path_ + ": a region's piece outside its file");
+        if (sqlite3_blob_write(blob, data, static_cast<int>(n), static_cast<int>(offset)) !=
+            SQLITE_OK)
+          store.fail(StoreError::Kind::kWrite, "cannot write an obstacle region", db);
+      }
+      void close() {
+        const int rc = sqlite3_blob_close(blob);
+        blob = nullptr;
+        if (rc != SQLITE_OK)
+          store.fail(StoreError::Kind::kWrite, "cannot write an obstacle region", db);
+      }
+    };
     std::string buffer;  // one region's bytes at a time (RegionSource)
     for (const RegionSource& source : batch.region_sources) {
+      if (source.stream) {
+        BlobSink sink(*this, db, [&](std::size_t size) {
+          return putRegionRow(source.key, source.updated_s, source.origin, size);
+        });
+        const bool streamed = source.stream(sink);
+        if (sink.begun) sink.close();
+        if (streamed || sink.begun) continue;
+      }
       buffer.clear();
       const std::string& octree = source.bytes(buffer);
       if (!octree.empty()) putRegion(source.key, source.updated_s, source.origin, octree);

@@ -7,6 +7,7 @@
 #include <sys/resource.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -14,6 +15,7 @@
 #include <map>
 #include <random>
 #include <thread>
+#include <type_traits>
 
 #include "pg_test_cluster.hpp"
 #include "terragrid/store/map_store.hpp"
@@ -198,6 +200,65 @@ TYPED_TEST(MapStoreContract, RegionSourcesAreWrittenOneAtATimeAsTheirBytes) {
   EXPECT_FALSE(store->region({9, 9}));
   EXPECT_EQ(store->extent().regions, 4u);
   EXPECT_EQ(store->regionKeys().size(), 4u);
+}
+
+// A source that streams (RegionSource::stream, the checkpoint's live regions) is stored as its
+// pieces make it, wherever they land (the first bytes patched last), a new row and an update; one
+// whose stream declines is written from its bytes; one whose stream gives nothing writes
+// nothing. SQLite takes the pieces and never asks the bytes of a source that streamed;
+// PostgreSQL asks every source's bytes. Fails when a patch of earlier bytes is lost, when a
+// declining stream's bytes are skipped, or when an empty stream writes a row.
+TYPED_TEST(MapStoreContract, StreamedRegionSourcesAreStoredAsTheirPieces) {
+  auto store = this->open();
+  const bool pieces = std::is_same_v<TypeParam, SqliteBackend>;
+  const ObstacleRegion big = testRegion({2, 3}, 90001), small = testRegion({-4, 1}, 700),
+                       again = testRegion({2, 3}, 5000);
+  int bytes_asked = 0;
+  auto streaming = [&](const ObstacleRegion& r) {
+    RegionSource src{r.key, r.updated_s, r.origin, [&, r](std::string& b) -> const std::string& {
+                       ++bytes_asked;
+                       b = r.octree;
+                       return b;
+                     }};
+    src.stream = [r](RegionFileSink& sink) {
+      sink.begin(r.octree.size());
+      const std::size_t piece = 997;
+      for (std::size_t at = 4; at < r.octree.size(); at += piece)
+        sink.write(at, r.octree.data() + at, std::min(piece, r.octree.size() - at));
+      sink.write(0, r.octree.data(), 4);  // a value known last, at the file's start
+      return true;
+    };
+    return src;
+  };
+  StoreBatch b;
+  b.layout = testLayout();
+  b.region_sources.push_back(streaming(big));
+  RegionSource declines{small.key, small.updated_s, small.origin,
+                        [&](std::string&) -> const std::string& { return small.octree; }};
+  declines.stream = [](RegionFileSink&) { return false; };
+  b.region_sources.push_back(declines);
+  RegionSource nothing{
+      {9, 9}, 1.0, Eigen::Vector3d::Zero(), [](std::string& buffer) -> const std::string& {
+        return buffer;
+      }};
+  nothing.stream = [](RegionFileSink&) { return true; };
+  b.region_sources.push_back(nothing);
+  store->write(b);
+  EXPECT_EQ(bytes_asked, pieces ? 0 : 1);
+  for (const ObstacleRegion* r : {&big, &small}) {
+    const auto got = store->region(r->key);
+    ASSERT_TRUE(got);
+    EXPECT_TRUE(got->octree == r->octree) << r->key.rx;
+    EXPECT_EQ(got->origin, r->origin);
+    EXPECT_EQ(got->updated_s, r->updated_s);
+  }
+  EXPECT_FALSE(store->region({9, 9}));
+  EXPECT_EQ(store->extent().regions, 2u);
+  StoreBatch c;  // the same row again, smaller
+  c.region_sources.push_back(streaming(again));
+  store->write(c);
+  EXPECT_TRUE(store->region(again.key)->octree == again.octree);
+  EXPECT_EQ(store->extent().regions, 2u);
 }
 
 // Chunk sources (the checkpoint's dirty chunks, encoded one at a time while the transaction
@@ -562,6 +623,42 @@ TEST(SqliteMapStore, TheWriterHoldsNoCopyOfARegionsBytes) {
     for (const ObstacleRegion& r : sources) EXPECT_TRUE(store.region(r.key)->octree == r.octree);
   }
   EXPECT_TRUE(store.region({9, 9})->octree == testRegion({9, 9}, bytes).octree);
+}
+
+// A region streamed into its row (RegionSource::stream) in pieces passes through the writer's
+// small cache (256 KiB): SQLite's highest heap during the write stays within 1 MiB of what it held
+// before, for 4 MB regions inserted and updated, where a region's bytes written at once went
+// through SQLite's default cache (2000 KiB, full). Fails with the default cache, or when the
+// pieces are gathered into one write.
+TEST(SqliteMapStore, AStreamedRegionPassesThroughASmallCache) {
+  TempDir dir;
+  SqliteMapStore store(dir.path() + "/map.sqlite");
+  store.extent();
+  const std::size_t bytes = 4u << 20;
+  for (int round = 0; round < 2; ++round) {
+    std::vector<ObstacleRegion> regions;
+    for (int x = 0; x < 3; ++x) regions.push_back(testRegion({x, 0}, bytes + round));
+    StoreBatch b;
+    if (round == 0) b.layout = testLayout(32);
+    for (const ObstacleRegion& r : regions) {
+      RegionSource src{r.key, r.updated_s, r.origin,
+                       [](std::string& buffer) -> const std::string& { return buffer; }};
+      src.stream = [&r](RegionFileSink& sink) {
+        sink.begin(r.octree.size());
+        for (std::size_t at = 0; at < r.octree.size(); at += 65536)
+          sink.write(at, r.octree.data() + at, std::min<std::size_t>(65536, r.octree.size() - at));
+        return true;
+      };
+      b.region_sources.push_back(std::move(src));
+    }
+    sqlite3_int64 used = 0, highest = 0;
+    sqlite3_status64(SQLITE_STATUS_MEMORY_USED, &used, &highest, 1);  // the highest from here
+    const std::int64_t before = used;
+    store.write(b);
+    sqlite3_status64(SQLITE_STATUS_MEMORY_USED, &used, &highest, 0);
+    EXPECT_LT(highest - before, std::int64_t{1} << 20) << "round " << round;
+    for (const ObstacleRegion& r : regions) EXPECT_TRUE(store.region(r.key)->octree == r.octree);
+  }
 }
 
 // A loader thread's reads (the keeper's: markLoaderThread) leave no pages behind, other readers'

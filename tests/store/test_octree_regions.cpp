@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <map>
 #include <memory>
@@ -173,6 +174,25 @@ TEST(OctreeRegions, ARegionFileWrittenFromTheLiveNodesIsTheCopysFile) {
     live.regionSnapshotInto(direct, rx, ry, size);
     EXPECT_TRUE(direct == copy) << "region " << rx << "," << ry << ": " << direct.size()
                                 << " against " << copy.size() << " bytes";
+    // Streamed in pieces (small ones: inner values patched into pieces given before), every
+    // piece written at its offset: the same bytes; nothing given for an empty region.
+    for (const std::size_t piece : {std::size_t{64}, std::size_t{65536}}) {
+      std::string streamed;
+      int begun = 0;
+      const bool ok = live.streamRegionFile(
+          rx, ry, size, piece,
+          [&](std::size_t n) {
+            ++begun;
+            streamed.assign(n, 'y');
+          },
+          [&](std::size_t at, const char* d, std::size_t n) {
+            ASSERT_LE(at + n, streamed.size());
+            std::memcpy(streamed.data() + at, d, n);
+          });
+      EXPECT_TRUE(ok);
+      EXPECT_EQ(begun, copy.empty() ? 0 : 1);
+      EXPECT_TRUE(streamed == copy) << "region " << rx << "," << ry << " streamed in " << piece;
+    }
     return copy;
   };
   std::vector<std::pair<std::int64_t, std::int64_t>> keys = live.liveRegions(size);

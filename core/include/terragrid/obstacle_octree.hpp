@@ -218,6 +218,18 @@ class ObstacleOctree {
                           bool take = false,
                           const std::function<void(const std::string&)>& copied = {},
                           const std::string* under = nullptr, bool* refused = nullptr);
+  // The region's file (regionSnapshot's, without `take` or `under`) streamed from the live nodes
+  // under the shared lock, never whole in memory: `begin` gets its size once, then `write` gets
+  // (offset, bytes, count) pieces of about `piece_bytes` in order, with a few 4-byte patches of
+  // bytes given earlier between them (streamRegionOt); every piece written at its offset gives
+  // regionSnapshot's bytes. The callbacks run under the tree's shared lock (writers wait; keep
+  // them short) and may throw: the lock is let go. Returns false, nothing called, when the file
+  // is not written from the live nodes (setRegionFilesFromLiveNodes(false), or keys not aligned
+  // to the region); true otherwise, nothing called when the live tree holds nothing there.
+  bool streamRegionFile(
+      std::int64_t rx, std::int64_t ry, double size_m, std::size_t piece_bytes,
+      const std::function<void(std::size_t)>& begin,
+      const std::function<void(std::size_t, const char*, std::size_t)>& write) const;
   // Puts a stored region (.ot, as above) back. Its leaves fill only voxels the live tree does not
   // know: what was observed since the region left wins. Then, in the region, eight sibling
   // leaves of one value at the clamping minimum (free space no update can change) become their

@@ -2224,6 +2224,20 @@ void ObstacleOctree::regionSnapshotInto(std::string& data, std::int64_t rx, std:
   impl_->counts_due = true;
 }
 
+bool ObstacleOctree::streamRegionFile(
+    std::int64_t rx, std::int64_t ry, double size_m, std::size_t piece_bytes,
+    const std::function<void(std::size_t)>& begin,
+    const std::function<void(std::size_t, const char*, std::size_t)>& write) const {
+  if (!impl_->region_files_direct) return false;
+  std::shared_lock lock(impl_->tree_mutex);
+  const RegionKeys k = regionKeys(rx, ry, size_m, config_.resolution_m, impl_->anchor_vx.load(),
+                                  impl_->anchor_vy.load());
+  if (!k.inside) return true;  // the key range does not hold it: nothing live there
+  if (k.kx0 % k.side != 0 || k.ky0 % k.side != 0) return false;
+  streamRegionOt(impl_->tree, k.depth, k.kx0, k.ky0, piece_bytes, begin, write);
+  return true;
+}
+
 void ObstacleOctree::setRegionFilesFromLiveNodes(bool on) { impl_->region_files_direct = on; }
 
 void ObstacleOctree::setMergeFreeSpace(bool on) {

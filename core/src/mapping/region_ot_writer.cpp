@@ -1,6 +1,8 @@
 #include "region_ot_writer.hpp"
 
+#include <algorithm>
 #include <cstring>
+#include <functional>
 #include <limits>
 #include <sstream>
 
@@ -10,12 +12,56 @@ namespace {
 constexpr unsigned kTreeDepth = 16;
 constexpr long kCorner = 32768;  // the column's corner in the file's keys
 
+// The walk's outputs: `append` adds bytes at the end and returns their offset, `patch` writes a
+// float over bytes appended earlier (an inner node's value, known once its children are written).
+// The file whole in a string:
+struct StringOut {
+  std::string& out;
+  std::size_t append(const char* bytes, std::size_t n) {
+    const std::size_t at = out.size();
+    out.append(bytes, n);
+    return at;
+  }
+  void patch(std::size_t at, const char* bytes, std::size_t n) {
+    std::memcpy(out.data() + at, bytes, n);
+  }
+};
+
+// The file in pieces of about `piece` bytes, each handed on once full; a patch of bytes handed on
+// already is handed on by itself (only inner nodes whose subtree outgrew a piece: the few near
+// the column's top).
+struct PieceOut {
+  std::size_t piece;
+  const std::function<void(std::size_t, const char*, std::size_t)>& write;
+  std::string buffer = {};
+  std::size_t base = 0;  // the file offset of buffer[0]
+  std::size_t append(const char* bytes, std::size_t n) {
+    const std::size_t at = base + buffer.size();
+    buffer.append(bytes, n);
+    if (buffer.size() >= piece) flush();
+    return at;
+  }
+  void patch(std::size_t at, const char* bytes, std::size_t n) {
+    if (at >= base) {
+      std::memcpy(buffer.data() + (at - base), bytes, n);
+    } else {
+      write(at, bytes, n);
+    }
+  }
+  void flush() {
+    if (buffer.empty()) return;
+    write(base, buffer.data(), buffer.size());
+    base += buffer.size();
+    buffer.clear();
+  }
+};
+
 // One walk of the column in the order OcTree::write visits the file's tree (a node's value, a
 // byte of child bits, then its children in index order). Counting (out == nullptr) or writing.
+template <class Out>
 class ColumnWalk {
  public:
-  ColumnWalk(const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0,
-             std::string* out)
+  ColumnWalk(const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0, Out* out)
       : tree_(tree), column_depth_(column_depth), kx0_(kx0), ky0_(ky0), out_(out) {}
 
   std::size_t nodes() const { return nodes_; }
@@ -54,15 +100,16 @@ class ColumnWalk {
   std::size_t put(float value, unsigned char children) {
     ++nodes_;
     if (out_ == nullptr) return 0;
-    const std::size_t at = out_->size();
     char bytes[sizeof(float) + 1];
     std::memcpy(bytes, &value, sizeof(float));
     bytes[sizeof(float)] = static_cast<char>(children);
-    out_->append(bytes, sizeof(bytes));
-    return at;
+    return out_->append(bytes, sizeof(bytes));
   }
   void patch(std::size_t at, float value) {
-    if (out_ != nullptr) std::memcpy(out_->data() + at, &value, sizeof(float));
+    if (out_ == nullptr) return;
+    char bytes[sizeof(float)];
+    std::memcpy(bytes, &value, sizeof(float));
+    out_->patch(at, bytes, sizeof(bytes));
   }
 
   // The file's node of depth `depth` on the column's path (x and y at the file's corner), from
@@ -129,27 +176,32 @@ class ColumnWalk {
   const octomap::OcTree& tree_;
   const unsigned column_depth_;
   const long kx0_, ky0_;
-  std::string* out_;
+  Out* out_;
   std::size_t nodes_ = 0;
 };
+
+// AbstractOcTree::write's header for a file of `nodes` nodes.
+std::string fileHeader(const octomap::OcTree& tree, std::size_t nodes) {
+  std::ostringstream header;
+  header << "# Octomap OcTree file"
+         << "\n# (feel free to add / change comments, but leave the first line as it is!)\n#\n"
+         << "id " << tree.getTreeType() << "\n"
+         << "size " << nodes << "\n"
+         << "res " << tree.getResolution() << "\n"
+         << "data\n";
+  return header.str();
+}
 
 }  // namespace
 
 std::size_t writeRegionOt(const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0,
                           std::string& out) {
   out.clear();
-  ColumnWalk count(tree, column_depth, kx0, ky0, nullptr);
+  ColumnWalk<StringOut> count(tree, column_depth, kx0, ky0, nullptr);
   count.run();
   if (count.nodes() == 0) return 0;
   // AbstractOcTree::write's header, then OcTreeBaseImpl::writeData's nodes (5 bytes each).
-  std::ostringstream header;
-  header << "# Octomap OcTree file"
-         << "\n# (feel free to add / change comments, but leave the first line as it is!)\n#\n"
-         << "id " << tree.getTreeType() << "\n"
-         << "size " << count.nodes() << "\n"
-         << "res " << tree.getResolution() << "\n"
-         << "data\n";
-  const std::string head = header.str();
+  const std::string head = fileHeader(tree, count.nodes());
   const std::size_t bytes = head.size() + count.nodes() * (sizeof(float) + 1);
   if (out.capacity() < bytes) {
     std::string fresh;  // exactly the file: reserve() on a grown string would double it
@@ -157,9 +209,28 @@ std::size_t writeRegionOt(const octomap::OcTree& tree, unsigned column_depth, lo
     out.swap(fresh);
   }
   out.append(head);
-  ColumnWalk write(tree, column_depth, kx0, ky0, &out);
+  StringOut sink{out};
+  ColumnWalk<StringOut> write(tree, column_depth, kx0, ky0, &sink);
   write.run();
   return write.nodes();
+}
+
+std::size_t streamRegionOt(
+    const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0, std::size_t piece_bytes,
+    const std::function<void(std::size_t)>& begin,
+    const std::function<void(std::size_t, const char*, std::size_t)>& write) {
+  ColumnWalk<PieceOut> count(tree, column_depth, kx0, ky0, nullptr);
+  count.run();
+  if (count.nodes() == 0) return 0;
+  const std::string head = fileHeader(tree, count.nodes());
+  begin(head.size() + count.nodes() * (sizeof(float) + 1));
+  PieceOut sink{std::max<std::size_t>(piece_bytes, 1), write};
+  sink.buffer.reserve(sink.piece + sizeof(float) + 1);
+  sink.append(head.data(), head.size());
+  ColumnWalk<PieceOut> walk(tree, column_depth, kx0, ky0, &sink);
+  walk.run();
+  sink.flush();
+  return walk.nodes();
 }
 
 }  // namespace terragrid

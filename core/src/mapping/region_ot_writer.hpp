@@ -8,6 +8,7 @@
 // updateInnerOccupancy computes them (the maximum of the children's log-odds), so a live inner
 // node left stale cannot change the file.
 #include <cstddef>
+#include <functional>
 #include <string>
 
 #include <octomap/OcTree.h>
@@ -23,5 +24,16 @@ namespace terragrid {
 // leaf.
 std::size_t writeRegionOt(const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0,
                           std::string& out);
+
+// The same file in pieces, never whole in memory: `begin` gets the file's size once, then `write`
+// gets (offset, bytes, count) pieces of about `piece_bytes` in order, and, between them, a few
+// 4-byte patches of bytes given earlier (the value of an inner node whose subtree outgrew a
+// piece: OcTree::write puts a node's value before its children, and the walk knows it only after
+// them). Writing every piece at its offset gives writeRegionOt's bytes. Returns the node count;
+// 0 (nothing called) when the column holds no leaf. A checkpoint streams a region into its stored
+// row so (MapStore's RegionSource::stream), holding a piece instead of the region's file.
+std::size_t streamRegionOt(const octomap::OcTree& tree, unsigned column_depth, long kx0, long ky0,
+                           std::size_t piece_bytes, const std::function<void(std::size_t)>& begin,
+                           const std::function<void(std::size_t, const char*, std::size_t)>& write);
 
 }  // namespace terragrid

@@ -22,6 +22,7 @@
 //   throws StoreError naming the file and what is wrong; nothing is ever wiped on open;
 // - every method may be called from any thread.
 #include <Eigen/Core>
+#include <cstddef>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -82,11 +83,28 @@ struct MapLayout {
 // it, or returns bytes it lends until write() returns; empty: nothing to write), so a checkpoint
 // holds one region's .ot at a time instead of every changed region's (up to ~16 MiB on a
 // revisit, docs/benchmarks.md, thirteenth session). Written as a region of `regions` would be.
+// A backend that takes a region's file in pieces (RegionSource::stream) gives the source one of
+// these: `begin` once with the file's size, then `write` of (offset, bytes, count) within it, in
+// any order (the pieces come in order, patches of earlier bytes between them).
+class RegionFileSink {
+ public:
+  virtual ~RegionFileSink() = default;
+  virtual void begin(std::size_t size) = 0;
+  virtual void write(std::size_t offset, const char* data, std::size_t n) = 0;
+};
+
 struct RegionSource {
   RegionKey key;
   double updated_s = 0.0;
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
   std::function<const std::string&(std::string& buffer)> bytes;
+  // Optional, asked first by a backend that can take pieces (SQLite: into the row's blob; the
+  // PostgreSQL backend sends one multi-row upsert and asks `bytes`): the file given to the sink
+  // piece by piece, never whole in memory (a revisit's region file is 0.3-5 MB, written while the
+  // live tree is at its largest: docs/benchmarks.md, eighteenth session). Returns false, the sink
+  // untouched, when it cannot (then `bytes` is asked); true with the sink untouched: nothing to
+  // write.
+  std::function<bool(RegionFileSink& sink)> stream = {};
 };
 
 // A terrain chunk whose cells are encoded while the transaction writes: write() asks each source

@@ -10,6 +10,10 @@
 #include <cstring>
 #include <type_traits>
 
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512VL__)
+#include <immintrin.h>
+#endif
+
 #include "cone_sweeps.hpp"
 
 namespace terragrid {
@@ -19,7 +23,7 @@ namespace terragrid {
 // without it. Call only on a CPU with AVX-512 F, BW, DQ and VL.
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                        float* reach, float* trend, float* gap, float* scratch,
-                       std::uint64_t* active);
+                       std::uint64_t* active, std::size_t block_groups);
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
                           float* reach, float* trend, float* gap, float* pure,
                           const std::uint64_t* active);
@@ -556,6 +560,44 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
   for (std::size_t w = 0; w < count; ++w) words[w] = 0;
   std::size_t j = 0;
   int c = 0;
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512VL__)
+  // On AVX-512 (cone_sweeps_wide.cpp) eight chunks at a time: a bit per cell that is not float
+  // max's or kNoShadow's, then a bit per chunk whose eight cells' byte of them is not zero: the
+  // same bits as the scalar loop's 64-bit compares below, which took 6 % of the row sweeps' time
+  // (docs/benchmarks.md, eighteenth session). Eight chunks start at a multiple of 8 bits of a
+  // word: they never straddle two.
+  {
+    const __m512i max_bits = _mm512_set1_epi32(static_cast<int>(kMaxBits));
+    const __m256i no_shadow = _mm256_set1_epi16(static_cast<short>(kConeNoShadow));
+    for (; c + 64 <= n; c += 64, j += 8) {
+      std::uint64_t cells = 0;
+      for (int h = 0; h < 4; ++h) {
+        const int at = c + 16 * h;
+        const __m512i x =
+            _mm512_or_si512(_mm512_xor_si512(_mm512_loadu_si512(low + at), max_bits),
+                            _mm512_xor_si512(_mm512_loadu_si512(seeds + at), max_bits));
+        const __mmask16 seen = _mm512_test_epi32_mask(x, x);
+        const __mmask16 shaded = _mm256_cmpneq_epi16_mask(
+            _mm256_loadu_si256(reinterpret_cast<const __m256i*>(shadow + at)), no_shadow);
+        cells |= static_cast<std::uint64_t>(static_cast<unsigned>(seen | shaded)) << (16 * h);
+      }
+      const __mmask16 chunks = _mm_test_epi8_mask(_mm_cvtsi64_si128(static_cast<long long>(cells)),
+                                                  _mm_cvtsi64_si128(-1));
+      words[j / 64] |= static_cast<std::uint64_t>(chunks & 0xffu) << (j % 64);
+    }
+    // Then two chunks at a time (j even: the pair's bits in one word).
+    for (; c + 16 <= n; c += 16, j += 2) {
+      const __m512i x = _mm512_or_si512(_mm512_xor_si512(_mm512_loadu_si512(low + c), max_bits),
+                                        _mm512_xor_si512(_mm512_loadu_si512(seeds + c), max_bits));
+      const unsigned cells =
+          static_cast<unsigned>(_mm512_test_epi32_mask(x, x)) |
+          static_cast<unsigned>(_mm256_cmpneq_epi16_mask(
+              _mm256_loadu_si256(reinterpret_cast<const __m256i*>(shadow + c)), no_shadow));
+      const std::uint64_t pair = ((cells & 0xffu) != 0) | (std::uint64_t{(cells >> 8) != 0} << 1);
+      words[j / 64] |= pair << (j % 64);
+    }
+  }
+#endif
   for (; c + static_cast<int>(kConeChunkCells) <= n; c += kConeChunkCells, ++j) {
     std::uint64_t x = 0;
     for (int k = 0; k < 8; k += 2) {
@@ -592,7 +634,7 @@ template <class W>
 [[gnu::always_inline]] inline void rowSweeps(const ConeSweepInput& in, std::size_t r_lo,
                                              std::size_t r_hi, float* cone, float* reach,
                                              float* trend, float* gap, float* scratch,
-                                             std::uint64_t* active) {
+                                             std::uint64_t* active, std::size_t block_groups) {
   constexpr std::ptrdiff_t kLaneRows = static_cast<std::ptrdiff_t>(kConeLaneRows);
   const int n = in.n;
   const int split = n - in.col0;
@@ -606,8 +648,10 @@ template <class W>
   // The groups at `base` of a column: W's lanes (two groups of eight rows on sixteen) at a time,
   // then eight. step<V>(at, constants) for each.
   constexpr std::ptrdiff_t kWideGroups = static_cast<std::ptrdiff_t>(sizeof(W) / sizeof(Lanes));
-  for (std::size_t r0 = r_lo; r0 < r_hi; r0 += kConeBlockRows) {
-    const std::size_t rows = lesserOf(kConeBlockRows, r_hi - r0);
+  const std::size_t block_rows =
+      kConeLaneRows * lesserOf(kConeMaxBlockGroups, block_groups > 0 ? block_groups : 1);
+  for (std::size_t r0 = r_lo; r0 < r_hi; r0 += block_rows) {
+    const std::size_t rows = lesserOf(block_rows, r_hi - r0);
     // Groups with a row; lanes without one in the last: any finite value, never written back.
     const std::ptrdiff_t groups =
         static_cast<std::ptrdiff_t>((rows + kConeLaneRows - 1) / kConeLaneRows);
@@ -624,7 +668,7 @@ template <class W>
     float* const t_trend = cone + r0 * n;
     float* const t_gap = reach + r0 * n;
     float* const t_reach = scratch;
-    float* const t_wall = scratch + kConeBlockRows * static_cast<std::size_t>(n);
+    float* const t_wall = scratch + block_rows * static_cast<std::size_t>(n);
     // Groups of eight rows that hold a seed (confident old terrain, the cell under the vehicle).
     // Along a row the reach starts only at a seed (into a cell from an unreached neighbour
     // reachFrom keeps the cell's state), so a group without one leaves the row sweeps unreached
@@ -633,7 +677,7 @@ template <class W>
     // shadow bits are not built (a step over unreached lanes of a reached pair reads them but
     // keeps those lanes' state whatever they hold: reachFrom's `valid`). Counted on the KITTI
     // scans of bench_segmentation: 61 % of the groups (docs/benchmarks.md, fifteenth session).
-    bool group_reached[kConeBlockGroups] = {};
+    bool group_reached[kConeMaxBlockGroups] = {};
     for (std::size_t k = 0; k < rows; ++k) {
       // The reach's seeds into the row's own cells (contiguous, on vector lanes); the block is
       // filled from the rows below, and the cone's block from it and the low points' block.
@@ -673,7 +717,7 @@ template <class W>
     };
     // Each group's active words (the OR of its rows'): a step whose column's chunk is clear in
     // them is quiet (reachQuiet). With more words than the stack holds, every step is active.
-    std::uint64_t group_active[kConeBlockGroups][kConeMaxActiveWords] = {};
+    std::uint64_t group_active[kConeMaxBlockGroups][kConeMaxActiveWords] = {};
     for (std::size_t k = 0; k < rows && quiet_ok; ++k) {
       for (std::size_t w = 0; w < words; ++w) {
         group_active[k / kConeLaneRows][w] |= active[(r0 + k) * words + w];

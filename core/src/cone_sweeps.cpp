@@ -13,8 +13,9 @@ namespace {
 __attribute__((target_clones("avx2", "default")))
 #endif
 void laneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active) {
-  rowSweeps<Lanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active,
+                   std::size_t block_groups) {
+  rowSweeps<Lanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups);
 }
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
@@ -41,11 +42,13 @@ bool wideLanes() {
 }  // namespace
 
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active) {
-  if (wideLanes() && wideConeRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active)) {
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active,
+                   std::size_t block_groups) {
+  if (wideLanes() &&
+      wideConeRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups)) {
     return;
   }
-  laneRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
+  laneRowSweeps(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups);
 }
 
 // Sixteen lanes where the CPU has AVX-512 (cone_sweeps_wide.cpp; measured on the shared

@@ -48,16 +48,19 @@ struct ConeSweepInput {
 };
 
 // Rows on the lanes of one vector, and groups of them in a transposed block: a row sweep's step
-// along the block depends on its last (through the reach's division), so four groups' chains run
-// side by side.
+// along the block depends on its last (through the reach's division), so the groups' chains run
+// side by side: four groups (two chains on sixteen lanes), or six on one task (three chains: its
+// row sweeps 0.24 -> 0.21 ms a KITTI scan, docs/benchmarks.md, eighteenth session; its scratch,
+// 140 KB, is less than two tasks' of four groups each, so the state stays within 20 MB).
 inline constexpr std::size_t kConeLaneRows = 8;
 inline constexpr std::size_t kConeBlockGroups = 4;
-inline constexpr std::size_t kConeBlockRows = kConeLaneRows * kConeBlockGroups;
-// Floats of scratch a call of coneRowSweeps needs: two transposed blocks, the reach's and the
-// wall flags' with the shadows' codes (one 32-bit integer per cell; the other four live in the
-// rows of cone, reach, trend and gap that the block is about to write).
-inline std::size_t coneRowScratch(int n) {
-  return 2 * kConeBlockRows * static_cast<std::size_t>(n);
+inline constexpr std::size_t kConeMaxBlockGroups = 6;
+// Floats of scratch a call of coneRowSweeps needs with blocks of `block_groups` groups (1 …
+// kConeMaxBlockGroups): two transposed blocks, the reach's and the wall flags' with the shadows'
+// codes (one 32-bit integer per cell; the other four live in the rows of cone, reach, trend and
+// gap that the block is about to write).
+inline std::size_t coneRowScratch(int n, std::size_t block_groups) {
+  return 2 * kConeLaneRows * block_groups * static_cast<std::size_t>(n);
 }
 // Floats each of cone, reach, trend and gap holds: N rows rounded up to the eight lanes (the last
 // rows' block, with lanes without a row, runs into the rounding).
@@ -85,11 +88,13 @@ inline std::size_t coneActiveWords(int n) {
 // from that terrain and the cell under the vehicle) swept along each row both ways; written to
 // cone and reach (logical row-major), with the reach's trend and gap length per cell.
 // r_lo is a multiple of kConeLaneRows, and so is r_hi unless it is N; cone, reach, trend and gap
-// hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n). The rows' active bits are written
-// to `active` (N · coneActiveWords(n) words; rows r_lo … at r · coneActiveWords(n)) for the
-// column sweeps. Rows outside [r_lo, r_hi) are not touched.
+// hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n, block_groups): blocks of
+// `block_groups` groups of kConeLaneRows rows (the floats do not depend on it). The rows' active
+// bits are written to `active` (N · coneActiveWords(n) words; rows r_lo … at
+// r · coneActiveWords(n)) for the column sweeps. Rows outside [r_lo, r_hi) are not touched.
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
-                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active);
+                   float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active,
+                   std::size_t block_groups);
 
 // Columns [c_lo, c_hi) of the row-swept cone and reach: both swept along the columns both ways,
 // then the cone is the lower of the two. `pure` holds N floats (columns [c_lo, c_hi) are this

@@ -9,13 +9,13 @@ namespace terragrid {
 
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                        float* reach, float* trend, float* gap, float* scratch,
-                       std::uint64_t* active) {
+                       std::uint64_t* active, std::size_t block_groups) {
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active);
+  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups);
   return true;
 #else
   (void)in, (void)r_lo, (void)r_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)scratch,
-      (void)active;
+      (void)active, (void)block_groups;
   return false;
 #endif
 }

@@ -50,8 +50,11 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks, Pla
   reach_.assign(swept, kFloatMax);
   trend_.assign(swept, 0.f);
   gap_.assign(swept, 0.f);
+  // One task's row sweeps take blocks of six groups of rows (three chains side by side on sixteen
+  // lanes), more tasks four each: one task's scratch stays below two tasks' (cone_sweeps.hpp).
+  row_block_groups_ = tasks <= 1 ? kConeMaxBlockGroups : kConeBlockGroups;
   row_scratch_.assign(static_cast<std::size_t>(std::max(tasks, 1)),
-                      std::vector<float>(coneRowScratch(n_), 0.f));
+                      std::vector<float>(coneRowScratch(n_, row_block_groups_), 0.f));
   column_scratch_.assign(static_cast<std::size_t>(n_), 0.f);
   active_.assign(static_cast<std::size_t>(n_) * coneActiveWords(n_), 0);
 }
@@ -190,7 +193,8 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);
     coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
-                  row_scratch_[static_cast<std::size_t>(part)].data(), active_.data());
+                  row_scratch_[static_cast<std::size_t>(part)].data(), active_.data(),
+                  row_block_groups_);
   });
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);

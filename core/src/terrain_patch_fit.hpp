@@ -196,6 +196,7 @@ class TerrainPatchFit {
   Plane<float> trend_;  // the reach's trend of the ground before its gap ...
   Plane<float> gap_;    // ... and the unseen cells walked since that ground
   std::vector<std::vector<float>> row_scratch_;  // per task: coneRowSweeps' transposed blocks
+  std::size_t row_block_groups_ = 0;             // ... of this many groups of rows
   std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
   std::vector<std::uint64_t> active_;  // the sweeps' chunks that are not quiet (coneActiveWords)
   RayShadows shadows_;  // this scan's shadows behind raised surfaces (the reach's shadow rule)

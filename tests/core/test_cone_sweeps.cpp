@@ -74,10 +74,10 @@ float reachAtTop(bool entry_wall, GapShadow gap_shadow = {}) {
   in.shadow_over = 0.7f;
   const std::size_t floats = coneArrayFloats(kN);
   std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
-      scratch(coneRowScratch(kN)), pure(kN);
+      scratch(coneRowScratch(kN, kConeBlockGroups)), pure(kN);
   std::vector<std::uint64_t> active(kN * coneActiveWords(kN));
   coneRowSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
-                active.data());
+                active.data(), kConeBlockGroups);
   coneColumnSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
                    active.data());
   return reach[static_cast<std::size_t>(3 * kN + kTop)];
@@ -271,21 +271,45 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
     in.shadow_over = 0.5f;
     std::vector<float> want_cone, want_reach;
     ScalarSweeps{in}.run(want_cone, want_reach);
-    for (const bool split : {false, true}) {
+    // The rows in one part and in two, in blocks of four groups of rows (two tasks'), six (one
+    // task's) and one.
+    for (const auto& [split, block_groups] : {std::pair{false, kConeBlockGroups},
+                                              {true, kConeBlockGroups},
+                                              {false, kConeMaxBlockGroups},
+                                              {true, kConeMaxBlockGroups},
+                                              {false, std::size_t{1}}}) {
       const std::size_t floats = coneArrayFloats(n);
       std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
-          scratch(coneRowScratch(n)), pure(static_cast<std::size_t>(n));
+          scratch(coneRowScratch(n, block_groups)), pure(static_cast<std::size_t>(n));
       std::vector<std::uint64_t> active(static_cast<std::size_t>(n) * coneActiveWords(n), ~0ull);
       const std::size_t size = static_cast<std::size_t>(n);
       const std::size_t mid = split ? std::min<std::size_t>(kConeLaneRows * 2, size) : size;
       coneRowSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
-                    active.data());
+                    active.data(), block_groups);
       coneRowSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
-                    scratch.data(), active.data());
+                    scratch.data(), active.data(), block_groups);
       coneColumnSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
                        active.data());
       coneColumnSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
                        pure.data(), active.data());
+      // The active bits are those of the chunks that hold a low point, a shadow code other than
+      // kNoShadow or a seed (confident old terrain, the cell under the vehicle), none more.
+      const std::size_t words = coneActiveWords(n);
+      std::vector<std::uint64_t> want_active(size * words, 0);
+      for (std::size_t r = 0; r < size; ++r) {
+        for (std::size_t c = 0; c < size; ++c) {
+          const std::size_t i = r * size + c;
+          const std::size_t ring = static_cast<std::size_t>(row_offset[r]) +
+                                   (c + static_cast<std::size_t>(in.col0)) % size;
+          const bool vehicle = r == size / 2 - 1 && c == size / 2 - 1;
+          if (low[i] != FLT_MAX || shadow[i] != RayShadows::kNoShadow ||
+              confidence[ring] > density.confident || vehicle) {
+            const std::size_t j = c / kConeChunkCells;
+            want_active[r * words + j / 64] |= std::uint64_t{1} << (j % 64);
+          }
+        }
+      }
+      EXPECT_EQ(active, want_active) << "active bits, N = " << n << ", groups " << block_groups;
       // The sparse grids sweep quiet chunks.
       std::size_t quiet = 0;
       const std::size_t chunks = (size + kConeChunkCells - 1) / kConeChunkCells;
@@ -312,9 +336,9 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
         EXPECT_LT(unseeded, groups) << "N = " << n;
       }
       EXPECT_EQ(std::memcmp(cone.data(), want_cone.data(), cells * sizeof(float)), 0)
-          << "cone, N = " << n << (split ? ", two parts" : "");
+          << "cone, N = " << n << (split ? ", two parts" : "") << ", groups " << block_groups;
       EXPECT_EQ(std::memcmp(reach.data(), want_reach.data(), cells * sizeof(float)), 0)
-          << "reach, N = " << n << (split ? ", two parts" : "");
+          << "reach, N = " << n << (split ? ", two parts" : "") << ", groups " << block_groups;
       // Some gaps are marked (the shadow's branch ran), not only kNoShadow's.
       if (n > 3) {
         EXPECT_GT(std::count_if(trend.begin(), trend.begin() + static_cast<std::ptrdiff_t>(cells),

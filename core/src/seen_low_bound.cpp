@@ -23,12 +23,14 @@ void SeenLowBound::reset(float z_ref) {
 
 // Every loop below is branch-free over contiguous runs, so it runs on vector lanes (the first
 // form, a branch per cell and the heights through col_index, took 0.45 ms a scan on KITTI),
-// compiled also for AVX2's eight lanes (chosen at load time; min, add, multiply and conversions
-// only, no contraction: the same floats and integers). Not under clang: its clones of these
-// member functions left `apply` undefined when the fuzz build linked.
+// compiled also for AVX2's eight lanes and AVX-512's sixteen (x86-64-v4: the bound's three passes
+// 0.19-0.20 -> 0.16-0.17 samples per indexPoints sample, docs/benchmarks.md, eighteenth session;
+// chosen at load time; min, add, multiply and conversions only, no contraction: the same floats
+// and integers). Not under clang: its clones of these member functions left `apply` undefined
+// when the fuzz build linked.
 #if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
     !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("avx2", "default")))
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default")))
 #endif
 void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, const int* col_index,
                              float* ring) {
@@ -59,7 +61,7 @@ void SeenLowBound::decodeRow(int q, const float* low, const int* row_offset, con
 
 #if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
     !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("avx2", "default")))
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default")))
 #endif
 void SeenLowBound::clampRows(int r_lo, int r_hi, const float* low, float* height,
                              const int* row_offset, const int* col_index, const int* disc_lo,
@@ -102,7 +104,7 @@ void SeenLowBound::clampRows(int r_lo, int r_hi, const float* low, float* height
 
 #if defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
     !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("avx2", "default")))
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default")))
 #endif
 void SeenLowBound::addRow(int q, const float* low, const int* row_offset, const int* col_index) {
   const int n = n_;

@@ -2,6 +2,7 @@
 
 #include "cone_sweep_lanes.hpp"
 #include "ray_shadows.hpp"
+#include "wide_lanes.hpp"
 
 namespace terragrid {
 
@@ -27,17 +28,8 @@ void laneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_
   columnSweeps<Lanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
 }
 
-// The CPU has AVX-512 F, BW, DQ and VL (the sixteen-lane sweeps of cone_sweeps_wide.cpp).
-bool wideLanes() {
-#if defined(__x86_64__)
-  static const bool wide = __builtin_cpu_supports("avx512f") &&
-                           __builtin_cpu_supports("avx512bw") &&
-                           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl");
-  return wide;
-#else
-  return false;
-#endif
-}
+// The sixteen-lane sweeps of cone_sweeps_wide.cpp where the CPU has AVX-512.
+bool wideLanes() { return cpuHasWideLanes(); }
 
 }  // namespace
 

@@ -4,6 +4,8 @@
 #include <cstring>
 #include <limits>
 
+#include "wide_lanes.hpp"
+
 namespace terragrid {
 
 namespace {
@@ -167,16 +169,7 @@ constexpr std::size_t kPiece = 1024;
 
 }  // namespace
 
-bool wideIndexing() {
-#if defined(__x86_64__)
-  static const bool wide = __builtin_cpu_supports("avx512f") &&
-                           __builtin_cpu_supports("avx512bw") &&
-                           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl");
-  return wide;
-#else
-  return false;
-#endif
-}
+bool wideIndexing() { return cpuHasWideLanes(); }
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx2", "default")))

@@ -9,6 +9,7 @@
 
 #include "terragrid/sliding_grid.hpp"
 #include "thread_pool.hpp"
+#include "wide_lanes.hpp"
 
 namespace terragrid {
 
@@ -325,13 +326,7 @@ void RayShadows::cast(ThreadPool& pool, int tasks, const Eigen::Vector3d& origin
   // the thread count, does not matter); cells nearer than `min_distance` (no point is taken
   // there) and a low point that is not finite left out. A seen cell is a touched one: every other
   // cell's low point is float max.
-#if defined(__x86_64__)
-  static const bool wide = __builtin_cpu_supports("avx512f") &&
-                           __builtin_cpu_supports("avx512bw") &&
-                           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl");
-#else
-  constexpr bool wide = false;
-#endif
+  const bool wide = cpuHasWideLanes();
   // Cells into the table: those of bins [own_lo, own_hi) where `inside`, else those of the bins
   // outside it (own_lo == own_hi, !inside: every cell); a cell of another bin is deferred
   // (appended to `deferred` while it has room, counted in `deferred_count` in any case).

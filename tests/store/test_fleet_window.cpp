@@ -6,12 +6,12 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
-#include <filesystem>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "../core/synthetic_scene.hpp"
+#include "temp_dir.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/map_link.hpp"
 #include "terragrid/pose.hpp"
@@ -22,22 +22,8 @@
 namespace terragrid {
 namespace {
 
-namespace fs = std::filesystem;
-
-class TempDir {
- public:
-  TempDir() {
-    char name[] = "/tmp/terragrid_fleet_window_XXXXXX";
-    path_ = mkdtemp(name);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+struct TempDir : test::TempDir {
+  TempDir() : test::TempDir("terragrid_fleet_window") {}
 };
 
 Config smallConfig() {

@@ -18,6 +18,7 @@
 #include <type_traits>
 
 #include "pg_test_cluster.hpp"
+#include "temp_dir.hpp"
 #include "terragrid/store/map_store.hpp"
 #include "terragrid/store/sqlite_map_store.hpp"
 #include "terragrid/store/sqlite_memory.hpp"
@@ -27,21 +28,8 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// A fresh folder per test, removed afterwards.
-class TempDir {
- public:
-  TempDir() {
-    char name[] = "/tmp/terragrid_store_XXXXXX";
-    path_ = mkdtemp(name);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+struct TempDir : test::TempDir {
+  TempDir() : test::TempDir("terragrid_store") {}
 };
 
 struct SqliteBackend {

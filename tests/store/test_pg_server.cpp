@@ -17,6 +17,7 @@
 #include "../core/synthetic_scene.hpp"
 #include "../server/server_process.hpp"
 #include "pg_test_cluster.hpp"
+#include "temp_dir.hpp"
 #include "terragrid/pose.hpp"
 // httplib after Eigen (its <resolv.h> defines `_res`).
 #include <httplib.h>
@@ -27,20 +28,8 @@ namespace {
 namespace fs = std::filesystem;
 using json = nlohmann::json;
 
-class TempDir {
- public:
-  TempDir() {
-    char name[] = "/tmp/terragrid_pg_server_XXXXXX";
-    path_ = mkdtemp(name);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+struct TempDir : test::TempDir {
+  TempDir() : test::TempDir("terragrid_pg_server") {}
 };
 
 test::SyntheticScene roadScene() {

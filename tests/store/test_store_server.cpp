@@ -24,6 +24,7 @@
 #include "../core/synthetic_scene.hpp"
 #include "../server/octree_voxels.hpp"
 #include "../server/server_process.hpp"
+#include "temp_dir.hpp"
 #include "terragrid/pose.hpp"
 // httplib after Eigen (its <resolv.h> defines `_res`).
 #include <httplib.h>
@@ -35,20 +36,8 @@ namespace fs = std::filesystem;
 using json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 
-class TempDir {
- public:
-  TempDir() {
-    char name[] = "/tmp/terragrid_store_server_XXXXXX";
-    path_ = mkdtemp(name);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+struct TempDir : test::TempDir {
+  TempDir() : test::TempDir("terragrid_store_server") {}
 };
 
 test::SyntheticScene roadScene() {

@@ -5,12 +5,14 @@ target_include_directories(terragrid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
                                           PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(terragrid_core PUBLIC Eigen3::Eigen Threads::Threads
                                      PRIVATE nlohmann_json::nlohmann_json)
-# Point indexing, cell statistics, classification, patch sums and the cone's sweeps run on vector
-# lanes or in tight loops, also compiled for AVX2 (target_clones):
+# Point indexing, cell statistics, classification, patch sums, the cone's sweeps and the seen-low
+# bound run on vector lanes or in tight loops, also compiled for AVX2 (target_clones; the bound
+# for x86-64-v4 too, whose FMA GCC would otherwise contract into its multiply-adds):
 # without FMA contraction every instruction set rounds alike, so the labels are the same on every
 # CPU. -Wno-psabi: their vector helpers are internal and inlined, no ABI crosses a boundary.
 set_source_files_properties(src/point_indexing.cpp src/cell_statistics.cpp
                             src/point_classification.cpp src/patch_sums.cpp src/cone_sweeps.cpp
+                            src/seen_low_bound.cpp
                             PROPERTIES COMPILE_OPTIONS
                             "-ffp-contract=off;-fno-math-errno;-Wno-psabi")
 # The statistics loop carries a cell's record in scalar registers: GCC's SLP vectorizer packed it

@@ -1,7 +1,12 @@
 #include "conditional_get.hpp"
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <cstdio>
+#include <cstring>
 #include <functional>
+#include <stdexcept>
 #include <string_view>
 
 namespace terragrid::server {
@@ -50,6 +55,77 @@ void sendWithEntityTag(const httplib::Request& req, httplib::Response& res, std:
     return;
   }
   res.set_content(std::move(body), content_type);
+}
+
+namespace {
+constexpr std::uint64_t kFnvPrime = 0x100000001b3ull;
+}  // namespace
+
+SpooledBody::SpooledBody() : file_(std::tmpfile()) {
+  if (file_ == nullptr) throw std::runtime_error("cannot make a temporary file for the answer");
+}
+
+SpooledBody::~SpooledBody() { std::fclose(file_); }
+
+void SpooledBody::append(const char* data, std::size_t n) {
+  if (n == 0) return;
+  if (std::fwrite(data, 1, n, file_) != n)
+    throw std::runtime_error("cannot write the answer's temporary file");
+  size_ += n;
+  const auto* p = reinterpret_cast<const unsigned char*>(data);
+  while (n > 0 && tail_n_ > 0 && tail_n_ < 8) {
+    tail_[tail_n_++] = *p++;
+    --n;
+  }
+  auto word = [&](const unsigned char* w) {
+    std::uint64_t v;
+    std::memcpy(&v, w, sizeof(v));
+    hash_ = (hash_ ^ v) * kFnvPrime;
+    hash_ ^= hash_ >> 29;
+  };
+  if (tail_n_ == 8) {
+    word(tail_);
+    tail_n_ = 0;
+  }
+  for (; n >= 8; n -= 8, p += 8) word(p);
+  while (n > 0) {
+    tail_[tail_n_++] = *p++;
+    --n;
+  }
+}
+
+std::string SpooledBody::entityTag() const {
+  std::uint64_t h = hash_;
+  for (std::size_t i = 0; i < tail_n_; ++i) h = (h ^ tail_[i]) * kFnvPrime;
+  char buf[48];
+  std::snprintf(buf, sizeof(buf), "\"%016llx-%llx\"", static_cast<unsigned long long>(h),
+                static_cast<unsigned long long>(size_));
+  return buf;
+}
+
+void SpooledBody::send(const std::shared_ptr<SpooledBody>& body, const httplib::Request& req,
+                       httplib::Response& res, const char* content_type) {
+  if (std::fflush(body->file_) != 0)
+    throw std::runtime_error("cannot write the answer's temporary file");
+  const std::string etag = body->entityTag();
+  res.set_header("ETag", etag);
+  res.set_header("Cache-Control", "no-cache");
+  if (req.has_header("If-None-Match") &&
+      ifNoneMatchMatches(req.get_header_value("If-None-Match"), etag)) {
+    res.status = 304;
+    return;
+  }
+  const int fd = fileno(body->file_);
+  res.set_content_provider(
+      static_cast<std::size_t>(body->size()), content_type,
+      [body, fd](std::size_t offset, std::size_t length, httplib::DataSink& sink) {
+        char piece[1 << 16];
+        const std::size_t want = std::min(length, sizeof(piece));
+        const ssize_t got = ::pread(fd, piece, want, static_cast<off_t>(offset));
+        if (got <= 0) return false;
+        return sink.write(piece, static_cast<std::size_t>(got));
+      },
+      [body](bool) {});
 }
 
 }  // namespace terragrid::server

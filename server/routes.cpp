@@ -894,18 +894,27 @@ void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Re
   bool lo = false;
   const auto [min, max] = obstacleBox(q, &lo);
   const ObstacleOctree& octree = ctx.service.mapper().octree();
-  std::string data;
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  // The file written into a temporary file as it is made (region by region: never the whole
+  // map's tree or file in memory), then sent from it.
+  std::shared_ptr<SpooledBody> body;
+  std::string data;
+  const auto spool = [&](const char* bytes, std::size_t n) { body->append(bytes, n); };
   if (store::MapKeeper* keeper = ctx.service.keeper()) {
+    body = std::make_shared<SpooledBody>();
     try {
-      data = keeper->octreeFile(full, min, max, origin);
+      keeper->writeOctreeFile(full, min, max, origin, spool);
     } catch (const std::length_error& e) {
       throw HttpError(400, "box_too_large", e.what());
     }
   } else if (lo || !octree.anchor().isZero()) {
     // The live tree's keys are relative to its anchor: map coordinates in the file.
+    body = std::make_shared<SpooledBody>();
+    const double size = ctx.service.config().store.region_size_m;
     try {
-      data = octree.exportLive(ctx.service.config().store.region_size_m, min, max, full, origin);
+      const auto [sx, sy] = octree.writeMapFile({}, size, min, max, full,
+                                                octree.liveMayMeet(min, max), nullptr, spool);
+      origin = {static_cast<double>(sx) * size, static_cast<double>(sy) * size, 0.0};
     } catch (const std::length_error& e) {
       throw HttpError(400, "box_too_large", e.what());
     }
@@ -915,7 +924,11 @@ void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Re
   char buf[96];
   std::snprintf(buf, sizeof(buf), "%.3f,%.3f,%.3f", origin.x(), origin.y(), origin.z());
   res.set_header("X-Map-Origin", buf);
-  sendWithEntityTag(req, res, data, "application/octet-stream");
+  if (body) {
+    SpooledBody::send(body, req, res, "application/octet-stream");
+  } else {
+    sendWithEntityTag(req, res, std::move(data), "application/octet-stream");
+  }
   res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
                                              : "attachment; filename=\"octree.bt\"");
 }

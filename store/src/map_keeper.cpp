@@ -2080,31 +2080,44 @@ std::optional<MapBounds> MapKeeper::bounds() {
   return b;
 }
 
-std::vector<ObstacleRegion> MapKeeper::boxRegions(const Eigen::Vector3d& min,
-                                                  const Eigen::Vector3d& max, RegionSpan& span,
-                                                  bool& live, std::size_t max_reads) {
+namespace {
+// Whether region k's square (side s) meets the box's x-y extent.
+bool regionInBox(const RegionKey& k, double s, const Eigen::Vector3d& min,
+                 const Eigen::Vector3d& max) {
+  const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
+  return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
+}
+}  // namespace
+
+std::vector<RegionKey> MapKeeper::boxRegionKeys(const Eigen::Vector3d& min,
+                                                const Eigen::Vector3d& max, std::size_t max_reads) {
   const double s = options_.region_size_m;
-  auto inBox = [&](const RegionKey& k) {
-    const double x0 = static_cast<double>(k.rx) * s, y0 = static_cast<double>(k.ry) * s;
-    return x0 <= max.x() && x0 + s >= min.x() && y0 <= max.y() && y0 + s >= min.y();
-  };
   // Stored regions the live tree has not merged, and taken ones (the live tree has the rest).
   // A box over more stored regions than one file holds is refused before any is read (on a
   // long drive a whole-map ask otherwise reads every region first).
   std::vector<RegionKey> keys;
   RegionSpan keyed;
   for (const RegionKey& k : stored_regions_)
-    if (inBox(k) && !taken_regions_.count(k) && !loaded_regions_.count(k)) {
+    if (regionInBox(k, s, min, max) && !taken_regions_.count(k) && !loaded_regions_.count(k)) {
       keys.push_back(k);
       keyed.add(k.rx, k.ry);
     }
   for (const auto& [k, r] : taken_regions_)
-    if (inBox(k)) keyed.add(k.rx, k.ry);
+    if (regionInBox(k, s, min, max)) keyed.add(k.rx, k.ry);
   octreeFileShift(keyed, s, mapper_.config().octree.resolution_m);  // std::length_error
   if (keys.size() > max_reads)
     throw std::length_error("the box touches " + std::to_string(keys.size()) +
                             " stored obstacle regions, more than the " + std::to_string(max_reads) +
                             " one answer reads; ask for a smaller box");
+  return keys;
+}
+
+std::vector<ObstacleRegion> MapKeeper::boxRegions(const Eigen::Vector3d& min,
+                                                  const Eigen::Vector3d& max, RegionSpan& span,
+                                                  bool& live, std::size_t max_reads) {
+  const double s = options_.region_size_m;
+  auto inBox = [&](const RegionKey& k) { return regionInBox(k, s, min, max); };
+  const std::vector<RegionKey> keys = boxRegionKeys(min, max, max_reads);
   std::vector<ObstacleRegion> stored;
   for (const RegionKey& k : keys) {
     SleepSection io("store_read");
@@ -2136,16 +2149,42 @@ std::vector<ObstacleOctree::StoredRegion> regionRefs(const std::vector<ObstacleR
 
 std::string MapKeeper::octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                   Eigen::Vector3d& origin) {
+  std::string file;
+  writeOctreeFile(full, min, max, origin,
+                  [&](const char* bytes, std::size_t n) { file.append(bytes, n); });
+  return file;
+}
+
+void MapKeeper::writeOctreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                Eigen::Vector3d& origin,
+                                const std::function<void(const char*, std::size_t)>& out) {
   const double s = options_.region_size_m;
   // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
   // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
+  // Held throughout: a region moving between the live tree and the store (a checkpoint's take,
+  // a load back) does so under it, so no region is left out or doubled meanwhile.
   TimedLock regions(regions_mutex_, "keeper_regions");
-  RegionSpan span;
-  bool live = false;
-  const std::vector<ObstacleRegion> stored = boxRegions(min, max, span, live);
-  const auto [shift_x, shift_y] = octreeFileShift(span, s, mapper_.config().octree.resolution_m);
+  const std::vector<RegionKey> keys = boxRegionKeys(min, max, SIZE_MAX);
+  // Each stored region read when its turn comes and let go after (not all of them first).
+  std::vector<ObstacleOctree::RegionBytes> sources;
+  sources.reserve(keys.size());
+  for (const RegionKey& k : keys)
+    sources.push_back({k.rx, k.ry, [this, k] {
+                         SleepSection io("store_read");
+                         std::optional<ObstacleRegion> r = store_.region(k);
+                         return r ? std::move(r->octree) : std::string();
+                       }});
+  for (const auto& [k, r] : taken_regions_)
+    if (regionInBox(k, s, min, max)) {
+      const std::string* bytes = &r.octree;
+      sources.push_back({k.rx, k.ry, [bytes] { return *bytes; }});
+    }
+  // A place no live leaf can be in (a far /terrain/height's occupancy): the tree's lock is not
+  // waited for.
+  const bool live = mapper_.octree().liveMayMeet(min, max);
+  const auto [shift_x, shift_y] =
+      mapper_.octree().writeMapFile(sources, s, min, max, full, live, nullptr, out);
   origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
-  return mapper_.octree().exportMap(regionRefs(stored), s, min, max, full, shift_x, shift_y, live);
 }
 
 std::vector<float> MapKeeper::octreeVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,

@@ -71,7 +71,7 @@ endif()
 
 if(TARGET terragrid_mapping)
   find_package(octomap REQUIRED)
-  add_executable(terragrid_store_region_tests test_octree_regions.cpp)
+  add_executable(terragrid_store_region_tests test_octree_regions.cpp test_map_file_writer.cpp)
   target_include_directories(terragrid_store_region_tests SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
   target_link_libraries(terragrid_store_region_tests PRIVATE terragrid_mapping ${OCTOMAP_LIBRARIES}
                         GTest::gtest_main)

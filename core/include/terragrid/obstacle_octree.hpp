@@ -278,9 +278,36 @@ class ObstacleOctree {
     const std::string* data = nullptr;  // .ot of regionSnapshot()
   };
   // Without `live` the live tree is left out and its lock not taken (liveMayMeet said false).
+  // Written region by region (writeMapFile); the same bytes as exportMapMerged.
   std::string exportMap(const std::vector<StoredRegion>& stored, double size_m,
                         const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
                         std::int64_t shift_rx, std::int64_t shift_ry, bool live = true) const;
+  // The same file from one tree holding every leaf of the box merged (memory: the box's whole
+  // tree; the whole 21 km map's .ot took 1.7 GB). The tests' reference for writeMapFile only.
+  std::string exportMapMerged(const std::vector<StoredRegion>& stored, double size_m,
+                              const Eigen::Vector3d& min, const Eigen::Vector3d& max, bool full,
+                              std::int64_t shift_rx, std::int64_t shift_ry, bool live = true) const;
+  // exportMap's file without the map's tree in memory, handed to `out` in pieces in order: each
+  // region's tree is built alone (the live tree's leaves of it, then its stored leaves filling
+  // what they leave unknown), its nodes written to a temporary buffer (memory up to 8 MiB, then
+  // an unlinked temporary file) and let go; then the header, the nodes above the regions and the
+  // regions' bytes spliced in. Memory: one region's tree, a record per region column node.
+  // `read` gives a stored region's .ot (empty: none) and is called once per region (twice for a
+  // .bt in a map where some depth merges nothing: see map_file_writer.hpp), so the caller reads
+  // regions one at a time. The live tree's lock is taken per region: each region is as the live
+  // tree held it when its turn came. `shift` (null: octreeFileShift over the regions that hold
+  // leaves and the live regions in the box, std::length_error before any byte is handed on)
+  // places the file's origin; returned. A leaf wider than a region (only with regions under
+  // 6.4 m at 0.2 m, where free space merges wider) is written cut into region-wide nodes.
+  struct RegionBytes {
+    std::int64_t rx = 0, ry = 0;
+    std::function<std::string()> read;
+  };
+  std::pair<std::int64_t, std::int64_t> writeMapFile(
+      const std::vector<RegionBytes>& stored, double size_m, const Eigen::Vector3d& min,
+      const Eigen::Vector3d& max, bool full, bool live,
+      const std::pair<std::int64_t, std::int64_t>* shift,
+      const std::function<void(const char*, std::size_t)>& out) const;
   // The occupied leaves of exportMap's file (stored regions, the live tree unless !live, box and
   // merge the same; no shift: no key range limits it), as occupiedVoxels gives them: x, y, z
   // (centre, map frame) and edge per leaf, at most max_voxels (0: all), evenly thinned.

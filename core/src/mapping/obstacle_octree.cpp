@@ -22,6 +22,7 @@
 #include <pthread.h>
 #endif
 
+#include "map_file_writer.hpp"
 #include "ot_leaf_reader.hpp"
 #include "region_ot_writer.hpp"
 #include "terragrid/activity_spans.hpp"
@@ -2640,10 +2641,10 @@ void copyBox(const MapTree& from, MapTree& to, long dx, long dy, double ox, doub
 }
 }  // namespace
 
-std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, double size_m,
-                                      const Eigen::Vector3d& min, const Eigen::Vector3d& max,
-                                      bool full, std::int64_t shift_rx, std::int64_t shift_ry,
-                                      bool live) const {
+std::string ObstacleOctree::exportMapMerged(const std::vector<StoredRegion>& stored, double size_m,
+                                            const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                            bool full, std::int64_t shift_rx, std::int64_t shift_ry,
+                                            bool live) const {
   const double res = config_.resolution_m;
   const long side = std::lround(size_m / res);
   MapTree out(res);
@@ -2683,21 +2684,180 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
   return std::move(file).str();
 }
 
+namespace {
+// The leaf (its key in `from`'s keys, its centre `c` in the map frame) into region tree `to`
+// (keys + (dx, dy)) as copyLeaf does, but a leaf wider than the region (depth < region_depth)
+// as its region-wide nodes in the column whose x, y keys start at (kx0, ky0) in `from`'s keys.
+void copyRegionLeaf(MapTree& to, const Eigen::Vector3d& c, const octomap::OcTreeKey& key,
+                    unsigned depth, float log_odds, long dx, long dy, const Eigen::Vector3d& min,
+                    const Eigen::Vector3d& max, unsigned region_depth, long kx0, long ky0) {
+  if (depth >= region_depth) {
+    copyLeaf(to, c, key, depth, log_odds, dx, dy, min, max);
+    return;
+  }
+  const long side = 1L << (kTreeDepth - region_depth);
+  const long span = 1L << (kTreeDepth - depth);
+  const octomap::OcTreeKey corner =
+      octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), key);
+  if (kx0 < corner.k[0] || kx0 >= corner.k[0] + span || ky0 < corner.k[1] ||
+      ky0 >= corner.k[1] + span)
+    return;  // it does not cover the column
+  const double res = to.getResolution(), half = to.getNodeSize(depth) / 2.0;
+  const double piece = static_cast<double>(side) * res;
+  // The leaf's corner in the map frame, then each piece's centre.
+  const Eigen::Vector3d low = c - Eigen::Vector3d::Constant(half);
+  const double px = low.x() + static_cast<double>(kx0 - corner.k[0]) * res + piece / 2.0;
+  const double py = low.y() + static_cast<double>(ky0 - corner.k[1]) * res + piece / 2.0;
+  for (long z = corner.k[2]; z < corner.k[2] + span; z += side) {
+    const octomap::OcTreeKey k(static_cast<octomap::key_type>(kx0),
+                               static_cast<octomap::key_type>(ky0),
+                               static_cast<octomap::key_type>(z));
+    const double pz = low.z() + static_cast<double>(z - corner.k[2]) * res + piece / 2.0;
+    copyLeaf(to, Eigen::Vector3d(px, py, pz), k, region_depth, log_odds, dx, dy, min, max);
+  }
+}
+}  // namespace
+
+std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, double size_m,
+                                      const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                      bool full, std::int64_t shift_rx, std::int64_t shift_ry,
+                                      bool live) const {
+  std::vector<RegionBytes> regions;
+  regions.reserve(stored.size());
+  for (const StoredRegion& r : stored) {
+    if (r.data == nullptr || r.data->empty()) continue;
+    const std::string* data = r.data;
+    regions.push_back({r.rx, r.ry, [data] { return *data; }});
+  }
+  std::string file;
+  const std::pair<std::int64_t, std::int64_t> shift{shift_rx, shift_ry};
+  writeMapFile(regions, size_m, min, max, full, live, &shift,
+               [&](const char* bytes, std::size_t n) { file.append(bytes, n); });
+  return file;
+}
+
+std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
+    const std::vector<RegionBytes>& stored, double size_m, const Eigen::Vector3d& min,
+    const Eigen::Vector3d& max, bool full, bool live,
+    const std::pair<std::int64_t, std::int64_t>* shift,
+    const std::function<void(const char*, std::size_t)>& out) const {
+  const double res = config_.resolution_m;
+  const RegionKeys unit = regionKeys(0, 0, size_m, res, 0, 0);
+  const long side = unit.side;
+  const unsigned region_depth = unit.depth;
+  auto inBox = [&](std::int64_t rx, std::int64_t ry) {
+    const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
+    return x0 <= max.x() && x0 + size_m >= min.x() && y0 <= max.y() && y0 + size_m >= min.y();
+  };
+  // Every region the file may hold: the stored ones given, the live ones in the box.
+  std::map<std::pair<std::int64_t, std::int64_t>, std::pair<const RegionBytes*, bool>> regions;
+  for (const RegionBytes& r : stored) regions[{r.rx, r.ry}].first = &r;
+  RegionSpan span;
+  if (live)
+    for (const auto& [rx, ry] : liveRegions(size_m))
+      if (inBox(rx, ry)) {
+        regions[{rx, ry}].second = true;
+        span.add(rx, ry);
+      }
+  MapTree params(res);
+  configureTree(params, config_);
+  MapFileWriter writer(params, full, region_depth);
+  const MapTree& coords = params;        // keyToCoord of region keys (same resolution)
+  constexpr long kCorner = kTreeMaxVal;  // a region's corner in its own keys
+  {
+    for (const auto& [key, what] : regions) {
+      const auto [rx, ry] = key;
+      MapTree tree(res);
+      configureTree(tree, config_);
+      if (what.second) {
+        // The live tree's leaves of the region: live key + (anchor − region corner) is the
+        // region's own key.
+        TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
+        const MapTree& from = impl_->tree;
+        const long ax = impl_->anchor_vx.load(), ay = impl_->anchor_vy.load();
+        const Eigen::Vector3d offset = impl_->anchorOffset();
+        const RegionKeys rk = regionKeys(rx, ry, size_m, res, ax, ay);
+        octomap::OcTreeKey lo, hi;
+        if (rk.inside && keyBox(min, max, offset.x(), offset.y(), res, lo, hi)) {
+          const long x0 = std::max<long>(lo.k[0], rk.kx0),
+                     x1 = std::min<long>(hi.k[0], rk.kx0 + side - 1);
+          const long y0 = std::max<long>(lo.k[1], rk.ky0),
+                     y1 = std::min<long>(hi.k[1], rk.ky0 + side - 1);
+          if (x0 <= x1 && y0 <= y1) {
+            lo.k[0] = static_cast<octomap::key_type>(x0),
+            hi.k[0] = static_cast<octomap::key_type>(x1);
+            lo.k[1] = static_cast<octomap::key_type>(y0),
+            hi.k[1] = static_cast<octomap::key_type>(y1);
+            const long dx = ax - static_cast<long>(rx) * side,
+                       dy = ay - static_cast<long>(ry) * side;
+            for (auto it = from.begin_leafs_bbx(lo, hi), end = from.end_leafs_bbx(); it != end;
+                 ++it) {
+              const unsigned depth = it.getDepth();
+              const octomap::OcTreeKey& k = it.getKey();
+              if (depth >= region_depth) {
+                // The box iterator's neighbours along the edge (see copyLeaves) are not this
+                // region's: no leaf this deep crosses two.
+                const octomap::OcTreeKey corner =
+                    octomap::computeIndexKey(static_cast<octomap::key_type>(kTreeDepth - depth), k);
+                if (corner.k[0] < rk.kx0 || corner.k[0] >= rk.kx0 + side || corner.k[1] < rk.ky0 ||
+                    corner.k[1] >= rk.ky0 + side)
+                  continue;
+              }
+              const Eigen::Vector3d c(offset.x() + from.keyToCoord(k[0], depth),
+                                      offset.y() + from.keyToCoord(k[1], depth),
+                                      from.keyToCoord(k[2], depth));
+              copyRegionLeaf(tree, c, k, depth, it->getLogOdds(), dx, dy, min, max, region_depth,
+                             rk.kx0, rk.ky0);
+            }
+          }
+        }
+      }
+      if (what.first != nullptr) {
+        std::string data = what.first->read();
+        const double ox = static_cast<double>(rx) * size_m, oy = static_cast<double>(ry) * size_m;
+        octomap::OcTreeKey lo, hi;
+        if (!data.empty()) {
+          span.add(rx, ry);
+          if (keyBox(min, max, ox, oy, res, lo, hi))
+            forEachOtLeafInBox(data, res, lo, hi,
+                               [&](const octomap::OcTreeKey& k, unsigned depth, float v) {
+                                 // Only the region's own column (a region's file holds nothing
+                                 // else).
+                                 if (depth >= region_depth) {
+                                   const octomap::OcTreeKey corner = octomap::computeIndexKey(
+                                       static_cast<octomap::key_type>(kTreeDepth - depth), k);
+                                   if (corner.k[0] < kCorner || corner.k[0] >= kCorner + side ||
+                                       corner.k[1] < kCorner || corner.k[1] >= kCorner + side)
+                                     return;
+                                 }
+                                 const Eigen::Vector3d c(ox + coords.keyToCoord(k[0], depth),
+                                                         oy + coords.keyToCoord(k[1], depth),
+                                                         coords.keyToCoord(k[2], depth));
+                                 copyRegionLeaf(tree, c, k, depth, v, 0, 0, min, max, region_depth,
+                                                kCorner, kCorner);
+                               });
+        }
+      }
+      tree.updateInnerOccupancy();
+      writer.addRegion(rx, ry, tree);
+    }
+  }
+  const std::pair<std::int64_t, std::int64_t> chosen =
+      shift != nullptr ? *shift : octreeFileShift(span, size_m, res);
+  writer.finish(chosen.first, chosen.second, out);
+  return chosen;
+}
+
 std::string ObstacleOctree::exportLive(double size_m, const Eigen::Vector3d& min,
                                        const Eigen::Vector3d& max, bool full,
                                        Eigen::Vector3d& origin) const {
-  RegionSpan span;
-  const bool live = liveMayMeet(min, max);  // else the tree's lock is not taken
-  std::vector<std::pair<std::int64_t, std::int64_t>> regions;
-  if (live) regions = liveRegions(size_m);
-  for (const auto& [rx, ry] : regions) {
-    const double x0 = static_cast<double>(rx) * size_m, y0 = static_cast<double>(ry) * size_m;
-    if (x0 <= max.x() && x0 + size_m >= min.x() && y0 <= max.y() && y0 + size_m >= min.y())
-      span.add(rx, ry);
-  }
-  const auto [shift_x, shift_y] = octreeFileShift(span, size_m, config_.resolution_m);
+  std::string file;
+  // Without stored regions the origin is chosen over the live regions in the box.
+  const auto [shift_x, shift_y] =
+      writeMapFile({}, size_m, min, max, full, liveMayMeet(min, max), nullptr,
+                   [&](const char* bytes, std::size_t n) { file.append(bytes, n); });
   origin = {static_cast<double>(shift_x) * size_m, static_cast<double>(shift_y) * size_m, 0.0};
-  return exportMap({}, size_m, min, max, full, shift_x, shift_y, live);
+  return file;
 }
 
 // The occupied leaves of exportMap's tree, listed without building it whole: a live leaf wins

@@ -203,6 +203,12 @@ class MapKeeper final : public MapLink {
   // map position of the file's (0, 0, 0) (non-zero only for maps wider than ±6553.6 m).
   std::string octreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                          Eigen::Vector3d& origin);
+  // The same file handed to `out` in pieces (ObstacleOctree::writeMapFile: region by region,
+  // each stored region read when its turn comes), never whole in memory; `origin` is set once
+  // it returns. std::length_error (box_too_large) before any byte.
+  void writeOctreeFile(bool full, const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                       Eigen::Vector3d& origin,
+                       const std::function<void(const char*, std::size_t)>& out);
   // The occupied leaves of the same box's .ot (ObstacleOctree::mapVoxels: x, y, z, edge, map
   // frame), at most max_voxels (0: all). A box octreeFile refuses (std::length_error: mapped
   // regions wider than one file holds) is refused alike, and so is a box over more than
@@ -221,6 +227,10 @@ class MapKeeper final : public MapLink {
   std::vector<ObstacleRegion> boxRegions(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                          RegionSpan& span, bool& live,
                                          std::size_t max_reads = SIZE_MAX);
+  // Under regions_mutex_: the keys of the stored regions in the box the live tree has not merged
+  // (not taken either), the checks of boxRegions made, nothing read.
+  std::vector<RegionKey> boxRegionKeys(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                       std::size_t max_reads);
   class FleetLink;  // fleet_link.hpp
   void run();
   bool checkpoint(bool final);

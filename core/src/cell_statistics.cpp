@@ -15,12 +15,13 @@ namespace {
 // How far ahead the pass asks for a point's cell.
 constexpr std::size_t kPrefetchAhead = 16;
 
-// The open cell's plane moments on the lanes of one vector (sx, sy, sxx, sxy, syy, sxz, syz, and
+// The open cell's plane moments on the lanes of one vector (sx, sy, sxx, syy, sxy, syz, sxz, and
 // a lane that is never kept), so a point adds them with one multiply and one add: as seven scalars
 // they did not fit the registers beside the statistics and were spilled and reloaded per point.
 // Every lane does the scalar sum's operations (x · 1 is x, products commute), so the same bits.
 using MomentLanes = float __attribute__((vector_size(32)));
-using PointLanes = float __attribute__((vector_size(16)));
+using MomentInts = std::int32_t __attribute__((vector_size(32)));
+using PairLanes = double __attribute__((vector_size(32)));
 // In the record the moments and the highest point are 32 contiguous bytes: loaded and stored as
 // one vector, the highest point written after it.
 static_assert(offsetof(PlaneCellStats, max_z) ==
@@ -46,11 +47,21 @@ template <bool kPlane>
   // Locals, not members: they stay in registers across the loop.
   int current = acc.current;
   CellStats s = acc.open;
-  MomentLanes pm = {};
-  if constexpr (kPlane) std::memcpy(&pm, &acc.open_moments, sizeof(PlaneMoments));
+  // Built from the scalars, not copied in: a copy of 28 of the 32 bytes kept the lanes in memory,
+  // stored and loaded again for every point.
+  const PlaneMoments& om = acc.open_moments;
+  MomentLanes pm = {om.sx, om.sy, om.sxx, om.syy, om.sxy, om.syz, om.sxz, 0.f};
   float top = acc.open_max;
   PlaneCellStats* const plane = acc.plane_stats;
   const PlaneFrame frame = acc.frame;
+  // PlaneFrame::add's x and y on the moments' lanes, x on the even and y on the odd: the moments'
+  // order (sx, sy, sxx, syy, sxy, syz, sxz) has x as the first factor of the even ones and y of
+  // the odd, so the lanes are the first factors and the second (1, 1, x, y, y, z, z) is one
+  // shuffle of them. Every lane does the scalar's operations on its coordinate: the same bits.
+  const MomentLanes edge = {frame.edge_x, frame.edge_y, frame.edge_x, frame.edge_y,
+                            frame.edge_x, frame.edge_y, frame.edge_x, frame.edge_y};
+  const MomentLanes inv_res = frame.inv_res - MomentLanes{};
+  const MomentLanes res = frame.res - MomentLanes{};
   int* touched = acc.touched;
   CellStats* const stats = acc.stats;
   const float oz = acc.origin_z;
@@ -92,16 +103,21 @@ template <bool kPlane>
       if (s.count == 0.f) *touched++ = cell;
     }
     if constexpr (kPlane) {
-      // PlaneFrame::add's x, y and z, then its seven sums on the lanes: (x, y, x, x, y, x, y, 1)
-      // times (1, 1, x, y, y, z, z, 1).
+      // PlaneFrame::add's x, y and z, then its seven sums on the lanes: (x, y, x, y, x, y, x, y)
+      // times (1, 1, x, y, y, z, z, 1); the last lane is the record's highest point, not kept.
       const Eigen::Vector3f& p = pts[i];
-      const float u = (frame.edge_x - p.x()) * frame.inv_res;
-      const float v = (frame.edge_y - p.y()) * frame.inv_res;
-      const float x = frame.res * (std::floor(u) + 0.5f - u);
-      const float y = frame.res * (std::floor(v) + 0.5f - v);
-      const PointLanes xyz1 = {x, y, p.z() - frame.origin_z, 1.f};
-      pm += __builtin_shufflevector(xyz1, xyz1, 0, 1, 0, 0, 1, 0, 1, 3) *
-            __builtin_shufflevector(xyz1, xyz1, 3, 3, 0, 1, 1, 2, 2, 3);
+      // The point's x and y as one 8-byte word on every pair of lanes (one broadcast load).
+      double xy;
+      std::memcpy(&xy, p.data(), sizeof xy);
+      const MomentLanes u = (edge - reinterpret_cast<MomentLanes>(xy - PairLanes{})) * inv_res;
+      // std::floor on the lanes: truncated, then one less where that rose above u (exact for
+      // |u| < 2^31, and a point of the grid's cells has 0 <= u <= N within rounding).
+      const MomentLanes t =
+          __builtin_convertvector(__builtin_convertvector(u, MomentInts), MomentLanes);
+      const MomentLanes floor_u = t > u ? t - 1.f : t;
+      const MomentLanes first = res * (floor_u + 0.5f - u);
+      const MomentLanes z1 = {p.z() - frame.origin_z, 1.f};
+      pm += first * __builtin_shufflevector(first, z1, 9, 9, 0, 1, 1, 8, 8, 9);
     }
     const float z = pts[i].z();
     if constexpr (kPlane) top = std::max(top, z);
@@ -122,7 +138,11 @@ template <bool kPlane>
   }
   acc.current = current;
   acc.open = s;
-  if constexpr (kPlane) std::memcpy(&acc.open_moments, &pm, sizeof(PlaneMoments));
+  if constexpr (kPlane) {
+    acc.open_moments.sx = pm[0], acc.open_moments.sy = pm[1], acc.open_moments.sxx = pm[2];
+    acc.open_moments.syy = pm[3], acc.open_moments.sxy = pm[4], acc.open_moments.syz = pm[5];
+    acc.open_moments.sxz = pm[6];
+  }
   acc.open_max = top;
   acc.touched = touched;
 }
@@ -130,7 +150,7 @@ template <bool kPlane>
 }  // namespace
 
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("avx2", "default")))
+__attribute__((target_clones("arch=x86-64-v4", "avx2", "default")))
 #endif
 void addCellStatistics(CellStatistics& acc, const std::uint8_t* kinds, const std::int32_t* cells,
                        const Eigen::Vector3f* points, std::size_t lo, std::size_t hi) {

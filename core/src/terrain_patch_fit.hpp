@@ -38,9 +38,10 @@ namespace terragrid {
 
 // Sums over a cell's points of x, y (from the cell centre) and z (from the sensor height): the
 // plane fit's input, accumulated by the reference's statistics pass (GroundSegmenter::rasterize)
-// point by point in input order, so every thread count gives the same floats.
+// point by point in input order, so every thread count gives the same floats. In this order
+// the first factor of each sum is x, y, x, y, ... (the statistics pass's lanes).
 struct PlaneMoments {
-  float sx, sy, sxx, sxy, syy, sxz, syz;
+  float sx, sy, sxx, syy, sxy, syz, sxz;
 };
 
 // Where a map point sits in its cell. Offsets from the cell centre come from the point

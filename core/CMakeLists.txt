@@ -22,11 +22,14 @@ set_property(SOURCE src/cell_statistics.cpp APPEND PROPERTY COMPILE_OPTIONS "-fn
 # time on a CPU that has it, cone_sweeps.cpp); the same floats as eight lanes or one.
 # So are RayShadows::cast's look-ups of a row.
 # So is point indexing's eight-lane loop (point_indexing_wide.cpp, chosen by point_indexing.cpp).
+# So is the terragrid mode's fit of the touched cells, eight at a time (cell_fit_wide.cpp, chosen
+# by ground_segmenter.cpp).
 set_property(SOURCE src/cone_sweeps_wide.cpp src/ray_shadows_wide.cpp src/point_indexing_wide.cpp
+             src/cell_fit_wide.cpp
              APPEND PROPERTY COMPILE_OPTIONS "-ffp-contract=off;-fno-math-errno;-Wno-psabi")
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   set_property(SOURCE src/cone_sweeps_wide.cpp src/ray_shadows_wide.cpp
-               src/point_indexing_wide.cpp APPEND PROPERTY
+               src/point_indexing_wide.cpp src/cell_fit_wide.cpp APPEND PROPERTY
                COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl")
 endif()
 

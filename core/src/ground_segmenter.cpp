@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstddef>
 #include <cstdlib>
 #include <cstring>
 #include <limits>
@@ -24,6 +25,7 @@
 #include "terragrid/sensor_mount.hpp"
 #include "terrain_patch_fit.hpp"
 #include "thread_pool.hpp"
+#include "wide_lanes.hpp"
 
 namespace terragrid {
 
@@ -770,7 +772,33 @@ void GroundSegmenter::rasterize(const PointCloud& cloud, const Pose& points_to_m
   // band's edge, so one band per thread), then each touched cell's variance and patch input:
   // a cell's from its own record only, so any thread may compute it. A band's own cells first,
   // then runs of the other bands' cells once their statistics are written.
+  // The terragrid mode's cells eight at a time where the CPU has AVX-512 (cell_fit_wide.cpp: the
+  // same floats), the rest one at a time.
+  CellFitLanes fit_lanes{};
+  const bool wide_fit = terrain && cpuHasWideLanes();
+  if (wide_fit) {
+    static_assert(sizeof(PlaneCellStats) == 12 * sizeof(float) &&
+                  offsetof(PlaneCellStats, moments) == 4 * sizeof(float) &&
+                  offsetof(PlaneCellStats, max_z) == 11 * sizeof(float));
+    fit_lanes.records = reinterpret_cast<float*>(plane_stats);
+    fit_lanes.origin_z = oz;
+    fit_lanes.overhang_layers = overhang_layers;
+    fit_lanes.object_variance = object_variance;
+    fit_lanes.float_min = kFloatMin;
+    terrain->fitConstants(fit_lanes);
+    fit_lanes.count = m.count.data();
+    fit_lanes.variance = m.variance.data();
+    fit_lanes.wall = m.wall.data();
+    fit_lanes.patch_var = m.patch_var.data();
+    fit_lanes.patch_min = m.patch_min.data();
+    fit_lanes.patch_low = m.patch_low.data();
+  }
   auto finishCells = [&](const int* touched, std::size_t lo, std::size_t hi) {
+    if (wide_fit) {
+      CellFitLanes lanes = fit_lanes;  // each task its own: the bands' tasks run at once
+      lanes.touched = touched;
+      lo = wideFitCells(lanes, lo, hi);
+    }
     // The touched cells lie scattered over the grid: the records of the cell a few places
     // ahead are fetched while this one is computed (the loop waited on the loads).
     constexpr std::size_t kAhead = 8;

@@ -28,6 +28,7 @@
 #include <limits>
 #include <vector>
 
+#include "cell_fit_lanes.hpp"
 #include "ray_shadows.hpp"
 #include "terragrid/config.hpp"
 #include "terragrid/pose.hpp"
@@ -128,6 +129,15 @@ class TerrainPatchFit {
     low = std::max(min_z, plane_low);
     weighted_var = count * var;
     weighted_low = count * low;
+  }
+
+  // fitCell's constants, for the eight-lane loop over the touched cells (cell_fit_wide.cpp).
+  void fitConstants(CellFitLanes& lanes) const {
+    lanes.ridge = kRidge;
+    lanes.low_sigmas = kLowSigmas;
+    lanes.steep_sq = steep_sq_;
+    lanes.steep_variance = kSteepVariance;
+    lanes.planeless = kPlaneless;
   }
 
   // The cone over the patch planes' low points and the grid's confident old terrain, bounded by

@@ -2159,31 +2159,45 @@ void MapKeeper::writeOctreeFile(bool full, const Eigen::Vector3d& min, const Eig
                                 Eigen::Vector3d& origin,
                                 const std::function<void(const char*, std::size_t)>& out) {
   const double s = options_.region_size_m;
-  // Not work_mutex_: a reader does not wait for a checkpoint's write (measured: /terrain/height
-  // far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95 under ingest).
-  // Held throughout: a region moving between the live tree and the store (a checkpoint's take,
-  // a load back) does so under it, so no region is left out or doubled meanwhile.
-  TimedLock regions(regions_mutex_, "keeper_regions");
-  const std::vector<RegionKey> keys = boxRegionKeys(min, max, SIZE_MAX);
-  // Each stored region read when its turn comes and let go after (not all of them first).
-  std::vector<ObstacleOctree::RegionBytes> sources;
-  sources.reserve(keys.size());
-  for (const RegionKey& k : keys)
-    sources.push_back({k.rx, k.ry, [this, k] {
-                         SleepSection io("store_read");
-                         std::optional<ObstacleRegion> r = store_.region(k);
-                         return r ? std::move(r->octree) : std::string();
-                       }});
-  for (const auto& [k, r] : taken_regions_)
-    if (regionInBox(k, s, min, max)) {
-      const std::string* bytes = &r.octree;
-      sources.push_back({k.rx, k.ry, [bytes] { return *bytes; }});
+  // The regions lock (not work_mutex_: a reader does not wait for a checkpoint's write; measured:
+  // /terrain/height far behind the vehicle, whose occupancy reads this, waited up to 1.2 s at p95
+  // under ingest), for the keys, then for each region's turn only: a region moves between the
+  // live tree and the store under it, so at its turn each region is found where it is (in the
+  // live tree, a taken copy or the store, or both while it moves, the live voxels winning), and a
+  // checkpoint or a far read waits for one region's turn, not for the whole map's file.
+  ObstacleOctree::MapFileRegions regions;
+  bool live = false;
+  {
+    TimedLock lock(regions_mutex_, "keeper_regions");
+    for (const RegionKey& k : boxRegionKeys(min, max, SIZE_MAX))
+      regions.keys.emplace_back(k.rx, k.ry);
+    for (const auto& [k, r] : taken_regions_)
+      if (regionInBox(k, s, min, max)) regions.keys.emplace_back(k.rx, k.ry);
+    // A place no live leaf can be in (a far /terrain/height's occupancy): the tree's lock is not
+    // waited for.
+    live = mapper_.octree().liveMayMeet(min, max);
+  }
+  regions.turn = [this](const std::function<void()>& turn) {
+    TimedLock lock(regions_mutex_, "keeper_regions");
+    turn();
+  };
+  // Under the lock (the turn): a taken copy; nothing when the live tree holds the region whole
+  // (loaded back, perhaps since the keys were listed: its live leaves are read then); else the
+  // store's row, read now and let go after the region's turn.
+  regions.read = [this](std::int64_t rx, std::int64_t ry, bool& live_too) -> std::string {
+    const RegionKey k{rx, ry};
+    if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) return t->second.octree;
+    if (loaded_regions_.count(k)) {
+      live_too = true;
+      return {};
     }
-  // A place no live leaf can be in (a far /terrain/height's occupancy): the tree's lock is not
-  // waited for.
-  const bool live = mapper_.octree().liveMayMeet(min, max);
+    if (!stored_regions_.count(k)) return {};
+    SleepSection io("store_read");
+    std::optional<ObstacleRegion> r = store_.region(k);
+    return r ? std::move(r->octree) : std::string();
+  };
   const auto [shift_x, shift_y] =
-      mapper_.octree().writeMapFile(sources, s, min, max, full, live, nullptr, out);
+      mapper_.octree().writeMapFile(regions, s, min, max, full, live, nullptr, out);
   origin = {static_cast<double>(shift_x) * s, static_cast<double>(shift_y) * s, 0.0};
 }
 

@@ -13,6 +13,7 @@
 #include <limits>
 #include <memory>
 #include <random>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -69,14 +70,22 @@ void build(Map& m, bool far) {
 std::string streamed(const Map& m, const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, bool full,
                      bool live, std::pair<std::int64_t, std::int64_t>& shift,
                      std::size_t* reads = nullptr) {
-  std::vector<ObstacleOctree::RegionBytes> regions;
-  for (std::size_t i = 0; i < m.data.size(); ++i) {
-    const std::string* d = &m.data[i];
-    regions.push_back({m.rx[i], m.ry[i], [d, reads] {
-                         if (reads) ++*reads;
-                         return *d;
-                       }});
-  }
+  ObstacleOctree::MapFileRegions regions;
+  for (std::size_t i = 0; i < m.data.size(); ++i) regions.keys.emplace_back(m.rx[i], m.ry[i]);
+  // Each read within its region's turn (a keeper's lock).
+  auto in_turn = std::make_shared<bool>(false);
+  regions.read = [&m, reads, in_turn](std::int64_t rx, std::int64_t ry, bool&) {
+    EXPECT_TRUE(*in_turn);
+    if (reads) ++*reads;
+    for (std::size_t i = 0; i < m.data.size(); ++i)
+      if (m.rx[i] == rx && m.ry[i] == ry) return m.data[i];
+    return std::string();
+  };
+  regions.turn = [in_turn](const std::function<void()>& turn) {
+    *in_turn = true;
+    turn();
+    *in_turn = false;
+  };
   std::string file;
   shift = m.live.writeMapFile(regions, m.size, lo, hi, full, live, nullptr,
                               [&](const char* b, std::size_t n) { file.append(b, n); });
@@ -138,7 +147,10 @@ TEST(MapFileWriter, AMapWiderThanOneTreeIsShiftedAsTheMergedOne) {
     EXPECT_NE(shift.first, 0);  // the span is wider than ±6553.6 m
     EXPECT_EQ(a, merged(m, Eigen::Vector3d::Constant(-kInf), Eigen::Vector3d::Constant(kInf), full,
                         true, shift));
-    EXPECT_EQ(reads, m.data.size());  // each region read once
+    std::set<std::pair<std::int64_t, std::int64_t>> every;  // stored and live regions
+    for (std::size_t i = 0; i < m.data.size(); ++i) every.insert({m.rx[i], m.ry[i]});
+    for (const auto& k : m.live.liveRegions(m.size)) every.insert(k);
+    EXPECT_EQ(reads, every.size());  // each region read once
     // The far region alone.
     const Eigen::Vector3d lo(200 * 51.2, -7 * 51.2, -100.0), hi(201 * 51.2, -6 * 51.2, 100.0);
     const std::string far = streamed(m, lo, hi, full, true, shift);

@@ -289,22 +289,26 @@ class ObstacleOctree {
                               std::int64_t shift_rx, std::int64_t shift_ry, bool live = true) const;
   // exportMap's file without the map's tree in memory, handed to `out` in pieces in order: each
   // region's tree is built alone (the live tree's leaves of it, then its stored leaves filling
-  // what they leave unknown), its nodes written to a temporary buffer (memory up to 8 MiB, then
+  // what they leave unknown), its nodes written to a temporary buffer (memory up to 1 MiB, then
   // an unlinked temporary file) and let go; then the header, the nodes above the regions and the
   // regions' bytes spliced in. Memory: one region's tree, a record per region column node.
-  // `read` gives a stored region's .ot (empty: none) and is called once per region (twice for a
-  // .bt in a map where some depth merges nothing: see map_file_writer.hpp), so the caller reads
-  // regions one at a time. The live tree's lock is taken per region: each region is as the live
-  // tree held it when its turn came. `shift` (null: octreeFileShift over the regions that hold
-  // leaves and the live regions in the box, std::length_error before any byte is handed on)
-  // places the file's origin; returned. A leaf wider than a region (only with regions under
-  // 6.4 m at 0.2 m, where free space merges wider) is written cut into region-wide nodes.
-  struct RegionBytes {
-    std::int64_t rx = 0, ry = 0;
-    std::function<std::string()> read;
+  // The regions are the live ones in the box and `keys`; each region's turn (`turn`, when set,
+  // runs it: a store keeper takes the lock its region moves take) calls `read(rx, ry, live)`
+  // once for its stored .ot (empty: none; `live` in: the caller's flag, set true when the live
+  // tree holds the region whole though the flag was false) and reads its live leaves when
+  // `live` (the tree's shared lock taken per region): so each region is as it was at its turn,
+  // and the caller reads stored regions one at a time. `shift` (null: octreeFileShift over the
+  // regions whose stored bytes are not empty and the live regions in the box; std::length_error
+  // before any byte is handed on) places the file's origin; returned. A leaf wider than a region
+  // (only with regions under 6.4 m at 0.2 m, where free space merges wider) is written cut into
+  // region-wide nodes.
+  struct MapFileRegions {
+    std::vector<std::pair<std::int64_t, std::int64_t>> keys;
+    std::function<std::string(std::int64_t, std::int64_t, bool&)> read;
+    std::function<void(const std::function<void()>&)> turn;
   };
   std::pair<std::int64_t, std::int64_t> writeMapFile(
-      const std::vector<RegionBytes>& stored, double size_m, const Eigen::Vector3d& min,
+      const MapFileRegions& stored, double size_m, const Eigen::Vector3d& min,
       const Eigen::Vector3d& max, bool full, bool live,
       const std::pair<std::int64_t, std::int64_t>* shift,
       const std::function<void(const char*, std::size_t)>& out) const;

@@ -10,6 +10,9 @@ namespace terragrid {
 namespace {
 
 constexpr unsigned kTreeDepth = 16;
+// Slice bytes kept in memory before they go to a temporary file: a small box's (a far
+// /terrain/height's occupancy: a few KB) never touches the disk; the whole map's does at once.
+constexpr std::size_t kMemoryBytes = std::size_t{1} << 20;
 // The .bt's 2-bit child codes (OccupancyOcTreeBase::writeBinaryNode: bit 2i set for a free child,
 // bit 2i + 1 for an occupied one, both for one with children, none for an unknown one).
 constexpr std::uint8_t kUnknown = 0b00, kOccupied = 0b10, kFree = 0b01, kInner = 0b11;
@@ -95,7 +98,7 @@ MapFileWriter::MapFileWriter(const octomap::OcTree& params, bool full, unsigned 
       occupied_(params.getOccupancyThresLog()),
       ml_max_(params.getClampingThresMaxLog()),
       ml_min_(params.getClampingThresMinLog()),
-      spill_(std::size_t{8} << 20) {
+      spill_(kMemoryBytes) {
   if (region_depth < 1 || region_depth >= kTreeDepth)
     throw std::invalid_argument("region depth outside 1..15");
 }
@@ -290,7 +293,7 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
   build(0, kept.size(), 0);
 
   std::uint64_t nodes = 0, body = 0;
-  SpillBuffer merged_bytes(std::size_t{8} << 20);  // .bt: the slices merged
+  SpillBuffer merged_bytes(kMemoryBytes);  // .bt: the slices merged
   SpillBuffer* source = &spill_;
   if (full_) {
     // Values bottom up (children come after their parent in `upper`), as updateInnerOccupancy.

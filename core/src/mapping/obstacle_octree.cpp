@@ -15,6 +15,7 @@
 #include <map>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <shared_mutex>
 #include <sstream>
 #include <thread>
@@ -2722,13 +2723,17 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
                                       const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                       bool full, std::int64_t shift_rx, std::int64_t shift_ry,
                                       bool live) const {
-  std::vector<RegionBytes> regions;
-  regions.reserve(stored.size());
+  MapFileRegions regions;
+  std::map<std::pair<std::int64_t, std::int64_t>, const std::string*> data;
   for (const StoredRegion& r : stored) {
     if (r.data == nullptr || r.data->empty()) continue;
-    const std::string* data = r.data;
-    regions.push_back({r.rx, r.ry, [data] { return *data; }});
+    regions.keys.emplace_back(r.rx, r.ry);
+    data[{r.rx, r.ry}] = r.data;
   }
+  regions.read = [&](std::int64_t rx, std::int64_t ry, bool&) {
+    const auto it = data.find({rx, ry});
+    return it == data.end() ? std::string() : *it->second;
+  };
   std::string file;
   const std::pair<std::int64_t, std::int64_t> shift{shift_rx, shift_ry};
   writeMapFile(regions, size_m, min, max, full, live, &shift,
@@ -2737,7 +2742,7 @@ std::string ObstacleOctree::exportMap(const std::vector<StoredRegion>& stored, d
 }
 
 std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
-    const std::vector<RegionBytes>& stored, double size_m, const Eigen::Vector3d& min,
+    const MapFileRegions& stored, double size_m, const Eigen::Vector3d& min,
     const Eigen::Vector3d& max, bool full, bool live,
     const std::pair<std::int64_t, std::int64_t>* shift,
     const std::function<void(const char*, std::size_t)>& out) const {
@@ -2750,13 +2755,12 @@ std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
     return x0 <= max.x() && x0 + size_m >= min.x() && y0 <= max.y() && y0 + size_m >= min.y();
   };
   // Every region the file may hold: the stored ones given, the live ones in the box.
-  std::map<std::pair<std::int64_t, std::int64_t>, std::pair<const RegionBytes*, bool>> regions;
-  for (const RegionBytes& r : stored) regions[{r.rx, r.ry}].first = &r;
+  std::set<std::pair<std::int64_t, std::int64_t>> regions(stored.keys.begin(), stored.keys.end());
   RegionSpan span;
   if (live)
     for (const auto& [rx, ry] : liveRegions(size_m))
       if (inBox(rx, ry)) {
-        regions[{rx, ry}].second = true;
+        regions.insert({rx, ry});
         span.add(rx, ry);
       }
   MapTree params(res);
@@ -2764,12 +2768,13 @@ std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
   MapFileWriter writer(params, full, region_depth);
   const MapTree& coords = params;        // keyToCoord of region keys (same resolution)
   constexpr long kCorner = kTreeMaxVal;  // a region's corner in its own keys
-  {
-    for (const auto& [key, what] : regions) {
-      const auto [rx, ry] = key;
-      MapTree tree(res);
-      configureTree(tree, config_);
-      if (what.second) {
+  for (const auto& [rx, ry] : regions) {
+    MapTree tree(res);
+    configureTree(tree, config_);
+    auto turn = [&] {
+      bool with_live = live;
+      const std::string data = stored.read ? stored.read(rx, ry, with_live) : std::string();
+      if (with_live) {
         // The live tree's leaves of the region: live key + (anchor − region corner) is the
         // region's own key.
         TimedSharedLock lock(impl_->tree_mutex, "octree_tree");
@@ -2812,8 +2817,7 @@ std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
           }
         }
       }
-      if (what.first != nullptr) {
-        std::string data = what.first->read();
+      {
         const double ox = static_cast<double>(rx) * size_m, oy = static_cast<double>(ry) * size_m;
         octomap::OcTreeKey lo, hi;
         if (!data.empty()) {
@@ -2838,9 +2842,14 @@ std::pair<std::int64_t, std::int64_t> ObstacleOctree::writeMapFile(
                                });
         }
       }
-      tree.updateInnerOccupancy();
-      writer.addRegion(rx, ry, tree);
+    };
+    if (stored.turn) {
+      stored.turn(turn);
+    } else {
+      turn();
     }
+    tree.updateInnerOccupancy();
+    writer.addRegion(rx, ry, tree);
   }
   const std::pair<std::int64_t, std::int64_t> chosen =
       shift != nullptr ? *shift : octreeFileShift(span, size_m, res);

@@ -44,16 +44,19 @@ bool ifNoneMatchMatches(const std::string& header, const std::string& etag) {
   return false;
 }
 
-void sendWithEntityTag(const httplib::Request& req, httplib::Response& res, std::string body,
-                       const char* content_type) {
-  const std::string etag = entityTag(body);
+bool notModified(const httplib::Request& req, httplib::Response& res, const std::string& etag) {
   res.set_header("ETag", etag);
   res.set_header("Cache-Control", "no-cache");
-  if (req.has_header("If-None-Match") &&
-      ifNoneMatchMatches(req.get_header_value("If-None-Match"), etag)) {
-    res.status = 304;
-    return;
-  }
+  if (!req.has_header("If-None-Match") ||
+      !ifNoneMatchMatches(req.get_header_value("If-None-Match"), etag))
+    return false;
+  res.status = 304;
+  return true;
+}
+
+void sendWithEntityTag(const httplib::Request& req, httplib::Response& res, std::string body,
+                       const char* content_type) {
+  if (notModified(req, res, entityTag(body))) return;
   res.set_content(std::move(body), content_type);
 }
 
@@ -107,14 +110,7 @@ void SpooledBody::send(const std::shared_ptr<SpooledBody>& body, const httplib::
                        httplib::Response& res, const char* content_type) {
   if (std::fflush(body->file_) != 0)
     throw std::runtime_error("cannot write the answer's temporary file");
-  const std::string etag = body->entityTag();
-  res.set_header("ETag", etag);
-  res.set_header("Cache-Control", "no-cache");
-  if (req.has_header("If-None-Match") &&
-      ifNoneMatchMatches(req.get_header_value("If-None-Match"), etag)) {
-    res.status = 304;
-    return;
-  }
+  if (notModified(req, res, body->entityTag())) return;
   const int fd = fileno(body->file_);
   res.set_content_provider(
       static_cast<std::size_t>(body->size()), content_type,

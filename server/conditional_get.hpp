@@ -19,6 +19,10 @@ std::string entityTag(const std::string& body);
 // by their opaque part as RFC 9110 13.1.2 asks for GET).
 bool ifNoneMatchMatches(const std::string& header, const std::string& etag);
 
+// Sets the ETag `etag` and `Cache-Control: no-cache` on `res`; when the request's If-None-Match
+// names the tag, also 304 Not Modified, and true: nothing more to send.
+bool notModified(const httplib::Request& req, httplib::Response& res, const std::string& etag);
+
 // Answers `body` with its ETag and `Cache-Control: no-cache` (keep it, but ask again before
 // using it): 200 with the body, or 304 without one when the request's If-None-Match matches.
 void sendWithEntityTag(const httplib::Request& req, httplib::Response& res, std::string body,

@@ -3,18 +3,12 @@
 // same IEEE operations per cell as the scalar loop and TerrainPatchFit::fitCell (no FMA: built
 // with -ffp-contract=off; the square root and the divisions correctly rounded on both), so the
 // same floats: the four divisions and the square root of eight cells at once instead of one.
+#include "avx512_unit.hpp"
 #include "cell_fit_lanes.hpp"
-
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-#if !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
-#include <immintrin.h>
-#endif
 
 namespace terragrid {
 
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
 namespace {
 
 constexpr int kRecordFloats = 12;  // a PlaneCellStats record
@@ -50,7 +44,7 @@ inline __m256 maxOf(__m256 a, __m256 b) {
 #endif
 
 std::size_t wideFitCells(const CellFitLanes& in, std::size_t lo, std::size_t hi) {
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
   const __m256 zero = _mm256_setzero_ps(), two = _mm256_set1_ps(2.f), three = _mm256_set1_ps(3.f);
   const __m256 one = _mm256_set1_ps(1.f);
   const __m256 oz = _mm256_set1_ps(in.origin_z), overhang = _mm256_set1_ps(in.overhang_layers),

@@ -3,6 +3,7 @@
 // sixteen-lane rule lane by lane when only the calling function had the AVX-512 target (the
 // helpers' comparisons are typed in the default instruction set, where a sixteen-lane mask is not
 // one register), and compiles it on mask registers with the whole file built for AVX-512.
+#include "avx512_unit.hpp"
 #include "cone_sweep_lanes.hpp"
 
 namespace terragrid {
@@ -10,7 +11,7 @@ namespace terragrid {
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                        float* reach, float* trend, float* gap, float* scratch,
                        std::uint64_t* active, std::size_t block_groups) {
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
   rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups);
   return true;
 #else
@@ -23,7 +24,7 @@ bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
                           float* reach, float* trend, float* gap, float* pure,
                           const std::uint64_t* active) {
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
   columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
   return true;
 #else

@@ -4,6 +4,7 @@
 // register per operation and eight fill a 512-bit one, half the instructions per point. Every
 // lane does indexPoints' scalar reference's IEEE operations in its order, without FMA
 // contraction: the same bits as four lanes or one.
+#include "avx512_unit.hpp"
 #include "point_indexing_lanes.hpp"
 
 #include <cstring>
@@ -11,7 +12,7 @@
 
 namespace terragrid {
 
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
 
 namespace {
 

@@ -3,20 +3,12 @@
 // operations per cell as the SSE2 lanes and the scalar rule of ray_shadows.cpp (no FMA: built
 // with -ffp-contract=off), so the same codes; the table's slope and far ground gathered sixteen
 // cells at a time instead of one.
+#include "avx512_unit.hpp"
 #include "ray_shadow_row.hpp"
-
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-// GCC 12's AVX-512 intrinsics start vectors from an undefined value (_mm512_undefined_*), which
-// -Wmaybe-uninitialized reports as used uninitialized wherever they are inlined.
-#if !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
-#include <immintrin.h>
-#endif
 
 namespace terragrid {
 
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
 namespace {
 
 // A cell's distance from the sensor, whether it is off the sensor's own point, and its azimuth bin
@@ -53,7 +45,7 @@ inline CellLanes cellLanes(__m512 dx, __m512 dy, int azimuths) {
 #endif
 
 bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
   const __m512 dx = _mm512_set1_ps(in.dx), one = _mm512_set1_ps(1.f), zero = _mm512_setzero_ps(),
                last = _mm512_set1_ps(in.last), range_scale = _mm512_set1_ps(in.range_scale);
   const __m512 float_max = _mm512_set1_ps(__FLT_MAX__), ray_slope = _mm512_set1_ps(-in.ray_slope),
@@ -128,7 +120,7 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
 }
 
 bool wideShadowTable(const RayShadowTable& in) {
-#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+#if TERRAGRID_AVX512_UNIT
   const __m512 zero = _mm512_setzero_ps(), last = _mm512_set1_ps(in.last),
                range_scale = _mm512_set1_ps(in.range_scale),
                float_max = _mm512_set1_ps(__FLT_MAX__), oz = _mm512_set1_ps(in.oz),

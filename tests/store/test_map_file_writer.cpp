@@ -18,30 +18,14 @@
 #include <string>
 #include <vector>
 
+#include "octree_drive.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
 
 namespace terragrid {
 namespace {
 
-// Random obstacles and ground rays around a short drive along x from x0 (seeded).
-void drive(ObstacleOctree& octree, double x0, unsigned seed, int scans) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> u(-30.f, 30.f), h(0.f, 3.f);
-  for (int s = 0; s < scans; ++s) {
-    auto scan = std::make_shared<LabelledScan>();
-    scan->sequence = static_cast<std::uint64_t>(s);
-    scan->origin = {x0 + 10.0 * s, 3.0, 1.7};
-    for (int i = 0; i < 600; ++i) {
-      const bool ground = i % 3 == 0;
-      scan->points.push_back(
-          {static_cast<float>(scan->origin.x()) + u(rng), u(rng), ground ? 0.f : h(rng)});
-      scan->labels.push_back(static_cast<std::uint8_t>(ground ? Label::kGround : Label::kObstacle));
-    }
-    octree.submit(scan);
-    octree.processPending();
-  }
-}
+using test::driveOctree;
 
 struct Map {
   OctreeConfig c;
@@ -55,7 +39,7 @@ struct Map {
 // beyond it), one of them also placed ~10 km away; the live tree from another drive.
 void build(Map& m, bool far) {
   ObstacleOctree older(m.c, false);
-  drive(older, -60.0, 11, 10);
+  driveOctree(older, -60.0, 11, 10);
   for (const auto& [rx, ry] : older.liveRegions(m.size)) {
     m.rx.push_back(rx), m.ry.push_back(ry);
     m.data.push_back(older.regionSnapshot(rx, ry, m.size));
@@ -64,7 +48,7 @@ void build(Map& m, bool far) {
     m.rx.push_back(200), m.ry.push_back(-7);
     m.data.push_back(m.data.front());
   }
-  drive(m.live, 0.0, 5, 5);
+  driveOctree(m.live, 0.0, 5, 5);
 }
 
 std::string streamed(const Map& m, const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, bool full,

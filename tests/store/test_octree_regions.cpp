@@ -15,6 +15,7 @@
 #include <sstream>
 
 #include "../server/octree_voxels.hpp"
+#include "octree_drive.hpp"
 #include "terragrid/label.hpp"
 #include "terragrid/obstacle_octree.hpp"
 
@@ -28,23 +29,7 @@ using test::occupiedLeavesOf;
 using test::voxels;
 
 // A few scans of random obstacles and ground rays around a short drive.
-void fill(ObstacleOctree& octree) {
-  std::mt19937 rng(7);
-  std::uniform_real_distribution<float> u(-30.f, 30.f), h(0.f, 3.f);
-  for (int s = 0; s < 6; ++s) {
-    auto scan = std::make_shared<LabelledScan>();
-    scan->sequence = static_cast<std::uint64_t>(s);
-    scan->origin = {10.0 * s - 20.0, 3.0, 1.7};
-    for (int i = 0; i < 600; ++i) {
-      const bool ground = i % 3 == 0;
-      scan->points.push_back(
-          {static_cast<float>(scan->origin.x()) + u(rng), u(rng), ground ? 0.f : h(rng)});
-      scan->labels.push_back(static_cast<std::uint8_t>(ground ? Label::kGround : Label::kObstacle));
-    }
-    octree.submit(scan);
-    octree.processPending();
-  }
-}
+void fill(ObstacleOctree& octree) { test::driveOctree(octree, -20.0, 7, 6); }
 
 // A tree filled by fill(), cut into regions of 51.2 m: their keys and each one's file.
 struct FilledRegions {

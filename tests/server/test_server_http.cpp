@@ -993,12 +993,25 @@ TEST_F(Server, TerrainDownloadsServeGisToolsAndConditionalGets) {
   EXPECT_NEAR(w[5], std::stod(hm->get_header_value("X-Map-North")) - mpp / 2, 1e-5);
 
   // The octree downloads: ETag and 304; the .bt pruned (writing it again pruned changes nothing).
-  for (const char* path : {"/api/v1/octree.bt", "/api/v1/octree.ot"}) {
+  // With a box the file is written into a temporary file and sent from it (SpooledBody): the
+  // same contract, its length announced.
+  for (const char* path :
+       {"/api/v1/octree.bt", "/api/v1/octree.ot", "/api/v1/octree.bt?min=-50,-50,-10&max=50,50,10",
+        "/api/v1/octree.ot?min=-50,-50,-10&max=50,50,10"}) {
     auto o = client_->Get(path);
     ASSERT_TRUE(o && o->status == 200);
     const std::string tag = o->get_header_value("ETag");
     ASSERT_FALSE(tag.empty()) << path;
-    EXPECT_EQ(client_->Get(path, {{"If-None-Match", tag}})->status, 304) << path;
+    EXPECT_FALSE(o->body.empty()) << path;
+    EXPECT_EQ(o->get_header_value("Content-Length"), std::to_string(o->body.size())) << path;
+    const auto same = client_->Get(path, {{"If-None-Match", tag}});
+    ASSERT_TRUE(same);
+    EXPECT_EQ(same->status, 304) << path;
+    EXPECT_TRUE(same->body.empty()) << path;
+    const auto other = client_->Get(path, {{"If-None-Match", "\"other\""}});
+    ASSERT_TRUE(other && other->status == 200) << path;
+    EXPECT_EQ(other->body, o->body) << path;
+    EXPECT_EQ(other->get_header_value("ETag"), tag) << path;
   }
   const std::string bt = client_->Get("/api/v1/octree.bt")->body;
   octomap::OcTree tree(0.1);

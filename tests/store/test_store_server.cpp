@@ -554,6 +554,38 @@ TEST(StoreServer, AFullDiskKeepsLabellingAndIsRetried) {
   EXPECT_EQ(s.process().stop(), 0);
 }
 
+// A whole-map download is written into a temporary file before it is sent (SpooledBody): with
+// no room for it the answer is a 500 naming the file, the server goes on labelling, and with room
+// again the same download answers the map.
+TEST(StoreServer, ADownloadWithoutRoomForItsTemporaryFileAnswers500AndTheServerGoesOn) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 3600.0));
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 20; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  s.waitOctree();
+  const std::string whole = s.get("/api/v1/octree.ot");
+  ASSERT_GT(whole.size(), 16u * 1024u);
+  struct rlimit old {};
+  ASSERT_EQ(prlimit(s.process().pid(), RLIMIT_FSIZE, nullptr, &old), 0);
+  struct rlimit small = old;
+  small.rlim_cur = 8 * 1024;  // no file of the server may grow past 8 KiB (SIGXFSZ is ignored)
+  ASSERT_EQ(prlimit(s.process().pid(), RLIMIT_FSIZE, &small, nullptr), 0);
+  for (const char* path : {"/api/v1/octree.ot", "/api/v1/octree.bt?min=-50,-50,-10&max=90,50,10"}) {
+    auto r = s.http().Get(path);
+    ASSERT_TRUE(r) << path;
+    EXPECT_EQ(r->status, 500) << path;
+    EXPECT_NE(r->body.find("temporary file"), std::string::npos) << path << ": " << r->body;
+  }
+  EXPECT_FALSE(s.drive(scene, 40.f, 0.f).empty()) << "labelling stopped";
+  ASSERT_EQ(prlimit(s.process().pid(), RLIMIT_FSIZE, &old, nullptr), 0);
+  s.waitOctree();
+  const std::string again = s.get("/api/v1/octree.ot");
+  EXPECT_GT(again.size(), 16u * 1024u);
+  EXPECT_EQ(again.compare(0, 21, whole, 0, 21), 0) << "not an .ot";
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
 // ---- reset scopes
 // --------------------------------------------------------------------------------
 

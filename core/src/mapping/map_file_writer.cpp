@@ -140,12 +140,10 @@ MapFileWriter::Coded MapFileWriter::putBt(const octomap::OcTreeNode* node, unsig
       continue;
     }
     const octomap::OcTreeNode* c = tree_->getNodeChild(node, i);
-    const unsigned code = tree_->nodeHasChildren(c) ? kInner
-                          : (c->getLogOdds() >= occupied_ ? ml_max_ : ml_min_) >= occupied_
-                              ? kOccupied
-                              : kFree;
-    (i < 4 ? low : high) |= code << (2 * (i & 3u));
     child[i] = putBt(c, depth + 1);
+    // Unmerged: a child with children is inner here whatever prune() makes of it.
+    const unsigned code = tree_->nodeHasChildren(c) ? kInner : child[i].state;
+    (i < 4 ? low : high) |= code << (2 * (i & 3u));
     if (child[i].state == kInner || !(child[i].ml == child[0].ml)) uniform = false;
   }
   bytes_[start] = static_cast<char>(low);
@@ -232,7 +230,6 @@ void MapFileWriter::addRegion(std::int64_t rx, std::int64_t ry, const octomap::O
   tree_ = &tree;
   collect(tree, root, 0, 0, rx, ry);
   tree_ = nullptr;
-  ++regions_with_nodes_;
   if (bytes_.capacity() > (std::size_t{1} << 20)) std::string().swap(bytes_);
 }
 
@@ -249,8 +246,7 @@ struct Upper {
 
 }  // namespace
 
-std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry,
-                                    const FileSink& out) {
+void MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry, const FileSink& out) {
   // The slices in the file's keys, in file order (Morton order of their x, y, z index).
   const std::int64_t half = std::int64_t{1} << (depth_ - 1), width = std::int64_t{1} << depth_;
   std::vector<Slice> kept;
@@ -268,7 +264,7 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
   if (kept.empty()) {
     const std::string head = header(params_, full_, 0);
     out(head.data(), head.size());
-    return head.size();
+    return;
   }
   std::vector<Upper> upper;
   // Builds the node at `depth` over kept[begin, end) (one slice when depth == depth_).
@@ -292,7 +288,7 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
   };
   build(0, kept.size(), 0);
 
-  std::uint64_t nodes = 0, body = 0;
+  std::uint64_t nodes = 0;
   SpillBuffer merged_bytes(kMemoryBytes);  // .bt: the slices merged
   SpillBuffer* source = &spill_;
   if (full_) {
@@ -307,8 +303,7 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
       upper[n].value = max;
     }
     nodes = upper.size();
-    for (const Slice& s : kept) nodes += s.nodes, body += s.bytes;
-    body += upper.size() * (sizeof(float) + 1);
+    for (const Slice& s : kept) nodes += s.nodes;
   } else {
     // Merging above the regions, deepest first; it goes on at depth d only while every depth
     // below merged something.
@@ -380,15 +375,6 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
     }
     run(limit, nullptr);
     nodes = upper[0].nodes;
-    // Records: two bytes per inner node kept, the slices' own under inner nodes kept.
-    std::function<void(int)> size = [&](int n) {
-      body += 2;
-      for (int c : upper[n].child) {
-        if (c >= 0 && upper[c].state == kInner) size(c);
-        if (c <= -2 && kept[-2 - c].state == kInner) body += kept[-2 - c].bytes;
-      }
-    };
-    size(0);
   }
   const std::string head = header(params_, full_, nodes);
   out(head.data(), head.size());
@@ -419,7 +405,6 @@ std::uint64_t MapFileWriter::finish(std::int64_t shift_rx, std::int64_t shift_ry
     }
   };
   write(0);
-  return head.size() + body;
 }
 
 }  // namespace terragrid

@@ -64,13 +64,9 @@ class MapFileWriter {
   // (updateInnerOccupancy). Regions may come in any order, each once per pass.
   void addRegion(std::int64_t rx, std::int64_t ry, const octomap::OcTree& tree);
 
-  // The file, keys shifted so that region (shift_rx, shift_ry)'s corner... as exportMap: a region
-  // rx is at file x keys (rx - shift_rx) * side + 32768; regions outside the key range are left
-  // out. Returns the file's size in bytes.
-  std::uint64_t finish(std::int64_t shift_rx, std::int64_t shift_ry, const FileSink& out);
-
-  // Regions added that held a node (this pass).
-  std::size_t regionsWithNodes() const { return regions_with_nodes_; }
+  // The file, keys shifted as exportMap's: region rx is at file x keys (rx - shift_rx) * side +
+  // 32768; regions outside the key range are left out.
+  void finish(std::int64_t shift_rx, std::int64_t shift_ry, const FileSink& out);
 
  private:
   struct Slice {
@@ -100,7 +96,6 @@ class MapFileWriter {
   std::vector<Slice> slices_;
   std::string bytes_;  // the slice being written
   SpillBuffer spill_;
-  std::size_t regions_with_nodes_ = 0;
 };
 
 }  // namespace terragrid

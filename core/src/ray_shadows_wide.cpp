@@ -189,14 +189,23 @@ bool wideShadowTable(const RayShadowTable& in) {
     _mm512_store_si512(at, _mm512_add_epi32(_mm512_mullo_epi32(own, azimuths), azimuth));
     _mm512_store_ps(slope, t);
     _mm512_store_si512(code, codes);
+    // The least slope, the lower code on a tie, without a branch: the bins' order of arrival is
+    // random, and the compare's branches mispredicted (the table's hottest loop). The selected
+    // float's bits are the taken value's.
     for (unsigned bits = take; bits != 0; bits &= bits - 1) {
       const int i = __builtin_ctz(bits);
-      float& s = in.slopes[at[i]];
-      std::uint8_t& f = in.far_codes[at[i]];
-      const auto q = static_cast<std::uint8_t>(code[i]);
-      const bool lower = slope[i] < s || (slope[i] == s && q < f);
-      s = lower ? slope[i] : s;
-      f = lower ? q : f;
+      float* const s = in.slopes + at[i];
+      std::uint8_t* const f = in.far_codes + at[i];
+      const float old_slope = *s, new_slope = slope[i];
+      const unsigned old_code = *f, new_code = static_cast<unsigned>(code[i]) & 0xffu;
+      const unsigned lower = static_cast<unsigned>(new_slope < old_slope) |
+                             (static_cast<unsigned>(new_slope == old_slope) &
+                              static_cast<unsigned>(new_code < old_code));
+      const unsigned keep_new = 0u - lower;
+      const unsigned slope_bits = (__builtin_bit_cast(unsigned, new_slope) & keep_new) |
+                                  (__builtin_bit_cast(unsigned, old_slope) & ~keep_new);
+      *s = __builtin_bit_cast(float, slope_bits);
+      *f = static_cast<std::uint8_t>((new_code & keep_new) | (old_code & ~keep_new));
     }
   }
   return true;

@@ -84,20 +84,19 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
       _mm512_mask_cvtepi32_storeu_epi16(codes + c0, lanes, none);
       continue;
     }
-    // The table's slope (float max where it is not read) and far ground code, one cell at a time
-    // (measured: as fast as AVX-512's gathers here).
+    // The table's slope (float max where it is not read) and far ground code gathered, the far
+    // code's byte from the aligned four bytes that hold it (the table's bins are a multiple of
+    // four, so none lies past its end). Read one cell at a time into stack arrays and loaded as
+    // vectors, the lanes' scalar stores could not be forwarded to the loads, which waited for them
+    // (the look-up's hottest loads).
     const __m512i at = _mm512_add_epi32(_mm512_mullo_epi32(beyond, azimuths), azimuth);
-    alignas(64) int index[16];
-    alignas(64) float slope[16];
-    alignas(64) int far_code[16];
-    _mm512_store_si512(index, at);
-    for (unsigned bits = look; bits != 0; bits &= bits - 1) {
-      const int i = __builtin_ctz(bits);
-      slope[i] = in.slopes[index[i]];
-      far_code[i] = in.far_codes[index[i]];
-    }
-    const __m512 t = _mm512_mask_load_ps(float_max, look, slope);
-    const __m512i f = _mm512_maskz_load_epi32(look, far_code);
+    const __m512 t = _mm512_mask_i32gather_ps(float_max, look, at, in.slopes, 4);
+    const __m512i four =
+        _mm512_mask_i32gather_epi32(_mm512_setzero_si512(), look,
+                                    _mm512_andnot_si512(_mm512_set1_epi32(3), at), in.far_codes, 1);
+    const __m512i f = _mm512_and_si512(
+        _mm512_srlv_epi32(four, _mm512_slli_epi32(_mm512_and_si512(at, _mm512_set1_epi32(3)), 3)),
+        _mm512_set1_epi32(0xff));
     // shadowBlock's test (a cell not looked up has slope float max: no shadow).
     const __m512 over = _mm512_add_ps(oz, _mm512_mul_ps(d, t));
     const __m512 far = _mm512_add_ps(base, _mm512_mul_ps(_mm512_cvtepi32_ps(f), step));

@@ -56,6 +56,21 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
                 azimuths = _mm512_set1_epi32(in.azimuths);
   const __m512i one_bit = _mm512_set1_epi32(1);
   const int group_shift = __builtin_ctz(static_cast<unsigned>(in.azimuths / 32));
+  // The candidate words of up to 96 range bins (the default 120 m grid has 87) in six registers,
+  // a cell's word by three two-register permutes: the gather's latency was the look-up's longest
+  // wait (its shift the hottest instruction). More bins: gathered.
+  const int bins = static_cast<int>(in.last) + 1;
+  const bool in_registers = bins <= 96;
+  __m512i words_of[6];
+  for (int k = 0; k < 6; ++k) {
+    const int left = bins - 16 * k;
+    const auto mask = static_cast<__mmask16>(left >= 16 ? 0xffffu
+                                             : left > 0 ? (1u << left) - 1u
+                                                        : 0u);
+    words_of[k] = in_registers ? _mm512_maskz_loadu_epi32(mask, in.candidates + 16 * k)
+                               : _mm512_setzero_si512();
+  }
+  const __m512i from32 = _mm512_set1_epi32(32), from64 = _mm512_set1_epi32(64);
   for (int c0 = 0; c0 < in.n; c0 += 16) {
     const int m = in.n - c0 < 16 ? in.n - c0 : 16;
     const __mmask16 lanes = static_cast<__mmask16>((1u << m) - 1u);
@@ -76,10 +91,18 @@ bool wideShadowRow(const RayShadowRow& in, std::uint16_t* codes) {
     // that is none makes no shadow (candidateAt's test is wider than shadowOf's), so its slope
     // and far ground are not read. The sensor's own cell centre (not `ok`) reads no ray.
     const __mmask16 ray = ok & unseen;
-    const __m512i words =
-        _mm512_mask_i32gather_epi32(_mm512_setzero_si512(), ray, beyond, in.candidates, 4);
-    const __mmask16 look = _mm512_test_epi32_mask(
-        _mm512_srlv_epi32(words, _mm512_srli_epi32(azimuth, group_shift)), one_bit);
+    __m512i words;
+    if (in_registers) {
+      const __m512i low32 = _mm512_permutex2var_epi32(words_of[0], beyond, words_of[1]);
+      const __m512i mid32 = _mm512_permutex2var_epi32(words_of[2], beyond, words_of[3]);
+      const __m512i high32 = _mm512_permutex2var_epi32(words_of[4], beyond, words_of[5]);
+      words = _mm512_mask_blend_epi32(_mm512_cmpge_epi32_mask(beyond, from32), low32, mid32);
+      words = _mm512_mask_blend_epi32(_mm512_cmpge_epi32_mask(beyond, from64), words, high32);
+    } else {
+      words = _mm512_mask_i32gather_epi32(_mm512_setzero_si512(), ray, beyond, in.candidates, 4);
+    }
+    const __mmask16 look = _mm512_mask_test_epi32_mask(
+        ray, _mm512_srlv_epi32(words, _mm512_srli_epi32(azimuth, group_shift)), one_bit);
     if (look == 0) {
       _mm512_mask_cvtepi32_storeu_epi16(codes + c0, lanes, none);
       continue;

@@ -202,7 +202,10 @@ int cellsNotAsOneAtATime(const RayShadows& shadows, int n, double res,
 
 // Grids whose rows are not a multiple of the lanes or the blocks (the scalar tails), the sensor
 // on a cell corner and off it, some low points not finite, the touched cells in any order and
-// parts, some slopes alike (0, the sensor's height): the same codes in every cell.
+// parts, some slopes alike (0, the sensor's height): the same codes in every cell. The grids' range
+// bins (11 … 100) cross the sixteen-lane look-up's registers of candidate words (16, 32, 48, 64
+// bins), fill the 96 it keeps in registers (400 cells) and pass them (420: gathered). (It fails
+// with the third register's words taken from bin 72 on instead of 64.)
 TEST(RayShadows, VectorLanesGiveTheCodesOfOneCellAtATime) {
   const SegmentationConfig seg = shadowConfig();
   std::mt19937 rng(13);
@@ -211,7 +214,7 @@ TEST(RayShadows, VectorLanesGiveTheCodesOfOneCellAtATime) {
   std::bernoulli_distribution seen(0.12), top(0.1), odd(0.002), tie(0.05);
   int marked = 0;
   ThreadPool pool(2);
-  for (int n : {37, 67, 130, 201}) {
+  for (int n : {37, 67, 130, 201, 270, 400, 420}) {
     for (int trial = 0; trial < 3; ++trial) {
       SCOPED_TRACE(testing::Message() << n << " cells, trial " << trial);
       const double res = 0.33;

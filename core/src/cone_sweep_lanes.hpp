@@ -23,10 +23,11 @@ namespace terragrid {
 // without it. Call only on a CPU with AVX-512 F, BW, DQ and VL.
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                        float* reach, float* trend, float* gap, float* scratch,
-                       std::uint64_t* active, std::size_t block_groups);
+                       std::uint64_t* active, std::int32_t* first_seen, std::size_t block_groups);
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
                           float* reach, float* trend, float* gap, float* pure,
-                          const std::uint64_t* active);
+                          const std::uint64_t* active, const std::int32_t* first_seen,
+                          std::size_t parts);
 
 namespace {
 
@@ -380,7 +381,8 @@ template <class W>
 [[gnu::always_inline]] inline void columnSweeps(const ConeSweepInput& in, std::size_t c_lo,
                                                 std::size_t c_hi, float* cone, float* reach,
                                                 float* trend, float* gap, float* pure,
-                                                const std::uint64_t* active) {
+                                                const std::uint64_t* active,
+                                                const std::int32_t* first_seen, std::size_t parts) {
   constexpr std::size_t kWide = sizeof(W) / sizeof(float);
   constexpr std::size_t kLanes = sizeof(Lanes) / sizeof(float);
   const std::ptrdiff_t n = in.n;
@@ -401,17 +403,61 @@ template <class W>
     // Sixteen lanes: chunks j and j + 1 (in two words where j is a word's last bit).
     return (((w[j / 64] >> (j % 64)) | (w[(j + 1) / 64] >> ((j + 1) % 64))) & 1) == 0;
   };
+  // The rows each chunk of columns is swept from (coneColumnSweeps: the cone is read only within
+  // two cells of a low point). Chunk j's top is two rows above the first row with a low point
+  // within two columns of its cells (the lowest of the row sweeps' parts' `first_seen`, N where a
+  // part's rows hold none), or N where no row has one: the forward sweep leaves such a chunk out,
+  // the backward sweep the rows above its top (what they would write is read by no later row of
+  // the sweep, and by nothing after it). The forward sweep takes every row of the other chunks:
+  // the backward sweep's rows from the top down read the forward sweep's rows below them, and
+  // those the rows above. Counted on the KITTI scans of bench_segmentation: 17.9 of the 22 strips
+  // of 16 columns have a top, on average 168 rows down (docs/benchmarks.md, twentieth session).
+  // Without `first_seen`, or with more chunks than the stack holds (N > 8192), every chunk's top
+  // is row 0.
+  const std::size_t chunks = coneChunks(static_cast<int>(n));
+  const bool bounded = first_seen != nullptr && words <= kConeMaxActiveWords;
+  const std::size_t j_lo = c_lo / kConeChunkCells;
+  const std::size_t j_hi = (c_hi + kConeChunkCells - 1) / kConeChunkCells;
+  std::ptrdiff_t tops[kConeMaxActiveWords * 64];
+  std::ptrdiff_t first_top = bounded ? n : 0;
+  if (bounded) {
+    for (std::size_t j = j_lo; j < j_hi; ++j) {
+      std::ptrdiff_t first = n;
+      for (std::size_t part = 0; part < parts; ++part) {
+        first = lesserOf(first, static_cast<std::ptrdiff_t>(first_seen[part * chunks + j]));
+      }
+      tops[j] = first >= n ? n : (first < 2 ? 0 : first - 2);
+      first_top = lesserOf(first_top, tops[j]);
+    }
+  }
+  // The top of columns [c, c + lanes) (c a multiple of the chunk's cells, or a scalar column).
+  auto topAt = [&](std::size_t c, std::size_t lanes) __attribute__((always_inline)) {
+    if (!bounded) return std::ptrdiff_t{0};
+    const std::size_t j = c / kConeChunkCells;
+    return lanes > kConeChunkCells ? lesserOf(tops[j], tops[j + 1]) : tops[j];
+  };
   // (Every helper lambda here is always_inline: one left outlined is compiled for the default
   // instruction set, not the AVX2 or AVX-512 function, and its vectors go through memory.)
-  // Each row of columns [c_lo, c_hi): W's lanes at a time, then eight, then one at a time.
-  auto alongRow = [&](auto&& wide, auto&& vectors, auto&& scalar) __attribute__((always_inline)) {
+  // Each row r of columns [c_lo, c_hi) whose top is r or above: W's lanes at a time, then eight,
+  // then one at a time.
+  auto alongRow = [&](std::ptrdiff_t r, auto&& wide, auto&& vectors, auto&& scalar)
+      __attribute__((always_inline)) {
     std::size_t c = c_lo;
     if constexpr (kWide != kLanes) {
-      for (; c + kWide <= c_hi; c += kWide) wide(static_cast<std::ptrdiff_t>(c));
+      for (; c + kWide <= c_hi; c += kWide) {
+        if (topAt(c, kWide) <= r) wide(static_cast<std::ptrdiff_t>(c));
+      }
     }
-    for (; c + kLanes <= c_hi; c += kLanes) vectors(static_cast<std::ptrdiff_t>(c));
-    for (; c < c_hi; ++c) scalar(static_cast<std::ptrdiff_t>(c));
+    for (; c + kLanes <= c_hi; c += kLanes) {
+      if (topAt(c, kLanes) <= r) vectors(static_cast<std::ptrdiff_t>(c));
+    }
+    for (; c < c_hi; ++c) {
+      if (topAt(c, 1) <= r) scalar(static_cast<std::ptrdiff_t>(c));
+    }
   };
+  if (first_top >= n) return;
+  // The forward sweep takes every row of a chunk with a top (`n - 1`: at or below every top).
+  const std::ptrdiff_t every = n - 1;
   // Forward, the rows while the row above holds no reached cell in [c_lo, c_hi): from an unreached
   // neighbour reachFrom keeps the cell's state, so the cone alone (on KITTI the rows above the
   // first with a seed: the row sweeps reach every cell of a row with one, none of a row without).
@@ -424,6 +470,7 @@ template <class W>
       store(cone + at, minOf(load<V>(cone + at), load<V>(cone + at - n) + k.rise));
     };
     alongRow(
+        every,
         [&](std::ptrdiff_t c)
             __attribute__((always_inline)) { coneCell.template operator()<W>(c, qw); },
         [&](std::ptrdiff_t c)
@@ -442,6 +489,7 @@ template <class W>
       }
     };
     alongRow(
+        every,
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
           cell.template operator()<W>(c, quietAt(r, static_cast<std::size_t>(c), kWide), qw);
         },
@@ -460,12 +508,13 @@ template <class W>
     store(cone + at, minOf(own, load<V>(reach + at)));
   };
   alongRow(
+      every,
       [&](std::ptrdiff_t c) __attribute__((always_inline)) { lastRow.template operator()<W>(c); },
       [&](std::ptrdiff_t c)
           __attribute__((always_inline)) { lastRow.template operator()<Lanes>(c); },
       [&](std::ptrdiff_t c)
           __attribute__((always_inline)) { lastRow.template operator()<float>(c); });
-  for (std::ptrdiff_t r = n - 2; r >= 0; --r) {
+  for (std::ptrdiff_t r = n - 2; r >= first_top; --r) {
     const std::ptrdiff_t row = r * n;
     auto cell = [&]<class V>(std::ptrdiff_t c, bool quiet, const SweepConstants<V>& k)
         __attribute__((always_inline)) {
@@ -482,6 +531,7 @@ template <class W>
       store(cone + at, minOf(own, s.r));
     };
     alongRow(
+        r,
         [&](std::ptrdiff_t c) __attribute__((always_inline)) {
           cell.template operator()<W>(c, quietAt(r, static_cast<std::size_t>(c), kWide), qw);
         },
@@ -551,13 +601,40 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
 
 // Row's active words (coneRowSweeps' `active`): bit j set where cells [8j, 8j + 8) hold a low
 // point, a shadow code other than kNoShadow or a seed (`seeds`: the row's reach seeds, float max
-// where none), compared as bits (anything but float max's or kNoShadow's bits is active).
+// where none), compared as bits (anything but float max's or kNoShadow's bits is active); and its
+// seen words (`seen_words`, whence coneRowSweeps' first rows): bit j set where cells
+// [8j − 2, 8j + 10) hold a low point (the chunk's own, its left neighbour's last two cells, its
+// right neighbour's first two: every cell within two columns of the chunk's); none where
+// seen_words is nullptr.
 [[gnu::always_inline]] inline void markActive(const float* low, const std::uint16_t* shadow,
-                                              const float* seeds, int n, std::uint64_t* words) {
+                                              const float* seeds, int n, std::uint64_t* words,
+                                              std::uint64_t* seen_words) {
   constexpr std::uint64_t kMaxPair = std::uint64_t{kMaxBits} << 32 | kMaxBits;
   constexpr std::uint64_t kNoShadowQuad = 0x0001000100010001ull * kConeNoShadow;
   const std::size_t count = coneActiveWords(n);
   for (std::size_t w = 0; w < count; ++w) words[w] = 0;
+  for (std::size_t w = 0; w < count && seen_words; ++w) seen_words[w] = 0;
+  // The seen bits v of chunks j, j + 1, … into the row's words, across a word's end; chunk −1
+  // (the first chunk's left neighbour) and bits past the row's last chunk are left out.
+  const std::size_t chunks = coneChunks(n);
+  auto seenBits = [&](std::ptrdiff_t j, std::uint64_t v) __attribute__((always_inline)) {
+    if (seen_words == nullptr) return;
+    if (j < 0) {
+      v >>= 1;
+      j = 0;
+    }
+    const std::size_t at = static_cast<std::size_t>(j);
+    if (at >= chunks) return;
+    seen_words[at / 64] |= v << (at % 64);
+    if (at % 64 != 0 && at / 64 + 1 < count) seen_words[at / 64 + 1] |= v >> (64 - at % 64);
+  };
+  // The seen bits from chunk j − 1 on, given a bit per chunk j, j + 1, … for a low point in its
+  // cells (`own`), in its first two (its left neighbour sees it) and in its last two (its right
+  // neighbour sees it).
+  auto seenFrom = [&](std::uint64_t own, std::uint64_t first_two, std::uint64_t last_two)
+      __attribute__((always_inline)) {
+    return first_two | (own << 1) | (last_two << 2);
+  };
   std::size_t j = 0;
   int c = 0;
 #if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512VL__)
@@ -570,40 +647,59 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
     const __m512i max_bits = _mm512_set1_epi32(static_cast<int>(kMaxBits));
     const __m256i no_shadow = _mm256_set1_epi16(static_cast<short>(kConeNoShadow));
     for (; c + 64 <= n; c += 64, j += 8) {
-      std::uint64_t cells = 0;
+      std::uint64_t cells = 0, points = 0;
       for (int h = 0; h < 4; ++h) {
         const int at = c + 16 * h;
+        const __m512i l = _mm512_xor_si512(_mm512_loadu_si512(low + at), max_bits);
+        const __mmask16 point = _mm512_test_epi32_mask(l, l);
         const __m512i x =
-            _mm512_or_si512(_mm512_xor_si512(_mm512_loadu_si512(low + at), max_bits),
-                            _mm512_xor_si512(_mm512_loadu_si512(seeds + at), max_bits));
+            _mm512_or_si512(l, _mm512_xor_si512(_mm512_loadu_si512(seeds + at), max_bits));
         const __mmask16 seen = _mm512_test_epi32_mask(x, x);
         const __mmask16 shaded = _mm256_cmpneq_epi16_mask(
             _mm256_loadu_si256(reinterpret_cast<const __m256i*>(shadow + at)), no_shadow);
         cells |= static_cast<std::uint64_t>(static_cast<unsigned>(seen | shaded)) << (16 * h);
+        points |= static_cast<std::uint64_t>(static_cast<unsigned>(point)) << (16 * h);
       }
       const __mmask16 chunks = _mm_test_epi8_mask(_mm_cvtsi64_si128(static_cast<long long>(cells)),
                                                   _mm_cvtsi64_si128(-1));
+      const __m128i bits = _mm_cvtsi64_si128(static_cast<long long>(points));
+      const unsigned own = _mm_test_epi8_mask(bits, _mm_cvtsi64_si128(-1)) & 0xffu;
+      const unsigned first_two = _mm_test_epi8_mask(bits, _mm_set1_epi8(0x03)) & 0xffu;
+      const unsigned last_two =
+          _mm_test_epi8_mask(bits, _mm_set1_epi8(static_cast<char>(0xc0))) & 0xffu;
       words[j / 64] |= static_cast<std::uint64_t>(chunks & 0xffu) << (j % 64);
+      seenBits(static_cast<std::ptrdiff_t>(j) - 1, seenFrom(own, first_two, last_two));
     }
     // Then two chunks at a time (j even: the pair's bits in one word).
     for (; c + 16 <= n; c += 16, j += 2) {
-      const __m512i x = _mm512_or_si512(_mm512_xor_si512(_mm512_loadu_si512(low + c), max_bits),
-                                        _mm512_xor_si512(_mm512_loadu_si512(seeds + c), max_bits));
+      const __m512i l = _mm512_xor_si512(_mm512_loadu_si512(low + c), max_bits);
+      const __m512i x =
+          _mm512_or_si512(l, _mm512_xor_si512(_mm512_loadu_si512(seeds + c), max_bits));
+      const unsigned points = static_cast<unsigned>(_mm512_test_epi32_mask(l, l));
       const unsigned cells =
           static_cast<unsigned>(_mm512_test_epi32_mask(x, x)) |
           static_cast<unsigned>(_mm256_cmpneq_epi16_mask(
               _mm256_loadu_si256(reinterpret_cast<const __m256i*>(shadow + c)), no_shadow));
       const std::uint64_t pair = ((cells & 0xffu) != 0) | (std::uint64_t{(cells >> 8) != 0} << 1);
+      const std::uint64_t own = ((points & 0xffu) != 0) | (std::uint64_t{(points >> 8) != 0} << 1);
+      const std::uint64_t first_two =
+          ((points & 0x03u) != 0) | (std::uint64_t{(points & 0x0300u) != 0} << 1);
+      const std::uint64_t last_two =
+          ((points & 0xc0u) != 0) | (std::uint64_t{(points & 0xc000u) != 0} << 1);
       words[j / 64] |= pair << (j % 64);
+      seenBits(static_cast<std::ptrdiff_t>(j) - 1, seenFrom(own, first_two, last_two));
     }
   }
 #endif
   for (; c + static_cast<int>(kConeChunkCells) <= n; c += kConeChunkCells, ++j) {
-    std::uint64_t x = 0;
+    std::uint64_t x = 0, points = 0, first_two = 0, last_two = 0;
     for (int k = 0; k < 8; k += 2) {
       std::uint64_t a, b;
       std::memcpy(&a, low + c + k, sizeof a);
       std::memcpy(&b, seeds + c + k, sizeof b);
+      points |= a ^ kMaxPair;
+      if (k == 0) first_two = a ^ kMaxPair;
+      if (k == 6) last_two = a ^ kMaxPair;
       x |= (a ^ kMaxPair) | (b ^ kMaxPair);
     }
     for (int k = 0; k < 8; k += 4) {
@@ -612,17 +708,26 @@ static_assert(kConeLaneRows == 8, "transpose8 moves 8 × 8 tiles");
       x |= codes ^ kNoShadowQuad;
     }
     words[j / 64] |= std::uint64_t{x != 0} << (j % 64);
+    seenBits(static_cast<std::ptrdiff_t>(j) - 1,
+             seenFrom(points != 0, first_two != 0, last_two != 0));
   }
   if (c < n) {
-    bool any = false;
-    for (; c < n; ++c) {
+    // The last chunk, short: no right neighbour to see its last cells.
+    bool any = false, point = false, first_two = false;
+    for (int k = 0; c < n; ++c, ++k) {
       std::uint32_t a, b;
       std::memcpy(&a, low + c, sizeof a);
       std::memcpy(&b, seeds + c, sizeof b);
+      point |= a != kMaxBits;
+      if (k < 2) first_two |= a != kMaxBits;
       any |= a != kMaxBits || b != kMaxBits || shadow[c] != kConeNoShadow;
     }
     words[j / 64] |= std::uint64_t{any} << (j % 64);
+    seenBits(static_cast<std::ptrdiff_t>(j) - 1, seenFrom(point, first_two, false));
   }
+  // The last chunk's right neighbour, past the row.
+  if (seen_words && chunks % 64 != 0)
+    seen_words[count - 1] &= (std::uint64_t{1} << (chunks % 64)) - 1;
 }
 
 // The row sweeps (coneRowSweeps) with W's lanes per step along the block (eight, or sixteen:
@@ -634,7 +739,8 @@ template <class W>
 [[gnu::always_inline]] inline void rowSweeps(const ConeSweepInput& in, std::size_t r_lo,
                                              std::size_t r_hi, float* cone, float* reach,
                                              float* trend, float* gap, float* scratch,
-                                             std::uint64_t* active, std::size_t block_groups) {
+                                             std::uint64_t* active, std::int32_t* first_seen,
+                                             std::size_t block_groups) {
   constexpr std::ptrdiff_t kLaneRows = static_cast<std::ptrdiff_t>(kConeLaneRows);
   const int n = in.n;
   const int split = n - in.col0;
@@ -642,6 +748,14 @@ template <class W>
   const std::size_t under_col = static_cast<std::size_t>(n / 2 - 1);
   const std::size_t words = coneActiveWords(n);
   const bool quiet_ok = words <= kConeMaxActiveWords;
+  // Each row's seen bits (markActive, on the stack: with more words than it holds, as for the
+  // quiet chunks, every chunk's first row is r_lo: the column sweeps take every cell).
+  std::uint64_t seen_stack[kConeMaxActiveWords] = {};
+  std::uint64_t* const seen = quiet_ok ? seen_stack : nullptr;
+  std::uint64_t found[kConeMaxActiveWords] = {};
+  for (std::size_t j = 0; j < coneChunks(n); ++j) {
+    first_seen[j] = quiet_ok ? n : static_cast<std::int32_t>(r_lo);
+  }
   using V = Lanes;
   const SweepConstants<V> q(in);
   const SweepConstants<W> qw(in);
@@ -700,7 +814,15 @@ template <class W>
                   reach_row) |
           seedRun(in.height + ro, in.confidence + ro, in.confident, n - split, reach_row + split);
       markActive(in.low + (r0 + k) * n, in.shadow + (r0 + k) * n, reach_row, n,
-                 active + (r0 + k) * words);
+                 active + (r0 + k) * words, seen);
+      // The chunks' first rows with a seen bit (the rows go down in order).
+      for (std::size_t w = 0; w < words && quiet_ok; ++w) {
+        for (std::uint64_t fresh = seen[w] & ~found[w]; fresh != 0; fresh &= fresh - 1) {
+          first_seen[w * 64 + static_cast<std::size_t>(__builtin_ctzll(fresh))] =
+              static_cast<std::int32_t>(r0 + k);
+        }
+        found[w] |= seen[w];
+      }
       group_reached[k / kConeLaneRows] |= seeded;
     }
     const bool under_here = under_row >= r0 && under_row < r0 + rows;

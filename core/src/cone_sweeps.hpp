@@ -79,6 +79,9 @@ inline std::size_t coneArrayFloats(int n) {
 inline constexpr std::size_t kConeChunkCells = 8;
 inline constexpr std::size_t kConeMaxActiveWords = 16;
 inline constexpr std::uint16_t kConeNoShadow = 0x00ff;
+inline std::size_t coneChunks(int n) {
+  return (static_cast<std::size_t>(n) + kConeChunkCells - 1) / kConeChunkCells;
+}
 inline std::size_t coneActiveWords(int n) {
   const std::size_t chunks = (static_cast<std::size_t>(n) + kConeChunkCells - 1) / kConeChunkCells;
   return (chunks + 63) / 64;
@@ -91,17 +94,29 @@ inline std::size_t coneActiveWords(int n) {
 // hold coneArrayFloats(n) floats, `scratch` coneRowScratch(n, block_groups): blocks of
 // `block_groups` groups of kConeLaneRows rows (the floats do not depend on it). The rows' active
 // bits are written to `active` (N · coneActiveWords(n) words; rows r_lo … at
-// r · coneActiveWords(n)) for the column sweeps. Rows outside [r_lo, r_hi) are not touched.
+// r · coneActiveWords(n)) for the column sweeps, and `first_seen` (coneChunks(n) integers) gets
+// per chunk the first row of [r_lo, r_hi) with a low point within two columns of the chunk's
+// cells, [8j − 2, 8j + 10), or N where none has one (N > 8192: r_lo). Rows outside [r_lo, r_hi)
+// are not touched.
 void coneRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                    float* reach, float* trend, float* gap, float* scratch, std::uint64_t* active,
-                   std::size_t block_groups);
+                   std::int32_t* first_seen, std::size_t block_groups);
 
 // Columns [c_lo, c_hi) of the row-swept cone and reach: both swept along the columns both ways,
 // then the cone is the lower of the two. `pure` holds N floats (columns [c_lo, c_hi) are this
 // call's): the cone's own value of the row below during the backward sweep. `active`: every row's
-// bits, as coneRowSweeps wrote them. c_lo is a multiple of kConeChunkCells.
+// bits, as coneRowSweeps wrote them; `first_seen`: `parts` arrays of coneChunks(n) integers one
+// after the other, the first rows coneRowSweeps wrote for rows split into `parts` calls. c_lo is a
+// multiple of kConeChunkCells.
+// The cone (and the reach) are final at every cell within two rows and two columns of a cell with
+// a low point: the cells the patch step reads (its 3 × 3 and 5 × 5 blocks must hold a point,
+// GroundSegmenter::detectGroundPatches). Elsewhere they hold what the sweeps left there: columns
+// of eight cells with no low point within two columns are not swept down, and no column is swept
+// back up above two rows before its first such cell (what those cells would take is read by
+// nothing after them). With `first_seen` nullptr every cell is final.
 void coneColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
                       float* reach, float* trend, float* gap, float* pure,
-                      const std::uint64_t* active);
+                      const std::uint64_t* active, const std::int32_t* first_seen,
+                      std::size_t parts);
 
 }  // namespace terragrid

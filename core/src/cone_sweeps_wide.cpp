@@ -10,26 +10,28 @@ namespace terragrid {
 
 bool wideConeRowSweeps(const ConeSweepInput& in, std::size_t r_lo, std::size_t r_hi, float* cone,
                        float* reach, float* trend, float* gap, float* scratch,
-                       std::uint64_t* active, std::size_t block_groups) {
+                       std::uint64_t* active, std::int32_t* first_seen, std::size_t block_groups) {
 #if TERRAGRID_AVX512_UNIT
-  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, block_groups);
+  rowSweeps<WideLanes>(in, r_lo, r_hi, cone, reach, trend, gap, scratch, active, first_seen,
+                       block_groups);
   return true;
 #else
   (void)in, (void)r_lo, (void)r_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)scratch,
-      (void)active, (void)block_groups;
+      (void)active, (void)first_seen, (void)block_groups;
   return false;
 #endif
 }
 
 bool wideConeColumnSweeps(const ConeSweepInput& in, std::size_t c_lo, std::size_t c_hi, float* cone,
                           float* reach, float* trend, float* gap, float* pure,
-                          const std::uint64_t* active) {
+                          const std::uint64_t* active, const std::int32_t* first_seen,
+                          std::size_t parts) {
 #if TERRAGRID_AVX512_UNIT
-  columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active);
+  columnSweeps<WideLanes>(in, c_lo, c_hi, cone, reach, trend, gap, pure, active, first_seen, parts);
   return true;
 #else
   (void)in, (void)c_lo, (void)c_hi, (void)cone, (void)reach, (void)trend, (void)gap, (void)pure,
-      (void)active;
+      (void)active, (void)first_seen, (void)parts;
   return false;
 #endif
 }

@@ -57,6 +57,7 @@ TerrainPatchFit::TerrainPatchFit(const Config& config, int cells, int tasks, Pla
                       std::vector<float>(coneRowScratch(n_, row_block_groups_), 0.f));
   column_scratch_.assign(static_cast<std::size_t>(n_), 0.f);
   active_.assign(static_cast<std::size_t>(n_) * coneActiveWords(n_), 0);
+  first_seen_.assign(row_scratch_.size() * coneChunks(n_), 0);
 }
 
 float TerrainPatchFit::prior(double d) const {
@@ -194,12 +195,19 @@ void TerrainPatchFit::buildCone(ThreadPool& pool, int tasks, const PatchTables& 
     const auto [lo, hi] = laneChunk(part);
     coneRowSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
                   row_scratch_[static_cast<std::size_t>(part)].data(), active_.data(),
+                  first_seen_.data() + static_cast<std::size_t>(part) * coneChunks(n_),
                   row_block_groups_);
   });
+  // The patch step reads the cone only where its patch holds a point (step 1: at least
+  // min_patch_points, at least segmentation.minimum_patch_points), so the column sweeps leave out
+  // what no such cell reads (coneColumnSweeps), unless a patch may hold none.
+  const std::int32_t* const first_seen =
+      seg_.minimum_patch_points >= 1 ? first_seen_.data() : nullptr;
   pool.run(tasks, [&](int part) {
     const auto [lo, hi] = laneChunk(part);
     coneColumnSweeps(in, lo, hi, cone_.data(), reach_.data(), trend_.data(), gap_.data(),
-                     column_scratch_.data(), active_.data());
+                     column_scratch_.data(), active_.data(), first_seen,
+                     static_cast<std::size_t>(tasks));
   });
 }
 
@@ -207,7 +215,7 @@ std::size_t TerrainPatchFit::memoryBytes() const {
   // Planes in an arena are its owner's to count.
   auto bytes = [](const auto& v) { return heapBytes(v); };
   std::size_t total = bytes(cone_) + bytes(reach_) + bytes(trend_) + bytes(gap_) +
-                      bytes(column_scratch_) + bytes(active_);
+                      bytes(column_scratch_) + bytes(active_) + bytes(first_seen_);
   for (const auto& part : row_scratch_) total += bytes(part);
   return total + shadows_.memoryBytes();
 }

@@ -155,6 +155,9 @@ class TerrainPatchFit {
   // What the patch step adds in this mode (logical row-major): a flat patch's ground level must
   // be at most cone()[i] + maxStep(); under a cell whose z variance exceeds objectVariance() a
   // patch that is not flat moves down to its block's lowest point, else to the cell's own.
+  // cone()[i] is this scan's at every cell within two rows and two columns of a cell with points
+  // this scan, the cells whose patch holds one (coneColumnSweeps); with
+  // segmentation.minimum_patch_points 0, where a patch without a point is tested, at every cell.
   const float* cone() const { return cone_.data(); }
   float maxStep() const { return static_cast<float>(max_step_m_); }
   float objectVariance() const { return object_variance_; }
@@ -210,6 +213,8 @@ class TerrainPatchFit {
   std::size_t row_block_groups_ = 0;             // ... of this many groups of rows
   std::vector<float> column_scratch_;            // coneColumnSweeps' row of the cone's own values
   std::vector<std::uint64_t> active_;  // the sweeps' chunks that are not quiet (coneActiveWords)
+  // Per row sweep task and chunk of eight columns: its first row near a low point (coneRowSweeps).
+  std::vector<std::int32_t> first_seen_;
   RayShadows shadows_;  // this scan's shadows behind raised surfaces (the reach's shadow rule)
 };
 

@@ -76,10 +76,11 @@ float reachAtTop(bool entry_wall, GapShadow gap_shadow = {}) {
   std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
       scratch(coneRowScratch(kN, kConeBlockGroups)), pure(kN);
   std::vector<std::uint64_t> active(kN * coneActiveWords(kN));
+  std::vector<std::int32_t> first_seen(coneChunks(kN));
   coneRowSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
-                active.data(), kConeBlockGroups);
+                active.data(), first_seen.data(), kConeBlockGroups);
   coneColumnSweeps(in, 0, kN, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
-                   active.data());
+                   active.data(), first_seen.data(), 1);
   return reach[static_cast<std::size_t>(3 * kN + kTop)];
 }
 
@@ -282,16 +283,26 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
       std::vector<float> cone(floats), reach(floats), trend(floats), gap(floats),
           scratch(coneRowScratch(n, block_groups)), pure(static_cast<std::size_t>(n));
       std::vector<std::uint64_t> active(static_cast<std::size_t>(n) * coneActiveWords(n), ~0ull);
+      // The two parts' first rows near a low point, one after the other.
+      const std::size_t chunks = coneChunks(n);
+      std::vector<std::int32_t> first_seen(2 * chunks, -1);
       const std::size_t size = static_cast<std::size_t>(n);
       const std::size_t mid = split ? std::min<std::size_t>(kConeLaneRows * 2, size) : size;
       coneRowSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), scratch.data(),
-                    active.data(), block_groups);
+                    active.data(), first_seen.data(), block_groups);
       coneRowSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
-                    scratch.data(), active.data(), block_groups);
+                    scratch.data(), active.data(), first_seen.data() + chunks, block_groups);
+      // The column sweeps of the cells within two of a low point (from the seen bits), on a copy of
+      // the row sweeps' output, then of every cell (without them).
+      std::vector<float> near_cone = cone, near_reach = reach, near_trend = trend, near_gap = gap;
+      coneColumnSweeps(in, 0, mid, near_cone.data(), near_reach.data(), near_trend.data(),
+                       near_gap.data(), pure.data(), active.data(), first_seen.data(), 2);
+      coneColumnSweeps(in, mid, size, near_cone.data(), near_reach.data(), near_trend.data(),
+                       near_gap.data(), pure.data(), active.data(), first_seen.data(), 2);
       coneColumnSweeps(in, 0, mid, cone.data(), reach.data(), trend.data(), gap.data(), pure.data(),
-                       active.data());
+                       active.data(), nullptr, 0);
       coneColumnSweeps(in, mid, size, cone.data(), reach.data(), trend.data(), gap.data(),
-                       pure.data(), active.data());
+                       pure.data(), active.data(), nullptr, 0);
       // The active bits are those of the chunks that hold a low point, a shadow code other than
       // kNoShadow or a seed (confident old terrain, the cell under the vehicle), none more.
       const std::size_t words = coneActiveWords(n);
@@ -310,9 +321,47 @@ TEST(ConeSweeps, VectorSweepsGiveTheFloatsOfOneCellAtATime) {
         }
       }
       EXPECT_EQ(active, want_active) << "active bits, N = " << n << ", groups " << block_groups;
+      // Each part's first row per chunk with a low point within two columns of its cells, N where
+      // none (the test fails with the right neighbours' edge cells left out of markActive).
+      std::vector<std::int32_t> want_first(2 * chunks, n);
+      for (std::size_t r = size; r-- > 0;) {
+        for (std::size_t c = 0; c < size; ++c) {
+          if (low[r * size + c] == FLT_MAX) continue;
+          for (std::size_t d = c < 2 ? 0 : c - 2; d <= std::min(c + 2, size - 1); ++d) {
+            want_first[(r < mid ? 0 : chunks) + d / kConeChunkCells] = static_cast<std::int32_t>(r);
+          }
+        }
+      }
+      EXPECT_EQ(first_seen, want_first)
+          << "first rows near a low point, N = " << n << ", groups " << block_groups;
+      // Within two rows and two columns of a low point the cone and the reach are the scalar
+      // sweeps' (the test fails with a chunk's top at its first low point, not two rows above,
+      // or with the lower of the parts' first rows not taken); the sparse grids leave cells
+      // out.
+      std::size_t near = 0, near_wrong = 0;
+      for (std::size_t r = 0; r < size; ++r) {
+        for (std::size_t c = 0; c < size; ++c) {
+          bool point = false;
+          for (std::size_t a = r < 2 ? 0 : r - 2; a <= std::min(r + 2, size - 1); ++a) {
+            for (std::size_t b = c < 2 ? 0 : c - 2; b <= std::min(c + 2, size - 1); ++b) {
+              point |= low[a * size + b] != FLT_MAX;
+            }
+          }
+          if (!point) continue;
+          const std::size_t i = r * size + c;
+          ++near;
+          near_wrong += std::memcmp(&near_cone[i], &want_cone[i], sizeof(float)) != 0 ||
+                        std::memcmp(&near_reach[i], &want_reach[i], sizeof(float)) != 0;
+        }
+      }
+      EXPECT_EQ(near_wrong, 0u) << "near a low point, N = " << n << (split ? ", two parts" : "")
+                                << ", groups " << block_groups;
+      if (density.seen < 0.1f) {
+        EXPECT_LT(near, cells / 2) << "N = " << n;
+        EXPECT_GT(near, 0u) << "N = " << n;
+      }
       // The sparse grids sweep quiet chunks.
       std::size_t quiet = 0;
-      const std::size_t chunks = (size + kConeChunkCells - 1) / kConeChunkCells;
       for (std::size_t r = 0; r < size; ++r) {
         for (std::size_t j = 0; j < chunks; ++j) {
           quiet += (active[r * coneActiveWords(n) + j / 64] >> (j % 64) & 1) == 0;

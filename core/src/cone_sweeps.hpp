@@ -82,10 +82,7 @@ inline constexpr std::uint16_t kConeNoShadow = 0x00ff;
 inline std::size_t coneChunks(int n) {
   return (static_cast<std::size_t>(n) + kConeChunkCells - 1) / kConeChunkCells;
 }
-inline std::size_t coneActiveWords(int n) {
-  const std::size_t chunks = (static_cast<std::size_t>(n) + kConeChunkCells - 1) / kConeChunkCells;
-  return (chunks + 63) / 64;
-}
+inline std::size_t coneActiveWords(int n) { return (coneChunks(n) + 63) / 64; }
 
 // Rows [r_lo, r_hi): the seeds (the cone from the low point and confident old terrain, the reach
 // from that terrain and the cell under the vehicle) swept along each row both ways; written to

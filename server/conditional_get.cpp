@@ -9,6 +9,8 @@
 #include <stdexcept>
 #include <string_view>
 
+#include "terragrid/temporary_file.hpp"
+
 namespace terragrid::server {
 namespace {
 
@@ -64,9 +66,7 @@ namespace {
 constexpr std::uint64_t kFnvPrime = 0x100000001b3ull;
 }  // namespace
 
-SpooledBody::SpooledBody() : file_(std::tmpfile()) {
-  if (file_ == nullptr) throw std::runtime_error("cannot make a temporary file for the answer");
-}
+SpooledBody::SpooledBody() : file_(openTemporaryFile("the answer")) {}
 
 SpooledBody::~SpooledBody() { std::fclose(file_); }
 

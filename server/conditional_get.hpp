@@ -28,12 +28,12 @@ bool notModified(const httplib::Request& req, httplib::Response& res, const std:
 void sendWithEntityTag(const httplib::Request& req, httplib::Response& res, std::string body,
                        const char* content_type);
 
-// A download written as it is made into an unlinked temporary file (std::tmpfile: the page cache
-// holds it, not the process), its ETag hashed on the way: the whole-map .ot of the 21 km drive is
-// ~180 MB, which a string held whole (and httplib then copied).
+// A download written as it is made into an unlinked temporary file in $TMPDIR or /tmp
+// (openTemporaryFile: the page cache holds it, not the process), its ETag hashed on the way: the
+// whole-map .ot of the 21 km drive is ~180 MB, which a string held whole (and httplib then copied).
 class SpooledBody {
  public:
-  SpooledBody();  // std::runtime_error when no temporary file can be made
+  SpooledBody();  // std::runtime_error (naming the folder) when no temporary file can be made
   ~SpooledBody();
   SpooledBody(const SpooledBody&) = delete;
   SpooledBody& operator=(const SpooledBody&) = delete;

@@ -116,7 +116,8 @@ class ServerProcess {
  private:
   // posix_spawn of the server binary with "--port 0" and `args`; its stdout (and with
   // `with_stderr` its stderr) on the pipe `fd`. The environment is ours without
-  // TERRAGRID_TOKEN (a test passes the token it means), plus `env_extra`. −1 on failure.
+  // TERRAGRID_TOKEN (a test passes the token it means), with `env_extra` set over it. −1 on
+  // failure.
   static pid_t spawn(const std::vector<std::string>& args,
                      const std::vector<std::string>& env_extra, bool with_stderr, int& fd) {
     int out[2];
@@ -142,8 +143,14 @@ class ServerProcess {
     argv.push_back(nullptr);
     std::vector<std::string> env_strings;
     for (char** e = environ; *e; ++e) {
-      if (std::string(*e).rfind("TERRAGRID_TOKEN=", 0) == 0) continue;  // only what we pass
-      env_strings.emplace_back(*e);
+      const std::string entry(*e);
+      if (entry.rfind("TERRAGRID_TOKEN=", 0) == 0) continue;  // only what we pass
+      // A variable `env_extra` sets replaces ours (getenv would find the first of two).
+      const std::string key = entry.substr(0, entry.find('=') + 1);
+      if (std::any_of(env_extra.begin(), env_extra.end(),
+                      [&](const std::string& x) { return x.rfind(key, 0) == 0; }))
+        continue;
+      env_strings.push_back(entry);
     }
     env_strings.insert(env_strings.end(), env_extra.begin(), env_extra.end());
     std::vector<char*> envp;

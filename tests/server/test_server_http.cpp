@@ -812,6 +812,43 @@ TEST_F(Server, TokenFromTheEnvironmentAndOpenGets) {
   EXPECT_EQ(server_->host(), "127.0.0.1");  // loopback by default
 }
 
+// Downloads are spooled into an unlinked file in $TMPDIR (std::tmpfile would ignore it and fill
+// /tmp): with TMPDIR a folder of ours the download works and leaves nothing there; with TMPDIR
+// a folder that does not exist it fails with a message naming the folder, and the server goes on.
+TEST_F(Server, DownloadsSpoolInTmpdirAndAMissingOneIsNamed) {
+  char made[] = "/tmp/terragrid_tmpdir_XXXXXX";
+  ASSERT_NE(mkdtemp(made), nullptr);
+  const std::string dir = made;
+  const std::string box = "/api/v1/octree.bt?min=-20,-20,-5&max=20,20,5";
+  {
+    server_ = std::make_unique<test::ServerProcess>(std::vector<std::string>{},
+                                                    std::vector<std::string>{"TMPDIR=" + dir});
+    ASSERT_TRUE(server_->ready());
+    httplib::Client c(server_->host(), server_->port());
+    auto r = c.Get(box);
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->status, 200);
+    EXPECT_GT(r->body.size(), 0u);
+    EXPECT_EQ(std::distance(std::filesystem::directory_iterator(dir),
+                            std::filesystem::directory_iterator()),
+              0);
+    server_.reset();
+  }
+  const std::string missing = dir + "/gone";
+  server_ = std::make_unique<test::ServerProcess>(std::vector<std::string>{},
+                                                  std::vector<std::string>{"TMPDIR=" + missing});
+  ASSERT_TRUE(server_->ready());
+  httplib::Client c(server_->host(), server_->port());
+  auto r = c.Get(box);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->status, 500);
+  EXPECT_NE(r->body.find(missing), std::string::npos) << r->body;
+  EXPECT_NE(r->body.find("TMPDIR"), std::string::npos) << r->body;
+  EXPECT_EQ(c.Get("/api/v1/status")->status, 200);
+  EXPECT_EQ(c.Get("/api/v1/octree.bt")->status, 200);  // the whole live tree needs no file
+  std::filesystem::remove_all(dir);
+}
+
 }  // namespace
 }  // namespace terragrid
 

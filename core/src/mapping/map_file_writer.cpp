@@ -6,6 +6,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "terragrid/temporary_file.hpp"
+
 namespace terragrid {
 namespace {
 
@@ -46,8 +48,7 @@ SpillBuffer::~SpillBuffer() {
 std::uint64_t SpillBuffer::append(const char* data, std::size_t n) {
   const std::uint64_t at = size_;
   if (file_ == nullptr && memory_.size() + n > limit_) {
-    file_ = std::tmpfile();
-    if (file_ == nullptr) throw std::runtime_error("cannot make a temporary file for the octree");
+    file_ = openTemporaryFile("the octree");
     if (!memory_.empty() && std::fwrite(memory_.data(), 1, memory_.size(), file_) != memory_.size())
       throw std::runtime_error("cannot write the octree's temporary file");
     std::string().swap(memory_);

@@ -30,7 +30,8 @@ namespace terragrid {
 using FileSink = std::function<void(const char*, std::size_t)>;
 
 // Bytes kept to be read back once: in memory up to `memory_limit`, then all of them in an
-// unlinked temporary file (std::tmpfile), so that the page cache holds them, not the process.
+// unlinked temporary file in $TMPDIR or /tmp (openTemporaryFile), so that the page cache holds
+// them, not the process.
 class SpillBuffer {
  public:
   explicit SpillBuffer(std::size_t memory_limit) : limit_(memory_limit) {}

@@ -6,6 +6,12 @@
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #endif
+#ifdef __linux__
+#include <pthread.h>
+#include <sched.h>
+
+#include <cstring>
+#endif
 
 namespace terragrid {
 
@@ -23,7 +29,16 @@ void ThreadPool::relax() {
 #endif
 }
 
+#ifdef __linux__
+namespace {
+constexpr std::size_t kMaskWords = (sizeof(cpu_set_t) + 7) / 8;
+}  // namespace
+#endif
+
 ThreadPool::ThreadPool(int threads) {
+#ifdef __linux__
+  if (threads > 1) masks_.assign(static_cast<std::size_t>(threads - 1) * kMaskWords, 0);
+#endif
   for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i] { workerLoop(i); });
 }
 
@@ -41,7 +56,37 @@ void ThreadPool::wakeSleepers() {
   // sequentially consistent): either it sees the new work or hold, or we see it asleep.
   if (sleepers_.load() == 0) return;
   { std::lock_guard<std::mutex> lock(mutex_); }
+#ifdef __linux__
+  // The wake-up away from this CPU (the header's "Where a woken worker runs"): each worker's
+  // mask without this CPU while the kernel places it, then its own mask again (read now, so a
+  // mask set from outside, taskset or a cpuset, is what it gets back). A worker whose mask holds
+  // only this CPU is left as it is.
+  const int cpu = sched_getcpu();
+  std::size_t narrowed = 0;  // workers [0, narrowed) whose masks were read; `away` marks changed
+  std::uint64_t away = 0;    // bit i: worker i's mask narrowed (the first 64 workers)
+  if (cpu >= 0 && cpu < CPU_SETSIZE) {
+    for (; narrowed < workers_.size() && narrowed < 64; ++narrowed) {
+      cpu_set_t own;
+      const pthread_t handle = workers_[narrowed].native_handle();
+      if (pthread_getaffinity_np(handle, sizeof(own), &own) != 0) continue;
+      std::memcpy(&masks_[narrowed * kMaskWords], &own, sizeof(own));
+      if (!CPU_ISSET(cpu, &own) || CPU_COUNT(&own) < 2) continue;
+      cpu_set_t other = own;
+      CPU_CLR(cpu, &other);
+      if (pthread_setaffinity_np(handle, sizeof(other), &other) == 0)
+        away |= std::uint64_t{1} << narrowed;
+    }
+  }
   wake_.notify_all();
+  for (std::size_t i = 0; i < narrowed; ++i) {
+    if ((away >> i & 1) == 0) continue;
+    cpu_set_t own;
+    std::memcpy(&own, &masks_[i * kMaskWords], sizeof(own));
+    pthread_setaffinity_np(workers_[i].native_handle(), sizeof(own), &own);
+  }
+#else
+  wake_.notify_all();
+#endif
 }
 
 void ThreadPool::hold() {

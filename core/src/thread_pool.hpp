@@ -11,6 +11,13 @@
 // last task's end for kCallerSpinNs before it sleeps. A run then costs no futex wake-up of a
 // sleeping thread (bench_threading's BM_ThreadPoolHandOff: 24 µs a run when both sleep, under
 // SCHED_FIFO on this 2-core VM) and the worker starts its task when the caller starts its own.
+//
+// Where a woken worker runs (Linux): the kernel places a woken thread on an idle CPU if it sees
+// one, else beside its waker, where it waits for the caller's own part to end (a paced server's
+// other CPU is seldom idle: the octree's threads, the HTTP thread going to sleep, another
+// process). The waker therefore leaves its own CPU out of the sleeping workers' masks for the
+// wake-up only and puts their masks back right after it: the placement is made, no thread stays
+// pinned, and a worker can still leave a CPU that another thread takes.
 #include <atomic>
 #include <condition_variable>
 #include <cstddef>
@@ -119,6 +126,9 @@ class ThreadPool {
   void wakeSleepers();
 
   std::vector<std::thread> workers_;
+  // A worker's mask read before its wake-up and put back after it (wakeSleepers); one per
+  // worker, allocated once. Raw bytes: sized for the platform's cpu_set_t in the .cpp.
+  std::vector<std::uint64_t> masks_;
   alignas(64) std::atomic<std::uint64_t> work_{0};
   alignas(64) std::atomic<int> pending_{0};
   alignas(64) std::atomic<bool> holding_{false};

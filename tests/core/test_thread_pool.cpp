@@ -5,6 +5,10 @@
 #include <stdexcept>
 #include <thread>
 #include <vector>
+#ifdef __linux__
+#include <pthread.h>
+#include <sched.h>
+#endif
 
 #include "thread_pool.hpp"  // core/src: internal to terragrid_core
 
@@ -129,3 +133,60 @@ TEST(ThreadPool, AHoldIsReleasedWhenItsScopeEndsAlsoByAnException) {
   }
   EXPECT_FALSE(pool.holding());
 }
+
+#ifdef __linux__
+// A woken worker is placed away from its waker's CPU by narrowing its mask for the wake-up only
+// (thread_pool.hpp): after every wake-up its mask is its own again, and a mask it was given
+// from outside (here: inherited from the thread that made the pool) is neither widened nor lost.
+namespace {
+// The worker's mask as it runs a task after `pool` woke it from sleep (hold() after the worker
+// slept): the first task a worker (thread != 0) runs reports it.
+cpu_set_t workerMaskAfterWake(ThreadPool& pool) {
+  cpu_set_t seen;
+  CPU_ZERO(&seen);
+  for (int round = 0; round < 3; ++round) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // past kHoldSpinNs: asleep
+    ThreadPool::Hold held(pool);
+    // The hold woke it (and put its mask back) before returning; a run it joins sees the mask.
+    std::atomic<bool> reported{false};
+    while (!reported.load()) {
+      pool.runOnThreads(64, [&](int, int thread) {
+        if (thread == 0 || reported.load()) return;
+        cpu_set_t own;
+        CPU_ZERO(&own);
+        pthread_getaffinity_np(pthread_self(), sizeof(own), &own);
+        seen = own;
+        reported.store(true);
+      });
+    }
+  }
+  return seen;
+}
+}  // namespace
+
+TEST(ThreadPool, AWokenWorkersCpuMaskIsItsOwnAgainAfterTheWakeUp) {
+  cpu_set_t process;
+  ASSERT_EQ(pthread_getaffinity_np(pthread_self(), sizeof(process), &process), 0);
+  {
+    ThreadPool pool(2);
+    const cpu_set_t seen = workerMaskAfterWake(pool);
+    EXPECT_TRUE(CPU_EQUAL(&seen, &process)) << CPU_COUNT(&seen) << " of " << CPU_COUNT(&process);
+  }
+  // One CPU given from outside: the worker keeps exactly that one (nothing to place it away on).
+  cpu_set_t one;
+  CPU_ZERO(&one);
+  for (int c = 0; c < CPU_SETSIZE; ++c) {
+    if (CPU_ISSET(c, &process)) {
+      CPU_SET(c, &one);
+      break;
+    }
+  }
+  ASSERT_EQ(pthread_setaffinity_np(pthread_self(), sizeof(one), &one), 0);
+  {
+    ThreadPool pool(2);  // its worker inherits the one CPU
+    const cpu_set_t seen = workerMaskAfterWake(pool);
+    EXPECT_TRUE(CPU_EQUAL(&seen, &one));
+  }
+  ASSERT_EQ(pthread_setaffinity_np(pthread_self(), sizeof(process), &process), 0);
+}
+#endif

@@ -149,7 +149,9 @@ cpu_set_t workerMaskAfterWake(ThreadPool& pool) {
     ThreadPool::Hold held(pool);
     // The hold woke it (and put its mask back) before returning; a run it joins sees the mask.
     std::atomic<bool> reported{false};
-    while (!reported.load()) {
+    // Bounded: a worker that never takes a task within 10 s fails the test, not hangs it.
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    while (!reported.load() && std::chrono::steady_clock::now() < deadline) {
       pool.runOnThreads(64, [&](int, int thread) {
         if (thread == 0 || reported.load()) return;
         cpu_set_t own;
@@ -159,6 +161,7 @@ cpu_set_t workerMaskAfterWake(ThreadPool& pool) {
         reported.store(true);
       });
     }
+    EXPECT_TRUE(reported.load()) << "no worker took a task within 10 s";
   }
   return seen;
 }

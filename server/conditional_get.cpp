@@ -124,4 +124,23 @@ void SpooledBody::send(const std::shared_ptr<SpooledBody>& body, const httplib::
       [body](bool) {});
 }
 
+std::optional<RememberedTags::Tag> RememberedTags::find(const std::string& key,
+                                                        const Version& version) const {
+  std::lock_guard lock(mutex_);
+  for (const Entry& e : entries_)
+    if (e.key == key) return e.version == version ? std::optional<Tag>(e.tag) : std::nullopt;
+  return std::nullopt;
+}
+
+void RememberedTags::remember(const std::string& key, const Version& version, Tag tag) {
+  std::lock_guard lock(mutex_);
+  for (auto it = entries_.begin(); it != entries_.end(); ++it)
+    if (it->key == key) {
+      entries_.erase(it);
+      break;
+    }
+  entries_.push_front({key, version, std::move(tag)});
+  while (entries_.size() > capacity_) entries_.pop_back();
+}
+
 }  // namespace terragrid::server

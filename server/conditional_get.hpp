@@ -2,9 +2,14 @@
 // Conditional GETs for the downloads that clients poll (tiles, the heightmap, the octree): a
 // strong ETag computed from the bytes, and 304 Not Modified when If-None-Match names it, so a
 // client that keeps its copy fetches only what changed.
+#include <array>
+#include <atomic>
 #include <cstdint>
 #include <cstdio>
+#include <deque>
 #include <memory>
+#include <mutex>
+#include <optional>
 #include <string>
 
 // httplib after Eigen (its <resolv.h> defines `_res`).
@@ -53,6 +58,42 @@ class SpooledBody {
   std::uint64_t hash_ = 0xcbf29ce484222325ull;
   unsigned char tail_[8] = {};
   std::size_t tail_n_ = 0;
+};
+
+// The ETags of the downloads last written (a few keys, the oldest forgotten), each with the
+// version of the map it was written from: a conditional GET whose If-None-Match names the tag of
+// its key while the map's version is still that one is answered 304 without writing the download
+// again (the version must change with everything the bytes depend on: MapService::
+// obstacleMapVersion). Thread-safe.
+class RememberedTags {
+ public:
+  using Version = std::array<std::uint64_t, 2>;
+  struct Tag {
+    std::string etag;
+    std::string origin;  // the X-Map-Origin the download was written with
+  };
+  explicit RememberedTags(std::size_t capacity) : capacity_(capacity) {}
+  // The tag written for `key` at `version`; nothing when none was or the version differs.
+  std::optional<Tag> find(const std::string& key, const Version& version) const;
+  // The tag of a download of `key` written from the map at `version` (read before the writing).
+  void remember(const std::string& key, const Version& version, Tag tag);
+  // Downloads written (200, or a 304 found after the writing) and 304s answered from a tag
+  // remembered, without writing.
+  void countWritten() { written_.fetch_add(1, std::memory_order_relaxed); }
+  void countRemembered() { remembered_.fetch_add(1, std::memory_order_relaxed); }
+  std::uint64_t written() const { return written_.load(std::memory_order_relaxed); }
+  std::uint64_t remembered() const { return remembered_.load(std::memory_order_relaxed); }
+
+ private:
+  struct Entry {
+    std::string key;
+    Version version{};
+    Tag tag;
+  };
+  std::size_t capacity_;
+  mutable std::mutex mutex_;
+  std::deque<Entry> entries_;  // the newest first
+  std::atomic<std::uint64_t> written_{0}, remembered_{0};
 };
 
 }  // namespace terragrid::server

@@ -86,6 +86,14 @@ MapService::MapService(const Config& config, std::unique_ptr<store::MapStore> st
 
 MapService::~MapService() { stop(); }
 
+std::optional<std::array<std::uint64_t, 2>> MapService::obstacleMapVersion() {
+  // Each is raised after its own change: a change either is done before its number is read here
+  // (the download that follows sees it) or raises the number later.
+  const std::uint64_t regions = keeper_ ? keeper_->obstacleVersion() : 0;
+  if (keeper_ && keeper_->store().shared()) return std::nullopt;
+  return std::array<std::uint64_t, 2>{mapper().octree().mapVersion(), regions};
+}
+
 std::shared_ptr<Vehicle> MapService::vehicleFor(const std::string& id) {
   if (const auto it = named_.find(id); it != named_.end()) return it->second;
   if (named_.size() >= static_cast<std::size_t>(std::max(config_.fleet.max_vehicles, 0))) {

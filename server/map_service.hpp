@@ -4,6 +4,7 @@
 // map and store), the bounded ingest queue and its thread (scans and resets are applied strictly
 // in arrival order, one at a time, whatever the vehicle), and the counters and timings behind
 // /status and /metrics. No HTTP here.
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
@@ -106,6 +107,12 @@ class MapService {
   // std::length_error for a box the .ot refuses (mapped regions wider than one file holds).
   std::vector<float> obstacleVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                     std::size_t max_voxels);
+  // The version of everything an obstacle map download (.bt, .ot) reads: the live octree's
+  // (ObstacleOctree::mapVersion) and, with a store, the keeper's regions and commits
+  // (MapKeeper::obstacleVersion). Read it before a download is written: the same version later
+  // means the same bytes. nullopt when it cannot say so: a shared store (PostgreSQL, several
+  // servers) changes under it with other servers' commits, which it does not count.
+  std::optional<std::array<std::uint64_t, 2>> obstacleMapVersion();
 
   // Poses by stamp (POST /poses) and the pose for a scan without one: at its stamp (interpolated
   // or nearest), or without a stamp the latest (its age then is the time since it was posted).

@@ -71,6 +71,8 @@ struct Context {
   // Map-frame tiles the store alone answers. 64 tiles (~2-4 MB of PNG): a viewer's screen of
   // far tiles and the next zoom's, without growing with the map.
   std::shared_ptr<StoredTileCache> stored_tiles = std::make_shared<StoredTileCache>(64);
+  // The obstacle map's downloads (.bt, .ot, per box) last written: tags and versions (getOctree).
+  std::shared_ptr<RememberedTags> octree_tags = std::make_shared<RememberedTags>(8);
 };
 
 // The vehicle a read is about (?vehicle=; without it the default one); 404 for an unknown ID.
@@ -887,29 +889,33 @@ std::pair<Eigen::Vector3d, Eigen::Vector3d> obstacleBox(const Query& q, bool* bo
   return {Eigen::Vector3d(lo[0], lo[1], lo[2]), Eigen::Vector3d(hi[0], hi[1], hi[2])};
 }
 
-// The whole obstacle map, or the leaves whose centre is in ?min=x,y,z&max=x,y,z: the live tree,
-// and with a store every stored region too.
-void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
-  const Query q(req);
-  bool lo = false;
-  const auto [min, max] = obstacleBox(q, &lo);
+// The file of getOctree, written: in a temporary file (`body`) or, the live tree alone without a
+// box or anchor move, in `data`; its ETag and X-Map-Origin.
+struct OctreeDownload {
+  std::shared_ptr<SpooledBody> body;
+  std::string data;
+  std::string etag;
+  std::string origin;
+};
+
+OctreeDownload writeOctreeDownload(Context& ctx, bool full, bool boxed, const Eigen::Vector3d& min,
+                                   const Eigen::Vector3d& max) {
+  OctreeDownload d;
   const ObstacleOctree& octree = ctx.service.mapper().octree();
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
   // The file written into a temporary file as it is made (region by region: never the whole
   // map's tree or file in memory), then sent from it.
-  std::shared_ptr<SpooledBody> body;
-  std::string data;
-  const auto spool = [&](const char* bytes, std::size_t n) { body->append(bytes, n); };
+  const auto spool = [&](const char* bytes, std::size_t n) { d.body->append(bytes, n); };
   if (store::MapKeeper* keeper = ctx.service.keeper()) {
-    body = std::make_shared<SpooledBody>();
+    d.body = std::make_shared<SpooledBody>();
     try {
       keeper->writeOctreeFile(full, min, max, origin, spool);
     } catch (const std::length_error& e) {
       throw HttpError(400, "box_too_large", e.what());
     }
-  } else if (lo || !octree.anchor().isZero()) {
+  } else if (boxed || !octree.anchor().isZero()) {
     // The live tree's keys are relative to its anchor: map coordinates in the file.
-    body = std::make_shared<SpooledBody>();
+    d.body = std::make_shared<SpooledBody>();
     const double size = ctx.service.config().store.region_size_m;
     try {
       const auto [sx, sy] = octree.writeMapFile({}, size, min, max, full,
@@ -919,18 +925,50 @@ void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Re
       throw HttpError(400, "box_too_large", e.what());
     }
   } else {
-    data = full ? octree.fullSnapshot() : octree.prunedBinarySnapshot();
+    d.data = full ? octree.fullSnapshot() : octree.prunedBinarySnapshot();
   }
+  d.etag = d.body ? d.body->entityTag() : entityTag(d.data);
   char buf[96];
   std::snprintf(buf, sizeof(buf), "%.3f,%.3f,%.3f", origin.x(), origin.y(), origin.z());
-  res.set_header("X-Map-Origin", buf);
-  if (body) {
-    SpooledBody::send(body, req, res, "application/octet-stream");
-  } else {
-    sendWithEntityTag(req, res, std::move(data), "application/octet-stream");
+  d.origin = buf;
+  return d;
+}
+
+// The whole obstacle map, or the leaves whose centre is in ?min=x,y,z&max=x,y,z: the live tree,
+// and with a store every stored region too. A conditional GET whose If-None-Match names the tag
+// last written for the same file and box, the map's version unchanged since, is answered 304
+// without writing the file (RememberedTags).
+void getOctree(Context& ctx, bool full, const httplib::Request& req, httplib::Response& res) {
+  const Query q(req);
+  bool boxed = false;
+  const auto [min, max] = obstacleBox(q, &boxed);
+  char key[160];
+  std::snprintf(key, sizeof(key), "%s %.17g,%.17g,%.17g %.17g,%.17g,%.17g", full ? "ot" : "bt",
+                min.x(), min.y(), min.z(), max.x(), max.y(), max.z());
+  const auto version = ctx.service.obstacleMapVersion();  // before the file is written
+  std::optional<RememberedTags::Tag> tag;
+  if (version && req.has_header("If-None-Match")) tag = ctx.octree_tags->find(key, *version);
+  const auto disposition = [&] {
+    res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
+                                               : "attachment; filename=\"octree.bt\"");
+  };
+  if (tag && ifNoneMatchMatches(req.get_header_value("If-None-Match"), tag->etag)) {
+    ctx.octree_tags->countRemembered();
+    res.set_header("X-Map-Origin", tag->origin);
+    notModified(req, res, tag->etag);
+    disposition();
+    return;
   }
-  res.set_header("Content-Disposition", full ? "attachment; filename=\"octree.ot\""
-                                             : "attachment; filename=\"octree.bt\"");
+  OctreeDownload d = writeOctreeDownload(ctx, full, boxed, min, max);
+  ctx.octree_tags->countWritten();
+  if (version) ctx.octree_tags->remember(key, *version, {d.etag, d.origin});
+  res.set_header("X-Map-Origin", d.origin);
+  if (d.body) {
+    SpooledBody::send(d.body, req, res, "application/octet-stream");
+  } else if (!notModified(req, res, d.etag)) {
+    res.set_content(std::move(d.data), "application/octet-stream");
+  }
+  disposition();
 }
 
 std::optional<Eigen::Vector3d> jsonTriple(const json& j, const char* key) {
@@ -1220,7 +1258,11 @@ void getStatus(Context& ctx, const httplib::Request&, httplib::Response& res) {
                    {"reanchor_ms_last", o.reanchor_ms_last},
                    {"reanchor_dropped_leaves", o.reanchor_dropped_leaves},
                    {"lock_hold_max_ms", o.lock_hold_max_ms},
-                   {"lock_holds_over_50ms", o.lock_holds_over_50ms}}},
+                   {"lock_holds_over_50ms", o.lock_holds_over_50ms},
+                   {"downloads",
+                    {{"written", ctx.octree_tags->written()},
+                     {"not_modified_unwritten", ctx.octree_tags->remembered()},
+                     {"remembered", ctx.service.obstacleMapVersion().has_value()}}}}},
                  {"grid",
                   {{"position", {g.position.x(), g.position.y()}},
                    {"cells", g.cells},
@@ -1269,6 +1311,12 @@ void getMetrics(Context& ctx, const httplib::Request&, httplib::Response& res) {
   metric("terragrid_octree_window_deleted_leaves_total", "counter",
          "Octree leaves deleted by the rolling window (octree.keep_radius_m).",
          double(o.window_deleted_leaves));
+  metric("terragrid_octree_downloads_written_total", "counter",
+         "Obstacle map downloads (.bt, .ot) written (answered 200, or 304 once written).",
+         double(ctx.octree_tags->written()));
+  metric("terragrid_octree_downloads_not_modified_unwritten_total", "counter",
+         "Obstacle map downloads answered 304 from the tag remembered, without writing the file.",
+         double(ctx.octree_tags->remembered()));
   metric("terragrid_octree_reanchors_total", "counter",
          "Moves of the live octree's origin to follow the vehicles.", double(o.reanchors));
   metric("terragrid_octree_reanchor_dropped_leaves_total", "counter",

@@ -27,6 +27,28 @@ extern "C" int mallctl(const char* name, void* oldp, std::size_t* oldlenp, void*
                        std::size_t newlen) __attribute__((weak));
 
 namespace terragrid::store {
+
+namespace {
+// A writer's hold of the regions lock (the region sets change only under it): the obstacle
+// version (MapKeeper::obstacleVersion) is raised as it ends, after the change and before the lock
+// is let go, so a reader that read the version before it looked finds it changed.
+class RegionsWrite {
+ public:
+  // `raise` false: a hold that changes no region set (a commit of chunks alone).
+  RegionsWrite(std::mutex& mutex, std::atomic<std::uint64_t>& version, bool raise = true)
+      : lock_(mutex), version_(version), raise_(raise) {}
+  ~RegionsWrite() {
+    if (raise_) version_.fetch_add(1);
+  }
+  RegionsWrite(const RegionsWrite&) = delete;
+  RegionsWrite& operator=(const RegionsWrite&) = delete;
+
+ private:
+  std::lock_guard<std::mutex> lock_;
+  std::atomic<std::uint64_t>& version_;
+  bool raise_;
+};
+}  // namespace
 namespace {
 
 // A stored obstacle region comes back into the live tree in kPartsPerSide × kPartsPerSide parts
@@ -579,7 +601,7 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
           const bool unchanged = stored_regions_.count(k) && !taken_regions_.count(k) &&
                                  w != region_written_.end() &&
                                  w->second == octree.regionStamp(rx, ry);
-          std::lock_guard regions(regions_mutex_);
+          RegionsWrite regions(regions_mutex_, obstacle_version_);
           loaded_regions_.erase(k);
           if (!unchanged) {
             r.octree = data;
@@ -591,7 +613,7 @@ void MapKeeper::maintainRegions(const std::vector<Eigen::Vector2d>& at, StoreBat
     if (refused) continue;  // an update in flight writes there: it leaves at a later check
     loaded_parts_.erase(k);
     if (!taken) {
-      std::lock_guard regions(regions_mutex_);
+      RegionsWrite regions(regions_mutex_, obstacle_version_);
       loaded_regions_.erase(k);
     }
   }
@@ -735,7 +757,7 @@ bool MapKeeper::moveAnchor(const Eigen::Vector2d& anchor, bool urgent) {
   // regions_mutex_ only for the set change (as a region move): meanwhile a reader finds them in
   // both places (the live voxels win: the same voxels), never in neither.
   octree.reanchor(anchor, s, [&](const std::vector<ObstacleOctree::RegionFile>& spilled) {
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_);
     for (const ObstacleOctree::RegionFile& f : spilled) {
       const RegionKey k{f.rx, f.ry};
       loaded_regions_.erase(k);
@@ -791,7 +813,7 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
   if (!octree.holdsRegion(k.rx, k.ry, s)) return;
   if (const auto t = taken_regions_.find(k); t != taken_regions_.end()) {
     octree.loadRegion(k.rx, k.ry, s, t->second.octree);
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_);
     taken_regions_.erase(t);  // back in the tree: the next checkpoint writes it from there
     loaded_regions_.insert(k);
     return;
@@ -812,7 +834,7 @@ void MapKeeper::loadRegionBack(const RegionKey& k) {
     }
   }
   loaded_parts_.erase(k);  // the rest of a region partly back: fills only what the tree lacks
-  std::lock_guard regions(regions_mutex_);
+  RegionsWrite regions(regions_mutex_, obstacle_version_);
   loaded_regions_.insert(k);
 }
 
@@ -842,7 +864,7 @@ bool MapKeeper::loadParts(const RegionKey& k, std::uint64_t want) {
   }
   if (!r || (have | want) == kAllParts) {
     loaded_parts_.erase(k);
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_);
     loaded_regions_.insert(k);
   } else {
     loaded_parts_[k] = have | want;
@@ -1019,7 +1041,7 @@ std::size_t MapKeeper::clearObstacles(const Eigen::Vector3d& min, const Eigen::V
       cleared.push_back({k, std::move(left)});
     }
     const double now = nowSeconds();
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_);
     for (Cleared& c : cleared) {
       if (c.left.empty() && !stored_regions_.count(c.key)) {
         taken_regions_.erase(c.key);
@@ -1060,7 +1082,7 @@ void MapKeeper::refreshFromStore() {
   }
   {
     std::lock_guard work(work_mutex_);
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_);
     for (const RegionKey& k : region_keys) stored_regions_.insert(k);
   }
   forgetAllPresent();  // other servers' regions may lie within reach
@@ -1319,6 +1341,10 @@ bool MapKeeper::checkpoint(bool final) {
   bool ok = true;
   std::string error;
   StoreError::Kind kind = StoreError::Kind::kWrite;
+  // Region rows written or deleted: the obstacle map's files change (obstacleVersion); a commit
+  // of chunks alone leaves them as they were.
+  const bool region_rows = !batch.regions.empty() || !batch.deleted_regions.empty() ||
+                           !batch.region_sources.empty() || !batch_regions_.empty();
   try {
     const ActivitySpan commit(Activity::kCommit);
     store_.write(batch);
@@ -1327,6 +1353,7 @@ bool MapKeeper::checkpoint(bool final) {
     error = e.what();
     kind = e.kind();
   }
+  if (region_rows) obstacle_version_.fetch_add(1);
   read_failed |= batch_read_failed_;
   (void)kind;
   const double ms = msSince(start);
@@ -1356,7 +1383,7 @@ bool MapKeeper::checkpoint(bool final) {
       }
     }
     for (const auto& [k, stamp] : batch_stamps_) region_written_[k] = stamp;
-    std::lock_guard regions(regions_mutex_);
+    RegionsWrite regions(regions_mutex_, obstacle_version_, region_rows);
     for (const RegionKey& k : batch.deleted_regions) {
       region_written_.erase(k);
       stored_regions_.erase(k);
@@ -1494,7 +1521,7 @@ bool MapKeeper::stop() {
 void MapKeeper::onReset(bool all, const std::function<void()>& reset_live) {
   std::lock_guard work(work_mutex_);
   if (all) store_.clear();  // throws StoreError: then nothing is reset
-  std::lock_guard regions(regions_mutex_);
+  RegionsWrite regions(regions_mutex_, obstacle_version_);
   reset_live();
   loaded_regions_.clear();  // the live tree is empty now
   loaded_parts_.clear();

@@ -18,6 +18,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <thread>
 
@@ -1069,6 +1070,228 @@ TEST(StoreServer, TheBackgroundThreadsAskForALongSlice) {
   if (slices.count("http")) {
     EXPECT_EQ(slices.at("http"), base);
   }
+}
+
+// ---- conditional GETs of the obstacle map without writing it (RememberedTags) ------------------
+
+struct Download {
+  int status = 0;
+  std::string etag, origin, cache_control, disposition, body;
+};
+
+Download fetch(StoreServer& s, const std::string& path, const std::string& if_none_match = "") {
+  httplib::Headers headers;
+  if (!if_none_match.empty()) headers.emplace("If-None-Match", if_none_match);
+  auto r = s.http().Get(path.c_str(), headers);
+  if (!r) {
+    ADD_FAILURE() << path << ": no answer";
+    return {};
+  }
+  return {r->status,
+          r->get_header_value("ETag"),
+          r->get_header_value("X-Map-Origin"),
+          r->get_header_value("Cache-Control"),
+          r->get_header_value("Content-Disposition"),
+          r->body};
+}
+
+// The obstacle downloads' counters of /status: written, answered 304 without writing; nothing
+// when /status has none.
+std::optional<std::pair<std::uint64_t, std::uint64_t>> downloadCounts(StoreServer& s) {
+  const json d = s.status()["octree"]["downloads"];
+  if (!d.is_object() || !d.contains("written") || !d.contains("not_modified_unwritten"))
+    return std::nullopt;
+  return std::pair{d["written"].get<std::uint64_t>(),
+                   d["not_modified_unwritten"].get<std::uint64_t>()};
+}
+
+// GETs `path`, then again with its ETag, until the second is a 304 answered from the tag
+// remembered (the file not written: the unwritten count up by one, the written one not) with the
+// 200's ETag, X-Map-Origin, Cache-Control and Content-Disposition. Bounded (the map settles once
+// the keeper's work after the last scan is done). The 200's tag and body; no tag when it never did.
+std::pair<std::string, std::string> rememberedTag(StoreServer& s, const std::string& path) {
+  for (int attempt = 0; attempt < 40; ++attempt) {
+    const Download d = fetch(s, path);
+    if (d.status != 200 || d.etag.empty()) {
+      ADD_FAILURE() << path << ": " << d.status;
+      return {};
+    }
+    const auto counts = downloadCounts(s);
+    const Download again = fetch(s, path, d.etag);
+    const auto counts_after = downloadCounts(s);
+    if (!counts || !counts_after) {
+      ADD_FAILURE() << "no octree.downloads counters in /status";
+      return {};
+    }
+    const auto [written, unwritten] = *counts;
+    const auto [written_after, unwritten_after] = *counts_after;
+    EXPECT_EQ(again.status, 304) << path << " (the bytes are the same)";
+    if (again.status == 304 && unwritten_after == unwritten + 1 && written_after == written) {
+      EXPECT_EQ(again.etag, d.etag) << path;
+      EXPECT_EQ(again.origin, d.origin) << path;
+      EXPECT_EQ(again.cache_control, "no-cache") << path;
+      EXPECT_EQ(again.disposition, d.disposition) << path;
+      EXPECT_TRUE(again.body.empty()) << path;
+      return {d.etag, d.body};
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ADD_FAILURE() << path << ": never answered 304 without writing the file";
+  return {};
+}
+
+// With a store: a conditional GET of the whole .ot (and of a box's .bt) whose If-None-Match names
+// the tag just written is answered 304 without the file written again (the counters of /status
+// and /metrics); once the map changed (scans, a clear), the same If-None-Match gets 200 with
+// another ETag and the new bytes. Fails on a server that writes the file for every 304 (no
+// counters, or the written count up).
+TEST(StoreServer, AConditionalObstacleDownloadIsAnswered304WithoutWritingUntilTheMapChanges) {
+  TempDir dir;
+  const auto scene = roadScene();
+  StoreServer s(storeArgs(dir.path(), 3600.0));
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 10; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  s.waitOctree();
+  const std::vector<std::string> paths = {"/api/v1/octree.ot",
+                                          "/api/v1/octree.bt?min=-50,-50,-10&max=150,50,10"};
+  std::vector<std::pair<std::string, std::string>> tags;
+  for (const std::string& path : paths) {
+    tags.push_back(rememberedTag(s, path));
+    ASSERT_FALSE(tags.back().first.empty()) << path;
+  }
+  const std::string metrics = s.get("/metrics");
+  EXPECT_NE(metrics.find("\nterragrid_octree_downloads_not_modified_unwritten_total "),
+            std::string::npos);
+  EXPECT_NE(metrics.find("\nterragrid_octree_downloads_written_total "), std::string::npos);
+  // New obstacles in both files.
+  for (int i = 10; i < 20; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  s.waitOctree();
+  for (std::size_t k = 0; k < paths.size(); ++k) {
+    const Download d = fetch(s, paths[k], tags[k].first);
+    EXPECT_EQ(d.status, 200) << paths[k] << ": the map changed";
+    EXPECT_NE(d.etag, tags[k].first) << paths[k];
+    EXPECT_NE(d.body, tags[k].second) << paths[k];
+    EXPECT_EQ(d.etag, fetch(s, paths[k]).etag) << paths[k];
+    tags[k] = rememberedTag(s, paths[k]);
+    ASSERT_FALSE(tags[k].first.empty()) << paths[k];
+  }
+  // A clear of the boxes beside the road, in both files.
+  auto r = s.http().Post("/api/v1/octree/clear?min=-20,4,-2&max=40,10,3", "", "application/json");
+  ASSERT_TRUE(r && r->status == 200);
+  ASSERT_GT(json::parse(r->body)["deleted_leaves"].get<std::uint64_t>(), 0u);
+  for (std::size_t k = 0; k < paths.size(); ++k) {
+    const Download d = fetch(s, paths[k], tags[k].first);
+    EXPECT_EQ(d.status, 200) << paths[k] << ": the map changed";
+    EXPECT_NE(d.etag, tags[k].first) << paths[k];
+    EXPECT_LT(d.body.size(), tags[k].second.size()) << paths[k];
+  }
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
+// Regions leaving the live tree for the store (keep_radius_m 60 m, the vehicle 160 m on) at a
+// checkpoint after the tag was remembered: the same If-None-Match is then answered 304 only with
+// the bytes the tag names (the whole .ot and a box of the place left behind), or 200 with the
+// bytes of now. Fails on a server that writes the file for every 304 (rememberedTag).
+TEST(StoreServer, ACheckpointMovingRegionsToTheStoreGivesNoWrongNotModified) {
+  TempDir dir;
+  const auto scene = roadScene();
+  auto args = storeArgs(dir.path(), 3600.0);
+  for (const char* a : {"--set", "octree.max_range_m=40", "--set", "octree.keep_radius_m=60"})
+    args.emplace_back(a);
+  StoreServer s(args);
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i <= 20; ++i) {  // to x = 160 m
+    ASSERT_FALSE(s.drive(scene, 8.f * i, 0.f).empty()) << 8 * i;
+    s.waitOctree();
+  }
+  const std::vector<std::string> paths = {"/api/v1/octree.ot",
+                                          "/api/v1/octree.ot?min=-10,-30,-5&max=40,30,5"};
+  for (int round = 0; round < 2; ++round) {
+    std::vector<std::pair<std::string, std::string>> tags;
+    for (const std::string& path : paths) {
+      tags.push_back(rememberedTag(s, path));
+      ASSERT_FALSE(tags.back().first.empty()) << path;
+    }
+    const auto before = s.status()["store"]["regions_written"].get<std::uint64_t>();
+    ASSERT_EQ(s.http().Post("/api/v1/map/checkpoint", "", "application/json")->status, 200);
+    if (round == 0) {
+      EXPECT_GT(s.status()["store"]["regions_written"].get<std::uint64_t>(), before)
+          << "no region written";
+    }
+    for (std::size_t k = 0; k < paths.size(); ++k) {
+      const Download d = fetch(s, paths[k], tags[k].first);
+      const Download now = fetch(s, paths[k]);
+      ASSERT_EQ(now.status, 200) << paths[k];
+      std::printf("round %d %s: %d after the checkpoint\n", round, paths[k].c_str(), d.status);
+      if (d.status == 304) {
+        EXPECT_EQ(d.etag, tags[k].first) << paths[k];
+        EXPECT_EQ(now.body, tags[k].second) << paths[k] << ": 304, but the bytes changed";
+      } else {
+        EXPECT_EQ(d.status, 200) << paths[k];
+        EXPECT_EQ(d.etag, now.etag) << paths[k];
+        EXPECT_EQ(d.body, now.body) << paths[k];
+      }
+    }
+  }
+  // A clear of the place left behind changes regions only the store holds (not the live tree's):
+  // both files change.
+  std::vector<std::pair<std::string, std::string>> tags;
+  for (const std::string& path : paths) {
+    tags.push_back(rememberedTag(s, path));
+    ASSERT_FALSE(tags.back().first.empty()) << path;
+  }
+  auto r = s.http().Post("/api/v1/octree/clear?min=-10,4,-2&max=30,10,3", "", "application/json");
+  ASSERT_TRUE(r && r->status == 200);
+  ASSERT_GT(json::parse(r->body)["deleted_leaves"].get<std::uint64_t>(), 0u);
+  for (std::size_t k = 0; k < paths.size(); ++k) {
+    const Download d = fetch(s, paths[k], tags[k].first);
+    EXPECT_EQ(d.status, 200) << paths[k] << ": the stored regions changed";
+    EXPECT_NE(d.etag, tags[k].first) << paths[k];
+  }
+  EXPECT_EQ(s.process().stop(), 0);
+}
+
+// Without a store (the live tree's .bt and .ot in memory, a box's from a temporary file): 304
+// without writing while nothing changed; after a scan, a clear or a reset the same If-None-Match
+// gets 200 with another ETag. Fails on a server that writes the file for every 304.
+TEST(StoreServer, AConditionalObstacleDownloadWithoutAStoreIsAnswered304WithoutWriting) {
+  const auto scene = roadScene();
+  StoreServer s({"--set", "store.enabled=false"});
+  ASSERT_TRUE(s.ready());
+  for (int i = 0; i < 8; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  s.waitOctree();
+  const std::vector<std::string> paths = {"/api/v1/octree.bt", "/api/v1/octree.ot",
+                                          "/api/v1/octree.bt?min=-50,-50,-10&max=150,50,10"};
+  auto tagsNow = [&] {
+    std::vector<std::pair<std::string, std::string>> tags;
+    for (const std::string& path : paths) {
+      tags.push_back(rememberedTag(s, path));
+      EXPECT_FALSE(tags.back().first.empty()) << path;
+    }
+    return tags;
+  };
+  auto changed = [&](const std::vector<std::pair<std::string, std::string>>& tags,
+                     const char* what) {
+    for (std::size_t k = 0; k < paths.size(); ++k) {
+      const Download d = fetch(s, paths[k], tags[k].first);
+      EXPECT_EQ(d.status, 200) << paths[k] << " after " << what;
+      EXPECT_NE(d.etag, tags[k].first) << paths[k] << " after " << what;
+      EXPECT_NE(d.body, tags[k].second) << paths[k] << " after " << what;
+    }
+  };
+  auto tags = tagsNow();
+  for (int i = 8; i < 16; ++i) ASSERT_FALSE(s.drive(scene, 2.f * i, 0.f).empty()) << "scan " << i;
+  s.waitOctree();
+  changed(tags, "scans");
+  tags = tagsNow();
+  auto r = s.http().Post("/api/v1/octree/clear?min=-20,4,-2&max=40,10,3", "", "application/json");
+  ASSERT_TRUE(r && r->status == 200);
+  ASSERT_GT(json::parse(r->body)["deleted_leaves"].get<std::uint64_t>(), 0u);
+  changed(tags, "a clear");
+  tags = tagsNow();
+  ASSERT_EQ(s.http().Post("/api/v1/map/reset", "", "application/json")->status, 200);
+  changed(tags, "a reset");
+  EXPECT_EQ(s.process().stop(), 0);
 }
 
 }  // namespace

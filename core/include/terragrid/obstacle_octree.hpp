@@ -341,6 +341,12 @@ class ObstacleOctree {
   // last position.
   void forgetSource(std::uint32_t source);
 
+  // The tree's version: raised by every writer (an update, trim, clearBox, reset, region load or
+  // take, anchor move) at the end of each exclusive hold, after its change. A reader that reads
+  // it before it reads the tree and finds the same number later knows the tree is still what it
+  // read (conservative: a hold that changed nothing raises it too).
+  std::uint64_t mapVersion() const;
+
   OctreeStats stats() const;
   const OctreeConfig& config() const { return config_; }
 

@@ -745,7 +745,11 @@ struct ObstacleOctree::Impl {
   std::atomic<double> longest_hold_ms{0.0};
   std::atomic<std::uint64_t> long_holds{0};
   static constexpr double kLongHoldMs = 50.0;
+  // The tree's version (mapVersion()): raised at the end of every exclusive hold, after its
+  // change and before the lock is let go (every writer's hold ends in recordHold).
+  std::atomic<std::uint64_t> map_version{0};
   void recordHold(double ms) {
+    map_version.fetch_add(1);
     double seen = longest_hold_ms.load(std::memory_order_relaxed);
     while (ms > seen && !longest_hold_ms.compare_exchange_weak(seen, ms)) {
     }
@@ -3012,6 +3016,8 @@ std::string ObstacleOctree::clearRegionBox(std::int64_t rx, std::int64_t ry, dou
   tree.write(file);
   return std::move(file).str();
 }
+
+std::uint64_t ObstacleOctree::mapVersion() const { return impl_->map_version.load(); }
 
 OctreeStats ObstacleOctree::stats() const {
   if (impl_->counts_due) impl_->refreshCounts();

@@ -219,6 +219,14 @@ class MapKeeper final : public MapLink {
   std::vector<float> octreeVoxels(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
                                   std::size_t max_voxels);
 
+  // The version of what the obstacle map's files read besides the live tree (its own version is
+  // ObstacleOctree::mapVersion): raised after every change of the region sets (a region taken,
+  // loaded back whole or in parts, moved out by the anchor, cleared where it lies, committed or
+  // deleted, a reset, a refresh from other servers) and after every commit of the store. On a
+  // store this server does not write alone (MapStore::shared()) other servers' writes do not
+  // raise it: the store's rows change under it.
+  std::uint64_t obstacleVersion() const { return obstacle_version_.load(); }
+
  private:
   // Under regions_mutex_: the stored regions in the box the live tree has not merged, read, and
   // the taken ones; `span` gets those holding leaves and the live regions in the box (`live`:
@@ -400,6 +408,8 @@ class MapKeeper final : public MapLink {
   std::vector<std::unique_ptr<FleetLink>> fleet_;
   // Caches of detached vehicles with rows not committed yet, by vehicle ID.
   std::map<std::string, std::shared_ptr<ChunkCache>> retired_;
+
+  std::atomic<std::uint64_t> obstacle_version_{0};  // obstacleVersion()
 
   std::mutex wake_mutex_;
   std::condition_variable wake_cv_;

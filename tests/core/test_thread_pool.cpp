@@ -139,29 +139,33 @@ TEST(ThreadPool, AHoldIsReleasedWhenItsScopeEndsAlsoByAnException) {
 // (thread_pool.hpp): after every wake-up its mask is its own again, and a mask it was given
 // from outside (here: inherited from the thread that made the pool) is neither widened nor lost.
 namespace {
-// The worker's mask as it runs a task after `pool` woke it from sleep (hold() after the worker
-// slept): the first task a worker (thread != 0) runs reports it.
+// The worker's mask after `pool` woke it from sleep (hold() after the worker slept) and a run
+// it took a task of has returned: the first task a worker (thread != 0) runs names its thread,
+// whose mask is read once the run is over. Read then, not from inside the task: the waker puts the
+// mask back right after its notify_all, while the woken worker may already be running its task
+// on the other CPU (a read there could see the narrowed mask of the wake-up); by the time the run
+// returns, the waker (the caller of every wake-up here) has put it back.
 cpu_set_t workerMaskAfterWake(ThreadPool& pool) {
   cpu_set_t seen;
   CPU_ZERO(&seen);
   for (int round = 0; round < 3; ++round) {
     std::this_thread::sleep_for(std::chrono::milliseconds(5));  // past kHoldSpinNs: asleep
     ThreadPool::Hold held(pool);
-    // The hold woke it (and put its mask back) before returning; a run it joins sees the mask.
     std::atomic<bool> reported{false};
+    pthread_t worker{};
     // Bounded: a worker that never takes a task within 10 s fails the test, not hangs it.
     const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
     while (!reported.load() && std::chrono::steady_clock::now() < deadline) {
       pool.runOnThreads(64, [&](int, int thread) {
         if (thread == 0 || reported.load()) return;
-        cpu_set_t own;
-        CPU_ZERO(&own);
-        pthread_getaffinity_np(pthread_self(), sizeof(own), &own);
-        seen = own;
+        worker = pthread_self();
         reported.store(true);
       });
     }
     EXPECT_TRUE(reported.load()) << "no worker took a task within 10 s";
+    if (!reported.load()) break;
+    CPU_ZERO(&seen);
+    EXPECT_EQ(pthread_getaffinity_np(worker, sizeof(seen), &seen), 0);
   }
   return seen;
 }
